@@ -1,0 +1,218 @@
+"""The bake: stage -> scene -> trace -> integrate -> store (VDB + atlas) -> write back.
+
+    bake("in.usda")                    author into in.usda's root layer (atomically)
+    bake("in.usda", output="out.usda") new layer sublayering in.usda, holding only the bake
+    bake(stage)                        a live Usd.Stage (DCC hook): author into its edit
+                                       target in memory; data files beside its root layer
+"""
+from __future__ import annotations
+
+import logging
+import os
+import time as _time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+from pxr import Sdf, Usd, UsdGeom
+
+from . import atlas as atlas_io
+from . import schema, vdb, validity
+from .errors import BakeError
+from .integrate import ProbeIntegrator
+from .scene import Scene, read_scene
+from .stageio import open_stage
+from .trace import Tracer
+from .writeback import AtomicFiles, author_volume, relative_asset, volume_values
+
+log = logging.getLogger("usdlightvol")
+
+DEFAULT_SAMPLES = 512
+
+
+@dataclass
+class BakeOptions:
+    samples: int = DEFAULT_SAMPLES     # direction samples per voxel
+    seed: int = 0
+    threads: int | None = None          # default: all cores
+    time: float | None = None           # time code (default: Usd.TimeCode.Default())
+    max_depth: int | None = None        # None: unbounded (Russian roulette)
+    progress: Callable[[int, int], None] | None = None   # (voxels done, total)
+
+
+@dataclass
+class VolumeStats:
+    path: str
+    resolution: tuple[int, int, int]
+    voxels: int
+    rays: int
+    seconds: float
+    invalid: int
+    mean_L0: list[float]
+    baked: bool
+    vdb_file: str = ""
+
+
+@dataclass
+class BakeResult:
+    layer: str
+    atlas_file: str
+    volumes: list[VolumeStats]
+    rays: int
+    seconds: float
+    trace_seconds: float
+    lights: int
+    triangles: int
+    warnings: list[str] = field(default_factory=list)
+
+    @property
+    def voxels(self) -> int:
+        return sum(v.voxels for v in self.volumes if v.baked)
+
+    @property
+    def rays_per_second(self) -> float:
+        return self.rays / self.trace_seconds if self.trace_seconds > 0 else 0.0
+
+
+def _slug(prim_path: str) -> str:
+    return prim_path.strip("/").replace("/", "_") or "root"
+
+
+def _existing(prim: Usd.Prim, volume) -> tuple[np.ndarray, np.ndarray] | None:
+    """Results of an earlier bake of a volume with lightVolume:bake = false."""
+    attr = prim.GetAttribute(schema.VDB_FILE)
+    asset = attr.Get() if attr else None
+    if not asset or not asset.resolvedPath:
+        return None
+    data = vdb.read(asset.resolvedPath)
+    return data["L0"].astype(np.float64), data["L1"].astype(np.float64), tuple(data["resolution"])
+
+
+def bake(stage: Usd.Stage | str | os.PathLike, output: str | os.PathLike | None = None,
+         options: BakeOptions | None = None, **kwargs) -> BakeResult:
+    """Bake every LightVolumeAPI prim of a stage; see the module doc for the three modes."""
+    opts = options or BakeOptions(**kwargs)
+    t_start = _time.perf_counter()
+    live = isinstance(stage, Usd.Stage)
+    if live:
+        in_path = stage.GetRootLayer().realPath
+        st = stage
+    else:
+        in_path = str(stage)
+        st = open_stage(in_path)
+    if opts.samples < 1:
+        raise BakeError(f"samples must be >= 1, got {opts.samples}")
+    timecode = Usd.TimeCode.Default() if opts.time is None else Usd.TimeCode(opts.time)
+    scene = read_scene(st, timecode)
+    if not scene.volumes:
+        raise BakeError(f"{in_path or st.GetRootLayer().identifier}: no prim has LightVolumeAPI; nothing to bake")
+    if not scene.lights and not np.any(scene.emission > 0):
+        msg = f"{in_path}: no lights and no emissive geometry: all volumes bake to zero"
+        scene.warnings.append(msg)
+        log.warning(msg)
+
+    # Where the results go.
+    if output is not None:
+        out_layer_path = Path(output).resolve()
+    elif in_path:
+        out_layer_path = Path(in_path).resolve()
+    else:
+        raise BakeError("the stage has no file on disk: pass output= (a layer path) for the results")
+    out_dir = out_layer_path.parent
+    if not out_dir.is_dir():
+        raise BakeError(f"{out_dir}: output folder does not exist")
+    if not os.access(out_dir, os.W_OK):
+        raise BakeError(f"{out_dir}: output folder is not writable")
+    stem = out_layer_path.stem
+
+    tracer = Tracer(scene.vertices, scene.triangles)
+    integ = ProbeIntegrator(scene, tracer, opts.samples, opts.seed, opts.threads, opts.max_depth)
+    total = sum(v.voxel_count for v in scene.volumes if v.bake)
+    done = [0]
+
+    def tick(n):
+        done[0] += n
+        if opts.progress:
+            opts.progress(done[0], total)
+
+    stats: list[VolumeStats] = []
+    baked: list[tuple] = []
+    trace_seconds = 0.0
+    for vi, vol in enumerate(scene.volumes):
+        prim = st.GetPrimAtPath(vol.path)
+        if not vol.bake:
+            prev = _existing(prim, vol)
+            if prev is None:
+                msg = f"{vol.path}: lightVolume:bake is false but it has no earlier results; left out"
+                scene.warnings.append(msg)
+                log.warning(msg)
+                continue
+            L0, L1, res = prev
+            vol.resolution = res
+            baked.append((vol, L0, L1, np.ones(len(L0)), 0, 0.0, 0, False))
+            continue
+        rays0 = tracer.rays
+        t0 = _time.perf_counter()
+        pts = vol.centres_world() - scene.origin
+        res = integ.run(pts, vol.path, vi, tick)
+        dt = _time.perf_counter() - t0
+        trace_seconds += dt
+        valid = ~validity.invalid_mask(res.backface)
+        L0 = res.L0
+        L1 = res.L1
+        if not valid.all():
+            both = validity.fill_invalid(np.concatenate([L0, L1.reshape(-1, 9)], axis=1), valid, vol.resolution)
+            L0, L1 = both[:, :3], both[:, 3:].reshape(-1, 3, 3)
+        if not (np.all(np.isfinite(L0)) and np.all(np.isfinite(L1))):
+            raise BakeError(f"{vol.path}: the bake produced non-finite values (please report this scene)")
+        baked.append((vol, L0, L1, valid.astype(np.float64), tracer.rays - rays0, dt, int((~valid).sum()), True))
+
+    atlas = atlas_io.build([(v.path, v.resolution, L0, L1) for v, L0, L1, *_ in baked])
+    scene.warnings.extend(f"{p}: values beyond the half-float range clamped in the atlas" for p in atlas.clamped)
+    atlas_path = out_dir / f"{stem}.lightvolumes.exr"
+
+    with AtomicFiles() as files:
+        atlas_io.write(files.reserve(atlas_path), atlas)
+        if live and output is None:
+            layer = st.GetEditTarget().GetLayer()
+        elif output is None:
+            layer = st.GetRootLayer()
+        else:
+            layer = Sdf.Layer.CreateAnonymous(".usda")
+            layer.subLayerPaths.append(relative_asset(in_path, out_dir))
+            root = st.GetRootLayer()
+            layer.pseudoRoot.SetInfo("upAxis", UsdGeom.GetStageUpAxis(st))
+            layer.pseudoRoot.SetInfo("metersPerUnit", UsdGeom.GetStageMetersPerUnit(st))
+            if root.defaultPrim:
+                layer.defaultPrim = root.defaultPrim
+        with Sdf.ChangeBlock():
+            for (vol, L0, L1, valid, rays, secs, invalid, fresh), entry in zip(baked, atlas.entries):
+                vdb_path = out_dir / f"{stem}.{_slug(vol.path)}.vdb"
+                if fresh:
+                    vdb.write(files.reserve(vdb_path), vol, L0, L1, valid,
+                              {"samples": opts.samples, "seed": opts.seed, "rays": str(rays)})
+                    vdb_asset = relative_asset(vdb_path, out_dir)
+                else:
+                    vdb_asset = st.GetPrimAtPath(vol.path).GetAttribute(schema.VDB_FILE).Get().path
+                values = volume_values(world=vol.world, resolution=vol.resolution,
+                                       atlas_asset=relative_asset(atlas_path, out_dir), vdb_asset=vdb_asset,
+                                       uvw=entry, samples=opts.samples, rays=rays, seconds=secs,
+                                       invalid=invalid, mean_l0=L0.mean(axis=0))
+                if not fresh:
+                    values = {k: v for k, v in values.items() if k in (schema.UVW_MIN, schema.UVW_SCALE,
+                                                                       schema.ATLAS_FILE)}
+                author_volume(layer, vol.path, values)
+                stats.append(VolumeStats(vol.path, tuple(vol.resolution), vol.voxel_count, rays, secs, invalid,
+                                         [float(x) for x in L0.mean(axis=0)], fresh,
+                                         str(vdb_path) if fresh else vdb_asset))
+        if not (live and output is None):
+            tmp = files.reserve(out_layer_path)
+            if not layer.Export(tmp):
+                raise BakeError(f"{out_layer_path}: cannot write layer")
+    if not (live and output is None):
+        # the stage in memory now differs from disk only where we saved; reload the root layer
+        if output is None:
+            st.GetRootLayer().Reload()
+    return BakeResult(str(out_layer_path), str(atlas_path), stats, tracer.rays, _time.perf_counter() - t_start,
+                      trace_seconds, len(scene.lights), len(scene.triangles), scene.warnings)

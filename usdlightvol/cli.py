@@ -1,0 +1,141 @@
+"""Command line: `usdlightvol bake STAGE [-o OUT]`."""
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import sys
+import time
+
+from .errors import BakeError
+
+DESCRIPTION = """\
+Bake L1 spherical-harmonic light volumes for every prim with LightVolumeAPI in a USD stage.
+
+Each volume is the unit cube [-0.5, 0.5]^3 of its prim's local space.  For every voxel the
+baker path-traces the stage's UsdLux lights and emissive meshes (unbounded diffuse bounces)
+and stores L0 and L1 such that  E(n)/pi ~= L0 + dot(L1, n)  for a surface normal n.
+
+Results: one .vdb per volume (grids L0, L1r, L1g, L1b, validity), one packed half-float .exr
+atlas for the stage, and attributes on each volume prim (lightVolume:worldToLocal,
+lightVolume:atlas:uvwMin/uvwScale, asset paths, lightVolume:stats:*).
+"""
+
+EPILOG = """\
+examples:
+  usdlightvol bake shot.usda                     author results into shot.usda (atomically)
+  usdlightvol bake shot.usda -o shot_light.usda  new layer that sublayers shot.usda
+  usdlightvol bake shot.usda --samples 2048      less noise, 4x the time of 512
+  usdlightvol bake shot.usda --json > stats.json
+
+quality: noise falls as 1/sqrt(samples); the summary's rays/s tells the machine's speed.
+exit codes: 0 success, 1 bad input or failed bake (one line on stderr), 130 interrupted,
+            70 internal error.
+A failed or interrupted bake leaves the input layer untouched and no partial files.
+"""
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="usdlightvol", description="Light-volume baker for OpenUSD.")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    b = sub.add_parser("bake", help="bake the light volumes of a stage", description=DESCRIPTION,
+                       epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    b.add_argument("stage", help="input stage (.usda, .usdc, .usd)")
+    b.add_argument("-o", "--output", metavar="OUT.usda",
+                   help="write a new layer that sublayers STAGE and holds only the bake's opinions "
+                        "(default: author into STAGE's root layer)")
+    b.add_argument("--samples", type=int, default=None, metavar="N",
+                   help="direction samples per voxel (default 512)")
+    b.add_argument("--seed", type=int, default=0, help="random seed; same seed, same result (default 0)")
+    b.add_argument("--threads", type=int, default=None, help="worker threads (default: all cores)")
+    b.add_argument("--time", type=float, default=None, metavar="T", help="time code to bake (default: default time)")
+    b.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
+    b.add_argument("-q", "--quiet", action="store_true", help="no progress bar and no warnings")
+    return p
+
+
+def _summary_table(result) -> str:
+    rows = [("volume", "resolution", "voxels", "rays", "seconds", "invalid", "mean L0 (rgb)")]
+    for v in result.volumes:
+        rows.append((v.path, "x".join(map(str, v.resolution)), f"{v.voxels}", f"{v.rays:.3g}",
+                     f"{v.seconds:.2f}" if v.baked else "kept", str(v.invalid),
+                     " ".join(f"{c:.4g}" for c in v.mean_L0)))
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths)).rstrip() for r in rows]
+    lines.insert(1, "  ".join("-" * w for w in widths))
+    lines.append("")
+    lines.append(f"volumes {len(result.volumes)}   voxels {result.voxels}   rays {result.rays:.4g}   "
+                 f"wall {result.seconds:.2f} s   rays/s {result.rays_per_second / 1e6:.2f} M")
+    lines.append(f"layer   {result.layer}")
+    lines.append(f"atlas   {result.atlas_file}")
+    return "\n".join(lines)
+
+
+def _as_json(result) -> str:
+    return json.dumps({
+        "layer": result.layer, "atlas": result.atlas_file, "seconds": result.seconds,
+        "trace_seconds": result.trace_seconds, "rays": result.rays, "rays_per_second": result.rays_per_second,
+        "voxels": result.voxels, "lights": result.lights, "triangles": result.triangles,
+        "warnings": result.warnings,
+        "volumes": [v.__dict__ for v in result.volumes],
+    }, indent=2)
+
+
+def _cmd_bake(args) -> int:
+    from . import baker as bake_mod  # heavy imports after argument parsing (fast --help)
+
+    bar = None
+    if not args.quiet:
+        from tqdm import tqdm
+        bar = tqdm(total=0, unit="voxel", file=sys.stderr, dynamic_ncols=True, leave=False, desc="baking")
+
+    def progress(done, total):
+        if bar is not None:
+            bar.total = total
+            bar.n = done
+            bar.refresh()
+
+    opts = bake_mod.BakeOptions(seed=args.seed, threads=args.threads, time=args.time, progress=progress)
+    if args.samples is not None:
+        opts.samples = args.samples
+    try:
+        result = bake_mod.bake(args.stage, output=args.output, options=opts)
+    finally:
+        if bar is not None:
+            bar.close()
+    print(_as_json(result) if args.json else _summary_table(result))
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    logging.basicConfig(level=logging.ERROR if args.quiet else logging.WARNING,
+                        format="usdlightvol: warning: %(message)s", stream=sys.stderr)
+    try:
+        if args.command == "bake":
+            return _cmd_bake(args)
+    except BakeError as e:
+        print(f"usdlightvol: error: {e}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("usdlightvol: interrupted; the input is untouched and no partial files were left", file=sys.stderr)
+        return 130
+    except MemoryError:
+        print("usdlightvol: error: out of memory; lower the resolution or --samples", file=sys.stderr)
+        return 1
+    except OSError as e:
+        print(f"usdlightvol: error: {e.filename or ''}: {e.strerror}", file=sys.stderr)
+        return 1
+    except Exception as e:  # never a traceback for users; USDLIGHTVOL_DEBUG=1 shows it
+        if os.environ.get("USDLIGHTVOL_DEBUG"):
+            raise
+        msg = str(e).strip().splitlines()[0] if str(e).strip() else ""
+        print(f"usdlightvol: internal error: {type(e).__name__}: {msg} (USDLIGHTVOL_DEBUG=1 for details)",
+              file=sys.stderr)
+        return 70
+    return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

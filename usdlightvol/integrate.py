@@ -1,0 +1,186 @@
+"""Light transport at probe points, projected to L1 SH (see sh.py for the convention).
+
+Per probe: S directions w uniform on the sphere (a scrambled Sobol set, rotated per probe)
+each start a path; radiance found along w adds L(w) to L0 and 2 L(w) w to L1 (pdf 1/4pi).
+UsdLux lights are not geometry, so they are reached only by next-event estimation: at the
+probe itself (one light sample per direction sample, per light) and at every diffuse bounce.
+Emissive meshes are reached by the rays that hit them.  Diffuse inter-reflection continues
+with cosine sampling and Russian roulette after the second bounce (unbiased, unbounded depth).
+Monte Carlo sums are float64.  Results are deterministic for a seed: every chunk of probes
+draws from its own generator seeded by (seed, volume, chunk).
+"""
+from __future__ import annotations
+
+import os
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from . import sampling
+from .lights import DomeLight, Light
+from .scene import Scene
+from .trace import Tracer, offset_origin
+
+INV_4PI = 1.0 / (4.0 * np.pi)
+INV_2PI = 1.0 / (2.0 * np.pi)
+RR_START = 2          # bounces before Russian roulette may end a path
+PATHS_PER_CHUNK = 1 << 15
+
+
+@dataclass
+class ProbeResult:
+    L0: np.ndarray          # (N, 3) mean radiance
+    L1: np.ndarray          # (N, 3, 3) per channel vector
+    L0_var: np.ndarray      # (N, 3) per-sample variance of the L0 estimator
+    backface: np.ndarray    # (N,) fraction of direction samples that hit a back face
+    samples: int
+
+
+class ProbeIntegrator:
+    def __init__(self, scene: Scene, tracer: Tracer, samples: int, seed: int = 0,
+                 threads: int | None = None, max_depth: int | None = None):
+        self.scene = scene
+        self.tracer = tracer
+        self.samples = max(1, int(samples))
+        self.seed = int(seed)
+        self.threads = threads or os.cpu_count() or 1
+        self.max_depth = max_depth
+        self.normals = scene.normals() if len(scene.triangles) else np.zeros((0, 3))
+        self.table = sampling.sobol_table(self.samples, 4, seed)
+        self.eps = tracer.epsilon
+        self.dome = scene.dome
+        self.lights = scene.sampled_lights
+        # per light: bool over scene prims it illuminates (None = all)
+        self.light_prims = [None if light.link is None else
+                            np.array([light.illuminates(p) for p in scene.prim_paths], bool)
+                            for light in self.lights]
+
+    # -- public ----------------------------------------------------------------------------
+    def run(self, points: np.ndarray, receiver: str, volume_index: int = 0,
+            progress: Callable[[int], None] | None = None) -> ProbeResult:
+        """points: (N, 3) in the bake frame; receiver: the volume prim path (light linking)."""
+        n = len(points)
+        out = ProbeResult(np.zeros((n, 3)), np.zeros((n, 3, 3)), np.zeros((n, 3)), np.zeros(n), self.samples)
+        per_chunk = max(1, PATHS_PER_CHUNK // self.samples)
+        chunks = [(i, slice(s, min(s + per_chunk, n))) for i, s in enumerate(range(0, n, per_chunk))]
+
+        def work(item):
+            idx, sl = item
+            rng = np.random.default_rng([self.seed, volume_index, idx])
+            self._chunk(points[sl], receiver, rng, out, sl)
+            if progress:
+                progress(sl.stop - sl.start)
+
+        if self.threads > 1 and len(chunks) > 1:
+            with ThreadPoolExecutor(self.threads) as pool:
+                for _ in pool.map(work, chunks):
+                    pass
+        else:
+            for c in chunks:
+                work(c)
+        return out
+
+    # -- one chunk of probes -----------------------------------------------------------------
+    def _chunk(self, pts: np.ndarray, receiver: str, rng: np.random.Generator, out: ProbeResult, sl: slice):
+        s = self.samples
+        v = len(pts)
+        u = sampling.shifted(self.table, rng.random((v, 4)))
+        p = np.repeat(pts, s, axis=0)
+        npaths = len(p)
+        c0 = np.zeros((npaths, 3))          # radiance along the primary direction
+        direct0 = np.zeros((npaths, 3))     # probe next-event estimates (own directions)
+        direct1 = np.zeros((npaths, 3, 3))
+        for light in self.lights:
+            if not light.illuminates(receiver):
+                continue
+            ls = light.sample(p, u[:, 2:4])
+            live = np.any(ls.value > 0, axis=1)
+            if not live.any():
+                continue
+            idx = np.nonzero(live)[0]
+            blocked = self.tracer.occluded(p[idx], ls.wi[idx], ls.dist[idx] - self.eps)
+            idx = idx[~blocked]
+            val = ls.value[idx]
+            direct0[idx] += val * INV_4PI
+            direct1[idx] += val[:, :, None] * ls.wi[idx][:, None, :] * INV_2PI
+        w0 = sampling.uniform_sphere(u[:, 0:2])
+        backface = np.zeros(npaths, bool)
+        self._paths(p, w0, receiver, rng, c0, backface)
+        l0_path = c0 + direct0
+        l1_path = 2.0 * c0[:, :, None] * w0[:, None, :] + direct1
+        l0s = l0_path.reshape(v, s, 3)
+        out.L0[sl] = l0s.mean(axis=1)
+        out.L0_var[sl] = l0s.var(axis=1, ddof=1) if s > 1 else 0.0
+        out.L1[sl] = l1_path.reshape(v, s, 3, 3).mean(axis=1)
+        out.backface[sl] = backface.reshape(v, s).mean(axis=1)
+
+    def _paths(self, p, w0, receiver, rng, c0, backface):
+        sc = self.scene
+        o, d = p, w0
+        pid = np.arange(len(p))
+        beta = np.ones((len(p), 3))
+        depth = 0
+        while len(pid):
+            hits = self.tracer.closest(o, d)
+            miss = ~hits.hit
+            if miss.any() and self.dome:
+                for dome in self.dome:
+                    if depth == 0 and not dome.illuminates(receiver):
+                        continue
+                    c0[pid[miss]] += beta[miss] * dome.radiance_along(d[miss])
+            h = np.nonzero(hits.hit)[0]
+            pid, o, d, beta = pid[h], o[h], d[h], beta[h]
+            tri = hits.prim[h]
+            t = hits.t[h]
+            ng = self.normals[tri]
+            cos_in = np.einsum("ij,ij->i", ng, d)
+            front = cos_in < 0
+            two = sc.double_sided[tri]
+            if depth == 0:
+                backface[pid[~front & ~two]] = True
+            keep = front | two
+            pid, o, d, beta, tri, t, ng, front = pid[keep], o[keep], d[keep], beta[keep], tri[keep], t[keep], ng[keep], front[keep]
+            if not len(pid):
+                break
+            c0[pid] += beta * sc.emission[tri]
+            x = o + d * t[:, None]
+            ns = np.where(front[:, None], ng, -ng)
+            albedo = sc.albedo[tri]
+            self._surface_nee(x, ns, tri, beta * albedo / np.pi, pid, rng, c0)
+            depth += 1
+            if self.max_depth is not None and depth >= self.max_depth:
+                break
+            beta = beta * albedo
+            d = sampling.cosine_hemisphere(rng.random((len(pid), 2)), ns)
+            o = offset_origin(x, ns, d, self.eps)
+            alive = np.any(beta > 0, axis=1)
+            if depth >= RR_START:
+                m = beta.max(axis=1)
+                q = np.maximum(0.0, 1.0 - m)
+                survive = rng.random(len(pid)) >= q
+                alive &= survive
+                beta = beta / np.where(q < 1.0, 1.0 - q, 1.0)[:, None]
+            pid, o, d, beta = pid[alive], o[alive], d[alive], beta[alive]
+
+    def _surface_nee(self, x, ns, tri, f, pid, rng, c0):
+        """Next-event estimation at diffuse points x (normals ns), f = beta * albedo / pi."""
+        if not self.lights or not len(x):
+            return
+        origin = None
+        prim = self.scene.prim_of[tri]
+        for light, mask in zip(self.lights, self.light_prims):
+            ls = light.sample(x, rng.random((len(x), 2)))
+            cos = np.einsum("ij,ij->i", ns, ls.wi)
+            live = (cos > 0) & np.any(ls.value > 0, axis=1)
+            if mask is not None:
+                live &= mask[prim]
+            idx = np.nonzero(live)[0]
+            if not len(idx):
+                continue
+            if origin is None:
+                origin = x + ns * (self.eps + np.abs(x).max(axis=1) * 2.0 ** -20)[:, None]
+            blocked = self.tracer.occluded(origin[idx], ls.wi[idx], ls.dist[idx] - 2 * self.eps)
+            idx = idx[~blocked]
+            c0[pid[idx]] += f[idx] * ls.value[idx] * cos[idx, None]

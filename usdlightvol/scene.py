@@ -1,0 +1,308 @@
+"""The bake's view of a stage: triangles with albedo and emission, UsdLux lights and volumes.
+
+Only what the volumes need is kept: visible geometry of purpose default or render (instance
+proxies and PointInstancer instances expanded), lights with non-zero emission that link to
+something, and LightVolumeAPI prims (never geometry themselves).  Positions are float64 in
+stage units, shifted by `origin` (the centre of the volumes' bounds) so that Embree's float32
+keeps its precision far from the world origin.
+"""
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+
+import numpy as np
+from pxr import Usd, UsdGeom, UsdLux, UsdShade
+
+from . import schema
+from .errors import BakeError
+from .lights import DomeLight, Light, read_light
+from .materials import DEFAULT_ALBEDO, MaterialReader
+from .textures import load_asset
+from .volumes import LightVolume, gf_to_numpy, read_volume
+
+log = logging.getLogger("usdlightvol")
+
+
+@dataclass
+class Scene:
+    origin: np.ndarray                    # (3,) world position of the bake frame's origin
+    vertices: np.ndarray                  # (V, 3) float64, world - origin
+    triangles: np.ndarray                 # (T, 3) int32, counter-clockwise seen from the front
+    albedo: np.ndarray                    # (T, 3)
+    emission: np.ndarray                  # (T, 3) emitted radiance (nits)
+    double_sided: np.ndarray              # (T,) bool
+    prim_of: np.ndarray                   # (T,) index into prim_paths
+    prim_paths: list[str]
+    lights: list[Light]
+    volumes: list[LightVolume]
+    meters_per_unit: float
+    up_axis: str
+    warnings: list[str] = field(default_factory=list)
+
+    @property
+    def dome(self) -> list[DomeLight]:
+        return [light for light in self.lights if isinstance(light, DomeLight)]
+
+    @property
+    def sampled_lights(self) -> list[Light]:
+        return [light for light in self.lights if not isinstance(light, DomeLight)]
+
+    def normals(self) -> np.ndarray:
+        """(T, 3) unit geometric normals of the front faces."""
+        v = self.vertices[self.triangles]
+        n = np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0])
+        return n / np.linalg.norm(n, axis=1, keepdims=True)
+
+    def extent(self) -> float:
+        """A length scale of the scene (stage units): the diagonal of geometry and volumes."""
+        pts = [self.vertices] if len(self.vertices) else []
+        for vol in self.volumes:
+            c = np.array([[x, y, z] for x in (-.5, .5) for y in (-.5, .5) for z in (-.5, .5)])
+            pts.append(c @ vol.world[:3, :3] + vol.world[3, :3] - self.origin)
+        allp = np.concatenate(pts) if pts else np.zeros((1, 3))
+        return float(max(np.linalg.norm(allp.max(0) - allp.min(0)), 1e-6))
+
+
+def _warn(scene_warnings: list[str], msg: str) -> None:
+    scene_warnings.append(msg)
+    log.warning(msg)
+
+
+def _triangulate(counts: np.ndarray, holes: np.ndarray) -> np.ndarray:
+    """Fan triangulation: (T, 3) positions into faceVertexIndices, and (T,) face index."""
+    counts = counts.astype(np.int64)
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    keep = counts >= 3
+    if len(holes):
+        keep[holes[(holes >= 0) & (holes < len(counts))]] = False
+    faces = np.nonzero(keep)[0]
+    ntri = counts[faces] - 2
+    face_of = np.repeat(faces, ntri)
+    k = np.arange(ntri.sum()) - np.repeat(np.cumsum(ntri) - ntri, ntri)   # 0..n-3 within face
+    s = starts[face_of]
+    return np.stack([s, s + k + 1, s + k + 2], axis=1), face_of
+
+
+class _MeshCollector:
+    def __init__(self, stage: Usd.Stage, time, warnings: list[str]):
+        self.time = time
+        self.materials = MaterialReader(time)
+        self.warnings = warnings
+        self.parts: list[tuple] = []
+        self.prim_paths: list[str] = []
+        self.binding_cache = {}
+
+    def add(self, mesh: UsdGeom.Mesh, world: np.ndarray, label: str) -> None:
+        prim = mesh.GetPrim()
+        t = self.time
+        points = np.asarray(mesh.GetPointsAttr().Get(t) or [], dtype=np.float64).reshape(-1, 3)
+        counts = np.asarray(mesh.GetFaceVertexCountsAttr().Get(t) or [], dtype=np.int64)
+        indices = np.asarray(mesh.GetFaceVertexIndicesAttr().Get(t) or [], dtype=np.int64)
+        holes = np.asarray(mesh.GetHoleIndicesAttr().Get(t) or [], dtype=np.int64)
+        if len(points) == 0 or len(counts) == 0:
+            return
+        if counts.sum() != len(indices) or (len(indices) and (indices.min() < 0 or indices.max() >= len(points))):
+            _warn(self.warnings, f"{label}: invalid mesh topology (face counts or indices out of range); skipped")
+            return
+        tri_fv, face_of = _triangulate(counts, holes)
+        if len(tri_fv) == 0:
+            return
+        tri = indices[tri_fv]
+        if mesh.GetOrientationAttr().Get(t) == UsdGeom.Tokens.leftHanded:
+            tri = tri[:, [0, 2, 1]]
+            tri_fv = tri_fv[:, [0, 2, 1]]
+        wp = points @ world[:3, :3] + world[3, :3]
+        if np.linalg.det(world[:3, :3]) < 0:               # mirrored: keep the visual front
+            tri = tri[:, [0, 2, 1]]
+            tri_fv = tri_fv[:, [0, 2, 1]]
+        bad_pts = ~np.all(np.isfinite(wp), axis=1)
+        ok = ~bad_pts[tri].any(axis=1)
+        if bad_pts.any():
+            _warn(self.warnings, f"{label}: {int(bad_pts.sum())} NaN or infinite points; "
+                                 f"{int((~ok).sum())} triangles using them skipped")
+        wp = np.where(bad_pts[:, None], 0.0, wp)
+        v = wp[tri]
+        area2 = np.linalg.norm(np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0]), axis=1)
+        scale = np.maximum(np.abs(v).max(axis=(1, 2)), 1.0)
+        ok &= area2 > 1e-12 * scale * scale
+        if not ok.any():
+            return
+        albedo, emission = self._face_response(mesh, len(counts), tri_fv, tri, face_of, len(points))
+        double = bool(mesh.GetDoubleSidedAttr().Get(t))
+        pid = len(self.prim_paths)
+        self.prim_paths.append(label)
+        sel = np.nonzero(ok)[0]
+        self.parts.append((wp, tri[sel], albedo[sel], emission[sel], double, pid))
+
+    def _face_response(self, mesh, nfaces, tri_fv, tri, face_of, npoints):
+        prim = mesh.GetPrim()
+        ntri = len(tri)
+        albedo = np.empty((ntri, 3))
+        emission = np.zeros((ntri, 3))
+        bound = UsdShade.MaterialBindingAPI(prim).ComputeBoundMaterial()[0]
+        resp = self.materials.response(bound) if bound else None
+        if resp is None:
+            albedo[:] = self._display_color(mesh, nfaces, tri_fv, tri, face_of, npoints)
+        else:
+            albedo[:], emission[:] = resp
+        for subset in UsdShade.MaterialBindingAPI(prim).GetMaterialBindSubsets():
+            mat = UsdShade.MaterialBindingAPI(subset.GetPrim()).ComputeBoundMaterial()[0]
+            r = self.materials.response(mat) if mat else None
+            if r is None:
+                continue
+            faces = np.asarray(subset.GetIndicesAttr().Get(self.time) or [], dtype=np.int64)
+            in_subset = np.zeros(nfaces, bool)
+            in_subset[faces[(faces >= 0) & (faces < nfaces)]] = True
+            m = in_subset[face_of]
+            albedo[m], emission[m] = r
+        return albedo, emission
+
+    def _display_color(self, mesh, nfaces, tri_fv, tri, face_of, npoints) -> np.ndarray:
+        pv = UsdGeom.PrimvarsAPI(mesh.GetPrim()).GetPrimvar("displayColor")
+        if not pv or not pv.HasValue():
+            return np.array(DEFAULT_ALBEDO)
+        values = np.asarray(pv.ComputeFlattened(self.time) or [], dtype=np.float64).reshape(-1, 3)
+        if len(values) == 0:
+            return np.array(DEFAULT_ALBEDO)
+        interp = pv.GetInterpolation()
+        try:
+            if interp == UsdGeom.Tokens.constant or len(values) == 1:
+                out = np.broadcast_to(values[0], (len(tri), 3))
+            elif interp == UsdGeom.Tokens.uniform:
+                out = values[face_of]
+            elif interp in (UsdGeom.Tokens.vertex, UsdGeom.Tokens.varying):
+                out = values[tri].mean(axis=1)
+            else:  # faceVarying
+                out = values[tri_fv].mean(axis=1)
+        except IndexError:
+            _warn(self.warnings, f"{mesh.GetPath()}: primvars:displayColor has the wrong length; using 0.18 grey")
+            return np.array(DEFAULT_ALBEDO)
+        return np.clip(np.nan_to_num(out), 0.0, 1.0)
+
+    def arrays(self):
+        if not self.parts:
+            z3 = np.zeros((0, 3))
+            return z3, np.zeros((0, 3), np.int32), z3, z3, np.zeros(0, bool), np.zeros(0, np.int64)
+        verts, tris, alb, emi, dbl, pid = [], [], [], [], [], []
+        offset = 0
+        for wp, tri, a, e, d, p in self.parts:
+            verts.append(wp)
+            tris.append(tri + offset)
+            offset += len(wp)
+            alb.append(a)
+            emi.append(e)
+            dbl.append(np.full(len(tri), d))
+            pid.append(np.full(len(tri), p))
+        return (np.concatenate(verts), np.concatenate(tris).astype(np.int32), np.concatenate(alb),
+                np.concatenate(emi), np.concatenate(dbl), np.concatenate(pid))
+
+
+def _renderable(prim: Usd.Prim, time) -> bool:
+    img = UsdGeom.Imageable(prim)
+    if img.ComputeVisibility(time) == UsdGeom.Tokens.invisible:
+        return False
+    return img.ComputePurpose() in (UsdGeom.Tokens.default_, UsdGeom.Tokens.render)
+
+
+def _point_instancer(inst: UsdGeom.PointInstancer, xf: UsdGeom.XformCache, time, collector) -> None:
+    world = gf_to_numpy(xf.GetLocalToWorldTransform(inst.GetPrim()))
+    xforms = inst.ComputeInstanceTransformsAtTime(time, time)
+    if xforms is None or len(xforms) == 0:
+        return
+    mats = np.array(xforms, dtype=np.float64).reshape(-1, 4, 4)
+    proto_idx = np.asarray(inst.GetProtoIndicesAttr().Get(time) or [], dtype=np.int64)
+    protos = inst.GetPrototypesRel().GetTargets()
+    stage = inst.GetPrim().GetStage()
+    for p, target in enumerate(protos):
+        root = stage.GetPrimAtPath(target)
+        if not root:
+            continue
+        which = np.nonzero(proto_idx == p)[0]
+        if len(which) == 0:
+            continue
+        for prim in Usd.PrimRange(root, Usd.TraverseInstanceProxies(Usd.PrimDefaultPredicate)):
+            if not prim.IsA(UsdGeom.Mesh) or not _renderable_local(prim, root, time):
+                continue
+            rel = gf_to_numpy(xf.ComputeRelativeTransform(prim, root.GetParent())[0])
+            for i in which:
+                collector.add(UsdGeom.Mesh(prim), rel @ mats[i] @ world,
+                              f"{inst.GetPath()}[{i}]{str(prim.GetPath())[len(str(root.GetPath().GetParentPath())):]}")
+
+
+def _renderable_local(prim, root, time) -> bool:
+    """Visibility and purpose of a prototype's prim, ignoring ancestors above the prototype."""
+    p = prim
+    while p and p != root.GetParent():
+        img = UsdGeom.Imageable(p)
+        if img and img.GetVisibilityAttr().Get(time) == UsdGeom.Tokens.invisible:
+            return False
+        purpose = img.GetPurposeAttr().Get() if img else None
+        if purpose in (UsdGeom.Tokens.proxy, UsdGeom.Tokens.guide):
+            return False
+        p = p.GetParent()
+    return True
+
+
+def read_scene(stage: Usd.Stage, time=Usd.TimeCode.Default(), skip_point_light_volumes: bool = True) -> Scene:
+    """Extract meshes, lights and light volumes from a composed stage at a time code."""
+    warnings: list[str] = []
+    root = stage.GetRootLayer()
+    mpu = float(UsdGeom.GetStageMetersPerUnit(stage))
+    if not (mpu > 0 and np.isfinite(mpu)):
+        raise BakeError(f"{root.identifier}: metersPerUnit must be > 0, got {mpu}")
+    up = str(UsdGeom.GetStageUpAxis(stage))
+    xf = UsdGeom.XformCache(time)
+    collector = _MeshCollector(stage, time, warnings)
+    volumes: list[LightVolume] = []
+    light_prims: list[Usd.Prim] = []
+    it = iter(Usd.PrimRange.Stage(stage, Usd.TraverseInstanceProxies(Usd.PrimDefaultPredicate)))
+    for prim in it:
+        if schema.has_light_volume_api(prim):
+            volumes.append(read_volume(prim, xf, mpu))
+            continue
+        if prim.IsA(UsdGeom.PointInstancer):
+            it.PruneChildren()
+            if _renderable(prim, time):
+                _point_instancer(UsdGeom.PointInstancer(prim), xf, time, collector)
+            continue
+        if prim.HasAPI(UsdLux.LightAPI):
+            light_prims.append(prim)
+            continue
+        if prim.IsA(UsdGeom.Mesh):
+            if _renderable(prim, time):
+                collector.add(UsdGeom.Mesh(prim), gf_to_numpy(xf.GetLocalToWorldTransform(prim)), str(prim.GetPath()))
+        elif prim.IsA(UsdGeom.Gprim) and not prim.IsA(UsdGeom.PointBased):
+            pass  # implicit shapes (Cube, Sphere...) are not baked yet
+    verts, tris, alb, emi, dbl, pid = collector.arrays()
+    origin = _bake_origin(volumes, verts)
+    lights: list[Light] = []
+    for prim in light_prims:
+        if skip_point_light_volumes and schema.has_point_light_volume_api(prim):
+            continue
+        if not _renderable(prim, time):
+            continue
+        light = read_light(prim, xf, time, lambda attr, owner: load_asset(attr, owner))
+        if light is None:
+            if not (prim.IsA(UsdLux.DomeLight) or prim.IsA(UsdLux.BoundableLightBase) or prim.IsA(UsdLux.DistantLight)):
+                _warn(warnings, f"{prim.GetPath()}: light type {prim.GetTypeName() or 'LightAPI'} is not supported; ignored")
+            continue
+        if not np.any(light.radiance > 0):
+            continue
+        if light.link is not None and not any(light.illuminates(v.path) for v in volumes) and \
+                not any(light.illuminates(p) for p in collector.prim_paths):
+            continue
+        light.translate(origin)
+        lights.append(light)
+    scene = Scene(origin, verts - origin, tris, alb, emi, dbl, pid, collector.prim_paths, lights, volumes,
+                  mpu, up, warnings)
+    return scene
+
+
+def _bake_origin(volumes: list[LightVolume], verts: np.ndarray) -> np.ndarray:
+    if volumes:
+        centres = np.array([v.world[3, :3] for v in volumes])
+        return 0.5 * (centres.min(axis=0) + centres.max(axis=0))
+    if len(verts):
+        return 0.5 * (verts.min(axis=0) + verts.max(axis=0))
+    return np.zeros(3)

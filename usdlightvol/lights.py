@@ -124,10 +124,8 @@ class SphereLight(Light):
         b = np.einsum("ij,ij->i", wi, axis) * dc_safe
         disc = np.maximum(self.radius ** 2 - (dc_safe ** 2 - b * b), 0.0)
         t = np.maximum(b - np.sqrt(disc), 0.0)
-        q = p + wi * t[:, None]
-        n = (q - self.centre[None, :]) / self.radius
         solid = 2.0 * np.pi * one_minus_cos
-        value = self._shape(n) * solid[:, None]
+        value = self._shape(-wi) * solid[:, None]
         value[~outside] = 0.0
         return LightSample(wi, np.where(outside, t, 0.0), value)
 

@@ -23,7 +23,7 @@ def read_rgb(path: str, owner: str) -> np.ndarray:
     if inp is None:
         raise BakeError(f"{owner}: cannot read texture {path}: {oiio.geterror() or 'unknown error'}")
     try:
-        pixels = inp.read_image(0, 0, 0, -1, oiio.FLOAT)
+        pixels = inp.read_image(oiio.FLOAT)
     finally:
         inp.close()
     if pixels is None:

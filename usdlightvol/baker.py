@@ -172,6 +172,18 @@ def bake(stage: Usd.Stage | str | os.PathLike, output: str | os.PathLike | None 
     scene.warnings.extend(f"{p}: values beyond the half-float range clamped in the atlas" for p in atlas.clamped)
     atlas_path = out_dir / f"{stem}.lightvolumes.exr"
 
+    try:
+        _store(st, scene, baked, atlas, atlas_path, out_dir, out_layer_path, in_path, stem, output, live, opts, stats)
+    except BaseException:
+        if not live and output is None:
+            st.GetRootLayer().Reload(force=True)      # drop what was authored in memory
+        raise
+    return BakeResult(str(out_layer_path), str(atlas_path), stats, tracer.rays, _time.perf_counter() - t_start,
+                      trace_seconds, len(scene.lights), len(scene.triangles), scene.warnings)
+
+
+def _store(st, scene, baked, atlas, atlas_path, out_dir, out_layer_path, in_path, stem, output, live, opts, stats):
+    """Write the atlas, the VDBs and the layer through temporary files; rename at the end."""
     with AtomicFiles() as files:
         atlas_io.write(files.reserve(atlas_path), atlas)
         if live and output is None:
@@ -210,9 +222,5 @@ def bake(stage: Usd.Stage | str | os.PathLike, output: str | os.PathLike | None 
             tmp = files.reserve(out_layer_path)
             if not layer.Export(tmp):
                 raise BakeError(f"{out_layer_path}: cannot write layer")
-    if not (live and output is None):
-        # the stage in memory now differs from disk only where we saved; reload the root layer
-        if output is None:
-            st.GetRootLayer().Reload()
-    return BakeResult(str(out_layer_path), str(atlas_path), stats, tracer.rays, _time.perf_counter() - t_start,
-                      trace_seconds, len(scene.lights), len(scene.triangles), scene.warnings)
+    if not live and output is None:
+        st.GetRootLayer().Reload(force=True)           # in memory == on disk again

@@ -1,0 +1,180 @@
+"""End to end: bake, write-back modes, atomicity, and evaluate() against the VDB grids."""
+import os
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+from pxr import Sdf, Usd, UsdGeom, UsdLux
+
+import usdlightvol
+from scenes import cube, material, new_stage, volume
+from usdlightvol import BakeError, schema, vdb
+from usdlightvol.evaluate import evaluate_sh
+from usdlightvol.volumes import LightVolume
+
+SAMPLES = Path(__file__).resolve().parents[1] / "samples"
+
+
+def _room(path: Path) -> Path:
+    """A closed emissive-lit room with a small box and one light volume (fast to bake)."""
+    st = new_stage(str(path), mpu=1.0)
+    cube(st, "/World/Room", size=4.0, inward=True, mat=material(st, "/World/M", (0.6, 0.6, 0.6)))
+    cube(st, "/World/Block", centre=(0.8, -1.5, 0.3), size=1.0, mat=material(st, "/World/R", (0.8, 0.2, 0.2)))
+    light = UsdLux.SphereLight.Define(st, "/World/Lamp")
+    UsdGeom.XformCommonAPI(light).SetTranslate((0, 1.5, 0))
+    light.CreateRadiusAttr(0.2)
+    light.CreateIntensityAttr(20.0)
+    volume(st, "/World/Vol", size=(3.8, 3.8, 3.8), resolution=(5, 4, 3))
+    st.SetDefaultPrim(st.GetPrimAtPath("/World"))
+    st.GetRootLayer().Save()
+    return path
+
+
+def _files(d: Path):
+    return sorted(p.name for p in d.iterdir())
+
+
+def test_bake_to_new_layer_leaves_input_untouched(tmp_path):
+    src = _room(tmp_path / "room.usda")
+    before = src.read_bytes()
+    out = tmp_path / "out" / "room_lit.usda"
+    out.parent.mkdir()
+    result = usdlightvol.bake(str(src), output=str(out), samples=64)
+    assert src.read_bytes() == before
+    assert result.voxels == 60 and result.rays > 0
+    layer = Sdf.Layer.FindOrOpen(str(out))
+    assert list(layer.subLayerPaths) == ["../room.usda"]
+    assert layer.pseudoRoot.GetInfo("metersPerUnit") == 1.0 and layer.pseudoRoot.GetInfo("upAxis") == "Y"
+    specs = []
+    layer.Traverse("/", lambda p: specs.append(p) if p.IsPrimPath() else None)
+    assert sorted(str(p) for p in specs) == ["/World", "/World/Vol"]
+    assert all(layer.GetPrimAtPath(p).specifier == Sdf.SpecifierOver for p in specs)
+    attrs = set(layer.GetPrimAtPath("/World/Vol").attributes.keys())
+    assert attrs and all(a.startswith("lightVolume:") for a in attrs)
+    out_stage = Usd.Stage.Open(str(out))
+    vol = out_stage.GetPrimAtPath("/World/Vol")
+    assert vol.GetAttribute(schema.VDB_FILE).Get().path == "./room_lit.World_Vol.vdb"
+    assert vol.GetAttribute(schema.ATLAS_FILE).Get().path == "./room_lit.lightvolumes.exr"
+    assert tuple(vol.GetAttribute(schema.BAKED_RESOLUTION).Get()) == (5, 4, 3)
+    assert vol.GetAttribute(schema.STAT_RAYS).Get() > 0
+    assert _files(out.parent) == ["room_lit.World_Vol.vdb", "room_lit.lightvolumes.exr", "room_lit.usda"]
+
+
+def test_evaluate_matches_vdb_at_voxel_centres(tmp_path):
+    src = _room(tmp_path / "room.usda")
+    out = tmp_path / "lit.usda"
+    usdlightvol.bake(str(src), output=str(out), samples=64)
+    stage = Usd.Stage.Open(str(out))
+    prim = stage.GetPrimAtPath("/World/Vol")
+    grids = vdb.read(prim.GetAttribute(schema.VDB_FILE).Get().resolvedPath)
+    w2l = np.array(prim.GetAttribute(schema.WORLD_TO_LOCAL).Get()).reshape(4, 4)
+    vol = LightVolume("/World/Vol", np.linalg.inv(w2l), grids["resolution"])
+    L0, L1 = evaluate_sh(stage, vol.centres_world())
+    scale = np.abs(grids["L0"]).max()
+    assert np.allclose(L0, grids["L0"], atol=1e-3 * scale)
+    assert np.allclose(L1, grids["L1"], atol=1e-3 * scale)
+    n = np.tile([0.0, 1.0, 0.0], (len(L0), 1))
+    shaded = usdlightvol.evaluate(stage, vol.centres_world(), n)
+    assert np.allclose(shaded, grids["L0"] + grids["L1"][:, :, 1], atol=2e-3 * scale)
+    assert np.all(usdlightvol.evaluate(stage, [[100.0, 0, 0]], [[0, 1.0, 0]]) == 0)
+
+
+def test_bake_in_place_is_atomic_and_complete(tmp_path):
+    src = _room(tmp_path / "room.usda")
+    usdlightvol.bake(str(src), samples=32)
+    st = Usd.Stage.Open(str(src))
+    prim = st.GetPrimAtPath("/World/Vol")
+    assert prim.GetAttribute(schema.VDB_FILE).Get().path == "./room.World_Vol.vdb"
+    assert not [n for n in _files(tmp_path) if ".tmp-" in n]
+    assert st.GetPrimAtPath("/World/Room")          # the rest of the layer is still there
+
+
+def test_failed_bake_leaves_everything_untouched(tmp_path, monkeypatch):
+    src = _room(tmp_path / "room.usda")
+    before = src.read_bytes()
+    names = _files(tmp_path)
+
+    def boom(*a, **k):
+        raise BakeError("simulated disk failure")
+
+    monkeypatch.setattr(usdlightvol.baker.Sdf.Layer, "Export", boom)    # fails after authoring
+    with pytest.raises(BakeError, match="simulated"):
+        usdlightvol.bake(str(src), samples=8)
+    assert src.read_bytes() == before
+    assert _files(tmp_path) == names
+    # the process's cached layer is not left dirty either
+    assert not Sdf.Layer.FindOrOpen(str(src)).dirty
+
+
+def test_interrupted_bake_leaves_no_files(tmp_path, monkeypatch):
+    src = _room(tmp_path / "room.usda")
+    before = src.read_bytes()
+    names = _files(tmp_path)
+    real = usdlightvol.vdb.write
+
+    def interrupt(*a, **k):
+        real(*a, **k)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(usdlightvol.vdb, "write", interrupt)
+    with pytest.raises(KeyboardInterrupt):
+        usdlightvol.bake(str(src), samples=8)
+    assert src.read_bytes() == before and _files(tmp_path) == names
+
+
+def test_bake_false_keeps_existing_results(tmp_path):
+    src = _room(tmp_path / "room.usda")
+    usdlightvol.bake(str(src), samples=16)
+    vdb_file = tmp_path / "room.World_Vol.vdb"
+    first = vdb.read(str(vdb_file))["L0"]
+    st = Usd.Stage.Open(str(src))
+    st.GetPrimAtPath("/World/Vol").CreateAttribute(schema.BAKE, Sdf.ValueTypeNames.Bool).Set(False)
+    st.GetRootLayer().Save()
+    result = usdlightvol.bake(str(src), samples=16, seed=99)
+    assert [v.baked for v in result.volumes] == [False]
+    assert np.array_equal(vdb.read(str(vdb_file))["L0"], first)
+    st = Usd.Stage.Open(str(src))
+    assert st.GetPrimAtPath("/World/Vol").GetAttribute(schema.UVW_MIN).Get() is not None
+
+
+def test_live_stage_hook_authors_in_memory(tmp_path):
+    src = _room(tmp_path / "room.usda")
+    before = src.read_bytes()
+    stage = Usd.Stage.Open(str(src))
+    usdlightvol.bake(stage, samples=8)
+    assert stage.GetPrimAtPath("/World/Vol").GetAttribute(schema.VDB_FILE).Get().path == "./room.World_Vol.vdb"
+    assert src.read_bytes() == before                  # the caller decides when to save
+    assert stage.GetRootLayer().dirty
+
+
+def test_probes_inside_geometry_are_filled(tmp_path):
+    st = new_stage(str(tmp_path / "s.usda"))
+    cube(st, "/Room", size=4.0, inward=True, mat=material(st, "/M", (0.5,) * 3, (1, 1, 1)))
+    cube(st, "/Solid", centre=(0, -1.0, 0), size=1.9)              # swallows the lower middle voxels
+    volume(st, "/Vol", size=(3.9, 3.9, 3.9), resolution=(4, 4, 4))
+    st.GetRootLayer().Save()
+    result = usdlightvol.bake(str(tmp_path / "s.usda"), samples=128)
+    assert result.volumes[0].invalid > 0
+    grids = vdb.read(str(tmp_path / "s.Vol.vdb"))
+    assert grids["validity"].min() == 0.0
+    bad = grids["validity"] == 0
+    assert np.all(grids["L0"][bad] > 0.5)                            # filled, not black
+    assert np.all(np.isfinite(grids["L0"])) and np.all(np.isfinite(grids["L1"]))
+
+
+def test_no_volumes_is_a_clear_error(tmp_path):
+    st = new_stage(str(tmp_path / "s.usda"))
+    cube(st, "/Box")
+    st.GetRootLayer().Save()
+    with pytest.raises(BakeError, match="s.usda.*LightVolumeAPI"):
+        usdlightvol.bake(str(tmp_path / "s.usda"))
+
+
+def test_courtyard_sample_bakes(tmp_path):
+    src = tmp_path / "courtyard.usda"
+    shutil.copy(SAMPLES / "courtyard" / "courtyard.usda", src)
+    result = usdlightvol.bake(str(src), output=str(tmp_path / "lit.usda"), samples=16)
+    v = result.volumes[0]
+    assert v.resolution == (30, 12, 30)
+    assert all(c > 0 for c in v.mean_L0) and v.mean_L0[2] > v.mean_L0[0]      # blue sky dominates

@@ -86,15 +86,17 @@ def _cmd_bake(args) -> int:
     from . import baker as bake_mod  # heavy imports after argument parsing (fast --help)
 
     bar = None
-    if not args.quiet:
-        from tqdm import tqdm
-        bar = tqdm(total=0, unit="voxel", file=sys.stderr, dynamic_ncols=True, leave=False, desc="baking")
 
     def progress(done, total):
-        if bar is not None:
-            bar.total = total
-            bar.n = done
-            bar.refresh()
+        nonlocal bar
+        if args.quiet:
+            return
+        if bar is None:                       # created on first progress: errors come first
+            from tqdm import tqdm
+            bar = tqdm(total=total, unit="voxel", file=sys.stderr, dynamic_ncols=True, leave=False,
+                       desc="baking")
+        bar.n = done
+        bar.refresh()
 
     opts = bake_mod.BakeOptions(seed=args.seed, threads=args.threads, time=args.time, progress=progress)
     if args.samples is not None:

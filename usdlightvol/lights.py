@@ -89,16 +89,19 @@ class Light:
 @dataclass
 class PointLight(Light):
     """SphereLight with treatAsPoint (or radius 0): radiant intensity I = L pi r^2, i.e. the
-    far field of the sphere it stands for (normalize: I = intensity / 4)."""
+    far field of the sphere it stands for (normalize: I = intensity / 4).  Irradiance is
+    I / max(d, min_distance)^2: min_distance is the sphere's radius (or, for radius 0, set by
+    the scene to a small fraction of its size), so a receiver on the light stays finite."""
     position: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    min_distance: float = 0.0
     kind = "point"
 
     def sample(self, p, u):
         d = self.position[None, :] - p
         dist = np.linalg.norm(d, axis=1)
-        dist = np.maximum(dist, 1e-9)
-        wi = d / dist[:, None]
-        return LightSample(wi, dist, self._shape(-wi) / (dist * dist)[:, None])
+        wi = np.where(dist[:, None] > 0, d / np.maximum(dist, 1e-300)[:, None], np.array([0.0, 0.0, 1.0]))
+        r = np.maximum(dist, max(self.min_distance, 1e-300))
+        return LightSample(wi, dist, self._shape(-wi) / (r * r)[:, None])
 
     def translate(self, offset):
         self.position = self.position - offset
@@ -306,7 +309,7 @@ def read_light(prim: Usd.Prim, xf: UsdGeom.XformCache, time, load_texture) -> Li
         r = float(sl.GetRadiusAttr().Get(time)) * float(np.mean(np.linalg.norm(ax, axis=1)))
         if sl.GetTreatAsPointAttr().Get(time) or r <= 0:
             intensity = L / 4.0 if norm else L * np.pi * r * r
-            return PointLight(path, intensity, shaping, link, position=centre)
+            return PointLight(path, intensity, shaping, link, position=centre, min_distance=r)
         if norm:
             L = L / (4.0 * np.pi * r * r)
         return SphereLight(path, L, shaping, link, centre=centre, radius=r)

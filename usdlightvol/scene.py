@@ -16,7 +16,7 @@ from pxr import Usd, UsdGeom, UsdLux, UsdShade
 
 from . import schema
 from .errors import BakeError
-from .lights import DomeLight, Light, read_light
+from .lights import DomeLight, Light, PointLight, read_light
 from .materials import DEFAULT_ALBEDO, MaterialReader
 from .textures import load_asset
 from .volumes import LightVolume, gf_to_numpy, read_volume
@@ -296,6 +296,9 @@ def read_scene(stage: Usd.Stage, time=Usd.TimeCode.Default(), skip_point_light_v
         lights.append(light)
     scene = Scene(origin, verts - origin, tris, alb, emi, dbl, pid, collector.prim_paths, lights, volumes,
                   mpu, up, warnings)
+    for light in lights:
+        if isinstance(light, PointLight):
+            light.min_distance = max(light.min_distance, 1e-4 * scene.extent())
     return scene
 
 

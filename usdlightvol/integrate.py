@@ -21,7 +21,7 @@ import numpy as np
 from . import sampling
 from .lights import DomeLight, Light
 from .scene import Scene
-from .trace import Tracer, offset_origin
+from .trace import Tracer
 
 INV_4PI = 1.0 / (4.0 * np.pi)
 INV_2PI = 1.0 / (2.0 * np.pi)
@@ -118,60 +118,61 @@ class ProbeIntegrator:
 
     def _paths(self, p, w0, receiver, rng, c0, backface):
         sc = self.scene
+        emissive = bool(np.any(sc.emission > 0))
         o, d = p, w0
         pid = np.arange(len(p))
         beta = np.ones((len(p), 3))
         depth = 0
         while len(pid):
             hits = self.tracer.closest(o, d)
-            miss = ~hits.hit
-            if miss.any() and self.dome:
-                for dome in self.dome:
-                    if depth == 0 and not dome.illuminates(receiver):
-                        continue
-                    c0[pid[miss]] += beta[miss] * dome.radiance_along(d[miss])
-            h = np.nonzero(hits.hit)[0]
-            pid, o, d, beta = pid[h], o[h], d[h], beta[h]
-            tri = hits.prim[h]
-            t = hits.t[h]
+            if self.dome:
+                miss = ~hits.hit
+                if miss.any():
+                    for dome in self.dome:
+                        if depth == 0 and not dome.illuminates(receiver):
+                            continue
+                        c0[pid[miss]] += beta[miss] * dome.radiance_along(d[miss])
+            if self.tracer.empty:
+                break
+            tri = np.where(hits.hit, hits.prim, 0)
             ng = self.normals[tri]
-            cos_in = np.einsum("ij,ij->i", ng, d)
-            front = cos_in < 0
+            front = np.einsum("ij,ij->i", ng, d) < 0
             two = sc.double_sided[tri]
             if depth == 0:
-                backface[pid[~front & ~two]] = True
-            keep = front | two
-            pid, o, d, beta, tri, t, ng, front = pid[keep], o[keep], d[keep], beta[keep], tri[keep], t[keep], ng[keep], front[keep]
-            if not len(pid):
+                backface[pid[hits.hit & ~front & ~two]] = True
+            keep = np.nonzero(hits.hit & (front | two))[0]   # back faces of one-sided meshes are black
+            if not len(keep):
                 break
-            c0[pid] += beta * sc.emission[tri]
-            x = o + d * t[:, None]
+            pid, d, beta, tri, ng, front = pid[keep], d[keep], beta[keep], tri[keep], ng[keep], front[keep]
+            x = o[keep] + d * hits.t[keep][:, None]
+            if emissive:
+                c0[pid] += beta * sc.emission[tri]
             ns = np.where(front[:, None], ng, -ng)
             albedo = sc.albedo[tri]
-            self._surface_nee(x, ns, tri, beta * albedo / np.pi, pid, rng, c0)
+            # one offset origin serves the shadow rays and the continuation (both leave along ns)
+            o = x + ns * (self.eps + np.abs(x).max(axis=1) * 2.0 ** -20)[:, None]
+            self._surface_nee(o, ns, tri, beta * albedo / np.pi, pid, rng, c0)
             depth += 1
             if self.max_depth is not None and depth >= self.max_depth:
                 break
             beta = beta * albedo
-            d = sampling.cosine_hemisphere(rng.random((len(pid), 2)), ns)
-            o = offset_origin(x, ns, d, self.eps)
-            alive = np.any(beta > 0, axis=1)
+            m = beta.max(axis=1)
+            alive = m > 0
             if depth >= RR_START:
-                m = beta.max(axis=1)
                 q = np.maximum(0.0, 1.0 - m)
-                survive = rng.random(len(pid)) >= q
-                alive &= survive
+                alive &= rng.random(len(pid)) >= q
                 beta = beta / np.where(q < 1.0, 1.0 - q, 1.0)[:, None]
-            pid, o, d, beta = pid[alive], o[alive], d[alive], beta[alive]
+            a = np.nonzero(alive)[0]
+            pid, o, beta, ns = pid[a], o[a], beta[a], ns[a]
+            d = sampling.cosine_hemisphere(rng.random((len(a), 2)), ns)
 
-    def _surface_nee(self, x, ns, tri, f, pid, rng, c0):
-        """Next-event estimation at diffuse points x (normals ns), f = beta * albedo / pi."""
-        if not self.lights or not len(x):
+    def _surface_nee(self, origin, ns, tri, f, pid, rng, c0):
+        """Next-event estimation from offset diffuse points (normals ns), f = beta * albedo / pi."""
+        if not self.lights or not len(origin):
             return
-        origin = None
-        prim = self.scene.prim_of[tri]
+        prim = self.scene.prim_of[tri] if any(m is not None for m in self.light_prims) else None
         for light, mask in zip(self.lights, self.light_prims):
-            ls = light.sample(x, rng.random((len(x), 2)))
+            ls = light.sample(origin, rng.random((len(origin), 2)))
             cos = np.einsum("ij,ij->i", ns, ls.wi)
             live = (cos > 0) & np.any(ls.value > 0, axis=1)
             if mask is not None:
@@ -179,8 +180,6 @@ class ProbeIntegrator:
             idx = np.nonzero(live)[0]
             if not len(idx):
                 continue
-            if origin is None:
-                origin = x + ns * (self.eps + np.abs(x).max(axis=1) * 2.0 ** -20)[:, None]
-            blocked = self.tracer.occluded(origin[idx], ls.wi[idx], ls.dist[idx] - 2 * self.eps)
+            blocked = self.tracer.occluded(origin[idx], ls.wi[idx], ls.dist[idx] - self.eps)
             idx = idx[~blocked]
             c0[pid[idx]] += f[idx] * ls.value[idx] * cos[idx, None]

@@ -38,7 +38,11 @@ class BakeOptions:
     threads: int | None = None          # default: all cores
     time: float | None = None           # time code (default: Usd.TimeCode.Default())
     max_depth: int | None = None        # None: unbounded (Russian roulette)
-    progress: Callable[[int, int], None] | None = None   # (voxels done, total)
+    target_error: float | None = None   # adaptive: sample each voxel until its error is below this
+    time_budget: float | None = None    # wall seconds for tracing (best result so far at the end)
+    max_samples: int | None = None      # adaptive cap per voxel (default 64 x samples)
+    qmc: bool = True                    # scrambled Sobol directions (False: independent random)
+    progress: Callable[[int, int], None] | None = None   # (voxel passes done, expected total)
 
 
 @dataclass
@@ -52,6 +56,9 @@ class VolumeStats:
     mean_L0: list[float]
     baked: bool
     vdb_file: str = ""
+    samples: float = 0.0                # mean direction samples per voxel
+    error_L0: float = 0.0               # estimated relative RMS errors (see ProbeResult)
+    error_L1: float = 0.0
 
 
 @dataclass
@@ -103,6 +110,10 @@ def bake(stage: Usd.Stage | str | os.PathLike, output: str | os.PathLike | None 
         st = open_stage(in_path)
     if opts.samples < 1:
         raise BakeError(f"samples must be >= 1, got {opts.samples}")
+    if opts.target_error is not None and not opts.target_error > 0:
+        raise BakeError(f"target error must be > 0, got {opts.target_error}")
+    if opts.time_budget is not None and not opts.time_budget > 0:
+        raise BakeError(f"time budget must be > 0 seconds, got {opts.time_budget}")
     timecode = Usd.TimeCode.Default() if opts.time is None else Usd.TimeCode(opts.time)
     scene = read_scene(st, timecode)
     if not scene.volumes:
@@ -127,14 +138,18 @@ def bake(stage: Usd.Stage | str | os.PathLike, output: str | os.PathLike | None 
     stem = out_layer_path.stem
 
     tracer = Tracer(scene.vertices, scene.triangles)
-    integ = ProbeIntegrator(scene, tracer, opts.samples, opts.seed, opts.threads, opts.max_depth)
+    integ = ProbeIntegrator(scene, tracer, opts.samples, opts.seed, opts.threads, opts.max_depth, opts.qmc)
+    deadline = None if opts.time_budget is None else _time.perf_counter() + opts.time_budget
+    adaptive = opts.target_error is not None or opts.time_budget is not None
+    target = opts.target_error if opts.target_error is not None else (0.0 if adaptive else None)
+    max_samples = opts.max_samples or (64 * integ.samples if adaptive else None)
     total = sum(v.voxel_count for v in scene.volumes if v.bake)
     done = [0]
 
     def tick(n):
         done[0] += n
         if opts.progress:
-            opts.progress(done[0], total)
+            opts.progress(done[0], max(total, done[0]))
 
     stats: list[VolumeStats] = []
     baked: list[tuple] = []
@@ -150,12 +165,12 @@ def bake(stage: Usd.Stage | str | os.PathLike, output: str | os.PathLike | None 
                 continue
             L0, L1, res = prev
             vol.resolution = res
-            baked.append((vol, L0, L1, np.ones(len(L0)), 0, 0.0, 0, False))
+            baked.append((vol, L0, L1, np.ones(len(L0)), 0, 0.0, 0, False, None))
             continue
         rays0 = tracer.rays
         t0 = _time.perf_counter()
         pts = vol.centres_world() - scene.origin
-        res = integ.run(pts, vol.path, vi, tick)
+        res = integ.run(pts, vol.path, vi, tick, target_error=target, deadline=deadline, max_samples=max_samples)
         dt = _time.perf_counter() - t0
         trace_seconds += dt
         valid = ~validity.invalid_mask(res.backface)
@@ -166,7 +181,7 @@ def bake(stage: Usd.Stage | str | os.PathLike, output: str | os.PathLike | None 
             L0, L1 = both[:, :3], both[:, 3:].reshape(-1, 3, 3)
         if not (np.all(np.isfinite(L0)) and np.all(np.isfinite(L1))):
             raise BakeError(f"{vol.path}: the bake produced non-finite values (please report this scene)")
-        baked.append((vol, L0, L1, valid.astype(np.float64), tracer.rays - rays0, dt, int((~valid).sum()), True))
+        baked.append((vol, L0, L1, valid.astype(np.float64), tracer.rays - rays0, dt, int((~valid).sum()), True, res))
 
     atlas = atlas_io.build([(v.path, v.resolution, L0, L1) for v, L0, L1, *_ in baked])
     scene.warnings.extend(f"{p}: values beyond the half-float range clamped in the atlas" for p in atlas.clamped)
@@ -199,25 +214,29 @@ def _store(st, scene, baked, atlas, atlas_path, out_dir, out_layer_path, in_path
             if root.defaultPrim:
                 layer.defaultPrim = root.defaultPrim
         with Sdf.ChangeBlock():
-            for (vol, L0, L1, valid, rays, secs, invalid, fresh), entry in zip(baked, atlas.entries):
+            for (vol, L0, L1, valid, rays, secs, invalid, fresh, res), entry in zip(baked, atlas.entries):
                 vdb_path = out_dir / f"{stem}.{_slug(vol.path)}.vdb"
+                samples = float(res.samples.mean()) if res is not None else 0.0
+                error = res.summary_error() if res is not None else (0.0, 0.0)
                 if fresh:
                     vdb.write(files.reserve(vdb_path), vol, L0, L1, valid,
-                              {"samples": opts.samples, "seed": opts.seed, "rays": str(rays)})
+                              {"samples": int(round(samples)), "seed": opts.seed, "rays": str(rays),
+                               "estimatedErrorL0": error[0], "estimatedErrorL1": error[1]},
+                              res.se_L0, res.se_L1)
                     vdb_asset = relative_asset(vdb_path, out_dir)
                 else:
                     vdb_asset = st.GetPrimAtPath(vol.path).GetAttribute(schema.VDB_FILE).Get().path
                 values = volume_values(world=vol.world, resolution=vol.resolution,
                                        atlas_asset=relative_asset(atlas_path, out_dir), vdb_asset=vdb_asset,
-                                       uvw=entry, samples=opts.samples, rays=rays, seconds=secs,
-                                       invalid=invalid, mean_l0=L0.mean(axis=0))
+                                       uvw=entry, samples=int(round(samples)), rays=rays, seconds=secs,
+                                       invalid=invalid, mean_l0=L0.mean(axis=0), error=error)
                 if not fresh:
                     values = {k: v for k, v in values.items() if k in (schema.UVW_MIN, schema.UVW_SCALE,
                                                                        schema.ATLAS_FILE)}
                 author_volume(layer, vol.path, values)
                 stats.append(VolumeStats(vol.path, tuple(vol.resolution), vol.voxel_count, rays, secs, invalid,
                                          [float(x) for x in L0.mean(axis=0)], fresh,
-                                         str(vdb_path) if fresh else vdb_asset))
+                                         str(vdb_path) if fresh else vdb_asset, samples, error[0], error[1]))
         if not (live and output is None):
             tmp = files.reserve(out_layer_path)
             if not layer.Export(tmp):

@@ -27,6 +27,8 @@ examples:
   usdlightvol bake shot.usda                     author results into shot.usda (atomically)
   usdlightvol bake shot.usda -o shot_light.usda  new layer that sublayers shot.usda
   usdlightvol bake shot.usda --samples 2048      less noise, 4x the time of 512
+  usdlightvol bake shot.usda --target-error 0.01 sample each voxel until ~1% error
+  usdlightvol bake shot.usda --time-budget 60    best result in one minute of tracing
   usdlightvol bake shot.usda --json > stats.json
 
 quality: noise falls as 1/sqrt(samples); the summary's rays/s tells the machine's speed.
@@ -48,6 +50,14 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--samples", type=int, default=None, metavar="N",
                    help="direction samples per voxel (default 512)")
     b.add_argument("--seed", type=int, default=0, help="random seed; same seed, same result (default 0)")
+    b.add_argument("--target-error", type=float, default=None, metavar="E",
+                   help="adaptive: keep sampling each voxel (in rounds of --samples) until its estimated "
+                        "error is below E, relative to the volume's mean L0 (e.g. 0.01 = 1%%)")
+    b.add_argument("--time-budget", type=float, default=None, metavar="S",
+                   help="stop tracing after S wall seconds with the best result so far "
+                        "(the first round of --samples always completes)")
+    b.add_argument("--max-samples", type=int, default=None, metavar="N",
+                   help="adaptive cap of samples per voxel (default 64 x --samples)")
     b.add_argument("--threads", type=int, default=None, help="worker threads (default: all cores)")
     b.add_argument("--time", type=float, default=None, metavar="T", help="time code to bake (default: default time)")
     b.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
@@ -56,10 +66,12 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _summary_table(result) -> str:
-    rows = [("volume", "resolution", "voxels", "rays", "seconds", "invalid", "mean L0 (rgb)")]
+    rows = [("volume", "resolution", "voxels", "samples", "rays", "seconds", "invalid", "est. error L0/L1",
+             "mean L0 (rgb)")]
     for v in result.volumes:
-        rows.append((v.path, "x".join(map(str, v.resolution)), f"{v.voxels}", f"{v.rays:.3g}",
+        rows.append((v.path, "x".join(map(str, v.resolution)), f"{v.voxels}", f"{v.samples:.0f}", f"{v.rays:.3g}",
                      f"{v.seconds:.2f}" if v.baked else "kept", str(v.invalid),
+                     f"{100 * v.error_L0:.2f}% / {100 * v.error_L1:.2f}%" if v.baked else "-",
                      " ".join(f"{c:.4g}" for c in v.mean_L0)))
     widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
     lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths)).rstrip() for r in rows]
@@ -98,7 +110,9 @@ def _cmd_bake(args) -> int:
         bar.n = done
         bar.refresh()
 
-    opts = bake_mod.BakeOptions(seed=args.seed, threads=args.threads, time=args.time, progress=progress)
+    opts = bake_mod.BakeOptions(seed=args.seed, threads=args.threads, time=args.time, progress=progress,
+                                target_error=args.target_error, time_budget=args.time_budget,
+                                max_samples=args.max_samples)
     if args.samples is not None:
         opts.samples = args.samples
     try:

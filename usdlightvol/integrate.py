@@ -7,11 +7,13 @@ probe itself (one light sample per direction sample, per light) and at every dif
 Emissive meshes are reached by the rays that hit them.  Diffuse inter-reflection continues
 with cosine sampling and Russian roulette after the second bounce (unbiased, unbounded depth).
 Monte Carlo sums are float64.  Results are deterministic for a seed: every chunk of probes
-draws from its own generator seeded by (seed, volume, chunk).
+draws from its own generator seeded by (seed, volume, round, chunk).  Standard errors come from
+the spread of independent replicates (see ProbeIntegrator).
 """
 from __future__ import annotations
 
 import os
+import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Callable
@@ -31,24 +33,50 @@ PATHS_PER_CHUNK = 1 << 15
 
 @dataclass
 class ProbeResult:
+    """Per probe: estimates, their standard errors, validity data and sample counts."""
     L0: np.ndarray          # (N, 3) mean radiance
     L1: np.ndarray          # (N, 3, 3) per channel vector
-    L0_var: np.ndarray      # (N, 3) per-sample variance of the L0 estimator
+    se_L0: np.ndarray       # (N, 3) standard error of L0 (from independent replicates)
+    se_L1: np.ndarray       # (N, 3, 3) standard error of L1
     backface: np.ndarray    # (N,) fraction of direction samples that hit a back face
-    samples: int
+    samples: np.ndarray     # (N,) direction samples taken per probe
+    rounds: int = 1
+
+    def error(self, scale: float | None = None) -> np.ndarray:
+        """(N,) per-probe error: max(RMS se of L0 over rgb, RMS se of L1 over rgb and axes),
+        relative to `scale` (default: the mean L0 over probes and channels)."""
+        scale = float(np.mean(self.L0)) if scale is None else scale
+        e = np.maximum(np.sqrt(np.mean(self.se_L0 ** 2, axis=1)), np.sqrt(np.mean(self.se_L1 ** 2, axis=(1, 2))))
+        return e / scale if scale > 0 else np.where(e > 0, np.inf, 0.0)
+
+    def summary_error(self) -> tuple[float, float]:
+        """Estimated (L0, L1) relative RMS error over the volume, relative to mean L0."""
+        m = float(np.mean(self.L0))
+        if m <= 0:
+            return 0.0, 0.0
+        return float(np.sqrt(np.mean(self.se_L0 ** 2)) / m), float(np.sqrt(np.mean(self.se_L1 ** 2)) / m)
 
 
 class ProbeIntegrator:
+    """Bakes probes.  `samples` is the number of direction samples per probe and per round,
+    split into REPLICATES independently randomised Sobol sets whose spread gives an honest
+    standard error (randomised QMC converges faster than the per-sample variance says)."""
+
+    REPLICATES = 8
+
     def __init__(self, scene: Scene, tracer: Tracer, samples: int, seed: int = 0,
-                 threads: int | None = None, max_depth: int | None = None):
+                 threads: int | None = None, max_depth: int | None = None, qmc: bool = True):
         self.scene = scene
         self.tracer = tracer
-        self.samples = max(1, int(samples))
+        self.replicates = min(self.REPLICATES, max(1, int(samples)))
+        self.per_replicate = max(1, int(np.ceil(int(samples) / self.replicates)))
+        self.samples = self.per_replicate * self.replicates
         self.seed = int(seed)
         self.threads = threads or os.cpu_count() or 1
         self.max_depth = max_depth
+        self.qmc = qmc
         self.normals = scene.normals() if len(scene.triangles) else np.zeros((0, 3))
-        self.table = sampling.sobol_table(self.samples, 4, seed)
+        self.table = sampling.sobol_table(self.per_replicate, 4, seed)
         self.eps = tracer.epsilon
         self.dome = scene.dome
         self.lights = scene.sampled_lights
@@ -59,19 +87,62 @@ class ProbeIntegrator:
 
     # -- public ----------------------------------------------------------------------------
     def run(self, points: np.ndarray, receiver: str, volume_index: int = 0,
-            progress: Callable[[int], None] | None = None) -> ProbeResult:
-        """points: (N, 3) in the bake frame; receiver: the volume prim path (light linking)."""
+            progress: Callable[[int], None] | None = None, target_error: float | None = None,
+            deadline: float | None = None, max_samples: int | None = None) -> ProbeResult:
+        """Bake probes at points (N, 3) in the bake frame; receiver = the volume prim path.
+
+        One round of `samples` per probe; with target_error, further rounds go only to probes
+        whose estimated error (relative to the volume's mean L0) is above it, until
+        max_samples per probe; `deadline` (time.perf_counter() value) stops early with the
+        best estimate so far (the first round always completes)."""
         n = len(points)
-        out = ProbeResult(np.zeros((n, 3)), np.zeros((n, 3, 3)), np.zeros((n, 3)), np.zeros(n), self.samples)
+        k = self.replicates
+        sums = np.zeros((n, 12))
+        sumsq = np.zeros((n, 12))
+        reps = np.zeros(n)
+        back = np.zeros(n)
+        active = np.arange(n)
+        rounds = 0
+        while len(active):
+            self._round(points, active, receiver, volume_index, rounds, sums, sumsq, reps, back, progress,
+                        deadline if rounds else None)
+            rounds += 1
+            result = self._result(sums, sumsq, reps, back, rounds)
+            if target_error is None or (deadline is not None and time.perf_counter() > deadline):
+                break
+            more = result.error() > target_error
+            if max_samples is not None:
+                more &= result.samples + self.samples <= max_samples
+            active = np.nonzero(more)[0]
+        return result
+
+    def _result(self, sums, sumsq, reps, back, rounds) -> ProbeResult:
+        n = len(reps)
+        r = np.maximum(reps, 1)[:, None]
+        mean = sums / r
+        var = np.where(reps[:, None] > 1, (sumsq / r - mean ** 2) * r / np.maximum(r - 1, 1), 0.0)
+        se = np.sqrt(np.maximum(var, 0.0) / r)
+        return ProbeResult(mean[:, :3].copy(), mean[:, 3:].reshape(n, 3, 3).copy(), se[:, :3].copy(),
+                           se[:, 3:].reshape(n, 3, 3).copy(), back / np.maximum(reps * self.per_replicate, 1),
+                           (reps * self.per_replicate).astype(np.int64), rounds)
+
+    def _round(self, points, active, receiver, volume_index, round_index, sums, sumsq, reps, back, progress,
+               deadline):
         per_chunk = max(1, PATHS_PER_CHUNK // self.samples)
-        chunks = [(i, slice(s, min(s + per_chunk, n))) for i, s in enumerate(range(0, n, per_chunk))]
+        chunks = [(i, active[s:s + per_chunk]) for i, s in enumerate(range(0, len(active), per_chunk))]
 
         def work(item):
-            idx, sl = item
-            rng = np.random.default_rng([self.seed, volume_index, idx])
-            self._chunk(points[sl], receiver, rng, out, sl)
+            idx, ids = item
+            if deadline is not None and time.perf_counter() > deadline:
+                return
+            rng = np.random.default_rng([self.seed, volume_index, round_index, idx])
+            rep_means, backface = self._chunk(points[ids], receiver, rng)
+            sums[ids] += rep_means.sum(axis=1)
+            sumsq[ids] += (rep_means ** 2).sum(axis=1)
+            reps[ids] += self.replicates
+            back[ids] += backface
             if progress:
-                progress(sl.stop - sl.start)
+                progress(len(ids))
 
         if self.threads > 1 and len(chunks) > 1:
             with ThreadPoolExecutor(self.threads) as pool:
@@ -80,14 +151,17 @@ class ProbeIntegrator:
         else:
             for c in chunks:
                 work(c)
-        return out
 
     # -- one chunk of probes -----------------------------------------------------------------
-    def _chunk(self, pts: np.ndarray, receiver: str, rng: np.random.Generator, out: ProbeResult, sl: slice):
-        s = self.samples
+    def _chunk(self, pts: np.ndarray, receiver: str, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """Replicate means (V, K, 12: L0 rgb then L1 [channel, axis]) and back-face hit counts (V,)."""
+        k, m = self.replicates, self.per_replicate
         v = len(pts)
-        u = sampling.shifted(self.table, rng.random((v, 4)))
-        p = np.repeat(pts, s, axis=0)
+        if self.qmc:
+            u = sampling.shifted(self.table, rng.random((v * k, 4)))
+        else:
+            u = rng.random((v * k * m, 4))
+        p = np.repeat(pts, k * m, axis=0)
         npaths = len(p)
         c0 = np.zeros((npaths, 3))          # radiance along the primary direction
         direct0 = np.zeros((npaths, 3))     # probe next-event estimates (own directions)
@@ -108,13 +182,10 @@ class ProbeIntegrator:
         w0 = sampling.uniform_sphere(u[:, 0:2])
         backface = np.zeros(npaths, bool)
         self._paths(p, w0, receiver, rng, c0, backface)
-        l0_path = c0 + direct0
-        l1_path = 2.0 * c0[:, :, None] * w0[:, None, :] + direct1
-        l0s = l0_path.reshape(v, s, 3)
-        out.L0[sl] = l0s.mean(axis=1)
-        out.L0_var[sl] = l0s.var(axis=1, ddof=1) if s > 1 else 0.0
-        out.L1[sl] = l1_path.reshape(v, s, 3, 3).mean(axis=1)
-        out.backface[sl] = backface.reshape(v, s).mean(axis=1)
+        est = np.empty((npaths, 12))
+        est[:, :3] = c0 + direct0
+        est[:, 3:] = (2.0 * c0[:, :, None] * w0[:, None, :] + direct1).reshape(npaths, 9)
+        return est.reshape(v, k, m, 12).mean(axis=2), backface.reshape(v, k * m).sum(axis=1)
 
     def _paths(self, p, w0, receiver, rng, c0, backface):
         sc = self.scene

@@ -39,6 +39,8 @@ STAT_RAYS = "lightVolume:stats:rays"
 STAT_SECONDS = "lightVolume:stats:seconds"
 STAT_INVALID = "lightVolume:stats:invalidVoxels"
 STAT_MEAN_L0 = "lightVolume:stats:meanL0"
+STAT_ERROR_L0 = "lightVolume:stats:errorL0"
+STAT_ERROR_L1 = "lightVolume:stats:errorL1"
 
 PLV_RANGE = "pointLightVolume:range"
 PLV_CUTOFF = "pointLightVolume:brightnessCutoff"

@@ -1,4 +1,6 @@
-"""One OpenVDB file per volume: Vec3f grids L0, L1r, L1g, L1b, a float grid validity.
+"""One OpenVDB file per volume: Vec3f grids L0, L1r, L1g, L1b, a float grid validity, and
+(when known) Vec3f grids stderr (standard error of L0 per channel) and stderrL1 (RMS over the
+three axes of the standard error of each channel's L1).
 
 Values are raw (not deringed) float32.  Every voxel of the box is active (zeros included).
 The grid transform maps index (i, j, k) to that voxel's world-space centre.  File metadata:
@@ -41,8 +43,9 @@ def _grid(cls, name: str, data: np.ndarray, transform, background):
 
 
 def write(path: str, volume: LightVolume, L0: np.ndarray, L1: np.ndarray, validity: np.ndarray,
-          metadata: dict) -> None:
-    """L0 (N,3), L1 (N,3,3) [channel, axis], validity (N,) in flat voxel order."""
+          metadata: dict, se_L0: np.ndarray | None = None, se_L1: np.ndarray | None = None) -> None:
+    """L0 (N,3), L1 (N,3,3) [channel, axis], validity (N,), standard errors se_L0 (N,3) and
+    se_L1 (N,3,3), all in flat voxel order."""
     res = volume.resolution
     xform = vdb.createLinearTransform(volume.index_to_world().tolist())
     grids = [_grid(vdb.Vec3SGrid, "L0", _to_ijk(L0.astype(np.float32), res), xform, (_SENTINEL,) * 3)]
@@ -50,6 +53,11 @@ def write(path: str, volume: LightVolume, L0: np.ndarray, L1: np.ndarray, validi
         grids.append(_grid(vdb.Vec3SGrid, name, _to_ijk(L1[:, c, :].astype(np.float32), res), xform, (_SENTINEL,) * 3))
     val = _to_ijk(validity.astype(np.float32)[:, None], res)[..., 0]
     grids.append(_grid(vdb.FloatGrid, "validity", np.ascontiguousarray(val), xform, _SENTINEL))
+    if se_L0 is not None:
+        grids.append(_grid(vdb.Vec3SGrid, "stderr", _to_ijk(se_L0.astype(np.float32), res), xform, (_SENTINEL,) * 3))
+    if se_L1 is not None:
+        rms = np.sqrt(np.mean(se_L1 ** 2, axis=2)).astype(np.float32)
+        grids.append(_grid(vdb.Vec3SGrid, "stderrL1", _to_ijk(rms, res), xform, (_SENTINEL,) * 3))
     meta = {"primPath": volume.path, "convention": CONVENTION, "resolution": str(tuple(res))}
     meta.update({k: (v if isinstance(v, (str, int, float, bool)) else str(v)) for k, v in metadata.items()})
     vdb.write(path, grids=grids, metadata=meta)
@@ -69,6 +77,11 @@ def read(path: str) -> dict:
     v = np.zeros(res, np.float32)
     by_name["validity"].copyToArray(v, ijk=tuple(lo))
     out["validity"] = _from_ijk(v[..., None])[:, 0]
+    for name in ("stderr", "stderrL1"):
+        if name in by_name:
+            a = np.zeros(res + (3,), np.float32)
+            by_name[name].copyToArray(a, ijk=tuple(lo))
+            out[name] = _from_ijk(a)
     out["L1"] = np.stack([out["L1r"], out["L1g"], out["L1b"]], axis=1)
     out["grids"] = by_name
     return out

@@ -86,7 +86,7 @@ def author_volume(layer: Sdf.Layer, prim_path: str, values: dict) -> None:
 
 
 def volume_values(*, world: np.ndarray, resolution, atlas_asset: str, vdb_asset: str, uvw, samples: int,
-                  rays: int, seconds: float, invalid: int, mean_l0) -> dict:
+                  rays: int, seconds: float, invalid: int, mean_l0, error: tuple[float, float]) -> dict:
     T = Sdf.ValueTypeNames
     return {
         schema.BAKED_RESOLUTION: (T.Int3, resolution),
@@ -100,4 +100,6 @@ def volume_values(*, world: np.ndarray, resolution, atlas_asset: str, vdb_asset:
         schema.STAT_SECONDS: (T.Double, float(seconds)),
         schema.STAT_INVALID: (T.Int, int(invalid)),
         schema.STAT_MEAN_L0: (T.Float3, mean_l0),
+        schema.STAT_ERROR_L0: (T.Float, float(error[0])),
+        schema.STAT_ERROR_L1: (T.Float, float(error[1])),
     }

@@ -109,3 +109,27 @@ def test_chi2_rejects_a_biased_sampler():
     u[:, 0] = u[:, 0] ** 1.05          # slightly biased toward the pole
     d = sampling.uniform_sphere(u)
     assert _chi2_dirs(d, [0, 0, 1], lambda z: (z + 1) / 2, (-1, 1)) < 1e-6
+
+
+@pytest.mark.parametrize("receiver", [[0.3, -0.2, -0.15], [2.0, 1.0, -3.0]])
+def test_rect_light_samples_uniform_in_solid_angle(receiver):
+    """Spherical rectangle sampling: mass of each patch of the light = its solid angle share."""
+    light = AreaLight("/L", np.ones(3), centre=np.zeros(3), ex=np.array([1.0, 0, 0]), ey=np.array([0, 0.5, 0]),
+                      ez=np.array([0, 0, 1.0]), shape="rect")       # emits along -z
+    p = np.tile(np.asarray(receiver, float), (N, 1))
+    s = light.sample(p, RNG.random((N, 2)))
+    q = p + s.wi * s.dist[:, None]
+    assert np.allclose(q[:, 2], 0.0, atol=1e-9)
+    bins = [np.linspace(-1, 1, 11), np.linspace(-0.5, 0.5, 6)]
+    counts, _, _ = np.histogram2d(q[:, 0], q[:, 1], bins=bins)
+    fine = 40
+    gx = (np.arange(10 * fine) + 0.5) / (10 * fine) * 2 - 1
+    gy = (np.arange(5 * fine) + 0.5) / (5 * fine) - 0.5
+    X, Y = np.meshgrid(gx, gy, indexing="ij")
+    r = np.stack([X - receiver[0], Y - receiver[1], np.full_like(X, -receiver[2])], -1)
+    dens = np.abs(r[..., 2]) / np.linalg.norm(r, axis=-1) ** 3          # cos / r^2
+    expected = dens.reshape(10, fine, 5, fine).sum(axis=(1, 3))
+    expected = expected / expected.sum() * N
+    assert stats.chisquare(counts.ravel(), expected.ravel()).pvalue > P_MIN
+    omega = dens.sum() * (2 / (10 * fine)) * (1 / (5 * fine))
+    assert np.allclose(s.value[:, 0], omega, rtol=2e-3)               # value = L * solid angle

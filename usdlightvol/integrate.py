@@ -28,7 +28,12 @@ from .trace import Tracer
 INV_4PI = 1.0 / (4.0 * np.pi)
 INV_2PI = 1.0 / (2.0 * np.pi)
 RR_START = 2          # bounces before Russian roulette may end a path
-PATHS_PER_CHUNK = 1 << 15
+PATHS_PER_CHUNK = 1 << 16
+# Sobol dimensions: primary direction (0-1), light sample at the probe (2-3), then per bounce b
+# (b < QMC_BOUNCES) the light sample at its hit (4+4b, 5+4b) and the next direction (6+4b,
+# 7+4b); deeper vertices use independent numbers.
+QMC_BOUNCES = 2
+QMC_DIMS = 4 + 4 * QMC_BOUNCES
 
 
 @dataclass
@@ -76,7 +81,7 @@ class ProbeIntegrator:
         self.max_depth = max_depth
         self.qmc = qmc
         self.normals = scene.normals() if len(scene.triangles) else np.zeros((0, 3))
-        self.table = sampling.sobol_table(self.per_replicate, 4, seed)
+        self.table = sampling.sobol_table(self.per_replicate, QMC_DIMS, seed)
         self.eps = tracer.epsilon
         self.dome = scene.dome
         self.lights = scene.sampled_lights
@@ -158,9 +163,9 @@ class ProbeIntegrator:
         k, m = self.replicates, self.per_replicate
         v = len(pts)
         if self.qmc:
-            u = sampling.shifted(self.table, rng.random((v * k, 4)))
+            u = sampling.shifted(self.table, rng.random((v * k, QMC_DIMS)))
         else:
-            u = rng.random((v * k * m, 4))
+            u = rng.random((v * k * m, QMC_DIMS))
         p = np.repeat(pts, k * m, axis=0)
         npaths = len(p)
         c0 = np.zeros((npaths, 3))          # radiance along the primary direction
@@ -181,13 +186,15 @@ class ProbeIntegrator:
             direct1[idx] += val[:, :, None] * ls.wi[idx][:, None, :] * INV_2PI
         w0 = sampling.uniform_sphere(u[:, 0:2])
         backface = np.zeros(npaths, bool)
-        self._paths(p, w0, receiver, rng, c0, backface)
+        self._paths(p, w0, receiver, rng, c0, backface, u)
         est = np.empty((npaths, 12))
         est[:, :3] = c0 + direct0
         est[:, 3:] = (2.0 * c0[:, :, None] * w0[:, None, :] + direct1).reshape(npaths, 9)
         return est.reshape(v, k, m, 12).mean(axis=2), backface.reshape(v, k * m).sum(axis=1)
 
-    def _paths(self, p, w0, receiver, rng, c0, backface):
+    def _paths(self, p, w0, receiver, rng, c0, backface, u=None):
+        """Trace paths from p along w0, adding radiance found along w0 to c0[path].  u: the
+        paths' stratified numbers (QMC_DIMS columns) for the first hit, or None."""
         sc = self.scene
         emissive = bool(np.any(sc.emission > 0))
         o, d = p, w0
@@ -222,7 +229,8 @@ class ProbeIntegrator:
             albedo = sc.albedo[tri]
             # one offset origin serves the shadow rays and the continuation (both leave along ns)
             o = x + ns * (self.eps + np.abs(x).max(axis=1) * 2.0 ** -20)[:, None]
-            self._surface_nee(o, ns, tri, beta * albedo / np.pi, pid, rng, c0)
+            qd = 4 + 4 * depth if (u is not None and depth < QMC_BOUNCES) else None
+            self._surface_nee(o, ns, tri, beta * albedo / np.pi, pid, rng, c0, u[pid, qd:qd + 2] if qd else None)
             depth += 1
             if self.max_depth is not None and depth >= self.max_depth:
                 break
@@ -235,15 +243,16 @@ class ProbeIntegrator:
                 beta = beta / np.where(q < 1.0, 1.0 - q, 1.0)[:, None]
             a = np.nonzero(alive)[0]
             pid, o, beta, ns = pid[a], o[a], beta[a], ns[a]
-            d = sampling.cosine_hemisphere(rng.random((len(a), 2)), ns)
+            d = sampling.cosine_hemisphere(u[pid, qd + 2:qd + 4] if qd else rng.random((len(a), 2)), ns)
 
-    def _surface_nee(self, origin, ns, tri, f, pid, rng, c0):
-        """Next-event estimation from offset diffuse points (normals ns), f = beta * albedo / pi."""
+    def _surface_nee(self, origin, ns, tri, f, pid, rng, c0, u=None):
+        """Next-event estimation from offset diffuse points (normals ns), f = beta * albedo / pi;
+        u: (n, 2) stratified numbers for the light samples, or None for independent ones."""
         if not self.lights or not len(origin):
             return
         prim = self.scene.prim_of[tri] if any(m is not None for m in self.light_prims) else None
         for light, mask in zip(self.lights, self.light_prims):
-            ls = light.sample(origin, rng.random((len(origin), 2)))
+            ls = light.sample(origin, u if u is not None else rng.random((len(origin), 2)))
             cos = np.einsum("ij,ij->i", ns, ls.wi)
             live = (cos > 0) & np.any(ls.value > 0, axis=1)
             if mask is not None:

@@ -24,6 +24,9 @@ from .errors import BakeError
 from .volumes import gf_to_numpy
 
 
+SPHERICAL_RECT_MIN_SOLID_ANGLE = 0.02   # sr; below this, area sampling is as good and cheaper
+
+
 @dataclass
 class LightSample:
     wi: np.ndarray      # (N, 3) unit direction from receiver to light
@@ -175,6 +178,12 @@ class AreaLight(Light):
         return q, n
 
     def sample(self, p, u):
+        if self.shape == "rect":
+            return self._sample_rect(p, u)
+        return self._sample_area(p, u)
+
+    def _sample_area(self, p, u):
+        """Uniform by area: value = L A cos_l / d^2."""
         q, n = self.points(u)
         d = q - p
         dist = np.linalg.norm(d, axis=1)
@@ -183,6 +192,76 @@ class AreaLight(Light):
         cos_l = -np.einsum("ij,ij->i", wi, n)
         geom = np.where(cos_l > 0, self.area * cos_l / dist_safe ** 2, 0.0)
         return LightSample(wi, dist, self._shape(-wi) * geom[:, None])
+
+    def _sample_rect(self, p, u):
+        """Uniform in the solid angle the rectangle subtends (spherical rectangle sampling,
+        Urena et al. 2013), so value = L * solid angle: noise-free L0 even for a receiver next
+        to the light.  Where the solid angle is tiny the area sampler is used (it is then
+        accurate, and the spherical formulas lose precision)."""
+        lx, ly = 2.0 * np.linalg.norm(self.ex), 2.0 * np.linalg.norm(self.ey)
+        x, y = self.ex / (lx / 2), self.ey / (ly / 2)
+        z = np.cross(x, y)                       # the light emits along -z
+        # cheap solid-angle estimate from the centre decides who needs the spherical sampler
+        dc = self.centre[None, :] - p
+        dc2 = np.einsum("ij,ij->i", dc, dc)
+        near = (dc @ z) * lx * ly > SPHERICAL_RECT_MIN_SOLID_ANGLE * dc2 * np.sqrt(dc2)
+        if not near.any():
+            return self._sample_area(p, u)
+        if not near.all():
+            out = self._sample_area(p, u)
+            j = np.nonzero(near)[0]
+            sub = self._sample_rect_spherical(p[j], u[j], x, y, z, lx, ly)
+            out.wi[j], out.dist[j], out.value[j] = sub.wi, sub.dist, sub.value
+            return out
+        return self._sample_rect_spherical(p, u, x, y, z, lx, ly)
+
+    def _sample_rect_spherical(self, p, u, x, y, z, lx, ly):
+        d = (self.centre - self.ex - self.ey)[None, :] - p
+        x0, y0, zc = d @ x, d @ y, d @ z         # zc > 0: receiver on the emitting side
+        z0 = -np.abs(zc)
+        x1, y1 = x0 + lx, y0 + ly
+        z2 = z0 * z0
+        rx0, rx1 = np.sqrt(z2 + x0 * x0), np.sqrt(z2 + x1 * x1)
+        ry0, ry1 = np.sqrt(z2 + y0 * y0), np.sqrt(z2 + y1 * y1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            g0 = np.arccos(np.clip(y0 * x1 / (ry0 * rx1), -1, 1))
+            g1 = np.arccos(np.clip(-x1 * y1 / (rx1 * ry1), -1, 1))
+            g2 = np.arccos(np.clip(x0 * y1 / (ry1 * rx0), -1, 1))
+            g3 = np.arccos(np.clip(-x0 * y0 / (rx0 * ry0), -1, 1))
+            b0, b1 = -y0 / ry0, y1 / ry1
+        k = 2.0 * np.pi - g2 - g3
+        solid = g0 + g1 - k
+        use = (zc > 1e-9 * max(lx, ly)) & (solid > 1e-3) & np.isfinite(solid)
+        if use.all():
+            out = LightSample(np.empty_like(p), np.empty(len(p)), np.empty((len(p), 3)))
+        else:
+            rest = np.nonzero(~use)[0]
+            area = self._sample_area(p[rest], u[rest])
+            out = LightSample(np.empty_like(p), np.empty(len(p)), np.empty((len(p), 3)))
+            out.wi[rest], out.dist[rest], out.value[rest] = area.wi, area.dist, area.value
+        i = np.nonzero(use)[0]
+        if not len(i):
+            return out
+        x0, y0, z0, x1, y1 = x0[i], y0[i], z0[i], x1[i], y1[i]
+        b0, b1, k, S = b0[i], b1[i], k[i], solid[i]
+        au = u[i, 0] * S + k
+        sin_au = np.sin(au)
+        fu = (np.cos(au) * b0 - b1) / np.where(np.abs(sin_au) > 1e-12, sin_au, 1e-12)
+        cu = np.clip(np.sign(fu) / np.sqrt(fu * fu + b0 * b0), -1.0, 1.0)
+        xu = np.clip(-(cu * z0) / np.sqrt(np.maximum(1.0 - cu * cu, 1e-300)), x0, x1)
+        dd2 = xu * xu + z0 * z0
+        h0 = y0 / np.sqrt(dd2 + y0 * y0)
+        h1 = y1 / np.sqrt(dd2 + y1 * y1)
+        hv = h0 + u[i, 1] * (h1 - h0)
+        hv2 = hv * hv
+        yv = np.where(hv2 < 1.0 - 1e-12, hv * np.sqrt(dd2) / np.sqrt(np.maximum(1.0 - hv2, 1e-300)), y1)
+        local = np.stack([xu, yv, -z0], axis=1)                 # the rectangle lies at +|z0| along z
+        dist = np.sqrt(xu * xu + yv * yv + z0 * z0)
+        wi = (local / dist[:, None]) @ np.stack([x, y, z])
+        out.wi[i] = wi
+        out.dist[i] = dist
+        out.value[i] = self._shape(-wi) * S[:, None]
+        return out
 
     def translate(self, offset):
         self.centre = self.centre - offset

@@ -28,7 +28,7 @@ from .writeback import AtomicFiles, author_volume, relative_asset, volume_values
 
 log = logging.getLogger("usdlightvol")
 
-DEFAULT_SAMPLES = 512
+DEFAULT_SAMPLES = 2048
 
 
 @dataclass

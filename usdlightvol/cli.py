@@ -26,7 +26,7 @@ EPILOG = """\
 examples:
   usdlightvol bake shot.usda                     author results into shot.usda (atomically)
   usdlightvol bake shot.usda -o shot_light.usda  new layer that sublayers shot.usda
-  usdlightvol bake shot.usda --samples 2048      less noise, 4x the time of 512
+  usdlightvol bake shot.usda --samples 512       more noise, a quarter of the default time
   usdlightvol bake shot.usda --target-error 0.01 sample each voxel until ~1% error
   usdlightvol bake shot.usda --time-budget 60    best result in one minute of tracing
   usdlightvol bake shot.usda --json > stats.json
@@ -48,7 +48,7 @@ def _parser() -> argparse.ArgumentParser:
                    help="write a new layer that sublayers STAGE and holds only the bake's opinions "
                         "(default: author into STAGE's root layer)")
     b.add_argument("--samples", type=int, default=None, metavar="N",
-                   help="direction samples per voxel (default 512)")
+                   help="direction samples per voxel (default 2048)")
     b.add_argument("--seed", type=int, default=0, help="random seed; same seed, same result (default 0)")
     b.add_argument("--target-error", type=float, default=None, metavar="E",
                    help="adaptive: keep sampling each voxel (in rounds of --samples) until its estimated "

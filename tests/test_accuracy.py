@@ -1,0 +1,37 @@
+"""Slow accuracy tests against an independent, converged reference (Mitsuba 3).
+
+The reference bench/reference/cornell_17.npz was made once by bench/mitsuba_ref.py: Mitsuba 3
+(llvm_ad_rgb, path integrator, unbounded depth) path tracing the Cornell sample from our voxel
+centres, projected to the same SH (see bench/mitsuba_ref.py).  Errors are RMS over the voxels
+outside geometry (validity 1), relative to the reference's mean L0.
+
+    ./dev test -m slow
+"""
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import usdlightvol
+from usdlightvol import vdb
+
+ROOT = Path(__file__).resolve().parents[1]
+REF = ROOT / "bench" / "reference" / "cornell_17.npz"
+
+
+@pytest.mark.slow
+def test_cornell_default_bake_matches_mitsuba(tmp_path):
+    ref = np.load(REF)
+    result = usdlightvol.bake(str(ROOT / "samples" / "cornell" / "cornell.usda"), output=str(tmp_path / "c.usda"))
+    grids = vdb.read(result.volumes[0].vdb_file)
+    assert np.allclose(grids["grids"]["L0"].transform.indexToWorld((0, 0, 0)), ref["points"][0])
+    valid = grids["validity"] > 0
+    mean = ref["L0"][valid].mean()
+    err0 = np.sqrt(np.mean((grids["L0"][valid] - ref["L0"][valid]) ** 2)) / mean
+    err1 = np.sqrt(np.mean((grids["L1"][valid] - ref["L1"][valid]) ** 2)) / mean
+    est0 = np.sqrt(np.mean(grids["stderr"][valid] ** 2)) / mean
+    print(f"Cornell 17^3: measured L0 {err0:.4f} L1 {err1:.4f}, estimated L0 {est0:.4f}, "
+          f"{result.seconds:.1f} s, {result.rays_per_second / 1e6:.2f} Mrays/s")
+    assert err0 < 0.02 and err1 < 0.02
+    assert abs(grids["L0"][valid].mean() - mean) < 0.005 * mean          # no bias
+    assert 1 / 1.5 < est0 / err0 < 1.5                                   # honest error estimate

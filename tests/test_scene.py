@@ -276,3 +276,12 @@ def test_bake_frame_origin_near_volumes():
     scene = read_scene(st)
     assert np.allclose(scene.origin, [50000.0, 10.0, -50000.0])
     assert np.abs(scene.vertices).max() <= 2.0 + 1e-9
+
+
+def test_one_sided_light_facing_away_from_everything_is_culled():
+    st = new_stage()
+    volume(st, "/V", centre=(0, 0, 0), size=(2, 2, 2))
+    cube(st, "/Box", centre=(0, 0, 0), size=1.0)
+    place(UsdLux.RectLight.Define(st, "/Up"), translate=(0, 5, 0), rotate=(90, 0, 0))     # emits +Y: away
+    place(UsdLux.RectLight.Define(st, "/Down"), translate=(0, 5, 0), rotate=(-90, 0, 0))  # emits -Y: toward
+    assert [l.path for l in read_scene(st).lights] == ["/Down"]

@@ -16,7 +16,7 @@ from pxr import Usd, UsdGeom, UsdLux, UsdShade
 
 from . import schema
 from .errors import BakeError
-from .lights import DomeLight, Light, PointLight, read_light
+from .lights import AreaLight, DomeLight, Light, PointLight, read_light
 from .materials import DEFAULT_ALBEDO, MaterialReader
 from .textures import load_asset
 from .volumes import LightVolume, gf_to_numpy, read_volume
@@ -293,6 +293,9 @@ def read_scene(stage: Usd.Stage, time=Usd.TimeCode.Default(), skip_point_light_v
                 not any(light.illuminates(p) for p in collector.prim_paths):
             continue
         light.translate(origin)
+        if _faces_away(light, verts - origin, volumes, origin):
+            log.info("%s: culled (its emitting side faces away from all geometry and volumes)", light.path)
+            continue
         lights.append(light)
     scene = Scene(origin, verts - origin, tris, alb, emi, dbl, pid, collector.prim_paths, lights, volumes,
                   mpu, up, warnings)
@@ -300,6 +303,23 @@ def read_scene(stage: Usd.Stage, time=Usd.TimeCode.Default(), skip_point_light_v
         if isinstance(light, PointLight):
             light.min_distance = max(light.min_distance, 1e-4 * scene.extent())
     return scene
+
+
+def _faces_away(light: Light, verts: np.ndarray, volumes: list[LightVolume], origin: np.ndarray) -> bool:
+    """True for a one-sided rect or disk light whose emitting side sees nothing to light: every
+    corner of the bounds of the geometry and the volumes lies behind its plane."""
+    if not isinstance(light, AreaLight) or light.shape == "cylinder":
+        return False
+    pts = [verts] if len(verts) else []
+    unit = np.array([[x, y, z] for x in (-.5, .5) for y in (-.5, .5) for z in (-.5, .5)])
+    pts += [unit @ v.world[:3, :3] + v.world[3, :3] - origin for v in volumes]
+    if not pts:
+        return False
+    allp = np.concatenate(pts)
+    lo, hi = allp.min(axis=0), allp.max(axis=0)
+    corners = np.array([[a[0], b[1], c[2]] for a in (lo, hi) for b in (lo, hi) for c in (lo, hi)])
+    n = -np.cross(light.ex, light.ey)
+    return bool(np.all((corners - light.centre) @ n <= 0))
 
 
 def _bake_origin(volumes: list[LightVolume], verts: np.ndarray) -> np.ndarray:

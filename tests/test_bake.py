@@ -178,3 +178,29 @@ def test_courtyard_sample_bakes(tmp_path):
     v = result.volumes[0]
     assert v.resolution == (30, 12, 30)
     assert all(c > 0 for c in v.mean_L0) and v.mean_L0[2] > v.mean_L0[0]      # blue sky dominates
+
+
+def test_point_light_volumes_are_packed_not_baked(tmp_path, monkeypatch):
+    """The bundled point-light sample: runtime lights get packed attributes, are left out of
+    the bake, and evaluate() adds them on top of the volume."""
+    from usdlightvol import pointlights
+
+    src = SAMPLES / "pointlights" / "pointlights.usda"
+    out = tmp_path / "lit.usda"
+    result = usdlightvol.bake(str(src), output=str(out), samples=16)
+    assert len(result.point_lights) == 4
+    stage = Usd.Stage.Open(str(out))
+    packed = [pointlights.read_authored(stage.GetPrimAtPath(p)) for p in result.point_lights]
+    assert sorted(p.kind for p in packed) == ["disk", "point", "rect", "spot"]
+    scene = usdlightvol.scene.read_scene(Usd.Stage.Open(str(src)))
+    assert not set(result.point_lights) & {light.path for light in scene.lights}
+    spot = next(p for p in packed if p.kind == "spot")
+    below = spot.position + spot.direction * 0.5 * min(spot.range, 1.0)
+    total = usdlightvol.evaluate(stage, [below], [-spot.direction])
+    L0, L1 = evaluate_sh(stage, [below])
+    p0, p1 = pointlights.evaluate_lights(packed, np.array([below]))
+    monkeypatch.setattr(pointlights, "evaluate_lights", lambda lights, pts: (np.zeros((1, 3)), np.zeros((1, 3, 3))))
+    v0, v1 = evaluate_sh(stage, [below])                      # the volume alone
+    assert np.all(p0 > 0) and np.all(v0 > 0)
+    assert np.allclose(L0, v0 + p0) and np.allclose(L1, v1 + p1)
+    assert total[0, 0] == pytest.approx((L0 + np.einsum("ncj,nj->nc", L1, [-spot.direction]))[0, 0])

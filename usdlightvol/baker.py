@@ -18,7 +18,7 @@ import numpy as np
 from pxr import Sdf, Usd, UsdGeom
 
 from . import atlas as atlas_io
-from . import schema, vdb, validity
+from . import pointlights, schema, vdb, validity
 from .errors import BakeError
 from .integrate import ProbeIntegrator
 from .scene import Scene, read_scene
@@ -72,6 +72,7 @@ class BakeResult:
     lights: int
     triangles: int
     warnings: list[str] = field(default_factory=list)
+    point_lights: list[str] = field(default_factory=list)   # lights packed for run time
 
     @property
     def voxels(self) -> int:
@@ -116,9 +117,10 @@ def bake(stage: Usd.Stage | str | os.PathLike, output: str | os.PathLike | None 
         raise BakeError(f"time budget must be > 0 seconds, got {opts.time_budget}")
     timecode = Usd.TimeCode.Default() if opts.time is None else Usd.TimeCode(opts.time)
     scene = read_scene(st, timecode)
+    packed = pointlights.pack_stage(st, timecode)         # runtime lights: never baked
     if not scene.volumes:
         raise BakeError(f"{in_path or st.GetRootLayer().identifier}: no prim has LightVolumeAPI; nothing to bake")
-    if not scene.lights and not np.any(scene.emission > 0):
+    if not scene.lights and not np.any(scene.emission > 0) and not packed:
         msg = f"{in_path}: no lights and no emissive geometry: all volumes bake to zero"
         scene.warnings.append(msg)
         log.warning(msg)
@@ -188,16 +190,19 @@ def bake(stage: Usd.Stage | str | os.PathLike, output: str | os.PathLike | None 
     atlas_path = out_dir / f"{stem}.lightvolumes.exr"
 
     try:
-        _store(st, scene, baked, atlas, atlas_path, out_dir, out_layer_path, in_path, stem, output, live, opts, stats)
+        _store(st, scene, baked, atlas, atlas_path, out_dir, out_layer_path, in_path, stem, output, live, opts, stats,
+               packed)
     except BaseException:
         if not live and output is None:
             st.GetRootLayer().Reload(force=True)      # drop what was authored in memory
         raise
     return BakeResult(str(out_layer_path), str(atlas_path), stats, tracer.rays, _time.perf_counter() - t_start,
-                      trace_seconds, len(scene.lights), len(scene.triangles), scene.warnings)
+                      trace_seconds, len(scene.lights), len(scene.triangles), scene.warnings,
+                      [p.path for p in packed])
 
 
-def _store(st, scene, baked, atlas, atlas_path, out_dir, out_layer_path, in_path, stem, output, live, opts, stats):
+def _store(st, scene, baked, atlas, atlas_path, out_dir, out_layer_path, in_path, stem, output, live, opts, stats,
+           packed):
     """Write the atlas, the VDBs and the layer through temporary files; rename at the end."""
     with AtomicFiles() as files:
         atlas_io.write(files.reserve(atlas_path), atlas)
@@ -237,6 +242,8 @@ def _store(st, scene, baked, atlas, atlas_path, out_dir, out_layer_path, in_path
                 stats.append(VolumeStats(vol.path, tuple(vol.resolution), vol.voxel_count, rays, secs, invalid,
                                          [float(x) for x in L0.mean(axis=0)], fresh,
                                          str(vdb_path) if fresh else vdb_asset, samples, error[0], error[1]))
+            for light in packed:
+                pointlights.author(layer, light, light.path)
         if not (live and output is None):
             tmp = files.reserve(out_layer_path)
             if not layer.Export(tmp):

@@ -1,10 +1,12 @@
 """Runtime reference: what a shader computes from the authored bake, L0 + dot(L1, n).
 
 Reads only the attributes the bake authored (lightVolume:worldToLocal, atlas:file, uvwMin,
-uvwScale) and the atlas they reference.  For each point, among the volumes that contain it
-(local coordinates within [-0.5, 0.5]^3) the smallest one in world volume is used (the densest
-data); points outside every volume get 0.  Sampling is trilinear between texel centres, as
-hardware filtering does: uvw = uvwMin + saturate(local + 0.5) * uvwScale.
+uvwScale; pointLightVolume:packed:*) and the atlas they reference.  For each point, among the
+volumes that contain it (local coordinates within [-0.5, 0.5]^3) the smallest one in world
+volume is used (the densest data); outside every volume the volumes give 0.  Sampling is
+trilinear between texel centres, as hardware filtering does:
+uvw = uvwMin + saturate(local + 0.5) * uvwScale.  Point light volumes (pointlights.py) are
+added everywhere within their range.
 """
 from __future__ import annotations
 
@@ -15,7 +17,7 @@ import numpy as np
 from pxr import Usd
 
 from . import atlas as atlas_io
-from . import schema, sh
+from . import pointlights, schema, sh
 from .errors import BakeError
 
 
@@ -79,6 +81,12 @@ def evaluate_sh(stage: Usd.Stage | str, points: np.ndarray) -> tuple[np.ndarray,
         l0, l1 = atlas_io.untextures(*tex)
         L0[take] = l0
         L1[take] = l1
+    runtime = [pointlights.read_authored(p) for p in stage.Traverse()
+               if p.GetAttribute(pointlights.ATTR_KIND) and p.GetAttribute(pointlights.ATTR_KIND).HasAuthoredValue()]
+    if runtime and n:
+        p0, p1 = pointlights.evaluate_lights(runtime, points)
+        L0 += p0
+        L1 += p1
     return L0, L1
 
 

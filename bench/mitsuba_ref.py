@@ -20,13 +20,33 @@ channel::
     L1 = 1/(2 pi) * integral L(w) w dw        (world-axis 3-vector)
 
 (so E(n)/pi ~= L0 + dot(L1, n) for the cosine-convolved L1 reconstruction).
-It is estimated with iid uniform sphere directions w_i:
-``L0 ~= mean(L(w_i))``, ``L1 ~= 2 mean(L(w_i) w_i)``.  Radiance along each
-ray is Mitsuba's ``path`` integrator (``max_depth=-1``, Russian roulette from
-the default ``rr_depth``, ``hide_emitters=False``) called through
-``integrator.sample(scene, sampler, ray)`` on wide batches; the sums are
-accumulated in float64 in numpy (no Mitsuba film is used).
+With directions w of solid-angle pdf p and X = L(w) / (4 pi p):
+``L0 = E[X]``, ``L1 = 2 E[X w]`` (uniform sphere directions: X = L).  All
+sums (X, X w and their squares, for the standard errors) are accumulated per
+point in float64 in numpy; no Mitsuba film is used.  Radiance along a ray is
+Mitsuba's ``path`` integrator (``max_depth=-1``, Russian roulette from the
+default ``rr_depth``=5, ``hide_emitters=False``) called as
+``integrator.sample(scene, sampler, ray)`` on batches of ~1M rays
+(``independent`` sampler re-seeded per batch).  Two estimators, same
+expectation (checked against each other by bench/mitsuba_selfcheck.py):
 
+* ``method='brute'``: iid uniform sphere directions from the point, each
+  traced by ``path.sample`` in the full scene (lights seen through their null
+  BSDF, see below).  Simple but noisy for small bright lights.
+* ``method='split'`` (default): because lights do not occlude, incident
+  radiance = (sum of the direct emission of every light whose emitting side
+  is visible through the GEOMETRY along w) + (radiance leaving the first
+  geometry hit along w, or the DomeLight if there is none).  The second term
+  uses iid uniform directions: Mitsuba (``ray_intersect_preliminary`` in a
+  geometry-only scene) finds the first hit, and ``path.sample`` is started a
+  hair (1e-4 of the distance) before it in the full scene, so that lights on
+  the primary segment are not counted here.  The first term is integrated by
+  light sampling with Mitsuba shadow rays in the geometry-only scene:
+  RectLight uniformly in solid angle (spherical rectangle sampling, Urena et
+  al. 2013), DiskLight the same over its bounding square with rejection,
+  SphereLight uniformly in its cone, CylinderLight (and sheared rect/disk) by
+  area.  Direct light from lights is then nearly noise-free; what remains is
+  the path-traced indirect part.
 Scene conversion (USD -> Mitsuba)
 ---------------------------------
 * Geometry: every visible ``UsdGeom.Mesh`` with purpose default/render, world
@@ -73,8 +93,16 @@ Scene conversion (USD -> Mitsuba)
   carries the full (MIS weight 1) contribution, so the sum is still correct.
   Remaining bias: a DELTA light (DistantLight) seen from a surface only through
   a light shape is lost (NEE is blocked and BSDF sampling cannot hit a delta).
+  Mitsuba detail: ``path`` returns 0 for a ray that met only null-BSDF
+  surfaces and then escaped, unless the scene has an environment emitter
+  (its ``valid_ray`` mask); with no DomeLight a black ``constant`` emitter
+  with sampling_weight 0 is therefore added (changes no estimate).
   ``light_bsdf='black'`` instead makes light shapes opaque black absorbers
-  (Mitsuba's usual behaviour, used to measure the difference).
+  (Mitsuba's usual behaviour), to measure the difference: in the Cornell box
+  (brute method, paired same-seed runs at 27 points) opaque light shapes
+  lower L0 by 0.83% / 0.74% / 0.62% (R/G/B) on average, -0.80..-0.87% in R
+  at every point (the ceiling patch behind the light is no longer seen
+  through the light, nor does it take part in interreflection).
 * Ignored: light linking, shadow/specular/diffuse multipliers, light filters,
   shaping (cone/focus/IES), textures, MeshLightAPI, metallic/specular/opacity.
 """
@@ -91,7 +119,7 @@ from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
-from pxr import Gf, Usd, UsdGeom, UsdLux, UsdShade
+from pxr import Usd, UsdGeom, UsdLux, UsdShade
 
 HERE = Path(__file__).resolve().parent
 LIGHT_VOLUME_API = "LightVolumeAPI"
@@ -536,6 +564,13 @@ def build_scenes(desc: SceneDesc, light_bsdf: str = "null"):
         domes[0] = LightDesc(domes[0].path, "dome", sum(d.radiance for d in domes))
     for n, lt in enumerate([lt for lt in desc.lights if lt.kind != "dome"] + domes[:1]):
         full[f"light{n}"] = mi_light(lt, light_bsdf)
+    if not domes:
+        # Mitsuba's path integrator zeroes the result of a ray that meets only
+        # null-BSDF surfaces (lights) and then escapes, unless the scene has an
+        # environment emitter ('valid_ray').  A black, never-sampled constant
+        # environment keeps such rays (e.g. a point seeing a light against the
+        # void) without changing any estimate.
+        full["void"] = {"type": "constant", "radiance": mi_rgb((0.0, 0.0, 0.0)), "sampling_weight": 0.0}
     return mi.load_dict(full), mi.load_dict(geo)
 
 
@@ -548,6 +583,7 @@ class RefSH(NamedTuple):
     L0: np.ndarray          # (N, 3) float64 mean radiance
     L1: np.ndarray          # (N, 3, 3) float64, L1[i, c] = vector of channel c
     L0_stderr: np.ndarray   # (N, 3) standard error of L0
+    L1_stderr: np.ndarray   # (N, 3, 3) standard error of each L1 component
     seconds: float          # wall time of the whole call
     trace_seconds: float    # of which tracing + accumulation
     spp: int
@@ -565,21 +601,45 @@ class Accum:
         self.s0 = np.zeros((n_points, 3))
         self.s1 = np.zeros((n_points, 3, 3))
         self.s2 = np.zeros((n_points, 3))
+        self.s3 = np.zeros((n_points, 3, 3))
 
     def add(self, pid: np.ndarray, X: np.ndarray, w: np.ndarray) -> None:
         """Add samples: point ids (n,), X (n,3), unit directions w (n,3)."""
-        for ch in range(3):
-            x = X[:, ch]
-            self.s0[:, ch] += np.bincount(pid, weights=x, minlength=self.n)
-            self.s2[:, ch] += np.bincount(pid, weights=x * x, minlength=self.n)
-            for a in range(3):
-                self.s1[:, ch, a] += np.bincount(pid, weights=x * w[:, a], minlength=self.n)
+        starts = np.flatnonzero(np.r_[True, pid[1:] != pid[:-1]])
+        seg = len(pid) // len(starts)
+        if seg * len(starts) == len(pid) and np.all(np.diff(starts) == seg) \
+                and len(np.unique(pid[starts])) == len(starts):
+            # equal contiguous segments (the usual case): batched reductions
+            Xr, wr = X.reshape(-1, seg, 3), w.reshape(-1, seg, 3)
+            ids = pid[starts]
+            self.s0[ids] += Xr.sum(axis=1)
+            self.s1[ids] += np.matmul(Xr.transpose(0, 2, 1), wr)
+            self.s2[ids] += np.einsum("psc,psc->pc", Xr, Xr)
+            self.s3[ids] += np.matmul((Xr * Xr).transpose(0, 2, 1), wr * wr)
+            return
+        Xw = (X[:, :, None] * w[:, None, :]).reshape(-1, 9)
+        cols = np.concatenate([X, Xw, X * X, Xw * Xw], axis=1)
+        if len(pid) > 1 and np.any(pid[1:] < pid[:-1]):
+            sums = np.stack([np.bincount(pid, weights=cols[:, j], minlength=self.n)
+                             for j in range(24)], axis=1)
+            ids = np.arange(self.n)
+        else:  # point-major order: one segmented reduction
+            sums = np.add.reduceat(cols, starts, axis=0)
+            ids = pid[starts]
+        self.s0[ids] += sums[:, 0:3]
+        self.s1[ids] += sums[:, 3:12].reshape(-1, 3, 3)
+        self.s2[ids] += sums[:, 12:15]
+        self.s3[ids] += sums[:, 15:24].reshape(-1, 3, 3)
 
     def result(self, count: int):
-        """(L0, L1, variance of L0) for ``count`` samples per point."""
+        """(L0, L1, variance of L0, variance of L1) for ``count`` samples per
+        point."""
         L0 = self.s0 / count
-        var = np.maximum(0.0, self.s2 / count - L0 * L0) * (count / max(count - 1, 1))
-        return L0, 2.0 * self.s1 / count, var / count
+        m1 = self.s1 / count
+        k = count / max(count - 1, 1)
+        var0 = np.maximum(0.0, self.s2 / count - L0 * L0) * k
+        var1 = 4.0 * np.maximum(0.0, self.s3 / count - m1 * m1) * k
+        return L0, 2.0 * m1, var0 / count, var1 / count
 
 
 def uniform_sphere(rng: np.random.Generator, n: int) -> np.ndarray:
@@ -612,13 +672,95 @@ def _ray(mi, o: np.ndarray, d: np.ndarray, maxt: np.ndarray | None = None, diff:
     return r
 
 
-def light_sample(lt: LightDesc, P: np.ndarray, rng: np.random.Generator):
-    """Sample a direction from each point P (n,3) towards an area light.
+def spherical_rect_setup(o: np.ndarray, corner: np.ndarray, ex: np.ndarray, ey: np.ndarray) -> dict:
+    """Per-point constants for uniform solid-angle sampling of a rectangle
+    (orthogonal edges ex, ey from ``corner``) seen from points o (n,3), after
+    Urena, Fajardo and King, "An area-preserving parametrization for
+    spherical rectangles" (EGSR 2013).  Key ``S`` is the solid angle."""
+    exl, eyl = float(np.linalg.norm(ex)), float(np.linalg.norm(ey))
+    x, y = ex / exl, ey / eyl
+    z = np.cross(x, y)
+    dv = corner[None, :] - o
+    x0, y0, z0 = dv @ x, dv @ y, dv @ z
+    flip = z0 > 0  # work with the rectangle on the -z side of the local frame
+    z0 = np.minimum(np.where(flip, -z0, z0), -1e-12 * (exl + eyl))
+    x1, y1 = x0 + exl, y0 + eyl
 
-    rect/disk/cylinder: uniform by area; sphere: uniform in the subtended
-    cone.  Returns (w (n,3) unit, dist (n,) to the sampled light point,
-    X (n,3) = L_e / (4 pi pdf_solid_angle), 0 where the emitting side is not
-    facing the point)."""
+    def unit(a):
+        return a / np.linalg.norm(a, axis=1, keepdims=True)
+
+    def vec(a, b):
+        return np.stack([a, b, z0], axis=1)
+
+    v00, v01, v10, v11 = vec(x0, y0), vec(x0, y1), vec(x1, y0), vec(x1, y1)
+    n0 = unit(np.cross(v00, v10))
+    n1 = unit(np.cross(v10, v11))
+    n2 = unit(np.cross(v11, v01))
+    n3 = unit(np.cross(v01, v00))
+
+    def ang(a, b):
+        return np.arccos(np.clip(-np.einsum("ij,ij->i", a, b), -1.0, 1.0))
+
+    g0, g1, g2, g3 = ang(n0, n1), ang(n1, n2), ang(n2, n3), ang(n3, n0)
+    k = 2 * math.pi - g2 - g3
+    S = np.maximum(g0 + g1 - k, 0.0)
+    # sampled point = o + xu*x + yv*y + z0*zs
+    zs = np.where(flip[:, None], -z[None, :], z[None, :])
+    return dict(x=x, y=y, zs=zs, x0=x0, y0=y0, z0=z0, x1=x1, y1=y1, b0=n0[:, 2], b1=n2[:, 2],
+                k=k, S=S, exl=exl, eyl=eyl)
+
+
+def spherical_rect_sample(pre: dict, o: np.ndarray, pid: np.ndarray, u1: np.ndarray, u2: np.ndarray):
+    """Sample the rectangle of :func:`spherical_rect_setup` uniformly in solid
+    angle from points o (n,3) whose setup rows are ``pid``.
+
+    Returns (q (n,3) sampled points, S (n,) solid angle, st (n,2) position in
+    [0,1]^2 along ex, ey)."""
+    x0, y0, z0, x1, y1 = (pre[k][pid] for k in ("x0", "y0", "z0", "x1", "y1"))
+    b0, b1, k, S = pre["b0"][pid], pre["b1"][pid], pre["k"][pid], pre["S"][pid]
+    au = u1 * S + k
+    sin_au = np.sin(au)
+    sin_au = np.where(np.abs(sin_au) < 1e-300, 1e-300, sin_au)
+    fu = (np.cos(au) * b0 - b1) / sin_au
+    cu = np.clip(np.sign(fu) / np.sqrt(fu * fu + b0 * b0), -1.0, 1.0)
+    xu = np.clip(-(cu * z0) / np.sqrt(np.maximum(1.0 - cu * cu, 1e-300)), x0, x1)
+    dd2 = xu * xu + z0 * z0
+    h0 = y0 / np.sqrt(dd2 + y0 * y0)
+    h1 = y1 / np.sqrt(dd2 + y1 * y1)
+    hv = h0 + u2 * (h1 - h0)
+    hv2 = hv * hv
+    yv = np.where(hv2 < 1 - 1e-12, hv * np.sqrt(dd2 / np.maximum(1.0 - hv2, 1e-300)), y1)
+    yv = np.clip(yv, y0, y1)
+    q = o + xu[:, None] * pre["x"][None, :] + yv[:, None] * pre["y"][None, :] + z0[:, None] * pre["zs"][pid]
+    st = np.stack([(xu - x0) / pre["exl"], (yv - y0) / pre["eyl"]], axis=1)
+    return q, S, st
+
+
+def light_setup(lt: LightDesc, points: np.ndarray) -> dict | None:
+    """Per-point constants for :func:`light_sample` (solid-angle sampling of
+    unsheared rect/disk lights), else None."""
+    if lt.kind not in ("rect", "disk"):
+        return None
+    T = lt.to_world
+    a, b = T[:3, 0], T[:3, 1]
+    if abs(a @ b) > 1e-9 * np.linalg.norm(a) * np.linalg.norm(b):
+        return None
+    pre = spherical_rect_setup(points, T[:3, 3] - a - b, 2 * a, 2 * b)
+    pre["front"] = (points - T[:3, 3]) @ lt.extra["normal"] > 0
+    return pre
+
+
+def light_sample(lt: LightDesc, points: np.ndarray, pid: np.ndarray, rng: np.random.Generator,
+                 pre: dict | None = None):
+    """Sample a direction from each points[pid] towards an area light.
+
+    rect: uniform in solid angle (spherical rectangle); disk: the same on its
+    bounding square with rejection (both need ``pre`` from
+    :func:`light_setup`); sheared rect/disk and cylinder: uniform by area;
+    sphere: uniform in the subtended cone.  Returns (w (n,3) unit, dist (n,)
+    to the sampled light point, X (n,3) = L_e / (4 pi pdf_solid_angle), 0
+    where the emitting side is not facing the point)."""
+    P = points[pid]
     n = len(P)
     u1, u2 = rng.random(n), rng.random(n)
     if lt.kind == "sphere":
@@ -638,12 +780,23 @@ def light_sample(lt: LightDesc, P: np.ndarray, rng: np.random.Generator):
         X = np.where(inside[:, None], 0.0, lt.radiance[None, :] * (one_minus_cmax / 2.0)[:, None])
         return w, dist, X
     if lt.kind in ("rect", "disk"):
+        T = lt.to_world
+        if pre is not None:
+            # Solid-angle sampling of the rectangle (the disk's bounding square,
+            # disk points kept by rejection): no variance from 1/d^2 or cosines.
+            q, S, st = spherical_rect_sample(pre, P, pid, u1, u2)
+            inside = np.ones(n, dtype=bool) if lt.kind == "rect" else \
+                ((2 * st - 1) ** 2).sum(axis=1) <= 1.0
+            v = q - P
+            dist = np.linalg.norm(v, axis=1)
+            w = v / np.maximum(dist, 1e-30)[:, None]
+            g = np.where(pre["front"][pid] & inside, S / (4 * math.pi), 0.0)
+            return w, dist, lt.radiance[None, :] * g[:, None]
         if lt.kind == "rect":
             loc = np.stack([2 * u1 - 1, 2 * u2 - 1], axis=1)
         else:
             r = np.sqrt(u1)
             loc = np.stack([r * np.cos(2 * math.pi * u2), r * np.sin(2 * math.pi * u2)], axis=1)
-        T = lt.to_world
         q = loc @ T[:3, :2].T + T[:3, 3]
         nrm = np.broadcast_to(lt.extra["normal"], q.shape)
     elif lt.kind == "cylinder":
@@ -709,20 +862,21 @@ def reference_sh(stage_path: str, points: np.ndarray, spp: int, seed: int = 0, *
     method='split' (default, same expectation, far less noise): incident
     radiance = direct emission of the (non-occluding) lights + radiance from
     the first geometry hit.  The first is integrated by light sampling
-    (``light_spp`` samples per point and area light, Mitsuba shadow rays
+    (``light_spp`` samples per point and area light, default spp/4, Mitsuba shadow rays
     against geometry only); the second with ``spp`` uniform directions: Mitsuba
     finds the first geometry hit, and ``path.sample`` is started just short of
     it (so lights along the primary segment are not counted twice); a miss
     sees the DomeLight constant.
     Both: delta DistantLights' direct term is added analytically (see
     :func:`distant_direct`).  Batches of ``chunk`` rays, float64 sums.
-    Returns :class:`RefSH`; L0_stderr = sqrt(sum of estimator variances)."""
+    Returns :class:`RefSH`; L0_stderr / L1_stderr = sqrt(sum of the
+    estimators' variances) (the analytic distant-light term has none)."""
     t0 = time.perf_counter()
     mi = mitsuba()
     points = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
     N = len(points)
     spp = int(spp)
-    light_spp = spp if light_spp is None else int(light_spp)
+    light_spp = max(1, spp // 4) if light_spp is None else int(light_spp)
     desc = collect_scene(Usd.Stage.Open(str(stage_path)))
     scene, geo = build_scenes(desc, light_bsdf)
     integ = {"type": "path", "max_depth": -1, "hide_emitters": False}
@@ -768,32 +922,32 @@ def reference_sh(stage_path: str, points: np.ndarray, spp: int, seed: int = 0, *
             el = time.perf_counter() - t1
             print(f"  paths: chunk {c + 1}/{n_chunks}  {el:.1f}s  eta {el / (c + 1) * (n_chunks - c - 1):.0f}s",
                   file=sys.stderr, flush=True)
-    L0, L1, var = acc.result(spp)
+    L0, L1, var, var1 = acc.result(spp)
 
     if method == "split" and area_lights:
         total_l = N * light_spp
         ckl = int(min(chunk, max(total_l, 1)))
         for lt in area_lights:
             lacc = Accum(N)
+            pre = light_setup(lt, points)
             for c, pid, n in _chunks(total_l, ckl, light_spp):
                 pid = pid[:n]
-                P = points[pid]
-                w, dist, X = light_sample(lt, P, rng)
+                w, dist, X = light_sample(lt, points, pid, rng, pre)
                 live = X.max(axis=1) > 0
                 if live.any():
                     vis = np.zeros(n, dtype=bool)
-                    vis[live] = _visible(mi, geo, P[live], w[live], dist[live])
+                    vis[live] = _visible(mi, geo, points[pid[live]], w[live], dist[live])
                     X = X * vis[:, None]
                 lacc.add(pid, X, w)
-            l0, l1, v = lacc.result(light_spp)
-            L0, L1, var = L0 + l0, L1 + l1, var + v
+            l0, l1, v, v1 = lacc.result(light_spp)
+            L0, L1, var, var1 = L0 + l0, L1 + l1, var + v, var1 + v1
             if progress:
                 print(f"  light {lt.path}: {time.perf_counter() - t1:.1f}s", file=sys.stderr, flush=True)
     t2 = time.perf_counter()
     if include_distant_direct:
         dL0, dL1 = distant_direct(geo, desc.lights, points)
         L0, L1 = L0 + dL0, L1 + dL1
-    return RefSH(L0, L1, np.sqrt(var), time.perf_counter() - t0, t2 - t1, spp, method)
+    return RefSH(L0, L1, np.sqrt(var), np.sqrt(var1), time.perf_counter() - t0, t2 - t1, spp, method)
 
 
 # ----------------------------------------------------------------------------
@@ -808,7 +962,7 @@ def main(argv=None) -> int:
     src.add_argument("--volume-centres", metavar="PRIM_PATH", help="use a light volume's voxel centres")
     ap.add_argument("--spp", type=int, default=65536)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--light-spp", type=int, default=None, help="light samples per point and light (split)")
+    ap.add_argument("--light-spp", type=int, default=None, help="light samples per point and light (split; default spp/4)")
     ap.add_argument("--method", choices=["split", "brute"], default="split")
     ap.add_argument("--chunk", type=int, default=1 << 20, help="rays per Mitsuba batch")
     ap.add_argument("--light-bsdf", choices=sorted(LIGHT_BSDFS), default="null",
@@ -828,10 +982,11 @@ def main(argv=None) -> int:
     res = reference_sh(args.stage, points, args.spp, args.seed, chunk=args.chunk, method=args.method,
                        light_spp=args.light_spp, light_bsdf=args.light_bsdf, progress=True)
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    np.savez(args.out, L0=res.L0, L1=res.L1, L0_stderr=res.L0_stderr, spp=res.spp,
+    np.savez(args.out, L0=res.L0, L1=res.L1, L0_stderr=res.L0_stderr, L1_stderr=res.L1_stderr, spp=res.spp,
              seconds=res.seconds, trace_seconds=res.trace_seconds, points=points, seed=args.seed,
              light_bsdf=args.light_bsdf, method=res.method,
-             light_spp=args.light_spp if args.light_spp is not None else res.spp, stage=str(args.stage), mitsuba_version=mitsuba().__version__,
+             light_spp=args.light_spp if args.light_spp is not None else max(1, res.spp // 4),
+             stage=str(args.stage), mitsuba_version=mitsuba().__version__,
              **extra)
     m = res.L0.mean(axis=0)
     rms = np.sqrt((res.L0_stderr ** 2).mean(axis=0))

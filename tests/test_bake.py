@@ -48,8 +48,10 @@ def test_bake_to_new_layer_leaves_input_untouched(tmp_path):
     assert layer.pseudoRoot.GetInfo("metersPerUnit") == 1.0 and layer.pseudoRoot.GetInfo("upAxis") == "Y"
     specs = []
     layer.Traverse("/", lambda p: specs.append(p) if p.IsPrimPath() else None)
-    assert sorted(str(p) for p in specs) == ["/World", "/World/Vol"]
-    assert all(layer.GetPrimAtPath(p).specifier == Sdf.SpecifierOver for p in specs)
+    own = sorted(str(p) for p in specs if not str(p).startswith("/World/Vol/"))
+    assert own == ["/World", "/World/Vol"]                 # plus only the guides under the volume
+    assert {str(p) for p in specs} >= {"/World/Vol/Probes", "/World/Vol/Grids"}
+    assert all(layer.GetPrimAtPath(p).specifier == Sdf.SpecifierOver for p in own)
     attrs = set(layer.GetPrimAtPath("/World/Vol").attributes.keys())
     assert attrs and all(a.startswith("lightVolume:") for a in attrs)
     out_stage = Usd.Stage.Open(str(out))

@@ -89,3 +89,24 @@ def test_bad_samples(tmp_path):
 
 def test_unwritable_output_folder(tmp_path):
     _one_line_error(run("bake", _stage(tmp_path), "-o", tmp_path / "no" / "dir" / "o.usda"), "does not exist")
+
+
+def test_info_preview_and_slices_commands(tmp_path):
+    src = _stage(tmp_path)
+    out = tmp_path / "lit.usda"
+    assert run("bake", src, "-o", out, "--samples", "16", "-q").returncode == 0
+    r = run("info", out, "--json", "--no-measure")
+    assert r.returncode == 0, r.stderr
+    info = json.loads(r.stdout)
+    assert info["volumes"][0]["voxels"] == 27
+    r = run("preview", out, "-o", tmp_path / "shot.png", "--size", "32x24", "--json")
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["output"].endswith("shot.png") and (tmp_path / "shot.png").stat().st_size > 0
+    r = run("slices", out, "-o", tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert all(Path(p).is_file() for p in r.stdout.split())
+
+
+def test_preview_of_unbaked_stage_is_a_clear_error(tmp_path):
+    _one_line_error(run("preview", _stage(tmp_path), "-o", tmp_path / "x.png"), "no baked light volumes")
+    _one_line_error(run("preview", _stage(tmp_path), "-o", tmp_path / "x.png", "--size", "big"), "--size")

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import logging
 import os
+import threading
 import time as _time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -18,7 +19,7 @@ import numpy as np
 from pxr import Sdf, Usd, UsdGeom
 
 from . import atlas as atlas_io
-from . import pointlights, schema, vdb, validity
+from . import guides, pointlights, schema, vdb, validity
 from .errors import BakeError
 from .integrate import ProbeIntegrator
 from .scene import Scene, read_scene
@@ -42,6 +43,7 @@ class BakeOptions:
     time_budget: float | None = None    # wall seconds for tracing (best result so far at the end)
     max_samples: int | None = None      # adaptive cap per voxel (default 64 x samples)
     qmc: bool = True                    # scrambled Sobol directions (False: independent random)
+    probes: bool = True                 # author the guide Points child showing the probes
     progress: Callable[[int, int], None] | None = None   # (voxel passes done, expected total)
 
 
@@ -147,11 +149,13 @@ def bake(stage: Usd.Stage | str | os.PathLike, output: str | os.PathLike | None 
     max_samples = opts.max_samples or (64 * integ.samples if adaptive else None)
     total = sum(v.voxel_count for v in scene.volumes if v.bake)
     done = [0]
+    lock = threading.Lock()
 
-    def tick(n):
-        done[0] += n
-        if opts.progress:
-            opts.progress(done[0], max(total, done[0]))
+    def tick(n):                          # called from worker threads
+        with lock:
+            done[0] += n
+            if opts.progress:
+                opts.progress(done[0], max(total, done[0]))
 
     stats: list[VolumeStats] = []
     baked: list[tuple] = []
@@ -229,16 +233,23 @@ def _store(st, scene, baked, atlas, atlas_path, out_dir, out_layer_path, in_path
                                "estimatedErrorL0": error[0], "estimatedErrorL1": error[1]},
                               res.se_L0, res.se_L1)
                     vdb_asset = relative_asset(vdb_path, out_dir)
-                else:
-                    vdb_asset = st.GetPrimAtPath(vol.path).GetAttribute(schema.VDB_FILE).Get().path
+                else:   # kept results: re-point at the existing file from the layer written
+                    kept = st.GetPrimAtPath(vol.path).GetAttribute(schema.VDB_FILE).Get().resolvedPath
+                    vdb_asset = relative_asset(kept, out_dir)
                 values = volume_values(world=vol.world, resolution=vol.resolution,
                                        atlas_asset=relative_asset(atlas_path, out_dir), vdb_asset=vdb_asset,
                                        uvw=entry, samples=int(round(samples)), rays=rays, seconds=secs,
                                        invalid=invalid, mean_l0=L0.mean(axis=0), error=error)
                 if not fresh:
                     values = {k: v for k, v in values.items() if k in (schema.UVW_MIN, schema.UVW_SCALE,
-                                                                       schema.ATLAS_FILE)}
+                                                                       schema.ATLAS_FILE, schema.VDB_FILE)}
                 author_volume(layer, vol.path, values)
+                if fresh:
+                    guides.author_guides(layer, vol.path, vol.resolution, L0, valid, vdb_asset,
+                                         probes=opts.probes, world=vol.world)
+                else:
+                    guides.author_guides_from_vdb(layer, vol.path, kept, vdb_asset, probes=opts.probes,
+                                                  world=vol.world)
                 stats.append(VolumeStats(vol.path, tuple(vol.resolution), vol.voxel_count, rays, secs, invalid,
                                          [float(x) for x in L0.mean(axis=0)], fresh,
                                          str(vdb_path) if fresh else vdb_asset, samples, error[0], error[1]))

@@ -60,9 +60,105 @@ def _parser() -> argparse.ArgumentParser:
                    help="adaptive cap of samples per voxel (default 64 x --samples)")
     b.add_argument("--threads", type=int, default=None, help="worker threads (default: all cores)")
     b.add_argument("--time", type=float, default=None, metavar="T", help="time code to bake (default: default time)")
+    b.add_argument("--no-probes", action="store_true",
+                   help="do not author the guide Points child that shows the probes in USD viewers")
     b.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
     b.add_argument("-q", "--quiet", action="store_true", help="no progress bar and no warnings")
+
+    pv = sub.add_parser("preview", help="render a baked stage as a game runtime shades it (PNG)",
+                        description="Render a baked stage from a camera with Embree primary rays, shaded as a "
+                                    "runtime would: albedo x (L0 + dot(L1, n)) + emission, tone-mapped.  "
+                                    "--reference also path-traces the same view and writes baked | path "
+                                    "traced | false-colour difference side by side, printing the RMS difference.",
+                        epilog="example: usdlightvol preview shot_lit.usda -o shot.png --size 640x480 --reference",
+                        formatter_class=argparse.RawDescriptionHelpFormatter)
+    pv.add_argument("stage", help="a baked stage (the layer `bake` wrote)")
+    pv.add_argument("-o", "--output", required=True, metavar="PNG")
+    pv.add_argument("--camera", metavar="PRIM", help="a UsdGeom.Camera prim (default: frame the volumes)")
+    pv.add_argument("--size", default="480x360", metavar="WxH", help="image size (default 480x360)")
+    pv.add_argument("--reference", action="store_true", help="also path-trace the view and compare")
+    pv.add_argument("--reference-samples", type=int, default=256, metavar="N",
+                    help="paths per pixel for --reference (default 256)")
+    pv.add_argument("--exposure", type=float, default=None, metavar="EV", help="stops (default: automatic)")
+    pv.add_argument("--json", action="store_true", help="print what was written as JSON")
+
+    sl = sub.add_parser("slices", help="PNG slices of the baked L0, L1 direction and validity of volumes",
+                        description="Write mosaics of slices through baked volumes: L0 (tone-mapped), the "
+                                    "direction of L1 (RGB = 0.5 + 0.5 dir) and validity (magenta = inside "
+                                    "geometry).")
+    sl.add_argument("stage", help="a baked stage")
+    sl.add_argument("volumes", nargs="*", metavar="VOLUME_PRIM", help="volume prims (default: every baked one)")
+    sl.add_argument("-o", "--output", default=".", metavar="DIR_OR_PREFIX", help="folder or file prefix")
+    sl.add_argument("--axis", choices=["x", "y", "z"], default="y", help="slices perpendicular to (default y)")
+    sl.add_argument("--count", type=int, default=None, help="number of slices (default: all, at most 16)")
+    sl.add_argument("--scale", type=int, default=None, metavar="PX", help="pixels per voxel")
+
+    inf = sub.add_parser("info", help="list volumes, lights, memory and an estimated bake time",
+                         description="Describe a stage's light volumes (resolution, voxels, memory in the VDB "
+                                     "and in the atlas, bake status and estimated error), its lights and "
+                                     "geometry, and estimate the bake time from a one-second test bake.")
+    inf.add_argument("stage")
+    inf.add_argument("--samples", type=int, default=None, help="samples per voxel for the estimate")
+    inf.add_argument("--no-measure", action="store_true", help="no test bake: assume a typical speed")
+    inf.add_argument("--json", action="store_true", help="print as JSON")
     return p
+
+
+def _size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+        if w < 1 or h < 1 or w * h > 64_000_000:
+            raise ValueError
+        return w, h
+    except ValueError:
+        raise BakeError(f"--size must be WxH with positive integers, got {text!r}") from None
+
+
+def _cmd_preview(args) -> int:
+    from . import preview
+
+    r = preview.render_preview(args.stage, camera=args.camera, size=_size(args.size), reference=args.reference,
+                               reference_samples=args.reference_samples)
+    if args.reference:
+        preview.side_by_side(args.output, r["image"], r["reference"], r["mask"], args.exposure)
+    else:
+        preview.write_png(args.output, r["image"], args.exposure, r["mask"])
+    out = {"output": args.output}
+    if args.reference:
+        out.update({k: float(r[k]) for k in ("rms", "rms_in_volume", "reference_noise", "rms_denoised") if k in r})
+    if args.json:
+        print(json.dumps(out, indent=2))
+    else:
+        print(f"wrote {args.output}")
+        if args.reference:
+            print(f"RMS difference from the path-traced reference: {100 * out['rms']:.1f}% of its mean "
+                  f"({100 * out.get('reference_noise', 0):.1f}% of it is the reference's own noise)")
+    return 0
+
+
+def _cmd_slices(args) -> int:
+    from . import slices
+    from .evaluate import baked_volumes
+    from .stageio import open_stage
+
+    stage = open_stage(args.stage)
+    prims = args.volumes or [str(p.GetPath()) for p in baked_volumes(stage)]
+    if not prims:
+        raise BakeError(f"{args.stage}: no baked light volumes (run `usdlightvol bake` first)")
+    for prim in prims:
+        if not stage.GetPrimAtPath(prim):
+            raise BakeError(f"{args.stage}: no prim {prim}")
+        for path in slices.write_slices(stage, prim, args.output, args.axis, args.count, pixels_per_voxel=args.scale):
+            print(path)
+    return 0
+
+
+def _cmd_info(args) -> int:
+    from . import report
+
+    info = report.stage_info(args.stage, args.samples, measure=not args.no_measure)
+    print(json.dumps(info, indent=2) if args.json else report.format_info(info))
+    return 0
 
 
 def _summary_table(result) -> str:
@@ -112,7 +208,7 @@ def _cmd_bake(args) -> int:
 
     opts = bake_mod.BakeOptions(seed=args.seed, threads=args.threads, time=args.time, progress=progress,
                                 target_error=args.target_error, time_budget=args.time_budget,
-                                max_samples=args.max_samples)
+                                max_samples=args.max_samples, probes=not args.no_probes)
     if args.samples is not None:
         opts.samples = args.samples
     try:
@@ -126,11 +222,17 @@ def _cmd_bake(args) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
-    logging.basicConfig(level=logging.ERROR if args.quiet else logging.WARNING,
+    logging.basicConfig(level=logging.ERROR if getattr(args, "quiet", False) else logging.WARNING,
                         format="usdlightvol: warning: %(message)s", stream=sys.stderr)
     try:
         if args.command == "bake":
             return _cmd_bake(args)
+        if args.command == "preview":
+            return _cmd_preview(args)
+        if args.command == "slices":
+            return _cmd_slices(args)
+        if args.command == "info":
+            return _cmd_info(args)
     except BakeError as e:
         print(f"usdlightvol: error: {e}", file=sys.stderr)
         return 1

@@ -19,6 +19,12 @@ from pxr import Usd
 from . import atlas as atlas_io
 from . import pointlights, schema, sh
 from .errors import BakeError
+from .stageio import open_stage
+
+
+# points this far outside a volume (local units) still count as inside: surfaces lying on a
+# volume's face (walls of a room-sized volume) must not flicker in and out with float rounding
+INSIDE_TOLERANCE = 1e-4
 
 
 @lru_cache(maxsize=8)
@@ -54,7 +60,7 @@ def baked_volumes(stage: Usd.Stage) -> list[Usd.Prim]:
 def evaluate_sh(stage: Usd.Stage | str, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(L0 (N, 3), L1 (N, 3, 3)) at world points from the authored bake (0 outside volumes)."""
     if isinstance(stage, (str, os.PathLike)):
-        stage = Usd.Stage.Open(str(stage))
+        stage = open_stage(os.fspath(stage))
     points = np.asarray(points, np.float64).reshape(-1, 3)
     n = len(points)
     L0 = np.zeros((n, 3))
@@ -69,7 +75,7 @@ def evaluate_sh(stage: Usd.Stage | str, points: np.ndarray) -> tuple[np.ndarray,
         mins = np.array(prim.GetAttribute(schema.UVW_MIN).Get(), np.float64)
         scales = np.array(prim.GetAttribute(schema.UVW_SCALE).Get(), np.float64)
         local = points @ w2l[:3, :3] + w2l[3, :3]
-        inside = np.all(np.abs(local) <= 0.5 + 1e-9, axis=1)
+        inside = np.all(np.abs(local) <= 0.5 + INSIDE_TOLERANCE, axis=1)
         world_volume = 1.0 / abs(np.linalg.det(w2l[:3, :3]))
         take = inside & (world_volume < best)
         if not take.any():

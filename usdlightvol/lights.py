@@ -392,6 +392,11 @@ def read_light(prim: Usd.Prim, xf: UsdGeom.XformCache, time, load_texture) -> Li
         if norm:
             L = L / (4.0 * np.pi * r * r)
         return SphereLight(path, L, shaping, link, centre=centre, radius=r)
+    for name in ("inputs:width", "inputs:height", "inputs:radius", "inputs:length", "inputs:angle"):
+        attr = prim.GetAttribute(name)
+        value = attr.Get(time) if attr else None
+        if value is not None and not np.isfinite(value):
+            raise BakeError(f"{path}: {name} is not finite ({value})")
     if prim.IsA(UsdLux.RectLight) or prim.IsA(UsdLux.DiskLight) or prim.IsA(UsdLux.CylinderLight):
         if prim.IsA(UsdLux.RectLight):
             rl = UsdLux.RectLight(prim)

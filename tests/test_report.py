@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from usdlightvol.baker import DEFAULT_SAMPLES
+from usdlightvol.integrate import PREPASS_RAYS
 import usdlightvol
 from usdlightvol import report
 
@@ -30,7 +31,7 @@ def test_unbaked_cornell():
     assert info["meshes"] == 7 and info["triangles"] == 5 * 2 + 2 * 12 and info["emissive_triangles"] == 0
     e = info["estimate"]
     assert e["voxels"] == 4913 and e["samples"] == DEFAULT_SAMPLES and e["method"].startswith("assumed")
-    assert e["seconds"] == pytest.approx(4913 * DEFAULT_SAMPLES * e["rays_per_sample"] / e["rays_per_second"])
+    assert e["seconds"] == pytest.approx(4913 * (DEFAULT_SAMPLES * e["rays_per_sample"] + PREPASS_RAYS) / e["rays_per_second"])
     text = report.format_info(info)
     assert "/Cornell/LightVolume" in text and "17x17x17" in text and "CeilingLight" in text and "estimate" in text
 
@@ -55,7 +56,8 @@ def test_baked_cornell_reports_files_stats_and_a_measured_estimate(tmp_path):
     e = info["estimate"]
     assert e["samples"] == 16 and e["method"].startswith("measured")
     # rays per sample measured on a voxel subset is close to what the whole bake traced
-    assert e["rays_per_sample"] == pytest.approx(s["rays"] / (4913 * 16), rel=0.15)
+    traced = 4913 - s["invalidVoxels"]                   # voxels inside the blocks are skipped
+    assert e["rays_per_sample"] == pytest.approx((s["rays"] - 4913 * PREPASS_RAYS) / (traced * 16), rel=0.15)
     assert e["rays_per_second"] > 0 and e["seconds"] > 0
     again = report.stage_info(str(out), samples=1024, measure=False)["estimate"]
     assert again["samples"] == 1024 and again["method"].startswith("rays per sample from")

@@ -184,3 +184,13 @@ def test_deterministic_for_a_seed():
     c = probe_sh(st, [[0, 0, 0], [0.2, 0.1, 0]], samples=256, seed=8)[0]
     assert np.array_equal(a, b)
     assert not np.array_equal(a, c)
+
+
+def test_probes_clearly_inside_geometry_are_not_traced():
+    st = new_stage()
+    cube(st, "/Room", size=4.0, inward=True, mat=material(st, "/M", (0.5,) * 3, (1, 1, 1)))
+    cube(st, "/Solid", centre=(1.0, 0, 0), size=1.0)
+    L0, _, res = probe_sh(st, [[1.0, 0, 0], [1.2, 0.1, -0.1], [-1.0, 0, 0]], samples=256)
+    assert list(res.samples) == [0, 0, 256]
+    assert res.backface[0] == 1.0 and res.backface[2] == 0.0
+    assert L0[2, 0] == pytest.approx(2.0, rel=0.03)

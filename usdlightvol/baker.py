@@ -225,8 +225,9 @@ def _store(st, scene, baked, atlas, atlas_path, out_dir, out_layer_path, in_path
         with Sdf.ChangeBlock():
             for (vol, L0, L1, valid, rays, secs, invalid, fresh, res), entry in zip(baked, atlas.entries):
                 vdb_path = out_dir / f"{stem}.{_slug(vol.path)}.vdb"
-                samples = float(res.samples.mean()) if res is not None else 0.0
-                error = res.summary_error() if res is not None else (0.0, 0.0)
+                traced = res.samples[res.samples > 0] if res is not None else np.zeros(0)
+                samples = float(traced.mean()) if len(traced) else 0.0    # over the voxels traced
+                error = res.summary_error(valid > 0) if res is not None else (0.0, 0.0)
                 if fresh:
                     vdb.write(files.reserve(vdb_path), vol, L0, L1, valid,
                               {"samples": int(round(samples)), "seed": opts.seed, "rays": str(rays),

@@ -34,6 +34,11 @@ PATHS_PER_CHUNK = 1 << 16
 # 7+4b); deeper vertices use independent numbers.
 QMC_BOUNCES = 2
 QMC_DIMS = 4 + 4 * QMC_BOUNCES
+# Probes clearly inside geometry are not baked (they are filled from valid neighbours): a
+# pre-pass of PREPASS_RAYS directions per probe skips those whose back-face fraction is at
+# least SKIP_INSIDE_FRACTION (well above the validity threshold, so borderline probes are baked).
+PREPASS_RAYS = 64
+SKIP_INSIDE_FRACTION = 0.5
 
 
 @dataclass
@@ -54,12 +59,17 @@ class ProbeResult:
         e = np.maximum(np.sqrt(np.mean(self.se_L0 ** 2, axis=1)), np.sqrt(np.mean(self.se_L1 ** 2, axis=(1, 2))))
         return e / scale if scale > 0 else np.where(e > 0, np.inf, 0.0)
 
-    def summary_error(self) -> tuple[float, float]:
-        """Estimated (L0, L1) relative RMS error over the volume, relative to mean L0."""
-        m = float(np.mean(self.L0))
+    def summary_error(self, mask: np.ndarray | None = None) -> tuple[float, float]:
+        """Estimated (L0, L1) relative RMS error over the probes in mask (default all),
+        relative to their mean L0."""
+        sel = slice(None) if mask is None else mask
+        if not np.any(np.ones(len(self.L0), bool)[sel]):
+            return 0.0, 0.0
+        m = float(np.mean(self.L0[sel]))
         if m <= 0:
             return 0.0, 0.0
-        return float(np.sqrt(np.mean(self.se_L0 ** 2)) / m), float(np.sqrt(np.mean(self.se_L1 ** 2)) / m)
+        return (float(np.sqrt(np.mean(self.se_L0[sel] ** 2)) / m),
+                float(np.sqrt(np.mean(self.se_L1[sel] ** 2)) / m))
 
 
 class ProbeIntegrator:
@@ -101,13 +111,15 @@ class ProbeIntegrator:
         max_samples per probe; `deadline` (time.perf_counter() value) stops early with the
         best estimate so far (the first round always completes)."""
         n = len(points)
-        k = self.replicates
         sums = np.zeros((n, 12))
         sumsq = np.zeros((n, 12))
         reps = np.zeros(n)
         back = np.zeros(n)
-        active = np.arange(n)
+        inside = self.backface_fraction(points) if len(self.scene.triangles) else np.zeros(n)
+        skipped = inside >= SKIP_INSIDE_FRACTION
+        active = np.nonzero(~skipped)[0]
         rounds = 0
+        result = self._result(sums, sumsq, reps, back, 0)
         while len(active):
             self._round(points, active, receiver, volume_index, rounds, sums, sumsq, reps, back, progress,
                         deadline if rounds else None)
@@ -118,8 +130,24 @@ class ProbeIntegrator:
             more = result.error() > target_error
             if max_samples is not None:
                 more &= result.samples + self.samples <= max_samples
-            active = np.nonzero(more)[0]
+            active = np.nonzero(more & ~skipped)[0]
+        result.backface[skipped] = inside[skipped]
         return result
+
+    def backface_fraction(self, points: np.ndarray) -> np.ndarray:
+        """(N,) fraction of PREPASS_RAYS uniform directions that hit a back face of one-sided
+        geometry first (cheap: closest hits only)."""
+        dirs = sampling.uniform_sphere(sampling.sobol_table(PREPASS_RAYS, 2, self.seed + 1))
+        out = np.zeros(len(points))
+        step = max(1, PATHS_PER_CHUNK // PREPASS_RAYS)
+        for s in range(0, len(points), step):
+            p = np.repeat(points[s:s + step], PREPASS_RAYS, axis=0)
+            d = np.tile(dirs, (min(step, len(points) - s), 1))
+            h = self.tracer.closest(p, d)
+            tri = np.where(h.hit, h.prim, 0)
+            back = h.hit & (np.einsum("ij,ij->i", self.normals[tri], d) > 0) & ~self.scene.double_sided[tri]
+            out[s:s + step] = back.reshape(-1, PREPASS_RAYS).mean(axis=1)
+        return out
 
     def _result(self, sums, sumsq, reps, back, rounds) -> ProbeResult:
         n = len(reps)

@@ -19,7 +19,7 @@ from pxr import Usd
 
 from . import schema
 from .baker import DEFAULT_SAMPLES
-from .integrate import PATHS_PER_CHUNK, ProbeIntegrator
+from .integrate import PATHS_PER_CHUNK, PREPASS_RAYS, ProbeIntegrator
 from .lights import DistantLight, DomeLight, PointLight
 from .scene import read_scene
 from .stageio import open_stage
@@ -85,7 +85,8 @@ def _measure(scene, tracer: Tracer, threads: int | None, seed: int = 0) -> tuple
         done += len(pick)
     secs = _time.perf_counter() - t0
     rays = tracer.rays - rays0
-    return rays / (done * MEASURE_SAMPLES), rays / max(secs, 1e-9), done
+    per_sample = max(rays - done * PREPASS_RAYS, 0) / (done * MEASURE_SAMPLES)   # the pre-pass is per voxel
+    return per_sample, rays / max(secs, 1e-9), done
 
 
 def stage_info(stage_or_path: Usd.Stage | str | os.PathLike, samples: int | None = None, measure: bool = True,
@@ -116,8 +117,8 @@ def stage_info(stage_or_path: Usd.Stage | str | os.PathLike, samples: int | None
             if v is not None:
                 stats[key] = [float(x) for x in v] if key == "meanL0" else (float(v) if key == "seconds" else int(v))
         if stats.get("samples") and stats.get("rays"):
-            prior_rays += stats["rays"]
-            prior_work += voxels * stats["samples"]
+            prior_rays += max(stats["rays"] - voxels * PREPASS_RAYS, 0)
+            prior_work += (voxels - stats.get("invalidVoxels", 0)) * stats["samples"]
         if atlas_asset and atlas_asset.resolvedPath:
             atlas_files.add(atlas_asset.resolvedPath)
         volumes.append({
@@ -160,7 +161,7 @@ def stage_info(stage_or_path: Usd.Stage | str | os.PathLike, samples: int | None
         rps = ASSUMED_RAYS_PER_SAMPLE
         rate = ASSUMED_RAYS_PER_SECOND_PER_CORE * (threads or os.cpu_count() or 1)
         method = "assumed: 5 rays per sample, 0.6 M rays/s per core"
-    rays = to_bake * samples_used * rps
+    rays = to_bake * (samples_used * rps + PREPASS_RAYS)
     return {
         "stage": st.GetRootLayer().identifier,
         "meters_per_unit": float(scene.meters_per_unit),

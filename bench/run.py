@@ -1,0 +1,315 @@
+"""Speed against error: usdlightvol, raw Embree and Mitsuba 3 on the Cornell sample, one run.
+
+    ./dev bench            # 16^3, 32^3, 64^3 (long: references and all settings)
+    ./dev bench --quick    # 16^3 and 32^3, fewer settings, cached references (< 5 minutes)
+
+For each resolution it prints a table and writes bench/results.json and bench/error_vs_time.png:
+  - the baker at several settings: wall seconds, rays, rays/s, estimated error, measured error;
+  - raw embreex throughput on the same scene (closest-hit and occlusion, all cores);
+  - Mitsuba 3 (llvm_ad_rgb, its own venv: bench/setup_mitsuba.sh) path tracing from the same
+    voxel centres, projected to the same SH, at several sample counts.
+Error = RMS over voxels outside geometry of (L0 and L1 separately) minus the reference,
+relative to the reference's mean L0; "error" is the larger of the two.  The reference is
+Mitsuba at many samples (bench/reference/cornell_<R>.npz, made once and cached); its own
+noise is subtracted in quadrature (`error`), the raw figure is kept as `error_raw`.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+from pxr import Gf, Sdf, Usd
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import usdlightvol  # noqa: E402
+from usdlightvol import lights, vdb  # noqa: E402
+from usdlightvol.scene import read_scene  # noqa: E402
+from usdlightvol.stageio import open_stage  # noqa: E402
+from usdlightvol.trace import Tracer  # noqa: E402
+from usdlightvol.volumes import LightVolume  # noqa: E402
+
+BENCH = ROOT / "bench"
+SAMPLE = ROOT / "samples" / "cornell" / "cornell.usda"
+VOLUME = "/Cornell/LightVolume"
+MITSUBA_PY = BENCH / ".venv-mitsuba" / "bin" / "python"
+REF_SPP = {16: 65536, 32: 16384, 64: 1024}
+
+
+def stage_at(res: int, folder: Path) -> Path:
+    """A layer over the Cornell sample with the volume at res^3 voxels."""
+    path = folder / f"cornell_{res}.usda"
+    layer = Sdf.Layer.CreateNew(str(path))
+    layer.subLayerPaths.append(os.path.relpath(SAMPLE, folder))
+    stage = Usd.Stage.Open(layer)
+    prim = stage.OverridePrim(VOLUME)
+    prim.CreateAttribute("lightVolume:adaptiveResolution", Sdf.ValueTypeNames.Bool).Set(False)
+    prim.CreateAttribute("lightVolume:resolution", Sdf.ValueTypeNames.Int3).Set(Gf.Vec3i(res, res, res))
+    layer.Save()
+    return path
+
+
+def centres(stage_path: Path) -> np.ndarray:
+    scene = read_scene(open_stage(str(stage_path)))
+    return scene.volumes[0].centres_world()
+
+
+def mitsuba(stage_path: Path, points: np.ndarray, spp: int, seed: int, out: Path) -> dict:
+    if not MITSUBA_PY.exists():
+        subprocess.run(["bash", str(BENCH / "setup_mitsuba.sh")], check=True)
+    pts = Path(tempfile.mkdtemp()) / "points.npy"
+    np.save(pts, points)
+    subprocess.run([str(MITSUBA_PY), str(BENCH / "mitsuba_ref.py"), str(stage_path), "--points", str(pts),
+                    "--spp", str(spp), "--seed", str(seed), "--out", str(out)], check=True,
+                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    return dict(np.load(out))
+
+
+def reference(res: int, stage_path: Path, points: np.ndarray, quick: bool) -> dict:
+    path = BENCH / "reference" / f"cornell_{res}.npz"
+    if not path.exists():
+        if quick:
+            raise SystemExit(f"{path} is missing: run ./dev bench (without --quick) once to make it")
+        print(f"making the reference {path.name} with Mitsuba at {REF_SPP[res]} spp (once)...", flush=True)
+        path.parent.mkdir(exist_ok=True)
+        mitsuba(stage_path, points, REF_SPP[res], 12345, path)
+    ref = dict(np.load(path))
+    if not np.allclose(ref["points"], points):
+        raise SystemExit(f"{path} was made for other voxel centres; delete it and run again")
+    return ref
+
+
+def errors(L0, L1, ref, valid) -> dict:
+    """Measured relative RMS errors (raw, and with the reference's own noise removed)."""
+    mean = float(ref["L0"][valid].mean())
+    out = {}
+    for key, est, refv, se in (("L0", L0, ref["L0"], ref["L0_stderr"]),
+                               ("L1", L1, ref["L1"], ref.get("L1_stderr"))):
+        raw2 = float(np.mean((est[valid] - refv[valid]) ** 2))
+        noise2 = float(np.mean(se[valid] ** 2)) if se is not None else 0.0
+        out[f"error_{key}_raw"] = np.sqrt(raw2) / mean
+        out[f"error_{key}"] = np.sqrt(max(raw2 - noise2, 0.0)) / mean
+    out["error"] = max(out["error_L0"], out["error_L1"])
+    out["error_raw"] = max(out["error_L0_raw"], out["error_L1_raw"])
+    return out
+
+
+def embree_throughput(stage_path: Path, n: int = 2_000_000) -> dict:
+    """Raw embreex rays/s on random rays inside the scene's bounds, on all cores."""
+    scene = read_scene(open_stage(str(stage_path)))
+    tracer = Tracer(scene.vertices, scene.triangles)
+    rng = np.random.default_rng(0)
+    lo, hi = scene.vertices.min(0), scene.vertices.max(0)
+    o = (lo + rng.random((n, 3)) * (hi - lo)).astype(np.float32)
+    d = rng.normal(size=(n, 3))
+    d = (d / np.linalg.norm(d, axis=1, keepdims=True)).astype(np.float32)
+    far = np.full(n, 1e30, np.float32)
+    threads = os.cpu_count() or 1
+    out = {}
+    for name, fn in (("closest", lambda a, b, c: tracer._scene.run(a, b, output=True)),
+                     ("occluded", lambda a, b, c: tracer._scene.run(a, b, dists=c, query="OCCLUDED"))):
+        parts = np.array_split(np.arange(n), threads)
+        fn(o[:1000], d[:1000], far[:1000])
+        t0 = time.perf_counter()
+        ths = [threading.Thread(target=fn, args=(o[p], d[p], far[p])) for p in parts]
+        for t in ths:
+            t.start()
+        for t in ths:
+            t.join()
+        out[name] = n / (time.perf_counter() - t0)
+    return out
+
+
+def ours(stage_path: Path, ref: dict, setting: str, samples: int, folder: Path, **flags) -> dict:
+    saved = lights.SPHERICAL_RECT_MIN_SOLID_ANGLE
+    if flags.pop("area_sampling", False):
+        lights.SPHERICAL_RECT_MIN_SOLID_ANGLE = np.inf
+    try:
+        t0 = time.perf_counter()
+        result = usdlightvol.bake(str(stage_path), output=str(folder / f"o_{setting}.usda"), samples=samples, **flags)
+        wall = time.perf_counter() - t0
+    finally:
+        lights.SPHERICAL_RECT_MIN_SOLID_ANGLE = saved
+    g = vdb.read(result.volumes[0].vdb_file)
+    valid = g["validity"] > 0
+    mean = float(ref["L0"][valid].mean())
+    est0 = float(np.sqrt(np.mean(g["stderr"][valid] ** 2)) / mean)
+    est1 = float(np.sqrt(np.mean(g["stderrL1"][valid] ** 2)) / mean)
+    row = {"setting": setting, "samples": float(result.volumes[0].samples), "seconds": wall,
+           "trace_seconds": result.trace_seconds, "rays": int(result.rays), "rays_per_s": result.rays_per_second,
+           "estimated_error_L0": est0, "estimated_error_L1": est1, "estimated_error": max(est0, est1)}
+    row.update(errors(g["L0"], g["L1"], ref, valid))
+    return row
+
+
+def time_to(rows: list[dict], target: float, key: str = "seconds") -> float | None:
+    """Seconds to reach `target` error, log-log interpolated between measured settings."""
+    pts = sorted((r["error"], r[key]) for r in rows if r["error"] > 0)
+    for (e1, t1), (e2, t2) in zip(pts, pts[1:]):
+        if e1 <= target <= e2:
+            f = (np.log(target) - np.log(e1)) / (np.log(e2) - np.log(e1))
+            return float(np.exp(np.log(t1) + f * (np.log(t2) - np.log(t1))))
+    if pts and pts[0][0] <= target:
+        return float(pts[0][1])
+    if len(pts) >= 2:   # extrapolate along error ~ t^-1/2 from the most accurate point
+        e, t = pts[0]
+        return float(t * (e / target) ** 2)
+    return None
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--quick", action="store_true", help="16^3 and 32^3, fewer settings (< 5 minutes)")
+    ap.add_argument("--resolutions", type=int, nargs="*", default=None)
+    ap.add_argument("--no-mitsuba", action="store_true", help="skip the peer")
+    ap.add_argument("--out", default=str(BENCH / "results.json"))
+    ap.add_argument("--references-only", action="store_true", help="only make the missing references")
+    args = ap.parse_args(argv)
+    resolutions = args.resolutions or ([16, 32] if args.quick else [16, 32, 64])
+    if args.references_only:
+        with tempfile.TemporaryDirectory() as tmp:
+            for res in resolutions:
+                stage_path = stage_at(res, Path(tmp))
+                reference(res, stage_path, centres(stage_path), quick=False)
+        return 0
+    if args.quick:
+        settings = [("s64", 64, {}), ("s256", 256, {}), ("s1024", 1024, {}),
+                    ("s256-random", 256, {"qmc": False}), ("s256-area-light-sampling", 256, {"area_sampling": True})]
+        spps = [16, 64, 256]
+    else:
+        settings = [("s64", 64, {}), ("s128", 128, {}), ("s256", 256, {}), ("s512", 512, {}), ("s1024", 1024, {}),
+                    ("s2048", 2048, {}), ("s512-random", 512, {"qmc": False}),
+                    ("s512-area-light-sampling", 512, {"area_sampling": True}),
+                    ("target-1%", 256, {"target_error": 0.01, "max_samples": 4096})]
+        spps = [16, 32, 64, 128, 256, 1024]
+    results = []
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(tmp)
+        for res in resolutions:
+            if res == 64 and args.quick:
+                continue
+            stage_path = stage_at(res, folder)
+            points = centres(stage_path)
+            ref = reference(res, stage_path, points, args.quick)
+            emb = embree_throughput(stage_path)
+            entry = {"scene": "samples/cornell/cornell.usda", "resolution": [res, res, res],
+                     "voxels": int(res ** 3), "reference": {"spp": int(ref["spp"]), "method": str(ref["method"])},
+                     "embree_rays_per_s": emb["closest"], "embree_occluded_rays_per_s": emb["occluded"],
+                     "ours": [], "mitsuba": []}
+            print(f"\n== Cornell {res}^3 ({res ** 3} voxels); raw embreex: closest {emb['closest'] / 1e6:.2f} M/s, "
+                  f"occluded {emb['occluded'] / 1e6:.2f} M/s", flush=True)
+            for name, samples, flags in settings:
+                if res == 64 and (samples > 256 or "-" in name):      # keep the 64^3 run affordable
+                    continue
+                row = ours(stage_path, ref, name, samples, folder, **flags)
+                entry["ours"].append(row)
+                print(f"ours {name:26s} {row['seconds']:8.1f} s  {row['rays']:.3g} rays  "
+                      f"{row['rays_per_s'] / 1e6:5.2f} M/s  est {100 * row['estimated_error']:5.2f}%  "
+                      f"measured {100 * row['error']:5.2f}% (L0 {100 * row['error_L0']:.2f}, "
+                      f"L1 {100 * row['error_L1']:.2f})", flush=True)
+            if not args.no_mitsuba:
+                valid = np.ones(len(points), bool)
+                g = vdb.read(str(folder / f"o_{settings[0][0]}.{VOLUME.strip('/').replace('/', '_')}.vdb"))
+                valid = g["validity"] > 0
+                for spp in spps:
+                    if res == 64 and spp > 128:
+                        continue
+                    m = mitsuba(stage_path, points, spp, 777 + spp, folder / f"mi_{res}_{spp}.npz")
+                    row = {"spp": spp, "seconds": float(m["seconds"]), "trace_seconds": float(m["trace_seconds"])}
+                    row.update(errors(m["L0"], m["L1"], ref, valid))
+                    entry["mitsuba"].append(row)
+                    print(f"mitsuba spp {spp:6d} {row['seconds']:8.1f} s  measured {100 * row['error']:5.2f}%",
+                          flush=True)
+            main_rows = [r for r in entry["ours"] if r["setting"].startswith("s") and "-" not in r["setting"]]
+            entry["ratios"] = {
+                f"time_to_{t}pct": {"ours": time_to(main_rows, t / 100), "mitsuba": time_to(entry["mitsuba"], t / 100)}
+                for t in (1, 3)}
+            for t in (1, 3):
+                r = entry["ratios"][f"time_to_{t}pct"]
+                if r["ours"] and r["mitsuba"]:
+                    r["mitsuba_over_ours"] = r["mitsuba"] / r["ours"]
+            best = max(main_rows, key=lambda r: r["rays_per_s"])
+            entry["ratios"]["rays_per_s_over_embree"] = best["rays_per_s"] / emb["closest"]
+            entry["ratios"]["estimated_over_measured"] = [r["estimated_error"] / r["error"] for r in main_rows
+                                                          if r["error"] > 0]
+            results.append(entry)
+    Path(args.out).write_text(json.dumps(results, indent=2))
+    print(f"\nwrote {args.out}")
+    print_table(results)
+    plot(results, BENCH / "error_vs_time.png")
+    return 0
+
+
+def print_table(results: list[dict]) -> None:
+    print("\n| res | what | setting | seconds | rays/s | est. error | measured error (L0 / L1) |")
+    print("|---|---|---|---|---|---|---|")
+    for e in results:
+        r = e["resolution"][0]
+        print(f"| {r}^3 | embreex raw | closest / occluded | | {e['embree_rays_per_s'] / 1e6:.2f} / "
+              f"{e['embree_occluded_rays_per_s'] / 1e6:.2f} M | | |")
+        for o in e["ours"]:
+            print(f"| {r}^3 | usdlightvol | {o['setting']} | {o['seconds']:.1f} | {o['rays_per_s'] / 1e6:.2f} M | "
+                  f"{100 * o['estimated_error']:.2f}% | {100 * o['error_L0']:.2f}% / {100 * o['error_L1']:.2f}% |")
+        for m in e["mitsuba"]:
+            print(f"| {r}^3 | Mitsuba 3 | {m['spp']} spp | {m['seconds']:.1f} | | | "
+                  f"{100 * m['error_L0']:.2f}% / {100 * m['error_L1']:.2f}% |")
+    print("\n| res | time to 1%: ours / Mitsuba (ratio) | time to 3%: ours / Mitsuba (ratio) | ours rays/s / embreex | "
+          "estimated / measured error |")
+    print("|---|---|---|---|---|")
+    for e in results:
+        q = e["ratios"]
+
+        def cell(k):
+            v = q[k]
+            if not v["ours"] or not v["mitsuba"]:
+                return f"{v['ours'] or float('nan'):.1f} s / {v['mitsuba'] or float('nan'):.1f} s"
+            return f"{v['ours']:.1f} s / {v['mitsuba']:.1f} s ({v['mitsuba_over_ours']:.1f}x)"
+
+        ratios = q["estimated_over_measured"]
+        print(f"| {e['resolution'][0]}^3 | {cell('time_to_1pct')} | {cell('time_to_3pct')} | "
+              f"{100 * q['rays_per_s_over_embree']:.0f}% | {min(ratios):.2f} .. {max(ratios):.2f} |")
+
+
+def plot(results: list[dict], path: Path) -> None:
+    try:
+        import matplotlib
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        print("(matplotlib not installed: no plot)")
+        return
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    colours = {16: "tab:blue", 32: "tab:orange", 64: "tab:green"}
+    for e in results:
+        r = e["resolution"][0]
+        rows = sorted((o for o in e["ours"] if "-" not in o["setting"] and o["setting"].startswith("s")),
+                      key=lambda o: o["seconds"])
+        ax.loglog([o["seconds"] for o in rows], [100 * o["error"] for o in rows], "o-", color=colours.get(r),
+                  label=f"usdlightvol {r}^3")
+        m = sorted(e["mitsuba"], key=lambda o: o["seconds"])
+        if m:
+            ax.loglog([o["seconds"] for o in m], [100 * o["error"] for o in m], "s--", color=colours.get(r),
+                      alpha=0.6, label=f"Mitsuba 3 {r}^3")
+    ax.axhline(1.0, color="grey", lw=0.5)
+    ax.axhline(3.0, color="grey", lw=0.5)
+    ax.set_xlabel("wall seconds (2 cores)")
+    ax.set_ylabel("RMS error of L0/L1 vs reference (% of mean L0)")
+    ax.set_title("Cornell sample: error against time")
+    ax.legend(fontsize=8)
+    ax.grid(True, which="both", alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    print(f"wrote {path}")
+
+
+if __name__ == "__main__":
+    sys.exit(main())

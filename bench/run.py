@@ -63,13 +63,16 @@ def centres(stage_path: Path) -> np.ndarray:
     return scene.volumes[0].centres_world()
 
 
-def mitsuba(stage_path: Path, points: np.ndarray, spp: int, seed: int, out: Path) -> dict:
+def mitsuba(stage_path: Path, points: np.ndarray, spp: int, seed: int, out: Path, light_spp: int | None = None) -> dict:
+    """Mitsuba 3 (split estimator: path-traced indirect + light-sampled direct, see
+    mitsuba_ref.py) from the given points; light_spp defaults to spp / 4."""
     if not MITSUBA_PY.exists():
         subprocess.run(["bash", str(BENCH / "setup_mitsuba.sh")], check=True)
     pts = Path(tempfile.mkdtemp()) / "points.npy"
     np.save(pts, points)
     subprocess.run([str(MITSUBA_PY), str(BENCH / "mitsuba_ref.py"), str(stage_path), "--points", str(pts),
-                    "--spp", str(spp), "--seed", str(seed), "--out", str(out)], check=True,
+                    "--spp", str(spp), "--seed", str(seed), "--out", str(out)]
+                   + (["--light-spp", str(light_spp)] if light_spp else []), check=True,
                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     return dict(np.load(out))
 
@@ -223,7 +226,7 @@ def main(argv=None) -> int:
                 for spp in spps:
                     if res == 64 and spp > 128:
                         continue
-                    m = mitsuba(stage_path, points, spp, 777 + spp, folder / f"mi_{res}_{spp}.npz")
+                    m = mitsuba(stage_path, points, spp, 777 + spp, folder / f"mi_{res}_{spp}.npz", light_spp=spp)
                     row = {"spp": spp, "seconds": float(m["seconds"]), "trace_seconds": float(m["trace_seconds"])}
                     row.update(errors(m["L0"], m["L1"], ref, valid))
                     entry["mitsuba"].append(row)

@@ -207,13 +207,14 @@ class AreaLight(Light):
         near = (dc @ z) * lx * ly > SPHERICAL_RECT_MIN_SOLID_ANGLE * dc2 * np.sqrt(dc2)
         if not near.any():
             return self._sample_area(p, u)
-        if not near.all():
-            out = self._sample_area(p, u)
-            j = np.nonzero(near)[0]
-            sub = self._sample_rect_spherical(p[j], u[j], x, y, z, lx, ly)
-            out.wi[j], out.dist[j], out.value[j] = sub.wi, sub.dist, sub.value
-            return out
-        return self._sample_rect_spherical(p, u, x, y, z, lx, ly)
+        if near.all():
+            return self._sample_rect_spherical(p, u, x, y, z, lx, ly)
+        out = LightSample(np.empty_like(p), np.empty(len(p)), np.empty((len(p), 3)))
+        for sel, sampler in ((np.nonzero(near)[0], lambda a, b: self._sample_rect_spherical(a, b, x, y, z, lx, ly)),
+                             (np.nonzero(~near)[0], self._sample_area)):
+            sub = sampler(p[sel], u[sel])
+            out.wi[sel], out.dist[sel], out.value[sel] = sub.wi, sub.dist, sub.value
+        return out
 
     def _sample_rect_spherical(self, p, u, x, y, z, lx, ly):
         d = (self.centre - self.ex - self.ey)[None, :] - p

@@ -35,3 +35,20 @@ def test_cornell_default_bake_matches_mitsuba(tmp_path):
     assert err0 < 0.02 and err1 < 0.02
     assert abs(grids["L0"][valid].mean() - mean) < 0.005 * mean          # no bias
     assert 1 / 1.5 < est0 / err0 < 1.5                                   # honest error estimate
+
+
+@pytest.mark.slow
+def test_courtyard_sky_and_sun_match_mitsuba(tmp_path):
+    """Sky dome plus a 0.53 degree sun over a courtyard (Mitsuba treats the sun as a delta light,
+    so shadow edges differ slightly)."""
+    ref = np.load(ROOT / "bench" / "reference" / "courtyard_30x12x30.npz")
+    result = usdlightvol.bake(str(ROOT / "samples" / "courtyard" / "courtyard.usda"), output=str(tmp_path / "y.usda"),
+                              samples=1024)
+    grids = vdb.read(result.volumes[0].vdb_file)
+    valid = grids["validity"] > 0
+    mean = ref["L0"][valid].mean()
+    err0 = np.sqrt(np.mean((grids["L0"][valid] - ref["L0"][valid]) ** 2)) / mean
+    err1 = np.sqrt(np.mean((grids["L1"][valid] - ref["L1"][valid]) ** 2)) / mean
+    print(f"courtyard: measured L0 {err0:.4f} L1 {err1:.4f}")
+    assert err0 < 0.02 and err1 < 0.02
+    assert abs(grids["L0"][valid].mean() - mean) < 0.005 * mean

@@ -17,9 +17,11 @@ Each volume is the unit cube [-0.5, 0.5]^3 of its prim's local space.  For every
 baker path-traces the stage's UsdLux lights and emissive meshes (unbounded diffuse bounces)
 and stores L0 and L1 such that  E(n)/pi ~= L0 + dot(L1, n)  for a surface normal n.
 
-Results: one .vdb per volume (grids L0, L1r, L1g, L1b, validity), one packed half-float .exr
-atlas for the stage, and attributes on each volume prim (lightVolume:worldToLocal,
-lightVolume:atlas:uvwMin/uvwScale, asset paths, lightVolume:stats:*).
+Results: one .vdb per volume (grids L0, L1r, L1g, L1b, validity, stderr), one packed
+half-float .exr atlas for the stage, and attributes on each volume prim
+(lightVolume:worldToLocal, lightVolume:atlas:uvwMin/uvwScale, asset paths,
+lightVolume:stats:*, including the estimated error).  Lights with PointLightVolumeAPI are not
+baked: their packed run-time data is authored on them (pointLightVolume:packed:*).
 """
 
 EPILOG = """\

@@ -223,3 +223,30 @@ def test_adaptive_target_error_and_time_budget(tmp_path):
     budget = usdlightvol.bake(str(src), output=str(tmp_path / "c.usda"), samples=32, time_budget=0.5,
                               target_error=1e-6, max_samples=10 ** 6)
     assert time.perf_counter() - t0 < 20 and budget.volumes[0].samples >= 32
+
+
+def test_output_onto_a_layer_of_the_input_is_refused(tmp_path):
+    src = _room(tmp_path / "room.usda")
+    before = src.read_bytes()
+    with pytest.raises(BakeError, match="layer of the input"):
+        usdlightvol.bake(str(src), output=str(src), samples=4)
+    assert src.read_bytes() == before
+
+
+def test_failed_rename_restores_earlier_results(tmp_path, monkeypatch):
+    src = _room(tmp_path / "room.usda")
+    usdlightvol.bake(str(src), samples=8)                       # earlier results in place
+    snapshot = {p.name: p.read_bytes() for p in tmp_path.iterdir()}
+    real = os.replace
+    failed = []
+
+    def flaky(a, b):            # the layer's rename fails once, after the data files were renamed
+        if ".tmp-" in str(a) and str(b).endswith("room.usda") and not failed:
+            failed.append(b)
+            raise OSError(28, "No space left on device", str(b))
+        return real(a, b)
+
+    monkeypatch.setattr(usdlightvol.writeback.os, "replace", flaky)
+    with pytest.raises(BakeError, match="No space left"):
+        usdlightvol.bake(str(src), samples=8, seed=5)
+    assert {p.name: p.read_bytes() for p in tmp_path.iterdir()} == snapshot

@@ -192,3 +192,16 @@ def test_ctrl_c_leaves_input_untouched(tmp_path):
     assert proc.returncode == 130, err
     assert "interrupted" in err and "Traceback" not in err
     assert src.read_bytes() == before and sorted(os.listdir(tmp_path)) == names
+
+
+def test_small_triangles_survive_far_from_the_origin():
+    """A finely tessellated 4 cm quad 50 km away keeps all its triangles."""
+    for x in (0.0, 50_000.0):
+        st = new_stage()
+        n = 8
+        g = np.linspace(0.0, 0.04, n + 1)
+        pts = [(x + a, 0.0, b) for b in g for a in g]
+        faces = [[j * (n + 1) + i, (j + 1) * (n + 1) + i, (j + 1) * (n + 1) + i + 1, j * (n + 1) + i + 1]
+                 for j in range(n) for i in range(n)]
+        mesh(st, "/Fine", pts, faces)
+        assert len(usdlightvol.scene.read_scene(st).triangles) == 2 * n * n

@@ -285,3 +285,71 @@ def test_one_sided_light_facing_away_from_everything_is_culled():
     place(UsdLux.RectLight.Define(st, "/Up"), translate=(0, 5, 0), rotate=(90, 0, 0))     # emits +Y: away
     place(UsdLux.RectLight.Define(st, "/Down"), translate=(0, 5, 0), rotate=(-90, 0, 0))  # emits -Y: toward
     assert [l.path for l in read_scene(st).lights] == ["/Down"]
+
+
+def test_srgb_texture_is_decoded_before_the_mean(tmp_path):
+    tex = tmp_path / "grey.png"
+    out = oiio.ImageOutput.create(str(tex))
+    out.open(str(tex), oiio.ImageSpec(2, 2, 3, oiio.UINT8))
+    out.write_image(np.full((2, 2, 3), 128, np.uint8))
+    out.close()
+    st = new_stage(str(tmp_path / "s.usda"))
+    mat = UsdShade.Material.Define(st, "/M")
+    surf = UsdShade.Shader.Define(st, "/M/Surf")
+    surf.CreateIdAttr("UsdPreviewSurface")
+    tx = UsdShade.Shader.Define(st, "/M/Tex")
+    tx.CreateIdAttr("UsdUVTexture")
+    tx.CreateInput("file", Sdf.ValueTypeNames.Asset).Set(Sdf.AssetPath("./grey.png"))
+    surf.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).ConnectToSource(
+        tx.CreateOutput("rgb", Sdf.ValueTypeNames.Float3))
+    mat.CreateSurfaceOutput().ConnectToSource(surf.ConnectableAPI(), "surface")
+    quad(st, "/Q", (0, 0, 0), 1.0, mat=mat)
+    assert np.allclose(read_scene(st).albedo[0], ((128 / 255 + 0.055) / 1.055) ** 2.4, atol=1e-4)   # 0.216
+    tx.CreateInput("sourceColorSpace", Sdf.ValueTypeNames.Token).Set("raw")
+    assert np.allclose(read_scene(st).albedo[0], 128 / 255, atol=1e-4)
+
+
+def test_point_instancer_proto_xform_mask_and_light_links():
+    st = new_stage()
+    pi = UsdGeom.PointInstancer.Define(st, "/PI")
+    root = UsdGeom.Xform.Define(st, "/PI/Protos/P")
+    UsdGeom.XformCommonAPI(root).SetTranslate(Gf.Vec3d(0, 10, 0))
+    cube(st, "/PI/Protos/P/Box", size=1.0)
+    pi.CreatePrototypesRel().AddTarget("/PI/Protos/P")
+    pi.CreatePositionsAttr([Gf.Vec3f(0, 0, 0), Gf.Vec3f(5, 0, 0), Gf.Vec3f(10, 0, 0)])
+    pi.CreateProtoIndicesAttr([0, 0, 0])
+    pi.InvisIds([1], Usd.TimeCode.Default())
+    light = UsdLux.SphereLight.Define(st, "/L")
+    coll = UsdLux.LightAPI(light).GetLightLinkCollectionAPI()
+    coll.CreateExcludesRel().AddTarget("/Elsewhere")
+    scene = read_scene(st)
+    centres = sorted(tuple(np.round(scene.vertices[scene.triangles[scene.prim_of == k]].reshape(-1, 3).mean(0)
+                                    + scene.origin, 6)) for k in range(len(scene.prim_paths)))
+    assert centres == [(0.0, 10.0, 0.0), (10.0, 10.0, 0.0)]      # proto root's xform once; id 1 hidden
+    assert [l.path for l in scene.lights] == ["/L"]
+
+
+def test_mirrored_rect_light_still_emits_along_its_minus_z():
+    st = new_stage()
+    r = UsdLux.RectLight.Define(st, "/R")
+    UsdGeom.XformCommonAPI(r).SetScale(Gf.Vec3f(-1, 1, 1))
+    light = _one_light(st)
+    u = np.random.default_rng(0).random((64, 2))
+    assert light.sample(np.tile([0, 0, -2.0], (64, 1)), u).value.min() > 0
+    assert light.sample(np.tile([0, 0, 2.0], (64, 1)), u).value.max() == 0
+
+
+def test_diffuse_multiplier_scales_the_bake():
+    st = new_stage()
+    s = UsdLux.SphereLight.Define(st, "/S")
+    s.CreateDiffuseAttr(0.25)
+    assert np.allclose(_one_light(st).radiance, 0.25)
+
+
+def test_negative_face_counts_are_a_warning_not_a_crash():
+    st = new_stage()
+    mesh(st, "/Bad", [(0, 0, 0), (1, 0, 0), (0, 0, 1)], [])
+    UsdGeom.Mesh(st.GetPrimAtPath("/Bad")).GetFaceVertexCountsAttr().Set([5, -2])
+    UsdGeom.Mesh(st.GetPrimAtPath("/Bad")).GetFaceVertexIndicesAttr().Set([0, 1, 2])
+    scene = read_scene(st)
+    assert len(scene.triangles) == 0 and any("/Bad" in w for w in scene.warnings)

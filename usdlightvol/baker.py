@@ -95,7 +95,10 @@ def _existing(prim: Usd.Prim, volume) -> tuple[np.ndarray, np.ndarray] | None:
     asset = attr.Get() if attr else None
     if not asset or not asset.resolvedPath:
         return None
-    data = vdb.read(asset.resolvedPath)
+    try:
+        data = vdb.read(asset.resolvedPath)
+    except (RuntimeError, KeyError, OSError, ValueError) as e:
+        raise BakeError(f"{prim.GetPath()}: cannot read its earlier results {asset.resolvedPath}: {e}") from None
     return data["L0"].astype(np.float64), data["L1"].astype(np.float64), tuple(data["resolution"])
 
 
@@ -130,6 +133,18 @@ def bake(stage: Usd.Stage | str | os.PathLike, output: str | os.PathLike | None 
     # Where the results go.
     if output is not None:
         out_layer_path = Path(output).resolve()
+        used = {Path(l.realPath).resolve() for l in st.GetUsedLayers() if l.realPath}
+        if out_layer_path in used:
+            raise BakeError(f"{out_layer_path}: the output is a layer of the input stage; "
+                            "omit -o to author into the input, or name a new file")
+        if not in_path:
+            raise BakeError("the stage has no file on disk to sublayer: save it first, or bake without output=")
+    elif live:
+        target = st.GetEditTarget().GetLayer()
+        if not target.realPath:
+            raise BakeError(f"{target.identifier}: the edit target is not a file on disk; set an edit target "
+                            "layer that is, or pass output=")
+        out_layer_path = Path(target.realPath).resolve()   # data files beside the layer authored
     elif in_path:
         out_layer_path = Path(in_path).resolve()
     else:

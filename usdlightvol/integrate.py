@@ -97,7 +97,7 @@ class ProbeIntegrator:
         self.lights = scene.sampled_lights
         # per light: bool over scene prims it illuminates (None = all)
         self.light_prims = [None if light.link is None else
-                            np.array([light.illuminates(p) for p in scene.prim_paths], bool)
+                            np.array([light.illuminates(p) for p in (scene.link_paths or scene.prim_paths)], bool)
                             for light in self.lights]
 
     # -- public ----------------------------------------------------------------------------

@@ -332,12 +332,13 @@ def _unit(v: np.ndarray) -> np.ndarray:
 
 
 def base_radiance(prim: Usd.Prim, time) -> np.ndarray:
-    """intensity * 2^exposure * color (* blackbody): LightAPI emission before normalisation."""
+    """intensity * 2^exposure * color (* blackbody) * inputs:diffuse (the spec's multiplier
+    of the diffuse response, which is all a bake sees): emission before normalisation."""
     light = UsdLux.LightAPI(prim)
     intensity = float(light.GetIntensityAttr().Get(time))
     exposure = float(light.GetExposureAttr().Get(time))
     color = np.array(light.GetColorAttr().Get(time), dtype=np.float64)
-    value = intensity * 2.0 ** exposure * color
+    value = intensity * 2.0 ** exposure * color * float(light.GetDiffuseAttr().Get(time))  # diffuse multiplier
     if light.GetEnableColorTemperatureAttr().Get(time):
         value = value * np.array(UsdLux.BlackbodyTemperatureAsRgb(float(light.GetColorTemperatureAttr().Get(time))))
     if not np.all(np.isfinite(value)):
@@ -415,6 +416,8 @@ def read_light(prim: Usd.Prim, xf: UsdGeom.XformCache, time, load_texture) -> Li
                               ez=ax[2] * r, shape="cylinder")
         if light.area <= 0 or not np.isfinite(light.area):
             return None
+        if light.shape != "cylinder" and np.dot(np.cross(light.ex, light.ey), light.ez) < 0:
+            light.ey = -light.ey        # mirrored transform: same shape, emitting side stays local -Z
         if norm:
             light.radiance = light.radiance / light.area
         return light

@@ -2,7 +2,7 @@
 
 UsdPreviewSurface bound by material binding: inputs:diffuseColor (fallback 0.18) and
 inputs:emissiveColor (radiance, nits; fallback 0).  A texture-driven input (UsdUVTexture) uses
-the texture's mean times its scale plus bias.  With no material: primvars:displayColor, else
+the texture's mean (linear: sRGB-decoded for 8-bit or sourceColorSpace sRGB) times its scale plus bias.  With no material: primvars:displayColor, else
 0.18 grey.  Albedo is clamped to [0, 1].
 """
 from __future__ import annotations
@@ -67,7 +67,8 @@ class MaterialReader:
             return np.array(fb.Get()[:3], np.float64) if fb and fb.Get() is not None else np.array(fallback, np.float64)
         attr = file_input.GetAttr()
         path = textures.resolve(attr)
-        rgb = self._mean(path or attr.Get().path, owner)
+        space = tex.GetInput("sourceColorSpace")
+        rgb = self._mean(path or attr.Get().path, owner, str(space.Get()) if space and space.Get() else "auto")
         scale = tex.GetInput("scale")
         bias = tex.GetInput("bias")
         s = np.array(scale.Get()[:3], np.float64) if scale and scale.Get() is not None else 1.0
@@ -79,8 +80,6 @@ class MaterialReader:
         return value
 
     @staticmethod
-    def _texture_mean(path: str, owner: str) -> np.ndarray:
-        if not path:
-            from .errors import BakeError
-            raise BakeError(f"{owner}: texture file not found")
-        return textures.read_rgb(path, owner).reshape(-1, 3).mean(axis=0).astype(np.float64)
+    def _texture_mean(path: str, owner: str, colour_space: str = "auto") -> np.ndarray:
+        """Mean linear colour of a texture (sRGB decoded per UsdUVTexture's sourceColorSpace)."""
+        return textures.read_rgb(path, owner, colour_space).reshape(-1, 3).mean(axis=0).astype(np.float64)

@@ -39,6 +39,7 @@ class Scene:
     meters_per_unit: float
     up_axis: str
     warnings: list[str] = field(default_factory=list)
+    link_paths: list[str] = field(default_factory=list)   # per prim_paths entry: path for light linking
 
     @property
     def dome(self) -> list[DomeLight]:
@@ -91,9 +92,11 @@ class _MeshCollector:
         self.warnings = warnings
         self.parts: list[tuple] = []
         self.prim_paths: list[str] = []
-        self.binding_cache = {}
+        self.link_paths: list[str] = []
 
-    def add(self, mesh: UsdGeom.Mesh, world: np.ndarray, label: str) -> None:
+    def add(self, mesh: UsdGeom.Mesh, world: np.ndarray, label: str, link_path: str | None = None) -> None:
+        """Triangles of one mesh under `world`; label names it in messages, link_path (default
+        label) is the prim path that light-link collections are asked about."""
         prim = mesh.GetPrim()
         t = self.time
         points = np.asarray(mesh.GetPointsAttr().Get(t) or [], dtype=np.float64).reshape(-1, 3)
@@ -102,7 +105,8 @@ class _MeshCollector:
         holes = np.asarray(mesh.GetHoleIndicesAttr().Get(t) or [], dtype=np.int64)
         if len(points) == 0 or len(counts) == 0:
             return
-        if counts.sum() != len(indices) or (len(indices) and (indices.min() < 0 or indices.max() >= len(points))):
+        if (counts.min() < 0 or counts.sum() != len(indices)
+                or (len(indices) and (indices.min() < 0 or indices.max() >= len(points)))):
             _warn(self.warnings, f"{label}: invalid mesh topology (face counts or indices out of range); skipped")
             return
         tri_fv, face_of = _triangulate(counts, holes)
@@ -123,15 +127,17 @@ class _MeshCollector:
                                  f"{int((~ok).sum())} triangles using them skipped")
         wp = np.where(bad_pts[:, None], 0.0, wp)
         v = wp[tri]
-        area2 = np.linalg.norm(np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0]), axis=1)
-        scale = np.maximum(np.abs(v).max(axis=(1, 2)), 1.0)
-        ok &= area2 > 1e-12 * scale * scale
+        e1, e2 = v[:, 1] - v[:, 0], v[:, 2] - v[:, 0]
+        area2 = np.linalg.norm(np.cross(e1, e2), axis=1)
+        edge2 = np.maximum((e1 * e1).sum(axis=1), (e2 * e2).sum(axis=1))
+        ok &= area2 > 1e-12 * edge2            # degenerate relative to its own size, anywhere
         if not ok.any():
             return
         albedo, emission = self._face_response(mesh, len(counts), tri_fv, tri, face_of, len(points))
         double = bool(mesh.GetDoubleSidedAttr().Get(t))
         pid = len(self.prim_paths)
         self.prim_paths.append(label)
+        self.link_paths.append(link_path or label)
         sel = np.nonzero(ok)[0]
         self.parts.append((wp, tri[sel], albedo[sel], emission[sel], double, pid))
 
@@ -206,28 +212,35 @@ def _renderable(prim: Usd.Prim, time) -> bool:
 
 
 def _point_instancer(inst: UsdGeom.PointInstancer, xf: UsdGeom.XformCache, time, collector) -> None:
+    """Every visible instance of every prototype mesh.  Instance transforms include the
+    prototype root's own transform (USD's default); masked (invisibleIds / inactiveIds)
+    instances are skipped."""
     world = gf_to_numpy(xf.GetLocalToWorldTransform(inst.GetPrim()))
-    xforms = inst.ComputeInstanceTransformsAtTime(time, time)
+    xforms = inst.ComputeInstanceTransformsAtTime(time, time, UsdGeom.PointInstancer.IncludeProtoXform,
+                                                  UsdGeom.PointInstancer.IgnoreMask)
     if xforms is None or len(xforms) == 0:
         return
     mats = np.array(xforms, dtype=np.float64).reshape(-1, 4, 4)
-    proto_idx = np.asarray(inst.GetProtoIndicesAttr().Get(time) or [], dtype=np.int64)
+    proto_idx = np.asarray(inst.GetProtoIndicesAttr().Get(time) or [], dtype=np.int64)[:len(mats)]
+    mask = np.asarray(inst.ComputeMaskAtTime(time) or [], dtype=bool)
+    visible = mask if len(mask) == len(proto_idx) else np.ones(len(proto_idx), bool)
     protos = inst.GetPrototypesRel().GetTargets()
     stage = inst.GetPrim().GetStage()
     for p, target in enumerate(protos):
         root = stage.GetPrimAtPath(target)
         if not root:
             continue
-        which = np.nonzero(proto_idx == p)[0]
+        which = np.nonzero((proto_idx == p) & visible)[0]
         if len(which) == 0:
             continue
         for prim in Usd.PrimRange(root, Usd.TraverseInstanceProxies(Usd.PrimDefaultPredicate)):
             if not prim.IsA(UsdGeom.Mesh) or not _renderable_local(prim, root, time):
                 continue
-            rel = gf_to_numpy(xf.ComputeRelativeTransform(prim, root.GetParent())[0])
+            rel = gf_to_numpy(xf.ComputeRelativeTransform(prim, root)[0])   # below the prototype root
             for i in which:
                 collector.add(UsdGeom.Mesh(prim), rel @ mats[i] @ world,
-                              f"{inst.GetPath()}[{i}]{str(prim.GetPath())[len(str(root.GetPath().GetParentPath())):]}")
+                              f"{inst.GetPath()}[{i}]{str(prim.GetPath())[len(str(root.GetPath().GetParentPath())):]}",
+                              link_path=str(prim.GetPath()))
 
 
 def _renderable_local(prim, root, time) -> bool:
@@ -268,7 +281,8 @@ def read_scene(stage: Usd.Stage, time=Usd.TimeCode.Default(), skip_point_light_v
             continue
         if prim.HasAPI(UsdLux.LightAPI):
             light_prims.append(prim)
-            continue
+            if not prim.IsA(UsdGeom.Mesh):        # a mesh light stays geometry (its light is not baked)
+                continue
         if prim.IsA(UsdGeom.Mesh):
             if _renderable(prim, time):
                 collector.add(UsdGeom.Mesh(prim), gf_to_numpy(xf.GetLocalToWorldTransform(prim)), str(prim.GetPath()))
@@ -290,7 +304,7 @@ def read_scene(stage: Usd.Stage, time=Usd.TimeCode.Default(), skip_point_light_v
         if not np.any(light.radiance > 0):
             continue
         if light.link is not None and not any(light.illuminates(v.path) for v in volumes) and \
-                not any(light.illuminates(p) for p in collector.prim_paths):
+                not any(light.illuminates(p) for p in collector.link_paths):
             continue
         light.translate(origin)
         if _faces_away(light, verts - origin, volumes, origin):
@@ -298,7 +312,7 @@ def read_scene(stage: Usd.Stage, time=Usd.TimeCode.Default(), skip_point_light_v
             continue
         lights.append(light)
     scene = Scene(origin, verts - origin, tris, alb, emi, dbl, pid, collector.prim_paths, lights, volumes,
-                  mpu, up, warnings)
+                  mpu, up, warnings, collector.link_paths)
     for light in lights:
         if isinstance(light, PointLight):
             light.min_distance = max(light.min_distance, 1e-4 * scene.extent())

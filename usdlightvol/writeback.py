@@ -2,8 +2,9 @@
 
 Attributes are authored with the Sdf API (one change block) as overs in the target layer.
 Every file is first written to a temporary name in its final folder and renamed only when the
-whole bake has succeeded, so a failed or interrupted bake leaves every input untouched and no
-partial output behind.
+whole bake has succeeded; files it replaces are kept aside until every rename has worked and
+are put back if one fails, so a failed or interrupted bake leaves the input and any earlier
+results as they were and no partial output behind.
 """
 from __future__ import annotations
 
@@ -34,17 +35,36 @@ class AtomicFiles:
         return self
 
     def __exit__(self, exc_type, exc, tb):
-        if exc_type is None:
-            try:
-                for tmp, final in self.pending:   # data files first, the layer last
-                    if not tmp.exists():
-                        raise BakeError(f"{final}: nothing was written")
-                    os.replace(tmp, final)
-            except OSError as e:
-                self._cleanup()
-                raise BakeError(f"{e.filename or ''}: cannot write: {e.strerror}") from None
-        else:
+        if exc_type is not None:
             self._cleanup()
+            return False
+        replaced: list[tuple[Path, Path | None]] = []      # (final, backup of what it replaced)
+        try:
+            for tmp, final in self.pending:                 # data files first, the layer last
+                if not tmp.exists():
+                    raise BakeError(f"{final}: nothing was written")
+                backup = None
+                if final.exists():
+                    backup = final.with_name(f".{final.name}.bak-{uuid.uuid4().hex[:8]}")
+                    os.replace(final, backup)
+                replaced.append((final, backup))
+                os.replace(tmp, final)
+        except (OSError, BakeError) as e:
+            for final, backup in reversed(replaced):        # put every earlier file back
+                try:
+                    if backup is not None:
+                        os.replace(backup, final)
+                    else:
+                        final.unlink(missing_ok=True)
+                except OSError:
+                    pass
+            self._cleanup()
+            if isinstance(e, BakeError):
+                raise
+            raise BakeError(f"{e.filename or ''}: cannot write: {e.strerror}") from None
+        for _, backup in replaced:
+            if backup is not None:
+                backup.unlink(missing_ok=True)
         return False
 
     def _cleanup(self):

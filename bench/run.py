@@ -245,10 +245,11 @@ def main(argv=None) -> int:
             entry["ratios"]["estimated_over_measured"] = [r["estimated_error"] / r["error"] for r in main_rows
                                                           if r["error"] > 0]
             results.append(entry)
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(results, indent=2))
     print(f"\nwrote {args.out}")
     print_table(results)
-    plot(results, BENCH / "error_vs_time.png")
+    plot(results, Path(args.out).with_name("error_vs_time.png"))
     return 0
 
 

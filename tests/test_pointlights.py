@@ -249,24 +249,10 @@ def test_l0_is_at_least_the_true_mean_radiance():
 
 def _solid_angle(prim, p, steps=300):
     """Solid angle of the emitter seen from p: sum of cos_e dA / r^2 (midpoint rule)."""
-    m = world(prim)
-    if prim.IsA(UsdLux.RectLight):
-        w, h = UsdLux.RectLight(prim).GetWidthAttr().Get(), UsdLux.RectLight(prim).GetHeightAttr().Get()
-        x = ((np.arange(steps) + 0.5) / steps - 0.5) * w
-        y = ((np.arange(steps) + 0.5) / steps - 0.5) * h
-        X, Y = [a.ravel() for a in np.meshgrid(x, y)]
-        dA = np.full(X.shape, w * h / steps ** 2)
-    else:
-        r = UsdLux.DiskLight(prim).GetRadiusAttr().Get()
-        rr = (np.arange(steps) + 0.5) / steps * r
-        ph = (np.arange(steps) + 0.5) / steps * 2 * np.pi
-        R, P = [a.ravel() for a in np.meshgrid(rr, ph)]
-        X, Y, dA = R * np.cos(P), R * np.sin(P), R * (r / steps) * (2 * np.pi / steps)
-    q = (np.stack([X, Y, np.zeros_like(X), np.ones_like(X)], axis=1) @ m)[:, :3]
+    q, n_e, dA = _emitter(prim, steps)
     v = q - p
     r2 = np.einsum("kj,kj->k", v, v)
-    n_e = _unit(-np.cross(m[0, :3], m[1, :3]))
-    return float((np.maximum(-(v @ n_e), 0) / (r2 * np.sqrt(r2)) * dA).sum())
+    return float((np.maximum(-np.einsum("kj,kj->k", v, n_e), 0) / (r2 * np.sqrt(r2)) * dA).sum())
 
 
 # ---------------------------------------------------------------------------------------------

@@ -145,6 +145,21 @@ def test_materials_preview_surface_display_color_and_fallback():
     assert np.allclose(by_prim["/C"][0], 0.18)
 
 
+def _textured_quad(st, file):
+    """A quad whose UsdPreviewSurface diffuseColor comes from a UsdUVTexture of `file`."""
+    mat = UsdShade.Material.Define(st, "/M")
+    surf = UsdShade.Shader.Define(st, "/M/Surf")
+    surf.CreateIdAttr("UsdPreviewSurface")
+    tx = UsdShade.Shader.Define(st, "/M/Tex")
+    tx.CreateIdAttr("UsdUVTexture")
+    tx.CreateInput("file", Sdf.ValueTypeNames.Asset).Set(Sdf.AssetPath(file))
+    surf.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).ConnectToSource(
+        tx.CreateOutput("rgb", Sdf.ValueTypeNames.Float3))
+    mat.CreateSurfaceOutput().ConnectToSource(surf.ConnectableAPI(), "surface")
+    quad(st, "/Q", (0, 0, 0), 1.0, mat=mat)
+    return tx
+
+
 def test_texture_driven_diffuse_uses_mean(tmp_path):
     tex = tmp_path / "t.exr"
     img = np.zeros((4, 4, 3), np.float32)
@@ -154,16 +169,7 @@ def test_texture_driven_diffuse_uses_mean(tmp_path):
     out.write_image(img)
     out.close()
     st = new_stage(str(tmp_path / "s.usda"))
-    mat = UsdShade.Material.Define(st, "/M")
-    surf = UsdShade.Shader.Define(st, "/M/Surf")
-    surf.CreateIdAttr("UsdPreviewSurface")
-    tx = UsdShade.Shader.Define(st, "/M/Tex")
-    tx.CreateIdAttr("UsdUVTexture")
-    tx.CreateInput("file", Sdf.ValueTypeNames.Asset).Set(Sdf.AssetPath("./t.exr"))
-    surf.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).ConnectToSource(
-        tx.CreateOutput("rgb", Sdf.ValueTypeNames.Float3))
-    mat.CreateSurfaceOutput().ConnectToSource(surf.ConnectableAPI(), "surface")
-    quad(st, "/Q", (0, 0, 0), 1.0, mat=mat)
+    _textured_quad(st, "./t.exr")
     scene = read_scene(st)
     assert np.allclose(scene.albedo[0], [0.5, 0.25, 0.0])
 
@@ -294,16 +300,7 @@ def test_srgb_texture_is_decoded_before_the_mean(tmp_path):
     out.write_image(np.full((2, 2, 3), 128, np.uint8))
     out.close()
     st = new_stage(str(tmp_path / "s.usda"))
-    mat = UsdShade.Material.Define(st, "/M")
-    surf = UsdShade.Shader.Define(st, "/M/Surf")
-    surf.CreateIdAttr("UsdPreviewSurface")
-    tx = UsdShade.Shader.Define(st, "/M/Tex")
-    tx.CreateIdAttr("UsdUVTexture")
-    tx.CreateInput("file", Sdf.ValueTypeNames.Asset).Set(Sdf.AssetPath("./grey.png"))
-    surf.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).ConnectToSource(
-        tx.CreateOutput("rgb", Sdf.ValueTypeNames.Float3))
-    mat.CreateSurfaceOutput().ConnectToSource(surf.ConnectableAPI(), "surface")
-    quad(st, "/Q", (0, 0, 0), 1.0, mat=mat)
+    tx = _textured_quad(st, "./grey.png")
     assert np.allclose(read_scene(st).albedo[0], ((128 / 255 + 0.055) / 1.055) ** 2.4, atol=1e-4)   # 0.216
     tx.CreateInput("sourceColorSpace", Sdf.ValueTypeNames.Token).Set("raw")
     assert np.allclose(read_scene(st).albedo[0], 128 / 255, atol=1e-4)

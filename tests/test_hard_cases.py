@@ -59,6 +59,10 @@ def test_light_containing_or_touching_a_probe_is_finite():
     pts = np.array([[0, 0, 0], [0.5, 0, 0], [2, 0, 0], [4, 0, 0], [4.2, 0.1, 0]])   # centre, surface, on point, on rect
     L0, L1, _ = probe_sh(st, pts, samples=64)
     assert np.all(np.isfinite(L0)) and np.all(np.isfinite(L1))
+    plane = new_stage()
+    place(UsdLux.RectLight.Define(plane, "/Rect"), translate=(4, 0, 0))
+    L0p, _, _ = probe_sh(plane, [[4, 0, 0], [4.2, 0.1, 0], [9, 0, 0]], samples=64)
+    assert np.all(L0p == 0.0)          # receivers in a RectLight's plane get nothing from it
     alone = new_stage()
     UsdLux.SphereLight.Define(alone, "/Sphere").CreateRadiusAttr(0.5)
     L0, _, _ = probe_sh(alone, [[0, 0, 0], [0.2, 0.1, 0]], samples=64)

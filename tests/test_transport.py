@@ -129,6 +129,8 @@ def test_distant_light_delta_and_normalized():
         expect_L0 = 3.0 / (4 * np.pi) if not angle else L * solid / (4 * np.pi)
         assert L0[0, 0] == pytest.approx(expect_L0, rel=0.01)
         assert L1[0, 0, 1] > 0 and abs(L1[0, 0, 0]) < 0.02 * L1[0, 0, 1]
+        # irradiance facing the light is the intensity (lux): L1 = (1/2pi) int L cos dw = E / 2pi
+        assert L1[0, 0, 1] == pytest.approx(3.0 / (2 * np.pi), rel=0.01)
 
 
 def test_point_light_far_field():

@@ -196,3 +196,16 @@ def test_probes_clearly_inside_geometry_are_not_traced():
     assert list(res.samples) == [0, 0, 256]
     assert res.backface[0] == 1.0 and res.backface[2] == 0.0
     assert L0[2, 0] > 1.0 and np.all(L0[:2] == 0)            # traced; the skipped ones are left to the fill
+
+
+def test_dome_light_link_applies_to_bounces():
+    """Sky linked only to the probe: the ground it would light stays dark, so L0 = 1/2."""
+    st = new_stage()
+    quad(st, "/Ground", (0, 0, 0), 1000.0, normal_axis=1, up=True, mat=material(st, "/G", (0.5,) * 3))
+    sky = UsdLux.DomeLight.Define(st, "/Sky")
+    coll = UsdLux.LightAPI(sky).GetLightLinkCollectionAPI()
+    coll.CreateIncludeRootAttr(False)
+    coll.CreateIncludesRel().AddTarget(Sdf.Path("/V"))
+    volume(st, "/V")
+    L0, _, _ = probe_sh(st, [[0, 1, 0]], samples=2048, receiver="/V")
+    assert L0[0, 0] == pytest.approx(0.5, rel=0.02)

@@ -96,9 +96,11 @@ class ProbeIntegrator:
         self.dome = scene.dome
         self.lights = scene.sampled_lights
         # per light: bool over scene prims it illuminates (None = all)
-        self.light_prims = [None if light.link is None else
-                            np.array([light.illuminates(p) for p in (scene.link_paths or scene.prim_paths)], bool)
+        paths = scene.link_paths or scene.prim_paths
+        self.light_prims = [None if light.link is None else np.array([light.illuminates(p) for p in paths], bool)
                             for light in self.lights]
+        self.dome_prims = [None if dome.link is None else np.array([dome.illuminates(p) for p in paths], bool)
+                           for dome in self.dome]
 
     # -- public ----------------------------------------------------------------------------
     def run(self, points: np.ndarray, receiver: str, volume_index: int = 0,
@@ -228,16 +230,20 @@ class ProbeIntegrator:
         o, d = p, w0
         pid = np.arange(len(p))
         beta = np.ones((len(p), 3))
+        last_tri = np.zeros(len(p), np.int64)       # the surface each path last bounced off
         depth = 0
         while len(pid):
             hits = self.tracer.closest(o, d)
             if self.dome:
                 miss = ~hits.hit
                 if miss.any():
-                    for dome in self.dome:
+                    for dome, mask in zip(self.dome, self.dome_prims):
                         if depth == 0 and not dome.illuminates(receiver):
                             continue
-                        c0[pid[miss]] += beta[miss] * dome.radiance_along(d[miss])
+                        w = beta[miss]
+                        if depth > 0 and mask is not None:       # linked to the surface it lights
+                            w = w * mask[self.scene.prim_of[last_tri[miss]]][:, None]
+                        c0[pid[miss]] += w * dome.radiance_along(d[miss])
             if self.tracer.empty:
                 break
             tri = np.where(hits.hit, hits.prim, 0)
@@ -270,7 +276,7 @@ class ProbeIntegrator:
                 alive &= rng.random(len(pid)) >= q
                 beta = beta / np.where(q < 1.0, 1.0 - q, 1.0)[:, None]
             a = np.nonzero(alive)[0]
-            pid, o, beta, ns = pid[a], o[a], beta[a], ns[a]
+            pid, o, beta, ns, last_tri = pid[a], o[a], beta[a], ns[a], tri[a]
             d = sampling.cosine_hemisphere(u[pid, qd + 2:qd + 4] if qd else rng.random((len(a), 2)), ns)
 
     def _surface_nee(self, origin, ns, tri, f, pid, rng, c0, u=None):

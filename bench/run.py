@@ -36,7 +36,6 @@ from usdlightvol import lights, vdb  # noqa: E402
 from usdlightvol.scene import read_scene  # noqa: E402
 from usdlightvol.stageio import open_stage  # noqa: E402
 from usdlightvol.trace import Tracer  # noqa: E402
-from usdlightvol.volumes import LightVolume  # noqa: E402
 
 BENCH = ROOT / "bench"
 SAMPLE = ROOT / "samples" / "cornell" / "cornell.usda"

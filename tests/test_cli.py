@@ -4,8 +4,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-import pytest
-from pxr import Gf, Sdf, UsdLux
+from pxr import Sdf, UsdLux
 
 from scenes import cube, material, new_stage, volume
 

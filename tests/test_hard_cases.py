@@ -8,7 +8,7 @@ import time
 
 import numpy as np
 import pytest
-from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux
+from pxr import Usd, UsdLux
 
 import usdlightvol
 from scenes import cube, material, mesh, new_stage, place, probe_sh, quad, volume

@@ -22,9 +22,10 @@ from . import atlas as atlas_io
 from . import guides, pointlights, schema, vdb, validity
 from .errors import BakeError
 from .integrate import ProbeIntegrator
-from .scene import Scene, read_scene
+from .scene import read_scene
 from .stageio import open_stage
 from .trace import Tracer
+from .volumes import slug
 from .writeback import AtomicFiles, author_volume, relative_asset, volume_values
 
 log = logging.getLogger("usdlightvol")
@@ -83,10 +84,6 @@ class BakeResult:
     @property
     def rays_per_second(self) -> float:
         return self.rays / self.trace_seconds if self.trace_seconds > 0 else 0.0
-
-
-def _slug(prim_path: str) -> str:
-    return prim_path.strip("/").replace("/", "_") or "root"
 
 
 def _existing(prim: Usd.Prim, volume) -> tuple[np.ndarray, np.ndarray] | None:
@@ -239,7 +236,7 @@ def _store(st, scene, baked, atlas, atlas_path, out_dir, out_layer_path, in_path
                 layer.defaultPrim = root.defaultPrim
         with Sdf.ChangeBlock():
             for (vol, L0, L1, valid, rays, secs, invalid, fresh, res), entry in zip(baked, atlas.entries):
-                vdb_path = out_dir / f"{stem}.{_slug(vol.path)}.vdb"
+                vdb_path = out_dir / f"{stem}.{slug(vol.path)}.vdb"
                 traced = res.samples[res.samples > 0] if res is not None else np.zeros(0)
                 samples = float(traced.mean()) if len(traced) else 0.0    # over the voxels traced
                 error = res.summary_error(valid > 0) if res is not None else (0.0, 0.0)

@@ -21,9 +21,8 @@ from typing import Callable
 import numpy as np
 
 from . import sampling
-from .lights import DomeLight, Light
 from .scene import Scene
-from .trace import Tracer
+from .trace import Tracer, offset_along
 
 INV_4PI = 1.0 / (4.0 * np.pi)
 INV_2PI = 1.0 / (2.0 * np.pi)
@@ -262,7 +261,7 @@ class ProbeIntegrator:
             ns = np.where(front[:, None], ng, -ng)
             albedo = sc.albedo[tri]
             # one offset origin serves the shadow rays and the continuation (both leave along ns)
-            o = x + ns * (self.eps + np.abs(x).max(axis=1) * 2.0 ** -20)[:, None]
+            o = offset_along(x, ns, self.eps)
             qd = 4 + 4 * depth if (u is not None and depth < QMC_BOUNCES) else None
             self._surface_nee(o, ns, tri, beta * albedo / np.pi, pid, rng, c0, u[pid, qd:qd + 2] if qd else None)
             depth += 1

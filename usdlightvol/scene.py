@@ -97,7 +97,6 @@ class _MeshCollector:
     def add(self, mesh: UsdGeom.Mesh, world: np.ndarray, label: str, link_path: str | None = None) -> None:
         """Triangles of one mesh under `world`; label names it in messages, link_path (default
         label) is the prim path that light-link collections are asked about."""
-        prim = mesh.GetPrim()
         t = self.time
         points = np.asarray(mesh.GetPointsAttr().Get(t) or [], dtype=np.float64).reshape(-1, 3)
         counts = np.asarray(mesh.GetFaceVertexCountsAttr().Get(t) or [], dtype=np.int64)

@@ -18,16 +18,13 @@ from pxr import Usd
 
 from . import schema, vdb
 from .errors import BakeError
+from .volumes import slug
 from .stageio import open_stage
 from .preview import LUMA, auto_exposure, tonemap, write_image8
 
 AXES = {"x": 0, "y": 1, "z": 2}
 TILE_PIXELS = 160          # default: a slice's longer side is about this many pixels
 GAP = 2                    # pixels between tiles
-
-
-def _slug(prim_path: str) -> str:
-    return prim_path.strip("/").replace("/", "_") or "root"
 
 
 def read_volume_grids(stage: Usd.Stage | str | os.PathLike, volume_prim_path: str) -> dict:
@@ -117,7 +114,7 @@ def write_slices(stage: Usd.Stage | str | os.PathLike, volume_prim_path: str, ou
         "validity": np.where((grids["validity"] > 0.5)[:, None], np.ones(3), np.array([1.0, 0.0, 1.0])),
     }
     out = Path(out_dir_or_prefix)
-    prefix = out / _slug(volume_prim_path) if out.is_dir() else out
+    prefix = out / slug(volume_prim_path) if out.is_dir() else out
     if not prefix.parent.is_dir():
         raise BakeError(f"{prefix.parent}: output folder does not exist")
     paths = []

@@ -66,9 +66,13 @@ class Tracer:
         return np.asarray(res) >= 0
 
 
+def offset_along(p: np.ndarray, n: np.ndarray, eps: float) -> np.ndarray:
+    """Move surface points p along unit normals n by eps plus a term proportional to |p|
+    (float32 rounding grows with magnitude)."""
+    return p + n * (eps + np.abs(p).max(axis=1) * 2.0 ** -20)[:, None]
+
+
 def offset_origin(p: np.ndarray, n: np.ndarray, d: np.ndarray, eps: float) -> np.ndarray:
-    """Move surface points p off their geometric normals n to the side of direction d,
-    by eps plus a term proportional to |p| (float32 rounding grows with magnitude)."""
+    """offset_along, to the side of n that direction d leaves from."""
     side = np.where(np.einsum("ij,ij->i", n, d) >= 0, 1.0, -1.0)
-    scale = eps + np.abs(p).max(axis=1) * 2.0 ** -20
-    return p + n * (side * scale)[:, None]
+    return offset_along(p, n * side[:, None], eps)

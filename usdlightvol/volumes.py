@@ -53,6 +53,11 @@ class LightVolume:
         return np.linalg.norm(self.world[:3, :3], axis=1)
 
 
+def slug(prim_path: str) -> str:
+    """A file-name-safe form of a prim path: /World/Vol -> World_Vol."""
+    return prim_path.strip("/").replace("/", "_") or "root"
+
+
 def transform_points(p: np.ndarray, m: np.ndarray) -> np.ndarray:
     return p @ m[:3, :3] + m[3, :3]
 

@@ -40,7 +40,12 @@ A failed or interrupted bake leaves the input layer untouched and no partial fil
 
 
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="usdlightvol", description="Light-volume baker for OpenUSD.")
+    from . import __version__
+
+    p = argparse.ArgumentParser(prog="usdlightvol", description="Light-volume baker for OpenUSD: bakes L1 SH "
+                                "light volumes (E(n)/pi ~= L0 + dot(L1, n)) into OpenVDB files and one EXR atlas.",
+                                epilog="start with: usdlightvol bake --help")
+    p.add_argument("--version", action="version", version=f"usdlightvol {__version__}")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
     b = sub.add_parser("bake", help="bake the light volumes of a stage", description=DESCRIPTION,
                        epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)

@@ -250,3 +250,61 @@ def test_failed_rename_restores_earlier_results(tmp_path, monkeypatch):
     with pytest.raises(BakeError, match="No space left"):
         usdlightvol.bake(str(src), samples=8, seed=5)
     assert {p.name: p.read_bytes() for p in tmp_path.iterdir()} == snapshot
+
+
+def test_volumes_whose_names_collide_get_their_own_files(tmp_path):
+    st = new_stage(str(tmp_path / "s.usda"))
+    cube(st, "/World/Room", size=6.0, inward=True, mat=material(st, "/World/M", (0.5,) * 3, (1, 1, 1)))
+    volume(st, "/World/A_B", centre=(-1, 0, 0), resolution=(2, 2, 2))
+    volume(st, "/World/A/B", centre=(1, 0, 0), resolution=(2, 2, 2))
+    st.GetRootLayer().Save()
+    result = usdlightvol.bake(str(tmp_path / "s.usda"), samples=4)
+    files = {v.vdb_file for v in result.volumes}
+    assert len(files) == 2 and all(Path(f).is_file() for f in files)
+
+
+def test_stale_point_light_data_is_cleared(tmp_path):
+    src = tmp_path / "p.usda"
+    shutil.copy(SAMPLES / "pointlights" / "pointlights.usda", src)
+    first = usdlightvol.bake(str(src), samples=4)
+    hidden = first.point_lights[0]
+    st = Usd.Stage.Open(str(src))
+    UsdGeom.Imageable(st.GetPrimAtPath(hidden)).MakeInvisible()
+    st.GetRootLayer().Save()
+    second = usdlightvol.bake(str(src), samples=4)
+    assert hidden not in second.point_lights
+    layer = Sdf.Layer.FindOrOpen(str(src))
+    assert not [n for n in layer.GetPrimAtPath(hidden).attributes.keys() if n.startswith("pointLightVolume:packed:")]
+
+
+def test_failed_live_bake_restores_the_edit_target(tmp_path, monkeypatch):
+    src = _room(tmp_path / "room.usda")
+    stage = Usd.Stage.Open(str(src))
+    usdlightvol.bake(stage, samples=4)
+    before = stage.GetEditTarget().GetLayer().ExportToString()
+
+    def boom(*a, **k):
+        raise BakeError("simulated")
+
+    monkeypatch.setattr(usdlightvol.atlas, "write", boom)
+    with pytest.raises(BakeError):
+        usdlightvol.bake(stage, samples=8, seed=3)
+    assert stage.GetEditTarget().GetLayer().ExportToString() == before
+
+
+def test_unsaved_edits_in_the_process_are_not_baked_over(tmp_path):
+    src = _room(tmp_path / "room.usda")
+    stage = Usd.Stage.Open(str(src))
+    stage.DefinePrim("/World/UnsavedWork")
+    with pytest.raises(BakeError, match="unsaved changes"):
+        usdlightvol.bake(str(src), samples=4)
+    assert stage.GetPrimAtPath("/World/UnsavedWork")
+
+
+def test_output_never_overwrites_data_files_the_input_uses(tmp_path):
+    src = _room(tmp_path / "room.usda")
+    usdlightvol.bake(str(src), samples=4)                       # room.lightvolumes.exr, room.World_Vol.vdb
+    before = (tmp_path / "room.lightvolumes.exr").read_bytes()
+    with pytest.raises(BakeError, match="input stage uses this file"):
+        usdlightvol.bake(str(src), output=str(tmp_path / "room.usdc"), samples=4)
+    assert (tmp_path / "room.lightvolumes.exr").read_bytes() == before

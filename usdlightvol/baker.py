@@ -7,6 +7,7 @@
 """
 from __future__ import annotations
 
+import hashlib
 import logging
 import os
 import threading
@@ -84,6 +85,20 @@ class BakeResult:
     @property
     def rays_per_second(self) -> float:
         return self.rays / self.trace_seconds if self.trace_seconds > 0 else 0.0
+
+
+def _asset(st: Usd.Stage, prim_path: str, name: str):
+    """The resolved asset authored at prim_path.name, or None."""
+    attr = st.GetPrimAtPath(prim_path).GetAttribute(name)
+    value = attr.Get() if attr else None
+    return value if value is not None and value.resolvedPath else None
+
+
+def _vdb_names(paths: list[str]) -> dict[str, str]:
+    """A file-name part per volume prim path; paths whose slugs collide get a short hash."""
+    slugs = [slug(p) for p in paths]
+    return {p: s if slugs.count(s) == 1 else f"{s}-{hashlib.sha1(p.encode()).hexdigest()[:6]}"
+            for p, s in zip(paths, slugs)}
 
 
 def _existing(prim: Usd.Prim, volume) -> tuple[np.ndarray, np.ndarray] | None:
@@ -205,12 +220,26 @@ def bake(stage: Usd.Stage | str | os.PathLike, output: str | os.PathLike | None 
     scene.warnings.extend(f"{p}: values beyond the half-float range clamped in the atlas" for p in atlas.clamped)
     atlas_path = out_dir / f"{stem}.lightvolumes.exr"
 
+    names = _vdb_names([v.path for v, *_ in baked])
+    if output is not None:   # never overwrite data files that the input's own opinions point at
+        inputs = {Path(a.resolvedPath).resolve() for v in scene.volumes
+                  for a in (_asset(st, v.path, schema.VDB_FILE), _asset(st, v.path, schema.ATLAS_FILE)) if a}
+        clash = inputs & ({atlas_path.resolve()} | {(out_dir / f"{stem}.{n}.vdb").resolve() for n in names.values()})
+        if clash:
+            raise BakeError(f"{sorted(clash)[0]}: the input stage uses this file; choose another output name")
+    target = st.GetEditTarget().GetLayer() if live and output is None else None
+    snapshot = None
+    if target is not None:
+        snapshot = Sdf.Layer.CreateAnonymous(".usda")
+        snapshot.TransferContent(target)
     try:
         _store(st, scene, baked, atlas, atlas_path, out_dir, out_layer_path, in_path, stem, output, live, opts, stats,
-               packed)
+               packed, names)
     except BaseException:
         if not live and output is None:
             st.GetRootLayer().Reload(force=True)      # drop what was authored in memory
+        if snapshot is not None:
+            target.TransferContent(snapshot)          # the live stage's layer as it was
         raise
     return BakeResult(str(out_layer_path), str(atlas_path), stats, tracer.rays, _time.perf_counter() - t_start,
                       trace_seconds, len(scene.lights), len(scene.triangles), scene.warnings,
@@ -218,7 +247,7 @@ def bake(stage: Usd.Stage | str | os.PathLike, output: str | os.PathLike | None 
 
 
 def _store(st, scene, baked, atlas, atlas_path, out_dir, out_layer_path, in_path, stem, output, live, opts, stats,
-           packed):
+           packed, names):
     """Write the atlas, the VDBs and the layer through temporary files; rename at the end."""
     with AtomicFiles() as files:
         atlas_io.write(files.reserve(atlas_path), atlas)
@@ -236,7 +265,7 @@ def _store(st, scene, baked, atlas, atlas_path, out_dir, out_layer_path, in_path
                 layer.defaultPrim = root.defaultPrim
         with Sdf.ChangeBlock():
             for (vol, L0, L1, valid, rays, secs, invalid, fresh, res), entry in zip(baked, atlas.entries):
-                vdb_path = out_dir / f"{stem}.{slug(vol.path)}.vdb"
+                vdb_path = out_dir / f"{stem}.{names[vol.path]}.vdb"
                 traced = res.samples[res.samples > 0] if res is not None else np.zeros(0)
                 samples = float(traced.mean()) if len(traced) else 0.0    # over the voxels traced
                 error = res.summary_error(valid > 0) if res is not None else (0.0, 0.0)
@@ -268,6 +297,7 @@ def _store(st, scene, baked, atlas, atlas_path, out_dir, out_layer_path, in_path
                                          str(vdb_path) if fresh else vdb_asset, samples, error[0], error[1]))
             for light in packed:
                 pointlights.author(layer, light, light.path)
+            pointlights.clear_stale(layer, {light.path for light in packed})
         if not (live and output is None):
             tmp = files.reserve(out_layer_path)
             if not layer.Export(tmp):

@@ -39,6 +39,16 @@ A failed or interrupted bake leaves the input layer untouched and no partial fil
 """
 
 
+def _positive(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
+    return value
+
+
 def _parser() -> argparse.ArgumentParser:
     from . import __version__
 
@@ -83,7 +93,7 @@ def _parser() -> argparse.ArgumentParser:
     pv.add_argument("--camera", metavar="PRIM", help="a UsdGeom.Camera prim (default: frame the volumes)")
     pv.add_argument("--size", default="480x360", metavar="WxH", help="image size (default 480x360)")
     pv.add_argument("--reference", action="store_true", help="also path-trace the view and compare")
-    pv.add_argument("--reference-samples", type=int, default=256, metavar="N",
+    pv.add_argument("--reference-samples", type=_positive, default=256, metavar="N",
                     help="paths per pixel for --reference (default 256)")
     pv.add_argument("--exposure", type=float, default=None, metavar="EV", help="stops (default: automatic)")
     pv.add_argument("--json", action="store_true", help="print what was written as JSON")
@@ -96,15 +106,15 @@ def _parser() -> argparse.ArgumentParser:
     sl.add_argument("volumes", nargs="*", metavar="VOLUME_PRIM", help="volume prims (default: every baked one)")
     sl.add_argument("-o", "--output", default=".", metavar="DIR_OR_PREFIX", help="folder or file prefix")
     sl.add_argument("--axis", choices=["x", "y", "z"], default="y", help="slices perpendicular to (default y)")
-    sl.add_argument("--count", type=int, default=None, help="number of slices (default: all, at most 16)")
-    sl.add_argument("--scale", type=int, default=None, metavar="PX", help="pixels per voxel")
+    sl.add_argument("--count", type=_positive, default=None, help="number of slices (default: all, at most 16)")
+    sl.add_argument("--scale", type=_positive, default=None, metavar="PX", help="pixels per voxel")
 
     inf = sub.add_parser("info", help="list volumes, lights, memory and an estimated bake time",
                          description="Describe a stage's light volumes (resolution, voxels, memory in the VDB "
                                      "and in the atlas, bake status and estimated error), its lights and "
                                      "geometry, and estimate the bake time from a one-second test bake.")
     inf.add_argument("stage")
-    inf.add_argument("--samples", type=int, default=None, help="samples per voxel for the estimate")
+    inf.add_argument("--samples", type=_positive, default=None, help="samples per voxel for the estimate")
     inf.add_argument("--no-measure", action="store_true", help="no test bake: assume a typical speed")
     inf.add_argument("--json", action="store_true", help="print as JSON")
     return p

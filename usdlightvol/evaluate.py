@@ -14,7 +14,7 @@ import os
 from functools import lru_cache
 
 import numpy as np
-from pxr import Usd
+from pxr import Usd, UsdGeom
 
 from . import atlas as atlas_io
 from . import pointlights, schema, sh
@@ -88,7 +88,9 @@ def evaluate_sh(stage: Usd.Stage | str, points: np.ndarray) -> tuple[np.ndarray,
         L0[take] = l0
         L1[take] = l1
     runtime = [pointlights.read_authored(p) for p in stage.Traverse()
-               if p.GetAttribute(pointlights.ATTR_KIND) and p.GetAttribute(pointlights.ATTR_KIND).HasAuthoredValue()]
+               if p.GetAttribute(pointlights.ATTR_KIND) and p.GetAttribute(pointlights.ATTR_KIND).HasAuthoredValue()
+               and schema.has_point_light_volume_api(p)
+               and UsdGeom.Imageable(p).ComputeVisibility() != UsdGeom.Tokens.invisible]
     if runtime and n:
         p0, p1 = pointlights.evaluate_lights(runtime, points)
         L0 += p0

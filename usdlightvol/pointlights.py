@@ -291,6 +291,23 @@ def author(layer: Sdf.Layer, packed: PackedLight, path: str) -> None:
             attr.default = value
 
 
+def clear_stale(layer: Sdf.Layer, keep: set[str]) -> None:
+    """Remove `pointLightVolume:packed:*` opinions from prim specs in layer whose light is no
+    longer packed (hidden, API removed, deleted), so an earlier bake's data does not linger."""
+    stale = []
+
+    def visit(path):
+        if path.IsPrimPath() and str(path) not in keep:
+            spec = layer.GetPrimAtPath(path)
+            if spec and any(name.startswith(PACKED) for name in spec.attributes.keys()):
+                stale.append(spec)
+
+    layer.Traverse(Sdf.Path.absoluteRootPath, visit)
+    for spec in stale:
+        for name in [n for n in spec.attributes.keys() if n.startswith(PACKED)]:
+            spec.RemoveProperty(spec.attributes[name])
+
+
 def read_authored(prim: Usd.Prim, time=Usd.TimeCode.Default()) -> PackedLight:
     """Rebuild a PackedLight from the authored `pointLightVolume:packed:*` attributes only."""
     path = str(prim.GetPath())

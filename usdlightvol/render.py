@@ -511,7 +511,7 @@ def path_traced_irradiance(scene: Scene, tracer: Tracer, points: np.ndarray, nor
             for p in np.unique(prims):
                 g = np.nonzero(prims == p)[0]
                 sub = np.zeros((len(g), 3))
-                integ._paths(po[g], w0[g], scene.prim_paths[p], rng, sub, np.zeros(len(g), bool))
+                integ._paths(po[g], w0[g], (scene.link_paths or scene.prim_paths)[p], rng, sub, np.zeros(len(g), bool))
                 c[g] += sub
         else:
             integ._paths(po, w0, "/", rng, c, np.zeros(m * s, bool))

@@ -291,8 +291,8 @@ def read_scene(stage: Usd.Stage, time=Usd.TimeCode.Default(), skip_point_light_v
     origin = _bake_origin(volumes, verts)
     lights: list[Light] = []
     for prim in light_prims:
-        if skip_point_light_volumes and schema.has_point_light_volume_api(prim):
-            continue
+        if skip_point_light_volumes and schema.has_point_light_volume_api(prim) and not prim.IsInstanceProxy():
+            continue                              # packed for run time instead (pointlights.pack_stage)
         if not _renderable(prim, time):
             continue
         light = read_light(prim, xf, time, lambda attr, owner: load_asset(attr, owner))

@@ -56,6 +56,9 @@ def open_stage(path: str) -> Usd.Stage:
     for line in "".join(diag).splitlines():
         if line.strip():
             log.debug("usd: %s", line.strip())
+    if layer is not None and layer.dirty:
+        raise BakeError(f"{path}: this process holds unsaved changes to it; save them first, or bake the live "
+                        "Usd.Stage (usdlightvol.bake(stage))")
     if layer is None or stage is None:
         detail = _first_line(errors[0]) if errors else "not a USD file, or malformed"
         raise BakeError(f"{path}: cannot read USD: {detail}")

@@ -308,3 +308,19 @@ def test_output_never_overwrites_data_files_the_input_uses(tmp_path):
     with pytest.raises(BakeError, match="input stage uses this file"):
         usdlightvol.bake(str(src), output=str(tmp_path / "room.usdc"), samples=4)
     assert (tmp_path / "room.lightvolumes.exr").read_bytes() == before
+
+
+def test_dering_option_keeps_runtime_shading_non_negative(tmp_path):
+    src = _room(tmp_path / "room.usda")
+    out = tmp_path / "d.usda"
+    result = usdlightvol.bake(str(src), output=str(out), samples=16, dering=True)
+    stage = Usd.Stage.Open(str(out))
+    grids = vdb.read(result.volumes[0].vdb_file)
+    w2l = np.array(stage.GetPrimAtPath("/World/Vol").GetAttribute(schema.WORLD_TO_LOCAL).Get()).reshape(4, 4)
+    pts = LightVolume("/World/Vol", np.linalg.inv(w2l), grids["resolution"]).centres_world()
+    L0, L1 = evaluate_sh(stage, pts)
+    assert np.allclose(L0, grids["L0"], rtol=2e-3, atol=1e-4)            # L0 untouched
+    assert np.all(np.linalg.norm(L1, axis=2) <= L0 + 1e-3)                # |L1| <= L0 per channel
+    n = np.random.default_rng(0).normal(size=(len(pts), 3))
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    assert (usdlightvol.evaluate(stage, pts, n) >= -1e-3).all()

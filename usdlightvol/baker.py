@@ -20,7 +20,7 @@ import numpy as np
 from pxr import Sdf, Usd, UsdGeom
 
 from . import atlas as atlas_io
-from . import guides, pointlights, schema, vdb, validity
+from . import guides, pointlights, schema, sh, vdb, validity
 from .errors import BakeError
 from .integrate import ProbeIntegrator
 from .scene import read_scene
@@ -46,6 +46,7 @@ class BakeOptions:
     max_samples: int | None = None      # adaptive cap per voxel (default 64 x samples)
     qmc: bool = True                    # scrambled Sobol directions (False: independent random)
     probes: bool = True                 # author the guide Points child showing the probes
+    dering: bool = False                # dering L1 in the atlas (the VDB keeps the raw values)
     progress: Callable[[int, int], None] | None = None   # (voxel passes done, expected total)
 
 
@@ -216,7 +217,8 @@ def bake(stage: Usd.Stage | str | os.PathLike, output: str | os.PathLike | None 
             raise BakeError(f"{vol.path}: the bake produced non-finite values (please report this scene)")
         baked.append((vol, L0, L1, valid.astype(np.float64), tracer.rays - rays0, dt, int((~valid).sum()), True, res))
 
-    atlas = atlas_io.build([(v.path, v.resolution, L0, L1) for v, L0, L1, *_ in baked])
+    atlas = atlas_io.build([(v.path, v.resolution, L0, sh.dering(L0, L1) if opts.dering else L1)
+                            for v, L0, L1, *_ in baked])
     scene.warnings.extend(f"{p}: values beyond the half-float range clamped in the atlas" for p in atlas.clamped)
     atlas_path = out_dir / f"{stem}.lightvolumes.exr"
 

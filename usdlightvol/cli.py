@@ -76,6 +76,9 @@ def _parser() -> argparse.ArgumentParser:
                    help="adaptive cap of samples per voxel (default 64 x --samples)")
     b.add_argument("--threads", type=int, default=None, help="worker threads (default: all cores)")
     b.add_argument("--time", type=float, default=None, metavar="T", help="time code to bake (default: default time)")
+    b.add_argument("--dering", action="store_true",
+                   help="dering L1 in the atlas as the reference system does at pack time "
+                        "(L1 <- normalize(L1) min(L0, 0.565 |L1|), so L0 + dot(L1, n) >= 0); the .vdb stays raw")
     b.add_argument("--no-probes", action="store_true",
                    help="do not author the guide Points child that shows the probes in USD viewers")
     b.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
@@ -224,7 +227,8 @@ def _cmd_bake(args) -> int:
 
     opts = bake_mod.BakeOptions(seed=args.seed, threads=args.threads, time=args.time, progress=progress,
                                 target_error=args.target_error, time_budget=args.time_budget,
-                                max_samples=args.max_samples, probes=not args.no_probes)
+                                max_samples=args.max_samples, probes=not args.no_probes,
+                                dering=args.dering)
     if args.samples is not None:
         opts.samples = args.samples
     try:

@@ -181,6 +181,8 @@ def _cmd_info(args) -> int:
 
 
 def _summary_table(result) -> str:
+    from .report import text_table
+
     rows = [("volume", "resolution", "voxels", "samples", "rays", "seconds", "invalid", "est. error L0/L1",
              "mean L0 (rgb)")]
     for v in result.volumes:
@@ -188,9 +190,7 @@ def _summary_table(result) -> str:
                      f"{v.seconds:.2f}" if v.baked else "kept", str(v.invalid),
                      f"{100 * v.error_L0:.2f}% / {100 * v.error_L1:.2f}%" if v.baked else "-",
                      " ".join(f"{c:.4g}" for c in v.mean_L0)))
-    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
-    lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths)).rstrip() for r in rows]
-    lines.insert(1, "  ".join("-" * w for w in widths))
+    lines = text_table(rows)
     lines.append("")
     lines.append(f"volumes {len(result.volumes)}   voxels {result.voxels}   rays {result.rays:.4g}   "
                  f"wall {result.seconds:.2f} s   rays/s {result.rays_per_second / 1e6:.2f} M")

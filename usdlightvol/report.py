@@ -195,7 +195,8 @@ def _bytes(n) -> str:
     return str(n)
 
 
-def _table(rows: list[tuple]) -> list[str]:
+def text_table(rows: list[tuple]) -> list[str]:
+    """Left-aligned columns, a rule under the header row (rows[0])."""
     widths = [max(len(str(r[i])) for r in rows) for i in range(len(rows[0]))]
     lines = ["  ".join(str(c).ljust(w) for c, w in zip(r, widths)).rstrip() for r in rows]
     lines.insert(1, "  ".join("-" * w for w in widths))
@@ -215,7 +216,7 @@ def format_info(info: dict) -> str:
         rows.append((v["path"], "x".join(map(str, v["resolution"])), v["voxels"], baked, vdb, _bytes(v["atlas_bytes"]),
                      s.get("samples", "-"), f"{s['rays']:.3g}" if "rays" in s else "-",
                      f"{s['seconds']:.2f}" if "seconds" in s else "-", s.get("invalidVoxels", "-")))
-    out += _table(rows) if info["volumes"] else ["no light volumes (apply LightVolumeAPI to an Xformable prim)"]
+    out += text_table(rows) if info["volumes"] else ["no light volumes (apply LightVolumeAPI to an Xformable prim)"]
     for a in info["atlases"]:
         size = "x".join(map(str, a["size"])) if a["size"] else "?"
         out.append(f"atlas   {a['file']}   {size} texels, file {_bytes(a['bytes'])}, GPU {_bytes(a['gpu_bytes'])}")
@@ -225,7 +226,7 @@ def format_info(info: dict) -> str:
         for light in info["lights"]:
             rgb = " ".join(f"{c:.4g}" for c in light["radiance"])
             rows.append((light["path"], light["type"], rgb, light["quantity"]))
-        out += _table(rows)
+        out += text_table(rows)
     else:
         out.append("no UsdLux lights")
     out.append("")

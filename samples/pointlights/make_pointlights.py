@@ -11,30 +11,19 @@ and E/pi on the floor under each of them.
 """
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 import numpy as np
-from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdShade
+from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux
 
 HERE = Path(__file__).resolve().parent
-
-
-def _material(stage, path, diffuse):
-    mat = UsdShade.Material.Define(stage, path)
-    shader = UsdShade.Shader.Define(stage, path + "/Surface")
-    shader.CreateIdAttr("UsdPreviewSurface")
-    shader.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(*diffuse))
-    mat.CreateSurfaceOutput().ConnectToSource(shader.ConnectableAPI(), "surface")
-    return mat
+sys.path.insert(0, str(HERE.parent))
+import make_samples  # noqa: E402  (the shared helpers of samples/make_samples.py)
 
 
 def _mesh(stage, path, points, faces, material, translate=(0, 0, 0)):
-    mesh = UsdGeom.Mesh.Define(stage, path)
-    mesh.CreatePointsAttr([Gf.Vec3f(*p) for p in points])
-    mesh.CreateFaceVertexCountsAttr([len(f) for f in faces])
-    mesh.CreateFaceVertexIndicesAttr([i for f in faces for i in f])
-    mesh.CreateSubdivisionSchemeAttr("none")
-    UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim()).Bind(material)
+    mesh = make_samples._mesh(stage, path, points, faces, material)
     UsdGeom.XformCommonAPI(mesh).SetTranslate(Gf.Vec3d(*translate))
     return mesh
 
@@ -62,8 +51,8 @@ def make(path: Path) -> None:
     UsdGeom.SetStageMetersPerUnit(stage, 1.0)
     root = UsdGeom.Xform.Define(stage, "/PointLights")
     stage.SetDefaultPrim(root.GetPrim())
-    floor = _material(stage, "/PointLights/Materials/Floor", (0.5, 0.5, 0.5))
-    box = _material(stage, "/PointLights/Materials/Box", (0.7, 0.6, 0.45))
+    floor = make_samples._material(stage, "/PointLights/Materials/Floor", (0.5, 0.5, 0.5))
+    box = make_samples._material(stage, "/PointLights/Materials/Box", (0.7, 0.6, 0.45))
     h = 5.0
     _mesh(stage, "/PointLights/Geometry/Floor", [(-h, 0, -h), (-h, 0, h), (h, 0, h), (h, 0, -h)], [[0, 1, 2, 3]], floor)
     s = 0.5
@@ -107,10 +96,7 @@ def make(path: Path) -> None:
     vx = UsdGeom.XformCommonAPI(vol)
     vx.SetTranslate(Gf.Vec3d(0.0, 2.0, 0.0))
     vx.SetScale(Gf.Vec3f(10.0, 4.0, 10.0))
-    prim = vol.GetPrim()
-    prim.AddAppliedSchema("LightVolumeAPI")
-    prim.CreateAttribute("lightVolume:adaptiveResolution", Sdf.ValueTypeNames.Bool).Set(True)
-    prim.CreateAttribute("lightVolume:voxelsPerMeter", Sdf.ValueTypeNames.Float).Set(3.0)
+    make_samples._apply_volume(vol.GetPrim())
     stage.GetRootLayer().Save()
 
 

@@ -312,9 +312,10 @@ def read_scene(stage: Usd.Stage, time=Usd.TimeCode.Default(), skip_point_light_v
         lights.append(light)
     scene = Scene(origin, verts - origin, tris, alb, emi, dbl, pid, collector.prim_paths, lights, volumes,
                   mpu, up, warnings, collector.link_paths)
+    floor = 1e-4 * scene.extent()
     for light in lights:
         if isinstance(light, PointLight):
-            light.min_distance = max(light.min_distance, 1e-4 * scene.extent())
+            light.min_distance = max(light.min_distance, floor)
     return scene
 
 

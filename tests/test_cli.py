@@ -23,8 +23,8 @@ def _stage(tmp_path, **kw):
     return tmp_path / "s.usda"
 
 
-def _one_line_error(r, *needles):
-    assert r.returncode == 1, r.stderr
+def _one_line_error(r, *needles, code=1):
+    assert r.returncode == code, r.stderr
     assert "Traceback" not in r.stderr
     lines = [l for l in r.stderr.splitlines() if l.startswith("usdlightvol: error:")]
     assert len(lines) == 1, r.stderr
@@ -83,7 +83,7 @@ def test_unreadable_texture(tmp_path):
 
 
 def test_bad_samples(tmp_path):
-    _one_line_error(run("bake", _stage(tmp_path), "--samples", "0"), "samples")
+    _one_line_error(run("bake", _stage(tmp_path), "--samples", "0"), "--samples", "between 1 and", code=2)
 
 
 def test_unwritable_output_folder(tmp_path):

@@ -3,8 +3,11 @@
 Convention everywhere: E(n) / pi ~= L0 + dot(L1, n) per colour channel (L1 in world axes).
 
     import usdlightvol
-    result = usdlightvol.bake("stage.usda")            # or a Usd.Stage
+    result = usdlightvol.bake("stage.usda")            # or a live Usd.Stage (see bake's doc)
     values = usdlightvol.evaluate(stage, points, normals)
+
+Every failure a user can cause is a BakeError with a one-line message naming the file, prim or
+argument (BakeCancelled when a bake was stopped, BakeBusy when another bake holds its output).
 """
 from __future__ import annotations
 
@@ -13,8 +16,9 @@ from .schema import register as _register
 _register()
 
 from .baker import BakeOptions, BakeResult, bake  # noqa: E402
-from .errors import BakeError  # noqa: E402
-from .evaluate import evaluate  # noqa: E402
+from .errors import BakeBusy, BakeCancelled, BakeError  # noqa: E402
+from .evaluate import evaluate, evaluate_sh  # noqa: E402
 
-__all__ = ["bake", "BakeOptions", "BakeResult", "BakeError", "evaluate"]
+__all__ = ["bake", "BakeOptions", "BakeResult", "BakeError", "BakeCancelled", "BakeBusy", "evaluate",
+           "evaluate_sh"]
 __version__ = "0.1.0"

@@ -3,7 +3,10 @@
     bake("in.usda")                    author into in.usda's root layer (atomically)
     bake("in.usda", output="out.usda") new layer sublayering in.usda, holding only the bake
     bake(stage)                        a live Usd.Stage (DCC hook): author into its edit
-                                       target in memory; data files beside its root layer
+                                       target in memory; data files beside that layer
+    bake(stage, data_dir="cache/")     the same for a stage with no file on disk
+    bake(stage, output="lit.usda")     a new layer: sublayers the stage's file, or holds the
+                                       flattened stage when it has unsaved / in-memory layers
 """
 from __future__ import annotations
 
@@ -12,7 +15,7 @@ import logging
 import os
 import threading
 import time as _time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Callable
 
@@ -21,70 +24,159 @@ from pxr import Sdf, Usd, UsdGeom
 
 from . import atlas as atlas_io
 from . import guides, pointlights, schema, sh, vdb, validity
-from .errors import BakeError
+from .errors import BakeCancelled, BakeError
+from .inputs import check_stage as check_inputs
 from .integrate import ProbeIntegrator
 from .scene import read_scene
 from .stageio import open_stage
 from .trace import Tracer
 from .volumes import slug
-from .writeback import AtomicFiles, author_volume, relative_asset, volume_values
+from .writeback import AtomicFiles, author_volume, check_replaceable, output_lock, relative_asset, volume_values
 
 log = logging.getLogger("usdlightvol")
 
 DEFAULT_SAMPLES = 2048
+MAX_SAMPLES_PER_ROUND = 1 << 20     # the Sobol table of one round is held in memory
+MAX_THREADS = 1024
+USD_LAYER_SUFFIXES = (".usda", ".usdc", ".usd")
+
+ProgressCallback = Callable[[float, str], None]
 
 
 @dataclass
 class BakeOptions:
-    samples: int = DEFAULT_SAMPLES     # direction samples per voxel
+    """What to bake and how well.  Every field has a default; see `bake` for the hooks."""
+
+    samples: int = DEFAULT_SAMPLES
+    """Direction samples per voxel and round, 1 to 2^20.  The sampler splits them into 8
+    independently randomised replicates, so a count that is not a multiple of 8 (above 8) is
+    rounded up; the bake reports it (a warning and BakeResult.samples)."""
     seed: int = 0
-    threads: int | None = None          # default: all cores
-    time: float | None = None           # time code (default: Usd.TimeCode.Default())
-    max_depth: int | None = None        # None: unbounded (Russian roulette)
-    target_error: float | None = None   # adaptive: sample each voxel until its error is below this
-    time_budget: float | None = None    # wall seconds for tracing (best result so far at the end)
-    max_samples: int | None = None      # adaptive cap per voxel (default 64 x samples)
-    qmc: bool = True                    # scrambled Sobol directions (False: independent random)
-    probes: bool = True                 # author the guide Points child showing the probes
-    dering: bool = False                # dering L1 in the atlas (the VDB keeps the raw values)
-    progress: Callable[[int, int], None] | None = None   # (voxel passes done, expected total)
+    """Random seed, 0 to 2^63 - 1; the same seed gives the same result."""
+    threads: int | None = None
+    """Worker threads, 1 to 1024 (None: all cores)."""
+    time: float | None = None
+    """USD time code to bake (None: Usd.TimeCode.Default())."""
+    max_depth: int | None = None
+    """Maximum path length in bounces, >= 0 (None: unbounded, ended by Russian roulette)."""
+    target_error: float | None = None
+    """Adaptive: sample each voxel until its estimated error, relative to the volume's mean L0,
+    is below this (> 0; e.g. 0.01 = 1 %).  Voxels that miss it are reported as a warning."""
+    time_budget: float | None = None
+    """Wall seconds for tracing (> 0); the best result so far at the end (the first round of
+    `samples` always completes)."""
+    max_samples: int | None = None
+    """Adaptive cap of samples per voxel, >= 1 (None: 64 x samples)."""
+    qmc: bool = True
+    """Scrambled Sobol directions (False: independent random numbers)."""
+    probes: bool = True
+    """Author the guide Points child that shows the probes in USD viewers."""
+    dering: bool = False
+    """Dering L1 in the atlas (L0 + dot(L1, n) >= 0); the VDB keeps the raw values."""
+
+
+# option name -> (kind, minimum, maximum); kind "int", "float" or "bool"; None bounds are open
+_OPTION_RULES = {
+    "samples": ("int", 1, MAX_SAMPLES_PER_ROUND), "seed": ("int", 0, 2 ** 63 - 1),
+    "threads": ("int", 1, MAX_THREADS), "time": ("float", None, None), "max_depth": ("int", 0, 1 << 16),
+    "target_error": ("float", 0.0, None), "time_budget": ("float", 0.0, None),
+    "max_samples": ("int", 1, 1 << 31), "qmc": ("bool", None, None), "probes": ("bool", None, None),
+    "dering": ("bool", None, None),
+}
+_OPTIONAL = {"threads", "time", "max_depth", "target_error", "time_budget", "max_samples"}
+_EXCLUSIVE_MIN = {"target_error", "time_budget"}
+
+
+def check_options(opts: BakeOptions) -> None:
+    """BakeError naming the option for a wrong type or a value out of range."""
+    if not isinstance(opts, BakeOptions):
+        raise BakeError(f"options must be a usdlightvol.BakeOptions, got {type(opts).__name__}")
+    for name, (kind, lo, hi) in _OPTION_RULES.items():
+        value = getattr(opts, name)
+        if value is None and name in _OPTIONAL:
+            continue
+        if kind == "bool":
+            if not isinstance(value, (bool, np.bool_)):
+                raise BakeError(f"{name} must be True or False, got {type(value).__name__} {value!r}")
+            continue
+        if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer) if kind == "int"
+                                                               else (int, float, np.integer, np.floating)):
+            want = "a whole number" if kind == "int" else "a number"
+            raise BakeError(f"{name} must be {want}, got {type(value).__name__} {value!r}")
+        if kind == "float" and not np.isfinite(value):
+            raise BakeError(f"{name} must be finite, got {value!r}")
+        if lo is not None and (value <= lo if name in _EXCLUSIVE_MIN else value < lo):
+            raise BakeError(f"{name} must be {'>' if name in _EXCLUSIVE_MIN else '>='} {lo}, got {value!r}")
+        if hi is not None and value > hi:
+            raise BakeError(f"{name} must be <= {hi}, got {value!r}")
 
 
 @dataclass
 class VolumeStats:
+    """One volume's result."""
+
     path: str
+    """Prim path of the volume."""
     resolution: tuple[int, int, int]
+    """Voxels per local axis (x, y, z)."""
     voxels: int
+    """Voxel count."""
     rays: int
+    """Rays traced for it (closest-hit and shadow rays)."""
     seconds: float
+    """Wall seconds spent tracing it."""
     invalid: int
+    """Voxels found inside geometry and filled from valid neighbours."""
     mean_L0: list[float]
+    """Mean L0 over its voxels (RGB, radiance units of the stage's lights)."""
     baked: bool
+    """False when lightVolume:bake is false and earlier results were kept."""
     vdb_file: str = ""
-    samples: float = 0.0                # mean direction samples per voxel
-    error_L0: float = 0.0               # estimated relative RMS errors (see ProbeResult)
+    """Its OpenVDB file (absolute path when baked now, the authored asset path when kept)."""
+    samples: float = 0.0
+    """Mean direction samples per traced voxel."""
+    error_L0: float = 0.0
+    """Estimated relative RMS error of L0 (see ProbeResult.summary_error)."""
     error_L1: float = 0.0
+    """Estimated relative RMS error of L1, relative to the mean L0."""
 
 
 @dataclass
 class BakeResult:
+    """What a bake wrote and what it cost."""
+
     layer: str
+    """The layer that holds the results: a file path, or a live stage's edit target identifier."""
     atlas_file: str
+    """Absolute path of the packed atlas (.exr)."""
     volumes: list[VolumeStats]
+    """Per volume statistics, in stage order."""
     rays: int
+    """Rays traced in total."""
     seconds: float
+    """Wall seconds of the whole bake."""
     trace_seconds: float
+    """Wall seconds spent tracing."""
     lights: int
+    """UsdLux lights baked (runtime point-light volumes not counted)."""
     triangles: int
+    """Triangles in the traced scene."""
     warnings: list[str] = field(default_factory=list)
-    point_lights: list[str] = field(default_factory=list)   # lights packed for run time
+    """One line each: problems that did not stop the bake."""
+    point_lights: list[str] = field(default_factory=list)
+    """Prim paths of the lights packed for run time (PointLightVolumeAPI)."""
+    samples: int = 0
+    """Direction samples per voxel and round actually used (options.samples rounded up to a
+    multiple of the sampler's replicates)."""
 
     @property
     def voxels(self) -> int:
+        """Voxels baked now (kept volumes not counted)."""
         return sum(v.voxels for v in self.volumes if v.baked)
 
     @property
     def rays_per_second(self) -> float:
+        """Rays per wall second of tracing."""
         return self.rays / self.trace_seconds if self.trace_seconds > 0 else 0.0
 
 
@@ -92,7 +184,7 @@ def _asset(st: Usd.Stage, prim_path: str, name: str):
     """The resolved asset authored at prim_path.name, or None."""
     attr = st.GetPrimAtPath(prim_path).GetAttribute(name)
     value = attr.Get() if attr else None
-    return value if value is not None and value.resolvedPath else None
+    return value if isinstance(value, Sdf.AssetPath) and value.resolvedPath else None
 
 
 def _vdb_names(paths: list[str]) -> dict[str, str]:
@@ -106,7 +198,7 @@ def _existing(prim: Usd.Prim, volume) -> tuple[np.ndarray, np.ndarray] | None:
     """Results of an earlier bake of a volume with lightVolume:bake = false."""
     attr = prim.GetAttribute(schema.VDB_FILE)
     asset = attr.Get() if attr else None
-    if not asset or not asset.resolvedPath:
+    if not isinstance(asset, Sdf.AssetPath) or not asset.resolvedPath:
         return None
     try:
         data = vdb.read(asset.resolvedPath)
@@ -115,87 +207,185 @@ def _existing(prim: Usd.Prim, volume) -> tuple[np.ndarray, np.ndarray] | None:
     return data["L0"].astype(np.float64), data["L1"].astype(np.float64), tuple(data["resolution"])
 
 
+def _merge_options(options: BakeOptions | None, kwargs: dict) -> BakeOptions:
+    """options= or keywords, never both; unknown keywords and wrong types are BakeErrors."""
+    known = {f.name for f in fields(BakeOptions)}
+    unknown = sorted(set(kwargs) - known)
+    if unknown:
+        raise BakeError(f"unknown bake option {unknown[0]!r}; options are {', '.join(sorted(known))}")
+    if options is not None and kwargs:
+        raise BakeError(f"options given twice: options= and {', '.join(sorted(kwargs))}=; pass one or the other "
+                        "(dataclasses.replace(options, ...) makes a changed copy)")
+    opts = BakeOptions(**kwargs) if options is None else options
+    check_options(opts)
+    return opts
+
+
+def _check_arguments(stage, output, data_dir, progress, cancel) -> None:
+    if not isinstance(stage, (Usd.Stage, str, os.PathLike)):
+        raise BakeError(f"stage must be a Usd.Stage or a file path, got {type(stage).__name__}")
+    for name, value in (("output", output), ("data_dir", data_dir)):
+        if value is not None and not isinstance(value, (str, os.PathLike)):
+            raise BakeError(f"{name} must be a file path (str or os.PathLike) or None, got {type(value).__name__}")
+        if value is not None and not os.fspath(value):
+            raise BakeError(f"{name} must not be empty")
+    if progress is not None and not callable(progress):
+        raise BakeError(f"progress must be a callable (fraction, status), got {type(progress).__name__}")
+    if cancel is not None and not callable(getattr(cancel, "is_set", None)):
+        raise BakeError(f"cancel must be a threading.Event (an object with is_set()), got {type(cancel).__name__}")
+
+
+def _check_output_name(output: Path) -> None:
+    if output.suffix.lower() not in USD_LAYER_SUFFIXES:
+        raise BakeError(f"{output}: the output must be a USD layer named .usda, .usdc or .usd "
+                        f"(got {output.suffix or 'no extension'})")
+
+
+def _check_in_place(layer_path: Path) -> None:
+    """An input layer authored in place must be in a format USD writes, and writable."""
+    fmt = Sdf.FileFormat.FindByExtension(layer_path.suffix.lstrip(".")) if layer_path.suffix else None
+    if fmt is None or not fmt.SupportsWriting() or layer_path.suffix.lower() not in USD_LAYER_SUFFIXES:
+        raise BakeError(f"{layer_path}: USD cannot write {layer_path.suffix or 'this'} layers in place; bake into "
+                        "a new layer with -o OUT.usda (output=)")
+    check_replaceable(layer_path, "input layer")
+
+
+def _check_folder(folder: Path, what: str) -> None:
+    if not folder.is_dir():
+        raise BakeError(f"{folder}: {what} does not exist")
+    if not os.access(folder, os.W_OK):
+        raise BakeError(f"{folder}: {what} is not writable")
+
+
+@dataclass
+class _Destination:
+    """Where a bake's results go."""
+    layer: Path | None          # the layer file written (None: authored in memory only)
+    data_dir: Path              # where the VDBs and the atlas go
+    anchor: Path | None         # folder asset paths are relative to (None: absolute paths)
+    stem: str                   # file-name prefix of the data files
+    mode: str                   # "in-place", "sublayer", "flatten" or "live"
+
+
+def _destination(st: Usd.Stage, live: bool, in_path: str, output, data_dir) -> _Destination:
+    data = Path(data_dir).resolve() if data_dir is not None else None
+    if output is not None:
+        out = Path(output).resolve()
+        _check_output_name(out)
+        check_replaceable(out)
+        used = {Path(l.realPath).resolve() for l in st.GetUsedLayers() if l.realPath}
+        if out in used:
+            raise BakeError(f"{out}: the output is a layer of the input stage; "
+                            "omit -o to author into the input, or name a new file")
+        dirty = live and (not in_path or any(l.dirty for l in st.GetLayerStack(includeSessionLayers=True)))
+        mode = "flatten" if dirty else "sublayer"
+        return _Destination(out, data or out.parent, out.parent, out.stem, mode)
+    if live:
+        target = st.GetEditTarget().GetLayer()
+        if not target.GetFileFormat().SupportsEditing():
+            raise BakeError(f"{target.identifier}: the edit target's format cannot be edited; set another edit "
+                            "target layer, or pass output=")
+        if target.realPath:
+            where = Path(target.realPath).resolve().parent
+            return _Destination(None, data or where, where, Path(target.realPath).stem, "live")
+        if data is None:
+            raise BakeError(f"{target.identifier}: the edit target is not a file on disk; pass data_dir= (a folder "
+                            "for the VDB and atlas files) or output= (a new layer holding the stage and the bake)")
+        name = Path(st.GetRootLayer().realPath or "").stem or "stage"
+        return _Destination(None, data, None, name, "live")
+    layer = Path(in_path).resolve()
+    _check_in_place(layer)
+    return _Destination(layer, data or layer.parent, layer.parent, layer.stem, "in-place")
+
+
+class _Stopped(BaseException):
+    """Raised inside the tracing threads to stop them (cancel, Ctrl-C, SIGTERM)."""
+
+
 def bake(stage: Usd.Stage | str | os.PathLike, output: str | os.PathLike | None = None,
-         options: BakeOptions | None = None, **kwargs) -> BakeResult:
-    """Bake every LightVolumeAPI prim of a stage; see the module doc for the three modes."""
-    opts = options or BakeOptions(**kwargs)
+         options: BakeOptions | None = None, *, data_dir: str | os.PathLike | None = None,
+         progress: ProgressCallback | None = None, cancel: threading.Event | None = None,
+         **kwargs) -> BakeResult:
+    """Bake every LightVolumeAPI prim of a stage into VDB files, one EXR atlas and USD attributes.
+
+    stage     a file path, or a live Usd.Stage (a DCC's session stage, saved or not)
+    output    None: a path is authored in place (its root layer, atomically); a live stage
+              is authored into its current edit target, in memory (the caller saves).
+              A path (.usda, .usdc, .usd): a new layer that sublayers the input and holds
+              only the bake; for a live stage with unsaved or anonymous layers it holds the
+              flattened stage and the bake (an in-memory layer cannot be sublayered).
+    options   a BakeOptions, or its fields as keywords (samples=512, ...), not both.
+    data_dir  folder for the VDB and atlas files (default: beside the layer written; a live
+              stage whose edit target is not on disk needs it, or output=).
+    progress  progress(fraction, status) with fraction in [0, 1], called from the calling
+              thread about ten times a second while tracing, and at each step.
+    cancel    a threading.Event; once set, the bake stops within one chunk of work and raises
+              BakeCancelled, leaving files and the stage exactly as before (as Ctrl-C does).
+
+    Returns a BakeResult; raises BakeError (one line naming the file, prim or argument) for
+    bad input.  Never moves, renames or deletes anything but its own outputs."""
+    opts = _merge_options(options, kwargs)
+    _check_arguments(stage, output, data_dir, progress, cancel)
     t_start = _time.perf_counter()
     live = isinstance(stage, Usd.Stage)
     if live:
         in_path = stage.GetRootLayer().realPath
         st = stage
     else:
-        in_path = str(stage)
+        in_path = os.fspath(stage)
+        if output is None and Path(in_path).is_file():
+            _check_in_place(Path(in_path).resolve())      # before any work
         st = open_stage(in_path)
-    if opts.samples < 1:
-        raise BakeError(f"samples must be >= 1, got {opts.samples}")
-    if opts.target_error is not None and not opts.target_error > 0:
-        raise BakeError(f"target error must be > 0, got {opts.target_error}")
-    if opts.time_budget is not None and not opts.time_budget > 0:
-        raise BakeError(f"time budget must be > 0 seconds, got {opts.time_budget}")
+    dest = _destination(st, live, in_path, output, data_dir)
+    _check_folder(dest.data_dir, "data folder" if data_dir is not None else "output folder")
+    if dest.layer is not None:
+        _check_folder(dest.layer.parent, "output folder")
+    lock_path = dest.layer or dest.data_dir / f"{dest.stem}.lightvolumes.exr"
+    with output_lock(lock_path):
+        return _bake_locked(st, live, in_path, output, dest, opts, progress, cancel, t_start)
+
+
+def _bake_locked(st, live, in_path, output, dest, opts, progress, cancel, t_start) -> BakeResult:
+    def report(fraction: float, status: str) -> None:
+        if cancel is not None and cancel.is_set():
+            raise BakeCancelled("bake cancelled; nothing was written and the stage is as it was")
+        if progress is not None:
+            progress(float(min(max(fraction, 0.0), 1.0)), status)
+
+    report(0.0, "reading the stage")
     timecode = Usd.TimeCode.Default() if opts.time is None else Usd.TimeCode(opts.time)
+    check_inputs(st, timecode)
     scene = read_scene(st, timecode)
     packed = pointlights.pack_stage(st, timecode)         # runtime lights: never baked
+    name = in_path or st.GetRootLayer().identifier
     if not scene.volumes:
-        raise BakeError(f"{in_path or st.GetRootLayer().identifier}: no prim has LightVolumeAPI; nothing to bake")
+        raise BakeError(f"{name}: no prim has LightVolumeAPI; nothing to bake")
     if not scene.lights and not np.any(scene.emission > 0) and not packed:
-        msg = f"{in_path}: no lights and no emissive geometry: all volumes bake to zero"
-        scene.warnings.append(msg)
-        log.warning(msg)
-
-    # Where the results go.
-    if output is not None:
-        out_layer_path = Path(output).resolve()
-        used = {Path(l.realPath).resolve() for l in st.GetUsedLayers() if l.realPath}
-        if out_layer_path in used:
-            raise BakeError(f"{out_layer_path}: the output is a layer of the input stage; "
-                            "omit -o to author into the input, or name a new file")
-        if not in_path:
-            raise BakeError("the stage has no file on disk to sublayer: save it first, or bake without output=")
-    elif live:
-        target = st.GetEditTarget().GetLayer()
-        if not target.realPath:
-            raise BakeError(f"{target.identifier}: the edit target is not a file on disk; set an edit target "
-                            "layer that is, or pass output=")
-        out_layer_path = Path(target.realPath).resolve()   # data files beside the layer authored
-    elif in_path:
-        out_layer_path = Path(in_path).resolve()
-    else:
-        raise BakeError("the stage has no file on disk: pass output= (a layer path) for the results")
-    out_dir = out_layer_path.parent
-    if not out_dir.is_dir():
-        raise BakeError(f"{out_dir}: output folder does not exist")
-    if not os.access(out_dir, os.W_OK):
-        raise BakeError(f"{out_dir}: output folder is not writable")
-    stem = out_layer_path.stem
+        _warn(scene.warnings, f"{name}: no lights and no emissive geometry: all volumes bake to zero")
 
     tracer = Tracer(scene.vertices, scene.triangles)
     integ = ProbeIntegrator(scene, tracer, opts.samples, opts.seed, opts.threads, opts.max_depth, opts.qmc)
+    if integ.samples != opts.samples:
+        _warn(scene.warnings, f"samples {opts.samples} rounded up to {integ.samples} (a multiple of the "
+                              f"{integ.replicates} independent replicates the error estimate needs)")
     deadline = None if opts.time_budget is None else _time.perf_counter() + opts.time_budget
     adaptive = opts.target_error is not None or opts.time_budget is not None
     target = opts.target_error if opts.target_error is not None else (0.0 if adaptive else None)
     max_samples = opts.max_samples or (64 * integ.samples if adaptive else None)
-    total = sum(v.voxel_count for v in scene.volumes if v.bake)
+    todo = [v for v in scene.volumes if v.bake]
+    total = max(1, sum(v.voxel_count for v in todo))
     done = [0]
-    lock = threading.Lock()
-
-    def tick(n):                          # called from worker threads
-        with lock:
-            done[0] += n
-            if opts.progress:
-                opts.progress(done[0], max(total, done[0]))
 
     stats: list[VolumeStats] = []
     baked: list[tuple] = []
+    missed: list[str] = []
     trace_seconds = 0.0
     for vi, vol in enumerate(scene.volumes):
         prim = st.GetPrimAtPath(vol.path)
         if not vol.bake:
             prev = _existing(prim, vol)
             if prev is None:
-                msg = f"{vol.path}: lightVolume:bake is false but it has no earlier results; left out"
-                scene.warnings.append(msg)
-                log.warning(msg)
+                _warn(scene.warnings, f"{vol.path}: lightVolume:bake is false but it has no earlier results; left out")
                 continue
             L0, L1, res = prev
             vol.resolution = res
@@ -204,7 +394,10 @@ def bake(stage: Usd.Stage | str | os.PathLike, output: str | os.PathLike | None 
         rays0 = tracer.rays
         t0 = _time.perf_counter()
         pts = vol.centres_world() - scene.origin
-        res = integ.run(pts, vol.path, vi, tick, target_error=target, deadline=deadline, max_samples=max_samples)
+        status = f"tracing {vol.path} ({len([b for b in baked if b[7]]) + 1} of {len(todo)})"
+        res = _traced(lambda tick: integ.run(pts, vol.path, vi, tick, target_error=target, deadline=deadline,
+                                             max_samples=max_samples),
+                      lambda: report(min(done[0] / total, 0.999), status), done, cancel)
         dt = _time.perf_counter() - t0
         trace_seconds += dt
         valid = ~validity.invalid_mask(res.backface)
@@ -215,59 +408,141 @@ def bake(stage: Usd.Stage | str | os.PathLike, output: str | os.PathLike | None 
             L0, L1 = both[:, :3], both[:, 3:].reshape(-1, 3, 3)
         if not (np.all(np.isfinite(L0)) and np.all(np.isfinite(L1))):
             raise BakeError(f"{vol.path}: the bake produced non-finite values (please report this scene)")
+        if opts.target_error is not None:
+            miss = _missed(res, valid, opts.target_error)
+            if miss:
+                missed.append(f"{vol.path} ({miss})")
         baked.append((vol, L0, L1, valid.astype(np.float64), tracer.rays - rays0, dt, int((~valid).sum()), True, res))
+    if missed:
+        _warn(scene.warnings, f"target error {opts.target_error:g} not reached in {', '.join(missed)}; raise "
+                              "max_samples (--max-samples) or time_budget (--time-budget)")
+    if not baked:
+        off = ", ".join(v.path for v in scene.volumes)
+        raise BakeError(f"{name}: nothing to bake: every volume has lightVolume:bake = false and none has "
+                        f"earlier results ({off}); set lightVolume:bake = true on one")
+    report(0.999, "writing files")
 
     atlas = atlas_io.build([(v.path, v.resolution, L0, sh.dering(L0, L1) if opts.dering else L1)
                             for v, L0, L1, *_ in baked])
     scene.warnings.extend(f"{p}: values beyond the half-float range clamped in the atlas" for p in atlas.clamped)
-    atlas_path = out_dir / f"{stem}.lightvolumes.exr"
+    atlas_path = dest.data_dir / f"{dest.stem}.lightvolumes.exr"
 
     names = _vdb_names([v.path for v, *_ in baked])
-    if output is not None:   # never overwrite data files that the input's own opinions point at
+    if dest.mode != "in-place":   # never overwrite data files that the input's own opinions point at
         inputs = {Path(a.resolvedPath).resolve() for v in scene.volumes
                   for a in (_asset(st, v.path, schema.VDB_FILE), _asset(st, v.path, schema.ATLAS_FILE)) if a}
-        clash = inputs & ({atlas_path.resolve()} | {(out_dir / f"{stem}.{n}.vdb").resolve() for n in names.values()})
+        mine = {atlas_path.resolve()} | {(dest.data_dir / f"{dest.stem}.{n}.vdb").resolve() for n in names.values()}
+        clash = inputs & mine if dest.mode != "live" else set()
         if clash:
             raise BakeError(f"{sorted(clash)[0]}: the input stage uses this file; choose another output name")
-    target = st.GetEditTarget().GetLayer() if live and output is None else None
+    target = st.GetEditTarget().GetLayer() if dest.mode == "live" else None
     snapshot = None
     if target is not None:
         snapshot = Sdf.Layer.CreateAnonymous(".usda")
         snapshot.TransferContent(target)
     try:
-        _store(st, scene, baked, atlas, atlas_path, out_dir, out_layer_path, in_path, stem, output, live, opts, stats,
-               packed, names)
+        _store(st, scene, baked, atlas, atlas_path, dest, in_path, opts, stats, packed, names, report)
     except BaseException:
-        if not live and output is None:
+        if dest.mode == "in-place":
             st.GetRootLayer().Reload(force=True)      # drop what was authored in memory
         if snapshot is not None:
             target.TransferContent(snapshot)          # the live stage's layer as it was
         raise
-    return BakeResult(str(out_layer_path), str(atlas_path), stats, tracer.rays, _time.perf_counter() - t_start,
+    report(1.0, "done")
+    layer_name = str(dest.layer) if dest.layer is not None else target.identifier
+    return BakeResult(layer_name, str(atlas_path), stats, tracer.rays, _time.perf_counter() - t_start,
                       trace_seconds, len(scene.lights), len(scene.triangles), scene.warnings,
-                      [p.path for p in packed])
+                      [p.path for p in packed], integ.samples)
 
 
-def _store(st, scene, baked, atlas, atlas_path, out_dir, out_layer_path, in_path, stem, output, live, opts, stats,
-           packed, names):
+def _warn(warnings: list[str], msg: str) -> None:
+    warnings.append(msg)
+    log.warning(msg)
+
+
+def _missed(res, valid: np.ndarray, target: float) -> str:
+    """'k of n voxels, worst e' for the traced valid voxels above the target error ('' if none)."""
+    traced = valid & (res.samples > 0)
+    err = res.error()[traced]
+    bad = err > target
+    if not bad.any():
+        return ""
+    worst = float(err.max())
+    return f"{int(bad.sum())} of {int(traced.sum())} voxels, worst {worst:.3g}"
+
+
+def _traced(run: Callable[[Callable[[int], None]], object], report: Callable[[], None], done: list[int],
+            cancel: threading.Event | None):
+    """run(tick) in a worker thread while this thread reports progress and watches `cancel`.
+
+    tick(n) (from the tracing threads, before and after each chunk) counts voxel passes and
+    raises _Stopped once a stop is asked for: cancel set, a progress callback that raised, or
+    KeyboardInterrupt / SystemExit here (Ctrl-C, SIGTERM).  The worker is always joined before
+    this returns or raises, so nothing keeps writing afterwards."""
+    stop = threading.Event()
+    lock = threading.Lock()
+    box: dict = {}
+
+    def tick(n: int) -> None:
+        if stop.is_set() or (cancel is not None and cancel.is_set()):
+            raise _Stopped()
+        with lock:
+            done[0] += n
+
+    def work() -> None:
+        try:
+            box["result"] = run(tick)
+        except BaseException as e:   # handed to the calling thread
+            box["error"] = e
+
+    worker = threading.Thread(target=work, name="usdlightvol-bake", daemon=True)
+    worker.start()
+    try:
+        while worker.is_alive():
+            worker.join(0.1)
+            report()
+    except BaseException:
+        stop.set()
+        while worker.is_alive():
+            worker.join(0.1)
+        raise
+    error = box.get("error")
+    if isinstance(error, _Stopped):
+        report()                     # raises BakeCancelled when cancel is set
+        raise BakeCancelled("bake stopped; nothing was written and the stage is as it was")
+    if error is not None:
+        raise error
+    return box["result"]
+
+
+def _asset_path(path: Path, anchor: Path | None) -> str:
+    """An asset path to a file written: relative to the authoring layer's folder, or absolute
+    when that layer is not on disk (a relative path could not be resolved)."""
+    return str(Path(path).resolve()) if anchor is None else relative_asset(path, anchor)
+
+
+def _store(st, scene, baked, atlas, atlas_path, dest: _Destination, in_path, opts, stats, packed, names, report):
     """Write the atlas, the VDBs and the layer through temporary files; rename at the end."""
     with AtomicFiles() as files:
         atlas_io.write(files.reserve(atlas_path), atlas)
-        if live and output is None:
+        if dest.mode == "live":
             layer = st.GetEditTarget().GetLayer()
-        elif output is None:
+        elif dest.mode == "in-place":
             layer = st.GetRootLayer()
+        elif dest.mode == "flatten":
+            layer = st.Flatten()
         else:
             layer = Sdf.Layer.CreateAnonymous(".usda")
-            layer.subLayerPaths.append(relative_asset(in_path, out_dir))
+            layer.subLayerPaths.append(relative_asset(in_path, dest.anchor))
             root = st.GetRootLayer()
             layer.pseudoRoot.SetInfo("upAxis", UsdGeom.GetStageUpAxis(st))
             layer.pseudoRoot.SetInfo("metersPerUnit", UsdGeom.GetStageMetersPerUnit(st))
             if root.defaultPrim:
                 layer.defaultPrim = root.defaultPrim
+        anchor = dest.anchor
         with Sdf.ChangeBlock():
             for (vol, L0, L1, valid, rays, secs, invalid, fresh, res), entry in zip(baked, atlas.entries):
-                vdb_path = out_dir / f"{stem}.{names[vol.path]}.vdb"
+                vdb_path = dest.data_dir / f"{dest.stem}.{names[vol.path]}.vdb"
                 traced = res.samples[res.samples > 0] if res is not None else np.zeros(0)
                 samples = float(traced.mean()) if len(traced) else 0.0    # over the voxels traced
                 error = res.summary_error(valid > 0) if res is not None else (0.0, 0.0)
@@ -276,12 +551,12 @@ def _store(st, scene, baked, atlas, atlas_path, out_dir, out_layer_path, in_path
                               {"samples": int(round(samples)), "seed": opts.seed, "rays": str(rays),
                                "estimatedErrorL0": error[0], "estimatedErrorL1": error[1]},
                               res.se_L0, res.se_L1)
-                    vdb_asset = relative_asset(vdb_path, out_dir)
+                    vdb_asset = _asset_path(vdb_path, anchor)
                 else:   # kept results: re-point at the existing file from the layer written
                     kept = st.GetPrimAtPath(vol.path).GetAttribute(schema.VDB_FILE).Get().resolvedPath
-                    vdb_asset = relative_asset(kept, out_dir)
+                    vdb_asset = _asset_path(Path(kept), anchor)
                 values = volume_values(world=vol.world, resolution=vol.resolution,
-                                       atlas_asset=relative_asset(atlas_path, out_dir), vdb_asset=vdb_asset,
+                                       atlas_asset=_asset_path(atlas_path, anchor), vdb_asset=vdb_asset,
                                        uvw=entry, samples=int(round(samples)), rays=rays, seconds=secs,
                                        invalid=invalid, mean_l0=L0.mean(axis=0), error=error)
                 if not fresh:
@@ -300,9 +575,10 @@ def _store(st, scene, baked, atlas, atlas_path, out_dir, out_layer_path, in_path
             for light in packed:
                 pointlights.author(layer, light, light.path)
             pointlights.clear_stale(layer, {light.path for light in packed})
-        if not (live and output is None):
-            tmp = files.reserve(out_layer_path)
+        report(0.999, "writing files")                 # the last point where a cancel is honoured
+        if dest.layer is not None:
+            tmp = files.reserve(dest.layer)
             if not layer.Export(tmp):
-                raise BakeError(f"{out_layer_path}: cannot write layer")
-    if not live and output is None:
+                raise BakeError(f"{dest.layer}: cannot write layer")
+    if dest.mode == "in-place":
         st.GetRootLayer().Reload(force=True)           # in memory == on disk again

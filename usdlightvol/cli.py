@@ -4,10 +4,27 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import os
+import signal
 import sys
 
-from .errors import BakeError
+from .errors import BakeBusy, BakeCancelled, BakeError
+
+EXIT_OK, EXIT_ERROR, EXIT_USAGE, EXIT_INTERNAL, EXIT_BUSY = 0, 1, 2, 70, 75
+EXIT_SIGINT, EXIT_SIGTERM = 128 + signal.SIGINT, 128 + signal.SIGTERM
+
+EXIT_CODES = f"""\
+exit codes:
+  {EXIT_OK}    success
+  {EXIT_ERROR}    bad input or a failed bake (one line on stderr naming the file, prim or option)
+  {EXIT_USAGE}    bad command-line arguments (a wrong type or a value out of range)
+  {EXIT_INTERNAL}   internal error (a bug: please report it; USDLIGHTVOL_DEBUG=1 shows the traceback)
+  {EXIT_BUSY}   another bake is writing the same output (advisory lock); retry when it is done
+  {EXIT_SIGINT}  interrupted (Ctrl-C, SIGINT)
+  {EXIT_SIGTERM}  terminated (SIGTERM)
+With --json, an error is printed on stdout as {{"error": message, "exit_code": code}}.
+"""
 
 DESCRIPTION = """\
 Bake L1 spherical-harmonic light volumes for every prim with LightVolumeAPI in a USD stage.
@@ -33,49 +50,91 @@ examples:
   usdlightvol bake shot.usda --json > stats.json
 
 quality: noise falls as 1/sqrt(samples); the summary's rays/s tells the machine's speed.
-exit codes: 0 success, 1 bad input or failed bake (one line on stderr), 130 interrupted,
-            70 internal error.
-A failed or interrupted bake leaves the input layer untouched and no partial files.
+samples: the sampler splits them into 8 independent replicates, so N above 8 that is not a
+  multiple of 8 is rounded up (the bake says so in a warning and in --json "samples").
+A failed, interrupted or terminated bake leaves the input layer untouched and no partial
+files; the bake never moves, renames or deletes anything but its own outputs.
 """
 
 
-def _positive(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
-    return value
+class _UsageError(Exception):
+    """A bad command line (argparse's error), reported in one line with exit code 2."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):
+        raise _UsageError(f"{self.prog}: {message}")
+
+
+class _Terminated(KeyboardInterrupt):
+    """SIGTERM, unwound exactly like Ctrl-C."""
+
+
+def _integer(lo: int, hi: int | None = None):
+    """An argparse type: a whole number in [lo, hi]."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text.strip())
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+        if value < lo or (hi is not None and value > hi):
+            bound = f"at least {lo}" if hi is None else f"between {lo} and {hi}"
+            raise argparse.ArgumentTypeError(f"must be {bound}, got {value}")
+        return value
+    return parse
+
+
+def _number(lo: float | None = None, exclusive: bool = True):
+    """An argparse type: a finite number, > lo (or >= lo when not exclusive)."""
+    def parse(text: str) -> float:
+        try:
+            value = float(text.strip())
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+        if not math.isfinite(value):
+            raise argparse.ArgumentTypeError(f"must be finite, got {text!r}")
+        if lo is not None and (value <= lo if exclusive else value < lo):
+            raise argparse.ArgumentTypeError(f"must be {'>' if exclusive else '>='} {lo:g}, got {value:g}")
+        return value
+    return parse
+
+
+_positive = _integer(1)
 
 
 def _parser() -> argparse.ArgumentParser:
     from . import __version__
 
-    p = argparse.ArgumentParser(prog="usdlightvol", description="Light-volume baker for OpenUSD: bakes L1 SH "
+    from .baker import MAX_SAMPLES_PER_ROUND, MAX_THREADS
+
+    p = _Parser(prog="usdlightvol", description="Light-volume baker for OpenUSD: bakes L1 SH "
                                 "light volumes (E(n)/pi ~= L0 + dot(L1, n)) into OpenVDB files and one EXR atlas.",
-                                epilog="start with: usdlightvol bake --help")
+                                epilog="start with: usdlightvol bake --help\n\n" + EXIT_CODES,
+                formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--version", action="version", version=f"usdlightvol {__version__}")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
     b = sub.add_parser("bake", help="bake the light volumes of a stage", description=DESCRIPTION,
-                       epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+                       epilog=EPILOG + "\n" + EXIT_CODES, formatter_class=argparse.RawDescriptionHelpFormatter)
     b.add_argument("stage", help="input stage (.usda, .usdc, .usd)")
     b.add_argument("-o", "--output", metavar="OUT.usda",
-                   help="write a new layer that sublayers STAGE and holds only the bake's opinions "
-                        "(default: author into STAGE's root layer)")
-    b.add_argument("--samples", type=int, default=None, metavar="N",
-                   help="direction samples per voxel (default 2048)")
-    b.add_argument("--seed", type=int, default=0, help="random seed; same seed, same result (default 0)")
-    b.add_argument("--target-error", type=float, default=None, metavar="E",
+                   help="write a new layer (.usda, .usdc or .usd; not a folder) that sublayers STAGE and "
+                        "holds only the bake's opinions (default: author into STAGE's root layer)")
+    b.add_argument("--samples", type=_integer(1, MAX_SAMPLES_PER_ROUND), default=None, metavar="N",
+                   help=f"direction samples per voxel, 1 to {MAX_SAMPLES_PER_ROUND} (default 2048; rounded up to "
+                        "a multiple of 8, reported)")
+    b.add_argument("--seed", type=_integer(0, 2 ** 63 - 1), default=0,
+                   help="random seed >= 0; same seed, same result (default 0)")
+    b.add_argument("--target-error", type=_number(0.0), default=None, metavar="E",
                    help="adaptive: keep sampling each voxel (in rounds of --samples) until its estimated "
                         "error is below E, relative to the volume's mean L0 (e.g. 0.01 = 1%%)")
-    b.add_argument("--time-budget", type=float, default=None, metavar="S",
+    b.add_argument("--time-budget", type=_number(0.0), default=None, metavar="S",
                    help="stop tracing after S wall seconds with the best result so far "
                         "(the first round of --samples always completes)")
-    b.add_argument("--max-samples", type=int, default=None, metavar="N",
+    b.add_argument("--max-samples", type=_integer(1, 1 << 31), default=None, metavar="N",
                    help="adaptive cap of samples per voxel (default 64 x --samples)")
-    b.add_argument("--threads", type=int, default=None, help="worker threads (default: all cores)")
-    b.add_argument("--time", type=float, default=None, metavar="T", help="time code to bake (default: default time)")
+    b.add_argument("--threads", type=_integer(1, MAX_THREADS), default=None,
+                   help=f"worker threads, 1 to {MAX_THREADS} (default: all cores)")
+    b.add_argument("--time", type=_number(), default=None, metavar="T", help="time code to bake (default: default time)")
     b.add_argument("--dering", action="store_true",
                    help="dering L1 in the atlas as the reference system does at pack time "
                         "(L1 <- normalize(L1) min(L0, 0.565 |L1|), so L0 + dot(L1, n) >= 0); the .vdb stays raw")
@@ -96,9 +155,9 @@ def _parser() -> argparse.ArgumentParser:
     pv.add_argument("--camera", metavar="PRIM", help="a UsdGeom.Camera prim (default: frame the volumes)")
     pv.add_argument("--size", default="480x360", metavar="WxH", help="image size (default 480x360)")
     pv.add_argument("--reference", action="store_true", help="also path-trace the view and compare")
-    pv.add_argument("--reference-samples", type=_positive, default=256, metavar="N",
+    pv.add_argument("--reference-samples", type=_integer(1, 1 << 16), default=256, metavar="N",
                     help="paths per pixel for --reference (default 256)")
-    pv.add_argument("--exposure", type=float, default=None, metavar="EV", help="stops (default: automatic)")
+    pv.add_argument("--exposure", type=_number(), default=None, metavar="EV", help="stops (default: automatic)")
     pv.add_argument("--json", action="store_true", help="print what was written as JSON")
 
     sl = sub.add_parser("slices", help="PNG slices of the baked L0, L1 direction and validity of volumes",
@@ -109,15 +168,15 @@ def _parser() -> argparse.ArgumentParser:
     sl.add_argument("volumes", nargs="*", metavar="VOLUME_PRIM", help="volume prims (default: every baked one)")
     sl.add_argument("-o", "--output", default=".", metavar="DIR_OR_PREFIX", help="folder or file prefix")
     sl.add_argument("--axis", choices=["x", "y", "z"], default="y", help="slices perpendicular to (default y)")
-    sl.add_argument("--count", type=_positive, default=None, help="number of slices (default: all, at most 16)")
-    sl.add_argument("--scale", type=_positive, default=None, metavar="PX", help="pixels per voxel")
+    sl.add_argument("--count", type=_integer(1, 4096), default=None, help="number of slices (default: all, at most 16)")
+    sl.add_argument("--scale", type=_integer(1, 256), default=None, metavar="PX", help="pixels per voxel")
 
     inf = sub.add_parser("info", help="list volumes, lights, memory and an estimated bake time",
                          description="Describe a stage's light volumes (resolution, voxels, memory in the VDB "
                                      "and in the atlas, bake status and estimated error), its lights and "
                                      "geometry, and estimate the bake time from a one-second test bake.")
     inf.add_argument("stage")
-    inf.add_argument("--samples", type=_positive, default=None, help="samples per voxel for the estimate")
+    inf.add_argument("--samples", type=_integer(1, MAX_SAMPLES_PER_ROUND), default=None, help="samples per voxel for the estimate")
     inf.add_argument("--no-measure", action="store_true", help="no test bake: assume a typical speed")
     inf.add_argument("--json", action="store_true", help="print as JSON")
     return p
@@ -204,44 +263,79 @@ def _as_json(result) -> str:
         "layer": result.layer, "atlas": result.atlas_file, "seconds": result.seconds,
         "trace_seconds": result.trace_seconds, "rays": result.rays, "rays_per_second": result.rays_per_second,
         "voxels": result.voxels, "lights": result.lights, "triangles": result.triangles,
-        "warnings": result.warnings,
+        "samples": result.samples, "warnings": result.warnings,
         "volumes": [v.__dict__ for v in result.volumes],
     }, indent=2)
 
 
 def _cmd_bake(args) -> int:
-    from . import baker as bake_mod  # heavy imports after argument parsing (fast --help)
+    from . import baker as bake_mod
 
     bar = None
 
-    def progress(done, total):
+    def progress(fraction: float, status: str) -> None:
         nonlocal bar
-        if args.quiet:
+        if args.quiet or fraction <= 0.0:
             return
         if bar is None:                       # created on first progress: errors come first
             from tqdm import tqdm
-            bar = tqdm(total=total, unit="voxel", file=sys.stderr, dynamic_ncols=True, leave=False,
-                       desc="baking")
-        bar.n = done
+            bar = tqdm(total=1000, file=sys.stderr, dynamic_ncols=True, leave=False,
+                       bar_format="{desc}: {percentage:3.0f}%|{bar}| [{elapsed}<{remaining}]")
+        bar.set_description_str(status, refresh=False)
+        bar.n = int(round(1000 * fraction))
         bar.refresh()
 
-    opts = bake_mod.BakeOptions(seed=args.seed, threads=args.threads, time=args.time, progress=progress,
+    opts = bake_mod.BakeOptions(seed=args.seed, threads=args.threads, time=args.time,
                                 target_error=args.target_error, time_budget=args.time_budget,
                                 max_samples=args.max_samples, probes=not args.no_probes,
                                 dering=args.dering)
     if args.samples is not None:
         opts.samples = args.samples
     try:
-        result = bake_mod.bake(args.stage, output=args.output, options=opts)
+        result = bake_mod.bake(args.stage, output=args.output, options=opts, progress=progress)
     finally:
         if bar is not None:
             bar.close()
     print(_as_json(result) if args.json else _summary_table(result))
-    return 0
+    return EXIT_OK
+
+
+def _on_sigterm(signum, frame):
+    raise _Terminated()
+
+
+def _fail(json_mode: bool, code: int, message: str, kind: str = "error") -> int:
+    """One line on stderr; with --json also {"error", "exit_code"} on stdout."""
+    print(f"usdlightvol: {kind}: {message}" if kind else f"usdlightvol: {message}", file=sys.stderr)
+    if json_mode:
+        print(json.dumps({"error": message, "kind": kind or "interrupted", "exit_code": code}))
+    return code
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = _parser().parse_args(argv)
+    argv = list(sys.argv[1:] if argv is None else argv)
+    json_mode = "--json" in argv
+    previous = signal.signal(signal.SIGTERM, _on_sigterm) if _main_thread() else None
+    try:
+        return _main(argv, json_mode)
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+
+
+def _main_thread() -> bool:
+    import threading
+    return threading.current_thread() is threading.main_thread()
+
+
+def _main(argv: list[str], json_mode: bool) -> int:
+    try:
+        args = _parser().parse_args(argv)
+    except _UsageError as e:
+        _fail(json_mode, EXIT_USAGE, f"{e} (see usdlightvol --help)")
+        return EXIT_USAGE
+    except _Terminated:
+        return _fail(json_mode, EXIT_SIGTERM, "terminated (SIGTERM)", "")
     logging.basicConfig(level=logging.ERROR if getattr(args, "quiet", False) else logging.WARNING,
                         format="usdlightvol: warning: %(message)s", stream=sys.stderr)
     try:
@@ -253,26 +347,29 @@ def main(argv: list[str] | None = None) -> int:
             return _cmd_slices(args)
         if args.command == "info":
             return _cmd_info(args)
-    except BakeError as e:
-        print(f"usdlightvol: error: {e}", file=sys.stderr)
-        return 1
+    except _Terminated:
+        return _fail(json_mode, EXIT_SIGTERM, "terminated (SIGTERM); the input is untouched and no partial "
+                     "files were left", "")
     except KeyboardInterrupt:
-        print("usdlightvol: interrupted; the input is untouched and no partial files were left", file=sys.stderr)
-        return 130
+        return _fail(json_mode, EXIT_SIGINT, "interrupted; the input is untouched and no partial files were left",
+                     "")
+    except BakeBusy as e:
+        return _fail(json_mode, EXIT_BUSY, str(e))
+    except BakeCancelled as e:
+        return _fail(json_mode, EXIT_SIGINT, str(e), "")
+    except BakeError as e:
+        return _fail(json_mode, EXIT_ERROR, str(e))
     except MemoryError:
-        print("usdlightvol: error: out of memory; lower the resolution or --samples", file=sys.stderr)
-        return 1
+        return _fail(json_mode, EXIT_ERROR, "out of memory; lower the resolution or --samples")
     except OSError as e:
-        print(f"usdlightvol: error: {e.filename or ''}: {e.strerror}", file=sys.stderr)
-        return 1
+        return _fail(json_mode, EXIT_ERROR, f"{e.filename or ''}: {e.strerror}")
     except Exception as e:  # never a traceback for users; USDLIGHTVOL_DEBUG=1 shows it
         if os.environ.get("USDLIGHTVOL_DEBUG"):
             raise
         msg = str(e).strip().splitlines()[0] if str(e).strip() else ""
-        print(f"usdlightvol: internal error: {type(e).__name__}: {msg} (USDLIGHTVOL_DEBUG=1 for details)",
-              file=sys.stderr)
-        return 70
-    return 2
+        return _fail(json_mode, EXIT_INTERNAL, f"{type(e).__name__}: {msg} (USDLIGHTVOL_DEBUG=1 for details)",
+                     "internal error")
+    return EXIT_USAGE
 
 
 if __name__ == "__main__":

@@ -11,6 +11,7 @@ added everywhere within their range.
 from __future__ import annotations
 
 import os
+import warnings
 from functools import lru_cache
 
 import numpy as np
@@ -28,8 +29,54 @@ INSIDE_TOLERANCE = 1e-4
 
 
 @lru_cache(maxsize=8)
-def _atlas(path: str, mtime: float) -> np.ndarray:
-    return atlas_io.read(path)
+def _cached_atlas(path: str, mtime: float, size: int) -> np.ndarray:
+    try:
+        image = atlas_io.read(path)
+    except BakeError:
+        raise
+    except Exception as e:            # truncated or corrupt file: OpenImageIO / numpy errors
+        detail = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        raise BakeError(f"{path}: cannot read atlas (truncated or corrupt?): {detail}") from None
+    if image.ndim != 4 or image.shape[3] != 4 or not image.size:
+        raise BakeError(f"{path}: cannot read atlas: unexpected shape {image.shape}")
+    return image
+
+
+def _atlas(path: str) -> np.ndarray:
+    """The atlas at path, cached while the file is unchanged (BakeError naming it if unreadable)."""
+    try:
+        st = os.stat(path)
+    except OSError as e:
+        raise BakeError(f"{path}: cannot read atlas: {e.strerror}") from None
+    return _cached_atlas(path, st.st_mtime, st.st_size)
+
+
+def _as_stage(stage) -> Usd.Stage:
+    if isinstance(stage, Usd.Stage):
+        return stage
+    if isinstance(stage, (str, os.PathLike)):
+        return open_stage(os.fspath(stage))
+    raise BakeError(f"stage must be a Usd.Stage or a file path, got {type(stage).__name__}")
+
+
+def _vectors(name: str, value, n: int | None = None) -> np.ndarray:
+    """value as a finite float64 (N, 3) array; with n given, (3,) or (1, 3) broadcast to (n, 3)."""
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise BakeError(f"{name} must be numbers in an (N, 3) array, got {type(value).__name__}") from None
+    if n is not None and arr.shape in ((3,), (1, 3)):
+        arr = np.broadcast_to(arr.reshape(1, 3), (n, 3))
+    if arr.ndim != 2 or arr.shape[1] != 3 or (n is not None and arr.shape[0] != n):
+        want = "(N, 3)" if n is None else f"({n}, 3) (one per point) or (3,) (one for all)"
+        hint = " (transposed? pass points.T)" if arr.ndim == 2 and arr.shape[0] == 3 and arr.shape[1] != 3 else ""
+        raise BakeError(f"{name} must have shape {want}, got {arr.shape}{hint}")
+    bad = ~np.all(np.isfinite(arr), axis=1)
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise BakeError(f"{name}: {int(bad.sum())} row(s) are not finite (NaN or Inf), the first at index {i}: "
+                        f"{arr[i].tolist()}")
+    return arr
 
 
 def sample_trilinear(image: np.ndarray, uvw: np.ndarray) -> np.ndarray:
@@ -53,27 +100,49 @@ def sample_trilinear(image: np.ndarray, uvw: np.ndarray) -> np.ndarray:
 
 
 def baked_volumes(stage: Usd.Stage) -> list[Usd.Prim]:
+    """The prims with an authored lightVolume:atlas:file (baked volumes)."""
     return [p for p in stage.Traverse() if p.GetAttribute(schema.ATLAS_FILE) and
             p.GetAttribute(schema.ATLAS_FILE).HasAuthoredValue()]
 
 
-def evaluate_sh(stage: Usd.Stage | str, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(L0 (N, 3), L1 (N, 3, 3)) at world points from the authored bake (0 outside volumes)."""
-    if isinstance(stage, (str, os.PathLike)):
-        stage = open_stage(os.fspath(stage))
-    points = np.asarray(points, np.float64).reshape(-1, 3)
+def _matrix(prim: Usd.Prim, name: str) -> np.ndarray:
+    value = prim.GetAttribute(name).Get() if prim.GetAttribute(name) else None
+    try:
+        m = np.array(value, np.float64).reshape(4, 4)
+    except (TypeError, ValueError):
+        raise BakeError(f"{prim.GetPath()}: {name} is not a 4x4 matrix (re-bake the stage)") from None
+    if not np.all(np.isfinite(m)) or abs(np.linalg.det(m[:3, :3])) == 0:
+        raise BakeError(f"{prim.GetPath()}: {name} is not finite or singular (re-bake the stage)")
+    return m
+
+
+def _islands(prim: Usd.Prim, name: str) -> np.ndarray:
+    value = prim.GetAttribute(name).Get() if prim.GetAttribute(name) else None
+    arr = np.array(value if value is not None else [], np.float64)
+    if arr.shape != (3, 3) or not np.all(np.isfinite(arr)):
+        raise BakeError(f"{prim.GetPath()}: {name} must be three float3 values (re-bake the stage)")
+    return arr
+
+
+def evaluate_sh(stage: Usd.Stage | str | os.PathLike, points) -> tuple[np.ndarray, np.ndarray]:
+    """(L0 (N, 3), L1 (N, 3, 3)) at world points (N, 3) from the authored bake (0 outside every
+    volume), plus the packed point lights.  BakeError for points of another shape, NaN / Inf
+    points, or an unreadable atlas; a warning when the stage has nothing baked."""
+    stage = _as_stage(stage)
+    points = _vectors("points", points)
     n = len(points)
     L0 = np.zeros((n, 3))
     L1 = np.zeros((n, 3, 3))
     best = np.full(n, np.inf)
-    for prim in baked_volumes(stage):
-        w2l = np.array(prim.GetAttribute(schema.WORLD_TO_LOCAL).Get(), np.float64).reshape(4, 4)
+    volumes = baked_volumes(stage)
+    for prim in volumes:
+        w2l = _matrix(prim, schema.WORLD_TO_LOCAL)
         asset = prim.GetAttribute(schema.ATLAS_FILE).Get()
-        path = asset.resolvedPath
+        path = asset.resolvedPath if hasattr(asset, "resolvedPath") else ""
         if not path:
-            raise BakeError(f"{prim.GetPath()}: atlas file not found: {asset.path}")
-        mins = np.array(prim.GetAttribute(schema.UVW_MIN).Get(), np.float64)
-        scales = np.array(prim.GetAttribute(schema.UVW_SCALE).Get(), np.float64)
+            raise BakeError(f"{prim.GetPath()}: atlas file not found: {getattr(asset, 'path', asset)}")
+        mins = _islands(prim, schema.UVW_MIN)
+        scales = _islands(prim, schema.UVW_SCALE)
         local = points @ w2l[:3, :3] + w2l[3, :3]
         inside = np.all(np.abs(local) <= 0.5 + INSIDE_TOLERANCE, axis=1)
         world_volume = 1.0 / abs(np.linalg.det(w2l[:3, :3]))
@@ -81,7 +150,7 @@ def evaluate_sh(stage: Usd.Stage | str, points: np.ndarray) -> tuple[np.ndarray,
         if not take.any():
             continue
         best[take] = world_volume
-        image = _atlas(path, os.path.getmtime(path))
+        image = _atlas(path)
         rel = np.clip(local[take] + 0.5, 0.0, 1.0)
         tex = [sample_trilinear(image, mins[t] + rel * scales[t]) for t in range(3)]
         l0, l1 = atlas_io.untextures(*tex)
@@ -91,6 +160,10 @@ def evaluate_sh(stage: Usd.Stage | str, points: np.ndarray) -> tuple[np.ndarray,
                if p.GetAttribute(pointlights.ATTR_KIND) and p.GetAttribute(pointlights.ATTR_KIND).HasAuthoredValue()
                and schema.has_point_light_volume_api(p)
                and UsdGeom.Imageable(p).ComputeVisibility() != UsdGeom.Tokens.invisible]
+    if not volumes and not runtime:
+        name = stage.GetRootLayer().realPath or stage.GetRootLayer().identifier
+        warnings.warn(f"{name}: no baked light volumes and no packed point lights: evaluate gives zeros "
+                      "(run usdlightvol.bake first)", UserWarning, stacklevel=3)
     if runtime and n:
         p0, p1 = pointlights.evaluate_lights(runtime, points)
         L0 += p0
@@ -98,9 +171,19 @@ def evaluate_sh(stage: Usd.Stage | str, points: np.ndarray) -> tuple[np.ndarray,
     return L0, L1
 
 
-def evaluate(stage: Usd.Stage | str, points: np.ndarray, normals: np.ndarray) -> np.ndarray:
-    """(N, 3) L0 + dot(L1, n) (irradiance / pi, RGB) at world points for unit normals."""
-    L0, L1 = evaluate_sh(stage, points)
-    n = np.asarray(normals, np.float64).reshape(-1, 3)
-    n = n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
-    return sh.evaluate(L0, L1, np.broadcast_to(n, (len(L0), 3)))
+def evaluate(stage: Usd.Stage | str | os.PathLike, points, normals) -> np.ndarray:
+    """(N, 3) RGB L0 + dot(L1, n) = irradiance / pi, as a shader computes it, at world points.
+
+    points   (N, 3) world positions (stage units); NaN or Inf is a BakeError
+    normals  (N, 3) surface normals, or one (3,) normal for every point; normalised here,
+             zero-length normals are a BakeError
+    A stage without baked volumes warns (UserWarning) and gives zeros."""
+    stage = _as_stage(stage)
+    pts = _vectors("points", points)
+    n = _vectors("normals", normals, len(pts))
+    length = np.linalg.norm(n, axis=1, keepdims=True)
+    if np.any(length == 0):
+        raise BakeError(f"normals: {int((length == 0).sum())} normal(s) have zero length, the first at index "
+                        f"{int(np.argmax(length[:, 0] == 0))}")
+    L0, L1 = evaluate_sh(stage, pts)
+    return sh.evaluate(L0, L1, n / length)

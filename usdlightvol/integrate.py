@@ -169,6 +169,8 @@ class ProbeIntegrator:
             idx, ids = item
             if deadline is not None and time.perf_counter() > deadline:
                 return
+            if progress:
+                progress(0)          # hook: lets the caller stop the bake before each chunk
             rng = np.random.default_rng([self.seed, volume_index, round_index, idx])
             rep_means, backface = self._chunk(points[ids], receiver, rng)
             sums[ids] += rep_means.sum(axis=1)

@@ -1,0 +1,142 @@
+"""Schema-typed checks of the inputs a bake reads, before the scene is read.
+
+USD reports an attribute's type from the schema definition even when a layer authored it with
+another type (`string lightVolume:resolution = "444"`), and `Get()` then returns the authored
+value as is: the bake would reinterpret it.  Here the type *authored* (the strongest spec that
+holds a value) is compared with the schema's declared type, and values are checked for range,
+so a wrong input is one BakeError naming the prim, the attribute, the type found and the type
+expected (or the value and the range).
+
+Accepted types: the declared one; for floating-point inputs any precision (half, float,
+double); for colours any three-component floating type (color3f, float3, double3, ...).
+Integers, booleans and strings are never read as numbers, and int3 is never read from floats.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from pxr import Usd, UsdLux
+
+from . import schema
+from .errors import BakeError
+
+_FLOATS = ("float", "double", "half")
+_COLOURS = ("color3f", "color3d", "color3h", "float3", "double3", "half3")
+
+# attribute -> (accepted authored type names, the declared type shown in errors)
+VOLUME_INPUTS: dict[str, tuple[tuple[str, ...], str]] = {
+    schema.RESOLUTION: (("int3",), "int3"),
+    schema.ADAPTIVE: (("bool",), "bool"),
+    schema.VOXELS_PER_METER: (_FLOATS, "float"),
+    schema.BAKE: (("bool",), "bool"),
+}
+
+LIGHT_INPUTS: dict[str, tuple[tuple[str, ...], str]] = {
+    "inputs:intensity": (_FLOATS, "float"),
+    "inputs:exposure": (_FLOATS, "float"),
+    "inputs:diffuse": (_FLOATS, "float"),
+    "inputs:color": (_COLOURS, "color3f"),
+    "inputs:normalize": (("bool",), "bool"),
+    "inputs:enableColorTemperature": (("bool",), "bool"),
+    "inputs:colorTemperature": (_FLOATS, "float"),
+    "inputs:radius": (_FLOATS, "float"),
+    "inputs:width": (_FLOATS, "float"),
+    "inputs:height": (_FLOATS, "float"),
+    "inputs:length": (_FLOATS, "float"),
+    "inputs:angle": (_FLOATS, "float"),
+    "treatAsPoint": (("bool",), "bool"),
+    "inputs:shaping:cone:angle": (_FLOATS, "float"),
+    "inputs:shaping:cone:softness": (_FLOATS, "float"),
+    "inputs:shaping:focus": (_FLOATS, "float"),
+    "inputs:shaping:focusTint": (_COLOURS, "color3f"),
+}
+
+POINT_LIGHT_INPUTS: dict[str, tuple[tuple[str, ...], str]] = {
+    schema.PLV_RANGE: (_FLOATS, "float"),
+    schema.PLV_CUTOFF: (_FLOATS, "float"),
+}
+
+
+def authored_type(attr: Usd.Attribute, time: Usd.TimeCode) -> str | None:
+    """The type name of the strongest spec that holds a value for attr (None: none authored)."""
+    for spec in attr.GetPropertyStack(time):
+        layer = spec.layer
+        if spec.HasDefaultValue() or layer.GetNumTimeSamplesForPath(spec.path) > 0:
+            return str(spec.typeName)
+    return None
+
+
+def _checked(prim: Usd.Prim, name: str, accepted: tuple[str, ...], declared: str, time):
+    """The authored value of prim.name after its type check, or None when not authored."""
+    attr = prim.GetAttribute(name)
+    if not attr:
+        return None
+    found = authored_type(attr, time)
+    if found is None:
+        return None
+    if found not in accepted:
+        raise BakeError(f"{prim.GetPath()}: {name} is authored as {found}; the schema declares {declared}")
+    value = attr.Get(time)
+    if value is None:
+        return None
+    if declared == "float" and not math.isfinite(float(value)):
+        raise BakeError(f"{prim.GetPath()}: {name} is not finite ({value})")
+    if declared == "color3f" and not all(math.isfinite(float(c)) for c in value):
+        raise BakeError(f"{prim.GetPath()}: {name} is not finite ({tuple(value)})")
+    return value
+
+
+def check_volume(prim: Usd.Prim, time: Usd.TimeCode = Usd.TimeCode.Default()) -> None:
+    """Type and range checks of a LightVolumeAPI prim's inputs (BakeError naming it)."""
+    values = {name: _checked(prim, name, acc, decl, time) for name, (acc, decl) in VOLUME_INPUTS.items()}
+    res = values[schema.RESOLUTION]
+    if res is not None and min(res) < 1:
+        raise BakeError(f"{prim.GetPath()}: {schema.RESOLUTION} must be three integers >= 1, got {tuple(res)}")
+    vpm = values[schema.VOXELS_PER_METER]
+    if vpm is not None and not vpm > 0:
+        raise BakeError(f"{prim.GetPath()}: {schema.VOXELS_PER_METER} must be > 0, got {vpm}")
+
+
+def check_light(prim: Usd.Prim, time: Usd.TimeCode = Usd.TimeCode.Default()) -> None:
+    """Type, finiteness and sign checks of a UsdLux light's inputs (and its PointLightVolumeAPI
+    inputs); a negative emission (intensity * 2^exposure * color * diffuse) is refused: a bake
+    cannot subtract light, and leaving the light out silently would be wrong too."""
+    table = dict(LIGHT_INPUTS)
+    if schema.has_point_light_volume_api(prim):
+        table.update(POINT_LIGHT_INPUTS)
+    values = {name: _checked(prim, name, acc, decl, time) for name, (acc, decl) in table.items()}
+    light = UsdLux.LightAPI(prim)
+    parts = {"inputs:intensity": light.GetIntensityAttr(), "inputs:exposure": light.GetExposureAttr(),
+             "inputs:color": light.GetColorAttr(), "inputs:diffuse": light.GetDiffuseAttr()}
+    got = {n: values[n] if values[n] is not None else (a.Get(time) if a else None) for n, a in parts.items()}
+    if any(v is None for v in got.values()):
+        return                                    # the light readers decide about missing inputs
+    for name in ("inputs:intensity", "inputs:diffuse"):
+        if float(got[name]) < 0:
+            raise BakeError(f"{prim.GetPath()}: {name} is negative ({float(got[name]):g}); "
+                            "light cannot be subtracted by a bake")
+    colour = np.array(got["inputs:color"], np.float64)
+    if np.any(colour < 0):
+        raise BakeError(f"{prim.GetPath()}: inputs:color has a negative component ({tuple(colour.tolist())}); "
+                        "light cannot be subtracted by a bake")
+    with np.errstate(over="ignore", invalid="ignore"):
+        emission = (np.float64(got["inputs:intensity"]) * np.exp2(np.float64(got["inputs:exposure"]))
+                    * np.float64(got["inputs:diffuse"]))
+    if not np.isfinite(emission):
+        raise BakeError(f"{prim.GetPath()}: emission intensity * 2^exposure * diffuse is not finite "
+                        f"({float(got['inputs:intensity']):g} * 2^{float(got['inputs:exposure']):g})")
+    for name in (schema.PLV_RANGE, schema.PLV_CUTOFF):
+        v = values.get(name)
+        if v is not None and v < 0:
+            raise BakeError(f"{prim.GetPath()}: {name} must be >= 0, got {v}")
+
+
+def check_stage(stage: Usd.Stage, time: Usd.TimeCode = Usd.TimeCode.Default()) -> None:
+    """check_volume on every LightVolumeAPI prim and check_light on every UsdLux light."""
+    for prim in stage.Traverse(Usd.TraverseInstanceProxies(Usd.PrimDefaultPredicate)):
+        if schema.has_light_volume_api(prim):
+            check_volume(prim, time)
+        elif prim.HasAPI(UsdLux.LightAPI):
+            check_light(prim, time)
+

@@ -271,8 +271,8 @@ def _destination(st: Usd.Stage, live: bool, in_path: str, output, data_dir) -> _
     data = Path(data_dir).resolve() if data_dir is not None else None
     if output is not None:
         out = Path(output).resolve()
-        _check_output_name(out)
         check_replaceable(out)
+        _check_output_name(out)
         used = {Path(l.realPath).resolve() for l in st.GetUsedLayers() if l.realPath}
         if out in used:
             raise BakeError(f"{out}: the output is a layer of the input stage; "

@@ -15,7 +15,7 @@ import logging
 import os
 import threading
 import time as _time
-from dataclasses import dataclass, field, fields
+from dataclasses import MISSING, dataclass, field, fields
 from pathlib import Path
 from typing import Callable
 
@@ -43,36 +43,42 @@ USD_LAYER_SUFFIXES = (".usda", ".usdc", ".usd")
 ProgressCallback = Callable[[float, str], None]
 
 
+def _field(default=MISSING, doc: str = "", factory=MISSING):
+    """A dataclass field whose documentation is kept in its metadata (shown by help())."""
+    return field(default=default, default_factory=factory, metadata={"doc": doc})
+
+
+def _documented(cls):
+    """Append each field's documentation to the class docstring, so help(cls) shows it."""
+    lines = [f"    {f.name}: {f.metadata['doc']}" for f in fields(cls)]
+    cls.__doc__ = (cls.__doc__ or "") + "\n\nFields:\n" + "\n".join(lines)
+    return cls
+
+
+@_documented
 @dataclass
 class BakeOptions:
     """What to bake and how well.  Every field has a default; see `bake` for the hooks."""
 
-    samples: int = DEFAULT_SAMPLES
-    """Direction samples per voxel and round, 1 to 2^20.  The sampler splits them into 8
-    independently randomised replicates, so a count that is not a multiple of 8 (above 8) is
-    rounded up; the bake reports it (a warning and BakeResult.samples)."""
-    seed: int = 0
-    """Random seed, 0 to 2^63 - 1; the same seed gives the same result."""
-    threads: int | None = None
-    """Worker threads, 1 to 1024 (None: all cores)."""
-    time: float | None = None
-    """USD time code to bake (None: Usd.TimeCode.Default())."""
-    max_depth: int | None = None
-    """Maximum path length in bounces, >= 0 (None: unbounded, ended by Russian roulette)."""
-    target_error: float | None = None
-    """Adaptive: sample each voxel until its estimated error, relative to the volume's mean L0,
-    is below this (> 0; e.g. 0.01 = 1 %).  Voxels that miss it are reported as a warning."""
-    time_budget: float | None = None
-    """Wall seconds for tracing (> 0); the best result so far at the end (the first round of
-    `samples` always completes)."""
-    max_samples: int | None = None
-    """Adaptive cap of samples per voxel, >= 1 (None: 64 x samples)."""
-    qmc: bool = True
-    """Scrambled Sobol directions (False: independent random numbers)."""
-    probes: bool = True
-    """Author the guide Points child that shows the probes in USD viewers."""
-    dering: bool = False
-    """Dering L1 in the atlas (L0 + dot(L1, n) >= 0); the VDB keeps the raw values."""
+    samples: int = _field(DEFAULT_SAMPLES, "Direction samples per voxel and round, 1 to 2^20. The sampler "
+                                           "splits them into 8 independently randomised replicates, so a "
+                                           "count that is not a multiple of 8 (above 8) is rounded up; the "
+                                           "bake reports it (a warning and BakeResult.samples).")
+    seed: int = _field(0, "Random seed, 0 to 2^63 - 1; the same seed gives the same result.")
+    threads: int | None = _field(None, "Worker threads, 1 to 1024 (None: all cores).")
+    time: float | None = _field(None, "USD time code to bake (None: Usd.TimeCode.Default()).")
+    max_depth: int | None = _field(None, "Maximum path length in bounces, >= 0 (None: unbounded, ended by "
+                                         "Russian roulette).")
+    target_error: float | None = _field(None, "Adaptive: sample each voxel until its estimated error, "
+                                              "relative to the volume's mean L0, is below this (> 0; e.g. "
+                                              "0.01 = 1 %). Voxels that miss it are reported as a warning.")
+    time_budget: float | None = _field(None, "Wall seconds for tracing (> 0); the best result so far at the "
+                                             "end (the first round of `samples` always completes).")
+    max_samples: int | None = _field(None, "Adaptive cap of samples per voxel, >= 1 (None: 64 x samples).")
+    qmc: bool = _field(True, "Scrambled Sobol directions (False: independent random numbers).")
+    probes: bool = _field(True, "Author the guide Points child that shows the probes in USD viewers.")
+    dering: bool = _field(False, "Dering L1 in the atlas (L0 + dot(L1, n) >= 0); the VDB keeps the raw "
+                                 "values.")
 
 
 # option name -> (kind, minimum, maximum); kind "int", "float" or "bool"; None bounds are open
@@ -111,63 +117,45 @@ def check_options(opts: BakeOptions) -> None:
             raise BakeError(f"{name} must be <= {hi}, got {value!r}")
 
 
+@_documented
 @dataclass
 class VolumeStats:
     """One volume's result."""
 
-    path: str
-    """Prim path of the volume."""
-    resolution: tuple[int, int, int]
-    """Voxels per local axis (x, y, z)."""
-    voxels: int
-    """Voxel count."""
-    rays: int
-    """Rays traced for it (closest-hit and shadow rays)."""
-    seconds: float
-    """Wall seconds spent tracing it."""
-    invalid: int
-    """Voxels found inside geometry and filled from valid neighbours."""
-    mean_L0: list[float]
-    """Mean L0 over its voxels (RGB, radiance units of the stage's lights)."""
-    baked: bool
-    """False when lightVolume:bake is false and earlier results were kept."""
-    vdb_file: str = ""
-    """Its OpenVDB file (absolute path when baked now, the authored asset path when kept)."""
-    samples: float = 0.0
-    """Mean direction samples per traced voxel."""
-    error_L0: float = 0.0
-    """Estimated relative RMS error of L0 (see ProbeResult.summary_error)."""
-    error_L1: float = 0.0
-    """Estimated relative RMS error of L1, relative to the mean L0."""
+    path: str = _field(doc="Prim path of the volume.")
+    resolution: tuple[int, int, int] = _field(doc="Voxels per local axis (x, y, z).")
+    voxels: int = _field(doc="Voxel count.")
+    rays: int = _field(doc="Rays traced for it (closest-hit and shadow rays).")
+    seconds: float = _field(doc="Wall seconds spent tracing it.")
+    invalid: int = _field(doc="Voxels found inside geometry and filled from valid neighbours.")
+    mean_L0: list[float] = _field(doc="Mean L0 over its voxels (RGB, radiance units of the stage's lights).")
+    baked: bool = _field(doc="False when lightVolume:bake is false and earlier results were kept.")
+    vdb_file: str = _field("", "Its OpenVDB file (absolute path when baked now, the authored asset path "
+                               "when kept).")
+    samples: float = _field(0.0, "Mean direction samples per traced voxel.")
+    error_L0: float = _field(0.0, "Estimated relative RMS error of L0 (see ProbeResult.summary_error).")
+    error_L1: float = _field(0.0, "Estimated relative RMS error of L1, relative to the mean L0.")
 
 
+@_documented
 @dataclass
 class BakeResult:
     """What a bake wrote and what it cost."""
 
-    layer: str
-    """The layer that holds the results: a file path, or a live stage's edit target identifier."""
-    atlas_file: str
-    """Absolute path of the packed atlas (.exr)."""
-    volumes: list[VolumeStats]
-    """Per volume statistics, in stage order."""
-    rays: int
-    """Rays traced in total."""
-    seconds: float
-    """Wall seconds of the whole bake."""
-    trace_seconds: float
-    """Wall seconds spent tracing."""
-    lights: int
-    """UsdLux lights baked (runtime point-light volumes not counted)."""
-    triangles: int
-    """Triangles in the traced scene."""
-    warnings: list[str] = field(default_factory=list)
-    """One line each: problems that did not stop the bake."""
-    point_lights: list[str] = field(default_factory=list)
-    """Prim paths of the lights packed for run time (PointLightVolumeAPI)."""
-    samples: int = 0
-    """Direction samples per voxel and round actually used (options.samples rounded up to a
-    multiple of the sampler's replicates)."""
+    layer: str = _field(doc="The layer that holds the results: a file path, or a live stage's edit "
+                            "target identifier.")
+    atlas_file: str = _field(doc="Absolute path of the packed atlas (.exr).")
+    volumes: list[VolumeStats] = _field(doc="Per volume statistics, in stage order.")
+    rays: int = _field(doc="Rays traced in total.")
+    seconds: float = _field(doc="Wall seconds of the whole bake.")
+    trace_seconds: float = _field(doc="Wall seconds spent tracing.")
+    lights: int = _field(doc="UsdLux lights baked (runtime point-light volumes not counted).")
+    triangles: int = _field(doc="Triangles in the traced scene.")
+    warnings: list[str] = _field(factory=list, doc="One line each: problems that did not stop the bake.")
+    point_lights: list[str] = _field(factory=list, doc="Prim paths of the lights packed for run time "
+                                                       "(PointLightVolumeAPI).")
+    samples: int = _field(0, "Direction samples per voxel and round actually used (options.samples rounded "
+                             "up to a multiple of the sampler's replicates).")
 
     @property
     def voxels(self) -> int:

@@ -313,6 +313,7 @@ def _fail(json_mode: bool, code: int, message: str, kind: str = "error") -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """The `usdlightvol` command: returns the exit code (see EXIT_CODES); SIGTERM unwinds like Ctrl-C."""
     argv = list(sys.argv[1:] if argv is None else argv)
     json_mode = "--json" in argv
     previous = signal.signal(signal.SIGTERM, _on_sigterm) if _main_thread() else None

@@ -19,6 +19,7 @@ MAX_VOXELS = 64_000_000  # refuse larger bakes up front (about 3.6 GB of float64
 
 @dataclass
 class LightVolume:
+    """One volume to bake: its prim path, world matrix, resolution and bake flag."""
     path: str
     world: np.ndarray          # (4, 4) local -> world, row-vector convention
     resolution: tuple[int, int, int]
@@ -26,6 +27,7 @@ class LightVolume:
 
     @property
     def voxel_count(self) -> int:
+        """Rx * Ry * Rz."""
         return int(np.prod(self.resolution))
 
     def centres_local(self) -> np.ndarray:
@@ -36,6 +38,7 @@ class LightVolume:
         return (ijk + 0.5) / np.array(self.resolution, np.float64) - 0.5
 
     def centres_world(self) -> np.ndarray:
+        """(N, 3) voxel centres in world space (stage units), flat order x fastest."""
         return transform_points(self.centres_local(), self.world)
 
     def index_to_world(self) -> np.ndarray:
@@ -46,6 +49,7 @@ class LightVolume:
         return m @ self.world
 
     def world_to_local(self) -> np.ndarray:
+        """(4, 4) inverse of the world matrix: world -> the volume's [-0.5, 0.5]^3."""
         return np.linalg.inv(self.world)
 
     def axis_lengths(self) -> np.ndarray:
@@ -59,10 +63,12 @@ def slug(prim_path: str) -> str:
 
 
 def transform_points(p: np.ndarray, m: np.ndarray) -> np.ndarray:
+    """(N, 3) points through a (4, 4) row-vector matrix: [p, 1] @ m."""
     return p @ m[:3, :3] + m[3, :3]
 
 
 def gf_to_numpy(m) -> np.ndarray:
+    """A Gf.Matrix4d as a (4, 4) float64 array (same row-vector layout)."""
     return np.array(m, dtype=np.float64).reshape(4, 4)
 
 

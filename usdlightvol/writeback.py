@@ -75,6 +75,7 @@ class AtomicFiles:
         self.pending: list[tuple[Path, Path]] = []
 
     def reserve(self, final: str | Path) -> str:
+        """A temporary path beside final to write to; it replaces final when the block succeeds."""
         final = Path(final)
         check_replaceable(final)
         tmp = final.with_name(f".{final.stem}.tmp-{uuid.uuid4().hex[:8]}{final.suffix}")
@@ -178,6 +179,7 @@ def output_lock(path: str | Path):
 
 
 def relative_asset(target: str | Path, layer_dir: str | Path) -> str:
+    """An asset path to target relative to layer_dir, always starting with "./" or "../"."""
     rel = os.path.relpath(Path(target).resolve(), Path(layer_dir).resolve())
     rel = rel.replace(os.sep, "/")
     return rel if rel.startswith(".") else "./" + rel
@@ -209,6 +211,7 @@ def author_volume(layer: Sdf.Layer, prim_path: str, values: dict) -> None:
 
 def volume_values(*, world: np.ndarray, resolution, atlas_asset: str, vdb_asset: str, uvw, samples: int,
                   rays: int, seconds: float, invalid: int, mean_l0, error: tuple[float, float]) -> dict:
+    """attribute name -> (Sdf.ValueTypeName, value) of every output the bake authors on a volume."""
     T = Sdf.ValueTypeNames
     return {
         schema.BAKED_RESOLUTION: (T.Int3, resolution),

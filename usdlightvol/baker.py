@@ -483,6 +483,7 @@ def _traced(run: Callable[[Callable[[int], None]], object], report: Callable[[],
         except BaseException as e:   # handed to the calling thread
             box["error"] = e
 
+    report()                         # at least once before and once after, however fast the work
     worker = threading.Thread(target=work, name="usdlightvol-bake", daemon=True)
     worker.start()
     try:

@@ -4,6 +4,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 from pxr import Sdf, UsdLux
 
 from scenes import cube, material, new_stage, volume
@@ -109,3 +110,90 @@ def test_info_preview_and_slices_commands(tmp_path):
 def test_preview_of_unbaked_stage_is_a_clear_error(tmp_path):
     _one_line_error(run("preview", _stage(tmp_path), "-o", tmp_path / "x.png"), "no baked light volumes")
     _one_line_error(run("preview", _stage(tmp_path), "-o", tmp_path / "x.png", "--size", "big"), "--size")
+
+
+# -- exit codes, --json errors, numeric ranges (issue 9) -------------------------------------
+
+from usdlightvol import cli  # noqa: E402
+
+
+def _main(capsys, *argv):
+    code = cli.main([str(a) for a in argv])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def test_help_documents_every_exit_code():
+    r = run("bake", "--help")
+    for code in (0, 1, 2, 70, 75, 130, 143):
+        assert any(line.strip().startswith(f"{code} ") for line in r.stdout.splitlines()), code
+    assert "exit codes" in run("--help").stdout
+
+
+@pytest.mark.parametrize("option, value, needle", [
+    ("--samples", "0", "between 1 and 1048576"), ("--samples", "-3", "between 1"),
+    ("--samples", "1048577", "between 1 and 1048576"), ("--samples", "2.5", "expected a whole number"),
+    ("--samples", "abc", "expected a whole number"), ("--seed", "-1", "between 0 and"),
+    ("--threads", "0", "between 1 and 1024"), ("--threads", "5000", "between 1 and 1024"),
+    ("--max-samples", "0", "between 1 and"), ("--target-error", "0", "must be > 0"),
+    ("--target-error", "-0.1", "must be > 0"), ("--target-error", "nan", "must be finite"),
+    ("--target-error", "inf", "must be finite"), ("--time-budget", "0", "must be > 0"),
+    ("--time-budget", "-5", "must be > 0"), ("--time-budget", "1e400", "must be finite"),
+    ("--time", "nan", "must be finite"), ("--time", "x", "expected a number"),
+])
+def test_every_numeric_option_is_range_checked(tmp_path, capsys, option, value, needle):
+    src = _stage(tmp_path)
+    before = src.read_bytes()
+    code, out, err = _main(capsys, "bake", src, option, value)
+    assert code == 2 and out == ""
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("usdlightvol: error:") and option in lines[0] and needle in lines[0]
+    assert src.read_bytes() == before and sorted(p.name for p in tmp_path.iterdir()) == ["s.usda"]
+
+
+@pytest.mark.parametrize("argv, code, needle", [
+    (["bake", "{missing}"], 1, "no such file"),
+    (["bake", "{src}", "--threads", "0"], 2, "--threads"),
+    (["bake", "{src}", "-o", "{dir}"], 1, "is a folder"),
+    (["bake", "{src}", "-o", "{txt}"], 1, "must be a USD layer"),
+    (["bake", "{src}", "--no-such-flag"], 2, "unrecognized arguments"),
+    (["info", "{missing}"], 1, "no such file"),
+])
+def test_json_errors_are_a_json_object_with_message_and_exit_code(tmp_path, capsys, argv, code, needle):
+    names = {"missing": tmp_path / "nope.usda", "src": _stage(tmp_path), "dir": tmp_path, "txt": tmp_path / "o.txt"}
+    got, out, err = _main(capsys, *[a.format(**names) for a in argv], "--json")
+    assert got == code
+    data = json.loads(out)
+    assert data["exit_code"] == code and needle in data["error"] and "\n" not in data["error"]
+    assert needle in err
+
+
+def test_wrong_typed_input_is_exit_1_not_an_internal_error(tmp_path, capsys):
+    src = tmp_path / "t.usda"
+    src.write_text('#usda 1.0\ndef Xform "Vol" (prepend apiSchemas = ["LightVolumeAPI"]) {\n'
+                   '    string lightVolume:resolution = "444"\n    bool lightVolume:adaptiveResolution = 0\n}\n')
+    code, out, err = _main(capsys, "bake", src)
+    assert code == 1 and err.strip() == ("usdlightvol: error: /Vol: lightVolume:resolution is authored as string; "
+                                         "the schema declares int3")
+
+
+def test_negative_light_is_named_not_no_lights(tmp_path, capsys):
+    st = new_stage(str(tmp_path / "n.usda"))
+    volume(st, "/Vol", resolution=(1, 1, 1))
+    UsdLux.SphereLight.Define(st, "/Lamp").CreateIntensityAttr(-5.0)
+    st.GetRootLayer().Save()
+    code, out, err = _main(capsys, "bake", tmp_path / "n.usda", "--samples", "1")
+    assert code == 1 and "/Lamp: inputs:intensity is negative (-5)" in err and "no lights" not in err
+
+
+def test_rounded_samples_and_missed_target_are_reported(tmp_path, capsys):
+    src = _stage(tmp_path)
+    code, out, err = _main(capsys, "bake", src, "-o", tmp_path / "o.usda", "--samples", "9", "--target-error",
+                           "1e-6", "--max-samples", "16", "--json", "-q")
+    assert code == 0
+    data = json.loads(out)
+    assert data["samples"] == 16
+    assert any(w.startswith("samples 9 rounded up to 16") for w in data["warnings"])
+    assert any(w.startswith("target error 1e-06 not reached in /Vol (27 of 27 voxels") for w in data["warnings"])
+    r = run("bake", src, "-o", tmp_path / "o.usda", "--samples", "9")      # logging set up by the CLI itself
+    assert r.returncode == 0 and "usdlightvol: warning: samples 9 rounded up to 16" in r.stderr

@@ -102,6 +102,7 @@ def test_bad_light_inputs_name_the_light(tmp_path, kind, line, needle):
     ("int pointLightVolume:brightnessCutoff = 1", "pointLightVolume:brightnessCutoff is authored as int"),
     ("float pointLightVolume:range = -1", "pointLightVolume:range must be >= 0"),
     ("float pointLightVolume:range = nan", "pointLightVolume:range is not finite"),
+    ("float pointLightVolume:range = 1e30", "pointLightVolume:range must be <= 1e"),
     ("float inputs:intensity = -2", "inputs:intensity is negative"),
 ])
 def test_point_light_volume_inputs(tmp_path, line, needle):

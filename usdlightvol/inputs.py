@@ -22,6 +22,7 @@ from . import schema
 from .errors import BakeError
 
 _FLOATS = ("float", "double", "half")
+MAX_RANGE = 1e18                 # pointLightVolume:range: its square must fit a float32
 _COLOURS = ("color3f", "color3d", "color3h", "float3", "double3", "half3")
 
 # attribute -> (accepted authored type names, the declared type shown in errors)
@@ -130,6 +131,10 @@ def check_light(prim: Usd.Prim, time: Usd.TimeCode = Usd.TimeCode.Default()) -> 
         v = values.get(name)
         if v is not None and v < 0:
             raise BakeError(f"{prim.GetPath()}: {name} must be >= 0, got {v}")
+    rng = values.get(schema.PLV_RANGE)
+    if rng is not None and rng > MAX_RANGE:
+        raise BakeError(f"{prim.GetPath()}: {schema.PLV_RANGE} must be <= {MAX_RANGE:g} stage units (its square is "
+                        f"packed as a 32-bit float), got {rng:g}")
 
 
 def check_stage(stage: Usd.Stage, time: Usd.TimeCode = Usd.TimeCode.Default()) -> None:

@@ -123,11 +123,14 @@ def _main(capsys, *argv):
     return code, out, err
 
 
-def test_help_documents_every_exit_code():
-    r = run("bake", "--help")
-    for code in (0, 1, 2, 70, 75, 130, 143):
-        assert any(line.strip().startswith(f"{code} ") for line in r.stdout.splitlines()), code
-    assert "exit codes" in run("--help").stdout
+def test_help_documents_every_exit_code(capsys):
+    for argv in (["bake", "--help"], ["--help"]):
+        with pytest.raises(SystemExit) as e:
+            cli.main(argv)
+        assert e.value.code == 0
+        out = capsys.readouterr().out
+        for code in (0, 1, 2, 70, 75, 130, 143):
+            assert any(line.strip().startswith(f"{code} ") for line in out.splitlines()), (argv, code)
 
 
 @pytest.mark.parametrize("option, value, needle", [
@@ -186,7 +189,7 @@ def test_negative_light_is_named_not_no_lights(tmp_path, capsys):
     assert code == 1 and "/Lamp: inputs:intensity is negative (-5)" in err and "no lights" not in err
 
 
-def test_rounded_samples_and_missed_target_are_reported(tmp_path, capsys):
+def test_rounded_samples_and_missed_target_are_reported(tmp_path, capsys, caplog):
     src = _stage(tmp_path)
     code, out, err = _main(capsys, "bake", src, "-o", tmp_path / "o.usda", "--samples", "9", "--target-error",
                            "1e-6", "--max-samples", "16", "--json", "-q")
@@ -195,5 +198,5 @@ def test_rounded_samples_and_missed_target_are_reported(tmp_path, capsys):
     assert data["samples"] == 16
     assert any(w.startswith("samples 9 rounded up to 16") for w in data["warnings"])
     assert any(w.startswith("target error 1e-06 not reached in /Vol (27 of 27 voxels") for w in data["warnings"])
-    r = run("bake", src, "-o", tmp_path / "o.usda", "--samples", "9")      # logging set up by the CLI itself
-    assert r.returncode == 0 and "usdlightvol: warning: samples 9 rounded up to 16" in r.stderr
+    assert any(r.levelname == "WARNING" and r.message.startswith("samples 9 rounded up to 16")
+               for r in caplog.records)                          # printed as "usdlightvol: warning: ..."

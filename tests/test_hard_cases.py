@@ -1,5 +1,6 @@
 """Hard cases: leaks, far-from-origin worlds, lights on probes, tiny lights, HDR, degenerate input."""
 import errno
+import hashlib
 import os
 import signal
 import subprocess
@@ -184,13 +185,13 @@ def test_ctrl_c_leaves_input_untouched(tmp_path):
     names = sorted(os.listdir(tmp_path))
     proc = subprocess.Popen([sys.executable, "-m", "usdlightvol.cli", "bake", str(src), "--samples", "100000"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    deadline = time.time() + 60
-    while time.time() < deadline:            # wait until it is tracing (the progress bar shows)
-        time.sleep(0.5)
-        if proc.poll() is not None:
-            break
-        if time.time() > deadline - 55:
-            break
+    key = hashlib.sha1(str(src.resolve()).encode()).hexdigest()[:20]
+    lock = usdlightvol.writeback.lock_dir() / f"{key}.lock"
+    deadline = time.time() + 60              # wait until it holds the output's lock, then into the tracing
+    while time.time() < deadline and proc.poll() is None and \
+            not (lock.exists() and lock.read_text() == f"process {proc.pid}"):
+        time.sleep(0.1)
+    time.sleep(0.5)
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, err

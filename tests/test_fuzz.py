@@ -90,9 +90,10 @@ def test_fuzz_volume_attribute_types(attr, value, type_name):
 # or a one-line BakeError naming the prim / argument.  `event()` labels the outcomes, so
 # `pytest -m slow tests/test_fuzz.py --hypothesis-show-statistics` prints how many ended how.
 
+import atexit  # noqa: E402
 import json  # noqa: E402
+import shutil  # noqa: E402
 import tempfile  # noqa: E402
-import threading  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import pytest  # noqa: E402
@@ -136,7 +137,8 @@ LIGHT_ATTRS = ["inputs:intensity", "inputs:exposure", "inputs:color", "inputs:di
                "inputs:radius", "inputs:width", "inputs:height", "inputs:angle", "treatAsPoint",
                "inputs:enableColorTemperature", "inputs:colorTemperature", "inputs:shaping:cone:angle",
                "pointLightVolume:range", "pointLightVolume:brightnessCutoff"]
-_DATA = Path(tempfile.mkdtemp(prefix="usdlightvol-fuzz-"))
+_DATA = Path(tempfile.mkdtemp(prefix="usdlightvol-fuzz-"))    # data files of the fuzzed bakes
+atexit.register(shutil.rmtree, _DATA, True)
 
 
 def _typed_stage(edits) -> Usd.Stage:
@@ -279,7 +281,6 @@ def test_fuzz_evaluate_inputs(points, normals):
     evaluate_case(points, normals)
 
 
-SCALE = settings(max_examples=1, deadline=None, suppress_health_check=list(HealthCheck), derandomize=True)
 
 
 @pytest.mark.slow

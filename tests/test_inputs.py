@@ -126,3 +126,20 @@ def test_checks_read_the_time_code_baked(tmp_path):
     with pytest.raises(BakeError, match="negative"):
         check_stage(stage, Usd.TimeCode(2))
     assert math.isclose(stage.GetPrimAtPath("/Lamp").GetAttribute("inputs:intensity").Get(2), -1)
+
+
+def test_invisible_lights_are_not_checked(tmp_path):
+    body = '    float inputs:intensity = -5\n    token visibility = "invisible"'
+    result = usdlightvol.bake(str(_stage(tmp_path, _light("SphereLight", body))), samples=1)
+    assert result.lights == 0
+
+
+def test_data_dir_for_a_path_bake(tmp_path):
+    src = _stage(tmp_path, _light("SphereLight", "    float inputs:intensity = 1"))
+    (tmp_path / "cache").mkdir()
+    usdlightvol.bake(str(src), samples=1, data_dir=str(tmp_path / "cache"))
+    stage = Usd.Stage.Open(str(src))
+    asset = stage.GetPrimAtPath("/Vol").GetAttribute("lightVolume:vdb:file").Get()
+    assert asset.path == "./cache/s.Vol.vdb" and asset.resolvedPath
+    with pytest.raises(BakeError, match="nowhere: data folder does not exist"):
+        usdlightvol.bake(str(src), samples=1, data_dir=str(tmp_path / "nowhere"))

@@ -16,7 +16,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from pxr import Usd, UsdLux
+from pxr import Usd, UsdGeom, UsdLux
 
 from . import schema
 from .errors import BakeError
@@ -138,10 +138,12 @@ def check_light(prim: Usd.Prim, time: Usd.TimeCode = Usd.TimeCode.Default()) -> 
 
 
 def check_stage(stage: Usd.Stage, time: Usd.TimeCode = Usd.TimeCode.Default()) -> None:
-    """check_volume on every LightVolumeAPI prim and check_light on every UsdLux light."""
+    """check_volume on every LightVolumeAPI prim and check_light on every visible UsdLux light
+    (active prims, instance proxies included)."""
     for prim in stage.Traverse(Usd.TraverseInstanceProxies(Usd.PrimDefaultPredicate)):
         if schema.has_light_volume_api(prim):
             check_volume(prim, time)
-        elif prim.HasAPI(UsdLux.LightAPI):
+        elif prim.HasAPI(UsdLux.LightAPI) and \
+                UsdGeom.Imageable(prim).ComputeVisibility(time) != UsdGeom.Tokens.invisible:
             check_light(prim, time)
 

@@ -275,10 +275,17 @@ def evaluate_case(points, normals) -> None:
     event("evaluate: values")
 
 
+# well-formed (N, 3) points with per-point or one broadcast normal (values must come out finite)
+matched = st.integers(0, 6).flatmap(lambda n: st.tuples(
+    st.lists(st.tuples(finite, finite, finite), min_size=n, max_size=n),
+    st.one_of(st.lists(st.tuples(finite, finite, finite), min_size=n, max_size=n), st.tuples(finite, finite, finite))))
+evaluate_inputs = st.one_of(st.tuples(array_like, array_like), matched)
+
+
 @FUZZ
-@given(points=array_like, normals=array_like)
-def test_fuzz_evaluate_inputs(points, normals):
-    evaluate_case(points, normals)
+@given(case=evaluate_inputs)
+def test_fuzz_evaluate_inputs(case):
+    evaluate_case(*case)
 
 
 
@@ -296,7 +303,7 @@ def test_fuzz_at_scale():
                                              max_size=4),
                               flags=st.lists(st.sampled_from(["--json", "-q", "--dering"]), max_size=2,
                                              unique=True))(cli_arguments_case)),
-                          ("evaluate inputs", 3000, given(points=array_like, normals=array_like)(evaluate_case))):
+                          ("evaluate inputs", 3000, given(case=evaluate_inputs)(lambda case: evaluate_case(*case)))):
         calls = [0]
         inner = prop.hypothesis.inner_test
 

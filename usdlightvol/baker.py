@@ -330,10 +330,12 @@ def bake(stage: Usd.Stage | str | os.PathLike, output: str | os.PathLike | None 
         _check_folder(dest.layer.parent, "output folder")
     lock_path = dest.layer or dest.data_dir / f"{dest.stem}.lightvolumes.exr"
     with output_lock(lock_path):
-        return _bake_locked(st, live, in_path, output, dest, opts, progress, cancel, t_start)
+        return _bake_locked(st, in_path, dest, opts, progress, cancel, t_start)
 
 
-def _bake_locked(st, live, in_path, output, dest, opts, progress, cancel, t_start) -> BakeResult:
+def _bake_locked(st: Usd.Stage, in_path: str, dest: _Destination, opts: BakeOptions,
+                 progress: ProgressCallback | None, cancel: threading.Event | None, t_start: float) -> BakeResult:
+    """The bake proper, with the output locked: check, read, trace, store."""
     def report(fraction: float, status: str) -> None:
         if cancel is not None and cancel.is_set():
             raise BakeCancelled("bake cancelled; nothing was written and the stage is as it was")

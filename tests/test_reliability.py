@@ -289,3 +289,15 @@ def test_sigterm_is_handled_like_ctrl_c(tmp_path):
     assert "terminated (SIGTERM)" in err and "Traceback" not in err
     assert time.time() - t0 < 5                                       # stops within a chunk or so
     assert _tree(tmp_path) == before
+
+
+def test_a_read_only_earlier_result_is_refused_before_tracing(tmp_path, monkeypatch):
+    src = _src(tmp_path)
+    usdlightvol.bake(str(src), samples=1)
+    (tmp_path / "s.World_Vol.vdb").chmod(0o444)
+    before = _tree(tmp_path)
+    traced = []
+    monkeypatch.setattr(usdlightvol.baker, "_traced", lambda *a: traced.append(a))
+    with pytest.raises(BakeError, match=r"s.World_Vol.vdb: the output is read-only"):
+        usdlightvol.bake(str(src), samples=1)
+    assert not traced and _tree(tmp_path) == before

@@ -353,6 +353,13 @@ def _bake_locked(st: Usd.Stage, in_path: str, dest: _Destination, opts: BakeOpti
     if not scene.lights and not np.any(scene.emission > 0) and not packed:
         _warn(scene.warnings, f"{name}: no lights and no emissive geometry: all volumes bake to zero")
 
+    # every file this bake will replace, checked before the tracing (folders, read-only files)
+    planned = _vdb_names([v.path for v in scene.volumes])
+    check_replaceable(dest.data_dir / f"{dest.stem}.lightvolumes.exr")
+    for v in scene.volumes:
+        if v.bake:
+            check_replaceable(dest.data_dir / f"{dest.stem}.{planned[v.path]}.vdb")
+
     tracer = Tracer(scene.vertices, scene.triangles)
     integ = ProbeIntegrator(scene, tracer, opts.samples, opts.seed, opts.threads, opts.max_depth, opts.qmc)
     if integ.samples != opts.samples:

@@ -34,6 +34,7 @@ def mesh(stage, path, points, faces, mat=None, double_sided=False):
     m.CreateFaceVertexCountsAttr([len(f) for f in faces])
     m.CreateFaceVertexIndicesAttr([int(i) for f in faces for i in f])
     m.CreateDoubleSidedAttr(double_sided)
+    m.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)     # polygonal test geometry, not a subdivision cage
     if mat is not None:
         UsdShade.MaterialBindingAPI.Apply(m.GetPrim()).Bind(mat)
     return m

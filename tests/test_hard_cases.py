@@ -134,8 +134,10 @@ def test_missing_sublayer_and_reference(tmp_path):
     with pytest.raises(BakeError, match="a.usda.*gone.usda"):
         usdlightvol.bake(str(tmp_path / "a.usda"))
     (tmp_path / "b.usda").write_text('#usda 1.0\ndef Xform "A" (references = @./nothere.usda@</X>) {}\n')
+    st = usdlightvol.stageio.open_stage(str(tmp_path / "b.usda"))      # a missing reference: a warning
+    assert any(w.startswith("/A: reference") and "nothere.usda" in w for w in usdlightvol.scene.read_scene(st).warnings)
     with pytest.raises(BakeError, match="b.usda.*nothere.usda"):
-        usdlightvol.bake(str(tmp_path / "b.usda"))
+        usdlightvol.stageio.open_stage(str(tmp_path / "b.usda"), strict=True)
 
 
 def test_unsupported_light_type_warns(caplog):

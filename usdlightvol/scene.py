@@ -17,11 +17,16 @@ from pxr import Usd, UsdGeom, UsdLux, UsdShade
 from . import schema
 from .errors import BakeError
 from .lights import AreaLight, DomeLight, Light, PointLight, read_light
+from . import composition, shapes, subdiv
 from .materials import DEFAULT_ALBEDO, MaterialReader
+from .tally import Tally
 from .textures import load_asset
 from .volumes import LightVolume, gf_to_numpy, read_volume
 
 log = logging.getLogger("usdlightvol")
+
+CHORD_FRACTION = 0.05          # curved surfaces: chord error at most this fraction of the smallest voxel
+MAX_SUBDIV_FACES = 2_000_000   # automatic subdivision levels stay under this many faces per mesh
 
 
 @dataclass
@@ -40,6 +45,7 @@ class Scene:
     up_axis: str
     warnings: list[str] = field(default_factory=list)
     link_paths: list[str] = field(default_factory=list)   # per prim_paths entry: path for light linking
+    approximations: list[str] = field(default_factory=list)   # what the read approximated or ignored, with counts
 
     @property
     def dome(self) -> list[DomeLight]:
@@ -85,40 +91,59 @@ def _triangulate(counts: np.ndarray, holes: np.ndarray) -> np.ndarray:
     return np.stack([s, s + k + 1, s + k + 2], axis=1), face_of
 
 
+@dataclass
+class _Local:
+    """One gprim's triangles in its own space, read and triangulated once (shared by instances)."""
+    points: np.ndarray          # (V, 3) local positions
+    tri: np.ndarray             # (T, 3) vertex indices, front counter-clockwise
+    albedo: np.ndarray          # (T, 3)
+    emission: np.ndarray        # (T, 3)
+    double: bool
+
+
 class _MeshCollector:
-    def __init__(self, stage: Usd.Stage, time, warnings: list[str]):
+    """Triangles of meshes, implicit shapes and subdivision surfaces.  `tol` is the chord error
+    allowed in world units (CHORD_FRACTION of the smallest voxel); geometry shared by instances
+    (instance proxies of one prototype, PointInstancer prototypes) is read once per key."""
+
+    def __init__(self, stage: Usd.Stage, time, warnings: list[str], tol: float = 0.0, strict: bool = False,
+                 subdiv_level: int | None = None, mtlx_arcs=(), tally: Tally | None = None):
         self.time = time
-        self.materials = MaterialReader(time)
+        self.tally = tally or Tally()
+        self.materials = MaterialReader(time, warnings, strict, list(mtlx_arcs), self.tally)
         self.warnings = warnings
+        self.tol = tol
+        self.subdiv_level = subdiv_level
         self.parts: list[tuple] = []
         self.prim_paths: list[str] = []
         self.link_paths: list[str] = []
+        self._locals: dict[str, _Local | None] = {}
 
-    def add(self, mesh: UsdGeom.Mesh, world: np.ndarray, label: str, link_path: str | None = None) -> None:
-        """Triangles of one mesh under `world`; label names it in messages, link_path (default
-        label) is the prim path that light-link collections are asked about."""
-        t = self.time
-        points = np.asarray(mesh.GetPointsAttr().Get(t) or [], dtype=np.float64).reshape(-1, 3)
-        counts = np.asarray(mesh.GetFaceVertexCountsAttr().Get(t) or [], dtype=np.int64)
-        indices = np.asarray(mesh.GetFaceVertexIndicesAttr().Get(t) or [], dtype=np.int64)
-        holes = np.asarray(mesh.GetHoleIndicesAttr().Get(t) or [], dtype=np.int64)
-        if len(points) == 0 or len(counts) == 0:
+    def add(self, gprim, world: np.ndarray, label: str, link_path: str | None = None, key: str | None = None) -> None:
+        """Triangles of one gprim under `world`; label names it in messages, link_path (default
+        label) is the prim path that light-link collections are asked about; key (e.g. the
+        prototype prim's path) shares the local triangulation between instances."""
+        self.add_instances(gprim, world[None], [label], [link_path or label], key)
+
+    def add_instances(self, gprim, worlds: np.ndarray, labels: list[str], link_paths: list[str],
+                      key: str | None = None) -> None:
+        """Triangles of one gprim under each of worlds (K, 4, 4), triangulated once."""
+        prim = gprim.GetPrim()
+        scale = float(np.max(np.linalg.norm(worlds[:, :3, :3], axis=2))) if len(worlds) else 1.0
+        k = key or str(prim.GetPath())
+        if k not in self._locals:
+            self._locals[k] = self._local(prim, labels[0], self.tol / max(scale, 1e-30))
+        loc = self._locals[k]
+        if loc is None:
             return
-        if (counts.min() < 0 or counts.sum() != len(indices)
-                or (len(indices) and (indices.min() < 0 or indices.max() >= len(points)))):
-            _warn(self.warnings, f"{label}: invalid mesh topology (face counts or indices out of range); skipped")
-            return
-        tri_fv, face_of = _triangulate(counts, holes)
-        if len(tri_fv) == 0:
-            return
-        tri = indices[tri_fv]
-        if mesh.GetOrientationAttr().Get(t) == UsdGeom.Tokens.leftHanded:
-            tri = tri[:, [0, 2, 1]]
-            tri_fv = tri_fv[:, [0, 2, 1]]
-        wp = points @ world[:3, :3] + world[3, :3]
+        for world, label, link in zip(worlds, labels, link_paths):
+            self._place(loc, world, label, link)
+
+    def _place(self, loc: _Local, world: np.ndarray, label: str, link: str) -> None:
+        tri = loc.tri
+        wp = loc.points @ world[:3, :3] + world[3, :3]
         if np.linalg.det(world[:3, :3]) < 0:               # mirrored: keep the visual front
             tri = tri[:, [0, 2, 1]]
-            tri_fv = tri_fv[:, [0, 2, 1]]
         bad_pts = ~np.all(np.isfinite(wp), axis=1)
         ok = ~bad_pts[tri].any(axis=1)
         if bad_pts.any():
@@ -132,39 +157,108 @@ class _MeshCollector:
         ok &= area2 > 1e-12 * edge2            # degenerate relative to its own size, anywhere
         if not ok.any():
             return
-        albedo, emission = self._face_response(mesh, len(counts), tri_fv, tri, face_of, len(points))
-        double = bool(mesh.GetDoubleSidedAttr().Get(t))
         pid = len(self.prim_paths)
         self.prim_paths.append(label)
-        self.link_paths.append(link_path or label)
+        self.link_paths.append(link)
         sel = np.nonzero(ok)[0]
-        self.parts.append((wp, tri[sel], albedo[sel], emission[sel], double, pid))
+        self.parts.append((wp, tri[sel], loc.albedo[sel], loc.emission[sel], loc.double, pid))
 
-    def _face_response(self, mesh, nfaces, tri_fv, tri, face_of, npoints):
-        prim = mesh.GetPrim()
+    def _local(self, prim: Usd.Prim, label: str, tol: float) -> _Local | None:
+        t = self.time
+        if prim.IsA(UsdGeom.Mesh):
+            mesh = UsdGeom.Mesh(prim)
+            points = np.asarray(mesh.GetPointsAttr().Get(t) or [], dtype=np.float64).reshape(-1, 3)
+            counts = np.asarray(mesh.GetFaceVertexCountsAttr().Get(t) or [], dtype=np.int64)
+            indices = np.asarray(mesh.GetFaceVertexIndicesAttr().Get(t) or [], dtype=np.int64)
+            holes = np.asarray(mesh.GetHoleIndicesAttr().Get(t) or [], dtype=np.int64)
+            synthetic = False
+        else:
+            poly = shapes.tessellate(prim, t, tol)
+            if poly is None:
+                return None
+            points, counts, indices, holes = poly.points, poly.counts, poly.indices, np.zeros(0, np.int64)
+            synthetic = True
+            self.tally.add("{n} implicit shape{s} (Sphere, Cube, Cylinder, Cone, Capsule, Plane) tessellated")
+            if poly.capped:
+                self.tally.add("{n} implicit shape{s} too large for their voxels: tessellation capped at "
+                               f"{shapes.MAX_SEGMENTS} segments")
+        if len(points) == 0 or len(counts) == 0:
+            return None
+        if (counts.min() < 0 or counts.sum() != len(indices)
+                or (len(indices) and (indices.min() < 0 or indices.max() >= len(points)))):
+            _warn(self.warnings, f"{label}: invalid mesh topology (face counts or indices out of range); skipped")
+            return None
+        tri_fv, face_of = _triangulate(counts, holes)
+        if len(tri_fv) == 0:
+            return None
+        tri = indices[tri_fv]
+        gp = UsdGeom.Gprim(prim)
+        left = gp.GetOrientationAttr().Get(t) == UsdGeom.Tokens.leftHanded
+        if left:
+            tri = tri[:, [0, 2, 1]]
+            tri_fv = tri_fv[:, [0, 2, 1]]
+        albedo, emission = self._face_response(prim, len(counts), tri_fv, tri, face_of, len(points), synthetic)
+        scheme = str(UsdGeom.Mesh(prim).GetSubdivisionSchemeAttr().Get(t)) if not synthetic else "none"
+        if scheme in ("catmullClark", "loop"):
+            refined = self._refine(UsdGeom.Mesh(prim), points, counts, indices, holes, scheme, tol, label)
+            if refined is not None:
+                points, tri, parent = refined
+                if left:
+                    tri = tri[:, [0, 2, 1]]
+                first_tri = np.full(len(counts), -1)
+                first_tri[face_of[::-1]] = np.arange(len(face_of))[::-1]     # first triangle of each face
+                albedo, emission = albedo[first_tri[parent]], emission[first_tri[parent]]
+        elif scheme not in ("none", "bilinear"):
+            self.tally.add("{n} mesh{s} with an unknown subdivisionScheme baked as the control cage")
+        double = bool(gp.GetDoubleSidedAttr().Get(t))
+        return _Local(points, tri, albedo, emission, double)
+
+    def _refine(self, mesh: UsdGeom.Mesh, points, counts, indices, holes, scheme, tol, label):
+        """(points, triangles, parent face per triangle) of the refined surface, or None."""
+        t = self.time
+        target_edge = 0.5 * tol / CHORD_FRACTION          # half the smallest voxel, local units
+        level = self.subdiv_level if self.subdiv_level is not None else subdiv.auto_level(
+            points, counts, indices, target_edge, MAX_SUBDIV_FACES)
+        if level <= 0:
+            self.tally.add("{n} subdivision surface{s} baked as the control cage (subdiv level 0)")
+            return None
+        nv = len(points)
+        ck, cs = subdiv.creases(mesh.GetCreaseIndicesAttr().Get(t) or [], mesh.GetCreaseLengthsAttr().Get(t) or [],
+                                mesh.GetCreaseSharpnessesAttr().Get(t) or [], nv)
+        cage = subdiv.refine(points, counts, indices, scheme, level, ck, cs,
+                             np.asarray(mesh.GetCornerIndicesAttr().Get(t) or [], np.int64),
+                             np.asarray(mesh.GetCornerSharpnessesAttr().Get(t) or [], np.float64))
+        keep = np.ones(len(counts), bool)
+        if len(holes):
+            keep[holes[(holes >= 0) & (holes < len(counts))]] = False
+        tri_fv, face_of = _triangulate(cage.counts, np.nonzero(~keep[cage.parent])[0])
+        self.tally.add(f"{{n}} subdivision surface{{s}} ({scheme}) refined to level {level} and moved to the limit")
+        return cage.points, cage.indices[tri_fv], cage.parent[face_of]
+
+    def _face_response(self, prim, nfaces, tri_fv, tri, face_of, npoints, synthetic=False):
         ntri = len(tri)
         albedo = np.empty((ntri, 3))
         emission = np.zeros((ntri, 3))
-        bound = UsdShade.MaterialBindingAPI(prim).ComputeBoundMaterial()[0]
-        resp = self.materials.response(bound) if bound else None
+        resp = self.materials.bound(prim)
         if resp is None:
-            albedo[:] = self._display_color(mesh, nfaces, tri_fv, tri, face_of, npoints)
+            albedo[:] = self._display_color(prim, nfaces, tri_fv, tri, face_of, npoints, synthetic)
         else:
-            albedo[:], emission[:] = resp
+            albedo[:], emission[:] = resp.albedo, resp.emission
+        if synthetic:
+            return albedo, emission
         for subset in UsdShade.MaterialBindingAPI(prim).GetMaterialBindSubsets():
-            mat = UsdShade.MaterialBindingAPI(subset.GetPrim()).ComputeBoundMaterial()[0]
-            r = self.materials.response(mat) if mat else None
+            r = self.materials.bound(subset.GetPrim())
             if r is None:
                 continue
             faces = np.asarray(subset.GetIndicesAttr().Get(self.time) or [], dtype=np.int64)
             in_subset = np.zeros(nfaces, bool)
             in_subset[faces[(faces >= 0) & (faces < nfaces)]] = True
             m = in_subset[face_of]
-            albedo[m], emission[m] = r
+            albedo[m], emission[m] = r.albedo, r.emission
         return albedo, emission
 
-    def _display_color(self, mesh, nfaces, tri_fv, tri, face_of, npoints) -> np.ndarray:
-        pv = UsdGeom.PrimvarsAPI(mesh.GetPrim()).GetPrimvar("displayColor")
+    def _display_color(self, prim, nfaces, tri_fv, tri, face_of, npoints, synthetic=False) -> np.ndarray:
+        pv = UsdGeom.PrimvarsAPI(prim).GetPrimvar("displayColor")
         if not pv or not pv.HasValue():
             return np.array(DEFAULT_ALBEDO)
         values = np.asarray(pv.ComputeFlattened(self.time) or [], dtype=np.float64).reshape(-1, 3)
@@ -172,7 +266,7 @@ class _MeshCollector:
             return np.array(DEFAULT_ALBEDO)
         interp = pv.GetInterpolation()
         try:
-            if interp == UsdGeom.Tokens.constant or len(values) == 1:
+            if interp == UsdGeom.Tokens.constant or len(values) == 1 or synthetic:
                 out = np.broadcast_to(values[0], (len(tri), 3))
             elif interp == UsdGeom.Tokens.uniform:
                 out = values[face_of]
@@ -181,7 +275,7 @@ class _MeshCollector:
             else:  # faceVarying
                 out = values[tri_fv].mean(axis=1)
         except IndexError:
-            _warn(self.warnings, f"{mesh.GetPath()}: primvars:displayColor has the wrong length; using 0.18 grey")
+            _warn(self.warnings, f"{prim.GetPath()}: primvars:displayColor has the wrong length; using 0.18 grey")
             return np.array(DEFAULT_ALBEDO)
         return np.clip(np.nan_to_num(out), 0.0, 1.0)
 
@@ -233,13 +327,13 @@ def _point_instancer(inst: UsdGeom.PointInstancer, xf: UsdGeom.XformCache, time,
         if len(which) == 0:
             continue
         for prim in Usd.PrimRange(root, Usd.TraverseInstanceProxies(Usd.PrimDefaultPredicate)):
-            if not prim.IsA(UsdGeom.Mesh) or not _renderable_local(prim, root, time):
+            if not _is_geometry(prim) or not _renderable_local(prim, root, time):
                 continue
             rel = gf_to_numpy(xf.ComputeRelativeTransform(prim, root)[0])   # below the prototype root
-            for i in which:
-                collector.add(UsdGeom.Mesh(prim), rel @ mats[i] @ world,
-                              f"{inst.GetPath()}[{i}]{str(prim.GetPath())[len(str(root.GetPath().GetParentPath())):]}",
-                              link_path=str(prim.GetPath()))
+            worlds = rel[None] @ mats[which] @ world[None]
+            tail = str(prim.GetPath())[len(str(root.GetPath().GetParentPath())):]
+            collector.add_instances(UsdGeom.Gprim(prim), worlds, [f"{inst.GetPath()}[{i}]{tail}" for i in which],
+                                    [str(prim.GetPath())] * len(which), key=_geometry_key(prim))
 
 
 def _renderable_local(prim, root, time) -> bool:
@@ -256,18 +350,46 @@ def _renderable_local(prim, root, time) -> bool:
     return True
 
 
-def read_scene(stage: Usd.Stage, time=Usd.TimeCode.Default(), skip_point_light_volumes: bool = True) -> Scene:
-    """Extract meshes, lights and light volumes from a composed stage at a time code."""
+def _is_geometry(prim: Usd.Prim) -> bool:
+    return prim.IsA(UsdGeom.Mesh) or shapes.is_implicit(prim)
+
+
+def _geometry_key(prim: Usd.Prim) -> str:
+    """Prims of one prototype share a key, so they are read and triangulated once.  The bound
+    material is part of the key: an instance may bind its own (on the instance root)."""
+    proto = prim.GetPrimInPrototype() if prim.IsInstanceProxy() else prim
+    mat = UsdShade.MaterialBindingAPI(prim).ComputeBoundMaterial(UsdShade.Tokens.full)[1]
+    return f"{proto.GetPath()}|{mat.GetPath() if mat else ''}"
+
+
+def min_voxel_size(volumes: list[LightVolume]) -> float:
+    """The smallest voxel edge of any volume (stage units); 0 with no volumes."""
+    sizes = [float(np.min(v.axis_lengths() / np.array(v.resolution, np.float64))) for v in volumes]
+    return min(sizes) if sizes else 0.0
+
+
+def read_scene(stage: Usd.Stage, time=Usd.TimeCode.Default(), skip_point_light_volumes: bool = True,
+               strict: bool = False, subdiv_level: int | None = None) -> Scene:
+    """Extract meshes, implicit shapes, lights and light volumes from a composed stage at a time code.
+
+    strict: composition errors (unloadable references or payloads, .mtlx documents) and missing
+    textures are BakeErrors instead of warnings.  subdiv_level: refinement level of subdivision
+    meshes (0: the control cage; None: automatic from the smallest voxel).  Curved implicit
+    shapes are tessellated with a chord error of at most CHORD_FRACTION of the smallest voxel."""
     warnings: list[str] = []
+    for msg in composition.check(stage, strict) + composition.layer_units(stage):
+        _warn(warnings, msg)
     root = stage.GetRootLayer()
     mpu = float(UsdGeom.GetStageMetersPerUnit(stage))
     if not (mpu > 0 and np.isfinite(mpu)):
         raise BakeError(f"{root.identifier}: metersPerUnit must be > 0, got {mpu}")
     up = str(UsdGeom.GetStageUpAxis(stage))
     xf = UsdGeom.XformCache(time)
-    collector = _MeshCollector(stage, time, warnings)
     volumes: list[LightVolume] = []
     light_prims: list[Usd.Prim] = []
+    geometry: list[tuple] = []                   # deferred until the voxel size is known
+    tally = Tally()
+    ignored: dict[str, int] = {}
     it = iter(Usd.PrimRange.Stage(stage, Usd.TraverseInstanceProxies(Usd.PrimDefaultPredicate)))
     for prim in it:
         if schema.has_light_volume_api(prim):
@@ -276,17 +398,33 @@ def read_scene(stage: Usd.Stage, time=Usd.TimeCode.Default(), skip_point_light_v
         if prim.IsA(UsdGeom.PointInstancer):
             it.PruneChildren()
             if _renderable(prim, time):
-                _point_instancer(UsdGeom.PointInstancer(prim), xf, time, collector)
+                geometry.append(("instancer", prim))
             continue
         if prim.HasAPI(UsdLux.LightAPI):
             light_prims.append(prim)
             if not prim.IsA(UsdGeom.Mesh):        # a mesh light stays geometry (its light is not baked)
                 continue
-        if prim.IsA(UsdGeom.Mesh):
+        if _is_geometry(prim):
             if _renderable(prim, time):
-                collector.add(UsdGeom.Mesh(prim), gf_to_numpy(xf.GetLocalToWorldTransform(prim)), str(prim.GetPath()))
-        elif prim.IsA(UsdGeom.Gprim) and not prim.IsA(UsdGeom.PointBased):
-            pass  # implicit shapes (Cube, Sphere...) are not baked yet
+                geometry.append(("gprim", prim))
+        elif prim.IsA(UsdGeom.Gprim) and _renderable(prim, time):
+            ignored[prim.GetTypeName()] = ignored.get(prim.GetTypeName(), 0) + 1
+    voxel = min_voxel_size(volumes)
+    if voxel <= 0:                                # no volumes (a preview): a fraction of the stage's bounds
+        box = UsdGeom.BBoxCache(time, [UsdGeom.Tokens.default_, UsdGeom.Tokens.render]).ComputeWorldBound(
+            stage.GetPseudoRoot()).ComputeAlignedRange()
+        voxel = float(np.linalg.norm(np.array(box.GetSize()))) / 200.0 if not box.IsEmpty() else 0.0
+    collector = _MeshCollector(stage, time, warnings, CHORD_FRACTION * voxel, strict, subdiv_level,
+                               composition.mtlx_arcs(stage), tally)
+    for kind, prim in geometry:
+        if kind == "instancer":
+            _point_instancer(UsdGeom.PointInstancer(prim), xf, time, collector)
+        else:
+            key = _geometry_key(prim) if prim.IsInstanceProxy() else None
+            collector.add(UsdGeom.Gprim(prim), gf_to_numpy(xf.GetLocalToWorldTransform(prim)), str(prim.GetPath()),
+                          key=key)
+    for name, n in ignored.items():
+        tally.add(f"{{n}} {name} prim{{s}} ignored (not a mesh or implicit shape)", n)
     verts, tris, alb, emi, dbl, pid = collector.arrays()
     origin = _bake_origin(volumes, verts)
     lights: list[Light] = []
@@ -311,7 +449,7 @@ def read_scene(stage: Usd.Stage, time=Usd.TimeCode.Default(), skip_point_light_v
             continue
         lights.append(light)
     scene = Scene(origin, verts - origin, tris, alb, emi, dbl, pid, collector.prim_paths, lights, volumes,
-                  mpu, up, warnings, collector.link_paths)
+                  mpu, up, warnings, collector.link_paths, tally.lines())
     floor = 1e-4 * scene.extent()
     for light in lights:
         if isinstance(light, PointLight):

@@ -14,6 +14,7 @@ import tempfile
 
 from pxr import Sdf, Tf, Usd
 
+from . import composition
 from .errors import BakeError
 
 log = logging.getLogger("usdlightvol")
@@ -38,7 +39,9 @@ def _captured_stderr():
         buf.close()
 
 
-def open_stage(path: str) -> Usd.Stage:
+def open_stage(path: str, strict: bool = False) -> Usd.Stage:
+    """Open a stage; composition errors a bake survives stay for read_scene to warn about
+    (composition.check), others raise, and under strict all raise."""
     path = os.fspath(path)
     if not os.path.exists(path):
         raise BakeError(f"{path}: no such file")
@@ -63,8 +66,7 @@ def open_stage(path: str) -> Usd.Stage:
         detail = _first_line(errors[0]) if errors else "not a USD file, or malformed"
         raise BakeError(f"{path}: cannot read USD: {detail}")
     if errors:
-        more = f" (and {len(errors) - 1} more)" if len(errors) > 1 else ""
-        raise BakeError(f"{path}: does not compose: {_first_line(errors[0])}{more}")
+        composition.check(stage, strict)
     return stage
 
 

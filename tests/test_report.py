@@ -62,3 +62,19 @@ def test_baked_cornell_reports_files_stats_and_a_measured_estimate(tmp_path):
     again = report.stage_info(str(out), samples=1024, measure=False)["estimate"]
     assert again["samples"] == 1024 and again["method"].startswith("rays per sample from")
     assert "yes" in report.format_info(info) and "lit.lightvolumes.exr" in report.format_info(info)
+
+
+def test_info_shows_what_the_read_approximated():
+    from pxr import UsdGeom
+    from scenes import new_stage, volume
+    st = new_stage()
+    volume(st, "/V", size=(2, 2, 2), resolution=(4, 4, 4))
+    UsdGeom.Sphere.Define(st, "/A")
+    UsdGeom.Sphere.Define(st, "/B")
+    UsdGeom.BasisCurves.Define(st, "/Hair")
+    info = report.stage_info(st, measure=False)
+    assert info["approximations"] == [
+        "2 implicit shapes (Sphere, Cube, Cylinder, Cone, Capsule, Plane) tessellated",
+        "1 BasisCurves prim ignored (not a mesh or implicit shape)"]
+    text = report.format_info(info)
+    assert "approx.   2 implicit shapes" in text and "approx.   1 BasisCurves prim ignored" in text

@@ -182,6 +182,7 @@ def stage_info(stage_or_path: Usd.Stage | str | os.PathLike, samples: int | None
             "method": method,
         },
         "warnings": list(scene.warnings),
+        "approximations": list(scene.approximations),
     }
 
 
@@ -238,6 +239,8 @@ def format_info(info: dict) -> str:
     out.append(f"estimate  {e['voxels']} voxels x {e['samples']} samples x {e['rays_per_sample']:.2f} rays/sample "
                f"/ {e['rays_per_second'] / 1e6:.2f} M rays/s = {when}")
     out.append(f"          ({e['method']})")
+    for a in info.get("approximations", []):
+        out.append(f"approx.   {a}")
     for w in info["warnings"]:
         out.append(f"warning   {w}")
     return "\n".join(out)

@@ -267,3 +267,39 @@ def test_slices(cornell, tmp_path):
     assert all(Path(p).exists() and Path(p).name.startswith("pre.") for p in paths)
     with pytest.raises(usdlightvol.BakeError, match="not baked"):
         slices.write_slices(str(SAMPLES / "cornell" / "cornell.usda"), "/Cornell/LightVolume", tmp_path)
+
+
+def _box_distance(p, lo, hi):
+    """Euclidean distance from p to the solid box [lo, hi] (0 inside), and whether p is inside."""
+    q = np.maximum(np.maximum(lo - p, p - hi), 0.0)
+    return float(np.linalg.norm(q)), bool(np.all((p > lo) & (p < hi)))
+
+
+def test_auto_camera_never_starts_inside_or_against_geometry():
+    """A closed room cluttered with boxes at the places the inside views start from (beside
+    each wall, level and high up): the chosen eye is outside every box and clear of every
+    surface by the documented margin (distances computed analytically here)."""
+    st = new_stage()
+    half = 2.0
+    cube(st, "/Room", size=2 * half, inward=True, mat=material(st, "/M", (0.6, 0.6, 0.6)))
+    boxes = []
+    for axis in (0, 2):
+        for sgn in (1, -1):
+            for height in (0.0, 0.9 * half):
+                c = np.zeros(3)
+                c[axis] = sgn * 0.9 * half
+                c[1] = height
+                cube(st, f"/Clutter_{axis}_{'p' if sgn > 0 else 'n'}_{int(height * 10)}", centre=tuple(c), size=0.6)
+                boxes.append((c - 0.3, c + 0.3))
+    volume(st, "/Vol", size=(3.8, 3.8, 3.8), resolution=(4, 4, 4))
+    cam = render.auto_camera(st, SIZE)
+    eye = cam.position
+    margin = render.CLEARANCE * np.linalg.norm([3.8, 3.8, 3.8])
+    for lo, hi in boxes:
+        dist, inside = _box_distance(eye, lo, hi)
+        assert not inside and dist >= margin * 0.999
+    assert np.all(np.abs(eye) <= half - margin * 0.999)               # inside the room, off its walls
+    scene = read_scene(st)
+    hits = render.primary_hits(scene, Tracer(scene.vertices, scene.triangles), cam)
+    assert hits.mask.all() and not hits.through_culled.any()
+    assert np.unique(scene.prim_of[hits.triangles[hits.mask]]).size >= 2   # not a single surface

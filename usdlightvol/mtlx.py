@@ -69,7 +69,7 @@ class MtlxPort:
             graph = inp.getParent().getParent()
             outer = graph.getInput(inp.getInterfaceName()) if graph is not None else None
             return MtlxPort(outer, self.node).resolve() if outer is not None else None
-        if not inp.hasValue():
+        if not inp.getValueString():
             return None
         if inp.getType() == "filename":
             value = inp.getResolvedValueString()

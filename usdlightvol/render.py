@@ -424,6 +424,46 @@ def _candidates(box: np.ndarray, up: int, size: tuple[int, int]) -> list[tuple[C
     return out
 
 
+CLEARANCE = 0.03            # the automatic camera keeps this fraction of the framed box's diagonal from geometry
+CLEARANCE_RAYS = 96         # directions that measure it
+CLEARANCE_STEPS = 8         # moves forward (each one clearance) tried before a candidate is dropped
+
+
+def _sphere_directions(n: int) -> np.ndarray:
+    """(n, 3) unit vectors on a Fibonacci spiral (deterministic, near-uniform)."""
+    i = np.arange(n) + 0.5
+    z = 1.0 - 2.0 * i / n
+    phi = np.pi * (3.0 - np.sqrt(5.0)) * i
+    r = np.sqrt(np.maximum(0.0, 1.0 - z * z))
+    return np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
+
+
+def eye_clearance(scene: Scene, tracer: Tracer, eye_world: np.ndarray) -> tuple[float, bool]:
+    """(distance from a world point to the nearest surface over CLEARANCE_RAYS directions,
+    whether the point is inside geometry: most directions first meet a single-sided back face)."""
+    d = _sphere_directions(CLEARANCE_RAYS)
+    o = np.broadcast_to(np.asarray(eye_world, np.float64) - scene.origin, d.shape)
+    hits = tracer.closest(np.ascontiguousarray(o), d)
+    if not hits.hit.any():
+        return np.inf, False
+    tri = hits.prim[hits.hit]
+    back = (np.einsum("ij,ij->i", scene.normals()[tri], d[hits.hit]) > 0) & ~scene.double_sided[tri]
+    return float(hits.t[hits.hit].min()), bool(back.sum() > 0.5 * len(d))
+
+
+def _clear_of_geometry(cam: Camera, scene: Scene, tracer: Tracer, clearance: float) -> Camera | None:
+    """The candidate, moved forward along its view until its eye is at least `clearance`
+    from every surface and outside all geometry; None when CLEARANCE_STEPS moves do not do it."""
+    for step in range(CLEARANCE_STEPS + 1):
+        m = cam.to_world.copy()
+        m[3, :3] = cam.position + cam.forward * clearance * step
+        dist, inside = eye_clearance(scene, tracer, m[3, :3])
+        if dist >= clearance and not inside:
+            near = max(cam.near - clearance * step, 1e-4 * clearance) if step else cam.near
+            return Camera(m, cam.window, near, cam.far, cam.size, cam.orthographic, cam.path)
+    return None
+
+
 def auto_camera(scene_or_stage: Scene | Usd.Stage, size: tuple[int, int] = (320, 240),
                 tracer: Tracer | None = None) -> Camera:
     """A camera that shows the light volumes' contents.  Candidates (for the volumes' union
@@ -433,7 +473,9 @@ def auto_camera(scene_or_stage: Scene | Usd.Stage, size: tuple[int, int] = (320,
     the fraction of pixels that see, without looking through a culled back face, a front face
     inside a volume; small bonuses prefer outside views, then looking down the long axis.
     So an open-fronted box (the Cornell box) is shot through its opening, a closed room from
-    inside.  With no volumes the geometry's bounds are framed instead."""
+    inside.  With no volumes the geometry's bounds are framed instead.  No candidate's eye
+    starts inside geometry or nearer to a surface than CLEARANCE x the box diagonal: it is
+    moved forward along its view until clear, or dropped."""
     scene = read_scene(scene_or_stage) if isinstance(scene_or_stage, Usd.Stage) else scene_or_stage
     tracer = tracer or Tracer(scene.vertices, scene.triangles)
     up = {"Y": 1, "Z": 2}.get(scene.up_axis, 1)
@@ -451,6 +493,11 @@ def auto_camera(scene_or_stage: Scene | Usd.Stage, size: tuple[int, int] = (320,
             cands += [c for c in _candidates(box, up, size) if c[2]]
     W, H = size
     probe = (48, max(1, int(round(48 * H / W))))                 # same aspect, so the same window
+    clearance = CLEARANCE * float(np.linalg.norm(union[1] - union[0]))
+    clear = [(c, bonus, ins) for c, bonus, ins in ((_clear_of_geometry(c, scene, tracer, clearance), b, i)
+                                                   for c, b, i in cands) if c is not None]
+    if clear:
+        cands = clear
     best, best_score = None, -np.inf
     for cam, bonus, _inside in cands:
         small = Camera(cam.to_world, cam.window, cam.near, cam.far, probe, cam.orthographic)

@@ -1,0 +1,123 @@
+"""Bake the USD working group's public sample assets (github.com/usd-wg/assets), when fetched.
+
+    python bench/assets.py [--cache /work/assets-cache] [--samples 16] [--res 8] [names...]
+
+Each asset is opened tolerantly, a LightVolumeAPI volume covering its bounds (fixed
+resolution --res cubed) is added in the session layer (so the asset's files stay untouched),
+plus a DistantLight when the asset has no light; the bake writes to a temporary layer.  Each
+runs in its own process so that its peak memory (ru_maxrss) is its own.  Printed per asset:
+read and bake seconds, peak memory, the bake's estimated relative error of L0, warnings and
+what the read approximated or ignored.  Assets that have not been fetched are skipped.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+
+ASSETS = {
+    "shader-ball": "full_assets/StandardShaderBall/standard_shader_ball_scene.usda",
+    "chess-set": "full_assets/OpenChessSet/chess_set.usda",
+    "toy-car (sedan)": "full_assets/Vehicles/USD_Mini_Car_Kit/assets/vehicles/sedan/asset/sedanFullAsset.usda",
+    "McUsd diorama": "full_assets/McUsd/McUsd.usda",
+}
+
+
+def bake_one(path: str, samples: int, res: int) -> dict:
+    import numpy as np
+    from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux
+
+    import usdlightvol
+    from usdlightvol.scene import read_scene
+    from usdlightvol.stageio import open_stage
+
+    t0 = time.perf_counter()
+    st = open_stage(path)
+    with Usd.EditContext(st, st.GetSessionLayer()):
+        box = UsdGeom.BBoxCache(Usd.TimeCode.Default(), [UsdGeom.Tokens.default_, UsdGeom.Tokens.render]) \
+            .ComputeWorldBound(st.GetPseudoRoot()).ComputeAlignedRange()
+        lo, hi = np.array(box.GetMin()), np.array(box.GetMax())
+        vol = UsdGeom.Xform.Define(st, "/BenchVolume")
+        api = UsdGeom.XformCommonAPI(vol)
+        api.SetTranslate(Gf.Vec3d(*((lo + hi) / 2)))
+        api.SetScale(Gf.Vec3f(*np.maximum(1.02 * (hi - lo), 1e-3)))
+        prim = vol.GetPrim()
+        prim.AddAppliedSchema("LightVolumeAPI")
+        prim.CreateAttribute("lightVolume:adaptiveResolution", Sdf.ValueTypeNames.Bool).Set(False)
+        prim.CreateAttribute("lightVolume:resolution", Sdf.ValueTypeNames.Int3).Set(Gf.Vec3i(res, res, res))
+        added_light = False
+        if not any(p.HasAPI(UsdLux.LightAPI) for p in st.Traverse()):
+            sun = UsdLux.DistantLight.Define(st, "/BenchSun")
+            sun.CreateIntensityAttr(3.0)
+            UsdGeom.XformCommonAPI(sun).SetRotate(Gf.Vec3f(-60.0, 30.0, 0.0))
+            added_light = True
+    scene = read_scene(st)
+    t_read = time.perf_counter() - t0
+    out = os.path.join(tempfile.mkdtemp(prefix="bench-assets-"), "baked.usda")
+    t1 = time.perf_counter()
+    result = usdlightvol.bake(st, output=out, samples=samples)
+    t_bake = time.perf_counter() - t1
+    v = result.volumes[0]
+    return {
+        "read_s": t_read, "bake_s": t_bake, "peak_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+        "triangles": int(len(scene.triangles)), "lights": len(scene.lights), "added_light": added_light,
+        "voxels": v.voxels, "error_L0": float(v.error_L0), "mean_L0": [float(x) for x in v.mean_L0],
+        "warnings": sorted(set(result.warnings)), "approximations": scene.approximations,
+    }
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("names", nargs="*", help=f"a subset of: {', '.join(ASSETS)}")
+    ap.add_argument("--cache", default="/work/assets-cache", help="where usd-wg/assets was extracted")
+    ap.add_argument("--samples", type=int, default=16)
+    ap.add_argument("--res", type=int, default=8)
+    ap.add_argument("--one", help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.one:
+        try:
+            print(json.dumps(bake_one(args.one, args.samples, args.res)))
+        except Exception as e:                 # reported in the table, not a traceback
+            print(json.dumps({"error": f"{type(e).__name__}: {e}"}))
+        return 0
+    rows = []
+    for name in args.names or ASSETS:
+        path = os.path.join(args.cache, ASSETS[name])
+        if not os.path.exists(path):
+            print(f"{name}: not fetched ({path}); skipped")
+            continue
+        p = subprocess.run([sys.executable, __file__, "--one", path, "--samples", str(args.samples),
+                            "--res", str(args.res)], capture_output=True, text=True)
+        lines = [ln for ln in p.stdout.splitlines() if ln.startswith("{")]
+        r = json.loads(lines[-1]) if lines else {"error": (p.stderr.strip().splitlines() or ["no output"])[-1]}
+        rows.append((name, r))
+    from usdlightvol.report import text_table
+    table = [("asset", "read s", "bake s", "peak MiB", "triangles", "lights", "est. error L0", "warnings")]
+    for name, r in rows:
+        if "error" in r:
+            table.append((name, "-", "-", "-", "-", "-", "-", r["error"][:80]))
+            continue
+        table.append((name, f"{r['read_s']:.1f}", f"{r['bake_s']:.1f}", f"{r['peak_mib']:.0f}", r["triangles"],
+                      f"{r['lights']}{' (+sun)' if r['added_light'] else ''}", f"{r['error_L0']:.3f}",
+                      len(r["warnings"])))
+    print("\n".join(text_table(table)))
+    for name, r in rows:
+        if "error" in r:
+            continue
+        print(f"\n{name}:")
+        for a in r["approximations"]:
+            print(f"  approximated  {a}")
+        for w in r["warnings"][:12]:
+            print(f"  warning       {w[:200]}")
+        if len(r["warnings"]) > 12:
+            print(f"  ... and {len(r['warnings']) - 12} more warnings")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

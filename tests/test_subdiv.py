@@ -86,3 +86,23 @@ def test_a_subdivided_cube_mesh_is_hit_on_its_limit_surface():
     auto = read_scene(st)                            # automatic: edges 2 / 2^4 = half a 0.25 voxel
     assert "1 subdivision surface (catmullClark) refined to level 4 and moved to the limit" in auto.approximations
     assert len(auto.triangles) == 6 * 4 ** 4 * 2
+
+
+def test_auto_level_from_the_voxel_size_and_face_budget():
+    idx = FACES.reshape(-1)
+    assert subdiv.auto_level(P, np.full(6, 4), idx, 2.5, 10**9) == 0        # edges 2 already finer
+    assert subdiv.auto_level(P, np.full(6, 4), idx, 0.5, 10**9) == 2        # 2 / 2^2 = 0.5
+    assert subdiv.auto_level(P, np.full(6, 4), idx, 0.01, 10**9) == 4       # capped
+    assert subdiv.auto_level(P, np.full(6, 4), idx, 0.01, 24 * 16) == 3     # 24 * 4^2 faces at level 3
+
+
+def test_semi_sharp_edge_blends_smooth_and_sharp_edge_points():
+    """Sharpness 0.5 on one edge: its edge point is half way between the smooth rule's and the midpoint."""
+    keys, sharp = subdiv.creases([0, 1], [2], [0.5], 8)
+    smooth = _cc(1, to_limit=False).points
+    semi = subdiv.refine(P, np.full(6, 4), FACES.reshape(-1), "catmullClark", 1, keys, sharp, to_limit=False).points
+    moved = np.nonzero(np.abs(semi - smooth).max(axis=1) > 1e-12)[0]
+    mid = 0.5 * (P[0] + P[1])
+    e = list(moved)                                        # only the edge point (one sharp edge: smooth vertices)
+    assert len(e) == 1
+    assert np.allclose(semi[e[0]], 0.5 * (smooth[e[0]] + mid))

@@ -27,6 +27,7 @@ log = logging.getLogger("usdlightvol")
 
 CHORD_FRACTION = 0.05          # curved surfaces: chord error at most this fraction of the smallest voxel
 MAX_SUBDIV_FACES = 2_000_000   # automatic subdivision levels stay under this many faces per mesh
+PLACE_CHUNK = 500_000          # instance triangles transformed per numpy batch
 
 
 @dataclass
@@ -136,32 +137,40 @@ class _MeshCollector:
         loc = self._locals[k]
         if loc is None:
             return
-        for world, label, link in zip(worlds, labels, link_paths):
-            self._place(loc, world, label, link)
+        step = max(1, PLACE_CHUNK // max(len(loc.tri), 1))
+        for k0 in range(0, len(worlds), step):
+            self._place(loc, worlds[k0:k0 + step], labels[k0:k0 + step], link_paths[k0:k0 + step])
 
-    def _place(self, loc: _Local, world: np.ndarray, label: str, link: str) -> None:
-        tri = loc.tri
-        wp = loc.points @ world[:3, :3] + world[3, :3]
-        if np.linalg.det(world[:3, :3]) < 0:               # mirrored: keep the visual front
-            tri = tri[:, [0, 2, 1]]
-        bad_pts = ~np.all(np.isfinite(wp), axis=1)
-        ok = ~bad_pts[tri].any(axis=1)
-        if bad_pts.any():
-            _warn(self.warnings, f"{label}: {int(bad_pts.sum())} NaN or infinite points; "
-                                 f"{int((~ok).sum())} triangles using them skipped")
-        wp = np.where(bad_pts[:, None], 0.0, wp)
-        v = wp[tri]
-        e1, e2 = v[:, 1] - v[:, 0], v[:, 2] - v[:, 0]
-        area2 = np.linalg.norm(np.cross(e1, e2), axis=1)
-        edge2 = np.maximum((e1 * e1).sum(axis=1), (e2 * e2).sum(axis=1))
+    def _place(self, loc: _Local, worlds: np.ndarray, labels: list[str], links: list[str]) -> None:
+        """Transform a local triangulation by each of worlds (K, 4, 4) at once; drop triangles
+        with non-finite points or degenerate after the transform (each instance its own prim id)."""
+        K, P, T = len(worlds), len(loc.points), len(loc.tri)
+        wp = np.einsum("pj,kji->kpi", loc.points, worlds[:, :3, :3]) + worlds[:, None, 3, :3]
+        mirrored = np.linalg.det(worlds[:, :3, :3]) < 0             # mirrored: keep the visual front
+        tri = np.where(mirrored[:, None, None], loc.tri[None][:, :, [0, 2, 1]], loc.tri[None])
+        bad = ~np.all(np.isfinite(wp), axis=2)                      # (K, P)
+        ok = ~np.take_along_axis(bad, tri.reshape(K, -1), axis=1).reshape(K, T, 3).any(axis=2)
+        for k in np.nonzero(bad.any(axis=1))[0]:
+            _warn(self.warnings, f"{labels[k]}: {int(bad[k].sum())} NaN or infinite points; "
+                                 f"{int((~ok[k]).sum())} triangles using them skipped")
+        wp = np.where(bad[..., None], 0.0, wp)
+        v = wp[np.arange(K)[:, None, None], tri]                    # (K, T, 3, 3)
+        e1, e2 = v[:, :, 1] - v[:, :, 0], v[:, :, 2] - v[:, :, 0]
+        area2 = np.linalg.norm(np.cross(e1, e2), axis=2)
+        edge2 = np.maximum((e1 * e1).sum(axis=2), (e2 * e2).sum(axis=2))
         ok &= area2 > 1e-12 * edge2            # degenerate relative to its own size, anywhere
-        if not ok.any():
+        keep = np.nonzero(ok.any(axis=1))[0]
+        if len(keep) == 0:
             return
-        pid = len(self.prim_paths)
-        self.prim_paths.append(label)
-        self.link_paths.append(link)
-        sel = np.nonzero(ok)[0]
-        self.parts.append((wp, tri[sel], loc.albedo[sel], loc.emission[sel], loc.double, pid))
+        pid0 = len(self.prim_paths)
+        self.prim_paths.extend(labels[k] for k in keep)
+        self.link_paths.extend(links[k] for k in keep)
+        okk = ok[keep]
+        tri_all = (tri[keep] + (np.arange(len(keep)) * P)[:, None, None])[okk]
+        pid = np.broadcast_to((pid0 + np.arange(len(keep)))[:, None], okk.shape)[okk]
+        self.parts.append((wp[keep].reshape(-1, 3), tri_all, np.broadcast_to(loc.albedo, okk.shape + (3,))[okk],
+                           np.broadcast_to(loc.emission, okk.shape + (3,))[okk], np.full(len(tri_all), loc.double),
+                           pid))
 
     def _local(self, prim: Usd.Prim, label: str, tol: float) -> _Local | None:
         t = self.time
@@ -220,7 +229,9 @@ class _MeshCollector:
         level = self.subdiv_level if self.subdiv_level is not None else subdiv.auto_level(
             points, counts, indices, target_edge, MAX_SUBDIV_FACES)
         if level <= 0:
-            self.tally.add("{n} subdivision surface{s} baked as the control cage (subdiv level 0)")
+            self.tally.add("{n} subdivision surface{s} baked as the control cage (subdiv level 0)"
+                           if self.subdiv_level is not None else
+                           "{n} subdivision surface{s} with cage edges under half a voxel baked as the cage")
             return None
         nv = len(points)
         ck, cs = subdiv.creases(mesh.GetCreaseIndicesAttr().Get(t) or [], mesh.GetCreaseLengthsAttr().Get(t) or [],
@@ -291,8 +302,8 @@ class _MeshCollector:
             offset += len(wp)
             alb.append(a)
             emi.append(e)
-            dbl.append(np.full(len(tri), d))
-            pid.append(np.full(len(tri), p))
+            dbl.append(d)
+            pid.append(p)
         return (np.concatenate(verts), np.concatenate(tris).astype(np.int32), np.concatenate(alb),
                 np.concatenate(emi), np.concatenate(dbl), np.concatenate(pid))
 

@@ -272,8 +272,9 @@ def refine(points, counts, indices, scheme: str, level: int, crease_keys=None, c
 
 def auto_level(points: np.ndarray, counts: np.ndarray, indices: np.ndarray, target_edge: float,
                max_faces: int, max_level: int = 4) -> int:
-    """The smallest level (1..max_level) whose edges are at most target_edge (the longest cage
-    edge halves per level), lowered while the face count would exceed max_faces."""
+    """The smallest level (0..max_level) whose edges are at most target_edge (the longest cage
+    edge halves per level; 0: the cage is already that fine), lowered while the face count
+    would exceed max_faces."""
     counts = np.asarray(counts, np.int64)
     indices = np.asarray(indices, np.int64)
     starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
@@ -281,8 +282,9 @@ def auto_level(points: np.ndarray, counts: np.ndarray, indices: np.ndarray, targ
     k = np.arange(len(indices)) - starts[face]
     nxt = indices[starts[face] + (k + 1) % counts[face]]
     longest = float(np.linalg.norm(points[indices] - points[nxt], axis=1).max()) if len(indices) else 0.0
-    level = 1 if not (target_edge > 0 and longest > target_edge) else int(np.ceil(np.log2(longest / target_edge)))
-    level = int(np.clip(level, 1, max_level))
+    if not (target_edge > 0 and longest > target_edge):
+        return 0
+    level = int(np.clip(np.ceil(np.log2(longest / target_edge)), 1, max_level))
     base = float(counts.sum())                      # faces after level 1
     while level > 1 and base * 4 ** (level - 1) > max_faces:
         level -= 1

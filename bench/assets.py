@@ -2,9 +2,10 @@
 
     python bench/assets.py [--cache /work/assets-cache] [--samples 16] [--res 8] [names...]
 
-Each asset is opened tolerantly, a LightVolumeAPI volume covering its bounds (fixed
-resolution --res cubed) is added in the session layer (so the asset's files stay untouched),
-plus a DistantLight when the asset has no light; the bake writes to a temporary layer.  Each
+Each asset is opened tolerantly; an override layer in a temporary folder sublayers it (the
+asset's files stay untouched) and adds a LightVolumeAPI volume covering its bounds (fixed
+resolution --res cubed), plus a DistantLight when the asset has no light; the bake writes a
+new layer there.  Each
 runs in its own process so that its peak memory (ru_maxrss) is its own.  Printed per asset:
 read and bake seconds, peak memory, the bake's estimated relative error of L0, warnings and
 what the read approximated or ignored.  Assets that have not been fetched are skipped.
@@ -28,7 +29,7 @@ ASSETS = {
 }
 
 
-def bake_one(path: str, samples: int, res: int) -> dict:
+def bake_one(path: str, samples: int, res: int, picture: str | None = None) -> dict:
     import numpy as np
     from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux
 
@@ -37,11 +38,23 @@ def bake_one(path: str, samples: int, res: int) -> dict:
     from usdlightvol.stageio import open_stage
 
     t0 = time.perf_counter()
-    st = open_stage(path)
-    with Usd.EditContext(st, st.GetSessionLayer()):
-        box = UsdGeom.BBoxCache(Usd.TimeCode.Default(), [UsdGeom.Tokens.default_, UsdGeom.Tokens.render]) \
-            .ComputeWorldBound(st.GetPseudoRoot()).ComputeAlignedRange()
-        lo, hi = np.array(box.GetMin()), np.array(box.GetMax())
+    asset = open_stage(path)
+    box = UsdGeom.BBoxCache(Usd.TimeCode.Default(), [UsdGeom.Tokens.default_, UsdGeom.Tokens.render]) \
+        .ComputeWorldBound(asset.GetPseudoRoot()).ComputeAlignedRange()
+    lo, hi = np.array(box.GetMin()), np.array(box.GetMax())
+    has_light = any(p.HasAPI(UsdLux.LightAPI) for p in asset.Traverse())
+    # an override layer: the asset as a sublayer (untouched), with the volume (and a sun) over it
+    work = tempfile.mkdtemp(prefix="bench-assets-")
+    over_path = os.path.join(work, "override.usda")
+    layer = Sdf.Layer.CreateNew(over_path)
+    layer.subLayerPaths.append(os.path.abspath(path))
+    root = asset.GetRootLayer().pseudoRoot
+    for key in ("metersPerUnit", "upAxis"):
+        if root.HasInfo(key):
+            layer.pseudoRoot.SetInfo(key, root.GetInfo(key))
+    layer.Save()
+    st = Usd.Stage.Open(over_path)
+    with Usd.EditContext(st, layer):
         vol = UsdGeom.Xform.Define(st, "/BenchVolume")
         api = UsdGeom.XformCommonAPI(vol)
         api.SetTranslate(Gf.Vec3d(*((lo + hi) / 2)))
@@ -50,19 +63,24 @@ def bake_one(path: str, samples: int, res: int) -> dict:
         prim.AddAppliedSchema("LightVolumeAPI")
         prim.CreateAttribute("lightVolume:adaptiveResolution", Sdf.ValueTypeNames.Bool).Set(False)
         prim.CreateAttribute("lightVolume:resolution", Sdf.ValueTypeNames.Int3).Set(Gf.Vec3i(res, res, res))
-        added_light = False
-        if not any(p.HasAPI(UsdLux.LightAPI) for p in st.Traverse()):
+        added_light = not has_light
+        if added_light:
             sun = UsdLux.DistantLight.Define(st, "/BenchSun")
             sun.CreateIntensityAttr(3.0)
             UsdGeom.XformCommonAPI(sun).SetRotate(Gf.Vec3f(-60.0, 30.0, 0.0))
-            added_light = True
+    layer.Save()
     scene = read_scene(st)
     t_read = time.perf_counter() - t0
-    out = os.path.join(tempfile.mkdtemp(prefix="bench-assets-"), "baked.usda")
+    out = os.path.join(work, "baked.usda")
     t1 = time.perf_counter()
     result = usdlightvol.bake(st, output=out, samples=samples)
     t_bake = time.perf_counter() - t1
     v = result.volumes[0]
+    if picture:
+        from usdlightvol import preview
+        cams = [str(p.GetPath()) for p in st.Traverse() if p.IsA(UsdGeom.Camera)]
+        r = preview.render_preview(out, camera=cams[0] if cams else None, size=(480, 360))
+        preview.write_png(picture, r["image"], None, r["mask"])
     return {
         "read_s": t_read, "bake_s": t_bake, "peak_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
         "triangles": int(len(scene.triangles)), "lights": len(scene.lights), "added_light": added_light,
@@ -77,11 +95,12 @@ def main() -> int:
     ap.add_argument("--cache", default="/work/assets-cache", help="where usd-wg/assets was extracted")
     ap.add_argument("--samples", type=int, default=16)
     ap.add_argument("--res", type=int, default=8)
+    ap.add_argument("--picture", metavar="PNG", help="also write a preview of the shader ball (its own camera)")
     ap.add_argument("--one", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.one:
         try:
-            print(json.dumps(bake_one(args.one, args.samples, args.res)))
+            print(json.dumps(bake_one(args.one, args.samples, args.res, args.picture)))
         except Exception as e:                 # reported in the table, not a traceback
             print(json.dumps({"error": f"{type(e).__name__}: {e}"}))
         return 0
@@ -91,8 +110,9 @@ def main() -> int:
         if not os.path.exists(path):
             print(f"{name}: not fetched ({path}); skipped")
             continue
+        extra = ["--picture", os.path.abspath(args.picture)] if args.picture and name == "shader-ball" else []
         p = subprocess.run([sys.executable, __file__, "--one", path, "--samples", str(args.samples),
-                            "--res", str(args.res)], capture_output=True, text=True)
+                            "--res", str(args.res)] + extra, capture_output=True, text=True)
         lines = [ln for ln in p.stdout.splitlines() if ln.startswith("{")]
         r = json.loads(lines[-1]) if lines else {"error": (p.stderr.strip().splitlines() or ["no output"])[-1]}
         rows.append((name, r))

@@ -86,3 +86,26 @@ def test_unsupported_surface_is_counted_and_grey():
     scene = read_scene(st)
     assert np.allclose(scene.albedo, 0.18)
     assert "1 material with an unsupported surface shader baked with the 0.18 grey fallback" in scene.approximations
+
+
+def test_mtlx_image_node_mean_and_opacity_counted(tmp_path):
+    import OpenImageIO as oiio
+    img = np.zeros((2, 2, 3), np.float32)
+    img[:, 0] = [1.0, 0.0, 0.0]
+    img[:, 1] = [0.0, 1.0, 0.0]
+    out = oiio.ImageOutput.create(str(tmp_path / "rg.exr"))
+    out.open(str(tmp_path / "rg.exr"), oiio.ImageSpec(2, 2, 3, oiio.FLOAT))
+    out.write_image(img)
+    out.close()
+    st = new_stage(str(tmp_path / "s.usda"))
+    mat = _mtlx_material(st, "/M", "ND_standard_surface_surfaceshader", {"base": 1.0, "opacity": (0.5, 0.5, 0.5)})
+    image = UsdShade.Shader.Define(st, "/M/Image")
+    image.CreateIdAttr("ND_image_color3")
+    image.CreateInput("file", Sdf.ValueTypeNames.Asset).Set(Sdf.AssetPath("./rg.exr"))
+    sh = UsdShade.Shader(st.GetPrimAtPath("/M/Surface"))
+    sh.CreateInput("base_color", Sdf.ValueTypeNames.Color3f).ConnectToSource(image.ConnectableAPI(), "out")
+    quad(st, "/Q", (0, 0, 0), 1.0, mat=mat)
+    scene = read_scene(st)
+    assert np.allclose(scene.albedo, [0.5, 0.5, 0.0])
+    assert "1 material with opacity, transmission or a cut-out threshold baked opaque" in scene.approximations
+    assert "1 texture taken as its mean colour (not evaluated at hit points yet)" in scene.approximations

@@ -10,7 +10,8 @@ library when USD could not compose them, matched by material name):
   (1, 0.8), emission = emission_luminance x emission_color (0, 1).
 
 Only the diffuse layer is baked (specular, metalness, transmission ignored) and opacity is
-counted but not applied yet (materials below opacity 1 bake opaque).  Inputs are followed
+counted but not applied yet (materials with opacity below 1, transmission or an
+opacityThreshold bake opaque, and are counted).  Inputs are followed
 through connections and node graphs: constants, textures (UsdUVTexture, MaterialX image and
 tiledimage, taken as their mean linear colour times scale plus bias), convert, extract, dot,
 multiply, add and mix nodes; any other upstream node gives the input's fallback and is counted.
@@ -47,6 +48,7 @@ SURFACES = {
                                           ("emission_luminance", 0.0), ("emission_color", (1.0, 1.0, 1.0)),
                                           ("geometry_opacity", 1.0)),
 }
+TRANSMISSION = {"ND_open_pbr_surface_surfaceshader": "transmission_weight"}   # else "transmission"
 PASS_THROUGH = ("ND_convert_", "ND_dot_")
 TEXTURE_NODES = ("ND_image_", "ND_tiledimage_")
 
@@ -192,10 +194,11 @@ class MaterialReader:
             emission = emission * self._port(node, *ew)
         opacity = float(np.mean(self._port(node, *op)))
         if node.id != "UsdPreviewSurface":
-            self.tally.add("{n} MaterialX material{s} baked as their diffuse layer only (specular, metalness, "
+            self.tally.add("{n} MaterialX material{s} baked as the diffuse layer only (specular, metalness, "
                            "transmission ignored)")
-        if opacity < 1.0 or _threshold(node) > 0:
-            self.tally.add("{n} material{s} with opacity or a cut-out threshold baked opaque")
+        transmission = float(np.mean(self._port(node, TRANSMISSION.get(node.id, "transmission"), 0.0)))
+        if opacity < 1.0 or _threshold(node) > 0 or transmission > 0:
+            self.tally.add("{n} material{s} with opacity, transmission or a cut-out threshold baked opaque")
         alb = np.clip(np.nan_to_num(np.resize(albedo, 3)), 0.0, 1.0)
         emi = np.maximum(np.nan_to_num(np.resize(emission, 3), posinf=0.0), 0.0)
         return Response(alb, emi, opacity)
@@ -294,7 +297,8 @@ class MaterialReader:
         else:
             try:
                 mean = textures.mean_rgba(path, owner, colour_space)
-                self.tally.add("{n} texture{s} taken as their mean colour (not evaluated at hit points yet)")
+                self.tally.add(("{n} texture taken as its mean colour (not evaluated at hit points yet)",
+                                "{n} textures taken as their mean colour (not evaluated at hit points yet)"))
             except BakeError as e:
                 self._warn(f"{e}; using the input's fallback value")
         self._means[key] = mean

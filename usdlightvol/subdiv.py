@@ -30,6 +30,11 @@ class Cage:
     corner_sharp: np.ndarray      # (V,) vertex sharpness (0 smooth)
 
 
+def _sum(index: np.ndarray, values: np.ndarray, n: int) -> np.ndarray:
+    """(n, 3) sums of values (M, 3) by index (M,): np.add.at, but by bincount (much faster)."""
+    return np.stack([np.bincount(index, values[:, c], n) for c in range(3)], axis=1)
+
+
 def _key(a: np.ndarray, b: np.ndarray, nv: int) -> np.ndarray:
     lo, hi = np.minimum(a, b), np.maximum(a, b)
     return lo.astype(np.int64) * nv + hi
@@ -83,9 +88,7 @@ def _edge_sharpness(ukeys, cage: Cage, nfaces) -> np.ndarray:
 def _crease_sum(points, ea, eb, es, nv):
     """Sum of the other endpoints over each vertex's sharp edges (used when it has exactly two)."""
     s = es > 0
-    out = np.zeros((nv, 3))
-    np.add.at(out, ea[s], points[eb[s]])
-    np.add.at(out, eb[s], points[ea[s]])
+    out = _sum(ea[s], points[eb[s]], nv) + _sum(eb[s], points[ea[s]], nv)
     return out
 
 
@@ -101,24 +104,19 @@ def catmull_clark_step(c: Cage) -> Cage:
     nf, ne = len(counts), len(ukeys)
     ea, eb = ukeys // nv, ukeys % nv
     es = _edge_sharpness(ukeys, c, nfaces)
-    fpt = np.zeros((nf, 3))
-    np.add.at(fpt, face, P[indices])
+    fpt = _sum(face, P[indices], nf)
     fpt /= counts[:, None]
     # edge points
-    fsum = np.zeros((ne, 3))
-    np.add.at(fsum, fv_edge, fpt[face])
+    fsum = _sum(fv_edge, fpt[face], ne)
     mid = 0.5 * (P[ea] + P[eb])
     smooth_e = np.where((nfaces == 2)[:, None], (P[ea] + P[eb] + fsum) / 4.0, mid)
     ept = _mix(smooth_e, mid, es)
     # vertex points
     valence = np.bincount(ea, minlength=nv) + np.bincount(eb, minlength=nv)
     nfv = np.bincount(indices, minlength=nv)
-    favg = np.zeros((nv, 3))
-    np.add.at(favg, indices, fpt[face])
+    favg = _sum(indices, fpt[face], nv)
     favg /= np.maximum(nfv, 1)[:, None]
-    ravg = np.zeros((nv, 3))
-    np.add.at(ravg, ea, mid)
-    np.add.at(ravg, eb, mid)
+    ravg = _sum(ea, mid, nv) + _sum(eb, mid, nv)
     ravg /= np.maximum(valence, 1)[:, None]
     n = np.maximum(valence, 1)[:, None].astype(np.float64)
     smooth_v = (favg + 2 * ravg + (n - 3) * P) / n
@@ -167,15 +165,12 @@ def loop_step(c: Cage) -> Cage:
     ne = len(ukeys)
     ea, eb = ukeys // nv, ukeys % nv
     es = _edge_sharpness(ukeys, c, nfaces)
-    opp = np.zeros((ne, 3))
-    np.add.at(opp, fv_edge, P[prv])                 # the vertex opposite each face-edge
+    opp = _sum(fv_edge, P[prv], ne)                 # the vertex opposite each face-edge
     mid = 0.5 * (P[ea] + P[eb])
     smooth_e = np.where((nfaces == 2)[:, None], 0.375 * (P[ea] + P[eb]) + 0.125 * opp, mid)
     ept = _mix(smooth_e, mid, es)
     valence = np.bincount(ea, minlength=nv) + np.bincount(eb, minlength=nv)
-    nb = np.zeros((nv, 3))
-    np.add.at(nb, ea, P[eb])
-    np.add.at(nb, eb, P[ea])
+    nb = _sum(ea, P[eb], nv) + _sum(eb, P[ea], nv)
     n = np.maximum(valence, 1).astype(np.float64)
     beta = (0.625 - (0.375 + 0.25 * np.cos(2 * np.pi / n)) ** 2) / n
     smooth_v = (1 - n * beta)[:, None] * P + beta[:, None] * nb
@@ -209,9 +204,7 @@ def limit_positions(c: Cage, scheme: str) -> np.ndarray:
     ea, eb = ukeys // nv, ukeys % nv
     es = _edge_sharpness(ukeys, c, nfaces)
     valence = np.bincount(ea, minlength=nv) + np.bincount(eb, minlength=nv)
-    nb = np.zeros((nv, 3))
-    np.add.at(nb, ea, P[eb])
-    np.add.at(nb, eb, P[ea])
+    nb = _sum(ea, P[eb], nv) + _sum(eb, P[ea], nv)
     n = np.maximum(valence, 1).astype(np.float64)
     if scheme == "loop":
         beta = (0.625 - (0.375 + 0.25 * np.cos(2 * np.pi / n)) ** 2) / n
@@ -221,8 +214,7 @@ def limit_positions(c: Cage, scheme: str) -> np.ndarray:
         starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
         k = np.arange(len(indices)) - starts[face]
         diag = indices[starts[face] + (k + 2) % counts[face]]
-        dsum = np.zeros((nv, 3))
-        np.add.at(dsum, indices, P[diag])
+        dsum = _sum(indices, P[diag], nv)
         smooth = (n[:, None] ** 2 * P + 4 * nb + dsum) / (n * (n + 5))[:, None]
     sharp = es > 0
     nsharp = np.bincount(ea[sharp], minlength=nv) + np.bincount(eb[sharp], minlength=nv)

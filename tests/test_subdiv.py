@@ -94,6 +94,7 @@ def test_auto_level_from_the_voxel_size_and_face_budget():
     assert subdiv.auto_level(P, np.full(6, 4), idx, 0.5, 10**9) == 2        # 2 / 2^2 = 0.5
     assert subdiv.auto_level(P, np.full(6, 4), idx, 0.01, 10**9) == 4       # capped
     assert subdiv.auto_level(P, np.full(6, 4), idx, 0.01, 24 * 16) == 3     # 24 * 4^2 faces at level 3
+    assert subdiv.auto_level(P, np.full(6, 4), idx, 0.01, 20) == 0          # even level 1 (24) is over
 
 
 def test_semi_sharp_edge_blends_smooth_and_sharp_edge_points():

@@ -226,12 +226,19 @@ class _MeshCollector:
         """(points, triangles, parent face per triangle) of the refined surface, or None."""
         t = self.time
         target_edge = 0.5 * tol / CHORD_FRACTION          # half the smallest voxel, local units
-        level = self.subdiv_level if self.subdiv_level is not None else subdiv.auto_level(
-            points, counts, indices, target_edge, MAX_SUBDIV_FACES)
+        if self.subdiv_level is not None:
+            level = wanted = self.subdiv_level
+        else:
+            level = subdiv.auto_level(points, counts, indices, target_edge, MAX_SUBDIV_FACES)
+            wanted = subdiv.auto_level(points, counts, indices, target_edge, np.inf)
+        if level < wanted and self.subdiv_level is None:
+            self.tally.add(f"{{n}} subdivision surface{{s}} held at level {level} by the {MAX_SUBDIV_FACES:,}-face "
+                           "budget (edges longer than half a voxel)")
         if level <= 0:
-            self.tally.add("{n} subdivision surface{s} baked as the control cage (subdiv level 0)"
-                           if self.subdiv_level is not None else
-                           "{n} subdivision surface{s} with cage edges under half a voxel baked as the cage")
+            if self.subdiv_level is not None:
+                self.tally.add("{n} subdivision surface{s} baked as the control cage (subdiv level 0)")
+            elif wanted <= 0:
+                self.tally.add("{n} subdivision surface{s} with cage edges under half a voxel baked as the cage")
             return None
         nv = len(points)
         ck, cs = subdiv.creases(mesh.GetCreaseIndicesAttr().Get(t) or [], mesh.GetCreaseLengthsAttr().Get(t) or [],

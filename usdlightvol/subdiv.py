@@ -278,6 +278,6 @@ def auto_level(points: np.ndarray, counts: np.ndarray, indices: np.ndarray, targ
         return 0
     level = int(np.clip(np.ceil(np.log2(longest / target_edge)), 1, max_level))
     base = float(counts.sum())                      # faces after level 1
-    while level > 1 and base * 4 ** (level - 1) > max_faces:
+    while level > 0 and base * 4 ** (level - 1) > max_faces:
         level -= 1
     return level

@@ -27,7 +27,7 @@ MTLX = """<?xml version="1.0"?>
 
 
 def _stage_with_arcs(tmp_path):
-    """A bakeable scene, a .mtlx reference (bound, chess-set style) and a missing reference."""
+    """A bakeable scene, a .mtlx reference (bound, chess-set style), a missing reference and a missing payload."""
     (tmp_path / "red.mtlx").write_text(MTLX)
     st = new_stage(str(tmp_path / "scene.usda"))
     volume(st, "/Vol", (0, 0.5, 0), (1, 1, 1), resolution=(2, 2, 2))
@@ -35,6 +35,7 @@ def _stage_with_arcs(tmp_path):
     looks = st.DefinePrim("/Looks", "Scope")
     looks.GetReferences().AddReference("./red.mtlx", "/MaterialX/Materials")
     st.DefinePrim("/Broken", "Xform").GetReferences().AddReference("./nothere.usda", "/X")
+    st.DefinePrim("/Heavy", "Xform").GetPayloads().AddPayload("./gone_payload.usdc")
     rel = UsdShade.MaterialBindingAPI.Apply(q.GetPrim()).GetDirectBindingRel()
     rel.SetTargets([Sdf.Path("/Looks/M_Red")])
     d = UsdLux.DistantLight.Define(st, "/Sun")
@@ -48,8 +49,9 @@ def test_mtlx_reference_and_missing_reference_are_one_warning_each_and_the_stage
     path = _stage_with_arcs(tmp_path)
     st = open_stage(str(path))
     scene = read_scene(st)
-    arcs = [w for w in scene.warnings if w.startswith(("/Looks:", "/Broken:"))]
-    assert len(arcs) == 2
+    arcs = [w for w in scene.warnings if w.startswith(("/Looks:", "/Broken:", "/Heavy:"))]
+    assert len(arcs) == 3 and len(scene.warnings) == 3
+    assert any(w.startswith("/Heavy: payload") and "gone_payload.usdc" in w for w in arcs)
     assert any(w.startswith("/Looks: reference") and "red.mtlx" in w for w in arcs)
     assert any(w.startswith("/Broken: reference") and "nothere.usda" in w for w in arcs)
     # the bound material comes from the .mtlx document: base x base_color
@@ -95,3 +97,27 @@ def test_missing_texture_is_a_warning_and_the_fallback(tmp_path):
     assert any(w.startswith("/M/Tex") and "nowhere.png" in w for w in scene.warnings)
     with pytest.raises(BakeError, match="/M/Tex.*nowhere.png"):
         read_scene(st, strict=True)
+
+
+def test_material_prim_referencing_a_mtlx_material_by_its_target_path(tmp_path):
+    """`def Material "Paint" (references = @red.mtlx@</MaterialX/Materials/M_Red>)`: the
+    arc's target names the document's material even though the USD prim is called otherwise."""
+    (tmp_path / "red.mtlx").write_text(MTLX)
+    st = new_stage(str(tmp_path / "m.usda"))
+    mat = UsdShade.Material.Define(st, "/Looks/Paint")
+    mat.GetPrim().GetReferences().AddReference("./red.mtlx", "/MaterialX/Materials/M_Red")
+    quad(st, "/Q", (0, 0, 0), 1.0, mat=mat)
+    scene = read_scene(st)
+    assert np.allclose(scene.albedo, [0.45, 0.05, 0.1])
+    assert [w for w in scene.warnings if w.startswith("/Looks/Paint: reference to MaterialX document @red.mtlx@")]
+
+
+def test_unknown_mtlx_material_name_warns_with_the_names_it_has(tmp_path):
+    (tmp_path / "red.mtlx").write_text(MTLX)
+    st = new_stage(str(tmp_path / "m.usda"))
+    st.DefinePrim("/Looks", "Scope").GetReferences().AddReference("./red.mtlx", "/MaterialX/Materials")
+    q = quad(st, "/Q", (0, 0, 0), 1.0)
+    UsdShade.MaterialBindingAPI.Apply(q.GetPrim()).GetDirectBindingRel().SetTargets([Sdf.Path("/Looks/M_Blue")])
+    scene = read_scene(st)
+    assert any("M_Blue" in w and "M_Red" in w for w in scene.warnings)
+    assert np.allclose(scene.albedo, 0.18)

@@ -20,10 +20,10 @@ def test_mixed_units_and_axes_warn_once_per_layer(tmp_path):
     for name in ("inches_z", "metres_y", "cm_y"):
         st.DefinePrim(f"/{name}").GetReferences().AddReference(f"./{name}.usda")
         st.DefinePrim(f"/{name}_again").GetReferences().AddReference(f"./{name}.usda")
-    warnings = [w for w in read_scene(st).warnings if "differ from the stage" in w]
+    warnings = [w for w in read_scene(st).warnings if "from the stage's" in w]
     assert len(warnings) == 2
     inch = next(w for w in warnings if "inches_z.usda" in w)
-    assert "metersPerUnit 0.0254 (stage 1)" in inch and "upAxis Z (stage Y)" in inch
+    assert "metersPerUnit 0.0254 (stage 1) and upAxis Z (stage Y) differ" in inch
     cm = next(w for w in warnings if "cm_y.usda" in w)
-    assert "metersPerUnit 0.01" in cm and "upAxis" not in cm.split(":", 1)[1].split("differ")[0]
+    assert "metersPerUnit 0.01 (stage 1) differs" in cm and "upAxis" not in cm
     assert UsdGeom.GetStageMetersPerUnit(st) == 1.0

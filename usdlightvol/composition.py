@@ -120,7 +120,8 @@ def layer_units(stage: Usd.Stage) -> list[str]:
         if pr.HasInfo("upAxis") and str(pr.GetInfo("upAxis")) != str(up):
             diffs.append(f"upAxis {pr.GetInfo('upAxis')} (stage {up})")
         if diffs:
-            out.append(f"{layer.identifier}: {' and '.join(diffs)} differ from the stage's; USD does not "
+            verb = "differs" if len(diffs) == 1 else "differ"
+            out.append(f"{layer.identifier}: {' and '.join(diffs)} {verb} from the stage's; USD does not "
                        "convert referenced layers, so its geometry bakes in the stage's units and axes")
     return out
 

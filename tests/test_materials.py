@@ -1,6 +1,6 @@
 """Materials: MaterialX and OpenPBR shade networks, node graphs, binding purposes and collections."""
 import numpy as np
-from pxr import Gf, Sdf, Usd, UsdShade
+from pxr import Gf, Sdf, Usd, UsdGeom, UsdShade
 
 from scenes import material, new_stage, quad
 from usdlightvol.scene import read_scene
@@ -85,7 +85,10 @@ def test_unsupported_surface_is_counted_and_grey():
     quad(st, "/Q", (0, 0, 0), 1.0, mat=mat)
     scene = read_scene(st)
     assert np.allclose(scene.albedo, 0.18)
-    assert "1 material with an unsupported surface shader baked with the 0.18 grey fallback" in scene.approximations
+    assert ("1 material with an unsupported surface shader: baked with primvars:displayColor, else 0.18 grey"
+            in scene.approximations)
+    UsdGeom.Gprim(st.GetPrimAtPath("/Q")).CreateDisplayColorAttr([Gf.Vec3f(0.2, 0.3, 0.4)])
+    assert np.allclose(read_scene(st).albedo, [0.2, 0.3, 0.4])
 
 
 def test_mtlx_image_node_mean_and_opacity_counted(tmp_path):

@@ -15,6 +15,8 @@ opacityThreshold bake opaque, and are counted).  Inputs are followed
 through connections and node graphs: constants, textures (UsdUVTexture, MaterialX image and
 tiledimage, taken as their mean linear colour times scale plus bias), convert, extract, dot,
 multiply, add and mix nodes; any other upstream node gives the input's fallback and is counted.
+A material with no surface shader or an unsupported one is counted, and its prims use
+primvars:displayColor, else 0.18 grey, as with no material.
 A missing or unreadable texture is a warning and the input's fallback (a BakeError when strict).
 Binding resolution is UsdShade's ComputeBoundMaterial with purpose `full` (falling back to the
 all-purpose binding), which honours collection bindings and bindMaterialAs strength.  Albedo
@@ -36,6 +38,7 @@ from .tally import Tally
 log = logging.getLogger("usdlightvol")
 
 DEFAULT_ALBEDO = (0.18, 0.18, 0.18)
+FALLBACK = "baked with primvars:displayColor, else 0.18 grey"
 MAX_DEPTH = 32                          # upstream nodes followed from one input
 
 # surface models: id -> (albedo weight, albedo colour, emission weight, emission colour, opacity), each (name, fallback)
@@ -120,7 +123,8 @@ class MaterialReader:
 
     # --- binding ---------------------------------------------------------------------------
     def bound(self, prim: Usd.Prim) -> Response | None:
-        """The response of the material bound to prim for purpose full (else all-purpose)."""
+        """The response of the material bound to prim for purpose full (else all-purpose); None
+        when nothing usable is bound (the caller falls back to displayColor, else 0.18 grey)."""
         mat, rel = UsdShade.MaterialBindingAPI(prim).ComputeBoundMaterial(UsdShade.Tokens.full)
         if mat:
             return self.response(mat)
@@ -149,9 +153,8 @@ class MaterialReader:
             self.tally.add("{n} material{s} read from MaterialX documents with the MaterialX library")
             return self._surface(doc_surface, path)
         if prim and prim.IsA(UsdShade.Material):
-            self.tally.add(("{n} material without a supported surface shader baked with the 0.18 grey fallback",
-                            "{n} materials without a supported surface shader baked with the 0.18 grey fallback"))
-            return Response(np.array(DEFAULT_ALBEDO), np.zeros(3))
+            self.tally.add(("{n} material without a surface shader: " + FALLBACK, "{n} materials without a surface "
+                            "shader: " + FALLBACK))
         return None
 
     def _mtlx_surface(self, path: str):
@@ -179,12 +182,12 @@ class MaterialReader:
         return None
 
     # --- shading ---------------------------------------------------------------------------
-    def _surface(self, node, material: str) -> Response:
+    def _surface(self, node, material: str) -> Response | None:
         model = SURFACES.get(node.id)
         if model is None:
-            self.tally.add(("{n} material with an unsupported surface shader baked with the 0.18 grey fallback",
-                            "{n} materials with an unsupported surface shader baked with the 0.18 grey fallback"))
-            return Response(np.array(DEFAULT_ALBEDO), np.zeros(3))
+            self.tally.add(("{n} material with an unsupported surface shader: " + FALLBACK,
+                            "{n} materials with an unsupported surface shader: " + FALLBACK))
+            return None
         aw, ac, ew, ec, op = model
         albedo = self._port(node, *ac)
         if aw is not None:

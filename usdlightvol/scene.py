@@ -246,7 +246,7 @@ class _MeshCollector:
         cage = subdiv.refine(points, counts, indices, scheme, level, ck, cs,
                              np.asarray(mesh.GetCornerIndicesAttr().Get(t) or [], np.int64),
                              np.asarray(mesh.GetCornerSharpnessesAttr().Get(t) or [], np.float64))
-        keep = np.ones(len(counts), bool)
+        keep = counts >= 3                                   # points and lines are not faces
         if len(holes):
             keep[holes[(holes >= 0) & (holes < len(counts))]] = False
         tri_fv, face_of = _triangulate(cage.counts, np.nonzero(~keep[cage.parent])[0])

@@ -107,3 +107,34 @@ def test_semi_sharp_edge_blends_smooth_and_sharp_edge_points():
     e = list(moved)                                        # only the edge point (one sharp edge: smooth vertices)
     assert len(e) == 1
     assert np.allclose(semi[e[0]], 0.5 * (smooth[e[0]] + mid))
+
+
+def test_authored_creases_corners_and_loop_through_read_scene():
+    st = new_stage()
+    volume(st, "/V", size=(4, 4, 4), resolution=(8, 8, 8))
+    m = cube(st, "/Sharp", size=2.0)
+    m.GetSubdivisionSchemeAttr().Set(UsdGeom.Tokens.catmullClark)
+    edges = [[0, 1], [2, 3], [0, 2], [1, 3], [4, 5], [6, 7], [4, 6], [5, 7], [0, 4], [1, 5], [2, 6], [3, 7]]
+    m.CreateCreaseIndicesAttr([i for e in edges for i in e])
+    m.CreateCreaseLengthsAttr([2] * 12)
+    m.CreateCreaseSharpnessesAttr([10.0] * 12)
+    scene = read_scene(st, subdiv_level=2)
+    v = scene.vertices + scene.origin
+    assert np.allclose(np.abs(v).max(axis=1), 1.0) and len(scene.triangles) == 6 * 16 * 2
+    oct_p = [[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]]
+    tris = [[0, 2, 4], [2, 1, 4], [1, 3, 4], [3, 0, 4], [2, 0, 5], [1, 2, 5], [3, 1, 5], [0, 3, 5]]
+    st2 = new_stage()
+    volume(st2, "/V", size=(4, 4, 4), resolution=(8, 8, 8))
+    o = UsdGeom.Mesh.Define(st2, "/Oct")
+    o.CreatePointsAttr([Gf.Vec3f(*p) for p in oct_p])
+    o.CreateFaceVertexCountsAttr([3] * 8)
+    o.CreateFaceVertexIndicesAttr([i for t in tris for i in t])
+    o.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.loop)
+    o.CreateCornerIndicesAttr([4])
+    o.CreateCornerSharpnessesAttr([10.0])
+    s2 = read_scene(st2, subdiv_level=2)
+    assert "1 subdivision surface (loop) refined to level 2 and moved to the limit" in s2.approximations
+    p2 = s2.vertices + s2.origin
+    assert len(s2.triangles) == 8 * 16
+    assert np.isclose(p2[:, 2].max(), 1.0)                          # the corner at +z stays
+    assert p2[:, 0].max() < 0.99                                   # smooth vertices move inward

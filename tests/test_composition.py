@@ -121,3 +121,11 @@ def test_unknown_mtlx_material_name_warns_with_the_names_it_has(tmp_path):
     scene = read_scene(st)
     assert any("M_Blue" in w and "M_Red" in w for w in scene.warnings)
     assert np.allclose(scene.albedo, 0.18)
+
+
+def test_reference_to_a_missing_prim_is_a_warning(tmp_path):
+    (tmp_path / "part.usda").write_text('#usda 1.0\ndef Xform "Part" {}\n')
+    (tmp_path / "s.usda").write_text('#usda 1.0\ndef Xform "A" (prepend references = @./part.usda@</Nope>) {}\n')
+    scene = read_scene(open_stage(str(tmp_path / "s.usda")))
+    assert len(scene.warnings) == 1
+    assert scene.warnings[0].startswith("/A: reference target prim not found") and "</Nope>" in scene.warnings[0]

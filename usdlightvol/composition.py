@@ -23,7 +23,7 @@ TOLERATED = {Pcp.ErrorType_InvalidAssetPath, Pcp.ErrorType_MutedAssetPath, Pcp.E
              Pcp.ErrorType_InvalidReferenceOffset}
 
 _ASSET = re.compile(r"@([^@]*)@")
-_ARC = re.compile(r"\bfor (reference|payload)\b")
+_ARC = re.compile(r"\b(reference|payload)\b")
 
 
 @dataclass(frozen=True)

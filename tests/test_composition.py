@@ -129,3 +129,11 @@ def test_reference_to_a_missing_prim_is_a_warning(tmp_path):
     scene = read_scene(open_stage(str(tmp_path / "s.usda")))
     assert len(scene.warnings) == 1
     assert scene.warnings[0].startswith("/A: reference target prim not found") and "</Nope>" in scene.warnings[0]
+
+
+def test_malformed_mtlx_document_is_a_warning(tmp_path):
+    path = _stage_with_arcs(tmp_path)
+    (tmp_path / "red.mtlx").write_text("<materialx version=")
+    scene = read_scene(open_stage(str(path)))
+    assert any("red.mtlx: cannot read MaterialX document" in w for w in scene.warnings)
+    assert np.allclose(scene.albedo, 0.18)

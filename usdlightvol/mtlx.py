@@ -22,9 +22,18 @@ def _mx():
     return MaterialX
 
 
-@lru_cache(maxsize=64)
 def read_document(path: str):
-    """The MaterialX document at path; BakeError naming it when it cannot be read."""
+    """The MaterialX document at path (cached while the file is unchanged); BakeError naming
+    it when it cannot be read."""
+    try:
+        stamp = os.stat(path).st_mtime_ns
+    except OSError as e:
+        raise BakeError(f"{path}: cannot read MaterialX document: {e.strerror}") from None
+    return _read_document(path, stamp)
+
+
+@lru_cache(maxsize=64)
+def _read_document(path: str, stamp: int):
     mx = _mx()
     doc = mx.createDocument()
     try:

@@ -137,3 +137,11 @@ def test_malformed_mtlx_document_is_a_warning(tmp_path):
     scene = read_scene(open_stage(str(path)))
     assert any("red.mtlx: cannot read MaterialX document" in w for w in scene.warnings)
     assert np.allclose(scene.albedo, 0.18)
+
+
+def test_udim_texture_is_counted_not_warned(tmp_path):
+    st = new_stage(str(tmp_path / "t.usda"))
+    _textured(st, "/Q", "./tiles.<UDIM>.png")
+    scene = read_scene(st)
+    assert np.allclose(scene.albedo, [0.1, 0.6, 0.2]) and not scene.warnings
+    assert "1 UDIM texture taken as the input's fallback (tiles not read yet)" in scene.approximations

@@ -294,7 +294,9 @@ class MaterialReader:
         mean = None
         if not path:
             pass
-        elif path.startswith("\0missing:") or "<UDIM>" in path:
+        elif "<UDIM>" in path.upper():
+            self.tally.add("{n} UDIM texture{s} taken as the input's fallback (tiles not read yet)")
+        elif path.startswith("\0missing:"):
             self._warn(f"{owner}: texture file not found: {path.replace(chr(0) + 'missing:', '')}; "
                        "using the input's fallback value")
         else:

@@ -1,8 +1,12 @@
 """The bake's view of a stage: triangles with albedo and emission, UsdLux lights and volumes.
 
-Only what the volumes need is kept: visible geometry of purpose default or render (instance
-proxies and PointInstancer instances expanded), lights with non-zero emission that link to
-something, and LightVolumeAPI prims (never geometry themselves).  Positions are float64 in
+Only what the volumes need is kept: visible geometry of purpose default or render (meshes,
+subdivision surfaces refined towards their limit by subdiv.py, implicit shapes tessellated by
+shapes.py; instance proxies and PointInstancer instances expanded, each prototype triangulated
+once), lights with non-zero emission that link to something, and LightVolumeAPI prims (never
+geometry themselves).  Composition errors a bake survives and layers with other units are
+warnings (composition.py); what was approximated or ignored is counted in
+`Scene.approximations`.  Positions are float64 in
 stage units, shifted by `origin` (the centre of the volumes' bounds) so that Embree's float32
 keeps its precision far from the world origin.
 """

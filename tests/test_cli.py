@@ -200,3 +200,25 @@ def test_rounded_samples_and_missed_target_are_reported(tmp_path, capsys, caplog
     assert any(w.startswith("target error 1e-06 not reached in /Vol (27 of 27 voxels") for w in data["warnings"])
     assert any(r.levelname == "WARNING" and r.message.startswith("samples 9 rounded up to 16")
                for r in caplog.records)                          # printed as "usdlightvol: warning: ..."
+
+
+def test_strict_subdiv_level_and_approximations(tmp_path):
+    """--strict turns a missing reference into an error; without it the bake warns and runs;
+    a subdivision cage is reported once as approximated, and --subdiv-level is honoured."""
+    from pxr import Usd, UsdGeom
+    path = _stage(tmp_path)
+    st = Usd.Stage.Open(str(path))
+    st.DefinePrim("/Missing").GetReferences().AddReference("does_not_exist.usda")
+    UsdGeom.Mesh.Get(st, "/Room").GetSubdivisionSchemeAttr().Set(UsdGeom.Tokens.catmullClark)
+    st.GetRootLayer().Save()
+    strict = run("bake", path, "-o", tmp_path / "strict.usda", "--samples", 8, "--strict")
+    _one_line_error(strict, "does_not_exist.usda")
+    assert not (tmp_path / "strict.usda").exists()
+    ok = run("bake", path, "-o", tmp_path / "out.usda", "--samples", 8, "--subdiv-level", 1, "--json")
+    assert ok.returncode == 0, ok.stderr
+    summary = json.loads(ok.stdout)
+    assert any("does_not_exist.usda" in w for w in summary["warnings"])
+    assert any("level 1" in a for a in summary["approximations"]), summary["approximations"]
+    assert sum("approximated:" in line for line in ok.stderr.splitlines()) == len(summary["approximations"])
+    bad = run("bake", path, "--subdiv-level", 9)
+    assert bad.returncode == 2 and "--subdiv-level" in bad.stderr

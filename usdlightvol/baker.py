@@ -79,6 +79,10 @@ class BakeOptions:
     probes: bool = _field(True, "Author the guide Points child that shows the probes in USD viewers.")
     dering: bool = _field(False, "Dering L1 in the atlas (L0 + dot(L1, n) >= 0); the VDB keeps the raw "
                                  "values.")
+    strict: bool = _field(False, "Composition errors (unloadable references or payloads, .mtlx documents) "
+                                 "and missing textures are errors instead of warnings.")
+    subdiv_level: int | None = _field(None, "Subdivision surfaces refined this many levels, 0 to 6 (None: "
+                                            "automatic from the voxel size).")
 
 
 # option name -> (kind, minimum, maximum); kind "int", "float" or "bool"; None bounds are open
@@ -87,9 +91,9 @@ _OPTION_RULES = {
     "threads": ("int", 1, MAX_THREADS), "time": ("float", None, None), "max_depth": ("int", 0, 1 << 16),
     "target_error": ("float", 0.0, None), "time_budget": ("float", 0.0, None),
     "max_samples": ("int", 1, 1 << 31), "qmc": ("bool", None, None), "probes": ("bool", None, None),
-    "dering": ("bool", None, None),
+    "dering": ("bool", None, None), "strict": ("bool", None, None), "subdiv_level": ("int", 0, 6),
 }
-_OPTIONAL = {"threads", "time", "max_depth", "target_error", "time_budget", "max_samples"}
+_OPTIONAL = {"threads", "time", "max_depth", "target_error", "time_budget", "max_samples", "subdiv_level"}
 _EXCLUSIVE_MIN = {"target_error", "time_budget"}
 
 
@@ -156,6 +160,9 @@ class BakeResult:
                                                        "(PointLightVolumeAPI).")
     samples: int = _field(0, "Direction samples per voxel and round actually used (options.samples rounded "
                              "up to a multiple of the sampler's replicates).")
+    approximations: list[str] = _field(factory=list, doc="One line each, with counts: what the scene read "
+                                                         "approximated or ignored (shaders, textures, "
+                                                         "subdivision).")
 
     @property
     def voxels(self) -> int:
@@ -323,7 +330,7 @@ def bake(stage: Usd.Stage | str | os.PathLike, output: str | os.PathLike | None 
         in_path = os.fspath(stage)
         if output is None and Path(in_path).is_file():
             _check_in_place(Path(in_path).resolve())      # before any work
-        st = open_stage(in_path)
+        st = open_stage(in_path, strict=opts.strict)
     dest = _destination(st, live, in_path, output, data_dir)
     _check_folder(dest.data_dir, "data folder" if data_dir is not None else "output folder")
     if dest.layer is not None:
@@ -345,7 +352,9 @@ def _bake_locked(st: Usd.Stage, in_path: str, dest: _Destination, opts: BakeOpti
     report(0.0, "reading the stage")
     timecode = Usd.TimeCode.Default() if opts.time is None else Usd.TimeCode(opts.time)
     check_inputs(st, timecode)
-    scene = read_scene(st, timecode)
+    scene = read_scene(st, timecode, strict=opts.strict, subdiv_level=opts.subdiv_level)
+    for line in scene.approximations:                      # once per bake, with counts
+        log.warning(f"approximated: {line}")
     packed = pointlights.pack_stage(st, timecode)         # runtime lights: never baked
     name = in_path or st.GetRootLayer().identifier
     if not scene.volumes:
@@ -449,7 +458,7 @@ def _bake_locked(st: Usd.Stage, in_path: str, dest: _Destination, opts: BakeOpti
     layer_name = str(dest.layer) if dest.layer is not None else target.identifier
     return BakeResult(layer_name, str(atlas_path), stats, tracer.rays, _time.perf_counter() - t_start,
                       trace_seconds, len(scene.lights), len(scene.triangles), scene.warnings,
-                      [p.path for p in packed], integ.samples)
+                      [p.path for p in packed], integ.samples, list(scene.approximations))
 
 
 def _warn(warnings: list[str], msg: str) -> None:

@@ -138,6 +138,11 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--dering", action="store_true",
                    help="dering L1 in the atlas as the reference system does at pack time "
                         "(L1 <- normalize(L1) min(L0, 0.565 |L1|), so L0 + dot(L1, n) >= 0); the .vdb stays raw")
+    b.add_argument("--strict", action="store_true",
+                   help="composition errors (unloadable references, .mtlx documents) and missing textures "
+                        "are errors (default: one warning each, the rest of the stage bakes)")
+    b.add_argument("--subdiv-level", type=_integer(0, 6), default=None, metavar="N",
+                   help="refine subdivision surfaces N levels (default: automatic from the voxel size)")
     b.add_argument("--no-probes", action="store_true",
                    help="do not author the guide Points child that shows the probes in USD viewers")
     b.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
@@ -264,6 +269,7 @@ def _as_json(result) -> str:
         "trace_seconds": result.trace_seconds, "rays": result.rays, "rays_per_second": result.rays_per_second,
         "voxels": result.voxels, "lights": result.lights, "triangles": result.triangles,
         "samples": result.samples, "warnings": result.warnings,
+        "approximations": result.approximations,
         "volumes": [v.__dict__ for v in result.volumes],
     }, indent=2)
 
@@ -288,7 +294,7 @@ def _cmd_bake(args) -> int:
     opts = bake_mod.BakeOptions(seed=args.seed, threads=args.threads, time=args.time,
                                 target_error=args.target_error, time_budget=args.time_budget,
                                 max_samples=args.max_samples, probes=not args.no_probes,
-                                dering=args.dering)
+                                dering=args.dering, strict=args.strict, subdiv_level=args.subdiv_level)
     if args.samples is not None:
         opts.samples = args.samples
     try:

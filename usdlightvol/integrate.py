@@ -2,10 +2,14 @@
 
 Per probe: S directions w uniform on the sphere (a scrambled Sobol set, rotated per probe)
 each start a path; radiance found along w adds L(w) to L0 and 2 L(w) w to L1 (pdf 1/4pi).
-UsdLux lights are not geometry, so they are reached only by next-event estimation: at the
-probe itself (one light sample per direction sample, per light) and at every diffuse bounce.
-Emissive meshes are reached by the rays that hit them.  Diffuse inter-reflection continues
-with cosine sampling and Russian roulette after the second bounce (unbiased, unbounded depth).
+At every vertex, the probe itself included, one light is picked (lightsampler.LightSampler,
+its probability in the pdf) and sampled with a shadow ray; radiance that the path's own
+direction finds on an emitter (an area light through lighthits, the dome on escape, an
+emissive triangle through Embree) is combined with that light sample by multiple importance
+sampling, power heuristic, both pdfs per steradian at the same vertex (the direction pdf
+1/4pi at the probe, cos/pi at a diffuse surface).  Delta lights and distant lights (which no
+ray finds) keep light sampling alone.  Diffuse inter-reflection continues with cosine
+sampling and Russian roulette after the second bounce (unbiased, unbounded depth).
 Monte Carlo sums are float64.  Results are deterministic for a seed: every chunk of probes
 draws from its own generator seeded by (seed, volume, round, chunk).  Standard errors come from
 the spread of independent replicates (see ProbeIntegrator).
@@ -21,6 +25,9 @@ from typing import Callable
 import numpy as np
 
 from . import sampling
+from .emitters import emissive_lights
+from .lighthits import LightHits
+from .lightsampler import LightSampler, LightSet
 from .scene import Scene
 from .trace import Tracer, offset_along
 
@@ -28,11 +35,12 @@ INV_4PI = 1.0 / (4.0 * np.pi)
 INV_2PI = 1.0 / (2.0 * np.pi)
 RR_START = 2          # bounces before Russian roulette may end a path
 PATHS_PER_CHUNK = 1 << 16
-# Sobol dimensions: primary direction (0-1), light sample at the probe (2-3), then per bounce b
-# (b < QMC_BOUNCES) the light sample at its hit (4+4b, 5+4b) and the next direction (6+4b,
-# 7+4b); deeper vertices use independent numbers.
+# Sobol dimensions: primary direction (0-1), light pick and light sample at the probe (2, 3-4),
+# then per bounce b (b < QMC_BOUNCES) the light pick and sample at its hit (5+5b, 6+5b..7+5b)
+# and the next direction (8+5b..9+5b); deeper vertices use independent numbers.
 QMC_BOUNCES = 2
-QMC_DIMS = 4 + 4 * QMC_BOUNCES
+QMC_PER_VERTEX = 5
+QMC_DIMS = QMC_PER_VERTEX * (1 + QMC_BOUNCES)
 # Probes clearly inside geometry are not baked (they are filled from valid neighbours): a
 # pre-pass of PREPASS_RAYS directions per probe skips those whose back-face fraction is at
 # least SKIP_INSIDE_FRACTION (well above the validity threshold, so borderline probes are baked).
@@ -92,14 +100,30 @@ class ProbeIntegrator:
         self.normals = scene.normals() if len(scene.triangles) else np.zeros((0, 3))
         self.table = sampling.sobol_table(self.per_replicate, QMC_DIMS, seed)
         self.eps = tracer.epsilon
-        self.dome = scene.dome
-        self.lights = scene.sampled_lights
-        # per light: bool over scene prims it illuminates (None = all)
+        # every emitter behind the one light interface: UsdLux lights (dome included) and one
+        # light per emissive mesh prim
+        self.emitters = emissive_lights(scene)
+        self.lights = list(scene.lights) + list(self.emitters)
+        self.lightset = LightSet(self.lights)
+        lo, hi = _bounds(scene, self.lights)
+        self.sampler = LightSampler(self.lights, lo, hi)
+        self.light_hits = LightHits(self.lightset)
+        self.dome_ids = [i for i, light in enumerate(self.lights) if light.kind == "dome"]
+        # scene triangle -> index of its emissive-mesh light (-1: none)
+        self.emitter_of = np.full(len(scene.triangles), -1, np.int64)
+        for i, light in enumerate(self.lights):
+            if light.kind == "emitter":
+                self.emitter_of[light.tris] = i
+        # light linking: (lights, prims) bool, None when every light reaches everything
         paths = scene.link_paths or scene.prim_paths
-        self.light_prims = [None if light.link is None else np.array([light.illuminates(p) for p in paths], bool)
-                            for light in self.lights]
-        self.dome_prims = [None if dome.link is None else np.array([dome.illuminates(p) for p in paths], bool)
-                           for dome in self.dome]
+        linked = [light.link is not None for light in self.lights]
+        self.link_matrix = None
+        if any(linked):
+            self.link_matrix = np.ones((len(self.lights), max(len(paths), 1)), bool)
+            for i, light in enumerate(self.lights):
+                if light.link is not None:
+                    self.link_matrix[i, :len(paths)] = [light.illuminates(p) for p in paths]
+        self._receivers: dict[str, np.ndarray] = {}
 
     # -- public ----------------------------------------------------------------------------
     def run(self, points: np.ndarray, receiver: str, volume_index: int = 0,
@@ -197,52 +221,118 @@ class ProbeIntegrator:
             u = rng.random((v * k * m, QMC_DIMS))
         p = np.repeat(pts, k * m, axis=0)
         npaths = len(p)
-        c0 = np.zeros((npaths, 3))          # radiance along the primary direction
-        direct0 = np.zeros((npaths, 3))     # probe next-event estimates (own directions)
-        direct1 = np.zeros((npaths, 3, 3))
-        for light in self.lights:
-            if not light.illuminates(receiver):
-                continue
-            ls = light.sample(p, u[:, 2:4])
-            live = np.any(ls.value > 0, axis=1)
-            if not live.any():
-                continue
-            idx = np.nonzero(live)[0]
-            blocked = self.tracer.occluded(p[idx], ls.wi[idx], ls.dist[idx] - self.eps)
-            idx = idx[~blocked]
-            val = ls.value[idx]
-            direct0[idx] += val * INV_4PI
-            direct1[idx] += val[:, :, None] * ls.wi[idx][:, None, :] * INV_2PI
+        c0 = np.zeros((npaths, 3))          # radiance along the primary direction (MIS-weighted)
         w0 = sampling.uniform_sphere(u[:, 0:2])
+        # the probe's light sample, MIS against its uniform direction sampling (pdf 1/4pi)
+        direct0, wi = self._direct(p, None, u[:, 2:5], rng, receiver)
+        direct1 = direct0[:, :, None] * wi[:, None, :]
         backface = np.zeros(npaths, bool)
-        self._paths(p, w0, receiver, rng, c0, backface, u)
+        self._paths(p, w0, np.full(npaths, INV_4PI), receiver, rng, c0, backface, u)
         est = np.empty((npaths, 12))
-        est[:, :3] = c0 + direct0
-        est[:, 3:] = (2.0 * c0[:, :, None] * w0[:, None, :] + direct1).reshape(npaths, 9)
+        est[:, :3] = c0 + direct0 * INV_4PI
+        est[:, 3:] = (2.0 * c0[:, :, None] * w0[:, None, :] + direct1 * INV_2PI).reshape(npaths, 9)
         return est.reshape(v, k, m, 12).mean(axis=2), backface.reshape(v, k * m).sum(axis=1)
 
-    def _paths(self, p, w0, receiver, rng, c0, backface, u=None):
-        """Trace paths from p along w0, adding radiance found along w0 to c0[path].  u: the
-        paths' stratified numbers (QMC_DIMS columns) for the first hit, or None."""
+    # -- public entry for surface points (the preview's reference renderer) -------------------
+    def gather(self, origins: np.ndarray, normals: np.ndarray, prims: np.ndarray, u: np.ndarray,
+               rng: np.random.Generator) -> np.ndarray:
+        """(N, 3) one-sample estimates of E(n)/pi at offset surface points `origins` (bake
+        frame) with unit normals: a light sample (MIS against cosine sampling) plus one
+        cosine-distributed path with MIS at every vertex.  prims: (N,) scene prim index of each
+        point for light linking (-1: every light reaches it); u: (N, 5) numbers in [0, 1)
+        (direction 0-1, light pick 2, light sample 3-4)."""
+        n = len(origins)
+        c = np.zeros((n, 3))
+        if not n:
+            return c
+        prims = np.asarray(prims, np.int64)
+        val, _ = self._direct(origins, normals, u[:, 2:5], rng, prims)
+        c += val / np.pi
+        d = sampling.cosine_hemisphere(u[:, 0:2], normals)
+        pdf = np.maximum(np.einsum("ij,ij->i", d, normals), 0.0) / np.pi
+        self._paths(origins, d, pdf, prims, rng, c, np.zeros(n, bool))
+        return c
+
+    # -- light sampling at a vertex ------------------------------------------------------------
+    def _allowed(self, lidx: np.ndarray, link) -> np.ndarray:
+        """(N,) bool: light lidx reaches the receiver (link: a receiver path for all points, or
+        (N,) scene prim indices, -1 = no linking)."""
+        if self.link_matrix is None:
+            return np.ones(len(lidx), bool)
+        if isinstance(link, str):
+            row = self._receivers.get(link)
+            if row is None:
+                row = self._receivers[link] = np.array([light.illuminates(link) for light in self.lights], bool)
+            return row[lidx]
+        prim = np.asarray(link, np.int64)
+        return np.where(prim >= 0, self.link_matrix[lidx, np.maximum(prim, 0)], True)
+
+    def _direct(self, o, ns, u3, rng, link):
+        """One light sample per point o: picks a light, samples it, weights it by MIS against
+        the vertex's direction sampling (uniform sphere where ns is None, else cosine about ns)
+        and traces the shadow ray.  Returns (Li w / (pick pdf) [x cos at a surface], (N, 3);
+        the sampled unit directions, (N, 3)); 0 where blocked or invalid."""
+        n = len(o)
+        out = np.zeros((n, 3))
+        if not self.lights or not n:
+            return out, np.zeros((n, 3))
+        if u3 is None:
+            u3 = rng.random((n, 3))
+        lidx, pick = self.sampler.sample(o, u3[:, 0])
+        ls = self.lightset.sample(lidx, o, u3[:, 1:3])
+        if ns is None:
+            cos = np.ones(n)
+            pdf_dir = np.full(n, INV_4PI)
+        else:
+            cos = np.einsum("ij,ij->i", ns, ls.wi)
+            pdf_dir = np.maximum(cos, 0.0) / np.pi
+        live = (cos > 0) & np.any(ls.value > 0, axis=1) & (pick > 0) & self._allowed(lidx, link)
+        idx = np.nonzero(live)[0]
+        if not len(idx):
+            return out, ls.wi
+        li = lidx[idx]
+        w = np.where(self.lightset.hittable[li],
+                     sampling.power_heuristic(pick[idx] * ls.pdf[idx], pdf_dir[idx]), 1.0)
+        blocked = self.tracer.occluded(o[idx], ls.wi[idx], ls.dist[idx] - self.eps)
+        keep = ~blocked
+        idx, w = idx[keep], w[keep]
+        out[idx] = ls.value[idx] * (w * cos[idx] / pick[idx])[:, None]
+        return out, ls.wi
+
+    def _paths(self, p, w0, pdf0, link0, rng, c0, backface, u=None):
+        """Trace paths from p along w0 (solid-angle pdf pdf0 per path), adding the radiance
+        they bring back to c0[path], MIS-weighted against light sampling at each vertex.
+        link0: the receiver of the first vertex (a path, or (N,) prim indices, -1 = all);
+        u: the paths' stratified numbers (QMC_DIMS columns) for the first bounces, or None."""
         sc = self.scene
-        emissive = bool(np.any(sc.emission > 0))
-        o, d = p, w0
+        o, d, pdf_d = p, w0, pdf0
         pid = np.arange(len(p))
         beta = np.ones((len(p), 3))
-        last_tri = np.zeros(len(p), np.int64)       # the surface each path last bounced off
+        link = link0
         depth = 0
         while len(pid):
             hits = self.tracer.closest(o, d)
-            if self.dome:
-                miss = ~hits.hit
-                if miss.any():
-                    for dome, mask in zip(self.dome, self.dome_prims):
-                        if depth == 0 and not dome.illuminates(receiver):
-                            continue
-                        w = beta[miss]
-                        if depth > 0 and mask is not None:       # linked to the surface it lights
-                            w = w * mask[self.scene.prim_of[last_tri[miss]]][:, None]
-                        c0[pid[miss]] += w * dome.radiance_along(d[miss])
+            # area lights crossed before the surface (lights are not geometry: all of them count)
+            if not self.light_hits.empty:
+                ray, lid, _, le = self.light_hits.along(o, d, hits.t)
+                if len(ray):
+                    ok = self._allowed(lid, link if isinstance(link, str) else link[ray])
+                    ray, lid, le = ray[ok], lid[ok], le[ok]
+                    pl = self.sampler.pmf(o[ray], lid) * self.lightset.pdf(lid, o[ray], d[ray])
+                    w = sampling.power_heuristic(pdf_d[ray], pl)
+                    np.add.at(c0, pid[ray], beta[ray] * le * w[:, None])
+            miss = np.nonzero(~hits.hit)[0]
+            if self.dome_ids and len(miss):
+                for di in self.dome_ids:
+                    lid = np.full(len(miss), di)
+                    ok = self._allowed(lid, link if isinstance(link, str) else link[miss])
+                    m = miss[ok]
+                    if not len(m):
+                        continue
+                    dome = self.lights[di]
+                    pl = self.sampler.pmf(o[m], lid[ok]) * dome.pdf(o[m], d[m])
+                    w = sampling.power_heuristic(pdf_d[m], pl)
+                    c0[pid[m]] += beta[m] * dome.radiance_along(d[m]) * w[:, None]
             if self.tracer.empty:
                 break
             tri = np.where(hits.hit, hits.prim, 0)
@@ -254,16 +344,27 @@ class ProbeIntegrator:
             keep = np.nonzero(hits.hit & (front | two))[0]   # back faces of one-sided meshes are black
             if not len(keep):
                 break
+            em = self.emitter_of[tri[keep]]
+            hit_em = np.nonzero(em >= 0)[0]
+            if len(hit_em):                                  # emissive triangles, MIS vs their sampling
+                k = keep[hit_em]
+                pl = np.zeros(len(k))
+                for li in np.unique(em[hit_em]):
+                    sel = np.nonzero(em[hit_em] == li)[0]
+                    kk = k[sel]
+                    pl[sel] = (self.sampler.pmf(o[kk], np.full(len(kk), li)) *
+                               self.lights[li].pdf_hit(tri[kk], hits.t[kk], d[kk]))
+                w = sampling.power_heuristic(pdf_d[k], pl)
+                c0[pid[k]] += beta[k] * sc.emission[tri[k]] * w[:, None]
             pid, d, beta, tri, ng, front = pid[keep], d[keep], beta[keep], tri[keep], ng[keep], front[keep]
             x = o[keep] + d * hits.t[keep][:, None]
-            if emissive:
-                c0[pid] += beta * sc.emission[tri]
             ns = np.where(front[:, None], ng, -ng)
             albedo = sc.albedo[tri]
             # one offset origin serves the shadow rays and the continuation (both leave along ns)
             o = offset_along(x, ns, self.eps)
-            qd = 4 + 4 * depth if (u is not None and depth < QMC_BOUNCES) else None
-            self._surface_nee(o, ns, tri, beta * albedo / np.pi, pid, rng, c0, u[pid, qd:qd + 2] if qd else None)
+            link = sc.prim_of[tri]
+            qd = QMC_PER_VERTEX * (1 + depth) if (u is not None and depth < QMC_BOUNCES) else None
+            self._surface_nee(o, ns, link, beta * albedo / np.pi, pid, rng, c0, u[pid, qd:qd + 3] if qd else None)
             depth += 1
             if self.max_depth is not None and depth >= self.max_depth:
                 break
@@ -275,24 +376,27 @@ class ProbeIntegrator:
                 alive &= rng.random(len(pid)) >= q
                 beta = beta / np.where(q < 1.0, 1.0 - q, 1.0)[:, None]
             a = np.nonzero(alive)[0]
-            pid, o, beta, ns, last_tri = pid[a], o[a], beta[a], ns[a], tri[a]
-            d = sampling.cosine_hemisphere(u[pid, qd + 2:qd + 4] if qd else rng.random((len(a), 2)), ns)
+            pid, o, beta, ns, link = pid[a], o[a], beta[a], ns[a], link[a]
+            d = sampling.cosine_hemisphere(u[pid, qd + 3:qd + 5] if qd else rng.random((len(a), 2)), ns)
+            pdf_d = np.maximum(np.einsum("ij,ij->i", d, ns), 0.0) / np.pi
 
-    def _surface_nee(self, origin, ns, tri, f, pid, rng, c0, u=None):
-        """Next-event estimation from offset diffuse points (normals ns), f = beta * albedo / pi;
-        u: (n, 2) stratified numbers for the light samples, or None for independent ones."""
+    def _surface_nee(self, origin, ns, prims, f, pid, rng, c0, u=None):
+        """Light sampling from offset diffuse points (normals ns, scene prims for linking),
+        f = beta * albedo / pi; u: (n, 3) stratified numbers (pick, sample) or None."""
         if not self.lights or not len(origin):
             return
-        prim = self.scene.prim_of[tri] if any(m is not None for m in self.light_prims) else None
-        for light, mask in zip(self.lights, self.light_prims):
-            ls = light.sample(origin, u if u is not None else rng.random((len(origin), 2)))
-            cos = np.einsum("ij,ij->i", ns, ls.wi)
-            live = (cos > 0) & np.any(ls.value > 0, axis=1)
-            if mask is not None:
-                live &= mask[prim]
-            idx = np.nonzero(live)[0]
-            if not len(idx):
-                continue
-            blocked = self.tracer.occluded(origin[idx], ls.wi[idx], ls.dist[idx] - self.eps)
-            idx = idx[~blocked]
-            c0[pid[idx]] += f[idx] * ls.value[idx] * cos[idx, None]
+        val, _ = self._direct(origin, ns, u, rng, prims)
+        c0[pid] += f * val
+
+
+def _bounds(scene: Scene, lights) -> tuple[np.ndarray, np.ndarray]:
+    """Bounds of geometry, volumes and finite lights (bake frame): the light sampler's grid."""
+    pts = [scene.vertices] if len(scene.vertices) else []
+    unit = np.array([[x, y, z] for x in (-.5, .5) for y in (-.5, .5) for z in (-.5, .5)])
+    pts += [unit @ v.world[:3, :3] + v.world[3, :3] - scene.origin for v in scene.volumes]
+    for light in lights:
+        c, r = light.bounds()
+        if np.isfinite(r):
+            pts.append(np.array([c - r, c + r]))
+    allp = np.concatenate(pts) if pts else np.zeros((1, 3))
+    return allp.min(axis=0), allp.max(axis=0)

@@ -3,14 +3,21 @@
 Radiance (nits) = intensity * 2^exposure * color (* blackbody(colorTemperature) when enabled),
 divided by the world-space surface area (stage units^2) when inputs:normalize is on
 (DistantLight: by pi sin^2(angle/2)).  UsdLux lights are not geometry: they neither occlude
-nor reflect; they are reached only through `sample` (and, for the DomeLight, by rays that
-escape the scene).
+nor reflect, and rays pass through them.
 
-`Light.sample(p, u)` returns for each receiver point p a direction wi toward the light, the
-distance to the sampled point (inf for distant lights) and `value` = Li / pdf(wi) in
-radiance x steradian (for a delta light: the irradiance normal to wi).  So a probe adds
-value / 4pi to L0 and value * wi / 2pi to L1, and a Lambertian surface reflects
-albedo / pi * value * cos.
+The one light interface (pbrt-v4's Light, vectorised over points):
+- `sample(p, u)`: per receiver point p a direction wi toward the light, the distance to the
+  sampled point (inf for distant and dome lights), `value` = Li / pdf in radiance x steradian
+  (for a delta light: the irradiance normal to wi) and `pdf` (per steradian; inf for delta
+  lights).  A probe adds value / 4pi to L0 and value * wi / 2pi to L1; a Lambertian surface
+  reflects albedo / pi * value * cos.
+- `pdf(p, wi)`: the solid-angle pdf of `sample` from p toward wi (0 where wi misses it).
+- `hit(o, d)`: (distance, radiance) a ray sees on the light (inf, 0 where it misses or sees
+  the back of a one-sided emitter); `hittable` says whether rays can find the light at all
+  (area, sphere and dome lights: yes; point and distant lights: no, light sampling alone).
+  The DomeLight is hit by rays that escape the scene (`radiance_along`).
+- `power()`: emitted flux (RGB, watts-like: radiance x area x pi); `bounds()` the centre and
+  radius the light sampler bounds its contribution with (`irradiance_bound`).
 """
 from __future__ import annotations
 
@@ -20,6 +27,7 @@ import numpy as np
 from pxr import Usd, UsdGeom, UsdLux
 
 from . import sampling
+from .dome import DomeMap, resolve_format
 from .errors import BakeError
 from .volumes import gf_to_numpy
 
@@ -32,6 +40,7 @@ class LightSample:
     wi: np.ndarray      # (N, 3) unit direction from receiver to light
     dist: np.ndarray    # (N,) distance to the sampled point (inf: distant)
     value: np.ndarray   # (N, 3) Li / pdf (0 where the sample is invalid)
+    pdf: np.ndarray | None = None   # (N,) solid-angle pdf (inf: delta light)
 
 
 @dataclass
@@ -73,9 +82,37 @@ class Light:
     link: object | None = None              # Usd.CollectionMembershipQuery or None = all
 
     kind = "light"
+    delta = False          # a delta light (point, distant of angle 0): light sampling alone
+    hittable = False       # rays can find it (area, sphere, dome)
+    infinite = False       # infinitely far (distant, dome)
+    light_sampled = True   # picked by the light sampler (a constant dome is not: see DomeLight)
 
     def sample(self, p: np.ndarray, u: np.ndarray) -> LightSample:
         raise NotImplementedError
+
+    def pdf(self, p: np.ndarray, wi: np.ndarray) -> np.ndarray:
+        """(N,) solid-angle pdf of `sample` from points p toward unit directions wi."""
+        return np.full(len(p), np.inf if self.delta else 0.0)
+
+    def hit(self, o: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(distance (N,), radiance (N, 3)) seen along rays o + t d (inf, 0: no hit)."""
+        return np.full(len(o), np.inf), np.zeros((len(o), 3))
+
+    def power(self) -> np.ndarray:
+        """(3,) emitted flux (radiance x area x pi; a point: 4 pi I)."""
+        raise NotImplementedError
+
+    def bounds(self) -> tuple[np.ndarray, float]:
+        """(centre (3,), radius) enclosing the emitter (infinite lights: origin, inf)."""
+        return np.zeros(3), np.inf
+
+    def irradiance_bound(self, points: np.ndarray, half: np.ndarray) -> np.ndarray:
+        """(C,) a bound-like estimate of the irradiance (summed over RGB) the light gives a
+        receiver within distance `half` of each point (the light sampler's importance).
+        0 only where the light cannot reach any such receiver."""
+        c, r = self.bounds()
+        d2 = np.maximum(((points - c) ** 2).sum(axis=1), np.maximum(r * r, half * half))
+        return float(self.power().sum()) / (4.0 * np.pi * d2)
 
     def illuminates(self, path: str) -> bool:
         return self.link is None or self.link.IsPathIncluded(path)
@@ -98,13 +135,17 @@ class PointLight(Light):
     position: np.ndarray = field(default_factory=lambda: np.zeros(3))
     min_distance: float = 0.0
     kind = "point"
+    delta = True
 
     def sample(self, p, u):
-        d = self.position[None, :] - p
-        dist = np.linalg.norm(d, axis=1)
-        wi = np.where(dist[:, None] > 0, d / np.maximum(dist, 1e-300)[:, None], np.array([0.0, 0.0, 1.0]))
-        r = np.maximum(dist, max(self.min_distance, 1e-300))
-        return LightSample(wi, dist, self._shape(-wi) / (r * r)[:, None])
+        wi, dist, inv_r2 = point_geometry(p, self.position, self.min_distance)
+        return LightSample(wi, dist, self._shape(-wi) * inv_r2[:, None], np.full(len(p), np.inf))
+
+    def power(self):
+        return 4.0 * np.pi * self.radiance
+
+    def bounds(self):
+        return self.position.copy(), float(self.min_distance)
 
     def translate(self, offset):
         self.position = self.position - offset
@@ -117,23 +158,28 @@ class SphereLight(Light):
     centre: np.ndarray = field(default_factory=lambda: np.zeros(3))
     radius: float = 0.5
     kind = "sphere"
+    hittable = True
 
     def sample(self, p, u):
-        d = self.centre[None, :] - p
-        dc = np.linalg.norm(d, axis=1)
-        outside = dc > self.radius
-        dc_safe = np.where(outside, dc, 1.0)
-        axis = d / dc_safe[:, None]
-        s2 = np.minimum((self.radius / dc_safe) ** 2, 1.0)
-        one_minus_cos = s2 / (1.0 + np.sqrt(1.0 - s2))        # 1 - cos(theta_max), stable
-        wi = sampling.uniform_cone(u, axis, 1.0 - one_minus_cos)
-        b = np.einsum("ij,ij->i", wi, axis) * dc_safe
-        disc = np.maximum(self.radius ** 2 - (dc_safe ** 2 - b * b), 0.0)
-        t = np.maximum(b - np.sqrt(disc), 0.0)
-        solid = 2.0 * np.pi * one_minus_cos
+        wi, dist, solid = sphere_sample(p, u, self.centre, self.radius)
         value = self._shape(-wi) * solid[:, None]
-        value[~outside] = 0.0
-        return LightSample(wi, np.where(outside, t, 0.0), value)
+        with np.errstate(divide="ignore"):
+            pdf = np.where(solid > 0, 1.0 / np.where(solid > 0, solid, 1.0), 0.0)
+        return LightSample(wi, dist, value, pdf)
+
+    def pdf(self, p, wi):
+        return sphere_pdf(p, wi, self.centre, self.radius)
+
+    def hit(self, o, d):
+        t = sphere_hit(o, d, self.centre, self.radius)
+        rad = np.where(np.isfinite(t)[:, None], self._shape(-d), 0.0)
+        return t, rad
+
+    def power(self):
+        return self.radiance * 4.0 * np.pi ** 2 * self.radius ** 2
+
+    def bounds(self):
+        return self.centre.copy(), float(self.radius)
 
     def translate(self, offset):
         self.centre = self.centre - offset
@@ -177,10 +223,112 @@ class AreaLight(Light):
             n = radial / np.linalg.norm(radial, axis=1, keepdims=True)
         return q, n
 
+    hittable = True
+
+    @property
+    def normal(self) -> np.ndarray:
+        """Unit emitting normal of a rect or disk."""
+        return _unit(-np.cross(self.ex, self.ey))
+
     def sample(self, p, u):
-        if self.shape == "rect":
-            return self._sample_rect(p, u)
-        return self._sample_area(p, u)
+        s = self._sample_rect(p, u) if self.shape == "rect" else self._sample_area(p, u)
+        if s.pdf is None:
+            s.pdf = self.pdf(p, s.wi)
+        return s
+
+    def power(self):
+        return self.radiance * self.area * np.pi
+
+    def bounds(self):
+        return self.centre.copy(), float(np.linalg.norm(self.ex) + np.linalg.norm(self.ey) +
+                                         (np.linalg.norm(self.ez) if self.shape == "cylinder" else 0.0))
+
+    def irradiance_bound(self, points, half):
+        c, r = self.bounds()
+        d2 = np.maximum(((points - c) ** 2).sum(axis=1), np.maximum(r * r, half * half))
+        e = float(self.power().sum()) / (np.pi * d2)
+        if self.shape == "cylinder":
+            return e
+        return np.where((points - c) @ self.normal < -half, 0.0, e)     # wholly behind: nothing
+
+    def hit(self, o, d):
+        """The emitting surface along rays: (t, radiance), inf / 0 on a miss or its back."""
+        if self.shape == "cylinder":
+            t, _ = self._hit_cylinder(o, d)
+        else:
+            n = self.normal
+            denom = d @ n
+            with np.errstate(divide="ignore", invalid="ignore"):
+                t = ((self.centre - o) @ n) / denom
+            t = np.where(np.isfinite(t) & (denom < 0) & (t > 0), t, np.inf)
+            q = o + d * np.where(np.isfinite(t), t, 0.0)[:, None] - self.centre
+            a = q @ self.ex / (self.ex @ self.ex)
+            b = q @ self.ey / (self.ey @ self.ey)
+            inside = (np.maximum(np.abs(a), np.abs(b)) <= 1) if self.shape == "rect" else (a * a + b * b <= 1)
+            t = np.where(inside, t, np.inf)
+        rad = np.where(np.isfinite(t)[:, None], self._shape(-d), 0.0)
+        return t, rad
+
+    def _hit_cylinder(self, o, d):
+        """(t, unit radial normal at the hit) of the outer side of the tube facing the ray."""
+        q = o - self.centre
+        sx, sy, sz = (self.ex @ self.ex), (self.ey @ self.ey), (self.ez @ self.ez)
+        qx, qy, qz = q @ self.ex / sx, q @ self.ey / sy, q @ self.ez / sz
+        dx, dy, dz = d @ self.ex / sx, d @ self.ey / sy, d @ self.ez / sz
+        a = dy * dy + dz * dz
+        b = qy * dy + qz * dz
+        c = qy * qy + qz * qz - 1.0
+        disc = b * b - a * c
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = (-b - np.sqrt(np.maximum(disc, 0.0))) / a
+        x = qx + t * dx
+        ok = (a > 0) & (disc >= 0) & (c > 0) & (t > 0) & (np.abs(x) <= 1.0)
+        t = np.where(ok, t, np.inf)
+        tt = np.where(ok, t, 0.0)
+        radial = (qy + tt * dy)[:, None] * self.ey + (qz + tt * dz)[:, None] * self.ez
+        n = radial / np.maximum(np.linalg.norm(radial, axis=1, keepdims=True), 1e-300)
+        return t, n
+
+    def pdf(self, p, wi):
+        if self.shape == "cylinder":
+            t, n = self._hit_cylinder(p, wi)
+        else:
+            t, _ = self.hit(p, wi)
+            n = np.broadcast_to(self.normal, p.shape)
+        ok = np.isfinite(t)
+        tt = np.where(ok, t, 0.0)
+        cos_l = np.abs(np.einsum("ij,ij->i", wi, n))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            area_pdf = np.where(ok & (cos_l > 0), tt * tt / (self.area * np.where(cos_l > 0, cos_l, 1.0)), 0.0)
+        if self.shape != "rect":
+            return area_pdf
+        solid, use = self._rect_solid(p)
+        with np.errstate(divide="ignore"):
+            return np.where(use, np.where(ok, 1.0 / np.where(use, solid, 1.0), 0.0), area_pdf)
+
+    def _rect_frame(self):
+        lx, ly = 2.0 * np.linalg.norm(self.ex), 2.0 * np.linalg.norm(self.ey)
+        x, y = self.ex / (lx / 2), self.ey / (ly / 2)
+        return x, y, np.cross(x, y), lx, ly
+
+    def _rect_near(self, p):
+        """Receivers that use the spherical-rectangle sampler (the rest: area sampling)."""
+        x, y, z, lx, ly = self._rect_frame()
+        dc = self.centre[None, :] - p
+        dc2 = np.einsum("ij,ij->i", dc, dc)
+        return (dc @ z) * lx * ly > SPHERICAL_RECT_MIN_SOLID_ANGLE * dc2 * np.sqrt(dc2)
+
+    def _rect_solid(self, p):
+        """(solid angle, bool: sampled uniformly in it) per receiver, as _sample_rect decides."""
+        x, y, z, lx, ly = self._rect_frame()
+        near = self._rect_near(p)
+        solid = np.zeros(len(p))
+        use = np.zeros(len(p), bool)
+        i = np.nonzero(near)[0]
+        if len(i):
+            g = _rect_spherical_setup(self.centre - self.ex - self.ey, p[i], x, y, z, lx, ly)
+            solid[i], use[i] = g["S"], g["use"]
+        return solid, use
 
     def _sample_area(self, p, u):
         """Uniform by area: value = L A cos_l / d^2."""
@@ -191,55 +339,38 @@ class AreaLight(Light):
         wi = d / dist_safe[:, None]
         cos_l = -np.einsum("ij,ij->i", wi, n)
         geom = np.where(cos_l > 0, self.area * cos_l / dist_safe ** 2, 0.0)
-        return LightSample(wi, dist, self._shape(-wi) * geom[:, None])
+        with np.errstate(divide="ignore"):
+            pdf = np.where(geom > 0, 1.0 / np.where(geom > 0, geom, 1.0), 0.0)
+        return LightSample(wi, dist, self._shape(-wi) * geom[:, None], pdf)
 
     def _sample_rect(self, p, u):
         """Uniform in the solid angle the rectangle subtends (spherical rectangle sampling,
         Urena et al. 2013), so value = L * solid angle: noise-free L0 even for a receiver next
         to the light.  Where the solid angle is tiny the area sampler is used (it is then
         accurate, and the spherical formulas lose precision)."""
-        lx, ly = 2.0 * np.linalg.norm(self.ex), 2.0 * np.linalg.norm(self.ey)
-        x, y = self.ex / (lx / 2), self.ey / (ly / 2)
-        z = np.cross(x, y)                       # the light emits along -z
+        x, y, z, lx, ly = self._rect_frame()    # the light emits along -z
         # cheap solid-angle estimate from the centre decides who needs the spherical sampler
-        dc = self.centre[None, :] - p
-        dc2 = np.einsum("ij,ij->i", dc, dc)
-        near = (dc @ z) * lx * ly > SPHERICAL_RECT_MIN_SOLID_ANGLE * dc2 * np.sqrt(dc2)
+        near = self._rect_near(p)
         if not near.any():
             return self._sample_area(p, u)
         if near.all():
             return self._sample_rect_spherical(p, u, x, y, z, lx, ly)
-        out = LightSample(np.empty_like(p), np.empty(len(p)), np.empty((len(p), 3)))
+        out = LightSample(np.empty_like(p), np.empty(len(p)), np.empty((len(p), 3)), np.empty(len(p)))
         for sel, sampler in ((np.nonzero(near)[0], lambda a, b: self._sample_rect_spherical(a, b, x, y, z, lx, ly)),
                              (np.nonzero(~near)[0], self._sample_area)):
             sub = sampler(p[sel], u[sel])
-            out.wi[sel], out.dist[sel], out.value[sel] = sub.wi, sub.dist, sub.value
+            out.wi[sel], out.dist[sel], out.value[sel], out.pdf[sel] = sub.wi, sub.dist, sub.value, sub.pdf
         return out
 
     def _sample_rect_spherical(self, p, u, x, y, z, lx, ly):
-        d = (self.centre - self.ex - self.ey)[None, :] - p
-        x0, y0, zc = d @ x, d @ y, d @ z         # zc > 0: receiver on the emitting side
-        z0 = -np.abs(zc)
-        x1, y1 = x0 + lx, y0 + ly
-        z2 = z0 * z0
-        rx0, rx1 = np.sqrt(z2 + x0 * x0), np.sqrt(z2 + x1 * x1)
-        ry0, ry1 = np.sqrt(z2 + y0 * y0), np.sqrt(z2 + y1 * y1)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            g0 = np.arccos(np.clip(y0 * x1 / (ry0 * rx1), -1, 1))
-            g1 = np.arccos(np.clip(-x1 * y1 / (rx1 * ry1), -1, 1))
-            g2 = np.arccos(np.clip(x0 * y1 / (ry1 * rx0), -1, 1))
-            g3 = np.arccos(np.clip(-x0 * y0 / (rx0 * ry0), -1, 1))
-            b0, b1 = -y0 / ry0, y1 / ry1
-        k = 2.0 * np.pi - g2 - g3
-        solid = g0 + g1 - k
-        use = (zc > 1e-9 * max(lx, ly)) & (solid > 1e-3) & np.isfinite(solid)
-        if use.all():
-            out = LightSample(np.empty_like(p), np.empty(len(p)), np.empty((len(p), 3)))
-        else:
+        g = _rect_spherical_setup(self.centre - self.ex - self.ey, p, x, y, z, lx, ly)
+        x0, y0, z0, x1, y1, b0, b1, k, solid, use = (g[n] for n in ("x0", "y0", "z0", "x1", "y1", "b0", "b1", "k",
+                                                                     "S", "use"))
+        out = LightSample(np.empty_like(p), np.empty(len(p)), np.empty((len(p), 3)), np.empty(len(p)))
+        if not use.all():
             rest = np.nonzero(~use)[0]
             area = self._sample_area(p[rest], u[rest])
-            out = LightSample(np.empty_like(p), np.empty(len(p)), np.empty((len(p), 3)))
-            out.wi[rest], out.dist[rest], out.value[rest] = area.wi, area.dist, area.value
+            out.wi[rest], out.dist[rest], out.value[rest], out.pdf[rest] = area.wi, area.dist, area.value, area.pdf
         i = np.nonzero(use)[0]
         if not len(i):
             return out
@@ -262,6 +393,7 @@ class AreaLight(Light):
         out.wi[i] = wi
         out.dist[i] = dist
         out.value[i] = self._shape(-wi) * S[:, None]
+        out.pdf[i] = 1.0 / S
         return out
 
     def translate(self, offset):
@@ -276,51 +408,175 @@ class DistantLight(Light):
     direction: np.ndarray = field(default_factory=lambda: np.array([0, 0, 1.0]))
     angle: float = 0.0
     kind = "distant"
+    infinite = True
+
+    @property
+    def delta(self) -> bool:  # type: ignore[override]
+        return self.angle <= 0
+
+    def _one_minus_cos(self) -> float:
+        return 1.0 - np.cos(min(self.angle / 2.0, np.pi))
 
     def sample(self, p, u):
         n = len(p)
-        half = min(self.angle / 2.0, np.pi)
-        if half <= 0:
+        if self.delta:
             wi = np.broadcast_to(self.direction, (n, 3)).copy()
             value = np.broadcast_to(self.radiance, (n, 3)).copy()
+            pdf = np.full(n, np.inf)
         else:
-            one_minus_cos = 1.0 - np.cos(half)
-            wi = sampling.uniform_cone(u, np.broadcast_to(self.direction, (n, 3)), 1.0 - one_minus_cos)
-            value = np.broadcast_to(self.radiance * 2.0 * np.pi * one_minus_cos, (n, 3)).copy()
-        return LightSample(wi, np.full(n, np.inf), value)
+            omc = self._one_minus_cos()
+            wi = sampling.uniform_cone(u, np.broadcast_to(self.direction, (n, 3)), 1.0 - omc)
+            value = np.broadcast_to(self.radiance * 2.0 * np.pi * omc, (n, 3)).copy()
+            pdf = np.full(n, 1.0 / (2.0 * np.pi * omc))
+        return LightSample(wi, np.full(n, np.inf), value, pdf)
+
+    def pdf(self, p, wi):
+        if self.delta:
+            return np.full(len(p), np.inf)
+        omc = self._one_minus_cos()
+        return np.where(wi @ self.direction >= 1.0 - omc, 1.0 / (2.0 * np.pi * omc), 0.0)
+
+    def irradiance_bound(self, points, half):
+        e = self.radiance if self.delta else self.radiance * 2.0 * np.pi * self._one_minus_cos()
+        return np.full(len(points), float(np.sum(e)))
 
 
 @dataclass
 class DomeLight(Light):
-    """Radiance from infinitely far away, seen by rays that escape the scene.  `texture` is a
-    lat-long (H, W, 3) image or None; `to_dome` rotates world directions into the dome's
-    Y-up frame (latitude +pi/2 = +Y, longitude 0 = +Z, longitude +pi/2 = +X)."""
+    """Radiance from infinitely far away, seen by rays that escape the scene and
+    importance-sampled over its texture (dome.DomeMap; uniform over the sphere without one).
+    `texture` is an (H, W, 3) image in `layout` (dome.FORMATS) or None; `to_dome` rotates world
+    directions into the dome's Y-up frame (latitude +pi/2 = +Y, longitude 0 = +Z, longitude
+    +pi/2 = +X)."""
     texture: np.ndarray | None = None
     to_dome: np.ndarray = field(default_factory=lambda: np.eye(3))
+    layout: str = "latlong"
     kind = "dome"
+    hittable = True
+    infinite = True
 
-    def sample(self, p, u):  # not sampled: reached by escaping rays only
-        raise NotImplementedError
+    @property
+    def light_sampled(self) -> bool:  # type: ignore[override]
+        """A constant dome is left to direction sampling alone: the probe's uniform and a
+        surface's cosine sampling already match it exactly (the limit of pbrt's compensated
+        distribution), so light sampling it would only add noise."""
+        return self.texture is not None
+
+    @property
+    def map(self) -> DomeMap | None:
+        if self.texture is None:
+            return None
+        if getattr(self, "_map", None) is None:
+            self._map = DomeMap(self.texture, self.layout, self.radiance)
+        return self._map
+
+    def sample(self, p, u):
+        n = len(p)
+        if self.map is None:
+            wi = sampling.uniform_sphere(u)
+            pdf = np.full(n, 1.0 / (4.0 * np.pi))
+        else:
+            local, pdf = self.map.sample(u)
+            wi = local @ self.to_dome                       # dome frame -> world (to_dome is a rotation)
+        with np.errstate(divide="ignore"):
+            value = np.where((pdf > 0)[:, None], self.radiance_along(wi) / np.where(pdf > 0, pdf, 1.0)[:, None], 0.0)
+        return LightSample(wi, np.full(n, np.inf), value, pdf)
+
+    def pdf(self, p, wi):
+        if self.map is None:
+            return np.full(len(wi), 1.0 / (4.0 * np.pi))
+        return self.map.pdf(wi @ self.to_dome.T)
+
+    def irradiance_bound(self, points, half):
+        return np.full(len(points), float(np.pi * self.mean_radiance().sum()))
 
     def mean_radiance(self) -> np.ndarray:
         if self.texture is None:
             return self.radiance.copy()
-        h, w, _ = self.texture.shape
-        lat = np.pi / 2 - (np.arange(h) + 0.5) / h * np.pi
-        wts = np.cos(lat)[:, None]
-        return self.radiance * (self.texture * wts[:, :, None]).sum(axis=(0, 1)) / (wts.sum() * w)
+        return self.radiance * self.map.mean
 
     def radiance_along(self, d: np.ndarray) -> np.ndarray:
         """(N, 3) radiance arriving from world directions d (unit)."""
         if self.texture is None:
             return np.broadcast_to(self.radiance, d.shape).copy()
-        local = d @ self.to_dome.T
-        lon = np.arctan2(local[:, 0], local[:, 2])
-        lat = np.arcsin(np.clip(local[:, 1], -1.0, 1.0))
-        h, w, _ = self.texture.shape
-        x = np.clip(((np.pi - lon) / (2 * np.pi) * w).astype(np.int64), 0, w - 1)
-        y = np.clip(((np.pi / 2 - lat) / np.pi * h).astype(np.int64), 0, h - 1)
-        return self.texture[y, x] * self.radiance[None, :]
+        return self.map.lookup(d @ self.to_dome.T) * self.radiance[None, :]
+
+
+def _rect_spherical_setup(corner, p, x, y, z, lx, ly) -> dict:
+    """Spherical-rectangle quantities (Urena et al. 2013) of the rectangle corner + [0, lx] x
+    + [0, ly] y seen from p: local extents, the solid angle S and `use` (p on the emitting side
+    and S large enough for the formulas' precision)."""
+    d = corner[None, :] - p
+    x0, y0, zc = d @ x, d @ y, d @ z         # zc > 0: receiver on the emitting side
+    z0 = -np.abs(zc)
+    x1, y1 = x0 + lx, y0 + ly
+    z2 = z0 * z0
+    rx0, rx1 = np.sqrt(z2 + x0 * x0), np.sqrt(z2 + x1 * x1)
+    ry0, ry1 = np.sqrt(z2 + y0 * y0), np.sqrt(z2 + y1 * y1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        g0 = np.arccos(np.clip(y0 * x1 / (ry0 * rx1), -1, 1))
+        g1 = np.arccos(np.clip(-x1 * y1 / (rx1 * ry1), -1, 1))
+        g2 = np.arccos(np.clip(x0 * y1 / (ry1 * rx0), -1, 1))
+        g3 = np.arccos(np.clip(-x0 * y0 / (rx0 * ry0), -1, 1))
+        b0, b1 = -y0 / ry0, y1 / ry1
+    k = 2.0 * np.pi - g2 - g3
+    solid = g0 + g1 - k
+    use = (zc > 1e-9 * max(lx, ly)) & (solid > 1e-3) & np.isfinite(solid)
+    return dict(x0=x0, y0=y0, z0=z0, x1=x1, y1=y1, b0=b0, b1=b1, k=k, S=solid, use=use)
+
+
+# ---------------------------------------------------------------------------------------------
+# Shape geometry as array functions (one light or, gathered per point, many of one kind)
+
+
+def point_geometry(p, position, min_distance):
+    """(wi, dist, 1 / max(dist, min_distance)^2) toward point lights at `position`."""
+    d = position - p
+    dist = np.linalg.norm(d, axis=1)
+    wi = np.where(dist[:, None] > 0, d / np.maximum(dist, 1e-300)[:, None], np.array([0.0, 0.0, 1.0]))
+    r = np.maximum(dist, np.maximum(min_distance, 1e-300))
+    return wi, dist, 1.0 / (r * r)
+
+
+def _cone(p, centre, radius):
+    d = centre - p
+    dc = np.linalg.norm(d, axis=1)
+    outside = dc > radius
+    dc_safe = np.where(outside, dc, 1.0)
+    s2 = np.minimum((radius / dc_safe) ** 2, 1.0)
+    one_minus_cos = s2 / (1.0 + np.sqrt(1.0 - s2))              # 1 - cos(theta_max), stable
+    return d / dc_safe[:, None], dc_safe, outside, one_minus_cos
+
+
+def sphere_sample(p, u, centre, radius):
+    """Uniform in the cone a sphere subtends: (wi, distance to its surface, solid angle);
+    receivers inside get solid angle 0."""
+    axis, dc, outside, omc = _cone(p, centre, radius)
+    wi = sampling.uniform_cone(u, axis, 1.0 - omc)
+    b = np.einsum("ij,ij->i", wi, axis) * dc
+    disc = np.maximum(radius ** 2 - (dc ** 2 - b * b), 0.0)
+    t = np.maximum(b - np.sqrt(disc), 0.0)
+    return wi, np.where(outside, t, 0.0), np.where(outside, 2.0 * np.pi * omc, 0.0)
+
+
+def sphere_pdf(p, wi, centre, radius):
+    """Solid-angle pdf of sphere_sample toward wi: 1 / solid angle inside the cone."""
+    axis, _, outside, omc = _cone(p, centre, radius)
+    inside = np.einsum("ij,ij->i", wi, axis) >= 1.0 - omc
+    solid = 2.0 * np.pi * omc
+    with np.errstate(divide="ignore"):
+        return np.where(outside & inside & (solid > 0), 1.0 / np.where(solid > 0, solid, 1.0), 0.0)
+
+
+def sphere_hit(o, d, centre, radius):
+    """Distance to the first (outside) intersection of rays with spheres; inf if none or if
+    the origin is inside (the surface emits outward only)."""
+    oc = o - centre
+    b = np.einsum("ij,ij->i", oc, d)
+    c = np.einsum("ij,ij->i", oc, oc) - radius ** 2
+    disc = b * b - c
+    t = -b - np.sqrt(np.maximum(disc, 0.0))
+    return np.where((c > 0) & (disc >= 0) & (t > 0), t, np.inf)
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
@@ -431,9 +687,11 @@ def read_light(prim: Usd.Prim, xf: UsdGeom.XformCache, time, load_texture) -> Li
         return DistantLight(path, L, None, link, direction=direction, angle=angle)
     if prim.IsA(UsdLux.DomeLight) or prim.GetTypeName() == "DomeLight_1":
         tex_attr = prim.GetAttribute("inputs:texture:file")
-        texture = None
+        texture, layout = None, "latlong"
         if tex_attr and tex_attr.Get(time) and tex_attr.Get(time).path:
             texture = load_texture(tex_attr, path)
+            fmt = prim.GetAttribute("inputs:texture:format")
+            layout = resolve_format(fmt.Get(time) if fmt else "automatic", tex_attr.Get(time).resolvedPath or "", path)
         rot = ax / np.linalg.norm(ax, axis=1, keepdims=True)      # rows: dome axes in world
         to_dome = rot                                             # world dir d -> local: d @ rot.T
         pole = prim.GetAttribute("poleAxis").Get() if prim.GetTypeName() == "DomeLight_1" else "Y"
@@ -441,5 +699,5 @@ def read_light(prim: Usd.Prim, xf: UsdGeom.XformCache, time, load_texture) -> Li
             pole = str(UsdGeom.GetStageUpAxis(prim.GetStage()))
         if pole == "Z":  # Y-up lat-long frame from a Z-up one: (x, y, z) -> (x, z, -y)
             to_dome = np.array([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]]) @ rot
-        return DomeLight(path, L, None, link, texture=texture, to_dome=to_dome)
+        return DomeLight(path, L, None, link, texture=texture, to_dome=to_dome, layout=layout)
     return None

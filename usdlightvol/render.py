@@ -24,7 +24,7 @@ from pxr import Gf, Usd, UsdGeom
 from . import sampling
 from .errors import BakeError
 from .integrate import PATHS_PER_CHUNK, ProbeIntegrator
-from .lights import AreaLight, SphereLight
+from .lights import AreaLight
 from .scene import Scene, read_scene
 from .trace import Tracer, offset_origin
 from .volumes import gf_to_numpy
@@ -285,33 +285,12 @@ def light_hits(scene: Scene, o: np.ndarray, d: np.ndarray,
     rad = np.zeros((n, 3))
     hit = np.zeros(n, bool)
     for light in scene.sampled_lights:
-        if isinstance(light, AreaLight) and light.shape in ("rect", "disk"):
-            nrm = -np.cross(light.ex, light.ey)
-            nrm /= np.linalg.norm(nrm)
-            denom = d @ nrm
-            with np.errstate(divide="ignore", invalid="ignore"):
-                t = ((light.centre - o) @ nrm) / denom
-            q = o + d * np.where(np.isfinite(t), t, 0.0)[:, None] - light.centre
-            a = q @ light.ex / (light.ex @ light.ex)
-            b = q @ light.ey / (light.ey @ light.ey)
-            inside = (np.maximum(np.abs(a), np.abs(b)) <= 1) if light.shape == "rect" else (a * a + b * b <= 1)
-            ok = (denom < 0) & (t > 0) & (t < best) & inside
-        elif isinstance(light, SphereLight):
-            oc = o - light.centre
-            b = np.einsum("ij,ij->i", oc, d)
-            c = np.einsum("ij,ij->i", oc, oc) - light.radius ** 2
-            disc = b * b - c
-            t = -b - np.sqrt(np.maximum(disc, 0.0))
-            ok = (c > 0) & (disc >= 0) & (t > 0) & (t < best)
-        else:
+        if not light.hittable or (isinstance(light, AreaLight) and light.shape == "cylinder"):
             continue
-        if ok.any():                                     # a light dark toward the camera (shaping) is not drawn
-            idx = np.nonzero(ok)[0]
-            r = light._shape(-d[idx])
-            idx, r = idx[r.max(axis=1) > 0], r[r.max(axis=1) > 0]
-            best[idx] = t[idx]
-            rad[idx] = r
-            hit[idx] = True
+        t, r = light.hit(o, d)                           # the one light interface (lights.py)
+        ok = (t < best) & (r.max(axis=1) > 0)            # a light dark toward the camera is not drawn
+        if ok.any():
+            best[ok], rad[ok], hit[ok] = t[ok], r[ok], True
     return hit, np.where(hit, best, np.inf), rad
 
 
@@ -472,10 +451,9 @@ def path_traced_irradiance(scene: Scene, tracer: Tracer, points: np.ndarray, nor
                            samples: int = 256, seed: int = 0, triangles: np.ndarray | None = None,
                            threads: int | None = None, return_variance: bool = False):
     """(N, 3) E(n)/pi (the quantity L0 + dot(L1, n) approximates) at WORLD surface points with
-    unit normals, by Monte Carlo: per point `samples` light samples per UsdLux light with
-    shadow rays (ProbeIntegrator._surface_nee, weight 1/pi) plus `samples` cosine-distributed
-    paths (ProbeIntegrator._paths: emissive meshes, the dome, light samples at every diffuse
-    bounce, unbounded depth with Russian roulette); under cosine sampling mean(L(w)) = E/pi.
+    unit normals, by Monte Carlo through the bake's own integrator (ProbeIntegrator.gather):
+    per point `samples` light samples and `samples` cosine-distributed paths, MIS at every
+    vertex, unbounded depth with Russian roulette.
     `triangles` (N,) names the surface each point lies on, for light linking (None: every
     light reaches every point).  Deterministic for a seed.  With return_variance, also the
     (N, 3) variance of each estimate (per-path variance / samples)."""
@@ -488,33 +466,19 @@ def path_traced_irradiance(scene: Scene, tracer: Tracer, points: np.ndarray, nor
     if n == 0:
         return (out, var) if return_variance else out
     integ = ProbeIntegrator(scene, tracer, s, seed, threads)
-    tri = np.zeros(n, np.int64) if triangles is None else np.asarray(triangles, np.int64)
-    if triangles is None:
-        integ.light_prims = [None] * len(integ.lights)
-    linked_dome = triangles is not None and any(d.link is not None for d in scene.dome)
-    table = sampling.sobol_table(s, 2, seed)
+    prims = np.full(n, -1, np.int64) if triangles is None else scene.prim_of[np.asarray(triangles, np.int64)]
+    table = sampling.sobol_table(s, 5, seed)
     per_chunk = max(1, PATHS_PER_CHUNK // s)
     chunks = [(i, slice(a, min(a + per_chunk, n))) for i, a in enumerate(range(0, n, per_chunk))]
 
     def work(item):
         ci, sl = item
         rng = np.random.default_rng([seed, 0x5E1F, ci])
-        x, ns, t = pts[sl], nrm[sl], tri[sl]
+        x, ns = pts[sl], nrm[sl]
         o = x + ns * (tracer.epsilon + np.abs(x).max(axis=1) * 2.0 ** -20)[:, None]
         m = len(x)
-        po, pn, pt = np.repeat(o, s, axis=0), np.repeat(ns, s, axis=0), np.repeat(t, s)
-        c = np.zeros((m * s, 3))
-        integ._surface_nee(po, pn, pt, np.full((m * s, 3), 1.0 / np.pi), np.arange(m * s), rng, c)
-        w0 = sampling.cosine_hemisphere(sampling.shifted(table, rng.random((m, 2))), pn)
-        if linked_dome:                                    # the dome's link is checked per receiver
-            prims = scene.prim_of[pt]
-            for p in np.unique(prims):
-                g = np.nonzero(prims == p)[0]
-                sub = np.zeros((len(g), 3))
-                integ._paths(po[g], w0[g], (scene.link_paths or scene.prim_paths)[p], rng, sub, np.zeros(len(g), bool))
-                c[g] += sub
-        else:
-            integ._paths(po, w0, "/", rng, c, np.zeros(m * s, bool))
+        u = sampling.shifted(table, rng.random((m, 5)))
+        c = integ.gather(np.repeat(o, s, axis=0), np.repeat(ns, s, axis=0), np.repeat(prims[sl], s), u, rng)
         c = c.reshape(m, s, 3)
         out[sl] = c.mean(axis=1)
         if s > 1:

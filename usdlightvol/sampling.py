@@ -75,3 +75,69 @@ def shifted(table: np.ndarray, shifts: np.ndarray) -> np.ndarray:
     out = table[None, :, :] + shifts[:, None, :]
     out -= np.floor(out)
     return out.reshape(-1, table.shape[1])
+
+
+def power_heuristic(pa: np.ndarray, pb: np.ndarray) -> np.ndarray:
+    """MIS weight of technique a against b (power heuristic, beta 2), both pdfs in the same
+    measure: pa^2 / (pa^2 + pb^2).  pa = inf (a delta technique) gives 1; pa = 0 gives 0."""
+    pa = np.asarray(pa, np.float64)
+    pb = np.asarray(pb, np.float64)
+    with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
+        r = np.where(pa > 0, pb / np.where(pa > 0, pa, 1.0), np.inf)
+        return np.where(pa > 0, 1.0 / (1.0 + r * r), 0.0)
+
+
+class Distribution1D:
+    """Piecewise-constant distribution over n equal bins of [0, 1) with weights w >= 0.
+    sample(u) -> (bin, pmf of the bin, u remapped to [0, 1) within the bin)."""
+
+    def __init__(self, weights: np.ndarray):
+        w = np.clip(np.nan_to_num(np.asarray(weights, np.float64)), 0.0, None)
+        self.total = float(w.sum())
+        self.pmf = w / self.total if self.total > 0 else np.full(len(w), 1.0 / max(len(w), 1))
+        self.cdf = np.concatenate([[0.0], np.cumsum(self.pmf)])
+        self.cdf[-1] = 1.0
+
+    def sample(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        # the last bin whose cdf <= u: zero-probability bins (zero width) are never chosen
+        u = np.clip(u, 0.0, np.nextafter(1.0, 0.0))
+        i = np.clip(np.searchsorted(self.cdf, u, side="right") - 1, 0, len(self.pmf) - 1)
+        p = self.pmf[i]
+        rem = np.clip((u - self.cdf[i]) / p, 0.0, np.nextafter(1.0, 0.0))
+        return i, p, rem
+
+
+class Distribution2D:
+    """Piecewise-constant distribution over an (H, W) grid of weights on [0,1)^2 (row y,
+    column x; x = u, y = v): a marginal over rows and a conditional per row.
+    sample(u) -> (x, y) in [0,1)^2 and the density per unit (u, v) area; pdf(x, y) the same."""
+
+    def __init__(self, weights: np.ndarray):
+        w = np.clip(np.nan_to_num(np.asarray(weights, np.float64)), 0.0, None)
+        self.h, self.w = w.shape
+        rows = w.sum(axis=1)
+        self.marginal = Distribution1D(rows)
+        safe = np.where(rows > 0, rows, 1.0)[:, None]
+        cond = np.where(rows[:, None] > 0, w / safe, 1.0 / self.w)
+        self.cond_cdf = np.concatenate([np.zeros((self.h, 1)), np.cumsum(cond, axis=1)], axis=1)
+        self.cond_cdf[:, -1] = 1.0
+        self.cond_pmf = cond
+        # rows' cdfs laid end to end, row y shifted by 2y: one searchsorted serves every row
+        self._flat = (self.cond_cdf + 2.0 * np.arange(self.h)[:, None]).ravel()
+        total = w.sum()
+        self.density = w / total * (self.h * self.w) if total > 0 else np.ones_like(w)
+
+    def sample(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        y, _, vr = self.marginal.sample(u[:, 1])
+        ux = np.clip(u[:, 0], 0.0, np.nextafter(1.0, 0.0))
+        pos = np.searchsorted(self._flat, ux + 2.0 * y, side="right") - 1
+        x = np.clip(pos - y * (self.w + 1), 0, self.w - 1)
+        p = self.cond_pmf[y, x]
+        ur = np.clip((ux - self.cond_cdf[y, x]) / p, 0.0, np.nextafter(1.0, 0.0))
+        xy = np.stack([(x + ur) / self.w, (y + vr) / self.h], axis=1)
+        return xy, self.density[y, x]
+
+    def pdf(self, xy: np.ndarray) -> np.ndarray:
+        x = np.clip((xy[:, 0] * self.w).astype(np.int64), 0, self.w - 1)
+        y = np.clip((xy[:, 1] * self.h).astype(np.int64), 0, self.h - 1)
+        return self.density[y, x]

@@ -17,7 +17,6 @@ import numpy as np
 from . import sampling
 from .lights import Light, LightSample
 
-CLUSTER_EXACT = 4096        # up to this many triangles irradiance_bound sums them one by one
 
 
 class EmissiveMesh(Light):
@@ -48,7 +47,6 @@ class EmissiveMesh(Light):
         self.centre = (centroids * w[:, None]).sum(axis=0) if watts.sum() > 0 else centroids.mean(axis=0)
         corners = np.concatenate([self.v0, self.v0 + self.e1, self.v0 + self.e2])
         self.radius = float(np.linalg.norm(corners - self.centre, axis=1).max())
-        self._watts, self._centroids = watts, centroids
 
     def sample(self, p: np.ndarray, u: np.ndarray) -> LightSample:
         i, pmf, rem = self.dist.sample(u[:, 0])
@@ -85,14 +83,6 @@ class EmissiveMesh(Light):
 
     def bounds(self):
         return self.centre.copy(), self.radius
-
-    def irradiance_bound(self, points, half):
-        if len(self.tris) > CLUSTER_EXACT:
-            return super().irradiance_bound(points, half) * 4.0
-        d2 = ((points[:, None, :] - self._centroids[None, :, :]) ** 2).sum(axis=2)
-        r2 = np.maximum(self.areas, 0.0)[None, :]
-        d2 = np.maximum(d2, np.maximum(r2, (half * half)[:, None]))
-        return (self._watts[None, :] / (np.pi * d2)).sum(axis=1)
 
 
 def emissive_lights(scene) -> list[EmissiveMesh]:

@@ -41,6 +41,9 @@ PATHS_PER_CHUNK = 1 << 16
 QMC_BOUNCES = 2
 QMC_PER_VERTEX = 5
 QMC_DIMS = QMC_PER_VERTEX * (1 + QMC_BOUNCES)
+# Light samples per direction sample at the probe itself (its direct light is the largest term,
+# and with many lights one pick per sample leaves L1 noisy): up to this many, one per light.
+PROBE_LIGHT_SAMPLES = 1
 # Probes clearly inside geometry are not baked (they are filled from valid neighbours): a
 # pre-pass of PREPASS_RAYS directions per probe skips those whose back-face fraction is at
 # least SKIP_INSIDE_FRACTION (well above the validity threshold, so borderline probes are baked).
@@ -105,8 +108,9 @@ class ProbeIntegrator:
         self.emitters = emissive_lights(scene)
         self.lights = list(scene.lights) + list(self.emitters)
         self.lightset = LightSet(self.lights)
-        lo, hi = _bounds(scene, self.lights)
-        self.sampler = LightSampler(self.lights, lo, hi)
+        self.sampler = LightSampler(self.lights)
+        n_sampled = sum(1 for light in self.lights if light.light_sampled)
+        self.probe_light_samples = max(1, min(PROBE_LIGHT_SAMPLES, n_sampled))
         self.light_hits = LightHits(self.lightset)
         self.dome_ids = [i for i, light in enumerate(self.lights) if light.kind == "dome"]
         # scene triangle -> index of its emissive-mesh light (-1: none)
@@ -224,10 +228,15 @@ class ProbeIntegrator:
         c0 = np.zeros((npaths, 3))          # radiance along the primary direction (MIS-weighted)
         w0 = sampling.uniform_sphere(u[:, 0:2])
         # the probe's light sample, MIS against its uniform direction sampling (pdf 1/4pi)
-        direct0, wi = self._direct(p, None, u[:, 2:5], rng, receiver)
-        direct1 = direct0[:, :, None] * wi[:, None, :]
+        kl = self.probe_light_samples
+        # every sample of a probe shares its point: pick lights from each probe's own table
+        picker = (self.sampler.table(pts), np.repeat(np.arange(v), k * m))
+        val, wi = self._direct(np.tile(p, (kl, 1)), None, _lattice(u[:, 2:5], kl), rng, receiver, kl,
+                               (picker[0], np.tile(picker[1], kl)))
+        direct0 = val.reshape(kl, npaths, 3).sum(axis=0) / kl
+        direct1 = (val[:, :, None] * wi[:, None, :]).reshape(kl, npaths, 3, 3).sum(axis=0) / kl
         backface = np.zeros(npaths, bool)
-        self._paths(p, w0, np.full(npaths, INV_4PI), receiver, rng, c0, backface, u)
+        self._paths(p, w0, np.full(npaths, INV_4PI), receiver, rng, c0, backface, u, kl, picker)
         est = np.empty((npaths, 12))
         est[:, :3] = c0 + direct0 * INV_4PI
         est[:, 3:] = (2.0 * c0[:, :, None] * w0[:, None, :] + direct1 * INV_2PI).reshape(npaths, 9)
@@ -250,7 +259,7 @@ class ProbeIntegrator:
         c += val / np.pi
         d = sampling.cosine_hemisphere(u[:, 0:2], normals)
         pdf = np.maximum(np.einsum("ij,ij->i", d, normals), 0.0) / np.pi
-        self._paths(origins, d, pdf, prims, rng, c, np.zeros(n, bool))
+        self._paths(origins, d, pdf, prims, rng, c, np.zeros(n, bool), normals0=normals)
         return c
 
     # -- light sampling at a vertex ------------------------------------------------------------
@@ -267,10 +276,11 @@ class ProbeIntegrator:
         prim = np.asarray(link, np.int64)
         return np.where(prim >= 0, self.link_matrix[lidx, np.maximum(prim, 0)], True)
 
-    def _direct(self, o, ns, u3, rng, link):
+    def _direct(self, o, ns, u3, rng, link, count=1, picker=None):
         """One light sample per point o: picks a light, samples it, weights it by MIS against
-        the vertex's direction sampling (uniform sphere where ns is None, else cosine about ns)
-        and traces the shadow ray.  Returns (Li w / (pick pdf) [x cos at a surface], (N, 3);
+        the vertex's direction sampling (uniform sphere where ns is None, else cosine about ns;
+        `count` light samples per direction sample at that vertex) and traces the shadow ray.
+        picker: (PickTable, row per point) to pick from instead of the light BVH.  Returns (Li w / (pick pdf) [x cos at a surface], (N, 3);
         the sampled unit directions, (N, 3)); 0 where blocked or invalid."""
         n = len(o)
         out = np.zeros((n, 3))
@@ -278,7 +288,7 @@ class ProbeIntegrator:
             return out, np.zeros((n, 3))
         if u3 is None:
             u3 = rng.random((n, 3))
-        lidx, pick = self.sampler.sample(o, u3[:, 0])
+        lidx, pick = picker[0].sample(picker[1], u3[:, 0]) if picker else self.sampler.sample(o, u3[:, 0], ns)
         ls = self.lightset.sample(lidx, o, u3[:, 1:3])
         if ns is None:
             cos = np.ones(n)
@@ -292,24 +302,30 @@ class ProbeIntegrator:
             return out, ls.wi
         li = lidx[idx]
         w = np.where(self.lightset.hittable[li],
-                     sampling.power_heuristic(pick[idx] * ls.pdf[idx], pdf_dir[idx]), 1.0)
+                     sampling.power_heuristic(count * pick[idx] * ls.pdf[idx], pdf_dir[idx]), 1.0)
         blocked = self.tracer.occluded(o[idx], ls.wi[idx], ls.dist[idx] - self.eps)
         keep = ~blocked
         idx, w = idx[keep], w[keep]
         out[idx] = ls.value[idx] * (w * cos[idx] / pick[idx])[:, None]
         return out, ls.wi
 
-    def _paths(self, p, w0, pdf0, link0, rng, c0, backface, u=None):
+    def _paths(self, p, w0, pdf0, link0, rng, c0, backface, u=None, count0=1, picker0=None, normals0=None):
         """Trace paths from p along w0 (solid-angle pdf pdf0 per path), adding the radiance
         they bring back to c0[path], MIS-weighted against light sampling at each vertex.
         link0: the receiver of the first vertex (a path, or (N,) prim indices, -1 = all);
-        u: the paths' stratified numbers (QMC_DIMS columns) for the first bounces, or None."""
+        u: the paths' stratified numbers (QMC_DIMS columns) for the first bounces, or None;
+        count0: light samples per path taken at the first vertex (its MIS weights count them);
+        picker0: the (PickTable, row per path) that picked them, None for the light BVH;
+        normals0: the first vertex's normals (a surface) or None (a probe)."""
         sc = self.scene
         o, d, pdf_d = p, w0, pdf0
         pid = np.arange(len(p))
         beta = np.ones((len(p), 3))
         link = link0
         depth = 0
+        nl = count0                 # light samples per direction sample at the current vertex
+        picker = picker0            # how the current vertex picked its lights (None: the BVH)
+        nv = normals0               # the current vertex's normal for the BVH (None: a probe)
         while len(pid):
             hits = self.tracer.closest(o, d)
             # area lights crossed before the surface (lights are not geometry: all of them count)
@@ -318,8 +334,8 @@ class ProbeIntegrator:
                 if len(ray):
                     ok = self._allowed(lid, link if isinstance(link, str) else link[ray])
                     ray, lid, le = ray[ok], lid[ok], le[ok]
-                    pl = self.sampler.pmf(o[ray], lid) * self.lightset.pdf(lid, o[ray], d[ray])
-                    w = sampling.power_heuristic(pdf_d[ray], pl)
+                    pl = self._pmf(picker, pid, ray, o, lid, nv) * self.lightset.pdf(lid, o[ray], d[ray])
+                    w = sampling.power_heuristic(pdf_d[ray], nl * pl)
                     np.add.at(c0, pid[ray], beta[ray] * le * w[:, None])
             miss = np.nonzero(~hits.hit)[0]
             if self.dome_ids and len(miss):
@@ -330,8 +346,8 @@ class ProbeIntegrator:
                     if not len(m):
                         continue
                     dome = self.lights[di]
-                    pl = self.sampler.pmf(o[m], lid[ok]) * dome.pdf(o[m], d[m])
-                    w = sampling.power_heuristic(pdf_d[m], pl)
+                    pl = self._pmf(picker, pid, m, o, lid[ok], nv) * dome.pdf(o[m], d[m])
+                    w = sampling.power_heuristic(pdf_d[m], nl * pl)
                     c0[pid[m]] += beta[m] * dome.radiance_along(d[m]) * w[:, None]
             if self.tracer.empty:
                 break
@@ -352,12 +368,13 @@ class ProbeIntegrator:
                 for li in np.unique(em[hit_em]):
                     sel = np.nonzero(em[hit_em] == li)[0]
                     kk = k[sel]
-                    pl[sel] = (self.sampler.pmf(o[kk], np.full(len(kk), li)) *
+                    pl[sel] = (self._pmf(picker, pid, kk, o, np.full(len(kk), li), nv) *
                                self.lights[li].pdf_hit(tri[kk], hits.t[kk], d[kk]))
-                w = sampling.power_heuristic(pdf_d[k], pl)
+                w = sampling.power_heuristic(pdf_d[k], nl * pl)
                 c0[pid[k]] += beta[k] * sc.emission[tri[k]] * w[:, None]
             pid, d, beta, tri, ng, front = pid[keep], d[keep], beta[keep], tri[keep], ng[keep], front[keep]
             x = o[keep] + d * hits.t[keep][:, None]
+            nl, picker = 1, None
             ns = np.where(front[:, None], ng, -ng)
             albedo = sc.albedo[tri]
             # one offset origin serves the shadow rays and the continuation (both leave along ns)
@@ -377,8 +394,16 @@ class ProbeIntegrator:
                 beta = beta / np.where(q < 1.0, 1.0 - q, 1.0)[:, None]
             a = np.nonzero(alive)[0]
             pid, o, beta, ns, link = pid[a], o[a], beta[a], ns[a], link[a]
+            nv = ns
             d = sampling.cosine_hemisphere(u[pid, qd + 3:qd + 5] if qd else rng.random((len(a), 2)), ns)
             pdf_d = np.maximum(np.einsum("ij,ij->i", d, ns), 0.0) / np.pi
+
+    def _pmf(self, picker, pid, rows, o, lid, nv):
+        """Pick probability of lights lid at the vertices o[rows] (normals nv[rows] or None)
+        of paths pid[rows]."""
+        if picker is None:
+            return self.sampler.pmf(o[rows], lid, None if nv is None else nv[rows])
+        return picker[0].pmf(picker[1][pid[rows]], lid)
 
     def _surface_nee(self, origin, ns, prims, f, pid, rng, c0, u=None):
         """Light sampling from offset diffuse points (normals ns, scene prims for linking),
@@ -389,14 +414,11 @@ class ProbeIntegrator:
         c0[pid] += f * val
 
 
-def _bounds(scene: Scene, lights) -> tuple[np.ndarray, np.ndarray]:
-    """Bounds of geometry, volumes and finite lights (bake frame): the light sampler's grid."""
-    pts = [scene.vertices] if len(scene.vertices) else []
-    unit = np.array([[x, y, z] for x in (-.5, .5) for y in (-.5, .5) for z in (-.5, .5)])
-    pts += [unit @ v.world[:3, :3] + v.world[3, :3] - scene.origin for v in scene.volumes]
-    for light in lights:
-        c, r = light.bounds()
-        if np.isfinite(r):
-            pts.append(np.array([c - r, c + r]))
-    allp = np.concatenate(pts) if pts else np.zeros((1, 3))
-    return allp.min(axis=0), allp.max(axis=0)
+def _lattice(u: np.ndarray, k: int) -> np.ndarray:
+    """(k N, D) copies of u (N, D), copy j shifted by j times a rank-1 lattice step modulo 1:
+    each copy is as uniform as u, and the k copies of one point are spread apart."""
+    if k == 1:
+        return u
+    g = np.array([1.0, 0.7548776662466927, 0.5698402909980532, 0.4301597090019468][:u.shape[1]])
+    shifts = (np.arange(k)[:, None] * g[None, :] / k) % 1.0
+    return ((u[None, :, :] + shifts[:, None, :]) % 1.0).reshape(-1, u.shape[1])

@@ -17,7 +17,7 @@ The one light interface (pbrt-v4's Light, vectorised over points):
   (area, sphere and dome lights: yes; point and distant lights: no, light sampling alone).
   The DomeLight is hit by rays that escape the scene (`radiance_along`).
 - `power()`: emitted flux (RGB, watts-like: radiance x area x pi); `bounds()` the centre and
-  radius the light sampler bounds its contribution with (`irradiance_bound`).
+  radius the light sampler's BVH bounds it with; infinite lights give `irradiance_bound`.
 """
 from __future__ import annotations
 
@@ -107,12 +107,9 @@ class Light:
         return np.zeros(3), np.inf
 
     def irradiance_bound(self, points: np.ndarray, half: np.ndarray) -> np.ndarray:
-        """(C,) a bound-like estimate of the irradiance (summed over RGB) the light gives a
-        receiver within distance `half` of each point (the light sampler's importance).
-        0 only where the light cannot reach any such receiver."""
-        c, r = self.bounds()
-        d2 = np.maximum(((points - c) ** 2).sum(axis=1), np.maximum(r * r, half * half))
-        return float(self.power().sum()) / (4.0 * np.pi * d2)
+        """(C,) irradiance (summed over RGB) an infinite light gives at most (the light
+        sampler's weight for it against the finite lights' tree)."""
+        raise NotImplementedError
 
     def illuminates(self, path: str) -> bool:
         return self.link is None or self.link.IsPathIncluded(path)
@@ -242,14 +239,6 @@ class AreaLight(Light):
     def bounds(self):
         return self.centre.copy(), float(np.linalg.norm(self.ex) + np.linalg.norm(self.ey) +
                                          (np.linalg.norm(self.ez) if self.shape == "cylinder" else 0.0))
-
-    def irradiance_bound(self, points, half):
-        c, r = self.bounds()
-        d2 = np.maximum(((points - c) ** 2).sum(axis=1), np.maximum(r * r, half * half))
-        e = float(self.power().sum()) / (np.pi * d2)
-        if self.shape == "cylinder":
-            return e
-        return np.where((points - c) @ self.normal < -half, 0.0, e)     # wholly behind: nothing
 
     def hit(self, o, d):
         """The emitting surface along rays: (t, radiance), inf / 0 on a miss or its back."""

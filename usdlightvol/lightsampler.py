@@ -5,16 +5,12 @@ brings its own light index.  Sphere and point lights without shaping are evaluat
 as arrays (a thousand lamps cost what one does); other lights one by one over the indices
 that name them.
 
-`LightSampler` is a light-cut-like spatial sampler in the spirit of pbrt-v4's BVHLightSampler:
-the scene's bounds are cut into a grid of at most MAX_CELLS cells, and in each cell a light's
-pick probability is proportional to `Light.irradiance_bound` at the cell (flux over squared
-distance, floored by the cell's and the light's size; 0 only for a one-sided emitter that faces
-away from the whole cell; infinite lights by their irradiance).  `sample(p, u)` returns the
-index and its probability (pmf; 0 when no light is to be sampled there); `pmf(p, index)` the
-probability of a given index, so MIS and the estimator divide by the probability actually
-used.  Lights with `light_sampled` False (a constant dome) get probability 0 everywhere.  Points outside the grid use the
-nearest cell after a power-only fallback row guarantees every light a non-zero probability
-there (`pmf` agrees).
+`LightSampler` picks one light per point from a light BVH evaluated at that very point (see
+the class).  `sample(p, u)` returns the index and its probability (pmf; 0 when no light is to
+be sampled there); `pmf(p, index)` the probability of a given index, so MIS and the
+estimator divide by the probability actually used.  The estimator stays unbiased as long as
+every light that can reach p has a non-zero probability there: importances are never 0
+except behind a one-sided planar emitter, which lights nothing there.
 """
 from __future__ import annotations
 
@@ -22,7 +18,6 @@ import numpy as np
 
 from .lights import Light, LightSample, PointLight, SphereLight, point_geometry, sphere_hit, sphere_pdf, sphere_sample
 
-MAX_CELLS = 512
 
 
 class LightSet:
@@ -106,63 +101,237 @@ class LightSet:
 
 
 class LightSampler:
-    """Spatial pick probabilities over a grid of cells spanning [lo, hi] (see module doc)."""
+    """A light BVH (pbrt-v4's BVHLightSampler idea), traversed for a batch of points at once.
 
-    def __init__(self, lights: list[Light], lo: np.ndarray, hi: np.ndarray, max_cells: int = MAX_CELLS):
+    Leaves are the finite lights; an inner node stores the sum of its lights' weights
+    W = flux x (1/4pi, or 1/pi for a one-sided planar emitter), its bounding sphere (centre,
+    radius).  At a point p a node's importance is W / max(|p - centre|^2, radius^2) (an
+    irradiance-like bound), a leaf's is its light's the same way, times 0 behind a one-sided
+    rect or disk.  Traversal picks a child with probability proportional to importance and
+    multiplies the pick probability; `pmf(p, light)` walks the light's root path the same way.
+    Infinite lights (dome, distant) stand beside the tree, picked against the root by their
+    irradiance.  Lights with light_sampled False have probability 0."""
+
+    def __init__(self, lights: list[Light]):
         self.n = len(lights)
-        lo, hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
-        ext = np.maximum(hi - lo, 1e-6 * max(float(np.max(hi - lo)), 1e-6))
-        pad = 1e-3 * ext
-        self.lo, self.hi = lo - pad, hi + pad
-        ext = self.hi - self.lo
-        k = (max_cells / np.prod(ext / ext.max())) ** (1.0 / 3.0)
-        self.res = np.maximum(1, np.floor(ext / ext.max() * k)).astype(np.int64)
-        while np.prod(self.res) > max_cells:
-            self.res[np.argmax(self.res)] -= 1
-        self.cell = ext / self.res
-        g = np.stack(np.meshgrid(*[np.arange(r) for r in self.res], indexing="ij"), axis=-1).reshape(-1, 3)
-        centres = self.lo + (g + 0.5) * self.cell
-        half = np.full(len(centres), 0.5 * float(np.linalg.norm(self.cell)))
-        power = np.array([max(float(np.sum(light.power())), 0.0) if not light.infinite else 0.0 for light in lights])
-        use = np.array([bool(light.light_sampled) for light in lights], bool)
-        if self.n:
-            imp = np.stack([np.clip(np.nan_to_num(light.irradiance_bound(centres, half)), 0.0, None)
-                            for light in lights], axis=1)
-            # fallback row (outside the grid): irradiance at the grid's scale, never zero
-            far = np.array([float(np.mean(light.irradiance_bound(centres, half * 0 + float(np.linalg.norm(ext)))))
-                            for light in lights])
-            far = np.where(far > 0, far, np.where(power > 0, power, 1.0) * 1e-12)
-            imp = np.concatenate([imp, far[None, :]]) * use[None, :]
+        sampled = np.array([bool(light.light_sampled) for light in lights], bool)
+        self.infinite = np.array([bool(light.infinite) for light in lights], bool) & sampled
+        self.inf_ids = np.nonzero(self.infinite)[0]
+        self.inf_weight = np.array([float(np.mean(light.irradiance_bound(np.zeros((1, 3)), np.zeros(1))))
+                                    for light in (lights[i] for i in self.inf_ids)])
+        finite = np.nonzero(sampled & ~self.infinite)[0]
+        centre, radius, weight = np.zeros((self.n, 3)), np.zeros(self.n), np.zeros(self.n)
+        self.normal = np.zeros((self.n, 3))                     # one-sided planar: emitting normal
+        for i in finite:
+            light = lights[i]
+            c, r = light.bounds()
+            centre[i], radius[i] = c, r
+            planar = getattr(light, "shape", None) in ("rect", "disk")
+            weight[i] = max(float(np.sum(light.power())), 0.0) / (np.pi if planar else 4.0 * np.pi)
+            if planar:
+                self.normal[i] = light.normal
+        self.planar = np.any(self.normal != 0, axis=1)
+        self.has_planar = bool(self.planar.any())
+        # build: nodes in arrays; leaves have light >= 0
+        nc, nr, nw, left, right, leaf = [], [], [], [], [], []
+        self.leaf_node = np.full(self.n, -1, np.int64)
+
+        def build(ids):
+            k = len(nc)
+            nc.append(None), nr.append(0.0), nw.append(0.0), left.append(-1), right.append(-1), leaf.append(-1)
+            if len(ids) == 1:
+                i = ids[0]
+                nc[k], nr[k], nw[k], leaf[k] = centre[i], radius[i], weight[i], i
+                self.leaf_node[i] = k
+                return k
+            pts = centre[ids]
+            axis = int(np.argmax(pts.max(axis=0) - pts.min(axis=0)))
+            order = ids[np.argsort(pts[:, axis], kind="stable")]
+            half = len(order) // 2
+            a, b = build(order[:half]), build(order[half:])
+            lo_, hi_ = (centre[ids] - radius[ids, None]).min(axis=0), (centre[ids] + radius[ids, None]).max(axis=0)
+            c = 0.5 * (lo_ + hi_)
+            nc[k] = c
+            nr[k] = float(np.max(np.linalg.norm(centre[ids] - c, axis=1) + radius[ids]))
+            nw[k], left[k], right[k] = nw[a] + nw[b], a, b
+            return k
+
+        self.root = build(finite) if len(finite) else -1
+        # lights in tree order (spatially coherent), then the rest: a PickTable's cdf runs in
+        # this order, so stratified numbers pick spatially stratified lights
+        leaves = [x for x in leaf if x >= 0]
+        self.order = np.array(leaves + [i for i in range(self.n) if i not in set(leaves)], np.int64)
+        self.node_centre = np.array(nc, np.float64).reshape(-1, 3)
+        self.node_radius = np.array(nr, np.float64)
+        self.node_weight = np.array(nw, np.float64)
+        self.left, self.right = np.array(left, np.int64), np.array(right, np.int64)
+        self.leaf = np.array(leaf, np.int64)
+        # each leaf's root path: (node, went right?) per level
+        parent = np.full(len(nc), -1, np.int64)
+        inner = np.nonzero(self.left >= 0)[0]
+        parent[self.left[inner]], parent[self.right[inner]] = inner, inner
+        depth = 0
+        paths = {}
+        for i in finite:
+            path, k = [], self.leaf_node[i]
+            while parent[k] >= 0:
+                path.append((parent[k], int(self.right[parent[k]] == k)))
+                k = parent[k]
+            paths[i] = path[::-1]
+            depth = max(depth, len(path))
+        self.path_node = np.full((self.n, max(depth, 1)), -1, np.int64)
+        self.path_side = np.zeros((self.n, max(depth, 1)), np.int64)
+        for i, path in paths.items():
+            for lvl, (k, side) in enumerate(path):
+                self.path_node[i, lvl], self.path_side[i, lvl] = k, side
+
+    # -- importance ---------------------------------------------------------------------------
+    def _node_importance(self, k: np.ndarray, p: np.ndarray, n: np.ndarray | None = None) -> np.ndarray:
+        """Importance of nodes k at points p; with receiver normals n, times a bound of the
+        cosine at the receiver over the node's bounding sphere (0: wholly below the horizon)."""
+        r = self.node_radius[k]
+        dv = self.node_centre[k] - p
+        dist2 = np.einsum("ij,ij->i", dv, dv)
+        imp = self.node_weight[k] / np.maximum(dist2, np.maximum(r * r, 1e-12))
+        if n is not None:
+            dist = np.sqrt(dist2)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                cos_t = np.clip(np.einsum("ij,ij->i", dv, n) / dist, -1.0, 1.0)
+                sin_b = np.clip(r / dist, 0.0, 1.0)
+            cos_b = np.sqrt(1.0 - sin_b * sin_b)
+            sin_t = np.sqrt(np.maximum(1.0 - cos_t * cos_t, 0.0))
+            bound = np.where(cos_t >= cos_b, 1.0, cos_t * cos_b + sin_t * sin_b)
+            imp = imp * np.where(dist > r, np.clip(bound, 0.0, 1.0), 1.0)
+        li = self.leaf[k]
+        if self.has_planar:
+            nl = self.normal[np.maximum(li, 0)]
+            behind = (li >= 0) & (np.einsum("ij,ij->i", dv, nl) >= 0) & self.planar[np.maximum(li, 0)]
+            imp = np.where(behind, 0.0, imp)
+        return imp
+
+    def _children(self, k, p, n=None):
+        """(P(left child) at p, both children zero?) for inner nodes k."""
+        m = len(k)
+        both = self._node_importance(np.concatenate([self.left[k], self.right[k]]), np.concatenate([p, p]),
+                                     None if n is None else np.concatenate([n, n]))
+        ia, ib = both[:m], both[m:]
+        tot = ia + ib
+        return np.where(tot > 0, ia / np.where(tot > 0, tot, 1.0), 0.5), tot <= 0
+
+    def _p_tree(self, p, nrm=None):
+        """(N,) probability of choosing the tree over the infinite lights, and the infinite
+        lights' (N, I) probabilities."""
+        n = len(p)
+        tree = self._node_importance(np.full(n, self.root), p, nrm) if self.root >= 0 else np.zeros(n)
+        tot = tree + self.inf_weight.sum()
+        with np.errstate(invalid="ignore", divide="ignore"):
+            pt = np.where(tot > 0, tree / np.where(tot > 0, tot, 1.0), 0.0)
+            pinf = np.where(tot[:, None] > 0, self.inf_weight[None, :] / np.where(tot > 0, tot, 1.0)[:, None], 0.0)
+        return pt, pinf
+
+    # -- exhaustive tables for few points with many samples each (the probes) -----------------
+    def table(self, points: np.ndarray) -> "PickTable":
+        """Pick probabilities of every light at each of a few points (V, L), each light by its
+        own importance there (the leaf importance and the infinite lights' weights, no tree):
+        pbrt-v4's ExhaustiveLightSampler, worth it where thousands of samples share a point."""
+        v = len(points)
+        imp = np.zeros((v, self.n))
+        fin = np.nonzero(self.leaf_node >= 0)[0]
+        if len(fin):
+            k = self.leaf_node[fin]
+            pp = np.repeat(points, len(fin), axis=0)
+            imp[:, fin] = self._node_importance(np.tile(k, v), pp).reshape(v, len(fin))
+        imp[:, self.inf_ids] = self.inf_weight[None, :]
+        return PickTable(imp, self.order)
+
+    # -- interface ----------------------------------------------------------------------------
+    def sample(self, p: np.ndarray, u: np.ndarray, nrm: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(light index (N,), its pick probability (N,)) for points p (receiver normals nrm, or
+        None for a probe that receives from every direction) and numbers u in [0, 1)."""
+        n = len(p)
+        idx = np.zeros(n, np.int64)
+        pmf = np.zeros(n)
+        if not self.n:
+            return idx, pmf
+        u = np.clip(np.asarray(u, np.float64), 0.0, np.nextafter(1.0, 0.0))
+        pt, pinf = self._p_tree(p, nrm)
+        if len(self.inf_ids):                         # infinite lights first in [0, 1 - pt)
+            cdf = np.cumsum(pinf, axis=1)
+            j = np.minimum((u[:, None] >= cdf).sum(axis=1), len(self.inf_ids) - 1)
+            take = u < cdf[:, -1]
+            idx[take] = self.inf_ids[j[take]]
+            pmf[take] = pinf[take, j[take]]
+            base = np.where(take, 0.0, cdf[:, -1])
         else:
-            imp = np.zeros((len(centres) + 1, 0))
+            take = np.zeros(n, bool)
+            base = np.zeros(n)
+        rows = np.nonzero(~take & (pt > 0))[0]
+        if not len(rows) or self.root < 0:
+            return idx, pmf
+        uu = np.clip((u[rows] - base[rows]) / pt[rows], 0.0, np.nextafter(1.0, 0.0))
+        prob = pt[rows].copy()
+        node = np.full(len(rows), self.root)
+        active = np.nonzero(self.leaf[node] < 0)[0]
+        while len(active):
+            k = node[active]
+            pl, dead = self._children(k, p[rows[active]], None if nrm is None else nrm[rows[active]])
+            go_left = uu[active] < pl
+            node[active] = np.where(go_left, self.left[k], self.right[k])
+            q = np.where(go_left, pl, 1.0 - pl)
+            prob[active] *= np.where(dead, 0.0, q)
+            uu[active] = np.clip(np.where(go_left, uu[active] / np.where(pl > 0, pl, 1.0),
+                                          (uu[active] - pl) / np.where(q > 0, q, 1.0)), 0.0, np.nextafter(1.0, 0.0))
+            active = active[self.leaf[node[active]] < 0]
+        idx[rows] = self.leaf[node]
+        pmf[rows] = prob
+        return idx, pmf
+
+    def pmf(self, p: np.ndarray, idx: np.ndarray, nrm: np.ndarray | None = None) -> np.ndarray:
+        """(N,) pick probability of light idx at points p (receiver normals nrm or None)."""
+        n = len(p)
+        out = np.zeros(n)
+        if not self.n:
+            return out
+        pt, pinf = self._p_tree(p, nrm)
+        for j, li in enumerate(self.inf_ids):
+            sel = idx == li
+            out[sel] = pinf[sel, j]
+        fin = np.nonzero((self.leaf_node[idx] >= 0) & ~self.infinite[idx])[0]
+        if not len(fin):
+            return out
+        prob = pt[fin].copy()
+        li = idx[fin]
+        for lvl in range(self.path_node.shape[1]):
+            k = self.path_node[li, lvl]
+            on = np.nonzero(k >= 0)[0]
+            if not len(on):
+                break
+            pl, dead = self._children(k[on], p[fin[on]], None if nrm is None else nrm[fin[on]])
+            q = np.where(self.path_side[li[on], lvl] == 1, 1.0 - pl, pl)
+            prob[on] *= np.where(dead, 0.0, q)
+        out[fin] = prob
+        return out
+
+
+class PickTable:
+    """Discrete pick distributions, one row per point: sample(rows, u), pmf(rows, idx).  The
+    cumulative distribution runs over the lights in `order`."""
+
+    def __init__(self, importance: np.ndarray, order: np.ndarray | None = None):
+        imp = np.clip(np.nan_to_num(importance), 0.0, None)
         tot = imp.sum(axis=1, keepdims=True)
-        self.table = np.where(tot > 0, imp / np.where(tot > 0, tot, 1.0), 0.0)   # all 0: nothing to sample
-        cdf = np.concatenate([np.zeros((len(self.table), 1)), np.cumsum(self.table, axis=1)], axis=1)
-        cdf[:, -1] = 1.0
-        self._cdf = cdf
-        self._single = float(self.n == 1 and use[0])          # one light: always it (when sampled)
+        self.table = np.where(tot > 0, imp / np.where(tot > 0, tot, 1.0), 0.0)
+        self.n = imp.shape[1]
+        self.order = np.arange(self.n) if order is None else np.asarray(order, np.int64)
+        cdf = np.concatenate([np.zeros((len(imp), 1)), np.cumsum(self.table[:, self.order], axis=1)], axis=1)
+        cdf[:, -1] = np.where(tot[:, 0] > 0, 1.0, 0.0)
         self._flat = (cdf + 2.0 * np.arange(len(cdf))[:, None]).ravel()
 
-    def cells(self, p: np.ndarray) -> np.ndarray:
-        """(N,) row of each point's cell (the last row for points outside the grid)."""
-        ijk = np.floor((p - self.lo) / self.cell).astype(np.int64)
-        outside = np.any((ijk < 0) | (ijk >= self.res), axis=1)
-        ijk = np.clip(ijk, 0, self.res - 1)
-        row = (ijk[:, 0] * self.res[1] + ijk[:, 1]) * self.res[2] + ijk[:, 2]
-        return np.where(outside, len(self.table) - 1, row)
-
-    def sample(self, p: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(light index (N,), its pick probability (N,)) for points p and numbers u in [0, 1)."""
-        if self.n == 1:
-            return np.zeros(len(p), np.int64), np.full(len(p), self._single)
-        row = self.cells(p)
+    def sample(self, rows: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         uu = np.clip(u, 0.0, np.nextafter(1.0, 0.0))
-        pos = np.searchsorted(self._flat, uu + 2.0 * row, side="right") - 1
-        idx = np.clip(pos - row * (self.n + 1), 0, self.n - 1)
-        return idx, self.table[row, idx]
+        pos = np.searchsorted(self._flat, uu + 2.0 * rows, side="right") - 1
+        idx = self.order[np.clip(pos - rows * (self.n + 1), 0, max(self.n - 1, 0))] if self.n else np.zeros(len(rows), np.int64)
+        return idx, self.table[rows, idx] if self.n else np.zeros(len(rows))
 
-    def pmf(self, p: np.ndarray, idx: np.ndarray) -> np.ndarray:
-        """(N,) pick probability of light idx at points p."""
-        if self.n == 1:
-            return np.full(len(p), self._single)
-        return self.table[self.cells(p), idx]
+    def pmf(self, rows: np.ndarray, idx: np.ndarray) -> np.ndarray:
+        return self.table[rows, idx]

@@ -110,7 +110,10 @@ class LightSampler:
     rect or disk.  Traversal picks a child with probability proportional to importance and
     multiplies the pick probability; `pmf(p, light)` walks the light's root path the same way.
     Infinite lights (dome, distant) stand beside the tree, picked against the root by their
-    irradiance.  Lights with light_sampled False have probability 0."""
+    irradiance.  Lights with light_sampled False have probability 0.  When both children of a
+    node are 0 at p (all its lights face away) the walk picks nothing (pmf 0): the pmfs of a
+    point then sum to less than 1, and that sample adds nothing, which is exact since those
+    lights add nothing either."""
 
     def __init__(self, lights: list[Light]):
         self.n = len(lights)

@@ -1,0 +1,150 @@
+"""The light sampler: the BVH's picks against its own pmf() (chi-square), pmf sums to 1 and is
+never 0 for a light that reaches the point, the probes' tables, the batched LightSet against
+each light, and 1024 lamps against the analytic sum."""
+import numpy as np
+import pytest
+from pxr import UsdLux
+from scipy import stats
+
+from scenes import new_stage, place, probe_sh
+from usdlightvol.lights import AreaLight, DistantLight, DomeLight, PointLight, SphereLight
+from usdlightvol.lightsampler import LightSampler, LightSet
+
+
+def _lights(n=40, seed=0):
+    rng = np.random.default_rng(seed)
+    out = []
+    for i in range(n):
+        c = rng.uniform(-3, 3, 3)
+        L = rng.uniform(0.5, 5.0, 3)
+        kind = i % 4
+        if kind == 0:
+            out.append(SphereLight(f"/S{i}", L, centre=c, radius=rng.uniform(0.01, 0.3)))
+        elif kind == 1:
+            out.append(PointLight(f"/P{i}", L, position=c, min_distance=1e-3))
+        elif kind == 2:
+            out.append(AreaLight(f"/R{i}", L, centre=c, ex=np.array([0.3, 0, 0]), ey=np.array([0, 0, 0.2]),
+                                 shape="rect"))            # emits along -(ex x ey) = +Y
+        else:
+            out.append(AreaLight(f"/D{i}", L, centre=c, ex=np.array([0.2, 0, 0]), ey=np.array([0, 0.2, 0]),
+                                 shape="disk"))
+    out.append(DistantLight("/Sun", np.ones(3), direction=np.array([0, 1.0, 0]), angle=0.0))
+    out.append(DomeLight("/Dome", np.ones(3), texture=rng.random((8, 16, 3))))
+    return out
+
+
+POINTS = np.array([[0.0, 0.0, 0.0], [2.5, -1.0, 1.0], [-2.0, 2.9, -2.5]])
+NORMALS = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [-0.6, -0.8, 0.0]])
+
+
+@pytest.mark.parametrize("with_normal", [False, True])
+def test_bvh_picks_chi_square_against_pmf(with_normal):
+    lights = _lights()
+    sampler = LightSampler(lights)
+    n = 100_000
+    for p, nrm in zip(POINTS, NORMALS):
+        pp = np.tile(p, (n, 1))
+        nn = np.tile(nrm, (n, 1)) if with_normal else None
+        idx, pmf = sampler.sample(pp, np.random.default_rng(1).random(n), nn)
+        every = sampler.pmf(pp[:len(lights)], np.arange(len(lights)), None if nn is None else nn[:len(lights)])
+        # a tree node whose lights all face away loses its share: no light is picked then
+        none = pmf == 0
+        assert every.sum() <= 1.0 + 1e-12
+        assert none.mean() == pytest.approx(1.0 - every.sum(), abs=0.005)
+        assert np.allclose(pmf[~none], every[idx[~none]], rtol=1e-12)   # sample reports what pmf() says
+        counts = np.bincount(idx[~none], minlength=len(lights))
+        expected = every * n
+        keep = expected > 5
+        assert counts[~keep].sum() <= max(5, 3 * expected[~keep].sum())
+        chi2 = ((counts[keep] - expected[keep]) ** 2 / expected[keep]).sum()
+        assert stats.chi2.sf(chi2, keep.sum() - 1) > 1e-3
+
+
+def test_pmf_is_zero_only_where_the_light_cannot_reach():
+    lights = _lights()
+    sampler = LightSampler(lights)
+    for p, nrm in zip(POINTS, NORMALS):
+        pmf = sampler.pmf(np.tile(p, (len(lights), 1)), np.arange(len(lights)), np.tile(nrm, (len(lights), 1)))
+        for light, q in zip(lights, pmf):
+            c, r = light.bounds()
+            if light.infinite:
+                assert q > 0
+                continue
+            behind = light.kind == "area" and (p - c) @ light.normal <= 0
+            below = (c - p) @ nrm < -r                         # wholly below the receiver's horizon
+            if not (behind or below):
+                assert q > 0, light.path
+            if behind:
+                assert q == 0.0
+
+
+def test_probe_tables_chi_square_and_bvh_order():
+    lights = _lights()
+    sampler = LightSampler(lights)
+    table = sampler.table(POINTS)
+    n = 100_000
+    for row in range(len(POINTS)):
+        rows = np.full(n, row)
+        idx, pmf = table.sample(rows, np.random.default_rng(row).random(n))
+        assert np.allclose(pmf, table.table[row, idx])
+        assert table.table[row].sum() == pytest.approx(1.0)
+        expected = table.table[row] * n
+        counts = np.bincount(idx, minlength=len(lights))
+        keep = expected > 5
+        chi2 = ((counts[keep] - expected[keep]) ** 2 / expected[keep]).sum()
+        assert stats.chi2.sf(chi2, keep.sum() - 1) > 1e-3
+    assert sorted(sampler.order.tolist()) == list(range(len(lights)))
+
+
+def test_lightset_batches_agree_with_each_light():
+    lights = [light for light in _lights() if light.kind != "dome"]
+    ls = LightSet(lights)
+    n = 4000
+    rng = np.random.default_rng(5)
+    idx = rng.integers(0, len(lights), n)
+    p = rng.uniform(-1, 1, (n, 3))
+    u = rng.random((n, 2))
+    s = ls.sample(idx, p, u)
+    for i, light in enumerate(lights):
+        sel = idx == i
+        ref = light.sample(p[sel], u[sel])
+        assert np.allclose(s.wi[sel], ref.wi) and np.allclose(s.value[sel], ref.value)
+        assert np.allclose(s.pdf[sel], ref.pdf)
+        assert np.allclose(ls.pdf(idx[sel], p[sel], s.wi[sel]), light.pdf(p[sel], s.wi[sel]))
+        t, r = ls.hit(idx[sel], p[sel], s.wi[sel])
+        tr, rr = light.hit(p[sel], s.wi[sel])
+        assert np.array_equal(np.isfinite(t), np.isfinite(tr)) and np.allclose(r, rr)
+
+
+def _sphere_sh(p, centre, radius, L):
+    v = centre - p
+    d = np.linalg.norm(v)
+    s2 = (radius / d) ** 2
+    return L * (1 - np.sqrt(1 - s2)) / 2, L * s2 / 2 * v / d
+
+
+@pytest.mark.parametrize("n_side", [1, 32])
+def test_lamps_against_the_analytic_sum(n_side):
+    """1024 small lamps (or one of the same total power) over probes, no geometry: L0 and L1
+    against the sum of each sphere's exact SH (1%)."""
+    st = new_stage()
+    L = 500.0 * 1024 / n_side ** 2
+    xs = (np.arange(n_side) + 0.5) / n_side * 8 - 4 if n_side > 1 else np.zeros(1)
+    centres = []
+    for i, x in enumerate(xs):
+        for j, z in enumerate(xs):
+            lamp = place(UsdLux.SphereLight.Define(st, f"/L{i}_{j}"), translate=(x, 2.5, z))
+            lamp.CreateRadiusAttr(0.02)
+            lamp.CreateIntensityAttr(L)
+            centres.append((x, 2.5, z))
+    pts = np.array([[0.0, 1.0, 0.0], [2.0, 0.2, -1.5], [-3.5, 2.0, 3.0]])
+    L0, L1, _ = probe_sh(st, pts, samples=2048)
+    for p, l0, l1 in zip(pts, L0, L1):
+        r0 = np.zeros(1)
+        r1 = np.zeros(3)
+        for c in centres:
+            a, b = _sphere_sh(p, np.array(c), 0.02, L)
+            r0 += a
+            r1 += b
+        assert l0[0] == pytest.approx(r0[0], rel=0.01)
+        assert np.allclose(l1[0], r1, rtol=0.02, atol=0.01 * r0[0])

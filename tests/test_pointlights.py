@@ -524,3 +524,31 @@ def test_speed_1e5_points_x_128_lights():
     print(f"\n1e5 points x 128 lights: {dt:.2f} s, {len(pts) * 128 / dt / 1e6:.1f} M point-lights/s")
     assert np.all(np.isfinite(L0)) and np.all(np.isfinite(L1)) and L0.max() > 0
     assert dt < 20.0
+
+
+def test_packer_and_bake_read_lights_through_one_reader():
+    """A mirrored RectLight (scale -1 on X) still emits along its local -Z, for the packer as
+    for the bake; a spot's cone and a sphere's normalized radiance agree with the bake's light."""
+    from usdlightvol.lights import read_light as read_usdlux_light
+    st = new_stage()
+    rect = UsdLux.RectLight.Define(st, "/R")
+    rect.CreateWidthAttr(1.0)
+    rect.CreateHeightAttr(0.5)
+    UsdGeom.XformCommonAPI(rect).SetScale(Gf.Vec3f(-1, 1, 1))
+    UsdGeom.XformCommonAPI(rect).SetTranslate(Gf.Vec3d(0, 2, 0))
+    spot = UsdLux.SphereLight.Define(st, "/S")
+    spot.CreateRadiusAttr(0.2)
+    spot.CreateNormalizeAttr(True)
+    UsdLux.ShapingAPI.Apply(spot.GetPrim()).CreateShapingConeAngleAttr(30.0)
+    for prim in (rect.GetPrim(), spot.GetPrim()):
+        prim.AddAppliedSchema(schema.POINT_LIGHT_VOLUME_API)
+    xf = UsdGeom.XformCache()
+    packed_r = read_light(rect.GetPrim(), xf)
+    assert np.allclose(packed_r.direction, [0, 0, -1.0], atol=1e-6)
+    bake_r = read_usdlux_light(rect.GetPrim(), xf, Usd.TimeCode.Default(), None)
+    assert np.allclose(bake_r.normal, packed_r.direction, atol=1e-6)
+    packed_s = read_light(spot.GetPrim(), xf)
+    bake_s = read_usdlux_light(spot.GetPrim(), xf, Usd.TimeCode.Default(), None)
+    assert packed_s.kind == "spot" and packed_s.cos_cone == pytest.approx(np.cos(np.radians(30.0)), rel=1e-6)
+    assert np.allclose(packed_s.colour, bake_s.radiance, rtol=1e-6)
+    assert np.allclose(bake_s.radiance, 1.0 / (4 * np.pi * 0.04), rtol=1e-6)

@@ -62,7 +62,8 @@ from scipy.linalg import blas as _blas
 
 from . import schema
 from .errors import BakeError
-from .lights import base_radiance
+from .lights import PointLight, SphereLight, base_radiance
+from .lights import read_light as read_usdlux_light
 from .volumes import gf_to_numpy
 
 log = logging.getLogger("usdlightvol")
@@ -152,89 +153,87 @@ def _unit(path: str, v: np.ndarray, what: str) -> np.ndarray:
 def read_light(prim: Usd.Prim, xf_cache: UsdGeom.XformCache, time=Usd.TimeCode.Default()) -> PackedLight:
     """Pack one light prim with PointLightVolumeAPI (SphereLight, RectLight or DiskLight).
 
-    BakeError naming the prim for a missing schema, an unsupported type, a non-finite or
-    negative emission, a degenerate transform or size, or an invalid range / cutoff."""
+    The light is read by the bake's own UsdLux reader (lights.read_light: radius, normalize,
+    shaping, transform), then packed.  BakeError naming the prim for a missing schema, an
+    unsupported type, a non-finite or negative emission, a degenerate transform or size, or
+    an invalid range / cutoff."""
     path = str(prim.GetPath())
     if not schema.has_point_light_volume_api(prim):
         raise BakeError(f"{path}: {schema.POINT_LIGHT_VOLUME_API} is not applied")
+    if not (prim.IsA(UsdLux.SphereLight) or prim.IsA(UsdLux.RectLight) or prim.IsA(UsdLux.DiskLight)):
+        raise BakeError(f"{path}: {schema.POINT_LIGHT_VOLUME_API} supports SphereLight, RectLight and DiskLight, "
+                        f"not {prim.GetTypeName() or 'a typeless prim'}")
     m = gf_to_numpy(xf_cache.GetLocalToWorldTransform(prim))
     if not np.all(np.isfinite(m)):
         raise BakeError(f"{path}: light transform is not finite")
-    centre, ax = m[3, :3].copy(), m[:3, :3]
-    radiance = base_radiance(prim, time)
-    if np.any(radiance < 0):
-        raise BakeError(f"{path}: negative light emission ({radiance.tolist()}) cannot be packed")
-    normalize = bool(UsdLux.LightAPI(prim).GetNormalizeAttr().Get(time))
-    axis = _unit(path, -ax[2], "local -Z axis")
-    if prim.IsA(UsdLux.SphereLight):
-        packed, area = _read_sphere(prim, path, time, centre, ax, axis, radiance, normalize)
-    elif prim.IsA(UsdLux.RectLight) or prim.IsA(UsdLux.DiskLight):
-        packed, area = _read_planar(prim, path, time, centre, ax, radiance, normalize)
+    ax = m[:3, :3]
+    if np.any(base_radiance(prim, time) < 0):
+        raise BakeError(f"{path}: negative light emission ({base_radiance(prim, time).tolist()}) cannot be packed")
+    _unit(path, -ax[2], "local -Z axis")
+    _check_sizes(prim, path, time)
+    light = read_usdlux_light(prim, xf_cache, time, None)
+    if light is None:
+        raise BakeError(f"{path}: {prim.GetTypeName()} has zero area")
+    if isinstance(light, (PointLight, SphereLight)):
+        packed, area = _pack_sphere(prim, path, light, ax)
     else:
-        raise BakeError(f"{path}: {schema.POINT_LIGHT_VOLUME_API} supports SphereLight, RectLight and DiskLight, "
-                        f"not {prim.GetTypeName() or 'a typeless prim'}")
+        packed, area = _pack_planar(prim, path, light)
     packed.range = _range(prim, path, time, packed.colour, area)
     return packed.quantised()
 
 
-def _read_sphere(prim, path, time, centre, ax, axis, radiance, normalize):
-    sl = UsdLux.SphereLight(prim)
-    r_local = _finite(path, "radius", sl.GetRadiusAttr().Get(time))
-    if r_local < 0:
-        raise BakeError(f"{path}: radius must be >= 0, got {r_local}")
-    r = r_local * float(np.mean(np.linalg.norm(ax, axis=1)))       # as the baker (lights.py)
-    if sl.GetTreatAsPointAttr().Get(time) or r <= 0:
-        # Radiant intensity of the point the baker uses, I = L pi r^2 (normalize: I = L / 4),
-        # spread over a sphere of radius s: colour = I / (pi s^2) has the same far field.
-        intensity = radiance / 4.0 if normalize else radiance * np.pi * r * r
+def _check_sizes(prim, path, time) -> None:
+    """Sizes the packer refuses: non-finite or negative radius, width, height."""
+    for name in ("radius", "width", "height"):
+        attr = prim.GetAttribute("inputs:" + name)
+        if not attr:
+            continue
+        value = _finite(path, name, attr.Get(time))
+        if value < 0:
+            what = "width and height" if name in ("width", "height") else name
+            raise BakeError(f"{path}: {what} must be >= 0, got {value}")
+
+
+def _pack_sphere(prim, path, light, ax):
+    """A point (PointLight: radiant intensity I) or sphere (SphereLight: radiance L) light."""
+    if isinstance(light, PointLight):
+        # the baker's point of radiant intensity I spread over a sphere of radius s:
+        # colour = I / (pi s^2) has the same far field
+        r = light.min_distance
         s = r if r > 0 else POINT_RADIUS_METERS / float(UsdGeom.GetStageMetersPerUnit(prim.GetStage()))
-        colour = intensity / (np.pi * s * s)
+        colour = light.radiance / (np.pi * s * s)
+        centre = light.position
     else:
-        s = r
-        colour = radiance / (4.0 * np.pi * r * r) if normalize else radiance
+        s, colour, centre = light.radius, light.radiance, light.centre
+    axis = _unit(path, -ax[2], "local -Z axis")
     kind, cos_cone, cos_smooth = "point", -1.0, -1.0
-    if prim.HasAPI(UsdLux.ShapingAPI):
-        sh = UsdLux.ShapingAPI(prim)
-        cone = _finite(path, "shaping:cone:angle", sh.GetShapingConeAngleAttr().Get(time))
-        softness = _finite(path, "shaping:cone:softness", sh.GetShapingConeSoftnessAttr().Get(time) or 0.0)
+    sh = light.shaping
+    if sh is not None:
+        cone = _finite(path, "shaping:cone:angle", sh.cone_angle)
+        softness = _finite(path, "shaping:cone:softness", sh.softness)
         if cone < 0:
             raise BakeError(f"{path}: shaping:cone:angle must be >= 0, got {cone}")
-        if (sh.GetShapingFocusAttr().Get(time) or 0.0) > 0:
+        if sh.focus > 0:
             log.warning(f"{path}: shaping:focus is not part of the packed point light; ignored")
         if cone < 180.0:
             cut = np.radians(cone)
             start = cut * (1.0 - float(np.clip(softness, 0.0, 1.0)))
             kind, cos_cone, cos_smooth = "spot", float(np.cos(cut)), float(np.cos(start))
-    packed = PackedLight(kind, centre, colour, 0.0, axis, cos_cone, cos_smooth, s, path=path)
+    packed = PackedLight(kind, centre.copy(), colour, 0.0, axis, cos_cone, cos_smooth, s, path=path)
     return packed, np.pi * s * s
 
 
-def _read_planar(prim, path, time, centre, ax, radiance, normalize):
-    if prim.HasAPI(UsdLux.ShapingAPI):
-        cone = UsdLux.ShapingAPI(prim).GetShapingConeAngleAttr().Get(time)
-        if cone is not None and cone < 180.0:
-            log.warning(f"{path}: ShapingAPI on a {prim.GetTypeName()} is not packed; emitted as unshaped")
-    if prim.IsA(UsdLux.RectLight):
-        rl = UsdLux.RectLight(prim)
-        w = _finite(path, "width", rl.GetWidthAttr().Get(time))
-        h = _finite(path, "height", rl.GetHeightAttr().Get(time))
-        if w < 0 or h < 0:
-            raise BakeError(f"{path}: width and height must be >= 0, got {w} x {h}")
-        u, v = ax[0] * w / 2.0, ax[1] * h / 2.0
-        area = 4.0 * float(np.linalg.norm(np.cross(u, v)))
-        kind, size = "rect", 0.0
-    else:
-        r = _finite(path, "radius", UsdLux.DiskLight(prim).GetRadiusAttr().Get(time))
-        if r < 0:
-            raise BakeError(f"{path}: radius must be >= 0, got {r}")
-        u, v = ax[0] * r, ax[1] * r
-        area = np.pi * float(np.linalg.norm(np.cross(u, v)))
-        kind, size = "disk", float(np.sqrt(area / np.pi))
+def _pack_planar(prim, path, light):
+    """A rect or disk (AreaLight: radiance L, half-axes ex, ey, emitting normal)."""
+    if light.shaping is not None and light.shaping.cone_angle < 180.0:
+        log.warning(f"{path}: ShapingAPI on a {prim.GetTypeName()} is not packed; emitted as unshaped")
+    u, v, area = light.ex.copy(), light.ey.copy(), float(light.area)
     if not area > 0:
         raise BakeError(f"{path}: {prim.GetTypeName()} has zero area")
-    normal = _unit(path, -np.cross(u, v), "emitting normal")        # emits along local -Z
-    colour = radiance / area if normalize else radiance
-    packed = PackedLight(kind, centre, colour, 0.0, normal, -1.0, -1.0, size, u, v, path=path)
+    kind, size = ("rect", 0.0) if light.shape == "rect" else ("disk", float(np.sqrt(area / np.pi)))
+    normal = _unit(path, light.normal, "emitting normal")           # emits along local -Z
+    packed = PackedLight(kind, light.centre.copy(), light.radiance.copy(), 0.0, normal, -1.0, -1.0, size, u, v,
+                         path=path)
     return packed, area
 
 

@@ -107,6 +107,9 @@ class ProbeIntegrator:
         # light per emissive mesh prim
         self.emitters = emissive_lights(scene)
         self.lights = list(scene.lights) + list(self.emitters)
+        for light in self.lights:                 # build dome distributions once, before any thread
+            if light.kind == "dome":
+                _ = light.map
         self.lightset = LightSet(self.lights)
         self.sampler = LightSampler(self.lights)
         n_sampled = sum(1 for light in self.lights if light.light_sampled)

@@ -118,6 +118,8 @@ class LightSampler:
     def __init__(self, lights: list[Light]):
         self.n = len(lights)
         sampled = np.array([bool(light.light_sampled) for light in lights], bool)
+        # exactly one light to sample: always it (where it cannot reach, it adds 0 anyway)
+        self.only = int(np.nonzero(sampled)[0][0]) if sampled.sum() == 1 else -1
         self.infinite = np.array([bool(light.infinite) for light in lights], bool) & sampled
         self.inf_ids = np.nonzero(self.infinite)[0]
         self.inf_weight = np.array([float(np.mean(light.irradiance_bound(np.zeros((1, 3)), np.zeros(1))))
@@ -245,6 +247,9 @@ class LightSampler:
             pp = np.repeat(points, len(fin), axis=0)
             imp[:, fin] = self._node_importance(np.tile(k, v), pp).reshape(v, len(fin))
         imp[:, self.inf_ids] = self.inf_weight[None, :]
+        if self.only >= 0:
+            imp[:] = 0.0
+            imp[:, self.only] = 1.0
         return PickTable(imp, self.order)
 
     # -- interface ----------------------------------------------------------------------------
@@ -254,6 +259,8 @@ class LightSampler:
         n = len(p)
         idx = np.zeros(n, np.int64)
         pmf = np.zeros(n)
+        if self.only >= 0:
+            return idx + self.only, pmf + 1.0
         if not self.n:
             return idx, pmf
         u = np.clip(np.asarray(u, np.float64), 0.0, np.nextafter(1.0, 0.0))
@@ -293,6 +300,8 @@ class LightSampler:
         """(N,) pick probability of light idx at points p (receiver normals nrm or None)."""
         n = len(p)
         out = np.zeros(n)
+        if self.only >= 0:
+            return np.where(idx == self.only, 1.0, 0.0)
         if not self.n:
             return out
         pt, pinf = self._p_tree(p, nrm)

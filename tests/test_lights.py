@@ -147,3 +147,24 @@ def test_one_sided_rect_is_invisible_from_behind():
     t, rad = rect.hit(front[None, :], -n[None, :])
     assert t[0] == pytest.approx(0.5) and np.allclose(rad[0], rect.radiance)
     assert rect.pdf(behind[None, :], n[None, :])[0] == 0.0
+
+
+def test_rays_see_every_light_they_cross_before_the_surface():
+    """Lights are not geometry: a ray through two spheres and a rect reports all three in front
+    of tmax, and only those; each once."""
+    from usdlightvol.lighthits import LightHits
+    from usdlightvol.lightsampler import LightSet
+    s1 = SphereLight("/S1", np.ones(3), centre=np.array([0.0, 0.0, 2.0]), radius=0.5)
+    s2 = SphereLight("/S2", np.ones(3), centre=np.array([0.0, 0.0, 4.0]), radius=0.5)
+    rect = AreaLight("/R", np.ones(3), centre=np.array([0.0, 0.0, 6.0]), ex=np.array([0.0, 1.0, 0]),
+                     ey=np.array([1.0, 0, 0]), shape="rect")        # emits along -(ex x ey) = +Z: away from the origin
+    rect2 = AreaLight("/R2", np.ones(3), centre=np.array([0.0, 0.0, 7.0]), ex=np.array([1.0, 0, 0]),
+                      ey=np.array([0.0, 1.0, 0]), shape="rect")     # emits along -Z: toward the origin
+    hits = LightHits(LightSet([s1, s2, rect, rect2]))
+    o = np.zeros((3, 3))
+    d = np.array([[0, 0, 1.0], [0, 0, 1.0], [0, 1.0, 0]])
+    ray, lid, t, rad = hits.along(o, d, np.array([np.inf, 3.0, np.inf]))
+    got = sorted(zip(ray.tolist(), lid.tolist()))
+    assert got == [(0, 0), (0, 1), (0, 3), (1, 0)]
+    assert np.allclose(sorted(t[ray == 0]), [1.5, 3.5, 7.0])
+

@@ -28,7 +28,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))
 
 import OpenImageIO as oiio  # noqa: E402
-from pxr import Gf, Sdf, UsdLux  # noqa: E402
+from pxr import Sdf, UsdLux  # noqa: E402
 
 from scenes import material, new_stage, place, quad  # noqa: E402
 from usdlightvol.integrate import ProbeIntegrator  # noqa: E402

@@ -43,6 +43,9 @@ class LightSet:
 
     def _groups(self, idx: np.ndarray):
         """(kind, rows, light index or None) groups of the points."""
+        if len(self.lights) == 1:
+            yield int(self.pack[0]), np.arange(len(idx)), (0 if self.pack[0] == 0 else None)
+            return
         kinds = self.pack[idx]
         for k in (1, 2):
             rows = np.nonzero(kinds == k)[0]

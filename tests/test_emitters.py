@@ -104,3 +104,20 @@ def test_small_emissive_quad_by_quadrature():
         r0, r1 = _quad_reference(p, Le, half, y)
         assert l0[0] == pytest.approx(r0, rel=0.01)
         assert np.allclose(l1[0], r1, rtol=0.01, atol=0.01 * r0)
+
+
+def test_furnace_of_six_emissive_prims():
+    """A closed box whose six walls are separate emissive prims (six lights, MIS at every
+    vertex against hits on any of them): radiance Le / (1 - a) everywhere inside, L1 = 0."""
+    a = 0.5
+    st = new_stage()
+    mat = material(st, "/M", (a,) * 3, (1.0, 1.0, 1.0))
+    for i, (axis, side) in enumerate([(0, 1), (0, -1), (1, 1), (1, -1), (2, 1), (2, -1)]):
+        c = [0.0, 0.0, 0.0]
+        c[axis] = -side * 1.0
+        quad(st, f"/W{i}", c, 1.0, normal_axis=axis, up=side > 0, mat=mat)
+    scene = read_scene(st)
+    assert len(emissive_lights(scene)) == 6
+    L0, L1, _ = probe_sh(st, [[0, 0, 0], [0.5, -0.3, 0.6]], samples=4096)
+    assert np.allclose(L0, 1.0 / (1.0 - a), rtol=0.02), L0
+    assert np.abs(L1).max() < 0.03 * 2.0

@@ -26,9 +26,9 @@ class EmissiveMesh(Light):
     hittable = True
 
     def __init__(self, path: str, tris: np.ndarray, vertices: np.ndarray, triangles: np.ndarray,
-                 emission: np.ndarray, double_sided: np.ndarray, n_scene_tris: int):
+                 emission: np.ndarray, double_sided: np.ndarray):
         super().__init__(path, np.asarray(emission[tris], np.float64).max(axis=0), None, None)
-        self.tris = np.asarray(tris, np.int64)
+        self.tris = np.sort(np.asarray(tris, np.int64))
         v = vertices[triangles[self.tris]]
         self.v0, self.e1, self.e2 = v[:, 0], v[:, 1] - v[:, 0], v[:, 2] - v[:, 0]
         cross = np.cross(self.e1, self.e2)
@@ -39,9 +39,6 @@ class EmissiveMesh(Light):
         watts = self.le.sum(axis=1) * self.areas * np.pi * np.where(self.two, 2.0, 1.0)
         self.dist = sampling.Distribution1D(watts)
         self._power = (self.le * (self.areas * np.pi * np.where(self.two, 2.0, 1.0))[:, None]).sum(axis=0)
-        # scene triangle -> position in this light's arrays (-1: not ours)
-        self.local = np.full(n_scene_tris, -1, np.int64)
-        self.local[self.tris] = np.arange(len(self.tris))
         centroids = self.v0 + (self.e1 + self.e2) / 3.0
         w = watts / max(watts.sum(), 1e-300)
         self.centre = (centroids * w[:, None]).sum(axis=0) if watts.sum() > 0 else centroids.mean(axis=0)
@@ -67,8 +64,8 @@ class EmissiveMesh(Light):
     def pdf_hit(self, tri: np.ndarray, t: np.ndarray, d: np.ndarray) -> np.ndarray:
         """(N,) solid-angle pdf of `sample` for rays along d that hit scene triangle tri at
         distance t (0 for triangles not of this light)."""
-        j = self.local[tri]
-        ok = j >= 0
+        j = np.minimum(np.searchsorted(self.tris, tri), len(self.tris) - 1)   # tris is sorted
+        ok = self.tris[j] == tri
         jj = np.where(ok, j, 0)
         cos_l = np.abs(np.einsum("ij,ij->i", d, self.normals[jj]))
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -97,5 +94,5 @@ def emissive_lights(scene) -> list[EmissiveMesh]:
     for pid in np.unique(prims):
         tris = emitting[prims == pid]
         out.append(EmissiveMesh(scene.prim_paths[pid], tris, scene.vertices, scene.triangles, scene.emission,
-                                scene.double_sided, len(scene.triangles)))
+                                scene.double_sided))
     return out

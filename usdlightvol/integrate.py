@@ -117,10 +117,13 @@ class ProbeIntegrator:
         self.light_hits = LightHits(self.lightset)
         self.dome_ids = [i for i, light in enumerate(self.lights) if light.kind == "dome"]
         # scene triangle -> index of its emissive-mesh light (-1: none)
+        # and the area pdf of sampling that triangle within its light (EmissiveMesh.pdf_hit)
         self.emitter_of = np.full(len(scene.triangles), -1, np.int64)
+        self.emit_area_pdf = np.zeros(len(scene.triangles))
         for i, light in enumerate(self.lights):
             if light.kind == "emitter":
                 self.emitter_of[light.tris] = i
+                self.emit_area_pdf[light.tris] = light.dist.pmf / light.areas
         # light linking: (lights, prims) bool, None when every light reaches everything
         paths = scene.link_paths or scene.prim_paths
         linked = [light.link is not None for light in self.lights]
@@ -367,12 +370,10 @@ class ProbeIntegrator:
             hit_em = np.nonzero(em >= 0)[0]
             if len(hit_em):                                  # emissive triangles, MIS vs their sampling
                 k = keep[hit_em]
-                pl = np.zeros(len(k))
-                for li in np.unique(em[hit_em]):
-                    sel = np.nonzero(em[hit_em] == li)[0]
-                    kk = k[sel]
-                    pl[sel] = (self._pmf(picker, pid, kk, o, np.full(len(kk), li), nv) *
-                               self.lights[li].pdf_hit(tri[kk], hits.t[kk], d[kk]))
+                cos_l = np.abs(np.einsum("ij,ij->i", d[k], ng[k]))
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    pa = np.where(cos_l > 0, self.emit_area_pdf[tri[k]] * hits.t[k] ** 2 / cos_l, 0.0)
+                pl = self._pmf(picker, pid, k, o, em[hit_em], nv) * pa
                 w = sampling.power_heuristic(pdf_d[k], nl * pl)
                 c0[pid[k]] += beta[k] * sc.emission[tri[k]] * w[:, None]
             pid, d, beta, tri, ng, front = pid[keep], d[keep], beta[keep], tri[keep], ng[keep], front[keep]

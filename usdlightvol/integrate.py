@@ -237,8 +237,8 @@ class ProbeIntegrator:
         kl = self.probe_light_samples
         # every sample of a probe shares its point: pick lights from each probe's own table
         picker = (self.sampler.table(pts), np.repeat(np.arange(v), k * m))
-        val, wi = self._direct(np.tile(p, (kl, 1)), None, _lattice(u[:, 2:5], kl), rng, receiver, kl,
-                               (picker[0], np.tile(picker[1], kl)))
+        val, wi = self._direct(p if kl == 1 else np.tile(p, (kl, 1)), None, _lattice(u[:, 2:5], kl), rng, receiver,
+                               kl, picker if kl == 1 else (picker[0], np.tile(picker[1], kl)))
         direct0 = val.reshape(kl, npaths, 3).sum(axis=0) / kl
         direct1 = (val[:, :, None] * wi[:, None, :]).reshape(kl, npaths, 3, 3).sum(axis=0) / kl
         backface = np.zeros(npaths, bool)

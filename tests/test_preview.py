@@ -267,3 +267,27 @@ def test_slices(cornell, tmp_path):
     assert all(Path(p).exists() and Path(p).name.startswith("pre.") for p in paths)
     with pytest.raises(usdlightvol.BakeError, match="not baked"):
         slices.write_slices(str(SAMPLES / "cornell" / "cornell.usda"), "/Cornell/LightVolume", tmp_path)
+
+
+def test_reference_irradiance_under_an_emissive_quad_and_a_sphere():
+    """The reference renderer through ProbeIntegrator.gather (MIS against cosine sampling):
+    E/pi at an upward point under an emissive quad and a SphereLight, against quadrature."""
+    st = new_stage()
+    quad(st, "/Glow", (0.3, 1.0, 0), 0.4, normal_axis=1, up=False, mat=material(st, "/E", (0, 0, 0), (5.0,) * 3))
+    ball = UsdLux.SphereLight.Define(st, "/Ball")
+    ball.CreateRadiusAttr(0.2)
+    ball.CreateIntensityAttr(3.0)
+    UsdGeom.XformCommonAPI(ball).SetTranslate(Gf.Vec3d(-1.0, 1.0, 0.0))
+    scene = read_scene(st)
+    tracer = Tracer(scene.vertices, scene.triangles)
+    e = render.path_traced_irradiance(scene, tracer, np.zeros((1, 3)), np.array([[0.0, 1.0, 0.0]]), samples=8192)
+    k = 400
+    s = (np.arange(k) + 0.5) / k * 0.8 - 0.4
+    X, Z = np.meshgrid(s + 0.3, s)
+    q = np.stack([X.ravel(), np.ones(X.size), Z.ravel()], 1)
+    r = np.linalg.norm(q, axis=1)
+    cos = q[:, 1] / r
+    quad_e = 5.0 * (cos * cos * (0.8 / k) ** 2 / r ** 2).sum() / np.pi      # cos at receiver x cos at the quad
+    d = np.sqrt(2.0)
+    sphere_e = 3.0 * (0.2 / d) ** 2 * (1.0 / d)                              # L sin^2 t cos(45 deg), fully above
+    assert e[0, 0] == pytest.approx(quad_e + sphere_e, rel=0.01)

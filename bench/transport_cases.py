@@ -12,7 +12,8 @@
   against one lamp of the same total power at the grid's centre; 8 x 3 x 8 voxels.  Each bake's
   error is its own replicate estimate (RMS standard error relative to mean L0); the time to an
   equal error scales as time x error^2, so the figure is that product's ratio.
-Times are CPU seconds (all threads; the machine is shared).  Errors: RMS over voxels (and channels, and axes for L1) relative to the reference's mean L0.
+Times are CPU seconds (all threads; the machine is shared).  Errors: RMS over voxels (and
+channels, and axes for L1) relative to the reference's mean L0.
 """
 from __future__ import annotations
 
@@ -86,7 +87,8 @@ def case_hdri(tmp: Path):
     LAT, LON = np.meshgrid(lat, lon, indexing="ij")
     d = np.stack([np.cos(LAT) * np.sin(LON), np.sin(LAT), np.cos(LAT) * np.cos(LON)], -1)
     sky = np.where(LAT > 0, 0.6 + 0.4 * np.sin(LAT), 0.15)[..., None] * np.array([0.7, 0.85, 1.0])
-    sun_dir = np.array([np.cos(np.radians(35)) * np.sin(0.6), np.sin(np.radians(35)), np.cos(np.radians(35)) * np.cos(0.6)])
+    elev = np.radians(35)
+    sun_dir = np.array([np.cos(elev) * np.sin(0.6), np.sin(elev), np.cos(elev) * np.cos(0.6)])
     in_sun = d @ sun_dir >= np.cos(np.radians(0.25))
     e_sky = float(((sky[..., 1] * solid) * np.maximum(d[..., 1], 0))[LAT > 0].sum())      # horizontal, green
     e_sun_per_L = float((solid * np.maximum(d @ sun_dir, 0))[in_sun].sum())

@@ -69,8 +69,8 @@ class EmissiveMesh(Light):
         jj = np.where(ok, j, 0)
         cos_l = np.abs(np.einsum("ij,ij->i", d, self.normals[jj]))
         with np.errstate(divide="ignore", invalid="ignore"):
-            return np.where(ok & (cos_l > 0), self.dist.pmf[jj] / self.areas[jj] * t * t / np.where(cos_l > 0, cos_l, 1.0),
-                            0.0)
+            area_pdf = self.dist.pmf[jj] / self.areas[jj]
+            return np.where(ok & (cos_l > 0), area_pdf * t * t / np.where(cos_l > 0, cos_l, 1.0), 0.0)
 
     def pdf(self, p, wi):
         raise NotImplementedError("emissive triangles are found by tracing: use pdf_hit")

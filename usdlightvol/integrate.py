@@ -286,8 +286,9 @@ class ProbeIntegrator:
         """One light sample per point o: picks a light, samples it, weights it by MIS against
         the vertex's direction sampling (uniform sphere where ns is None, else cosine about ns;
         `count` light samples per direction sample at that vertex) and traces the shadow ray.
-        picker: (PickTable, row per point) to pick from instead of the light BVH.  Returns (Li w / (pick pdf) [x cos at a surface], (N, 3);
-        the sampled unit directions, (N, 3)); 0 where blocked or invalid."""
+        picker: (PickTable, row per point) to pick from instead of the light BVH.
+        Returns (Li w / (pick pdf) [x cos at a surface] (N, 3), the sampled unit directions
+        (N, 3)); 0 where blocked or invalid."""
         n = len(o)
         out = np.zeros((n, 3))
         if not self.lights or not n:

@@ -34,7 +34,8 @@ class LightHits:
                 t = _BOX_TRIS
             elif isinstance(light, AreaLight) and light.shape in ("rect", "disk"):
                 s = 1.001
-                v = np.array([light.centre + s * (a * light.ex + b * light.ey) for a, b in ((-1, -1), (1, -1), (1, 1), (-1, 1))])
+                corners = ((-1, -1), (1, -1), (1, 1), (-1, 1))
+                v = np.array([light.centre + s * (a * light.ex + b * light.ey) for a, b in corners])
                 t = np.array([[0, 1, 2], [0, 2, 3]])
             elif isinstance(light, AreaLight):
                 v = light.centre + 1.001 * (_BOX[:, :1] * light.ex + _BOX[:, 1:2] * light.ey + _BOX[:, 2:3] * light.ez)

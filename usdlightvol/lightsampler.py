@@ -345,8 +345,10 @@ class PickTable:
     def sample(self, rows: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         uu = np.clip(u, 0.0, np.nextafter(1.0, 0.0))
         pos = np.searchsorted(self._flat, uu + 2.0 * rows, side="right") - 1
-        idx = self.order[np.clip(pos - rows * (self.n + 1), 0, max(self.n - 1, 0))] if self.n else np.zeros(len(rows), np.int64)
-        return idx, self.table[rows, idx] if self.n else np.zeros(len(rows))
+        if not self.n:
+            return np.zeros(len(rows), np.int64), np.zeros(len(rows))
+        idx = self.order[np.clip(pos - rows * (self.n + 1), 0, self.n - 1)]
+        return idx, self.table[rows, idx]
 
     def pmf(self, rows: np.ndarray, idx: np.ndarray) -> np.ndarray:
         return self.table[rows, idx]

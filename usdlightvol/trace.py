@@ -1,9 +1,25 @@
 """Batched ray queries through Embree (embreex): closest hits and shadow tests.
 
-Geometry is given in the bake frame (float64, already shifted near the origin) and handed to
-Embree as float32.  Embree has no tnear, so callers offset origins with `offset_origin`, whose
-size scales with the coordinates' magnitude.  embreex releases the GIL, so calls from several
-threads run in parallel.
+Geometry is given in the bake frame (float64, already shifted near the volumes) and handed to
+Embree as float32.  Embree has no tnear, so callers move ray origins off surfaces with
+`offset_along` / `offset_origin` by a bound of the floating-point error at that point (the
+idea of pbrt-v4's OffsetRayOrigin), never by the scene's extent:
+
+- `Tracer.closest` re-intersects each hit in float64 with its triangle's float64 plane, so
+  o + d t lies on the surface whatever Embree's float32 t was (its error grows with |o| and t).
+- What is left is the gap between that plane and the float32 triangle Embree tests the next
+  ray against (vertex rounding), the rounding of the new origin to float32 and Embree's own
+  arithmetic on v - o.  All are at most 8 float32 ulps of max(|p|, |v_i| - |p|) per hit
+  (FLOAT_ERROR = 8 * 2^-24 relative; |v_i| <= |p| + the triangle's diameter D).
+- offset_along moves a point by eps + 2 FLOAT_ERROR |p|_inf (twice the |p| part of the bound).
+  `Hits.error` is the rest for the triangle hit: 2 FLOAT_ERROR (D - its box distance from the
+  origin), 0 for triangles small relative to their distance; pass it as eps for the exact
+  local bound.  `Tracer.epsilon`, the scalar fallback, is the largest such per-triangle term,
+  so it covers every triangle and is 0-ish when big triangles lie far away (skyboxes).
+- `Tracer.occluded` ends each shadow ray short of its end point by the same local bound at
+  both ends (2 FLOAT_ERROR (|o| + |end|)), so an emitter's own surface never shadows it.
+
+embreex releases the GIL, so calls from several threads run in parallel.
 """
 from __future__ import annotations
 
@@ -15,13 +31,21 @@ from embreex import rtcore_scene
 from embreex import mesh_construction
 
 FAR = np.float32(1e30)
+FLOAT_ERROR = 8.0 * 2.0 ** -24      # relative bound of the float32 error of a hit point (see above)
+TINY = 1e-30                        # keeps offsets non-zero at the exact origin
 
 
 @dataclass
 class Hits:
     hit: np.ndarray    # (N,) bool
     prim: np.ndarray   # (N,) triangle index (-1 on a miss)
-    t: np.ndarray      # (N,) float64 distance
+    t: np.ndarray      # (N,) float64 distance (refined in float64 on the triangle's plane)
+    error: np.ndarray | None = None   # (N,) the hit triangle's own offset term (0 on a miss), for eps
+
+
+def local_error(p: np.ndarray) -> np.ndarray:
+    """(N,) offset (stage units) covering the float32 error of points p due to their magnitude."""
+    return 2.0 * FLOAT_ERROR * np.abs(p).max(axis=1)
 
 
 class Tracer:
@@ -31,13 +55,22 @@ class Tracer:
         self.empty = len(triangles) == 0
         self._lock = threading.Lock()
         self.rays = 0
+        vertices = np.asarray(vertices, np.float64)
+        triangles = np.asarray(triangles, np.int64).reshape(-1, 3)
         if not self.empty:
             self._scene = rtcore_scene.EmbreeScene()
             self._mesh = mesh_construction.TriangleMesh(
                 self._scene, np.ascontiguousarray(vertices, np.float32), np.ascontiguousarray(triangles, np.int32))
-        # float32 rounding of the largest coordinate bounds the self-intersection distance
-        mag = float(np.abs(vertices).max()) if len(vertices) else 1.0
-        self.epsilon = max(mag, 1.0) * 2.0 ** -17
+            v = vertices[triangles]
+            n = np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0])
+            with np.errstate(divide="ignore", invalid="ignore"):
+                self._normal = n / np.linalg.norm(n, axis=1, keepdims=True)
+            self._v0 = v[:, 0].copy()
+            self.triangle_error = triangle_error(v)
+            self.epsilon = float(max(self.triangle_error.max(), TINY))
+        else:
+            self.triangle_error = np.zeros(0)
+            self.epsilon = TINY
 
     def _count(self, n: int) -> None:
         with self._lock:
@@ -47,32 +80,65 @@ class Tracer:
         n = len(o)
         self._count(n)
         if self.empty or n == 0:
-            return Hits(np.zeros(n, bool), np.full(n, -1, np.int64), np.full(n, np.inf))
+            return Hits(np.zeros(n, bool), np.full(n, -1, np.int64), np.full(n, np.inf), np.zeros(n))
         res = self._scene.run(np.ascontiguousarray(o, np.float32), np.ascontiguousarray(d, np.float32), output=True)
         prim = res["primID"].astype(np.int64)
         hit = prim >= 0
         t = np.where(hit, res["tfar"].astype(np.float64), np.inf)
-        return Hits(hit, prim, t)
+        idx = np.nonzero(hit)[0]
+        if len(idx):
+            t[idx] = self._refine(o[idx], d[idx], prim[idx], t[idx])
+        error = np.zeros(n)
+        error[idx] = self.triangle_error[prim[idx]]
+        return Hits(hit, prim, t, error)
+
+    def _refine(self, o, d, prim, t32):
+        """float64 distance to each hit triangle's plane along the ray; Embree's t where that
+        is ill-conditioned (grazing) or disagrees beyond Embree's own error."""
+        nrm = self._normal[prim]
+        den = np.einsum("ij,ij->i", nrm, d)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            tp = np.einsum("ij,ij->i", self._v0[prim] - o, nrm) / den
+        tol = 1e-3 * (t32 + np.abs(o).max(axis=1) + np.abs(self._v0[prim]).max(axis=1)) + 1e-12
+        ok = np.isfinite(tp) & (np.abs(tp - t32) <= tol)
+        return np.where(ok, tp, t32)
 
     def occluded(self, o: np.ndarray, d: np.ndarray, tmax: np.ndarray) -> np.ndarray:
-        """(N,) bool: something lies along o + t d for 0 < t < tmax."""
+        """(N,) bool: something lies along o + t d for 0 < t < tmax, less the local float
+        error bound at both ends (so a surface the segment ends on does not count)."""
         n = len(o)
         self._count(n)
         if self.empty or n == 0:
             return np.zeros(n, bool)
-        dist = np.where(np.isfinite(tmax), tmax, FAR).astype(np.float32)
+        tmax = np.asarray(tmax, np.float64)
+        finite = np.isfinite(tmax)
+        end = o + d * np.where(finite, tmax, 0.0)[:, None]
+        short = np.where(finite, tmax - (local_error(o) + local_error(end)), FAR)
+        dist = np.maximum(short, 0.0).astype(np.float32)
         res = self._scene.run(np.ascontiguousarray(o, np.float32), np.ascontiguousarray(d, np.float32),
                               dists=dist, query="OCCLUDED")
-        return np.asarray(res) >= 0
+        return (np.asarray(res) >= 0) & (short > 0)
 
 
-def offset_along(p: np.ndarray, n: np.ndarray, eps: float) -> np.ndarray:
-    """Move surface points p along unit normals n by eps plus a term proportional to |p|
-    (float32 rounding grows with magnitude)."""
-    return p + n * (eps + np.abs(p).max(axis=1) * 2.0 ** -20)[:, None]
+def triangle_error(v: np.ndarray) -> np.ndarray:
+    """(T,) per-triangle offset term for vertices v (T, 3, 3): 2 FLOAT_ERROR times the part of
+    the triangle's size that its points' own magnitude does not cover (diameter minus the
+    distance, in max norm, from the origin to its bounding box)."""
+    if not len(v):
+        return np.zeros(0)
+    diam = np.abs(v[:, [0, 1, 2]] - v[:, [1, 2, 0]]).max(axis=(1, 2))
+    lo, hi = v.min(axis=1), v.max(axis=1)
+    gap = np.where((lo <= 0) & (hi >= 0), 0.0, np.minimum(np.abs(lo), np.abs(hi))).max(axis=1)
+    return 2.0 * FLOAT_ERROR * np.maximum(diam - gap, 0.0)
 
 
-def offset_origin(p: np.ndarray, n: np.ndarray, d: np.ndarray, eps: float) -> np.ndarray:
+def offset_along(p: np.ndarray, n: np.ndarray, eps) -> np.ndarray:
+    """Move surface points p along unit normals n by eps (a scalar, or per point: e.g.
+    Hits.error) plus the float error bound of |p| (see the module notes)."""
+    return p + n * (eps + local_error(p))[:, None]
+
+
+def offset_origin(p: np.ndarray, n: np.ndarray, d: np.ndarray, eps) -> np.ndarray:
     """offset_along, to the side of n that direction d leaves from."""
     side = np.where(np.einsum("ij,ij->i", n, d) >= 0, 1.0, -1.0)
     return offset_along(p, n * side[:, None], eps)

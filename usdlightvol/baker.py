@@ -204,7 +204,8 @@ def bake(stage: Usd.Stage | str | os.PathLike, output: str | os.PathLike | None 
         rays0 = tracer.rays
         t0 = _time.perf_counter()
         pts = vol.centres_world() - scene.origin
-        res = integ.run(pts, vol.path, vi, tick, target_error=target, deadline=deadline, max_samples=max_samples)
+        res = integ.run(pts, vol.path, vi, tick, target_error=target, deadline=deadline, max_samples=max_samples,
+                        resolution=vol.resolution)
         dt = _time.perf_counter() - t0
         trace_seconds += dt
         valid = ~validity.invalid_mask(res.backface)

@@ -20,8 +20,9 @@ from typing import Callable
 
 import numpy as np
 
-from . import sampling
+from . import sampling, stopping
 from .scene import Scene
+from .sequence import ProbeSequence
 from .trace import Tracer, offset_along
 
 INV_4PI = 1.0 / (4.0 * np.pi)
@@ -50,6 +51,14 @@ class ProbeResult:
     backface: np.ndarray    # (N,) fraction of direction samples that hit a back face
     samples: np.ndarray     # (N,) direction samples taken per probe
     rounds: int = 1
+    target_error: float | None = None   # the adaptive target (relative to the volume's mean L0), if any
+    over_target: int = 0    # baked probes that ended without a verified target: pooled error above it, or zero spread
+    baked: int = 0          # probes sampled (not skipped as inside geometry)
+
+    @property
+    def missed_fraction(self) -> float:
+        """Fraction of the baked probes that ended above the target error (0 without a target)."""
+        return self.over_target / self.baked if self.baked else 0.0
 
     def error(self, scale: float | None = None) -> np.ndarray:
         """(N,) per-probe error: max(RMS se of L0 over rgb, RMS se of L1 over rgb and axes),
@@ -90,7 +99,7 @@ class ProbeIntegrator:
         self.max_depth = max_depth
         self.qmc = qmc
         self.normals = scene.normals() if len(scene.triangles) else np.zeros((0, 3))
-        self.table = sampling.sobol_table(self.per_replicate, QMC_DIMS, seed)
+        self.sequence = ProbeSequence(self.replicates, self.per_replicate, QMC_DIMS, self.seed)
         self.eps = tracer.epsilon
         self.dome = scene.dome
         self.lights = scene.sampled_lights
@@ -104,35 +113,48 @@ class ProbeIntegrator:
     # -- public ----------------------------------------------------------------------------
     def run(self, points: np.ndarray, receiver: str, volume_index: int = 0,
             progress: Callable[[int], None] | None = None, target_error: float | None = None,
-            deadline: float | None = None, max_samples: int | None = None) -> ProbeResult:
+            deadline: float | None = None, max_samples: int | None = None,
+            resolution: tuple[int, int, int] | None = None) -> ProbeResult:
         """Bake probes at points (N, 3) in the bake frame; receiver = the volume prim path.
 
         One round of `samples` per probe; with target_error, further rounds go only to probes
-        whose estimated error (relative to the volume's mean L0) is above it, until
-        max_samples per probe; `deadline` (time.perf_counter() value) stops early with the
-        best estimate so far (the first round always completes)."""
+        that stopping.may_stop does not release (error relative to the volume's mean L0, pooled
+        over the 3x3x3 neighbourhood when `resolution` (rx, ry, rz) says the points are that
+        grid in x-fastest order), until max_samples per probe.  Each round continues every
+        probe's low-discrepancy sequence (sequence.py).  `deadline` (time.perf_counter() value)
+        stops early with the best estimate so far (the first round always completes).  The
+        result counts the probes left above the target (ProbeResult.over_target)."""
         n = len(points)
-        sums = np.zeros((n, 12))
-        sumsq = np.zeros((n, 12))
-        reps = np.zeros(n)
+        rep_sums = np.zeros((n, self.replicates, 12))   # per probe and replicate: sum of round means
+        blocks = np.zeros(n, np.int64)                  # rounds taken per probe
         back = np.zeros(n)
         inside = self.backface_fraction(points) if len(self.scene.triangles) else np.zeros(n)
         skipped = inside >= SKIP_INSIDE_FRACTION
         active = np.nonzero(~skipped)[0]
         rounds = 0
-        result = self._result(sums, sumsq, reps, back, 0)
+        result = self._result(rep_sums, blocks, back, 0)
+        own = pooled = np.zeros(n)
         while len(active):
-            self._round(points, active, receiver, volume_index, rounds, sums, sumsq, reps, back, progress,
+            self._round(points, active, receiver, volume_index, rounds, rep_sums, blocks, back, progress,
                         deadline if rounds else None)
             rounds += 1
-            result = self._result(sums, sumsq, reps, back, rounds)
-            if target_error is None or (deadline is not None and time.perf_counter() > deadline):
+            result = self._result(rep_sums, blocks, back, rounds)
+            if target_error is None:
                 break
-            more = result.error() > target_error
+            own = result.error()
+            pooled = stopping.pooled_error(own, ~skipped, resolution)
+            if deadline is not None and time.perf_counter() > deadline:
+                break
+            more = ~stopping.may_stop(own, pooled, blocks, target_error) & ~skipped
             if max_samples is not None:
                 more &= result.samples + self.samples <= max_samples
-            active = np.nonzero(more & ~skipped)[0]
+            active = np.nonzero(more)[0]
         result.backface[skipped] = inside[skipped]
+        result.baked = int((~skipped).sum())
+        if target_error is not None:
+            result.target_error = float(target_error)
+            met = (own > 0) & (pooled <= target_error)           # zero spread: the error is unknown
+            result.over_target = int((~met & ~skipped).sum())
         return result
 
     def backface_fraction(self, points: np.ndarray) -> np.ndarray:
@@ -150,30 +172,34 @@ class ProbeIntegrator:
             out[s:s + step] = back.reshape(-1, PREPASS_RAYS).mean(axis=1)
         return out
 
-    def _result(self, sums, sumsq, reps, back, rounds) -> ProbeResult:
-        n = len(reps)
-        r = np.maximum(reps, 1)[:, None]
-        mean = sums / r
-        var = np.where(reps[:, None] > 1, (sumsq / r - mean ** 2) * r / np.maximum(r - 1, 1), 0.0)
-        se = np.sqrt(np.maximum(var, 0.0) / r)
+    def _result(self, rep_sums, blocks, back, rounds) -> ProbeResult:
+        """Estimates from the replicates' running sums: each replicate's mean over its rounds,
+        the mean of those, and their spread / sqrt(K) as the standard error."""
+        n, k = rep_sums.shape[:2]
+        rep_means = rep_sums / np.maximum(blocks, 1)[:, None, None]
+        mean = rep_means.mean(axis=1)
+        se = rep_means.std(axis=1, ddof=1) / np.sqrt(k) if k > 1 else np.zeros((n, 12))
+        samples = blocks * self.samples
         return ProbeResult(mean[:, :3].copy(), mean[:, 3:].reshape(n, 3, 3).copy(), se[:, :3].copy(),
-                           se[:, 3:].reshape(n, 3, 3).copy(), back / np.maximum(reps * self.per_replicate, 1),
-                           (reps * self.per_replicate).astype(np.int64), rounds)
+                           se[:, 3:].reshape(n, 3, 3).copy(), back / np.maximum(samples, 1),
+                           samples.astype(np.int64), rounds)
 
-    def _round(self, points, active, receiver, volume_index, round_index, sums, sumsq, reps, back, progress,
+    def _round(self, points, active, receiver, volume_index, round_index, rep_sums, blocks, back, progress,
                deadline):
         per_chunk = max(1, PATHS_PER_CHUNK // self.samples)
         chunks = [(i, active[s:s + per_chunk]) for i, s in enumerate(range(0, len(active), per_chunk))]
+        if self.qmc:
+            self.sequence.block(round_index)         # made once, before the threads share it
 
         def work(item):
             idx, ids = item
             if deadline is not None and time.perf_counter() > deadline:
                 return
             rng = np.random.default_rng([self.seed, volume_index, round_index, idx])
-            rep_means, backface = self._chunk(points[ids], receiver, rng)
-            sums[ids] += rep_means.sum(axis=1)
-            sumsq[ids] += (rep_means ** 2).sum(axis=1)
-            reps[ids] += self.replicates
+            u = self.sequence.numbers(ids, volume_index, round_index) if self.qmc else None
+            rep_means, backface = self._chunk(points[ids], receiver, rng, u)
+            rep_sums[ids] += rep_means
+            blocks[ids] += 1
             back[ids] += backface
             if progress:
                 progress(len(ids))
@@ -187,13 +213,12 @@ class ProbeIntegrator:
                 work(c)
 
     # -- one chunk of probes -----------------------------------------------------------------
-    def _chunk(self, pts: np.ndarray, receiver: str, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    def _chunk(self, pts: np.ndarray, receiver: str, rng: np.random.Generator,
+               u: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Replicate means (V, K, 12: L0 rgb then L1 [channel, axis]) and back-face hit counts (V,)."""
         k, m = self.replicates, self.per_replicate
         v = len(pts)
-        if self.qmc:
-            u = sampling.shifted(self.table, rng.random((v * k, QMC_DIMS)))
-        else:
+        if u is None:                       # sample numbers: sequence.py (QMC) or independent
             u = rng.random((v * k * m, QMC_DIMS))
         p = np.repeat(pts, k * m, axis=0)
         npaths = len(p)

@@ -20,7 +20,7 @@ from typing import Callable
 
 import numpy as np
 
-from . import sampling, stopping
+from . import sampling, stopping, validity
 from .scene import Scene
 from .sequence import ProbeSequence
 from .trace import Tracer, offset_along
@@ -34,10 +34,11 @@ PATHS_PER_CHUNK = 1 << 16
 # 7+4b); deeper vertices use independent numbers.
 QMC_BOUNCES = 2
 QMC_DIMS = 4 + 4 * QMC_BOUNCES
-# Probes clearly inside geometry are not baked (they are filled from valid neighbours): a
-# pre-pass of PREPASS_RAYS directions per probe skips those whose back-face fraction is at
-# least SKIP_INSIDE_FRACTION (well above the validity threshold, so borderline probes are baked).
-PREPASS_RAYS = 64
+# Validity comes from a pre-pass of PREPASS_RAYS directions per probe (validity.py tells closed
+# prims' back faces from open cards'); probes clearly inside geometry are not baked (they are
+# filled from valid neighbours): those whose inside fraction is at least SKIP_INSIDE_FRACTION
+# (well above the validity threshold, so borderline probes are baked).
+PREPASS_RAYS = 128
 SKIP_INSIDE_FRACTION = 0.5
 
 
@@ -48,7 +49,7 @@ class ProbeResult:
     L1: np.ndarray          # (N, 3, 3) per channel vector
     se_L0: np.ndarray       # (N, 3) standard error of L0 (from independent replicates)
     se_L1: np.ndarray       # (N, 3, 3) standard error of L1
-    backface: np.ndarray    # (N,) fraction of direction samples that hit a back face
+    backface: np.ndarray    # (N,) inside fraction from the validity pre-pass (validity.inside_fraction)
     samples: np.ndarray     # (N,) direction samples taken per probe
     rounds: int = 1
     target_error: float | None = None   # the adaptive target (relative to the volume's mean L0), if any
@@ -100,6 +101,7 @@ class ProbeIntegrator:
         self.qmc = qmc
         self.normals = scene.normals() if len(scene.triangles) else np.zeros((0, 3))
         self.sequence = ProbeSequence(self.replicates, self.per_replicate, QMC_DIMS, self.seed)
+        self.closed = validity.closed_triangles(scene.vertices, scene.triangles, scene.prim_of)
         self.eps = tracer.epsilon
         self.dome = scene.dome
         self.lights = scene.sampled_lights
@@ -149,7 +151,7 @@ class ProbeIntegrator:
             if max_samples is not None:
                 more &= result.samples + self.samples <= max_samples
             active = np.nonzero(more)[0]
-        result.backface[skipped] = inside[skipped]
+        result.backface = inside
         result.baked = int((~skipped).sum())
         if target_error is not None:
             result.target_error = float(target_error)
@@ -158,18 +160,31 @@ class ProbeIntegrator:
         return result
 
     def backface_fraction(self, points: np.ndarray) -> np.ndarray:
-        """(N,) fraction of PREPASS_RAYS uniform directions that hit a back face of one-sided
-        geometry first (cheap: closest hits only)."""
+        """(N,) validity.inside_fraction of PREPASS_RAYS uniform directions (a fixed Sobol set)
+        per probe: first hits on back faces of closed single-sided prims, or on any
+        single-sided back faces where they surround the probe (closest hits only)."""
         dirs = sampling.uniform_sphere(sampling.sobol_table(PREPASS_RAYS, 2, self.seed + 1))
         out = np.zeros(len(points))
         step = max(1, PATHS_PER_CHUNK // PREPASS_RAYS)
-        for s in range(0, len(points), step):
+
+        def work(s):
             p = np.repeat(points[s:s + step], PREPASS_RAYS, axis=0)
-            d = np.tile(dirs, (min(step, len(points) - s), 1))
+            d = np.tile(dirs, (len(p) // PREPASS_RAYS, 1))
             h = self.tracer.closest(p, d)
             tri = np.where(h.hit, h.prim, 0)
             back = h.hit & (np.einsum("ij,ij->i", self.normals[tri], d) > 0) & ~self.scene.double_sided[tri]
-            out[s:s + step] = back.reshape(-1, PREPASS_RAYS).mean(axis=1)
+            closed = (back & self.closed[tri]).reshape(-1, PREPASS_RAYS).mean(axis=1)
+            opened = (back & ~self.closed[tri]).reshape(-1, PREPASS_RAYS).mean(axis=1)
+            out[s:s + step] = validity.inside_fraction(closed, opened)
+
+        starts = range(0, len(points), step)
+        if self.threads > 1 and len(starts) > 1:
+            with ThreadPoolExecutor(self.threads) as pool:
+                for _ in pool.map(work, starts):
+                    pass
+        else:
+            for s in starts:
+                work(s)
         return out
 
     def _result(self, rep_sums, blocks, back, rounds) -> ProbeResult:

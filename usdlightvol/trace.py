@@ -64,8 +64,11 @@ class Tracer:
             v = vertices[triangles]
             n = np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0])
             with np.errstate(divide="ignore", invalid="ignore"):
-                self._normal = n / np.linalg.norm(n, axis=1, keepdims=True)
-            self._v0 = v[:, 0].copy()
+                n = n / np.linalg.norm(n, axis=1, keepdims=True)
+            ok = np.all(np.isfinite(n), axis=1)
+            self._normal = np.where(ok[:, None], n, 0.0)
+            self._plane = np.where(ok, np.einsum("ij,ij->i", self._normal, v[:, 0]), 0.0)   # n . x on the plane
+            self._scale = np.abs(v).max(axis=(1, 2))          # for the refinement's tolerance
             self.triangle_error = triangle_error(v)
             self.epsilon = float(max(self.triangle_error.max(), TINY))
         else:
@@ -84,23 +87,18 @@ class Tracer:
         res = self._scene.run(np.ascontiguousarray(o, np.float32), np.ascontiguousarray(d, np.float32), output=True)
         prim = res["primID"].astype(np.int64)
         hit = prim >= 0
-        t = np.where(hit, res["tfar"].astype(np.float64), np.inf)
-        idx = np.nonzero(hit)[0]
-        if len(idx):
-            t[idx] = self._refine(o[idx], d[idx], prim[idx], t[idx])
-        error = np.zeros(n)
-        error[idx] = self.triangle_error[prim[idx]]
-        return Hits(hit, prim, t, error)
+        tri = np.where(hit, prim, 0)
+        t32 = res["tfar"].astype(np.float64)
+        t = np.where(hit, self._refine(o, d, tri, t32), np.inf)
+        return Hits(hit, prim, t, np.where(hit, self.triangle_error[tri], 0.0))
 
-    def _refine(self, o, d, prim, t32):
-        """float64 distance to each hit triangle's plane along the ray; Embree's t where that
-        is ill-conditioned (grazing) or disagrees beyond Embree's own error."""
-        nrm = self._normal[prim]
-        den = np.einsum("ij,ij->i", nrm, d)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            tp = np.einsum("ij,ij->i", self._v0[prim] - o, nrm) / den
-        tol = 1e-3 * (t32 + np.abs(o).max(axis=1) + np.abs(self._v0[prim]).max(axis=1)) + 1e-12
-        ok = np.isfinite(tp) & (np.abs(tp - t32) <= tol)
+    def _refine(self, o, d, tri, t32):
+        """float64 distance along each ray to its triangle's plane; Embree's t where that is
+        ill-conditioned (grazing) or disagrees beyond Embree's own error."""
+        nrm = self._normal[tri]
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            tp = (self._plane[tri] - np.einsum("ij,ij->i", nrm, o)) / np.einsum("ij,ij->i", nrm, d)
+            ok = np.abs(tp - t32) <= 1e-3 * (t32 + self._scale[tri]) + 1e-12
         return np.where(ok, tp, t32)
 
     def occluded(self, o: np.ndarray, d: np.ndarray, tmax: np.ndarray) -> np.ndarray:
@@ -112,8 +110,8 @@ class Tracer:
             return np.zeros(n, bool)
         tmax = np.asarray(tmax, np.float64)
         finite = np.isfinite(tmax)
-        end = o + d * np.where(finite, tmax, 0.0)[:, None]
-        short = np.where(finite, tmax - (local_error(o) + local_error(end)), FAR)
+        # |o| + |end| <= 2 |o| + tmax (max norm, unit d): the bound at both ends
+        short = np.where(finite, tmax - 2.0 * FLOAT_ERROR * (2.0 * np.abs(o).max(axis=1) + tmax), FAR)
         dist = np.maximum(short, 0.0).astype(np.float32)
         res = self._scene.run(np.ascontiguousarray(o, np.float32), np.ascontiguousarray(d, np.float32),
                               dists=dist, query="OCCLUDED")

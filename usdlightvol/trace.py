@@ -111,7 +111,8 @@ class Tracer:
         tmax = np.asarray(tmax, np.float64)
         finite = np.isfinite(tmax)
         # |o| + |end| <= 2 |o| + tmax (max norm, unit d): the bound at both ends
-        short = np.where(finite, tmax - 2.0 * FLOAT_ERROR * (2.0 * np.abs(o).max(axis=1) + tmax), FAR)
+        tm = np.where(finite, tmax, 0.0)
+        short = np.where(finite, tm - 2.0 * FLOAT_ERROR * (2.0 * np.abs(o).max(axis=1) + tm), FAR)
         dist = np.maximum(short, 0.0).astype(np.float32)
         res = self._scene.run(np.ascontiguousarray(o, np.float32), np.ascontiguousarray(d, np.float32),
                               dists=dist, query="OCCLUDED")

@@ -15,23 +15,23 @@ HALF = 0.05                        # a 10 cm emitter
 RADIANCE = 100.0
 
 
-def _rare_emitter_scene():
+def _rare_emitter_scene(half=HALF):
     st = new_stage()
-    quad(st, "/Emitter", tuple(EMITTER), HALF, normal_axis=1, up=False,
+    quad(st, "/Emitter", tuple(EMITTER), half, normal_axis=1, up=False,
          mat=material(st, "/E", (0, 0, 0), (RADIANCE,) * 3), double_sided=True)
     volume(st, "/Vol", size=(2, 2, 2), resolution=(4, 4, 4))
     scene = read_scene(st)
     return scene, scene.volumes[0]
 
 
-def _quad_l0(points, n=64):
-    """Analytic L0 of the double-sided emitter: L * solid angle / 4 pi, by 64x64 quadrature."""
-    g = (np.arange(n) + 0.5) / n * 2 * HALF - HALF
+def _quad_l0(points, n=64, half=HALF):
+    """Analytic L0 of the double-sided emitter: L * solid angle / 4 pi, by n x n quadrature."""
+    g = (np.arange(n) + 0.5) / n * 2 * half - half
     x, z = np.meshgrid(g, g)
     q = np.stack([EMITTER[0] + x.ravel(), np.full(n * n, EMITTER[1]), EMITTER[2] + z.ravel()], axis=1)
     r = q[None] - points[:, None]
     d2 = (r ** 2).sum(-1)
-    omega = (np.abs(r[..., 1]) / d2 ** 1.5).sum(axis=1) * (2 * HALF / n) ** 2
+    omega = (np.abs(r[..., 1]) / d2 ** 1.5).sum(axis=1) * (2 * half / n) ** 2
     return RADIANCE * omega / (4 * np.pi)
 
 

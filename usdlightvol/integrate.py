@@ -12,6 +12,7 @@ the spread of independent replicates (see ProbeIntegrator).
 """
 from __future__ import annotations
 
+import functools
 import os
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -101,7 +102,6 @@ class ProbeIntegrator:
         self.qmc = qmc
         self.normals = scene.normals() if len(scene.triangles) else np.zeros((0, 3))
         self.sequence = ProbeSequence(self.replicates, self.per_replicate, QMC_DIMS, self.seed)
-        self.closed = validity.closed_triangles(scene.vertices, scene.triangles, scene.prim_of)
         self.eps = tracer.epsilon
         self.dome = scene.dome
         self.lights = scene.sampled_lights
@@ -159,6 +159,11 @@ class ProbeIntegrator:
             result.over_target = int((~met & ~skipped).sum())
         return result
 
+    @functools.cached_property
+    def closed(self) -> np.ndarray:
+        """(T,) bool: the triangle's prim is closed (validity.closed_triangles), made on first use."""
+        return validity.closed_triangles(self.scene.vertices, self.scene.triangles, self.scene.prim_of)
+
     def backface_fraction(self, points: np.ndarray) -> np.ndarray:
         """(N,) validity.inside_fraction of PREPASS_RAYS uniform directions (a fixed Sobol set)
         per probe: first hits on back faces of closed single-sided prims, or on any
@@ -166,6 +171,7 @@ class ProbeIntegrator:
         dirs = sampling.uniform_sphere(sampling.sobol_table(PREPASS_RAYS, 2, self.seed + 1))
         out = np.zeros(len(points))
         step = max(1, PATHS_PER_CHUNK // PREPASS_RAYS)
+        shut = self.closed
 
         def work(s):
             p = np.repeat(points[s:s + step], PREPASS_RAYS, axis=0)
@@ -173,8 +179,8 @@ class ProbeIntegrator:
             h = self.tracer.closest(p, d)
             tri = np.where(h.hit, h.prim, 0)
             back = h.hit & (np.einsum("ij,ij->i", self.normals[tri], d) > 0) & ~self.scene.double_sided[tri]
-            closed = (back & self.closed[tri]).reshape(-1, PREPASS_RAYS).mean(axis=1)
-            opened = (back & ~self.closed[tri]).reshape(-1, PREPASS_RAYS).mean(axis=1)
+            closed = (back & shut[tri]).reshape(-1, PREPASS_RAYS).mean(axis=1)
+            opened = (back & ~shut[tri]).reshape(-1, PREPASS_RAYS).mean(axis=1)
             out[s:s + step] = validity.inside_fraction(closed, opened)
 
         starts = range(0, len(points), step)

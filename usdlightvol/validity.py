@@ -47,27 +47,33 @@ def inside_fraction(closed_back: np.ndarray, open_back: np.ndarray) -> np.ndarra
 def closed_triangles(vertices: np.ndarray, triangles: np.ndarray, prim_of: np.ndarray) -> np.ndarray:
     """(T,) bool: the triangle's prim is closed and consistently oriented (edge-manifold after
     welding vertices of the prim at bit-equal positions)."""
-    t = len(triangles)
-    if t == 0:
+    if len(triangles) == 0:
         return np.zeros(0, bool)
     prim_of = np.asarray(prim_of, np.int64)
     owner = np.full(len(vertices), -1, np.int64)
     owner[triangles.ravel()] = np.repeat(prim_of, 3)
-    used = np.unique(triangles.ravel())
-    rows = np.column_stack([owner[used].astype(np.float64), vertices[used]])
-    _, weld_used = np.unique(rows, axis=0, return_inverse=True)
-    weld = np.zeros(len(vertices), np.int64)
-    weld[used] = weld_used.ravel()
+    # weld: one id per (prim, position)
+    order = np.lexsort((vertices[:, 2], vertices[:, 1], vertices[:, 0], owner))
+    sv, so = vertices[order], owner[order]
+    new = np.ones(len(order), bool)
+    new[1:] = np.any(sv[1:] != sv[:-1], axis=1) | (so[1:] != so[:-1])
+    weld = np.empty(len(order), np.int64)
+    weld[order] = np.cumsum(new) - 1
     w = weld[triangles]
     a, b = w.ravel(), w[:, [1, 2, 0]].ravel()
-    edge_prim = np.repeat(prim_of, 3)
     count = int(weld.max()) + 1
     key, rev = a * count + b, b * count + a
-    order = np.sort(key)
-    repeated = np.isin(key, order[1:][order[1:] == order[:-1]])
-    bad = repeated | ~np.isin(rev, key) | (a == b)
+    ks = np.sort(key)
+    repeated = ks[1:][ks[1:] == ks[:-1]]                    # a directed edge used twice
+    pos = np.minimum(np.searchsorted(ks, rev), len(ks) - 1)
+    unmatched = (ks[pos] != rev) | (a == b)                 # no opposite edge: a border
+    edge_prim = np.repeat(prim_of, 3)
     open_prim = np.zeros(int(prim_of.max()) + 1, bool)
-    open_prim[edge_prim[bad]] = True
+    open_prim[edge_prim[unmatched]] = True
+    if len(repeated):
+        prim_of_weld = np.empty(count, np.int64)
+        prim_of_weld[weld] = owner
+        open_prim[prim_of_weld[repeated // count]] = True
     return ~open_prim[prim_of]
 
 

@@ -105,9 +105,11 @@ def test_no_self_hits_far_from_the_origin_and_on_huge_triangles():
             start = offset_along(x, ng, eps)
             assert not tracer.closest(start, up).hit.any()
             assert not tracer.occluded(start, up, np.full(len(x), 10.0)).any()
-        # and the offset stays local: well under a millimetre per kilometre of |p|
+        # and the offset stays local: under a millimetre per kilometre of |p|_1, plus the
+        # triangle's own term (0 for the far floor, which is small for its distance)
         gap = np.einsum("ij,ij->i", offset_along(x, ng, h.error[h.hit]) - x, ng)
-        assert np.all(gap < 1e-6 * (np.abs(x).max(axis=1) + 1.0) + h.error[h.hit] + 1e-9)
+        assert np.all(gap < 1e-6 * np.abs(x).sum(axis=1) + h.error[h.hit] + 1e-12)
+    assert cases and Tracer(cases[0][0], np.array([[0, 2, 1]])).epsilon < 1e-20
 
 
 def test_shadow_rays_end_short_of_a_far_surface_but_see_a_blocker_2cm_before_it():

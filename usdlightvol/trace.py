@@ -7,17 +7,20 @@ idea of pbrt-v4's OffsetRayOrigin), never by the scene's extent:
 
 - `Tracer.closest` re-intersects each hit in float64 with its triangle's float64 plane, so
   o + d t lies on the surface whatever Embree's float32 t was (its error grows with |o| and t).
-- What is left is the gap between that plane and the float32 triangle Embree tests the next
-  ray against (vertex rounding), the rounding of the new origin to float32 and Embree's own
-  arithmetic on v - o.  All are at most 8 float32 ulps of max(|p|, |v_i| - |p|) per hit
-  (FLOAT_ERROR = 8 * 2^-24 relative; |v_i| <= |p| + the triangle's diameter D).
-- offset_along moves a point by eps + 2 FLOAT_ERROR |p|_inf (twice the |p| part of the bound).
-  `Hits.error` is the rest for the triangle hit: 2 FLOAT_ERROR (D - its box distance from the
-  origin), 0 for triangles small relative to their distance; pass it as eps for the exact
-  local bound.  `Tracer.epsilon`, the scalar fallback, is the largest such per-triangle term,
-  so it covers every triangle and is 0-ish when big triangles lie far away (skyboxes).
-- `Tracer.occluded` ends each shadow ray short of its end point by the same local bound at
-  both ends (2 FLOAT_ERROR (|o| + |end|)), so an emitter's own surface never shadows it.
+- What is left, along the unit normal n of a triangle with vertices v_i, at a point p on it:
+  the float32 rounding of the vertices (at most eps32 sum_k |n_k| |v_ik|), of the new origin
+  (eps32 |p|_1) and Embree's float32 arithmetic on v - o (a few eps32 times the same two).
+  With m = max_i sum_k |n_k| |v_ik| (the triangle's normal-weighted vertex magnitude) that is
+  below FLOAT_ERROR (m + |p|_1), FLOAT_ERROR = 8 eps32 = 8 * 2^-24.
+- offset_along moves a point by eps + 2 FLOAT_ERROR |p|_1.  `Hits.error` is the rest for the
+  triangle hit: 2 FLOAT_ERROR max(0, m - g), g the L1 distance from the origin to the
+  triangle's bounding box (so |p|_1 >= g): 0 unless a triangle is big for its distance, as a
+  tilted kilometre-wide terrain triangle under the volumes is; an axis-aligned skybox face or a
+  tessellated sky dome is not.  Pass it as eps for the exact local bound.  `Tracer.epsilon`,
+  the scalar fallback, is the largest per-triangle term, so it covers every triangle.
+- `Tracer.occluded` ends each shadow ray short of its end point by the local bound of both
+  ends (2 FLOAT_ERROR (2 |o|_1 + 3 tmax) >= 2 FLOAT_ERROR (|o|_1 + |end|_1)), so the surface
+  a segment ends on does not shadow it.
 
 embreex releases the GIL, so calls from several threads run in parallel.
 """
@@ -45,7 +48,12 @@ class Hits:
 
 def local_error(p: np.ndarray) -> np.ndarray:
     """(N,) offset (stage units) covering the float32 error of points p due to their magnitude."""
-    return 2.0 * FLOAT_ERROR * np.abs(p).max(axis=1)
+    return 2.0 * FLOAT_ERROR * _norm1(p)
+
+
+def _norm1(p: np.ndarray) -> np.ndarray:
+    """(N,) |p|_1 of (N, 3) points (column sums: faster than a reduction over a short axis)."""
+    return np.abs(p[:, 0]) + np.abs(p[:, 1]) + np.abs(p[:, 2])
 
 
 class Tracer:
@@ -69,7 +77,7 @@ class Tracer:
             self._normal = np.where(ok[:, None], n, 0.0)
             self._plane = np.where(ok, np.einsum("ij,ij->i", self._normal, v[:, 0]), 0.0)   # n . x on the plane
             self._scale = np.abs(v).max(axis=(1, 2))          # for the refinement's tolerance
-            self.triangle_error = triangle_error(v)
+            self.triangle_error = triangle_error(v, self._normal)
             self.epsilon = float(max(self.triangle_error.max(), TINY))
         else:
             self.triangle_error = np.zeros(0)
@@ -112,23 +120,23 @@ class Tracer:
         finite = np.isfinite(tmax)
         # |o| + |end| <= 2 |o| + tmax (max norm, unit d): the bound at both ends
         tm = np.where(finite, tmax, 0.0)
-        short = np.where(finite, tm - 2.0 * FLOAT_ERROR * (2.0 * np.abs(o).max(axis=1) + tm), FAR)
+        short = np.where(finite, tm - 2.0 * FLOAT_ERROR * (2.0 * _norm1(o) + 3.0 * tm), FAR)
         dist = np.maximum(short, 0.0).astype(np.float32)
         res = self._scene.run(np.ascontiguousarray(o, np.float32), np.ascontiguousarray(d, np.float32),
                               dists=dist, query="OCCLUDED")
         return (np.asarray(res) >= 0) & (short > 0)
 
 
-def triangle_error(v: np.ndarray) -> np.ndarray:
-    """(T,) per-triangle offset term for vertices v (T, 3, 3): 2 FLOAT_ERROR times the part of
-    the triangle's size that its points' own magnitude does not cover (diameter minus the
-    distance, in max norm, from the origin to its bounding box)."""
+def triangle_error(v: np.ndarray, n: np.ndarray) -> np.ndarray:
+    """(T,) per-triangle offset term for vertices v (T, 3, 3) with unit normals n (T, 3):
+    2 FLOAT_ERROR max(0, m - g), m the normal-weighted vertex magnitude, g the L1 distance from
+    the origin to the bounding box (see the module notes)."""
     if not len(v):
         return np.zeros(0)
-    diam = np.abs(v[:, [0, 1, 2]] - v[:, [1, 2, 0]]).max(axis=(1, 2))
+    m = np.einsum("tik,tk->ti", np.abs(v), np.abs(n)).max(axis=1)
     lo, hi = v.min(axis=1), v.max(axis=1)
-    gap = np.where((lo <= 0) & (hi >= 0), 0.0, np.minimum(np.abs(lo), np.abs(hi))).max(axis=1)
-    return 2.0 * FLOAT_ERROR * np.maximum(diam - gap, 0.0)
+    gap = np.where((lo <= 0) & (hi >= 0), 0.0, np.minimum(np.abs(lo), np.abs(hi))).sum(axis=1)
+    return 2.0 * FLOAT_ERROR * np.maximum(m - gap, 0.0)
 
 
 def offset_along(p: np.ndarray, n: np.ndarray, eps) -> np.ndarray:

@@ -59,7 +59,7 @@ class ProbeResult:
 
     @property
     def missed_fraction(self) -> float:
-        """Fraction of the baked probes that ended above the target error (0 without a target)."""
+        """Fraction of the baked probes that ended without a verified target (0 without one)."""
         return self.over_target / self.baked if self.baked else 0.0
 
     def error(self, scale: float | None = None) -> np.ndarray:
@@ -129,18 +129,17 @@ class ProbeIntegrator:
         n = len(points)
         rep_sums = np.zeros((n, self.replicates, 12))   # per probe and replicate: sum of round means
         blocks = np.zeros(n, np.int64)                  # rounds taken per probe
-        back = np.zeros(n)
         inside = self.backface_fraction(points) if len(self.scene.triangles) else np.zeros(n)
         skipped = inside >= SKIP_INSIDE_FRACTION
         active = np.nonzero(~skipped)[0]
         rounds = 0
-        result = self._result(rep_sums, blocks, back, 0)
+        result = self._result(rep_sums, blocks, inside, 0)
         own = pooled = np.zeros(n)
         while len(active):
-            self._round(points, active, receiver, volume_index, rounds, rep_sums, blocks, back, progress,
+            self._round(points, active, receiver, volume_index, rounds, rep_sums, blocks, progress,
                         deadline if rounds else None)
             rounds += 1
-            result = self._result(rep_sums, blocks, back, rounds)
+            result = self._result(rep_sums, blocks, inside, rounds)
             if target_error is None:
                 break
             own = result.error()
@@ -151,7 +150,6 @@ class ProbeIntegrator:
             if max_samples is not None:
                 more &= result.samples + self.samples <= max_samples
             active = np.nonzero(more)[0]
-        result.backface = inside
         result.baked = int((~skipped).sum())
         if target_error is not None:
             result.target_error = float(target_error)
@@ -193,20 +191,19 @@ class ProbeIntegrator:
                 work(s)
         return out
 
-    def _result(self, rep_sums, blocks, back, rounds) -> ProbeResult:
+    def _result(self, rep_sums, blocks, inside, rounds) -> ProbeResult:
         """Estimates from the replicates' running sums: each replicate's mean over its rounds,
-        the mean of those, and their spread / sqrt(K) as the standard error."""
+        the mean of those, and their spread / sqrt(K) as the standard error; `inside` is the
+        validity pre-pass's inside fraction."""
         n, k = rep_sums.shape[:2]
         rep_means = rep_sums / np.maximum(blocks, 1)[:, None, None]
         mean = rep_means.mean(axis=1)
         se = rep_means.std(axis=1, ddof=1) / np.sqrt(k) if k > 1 else np.zeros((n, 12))
         samples = blocks * self.samples
         return ProbeResult(mean[:, :3].copy(), mean[:, 3:].reshape(n, 3, 3).copy(), se[:, :3].copy(),
-                           se[:, 3:].reshape(n, 3, 3).copy(), back / np.maximum(samples, 1),
-                           samples.astype(np.int64), rounds)
+                           se[:, 3:].reshape(n, 3, 3).copy(), inside.copy(), samples.astype(np.int64), rounds)
 
-    def _round(self, points, active, receiver, volume_index, round_index, rep_sums, blocks, back, progress,
-               deadline):
+    def _round(self, points, active, receiver, volume_index, round_index, rep_sums, blocks, progress, deadline):
         per_chunk = max(1, PATHS_PER_CHUNK // self.samples)
         chunks = [(i, active[s:s + per_chunk]) for i, s in enumerate(range(0, len(active), per_chunk))]
         if self.qmc:
@@ -218,10 +215,9 @@ class ProbeIntegrator:
                 return
             rng = np.random.default_rng([self.seed, volume_index, round_index, idx])
             u = self.sequence.numbers(ids, volume_index, round_index) if self.qmc else None
-            rep_means, backface = self._chunk(points[ids], receiver, rng, u)
+            rep_means, _ = self._chunk(points[ids], receiver, rng, u)    # validity comes from the pre-pass
             rep_sums[ids] += rep_means
             blocks[ids] += 1
-            back[ids] += backface
             if progress:
                 progress(len(ids))
 

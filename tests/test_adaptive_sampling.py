@@ -133,3 +133,19 @@ def test_sequence_numbers_are_uniform_and_probes_decorrelated():
     # per probe, each replicate's 64 points of a dimension fall one per 1/64 stratum (net property kept)
     strata = np.floor(u.reshape(200, 8, 64, 3) * 64).astype(int)
     assert np.all(np.sort(strata, axis=2) == np.arange(64)[None, None, :, None])
+
+
+def test_continued_rounds_beat_reshifted_rounds_in_a_bake():
+    """A 1 m emitter over 64 voxels, 16 rounds of 64 samples: the RMS error against the
+    analytic L0 with continued sequences is well under that of re-shifted rounds."""
+    scene, vol = _rare_emitter_scene(half=0.5)
+    exact = _quad_l0(vol.centres_world(), n=256, half=0.5)
+    err = {}
+    for continues in (True, False):
+        integ = ProbeIntegrator(scene, Tracer(scene.vertices, scene.triangles), 64, seed=0)
+        integ.sequence = ProbeSequence(integ.replicates, integ.per_replicate, integ.sequence.dims, 0,
+                                       continues=continues)
+        res = integ.run(vol.centres_world() - scene.origin, vol.path, target_error=0.0, max_samples=16 * 64)
+        assert np.all(res.samples == 16 * 64)
+        err[continues] = np.sqrt(np.mean((res.L0[:, 0] - exact) ** 2)) / exact.mean()
+    assert err[True] / err[False] < 0.75, err

@@ -1,6 +1,6 @@
 """Light transport at probe points, projected to L1 SH (see sh.py for the convention).
 
-Per probe: S directions w uniform on the sphere (a scrambled Sobol set, rotated per probe)
+Per probe: S directions w uniform on the sphere (scrambled Sobol sequences, see sequence.py)
 each start a path; radiance found along w adds L(w) to L0 and 2 L(w) w to L1 (pdf 1/4pi).
 UsdLux lights are not geometry, so they are reached only by next-event estimation: at the
 probe itself (one light sample per direction sample, per light) and at every diffuse bounce.

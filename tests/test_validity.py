@@ -95,3 +95,21 @@ def test_voxels_inside_closed_blocks_are_found_and_filled(tmp_path):
     assert np.array_equal(invalid, in_solid | in_quads)
     assert result.volumes[0].invalid == int(invalid.sum())
     assert np.all(g["L0"][invalid] > 0.5)                                      # filled, not black
+
+
+def test_open_bottomed_box_on_a_floor_is_found_above_a_tenth_of_its_height():
+    """Buildings without a floor face standing on terrain: their back faces surround the probe."""
+    from usdlightvol.integrate import ProbeIntegrator
+    from usdlightvol.trace import Tracer
+    st = new_stage()
+    pts = [(x, y, z) for z in (-1, 1) for y in (0, 2) for x in (-1, 1)]
+    mesh(st, "/OpenBox", pts, [f for f in CUBE_FACES if not all(pts[i][1] == 0 for i in f)])   # 5 faces
+    quad(st, "/Floor", (0, 0, 0), 5.0)
+    scene = read_scene(st)
+    assert not _closed(st)["/OpenBox"]
+    integ = ProbeIntegrator(scene, Tracer(scene.vertices, scene.triangles), 8)
+    ys = np.array([0.25, 0.5, 1.0, 1.5, 1.9])
+    probes = np.array([[x, y, 0.3] for y in ys for x in (0.0, 0.8)]) - scene.origin
+    assert np.all(validity.invalid_mask(integ.backface_fraction(probes)))
+    outside = np.array([[1.3, 0.5, 0.0], [0.0, 2.3, 0.0]]) - scene.origin
+    assert not np.any(validity.invalid_mask(integ.backface_fraction(outside)))

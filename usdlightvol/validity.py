@@ -10,7 +10,9 @@ a card (a backplane behind a RectLight, a leaf, a sign).  The two are told apart
 - back faces of open prims count only when they surround the probe: at least
   ENCLOSED_FRACTION of all directions end on back faces.  A flat card covers at most half of the
   sphere (less from any point not on its plane), so a probe next to one is never marked, while
-  a probe inside a box built from separate quads or missing its bottom face still is.
+  a probe inside a box built from separate quads, or missing its bottom face and standing on a
+  floor, still is (the latter from about a tenth of its height above the floor up: lower, the
+  floor's front faces fill most of the lower half of the sphere).
 
 `inside_fraction` combines the two into one number per probe, compared against
 INVALID_BACKFACE_FRACTION (the reference system uses 0.1 for any back face; Unreal 0.3, DDGI

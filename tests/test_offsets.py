@@ -133,3 +133,21 @@ def test_thin_ceiling_blocks_with_or_without_far_geometry(far):
     _lit_room(st, room=True, far_triangle=far)
     res, _ = _bake(st, samples=64)
     assert np.all(res.L0 == 0.0)
+
+
+def test_a_light_flush_with_the_ceiling_still_lights_the_room():
+    """A RectLight exactly in the ceiling's plane: its shadow rays end on the ceiling and must
+    not be blocked by it (the far end is shortened by the local bound), far triangle or not."""
+    got = []
+    for y in (1.0, 0.999):
+        st = new_stage()
+        cube(st, "/Room", size=2.0, inward=True, mat=material(st, "/M", (0.0,) * 3))
+        mesh(st, "/Far", [(FAR, 0, 0), (FAR + 0.5, 0, 0), (FAR, 0.5, 0)], [[0, 1, 2]])
+        light = place(UsdLux.RectLight.Define(st, "/Light"), translate=(0, y, 0), rotate=(-90, 0, 0))
+        light.CreateWidthAttr(0.5)
+        light.CreateHeightAttr(0.5)
+        volume(st, "/Vol", size=(1.8, 1.8, 1.8), resolution=(3, 3, 3))
+        res, _ = _bake(st, samples=64)
+        got.append(res.L0[:, 0])
+    assert np.all(got[0] > 0)
+    assert np.allclose(got[0], got[1], rtol=0.01)

@@ -39,7 +39,7 @@ from usdlightvol import stopping, vdb  # noqa: E402
 from usdlightvol.integrate import ProbeIntegrator  # noqa: E402
 from usdlightvol.scene import read_scene  # noqa: E402
 from usdlightvol.sequence import ProbeSequence  # noqa: E402
-from usdlightvol.trace import Tracer  # noqa: E402
+from usdlightvol.trace import Tracer, offset_along  # noqa: E402
 
 
 def _integrator(scene, samples, seed=0):
@@ -53,8 +53,10 @@ def leak(samples):
         vol = scene.volumes[0]
         res = _integrator(scene, samples, 3).run(vol.centres_world() - scene.origin, vol.path)
         vals[room] = res.L0.mean()
-        eps = Tracer(scene.vertices, scene.triangles).epsilon
-    return vals[True] / vals[False], eps
+        tracer = Tracer(scene.vertices, scene.triangles)
+        ceiling = np.array([[0.0, 1.0, 0.0]]) - scene.origin
+        eps = float(offset_along(ceiling, np.array([[0.0, -1.0, 0.0]]), tracer.epsilon)[0, 1] - ceiling[0, 1])
+    return vals[True] / vals[False], -eps
 
 
 def acne(samples):
@@ -134,7 +136,7 @@ def main():
     rows = []
     ratio, eps = leak(s)
     rows.append(("far triangle 5 km: room L0 / unoccluded L0", f"{ratio * 100:.3f}%", "<= 0.1%",
-                 f"offset floor {eps:.2e} m"))
+                 f"ray offset at the ceiling {eps:.1e} m (was 3.8e-2)"))
     rows.append(("lit floor 5 km from the origin: largest far / near - 1", f"{acne(s) * 100:.4f}%", "noise", ""))
     a = adaptive(s)
     rows.append(("10 cm emitter, target 0.05: adaptive / fixed", f"{(a['adaptive'] / a['fixed'] - 1) * 100:+.2f}%",

@@ -9,9 +9,11 @@ tests/test_adaptive_sampling.py, tests/test_validity.py), baked at the given sam
 - leak: mean L0 in a closed 2 m room under a RectLight 2 cm above its ceiling, with one small
   triangle 5 km away, over the same probes' L0 without the room (done when <= 0.1%);
 - acne: L0 of probes over a lit floor 5 km from the bake frame's origin over the same at 0;
-- adaptive: mean L0 of a 6^3 volume lit only by a 10 cm emitter, --target-error 0.05, over a
-  fixed-sample bake of 64x the samples (the adaptive cap) and over the analytic value (done when
-  within 3%); the old rule (stop on the own error alone) for contrast;
+- adaptive: mean L0 of a 6^3 volume lit only by a 10 cm emitter (the issue's case), and by a
+  10 cm card lit by a light linked to it alone (rays find it only by hitting it, whatever the
+  emitter sampling), --target-error 0.05, over a fixed-sample bake of 64x the samples (the
+  adaptive cap) and over the analytic value (done when within 3%); the old rule (stop on the
+  own error alone) for contrast;
 - QMC: RMS error (vs analytic) of the same volume with a 1 m emitter after 16 rounds with
   continued sequences over re-shifted ones, at equal samples;
 - card: light of the voxels 12 cm under a single-sided card over the same card double-sided
@@ -75,10 +77,15 @@ def _rare_scene(res=6, half=adaptive_case.HALF):
     return scene, vol
 
 
-def adaptive(samples):
-    scene, vol = _rare_scene()
+def adaptive(samples, card=False):
+    if card:
+        scene, vol = adaptive_case._lit_card_scene()
+        vol.resolution = np.array([6, 6, 6])
+        exact = adaptive_case._card_l0(vol.centres_world()).mean()
+    else:
+        scene, vol = _rare_scene()
+        exact = adaptive_case._quad_l0(vol.centres_world()).mean()
     pts = vol.centres_world() - scene.origin
-    exact = adaptive_case._quad_l0(vol.centres_world()).mean()
     kw = dict(target_error=0.05, max_samples=64 * samples, resolution=tuple(vol.resolution))
     t0 = time.perf_counter()
     a = _integrator(scene, samples).run(pts, vol.path, **kw)
@@ -138,13 +145,16 @@ def main():
     rows.append(("far triangle 5 km: room L0 / unoccluded L0", f"{ratio * 100:.3f}%", "<= 0.1%",
                  f"ray offset at the ceiling {eps:.1e} m (was 3.8e-2)"))
     rows.append(("lit floor 5 km from the origin: largest far / near - 1", f"{acne(s) * 100:.4f}%", "noise", ""))
-    a = adaptive(s)
-    rows.append(("10 cm emitter, target 0.05: adaptive / fixed", f"{(a['adaptive'] / a['fixed'] - 1) * 100:+.2f}%",
-                 "within 3%", f"{a['samples']:.0f} samples/voxel in {a['ta']:.1f} s; fixed {a['fixed_samples']} "
-                 f"in {a['tf']:.1f} s; {a['missed']}/{a['baked']} voxels over target"))
-    rows.append(("  adaptive / analytic; fixed / analytic", f"{(a['adaptive'] / a['exact'] - 1) * 100:+.2f}%; "
-                 f"{(a['fixed'] / a['exact'] - 1) * 100:+.2f}%", "", ""))
-    rows.append(("  old rule (stop on own error) / analytic", f"{(a['old'] / a['exact'] - 1) * 100:+.2f}%", "", ""))
+    for lit_card, label in ((False, "10 cm emitter"), (True, "10 cm lit card (found by hits only)")):
+        a = adaptive(s, lit_card)
+        rows.append((f"{label}, target 0.05: adaptive / fixed", f"{(a['adaptive'] / a['fixed'] - 1) * 100:+.2f}%",
+                     "within 3%", f"{a['samples']:.0f} samples/voxel in {a['ta']:.1f} s; fixed "
+                     f"{a['fixed_samples']} in {a['tf']:.1f} s; {a['missed']}/{a['baked']} voxels without a "
+                     "verified target"))
+        rows.append(("  adaptive / analytic; fixed / analytic", f"{(a['adaptive'] / a['exact'] - 1) * 100:+.2f}%; "
+                     f"{(a['fixed'] / a['exact'] - 1) * 100:+.2f}%", "", ""))
+        rows.append(("  old rule (stop on own error) / analytic", f"{(a['old'] / a['exact'] - 1) * 100:+.2f}%",
+                     "", ""))
     cont, shift = qmc(min(s, 256))
     rows.append((f"1 m emitter: QMC continued / re-shifted RMS error, 16 rounds of {min(s, 256)}",
                  f"{cont / shift:.2f}",

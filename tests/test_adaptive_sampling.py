@@ -2,8 +2,9 @@
 (sequence.py)."""
 import numpy as np
 import pytest
+from pxr import Sdf, UsdLux
 
-from scenes import material, new_stage, quad, volume
+from scenes import material, new_stage, place, quad, volume
 from usdlightvol import stopping
 from usdlightvol.integrate import ProbeIntegrator
 from usdlightvol.scene import read_scene
@@ -35,18 +36,53 @@ def _quad_l0(points, n=64, half=HALF):
     return RADIANCE * omega / (4 * np.pi)
 
 
+CARD = np.array([0.0, -0.3, 0.0])
+ALBEDO = 0.8
+
+
+def _lit_card_scene():
+    """A 10 cm diffuse card (facing up) lit by a DistantLight from above that is linked to the
+    card only: the voxels get nothing but the card's reflection, found only by rays that hit
+    it (no light sampling reaches it, whatever the emitter sampling)."""
+    st = new_stage()
+    quad(st, "/Card", tuple(CARD), HALF, normal_axis=1, up=True, mat=material(st, "/M", (ALBEDO,) * 3))
+    sun = place(UsdLux.DistantLight.Define(st, "/Sun"), rotate=(-90, 0, 0))
+    sun.CreateIntensityAttr(1.0)
+    sun.CreateAngleAttr(0.0)
+    coll = UsdLux.LightAPI(sun).GetLightLinkCollectionAPI()
+    coll.CreateIncludeRootAttr(False)
+    coll.CreateIncludesRel().AddTarget(Sdf.Path("/Card"))
+    volume(st, "/Vol", size=(2, 2, 2), resolution=(4, 4, 4))
+    scene = read_scene(st)
+    return scene, scene.volumes[0]
+
+
+def _card_l0(points, n=64):
+    """Analytic L0: the card's radiance albedo E / pi (E = 1) times its solid angle / 4 pi,
+    for probes above it (64x64 quadrature)."""
+    g = (np.arange(n) + 0.5) / n * 2 * HALF - HALF
+    x, z = np.meshgrid(g, g)
+    q = np.stack([CARD[0] + x.ravel(), np.full(n * n, CARD[1]), CARD[2] + z.ravel()], axis=1)
+    r = q[None] - points[:, None]
+    d2 = (r ** 2).sum(-1)
+    omega = (np.maximum(-r[..., 1], 0.0) / d2 ** 1.5).sum(axis=1) * (2 * HALF / n) ** 2
+    return ALBEDO / np.pi * omega / (4 * np.pi)
+
+
 def _run(scene, vol, samples, **kw):
     integ = ProbeIntegrator(scene, Tracer(scene.vertices, scene.triangles), samples, seed=0)
     return integ.run(vol.centres_world() - scene.origin, vol.path, resolution=tuple(vol.resolution), **kw)
 
 
-def test_adaptive_mean_on_a_rarely_seen_emitter_matches_a_fixed_bake():
-    """The issue's case (10 cm emitter, --target-error 0.05): most replicates see nothing in the
-    first round; the adaptive mean stays within 3% of a fixed-sample bake and of the analytic."""
-    scene, vol = _rare_emitter_scene()
-    exact = _quad_l0(vol.centres_world()).mean()
+def test_adaptive_mean_on_a_rarely_seen_contributor_matches_a_fixed_bake():
+    """The issue's case (a 10 cm source, --target-error 0.05), here a lit card that only rays
+    that hit it find: many voxels' replicates all see nothing in the first round; the adaptive
+    mean stays within 3% of a fixed-sample bake and of the analytic value."""
+    scene, vol = _lit_card_scene()
+    per_voxel = _card_l0(vol.centres_world())
+    exact = per_voxel.mean()
     first = _run(scene, vol, 2048)
-    assert np.mean(first.se_L0[:, 0] == 0) > 0.1          # the trap: zero spread, non-zero truth
+    assert np.mean((first.se_L0[:, 0] == 0) & (per_voxel > 0)) > 0.2    # the trap: zero spread, non-zero truth
     adaptive = _run(scene, vol, 2048, target_error=0.05, max_samples=64 * 2048)
     fixed = _run(scene, vol, 65536)
     a, f = adaptive.L0[:, 0].mean(), fixed.L0[:, 0].mean()

@@ -96,7 +96,7 @@ def test_adaptive_mean_on_a_rarely_seen_contributor_matches_a_fixed_bake():
 
 
 def test_missed_target_is_reported():
-    scene, vol = _rare_emitter_scene()
+    scene, vol = _lit_card_scene()
     res = _run(scene, vol, 64, target_error=1e-4, max_samples=256)
     assert res.over_target == res.baked == 64 and res.missed_fraction == 1.0
     assert np.all(res.samples == 256)

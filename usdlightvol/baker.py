@@ -402,7 +402,8 @@ def _bake_locked(st: Usd.Stage, in_path: str, dest: _Destination, opts: BakeOpti
         pts = vol.centres_world() - scene.origin
         status = f"tracing {vol.path} ({len([b for b in baked if b[7]]) + 1} of {len(todo)})"
         res = _traced(lambda tick: integ.run(pts, vol.path, vi, tick, target_error=target, deadline=deadline,
-                                             max_samples=max_samples),
+                                             max_samples=max_samples,
+                                             resolution=vol.resolution),
                       lambda: report(min(done[0] / total, 0.999), status), done, cancel)
         dt = _time.perf_counter() - t0
         trace_seconds += dt

@@ -1,6 +1,6 @@
 """Light transport at probe points, projected to L1 SH (see sh.py for the convention).
 
-Per probe: S directions w uniform on the sphere (a scrambled Sobol set, rotated per probe)
+Per probe: S directions w uniform on the sphere (scrambled Sobol sequences, see sequence.py)
 each start a path; radiance found along w adds L(w) to L0 and 2 L(w) w to L1 (pdf 1/4pi).
 At every vertex, the probe itself included, one light is picked (lightsampler.LightSampler,
 its probability in the pdf) and sampled with a shadow ray; radiance that the path's own
@@ -16,6 +16,7 @@ the spread of independent replicates (see ProbeIntegrator).
 """
 from __future__ import annotations
 
+import functools
 import os
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -24,11 +25,12 @@ from typing import Callable
 
 import numpy as np
 
-from . import sampling
+from . import sampling, stopping, validity
 from .emitters import emissive_lights
 from .lighthits import LightHits
 from .lightsampler import LightSampler, LightSet
 from .scene import Scene
+from .sequence import ProbeSequence
 from .trace import Tracer, offset_along
 
 INV_4PI = 1.0 / (4.0 * np.pi)
@@ -44,10 +46,11 @@ QMC_DIMS = QMC_PER_VERTEX * (1 + QMC_BOUNCES)
 # Light samples per direction sample at the probe itself (its direct light is the largest term,
 # and with many lights one pick per sample leaves L1 noisy): up to this many, one per light.
 PROBE_LIGHT_SAMPLES = 1
-# Probes clearly inside geometry are not baked (they are filled from valid neighbours): a
-# pre-pass of PREPASS_RAYS directions per probe skips those whose back-face fraction is at
-# least SKIP_INSIDE_FRACTION (well above the validity threshold, so borderline probes are baked).
-PREPASS_RAYS = 64
+# Validity comes from a pre-pass of PREPASS_RAYS directions per probe (validity.py tells closed
+# prims' back faces from open cards'); probes clearly inside geometry are not baked (they are
+# filled from valid neighbours): those whose inside fraction is at least SKIP_INSIDE_FRACTION
+# (well above the validity threshold, so borderline probes are baked).
+PREPASS_RAYS = 128
 SKIP_INSIDE_FRACTION = 0.5
 
 
@@ -58,9 +61,17 @@ class ProbeResult:
     L1: np.ndarray          # (N, 3, 3) per channel vector
     se_L0: np.ndarray       # (N, 3) standard error of L0 (from independent replicates)
     se_L1: np.ndarray       # (N, 3, 3) standard error of L1
-    backface: np.ndarray    # (N,) fraction of direction samples that hit a back face
+    backface: np.ndarray    # (N,) inside fraction from the validity pre-pass (validity.inside_fraction)
     samples: np.ndarray     # (N,) direction samples taken per probe
     rounds: int = 1
+    target_error: float | None = None   # the adaptive target (relative to the volume's mean L0), if any
+    over_target: int = 0    # baked probes that ended without a verified target: pooled error above it, or zero spread
+    baked: int = 0          # probes sampled (not skipped as inside geometry)
+
+    @property
+    def missed_fraction(self) -> float:
+        """Fraction of the baked probes that ended without a verified target (0 without one)."""
+        return self.over_target / self.baked if self.baked else 0.0
 
     def error(self, scale: float | None = None) -> np.ndarray:
         """(N,) per-probe error: max(RMS se of L0 over rgb, RMS se of L1 over rgb and axes),
@@ -101,7 +112,7 @@ class ProbeIntegrator:
         self.max_depth = max_depth
         self.qmc = qmc
         self.normals = scene.normals() if len(scene.triangles) else np.zeros((0, 3))
-        self.table = sampling.sobol_table(self.per_replicate, QMC_DIMS, seed)
+        self.sequence = ProbeSequence(self.replicates, self.per_replicate, QMC_DIMS, self.seed)
         self.eps = tracer.epsilon
         # every emitter behind the one light interface: UsdLux lights (dome included) and one
         # light per emissive mesh prim
@@ -138,66 +149,99 @@ class ProbeIntegrator:
     # -- public ----------------------------------------------------------------------------
     def run(self, points: np.ndarray, receiver: str, volume_index: int = 0,
             progress: Callable[[int], None] | None = None, target_error: float | None = None,
-            deadline: float | None = None, max_samples: int | None = None) -> ProbeResult:
+            deadline: float | None = None, max_samples: int | None = None,
+            resolution: tuple[int, int, int] | None = None) -> ProbeResult:
         """Bake probes at points (N, 3) in the bake frame; receiver = the volume prim path.
 
         One round of `samples` per probe; with target_error, further rounds go only to probes
-        whose estimated error (relative to the volume's mean L0) is above it, until
-        max_samples per probe; `deadline` (time.perf_counter() value) stops early with the
-        best estimate so far (the first round always completes)."""
+        that stopping.may_stop does not release (error relative to the volume's mean L0, pooled
+        over the 3x3x3 neighbourhood when `resolution` (rx, ry, rz) says the points are that
+        grid in x-fastest order), until max_samples per probe.  Each round continues every
+        probe's low-discrepancy sequence (sequence.py).  `deadline` (time.perf_counter() value)
+        stops early with the best estimate so far (the first round always completes).  The
+        result counts the probes left above the target (ProbeResult.over_target)."""
         n = len(points)
-        sums = np.zeros((n, 12))
-        sumsq = np.zeros((n, 12))
-        reps = np.zeros(n)
-        back = np.zeros(n)
+        rep_sums = np.zeros((n, self.replicates, 12))   # per probe and replicate: sum of round means
+        blocks = np.zeros(n, np.int64)                  # rounds taken per probe
         inside = self.backface_fraction(points) if len(self.scene.triangles) else np.zeros(n)
         skipped = inside >= SKIP_INSIDE_FRACTION
         active = np.nonzero(~skipped)[0]
         rounds = 0
-        result = self._result(sums, sumsq, reps, back, 0)
+        result = self._result(rep_sums, blocks, inside, 0)
+        own = pooled = np.zeros(n)
         while len(active):
-            self._round(points, active, receiver, volume_index, rounds, sums, sumsq, reps, back, progress,
+            self._round(points, active, receiver, volume_index, rounds, rep_sums, blocks, progress,
                         deadline if rounds else None)
             rounds += 1
-            result = self._result(sums, sumsq, reps, back, rounds)
-            if target_error is None or (deadline is not None and time.perf_counter() > deadline):
+            result = self._result(rep_sums, blocks, inside, rounds)
+            if target_error is None:
                 break
-            more = result.error() > target_error
+            own = result.error()
+            pooled = stopping.pooled_error(own, ~skipped, resolution)
+            if deadline is not None and time.perf_counter() > deadline:
+                break
+            more = ~stopping.may_stop(own, pooled, blocks, target_error) & ~skipped
             if max_samples is not None:
                 more &= result.samples + self.samples <= max_samples
-            active = np.nonzero(more & ~skipped)[0]
-        result.backface[skipped] = inside[skipped]
+            active = np.nonzero(more)[0]
+        result.baked = int((~skipped).sum())
+        if target_error is not None:
+            result.target_error = float(target_error)
+            met = (own > 0) & (pooled <= target_error)           # zero spread: the error is unknown
+            result.over_target = int((~met & ~skipped).sum())
         return result
 
+    @functools.cached_property
+    def closed(self) -> np.ndarray:
+        """(T,) bool: the triangle's prim is closed (validity.closed_triangles), made on first use."""
+        return validity.closed_triangles(self.scene.vertices, self.scene.triangles, self.scene.prim_of)
+
     def backface_fraction(self, points: np.ndarray) -> np.ndarray:
-        """(N,) fraction of PREPASS_RAYS uniform directions that hit a back face of one-sided
-        geometry first (cheap: closest hits only)."""
+        """(N,) validity.inside_fraction of PREPASS_RAYS uniform directions (a fixed Sobol set)
+        per probe: first hits on back faces of closed single-sided prims, or on any
+        single-sided back faces where they surround the probe (closest hits only)."""
         dirs = sampling.uniform_sphere(sampling.sobol_table(PREPASS_RAYS, 2, self.seed + 1))
         out = np.zeros(len(points))
         step = max(1, PATHS_PER_CHUNK // PREPASS_RAYS)
-        for s in range(0, len(points), step):
+        shut = self.closed
+
+        def work(s):
             p = np.repeat(points[s:s + step], PREPASS_RAYS, axis=0)
-            d = np.tile(dirs, (min(step, len(points) - s), 1))
+            d = np.tile(dirs, (len(p) // PREPASS_RAYS, 1))
             h = self.tracer.closest(p, d)
             tri = np.where(h.hit, h.prim, 0)
             back = h.hit & (np.einsum("ij,ij->i", self.normals[tri], d) > 0) & ~self.scene.double_sided[tri]
-            out[s:s + step] = back.reshape(-1, PREPASS_RAYS).mean(axis=1)
+            closed = (back & shut[tri]).reshape(-1, PREPASS_RAYS).mean(axis=1)
+            opened = (back & ~shut[tri]).reshape(-1, PREPASS_RAYS).mean(axis=1)
+            out[s:s + step] = validity.inside_fraction(closed, opened)
+
+        starts = range(0, len(points), step)
+        if self.threads > 1 and len(starts) > 1:
+            with ThreadPoolExecutor(self.threads) as pool:
+                for _ in pool.map(work, starts):
+                    pass
+        else:
+            for s in starts:
+                work(s)
         return out
 
-    def _result(self, sums, sumsq, reps, back, rounds) -> ProbeResult:
-        n = len(reps)
-        r = np.maximum(reps, 1)[:, None]
-        mean = sums / r
-        var = np.where(reps[:, None] > 1, (sumsq / r - mean ** 2) * r / np.maximum(r - 1, 1), 0.0)
-        se = np.sqrt(np.maximum(var, 0.0) / r)
+    def _result(self, rep_sums, blocks, inside, rounds) -> ProbeResult:
+        """Estimates from the replicates' running sums: each replicate's mean over its rounds,
+        the mean of those, and their spread / sqrt(K) as the standard error; `inside` is the
+        validity pre-pass's inside fraction."""
+        n, k = rep_sums.shape[:2]
+        rep_means = rep_sums / np.maximum(blocks, 1)[:, None, None]
+        mean = rep_means.mean(axis=1)
+        se = rep_means.std(axis=1, ddof=1) / np.sqrt(k) if k > 1 else np.zeros((n, 12))
+        samples = blocks * self.samples
         return ProbeResult(mean[:, :3].copy(), mean[:, 3:].reshape(n, 3, 3).copy(), se[:, :3].copy(),
-                           se[:, 3:].reshape(n, 3, 3).copy(), back / np.maximum(reps * self.per_replicate, 1),
-                           (reps * self.per_replicate).astype(np.int64), rounds)
+                           se[:, 3:].reshape(n, 3, 3).copy(), inside.copy(), samples.astype(np.int64), rounds)
 
-    def _round(self, points, active, receiver, volume_index, round_index, sums, sumsq, reps, back, progress,
-               deadline):
+    def _round(self, points, active, receiver, volume_index, round_index, rep_sums, blocks, progress, deadline):
         per_chunk = max(1, PATHS_PER_CHUNK // self.samples)
         chunks = [(i, active[s:s + per_chunk]) for i, s in enumerate(range(0, len(active), per_chunk))]
+        if self.qmc:
+            self.sequence.block(round_index)         # made once, before the threads share it
 
         def work(item):
             idx, ids = item
@@ -206,11 +250,10 @@ class ProbeIntegrator:
             if progress:
                 progress(0)          # hook: lets the caller stop the bake before each chunk
             rng = np.random.default_rng([self.seed, volume_index, round_index, idx])
-            rep_means, backface = self._chunk(points[ids], receiver, rng)
-            sums[ids] += rep_means.sum(axis=1)
-            sumsq[ids] += (rep_means ** 2).sum(axis=1)
-            reps[ids] += self.replicates
-            back[ids] += backface
+            u = self.sequence.numbers(ids, volume_index, round_index) if self.qmc else None
+            rep_means, _ = self._chunk(points[ids], receiver, rng, u)    # validity comes from the pre-pass
+            rep_sums[ids] += rep_means
+            blocks[ids] += 1
             if progress:
                 progress(len(ids))
 
@@ -223,13 +266,12 @@ class ProbeIntegrator:
                 work(c)
 
     # -- one chunk of probes -----------------------------------------------------------------
-    def _chunk(self, pts: np.ndarray, receiver: str, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    def _chunk(self, pts: np.ndarray, receiver: str, rng: np.random.Generator,
+               u: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Replicate means (V, K, 12: L0 rgb then L1 [channel, axis]) and back-face hit counts (V,)."""
         k, m = self.replicates, self.per_replicate
         v = len(pts)
-        if self.qmc:
-            u = sampling.shifted(self.table, rng.random((v * k, QMC_DIMS)))
-        else:
+        if u is None:                       # sample numbers: sequence.py (QMC) or independent
             u = rng.random((v * k * m, QMC_DIMS))
         p = np.repeat(pts, k * m, axis=0)
         npaths = len(p)
@@ -385,7 +427,7 @@ class ProbeIntegrator:
             ns = np.where(front[:, None], ng, -ng)
             albedo = sc.albedo[tri]
             # one offset origin serves the shadow rays and the continuation (both leave along ns)
-            o = offset_along(x, ns, self.eps)
+            o = offset_along(x, ns, hits.error[keep])
             link = sc.prim_of[tri]
             qd = QMC_PER_VERTEX * (1 + depth) if (u is not None and depth < QMC_BOUNCES) else None
             self._surface_nee(o, ns, link, beta * albedo / np.pi, pid, rng, c0, u[pid, qd:qd + 3] if qd else None)

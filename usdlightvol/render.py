@@ -26,7 +26,7 @@ from .errors import BakeError
 from .integrate import PATHS_PER_CHUNK, ProbeIntegrator
 from .lights import AreaLight
 from .scene import Scene, read_scene
-from .trace import Tracer, offset_origin
+from .trace import Tracer, offset_along, offset_origin
 from .volumes import gf_to_numpy
 
 MAX_CULL_LAYERS = 8          # back faces a primary ray may pass through (culled, as usdview does)
@@ -522,7 +522,7 @@ def path_traced_irradiance(scene: Scene, tracer: Tracer, points: np.ndarray, nor
         ci, sl = item
         rng = np.random.default_rng([seed, 0x5E1F, ci])
         x, ns = pts[sl], nrm[sl]
-        o = x + ns * (tracer.epsilon + np.abs(x).max(axis=1) * 2.0 ** -20)[:, None]
+        o = offset_along(x, ns, tracer.epsilon)
         m = len(x)
         u = sampling.shifted(table, rng.random((m, 5)))
         c = integ.gather(np.repeat(o, s, axis=0), np.repeat(ns, s, axis=0), np.repeat(prims[sl], s), u, rng)

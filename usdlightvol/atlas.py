@@ -100,6 +100,13 @@ class Atlas:
     image: np.ndarray           # (D, H, W, 4) float32 (values as stored, i.e. half-rounded)
     entries: list[list[tuple[np.ndarray, np.ndarray]]]   # per volume, per texture: (uvwMin, uvwScale)
     clamped: list[str]          # volumes whose values were clamped to the half-float range
+    island_voxels: int = 0      # texels of the stored (padded) islands
+    dering: list[str] | None = None   # per volume: the deringing applied ("none" or "vrc")
+
+    @property
+    def fill_ratio(self) -> float:
+        """Island texels / atlas texels (1 = no empty space)."""
+        return self.island_voxels / max(1, int(np.prod(self.image.shape[:3])))
 
 
 def build(volumes: list[tuple[str, tuple[int, int, int], np.ndarray, np.ndarray]]) -> Atlas:
@@ -139,7 +146,7 @@ def build(volumes: list[tuple[str, tuple[int, int, int], np.ndarray, np.ndarray]
         for isl in r:
             e.append(((positions[isl] + 1) / size, np.array(res, np.float64) / size))
         entries.append(e)
-    return Atlas(image.astype(np.float32), entries, clamped)
+    return Atlas(image.astype(np.float32), entries, clamped, int(sum(g[..., 0].size for g in islands)))
 
 
 def write(path: str, atlas: Atlas) -> None:

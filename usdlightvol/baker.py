@@ -23,9 +23,9 @@ import numpy as np
 from pxr import Sdf, Usd, UsdGeom
 
 from . import atlas as atlas_io
-from . import guides, pointlights, schema, sh, vdb, validity
+from . import guides, pack, pointlights, schema, vdb, validity
 from .errors import BakeCancelled, BakeError
-from .inputs import check_stage as check_inputs
+from .inputs import check_stage as check_inputs, volume_settings
 from .integrate import ProbeIntegrator
 from .scene import read_scene
 from .stageio import open_stage
@@ -419,8 +419,9 @@ def _bake_locked(st: Usd.Stage, in_path: str, dest: _Destination, opts: BakeOpti
                         f"earlier results ({off}); set lightVolume:bake = true on one")
     report(0.999, "writing files")
 
-    atlas = atlas_io.build([(v.path, v.resolution, L0, sh.dering(L0, L1) if opts.dering else L1)
-                            for v, L0, L1, *_ in baked])
+    settings = [volume_settings(st.GetPrimAtPath(v.path), timecode) for v, *_ in baked]
+    atlas = pack.build([(v.path, v.resolution, L0, L1, s, pack.dering_token(s, opts.dering))
+                        for (v, L0, L1, *_), s in zip(baked, settings)])
     scene.warnings.extend(f"{p}: values beyond the half-float range clamped in the atlas" for p in atlas.clamped)
     atlas_path = dest.data_dir / f"{dest.stem}.lightvolumes.exr"
 
@@ -539,7 +540,8 @@ def _store(st, scene, baked, atlas, atlas_path, dest: _Destination, in_path, opt
                 layer.defaultPrim = root.defaultPrim
         anchor = dest.anchor
         with Sdf.ChangeBlock():
-            for (vol, L0, L1, valid, rays, secs, invalid, fresh, res), entry in zip(baked, atlas.entries):
+            for (vol, L0, L1, valid, rays, secs, invalid, fresh, res), entry, dering in zip(
+                    baked, atlas.entries, atlas.dering):
                 vdb_path = dest.data_dir / f"{dest.stem}.{names[vol.path]}.vdb"
                 traced = res.samples[res.samples > 0] if res is not None else np.zeros(0)
                 samples = float(traced.mean()) if len(traced) else 0.0    # over the voxels traced
@@ -557,9 +559,11 @@ def _store(st, scene, baked, atlas, atlas_path, dest: _Destination, in_path, opt
                                        atlas_asset=_asset_path(atlas_path, anchor), vdb_asset=vdb_asset,
                                        uvw=entry, samples=int(round(samples)), rays=rays, seconds=secs,
                                        invalid=invalid, mean_l0=L0.mean(axis=0), error=error)
+                values[schema.ATLAS_DERING] = (Sdf.ValueTypeNames.Token, dering)
                 if not fresh:
                     values = {k: v for k, v in values.items() if k in (schema.UVW_MIN, schema.UVW_SCALE,
-                                                                       schema.ATLAS_FILE, schema.VDB_FILE)}
+                                                                       schema.ATLAS_FILE, schema.VDB_FILE,
+                                                                       schema.ATLAS_DERING)}
                 author_volume(layer, vol.path, values)
                 if fresh:
                     guides.author_guides(layer, vol.path, vol.resolution, L0, valid, vdb_asset,

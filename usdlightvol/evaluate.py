@@ -1,12 +1,15 @@
-"""Runtime reference: what a shader computes from the authored bake, L0 + dot(L1, n).
+"""Runtime reference: what a shader computes from the authored bake, E(n)/pi.
 
-Reads only the attributes the bake authored (lightVolume:worldToLocal, atlas:file, uvwMin,
-uvwScale; pointLightVolume:packed:*) and the atlas they reference.  For each point, among the
-volumes that contain it (local coordinates within [-0.5, 0.5]^3) the smallest one in world
-volume is used (the densest data); outside every volume the volumes give 0.  Sampling is
-trilinear between texel centres, as hardware filtering does:
-uvw = uvwMin + saturate(local + 0.5) * uvwScale.  Point light volumes (pointlights.py) are
-added everywhere within their range.
+Reads what the bake authored (atlas:file, uvwMin, uvwScale, bakedRotation, and worldToLocal
+when bakedRotation is missing; pointLightVolume:packed:*), the volumes' run-time inputs
+(weight, additive, color, intensity, smoothBlending) and their *current* world transforms,
+and the atlas.  Volumes are blended as the reference system's shader does (blend.py: additive
+first, then the two highest-weight regular volumes with an edge mask; outside every volume
+0); a volume moved or rotated after its bake keeps its lighting (L1 rotated by the inverse
+baked times the current rotation).  Sampling is trilinear between texel centres, as hardware
+filtering does.  Point light volumes (pointlights.py) are added everywhere within their range.
+The mode (modes.py) turns the summed L0, L1 into E(n)/pi: linear L0 + dot(L1, n) (default),
+geomerics or zh3.
 """
 from __future__ import annotations
 
@@ -18,14 +21,16 @@ import numpy as np
 from pxr import Usd, UsdGeom
 
 from . import atlas as atlas_io
-from . import pointlights, schema, sh
+from . import blend, modes, pointlights, schema
+from .blend import sample_trilinear  # noqa: F401  (re-exported)
+from .inputs import volume_settings
 from .errors import BakeError
 from .stageio import open_stage
 
 
 # points this far outside a volume (local units) still count as inside: surfaces lying on a
 # volume's face (walls of a room-sized volume) must not flicker in and out with float rounding
-INSIDE_TOLERANCE = 1e-4
+INSIDE_TOLERANCE = blend.INSIDE_TOLERANCE
 
 
 @lru_cache(maxsize=8)
@@ -79,26 +84,6 @@ def _vectors(name: str, value, n: int | None = None) -> np.ndarray:
     return arr
 
 
-def sample_trilinear(image: np.ndarray, uvw: np.ndarray) -> np.ndarray:
-    """image (D, H, W, C), uvw (N, 3) normalised -> (N, C), clamped at the atlas border."""
-    D, H, W, _ = image.shape
-    size = np.array([W, H, D], np.float64)
-    t = uvw * size - 0.5
-    i0 = np.floor(t)
-    f = t - i0
-    i0 = i0.astype(np.int64)
-    out = np.zeros((len(uvw), image.shape[3]))
-    for dz in (0, 1):
-        for dy in (0, 1):
-            for dx in (0, 1):
-                ix = np.clip(i0[:, 0] + dx, 0, W - 1)
-                iy = np.clip(i0[:, 1] + dy, 0, H - 1)
-                iz = np.clip(i0[:, 2] + dz, 0, D - 1)
-                w = (f[:, 0] if dx else 1 - f[:, 0]) * (f[:, 1] if dy else 1 - f[:, 1]) * (f[:, 2] if dz else 1 - f[:, 2])
-                out += w[:, None] * image[iz, iy, ix]
-    return out
-
-
 def baked_volumes(stage: Usd.Stage) -> list[Usd.Prim]:
     """The prims with an authored lightVolume:atlas:file (baked volumes)."""
     return [p for p in stage.Traverse() if p.GetAttribute(schema.ATLAS_FILE) and
@@ -124,66 +109,105 @@ def _islands(prim: Usd.Prim, name: str) -> np.ndarray:
     return arr
 
 
-def evaluate_sh(stage: Usd.Stage | str | os.PathLike, points) -> tuple[np.ndarray, np.ndarray]:
-    """(L0 (N, 3), L1 (N, 3, 3)) at world points (N, 3) from the authored bake (0 outside every
-    volume), plus the packed point lights.  BakeError for points of another shape, NaN / Inf
-    points, or an unreadable atlas; a warning when the stage has nothing baked."""
-    stage = _as_stage(stage)
-    points = _vectors("points", points)
-    n = len(points)
-    L0 = np.zeros((n, 3))
-    L1 = np.zeros((n, 3, 3))
-    best = np.full(n, np.inf)
-    volumes = baked_volumes(stage)
-    for prim in volumes:
-        w2l = _matrix(prim, schema.WORLD_TO_LOCAL)
+def _matrix3(prim: Usd.Prim, name: str) -> np.ndarray | None:
+    attr = prim.GetAttribute(name)
+    value = attr.Get() if attr and attr.HasAuthoredValue() else None
+    if value is None:
+        return None
+    try:
+        m = np.array(value, np.float64).reshape(3, 3)
+    except (TypeError, ValueError):
+        raise BakeError(f"{prim.GetPath()}: {name} is not a 3x3 matrix (re-bake the stage)") from None
+    if not np.all(np.isfinite(m)) or not np.allclose(m @ m.T, np.eye(3), atol=1e-4):
+        raise BakeError(f"{prim.GetPath()}: {name} is not a finite rotation (re-bake the stage)")
+    return m
+
+
+def runtime_volumes(stage: Usd.Stage, time=Usd.TimeCode.Default()) -> tuple[list[blend.RuntimeVolume], list[str]]:
+    """The baked volumes as blend.RuntimeVolume records (current transforms and inputs), and the
+    resolved atlas paths they index.  BakeError naming the prim for damaged outputs."""
+    xf = UsdGeom.XformCache(time)
+    mpu = UsdGeom.GetStageMetersPerUnit(stage)
+    out: list[blend.RuntimeVolume] = []
+    atlases: list[str] = []
+    for prim in baked_volumes(stage):
+        if not prim.IsActive() or UsdGeom.Imageable(prim).ComputeVisibility(time) == UsdGeom.Tokens.invisible:
+            continue
+        w2l_baked = _matrix(prim, schema.WORLD_TO_LOCAL)
         asset = prim.GetAttribute(schema.ATLAS_FILE).Get()
         path = asset.resolvedPath if hasattr(asset, "resolvedPath") else ""
         if not path:
             raise BakeError(f"{prim.GetPath()}: atlas file not found: {getattr(asset, 'path', asset)}")
-        mins = _islands(prim, schema.UVW_MIN)
-        scales = _islands(prim, schema.UVW_SCALE)
-        local = points @ w2l[:3, :3] + w2l[3, :3]
-        inside = np.all(np.abs(local) <= 0.5 + INSIDE_TOLERANCE, axis=1)
-        world_volume = 1.0 / abs(np.linalg.det(w2l[:3, :3]))
-        take = inside & (world_volume < best)
-        if not take.any():
-            continue
-        best[take] = world_volume
-        image = _atlas(path)
-        rel = np.clip(local[take] + 0.5, 0.0, 1.0)
-        tex = [sample_trilinear(image, mins[t] + rel * scales[t]) for t in range(3)]
-        l0, l1 = atlas_io.untextures(*tex)
-        L0[take] = l0
-        L1[take] = l1
-    runtime = [pointlights.read_authored(p) for p in stage.Traverse()
-               if p.GetAttribute(pointlights.ATTR_KIND) and p.GetAttribute(pointlights.ATTR_KIND).HasAuthoredValue()
-               and schema.has_point_light_volume_api(p)
-               and UsdGeom.Imageable(p).ComputeVisibility() != UsdGeom.Tokens.invisible]
+        world = np.array(xf.GetLocalToWorldTransform(prim), np.float64).reshape(4, 4) \
+            if prim.IsA(UsdGeom.Xformable) else np.linalg.inv(w2l_baked)
+        if not np.all(np.isfinite(world)) or abs(np.linalg.det(world[:3, :3])) == 0:
+            raise BakeError(f"{prim.GetPath()}: the current world transform is not finite or singular")
+        baked_rot = _matrix3(prim, schema.BAKED_ROTATION)
+        if baked_rot is None:
+            baked_rot = blend.rotation_of(np.linalg.inv(w2l_baked))
+        s = volume_settings(prim, time)
+        if path not in atlases:
+            atlases.append(path)
+        out.append(blend.RuntimeVolume(
+            path=str(prim.GetPath()), world_to_local=np.linalg.inv(world),
+            uvw_min=_islands(prim, schema.UVW_MIN), uvw_scale=_islands(prim, schema.UVW_SCALE),
+            colour=np.array(s[schema.COLOR]) * s[schema.INTENSITY], weight=s[schema.WEIGHT],
+            additive=s[schema.ADDITIVE], inv_edge=blend.inv_edge(world, mpu, s[schema.SMOOTH_BLENDING]),
+            rotation=baked_rot.T @ blend.rotation_of(world), atlas=atlases.index(path)))
+    return out, atlases
+
+
+def runtime_lights(stage: Usd.Stage) -> list:
+    """The packed point lights (pointlights.PackedLight) of visible PointLightVolumeAPI prims."""
+    return [pointlights.read_authored(p) for p in stage.Traverse()
+            if p.GetAttribute(pointlights.ATTR_KIND) and p.GetAttribute(pointlights.ATTR_KIND).HasAuthoredValue()
+            and schema.has_point_light_volume_api(p)
+            and UsdGeom.Imageable(p).ComputeVisibility() != UsdGeom.Tokens.invisible]
+
+
+def evaluate_sh(stage: Usd.Stage | str | os.PathLike, points) -> tuple[np.ndarray, np.ndarray]:
+    """(L0 (N, 3), L1 (N, 3, 3)) at world points (N, 3) from the authored bake, blended (0
+    outside every volume), plus the packed point lights.  BakeError for points of another
+    shape, NaN / Inf points, or an unreadable atlas; a warning when the stage has nothing baked."""
+    stage = _as_stage(stage)
+    points = _vectors("points", points)
+    volumes, paths = runtime_volumes(stage)
+    images = [_atlas(p) for p in paths]
+    L0, L1 = blend.volume_sh(volumes, images, points)
+    runtime = runtime_lights(stage)
     if not volumes and not runtime:
         name = stage.GetRootLayer().realPath or stage.GetRootLayer().identifier
         warnings.warn(f"{name}: no baked light volumes and no packed point lights: evaluate gives zeros "
                       "(run usdlightvol.bake first)", UserWarning, stacklevel=3)
-    if runtime and n:
+    if runtime and len(points):
         p0, p1 = pointlights.evaluate_lights(runtime, points)
         L0 += p0
         L1 += p1
     return L0, L1
 
 
-def evaluate(stage: Usd.Stage | str | os.PathLike, points, normals) -> np.ndarray:
-    """(N, 3) RGB L0 + dot(L1, n) = irradiance / pi, as a shader computes it, at world points.
+def unit_normals(normals, n: int) -> np.ndarray:
+    """normals as (n, 3) unit vectors; BakeError for zero-length or malformed ones."""
+    nv = _vectors("normals", normals, n)
+    length = np.linalg.norm(nv, axis=1, keepdims=True)
+    if np.any(length == 0):
+        raise BakeError(f"normals: {int((length == 0).sum())} normal(s) have zero length, the first at index "
+                        f"{int(np.argmax(length[:, 0] == 0))}")
+    return nv / length
+
+
+def evaluate(stage: Usd.Stage | str | os.PathLike, points, normals, mode: str = "linear") -> np.ndarray:
+    """(N, 3) RGB E(n)/pi as a shader computes it, at world points.
 
     points   (N, 3) world positions (stage units); NaN or Inf is a BakeError
     normals  (N, 3) surface normals, or one (3,) normal for every point; normalised here,
              zero-length normals are a BakeError
+    mode     "linear" (L0 + dot(L1, n), default), "geomerics" (non-linear L1) or "zh3"
+             (hallucinated ZH3); see usdlightvol.modes
     A stage without baked volumes warns (UserWarning) and gives zeros."""
+    modes.check_mode(mode)
     stage = _as_stage(stage)
     pts = _vectors("points", points)
-    n = _vectors("normals", normals, len(pts))
-    length = np.linalg.norm(n, axis=1, keepdims=True)
-    if np.any(length == 0):
-        raise BakeError(f"normals: {int((length == 0).sum())} normal(s) have zero length, the first at index "
-                        f"{int(np.argmax(length[:, 0] == 0))}")
+    n = unit_normals(normals, len(pts))
     L0, L1 = evaluate_sh(stage, pts)
-    return sh.evaluate(L0, L1, n / length)
+    return modes.evaluate(L0, L1, n, mode)

@@ -31,6 +31,15 @@ VOLUME_INPUTS: dict[str, tuple[tuple[str, ...], str]] = {
     schema.ADAPTIVE: (("bool",), "bool"),
     schema.VOXELS_PER_METER: (_FLOATS, "float"),
     schema.BAKE: (("bool",), "bool"),
+    schema.WEIGHT: (_FLOATS, "float"),
+    schema.ADDITIVE: (("bool",), "bool"),
+    schema.COLOR: (_COLOURS, "color3f"),
+    schema.INTENSITY: (_FLOATS, "float"),
+    schema.SMOOTH_BLENDING: (_FLOATS, "float"),
+    schema.EXPOSURE: (_FLOATS, "float"),
+    schema.SHADOWS: (_FLOATS, "float"),
+    schema.HIGHLIGHTS: (_FLOATS, "float"),
+    schema.DERING: (("token",), "token"),
 }
 
 LIGHT_INPUTS: dict[str, tuple[tuple[str, ...], str]] = {
@@ -97,6 +106,40 @@ def check_volume(prim: Usd.Prim, time: Usd.TimeCode = Usd.TimeCode.Default()) ->
     vpm = values[schema.VOXELS_PER_METER]
     if vpm is not None and not vpm > 0:
         raise BakeError(f"{prim.GetPath()}: {schema.VOXELS_PER_METER} must be > 0, got {vpm}")
+    for name in (schema.INTENSITY, schema.SMOOTH_BLENDING):
+        v = values[name]
+        if v is not None and v < 0:
+            raise BakeError(f"{prim.GetPath()}: {name} must be >= 0, got {v}")
+    colour = values[schema.COLOR]
+    if colour is not None and min(colour) < 0:
+        raise BakeError(f"{prim.GetPath()}: {schema.COLOR} has a negative component ({tuple(colour)})")
+    for name in (schema.EXPOSURE, schema.SHADOWS, schema.HIGHLIGHTS):
+        v = values[name]
+        if v is not None and abs(v) > 64:
+            raise BakeError(f"{prim.GetPath()}: {name} must be within [-64, 64] stops, got {v}")
+    dering = values[schema.DERING]
+    if dering is not None and str(dering) not in schema.DERING_TOKENS:
+        raise BakeError(f"{prim.GetPath()}: {schema.DERING} must be one of {', '.join(schema.DERING_TOKENS)}, "
+                        f"got {str(dering)!r}")
+
+
+def volume_settings(prim: Usd.Prim, time: Usd.TimeCode = Usd.TimeCode.Default()) -> dict:
+    """The run-time and pack-time inputs of a volume after check_volume: name -> value with the
+    schema's fallbacks (floats as float, colour as a (3,) tuple, dering as str; None for an
+    unauthored dering, which the bake's or pack's --dering decides)."""
+    check_volume(prim, time)
+    out = {}
+    for name in (schema.WEIGHT, schema.ADDITIVE, schema.COLOR, schema.INTENSITY, schema.SMOOTH_BLENDING,
+                 schema.EXPOSURE, schema.SHADOWS, schema.HIGHLIGHTS, schema.DERING):
+        acc, decl = VOLUME_INPUTS[name]
+        v = _checked(prim, name, acc, decl, time)
+        if v is None and name == schema.DERING:
+            out[name] = None
+            continue
+        v = schema.FALLBACKS[name] if v is None else v
+        out[name] = (tuple(float(c) for c in v) if name == schema.COLOR else bool(v) if name == schema.ADDITIVE
+                     else str(v) if name == schema.DERING else float(v))
+    return out
 
 
 def check_light(prim: Usd.Prim, time: Usd.TimeCode = Usd.TimeCode.Default()) -> None:

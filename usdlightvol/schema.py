@@ -25,11 +25,26 @@ RESOLUTION = "lightVolume:resolution"
 ADAPTIVE = "lightVolume:adaptiveResolution"
 VOXELS_PER_METER = "lightVolume:voxelsPerMeter"
 BAKE = "lightVolume:bake"
-FALLBACKS = {RESOLUTION: (16, 16, 16), ADAPTIVE: True, VOXELS_PER_METER: 3.0, BAKE: True}
+# Run-time and pack-time inputs (blending, tint, colour correction, deringing).
+WEIGHT = "lightVolume:weight"
+ADDITIVE = "lightVolume:additive"
+COLOR = "lightVolume:color"
+INTENSITY = "lightVolume:intensity"
+SMOOTH_BLENDING = "lightVolume:smoothBlending"
+EXPOSURE = "lightVolume:exposure"
+SHADOWS = "lightVolume:shadows"
+HIGHLIGHTS = "lightVolume:highlights"
+DERING = "lightVolume:dering"
+DERING_TOKENS = ("none", "vrc")
+FALLBACKS = {RESOLUTION: (16, 16, 16), ADAPTIVE: True, VOXELS_PER_METER: 3.0, BAKE: True,
+             WEIGHT: 0.0, ADDITIVE: False, COLOR: (1.0, 1.0, 1.0), INTENSITY: 1.0, SMOOTH_BLENDING: 0.25,
+             EXPOSURE: 0.0, SHADOWS: 0.0, HIGHLIGHTS: 0.0, DERING: "none"}
 
 # Outputs authored by the bake.
 BAKED_RESOLUTION = "lightVolume:bakedResolution"
 WORLD_TO_LOCAL = "lightVolume:worldToLocal"
+BAKED_ROTATION = "lightVolume:bakedRotation"
+ATLAS_DERING = "lightVolume:atlas:dering"
 ATLAS_FILE = "lightVolume:atlas:file"
 UVW_MIN = "lightVolume:atlas:uvwMin"
 UVW_SCALE = "lightVolume:atlas:uvwScale"

@@ -186,6 +186,8 @@ def relative_asset(target: str | Path, layer_dir: str | Path) -> str:
 
 
 def _value(type_name: Sdf.ValueTypeName, value):
+    if type_name == Sdf.ValueTypeNames.Matrix3d:
+        return Gf.Matrix3d(*map(float, np.asarray(value, np.float64).ravel()))
     if type_name == Sdf.ValueTypeNames.Matrix4d:
         return Gf.Matrix4d(*[list(map(float, row)) for row in np.asarray(value).reshape(4, 4)])
     if type_name == Sdf.ValueTypeNames.Float3Array:
@@ -209,6 +211,12 @@ def author_volume(layer: Sdf.Layer, prim_path: str, values: dict) -> None:
         attr.default = _value(type_name, value)
 
 
+def _rotation(world: np.ndarray) -> np.ndarray:
+    """Orthogonal factor of the world matrix's 3x3 part (polar decomposition, row vectors)."""
+    u, _, vt = np.linalg.svd(np.asarray(world, np.float64)[:3, :3])
+    return u @ vt
+
+
 def volume_values(*, world: np.ndarray, resolution, atlas_asset: str, vdb_asset: str, uvw, samples: int,
                   rays: int, seconds: float, invalid: int, mean_l0, error: tuple[float, float]) -> dict:
     """attribute name -> (Sdf.ValueTypeName, value) of every output the bake authors on a volume."""
@@ -216,6 +224,7 @@ def volume_values(*, world: np.ndarray, resolution, atlas_asset: str, vdb_asset:
     return {
         schema.BAKED_RESOLUTION: (T.Int3, resolution),
         schema.WORLD_TO_LOCAL: (T.Matrix4d, np.linalg.inv(world)),
+        schema.BAKED_ROTATION: (T.Matrix3d, _rotation(world)),
         schema.ATLAS_FILE: (T.Asset, atlas_asset),
         schema.UVW_MIN: (T.Float3Array, [u[0] for u in uvw]),
         schema.UVW_SCALE: (T.Float3Array, [u[1] for u in uvw]),

@@ -1,4 +1,4 @@
-"""Command line: `usdlightvol bake STAGE [-o OUT]`."""
+"""Command line: `usdlightvol bake STAGE [-o OUT]`, `pack`, `export-runtime`, `preview`, `slices`, `info`."""
 from __future__ import annotations
 
 import argparse
@@ -171,6 +171,35 @@ def _parser() -> argparse.ArgumentParser:
     sl.add_argument("--count", type=_integer(1, 4096), default=None, help="number of slices (default: all, at most 16)")
     sl.add_argument("--scale", type=_integer(1, 256), default=None, metavar="PX", help="pixels per voxel")
 
+    pk = sub.add_parser("pack", help="re-pack the atlas from the VDB files (colour correction, dering)",
+                        description="Re-build a baked stage's atlas from its .vdb files without re-baking, applying "
+                                    "each volume's pack-time inputs (lightVolume:exposure, :shadows, :highlights, "
+                                    ":dering), and author the atlas attributes into STAGE's root layer "
+                                    "(atomically).  Prints the atlas size and fill ratio (island texels / atlas "
+                                    "texels).",
+                        epilog="example: usdlightvol pack shot_lit.usda --json\n\n" + EXIT_CODES,
+                        formatter_class=argparse.RawDescriptionHelpFormatter)
+    pk.add_argument("stage", help="the baked layer (the one `bake` wrote)")
+    dg = pk.add_mutually_exclusive_group()
+    dg.add_argument("--dering", dest="dering", action="store_true", default=None,
+                    help="dering volumes whose lightVolume:dering is not authored (default: as before)")
+    dg.add_argument("--no-dering", dest="dering", action="store_false",
+                    help="do not dering volumes whose lightVolume:dering is not authored")
+    pk.add_argument("--json", action="store_true", help="print the result as JSON")
+
+    ex = sub.add_parser("export-runtime", help="write the runtime data (JSON, no USD needed) for an engine",
+                        description="Write what a game engine needs to shade with the baked volumes, without USD: "
+                                    "the atlas file and size, per volume (in shader order) the inverse world "
+                                    "matrix, UVW min and scale per texture, colour x intensity, weight, additive "
+                                    "flag, blend width and L1 rotation, and the point-light records.  Its JSON "
+                                    "Schema is usdlightvol/runtime.schema.json; the GLSL / HLSL includes are in "
+                                    "usdlightvol/shaders.",
+                        epilog="example: usdlightvol export-runtime shot_lit.usda -o runtime.json\n\n" + EXIT_CODES,
+                        formatter_class=argparse.RawDescriptionHelpFormatter)
+    ex.add_argument("stage", help="a baked stage")
+    ex.add_argument("-o", "--output", required=True, metavar="OUT.json")
+    ex.add_argument("--json", action="store_true", help="print a summary as JSON")
+
     inf = sub.add_parser("info", help="list volumes, lights, memory and an estimated bake time",
                          description="Describe a stage's light volumes (resolution, voxels, memory in the VDB "
                                      "and in the atlas, bake status and estimated error), its lights and "
@@ -237,6 +266,34 @@ def _cmd_info(args) -> int:
     info = report.stage_info(args.stage, args.samples, measure=not args.no_measure)
     print(json.dumps(info, indent=2) if args.json else report.format_info(info))
     return 0
+
+
+def _cmd_pack(args) -> int:
+    from . import pack
+
+    r = pack.pack(args.stage, dering=args.dering)
+    if args.json:
+        print(json.dumps(r.__dict__, indent=2))
+    else:
+        print(f"atlas   {r.atlas_file}  {'x'.join(map(str, r.atlas_size))}  fill ratio {100 * r.fill_ratio:.1f}%")
+        for v in r.volumes:
+            print(f"  {v['path']}  {'x'.join(map(str, v['resolution']))}  dering {v['dering']}")
+        print(f"layer   {r.layer}")
+    return EXIT_OK
+
+
+def _cmd_export(args) -> int:
+    from . import runtime
+
+    if not args.output.lower().endswith(".json"):
+        raise BakeError(f"{args.output}: the runtime export must be named .json")
+    data = runtime.export(args.stage, args.output)
+    summary = {"output": os.path.abspath(args.output), "atlas": data["atlas"]["file"],
+               "volumes": len(data["volumes"]), "pointLights": len(data["pointLights"])}
+    print(json.dumps(summary, indent=2) if args.json else
+          f"wrote {summary['output']}: {summary['volumes']} volumes, {summary['pointLights']} point lights, "
+          f"atlas {summary['atlas']}")
+    return EXIT_OK
 
 
 def _summary_table(result) -> str:
@@ -348,6 +405,10 @@ def _main(argv: list[str], json_mode: bool) -> int:
             return _cmd_slices(args)
         if args.command == "info":
             return _cmd_info(args)
+        if args.command == "pack":
+            return _cmd_pack(args)
+        if args.command == "export-runtime":
+            return _cmd_export(args)
     except _Terminated:
         return _fail(json_mode, EXIT_SIGTERM, "terminated (SIGTERM); the input is untouched and no partial "
                      "files were left", "")

@@ -1,0 +1,190 @@
+"""The runtime export: everything an engine needs without USD, as one JSON file.
+
+    usdlightvol export-runtime STAGE -o runtime.json
+
+The file (`runtime.schema.json` in the package is its JSON Schema) holds the atlas (file,
+relative to the JSON; size; layout), the volumes in shader order (additive first, then by
+weight; blend.py), each with its current inverse world matrix, per-texture UVW min and scale,
+colour x intensity, weight, additive flag, blend width (metres) and its per-axis inverse in
+local units, and the L1 rotation (inverse baked times current), plus the point-light records.
+Matrices are row-major in USD's row-vector convention (p_local = [p, 1] @ worldToLocal);
+a column-vector engine (GLSL, HLSL mul(M, v)) uses the transpose.
+
+`load(path)` reads it back into a `Runtime` whose `evaluate` gives what usdlightvol.evaluate
+gives for the stage; `shader_buffers` packs it as the float4 arrays the GLSL / HLSL includes
+(usdlightvol/shaders) read.
+"""
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from pxr import UsdGeom
+
+from . import atlas as atlas_io
+from . import blend, modes, pointlights, schema
+from .errors import BakeError
+
+FORMAT = "usdlightvol-runtime"
+VERSION = 1
+SCHEMA_FILE = Path(__file__).resolve().parent / "runtime.schema.json"
+CONVENTION = "E(n)/pi ~= L0 + dot(L1, n); L0 = mean radiance; L1 = (1/2pi) int L w dw; world axes"
+VOLUME_VEC4S = 15               # float4 rows per volume in shader_buffers
+LIGHT_VEC4S = 5                 # float4 rows per point light
+KIND_CODES = {"point": 0, "spot": 1, "rect": 2, "disk": 3}
+
+
+def _finite(x) -> list:
+    arr = np.asarray(x, np.float64)
+    return [float(v) if np.isfinite(v) else 1e30 for v in arr.ravel()]
+
+
+def to_dict(stage, json_dir: str | os.PathLike) -> dict:
+    """The export of a stage (a Usd.Stage or path) with the atlas path relative to json_dir."""
+    from .evaluate import _as_stage, runtime_lights, runtime_volumes
+    from .writeback import relative_asset
+
+    st = _as_stage(stage)
+    volumes, atlases = runtime_volumes(st)
+    if not volumes:
+        raise BakeError(f"{st.GetRootLayer().identifier}: no baked light volumes to export (run usdlightvol bake)")
+    if len(atlases) > 1:
+        raise BakeError(f"the volumes use {len(atlases)} atlas files ({', '.join(atlases)}); run `usdlightvol pack` "
+                        "so that they share one")
+    image = atlas_io.read(atlases[0])
+    D, H, W, _ = image.shape
+    mpu = UsdGeom.GetStageMetersPerUnit(st)
+    vols = []
+    for i in blend.order(volumes):
+        v = volumes[i]
+        prim = st.GetPrimAtPath(v.path)
+        width = float(schema.get_input(prim, schema.SMOOTH_BLENDING))
+        vols.append({
+            "path": v.path, "worldToLocal": _finite(v.world_to_local), "uvwMin": v.uvw_min.tolist(),
+            "uvwScale": v.uvw_scale.tolist(), "color": _finite(v.colour), "weight": float(v.weight),
+            "additive": bool(v.additive), "blendWidth": width, "invEdge": _finite(v.inv_edge),
+            "rotation": _finite(v.rotation)})
+    lights = []
+    for lt in runtime_lights(st):
+        lights.append({"path": lt.path, "kind": lt.kind, "position": _finite(lt.position),
+                       "color": _finite(lt.colour), "rangeSquared": float(lt.range) ** 2,
+                       "direction": _finite(lt.direction), "cosConeAngle": float(lt.cos_cone),
+                       "cosSmoothStart": float(lt.cos_smooth), "size": float(lt.size),
+                       "axisU": _finite(lt.axis_u), "axisV": _finite(lt.axis_v)})
+    return {
+        "format": FORMAT, "version": VERSION, "convention": CONVENTION, "metersPerUnit": float(mpu),
+        "atlas": {"file": relative_asset(atlases[0], json_dir), "size": [int(W), int(H), int(D)],
+                  "encoding": "half RGBA OpenEXR", "layout": atlas_io.LAYOUT,
+                  "textures": ["L0.r L0.g L0.b L1r.z", "L1r.x L1g.x L1b.x L1g.z", "L1r.y L1g.y L1b.y L1b.z"]},
+        "additiveMaxOverdraw": blend.MAX_OVERDRAW,
+        "additiveCount": sum(1 for v in vols if v["additive"]),
+        "volumes": vols, "pointLights": lights}
+
+
+def export(stage, output: str | os.PathLike) -> dict:
+    """Write the export of a stage to output (atomically); returns the dict written."""
+    from .writeback import AtomicFiles
+
+    out = Path(os.fspath(output)).resolve()
+    if not out.parent.is_dir():
+        raise BakeError(f"{out.parent}: output folder does not exist")
+    data = to_dict(stage, out.parent)
+    with AtomicFiles() as files:
+        Path(files.reserve(out)).write_text(json.dumps(data, indent=1) + "\n")
+    return data
+
+
+@dataclass
+class Runtime:
+    """An export read back: blend.RuntimeVolume records, the atlas image and the point lights."""
+    volumes: list[blend.RuntimeVolume]
+    image: np.ndarray
+    lights: list[pointlights.PackedLight]
+    max_overdraw: int
+    data: dict
+
+    def evaluate_sh(self, points) -> tuple[np.ndarray, np.ndarray]:
+        from .evaluate import _vectors
+        pts = _vectors("points", points)
+        L0, L1 = blend.volume_sh(self.volumes, [self.image], pts, self.max_overdraw)
+        if self.lights and len(pts):
+            p0, p1 = pointlights.evaluate_lights(self.lights, pts)
+            L0, L1 = L0 + p0, L1 + p1
+        return L0, L1
+
+    def evaluate(self, points, normals, mode: str = "linear") -> np.ndarray:
+        """(N, 3) E(n)/pi at world points, as usdlightvol.evaluate computes it for the stage."""
+        from .evaluate import _vectors, unit_normals
+        modes.check_mode(mode)
+        pts = _vectors("points", points)
+        L0, L1 = self.evaluate_sh(pts)
+        return modes.evaluate(L0, L1, unit_normals(normals, len(pts)), mode)
+
+
+def validate(data: dict) -> None:
+    """BakeError unless data follows runtime.schema.json (needs the jsonschema package)."""
+    import jsonschema
+
+    try:
+        jsonschema.validate(data, json.loads(SCHEMA_FILE.read_text()))
+    except jsonschema.ValidationError as e:
+        where = "/".join(str(p) for p in e.absolute_path) or "(top)"
+        raise BakeError(f"runtime export does not follow its schema at {where}: {e.message}") from None
+
+
+def load(path: str | os.PathLike) -> Runtime:
+    """Read an export (and its atlas) back; BakeError naming the file when it is not one."""
+    path = Path(os.fspath(path))
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError) as e:
+        raise BakeError(f"{path}: cannot read the runtime export: {e}") from None
+    if not isinstance(data, dict) or data.get("format") != FORMAT:
+        raise BakeError(f"{path}: not a usdlightvol runtime export (no \"format\": \"{FORMAT}\")")
+    image = atlas_io.read(str(path.parent / data["atlas"]["file"]))
+    vols = [blend.RuntimeVolume(
+        path=v["path"], world_to_local=np.array(v["worldToLocal"]).reshape(4, 4),
+        uvw_min=np.array(v["uvwMin"]), uvw_scale=np.array(v["uvwScale"]), colour=np.array(v["color"]),
+        weight=float(v["weight"]), additive=bool(v["additive"]),
+        inv_edge=np.where(np.array(v["invEdge"]) >= 1e30, np.inf, np.array(v["invEdge"])),
+        rotation=np.array(v["rotation"]).reshape(3, 3)) for v in data["volumes"]]
+    lights = [pointlights.PackedLight(
+        lt["kind"], np.array(lt["position"]), np.array(lt["color"]), float(np.sqrt(lt["rangeSquared"])),
+        np.array(lt["direction"]), float(lt["cosConeAngle"]), float(lt["cosSmoothStart"]), float(lt["size"]),
+        np.array(lt["axisU"]), np.array(lt["axisV"]), path=lt["path"]) for lt in data["pointLights"]]
+    return Runtime(vols, image, lights, int(data["additiveMaxOverdraw"]), data)
+
+
+def shader_buffers(data: dict) -> tuple[np.ndarray, np.ndarray]:
+    """(volumes (V * 15, 4), lights (L * 5, 4)) float32 rows of an export's data, as the
+    shader includes' uniform arrays lv_volumes / lv_lights hold them (volumes in shader order).
+
+    Per volume (VOLUME_VEC4S rows): 0-3 the rows of worldToLocal (row-vector convention: GLSL
+    mat4(rows) is its column-vector transpose, HLSL mul(float4(p, 1), float4x4(rows))), 4-6
+    (uvwMin of texture t, 0), 7-9 (uvwScale of texture t, 0), 10 (colour x intensity,
+    additive ? 1 : 0), 11 (1 / blend width in local units per axis, 0; 1e30 = hard edge),
+    12-14 the rows of the L1 rotation (L1_world = L1 @ rotation).
+    Per light (LIGHT_VEC4S rows): (position, kind code: point 0, spot 1, rect 2, disk 3),
+    (colour, rangeSquared), (direction, cosConeAngle), (axisU, cosSmoothStart), (axisV, size)."""
+    vols = np.zeros((len(data["volumes"]) * VOLUME_VEC4S, 4), np.float32)
+    for i, v in enumerate(data["volumes"]):
+        r = vols[i * VOLUME_VEC4S:(i + 1) * VOLUME_VEC4S]
+        r[0:4] = np.array(v["worldToLocal"]).reshape(4, 4)
+        r[4:7, :3] = v["uvwMin"]
+        r[7:10, :3] = v["uvwScale"]
+        r[10, :3] = v["color"]
+        r[10, 3] = 1.0 if v["additive"] else 0.0
+        r[11, :3] = np.minimum(np.array(v["invEdge"]), 1e30)
+        r[12:15, :3] = np.array(v["rotation"]).reshape(3, 3)
+    lights = np.zeros((len(data["pointLights"]) * LIGHT_VEC4S, 4), np.float32)
+    for i, lt in enumerate(data["pointLights"]):
+        r = lights[i * LIGHT_VEC4S:(i + 1) * LIGHT_VEC4S]
+        r[0] = [*lt["position"], KIND_CODES[lt["kind"]]]
+        r[1] = [*lt["color"], lt["rangeSquared"]]
+        r[2] = [*lt["direction"], lt["cosConeAngle"]]
+        r[3] = [*lt["axisU"], lt["cosSmoothStart"]]
+        r[4] = [*lt["axisV"], lt["size"]]
+    return vols, lights

@@ -31,6 +31,10 @@ from .errors import BakeError
 FORMAT = "usdlightvol-runtime"
 VERSION = 1
 SCHEMA_FILE = Path(__file__).resolve().parent / "runtime.schema.json"
+SHADER_DIR = Path(__file__).resolve().parent / "shaders"
+GLSL_INCLUDE = SHADER_DIR / "usdlightvol.glsl"
+HLSL_INCLUDE = SHADER_DIR / "usdlightvol.hlsl"
+MODE_CODES = {"linear": 0, "geomerics": 1, "zh3": 2}
 CONVENTION = "E(n)/pi ~= L0 + dot(L1, n); L0 = mean radiance; L1 = (1/2pi) int L w dw; world axes"
 VOLUME_VEC4S = 15               # float4 rows per volume in shader_buffers
 LIGHT_VEC4S = 5                 # float4 rows per point light

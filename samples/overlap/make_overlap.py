@@ -15,7 +15,8 @@ spot and a small panel):
                     `--move` turns the crate (its mesh, its lamp and its volume together) 35 deg
                     about Y and shifts it 0.4 m after the bake, so its lighting moves with it.
 
-Every input is authored explicitly so consumers without the schema plugin see the same values.
+Every input is authored explicitly so consumers without the schema plugin see the same values,
+except lightVolume:dering: unauthored, `bake --dering` / `pack --dering` decide (fallback none).
 """
 from __future__ import annotations
 
@@ -46,7 +47,6 @@ def _volume(stage, path, translate, scale, *, weight=0.0, additive=False, colour
                        ("smoothBlending", T.Float, blend), ("exposure", T.Float, 0.0),
                        ("shadows", T.Float, 0.0), ("highlights", T.Float, 0.0)):
         prim.CreateAttribute(f"lightVolume:{name}", t).Set(v)
-    prim.CreateAttribute("lightVolume:dering", T.Token, variability=Sdf.VariabilityUniform).Set("none")
     return vol
 
 

@@ -1,0 +1,102 @@
+"""`usdlightvol pack`: re-packing the atlas from the VDBs (colour correction, dering, fill)."""
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+from pxr import Usd
+
+import usdlightvol
+from runtime_scenes import baked_overlap, room_points
+from usdlightvol import atlas as atlas_io
+from usdlightvol import cli, pack, schema
+from usdlightvol.evaluate import runtime_lights
+from usdlightvol.pointlights import irradiance
+
+
+@pytest.fixture()
+def baked(tmp_path_factory, tmp_path):
+    src = baked_overlap(tmp_path_factory.mktemp("overlap"), moved=False)
+    for f in src.parent.iterdir():            # a private copy: these tests re-author it
+        shutil.copy2(f, tmp_path / f.name)
+    return tmp_path / src.name
+
+
+def _run(*argv, capsys):
+    code = cli.main(list(argv))
+    return code, capsys.readouterr()
+
+
+def _vdb_bytes(folder):
+    return {p.name: p.read_bytes() for p in sorted(folder.glob("*.vdb"))}
+
+
+def test_pack_applies_exposure_and_keeps_the_vdbs_raw(baked, capsys):
+    pts, n = room_points(2000)
+    before = usdlightvol.evaluate(str(baked), pts, n)
+    vdbs = _vdb_bytes(baked.parent)
+    stage = Usd.Stage.Open(str(baked))
+    for path in ("/Overlap/Room", "/Overlap/Detail", "/Overlap/Glow", "/Overlap/Crate/Volume"):
+        stage.GetPrimAtPath(path).GetAttribute(schema.EXPOSURE).Set(1.0)
+    stage.GetRootLayer().Save()
+    code, out = _run("pack", str(baked), "--json", capsys=capsys)
+    assert code == 0, out.err
+    result = json.loads(out.out)
+    assert 0.7 < result["fill_ratio"] <= 1.0
+    after = usdlightvol.evaluate(str(baked), pts, n)
+    lights = irradiance(runtime_lights(Usd.Stage.Open(str(baked))), pts, n)   # not colour-corrected
+    assert np.allclose(after - lights, 2 * (before - lights), rtol=2e-3, atol=2e-3 * np.abs(before).mean())
+    assert _vdb_bytes(baked.parent) == vdbs                           # grids stay raw
+
+
+def test_dering_keeps_every_evaluation_non_negative(baked, capsys):
+    pts, n = room_points(5000, seed=4)
+    raw = usdlightvol.evaluate(str(baked), pts, n)
+    assert (raw < -1e-4).any()                                        # the raw data rings somewhere
+    stage = Usd.Stage.Open(str(baked))
+    for lt in ("/Overlap/Lights/Spot", "/Overlap/Lights/Panel"):      # volumes only: lights never ring
+        stage.GetPrimAtPath(lt).SetActive(False)
+    stage.GetRootLayer().Save()
+    assert (usdlightvol.evaluate(str(baked), pts, n) < -1e-4).any()
+    code, out = _run("pack", str(baked), "--dering", capsys=capsys)
+    assert code == 0, out.err
+    assert "dering vrc" in out.out
+    values = usdlightvol.evaluate(str(baked), pts, n)
+    assert values.min() >= -1e-3 * np.abs(values).mean()              # half-float rounding only
+    # an authored lightVolume:dering = none wins over --dering
+    stage = Usd.Stage.Open(str(baked))
+    stage.GetPrimAtPath("/Overlap/Room").GetAttribute(schema.DERING).Set("none")
+    stage.GetRootLayer().Save()
+    code, out = _run("pack", str(baked), "--json", capsys=capsys)
+    vols = {v["path"]: v["dering"] for v in json.loads(out.out)["volumes"]}
+    assert vols["/Overlap/Room"] == "none"
+
+
+def test_fill_ratio_is_island_texels_over_atlas_texels():
+    sizes = [(12, 9, 12), (6, 6, 6), (6, 3, 6), (5, 7, 3)]
+    rng = np.random.default_rng(0)
+    items = [(f"/V{i}", r, rng.uniform(size=(int(np.prod(r)), 3)), rng.normal(size=(int(np.prod(r)), 3, 3)))
+             for i, r in enumerate(sizes)]
+    at = atlas_io.build(items)
+    padded = sum(3 * (r[0] + 2) * (r[1] + 2) * (r[2] + 2) for r in sizes)
+    assert at.island_voxels == padded
+    assert at.fill_ratio == pytest.approx(padded / np.prod(at.image.shape[:3]))
+    assert at.fill_ratio > 0.7
+
+
+def test_pack_errors_are_one_line(tmp_path, capsys):
+    stage = Usd.Stage.CreateNew(str(tmp_path / "empty.usda"))
+    stage.GetRootLayer().Save()
+    code, out = _run("pack", str(tmp_path / "empty.usda"), capsys=capsys)
+    assert code == 1 and "no baked light volumes" in out.err and len(out.err.strip().splitlines()) == 1
+    code, out = _run("pack", str(tmp_path / "missing.usda"), "--json", capsys=capsys)
+    assert code == 1 and json.loads(out.out)["exit_code"] == 1
+
+
+def test_dering_token_rules():
+    assert pack.dering_token({schema.DERING: "none"}, True) == "none"
+    assert pack.dering_token({schema.DERING: None}, True) == "vrc"
+    assert pack.dering_token({schema.DERING: None}, None, "vrc") == "vrc"
+    assert pack.dering_token({schema.DERING: None}, None, None) == "none"

@@ -1,0 +1,79 @@
+"""The GLSL include executed on the CPU (Mesa llvmpipe, headless EGL) against evaluate.
+
+Skips (with the reason) only when no OpenGL 4.3 context can be created; ./dev installs
+Debian's Mesa (libegl1, libegl-mesa0, libgl1-mesa-dri) and moderngl, so here and on CI it runs.
+"""
+from __future__ import annotations
+
+import shutil
+import subprocess
+
+import numpy as np
+import pytest
+
+import usdlightvol
+from runtime_scenes import baked_overlap, room_points
+from usdlightvol import runtime
+
+glsl_runner = pytest.importorskip("glsl_runner")
+
+
+@pytest.fixture(scope="module")
+def gl():
+    try:
+        ctx = glsl_runner.context()
+    except Exception as e:        # no EGL / Mesa: say why
+        pytest.skip(f"no headless OpenGL 4.3 context (Mesa llvmpipe via EGL): {type(e).__name__}: {e}")
+    yield ctx
+    ctx.release()
+
+
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory):
+    stage = baked_overlap(tmp_path_factory.mktemp("overlap"))
+    out = stage.parent / "runtime.json"
+    runtime.export(str(stage), out)
+    return stage, runtime.load(out)
+
+
+def _relative(got, want):
+    """Per point: largest channel difference / largest channel magnitude of the reference."""
+    return np.abs(got - want).max(axis=1) / np.maximum(np.abs(want).max(axis=1), 1e-6)
+
+
+@pytest.mark.parametrize("mode", ["linear", "geomerics", "zh3"])
+def test_glsl_matches_evaluate_on_10000_points(gl, exported, mode):
+    stage, rt = exported
+    pts, n = room_points(10_000, seed=7)
+    want = usdlightvol.evaluate(str(stage), pts, n, mode=mode)
+    got = glsl_runner.run_glsl(gl, rt.data, rt.image, pts, n, mode)
+    rel = _relative(got, want)
+    print(f"{mode}: GLSL ({gl.info['GL_RENDERER']}) vs evaluate, max relative {rel.max():.2e}, mean {rel.mean():.2e}")
+    assert rel.max() < 1e-3
+    # the volumes, the lights and the moved crate all take part in these points
+    crate = rt.data["volumes"][1]
+    local = np.column_stack([pts, np.ones(len(pts))]) @ np.array(crate["worldToLocal"]).reshape(4, 4)
+    assert (np.abs(local[:, :3]) <= 0.5).all(axis=1).sum() > 50
+
+
+def test_glsl_sees_a_wrong_atlas_read(gl, exported):
+    # the check can fail: a shifted island (one texel) is far outside the tolerance
+    stage, rt = exported
+    pts, n = room_points(2000, seed=8)
+    want = usdlightvol.evaluate(str(stage), pts, n)
+    data = dict(rt.data)
+    data["volumes"] = [dict(v) for v in rt.data["volumes"]]
+    room = data["volumes"][-1]
+    room["uvwMin"] = [[u[0] + 1.0 / rt.image.shape[2], u[1], u[2]] for u in room["uvwMin"]]
+    got = glsl_runner.run_glsl(gl, data, rt.image, pts, n, "linear")
+    assert _relative(got, want).max() > 1e-2
+
+
+@pytest.mark.skipif(shutil.which("glslangValidator") is None, reason="glslangValidator (glslang-tools) missing")
+def test_glsl_include_compiles_as_a_fragment_shader(tmp_path):
+    src = tmp_path / "t.frag"
+    src.write_text("#version 330\n" + runtime.GLSL_INCLUDE.read_text() +
+                   "in vec3 p; in vec3 nrm; out vec4 c;\n"
+                   "void main() { c = vec4(lv_irradiance(p, normalize(nrm), LV_MODE_ZH3), 1.0); }\n")
+    r = subprocess.run(["glslangValidator", str(src)], capture_output=True, text=True)
+    assert r.returncode == 0, r.stdout + r.stderr

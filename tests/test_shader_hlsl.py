@@ -1,0 +1,61 @@
+"""The HLSL include compiled by a real compiler: glslang's HLSL front end (to SPIR-V)."""
+from __future__ import annotations
+
+import re
+import shutil
+import subprocess
+
+import pytest
+
+from usdlightvol import runtime
+
+GLSLANG = shutil.which("glslangValidator")
+pytestmark = pytest.mark.skipif(GLSLANG is None, reason="glslangValidator missing (Debian's glslang-tools; "
+                                                        "./dev installs it)")
+
+FRAGMENT = """#include "usdlightvol.hlsl"
+float4 main(float3 p : TEXCOORD0, float3 n : TEXCOORD1) : SV_Target {
+    float3 nn = normalize(n);
+    return float4(lv_irradiance(p, nn, LV_MODE_LINEAR) + lv_irradiance(p, nn, LV_MODE_GEOMERICS)
+                  + lv_irradiance(p, nn, LV_MODE_ZH3), 1.0);
+}
+"""
+COMPUTE = """#include "usdlightvol.hlsl"
+StructuredBuffer<float4> points : register(t1);
+RWStructuredBuffer<float4> result : register(u0);
+[numthreads(64, 1, 1)]
+void main(uint3 id : SV_DispatchThreadID) {
+    result[id.x] = float4(lv_irradiance(points[id.x].xyz, float3(0, 1, 0), LV_MODE_ZH3), 0);
+}
+"""
+
+
+def _compile(tmp_path, text, stage, *defines):
+    src = tmp_path / f"t.{stage}.hlsl"
+    src.write_text(text)
+    cmd = [GLSLANG, "-D", "-V", "-e", "main", "-S", stage, f"-I{runtime.SHADER_DIR}",
+           *[f"-D{d}" for d in defines], str(src), "-o", str(tmp_path / f"{stage}.spv")]
+    return subprocess.run(cmd, capture_output=True, text=True)
+
+
+@pytest.mark.parametrize("defines", [(), ("LV_HARDWARE_FILTER",), ("LV_MAX_VOLUMES=64", "LV_MAX_LIGHTS=8")])
+def test_hlsl_fragment_compiles(tmp_path, defines):
+    r = _compile(tmp_path, FRAGMENT, "frag", *defines)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert (tmp_path / "frag.spv").stat().st_size > 1000
+
+
+def test_hlsl_compute_compiles(tmp_path):
+    r = _compile(tmp_path, COMPUTE, "comp")
+    assert r.returncode == 0, r.stdout + r.stderr
+
+
+def test_hlsl_compiler_rejects_broken_code(tmp_path):
+    r = _compile(tmp_path, FRAGMENT.replace("lv_irradiance(p, nn, LV_MODE_ZH3)", "lv_irradiance(p)"), "frag")
+    assert r.returncode != 0                                          # the compile check can fail
+
+
+def test_hlsl_and_glsl_define_the_same_functions():
+    names = lambda text: set(re.findall(r"^\w+ (lv_\w+)\(", text, re.M))   # noqa: E731
+    glsl, hlsl = names(runtime.GLSL_INCLUDE.read_text()), names(runtime.HLSL_INCLUDE.read_text())
+    assert glsl == hlsl and "lv_irradiance" in glsl and len(glsl) > 15

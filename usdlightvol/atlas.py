@@ -4,7 +4,9 @@ Textures per volume (conventions of the reference system):
     0: L0.r  L0.g  L0.b  L1r.z        1: L1r.x L1g.x L1b.x L1g.z        2: L1r.y L1g.y L1b.y L1b.z
 Each island has one voxel of padding (edge voxels copied outwards).  Greedy 3D packing, largest
 first, candidate corners at the far faces of placed islands, keeping the candidate with the
-smallest atlas bounding volume; at most 2048 texels per axis; identical islands stored once.
+smallest atlas bounding volume (a few orders and tie-breaks are tried, the tightest kept; the
+fill ratio, island texels / atlas texels, is Atlas.fill_ratio); at most 2048 texels per axis;
+identical islands stored once.
 UVW bounds lie on texel faces: island at p (padded corner), size w, atlas size W:
 uvwMin = (p + 1) / W, uvwScale = w / W, so voxel centres land on texel centres.
 
@@ -58,9 +60,9 @@ class Island:
         return np.array([rx, ry, rz])
 
 
-def pack(sizes: list[np.ndarray]) -> tuple[list[np.ndarray], np.ndarray]:
-    """Positions (x, y, z) for padded boxes of the given sizes, and the atlas size."""
-    order = sorted(range(len(sizes)), key=lambda i: -int(np.prod(sizes[i])))
+def _greedy(sizes: list[np.ndarray], order: list[int], axes: tuple[int, int, int]):
+    """One greedy packing in the given order; ties of the bounding volume are broken by the
+    extent along axes[0], then axes[1], then the corner's coordinate sum.  None if it fails."""
     placed_pos: list[np.ndarray] = []
     placed_size: list[np.ndarray] = []
     positions: list[np.ndarray | None] = [None] * len(sizes)
@@ -78,11 +80,11 @@ def pack(sizes: list[np.ndarray]) -> tuple[list[np.ndarray], np.ndarray]:
             if len(P) and np.any(np.all((c < P + S) & (P < hi), axis=1)):
                 continue
             ext = np.maximum(extent, hi)
-            key = (int(np.prod(ext)), int(ext.max()), int(c.sum()))
+            key = (int(np.prod(ext)), int(ext[axes[0]]), int(ext[axes[1]]), int(c.sum()))
             if best_key is None or key < best_key:
                 best, best_key = c, key
         if best is None:
-            raise BakeError(f"light volumes do not fit in a {MAX_AXIS}^3 atlas; lower their resolution")
+            return None
         positions[i] = best
         placed_pos.append(best)
         placed_size.append(s)
@@ -93,6 +95,25 @@ def pack(sizes: list[np.ndarray]) -> tuple[list[np.ndarray], np.ndarray]:
             c[axis] += s[axis]
             candidates.append(c)
     return positions, extent
+
+
+def pack(sizes: list[np.ndarray]) -> tuple[list[np.ndarray], np.ndarray]:
+    """Positions (x, y, z) for padded boxes of the given sizes, and the atlas size.
+
+    Greedy, largest first (by volume, or by longest side), candidate corners at the far faces
+    of placed boxes, each placement keeping the smallest bounding volume; the variants (two
+    orders x three tie-breaking axes) are all tried and the tightest atlas is kept."""
+    by_volume = sorted(range(len(sizes)), key=lambda i: -int(np.prod(sizes[i])))
+    by_side = sorted(range(len(sizes)), key=lambda i: (-int(np.max(sizes[i])), -int(np.prod(sizes[i]))))
+    best = None
+    for order in (by_volume, by_side):
+        for axes in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):
+            r = _greedy(sizes, order, axes)
+            if r is not None and (best is None or int(np.prod(r[1])) < int(np.prod(best[1]))):
+                best = r
+    if best is None:
+        raise BakeError(f"light volumes do not fit in a {MAX_AXIS}^3 atlas; lower their resolution")
+    return best
 
 
 @dataclass

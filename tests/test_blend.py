@@ -136,3 +136,23 @@ def test_inputs_are_type_checked(tmp_path_factory):
     stage.GetPrimAtPath("/Overlap/Room").GetAttribute(schema.INTENSITY).Set(-1.0)
     with pytest.raises(usdlightvol.BakeError, match="lightVolume:intensity must be >= 0"):
         usdlightvol.evaluate(stage, [[0.0, 1.0, 0.0]], (0, 1, 0))
+
+
+@pytest.mark.parametrize("name, type_name, value, message", [
+    (schema.ADDITIVE, "Int", 1, "lightVolume:additive is authored as int; the schema declares bool"),
+    (schema.COLOR, "Color3f", (1.0, -0.5, 1.0), "lightVolume:color has a negative component"),
+    (schema.SMOOTH_BLENDING, "Float", -0.1, "lightVolume:smoothBlending must be >= 0"),
+    (schema.EXPOSURE, "Float", 100.0, "lightVolume:exposure must be within"),
+    (schema.DERING, "Token", "bakery", "lightVolume:dering must be one of none, vrc"),
+    (schema.WEIGHT, "Float", float("nan"), "lightVolume:weight is not finite"),
+])
+def test_bad_runtime_inputs_are_one_line_errors(tmp_path_factory, name, type_name, value, message):
+    from pxr import Gf, Sdf
+    stage = Usd.Stage.Open(str(baked_overlap(tmp_path_factory.mktemp("overlap"))))
+    spec = Sdf.CreatePrimInLayer(stage.GetSessionLayer(), "/Overlap/Detail")
+    attr = Sdf.AttributeSpec(spec, name, getattr(Sdf.ValueTypeNames, type_name))
+    attr.default = Gf.Vec3f(*value) if type_name == "Color3f" else value
+    with pytest.raises(usdlightvol.BakeError, match="/Overlap/Detail: " + message.replace("(", r"\(")):
+        usdlightvol.evaluate(stage, [[0.0, 1.0, 0.0]], (0, 1, 0))
+    with pytest.raises(usdlightvol.BakeError, match=message.replace("(", r"\(")):
+        usdlightvol.bake(stage, data_dir=str(tmp_path_factory.mktemp("d")), samples=8)

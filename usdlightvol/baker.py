@@ -77,8 +77,9 @@ class BakeOptions:
     max_samples: int | None = _field(None, "Adaptive cap of samples per voxel, >= 1 (None: 64 x samples).")
     qmc: bool = _field(True, "Scrambled Sobol directions (False: independent random numbers).")
     probes: bool = _field(True, "Author the guide Points child that shows the probes in USD viewers.")
-    dering: bool = _field(False, "Dering L1 in the atlas (L0 + dot(L1, n) >= 0); the VDB keeps the raw "
-                                 "values.")
+    dering: bool = _field(False, "Dering L1 in the atlas (L0 + dot(L1, n) >= 0) of volumes whose "
+                                 "lightVolume:dering is not authored (an authored token wins); the VDB keeps "
+                                 "the raw values.")
 
 
 # option name -> (kind, minimum, maximum); kind "int", "float" or "bool"; None bounds are open

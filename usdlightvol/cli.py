@@ -137,7 +137,8 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--time", type=_number(), default=None, metavar="T", help="time code to bake (default: default time)")
     b.add_argument("--dering", action="store_true",
                    help="dering L1 in the atlas as the reference system does at pack time "
-                        "(L1 <- normalize(L1) min(L0, 0.565 |L1|), so L0 + dot(L1, n) >= 0); the .vdb stays raw")
+                        "(L1 <- normalize(L1) min(L0, 0.565 |L1|), so L0 + dot(L1, n) >= 0) for volumes whose "
+                        "lightVolume:dering is not authored (an authored token wins); the .vdb stays raw")
     b.add_argument("--no-probes", action="store_true",
                    help="do not author the guide Points child that shows the probes in USD viewers")
     b.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -88,6 +89,12 @@ def to_dict(stage, json_dir: str | os.PathLike) -> dict:
         "volumes": vols, "pointLights": lights}
 
 
+def _dumps(data: dict) -> str:
+    """JSON with one level of indentation and every list of numbers on one line."""
+    text = json.dumps(data, indent=1)
+    return re.sub(r"\[\s+([-0-9.eE+,\s]+?)\s+\]", lambda m: "[" + " ".join(m.group(1).split()) + "]", text) + "\n"
+
+
 def export(stage, output: str | os.PathLike) -> dict:
     """Write the export of a stage to output (atomically); returns the dict written."""
     from .writeback import AtomicFiles
@@ -97,7 +104,7 @@ def export(stage, output: str | os.PathLike) -> dict:
         raise BakeError(f"{out.parent}: output folder does not exist")
     data = to_dict(stage, out.parent)
     with AtomicFiles() as files:
-        Path(files.reserve(out)).write_text(json.dumps(data, indent=1) + "\n")
+        Path(files.reserve(out)).write_text(_dumps(data))
     return data
 
 

@@ -100,3 +100,14 @@ def test_dering_token_rules():
     assert pack.dering_token({schema.DERING: None}, True) == "vrc"
     assert pack.dering_token({schema.DERING: None}, None, "vrc") == "vrc"
     assert pack.dering_token({schema.DERING: None}, None, None) == "none"
+
+
+def test_bake_reports_the_fill_ratio(tmp_path):
+    from runtime_scenes import _make_overlap_module
+    _make_overlap_module().make(tmp_path / "o.usda")
+    result = usdlightvol.bake(str(tmp_path / "o.usda"), output=str(tmp_path / "lit.usda"), samples=8, probes=False)
+    image = atlas_io.read(result.atlas_file)
+    padded = sum(3 * int(np.prod(np.array(v.resolution) + 2)) for v in result.volumes)
+    assert result.atlas_fill == pytest.approx(padded / np.prod(image.shape[:3]))
+    assert result.atlas_fill > 0.75
+    assert pack.pack(tmp_path / "lit.usda").fill_ratio == pytest.approx(result.atlas_fill)

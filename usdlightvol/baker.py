@@ -157,6 +157,7 @@ class BakeResult:
                                                        "(PointLightVolumeAPI).")
     samples: int = _field(0, "Direction samples per voxel and round actually used (options.samples rounded "
                              "up to a multiple of the sampler's replicates).")
+    atlas_fill: float = _field(0.0, "Fill ratio of the atlas: island texels / atlas texels.")
 
     @property
     def voxels(self) -> int:
@@ -451,7 +452,7 @@ def _bake_locked(st: Usd.Stage, in_path: str, dest: _Destination, opts: BakeOpti
     layer_name = str(dest.layer) if dest.layer is not None else target.identifier
     return BakeResult(layer_name, str(atlas_path), stats, tracer.rays, _time.perf_counter() - t_start,
                       trace_seconds, len(scene.lights), len(scene.triangles), scene.warnings,
-                      [p.path for p in packed], integ.samples)
+                      [p.path for p in packed], integ.samples, atlas.fill_ratio)
 
 
 def _warn(warnings: list[str], msg: str) -> None:

@@ -312,7 +312,7 @@ def _summary_table(result) -> str:
     lines.append(f"volumes {len(result.volumes)}   voxels {result.voxels}   rays {result.rays:.4g}   "
                  f"wall {result.seconds:.2f} s   rays/s {result.rays_per_second / 1e6:.2f} M")
     lines.append(f"layer   {result.layer}")
-    lines.append(f"atlas   {result.atlas_file}")
+    lines.append(f"atlas   {result.atlas_file}  (fill ratio {100 * result.atlas_fill:.1f}%)")
     return "\n".join(lines)
 
 
@@ -321,7 +321,7 @@ def _as_json(result) -> str:
         "layer": result.layer, "atlas": result.atlas_file, "seconds": result.seconds,
         "trace_seconds": result.trace_seconds, "rays": result.rays, "rays_per_second": result.rays_per_second,
         "voxels": result.voxels, "lights": result.lights, "triangles": result.triangles,
-        "samples": result.samples, "warnings": result.warnings,
+        "samples": result.samples, "atlas_fill": result.atlas_fill, "warnings": result.warnings,
         "volumes": [v.__dict__ for v in result.volumes],
     }, indent=2)
 

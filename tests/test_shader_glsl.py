@@ -77,3 +77,42 @@ def test_glsl_include_compiles_as_a_fragment_shader(tmp_path):
                    "void main() { c = vec4(lv_irradiance(p, normalize(nrm), LV_MODE_ZH3), 1.0); }\n")
     r = subprocess.run(["glslangValidator", str(src)], capture_output=True, text=True)
     assert r.returncode == 0, r.stdout + r.stderr
+
+
+def test_glsl_point_light_models_match_pointlights(gl):
+    # every runtime light model, the sheared rect (parallelogram) included, without volumes
+    from usdlightvol import pointlights
+    from usdlightvol.pointlights import PackedLight
+
+    lights = [
+        PackedLight("point", np.array([0.0, 2.0, 0.0]), np.array([5.0, 4.0, 3.0]), 6.0, size=0.1),
+        PackedLight("spot", np.array([1.0, 2.5, 0.5]), np.array([20.0, 20.0, 18.0]), 7.0,
+                    direction=np.array([0.0, -1.0, 0.2]) / np.linalg.norm([0.0, -1.0, 0.2]),
+                    cos_cone=np.cos(np.radians(35.0)), cos_smooth=np.cos(np.radians(25.0)), size=0.05),
+        PackedLight("rect", np.array([-1.0, 1.5, 0.0]), np.array([3.0, 3.0, 3.5]), 5.0,
+                    direction=np.array([1.0, 0.0, 0.0]), axis_u=np.array([0.0, 0.0, 0.4]),
+                    axis_v=np.array([0.0, 0.25, 0.0])),
+        PackedLight("rect", np.array([0.0, 3.0, -1.0]), np.array([2.0, 1.0, 1.0]), 5.0,
+                    direction=np.array([0.0, -1.0, 0.0]), axis_u=np.array([0.3, 0.0, 0.0]),
+                    axis_v=np.array([0.15, 0.0, 0.2])),                       # sheared: a parallelogram
+        PackedLight("disk", np.array([0.5, 0.5, 1.5]), np.array([4.0, 2.0, 1.0]), 4.0,
+                    direction=np.array([0.0, 0.0, -1.0]), size=0.3, axis_u=np.array([0.3, 0.0, 0.0]),
+                    axis_v=np.array([0.0, 0.3, 0.0])),
+    ]
+    lights = [lt.quantised() for lt in lights]
+    data = {"volumes": [], "additiveCount": 0, "additiveMaxOverdraw": 4, "pointLights": [
+        {"path": f"/L{i}", "kind": lt.kind, "position": lt.position.tolist(), "color": lt.colour.tolist(),
+         "rangeSquared": lt.range ** 2, "direction": lt.direction.tolist(), "cosConeAngle": lt.cos_cone,
+         "cosSmoothStart": lt.cos_smooth, "size": lt.size, "axisU": lt.axis_u.tolist(),
+         "axisV": lt.axis_v.tolist()} for i, lt in enumerate(lights)]}
+    rng = np.random.default_rng(11)
+    pts = rng.uniform([-2.0, 0.0, -2.0], [2.0, 3.0, 2.0], size=(10_000, 3))
+    n = rng.normal(size=(10_000, 3))
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    L0, L1 = pointlights.evaluate_lights(lights, pts, dtype=np.float64)
+    want = L0 + np.einsum("pcj,pj->pc", L1, n)
+    got = glsl_runner.run_glsl(gl, data, np.zeros((1, 1, 1, 4), np.float32), pts, n, "linear")
+    assert np.abs(want).max() > 1.0
+    rel = _relative(got, want)
+    print(f"point light models: GLSL vs pointlights (float64), max relative {rel.max():.2e}")
+    assert rel.max() < 1e-3

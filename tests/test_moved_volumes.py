@@ -84,3 +84,23 @@ def test_bake_authors_the_baked_rotation(tmp_path):
     unit = world[:3, :3] / np.linalg.norm(world[:3, :3], axis=1, keepdims=True)   # no shear here
     assert np.allclose(rot, unit, atol=1e-9)
     assert np.allclose(rot @ rot.T, np.eye(3), atol=1e-12)
+
+
+def test_an_animated_volume_carries_its_lighting_at_each_time(tmp_path):
+    baked = tmp_path / "a_lit.usda"
+    usdlightvol.bake(str(_rig(tmp_path / "a.usda")), output=str(baked), samples=8, probes=False)
+    posed = Usd.Stage.Open(str(baked))
+    scenes.place(UsdGeom.Xform(posed.GetPrimAtPath("/Rig")), POSE_B["translate"], POSE_B["rotate"])
+    animated = Usd.Stage.Open(str(baked))
+    api = UsdGeom.XformCommonAPI(animated.GetPrimAtPath("/Rig"))
+    api.SetTranslate(Gf.Vec3d(0, 0, 0), Usd.TimeCode(0))
+    api.SetRotate(Gf.Vec3f(0, 0, 0), UsdGeom.XformCommonAPI.RotationOrderXYZ, Usd.TimeCode(0))
+    api.SetTranslate(Gf.Vec3d(*POSE_B["translate"]), Usd.TimeCode(10))
+    api.SetRotate(Gf.Vec3f(*POSE_B["rotate"]), UsdGeom.XformCommonAPI.RotationOrderXYZ, Usd.TimeCode(10))
+    pts = _voxel_centres(posed)
+    n = np.random.default_rng(1).normal(size=(len(pts), 3))
+    want = usdlightvol.evaluate(posed, pts, n)
+    assert np.allclose(usdlightvol.evaluate(animated, pts, n, time=10), want, rtol=1e-9, atol=1e-12)
+    assert not np.allclose(usdlightvol.evaluate(animated, pts, n, time=0), want, rtol=1e-3)
+    with pytest.raises(usdlightvol.BakeError, match="time must be a finite number"):
+        usdlightvol.evaluate(animated, pts, n, time=float("nan"))

@@ -199,6 +199,8 @@ def _parser() -> argparse.ArgumentParser:
                         formatter_class=argparse.RawDescriptionHelpFormatter)
     ex.add_argument("stage", help="a baked stage")
     ex.add_argument("-o", "--output", required=True, metavar="OUT.json")
+    ex.add_argument("--time", type=_number(), default=None, metavar="T",
+                    help="time code of the volumes' transforms and inputs (default: default time)")
     ex.add_argument("--json", action="store_true", help="print a summary as JSON")
 
     inf = sub.add_parser("info", help="list volumes, lights, memory and an estimated bake time",
@@ -288,7 +290,7 @@ def _cmd_export(args) -> int:
 
     if not args.output.lower().endswith(".json"):
         raise BakeError(f"{args.output}: the runtime export must be named .json")
-    data = runtime.export(args.stage, args.output)
+    data = runtime.export(args.stage, args.output, args.time)
     summary = {"output": os.path.abspath(args.output), "atlas": data["atlas"]["file"],
                "volumes": len(data["volumes"]), "pointLights": len(data["pointLights"])}
     print(json.dumps(summary, indent=2) if args.json else

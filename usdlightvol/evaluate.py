@@ -165,13 +165,25 @@ def runtime_lights(stage: Usd.Stage) -> list:
             and UsdGeom.Imageable(p).ComputeVisibility() != UsdGeom.Tokens.invisible]
 
 
-def evaluate_sh(stage: Usd.Stage | str | os.PathLike, points) -> tuple[np.ndarray, np.ndarray]:
+def _timecode(time) -> Usd.TimeCode:
+    if time is None:
+        return Usd.TimeCode.Default()
+    if isinstance(time, Usd.TimeCode):
+        return time
+    if isinstance(time, bool) or not isinstance(time, (int, float, np.integer, np.floating)) or not np.isfinite(time):
+        raise BakeError(f"time must be a finite number or None, got {type(time).__name__} {time!r}")
+    return Usd.TimeCode(float(time))
+
+
+def evaluate_sh(stage: Usd.Stage | str | os.PathLike, points, time=None) -> tuple[np.ndarray, np.ndarray]:
     """(L0 (N, 3), L1 (N, 3, 3)) at world points (N, 3) from the authored bake, blended (0
-    outside every volume), plus the packed point lights.  BakeError for points of another
-    shape, NaN / Inf points, or an unreadable atlas; a warning when the stage has nothing baked."""
+    outside every volume), plus the packed point lights; the volumes' transforms and inputs at
+    USD time `time` (None: default time), so an animated volume carries its lighting along.
+    BakeError for points of another shape, NaN / Inf points, or an unreadable atlas; a warning
+    when the stage has nothing baked."""
     stage = _as_stage(stage)
     points = _vectors("points", points)
-    volumes, paths = runtime_volumes(stage)
+    volumes, paths = runtime_volumes(stage, _timecode(time))
     images = [_atlas(p) for p in paths]
     L0, L1 = blend.volume_sh(volumes, images, points)
     runtime = runtime_lights(stage)
@@ -196,7 +208,7 @@ def unit_normals(normals, n: int) -> np.ndarray:
     return nv / length
 
 
-def evaluate(stage: Usd.Stage | str | os.PathLike, points, normals, mode: str = "linear") -> np.ndarray:
+def evaluate(stage: Usd.Stage | str | os.PathLike, points, normals, mode: str = "linear", time=None) -> np.ndarray:
     """(N, 3) RGB E(n)/pi as a shader computes it, at world points.
 
     points   (N, 3) world positions (stage units); NaN or Inf is a BakeError
@@ -204,10 +216,11 @@ def evaluate(stage: Usd.Stage | str | os.PathLike, points, normals, mode: str = 
              zero-length normals are a BakeError
     mode     "linear" (L0 + dot(L1, n), default), "geomerics" (non-linear L1) or "zh3"
              (hallucinated ZH3); see usdlightvol.modes
+    time     USD time code of the volumes' transforms and inputs (None: default time)
     A stage without baked volumes warns (UserWarning) and gives zeros."""
     modes.check_mode(mode)
     stage = _as_stage(stage)
     pts = _vectors("points", points)
     n = unit_normals(normals, len(pts))
-    L0, L1 = evaluate_sh(stage, pts)
+    L0, L1 = evaluate_sh(stage, pts, time)
     return modes.evaluate(L0, L1, n, mode)

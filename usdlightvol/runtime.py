@@ -47,13 +47,15 @@ def _finite(x) -> list:
     return [float(v) if np.isfinite(v) else 1e30 for v in arr.ravel()]
 
 
-def to_dict(stage, json_dir: str | os.PathLike) -> dict:
-    """The export of a stage (a Usd.Stage or path) with the atlas path relative to json_dir."""
-    from .evaluate import _as_stage, runtime_lights, runtime_volumes
+def to_dict(stage, json_dir: str | os.PathLike, time=None) -> dict:
+    """The export of a stage (a Usd.Stage or path) with the atlas path relative to json_dir;
+    the volumes' transforms and inputs at USD time `time` (None: default time)."""
+    from .evaluate import _as_stage, _timecode, runtime_lights, runtime_volumes
     from .writeback import relative_asset
 
     st = _as_stage(stage)
-    volumes, atlases = runtime_volumes(st)
+    tc = _timecode(time)
+    volumes, atlases = runtime_volumes(st, tc)
     if not volumes:
         raise BakeError(f"{st.GetRootLayer().identifier}: no baked light volumes to export (run usdlightvol bake)")
     if len(atlases) > 1:
@@ -66,7 +68,8 @@ def to_dict(stage, json_dir: str | os.PathLike) -> dict:
     for i in blend.order(volumes):
         v = volumes[i]
         prim = st.GetPrimAtPath(v.path)
-        width = float(schema.get_input(prim, schema.SMOOTH_BLENDING))
+        attr = prim.GetAttribute(schema.SMOOTH_BLENDING)
+        width = float(attr.Get(tc)) if attr and attr.HasAuthoredValue() else schema.FALLBACKS[schema.SMOOTH_BLENDING]
         vols.append({
             "path": v.path, "worldToLocal": _finite(v.world_to_local), "uvwMin": v.uvw_min.tolist(),
             "uvwScale": v.uvw_scale.tolist(), "color": _finite(v.colour), "weight": float(v.weight),
@@ -95,14 +98,14 @@ def _dumps(data: dict) -> str:
     return re.sub(r"\[\s+([-0-9.eE+,\s]+?)\s+\]", lambda m: "[" + " ".join(m.group(1).split()) + "]", text) + "\n"
 
 
-def export(stage, output: str | os.PathLike) -> dict:
-    """Write the export of a stage to output (atomically); returns the dict written."""
+def export(stage, output: str | os.PathLike, time=None) -> dict:
+    """Write the export of a stage to output (atomically) at USD time `time`; returns it."""
     from .writeback import AtomicFiles
 
     out = Path(os.fspath(output)).resolve()
     if not out.parent.is_dir():
         raise BakeError(f"{out.parent}: output folder does not exist")
-    data = to_dict(stage, out.parent)
+    data = to_dict(stage, out.parent, time)
     with AtomicFiles() as files:
         Path(files.reserve(out)).write_text(_dumps(data))
     return data

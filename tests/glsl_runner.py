@@ -1,6 +1,7 @@
 """Runs the GLSL include on the CPU (Mesa llvmpipe, headless EGL, moderngl) for tests.
 
-    values = run_glsl(export_dict, atlas_image, points, normals, mode)   # (N, 3) float32
+    values = run_glsl(ctx, export_dict, atlas_image, points, normals, mode)        # (N, 3) float32
+    values = run_hlsl(ctx, hlsl_as_glsl(tmp), export_dict, atlas_image, ...)       # the HLSL include
 
 A compute shader (#version 430) includes usdlightvol/shaders/usdlightvol.glsl verbatim and
 calls lv_irradiance(p, n, mode) per point; the atlas is uploaded as a half-float RGBA 3D
@@ -41,7 +42,8 @@ def source() -> str:
             + runtime.GLSL_INCLUDE.read_text() + _MAIN)
 
 
-def run_glsl(ctx, data: dict, image: np.ndarray, points: np.ndarray, normals: np.ndarray, mode: str) -> np.ndarray:
+def _block(data: dict) -> bytes:
+    """The LVData uniform block (std140) for an export's data."""
     vols, lights = runtime.shader_buffers(data)
     assert len(data["volumes"]) <= MAX_VOLUMES and len(data["pointLights"]) <= MAX_LIGHTS
     block = np.zeros(4 + (MAX_VOLUMES * runtime.VOLUME_VEC4S + MAX_LIGHTS * runtime.LIGHT_VEC4S) * 4, np.float32)
@@ -50,28 +52,86 @@ def run_glsl(ctx, data: dict, image: np.ndarray, points: np.ndarray, normals: np
     block[4:4 + vols.size] = vols.ravel()
     off = 4 + MAX_VOLUMES * runtime.VOLUME_VEC4S * 4
     block[off:off + lights.size] = lights.ravel()
-    prog = ctx.compute_shader(source())
+    return block.tobytes()
+
+
+def _dispatch(ctx, prog, sampler: str, data: dict, image: np.ndarray, points: np.ndarray, normals: np.ndarray,
+              slots: dict, set_run) -> np.ndarray:
+    """Upload the atlas (half floats, nearest: the include filters) and the block, run, read back."""
+    import moderngl
+
     D, H, W, _ = image.shape
     tex = ctx.texture3d((W, H, D), 4, data=np.ascontiguousarray(image.astype(np.float16)).tobytes(), dtype="f2")
-    import moderngl
     tex.filter = (moderngl.NEAREST, moderngl.NEAREST)
     tex.use(0)
-    prog["lv_atlas"] = 0
-    ubo = ctx.buffer(block.tobytes())
+    prog[sampler] = 0
+    ubo = ctx.buffer(_block(data))
     ubo.bind_to_uniform_block(0)
     prog["LVData"].binding = 0
     n = len(points)
     pb = ctx.buffer(np.column_stack([points, np.ones(n)]).astype(np.float32).tobytes())
     nb = ctx.buffer(np.column_stack([normals, np.zeros(n)]).astype(np.float32).tobytes())
     out = ctx.buffer(reserve=n * 16)
-    pb.bind_to_storage_buffer(0)
-    nb.bind_to_storage_buffer(1)
-    out.bind_to_storage_buffer(2)
-    prog["lv_mode"] = runtime.MODE_CODES[mode]
-    prog["lv_n"] = n
+    pb.bind_to_storage_buffer(slots["points"])
+    nb.bind_to_storage_buffer(slots["normals"])
+    out.bind_to_storage_buffer(slots["result"])
+    extra = set_run(prog, n)
     prog.run(group_x=(n + 63) // 64)
     ctx.finish()
     res = np.frombuffer(out.read(), np.float32).reshape(n, 4)[:, :3].copy()
-    for obj in (pb, nb, out, ubo, tex, prog):
+    for obj in (pb, nb, out, ubo, tex, prog, *extra):
         obj.release()
     return res
+
+
+def run_glsl(ctx, data: dict, image: np.ndarray, points: np.ndarray, normals: np.ndarray, mode: str) -> np.ndarray:
+    """lv_irradiance of the GLSL include at points / unit normals, (N, 3) float32."""
+    def set_run(prog, n):
+        prog["lv_mode"] = runtime.MODE_CODES[mode]
+        prog["lv_n"] = n
+        return ()
+    return _dispatch(ctx, ctx.compute_shader(source()), "lv_atlas", data, image, points, normals,
+                     {"points": 0, "normals": 1, "result": 2}, set_run)
+
+
+HLSL_MAIN = """#include "usdlightvol.hlsl"
+StructuredBuffer<float4> points : register(t1);
+StructuredBuffer<float4> normals : register(t2);
+RWStructuredBuffer<float4> result : register(u0);
+cbuffer Run : register(b1) { int4 run; };   // (mode, count, 0, 0)
+[numthreads(64, 1, 1)]
+void main(uint3 id : SV_DispatchThreadID) {
+    if ((int)id.x >= run.y) return;
+    result[id.x] = float4(lv_irradiance(points[id.x].xyz, normals[id.x].xyz, run.x), 0);
+}
+"""
+
+
+def hlsl_as_glsl(folder) -> str:
+    """The HLSL include in a compute shader, compiled by glslang's HLSL front end to SPIR-V and
+    turned into GLSL 4.30 by spirv-cross (so that llvmpipe can execute what the HLSL means)."""
+    import subprocess
+    from pathlib import Path
+
+    folder = Path(folder)
+    src = folder / "lv.comp.hlsl"
+    src.write_text(HLSL_MAIN)
+    spv = folder / "lv.comp.spv"
+    subprocess.run(["glslangValidator", "-D", "-V", "-e", "main", "-S", "comp", f"-I{runtime.SHADER_DIR}",
+                    str(src), "-o", str(spv)], check=True, capture_output=True, text=True)
+    return subprocess.run(["spirv-cross", "--version", "430", str(spv)], check=True, capture_output=True,
+                          text=True).stdout
+
+
+def run_hlsl(ctx, glsl_from_hlsl: str, data: dict, image: np.ndarray, points: np.ndarray, normals: np.ndarray,
+             mode: str) -> np.ndarray:
+    """lv_irradiance of the HLSL include (via hlsl_as_glsl) at points / unit normals, (N, 3)."""
+    def set_run(prog, n):
+        run = ctx.buffer(np.array([runtime.MODE_CODES[mode], n, 0, 0], np.int32).tobytes())
+        run.bind_to_uniform_block(1)
+        prog["Run"].binding = 1
+        return (run,)
+    prog = ctx.compute_shader(glsl_from_hlsl)
+    sampler = next(name for name in prog if "lv_atlas" in name)
+    return _dispatch(ctx, prog, sampler, data, image, points, normals, {"points": 1, "normals": 2, "result": 0},
+                     set_run)

@@ -59,3 +59,33 @@ def test_hlsl_and_glsl_define_the_same_functions():
     names = lambda text: set(re.findall(r"^\w+ (lv_\w+)\(", text, re.M))   # noqa: E731
     glsl, hlsl = names(runtime.GLSL_INCLUDE.read_text()), names(runtime.HLSL_INCLUDE.read_text())
     assert glsl == hlsl and "lv_irradiance" in glsl and len(glsl) > 15
+
+
+SPIRV_CROSS = shutil.which("spirv-cross")
+
+
+@pytest.mark.skipif(SPIRV_CROSS is None, reason="spirv-cross missing (Debian's spirv-cross; ./dev installs it)")
+@pytest.mark.parametrize("mode", ["linear", "geomerics", "zh3"])
+def test_hlsl_executed_matches_evaluate(tmp_path_factory, mode):
+    # the SPIR-V that glslang makes of the HLSL, as GLSL (spirv-cross), run on llvmpipe
+    import numpy as np
+
+    import usdlightvol
+    from runtime_scenes import baked_overlap, room_points
+    glsl_runner = pytest.importorskip("glsl_runner")
+    try:
+        ctx = glsl_runner.context()
+    except Exception as e:
+        pytest.skip(f"no headless OpenGL 4.3 context (Mesa llvmpipe via EGL): {type(e).__name__}: {e}")
+    stage = baked_overlap(tmp_path_factory.mktemp("overlap"))
+    out = stage.parent / "runtime.json"
+    runtime.export(str(stage), out)
+    rt = runtime.load(out)
+    pts, n = room_points(10_000, seed=9)
+    want = usdlightvol.evaluate(str(stage), pts, n, mode=mode)
+    got = glsl_runner.run_hlsl(ctx, glsl_runner.hlsl_as_glsl(tmp_path_factory.mktemp("hlsl")), rt.data, rt.image,
+                               pts, n, mode)
+    ctx.release()
+    rel = np.abs(got - want).max(axis=1) / np.maximum(np.abs(want).max(axis=1), 1e-6)
+    print(f"{mode}: HLSL (glslang -> SPIR-V -> spirv-cross -> llvmpipe) vs evaluate, max relative {rel.max():.2e}")
+    assert rel.max() < 1e-3

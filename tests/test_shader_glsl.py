@@ -1,7 +1,8 @@
 """The GLSL include executed on the CPU (Mesa llvmpipe, headless EGL) against evaluate.
 
 Skips (with the reason) only when no OpenGL 4.3 context can be created; ./dev installs
-Debian's Mesa (libegl1, libegl-mesa0, libgl1-mesa-dri) and moderngl, so here and on CI it runs.
+Debian's Mesa (libegl1, libegl-mesa0, libgl1-mesa-dri), glslang-tools and moderngl, so here and
+on CI it runs.
 """
 from __future__ import annotations
 
@@ -15,7 +16,7 @@ import usdlightvol
 from runtime_scenes import baked_overlap, room_points
 from usdlightvol import runtime
 
-glsl_runner = pytest.importorskip("glsl_runner")
+import glsl_runner  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -69,8 +70,8 @@ def test_glsl_sees_a_wrong_atlas_read(gl, exported):
     assert _relative(got, want).max() > 1e-2
 
 
-@pytest.mark.skipif(shutil.which("glslangValidator") is None, reason="glslangValidator (glslang-tools) missing")
 def test_glsl_include_compiles_as_a_fragment_shader(tmp_path):
+    assert shutil.which("glslangValidator"), "glslangValidator missing: ./dev setup installs Debian's glslang-tools"
     src = tmp_path / "t.frag"
     src.write_text("#version 330\n" + runtime.GLSL_INCLUDE.read_text() +
                    "in vec3 p; in vec3 nrm; out vec4 c;\n"

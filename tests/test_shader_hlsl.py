@@ -10,8 +10,13 @@ import pytest
 from usdlightvol import runtime
 
 GLSLANG = shutil.which("glslangValidator")
-pytestmark = pytest.mark.skipif(GLSLANG is None, reason="glslangValidator missing (Debian's glslang-tools; "
-                                                        "./dev installs it)")
+
+
+@pytest.fixture(autouse=True)
+def _tools():
+    # not a skip: ./dev installs Debian's glslang-tools and spirv-cross, so a missing tool is a
+    # broken set-up, and the HLSL must not go unchecked
+    assert GLSLANG, "glslangValidator missing: ./dev setup installs Debian's glslang-tools"
 
 FRAGMENT = """#include "usdlightvol.hlsl"
 float4 main(float3 p : TEXCOORD0, float3 n : TEXCOORD1) : SV_Target {
@@ -61,10 +66,6 @@ def test_hlsl_and_glsl_define_the_same_functions():
     assert glsl == hlsl and "lv_irradiance" in glsl and len(glsl) > 15
 
 
-SPIRV_CROSS = shutil.which("spirv-cross")
-
-
-@pytest.mark.skipif(SPIRV_CROSS is None, reason="spirv-cross missing (Debian's spirv-cross; ./dev installs it)")
 @pytest.mark.parametrize("mode", ["linear", "geomerics", "zh3"])
 def test_hlsl_executed_matches_evaluate(tmp_path_factory, mode):
     # the SPIR-V that glslang makes of the HLSL, as GLSL (spirv-cross), run on llvmpipe
@@ -72,7 +73,8 @@ def test_hlsl_executed_matches_evaluate(tmp_path_factory, mode):
 
     import usdlightvol
     from runtime_scenes import baked_overlap, room_points
-    glsl_runner = pytest.importorskip("glsl_runner")
+    import glsl_runner
+    assert shutil.which("spirv-cross"), "spirv-cross missing: ./dev setup installs Debian's spirv-cross"
     try:
         ctx = glsl_runner.context()
     except Exception as e:

@@ -23,9 +23,9 @@ import numpy as np
 from pxr import Sdf, Usd, UsdGeom
 
 from . import atlas as atlas_io
-from . import guides, pointlights, schema, sh, vdb, validity
+from . import guides, pack, pointlights, schema, vdb, validity
 from .errors import BakeCancelled, BakeError
-from .inputs import check_stage as check_inputs
+from .inputs import check_stage as check_inputs, volume_settings
 from .integrate import ProbeIntegrator
 from .scene import read_scene
 from .stageio import open_stage
@@ -77,8 +77,9 @@ class BakeOptions:
     max_samples: int | None = _field(None, "Adaptive cap of samples per voxel, >= 1 (None: 64 x samples).")
     qmc: bool = _field(True, "Scrambled Sobol directions (False: independent random numbers).")
     probes: bool = _field(True, "Author the guide Points child that shows the probes in USD viewers.")
-    dering: bool = _field(False, "Dering L1 in the atlas (L0 + dot(L1, n) >= 0); the VDB keeps the raw "
-                                 "values.")
+    dering: bool = _field(False, "Dering L1 in the atlas (L0 + dot(L1, n) >= 0) of volumes whose "
+                                 "lightVolume:dering is not authored (an authored token wins); the VDB keeps "
+                                 "the raw values.")
     strict: bool = _field(False, "Composition errors (unloadable references or payloads, .mtlx documents) "
                                  "and missing textures are errors instead of warnings.")
     subdiv_level: int | None = _field(None, "Subdivision surfaces refined this many levels, 0 to 6 (None: "
@@ -160,6 +161,7 @@ class BakeResult:
                                                        "(PointLightVolumeAPI).")
     samples: int = _field(0, "Direction samples per voxel and round actually used (options.samples rounded "
                              "up to a multiple of the sampler's replicates).")
+    atlas_fill: float = _field(0.0, "Fill ratio of the atlas: island texels / atlas texels.")
     approximations: list[str] = _field(factory=list, doc="One line each, with counts: what the scene read "
                                                          "approximated or ignored (shaders, textures, "
                                                          "subdivision).")
@@ -429,8 +431,9 @@ def _bake_locked(st: Usd.Stage, in_path: str, dest: _Destination, opts: BakeOpti
                         f"earlier results ({off}); set lightVolume:bake = true on one")
     report(0.999, "writing files")
 
-    atlas = atlas_io.build([(v.path, v.resolution, L0, sh.dering(L0, L1) if opts.dering else L1)
-                            for v, L0, L1, *_ in baked])
+    settings = [volume_settings(st.GetPrimAtPath(v.path), timecode) for v, *_ in baked]
+    atlas = pack.build([(v.path, v.resolution, L0, L1, s, pack.dering_token(s, opts.dering))
+                        for (v, L0, L1, *_), s in zip(baked, settings)])
     scene.warnings.extend(f"{p}: values beyond the half-float range clamped in the atlas" for p in atlas.clamped)
     atlas_path = dest.data_dir / f"{dest.stem}.lightvolumes.exr"
 
@@ -459,7 +462,8 @@ def _bake_locked(st: Usd.Stage, in_path: str, dest: _Destination, opts: BakeOpti
     layer_name = str(dest.layer) if dest.layer is not None else target.identifier
     return BakeResult(layer_name, str(atlas_path), stats, tracer.rays, _time.perf_counter() - t_start,
                       trace_seconds, len(scene.lights), len(scene.triangles), scene.warnings,
-                      [p.path for p in packed], integ.samples, list(scene.approximations))
+                      [p.path for p in packed], integ.samples, atlas.fill_ratio,
+                      list(scene.approximations))
 
 
 def _warn(warnings: list[str], msg: str) -> None:
@@ -549,7 +553,8 @@ def _store(st, scene, baked, atlas, atlas_path, dest: _Destination, in_path, opt
                 layer.defaultPrim = root.defaultPrim
         anchor = dest.anchor
         with Sdf.ChangeBlock():
-            for (vol, L0, L1, valid, rays, secs, invalid, fresh, res), entry in zip(baked, atlas.entries):
+            for (vol, L0, L1, valid, rays, secs, invalid, fresh, res), entry, dering in zip(
+                    baked, atlas.entries, atlas.dering):
                 vdb_path = dest.data_dir / f"{dest.stem}.{names[vol.path]}.vdb"
                 traced = res.samples[res.samples > 0] if res is not None else np.zeros(0)
                 samples = float(traced.mean()) if len(traced) else 0.0    # over the voxels traced
@@ -567,9 +572,11 @@ def _store(st, scene, baked, atlas, atlas_path, dest: _Destination, in_path, opt
                                        atlas_asset=_asset_path(atlas_path, anchor), vdb_asset=vdb_asset,
                                        uvw=entry, samples=int(round(samples)), rays=rays, seconds=secs,
                                        invalid=invalid, mean_l0=L0.mean(axis=0), error=error)
+                values[schema.ATLAS_DERING] = (Sdf.ValueTypeNames.Token, dering)
                 if not fresh:
                     values = {k: v for k, v in values.items() if k in (schema.UVW_MIN, schema.UVW_SCALE,
-                                                                       schema.ATLAS_FILE, schema.VDB_FILE)}
+                                                                       schema.ATLAS_FILE, schema.VDB_FILE,
+                                                                       schema.ATLAS_DERING)}
                 author_volume(layer, vol.path, values)
                 if fresh:
                     guides.author_guides(layer, vol.path, vol.resolution, L0, valid, vdb_asset,

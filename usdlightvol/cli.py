@@ -1,4 +1,4 @@
-"""Command line: `usdlightvol bake STAGE [-o OUT]`."""
+"""Command line: `usdlightvol bake STAGE [-o OUT]`, `pack`, `export-runtime`, `preview`, `slices`, `info`."""
 from __future__ import annotations
 
 import argparse
@@ -137,7 +137,8 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--time", type=_number(), default=None, metavar="T", help="time code to bake (default: default time)")
     b.add_argument("--dering", action="store_true",
                    help="dering L1 in the atlas as the reference system does at pack time "
-                        "(L1 <- normalize(L1) min(L0, 0.565 |L1|), so L0 + dot(L1, n) >= 0); the .vdb stays raw")
+                        "(L1 <- normalize(L1) min(L0, 0.565 |L1|), so L0 + dot(L1, n) >= 0) for volumes whose "
+                        "lightVolume:dering is not authored (an authored token wins); the .vdb stays raw")
     b.add_argument("--strict", action="store_true",
                    help="composition errors (unloadable references, .mtlx documents) and missing textures "
                         "are errors (default: one warning each, the rest of the stage bakes)")
@@ -175,6 +176,37 @@ def _parser() -> argparse.ArgumentParser:
     sl.add_argument("--axis", choices=["x", "y", "z"], default="y", help="slices perpendicular to (default y)")
     sl.add_argument("--count", type=_integer(1, 4096), default=None, help="number of slices (default: all, at most 16)")
     sl.add_argument("--scale", type=_integer(1, 256), default=None, metavar="PX", help="pixels per voxel")
+
+    pk = sub.add_parser("pack", help="re-pack the atlas from the VDB files (colour correction, dering)",
+                        description="Re-build a baked stage's atlas from its .vdb files without re-baking, applying "
+                                    "each volume's pack-time inputs (lightVolume:exposure, :shadows, :highlights, "
+                                    ":dering), and author the atlas attributes into STAGE's root layer "
+                                    "(atomically).  Prints the atlas size and fill ratio (island texels / atlas "
+                                    "texels).",
+                        epilog="example: usdlightvol pack shot_lit.usda --json\n\n" + EXIT_CODES,
+                        formatter_class=argparse.RawDescriptionHelpFormatter)
+    pk.add_argument("stage", help="the baked layer (the one `bake` wrote)")
+    dg = pk.add_mutually_exclusive_group()
+    dg.add_argument("--dering", dest="dering", action="store_true", default=None,
+                    help="dering volumes whose lightVolume:dering is not authored (default: as before)")
+    dg.add_argument("--no-dering", dest="dering", action="store_false",
+                    help="do not dering volumes whose lightVolume:dering is not authored")
+    pk.add_argument("--json", action="store_true", help="print the result as JSON")
+
+    ex = sub.add_parser("export-runtime", help="write the runtime data (JSON, no USD needed) for an engine",
+                        description="Write what a game engine needs to shade with the baked volumes, without USD: "
+                                    "the atlas file and size, per volume (in shader order) the inverse world "
+                                    "matrix, UVW min and scale per texture, colour x intensity, weight, additive "
+                                    "flag, blend width and L1 rotation, and the point-light records.  Its JSON "
+                                    "Schema is usdlightvol/runtime.schema.json; the GLSL / HLSL includes are in "
+                                    "usdlightvol/shaders.",
+                        epilog="example: usdlightvol export-runtime shot_lit.usda -o runtime.json\n\n" + EXIT_CODES,
+                        formatter_class=argparse.RawDescriptionHelpFormatter)
+    ex.add_argument("stage", help="a baked stage")
+    ex.add_argument("-o", "--output", required=True, metavar="OUT.json")
+    ex.add_argument("--time", type=_number(), default=None, metavar="T",
+                    help="time code of the volumes' transforms and inputs (default: default time)")
+    ex.add_argument("--json", action="store_true", help="print a summary as JSON")
 
     inf = sub.add_parser("info", help="list volumes, lights, memory and an estimated bake time",
                          description="Describe a stage's light volumes (resolution, voxels, memory in the VDB "
@@ -244,6 +276,34 @@ def _cmd_info(args) -> int:
     return 0
 
 
+def _cmd_pack(args) -> int:
+    from . import pack
+
+    r = pack.pack(args.stage, dering=args.dering)
+    if args.json:
+        print(json.dumps(r.__dict__, indent=2))
+    else:
+        print(f"atlas   {r.atlas_file}  {'x'.join(map(str, r.atlas_size))}  fill ratio {100 * r.fill_ratio:.1f}%")
+        for v in r.volumes:
+            print(f"  {v['path']}  {'x'.join(map(str, v['resolution']))}  dering {v['dering']}")
+        print(f"layer   {r.layer}")
+    return EXIT_OK
+
+
+def _cmd_export(args) -> int:
+    from . import runtime
+
+    if not args.output.lower().endswith(".json"):
+        raise BakeError(f"{args.output}: the runtime export must be named .json")
+    data = runtime.export(args.stage, args.output, args.time)
+    summary = {"output": os.path.abspath(args.output), "atlas": data["atlas"]["file"],
+               "volumes": len(data["volumes"]), "pointLights": len(data["pointLights"])}
+    print(json.dumps(summary, indent=2) if args.json else
+          f"wrote {summary['output']}: {summary['volumes']} volumes, {summary['pointLights']} point lights, "
+          f"atlas {summary['atlas']}")
+    return EXIT_OK
+
+
 def _summary_table(result) -> str:
     from .report import text_table
 
@@ -259,7 +319,7 @@ def _summary_table(result) -> str:
     lines.append(f"volumes {len(result.volumes)}   voxels {result.voxels}   rays {result.rays:.4g}   "
                  f"wall {result.seconds:.2f} s   rays/s {result.rays_per_second / 1e6:.2f} M")
     lines.append(f"layer   {result.layer}")
-    lines.append(f"atlas   {result.atlas_file}")
+    lines.append(f"atlas   {result.atlas_file}  (fill ratio {100 * result.atlas_fill:.1f}%)")
     return "\n".join(lines)
 
 
@@ -268,7 +328,7 @@ def _as_json(result) -> str:
         "layer": result.layer, "atlas": result.atlas_file, "seconds": result.seconds,
         "trace_seconds": result.trace_seconds, "rays": result.rays, "rays_per_second": result.rays_per_second,
         "voxels": result.voxels, "lights": result.lights, "triangles": result.triangles,
-        "samples": result.samples, "warnings": result.warnings,
+        "samples": result.samples, "atlas_fill": result.atlas_fill, "warnings": result.warnings,
         "approximations": result.approximations,
         "volumes": [v.__dict__ for v in result.volumes],
     }, indent=2)
@@ -354,6 +414,10 @@ def _main(argv: list[str], json_mode: bool) -> int:
             return _cmd_slices(args)
         if args.command == "info":
             return _cmd_info(args)
+        if args.command == "pack":
+            return _cmd_pack(args)
+        if args.command == "export-runtime":
+            return _cmd_export(args)
     except _Terminated:
         return _fail(json_mode, EXIT_SIGTERM, "terminated (SIGTERM); the input is untouched and no partial "
                      "files were left", "")

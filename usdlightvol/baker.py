@@ -24,6 +24,7 @@ from pxr import Sdf, Usd, UsdGeom
 
 from . import atlas as atlas_io
 from . import guides, pointlights, schema, sh, vdb, validity
+from . import shadowatlas, shadowmask, slots
 from .errors import BakeCancelled, BakeError
 from .inputs import check_stage as check_inputs
 from .integrate import ProbeIntegrator
@@ -83,6 +84,10 @@ class BakeOptions:
                                  "and missing textures are errors instead of warnings.")
     subdiv_level: int | None = _field(None, "Subdivision surfaces refined this many levels, 0 to 6 (None: "
                                             "automatic from the voxel size).")
+    shadow_samples: int = _field(shadowmask.DEFAULT_SAMPLES, "Shadow rays per mask voxel and light with "
+                                 "pointLightVolume:bakedShadows, 1 to 2^20 (rounded up to a multiple of 8).")
+    shadow_blur: bool = _field(False, "Blur the shadow masks in the atlas with the 3x3x3 [1, 2, 1] filter "
+                                      "(the VDB keeps the raw masks).")
 
 
 # option name -> (kind, minimum, maximum); kind "int", "float" or "bool"; None bounds are open
@@ -92,6 +97,7 @@ _OPTION_RULES = {
     "target_error": ("float", 0.0, None), "time_budget": ("float", 0.0, None),
     "max_samples": ("int", 1, 1 << 31), "qmc": ("bool", None, None), "probes": ("bool", None, None),
     "dering": ("bool", None, None), "strict": ("bool", None, None), "subdiv_level": ("int", 0, 6),
+    "shadow_samples": ("int", 1, MAX_SAMPLES_PER_ROUND), "shadow_blur": ("bool", None, None),
 }
 _OPTIONAL = {"threads", "time", "max_depth", "target_error", "time_budget", "max_samples", "subdiv_level"}
 _EXCLUSIVE_MIN = {"target_error", "time_budget"}
@@ -356,6 +362,8 @@ def _bake_locked(st: Usd.Stage, in_path: str, dest: _Destination, opts: BakeOpti
     for line in scene.approximations:                      # once per bake, with counts
         log.warning(f"approximated: {line}")
     packed = pointlights.pack_stage(st, timecode)         # runtime lights: never baked
+    for line in slots.assign_lights(packed):               # baked-shadow slots 0-3
+        _warn(scene.warnings, line)
     name = in_path or st.GetRootLayer().identifier
     if not scene.volumes:
         raise BakeError(f"{name}: no prim has LightVolumeAPI; nothing to bake")
@@ -427,10 +435,16 @@ def _bake_locked(st: Usd.Stage, in_path: str, dest: _Destination, opts: BakeOpti
         off = ", ".join(v.path for v in scene.volumes)
         raise BakeError(f"{name}: nothing to bake: every volume has lightVolume:bake = false and none has "
                         f"earlier results ({off}); set lightVolume:bake = true on one")
+    masks = shadowmask.bake_masks(st, [v for v, *_ in baked], packed, tracer, scene.origin,
+                                  samples=opts.shadow_samples, seed=opts.seed, threads=opts.threads, time=timecode)
     report(0.999, "writing files")
 
     atlas = atlas_io.build([(v.path, v.resolution, L0, sh.dering(L0, L1) if opts.dering else L1)
                             for v, L0, L1, *_ in baked])
+    atlas, mask_uvw = shadowatlas.add_islands(atlas, [
+        (m.resolution, shadowmask.blur(m.values, m.resolution) if opts.shadow_blur else m.values)
+        for m in masks.values()])
+    shadows = (masks, dict(zip(masks, mask_uvw)))
     scene.warnings.extend(f"{p}: values beyond the half-float range clamped in the atlas" for p in atlas.clamped)
     atlas_path = dest.data_dir / f"{dest.stem}.lightvolumes.exr"
 
@@ -448,7 +462,7 @@ def _bake_locked(st: Usd.Stage, in_path: str, dest: _Destination, opts: BakeOpti
         snapshot = Sdf.Layer.CreateAnonymous(".usda")
         snapshot.TransferContent(target)
     try:
-        _store(st, scene, baked, atlas, atlas_path, dest, in_path, opts, stats, packed, names, report)
+        _store(st, scene, baked, atlas, atlas_path, dest, in_path, opts, stats, packed, names, report, shadows)
     except BaseException:
         if dest.mode == "in-place":
             st.GetRootLayer().Reload(force=True)      # drop what was authored in memory
@@ -529,7 +543,8 @@ def _asset_path(path: Path, anchor: Path | None) -> str:
     return str(Path(path).resolve()) if anchor is None else relative_asset(path, anchor)
 
 
-def _store(st, scene, baked, atlas, atlas_path, dest: _Destination, in_path, opts, stats, packed, names, report):
+def _store(st, scene, baked, atlas, atlas_path, dest: _Destination, in_path, opts, stats, packed, names, report,
+           shadows=({}, {})):
     """Write the atlas, the VDBs and the layer through temporary files; rename at the end."""
     with AtomicFiles() as files:
         atlas_io.write(files.reserve(atlas_path), atlas)
@@ -558,7 +573,7 @@ def _store(st, scene, baked, atlas, atlas_path, dest: _Destination, in_path, opt
                     vdb.write(files.reserve(vdb_path), vol, L0, L1, valid,
                               {"samples": int(round(samples)), "seed": opts.seed, "rays": str(rays),
                                "estimatedErrorL0": error[0], "estimatedErrorL1": error[1]},
-                              res.se_L0, res.se_L1)
+                              res.se_L0, res.se_L1, shadow=shadows[0].get(vol.path))
                     vdb_asset = _asset_path(vdb_path, anchor)
                 else:   # kept results: re-point at the existing file from the layer written
                     kept = st.GetPrimAtPath(vol.path).GetAttribute(schema.VDB_FILE).Get().resolvedPath
@@ -570,6 +585,10 @@ def _store(st, scene, baked, atlas, atlas_path, dest: _Destination, in_path, opt
                 if not fresh:
                     values = {k: v for k, v in values.items() if k in (schema.UVW_MIN, schema.UVW_SCALE,
                                                                        schema.ATLAS_FILE, schema.VDB_FILE)}
+                if vol.path in shadows[1]:
+                    values.update(shadowatlas.volume_values(shadows[0][vol.path].resolution, shadows[1][vol.path]))
+                else:
+                    shadowatlas.clear(layer, vol.path)
                 author_volume(layer, vol.path, values)
                 if fresh:
                     guides.author_guides(layer, vol.path, vol.resolution, L0, valid, vdb_asset,

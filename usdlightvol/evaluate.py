@@ -18,7 +18,7 @@ import numpy as np
 from pxr import Usd, UsdGeom
 
 from . import atlas as atlas_io
-from . import pointlights, schema, sh
+from . import pointlights, schema, sh, shadowatlas
 from .errors import BakeError
 from .stageio import open_stage
 
@@ -134,6 +134,7 @@ def evaluate_sh(stage: Usd.Stage | str | os.PathLike, points) -> tuple[np.ndarra
     L0 = np.zeros((n, 3))
     L1 = np.zeros((n, 3, 3))
     best = np.full(n, np.inf)
+    slot_masks = np.ones((n, 4))            # baked-shadow channels of the volume used (1: none)
     volumes = baked_volumes(stage)
     for prim in volumes:
         w2l = _matrix(prim, schema.WORLD_TO_LOCAL)
@@ -156,6 +157,8 @@ def evaluate_sh(stage: Usd.Stage | str | os.PathLike, points) -> tuple[np.ndarra
         l0, l1 = atlas_io.untextures(*tex)
         L0[take] = l0
         L1[take] = l1
+        smask = shadowatlas.uvw(prim)
+        slot_masks[take] = 1.0 if smask is None else sample_trilinear(image, smask[0] + rel * smask[1])
     runtime = [pointlights.read_authored(p) for p in stage.Traverse()
                if p.GetAttribute(pointlights.ATTR_KIND) and p.GetAttribute(pointlights.ATTR_KIND).HasAuthoredValue()
                and schema.has_point_light_volume_api(p)
@@ -165,7 +168,7 @@ def evaluate_sh(stage: Usd.Stage | str | os.PathLike, points) -> tuple[np.ndarra
         warnings.warn(f"{name}: no baked light volumes and no packed point lights: evaluate gives zeros "
                       "(run usdlightvol.bake first)", UserWarning, stacklevel=3)
     if runtime and n:
-        p0, p1 = pointlights.evaluate_lights(runtime, points)
+        p0, p1 = pointlights.evaluate_lights(runtime, points, shadow=shadowatlas.light_factors(runtime, slot_masks))
         L0 += p0
         L1 += p1
     return L0, L1

@@ -20,6 +20,8 @@ from pxr import Usd, UsdGeom, UsdLux
 
 from . import schema
 from .errors import BakeError
+from .pointlights import BAKED_SHADOWS
+from .shadowmask import SHADOWS_SCALE
 
 _FLOATS = ("float", "double", "half")
 MAX_RANGE = 1e18                 # pointLightVolume:range: its square must fit a float32
@@ -31,6 +33,7 @@ VOLUME_INPUTS: dict[str, tuple[tuple[str, ...], str]] = {
     schema.ADAPTIVE: (("bool",), "bool"),
     schema.VOXELS_PER_METER: (_FLOATS, "float"),
     schema.BAKE: (("bool",), "bool"),
+    SHADOWS_SCALE: (_FLOATS, "float"),
 }
 
 LIGHT_INPUTS: dict[str, tuple[tuple[str, ...], str]] = {
@@ -56,6 +59,7 @@ LIGHT_INPUTS: dict[str, tuple[tuple[str, ...], str]] = {
 POINT_LIGHT_INPUTS: dict[str, tuple[tuple[str, ...], str]] = {
     schema.PLV_RANGE: (_FLOATS, "float"),
     schema.PLV_CUTOFF: (_FLOATS, "float"),
+    BAKED_SHADOWS: (("bool",), "bool"),
 }
 
 
@@ -97,6 +101,9 @@ def check_volume(prim: Usd.Prim, time: Usd.TimeCode = Usd.TimeCode.Default()) ->
     vpm = values[schema.VOXELS_PER_METER]
     if vpm is not None and not vpm > 0:
         raise BakeError(f"{prim.GetPath()}: {schema.VOXELS_PER_METER} must be > 0, got {vpm}")
+    scale = values[SHADOWS_SCALE]
+    if scale is not None and not (math.isfinite(scale) and scale > 0):
+        raise BakeError(f"{prim.GetPath()}: {SHADOWS_SCALE} must be > 0 and finite, got {scale}")
 
 
 def check_light(prim: Usd.Prim, time: Usd.TimeCode = Usd.TimeCode.Default()) -> None:

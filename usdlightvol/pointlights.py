@@ -46,6 +46,11 @@ for d <= R/2 and falls to 0 at R, w = smoothstep(saturate((1 - d^2 / R^2) * 4/3)
 most of the range (the seed's saturate(1 - d^2/R^2)^2 is already 0.56 at R/2), C1-continuous,
 and exactly 0 beyond R (d measured from the light's centre).
 
+Baked shadows: with `pointLightVolume:bakedShadows` the bake stores, per volume the light
+reaches, the visible fraction of its emitter per voxel (shadowmask.py) in the channel
+`pointLightVolume:packed:shadowSlot` (0-3, slots.py; -1 unshadowed) of the volume's mask
+texture, and the runtime multiplies the light's L0 and L1 by it (evaluate_lights(shadow=...)).
+
 Not packed: ShapingAPI focus / focusTint and shaping on rect or disk lights (warnings),
 light-link collections (a runtime light reaches everything in range).
 """
@@ -83,6 +88,8 @@ ATTR_COS_SMOOTH = PACKED + "cosSmoothStart"
 ATTR_SIZE = PACKED + "size"
 ATTR_AXIS_U = PACKED + "axisU"
 ATTR_AXIS_V = PACKED + "axisV"
+ATTR_SHADOW_SLOT = PACKED + "shadowSlot"        # baked-shadow mask channel 0-3, -1 none (slots.py)
+BAKED_SHADOWS = "pointLightVolume:bakedShadows"  # input: bake a shadow mask for this light
 
 
 def _zeros3() -> np.ndarray:
@@ -117,6 +124,8 @@ class PackedLight:
     axis_u: np.ndarray = field(default_factory=_zeros3)
     axis_v: np.ndarray = field(default_factory=_zeros3)
     path: str = ""
+    baked_shadows: bool = False     # pointLightVolume:bakedShadows (input)
+    shadow_slot: int = -1           # mask channel 0-3 in every volume it reaches; -1: unshadowed
 
     def quantised(self) -> PackedLight:
         """The same light with every value rounded to float32 (range via float32 R^2)."""
@@ -124,7 +133,7 @@ class PackedLight:
         r2 = float(np.float32(self.range * self.range))
         return PackedLight(self.kind, f(self.position), f(self.colour), float(np.sqrt(r2)), f(self.direction),
                            float(f(self.cos_cone)), float(f(self.cos_smooth)), float(f(self.size)),
-                           f(self.axis_u), f(self.axis_v), self.path)
+                           f(self.axis_u), f(self.axis_v), self.path, self.baked_shadows, self.shadow_slot)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -179,6 +188,7 @@ def read_light(prim: Usd.Prim, xf_cache: UsdGeom.XformCache, time=Usd.TimeCode.D
     else:
         packed, area = _pack_planar(prim, path, light)
     packed.range = _range(prim, path, time, packed.colour, area)
+    packed.baked_shadows = bool(_get(prim, BAKED_SHADOWS, time) or False)
     return packed.quantised()
 
 
@@ -272,6 +282,7 @@ def _packed_values(p: PackedLight) -> dict:
         ATTR_SIZE: (T.Float, float(p.size)),
         ATTR_AXIS_U: (T.Float3, vec(p.axis_u)),
         ATTR_AXIS_V: (T.Float3, vec(p.axis_v)),
+        ATTR_SHADOW_SLOT: (T.Int, int(p.shadow_slot)),
     }
 
 
@@ -326,9 +337,13 @@ def read_authored(prim: Usd.Prim, time=Usd.TimeCode.Default()) -> PackedLight:
     r2 = scalar(ATTR_RANGE_SQUARED)
     if r2 < 0:
         raise BakeError(f"{path}: {ATTR_RANGE_SQUARED} must be >= 0, got {r2}")
+    slot_attr = prim.GetAttribute(ATTR_SHADOW_SLOT)
+    slot = slot_attr.Get(time) if slot_attr and slot_attr.HasAuthoredValue() else -1
+    if not isinstance(slot, int) or not -1 <= slot <= 3:
+        raise BakeError(f"{path}: {ATTR_SHADOW_SLOT} must be an int from -1 to 3, got {slot!r}")
     return PackedLight(kind, vec(ATTR_POSITION), vec(ATTR_COLOR), float(np.sqrt(r2)), vec(ATTR_DIRECTION),
                        scalar(ATTR_COS_CONE), scalar(ATTR_COS_SMOOTH), scalar(ATTR_SIZE),
-                       vec(ATTR_AXIS_U), vec(ATTR_AXIS_V), path=path)
+                       vec(ATTR_AXIS_U), vec(ATTR_AXIS_V), path=path, baked_shadows=slot >= 0, shadow_slot=slot)
 
 
 def pack_stage(stage: Usd.Stage, time=Usd.TimeCode.Default()) -> list[PackedLight]:
@@ -367,6 +382,7 @@ class _Group:
     rows: dict                      # name -> (M,) parameter
     frame: np.ndarray               # (M, 3, 3) rows: the axes the model's L1 comes in
                                     # (planar lights: t1, t2, emitting normal; spheres: world)
+    index: np.ndarray               # (M,) position of each light in the caller's list
 
 
 def _model_of(lt: PackedLight) -> str:
@@ -379,9 +395,11 @@ def _model_of(lt: PackedLight) -> str:
 def _groups(lights: list[PackedLight]) -> list[_Group]:
     groups = []
     for model in ("point", "spot", "rect", "quad", "disk"):
-        ls = [lt for lt in lights if _model_of(lt) == model and lt.range > 0 and np.any(np.asarray(lt.colour) != 0)]
-        if not ls:
+        idx = [i for i, lt in enumerate(lights)
+               if _model_of(lt) == model and lt.range > 0 and np.any(np.asarray(lt.colour) != 0)]
+        if not idx:
             continue
+        ls = [lights[i] for i in idx]
         arr = lambda name: np.array([getattr(lt, name) for lt in ls], dtype=np.float64)  # noqa: E731
         pos, colour, r2 = arr("position"), arr("colour"), arr("range") ** 2
         normal = arr("direction")
@@ -417,7 +435,7 @@ def _groups(lights: list[PackedLight]) -> list[_Group]:
                              f"e2{k}": ex[:, k] ** 2 + ey[:, k] ** 2})
         if model == "disk":
             rows.update(rd=arr("size"), rd2=arr("size") ** 2)
-        groups.append(_Group(model, pos, colour, r2, rows, frame))
+        groups.append(_Group(model, pos, colour, r2, rows, frame, np.array(idx, np.int64)))
     return groups
 
 
@@ -567,7 +585,8 @@ def _near(g: _Group, pt: np.ndarray, candidates: np.ndarray) -> np.ndarray:
     return candidates[np.einsum("mj,mj->m", gap, gap) < g.r2[candidates]]
 
 
-def _evaluate_chunk(groups: list[_Group], p: np.ndarray, dtype) -> tuple[np.ndarray, np.ndarray]:
+def _evaluate_chunk(groups: list[_Group], p: np.ndarray, dtype,
+                    shadow: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     n = len(p)
     L0 = np.zeros((n, 3))
     L1 = np.zeros((n, 9))                               # [point][channel * 3 + world axis]
@@ -590,6 +609,10 @@ def _evaluate_chunk(groups: list[_Group], p: np.ndarray, dtype) -> tuple[np.ndar
                 w = t * t * (3.0 - 2.0 * t)
                 a0 = a0 * w
                 a1 = tuple(a * w for a in a1)
+            if shadow is not None:                      # baked shadow factor per light and point
+                f = shadow[s:s + step][:, g.index[near]].T.astype(dtype)
+                a0 = a0 * f
+                a1 = tuple(a * f for a in a1)
             col = g.colour[near]
             L0[s:s + step] += _gemm(a0.T, np.asfortranarray((col * _L0_MARGIN).astype(dtype)))
             # L1[:, c, k] += sum_j a1_i[j] col[j, c] frame[j, i, k]: the rotation to world axes
@@ -617,16 +640,23 @@ def _morton_order(points: np.ndarray) -> np.ndarray:
 
 
 def evaluate_lights(lights: list[PackedLight], points: np.ndarray, *, threads: int | None = None,
-                    dtype=np.float32) -> tuple[np.ndarray, np.ndarray]:
+                    dtype=np.float32, shadow: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(L0 (N, 3), L1 (N, 3, 3)) of packed lights at world points (N, 3) (stage units).
 
     Radiance units of the lights' colour; E(n)/pi ~= L0 + dot(L1, n); L1[:, c, :] is the
     vector of colour channel c.  Vectorised over points and lights (chunks of points on
-    `threads` threads, default all cores); float32 arithmetic (dtype=np.float64 for checks)."""
+    `threads` threads, default all cores); float32 arithmetic (dtype=np.float64 for checks).
+    shadow: optional (N, len(lights)) factor in [0, 1] multiplying each light's L0 and L1 at
+    each point (the baked shadow mask, shadowatlas.light_factors); None: unshadowed."""
     points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     if not np.all(np.isfinite(points)):
         raise ValueError("evaluate_lights: points must be finite")
     n = len(points)
+    if shadow is not None:
+        shadow = np.asarray(shadow, np.float64)
+        if shadow.shape != (n, len(lights)) or not np.all(np.isfinite(shadow)):
+            raise ValueError(f"evaluate_lights: shadow must be finite with shape {(n, len(lights))}, "
+                             f"got {shadow.shape}")
     L0 = np.zeros((n, 3))
     L1 = np.zeros((n, 3, 3))
     groups = _groups(lights)
@@ -634,12 +664,14 @@ def evaluate_lights(lights: list[PackedLight], points: np.ndarray, *, threads: i
         return L0, L1
     order = _morton_order(points) if n > 64 else np.arange(n)
     sorted_points = points[order]
+    sorted_shadow = None if shadow is None else shadow[order]
     out0 = np.empty((n, 3))
     out1 = np.empty((n, 3, 3))
 
     def run(start):
         stop = min(start + _CHUNK, n)
-        out0[start:stop], out1[start:stop] = _evaluate_chunk(groups, sorted_points[start:stop], dtype)
+        sh = None if sorted_shadow is None else sorted_shadow[start:stop]
+        out0[start:stop], out1[start:stop] = _evaluate_chunk(groups, sorted_points[start:stop], dtype, sh)
 
     starts = range(0, n, _CHUNK)
     threads = threads or os.cpu_count() or 1

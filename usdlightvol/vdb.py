@@ -1,6 +1,9 @@
 """One OpenVDB file per volume: Vec3f grids L0, L1r, L1g, L1b, a float grid validity, and
 (when known) Vec3f grids stderr (standard error of L0 per channel) and stderrL1 (RMS over the
-three axes of the standard error of each channel's L1).
+three axes of the standard error of each channel's L1).  With baked shadows (shadowmask.py):
+float grids shadow0..shadow3 (raw visible fraction of the emitter of the light in that shadow
+slot, in [0, 1]) and shadowStderr0..3, on the mask's own resolution and index-to-world
+transform; metadata shadowLights = "slot: light path" lines.
 
 Values are raw (not deringed) float32.  Every voxel of the box is active (zeros included).
 The grid transform maps index (i, j, k) to that voxel's world-space centre.  File metadata:
@@ -43,9 +46,10 @@ def _grid(cls, name: str, data: np.ndarray, transform, background):
 
 
 def write(path: str, volume: LightVolume, L0: np.ndarray, L1: np.ndarray, validity: np.ndarray,
-          metadata: dict, se_L0: np.ndarray | None = None, se_L1: np.ndarray | None = None) -> None:
+          metadata: dict, se_L0: np.ndarray | None = None, se_L1: np.ndarray | None = None,
+          shadow=None) -> None:
     """L0 (N,3), L1 (N,3,3) [channel, axis], validity (N,), standard errors se_L0 (N,3) and
-    se_L1 (N,3,3), all in flat voxel order."""
+    se_L1 (N,3,3), all in flat voxel order; shadow: a shadowmask.VolumeMask or None."""
     res = volume.resolution
     xform = vdb.createLinearTransform(volume.index_to_world().tolist())
     grids = [_grid(vdb.Vec3SGrid, "L0", _to_ijk(L0.astype(np.float32), res), xform, (_SENTINEL,) * 3)]
@@ -58,6 +62,18 @@ def write(path: str, volume: LightVolume, L0: np.ndarray, L1: np.ndarray, validi
     if se_L1 is not None:
         rms = np.sqrt(np.mean(se_L1 ** 2, axis=2)).astype(np.float32)
         grids.append(_grid(vdb.Vec3SGrid, "stderrL1", _to_ijk(rms, res), xform, (_SENTINEL,) * 3))
+    if shadow is not None:
+        mres = shadow.resolution
+        mxf = vdb.createLinearTransform(shadow.grid.index_to_world().tolist())
+        for slot in range(shadow.values.shape[1]):
+            if not shadow.lights[slot]:
+                continue
+            for name, arr in ((f"shadow{slot}", shadow.values), (f"shadowStderr{slot}", shadow.stderr)):
+                data = _to_ijk(arr[:, slot:slot + 1].astype(np.float32), mres)[..., 0]
+                grids.append(_grid(vdb.FloatGrid, name, np.ascontiguousarray(data), mxf, _SENTINEL))
+        metadata = dict(metadata, shadowLights="\n".join(f"{s}: {p}" for s, ls in enumerate(shadow.lights)
+                                                         for p in ls),
+                        shadowResolution=str(tuple(mres)))
     meta = {"primPath": volume.path, "convention": CONVENTION, "resolution": str(tuple(res))}
     meta.update({k: (v if isinstance(v, (str, int, float, bool)) else str(v)) for k, v in metadata.items()})
     vdb.write(path, grids=grids, metadata=meta)
@@ -82,6 +98,19 @@ def read(path: str) -> dict:
             a = np.zeros(res + (3,), np.float32)
             by_name[name].copyToArray(a, ijk=tuple(lo))
             out[name] = _from_ijk(a)
+    shadows = sorted(n for n in by_name if n.startswith("shadow") and n[6:].isdigit())
+    if shadows:                     # {slot: (values (M,), stderr (M,))} on the mask's resolution
+        lo_m, hi_m = by_name[shadows[0]].evalActiveVoxelBoundingBox()
+        mres = tuple(int(h - l + 1) for l, h in zip(lo_m, hi_m))
+        out["shadow_resolution"] = mres
+        out["shadow"] = {}
+        for name in shadows:
+            pair = []
+            for grid_name in (name, "shadowStderr" + name[6:]):
+                a = np.zeros(mres, np.float32)
+                by_name[grid_name].copyToArray(a, ijk=tuple(lo_m))
+                pair.append(_from_ijk(a[..., None])[:, 0])
+            out["shadow"][int(name[6:])] = tuple(pair)
     out["L1"] = np.stack([out["L1r"], out["L1g"], out["L1b"]], axis=1)
     out["grids"] = by_name
     return out

@@ -436,7 +436,8 @@ def _bake_locked(st: Usd.Stage, in_path: str, dest: _Destination, opts: BakeOpti
         raise BakeError(f"{name}: nothing to bake: every volume has lightVolume:bake = false and none has "
                         f"earlier results ({off}); set lightVolume:bake = true on one")
     masks = shadowmask.bake_masks(st, [v for v, *_ in baked], packed, tracer, scene.origin,
-                                  samples=opts.shadow_samples, seed=opts.seed, threads=opts.threads, time=timecode)
+                                  samples=opts.shadow_samples, seed=opts.seed, threads=opts.threads, time=timecode,
+                                  progress=lambda status: report(0.999, status))
     report(0.999, "writing files")
 
     atlas = atlas_io.build([(v.path, v.resolution, L0, sh.dering(L0, L1) if opts.dering else L1)

@@ -168,7 +168,8 @@ def evaluate_sh(stage: Usd.Stage | str | os.PathLike, points) -> tuple[np.ndarra
         warnings.warn(f"{name}: no baked light volumes and no packed point lights: evaluate gives zeros "
                       "(run usdlightvol.bake first)", UserWarning, stacklevel=3)
     if runtime and n:
-        p0, p1 = pointlights.evaluate_lights(runtime, points, shadow=shadowatlas.light_factors(runtime, slot_masks))
+        shadow = shadowatlas.light_factors(runtime, slot_masks)     # None: no baked shadows
+        p0, p1 = pointlights.evaluate_lights(runtime, points, **({} if shadow is None else {"shadow": shadow}))
         L0 += p0
         L1 += p1
     return L0, L1

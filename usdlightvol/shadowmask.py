@@ -205,13 +205,16 @@ def blur(values: np.ndarray, resolution) -> np.ndarray:
 
 def bake_masks(stage: Usd.Stage, volumes: list[LightVolume], lights: list[PackedLight], tracer: Tracer,
                origin: np.ndarray, *, samples: int = DEFAULT_SAMPLES, seed: int = 0, threads: int | None = None,
-               time=Usd.TimeCode.Default()) -> dict[str, VolumeMask]:
-    """{volume path: VolumeMask} for the volumes that a slotted shadowed light reaches."""
+               time=Usd.TimeCode.Default(), progress=None) -> dict[str, VolumeMask]:
+    """{volume path: VolumeMask} for the volumes that a slotted shadowed light reaches.
+    progress(status) is called before each volume (it may raise to stop the bake)."""
     slotted = [lt for lt in lights if lt.shadow_slot >= 0]
     out: dict[str, VolumeMask] = {}
     if not slotted:
         return out
     for vi, vol in enumerate(volumes):
+        if progress is not None:
+            progress(f"shadow masks: {vol.path} ({vi + 1} of {len(volumes)})")
         scale = shadows_scale(stage.GetPrimAtPath(vol.path), time)
         mask = bake_volume(vol, scale, slotted, tracer, origin, samples=samples, seed=seed, volume_index=vi,
                            threads=threads)

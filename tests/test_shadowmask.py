@@ -184,3 +184,28 @@ def test_baked_shadows_is_checked():
                         "    int pointLightVolume:bakedShadows = 1\n}\n")
     with pytest.raises(BakeError, match="bakedShadows is authored as int; the schema declares bool"):
         check_light(stage.GetPrimAtPath("/Lamp"))
+
+
+def test_lights_sharing_a_slot_fill_their_own_ranges():
+    """Two far-apart lights in slot 0 over the half-plane occluder: the one over x > 0 is hidden
+    from every receiver below the plane near it (V = 0), the one over x < 0 is not (V = 1);
+    voxels beyond both ranges stay 1 and are not traced."""
+    from usdlightvol.shadowmask import bake_volume
+    from usdlightvol.volumes import LightVolume
+    world = np.diag([24.0, 4.0, 4.0, 1.0])
+    world[3, :3] = (0.0, 0.0, -1.0)                                 # x in [-12, 12], z in [-3, 1]
+    vol = LightVolume("/V", world, (24, 4, 4))
+    a = PackedLight("point", np.array([-5.0, 0, 3]), np.ones(3), 5.0, size=0.3, path="/A", shadow_slot=0)
+    b = PackedLight("point", np.array([5.0, 0, 3]), np.ones(3), 5.0, size=0.3, path="/B", shadow_slot=0)
+    mask = bake_volume(vol, 1.0, [a, b], half_plane(), np.zeros(3), samples=64)
+    assert mask.lights[0] == ["/A", "/B"] and not any(mask.lights[1:])
+    p = vol.centres_world()
+    v = mask.values[:, 0]
+    da, db = np.linalg.norm(p - a.position, axis=1), np.linalg.norm(p - b.position, axis=1)
+    assert np.all(v[da < 5.0] == 1.0)
+    assert np.all(v[(db < 5.0) & (p[:, 0] > 1.0)] == 0.0)
+    reach = 5.0 + 0.5 * np.sqrt(3.0)                               # range + half a voxel's diagonal (1 m voxels)
+    far = np.minimum(da, db) >= reach
+    assert far.any() and np.all(v[far] == 1.0) and np.all(mask.stderr[far] == 0.0)
+    assert np.all(mask.values[:, 1:] == 1.0)
+    assert mask.pairs == int((~far).sum())

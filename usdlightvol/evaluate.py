@@ -6,7 +6,8 @@ volumes that contain it (local coordinates within [-0.5, 0.5]^3) the smallest on
 volume is used (the densest data); outside every volume the volumes give 0.  Sampling is
 trilinear between texel centres, as hardware filtering does:
 uvw = uvwMin + saturate(local + 0.5) * uvwScale.  Point light volumes (pointlights.py) are
-added everywhere within their range.
+added everywhere within their range; a light with a baked-shadow slot is multiplied by that
+channel of the same volume's mask (shadowatlas.py; 1 outside every volume).
 """
 from __future__ import annotations
 
@@ -157,8 +158,7 @@ def evaluate_sh(stage: Usd.Stage | str | os.PathLike, points) -> tuple[np.ndarra
         l0, l1 = atlas_io.untextures(*tex)
         L0[take] = l0
         L1[take] = l1
-        smask = shadowatlas.uvw(prim)
-        slot_masks[take] = 1.0 if smask is None else sample_trilinear(image, smask[0] + rel * smask[1])
+        slot_masks[take] = shadowatlas.sample(prim, image, rel, sample_trilinear)
     runtime = [pointlights.read_authored(p) for p in stage.Traverse()
                if p.GetAttribute(pointlights.ATTR_KIND) and p.GetAttribute(pointlights.ATTR_KIND).HasAuthoredValue()
                and schema.has_point_light_volume_api(p)

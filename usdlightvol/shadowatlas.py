@@ -96,6 +96,16 @@ def uvw(prim: Usd.Prim) -> tuple[np.ndarray, np.ndarray] | None:
     return a, b
 
 
+def sample(prim: Usd.Prim, image: np.ndarray, rel: np.ndarray, trilinear) -> np.ndarray:
+    """(N, 4) mask channels of a baked volume at points rel = saturate(local + 0.5) (N, 3),
+    read from the atlas image with trilinear(image, uvw); ones when it has no mask.  A blend of
+    volumes weights these as it weights the SH."""
+    entry = uvw(prim)
+    if entry is None:
+        return np.ones((len(rel), SLOTS))
+    return np.clip(trilinear(image, entry[0] + rel * entry[1]), 0.0, 1.0)
+
+
 def light_factors(lights: list[PackedLight], slot_masks: np.ndarray) -> np.ndarray | None:
     """(N, M) shadow factor of each light at each point from the sampled mask channels
     slot_masks (N, 4) (1 where no mask); None when no light has a slot."""

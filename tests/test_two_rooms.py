@@ -140,3 +140,28 @@ def test_blur_goes_to_the_atlas_and_the_vdb_stays_raw(baked, tmp_path):
     want = blur(data["shadow"][0][0][:, None].astype(np.float64), data["shadow_resolution"])[:, 0]
     assert np.abs(want - data["shadow"][0][0]).max() > 0.2              # the filter does something here
     assert np.allclose(L0[:, 0] / a0[:, 0], want, atol=2e-3)
+
+
+def test_shadows_scale_sets_the_mask_resolution(tmp_path):
+    """lightVolume:shadowsScale = 2: a 48 x 18 x 24 mask (twice the SH grid per axis), still
+    dark behind the wall and unoccluded in the lamp's room at its own voxel centres."""
+    src = tmp_path / "tworooms.usda"
+    tr.make(src, fill=False)
+    stage = Usd.Stage.Open(str(src))
+    stage.GetPrimAtPath("/TwoRooms/LightVolume").GetAttribute("lightVolume:shadowsScale").Set(2.0)
+    stage.GetRootLayer().Save()
+    out = tmp_path / "fine.usda"
+    usdlightvol.bake(str(src), output=str(out), samples=8, shadow_samples=64)
+    data = vdb.read(str(tmp_path / "fine.TwoRooms_LightVolume.vdb"))
+    assert data["resolution"] == (24, 9, 12) and data["shadow_resolution"] == (48, 18, 24)
+    lit = Usd.Stage.Open(str(out))
+    vol = lit.GetPrimAtPath("/TwoRooms/LightVolume")
+    assert tuple(vol.GetAttribute("lightVolume:shadows:resolution").Get()) == (48, 18, 24)
+    p = _centres(vol, (48, 18, 24))
+    L0, _ = usdlightvol.evaluate_sh(lit, p)
+    a0, _ = unoccluded(p)
+    room_a, room_b = p[:, 0] < -tr.WALL, p[:, 0] > tr.WALL
+    assert np.all(np.abs(L0[room_a] - a0[room_a]) <= 0.02 * a0[room_a])
+    dark = np.zeros(len(p), bool)
+    dark[room_b] = doorway_margin(p[room_b]) < 0
+    assert dark.sum() > 4000 and np.all(L0[dark] <= 0.01 * a0[dark])

@@ -22,10 +22,9 @@ import test_shadowmask as cases  # noqa: E402  (the closed-form cases)
 import test_two_rooms as rooms  # noqa: E402  (the sample's analytic model)
 
 import usdlightvol  # noqa: E402
-from usdlightvol import shadowmask, vdb  # noqa: E402
+from usdlightvol import pointlights, shadowmask, slots, vdb  # noqa: E402
 from usdlightvol.scene import read_scene  # noqa: E402
 from usdlightvol.trace import Tracer  # noqa: E402
-from usdlightvol import pointlights, slots  # noqa: E402
 
 
 def fraction_errors(samples: int) -> dict:
@@ -86,7 +85,8 @@ def two_rooms(samples: int) -> dict:
         mask = shadowmask.bake_volume(scene.volumes[0], 1.0, lights, tracer, scene.origin, samples=samples)
         mask_s = time.perf_counter() - t0
     return {"bake s (SH at 8 samples + masks)": bake_s,
-            "voxels in the lamp's room: max relative error vs unoccluded": float(np.max(np.abs(L0[own] - a0[own]) / a0[own])),
+            "voxels in the lamp's room: max relative error vs unoccluded":
+                float(np.max(np.abs(L0[own] - a0[own]) / a0[own])),
             f"room B voxels away from the doorway ({int(dark.sum())}): max shadowed / unshadowed":
                 float(np.max(L0[dark] / a0[dark])),
             f"room B voxels lit through the doorway ({int(lit.sum())}): max relative error":

@@ -165,7 +165,8 @@ def _stage_from(text: str) -> Usd.Stage:
 
 
 @pytest.mark.parametrize("line, needle", [
-    ('string lightVolume:shadowsScale = "2"', "lightVolume:shadowsScale is authored as string; the schema declares float"),
+    ('string lightVolume:shadowsScale = "2"',
+     "lightVolume:shadowsScale is authored as string; the schema declares float"),
     ("float lightVolume:shadowsScale = 0", "lightVolume:shadowsScale must be > 0"),
     ("double lightVolume:shadowsScale = -1", "lightVolume:shadowsScale must be > 0"),
 ])

@@ -156,3 +156,26 @@ def test_bad_runtime_inputs_are_one_line_errors(tmp_path_factory, name, type_nam
         usdlightvol.evaluate(stage, [[0.0, 1.0, 0.0]], (0, 1, 0))
     with pytest.raises(usdlightvol.BakeError, match=message.replace("(", r"\(")):
         usdlightvol.bake(stage, data_dir=str(tmp_path_factory.mktemp("d")), samples=8)
+
+
+def test_shadow_masks_blend_with_the_sh_weights():
+    """Baked point-light shadow channels follow the SH blend: A x mask + B x (1 - mask) over the
+    regular volumes, 1 for a volume without a mask and outside every regular volume, and
+    additive volumes carry none.  Each mask here is texture 0 of a constant island, whose four
+    channels are (L0 rgb, L1r.z) = c."""
+    fields = [_constant((c,) * 3, l1=(0.0, 0.0, c)) for c in (0.2, 0.8, 0.05)]
+    at, e = synthetic(fields + [_constant((1.0,) * 3)] * 3)
+    mask = [(e[i][0][0], e[i][0][1]) for i in range(3)]
+    a = box_volume(e[3], (0, 0, 0), (2, 2, 2), weight=1.0, blend_width=0.5, path="/A", shadow_uvw=mask[0])
+    b = box_volume(e[4], (0, 0, 0), (6, 6, 6), weight=0.0, path="/B", shadow_uvw=mask[1])
+    add = box_volume(e[5], (0, 0, 0), (8, 8, 8), additive=True, path="/Add", shadow_uvw=mask[2])
+    p = np.array([[0.9, 0.0, 0.0], [0.0, 0.0, 0.0], [2.5, 0.0, 0.0], [3.5, 0.0, 0.0], [10.0, 0.0, 0.0]])
+    _, _, S = blend.volume_sh([a, b, add], [at.image], p, shadows=True)
+    # 0.1 m inside A's +x face, mask weight 0.2; deep in A; B only; the additive one only; nothing
+    expect = [0.2 * 0.2 + 0.8 * 0.8, 0.2, 0.8, 1.0, 1.0]
+    assert S == pytest.approx(np.repeat(np.array(expect)[:, None], 4, axis=1), abs=2e-3)
+    b.shadow_uvw = None                                 # a volume without a mask counts as 1
+    _, _, S = blend.volume_sh([a, b], [at.image], p[:1], shadows=True)
+    assert S[0] == pytest.approx([0.2 * 0.2 + 0.8] * 4, abs=2e-3)
+    L0, L1 = blend.volume_sh([a, b], [at.image], p[:1])  # without shadows: the SH pair only
+    assert L0[0] == pytest.approx([1.0] * 3, abs=2e-3)

@@ -11,6 +11,10 @@ the smaller volume in world space first, then the prim path).  At a point p:
   every volume is 0, and a lone volume fading into it would darken walls on its faces);
 - outside every volume the volumes give 0 (point light volumes still add).
 
+Baked point-light shadow masks (shadowatlas.py) blend with the same weights as the SH over the
+regular volumes (a volume without a mask counts as 1); additive volumes carry no masks, and
+where the regular weights sum to less than 1 (outside every regular volume) the rest is 1.
+
 Each volume's sample is the trilinear atlas read at uvw = uvwMin + saturate(local + 0.5) *
 uvwScale (per texture), its L1 rotated by `rotation` (row vectors: L1_world = L1 @ rotation,
 rotation = inverse(baked rotation) @ current rotation), both times colour x intensity.
@@ -43,6 +47,7 @@ class RuntimeVolume:
     #                                       1 / (smoothBlending in local units); inf = hard edge
     rotation: np.ndarray = field(default_factory=lambda: np.eye(3))  # L1_world = L1 @ rotation
     atlas: int = 0                        # index into the atlas images
+    shadow_uvw: tuple[np.ndarray, np.ndarray] | None = None   # (uvwMin, uvwScale) of its mask
 
     @property
     def world_volume(self) -> float:
@@ -110,14 +115,25 @@ def sample_volume(v: RuntimeVolume, image: np.ndarray, local: np.ndarray) -> tup
     return L0 * v.colour, L1 * v.colour[:, None]
 
 
+def sample_mask(v: RuntimeVolume, image: np.ndarray, local: np.ndarray) -> np.ndarray:
+    """(N, 4) baked-shadow channels of one volume at local points (ones without a mask)."""
+    if v.shadow_uvw is None:
+        return np.ones((len(local), 4))
+    rel = np.clip(local + 0.5, 0.0, 1.0)
+    return np.clip(sample_trilinear(image, v.shadow_uvw[0] + rel * v.shadow_uvw[1]), 0.0, 1.0)
+
+
 def volume_sh(volumes: list[RuntimeVolume], images: list[np.ndarray], points: np.ndarray,
-              max_overdraw: int = MAX_OVERDRAW) -> tuple[np.ndarray, np.ndarray]:
-    """(L0 (N, 3), L1 (N, 3, 3)) of the volumes at world points (N, 3), blended as above."""
+              max_overdraw: int = MAX_OVERDRAW, shadows: bool = False):
+    """(L0 (N, 3), L1 (N, 3, 3)) of the volumes at world points (N, 3), blended as above; with
+    shadows, also the (N, 4) blended baked-shadow channels."""
     n = len(points)
     L0 = np.zeros((n, 3))
     L1 = np.zeros((n, 3, 3))
+    S = np.zeros((n, 4))                # shadow channels, weighted as the SH
+    covered = np.zeros(n)               # the regular weights summed
     if not volumes or not n:
-        return L0, L1
+        return (L0, L1, np.ones((n, 4))) if shadows else (L0, L1)
     idx = order(volumes)
     locals_ = [points @ volumes[i].world_to_local[:3, :3] + volumes[i].world_to_local[3, :3] for i in idx]
     inside = np.array([np.all(np.abs(l) <= 0.5 + INSIDE_TOLERANCE, axis=1) for l in locals_]).reshape(len(idx), n)
@@ -145,4 +161,9 @@ def volume_sh(volumes: list[RuntimeVolume], images: list[np.ndarray], points: np
                 l0, l1 = sample_volume(v, images[v.atlas], locals_[k][sel])
                 L0[sel] += l0 * w[sel][:, None]
                 L1[sel] += l1 * w[sel][:, None, None]
+                if shadows:
+                    S[sel] += sample_mask(v, images[v.atlas], locals_[k][sel]) * w[sel][:, None]
+                    covered[sel] += w[sel]
+    if shadows:
+        return L0, L1, S + (1.0 - covered)[:, None]
     return L0, L1

@@ -10,6 +10,9 @@ baked times the current rotation).  Sampling is trilinear between texel centres,
 filtering does.  Point light volumes (pointlights.py) are added everywhere within their range.
 The mode (modes.py) turns the summed L0, L1 into E(n)/pi: linear L0 + dot(L1, n) (default),
 geomerics or zh3.
+Inside regular volumes, a light with a baked-shadow slot is multiplied by that channel of
+the volumes' masks, blended with the same weights as the SH (shadowatlas.py; additive volumes
+carry no masks; 1 outside every regular volume).
 """
 from __future__ import annotations
 
@@ -21,7 +24,7 @@ import numpy as np
 from pxr import Usd, UsdGeom
 
 from . import atlas as atlas_io
-from . import blend, modes, pointlights, schema
+from . import blend, modes, pointlights, schema, shadowatlas
 from .blend import sample_trilinear  # noqa: F401  (re-exported)
 from .inputs import volume_settings
 from .errors import BakeError
@@ -153,7 +156,8 @@ def runtime_volumes(stage: Usd.Stage, time=Usd.TimeCode.Default()) -> tuple[list
             uvw_min=_islands(prim, schema.UVW_MIN), uvw_scale=_islands(prim, schema.UVW_SCALE),
             colour=np.array(s[schema.COLOR]) * s[schema.INTENSITY], weight=s[schema.WEIGHT],
             additive=s[schema.ADDITIVE], inv_edge=blend.inv_edge(world, mpu, s[schema.SMOOTH_BLENDING]),
-            rotation=baked_rot.T @ blend.rotation_of(world), atlas=atlases.index(path)))
+            rotation=baked_rot.T @ blend.rotation_of(world), atlas=atlases.index(path),
+            shadow_uvw=shadowatlas.uvw(prim)))
     return out, atlases
 
 
@@ -185,14 +189,15 @@ def evaluate_sh(stage: Usd.Stage | str | os.PathLike, points, time=None) -> tupl
     points = _vectors("points", points)
     volumes, paths = runtime_volumes(stage, _timecode(time))
     images = [_atlas(p) for p in paths]
-    L0, L1 = blend.volume_sh(volumes, images, points)
+    L0, L1, slot_masks = blend.volume_sh(volumes, images, points, shadows=True)
     runtime = runtime_lights(stage)
     if not volumes and not runtime:
         name = stage.GetRootLayer().realPath or stage.GetRootLayer().identifier
         warnings.warn(f"{name}: no baked light volumes and no packed point lights: evaluate gives zeros "
                       "(run usdlightvol.bake first)", UserWarning, stacklevel=3)
     if runtime and len(points):
-        p0, p1 = pointlights.evaluate_lights(runtime, points)
+        shadow = shadowatlas.light_factors(runtime, slot_masks)     # None: no baked shadows
+        p0, p1 = pointlights.evaluate_lights(runtime, points, **({} if shadow is None else {"shadow": shadow}))
         L0 += p0
         L1 += p1
     return L0, L1

@@ -20,6 +20,8 @@ from pxr import Usd, UsdGeom, UsdLux
 
 from . import schema
 from .errors import BakeError
+from .pointlights import BAKED_SHADOWS
+from .shadowmask import SHADOWS_SCALE
 
 _FLOATS = ("float", "double", "half")
 MAX_RANGE = 1e18                 # pointLightVolume:range: its square must fit a float32
@@ -40,6 +42,7 @@ VOLUME_INPUTS: dict[str, tuple[tuple[str, ...], str]] = {
     schema.SHADOWS: (_FLOATS, "float"),
     schema.HIGHLIGHTS: (_FLOATS, "float"),
     schema.DERING: (("token",), "token"),
+    SHADOWS_SCALE: (_FLOATS, "float"),
 }
 
 LIGHT_INPUTS: dict[str, tuple[tuple[str, ...], str]] = {
@@ -65,6 +68,7 @@ LIGHT_INPUTS: dict[str, tuple[tuple[str, ...], str]] = {
 POINT_LIGHT_INPUTS: dict[str, tuple[tuple[str, ...], str]] = {
     schema.PLV_RANGE: (_FLOATS, "float"),
     schema.PLV_CUTOFF: (_FLOATS, "float"),
+    BAKED_SHADOWS: (("bool",), "bool"),
 }
 
 
@@ -121,6 +125,9 @@ def check_volume(prim: Usd.Prim, time: Usd.TimeCode = Usd.TimeCode.Default()) ->
     if dering is not None and str(dering) not in schema.DERING_TOKENS:
         raise BakeError(f"{prim.GetPath()}: {schema.DERING} must be one of {', '.join(schema.DERING_TOKENS)}, "
                         f"got {str(dering)!r}")
+    scale = values[SHADOWS_SCALE]
+    if scale is not None and not (math.isfinite(scale) and scale > 0):
+        raise BakeError(f"{prim.GetPath()}: {SHADOWS_SCALE} must be > 0 and finite, got {scale}")
 
 
 def volume_settings(prim: Usd.Prim, time: Usd.TimeCode = Usd.TimeCode.Default()) -> dict:

@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from pxr import Usd, UsdGeom, UsdLux
 
-from . import sampling
+from . import kernels, sampling
 from .dome import DomeMap, resolve_format
 from .errors import BakeError
 from .volumes import gf_to_numpy
@@ -228,6 +228,11 @@ class AreaLight(Light):
         return _unit(-np.cross(self.ex, self.ey))
 
     def sample(self, p, u):
+        if self.shape == "rect" and kernels.active():
+            wi, dist, fac, pdf = kernels.rect_sample(np.ascontiguousarray(p, np.float64), np.ascontiguousarray(u),
+                                                     self.centre, self.ex, self.ey, SPHERICAL_RECT_MIN_SOLID_ANGLE)
+            value = fac[:, None] * self.radiance if self.shaping is None else self._shape(-wi) * fac[:, None]
+            return LightSample(wi, dist, value, pdf)
         s = self._sample_rect(p, u) if self.shape == "rect" else self._sample_area(p, u)
         if s.pdf is None:
             s.pdf = self.pdf(p, s.wi)
@@ -279,6 +284,9 @@ class AreaLight(Light):
         return t, n
 
     def pdf(self, p, wi):
+        if self.shape == "rect" and kernels.active():
+            return kernels.rect_pdf(np.ascontiguousarray(p, np.float64), np.ascontiguousarray(wi, np.float64),
+                                    self.centre, self.ex, self.ey, SPHERICAL_RECT_MIN_SOLID_ANGLE)
         if self.shape == "cylinder":
             t, n = self._hit_cylinder(p, wi)
         else:

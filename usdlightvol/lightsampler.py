@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from . import kernels
 from .lights import Light, LightSample, PointLight, SphereLight, point_geometry, sphere_hit, sphere_pdf, sphere_sample
 
 
@@ -65,7 +66,8 @@ class LightSet:
         for kind, rows, li in self._groups(idx):
             li_rows = idx[rows]
             if kind == 1:
-                wi, dist, solid = sphere_sample(p[rows], u[rows], self.centre[li_rows], self.size[li_rows])
+                wi, dist, solid = (kernels.sphere_sample if kernels.active() else sphere_sample)(
+                    p[rows], np.ascontiguousarray(u[rows]), self.centre[li_rows], self.size[li_rows])
                 with np.errstate(divide="ignore"):
                     pdf = np.where(solid > 0, 1.0 / np.where(solid > 0, solid, 1.0), 0.0)
                 value = self.radiance[li_rows] * solid[:, None]
@@ -83,7 +85,8 @@ class LightSet:
         out = np.zeros(len(p))
         for kind, rows, li in self._groups(idx):
             if kind == 1:
-                out[rows] = sphere_pdf(p[rows], wi[rows], self.centre[idx[rows]], self.size[idx[rows]])
+                out[rows] = (kernels.sphere_pdf if kernels.active() else sphere_pdf)(
+                    p[rows], wi[rows], self.centre[idx[rows]], self.size[idx[rows]])
             elif kind == 2:
                 out[rows] = np.inf
             else:

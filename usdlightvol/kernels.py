@@ -1,0 +1,300 @@
+"""Compiled inner loops (numba, `@njit(nogil=True, cache=True)`) for the integrator's hot steps.
+
+Each kernel is a loop over points that computes what a chain of numpy calls computed, in one
+pass, with the GIL released (so the integrator's threads run their kernels on both cores while
+others wait on Embree).  The numpy code they replace stays in place beside each call (lights.py,
+lightsampler.py, sampling.py, integrate.py) and runs when numba cannot be imported or when
+`ENABLED` is set False (the benchmark's "numpy" rows, tests/test_kernels.py comparing both);
+both give the same numbers to rounding.
+
+Conventions are the callers': float64 everywhere, unit directions, solid-angle pdfs per
+steradian, rectangle lights emitting along -cross(ex, ey) (lights.AreaLight).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+try:                                        # pragma: no cover - depends on the environment
+    import numba
+    _njit = numba.njit(nogil=True, cache=True)
+    COMPILED = True
+except Exception:                           # ImportError, or a numba that does not fit this numpy
+    numba = None
+    COMPILED = False
+
+    def _njit(f):
+        return f
+
+ENABLED = COMPILED          # switch: the compiled kernels (True) or the numpy code paths (False)
+
+
+def active() -> bool:
+    """True when the compiled kernels are to be used."""
+    return COMPILED and ENABLED
+
+
+# -- small helpers (inlined by numba) -------------------------------------------------------
+@_njit
+def _basis(nx, ny, nz):
+    """Duff et al. 2017 tangents (tx, ty, tz, bx, by, bz), as sampling.orthonormal_basis."""
+    sign = 1.0 if nz >= 0.0 else -1.0
+    a = -1.0 / (sign + nz)
+    b = nx * ny * a
+    return (1.0 + sign * nx * nx * a, sign * b, -sign * nx, b, sign + ny * ny * a, -ny)
+
+
+@_njit
+def _sign(x):
+    return 1.0 if x > 0 else (-1.0 if x < 0 else 0.0)
+
+
+@_njit
+def _acos_clip(x):
+    if x != x:
+        return x
+    return math.acos(min(1.0, max(-1.0, x)))
+
+
+# -- direction sampling -----------------------------------------------------------------------
+@_njit
+def uniform_sphere(u):
+    """(N, 3) uniform directions from u (N, >=2) (sampling.uniform_sphere)."""
+    n = u.shape[0]
+    out = np.empty((n, 3))
+    for i in range(n):
+        z = 1.0 - 2.0 * u[i, 0]
+        r = math.sqrt(max(0.0, 1.0 - z * z))
+        phi = 2.0 * math.pi * u[i, 1]
+        out[i, 0] = r * math.cos(phi)
+        out[i, 1] = r * math.sin(phi)
+        out[i, 2] = z
+    return out
+
+
+@_njit
+def cosine_hemisphere(u, nrm):
+    """((N, 3) cosine-distributed directions about unit normals, (N,) pdf cos/pi), as
+    sampling.cosine_hemisphere (concentric disk) and the integrator's pdf."""
+    n = u.shape[0]
+    out = np.empty((n, 3))
+    pdf = np.empty(n)
+    for i in range(n):
+        a = 2.0 * u[i, 0] - 1.0
+        b = 2.0 * u[i, 1] - 1.0
+        if a == 0.0 and b == 0.0:
+            r, th = a, 0.0
+        elif abs(a) > abs(b):
+            r, th = a, (math.pi / 4) * (b / a)
+        else:
+            r, th = b, (math.pi / 2) - (math.pi / 4) * (a / b)
+        dx, dy = r * math.cos(th), r * math.sin(th)
+        dz = math.sqrt(max(0.0, 1.0 - (dx * dx + dy * dy)))
+        tx, ty, tz, bx, by, bz = _basis(nrm[i, 0], nrm[i, 1], nrm[i, 2])
+        wx = dx * tx + dy * bx + dz * nrm[i, 0]
+        wy = dx * ty + dy * by + dz * nrm[i, 1]
+        wz = dx * tz + dy * bz + dz * nrm[i, 2]
+        out[i, 0], out[i, 1], out[i, 2] = wx, wy, wz
+        pdf[i] = max(wx * nrm[i, 0] + wy * nrm[i, 1] + wz * nrm[i, 2], 0.0) / math.pi
+    return out, pdf
+
+
+# -- rectangle lights (lights.AreaLight, shape "rect") ------------------------------------------
+@_njit
+def _rect_setup(px, py, pz, cx, cy, cz, x, y, z, lx, ly):
+    """Spherical-rectangle quantities of the rectangle with corner c seen from p
+    (lights._rect_spherical_setup): x0, y0, z0, x1, y1, b0, b1, k, S, use."""
+    dx, dy, dz = cx - px, cy - py, cz - pz
+    x0 = dx * x[0] + dy * x[1] + dz * x[2]
+    y0 = dx * y[0] + dy * y[1] + dz * y[2]
+    zc = dx * z[0] + dy * z[1] + dz * z[2]
+    z0 = -abs(zc)
+    x1, y1 = x0 + lx, y0 + ly
+    z2 = z0 * z0
+    rx0, rx1 = math.sqrt(z2 + x0 * x0), math.sqrt(z2 + x1 * x1)
+    ry0, ry1 = math.sqrt(z2 + y0 * y0), math.sqrt(z2 + y1 * y1)
+    g0 = _acos_clip(y0 * x1 / (ry0 * rx1)) if ry0 * rx1 != 0 else math.nan
+    g1 = _acos_clip(-x1 * y1 / (rx1 * ry1)) if rx1 * ry1 != 0 else math.nan
+    g2 = _acos_clip(x0 * y1 / (ry1 * rx0)) if ry1 * rx0 != 0 else math.nan
+    g3 = _acos_clip(-x0 * y0 / (rx0 * ry0)) if rx0 * ry0 != 0 else math.nan
+    b0 = -y0 / ry0 if ry0 != 0 else math.nan
+    b1 = y1 / ry1 if ry1 != 0 else math.nan
+    k = 2.0 * math.pi - g2 - g3
+    s = g0 + g1 - k
+    use = (zc > 1e-9 * max(lx, ly)) and (s > 1e-3) and math.isfinite(s)
+    return x0, y0, z0, x1, y1, b0, b1, k, s, use
+
+
+@_njit
+def _rect_frame(ex, ey):
+    nx_, ny_ = math.sqrt(ex[0] ** 2 + ex[1] ** 2 + ex[2] ** 2), math.sqrt(ey[0] ** 2 + ey[1] ** 2 + ey[2] ** 2)
+    x = ex / nx_
+    y = ey / ny_
+    z = np.array([x[1] * y[2] - x[2] * y[1], x[2] * y[0] - x[0] * y[2], x[0] * y[1] - x[1] * y[0]])
+    c = np.array([ex[1] * ey[2] - ex[2] * ey[1], ex[2] * ey[0] - ex[0] * ey[2], ex[0] * ey[1] - ex[1] * ey[0]])
+    cn = math.sqrt(c[0] ** 2 + c[1] ** 2 + c[2] ** 2)
+    return x, y, z, 2.0 * nx_, 2.0 * ny_, -c / cn, 4.0 * cn
+
+
+@_njit
+def _near(px, py, pz, centre, z, lx, ly, min_solid):
+    dx, dy, dz = centre[0] - px, centre[1] - py, centre[2] - pz
+    dc2 = dx * dx + dy * dy + dz * dz
+    return (dx * z[0] + dy * z[1] + dz * z[2]) * lx * ly > min_solid * dc2 * math.sqrt(dc2)
+
+
+@_njit
+def rect_sample(p, u, centre, ex, ey, min_solid):
+    """Sample a one-sided rectangle from points p (N, 3) with u (N, >=2), as
+    lights.AreaLight._sample_rect: uniform in its solid angle where that is large enough
+    (Urena et al. 2013), else uniform by area.  Returns (wi (N, 3), dist (N,), factor (N,),
+    pdf (N,)): value = radiance x factor (the solid angle, or area cos / d^2)."""
+    n = p.shape[0]
+    wi = np.empty((n, 3))
+    dist = np.empty(n)
+    fac = np.empty(n)
+    pdf = np.empty(n)
+    x, y, z, lx, ly, nrm, area = _rect_frame(ex, ey)
+    corner = centre - ex - ey
+    for i in range(n):
+        px, py, pz = p[i, 0], p[i, 1], p[i, 2]
+        done = False
+        if _near(px, py, pz, centre, z, lx, ly, min_solid):
+            x0, y0, z0, x1, y1, b0, b1, k, s, use = _rect_setup(px, py, pz, corner[0], corner[1], corner[2],
+                                                               x, y, z, lx, ly)
+            if use:
+                au = u[i, 0] * s + k
+                sin_au = math.sin(au)
+                fu = (math.cos(au) * b0 - b1) / (sin_au if abs(sin_au) > 1e-12 else 1e-12)
+                cu = min(1.0, max(-1.0, _sign(fu) / math.sqrt(fu * fu + b0 * b0)))
+                xu = min(x1, max(x0, -(cu * z0) / math.sqrt(max(1.0 - cu * cu, 1e-300))))
+                dd2 = xu * xu + z0 * z0
+                h0 = y0 / math.sqrt(dd2 + y0 * y0)
+                h1 = y1 / math.sqrt(dd2 + y1 * y1)
+                hv = h0 + u[i, 1] * (h1 - h0)
+                hv2 = hv * hv
+                yv = hv * math.sqrt(dd2) / math.sqrt(max(1.0 - hv2, 1e-300)) if hv2 < 1.0 - 1e-12 else y1
+                zz = -z0
+                d = math.sqrt(xu * xu + yv * yv + z0 * z0)
+                for c in range(3):
+                    wi[i, c] = (xu * x[c] + yv * y[c] + zz * z[c]) / d
+                dist[i] = d
+                fac[i] = s
+                pdf[i] = 1.0 / s
+                done = True
+        if not done:                                      # uniform by area (_sample_area)
+            a, b = 2.0 * u[i, 0] - 1.0, 2.0 * u[i, 1] - 1.0
+            qx = centre[0] + a * ex[0] + b * ey[0] - px
+            qy = centre[1] + a * ex[1] + b * ey[1] - py
+            qz = centre[2] + a * ex[2] + b * ey[2] - pz
+            d = math.sqrt(qx * qx + qy * qy + qz * qz)
+            ds = max(d, 1e-12)
+            wx, wy, wz = qx / ds, qy / ds, qz / ds
+            cos_l = -(wx * nrm[0] + wy * nrm[1] + wz * nrm[2])
+            g = area * cos_l / (ds * ds) if cos_l > 0 else 0.0
+            wi[i, 0], wi[i, 1], wi[i, 2] = wx, wy, wz
+            dist[i] = d
+            fac[i] = g
+            pdf[i] = 1.0 / g if g > 0 else 0.0
+    return wi, dist, fac, pdf
+
+
+@_njit
+def rect_pdf(p, w, centre, ex, ey, min_solid):
+    """(N,) solid-angle pdf of rect_sample from p toward unit w (lights.AreaLight.pdf, rect)."""
+    n = p.shape[0]
+    out = np.zeros(n)
+    x, y, z, lx, ly, nrm, area = _rect_frame(ex, ey)
+    corner = centre - ex - ey
+    sx = ex[0] ** 2 + ex[1] ** 2 + ex[2] ** 2
+    sy = ey[0] ** 2 + ey[1] ** 2 + ey[2] ** 2
+    for i in range(n):
+        px, py, pz = p[i, 0], p[i, 1], p[i, 2]
+        denom = w[i, 0] * nrm[0] + w[i, 1] * nrm[1] + w[i, 2] * nrm[2]
+        ok = False
+        t = 0.0
+        if denom < 0:
+            t = ((centre[0] - px) * nrm[0] + (centre[1] - py) * nrm[1] + (centre[2] - pz) * nrm[2]) / denom
+            if t > 0 and math.isfinite(t):
+                qx = px + w[i, 0] * t - centre[0]
+                qy = py + w[i, 1] * t - centre[1]
+                qz = pz + w[i, 2] * t - centre[2]
+                a = (qx * ex[0] + qy * ex[1] + qz * ex[2]) / sx
+                b = (qx * ey[0] + qy * ey[1] + qz * ey[2]) / sy
+                ok = max(abs(a), abs(b)) <= 1.0
+        use = False
+        s = 0.0
+        if _near(px, py, pz, centre, z, lx, ly, min_solid):
+            r = _rect_setup(px, py, pz, corner[0], corner[1], corner[2], x, y, z, lx, ly)
+            s, use = r[8], r[9]
+        if use:
+            out[i] = 1.0 / s if ok else 0.0
+        elif ok:
+            cos_l = abs(denom)
+            out[i] = t * t / (area * cos_l) if cos_l > 0 else 0.0
+    return out
+
+
+# -- sphere lights (lights.sphere_sample / sphere_pdf, per-point centres) ------------------------
+@_njit
+def sphere_sample(p, u, centre, radius):
+    """(wi, distance to the surface, solid angle) uniform in the cone each sphere subtends
+    from p; 0 solid angle inside (lights.sphere_sample)."""
+    n = p.shape[0]
+    wi = np.empty((n, 3))
+    dist = np.empty(n)
+    solid = np.empty(n)
+    for i in range(n):
+        ax, ay, az = centre[i, 0] - p[i, 0], centre[i, 1] - p[i, 1], centre[i, 2] - p[i, 2]
+        r = radius[i]
+        dc = math.sqrt(ax * ax + ay * ay + az * az)
+        outside = dc > r
+        dcs = dc if outside else 1.0
+        ax, ay, az = ax / dcs, ay / dcs, az / dcs
+        s2 = min((r / dcs) ** 2, 1.0)
+        omc = s2 / (1.0 + math.sqrt(1.0 - s2))
+        cos_t = 1.0 - u[i, 0] * omc
+        sin_t = math.sqrt(max(0.0, 1.0 - cos_t * cos_t))
+        phi = 2.0 * math.pi * u[i, 1]
+        lx, ly = sin_t * math.cos(phi), sin_t * math.sin(phi)
+        tx, ty, tz, bx, by, bz = _basis(ax, ay, az)
+        wx = lx * tx + ly * bx + cos_t * ax
+        wy = lx * ty + ly * by + cos_t * ay
+        wz = lx * tz + ly * bz + cos_t * az
+        wi[i, 0], wi[i, 1], wi[i, 2] = wx, wy, wz
+        b = (wx * ax + wy * ay + wz * az) * dcs
+        disc = max(r * r - (dcs * dcs - b * b), 0.0)
+        t = max(b - math.sqrt(disc), 0.0)
+        dist[i] = t if outside else 0.0
+        solid[i] = 2.0 * math.pi * omc if outside else 0.0
+    return wi, dist, solid
+
+
+@_njit
+def sphere_pdf(p, w, centre, radius):
+    """(N,) 1 / solid angle where w lies in the cone of sphere i seen from p (else 0)."""
+    n = p.shape[0]
+    out = np.zeros(n)
+    for i in range(n):
+        ax, ay, az = centre[i, 0] - p[i, 0], centre[i, 1] - p[i, 1], centre[i, 2] - p[i, 2]
+        r = radius[i]
+        dc = math.sqrt(ax * ax + ay * ay + az * az)
+        if dc <= r:
+            continue
+        s2 = min((r / dc) ** 2, 1.0)
+        omc = s2 / (1.0 + math.sqrt(1.0 - s2))
+        if (w[i, 0] * ax + w[i, 1] * ay + w[i, 2] * az) / dc >= 1.0 - omc and omc > 0:
+            out[i] = 1.0 / (2.0 * math.pi * omc)
+    return out
+
+
+# -- accumulation --------------------------------------------------------------------------------
+@_njit
+def scatter_add(acc, rows, values, scale):
+    """acc[rows[i]] += values[i] * scale[i] (rows may repeat; np.add.at without its overhead)."""
+    for i in range(rows.shape[0]):
+        r = rows[i]
+        s = scale[i]
+        for c in range(acc.shape[1]):
+            acc[r, c] += values[i, c] * s

@@ -102,3 +102,51 @@ def test_scatter_add_matches_add_at():
     ref = np.zeros((10, 3))
     np.add.at(ref, rows, v * s[:, None])
     np.testing.assert_allclose(acc, ref, rtol=1e-12)
+
+
+def _mixed_stage():
+    """A closed room (one-sided walls seen from inside, a double-sided card), a rect light, a
+    sphere light and an emissive quad: every kernel of the path loop runs."""
+    from pxr import UsdLux
+
+    from scenes import cube, material, new_stage, place, quad
+    st = new_stage()
+    cube(st, "/Room", size=4.0, inward=True, mat=material(st, "/W", (0.7, 0.6, 0.5)))
+    quad(st, "/Card", (0.5, -0.5, 0), 0.4, normal_axis=0, mat=material(st, "/C", (0.3, 0.8, 0.3)), double_sided=True)
+    quad(st, "/Glow", (-1, 1.9, 0), 0.3, normal_axis=1, up=False, mat=material(st, "/E", (0, 0, 0), (5.0, 4.0, 3.0)))
+    rect = place(UsdLux.RectLight.Define(st, "/Rect"), translate=(0.8, 1.9, 0.5), rotate=(-90, 0, 0))
+    rect.CreateWidthAttr(0.6)
+    rect.CreateHeightAttr(0.4)
+    rect.CreateIntensityAttr(20.0)
+    ball = place(UsdLux.SphereLight.Define(st, "/Ball"), translate=(-0.5, 0.0, 1.0))
+    ball.CreateRadiusAttr(0.1)
+    ball.CreateIntensityAttr(50.0)
+    return st
+
+
+def test_integrator_compiled_and_numpy_paths_agree():
+    from usdlightvol.integrate import ProbeIntegrator
+    from usdlightvol.scene import read_scene
+    from usdlightvol.trace import Tracer
+
+    scene = read_scene(_mixed_stage())
+    pts = np.array([[0.0, 0.0, 0.0], [1.2, -1.0, 0.3], [-1.5, 1.5, -1.5], [0.5, -0.5, 0.0]]) - scene.origin
+    out = []
+    for on in (True, False):
+        kernels.ENABLED = on
+        try:
+            integ = ProbeIntegrator(scene, Tracer(scene.vertices, scene.triangles), 256, seed=3, threads=1)
+            out.append(integ.run(pts, "/probe"))
+        finally:
+            kernels.ENABLED = kernels.COMPILED
+    a, b = out
+    assert np.all(a.L0 > 0)
+    np.testing.assert_allclose(a.L0, b.L0, rtol=1e-9)
+    np.testing.assert_allclose(a.L1, b.L1, rtol=1e-9, atol=1e-12 * float(a.L0.max()))
+    np.testing.assert_allclose(a.se_L0, b.se_L0, rtol=1e-6)
+    np.testing.assert_array_equal(a.backface, b.backface)
+
+
+def test_float_error_constant_is_the_tracers():
+    from usdlightvol import trace
+    assert kernels.FLOAT_ERROR == trace.FLOAT_ERROR

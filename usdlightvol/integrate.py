@@ -25,7 +25,7 @@ from typing import Callable
 
 import numpy as np
 
-from . import sampling, stopping, validity
+from . import kernels, sampling, stopping, validity
 from .emitters import emissive_lights
 from .lighthits import LightHits
 from .lightsampler import LightSampler, LightSet
@@ -52,6 +52,8 @@ PROBE_LIGHT_SAMPLES = 1
 # (well above the validity threshold, so borderline probes are baked).
 PREPASS_RAYS = 128
 SKIP_INSIDE_FRACTION = 0.5
+_NO_NORMALS = np.zeros((0, 3))      # kernels.nee_weights: a probe (no receiver normal)
+_NO_NUMBERS = np.zeros(0)
 
 
 @dataclass
@@ -276,7 +278,7 @@ class ProbeIntegrator:
         p = np.repeat(pts, k * m, axis=0)
         npaths = len(p)
         c0 = np.zeros((npaths, 3))          # radiance along the primary direction (MIS-weighted)
-        w0 = sampling.uniform_sphere(u[:, 0:2])
+        w0 = kernels.uniform_sphere(u[:, 0:2]) if kernels.active() else sampling.uniform_sphere(u[:, 0:2])
         # the probe's light sample, MIS against its uniform direction sampling (pdf 1/4pi)
         kl = self.probe_light_samples
         # every sample of a probe shares its point: pick lights from each probe's own table
@@ -341,6 +343,14 @@ class ProbeIntegrator:
             u3 = rng.random((n, 3))
         lidx, pick = picker[0].sample(picker[1], u3[:, 0]) if picker else self.sampler.sample(o, u3[:, 0], ns)
         ls = self.lightset.sample(lidx, o, u3[:, 1:3])
+        if kernels.active():
+            idx, scale = kernels.nee_weights(_NO_NORMALS if ns is None else ns, ls.wi, ls.value, ls.pdf, pick,
+                                             float(count), self.lightset.hittable[lidx], self._allowed(lidx, link))
+            if len(idx):
+                keep = ~self.tracer.occluded(o[idx], ls.wi[idx], ls.dist[idx] - self.eps)
+                idx = idx[keep]
+                out[idx] = ls.value[idx] * scale[keep][:, None]
+            return out, ls.wi
         if ns is None:
             cos = np.ones(n)
             pdf_dir = np.full(n, INV_4PI)
@@ -387,7 +397,10 @@ class ProbeIntegrator:
                     ray, lid, le = ray[ok], lid[ok], le[ok]
                     pl = self._pmf(picker, pid, ray, o, lid, nv) * self.lightset.pdf(lid, o[ray], d[ray])
                     w = sampling.power_heuristic(pdf_d[ray], nl * pl)
-                    np.add.at(c0, pid[ray], beta[ray] * le * w[:, None])
+                    if kernels.active():
+                        kernels.scatter_add(c0, pid[ray], beta[ray] * le, w)
+                    else:
+                        np.add.at(c0, pid[ray], beta[ray] * le * w[:, None])
             miss = np.nonzero(~hits.hit)[0]
             if self.dome_ids and len(miss):
                 for di in self.dome_ids:
@@ -402,50 +415,68 @@ class ProbeIntegrator:
                     c0[pid[m]] += beta[m] * dome.radiance_along(d[m]) * w[:, None]
             if self.tracer.empty:
                 break
-            tri = np.where(hits.hit, hits.prim, 0)
-            ng = self.normals[tri]
-            front = np.einsum("ij,ij->i", ng, d) < 0
-            two = sc.double_sided[tri]
-            if depth == 0:
-                backface[pid[hits.hit & ~front & ~two]] = True
-            keep = np.nonzero(hits.hit & (front | two))[0]   # back faces of one-sided meshes are black
+            if kernels.active():
+                # hit point, normal toward the ray, offset origin for the shadow rays and the
+                # continuation (both leave along ns); back faces of one-sided meshes are black
+                keep, o_next, ns, back = kernels.surface_hits(o, d, hits.prim, hits.t, hits.error, self.normals,
+                                                              sc.double_sided)
+                if depth == 0 and len(back):
+                    backface[pid[back]] = True
+            else:
+                tri = np.where(hits.hit, hits.prim, 0)
+                ng = self.normals[tri]
+                front = np.einsum("ij,ij->i", ng, d) < 0
+                two = sc.double_sided[tri]
+                if depth == 0:
+                    backface[pid[hits.hit & ~front & ~two]] = True
+                keep = np.nonzero(hits.hit & (front | two))[0]
             if not len(keep):
                 break
-            em = self.emitter_of[tri[keep]]
+            tri_k = hits.prim[keep]
+            em = self.emitter_of[tri_k]
             hit_em = np.nonzero(em >= 0)[0]
             if len(hit_em):                                  # emissive triangles, MIS vs their sampling
                 k = keep[hit_em]
-                cos_l = np.abs(np.einsum("ij,ij->i", d[k], ng[k]))
+                cos_l = np.abs(np.einsum("ij,ij->i", d[k], self.normals[tri_k[hit_em]]))
                 with np.errstate(divide="ignore", invalid="ignore"):
-                    pa = np.where(cos_l > 0, self.emit_area_pdf[tri[k]] * hits.t[k] ** 2 / cos_l, 0.0)
+                    pa = np.where(cos_l > 0, self.emit_area_pdf[tri_k[hit_em]] * hits.t[k] ** 2 / cos_l, 0.0)
                 pl = self._pmf(picker, pid, k, o, em[hit_em], nv) * pa
                 w = sampling.power_heuristic(pdf_d[k], nl * pl)
-                c0[pid[k]] += beta[k] * sc.emission[tri[k]] * w[:, None]
-            pid, d, beta, tri, ng, front = pid[keep], d[keep], beta[keep], tri[keep], ng[keep], front[keep]
-            x = o[keep] + d * hits.t[keep][:, None]
+                c0[pid[k]] += beta[k] * sc.emission[tri_k[hit_em]] * w[:, None]
+            if not kernels.active():
+                x = o[keep] + d[keep] * hits.t[keep][:, None]
+                ns = np.where(front[keep][:, None], ng[keep], -ng[keep])
+                o_next = offset_along(x, ns, hits.error[keep])
+            pid, d, beta, tri = pid[keep], d[keep], beta[keep], tri_k
             nl, picker = 1, None
-            ns = np.where(front[:, None], ng, -ng)
             albedo = sc.albedo[tri]
-            # one offset origin serves the shadow rays and the continuation (both leave along ns)
-            o = offset_along(x, ns, hits.error[keep])
+            o = o_next
             link = sc.prim_of[tri]
             qd = QMC_PER_VERTEX * (1 + depth) if (u is not None and depth < QMC_BOUNCES) else None
             self._surface_nee(o, ns, link, beta * albedo / np.pi, pid, rng, c0, u[pid, qd:qd + 3] if qd else None)
             depth += 1
             if self.max_depth is not None and depth >= self.max_depth:
                 break
-            beta = beta * albedo
-            m = beta.max(axis=1)
-            alive = m > 0
-            if depth >= RR_START:
-                q = np.maximum(0.0, 1.0 - m)
-                alive &= rng.random(len(pid)) >= q
-                beta = beta / np.where(q < 1.0, 1.0 - q, 1.0)[:, None]
-            a = np.nonzero(alive)[0]
+            if kernels.active():
+                rr = depth >= RR_START
+                a, beta = kernels.roulette(beta, albedo, rr, rng.random(len(pid)) if rr else _NO_NUMBERS)
+            else:
+                beta = beta * albedo
+                m = beta.max(axis=1)
+                alive = m > 0
+                if depth >= RR_START:
+                    q = np.maximum(0.0, 1.0 - m)
+                    alive &= rng.random(len(pid)) >= q
+                    beta = beta / np.where(q < 1.0, 1.0 - q, 1.0)[:, None]
+                a = np.nonzero(alive)[0]
             pid, o, beta, ns, link = pid[a], o[a], beta[a], ns[a], link[a]
             nv = ns
-            d = sampling.cosine_hemisphere(u[pid, qd + 3:qd + 5] if qd else rng.random((len(a), 2)), ns)
-            pdf_d = np.maximum(np.einsum("ij,ij->i", d, ns), 0.0) / np.pi
+            ud = u[pid, qd + 3:qd + 5] if qd else rng.random((len(a), 2))
+            if kernels.active():
+                d, pdf_d = kernels.cosine_hemisphere(ud, ns)
+            else:
+                d = sampling.cosine_hemisphere(ud, ns)
+                pdf_d = np.maximum(np.einsum("ij,ij->i", d, ns), 0.0) / np.pi
 
     def _pmf(self, picker, pid, rows, o, lid, nv):
         """Pick probability of lights lid at the vertices o[rows] (normals nv[rows] or None)

@@ -298,3 +298,130 @@ def scatter_add(acc, rows, values, scale):
         s = scale[i]
         for c in range(acc.shape[1]):
             acc[r, c] += values[i, c] * s
+
+
+# -- path vertices (integrate.ProbeIntegrator._paths) --------------------------------------------
+FLOAT_ERROR = 8.0 * 2.0 ** -24      # trace.FLOAT_ERROR (checked equal in tests/test_kernels.py)
+
+
+@_njit
+def surface_hits(o, d, prim, t, err, normals, double_sided):
+    """The surface step after a closest-hit batch.  Per ray that hit the front of a triangle
+    (or either side of a double-sided one): its index in `keep`, the shading normal ns (the
+    geometric normal turned toward the ray's origin) and the next origin, hit point o + d t
+    moved along ns by err + 2 FLOAT_ERROR |x|_1 (trace.offset_along).  `back`: rays that hit
+    the back of a one-sided triangle (black)."""
+    n = prim.shape[0]
+    keep = np.empty(n, np.int64)
+    back = np.empty(n, np.int64)
+    org = np.empty((n, 3))
+    ns = np.empty((n, 3))
+    nk = 0
+    nb = 0
+    for i in range(n):
+        tri = prim[i]
+        if tri < 0:
+            continue
+        gx, gy, gz = normals[tri, 0], normals[tri, 1], normals[tri, 2]
+        front = gx * d[i, 0] + gy * d[i, 1] + gz * d[i, 2] < 0
+        if not front and not double_sided[tri]:
+            back[nb] = i
+            nb += 1
+            continue
+        if not front:
+            gx, gy, gz = -gx, -gy, -gz
+        ti = t[i]
+        x0, x1, x2 = o[i, 0] + d[i, 0] * ti, o[i, 1] + d[i, 1] * ti, o[i, 2] + d[i, 2] * ti
+        off = err[i] + 2.0 * FLOAT_ERROR * (abs(x0) + abs(x1) + abs(x2))
+        org[nk, 0], org[nk, 1], org[nk, 2] = x0 + gx * off, x1 + gy * off, x2 + gz * off
+        ns[nk, 0], ns[nk, 1], ns[nk, 2] = gx, gy, gz
+        keep[nk] = i
+        nk += 1
+    return keep[:nk], org[:nk], ns[:nk], back[:nb]
+
+
+@_njit
+def roulette(beta, albedo, use_rr, u):
+    """beta *= albedo, then (use_rr) Russian roulette with survival min(1, max channel),
+    dividing the survivors' throughput by it.  Returns (indices alive, new beta (N, 3))."""
+    n = beta.shape[0]
+    out = np.empty((n, 3))
+    alive = np.empty(n, np.int64)
+    na = 0
+    for i in range(n):
+        b0, b1, b2 = beta[i, 0] * albedo[i, 0], beta[i, 1] * albedo[i, 1], beta[i, 2] * albedo[i, 2]
+        m = max(b0, max(b1, b2))
+        ok = m > 0
+        if use_rr:
+            q = max(0.0, 1.0 - m)
+            ok = ok and u[i] >= q
+            if q < 1.0:
+                s = 1.0 - q
+                b0, b1, b2 = b0 / s, b1 / s, b2 / s
+        out[i, 0], out[i, 1], out[i, 2] = b0, b1, b2
+        if ok:
+            alive[na] = i
+            na += 1
+    return alive[:na], out
+
+
+@_njit
+def nee_weights(ns, wi, value, lpdf, pick, count, hittable, allowed):
+    """Light samples worth a shadow ray and their scale w cos / pick, at probes (ns with 0
+    rows: the uniform direction pdf 1/4pi, cos 1) or surfaces (cosine pdf about ns).  w is the
+    power-heuristic weight of light sampling (count samples per direction sample) against the
+    vertex's direction sampling, 1 for lights rays cannot hit.  Returns (indices, scale)."""
+    n = wi.shape[0]
+    idx = np.empty(n, np.int64)
+    scale = np.empty(n)
+    k = 0
+    probe = ns.shape[0] == 0
+    for i in range(n):
+        if probe:
+            cos = 1.0
+            pd = 1.0 / (4.0 * math.pi)
+        else:
+            cos = ns[i, 0] * wi[i, 0] + ns[i, 1] * wi[i, 1] + ns[i, 2] * wi[i, 2]
+            pd = max(cos, 0.0) / math.pi
+        if not (cos > 0 and pick[i] > 0 and allowed[i]):
+            continue
+        if not (value[i, 0] > 0 or value[i, 1] > 0 or value[i, 2] > 0):
+            continue
+        w = 1.0
+        if hittable[i]:
+            pa = count * pick[i] * lpdf[i]
+            if pa > 0:
+                r = pd / pa                       # pa = inf (delta) gives r = 0, w = 1
+                w = 1.0 / (1.0 + r * r)
+            else:
+                w = 0.0
+        idx[k] = i
+        scale[k] = w * cos / pick[i]
+        k += 1
+    return idx[:k], scale[:k]
+
+
+@_njit
+def rect_hit(o, d, tmax, centre, ex, ey):
+    """(N,) distance to the emitting (front) side of a rectangle along rays, inf on a miss, at
+    or beyond tmax, or from behind (lights.AreaLight.hit, rect)."""
+    n = o.shape[0]
+    out = np.full(n, np.inf)
+    x, y, z, lx, ly, nrm, area = _rect_frame(ex, ey)
+    sx = ex[0] ** 2 + ex[1] ** 2 + ex[2] ** 2
+    sy = ey[0] ** 2 + ey[1] ** 2 + ey[2] ** 2
+    for i in range(n):
+        denom = d[i, 0] * nrm[0] + d[i, 1] * nrm[1] + d[i, 2] * nrm[2]
+        if not denom < 0:
+            continue
+        t = ((centre[0] - o[i, 0]) * nrm[0] + (centre[1] - o[i, 1]) * nrm[1] + (centre[2] - o[i, 2]) * nrm[2]) / denom
+        if not (t > 0 and t < tmax[i]):
+            continue
+        qx = o[i, 0] + d[i, 0] * t - centre[0]
+        qy = o[i, 1] + d[i, 1] * t - centre[1]
+        qz = o[i, 2] + d[i, 2] * t - centre[2]
+        a = (qx * ex[0] + qy * ex[1] + qz * ex[2]) / sx
+        b = (qx * ey[0] + qy * ey[1] + qz * ey[2]) / sy
+        if max(abs(a), abs(b)) <= 1.0:
+            out[i] = t
+    return out

@@ -16,6 +16,7 @@ from .lights import AreaLight, SphereLight
 from .lightsampler import LightSet
 
 MAX_FACES = 32
+ANALYTIC_MAX = 4      # up to this many hittable lights: test every ray against each one directly
 _BOX = np.array([[x, y, z] for z in (-1, 1) for y in (-1, 1) for x in (-1, 1)], np.float64)
 _BOX_TRIS = np.array([[0, 2, 3], [0, 3, 1], [4, 5, 7], [4, 7, 6], [0, 1, 5], [0, 5, 4],
                       [2, 6, 7], [2, 7, 3], [0, 4, 6], [0, 6, 2], [1, 3, 7], [1, 7, 5]], np.int64)
@@ -47,6 +48,7 @@ class LightHits:
             owner.append(np.full(len(t), i))
             nv += len(v)
         self.empty = not verts
+        self.ids = np.array(sorted(set(np.concatenate(owner).tolist())) if verts else [], np.int64)
         if self.empty:
             return
         self.vertices = np.concatenate(verts)
@@ -61,6 +63,8 @@ class LightHits:
         if self.empty or not len(o):
             z = np.zeros(0, np.int64)
             return z, z, np.zeros(0), np.zeros((0, 3))
+        if len(self.ids) <= ANALYTIC_MAX:
+            return self._analytic(o, d, tmax)
         rays, lids = [], []
         todo = np.arange(len(o))
         start = np.zeros(len(o))
@@ -86,3 +90,16 @@ class LightHits:
         t, rad = self.lightset.hit(lid, o[ray], d[ray])
         ok = np.isfinite(t) & (t < tmax[ray]) & np.any(rad > 0, axis=1)
         return ray[ok], lid[ok], t[ok], rad[ok]
+
+    def _analytic(self, o, d, tmax):
+        """`along` for a few lights: every ray against each light's exact test (no proxies)."""
+        rays, lids, ts, rads = [], [], [], []
+        for li in self.ids:
+            t, rad = self.lightset.lights[li].hit(o, d)
+            ray = np.nonzero(np.isfinite(t) & (t < tmax))[0]
+            ray = ray[np.any(rad[ray] > 0, axis=1)]
+            rays.append(ray)
+            lids.append(np.full(len(ray), li, np.int64))
+            ts.append(t[ray])
+            rads.append(rad[ray])
+        return np.concatenate(rays), np.concatenate(lids), np.concatenate(ts), np.concatenate(rads)

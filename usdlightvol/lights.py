@@ -247,6 +247,13 @@ class AreaLight(Light):
 
     def hit(self, o, d):
         """The emitting surface along rays: (t, radiance), inf / 0 on a miss or its back."""
+        if self.shape == "rect" and kernels.active():
+            t = kernels.rect_hit(np.ascontiguousarray(o, np.float64), np.ascontiguousarray(d, np.float64),
+                                 np.full(len(o), np.inf), self.centre, self.ex, self.ey)
+            rad = np.zeros((len(o), 3))
+            on = np.nonzero(np.isfinite(t))[0]
+            rad[on] = self._shape(-d[on])
+            return t, rad
         if self.shape == "cylinder":
             t, _ = self._hit_cylinder(o, d)
         else:

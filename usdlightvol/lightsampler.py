@@ -62,6 +62,8 @@ class LightSet:
 
     def sample(self, idx: np.ndarray, p: np.ndarray, u: np.ndarray) -> LightSample:
         n = len(p)
+        if len(self.lights) == 1 and self.pack[0] == 0:        # one light: no gathering
+            return self.lights[0].sample(p, u)
         out = LightSample(np.zeros((n, 3)), np.zeros(n), np.zeros((n, 3)), np.zeros(n))
         for kind, rows, li in self._groups(idx):
             li_rows = idx[rows]
@@ -82,6 +84,8 @@ class LightSet:
 
     def pdf(self, idx: np.ndarray, p: np.ndarray, wi: np.ndarray) -> np.ndarray:
         """(N,) solid-angle pdf of light idx's sampling from p toward wi (emitters: see pdf_hit)."""
+        if len(self.lights) == 1 and self.pack[0] == 0:
+            return self.lights[0].pdf(p, wi)
         out = np.zeros(len(p))
         for kind, rows, li in self._groups(idx):
             if kind == 1:

@@ -44,8 +44,11 @@ QMC_BOUNCES = 2
 QMC_PER_VERTEX = 5
 QMC_DIMS = QMC_PER_VERTEX * (1 + QMC_BOUNCES)
 # Light samples per direction sample at the probe itself (its direct light is the largest term,
-# and with many lights one pick per sample leaves L1 noisy): up to this many, one per light.
-PROBE_LIGHT_SAMPLES = 1
+# and with many lights one pick per sample leaves L1 noisy): PROBE_LIGHT_SAMPLES shadow-ray-only
+# samples once at least MANY_LIGHTS lights are sampled (their picks stratified over the probe's
+# pick table, see _lattice), else one.
+PROBE_LIGHT_SAMPLES = 4
+MANY_LIGHTS = 16
 # Validity comes from a pre-pass of PREPASS_RAYS directions per probe (validity.py tells closed
 # prims' back faces from open cards'); probes clearly inside geometry are not baked (they are
 # filled from valid neighbours): those whose inside fraction is at least SKIP_INSIDE_FRACTION
@@ -126,7 +129,7 @@ class ProbeIntegrator:
         self.lightset = LightSet(self.lights)
         self.sampler = LightSampler(self.lights)
         n_sampled = sum(1 for light in self.lights if light.light_sampled)
-        self.probe_light_samples = max(1, min(PROBE_LIGHT_SAMPLES, n_sampled))
+        self.probe_light_samples = PROBE_LIGHT_SAMPLES if n_sampled >= MANY_LIGHTS else 1
         self.light_hits = LightHits(self.lightset)
         self.dome_ids = [i for i, light in enumerate(self.lights) if light.kind == "dome"]
         # scene triangle -> index of its emissive-mesh light (-1: none)
@@ -283,7 +286,7 @@ class ProbeIntegrator:
         kl = self.probe_light_samples
         # every sample of a probe shares its point: pick lights from each probe's own table
         picker = (self.sampler.table(pts), np.repeat(np.arange(v), k * m))
-        val, wi = self._direct(p if kl == 1 else np.tile(p, (kl, 1)), None, _lattice(u[:, 2:5], kl), rng, receiver,
+        val, wi = self._direct(p if kl == 1 else np.tile(p, (kl, 1)), None, _lattice(u[:, 2:5], kl, m), rng, receiver,
                                kl, picker if kl == 1 else (picker[0], np.tile(picker[1], kl)))
         direct0 = val.reshape(kl, npaths, 3).sum(axis=0) / kl
         direct1 = (val[:, :, None] * wi[:, None, :]).reshape(kl, npaths, 3, 3).sum(axis=0) / kl
@@ -494,11 +497,20 @@ class ProbeIntegrator:
         c0[pid] += f * val
 
 
-def _lattice(u: np.ndarray, k: int) -> np.ndarray:
-    """(k N, D) copies of u (N, D), copy j shifted by j times a rank-1 lattice step modulo 1:
-    each copy is as uniform as u, and the k copies of one point are spread apart."""
+def _lattice(u: np.ndarray, k: int, strata: int = 1) -> np.ndarray:
+    """(k N, D) copies of u (N, D), each as uniform as u.  Column 0 (the light pick): copy j
+    moves each number by j / k of its 1/strata cell, modulo the cell, so where u's column 0 is
+    stratified over `strata` cells (a Sobol set of that many points) the k N numbers are
+    stratified over k x strata cells; the other columns are shifted by j times a rank-1
+    lattice step modulo 1, which spreads the k copies of one point apart."""
     if k == 1:
         return u
+    if kernels.active():
+        return kernels.lattice(u, k, strata)
     g = np.array([1.0, 0.7548776662466927, 0.5698402909980532, 0.4301597090019468][:u.shape[1]])
     shifts = (np.arange(k)[:, None] * g[None, :] / k) % 1.0
-    return ((u[None, :, :] + shifts[:, None, :]) % 1.0).reshape(-1, u.shape[1])
+    out = ((u[None, :, :] + shifts[:, None, :]) % 1.0)
+    cell = np.floor(u[:, 0] * strata)
+    within = (u[None, :, 0] * strata - cell[None, :] + np.arange(k)[:, None] / k) % 1.0
+    out[:, :, 0] = np.minimum((cell[None, :] + within) / strata, np.nextafter(1.0, 0.0))
+    return out.reshape(-1, u.shape[1])

@@ -425,3 +425,71 @@ def rect_hit(o, d, tmax, centre, ex, ey):
         if max(abs(a), abs(b)) <= 1.0:
             out[i] = t
     return out
+
+
+@_njit
+def sphere_sample_lights(p, u, idx, centre, radius, radiance):
+    """sphere_sample for points that each name their light idx (rows of centre, radius and
+    radiance): (wi, dist, value = radiance x solid angle, pdf = 1 / solid angle, 0 inside)."""
+    n = p.shape[0]
+    c = np.empty((n, 3))
+    r = np.empty(n)
+    for i in range(n):
+        j = idx[i]
+        c[i, 0], c[i, 1], c[i, 2] = centre[j, 0], centre[j, 1], centre[j, 2]
+        r[i] = radius[j]
+    wi, dist, solid = sphere_sample(p, u, c, r)
+    value = np.empty((n, 3))
+    pdf = np.empty(n)
+    for i in range(n):
+        j = idx[i]
+        for ch in range(3):
+            value[i, ch] = radiance[j, ch] * solid[i]
+        pdf[i] = 1.0 / solid[i] if solid[i] > 0 else 0.0
+    return wi, dist, value, pdf
+
+
+@_njit
+def table_pick(cdf, table, order, rows, u):
+    """Pick per point from its row of a PickTable: cdf (V, L + 1) over the lights in `order`,
+    table (V, L) the pmfs.  Returns (light index, pmf) (lightsampler.PickTable.sample)."""
+    n = rows.shape[0]
+    nl = order.shape[0]
+    idx = np.zeros(n, np.int64)
+    pmf = np.zeros(n)
+    if nl == 0:
+        return idx, pmf
+    top = np.nextafter(1.0, 0.0)
+    for i in range(n):
+        r = rows[i]
+        x = min(max(u[i], 0.0), top)
+        lo, hi = 0, nl                     # last position with cdf[pos] <= x, in [0, nl - 1]
+        while hi - lo > 1:
+            mid = (lo + hi) >> 1
+            if cdf[r, mid] <= x:
+                lo = mid
+            else:
+                hi = mid
+        j = order[lo]
+        idx[i] = j
+        pmf[i] = table[r, j]
+    return idx, pmf
+
+
+@_njit
+def lattice(u, k, strata):
+    """integrate._lattice compiled: (k N, D) copies; column 0 refined within its 1/strata cell
+    by j / k, the other columns shifted by j times a rank-1 lattice step, both modulo 1."""
+    n, dims = u.shape
+    g = np.array([1.0, 0.7548776662466927, 0.5698402909980532, 0.4301597090019468])
+    out = np.empty((k * n, dims))
+    top = np.nextafter(1.0, 0.0)
+    for j in range(k):
+        for i in range(n):
+            row = j * n + i
+            cell = math.floor(u[i, 0] * strata)
+            w = (u[i, 0] * strata - cell + j / k) % 1.0
+            out[row, 0] = min((cell + w) / strata, top)
+            for c in range(1, dims):
+                out[row, c] = (u[i, c] + (j * g[c] / k) % 1.0) % 1.0
+    return out

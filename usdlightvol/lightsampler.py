@@ -38,6 +38,7 @@ class LightSet:
                 self.pack[i], self.centre[i], self.size[i] = 1, light.centre, light.radius
             elif type(light) is PointLight and light.shaping is None:
                 self.pack[i], self.centre[i], self.size[i] = 2, light.position, light.min_distance
+        self.all_spheres = bool(n) and bool(np.all(self.pack == 1))
 
     def __len__(self) -> int:
         return len(self.lights)
@@ -64,6 +65,9 @@ class LightSet:
         n = len(p)
         if len(self.lights) == 1 and self.pack[0] == 0:        # one light: no gathering
             return self.lights[0].sample(p, u)
+        if kernels.active() and self.all_spheres:
+            return LightSample(*kernels.sphere_sample_lights(p, np.ascontiguousarray(u), idx, self.centre, self.size,
+                                                             self.radiance))
         out = LightSample(np.zeros((n, 3)), np.zeros(n), np.zeros((n, 3)), np.zeros(n))
         for kind, rows, li in self._groups(idx):
             li_rows = idx[rows]
@@ -348,8 +352,12 @@ class PickTable:
         cdf = np.concatenate([np.zeros((len(imp), 1)), np.cumsum(self.table[:, self.order], axis=1)], axis=1)
         cdf[:, -1] = np.where(tot[:, 0] > 0, 1.0, 0.0)
         self._flat = (cdf + 2.0 * np.arange(len(cdf))[:, None]).ravel()
+        self._cdf = cdf
 
     def sample(self, rows: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if kernels.active():
+            return kernels.table_pick(self._cdf, self.table, self.order, np.asarray(rows, np.int64),
+                                      np.asarray(u, np.float64))
         uu = np.clip(u, 0.0, np.nextafter(1.0, 0.0))
         pos = np.searchsorted(self._flat, uu + 2.0 * rows, side="right") - 1
         if not self.n:

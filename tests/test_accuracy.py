@@ -19,6 +19,11 @@ ROOT = Path(__file__).resolve().parents[1]
 REF = ROOT / "bench" / "reference" / "cornell_17.npz"
 
 
+def _less_reference_noise(est, ref, ref_stderr) -> float:
+    """RMS of est - ref with the reference's own noise (its standard errors) removed in quadrature."""
+    return float(np.sqrt(max(np.mean((est - ref) ** 2) - np.mean(ref_stderr ** 2), 0.0)))
+
+
 @pytest.mark.slow
 def test_cornell_default_bake_matches_mitsuba(tmp_path):
     ref = np.load(REF)
@@ -27,12 +32,12 @@ def test_cornell_default_bake_matches_mitsuba(tmp_path):
     assert np.allclose(grids["grids"]["L0"].transform.indexToWorld((0, 0, 0)), ref["points"][0])
     valid = grids["validity"] > 0
     mean = ref["L0"][valid].mean()
-    err0 = np.sqrt(np.mean((grids["L0"][valid] - ref["L0"][valid]) ** 2)) / mean
-    err1 = np.sqrt(np.mean((grids["L1"][valid] - ref["L1"][valid]) ** 2)) / mean
+    err0, err1 = (_less_reference_noise(grids[k][valid], ref[k][valid], ref[f"{k}_stderr"][valid]) / mean
+                  for k in ("L0", "L1"))
     est0 = np.sqrt(np.mean(grids["stderr"][valid] ** 2)) / mean
-    print(f"Cornell 17^3: measured L0 {err0:.4f} L1 {err1:.4f}, estimated L0 {est0:.4f}, "
+    print(f"Cornell 17^3: measured L0 {err0:.4f} L1 {err1:.4f} (reference noise removed), estimated L0 {est0:.4f}, "
           f"{result.seconds:.1f} s, {result.rays_per_second / 1e6:.2f} Mrays/s")
-    assert err0 < 0.02 and err1 < 0.02
+    assert err0 <= 0.01 and err1 <= 0.01                                  # the default bake reaches 1%
     assert abs(grids["L0"][valid].mean() - mean) < 0.005 * mean          # no bias
     assert 1 / 1.5 < est0 / err0 < 1.5                                   # honest error estimate
 

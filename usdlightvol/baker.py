@@ -35,7 +35,12 @@ from .writeback import AtomicFiles, author_volume, check_replaceable, output_loc
 
 log = logging.getLogger("usdlightvol")
 
-DEFAULT_SAMPLES = 2048
+DEFAULT_SAMPLES = 2048              # what a voxel is assumed to take when the count is not known (report.py)
+# Without --samples a bake is adaptive: rounds of DEFAULT_ROUND_SAMPLES per voxel until its
+# estimated error is DEFAULT_TARGET_ERROR of the volume's mean L0, at most DEFAULT_MAX_SAMPLES
+DEFAULT_TARGET_ERROR = 0.01
+DEFAULT_ROUND_SAMPLES = 256
+DEFAULT_MAX_SAMPLES = 16384
 MAX_SAMPLES_PER_ROUND = 1 << 20     # the Sobol table of one round is held in memory
 MAX_THREADS = 1024
 USD_LAYER_SUFFIXES = (".usda", ".usdc", ".usd")
@@ -60,7 +65,10 @@ def _documented(cls):
 class BakeOptions:
     """What to bake and how well.  Every field has a default; see `bake` for the hooks."""
 
-    samples: int = _field(DEFAULT_SAMPLES, "Direction samples per voxel and round, 1 to 2^20. The sampler "
+    samples: int | None = _field(None, "Direction samples per voxel and round, 1 to 2^20; without "
+                                           "target_error or time_budget a fixed count. None (the default): "
+                                           "adaptive to target_error (default 1 %) in rounds of 256, at most "
+                                           "max_samples (default 16384). The sampler "
                                            "splits them into 8 independently randomised replicates, so a "
                                            "count that is not a multiple of 8 (above 8) is rounded up; the "
                                            "bake reports it (a warning and BakeResult.samples).")
@@ -93,7 +101,7 @@ _OPTION_RULES = {
     "max_samples": ("int", 1, 1 << 31), "qmc": ("bool", None, None), "probes": ("bool", None, None),
     "dering": ("bool", None, None), "strict": ("bool", None, None), "subdiv_level": ("int", 0, 6),
 }
-_OPTIONAL = {"threads", "time", "max_depth", "target_error", "time_budget", "max_samples", "subdiv_level"}
+_OPTIONAL = {"samples", "threads", "time", "max_depth", "target_error", "time_budget", "max_samples", "subdiv_level"}
 _EXCLUSIVE_MIN = {"target_error", "time_budget"}
 
 
@@ -370,14 +378,17 @@ def _bake_locked(st: Usd.Stage, in_path: str, dest: _Destination, opts: BakeOpti
             check_replaceable(dest.data_dir / f"{dest.stem}.{planned[v.path]}.vdb")
 
     tracer = Tracer(scene.vertices, scene.triangles)
-    integ = ProbeIntegrator(scene, tracer, opts.samples, opts.seed, opts.threads, opts.max_depth, opts.qmc)
-    if integ.samples != opts.samples:
+    auto = opts.samples is None                # the default: adaptive to DEFAULT_TARGET_ERROR
+    integ = ProbeIntegrator(scene, tracer, DEFAULT_ROUND_SAMPLES if auto else opts.samples, opts.seed, opts.threads,
+                            opts.max_depth, opts.qmc)
+    if not auto and integ.samples != opts.samples:
         _warn(scene.warnings, f"samples {opts.samples} rounded up to {integ.samples} (a multiple of the "
                               f"{integ.replicates} independent replicates the error estimate needs)")
     deadline = None if opts.time_budget is None else _time.perf_counter() + opts.time_budget
-    adaptive = opts.target_error is not None or opts.time_budget is not None
-    target = opts.target_error if opts.target_error is not None else (0.0 if adaptive else None)
-    max_samples = opts.max_samples or (64 * integ.samples if adaptive else None)
+    target_error = DEFAULT_TARGET_ERROR if auto and opts.target_error is None else opts.target_error
+    adaptive = target_error is not None or opts.time_budget is not None
+    target = target_error if target_error is not None else (0.0 if adaptive else None)
+    max_samples = opts.max_samples or ((DEFAULT_MAX_SAMPLES if auto else 64 * integ.samples) if adaptive else None)
     todo = [v for v in scene.volumes if v.bake]
     total = max(1, sum(v.voxel_count for v in todo))
     done = [0]
@@ -415,13 +426,13 @@ def _bake_locked(st: Usd.Stage, in_path: str, dest: _Destination, opts: BakeOpti
             L0, L1 = both[:, :3], both[:, 3:].reshape(-1, 3, 3)
         if not (np.all(np.isfinite(L0)) and np.all(np.isfinite(L1))):
             raise BakeError(f"{vol.path}: the bake produced non-finite values (please report this scene)")
-        if opts.target_error is not None:
-            miss = _missed(res, valid, opts.target_error)
+        if target_error is not None:
+            miss = _missed(res, valid, target_error)
             if miss:
                 missed.append(f"{vol.path} ({miss})")
         baked.append((vol, L0, L1, valid.astype(np.float64), tracer.rays - rays0, dt, int((~valid).sum()), True, res))
     if missed:
-        _warn(scene.warnings, f"target error {opts.target_error:g} not reached in {', '.join(missed)}; raise "
+        _warn(scene.warnings, f"target error {target_error:g} not reached in {', '.join(missed)}; raise "
                               "max_samples (--max-samples) or time_budget (--time-budget)")
     if not baked:
         off = ", ".join(v.path for v in scene.volumes)

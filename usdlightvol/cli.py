@@ -42,10 +42,11 @@ baked: their packed run-time data is authored on them (pointLightVolume:packed:*
 
 EPILOG = """\
 examples:
-  usdlightvol bake shot.usda                     author results into shot.usda (atomically)
+  usdlightvol bake shot.usda                     author results into shot.usda (atomically), each voxel
+                                                 sampled until its estimated error is ~1%
   usdlightvol bake shot.usda -o shot_light.usda  new layer that sublayers shot.usda
-  usdlightvol bake shot.usda --samples 512       more noise, a quarter of the default time
-  usdlightvol bake shot.usda --target-error 0.01 sample each voxel until ~1% error
+  usdlightvol bake shot.usda --samples 512       a fixed 512 samples per voxel
+  usdlightvol bake shot.usda --target-error 0.03 sample each voxel until ~3% error
   usdlightvol bake shot.usda --time-budget 60    best result in one minute of tracing
   usdlightvol bake shot.usda --json > stats.json
 
@@ -120,18 +121,20 @@ def _parser() -> argparse.ArgumentParser:
                    help="write a new layer (.usda, .usdc or .usd; not a folder) that sublayers STAGE and "
                         "holds only the bake's opinions (default: author into STAGE's root layer)")
     b.add_argument("--samples", type=_integer(1, MAX_SAMPLES_PER_ROUND), default=None, metavar="N",
-                   help=f"direction samples per voxel, 1 to {MAX_SAMPLES_PER_ROUND} (default 2048; rounded up to "
-                        "a multiple of 8, reported)")
+                   help=f"a fixed count of direction samples per voxel, 1 to {MAX_SAMPLES_PER_ROUND} (rounded up "
+                        "to a multiple of 8, reported); with --target-error or --time-budget the samples per "
+                        "round (default: adaptive to a 1%% error in rounds of 256, at most 16384)")
     b.add_argument("--seed", type=_integer(0, 2 ** 63 - 1), default=0,
                    help="random seed >= 0; same seed, same result (default 0)")
     b.add_argument("--target-error", type=_number(0.0), default=None, metavar="E",
                    help="adaptive: keep sampling each voxel (in rounds of --samples) until its estimated "
-                        "error is below E, relative to the volume's mean L0 (e.g. 0.01 = 1%%)")
+                        "error is below E, relative to the volume's mean L0 (default 0.01 = 1%% unless "
+                        "--samples is given)")
     b.add_argument("--time-budget", type=_number(0.0), default=None, metavar="S",
                    help="stop tracing after S wall seconds with the best result so far "
                         "(the first round of --samples always completes)")
     b.add_argument("--max-samples", type=_integer(1, 1 << 31), default=None, metavar="N",
-                   help="adaptive cap of samples per voxel (default 64 x --samples)")
+                   help="adaptive cap of samples per voxel (default 64 x --samples, or 16384)")
     b.add_argument("--threads", type=_integer(1, MAX_THREADS), default=None,
                    help=f"worker threads, 1 to {MAX_THREADS} (default: all cores)")
     b.add_argument("--time", type=_number(), default=None, metavar="T", help="time code to bake (default: default time)")

@@ -112,3 +112,34 @@ def test_emissive_mesh_seen_close_and_far_with_mis():
     r0, r1 = _rect_sh(0.2, 3.0, 2.0)
     assert L0[0, 0] == pytest.approx(r0, rel=0.01)
     assert np.allclose(L1[0, 0], r1, atol=0.01 * r0)
+
+
+def test_light_sampling_alone_agrees_with_mis():
+    """integrate.MIS False (the benchmark's "no MIS" rows) is unbiased too: a rect light and an
+    emissive quad over a floor, both estimators agree within their errors."""
+    from pxr import UsdLux
+
+    from scenes import material, new_stage, place, quad
+    from usdlightvol import integrate
+
+    st = new_stage()
+    quad(st, "/Floor", (0, 0, 0), 2.0, normal_axis=1, up=True, mat=material(st, "/G", (0.6, 0.6, 0.6)))
+    quad(st, "/Glow", (0.8, 1.5, 0), 0.3, normal_axis=1, up=False, mat=material(st, "/E", (0, 0, 0), (4.0, 4.0, 4.0)))
+    rect = place(UsdLux.RectLight.Define(st, "/Rect"), translate=(-0.6, 1.2, 0.2), rotate=(-90, 0, 0))
+    rect.CreateWidthAttr(0.5)
+    rect.CreateHeightAttr(0.5)
+    rect.CreateIntensityAttr(8.0)
+    pts = np.array([[0.0, 0.5, 0.0], [0.7, 1.2, 0.1], [-0.6, 0.9, 0.3]])
+    out = []
+    for mis in (True, False):
+        integrate.MIS = mis
+        try:
+            out.append(probe_sh(st, pts, samples=2048, seed=5)[2])
+        finally:
+            integrate.MIS = True
+    a, b = out
+    se = np.sqrt(a.se_L0 ** 2 + b.se_L0 ** 2)
+    assert np.all(np.abs(a.L0 - b.L0) <= 4 * se)
+    se1 = np.sqrt(a.se_L1 ** 2 + b.se_L1 ** 2)
+    assert np.all(np.abs(a.L1 - b.L1) <= 4 * se1 + 1e-12)
+    assert not np.allclose(a.L0, b.L0)            # two different estimators

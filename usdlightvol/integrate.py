@@ -49,6 +49,10 @@ QMC_DIMS = QMC_PER_VERTEX * (1 + QMC_BOUNCES)
 # pick table, see _lattice), else one.
 PROBE_LIGHT_SAMPLES = 4
 MANY_LIGHTS = 16
+# Multiple importance sampling on (the default).  False (the benchmark's "no MIS" rows): light
+# sampling alone for every light it can pick, rays that find such a light add nothing, rays that
+# find an emitter no light sample reaches (a constant dome) add all of it; also unbiased.
+MIS = True
 # Validity comes from a pre-pass of PREPASS_RAYS directions per probe (validity.py tells closed
 # prims' back faces from open cards'); probes clearly inside geometry are not baked (they are
 # filled from valid neighbours): those whose inside fraction is at least SKIP_INSIDE_FRACTION
@@ -116,6 +120,7 @@ class ProbeIntegrator:
         self.threads = threads or os.cpu_count() or 1
         self.max_depth = max_depth
         self.qmc = qmc
+        self.mis = MIS
         self.normals = scene.normals() if len(scene.triangles) else np.zeros((0, 3))
         self.sequence = ProbeSequence(self.replicates, self.per_replicate, QMC_DIMS, self.seed)
         self.eps = tracer.epsilon
@@ -347,8 +352,9 @@ class ProbeIntegrator:
         lidx, pick = picker[0].sample(picker[1], u3[:, 0]) if picker else self.sampler.sample(o, u3[:, 0], ns)
         ls = self.lightset.sample(lidx, o, u3[:, 1:3])
         if kernels.active():
+            hittable = self.lightset.hittable[lidx] if self.mis else np.zeros(n, bool)
             idx, scale = kernels.nee_weights(_NO_NORMALS if ns is None else ns, ls.wi, ls.value, ls.pdf, pick,
-                                             float(count), self.lightset.hittable[lidx], self._allowed(lidx, link))
+                                             float(count), hittable, self._allowed(lidx, link))
             if len(idx):
                 keep = ~self.tracer.occluded(o[idx], ls.wi[idx], ls.dist[idx] - self.eps)
                 idx = idx[keep]
@@ -365,7 +371,7 @@ class ProbeIntegrator:
         if not len(idx):
             return out, ls.wi
         li = lidx[idx]
-        w = np.where(self.lightset.hittable[li],
+        w = np.where(self.lightset.hittable[li] & self.mis,
                      sampling.power_heuristic(count * pick[idx] * ls.pdf[idx], pdf_dir[idx]), 1.0)
         blocked = self.tracer.occluded(o[idx], ls.wi[idx], ls.dist[idx] - self.eps)
         keep = ~blocked
@@ -399,7 +405,7 @@ class ProbeIntegrator:
                     ok = self._allowed(lid, link if isinstance(link, str) else link[ray])
                     ray, lid, le = ray[ok], lid[ok], le[ok]
                     pl = self._pmf(picker, pid, ray, o, lid, nv) * self.lightset.pdf(lid, o[ray], d[ray])
-                    w = sampling.power_heuristic(pdf_d[ray], nl * pl)
+                    w = self._hit_weight(pdf_d[ray], nl * pl)
                     if kernels.active():
                         kernels.scatter_add(c0, pid[ray], beta[ray] * le, w)
                     else:
@@ -414,7 +420,7 @@ class ProbeIntegrator:
                         continue
                     dome = self.lights[di]
                     pl = self._pmf(picker, pid, m, o, lid[ok], nv) * dome.pdf(o[m], d[m])
-                    w = sampling.power_heuristic(pdf_d[m], nl * pl)
+                    w = self._hit_weight(pdf_d[m], nl * pl)
                     c0[pid[m]] += beta[m] * dome.radiance_along(d[m]) * w[:, None]
             if self.tracer.empty:
                 break
@@ -444,7 +450,7 @@ class ProbeIntegrator:
                 with np.errstate(divide="ignore", invalid="ignore"):
                     pa = np.where(cos_l > 0, self.emit_area_pdf[tri_k[hit_em]] * hits.t[k] ** 2 / cos_l, 0.0)
                 pl = self._pmf(picker, pid, k, o, em[hit_em], nv) * pa
-                w = sampling.power_heuristic(pdf_d[k], nl * pl)
+                w = self._hit_weight(pdf_d[k], nl * pl)
                 c0[pid[k]] += beta[k] * sc.emission[tri_k[hit_em]] * w[:, None]
             if not kernels.active():
                 x = o[keep] + d[keep] * hits.t[keep][:, None]
@@ -480,6 +486,14 @@ class ProbeIntegrator:
             else:
                 d = sampling.cosine_hemisphere(ud, ns)
                 pdf_d = np.maximum(np.einsum("ij,ij->i", d, ns), 0.0) / np.pi
+
+    def _hit_weight(self, pdf_dir: np.ndarray, pdf_light: np.ndarray) -> np.ndarray:
+        """Weight of radiance a ray finds on an emitter: the power heuristic of the direction's
+        pdf against the light sampling's (both per steradian; count included), or without MIS
+        1 where light sampling cannot produce that direction and 0 where it can."""
+        if self.mis:
+            return sampling.power_heuristic(pdf_dir, pdf_light)
+        return (np.asarray(pdf_light) <= 0).astype(np.float64)
 
     def _pmf(self, picker, pid, rows, o, lid, nv):
         """Pick probability of lights lid at the vertices o[rows] (normals nv[rows] or None)

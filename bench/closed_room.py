@@ -47,37 +47,47 @@ def make_stage(folder: Path) -> Path:
     return path
 
 
-def main(argv=None) -> int:
+def measure(samples: int | None = None, make_reference: bool = False) -> dict:
+    """Bake the room (default settings, or a fixed count) and compare with the reference."""
     import run as bench_run
     import usdlightvol
     from usdlightvol import vdb
 
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--reference", action="store_true", help="make the Mitsuba reference (once)")
-    ap.add_argument("--samples", type=int, default=None, help="a fixed count instead of the default")
-    args = ap.parse_args(argv)
     with tempfile.TemporaryDirectory() as tmp:
         stage = make_stage(Path(tmp))
         points = bench_run.centres(stage)
-        if args.reference or not REFERENCE.exists():
+        if make_reference or not REFERENCE.exists():
             print(f"making {REFERENCE.name}: Mitsuba at {REF_SPP} spp (once)...", flush=True)
             bench_run.mitsuba(stage, points, REF_SPP, 4242, REFERENCE)
         ref = dict(np.load(REFERENCE))
         if not np.allclose(ref["points"], points):
             raise SystemExit(f"{REFERENCE} was made for other points; delete it and run again")
         t0 = time.perf_counter()
-        result = usdlightvol.bake(str(stage), output=str(Path(tmp) / "out.usda"), samples=args.samples)
+        result = usdlightvol.bake(str(stage), output=str(Path(tmp) / "out.usda"), samples=samples)
         wall = time.perf_counter() - t0
         g = vdb.read(result.volumes[0].vdb_file)
         valid = g["validity"] > 0
-        err = bench_run.errors(g["L0"], g["L1"], ref, valid)
+        row = {"case": "closed room, albedo 0.8, one RectLight", "setting": "default" if samples is None else f"s{samples}",
+               "voxels": int(len(points)), "seconds": wall, "samples": float(result.volumes[0].samples),
+               "reference": {"spp": int(ref["spp"]), "method": str(ref["method"])}}
+        row.update(bench_run.errors(g["L0"], g["L1"], ref, valid))
         mean = float(ref["L0"][valid].mean())
-        est0 = float(np.sqrt(np.mean(g["stderr"][valid] ** 2)) / mean)
-        est1 = float(np.sqrt(np.mean(g["stderrL1"][valid] ** 2)) / mean)
-    print(f"closed room (albedo 0.8) {RES}^3, {'default settings' if args.samples is None else f'{args.samples} samples'}: "
-          f"{wall:.1f} s, {result.volumes[0].samples:.0f} samples/voxel; measured L0 {100 * err['error_L0']:.2f}% "
-          f"L1 {100 * err['error_L1']:.2f}% (raw {100 * err['error_L0_raw']:.2f}% / {100 * err['error_L1_raw']:.2f}%); "
-          f"estimated L0 {100 * est0:.2f}% L1 {100 * est1:.2f}%")
+        row["estimated_error_L0"] = float(np.sqrt(np.mean(g["stderr"][valid] ** 2)) / mean)
+        row["estimated_error_L1"] = float(np.sqrt(np.mean(g["stderrL1"][valid] ** 2)) / mean)
+        row["estimated_error"] = max(row["estimated_error_L0"], row["estimated_error_L1"])
+    return row
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--reference", action="store_true", help="make the Mitsuba reference (once)")
+    ap.add_argument("--samples", type=int, default=None, help="a fixed count instead of the default")
+    args = ap.parse_args(argv)
+    r = measure(args.samples, args.reference)
+    print(f"closed room (albedo 0.8) {RES}^3, {r['setting']}: {r['seconds']:.1f} s, {r['samples']:.0f} samples/voxel; "
+          f"measured L0 {100 * r['error_L0']:.2f}% L1 {100 * r['error_L1']:.2f}% (raw {100 * r['error_L0_raw']:.2f}% / "
+          f"{100 * r['error_L1_raw']:.2f}%); estimated L0 {100 * r['estimated_error_L0']:.2f}% "
+          f"L1 {100 * r['estimated_error_L1']:.2f}%")
     return 0
 
 

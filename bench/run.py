@@ -4,7 +4,10 @@
     ./dev bench --quick    # 16^3 and 32^3, fewer settings, cached references (< 5 minutes)
 
 For each resolution it prints a table and writes bench/results.json and bench/error_vs_time.png:
-  - the baker at several settings: wall seconds, rays, rays/s, estimated error, measured error;
+  - the baker at several sample counts, and with one technique off each (compiled kernels ->
+    numpy, MIS -> light sampling alone, Sobol -> random, solid-angle -> area light sampling),
+    one thread against two, and (16^3) the default adaptive bake: wall seconds, rays, rays/s,
+    voxels x samples per second, estimated error, measured error;
   - raw embreex throughput on the same scene (closest-hit and occlusion, all cores);
   - Mitsuba 3 (llvm_ad_rgb, its own venv: bench/setup_mitsuba.sh) path tracing from the same
     voxel centres, projected to the same SH, at several sample counts.
@@ -12,6 +15,10 @@ Error = RMS over voxels outside geometry of (L0 and L1 separately) minus the ref
 relative to the reference's mean L0; "error" is the larger of the two.  The reference is
 Mitsuba at many samples (bench/reference/cornell_<R>.npz, made once and cached); its own
 noise is subtracted in quadrature (`error`), the raw figure is kept as `error_raw`.
+Then the other cases: the HDRI with a sun and the 1024 lamps (bench/transport_cases.py) and the
+closed room of albedo 0.8 at default settings against its Mitsuba reference (bench/closed_room.py,
+when bench/reference/closed_room_10.npz exists).  The machine may be shared: compare rows of
+one run, as ratios.
 """
 from __future__ import annotations
 
@@ -32,7 +39,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 import usdlightvol  # noqa: E402
-from usdlightvol import lights, vdb  # noqa: E402
+from usdlightvol import integrate, kernels, lights, vdb  # noqa: E402
 from usdlightvol.scene import read_scene  # noqa: E402
 from usdlightvol.stageio import open_stage  # noqa: E402
 from usdlightvol.trace import Tracer  # noqa: E402
@@ -131,22 +138,27 @@ def embree_throughput(stage_path: Path, n: int = 2_000_000) -> dict:
     return out
 
 
-def ours(stage_path: Path, ref: dict, setting: str, samples: int, folder: Path, **flags) -> dict:
-    saved = lights.SPHERICAL_RECT_MIN_SOLID_ANGLE
+def ours(stage_path: Path, ref: dict, setting: str, samples: int | None, folder: Path, **flags) -> dict:
+    """One bake (samples None: the default adaptive settings); flags are BakeOptions fields and
+    the module switches area_sampling, kernels and mis."""
+    saved = lights.SPHERICAL_RECT_MIN_SOLID_ANGLE, kernels.ENABLED, integrate.MIS
     if flags.pop("area_sampling", False):
         lights.SPHERICAL_RECT_MIN_SOLID_ANGLE = np.inf
+    kernels.ENABLED = flags.pop("kernels", kernels.ENABLED)
+    integrate.MIS = flags.pop("mis", integrate.MIS)
     try:
         t0 = time.perf_counter()
         result = usdlightvol.bake(str(stage_path), output=str(folder / f"o_{setting}.usda"), samples=samples, **flags)
         wall = time.perf_counter() - t0
     finally:
-        lights.SPHERICAL_RECT_MIN_SOLID_ANGLE = saved
+        lights.SPHERICAL_RECT_MIN_SOLID_ANGLE, kernels.ENABLED, integrate.MIS = saved
     g = vdb.read(result.volumes[0].vdb_file)
     valid = g["validity"] > 0
     mean = float(ref["L0"][valid].mean())
     est0 = float(np.sqrt(np.mean(g["stderr"][valid] ** 2)) / mean)
     est1 = float(np.sqrt(np.mean(g["stderrL1"][valid] ** 2)) / mean)
     row = {"setting": setting, "samples": float(result.volumes[0].samples), "seconds": wall,
+           "voxel_samples_per_s": float(result.volumes[0].voxels * result.volumes[0].samples / wall),
            "trace_seconds": result.trace_seconds, "rays": int(result.rays), "rays_per_s": result.rays_per_second,
            "estimated_error_L0": est0, "estimated_error_L1": est1, "estimated_error": max(est0, est1)}
     row.update(errors(g["L0"], g["L1"], ref, valid))
@@ -183,16 +195,18 @@ def main(argv=None) -> int:
                 stage_path = stage_at(res, Path(tmp))
                 reference(res, stage_path, centres(stage_path), quick=False)
         return 0
-    if args.quick:
-        settings = [("s64", 64, {}), ("s256", 256, {}), ("s1024", 1024, {}),
-                    ("s256-random", 256, {"qmc": False}), ("s256-area-light-sampling", 256, {"area_sampling": True})]
+    off = [("-numpy", {"kernels": False}), ("-no-mis", {"mis": False}), ("-random", {"qmc": False}),
+           ("-area-light-sampling", {"area_sampling": True}), ("-1-thread", {"threads": 1})]
+    if args.quick:          # technique rows, s1024 and the default bake at 16^3 only (see below)
+        settings = [("s64", 64, {}), ("s256", 256, {}), ("s1024", 1024, {})]
+        settings += [(f"s256{name}", 256, flags) for name, flags in off]
         spps = [16, 64, 256]
     else:
         settings = [("s64", 64, {}), ("s128", 128, {}), ("s256", 256, {}), ("s512", 512, {}), ("s1024", 1024, {}),
-                    ("s2048", 2048, {}), ("s512-random", 512, {"qmc": False}),
-                    ("s512-area-light-sampling", 512, {"area_sampling": True}),
-                    ("target-1%", 256, {"target_error": 0.01, "max_samples": 4096})]
+                    ("s2048", 2048, {})]
+        settings += [(f"s512{name}", 512, flags) for name, flags in off]
         spps = [16, 32, 64, 128, 256, 1024]
+    settings.append(("default", None, {}))       # adaptive to 1% (16^3 only in --quick)
     results = []
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
@@ -210,7 +224,9 @@ def main(argv=None) -> int:
             print(f"\n== Cornell {res}^3 ({res ** 3} voxels); raw embreex: closest {emb['closest'] / 1e6:.2f} M/s, "
                   f"occluded {emb['occluded'] / 1e6:.2f} M/s", flush=True)
             for name, samples, flags in settings:
-                if res == 64 and (samples > 256 or "-" in name):      # keep the 64^3 run affordable
+                if res == 64 and (samples is None or samples > 256 or "-" in name):   # keep 64^3 affordable
+                    continue
+                if args.quick and res > 16 and (samples is None or samples > 256 or "-" in name):
                     continue
                 row = ours(stage_path, ref, name, samples, folder, **flags)
                 entry["ours"].append(row)
@@ -232,42 +248,92 @@ def main(argv=None) -> int:
                     print(f"mitsuba spp {spp:6d} {row['seconds']:8.1f} s  measured {100 * row['error']:5.2f}%",
                           flush=True)
             main_rows = [r for r in entry["ours"] if r["setting"].startswith("s") and "-" not in r["setting"]]
-            entry["ratios"] = {
+            entry["ratios"] = technique_ratios(entry["ours"])
+            entry["ratios"].update({
                 f"time_to_{t}pct": {"ours": time_to(main_rows, t / 100), "mitsuba": time_to(entry["mitsuba"], t / 100)}
-                for t in (1, 3)}
+                for t in (1, 3)})
             for t in (1, 3):
                 r = entry["ratios"][f"time_to_{t}pct"]
                 if r["ours"] and r["mitsuba"]:
                     r["mitsuba_over_ours"] = r["mitsuba"] / r["ours"]
             best = max(main_rows, key=lambda r: r["rays_per_s"])
             entry["ratios"]["rays_per_s_over_embree"] = best["rays_per_s"] / emb["closest"]
-            entry["ratios"]["estimated_over_measured"] = [r["estimated_error"] / r["error"] for r in main_rows
+            entry["ratios"]["estimated_over_measured"] = [r["estimated_error"] / r["error"] for r in entry["ours"]
                                                           if r["error"] > 0]
             results.append(entry)
+        cases = other_cases(folder)
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(results, indent=2))
+    Path(args.out).write_text(json.dumps({"cornell": results, "cases": cases}, indent=2))
     print(f"\nwrote {args.out}")
     print_table(results)
+    print_cases(cases)
     plot(results, Path(args.out).with_name("error_vs_time.png"))
     return 0
 
 
+def technique_ratios(rows: list[dict]) -> dict:
+    """Per technique switched off: (time x error^2 off) / (time x error^2 on) at the same samples
+    (> 1: the technique pays), and the thread scaling (1-thread seconds / 2-thread seconds)."""
+    by = {r["setting"]: r for r in rows}
+    out = {}
+    for name, r in by.items():
+        base = by.get(name.split("-")[0])
+        if "-" not in name or base is None or not base["error"] > 0:
+            continue
+        tech = name.split("-", 1)[1]
+        if tech == "1-thread":
+            out["threads_2_over_1"] = r["seconds"] / base["seconds"]
+        else:
+            out[f"{tech}_cost_ratio"] = (r["seconds"] * r["error"] ** 2) / (base["seconds"] * base["error"] ** 2)
+    return out
+
+
+def other_cases(folder: Path) -> list[dict]:
+    """HDRI with sun and the 1024 lamps (transport_cases.py), the closed room (closed_room.py)."""
+    sys.path.insert(0, str(BENCH))
+    import closed_room
+    import transport_cases
+    rows = [transport_cases.case_hdri(folder), transport_cases.case_lamps(folder)]
+    if closed_room.REFERENCE.exists():
+        rows.append(closed_room.measure())
+    else:
+        print(f"(no {closed_room.REFERENCE.name}: run bench/closed_room.py --reference once)")
+    return rows
+
+
+def print_cases(cases: list[dict]) -> None:
+    print("\n| case | voxels | seconds | samples | L0 error | L1 error | estimated | note |")
+    print("|---|---|---|---|---|---|---|---|")
+    for c in cases:
+        if "ratio" in c:
+            print(f"| {c['case']} | {c['voxels']} | {c['seconds']:.1f} (CPU) | 2048 | | | | {c['detail']} |")
+        elif "error_L0" in c:
+            print(f"| {c['case']} ({c['setting']}) | {c['voxels']} | {c['seconds']:.1f} | {c['samples']:.0f} | "
+                  f"{100 * c['error_L0']:.2f}% | {100 * c['error_L1']:.2f}% | {100 * c['estimated_error']:.2f}% | "
+                  f"vs Mitsuba {c['reference']['spp']} spp, its noise removed |")
+        else:
+            print(f"| {c['case']} | {c['voxels']} | {c['seconds']:.1f} (CPU) | 2048 | {100 * c['L0 err']:.2f}% | "
+                  f"{100 * c['L1 err']:.2f}% | | vs the texture's exact integral |")
+
+
 def print_table(results: list[dict]) -> None:
-    print("\n| res | what | setting | seconds | rays/s | est. error | measured error (L0 / L1) |")
-    print("|---|---|---|---|---|---|---|")
+    print("\n| res | what | setting | seconds | rays/s | voxels x samples / s | est. error | measured error (L0 / L1) |")
+    print("|---|---|---|---|---|---|---|---|")
     for e in results:
         r = e["resolution"][0]
         print(f"| {r}^3 | embreex raw | closest / occluded | | {e['embree_rays_per_s'] / 1e6:.2f} / "
-              f"{e['embree_occluded_rays_per_s'] / 1e6:.2f} M | | |")
+              f"{e['embree_occluded_rays_per_s'] / 1e6:.2f} M | | | |")
         for o in e["ours"]:
-            print(f"| {r}^3 | usdlightvol | {o['setting']} | {o['seconds']:.1f} | {o['rays_per_s'] / 1e6:.2f} M | "
+            label = o["setting"] if o["setting"] != "default" else f"default (adaptive 1%, {o['samples']:.0f} avg)"
+            print(f"| {r}^3 | usdlightvol | {label} | {o['seconds']:.1f} | {o['rays_per_s'] / 1e6:.2f} M | "
+                  f"{o['voxel_samples_per_s'] / 1e6:.2f} M | "
                   f"{100 * o['estimated_error']:.2f}% | {100 * o['error_L0']:.2f}% / {100 * o['error_L1']:.2f}% |")
         for m in e["mitsuba"]:
-            print(f"| {r}^3 | Mitsuba 3 | {m['spp']} spp | {m['seconds']:.1f} | | | "
+            print(f"| {r}^3 | Mitsuba 3 | {m['spp']} spp | {m['seconds']:.1f} | | | | "
                   f"{100 * m['error_L0']:.2f}% / {100 * m['error_L1']:.2f}% |")
     print("\n| res | time to 1%: ours / Mitsuba (ratio) | time to 3%: ours / Mitsuba (ratio) | ours rays/s / embreex | "
-          "estimated / measured error |")
-    print("|---|---|---|---|---|")
+          "2 threads / 1 | estimated / measured error |")
+    print("|---|---|---|---|---|---|")
     for e in results:
         q = e["ratios"]
 
@@ -279,7 +345,14 @@ def print_table(results: list[dict]) -> None:
 
         ratios = q["estimated_over_measured"]
         print(f"| {e['resolution'][0]}^3 | {cell('time_to_1pct')} | {cell('time_to_3pct')} | "
-              f"{100 * q['rays_per_s_over_embree']:.0f}% | {min(ratios):.2f} .. {max(ratios):.2f} |")
+              f"{100 * q['rays_per_s_over_embree']:.0f}% | {q.get('threads_2_over_1', float('nan')):.2f}x | "
+              f"{min(ratios):.2f} .. {max(ratios):.2f} |")
+    print("\n| res | technique off: (time x error^2) off / on at equal samples (> 1: the technique pays) |")
+    print("|---|---|")
+    for e in results:
+        q = e["ratios"]
+        cells = ", ".join(f"{k[:-len('_cost_ratio')]} {v:.2f}x" for k, v in q.items() if k.endswith("_cost_ratio"))
+        print(f"| {e['resolution'][0]}^3 | {cells} |")
 
 
 def plot(results: list[dict], path: Path) -> None:

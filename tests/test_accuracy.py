@@ -57,3 +57,18 @@ def test_courtyard_sky_and_sun_match_mitsuba(tmp_path):
     print(f"courtyard: measured L0 {err0:.4f} L1 {err1:.4f}")
     assert err0 < 0.02 and err1 < 0.02
     assert abs(grids["L0"][valid].mean() - mean) < 0.005 * mean
+
+
+@pytest.mark.slow
+def test_closed_room_default_bake_matches_mitsuba():
+    """A closed room of albedo 0.8 (mostly indirect light) at default settings lands at 1%
+    (bench/closed_room.py; reference bench/reference/closed_room_10.npz, its noise removed)."""
+    import sys
+    sys.path.insert(0, str(ROOT / "bench"))
+    import closed_room
+    row = closed_room.measure()
+    print(f"closed room: measured L0 {row['error_L0']:.4f} L1 {row['error_L1']:.4f}, estimated "
+          f"{row['estimated_error_L0']:.4f} / {row['estimated_error_L1']:.4f}, {row['samples']:.0f} samples, "
+          f"{row['seconds']:.1f} s")
+    assert row["error_L0"] <= 0.01 and row["error_L1"] <= 0.01
+    assert 0.8 <= row["estimated_error_L0"] / row["error_L0"] <= 1.25

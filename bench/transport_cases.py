@@ -11,7 +11,8 @@
 - lamps: 1024 small SphereLights (2 cm) on a 32 x 32 grid 2.5 m over a grey floor (8 x 8 m)
   against one lamp of the same total power at the grid's centre; 8 x 3 x 8 voxels.  Each bake's
   error is its own replicate estimate (RMS standard error relative to mean L0); the time to an
-  equal error scales as time x error^2, so the figure is that product's ratio.
+  equal error scales as time x error^2, so the figure is that product's ratio.  Each bake runs
+  three times (same seed, same result) and the least CPU time counts (the machine is shared).
 Times are CPU seconds (all threads; the machine is shared).  Errors: RMS over voxels (and
 channels, and axes for L1) relative to the reference's mean L0.
 """
@@ -158,7 +159,9 @@ def case_lamps(_tmp: Path):
     pts = grid((0, 1.0, 0), (8, 2, 8), (8, 3, 8))
     rows = []
     for n_side in (1, 32):
-        res, secs = bake(lamps_stage(n_side), pts)
+        stage = lamps_stage(n_side)
+        runs = [bake(stage, pts) for _ in range(3)]      # same seed, same result: the least CPU time of 3
+        res, secs = runs[0][0], min(r[1] for r in runs)
         m = float(np.mean(res.L0))
         err = max(float(np.sqrt(np.mean(res.se_L0 ** 2))) / m, float(np.sqrt(np.mean(res.se_L1 ** 2))) / m)
         rows.append((n_side * n_side, secs, err))

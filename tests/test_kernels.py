@@ -150,3 +150,42 @@ def test_integrator_compiled_and_numpy_paths_agree():
 def test_float_error_constant_is_the_tracers():
     from usdlightvol import trace
     assert kernels.FLOAT_ERROR == trace.FLOAT_ERROR
+
+
+def test_light_bvh_kernels_match_numpy():
+    """LightSampler.sample / pmf compiled against numpy: spheres, one-sided rects (zero behind),
+    a textured dome beside the tree; with and without receiver normals."""
+    from usdlightvol.lightsampler import LightSampler
+
+    rng = np.random.default_rng(6)
+    ls = [lights.SphereLight(f"/S{i}", np.array([1.0, 2.0, 0.5]) * (1 + i % 3), centre=rng.normal(size=3) * 3,
+                             radius=0.05 + 0.1 * rng.random()) for i in range(40)]
+    for i in range(5):
+        r = _rect()
+        r.centre = rng.normal(size=3) * 2
+        ls.append(r)
+    ls.append(lights.DomeLight("/D", np.ones(3), texture=np.ones((8, 16, 3))))
+    ls.append(lights.DistantLight("/Sun", np.array([3.0, 3.0, 3.0]), direction=np.array([0, 1.0, 0])))
+    sampler = LightSampler(ls)
+    n = 3000
+    p = rng.normal(size=(n, 3)) * 2
+    nrm = sampling.uniform_sphere(rng.random((n, 2)))
+    u = rng.random(n)
+    for normals in (None, nrm):
+        kernels.ENABLED = True
+        try:
+            ia, pa = sampler.sample(p, u, normals)
+            qa = sampler.pmf(p, ia, normals)
+            other = rng.integers(0, len(ls), n)
+            ra = sampler.pmf(p, other, normals)
+            kernels.ENABLED = False
+            ib, pb = sampler.sample(p, u, normals)
+            qb = sampler.pmf(p, ib, normals)
+            rb = sampler.pmf(p, other, normals)
+        finally:
+            kernels.ENABLED = kernels.COMPILED
+        np.testing.assert_array_equal(ia, ib)
+        for x, y in ((pa, pb), (qa, qb), (ra, rb)):
+            np.testing.assert_allclose(x, y, rtol=1e-9, atol=1e-15)
+        np.testing.assert_allclose(qa, pa, rtol=1e-9)          # pmf of the picked light is its pick pdf
+        assert (ra == 0).sum() > 0 and (ra > 0).sum() > n // 4

@@ -493,3 +493,127 @@ def lattice(u, k, strata):
             for c in range(1, dims):
                 out[row, c] = (u[i, c] + (j * g[c] / k) % 1.0) % 1.0
     return out
+
+
+# -- the light BVH (lightsampler.LightSampler.sample / pmf) -----------------------------------
+@_njit
+def _importance(k, px, py, pz, nx, ny, nz, has_n, centre, radius, weight, leaf, lnormal, planar):
+    """LightSampler._node_importance of node k at one point (normal n when has_n)."""
+    r = radius[k]
+    dx, dy, dz = centre[k, 0] - px, centre[k, 1] - py, centre[k, 2] - pz
+    dist2 = dx * dx + dy * dy + dz * dz
+    imp = weight[k] / max(dist2, max(r * r, 1e-12))
+    if has_n:
+        dist = math.sqrt(dist2)
+        if dist > r:
+            cos_t = min(1.0, max(-1.0, (dx * nx + dy * ny + dz * nz) / dist))
+            sin_b = min(1.0, max(0.0, r / dist))
+            cos_b = math.sqrt(1.0 - sin_b * sin_b)
+            sin_t = math.sqrt(max(1.0 - cos_t * cos_t, 0.0))
+            bound = 1.0 if cos_t >= cos_b else cos_t * cos_b + sin_t * sin_b
+            imp *= min(1.0, max(0.0, bound))
+    li = leaf[k]
+    if li >= 0 and planar[li] and dx * lnormal[li, 0] + dy * lnormal[li, 1] + dz * lnormal[li, 2] >= 0:
+        imp = 0.0
+    return imp
+
+
+@_njit
+def _p_tree(px, py, pz, nx, ny, nz, has_n, root, centre, radius, weight, leaf, lnormal, planar, inf_weight):
+    tree = _importance(root, px, py, pz, nx, ny, nz, has_n, centre, radius, weight, leaf, lnormal,
+                       planar) if root >= 0 else 0.0
+    tot = tree + inf_weight.sum()
+    return (tree / tot if tot > 0 else 0.0), tot
+
+
+@_njit
+def bvh_sample(p, nrm, u, root, centre, radius, weight, left, right, leaf, lnormal, planar, inf_ids, inf_weight):
+    """(light index, pick probability) per point by the light BVH (LightSampler.sample, its
+    infinite lights first in [0, 1 - P(tree))); nrm with 0 rows: probes (no cosine bound)."""
+    n = p.shape[0]
+    idx = np.zeros(n, np.int64)
+    pmf = np.zeros(n)
+    has_n = nrm.shape[0] > 0
+    top = np.nextafter(1.0, 0.0)
+    ni = inf_ids.shape[0]
+    for i in range(n):
+        px, py, pz = p[i, 0], p[i, 1], p[i, 2]
+        nx = nrm[i, 0] if has_n else 0.0
+        ny = nrm[i, 1] if has_n else 0.0
+        nz = nrm[i, 2] if has_n else 0.0
+        uu = min(max(u[i], 0.0), top)
+        pt, tot = _p_tree(px, py, pz, nx, ny, nz, has_n, root, centre, radius, weight, leaf, lnormal, planar,
+                          inf_weight)
+        base = 0.0
+        if ni > 0:
+            c = 0.0
+            j = ni - 1
+            for jj in range(ni):
+                c += inf_weight[jj] / tot if tot > 0 else 0.0
+                if uu < c:
+                    j = jj
+                    break
+            if uu < c:
+                idx[i] = inf_ids[j]
+                pmf[i] = inf_weight[j] / tot if tot > 0 else 0.0
+                continue
+            base = c
+        if not (pt > 0) or root < 0:
+            continue
+        v = min(max((uu - base) / pt, 0.0), top)
+        prob = pt
+        k = root
+        while leaf[k] < 0:
+            a, b = left[k], right[k]
+            ia = _importance(a, px, py, pz, nx, ny, nz, has_n, centre, radius, weight, leaf, lnormal, planar)
+            ib = _importance(b, px, py, pz, nx, ny, nz, has_n, centre, radius, weight, leaf, lnormal, planar)
+            t = ia + ib
+            pl = ia / t if t > 0 else 0.5
+            if v < pl:
+                k = a
+                q = pl
+                v = v / (pl if pl > 0 else 1.0)
+            else:
+                k = b
+                q = 1.0 - pl
+                v = (v - pl) / (q if q > 0 else 1.0)
+            v = min(max(v, 0.0), top)
+            prob *= 0.0 if t <= 0 else q
+        idx[i] = leaf[k]
+        pmf[i] = prob
+    return idx, pmf
+
+
+@_njit
+def bvh_pmf(p, nrm, lid, root, centre, radius, weight, left, right, leaf, lnormal, planar, inf_ids, inf_weight,
+            leaf_node, infinite, path_node, path_side):
+    """(N,) pick probability of light lid at each point (LightSampler.pmf)."""
+    n = p.shape[0]
+    out = np.zeros(n)
+    has_n = nrm.shape[0] > 0
+    for i in range(n):
+        px, py, pz = p[i, 0], p[i, 1], p[i, 2]
+        nx = nrm[i, 0] if has_n else 0.0
+        ny = nrm[i, 1] if has_n else 0.0
+        nz = nrm[i, 2] if has_n else 0.0
+        pt, tot = _p_tree(px, py, pz, nx, ny, nz, has_n, root, centre, radius, weight, leaf, lnormal, planar,
+                          inf_weight)
+        li = lid[i]
+        for j in range(inf_ids.shape[0]):
+            if inf_ids[j] == li:
+                out[i] = inf_weight[j] / tot if tot > 0 else 0.0
+        if leaf_node[li] < 0 or infinite[li]:
+            continue
+        prob = pt
+        for lvl in range(path_node.shape[1]):
+            k = path_node[li, lvl]
+            if k < 0:
+                break
+            ia = _importance(left[k], px, py, pz, nx, ny, nz, has_n, centre, radius, weight, leaf, lnormal, planar)
+            ib = _importance(right[k], px, py, pz, nx, ny, nz, has_n, centre, radius, weight, leaf, lnormal, planar)
+            t = ia + ib
+            pl = ia / t if t > 0 else 0.5
+            q = 1.0 - pl if path_side[li, lvl] == 1 else pl
+            prob *= 0.0 if t <= 0 else q
+        out[i] = prob
+    return out

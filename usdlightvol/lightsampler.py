@@ -21,6 +21,9 @@ from .lights import Light, LightSample, PointLight, SphereLight, point_geometry,
 
 
 
+_NONE = np.zeros((0, 3))       # kernels: no receiver normals (a probe)
+
+
 class LightSet:
     """Vectorised sample / pdf / hit over per-point light indices."""
 
@@ -204,6 +207,11 @@ class LightSampler:
             for lvl, (k, side) in enumerate(path):
                 self.path_node[i, lvl], self.path_side[i, lvl] = k, side
 
+    def _arrays(self) -> tuple:
+        """The tree as the arrays kernels.bvh_sample / bvh_pmf take."""
+        return (self.root, self.node_centre, self.node_radius, self.node_weight, self.left, self.right, self.leaf,
+                self.normal, self.planar & self.has_planar, self.inf_ids, self.inf_weight)
+
     # -- importance ---------------------------------------------------------------------------
     def _node_importance(self, k: np.ndarray, p: np.ndarray, n: np.ndarray | None = None) -> np.ndarray:
         """Importance of nodes k at points p; with receiver normals n, times a bound of the
@@ -277,6 +285,9 @@ class LightSampler:
             return idx + self.only, pmf + 1.0
         if not self.n:
             return idx, pmf
+        if kernels.active():
+            return kernels.bvh_sample(np.ascontiguousarray(p, np.float64), _NONE if nrm is None else nrm,
+                                      np.asarray(u, np.float64), *self._arrays())
         u = np.clip(np.asarray(u, np.float64), 0.0, np.nextafter(1.0, 0.0))
         pt, pinf = self._p_tree(p, nrm)
         if len(self.inf_ids):                         # infinite lights first in [0, 1 - pt)
@@ -318,6 +329,10 @@ class LightSampler:
             return np.where(idx == self.only, 1.0, 0.0)
         if not self.n:
             return out
+        if kernels.active():
+            return kernels.bvh_pmf(np.ascontiguousarray(p, np.float64), _NONE if nrm is None else nrm,
+                                   np.asarray(idx, np.int64), *self._arrays(), self.leaf_node, self.infinite,
+                                   self.path_node, self.path_side)
         pt, pinf = self._p_tree(p, nrm)
         for j, li in enumerate(self.inf_ids):
             sel = idx == li

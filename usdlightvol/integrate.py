@@ -25,7 +25,7 @@ from typing import Callable
 
 import numpy as np
 
-from . import sampling, stopping, validity
+from . import kernels, sampling, stopping, validity
 from .emitters import emissive_lights
 from .lighthits import LightHits
 from .lightsampler import LightSampler, LightSet
@@ -44,14 +44,23 @@ QMC_BOUNCES = 2
 QMC_PER_VERTEX = 5
 QMC_DIMS = QMC_PER_VERTEX * (1 + QMC_BOUNCES)
 # Light samples per direction sample at the probe itself (its direct light is the largest term,
-# and with many lights one pick per sample leaves L1 noisy): up to this many, one per light.
-PROBE_LIGHT_SAMPLES = 1
+# and with many lights one pick per sample leaves L1 noisy): PROBE_LIGHT_SAMPLES shadow-ray-only
+# samples once at least MANY_LIGHTS lights are sampled (their picks stratified over the probe's
+# pick table, see _lattice), else one.
+PROBE_LIGHT_SAMPLES = 4
+MANY_LIGHTS = 16
+# Multiple importance sampling on (the default).  False (the benchmark's "no MIS" rows): light
+# sampling alone for every light it can pick, rays that find such a light add nothing, rays that
+# find an emitter no light sample reaches (a constant dome) add all of it; also unbiased.
+MIS = True
 # Validity comes from a pre-pass of PREPASS_RAYS directions per probe (validity.py tells closed
 # prims' back faces from open cards'); probes clearly inside geometry are not baked (they are
 # filled from valid neighbours): those whose inside fraction is at least SKIP_INSIDE_FRACTION
 # (well above the validity threshold, so borderline probes are baked).
 PREPASS_RAYS = 128
 SKIP_INSIDE_FRACTION = 0.5
+_NO_NORMALS = np.zeros((0, 3))      # kernels.nee_weights: a probe (no receiver normal)
+_NO_NUMBERS = np.zeros(0)
 
 
 @dataclass
@@ -111,6 +120,7 @@ class ProbeIntegrator:
         self.threads = threads or os.cpu_count() or 1
         self.max_depth = max_depth
         self.qmc = qmc
+        self.mis = MIS
         self.normals = scene.normals() if len(scene.triangles) else np.zeros((0, 3))
         self.sequence = ProbeSequence(self.replicates, self.per_replicate, QMC_DIMS, self.seed)
         self.eps = tracer.epsilon
@@ -124,7 +134,7 @@ class ProbeIntegrator:
         self.lightset = LightSet(self.lights)
         self.sampler = LightSampler(self.lights)
         n_sampled = sum(1 for light in self.lights if light.light_sampled)
-        self.probe_light_samples = max(1, min(PROBE_LIGHT_SAMPLES, n_sampled))
+        self.probe_light_samples = PROBE_LIGHT_SAMPLES if n_sampled >= MANY_LIGHTS else 1
         self.light_hits = LightHits(self.lightset)
         self.dome_ids = [i for i, light in enumerate(self.lights) if light.kind == "dome"]
         # scene triangle -> index of its emissive-mesh light (-1: none)
@@ -276,12 +286,12 @@ class ProbeIntegrator:
         p = np.repeat(pts, k * m, axis=0)
         npaths = len(p)
         c0 = np.zeros((npaths, 3))          # radiance along the primary direction (MIS-weighted)
-        w0 = sampling.uniform_sphere(u[:, 0:2])
+        w0 = kernels.uniform_sphere(u[:, 0:2]) if kernels.active() else sampling.uniform_sphere(u[:, 0:2])
         # the probe's light sample, MIS against its uniform direction sampling (pdf 1/4pi)
         kl = self.probe_light_samples
         # every sample of a probe shares its point: pick lights from each probe's own table
         picker = (self.sampler.table(pts), np.repeat(np.arange(v), k * m))
-        val, wi = self._direct(p if kl == 1 else np.tile(p, (kl, 1)), None, _lattice(u[:, 2:5], kl), rng, receiver,
+        val, wi = self._direct(p if kl == 1 else np.tile(p, (kl, 1)), None, _lattice(u[:, 2:5], kl, m), rng, receiver,
                                kl, picker if kl == 1 else (picker[0], np.tile(picker[1], kl)))
         direct0 = val.reshape(kl, npaths, 3).sum(axis=0) / kl
         direct1 = (val[:, :, None] * wi[:, None, :]).reshape(kl, npaths, 3, 3).sum(axis=0) / kl
@@ -341,6 +351,15 @@ class ProbeIntegrator:
             u3 = rng.random((n, 3))
         lidx, pick = picker[0].sample(picker[1], u3[:, 0]) if picker else self.sampler.sample(o, u3[:, 0], ns)
         ls = self.lightset.sample(lidx, o, u3[:, 1:3])
+        if kernels.active():
+            hittable = self.lightset.hittable[lidx] if self.mis else np.zeros(n, bool)
+            idx, scale = kernels.nee_weights(_NO_NORMALS if ns is None else ns, ls.wi, ls.value, ls.pdf, pick,
+                                             float(count), hittable, self._allowed(lidx, link))
+            if len(idx):
+                keep = ~self.tracer.occluded(o[idx], ls.wi[idx], ls.dist[idx] - self.eps)
+                idx = idx[keep]
+                out[idx] = ls.value[idx] * scale[keep][:, None]
+            return out, ls.wi
         if ns is None:
             cos = np.ones(n)
             pdf_dir = np.full(n, INV_4PI)
@@ -352,7 +371,7 @@ class ProbeIntegrator:
         if not len(idx):
             return out, ls.wi
         li = lidx[idx]
-        w = np.where(self.lightset.hittable[li],
+        w = np.where(self.lightset.hittable[li] & self.mis,
                      sampling.power_heuristic(count * pick[idx] * ls.pdf[idx], pdf_dir[idx]), 1.0)
         blocked = self.tracer.occluded(o[idx], ls.wi[idx], ls.dist[idx] - self.eps)
         keep = ~blocked
@@ -386,8 +405,11 @@ class ProbeIntegrator:
                     ok = self._allowed(lid, link if isinstance(link, str) else link[ray])
                     ray, lid, le = ray[ok], lid[ok], le[ok]
                     pl = self._pmf(picker, pid, ray, o, lid, nv) * self.lightset.pdf(lid, o[ray], d[ray])
-                    w = sampling.power_heuristic(pdf_d[ray], nl * pl)
-                    np.add.at(c0, pid[ray], beta[ray] * le * w[:, None])
+                    w = self._hit_weight(pdf_d[ray], nl * pl)
+                    if kernels.active():
+                        kernels.scatter_add(c0, pid[ray], beta[ray] * le, w)
+                    else:
+                        np.add.at(c0, pid[ray], beta[ray] * le * w[:, None])
             miss = np.nonzero(~hits.hit)[0]
             if self.dome_ids and len(miss):
                 for di in self.dome_ids:
@@ -398,54 +420,80 @@ class ProbeIntegrator:
                         continue
                     dome = self.lights[di]
                     pl = self._pmf(picker, pid, m, o, lid[ok], nv) * dome.pdf(o[m], d[m])
-                    w = sampling.power_heuristic(pdf_d[m], nl * pl)
+                    w = self._hit_weight(pdf_d[m], nl * pl)
                     c0[pid[m]] += beta[m] * dome.radiance_along(d[m]) * w[:, None]
             if self.tracer.empty:
                 break
-            tri = np.where(hits.hit, hits.prim, 0)
-            ng = self.normals[tri]
-            front = np.einsum("ij,ij->i", ng, d) < 0
-            two = sc.double_sided[tri]
-            if depth == 0:
-                backface[pid[hits.hit & ~front & ~two]] = True
-            keep = np.nonzero(hits.hit & (front | two))[0]   # back faces of one-sided meshes are black
+            if kernels.active():
+                # hit point, normal toward the ray, offset origin for the shadow rays and the
+                # continuation (both leave along ns); back faces of one-sided meshes are black
+                keep, o_next, ns, back = kernels.surface_hits(o, d, hits.prim, hits.t, hits.error, self.normals,
+                                                              sc.double_sided)
+                if depth == 0 and len(back):
+                    backface[pid[back]] = True
+            else:
+                tri = np.where(hits.hit, hits.prim, 0)
+                ng = self.normals[tri]
+                front = np.einsum("ij,ij->i", ng, d) < 0
+                two = sc.double_sided[tri]
+                if depth == 0:
+                    backface[pid[hits.hit & ~front & ~two]] = True
+                keep = np.nonzero(hits.hit & (front | two))[0]
             if not len(keep):
                 break
-            em = self.emitter_of[tri[keep]]
+            tri_k = hits.prim[keep]
+            em = self.emitter_of[tri_k]
             hit_em = np.nonzero(em >= 0)[0]
             if len(hit_em):                                  # emissive triangles, MIS vs their sampling
                 k = keep[hit_em]
-                cos_l = np.abs(np.einsum("ij,ij->i", d[k], ng[k]))
+                cos_l = np.abs(np.einsum("ij,ij->i", d[k], self.normals[tri_k[hit_em]]))
                 with np.errstate(divide="ignore", invalid="ignore"):
-                    pa = np.where(cos_l > 0, self.emit_area_pdf[tri[k]] * hits.t[k] ** 2 / cos_l, 0.0)
+                    pa = np.where(cos_l > 0, self.emit_area_pdf[tri_k[hit_em]] * hits.t[k] ** 2 / cos_l, 0.0)
                 pl = self._pmf(picker, pid, k, o, em[hit_em], nv) * pa
-                w = sampling.power_heuristic(pdf_d[k], nl * pl)
-                c0[pid[k]] += beta[k] * sc.emission[tri[k]] * w[:, None]
-            pid, d, beta, tri, ng, front = pid[keep], d[keep], beta[keep], tri[keep], ng[keep], front[keep]
-            x = o[keep] + d * hits.t[keep][:, None]
+                w = self._hit_weight(pdf_d[k], nl * pl)
+                c0[pid[k]] += beta[k] * sc.emission[tri_k[hit_em]] * w[:, None]
+            if not kernels.active():
+                x = o[keep] + d[keep] * hits.t[keep][:, None]
+                ns = np.where(front[keep][:, None], ng[keep], -ng[keep])
+                o_next = offset_along(x, ns, hits.error[keep])
+            pid, d, beta, tri = pid[keep], d[keep], beta[keep], tri_k
             nl, picker = 1, None
-            ns = np.where(front[:, None], ng, -ng)
             albedo = sc.albedo[tri]
-            # one offset origin serves the shadow rays and the continuation (both leave along ns)
-            o = offset_along(x, ns, hits.error[keep])
+            o = o_next
             link = sc.prim_of[tri]
             qd = QMC_PER_VERTEX * (1 + depth) if (u is not None and depth < QMC_BOUNCES) else None
             self._surface_nee(o, ns, link, beta * albedo / np.pi, pid, rng, c0, u[pid, qd:qd + 3] if qd else None)
             depth += 1
             if self.max_depth is not None and depth >= self.max_depth:
                 break
-            beta = beta * albedo
-            m = beta.max(axis=1)
-            alive = m > 0
-            if depth >= RR_START:
-                q = np.maximum(0.0, 1.0 - m)
-                alive &= rng.random(len(pid)) >= q
-                beta = beta / np.where(q < 1.0, 1.0 - q, 1.0)[:, None]
-            a = np.nonzero(alive)[0]
+            if kernels.active():
+                rr = depth >= RR_START
+                a, beta = kernels.roulette(beta, albedo, rr, rng.random(len(pid)) if rr else _NO_NUMBERS)
+            else:
+                beta = beta * albedo
+                m = beta.max(axis=1)
+                alive = m > 0
+                if depth >= RR_START:
+                    q = np.maximum(0.0, 1.0 - m)
+                    alive &= rng.random(len(pid)) >= q
+                    beta = beta / np.where(q < 1.0, 1.0 - q, 1.0)[:, None]
+                a = np.nonzero(alive)[0]
             pid, o, beta, ns, link = pid[a], o[a], beta[a], ns[a], link[a]
             nv = ns
-            d = sampling.cosine_hemisphere(u[pid, qd + 3:qd + 5] if qd else rng.random((len(a), 2)), ns)
-            pdf_d = np.maximum(np.einsum("ij,ij->i", d, ns), 0.0) / np.pi
+            ud = u[pid, qd + 3:qd + 5] if qd else rng.random((len(a), 2))
+            if kernels.active():
+                d, pdf_d = kernels.cosine_hemisphere(ud, ns)
+            else:
+                d = sampling.cosine_hemisphere(ud, ns)
+                pdf_d = np.maximum(np.einsum("ij,ij->i", d, ns), 0.0) / np.pi
+
+    def _hit_weight(self, pdf_dir: np.ndarray, pdf_light: np.ndarray) -> np.ndarray:
+        """Weight of radiance a ray finds on an emitter: the power heuristic of the direction's
+        pdf against the light sampling's (both per steradian; count included), or without MIS
+        1 where light sampling cannot produce that direction and 0 where it can."""
+        if self.mis:
+            return sampling.power_heuristic(pdf_dir, pdf_light)
+        return (np.asarray(pdf_light) <= 0).astype(np.float64)
 
     def _pmf(self, picker, pid, rows, o, lid, nv):
         """Pick probability of lights lid at the vertices o[rows] (normals nv[rows] or None)
@@ -463,11 +511,20 @@ class ProbeIntegrator:
         c0[pid] += f * val
 
 
-def _lattice(u: np.ndarray, k: int) -> np.ndarray:
-    """(k N, D) copies of u (N, D), copy j shifted by j times a rank-1 lattice step modulo 1:
-    each copy is as uniform as u, and the k copies of one point are spread apart."""
+def _lattice(u: np.ndarray, k: int, strata: int = 1) -> np.ndarray:
+    """(k N, D) copies of u (N, D), each as uniform as u.  Column 0 (the light pick): copy j
+    moves each number by j / k of its 1/strata cell, modulo the cell, so where u's column 0 is
+    stratified over `strata` cells (a Sobol set of that many points) the k N numbers are
+    stratified over k x strata cells; the other columns are shifted by j times a rank-1
+    lattice step modulo 1, which spreads the k copies of one point apart."""
     if k == 1:
         return u
+    if kernels.active():
+        return kernels.lattice(u, k, strata)
     g = np.array([1.0, 0.7548776662466927, 0.5698402909980532, 0.4301597090019468][:u.shape[1]])
     shifts = (np.arange(k)[:, None] * g[None, :] / k) % 1.0
-    return ((u[None, :, :] + shifts[:, None, :]) % 1.0).reshape(-1, u.shape[1])
+    out = ((u[None, :, :] + shifts[:, None, :]) % 1.0)
+    cell = np.floor(u[:, 0] * strata)
+    within = (u[None, :, 0] * strata - cell[None, :] + np.arange(k)[:, None] / k) % 1.0
+    out[:, :, 0] = np.minimum((cell[None, :] + within) / strata, np.nextafter(1.0, 0.0))
+    return out.reshape(-1, u.shape[1])

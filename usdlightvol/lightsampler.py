@@ -16,8 +16,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from . import kernels
 from .lights import Light, LightSample, PointLight, SphereLight, point_geometry, sphere_hit, sphere_pdf, sphere_sample
 
+
+
+_NONE = np.zeros((0, 3))       # kernels: no receiver normals (a probe)
 
 
 class LightSet:
@@ -37,6 +41,7 @@ class LightSet:
                 self.pack[i], self.centre[i], self.size[i] = 1, light.centre, light.radius
             elif type(light) is PointLight and light.shaping is None:
                 self.pack[i], self.centre[i], self.size[i] = 2, light.position, light.min_distance
+        self.all_spheres = bool(n) and bool(np.all(self.pack == 1))
 
     def __len__(self) -> int:
         return len(self.lights)
@@ -61,11 +66,17 @@ class LightSet:
 
     def sample(self, idx: np.ndarray, p: np.ndarray, u: np.ndarray) -> LightSample:
         n = len(p)
+        if len(self.lights) == 1 and self.pack[0] == 0:        # one light: no gathering
+            return self.lights[0].sample(p, u)
+        if kernels.active() and self.all_spheres:
+            return LightSample(*kernels.sphere_sample_lights(p, np.ascontiguousarray(u), idx, self.centre, self.size,
+                                                             self.radiance))
         out = LightSample(np.zeros((n, 3)), np.zeros(n), np.zeros((n, 3)), np.zeros(n))
         for kind, rows, li in self._groups(idx):
             li_rows = idx[rows]
             if kind == 1:
-                wi, dist, solid = sphere_sample(p[rows], u[rows], self.centre[li_rows], self.size[li_rows])
+                wi, dist, solid = (kernels.sphere_sample if kernels.active() else sphere_sample)(
+                    p[rows], np.ascontiguousarray(u[rows]), self.centre[li_rows], self.size[li_rows])
                 with np.errstate(divide="ignore"):
                     pdf = np.where(solid > 0, 1.0 / np.where(solid > 0, solid, 1.0), 0.0)
                 value = self.radiance[li_rows] * solid[:, None]
@@ -80,10 +91,13 @@ class LightSet:
 
     def pdf(self, idx: np.ndarray, p: np.ndarray, wi: np.ndarray) -> np.ndarray:
         """(N,) solid-angle pdf of light idx's sampling from p toward wi (emitters: see pdf_hit)."""
+        if len(self.lights) == 1 and self.pack[0] == 0:
+            return self.lights[0].pdf(p, wi)
         out = np.zeros(len(p))
         for kind, rows, li in self._groups(idx):
             if kind == 1:
-                out[rows] = sphere_pdf(p[rows], wi[rows], self.centre[idx[rows]], self.size[idx[rows]])
+                out[rows] = (kernels.sphere_pdf if kernels.active() else sphere_pdf)(
+                    p[rows], wi[rows], self.centre[idx[rows]], self.size[idx[rows]])
             elif kind == 2:
                 out[rows] = np.inf
             else:
@@ -193,6 +207,11 @@ class LightSampler:
             for lvl, (k, side) in enumerate(path):
                 self.path_node[i, lvl], self.path_side[i, lvl] = k, side
 
+    def _arrays(self) -> tuple:
+        """The tree as the arrays kernels.bvh_sample / bvh_pmf take."""
+        return (self.root, self.node_centre, self.node_radius, self.node_weight, self.left, self.right, self.leaf,
+                self.normal, self.planar & self.has_planar, self.inf_ids, self.inf_weight)
+
     # -- importance ---------------------------------------------------------------------------
     def _node_importance(self, k: np.ndarray, p: np.ndarray, n: np.ndarray | None = None) -> np.ndarray:
         """Importance of nodes k at points p; with receiver normals n, times a bound of the
@@ -266,6 +285,9 @@ class LightSampler:
             return idx + self.only, pmf + 1.0
         if not self.n:
             return idx, pmf
+        if kernels.active():
+            return kernels.bvh_sample(np.ascontiguousarray(p, np.float64), _NONE if nrm is None else nrm,
+                                      np.asarray(u, np.float64), *self._arrays())
         u = np.clip(np.asarray(u, np.float64), 0.0, np.nextafter(1.0, 0.0))
         pt, pinf = self._p_tree(p, nrm)
         if len(self.inf_ids):                         # infinite lights first in [0, 1 - pt)
@@ -307,6 +329,10 @@ class LightSampler:
             return np.where(idx == self.only, 1.0, 0.0)
         if not self.n:
             return out
+        if kernels.active():
+            return kernels.bvh_pmf(np.ascontiguousarray(p, np.float64), _NONE if nrm is None else nrm,
+                                   np.asarray(idx, np.int64), *self._arrays(), self.leaf_node, self.infinite,
+                                   self.path_node, self.path_side)
         pt, pinf = self._p_tree(p, nrm)
         for j, li in enumerate(self.inf_ids):
             sel = idx == li
@@ -341,8 +367,12 @@ class PickTable:
         cdf = np.concatenate([np.zeros((len(imp), 1)), np.cumsum(self.table[:, self.order], axis=1)], axis=1)
         cdf[:, -1] = np.where(tot[:, 0] > 0, 1.0, 0.0)
         self._flat = (cdf + 2.0 * np.arange(len(cdf))[:, None]).ravel()
+        self._cdf = cdf
 
     def sample(self, rows: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if kernels.active():
+            return kernels.table_pick(self._cdf, self.table, self.order, np.asarray(rows, np.int64),
+                                      np.asarray(u, np.float64))
         uu = np.clip(u, 0.0, np.nextafter(1.0, 0.0))
         pos = np.searchsorted(self._flat, uu + 2.0 * rows, side="right") - 1
         if not self.n:

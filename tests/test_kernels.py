@@ -1,0 +1,191 @@
+"""The compiled kernels (kernels.py) against the numpy code they replace: same numbers."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from usdlightvol import kernels, lights, sampling
+
+pytestmark = pytest.mark.skipif(not kernels.COMPILED, reason="numba not available")
+
+
+@pytest.fixture
+def numpy_path():
+    saved = kernels.ENABLED
+    kernels.ENABLED = False
+    yield
+    kernels.ENABLED = saved
+
+
+def _rect():
+    ex = np.array([0.3, 0.0, 0.1])
+    ey = np.cross(np.array([0.0, 1.0, 0.0]), ex / np.linalg.norm(ex)) * 0.2
+    return lights.AreaLight("/R", np.array([2.0, 3.0, 4.0]), centre=np.array([0.1, 1.0, -0.2]), ex=ex,
+                            ey=-ey, ez=np.cross(ex, ey), shape="rect")
+
+
+def _points(rng, n):
+    # near (spherical sampling), far (area sampling), behind the light, and on its plane
+    near = rng.normal(size=(n, 3)) * 0.4 + [0.1, 0.5, -0.2]
+    far = rng.normal(size=(n, 3)) * 0.5 + [5.0, -20.0, 3.0]
+    return np.concatenate([near, far, near + [0, 1.5, 0], np.array([[0.1, 1.0, -0.2], [0.5, 1.0, 0.0]])])
+
+
+def test_rect_sample_and_pdf_match_numpy():
+    rng = np.random.default_rng(1)
+    light = _rect()
+    p = _points(rng, 500)
+    u = rng.random((len(p), 2))
+    kernels.ENABLED = True
+    try:
+        a = light.sample(p, u)
+        pa = light.pdf(p, a.wi)
+        kernels.ENABLED = False
+        b = light.sample(p, u)
+        pb = light.pdf(p, b.wi)
+    finally:
+        kernels.ENABLED = kernels.COMPILED
+    for x, y in ((a.wi, b.wi), (a.dist, b.dist), (a.value, b.value), (a.pdf, b.pdf), (pa, pb)):
+        np.testing.assert_allclose(x, y, rtol=1e-9, atol=1e-12)
+    # the spherical branch was exercised and is exact: value = L x solid angle = L / pdf
+    sph = np.isfinite(a.pdf) & (a.pdf > 0)
+    assert sph.sum() > 400
+
+
+def test_rect_pdf_random_directions_match_numpy(numpy_path):
+    rng = np.random.default_rng(2)
+    light = _rect()
+    p = _points(rng, 300)
+    aim = light.sample(p, rng.random((len(p), 2))).wi
+    w = np.where(rng.random((len(p), 1)) < 0.5, aim, sampling.uniform_sphere(rng.random((len(p), 2))))
+    ref = light.pdf(p, w)
+    kernels.ENABLED = True
+    np.testing.assert_allclose(light.pdf(p, w), ref, rtol=1e-9, atol=1e-12)
+    assert (ref > 0).sum() > 100 and (ref == 0).sum() > 300
+
+
+def test_sphere_kernels_match_numpy():
+    rng = np.random.default_rng(3)
+    n = 2000
+    p = rng.normal(size=(n, 3))
+    c = rng.normal(size=(n, 3))
+    r = rng.random(n) * 0.8
+    u = rng.random((n, 2))
+    wa, da, sa = kernels.sphere_sample(p, u, c, r)
+    wb, db, sb = lights.sphere_sample(p, u, c, r)
+    np.testing.assert_allclose(wa, wb, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(da, db, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(sa, sb, rtol=1e-9, atol=1e-12)
+    w = np.where(rng.random((n, 1)) < 0.5, wa, sampling.uniform_sphere(rng.random((n, 2))))
+    np.testing.assert_allclose(kernels.sphere_pdf(p, w, c, r), lights.sphere_pdf(p, w, c, r), rtol=1e-9)
+
+
+def test_direction_kernels_match_numpy():
+    rng = np.random.default_rng(4)
+    u = rng.random((1000, 2))
+    u[0] = 0.5                                   # the disk's centre
+    nrm = sampling.uniform_sphere(rng.random((1000, 2)))
+    nrm[1] = [0, 0, -1.0]
+    np.testing.assert_allclose(kernels.uniform_sphere(u), sampling.uniform_sphere(u), rtol=1e-12, atol=1e-15)
+    d, pdf = kernels.cosine_hemisphere(u, nrm)
+    np.testing.assert_allclose(d, sampling.cosine_hemisphere(u, nrm), rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(pdf, np.maximum(np.einsum("ij,ij->i", d, nrm), 0) / np.pi, rtol=1e-12)
+
+
+def test_scatter_add_matches_add_at():
+    rng = np.random.default_rng(5)
+    acc = np.zeros((10, 3))
+    rows = rng.integers(0, 10, 500)
+    v = rng.random((500, 3))
+    s = rng.random(500)
+    kernels.scatter_add(acc, rows, v, s)
+    ref = np.zeros((10, 3))
+    np.add.at(ref, rows, v * s[:, None])
+    np.testing.assert_allclose(acc, ref, rtol=1e-12)
+
+
+def _mixed_stage():
+    """A closed room (one-sided walls seen from inside, a double-sided card), a rect light, a
+    sphere light and an emissive quad: every kernel of the path loop runs."""
+    from pxr import UsdLux
+
+    from scenes import cube, material, new_stage, place, quad
+    st = new_stage()
+    cube(st, "/Room", size=4.0, inward=True, mat=material(st, "/W", (0.7, 0.6, 0.5)))
+    quad(st, "/Card", (0.5, -0.5, 0), 0.4, normal_axis=0, mat=material(st, "/C", (0.3, 0.8, 0.3)), double_sided=True)
+    quad(st, "/Glow", (-1, 1.9, 0), 0.3, normal_axis=1, up=False, mat=material(st, "/E", (0, 0, 0), (5.0, 4.0, 3.0)))
+    rect = place(UsdLux.RectLight.Define(st, "/Rect"), translate=(0.8, 1.9, 0.5), rotate=(-90, 0, 0))
+    rect.CreateWidthAttr(0.6)
+    rect.CreateHeightAttr(0.4)
+    rect.CreateIntensityAttr(20.0)
+    ball = place(UsdLux.SphereLight.Define(st, "/Ball"), translate=(-0.5, 0.0, 1.0))
+    ball.CreateRadiusAttr(0.1)
+    ball.CreateIntensityAttr(50.0)
+    return st
+
+
+def test_integrator_compiled_and_numpy_paths_agree():
+    from usdlightvol.integrate import ProbeIntegrator
+    from usdlightvol.scene import read_scene
+    from usdlightvol.trace import Tracer
+
+    scene = read_scene(_mixed_stage())
+    pts = np.array([[0.0, 0.0, 0.0], [1.2, -1.0, 0.3], [-1.5, 1.5, -1.5], [0.5, -0.5, 0.0]]) - scene.origin
+    out = []
+    for on in (True, False):
+        kernels.ENABLED = on
+        try:
+            integ = ProbeIntegrator(scene, Tracer(scene.vertices, scene.triangles), 256, seed=3, threads=1)
+            out.append(integ.run(pts, "/probe"))
+        finally:
+            kernels.ENABLED = kernels.COMPILED
+    a, b = out
+    assert np.all(a.L0 > 0)
+    np.testing.assert_allclose(a.L0, b.L0, rtol=1e-9)
+    np.testing.assert_allclose(a.L1, b.L1, rtol=1e-9, atol=1e-12 * float(a.L0.max()))
+    np.testing.assert_allclose(a.se_L0, b.se_L0, rtol=1e-6)
+    np.testing.assert_array_equal(a.backface, b.backface)
+
+
+def test_float_error_constant_is_the_tracers():
+    from usdlightvol import trace
+    assert kernels.FLOAT_ERROR == trace.FLOAT_ERROR
+
+
+def test_light_bvh_kernels_match_numpy():
+    """LightSampler.sample / pmf compiled against numpy: spheres, one-sided rects (zero behind),
+    a textured dome beside the tree; with and without receiver normals."""
+    from usdlightvol.lightsampler import LightSampler
+
+    rng = np.random.default_rng(6)
+    ls = [lights.SphereLight(f"/S{i}", np.array([1.0, 2.0, 0.5]) * (1 + i % 3), centre=rng.normal(size=3) * 3,
+                             radius=0.05 + 0.1 * rng.random()) for i in range(40)]
+    for i in range(5):
+        r = _rect()
+        r.centre = rng.normal(size=3) * 2
+        ls.append(r)
+    ls.append(lights.DomeLight("/D", np.ones(3), texture=np.ones((8, 16, 3))))
+    ls.append(lights.DistantLight("/Sun", np.array([3.0, 3.0, 3.0]), direction=np.array([0, 1.0, 0])))
+    sampler = LightSampler(ls)
+    n = 3000
+    p = rng.normal(size=(n, 3)) * 2
+    nrm = sampling.uniform_sphere(rng.random((n, 2)))
+    u = rng.random(n)
+    for normals in (None, nrm):
+        kernels.ENABLED = True
+        try:
+            ia, pa = sampler.sample(p, u, normals)
+            qa = sampler.pmf(p, ia, normals)
+            other = rng.integers(0, len(ls), n)
+            ra = sampler.pmf(p, other, normals)
+            kernels.ENABLED = False
+            ib, pb = sampler.sample(p, u, normals)
+            qb = sampler.pmf(p, ib, normals)
+            rb = sampler.pmf(p, other, normals)
+        finally:
+            kernels.ENABLED = kernels.COMPILED
+        np.testing.assert_array_equal(ia, ib)
+        for x, y in ((pa, pb), (qa, qb), (ra, rb)):
+            np.testing.assert_allclose(x, y, rtol=1e-9, atol=1e-15)
+        np.testing.assert_allclose(qa, pa, rtol=1e-9)          # pmf of the picked light is its pick pdf
+        assert (ra == 0).sum() > 0 and (ra > 0).sum() > n // 4

@@ -1,0 +1,619 @@
+"""Compiled inner loops (numba, `@njit(nogil=True, cache=True)`) for the integrator's hot steps.
+
+Each kernel is a loop over points that computes what a chain of numpy calls computed, in one
+pass, with the GIL released (so the integrator's threads run their kernels on both cores while
+others wait on Embree).  The numpy code they replace stays in place beside each call (lights.py,
+lightsampler.py, sampling.py, integrate.py) and runs when numba cannot be imported or when
+`ENABLED` is set False (the benchmark's "numpy" rows, tests/test_kernels.py comparing both);
+both give the same numbers to rounding.
+
+Conventions are the callers': float64 everywhere, unit directions, solid-angle pdfs per
+steradian, rectangle lights emitting along -cross(ex, ey) (lights.AreaLight).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+try:                                        # pragma: no cover - depends on the environment
+    import numba
+    _njit = numba.njit(nogil=True, cache=True)
+    COMPILED = True
+except Exception:                           # ImportError, or a numba that does not fit this numpy
+    numba = None
+    COMPILED = False
+
+    def _njit(f):
+        return f
+
+ENABLED = COMPILED          # switch: the compiled kernels (True) or the numpy code paths (False)
+
+
+def active() -> bool:
+    """True when the compiled kernels are to be used."""
+    return COMPILED and ENABLED
+
+
+# -- small helpers (inlined by numba) -------------------------------------------------------
+@_njit
+def _basis(nx, ny, nz):
+    """Duff et al. 2017 tangents (tx, ty, tz, bx, by, bz), as sampling.orthonormal_basis."""
+    sign = 1.0 if nz >= 0.0 else -1.0
+    a = -1.0 / (sign + nz)
+    b = nx * ny * a
+    return (1.0 + sign * nx * nx * a, sign * b, -sign * nx, b, sign + ny * ny * a, -ny)
+
+
+@_njit
+def _sign(x):
+    return 1.0 if x > 0 else (-1.0 if x < 0 else 0.0)
+
+
+@_njit
+def _acos_clip(x):
+    if x != x:
+        return x
+    return math.acos(min(1.0, max(-1.0, x)))
+
+
+# -- direction sampling -----------------------------------------------------------------------
+@_njit
+def uniform_sphere(u):
+    """(N, 3) uniform directions from u (N, >=2) (sampling.uniform_sphere)."""
+    n = u.shape[0]
+    out = np.empty((n, 3))
+    for i in range(n):
+        z = 1.0 - 2.0 * u[i, 0]
+        r = math.sqrt(max(0.0, 1.0 - z * z))
+        phi = 2.0 * math.pi * u[i, 1]
+        out[i, 0] = r * math.cos(phi)
+        out[i, 1] = r * math.sin(phi)
+        out[i, 2] = z
+    return out
+
+
+@_njit
+def cosine_hemisphere(u, nrm):
+    """((N, 3) cosine-distributed directions about unit normals, (N,) pdf cos/pi), as
+    sampling.cosine_hemisphere (concentric disk) and the integrator's pdf."""
+    n = u.shape[0]
+    out = np.empty((n, 3))
+    pdf = np.empty(n)
+    for i in range(n):
+        a = 2.0 * u[i, 0] - 1.0
+        b = 2.0 * u[i, 1] - 1.0
+        if a == 0.0 and b == 0.0:
+            r, th = a, 0.0
+        elif abs(a) > abs(b):
+            r, th = a, (math.pi / 4) * (b / a)
+        else:
+            r, th = b, (math.pi / 2) - (math.pi / 4) * (a / b)
+        dx, dy = r * math.cos(th), r * math.sin(th)
+        dz = math.sqrt(max(0.0, 1.0 - (dx * dx + dy * dy)))
+        tx, ty, tz, bx, by, bz = _basis(nrm[i, 0], nrm[i, 1], nrm[i, 2])
+        wx = dx * tx + dy * bx + dz * nrm[i, 0]
+        wy = dx * ty + dy * by + dz * nrm[i, 1]
+        wz = dx * tz + dy * bz + dz * nrm[i, 2]
+        out[i, 0], out[i, 1], out[i, 2] = wx, wy, wz
+        pdf[i] = max(wx * nrm[i, 0] + wy * nrm[i, 1] + wz * nrm[i, 2], 0.0) / math.pi
+    return out, pdf
+
+
+# -- rectangle lights (lights.AreaLight, shape "rect") ------------------------------------------
+@_njit
+def _rect_setup(px, py, pz, cx, cy, cz, x, y, z, lx, ly):
+    """Spherical-rectangle quantities of the rectangle with corner c seen from p
+    (lights._rect_spherical_setup): x0, y0, z0, x1, y1, b0, b1, k, S, use."""
+    dx, dy, dz = cx - px, cy - py, cz - pz
+    x0 = dx * x[0] + dy * x[1] + dz * x[2]
+    y0 = dx * y[0] + dy * y[1] + dz * y[2]
+    zc = dx * z[0] + dy * z[1] + dz * z[2]
+    z0 = -abs(zc)
+    x1, y1 = x0 + lx, y0 + ly
+    z2 = z0 * z0
+    rx0, rx1 = math.sqrt(z2 + x0 * x0), math.sqrt(z2 + x1 * x1)
+    ry0, ry1 = math.sqrt(z2 + y0 * y0), math.sqrt(z2 + y1 * y1)
+    g0 = _acos_clip(y0 * x1 / (ry0 * rx1)) if ry0 * rx1 != 0 else math.nan
+    g1 = _acos_clip(-x1 * y1 / (rx1 * ry1)) if rx1 * ry1 != 0 else math.nan
+    g2 = _acos_clip(x0 * y1 / (ry1 * rx0)) if ry1 * rx0 != 0 else math.nan
+    g3 = _acos_clip(-x0 * y0 / (rx0 * ry0)) if rx0 * ry0 != 0 else math.nan
+    b0 = -y0 / ry0 if ry0 != 0 else math.nan
+    b1 = y1 / ry1 if ry1 != 0 else math.nan
+    k = 2.0 * math.pi - g2 - g3
+    s = g0 + g1 - k
+    use = (zc > 1e-9 * max(lx, ly)) and (s > 1e-3) and math.isfinite(s)
+    return x0, y0, z0, x1, y1, b0, b1, k, s, use
+
+
+@_njit
+def _rect_frame(ex, ey):
+    nx_, ny_ = math.sqrt(ex[0] ** 2 + ex[1] ** 2 + ex[2] ** 2), math.sqrt(ey[0] ** 2 + ey[1] ** 2 + ey[2] ** 2)
+    x = ex / nx_
+    y = ey / ny_
+    z = np.array([x[1] * y[2] - x[2] * y[1], x[2] * y[0] - x[0] * y[2], x[0] * y[1] - x[1] * y[0]])
+    c = np.array([ex[1] * ey[2] - ex[2] * ey[1], ex[2] * ey[0] - ex[0] * ey[2], ex[0] * ey[1] - ex[1] * ey[0]])
+    cn = math.sqrt(c[0] ** 2 + c[1] ** 2 + c[2] ** 2)
+    return x, y, z, 2.0 * nx_, 2.0 * ny_, -c / cn, 4.0 * cn
+
+
+@_njit
+def _near(px, py, pz, centre, z, lx, ly, min_solid):
+    dx, dy, dz = centre[0] - px, centre[1] - py, centre[2] - pz
+    dc2 = dx * dx + dy * dy + dz * dz
+    return (dx * z[0] + dy * z[1] + dz * z[2]) * lx * ly > min_solid * dc2 * math.sqrt(dc2)
+
+
+@_njit
+def rect_sample(p, u, centre, ex, ey, min_solid):
+    """Sample a one-sided rectangle from points p (N, 3) with u (N, >=2), as
+    lights.AreaLight._sample_rect: uniform in its solid angle where that is large enough
+    (Urena et al. 2013), else uniform by area.  Returns (wi (N, 3), dist (N,), factor (N,),
+    pdf (N,)): value = radiance x factor (the solid angle, or area cos / d^2)."""
+    n = p.shape[0]
+    wi = np.empty((n, 3))
+    dist = np.empty(n)
+    fac = np.empty(n)
+    pdf = np.empty(n)
+    x, y, z, lx, ly, nrm, area = _rect_frame(ex, ey)
+    corner = centre - ex - ey
+    for i in range(n):
+        px, py, pz = p[i, 0], p[i, 1], p[i, 2]
+        done = False
+        if _near(px, py, pz, centre, z, lx, ly, min_solid):
+            x0, y0, z0, x1, y1, b0, b1, k, s, use = _rect_setup(px, py, pz, corner[0], corner[1], corner[2],
+                                                               x, y, z, lx, ly)
+            if use:
+                au = u[i, 0] * s + k
+                sin_au = math.sin(au)
+                fu = (math.cos(au) * b0 - b1) / (sin_au if abs(sin_au) > 1e-12 else 1e-12)
+                cu = min(1.0, max(-1.0, _sign(fu) / math.sqrt(fu * fu + b0 * b0)))
+                xu = min(x1, max(x0, -(cu * z0) / math.sqrt(max(1.0 - cu * cu, 1e-300))))
+                dd2 = xu * xu + z0 * z0
+                h0 = y0 / math.sqrt(dd2 + y0 * y0)
+                h1 = y1 / math.sqrt(dd2 + y1 * y1)
+                hv = h0 + u[i, 1] * (h1 - h0)
+                hv2 = hv * hv
+                yv = hv * math.sqrt(dd2) / math.sqrt(max(1.0 - hv2, 1e-300)) if hv2 < 1.0 - 1e-12 else y1
+                zz = -z0
+                d = math.sqrt(xu * xu + yv * yv + z0 * z0)
+                for c in range(3):
+                    wi[i, c] = (xu * x[c] + yv * y[c] + zz * z[c]) / d
+                dist[i] = d
+                fac[i] = s
+                pdf[i] = 1.0 / s
+                done = True
+        if not done:                                      # uniform by area (_sample_area)
+            a, b = 2.0 * u[i, 0] - 1.0, 2.0 * u[i, 1] - 1.0
+            qx = centre[0] + a * ex[0] + b * ey[0] - px
+            qy = centre[1] + a * ex[1] + b * ey[1] - py
+            qz = centre[2] + a * ex[2] + b * ey[2] - pz
+            d = math.sqrt(qx * qx + qy * qy + qz * qz)
+            ds = max(d, 1e-12)
+            wx, wy, wz = qx / ds, qy / ds, qz / ds
+            cos_l = -(wx * nrm[0] + wy * nrm[1] + wz * nrm[2])
+            g = area * cos_l / (ds * ds) if cos_l > 0 else 0.0
+            wi[i, 0], wi[i, 1], wi[i, 2] = wx, wy, wz
+            dist[i] = d
+            fac[i] = g
+            pdf[i] = 1.0 / g if g > 0 else 0.0
+    return wi, dist, fac, pdf
+
+
+@_njit
+def rect_pdf(p, w, centre, ex, ey, min_solid):
+    """(N,) solid-angle pdf of rect_sample from p toward unit w (lights.AreaLight.pdf, rect)."""
+    n = p.shape[0]
+    out = np.zeros(n)
+    x, y, z, lx, ly, nrm, area = _rect_frame(ex, ey)
+    corner = centre - ex - ey
+    sx = ex[0] ** 2 + ex[1] ** 2 + ex[2] ** 2
+    sy = ey[0] ** 2 + ey[1] ** 2 + ey[2] ** 2
+    for i in range(n):
+        px, py, pz = p[i, 0], p[i, 1], p[i, 2]
+        denom = w[i, 0] * nrm[0] + w[i, 1] * nrm[1] + w[i, 2] * nrm[2]
+        ok = False
+        t = 0.0
+        if denom < 0:
+            t = ((centre[0] - px) * nrm[0] + (centre[1] - py) * nrm[1] + (centre[2] - pz) * nrm[2]) / denom
+            if t > 0 and math.isfinite(t):
+                qx = px + w[i, 0] * t - centre[0]
+                qy = py + w[i, 1] * t - centre[1]
+                qz = pz + w[i, 2] * t - centre[2]
+                a = (qx * ex[0] + qy * ex[1] + qz * ex[2]) / sx
+                b = (qx * ey[0] + qy * ey[1] + qz * ey[2]) / sy
+                ok = max(abs(a), abs(b)) <= 1.0
+        use = False
+        s = 0.0
+        if _near(px, py, pz, centre, z, lx, ly, min_solid):
+            r = _rect_setup(px, py, pz, corner[0], corner[1], corner[2], x, y, z, lx, ly)
+            s, use = r[8], r[9]
+        if use:
+            out[i] = 1.0 / s if ok else 0.0
+        elif ok:
+            cos_l = abs(denom)
+            out[i] = t * t / (area * cos_l) if cos_l > 0 else 0.0
+    return out
+
+
+# -- sphere lights (lights.sphere_sample / sphere_pdf, per-point centres) ------------------------
+@_njit
+def sphere_sample(p, u, centre, radius):
+    """(wi, distance to the surface, solid angle) uniform in the cone each sphere subtends
+    from p; 0 solid angle inside (lights.sphere_sample)."""
+    n = p.shape[0]
+    wi = np.empty((n, 3))
+    dist = np.empty(n)
+    solid = np.empty(n)
+    for i in range(n):
+        ax, ay, az = centre[i, 0] - p[i, 0], centre[i, 1] - p[i, 1], centre[i, 2] - p[i, 2]
+        r = radius[i]
+        dc = math.sqrt(ax * ax + ay * ay + az * az)
+        outside = dc > r
+        dcs = dc if outside else 1.0
+        ax, ay, az = ax / dcs, ay / dcs, az / dcs
+        s2 = min((r / dcs) ** 2, 1.0)
+        omc = s2 / (1.0 + math.sqrt(1.0 - s2))
+        cos_t = 1.0 - u[i, 0] * omc
+        sin_t = math.sqrt(max(0.0, 1.0 - cos_t * cos_t))
+        phi = 2.0 * math.pi * u[i, 1]
+        lx, ly = sin_t * math.cos(phi), sin_t * math.sin(phi)
+        tx, ty, tz, bx, by, bz = _basis(ax, ay, az)
+        wx = lx * tx + ly * bx + cos_t * ax
+        wy = lx * ty + ly * by + cos_t * ay
+        wz = lx * tz + ly * bz + cos_t * az
+        wi[i, 0], wi[i, 1], wi[i, 2] = wx, wy, wz
+        b = (wx * ax + wy * ay + wz * az) * dcs
+        disc = max(r * r - (dcs * dcs - b * b), 0.0)
+        t = max(b - math.sqrt(disc), 0.0)
+        dist[i] = t if outside else 0.0
+        solid[i] = 2.0 * math.pi * omc if outside else 0.0
+    return wi, dist, solid
+
+
+@_njit
+def sphere_pdf(p, w, centre, radius):
+    """(N,) 1 / solid angle where w lies in the cone of sphere i seen from p (else 0)."""
+    n = p.shape[0]
+    out = np.zeros(n)
+    for i in range(n):
+        ax, ay, az = centre[i, 0] - p[i, 0], centre[i, 1] - p[i, 1], centre[i, 2] - p[i, 2]
+        r = radius[i]
+        dc = math.sqrt(ax * ax + ay * ay + az * az)
+        if dc <= r:
+            continue
+        s2 = min((r / dc) ** 2, 1.0)
+        omc = s2 / (1.0 + math.sqrt(1.0 - s2))
+        if (w[i, 0] * ax + w[i, 1] * ay + w[i, 2] * az) / dc >= 1.0 - omc and omc > 0:
+            out[i] = 1.0 / (2.0 * math.pi * omc)
+    return out
+
+
+# -- accumulation --------------------------------------------------------------------------------
+@_njit
+def scatter_add(acc, rows, values, scale):
+    """acc[rows[i]] += values[i] * scale[i] (rows may repeat; np.add.at without its overhead)."""
+    for i in range(rows.shape[0]):
+        r = rows[i]
+        s = scale[i]
+        for c in range(acc.shape[1]):
+            acc[r, c] += values[i, c] * s
+
+
+# -- path vertices (integrate.ProbeIntegrator._paths) --------------------------------------------
+FLOAT_ERROR = 8.0 * 2.0 ** -24      # trace.FLOAT_ERROR (checked equal in tests/test_kernels.py)
+
+
+@_njit
+def surface_hits(o, d, prim, t, err, normals, double_sided):
+    """The surface step after a closest-hit batch.  Per ray that hit the front of a triangle
+    (or either side of a double-sided one): its index in `keep`, the shading normal ns (the
+    geometric normal turned toward the ray's origin) and the next origin, hit point o + d t
+    moved along ns by err + 2 FLOAT_ERROR |x|_1 (trace.offset_along).  `back`: rays that hit
+    the back of a one-sided triangle (black)."""
+    n = prim.shape[0]
+    keep = np.empty(n, np.int64)
+    back = np.empty(n, np.int64)
+    org = np.empty((n, 3))
+    ns = np.empty((n, 3))
+    nk = 0
+    nb = 0
+    for i in range(n):
+        tri = prim[i]
+        if tri < 0:
+            continue
+        gx, gy, gz = normals[tri, 0], normals[tri, 1], normals[tri, 2]
+        front = gx * d[i, 0] + gy * d[i, 1] + gz * d[i, 2] < 0
+        if not front and not double_sided[tri]:
+            back[nb] = i
+            nb += 1
+            continue
+        if not front:
+            gx, gy, gz = -gx, -gy, -gz
+        ti = t[i]
+        x0, x1, x2 = o[i, 0] + d[i, 0] * ti, o[i, 1] + d[i, 1] * ti, o[i, 2] + d[i, 2] * ti
+        off = err[i] + 2.0 * FLOAT_ERROR * (abs(x0) + abs(x1) + abs(x2))
+        org[nk, 0], org[nk, 1], org[nk, 2] = x0 + gx * off, x1 + gy * off, x2 + gz * off
+        ns[nk, 0], ns[nk, 1], ns[nk, 2] = gx, gy, gz
+        keep[nk] = i
+        nk += 1
+    return keep[:nk], org[:nk], ns[:nk], back[:nb]
+
+
+@_njit
+def roulette(beta, albedo, use_rr, u):
+    """beta *= albedo, then (use_rr) Russian roulette with survival min(1, max channel),
+    dividing the survivors' throughput by it.  Returns (indices alive, new beta (N, 3))."""
+    n = beta.shape[0]
+    out = np.empty((n, 3))
+    alive = np.empty(n, np.int64)
+    na = 0
+    for i in range(n):
+        b0, b1, b2 = beta[i, 0] * albedo[i, 0], beta[i, 1] * albedo[i, 1], beta[i, 2] * albedo[i, 2]
+        m = max(b0, max(b1, b2))
+        ok = m > 0
+        if use_rr:
+            q = max(0.0, 1.0 - m)
+            ok = ok and u[i] >= q
+            if q < 1.0:
+                s = 1.0 - q
+                b0, b1, b2 = b0 / s, b1 / s, b2 / s
+        out[i, 0], out[i, 1], out[i, 2] = b0, b1, b2
+        if ok:
+            alive[na] = i
+            na += 1
+    return alive[:na], out
+
+
+@_njit
+def nee_weights(ns, wi, value, lpdf, pick, count, hittable, allowed):
+    """Light samples worth a shadow ray and their scale w cos / pick, at probes (ns with 0
+    rows: the uniform direction pdf 1/4pi, cos 1) or surfaces (cosine pdf about ns).  w is the
+    power-heuristic weight of light sampling (count samples per direction sample) against the
+    vertex's direction sampling, 1 for lights rays cannot hit.  Returns (indices, scale)."""
+    n = wi.shape[0]
+    idx = np.empty(n, np.int64)
+    scale = np.empty(n)
+    k = 0
+    probe = ns.shape[0] == 0
+    for i in range(n):
+        if probe:
+            cos = 1.0
+            pd = 1.0 / (4.0 * math.pi)
+        else:
+            cos = ns[i, 0] * wi[i, 0] + ns[i, 1] * wi[i, 1] + ns[i, 2] * wi[i, 2]
+            pd = max(cos, 0.0) / math.pi
+        if not (cos > 0 and pick[i] > 0 and allowed[i]):
+            continue
+        if not (value[i, 0] > 0 or value[i, 1] > 0 or value[i, 2] > 0):
+            continue
+        w = 1.0
+        if hittable[i]:
+            pa = count * pick[i] * lpdf[i]
+            if pa > 0:
+                r = pd / pa                       # pa = inf (delta) gives r = 0, w = 1
+                w = 1.0 / (1.0 + r * r)
+            else:
+                w = 0.0
+        idx[k] = i
+        scale[k] = w * cos / pick[i]
+        k += 1
+    return idx[:k], scale[:k]
+
+
+@_njit
+def rect_hit(o, d, tmax, centre, ex, ey):
+    """(N,) distance to the emitting (front) side of a rectangle along rays, inf on a miss, at
+    or beyond tmax, or from behind (lights.AreaLight.hit, rect)."""
+    n = o.shape[0]
+    out = np.full(n, np.inf)
+    x, y, z, lx, ly, nrm, area = _rect_frame(ex, ey)
+    sx = ex[0] ** 2 + ex[1] ** 2 + ex[2] ** 2
+    sy = ey[0] ** 2 + ey[1] ** 2 + ey[2] ** 2
+    for i in range(n):
+        denom = d[i, 0] * nrm[0] + d[i, 1] * nrm[1] + d[i, 2] * nrm[2]
+        if not denom < 0:
+            continue
+        t = ((centre[0] - o[i, 0]) * nrm[0] + (centre[1] - o[i, 1]) * nrm[1] + (centre[2] - o[i, 2]) * nrm[2]) / denom
+        if not (t > 0 and t < tmax[i]):
+            continue
+        qx = o[i, 0] + d[i, 0] * t - centre[0]
+        qy = o[i, 1] + d[i, 1] * t - centre[1]
+        qz = o[i, 2] + d[i, 2] * t - centre[2]
+        a = (qx * ex[0] + qy * ex[1] + qz * ex[2]) / sx
+        b = (qx * ey[0] + qy * ey[1] + qz * ey[2]) / sy
+        if max(abs(a), abs(b)) <= 1.0:
+            out[i] = t
+    return out
+
+
+@_njit
+def sphere_sample_lights(p, u, idx, centre, radius, radiance):
+    """sphere_sample for points that each name their light idx (rows of centre, radius and
+    radiance): (wi, dist, value = radiance x solid angle, pdf = 1 / solid angle, 0 inside)."""
+    n = p.shape[0]
+    c = np.empty((n, 3))
+    r = np.empty(n)
+    for i in range(n):
+        j = idx[i]
+        c[i, 0], c[i, 1], c[i, 2] = centre[j, 0], centre[j, 1], centre[j, 2]
+        r[i] = radius[j]
+    wi, dist, solid = sphere_sample(p, u, c, r)
+    value = np.empty((n, 3))
+    pdf = np.empty(n)
+    for i in range(n):
+        j = idx[i]
+        for ch in range(3):
+            value[i, ch] = radiance[j, ch] * solid[i]
+        pdf[i] = 1.0 / solid[i] if solid[i] > 0 else 0.0
+    return wi, dist, value, pdf
+
+
+@_njit
+def table_pick(cdf, table, order, rows, u):
+    """Pick per point from its row of a PickTable: cdf (V, L + 1) over the lights in `order`,
+    table (V, L) the pmfs.  Returns (light index, pmf) (lightsampler.PickTable.sample)."""
+    n = rows.shape[0]
+    nl = order.shape[0]
+    idx = np.zeros(n, np.int64)
+    pmf = np.zeros(n)
+    if nl == 0:
+        return idx, pmf
+    top = np.nextafter(1.0, 0.0)
+    for i in range(n):
+        r = rows[i]
+        x = min(max(u[i], 0.0), top)
+        lo, hi = 0, nl                     # last position with cdf[pos] <= x, in [0, nl - 1]
+        while hi - lo > 1:
+            mid = (lo + hi) >> 1
+            if cdf[r, mid] <= x:
+                lo = mid
+            else:
+                hi = mid
+        j = order[lo]
+        idx[i] = j
+        pmf[i] = table[r, j]
+    return idx, pmf
+
+
+@_njit
+def lattice(u, k, strata):
+    """integrate._lattice compiled: (k N, D) copies; column 0 refined within its 1/strata cell
+    by j / k, the other columns shifted by j times a rank-1 lattice step, both modulo 1."""
+    n, dims = u.shape
+    g = np.array([1.0, 0.7548776662466927, 0.5698402909980532, 0.4301597090019468])
+    out = np.empty((k * n, dims))
+    top = np.nextafter(1.0, 0.0)
+    for j in range(k):
+        for i in range(n):
+            row = j * n + i
+            cell = math.floor(u[i, 0] * strata)
+            w = (u[i, 0] * strata - cell + j / k) % 1.0
+            out[row, 0] = min((cell + w) / strata, top)
+            for c in range(1, dims):
+                out[row, c] = (u[i, c] + (j * g[c] / k) % 1.0) % 1.0
+    return out
+
+
+# -- the light BVH (lightsampler.LightSampler.sample / pmf) -----------------------------------
+@_njit
+def _importance(k, px, py, pz, nx, ny, nz, has_n, centre, radius, weight, leaf, lnormal, planar):
+    """LightSampler._node_importance of node k at one point (normal n when has_n)."""
+    r = radius[k]
+    dx, dy, dz = centre[k, 0] - px, centre[k, 1] - py, centre[k, 2] - pz
+    dist2 = dx * dx + dy * dy + dz * dz
+    imp = weight[k] / max(dist2, max(r * r, 1e-12))
+    if has_n:
+        dist = math.sqrt(dist2)
+        if dist > r:
+            cos_t = min(1.0, max(-1.0, (dx * nx + dy * ny + dz * nz) / dist))
+            sin_b = min(1.0, max(0.0, r / dist))
+            cos_b = math.sqrt(1.0 - sin_b * sin_b)
+            sin_t = math.sqrt(max(1.0 - cos_t * cos_t, 0.0))
+            bound = 1.0 if cos_t >= cos_b else cos_t * cos_b + sin_t * sin_b
+            imp *= min(1.0, max(0.0, bound))
+    li = leaf[k]
+    if li >= 0 and planar[li] and dx * lnormal[li, 0] + dy * lnormal[li, 1] + dz * lnormal[li, 2] >= 0:
+        imp = 0.0
+    return imp
+
+
+@_njit
+def _p_tree(px, py, pz, nx, ny, nz, has_n, root, centre, radius, weight, leaf, lnormal, planar, inf_weight):
+    tree = _importance(root, px, py, pz, nx, ny, nz, has_n, centre, radius, weight, leaf, lnormal,
+                       planar) if root >= 0 else 0.0
+    tot = tree + inf_weight.sum()
+    return (tree / tot if tot > 0 else 0.0), tot
+
+
+@_njit
+def bvh_sample(p, nrm, u, root, centre, radius, weight, left, right, leaf, lnormal, planar, inf_ids, inf_weight):
+    """(light index, pick probability) per point by the light BVH (LightSampler.sample, its
+    infinite lights first in [0, 1 - P(tree))); nrm with 0 rows: probes (no cosine bound)."""
+    n = p.shape[0]
+    idx = np.zeros(n, np.int64)
+    pmf = np.zeros(n)
+    has_n = nrm.shape[0] > 0
+    top = np.nextafter(1.0, 0.0)
+    ni = inf_ids.shape[0]
+    for i in range(n):
+        px, py, pz = p[i, 0], p[i, 1], p[i, 2]
+        nx = nrm[i, 0] if has_n else 0.0
+        ny = nrm[i, 1] if has_n else 0.0
+        nz = nrm[i, 2] if has_n else 0.0
+        uu = min(max(u[i], 0.0), top)
+        pt, tot = _p_tree(px, py, pz, nx, ny, nz, has_n, root, centre, radius, weight, leaf, lnormal, planar,
+                          inf_weight)
+        base = 0.0
+        if ni > 0:
+            c = 0.0
+            j = ni - 1
+            for jj in range(ni):
+                c += inf_weight[jj] / tot if tot > 0 else 0.0
+                if uu < c:
+                    j = jj
+                    break
+            if uu < c:
+                idx[i] = inf_ids[j]
+                pmf[i] = inf_weight[j] / tot if tot > 0 else 0.0
+                continue
+            base = c
+        if not (pt > 0) or root < 0:
+            continue
+        v = min(max((uu - base) / pt, 0.0), top)
+        prob = pt
+        k = root
+        while leaf[k] < 0:
+            a, b = left[k], right[k]
+            ia = _importance(a, px, py, pz, nx, ny, nz, has_n, centre, radius, weight, leaf, lnormal, planar)
+            ib = _importance(b, px, py, pz, nx, ny, nz, has_n, centre, radius, weight, leaf, lnormal, planar)
+            t = ia + ib
+            pl = ia / t if t > 0 else 0.5
+            if v < pl:
+                k = a
+                q = pl
+                v = v / (pl if pl > 0 else 1.0)
+            else:
+                k = b
+                q = 1.0 - pl
+                v = (v - pl) / (q if q > 0 else 1.0)
+            v = min(max(v, 0.0), top)
+            prob *= 0.0 if t <= 0 else q
+        idx[i] = leaf[k]
+        pmf[i] = prob
+    return idx, pmf
+
+
+@_njit
+def bvh_pmf(p, nrm, lid, root, centre, radius, weight, left, right, leaf, lnormal, planar, inf_ids, inf_weight,
+            leaf_node, infinite, path_node, path_side):
+    """(N,) pick probability of light lid at each point (LightSampler.pmf)."""
+    n = p.shape[0]
+    out = np.zeros(n)
+    has_n = nrm.shape[0] > 0
+    for i in range(n):
+        px, py, pz = p[i, 0], p[i, 1], p[i, 2]
+        nx = nrm[i, 0] if has_n else 0.0
+        ny = nrm[i, 1] if has_n else 0.0
+        nz = nrm[i, 2] if has_n else 0.0
+        pt, tot = _p_tree(px, py, pz, nx, ny, nz, has_n, root, centre, radius, weight, leaf, lnormal, planar,
+                          inf_weight)
+        li = lid[i]
+        for j in range(inf_ids.shape[0]):
+            if inf_ids[j] == li:
+                out[i] = inf_weight[j] / tot if tot > 0 else 0.0
+        if leaf_node[li] < 0 or infinite[li]:
+            continue
+        prob = pt
+        for lvl in range(path_node.shape[1]):
+            k = path_node[li, lvl]
+            if k < 0:
+                break
+            ia = _importance(left[k], px, py, pz, nx, ny, nz, has_n, centre, radius, weight, leaf, lnormal, planar)
+            ib = _importance(right[k], px, py, pz, nx, ny, nz, has_n, centre, radius, weight, leaf, lnormal, planar)
+            t = ia + ib
+            pl = ia / t if t > 0 else 0.5
+            q = 1.0 - pl if path_side[li, lvl] == 1 else pl
+            prob *= 0.0 if t <= 0 else q
+        out[i] = prob
+    return out

@@ -111,3 +111,33 @@ def test_bake_reports_the_fill_ratio(tmp_path):
     assert result.atlas_fill == pytest.approx(padded / np.prod(image.shape[:3]))
     assert result.atlas_fill > 0.75
     assert pack.pack(tmp_path / "lit.usda").fill_ratio == pytest.approx(result.atlas_fill)
+
+
+def test_mask_islands_are_packed_with_the_sh_islands():
+    """shadowatlas.add_islands: one packing of the SH islands and the mask islands; every
+    island's texels are where its UVW bounds say, and the fill ratio is at least that of packing
+    the SH atlas as one block with the masks."""
+    from usdlightvol import shadowatlas
+    rng = np.random.default_rng(3)
+    sizes = [(12, 9, 12), (6, 6, 6), (5, 7, 3)]
+    items = [(f"/V{i}", r, rng.uniform(size=(int(np.prod(r)), 3)), rng.normal(size=(int(np.prod(r)), 3, 3)))
+             for i, r in enumerate(sizes)]
+    sh_only = atlas_io.build(items)
+    masks = [((24, 18, 24), rng.uniform(size=(24 * 18 * 24, 4))), ((3, 3, 3), rng.uniform(size=(27, 4)))]
+    at, mask_uvw = shadowatlas.add_islands(sh_only, masks)
+    for old, new in zip(sh_only.entries, at.entries):
+        for e_old, e_new in zip(old, new):
+            assert np.array_equal(shadowatlas.island(at.image, e_new), shadowatlas.island(sh_only.image, e_old))
+    for (res, values), entry in zip(masks, mask_uvw):
+        got = shadowatlas.island(at.image, entry)
+        assert np.array_equal(got, values.astype(np.float16).astype(np.float32))
+        assert np.allclose(entry[1] * np.array(at.image.shape[2::-1]), res)
+    padded = sum(3 * int(np.prod(np.array(r) + 2)) for r in sizes) + sum(int(np.prod(np.array(r) + 2))
+                                                                        for r, _ in masks)
+    assert at.island_voxels == padded
+    assert at.fill_ratio == pytest.approx(padded / np.prod(at.image.shape[:3]))
+    D, H, W, _ = sh_only.image.shape
+    _, block = atlas_io.pack([np.array([W, H, D])] + [np.array(r) + 2 for r, _ in masks])
+    block_fill = padded / np.prod(block)
+    print(f"fill ratio: one packing {at.fill_ratio:.3f}, SH atlas as one block {block_fill:.3f}")
+    assert at.fill_ratio >= block_fill

@@ -165,3 +165,110 @@ def test_shadows_scale_sets_the_mask_resolution(tmp_path):
     dark = np.zeros(len(p), bool)
     dark[room_b] = doorway_margin(p[room_b]) < 0
     assert dark.sum() > 4000 and np.all(L0[dark] <= 0.01 * a0[dark])
+
+
+def _private_copy(result, folder: Path) -> Path:
+    """The baked two-room files copied into folder (tests that re-author them); the copy's layer."""
+    import shutil
+    src = Path(result.atlas_file).parent
+    for f in src.iterdir():
+        if f.is_file():
+            shutil.copy2(f, folder / f.name)
+    return folder / "tworooms_lit.usda"
+
+
+def test_pack_keeps_the_shadow_masks(baked, tmp_path):
+    """`usdlightvol pack` after an exposure change (and with the blur record removed, so the
+    old atlas decides raw vs blurred) re-packs the mask with the SH: the lamp's room still reads
+    the unoccluded value, the other room is still dark away from the doorway."""
+    from usdlightvol import pack
+    from usdlightvol.shadowatlas import SHADOW_BLUR
+    result, _, _, data = baked
+    layer = _private_copy(result, tmp_path)
+    stage = Usd.Stage.Open(str(layer))
+    vol = stage.GetPrimAtPath("/TwoRooms/LightVolume")
+    vol.GetAttribute("lightVolume:exposure").Set(1.0)
+    assert vol.GetAttribute(SHADOW_BLUR).Get() is False                 # the bake recorded it
+    vol.RemoveProperty(SHADOW_BLUR)
+    stage.GetRootLayer().Save()
+    r = pack.pack(layer)
+    assert r.volumes[0]["shadow"] == {"resolution": [24, 9, 12], "blur": False} and not r.warnings
+    stage = Usd.Stage.Open(str(layer))
+    vol = stage.GetPrimAtPath("/TwoRooms/LightVolume")
+    assert vol.GetAttribute(SHADOW_BLUR).Get() is False
+    p = _centres(vol, data["shadow_resolution"])
+    L0, L1 = usdlightvol.evaluate_sh(stage, p)
+    a0, a1 = unoccluded(p)
+    room_a, room_b = p[:, 0] < -tr.WALL, p[:, 0] > tr.WALL
+    assert np.all(np.abs(L0[room_a] - a0[room_a]) <= 0.02 * a0[room_a])
+    assert np.all(np.abs(L1[room_a] - a1[room_a]) <= 0.02 * np.abs(a1[room_a]) + 1e-9 * a0[room_a, :, None])
+    margin = np.zeros(len(p))
+    margin[room_b] = doorway_margin(p[room_b])
+    dark, lit = room_b & (margin < 0), room_b & (margin > 0)
+    assert dark.sum() > 500 and lit.sum() > 20
+    assert np.all(L0[dark] <= 0.01 * a0[dark])
+    assert np.all(np.abs(L0[lit] - a0[lit]) <= 0.02 * a0[lit])
+    # and the mask read back is the VDB's raw mask to half-float precision
+    assert np.allclose(L0[:, 0] / a0[:, 0], data["shadow"][0][0], atol=2e-3)
+
+
+@pytest.fixture(scope="module")
+def baked_fill(tmp_path_factory):
+    """The two-room sample with its baked ceiling panel (non-zero SH), baked at 8 samples."""
+    folder = tmp_path_factory.mktemp("tworooms_fill")
+    tr.make(folder / "tworooms.usda", fill=True)
+    return usdlightvol.bake(str(folder / "tworooms.usda"), output=str(folder / "tworooms_lit.usda"), samples=8)
+
+
+def test_pack_of_an_unchanged_stage_keeps_evaluate_and_exposure_scales_only_the_sh(baked_fill, tmp_path):
+    from usdlightvol import pack
+    layer = _private_copy(baked_fill, tmp_path)
+    rng = np.random.default_rng(5)
+    p = rng.uniform([-3.9, 0.1, -1.9], [3.9, 2.9, 1.9], size=(4000, 3))
+    n = rng.normal(size=(4000, 3))
+    before = usdlightvol.evaluate(str(layer), p, n)
+    L0b, _ = usdlightvol.evaluate_sh(str(layer), p)
+    off = Usd.Stage.Open(str(layer))
+    off.SetEditTarget(off.GetSessionLayer())
+    off.GetPrimAtPath("/TwoRooms/Lights/Lamp").SetActive(False)          # the SH alone (session layer)
+    sh0, _ = usdlightvol.evaluate_sh(off, p)
+    del off
+    assert sh0.max() > 0.1 and sh0.min() >= 0
+    pack.pack(layer)
+    after = usdlightvol.evaluate(str(layer), p, n)
+    scale = np.abs(before).max(axis=1, keepdims=True)
+    assert np.all(np.abs(after - before) <= 2 ** -10 * scale)          # half-float rounding of the texels
+    stage = Usd.Stage.Open(str(layer))
+    stage.GetPrimAtPath("/TwoRooms/LightVolume").GetAttribute("lightVolume:exposure").Set(1.0)
+    stage.GetRootLayer().Save()
+    pack.pack(layer)
+    L0a, _ = usdlightvol.evaluate_sh(str(layer), p)
+    assert np.all(np.abs(L0a - (L0b + sh0)) <= 2 ** -9 * (L0b + sh0) + 1e-6)     # SH x 2, the lamp as before
+
+
+def test_pack_keeps_the_blur_the_bake_used(tmp_path):
+    """A bake with shadow_blur: `pack` re-applies the blur to the VDB's raw mask, by the recorded
+    lightVolume:atlas:shadowBlur and, without it, by what the old atlas holds."""
+    from usdlightvol import pack
+    from usdlightvol.shadowatlas import SHADOW_BLUR
+    from usdlightvol.shadowmask import blur
+    src = tmp_path / "tworooms.usda"
+    tr.make(src, fill=False)
+    out = tmp_path / "blurred.usda"
+    usdlightvol.bake(str(src), output=str(out), samples=8, shadow_samples=64, shadow_blur=True)
+    data = vdb.read(str(tmp_path / "blurred.TwoRooms_LightVolume.vdb"))
+    want = blur(data["shadow"][0][0][:, None].astype(np.float64), data["shadow_resolution"])[:, 0]
+    assert np.abs(want - data["shadow"][0][0]).max() > 0.2
+    for forget in (False, True):
+        stage = Usd.Stage.Open(str(out))
+        vol = stage.GetPrimAtPath("/TwoRooms/LightVolume")
+        assert vol.GetAttribute(SHADOW_BLUR).Get() is True
+        if forget:
+            vol.RemoveProperty(SHADOW_BLUR)
+            stage.GetRootLayer().Save()
+        assert pack.pack(out).volumes[0]["shadow"]["blur"] is True
+        stage = Usd.Stage.Open(str(out))
+        p = _centres(stage.GetPrimAtPath("/TwoRooms/LightVolume"), data["shadow_resolution"])
+        L0, _ = usdlightvol.evaluate_sh(stage, p)
+        a0, _ = unoccluded(p)
+        assert np.allclose(L0[:, 0] / a0[:, 0], want, atol=2e-3)

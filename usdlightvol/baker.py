@@ -594,7 +594,8 @@ def _store(st, scene, baked, atlas, atlas_path, dest: _Destination, in_path, opt
                                                                        schema.ATLAS_FILE, schema.VDB_FILE,
                                                                        schema.ATLAS_DERING)}
                 if vol.path in shadows[1]:
-                    values.update(shadowatlas.volume_values(shadows[0][vol.path].resolution, shadows[1][vol.path]))
+                    values.update(shadowatlas.volume_values(shadows[0][vol.path].resolution, shadows[1][vol.path],
+                                                                 blur=opts.shadow_blur))
                 else:
                     shadowatlas.clear(layer, vol.path)
                 author_volume(layer, vol.path, values)

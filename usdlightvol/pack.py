@@ -6,20 +6,31 @@ then deringed when its lightVolume:dering is "vrc" (unauthored: the bake's or th
 --dering decides, and a re-pack keeps what was applied before, lightVolume:atlas:dering).
 `pack(stage)` re-builds the atlas from the VDBs after such a change, without re-baking, and
 re-authors the atlas attributes of every baked volume in the stage's root layer (atomically).
+
+Baked shadow masks (shadowatlas.py) go into the new atlas too: each volume's mask is read back
+from its VDB (grids shadow0..3; slots without a grid are 1) and packed with the SH islands in
+one packing, and the volume's shadowUvwMin / shadowUvwScale are re-authored.  The blur the bake
+used is re-applied: lightVolume:atlas:shadowBlur when authored, else whichever of the raw and
+the blurred mask the old atlas holds.  A volume with shadow UVWs whose VDB has no mask (kept
+results of a partial re-bake) keeps the old atlas's island as it is, with a warning.
 """
 from __future__ import annotations
 
+import logging
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 from pxr import Sdf, Usd
 
 from . import atlas as atlas_io
-from . import colour, schema, sh, vdb
+from . import colour, schema, sh, shadowatlas, shadowmask, vdb
 from .errors import BakeError
 from .inputs import volume_settings
+from .slots import SLOTS
+
+log = logging.getLogger("usdlightvol")
 
 
 def dering_token(settings: dict, default: bool | None, previous: str | None = None) -> str:
@@ -56,7 +67,69 @@ class PackResult:
     atlas_file: str               # absolute path of the atlas written
     atlas_size: tuple[int, int, int]
     fill_ratio: float             # island texels / atlas texels
-    volumes: list[dict]           # per volume: path, resolution, dering
+    volumes: list[dict]           # per volume: path, resolution, dering, shadow (mask resolution and
+    #                               blur, or None)
+    warnings: list[str] = field(default_factory=list)
+
+
+def _old_image(prims) -> np.ndarray | None:
+    """The atlas the volumes point at now (the first readable one), or None."""
+    for prim in prims:
+        asset = prim.GetAttribute(schema.ATLAS_FILE).Get()
+        path = getattr(asset, "resolvedPath", "")
+        if path:
+            try:
+                return atlas_io.read(path)
+            except Exception:           # unreadable: the VDBs alone decide
+                return None
+    return None
+
+
+def volume_mask(prim: Usd.Prim, data: dict, old: np.ndarray | None, warnings: list[str]
+                ) -> tuple[tuple[int, int, int], np.ndarray, bool] | None:
+    """(mask resolution, values (N, 4) as the atlas stores them, blurred?) of a baked volume, from
+    its VDB's shadow grids (vdb.read data) and the old atlas image `old`; None: no mask."""
+    entry = shadowatlas.uvw(prim)
+    if "shadow" not in data:
+        if entry is None:
+            return None
+        res_attr = prim.GetAttribute(shadowatlas.SHADOW_RESOLUTION)
+        if old is None or not (res_attr and res_attr.HasAuthoredValue()):
+            warnings.append(f"{prim.GetPath()}: its VDB has no shadow mask and the old atlas cannot give it; "
+                            "the volume is unshadowed now (re-bake it)")
+            return None
+        res = tuple(int(r) for r in res_attr.Get())
+        try:
+            values = shadowatlas.island(old, entry)
+        except BakeError as e:
+            raise BakeError(f"{prim.GetPath()}: {e} (re-bake the stage)") from None
+        if len(values) != int(np.prod(res)):
+            raise BakeError(f"{prim.GetPath()}: {shadowatlas.SHADOW_RESOLUTION} {res} does not match its "
+                            "shadow UVW bounds (re-bake the stage)")
+        warnings.append(f"{prim.GetPath()}: its VDB has no shadow mask; the old atlas's mask is kept as it is")
+        blur_attr = prim.GetAttribute(shadowatlas.SHADOW_BLUR)
+        return res, values, bool(blur_attr.Get()) if blur_attr and blur_attr.HasAuthoredValue() else False
+    res = tuple(int(r) for r in data["shadow_resolution"])
+    raw = np.ones((int(np.prod(res)), SLOTS))
+    for slot, (values, _) in data["shadow"].items():
+        if 0 <= slot < SLOTS:
+            raw[:, slot] = values
+    blurred = shadowmask.blur(raw, res)
+    attr = prim.GetAttribute(shadowatlas.SHADOW_BLUR)
+    if attr and attr.HasAuthoredValue():
+        blur = bool(attr.Get())
+    else:                       # not recorded: which one the old atlas holds (raw when unknown)
+        blur = False
+        if old is not None and entry is not None:
+            try:
+                held = shadowatlas.island(old, entry)
+            except BakeError:
+                held = None
+            if held is not None and held.shape == raw.shape:
+                def err(v):
+                    return float(np.abs(held - v.astype(np.float16).astype(np.float32)).max())
+                blur = err(blurred) < err(raw)
+    return res, (blurred if blur else raw), blur
 
 
 def pack(stage_path: str | os.PathLike, dering: bool | None = None) -> PackResult:
@@ -72,6 +145,9 @@ def pack(stage_path: str | os.PathLike, dering: bool | None = None) -> PackResul
     if not prims:
         raise BakeError(f"{layer_path}: no baked light volumes to pack (run `usdlightvol bake` first)")
     items = []
+    masks: dict[str, tuple] = {}
+    warnings: list[str] = []
+    old = _old_image(prims) if any(shadowatlas.uvw(p) is not None for p in prims) else None
     for prim in prims:
         asset = prim.GetAttribute(schema.VDB_FILE).Get() if prim.GetAttribute(schema.VDB_FILE) else None
         if not isinstance(asset, Sdf.AssetPath) or not asset.resolvedPath:
@@ -86,7 +162,14 @@ def pack(stage_path: str | os.PathLike, dering: bool | None = None) -> PackResul
         items.append((str(prim.GetPath()), tuple(int(r) for r in data["resolution"]),
                       data["L0"].astype(np.float64), data["L1"].astype(np.float64), settings,
                       dering_token(settings, dering, previous)))
+        mask = volume_mask(prim, data, old, warnings)
+        if mask is not None:
+            masks[str(prim.GetPath())] = mask
     at = build(items)
+    at, mask_uvw = shadowatlas.add_islands(at, [(res, values) for res, values, _ in masks.values()])
+    mask_entries = dict(zip(masks, mask_uvw))
+    for w in warnings:
+        log.warning(w)
     atlas_path = layer_path.parent / f"{layer_path.stem}.lightvolumes.exr"
     check_replaceable(atlas_path)
     check_replaceable(layer_path, "input layer")
@@ -98,16 +181,24 @@ def pack(stage_path: str | os.PathLike, dering: bool | None = None) -> PackResul
                 atlas_io.write(files.reserve(atlas_path), at)
                 with Sdf.ChangeBlock():
                     for (path, *_), entry, d in zip(items, at.entries, at.dering):
-                        author_volume(layer, path, {
+                        values = {
                             schema.ATLAS_FILE: (T.Asset, relative_asset(atlas_path, layer_path.parent)),
                             schema.UVW_MIN: (T.Float3Array, [u[0] for u in entry]),
                             schema.UVW_SCALE: (T.Float3Array, [u[1] for u in entry]),
-                            schema.ATLAS_DERING: (T.Token, d)})
+                            schema.ATLAS_DERING: (T.Token, d)}
+                        if path in masks:
+                            res, _, blur = masks[path]
+                            values.update(shadowatlas.volume_values(res, mask_entries[path], blur=blur))
+                        else:
+                            shadowatlas.clear(layer, path)
+                        author_volume(layer, path, values)
                 tmp = files.reserve(layer_path)
                 if not layer.Export(tmp):
                     raise BakeError(f"{layer_path}: cannot write layer")
         finally:
             layer.Reload(force=True)
     D, H, W, _ = at.image.shape
+    shadow = {p: {"resolution": list(m[0]), "blur": m[2]} for p, m in masks.items()}
     return PackResult(str(layer_path), str(atlas_path), (W, H, D), at.fill_ratio,
-                      [{"path": p, "resolution": list(r), "dering": d} for (p, r, *_), d in zip(items, at.dering)])
+                      [{"path": p, "resolution": list(r), "dering": d, "shadow": shadow.get(p)}
+                       for (p, r, *_), d in zip(items, at.dering)], warnings)

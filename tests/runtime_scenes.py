@@ -59,3 +59,47 @@ def box_volume(entry, centre, size, **kw) -> blend.RuntimeVolume:
     return blend.RuntimeVolume(path=kw.pop("path", "/V"), world_to_local=np.linalg.inv(world),
                                uvw_min=np.array([e[0] for e in entry]), uvw_scale=np.array([e[1] for e in entry]),
                                inv_edge=blend.inv_edge(world, 1.0, kw.pop("blend_width", 0.25)), **kw)
+
+
+def baked_shadowed_rooms(folder: Path) -> Path:
+    """samples/tworooms (lamp with baked shadows in room A, baked panel in room B) plus a
+    higher-weight regular volume over the doorway (its masks blend with the room volume's over
+    its 0.5 m edge) and an additive volume in room B (its mask is not used), baked at 8 samples
+    into folder/lit.usda; cached per folder."""
+    import sys
+
+    from pxr import Gf, Sdf, Usd, UsdGeom
+
+    key = f"{folder}:shadowed"
+    if key not in _cache:
+        sys.path.insert(0, str(ROOT / "samples"))
+        sys.path.insert(0, str(ROOT / "samples" / "tworooms"))
+        import make_samples
+        import make_tworooms
+        src = folder / "tworooms.usda"
+        make_tworooms.make(src, fill=True)
+        stage = Usd.Stage.Open(str(src))
+        for name, centre, size, extra in (
+                ("Doorway", (0.0, 1.2, 1.1), (2.0, 2.4, 2.0), {"lightVolume:weight": (Sdf.ValueTypeNames.Float, 1.0),
+                                                              "lightVolume:smoothBlending": (Sdf.ValueTypeNames.Float, 0.5)}),
+                ("Glow", (2.5, 1.0, -1.0), (2.0, 2.0, 2.0), {"lightVolume:additive": (Sdf.ValueTypeNames.Bool, True)})):
+            vol = UsdGeom.Xform.Define(stage, f"/TwoRooms/{name}")
+            api = UsdGeom.XformCommonAPI(vol)
+            api.SetTranslate(Gf.Vec3d(*centre))
+            api.SetScale(Gf.Vec3f(*size))
+            make_samples._apply_volume(vol.GetPrim())
+            for attr, (kind, value) in extra.items():
+                vol.GetPrim().CreateAttribute(attr, kind).Set(value)
+        stage.GetRootLayer().Save()
+        out = folder / "lit.usda"
+        usdlightvol.bake(str(src), output=str(out), samples=8, shadow_samples=64, probes=False)
+        _cache[key] = out
+    return _cache[key]
+
+
+def two_room_points(n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """n random points inside the two rooms (both sides of the wall) and n random unit normals."""
+    rng = np.random.default_rng(seed)
+    pts = rng.uniform([-3.95, 0.05, -1.95], [3.95, 2.95, 1.95], size=(n, 3))
+    nrm = rng.normal(size=(n, 3))
+    return pts, nrm / np.linalg.norm(nrm, axis=1, keepdims=True)

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import copy
+import dataclasses
 import json
 
 import jsonschema
@@ -9,7 +10,7 @@ import numpy as np
 import pytest
 
 import usdlightvol
-from runtime_scenes import baked_overlap, room_points
+from runtime_scenes import baked_overlap, baked_shadowed_rooms, room_points, two_room_points
 from usdlightvol import cli, runtime
 
 
@@ -69,3 +70,49 @@ def test_export_errors(tmp_path, exported, capsys):
     (tmp_path / "x.json").write_text("{}")
     with pytest.raises(usdlightvol.BakeError, match="not a usdlightvol runtime export"):
         runtime.load(tmp_path / "x.json")
+
+
+@pytest.fixture(scope="module")
+def exported_shadows(tmp_path_factory):
+    stage = baked_shadowed_rooms(tmp_path_factory.mktemp("tworooms"))
+    out = stage.parent / "runtime.json"
+    assert cli.main(["export-runtime", str(stage), "-o", str(out)]) == 0
+    return stage, out
+
+
+def test_export_carries_the_shadow_masks(exported_shadows):
+    from pxr import Usd
+
+    from usdlightvol import pointlights, shadowatlas
+    stage, out = exported_shadows
+    data = json.loads(out.read_text())
+    runtime.validate(data)
+    st = Usd.Stage.Open(str(stage))
+    for v in data["volumes"]:
+        uvw = shadowatlas.uvw(st.GetPrimAtPath(v["path"]))
+        assert uvw is not None                      # the lamp reaches all three volumes
+        assert np.allclose(v["shadowUvwMin"], uvw[0]) and np.allclose(v["shadowUvwScale"], uvw[1])
+    lamp = next(lt for lt in data["pointLights"] if lt["path"] == "/TwoRooms/Lights/Lamp")
+    assert lamp["shadowSlot"] == st.GetPrimAtPath(lamp["path"]).GetAttribute(pointlights.ATTR_SHADOW_SLOT).Get() == 0
+    bad = copy.deepcopy(data)
+    bad["pointLights"][0]["shadowSlot"] = 4
+    with pytest.raises(usdlightvol.BakeError, match="pointLights/0/shadowSlot"):
+        runtime.validate(bad)
+    none = copy.deepcopy(data)
+    none["volumes"][0]["shadowUvwMin"] = none["volumes"][0]["shadowUvwScale"] = None
+    runtime.validate(none)                          # null: a volume without a mask
+
+
+@pytest.mark.parametrize("mode", ["linear", "zh3"])
+def test_export_with_shadows_round_trips_into_the_same_evaluate(exported_shadows, mode):
+    stage, out = exported_shadows
+    pts, n = two_room_points(4000, seed=3)
+    want = usdlightvol.evaluate(str(stage), pts, n, mode=mode)
+    rt = runtime.load(out)
+    got = rt.evaluate(pts, n, mode)
+    assert np.allclose(got, want, rtol=1e-12, atol=1e-12 * np.abs(want).max())
+    for v in rt.volumes:                            # unshadowed, the loaded runtime is far off
+        v.shadow_uvw = None
+    rt.lights = [dataclasses.replace(lt, shadow_slot=-1) for lt in rt.lights]
+    off = rt.evaluate(pts, n, mode)
+    assert (np.abs(off - want).max(axis=1) / np.maximum(np.abs(want).max(axis=1), 1e-6)).max() > 0.1

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 import usdlightvol
-from runtime_scenes import baked_overlap, room_points
+from runtime_scenes import baked_overlap, baked_shadowed_rooms, room_points, two_room_points
 from usdlightvol import runtime
 
 import glsl_runner  # noqa: E402
@@ -55,6 +55,45 @@ def test_glsl_matches_evaluate_on_10000_points(gl, exported, mode):
     crate = rt.data["volumes"][1]
     local = np.column_stack([pts, np.ones(len(pts))]) @ np.array(crate["worldToLocal"]).reshape(4, 4)
     assert (np.abs(local[:, :3]) <= 0.5).all(axis=1).sum() > 50
+
+
+@pytest.fixture(scope="module")
+def shadowed(tmp_path_factory):
+    stage = baked_shadowed_rooms(tmp_path_factory.mktemp("tworooms"))
+    out = stage.parent / "runtime.json"
+    runtime.export(str(stage), out)
+    return stage, runtime.load(out)
+
+
+def _shadow_coverage(rt, pts) -> tuple[int, int]:
+    """(points where the blended masks darken the lamp below half, points in the doorway
+    volume's fade zone, where two regular volumes' masks blend) of the shadowed export."""
+    from usdlightvol import blend
+    _, _, masks = blend.volume_sh(rt.volumes, [rt.image], pts, shadows=True)
+    door = next(v for v in rt.volumes if v.path == "/TwoRooms/Doorway")
+    local = pts @ door.world_to_local[:3, :3] + door.world_to_local[3, :3]
+    inside = np.all(np.abs(local) <= 0.5, axis=1)
+    m = blend.edge_mask(local, door.inv_edge)
+    return int((masks[:, 0] < 0.5).sum()), int((inside & (m > 0.01) & (m < 0.99)).sum())
+
+
+@pytest.mark.parametrize("mode", ["linear", "zh3"])
+def test_glsl_matches_evaluate_with_baked_shadows(gl, shadowed, mode):
+    """Two rooms, the lamp's light shadowed by the masks of two blended regular volumes and an
+    additive one (whose mask is not used): 10,000 random points and normals."""
+    stage, rt = shadowed
+    pts, n = two_room_points(10_000, seed=9)
+    want = usdlightvol.evaluate(str(stage), pts, n, mode=mode)
+    got = glsl_runner.run_glsl(gl, rt.data, rt.image, pts, n, mode)
+    rel = _relative(got, want)
+    print(f"{mode} with shadows: GLSL vs evaluate, max relative {rel.max():.2e}, mean {rel.mean():.2e}")
+    assert rel.max() < 1e-3
+    dark, fading = _shadow_coverage(rt, pts)
+    assert dark > 1000 and fading > 200                            # the masks and their blend take part
+    # and the same GLSL without the masks (slot -1) is far off: the check can fail
+    data = dict(rt.data)
+    data["pointLights"] = [dict(lt, shadowSlot=-1) for lt in rt.data["pointLights"]]
+    assert _relative(glsl_runner.run_glsl(gl, data, rt.image, pts, n, mode), want).max() > 0.1
 
 
 def test_glsl_sees_a_wrong_atlas_read(gl, exported):

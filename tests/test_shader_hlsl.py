@@ -91,3 +91,35 @@ def test_hlsl_executed_matches_evaluate(tmp_path_factory, mode):
     rel = np.abs(got - want).max(axis=1) / np.maximum(np.abs(want).max(axis=1), 1e-6)
     print(f"{mode}: HLSL (glslang -> SPIR-V -> spirv-cross -> llvmpipe) vs evaluate, max relative {rel.max():.2e}")
     assert rel.max() < 1e-3
+
+
+@pytest.mark.parametrize("mode", ["linear", "geomerics"])
+def test_hlsl_executed_matches_evaluate_with_baked_shadows(tmp_path_factory, mode):
+    # the shadowed two-room stage (two blended regular volumes' masks, an additive volume)
+    import numpy as np
+
+    import usdlightvol
+    from runtime_scenes import baked_shadowed_rooms, two_room_points
+    import glsl_runner
+    assert shutil.which("spirv-cross"), "spirv-cross missing: ./dev setup installs Debian's spirv-cross"
+    try:
+        ctx = glsl_runner.context()
+    except Exception as e:
+        pytest.skip(f"no headless OpenGL 4.3 context (Mesa llvmpipe via EGL): {type(e).__name__}: {e}")
+    stage = baked_shadowed_rooms(tmp_path_factory.mktemp("tworooms"))
+    out = stage.parent / "runtime.json"
+    runtime.export(str(stage), out)
+    rt = runtime.load(out)
+    assert any(lt["shadowSlot"] == 0 for lt in rt.data["pointLights"])
+    pts, n = two_room_points(10_000, seed=10)
+    want = usdlightvol.evaluate(str(stage), pts, n, mode=mode)
+    program = glsl_runner.hlsl_as_glsl(tmp_path_factory.mktemp("hlsl"))
+    got = glsl_runner.run_hlsl(ctx, program, rt.data, rt.image, pts, n, mode)
+    unshadowed = dict(rt.data, pointLights=[dict(lt, shadowSlot=-1) for lt in rt.data["pointLights"]])
+    off = glsl_runner.run_hlsl(ctx, program, unshadowed, rt.image, pts, n, mode)
+    ctx.release()
+    rel = np.abs(got - want).max(axis=1) / np.maximum(np.abs(want).max(axis=1), 1e-6)
+    print(f"{mode} with shadows: HLSL (glslang -> SPIR-V -> spirv-cross -> llvmpipe) vs evaluate, "
+          f"max relative {rel.max():.2e}")
+    assert rel.max() < 1e-3
+    assert (np.abs(off - want).max(axis=1) / np.maximum(np.abs(want).max(axis=1), 1e-6)).max() > 0.1

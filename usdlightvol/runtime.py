@@ -6,7 +6,8 @@ The file (`runtime.schema.json` in the package is its JSON Schema) holds the atl
 relative to the JSON; size; layout), the volumes in shader order (additive first, then by
 weight; blend.py), each with its current inverse world matrix, per-texture UVW min and scale,
 colour x intensity, weight, additive flag, blend width (metres) and its per-axis inverse in
-local units, and the L1 rotation (inverse baked times current), plus the point-light records.
+local units, the L1 rotation (inverse baked times current) and its baked-shadow mask's UVW min
+and scale (null without one), plus the point-light records with their shadow slot (-1: none).
 Matrices are row-major in USD's row-vector convention (p_local = [p, 1] @ worldToLocal);
 a column-vector engine (GLSL, HLSL mul(M, v)) uses the transpose.
 
@@ -26,19 +27,19 @@ import numpy as np
 from pxr import UsdGeom
 
 from . import atlas as atlas_io
-from . import blend, modes, pointlights, schema
+from . import blend, modes, pointlights, schema, shadowatlas
 from .errors import BakeError
 
 FORMAT = "usdlightvol-runtime"
-VERSION = 1
+VERSION = 2                     # 2: baked-shadow masks (shadowUvwMin / Scale, shadowSlot)
 SCHEMA_FILE = Path(__file__).resolve().parent / "runtime.schema.json"
 SHADER_DIR = Path(__file__).resolve().parent / "shaders"
 GLSL_INCLUDE = SHADER_DIR / "usdlightvol.glsl"
 HLSL_INCLUDE = SHADER_DIR / "usdlightvol.hlsl"
 MODE_CODES = {"linear": 0, "geomerics": 1, "zh3": 2}
 CONVENTION = "E(n)/pi ~= L0 + dot(L1, n); L0 = mean radiance; L1 = (1/2pi) int L w dw; world axes"
-VOLUME_VEC4S = 15               # float4 rows per volume in shader_buffers
-LIGHT_VEC4S = 5                 # float4 rows per point light
+VOLUME_VEC4S = 17               # float4 rows per volume in shader_buffers
+LIGHT_VEC4S = 6                 # float4 rows per point light
 KIND_CODES = {"point": 0, "spot": 1, "rect": 2, "disk": 3}
 
 
@@ -74,14 +75,17 @@ def to_dict(stage, json_dir: str | os.PathLike, time=None) -> dict:
             "path": v.path, "worldToLocal": _finite(v.world_to_local), "uvwMin": v.uvw_min.tolist(),
             "uvwScale": v.uvw_scale.tolist(), "color": _finite(v.colour), "weight": float(v.weight),
             "additive": bool(v.additive), "blendWidth": width, "invEdge": _finite(v.inv_edge),
-            "rotation": _finite(v.rotation)})
+            "rotation": _finite(v.rotation),
+            "shadowUvwMin": None if v.shadow_uvw is None else _finite(v.shadow_uvw[0]),
+            "shadowUvwScale": None if v.shadow_uvw is None else _finite(v.shadow_uvw[1])})
     lights = []
     for lt in runtime_lights(st):
         lights.append({"path": lt.path, "kind": lt.kind, "position": _finite(lt.position),
                        "color": _finite(lt.colour), "rangeSquared": float(lt.range) ** 2,
                        "direction": _finite(lt.direction), "cosConeAngle": float(lt.cos_cone),
                        "cosSmoothStart": float(lt.cos_smooth), "size": float(lt.size),
-                       "axisU": _finite(lt.axis_u), "axisV": _finite(lt.axis_v)})
+                       "axisU": _finite(lt.axis_u), "axisV": _finite(lt.axis_v),
+                       "shadowSlot": int(lt.shadow_slot)})
     return {
         "format": FORMAT, "version": VERSION, "convention": CONVENTION, "metersPerUnit": float(mpu),
         "atlas": {"file": relative_asset(atlases[0], json_dir), "size": [int(W), int(H), int(D)],
@@ -121,11 +125,14 @@ class Runtime:
     data: dict
 
     def evaluate_sh(self, points) -> tuple[np.ndarray, np.ndarray]:
+        """(L0 (N, 3), L1 (N, 3, 3)) at world points: the volumes blended, plus the point lights,
+        each shadowed light times the blended mask channel of its slot (usdlightvol.evaluate_sh)."""
         from .evaluate import _vectors
         pts = _vectors("points", points)
-        L0, L1 = blend.volume_sh(self.volumes, [self.image], pts, self.max_overdraw)
+        L0, L1, masks = blend.volume_sh(self.volumes, [self.image], pts, self.max_overdraw, shadows=True)
         if self.lights and len(pts):
-            p0, p1 = pointlights.evaluate_lights(self.lights, pts)
+            shadow = shadowatlas.light_factors(self.lights, masks)
+            p0, p1 = pointlights.evaluate_lights(self.lights, pts, **({} if shadow is None else {"shadow": shadow}))
             L0, L1 = L0 + p0, L1 + p1
         return L0, L1
 
@@ -164,11 +171,15 @@ def load(path: str | os.PathLike) -> Runtime:
         uvw_min=np.array(v["uvwMin"]), uvw_scale=np.array(v["uvwScale"]), colour=np.array(v["color"]),
         weight=float(v["weight"]), additive=bool(v["additive"]),
         inv_edge=np.where(np.array(v["invEdge"]) >= 1e30, np.inf, np.array(v["invEdge"])),
-        rotation=np.array(v["rotation"]).reshape(3, 3)) for v in data["volumes"]]
+        rotation=np.array(v["rotation"]).reshape(3, 3),
+        shadow_uvw=None if v.get("shadowUvwMin") is None else (np.array(v["shadowUvwMin"], np.float64),
+                                                               np.array(v["shadowUvwScale"], np.float64)))
+        for v in data["volumes"]]
     lights = [pointlights.PackedLight(
         lt["kind"], np.array(lt["position"]), np.array(lt["color"]), float(np.sqrt(lt["rangeSquared"])),
         np.array(lt["direction"]), float(lt["cosConeAngle"]), float(lt["cosSmoothStart"]), float(lt["size"]),
-        np.array(lt["axisU"]), np.array(lt["axisV"]), path=lt["path"]) for lt in data["pointLights"]]
+        np.array(lt["axisU"]), np.array(lt["axisV"]), path=lt["path"], baked_shadows=lt.get("shadowSlot", -1) >= 0,
+        shadow_slot=int(lt.get("shadowSlot", -1))) for lt in data["pointLights"]]
     return Runtime(vols, image, lights, int(data["additiveMaxOverdraw"]), data)
 
 
@@ -180,9 +191,11 @@ def shader_buffers(data: dict) -> tuple[np.ndarray, np.ndarray]:
     mat4(rows) is its column-vector transpose, HLSL mul(float4(p, 1), float4x4(rows))), 4-6
     (uvwMin of texture t, 0), 7-9 (uvwScale of texture t, 0), 10 (colour x intensity,
     additive ? 1 : 0), 11 (1 / blend width in local units per axis, 0; 1e30 = hard edge),
-    12-14 the rows of the L1 rotation (L1_world = L1 @ rotation).
+    12-14 the rows of the L1 rotation (L1_world = L1 @ rotation), 15 (shadowUvwMin, 1 with a
+    baked-shadow mask else 0), 16 (shadowUvwScale, 0).
     Per light (LIGHT_VEC4S rows): (position, kind code: point 0, spot 1, rect 2, disk 3),
-    (colour, rangeSquared), (direction, cosConeAngle), (axisU, cosSmoothStart), (axisV, size)."""
+    (colour, rangeSquared), (direction, cosConeAngle), (axisU, cosSmoothStart), (axisV, size),
+    (shadowSlot 0-3 or -1, 0, 0, 0)."""
     vols = np.zeros((len(data["volumes"]) * VOLUME_VEC4S, 4), np.float32)
     for i, v in enumerate(data["volumes"]):
         r = vols[i * VOLUME_VEC4S:(i + 1) * VOLUME_VEC4S]
@@ -193,6 +206,9 @@ def shader_buffers(data: dict) -> tuple[np.ndarray, np.ndarray]:
         r[10, 3] = 1.0 if v["additive"] else 0.0
         r[11, :3] = np.minimum(np.array(v["invEdge"]), 1e30)
         r[12:15, :3] = np.array(v["rotation"]).reshape(3, 3)
+        if v.get("shadowUvwMin") is not None:
+            r[15] = [*v["shadowUvwMin"], 1.0]
+            r[16, :3] = v["shadowUvwScale"]
     lights = np.zeros((len(data["pointLights"]) * LIGHT_VEC4S, 4), np.float32)
     for i, lt in enumerate(data["pointLights"]):
         r = lights[i * LIGHT_VEC4S:(i + 1) * LIGHT_VEC4S]
@@ -201,4 +217,5 @@ def shader_buffers(data: dict) -> tuple[np.ndarray, np.ndarray]:
         r[2] = [*lt["direction"], lt["cosConeAngle"]]
         r[3] = [*lt["axisU"], lt["cosSmoothStart"]]
         r[4] = [*lt["axisV"], lt["size"]]
+        r[5, 0] = lt.get("shadowSlot", -1)
     return vols, lights

@@ -8,7 +8,10 @@
 //     second by its edge mask; outside every volume 0;
 //   * each volume's L1 rotated by its `rotation` (volumes moved after the bake) and tinted by
 //     colour x intensity;
-//   * the point light volumes (point, spot, rect, disk), added on top;
+//   * the point light volumes (point, spot, rect, disk), added on top, each light with a
+//     baked-shadow slot (0-3) times that channel of the volumes' shadow masks, blended with the
+//     same weights as the SH over the two regular volumes (a volume without a mask counts as 1,
+//     additive volumes' masks are not used, 1 outside every regular volume);
 //   * one of three evaluation modes: LV_MODE_LINEAR L0 + dot(L1, n), LV_MODE_GEOMERICS
 //     (non-linear L1), LV_MODE_ZH3 (hallucinated ZH3).
 //
@@ -19,9 +22,11 @@
 //     per volume LV_VOLUME_VEC4S rows: 0-3 rows of worldToLocal (row-vector convention, so
 //     mat4(rows) maps column vectors), 4-6 uvwMin per texture, 7-9 uvwScale per texture,
 //     10 (colour x intensity, additive), 11 (1 / blend width in local units per axis),
-//     12-14 rows of the L1 rotation
+//     12-14 rows of the L1 rotation, 15 (shadow mask uvwMin, 1 if the volume has a mask else 0),
+//     16 (shadow mask uvwScale, 0)
 //     per light LV_LIGHT_VEC4S rows: (position, kind 0 point 1 spot 2 rect 3 disk),
-//     (colour, rangeSquared), (direction, cosConeAngle), (axisU, cosSmoothStart), (axisV, size)
+//     (colour, rangeSquared), (direction, cosConeAngle), (axisU, cosSmoothStart), (axisV, size),
+//     (shadow slot 0-3 or -1 unshadowed, 0, 0, 0)
 //
 // Sampling: by default the trilinear filter is done here from texelFetch, exactly as
 // usdlightvol.evaluate does it (texel centres, clamped at the atlas border).  Define
@@ -36,8 +41,8 @@
 #ifndef LV_MAX_LIGHTS
 #define LV_MAX_LIGHTS 32
 #endif
-#define LV_VOLUME_VEC4S 15
-#define LV_LIGHT_VEC4S 5
+#define LV_VOLUME_VEC4S 17
+#define LV_LIGHT_VEC4S 6
 #define LV_MODE_LINEAR 0
 #define LV_MODE_GEOMERICS 1
 #define LV_MODE_ZH3 2
@@ -116,8 +121,18 @@ LVSH lv_sample_volume(int v, vec3 local) {
     return s;
 }
 
-LVSH lv_volumes_sh(vec3 p) {
+vec4 lv_sample_mask(int v, vec3 local) {          // baked-shadow channels (slots 0-3), 1 without a mask
+    int o = v * LV_VOLUME_VEC4S;
+    if (lv_volumes[o + 15].w < 0.5) return vec4(1.0);
+    vec3 rel = clamp(local + 0.5, 0.0, 1.0);
+    return clamp(lv_fetch(lv_volumes[o + 15].xyz + rel * lv_volumes[o + 16].xyz), 0.0, 1.0);
+}
+
+// The volumes' SH at p, and in `mask` their blended shadow channels (the regular volumes'
+// weights; 1 outside every regular volume).
+LVSH lv_volumes_sh(vec3 p, out vec4 mask) {
     LVSH acc = lv_zero();
+    mask = vec4(1.0);
     int count = lv_counts.x, additive = lv_counts.y, overdraw = lv_counts.z;
     int used = 0;
     for (int v = 0; v < additive; v++) {
@@ -134,11 +149,14 @@ LVSH lv_volumes_sh(vec3 p) {
         }
     }
     if (a < 0) return acc;                         // outside every regular volume: 0
-    if (b < 0) return lv_madd(acc, lv_sample_volume(a, la), vec3(1.0));
+    if (b < 0) { mask = lv_sample_mask(a, la); return lv_madd(acc, lv_sample_volume(a, la), vec3(1.0)); }
     float m = lv_edge_mask(a, la);
+    mask = lv_sample_mask(a, la) * m + lv_sample_mask(b, lb) * (1.0 - m);
     acc = lv_madd(acc, lv_sample_volume(a, la), vec3(m));
     return lv_madd(acc, lv_sample_volume(b, lb), vec3(1.0 - m));
 }
+
+LVSH lv_volumes_sh(vec3 p) { vec4 mask; return lv_volumes_sh(p, mask); }
 
 // ---- point light volumes: unit-radiance (a0, a1 in the light's frame) per model ----------
 
@@ -198,7 +216,8 @@ vec3 lv_disk(vec3 q, float rd) {                // circular disk of radius rd
     return vec3(radial * q.x, radial * q.y, axial);
 }
 
-LVSH lv_lights_sh(vec3 p) {
+// The point lights at p; a light with shadow slot s >= 0 is multiplied by mask[s].
+LVSH lv_lights_sh(vec3 p, vec4 mask) {
     LVSH acc = lv_zero();
     for (int i = 0; i < lv_counts.w; i++) {
         int o = i * LV_LIGHT_VEC4S;
@@ -245,6 +264,8 @@ LVSH lv_lights_sh(vec3 p) {
         }
         float t = clamp(4.0 / 3.0 - d2 * (4.0 / 3.0) / r2, 0.0, 1.0);
         float w = t * t * (3.0 - 2.0 * t);
+        int slot = int(floor(lv_lights[o + 5].x + 0.5));
+        if (slot >= 0 && slot < 4) w *= mask[slot];
         LVSH s;
         s.L0 = vec3(a0 * w * (1.0 + 1e-5));
         s.r = a1 * w; s.g = a1 * w; s.b = a1 * w;
@@ -284,9 +305,12 @@ vec3 lv_evaluate(LVSH s, vec3 n, int mode) {
     return s.L0 + vec3(dot(s.r, n), dot(s.g, n), dot(s.b, n));
 }
 
-LVSH lv_sh(vec3 p) {                               // volumes and point lights at world point p
-    LVSH s = lv_volumes_sh(p);
-    return lv_madd(s, lv_lights_sh(p), vec3(1.0));
+LVSH lv_lights_sh(vec3 p) { return lv_lights_sh(p, vec4(1.0)); }   // unshadowed
+
+LVSH lv_sh(vec3 p) {                               // volumes and (shadowed) point lights at world point p
+    vec4 mask;
+    LVSH s = lv_volumes_sh(p, mask);
+    return lv_madd(s, lv_lights_sh(p, mask), vec3(1.0));
 }
 
 // E(n)/pi at world point p (stage units) for unit normal n; times albedo = diffuse colour.

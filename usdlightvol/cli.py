@@ -144,6 +144,12 @@ def _parser() -> argparse.ArgumentParser:
                         "are errors (default: one warning each, the rest of the stage bakes)")
     b.add_argument("--subdiv-level", type=_integer(0, 6), default=None, metavar="N",
                    help="refine subdivision surfaces N levels (default: automatic from the voxel size)")
+    b.add_argument("--shadow-samples", type=_integer(1, MAX_SAMPLES_PER_ROUND), default=None, metavar="N",
+                   help="shadow rays per mask voxel and light with pointLightVolume:bakedShadows, 1 to "
+                        f"{MAX_SAMPLES_PER_ROUND} (default 512; rounded up to a multiple of 8)")
+    b.add_argument("--shadow-blur", action="store_true",
+                   help="blur the baked shadow masks in the atlas with the 3x3x3 [1, 2, 1] filter (the .vdb "
+                        "keeps the raw masks; `usdlightvol pack` re-applies it)")
     b.add_argument("--no-probes", action="store_true",
                    help="do not author the guide Points child that shows the probes in USD viewers")
     b.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
@@ -357,6 +363,9 @@ def _cmd_bake(args) -> int:
                                 dering=args.dering, strict=args.strict, subdiv_level=args.subdiv_level)
     if args.samples is not None:
         opts.samples = args.samples
+    if args.shadow_samples is not None:
+        opts.shadow_samples = args.shadow_samples
+    opts.shadow_blur = bool(args.shadow_blur)
     try:
         result = bake_mod.bake(args.stage, output=args.output, options=opts, progress=progress)
     finally:

@@ -90,6 +90,7 @@ ATTR_AXIS_U = PACKED + "axisU"
 ATTR_AXIS_V = PACKED + "axisV"
 ATTR_SHADOW_SLOT = PACKED + "shadowSlot"        # baked-shadow mask channel 0-3, -1 none (slots.py)
 BAKED_SHADOWS = "pointLightVolume:bakedShadows"  # input: bake a shadow mask for this light
+MAX_RANGE_SQUARED = float(np.finfo(np.float32).max)   # ranges are capped where R^2 still fits a float32
 
 
 def _zeros3() -> np.ndarray:
@@ -128,9 +129,10 @@ class PackedLight:
     shadow_slot: int = -1           # mask channel 0-3 in every volume it reaches; -1: unshadowed
 
     def quantised(self) -> PackedLight:
-        """The same light with every value rounded to float32 (range via float32 R^2)."""
+        """The same light with every value rounded to float32 (range via float32 R^2, R^2 capped
+        at MAX_RANGE_SQUARED, the largest float32, so R <= 1.8e19 stage units)."""
         f = lambda v: np.asarray(v, dtype=np.float32).astype(np.float64)  # noqa: E731
-        r2 = float(np.float32(self.range * self.range))
+        r2 = float(np.float32(min(self.range * self.range, MAX_RANGE_SQUARED)))   # capped: no float32 overflow
         return PackedLight(self.kind, f(self.position), f(self.colour), float(np.sqrt(r2)), f(self.direction),
                            float(f(self.cos_cone)), float(f(self.cos_smooth)), float(f(self.size)),
                            f(self.axis_u), f(self.axis_v), self.path, self.baked_shadows, self.shadow_slot)

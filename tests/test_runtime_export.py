@@ -116,3 +116,24 @@ def test_export_with_shadows_round_trips_into_the_same_evaluate(exported_shadows
     rt.lights = [dataclasses.replace(lt, shadow_slot=-1) for lt in rt.lights]
     off = rt.evaluate(pts, n, mode)
     assert (np.abs(off - want).max(axis=1) / np.maximum(np.abs(want).max(axis=1), 1e-6)).max() > 0.1
+
+
+def test_a_version_1_export_loads_unshadowed(exported_shadows):
+    """An export written before the shadow fields (format version 1) still loads: no masks, no
+    slots, so it evaluates as the stage would with every light unshadowed."""
+    stage, out = exported_shadows
+    data = json.loads(out.read_text())
+    data["version"] = 1
+    for v in data["volumes"]:
+        del v["shadowUvwMin"], v["shadowUvwScale"]
+    for lt in data["pointLights"]:
+        del lt["shadowSlot"]
+    old = out.parent / "runtime_v1.json"
+    old.write_text(json.dumps(data))
+    rt = runtime.load(old)
+    assert all(v.shadow_uvw is None for v in rt.volumes) and all(lt.shadow_slot == -1 for lt in rt.lights)
+    pts, n = two_room_points(500, seed=4)
+    want = runtime.load(out)
+    for v in want.volumes:
+        v.shadow_uvw = None
+    assert np.allclose(rt.evaluate(pts, n), want.evaluate(pts, n), rtol=1e-12, atol=0)

@@ -272,3 +272,33 @@ def test_pack_keeps_the_blur_the_bake_used(tmp_path):
         L0, _ = usdlightvol.evaluate_sh(stage, p)
         a0, _ = unoccluded(p)
         assert np.allclose(L0[:, 0] / a0[:, 0], want, atol=2e-3)
+
+
+def test_pack_keeps_the_atlas_mask_of_a_kept_volume_whose_vdb_has_none(tmp_path):
+    """Baked unshadowed, then re-baked with bakedShadows on and the volume kept
+    (lightVolume:bake = false): its mask is only in the atlas.  `pack` keeps that island, warns,
+    and room B stays dark behind the wall."""
+    from pxr import Sdf
+
+    from usdlightvol import pack
+    src = tmp_path / "tworooms.usda"
+    tr.make(src, fill=False)
+    stage = Usd.Stage.Open(str(src))
+    stage.GetPrimAtPath("/TwoRooms/Lights/Lamp").GetAttribute("pointLightVolume:bakedShadows").Set(False)
+    stage.GetRootLayer().Save()
+    out = tmp_path / "lit.usda"
+    usdlightvol.bake(str(src), output=str(out), samples=8)
+    stage = Usd.Stage.Open(str(out))
+    stage.GetPrimAtPath("/TwoRooms/Lights/Lamp").GetAttribute("pointLightVolume:bakedShadows").Set(True)
+    stage.GetPrimAtPath("/TwoRooms/LightVolume").CreateAttribute("lightVolume:bake", Sdf.ValueTypeNames.Bool).Set(False)
+    stage.GetRootLayer().Save()
+    usdlightvol.bake(str(out), samples=8)                   # in place, the volume's results kept
+    assert "shadow" not in vdb.read(str(tmp_path / "lit.TwoRooms_LightVolume.vdb"))
+    p = np.array([[2.0, 1.0, -1.5], [3.0, 2.0, -1.0], [-2.0, 1.0, 0.0]])      # behind the wall x2, lamp's room
+    a0, _ = unoccluded(p)
+    before, _ = usdlightvol.evaluate_sh(str(out), p)
+    assert np.all(before[:2] <= 0.01 * a0[:2]) and np.allclose(before[2], a0[2], rtol=0.02)
+    r = pack.pack(out)
+    assert len(r.warnings) == 1 and "old atlas's mask is kept" in r.warnings[0]
+    after, _ = usdlightvol.evaluate_sh(str(out), p)
+    assert np.array_equal(after, before)

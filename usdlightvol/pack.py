@@ -72,17 +72,16 @@ class PackResult:
     warnings: list[str] = field(default_factory=list)
 
 
-def _old_image(prims) -> np.ndarray | None:
-    """The atlas the volumes point at now (the first readable one), or None."""
-    for prim in prims:
-        asset = prim.GetAttribute(schema.ATLAS_FILE).Get()
-        path = getattr(asset, "resolvedPath", "")
-        if path:
-            try:
-                return atlas_io.read(path)
-            except Exception:           # unreadable: the VDBs alone decide
-                return None
-    return None
+def _old_image(prim: Usd.Prim, cache: dict) -> np.ndarray | None:
+    """The atlas image the volume points at now (read once per file), or None when unreadable."""
+    asset = prim.GetAttribute(schema.ATLAS_FILE).Get()
+    path = getattr(asset, "resolvedPath", "")
+    if path not in cache:
+        try:
+            cache[path] = atlas_io.read(path) if path else None
+        except Exception:               # unreadable: the VDBs alone decide
+            cache[path] = None
+    return cache[path]
 
 
 def volume_mask(prim: Usd.Prim, data: dict, old: np.ndarray | None, warnings: list[str]
@@ -147,7 +146,7 @@ def pack(stage_path: str | os.PathLike, dering: bool | None = None) -> PackResul
     items = []
     masks: dict[str, tuple] = {}
     warnings: list[str] = []
-    old = _old_image(prims) if any(shadowatlas.uvw(p) is not None for p in prims) else None
+    old_images: dict[str, np.ndarray | None] = {}
     for prim in prims:
         asset = prim.GetAttribute(schema.VDB_FILE).Get() if prim.GetAttribute(schema.VDB_FILE) else None
         if not isinstance(asset, Sdf.AssetPath) or not asset.resolvedPath:
@@ -162,6 +161,7 @@ def pack(stage_path: str | os.PathLike, dering: bool | None = None) -> PackResul
         items.append((str(prim.GetPath()), tuple(int(r) for r in data["resolution"]),
                       data["L0"].astype(np.float64), data["L1"].astype(np.float64), settings,
                       dering_token(settings, dering, previous)))
+        old = _old_image(prim, old_images) if shadowatlas.uvw(prim) is not None else None
         mask = volume_mask(prim, data, old, warnings)
         if mask is not None:
             masks[str(prim.GetPath())] = mask

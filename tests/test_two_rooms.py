@@ -302,3 +302,27 @@ def test_pack_keeps_the_atlas_mask_of_a_kept_volume_whose_vdb_has_none(tmp_path)
     assert len(r.warnings) == 1 and "old atlas's mask is kept" in r.warnings[0]
     after, _ = usdlightvol.evaluate_sh(str(out), p)
     assert np.array_equal(after, before)
+
+
+def test_pack_keeps_the_atlas_mask_when_the_kept_vdb_has_an_older_one(tmp_path):
+    """Baked with the lamp in room A, then the lamp moved to room B and re-baked with the volume
+    kept: the atlas has the new mask, the .vdb the old one.  `pack` keeps the atlas's, warns."""
+    from pxr import Gf, Sdf, UsdGeom
+
+    from usdlightvol import pack
+    src = tmp_path / "tworooms.usda"
+    tr.make(src, fill=False)
+    out = tmp_path / "lit.usda"
+    usdlightvol.bake(str(src), output=str(out), samples=8, shadow_samples=64)
+    stage = Usd.Stage.Open(str(out))
+    UsdGeom.XformCommonAPI(stage.GetPrimAtPath("/TwoRooms/Lights/Lamp")).SetTranslate(Gf.Vec3d(2.5, 2.2, -1.0))
+    stage.GetPrimAtPath("/TwoRooms/LightVolume").CreateAttribute("lightVolume:bake", Sdf.ValueTypeNames.Bool).Set(False)
+    stage.GetRootLayer().Save()
+    usdlightvol.bake(str(out), samples=8, shadow_samples=64)
+    p = np.array([[-2.0, 1.0, -1.5], [-3.0, 2.0, -1.0], [2.0, 1.0, 0.0]])      # room A (dark now) x2, room B
+    before, _ = usdlightvol.evaluate_sh(str(out), p)
+    r = pack.pack(out)
+    assert len(r.warnings) == 1 and "not the one in the atlas" in r.warnings[0]
+    after, _ = usdlightvol.evaluate_sh(str(out), p)
+    assert np.array_equal(after, before)
+    assert np.all(after[:2] < 0.01 * after[2].max())

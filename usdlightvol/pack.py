@@ -11,8 +11,9 @@ Baked shadow masks (shadowatlas.py) go into the new atlas too: each volume's mas
 from its VDB (grids shadow0..3; slots without a grid are 1) and packed with the SH islands in
 one packing, and the volume's shadowUvwMin / shadowUvwScale are re-authored.  The blur the bake
 used is re-applied: lightVolume:atlas:shadowBlur when authored, else whichever of the raw and
-the blurred mask the old atlas holds.  A volume with shadow UVWs whose VDB has no mask (kept
-results of a partial re-bake) keeps the old atlas's island as it is, with a warning.
+the blurred mask the old atlas holds.  A volume with shadow UVWs whose VDB has no mask, or one
+that is not the atlas's (kept results of a partial re-bake), keeps the old atlas's island as it
+is, with a warning; a volume without shadow UVWs gets no mask.
 """
 from __future__ import annotations
 
@@ -31,6 +32,7 @@ from .inputs import volume_settings
 from .slots import SLOTS
 
 log = logging.getLogger("usdlightvol")
+HALF_TOLERANCE = 1e-3           # a mask in [0, 1] re-rounded to half floats moves by <= 2^-11
 
 
 def dering_token(settings: dict, default: bool | None, previous: str | None = None) -> str:
@@ -86,49 +88,54 @@ def _old_image(prim: Usd.Prim, cache: dict) -> np.ndarray | None:
 
 def volume_mask(prim: Usd.Prim, data: dict, old: np.ndarray | None, warnings: list[str]
                 ) -> tuple[tuple[int, int, int], np.ndarray, bool] | None:
-    """(mask resolution, values (N, 4) as the atlas stores them, blurred?) of a baked volume, from
-    its VDB's shadow grids (vdb.read data) and the old atlas image `old`; None: no mask."""
+    """(mask resolution, values (N, 4) as the atlas stores them, blurred?) of a baked volume with
+    authored shadow UVWs, from its VDB's shadow grids (vdb.read data), checked against the old
+    atlas image `old`; None: no mask (no shadow UVWs authored: the last bake left none).
+
+    The VDB's raw mask is used (blurred when lightVolume:atlas:shadowBlur says so or, unrecorded,
+    when the old atlas holds the blurred one) unless the old atlas holds a different mask (a volume
+    kept by a re-bake that gave it a fresh mask but kept its .vdb): then that island is kept."""
     entry = shadowatlas.uvw(prim)
-    if "shadow" not in data:
-        if entry is None:
-            return None
-        res_attr = prim.GetAttribute(shadowatlas.SHADOW_RESOLUTION)
-        if old is None or not (res_attr and res_attr.HasAuthoredValue()):
-            warnings.append(f"{prim.GetPath()}: its VDB has no shadow mask and the old atlas cannot give it; "
-                            "the volume is unshadowed now (re-bake it)")
-            return None
-        res = tuple(int(r) for r in res_attr.Get())
+    if entry is None:
+        return None
+    held, res_held = None, None
+    res_attr = prim.GetAttribute(shadowatlas.SHADOW_RESOLUTION)
+    if old is not None and res_attr and res_attr.HasAuthoredValue():
+        res_held = tuple(int(r) for r in res_attr.Get())
         try:
-            values = shadowatlas.island(old, entry)
-        except BakeError as e:
-            raise BakeError(f"{prim.GetPath()}: {e} (re-bake the stage)") from None
-        if len(values) != int(np.prod(res)):
-            raise BakeError(f"{prim.GetPath()}: {shadowatlas.SHADOW_RESOLUTION} {res} does not match its "
-                            "shadow UVW bounds (re-bake the stage)")
-        warnings.append(f"{prim.GetPath()}: its VDB has no shadow mask; the old atlas's mask is kept as it is")
-        blur_attr = prim.GetAttribute(shadowatlas.SHADOW_BLUR)
-        return res, values, bool(blur_attr.Get()) if blur_attr and blur_attr.HasAuthoredValue() else False
-    res = tuple(int(r) for r in data["shadow_resolution"])
-    raw = np.ones((int(np.prod(res)), SLOTS))
-    for slot, (values, _) in data["shadow"].items():
-        if 0 <= slot < SLOTS:
-            raw[:, slot] = values
-    blurred = shadowmask.blur(raw, res)
+            held = shadowatlas.island(old, entry)
+        except BakeError:
+            held = None
+        if held is not None and len(held) != int(np.prod(res_held)):
+            held = None
     attr = prim.GetAttribute(shadowatlas.SHADOW_BLUR)
-    if attr and attr.HasAuthoredValue():
-        blur = bool(attr.Get())
-    else:                       # not recorded: which one the old atlas holds (raw when unknown)
-        blur = False
-        if old is not None and entry is not None:
-            try:
-                held = shadowatlas.island(old, entry)
-            except BakeError:
-                held = None
-            if held is not None and held.shape == raw.shape:
-                def err(v):
-                    return float(np.abs(held - v.astype(np.float16).astype(np.float32)).max())
-                blur = err(blurred) < err(raw)
-    return res, (blurred if blur else raw), blur
+    recorded = bool(attr.Get()) if attr and attr.HasAuthoredValue() else None
+
+    def off(v: np.ndarray) -> float:                # largest difference from the old atlas's texels
+        if held is None or held.shape != v.shape:
+            return np.inf
+        return float(np.abs(held - v.astype(np.float16).astype(np.float32)).max())
+
+    if "shadow" in data:
+        res = tuple(int(r) for r in data["shadow_resolution"])
+        raw = np.ones((int(np.prod(res)), SLOTS))
+        for slot, (values, _) in data["shadow"].items():
+            if 0 <= slot < SLOTS:
+                raw[:, slot] = values
+        blurred = shadowmask.blur(raw, res)
+        blur = recorded if recorded is not None else off(blurred) < off(raw)
+        values = blurred if blur else raw
+        if held is None or off(values) <= HALF_TOLERANCE:
+            return res, values, blur
+        warnings.append(f"{prim.GetPath()}: its VDB's shadow mask is not the one in the atlas (a volume kept by a "
+                        "re-bake?); the atlas's mask is kept as it is")
+        return res_held, held, bool(recorded)
+    if held is None:
+        warnings.append(f"{prim.GetPath()}: its VDB has no shadow mask and the old atlas cannot give it; "
+                        "the volume is unshadowed now (re-bake it)")
+        return None
+    warnings.append(f"{prim.GetPath()}: its VDB has no shadow mask; the old atlas's mask is kept as it is")
+    return res_held, held, bool(recorded)
 
 
 def pack(stage_path: str | os.PathLike, dering: bool | None = None) -> PackResult:

@@ -139,9 +139,13 @@ def test_malformed_mtlx_document_is_a_warning(tmp_path):
     assert np.allclose(scene.albedo, 0.18)
 
 
-def test_udim_texture_is_counted_not_warned(tmp_path):
+def test_udim_texture_without_tiles_is_a_warning_and_the_fallback(tmp_path):
+    """UDIM tiles are read now (tests/test_textures_at_hits.py); a pattern with no tile on disk
+    is a missing texture: a warning and the input's fallback."""
     st = new_stage(str(tmp_path / "t.usda"))
     _textured(st, "/Q", "./tiles.<UDIM>.png")
     scene = read_scene(st)
-    assert np.allclose(scene.albedo, [0.1, 0.6, 0.2]) and not scene.warnings
-    assert "1 UDIM texture taken as the input's fallback (tiles not read yet)" in scene.approximations
+    assert np.allclose(scene.albedo, [0.1, 0.6, 0.2])
+    assert any(w.startswith("/M/Tex: no UDIM tiles found") for w in scene.warnings)
+    with pytest.raises(BakeError, match="/M/Tex: no UDIM tiles found"):
+        read_scene(st, strict=True)

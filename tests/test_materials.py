@@ -91,7 +91,7 @@ def test_unsupported_surface_is_counted_and_grey():
     assert np.allclose(read_scene(st).albedo, [0.2, 0.3, 0.4])
 
 
-def test_mtlx_image_node_mean_and_opacity_counted(tmp_path):
+def test_mtlx_image_node_without_st_is_its_mean_and_opacity_applies(tmp_path):
     import OpenImageIO as oiio
     img = np.zeros((2, 2, 3), np.float32)
     img[:, 0] = [1.0, 0.0, 0.0]
@@ -110,5 +110,7 @@ def test_mtlx_image_node_mean_and_opacity_counted(tmp_path):
     quad(st, "/Q", (0, 0, 0), 1.0, mat=mat)
     scene = read_scene(st)
     assert np.allclose(scene.albedo, [0.5, 0.5, 0.0])
-    assert "1 material with opacity, transmission or a cut-out threshold baked opaque" in scene.approximations
-    assert "1 texture taken as its mean colour (not evaluated at hit points yet)" in scene.approximations
+    # no primvar st on the quad: the texture's mean; opacity 0.5 is applied (stochastic transmission)
+    assert "1 textured prim without primvar 'st': textures taken as their mean" in scene.approximations
+    assert scene.surface is not None and scene.surface.clear.all()
+    assert not any("baked opaque" in a for a in scene.approximations)

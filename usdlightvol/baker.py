@@ -369,7 +369,7 @@ def _bake_locked(st: Usd.Stage, in_path: str, dest: _Destination, opts: BakeOpti
         if v.bake:
             check_replaceable(dest.data_dir / f"{dest.stem}.{planned[v.path]}.vdb")
 
-    tracer = Tracer(scene.vertices, scene.triangles)
+    tracer = Tracer(scene.vertices, scene.triangles, scene.surface)
     integ = ProbeIntegrator(scene, tracer, opts.samples, opts.seed, opts.threads, opts.max_depth, opts.qmc)
     if integ.samples != opts.samples:
         _warn(scene.warnings, f"samples {opts.samples} rounded up to {integ.samples} (a multiple of the "

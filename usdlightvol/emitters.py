@@ -4,8 +4,9 @@ Built from the Scene's arrays (vertices, triangles, per-triangle emitted radianc
 double_sided, prim_of).  A triangle is picked with probability proportional to its power
 (area x radiance summed over RGB, x2 when double-sided), a point uniformly on it; the pdf is
 converted from area to solid angle, pdf = P(tri) / area * d^2 / |cos theta_light|.  A
-one-sided triangle emits from its front (counter-clockwise) side only.  Textured emission is
-the per-triangle mean the scene reader stores.
+one-sided triangle emits from its front (counter-clockwise) side only.  Textured emission:
+the pick probabilities use the per-triangle mean the scene reader stores, the radiance of a
+sample is the texel value at the sampled point (`emission_at`, Scene.emission_at).
 
 The light interface is lights.Light's; a ray finds these emitters through Embree (they are
 geometry), so the integrator asks `pdf_hit` for the MIS weight of a hit instead of `pdf`.
@@ -26,7 +27,7 @@ class EmissiveMesh(Light):
     hittable = True
 
     def __init__(self, path: str, tris: np.ndarray, vertices: np.ndarray, triangles: np.ndarray,
-                 emission: np.ndarray, double_sided: np.ndarray):
+                 emission: np.ndarray, double_sided: np.ndarray, emission_at=None):
         super().__init__(path, np.asarray(emission[tris], np.float64).max(axis=0), None, None)
         self.tris = np.sort(np.asarray(tris, np.int64))
         v = vertices[triangles[self.tris]]
@@ -36,6 +37,7 @@ class EmissiveMesh(Light):
         self.normals = cross / np.maximum(2.0 * self.areas, 1e-300)[:, None]
         self.two = np.asarray(double_sided[self.tris], bool)
         self.le = np.asarray(emission[self.tris], np.float64)
+        self.emission_at = emission_at          # (tri, b1, b2) -> (N, 3) radiance, or None: le
         watts = self.le.sum(axis=1) * self.areas * np.pi * np.where(self.two, 2.0, 1.0)
         self.dist = sampling.Distribution1D(watts)
         self._power = (self.le * (self.areas * np.pi * np.where(self.two, 2.0, 1.0))[:, None]).sum(axis=0)
@@ -58,7 +60,8 @@ class EmissiveMesh(Light):
         ok = (cos_l > 0) & (dist > 0)
         with np.errstate(divide="ignore", invalid="ignore"):
             pdf = np.where(ok, pmf / self.areas[i] * dist * dist / np.where(ok, cos_l, 1.0), 0.0)
-            value = np.where(ok[:, None], self.le[i] / np.where(ok, pdf, 1.0)[:, None], 0.0)
+            le = self.le[i] if self.emission_at is None else self.emission_at(self.tris[i], b1, b2)
+            value = np.where(ok[:, None], le / np.where(ok, pdf, 1.0)[:, None], 0.0)
         return LightSample(wi, dist, value, pdf)
 
     def pdf_hit(self, tri: np.ndarray, t: np.ndarray, d: np.ndarray) -> np.ndarray:
@@ -93,6 +96,7 @@ def emissive_lights(scene) -> list[EmissiveMesh]:
     prims = scene.prim_of[emitting]
     for pid in np.unique(prims):
         tris = emitting[prims == pid]
+        textured = getattr(scene, "surface", None) is not None and scene.surface.any_textured
         out.append(EmissiveMesh(scene.prim_paths[pid], tris, scene.vertices, scene.triangles, scene.emission,
-                                scene.double_sided))
+                                scene.double_sided, scene.emission_at if textured else None))
     return out

@@ -420,12 +420,12 @@ class ProbeIntegrator:
                     pa = np.where(cos_l > 0, self.emit_area_pdf[tri[k]] * hits.t[k] ** 2 / cos_l, 0.0)
                 pl = self._pmf(picker, pid, k, o, em[hit_em], nv) * pa
                 w = sampling.power_heuristic(pdf_d[k], nl * pl)
-                c0[pid[k]] += beta[k] * sc.emission[tri[k]] * w[:, None]
+                c0[pid[k]] += beta[k] * sc.emission_at(tri[k], hits.u[k], hits.v[k]) * w[:, None]
             pid, d, beta, tri, ng, front = pid[keep], d[keep], beta[keep], tri[keep], ng[keep], front[keep]
             x = o[keep] + d * hits.t[keep][:, None]
             nl, picker = 1, None
             ns = np.where(front[:, None], ng, -ng)
-            albedo = sc.albedo[tri]
+            albedo = sc.albedo_at(tri, hits.u[keep], hits.v[keep])
             # one offset origin serves the shadow rays and the continuation (both leave along ns)
             o = offset_along(x, ns, hits.error[keep])
             link = sc.prim_of[tri]

@@ -59,7 +59,7 @@ def render_preview(stage: Usd.Stage | str | os.PathLike, camera: Camera | str | 
                         "(run `usdlightvol bake` first)")
     # every light, including PointLightVolumeAPI ones the runtime adds itself (the reference needs them)
     scene = read_scene(st, time, skip_point_light_volumes=False)
-    tracer = Tracer(scene.vertices, scene.triangles)
+    tracer = Tracer(scene.vertices, scene.triangles, scene.surface)
     if camera is None:
         cam = auto_camera(scene, size, tracer)
     elif isinstance(camera, str):

@@ -319,8 +319,8 @@ def primary_hits(scene: Scene, tracer: Tracer, camera: Camera, cull_backfaces: b
         pts[m] = _refine(scene, normals, t[m], o[m], d[m], dist[m]) + scene.origin
         ng = normals[t[m]]
         nrm[m] = np.where((np.einsum("ij,ij->i", ng, d[m]) < 0)[:, None], ng, -ng)
-        alb[m] = scene.albedo[t[m]]
-        emi[m] = scene.emission[t[m]]
+        b1, b2 = scene.barycentrics(t[m], pts[m] - scene.origin)
+        alb[m], emi[m] = scene.albedo_at(t[m], b1, b2), scene.emission_at(t[m], b1, b2)
     if show_lights:
         lmask, _, lrad = light_hits(scene, o, d, np.where(mask, dist, length))
     else:
@@ -456,7 +456,7 @@ def auto_camera(scene_or_stage: Scene | Usd.Stage, size: tuple[int, int] = (320,
     starts inside geometry or nearer to a surface than CLEARANCE x the box diagonal: it is
     moved forward along its view until clear, or dropped."""
     scene = read_scene(scene_or_stage) if isinstance(scene_or_stage, Usd.Stage) else scene_or_stage
-    tracer = tracer or Tracer(scene.vertices, scene.triangles)
+    tracer = tracer or Tracer(scene.vertices, scene.triangles, scene.surface)
     up = {"Y": 1, "Z": 2}.get(scene.up_axis, 1)
     boxes = _volume_boxes(scene)
     if len(boxes) == 0:
@@ -553,8 +553,9 @@ def path_traced_radiance(scene: Scene, tracer: Tracer, points: np.ndarray, norma
         if triangles is None:
             raise BakeError("path_traced_radiance needs triangles= or both albedo= and emission=")
         tri = np.asarray(triangles, np.int64)
-        albedo = scene.albedo[tri] if albedo is None else albedo
-        emission = scene.emission[tri] if emission is None else emission
+        b1, b2 = scene.barycentrics(tri, np.asarray(points, np.float64) - scene.origin)
+        albedo = scene.albedo_at(tri, b1, b2) if albedo is None else albedo
+        emission = scene.emission_at(tri, b1, b2) if emission is None else emission
     albedo = np.asarray(albedo, np.float64)
     e, var = path_traced_irradiance(scene, tracer, points, normals, samples, seed, triangles, threads, True)
     radiance = np.asarray(emission, np.float64) + albedo * e

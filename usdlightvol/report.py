@@ -147,7 +147,7 @@ def stage_info(stage_or_path: Usd.Stage | str | os.PathLike, samples: int | None
     tracer = None
     if measure and scene.volumes:
         t0 = _time.perf_counter()
-        tracer = Tracer(scene.vertices, scene.triangles)
+        tracer = Tracer(scene.vertices, scene.triangles, scene.surface)
         tracer.closest(np.zeros((1, 3)), np.array([[0.0, 0.0, 1.0]]))    # Embree builds its BVH lazily
         build = _time.perf_counter() - t0
         rps, rate, n = _measure(scene, tracer, threads)

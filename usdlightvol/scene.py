@@ -22,7 +22,8 @@ from . import schema
 from .errors import BakeError
 from .lights import AreaLight, DomeLight, Light, PointLight, read_light
 from . import composition, shapes, subdiv
-from .materials import DEFAULT_ALBEDO, MaterialReader
+from .materials import DEFAULT_ALBEDO, MaterialReader, Response
+from .surface import Const, Material, SurfaceSet
 from .tally import Tally
 from .textures import load_asset
 from .volumes import LightVolume, gf_to_numpy, read_volume
@@ -51,6 +52,32 @@ class Scene:
     warnings: list[str] = field(default_factory=list)
     link_paths: list[str] = field(default_factory=list)   # per prim_paths entry: path for light linking
     approximations: list[str] = field(default_factory=list)   # what the read approximated or ignored, with counts
+    surface: SurfaceSet | None = None     # per-hit textures and opacity (None: every material constant and opaque)
+
+    def albedo_at(self, tri: np.ndarray, b1: np.ndarray, b2: np.ndarray) -> np.ndarray:
+        """(N, 3) albedo at hits on triangles tri with barycentrics (b1, b2) (Hits.u, Hits.v):
+        texture lookups where the material has textures, else the per-triangle albedo."""
+        if self.surface is None or not self.surface.any_textured:
+            return self.albedo[tri]
+        return self.surface.albedo(self.albedo, tri, b1, b2)
+
+    def emission_at(self, tri: np.ndarray, b1: np.ndarray, b2: np.ndarray) -> np.ndarray:
+        """(N, 3) emitted radiance (nits) at hits, as albedo_at."""
+        if self.surface is None or not self.surface.any_textured:
+            return self.emission[tri]
+        return self.surface.emission(self.emission, tri, b1, b2)
+
+    def barycentrics(self, tri: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(b1, b2) of points p (N, 3, bake frame) projected onto triangles tri."""
+        v = self.vertices[self.triangles[tri]]
+        e1, e2, w = v[:, 1] - v[:, 0], v[:, 2] - v[:, 0], p - v[:, 0]
+        d11, d12, d22 = (e1 * e1).sum(1), (e1 * e2).sum(1), (e2 * e2).sum(1)
+        w1, w2 = (w * e1).sum(1), (w * e2).sum(1)
+        det = d11 * d22 - d12 * d12
+        with np.errstate(divide="ignore", invalid="ignore"):
+            b1 = np.nan_to_num((d22 * w1 - d12 * w2) / det)
+            b2 = np.nan_to_num((d11 * w2 - d12 * w1) / det)
+        return b1, b2
 
     @property
     def dome(self) -> list[DomeLight]:
@@ -104,6 +131,8 @@ class _Local:
     albedo: np.ndarray          # (T, 3)
     emission: np.ndarray        # (T, 3)
     double: bool
+    material: np.ndarray        # (T,) index into the collector's materials (-1: constant)
+    st: np.ndarray              # (T, 3, 2) per-corner texture coordinates (0 without textures)
 
 
 class _MeshCollector:
@@ -123,6 +152,8 @@ class _MeshCollector:
         self.prim_paths: list[str] = []
         self.link_paths: list[str] = []
         self._locals: dict[str, _Local | None] = {}
+        self.surfaces: list[Material] = []          # materials with per-hit inputs
+        self._surface_ids: dict[int, int] = {}
 
     def add(self, gprim, world: np.ndarray, label: str, link_path: str | None = None, key: str | None = None) -> None:
         """Triangles of one gprim under `world`; label names it in messages, link_path (default
@@ -172,9 +203,11 @@ class _MeshCollector:
         okk = ok[keep]
         tri_all = (tri[keep] + (np.arange(len(keep)) * P)[:, None, None])[okk]
         pid = np.broadcast_to((pid0 + np.arange(len(keep)))[:, None], okk.shape)[okk]
+        st = np.where(mirrored[keep][:, None, None, None], loc.st[None][:, :, [0, 2, 1]], loc.st[None])
         self.parts.append((wp[keep].reshape(-1, 3), tri_all, np.broadcast_to(loc.albedo, okk.shape + (3,))[okk],
                            np.broadcast_to(loc.emission, okk.shape + (3,))[okk], np.full(len(tri_all), loc.double),
-                           pid))
+                           pid, np.broadcast_to(loc.material, okk.shape)[okk],
+                           np.broadcast_to(st, okk.shape + (3, 2))[okk]))
 
     def _local(self, prim: Usd.Prim, label: str, tol: float) -> _Local | None:
         t = self.time
@@ -210,7 +243,9 @@ class _MeshCollector:
         if left:
             tri = tri[:, [0, 2, 1]]
             tri_fv = tri_fv[:, [0, 2, 1]]
-        albedo, emission = self._face_response(prim, len(counts), tri_fv, tri, face_of, len(points), synthetic)
+        albedo, emission, mat, names = self._face_response(prim, len(counts), tri_fv, tri, face_of, len(points),
+                                                           synthetic)
+        st = self._corner_st(prim, label, mat, names, tri_fv, tri, face_of, synthetic)
         scheme = str(UsdGeom.Mesh(prim).GetSubdivisionSchemeAttr().Get(t)) if not synthetic else "none"
         if scheme in ("catmullClark", "loop"):
             refined = self._refine(UsdGeom.Mesh(prim), points, counts, indices, holes, scheme, tol, label)
@@ -221,10 +256,15 @@ class _MeshCollector:
                 first_tri = np.full(len(counts), -1)
                 first_tri[face_of[::-1]] = np.arange(len(face_of))[::-1]     # first triangle of each face
                 albedo, emission = albedo[first_tri[parent]], emission[first_tri[parent]]
+                mat, st = mat[first_tri[parent]], st[first_tri[parent]]
+                if np.any(mat >= 0) and np.any(st):
+                    st = np.broadcast_to(st.mean(axis=1, keepdims=True), st.shape).copy()
+                    self.tally.add("{n} textured subdivision surface{s}: each refined face reads its control "
+                                   "triangle's mean texture coordinate")
         elif scheme not in ("none", "bilinear"):
             self.tally.add("{n} mesh{s} with an unknown subdivisionScheme baked as the control cage")
         double = bool(gp.GetDoubleSidedAttr().Get(t))
-        return _Local(points, tri, albedo, emission, double)
+        return _Local(points, tri, albedo, emission, double, mat, st)
 
     def _refine(self, mesh: UsdGeom.Mesh, points, counts, indices, holes, scheme, tol, label):
         """(points, triangles, parent face per triangle) of the refined surface, or None."""
@@ -258,16 +298,21 @@ class _MeshCollector:
         return cage.points, cage.indices[tri_fv], cage.parent[face_of]
 
     def _face_response(self, prim, nfaces, tri_fv, tri, face_of, npoints, synthetic=False):
+        """Per triangle: mean albedo (T, 3), mean emission (T, 3), material index (T,) (-1:
+        constant) and the primvar name its textures read (one per bound material)."""
         ntri = len(tri)
         albedo = np.empty((ntri, 3))
         emission = np.zeros((ntri, 3))
+        mat = np.full(ntri, -1, np.int64)
+        names: dict[int, str] = {}
         resp = self.materials.bound(prim)
         if resp is None:
             albedo[:] = self._display_color(prim, nfaces, tri_fv, tri, face_of, npoints, synthetic)
         else:
             albedo[:], emission[:] = resp.albedo, resp.emission
+            mat[:] = self._surface_id(resp, names)
         if synthetic:
-            return albedo, emission
+            return albedo, emission, mat, names
         for subset in UsdShade.MaterialBindingAPI(prim).GetMaterialBindSubsets():
             r = self.materials.bound(subset.GetPrim())
             if r is None:
@@ -277,7 +322,72 @@ class _MeshCollector:
             in_subset[faces[(faces >= 0) & (faces < nfaces)]] = True
             m = in_subset[face_of]
             albedo[m], emission[m] = r.albedo, r.emission
-        return albedo, emission
+            mat[m] = self._surface_id(r, names)
+        return albedo, emission, mat, names
+
+    def _surface_id(self, resp: Response, names: dict[int, str]) -> int:
+        """Index of a response's per-hit material in self.surfaces (-1: constant and opaque)."""
+        if resp.material is None:
+            return -1
+        key = id(resp.material)
+        if key not in self._surface_ids:
+            self._surface_ids[key] = len(self.surfaces)
+            self.surfaces.append(resp.material)
+        i = self._surface_ids[key]
+        names[i] = resp.varname
+        return i
+
+    def _corner_st(self, prim, label, mat, names, tri_fv, tri, face_of, synthetic) -> np.ndarray:
+        """(T, 3, 2) per-corner texture coordinates of the triangles whose material has textures
+        (the primvar each material reads, any interpolation, indexed or not); triangles whose
+        prim lacks it fall back to the material's means (counted)."""
+        st = np.zeros((len(tri), 3, 2), np.float32)
+        for i, name in names.items():
+            m = mat == i
+            if not m.any() or not self.surfaces[i].needs_st:
+                continue
+            values = None if synthetic else self._primvar2(prim, name, tri_fv, tri, face_of)
+            if values is None:
+                mat[m] = self._mean_id(i)
+                self.tally.add(f"{{n}} textured prim{{s}} without primvar {name!r}: textures taken as their mean")
+                continue
+            st[m] = values[m]
+        return st
+
+    def _mean_id(self, i: int) -> int:
+        """A material like surfaces[i] with its textures at their means (opacity kept)."""
+        src = self.surfaces[i]
+        key = ("mean", i)
+        if key not in self._surface_ids:
+            self._surface_ids[key] = len(self.surfaces)
+            self.surfaces.append(Material(Const(src.albedo.mean()), Const(src.emission.mean()),
+                                          Const(src.opacity.mean()), src.threshold))
+        return self._surface_ids[key]
+
+    def _primvar2(self, prim, name, tri_fv, tri, face_of) -> np.ndarray | None:
+        """(T, 3, 2) corner values of a 2-component primvar (flattened when indexed), or None."""
+        pv = UsdGeom.PrimvarsAPI(prim).GetPrimvar(name)
+        if not pv or not pv.HasValue():
+            return None
+        values = np.asarray(pv.ComputeFlattened(self.time) or [], dtype=np.float64)
+        if values.size == 0 or values.size % 2:
+            return None
+        values = values.reshape(-1, 2)
+        interp = pv.GetInterpolation()
+        try:
+            if interp == UsdGeom.Tokens.constant:
+                out = np.broadcast_to(values[0], (len(tri), 3, 2))
+            elif interp == UsdGeom.Tokens.uniform:
+                out = np.broadcast_to(values[face_of][:, None], (len(tri), 3, 2))
+            elif interp in (UsdGeom.Tokens.vertex, UsdGeom.Tokens.varying):
+                out = values[tri]
+            else:  # faceVarying
+                out = values[tri_fv]
+        except IndexError:
+            _warn(self.warnings, f"{prim.GetPath()}: primvars:{name} has the wrong length for its interpolation; "
+                                 "textures taken as their mean")
+            return None
+        return np.nan_to_num(out).astype(np.float32)
 
     def _display_color(self, prim, nfaces, tri_fv, tri, face_of, npoints, synthetic=False) -> np.ndarray:
         pv = UsdGeom.PrimvarsAPI(prim).GetPrimvar("displayColor")
@@ -304,10 +414,13 @@ class _MeshCollector:
     def arrays(self):
         if not self.parts:
             z3 = np.zeros((0, 3))
-            return z3, np.zeros((0, 3), np.int32), z3, z3, np.zeros(0, bool), np.zeros(0, np.int64)
-        verts, tris, alb, emi, dbl, pid = [], [], [], [], [], []
+            return (z3, np.zeros((0, 3), np.int32), z3, z3, np.zeros(0, bool), np.zeros(0, np.int64),
+                    np.zeros(0, np.int64), np.zeros((0, 3, 2), np.float32))
+        verts, tris, alb, emi, dbl, pid, mat, st = [], [], [], [], [], [], [], []
         offset = 0
-        for wp, tri, a, e, d, p in self.parts:
+        for wp, tri, a, e, d, p, m, s in self.parts:
+            mat.append(m)
+            st.append(s)
             verts.append(wp)
             tris.append(tri + offset)
             offset += len(wp)
@@ -316,7 +429,8 @@ class _MeshCollector:
             dbl.append(d)
             pid.append(p)
         return (np.concatenate(verts), np.concatenate(tris).astype(np.int32), np.concatenate(alb),
-                np.concatenate(emi), np.concatenate(dbl), np.concatenate(pid))
+                np.concatenate(emi), np.concatenate(dbl), np.concatenate(pid), np.concatenate(mat),
+                np.concatenate(st))
 
 
 def _renderable(prim: Usd.Prim, time) -> bool:
@@ -447,7 +561,7 @@ def read_scene(stage: Usd.Stage, time=Usd.TimeCode.Default(), skip_point_light_v
                           key=key)
     for name, n in ignored.items():
         tally.add(f"{{n}} {name} prim{{s}} ignored (not a mesh or implicit shape)", n)
-    verts, tris, alb, emi, dbl, pid = collector.arrays()
+    verts, tris, alb, emi, dbl, pid, mat, st = collector.arrays()
     origin = _bake_origin(volumes, verts)
     lights: list[Light] = []
     for prim in light_prims:
@@ -472,6 +586,8 @@ def read_scene(stage: Usd.Stage, time=Usd.TimeCode.Default(), skip_point_light_v
         lights.append(light)
     scene = Scene(origin, verts - origin, tris, alb, emi, dbl, pid, collector.prim_paths, lights, volumes,
                   mpu, up, warnings, collector.link_paths, tally.lines())
+    if np.any(mat >= 0):
+        scene.surface = SurfaceSet(collector.surfaces, mat, st, scene.vertices, scene.triangles, voxel)
     floor = 1e-4 * scene.extent()
     for light in lights:
         if isinstance(light, PointLight):

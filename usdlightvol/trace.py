@@ -22,6 +22,14 @@ idea of pbrt-v4's OffsetRayOrigin), never by the scene's extent:
   ends (2 FLOAT_ERROR (2 |o|_1 + 3 tmax) >= 2 FLOAT_ERROR (|o|_1 + |end|_1)), so the surface
   a segment ends on does not shadow it.
 
+Cut-outs and transparency (surface.SurfaceSet, given as `surface`): embreex has no filter
+callbacks, so both queries re-trace from just past each hit on a triangle whose material may
+let rays through (offset_origin to the far side of its plane) while the surface passes the
+ray there (opacity under the cut-out threshold, or a uniform number at least the opacity:
+stochastic transmission), at most MAX_LAYERS times, batched over the still-unresolved rays.
+The number is a hash of the ray (origin, direction), the triangle and the layer, so results
+are deterministic whatever the threading.  Scenes without such materials trace as before.
+
 embreex releases the GIL, so calls from several threads run in parallel.
 """
 from __future__ import annotations
@@ -36,6 +44,7 @@ from embreex import mesh_construction
 FAR = np.float32(1e30)
 FLOAT_ERROR = 8.0 * 2.0 ** -24      # relative bound of the float32 error of a hit point (see above)
 TINY = 1e-30                        # keeps offsets non-zero at the exact origin
+MAX_LAYERS = 64                     # cut-out or transparent surfaces one ray passes at most
 
 
 @dataclass
@@ -44,6 +53,8 @@ class Hits:
     prim: np.ndarray   # (N,) triangle index (-1 on a miss)
     t: np.ndarray      # (N,) float64 distance (refined in float64 on the triangle's plane)
     error: np.ndarray | None = None   # (N,) the hit triangle's own offset term (0 on a miss), for eps
+    u: np.ndarray | None = None   # (N,) barycentric of vertex 1: p = (1 - u - v) v0 + u v1 + v v2 (0 on a miss)
+    v: np.ndarray | None = None   # (N,) barycentric of vertex 2
 
 
 def local_error(p: np.ndarray) -> np.ndarray:
@@ -59,8 +70,11 @@ def _norm1(p: np.ndarray) -> np.ndarray:
 class Tracer:
     """Counts every ray it traces (`rays`), thread-safely."""
 
-    def __init__(self, vertices: np.ndarray, triangles: np.ndarray):
+    def __init__(self, vertices: np.ndarray, triangles: np.ndarray, surface=None):
+        """surface: the scene's surface.SurfaceSet (Scene.surface) for cut-outs and
+        transparency; None traces every triangle as opaque."""
         self.empty = len(triangles) == 0
+        self.surface = surface if surface is not None and surface.any_clear else None
         self._lock = threading.Lock()
         self.rays = 0
         vertices = np.asarray(vertices, np.float64)
@@ -91,14 +105,52 @@ class Tracer:
         n = len(o)
         self._count(n)
         if self.empty or n == 0:
-            return Hits(np.zeros(n, bool), np.full(n, -1, np.int64), np.full(n, np.inf), np.zeros(n))
+            z = np.zeros(n)
+            return Hits(np.zeros(n, bool), np.full(n, -1, np.int64), np.full(n, np.inf), z, z, z.copy())
+        o = np.asarray(o, np.float64)
+        d = np.asarray(d, np.float64)
         res = self._scene.run(np.ascontiguousarray(o, np.float32), np.ascontiguousarray(d, np.float32), output=True)
         prim = res["primID"].astype(np.int64)
+        t32 = res["tfar"].astype(np.float64)
+        bu, bv = res["u"].astype(np.float64), res["v"].astype(np.float64)
+        if self.surface is not None:
+            self._pass_through(o, d, prim, t32, bu, bv, None)
         hit = prim >= 0
         tri = np.where(hit, prim, 0)
-        t32 = res["tfar"].astype(np.float64)
         t = np.where(hit, self._refine(o, d, tri, t32), np.inf)
-        return Hits(hit, prim, t, np.where(hit, self.triangle_error[tri], 0.0))
+        return Hits(hit, prim, t, np.where(hit, self.triangle_error[tri], 0.0), np.where(hit, bu, 0.0),
+                    np.where(hit, bv, 0.0))
+
+    def _pass_through(self, o, d, prim, t, bu, bv, tmax) -> None:
+        """Continue rays (in place: prim, t, barycentrics) past hits the surface lets through,
+        until they reach a surface that stops them, miss, or pass tmax ((N,) or None); a ray
+        still passing after MAX_LAYERS stops at its last hit."""
+        clear = self.surface.clear
+        todo = np.nonzero((prim >= 0) & clear[np.maximum(prim, 0)])[0]
+        for layer in range(MAX_LAYERS):
+            if not len(todo):
+                return
+            tri = prim[todo]
+            ok = self.surface.passes(tri, bu[todo], bv[todo], _hash_uniform(o[todo], d[todo], tri, layer))
+            todo, tri = todo[ok], tri[ok]
+            if not len(todo):
+                return
+            tt = self._refine(o[todo], d[todo], tri, t[todo])
+            x = o[todo] + d[todo] * tt[:, None]
+            o2 = offset_origin(x, self._normal[tri], d[todo], self.triangle_error[tri])
+            start = np.einsum("ij,ij->i", o2 - o[todo], d[todo])
+            if tmax is None:
+                res = self._scene.run(o2.astype(np.float32), np.ascontiguousarray(d[todo], np.float32), output=True)
+            else:
+                left = np.maximum(tmax[todo] - start, 0.0).astype(np.float32)
+                res = self._scene.run(o2.astype(np.float32), np.ascontiguousarray(d[todo], np.float32),
+                                      dists=left, output=True)
+            p2 = res["primID"].astype(np.int64)
+            hit = p2 >= 0
+            prim[todo] = p2
+            t[todo] = np.where(hit, start + res["tfar"].astype(np.float64), np.inf)
+            bu[todo], bv[todo] = res["u"], res["v"]
+            todo = todo[hit & clear[np.maximum(p2, 0)]]
 
     def _refine(self, o, d, tri, t32):
         """float64 distance along each ray to its triangle's plane; Embree's t where that is
@@ -122,9 +174,41 @@ class Tracer:
         tm = np.where(finite, tmax, 0.0)
         short = np.where(finite, tm - 2.0 * FLOAT_ERROR * (2.0 * _norm1(o) + 3.0 * tm), FAR)
         dist = np.maximum(short, 0.0).astype(np.float32)
+        if self.surface is None:
+            res = self._scene.run(np.ascontiguousarray(o, np.float32), np.ascontiguousarray(d, np.float32),
+                                  dists=dist, query="OCCLUDED")
+            return (np.asarray(res) >= 0) & (short > 0)
+        o = np.asarray(o, np.float64)
+        d = np.asarray(d, np.float64)
         res = self._scene.run(np.ascontiguousarray(o, np.float32), np.ascontiguousarray(d, np.float32),
-                              dists=dist, query="OCCLUDED")
-        return (np.asarray(res) >= 0) & (short > 0)
+                              dists=dist, output=True)
+        prim = res["primID"].astype(np.int64)
+        t = res["tfar"].astype(np.float64)
+        bu, bv = res["u"].astype(np.float64), res["v"].astype(np.float64)
+        self._pass_through(o, d, prim, t, bu, bv, dist.astype(np.float64))
+        return (prim >= 0) & (short > 0)
+
+
+_M1, _M2 = np.uint64(0xBF58476D1CE4E5B9), np.uint64(0x94D049BB133111EB)
+
+
+def _mix(z: np.ndarray) -> np.ndarray:
+    """splitmix64's finaliser (uint64 arithmetic wraps)."""
+    z = (z ^ (z >> np.uint64(30))) * _M1
+    z = (z ^ (z >> np.uint64(27))) * _M2
+    return z ^ (z >> np.uint64(31))
+
+
+def _hash_uniform(o: np.ndarray, d: np.ndarray, tri: np.ndarray, layer: int) -> np.ndarray:
+    """(N,) numbers in [0, 1), a hash of each ray's float64 origin and direction bits, its
+    triangle and the layer: independent of the sample numbers, the same whatever the threads."""
+    bits = np.ascontiguousarray(np.concatenate([o, d], axis=1), np.float64).view(np.uint64)
+    h = np.full(len(o), np.uint64(0x9E3779B97F4A7C15 + layer))
+    with np.errstate(over="ignore"):
+        for k in range(bits.shape[1]):
+            h = _mix(h ^ bits[:, k])
+        h = _mix(h ^ tri.astype(np.uint64))
+    return (h >> np.uint64(11)).astype(np.float64) * 2.0 ** -53
 
 
 def triangle_error(v: np.ndarray, n: np.ndarray) -> np.ndarray:

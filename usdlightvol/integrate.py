@@ -250,6 +250,7 @@ class ProbeIntegrator:
             if progress:
                 progress(0)          # hook: lets the caller stop the bake before each chunk
             rng = np.random.default_rng([self.seed, volume_index, round_index, idx])
+            self.tracer.salt(self.seed, volume_index, round_index, idx)   # its cut-out / transparency numbers
             u = self.sequence.numbers(ids, volume_index, round_index) if self.qmc else None
             rep_means, _ = self._chunk(points[ids], receiver, rng, u)    # validity comes from the pre-pass
             rep_sums[ids] += rep_means

@@ -27,8 +27,10 @@ callbacks, so both queries re-trace from just past each hit on a triangle whose 
 let rays through (offset_origin to the far side of its plane) while the surface passes the
 ray there (opacity under the cut-out threshold, or a uniform number at least the opacity:
 stochastic transmission), at most MAX_LAYERS times, batched over the still-unresolved rays.
-The number is a hash of the ray (origin, direction), the triangle and the layer, so results
-are deterministic whatever the threading.  Scenes without such materials trace as before.
+The number is a hash of the ray (origin, direction, index in its batch), the triangle, the
+layer and the calling thread's salt (`Tracer.salt`: the integrator keys it by seed, volume,
+round and chunk, so repeated identical rays, as shadow rays to a delta light from one probe,
+get independent numbers in every round), so results are deterministic whatever the threading.  Scenes without such materials trace as before.
 
 embreex releases the GIL, so calls from several threads run in parallel.
 """
@@ -76,6 +78,7 @@ class Tracer:
         self.empty = len(triangles) == 0
         self.surface = surface if surface is not None and surface.any_clear else None
         self._lock = threading.Lock()
+        self._local = threading.local()          # per-thread salt of the pass-through numbers
         self.rays = 0
         vertices = np.asarray(vertices, np.float64)
         triangles = np.asarray(triangles, np.int64).reshape(-1, 3)
@@ -96,6 +99,15 @@ class Tracer:
         else:
             self.triangle_error = np.zeros(0)
             self.epsilon = TINY
+
+    def salt(self, *key: int) -> None:
+        """Key the pass-through numbers of this thread's following queries by integers (e.g.
+        seed, volume, round, chunk); without it they are keyed by the rays alone."""
+        h = np.uint64(0)
+        with np.errstate(over="ignore"):
+            for k in key:
+                h = _mix(np.array([h ^ np.uint64(int(k) & 0xFFFFFFFFFFFFFFFF)], np.uint64))[0]
+        self._local.salt = h
 
     def _count(self, n: int) -> None:
         with self._lock:
@@ -131,7 +143,8 @@ class Tracer:
             if not len(todo):
                 return
             tri = prim[todo]
-            ok = self.surface.passes(tri, bu[todo], bv[todo], _hash_uniform(o[todo], d[todo], tri, layer))
+            u = _hash_uniform(o[todo], d[todo], tri, todo, layer, getattr(self._local, "salt", np.uint64(0)))
+            ok = self.surface.passes(tri, bu[todo], bv[todo], u)
             todo, tri = todo[ok], tri[ok]
             if not len(todo):
                 return
@@ -181,7 +194,7 @@ class Tracer:
         o = np.asarray(o, np.float64)
         d = np.asarray(d, np.float64)
         res = self._scene.run(np.ascontiguousarray(o, np.float32), np.ascontiguousarray(d, np.float32),
-                              dists=dist, output=True)
+                              dists=dist.copy(), output=True)           # embreex writes tfar into dists
         prim = res["primID"].astype(np.int64)
         t = res["tfar"].astype(np.float64)
         bu, bv = res["u"].astype(np.float64), res["v"].astype(np.float64)
@@ -199,15 +212,16 @@ def _mix(z: np.ndarray) -> np.ndarray:
     return z ^ (z >> np.uint64(31))
 
 
-def _hash_uniform(o: np.ndarray, d: np.ndarray, tri: np.ndarray, layer: int) -> np.ndarray:
+def _hash_uniform(o: np.ndarray, d: np.ndarray, tri: np.ndarray, index: np.ndarray, layer: int,
+                  salt: np.uint64) -> np.ndarray:
     """(N,) numbers in [0, 1), a hash of each ray's float64 origin and direction bits, its
-    triangle and the layer: independent of the sample numbers, the same whatever the threads."""
+    triangle, its index in the batch, the layer and a salt: the same whatever the threads."""
     bits = np.ascontiguousarray(np.concatenate([o, d], axis=1), np.float64).view(np.uint64)
-    h = np.full(len(o), np.uint64(0x9E3779B97F4A7C15 + layer))
+    h = np.full(len(o), np.uint64(0x9E3779B97F4A7C15 + layer) ^ salt)
     with np.errstate(over="ignore"):
         for k in range(bits.shape[1]):
             h = _mix(h ^ bits[:, k])
-        h = _mix(h ^ tri.astype(np.uint64))
+        h = _mix(h ^ tri.astype(np.uint64) ^ (index.astype(np.uint64) << np.uint64(32)))
     return (h >> np.uint64(11)).astype(np.float64) * 2.0 ** -53
 
 

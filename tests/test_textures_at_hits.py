@@ -322,3 +322,21 @@ def test_emissive_halves_light_the_probes_in_their_own_colour(tmp_path):
     assert np.allclose(L0[:, 2], 0.0)
     assert np.all(np.abs(L0[:, 0] - want_r) < 4 * se_r + 0.01 * want_r), (L0[:, 0], want_r, se_r)
     assert np.all(np.abs(L0[:, 1] - want_g) < 4 * se_g + 0.01 * want_g), (L0[:, 1], want_g, se_g)
+
+
+def test_mip_level_from_the_voxel_size_filters_a_fine_checker(tmp_path):
+    """A 64 x 64 black-and-white checker on a 1 m floor under voxels of 0.25 m: the filter is 16
+    texels wide (voxel x texels per metre), mip level 4, where every texel is the mean of a
+    16 x 16 block: exactly 0.5 everywhere; the finer levels are never read, so they are freed."""
+    img = np.repeat((np.add.outer(np.arange(64), np.arange(64)) % 2).astype(np.float32)[:, :, None], 3, axis=2)
+    write_image(tmp_path / "c.exr", img)
+    st = new_stage(str(tmp_path / "s.usda"))
+    from scenes import volume
+    volume(st, "/V", centre=(0.5, 0.5, 0.5), size=(1, 1, 1), resolution=(4, 4, 4))
+    uv_quad(st, "/Floor", FLOOR, FLOOR_ST, textured_material(st, "/M", "./c.exr", wrap=("repeat", "repeat")))
+    scene = read_scene(st)
+    rng = np.random.default_rng(1)
+    got = albedo_at_st(scene, rng.uniform(0.02, 0.98, (50, 2)))
+    assert np.allclose(got, 0.5, atol=1e-3)
+    image = scene.surface.materials[0].albedo.textures()[0].file.images[0]
+    assert [lv is None for lv in image.levels[:5]] == [True] * 4 + [False]

@@ -303,7 +303,7 @@ class _MeshCollector:
         ntri = len(tri)
         albedo = np.empty((ntri, 3))
         emission = np.zeros((ntri, 3))
-        mat = np.full(ntri, -1, np.int64)
+        mat = np.full(ntri, -1, np.int32)
         names: dict[int, str] = {}
         resp = self.materials.bound(prim)
         if resp is None:

@@ -25,6 +25,9 @@ import numpy as np
 
 from .textures import TextureFile
 
+CHUNK = 1 << 18                  # triangles per block when deriving per-triangle data
+DENSITY_PERCENTILE = 5           # textures are kept from the level this percentile of triangles needs
+
 
 class Ctx:
     """One batch of hits: triangles, barycentrics, and lazily their texture coordinates."""
@@ -51,6 +54,14 @@ class Expr:
     texture replaced by its image mean (the per-triangle constant used where no lookup is made)."""
     constant = False
 
+    def textures(self) -> list["Texture"]:
+        """The texture lookups in this tree."""
+        out = [self] if isinstance(self, Texture) else []
+        for child in getattr(self, "args", []) + ([self.inner] if isinstance(getattr(self, "inner", None), Expr)
+                                                   else []):
+            out += child.textures()
+        return out
+
     def eval(self, ctx: Ctx) -> np.ndarray:
         raise NotImplementedError
 
@@ -74,7 +85,9 @@ class Const(Expr):
 
 
 class Coord:
-    """Texture coordinates: eval(ctx) -> ((N, 2) uv, (N,) filter width in uv units)."""
+    """Texture coordinates: eval(ctx) -> ((N, 2) uv, (N,) filter width in uv units);
+    width_scale: the factor it applies to the primvar's filter width (0: a constant)."""
+    width_scale = 1.0
 
     def eval(self, ctx: Ctx):
         raise NotImplementedError
@@ -92,6 +105,7 @@ class PrimvarCoord(Coord):
 @dataclass
 class ConstCoord(Coord):
     value: tuple[float, float] = (0.0, 0.0)
+    width_scale = 0.0
 
     def eval(self, ctx):
         return np.broadcast_to(np.asarray(self.value, np.float64), (len(ctx), 2)), np.zeros(len(ctx))
@@ -104,6 +118,10 @@ class Transform2d(Coord):
     rotation: float = 0.0
     scale: tuple[float, float] = (1.0, 1.0)
     translation: tuple[float, float] = (0.0, 0.0)
+
+    @property
+    def width_scale(self) -> float:
+        return self.inner.width_scale * float(np.max(np.abs(self.scale)))
 
     def eval(self, ctx):
         uv, width = self.inner.eval(ctx)
@@ -243,21 +261,43 @@ class SurfaceSet:
     def __init__(self, materials: list[Material], material: np.ndarray, st: np.ndarray, vertices: np.ndarray,
                  triangles: np.ndarray, footprint: float):
         self.materials = materials
-        self.material = np.asarray(material, np.int64)
+        self.material = np.asarray(material, np.int32)
         self.st = np.asarray(st, np.float32).reshape(-1, 3, 2)
         self.footprint = float(footprint)
-        v = vertices[triangles]
-        world = np.linalg.norm(np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0]), axis=1)
-        s = self.st.astype(np.float64)
-        e1, e2 = s[:, 1] - s[:, 0], s[:, 2] - s[:, 0]
-        uv = np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
-        with np.errstate(divide="ignore", invalid="ignore"):
-            self.uv_density = np.nan_to_num(np.sqrt(uv / world), nan=0.0, posinf=0.0)
+        self.uv_density = np.zeros(len(self.material), np.float32)
+        for k in range(0, len(self.material), CHUNK):         # in chunks: no scene-sized temporaries
+            sl = slice(k, k + CHUNK)
+            v = vertices[triangles[sl]]
+            world = np.linalg.norm(np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0]), axis=1)
+            s = self.st[sl].astype(np.float64)
+            e1, e2 = s[:, 1] - s[:, 0], s[:, 2] - s[:, 0]
+            uv = np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
+            with np.errstate(divide="ignore", invalid="ignore"):
+                self.uv_density[sl] = np.nan_to_num(np.sqrt(uv / world), nan=0.0, posinf=0.0)
         ids = np.arange(len(materials))
         textured = np.array([m.textured for m in materials] + [False], bool)
         clear = np.array([not m.opaque for m in materials] + [False], bool)
         self.textured_tri = textured[np.where(self.material >= 0, self.material, len(ids))]
         self.clear = clear[np.where(self.material >= 0, self.material, len(ids))]   # (T,) rays may pass
+        self._prepare()
+
+    def _prepare(self) -> None:
+        """Read each texture's mip levels from the filter width of the 5th percentile of its
+        triangles' texture density down (the few triangles with sparser texture coordinates,
+        stretched or degenerate ones, read the finest level kept: slightly blurrier)."""
+        widths: dict[int, tuple[TextureFile, float]] = {}
+        for i, mat in enumerate(self.materials):
+            dens = self.uv_density[self.material == i]
+            dens = dens[dens > 0]
+            if not len(dens):
+                continue
+            w = self.footprint * float(np.percentile(dens, DENSITY_PERCENTILE))
+            for tex in mat.albedo.textures() + mat.emission.textures() + mat.opacity.textures():
+                wi = w * tex.coord.width_scale
+                prev = widths.get(id(tex.file), (tex.file, np.inf))[1]
+                widths[id(tex.file)] = (tex.file, min(prev, wi))
+        for file, w in widths.values():
+            file.prepare(w)
 
     @property
     def any_textured(self) -> bool:

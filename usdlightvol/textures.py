@@ -2,6 +2,8 @@
 sampled at hit points (bilinear within a level, linear between levels; wrap modes, UDIM tiles)."""
 from __future__ import annotations
 
+import threading
+
 import numpy as np
 import OpenImageIO as oiio
 from pxr import Sdf
@@ -37,8 +39,8 @@ def read_rgba(path: str, owner: str, colour_space: str = "auto") -> np.ndarray:
     """(H, W, 4) float32 linear RGBA (grey replicated, alpha 1 if absent); BakeError naming the
     file and the prim that uses it when it cannot be read.  colour_space (UsdUVTexture's
     sourceColorSpace): 'sRGB' decodes; 'raw' keeps the stored values; 'auto' decodes 8-bit
-    files (unless their header says linear) and keeps float ones.  Colour is read straight
-    (unassociated) from files with alpha, as stored."""
+    files with colour (not single-channel ones, nor those whose header says linear) and keeps
+    float ones.  Alpha is never decoded; colour is read straight (unassociated), as stored."""
     config = oiio.ImageSpec()
     config.attribute("oiio:UnassociatedAlpha", 1)
     inp = oiio.ImageInput.open(path, config)
@@ -48,21 +50,31 @@ def read_rgba(path: str, owner: str, colour_space: str = "auto") -> np.ndarray:
         spec = inp.spec()
         declared = str(spec.getattribute("oiio:ColorSpace") or "").lower()
         eight_bit = spec.format == oiio.TypeDesc(oiio.UINT8)
-        pixels = inp.read_image(oiio.FLOAT)
+        pixels = inp.read_image(oiio.UINT8 if eight_bit else oiio.FLOAT)
     finally:
         inp.close()
-    decode = colour_space == "sRGB" or (colour_space == "auto" and eight_bit and "linear" not in declared)
     if pixels is None:
         raise BakeError(f"{owner}: cannot decode texture {path}")
-    pixels = np.asarray(pixels, dtype=np.float32)
+    pixels = np.asarray(pixels)
     if pixels.ndim == 2:
         pixels = pixels[:, :, None]
     nch = pixels.shape[2]
-    alpha = pixels[:, :, 3:4] if nch >= 4 else (pixels[:, :, 1:2] if nch == 2 else np.ones_like(pixels[:, :, :1]))
-    rgb = np.repeat(pixels[:, :, :1], 3, axis=2) if nch <= 2 else pixels[:, :, :3]
-    rgb = np.nan_to_num(rgb, nan=0.0, posinf=0.0, neginf=0.0)
-    rgb = srgb_to_linear(rgb) if decode else rgb
-    return np.concatenate([rgb, np.nan_to_num(alpha)], axis=2).astype(np.float32)
+    decode = colour_space == "sRGB" or (colour_space == "auto" and eight_bit and nch > 1 and "linear" not in declared)
+    out = np.empty(pixels.shape[:2] + (4,), np.float32)
+    colour = pixels[:, :, :1] if nch <= 2 else pixels[:, :, :3]
+    alpha = pixels[:, :, 1 if nch == 2 else 3] if nch == 2 or nch >= 4 else None
+    if eight_bit:                               # 8-bit: a table lookup per texel, in bands of rows
+        levels = np.arange(256, dtype=np.float64) / 255.0
+        lut, lut_a = (srgb_to_linear(levels) if decode else levels).astype(np.float32), levels.astype(np.float32)
+        for r in range(0, out.shape[0], ROW_BAND):
+            band = slice(r, r + ROW_BAND)
+            out[band, :, :3] = lut[colour[band]]
+            out[band, :, 3] = 1.0 if alpha is None else lut_a[alpha[band]]
+    else:
+        rgb = np.nan_to_num(colour.astype(np.float32), nan=0.0, posinf=0.0, neginf=0.0)
+        out[:, :, :3] = srgb_to_linear(rgb) if decode else rgb
+        out[:, :, 3] = 1.0 if alpha is None else np.nan_to_num(alpha)
+    return out
 
 
 def load_asset(attr, owner: str) -> np.ndarray:
@@ -78,30 +90,54 @@ def load_asset(attr, owner: str) -> np.ndarray:
 # Textures sampled at hit points: images read once into mip pyramids, sampled vectorised
 
 MAX_SIZE = 2048          # textures larger than this on a side are read at this size (finest mip)
+ROW_BAND = 128           # rows decoded per step (bounds the temporaries of an 8-bit decode)
 WRAPS = ("repeat", "clamp", "mirror", "black")
 _OIIO_WRAPS = {"periodic": "repeat", "clamp": "clamp", "mirror": "mirror", "black": "black"}
 
 
 class Image:
-    """One image as a mip pyramid of (H, W, 4) float16 linear RGBA levels (level 0 the finest,
-    each level a 2x2 box filter of the one above, down to 1x1), its float64 mean RGBA and the
-    wrap modes its header declares (OpenImageIO's "wrapmodes", None when absent)."""
+    """One image file as a mip pyramid of (H, W, 4) float16 linear RGBA levels (level 0 the
+    finest, at most MAX_SIZE on a side; each level a 2x2 box filter of the one above, down to
+    1x1), with its float64 mean RGBA and the wrap modes its header declares (OpenImageIO's
+    "wrapmodes", None when absent).  The file is read once for its mean; `prepare(width)`
+    reads it again and keeps only the levels a filter at least `width` wide reads (so a bake
+    holds a texture at the resolution its voxels resolve, one full-size image at a time)."""
 
-    def __init__(self, rgba: np.ndarray, wrapmodes: tuple[str, str] | None = None):
-        rgba = np.asarray(rgba, np.float32)
-        self.mean = rgba.reshape(-1, 4).mean(axis=0, dtype=np.float64)
-        while max(rgba.shape[:2]) > MAX_SIZE:
-            rgba = _half(rgba)
-        self.levels = [np.clip(rgba, -65504, 65504).astype(np.float16)]
-        while max(rgba.shape[:2]) > 1:
-            rgba = _half(rgba)
-            self.levels.append(rgba.astype(np.float16))
-        self.wrapmodes = wrapmodes
+    def __init__(self, path: str, owner: str, colour_space: str = "auto"):
+        rgba = read_rgba(path, owner, colour_space)
+        h, w = rgba.shape[:2]
+        self.mean = rgba.sum(axis=0, dtype=np.float64).sum(axis=0) / (h * w)   # row sums: no float64 copy
+        del rgba
+        sides = [(h, w)]
+        while max(sides[-1]) > 1:
+            sides.append(tuple(max(1, (n + 1) // 2) for n in sides[-1]))
+        self._skip = next(i for i, sw in enumerate(sides) if max(sw) <= MAX_SIZE)   # halvings to MAX_SIZE
+        self._size = max(sides[self._skip])
+        self.nlevels = len(sides) - self._skip
+        self.wrapmodes = _wrapmodes(path)
+        self._source = (path, owner, colour_space)
+        self.levels: list[np.ndarray | None] | None = None
+        self._lock = threading.Lock()
 
     @property
     def size(self) -> int:
         """Larger side of the finest level (texels)."""
-        return max(self.levels[0].shape[:2])
+        return self._size
+
+    def prepare(self, width: float = 0.0) -> None:
+        """Build the pyramid from the level a filter `width` (uv units) wide reads (once)."""
+        with self._lock:
+            if self.levels is not None:
+                return
+            keep = min(int(np.floor(np.log2(max(width * self.size, 1.0)))), self.nlevels - 1)
+            rgba = read_rgba(*self._source)
+            levels: list[np.ndarray | None] = []
+            for i in range(self._skip + self.nlevels):
+                if i > 0:
+                    rgba = _half(rgba)
+                if i >= self._skip:
+                    levels.append(np.clip(rgba, -65504, 65504).astype(np.float16) if i - self._skip >= keep else None)
+            self.levels = levels
 
     def sample(self, uv: np.ndarray, wrap_s: str, wrap_t: str, footprint: np.ndarray | float = 0.0) -> np.ndarray:
         """(N, 4) float64 RGBA at texture coordinates uv (N, 2) (USD convention: (0, 0) is the
@@ -110,8 +146,11 @@ class Image:
         filter width in uv units (0: the finest level).  Wrap modes: repeat, clamp, mirror,
         black (0 outside [0, 1])."""
         n = len(uv)
+        if self.levels is None:
+            self.prepare(0.0)
         lod = np.log2(np.maximum(np.asarray(footprint, np.float64) * self.size, 1.0)) * np.ones(n)
-        lod = np.minimum(lod, len(self.levels) - 1)
+        finest = next(i for i, lv in enumerate(self.levels) if lv is not None)
+        lod = np.clip(lod, finest, len(self.levels) - 1)
         lo = np.floor(lod).astype(np.int64)
         f = lod - lo
         out = np.zeros((n, 4))
@@ -132,7 +171,7 @@ def _half(a: np.ndarray) -> np.ndarray:
         a = np.concatenate([a, a[-1:]], axis=0)
     if a.shape[1] % 2 and a.shape[1] > 1:
         a = np.concatenate([a, a[:, -1:]], axis=1)
-    a = a.astype(np.float32)
+    a = a.astype(np.float32, copy=False)
     if a.shape[0] > 1:
         a = 0.5 * (a[0::2] + a[1::2])
     if a.shape[1] > 1:
@@ -177,9 +216,14 @@ class TextureFile:
 
     def __init__(self, images: dict[int, Image], udim: bool, path: str):
         self.images, self.udim, self.path = images, udim, path
-        weights = np.array([img.levels[0].shape[0] * img.levels[0].shape[1] for img in images.values()], np.float64)
+        weights = np.array([img.size ** 2 for img in images.values()], np.float64)
         means = np.array([img.mean for img in images.values()])
         self.mean = (means * weights[:, None]).sum(axis=0) / weights.sum()
+
+    def prepare(self, width: float = 0.0) -> None:
+        """Read the images' mip levels a filter `width` (uv units) wide needs (Image.prepare)."""
+        for img in self.images.values():
+            img.prepare(width)
 
     def sample(self, uv: np.ndarray, wrap_s: str, wrap_t: str, footprint) -> np.ndarray:
         """(N, 4) float64 linear RGBA at uv (N, 2); see Image.sample.  Wrap modes
@@ -249,6 +293,6 @@ def load_texture(path: str, owner: str, colour_space: str = "auto") -> TextureFi
         tiles = udim_tiles(path)
         if not tiles:
             raise BakeError(f"{owner}: no UDIM tiles found for {path}")
-        images = {t: Image(read_rgba(f, owner, colour_space), _wrapmodes(f)) for t, f in tiles.items()}
+        images = {t: Image(f, owner, colour_space) for t, f in tiles.items()}
         return TextureFile(images, True, path)
-    return TextureFile({0: Image(read_rgba(path, owner, colour_space), _wrapmodes(path))}, False, path)
+    return TextureFile({0: Image(path, owner, colour_space)}, False, path)

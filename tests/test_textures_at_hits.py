@@ -340,3 +340,41 @@ def test_mip_level_from_the_voxel_size_filters_a_fine_checker(tmp_path):
     assert np.allclose(got, 0.5, atol=1e-3)
     image = scene.surface.materials[0].albedo.textures()[0].file.images[0]
     assert [lv is None for lv in image.levels[:5]] == [True] * 4 + [False]
+
+
+def test_materialx_image_node_reads_st_with_its_address_modes(tmp_path):
+    """standard_surface base_color from an ND_image_color3 (texcoord unconnected: primvar st),
+    uaddressmode clamp and vaddressmode periodic; base 1."""
+    write_image(tmp_path / "t.exr", TEX)
+    st = new_stage(str(tmp_path / "s.usda"))
+    mat = UsdShade.Material.Define(st, "/M")
+    sh = UsdShade.Shader.Define(st, "/M/Surface")
+    sh.CreateIdAttr("ND_standard_surface_surfaceshader")
+    sh.CreateInput("base", Sdf.ValueTypeNames.Float).Set(1.0)
+    image = UsdShade.Shader.Define(st, "/M/Image")
+    image.CreateIdAttr("ND_image_color3")
+    image.CreateInput("file", Sdf.ValueTypeNames.Asset).Set(Sdf.AssetPath("./t.exr"))
+    image.CreateInput("uaddressmode", Sdf.ValueTypeNames.String).Set("clamp")
+    image.CreateInput("vaddressmode", Sdf.ValueTypeNames.String).Set("periodic")
+    sh.CreateInput("base_color", Sdf.ValueTypeNames.Color3f).ConnectToSource(image.ConnectableAPI(), "out")
+    mat.CreateSurfaceOutput("mtlx").ConnectToSource(sh.ConnectableAPI(), "out")
+    # st = (1.5 x - 0.25, 2 z - 0.5): x = 1 / 12 reads u = -0.125 (clamped to column 0);
+    # z = 1 / 8 reads v = -0.25, periodic: v = 0.75 (the centre of row 1 from the bottom)
+    uv_quad(st, "/Floor", FLOOR, [(-0.25, -0.5), (-0.25, 1.5), (1.25, 1.5), (1.25, -0.5)], mat)
+    got = albedo_at_st(read_scene(st), [(1 / 12, 1 / 8), (0.5, 0.5)])
+    assert np.allclose(got[0], texel(0, 1), atol=1e-3)
+    assert np.allclose(got[1], (texel(1, 0) + texel(2, 0) + texel(1, 1) + texel(2, 1)) / 4, atol=1e-3)
+
+
+def test_a_mirrored_prim_keeps_its_texture_where_it_was_authored(tmp_path):
+    """scale (-1, 1, 1) flips the triangles' winding (to keep their front); the corners' st
+    must follow: world (-x, 0, z) reads the texel of local (x, 0, z)."""
+    st = _floor_stage(tmp_path, wrap=("clamp", "clamp"))
+    UsdGeom.XformCommonAPI(st.GetPrimAtPath("/Floor")).SetScale(Gf.Vec3f(-1, 1, 1))
+    scene = read_scene(st)
+    assert np.allclose(scene.normals(), [0, 1, 0])
+    pts = np.array([[-0.125, 0.0, 0.25], [-0.625, 0.0, 0.75]]) - scene.origin
+    from usdlightvol.trace import Tracer
+    hits = Tracer(scene.vertices, scene.triangles).closest(pts + [0, 1, 0], np.tile([0.0, -1.0, 0.0], (2, 1)))
+    got = scene.albedo_at(hits.prim, hits.u, hits.v)
+    assert np.allclose(got, [texel(0, 0), texel(2, 1)], atol=1e-3)

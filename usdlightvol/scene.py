@@ -1,5 +1,10 @@
 """The bake's view of a stage: triangles with albedo and emission, UsdLux lights and volumes.
 
+Per triangle the Scene keeps its material's albedo and emission with textures at their image
+means (`albedo`, `emission`: the constant fast path and the emitters' pick weights); where a
+material has textures or opacity, `surface` (surface.SurfaceSet) holds its per-hit inputs and
+the triangle's per-corner texture coordinates, and `albedo_at` / `emission_at` answer at hits.
+
 Only what the volumes need is kept: visible geometry of purpose default or render (meshes,
 subdivision surfaces refined towards their limit by subdiv.py, implicit shapes tessellated by
 shapes.py; instance proxies and PointInstancer instances expanded, each prototype triangulated

@@ -211,6 +211,10 @@ class MaterialReader:
             self.tally.add("{n} material{s} with transmission baked without it (opacity and cut-outs are applied)")
         albedo, emission = surface.resize(albedo, 3), surface.resize(emission, 3)
         mat = surface.Material(albedo, emission, opacity, _threshold(node))
+        if not mat.opaque:
+            self.tally.add("{n} material{s} with opacityThreshold cut-outs (rays pass where opacity is under it)"
+                           if mat.threshold > 0 else
+                           "{n} material{s} with opacity under 1 traced as stochastic transmission")
         if len(set(self._varnames)) > 1:
             self.tally.add("{n} material{s} reading several texture coordinate sets: all read "
                            f"{self._varnames[0]!r}")

@@ -206,6 +206,7 @@ class ProbeIntegrator:
         shut = self.closed
 
         def work(s):
+            self.tracer.salt(self.seed, 0xA11D, s)          # its cut-out / transparency numbers
             p = np.repeat(points[s:s + step], PREPASS_RAYS, axis=0)
             d = np.tile(dirs, (len(p) // PREPASS_RAYS, 1))
             h = self.tracer.closest(p, d)

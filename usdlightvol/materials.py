@@ -370,7 +370,8 @@ class MaterialReader:
         else:
             try:
                 tex = textures.load_texture(path, owner, colour_space)
-                self.tally.add("{n} texture file{s} read for lookups at hit points (bilinear, mip level from the voxel size)")
+                self.tally.add("{n} texture file{s} read for lookups at hit points (bilinear, mip level from the "
+                               "voxel size)")
                 if tex.udim:
                     self.tally.add("{n} UDIM texture set{s} read (" + str(len(tex.images)) + " tiles)")
             except BakeError as e:

@@ -521,6 +521,7 @@ def path_traced_irradiance(scene: Scene, tracer: Tracer, points: np.ndarray, nor
     def work(item):
         ci, sl = item
         rng = np.random.default_rng([seed, 0x5E1F, ci])
+        tracer.salt(seed, 0x5E1F, ci)                     # its cut-out / transparency numbers
         x, ns = pts[sl], nrm[sl]
         o = offset_along(x, ns, tracer.epsilon)
         m = len(x)

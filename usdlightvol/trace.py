@@ -30,7 +30,8 @@ stochastic transmission), at most MAX_LAYERS times, batched over the still-unres
 The number is a hash of the ray (origin, direction, index in its batch), the triangle, the
 layer and the calling thread's salt (`Tracer.salt`: the integrator keys it by seed, volume,
 round and chunk, so repeated identical rays, as shadow rays to a delta light from one probe,
-get independent numbers in every round), so results are deterministic whatever the threading.  Scenes without such materials trace as before.
+get independent numbers in every round), so results are deterministic whatever the
+threading.  Scenes without such materials trace as before.
 
 embreex releases the GIL, so calls from several threads run in parallel.
 """

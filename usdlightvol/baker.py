@@ -387,7 +387,7 @@ def _bake_locked(st: Usd.Stage, in_path: str, dest: _Destination, opts: BakeOpti
         if v.bake:
             check_replaceable(dest.data_dir / f"{dest.stem}.{planned[v.path]}.vdb")
 
-    tracer = Tracer(scene.vertices, scene.triangles)
+    tracer = Tracer(scene.vertices, scene.triangles, scene.surface)
     auto = opts.samples is None                # the default: adaptive to DEFAULT_TARGET_ERROR
     integ = ProbeIntegrator(scene, tracer, DEFAULT_ROUND_SAMPLES if auto else opts.samples, opts.seed, opts.threads,
                             opts.max_depth, opts.qmc)

@@ -216,6 +216,7 @@ class ProbeIntegrator:
         shut = self.closed
 
         def work(s):
+            self.tracer.salt(self.seed, 0xA11D, s)          # its cut-out / transparency numbers
             p = np.repeat(points[s:s + step], PREPASS_RAYS, axis=0)
             d = np.tile(dirs, (len(p) // PREPASS_RAYS, 1))
             h = self.tracer.closest(p, d)
@@ -260,6 +261,7 @@ class ProbeIntegrator:
             if progress:
                 progress(0)          # hook: lets the caller stop the bake before each chunk
             rng = np.random.default_rng([self.seed, volume_index, round_index, idx])
+            self.tracer.salt(self.seed, volume_index, round_index, idx)   # its cut-out / transparency numbers
             u = self.sequence.numbers(ids, volume_index, round_index) if self.qmc else None
             rep_means, _ = self._chunk(points[ids], receiver, rng, u)    # validity comes from the pre-pass
             rep_sums[ids] += rep_means
@@ -451,14 +453,14 @@ class ProbeIntegrator:
                     pa = np.where(cos_l > 0, self.emit_area_pdf[tri_k[hit_em]] * hits.t[k] ** 2 / cos_l, 0.0)
                 pl = self._pmf(picker, pid, k, o, em[hit_em], nv) * pa
                 w = self._hit_weight(pdf_d[k], nl * pl)
-                c0[pid[k]] += beta[k] * sc.emission[tri_k[hit_em]] * w[:, None]
+                c0[pid[k]] += beta[k] * sc.emission_at(tri_k[hit_em], hits.u[k], hits.v[k]) * w[:, None]
             if not kernels.active():
                 x = o[keep] + d[keep] * hits.t[keep][:, None]
                 ns = np.where(front[keep][:, None], ng[keep], -ng[keep])
                 o_next = offset_along(x, ns, hits.error[keep])
             pid, d, beta, tri = pid[keep], d[keep], beta[keep], tri_k
             nl, picker = 1, None
-            albedo = sc.albedo[tri]
+            albedo = sc.albedo_at(tri, hits.u[keep], hits.v[keep])
             o = o_next
             link = sc.prim_of[tri]
             qd = QMC_PER_VERTEX * (1 + depth) if (u is not None and depth < QMC_BOUNCES) else None

@@ -1,0 +1,93 @@
+"""Mutation testing of the numeric core, one module at a time (run through `./dev mutate`).
+
+For module M this makes build/mutate/M/ with links to usdlightvol/ and tests/ and a setup.cfg
+that tells mutmut to mutate only usdlightvol/M.py and to run only the tests that cover it
+(MODULES below), then runs mutmut there on one core and prints killed / total.  mutmut itself
+only re-runs, per mutant, the tests that called the mutated function.
+Usage: python tools/mutate.py [module ...]      (no module: all of them, one after the other)
+"""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+# module -> (tests that cover it, mutant-name patterns or None for every function)
+MODULES: dict[str, tuple[list[str], list[str] | None]] = {
+    "sh": (["tests/test_sh.py"], None),
+    "sampling": (["tests/test_sampling.py", "tests/test_sampling_mutants.py"], None),
+    "atlas": (["tests/test_storage.py", "tests/test_atlas_sampling.py", "tests/test_atlas_mutants.py"], None),
+    "evaluate": (["tests/test_atlas_sampling.py", "tests/test_evaluate.py"], None),
+    "validity": (["tests/test_validity.py"], None),
+    # only the formula functions: the UsdLux reading of pointlights.py changes on another branch
+    "pointlights": (["tests/test_pointlights.py", "tests/test_pointlights_mutants.py",
+                     "--deselect", "tests/test_pointlights.py::test_speed_1e5_points_x_128_lights"],
+                    [f"usdlightvol.pointlights.x_{f}__mutmut_*" for f in
+                     ("_clamp01", "_sphere", "_lobe", "_rect", "_quad", "_disk", "_evaluate_chunk", "_near")]),
+}
+
+SETUP_CFG = """[mutmut]
+source_paths = usdlightvol
+only_mutate = usdlightvol/{module}.py
+pytest_add_cli_args_test_selection =
+{tests}
+pytest_add_cli_args = -p no:cacheprovider -q
+timeout_multiplier = 5.0
+
+[tool:pytest]
+testpaths = tests
+markers = slow: accuracy tests against converged references
+addopts = -m 'not slow'
+"""
+
+
+def run(module: str) -> dict:
+    tests, patterns = MODULES[module]
+    work = ROOT / "build" / "mutate" / module
+    work.mkdir(parents=True, exist_ok=True)
+    for name in ("usdlightvol", "tests"):
+        link = work / name
+        if not link.exists():
+            link.symlink_to(ROOT / name)
+    (work / "setup.cfg").write_text(SETUP_CFG.format(module=module, tests="\n".join("    " + t for t in tests)))
+    mutmut = [sys.executable, "-m", "mutmut"]
+    env = dict(os.environ, PYTHONHASHSEED="0", OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1")
+    subprocess.run(mutmut + ["run", "--max-children", "1"] + (patterns or []), cwd=work, env=env, check=True)
+    out = subprocess.run(mutmut + ["results", "--all", "true"], cwd=work, env=env, check=True,
+                         capture_output=True, text=True).stdout
+    status: dict[str, str] = {}
+    for line in out.splitlines():
+        name, _, st = line.strip().rpartition(": ")
+        if name.startswith(f"usdlightvol.{module}."):
+            if patterns and not any(__import__("fnmatch").fnmatch(name, p) for p in patterns):
+                continue
+            status[name] = st
+    (work / "status.json").write_text(json.dumps(status, indent=1, sort_keys=True))
+    counts: dict[str, int] = {}
+    for st in status.values():
+        counts[st] = counts.get(st, 0) + 1
+    survivors = sorted(n for n, st in status.items() if st not in ("killed", "timeout"))
+    print(f"mutate {module}: " + ", ".join(f"{k} {v}" for k, v in sorted(counts.items()))
+          + f"; killed {counts.get('killed', 0) + counts.get('timeout', 0)} / {len(status)}")
+    for n in survivors:
+        print(f"  {status[n]}: {n}   (see: cd {work.relative_to(ROOT)} && python -m mutmut show {n})")
+    return status
+
+
+def main(argv: list[str]) -> int:
+    names = argv or list(MODULES)
+    unknown = [n for n in names if n not in MODULES]
+    if unknown:
+        print(f"mutate: unknown module(s) {unknown}; choose from {list(MODULES)}", file=sys.stderr)
+        return 2
+    for n in names:
+        run(n)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

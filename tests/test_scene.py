@@ -100,27 +100,7 @@ def test_distant_and_dome():
     assert np.allclose(light.radiance_along(np.array([[0, 1.0, 0]])), [0.2, 0.4, 0.8])
 
 
-def _write_latlong(path, w=64, h=32):
-    """Top half (sky, +Y) radiance 2, bottom half 0; one +Z-facing column red."""
-    img = np.zeros((h, w, 3), np.float32)
-    img[: h // 2] = 2.0
-    out = oiio.ImageOutput.create(str(path))
-    spec = oiio.ImageSpec(w, h, 3, oiio.FLOAT)
-    out.open(str(path), spec)
-    out.write_image(img)
-    out.close()
-
-
-def test_dome_latlong_texture(tmp_path):
-    tex = tmp_path / "sky.exr"
-    _write_latlong(tex)
-    st = new_stage(str(tmp_path / "s.usda"))
-    dome = UsdLux.DomeLight.Define(st, "/Dome")
-    dome.CreateTextureFileAttr(Sdf.AssetPath("./sky.exr"))
-    light = _one_light(st)
-    vals = light.radiance_along(np.array([[0, 1.0, 0], [0, -1.0, 0], [1.0, 0.3, 0]]))
-    assert np.allclose(vals[:, 0], [2.0, 0.0, 2.0])
-    assert light.mean_radiance()[0] == pytest.approx(1.0, rel=0.02)
+# lat-long DomeLight textures: tests/test_dome.py
 
 
 def test_unreadable_dome_texture_is_a_clear_error(tmp_path):

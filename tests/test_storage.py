@@ -4,7 +4,6 @@ import pytest
 from pxr import Gf
 
 from usdlightvol import atlas, vdb
-from usdlightvol.evaluate import sample_trilinear
 from usdlightvol.volumes import LightVolume
 
 
@@ -59,35 +58,7 @@ def test_pack_no_overlap_and_within_limits():
     assert np.prod(ext) < 3 * sum(np.prod(s) for s in sizes)   # not wasteful
 
 
-def test_atlas_round_trip_dedup_and_sampling(tmp_path):
-    rng = np.random.default_rng(2)
-    vols = []
-    for k, res in enumerate([(4, 3, 2), (5, 5, 5), (4, 3, 2)]):
-        n = int(np.prod(res))
-        L0, L1 = _data(n, rng)
-        vols.append((f"/V{k}", res, L0, L1))
-    vols[2] = ("/V2", vols[0][1], vols[0][2], vols[0][3])       # identical to V0: stored once
-    at = atlas.build(vols)
-    assert all(np.array_equal(a[0], b[0]) for a, b in zip(at.entries[2], at.entries[0]))
-    assert at.image.shape[0] * at.image.shape[1] * at.image.shape[2] < 2 * 3 * (6 * 5 * 4 + 7 ** 3)
-    path = str(tmp_path / "a.exr")
-    atlas.write(path, at)
-    image = atlas.read(path)
-    assert image.shape == at.image.shape
-    for (name, res, L0, L1), entry in zip(vols, at.entries):
-        v = LightVolume(name, np.eye(4), res)
-        rel = v.centres_local() + 0.5
-        tex = [sample_trilinear(image, entry[t][0] + rel * entry[t][1]) for t in range(3)]
-        l0, l1 = atlas.untextures(*tex)
-        assert np.allclose(l0, L0, atol=2e-3) and np.allclose(l1, L1, atol=2e-3)
-
-
-def test_padding_copies_edges_so_clamped_lookups_match():
-    L0 = np.arange(8, dtype=float).reshape(8, 1) * np.ones((1, 3))
-    at = atlas.build([("/V", (2, 2, 2), L0, np.zeros((8, 3, 3)))])
-    lo, scale = at.entries[0][0]
-    inside_edge = sample_trilinear(at.image, (lo + 0.0 * scale)[None])   # uvw on the island's face
-    assert inside_edge[0, 0] == pytest.approx(L0[0, 0])
+# atlas islands, UVW bounds and trilinear sampling at random points: tests/test_atlas_sampling.py
 
 
 def test_half_overflow_is_clamped_with_warning(caplog):

@@ -1,10 +1,6 @@
 """Hard cases: leaks, far-from-origin worlds, lights on probes, tiny lights, HDR, degenerate input."""
 import errno
 import os
-import signal
-import subprocess
-import sys
-import time
 
 import numpy as np
 import pytest
@@ -178,24 +174,7 @@ def test_read_only_output_folder(tmp_path):
         usdlightvol.bake(str(src), output=str(out / "o.usda"), samples=4)
 
 
-def test_ctrl_c_leaves_input_untouched(tmp_path):
-    src = _small(tmp_path)
-    before = src.read_bytes()
-    names = sorted(os.listdir(tmp_path))
-    proc = subprocess.Popen([sys.executable, "-m", "usdlightvol.cli", "bake", str(src), "--samples", "100000"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    deadline = time.time() + 60
-    while time.time() < deadline:            # wait until it is tracing (the progress bar shows)
-        time.sleep(0.5)
-        if proc.poll() is not None:
-            break
-        if time.time() > deadline - 55:
-            break
-    proc.send_signal(signal.SIGINT)
-    out, err = proc.communicate(timeout=120)
-    assert proc.returncode == 130, err
-    assert "interrupted" in err and "Traceback" not in err
-    assert src.read_bytes() == before and sorted(os.listdir(tmp_path)) == names
+# Ctrl-C during a CLI bake: tests/test_interrupt.py
 
 
 def test_small_triangles_survive_far_from_the_origin():

@@ -145,17 +145,7 @@ def test_point_light_far_field():
     assert L1[0, 0, 1] == pytest.approx(E / (2 * np.pi), rel=1e-6)
 
 
-def test_spot_cone_cuts_off():
-    st = new_stage()
-    s = place(UsdLux.SphereLight.Define(st, "/Spot"), translate=(0, 3, 0), rotate=(-90, 0, 0))  # axis -Y
-    s.CreateRadiusAttr(0.05)
-    s.CreateIntensityAttr(100.0)
-    shaping = UsdLux.ShapingAPI.Apply(s.GetPrim())
-    shaping.CreateShapingConeAngleAttr(30.0)
-    L0, _, _ = probe_sh(st, [[0, 0, 0], [3 * np.tan(np.radians(45)), 0, 0], [3 * np.tan(np.radians(20)), 0, 0]], samples=256)
-    assert L0[0, 0] > 0
-    assert L0[1, 0] == 0.0
-    assert L0[2, 0] > 0
+# ShapingAPI cone, softness, focus and focusTint: tests/test_shaping.py
 
 
 def test_emissive_quad_seen_directly():

@@ -209,16 +209,9 @@ def test_point_light_volumes_are_packed_not_baked(tmp_path, monkeypatch):
     assert total[0, 0] == pytest.approx((L0 + np.einsum("ncj,nj->nc", L1, [-spot.direction]))[0, 0])
 
 
-def test_adaptive_target_error_and_time_budget(tmp_path):
+def test_time_budget_stops_the_adaptive_bake(tmp_path):
+    """(the adaptive mean against the truth: tests/test_adaptive.py)"""
     src = _room(tmp_path / "room.usda")
-    fixed = usdlightvol.bake(str(src), output=str(tmp_path / "a.usda"), samples=32).volumes[0]
-    adaptive = usdlightvol.bake(str(src), output=str(tmp_path / "b.usda"), samples=32, target_error=0.05).volumes[0]
-    assert adaptive.samples > fixed.samples
-    assert max(adaptive.error_L0, adaptive.error_L1) < max(fixed.error_L0, fixed.error_L1)
-    grids = vdb.read(adaptive.vdb_file)
-    err = np.maximum(np.sqrt(np.mean(grids["stderr"] ** 2, axis=1)), np.sqrt(np.mean(grids["stderrL1"] ** 2, axis=1)))
-    capped = err / grids["L0"].mean() > 0.05 * 1.05
-    assert capped.mean() < 0.2              # nearly every voxel reached the target (others hit the cap)
     t0 = time.perf_counter()
     budget = usdlightvol.bake(str(src), output=str(tmp_path / "c.usda"), samples=32, time_budget=0.5,
                               target_error=1e-6, max_samples=10 ** 6)

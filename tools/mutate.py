@@ -74,7 +74,11 @@ def run(module: str) -> dict:
     print(f"mutate {module}: " + ", ".join(f"{k} {v}" for k, v in sorted(counts.items()))
           + f"; killed {counts.get('killed', 0) + counts.get('timeout', 0)} / {len(status)}")
     for n in survivors:
-        print(f"  {status[n]}: {n}   (see: cd {work.relative_to(ROOT)} && python -m mutmut show {n})")
+        diff = subprocess.run(mutmut + ["show", n], cwd=work, env=env, capture_output=True, text=True).stdout
+        change = [ln for ln in diff.splitlines() if ln[:1] in "-+" and ln[:3] not in ("---", "+++")]
+        print(f"  {status[n]}: {n}")
+        for ln in change:
+            print(f"      {ln.strip()}")
     return status
 
 

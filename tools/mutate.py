@@ -30,13 +30,31 @@ MODULES: dict[str, tuple[list[str], list[str] | None]] = {
                      ("_clamp01", "_sphere", "_lobe", "_rect", "_quad", "_disk", "_evaluate_chunk", "_near")]),
 }
 
+FORKSERVER = """process_isolation = forkserver
+forkserver_warmup = import
+preload_modules =
+    numpy
+    scipy.ndimage
+    scipy.stats
+    pxr.Usd
+    pxr.Sdf
+    pxr.UsdGeom
+    pxr.UsdLux
+    OpenImageIO
+    embreex.rtcore_scene
+    usdlightvol
+    usdlightvol.evaluate
+    usdlightvol.scene
+    usdlightvol.integrate"""
+
 SETUP_CFG = """[mutmut]
 source_paths = usdlightvol
 only_mutate = usdlightvol/{module}.py
 pytest_add_cli_args_test_selection =
 {tests}
-pytest_add_cli_args = -p no:cacheprovider -q
+pytest_add_cli_args = -p no:cacheprovider -q -x --tb=no
 timeout_multiplier = 5.0
+{isolation}
 
 [tool:pytest]
 testpaths = tests
@@ -53,7 +71,11 @@ def run(module: str) -> dict:
         link = work / name
         if not link.exists():
             link.symlink_to(ROOT / name)
-    (work / "setup.cfg").write_text(SETUP_CFG.format(module=module, tests="\n".join("    " + t for t in tests)))
+    # modules whose tests read or write EXR files: OpenImageIO's thread pools hang in a plain fork()
+    # of a process that has used them, so workers come from a fork server that never touches it
+    isolation = FORKSERVER if module in ("atlas", "evaluate") else ""
+    (work / "setup.cfg").write_text(SETUP_CFG.format(module=module, isolation=isolation,
+                                                     tests="\n".join("    " + t for t in tests)))
     mutmut = [sys.executable, "-m", "mutmut"]
     env = dict(os.environ, PYTHONHASHSEED="0", OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1")
     subprocess.run(mutmut + ["run", "--max-children", "1"] + (patterns or []), cwd=work, env=env, check=True)

@@ -122,3 +122,25 @@ def test_point_light_volumes_add_to_the_volumes_and_everywhere_else(tmp_path):
     n = np.array([[0.0, 1.0, 0.0]] * 2)
     assert np.allclose(usdlightvol.evaluate(st, pts, n), got0 + np.einsum("ncj,nj->nc", got1, n))
     assert evaluate_sh(st, np.zeros((0, 3)))[0].shape == (0, 3)
+
+
+def test_short_normals_are_normalised_too(tmp_path):
+    st = Usd.Stage.CreateInMemory()
+    _constant_volume(tmp_path, st, "/V", L0, L1, _box((2, 2, 2), (0, 0, 0)))
+    got = evaluate(st, [[0.0, 0.0, 0.0]], [[0.0, 0.0, 0.25]])
+    assert np.allclose(got[0], L0 + L1[:, 2], rtol=0, atol=1e-12)
+
+
+def test_the_tolerance_band_is_inclusive(tmp_path):
+    st = Usd.Stage.CreateInMemory()
+    _constant_volume(tmp_path, st, "/V", L0, L1, np.eye(4))
+    edge = 0.5 + INSIDE_TOLERANCE
+    L0s, _ = evaluate_sh(st, [[edge, 0.0, 0.0], [0.0, -edge, 0.0], [np.nextafter(edge, 1.0), 0.0, 0.0]])
+    assert np.allclose(L0s[:2], L0) and np.all(L0s[2] == 0)
+
+
+def test_a_volume_holding_no_point_does_not_stop_the_others(tmp_path):
+    st = Usd.Stage.CreateInMemory()
+    _constant_volume(tmp_path, st, "/Far", 2 * L0, L1, _box((1, 1, 1), (100, 0, 0)), name="far.exr")
+    _constant_volume(tmp_path, st, "/Here", L0, L1, _box((2, 2, 2), (0, 0, 0)))
+    assert np.allclose(evaluate_sh(st, [[0.0, 0.0, 0.0]])[0], L0)

@@ -25,9 +25,12 @@ MODULES: dict[str, tuple[list[str], list[str] | None]] = {
     "validity": (["tests/test_validity.py"], None),
     # only the formula functions: the UsdLux reading of pointlights.py changes on another branch
     "pointlights": (["tests/test_pointlights.py", "tests/test_pointlights_mutants.py",
-                     "--deselect", "tests/test_pointlights.py::test_speed_1e5_points_x_128_lights"],
+                     "--deselect", "tests/test_pointlights.py::test_speed_1e5_points_x_128_lights",
+                     "--deselect", "tests/test_pointlights.py::test_pack_stage_and_the_sample"],
                     [f"usdlightvol.pointlights.x_{f}__mutmut_*" for f in
-                     ("_clamp01", "_sphere", "_lobe", "_rect", "_quad", "_disk", "_evaluate_chunk", "_near")]),
+                     ("_model_of", "_groups", "_clamp01", "_sphere", "_lobe", "_rect", "_quad", "_disk", "_near",
+                      "_evaluate_chunk", "_morton_order", "evaluate_lights", "irradiance")]
+                    + ["usdlightvol.pointlights.x\u01c1_Block\u01c1*__mutmut_*"]),
 }
 
 FORKSERVER = """process_isolation = forkserver

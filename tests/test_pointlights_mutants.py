@@ -53,3 +53,59 @@ def test_sheared_rect_is_one_sided():
     L0, L1 = evaluate_lights([light], side)
     assert np.all(L0[h < -1e-3] == 0) and np.all(L1[h < -1e-3] == 0)
     assert np.all(L0[h > 1e-3] > 0)
+
+
+def _with(light, **changes):
+    import dataclasses
+    return dataclasses.replace(light, **changes)
+
+
+def test_lights_of_one_kind_add_up():
+    """Two tilted spots, two rects, two disks evaluated together equal the sums of each alone
+    (per-light arrays: the normalisation of each light's axis is its own)."""
+    rng = np.random.default_rng(2)
+    pts = rng.uniform(-4, 4, size=(800, 3))
+    for kind in ("spot", "rect", "disk"):
+        a = pack(make_light(kind, translate=(0.5, 1.0, 0.0), rotate=(30.0, 40.0, 10.0)))
+        b = pack(make_light(kind, translate=(-1.0, 0.0, 1.0), rotate=(-50.0, 10.0, 70.0)))
+        both0, both1 = evaluate_lights([a, b], pts, dtype=np.float64)
+        a0, a1 = evaluate_lights([a], pts, dtype=np.float64)
+        b0, b1 = evaluate_lights([b], pts, dtype=np.float64)
+        assert np.allclose(both0, a0 + b0, rtol=1e-9, atol=1e-15) and np.allclose(both1, a1 + b1, rtol=1e-9, atol=1e-15)
+        assert np.any(a0 > 0) and np.any(b0 > 0)
+
+
+def test_short_range_and_white_lights_are_kept():
+    base = pack(make_light("point", translate=(0, 0, 0), rotate=(0, 0, 0), radius=0.01))
+    for light in (_with(base, range=0.5), _with(base, colour=np.ones(3))):
+        L0, _ = evaluate_lights([light], np.array([[0.1, 0.0, 0.0]]))
+        assert np.all(L0 > 0)
+
+
+def test_range_window_on_a_rect_light():
+    """Beyond half the range the result is the unlimited one times smoothstep((4/3)(1 - d^2/R^2)),
+    with d the distance to the light's centre."""
+    far = pack(make_light("rect", translate=(0, 0, 0), rotate=(0, 0, 0), light_range=1e6))
+    near = _with(far, range=4.0)
+    n = np.asarray(far.direction, float)
+    u = np.asarray(far.axis_u, float) / np.linalg.norm(far.axis_u)
+    v = np.cross(n, u)
+    d = np.linspace(2.1, 3.9, 40)
+    pts = np.asarray(far.position) + d[:, None] * (0.8 * n + 0.5 * u + 0.33 * v) / np.linalg.norm([0.8, 0.5, 0.33])
+    F0, _ = evaluate_lights([far], pts, dtype=np.float64)
+    N0, _ = evaluate_lights([near], pts, dtype=np.float64)
+    t = np.clip(4.0 / 3.0 * (1.0 - d ** 2 / 16.0), 0.0, 1.0)
+    w = t * t * (3.0 - 2.0 * t)
+    assert np.all(F0 > 0) and np.allclose(N0, F0 * w[:, None], rtol=1e-6)
+
+
+def test_irradiance_is_l0_plus_l1_dot_n_for_many_points():
+    from usdlightvol.pointlights import irradiance
+    light = pack(make_light("disk"))
+    rng = np.random.default_rng(3)
+    pts = rng.uniform(-3, 3, size=(50, 3))
+    nrm = rng.normal(size=(50, 3))
+    nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+    L0, L1 = evaluate_lights([light], pts, dtype=np.float64)
+    got = irradiance([light], pts, nrm, dtype=np.float64)
+    assert np.array_equal(got, L0 + np.einsum("ncj,nj->nc", L1, nrm))

@@ -2,6 +2,7 @@
 whose axis is not +-Z, points exactly on a spot's axis, and a sheared RectLight seen from behind
 (docs/mutation.md)."""
 import numpy as np
+import pytest
 from pxr import Gf, UsdGeom
 
 from test_pointlights import make_light, pack
@@ -9,12 +10,13 @@ from usdlightvol.lights import Shaping
 from usdlightvol.pointlights import evaluate_lights
 
 
-def test_spot_with_a_tilted_axis_follows_usdlux():
-    prim = make_light("spot", translate=(0, 0, 0), rotate=(30.0, 40.0, 10.0), cone=30.0, softness=0.5, radius=0.01)
+@pytest.mark.parametrize("softness", [0.5, 0.0])
+def test_spot_with_a_tilted_axis_follows_usdlux(softness):
+    prim = make_light("spot", translate=(0, 0, 0), rotate=(30.0, 40.0, 10.0), cone=30.0, softness=softness, radius=0.01)
     light = pack(prim)
     axis = np.asarray(light.direction, float)
     assert abs(axis[2]) < 0.95 and abs(axis[0]) > 0.1 and abs(axis[1]) > 0.1
-    shaping = Shaping(axis=axis, cone_angle=30.0, softness=0.5)
+    shaping = Shaping(axis=axis, cone_angle=30.0, softness=softness)
     rng = np.random.default_rng(0)
     dirs = rng.normal(size=(3000, 3)) + 2.0 * axis
     dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
@@ -22,7 +24,7 @@ def test_spot_with_a_tilted_axis_follows_usdlux():
     point = pack(make_light("point", translate=(0, 0, 0), rotate=(0, 0, 0), radius=0.01))
     P0, _ = evaluate_lights([point], 5.0 * dirs)
     f = shaping.factor(dirs)
-    assert np.any((f[:, 0] > 0.05) & (f[:, 0] < 0.95))
+    assert np.any(f[:, 0] == 0) and np.any(f[:, 0] == 1) and (softness == 0 or np.any((f[:, 0] > 0.05) & (f[:, 0] < 0.95)))
     assert np.allclose(L0, P0 * f, rtol=1e-4, atol=1e-6 * P0.max())
 
 
@@ -66,8 +68,8 @@ def test_lights_of_one_kind_add_up():
     rng = np.random.default_rng(2)
     pts = rng.uniform(-4, 4, size=(800, 3))
     for kind in ("spot", "rect", "disk"):
-        a = pack(make_light(kind, translate=(0.5, 1.0, 0.0), rotate=(30.0, 40.0, 10.0)))
-        b = pack(make_light(kind, translate=(-1.0, 0.0, 1.0), rotate=(-50.0, 10.0, 70.0)))
+        a = pack(make_light(kind, translate=(0.5, 1.0, 0.0), rotate=(30.0, 40.0, 10.0), width=3.0, height=1.5))
+        b = pack(make_light(kind, translate=(-1.0, 0.0, 1.0), rotate=(-50.0, 10.0, 70.0), width=0.5, height=2.5))
         both0, both1 = evaluate_lights([a, b], pts, dtype=np.float64)
         a0, a1 = evaluate_lights([a], pts, dtype=np.float64)
         b0, b1 = evaluate_lights([b], pts, dtype=np.float64)

@@ -111,3 +111,17 @@ def test_irradiance_is_l0_plus_l1_dot_n_for_many_points():
     L0, L1 = evaluate_lights([light], pts, dtype=np.float64)
     got = irradiance([light], pts, nrm, dtype=np.float64)
     assert np.array_equal(got, L0 + np.einsum("ncj,nj->nc", L1, nrm))
+
+
+def test_rect_on_its_axis_matches_the_form_factor():
+    """On the axis of a W x H rect at height h: L1 . (toward it) = L F / 2 with the form factor
+    F = (2/pi) [X' atan(Y / sqrt(1 + X^2)) + Y' atan(X / sqrt(1 + Y^2))], X = a/h, Y = b/h,
+    X' = X / sqrt(1 + X^2), Y' = Y / sqrt(1 + Y^2) (half-sizes a, b)."""
+    for w, hgt, h in [(3.0, 1.5, 1.3), (0.6, 2.2, 0.4)]:
+        light = pack(make_light("rect", translate=(0, 0, 0), rotate=(20.0, -30.0, 5.0), width=w, height=hgt))
+        n = np.asarray(light.direction, float)
+        X, Y = (w / 2) / h, (hgt / 2) / h
+        F = (2 / np.pi) * (X / np.sqrt(1 + X * X) * np.arctan(Y / np.sqrt(1 + X * X))
+                           + Y / np.sqrt(1 + Y * Y) * np.arctan(X / np.sqrt(1 + Y * Y)))
+        _, L1 = evaluate_lights([light], (np.asarray(light.position) + h * n)[None], dtype=np.float64)
+        assert np.allclose(L1[0] @ -n, np.asarray(light.colour) * F / 2, rtol=1e-6)

@@ -8,6 +8,7 @@ Usage: python tools/mutate.py [module ...]      (no module: all of them, one aft
 """
 from __future__ import annotations
 
+import fnmatch
 import json
 import os
 import subprocess
@@ -88,7 +89,7 @@ def run(module: str) -> dict:
     for line in out.splitlines():
         name, _, st = line.strip().rpartition(": ")
         if name.startswith(f"usdlightvol.{module}."):
-            if patterns and not any(__import__("fnmatch").fnmatch(name, p) for p in patterns):
+            if patterns and not any(fnmatch.fnmatch(name, p) for p in patterns):
                 continue
             status[name] = st
     (work / "status.json").write_text(json.dumps(status, indent=1, sort_keys=True))

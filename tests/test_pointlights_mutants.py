@@ -125,3 +125,41 @@ def test_rect_on_its_axis_matches_the_form_factor():
                            + Y / np.sqrt(1 + Y * Y) * np.arctan(X / np.sqrt(1 + Y * Y)))
         _, L1 = evaluate_lights([light], (np.asarray(light.position) + h * n)[None], dtype=np.float64)
         assert np.allclose(L1[0] @ -n, np.asarray(light.colour) * F / 2, rtol=1e-6)
+
+
+def _sheared(path, mirror):
+    prim = make_light("rect", translate=(0.2, 0.1, -0.3), rotate=(20.0, 30.0, 0.0), width=2.0, height=1.0, path=path)
+    xf = UsdGeom.Xformable(prim)
+    xf.AddTransformOp(opSuffix="shear").Set(Gf.Matrix4d(1, 0, 0, 0, 0.6, 1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1))
+    if mirror:                                    # a world mirror: the outermost op
+        ops = xf.GetOrderedXformOps()
+        flip = xf.AddScaleOp(opSuffix="mirror")
+        flip.Set(Gf.Vec3f(-1, 1, 1))
+        xf.SetXformOpOrder([flip] + ops)
+    return pack(prim)
+
+
+M = np.diag([-1.0, 1.0, 1.0])
+
+
+def _mirror_field_check(a, b):
+    """b is a mirrored by M: L0(M p) = L0(p) and L1(M p) = M L1(p)."""
+    pts = np.random.default_rng(4).uniform(-3, 3, size=(400, 3))
+    A0, A1 = evaluate_lights([a], pts, dtype=np.float64)
+    B0, B1 = evaluate_lights([b], pts @ M, dtype=np.float64)
+    assert np.any(A0 > 0)
+    assert np.allclose(B0, A0, rtol=1e-6, atol=1e-12) and np.allclose(B1, A1 @ M, rtol=1e-6, atol=1e-12)
+
+
+def test_a_mirrored_parallelogram_gives_the_mirrored_field():
+    """The packed light mirrored by hand (its vertices then run clockwise about its normal)."""
+    a = _sheared("/A", False)
+    b = _with(a, position=np.asarray(a.position) @ M, direction=np.asarray(a.direction) @ M,
+              axis_u=np.asarray(a.axis_u) @ M, axis_v=np.asarray(a.axis_v) @ M)
+    _mirror_field_check(a, b)
+
+
+@pytest.mark.xfail(strict=True, reason="pointlights._read_planar takes the normal as -cross(u, v), which a "
+                   "mirroring transform flips: the packed light emits along local +Z (reported in issue 16)")
+def test_a_mirrored_sheared_rect_light_prim_is_the_mirror_image():
+    _mirror_field_check(_sheared("/A", False), _sheared("/B", True))

@@ -71,8 +71,14 @@ class DomeMap:
         weight = np.clip(self.image @ np.abs(np.asarray(colour, np.float64)), 0.0, None) * jac
         self.empty = not np.any(weight > 0)
         self.dist = sampling.Distribution2D(weight if not self.empty else jac)
-        # mean radiance over the sphere (per unit colour): sum texel * J * du dv / 4 pi
-        self.mean = (self.image * jac.reshape(h, w, 1)).sum(axis=(0, 1)) / (h * w) / (4.0 * np.pi)
+        # mean radiance over the sphere (per unit colour): sum texel * J * du dv / 4 pi, with a
+        # lat-long row's Jacobian averaged exactly over the row (its true solid angle), not
+        # taken at the row's centre
+        mean_jac = jac.reshape(h, w)
+        if layout == "latlong":
+            edges = np.cos(np.pi * np.arange(h + 1) / h)
+            mean_jac = np.repeat((2.0 * np.pi * h * (edges[:-1] - edges[1:]))[:, None], w, axis=1)
+        self.mean = (self.image * mean_jac[..., None]).sum(axis=(0, 1)) / (h * w) / (4.0 * np.pi)
 
     # -- the layout's map ---------------------------------------------------------------------
     def jacobian(self, uv: np.ndarray) -> np.ndarray:

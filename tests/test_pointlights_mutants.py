@@ -1,0 +1,165 @@
+"""Point-light formulas (pointlights.py) where tests/test_pointlights.py left mutants alive: a spot
+whose axis is not +-Z, points exactly on a spot's axis, and a sheared RectLight seen from behind
+(docs/mutation.md)."""
+import numpy as np
+import pytest
+from pxr import Gf, UsdGeom
+
+from test_pointlights import make_light, pack
+from usdlightvol.lights import Shaping
+from usdlightvol.pointlights import evaluate_lights
+
+
+@pytest.mark.parametrize("softness", [0.5, 0.0])
+def test_spot_with_a_tilted_axis_follows_usdlux(softness):
+    prim = make_light("spot", translate=(0, 0, 0), rotate=(30.0, 40.0, 10.0), cone=30.0, softness=softness, radius=0.01)
+    light = pack(prim)
+    axis = np.asarray(light.direction, float)
+    assert abs(axis[2]) < 0.95 and abs(axis[0]) > 0.1 and abs(axis[1]) > 0.1
+    shaping = Shaping(axis=axis, cone_angle=30.0, softness=softness)
+    rng = np.random.default_rng(0)
+    dirs = rng.normal(size=(3000, 3)) + 2.0 * axis
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    L0, _ = evaluate_lights([light], 5.0 * dirs)
+    point = pack(make_light("point", translate=(0, 0, 0), rotate=(0, 0, 0), radius=0.01))
+    P0, _ = evaluate_lights([point], 5.0 * dirs)
+    f = shaping.factor(dirs)
+    assert np.any(f[:, 0] == 0) and np.any(f[:, 0] == 1) and (softness == 0 or np.any((f[:, 0] > 0.05) & (f[:, 0] < 0.95)))
+    assert np.allclose(L0, P0 * f, rtol=1e-4, atol=1e-6 * P0.max())
+
+
+def test_points_on_a_spots_axis_are_finite():
+    prim = make_light("spot", translate=(0.3, -0.2, 0.1), rotate=(35.26439, 45.0, 0.0), cone=30.0, softness=0.5,
+                      radius=0.05)
+    light = pack(prim)
+    axis = np.asarray(light.direction, float)
+    t = np.geomspace(0.06, 50.0, 4000)
+    pts = np.asarray(light.position)[None, :] + np.concatenate([t, -t])[:, None] * axis[None, :]
+    for dtype in (np.float32, np.float64):
+        L0, L1 = evaluate_lights([light], pts, dtype=dtype)
+        assert np.all(np.isfinite(L0)) and np.all(np.isfinite(L1))
+        assert np.all(L0[:4000] > 0) and np.all(L0[4000:] == 0)            # ahead lit, behind dark
+
+
+def test_sheared_rect_is_one_sided():
+    prim = make_light("rect", translate=(0, 0, 0), rotate=(0, 0, 0), width=2.0, height=1.0)
+    UsdGeom.Xformable(prim).AddTransformOp(opSuffix="shear").Set(
+        Gf.Matrix4d(1, 0, 0, 0, 0.6, 1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1))
+    light = pack(prim)
+    u, v = np.asarray(light.axis_u), np.asarray(light.axis_v)
+    assert abs(u @ v) > 1e-3                                   # the quad model, not the rect
+    n = np.asarray(light.direction, float)
+    rng = np.random.default_rng(1)
+    side = rng.uniform(-3, 3, size=(500, 3))
+    h = side @ n
+    L0, L1 = evaluate_lights([light], side)
+    assert np.all(L0[h < -1e-3] == 0) and np.all(L1[h < -1e-3] == 0)
+    assert np.all(L0[h > 1e-3] > 0)
+
+
+def _with(light, **changes):
+    import dataclasses
+    return dataclasses.replace(light, **changes)
+
+
+def test_lights_of_one_kind_add_up():
+    """Two tilted spots, two rects, two disks evaluated together equal the sums of each alone
+    (per-light arrays: the normalisation of each light's axis is its own)."""
+    rng = np.random.default_rng(2)
+    pts = rng.uniform(-4, 4, size=(800, 3))
+    for kind in ("spot", "rect", "disk"):
+        a = pack(make_light(kind, translate=(0.5, 1.0, 0.0), rotate=(30.0, 40.0, 10.0), width=3.0, height=1.5))
+        b = pack(make_light(kind, translate=(-1.0, 0.0, 1.0), rotate=(-50.0, 10.0, 70.0), width=0.5, height=2.5))
+        both0, both1 = evaluate_lights([a, b], pts, dtype=np.float64)
+        a0, a1 = evaluate_lights([a], pts, dtype=np.float64)
+        b0, b1 = evaluate_lights([b], pts, dtype=np.float64)
+        assert np.allclose(both0, a0 + b0, rtol=1e-9, atol=1e-15) and np.allclose(both1, a1 + b1, rtol=1e-9, atol=1e-15)
+        assert np.any(a0 > 0) and np.any(b0 > 0)
+
+
+def test_short_range_and_white_lights_are_kept():
+    base = pack(make_light("point", translate=(0, 0, 0), rotate=(0, 0, 0), radius=0.01))
+    for light in (_with(base, range=0.5), _with(base, colour=np.ones(3))):
+        L0, _ = evaluate_lights([light], np.array([[0.1, 0.0, 0.0]]))
+        assert np.all(L0 > 0)
+
+
+def test_range_window_on_a_rect_light():
+    """Beyond half the range the result is the unlimited one times smoothstep((4/3)(1 - d^2/R^2)),
+    with d the distance to the light's centre."""
+    far = pack(make_light("rect", translate=(0, 0, 0), rotate=(0, 0, 0), light_range=1e6))
+    near = _with(far, range=4.0)
+    n = np.asarray(far.direction, float)
+    u = np.asarray(far.axis_u, float) / np.linalg.norm(far.axis_u)
+    v = np.cross(n, u)
+    d = np.linspace(2.1, 3.9, 40)
+    pts = np.asarray(far.position) + d[:, None] * (0.8 * n + 0.5 * u + 0.33 * v) / np.linalg.norm([0.8, 0.5, 0.33])
+    F0, _ = evaluate_lights([far], pts, dtype=np.float64)
+    N0, _ = evaluate_lights([near], pts, dtype=np.float64)
+    t = np.clip(4.0 / 3.0 * (1.0 - d ** 2 / 16.0), 0.0, 1.0)
+    w = t * t * (3.0 - 2.0 * t)
+    assert np.all(F0 > 0) and np.allclose(N0, F0 * w[:, None], rtol=1e-6)
+
+
+def test_irradiance_is_l0_plus_l1_dot_n_for_many_points():
+    from usdlightvol.pointlights import irradiance
+    light = pack(make_light("disk"))
+    rng = np.random.default_rng(3)
+    pts = rng.uniform(-3, 3, size=(50, 3))
+    nrm = rng.normal(size=(50, 3))
+    nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+    L0, L1 = evaluate_lights([light], pts, dtype=np.float64)
+    got = irradiance([light], pts, nrm, dtype=np.float64)
+    assert np.array_equal(got, L0 + np.einsum("ncj,nj->nc", L1, nrm))
+
+
+def test_rect_on_its_axis_matches_the_form_factor():
+    """On the axis of a W x H rect at height h: L1 . (toward it) = L F / 2 with the form factor
+    F = (2/pi) [X' atan(Y / sqrt(1 + X^2)) + Y' atan(X / sqrt(1 + Y^2))], X = a/h, Y = b/h,
+    X' = X / sqrt(1 + X^2), Y' = Y / sqrt(1 + Y^2) (half-sizes a, b)."""
+    for w, hgt, h in [(3.0, 1.5, 1.3), (0.6, 2.2, 0.4)]:
+        light = pack(make_light("rect", translate=(0, 0, 0), rotate=(20.0, -30.0, 5.0), width=w, height=hgt))
+        n = np.asarray(light.direction, float)
+        X, Y = (w / 2) / h, (hgt / 2) / h
+        F = (2 / np.pi) * (X / np.sqrt(1 + X * X) * np.arctan(Y / np.sqrt(1 + X * X))
+                           + Y / np.sqrt(1 + Y * Y) * np.arctan(X / np.sqrt(1 + Y * Y)))
+        _, L1 = evaluate_lights([light], (np.asarray(light.position) + h * n)[None], dtype=np.float64)
+        assert np.allclose(L1[0] @ -n, np.asarray(light.colour) * F / 2, rtol=1e-6)
+
+
+def _sheared(path, mirror):
+    prim = make_light("rect", translate=(0.2, 0.1, -0.3), rotate=(20.0, 30.0, 0.0), width=2.0, height=1.0, path=path)
+    xf = UsdGeom.Xformable(prim)
+    xf.AddTransformOp(opSuffix="shear").Set(Gf.Matrix4d(1, 0, 0, 0, 0.6, 1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1))
+    if mirror:                                    # a world mirror: the outermost op
+        ops = xf.GetOrderedXformOps()
+        flip = xf.AddScaleOp(opSuffix="mirror")
+        flip.Set(Gf.Vec3f(-1, 1, 1))
+        xf.SetXformOpOrder([flip] + ops)
+    return pack(prim)
+
+
+M = np.diag([-1.0, 1.0, 1.0])
+
+
+def _mirror_field_check(a, b):
+    """b is a mirrored by M: L0(M p) = L0(p) and L1(M p) = M L1(p)."""
+    pts = np.random.default_rng(4).uniform(-3, 3, size=(400, 3))
+    A0, A1 = evaluate_lights([a], pts, dtype=np.float64)
+    B0, B1 = evaluate_lights([b], pts @ M, dtype=np.float64)
+    assert np.any(A0 > 0)
+    assert np.allclose(B0, A0, rtol=1e-6, atol=1e-12) and np.allclose(B1, A1 @ M, rtol=1e-6, atol=1e-12)
+
+
+def test_a_mirrored_parallelogram_gives_the_mirrored_field():
+    """The packed light mirrored by hand (its vertices then run clockwise about its normal)."""
+    a = _sheared("/A", False)
+    b = _with(a, position=np.asarray(a.position) @ M, direction=np.asarray(a.direction) @ M,
+              axis_u=np.asarray(a.axis_u) @ M, axis_v=np.asarray(a.axis_v) @ M)
+    _mirror_field_check(a, b)
+
+
+def test_a_mirrored_sheared_rect_light_prim_is_the_mirror_image():
+    """A mirroring transform keeps a packed RectLight emitting along its local -Z (the packer
+    reads lights through lights.read_light, which takes the handedness into account)."""
+    _mirror_field_check(_sheared("/A", False), _sheared("/B", True))

@@ -11,6 +11,13 @@ argument (BakeCancelled when a bake was stopped, BakeBusy when another bake hold
 """
 from __future__ import annotations
 
+try:
+    import pxr.Usd  # noqa: F401  (OpenUSD: usd-core from the `usd` extra, or the host's own)
+except ImportError:  # pragma: no cover - depends on the environment
+    raise ImportError("usdlightvol needs OpenUSD's Python bindings (pxr): pip install 'usdlightvol[usd]', or "
+                      "run inside a host that brings its own pxr (Houdini, Maya with mayaUsd, Omniverse Kit)"
+                      ) from None
+
 from .schema import register as _register
 
 _register()

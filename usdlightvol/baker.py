@@ -23,7 +23,7 @@ import numpy as np
 from pxr import Sdf, Usd, UsdGeom
 
 from . import atlas as atlas_io
-from . import guides, pack, pointlights, schema, vdb, validity
+from . import distributed, guides, pack, pointlights, rebake, schema, vdb, validity, workunits
 from .errors import BakeCancelled, BakeError
 from .inputs import check_stage as check_inputs, volume_settings
 from .integrate import ProbeIntegrator
@@ -84,6 +84,12 @@ class BakeOptions:
                                  "and missing textures are errors instead of warnings.")
     subdiv_level: int | None = _field(None, "Subdivision surfaces refined this many levels, 0 to 6 (None: "
                                             "automatic from the voxel size).")
+    scheduler: object = _field(None, "None: bake in this process. A Dask scheduler address "
+                                     "('tcp://host:8786'), 'local:N' (a LocalCluster of N worker processes) "
+                                     "or a distributed.Client: the work units run there (pip install "
+                                     "usdlightvol[farm]); results are bit-identical to a local bake.")
+    force: bool = _field(False, "Re-bake every volume, even those whose inputs hash "
+                                "(lightVolume:stats:inputsHash) is unchanged since their last bake.")
 
 
 # option name -> (kind, minimum, maximum); kind "int", "float" or "bool"; None bounds are open
@@ -93,6 +99,7 @@ _OPTION_RULES = {
     "target_error": ("float", 0.0, None), "time_budget": ("float", 0.0, None),
     "max_samples": ("int", 1, 1 << 31), "qmc": ("bool", None, None), "probes": ("bool", None, None),
     "dering": ("bool", None, None), "strict": ("bool", None, None), "subdiv_level": ("int", 0, 6),
+    "force": ("bool", None, None),
 }
 _OPTIONAL = {"threads", "time", "max_depth", "target_error", "time_budget", "max_samples", "subdiv_level"}
 _EXCLUSIVE_MIN = {"target_error", "time_budget"}
@@ -120,6 +127,10 @@ def check_options(opts: BakeOptions) -> None:
             raise BakeError(f"{name} must be {'>' if name in _EXCLUSIVE_MIN else '>='} {lo}, got {value!r}")
         if hi is not None and value > hi:
             raise BakeError(f"{name} must be <= {hi}, got {value!r}")
+    s = opts.scheduler
+    if s is not None and not (isinstance(s, str) and s.strip()) and not callable(getattr(s, "submit", None)):
+        raise BakeError(f"scheduler must be an address string, 'local:N' or a distributed.Client, got "
+                        f"{type(s).__name__} {s!r}")
 
 
 @_documented
@@ -140,6 +151,8 @@ class VolumeStats:
     samples: float = _field(0.0, "Mean direction samples per traced voxel.")
     error_L0: float = _field(0.0, "Estimated relative RMS error of L0 (see ProbeResult.summary_error).")
     error_L1: float = _field(0.0, "Estimated relative RMS error of L1, relative to the mean L0.")
+    reason: str = _field("", "Why it was baked or kept: 'no earlier bake', 'changed: lights, ...', 'forced', "
+                             "'unchanged' (kept), 'lightVolume:bake is false' (kept).")
 
 
 @_documented
@@ -364,6 +377,19 @@ def _bake_locked(st: Usd.Stage, in_path: str, dest: _Destination, opts: BakeOpti
     if not scene.lights and not np.any(scene.emission > 0) and not packed:
         _warn(scene.warnings, f"{name}: no lights and no emissive geometry: all volumes bake to zero")
 
+    # incremental: volumes whose inputs hash is unchanged keep their earlier results
+    adaptive = opts.target_error is not None or opts.time_budget is not None
+    tracer = Tracer(scene.vertices, scene.triangles)
+    integ = ProbeIntegrator(scene, tracer, opts.samples, opts.seed, opts.threads if adaptive else 1,
+                            opts.max_depth, opts.qmc)
+    hashes = rebake.volume_hashes(scene, opts, integ.samples)
+    reasons: dict[str, str] = {}
+    for v in scene.volumes:
+        if v.bake:
+            v.bake, reasons[v.path] = rebake.decide(st.GetPrimAtPath(v.path), hashes[v.path], opts.force)
+        else:
+            reasons[v.path] = "lightVolume:bake is false"
+
     # every file this bake will replace, checked before the tracing (folders, read-only files)
     planned = _vdb_names([v.path for v in scene.volumes])
     check_replaceable(dest.data_dir / f"{dest.stem}.lightvolumes.exr")
@@ -371,24 +397,23 @@ def _bake_locked(st: Usd.Stage, in_path: str, dest: _Destination, opts: BakeOpti
         if v.bake:
             check_replaceable(dest.data_dir / f"{dest.stem}.{planned[v.path]}.vdb")
 
-    tracer = Tracer(scene.vertices, scene.triangles)
-    integ = ProbeIntegrator(scene, tracer, opts.samples, opts.seed, opts.threads, opts.max_depth, opts.qmc)
     if integ.samples != opts.samples:
         _warn(scene.warnings, f"samples {opts.samples} rounded up to {integ.samples} (a multiple of the "
                               f"{integ.replicates} independent replicates the error estimate needs)")
     deadline = None if opts.time_budget is None else _time.perf_counter() + opts.time_budget
-    adaptive = opts.target_error is not None or opts.time_budget is not None
     target = opts.target_error if opts.target_error is not None else (0.0 if adaptive else None)
     max_samples = opts.max_samples or (64 * integ.samples if adaptive else None)
     todo = [v for v in scene.volumes if v.bake]
     total = max(1, sum(v.voxel_count for v in todo))
     done = [0]
+    traced = _trace_units(st, in_path, dest.mode in ("live", "flatten"), scene, integ, opts, todo, adaptive, done,
+                          total, report, cancel, dict(target_error=target, deadline=deadline, max_samples=max_samples))
 
     stats: list[VolumeStats] = []
     baked: list[tuple] = []
     missed: list[str] = []
     trace_seconds = 0.0
-    for vi, vol in enumerate(scene.volumes):
+    for vol in scene.volumes:
         prim = st.GetPrimAtPath(vol.path)
         if not vol.bake:
             prev = _existing(prim, vol)
@@ -399,15 +424,8 @@ def _bake_locked(st: Usd.Stage, in_path: str, dest: _Destination, opts: BakeOpti
             vol.resolution = res
             baked.append((vol, L0, L1, np.ones(len(L0)), 0, 0.0, 0, False, None))
             continue
-        rays0 = tracer.rays
-        t0 = _time.perf_counter()
-        pts = vol.centres_world() - scene.origin
-        status = f"tracing {vol.path} ({len([b for b in baked if b[7]]) + 1} of {len(todo)})"
-        res = _traced(lambda tick: integ.run(pts, vol.path, vi, tick, target_error=target, deadline=deadline,
-                                             max_samples=max_samples,
-                                             resolution=vol.resolution),
-                      lambda: report(min(done[0] / total, 0.999), status), done, cancel)
-        dt = _time.perf_counter() - t0
+        asm = traced[vol.path]
+        res, dt = asm.res, asm.seconds
         trace_seconds += dt
         valid = ~validity.invalid_mask(res.backface)
         L0 = res.L0
@@ -421,7 +439,7 @@ def _bake_locked(st: Usd.Stage, in_path: str, dest: _Destination, opts: BakeOpti
             miss = _missed(res, valid, opts.target_error)
             if miss:
                 missed.append(f"{vol.path} ({miss})")
-        baked.append((vol, L0, L1, valid.astype(np.float64), tracer.rays - rays0, dt, int((~valid).sum()), True, res))
+        baked.append((vol, L0, L1, valid.astype(np.float64), asm.rays, dt, int((~valid).sum()), True, res))
     if missed:
         _warn(scene.warnings, f"target error {opts.target_error:g} not reached in {', '.join(missed)}; raise "
                               "max_samples (--max-samples) or time_budget (--time-budget)")
@@ -451,19 +469,45 @@ def _bake_locked(st: Usd.Stage, in_path: str, dest: _Destination, opts: BakeOpti
         snapshot = Sdf.Layer.CreateAnonymous(".usda")
         snapshot.TransferContent(target)
     try:
-        _store(st, scene, baked, atlas, atlas_path, dest, in_path, opts, stats, packed, names, report)
+        _store(st, scene, baked, atlas, atlas_path, dest, in_path, opts, stats, packed, names, report, hashes)
     except BaseException:
         if dest.mode == "in-place":
             st.GetRootLayer().Reload(force=True)      # drop what was authored in memory
         if snapshot is not None:
             target.TransferContent(snapshot)          # the live stage's layer as it was
         raise
+    for s in stats:
+        s.reason = reasons.get(s.path, "")
     report(1.0, "done")
     layer_name = str(dest.layer) if dest.layer is not None else target.identifier
-    return BakeResult(layer_name, str(atlas_path), stats, tracer.rays, _time.perf_counter() - t_start,
+    return BakeResult(layer_name, str(atlas_path), stats, sum(a.rays for a in traced.values()), _time.perf_counter() - t_start,
                       trace_seconds, len(scene.lights), len(scene.triangles), scene.warnings,
                       [p.path for p in packed], integ.samples, atlas.fill_ratio,
                       list(scene.approximations))
+
+
+def _trace_units(st, in_path, live: bool, scene, integ, opts: BakeOptions, todo, adaptive: bool, done, total,
+                 report, cancel, adaptive_args: dict) -> dict:
+    """Trace the volumes to bake as work units (workunits.py) on the chosen engine
+    (distributed.py): path -> VolumeAssembly."""
+    if not todo:
+        return {}
+    units = workunits.plan_units(todo, integ.samples, adaptive)
+    if opts.scheduler is None:
+        engine = distributed.LocalEngine(integ, scene, opts.threads or os.cpu_count() or 1)
+        where = ""
+    else:
+        key, payload = distributed.stage_source(st, in_path, live, opts.strict)
+        settings = distributed.SceneSettings(opts.samples, opts.seed, opts.max_depth, opts.qmc, opts.time,
+                                             opts.strict, opts.subdiv_level)
+        engine = distributed.DaskEngine(opts.scheduler, key, payload, settings, distributed.scene_check_digest(scene))
+        where = " on the cluster"
+    status = f"tracing {len(todo)} volume{'s' if len(todo) > 1 else ''} ({len(units)} units{where})"
+    try:
+        return _traced(lambda tick: engine.trace(units, {v.path: v for v in todo}, tick, **adaptive_args),
+                       lambda: report(min(done[0] / total, 0.999), status), done, cancel)
+    finally:
+        engine.close()
 
 
 def _warn(warnings: list[str], msg: str) -> None:
@@ -533,7 +577,8 @@ def _asset_path(path: Path, anchor: Path | None) -> str:
     return str(Path(path).resolve()) if anchor is None else relative_asset(path, anchor)
 
 
-def _store(st, scene, baked, atlas, atlas_path, dest: _Destination, in_path, opts, stats, packed, names, report):
+def _store(st, scene, baked, atlas, atlas_path, dest: _Destination, in_path, opts, stats, packed, names, report,
+           hashes=None):
     """Write the atlas, the VDBs and the layer through temporary files; rename at the end."""
     with AtomicFiles() as files:
         atlas_io.write(files.reserve(atlas_path), atlas)
@@ -573,6 +618,8 @@ def _store(st, scene, baked, atlas, atlas_path, dest: _Destination, in_path, opt
                                        uvw=entry, samples=int(round(samples)), rays=rays, seconds=secs,
                                        invalid=invalid, mean_l0=L0.mean(axis=0), error=error)
                 values[schema.ATLAS_DERING] = (Sdf.ValueTypeNames.Token, dering)
+                if hashes and vol.path in hashes:
+                    values[rebake.INPUTS_HASH] = (Sdf.ValueTypeNames.String, hashes[vol.path].text())
                 if not fresh:
                     values = {k: v for k, v in values.items() if k in (schema.UVW_MIN, schema.UVW_SCALE,
                                                                        schema.ATLAS_FILE, schema.VDB_FILE,

@@ -146,6 +146,12 @@ def _parser() -> argparse.ArgumentParser:
                    help="refine subdivision surfaces N levels (default: automatic from the voxel size)")
     b.add_argument("--no-probes", action="store_true",
                    help="do not author the guide Points child that shows the probes in USD viewers")
+    b.add_argument("--scheduler", metavar="ADDRESS", default=None,
+                   help="run the work units on a Dask distributed cluster: a scheduler address "
+                        "(tcp://host:8786) or local:N for a LocalCluster of N worker processes "
+                        "(pip install usdlightvol[farm]); results are bit-identical to a local bake")
+    b.add_argument("--force", action="store_true",
+                   help="re-bake every volume (default: volumes whose inputs hash is unchanged keep their results)")
     b.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
     b.add_argument("-q", "--quiet", action="store_true", help="no progress bar and no warnings")
 
@@ -308,15 +314,16 @@ def _summary_table(result) -> str:
     from .report import text_table
 
     rows = [("volume", "resolution", "voxels", "samples", "rays", "seconds", "invalid", "est. error L0/L1",
-             "mean L0 (rgb)")]
+             "mean L0 (rgb)", "why")]
     for v in result.volumes:
         rows.append((v.path, "x".join(map(str, v.resolution)), f"{v.voxels}", f"{v.samples:.0f}", f"{v.rays:.3g}",
                      f"{v.seconds:.2f}" if v.baked else "kept", str(v.invalid),
                      f"{100 * v.error_L0:.2f}% / {100 * v.error_L1:.2f}%" if v.baked else "-",
-                     " ".join(f"{c:.4g}" for c in v.mean_L0)))
+                     " ".join(f"{c:.4g}" for c in v.mean_L0), v.reason))
     lines = text_table(rows)
     lines.append("")
-    lines.append(f"volumes {len(result.volumes)}   voxels {result.voxels}   rays {result.rays:.4g}   "
+    kept = sum(1 for v in result.volumes if not v.baked)
+    lines.append(f"volumes {len(result.volumes)} ({len(result.volumes) - kept} baked, {kept} kept)   voxels {result.voxels}   rays {result.rays:.4g}   "
                  f"wall {result.seconds:.2f} s   rays/s {result.rays_per_second / 1e6:.2f} M")
     lines.append(f"layer   {result.layer}")
     lines.append(f"atlas   {result.atlas_file}  (fill ratio {100 * result.atlas_fill:.1f}%)")
@@ -354,7 +361,8 @@ def _cmd_bake(args) -> int:
     opts = bake_mod.BakeOptions(seed=args.seed, threads=args.threads, time=args.time,
                                 target_error=args.target_error, time_budget=args.time_budget,
                                 max_samples=args.max_samples, probes=not args.no_probes,
-                                dering=args.dering, strict=args.strict, subdiv_level=args.subdiv_level)
+                                dering=args.dering, strict=args.strict, subdiv_level=args.subdiv_level,
+                                scheduler=args.scheduler, force=args.force)
     if args.samples is not None:
         opts.samples = args.samples
     try:

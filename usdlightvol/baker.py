@@ -502,10 +502,15 @@ def _trace_units(st, in_path, live: bool, scene, integ, opts: BakeOptions, todo,
                                              opts.strict, opts.subdiv_level)
         engine = distributed.DaskEngine(opts.scheduler, key, payload, settings, distributed.scene_check_digest(scene))
         where = " on the cluster"
-    status = f"tracing {len(todo)} volume{'s' if len(todo) > 1 else ''} ({len(units)} units{where})"
+    ends = np.cumsum([v.voxel_count for v in todo])
+
+    def status() -> str:          # the volume the voxels done so far have reached (stage order)
+        i = min(int(np.searchsorted(ends, done[0], side="right")), len(todo) - 1)
+        return f"tracing {todo[i].path} ({i + 1} of {len(todo)}){where}"
+
     try:
         return _traced(lambda tick: engine.trace(units, {v.path: v for v in todo}, tick, **adaptive_args),
-                       lambda: report(min(done[0] / total, 0.999), status), done, cancel)
+                       lambda: report(min(done[0] / total, 0.999), status()), done, cancel)
     finally:
         engine.close()
 

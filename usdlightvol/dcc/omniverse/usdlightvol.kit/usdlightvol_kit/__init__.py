@@ -1,0 +1,1 @@
+from .extension import LightVolumeExtension  # noqa: F401

@@ -1,5 +1,6 @@
 """Incremental re-bakes: inputs hashes, skipped volumes, --force, and what a light reaches."""
 import json
+from pathlib import Path
 
 import numpy as np
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux
@@ -126,3 +127,23 @@ def test_live_stage_rebake_keeps_unchanged(tmp_path):
     assert np.allclose([v.mean_L0 for v in r1.volumes], [v.mean_L0 for v in r2.volumes], rtol=1e-6)
     r3 = usdlightvol.bake(st, samples=16, probes=False, force=True)
     assert all(v.baked and v.reason == "forced" for v in r3.volumes)
+
+
+def test_rebake_into_an_output_layer_keeps_unchanged_volumes(tmp_path):
+    """bake IN -o OUT twice: the second reads the earlier results from OUT and keeps them."""
+    path = _stage(tmp_path / "s.usda")
+    out = tmp_path / "lit.usda"
+    first, _ = _bake(path, "-o", str(out))
+    assert all(b for b, _ in first.values())
+    before = (tmp_path / "lit.World_A.vdb").read_bytes()
+    again, data = _bake(path, "-o", str(out))
+    assert again == {"/World/A": (False, "unchanged"), "/World/B": (False, "unchanged")} and data["rays"] == 0
+    st = Usd.Stage.Open(str(out))
+    a = st.GetPrimAtPath("/World/A")
+    assert a.GetAttribute(rebake.INPUTS_HASH).Get() and a.GetAttribute("lightVolume:stats:rays").Get() > 0
+    assert (tmp_path / "lit.World_A.vdb").read_bytes() == before
+    assert Path(a.GetAttribute("lightVolume:vdb:file").Get().resolvedPath) == tmp_path / "lit.World_A.vdb"
+    _edit(path, lambda s: UsdLux.SphereLight(s.GetPrimAtPath("/World/OnlyA")).GetIntensityAttr().Set(9.0))
+    third, _ = _bake(path, "-o", str(out))
+    assert third == {"/World/A": (True, "changed: lights"), "/World/B": (False, "unchanged")}
+    assert Usd.Stage.Open(str(out)).GetPrimAtPath("/World/B").GetAttribute(rebake.INPUTS_HASH).Get()

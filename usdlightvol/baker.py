@@ -384,9 +384,13 @@ def _bake_locked(st: Usd.Stage, in_path: str, dest: _Destination, opts: BakeOpti
                             opts.max_depth, opts.qmc)
     hashes = rebake.volume_hashes(scene, opts, integ.samples)
     reasons: dict[str, str] = {}
+    earlier = rebake.earlier_stage(st, dest.mode, dest.layer)      # -o: the earlier output layer
+    kept_from: dict[str, Usd.Stage] = {}
     for v in scene.volumes:
         if v.bake:
-            v.bake, reasons[v.path] = rebake.decide(st.GetPrimAtPath(v.path), hashes[v.path], opts.force)
+            v.bake, reasons[v.path] = rebake.decide(earlier.GetPrimAtPath(v.path), hashes[v.path], opts.force)
+            if not v.bake:
+                kept_from[v.path] = earlier
         else:
             reasons[v.path] = "lightVolume:bake is false"
 
@@ -414,7 +418,7 @@ def _bake_locked(st: Usd.Stage, in_path: str, dest: _Destination, opts: BakeOpti
     missed: list[str] = []
     trace_seconds = 0.0
     for vol in scene.volumes:
-        prim = st.GetPrimAtPath(vol.path)
+        prim = kept_from.get(vol.path, st).GetPrimAtPath(vol.path)
         if not vol.bake:
             prev = _existing(prim, vol)
             if prev is None:
@@ -469,7 +473,8 @@ def _bake_locked(st: Usd.Stage, in_path: str, dest: _Destination, opts: BakeOpti
         snapshot = Sdf.Layer.CreateAnonymous(".usda")
         snapshot.TransferContent(target)
     try:
-        _store(st, scene, baked, atlas, atlas_path, dest, in_path, opts, stats, packed, names, report, hashes)
+        _store(st, scene, baked, atlas, atlas_path, dest, in_path, opts, stats, packed, names, report, hashes,
+               kept_from)
     except BaseException:
         if dest.mode == "in-place":
             st.GetRootLayer().Reload(force=True)      # drop what was authored in memory
@@ -583,7 +588,7 @@ def _asset_path(path: Path, anchor: Path | None) -> str:
 
 
 def _store(st, scene, baked, atlas, atlas_path, dest: _Destination, in_path, opts, stats, packed, names, report,
-           hashes=None):
+           hashes=None, kept_from=None):
     """Write the atlas, the VDBs and the layer through temporary files; rename at the end."""
     with AtomicFiles() as files:
         atlas_io.write(files.reserve(atlas_path), atlas)
@@ -616,7 +621,8 @@ def _store(st, scene, baked, atlas, atlas_path, dest: _Destination, in_path, opt
                               res.se_L0, res.se_L1)
                     vdb_asset = _asset_path(vdb_path, anchor)
                 else:   # kept results: re-point at the existing file from the layer written
-                    kept = st.GetPrimAtPath(vol.path).GetAttribute(schema.VDB_FILE).Get().resolvedPath
+                    src = (kept_from or {}).get(vol.path, st)
+                    kept = src.GetPrimAtPath(vol.path).GetAttribute(schema.VDB_FILE).Get().resolvedPath
                     vdb_asset = _asset_path(Path(kept), anchor)
                 values = volume_values(world=vol.world, resolution=vol.resolution,
                                        atlas_asset=_asset_path(atlas_path, anchor), vdb_asset=vdb_asset,
@@ -629,6 +635,9 @@ def _store(st, scene, baked, atlas, atlas_path, dest: _Destination, in_path, opt
                     values = {k: v for k, v in values.items() if k in (schema.UVW_MIN, schema.UVW_SCALE,
                                                                        schema.ATLAS_FILE, schema.VDB_FILE,
                                                                        schema.ATLAS_DERING)}
+                if not fresh and src is not st:     # kept from the earlier output layer: carry its opinions over
+                    Sdf.CreatePrimInLayer(layer, Sdf.Path(vol.path))
+                    Sdf.CopySpec(src.GetRootLayer(), Sdf.Path(vol.path), layer, Sdf.Path(vol.path))
                 author_volume(layer, vol.path, values)
                 if fresh:
                     guides.author_guides(layer, vol.path, vol.resolution, L0, valid, vdb_asset,

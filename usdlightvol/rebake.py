@@ -187,6 +187,19 @@ def has_results(prim: Usd.Prim) -> bool:
     return isinstance(value, Sdf.AssetPath) and bool(value.resolvedPath)
 
 
+def earlier_stage(st: Usd.Stage, mode: str, layer) -> Usd.Stage:
+    """The stage holding a volume's earlier results: the existing output layer of a bake into a
+    new layer (-o, which sublayers the input), else the stage baked itself."""
+    if mode == "sublayer" and layer is not None and layer.is_file():
+        try:
+            out = Usd.Stage.Open(str(layer))
+        except Exception:          # an unreadable earlier output: everything re-bakes
+            return st
+        if out is not None:
+            return out
+    return st
+
+
 def decide(prim: Usd.Prim, new: InputsHash, force: bool) -> tuple[bool, str]:
     """(bake it, why) for a volume with lightVolume:bake true."""
     if force:

@@ -46,9 +46,10 @@ def test_bake_prints_summary_and_json(tmp_path):
     assert r.returncode == 0, r.stderr
     for word in ("volume", "voxels", "rays", "wall", "rays/s", "/Vol"):
         assert word in r.stdout
-    r = run("bake", src, "-o", tmp_path / "out.usda", "--samples", "16", "--json", "-q")
+    r = run("bake", src, "-o", tmp_path / "out.usda", "--samples", "16", "--json", "-q", "--force")
     data = json.loads(r.stdout)
     assert data["voxels"] == 27 and data["rays"] > 0 and data["volumes"][0]["path"] == "/Vol"
+    assert data["volumes"][0]["reason"] == "forced"
 
 
 def test_missing_file(tmp_path):

@@ -299,5 +299,5 @@ def test_a_read_only_earlier_result_is_refused_before_tracing(tmp_path, monkeypa
     traced = []
     monkeypatch.setattr(usdlightvol.baker, "_traced", lambda *a: traced.append(a))
     with pytest.raises(BakeError, match=r"s.World_Vol.vdb: the output is read-only"):
-        usdlightvol.bake(str(src), samples=1)
+        usdlightvol.bake(str(src), samples=1, force=True)    # a re-bake that replaces it
     assert not traced and _tree(tmp_path) == before

@@ -142,7 +142,8 @@ class VolumeStats:
     resolution: tuple[int, int, int] = _field(doc="Voxels per local axis (x, y, z).")
     voxels: int = _field(doc="Voxel count.")
     rays: int = _field(doc="Rays traced for it (closest-hit and shadow rays).")
-    seconds: float = _field(doc="Wall seconds spent tracing it.")
+    seconds: float = _field(doc="Seconds spent tracing it: the wall seconds of its work units, summed (units "
+                                "on several threads or workers overlap).")
     invalid: int = _field(doc="Voxels found inside geometry and filled from valid neighbours.")
     mean_L0: list[float] = _field(doc="Mean L0 over its voxels (RGB, radiance units of the stage's lights).")
     baked: bool = _field(doc="False when lightVolume:bake is false and earlier results were kept.")
@@ -410,13 +411,12 @@ def _bake_locked(st: Usd.Stage, in_path: str, dest: _Destination, opts: BakeOpti
     todo = [v for v in scene.volumes if v.bake]
     total = max(1, sum(v.voxel_count for v in todo))
     done = [0]
-    traced = _trace_units(st, in_path, dest.mode in ("live", "flatten"), scene, integ, opts, todo, adaptive, done,
+    traced, trace_seconds = _trace_units(st, in_path, dest.mode in ("live", "flatten"), scene, integ, opts, todo, adaptive, done,
                           total, report, cancel, dict(target_error=target, deadline=deadline, max_samples=max_samples))
 
     stats: list[VolumeStats] = []
     baked: list[tuple] = []
     missed: list[str] = []
-    trace_seconds = 0.0
     for vol in scene.volumes:
         prim = kept_from.get(vol.path, st).GetPrimAtPath(vol.path)
         if not vol.bake:
@@ -430,7 +430,6 @@ def _bake_locked(st: Usd.Stage, in_path: str, dest: _Destination, opts: BakeOpti
             continue
         asm = traced[vol.path]
         res, dt = asm.res, asm.seconds
-        trace_seconds += dt
         valid = ~validity.invalid_mask(res.backface)
         L0 = res.L0
         L1 = res.L1
@@ -492,11 +491,12 @@ def _bake_locked(st: Usd.Stage, in_path: str, dest: _Destination, opts: BakeOpti
 
 
 def _trace_units(st, in_path, live: bool, scene, integ, opts: BakeOptions, todo, adaptive: bool, done, total,
-                 report, cancel, adaptive_args: dict) -> dict:
+                 report, cancel, adaptive_args: dict) -> tuple[dict, float]:
     """Trace the volumes to bake as work units (workunits.py) on the chosen engine
-    (distributed.py): path -> VolumeAssembly."""
+    (distributed.py): (path -> VolumeAssembly, wall seconds of the tracing, engine start-up
+    such as a LocalCluster's not counted)."""
     if not todo:
-        return {}
+        return {}, 0.0
     units = workunits.plan_units(todo, integ.samples, adaptive)
     if opts.scheduler is None:
         engine = distributed.LocalEngine(integ, scene, opts.threads or os.cpu_count() or 1)
@@ -513,9 +513,11 @@ def _trace_units(st, in_path, live: bool, scene, integ, opts: BakeOptions, todo,
         i = min(int(np.searchsorted(ends, done[0], side="right")), len(todo) - 1)
         return f"tracing {todo[i].path} ({i + 1} of {len(todo)}){where}"
 
+    t0 = _time.perf_counter()
     try:
-        return _traced(lambda tick: engine.trace(units, {v.path: v for v in todo}, tick, **adaptive_args),
-                       lambda: report(min(done[0] / total, 0.999), status()), done, cancel)
+        traced = _traced(lambda tick: engine.trace(units, {v.path: v for v in todo}, tick, **adaptive_args),
+                         lambda: report(min(done[0] / total, 0.999), status()), done, cancel)
+        return traced, _time.perf_counter() - t0
     finally:
         engine.close()
 

@@ -497,7 +497,6 @@ def _trace_units(st, in_path, live: bool, scene, integ, opts: BakeOptions, todo,
     such as a LocalCluster's not counted)."""
     if not todo:
         return {}, 0.0
-    units = workunits.plan_units(todo, integ.samples, adaptive)
     if opts.scheduler is None:
         engine = distributed.LocalEngine(integ, scene, opts.threads or os.cpu_count() or 1)
         where = ""
@@ -507,6 +506,8 @@ def _trace_units(st, in_path, live: bool, scene, integ, opts: BakeOptions, todo,
                                              opts.strict, opts.subdiv_level)
         engine = distributed.DaskEngine(opts.scheduler, key, payload, settings, distributed.scene_check_digest(scene))
         where = " on the cluster"
+    units = workunits.plan_units(todo, integ.samples, adaptive,
+                                 engine.unit_paths(sum(v.voxel_count for v in todo) * integ.samples))
     ends = np.cumsum([v.voxel_count for v in todo])
 
     def status() -> str:          # the volume the voxels done so far have reached (stage order)

@@ -26,9 +26,10 @@ from typing import Callable
 import numpy as np
 
 from .errors import BakeError
-from .workunits import UnitResult, VolumeAssembly, WorkUnit, run_unit
+from .workunits import UNIT_PATHS, UnitResult, VolumeAssembly, WorkUnit, run_unit
 
 _CACHE_SIZE = 2                          # scenes kept per worker process
+UNITS_PER_THREAD = 4                     # a Dask bake is cut into at least this many units per worker thread
 
 
 @dataclass(frozen=True)
@@ -65,6 +66,10 @@ class LocalEngine:
             out[u.volume].add(run_unit(self.integ, volumes[u.volume], self.scene.origin, u, self.threads, tick,
                                        **adaptive))
         return out
+
+    def unit_paths(self, total_paths: int) -> int:
+        """Paths per work unit: units here only bound memory (each one's blocks run on threads)."""
+        return UNIT_PATHS
 
     def close(self) -> None:
         pass
@@ -198,6 +203,12 @@ class DaskEngine:
             self.client, self.own = scheduler, False
         self.source_key, self.settings, self.digest = source_key, settings, client_digest
         self.source = source_key if payload is None else self.client.scatter(payload, broadcast=True)
+
+    def unit_paths(self, total_paths: int) -> int:
+        """Paths per work unit: at most UNIT_PATHS, and small enough for UNITS_PER_THREAD units per
+        worker thread, so a small bake still spreads over the cluster (results do not depend on it)."""
+        threads = sum(self.client.nthreads().values()) or 1
+        return max(1, min(UNIT_PATHS, total_paths // (UNITS_PER_THREAD * threads)))
 
     def trace(self, units: list[WorkUnit], volumes: dict, tick: Callable[[int], None], **adaptive
               ) -> dict[str, VolumeAssembly]:

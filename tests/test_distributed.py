@@ -135,3 +135,23 @@ def test_dask_live_stage_is_shipped_to_workers(tmp_path, cluster):
     r2 = usdlightvol.bake(st2, data_dir=str(tmp_path / "b"), samples=64, seed=1, probes=False, scheduler=cluster)
     for v1, v2 in zip(r1.volumes, r2.volumes):
         assert np.array_equal(_grids(v1.vdb_file)["L0"], _grids(v2.vdb_file)["L0"])
+
+
+def test_dask_adaptive_bake_matches_local(tmp_path, cluster):
+    """Adaptive bakes run one unit per volume: the same rounds on a worker as here."""
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    kw = dict(samples=32, seed=5, probes=False, target_error=0.2, max_samples=128)
+    r1 = usdlightvol.bake(_stage(), data_dir=str(tmp_path / "a"), **kw)
+    r2 = usdlightvol.bake(_stage(), data_dir=str(tmp_path / "b"), scheduler=cluster, **kw)
+    for v1, v2 in zip(r1.volumes, r2.volumes):
+        g1, g2 = _grids(v1.vdb_file), _grids(v2.vdb_file)
+        assert np.array_equal(g1["L0"], g2["L0"]) and np.array_equal(g1["stderr"], g2["stderr"])
+        assert v1.samples == v2.samples and v1.samples > 32     # some voxels took more rounds
+
+
+def test_cli_scheduler_flag_reaches_the_bake(tmp_path, capsys):
+    from usdlightvol import cli
+    _stage(tmp_path / "s.usda")
+    assert cli.main(["bake", str(tmp_path / "s.usda"), "--scheduler", "local:0", "-q", "--samples", "8"]) == 1
+    assert "local:N needs a worker count N >= 1" in capsys.readouterr().err

@@ -66,4 +66,7 @@ def test_adaptive_standard_errors_are_honest(bakes):
     se = np.sqrt(adaptive["stderr"][valid] ** 2 + truth["stderr"][valid] ** 2)
     z = (adaptive["L0"][valid] - truth["L0"][valid]) / se
     assert 0.5 < np.sqrt(np.mean(z ** 2)) < 1.6            # honest error bars
-    assert abs(np.mean(z)) < 4.0 / np.sqrt(z.size)         # no bias from stopping early
+    # no bias from stopping early: a voxel's three channels share its paths, so average them
+    # first (at most unit variance) and compare the mean over voxels with 4 of its sigmas
+    zv = z.mean(axis=1)
+    assert abs(np.mean(zv)) < 4.0 / np.sqrt(zv.size)

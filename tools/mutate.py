@@ -24,6 +24,15 @@ MODULES: dict[str, tuple[list[str], list[str] | None]] = {
     "atlas": (["tests/test_storage.py", "tests/test_atlas_sampling.py", "tests/test_atlas_mutants.py"], None),
     "evaluate": (["tests/test_atlas_sampling.py", "tests/test_evaluate.py"], None),
     "validity": (["tests/test_validity.py", "tests/test_validity_mutants.py"], None),
+    # the tests that bake a stage (overlap sample, schema checks) are left out: they only reach
+    # blend.py through volume_sh, which the synthetic-atlas tests cover exactly, in a fraction of the time
+    "blend": (["tests/test_blend.py", "tests/test_blend_mutants.py",
+               "tests/test_moved_volumes.py::test_rotation_of_removes_scale_and_keeps_mirrors",
+               "--deselect", "tests/test_blend.py::test_overlap_sample_blends_continuously",
+               "--deselect", "tests/test_blend.py::test_inputs_are_type_checked",
+               "--deselect", "tests/test_blend.py::test_bad_runtime_inputs_are_one_line_errors"], None),
+    "modes": (["tests/test_eval_modes.py", "tests/test_modes_mutants.py",
+               "--deselect", "tests/test_eval_modes.py::test_evaluate_takes_the_mode"], None),
     # only the formula functions: the UsdLux reading of pointlights.py changes on another branch
     "pointlights": (["tests/test_pointlights.py", "tests/test_pointlights_mutants.py",
                      "--deselect", "tests/test_pointlights.py::test_speed_1e5_points_x_128_lights",

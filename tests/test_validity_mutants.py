@@ -72,3 +72,52 @@ def test_fill_with_everything_valid_or_nothing_valid():
     values = np.arange(24.0).reshape(8, 3)
     assert np.array_equal(validity.fill_invalid(values, np.ones(8, bool), (2, 2, 2)), values)
     assert np.array_equal(validity.fill_invalid(values, np.zeros(8, bool), (2, 2, 2)), np.zeros((8, 3)))
+
+
+TET = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
+TET_FACES = np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]])     # every directed edge once, reversed once
+
+
+def _prims(*parts):
+    """Concatenate (vertices, triangles) parts into one scene; prim k is part k."""
+    verts, tris, prim_of, base = [], [], [], 0
+    for k, (v, t) in enumerate(parts):
+        verts.append(v)
+        tris.append(np.asarray(t) + base)
+        prim_of += [k] * len(t)
+        base += len(v)
+    return np.concatenate(verts), np.concatenate(tris), np.array(prim_of)
+
+
+def test_closed_triangles_of_no_triangles_and_of_one():
+    got = validity.closed_triangles(TET, np.zeros((0, 3), np.int64), np.zeros(0, np.int64))
+    assert got.shape == (0,) and got.dtype == bool
+    assert validity.closed_triangles(TET, TET_FACES[:1], np.zeros(1, np.int64)).tolist() == [False]
+
+
+def test_unreferenced_vertices_change_nothing():
+    extra = np.array([[5.0, 5.0, 5.0], [0.0, 0.0, 0.0]])               # unused points, one on a corner
+    v, t, p = _prims((np.concatenate([TET, extra]), TET_FACES), (TET + 3.0, TET_FACES[1:]))
+    assert validity.closed_triangles(v, t, p).tolist() == [True] * 4 + [False] * 3
+
+
+def test_a_face_used_twice_opens_its_prim():
+    # prim 1 lists one face twice: every edge still has an opposite, but two repeat
+    v, t, p = _prims((TET, TET_FACES), (TET + 3.0, np.concatenate([TET_FACES, TET_FACES[:1]])))
+    assert validity.closed_triangles(v, t, p).tolist() == [True] * 4 + [False] * 5
+    v, t, p = _prims((TET, np.concatenate([TET_FACES, TET_FACES])))    # every face twice
+    assert validity.closed_triangles(v, t, p).tolist() == [False] * 8
+
+
+def test_degenerate_triangles_open_only_their_own_prim():
+    # prim 0: two slivers (0, 0, j) at its lowest corner (a repeated degenerate edge 0->0), every
+    # point of it used; prim 1 closed
+    sliver = (TET[:3], np.array([[0, 0, 1], [0, 0, 2]]))
+    v, t, p = _prims(sliver, (TET + 3.0, TET_FACES))
+    assert validity.closed_triangles(v, t, p).tolist() == [False] * 2 + [True] * 4
+
+
+def test_inside_fraction_counts_open_back_faces_from_exactly_the_enclosed_fraction():
+    closed = np.array([0.0, 0.0, 0.05])
+    opened = np.array([validity.ENCLOSED_FRACTION, np.nextafter(validity.ENCLOSED_FRACTION, 0.0), 0.0])
+    assert validity.inside_fraction(closed, opened).tolist() == [validity.ENCLOSED_FRACTION, 0.0, 0.05]

@@ -156,3 +156,13 @@ def test_the_overdraw_cap_counts_only_the_additive_volumes_that_contain_the_poin
     second = box_volume(e[1], (0, 0, 0), (1, 1, 1), additive=True, weight=0.0, path="/Second")
     L0, _ = blend.volume_sh([first, second], [at.image], np.zeros((1, 3)), max_overdraw=1)
     assert L0[0] == pytest.approx([0.5] * 3, abs=1e-12)
+
+
+def test_two_additive_volumes_add_their_l1():
+    fields = [_constant((0.25,) * 3, (0.125, 0.0, -0.25)), _constant((0.5,) * 3, (0.0, 0.5, 0.25))]
+    at, e = synthetic(fields)
+    a = box_volume(e[0], (0, 0, 0), (2, 2, 2), additive=True, weight=1.0, path="/A")
+    b = box_volume(e[1], (0, 0, 0), (2, 2, 2), additive=True, weight=0.0, path="/B")
+    L0, L1 = blend.volume_sh([a, b], [at.image], np.zeros((1, 3)))
+    assert L0[0] == pytest.approx([0.75] * 3, abs=1e-12)
+    assert L1[0] == pytest.approx(np.tile([0.125, 0.5, 0.0], (3, 1)), abs=1e-12)

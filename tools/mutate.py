@@ -86,7 +86,9 @@ def run(module: str) -> dict:
             link.symlink_to(ROOT / name)
     # modules whose tests read or write EXR files: OpenImageIO's thread pools hang in a plain fork()
     # of a process that has used them, so workers come from a fork server that never touches it
-    isolation = FORKSERVER if module in ("atlas", "evaluate") else ""
+    # (validity's tests bake stages, so it needs one too: in a plain fork its bakes hang, and the
+    # hangs end as "timeout", which is not a kill)
+    isolation = FORKSERVER if module in ("atlas", "evaluate", "validity") else ""
     (work / "setup.cfg").write_text(SETUP_CFG.format(module=module, isolation=isolation,
                                                      tests="\n".join("    " + t for t in tests)))
     mutmut = [sys.executable, "-m", "mutmut"]
@@ -105,9 +107,11 @@ def run(module: str) -> dict:
     counts: dict[str, int] = {}
     for st in status.values():
         counts[st] = counts.get(st, 0) + 1
-    survivors = sorted(n for n, st in status.items() if st not in ("killed", "timeout"))
+    # a timeout is listed with the survivors: it is a kill only if the mutant really loops, which
+    # has to be checked by hand (a worker that hangs, or a loaded machine, also times out)
+    survivors = sorted(n for n, st in status.items() if st != "killed")
     print(f"mutate {module}: " + ", ".join(f"{k} {v}" for k, v in sorted(counts.items()))
-          + f"; killed {counts.get('killed', 0) + counts.get('timeout', 0)} / {len(status)}")
+          + f"; killed {counts.get('killed', 0)} / {len(status)}")
     for n in survivors:
         diff = subprocess.run(mutmut + ["show", n], cwd=work, env=env, capture_output=True, text=True).stdout
         change = [ln for ln in diff.splitlines() if ln[:1] in "-+" and ln[:3] not in ("---", "+++")]

@@ -20,7 +20,10 @@ ROOT = Path(__file__).resolve().parent.parent
 # module -> (tests that cover it, mutant-name patterns or None for every function)
 MODULES: dict[str, tuple[list[str], list[str] | None]] = {
     "sh": (["tests/test_sh.py"], None),
-    "sampling": (["tests/test_sampling.py", "tests/test_sampling_mutants.py"], None),
+    # the distributions and the power heuristic (added for issue 10) are exercised by the dome,
+    # emitter and MIS tests
+    "sampling": (["tests/test_sampling.py", "tests/test_sampling_mutants.py", "tests/test_dome_sampling.py",
+                  "tests/test_emitters.py", "tests/test_mis.py"], None),
     "atlas": (["tests/test_storage.py", "tests/test_atlas_sampling.py", "tests/test_atlas_mutants.py"], None),
     "evaluate": (["tests/test_atlas_sampling.py", "tests/test_evaluate.py"], None),
     "validity": (["tests/test_validity.py", "tests/test_validity_mutants.py"], None),

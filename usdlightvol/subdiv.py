@@ -40,6 +40,22 @@ def _key(a: np.ndarray, b: np.ndarray, nv: int) -> np.ndarray:
     return lo.astype(np.int64) * nv + hi
 
 
+def _child_sharpness(c: "Cage", es: np.ndarray, ea: np.ndarray, eb: np.ndarray, nv: int, nnv: int,
+                     n_new: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """After one refinement step: the sorted edge keys and sharpness of the child sharp edges
+    ((a, e) and (e, b) of each parent edge sharper than 1, one less sharp; infinite stays
+    infinite), and the corner sharpness of the new points (old vertices one less, the n_new
+    edge and face points 0)."""
+    keep = es > 1.0
+    child_s = np.where(es[keep] >= INFINITE, INFINITE, es[keep] - 1.0)
+    eids = np.nonzero(keep)[0]
+    keys = np.concatenate([_key(ea[keep], nv + eids, nnv), _key(nv + eids, eb[keep], nnv)])
+    vals = np.concatenate([child_s, child_s])
+    order = np.argsort(keys)
+    corner = np.concatenate([np.where(c.corner_sharp >= INFINITE, INFINITE, np.maximum(c.corner_sharp - 1, 0)),
+                             np.zeros(n_new)])
+    return keys[order], vals[order], corner
+
 def creases(indices, lengths, sharpnesses, nv: int) -> tuple[np.ndarray, np.ndarray]:
     """USD creaseIndices/creaseLengths/creaseSharpnesses -> (sorted edge keys, sharpness)."""
     indices = np.asarray(indices, np.int64)
@@ -128,16 +144,8 @@ def catmull_clark_step(c: Cage) -> Cage:
     quads = np.stack([indices, nv + fv_edge, nv + ne + face, nv + fv_edge[prev_fv]], axis=1)
     new_pts = np.concatenate([vpt, ept, fpt])
     nnv = len(new_pts)
-    # child sharp edges: (a, e) and (e, b) of each sharp edge
-    keep = es > 1.0
-    child_s = np.where(es[keep] >= INFINITE, INFINITE, es[keep] - 1.0)
-    eids = np.nonzero(keep)[0]
-    keys = np.concatenate([_key(ea[keep], nv + eids, nnv), _key(nv + eids, eb[keep], nnv)])
-    vals = np.concatenate([child_s, child_s])
-    order = np.argsort(keys)
-    corner = np.concatenate([np.where(c.corner_sharp >= INFINITE, INFINITE, np.maximum(c.corner_sharp - 1, 0)),
-                             np.zeros(ne + nf)])
-    return Cage(new_pts, np.full(len(quads), 4), quads.reshape(-1), c.parent[face], keys[order], vals[order], corner)
+    keys, vals, corner = _child_sharpness(c, es, ea, eb, nv, nnv, ne + nf)
+    return Cage(new_pts, np.full(len(quads), 4), quads.reshape(-1), c.parent[face], keys, vals, corner)
 
 
 def _vertex_points(P, smooth_v, ea, eb, es, corner_sharp, nfv):
@@ -183,16 +191,9 @@ def loop_step(c: Cage) -> Cage:
     new_tri = np.stack([t0, t1, t2, t3], axis=1).reshape(-1, 3)
     new_pts = np.concatenate([vpt, ept])
     nnv = len(new_pts)
-    keep = es > 1.0
-    child_s = np.where(es[keep] >= INFINITE, INFINITE, es[keep] - 1.0)
-    eids = np.nonzero(keep)[0]
-    keys = np.concatenate([_key(ea[keep], nv + eids, nnv), _key(nv + eids, eb[keep], nnv)])
-    vals = np.concatenate([child_s, child_s])
-    order = np.argsort(keys)
-    corner = np.concatenate([np.where(c.corner_sharp >= INFINITE, INFINITE, np.maximum(c.corner_sharp - 1, 0)),
-                             np.zeros(ne)])
+    keys, vals, corner = _child_sharpness(c, es, ea, eb, nv, nnv, ne)
     return Cage(new_pts, np.full(len(new_tri), 3), new_tri.reshape(-1), np.repeat(c.parent, 4),
-                keys[order], vals[order], corner)
+                keys, vals, corner)
 
 
 def limit_positions(c: Cage, scheme: str) -> np.ndarray:

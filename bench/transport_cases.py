@@ -1,7 +1,8 @@
 """Issue 10's light-transport cases at default settings (2048 samples per voxel), one table.
 
-    .venv/bin/python bench/transport_cases.py            # all three cases (~1 minute here)
+    .venv/bin/python bench/transport_cases.py            # the three cases of issue 10 (~1 minute here)
     .venv/bin/python bench/transport_cases.py hdri quad  # a subset
+    .venv/bin/python bench/transport_cases.py lamps lamps-direct lamps-panels   # lamps, decomposed
 
 - hdri: a lat-long DomeLight (2048 x 1024) with a 0.5-degree sun whose irradiance facing it is
   3x the sky's irradiance on a horizontal surface; 4^3 voxels, no geometry.  Reference: the
@@ -13,6 +14,10 @@
   error is its own replicate estimate (RMS standard error relative to mean L0); the time to an
   equal error scales as time x error^2, so the figure is that product's ratio.  Each bake runs
   three times (same seed, same result) and the least CPU time counts (the machine is shared).
+  lamps-direct: the same without the floor (the probes' direct light alone; the floor's share
+  of error^2 and time is the difference); lamps-panels: with a checkerboard of 1 m panels at
+  2.2 m hiding about half of the lamps from each probe (not a target; a check that the sampling
+  holds up under occlusion).
 Times are CPU seconds (all threads; the machine is shared).  Errors: RMS over voxels (and
 channels, and axes for L1) relative to the reference's mean L0.
 """
@@ -141,9 +146,20 @@ def case_quad(tmp: Path):
             "target": 0.02}
 
 
-def lamps_stage(n_side: int):
+def lamps_stage(n_side: int, floor: bool = True, panels: bool = False):
+    """The lamps scene: n_side^2 lamps of 2 cm over the 8 x 8 m floor (or no floor); with
+    panels, a checkerboard of 1 m grey double-sided squares at 2.2 m (half the area) shades the
+    volume from about half of each probe's lamps."""
     st = new_stage()
-    quad(st, "/Floor", (0, 0, 0), 4.0, normal_axis=1, up=True, mat=material(st, "/G", (0.5,) * 3))
+    if floor:
+        quad(st, "/Floor", (0, 0, 0), 4.0, normal_axis=1, up=True, mat=material(st, "/G", (0.5,) * 3))
+    if panels:
+        grey = material(st, "/P", (0.5,) * 3)
+        for i in range(8):
+            for j in range(8):
+                if (i + j) % 2 == 0:
+                    quad(st, f"/Panels/P{i}_{j}", (i - 3.5, 2.2, j - 3.5), 0.5, normal_axis=1, up=False, mat=grey,
+                         double_sided=True)
     total = 1024
     L = 2000.0 * total / (n_side * n_side)
     xs = (np.arange(n_side) + 0.5) / n_side * 8 - 4 if n_side > 1 else np.zeros(1)
@@ -155,36 +171,57 @@ def lamps_stage(n_side: int):
     return st
 
 
-def case_lamps(_tmp: Path):
+def lamps_ratio(floor: bool = True, panels: bool = False, repeats: int = 3):
+    """Both bakes of the lamps scene in one run, each the least CPU time of `repeats` (same seed,
+    same result): ((lamps, seconds, error) for 1 and 1024 lamps, time x error^2 ratio)."""
     pts = grid((0, 1.0, 0), (8, 2, 8), (8, 3, 8))
     rows = []
     for n_side in (1, 32):
-        stage = lamps_stage(n_side)
-        runs = [bake(stage, pts) for _ in range(3)]      # same seed, same result: the least CPU time of 3
+        stage = lamps_stage(n_side, floor, panels)
+        runs = [bake(stage, pts) for _ in range(repeats)]
         res, secs = runs[0][0], min(r[1] for r in runs)
         m = float(np.mean(res.L0))
         err = max(float(np.sqrt(np.mean(res.se_L0 ** 2))) / m, float(np.sqrt(np.mean(res.se_L1 ** 2))) / m)
         rows.append((n_side * n_side, secs, err))
     (_, t1, e1), (_, tn, en) = rows
-    ratio = (tn * en ** 2) / (t1 * e1 ** 2)
-    return {"case": "1024 lamps vs 1 (time to equal error)", "voxels": len(pts), "seconds": tn,
-            "L0 err": en, "L1 err": float("nan"), "target": 2.0, "ratio": ratio,
-            "detail": f"1 lamp: {t1:.1f} s, est. error {e1:.4f}; 1024 lamps: {tn:.1f} s, est. error {en:.4f}; "
-                      f"time x error^2 ratio {ratio:.2f} (target <= 2)"}
+    return rows, (tn * en ** 2) / (t1 * e1 ** 2) if e1 > 0 else float("nan")
 
 
-CASES = {"hdri": case_hdri, "quad": case_quad, "lamps": case_lamps}
+def case_lamps(_tmp: Path, panels: bool = False):
+    rows, ratio = lamps_ratio(True, panels)
+    (_, t1, e1), (_, tn, en) = rows
+    name = "1024 lamps vs 1, panels (equal error)" if panels else "1024 lamps vs 1 (time to equal error)"
+    return {"case": name, "voxels": 192, "seconds": tn,
+            "L0 err": en, "L1 err": float("nan"), "target": float("nan") if panels else 2.0, "ratio": ratio,
+            "detail": f"1 lamp: {t1:.2f} s, est. error {e1:.5f}; 1024 lamps: {tn:.2f} s, est. error {en:.5f}; "
+                      f"time x error^2 ratio {ratio:.2f}" + ("" if panels else " (target <= 2)")}
+
+
+def case_lamps_parts(_tmp: Path):
+    """The lamps case without its floor: what the probes' own light sampling costs and leaves
+    (the floor's share is the full case's error^2 and time minus these)."""
+    rows, ratio = lamps_ratio(False, False)
+    (_, t1, e1), (_, tn, en) = rows
+    return {"case": "  the same without the floor (direct only)", "voxels": 192, "seconds": tn, "L0 err": en,
+            "L1 err": float("nan"), "target": float("nan"), "ratio": ratio,
+            "detail": f"1 lamp: {t1:.2f} s, est. error {e1:.5f}; 1024 lamps: {tn:.2f} s, est. error {en:.5f}"}
+
+
+CASES = {"hdri": case_hdri, "quad": case_quad, "lamps": case_lamps, "lamps-direct": case_lamps_parts,
+         "lamps-panels": lambda tmp: case_lamps(tmp, panels=True)}
+DEFAULT = ["hdri", "quad", "lamps"]
 
 
 def main(argv):
-    names = argv or list(CASES)
+    names = argv or DEFAULT
     with tempfile.TemporaryDirectory() as tmp:
         rows = [CASES[n](Path(tmp)) for n in names]
     print(f"{'case':42s} {'voxels':>6s} {'seconds':>8s} {'L0 err':>8s} {'L1 err':>8s}  target")
     for r in rows:
         if "ratio" in r:
-            print(f"{r['case']:42s} {r['voxels']:6d} {r['seconds']:8.1f} {'':>8s} {'':>8s}  ratio {r['ratio']:.2f} "
-                  f"(<= {r['target']})")
+            limit = f"(<= {r['target']})" if np.isfinite(r["target"]) else ""
+            ratio = f"ratio {r['ratio']:.2f}" if np.isfinite(r["ratio"]) else "(no error to compare)"
+            print(f"{r['case']:42s} {r['voxels']:6d} {r['seconds']:8.2f} {'':>8s} {'':>8s}  {ratio} {limit}")
             print("    " + r["detail"])
         else:
             print(f"{r['case']:42s} {r['voxels']:6d} {r['seconds']:8.1f} {100 * r['L0 err']:7.2f}% "

@@ -148,3 +148,59 @@ def test_lamps_against_the_analytic_sum(n_side):
             r1 += b
         assert l0[0] == pytest.approx(r0[0], rel=0.01)
         assert np.allclose(l1[0], r1, rtol=0.02, atol=0.01 * r0[0])
+
+
+def test_unoccluded_values_are_the_closed_forms():
+    """LightSet.unoccluded: a sphere's value / 4pi and value x axis / 2pi are its exact L0 and
+    L1; a point light's I / d^2 along its direction; other lights and receivers inside a
+    sphere are not known."""
+    lights = [light for light in _lights() if light.kind != "dome"]
+    ls = LightSet(lights)
+    pts = POINTS + 0.01
+    known, value, axis = ls.unoccluded(pts)
+    for j, light in enumerate(lights):
+        for i, p in enumerate(pts):
+            if type(light) is SphereLight and np.linalg.norm(light.centre - p) > light.radius:
+                l0, l1 = _sphere_sh(p, light.centre, light.radius, light.radiance)
+                assert known[i, j]
+                np.testing.assert_allclose(value[i, j] / (4 * np.pi), l0, rtol=1e-12)
+                _, dir1 = _sphere_sh(p, light.centre, light.radius, 1.0)
+                np.testing.assert_allclose(value[i, j][:, None] * axis[i, j][None, :] / (2 * np.pi),
+                                           np.outer(light.radiance, dir1), rtol=1e-12)
+            elif type(light) is PointLight:
+                d = light.position - p
+                assert known[i, j]
+                np.testing.assert_allclose(value[i, j], light.radiance / (d @ d), rtol=1e-12)
+                np.testing.assert_allclose(axis[i, j], d / np.linalg.norm(d), rtol=1e-12)
+            else:
+                assert not known[i, j]
+    inside = ls.unoccluded(np.array([lights[0].centre]))[0]
+    assert not inside[0, 0]
+
+
+def test_probe_table_weights_known_lights_by_their_value_and_hides_them_from_mis():
+    """With the LightSet, a known light's pick probability is its unoccluded value's share
+    (independently: the summed closed forms), pmf() says inf for it (MIS weight 0 for rays
+    that find it there), and control() sums value and value x axis over the allowed ones."""
+    lights = [SphereLight(f"/S{i}", np.array([1.0, 2.0, 3.0]) * (i + 1), centre=np.array([i - 1.0, 2.0, 0.5 * i]),
+                          radius=0.1 + 0.05 * i) for i in range(3)]
+    lights.append(AreaLight("/R", np.ones(3), centre=np.array([0.0, 3.0, 0.0]), ex=np.array([0, 0, 0.2]),
+                            ey=np.array([0.3, 0, 0]), shape="rect"))          # emits along -Y, toward p
+    sampler = LightSampler(lights)
+    ls = LightSet(lights)
+    p = np.array([[0.2, 0.0, -0.1], [1.0, 1.0, 1.0]])
+    t = sampler.table(p, ls)
+    l0 = np.array([[_sphere_sh(q, s.centre, s.radius, s.radiance)[0].sum() * 4 * np.pi for s in lights[:3]]
+                   for q in p])
+    rest = 1.0 - t.table[:, 3]
+    np.testing.assert_allclose(t.table[:, :3], rest[:, None] * l0 / l0.sum(axis=1, keepdims=True), rtol=1e-12)
+    assert np.all(t.table[:, 3] > 0)
+    assert np.all(np.isinf(t.pmf(np.array([0, 1, 1]), np.array([0, 1, 2]))))
+    assert np.allclose(t.pmf(np.array([0, 1]), np.array([3, 3])), t.table[:, 3])
+    allowed = np.array([True, False, True, True])
+    c = t.control(allowed)
+    for row, q in enumerate(p):
+        r0 = sum(_sphere_sh(q, lights[j].centre, lights[j].radius, lights[j].radiance)[0] for j in (0, 2))
+        r1 = sum(np.outer(lights[j].radiance, _sphere_sh(q, lights[j].centre, lights[j].radius, 1.0)[1]) for j in (0, 2))
+        np.testing.assert_allclose(c[row, :3] / (4 * np.pi), r0, rtol=1e-12)
+        np.testing.assert_allclose(c[row, 3:].reshape(3, 3) / (2 * np.pi), r1, rtol=1e-12)

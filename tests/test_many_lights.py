@@ -1,12 +1,14 @@
-"""Many lights at the probe: several stratified light samples per direction sample stay
-unbiased (free-space lamps against their analytic L0 / L1) and refine the pick's strata."""
+"""Many lights at the probe: free-space lamps are exact (the control variate), half-shaded lamps
+stay unbiased for any control coefficient with several stratified light samples per direction
+sample (against the visible lamps' analytic L0 / L1), the pilot's visible share, and the
+lattice that refines the pick's strata."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
 from pxr import UsdLux
 
-from scenes import new_stage, place
+from scenes import material, new_stage, place, quad
 from usdlightvol import integrate, kernels
 from usdlightvol.integrate import ProbeIntegrator, _lattice
 from usdlightvol.scene import read_scene
@@ -46,24 +48,88 @@ def _lamps(n_side=6, radius=0.05, height=2.0, intensity=30.0):
     return st, np.array(centres)
 
 
-def test_several_probe_light_samples_are_unbiased():
+def _sphere_sh(pts, lamps, r=0.05):
+    """Each sphere (radiance L, half-angle t) unoccluded: L0 = L (1 - cos t) / 2 and
+    L1 = L sin^2 t / 2 toward it; (P, L) and (P, L, 3) per probe and lamp."""
+    d = lamps[None, :, :3] - pts[:, None, :]
+    dist = np.linalg.norm(d, axis=2)
+    sin2 = (r / dist) ** 2
+    L = lamps[None, :, 3]
+    return L * (1 - np.sqrt(1 - sin2)) / 2, (L * sin2 / 2)[:, :, None] * d / dist[:, :, None]
+
+
+def test_unshadowed_lamps_are_exact():
+    """Free space: the probe's control variate leaves nothing to sample, so the bake equals
+    the analytic sum (to rounding) with zero spread, whichever lamps were picked."""
     st, lamps = _lamps()
     scene = read_scene(st)
     pts = np.array([[0.1, 0.0, -0.3], [1.5, 1.2, 1.0], [-1.0, 1.7, 0.4]])
-    # analytic: each sphere (radiance L, half-angle theta) gives L0 = L (1 - cos) / 2 and
-    # L1 = L sin^2 / 2 along the axis toward it
-    r = 0.05
-    d = lamps[:, None, :3] - pts[None, :, :]
-    dist = np.linalg.norm(d, axis=2)
-    sin2 = (r / dist) ** 2
-    L = lamps[:, 3:4]
-    L0_ref = (L * (1 - np.sqrt(1 - sin2)) / 2).sum(axis=0)
-    L1_ref = ((L * sin2 / 2)[:, :, None] * d / dist[:, :, None]).sum(axis=0)
-    integ = ProbeIntegrator(scene, Tracer(scene.vertices, scene.triangles), 512, seed=2, threads=1)
-    assert integ.probe_light_samples == integrate.PROBE_LIGHT_SAMPLES > 1
+    l0, l1 = _sphere_sh(pts, lamps)
+    integ = ProbeIntegrator(scene, Tracer(scene.vertices, scene.triangles), 256, seed=2, threads=1)
     res = integ.run(pts - scene.origin, "/probe")
-    se0 = res.se_L0[:, 0]
-    assert np.all(np.abs(res.L0[:, 0] - L0_ref) <= 4 * se0 + 1e-9 * L0_ref)
-    se1 = res.se_L1[:, 0, :]
-    assert np.all(np.abs(res.L1[:, 0, :] - L1_ref) <= 4 * se1)
+    # (the lamps' radius and position are float32 attributes: 1e-6)
+    np.testing.assert_allclose(res.L0[:, 0], l0.sum(axis=1), rtol=1e-6)
+    np.testing.assert_allclose(res.L1[:, 0, :], l1.sum(axis=1), rtol=1e-6, atol=1e-9 * l0.sum())
+    assert np.all(res.se_L1 < 1e-9 * l0.sum())
+
+
+def _half_shaded():
+    """The lamps over a black plane at y = 1 covering x < 0, and probes below it that see
+    exactly the lamps whose segment crosses y = 1 at x > 0 (each with a margin of several lamp
+    radii), with the analytic L0, L1 of those."""
+    st, lamps = _lamps()
+    quad(st, "/Shade", (-50.0, 1.0, 0.0), 50.0, normal_axis=1, up=False, mat=material(st, "/Black", (0, 0, 0)))
+    pts = np.array([[0.5, 0.0, -0.3], [-0.2, 0.0, 0.4], [0.3, 0.5, 0.2]])
+    l0, l1 = _sphere_sh(pts, lamps)
+    f = (1.0 - pts[:, 1:2]) / (lamps[None, :, 1] - pts[:, 1:2])          # where the segment meets y = 1
+    cross = pts[:, 0:1] + f * (lamps[None, :, 0] - pts[:, 0:1])
+    assert np.all(np.abs(cross) > 0.05)
+    seen = cross > 0
+    assert np.all(seen.any(axis=1) & ~seen.all(axis=1))
+    return st, pts, (l0 * seen).sum(axis=1), (l1 * seen[:, :, None]).sum(axis=1)
+
+
+@pytest.mark.parametrize("beta", [None, 0.0, 0.5, 1.0])
+def test_shaded_lamps_are_unbiased_for_any_control_coefficient(monkeypatch, beta):
+    """Half the lamps hidden: several stratified light samples per direction sample (the
+    pilot saw shadow), with the pilot's coefficient or a fixed one, against the visible lamps'
+    analytic sum: 4 standard errors (L1's must be > 0) plus, for L0, one pick's share of the
+    unoccluded L0 (the stratified picks in the tree's spatial order can find the visible lamps
+    in the same number in every replicate, a spread of 0 around a count that is right only on
+    average)."""
+    st, pts, l0_ref, l1_ref = _half_shaded()
+    scene = read_scene(st)
+    integ = ProbeIntegrator(scene, Tracer(scene.vertices, scene.triangles), 2048, seed=3, threads=1)
+    assert integ.probe_light_samples == integrate.PROBE_LIGHT_SAMPLES > 1
+    _, lamps = _lamps()
+    one_pick = _sphere_sh(pts, lamps)[0].sum(axis=1) / (integrate.PROBE_LIGHT_SAMPLES * integ.per_replicate)
+    used = []
+    orig = integ._direct
+
+    def spy(o, ns, *args, **kw):
+        used.append(len(o))
+        return orig(o, ns, *args, **kw)
+
+    monkeypatch.setattr(integ, "_direct", spy)
+    if beta is not None:
+        monkeypatch.setattr(integ, "_visible_share", lambda pts, *a: np.full(len(pts), beta))
+    res = integ.run(pts - scene.origin, "/probe")
+    if beta is None or 0 < beta < 1:                    # shadow seen: several samples per direction
+        assert integrate.PROBE_LIGHT_SAMPLES * len(pts) * integ.samples in used
+    se0, se1 = res.se_L0[:, 0], res.se_L1[:, 0, :]
     assert np.all(se1 > 0)
+    assert np.all(np.abs(res.L0[:, 0] - l0_ref) <= 4 * se0 + one_pick)
+    assert np.all(np.abs(res.L1[:, 0, :] - l1_ref) <= 4 * se1)
+
+
+def test_pilot_measures_the_visible_share():
+    """The pilot's visible share of each probe's lamps against the analytic share of L0."""
+    st, pts, l0_ref, _ = _half_shaded()
+    scene = read_scene(st)
+    integ = ProbeIntegrator(scene, Tracer(scene.vertices, scene.triangles), 64, seed=0, threads=1)
+    p = pts - scene.origin
+    share = integ._visible_share(p, integ.sampler.table(p, integ.lightset), "/probe", np.random.default_rng(0))
+    _, lamps = _lamps()
+    total = _sphere_sh(pts, lamps)[0].sum(axis=1)
+    # PILOT_RAYS stratified picks by L0: the share is within a couple of strata of the truth
+    assert np.allclose(share, l0_ref / total, atol=3.0 / integrate.PILOT_RAYS)

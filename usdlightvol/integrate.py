@@ -46,9 +46,13 @@ QMC_DIMS = QMC_PER_VERTEX * (1 + QMC_BOUNCES)
 # Light samples per direction sample at the probe itself (its direct light is the largest term,
 # and with many lights one pick per sample leaves L1 noisy): PROBE_LIGHT_SAMPLES shadow-ray-only
 # samples once at least MANY_LIGHTS lights are sampled (their picks stratified over the probe's
-# pick table, see _lattice), else one.
+# pick table, see _lattice), else one; one also where the probe's control variate leaves
+# nothing to sample (every light known and unshadowed, see _probe_direct).
 PROBE_LIGHT_SAMPLES = 4
 MANY_LIGHTS = 16
+# The probe's control variate (see _probe_direct) takes its coefficient from this many shadow
+# rays per probe and chunk, apart from the estimate.
+PILOT_RAYS = 64
 # Multiple importance sampling on (the default).  False (the benchmark's "no MIS" rows): light
 # sampling alone for every light it can pick, rays that find such a light add nothing, rays that
 # find an emitter no light sample reaches (a constant dome) add all of it; also unbiased.
@@ -289,14 +293,9 @@ class ProbeIntegrator:
         npaths = len(p)
         c0 = np.zeros((npaths, 3))          # radiance along the primary direction (MIS-weighted)
         w0 = kernels.uniform_sphere(u[:, 0:2]) if kernels.active() else sampling.uniform_sphere(u[:, 0:2])
-        # the probe's light sample, MIS against its uniform direction sampling (pdf 1/4pi)
-        kl = self.probe_light_samples
-        # every sample of a probe shares its point: pick lights from each probe's own table
-        picker = (self.sampler.table(pts), np.repeat(np.arange(v), k * m))
-        val, wi = self._direct(p if kl == 1 else np.tile(p, (kl, 1)), None, _lattice(u[:, 2:5], kl, m), rng, receiver,
-                               kl, picker if kl == 1 else (picker[0], np.tile(picker[1], kl)))
-        direct0 = val.reshape(kl, npaths, 3).sum(axis=0) / kl
-        direct1 = (val[:, :, None] * wi[:, None, :]).reshape(kl, npaths, 3, 3).sum(axis=0) / kl
+        # the probe's light samples (see _probe_direct), picked from each probe's own table
+        picker = (self.sampler.table(pts, self.lightset), np.repeat(np.arange(v), k * m))
+        direct0, direct1, kl = self._probe_direct(pts, p, u, rng, receiver, m, picker)
         backface = np.zeros(npaths, bool)
         self._paths(p, w0, np.full(npaths, INV_4PI), receiver, rng, c0, backface, u, kl, picker)
         est = np.empty((npaths, 12))
@@ -338,30 +337,94 @@ class ProbeIntegrator:
         prim = np.asarray(link, np.int64)
         return np.where(prim >= 0, self.link_matrix[lidx, np.maximum(prim, 0)], True)
 
-    def _direct(self, o, ns, u3, rng, link, count=1, picker=None):
+    def _probe_direct(self, pts, p, u, rng, receiver, m, picker):
+        """Direct light at the probes pts (V, 3): light samples at the paths' points p (each
+        probe's paths in a row, numbers u (N, QMC_DIMS), m paths per replicate) picked from the
+        probes' PickTable (picker: table, row per path; several picks per direction sample are
+        stratified, see _lattice).  Returns (mean of L w / pdf (N, 3), of L w / pdf x w
+        (N, 3, 3)) over the kl samples per direction sample, and kl (the caller scales by
+        1/4pi and 1/2pi, and counts kl in its MIS weights).
+
+        Control variate (unbiased for any fixed beta): a light whose unoccluded contribution U
+        is known in closed form (PickTable.known: plain spheres seen from outside, points) is
+        light-sampled alone (no MIS there) and each of its samples adds value x (V - beta),
+        V its visibility, to beta U.  Unoccluded, that is exactly U whatever light was picked;
+        where a share v of the known light is visible, beta = v is the variance-optimal
+        coefficient for visibility independent of direction, so beta per probe is the visible
+        share measured by an independent pilot (_visible_share) and held fixed.  What is left
+        to sample is visibility: kl = self.probe_light_samples (PROBE_LIGHT_SAMPLES with many
+        lights) where the pilot saw a probe's known lights partly shadowed or the probe has
+        other lights, else 1."""
+        table, rows = picker
+        n = len(p)
+        allowed = self._allowed(np.arange(len(self.lights)), receiver)
+        control = table.control(allowed)                                   # (V, 12)
+        kl = self.probe_light_samples
+        beta = None
+        if np.any(control[:, :3] > 0):
+            beta = self._visible_share(pts, table, receiver, rng)         # (V,)
+            other = np.any((table.table > 0) & ~table.known & allowed[None, :])
+            shadowed = np.any((beta > 0) & (beta < 1))
+            if not (other or shadowed):
+                kl = 1
+        tile = (lambda a: a) if kl == 1 else (lambda a: np.tile(a, (kl,) + (1,) * (a.ndim - 1)))
+        val, wi, free, known = self._direct(tile(p), None, _lattice(u[:, 2:5], kl, m), rng, receiver, kl,
+                                            (table, tile(rows)), unshadowed=True)
+        base0 = base1 = 0.0
+        if beta is not None:
+            val = val - np.where(known, beta[tile(rows)], 0.0)[:, None] * free
+            base = (beta[:, None] * control)[rows]
+            base0, base1 = base[:, :3], base[:, 3:].reshape(n, 3, 3)
+        direct0 = val.reshape(kl, n, 3).sum(axis=0) / kl + base0
+        direct1 = (val[:, :, None] * wi[:, None, :]).reshape(kl, n, 3, 3).sum(axis=0) / kl + base1
+        return direct0, direct1, kl
+
+    def _visible_share(self, pts, table, receiver, rng) -> np.ndarray:
+        """(V,) visible share of each probe's (pts, V x 3) known lights (PickTable.known), from PILOT_RAYS
+        shadow rays per probe picked by the table (stratified) with their own random numbers:
+        sum of visible value / sum of value over the picks that named a known light (0 where
+        none did), clipped to [0, 1]."""
+        v = table.table.shape[0]
+        rows = np.repeat(np.arange(v), PILOT_RAYS)
+        u3 = rng.random((len(rows), 3))
+        u3[:, 0] = (np.tile(np.arange(PILOT_RAYS), v) + u3[:, 0]) / PILOT_RAYS
+        o = pts[rows]
+        val, _, free, known = self._direct(o, None, u3, rng, receiver, 1, (table, rows), unshadowed=True)
+        seen = np.where(known, val.sum(axis=1), 0.0).reshape(v, PILOT_RAYS).sum(axis=1)
+        full = np.where(known, free.sum(axis=1), 0.0).reshape(v, PILOT_RAYS).sum(axis=1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.clip(np.where(full > 0, seen / np.where(full > 0, full, 1.0), 0.0), 0.0, 1.0)
+
+    def _direct(self, o, ns, u3, rng, link, count=1, picker=None, unshadowed=False):
         """One light sample per point o: picks a light, samples it, weights it by MIS against
         the vertex's direction sampling (uniform sphere where ns is None, else cosine about ns;
         `count` light samples per direction sample at that vertex) and traces the shadow ray.
-        picker: (PickTable, row per point) to pick from instead of the light BVH.
+        picker: (PickTable, row per point) to pick from instead of the light BVH; the table's
+        known lights are light-sampled alone (MIS weight 1; PickTable.pmf says inf for them).
         Returns (Li w / (pick pdf) [x cos at a surface] (N, 3), the sampled unit directions
-        (N, 3)); 0 where blocked or invalid."""
+        (N, 3)); 0 where blocked or invalid.  With `unshadowed`, also the value each sample has
+        unoccluded (N, 3) and whether its light is a known one of the picker's table (N,)."""
         n = len(o)
         out = np.zeros((n, 3))
         if not self.lights or not n:
-            return out, np.zeros((n, 3))
+            return (out, np.zeros((n, 3))) + ((out.copy(), np.zeros(n, bool)) if unshadowed else ())
         if u3 is None:
             u3 = rng.random((n, 3))
         lidx, pick = picker[0].sample(picker[1], u3[:, 0]) if picker else self.sampler.sample(o, u3[:, 0], ns)
         ls = self.lightset.sample(lidx, o, u3[:, 1:3])
+        known = picker[0].known[picker[1], lidx] if picker else np.zeros(n, bool)
+        free = np.zeros((n, 3)) if unshadowed else None
         if kernels.active():
-            hittable = self.lightset.hittable[lidx] if self.mis else np.zeros(n, bool)
+            hittable = (self.lightset.hittable[lidx] & ~known) if self.mis else np.zeros(n, bool)
             idx, scale = kernels.nee_weights(_NO_NORMALS if ns is None else ns, ls.wi, ls.value, ls.pdf, pick,
                                              float(count), hittable, self._allowed(lidx, link))
             if len(idx):
+                if unshadowed:
+                    free[idx] = ls.value[idx] * scale[:, None]
                 keep = ~self.tracer.occluded(o[idx], ls.wi[idx], ls.dist[idx] - self.eps)
                 idx = idx[keep]
                 out[idx] = ls.value[idx] * scale[keep][:, None]
-            return out, ls.wi
+            return (out, ls.wi, free, known) if unshadowed else (out, ls.wi)
         if ns is None:
             cos = np.ones(n)
             pdf_dir = np.full(n, INV_4PI)
@@ -371,15 +434,17 @@ class ProbeIntegrator:
         live = (cos > 0) & np.any(ls.value > 0, axis=1) & (pick > 0) & self._allowed(lidx, link)
         idx = np.nonzero(live)[0]
         if not len(idx):
-            return out, ls.wi
+            return (out, ls.wi, free, known) if unshadowed else (out, ls.wi)
         li = lidx[idx]
-        w = np.where(self.lightset.hittable[li] & self.mis,
+        w = np.where(self.lightset.hittable[li] & ~known[idx] & self.mis,
                      sampling.power_heuristic(count * pick[idx] * ls.pdf[idx], pdf_dir[idx]), 1.0)
+        if unshadowed:
+            free[idx] = ls.value[idx] * (w * cos[idx] / pick[idx])[:, None]
         blocked = self.tracer.occluded(o[idx], ls.wi[idx], ls.dist[idx] - self.eps)
         keep = ~blocked
         idx, w = idx[keep], w[keep]
         out[idx] = ls.value[idx] * (w * cos[idx] / pick[idx])[:, None]
-        return out, ls.wi
+        return (out, ls.wi, free, known) if unshadowed else (out, ls.wi)
 
     def _paths(self, p, w0, pdf0, link0, rng, c0, backface, u=None, count0=1, picker0=None, normals0=None):
         """Trace paths from p along w0 (solid-angle pdf pdf0 per path), adding the radiance

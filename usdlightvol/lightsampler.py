@@ -104,6 +104,42 @@ class LightSet:
                 out[rows] = self.lights[li].pdf(p[rows], wi[rows])
         return out
 
+    def unoccluded(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """What each light's own sampling delivers at points (V, 3) without occlusion, where
+        that is known in closed form: (known (V, L) bool, value (V, L, 3), axis (V, L, 3)).
+        value is E[LightSample.value / pdf] (radiance x solid angle for a plain sphere seen
+        from outside, intensity / distance^2 for a plain point light) and axis the mean sampled
+        direction weighted by it (((1 + cos t) / 2) toward the centre for a sphere's uniform
+        cone of half-angle t; the direction itself for a point), so that value x (1, axis) is
+        the exact unoccluded integral of L (1, w) dw the light adds.  Other lights: known False."""
+        v, n = len(points), len(self.lights)
+        known = np.zeros((v, n), bool)
+        value = np.zeros((v, n, 3))
+        axis = np.zeros((v, n, 3))
+        for kind in (1, 2):
+            ids = np.nonzero(self.pack == kind)[0]
+            if not len(ids):
+                continue
+            d = self.centre[ids][None, :, :] - points[:, None, :]              # (V, I, 3)
+            dist = np.linalg.norm(d, axis=2)
+            safe = np.where(dist > 0, dist, 1.0)
+            unit = d / safe[:, :, None]
+            if kind == 1:
+                r = self.size[ids][None, :]
+                out = dist > r
+                s2 = np.minimum((r / safe) ** 2, 1.0)
+                omc = s2 / (1.0 + np.sqrt(1.0 - s2))                             # 1 - cos t, stable
+                solid = np.where(out, 2.0 * np.pi * omc, 0.0)
+                value[:, ids] = self.radiance[ids][None, :, :] * solid[:, :, None]
+                axis[:, ids] = unit * (1.0 - 0.5 * omc)[:, :, None]              # (1 + cos t) / 2
+                known[:, ids] = out
+            else:
+                r = np.maximum(dist, np.maximum(self.size[ids][None, :], 1e-300))
+                value[:, ids] = self.radiance[ids][None, :, :] / (r * r)[:, :, None]
+                axis[:, ids] = np.where(dist[:, :, None] > 0, unit, np.array([0.0, 0.0, 1.0]))
+                known[:, ids] = True
+        return known, value, axis
+
     def hit(self, idx: np.ndarray, o: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(t, radiance) of rays against light idx (each ray its own light)."""
         t = np.full(len(o), np.inf)
@@ -257,10 +293,13 @@ class LightSampler:
         return pt, pinf
 
     # -- exhaustive tables for few points with many samples each (the probes) -----------------
-    def table(self, points: np.ndarray) -> "PickTable":
+    def table(self, points: np.ndarray, lightset: LightSet | None = None) -> "PickTable":
         """Pick probabilities of every light at each of a few points (V, L), each light by its
         own importance there (the leaf importance and the infinite lights' weights, no tree):
-        pbrt-v4's ExhaustiveLightSampler, worth it where thousands of samples share a point."""
+        pbrt-v4's ExhaustiveLightSampler, worth it where thousands of samples share a point.
+        With `lightset` (the same lights), a light whose unoccluded contribution is known in
+        closed form (LightSet.unoccluded) is weighted by exactly that (summed over rgb) and
+        the table carries it (PickTable.known, .value, .axis) for the probe's control variate."""
         v = len(points)
         imp = np.zeros((v, self.n))
         fin = np.nonzero(self.leaf_node >= 0)[0]
@@ -269,10 +308,15 @@ class LightSampler:
             pp = np.repeat(points, len(fin), axis=0)
             imp[:, fin] = self._node_importance(np.tile(k, v), pp).reshape(v, len(fin))
         imp[:, self.inf_ids] = self.inf_weight[None, :]
+        known = value = axis = None
+        if lightset is not None:
+            known, value, axis = lightset.unoccluded(points)
+            known &= (imp > 0)                     # lights this sampler samples at all
+            imp = np.where(known, value.sum(axis=2), imp)
         if self.only >= 0:
             imp[:] = 0.0
             imp[:, self.only] = 1.0
-        return PickTable(imp, self.order)
+        return PickTable(imp, self.order, known, value, axis)
 
     # -- interface ----------------------------------------------------------------------------
     def sample(self, p: np.ndarray, u: np.ndarray, nrm: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -356,9 +400,15 @@ class LightSampler:
 
 class PickTable:
     """Discrete pick distributions, one row per point: sample(rows, u), pmf(rows, idx).  The
-    cumulative distribution runs over the lights in `order`."""
+    cumulative distribution runs over the lights in `order`.
 
-    def __init__(self, importance: np.ndarray, order: np.ndarray | None = None):
+    Optionally (LightSampler.table with a LightSet) per row and light: `known` (V, L) bool,
+    the light's unoccluded `value` (V, L, 3) and mean direction `axis` (V, L, 3)
+    (LightSet.unoccluded).  Known lights are light-sampled alone at that point: pmf() reports
+    them as inf, so the power heuristic gives radiance a ray finds on them weight 0 there."""
+
+    def __init__(self, importance: np.ndarray, order: np.ndarray | None = None, known: np.ndarray | None = None,
+                 value: np.ndarray | None = None, axis: np.ndarray | None = None):
         imp = np.clip(np.nan_to_num(importance), 0.0, None)
         tot = imp.sum(axis=1, keepdims=True)
         self.table = np.where(tot > 0, imp / np.where(tot > 0, tot, 1.0), 0.0)
@@ -368,8 +418,13 @@ class PickTable:
         cdf[:, -1] = np.where(tot[:, 0] > 0, 1.0, 0.0)
         self._flat = (cdf + 2.0 * np.arange(len(cdf))[:, None]).ravel()
         self._cdf = cdf
+        self.known = np.zeros(imp.shape, bool) if known is None else (np.asarray(known, bool) & (self.table > 0))
+        self.value = value
+        self.axis = axis
+        self._pmf = np.where(self.known, np.inf, self.table) if self.known.any() else self.table
 
     def sample(self, rows: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(light index, its pick probability) per row for numbers u in [0, 1)."""
         if kernels.active():
             return kernels.table_pick(self._cdf, self.table, self.order, np.asarray(rows, np.int64),
                                       np.asarray(u, np.float64))
@@ -381,4 +436,18 @@ class PickTable:
         return idx, self.table[rows, idx]
 
     def pmf(self, rows: np.ndarray, idx: np.ndarray) -> np.ndarray:
-        return self.table[rows, idx]
+        """Pick probability of light idx at rows for MIS: inf for the known (light-sampled
+        alone) lights."""
+        return self._pmf[rows, idx]
+
+    def control(self, allowed: np.ndarray) -> np.ndarray:
+        """(V, 12) unoccluded sum over the known lights that `allowed` (L,) bool lets through:
+        L0-like value (rgb) then value x axis ([channel, axis]), in LightSample.value units."""
+        v = self.table.shape[0]
+        out = np.zeros((v, 12))
+        if self.value is None:
+            return out
+        w = (self.known & allowed[None, :]).astype(np.float64)
+        out[:, :3] = np.einsum("vl,vlc->vc", w, self.value)
+        out[:, 3:] = np.einsum("vl,vlc,vlk->vck", w, self.value, self.axis).reshape(v, 9)
+        return out

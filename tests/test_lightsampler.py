@@ -204,3 +204,108 @@ def test_probe_table_weights_known_lights_by_their_value_and_hides_them_from_mis
         r1 = sum(np.outer(lights[j].radiance, _sphere_sh(q, lights[j].centre, lights[j].radius, 1.0)[1]) for j in (0, 2))
         np.testing.assert_allclose(c[row, :3] / (4 * np.pi), r0, rtol=1e-12)
         np.testing.assert_allclose(c[row, 3:].reshape(3, 3) / (2 * np.pi), r1, rtol=1e-12)
+
+
+# -- per-cell tables at surface points ---------------------------------------------------------
+from usdlightvol import kernels, lightsampler  # noqa: E402
+from usdlightvol.lightsampler import CellTables, cell_importance, surface_cell_size  # noqa: E402
+from usdlightvol.trace import Tracer  # noqa: E402
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_cell_table_picks_chi_square_against_pmf(compiled):
+    """Surface points with a cell size: picks against pmf() (chi-square), pmfs summing to 1
+    over the lights, the pick's own pmf reported, and 0 only for a one-sided planar emitter the
+    point is behind."""
+    saved = kernels.ENABLED
+    kernels.ENABLED = compiled and kernels.COMPILED
+    try:
+        lights = _lights()
+        sampler = LightSampler(lights, cell_size=0.5)
+        assert sampler.cells is not None
+        n = 100_000
+        for p, nrm in zip(POINTS, NORMALS):
+            pp, nn = np.tile(p, (n, 1)), np.tile(nrm, (n, 1))
+            idx, pmf = sampler.sample(pp, np.random.default_rng(2).random(n), nn)
+            every = sampler.pmf(pp[:len(lights)], np.arange(len(lights)), nn[:len(lights)])
+            assert every.sum() == pytest.approx(1.0, abs=1e-12)
+            np.testing.assert_allclose(pmf, every[idx], rtol=1e-12)
+            counts = np.bincount(idx, minlength=len(lights))
+            expected = every * n
+            keep = expected > 5
+            assert counts[~keep].sum() <= max(5, 3 * expected[~keep].sum())
+            chi2 = ((counts[keep] - expected[keep]) ** 2 / expected[keep]).sum()
+            assert stats.chi2.sf(chi2, keep.sum() - 1) > 1e-3
+            for light, q in zip(lights, every):
+                if q == 0:
+                    assert light.kind == "area" and (p - light.centre) @ light.normal <= 0, light.path
+    finally:
+        kernels.ENABLED = saved
+
+
+def test_cell_tables_compiled_and_numpy_agree():
+    lights = _lights()
+    sampler = LightSampler(lights, cell_size=0.7)
+    rng = np.random.default_rng(3)
+    p = rng.uniform(-4, 4, (3000, 3))
+    nrm = rng.normal(size=(3000, 3))
+    nrm /= np.linalg.norm(nrm, axis=1)[:, None]
+    u = rng.random(3000)
+    other = rng.integers(0, len(lights), 3000)
+    out = []
+    for flag in (True, False):
+        kernels.ENABLED = flag and kernels.COMPILED
+        try:
+            idx, pmf = sampler.sample(p, u, nrm)
+            out.append((idx, pmf, sampler.pmf(p, other, nrm)))
+        finally:
+            kernels.ENABLED = kernels.COMPILED
+    np.testing.assert_array_equal(out[0][0], out[1][0])
+    np.testing.assert_allclose(out[0][1], out[1][1], rtol=1e-9)
+    np.testing.assert_allclose(out[0][2], out[1][2], rtol=1e-9, atol=1e-300)
+
+
+def test_cell_importance_by_hand():
+    """One cell (edge h, centre 0, normals bin +Y) and sphere lights of weight W, radius r:
+    straight above, W / (d^2 + 3/4 h^2 + r^2); level with the cell, that times share x the
+    cosine of 90 degrees less delta (the light's and the cell's half-angle) plus (1 - share) x
+    the cosine of 90 degrees less the bin's half-angle (acos 1/sqrt 3) and delta; far below,
+    that times CELL_EPS."""
+    h, r, w, d = 0.2, 0.05, 3.0, 4.0
+    half = np.sqrt(3) / 2 * h
+    base = w / (d * d + half * half + r * r)
+    lc = np.array([[0, d, 0], [d, 0, 0], [0, -d, 0]], float)
+    for compiled in (True, False):
+        fn = kernels.cell_importance if compiled and kernels.COMPILED else cell_importance
+        args = (np.zeros((1, 3)), np.array([2]), h, lc, np.full(3, r), np.full(3, w), np.zeros((3, 3)),
+                np.zeros(3, bool), lightsampler.CELL_EPS, lightsampler.CELL_AXIS_SHARE)
+        imp = fn(*args)[0]
+        delta = np.arcsin((r + half) / d)
+        share = lightsampler.CELL_AXIS_SHARE
+        level = share * np.cos(np.pi / 2 - delta) + (1 - share) * np.cos(np.pi / 2 - np.arccos(1 / np.sqrt(3)) - delta)
+        np.testing.assert_allclose(imp, base * np.array([1.0, level, lightsampler.CELL_EPS]), rtol=1e-12)
+
+
+def test_cell_tables_leave_far_points_to_the_tree():
+    lights = _lights()
+    sampler = LightSampler(lights, cell_size=0.5)
+    tree = LightSampler(lights)
+    far = np.array([[0.5 * lightsampler.CELL_RANGE + 1.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
+    nrm = np.array([[0, 1.0, 0], [0, 1.0, 0]])
+    assert sampler.cells.covers(far).tolist() == [False, True]
+    ids = np.array([0, 0])
+    got = sampler.pmf(far, ids, nrm)
+    assert got[0] == tree.pmf(far[:1], ids[:1], nrm[:1])[0]
+    assert got[1] == sampler.cells.pmf(far[1:], ids[1:], nrm[1:])[0]
+
+
+def test_surface_cell_size_from_the_lights_surroundings():
+    """16 lamps 2 m over a wide floor: from each, 5 of the 14 directions find the floor (down at
+    2 - r, four diagonals at 2 sqrt 3 - r): the median gap is 2 sqrt 3 - r."""
+    lamps = [SphereLight(f"/S{i}", np.ones(3), centre=np.array([i % 4 * 0.1, 2.0, i // 4 * 0.1]), radius=0.01)
+             for i in range(16)]
+    floor = Tracer(np.array([[-50, 0, -50], [50, 0, -50], [50, 0, 50], [-50, 0, 50]], float),
+                   np.array([[0, 2, 1], [0, 3, 2]]))
+    assert surface_cell_size(lamps, floor) == pytest.approx(lightsampler.CELL_FRACTION * (2 * np.sqrt(3) - 0.01))
+    assert surface_cell_size(lamps[:lightsampler.CELL_TABLE_MIN_LIGHTS - 1], floor) is None
+    assert surface_cell_size(lamps, Tracer(np.zeros((0, 3)), np.zeros((0, 3), np.int64))) is None

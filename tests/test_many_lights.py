@@ -133,3 +133,39 @@ def test_pilot_measures_the_visible_share():
     total = _sphere_sh(pts, lamps)[0].sum(axis=1)
     # PILOT_RAYS stratified picks by L0: the share is within a couple of strata of the truth
     assert np.allclose(share, l0_ref / total, atol=3.0 / integrate.PILOT_RAYS)
+
+
+@pytest.mark.parametrize("cells", [True, False])
+def test_lamps_over_a_floor_against_quadrature(monkeypatch, cells):
+    """36 lamps over a grey floor, the floor's light picked from cell tables (or the tree):
+    the probes' L0 and L1 against the lamps' analytic sum plus the floor's single bounce by
+    quadrature (its irradiance from each sphere, wholly above its horizon, is
+    pi L sin^2 t cos; nothing else is there to bounce from), within 4 standard errors + 0.1%."""
+    st, lamps = _lamps()
+    rho = 0.5
+    quad(st, "/Floor", (0, 0, 0), 4.0, normal_axis=1, up=True, mat=material(st, "/G", (rho,) * 3))
+    scene = read_scene(st)
+    if not cells:
+        monkeypatch.setattr(integrate, "surface_cell_size", lambda *a: None)
+    pts = np.array([[0.3, 0.5, -0.2], [1.8, 1.0, 0.9], [-2.5, 1.5, 3.0]])
+    integ = ProbeIntegrator(scene, Tracer(scene.vertices, scene.triangles), 2048, seed=4, threads=1)
+    assert (integ.sampler.cells is not None) == cells
+    res = integ.run(pts - scene.origin, "/probe")
+    k, r = 400, 0.05
+    s = (np.arange(k) + 0.5) / k * 8 - 4
+    X, Z = np.meshgrid(s, s)
+    x = np.stack([X.ravel(), np.zeros(X.size), Z.ravel()], 1)
+    v = lamps[None, :, :3] - x[:, None, :]
+    dist = np.linalg.norm(v, axis=2)
+    e = (np.pi * lamps[None, :, 3] * (r / dist) ** 2 * v[:, :, 1] / dist).sum(axis=1)   # irradiance
+    lo = rho / np.pi * e
+    l0, l1 = _sphere_sh(pts, lamps)
+    for i, p in enumerate(pts):
+        w = x - p
+        dw = np.linalg.norm(w, axis=1)
+        solid = p[1] / dw * (8 / k) ** 2 / dw ** 2
+        ref0 = l0[i].sum() + (lo * solid).sum() / (4 * np.pi)
+        ref1 = l1[i].sum(axis=0) + (lo[:, None] * solid[:, None] * w / dw[:, None]).sum(axis=0) / (2 * np.pi)
+        assert abs(res.L0[i, 0] - ref0) <= 4 * res.se_L0[i, 0] + 1e-3 * ref0
+        assert np.all(np.abs(res.L1[i, 0] - ref1) <= 4 * res.se_L1[i, 0] + 1e-3 * ref0)
+        assert res.se_L0[i, 0] > 0

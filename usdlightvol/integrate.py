@@ -28,7 +28,7 @@ import numpy as np
 from . import kernels, sampling, stopping, validity
 from .emitters import emissive_lights
 from .lighthits import LightHits
-from .lightsampler import LightSampler, LightSet
+from .lightsampler import LightSampler, LightSet, surface_cell_size
 from .scene import Scene
 from .sequence import ProbeSequence
 from .trace import Tracer, offset_along
@@ -136,7 +136,7 @@ class ProbeIntegrator:
             if light.kind == "dome":
                 _ = light.map
         self.lightset = LightSet(self.lights)
-        self.sampler = LightSampler(self.lights)
+        self.sampler = LightSampler(self.lights, surface_cell_size(self.lights, tracer))
         n_sampled = sum(1 for light in self.lights if light.light_sampled)
         self.probe_light_samples = PROBE_LIGHT_SAMPLES if n_sampled >= MANY_LIGHTS else 1
         self.light_hits = LightHits(self.lightset)

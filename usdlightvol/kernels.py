@@ -617,3 +617,93 @@ def bvh_pmf(p, nrm, lid, root, centre, radius, weight, left, right, leaf, lnorma
             prob *= 0.0 if t <= 0 else q
         out[i] = prob
     return out
+
+
+# -- per-cell pick tables at surfaces (lightsampler.CellTables) -------------------------------
+@_njit
+def _cos_past(c, s, cb, sb):
+    """cos(max(theta - beta, 0)) clipped at 0, from cos/sin of theta and of beta (both in [0, pi])."""
+    if c >= cb:
+        return 1.0
+    return max(c * cb + s * sb, 0.0)
+
+
+@_njit
+def cell_importance(centres, bins, cell, lc, lr, lw, ln, planar, eps, axis_share):
+    """lightsampler.cell_importance compiled: (C, L) importance of lights at cells of edge
+    `cell` (centres (C, 3), normal bins (C,): 2 x dominant axis + (its sign < 0)); eps the
+    floor of the cosine terms' product, axis_share the share of the cosine about the bin's axis."""
+    nc = centres.shape[0]
+    nl = lc.shape[0]
+    out = np.zeros((nc, nl))
+    half = 0.5 * math.sqrt(3.0) * cell
+    ca, sa = 1.0 / math.sqrt(3.0), math.sqrt(2.0 / 3.0)          # the bin's half-angle
+    for c in range(nc):
+        cx, cy, cz = centres[c, 0], centres[c, 1], centres[c, 2]
+        ax = bins[c] // 2
+        sg = -1.0 if bins[c] % 2 == 1 else 1.0
+        for j in range(nl):
+            dx, dy, dz = lc[j, 0] - cx, lc[j, 1] - cy, lc[j, 2] - cz
+            dist2 = dx * dx + dy * dy + dz * dz
+            base = lw[j] / (dist2 + half * half + lr[j] * lr[j])
+            reach = lr[j] + half
+            recv = 1.0
+            emit = 1.0
+            if dist2 > reach * reach:
+                dist = math.sqrt(dist2)
+                sd = reach / dist
+                cd = math.sqrt(1.0 - sd * sd)
+                da = dx if ax == 0 else (dy if ax == 1 else dz)
+                ct = min(max(sg * da / dist, -1.0), 1.0)
+                st = math.sqrt(max(1.0 - ct * ct, 0.0))
+                along = _cos_past(ct, st, cd, sd)
+                cw, sw = ca * cd - sa * sd, sa * cd + ca * sd           # the bin's half-angle + delta
+                cone = 1.0 if sw < 0 else _cos_past(ct, st, cw, sw)
+                recv = axis_share * along + (1.0 - axis_share) * cone
+                if planar[j]:
+                    cp = min(max(-(dx * ln[j, 0] + dy * ln[j, 1] + dz * ln[j, 2]) / dist, -1.0), 1.0)
+                    emit = _cos_past(cp, math.sqrt(max(1.0 - cp * cp, 0.0)), cd, sd)
+            imp = base * max(recv * emit, eps)
+            if planar[j]:
+                off = lc[j, 0] * ln[j, 0] + lc[j, 1] * ln[j, 1] + lc[j, 2] * ln[j, 2]
+                behind = True
+                for k in range(8):
+                    px = cx + cell * (0.5 if k & 4 else -0.5)
+                    py = cy + cell * (0.5 if k & 2 else -0.5)
+                    pz = cz + cell * (0.5 if k & 1 else -0.5)
+                    if px * ln[j, 0] + py * ln[j, 1] + pz * ln[j, 2] - off > 0:
+                        behind = False
+                        break
+                if behind:
+                    imp = 0.0
+            out[c, j] = imp
+    return out
+
+
+@_njit
+def cell_tables(centres, bins, cell, lc, lr, lw, ln, planar, eps, axis_share, fin, n, inf_ids, inf_weight, order):
+    """CellTables' rows in one pass: importance of the finite lights fin (cell_importance) and
+    the infinite lights' weights, normalised per row into (table (C, n) pmfs, cdf (C, n + 1)
+    over the lights in `order`, its last entry 1, or 0 for a row without any weight)."""
+    imp = cell_importance(centres, bins, cell, lc, lr, lw, ln, planar, eps, axis_share)
+    nc = centres.shape[0]
+    table = np.zeros((nc, n))
+    cdf = np.zeros((nc, n + 1))
+    for c in range(nc):
+        tot = 0.0
+        for j in range(fin.shape[0]):
+            v = imp[c, j]
+            table[c, fin[j]] = v
+            tot += v
+        for j in range(inf_ids.shape[0]):
+            table[c, inf_ids[j]] = inf_weight[j]
+            tot += inf_weight[j]
+        if tot > 0:
+            acc = 0.0
+            for j in range(n):
+                table[c, j] /= tot
+            for k in range(n):
+                acc += table[c, order[k]]
+                cdf[c, k + 1] = acc
+            cdf[c, n] = 1.0
+    return table, cdf

@@ -6,7 +6,10 @@ as arrays (a thousand lamps cost what one does); other lights one by one over th
 that name them.
 
 `LightSampler` picks one light per point from a light BVH evaluated at that very point (see
-the class).  `sample(p, u)` returns the index and its probability (pmf; 0 when no light is to
+the class); at surface points (a receiver normal given) of a scene with up to
+CELL_TABLE_MAX_LIGHTS lights it picks from `CellTables` instead: every light's importance at
+the point's cell of a grid and its normal's bin, which follows the lights' actual spread far
+better than the tree's conservative bounds of large nodes.  `sample(p, u)` returns the index and its probability (pmf; 0 when no light is to
 be sampled there); `pmf(p, index)` the probability of a given index, so MIS and the
 estimator divide by the probability actually used.  The estimator stays unbiased as long as
 every light that can reach p has a non-zero probability there: importances are never 0
@@ -22,6 +25,25 @@ from .lights import Light, LightSample, PointLight, SphereLight, point_geometry,
 
 
 _NONE = np.zeros((0, 3))       # kernels: no receiver normals (a probe)
+# Surface points pick from per-cell tables (CellTables) when there are at least MIN and at most
+# MAX lights to sample (a table row holds every light; with fewer the tree's leaves are close to
+# exact already); cells are CELL_FRACTION of the typical distance
+# from the lights to the surfaces around them, and at least CELL_MIN_FRACTION of the lights'
+# extent (which bounds the tables' cost: cells x lights per batch; surface_cell_size); the
+# receiver's cosine is CELL_AXIS_SHARE that about its normal bin's axis and the rest a bound
+# over the bin's cone of normals; a light's table weight is at least CELL_EPS of its weight
+# without the cosine terms (never 0 unless it is a one-sided planar emitter behind the whole
+# cell).
+CELL_TABLE_MIN_LIGHTS = 16
+CELL_TABLE_MAX_LIGHTS = 2048
+CELL_FRACTION = 0.125
+CELL_MIN_FRACTION = 1.0 / 32
+CELL_EPS = 1e-3
+CELL_AXIS_SHARE = 0.75
+CELL_RANGE = 1 << 18           # cells per axis each side of the origin (19 bits a coordinate in the key)
+_DIRS = np.array([[x, y, z] for x in (-1, 0, 1) for y in (-1, 0, 1) for z in (-1, 0, 1)
+                  if (x, y, z) != (0, 0, 0) and (abs(x) + abs(y) + abs(z)) in (1, 3)], np.float64)
+_DIRS /= np.linalg.norm(_DIRS, axis=1)[:, None]       # the 6 axes and 8 diagonals
 
 
 class LightSet:
@@ -168,7 +190,9 @@ class LightSampler:
     point then sum to less than 1, and that sample adds nothing, which is exact since those
     lights add nothing either."""
 
-    def __init__(self, lights: list[Light]):
+    def __init__(self, lights: list[Light], cell_size: float | None = None):
+        """cell_size: the edge of CellTables' cells (stage units) for surface points, or None
+        for the tree everywhere (surface_cell_size gives one for a scene)."""
         self.n = len(lights)
         sampled = np.array([bool(light.light_sampled) for light in lights], bool)
         # exactly one light to sample: always it (where it cannot reach, it adds 0 anyway)
@@ -242,6 +266,11 @@ class LightSampler:
         for i, path in paths.items():
             for lvl, (k, side) in enumerate(path):
                 self.path_node[i, lvl], self.path_side[i, lvl] = k, side
+        self.cells = None
+        if (cell_size is not None and cell_size > 0 and self.only < 0 and len(finite) >= 2
+                and CELL_TABLE_MIN_LIGHTS <= sampled.sum() <= CELL_TABLE_MAX_LIGHTS):
+            self.cells = CellTables(float(cell_size), centre, radius, weight, self.normal, self.planar,
+                                    self.inf_ids, self.inf_weight, self.order)
 
     def _arrays(self) -> tuple:
         """The tree as the arrays kernels.bvh_sample / bvh_pmf take."""
@@ -329,6 +358,22 @@ class LightSampler:
             return idx + self.only, pmf + 1.0
         if not self.n:
             return idx, pmf
+        if nrm is not None and self.cells is not None:
+            inside = self.cells.covers(p)
+            if inside.all():
+                return self.cells.sample(p, u, nrm)
+            if inside.any():
+                rest = ~inside
+                idx[inside], pmf[inside] = self.cells.sample(p[inside], np.asarray(u)[inside], nrm[inside])
+                idx[rest], pmf[rest] = self._tree_sample(p[rest], np.asarray(u)[rest], nrm[rest])
+                return idx, pmf
+        return self._tree_sample(p, u, nrm)
+
+    def _tree_sample(self, p, u, nrm):
+        """sample() by the light BVH."""
+        n = len(p)
+        idx = np.zeros(n, np.int64)
+        pmf = np.zeros(n)
         if kernels.active():
             return kernels.bvh_sample(np.ascontiguousarray(p, np.float64), _NONE if nrm is None else nrm,
                                       np.asarray(u, np.float64), *self._arrays())
@@ -373,6 +418,21 @@ class LightSampler:
             return np.where(idx == self.only, 1.0, 0.0)
         if not self.n:
             return out
+        if nrm is not None and self.cells is not None:
+            inside = self.cells.covers(p)
+            if inside.all():
+                return self.cells.pmf(p, idx, nrm)
+            if inside.any():
+                rest = ~inside
+                out[inside] = self.cells.pmf(p[inside], np.asarray(idx)[inside], nrm[inside])
+                out[rest] = self._tree_pmf(p[rest], np.asarray(idx)[rest], nrm[rest])
+                return out
+        return self._tree_pmf(p, idx, nrm)
+
+    def _tree_pmf(self, p, idx, nrm):
+        """pmf() by the light BVH."""
+        n = len(p)
+        out = np.zeros(n)
         if kernels.active():
             return kernels.bvh_pmf(np.ascontiguousarray(p, np.float64), _NONE if nrm is None else nrm,
                                    np.asarray(idx, np.int64), *self._arrays(), self.leaf_node, self.infinite,
@@ -398,6 +458,114 @@ class LightSampler:
         return out
 
 
+class CellTables:
+    """Pick tables for surface points by cell: space is cut into cubes of edge `cell` and
+    normals into 6 bins (the dominant axis and its sign); a point's row holds every light's
+    importance at its cell's centre c for its bin (cell_importance), normalised.  Each light:
+    W / (|l - c|^2 + s^2) (W its tree weight, s^2 = 3/4 cell^2 + its radius^2, a smooth
+    stand-in for the distance over the cell) times a bound of the receiver's cosine over the
+    bin's cone of normals (half-angle acos(1/sqrt 3)) widened by the angle the light and the
+    cell subtend, times for a one-sided planar emitter a bound of its emission cosine widened
+    the same way; at least CELL_EPS of the light's weight without those bounds, and 0 only for
+    a one-sided planar emitter behind every corner of the cell (it lights nothing there).
+    Infinite lights weigh their tree weight.  Tables are rebuilt per call for the cells its
+    points name (sample and pmf agree exactly: the same cell gives the same row), so there is no
+    shared state between threads.  Points beyond CELL_RANGE cells are not covered (covers())."""
+
+    def __init__(self, cell: float, centre: np.ndarray, radius: np.ndarray, weight: np.ndarray, normal: np.ndarray,
+                 planar: np.ndarray, inf_ids: np.ndarray, inf_weight: np.ndarray, order: np.ndarray):
+        self.cell = cell
+        self.centre, self.radius, self.weight = centre, radius, weight
+        self.normal, self.planar = normal, planar.astype(bool)
+        self.inf_ids, self.inf_weight = inf_ids, inf_weight
+        self.order = order
+        self.fin = np.nonzero(weight > 0)[0]
+
+    def covers(self, p: np.ndarray) -> np.ndarray:
+        """(N,) the point lies in a cell the tables key (|coordinate| < CELL_RANGE cells)."""
+        q = np.floor(np.asarray(p) / self.cell)
+        return np.all(np.abs(q) < CELL_RANGE, axis=1)
+
+    def _rows(self, p: np.ndarray, nrm: np.ndarray) -> tuple[np.ndarray, PickTable]:
+        """(row per point, the PickTable of the cells and bins the points name)."""
+        q = np.floor(p / self.cell).astype(np.int64) + CELL_RANGE
+        a = np.argmax(np.abs(nrm), axis=1)
+        b = 2 * a + (nrm[np.arange(len(nrm)), a] < 0)
+        key = ((q[:, 0] * (2 * CELL_RANGE) + q[:, 1]) * (2 * CELL_RANGE) + q[:, 2]) * 8 + b
+        keys, row = np.unique(key, return_inverse=True)
+        cb = keys % 8
+        k = keys // 8
+        cq = np.stack([k // (2 * CELL_RANGE) ** 2, (k // (2 * CELL_RANGE)) % (2 * CELL_RANGE), k % (2 * CELL_RANGE)],
+                      axis=1) - CELL_RANGE
+        centres = (cq + 0.5) * self.cell
+        n = len(self.weight)
+        fin = self.fin
+        if kernels.active():
+            table, cdf = kernels.cell_tables(centres, cb.astype(np.int64), self.cell, self.centre[fin], self.radius[fin],
+                                             self.weight[fin], self.normal[fin], self.planar[fin], CELL_EPS,
+                                             CELL_AXIS_SHARE, fin, n, self.inf_ids, self.inf_weight, self.order)
+            return row.reshape(-1), PickTable.from_rows(table, cdf, self.order)
+        imp = np.zeros((len(keys), n))
+        if len(fin):
+            imp[:, fin] = cell_importance(centres, cb.astype(np.int64), self.cell, self.centre[fin], self.radius[fin],
+                                          self.weight[fin], self.normal[fin], self.planar[fin], CELL_EPS,
+                                          CELL_AXIS_SHARE)
+        imp[:, self.inf_ids] = self.inf_weight[None, :]
+        return row.reshape(-1), PickTable(imp, self.order)
+
+    def sample(self, p: np.ndarray, u: np.ndarray, nrm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(light index, pick probability) per point."""
+        rows, table = self._rows(p, nrm)
+        return table.sample(rows, np.asarray(u, np.float64))
+
+    def pmf(self, p: np.ndarray, idx: np.ndarray, nrm: np.ndarray) -> np.ndarray:
+        """(N,) pick probability of light idx at each point."""
+        rows, table = self._rows(p, nrm)
+        return table.pmf(rows, np.asarray(idx, np.int64))
+
+
+_BIN_AXES = np.array([[1.0, 0, 0], [-1.0, 0, 0], [0, 1.0, 0], [0, -1.0, 0], [0, 0, 1.0], [0, 0, -1.0]])
+_CORNERS = np.array([[x, y, z] for x in (-0.5, 0.5) for y in (-0.5, 0.5) for z in (-0.5, 0.5)])
+
+
+def _cos_past(c, s, cb, sb):
+    """cos(max(theta - beta, 0)) clipped at 0, from cos/sin of theta and of beta (both in [0, pi])."""
+    return np.where(c >= cb, 1.0, np.maximum(c * cb + s * sb, 0.0))
+
+
+def cell_importance(centres: np.ndarray, bins: np.ndarray, cell: float, lc: np.ndarray, lr: np.ndarray, lw: np.ndarray,
+                    ln: np.ndarray, planar: np.ndarray, eps: float = CELL_EPS,
+                    axis_share: float = CELL_AXIS_SHARE) -> np.ndarray:
+    """(C, L) CellTables importance of lights (centres lc, radii lr, weights lw, planar
+    emitters' normals ln) at cells (centres (C, 3), normal bins (C,)) of edge `cell`.  The
+    angles as cosines: delta the half-angle of the light's radius plus the cell's half-diagonal
+    seen from the cell's centre; 'past' bounds are cos(max(angle - widening, 0)), 0 beyond 90
+    degrees; the bin's half-angle has cosine 1/sqrt(3)."""
+    half = 0.5 * np.sqrt(3.0) * cell
+    d = lc[None, :, :] - centres[:, None, :]                       # cell -> light
+    dist2 = np.einsum("cli,cli->cl", d, d)
+    base = lw[None, :] / (dist2 + half * half + lr[None, :] ** 2)
+    reach = lr[None, :] + half
+    far = dist2 > reach * reach
+    dist = np.sqrt(np.where(far, dist2, 1.0))
+    sd = np.where(far, reach / dist, 0.0)
+    cd = np.sqrt(1.0 - sd * sd)
+    ct = np.clip(np.einsum("cli,ci->cl", d, _BIN_AXES[bins]) / dist, -1.0, 1.0)
+    st = np.sqrt(np.maximum(1.0 - ct * ct, 0.0))
+    along = _cos_past(ct, st, cd, sd)
+    ca, sa = 1.0 / np.sqrt(3.0), np.sqrt(2.0 / 3.0)
+    cw, sw = ca * cd - sa * sd, sa * cd + ca * sd
+    cone = np.where(sw < 0, 1.0, _cos_past(ct, st, cw, sw))
+    recv = np.where(far, axis_share * along + (1.0 - axis_share) * cone, 1.0)
+    cp = np.clip(-np.einsum("cli,li->cl", d, ln) / dist, -1.0, 1.0)
+    emit = np.where(far & planar[None, :], _cos_past(cp, np.sqrt(np.maximum(1.0 - cp * cp, 0.0)), cd, sd), 1.0)
+    imp = base * np.maximum(recv * emit, eps)
+    corners = centres[:, None, :] + cell * _CORNERS[None, :, :]          # (C, 8, 3)
+    side = np.einsum("cki,li->clk", corners, ln) - np.einsum("li,li->l", lc, ln)[None, :, None]
+    behind = planar[None, :] & np.all(side <= 0, axis=2)
+    return np.where(behind, 0.0, imp)
+
+
 class PickTable:
     """Discrete pick distributions, one row per point: sample(rows, u), pmf(rows, idx).  The
     cumulative distribution runs over the lights in `order`.
@@ -416,12 +584,22 @@ class PickTable:
         self.order = np.arange(self.n) if order is None else np.asarray(order, np.int64)
         cdf = np.concatenate([np.zeros((len(imp), 1)), np.cumsum(self.table[:, self.order], axis=1)], axis=1)
         cdf[:, -1] = np.where(tot[:, 0] > 0, 1.0, 0.0)
-        self._flat = (cdf + 2.0 * np.arange(len(cdf))[:, None]).ravel()
         self._cdf = cdf
         self.known = np.zeros(imp.shape, bool) if known is None else (np.asarray(known, bool) & (self.table > 0))
         self.value = value
         self.axis = axis
         self._pmf = np.where(self.known, np.inf, self.table) if self.known.any() else self.table
+
+    @classmethod
+    def from_rows(cls, table: np.ndarray, cdf: np.ndarray, order: np.ndarray) -> "PickTable":
+        """A table from rows already normalised (pmfs (V, L)) and their cdf (V, L + 1) in `order`."""
+        self = cls.__new__(cls)
+        self.table, self._cdf, self.order = table, cdf, order
+        self.n = table.shape[1]
+        self.known = np.zeros(table.shape, bool)
+        self.value = self.axis = None
+        self._pmf = table
+        return self
 
     def sample(self, rows: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(light index, its pick probability) per row for numbers u in [0, 1)."""
@@ -429,7 +607,8 @@ class PickTable:
             return kernels.table_pick(self._cdf, self.table, self.order, np.asarray(rows, np.int64),
                                       np.asarray(u, np.float64))
         uu = np.clip(u, 0.0, np.nextafter(1.0, 0.0))
-        pos = np.searchsorted(self._flat, uu + 2.0 * rows, side="right") - 1
+        flat = (self._cdf + 2.0 * np.arange(len(self._cdf))[:, None]).ravel()
+        pos = np.searchsorted(flat, uu + 2.0 * rows, side="right") - 1
         if not self.n:
             return np.zeros(len(rows), np.int64), np.zeros(len(rows))
         idx = self.order[np.clip(pos - rows * (self.n + 1), 0, self.n - 1)]
@@ -451,3 +630,29 @@ class PickTable:
         out[:, :3] = np.einsum("vl,vlc->vc", w, self.value)
         out[:, 3:] = np.einsum("vl,vlc,vlk->vck", w, self.value, self.axis).reshape(v, 9)
         return out
+
+
+def surface_cell_size(lights: list[Light], tracer) -> float | None:
+    """CellTables' cell edge for a scene: CELL_FRACTION of the median distance from the finite
+    sampled lights to the surfaces around them (closest hits along 14 directions from each
+    light's bounding-sphere centre, less its radius; those that find a surface beyond it), at
+    least CELL_MIN_FRACTION of the diagonal of the lights' bounds.
+    None (the tree everywhere) with fewer than CELL_TABLE_MIN_LIGHTS sampled lights, more than
+    CELL_TABLE_MAX_LIGHTS, fewer than 2 finite ones, or no surface found.  Rays traced: 14 per
+    finite light."""
+    fin = [light for light in lights if light.light_sampled and not light.infinite]
+    n_sampled = sum(1 for light in lights if light.light_sampled)
+    if (len(fin) < 2 or not CELL_TABLE_MIN_LIGHTS <= n_sampled <= CELL_TABLE_MAX_LIGHTS or tracer is None
+            or tracer.empty):
+        return None
+    cr = [light.bounds() for light in fin]
+    c = np.array([b[0] for b in cr], np.float64)
+    r = np.array([b[1] for b in cr], np.float64)
+    o = np.repeat(c, len(_DIRS), axis=0)
+    hits = tracer.closest(o, np.tile(_DIRS, (len(c), 1)))
+    gap = hits.t - np.repeat(r, len(_DIRS))
+    gap = gap[hits.hit & np.isfinite(gap) & (gap > 0)]
+    if not len(gap):
+        return None
+    extent = float(np.linalg.norm((c + r[:, None]).max(axis=0) - (c - r[:, None]).min(axis=0)))
+    return max(CELL_FRACTION * float(np.median(gap)), CELL_MIN_FRACTION * extent)

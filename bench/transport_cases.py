@@ -202,9 +202,11 @@ def case_lamps_parts(_tmp: Path):
     (the floor's share is the full case's error^2 and time minus these)."""
     rows, ratio = lamps_ratio(False, False)
     (_, t1, e1), (_, tn, en) = rows
+    ratio = ratio if min(e1, en) > 1e-5 else float("nan")      # both exact to rounding: no ratio to give
     return {"case": "  the same without the floor (direct only)", "voxels": 192, "seconds": tn, "L0 err": en,
             "L1 err": float("nan"), "target": float("nan"), "ratio": ratio,
-            "detail": f"1 lamp: {t1:.2f} s, est. error {e1:.5f}; 1024 lamps: {tn:.2f} s, est. error {en:.5f}"}
+            "detail": f"1 lamp: {t1:.2f} s, est. error {e1:.1e}; 1024 lamps: {tn:.2f} s, est. error {en:.1e} "
+                      "(the rest of the full case's error^2 and time is the floor's)"}
 
 
 CASES = {"hdri": case_hdri, "quad": case_quad, "lamps": case_lamps, "lamps-direct": case_lamps_parts,

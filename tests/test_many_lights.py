@@ -169,3 +169,25 @@ def test_lamps_over_a_floor_against_quadrature(monkeypatch, cells):
         assert abs(res.L0[i, 0] - ref0) <= 4 * res.se_L0[i, 0] + 1e-3 * ref0
         assert np.all(np.abs(res.L1[i, 0] - ref1) <= 4 * res.se_L1[i, 0] + 1e-3 * ref0)
         assert res.se_L0[i, 0] > 0
+
+
+def test_probe_direct_compiled_and_numpy_agree():
+    st, pts, _, _ = _half_shaded()
+    scene = read_scene(st)
+    integ = ProbeIntegrator(scene, Tracer(scene.vertices, scene.triangles), 64, seed=0, threads=1)
+    p0 = pts - scene.origin
+    m = 64
+    p = np.repeat(p0, m, axis=0)
+    u = np.random.default_rng(1).random((len(p), integrate.QMC_DIMS))
+    picker = (integ.sampler.table(p0, integ.lightset), np.repeat(np.arange(len(p0)), m))
+    out = []
+    for flag in (True, False):
+        kernels.ENABLED = flag and kernels.COMPILED
+        try:
+            out.append(integ._probe_direct(p0, p, u, np.random.default_rng(2), "/probe", m, picker))
+        finally:
+            kernels.ENABLED = kernels.COMPILED
+    assert out[0][2] == out[1][2] == integrate.PROBE_LIGHT_SAMPLES
+    np.testing.assert_allclose(out[0][0], out[1][0], rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(out[0][1], out[1][1], rtol=1e-9, atol=1e-12)
+    assert np.any(out[0][0] > 0)

@@ -370,6 +370,9 @@ class ProbeIntegrator:
         tile = (lambda a: a) if kl == 1 else (lambda a: np.tile(a, (kl,) + (1,) * (a.ndim - 1)))
         val, wi, free, known = self._direct(tile(p), None, _lattice(u[:, 2:5], kl, m), rng, receiver, kl,
                                             (table, tile(rows)), unshadowed=True)
+        if kernels.active():
+            return kernels.probe_direct_sums(val, free, wi, known, np.zeros(len(pts)) if beta is None else beta,
+                                             rows, control, kl) + (kl,)
         base0 = base1 = 0.0
         if beta is not None:
             val = val - np.where(known, beta[tile(rows)], 0.0)[:, None] * free

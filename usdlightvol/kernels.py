@@ -707,3 +707,32 @@ def cell_tables(centres, bins, cell, lc, lr, lw, ln, planar, eps, axis_share, fi
                 cdf[c, k + 1] = acc
             cdf[c, n] = 1.0
     return table, cdf
+
+
+# -- the probe's light samples with their control variate (integrate._probe_direct) -----------
+@_njit
+def probe_direct_sums(val, free, wi, known, beta, rows, control, kl):
+    """Per path i of n (sample j of kl at row j n + i): the mean over j of (val - b free) and of
+    (val - b free) x wi, b = beta[rows[i]] where the sample's light is known, else 0, plus
+    beta[rows[i]] x control[rows[i]] (L0-like rgb, then [channel, axis]).  Returns
+    (direct0 (n, 3), direct1 (n, 3, 3))."""
+    n = rows.shape[0]
+    d0 = np.zeros((n, 3))
+    d1 = np.zeros((n, 3, 3))
+    for j in range(kl):
+        for i in range(n):
+            s = j * n + i
+            b = beta[rows[i]] if known[s] else 0.0
+            for c in range(3):
+                v = val[s, c] - b * free[s, c]
+                d0[i, c] += v
+                for a in range(3):
+                    d1[i, c, a] += v * wi[s, a]
+    inv = 1.0 / kl
+    for i in range(n):
+        r = rows[i]
+        for c in range(3):
+            d0[i, c] = d0[i, c] * inv + beta[r] * control[r, c]
+            for a in range(3):
+                d1[i, c, a] = d1[i, c, a] * inv + beta[r] * control[r, 3 + 3 * c + a]
+    return d0, d1

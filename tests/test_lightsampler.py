@@ -309,3 +309,28 @@ def test_surface_cell_size_from_the_lights_surroundings():
     assert surface_cell_size(lamps, floor) == pytest.approx(lightsampler.CELL_FRACTION * (2 * np.sqrt(3) - 0.01))
     assert surface_cell_size(lamps[:lightsampler.CELL_TABLE_MIN_LIGHTS - 1], floor) is None
     assert surface_cell_size(lamps, Tracer(np.zeros((0, 3)), np.zeros((0, 3), np.int64))) is None
+
+
+def test_guided_table_pick_equals_the_plain_search():
+    """kernels.table_pick starts from its guide: the same picks as the numpy search over the
+    whole cdf, for rows with zero-probability lights and numbers on the guide's bucket edges."""
+    from usdlightvol.lightsampler import PickTable
+    rng = np.random.default_rng(7)
+    imp = rng.random((5, 37)) * (rng.random((5, 37)) > 0.4)
+    imp[2, :] = 0.0
+    imp[2, 5] = 1.0
+    t = PickTable(imp, rng.permutation(37))
+    rows = np.repeat(np.arange(5), 400)
+    u = np.concatenate([rng.random(5 * 300), np.tile(np.arange(100) / 100.0, 5)])
+    u[-37:] = np.arange(37) / 37
+    rows = rows[:len(u)]
+    out = []
+    for flag in (True, False):
+        kernels.ENABLED = flag and kernels.COMPILED
+        try:
+            out.append(t.sample(rows, u))
+        finally:
+            kernels.ENABLED = kernels.COMPILED
+    np.testing.assert_array_equal(out[0][0], out[1][0])
+    np.testing.assert_array_equal(out[0][1], out[1][1])
+    assert np.all(out[0][1] > 0)

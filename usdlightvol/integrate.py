@@ -8,7 +8,9 @@ direction finds on an emitter (an area light through lighthits, the dome on esca
 emissive triangle through Embree) is combined with that light sample by multiple importance
 sampling, power heuristic, both pdfs per steradian at the same vertex (the direction pdf
 1/4pi at the probe, cos/pi at a diffuse surface).  Delta lights and distant lights (which no
-ray finds) keep light sampling alone.  Diffuse inter-reflection continues with cosine
+ray finds) keep light sampling alone; so do, at the probe, plain spheres and point lights,
+whose unoccluded light is known in closed form and serves as a control variate there (see
+_probe_direct: unshadowed, their direct light is exact).  Diffuse inter-reflection continues with cosine
 sampling and Russian roulette after the second bounce (unbiased, unbounded depth).
 Monte Carlo sums are float64.  Results are deterministic for a seed: every chunk of probes
 draws from its own generator seeded by (seed, volume, round, chunk).  Standard errors come from

@@ -450,9 +450,29 @@ def sphere_sample_lights(p, u, idx, centre, radius, radiance):
 
 
 @_njit
-def table_pick(cdf, table, order, rows, u):
+def table_guide(cdf):
+    """(V, L + 1) guide of a PickTable's cdf (V, L + 1): entry g of a row is the last position
+    pos in [0, L - 1] with cdf[pos] <= g / L, so the pick of x in [g / L, (g + 1) / L) lies
+    between entries g and g + 1 (table_pick searches one entry wider each side)."""
+    v, m = cdf.shape
+    nl = m - 1
+    guide = np.zeros((v, nl + 1), np.int64)
+    for r in range(v):
+        pos = 0
+        for g in range(nl + 1):
+            x = g / nl
+            while pos + 1 < nl and cdf[r, pos + 1] <= x:
+                pos += 1
+            guide[r, g] = pos
+    return guide
+
+
+@_njit
+def table_pick(cdf, table, order, guide, rows, u):
     """Pick per point from its row of a PickTable: cdf (V, L + 1) over the lights in `order`,
-    table (V, L) the pmfs.  Returns (light index, pmf) (lightsampler.PickTable.sample)."""
+    table (V, L) the pmfs, guide its table_guide.  Returns (light index, pmf)
+    (lightsampler.PickTable.sample): the last position with cdf[pos] <= u, as a binary search
+    over the whole row finds it."""
     n = rows.shape[0]
     nl = order.shape[0]
     idx = np.zeros(n, np.int64)
@@ -463,7 +483,9 @@ def table_pick(cdf, table, order, rows, u):
     for i in range(n):
         r = rows[i]
         x = min(max(u[i], 0.0), top)
-        lo, hi = 0, nl                     # last position with cdf[pos] <= x, in [0, nl - 1]
+        g = min(int(x * nl), nl - 1)
+        lo = guide[r, max(g - 1, 0)]                # last position with cdf[pos] <= x, in [lo, hi - 1]
+        hi = min(guide[r, min(g + 2, nl)] + 1, nl)
         while hi - lo > 1:
             mid = (lo + hi) >> 1
             if cdf[r, mid] <= x:

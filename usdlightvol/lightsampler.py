@@ -604,7 +604,9 @@ class PickTable:
     def sample(self, rows: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(light index, its pick probability) per row for numbers u in [0, 1)."""
         if kernels.active():
-            return kernels.table_pick(self._cdf, self.table, self.order, np.asarray(rows, np.int64),
+            if getattr(self, "_guide", None) is None:
+                self._guide = kernels.table_guide(self._cdf)
+            return kernels.table_pick(self._cdf, self.table, self.order, self._guide, np.asarray(rows, np.int64),
                                       np.asarray(u, np.float64))
         uu = np.clip(u, 0.0, np.nextafter(1.0, 0.0))
         flat = (self._cdf + 2.0 * np.arange(len(self._cdf))[:, None]).ravel()

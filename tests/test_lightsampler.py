@@ -334,3 +334,27 @@ def test_guided_table_pick_equals_the_plain_search():
     np.testing.assert_array_equal(out[0][0], out[1][0])
     np.testing.assert_array_equal(out[0][1], out[1][1])
     assert np.all(out[0][1] > 0)
+
+
+def test_cell_rows_kept_or_rebuilt_give_the_same_picks(monkeypatch):
+    """Rows kept from earlier calls, rows rebuilt after the cache starts again (a tiny
+    CELL_CACHE_BYTES) and a fresh sampler's rows pick alike; threads share the rows."""
+    from concurrent.futures import ThreadPoolExecutor
+    lights = _lights()
+    rng = np.random.default_rng(8)
+    p = rng.uniform(-4, 4, (5000, 3))
+    nrm = rng.normal(size=(5000, 3))
+    u = rng.random(5000)
+    ref = LightSampler(lights, cell_size=0.6).sample(p, u, nrm)
+    warm = LightSampler(lights, cell_size=0.6)
+    warm.sample(p[::-1], u, nrm[::-1])
+    with ThreadPoolExecutor(2) as pool:
+        parts = list(pool.map(lambda s: warm.sample(p[s:s + 500], u[s:s + 500], nrm[s:s + 500]), range(0, 5000, 500)))
+    np.testing.assert_array_equal(np.concatenate([a for a, _ in parts]), ref[0])
+    np.testing.assert_array_equal(np.concatenate([b for _, b in parts]), ref[1])
+    monkeypatch.setattr(lightsampler, "CELL_CACHE_BYTES", 50 * 8 * (3 * len(lights) + 2))      # 50 rows
+    small = LightSampler(lights, cell_size=0.6)
+    got = [small.sample(p[s:s + 40], u[s:s + 40], nrm[s:s + 40]) for s in range(0, 5000, 40)]
+    np.testing.assert_array_equal(np.concatenate([a for a, _ in got]), ref[0])
+    np.testing.assert_array_equal(np.concatenate([b for _, b in got]), ref[1])
+    assert small.cells._caches[kernels.active()].count <= 50

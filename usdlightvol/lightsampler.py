@@ -17,6 +17,8 @@ except behind a one-sided planar emitter, which lights nothing there.
 """
 from __future__ import annotations
 
+import threading
+
 import numpy as np
 
 from . import kernels
@@ -40,6 +42,7 @@ CELL_FRACTION = 0.125
 CELL_MIN_FRACTION = 1.0 / 32
 CELL_EPS = 1e-3
 CELL_AXIS_SHARE = 0.75
+CELL_CACHE_BYTES = 128 << 20   # CellTables' rows kept, at most
 CELL_RANGE = 1 << 18           # cells per axis each side of the origin (19 bits a coordinate in the key)
 _DIRS = np.array([[x, y, z] for x in (-1, 0, 1) for y in (-1, 0, 1) for z in (-1, 0, 1)
                   if (x, y, z) != (0, 0, 0) and (abs(x) + abs(y) + abs(z)) in (1, 3)], np.float64)
@@ -468,9 +471,10 @@ class CellTables:
     cell subtend, times for a one-sided planar emitter a bound of its emission cosine widened
     the same way; at least CELL_EPS of the light's weight without those bounds, and 0 only for
     a one-sided planar emitter behind every corner of the cell (it lights nothing there).
-    Infinite lights weigh their tree weight.  Tables are rebuilt per call for the cells its
-    points name (sample and pmf agree exactly: the same cell gives the same row), so there is no
-    shared state between threads.  Points beyond CELL_RANGE cells are not covered (covers())."""
+    Infinite lights weigh their tree weight.  A cell's row is built the first time a point
+    names it and kept (up to CELL_CACHE_BYTES; sample and pmf agree exactly: the same cell
+    gives the same row, however the threads met it).  Points beyond CELL_RANGE cells are not
+    covered (covers())."""
 
     def __init__(self, cell: float, centre: np.ndarray, radius: np.ndarray, weight: np.ndarray, normal: np.ndarray,
                  planar: np.ndarray, inf_ids: np.ndarray, inf_weight: np.ndarray, order: np.ndarray):
@@ -480,19 +484,15 @@ class CellTables:
         self.inf_ids, self.inf_weight = inf_ids, inf_weight
         self.order = order
         self.fin = np.nonzero(weight > 0)[0]
+        self._caches = {True: _RowCache(len(weight)), False: _RowCache(len(weight))}
 
     def covers(self, p: np.ndarray) -> np.ndarray:
         """(N,) the point lies in a cell the tables key (|coordinate| < CELL_RANGE cells)."""
         q = np.floor(np.asarray(p) / self.cell)
         return np.all(np.abs(q) < CELL_RANGE, axis=1)
 
-    def _rows(self, p: np.ndarray, nrm: np.ndarray) -> tuple[np.ndarray, PickTable]:
-        """(row per point, the PickTable of the cells and bins the points name)."""
-        q = np.floor(p / self.cell).astype(np.int64) + CELL_RANGE
-        a = np.argmax(np.abs(nrm), axis=1)
-        b = 2 * a + (nrm[np.arange(len(nrm)), a] < 0)
-        key = ((q[:, 0] * (2 * CELL_RANGE) + q[:, 1]) * (2 * CELL_RANGE) + q[:, 2]) * 8 + b
-        keys, row = np.unique(key, return_inverse=True)
+    def _build(self, keys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(pmf rows (C, L), cdf rows (C, L + 1) in `order`) of cell keys (C,)."""
         cb = keys % 8
         k = keys // 8
         cq = np.stack([k // (2 * CELL_RANGE) ** 2, (k // (2 * CELL_RANGE)) % (2 * CELL_RANGE), k % (2 * CELL_RANGE)],
@@ -501,17 +501,30 @@ class CellTables:
         n = len(self.weight)
         fin = self.fin
         if kernels.active():
-            table, cdf = kernels.cell_tables(centres, cb.astype(np.int64), self.cell, self.centre[fin], self.radius[fin],
-                                             self.weight[fin], self.normal[fin], self.planar[fin], CELL_EPS,
-                                             CELL_AXIS_SHARE, fin, n, self.inf_ids, self.inf_weight, self.order)
-            return row.reshape(-1), PickTable.from_rows(table, cdf, self.order)
+            return kernels.cell_tables(centres, cb.astype(np.int64), self.cell, self.centre[fin], self.radius[fin],
+                                       self.weight[fin], self.normal[fin], self.planar[fin], CELL_EPS,
+                                       CELL_AXIS_SHARE, fin, n, self.inf_ids, self.inf_weight, self.order)
         imp = np.zeros((len(keys), n))
         if len(fin):
             imp[:, fin] = cell_importance(centres, cb.astype(np.int64), self.cell, self.centre[fin], self.radius[fin],
                                           self.weight[fin], self.normal[fin], self.planar[fin], CELL_EPS,
                                           CELL_AXIS_SHARE)
         imp[:, self.inf_ids] = self.inf_weight[None, :]
-        return row.reshape(-1), PickTable(imp, self.order)
+        t = PickTable(imp, self.order)
+        return t.table, t._cdf
+
+    def _rows(self, p: np.ndarray, nrm: np.ndarray) -> tuple[np.ndarray, PickTable]:
+        """(row per point, a PickTable holding the rows of the cells and bins the points name).
+        Rows are built once per cell and kept (_RowCache; one per code path, compiled or numpy,
+        so that the two stay independent), shared by the integrator's threads."""
+        q = np.floor(p / self.cell).astype(np.int64) + CELL_RANGE
+        a = np.argmax(np.abs(nrm), axis=1)
+        b = 2 * a + (nrm[np.arange(len(nrm)), a] < 0)
+        key = ((q[:, 0] * (2 * CELL_RANGE) + q[:, 1]) * (2 * CELL_RANGE) + q[:, 2]) * 8 + b
+        keys, row = np.unique(key, return_inverse=True)
+        cache = self._caches[kernels.active()]
+        slots, table, cdf, guide = cache.rows(keys, self._build)
+        return slots[row.reshape(-1)], PickTable.from_rows(table, cdf, self.order, guide)
 
     def sample(self, p: np.ndarray, u: np.ndarray, nrm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(light index, pick probability) per point."""
@@ -522,6 +535,56 @@ class CellTables:
         """(N,) pick probability of light idx at each point."""
         rows, table = self._rows(p, nrm)
         return table.pmf(rows, np.asarray(idx, np.int64))
+
+
+class _RowCache:
+    """CellTables' rows by cell key, shared by threads: pmf, cdf and guide rows in arrays that
+    grow by doubling under a lock.  A reader keeps the arrays it was handed: rows are only
+    ever appended beyond those it uses, and growing copies into new arrays.  Past
+    CELL_CACHE_BYTES it starts again empty (the rows it rebuilds are the same)."""
+
+    def __init__(self, n: int):
+        self.n = n
+        self.lock = threading.Lock()
+        self._reset(0)
+
+    def _reset(self, capacity: int) -> None:
+        self.slot: dict[int, int] = {}
+        self.count = 0
+        self.table = np.zeros((capacity, self.n))
+        self.cdf = np.zeros((capacity, self.n + 1))
+        self.guide = np.zeros((capacity, self.n + 1), np.int64)
+
+    def rows(self, keys: np.ndarray, build) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(slot of each key (C,), pmf, cdf and guide arrays holding them); build(keys) ->
+        (pmf rows, cdf rows) for keys not yet held."""
+        with self.lock:
+            slots = np.array([self.slot.get(k, -1) for k in keys.tolist()], np.int64)
+            miss = np.nonzero(slots < 0)[0]
+            if len(miss):
+                need = self.count + len(miss)
+                if need * (3 * self.n + 2) * 8 > CELL_CACHE_BYTES:
+                    self._reset(len(keys))
+                    slots[:] = -1
+                    miss = np.arange(len(keys))
+                    need = len(keys)
+                if need > len(self.table):
+                    cap = max(need, 2 * len(self.table), 64)
+                    old = (self.table, self.cdf, self.guide)
+                    self.table, self.cdf = np.zeros((cap, self.n)), np.zeros((cap, self.n + 1))
+                    self.guide = np.zeros((cap, self.n + 1), np.int64)
+                    for new, prev in zip((self.table, self.cdf, self.guide), old):
+                        new[:self.count] = prev[:self.count]
+                table, cdf = build(keys[miss])
+                at = np.arange(self.count, need)
+                self.table[at], self.cdf[at] = table, cdf
+                if kernels.COMPILED:
+                    self.guide[at] = kernels.table_guide(cdf)
+                for k, j in zip(keys[miss].tolist(), at.tolist()):
+                    self.slot[k] = j
+                slots[miss] = at
+                self.count = need
+            return slots, self.table, self.cdf, self.guide
 
 
 _BIN_AXES = np.array([[1.0, 0, 0], [-1.0, 0, 0], [0, 1.0, 0], [0, -1.0, 0], [0, 0, 1.0], [0, 0, -1.0]])
@@ -591,10 +654,12 @@ class PickTable:
         self._pmf = np.where(self.known, np.inf, self.table) if self.known.any() else self.table
 
     @classmethod
-    def from_rows(cls, table: np.ndarray, cdf: np.ndarray, order: np.ndarray) -> "PickTable":
-        """A table from rows already normalised (pmfs (V, L)) and their cdf (V, L + 1) in `order`."""
+    def from_rows(cls, table: np.ndarray, cdf: np.ndarray, order: np.ndarray,
+                  guide: np.ndarray | None = None) -> "PickTable":
+        """A table from rows already normalised (pmfs (V, L)), their cdf (V, L + 1) in `order`
+        and optionally its kernels.table_guide."""
         self = cls.__new__(cls)
-        self.table, self._cdf, self.order = table, cdf, order
+        self.table, self._cdf, self.order, self._guide = table, cdf, order, guide
         self.n = table.shape[1]
         self.known = np.zeros(table.shape, bool)
         self.value = self.axis = None

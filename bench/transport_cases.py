@@ -17,7 +17,9 @@
   lamps-direct: the same without the floor (the probes' direct light alone; the floor's share
   of error^2 and time is the difference); lamps-panels: with a checkerboard of 1 m panels at
   2.2 m hiding about half of the lamps from each probe (not a target; a check that the sampling
-  holds up under occlusion).
+  holds up under occlusion); floor-picks: the floor's one-pick light estimate's relative
+  variance per sample at random floor points, cell tables against the light tree (the ratio
+  column is tree / tables).
 Times are CPU seconds (all threads; the machine is shared).  Errors: RMS over voxels (and
 channels, and axes for L1) relative to the reference's mean L0.
 """
@@ -209,8 +211,37 @@ def case_lamps_parts(_tmp: Path):
                       "(the rest of the full case's error^2 and time is the floor's)"}
 
 
+def case_floor_picks(_tmp: Path):
+    """The floor's one-pick light estimate among the 1024 lamps: its relative variance per
+    sample at 400 random floor points (4096 samples each), from the cell tables and from the
+    light tree (what the floor's error owes to the pick, apart from where the paths land)."""
+    from usdlightvol import integrate
+    stage = lamps_stage(32)
+    scene = read_scene(stage)
+    rng = np.random.default_rng(1)
+    n, s = 400, 4096
+    x = np.c_[rng.uniform(-4, 4, n), np.full(n, 1e-4), rng.uniform(-4, 4, n)] - scene.origin
+    nrm = np.tile([0.0, 1.0, 0.0], (n * s, 1))
+    u = rng.random((n * s, 3))
+    out = {}
+    for name, size in (("cell tables", integrate.surface_cell_size), ("light tree", lambda *a: None)):
+        saved = integrate.surface_cell_size
+        integrate.surface_cell_size = size
+        try:
+            integ = ProbeIntegrator(scene, Tracer(scene.vertices, scene.triangles), 64, 0)
+        finally:
+            integrate.surface_cell_size = saved
+        val, _ = integ._direct(np.repeat(x, s, axis=0), nrm, u, rng, np.full(n * s, -1))
+        v = val[:, 1].reshape(n, s)
+        out[name] = float(np.mean(v.var(axis=1) / v.mean(axis=1) ** 2))
+    return {"case": "floor light picks among 1024 lamps", "voxels": n, "seconds": float("nan"), "L0 err": float("nan"),
+            "L1 err": float("nan"), "target": float("nan"), "ratio": out["light tree"] / out["cell tables"],
+            "detail": "relative variance per sample: cell tables {:.4f}, light tree {:.4f}".format(
+                out["cell tables"], out["light tree"])}
+
+
 CASES = {"hdri": case_hdri, "quad": case_quad, "lamps": case_lamps, "lamps-direct": case_lamps_parts,
-         "lamps-panels": lambda tmp: case_lamps(tmp, panels=True)}
+         "lamps-panels": lambda tmp: case_lamps(tmp, panels=True), "floor-picks": case_floor_picks}
 DEFAULT = ["hdri", "quad", "lamps"]
 
 

@@ -1,14 +1,17 @@
-"""The light sampler: the BVH's picks against its own pmf() (chi-square), pmf sums to 1 and is
-never 0 for a light that reaches the point, the probes' tables, the batched LightSet against
-each light, and 1024 lamps against the analytic sum."""
+"""The light sampler: the BVH's and the cell tables' picks against their own pmf() (chi-square),
+pmf sums to 1 and is never 0 for a light that reaches the point, the probes' tables (weights
+from the closed-form unoccluded light, the control sums), the batched LightSet against each
+light, and 1024 lamps against the analytic sum."""
 import numpy as np
 import pytest
 from pxr import UsdLux
 from scipy import stats
 
 from scenes import new_stage, place, probe_sh
+from usdlightvol import kernels, lightsampler, sampling
 from usdlightvol.lights import AreaLight, DistantLight, DomeLight, PointLight, SphereLight
-from usdlightvol.lightsampler import LightSampler, LightSet
+from usdlightvol.lightsampler import LightSampler, LightSet, cell_importance, surface_cell_size
+from usdlightvol.trace import Tracer
 
 
 def _lights(n=40, seed=0):
@@ -180,8 +183,9 @@ def test_unoccluded_values_are_the_closed_forms():
 
 def test_probe_table_weights_known_lights_by_their_value_and_hides_them_from_mis():
     """With the LightSet, a known light's pick probability is its unoccluded value's share
-    (independently: the summed closed forms), pmf() says inf for it (MIS weight 0 for rays
-    that find it there), and control() sums value and value x axis over the allowed ones."""
+    (independently: the summed closed forms), pmf() says ALONE_PMF for it (MIS weight 0 for
+    rays that find it there, 1 where its own pdf is 0), and control() sums value and value x
+    axis over the allowed ones."""
     lights = [SphereLight(f"/S{i}", np.array([1.0, 2.0, 3.0]) * (i + 1), centre=np.array([i - 1.0, 2.0, 0.5 * i]),
                           radius=0.1 + 0.05 * i) for i in range(3)]
     lights.append(AreaLight("/R", np.ones(3), centre=np.array([0.0, 3.0, 0.0]), ex=np.array([0, 0, 0.2]),
@@ -195,7 +199,10 @@ def test_probe_table_weights_known_lights_by_their_value_and_hides_them_from_mis
     rest = 1.0 - t.table[:, 3]
     np.testing.assert_allclose(t.table[:, :3], rest[:, None] * l0 / l0.sum(axis=1, keepdims=True), rtol=1e-12)
     assert np.all(t.table[:, 3] > 0)
-    assert np.all(np.isinf(t.pmf(np.array([0, 1, 1]), np.array([0, 1, 2]))))
+    alone = t.pmf(np.array([0, 1, 1]), np.array([0, 1, 2]))
+    assert np.all(alone == lightsampler.ALONE_PMF)
+    assert np.all(sampling.power_heuristic(np.full(3, 1 / (4 * np.pi)), 4 * alone * 1e-6) == 0.0)
+    assert np.all(sampling.power_heuristic(np.full(3, 1 / (4 * np.pi)), 4 * alone * 0.0) == 1.0)
     assert np.allclose(t.pmf(np.array([0, 1]), np.array([3, 3])), t.table[:, 3])
     allowed = np.array([True, False, True, True])
     c = t.control(allowed)
@@ -207,9 +214,6 @@ def test_probe_table_weights_known_lights_by_their_value_and_hides_them_from_mis
 
 
 # -- per-cell tables at surface points ---------------------------------------------------------
-from usdlightvol import kernels, lightsampler  # noqa: E402
-from usdlightvol.lightsampler import CellTables, cell_importance, surface_cell_size  # noqa: E402
-from usdlightvol.trace import Tracer  # noqa: E402
 
 
 @pytest.mark.parametrize("compiled", [True, False])

@@ -42,6 +42,9 @@ CELL_FRACTION = 0.125
 CELL_MIN_FRACTION = 1.0 / 32
 CELL_EPS = 1e-3
 CELL_AXIS_SHARE = 0.75
+# PickTable.pmf of a light sampled alone at a probe: finite, so that times a direction pdf of 0
+# it is 0 (not NaN), and so large that times any positive pdf the power heuristic gives 0
+ALONE_PMF = 1e200
 CELL_CACHE_BYTES = 128 << 20   # CellTables' rows kept, at most
 CELL_RANGE = 1 << 18           # cells per axis each side of the origin (19 bits a coordinate in the key)
 _DIRS = np.array([[x, y, z] for x in (-1, 0, 1) for y in (-1, 0, 1) for z in (-1, 0, 1)
@@ -636,7 +639,8 @@ class PickTable:
     Optionally (LightSampler.table with a LightSet) per row and light: `known` (V, L) bool,
     the light's unoccluded `value` (V, L, 3) and mean direction `axis` (V, L, 3)
     (LightSet.unoccluded).  Known lights are light-sampled alone at that point: pmf() reports
-    them as inf, so the power heuristic gives radiance a ray finds on them weight 0 there."""
+    ALONE_PMF for them, so the power heuristic gives radiance a ray finds on them weight 0
+    there (and 1 only where their own pdf is 0: a direction their sampling cannot produce)."""
 
     def __init__(self, importance: np.ndarray, order: np.ndarray | None = None, known: np.ndarray | None = None,
                  value: np.ndarray | None = None, axis: np.ndarray | None = None):
@@ -651,7 +655,7 @@ class PickTable:
         self.known = np.zeros(imp.shape, bool) if known is None else (np.asarray(known, bool) & (self.table > 0))
         self.value = value
         self.axis = axis
-        self._pmf = np.where(self.known, np.inf, self.table) if self.known.any() else self.table
+        self._pmf = np.where(self.known, ALONE_PMF, self.table) if self.known.any() else self.table
 
     @classmethod
     def from_rows(cls, table: np.ndarray, cdf: np.ndarray, order: np.ndarray,
@@ -682,8 +686,8 @@ class PickTable:
         return idx, self.table[rows, idx]
 
     def pmf(self, rows: np.ndarray, idx: np.ndarray) -> np.ndarray:
-        """Pick probability of light idx at rows for MIS: inf for the known (light-sampled
-        alone) lights."""
+        """Pick probability of light idx at rows for MIS: ALONE_PMF for the known
+        (light-sampled alone) lights."""
         return self._pmf[rows, idx]
 
     def control(self, allowed: np.ndarray) -> np.ndarray:

@@ -208,7 +208,8 @@ def test_probe_table_weights_known_lights_by_their_value_and_hides_them_from_mis
     c = t.control(allowed)
     for row, q in enumerate(p):
         r0 = sum(_sphere_sh(q, lights[j].centre, lights[j].radius, lights[j].radiance)[0] for j in (0, 2))
-        r1 = sum(np.outer(lights[j].radiance, _sphere_sh(q, lights[j].centre, lights[j].radius, 1.0)[1]) for j in (0, 2))
+        r1 = sum(np.outer(lights[j].radiance, _sphere_sh(q, lights[j].centre, lights[j].radius, 1.0)[1])
+                 for j in (0, 2))
         np.testing.assert_allclose(c[row, :3] / (4 * np.pi), r0, rtol=1e-12)
         np.testing.assert_allclose(c[row, 3:].reshape(3, 3) / (2 * np.pi), r1, rtol=1e-12)
 

@@ -10,8 +10,8 @@ sampling, power heuristic, both pdfs per steradian at the same vertex (the direc
 1/4pi at the probe, cos/pi at a diffuse surface).  Delta lights and distant lights (which no
 ray finds) keep light sampling alone; so do, at the probe, plain spheres and point lights,
 whose unoccluded light is known in closed form and serves as a control variate there (see
-_probe_direct: unshadowed, their direct light is exact).  Diffuse inter-reflection continues with cosine
-sampling and Russian roulette after the second bounce (unbiased, unbounded depth).
+_probe_direct: unshadowed, their direct light is exact).  Diffuse inter-reflection continues
+with cosine sampling and Russian roulette after the second bounce (unbiased, unbounded depth).
 Monte Carlo sums are float64.  Results are deterministic for a seed: every chunk of probes
 draws from its own generator seeded by (seed, volume, round, chunk).  Standard errors come from
 the spread of independent replicates (see ProbeIntegrator).
@@ -385,10 +385,10 @@ class ProbeIntegrator:
         return direct0, direct1, kl
 
     def _visible_share(self, pts, table, receiver, rng) -> np.ndarray:
-        """(V,) visible share of each probe's (pts, V x 3) known lights (PickTable.known), from PILOT_RAYS
-        shadow rays per probe picked by the table (stratified) with their own random numbers:
-        sum of visible value / sum of value over the picks that named a known light (0 where
-        none did), clipped to [0, 1]."""
+        """(V,) visible share of the known lights (PickTable.known) of each probe pts (V, 3),
+        from PILOT_RAYS shadow rays per probe picked by the table (stratified) with their own
+        random numbers: sum of visible value / sum of value over the picks that named a known
+        light (0 where none did), clipped to [0, 1]."""
         v = table.table.shape[0]
         rows = np.repeat(np.arange(v), PILOT_RAYS)
         u3 = rng.random((len(rows), 3))
@@ -405,7 +405,7 @@ class ProbeIntegrator:
         the vertex's direction sampling (uniform sphere where ns is None, else cosine about ns;
         `count` light samples per direction sample at that vertex) and traces the shadow ray.
         picker: (PickTable, row per point) to pick from instead of the light BVH; the table's
-        known lights are light-sampled alone (MIS weight 1; PickTable.pmf says inf for them).
+        known lights are light-sampled alone (MIS weight 1; PickTable.pmf says ALONE_PMF).
         Returns (Li w / (pick pdf) [x cos at a surface] (N, 3), the sampled unit directions
         (N, 3)); 0 where blocked or invalid.  With `unshadowed`, also the value each sample has
         unoccluded (N, 3) and whether its light is a known one of the picker's table (N,)."""

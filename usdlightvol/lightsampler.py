@@ -6,12 +6,13 @@ as arrays (a thousand lamps cost what one does); other lights one by one over th
 that name them.
 
 `LightSampler` picks one light per point from a light BVH evaluated at that very point (see
-the class); at surface points (a receiver normal given) of a scene with up to
-CELL_TABLE_MAX_LIGHTS lights it picks from `CellTables` instead: every light's importance at
-the point's cell of a grid and its normal's bin, which follows the lights' actual spread far
-better than the tree's conservative bounds of large nodes.  `sample(p, u)` returns the index and its probability (pmf; 0 when no light is to
-be sampled there); `pmf(p, index)` the probability of a given index, so MIS and the
-estimator divide by the probability actually used.  The estimator stays unbiased as long as
+the class); at surface points (a receiver normal given) of a scene with CELL_TABLE_MIN_LIGHTS
+to CELL_TABLE_MAX_LIGHTS lights it picks from `CellTables` instead: every light's importance
+at the point's cell of a grid and its normal's bin, which follows the lights' actual spread
+far better than the tree's conservative bounds of large nodes.  `sample(p, u)` returns the
+index and its probability (pmf; 0 when no light is to be sampled there); `pmf(p, index)` the
+probability of a given index, so MIS and the estimator divide by the probability actually
+used.  `table(points, lightset)` gives the probes' exhaustive PickTable.  The estimator stays unbiased as long as
 every light that can reach p has a non-zero probability there: importances are never 0
 except behind a one-sided planar emitter, which lights nothing there.
 """

@@ -1,14 +1,17 @@
-"""The light sampler: the BVH's picks against its own pmf() (chi-square), pmf sums to 1 and is
-never 0 for a light that reaches the point, the probes' tables, the batched LightSet against
-each light, and 1024 lamps against the analytic sum."""
+"""The light sampler: the BVH's and the cell tables' picks against their own pmf() (chi-square),
+pmf sums to 1 and is never 0 for a light that reaches the point, the probes' tables (weights
+from the closed-form unoccluded light, the control sums), the batched LightSet against each
+light, and 1024 lamps against the analytic sum."""
 import numpy as np
 import pytest
 from pxr import UsdLux
 from scipy import stats
 
 from scenes import new_stage, place, probe_sh
+from usdlightvol import kernels, lightsampler, sampling
 from usdlightvol.lights import AreaLight, DistantLight, DomeLight, PointLight, SphereLight
-from usdlightvol.lightsampler import LightSampler, LightSet
+from usdlightvol.lightsampler import LightSampler, LightSet, cell_importance, surface_cell_size
+from usdlightvol.trace import Tracer
 
 
 def _lights(n=40, seed=0):
@@ -148,3 +151,215 @@ def test_lamps_against_the_analytic_sum(n_side):
             r1 += b
         assert l0[0] == pytest.approx(r0[0], rel=0.01)
         assert np.allclose(l1[0], r1, rtol=0.02, atol=0.01 * r0[0])
+
+
+def test_unoccluded_values_are_the_closed_forms():
+    """LightSet.unoccluded: a sphere's value / 4pi and value x axis / 2pi are its exact L0 and
+    L1; a point light's I / d^2 along its direction; other lights and receivers inside a
+    sphere are not known."""
+    lights = [light for light in _lights() if light.kind != "dome"]
+    ls = LightSet(lights)
+    pts = POINTS + 0.01
+    known, value, axis = ls.unoccluded(pts)
+    for j, light in enumerate(lights):
+        for i, p in enumerate(pts):
+            if type(light) is SphereLight and np.linalg.norm(light.centre - p) > light.radius:
+                l0, l1 = _sphere_sh(p, light.centre, light.radius, light.radiance)
+                assert known[i, j]
+                np.testing.assert_allclose(value[i, j] / (4 * np.pi), l0, rtol=1e-12)
+                _, dir1 = _sphere_sh(p, light.centre, light.radius, 1.0)
+                np.testing.assert_allclose(value[i, j][:, None] * axis[i, j][None, :] / (2 * np.pi),
+                                           np.outer(light.radiance, dir1), rtol=1e-12)
+            elif type(light) is PointLight:
+                d = light.position - p
+                assert known[i, j]
+                np.testing.assert_allclose(value[i, j], light.radiance / (d @ d), rtol=1e-12)
+                np.testing.assert_allclose(axis[i, j], d / np.linalg.norm(d), rtol=1e-12)
+            else:
+                assert not known[i, j]
+    inside = ls.unoccluded(np.array([lights[0].centre]))[0]
+    assert not inside[0, 0]
+
+
+def test_probe_table_weights_known_lights_by_their_value_and_hides_them_from_mis():
+    """With the LightSet, a known light's pick probability is its unoccluded value's share
+    (independently: the summed closed forms), pmf() says ALONE_PMF for it (MIS weight 0 for
+    rays that find it there, 1 where its own pdf is 0), and control() sums value and value x
+    axis over the allowed ones."""
+    lights = [SphereLight(f"/S{i}", np.array([1.0, 2.0, 3.0]) * (i + 1), centre=np.array([i - 1.0, 2.0, 0.5 * i]),
+                          radius=0.1 + 0.05 * i) for i in range(3)]
+    lights.append(AreaLight("/R", np.ones(3), centre=np.array([0.0, 3.0, 0.0]), ex=np.array([0, 0, 0.2]),
+                            ey=np.array([0.3, 0, 0]), shape="rect"))          # emits along -Y, toward p
+    sampler = LightSampler(lights)
+    ls = LightSet(lights)
+    p = np.array([[0.2, 0.0, -0.1], [1.0, 1.0, 1.0]])
+    t = sampler.table(p, ls)
+    l0 = np.array([[_sphere_sh(q, s.centre, s.radius, s.radiance)[0].sum() * 4 * np.pi for s in lights[:3]]
+                   for q in p])
+    rest = 1.0 - t.table[:, 3]
+    np.testing.assert_allclose(t.table[:, :3], rest[:, None] * l0 / l0.sum(axis=1, keepdims=True), rtol=1e-12)
+    assert np.all(t.table[:, 3] > 0)
+    alone = t.pmf(np.array([0, 1, 1]), np.array([0, 1, 2]))
+    assert np.all(alone == lightsampler.ALONE_PMF)
+    assert np.all(sampling.power_heuristic(np.full(3, 1 / (4 * np.pi)), 4 * alone * 1e-6) == 0.0)
+    assert np.all(sampling.power_heuristic(np.full(3, 1 / (4 * np.pi)), 4 * alone * 0.0) == 1.0)
+    assert np.allclose(t.pmf(np.array([0, 1]), np.array([3, 3])), t.table[:, 3])
+    allowed = np.array([True, False, True, True])
+    c = t.control(allowed)
+    for row, q in enumerate(p):
+        r0 = sum(_sphere_sh(q, lights[j].centre, lights[j].radius, lights[j].radiance)[0] for j in (0, 2))
+        r1 = sum(np.outer(lights[j].radiance, _sphere_sh(q, lights[j].centre, lights[j].radius, 1.0)[1])
+                 for j in (0, 2))
+        np.testing.assert_allclose(c[row, :3] / (4 * np.pi), r0, rtol=1e-12)
+        np.testing.assert_allclose(c[row, 3:].reshape(3, 3) / (2 * np.pi), r1, rtol=1e-12)
+
+
+# -- per-cell tables at surface points ---------------------------------------------------------
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_cell_table_picks_chi_square_against_pmf(compiled):
+    """Surface points with a cell size: picks against pmf() (chi-square), pmfs summing to 1
+    over the lights, the pick's own pmf reported, and 0 only for a one-sided planar emitter the
+    point is behind."""
+    saved = kernels.ENABLED
+    kernels.ENABLED = compiled and kernels.COMPILED
+    try:
+        lights = _lights()
+        sampler = LightSampler(lights, cell_size=0.5)
+        assert sampler.cells is not None
+        n = 100_000
+        for p, nrm in zip(POINTS, NORMALS):
+            pp, nn = np.tile(p, (n, 1)), np.tile(nrm, (n, 1))
+            idx, pmf = sampler.sample(pp, np.random.default_rng(2).random(n), nn)
+            every = sampler.pmf(pp[:len(lights)], np.arange(len(lights)), nn[:len(lights)])
+            assert every.sum() == pytest.approx(1.0, abs=1e-12)
+            np.testing.assert_allclose(pmf, every[idx], rtol=1e-12)
+            counts = np.bincount(idx, minlength=len(lights))
+            expected = every * n
+            keep = expected > 5
+            assert counts[~keep].sum() <= max(5, 3 * expected[~keep].sum())
+            chi2 = ((counts[keep] - expected[keep]) ** 2 / expected[keep]).sum()
+            assert stats.chi2.sf(chi2, keep.sum() - 1) > 1e-3
+            for light, q in zip(lights, every):
+                if q == 0:
+                    assert light.kind == "area" and (p - light.centre) @ light.normal <= 0, light.path
+    finally:
+        kernels.ENABLED = saved
+
+
+def test_cell_tables_compiled_and_numpy_agree():
+    lights = _lights()
+    sampler = LightSampler(lights, cell_size=0.7)
+    rng = np.random.default_rng(3)
+    p = rng.uniform(-4, 4, (3000, 3))
+    nrm = rng.normal(size=(3000, 3))
+    nrm /= np.linalg.norm(nrm, axis=1)[:, None]
+    u = rng.random(3000)
+    other = rng.integers(0, len(lights), 3000)
+    out = []
+    for flag in (True, False):
+        kernels.ENABLED = flag and kernels.COMPILED
+        try:
+            idx, pmf = sampler.sample(p, u, nrm)
+            out.append((idx, pmf, sampler.pmf(p, other, nrm)))
+        finally:
+            kernels.ENABLED = kernels.COMPILED
+    np.testing.assert_array_equal(out[0][0], out[1][0])
+    np.testing.assert_allclose(out[0][1], out[1][1], rtol=1e-9)
+    np.testing.assert_allclose(out[0][2], out[1][2], rtol=1e-9, atol=1e-300)
+
+
+def test_cell_importance_by_hand():
+    """One cell (edge h, centre 0, normals bin +Y) and sphere lights of weight W, radius r:
+    straight above, W / (d^2 + 3/4 h^2 + r^2); level with the cell, that times share x the
+    cosine of 90 degrees less delta (the light's and the cell's half-angle) plus (1 - share) x
+    the cosine of 90 degrees less the bin's half-angle (acos 1/sqrt 3) and delta; far below,
+    that times CELL_EPS."""
+    h, r, w, d = 0.2, 0.05, 3.0, 4.0
+    half = np.sqrt(3) / 2 * h
+    base = w / (d * d + half * half + r * r)
+    lc = np.array([[0, d, 0], [d, 0, 0], [0, -d, 0]], float)
+    for compiled in (True, False):
+        fn = kernels.cell_importance if compiled and kernels.COMPILED else cell_importance
+        args = (np.zeros((1, 3)), np.array([2]), h, lc, np.full(3, r), np.full(3, w), np.zeros((3, 3)),
+                np.zeros(3, bool), lightsampler.CELL_EPS, lightsampler.CELL_AXIS_SHARE)
+        imp = fn(*args)[0]
+        delta = np.arcsin((r + half) / d)
+        share = lightsampler.CELL_AXIS_SHARE
+        level = share * np.cos(np.pi / 2 - delta) + (1 - share) * np.cos(np.pi / 2 - np.arccos(1 / np.sqrt(3)) - delta)
+        np.testing.assert_allclose(imp, base * np.array([1.0, level, lightsampler.CELL_EPS]), rtol=1e-12)
+
+
+def test_cell_tables_leave_far_points_to_the_tree():
+    lights = _lights()
+    sampler = LightSampler(lights, cell_size=0.5)
+    tree = LightSampler(lights)
+    far = np.array([[0.5 * lightsampler.CELL_RANGE + 1.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
+    nrm = np.array([[0, 1.0, 0], [0, 1.0, 0]])
+    assert sampler.cells.covers(far).tolist() == [False, True]
+    ids = np.array([0, 0])
+    got = sampler.pmf(far, ids, nrm)
+    assert got[0] == tree.pmf(far[:1], ids[:1], nrm[:1])[0]
+    assert got[1] == sampler.cells.pmf(far[1:], ids[1:], nrm[1:])[0]
+
+
+def test_surface_cell_size_from_the_lights_surroundings():
+    """16 lamps 2 m over a wide floor: from each, 5 of the 14 directions find the floor (down at
+    2 - r, four diagonals at 2 sqrt 3 - r): the median gap is 2 sqrt 3 - r."""
+    lamps = [SphereLight(f"/S{i}", np.ones(3), centre=np.array([i % 4 * 0.1, 2.0, i // 4 * 0.1]), radius=0.01)
+             for i in range(16)]
+    floor = Tracer(np.array([[-50, 0, -50], [50, 0, -50], [50, 0, 50], [-50, 0, 50]], float),
+                   np.array([[0, 2, 1], [0, 3, 2]]))
+    assert surface_cell_size(lamps, floor) == pytest.approx(lightsampler.CELL_FRACTION * (2 * np.sqrt(3) - 0.01))
+    assert surface_cell_size(lamps[:lightsampler.CELL_TABLE_MIN_LIGHTS - 1], floor) is None
+    assert surface_cell_size(lamps, Tracer(np.zeros((0, 3)), np.zeros((0, 3), np.int64))) is None
+
+
+def test_guided_table_pick_equals_the_plain_search():
+    """kernels.table_pick starts from its guide: the same picks as the numpy search over the
+    whole cdf, for rows with zero-probability lights and numbers on the guide's bucket edges."""
+    from usdlightvol.lightsampler import PickTable
+    rng = np.random.default_rng(7)
+    imp = rng.random((5, 37)) * (rng.random((5, 37)) > 0.4)
+    imp[2, :] = 0.0
+    imp[2, 5] = 1.0
+    t = PickTable(imp, rng.permutation(37))
+    rows = np.repeat(np.arange(5), 400)
+    u = np.concatenate([rng.random(5 * 300), np.tile(np.arange(100) / 100.0, 5)])
+    u[-37:] = np.arange(37) / 37
+    rows = rows[:len(u)]
+    out = []
+    for flag in (True, False):
+        kernels.ENABLED = flag and kernels.COMPILED
+        try:
+            out.append(t.sample(rows, u))
+        finally:
+            kernels.ENABLED = kernels.COMPILED
+    np.testing.assert_array_equal(out[0][0], out[1][0])
+    np.testing.assert_array_equal(out[0][1], out[1][1])
+    assert np.all(out[0][1] > 0)
+
+
+def test_cell_rows_kept_or_rebuilt_give_the_same_picks(monkeypatch):
+    """Rows kept from earlier calls, rows rebuilt after the cache starts again (a tiny
+    CELL_CACHE_BYTES) and a fresh sampler's rows pick alike; threads share the rows."""
+    from concurrent.futures import ThreadPoolExecutor
+    lights = _lights()
+    rng = np.random.default_rng(8)
+    p = rng.uniform(-4, 4, (5000, 3))
+    nrm = rng.normal(size=(5000, 3))
+    u = rng.random(5000)
+    ref = LightSampler(lights, cell_size=0.6).sample(p, u, nrm)
+    warm = LightSampler(lights, cell_size=0.6)
+    warm.sample(p[::-1], u, nrm[::-1])
+    with ThreadPoolExecutor(2) as pool:
+        parts = list(pool.map(lambda s: warm.sample(p[s:s + 500], u[s:s + 500], nrm[s:s + 500]), range(0, 5000, 500)))
+    np.testing.assert_array_equal(np.concatenate([a for a, _ in parts]), ref[0])
+    np.testing.assert_array_equal(np.concatenate([b for _, b in parts]), ref[1])
+    monkeypatch.setattr(lightsampler, "CELL_CACHE_BYTES", 50 * 8 * (3 * len(lights) + 2))      # 50 rows
+    small = LightSampler(lights, cell_size=0.6)
+    got = [small.sample(p[s:s + 40], u[s:s + 40], nrm[s:s + 40]) for s in range(0, 5000, 40)]
+    np.testing.assert_array_equal(np.concatenate([a for a, _ in got]), ref[0])
+    np.testing.assert_array_equal(np.concatenate([b for _, b in got]), ref[1])
+    assert small.cells._caches[kernels.active()].count <= 50

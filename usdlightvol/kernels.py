@@ -450,9 +450,29 @@ def sphere_sample_lights(p, u, idx, centre, radius, radiance):
 
 
 @_njit
-def table_pick(cdf, table, order, rows, u):
+def table_guide(cdf):
+    """(V, L + 1) guide of a PickTable's cdf (V, L + 1): entry g of a row is the last position
+    pos in [0, L - 1] with cdf[pos] <= g / L, so the pick of x in [g / L, (g + 1) / L) lies
+    between entries g and g + 1 (table_pick searches one entry wider each side)."""
+    v, m = cdf.shape
+    nl = m - 1
+    guide = np.zeros((v, nl + 1), np.int64)
+    for r in range(v):
+        pos = 0
+        for g in range(nl + 1):
+            x = g / nl
+            while pos + 1 < nl and cdf[r, pos + 1] <= x:
+                pos += 1
+            guide[r, g] = pos
+    return guide
+
+
+@_njit
+def table_pick(cdf, table, order, guide, rows, u):
     """Pick per point from its row of a PickTable: cdf (V, L + 1) over the lights in `order`,
-    table (V, L) the pmfs.  Returns (light index, pmf) (lightsampler.PickTable.sample)."""
+    table (V, L) the pmfs, guide its table_guide.  Returns (light index, pmf)
+    (lightsampler.PickTable.sample): the last position with cdf[pos] <= u, as a binary search
+    over the whole row finds it."""
     n = rows.shape[0]
     nl = order.shape[0]
     idx = np.zeros(n, np.int64)
@@ -463,7 +483,9 @@ def table_pick(cdf, table, order, rows, u):
     for i in range(n):
         r = rows[i]
         x = min(max(u[i], 0.0), top)
-        lo, hi = 0, nl                     # last position with cdf[pos] <= x, in [0, nl - 1]
+        g = min(int(x * nl), nl - 1)
+        lo = guide[r, max(g - 1, 0)]                # last position with cdf[pos] <= x, in [lo, hi - 1]
+        hi = min(guide[r, min(g + 2, nl)] + 1, nl)
         while hi - lo > 1:
             mid = (lo + hi) >> 1
             if cdf[r, mid] <= x:
@@ -617,3 +639,122 @@ def bvh_pmf(p, nrm, lid, root, centre, radius, weight, left, right, leaf, lnorma
             prob *= 0.0 if t <= 0 else q
         out[i] = prob
     return out
+
+
+# -- per-cell pick tables at surfaces (lightsampler.CellTables) -------------------------------
+@_njit
+def _cos_past(c, s, cb, sb):
+    """cos(max(theta - beta, 0)) clipped at 0, from cos/sin of theta and of beta (both in [0, pi])."""
+    if c >= cb:
+        return 1.0
+    return max(c * cb + s * sb, 0.0)
+
+
+@_njit
+def cell_importance(centres, bins, cell, lc, lr, lw, ln, planar, eps, axis_share):
+    """lightsampler.cell_importance compiled: (C, L) importance of lights at cells of edge
+    `cell` (centres (C, 3), normal bins (C,): 2 x dominant axis + (its sign < 0)); eps the
+    floor of the cosine terms' product, axis_share the share of the cosine about the bin's axis."""
+    nc = centres.shape[0]
+    nl = lc.shape[0]
+    out = np.zeros((nc, nl))
+    half = 0.5 * math.sqrt(3.0) * cell
+    ca, sa = 1.0 / math.sqrt(3.0), math.sqrt(2.0 / 3.0)          # the bin's half-angle
+    for c in range(nc):
+        cx, cy, cz = centres[c, 0], centres[c, 1], centres[c, 2]
+        ax = bins[c] // 2
+        sg = -1.0 if bins[c] % 2 == 1 else 1.0
+        for j in range(nl):
+            dx, dy, dz = lc[j, 0] - cx, lc[j, 1] - cy, lc[j, 2] - cz
+            dist2 = dx * dx + dy * dy + dz * dz
+            base = lw[j] / (dist2 + half * half + lr[j] * lr[j])
+            reach = lr[j] + half
+            recv = 1.0
+            emit = 1.0
+            if dist2 > reach * reach:
+                dist = math.sqrt(dist2)
+                sd = reach / dist
+                cd = math.sqrt(1.0 - sd * sd)
+                da = dx if ax == 0 else (dy if ax == 1 else dz)
+                ct = min(max(sg * da / dist, -1.0), 1.0)
+                st = math.sqrt(max(1.0 - ct * ct, 0.0))
+                along = _cos_past(ct, st, cd, sd)
+                cw, sw = ca * cd - sa * sd, sa * cd + ca * sd           # the bin's half-angle + delta
+                cone = 1.0 if sw < 0 else _cos_past(ct, st, cw, sw)
+                recv = axis_share * along + (1.0 - axis_share) * cone
+                if planar[j]:
+                    cp = min(max(-(dx * ln[j, 0] + dy * ln[j, 1] + dz * ln[j, 2]) / dist, -1.0), 1.0)
+                    emit = _cos_past(cp, math.sqrt(max(1.0 - cp * cp, 0.0)), cd, sd)
+            imp = base * max(recv * emit, eps)
+            if planar[j]:
+                off = lc[j, 0] * ln[j, 0] + lc[j, 1] * ln[j, 1] + lc[j, 2] * ln[j, 2]
+                behind = True
+                for k in range(8):
+                    px = cx + cell * (0.5 if k & 4 else -0.5)
+                    py = cy + cell * (0.5 if k & 2 else -0.5)
+                    pz = cz + cell * (0.5 if k & 1 else -0.5)
+                    if px * ln[j, 0] + py * ln[j, 1] + pz * ln[j, 2] - off > 0:
+                        behind = False
+                        break
+                if behind:
+                    imp = 0.0
+            out[c, j] = imp
+    return out
+
+
+@_njit
+def cell_tables(centres, bins, cell, lc, lr, lw, ln, planar, eps, axis_share, fin, n, inf_ids, inf_weight, order):
+    """CellTables' rows in one pass: importance of the finite lights fin (cell_importance) and
+    the infinite lights' weights, normalised per row into (table (C, n) pmfs, cdf (C, n + 1)
+    over the lights in `order`, its last entry 1, or 0 for a row without any weight)."""
+    imp = cell_importance(centres, bins, cell, lc, lr, lw, ln, planar, eps, axis_share)
+    nc = centres.shape[0]
+    table = np.zeros((nc, n))
+    cdf = np.zeros((nc, n + 1))
+    for c in range(nc):
+        tot = 0.0
+        for j in range(fin.shape[0]):
+            v = imp[c, j]
+            table[c, fin[j]] = v
+            tot += v
+        for j in range(inf_ids.shape[0]):
+            table[c, inf_ids[j]] = inf_weight[j]
+            tot += inf_weight[j]
+        if tot > 0:
+            acc = 0.0
+            for j in range(n):
+                table[c, j] /= tot
+            for k in range(n):
+                acc += table[c, order[k]]
+                cdf[c, k + 1] = acc
+            cdf[c, n] = 1.0
+    return table, cdf
+
+
+# -- the probe's light samples with their control variate (integrate._probe_direct) -----------
+@_njit
+def probe_direct_sums(val, free, wi, known, beta, rows, control, kl):
+    """Per path i of n (sample j of kl at row j n + i): the mean over j of (val - b free) and of
+    (val - b free) x wi, b = beta[rows[i]] where the sample's light is known, else 0, plus
+    beta[rows[i]] x control[rows[i]] (L0-like rgb, then [channel, axis]).  Returns
+    (direct0 (n, 3), direct1 (n, 3, 3))."""
+    n = rows.shape[0]
+    d0 = np.zeros((n, 3))
+    d1 = np.zeros((n, 3, 3))
+    for j in range(kl):
+        for i in range(n):
+            s = j * n + i
+            b = beta[rows[i]] if known[s] else 0.0
+            for c in range(3):
+                v = val[s, c] - b * free[s, c]
+                d0[i, c] += v
+                for a in range(3):
+                    d1[i, c, a] += v * wi[s, a]
+    inv = 1.0 / kl
+    for i in range(n):
+        r = rows[i]
+        for c in range(3):
+            d0[i, c] = d0[i, c] * inv + beta[r] * control[r, c]
+            for a in range(3):
+                d1[i, c, a] = d1[i, c, a] * inv + beta[r] * control[r, 3 + 3 * c + a]
+    return d0, d1

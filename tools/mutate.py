@@ -44,6 +44,11 @@ MODULES: dict[str, tuple[list[str], list[str] | None]] = {
                      ("_model_of", "_groups", "_clamp01", "_sphere", "_lobe", "_rect", "_quad", "_disk", "_near",
                       "_evaluate_chunk", "_morton_order", "evaluate_lights", "irradiance")]
                     + ["usdlightvol.pointlights.x\u01c1_Block\u01c1*__mutmut_*"]),
+    # light transport (issue 16, as the modules landed): only the tests that call each module directly;
+    # the bakes that reach it through the integrator are left out for time
+    "stopping": (["tests/test_adaptive_sampling.py::test_pooled_error_and_stopping_rule", "tests/test_stopping_mutants.py"], None),
+    "sequence": (["tests/test_adaptive_sampling.py::test_continued_sequence_converges_faster_than_reshifting",
+                  "tests/test_adaptive_sampling.py::test_sequence_numbers_are_uniform_and_probes_decorrelated"], None),
 }
 
 FORKSERVER = """process_isolation = forkserver

@@ -48,7 +48,8 @@ MODULES: dict[str, tuple[list[str], list[str] | None]] = {
     # the bakes that reach it through the integrator are left out for time
     "stopping": (["tests/test_adaptive_sampling.py::test_pooled_error_and_stopping_rule", "tests/test_stopping_mutants.py"], None),
     "sequence": (["tests/test_adaptive_sampling.py::test_continued_sequence_converges_faster_than_reshifting",
-                  "tests/test_adaptive_sampling.py::test_sequence_numbers_are_uniform_and_probes_decorrelated"], None),
+                  "tests/test_adaptive_sampling.py::test_sequence_numbers_are_uniform_and_probes_decorrelated",
+                  "tests/test_sequence_mutants.py"], None),
 }
 
 FORKSERVER = """process_isolation = forkserver

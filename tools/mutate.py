@@ -50,6 +50,12 @@ MODULES: dict[str, tuple[list[str], list[str] | None]] = {
     "sequence": (["tests/test_adaptive_sampling.py::test_continued_sequence_converges_faster_than_reshifting",
                   "tests/test_adaptive_sampling.py::test_sequence_numbers_are_uniform_and_probes_decorrelated",
                   "tests/test_sequence_mutants.py"], None),
+    "emitters": (["tests/test_emitters.py",
+                  "--deselect", "tests/test_emitters.py::test_small_emissive_quad_by_quadrature",
+                  "--deselect", "tests/test_emitters.py::test_furnace_of_six_emissive_prims",
+                  "tests/test_emitters_mutants.py"], None),
+    # every DomeLight test reads an EXR texture through the scene (or DomeMap directly): all fast
+    "dome": (["tests/test_dome_sampling.py", "tests/test_dome.py"], None),
 }
 
 FORKSERVER = """process_isolation = forkserver
@@ -97,7 +103,8 @@ def run(module: str) -> dict:
     # of a process that has used them, so workers come from a fork server that never touches it
     # (validity's tests bake stages, so it needs one too: in a plain fork its bakes hang, and the
     # hangs end as "timeout", which is not a kill)
-    isolation = FORKSERVER if module in ("atlas", "evaluate", "validity") else ""
+    # (emitters' and dome's tests read EXR textures)
+    isolation = FORKSERVER if module in ("atlas", "evaluate", "validity", "emitters", "dome") else ""
     (work / "setup.cfg").write_text(SETUP_CFG.format(module=module, isolation=isolation,
                                                      tests="\n".join("    " + t for t in tests)))
     mutmut = [sys.executable, "-m", "mutmut"]

@@ -55,8 +55,19 @@ MODULES: dict[str, tuple[list[str], list[str] | None]] = {
                   "--deselect", "tests/test_emitters.py::test_furnace_of_six_emissive_prims",
                   "tests/test_emitters_mutants.py"], None),
     # every DomeLight test reads an EXR texture through the scene (or DomeMap directly): all fast
-    "dome": (["tests/test_dome_sampling.py", "tests/test_dome.py"], None),
+    "dome": (["tests/test_dome_sampling.py", "tests/test_dome.py", "tests/test_dome_mutants.py"], None),
+    # the direct tests (not the lamp bake); test_lightsampler_mutants.py runs both code paths
+    # (compiled kernels and numpy), as does the kernels' BVH comparison
+    "lightsampler": (["tests/test_lightsampler.py", "tests/test_lightsampler_mutants.py",
+                      "tests/test_kernels.py::test_light_bvh_kernels_match_numpy",
+                      "--deselect", "tests/test_lightsampler.py::test_lamps_against_the_analytic_sum"], None),
+    "lighthits": (["tests/test_lights.py::test_rays_see_every_light_they_cross_before_the_surface",
+                   "tests/test_lighthits_mutants.py"], None),
 }
+
+# modules whose tests read EXR files but fork safely once OpenImageIO starts no thread pools
+# (its own and OpenEXR's): a plain fork is several times faster than the fork server
+SINGLE_THREADED_OIIO = ("emitters", "dome")
 
 FORKSERVER = """process_isolation = forkserver
 forkserver_warmup = import
@@ -103,12 +114,13 @@ def run(module: str) -> dict:
     # of a process that has used them, so workers come from a fork server that never touches it
     # (validity's tests bake stages, so it needs one too: in a plain fork its bakes hang, and the
     # hangs end as "timeout", which is not a kill)
-    # (emitters' and dome's tests read EXR textures)
-    isolation = FORKSERVER if module in ("atlas", "evaluate", "validity", "emitters", "dome") else ""
+    isolation = FORKSERVER if module in ("atlas", "evaluate", "validity") else ""
     (work / "setup.cfg").write_text(SETUP_CFG.format(module=module, isolation=isolation,
                                                      tests="\n".join("    " + t for t in tests)))
     mutmut = [sys.executable, "-m", "mutmut"]
     env = dict(os.environ, PYTHONHASHSEED="0", OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1")
+    if module in SINGLE_THREADED_OIIO:
+        env["OPENIMAGEIO_OPTIONS"] = "threads=1,exr_threads=-1"
     subprocess.run(mutmut + ["run", "--max-children", "1"] + (patterns or []), cwd=work, env=env, check=True)
     out = subprocess.run(mutmut + ["results", "--all", "true"], cwd=work, env=env, check=True,
                          capture_output=True, text=True).stdout

@@ -107,9 +107,9 @@ def test_a_ray_through_a_row_of_lights_sees_each_once():
 
 
 def test_few_lights_are_tested_directly():
-    lights = [_lights()[i] for i in (0, 3, 8)] + [PointLight("/P", np.ones(3), position=np.zeros(3))]
+    lights = [_lights()[i] for i in (0, 3, 8, 9)] + [PointLight("/P", np.ones(3), position=np.zeros(3))]
     hits = LightHits(LightSet(lights))
-    assert hits.ids.tolist() == [0, 1, 2]
+    assert hits.ids.tolist() == [0, 1, 2, 3]            # the last one black: hits on it are not reported
     o, d, tmax = _rays(lights, 3)
     ref, got = _brute(lights, o, d, tmax), _got(hits, o, d, tmax)
     assert len(ref) > 0.3 * len(o)
@@ -127,3 +127,58 @@ def test_no_hittable_lights_and_no_rays():
     # rays that miss every light
     ray, lid, t, rad = hits.along(np.zeros((2, 3)), np.array([[0, 0, -1.0], [0, -1.0, 0]]), np.full(2, np.inf))
     assert len(ray) == 0 and rad.shape == (0, 3) and ray.dtype.kind == "i"
+
+
+def test_rays_grazing_a_sphere_near_its_bounding_box_faces():
+    """Chords through points 0.9995 r from a sphere's centre along each axis: the sphere bulges
+    to within 0.05% of its box proxy there, so a proxy any smaller loses these hits."""
+    lights = _lights()
+    hits = LightHits(LightSet(lights))
+    o, d = [], []
+    for light in lights:
+        if not isinstance(light, SphereLight):
+            continue
+        for k in range(3):
+            for sign in (1.0, -1.0):
+                q = light.centre.copy()
+                q[k] += sign * 0.9995 * light.radius
+                for j in range(3):
+                    if j != k:
+                        e = np.zeros(3)
+                        e[j] = 1.0
+                        o.append(q - 5.0 * e)
+                        d.append(e)
+    o, d = np.array(o), np.array(d)
+    tmax = np.full(len(o), np.inf)
+    ref, got = _brute(lights, o, d, tmax), _got(hits, o, d, tmax)
+    assert len(ref) >= 0.6 * len(o)                 # the black sphere's chords carry no radiance
+    assert np.array_equal(got[:, :2], ref[:, :2]) and np.allclose(got[:, 2:], ref[:, 2:], rtol=1e-12, atol=0)
+
+
+@pytest.mark.parametrize("which", [(0, 3, 9), tuple(range(10))])
+def test_a_hit_exactly_at_tmax_is_not_reported(which):
+    """Lights count only strictly before tmax (0 < t < tmax); black lights never."""
+    lights = [_lights()[i] for i in which]
+    hits = LightHits(LightSet(lights))
+    o, d, _ = _rays(lights, 4)
+    ls = LightSet(lights)
+    first = np.full(len(o), np.inf)
+    for i in range(len(lights)):               # the distances LightSet.hit reports (to the last bit)
+        t, rad = ls.hit(np.full(len(o), i), o, d)
+        first = np.minimum(first, np.where(np.any(rad > 0, axis=1), t, np.inf))
+    hit = np.isfinite(first)
+    assert hit.sum() > 20
+    ray, lid, t, rad = hits.along(o[hit], d[hit], first[hit])          # tmax = the first hit itself
+    assert np.all(t < first[hit][ray])
+    # the first light of each ray is not among them; a little beyond it (past the float32
+    # rounding of the proxies' distances), it is
+    firsts = {(r, round(x, 9)) for r, x in zip(ray.tolist(), t.tolist())}
+    assert not any((i, round(x, 9)) in firsts for i, x in enumerate(first[hit].tolist()))
+    ray, lid, t, rad = hits.along(o[hit], d[hit], first[hit] * (1 + 1e-5) + 1e-5)
+    assert set(ray.tolist()) == set(range(hit.sum())) and np.all(rad.max(axis=1) > 0)
+
+
+def test_empty_answers_have_integer_indices():
+    for hits in (LightHits(LightSet([PointLight("/P", np.ones(3), position=np.zeros(3))])), LightHits(LightSet(_lights()))):
+        ray, lid, t, rad = hits.along(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0))
+        assert ray.dtype == lid.dtype == np.int64 and t.shape == (0,) and rad.shape == (0, 3)

@@ -247,3 +247,248 @@ def test_lightset_of_one_light(mode):
         tr, rr = light.hit(p, s.wi)
         assert np.array_equal(t, tr) and np.array_equal(rad, rr)
     assert len(LightSet([])) == 0 and LightSet([]).radiance.shape == (0, 3) and not LightSet([]).all_spheres
+
+
+# -- cases the mutation run found untested --------------------------------------------------
+def _pmf_two(imp_a, imp_b, inf=0.0):
+    """Pick probabilities of a two-leaf tree and one infinite light: [a, b, inf]."""
+    return np.array([imp_a, imp_b, inf]) / (imp_a + imp_b + inf)
+
+
+def test_far_receiver_normal_bounds_the_root_against_the_sun(mode):
+    """Far outside the root's bounding sphere and turned partly away from it, the root's
+    importance carries the cosine bound too (so does the tree's share against the sun)."""
+    sampler = LightSampler(_lights())
+    p, n = np.array([0.0, 8.0, 0.0]), np.array([1.0, 0.0, 0.0])
+    root = _node([0, 1, 2])
+    assert np.linalg.norm(root[0] - p) > root[1]
+    assert _importance(root, p, n) < 0.9 * _importance(root, p)          # the bound matters here
+    got = sampler.pmf(np.tile(p, (5, 1)), np.arange(5), np.tile(n, (5, 1)))
+    assert np.allclose(got, _expected_pmf(p, n), rtol=1e-12)
+    idx, pmf = sampler.sample(np.tile(p, (2000, 1)), np.random.default_rng(0).random(2000), np.tile(n, (2000, 1)))
+    assert np.allclose(pmf[pmf > 0], _expected_pmf(p, n)[idx[pmf > 0]], rtol=1e-12)
+
+
+def test_pmf_of_a_light_with_a_shorter_path(mode):
+    """The sphere is one level deep, the others two: asked alone its pmf is still returned."""
+    sampler = LightSampler(_lights())
+    got = sampler.pmf(POINTS[:2], np.array([1, 1]))
+    assert np.allclose(got, [_expected_pmf(POINTS[0])[1], _expected_pmf(POINTS[1])[1]], rtol=1e-12)
+
+
+def test_dim_lights_and_a_dim_sun(mode):
+    """Importances far below 1 (weights W = flux / 4 pi of a few milliwatts): still normalised."""
+    a = SphereLight("/A", np.full(3, 1e-3), centre=np.array([1.0, 0.0, 0.0]), radius=0.1)
+    b = SphereLight("/B", np.full(3, 2e-3), centre=np.array([-1.0, 0.5, 0.0]), radius=0.2)
+    sun = DistantLight("/Sun", np.full(3, 1e-3), direction=np.array([0, 1.0, 0]), angle=0.0)
+    sampler = LightSampler([a, b, sun])
+    p = np.array([0.0, 0.0, 0.3])
+    w = [3e-3 * 4 * np.pi ** 2 * 0.01 / (4 * np.pi), 6e-3 * 4 * np.pi ** 2 * 0.04 / (4 * np.pi)]
+    imp = [w[0] / np.sum((a.centre - p) ** 2), w[1] / np.sum((b.centre - p) ** 2)]
+    cs, rs = np.array([a.centre, b.centre]), np.array([0.1, 0.2])
+    c = 0.5 * ((cs - rs[:, None]).min(axis=0) + (cs + rs[:, None]).max(axis=0))
+    root = sum(w) / max(np.sum((c - p) ** 2), np.max(np.linalg.norm(cs - c, axis=1) + rs) ** 2)
+    assert root + 3e-3 < 1
+    pt = root / (root + 3e-3)
+    expect = np.array([pt * imp[0] / sum(imp), pt * imp[1] / sum(imp), 3e-3 / (root + 3e-3)])
+    assert np.allclose(sampler.pmf(np.tile(p, (3, 1)), np.arange(3)), expect, rtol=1e-12)
+    idx, pmf = sampler.sample(np.tile(p, (4000, 1)), np.random.default_rng(1).random(4000))
+    assert np.all(pmf > 0) and np.allclose(pmf, expect[idx], rtol=1e-12)
+    assert np.bincount(idx, minlength=3) / 4000 == pytest.approx(expect, abs=0.03)
+    table = sampler.table(p[None])                  # each light by its own importance, no tree
+    assert np.allclose(table.table[0], _pmf_two(imp[0], imp[1], 3e-3), rtol=1e-12)
+
+
+def _rect_facing(centre, normal_sign=1.0):
+    """A 0.2 x 0.2 rect at `centre` emitting along +Y (normal_sign 1) or -Y."""
+    return AreaLight("/R", np.ones(3), centre=np.asarray(centre, float), ex=np.array([0.1, 0, 0]),
+                     ey=np.array([0, 0, 0.1 * normal_sign]), shape="rect")
+
+
+def test_a_single_light_at_index_0_or_1_is_always_picked(mode):
+    """One light to sample (the constant dome is not sampled): probability 1 even where it
+    cannot reach (behind a one-sided rect), wherever it stands in the list."""
+    p = np.array([[0.0, -1.0, 0.0], [0.3, 2.0, 0.0]])                # behind, in front
+    for lights, i in (([_rect_facing((0, 0, 0)), DomeLight("/Dome", np.ones(3))], 0),
+                      ([DomeLight("/Dome", np.ones(3)), _rect_facing((0, 0, 0))], 1)):
+        sampler = LightSampler(lights)
+        idx, pmf = sampler.sample(p, np.array([0.3, 0.7]))
+        assert idx.tolist() == [i, i] and pmf.tolist() == [1.0, 1.0]
+        assert sampler.pmf(p, np.array([i, i])).tolist() == [1.0, 1.0]
+        assert sampler.table(p).table[:, i].tolist() == [1.0, 1.0]
+
+
+def test_one_finite_light_beside_the_sun(mode):
+    """The tree is a single leaf (node 0, light 0): its share against the sun is I / (I + E_sun)."""
+    s = SphereLight("/S", np.full(3, 2.0), centre=np.array([0.0, 2.0, 0.0]), radius=0.25)
+    sun = DistantLight("/Sun", np.full(3, 1.0), direction=np.array([0, 1.0, 0]), angle=0.0)
+    sampler = LightSampler([s, sun])
+    assert sampler.order.tolist() == [0, 1]
+    p = np.array([0.5, 0.0, 0.0])
+    imp = 6.0 * 4 * np.pi ** 2 * 0.0625 / (4 * np.pi) / np.sum((s.centre - p) ** 2)
+    expect = np.array([imp, 3.0]) / (imp + 3.0)
+    assert np.allclose(sampler.pmf(np.tile(p, (2, 1)), np.arange(2)), expect, rtol=1e-12)
+    idx, pmf = sampler.sample(np.tile(p, (3000, 1)), np.random.default_rng(2).random(3000))
+    assert np.allclose(pmf, expect[idx], rtol=1e-12) and set(idx.tolist()) == {0, 1}
+    assert np.allclose(sampler.table(p[None]).table[0], expect, rtol=1e-12)
+
+
+def test_a_light_facing_away_beside_a_black_sun_is_not_picked(mode):
+    """Nothing reaches the point (the rect faces away, the sun is black): pmf 0 for both."""
+    sampler = LightSampler([_rect_facing((0, 0, 0)), DistantLight("/Sun", np.zeros(3), direction=np.array([0, 1.0, 0]),
+                                                                   angle=0.0)])
+    p = np.tile([0.0, -1.0, 0.0], (2, 1))
+    assert sampler.pmf(p, np.array([0, 1])).tolist() == [0.0, 0.0]
+    assert sampler.sample(p, np.array([0.2, 0.9]))[1].tolist() == [0.0, 0.0]
+
+
+def test_tree_order_starts_with_light_0():
+    lights = [SphereLight("/A", np.ones(3), centre=np.array([-2.0, 0, 0]), radius=0.1),
+              SphereLight("/B", np.ones(3), centre=np.array([2.0, 0, 0]), radius=0.1),
+              SphereLight("/C", np.ones(3), centre=np.array([0.0, 0.3, 0]), radius=0.1)]
+    # split on x: A | (C, B)
+    assert LightSampler(lights).order.tolist() == [0, 2, 1]
+
+
+def test_on_a_bounding_sphere_and_in_a_rects_plane(mode):
+    """A receiver exactly on a sphere light's bound (distance = radius) facing away gets the
+    unbounded importance W / r^2 (the cosine bound applies only outside); one in the plane of
+    a one-sided rect is behind it (pmf 0)."""
+    a = SphereLight("/A", np.ones(3), centre=np.array([0.0, 0.0, 0.0]), radius=0.5)
+    b = SphereLight("/B", np.ones(3), centre=np.array([3.0, 0.0, 0.0]), radius=0.5)
+    sampler = LightSampler([a, b])
+    p, n = np.array([[-0.5, 0.0, 0.0]]), np.array([[-1.0, 0.0, 0.0]])
+    w = 3.0 * 4 * np.pi ** 2 * 0.25 / (4 * np.pi)
+    dist = 3.5
+    cos_t, sin_b = -1.0, 0.5 / dist               # b seen straight behind the receiver: bound 0
+    assert cos_t * np.sqrt(1 - sin_b ** 2) + 0.0 * sin_b < 0
+    assert np.allclose(sampler.pmf(np.repeat(p, 2, 0), np.arange(2), np.repeat(n, 2, 0)), [1.0, 0.0], rtol=1e-12)
+    assert w / 0.25 > 0
+    rect = _rect_facing((0, 0, 0))
+    s2 = LightSampler([rect, SphereLight("/S", np.ones(3), centre=np.array([0.0, 1.0, 0.0]), radius=0.1)])
+    beside = np.array([[1.0, 0.0, 0.0], [1.0, 0.0, 0.0]])           # dv . normal == 0
+    assert s2.pmf(beside, np.array([0, 1])).tolist() == [0.0, 1.0]
+
+
+def test_lightset_flags_and_unpacked_first_lights(mode):
+    """delta / hittable per light; a set whose first light is not packed (a rect), a set of two,
+    and a shaped point light (which must not be packed as a plain one)."""
+    from usdlightvol.lights import Shaping
+    shaped = PointLight("/Spot", np.full(3, 5.0), position=np.array([0.0, 1.5, 0.0]), min_distance=0.01,
+                        shaping=Shaping(axis=np.array([0.0, -1.0, 0.0]), cone_angle=30.0))
+    rect, sphere = _lights()[0], _spheres()[1]
+    sun = DistantLight("/Sun", np.ones(3), direction=np.array([0, 1.0, 0]), angle=0.0)
+    ls = LightSet([rect, sphere, sun, shaped])
+    assert ls.delta.tolist() == [False, False, True, True] and ls.hittable.tolist() == [True, True, False, False]
+    assert ls.pack.tolist() == [0, 1, 0, 0]
+    rng = np.random.default_rng(9)
+    p = rng.uniform(-1, 1, (600, 3))
+    u = rng.random((600, 2))
+    for lights in ([rect, sphere, sun, shaped], [rect, sphere], [sphere, rect]):
+        ls = LightSet(lights)
+        idx = rng.integers(0, len(lights), len(p))
+        s = ls.sample(idx, p, u)
+        pdf = ls.pdf(idx, p, s.wi)
+        t, rad = ls.hit(idx, p, s.wi)
+        for i, light in enumerate(lights):
+            sel = idx == i
+            ref = light.sample(p[sel], u[sel])
+            assert np.allclose(s.wi[sel], ref.wi) and np.allclose(s.value[sel], ref.value, rtol=1e-9, atol=1e-12)
+            assert np.array_equal(pdf[sel], light.pdf(p[sel], s.wi[sel]))
+            tr, rr = light.hit(p[sel], s.wi[sel])
+            assert np.array_equal(np.isfinite(t[sel]), np.isfinite(tr)) and np.allclose(rad[sel], rr)
+
+
+def _inverse_cdf(table_row, order, u):
+    """The light whose cdf bin (over `order`, zero-width bins skipped) holds u: the last k with
+    cdf[k] <= u, cdf[k] the sum of the first k probabilities."""
+    cdf = np.concatenate([[0.0], np.cumsum(table_row[order])])
+    k = np.searchsorted(cdf[1:], u, side="right")          # first bin whose upper edge is above u
+    return order[np.minimum(k, len(order) - 1)]
+
+
+def test_pick_table_rows_of_any_total(mode):
+    imp = np.array([[0.0, 0.25, 0.5, 0.0],          # total 0.75 (< 1)
+                    [0.0, 0.0, 0.0, 0.0],           # nothing
+                    [2.0, 0.0, 1.0, 1.0],
+                    [0.0, 0.0, 0.0, 3.0]])
+    order = np.array([3, 0, 1, 2])
+    table = PickTable(imp, order)
+    assert np.allclose(table.table[0], [0, 1 / 3, 2 / 3, 0], rtol=1e-15) and table.table[1].tolist() == [0] * 4
+    u = np.concatenate([(np.arange(400) + 0.5) / 400, [0.0, 1 / 3, 0.5, 0.75, 0.999999]])
+    for row in (0, 2, 3):
+        idx, pmf = table.sample(np.full(len(u), row), u)
+        expect = _inverse_cdf(table.table[row], order, u)
+        assert np.array_equal(idx, expect), row
+        assert np.array_equal(pmf, table.table[row, expect]) and np.all(pmf > 0)
+    idx, pmf = table.sample(np.full(5, 1), np.array([0.0, 0.2, 0.5, 0.8, 0.99]))
+    assert pmf.tolist() == [0.0] * 5
+    # rows mixed in one call give each row's own picks
+    rows = np.array([3, 0, 2, 0, 3, 2])
+    uu = np.array([0.1, 0.1, 0.1, 0.9, 0.9, 0.9])
+    got = table.sample(rows, uu)[0]
+    assert got.tolist() == [_inverse_cdf(table.table[r], order, np.array([x]))[0] for r, x in zip(rows, uu)]
+
+
+def test_pick_table_of_zero_rows_warns_nothing():
+    import warnings
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        PickTable(np.zeros((2, 3)))
+
+
+def test_empty_pick_table_numpy_path():
+    saved = kernels.ENABLED
+    kernels.ENABLED = False
+    try:
+        idx, pmf = PickTable(np.zeros((2, 0))).sample(np.array([0, 1, 1]), np.array([0.1, 0.5, 0.9]))
+    finally:
+        kernels.ENABLED = saved
+    assert idx.shape == (3,) and idx.dtype == np.int64 and pmf.shape == (3,) and pmf.tolist() == [0.0] * 3
+
+
+@pytest.mark.xfail(strict=True, reason="numpy PickTable.sample: u + 2 row rounds to the row's end for u within "
+                                       "an ulp of 2 row below 1, picking the last light in order even at pmf 0")
+def test_pick_table_numpy_path_u_just_below_one():
+    saved = kernels.ENABLED
+    kernels.ENABLED = False
+    try:
+        table = PickTable(np.array([[1.0, 0.0], [1.0, 0.0], [1.0, 0.0], [0.0, 3.0]]), np.array([1, 0]))
+        idx, pmf = table.sample(np.array([3]), np.array([np.nextafter(1.0, 0.0)]))
+    finally:
+        kernels.ENABLED = saved
+    assert idx.tolist() == [1] and pmf.tolist() == [1.0]
+
+
+def test_boundary_numbers_never_pick_a_zero_probability_light(mode):
+    """u = 0 where the first infinite light is black, or where the tree's left child faces away,
+    and u exactly at the end of the infinite lights' share: each picks a light that can be
+    sampled there, with its pmf."""
+    black = DistantLight("/Black", np.zeros(3), direction=np.array([0, 1.0, 0]), angle=0.0)
+    sun = DistantLight("/Sun", np.ones(3), direction=np.array([0, 1.0, 0]), angle=0.0)
+    sphere = SphereLight("/S", np.ones(3), centre=np.array([2.0, 0.0, 0.0]), radius=0.2)
+    sampler = LightSampler([black, sun, sphere])
+    p = np.zeros((1, 3))
+    idx, pmf = sampler.sample(p, np.array([0.0]))
+    assert idx.tolist() == [1] and pmf[0] > 0
+    share = sampler.pmf(p, np.array([1]))                   # the sun's share: u from it on is the tree's
+    idx, pmf = sampler.sample(p, share)
+    assert idx.tolist() == [2] and pmf[0] == pytest.approx(1 - share[0], rel=1e-12)
+    # the rect (left child: x = -2) faces away from p; u = 0 must go right
+    away = LightSampler([_rect_facing((-2.0, 0.0, 0.0)), sphere])
+    pb = np.array([[-2.0, -1.0, 0.0]])
+    idx, pmf = away.sample(pb, np.array([0.0]))
+    assert idx.tolist() == [1] and pmf.tolist() == [1.0]
+
+
+def test_finite_lights_only(mode):
+    a = SphereLight("/A", np.ones(3), centre=np.array([-1.0, 0, 0]), radius=0.2)
+    b = SphereLight("/B", np.full(3, 3.0), centre=np.array([1.0, 0, 0]), radius=0.2)
+    sampler = LightSampler([a, b])
+    p = np.tile([0.2, 0.5, 0.0], (3000, 1))
+    ia = 3.0 * 4 * np.pi ** 2 * 0.04 / (4 * np.pi) / np.sum((a.centre - p[0]) ** 2)
+    ib = 9.0 * 4 * np.pi ** 2 * 0.04 / (4 * np.pi) / np.sum((b.centre - p[0]) ** 2)
+    idx, pmf = sampler.sample(p, np.random.default_rng(4).random(3000))
+    expect = np.array([ia, ib]) / (ia + ib)
+    assert np.allclose(pmf, expect[idx], rtol=1e-12)
+    assert np.bincount(idx, minlength=2) / 3000 == pytest.approx(expect, abs=0.03)

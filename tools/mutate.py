@@ -44,7 +44,30 @@ MODULES: dict[str, tuple[list[str], list[str] | None]] = {
                      ("_model_of", "_groups", "_clamp01", "_sphere", "_lobe", "_rect", "_quad", "_disk", "_near",
                       "_evaluate_chunk", "_morton_order", "evaluate_lights", "irradiance")]
                     + ["usdlightvol.pointlights.x\u01c1_Block\u01c1*__mutmut_*"]),
+    # light transport (issue 16, as the modules landed): only the tests that call each module directly;
+    # the bakes that reach it through the integrator are left out for time
+    "stopping": (["tests/test_adaptive_sampling.py::test_pooled_error_and_stopping_rule", "tests/test_stopping_mutants.py"], None),
+    "sequence": (["tests/test_adaptive_sampling.py::test_continued_sequence_converges_faster_than_reshifting",
+                  "tests/test_adaptive_sampling.py::test_sequence_numbers_are_uniform_and_probes_decorrelated",
+                  "tests/test_sequence_mutants.py"], None),
+    "emitters": (["tests/test_emitters.py",
+                  "--deselect", "tests/test_emitters.py::test_small_emissive_quad_by_quadrature",
+                  "--deselect", "tests/test_emitters.py::test_furnace_of_six_emissive_prims",
+                  "tests/test_emitters_mutants.py"], None),
+    # every DomeLight test reads an EXR texture through the scene (or DomeMap directly): all fast
+    "dome": (["tests/test_dome_sampling.py", "tests/test_dome.py", "tests/test_dome_mutants.py"], None),
+    # the direct tests (not the lamp bake); test_lightsampler_mutants.py runs both code paths
+    # (compiled kernels and numpy), as does the kernels' BVH comparison
+    "lightsampler": (["tests/test_lightsampler.py", "tests/test_lightsampler_mutants.py",
+                      "tests/test_kernels.py::test_light_bvh_kernels_match_numpy",
+                      "--deselect", "tests/test_lightsampler.py::test_lamps_against_the_analytic_sum"], None),
+    "lighthits": (["tests/test_lights.py::test_rays_see_every_light_they_cross_before_the_surface",
+                   "tests/test_lighthits_mutants.py"], None),
 }
+
+# modules whose tests read EXR files but fork safely once OpenImageIO starts no thread pools
+# (its own and OpenEXR's): a plain fork is several times faster than the fork server
+SINGLE_THREADED_OIIO = ("emitters", "dome")
 
 FORKSERVER = """process_isolation = forkserver
 forkserver_warmup = import
@@ -96,6 +119,8 @@ def run(module: str) -> dict:
                                                      tests="\n".join("    " + t for t in tests)))
     mutmut = [sys.executable, "-m", "mutmut"]
     env = dict(os.environ, PYTHONHASHSEED="0", OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1")
+    if module in SINGLE_THREADED_OIIO:
+        env["OPENIMAGEIO_OPTIONS"] = "threads=1,exr_threads=-1"
     subprocess.run(mutmut + ["run", "--max-children", "1"] + (patterns or []), cwd=work, env=env, check=True)
     out = subprocess.run(mutmut + ["results", "--all", "true"], cwd=work, env=env, check=True,
                          capture_output=True, text=True).stdout

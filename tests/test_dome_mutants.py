@@ -50,6 +50,22 @@ def test_other_headers_and_unset_tokens_are_latlong(monkeypatch, header):
     assert opened == ["/maps/sky.exr"] * 3
 
 
+@pytest.mark.parametrize("textureformat, cube", [("CubeFace Environment", True), ("LatLong Environment", False)])
+def test_the_header_of_a_real_exr(tmp_path, textureformat, cube):
+    """OpenImageIO writes and reads OpenEXR's envmap header as `textureformat`."""
+    import OpenImageIO as oiio
+    spec = oiio.ImageSpec(6, 36, 3, "float")
+    spec.attribute("textureformat", textureformat)
+    buf = oiio.ImageBuf(spec)
+    path = str(tmp_path / "sky.exr")
+    assert buf.write(path), buf.geterror()
+    if cube:
+        with pytest.raises(BakeError, match="is a cube map"):
+            resolve_format("automatic", path, "/Dome")
+    else:
+        assert resolve_format("automatic", path, "/Dome") == "latlong"
+
+
 def test_unreadable_files_are_latlong(monkeypatch):
     _fake_oiio(monkeypatch, lambda path: None)                    # not an image OpenImageIO can open
     assert resolve_format("automatic", "/maps/sky.exr", "/Dome") == "latlong"

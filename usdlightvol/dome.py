@@ -10,8 +10,8 @@ coordinates (u, v) lie in [0, 1)^2, u to the right, v down from the top row.  La
   +Z grows linearly with the radius, r = 1 is -Z.  Jacobian 4 pi sin(pi r) / r.
 - mirroredBall: the same disk as an orthographic view (looking down -Z) of a mirror sphere:
   the centre reflects +Z, the rim -Z, r = sin(angle from +Z / 2).  Jacobian 16 (constant).
-- automatic: the file's own `envmap` header (OpenEXR: latlong; cube is not supported), else
-  latlong, the layout renderers assume.  cubeMapVerticalCross and unknown tokens: BakeError.
+- automatic: the file's own OpenEXR `envmap` header (OpenImageIO reports it as `textureformat`
+  "LatLong Environment" / "CubeFace Environment"; cube is not supported), else latlong, the layout renderers assume.  cubeMapVerticalCross and unknown tokens: BakeError.
 
 Sampling: a texel is picked with probability proportional to (texel . colour) x Jacobian at its
 centre (sampling.Distribution2D), a point uniformly in it; the solid-angle pdf is the texel's
@@ -43,7 +43,8 @@ def resolve_format(token: str, path: str, owner: str) -> str:
         import OpenImageIO as oiio
         inp = oiio.ImageInput.open(path)
         if inp is not None:
-            envmap = str(inp.spec().getattribute("envmap") or "").lower()
+            spec = inp.spec()
+            envmap = str(spec.getattribute("textureformat") or spec.getattribute("envmap") or "").lower()
             inp.close()
     except Exception:  # noqa: BLE001  (a header we cannot read says nothing about the layout)
         envmap = ""

@@ -447,8 +447,6 @@ def test_empty_pick_table_numpy_path():
     assert idx.shape == (3,) and idx.dtype == np.int64 and pmf.shape == (3,) and pmf.tolist() == [0.0] * 3
 
 
-@pytest.mark.xfail(strict=True, reason="numpy PickTable.sample: u + 2 row rounds to the row's end for u within "
-                                       "an ulp of 2 row below 1, picking the last light in order even at pmf 0")
 def test_pick_table_numpy_path_u_just_below_one():
     saved = kernels.ENABLED
     kernels.ENABLED = False

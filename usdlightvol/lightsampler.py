@@ -678,12 +678,20 @@ class PickTable:
                 self._guide = kernels.table_guide(self._cdf)
             return kernels.table_pick(self._cdf, self.table, self.order, self._guide, np.asarray(rows, np.int64),
                                       np.asarray(u, np.float64))
-        uu = np.clip(u, 0.0, np.nextafter(1.0, 0.0))
-        flat = (self._cdf + 2.0 * np.arange(len(self._cdf))[:, None]).ravel()
-        pos = np.searchsorted(flat, uu + 2.0 * rows, side="right") - 1
+        rows = np.asarray(rows, np.int64)
         if not self.n:
             return np.zeros(len(rows), np.int64), np.zeros(len(rows))
-        idx = self.order[np.clip(pos - rows * (self.n + 1), 0, self.n - 1)]
+        uu = np.clip(u, 0.0, np.nextafter(1.0, 0.0))
+        # per row the last position j < n with cdf[j] <= u: a binary search vectorised over the
+        # numbers (exact, unlike one search over the rows' cdfs laid end to end with offsets)
+        lo = np.zeros(len(rows), np.int64)               # cdf[lo] <= u always (cdf[0] = 0)
+        hi = np.full(len(rows), self.n, np.int64)        # the answer is below hi
+        while np.any(hi - lo > 1):
+            mid = (lo + hi) >> 1
+            go = self._cdf[rows, mid] <= uu
+            lo = np.where(go, mid, lo)
+            hi = np.where(go, hi, mid)
+        idx = self.order[lo]
         return idx, self.table[rows, idx]
 
     def pmf(self, rows: np.ndarray, idx: np.ndarray) -> np.ndarray:

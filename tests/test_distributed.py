@@ -74,10 +74,11 @@ def test_volume_stream_does_not_depend_on_stage_order(tmp_path):
     a = _stage()
     b = _stage(first=True)
     assert [v.path for v in read_scene(b).volumes][0] == "/World/AAA"
-    ra = usdlightvol.bake(a, data_dir=str(tmp_path), samples=64, seed=2, probes=False)
+    # cache=False: the radiance cache is shared by the stage's volumes, so another volume changes it
+    ra = usdlightvol.bake(a, data_dir=str(tmp_path), samples=64, seed=2, probes=False, cache=False)
     va = vdb.read(ra.volumes[0].vdb_file)
     (tmp_path / "b").mkdir()
-    rb = usdlightvol.bake(b, data_dir=str(tmp_path / "b"), samples=64, seed=2, probes=False)
+    rb = usdlightvol.bake(b, data_dir=str(tmp_path / "b"), samples=64, seed=2, probes=False, cache=False)
     vb = vdb.read(next(v.vdb_file for v in rb.volumes if v.path == "/World/Vol"))
     assert np.array_equal(va["L0"], vb["L0"]) and np.array_equal(va["L1"], vb["L1"])
 

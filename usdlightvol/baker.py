@@ -24,7 +24,7 @@ from pxr import Sdf, Usd, UsdGeom
 
 from . import atlas as atlas_io
 from . import distributed, guides, pack, pointlights, rebake, schema, vdb, validity, workunits
-from . import shadowatlas, shadowmask, slots
+from . import cache as radiance_cache, integrate, shadowatlas, shadowmask, slots
 from .errors import BakeCancelled, BakeError
 from .inputs import check_stage as check_inputs, volume_settings
 from .integrate import ProbeIntegrator
@@ -103,6 +103,10 @@ class BakeOptions:
                                      "usdlightvol[farm]); results are bit-identical to a local bake.")
     force: bool = _field(False, "Re-bake every volume, even those whose inputs hash "
                                 "(lightVolume:stats:inputsHash) is unchanged since their last bake.")
+    cache: bool = _field(True, "Radiance cache for the indirect part (cache.py): a voxel ray that hits a "
+                               "surface takes direct light there plus cached indirect light instead of a whole "
+                               "path (not with max_depth). False: whole paths (unbiased, slower to a given "
+                               "error).")
 
 
 # option name -> (kind, minimum, maximum); kind "int", "float" or "bool"; None bounds are open
@@ -113,7 +117,7 @@ _OPTION_RULES = {
     "max_samples": ("int", 1, 1 << 31), "qmc": ("bool", None, None), "probes": ("bool", None, None),
     "dering": ("bool", None, None), "strict": ("bool", None, None), "subdiv_level": ("int", 0, 6),
     "shadow_samples": ("int", 1, MAX_SAMPLES_PER_ROUND), "shadow_blur": ("bool", None, None),
-    "force": ("bool", None, None),
+    "force": ("bool", None, None), "cache": ("bool", None, None),
 }
 _OPTIONAL = {"samples", "threads", "time", "max_depth", "target_error", "time_budget", "max_samples", "subdiv_level"}
 _EXCLUSIVE_MIN = {"target_error", "time_budget"}
@@ -193,6 +197,8 @@ class BakeResult:
     approximations: list[str] = _field(factory=list, doc="One line each, with counts: what the scene read "
                                                          "approximated or ignored (shaders, textures, "
                                                          "subdivision).")
+    cache: object = _field(None, "The radiance cache's cache.CacheStats (cells, rays, seconds, bake lookups "
+                                 "found / missed), None when the bake used none.")
 
     @property
     def voxels(self) -> int:
@@ -430,6 +436,9 @@ def _bake_locked(st: Usd.Stage, in_path: str, dest: _Destination, opts: BakeOpti
     todo = [v for v in scene.volumes if v.bake]
     total = max(1, sum(v.voxel_count for v in todo))
     done = [0]
+    if todo and use_cache(opts) and opts.scheduler is None:    # a cluster's workers build their own
+        report(0.0, "building the radiance cache")
+        integ.cache = radiance_cache.for_scene(integ, scene, opts.seed, opts.threads)
     traced, trace_seconds = _trace_units(st, in_path, dest.mode in ("live", "flatten"), scene, integ, opts, todo, adaptive, done,
                           total, report, cancel, dict(target_error=target, deadline=deadline, max_samples=max_samples))
 
@@ -513,7 +522,12 @@ def _bake_locked(st: Usd.Stage, in_path: str, dest: _Destination, opts: BakeOpti
     return BakeResult(layer_name, str(atlas_path), stats, sum(a.rays for a in traced.values()), _time.perf_counter() - t_start,
                       trace_seconds, len(scene.lights), len(scene.triangles), scene.warnings,
                       [p.path for p in packed], integ.samples, atlas.fill_ratio,
-                      list(scene.approximations))
+                      list(scene.approximations), cache=integ.cache.stats if integ.cache is not None else None)
+
+
+def use_cache(opts: BakeOptions) -> bool:
+    """The bake builds and uses the radiance cache (option, module switch, unbounded depth)."""
+    return bool(opts.cache) and integrate.CACHE and opts.max_depth is None
 
 
 def _trace_units(st, in_path, live: bool, scene, integ, opts: BakeOptions, todo, adaptive: bool, done, total,
@@ -529,7 +543,7 @@ def _trace_units(st, in_path, live: bool, scene, integ, opts: BakeOptions, todo,
     else:
         key, payload = distributed.stage_source(st, in_path, live, opts.strict)
         settings = distributed.SceneSettings(opts.samples, opts.seed, opts.max_depth, opts.qmc, opts.time,
-                                             opts.strict, opts.subdiv_level)
+                                             opts.strict, opts.subdiv_level, use_cache(opts))
         engine = distributed.DaskEngine(opts.scheduler, key, payload, settings, distributed.scene_check_digest(scene))
         where = " on the cluster"
     units = workunits.plan_units(todo, integ.samples, adaptive,

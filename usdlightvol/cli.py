@@ -161,6 +161,9 @@ def _parser() -> argparse.ArgumentParser:
                         "(pip install usdlightvol[farm]); results are bit-identical to a local bake")
     b.add_argument("--force", action="store_true",
                    help="re-bake every volume (default: volumes whose inputs hash is unchanged keep their results)")
+    b.add_argument("--no-cache", action="store_true",
+                   help="no radiance cache for the indirect part: whole paths from every voxel ray's hit "
+                        "(unbiased, slower to a given error)")
     b.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
     b.add_argument("-q", "--quiet", action="store_true", help="no progress bar and no warnings")
 
@@ -371,7 +374,7 @@ def _cmd_bake(args) -> int:
                                 target_error=args.target_error, time_budget=args.time_budget,
                                 max_samples=args.max_samples, probes=not args.no_probes,
                                 dering=args.dering, strict=args.strict, subdiv_level=args.subdiv_level,
-                                scheduler=args.scheduler, force=args.force)
+                                scheduler=args.scheduler, force=args.force, cache=not args.no_cache)
     if args.samples is not None:
         opts.samples = args.samples
     if args.shadow_samples is not None:

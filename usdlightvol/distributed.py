@@ -42,6 +42,7 @@ class SceneSettings:
     time: float | None
     strict: bool
     subdiv_level: int | None
+    cache: bool = False        # build the radiance cache (cache.for_scene) on the worker
 
 
 def scene_check_digest(scene) -> str:
@@ -126,6 +127,9 @@ def worker_scene(source_key: tuple, source: tuple, settings: SceneSettings) -> _
         scene = read_scene(st, tc, strict=settings.strict, subdiv_level=settings.subdiv_level)
         tracer = Tracer(scene.vertices, scene.triangles)
         integ = ProbeIntegrator(scene, tracer, settings.samples, settings.seed, 1, settings.max_depth, settings.qmc)
+        if settings.cache:
+            from .cache import for_scene
+            integ.cache = for_scene(integ, scene, settings.seed, 1)
         ws = _WorkerScene(scene, integ, scene_check_digest(scene))
         while len(_worker_cache) >= _CACHE_SIZE:
             _worker_cache.pop(next(iter(_worker_cache)))

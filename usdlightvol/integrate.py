@@ -53,6 +53,10 @@ MANY_LIGHTS = 16
 # sampling alone for every light it can pick, rays that find such a light add nothing, rays that
 # find an emitter no light sample reaches (a constant dome) add all of it; also unbiased.
 MIS = True
+# Radiance cache for the indirect part (cache.py) on (the default when the baker builds one; the
+# benchmark's "no cache" rows set it False): a probe's ray that hits a surface takes direct light
+# there (NEE + MIS as without it) plus the cache's indirect irradiance, instead of the whole path.
+CACHE = True
 # Validity comes from a pre-pass of PREPASS_RAYS directions per probe (validity.py tells closed
 # prims' back faces from open cards'); probes clearly inside geometry are not baked (they are
 # filled from valid neighbours): those whose inside fraction is at least SKIP_INSIDE_FRACTION
@@ -155,6 +159,7 @@ class ProbeIntegrator:
                 if light.link is not None:
                     self.link_matrix[i, :len(paths)] = [light.illuminates(p) for p in paths]
         self._receivers: dict[str, np.ndarray] = {}
+        self.cache = None               # a cache.RadianceCache (the baker sets it), used while CACHE is True
 
     # -- public ----------------------------------------------------------------------------
     def run(self, points: np.ndarray, receiver: str, volume_index: int = 0,
@@ -381,15 +386,24 @@ class ProbeIntegrator:
         out[idx] = ls.value[idx] * (w * cos[idx] / pick[idx])[:, None]
         return out, ls.wi
 
-    def _paths(self, p, w0, pdf0, link0, rng, c0, backface, u=None, count0=1, picker0=None, normals0=None):
+    def _paths(self, p, w0, pdf0, link0, rng, c0, backface, u=None, count0=1, picker0=None, normals0=None,
+               final0=None, surface_out=None):
         """Trace paths from p along w0 (solid-angle pdf pdf0 per path), adding the radiance
         they bring back to c0[path], MIS-weighted against light sampling at each vertex.
         link0: the receiver of the first vertex (a path, or (N,) prim indices, -1 = all);
         u: the paths' stratified numbers (QMC_DIMS columns) for the first bounces, or None;
         count0: light samples per path taken at the first vertex (its MIS weights count them);
         picker0: the (PickTable, row per path) that picked them, None for the light BVH;
-        normals0: the first vertex's normals (a surface) or None (a probe)."""
+        normals0: the first vertex's normals (a surface) or None (a probe).
+        With a cache (self.cache, CACHE) and probes, a path whose first surface hit has a cached
+        cell adds albedo x the cell's indirect there and ends after its next segment (which only
+        adds emitters it finds, MIS-weighted against the light sample at the hit); others go on.
+        final0: (N,) bool, paths whose first segment is their last (emitters only); with
+        surface_out (a list), each such segment's surface hit is appended to it as (path ids,
+        offset points, normals toward the ray, triangles, albedo) (cache.py's gather)."""
         sc = self.scene
+        cache = self.cache if CACHE and normals0 is None and self.max_depth is None else None
+        final = final0
         o, d, pdf_d = p, w0, pdf0
         pid = np.arange(len(p))
         beta = np.ones((len(p), 3))
@@ -458,6 +472,16 @@ class ProbeIntegrator:
                 x = o[keep] + d[keep] * hits.t[keep][:, None]
                 ns = np.where(front[keep][:, None], ng[keep], -ng[keep])
                 o_next = offset_along(x, ns, hits.error[keep])
+            if final is not None:                        # last segments end at their surface hit
+                done = final[keep]
+                if surface_out is not None and done.any():
+                    kd = keep[done]
+                    surface_out.append((pid[kd], o_next[done], ns[done], tri_k[done],
+                                        sc.albedo_at(tri_k[done], hits.u[kd], hits.v[kd])))
+                go = np.nonzero(~done)[0]
+                keep, tri_k, o_next, ns, final = keep[go], tri_k[go], o_next[go], ns[go], None
+                if not len(keep):
+                    break
             pid, d, beta, tri = pid[keep], d[keep], beta[keep], tri_k
             nl, picker = 1, None
             albedo = sc.albedo_at(tri, hits.u[keep], hits.v[keep])
@@ -465,6 +489,11 @@ class ProbeIntegrator:
             link = sc.prim_of[tri]
             qd = QMC_PER_VERTEX * (1 + depth) if (u is not None and depth < QMC_BOUNCES) else None
             self._surface_nee(o, ns, link, beta * albedo / np.pi, pid, rng, c0, u[pid, qd:qd + 3] if qd else None)
+            if cache is not None and depth == 0:         # the indirect at the first hit from the cache
+                cell = cache.lookup(o, ns)
+                final = cell >= 0
+                cache.count(int(final.sum()), int(len(final) - final.sum()))
+                c0[pid[final]] += beta[final] * albedo[final] * cache.indirect[cell[final]]
             depth += 1
             if self.max_depth is not None and depth >= self.max_depth:
                 break
@@ -481,6 +510,8 @@ class ProbeIntegrator:
                     beta = beta / np.where(q < 1.0, 1.0 - q, 1.0)[:, None]
                 a = np.nonzero(alive)[0]
             pid, o, beta, ns, link = pid[a], o[a], beta[a], ns[a], link[a]
+            if final is not None:
+                final = final[a]
             nv = ns
             ud = u[pid, qd + 3:qd + 5] if qd else rng.random((len(a), 2))
             if kernels.active():

@@ -127,7 +127,8 @@ def settings_digest(opts, samples: int) -> str:
     """Digest of the bake settings the traced values depend on."""
     return digest({"samples": int(samples), "seed": opts.seed, "max_depth": opts.max_depth, "qmc": opts.qmc,
                    "target_error": opts.target_error, "time_budget": opts.time_budget,
-                   "max_samples": opts.max_samples, "block": block_voxels(samples)})
+                   "max_samples": opts.max_samples, "block": block_voxels(samples),
+                   "cache": bool(getattr(opts, "cache", False)) and opts.max_depth is None})
 
 
 def volume_digest(vol: LightVolume) -> str:

@@ -1,0 +1,349 @@
+"""A radiance cache for the indirect part: indirect irradiance on surfaces, in a hash grid.
+
+What it stores.  Per cell, I = E_ind / pi (per RGB channel, radiance units): the irradiance a
+diffuse surface point receives from light that other surfaces reflect (every bounce), divided
+by pi, so that the indirect radiance the point reflects is albedo(x) * I.  Light straight from
+emitters (UsdLux lights, the dome, emissive triangles) is not in it: the integrator samples that
+at the hit itself (NEE + MIS as without the cache), so sharp shadows stay sharp and only the
+smooth indirect part is cached.  D = E_dir / pi per cell is kept too: the next bounce needs it.
+
+Cells.  A cell is keyed by the hit point's quantised position floor(p / h) (bake frame) and its
+normal's dominant signed axis (6 bins: the floor and the wall of a corner, or the two sides of a
+double-sided card, never share a cell); keys are packed into int64 and kept sorted, so a lookup
+is a binary search (RadianceCache.lookup; -1 for a cell not in the cache).  h = CELL_FRACTION x
+the smallest voxel edge of the volumes (stage units): the cache resolves what the volumes can.
+
+How it is built (RadianceCache.build, once per bake, shared by every volume):
+1. Landing points: LANDING_RAYS uniform directions from every voxel centre of every volume
+   (at most MAX_LANDING_RAYS in all: voxels are then subsampled), first hits on the front of a
+   surface (or either side of a double-sided one), offset as the integrator offsets them.
+   Cells are made only where these land.
+2. Gather: per cell max(MIN_RAYS, GATHER_PER_LANDING x its landing count) cosine rays (capped
+   at MAX_GATHER_RAYS in all), each from one of the cell's own landing points picked uniformly
+   (so the cell's value averages over the very distribution of points that will look it up;
+   the first-order error of a constant per cell cancels).  Each ray's origin takes one light
+   sample and the ray's own emitter hits, combined by MIS exactly as the integrator does
+   (ProbeIntegrator._direct and _paths): D.  The ray's surface hit z gives (cell of z,
+   albedo(z)).  Hits in cells not yet in the cache are new landing points: up to GENERATIONS
+   rounds of new cells (what voxels see, what that sees, ...).
+3. Solve: I_c = mean over c's rays of albedo(z) (D + I)(cell z), a sparse linear system with
+   spectral radius <= max albedo < 1, by Jacobi iteration (every bounce, no truncation) until the
+   change is below SOLVE_TOLERANCE of the largest value.  Rays whose z has no cell (beyond the
+   last generation) add nothing: the `unresolved` fraction reports it.
+
+Bias and noise: the cached value is exact in expectation only where I is constant over a cell;
+with finite rays its noise is frozen into the bake (all replicates share one cache), so it is a
+bias for the bake's error estimate; bench/cache_bias.py measures both against Mitsuba.  Lookups
+that miss the cache fall back to the full path (unbiased).  Light linking is applied at the
+cache's own points; a cell straddling prims with different links takes their mix.
+"""
+from __future__ import annotations
+
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import kernels, sampling
+from .kernels import _njit
+
+CELL_FRACTION = 0.5          # cell edge / smallest voxel edge of the volumes
+LANDING_RAYS = 32            # directions per voxel that find the landing points
+MAX_LANDING_RAYS = 1 << 20   # landing rays in all (voxels subsampled above it)
+GATHER_PER_LANDING = 1.0     # gather rays per landing point of a cell
+MIN_RAYS = 16                # gather rays per cell at least
+MAX_GATHER_RAYS = 1 << 21    # gather rays per generation at most (rays per cell scaled down above it)
+GENERATIONS = 3              # rounds of cells: landing points, then what their rays hit, ...
+SOLVE_TOLERANCE = 1e-7       # Jacobi stops when max |change| <= this x max value
+CHUNK = 1 << 16              # rays per batch
+KEY_BITS = 20                # bits per quantised axis in a key (3 x 20 + 3 normal bits)
+_SALT = 0xCAC4E
+
+
+@_njit
+def cell_keys(p, n, inv_h, base):
+    """(N,) int64 keys of points p (N, 3) with unit normals n: quantised position
+    floor(p / h) - base (20 bits per axis) and the normal's dominant signed axis (3 bits);
+    -1 for a point outside the grid's 2^20 cells per axis."""
+    out = np.empty(p.shape[0], np.int64)
+    lim = 1 << KEY_BITS
+    for i in range(p.shape[0]):
+        q0 = int(np.floor(p[i, 0] * inv_h)) - base[0]
+        q1 = int(np.floor(p[i, 1] * inv_h)) - base[1]
+        q2 = int(np.floor(p[i, 2] * inv_h)) - base[2]
+        if q0 < 0 or q1 < 0 or q2 < 0 or q0 >= lim or q1 >= lim or q2 >= lim:
+            out[i] = -1
+            continue
+        a0, a1, a2 = abs(n[i, 0]), abs(n[i, 1]), abs(n[i, 2])
+        if a0 >= a1 and a0 >= a2:
+            b = 0 if n[i, 0] >= 0 else 1
+        elif a1 >= a2:
+            b = 2 if n[i, 1] >= 0 else 3
+        else:
+            b = 4 if n[i, 2] >= 0 else 5
+        out[i] = (((q0 << KEY_BITS) | q1) << KEY_BITS | q2) << 3 | b
+    return out
+
+
+@_njit
+def jacobi_step(src, dst, albedo, inv_count, direct, value, out):
+    """out[c] = sum over rays r from cell src[r] of albedo[r] (direct + value)[dst[r]] * inv_count[c]
+    (dst -1: nothing)."""
+    out[:] = 0.0
+    for r in range(src.shape[0]):
+        z = dst[r]
+        if z < 0:
+            continue
+        c = src[r]
+        s = inv_count[c]
+        for ch in range(3):
+            out[c, ch] += albedo[r, ch] * (direct[z, ch] + value[z, ch]) * s
+
+
+@dataclass
+class CacheStats:
+    """What building the cache cost and covered."""
+    cells: int = 0
+    landing_rays: int = 0
+    gather_rays: int = 0
+    generations: int = 0
+    iterations: int = 0
+    unresolved: float = 0.0     # fraction of gather rays whose hit had no cell
+    seconds: float = 0.0        # wall seconds of the build
+    cpu_seconds: float = 0.0    # process CPU seconds of the build
+    rays: int = 0               # rays traced for it (closest and shadow)
+    lookups: list[int] = field(default_factory=lambda: [0, 0])   # bake lookups (found, missed)
+
+
+@dataclass
+class RadianceCache:
+    """Cells (sorted int64 keys) with I = E_ind / pi and D = E_dir / pi (C, 3) each."""
+    cell_size: float
+    base: np.ndarray            # (3,) int64 quantised origin of the key grid
+    keys: np.ndarray            # (C,) int64, sorted
+    indirect: np.ndarray        # (C, 3) E_ind / pi
+    direct: np.ndarray          # (C, 3) E_dir / pi
+    stats: CacheStats
+
+    def keys_of(self, p: np.ndarray, n: np.ndarray) -> np.ndarray:
+        """(N,) keys of points (bake frame) with unit normals (-1 outside the grid)."""
+        return cell_keys(np.ascontiguousarray(p, np.float64), np.ascontiguousarray(n, np.float64),
+                         1.0 / self.cell_size, self.base)
+
+    def lookup(self, p: np.ndarray, n: np.ndarray) -> np.ndarray:
+        """(N,) cell index of points p (N, 3, bake frame) with unit normals n, -1 if not cached."""
+        return find(self.keys, self.keys_of(p, n))
+
+    def count(self, found: int, missed: int) -> None:
+        """Tally bake lookups (the integrator calls it; thread-safe enough for counters)."""
+        self.stats.lookups[0] += int(found)
+        self.stats.lookups[1] += int(missed)
+
+    @classmethod
+    def build(cls, integ, points: list[np.ndarray], cell_size: float, seed: int = 0,
+              threads: int | None = None) -> "RadianceCache":
+        """The cache for probes at `points` (a list of (N_i, 3) arrays, bake frame, one per
+        volume) with cell edge `cell_size` (stage units), using integ's tracer, lights and
+        light sampling (an integrate.ProbeIntegrator).  Deterministic for a seed."""
+        t0, c0 = time.perf_counter(), time.process_time()
+        rays0 = integ.tracer.rays
+        if not cell_size > 0 or not np.isfinite(cell_size):
+            raise ValueError(f"cache cell size must be positive and finite, got {cell_size!r}")
+        verts = integ.scene.vertices
+        lo = verts.min(axis=0) if len(verts) else np.zeros(3)
+        hi = verts.max(axis=0) if len(verts) else np.ones(3)
+        h = float(cell_size)
+        while np.max((hi - lo) / h) >= (1 << KEY_BITS) - 4:      # keep every surface inside the key grid
+            h *= 2.0
+        base = np.floor(lo / h).astype(np.int64) - 1
+        stats = CacheStats()
+        cache = cls(h, base, np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros((0, 3)), stats)
+        rng = np.random.default_rng([int(seed), _SALT])
+        pts = np.concatenate([np.asarray(p, np.float64).reshape(-1, 3) for p in points]) if points else np.zeros((0, 3))
+        if integ.tracer.empty or not len(pts):
+            return cache._done(t0, c0, rays0, integ)
+        per = max(4, min(LANDING_RAYS, MAX_LANDING_RAYS // max(1, len(pts))))
+        if len(pts) * per > MAX_LANDING_RAYS:
+            pts = pts[np.sort(rng.choice(len(pts), MAX_LANDING_RAYS // per, replace=False))]
+        o = np.repeat(pts, per, axis=0)
+        d = sampling.uniform_sphere(rng.random((len(o), 2)))
+        stats.landing_rays = len(o)
+        land = _landings(integ, o, d, threads, seed)              # (origin, normal, prim) of first hits
+        keys_all: list[np.ndarray] = []      # per generation: its new cells' keys
+        ray_cell, ray_direct = [], []         # per gather ray: its cell (index over all generations), D estimate
+        hit_cell, hit_key, hit_albedo = [], [], []   # per gather ray that hit a surface: its cell, the hit's key, albedo
+        ncell = 0
+        for gen in range(GENERATIONS):
+            lp, ln, lprim = land
+            k = cache.keys_of(lp, ln)
+            ok = k >= 0
+            if keys_all:
+                ok &= find(np.sort(np.concatenate(keys_all)), k) < 0
+            lp, ln, lprim, k = lp[ok], ln[ok], lprim[ok], k[ok]
+            if not len(k):
+                break
+            stats.generations = gen + 1
+            order = np.argsort(k, kind="stable")
+            lp, ln, lprim, k = lp[order], ln[order], lprim[order], k[order]
+            ukeys, start, count = np.unique(k, return_index=True, return_counts=True)
+            nray = np.maximum(MIN_RAYS, np.round(GATHER_PER_LANDING * count)).astype(np.int64)
+            if nray.sum() > MAX_GATHER_RAYS:
+                nray = np.maximum(1, np.floor(nray * (MAX_GATHER_RAYS / nray.sum()))).astype(np.int64)
+            cell = np.repeat(np.arange(len(ukeys)), nray)
+            pick = start[cell] + np.minimum((rng.random(len(cell)) * count[cell]).astype(np.int64), count[cell] - 1)
+            g = _gather(integ, lp[pick], ln[pick], lprim[pick], threads, seed, gen)
+            keys_all.append(ukeys)
+            ray_cell.append(cell + ncell)
+            ray_direct.append(g.direct)
+            hit_cell.append(cell[g.ray] + ncell)
+            hit_key.append(cache.keys_of(g.z, g.nz))
+            hit_albedo.append(g.albedo)
+            ncell += len(ukeys)
+            land = (g.z, g.nz, g.zprim)
+            stats.gather_rays += len(cell)
+        if not keys_all:
+            return cache._done(t0, c0, rays0, integ)
+        # cells in key order; D per cell; every hit's (source cell, destination cell or -1, albedo)
+        keys = np.concatenate(keys_all)
+        order = np.argsort(keys, kind="stable")
+        rank = np.empty(ncell, np.int64)
+        rank[order] = np.arange(ncell)
+        keys = keys[order]
+        src = rank[np.concatenate(ray_cell)]
+        dval = np.concatenate(ray_direct)
+        counts = np.bincount(src, minlength=ncell).astype(np.float64)
+        inv_count = 1.0 / np.maximum(counts, 1.0)
+        direct = np.stack([np.bincount(src, dval[:, ch], minlength=ncell) for ch in range(3)], axis=1)
+        direct *= inv_count[:, None]
+        hit_src = rank[np.concatenate(hit_cell)]
+        dst = find(keys, np.concatenate(hit_key))
+        alb = np.ascontiguousarray(np.concatenate(hit_albedo), np.float64)
+        stats.unresolved = float(np.sum(dst < 0) / max(1, len(src)))
+        value = np.zeros((ncell, 3))
+        nxt = np.zeros((ncell, 3))
+        top = max(float(direct.max()), 1e-300)
+        it = 0
+        for it in range(1, 10000):
+            jacobi_step(hit_src, dst, alb, inv_count, direct, value, nxt)
+            change = float(np.max(np.abs(nxt - value)))
+            value, nxt = nxt, value
+            top = max(top, float(value.max()))
+            if change <= SOLVE_TOLERANCE * top:
+                break
+        stats.iterations = it
+        cache.keys, cache.indirect, cache.direct = keys, value, direct
+        stats.cells = ncell
+        return cache._done(t0, c0, rays0, integ)
+
+    def _done(self, t0: float, c0: float, rays0: int, integ) -> "RadianceCache":
+        self.stats.seconds = time.perf_counter() - t0
+        self.stats.cpu_seconds = time.process_time() - c0
+        self.stats.rays = integ.tracer.rays - rays0
+        return self
+
+
+def find(keys: np.ndarray, query: np.ndarray) -> np.ndarray:
+    """(N,) index of each query key in the sorted keys, -1 where absent (or the query is -1)."""
+    if not len(keys):
+        return np.full(len(query), -1, np.int64)
+    i = np.minimum(np.searchsorted(keys, query), len(keys) - 1)
+    return np.where((keys[i] == query) & (query >= 0), i, -1).astype(np.int64)
+
+
+def _chunks(n: int, threads: int | None, work) -> list:
+    """work(index, slice) over CHUNK-sized slices of range(n), on threads; results in order."""
+    items = [(i, slice(s, min(s + CHUNK, n))) for i, s in enumerate(range(0, n, CHUNK))]
+    if threads and threads > 1 and len(items) > 1:
+        with ThreadPoolExecutor(threads) as pool:
+            return list(pool.map(lambda it: work(*it), items))
+    return [work(*it) for it in items]
+
+
+def _landings(integ, o: np.ndarray, d: np.ndarray, threads, seed: int):
+    """First front-face hits of rays (o, d): (offset points, normals toward the ray, prims)."""
+    sc = integ.scene
+
+    def work(i, s):
+        integ.tracer.salt(seed, _SALT, 0xF, i)
+        h = integ.tracer.closest(o[s], d[s])
+        keep, org, ns, _ = kernels.surface_hits(o[s], d[s], h.prim, h.t, h.error, integ.normals, sc.double_sided) \
+            if kernels.COMPILED else _surface_hits_np(integ, o[s], d[s], h)
+        return org, ns, sc.prim_of[h.prim[keep]]
+
+    parts = _chunks(len(o), threads, work)
+    if not parts:
+        return np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, np.int64)
+    return tuple(np.concatenate(x) for x in zip(*parts))
+
+
+def _surface_hits_np(integ, o, d, h):
+    """kernels.surface_hits in numpy (for an environment without numba)."""
+    from .trace import offset_along
+    tri = np.where(h.hit, h.prim, 0)
+    ng = integ.normals[tri]
+    front = np.einsum("ij,ij->i", ng, d) < 0
+    keep = np.nonzero(h.hit & (front | integ.scene.double_sided[tri]))[0]
+    ns = np.where(front[keep][:, None], ng[keep], -ng[keep])
+    x = o[keep] + d[keep] * h.t[keep][:, None]
+    return keep, offset_along(x, ns, h.error[keep]), ns, None
+
+
+@dataclass
+class _Gathered:
+    direct: np.ndarray      # (R, 3) E_dir / pi estimate per ray (its origin's NEE + its own emitter hits, MIS)
+    ray: np.ndarray         # (H,) rays that hit a surface
+    z: np.ndarray           # (H, 3) offset hit points
+    nz: np.ndarray          # (H, 3) normals toward the ray
+    zprim: np.ndarray       # (H,) prims hit
+    albedo: np.ndarray      # (H, 3) albedo at the hits
+
+
+def _gather(integ, p: np.ndarray, n: np.ndarray, prims: np.ndarray, threads, seed: int, gen: int) -> _Gathered:
+    """One cosine ray per point p (offset, normal n): direct light at p (light sample + the
+    ray's emitter hits, MIS) and the ray's surface hit."""
+
+    def work(i, s):
+        rng = np.random.default_rng([int(seed), _SALT, gen, i])
+        integ.tracer.salt(seed, _SALT, gen, i)
+        po, no, pr = p[s], n[s], prims[s]
+        m = len(po)
+        val, _ = integ._direct(po, no, None, rng, pr)
+        c = val / np.pi
+        u = rng.random((m, 2))
+        if kernels.active():
+            d, pdf = kernels.cosine_hemisphere(u, no)
+        else:
+            d = sampling.cosine_hemisphere(u, no)
+            pdf = np.maximum(np.einsum("ij,ij->i", d, no), 0.0) / np.pi
+        out: list = []
+        integ._paths(po, d, pdf, pr, rng, c, np.zeros(m, bool), normals0=no, final0=np.ones(m, bool),
+                     surface_out=out)
+        if out:
+            pid, z, nz, tri, alb = (np.concatenate(x) for x in zip(*out))
+        else:
+            pid, z, nz, tri, alb = np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, np.int64), \
+                np.zeros((0, 3))
+        return c, pid + s.start, z, nz, integ.scene.prim_of[tri], alb
+
+    parts = _chunks(len(p), threads, work)
+    if not parts:
+        e = np.zeros((0, 3))
+        return _Gathered(e, np.zeros(0, np.int64), e, e, np.zeros(0, np.int64), e)
+    c, pid, z, nz, zp, alb = (np.concatenate(x) for x in zip(*parts))
+    return _Gathered(c, pid, z, nz, zp, alb)
+
+
+def for_scene(integ, scene, seed: int = 0, threads: int | None = None) -> RadianceCache:
+    """The bake's cache: landing points from the voxel centres of every volume of the scene
+    (all of them, in path order, so a volume's values depend neither on which others are re-baked
+    nor on stage order; they do depend on which volumes exist), cell edge CELL_FRACTION x the
+    smallest voxel edge."""
+    from .scene import min_voxel_size
+    from .workunits import voxel_centres
+    vols = sorted(scene.volumes, key=lambda v: v.path)          # stage order does not matter
+    points = [voxel_centres(v, 0, v.voxel_count, scene.origin) for v in vols]
+    size = CELL_FRACTION * min_voxel_size(scene.volumes)
+    if not size > 0:
+        size = CELL_FRACTION * scene.extent() / 32.0
+    return RadianceCache.build(integ, points, size, seed, threads)

@@ -46,7 +46,13 @@ def test_furnace_cache_holds_every_bounce():
     # direct: the mean over cells is exact to the MIS estimate's noise; indirect: the solve mixes cells
     assert abs(c.direct.mean() - le) < 0.01 * le
     assert abs(c.indirect.mean() - le * a / (1 - a)) < 0.01 * le
-    assert np.all(np.abs(c.indirect - le * a / (1 - a)) < 0.08 * le)
+    assert c.indirect.shape == (integ.replicates, c.stats.cells, 3)
+    # per cell: the replicates' independent solves scatter about the answer by their own spread
+    k = len(c.indirect)
+    se = np.std(c.indirect[:, :, 0], axis=0, ddof=1) / np.sqrt(k)
+    assert np.all(se > 0)
+    z = (c.indirect[:, :, 0].mean(axis=0) - le * a / (1 - a)) / se
+    assert 0.5 < np.sqrt(np.mean(z ** 2)) < 1.6
     # probes with the cache: L0 = Le / (1 - a), L1 = 0
     integ.cache = c
     res = integ.run(pts, "/probe")
@@ -160,8 +166,8 @@ def test_lookups_that_miss_take_the_whole_path_bit_for_bit():
     scene, integ = _integrator(_furnace(0.7), samples=32)
     pts = _grid(2, 0.5) - scene.origin
     off = integ.run(pts, "/probe")
-    empty = cache.RadianceCache(0.3, np.zeros(3, np.int64), np.zeros(0, np.int64), np.zeros((0, 3)),
-                                np.zeros((0, 3)), cache.CacheStats())
+    empty = cache.RadianceCache(0.3, np.zeros(3, np.int64), np.zeros(0, np.int64), np.zeros((8, 0, 3)),
+                                np.zeros((8, 0, 3)), cache.CacheStats())
     integ.cache = empty
     on = integ.run(pts, "/probe")
     assert np.array_equal(off.L0, on.L0) and np.array_equal(off.L1, on.L1)

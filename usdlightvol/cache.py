@@ -10,12 +10,17 @@ smooth indirect part is cached.  D = E_dir / pi per cell is kept too: the next b
 Cells.  A cell is keyed by the hit point's quantised position floor(p / h) (bake frame) and its
 normal's dominant signed axis (6 bins: the floor and the wall of a corner, or the two sides of a
 double-sided card, never share a cell); keys are packed into int64 and kept sorted, so a lookup
-is a binary search (RadianceCache.lookup; -1 for a cell not in the cache).  h = CELL_FRACTION x
-the smallest voxel edge of the volumes (stage units): the cache resolves what the volumes can.
+is a binary search (RadianceCache.lookup; -1 for a cell not in the cache).  The cell edge h
+(stage units) is CELL_FRACTION x the smallest voxel edge of the volumes (the cache resolves what
+the volumes can), and at most DISTANCE_FRACTION x the median distance from a voxel to where its
+rays land (coarse volumes in a small room would otherwise average the indirect light over a good
+part of a wall; measured: +0.3 % mean L0 at 0.47 m cells in a 4 m room, ~0 at 0.15 m).
 
 How it is built (RadianceCache.build, once per bake, shared by every volume):
 1. Landing points: LANDING_RAYS uniform directions from every voxel centre of every volume
-   (at most MAX_LANDING_RAYS in all: voxels are then subsampled), first hits on the front of a
+   (at least MIN_LANDING_RAYS in all: more per voxel in small volumes, since a voxel's share
+   of the cache's noise falls with the gather rays it sees; at most MAX_LANDING_RAYS: voxels
+   are then subsampled), first hits on the front of a
    surface (or either side of a double-sided one), offset as the integrator offsets them.
    Cells are made only where these land.
 2. Gather: per cell max(MIN_RAYS, GATHER_PER_LANDING x its landing count) cosine rays (capped
@@ -31,9 +36,12 @@ How it is built (RadianceCache.build, once per bake, shared by every volume):
    change is below SOLVE_TOLERANCE of the largest value.  Rays whose z has no cell (beyond the
    last generation) add nothing: the `unresolved` fraction reports it.
 
-Bias and noise: the cached value is exact in expectation only where I is constant over a cell;
-with finite rays its noise is frozen into the bake (all replicates share one cache), so it is a
-bias for the bake's error estimate; bench/cache_bias.py measures both against Mitsuba.  Lookups
+Bias and noise: the cached value is exact in expectation only where I is constant over a cell.
+Its noise would be frozen into the bake, unseen by the replicate-based error estimate, if all
+replicates shared one cache: so the gather rays are dealt to K = the integrator's replicates
+independent solves, and replicate r looks up solve r (RadianceCache.values); the bake's error
+estimate then includes the cache's noise, which more samples per voxel do not shrink (more
+GATHER_PER_LANDING does).  bench/cache_bias.py measures the bias against Mitsuba.  Lookups
 that miss the cache fall back to the full path (unbiased).  Light linking is applied at the
 cache's own points; a cell straddling prims with different links takes their mix.
 """
@@ -48,12 +56,14 @@ import numpy as np
 from . import kernels, sampling
 from .kernels import _njit
 
-CELL_FRACTION = 0.5          # cell edge / smallest voxel edge of the volumes
+CELL_FRACTION = 0.5          # cell edge / smallest voxel edge of the volumes, at most
+DISTANCE_FRACTION = 0.1      # cell edge / median distance from a voxel to where its rays land, at most
 LANDING_RAYS = 32            # directions per voxel that find the landing points
-MAX_LANDING_RAYS = 1 << 20   # landing rays in all (voxels subsampled above it)
-GATHER_PER_LANDING = 1.0     # gather rays per landing point of a cell
+MIN_LANDING_RAYS = 1 << 15   # landing rays in all at least (more directions per voxel in small volumes)
+MAX_LANDING_RAYS = 1 << 20   # landing rays in all at most (voxels subsampled above it)
+GATHER_PER_LANDING = 8.0     # gather rays per landing point of a cell (the cache's noise ~ its -1/2 power)
 MIN_RAYS = 16                # gather rays per cell at least
-MAX_GATHER_RAYS = 1 << 21    # gather rays per generation at most (rays per cell scaled down above it)
+MAX_GATHER_RAYS = 1 << 22    # gather rays per generation at most (rays per cell scaled down above it)
 GENERATIONS = 3              # rounds of cells: landing points, then what their rays hit, ...
 SOLVE_TOLERANCE = 1e-7       # Jacobi stops when max |change| <= this x max value
 CHUNK = 1 << 16              # rays per batch
@@ -118,13 +128,30 @@ class CacheStats:
 
 @dataclass
 class RadianceCache:
-    """Cells (sorted int64 keys) with I = E_ind / pi and D = E_dir / pi (C, 3) each."""
+    """Cells (sorted int64 keys) with I = E_ind / pi and D = E_dir / pi, (K, C, 3) each: K
+    independent solves (one per replicate of the integrator, see build)."""
     cell_size: float
     base: np.ndarray            # (3,) int64 quantised origin of the key grid
     keys: np.ndarray            # (C,) int64, sorted
-    indirect: np.ndarray        # (C, 3) E_ind / pi
-    direct: np.ndarray          # (C, 3) E_dir / pi
+    indirect: np.ndarray        # (K, C, 3) E_ind / pi
+    direct: np.ndarray          # (K, C, 3) E_dir / pi
     stats: CacheStats
+
+    @classmethod
+    def empty(cls, cell_size: float, lo: np.ndarray, hi: np.ndarray, replicates: int,
+              stats: "CacheStats | None" = None) -> "RadianceCache":
+        """A cache without cells whose key grid covers the box [lo, hi] (the cell edge doubled
+        until it fits in 2^20 cells per axis)."""
+        h = float(cell_size)
+        while np.max((hi - lo) / h) >= (1 << KEY_BITS) - 4:
+            h *= 2.0
+        base = np.floor(lo / h).astype(np.int64) - 1
+        z = np.zeros((replicates, 0, 3))
+        return cls(h, base, np.zeros(0, np.int64), z, z.copy(), stats or CacheStats())
+
+    def values(self, cell: np.ndarray, replicate: np.ndarray) -> np.ndarray:
+        """(N, 3) I of cells (>= 0) for the integrator's replicates (taken modulo K)."""
+        return self.indirect[replicate % len(self.indirect), cell]
 
     def keys_of(self, p: np.ndarray, n: np.ndarray) -> np.ndarray:
         """(N,) keys of points (bake frame) with unit normals (-1 outside the grid)."""
@@ -142,10 +169,13 @@ class RadianceCache:
 
     @classmethod
     def build(cls, integ, points: list[np.ndarray], cell_size: float, seed: int = 0,
-              threads: int | None = None) -> "RadianceCache":
+              threads: int | None = None, replicates: int | None = None) -> "RadianceCache":
         """The cache for probes at `points` (a list of (N_i, 3) arrays, bake frame, one per
         volume) with cell edge `cell_size` (stage units), using integ's tracer, lights and
-        light sampling (an integrate.ProbeIntegrator).  Deterministic for a seed."""
+        light sampling (an integrate.ProbeIntegrator).  Each cell's gather rays are dealt
+        round-robin to `replicates` (default integ.replicates) independent solves, replicate r
+        of the bake looking up solve r: the bake's replicate spread then includes the cache's
+        own noise, so its error estimate stays honest.  Deterministic for a seed."""
         t0, c0 = time.perf_counter(), time.process_time()
         rays0 = integ.tracer.rays
         if not cell_size > 0 or not np.isfinite(cell_size):
@@ -153,54 +183,68 @@ class RadianceCache:
         verts = integ.scene.vertices
         lo = verts.min(axis=0) if len(verts) else np.zeros(3)
         hi = verts.max(axis=0) if len(verts) else np.ones(3)
-        h = float(cell_size)
-        while np.max((hi - lo) / h) >= (1 << KEY_BITS) - 4:      # keep every surface inside the key grid
-            h *= 2.0
-        base = np.floor(lo / h).astype(np.int64) - 1
         stats = CacheStats()
-        cache = cls(h, base, np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros((0, 3)), stats)
+        nrep = max(1, int(replicates if replicates is not None else integ.replicates))
+        cache = cls.empty(float(cell_size), lo, hi, nrep, stats)
         rng = np.random.default_rng([int(seed), _SALT])
         pts = np.concatenate([np.asarray(p, np.float64).reshape(-1, 3) for p in points]) if points else np.zeros((0, 3))
         if integ.tracer.empty or not len(pts):
             return cache._done(t0, c0, rays0, integ)
-        per = max(4, min(LANDING_RAYS, MAX_LANDING_RAYS // max(1, len(pts))))
+        per = max(LANDING_RAYS, -(-MIN_LANDING_RAYS // len(pts)))
+        per = max(4, min(per, MAX_LANDING_RAYS // len(pts)))
         if len(pts) * per > MAX_LANDING_RAYS:
             pts = pts[np.sort(rng.choice(len(pts), MAX_LANDING_RAYS // per, replace=False))]
         o = np.repeat(pts, per, axis=0)
         d = sampling.uniform_sphere(rng.random((len(o), 2)))
         stats.landing_rays = len(o)
-        land = _landings(integ, o, d, threads, seed)              # (origin, normal, prim) of first hits
+        lp, ln, lprim, lray = _landings(integ, o, d, threads, seed)   # first hits
+        if len(lp):                                                 # the distance-adaptive bound
+            t_med = float(np.median(np.linalg.norm(lp - o[lray], axis=1)))
+            if 0 < DISTANCE_FRACTION * t_med < cache.cell_size:
+                cache = cls.empty(DISTANCE_FRACTION * t_med, lo, hi, nrep, stats)
+        land = (lp, ln, lprim, (lray % per) % nrep)               # each voxel's directions dealt to the solves
         keys_all: list[np.ndarray] = []      # per generation: its new cells' keys
-        ray_cell, ray_direct = [], []         # per gather ray: its cell (index over all generations), D estimate
-        hit_cell, hit_key, hit_albedo = [], [], []   # per gather ray that hit a surface: its cell, the hit's key, albedo
+        ray_cell, ray_rep, ray_direct = [], [], []   # per gather ray: its cell (over all generations), solve, D
+        hit_cell, hit_rep, hit_key, hit_albedo = [], [], [], []   # per gather ray that hit a surface
         ncell = 0
         for gen in range(GENERATIONS):
-            lp, ln, lprim = land
+            lp, ln, lprim, lrep = land
             k = cache.keys_of(lp, ln)
-            ok = k >= 0
-            if keys_all:
-                ok &= find(np.sort(np.concatenate(keys_all)), k) < 0
-            lp, ln, lprim, k = lp[ok], ln[ok], lprim[ok], k[ok]
+            ok = k >= 0            # (hits in known cells were left out by _gather)
+            lp, ln, lprim, lrep, k = lp[ok], ln[ok], lprim[ok], lrep[ok], k[ok]
             if not len(k):
                 break
             stats.generations = gen + 1
-            order = np.argsort(k, kind="stable")
-            lp, ln, lprim, k = lp[order], ln[order], lprim[order], k[order]
-            ukeys, start, count = np.unique(k, return_index=True, return_counts=True)
-            nray = np.maximum(MIN_RAYS, np.round(GATHER_PER_LANDING * count)).astype(np.int64)
+            ukeys, inv = np.unique(k, return_inverse=True)
+            inv = inv.reshape(-1)
+            order = np.lexsort((lrep, inv))                       # by cell, then solve
+            lp, ln, lprim, k, inv, lrep = lp[order], ln[order], lprim[order], k[order], inv[order], lrep[order]
+            count = np.bincount(inv, minlength=len(ukeys))
+            start = np.cumsum(count) - count
+            count_r = np.bincount(inv * nrep + lrep, minlength=len(ukeys) * nrep)
+            start_r = np.cumsum(count_r) - count_r
+            nray = np.maximum(max(MIN_RAYS, nrep), np.round(GATHER_PER_LANDING * count)).astype(np.int64)
             if nray.sum() > MAX_GATHER_RAYS:
-                nray = np.maximum(1, np.floor(nray * (MAX_GATHER_RAYS / nray.sum()))).astype(np.int64)
+                nray = np.maximum(nrep, np.floor(nray * (MAX_GATHER_RAYS / nray.sum()))).astype(np.int64)
             cell = np.repeat(np.arange(len(ukeys)), nray)
-            pick = start[cell] + np.minimum((rng.random(len(cell)) * count[cell]).astype(np.int64), count[cell] - 1)
-            g = _gather(integ, lp[pick], ln[pick], lprim[pick], threads, seed, gen)
+            within = np.arange(len(cell)) - np.repeat(np.cumsum(nray) - nray, nray)
+            # solve r's rays start from the cell's landing points of solve r (all of them if it has none)
+            cr = cell * nrep + within % nrep
+            own = count_r[cr] > 0
+            s0, n0 = np.where(own, start_r[cr], start[cell]), np.where(own, count_r[cr], count[cell])
+            pick = s0 + np.minimum((rng.random(len(cell)) * n0).astype(np.int64), n0 - 1)
             keys_all.append(ukeys)
+            g = _gather(integ, cache, lp[pick], ln[pick], lprim[pick], np.sort(np.concatenate(keys_all)), threads,
+                        seed, gen)
             ray_cell.append(cell + ncell)
+            ray_rep.append(within % nrep)
             ray_direct.append(g.direct)
             hit_cell.append(cell[g.ray] + ncell)
-            hit_key.append(cache.keys_of(g.z, g.nz))
+            hit_rep.append(within[g.ray] % nrep)
+            hit_key.append(g.key)
             hit_albedo.append(g.albedo)
             ncell += len(ukeys)
-            land = (g.z, g.nz, g.zprim)
+            land = (g.z, g.nz, g.zprim, within[g.zray] % nrep)
             stats.gather_rays += len(cell)
         if not keys_all:
             return cache._done(t0, c0, rays0, integ)
@@ -210,18 +254,22 @@ class RadianceCache:
         rank = np.empty(ncell, np.int64)
         rank[order] = np.arange(ncell)
         keys = keys[order]
-        src = rank[np.concatenate(ray_cell)]
+        # the K solves as one system over flat indices r C + c
+        src = np.concatenate(ray_rep) * ncell + rank[np.concatenate(ray_cell)]
         dval = np.concatenate(ray_direct)
-        counts = np.bincount(src, minlength=ncell).astype(np.float64)
+        size = nrep * ncell
+        counts = np.bincount(src, minlength=size).astype(np.float64)
         inv_count = 1.0 / np.maximum(counts, 1.0)
-        direct = np.stack([np.bincount(src, dval[:, ch], minlength=ncell) for ch in range(3)], axis=1)
+        direct = np.stack([np.bincount(src, dval[:, ch], minlength=size) for ch in range(3)], axis=1)
         direct *= inv_count[:, None]
-        hit_src = rank[np.concatenate(hit_cell)]
+        rep_hit = np.concatenate(hit_rep)
+        hit_src = rep_hit * ncell + rank[np.concatenate(hit_cell)]
         dst = find(keys, np.concatenate(hit_key))
-        alb = np.ascontiguousarray(np.concatenate(hit_albedo), np.float64)
         stats.unresolved = float(np.sum(dst < 0) / max(1, len(src)))
-        value = np.zeros((ncell, 3))
-        nxt = np.zeros((ncell, 3))
+        dst = np.where(dst >= 0, rep_hit * ncell + dst, -1)
+        alb = np.ascontiguousarray(np.concatenate(hit_albedo), np.float64)
+        value = np.zeros((size, 3))
+        nxt = np.zeros((size, 3))
         top = max(float(direct.max()), 1e-300)
         it = 0
         for it in range(1, 10000):
@@ -232,7 +280,8 @@ class RadianceCache:
             if change <= SOLVE_TOLERANCE * top:
                 break
         stats.iterations = it
-        cache.keys, cache.indirect, cache.direct = keys, value, direct
+        cache.keys = keys
+        cache.indirect, cache.direct = value.reshape(nrep, ncell, 3), direct.reshape(nrep, ncell, 3)
         stats.cells = ncell
         return cache._done(t0, c0, rays0, integ)
 
@@ -261,7 +310,7 @@ def _chunks(n: int, threads: int | None, work) -> list:
 
 
 def _landings(integ, o: np.ndarray, d: np.ndarray, threads, seed: int):
-    """First front-face hits of rays (o, d): (offset points, normals toward the ray, prims)."""
+    """First front-face hits of rays (o, d): (offset points, normals toward the ray, prims, ray indices)."""
     sc = integ.scene
 
     def work(i, s):
@@ -269,11 +318,11 @@ def _landings(integ, o: np.ndarray, d: np.ndarray, threads, seed: int):
         h = integ.tracer.closest(o[s], d[s])
         keep, org, ns, _ = kernels.surface_hits(o[s], d[s], h.prim, h.t, h.error, integ.normals, sc.double_sided) \
             if kernels.COMPILED else _surface_hits_np(integ, o[s], d[s], h)
-        return org, ns, sc.prim_of[h.prim[keep]]
+        return org, ns, sc.prim_of[h.prim[keep]], keep + s.start
 
     parts = _chunks(len(o), threads, work)
     if not parts:
-        return np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, np.int64)
+        return np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, np.int64), np.zeros(0, np.int64)
     return tuple(np.concatenate(x) for x in zip(*parts))
 
 
@@ -293,15 +342,19 @@ def _surface_hits_np(integ, o, d, h):
 class _Gathered:
     direct: np.ndarray      # (R, 3) E_dir / pi estimate per ray (its origin's NEE + its own emitter hits, MIS)
     ray: np.ndarray         # (H,) rays that hit a surface
-    z: np.ndarray           # (H, 3) offset hit points
-    nz: np.ndarray          # (H, 3) normals toward the ray
-    zprim: np.ndarray       # (H,) prims hit
-    albedo: np.ndarray      # (H, 3) albedo at the hits
+    key: np.ndarray         # (H,) the hits' cell keys
+    albedo: np.ndarray      # (H, 3) float32 albedo at the hits
+    z: np.ndarray           # (M, 3) offset hit points in cells not yet known (the next landing points)
+    zray: np.ndarray        # (M,) their rays
+    nz: np.ndarray          # (M, 3) their normals toward the ray
+    zprim: np.ndarray       # (M,) their prims
 
 
-def _gather(integ, p: np.ndarray, n: np.ndarray, prims: np.ndarray, threads, seed: int, gen: int) -> _Gathered:
+def _gather(integ, cache: RadianceCache, p: np.ndarray, n: np.ndarray, prims: np.ndarray, known: np.ndarray,
+            threads, seed: int, gen: int) -> _Gathered:
     """One cosine ray per point p (offset, normal n): direct light at p (light sample + the
-    ray's emitter hits, MIS) and the ray's surface hit."""
+    ray's emitter hits, MIS) and the ray's surface hit (its key, albedo; where its key is not in
+    the sorted `known` keys, also the point itself)."""
 
     def work(i, s):
         rng = np.random.default_rng([int(seed), _SALT, gen, i])
@@ -319,19 +372,22 @@ def _gather(integ, p: np.ndarray, n: np.ndarray, prims: np.ndarray, threads, see
         out: list = []
         integ._paths(po, d, pdf, pr, rng, c, np.zeros(m, bool), normals0=no, final0=np.ones(m, bool),
                      surface_out=out)
-        if out:
-            pid, z, nz, tri, alb = (np.concatenate(x) for x in zip(*out))
-        else:
-            pid, z, nz, tri, alb = np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, np.int64), \
-                np.zeros((0, 3))
-        return c, pid + s.start, z, nz, integ.scene.prim_of[tri], alb
+        if not out:
+            e = np.zeros((0, 3))
+            z0 = np.zeros(0, np.int64)
+            return c, z0, z0, e.astype(np.float32), e, z0, e, z0
+        pid, z, nz, tri, alb = (np.concatenate(x) for x in zip(*out))
+        key = cache.keys_of(z, nz)
+        new = (find(known, key) < 0) & (key >= 0)
+        return (c, pid + s.start, key, alb.astype(np.float32), z[new], pid[new] + s.start, nz[new],
+                integ.scene.prim_of[tri[new]])
 
     parts = _chunks(len(p), threads, work)
     if not parts:
         e = np.zeros((0, 3))
-        return _Gathered(e, np.zeros(0, np.int64), e, e, np.zeros(0, np.int64), e)
-    c, pid, z, nz, zp, alb = (np.concatenate(x) for x in zip(*parts))
-    return _Gathered(c, pid, z, nz, zp, alb)
+        z0 = np.zeros(0, np.int64)
+        return _Gathered(e, z0, z0, e.astype(np.float32), e, z0, e, z0)
+    return _Gathered(*(np.concatenate(x) for x in zip(*parts)))
 
 
 def for_scene(integ, scene, seed: int = 0, threads: int | None = None) -> RadianceCache:

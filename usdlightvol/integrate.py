@@ -9,7 +9,10 @@ emissive triangle through Embree) is combined with that light sample by multiple
 sampling, power heuristic, both pdfs per steradian at the same vertex (the direction pdf
 1/4pi at the probe, cos/pi at a diffuse surface).  Delta lights and distant lights (which no
 ray finds) keep light sampling alone.  Diffuse inter-reflection continues with cosine
-sampling and Russian roulette after the second bounce (unbiased, unbounded depth).
+sampling and Russian roulette after the second bounce (unbiased, unbounded depth).  With a
+radiance cache (cache.py; `self.cache`, switch CACHE) a probe's path ends at its first surface
+hit: light sampling there, the emitters its next direction finds (MIS as above), and the cached
+indirect irradiance times the hit's albedo; a hit outside the cache takes the whole path.
 Monte Carlo sums are float64.  Results are deterministic for a seed: every chunk of probes
 draws from its own generator seeded by (seed, volume, round, chunk).  Standard errors come from
 the spread of independent replicates (see ProbeIntegrator).
@@ -493,7 +496,8 @@ class ProbeIntegrator:
                 cell = cache.lookup(o, ns)
                 final = cell >= 0
                 cache.count(int(final.sum()), int(len(final) - final.sum()))
-                c0[pid[final]] += beta[final] * albedo[final] * cache.indirect[cell[final]]
+                rep = (pid[final] // self.per_replicate) % self.replicates     # replicate r: solve r
+                c0[pid[final]] += beta[final] * albedo[final] * cache.values(cell[final], rep)
             depth += 1
             if self.max_depth is not None and depth >= self.max_depth:
                 break

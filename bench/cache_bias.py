@@ -1,0 +1,126 @@
+"""The radiance cache's bias and speed against converged Mitsuba 3 references, cache on and off.
+
+    .venv/bin/python bench/cache_bias.py                 # all three scenes (about 10 min on 2 cores)
+    .venv/bin/python bench/cache_bias.py --scenes cornell --samples 512 --high 4096
+
+Scenes: the Cornell sample (bench/reference/cornell_17.npz), the courtyard (sky and sun,
+bench/reference/courtyard_30x12x30.npz) and a room lit through a window (bench/window_room.py,
+bench/reference/window_room_12x9x12.npz).  Per scene, in one run: a bake at --samples with the
+cache off and on, and one at --high with the cache on.  Columns:
+
+- cpu s: process CPU seconds of the bake call (both cores; the machine is shared, so CPU time, not wall);
+- error: RMS over valid voxels of ours - Mitsuba, relative to the reference's mean L0, the
+  reference's own noise removed in quadrature (as bench/run.py), L0 and L1;
+- estimated: the bake's own estimate (RMS of its standard errors / mean L0); est/meas its ratio;
+- bias: from the --high bake, sqrt(max(error^2 - estimated^2, 0)) (what the bake's noise does not
+  explain: the cache's bias plus any difference of the two renderers' models, which the cache-off
+  rows show as their own excess), and the signed mean bias (mean L0 over voxels vs the reference).
+
+The speed gain at equal error is (cpu x error^2) cache off / cache on, from the --samples rows
+(measured error, and the estimated one).  Writes bench/cache_bias.json.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "bench"))
+sys.path.insert(0, str(ROOT / "tests"))
+
+import usdlightvol  # noqa: E402
+from usdlightvol import vdb  # noqa: E402
+
+REF = ROOT / "bench" / "reference"
+OUT = ROOT / "bench" / "cache_bias.json"
+
+
+def scenes(folder: Path) -> dict[str, tuple[Path, Path]]:
+    import window_room
+    return {"cornell": (ROOT / "samples" / "cornell" / "cornell.usda", REF / "cornell_17.npz"),
+            "courtyard": (ROOT / "samples" / "courtyard" / "courtyard.usda", REF / "courtyard_30x12x30.npz"),
+            "window room": (window_room.make_stage(folder), window_room.REFERENCE)}
+
+
+def bake_row(stage: Path, ref: dict, samples: int, cache: bool, folder: Path) -> dict:
+    """One bake at a fixed sample count, compared with the reference."""
+    c0, t0 = time.process_time(), time.perf_counter()
+    r = usdlightvol.bake(str(stage), output=str(folder / f"o_{samples}_{int(cache)}.usda"), samples=samples,
+                         cache=cache, probes=False)
+    cpu, wall = time.process_time() - c0, time.perf_counter() - t0
+    g = vdb.read(r.volumes[0].vdb_file)
+    if not np.allclose(g["grids"]["L0"].transform.indexToWorld((0, 0, 0)), ref["points"][0]):
+        raise SystemExit(f"{stage}: the reference was made for other voxel centres")
+    valid = g["validity"] > 0
+    mean = float(ref["L0"][valid].mean())
+    row = {"cache": cache, "samples": samples, "cpu": cpu, "wall": wall}
+    for key, est_key in (("L0", "stderr"), ("L1", "stderrL1")):
+        raw2 = float(np.mean((g[key][valid] - ref[key][valid]) ** 2))
+        noise2 = float(np.mean(ref[f"{key}_stderr"][valid] ** 2))
+        row[f"error_{key}"] = float(np.sqrt(max(raw2 - noise2, 0.0)) / mean)
+        row[f"estimated_{key}"] = float(np.sqrt(np.mean(g[est_key][valid] ** 2)) / mean)
+        row[f"excess_{key}"] = float(np.sqrt(max(row[f"error_{key}"] ** 2 - row[f"estimated_{key}"] ** 2, 0.0)))
+    row["mean_bias"] = float(g["L0"][valid].mean() / mean - 1.0)
+    row["reference_noise"] = float(np.sqrt(np.mean(ref["L0_stderr"][valid] ** 2)) / mean)
+    if r.cache is not None:
+        s = r.cache
+        row["cache_stats"] = {"cells": s.cells, "gather_rays": s.gather_rays, "landing_rays": s.landing_rays,
+                              "cpu_seconds": s.cpu_seconds, "found": s.lookups[0], "missed": s.lookups[1],
+                              "unresolved": s.unresolved, "generations": s.generations}
+    return row
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--scenes", nargs="*", default=["cornell", "courtyard", "window room"])
+    ap.add_argument("--samples", type=int, default=512, help="samples of the cache on / off pair")
+    ap.add_argument("--high", type=int, default=8192, help="samples of the bias bake (cache on)")
+    args = ap.parse_args(argv)
+    results = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(tmp)
+        table = scenes(folder)
+        for name in args.scenes:
+            stage, ref_path = table[name]
+            ref = dict(np.load(ref_path))
+            rows = [bake_row(stage, ref, args.samples, False, folder), bake_row(stage, ref, args.samples, True, folder),
+                    bake_row(stage, ref, args.high, True, folder)]
+            off, on, high = rows
+            gain = (off["cpu"] * off["error_L0"] ** 2) / max(on["cpu"] * on["error_L0"] ** 2, 1e-300)
+            gain_est = (off["cpu"] * off["estimated_L0"] ** 2) / (on["cpu"] * on["estimated_L0"] ** 2)
+            results[name] = {"rows": rows, "gain": gain, "gain_estimated": gain_est,
+                             "bias_L0": high["excess_L0"], "bias_L1": high["excess_L1"],
+                             "mean_bias": high["mean_bias"]}
+            print(f"{name}: done", flush=True)
+    print()
+    print("| scene | cache | samples | cpu s | error L0 | error L1 | estimated L0 | estimated L1 | est/meas L0 "
+          "| excess L0 | excess L1 | mean bias |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    for name, res in results.items():
+        for r in res["rows"]:
+            ratio = r["estimated_L0"] / r["error_L0"] if r["error_L0"] > 0 else float("inf")
+            print(f"| {name} | {'on' if r['cache'] else 'off'} | {r['samples']} | {r['cpu']:.1f} | "
+                  f"{100 * r['error_L0']:.3f}% | {100 * r['error_L1']:.3f}% | {100 * r['estimated_L0']:.3f}% | "
+                  f"{100 * r['estimated_L1']:.3f}% | {ratio:.2f} | {100 * r['excess_L0']:.3f}% | "
+                  f"{100 * r['excess_L1']:.3f}% | {100 * r['mean_bias']:+.3f}% |")
+    print()
+    print("| scene | bias L0 (cache on, high) | bias L1 | mean bias | reference noise | speed gain at equal error "
+          "(measured / estimated) |")
+    print("|---|---|---|---|---|---|")
+    for name, res in results.items():
+        print(f"| {name} | {100 * res['bias_L0']:.3f}% | {100 * res['bias_L1']:.3f}% | {100 * res['mean_bias']:+.3f}% | "
+              f"{100 * res['rows'][0]['reference_noise']:.3f}% | {res['gain']:.1f}x / {res['gain_estimated']:.1f}x |")
+    OUT.write_text(json.dumps({"samples": args.samples, "high": args.high, "scenes": results}, indent=1))
+    print(f"\nwrote {OUT.relative_to(ROOT)}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

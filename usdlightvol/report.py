@@ -17,11 +17,11 @@ import numpy as np
 import OpenImageIO as oiio
 from pxr import Usd
 
-from . import schema
+from . import cache as radiance_cache, integrate, schema
 from .baker import DEFAULT_SAMPLES
 from .integrate import PATHS_PER_CHUNK, PREPASS_RAYS, ProbeIntegrator
 from .lights import DistantLight, DomeLight, PointLight
-from .scene import read_scene
+from .scene import min_voxel_size, read_scene
 from .stageio import open_stage
 from .trace import Tracer
 
@@ -76,13 +76,18 @@ def _measure(scene, tracer: Tracer, threads: int | None, seed: int = 0) -> tuple
     want = min(total, (PATHS_PER_CHUNK // MEASURE_SAMPLES) * threads)
     integ = ProbeIntegrator(scene, tracer, MEASURE_SAMPLES, seed, threads)
     rng = np.random.default_rng(seed)
-    rays0, t0, done = tracer.rays, _time.perf_counter(), 0
-    for vi, vol in enumerate(vols):
+    picks = []
+    for vol in vols:
         k = max(1, int(round(want * vol.voxel_count / total)))
         centres = vol.centres_world() - scene.origin
-        pick = rng.choice(len(centres), size=min(k, len(centres)), replace=False)
-        integ.run(centres[pick], vol.path, vi)
-        done += len(pick)
+        picks.append(centres[rng.choice(len(centres), size=min(k, len(centres)), replace=False)])
+    if integrate.CACHE:             # paths as a bake takes them (the cache's own build not timed)
+        integ.cache = radiance_cache.RadianceCache.build(
+            integ, picks, radiance_cache.CELL_FRACTION * min_voxel_size(vols), seed, threads)
+    rays0, t0, done = tracer.rays, _time.perf_counter(), 0
+    for vi, (vol, pts) in enumerate(zip(vols, picks)):
+        integ.run(pts, vol.path, vi)
+        done += len(pts)
     secs = _time.perf_counter() - t0
     rays = tracer.rays - rays0
     per_sample = max(rays - done * PREPASS_RAYS, 0) / (done * MEASURE_SAMPLES)   # the pre-pass is per voxel

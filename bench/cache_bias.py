@@ -52,8 +52,8 @@ def scenes(folder: Path) -> dict[str, tuple[Path, Path]]:
 def bake_row(stage: Path, ref: dict, samples: int, cache: bool, folder: Path) -> dict:
     """One bake at a fixed sample count, compared with the reference."""
     c0, t0 = time.process_time(), time.perf_counter()
-    r = usdlightvol.bake(str(stage), output=str(folder / f"o_{samples}_{int(cache)}.usda"), samples=samples,
-                         cache=cache, probes=False)
+    out = folder / f"{stage.stem}_{samples}_{int(cache)}.usda"
+    r = usdlightvol.bake(str(stage), output=str(out), samples=samples, cache=cache, probes=False, force=True)
     cpu, wall = time.process_time() - c0, time.perf_counter() - t0
     g = vdb.read(r.volumes[0].vdb_file)
     if not np.allclose(g["grids"]["L0"].transform.indexToWorld((0, 0, 0)), ref["points"][0]):
@@ -77,11 +77,37 @@ def bake_row(stage: Path, ref: dict, samples: int, cache: bool, folder: Path) ->
     return row
 
 
+def on_vs_off(folder: Path, stage: Path, samples: int) -> dict:
+    """RMS of (cache on - cache off) at `samples`, both bakes' noise removed in quadrature,
+    relative to the cache-off mean L0: the cache's bias against whole paths (L0, L1), and the
+    signed difference of the means."""
+    on, off = (_grids(folder, stage, samples, c) for c in (1, 0))
+    valid = (on["validity"] > 0) & (off["validity"] > 0)
+    mean = float(off["L0"][valid].mean())
+    out = {}
+    for key, se in (("L0", "stderr"), ("L1", "stderrL1")):
+        d2 = float(np.mean((on[key][valid] - off[key][valid]) ** 2))
+        n2 = float(np.mean(on[se][valid] ** 2 + off[se][valid] ** 2))
+        out[f"vs_off_{key}"] = float(np.sqrt(max(d2 - n2, 0.0)) / mean)
+        out[f"vs_off_{key}_raw"] = float(np.sqrt(d2) / mean)
+    out["vs_off_mean"] = float(on["L0"][valid].mean() / mean - 1.0)
+    return out
+
+
+def _grids(folder: Path, stage: Path, samples: int, cache: int) -> dict:
+    """The grids of the bake bake_row wrote for (stage, samples, cache)."""
+    vdbs = sorted(folder.glob(f"{stage.stem}_{samples}_{cache}.*.vdb"))
+    return vdb.read(str(vdbs[0]))
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--scenes", nargs="*", default=["cornell", "courtyard", "window room"])
     ap.add_argument("--samples", type=int, default=512, help="samples of the cache on / off pair")
     ap.add_argument("--high", type=int, default=8192, help="samples of the bias bake (cache on)")
+    ap.add_argument("--high-off", action="store_true",
+                    help="also bake --high with the cache off: the cache's bias against whole paths, our own "
+                         "unbiased estimator, without the two renderers' model differences")
     args = ap.parse_args(argv)
     results = {}
     with tempfile.TemporaryDirectory() as tmp:
@@ -92,13 +118,17 @@ def main(argv=None) -> int:
             ref = dict(np.load(ref_path))
             rows = [bake_row(stage, ref, args.samples, False, folder), bake_row(stage, ref, args.samples, True, folder),
                     bake_row(stage, ref, args.high, True, folder)]
-            off, on, high = rows
+            if args.high_off:
+                rows.append(bake_row(stage, ref, args.high, False, folder))
+            off, on, high = rows[:3]
             gain = (off["cpu"] * off["error_L0"] ** 2) / max(on["cpu"] * on["error_L0"] ** 2, 1e-300)
             gain_est = (off["cpu"] * off["estimated_L0"] ** 2) / (on["cpu"] * on["estimated_L0"] ** 2)
             results[name] = {"rows": rows, "gain": gain, "gain_estimated": gain_est,
                              "bias_L0": high["excess_L0"], "bias_L1": high["excess_L1"],
                              "mean_bias": high["mean_bias"]}
-            print(f"{name}: done", flush=True)
+            if args.high_off:
+                results[name].update(on_vs_off(folder, stage, args.high))
+            print(f"{name}: {json.dumps(results[name])}", flush=True)
     print()
     print("| scene | cache | samples | cpu s | error L0 | error L1 | estimated L0 | estimated L1 | est/meas L0 "
           "| excess L0 | excess L1 | mean bias |")
@@ -117,6 +147,13 @@ def main(argv=None) -> int:
     for name, res in results.items():
         print(f"| {name} | {100 * res['bias_L0']:.3f}% | {100 * res['bias_L1']:.3f}% | {100 * res['mean_bias']:+.3f}% | "
               f"{100 * res['rows'][0]['reference_noise']:.3f}% | {res['gain']:.1f}x / {res['gain_estimated']:.1f}x |")
+    if args.high_off:
+        print()
+        print("| scene | cache on vs off at --high: RMS L0 | RMS L1 (both bakes' noise removed) | mean |")
+        print("|---|---|---|---|")
+        for name, res in results.items():
+            print(f"| {name} | {100 * res['vs_off_L0']:.3f}% | {100 * res['vs_off_L1']:.3f}% | "
+                  f"{100 * res['vs_off_mean']:+.3f}% |")
     OUT.write_text(json.dumps({"samples": args.samples, "high": args.high, "scenes": results}, indent=1))
     print(f"\nwrote {OUT.relative_to(ROOT)}")
     return 0

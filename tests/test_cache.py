@@ -232,6 +232,22 @@ def test_bake_option_and_result(tmp_path):
         usdlightvol.bake(str(path), output=str(tmp_path / "x.usda"), samples=8, cache="yes")
 
 
+def test_cli_no_cache_flag(tmp_path, capsys):
+    import json
+    from usdlightvol import cli
+    st = _furnace(0.5)
+    volume(st, "/W/Vol", size=(1.5, 1.5, 1.5), resolution=(2, 2, 2))
+    path = tmp_path / "f.usda"
+    st.GetRootLayer().Export(str(path))
+    out = {}
+    for flag in ([], ["--no-cache"]):
+        assert cli.main(["bake", str(path), "-o", str(tmp_path / f"o{len(flag)}.usda"), "--samples", "16", "--json",
+                         "-q"] + flag) == 0
+        out[bool(flag)] = json.loads(capsys.readouterr().out)
+    assert out[False]["cache"]["cells"] > 0 and out[False]["cache"]["lookups"][0] > 0
+    assert out[True]["cache"] is None
+
+
 # -- bias against Mitsuba (slow) -------------------------------------------------------------------
 @pytest.mark.slow
 def test_cornell_with_cache_matches_mitsuba(tmp_path):

@@ -349,6 +349,7 @@ def _as_json(result) -> str:
         "voxels": result.voxels, "lights": result.lights, "triangles": result.triangles,
         "samples": result.samples, "atlas_fill": result.atlas_fill, "warnings": result.warnings,
         "approximations": result.approximations,
+        "cache": None if result.cache is None else dict(result.cache.__dict__),
         "volumes": [v.__dict__ for v in result.volumes],
     }, indent=2)
 

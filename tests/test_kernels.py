@@ -189,3 +189,61 @@ def test_light_bvh_kernels_match_numpy():
             np.testing.assert_allclose(x, y, rtol=1e-9, atol=1e-15)
         np.testing.assert_allclose(qa, pa, rtol=1e-9)          # pmf of the picked light is its pick pdf
         assert (ra == 0).sum() > 0 and (ra > 0).sum() > n // 4
+
+
+def _tracer_scene(rng):
+    """A few hundred triangles at several magnitudes (a floor far out, a small box) for the
+    tracer's compiled and numpy paths."""
+    tris, verts = [], []
+    for centre, size, count in (([0.0, 0.0, 0.0], 1.0, 120), ([3e3, -2e3, 5e2], 40.0, 120)):
+        v = np.asarray(centre) + rng.normal(size=(count * 3, 3)) * size
+        tris.append(np.arange(count * 3).reshape(-1, 3) + sum(len(x) for x in verts))
+        verts.append(v)
+    return np.concatenate(verts), np.concatenate(tris)
+
+
+@pytest.mark.parametrize("seed", [5, 6])
+def test_tracer_compiled_and_numpy_queries_agree(seed):
+    from usdlightvol.trace import Tracer
+    rng = np.random.default_rng(seed)
+    v, t = _tracer_scene(rng)
+    tracer = Tracer(v, t)
+    n = 4000
+    o = np.concatenate([rng.normal(size=(n // 2, 3)) * 2.0, [3e3, -2e3, 5e2] + rng.normal(size=(n // 2, 3)) * 60.0])
+    d = sampling.uniform_sphere(rng.random((n, 2)))
+    tmax = np.where(rng.random(n) < 0.1, np.inf, rng.random(n) * 50.0)
+    a, oa = tracer.closest(o, d), tracer.occluded(o, d, tmax)
+    kernels.ENABLED = False
+    try:
+        b, ob = tracer.closest(o, d), tracer.occluded(o, d, tmax)
+    finally:
+        kernels.ENABLED = kernels.COMPILED
+    assert a.hit.sum() > n // 4 and (~a.hit).sum() > n // 10 and oa.sum() > n // 10 and (~oa).sum() > n // 10
+    np.testing.assert_array_equal(a.hit, b.hit)
+    np.testing.assert_array_equal(a.prim, b.prim)
+    np.testing.assert_array_equal(oa, ob)
+    for x, y in ((a.error, b.error), (a.u, b.u), (a.v, b.v)):
+        np.testing.assert_array_equal(x, y)
+    # the plane distance differs by the rounding of n . o (summation order) at most
+    h = a.hit
+    assert np.all(~np.isfinite(a.t[~h]) & ~np.isfinite(b.t[~h]))
+    mag = np.abs(o[h]).sum(axis=1) + a.t[h] + tracer._scale[a.prim[h]]
+    assert np.all(np.abs(a.t[h] - b.t[h]) <= 1e-14 * mag)
+    # the refined distance puts the hit on its triangle's float64 plane
+    x = o[h] + d[h] * a.t[h][:, None]
+    nrm = tracer._normal[a.prim[h]]
+    off = np.einsum("ij,ij->i", nrm, x) - tracer._plane[a.prim[h]]
+    assert np.all(np.abs(off) <= 1e-9 * (1.0 + np.abs(x).sum(axis=1)))
+
+
+def test_rect_sample_reuses_nothing_across_distinct_points():
+    # repeated points (one probe's samples) and the same points shuffled give the same samples
+    rng = np.random.default_rng(7)
+    light = _rect()
+    p = np.repeat(_points(rng, 50), 8, axis=0)
+    u = rng.random((len(p), 2))
+    perm = rng.permutation(len(p))
+    a = kernels.rect_sample(p, u, light.centre, light.ex, light.ey, lights.SPHERICAL_RECT_MIN_SOLID_ANGLE)
+    b = kernels.rect_sample(p[perm], u[perm], light.centre, light.ex, light.ey, lights.SPHERICAL_RECT_MIN_SOLID_ANGLE)
+    for x, y in zip(a, b):
+        np.testing.assert_array_equal(x[perm], y)

@@ -157,12 +157,22 @@ def rect_sample(p, u, centre, ex, ey, min_solid):
     pdf = np.empty(n)
     x, y, z, lx, ly, nrm, area = _rect_frame(ex, ey)
     corner = centre - ex - ey
+    # the set-up depends on the point alone: reused while consecutive points repeat (the
+    # samples of one probe), so the numbers are those of a fresh set-up
+    lpx = lpy = lpz = math.nan
+    near = use = False
+    x0 = y0 = z0 = x1 = y1 = b0 = b1 = k = s = 0.0
     for i in range(n):
         px, py, pz = p[i, 0], p[i, 1], p[i, 2]
         done = False
-        if _near(px, py, pz, centre, z, lx, ly, min_solid):
-            x0, y0, z0, x1, y1, b0, b1, k, s, use = _rect_setup(px, py, pz, corner[0], corner[1], corner[2],
-                                                               x, y, z, lx, ly)
+        if not (px == lpx and py == lpy and pz == lpz):
+            lpx, lpy, lpz = px, py, pz
+            near = _near(px, py, pz, centre, z, lx, ly, min_solid)
+            use = False
+            if near:
+                x0, y0, z0, x1, y1, b0, b1, k, s, use = _rect_setup(px, py, pz, corner[0], corner[1], corner[2],
+                                                                   x, y, z, lx, ly)
+        if near:
             if use:
                 au = u[i, 0] * s + k
                 sin_au = math.sin(au)
@@ -616,4 +626,77 @@ def bvh_pmf(p, nrm, lid, root, centre, radius, weight, left, right, leaf, lnorma
             q = 1.0 - pl if path_side[li, lvl] == 1 else pl
             prob *= 0.0 if t <= 0 else q
         out[i] = prob
+    return out
+
+
+# -- ray queries (trace.Tracer.closest / occluded) -----------------------------------------------
+@_njit
+def closest_hits(o, d, prim_in, t_in, u_in, v_in, normal, plane, scale, tri_error):
+    """The float64 hits of one Embree closest-hit batch (trace.Tracer.closest): per ray the
+    triangle (-1 on a miss), the distance refined on the triangle's float64 plane where that
+    agrees with Embree's t (Tracer._refine; inf on a miss), the triangle's offset term and
+    the barycentrics (0 on a miss).  Inputs: Embree's primID / tfar / u / v (any width) and
+    the tracer's per-triangle normal, plane offset, scale and error."""
+    n = prim_in.shape[0]
+    hit = np.empty(n, np.bool_)
+    prim = np.empty(n, np.int64)
+    t = np.empty(n)
+    err = np.empty(n)
+    bu = np.empty(n)
+    bv = np.empty(n)
+    for i in range(n):
+        p = np.int64(prim_in[i])
+        if p < 0:
+            hit[i] = False
+            prim[i] = -1
+            t[i] = np.inf
+            err[i] = 0.0
+            bu[i] = 0.0
+            bv[i] = 0.0
+            continue
+        t32 = np.float64(t_in[i])
+        nx, ny, nz = normal[p, 0], normal[p, 1], normal[p, 2]
+        den = nx * d[i, 0] + ny * d[i, 1] + nz * d[i, 2]
+        num = plane[p] - (nx * o[i, 0] + ny * o[i, 1] + nz * o[i, 2])
+        tt = t32
+        if den != 0.0:
+            tp = num / den
+            if abs(tp - t32) <= 1e-3 * (t32 + scale[p]) + 1e-12:
+                tt = tp
+        hit[i] = True
+        prim[i] = p
+        t[i] = tt
+        err[i] = tri_error[p]
+        bu[i] = np.float64(u_in[i])
+        bv[i] = np.float64(v_in[i])
+    return hit, prim, t, err, bu, bv
+
+
+@_njit
+def shadow_lengths(o, tmax, far):
+    """Per shadow ray (trace.Tracer.occluded): the float32 length handed to Embree, tmax less
+    the float error bound at both ends 2 FLOAT_ERROR (2 |o|_1 + 3 tmax) (0 when that is not
+    positive; `far` for an infinite tmax), and whether that length is positive."""
+    n = tmax.shape[0]
+    dist = np.empty(n, np.float32)
+    live = np.empty(n, np.bool_)
+    for i in range(n):
+        tm = tmax[i]
+        if math.isfinite(tm):
+            s = tm - 2.0 * FLOAT_ERROR * (2.0 * (abs(o[i, 0]) + abs(o[i, 1]) + abs(o[i, 2])) + 3.0 * tm)
+        else:
+            s = far
+        live[i] = s > 0
+        dist[i] = max(s, 0.0)
+    return dist, live
+
+
+@_njit
+def as_float32(a):
+    """(N, 3) float32 copy of float64 rows (what Embree takes)."""
+    out = np.empty((a.shape[0], 3), np.float32)
+    for i in range(a.shape[0]):
+        out[i, 0] = a[i, 0]
+        out[i, 1] = a[i, 1]
+        out[i, 2] = a[i, 2]
     return out

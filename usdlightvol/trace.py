@@ -44,6 +44,8 @@ import numpy as np
 from embreex import rtcore_scene
 from embreex import mesh_construction
 
+from . import kernels
+
 FAR = np.float32(1e30)
 FLOAT_ERROR = 8.0 * 2.0 ** -24      # relative bound of the float32 error of a hit point (see above)
 TINY = 1e-30                        # keeps offsets non-zero at the exact origin
@@ -122,6 +124,10 @@ class Tracer:
             return Hits(np.zeros(n, bool), np.full(n, -1, np.int64), np.full(n, np.inf), z, z, z.copy())
         o = np.asarray(o, np.float64)
         d = np.asarray(d, np.float64)
+        if self.surface is None and kernels.active():    # one compiled pass over Embree's output
+            res = self._scene.run(_f32(o), _f32(d), output=True)
+            return Hits(*kernels.closest_hits(o, d, res["primID"], res["tfar"], res["u"], res["v"], self._normal,
+                                              self._plane, self._scale, self.triangle_error))
         res = self._scene.run(np.ascontiguousarray(o, np.float32), np.ascontiguousarray(d, np.float32), output=True)
         prim = res["primID"].astype(np.int64)
         t32 = res["tfar"].astype(np.float64)
@@ -183,6 +189,11 @@ class Tracer:
         if self.empty or n == 0:
             return np.zeros(n, bool)
         tmax = np.asarray(tmax, np.float64)
+        if self.surface is None and kernels.active():
+            o = np.asarray(o, np.float64)
+            dist, live = kernels.shadow_lengths(o, tmax, float(FAR))
+            res = self._scene.run(_f32(o), _f32(np.asarray(d, np.float64)), dists=dist, query="OCCLUDED")
+            return (res >= 0) & live
         finite = np.isfinite(tmax)
         # |o| + |end| <= 2 |o| + tmax (max norm, unit d): the bound at both ends
         tm = np.where(finite, tmax, 0.0)
@@ -201,6 +212,13 @@ class Tracer:
         bu, bv = res["u"].astype(np.float64), res["v"].astype(np.float64)
         self._pass_through(o, d, prim, t, bu, bv, dist.astype(np.float64))
         return (prim >= 0) & (short > 0)
+
+
+def _f32(a: np.ndarray) -> np.ndarray:
+    """(N, 3) float32 rows for Embree (compiled, GIL released, for C-contiguous float64)."""
+    if a.dtype == np.float64 and a.ndim == 2 and a.shape[1] == 3 and a.flags.c_contiguous:
+        return kernels.as_float32(a)
+    return np.ascontiguousarray(a, np.float32)
 
 
 _M1, _M2 = np.uint64(0xBF58476D1CE4E5B9), np.uint64(0x94D049BB133111EB)

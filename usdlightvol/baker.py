@@ -524,7 +524,11 @@ def _trace_units(st, in_path, live: bool, scene, integ, opts: BakeOptions, todo,
     if not todo:
         return {}, 0.0
     if opts.scheduler is None:
-        engine = distributed.LocalEngine(integ, scene, opts.threads or os.cpu_count() or 1)
+        workers = opts.threads or os.cpu_count() or 1
+        if workunits.use_processes(workers, todo, integ.samples, adaptive):     # both cores, no shared lock
+            engine = workunits.ProcessEngine(integ, scene.origin, workers)
+        else:
+            engine = distributed.LocalEngine(integ, scene, workers)
         where = ""
     else:
         key, payload = distributed.stage_source(st, in_path, live, opts.strict)

@@ -23,6 +23,9 @@ time_budget, which stops on the clock).
 from __future__ import annotations
 
 import hashlib
+import multiprocessing
+import signal
+import warnings
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -199,3 +202,87 @@ class VolumeAssembly:
     @property
     def done(self) -> bool:
         return self.missing <= 0
+
+
+# -- worker processes ------------------------------------------------------------------------
+# Python threads share one interpreter lock: between Embree calls (which release it) the
+# integrator's numpy code holds it, so threads alone do not fill two cores.  ProcessEngine runs
+# work units in processes forked after the scene, the Embree BVH and the integrator exist (the
+# children share them copy-on-write); each unit's results are the same whichever process runs
+# it (see the module notes), so the bake is bit-identical to one in a single thread.
+UNITS_PER_WORKER = 4          # units per process at least, so that the last ones balance
+MIN_PROCESS_PATHS = 1 << 20   # below this many paths a bake stays in this process (forking costs more)
+_FORKED: tuple | None = None  # (integrator, volumes, origin, adaptive arguments) seen by the children
+
+
+def can_fork() -> bool:
+    """True where processes can be forked (POSIX)."""
+    return "fork" in multiprocessing.get_all_start_methods()
+
+
+def use_processes(workers: int, volumes: list[LightVolume], samples: int, adaptive: bool) -> bool:
+    """Whether a local bake runs on ProcessEngine: several workers, room to fork, enough work,
+    and for adaptive bakes (one unit per volume) more than one volume."""
+    paths = sum(v.voxel_count for v in volumes) * max(1, int(samples))
+    return (workers > 1 and can_fork() and paths >= MIN_PROCESS_PATHS
+            and (not adaptive or len(volumes) > 1))
+
+
+def _child_start() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)      # Ctrl-C is the parent's to handle
+    _FORKED[0].threads = 1                            # one process, one thread
+
+
+def _child_unit(unit: WorkUnit) -> UnitResult:
+    integ, volumes, origin, adaptive = _FORKED
+    if unit.adaptive:
+        return run_unit(integ, volumes[unit.volume], origin, unit, 1, None, **adaptive)
+    return run_unit(integ, volumes[unit.volume], origin, unit, 1)
+
+
+class ProcessEngine:
+    """Work units on `workers` processes forked from this one (engine interface of
+    distributed.LocalEngine: trace, unit_paths, close)."""
+
+    def __init__(self, integ: ProbeIntegrator, origin: np.ndarray, workers: int):
+        self.integ, self.origin, self.workers = integ, np.asarray(origin, np.float64), max(1, int(workers))
+
+    def unit_paths(self, total_paths: int) -> int:
+        """Paths per unit: about UNITS_PER_WORKER units per process, at most UNIT_PATHS."""
+        per = total_paths // (UNITS_PER_WORKER * self.workers)
+        return int(min(UNIT_PATHS, max(integrate.PATHS_PER_CHUNK, per)))
+
+    def trace(self, units: list[WorkUnit], volumes: dict, tick: Callable[[int], None], **adaptive
+              ) -> dict[str, "VolumeAssembly"]:
+        """Run the units; tick(n) after each (it may raise to stop: the processes are ended)."""
+        global _FORKED
+        out = {p: VolumeAssembly(v) for p, v in volumes.items()}
+        tracer = self.integ.tracer
+        if not tracer.empty:                 # build the BVH here, once, before the fork
+            tracer.closest(np.zeros((1, 3)), np.array([[0.0, 0.0, 1.0]]))
+        _FORKED = (self.integ, volumes, self.origin, adaptive)
+        try:
+            with warnings.catch_warnings():     # Python >= 3.12 warns of fork() beside threads: the children
+                warnings.simplefilter("ignore", DeprecationWarning)   # only trace (no locks of other threads)
+                pool = multiprocessing.get_context("fork").Pool(min(self.workers, len(units)), _child_start)
+            with pool:
+                pending = [(u, pool.apply_async(_child_unit, (u,))) for u in units]
+                while pending:
+                    tick(0)
+                    pending[0][1].wait(0.05)
+                    left = []
+                    for u, job in pending:
+                        if job.ready():
+                            res = job.get()
+                            out[u.volume].add(res)
+                            tracer._count(res.rays)
+                            tick(u.stop - u.start)
+                        else:
+                            left.append((u, job))
+                    pending = left
+        finally:
+            _FORKED = None
+        return out
+
+    def close(self) -> None:
+        pass

@@ -1,0 +1,91 @@
+"""Worker processes (workunits.ProcessEngine): a bake on two forked processes gives bit-identical
+results to one on one thread, counts every ray, and stops cleanly when cancelled."""
+from __future__ import annotations
+
+import os
+import threading
+
+import numpy as np
+import pytest
+from pxr import UsdLux
+
+import usdlightvol
+from scenes import cube, material, new_stage, place, volume
+from usdlightvol import integrate, vdb, workunits
+from usdlightvol.errors import BakeCancelled
+
+pytestmark = pytest.mark.skipif(not workunits.can_fork(), reason="no fork() here")
+
+
+@pytest.fixture
+def small_units(monkeypatch):
+    """Small blocks and units so that a small bake has several units; processes for any size."""
+    monkeypatch.setattr(integrate, "PATHS_PER_CHUNK", 1024)
+    monkeypatch.setattr(workunits, "MIN_PROCESS_PATHS", 0)
+    calls = []
+    trace = workunits.ProcessEngine.trace
+
+    def spy(self, units, *a, **k):
+        calls.append(len(units))
+        return trace(self, units, *a, **k)
+
+    monkeypatch.setattr(workunits.ProcessEngine, "trace", spy)
+    return calls
+
+
+def _stage(tmp_path, name="s.usda"):
+    st = new_stage(str(tmp_path / name))
+    cube(st, "/Room", size=4.0, inward=True, mat=material(st, "/M", (0.6, 0.5, 0.4)))
+    light = UsdLux.SphereLight.Define(st, "/L")
+    light.CreateRadiusAttr(0.2)
+    light.CreateIntensityAttr(20.0)
+    place(light, (0.5, 1.2, -0.3))
+    volume(st, "/Vol", size=(3, 3, 3), resolution=(6, 5, 4))
+    st.GetRootLayer().Save()
+    return tmp_path / name
+
+
+def _grids(result):
+    return vdb.read(result.volumes[0].vdb_file)
+
+
+def test_two_processes_match_one_thread_bit_for_bit(tmp_path, small_units):
+    src = _stage(tmp_path)
+    one = usdlightvol.bake(str(src), output=str(tmp_path / "one.usda"), samples=64, threads=1)
+    assert small_units == []                       # one worker: this process
+    two = usdlightvol.bake(str(src), output=str(tmp_path / "two.usda"), samples=64, threads=2)
+    assert len(small_units) == 1 and small_units[0] >= 4     # several units, on processes
+    a, b = _grids(one), _grids(two)
+    for key in ("L0", "L1", "stderr", "stderrL1", "validity"):
+        np.testing.assert_array_equal(a[key], b[key])
+    assert two.rays == one.rays > 0
+    assert np.all(np.isfinite(a["L0"])) and a["L0"].mean() > 0
+
+
+def test_cancel_during_a_process_bake_writes_nothing(tmp_path, small_units):
+    src = _stage(tmp_path)
+    names = sorted(os.listdir(tmp_path))
+    cancel = threading.Event()
+    seen = []
+
+    def progress(fraction, status):
+        seen.append(status)
+        if status.startswith("tracing"):
+            cancel.set()
+
+    with pytest.raises(BakeCancelled):
+        usdlightvol.bake(str(src), output=str(tmp_path / "o.usda"), samples=4096, threads=2, progress=progress,
+                         cancel=cancel)
+    assert small_units and sorted(os.listdir(tmp_path)) == names
+
+
+def test_unit_paths_balance_the_workers():
+    eng = workunits.ProcessEngine(None, np.zeros(3), 2)
+    assert eng.unit_paths(1 << 30) == workunits.UNIT_PATHS
+    assert eng.unit_paths(8 << 20) == (8 << 20) // (workunits.UNITS_PER_WORKER * 2)
+    assert eng.unit_paths(10) == integrate.PATHS_PER_CHUNK
+    vols = [type("V", (), {"voxel_count": 1000})()]
+    assert workunits.use_processes(2, vols, 2048, False) == workunits.can_fork()
+    assert not workunits.use_processes(1, vols, 2048, False)
+    assert not workunits.use_processes(2, vols, 2048, True)          # one adaptive volume: threads
+    assert not workunits.use_processes(2, vols, 16, False)           # too little work to fork for

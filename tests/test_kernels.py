@@ -247,3 +247,30 @@ def test_rect_sample_reuses_nothing_across_distinct_points():
     b = kernels.rect_sample(p[perm], u[perm], light.centre, light.ex, light.ey, lights.SPHERICAL_RECT_MIN_SOLID_ANGLE)
     for x, y in zip(a, b):
         np.testing.assert_array_equal(x[perm], y)
+
+
+def test_distribution2d_compiled_sample_is_bit_identical():
+    rng = np.random.default_rng(8)
+    w = rng.random((64, 96)) ** 6
+    w[:, 10:30] = 0.0                 # empty columns and an empty row are never picked
+    w[7] = 0.0
+    d = sampling.Distribution2D(w)
+    top = np.nextafter(1.0, 0.0)
+    u = np.concatenate([rng.random((20000, 2)), [[0.0, 0.0], [1.0, 1.0], [top, top], [0.5, 0.0], [0.0, top],
+                                                 [-0.1, 1.5]]])
+    a = d.sample(u)
+    kernels.ENABLED = False
+    try:
+        b = d.sample(u)
+    finally:
+        kernels.ENABLED = kernels.COMPILED
+    np.testing.assert_array_equal(a[0], b[0])
+    np.testing.assert_array_equal(a[1], b[1])
+    cols = (a[0][:, 0] * 96).astype(int)
+    rows = (a[0][:, 1] * 64).astype(int)
+    assert not np.any((cols >= 10) & (cols < 30)) and not np.any(rows == 7)
+    # the picks follow the weights: texel frequencies against w / sum(w) (chi-square-like bound)
+    counts = np.bincount(rows[:20000] * 96 + cols[:20000], minlength=64 * 96)
+    expect = 20000 * (w / w.sum()).ravel()
+    big = expect > 50
+    assert np.all(np.abs(counts[big] - expect[big]) < 5 * np.sqrt(expect[big]))

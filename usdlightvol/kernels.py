@@ -700,3 +700,55 @@ def as_float32(a):
         out[i, 1] = a[i, 1]
         out[i, 2] = a[i, 2]
     return out
+
+
+# -- piecewise-constant 2D distributions (sampling.Distribution2D.sample) -----------------------
+@_njit
+def _last_at_most(a, lo, hi, x):
+    """Largest index i in [lo, hi) with a[i] <= x, or lo - 1 (np.searchsorted(a, x, 'right') - 1
+    on the slice, offset by lo)."""
+    while lo < hi:
+        mid = (lo + hi) >> 1
+        if a[mid] <= x:
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo - 1
+
+
+@_njit
+def _clip_unit(r, top):
+    if r < 0.0:
+        return 0.0
+    if r > top:
+        return top
+    return r                        # nan stays nan, as np.clip
+
+
+@_njit
+def sample_2d(mcdf, mpmf, flat, cond_cdf, cond_pmf, density, u):
+    """Distribution2D.sample compiled: the same inversion, the same numbers.  The marginal's cdf
+    and pmf, the rows' cdfs laid end to end with row y shifted by 2y (`flat`), the per-row
+    cdf / pmf and the density per unit area; u (N, 2).  Returns ((N, 2) points, (N,) density).
+    Each search runs within one row (a few kilobytes) instead of over the whole flat array."""
+    n = u.shape[0]
+    h, w = cond_pmf.shape
+    top = np.nextafter(1.0, 0.0)
+    xy = np.empty((n, 2))
+    dens = np.empty(n)
+    nm = mpmf.shape[0]
+    for i in range(n):
+        uy = min(max(u[i, 1], 0.0), top)
+        y = min(max(_last_at_most(mcdf, 0, mcdf.shape[0], uy), 0), nm - 1)
+        vr = _clip_unit((uy - mcdf[y]) / mpmf[y], top)
+        ux = min(max(u[i, 0], 0.0), top)
+        start = y * (w + 1)
+        pos = _last_at_most(flat, start, start + w + 1, ux + 2.0 * y)
+        if pos < start:             # cannot happen (the row starts at 2y <= ux + 2y); as numpy would
+            pos = _last_at_most(flat, 0, flat.shape[0], ux + 2.0 * y)
+        x = min(max(pos - start, 0), w - 1)
+        ur = _clip_unit((ux - cond_cdf[y, x]) / cond_pmf[y, x], top)
+        xy[i, 0] = (x + ur) / w
+        xy[i, 1] = (y + vr) / h
+        dens[i] = density[y, x]
+    return xy, dens

@@ -8,6 +8,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.stats import qmc
 
+from . import kernels
+
 FOUR_PI = 4.0 * np.pi
 
 
@@ -128,6 +130,10 @@ class Distribution2D:
         self.density = w / total * (self.h * self.w) if total > 0 else np.ones_like(w)
 
     def sample(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if kernels.active():                # the same numbers, searched row by row
+            m = self.marginal
+            return kernels.sample_2d(m.cdf, m.pmf, self._flat, self.cond_cdf, self.cond_pmf, self.density,
+                                     np.ascontiguousarray(u, np.float64))
         y, _, vr = self.marginal.sample(u[:, 1])
         ux = np.clip(u[:, 0], 0.0, np.nextafter(1.0, 0.0))
         pos = np.searchsorted(self._flat, ux + 2.0 * y, side="right") - 1

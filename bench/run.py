@@ -141,17 +141,7 @@ def embree_throughput(stage_path: Path, n: int = 2_000_000) -> dict:
 def ours(stage_path: Path, ref: dict, setting: str, samples: int | None, folder: Path, **flags) -> dict:
     """One bake (samples None: the default adaptive settings); flags are BakeOptions fields and
     the module switches area_sampling, kernels and mis."""
-    saved = lights.SPHERICAL_RECT_MIN_SOLID_ANGLE, kernels.ENABLED, integrate.MIS
-    if flags.pop("area_sampling", False):
-        lights.SPHERICAL_RECT_MIN_SOLID_ANGLE = np.inf
-    kernels.ENABLED = flags.pop("kernels", kernels.ENABLED)
-    integrate.MIS = flags.pop("mis", integrate.MIS)
-    try:
-        t0 = time.perf_counter()
-        result = usdlightvol.bake(str(stage_path), output=str(folder / f"o_{setting}.usda"), samples=samples, **flags)
-        wall = time.perf_counter() - t0
-    finally:
-        lights.SPHERICAL_RECT_MIN_SOLID_ANGLE, kernels.ENABLED, integrate.MIS = saved
+    result, wall = bake_once(stage_path, folder / f"o_{setting}.usda", samples, **flags)
     g = vdb.read(result.volumes[0].vdb_file)
     valid = g["validity"] > 0
     mean = float(ref["L0"][valid].mean())
@@ -163,6 +153,73 @@ def ours(stage_path: Path, ref: dict, setting: str, samples: int | None, folder:
            "estimated_error_L0": est0, "estimated_error_L1": est1, "estimated_error": max(est0, est1)}
     row.update(errors(g["L0"], g["L1"], ref, valid))
     return row
+
+
+def switches() -> dict:
+    """The module switches a row can turn: the compiled kernels, MIS, solid-angle rectangle
+    sampling and, where integrate.py has one, the radiance cache (integrate.CACHE)."""
+    out = {"kernels": (kernels, "ENABLED"), "mis": (integrate, "MIS")}
+    if getattr(integrate, "CACHE", None) is not None:
+        out["cache"] = (integrate, "CACHE")
+    return out
+
+
+def technique_rows(prefix: str, samples: int) -> list[tuple[str, int, dict]]:
+    """Rows with one technique switched from its default each, and one worker instead of two."""
+    rows = [(f"{prefix}-numpy", samples, {"kernels": False}), (f"{prefix}-no-mis", samples, {"mis": False})]
+    cache = getattr(integrate, "CACHE", None)
+    if cache is not None:                       # the radiance cache's row, when integrate.py has one
+        rows.append((f"{prefix}-{'no-cache' if cache else 'with-cache'}", samples, {"cache": not cache}))
+    return rows + [(f"{prefix}-1-thread", samples, {"threads": 1})]
+
+
+def bake_once(stage_path: Path, out: Path, samples: int | None, **flags):
+    """usdlightvol.bake with module switches (area_sampling, kernels, mis, cache) set for the
+    call; returns (BakeResult, wall seconds)."""
+    saved = {k: getattr(m, a) for k, (m, a) in switches().items()}
+    saved_solid = lights.SPHERICAL_RECT_MIN_SOLID_ANGLE
+    if flags.pop("area_sampling", False):
+        lights.SPHERICAL_RECT_MIN_SOLID_ANGLE = np.inf
+    for k, (m, a) in switches().items():
+        if k in flags:
+            setattr(m, a, flags.pop(k))
+    try:
+        t0 = time.perf_counter()
+        result = usdlightvol.bake(str(stage_path), output=str(out), samples=samples, force=True, **flags)
+        return result, time.perf_counter() - t0
+    finally:
+        lights.SPHERICAL_RECT_MIN_SOLID_ANGLE = saved_solid
+        for k, (m, a) in switches().items():
+            setattr(m, a, saved[k])
+
+
+def machine_scaling(seconds: float = 1.0) -> float:
+    """2-thread / 1-thread throughput of ideal parallel work (a compiled loop that releases the
+    interpreter lock) right now: what the machine lets two workers reach (2.0 on two idle cores)."""
+    import numba
+
+    @numba.njit(nogil=True)
+    def spin(n):
+        s = 0.0
+        for i in range(n):
+            s += (i % 7) * 0.5
+        return s
+
+    spin(10)
+    n = 10_000_000
+    t0 = time.perf_counter()
+    spin(n)
+    n = int(n * seconds / 2 / max(time.perf_counter() - t0, 1e-6))
+    t0 = time.perf_counter()
+    spin(n)
+    one = time.perf_counter() - t0
+    ths = [threading.Thread(target=spin, args=(n,)) for _ in range(2)]
+    t0 = time.perf_counter()
+    for t in ths:
+        t.start()
+    for t in ths:
+        t.join()
+    return 2.0 * one / (time.perf_counter() - t0)
 
 
 def time_to(rows: list[dict], target: float, key: str = "seconds") -> float | None:
@@ -195,16 +252,15 @@ def main(argv=None) -> int:
                 stage_path = stage_at(res, Path(tmp))
                 reference(res, stage_path, centres(stage_path), quick=False)
         return 0
-    off = [("-numpy", {"kernels": False}), ("-no-mis", {"mis": False}), ("-random", {"qmc": False}),
-           ("-area-light-sampling", {"area_sampling": True}), ("-1-thread", {"threads": 1})]
+    extra = [("-random", {"qmc": False}), ("-area-light-sampling", {"area_sampling": True})]
     if args.quick:          # technique rows, s1024 and the default bake at 16^3 only (see below)
         settings = [("s64", 64, {}), ("s256", 256, {}), ("s1024", 1024, {})]
-        settings += [(f"s256{name}", 256, flags) for name, flags in off]
+        settings += technique_rows("s256", 256) + [(f"s256{name}", 256, flags) for name, flags in extra]
         spps = [16, 64, 256]
     else:
         settings = [("s64", 64, {}), ("s128", 128, {}), ("s256", 256, {}), ("s512", 512, {}), ("s1024", 1024, {}),
                     ("s2048", 2048, {})]
-        settings += [(f"s512{name}", 512, flags) for name, flags in off]
+        settings += technique_rows("s512", 512) + [(f"s512{name}", 512, flags) for name, flags in extra]
         spps = [16, 32, 64, 128, 256, 1024]
     settings.append(("default", None, {}))       # adaptive to 1% (16^3 only in --quick)
     results = []
@@ -226,8 +282,9 @@ def main(argv=None) -> int:
             for name, samples, flags in settings:
                 if res == 64 and (samples is None or samples > 256 or "-" in name):   # keep 64^3 affordable
                     continue
-                if args.quick and res > 16 and (samples is None or samples > 256 or "-" in name):
-                    continue
+                if args.quick and res > 16 and (samples is None or samples > 256 or
+                                                 ("-" in name and not name.endswith("-1-thread"))):
+                    continue        # 32^3 in --quick: s64, s256 and s256 on one worker (a 10-20 s bake)
                 row = ours(stage_path, ref, name, samples, folder, **flags)
                 entry["ours"].append(row)
                 print(f"ours {name:26s} {row['seconds']:8.1f} s  {row['rays']:.3g} rays  "
@@ -249,6 +306,7 @@ def main(argv=None) -> int:
                           flush=True)
             main_rows = [r for r in entry["ours"] if r["setting"].startswith("s") and "-" not in r["setting"]]
             entry["ratios"] = technique_ratios(entry["ours"])
+            entry["ratios"]["machine_threads_2_over_1"] = machine_scaling()
             entry["ratios"].update({
                 f"time_to_{t}pct": {"ours": time_to(main_rows, t / 100), "mitsuba": time_to(entry["mitsuba"], t / 100)}
                 for t in (1, 3)})
@@ -261,13 +319,16 @@ def main(argv=None) -> int:
             entry["ratios"]["estimated_over_measured"] = [r["estimated_error"] / r["error"] for r in entry["ours"]
                                                           if r["error"] > 0]
             results.append(entry)
+        scenes = [speed_case(name, folder, args.quick, not args.no_mitsuba)
+                  for name in (("outdoor", "many_lights") if args.quick else ("outdoor", "many_lights", "million"))]
         cases = other_cases(folder)
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps({"cornell": results, "cases": cases}, indent=2))
+    Path(args.out).write_text(json.dumps({"cornell": results, "scenes": scenes, "cases": cases}, indent=2))
     print(f"\nwrote {args.out}")
     print_table(results)
+    print_scenes(scenes)
     print_cases(cases)
-    plot(results, Path(args.out).with_name("error_vs_time.png"))
+    plot(results, Path(args.out).with_name("error_vs_time.png"), scenes)
     return 0
 
 
@@ -286,6 +347,127 @@ def technique_ratios(rows: list[dict]) -> dict:
         else:
             out[f"{tech}_cost_ratio"] = (r["seconds"] * r["error"] ** 2) / (base["seconds"] * base["error"] ** 2)
     return out
+
+
+# the extra scenes (bench/speed_scenes.py): (builder arguments, our samples, Mitsuba peer spp) by mode
+SCENES = {
+    "outdoor": {"title": "outdoor: HDRI sky + 0.5 deg sun, ground and boxes", "quick": ({"res": 24}, 256, [64]),
+                "full": ({"res": 32}, 1024, [64, 256])},
+    "many_lights": {"title": "1024 SphereLights over a floor with boxes", "quick": ({"res": 16}, 256, [64]),
+                    "full": ({"res": 16}, 1024, [64, 256])},
+    "million": {"title": "1.0M-triangle terrain, sun + sky, 16 volumes", "full": ({}, 256, [64])},
+}
+
+
+def volume_grids(result, folder: Path) -> dict:
+    """All volumes' VDB grids of a bake, concatenated in stage order."""
+    grids = [vdb.read(str(folder / Path(v.vdb_file).name)) for v in result.volumes]
+    return {k: np.concatenate([g[k] for g in grids]) for k in ("L0", "L1", "stderr", "stderrL1", "validity")}
+
+
+def own_errors(L0, se0, se1, valid) -> dict:
+    """An estimator's own RMS standard errors of L0 and L1 over the valid points, relative to
+    its mean L0."""
+    mean = float(L0[valid].mean())
+    e0 = float(np.sqrt(np.mean(se0[valid] ** 2)) / mean)
+    e1 = float(np.sqrt(np.mean(se1[valid] ** 2)) / mean)
+    return {"estimated_error_L0": e0, "estimated_error_L1": e1, "estimated_error": max(e0, e1)}
+
+
+def peer(stage_path: Path, points: np.ndarray, spp: int, seed: int, out: Path) -> dict:
+    """Mitsuba's own estimator (bench/mitsuba_peer.py: emitter sampling, envmap importance
+    sampling, path integrator) from the points, spp directions and spp emitter samples each."""
+    pts = out.with_suffix(".points.npy")
+    np.save(pts, points)
+    subprocess.run([str(MITSUBA_PY), str(BENCH / "mitsuba_peer.py"), str(stage_path), "--points", str(pts),
+                    "--spp", str(spp), "--seed", str(seed), "--out", str(out)], check=True,
+                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    return dict(np.load(out))
+
+
+def speed_case(name: str, folder: Path, quick: bool, with_mitsuba: bool) -> dict:
+    """One extra scene: our bake at its sample count, the same with each technique switched and
+    on one worker, and Mitsuba's estimator; time to equal error from each one's own error
+    estimate (time x error^2, as error ~ 1 / sqrt(samples)), and the two means' agreement."""
+    sys.path.insert(0, str(BENCH))
+    import speed_scenes
+    spec = SCENES[name]
+    kwargs, samples, spps = spec["quick" if quick else "full"]
+    sub = folder / name
+    sub.mkdir(exist_ok=True)
+    stage_path = getattr(speed_scenes, name)(sub, **kwargs)
+    scene = read_scene(open_stage(str(stage_path)))
+    points = np.concatenate([v.centres_world() for v in scene.volumes])
+    entry = {"scene": name, "title": spec["title"], "voxels": int(len(points)), "volumes": len(scene.volumes),
+             "triangles": int(len(scene.triangles)), "lights": len(scene.lights), "ours": [], "mitsuba": []}
+    print(f"\n== {spec['title']}: {len(points)} voxels in {len(scene.volumes)} volume(s), "
+          f"{len(scene.triangles)} triangles, {len(scene.lights)} lights", flush=True)
+    main = None
+    rows = [(f"s{samples}", samples, {})] + technique_rows(f"s{samples}", samples) + [(f"s{samples // 4}", samples // 4, {})]
+    for setting, n, flags in rows:
+        result, wall = bake_once(stage_path, sub / f"o_{setting}.usda", n, **flags)
+        g = volume_grids(result, sub)
+        valid = g["validity"] > 0
+        row = {"setting": setting, "samples": float(result.samples), "seconds": wall,
+               "trace_seconds": result.trace_seconds, "rays": int(result.rays), "rays_per_s": result.rays_per_second,
+               "voxel_samples_per_s": float(len(points) * result.samples / wall)}
+        row.update(own_errors(g["L0"], g["stderr"], g["stderrL1"], valid))
+        if main is None:
+            main = g
+        entry["ours"].append(row)
+        print(f"ours {setting:26s} {wall:8.1f} s  {row['rays'] / 1e6:6.1f} M rays  {row['rays_per_s'] / 1e6:5.2f} M/s  "
+              f"est {100 * row['estimated_error']:5.2f}% (L0 {100 * row['estimated_error_L0']:.2f}, "
+              f"L1 {100 * row['estimated_error_L1']:.2f})", flush=True)
+    valid = main["validity"] > 0
+    for spp in spps if with_mitsuba else []:
+        m = peer(stage_path, points, spp, 4242 + spp, sub / f"peer_{spp}.npz")
+        row = {"spp": spp, "seconds": float(m["seconds"]), "trace_seconds": float(m["trace_seconds"])}
+        row.update(own_errors(m["L0"], m["L0_stderr"], m["L1_stderr"], valid))
+        z = (main["L0"][valid] - m["L0"][valid]) / np.sqrt(main["stderr"][valid] ** 2 + m["L0_stderr"][valid] ** 2)
+        row["agreement_z_rms"] = float(np.sqrt(np.mean(z ** 2)))       # ~1: the same means within the noise
+        row["agreement_z_mean"] = float(np.mean(z))
+        entry["mitsuba"].append(row)
+        print(f"mitsuba peer spp {spp:5d}     {row['seconds']:8.1f} s  est {100 * row['estimated_error']:5.2f}% "
+              f"(L0 {100 * row['estimated_error_L0']:.2f}, L1 {100 * row['estimated_error_L1']:.2f}); "
+              f"ours - Mitsuba: RMS z {row['agreement_z_rms']:.2f}, mean z {row['agreement_z_mean']:+.2f}", flush=True)
+    base = entry["ours"][0]
+    work = base["seconds"] * base["estimated_error"] ** 2
+    q = {f"{r['setting'].split('-', 1)[1]}_cost_ratio": r["seconds"] * r["estimated_error"] ** 2 / work
+         for r in entry["ours"][1:] if "-" in r["setting"] and not r["setting"].endswith("-1-thread")}
+    one = [r for r in entry["ours"] if r["setting"].endswith("-1-thread")]
+    if one:
+        q["threads_2_over_1"] = one[0]["seconds"] / base["seconds"]
+    if entry["mitsuba"]:
+        best = min(r["seconds"] * r["estimated_error"] ** 2 for r in entry["mitsuba"])
+        q["mitsuba_over_ours_equal_error"] = best / work
+    q["machine_threads_2_over_1"] = machine_scaling()
+    entry["ratios"] = q
+    return entry
+
+
+def print_scenes(scenes: list[dict]) -> None:
+    print("\n| scene | voxels (volumes) | triangles | what | setting | seconds | rays/s | voxels x samples / s | "
+          "est. error L0 / L1 | vs ours |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for e in scenes:
+        head = f"| {e['scene']} | {e['voxels']} ({e['volumes']}) | {e['triangles']} "
+        for o in e["ours"]:
+            print(head + f"| usdlightvol | {o['setting']} | {o['seconds']:.1f} | {o['rays_per_s'] / 1e6:.2f} M | "
+                  f"{o['voxel_samples_per_s'] / 1e6:.2f} M | {100 * o['estimated_error_L0']:.2f}% / "
+                  f"{100 * o['estimated_error_L1']:.2f}% | |")
+        for m in e["mitsuba"]:
+            print(head + f"| Mitsuba 3 (its emitter sampling + path) | {m['spp']} spp | {m['seconds']:.1f} | | | "
+                  f"{100 * m['estimated_error_L0']:.2f}% / {100 * m['estimated_error_L1']:.2f}% | "
+                  f"RMS z {m['agreement_z_rms']:.2f} |")
+    print("\n| scene | Mitsuba time to equal error / ours | technique off: (time x error^2) off / on | "
+          "2 workers / 1 (machine's own) |")
+    print("|---|---|---|---|")
+    for e in scenes:
+        q = e["ratios"]
+        tech = ", ".join(f"{k[:-len('_cost_ratio')]} {v:.2f}x" for k, v in q.items() if k.endswith("_cost_ratio"))
+        mit = f"{q['mitsuba_over_ours_equal_error']:.1f}x" if "mitsuba_over_ours_equal_error" in q else ""
+        thr = f"{q.get('threads_2_over_1', float('nan')):.2f}x ({q['machine_threads_2_over_1']:.2f}x)"
+        print(f"| {e['scene']} | {mit} | {tech} | {thr} |")
 
 
 def other_cases(folder: Path) -> list[dict]:
@@ -332,7 +514,7 @@ def print_table(results: list[dict]) -> None:
             print(f"| {r}^3 | Mitsuba 3 | {m['spp']} spp | {m['seconds']:.1f} | | | | "
                   f"{100 * m['error_L0']:.2f}% / {100 * m['error_L1']:.2f}% |")
     print("\n| res | time to 1%: ours / Mitsuba (ratio) | time to 3%: ours / Mitsuba (ratio) | ours rays/s / embreex | "
-          "2 threads / 1 | estimated / measured error |")
+          "2 workers / 1 (machine's own) | estimated / measured error |")
     print("|---|---|---|---|---|---|")
     for e in results:
         q = e["ratios"]
@@ -345,7 +527,8 @@ def print_table(results: list[dict]) -> None:
 
         ratios = q["estimated_over_measured"]
         print(f"| {e['resolution'][0]}^3 | {cell('time_to_1pct')} | {cell('time_to_3pct')} | "
-              f"{100 * q['rays_per_s_over_embree']:.0f}% | {q.get('threads_2_over_1', float('nan')):.2f}x | "
+              f"{100 * q['rays_per_s_over_embree']:.0f}% | {q.get('threads_2_over_1', float('nan')):.2f}x "
+              f"({q['machine_threads_2_over_1']:.2f}x) | "
               f"{min(ratios):.2f} .. {max(ratios):.2f} |")
     print("\n| res | technique off: (time x error^2) off / on at equal samples (> 1: the technique pays) |")
     print("|---|---|")
@@ -355,7 +538,7 @@ def print_table(results: list[dict]) -> None:
         print(f"| {e['resolution'][0]}^3 | {cells} |")
 
 
-def plot(results: list[dict], path: Path) -> None:
+def plot(results: list[dict], path: Path, scenes: list[dict] = ()) -> None:
     try:
         import matplotlib
         matplotlib.use("Agg")
@@ -363,7 +546,7 @@ def plot(results: list[dict], path: Path) -> None:
     except ImportError:
         print("(matplotlib not installed: no plot)")
         return
-    fig, ax = plt.subplots(figsize=(7, 4.5))
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(12, 4.5))
     colours = {16: "tab:blue", 32: "tab:orange", 64: "tab:green"}
     for e in results:
         r = e["resolution"][0]
@@ -382,6 +565,19 @@ def plot(results: list[dict], path: Path) -> None:
     ax.set_title("Cornell sample: error against time")
     ax.legend(fontsize=8)
     ax.grid(True, which="both", alpha=0.3)
+    # time against voxels x samples: every default-technique row of the run
+    groups = [(f"Cornell {e['resolution'][0]}^3", e["voxels"], e["ours"]) for e in results]
+    groups += [(e["scene"], e["voxels"], e["ours"]) for e in scenes]
+    for label, voxels, rows in groups:
+        rows = sorted((o for o in rows if "-" not in o["setting"] and o["setting"].startswith("s")),
+                      key=lambda o: o["samples"])
+        if rows:
+            bx.loglog([voxels * o["samples"] for o in rows], [o["seconds"] for o in rows], "o-", label=label)
+    bx.set_xlabel("voxels x samples")
+    bx.set_ylabel("wall seconds (2 cores)")
+    bx.set_title("bake time against voxels x samples")
+    bx.legend(fontsize=8)
+    bx.grid(True, which="both", alpha=0.3)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     print(f"wrote {path}")

@@ -244,7 +244,20 @@ def main(argv=None) -> int:
     ap.add_argument("--no-mitsuba", action="store_true", help="skip the peer")
     ap.add_argument("--out", default=str(BENCH / "results.json"))
     ap.add_argument("--references-only", action="store_true", help="only make the missing references")
+    ap.add_argument("--scenes", nargs="*", choices=sorted(SCENES), default=None,
+                    help="the extra scenes to run (default: outdoor and many_lights with --quick, all without)")
+    ap.add_argument("--scenes-only", action="store_true", help="only the extra scenes (no Cornell, no other cases)")
     args = ap.parse_args(argv)
+    names = args.scenes if args.scenes is not None else (
+        ["outdoor", "many_lights"] if args.quick else ["outdoor", "many_lights", "million"])
+    if args.scenes_only:
+        with tempfile.TemporaryDirectory() as tmp:
+            scenes = [speed_case(name, Path(tmp), args.quick and name in ("outdoor", "many_lights"),
+                                 not args.no_mitsuba) for name in names]
+        Path(args.out).write_text(json.dumps({"scenes": scenes}, indent=2))
+        print(f"\nwrote {args.out}")
+        print_scenes(scenes)
+        return 0
     resolutions = args.resolutions or ([16, 32] if args.quick else [16, 32, 64])
     if args.references_only:
         with tempfile.TemporaryDirectory() as tmp:
@@ -319,8 +332,8 @@ def main(argv=None) -> int:
             entry["ratios"]["estimated_over_measured"] = [r["estimated_error"] / r["error"] for r in entry["ours"]
                                                           if r["error"] > 0]
             results.append(entry)
-        scenes = [speed_case(name, folder, args.quick, not args.no_mitsuba)
-                  for name in (("outdoor", "many_lights") if args.quick else ("outdoor", "many_lights", "million"))]
+        scenes = [speed_case(name, folder, args.quick and "quick" in SCENES[name], not args.no_mitsuba)
+                  for name in names]
         cases = other_cases(folder)
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps({"cornell": results, "scenes": scenes, "cases": cases}, indent=2))
@@ -392,7 +405,7 @@ def speed_case(name: str, folder: Path, quick: bool, with_mitsuba: bool) -> dict
     sys.path.insert(0, str(BENCH))
     import speed_scenes
     spec = SCENES[name]
-    kwargs, samples, spps = spec["quick" if quick else "full"]
+    kwargs, samples, spps = spec["quick" if quick and "quick" in spec else "full"]
     sub = folder / name
     sub.mkdir(exist_ok=True)
     stage_path = getattr(speed_scenes, name)(sub, **kwargs)

@@ -89,3 +89,25 @@ def test_unit_paths_balance_the_workers():
     assert not workunits.use_processes(1, vols, 2048, False)
     assert not workunits.use_processes(2, vols, 2048, True)          # one adaptive volume: threads
     assert not workunits.use_processes(2, vols, 16, False)           # too little work to fork for
+
+
+def test_adaptive_rounds_on_processes_match_threads_bit_for_bit(tmp_path, small_units, monkeypatch):
+    src = _stage(tmp_path)
+    made = []
+    init = workunits.RoundPool.__init__
+
+    def spy(self, *a, **k):
+        made.append(1)
+        init(self, *a, **k)
+
+    monkeypatch.setattr(workunits.RoundPool, "__init__", spy)
+    opts = dict(samples=32, target_error=0.03, max_samples=256)
+    one = usdlightvol.bake(str(src), output=str(tmp_path / "one.usda"), threads=1, **opts)
+    assert made == []
+    two = usdlightvol.bake(str(src), output=str(tmp_path / "two.usda"), threads=2, **opts)
+    assert made == [1] and small_units == []          # one adaptive volume: its rounds' chunks on the pool
+    a, b = _grids(one), _grids(two)
+    for key in ("L0", "L1", "stderr", "stderrL1"):
+        np.testing.assert_array_equal(a[key], b[key])
+    assert two.rays == one.rays > 0
+    assert one.volumes[0].samples > 32                  # more than one round ran

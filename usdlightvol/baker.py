@@ -529,6 +529,8 @@ def _trace_units(st, in_path, live: bool, scene, integ, opts: BakeOptions, todo,
             engine = workunits.ProcessEngine(integ, scene.origin, workers)
         else:
             engine = distributed.LocalEngine(integ, scene, workers)
+            if workunits.use_round_pool(workers, todo, integ.samples, adaptive):   # one adaptive volume
+                integ.pool = workunits.RoundPool(integ, workers)
         where = ""
     else:
         key, payload = distributed.stage_source(st, in_path, live, opts.strict)
@@ -551,6 +553,9 @@ def _trace_units(st, in_path, live: bool, scene, integ, opts: BakeOptions, todo,
         return traced, _time.perf_counter() - t0
     finally:
         engine.close()
+        if integ.pool is not None:
+            integ.pool.close()
+            integ.pool = None
 
 
 def _warn(warnings: list[str], msg: str) -> None:

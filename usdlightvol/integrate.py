@@ -120,6 +120,7 @@ class ProbeIntegrator:
         self.threads = threads or os.cpu_count() or 1
         self.max_depth = max_depth
         self.qmc = qmc
+        self.pool = None            # workunits.RoundPool: the adaptive rounds' chunks on processes
         self.mis = MIS
         self.normals = scene.normals() if len(scene.triangles) else np.zeros((0, 3))
         self.sequence = ProbeSequence(self.replicates, self.per_replicate, QMC_DIMS, self.seed)
@@ -254,16 +255,20 @@ class ProbeIntegrator:
         if self.qmc:
             self.sequence.block(round_index)         # made once, before the threads share it
 
+        if self.pool is not None and len(chunks) > 1:      # worker processes (workunits.RoundPool)
+            for ids, rep_means in self.pool.chunks(points, chunks, receiver, volume_index, round_index, progress,
+                                                   deadline):
+                rep_sums[ids] += rep_means
+                blocks[ids] += 1
+            return
+
         def work(item):
             idx, ids = item
             if deadline is not None and time.perf_counter() > deadline:
                 return
             if progress:
                 progress(0)          # hook: lets the caller stop the bake before each chunk
-            rng = np.random.default_rng([self.seed, volume_index, round_index, idx])
-            self.tracer.salt(self.seed, volume_index, round_index, idx)   # its cut-out / transparency numbers
-            u = self.sequence.numbers(ids, volume_index, round_index) if self.qmc else None
-            rep_means, _ = self._chunk(points[ids], receiver, rng, u)    # validity comes from the pre-pass
+            rep_means = self.chunk_means(points[ids], ids, receiver, volume_index, round_index, idx)
             rep_sums[ids] += rep_means
             blocks[ids] += 1
             if progress:
@@ -276,6 +281,14 @@ class ProbeIntegrator:
         else:
             for c in chunks:
                 work(c)
+
+    def chunk_means(self, pts, ids, receiver, volume_index, round_index, idx) -> np.ndarray:
+        """Replicate means (len(ids), K, 12) of chunk idx of a round (probes ids at pts), from
+        its own streams keyed by (seed, volume, round, chunk)."""
+        rng = np.random.default_rng([self.seed, volume_index, round_index, idx])
+        self.tracer.salt(self.seed, volume_index, round_index, idx)   # its cut-out / transparency numbers
+        u = self.sequence.numbers(ids, volume_index, round_index) if self.qmc else None
+        return self._chunk(pts, receiver, rng, u)[0]                  # validity comes from the pre-pass
 
     # -- one chunk of probes -----------------------------------------------------------------
     def _chunk(self, pts: np.ndarray, receiver: str, rng: np.random.Generator,

@@ -220,6 +220,12 @@ def can_fork() -> bool:
     return "fork" in multiprocessing.get_all_start_methods()
 
 
+def use_round_pool(workers: int, volumes: list[LightVolume], samples: int, adaptive: bool) -> bool:
+    """Whether an adaptive local bake of one volume runs its rounds' chunks on a RoundPool."""
+    paths = sum(v.voxel_count for v in volumes) * max(1, int(samples))
+    return workers > 1 and can_fork() and paths >= MIN_PROCESS_PATHS and adaptive and len(volumes) == 1
+
+
 def use_processes(workers: int, volumes: list[LightVolume], samples: int, adaptive: bool) -> bool:
     """Whether a local bake runs on ProcessEngine: several workers, room to fork, enough work,
     and for adaptive bakes (one unit per volume) more than one volume."""
@@ -286,3 +292,60 @@ class ProcessEngine:
 
     def close(self) -> None:
         pass
+
+
+_ROUND_INTEG: ProbeIntegrator | None = None     # the integrator RoundPool's children see
+
+
+def _round_start() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _round_chunk(pts, ids, receiver, volume_index, round_index, idx, deadline):
+    integ = _ROUND_INTEG
+    if deadline is not None and time.perf_counter() > deadline:
+        return None, 0
+    rays0 = integ.tracer.rays
+    means = integ.chunk_means(pts, ids, receiver, volume_index, round_index, idx)
+    return means, integ.tracer.rays - rays0
+
+
+class RoundPool:
+    """The chunks of an adaptive bake's rounds (one volume: one work unit) on `workers`
+    processes forked from this one; set as ProbeIntegrator.pool.  Each chunk's numbers come
+    from its own keys, so the results are those of the integrator's threads, bit for bit."""
+
+    def __init__(self, integ: ProbeIntegrator, workers: int):
+        global _ROUND_INTEG
+        self.integ = integ
+        if not integ.tracer.empty:           # build the BVH here, once, before the fork
+            integ.tracer.closest(np.zeros((1, 3)), np.array([[0.0, 0.0, 1.0]]))
+        _ROUND_INTEG = integ
+        try:
+            with warnings.catch_warnings():  # Python >= 3.12 warns of fork() beside threads (see ProcessEngine)
+                warnings.simplefilter("ignore", DeprecationWarning)
+                self._pool = multiprocessing.get_context("fork").Pool(max(1, int(workers)), _round_start)
+        finally:
+            _ROUND_INTEG = None
+
+    def chunks(self, points, chunks, receiver, volume_index, round_index, progress, deadline):
+        """Yield (ids, replicate means) per chunk (idx, ids) in order; progress(0) while waiting
+        and progress(len(ids)) after each (it may raise to stop)."""
+        jobs = [(ids, self._pool.apply_async(_round_chunk, (points[ids], ids, receiver, volume_index, round_index,
+                                                             idx, deadline))) for idx, ids in chunks]
+        for ids, job in jobs:
+            while not job.ready():
+                if progress:
+                    progress(0)
+                job.wait(0.05)
+            means, rays = job.get()
+            self.integ.tracer._count(rays)
+            if means is None:
+                continue
+            yield ids, means
+            if progress:
+                progress(len(ids))
+
+    def close(self) -> None:
+        self._pool.terminate()
+        self._pool.join()

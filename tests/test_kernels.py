@@ -274,3 +274,23 @@ def test_distribution2d_compiled_sample_is_bit_identical():
     expect = 20000 * (w / w.sum()).ravel()
     big = expect > 50
     assert np.all(np.abs(counts[big] - expect[big]) < 5 * np.sqrt(expect[big]))
+
+
+def test_triangle_frames_match_numpy():
+    from usdlightvol import trace
+    rng = np.random.default_rng(9)
+    v, t = _tracer_scene(rng)
+    t = np.concatenate([t, [[0, 0, 1], [2, 2, 2]]])          # degenerate triangles: no normal, no offset
+    a = trace.Tracer(v, t)
+    kernels.ENABLED = False
+    try:
+        b = trace.Tracer(v, t)
+    finally:
+        kernels.ENABLED = kernels.COMPILED
+    np.testing.assert_allclose(a._normal, b._normal, rtol=0, atol=1e-15)
+    np.testing.assert_array_equal(a._scale, b._scale)
+    scale = np.abs(v[t]).sum(axis=(1, 2))
+    assert np.all(np.abs(a._plane - b._plane) <= 1e-15 * scale)
+    np.testing.assert_allclose(a.triangle_error, b.triangle_error, rtol=1e-12, atol=1e-300)
+    assert np.all(a._normal[-2:] == 0) and np.all(a.triangle_error[-2:] == 0)
+    assert a.triangle_error.max() > 0 and np.isclose(a.epsilon, b.epsilon, rtol=1e-12)

@@ -752,3 +752,41 @@ def sample_2d(mcdf, mpmf, flat, cond_cdf, cond_pmf, density, u):
         xy[i, 1] = (y + vr) / h
         dens[i] = density[y, x]
     return xy, dens
+
+
+@_njit
+def triangle_frames(vertices, triangles):
+    """Per triangle (trace.Tracer): unit normal of (v1 - v0) x (v2 - v0) (0 when degenerate),
+    plane offset n . v0, the largest vertex coordinate magnitude and the offset term of
+    trace.triangle_error (2 FLOAT_ERROR max(0, m - g)), in one pass."""
+    t = triangles.shape[0]
+    normal = np.zeros((t, 3))
+    plane = np.zeros(t)
+    scale = np.zeros(t)
+    err = np.zeros(t)
+    for i in range(t):
+        a, b, c = triangles[i, 0], triangles[i, 1], triangles[i, 2]
+        e1x, e1y, e1z = vertices[b, 0] - vertices[a, 0], vertices[b, 1] - vertices[a, 1], vertices[b, 2] - vertices[a, 2]
+        e2x, e2y, e2z = vertices[c, 0] - vertices[a, 0], vertices[c, 1] - vertices[a, 1], vertices[c, 2] - vertices[a, 2]
+        nx, ny, nz = e1y * e2z - e1z * e2y, e1z * e2x - e1x * e2z, e1x * e2y - e1y * e2x
+        ln = math.sqrt(nx * nx + ny * ny + nz * nz)
+        if ln > 0 and math.isfinite(ln):
+            nx, ny, nz = nx / ln, ny / ln, nz / ln
+        else:
+            nx = ny = nz = 0.0
+        normal[i, 0], normal[i, 1], normal[i, 2] = nx, ny, nz
+        plane[i] = nx * vertices[a, 0] + ny * vertices[a, 1] + nz * vertices[a, 2]
+        m = 0.0
+        s = 0.0
+        gap = 0.0
+        for k in range(3):
+            lo = min(vertices[a, k], min(vertices[b, k], vertices[c, k]))
+            hi = max(vertices[a, k], max(vertices[b, k], vertices[c, k]))
+            s = max(s, max(abs(lo), abs(hi)))
+            if not (lo <= 0.0 and hi >= 0.0):
+                gap += min(abs(lo), abs(hi))
+        for j in (a, b, c):
+            m = max(m, abs(vertices[j, 0]) * abs(nx) + abs(vertices[j, 1]) * abs(ny) + abs(vertices[j, 2]) * abs(nz))
+        scale[i] = s
+        err[i] = 2.0 * FLOAT_ERROR * max(m - gap, 0.0)
+    return normal, plane, scale, err

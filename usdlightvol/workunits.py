@@ -234,6 +234,14 @@ def use_processes(workers: int, volumes: list[LightVolume], samples: int, adapti
             and (not adaptive or len(volumes) > 1))
 
 
+def _prepare(integ: ProbeIntegrator) -> None:
+    """Make, once and before the fork, what the integrator would otherwise make lazily in every
+    child: the Embree BVH (committed on the first query) and the closed-prim test."""
+    if not integ.tracer.empty:
+        integ.tracer.closest(np.zeros((1, 3)), np.array([[0.0, 0.0, 1.0]]))
+        _ = integ.closed
+
+
 def _child_start() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)      # Ctrl-C is the parent's to handle
     _FORKED[0].threads = 1                            # one process, one thread
@@ -264,8 +272,7 @@ class ProcessEngine:
         global _FORKED
         out = {p: VolumeAssembly(v) for p, v in volumes.items()}
         tracer = self.integ.tracer
-        if not tracer.empty:                 # build the BVH here, once, before the fork
-            tracer.closest(np.zeros((1, 3)), np.array([[0.0, 0.0, 1.0]]))
+        _prepare(self.integ)
         _FORKED = (self.integ, volumes, self.origin, adaptive)
         try:
             with warnings.catch_warnings():     # Python >= 3.12 warns of fork() beside threads: the children
@@ -318,8 +325,7 @@ class RoundPool:
     def __init__(self, integ: ProbeIntegrator, workers: int):
         global _ROUND_INTEG
         self.integ = integ
-        if not integ.tracer.empty:           # build the BVH here, once, before the fork
-            integ.tracer.closest(np.zeros((1, 3)), np.array([[0.0, 0.0, 1.0]]))
+        _prepare(integ)
         _ROUND_INTEG = integ
         try:
             with warnings.catch_warnings():  # Python >= 3.12 warns of fork() beside threads (see ProcessEngine)

@@ -294,3 +294,18 @@ def test_triangle_frames_match_numpy():
     np.testing.assert_allclose(a.triangle_error, b.triangle_error, rtol=1e-12, atol=1e-300)
     assert np.all(a._normal[-2:] == 0) and np.all(a.triangle_error[-2:] == 0)
     assert a.triangle_error.max() > 0 and np.isclose(a.epsilon, b.epsilon, rtol=1e-12)
+
+
+@pytest.mark.parametrize("kl", [1, 4])
+def test_replicate_means_match_the_numpy_reduction(kl):
+    rng = np.random.default_rng(10 + kl)
+    v, k, m = 5, 8, 6
+    n = v * k * m
+    c0, w0 = rng.random((n, 3)), sampling.uniform_sphere(rng.random((n, 2)))
+    val, wi = rng.random((kl * n, 3)), sampling.uniform_sphere(rng.random((kl * n, 2)))
+    got = kernels.replicate_means(c0, w0, val, wi, kl, v, k, m)
+    d0 = val.reshape(kl, n, 3).sum(axis=0) / kl
+    d1 = (val[:, :, None] * wi[:, None, :]).reshape(kl, n, 3, 3).sum(axis=0) / kl
+    est = np.concatenate([c0 + d0 / (4 * np.pi),
+                          (2 * c0[:, :, None] * w0[:, None, :] + d1 / (2 * np.pi)).reshape(n, 9)], axis=1)
+    np.testing.assert_allclose(got, est.reshape(v, k, m, 12).mean(axis=2), rtol=1e-13, atol=0)

@@ -308,10 +308,12 @@ class ProbeIntegrator:
         picker = (self.sampler.table(pts), np.repeat(np.arange(v), k * m))
         val, wi = self._direct(p if kl == 1 else np.tile(p, (kl, 1)), None, _lattice(u[:, 2:5], kl, m), rng, receiver,
                                kl, picker if kl == 1 else (picker[0], np.tile(picker[1], kl)))
-        direct0 = val.reshape(kl, npaths, 3).sum(axis=0) / kl
-        direct1 = (val[:, :, None] * wi[:, None, :]).reshape(kl, npaths, 3, 3).sum(axis=0) / kl
         backface = np.zeros(npaths, bool)
         self._paths(p, w0, np.full(npaths, INV_4PI), receiver, rng, c0, backface, u, kl, picker)
+        if kernels.active():                # per-probe sums straight from the per-path arrays
+            return kernels.replicate_means(c0, w0, val, wi, kl, v, k, m), backface.reshape(v, k * m).sum(axis=1)
+        direct0 = val.reshape(kl, npaths, 3).sum(axis=0) / kl
+        direct1 = (val[:, :, None] * wi[:, None, :]).reshape(kl, npaths, 3, 3).sum(axis=0) / kl
         est = np.empty((npaths, 12))
         est[:, :3] = c0 + direct0 * INV_4PI
         est[:, 3:] = (2.0 * c0[:, :, None] * w0[:, None, :] + direct1 * INV_2PI).reshape(npaths, 9)

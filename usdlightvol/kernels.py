@@ -790,3 +790,40 @@ def triangle_frames(vertices, triangles):
         scale[i] = s
         err[i] = 2.0 * FLOAT_ERROR * max(m - gap, 0.0)
     return normal, plane, scale, err
+
+
+# -- per-probe accumulation (integrate.ProbeIntegrator._chunk) ------------------------------------
+INV_4PI = 1.0 / (4.0 * math.pi)
+INV_2PI = 1.0 / (2.0 * math.pi)
+
+
+@_njit
+def replicate_means(c0, w0, val, wi, kl, v, k, m):
+    """(V, K, 12) replicate means of the probe estimates, straight from the per-path arrays
+    (paths ordered probe, replicate, sample): per path, L0 += c0 + direct / 4pi and L1 +=
+    2 c0 w0 + direct_w / 2pi, where direct and direct_w average the path's kl light samples
+    (val[j * npaths + i] along wi[...], rows of kl consecutive copies of the paths)."""
+    npaths = v * k * m
+    out = np.zeros((v, k, 12))
+    inv_kl = 1.0 / kl
+    for i in range(npaths):
+        p = i // (k * m)
+        r = (i // m) % k
+        d0 = np.zeros(3)
+        d1 = np.zeros((3, 3))
+        for j in range(kl):
+            row = j * npaths + i
+            for c in range(3):
+                d0[c] += val[row, c]
+                for a in range(3):
+                    d1[c, a] += val[row, c] * wi[row, a]
+        for c in range(3):
+            out[p, r, c] += c0[i, c] + d0[c] * inv_kl * INV_4PI
+            for a in range(3):
+                out[p, r, 3 + 3 * c + a] += 2.0 * c0[i, c] * w0[i, a] + d1[c, a] * inv_kl * INV_2PI
+    inv_m = 1.0 / m
+    for p in range(v):
+        for r in range(k):
+            for q in range(12):
+                out[p, r, q] *= inv_m
+    return out

@@ -216,8 +216,9 @@ _FORKED: tuple | None = None  # (integrator, volumes, origin, adaptive arguments
 
 
 def can_fork() -> bool:
-    """True where processes can be forked (POSIX)."""
-    return "fork" in multiprocessing.get_all_start_methods()
+    """True where worker processes are forked: Linux (macOS's system libraries are not safe to
+    use after fork(), Windows has none)."""
+    return sys.platform.startswith("linux") and "fork" in multiprocessing.get_all_start_methods()
 
 
 def use_round_pool(workers: int, volumes: list[LightVolume], samples: int, adaptive: bool) -> bool:

@@ -1,20 +1,33 @@
-"""Speed against error: usdlightvol, raw Embree and Mitsuba 3 on the Cornell sample, one run.
+"""Speed against error: usdlightvol, raw Embree and Mitsuba 3 on the Cornell sample and three
+more scenes, one run.
 
-    ./dev bench            # 16^3, 32^3, 64^3 (long: references and all settings)
-    ./dev bench --quick    # 16^3 and 32^3, fewer settings, cached references (< 5 minutes)
+    ./dev bench                 # Cornell 16^3, 32^3, 64^3; outdoor, many_lights, million (long)
+    ./dev bench --quick         # Cornell 16^3 and 32^3, outdoor, many_lights; fewer settings (< 5 minutes)
+    .venv/bin/python bench/run.py --scenes-only --scenes million --out m.json   # one scene alone
 
-For each resolution it prints a table and writes bench/results.json and bench/error_vs_time.png:
-  - the baker at several sample counts, and with one technique off each (compiled kernels ->
-    numpy, MIS -> light sampling alone, Sobol -> random, solid-angle -> area light sampling),
-    one thread against two, and (16^3) the default adaptive bake: wall seconds, rays, rays/s,
-    voxels x samples per second, estimated error, measured error;
-  - raw embreex throughput on the same scene (closest-hit and occlusion, all cores);
-  - Mitsuba 3 (llvm_ad_rgb, its own venv: bench/setup_mitsuba.sh) path tracing from the same
-    voxel centres, projected to the same SH, at several sample counts.
-Error = RMS over voxels outside geometry of (L0 and L1 separately) minus the reference,
-relative to the reference's mean L0; "error" is the larger of the two.  The reference is
-Mitsuba at many samples (bench/reference/cornell_<R>.npz, made once and cached); its own
-noise is subtracted in quadrature (`error`), the raw figure is kept as `error_raw`.
+It prints tables and writes bench/results.json ({"cornell", "scenes", "cases"}) and
+bench/error_vs_time.png (error against time; time against voxels x samples):
+  - Cornell: the baker at several sample counts, and with one technique switched each
+    (compiled kernels -> numpy, MIS -> light sampling alone, the radiance cache when
+    integrate.py has a CACHE switch, Sobol -> random, solid-angle -> area light sampling), one
+    worker against two, and (16^3) the default adaptive bake: wall seconds, rays, rays/s,
+    voxels x samples per second, estimated error, measured error; raw embreex throughput on the
+    same scene (closest-hit and occlusion, all cores); Mitsuba 3 (llvm_ad_rgb, its own venv:
+    bench/setup_mitsuba.sh) from the same voxel centres, projected to the same SH, at several
+    sample counts.  Error = RMS over voxels outside geometry of (L0 and L1 separately) minus the
+    reference, relative to the reference's mean L0; "error" is the larger of the two.  The
+    reference is Mitsuba at many samples (bench/reference/cornell_<R>.npz, made once and
+    cached); its own noise is subtracted in quadrature (`error`), the raw figure is kept as
+    `error_raw`.
+  - The scenes of bench/speed_scenes.py (an outdoor HDRI with a sun, 1024 SphereLights, and
+    without --quick a 1M-triangle terrain with 16 volumes): the baker with the same technique
+    rows and Mitsuba's own estimator (bench/mitsuba_peer.py: its emitter sampling, envmap
+    importance sampling for the HDRI, its path integrator).  No converged reference: each
+    estimator's own error estimate (RMS standard error relative to mean L0) gives the time to
+    an equal error (time x error^2), and the two means are compared (RMS z-score ~ 1 when they
+    agree within their noise).
+  - Every table of thread scaling shows, beside 2 workers / 1, what ideal parallel work reached
+    on the machine in the same run (`machine_threads_2_over_1`, 2.0 on two idle cores).
 Then the other cases: the HDRI with a sun and the 1024 lamps (bench/transport_cases.py) and the
 closed room of albedo 0.8 at default settings against its Mitsuba reference (bench/closed_room.py,
 when bench/reference/closed_room_10.npz exists).  The machine may be shared: compare rows of

@@ -25,9 +25,10 @@ from __future__ import annotations
 import hashlib
 import multiprocessing
 import signal
-import warnings
+import sys
 import threading
 import time
+import warnings
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Callable

@@ -244,8 +244,15 @@ def _prepare(integ: ProbeIntegrator) -> None:
         _ = integ.closed
 
 
+def _quiet_child() -> None:
+    """Signals in a worker: Ctrl-C is the parent's to handle, and SIGTERM (how the parent ends
+    its workers) ends it at once, not through a handler inherited from the parent (the CLI's)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
 def _child_start() -> None:
-    signal.signal(signal.SIGINT, signal.SIG_IGN)      # Ctrl-C is the parent's to handle
+    _quiet_child()
     _FORKED[0].threads = 1                            # one process, one thread
 
 
@@ -307,7 +314,7 @@ _ROUND_INTEG: ProbeIntegrator | None = None     # the integrator RoundPool's chi
 
 
 def _round_start() -> None:
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _quiet_child()
 
 
 def _round_chunk(pts, ids, receiver, volume_index, round_index, idx, deadline):

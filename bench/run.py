@@ -89,11 +89,12 @@ def mitsuba(stage_path: Path, points: np.ndarray, spp: int, seed: int, out: Path
         subprocess.run(["bash", str(BENCH / "setup_mitsuba.sh")], check=True)
     pts = Path(tempfile.mkdtemp()) / "points.npy"
     np.save(pts, points)
+    c0 = cpu_now()
     subprocess.run([str(MITSUBA_PY), str(BENCH / "mitsuba_ref.py"), str(stage_path), "--points", str(pts),
                     "--spp", str(spp), "--seed", str(seed), "--out", str(out)]
                    + (["--light-spp", str(light_spp)] if light_spp else []), check=True,
                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    return dict(np.load(out))
+    return dict(np.load(out), cpu_seconds=cpu_now() - c0)
 
 
 def reference(res: int, stage_path: Path, points: np.ndarray, quick: bool) -> dict:
@@ -161,11 +162,19 @@ def ours(stage_path: Path, ref: dict, setting: str, samples: int | None, folder:
     est0 = float(np.sqrt(np.mean(g["stderr"][valid] ** 2)) / mean)
     est1 = float(np.sqrt(np.mean(g["stderrL1"][valid] ** 2)) / mean)
     row = {"setting": setting, "samples": float(result.volumes[0].samples), "seconds": wall,
+           "cpu_seconds": result.cpu_seconds,
            "voxel_samples_per_s": float(result.volumes[0].voxels * result.volumes[0].samples / wall),
            "trace_seconds": result.trace_seconds, "rays": int(result.rays), "rays_per_s": result.rays_per_second,
            "estimated_error_L0": est0, "estimated_error_L1": est1, "estimated_error": max(est0, est1)}
     row.update(errors(g["L0"], g["L1"], ref, valid))
     return row
+
+
+def cpu_now() -> float:
+    """CPU seconds of this process and its reaped children (worker processes, Mitsuba) so far:
+    on a shared machine the work a row took, where wall seconds also count other jobs."""
+    t = os.times()
+    return t.user + t.system + t.children_user + t.children_system
 
 
 def switches() -> dict:
@@ -197,8 +206,9 @@ def bake_once(stage_path: Path, out: Path, samples: int | None, **flags):
         if k in flags:
             setattr(m, a, flags.pop(k))
     try:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), cpu_now()
         result = usdlightvol.bake(str(stage_path), output=str(out), samples=samples, force=True, **flags)
+        result.cpu_seconds = cpu_now() - c0
         return result, time.perf_counter() - t0
     finally:
         lights.SPHERICAL_RECT_MIN_SOLID_ANGLE = saved_solid
@@ -325,7 +335,8 @@ def main(argv=None) -> int:
                     if res == 64 and spp > 128:
                         continue
                     m = mitsuba(stage_path, points, spp, 777 + spp, folder / f"mi_{res}_{spp}.npz", light_spp=spp)
-                    row = {"spp": spp, "seconds": float(m["seconds"]), "trace_seconds": float(m["trace_seconds"])}
+                    row = {"spp": spp, "seconds": float(m["seconds"]), "trace_seconds": float(m["trace_seconds"]),
+                           "cpu_seconds": float(m["cpu_seconds"])}
                     row.update(errors(m["L0"], m["L1"], ref, valid))
                     entry["mitsuba"].append(row)
                     print(f"mitsuba spp {spp:6d} {row['seconds']:8.1f} s  measured {100 * row['error']:5.2f}%",
@@ -336,10 +347,15 @@ def main(argv=None) -> int:
             entry["ratios"].update({
                 f"time_to_{t}pct": {"ours": time_to(main_rows, t / 100), "mitsuba": time_to(entry["mitsuba"], t / 100)}
                 for t in (1, 3)})
+            entry["ratios"].update({
+                f"cpu_time_to_{t}pct": {"ours": time_to(main_rows, t / 100, "cpu_seconds"),
+                                        "mitsuba": time_to(entry["mitsuba"], t / 100, "cpu_seconds")}
+                for t in (1, 3)})
             for t in (1, 3):
-                r = entry["ratios"][f"time_to_{t}pct"]
-                if r["ours"] and r["mitsuba"]:
-                    r["mitsuba_over_ours"] = r["mitsuba"] / r["ours"]
+                for kind in ("time_to", "cpu_time_to"):
+                    r = entry["ratios"][f"{kind}_{t}pct"]
+                    if r["ours"] and r["mitsuba"]:
+                        r["mitsuba_over_ours"] = r["mitsuba"] / r["ours"]
             best = max(main_rows, key=lambda r: r["rays_per_s"])
             entry["ratios"]["rays_per_s_over_embree"] = best["rays_per_s"] / emb["closest"]
             entry["ratios"]["estimated_over_measured"] = [r["estimated_error"] / r["error"] for r in entry["ours"]
@@ -405,10 +421,11 @@ def peer(stage_path: Path, points: np.ndarray, spp: int, seed: int, out: Path) -
     sampling, path integrator) from the points, spp directions and spp emitter samples each."""
     pts = out.with_suffix(".points.npy")
     np.save(pts, points)
+    c0 = cpu_now()
     subprocess.run([str(MITSUBA_PY), str(BENCH / "mitsuba_peer.py"), str(stage_path), "--points", str(pts),
                     "--spp", str(spp), "--seed", str(seed), "--out", str(out)], check=True,
                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    return dict(np.load(out))
+    return dict(np.load(out), cpu_seconds=cpu_now() - c0)
 
 
 def speed_case(name: str, folder: Path, quick: bool, with_mitsuba: bool) -> dict:
@@ -434,7 +451,7 @@ def speed_case(name: str, folder: Path, quick: bool, with_mitsuba: bool) -> dict
         result, wall = bake_once(stage_path, sub / f"o_{setting}.usda", n, **flags)
         g = volume_grids(result, sub)
         valid = g["validity"] > 0
-        row = {"setting": setting, "samples": float(result.samples), "seconds": wall,
+        row = {"setting": setting, "samples": float(result.samples), "seconds": wall, "cpu_seconds": result.cpu_seconds,
                "trace_seconds": result.trace_seconds, "rays": int(result.rays), "rays_per_s": result.rays_per_second,
                "voxel_samples_per_s": float(len(points) * result.samples / wall)}
         row.update(own_errors(g["L0"], g["stderr"], g["stderrL1"], valid))
@@ -447,7 +464,8 @@ def speed_case(name: str, folder: Path, quick: bool, with_mitsuba: bool) -> dict
     valid = main["validity"] > 0
     for spp in spps if with_mitsuba else []:
         m = peer(stage_path, points, spp, 4242 + spp, sub / f"peer_{spp}.npz")
-        row = {"spp": spp, "seconds": float(m["seconds"]), "trace_seconds": float(m["trace_seconds"])}
+        row = {"spp": spp, "seconds": float(m["seconds"]), "trace_seconds": float(m["trace_seconds"]),
+               "cpu_seconds": float(m["cpu_seconds"])}
         row.update(own_errors(m["L0"], m["L0_stderr"], m["L1_stderr"], valid))
         z = (main["L0"][valid] - m["L0"][valid]) / np.sqrt(main["stderr"][valid] ** 2 + m["L0_stderr"][valid] ** 2)
         row["agreement_z_rms"] = float(np.sqrt(np.mean(z ** 2)))       # ~1: the same means within the noise
@@ -466,32 +484,37 @@ def speed_case(name: str, folder: Path, quick: bool, with_mitsuba: bool) -> dict
     if entry["mitsuba"]:
         best = min(r["seconds"] * r["estimated_error"] ** 2 for r in entry["mitsuba"])
         q["mitsuba_over_ours_equal_error"] = best / work
+        best = min(r["cpu_seconds"] * r["estimated_error"] ** 2 for r in entry["mitsuba"])
+        q["mitsuba_over_ours_equal_error_cpu"] = best / (base["cpu_seconds"] * base["estimated_error"] ** 2)
     q["machine_threads_2_over_1"] = machine_scaling()
     entry["ratios"] = q
     return entry
 
 
 def print_scenes(scenes: list[dict]) -> None:
-    print("\n| scene | voxels (volumes) | triangles | what | setting | seconds | rays/s | voxels x samples / s | "
-          "est. error L0 / L1 | vs ours |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    print("\n| scene | voxels (volumes) | triangles | what | setting | seconds | CPU s | rays/s | "
+          "voxels x samples / s | est. error L0 / L1 | vs ours |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for e in scenes:
         head = f"| {e['scene']} | {e['voxels']} ({e['volumes']}) | {e['triangles']} "
         for o in e["ours"]:
-            print(head + f"| usdlightvol | {o['setting']} | {o['seconds']:.1f} | {o['rays_per_s'] / 1e6:.2f} M | "
+            print(head + f"| usdlightvol | {o['setting']} | {o['seconds']:.1f} | {o['cpu_seconds']:.1f} | "
+                  f"{o['rays_per_s'] / 1e6:.2f} M | "
                   f"{o['voxel_samples_per_s'] / 1e6:.2f} M | {100 * o['estimated_error_L0']:.2f}% / "
                   f"{100 * o['estimated_error_L1']:.2f}% | |")
         for m in e["mitsuba"]:
-            print(head + f"| Mitsuba 3 (its emitter sampling + path) | {m['spp']} spp | {m['seconds']:.1f} | | | "
+            print(head + f"| Mitsuba 3 (its emitter sampling + path) | {m['spp']} spp | {m['seconds']:.1f} | "
+                  f"{m['cpu_seconds']:.1f} | | | "
                   f"{100 * m['estimated_error_L0']:.2f}% / {100 * m['estimated_error_L1']:.2f}% | "
                   f"RMS z {m['agreement_z_rms']:.2f} |")
-    print("\n| scene | Mitsuba time to equal error / ours | technique off: (time x error^2) off / on | "
+    print("\n| scene | Mitsuba time to equal error / ours (wall; CPU) | technique off: (time x error^2) off / on | "
           "2 workers / 1 (machine's own) |")
     print("|---|---|---|---|")
     for e in scenes:
         q = e["ratios"]
         tech = ", ".join(f"{k[:-len('_cost_ratio')]} {v:.2f}x" for k, v in q.items() if k.endswith("_cost_ratio"))
-        mit = f"{q['mitsuba_over_ours_equal_error']:.1f}x" if "mitsuba_over_ours_equal_error" in q else ""
+        mit = (f"{q['mitsuba_over_ours_equal_error']:.1f}x; {q['mitsuba_over_ours_equal_error_cpu']:.1f}x"
+               if "mitsuba_over_ours_equal_error" in q else "")
         thr = f"{q.get('threads_2_over_1', float('nan')):.2f}x ({q['machine_threads_2_over_1']:.2f}x)"
         print(f"| {e['scene']} | {mit} | {tech} | {thr} |")
 
@@ -525,23 +548,25 @@ def print_cases(cases: list[dict]) -> None:
 
 
 def print_table(results: list[dict]) -> None:
-    print("\n| res | what | setting | seconds | rays/s | voxels x samples / s | est. error | measured error (L0 / L1) |")
-    print("|---|---|---|---|---|---|---|---|")
+    print("\n| res | what | setting | seconds | CPU s | rays/s | voxels x samples / s | est. error | "
+          "measured error (L0 / L1) |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for e in results:
         r = e["resolution"][0]
-        print(f"| {r}^3 | embreex raw | closest / occluded | | {e['embree_rays_per_s'] / 1e6:.2f} / "
+        print(f"| {r}^3 | embreex raw | closest / occluded | | | {e['embree_rays_per_s'] / 1e6:.2f} / "
               f"{e['embree_occluded_rays_per_s'] / 1e6:.2f} M | | | |")
         for o in e["ours"]:
             label = o["setting"] if o["setting"] != "default" else f"default (adaptive 1%, {o['samples']:.0f} avg)"
-            print(f"| {r}^3 | usdlightvol | {label} | {o['seconds']:.1f} | {o['rays_per_s'] / 1e6:.2f} M | "
+            print(f"| {r}^3 | usdlightvol | {label} | {o['seconds']:.1f} | {o['cpu_seconds']:.1f} | "
+                  f"{o['rays_per_s'] / 1e6:.2f} M | "
                   f"{o['voxel_samples_per_s'] / 1e6:.2f} M | "
                   f"{100 * o['estimated_error']:.2f}% | {100 * o['error_L0']:.2f}% / {100 * o['error_L1']:.2f}% |")
         for m in e["mitsuba"]:
-            print(f"| {r}^3 | Mitsuba 3 | {m['spp']} spp | {m['seconds']:.1f} | | | | "
+            print(f"| {r}^3 | Mitsuba 3 | {m['spp']} spp | {m['seconds']:.1f} | {m['cpu_seconds']:.1f} | | | | "
                   f"{100 * m['error_L0']:.2f}% / {100 * m['error_L1']:.2f}% |")
-    print("\n| res | time to 1%: ours / Mitsuba (ratio) | time to 3%: ours / Mitsuba (ratio) | ours rays/s / embreex | "
-          "2 workers / 1 (machine's own) | estimated / measured error |")
-    print("|---|---|---|---|---|---|")
+    print("\n| res | time to 1%: ours / Mitsuba (ratio) | the same in CPU seconds | time to 3%: ours / Mitsuba "
+          "(ratio) | ours rays/s / embreex | 2 workers / 1 (machine's own) | estimated / measured error |")
+    print("|---|---|---|---|---|---|---|")
     for e in results:
         q = e["ratios"]
 
@@ -552,7 +577,7 @@ def print_table(results: list[dict]) -> None:
             return f"{v['ours']:.1f} s / {v['mitsuba']:.1f} s ({v['mitsuba_over_ours']:.1f}x)"
 
         ratios = q["estimated_over_measured"]
-        print(f"| {e['resolution'][0]}^3 | {cell('time_to_1pct')} | {cell('time_to_3pct')} | "
+        print(f"| {e['resolution'][0]}^3 | {cell('time_to_1pct')} | {cell('cpu_time_to_1pct')} | {cell('time_to_3pct')} | "
               f"{100 * q['rays_per_s_over_embree']:.0f}% | {q.get('threads_2_over_1', float('nan')):.2f}x "
               f"({q['machine_threads_2_over_1']:.2f}x) | "
               f"{min(ratios):.2f} .. {max(ratios):.2f} |")

@@ -74,7 +74,7 @@ class BakeOptions:
                                            "count that is not a multiple of 8 (above 8) is rounded up; the "
                                            "bake reports it (a warning and BakeResult.samples).")
     seed: int = _field(0, "Random seed, 0 to 2^63 - 1; the same seed gives the same result.")
-    threads: int | None = _field(None, "Workers, 1 to 1024 (None: all cores): on Linux, bakes of at least 2^20 "
+    threads: int | None = _field(None, "Workers, 1 to 1024 (None: all cores): on Linux, bakes of at least 2^18 "
                                        "paths run on that many forked processes (bit-identical results), "
                                        "smaller ones on threads.")
     time: float | None = _field(None, "USD time code to bake (None: Usd.TimeCode.Default()).")

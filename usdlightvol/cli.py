@@ -137,7 +137,7 @@ def _parser() -> argparse.ArgumentParser:
                    help="adaptive cap of samples per voxel (default 64 x --samples, or 16384)")
     b.add_argument("--threads", type=_integer(1, MAX_THREADS), default=None,
                    help=f"workers, 1 to {MAX_THREADS} (default: all cores; forked processes on Linux for "
-                        "bakes of 2^20 paths or more, else threads)")
+                        "bakes of 2^18 paths or more, else threads)")
     b.add_argument("--time", type=_number(), default=None, metavar="T", help="time code to bake (default: default time)")
     b.add_argument("--dering", action="store_true",
                    help="dering L1 in the atlas as the reference system does at pack time "

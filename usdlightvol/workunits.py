@@ -212,7 +212,7 @@ class VolumeAssembly:
 # children share them copy-on-write); each unit's results are the same whichever process runs
 # it (see the module notes), so the bake is bit-identical to one in a single thread.
 UNITS_PER_WORKER = 4          # units per process at least, so that the last ones balance
-MIN_PROCESS_PATHS = 1 << 20   # below this many paths a bake stays in this process (forking costs more)
+MIN_PROCESS_PATHS = 1 << 18   # below this many paths a bake stays in this process (forking costs more)
 _FORKED: tuple | None = None  # (integrator, volumes, origin, adaptive arguments) seen by the children
 
 

@@ -189,3 +189,123 @@ def test_light_bvh_kernels_match_numpy():
             np.testing.assert_allclose(x, y, rtol=1e-9, atol=1e-15)
         np.testing.assert_allclose(qa, pa, rtol=1e-9)          # pmf of the picked light is its pick pdf
         assert (ra == 0).sum() > 0 and (ra > 0).sum() > n // 4
+
+
+def _tracer_scene(rng):
+    """A few hundred triangles at several magnitudes (a floor far out, a small box) for the
+    tracer's compiled and numpy paths."""
+    tris, verts = [], []
+    for centre, size, count in (([0.0, 0.0, 0.0], 1.0, 120), ([3e3, -2e3, 5e2], 40.0, 120)):
+        v = np.asarray(centre) + rng.normal(size=(count * 3, 3)) * size
+        tris.append(np.arange(count * 3).reshape(-1, 3) + sum(len(x) for x in verts))
+        verts.append(v)
+    return np.concatenate(verts), np.concatenate(tris)
+
+
+@pytest.mark.parametrize("seed", [5, 6])
+def test_tracer_compiled_and_numpy_queries_agree(seed):
+    from usdlightvol.trace import Tracer
+    rng = np.random.default_rng(seed)
+    v, t = _tracer_scene(rng)
+    tracer = Tracer(v, t)
+    n = 4000
+    o = np.concatenate([rng.normal(size=(n // 2, 3)) * 2.0, [3e3, -2e3, 5e2] + rng.normal(size=(n // 2, 3)) * 60.0])
+    d = sampling.uniform_sphere(rng.random((n, 2)))
+    tmax = np.where(rng.random(n) < 0.1, np.inf, rng.random(n) * 50.0)
+    a, oa = tracer.closest(o, d), tracer.occluded(o, d, tmax)
+    kernels.ENABLED = False
+    try:
+        b, ob = tracer.closest(o, d), tracer.occluded(o, d, tmax)
+    finally:
+        kernels.ENABLED = kernels.COMPILED
+    assert a.hit.sum() > n // 4 and (~a.hit).sum() > n // 10 and oa.sum() > n // 10 and (~oa).sum() > n // 10
+    np.testing.assert_array_equal(a.hit, b.hit)
+    np.testing.assert_array_equal(a.prim, b.prim)
+    np.testing.assert_array_equal(oa, ob)
+    for x, y in ((a.error, b.error), (a.u, b.u), (a.v, b.v)):
+        np.testing.assert_array_equal(x, y)
+    # the plane distance differs by the rounding of n . o (summation order) at most
+    h = a.hit
+    assert np.all(~np.isfinite(a.t[~h]) & ~np.isfinite(b.t[~h]))
+    mag = np.abs(o[h]).sum(axis=1) + a.t[h] + tracer._scale[a.prim[h]]
+    assert np.all(np.abs(a.t[h] - b.t[h]) <= 1e-14 * mag)
+    # the refined distance puts the hit on its triangle's float64 plane
+    x = o[h] + d[h] * a.t[h][:, None]
+    nrm = tracer._normal[a.prim[h]]
+    off = np.einsum("ij,ij->i", nrm, x) - tracer._plane[a.prim[h]]
+    assert np.all(np.abs(off) <= 1e-9 * (1.0 + np.abs(x).sum(axis=1)))
+
+
+def test_rect_sample_reuses_nothing_across_distinct_points():
+    # repeated points (one probe's samples) and the same points shuffled give the same samples
+    rng = np.random.default_rng(7)
+    light = _rect()
+    p = np.repeat(_points(rng, 50), 8, axis=0)
+    u = rng.random((len(p), 2))
+    perm = rng.permutation(len(p))
+    a = kernels.rect_sample(p, u, light.centre, light.ex, light.ey, lights.SPHERICAL_RECT_MIN_SOLID_ANGLE)
+    b = kernels.rect_sample(p[perm], u[perm], light.centre, light.ex, light.ey, lights.SPHERICAL_RECT_MIN_SOLID_ANGLE)
+    for x, y in zip(a, b):
+        np.testing.assert_array_equal(x[perm], y)
+
+
+def test_distribution2d_compiled_sample_is_bit_identical():
+    rng = np.random.default_rng(8)
+    w = rng.random((64, 96)) ** 6
+    w[:, 10:30] = 0.0                 # empty columns and an empty row are never picked
+    w[7] = 0.0
+    d = sampling.Distribution2D(w)
+    top = np.nextafter(1.0, 0.0)
+    u = np.concatenate([rng.random((20000, 2)), [[0.0, 0.0], [1.0, 1.0], [top, top], [0.5, 0.0], [0.0, top],
+                                                 [-0.1, 1.5]]])
+    a = d.sample(u)
+    kernels.ENABLED = False
+    try:
+        b = d.sample(u)
+    finally:
+        kernels.ENABLED = kernels.COMPILED
+    np.testing.assert_array_equal(a[0], b[0])
+    np.testing.assert_array_equal(a[1], b[1])
+    cols = (a[0][:, 0] * 96).astype(int)
+    rows = (a[0][:, 1] * 64).astype(int)
+    assert not np.any((cols >= 10) & (cols < 30)) and not np.any(rows == 7)
+    # the picks follow the weights: texel frequencies against w / sum(w) (chi-square-like bound)
+    counts = np.bincount(rows[:20000] * 96 + cols[:20000], minlength=64 * 96)
+    expect = 20000 * (w / w.sum()).ravel()
+    big = expect > 50
+    assert np.all(np.abs(counts[big] - expect[big]) < 5 * np.sqrt(expect[big]))
+
+
+def test_triangle_frames_match_numpy():
+    from usdlightvol import trace
+    rng = np.random.default_rng(9)
+    v, t = _tracer_scene(rng)
+    t = np.concatenate([t, [[0, 0, 1], [2, 2, 2]]])          # degenerate triangles: no normal, no offset
+    a = trace.Tracer(v, t)
+    kernels.ENABLED = False
+    try:
+        b = trace.Tracer(v, t)
+    finally:
+        kernels.ENABLED = kernels.COMPILED
+    np.testing.assert_allclose(a._normal, b._normal, rtol=0, atol=1e-15)
+    np.testing.assert_array_equal(a._scale, b._scale)
+    scale = np.abs(v[t]).sum(axis=(1, 2))
+    assert np.all(np.abs(a._plane - b._plane) <= 1e-15 * scale)
+    np.testing.assert_allclose(a.triangle_error, b.triangle_error, rtol=1e-12, atol=1e-300)
+    assert np.all(a._normal[-2:] == 0) and np.all(a.triangle_error[-2:] == 0)
+    assert a.triangle_error.max() > 0 and np.isclose(a.epsilon, b.epsilon, rtol=1e-12)
+
+
+@pytest.mark.parametrize("kl", [1, 4])
+def test_replicate_means_match_the_numpy_reduction(kl):
+    rng = np.random.default_rng(10 + kl)
+    v, k, m = 5, 8, 6
+    n = v * k * m
+    c0, w0 = rng.random((n, 3)), sampling.uniform_sphere(rng.random((n, 2)))
+    val, wi = rng.random((kl * n, 3)), sampling.uniform_sphere(rng.random((kl * n, 2)))
+    d0 = val.reshape(kl, n, 3).sum(axis=0) / kl
+    d1 = (val[:, :, None] * wi[:, None, :]).reshape(kl, n, 3, 3).sum(axis=0) / kl
+    got = kernels.replicate_means(c0, w0, d0, d1, v, k, m)
+    est = np.concatenate([c0 + d0 / (4 * np.pi),
+                          (2 * c0[:, :, None] * w0[:, None, :] + d1 / (2 * np.pi)).reshape(n, 9)], axis=1)
+    np.testing.assert_allclose(got, est.reshape(v, k, m, 12).mean(axis=2), rtol=1e-13, atol=0)

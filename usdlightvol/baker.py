@@ -74,7 +74,9 @@ class BakeOptions:
                                            "count that is not a multiple of 8 (above 8) is rounded up; the "
                                            "bake reports it (a warning and BakeResult.samples).")
     seed: int = _field(0, "Random seed, 0 to 2^63 - 1; the same seed gives the same result.")
-    threads: int | None = _field(None, "Worker threads, 1 to 1024 (None: all cores).")
+    threads: int | None = _field(None, "Workers, 1 to 1024 (None: all cores): on Linux, bakes of at least 2^18 "
+                                       "paths run on that many forked processes (bit-identical results), "
+                                       "smaller ones on threads.")
     time: float | None = _field(None, "USD time code to bake (None: Usd.TimeCode.Default()).")
     max_depth: int | None = _field(None, "Maximum path length in bounces, >= 0 (None: unbounded, ended by "
                                          "Russian roulette).")
@@ -538,7 +540,13 @@ def _trace_units(st, in_path, live: bool, scene, integ, opts: BakeOptions, todo,
     if not todo:
         return {}, 0.0
     if opts.scheduler is None:
-        engine = distributed.LocalEngine(integ, scene, opts.threads or os.cpu_count() or 1)
+        workers = opts.threads or os.cpu_count() or 1
+        if workunits.use_processes(workers, todo, integ.samples, adaptive):     # both cores, no shared lock
+            engine = workunits.ProcessEngine(integ, scene.origin, workers)
+        else:
+            engine = distributed.LocalEngine(integ, scene, workers)
+            if workunits.use_round_pool(workers, todo, integ.samples, adaptive):   # one adaptive volume
+                integ.pool = workunits.RoundPool(integ, workers)
         where = ""
     else:
         key, payload = distributed.stage_source(st, in_path, live, opts.strict)
@@ -561,6 +569,9 @@ def _trace_units(st, in_path, live: bool, scene, integ, opts: BakeOptions, todo,
         return traced, _time.perf_counter() - t0
     finally:
         engine.close()
+        if integ.pool is not None:
+            integ.pool.close()
+            integ.pool = None
 
 
 def _warn(warnings: list[str], msg: str) -> None:

@@ -133,6 +133,7 @@ class ProbeIntegrator:
         self.threads = threads or os.cpu_count() or 1
         self.max_depth = max_depth
         self.qmc = qmc
+        self.pool = None            # workunits.RoundPool: the adaptive rounds' chunks on processes
         self.mis = MIS
         self.normals = scene.normals() if len(scene.triangles) else np.zeros((0, 3))
         self.sequence = ProbeSequence(self.replicates, self.per_replicate, QMC_DIMS, self.seed)
@@ -268,16 +269,20 @@ class ProbeIntegrator:
         if self.qmc:
             self.sequence.block(round_index)         # made once, before the threads share it
 
+        if self.pool is not None and len(chunks) > 1:      # worker processes (workunits.RoundPool)
+            for ids, rep_means in self.pool.chunks(points, chunks, receiver, volume_index, round_index, progress,
+                                                   deadline):
+                rep_sums[ids] += rep_means
+                blocks[ids] += 1
+            return
+
         def work(item):
             idx, ids = item
             if deadline is not None and time.perf_counter() > deadline:
                 return
             if progress:
                 progress(0)          # hook: lets the caller stop the bake before each chunk
-            rng = np.random.default_rng([self.seed, volume_index, round_index, idx])
-            self.tracer.salt(self.seed, volume_index, round_index, idx)   # its cut-out / transparency numbers
-            u = self.sequence.numbers(ids, volume_index, round_index) if self.qmc else None
-            rep_means, _ = self._chunk(points[ids], receiver, rng, u)    # validity comes from the pre-pass
+            rep_means = self.chunk_means(points[ids], ids, receiver, volume_index, round_index, idx)
             rep_sums[ids] += rep_means
             blocks[ids] += 1
             if progress:
@@ -290,6 +295,14 @@ class ProbeIntegrator:
         else:
             for c in chunks:
                 work(c)
+
+    def chunk_means(self, pts, ids, receiver, volume_index, round_index, idx) -> np.ndarray:
+        """Replicate means (len(ids), K, 12) of chunk idx of a round (probes ids at pts), from
+        its own streams keyed by (seed, volume, round, chunk)."""
+        rng = np.random.default_rng([self.seed, volume_index, round_index, idx])
+        self.tracer.salt(self.seed, volume_index, round_index, idx)   # its cut-out / transparency numbers
+        u = self.sequence.numbers(ids, volume_index, round_index) if self.qmc else None
+        return self._chunk(pts, receiver, rng, u)[0]                  # validity comes from the pre-pass
 
     # -- one chunk of probes -----------------------------------------------------------------
     def _chunk(self, pts: np.ndarray, receiver: str, rng: np.random.Generator,
@@ -308,6 +321,8 @@ class ProbeIntegrator:
         direct0, direct1, kl = self._probe_direct(pts, p, u, rng, receiver, m, picker)
         backface = np.zeros(npaths, bool)
         self._paths(p, w0, np.full(npaths, INV_4PI), receiver, rng, c0, backface, u, kl, picker)
+        if kernels.active():                # per-probe sums straight from the per-path arrays
+            return kernels.replicate_means(c0, w0, direct0, direct1, v, k, m), backface.reshape(v, k * m).sum(axis=1)
         est = np.empty((npaths, 12))
         est[:, :3] = c0 + direct0 * INV_4PI
         est[:, 3:] = (2.0 * c0[:, :, None] * w0[:, None, :] + direct1 * INV_2PI).reshape(npaths, 9)

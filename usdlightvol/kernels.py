@@ -157,12 +157,22 @@ def rect_sample(p, u, centre, ex, ey, min_solid):
     pdf = np.empty(n)
     x, y, z, lx, ly, nrm, area = _rect_frame(ex, ey)
     corner = centre - ex - ey
+    # the set-up depends on the point alone: reused while consecutive points repeat (the
+    # samples of one probe), so the numbers are those of a fresh set-up
+    lpx = lpy = lpz = math.nan
+    near = use = False
+    x0 = y0 = z0 = x1 = y1 = b0 = b1 = k = s = 0.0
     for i in range(n):
         px, py, pz = p[i, 0], p[i, 1], p[i, 2]
         done = False
-        if _near(px, py, pz, centre, z, lx, ly, min_solid):
-            x0, y0, z0, x1, y1, b0, b1, k, s, use = _rect_setup(px, py, pz, corner[0], corner[1], corner[2],
-                                                               x, y, z, lx, ly)
+        if not (px == lpx and py == lpy and pz == lpz):
+            lpx, lpy, lpz = px, py, pz
+            near = _near(px, py, pz, centre, z, lx, ly, min_solid)
+            use = False
+            if near:
+                x0, y0, z0, x1, y1, b0, b1, k, s, use = _rect_setup(px, py, pz, corner[0], corner[1], corner[2],
+                                                                   x, y, z, lx, ly)
+        if near:
             if use:
                 au = u[i, 0] * s + k
                 sin_au = math.sin(au)
@@ -758,3 +768,193 @@ def probe_direct_sums(val, free, wi, known, beta, rows, control, kl):
             for a in range(3):
                 d1[i, c, a] = d1[i, c, a] * inv + beta[r] * control[r, 3 + 3 * c + a]
     return d0, d1
+
+
+# -- ray queries (trace.Tracer.closest / occluded) -----------------------------------------------
+@_njit
+def closest_hits(o, d, prim_in, t_in, u_in, v_in, normal, plane, scale, tri_error):
+    """The float64 hits of one Embree closest-hit batch (trace.Tracer.closest): per ray the
+    triangle (-1 on a miss), the distance refined on the triangle's float64 plane where that
+    agrees with Embree's t (Tracer._refine; inf on a miss), the triangle's offset term and
+    the barycentrics (0 on a miss).  Inputs: Embree's primID / tfar / u / v (any width) and
+    the tracer's per-triangle normal, plane offset, scale and error."""
+    n = prim_in.shape[0]
+    hit = np.empty(n, np.bool_)
+    prim = np.empty(n, np.int64)
+    t = np.empty(n)
+    err = np.empty(n)
+    bu = np.empty(n)
+    bv = np.empty(n)
+    for i in range(n):
+        p = np.int64(prim_in[i])
+        if p < 0:
+            hit[i] = False
+            prim[i] = -1
+            t[i] = np.inf
+            err[i] = 0.0
+            bu[i] = 0.0
+            bv[i] = 0.0
+            continue
+        t32 = np.float64(t_in[i])
+        nx, ny, nz = normal[p, 0], normal[p, 1], normal[p, 2]
+        den = nx * d[i, 0] + ny * d[i, 1] + nz * d[i, 2]
+        num = plane[p] - (nx * o[i, 0] + ny * o[i, 1] + nz * o[i, 2])
+        tt = t32
+        if den != 0.0:
+            tp = num / den
+            if abs(tp - t32) <= 1e-3 * (t32 + scale[p]) + 1e-12:
+                tt = tp
+        hit[i] = True
+        prim[i] = p
+        t[i] = tt
+        err[i] = tri_error[p]
+        bu[i] = np.float64(u_in[i])
+        bv[i] = np.float64(v_in[i])
+    return hit, prim, t, err, bu, bv
+
+
+@_njit
+def shadow_lengths(o, tmax, far):
+    """Per shadow ray (trace.Tracer.occluded): the float32 length handed to Embree, tmax less
+    the float error bound at both ends 2 FLOAT_ERROR (2 |o|_1 + 3 tmax) (0 when that is not
+    positive; `far` for an infinite tmax), and whether that length is positive."""
+    n = tmax.shape[0]
+    dist = np.empty(n, np.float32)
+    live = np.empty(n, np.bool_)
+    for i in range(n):
+        tm = tmax[i]
+        if math.isfinite(tm):
+            s = tm - 2.0 * FLOAT_ERROR * (2.0 * (abs(o[i, 0]) + abs(o[i, 1]) + abs(o[i, 2])) + 3.0 * tm)
+        else:
+            s = far
+        live[i] = s > 0
+        dist[i] = max(s, 0.0)
+    return dist, live
+
+
+@_njit
+def as_float32(a):
+    """(N, 3) float32 copy of float64 rows (what Embree takes)."""
+    out = np.empty((a.shape[0], 3), np.float32)
+    for i in range(a.shape[0]):
+        out[i, 0] = a[i, 0]
+        out[i, 1] = a[i, 1]
+        out[i, 2] = a[i, 2]
+    return out
+
+
+# -- piecewise-constant 2D distributions (sampling.Distribution2D.sample) -----------------------
+@_njit
+def _last_at_most(a, lo, hi, x):
+    """Largest index i in [lo, hi) with a[i] <= x, or lo - 1 (np.searchsorted(a, x, 'right') - 1
+    on the slice, offset by lo)."""
+    while lo < hi:
+        mid = (lo + hi) >> 1
+        if a[mid] <= x:
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo - 1
+
+
+@_njit
+def _clip_unit(r, top):
+    if r < 0.0:
+        return 0.0
+    if r > top:
+        return top
+    return r                        # nan stays nan, as np.clip
+
+
+@_njit
+def sample_2d(mcdf, mpmf, flat, cond_cdf, cond_pmf, density, u):
+    """Distribution2D.sample compiled: the same inversion, the same numbers.  The marginal's cdf
+    and pmf, the rows' cdfs laid end to end with row y shifted by 2y (`flat`), the per-row
+    cdf / pmf and the density per unit area; u (N, 2).  Returns ((N, 2) points, (N,) density).
+    Each search runs within one row (a few kilobytes) instead of over the whole flat array."""
+    n = u.shape[0]
+    h, w = cond_pmf.shape
+    top = np.nextafter(1.0, 0.0)
+    xy = np.empty((n, 2))
+    dens = np.empty(n)
+    nm = mpmf.shape[0]
+    for i in range(n):
+        uy = min(max(u[i, 1], 0.0), top)
+        y = min(max(_last_at_most(mcdf, 0, mcdf.shape[0], uy), 0), nm - 1)
+        vr = _clip_unit((uy - mcdf[y]) / mpmf[y], top)
+        ux = min(max(u[i, 0], 0.0), top)
+        start = y * (w + 1)
+        pos = _last_at_most(flat, start, start + w + 1, ux + 2.0 * y)
+        if pos < start:             # cannot happen (the row starts at 2y <= ux + 2y); as numpy would
+            pos = _last_at_most(flat, 0, flat.shape[0], ux + 2.0 * y)
+        x = min(max(pos - start, 0), w - 1)
+        ur = _clip_unit((ux - cond_cdf[y, x]) / cond_pmf[y, x], top)
+        xy[i, 0] = (x + ur) / w
+        xy[i, 1] = (y + vr) / h
+        dens[i] = density[y, x]
+    return xy, dens
+
+
+@_njit
+def triangle_frames(vertices, triangles):
+    """Per triangle (trace.Tracer): unit normal of (v1 - v0) x (v2 - v0) (0 when degenerate),
+    plane offset n . v0, the largest vertex coordinate magnitude and the offset term of
+    trace.triangle_error (2 FLOAT_ERROR max(0, m - g)), in one pass."""
+    t = triangles.shape[0]
+    normal = np.zeros((t, 3))
+    plane = np.zeros(t)
+    scale = np.zeros(t)
+    err = np.zeros(t)
+    for i in range(t):
+        a, b, c = triangles[i, 0], triangles[i, 1], triangles[i, 2]
+        e1x, e1y, e1z = vertices[b, 0] - vertices[a, 0], vertices[b, 1] - vertices[a, 1], vertices[b, 2] - vertices[a, 2]
+        e2x, e2y, e2z = vertices[c, 0] - vertices[a, 0], vertices[c, 1] - vertices[a, 1], vertices[c, 2] - vertices[a, 2]
+        nx, ny, nz = e1y * e2z - e1z * e2y, e1z * e2x - e1x * e2z, e1x * e2y - e1y * e2x
+        ln = math.sqrt(nx * nx + ny * ny + nz * nz)
+        if ln > 0 and math.isfinite(ln):
+            nx, ny, nz = nx / ln, ny / ln, nz / ln
+        else:
+            nx = ny = nz = 0.0
+        normal[i, 0], normal[i, 1], normal[i, 2] = nx, ny, nz
+        plane[i] = nx * vertices[a, 0] + ny * vertices[a, 1] + nz * vertices[a, 2]
+        m = 0.0
+        s = 0.0
+        gap = 0.0
+        for k in range(3):
+            lo = min(vertices[a, k], min(vertices[b, k], vertices[c, k]))
+            hi = max(vertices[a, k], max(vertices[b, k], vertices[c, k]))
+            s = max(s, max(abs(lo), abs(hi)))
+            if not (lo <= 0.0 and hi >= 0.0):
+                gap += min(abs(lo), abs(hi))
+        for j in (a, b, c):
+            m = max(m, abs(vertices[j, 0]) * abs(nx) + abs(vertices[j, 1]) * abs(ny) + abs(vertices[j, 2]) * abs(nz))
+        scale[i] = s
+        err[i] = 2.0 * FLOAT_ERROR * max(m - gap, 0.0)
+    return normal, plane, scale, err
+
+
+# -- per-probe accumulation (integrate.ProbeIntegrator._chunk) ------------------------------------
+INV_4PI = 1.0 / (4.0 * math.pi)
+INV_2PI = 1.0 / (2.0 * math.pi)
+
+
+@_njit
+def replicate_means(c0, w0, direct0, direct1, v, k, m):
+    """(V, K, 12) replicate means of the probe estimates, straight from the per-path arrays
+    (paths ordered probe, replicate, sample): per path, L0 += c0 + direct0 / 4pi and
+    L1 += 2 c0 w0 + direct1 / 2pi, direct0 (N, 3) and direct1 (N, 3, 3) the path's light-sample
+    average and its first moment (integrate.ProbeIntegrator._probe_direct)."""
+    out = np.zeros((v, k, 12))
+    for i in range(v * k * m):
+        p = i // (k * m)
+        r = (i // m) % k
+        for c in range(3):
+            out[p, r, c] += c0[i, c] + direct0[i, c] * INV_4PI
+            for a in range(3):
+                out[p, r, 3 + 3 * c + a] += 2.0 * c0[i, c] * w0[i, a] + direct1[i, c, a] * INV_2PI
+    inv_m = 1.0 / m
+    for p in range(v):
+        for r in range(k):
+            for q in range(12):
+                out[p, r, q] *= inv_m
+    return out

@@ -84,3 +84,170 @@ def test_shifted_adds_each_groups_offset_modulo_one():
     shifts = np.array([[0.2, 0.3], [0.5, 0.0]])
     out = sampling.shifted(table, shifts)
     assert np.allclose(out, [[0.3, 0.8], [0.9, 0.25], [0.6, 0.5], [0.2, 0.95]])
+
+
+# ---------------------------------------------------------------------------------------------
+# The piecewise-constant distributions (dome texels, emitter powers) and the MIS weight
+
+
+def test_power_heuristic_is_silent_for_extreme_pdfs():
+    """Delta techniques (inf) and pdf ratios past the float range give their limits without a
+    numpy warning (the integrator runs with warnings as errors in tests)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        w = sampling.power_heuristic(np.array([1e-200, 1e200, np.inf]), np.array([1e200, 1e-200, np.inf]))
+    assert w[0] == 0.0 and w[1] == 1.0                # r = 1e400 -> inf; r = 1e-400 -> 0
+
+
+def test_distribution2d_inverts_its_cdf_exactly():
+    """Row sums below 1 and non-dyadic weights: the marginal picks the row, the row's own cdf
+    (normalised by the row sum) the column, and u is remapped linearly within the texel."""
+    w = np.array([[0.1, 0.3], [0.0, 0.0], [0.2, 0.2]])       # rows 0.4, 0, 0.4 of total 0.8
+    d = sampling.Distribution2D(w)
+    # marginal: rows 0 and 2 each 1/2; row 0's columns 1/4, 3/4; row 2's columns 1/2, 1/2
+    u = np.array([[0.2, 0.3], [0.5, 0.3], [0.25, 0.75], [0.9, 0.9]])
+    xy, dens = d.sample(u)
+    vy = [0.3 / 0.5, 0.3 / 0.5, (0.75 - 0.5) / 0.5, (0.9 - 0.5) / 0.5]
+    expect = np.array([[(0 + 0.2 / 0.25) / 2, (0 + vy[0]) / 3],
+                       [(1 + (0.5 - 0.25) / 0.75) / 2, (0 + vy[1]) / 3],
+                       [(0 + 0.25 / 0.5) / 2, (2 + vy[2]) / 3],
+                       [(1 + (0.9 - 0.5) / 0.5) / 2, (2 + vy[3]) / 3]])
+    assert np.allclose(xy, expect, rtol=0, atol=1e-14)
+    # density per unit (u, v) area: w / total * (H * W)
+    assert np.allclose(dens, np.array([0.1, 0.3, 0.2, 0.2]) / 0.8 * 6, rtol=1e-14)
+
+
+def test_distribution2d_of_zero_weights_is_uniform():
+    d = sampling.Distribution2D(np.zeros((2, 4)))
+    u = np.array([[0.3, 0.6], [0.0, 0.0], [0.999, 0.2]])
+    xy, dens = d.sample(u)
+    assert np.allclose(xy, u, rtol=0, atol=1e-14) and np.all(dens == 1.0)
+    assert np.all(d.pdf(u) == 1.0)
+
+
+def test_distribution2d_a_zero_row_is_silent():
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        d = sampling.Distribution2D(np.array([[1.0, 3.0], [0.0, 0.0]]))
+        xy, dens = d.sample(np.array([[0.25, 0.5], [0.1, 0.9]]))
+    assert np.array_equal(d.cond_pmf, [[0.25, 0.75], [0.5, 0.5]])
+    assert np.allclose(xy, [[0.5, 0.25], [0.1 / 0.25 / 2, 0.45]], rtol=0, atol=1e-15)
+    assert np.array_equal(dens, [3.0, 1.0])
+
+
+def d_cdf_before_last(row):
+    """The row cdf's second-to-last entry, as Distribution2D computes it (row sum, then cumsum)."""
+    return np.cumsum(row / row.sum())[-2]
+
+
+def test_distribution2d_sample_lands_on_its_bin_at_every_boundary():
+    """u exactly on, and one ulp either side of, every cdf boundary, and at 0, 1 - ulp and 1:
+    the sample lies in the closed texel whose density it reports (on a texel's edge by
+    rounding at most), never in a zero-weight texel.  A tiny last column makes the row cdfs'
+    rounding (the last entry is set to 1) show in the remapped u."""
+    rng = np.random.default_rng(3)
+    w = rng.uniform(0.05, 1.0, size=(4, 10))
+    w[:, 0] = 0.0                                                   # leading zero column
+    w[1, 4] = 0.0
+    w[:, -1] = rng.uniform(1e-7, 2e-7, size=4)
+    w[2] = [0.0, 0.6732655185893088, 0.3428080423874833, 0.13687617154257523, 0.1148748719756762,
+            0.8319432152802452, 0.9214800195499495, 0.6459721981904619, 0.7565469048855985, 1e-09]
+    # that row's cdf reaches 1 only by its last entry being set to 1: u = 1 - ulp overshoots its texel
+    assert (np.nextafter(1.0, 0.0) - d_cdf_before_last(w[2])) / (w[2, -1] / w[2].sum()) >= 1.0
+    d = sampling.Distribution2D(w)
+    cdfs = np.unique(np.concatenate([d.cond_cdf.ravel(), d.marginal.cdf]))
+    edges = np.unique(np.concatenate([cdfs, np.nextafter(cdfs, 0.0), np.nextafter(cdfs, 1.0),
+                                      [0.0, np.nextafter(1.0, 0.0), 1.0]]))
+    edges = edges[(edges >= 0) & (edges <= 1)]
+    ux, uy = [a.ravel() for a in np.meshgrid(edges, np.concatenate([edges, rng.uniform(size=20)]))]
+    xy, dens = d.sample(np.column_stack([ux, uy]))
+    assert np.all(dens > 0) and np.all(np.isfinite(xy))
+    flat = (w / w.sum() * w.size).ravel()                          # every texel's density differs
+    assert len(np.unique(flat[flat > 0])) == np.count_nonzero(flat)
+    y, x = np.divmod(np.argsort(flat)[np.searchsorted(np.sort(flat), dens)], 10)
+    assert np.array_equal(flat[y * 10 + x], dens)
+    assert np.all(x / 10 <= xy[:, 0]) and np.all(xy[:, 0] <= (x + 1) / 10)
+    assert np.all(y / 4 <= xy[:, 1]) and np.all(xy[:, 1] <= (y + 1) / 4)
+
+
+def test_distribution2d_float32_weights_give_float64_densities():
+    w32 = (np.array([[1, 3], [2, 7]], np.float32) * np.float32(0.1))
+    w = w32.astype(np.float64)
+    d = sampling.Distribution2D(w32)
+    assert np.array_equal(d.density, w / w.sum() * 4)
+    assert np.array_equal(d.cond_pmf, w / w.sum(axis=1, keepdims=True))
+
+
+def test_distribution2d_clamps_out_of_range_input_to_the_edge_texels():
+    w = np.arange(1.0, 7.0).reshape(2, 3)
+    w[0, 0] = 0.0
+    d = sampling.Distribution2D(w)
+    dens = w / w.sum() * 6
+    pts = np.array([[-0.5, 0.5], [1.0, 0.2], [1.7, 1.0], [0.4, -2.0], [0.5, 1.5]])
+    assert np.array_equal(d.pdf(pts), [dens[1, 0], dens[0, 2], dens[1, 2], dens[0, 1], dens[1, 1]])
+    # u below 0 or at / above 1 samples as u = 0 and u = 1 - ulp do
+    top = np.nextafter(1.0, 0.0)
+    a, da = d.sample(np.array([[-0.25, 0.1], [1.0, 0.7], [1.5, 0.7]]))
+    b, db = d.sample(np.array([[0.0, 0.1], [top, 0.7], [top, 0.7]]))
+    assert np.array_equal(a, b) and np.array_equal(da, db)
+    # trailing zero-weight columns are never sampled, not even at u = 1 (row 0: on rows y >= 1,
+    # u within 2y ulp of 1 still reaches them through the rounding of u + 2y; docs/mutation.md)
+    d = sampling.Distribution2D(np.array([[1.0, 2.0, 0.0], [3.0, 0.0, 0.0]]))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        xy, dens = d.sample(np.array([[1.0, 0.1], [1.5, 0.1], [top, 0.1]]))
+    assert np.all(dens > 0) and np.all(xy[:, 0] <= 2 / 3) and np.array_equal(xy[0], xy[2])
+
+
+W1 = [0.6732655185893088, 0.3428080423874833, 0.13687617154257523, 0.1148748719756762, 0.8319432152802452,
+      0.9214800195499495, 1e-09]     # cumsum of its pmf ends one ulp below 1; the last bin is tiny
+
+
+def test_distribution1d_remaps_u_within_the_bin_and_below_one():
+    d = sampling.Distribution1D(W1)
+    pmf = np.array(W1) / np.sum(W1)
+    cdf = np.concatenate([[0.0], np.cumsum(pmf)])
+    top = np.nextafter(1.0, 0.0)
+    assert (top - cdf[-2]) / pmf[-1] >= 1.0                   # the raw remap of u = 1 - ulp overshoots
+    i, p, rem = d.sample(np.array([0.5 * pmf[0], cdf[3] + 0.25 * pmf[3], top, 1.0]))
+    assert np.array_equal(i, [0, 3, 6, 6]) and np.allclose(p, pmf[[0, 3, 6, 6]], rtol=1e-15)
+    assert np.allclose(rem[:2], [0.5, 0.25], rtol=0, atol=1e-12)
+    assert np.all(rem >= 0) and np.all(rem < 1)
+
+
+def test_distribution1d_never_picks_a_zero_weight_bin_and_clamps_u():
+    d = sampling.Distribution1D([0.0, 1.0, 3.0, 0.0])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        i, p, rem = d.sample(np.array([0.0, 0.25, 0.5, np.nextafter(1.0, 0.0), 1.0, -0.5, 1.5]))
+    assert np.array_equal(i, [1, 2, 2, 2, 2, 1, 2]) and np.all(p > 0)
+    assert np.array_equal(rem[[0, 1, 5]], [0.0, 0.0, 0.0])      # u on a bin's start: rem 0
+    assert rem[2] == (0.5 - 0.25) / 0.75 and np.all(rem[3:] < 1) and rem[4] == rem[3] == rem[6]
+
+
+def test_distribution1d_float32_weights_give_float64_probabilities():
+    w32 = np.array([1, 3, 2, 7], np.float32) * np.float32(0.1)
+    w = w32.astype(np.float64)
+    d = sampling.Distribution1D(w32)
+    assert np.array_equal(d.pmf, w / w.sum()) and d.total == w.sum()
+
+
+@pytest.mark.parametrize("n", [1, 4])
+def test_distribution1d_of_zero_weights_is_uniform(n):
+    d = sampling.Distribution1D(np.zeros(n))
+    assert d.total == 0.0 and np.array_equal(d.pmf, np.full(n, 1.0 / n))
+    i, p, rem = d.sample(np.array([0.3, 0.9]))
+    assert np.array_equal(i, np.floor(np.array([0.3, 0.9]) * n)) and np.all(p == 1.0 / n)
+    assert np.allclose(rem, np.array([0.3, 0.9]) * n % 1.0, rtol=0, atol=1e-14)
+
+
+def test_distribution1d_weights_below_one_are_normalised():
+    d = sampling.Distribution1D([0.05, 0.15, 0.0, 0.3])
+    assert np.allclose(d.pmf, [0.1, 0.3, 0.0, 0.6], rtol=1e-15) and d.total == pytest.approx(0.5, rel=1e-15)
+    i, p, rem = d.sample(np.array([0.05, 0.25, 0.4, 0.7]))            # 0.4: the zero bin is skipped
+    assert np.array_equal(i, [0, 1, 3, 3]) and np.allclose(rem, [0.5, 0.5, 0.0, 0.5], rtol=0, atol=1e-14)
+
+
+def test_distribution1d_of_no_weights_is_empty():
+    d = sampling.Distribution1D([])
+    assert d.total == 0.0 and d.pmf.shape == (0,) and np.array_equal(d.cdf, [1.0])

@@ -70,6 +70,7 @@ pytest_add_cli_args_test_selection =
 {tests}
 pytest_add_cli_args = -p no:cacheprovider -q -x --tb=no
 timeout_multiplier = 5.0
+timeout_constant = 10.0
 {isolation}
 
 [tool:pytest]
@@ -90,8 +91,9 @@ def run(module: str) -> dict:
     # modules whose tests read or write EXR files: OpenImageIO's thread pools hang in a plain fork()
     # of a process that has used them, so workers come from a fork server that never touches it
     # (validity's tests bake stages, so it needs one too: in a plain fork its bakes hang, and the
-    # hangs end as "timeout", which is not a kill)
-    isolation = FORKSERVER if module in ("atlas", "evaluate", "validity") else ""
+    # hangs end as "timeout", which is not a kill; so do sampling's dome / emitter / MIS tests, and
+    # pointlights' tests read stages and run a thread pool)
+    isolation = FORKSERVER if module in ("atlas", "evaluate", "validity", "sampling", "pointlights") else ""
     (work / "setup.cfg").write_text(SETUP_CFG.format(module=module, isolation=isolation,
                                                      tests="\n".join("    " + t for t in tests)))
     mutmut = [sys.executable, "-m", "mutmut"]

@@ -127,3 +127,8 @@ def test_read_and_write_errors_name_the_file(tmp_path):
     at = atlas.build([("/V", (1, 1, 1), np.ones((1, 3)), np.zeros((1, 3, 3)))])
     with pytest.raises(BakeError, match="nodir/a.exr: cannot write atlas"):
         atlas.write(str(tmp_path / "nodir" / "a.exr"), at)
+
+
+def test_pack_of_no_boxes_is_an_empty_atlas():
+    positions, extent = atlas.pack([])
+    assert positions == [] and extent.shape == (3,) and np.array_equal(extent, [0, 0, 0])

@@ -24,7 +24,10 @@ MODULES: dict[str, tuple[list[str], list[str] | None]] = {
     # emitter and MIS tests
     "sampling": (["tests/test_sampling.py", "tests/test_sampling_mutants.py", "tests/test_dome_sampling.py",
                   "tests/test_emitters.py", "tests/test_mis.py"], None),
-    "atlas": (["tests/test_storage.py", "tests/test_atlas_sampling.py", "tests/test_atlas_mutants.py"], None),
+    # with the fill-ratio tests of tests/test_pack.py (synthetic atlases: island_voxels, the tightest variant kept)
+    "atlas": (["tests/test_storage.py", "tests/test_atlas_sampling.py", "tests/test_atlas_mutants.py",
+               "tests/test_pack.py::test_fill_ratio_is_island_texels_over_atlas_texels",
+               "tests/test_pack.py::test_mask_islands_are_packed_with_the_sh_islands"], None),
     "evaluate": (["tests/test_atlas_sampling.py", "tests/test_evaluate.py"], None),
     "validity": (["tests/test_validity.py", "tests/test_validity_mutants.py"], None),
     # the tests that bake a stage (overlap sample, schema checks) are left out: they only reach
@@ -36,14 +39,17 @@ MODULES: dict[str, tuple[list[str], list[str] | None]] = {
                "--deselect", "tests/test_blend.py::test_bad_runtime_inputs_are_one_line_errors"], None),
     "modes": (["tests/test_eval_modes.py", "tests/test_modes_mutants.py",
                "--deselect", "tests/test_eval_modes.py::test_evaluate_takes_the_mode"], None),
-    # only the formula functions: the UsdLux reading of pointlights.py changes on another branch
+    # the formulas and the packing of what the bake's UsdLux reader (lights.read_light, covered by
+    # the lights tests) returns; not the attribute checks, authoring and reading back
     "pointlights": (["tests/test_pointlights.py", "tests/test_pointlights_mutants.py",
                      "--deselect", "tests/test_pointlights.py::test_speed_1e5_points_x_128_lights",
                      "--deselect", "tests/test_pointlights.py::test_pack_stage_and_the_sample"],
                     [f"usdlightvol.pointlights.x_{f}__mutmut_*" for f in
-                     ("_model_of", "_groups", "_clamp01", "_sphere", "_lobe", "_rect", "_quad", "_disk", "_near",
+                     ("_pack_sphere", "_pack_planar", "_range",
+                      "_model_of", "_groups", "_clamp01", "_sphere", "_lobe", "_rect", "_quad", "_disk", "_near",
                       "_evaluate_chunk", "_morton_order", "evaluate_lights", "irradiance")]
-                    + ["usdlightvol.pointlights.x\u01c1_Block\u01c1*__mutmut_*"]),
+                    + ["usdlightvol.pointlights.x\u01c1_Block\u01c1*__mutmut_*",
+                       "usdlightvol.pointlights.x\u01c1PackedLight\u01c1quantised__mutmut_*"]),
 }
 
 FORKSERVER = """process_isolation = forkserver

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from pxr import Gf, UsdGeom
 
-from test_pointlights import make_light, pack
+from test_pointlights import COLOR, make_light, pack
 from usdlightvol.lights import Shaping
 from usdlightvol.pointlights import evaluate_lights
 
@@ -163,3 +163,70 @@ def test_a_mirrored_sheared_rect_light_prim_is_the_mirror_image():
     """A mirroring transform keeps a packed RectLight emitting along its local -Z (the packer
     reads lights through lights.read_light, which takes the handedness into account)."""
     _mirror_field_check(_sheared("/A", False), _sheared("/B", True))
+
+
+# ---------------------------------------------------------------------------------------------
+# Packing: the PackedLight numbers of each kind against the prim's authored values
+
+
+def _f32(v):
+    return np.asarray(v, np.float32).astype(np.float64)
+
+
+def _axes(prim):
+    from test_pointlights import world
+    m = world(prim)
+    return m[0, :3], m[1, :3], m[2, :3], m[3, :3]
+
+
+@pytest.mark.parametrize("softness", [0.3, 1.5, -0.5])
+def test_a_spot_packs_its_cone_and_clipped_softness(softness):
+    start = 1.0 - min(max(float(np.float32(softness)), 0.0), 1.0)         # the authored float, clipped
+    prim = make_light("spot", translate=(0.1, 0.2, 0.3), cone=40.0, softness=softness, radius=0.5)
+    x, y, z, t = _axes(prim)
+    p = pack(prim)
+    assert p.kind == "spot" and p.size == 0.5 and p.range == float(np.sqrt(np.float32(1e4 * 1e4)))
+    assert p.cos_cone == float(np.float32(np.cos(np.radians(40.0))))
+    assert p.cos_smooth == float(np.float32(np.cos(np.radians(40.0) * start)))
+    assert np.array_equal(p.position, _f32(t)) and np.array_equal(p.colour, _f32(4.0 * np.array(COLOR)))
+    assert np.allclose(p.direction, -z / np.linalg.norm(z), rtol=0, atol=1e-7)
+    assert np.array_equal(p.axis_u, np.zeros(3)) and np.array_equal(p.axis_v, np.zeros(3))
+
+
+def test_a_cone_of_180_degrees_or_more_is_a_point_light():
+    for cone in (180.0, 200.0):
+        p = pack(make_light("spot", cone=cone))
+        assert p.kind == "point" and p.cos_cone == -1.0 and p.cos_smooth == -1.0
+
+
+def test_rect_and_disk_pack_their_half_axes_and_equal_area_radius():
+    rect = make_light("rect", width=2.0, height=1.0, light_range=None)
+    x, y, z, t = _axes(rect)
+    p = pack(rect)
+    assert p.kind == "rect" and p.size == 0.0 and p.cos_cone == -1.0 and p.cos_smooth == -1.0
+    assert np.allclose(p.axis_u, 1.0 * x, rtol=0, atol=1e-7) and np.allclose(p.axis_v, 0.5 * y, rtol=0, atol=1e-7)
+    assert np.allclose(p.direction, -z, atol=1e-7) and np.array_equal(p.position, _f32(t))
+    assert p.range == pytest.approx(np.sqrt(4.0 * 2.0 / (np.pi * 0.35)), rel=1e-6)    # max L A / (pi c)
+    disk = make_light("disk", radius=0.5)
+    UsdGeom.XformCommonAPI(disk).SetScale(Gf.Vec3f(2.0, 1.0, 1.0))                   # an ellipse 1 x 0.5
+    x, y, z, t = _axes(disk)
+    p = pack(disk)
+    assert p.kind == "disk" and p.size == pytest.approx(np.sqrt(1.0 * 0.5), rel=1e-7)
+    assert np.allclose(p.axis_u, 0.5 * x, atol=1e-7) and np.allclose(p.axis_v, 0.5 * y, atol=1e-7)
+    assert np.allclose(p.direction, -z / np.linalg.norm(z), atol=1e-7)
+
+
+def test_shaping_on_a_rect_is_reported_and_not_packed(caplog):
+    prim = make_light("rect")
+    from pxr import UsdLux
+    UsdLux.ShapingAPI.Apply(prim).CreateShapingConeAngleAttr(30.0)
+    with caplog.at_level("WARNING", logger="usdlightvol"):
+        p = pack(prim)
+    assert "/Light" in caplog.text and "ShapingAPI" in caplog.text
+    assert p.kind == "rect" and p.cos_cone == -1.0
+
+
+def test_a_sphere_range_uses_its_projected_area():
+    prim = make_light("spot", radius=0.25, light_range=None)
+    p = pack(prim)
+    assert p.range == pytest.approx(np.sqrt(4.0 * np.pi * 0.25 ** 2 / (np.pi * 0.35)), rel=1e-6)

@@ -41,7 +41,7 @@ MODULES: dict[str, tuple[list[str], list[str] | None]] = {
                "--deselect", "tests/test_eval_modes.py::test_evaluate_takes_the_mode"], None),
     # the formulas and the packing of what the bake's UsdLux reader (lights.read_light, covered by
     # the lights tests) returns; not the attribute checks, authoring and reading back
-    "pointlights": (["tests/test_pointlights.py", "tests/test_pointlights_mutants.py",
+    "pointlights": (["tests/test_pointlights.py", "tests/test_pointlights_mutants.py", "tests/test_pointlight_range_cap.py",
                      "--deselect", "tests/test_pointlights.py::test_speed_1e5_points_x_128_lights",
                      "--deselect", "tests/test_pointlights.py::test_pack_stage_and_the_sample"],
                     [f"usdlightvol.pointlights.x_{f}__mutmut_*" for f in

@@ -30,7 +30,7 @@ def stage():
     (np.zeros((3, 3)), np.zeros((3, 4)), "normals must have shape (3, 3) (one per point) or (3,) (one for all), "
                                          "got (3, 4) (transposed? pass points.T)"),
     ("abc", [0, 1, 0], "points must be numbers in an (N, 3) array, got str"),
-    (np.zeros((4, 3)), [[0, 1, 0], [0, 0, 0], [1, 0, 0], [0, 0, 0]],
+    (np.zeros((5, 3)), [[0, 2, 0], [0, 0, 0], [1, 0, 0], [0, 0, 0], [0, 0, 3]],
      "normals: 2 normal(s) have zero length, the first at index 1"),
     (np.zeros((2, 3)), np.zeros((3, 3)), "normals must have shape (2, 3) (one per point) or (3,) (one for all), "
                                          "got (3, 3)"),
@@ -113,9 +113,9 @@ def test_baked_rotation_turns_the_lighting_with_the_volume(stage, tmp_path):
     assert np.allclose(evaluate_sh(stage, [[0, 0, 0]])[1][0], L1, atol=1e-12)
     prim.GetAttribute(schema.BAKED_ROTATION).Set(Gf.Matrix3d(1.0))
     assert np.allclose(evaluate_sh(stage, [[0, 0, 0]])[1][0], L1 @ RZ90, atol=1e-12)
-    c, s = 0.866025, 0.5                                                           # 30 degrees, 6 digits
-    prim.GetAttribute(schema.BAKED_ROTATION).Set(Gf.Matrix3d(c, s, 0, -s, c, 0, 0, 0, 1))
-    r30 = np.array([[c, s, 0], [-s, c, 0], [0, 0, 1]])
+    c, s, s2 = 0.866025, 0.5, 0.5000004                                           # 30 degrees, ~6 digits
+    prim.GetAttribute(schema.BAKED_ROTATION).Set(Gf.Matrix3d(c, s, 0, -s2, c, 0, 0, 0, 1))
+    r30 = np.array([[c, s, 0], [-s2, c, 0], [0, 0, 1]])
     assert np.allclose(evaluate_sh(stage, [[0, 0, 0]])[1][0], L1 @ (r30.T @ RZ90), atol=1e-9)
 
 
@@ -170,3 +170,52 @@ def test_an_invisible_volume_is_not_evaluated(stage, tmp_path):
     with pytest.warns(UserWarning, match="no baked light volumes"):
         L0_, L1_ = evaluate_sh(stage, [[0, 0, 0]])
     assert np.all(L0_ == 0) and np.all(L1_ == 0)
+    _constant_volume(tmp_path, stage, "/W", 2 * L0, L1, _box((2, 2, 2), (10, 0, 0)), name="w.exr")
+    L0_, _ = evaluate_sh(stage, [[0, 0, 0], [10, 0, 0]])                  # the next volume still counts
+    assert np.all(L0_[0] == 0) and np.allclose(L0_[1], 2 * L0)
+
+
+def test_a_missing_atlas_and_a_singular_current_transform_are_named(stage, tmp_path):
+    prim = _constant_volume(tmp_path, stage, "/V", L0, L1, _box((2, 2, 2), (0, 0, 0)))
+    prim.GetAttribute(schema.ATLAS_FILE).Set(Sdf.AssetPath("./gone.exr"))
+    with pytest.raises(BakeError) as e:
+        evaluate_sh(stage, [[0, 0, 0]])
+    assert str(e.value) == "/V: atlas file not found: ./gone.exr"
+    prim = _constant_volume(tmp_path, stage, "/V", L0, L1, _box((2, 2, 2), (0, 0, 0)))
+    UsdGeom.Xformable(prim).GetOrderedXformOps()[0].Set(Gf.Matrix4d(0.0))
+    with pytest.raises(BakeError) as e:
+        evaluate_sh(stage, [[0, 0, 0]])
+    assert str(e.value) == "/V: the current world transform is not finite or singular"
+
+
+def test_evaluate_passes_the_mode_and_the_time_on(stage, tmp_path):
+    from usdlightvol import modes
+    prim = _constant_volume(tmp_path, stage, "/V", L0, L1, _box((2, 2, 2), (0, 0, 0)))
+    n = np.array([[0.0, 0.0, 1.0]])
+    for mode in ("linear", "geomerics", "zh3"):
+        want = modes.evaluate(L0[None], L1[None], n, mode)
+        assert np.allclose(usdlightvol.evaluate(stage, [[0, 0, 0]], n, mode=mode), want, rtol=1e-12)
+    assert not np.allclose(modes.evaluate(L0[None], L1[None], n, "zh3"), modes.evaluate(L0[None], L1[None], n, "linear"))
+    op = UsdGeom.Xformable(prim).GetOrderedXformOps()[0]                  # moved to x = 10 at time 5
+    moved = _box((2, 2, 2), (10, 0, 0))
+    op.Set(Gf.Matrix4d(*moved.ravel().tolist()), 5.0)
+    op.Set(Gf.Matrix4d(*_box((2, 2, 2), (0, 0, 0)).ravel().tolist()), 0.0)
+    assert np.allclose(usdlightvol.evaluate(stage, [[10, 0, 0]], n, time=5), L0 + L1[:, 2], rtol=1e-12)
+    assert np.all(usdlightvol.evaluate(stage, [[10, 0, 0]], n, time=0) == 0)
+
+
+@pytest.mark.parametrize("time, message", [
+    (float("nan"), "time must be a finite number or None, got float nan"),
+    ("1", "time must be a finite number or None, got str '1'"),
+    (True, "time must be a finite number or None, got bool True"),
+])
+def test_a_bad_time_is_named(stage, time, message):
+    with pytest.raises(BakeError) as e:
+        evaluate_sh(stage, [[0, 0, 0]], time=time)
+    assert str(e.value) == message
+
+
+def test_evaluate_sh_names_its_points(stage):
+    with pytest.raises(BakeError) as e:
+        evaluate_sh(stage, [[np.nan, 0, 0]])
+    assert str(e.value) == "points: 1 row(s) are not finite (NaN or Inf), the first at index 0: [nan, 0.0, 0.0]"

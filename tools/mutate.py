@@ -28,7 +28,7 @@ MODULES: dict[str, tuple[list[str], list[str] | None]] = {
     "atlas": (["tests/test_storage.py", "tests/test_atlas_sampling.py", "tests/test_atlas_mutants.py",
                "tests/test_pack.py::test_fill_ratio_is_island_texels_over_atlas_texels",
                "tests/test_pack.py::test_mask_islands_are_packed_with_the_sh_islands"], None),
-    "evaluate": (["tests/test_atlas_sampling.py", "tests/test_evaluate.py"], None),
+    "evaluate": (["tests/test_atlas_sampling.py", "tests/test_evaluate.py", "tests/test_evaluate_mutants.py"], None),
     "validity": (["tests/test_validity.py", "tests/test_validity_mutants.py"], None),
     # the tests that bake a stage (overlap sample, schema checks) are left out: they only reach
     # blend.py through volume_sh, which the synthetic-atlas tests cover exactly, in a fraction of the time

@@ -6,6 +6,7 @@ import pytest
 from pxr import Gf, UsdGeom
 
 from test_pointlights import COLOR, make_light, pack
+from usdlightvol import BakeError
 from usdlightvol.lights import Shaping
 from usdlightvol.pointlights import evaluate_lights
 
@@ -230,3 +231,39 @@ def test_a_sphere_range_uses_its_projected_area():
     prim = make_light("spot", radius=0.25, light_range=None)
     p = pack(prim)
     assert p.range == pytest.approx(np.sqrt(4.0 * np.pi * 0.25 ** 2 / (np.pi * 0.35)), rel=1e-6)
+
+
+def test_a_treat_as_point_light_keeps_a_radius_below_one():
+    from pxr import UsdLux
+    prim = make_light("point", radius=0.5)
+    UsdLux.SphereLight(prim).CreateTreatAsPointAttr(True)
+    p = pack(prim)
+    assert p.size == 0.5                                   # the authored radius, not the 1 cm fallback
+
+
+def test_narrow_and_negative_cones(caplog):
+    p = pack(make_light("spot", cone=0.5, softness=0.0))
+    assert p.kind == "spot" and p.cos_cone == float(np.float32(np.cos(np.radians(0.5)))) == p.cos_smooth
+    with pytest.raises(BakeError) as e:
+        pack(make_light("spot", cone=-10.0, path="/Neg"))
+    assert str(e.value).startswith("/Neg") and "cone" in str(e.value)
+
+
+@pytest.mark.parametrize("focus, warned", [(0.0, False), (0.5, True)])
+def test_focus_above_zero_is_reported(caplog, focus, warned):
+    from pxr import UsdLux
+    prim = make_light("spot")
+    UsdLux.ShapingAPI(prim).CreateShapingFocusAttr(focus)
+    with caplog.at_level("WARNING", logger="usdlightvol"):
+        pack(prim)
+    assert ("shaping:focus" in caplog.text) == warned
+
+
+def test_a_zero_cone_packs_and_non_finite_shaping_is_named():
+    p = pack(make_light("spot", cone=0.0))
+    assert p.kind == "spot" and p.cos_cone == 1.0 and p.cos_smooth == 1.0
+    for cone, softness, message in ((float("nan"), 0.3, "/Light: shaping:cone:angle is not finite (nan)"),
+                                    (30.0, float("inf"), "/Light: shaping:cone:softness is not finite (inf)")):
+        with pytest.raises(BakeError) as e:
+            pack(make_light("spot", cone=cone, softness=softness))
+        assert str(e.value) == message

@@ -267,3 +267,27 @@ def test_a_zero_cone_packs_and_non_finite_shaping_is_named():
         with pytest.raises(BakeError) as e:
             pack(make_light("spot", cone=cone, softness=softness))
         assert str(e.value) == message
+
+
+def test_packing_keeps_the_path_and_the_shadow_fields():
+    from usdlightvol.pointlights import PackedLight
+    for kind in ("spot", "rect", "disk"):
+        assert pack(make_light(kind, path="/Lamp")).path == "/Lamp"
+    q = PackedLight("point", np.zeros(3), np.ones(3), 2.0, size=0.1, path="/L", baked_shadows=True,
+                    shadow_slot=2).quantised()
+    assert q.path == "/L" and q.baked_shadows is True and q.shadow_slot == 2
+
+
+def test_a_rect_with_an_open_cone_is_not_reported(caplog):
+    from pxr import UsdLux
+    prim = make_light("rect")
+    UsdLux.ShapingAPI.Apply(prim).CreateShapingConeAngleAttr(180.0)
+    with caplog.at_level("WARNING", logger="usdlightvol"):
+        pack(prim)
+    assert "ShapingAPI" not in caplog.text
+
+
+def test_a_non_finite_authored_range_is_named():
+    with pytest.raises(BakeError) as e:
+        pack(make_light("point", light_range=float("inf")))
+    assert str(e.value) == "/Light: pointLightVolume:range is not finite (inf)"

@@ -291,3 +291,15 @@ def test_a_non_finite_authored_range_is_named():
     with pytest.raises(BakeError) as e:
         pack(make_light("point", light_range=float("inf")))
     assert str(e.value) == "/Light: pointLightVolume:range is not finite (inf)"
+
+
+def test_authored_ranges_below_one_and_a_non_finite_cutoff():
+    for r in (0.0, 0.5):
+        assert pack(make_light("point", light_range=r)).range == float(np.sqrt(np.float32(r * r)))
+    from usdlightvol import schema
+    from pxr import Sdf
+    prim = make_light("point", light_range=None)
+    prim.CreateAttribute(schema.PLV_CUTOFF, Sdf.ValueTypeNames.Float).Set(float("nan"))
+    with pytest.raises(BakeError) as e:
+        pack(prim)
+    assert str(e.value) == f"/Light: {schema.PLV_CUTOFF} is not finite (nan)"

@@ -24,8 +24,11 @@ MODULES: dict[str, tuple[list[str], list[str] | None]] = {
     # emitter and MIS tests
     "sampling": (["tests/test_sampling.py", "tests/test_sampling_mutants.py", "tests/test_dome_sampling.py",
                   "tests/test_emitters.py", "tests/test_mis.py"], None),
-    "atlas": (["tests/test_storage.py", "tests/test_atlas_sampling.py", "tests/test_atlas_mutants.py"], None),
-    "evaluate": (["tests/test_atlas_sampling.py", "tests/test_evaluate.py"], None),
+    # with the fill-ratio tests of tests/test_pack.py (synthetic atlases: island_voxels, the tightest variant kept)
+    "atlas": (["tests/test_storage.py", "tests/test_atlas_sampling.py", "tests/test_atlas_mutants.py",
+               "tests/test_pack.py::test_fill_ratio_is_island_texels_over_atlas_texels",
+               "tests/test_pack.py::test_mask_islands_are_packed_with_the_sh_islands"], None),
+    "evaluate": (["tests/test_atlas_sampling.py", "tests/test_evaluate.py", "tests/test_evaluate_mutants.py"], None),
     "validity": (["tests/test_validity.py", "tests/test_validity_mutants.py"], None),
     # the tests that bake a stage (overlap sample, schema checks) are left out: they only reach
     # blend.py through volume_sh, which the synthetic-atlas tests cover exactly, in a fraction of the time
@@ -36,14 +39,17 @@ MODULES: dict[str, tuple[list[str], list[str] | None]] = {
                "--deselect", "tests/test_blend.py::test_bad_runtime_inputs_are_one_line_errors"], None),
     "modes": (["tests/test_eval_modes.py", "tests/test_modes_mutants.py",
                "--deselect", "tests/test_eval_modes.py::test_evaluate_takes_the_mode"], None),
-    # only the formula functions: the UsdLux reading of pointlights.py changes on another branch
-    "pointlights": (["tests/test_pointlights.py", "tests/test_pointlights_mutants.py",
+    # the formulas and the packing of what the bake's UsdLux reader (lights.read_light, covered by
+    # the lights tests) returns; not the attribute checks, authoring and reading back
+    "pointlights": (["tests/test_pointlights.py", "tests/test_pointlights_mutants.py", "tests/test_pointlight_range_cap.py",
                      "--deselect", "tests/test_pointlights.py::test_speed_1e5_points_x_128_lights",
                      "--deselect", "tests/test_pointlights.py::test_pack_stage_and_the_sample"],
                     [f"usdlightvol.pointlights.x_{f}__mutmut_*" for f in
-                     ("_model_of", "_groups", "_clamp01", "_sphere", "_lobe", "_rect", "_quad", "_disk", "_near",
+                     ("_pack_sphere", "_pack_planar", "_range",
+                      "_model_of", "_groups", "_clamp01", "_sphere", "_lobe", "_rect", "_quad", "_disk", "_near",
                       "_evaluate_chunk", "_morton_order", "evaluate_lights", "irradiance")]
-                    + ["usdlightvol.pointlights.x\u01c1_Block\u01c1*__mutmut_*"]),
+                    + ["usdlightvol.pointlights.x\u01c1_Block\u01c1*__mutmut_*",
+                       "usdlightvol.pointlights.x\u01c1PackedLight\u01c1quantised__mutmut_*"]),
     # light transport (issue 16, as the modules landed): only the tests that call each module directly;
     # the bakes that reach it through the integrator are left out for time
     "stopping": (["tests/test_adaptive_sampling.py::test_pooled_error_and_stopping_rule", "tests/test_stopping_mutants.py"], None),
@@ -93,6 +99,7 @@ pytest_add_cli_args_test_selection =
 {tests}
 pytest_add_cli_args = -p no:cacheprovider -q -x --tb=no
 timeout_multiplier = 5.0
+timeout_constant = 10.0
 {isolation}
 
 [tool:pytest]
@@ -113,8 +120,9 @@ def run(module: str) -> dict:
     # modules whose tests read or write EXR files: OpenImageIO's thread pools hang in a plain fork()
     # of a process that has used them, so workers come from a fork server that never touches it
     # (validity's tests bake stages, so it needs one too: in a plain fork its bakes hang, and the
-    # hangs end as "timeout", which is not a kill)
-    isolation = FORKSERVER if module in ("atlas", "evaluate", "validity") else ""
+    # hangs end as "timeout", which is not a kill; so do sampling's dome / emitter / MIS tests, and
+    # pointlights' tests read stages and run a thread pool)
+    isolation = FORKSERVER if module in ("atlas", "evaluate", "validity", "sampling", "pointlights") else ""
     (work / "setup.cfg").write_text(SETUP_CFG.format(module=module, isolation=isolation,
                                                      tests="\n".join("    " + t for t in tests)))
     mutmut = [sys.executable, "-m", "mutmut"]

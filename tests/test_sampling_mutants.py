@@ -251,3 +251,39 @@ def test_distribution1d_weights_below_one_are_normalised():
 def test_distribution1d_of_no_weights_is_empty():
     d = sampling.Distribution1D([])
     assert d.total == 0.0 and d.pmf.shape == (0,) and np.array_equal(d.cdf, [1.0])
+
+
+def test_closed_cdf_gives_trailing_zero_bins_no_width():
+    """Weights whose sum rounds below 1 (0.1 x 10 in float64) followed by zero bins: the cdf is
+    exactly 1 from the last positive bin's end on, so no number below 1 lands in a zero bin."""
+    pmf = np.array([[0.1] * 10 + [0.0, 0.0], [0.0] * 12])
+    cdf = sampling.closed_cdf(pmf)
+    assert cdf.shape == (2, 13)
+    assert cdf[0, 0] == 0.0 and np.all(cdf[0, 10:] == 1.0) and cdf[0, 9] < 1.0
+    assert np.all(cdf[1, :-1] == 0.0) and cdf[1, -1] == 1.0
+    assert sampling.closed_cdf(np.array([0.5, 0.0, 0.5])).tolist() == [0.0, 0.5, 0.5, 1.0]
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_distribution2d_never_samples_a_zero_texel_near_u_one(compiled):
+    """Rows of ten 0.1 weights then zeros, a number just below 1 in every row: the last positive
+    texel, density > 0, in both the compiled and the numpy paths (the rows' own cdfs searched)."""
+    from usdlightvol import kernels
+    w = np.tile(np.array([0.1] * 10 + [0.0, 0.0]), (64, 1))
+    d = sampling.Distribution2D(w)
+    top = np.nextafter(1.0, 0.0)
+    u = np.stack([np.full(64, top), (np.arange(64) + 0.5) / 64], axis=1)
+    saved = kernels.ENABLED
+    kernels.ENABLED = compiled
+    try:
+        xy, dens = d.sample(u)
+    finally:
+        kernels.ENABLED = saved
+    assert np.all(dens == d.density[0, 9]) and np.all(dens > 0)     # texel 9's density (x at its right edge)
+    assert np.all((xy[:, 0] >= 9 / 12) & (xy[:, 0] <= 10 / 12))
+    assert np.array_equal(np.floor(xy[:, 1] * 64), np.arange(64))
+
+
+def test_power_heuristic_of_two_delta_techniques_is_one():
+    assert sampling.power_heuristic(np.array([np.inf]), np.array([np.inf])).tolist() == [1.0]
+    assert sampling.power_heuristic(np.array([np.inf]), np.array([3.0])).tolist() == [1.0]

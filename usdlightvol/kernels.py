@@ -867,11 +867,10 @@ def _clip_unit(r, top):
 
 
 @_njit
-def sample_2d(mcdf, mpmf, flat, cond_cdf, cond_pmf, density, u):
+def sample_2d(mcdf, mpmf, cond_cdf, cond_pmf, density, u):
     """Distribution2D.sample compiled: the same inversion, the same numbers.  The marginal's cdf
-    and pmf, the rows' cdfs laid end to end with row y shifted by 2y (`flat`), the per-row
-    cdf / pmf and the density per unit area; u (N, 2).  Returns ((N, 2) points, (N,) density).
-    Each search runs within one row (a few kilobytes) instead of over the whole flat array."""
+    and pmf, the per-row cdf (H, W + 1) / pmf and the density per unit area; u (N, 2).  Returns
+    ((N, 2) points, (N,) density).  Each search runs within its own row's cdf."""
     n = u.shape[0]
     h, w = cond_pmf.shape
     top = np.nextafter(1.0, 0.0)
@@ -883,11 +882,7 @@ def sample_2d(mcdf, mpmf, flat, cond_cdf, cond_pmf, density, u):
         y = min(max(_last_at_most(mcdf, 0, mcdf.shape[0], uy), 0), nm - 1)
         vr = _clip_unit((uy - mcdf[y]) / mpmf[y], top)
         ux = min(max(u[i, 0], 0.0), top)
-        start = y * (w + 1)
-        pos = _last_at_most(flat, start, start + w + 1, ux + 2.0 * y)
-        if pos < start:             # cannot happen (the row starts at 2y <= ux + 2y); as numpy would
-            pos = _last_at_most(flat, 0, flat.shape[0], ux + 2.0 * y)
-        x = min(max(pos - start, 0), w - 1)
+        x = min(max(_last_at_most(cond_cdf[y], 0, w, ux), 0), w - 1)
         ur = _clip_unit((ux - cond_cdf[y, x]) / cond_pmf[y, x], top)
         xy[i, 0] = (x + ur) / w
         xy[i, 1] = (y + vr) / h

@@ -22,7 +22,7 @@ import threading
 
 import numpy as np
 
-from . import kernels
+from . import kernels, sampling
 from .lights import Light, LightSample, PointLight, SphereLight, point_geometry, sphere_hit, sphere_pdf, sphere_sample
 
 
@@ -650,7 +650,7 @@ class PickTable:
         self.table = np.where(tot > 0, imp / np.where(tot > 0, tot, 1.0), 0.0)
         self.n = imp.shape[1]
         self.order = np.arange(self.n) if order is None else np.asarray(order, np.int64)
-        cdf = np.concatenate([np.zeros((len(imp), 1)), np.cumsum(self.table[:, self.order], axis=1)], axis=1)
+        cdf = sampling.closed_cdf(self.table[:, self.order])
         cdf[:, -1] = np.where(tot[:, 0] > 0, 1.0, 0.0)
         self._cdf = cdf
         self.known = np.zeros(imp.shape, bool) if known is None else (np.asarray(known, bool) & (self.table > 0))
@@ -682,16 +682,7 @@ class PickTable:
         if not self.n:
             return np.zeros(len(rows), np.int64), np.zeros(len(rows))
         uu = np.clip(u, 0.0, np.nextafter(1.0, 0.0))
-        # per row the last position j < n with cdf[j] <= u: a binary search vectorised over the
-        # numbers (exact, unlike one search over the rows' cdfs laid end to end with offsets)
-        lo = np.zeros(len(rows), np.int64)               # cdf[lo] <= u always (cdf[0] = 0)
-        hi = np.full(len(rows), self.n, np.int64)        # the answer is below hi
-        while np.any(hi - lo > 1):
-            mid = (lo + hi) >> 1
-            go = self._cdf[rows, mid] <= uu
-            lo = np.where(go, mid, lo)
-            hi = np.where(go, hi, mid)
-        idx = self.order[lo]
+        idx = self.order[sampling.search_rows(self._cdf, rows, uu)]
         return idx, self.table[rows, idx]
 
     def pmf(self, rows: np.ndarray, idx: np.ndarray) -> np.ndarray:

@@ -85,8 +85,39 @@ def power_heuristic(pa: np.ndarray, pb: np.ndarray) -> np.ndarray:
     pa = np.asarray(pa, np.float64)
     pb = np.asarray(pb, np.float64)
     with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
-        r = np.where(pa > 0, pb / np.where(pa > 0, pa, 1.0), np.inf)
+        r = np.where(pa > 0, np.where(np.isinf(pa), 0.0, pb / np.where(pa > 0, pa, 1.0)), np.inf)
         return np.where(pa > 0, 1.0 / (1.0 + r * r), 0.0)
+
+
+def closed_cdf(pmf: np.ndarray) -> np.ndarray:
+    """(..., n + 1) cdf of pmfs (..., n) over their last axis: 0 first, and exactly 1 from the end
+    of the last positive bin on (so zero-probability bins at the end have zero width however the
+    sum rounds; a row of zeros ends at 1 too)."""
+    pmf = np.asarray(pmf, np.float64)
+    n = pmf.shape[-1]
+    cdf = np.concatenate([np.zeros(pmf.shape[:-1] + (1,)), np.cumsum(pmf, axis=-1)], axis=-1)
+    if n == 0:
+        cdf[..., -1] = 1.0
+        return cdf
+    pos = pmf > 0
+    last = np.where(pos.any(axis=-1), n - 1 - np.argmax(pos[..., ::-1], axis=-1), n - 1)
+    cdf[np.arange(n + 1) > np.asarray(last)[..., None]] = 1.0
+    return cdf
+
+
+def search_rows(cdf: np.ndarray, rows: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """Per number, the last bin j < n of row `rows` of cdf (V, n + 1) with cdf[row, j] <= u, u in
+    [0, 1): the inverse of a piecewise-constant distribution, zero-width bins never chosen
+    (a binary search vectorised over the numbers)."""
+    rows = np.asarray(rows, np.int64)
+    lo = np.zeros(len(rows), np.int64)                   # cdf[row, 0] = 0 <= u
+    hi = np.full(len(rows), cdf.shape[1] - 1, np.int64)  # the answer is below hi
+    while np.any(hi - lo > 1):
+        mid = (lo + hi) >> 1
+        go = cdf[rows, mid] <= u
+        lo = np.where(go, mid, lo)
+        hi = np.where(go, hi, mid)
+    return lo
 
 
 class Distribution1D:
@@ -97,8 +128,7 @@ class Distribution1D:
         w = np.clip(np.nan_to_num(np.asarray(weights, np.float64)), 0.0, None)
         self.total = float(w.sum())
         self.pmf = w / self.total if self.total > 0 else np.full(len(w), 1.0 / max(len(w), 1))
-        self.cdf = np.concatenate([[0.0], np.cumsum(self.pmf)])
-        self.cdf[-1] = 1.0
+        self.cdf = closed_cdf(self.pmf)
 
     def sample(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         # the last bin whose cdf <= u: zero-probability bins (zero width) are never chosen
@@ -121,23 +151,19 @@ class Distribution2D:
         self.marginal = Distribution1D(rows)
         safe = np.where(rows > 0, rows, 1.0)[:, None]
         cond = np.where(rows[:, None] > 0, w / safe, 1.0 / self.w)
-        self.cond_cdf = np.concatenate([np.zeros((self.h, 1)), np.cumsum(cond, axis=1)], axis=1)
-        self.cond_cdf[:, -1] = 1.0
+        self.cond_cdf = closed_cdf(cond)
         self.cond_pmf = cond
-        # rows' cdfs laid end to end, row y shifted by 2y: one searchsorted serves every row
-        self._flat = (self.cond_cdf + 2.0 * np.arange(self.h)[:, None]).ravel()
         total = w.sum()
         self.density = w / total * (self.h * self.w) if total > 0 else np.ones_like(w)
 
     def sample(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         if kernels.active():                # the same numbers, searched row by row
             m = self.marginal
-            return kernels.sample_2d(m.cdf, m.pmf, self._flat, self.cond_cdf, self.cond_pmf, self.density,
+            return kernels.sample_2d(m.cdf, m.pmf, self.cond_cdf, self.cond_pmf, self.density,
                                      np.ascontiguousarray(u, np.float64))
         y, _, vr = self.marginal.sample(u[:, 1])
         ux = np.clip(u[:, 0], 0.0, np.nextafter(1.0, 0.0))
-        pos = np.searchsorted(self._flat, ux + 2.0 * y, side="right") - 1
-        x = np.clip(pos - y * (self.w + 1), 0, self.w - 1)
+        x = search_rows(self.cond_cdf, y, ux)
         p = self.cond_pmf[y, x]
         ur = np.clip((ux - self.cond_cdf[y, x]) / p, 0.0, np.nextafter(1.0, 0.0))
         xy = np.stack([(x + ur) / self.w, (y + vr) / self.h], axis=1)

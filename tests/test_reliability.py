@@ -301,3 +301,17 @@ def test_a_read_only_earlier_result_is_refused_before_tracing(tmp_path, monkeypa
     with pytest.raises(BakeError, match=r"s.World_Vol.vdb: the output is read-only"):
         usdlightvol.bake(str(src), samples=1, force=True)    # a re-bake that replaces it
     assert not traced and _tree(tmp_path) == before
+
+
+def test_a_signal_inside_a_compiled_kernel_still_exits_as_that_signal(tmp_path, monkeypatch, capsys):
+    """A SIGTERM or Ctrl-C handler that raises while a numba kernel runs surfaces as a SystemError
+    caused by it: the CLI still ends with the signal's exit code and message, not an internal error."""
+    from usdlightvol import cli
+    src = _src(tmp_path, resolution=(2, 2, 2))
+    for stop, code, words in ((cli._Terminated(), 143, "terminated (SIGTERM)"), (KeyboardInterrupt(), 130, "interrupted")):
+        def wrapped(*args, _stop=stop, **kwargs):
+            raise SystemError("CPUDispatcher(<function k>) returned a result with an exception set") from _stop
+        monkeypatch.setattr(cli, "_cmd_bake", wrapped)
+        assert cli.main(["bake", str(src)]) == code
+        err = capsys.readouterr().err
+        assert words in err and "internal error" not in err

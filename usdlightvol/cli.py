@@ -420,6 +420,26 @@ def _main_thread() -> bool:
     return threading.current_thread() is threading.main_thread()
 
 
+def _interrupt_behind(e: BaseException) -> KeyboardInterrupt | None:
+    """The Ctrl-C or SIGTERM behind an error, if any: a signal handler that raises while a
+    compiled kernel runs surfaces as a SystemError caused by it (numba's dispatcher)."""
+    seen: set[int] = set()
+    cur: BaseException | None = e
+    while cur is not None and id(cur) not in seen:
+        if isinstance(cur, KeyboardInterrupt):
+            return cur
+        seen.add(id(cur))
+        cur = cur.__cause__ or cur.__context__
+    return None
+
+
+def _interrupted(json_mode: bool, e: KeyboardInterrupt) -> int:
+    if isinstance(e, _Terminated):
+        return _fail(json_mode, EXIT_SIGTERM, "terminated (SIGTERM); the input is untouched and no partial "
+                     "files were left", "")
+    return _fail(json_mode, EXIT_SIGINT, "interrupted; the input is untouched and no partial files were left", "")
+
+
 def _main(argv: list[str], json_mode: bool) -> int:
     try:
         args = _parser().parse_args(argv)
@@ -443,12 +463,8 @@ def _main(argv: list[str], json_mode: bool) -> int:
             return _cmd_pack(args)
         if args.command == "export-runtime":
             return _cmd_export(args)
-    except _Terminated:
-        return _fail(json_mode, EXIT_SIGTERM, "terminated (SIGTERM); the input is untouched and no partial "
-                     "files were left", "")
-    except KeyboardInterrupt:
-        return _fail(json_mode, EXIT_SIGINT, "interrupted; the input is untouched and no partial files were left",
-                     "")
+    except KeyboardInterrupt as e:
+        return _interrupted(json_mode, e)
     except BakeBusy as e:
         return _fail(json_mode, EXIT_BUSY, str(e))
     except BakeCancelled as e:
@@ -460,6 +476,9 @@ def _main(argv: list[str], json_mode: bool) -> int:
     except OSError as e:
         return _fail(json_mode, EXIT_ERROR, f"{e.filename or ''}: {e.strerror}")
     except Exception as e:  # never a traceback for users; USDLIGHTVOL_DEBUG=1 shows it
+        stop = _interrupt_behind(e)
+        if stop is not None:
+            return _interrupted(json_mode, stop)
         if os.environ.get("USDLIGHTVOL_DEBUG"):
             raise
         msg = str(e).strip().splitlines()[0] if str(e).strip() else ""

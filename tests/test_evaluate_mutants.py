@@ -9,7 +9,7 @@ from pxr import Gf, Sdf, Usd, UsdGeom
 
 import usdlightvol
 from test_evaluate import L0, L1, _box, _constant_volume
-from usdlightvol import BakeError, schema
+from usdlightvol import BakeError, atlas, pointlights, schema, shadowatlas
 from usdlightvol.evaluate import evaluate_sh
 
 
@@ -219,3 +219,163 @@ def test_evaluate_sh_names_its_points(stage):
     with pytest.raises(BakeError) as e:
         evaluate_sh(stage, [[np.nan, 0, 0]])
     assert str(e.value) == "points: 1 row(s) are not finite (NaN or Inf), the first at index 0: [nan, 0.0, 0.0]"
+
+
+# ---------------------------------------------------------------------------------------------
+# The volumes' run-time inputs as RuntimeVolume fields (tests/test_blend.py checks the blending
+# itself on synthetic RuntimeVolumes; these check that runtime_volumes hands each input over)
+
+T = Sdf.ValueTypeNames
+
+
+def _inputs(prim, **values):
+    """Author run-time inputs: weight, additive, color, intensity, smoothBlending (metres)."""
+    names = {"weight": (schema.WEIGHT, T.Float), "additive": (schema.ADDITIVE, T.Bool),
+             "color": (schema.COLOR, T.Color3f), "intensity": (schema.INTENSITY, T.Float),
+             "smooth": (schema.SMOOTH_BLENDING, T.Float)}
+    for key, value in values.items():
+        name, type_name = names[key]
+        prim.CreateAttribute(name, type_name).Set(Gf.Vec3f(*value) if key == "color" else value)
+    return prim
+
+
+def test_colour_times_intensity_tints_an_additive_volume_over_a_regular_one(stage, tmp_path):
+    """An additive volume adds to the regular one it overlaps (hard edges: a second regular
+    volume in its place would give the first one alone), its SH times colour x intensity."""
+    _inputs(_constant_volume(tmp_path, stage, "/Add", L0, L1, _box((2, 2, 2), (0, 0, 0)), name="a.exr"),
+            additive=True, color=(1.0, 0.5, 0.25), intensity=2.0, smooth=0.0)
+    _inputs(_constant_volume(tmp_path, stage, "/R", 2 * L0, 2 * L1, _box((2, 2, 2), (0, 0, 0)), name="r.exr"),
+            smooth=0.0)
+    tint = np.array([2.0, 1.0, 0.5])
+    got0, got1 = evaluate_sh(stage, [[0.25, -0.5, 0.5]])
+    assert np.allclose(got0[0], 2 * L0 + L0 * tint, rtol=0, atol=1e-12)
+    assert np.allclose(got1[0], 2 * L1 + L1 * tint[:, None], rtol=0, atol=1e-12)
+
+
+def test_weight_first_and_its_smooth_blending_fade_over_the_second(stage, tmp_path):
+    """Two overlapping regular volumes: the higher weight (/Z, though its path sorts last) is
+    A, faded over B by A's smoothBlending: 1 m per axis at metersPerUnit 1.  At x = 0.8 in a
+    2 m box about the origin A's nearer face is 0.2 m away: mask 0.2 / 0.5 = 0.4 (y, z: 1 m
+    from the faces, saturated to 1), so 0.4 A + 0.6 B."""
+    UsdGeom.SetStageMetersPerUnit(stage, 1.0)
+    _inputs(_constant_volume(tmp_path, stage, "/Z", L0, L1, _box((2, 2, 2), (0, 0, 0)), name="z.exr"),
+            weight=1.0, smooth=0.5)
+    _inputs(_constant_volume(tmp_path, stage, "/A", 2 * L0, 2 * L1, _box((2, 2, 2), (1, 0, 0)), name="a.exr"),
+            weight=0.5, smooth=0.0)
+    got0, got1 = evaluate_sh(stage, [[0.8, 0.0, 0.0]])
+    assert np.allclose(got0[0], 0.4 * L0 + 0.6 * 2 * L0, rtol=0, atol=1e-12)
+    assert np.allclose(got1[0], 0.4 * L1 + 0.6 * 2 * L1, rtol=0, atol=1e-12)
+
+
+def test_equal_volumes_are_taken_in_prim_path_order(stage, tmp_path):
+    """Three regular volumes alike in weight and size, defined /C, /B, /A: the shader order
+    is by path, so /A (hard edge: A alone) is taken, not the first one traversed."""
+    for k, name in enumerate("CBA"):
+        _inputs(_constant_volume(tmp_path, stage, f"/{name}", 2.0 ** k * L0, L1, _box((2, 2, 2), (0, 0, 0)),
+                                 name=f"{name}.exr"), smooth=0.0)
+    assert [str(p.GetPath()) for p in stage.Traverse()] == ["/C", "/B", "/A"]
+    assert np.allclose(evaluate_sh(stage, [[0.0, 0.0, 0.0]])[0][0], 4 * L0, rtol=0, atol=1e-12)
+
+
+def test_the_inputs_are_read_at_the_time_asked(stage, tmp_path):
+    prim = _constant_volume(tmp_path, stage, "/V", L0, L1, _box((2, 2, 2), (0, 0, 0)))
+    attr = prim.CreateAttribute(schema.INTENSITY, T.Float)
+    attr.Set(1.0)
+    attr.Set(3.0, 5.0)
+    assert np.allclose(evaluate_sh(stage, [[0, 0, 0]], time=5)[0][0], 3 * L0, rtol=0, atol=1e-12)
+    assert np.allclose(evaluate_sh(stage, [[0, 0, 0]])[0][0], L0, rtol=0, atol=1e-12)
+
+
+def test_a_baked_prim_that_is_not_xformable_stays_where_it_was_baked(stage, tmp_path):
+    """A Scope has no transform of its own: its volume is where worldToLocal puts it."""
+    prim = _constant_volume(tmp_path, stage, "/V", L0, L1, _box((2, 2, 2), (10, 0, 0)))
+    prim.SetTypeName("Scope")
+    assert not prim.IsA(UsdGeom.Xformable)
+    got0, _ = evaluate_sh(stage, [[10.5, 0.5, -0.5], [0.0, 0.0, 0.0]])
+    assert np.allclose(got0[0], L0, rtol=0, atol=1e-12) and np.all(got0[1] == 0)
+
+
+def test_an_atlas_file_that_is_not_an_asset_is_named(stage, tmp_path):
+    prim = _constant_volume(tmp_path, stage, "/V", L0, L1, _box((2, 2, 2), (0, 0, 0)))
+    prim.RemoveProperty(schema.ATLAS_FILE)
+    prim.CreateAttribute(schema.ATLAS_FILE, T.String).Set(str(tmp_path / "atlas.exr"))
+    with pytest.raises(BakeError) as e:
+        evaluate_sh(stage, [[0, 0, 0]])
+    assert str(e.value) == f"/V: atlas file not found: {tmp_path / 'atlas.exr'}"
+
+
+# ---------------------------------------------------------------------------------------------
+# The no-bake warning, and the baked-shadow factors passed on to the point lights
+
+
+def test_nothing_baked_warns_once_with_the_layer_named_at_the_callers_line(stage):
+    import inspect
+    with pytest.warns(UserWarning) as record:
+        line = inspect.currentframe().f_lineno + 1
+        got = usdlightvol.evaluate(stage, [[0, 0, 0]], [0, 0, 1])
+    assert np.all(got == 0) and len(record) == 1
+    w = record[0]
+    # it names the caller of evaluate, not a line of the package; under mutmut each trampolined
+    # call adds two frames of mutmut's (so there it names one of those, still outside the package)
+    assert w.category is UserWarning and not w.filename.startswith(os.path.dirname(usdlightvol.__file__))
+    if "mutmut" not in w.filename:
+        assert (w.filename, w.lineno) == (__file__, line)
+    assert str(w.message) == (f"{stage.GetRootLayer().identifier}: no baked light volumes and no packed point "
+                              "lights: evaluate gives zeros (run usdlightvol.bake first)")
+
+
+def test_a_file_stage_is_named_by_its_real_path(tmp_path, monkeypatch):
+    """Opened by a relative path (the layer's identifier), the warning names the absolute one."""
+    monkeypatch.chdir(tmp_path)
+    created = Usd.Stage.CreateNew("s.usda")
+    created.GetRootLayer().Save()
+    with pytest.warns(UserWarning) as record:
+        evaluate_sh("s.usda", [[0, 0, 0]])
+    assert str(record[0].message).startswith(f"{tmp_path / 's.usda'}: no baked light volumes and no packed")
+
+
+def _packed(stage, path, slot):
+    """A packed point light (unit radiance, radius 0.1) at (0, 3, 0) with shadow slot `slot`."""
+    prim = stage.DefinePrim(path, "SphereLight")
+    prim.AddAppliedSchema(schema.POINT_LIGHT_VOLUME_API)
+    light = pointlights.PackedLight("point", np.array([0.0, 3.0, 0.0]), np.ones(3), 50.0, size=0.1,
+                                    path=path, baked_shadows=slot >= 0, shadow_slot=slot)
+    pointlights.author(stage.GetRootLayer(), light, path)
+    return light
+
+
+def _shadowed_volume(tmp_path, stage, mask):
+    """_constant_volume with a constant baked-shadow mask (4 channels, exact in half floats)."""
+    prim = _constant_volume(tmp_path, stage, "/V", L0, L1, _box((2, 2, 2), (0, 0, 0)))
+    sh = atlas.build([("/V", (2, 2, 2), np.tile(L0, (8, 1)), np.tile(L1, (8, 1, 1)))])
+    both, entries = shadowatlas.add_islands(sh, [((2, 2, 2), np.tile(mask, (8, 1)))])
+    atlas.write(str(tmp_path / "atlas.exr"), both)
+    prim.GetAttribute(schema.UVW_MIN).Set([tuple(e[0]) for e in both.entries[0]])
+    prim.GetAttribute(schema.UVW_SCALE).Set([tuple(e[1]) for e in both.entries[0]])
+    prim.CreateAttribute(shadowatlas.SHADOW_UVW_MIN, T.Float3).Set(Gf.Vec3f(*entries[0][0]))
+    prim.CreateAttribute(shadowatlas.SHADOW_UVW_SCALE, T.Float3).Set(Gf.Vec3f(*entries[0][1]))
+    return prim
+
+
+def test_a_volume_without_point_lights_does_not_warn(stage, tmp_path):
+    import warnings
+    _constant_volume(tmp_path, stage, "/V", L0, L1, _box((2, 2, 2), (0, 0, 0)))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert np.allclose(evaluate_sh(stage, [[0, 0, 0]])[0], L0)
+
+
+def test_point_lights_are_multiplied_by_their_baked_shadow_channel(stage, tmp_path):
+    """Inside the volume the light of slot 1 gets mask channel 1 (0.25), the unshadowed light
+    (slot -1) all of its light; outside every volume both are whole."""
+    _shadowed_volume(tmp_path, stage, [0.5, 0.25, 0.75, 0.125])
+    shadowed, free = _packed(stage, "/S", 1), _packed(stage, "/F", -1)
+    pts = np.array([[0.25, 0.0, -0.5], [5.0, 0.0, 0.0]])
+    s0, s1 = pointlights.evaluate_lights([shadowed], pts, dtype=np.float64)
+    f0, f1 = pointlights.evaluate_lights([free], pts, dtype=np.float64)
+    assert np.all(s0 > 0) and np.allclose(s0, f0)                 # the same light, one of them shadowed
+    got0, got1 = evaluate_sh(stage, pts)
+    factor = np.array([0.25, 1.0])
+    want0 = np.array([L0, np.zeros(3)]) + (factor[:, None] + 1.0) * s0
+    want1 = np.array([L1, np.zeros((3, 3))]) + (factor[:, None, None] + 1.0) * s1
+    assert np.allclose(got0, want0, rtol=1e-5, atol=0) and np.allclose(got1, want1, rtol=1e-5, atol=1e-12)

@@ -67,6 +67,19 @@ MODULES: dict[str, tuple[list[str], list[str] | None]] = {
     "lightsampler": (["tests/test_lightsampler.py", "tests/test_lightsampler_mutants.py",
                       "tests/test_kernels.py::test_light_bvh_kernels_match_numpy",
                       "--deselect", "tests/test_lightsampler.py::test_lamps_against_the_analytic_sum"], None),
+    # the code that landed after the bbe10ea run (per-cell pick tables, the probes' control
+    # variate, the rewritten PickTable): those functions only, with the many-lights tests that
+    # call them without a bake of the floor scenes
+    "lightsampler-new": (["tests/test_lightsampler.py", "tests/test_lightsampler_mutants.py", "tests/test_many_lights.py",
+                          "--deselect", "tests/test_lightsampler.py::test_lamps_against_the_analytic_sum",
+                          "--deselect", "tests/test_many_lights.py::test_lamps_over_a_floor_against_quadrature",
+                          "--deselect", "tests/test_many_lights.py::test_unshadowed_lamps_are_exact"],
+                         [f"usdlightvol.lightsampler.x{chr(0x1c1)}{c}{chr(0x1c1)}{f}__mutmut_*" for c, f in
+                          (("LightSet", "unoccluded"), ("LightSampler", "table"),
+                           ("LightSampler", "sample"), ("LightSampler", "pmf"), ("CellTables", "*"),
+                           ("_RowCache", "*"), ("PickTable", "*"))]
+                         + [f"usdlightvol.lightsampler.x_{f}__mutmut_*" for f in
+                            ("_cos_past", "cell_importance", "surface_cell_size")]),
     "lighthits": (["tests/test_lights.py::test_rays_see_every_light_they_cross_before_the_surface",
                    "tests/test_lighthits_mutants.py"], None),
 }
@@ -111,6 +124,7 @@ addopts = -m 'not slow'
 
 def run(module: str) -> dict:
     tests, patterns = MODULES[module]
+    source = module.partition("-")[0]          # "lightsampler-new": a subset of lightsampler.py
     work = ROOT / "build" / "mutate" / module
     work.mkdir(parents=True, exist_ok=True)
     for name in ("usdlightvol", "tests"):
@@ -123,7 +137,7 @@ def run(module: str) -> dict:
     # hangs end as "timeout", which is not a kill; so do sampling's dome / emitter / MIS tests, and
     # pointlights' tests read stages and run a thread pool)
     isolation = FORKSERVER if module in ("atlas", "evaluate", "validity", "sampling", "pointlights") else ""
-    (work / "setup.cfg").write_text(SETUP_CFG.format(module=module, isolation=isolation,
+    (work / "setup.cfg").write_text(SETUP_CFG.format(module=source, isolation=isolation,
                                                      tests="\n".join("    " + t for t in tests)))
     mutmut = [sys.executable, "-m", "mutmut"]
     env = dict(os.environ, PYTHONHASHSEED="0", OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1")
@@ -135,7 +149,7 @@ def run(module: str) -> dict:
     status: dict[str, str] = {}
     for line in out.splitlines():
         name, _, st = line.strip().rpartition(": ")
-        if name.startswith(f"usdlightvol.{module}."):
+        if name.startswith(f"usdlightvol.{source}."):
             if patterns and not any(fnmatch.fnmatch(name, p) for p in patterns):
                 continue
             status[name] = st

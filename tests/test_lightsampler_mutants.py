@@ -490,3 +490,104 @@ def test_finite_lights_only(mode):
     expect = np.array([ia, ib]) / (ia + ib)
     assert np.allclose(pmf, expect[idx], rtol=1e-12)
     assert np.bincount(idx, minlength=2) / 3000 == pytest.approx(expect, abs=0.03)
+
+
+# -- the per-cell tables, the probes' closed-form lights and the cell size (new since bbe10ea) --
+
+
+def test_unoccluded_of_point_lights_alone_and_at_the_receiver():
+    """No sphere in the set: the point lights are still known, I / d^2 along their direction;
+    a receiver at the light's position gets I / min_distance^2 and a unit axis."""
+    a = PointLight("/P", np.array([4.0, 2.0, 1.0]), position=np.array([3.0, 0.0, 0.0]), min_distance=0.01)
+    b = PointLight("/Q", np.ones(3), position=np.array([0.0, 0.0, 2.0]), min_distance=0.01)
+    known, value, axis = LightSet([a, b]).unoccluded(np.array([[0.0, 0.0, 0.0], [3.0, 0.0, 0.0]]))
+    assert known.all()
+    np.testing.assert_allclose(value[0], [a.radiance / 9.0, b.radiance / 4.0], rtol=1e-15)
+    np.testing.assert_allclose(axis[0], [[1.0, 0, 0], [0, 0, 1.0]], rtol=1e-15)
+    np.testing.assert_allclose(value[1, 0], a.radiance / 1e-4, rtol=1e-12)
+    assert np.linalg.norm(axis[1, 0]) == pytest.approx(1.0, abs=1e-15)
+
+
+def test_unoccluded_on_in_and_at_the_centre_of_a_sphere():
+    """Receivers on the sphere's surface (not outside), inside it and at its centre are not
+    known and give finite values and axes (control() weighs them by 0, which a NaN would spoil)."""
+    s = SphereLight("/S", np.array([1.0, 2.0, 3.0]), centre=np.zeros(3), radius=0.5)
+    pts = np.array([[0.5, 0.0, 0.0], [0.2, 0.1, 0.0], [0.0, 0.0, 0.0], [2.0, 0.0, 0.0]])
+    known, value, axis = LightSet([s]).unoccluded(pts)
+    assert known[:, 0].tolist() == [False, False, False, True]
+    assert np.all(np.isfinite(value)) and np.all(np.isfinite(axis))
+    np.testing.assert_array_equal(axis[2, 0], np.zeros(3))
+    omc = 1.0 - np.sqrt(1.0 - 0.25 / 4.0)
+    np.testing.assert_allclose(value[3, 0], s.radiance * 2 * np.pi * omc, rtol=1e-12)
+
+
+def test_probe_table_without_a_lightset_has_no_control(mode):
+    lights = [SphereLight("/S", np.ones(3), centre=np.array([1.0, 0, 0]), radius=0.2),
+              PointLight("/P", np.ones(3), position=np.array([0, 2.0, 0]), min_distance=0.01)]
+    t = LightSampler(lights).table(np.zeros((2, 3)))
+    assert not t.known.any()
+    np.testing.assert_array_equal(t.control(np.ones(2, bool)), np.zeros((2, 12)))
+
+
+def test_probe_table_leaves_a_light_the_sampler_does_not_sample(mode):
+    """A sphere with light_sampled False has probability 0 in the probe table and is not
+    known, even though its unoccluded value is known in closed form; the other two lights
+    share by their values."""
+    a = SphereLight("/A", np.ones(3), centre=np.array([1.0, 0, 0]), radius=0.2)
+    off = SphereLight("/Off", np.full(3, 5.0), centre=np.array([0, 1.0, 0]), radius=0.2)
+    off.light_sampled = False
+    c = PointLight("/C", np.full(3, 2.0), position=np.array([0, 0, 2.0]), min_distance=0.01)
+    lights = [a, off, c]
+    t = LightSampler(lights).table(np.zeros((1, 3)), LightSet(lights))
+    assert t.table[0, 1] == 0.0 and t.known[0].tolist() == [True, False, True]
+    va = 3 * 2 * np.pi * (1 - np.sqrt(1 - 0.04))
+    vc = 3 * 2.0 / 4.0
+    np.testing.assert_allclose(t.table[0], [va / (va + vc), 0.0, vc / (va + vc)], rtol=1e-12)
+
+
+def test_cell_behind_a_rect_whose_plane_holds_its_face():
+    """A cell whose top face lies in a one-sided rect's plane, below its emitting side: every
+    corner is behind or on the plane, so the rect lights nothing there (importance exactly 0);
+    a cell a little higher is lit."""
+    from usdlightvol import lightsampler
+    for fn in ([kernels.cell_importance] if kernels.COMPILED else []) + [lightsampler.cell_importance]:
+        args = (np.array([[0.0, -0.5, 0.0], [0.0, -0.4, 0.0]]), np.array([2, 2]), 1.0, np.zeros((1, 3)),
+                np.array([0.1]), np.array([1.0]), np.array([[0.0, 1.0, 0.0]]), np.array([True]),
+                lightsampler.CELL_EPS, lightsampler.CELL_AXIS_SHARE)
+        imp = fn(*args)[:, 0]
+        assert imp[0] == 0.0 and imp[1] > 0.0
+
+
+def _floor():
+    from usdlightvol.trace import Tracer
+    return Tracer(np.array([[-50, 0, -50], [50, 0, -50], [50, 0, 50], [-50, 0, 50]], float),
+                  np.array([[0, 2, 1], [0, 3, 2]]))
+
+
+def _lamps(n, height, spacing=0.1, per_row=4, radius=0.01):
+    return [SphereLight(f"/S{i}", np.ones(3), centre=np.array([i % per_row * spacing, height, i // per_row * spacing]),
+                        radius=radius) for i in range(n)]
+
+
+def test_surface_cell_size_counts_and_bounds():
+    """16 to 2048 sampled lights, two finite ones among sampled suns, no tracer; lamps 0.5 over
+    the floor (gaps below 1: 0.5 - r down, 0.5 sqrt 3 - r on four diagonals, the median the
+    latter); lamps touching the floor (no gap beyond the radius: None); lamps spread 20 m
+    along x, where the cell is CELL_MIN_FRACTION of the lights' bounds' diagonal."""
+    from usdlightvol import lightsampler
+    from usdlightvol.lightsampler import surface_cell_size
+    floor = _floor()
+    high = lightsampler.CELL_FRACTION * (2 * np.sqrt(3) - 0.01)
+    assert surface_cell_size(_lamps(16, 2.0), None) is None
+    suns = [DistantLight(f"/Sun{i}", np.ones(3), direction=np.array([0, 1.0, 0]), angle=0.0) for i in range(14)]
+    assert surface_cell_size(_lamps(2, 2.0) + suns, floor) == pytest.approx(high, rel=1e-6)
+    assert surface_cell_size(_lamps(15, 2.0) + suns[:1], floor) == pytest.approx(high, rel=1e-6)
+    most = lightsampler.CELL_TABLE_MAX_LIGHTS
+    assert surface_cell_size(_lamps(most, 2.0, 0.002, 64), floor) == pytest.approx(high, rel=1e-6)
+    assert surface_cell_size(_lamps(most + 1, 2.0, 0.002, 64), floor) is None
+    low = surface_cell_size(_lamps(16, 0.5), floor)
+    assert low == pytest.approx(lightsampler.CELL_FRACTION * (0.5 * np.sqrt(3) - 0.01), rel=1e-6)
+    assert surface_cell_size(_lamps(16, 0.005), floor) is None
+    spread = _lamps(16, 0.5, 20.0 / 15, 16)
+    assert surface_cell_size(spread, floor) == pytest.approx(
+        lightsampler.CELL_MIN_FRACTION * np.linalg.norm([20.02, 0.02, 0.02]), rel=1e-9)

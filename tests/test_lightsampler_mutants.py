@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from usdlightvol import kernels
+from usdlightvol import kernels, lightsampler
 from usdlightvol.lights import AreaLight, DistantLight, DomeLight, PointLight, SphereLight
 from usdlightvol.lightsampler import LightSampler, LightSet, PickTable
 
@@ -549,7 +549,6 @@ def test_cell_behind_a_rect_whose_plane_holds_its_face():
     """A cell whose top face lies in a one-sided rect's plane, below its emitting side: every
     corner is behind or on the plane, so the rect lights nothing there (importance exactly 0);
     a cell a little higher is lit."""
-    from usdlightvol import lightsampler
     for fn in ([kernels.cell_importance] if kernels.COMPILED else []) + [lightsampler.cell_importance]:
         args = (np.array([[0.0, -0.5, 0.0], [0.0, -0.4, 0.0]]), np.array([2, 2]), 1.0, np.zeros((1, 3)),
                 np.array([0.1]), np.array([1.0]), np.array([[0.0, 1.0, 0.0]]), np.array([True]),
@@ -574,7 +573,6 @@ def test_surface_cell_size_counts_and_bounds():
     the floor (gaps below 1: 0.5 - r down, 0.5 sqrt 3 - r on four diagonals, the median the
     latter); lamps touching the floor (no gap beyond the radius: None); lamps spread 20 m
     along x, where the cell is CELL_MIN_FRACTION of the lights' bounds' diagonal."""
-    from usdlightvol import lightsampler
     from usdlightvol.lightsampler import surface_cell_size
     floor = _floor()
     high = lightsampler.CELL_FRACTION * (2 * np.sqrt(3) - 0.01)
@@ -591,3 +589,80 @@ def test_surface_cell_size_counts_and_bounds():
     spread = _lamps(16, 0.5, 20.0 / 15, 16)
     assert surface_cell_size(spread, floor) == pytest.approx(
         lightsampler.CELL_MIN_FRACTION * np.linalg.norm([20.02, 0.02, 0.02]), rel=1e-9)
+
+
+H = 0.5                                        # the cell edge of the stacked-lamp tests
+
+
+def _stack(centre, n=16):
+    """n equal small spheres straight above a cell's centre, 1 to 8.5 m up: each light's cell
+    importance is W / (d^2 + 3/4 h^2 + r^2) (both cosine bounds 1)."""
+    return [SphereLight(f"/S{i}", np.ones(3), centre=np.asarray(centre) + np.array([0.0, 1.0 + 0.5 * i, 0.0]),
+                        radius=0.01) for i in range(n)]
+
+
+@pytest.mark.parametrize("p, centre", [((0.3, 0.1, -0.2), (0.25, 0.25, -0.25)),
+                                       ((-1.3, 2.7, 3.6), (-1.25, 2.75, 3.75))])
+def test_cell_row_is_the_importance_at_the_cells_centre(mode, p, centre):
+    """A surface point's row: its cell (floor(p / h) + 1/2) h and its normal's bin (+Y for a
+    tilted normal whose largest component is +Y) give every light W / (d^2 + 3/4 h^2 + r^2)
+    for its height d above the cell's centre, normalised."""
+    lights = _stack(centre)
+    sampler = LightSampler(lights, cell_size=H)
+    assert sampler.cells is not None
+    nrm = np.array([0.1, 0.9, 0.2]) / np.linalg.norm([0.1, 0.9, 0.2])
+    d = 1.0 + 0.5 * np.arange(16)
+    expect = 1.0 / (d * d + 0.75 * H * H + 1e-4)
+    expect /= expect.sum()
+    pp, nn = np.tile(p, (16, 1)), np.tile(nrm, (16, 1))
+    np.testing.assert_allclose(sampler.pmf(pp, np.arange(16), nn), expect, rtol=1e-12)
+    idx, pmf = sampler.sample(pp, (np.arange(16) + 0.5) / 16, nn)
+    np.testing.assert_allclose(pmf, expect[idx], rtol=1e-12)
+    far = lightsampler.CELL_RANGE * H              # |floor(x / h)| below CELL_RANGE is covered
+    pts = np.array([[-far, 0, 0], [far - 0.5 * H, 0, 0], [far, 0, 0], [0, -far + H, 0], [0, 0, -far + 0.5 * H]])
+    assert sampler.cells.covers(pts).tolist() == [False, True, False, True, False]
+
+
+def test_cell_rows_are_built_once_and_the_cache_kept_to_its_bytes(mode, monkeypatch):
+    """Rows are built once per cell (asking again adds none); with room for exactly 40 rows
+    (3 L + 2 values of 8 bytes each) the 40th cell still fits and the 41st starts the cache
+    again."""
+    lights = _stack((0.25, 0.25, 0.25))
+    monkeypatch.setattr(lightsampler, "CELL_CACHE_BYTES", 40 * (3 * 16 + 2) * 8)
+    sampler = LightSampler(lights, cell_size=H)
+    p = np.stack([(np.arange(41) + 0.5) * H, np.full(41, 0.25), np.full(41, 0.25)], axis=1)
+    nrm = np.tile([0.0, 1.0, 0.0], (41, 1))
+    u = np.full(41, 0.5)
+    cache = sampler.cells._caches[kernels.active()]
+    sampler.sample(p[:39], u[:39], nrm[:39])
+    assert cache.count == 39
+    sampler.sample(p[:39], u[:39], nrm[:39])
+    sampler.pmf(p[:39], np.zeros(39, np.int64), nrm[:39])
+    assert cache.count == 39
+    sampler.sample(p[39:40], u[39:40], nrm[39:40])
+    assert cache.count == 40
+    sampler.sample(p[40:41], u[40:41], nrm[40:41])
+    assert cache.count == 1
+
+
+def test_pick_table_known_only_where_it_picks(mode):
+    """known is kept only for lights with a probability (a known light never picked must not
+    claim ALONE_PMF nor add to control()); a table without them has a (V, L) bool known all
+    False, and control() of one made from rows is 0."""
+    value = np.arange(1.0, 10.0).reshape(1, 3, 3)
+    axis = np.tile(np.array([0.0, 0.6, 0.8]), (1, 3, 1))
+    t = PickTable(np.array([[1.0, 0.0, 2.0]]), known=np.array([[True, True, False]]), value=value, axis=axis)
+    assert t.known.tolist() == [[True, False, False]]
+    np.testing.assert_array_equal(t.pmf(np.zeros(3, np.int64), np.arange(3)), [lightsampler.ALONE_PMF, 0.0, 2 / 3])
+    np.testing.assert_allclose(t.control(np.ones(3, bool))[0],
+                               np.concatenate([value[0, 0], np.outer(value[0, 0], axis[0, 0]).ravel()]), rtol=1e-15)
+    plain = PickTable(np.array([[1.0, 3.0], [0.0, 0.0]]))
+    rows = PickTable.from_rows(plain.table, plain._cdf, plain.order)
+    for t in (plain, rows):
+        assert t.known.dtype == bool and t.known.shape == (2, 2) and not t.known.any()
+        np.testing.assert_array_equal(t.control(np.ones(2, bool)), np.zeros((2, 12)))
+
+
+def test_pick_table_of_one_light_gives_an_index_per_row(mode):
+    idx, pmf = PickTable(np.ones((3, 1))).sample(np.array([0, 1, 2, 2]), np.array([0.0, 0.3, 0.6, 0.99]))
+    assert idx.shape == (4,) and idx.tolist() == [0, 0, 0, 0] and pmf.tolist() == [1.0] * 4

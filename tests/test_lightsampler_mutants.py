@@ -595,10 +595,12 @@ H = 0.5                                        # the cell edge of the stacked-la
 
 
 def _stack(centre, n=16):
-    """n equal small spheres straight above a cell's centre, 1 to 8.5 m up: each light's cell
-    importance is W / (d^2 + 3/4 h^2 + r^2) (both cosine bounds 1)."""
+    """n equal small spheres straight above a cell's centre, 1 to 8.5 m up, and one 2 m below:
+    for the +Y bin each light above has cell importance W / (d^2 + 3/4 h^2 + r^2) (both cosine
+    bounds 1), the one below CELL_EPS times that (both bounds 0)."""
     return [SphereLight(f"/S{i}", np.ones(3), centre=np.asarray(centre) + np.array([0.0, 1.0 + 0.5 * i, 0.0]),
-                        radius=0.01) for i in range(n)]
+                        radius=0.01) for i in range(n)] + \
+        [SphereLight("/Below", np.ones(3), centre=np.asarray(centre) - np.array([0.0, 2.0, 0.0]), radius=0.01)]
 
 
 @pytest.mark.parametrize("p, centre", [((0.3, 0.1, -0.2), (0.25, 0.25, -0.25)),
@@ -611,12 +613,13 @@ def test_cell_row_is_the_importance_at_the_cells_centre(mode, p, centre):
     sampler = LightSampler(lights, cell_size=H)
     assert sampler.cells is not None
     nrm = np.array([0.1, 0.9, 0.2]) / np.linalg.norm([0.1, 0.9, 0.2])
-    d = 1.0 + 0.5 * np.arange(16)
+    d = np.append(1.0 + 0.5 * np.arange(16), 2.0)
     expect = 1.0 / (d * d + 0.75 * H * H + 1e-4)
+    expect[16] *= lightsampler.CELL_EPS
     expect /= expect.sum()
-    pp, nn = np.tile(p, (16, 1)), np.tile(nrm, (16, 1))
-    np.testing.assert_allclose(sampler.pmf(pp, np.arange(16), nn), expect, rtol=1e-12)
-    idx, pmf = sampler.sample(pp, (np.arange(16) + 0.5) / 16, nn)
+    pp, nn = np.tile(p, (17, 1)), np.tile(nrm, (17, 1))
+    np.testing.assert_allclose(sampler.pmf(pp, np.arange(17), nn), expect, rtol=1e-12)
+    idx, pmf = sampler.sample(pp, (np.arange(17) + 0.5) / 17, nn)
     np.testing.assert_allclose(pmf, expect[idx], rtol=1e-12)
     far = lightsampler.CELL_RANGE * H              # |floor(x / h)| below CELL_RANGE is covered
     pts = np.array([[-far, 0, 0], [far - 0.5 * H, 0, 0], [far, 0, 0], [0, -far + H, 0], [0, 0, -far + 0.5 * H]])
@@ -628,11 +631,15 @@ def test_cell_rows_are_built_once_and_the_cache_kept_to_its_bytes(mode, monkeypa
     (3 L + 2 values of 8 bytes each) the 40th cell still fits and the 41st starts the cache
     again."""
     lights = _stack((0.25, 0.25, 0.25))
-    monkeypatch.setattr(lightsampler, "CELL_CACHE_BYTES", 40 * (3 * 16 + 2) * 8)
-    sampler = LightSampler(lights, cell_size=H)
     p = np.stack([(np.arange(41) + 0.5) * H, np.full(41, 0.25), np.full(41, 0.25)], axis=1)
     nrm = np.tile([0.0, 1.0, 0.0], (41, 1))
     u = np.full(41, 0.5)
+    roomy = LightSampler(lights, cell_size=H)
+    for _ in range(2):
+        roomy.sample(p, u, nrm)
+        assert roomy.cells._caches[kernels.active()].count == 41
+    monkeypatch.setattr(lightsampler, "CELL_CACHE_BYTES", 40 * (3 * 17 + 2) * 8)
+    sampler = LightSampler(lights, cell_size=H)
     cache = sampler.cells._caches[kernels.active()]
     sampler.sample(p[:39], u[:39], nrm[:39])
     assert cache.count == 39

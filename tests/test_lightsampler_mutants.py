@@ -673,3 +673,20 @@ def test_pick_table_known_only_where_it_picks(mode):
 def test_pick_table_of_one_light_gives_an_index_per_row(mode):
     idx, pmf = PickTable(np.ones((3, 1))).sample(np.array([0, 1, 2, 2]), np.array([0.0, 0.3, 0.6, 0.99]))
     assert idx.shape == (4,) and idx.tolist() == [0, 0, 0, 0] and pmf.tolist() == [1.0] * 4
+
+
+def test_points_in_and_beyond_the_cells_sample_each_their_own_way(mode):
+    """A batch mixing covered points and one beyond CELL_RANGE cells: the covered ones pick as
+    the cell tables alone do, the far one as the tree alone does (same u), indices int64."""
+    lights = _stack((0.25, 0.25, 0.25))
+    cells, tree = LightSampler(lights, cell_size=H), LightSampler(lights)
+    far = lightsampler.CELL_RANGE * H + 1.0
+    p = np.array([[0.3, 0.1, 0.2], [far, 3.0, 0.0], [-0.4, 0.2, 0.1]])
+    nrm = np.tile([0.0, 1.0, 0.0], (3, 1))
+    u = np.array([0.3, 0.7, 0.95])
+    idx, pmf = cells.sample(p, u, nrm)
+    assert idx.dtype == np.int64
+    ci, cp = cells.cells.sample(p[[0, 2]], u[[0, 2]], nrm[[0, 2]])
+    ti, tp = tree.sample(p[1:2], u[1:2], nrm[1:2])
+    assert idx.tolist() == [ci[0], ti[0], ci[1]]
+    np.testing.assert_array_equal(pmf, [cp[0], tp[0], cp[1]])

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from usdlightvol import kernels
+from usdlightvol import kernels, lightsampler
 from usdlightvol.lights import AreaLight, DistantLight, DomeLight, PointLight, SphereLight
 from usdlightvol.lightsampler import LightSampler, LightSet, PickTable
 
@@ -490,3 +490,203 @@ def test_finite_lights_only(mode):
     expect = np.array([ia, ib]) / (ia + ib)
     assert np.allclose(pmf, expect[idx], rtol=1e-12)
     assert np.bincount(idx, minlength=2) / 3000 == pytest.approx(expect, abs=0.03)
+
+
+# -- the per-cell tables, the probes' closed-form lights and the cell size (new since bbe10ea) --
+
+
+def test_unoccluded_of_point_lights_alone_and_at_the_receiver():
+    """No sphere in the set: the point lights are still known, I / d^2 along their direction;
+    a receiver at the light's position gets I / min_distance^2 and a unit axis."""
+    a = PointLight("/P", np.array([4.0, 2.0, 1.0]), position=np.array([3.0, 0.0, 0.0]), min_distance=0.01)
+    b = PointLight("/Q", np.ones(3), position=np.array([0.0, 0.0, 2.0]), min_distance=0.01)
+    known, value, axis = LightSet([a, b]).unoccluded(np.array([[0.0, 0.0, 0.0], [3.0, 0.0, 0.0]]))
+    assert known.all()
+    np.testing.assert_allclose(value[0], [a.radiance / 9.0, b.radiance / 4.0], rtol=1e-15)
+    np.testing.assert_allclose(axis[0], [[1.0, 0, 0], [0, 0, 1.0]], rtol=1e-15)
+    np.testing.assert_allclose(value[1, 0], a.radiance / 1e-4, rtol=1e-12)
+    assert np.linalg.norm(axis[1, 0]) == pytest.approx(1.0, abs=1e-15)
+
+
+def test_unoccluded_on_in_and_at_the_centre_of_a_sphere():
+    """Receivers on the sphere's surface (not outside), inside it and at its centre are not
+    known and give finite values and axes (control() weighs them by 0, which a NaN would spoil)."""
+    s = SphereLight("/S", np.array([1.0, 2.0, 3.0]), centre=np.zeros(3), radius=0.5)
+    pts = np.array([[0.5, 0.0, 0.0], [0.2, 0.1, 0.0], [0.0, 0.0, 0.0], [2.0, 0.0, 0.0]])
+    known, value, axis = LightSet([s]).unoccluded(pts)
+    assert known[:, 0].tolist() == [False, False, False, True]
+    assert np.all(np.isfinite(value)) and np.all(np.isfinite(axis))
+    np.testing.assert_array_equal(axis[2, 0], np.zeros(3))
+    omc = 1.0 - np.sqrt(1.0 - 0.25 / 4.0)
+    np.testing.assert_allclose(value[3, 0], s.radiance * 2 * np.pi * omc, rtol=1e-12)
+
+
+def test_probe_table_without_a_lightset_has_no_control(mode):
+    lights = [SphereLight("/S", np.ones(3), centre=np.array([1.0, 0, 0]), radius=0.2),
+              PointLight("/P", np.ones(3), position=np.array([0, 2.0, 0]), min_distance=0.01)]
+    t = LightSampler(lights).table(np.zeros((2, 3)))
+    assert not t.known.any()
+    np.testing.assert_array_equal(t.control(np.ones(2, bool)), np.zeros((2, 12)))
+
+
+def test_probe_table_leaves_a_light_the_sampler_does_not_sample(mode):
+    """A sphere with light_sampled False has probability 0 in the probe table and is not
+    known, even though its unoccluded value is known in closed form; the other two lights
+    share by their values."""
+    a = SphereLight("/A", np.ones(3), centre=np.array([1.0, 0, 0]), radius=0.2)
+    off = SphereLight("/Off", np.full(3, 5.0), centre=np.array([0, 1.0, 0]), radius=0.2)
+    off.light_sampled = False
+    c = PointLight("/C", np.full(3, 2.0), position=np.array([0, 0, 2.0]), min_distance=0.01)
+    lights = [a, off, c]
+    t = LightSampler(lights).table(np.zeros((1, 3)), LightSet(lights))
+    assert t.table[0, 1] == 0.0 and t.known[0].tolist() == [True, False, True]
+    va = 3 * 2 * np.pi * (1 - np.sqrt(1 - 0.04))
+    vc = 3 * 2.0 / 4.0
+    np.testing.assert_allclose(t.table[0], [va / (va + vc), 0.0, vc / (va + vc)], rtol=1e-12)
+
+
+def test_cell_behind_a_rect_whose_plane_holds_its_face():
+    """A cell whose top face lies in a one-sided rect's plane, below its emitting side: every
+    corner is behind or on the plane, so the rect lights nothing there (importance exactly 0);
+    a cell a little higher is lit."""
+    for fn in ([kernels.cell_importance] if kernels.COMPILED else []) + [lightsampler.cell_importance]:
+        args = (np.array([[0.0, -0.5, 0.0], [0.0, -0.4, 0.0]]), np.array([2, 2]), 1.0, np.zeros((1, 3)),
+                np.array([0.1]), np.array([1.0]), np.array([[0.0, 1.0, 0.0]]), np.array([True]),
+                lightsampler.CELL_EPS, lightsampler.CELL_AXIS_SHARE)
+        imp = fn(*args)[:, 0]
+        assert imp[0] == 0.0 and imp[1] > 0.0
+
+
+def _floor():
+    from usdlightvol.trace import Tracer
+    return Tracer(np.array([[-50, 0, -50], [50, 0, -50], [50, 0, 50], [-50, 0, 50]], float),
+                  np.array([[0, 2, 1], [0, 3, 2]]))
+
+
+def _lamps(n, height, spacing=0.1, per_row=4, radius=0.01):
+    return [SphereLight(f"/S{i}", np.ones(3), centre=np.array([i % per_row * spacing, height, i // per_row * spacing]),
+                        radius=radius) for i in range(n)]
+
+
+def test_surface_cell_size_counts_and_bounds():
+    """16 to 2048 sampled lights, two finite ones among sampled suns, no tracer; lamps 0.5 over
+    the floor (gaps below 1: 0.5 - r down, 0.5 sqrt 3 - r on four diagonals, the median the
+    latter); lamps touching the floor (no gap beyond the radius: None); lamps spread 20 m
+    along x, where the cell is CELL_MIN_FRACTION of the lights' bounds' diagonal."""
+    from usdlightvol.lightsampler import surface_cell_size
+    floor = _floor()
+    high = lightsampler.CELL_FRACTION * (2 * np.sqrt(3) - 0.01)
+    assert surface_cell_size(_lamps(16, 2.0), None) is None
+    suns = [DistantLight(f"/Sun{i}", np.ones(3), direction=np.array([0, 1.0, 0]), angle=0.0) for i in range(14)]
+    assert surface_cell_size(_lamps(2, 2.0) + suns, floor) == pytest.approx(high, rel=1e-6)
+    assert surface_cell_size(_lamps(15, 2.0) + suns[:1], floor) == pytest.approx(high, rel=1e-6)
+    most = lightsampler.CELL_TABLE_MAX_LIGHTS
+    assert surface_cell_size(_lamps(most, 2.0, 0.002, 64), floor) == pytest.approx(high, rel=1e-6)
+    assert surface_cell_size(_lamps(most + 1, 2.0, 0.002, 64), floor) is None
+    low = surface_cell_size(_lamps(16, 0.5), floor)
+    assert low == pytest.approx(lightsampler.CELL_FRACTION * (0.5 * np.sqrt(3) - 0.01), rel=1e-6)
+    assert surface_cell_size(_lamps(16, 0.005), floor) is None
+    spread = _lamps(16, 0.5, 20.0 / 15, 16)
+    assert surface_cell_size(spread, floor) == pytest.approx(
+        lightsampler.CELL_MIN_FRACTION * np.linalg.norm([20.02, 0.02, 0.02]), rel=1e-9)
+
+
+H = 0.5                                        # the cell edge of the stacked-lamp tests
+
+
+def _stack(centre, n=16):
+    """n equal small spheres straight above a cell's centre, 1 to 8.5 m up, and one 2 m below:
+    for the +Y bin each light above has cell importance W / (d^2 + 3/4 h^2 + r^2) (both cosine
+    bounds 1), the one below CELL_EPS times that (both bounds 0)."""
+    return [SphereLight(f"/S{i}", np.ones(3), centre=np.asarray(centre) + np.array([0.0, 1.0 + 0.5 * i, 0.0]),
+                        radius=0.01) for i in range(n)] + \
+        [SphereLight("/Below", np.ones(3), centre=np.asarray(centre) - np.array([0.0, 2.0, 0.0]), radius=0.01)]
+
+
+@pytest.mark.parametrize("p, centre", [((0.3, 0.1, -0.2), (0.25, 0.25, -0.25)),
+                                       ((-1.3, 2.7, 3.6), (-1.25, 2.75, 3.75))])
+def test_cell_row_is_the_importance_at_the_cells_centre(mode, p, centre):
+    """A surface point's row: its cell (floor(p / h) + 1/2) h and its normal's bin (+Y for a
+    tilted normal whose largest component is +Y) give every light W / (d^2 + 3/4 h^2 + r^2)
+    for its height d above the cell's centre, normalised."""
+    lights = _stack(centre)
+    sampler = LightSampler(lights, cell_size=H)
+    assert sampler.cells is not None
+    nrm = np.array([0.1, 0.9, 0.2]) / np.linalg.norm([0.1, 0.9, 0.2])
+    d = np.append(1.0 + 0.5 * np.arange(16), 2.0)
+    expect = 1.0 / (d * d + 0.75 * H * H + 1e-4)
+    expect[16] *= lightsampler.CELL_EPS
+    expect /= expect.sum()
+    pp, nn = np.tile(p, (17, 1)), np.tile(nrm, (17, 1))
+    np.testing.assert_allclose(sampler.pmf(pp, np.arange(17), nn), expect, rtol=1e-12)
+    idx, pmf = sampler.sample(pp, (np.arange(17) + 0.5) / 17, nn)
+    np.testing.assert_allclose(pmf, expect[idx], rtol=1e-12)
+    far = lightsampler.CELL_RANGE * H              # |floor(x / h)| below CELL_RANGE is covered
+    pts = np.array([[-far, 0, 0], [far - 0.5 * H, 0, 0], [far, 0, 0], [0, -far + H, 0], [0, 0, -far + 0.5 * H]])
+    assert sampler.cells.covers(pts).tolist() == [False, True, False, True, False]
+
+
+def test_cell_rows_are_built_once_and_the_cache_kept_to_its_bytes(mode, monkeypatch):
+    """Rows are built once per cell (asking again adds none); with room for exactly 40 rows
+    (3 L + 2 values of 8 bytes each) the 40th cell still fits and the 41st starts the cache
+    again."""
+    lights = _stack((0.25, 0.25, 0.25))
+    p = np.stack([(np.arange(41) + 0.5) * H, np.full(41, 0.25), np.full(41, 0.25)], axis=1)
+    nrm = np.tile([0.0, 1.0, 0.0], (41, 1))
+    u = np.full(41, 0.5)
+    roomy = LightSampler(lights, cell_size=H)
+    for _ in range(2):
+        roomy.sample(p, u, nrm)
+        assert roomy.cells._caches[kernels.active()].count == 41
+    monkeypatch.setattr(lightsampler, "CELL_CACHE_BYTES", 40 * (3 * 17 + 2) * 8)
+    sampler = LightSampler(lights, cell_size=H)
+    cache = sampler.cells._caches[kernels.active()]
+    sampler.sample(p[:39], u[:39], nrm[:39])
+    assert cache.count == 39
+    sampler.sample(p[:39], u[:39], nrm[:39])
+    sampler.pmf(p[:39], np.zeros(39, np.int64), nrm[:39])
+    assert cache.count == 39
+    sampler.sample(p[39:40], u[39:40], nrm[39:40])
+    assert cache.count == 40
+    sampler.sample(p[40:41], u[40:41], nrm[40:41])
+    assert cache.count == 1
+
+
+def test_pick_table_known_only_where_it_picks(mode):
+    """known is kept only for lights with a probability (a known light never picked must not
+    claim ALONE_PMF nor add to control()); a table without them has a (V, L) bool known all
+    False, and control() of one made from rows is 0."""
+    value = np.arange(1.0, 10.0).reshape(1, 3, 3)
+    axis = np.tile(np.array([0.0, 0.6, 0.8]), (1, 3, 1))
+    t = PickTable(np.array([[1.0, 0.0, 2.0]]), known=np.array([[True, True, False]]), value=value, axis=axis)
+    assert t.known.tolist() == [[True, False, False]]
+    np.testing.assert_array_equal(t.pmf(np.zeros(3, np.int64), np.arange(3)), [lightsampler.ALONE_PMF, 0.0, 2 / 3])
+    np.testing.assert_allclose(t.control(np.ones(3, bool))[0],
+                               np.concatenate([value[0, 0], np.outer(value[0, 0], axis[0, 0]).ravel()]), rtol=1e-15)
+    plain = PickTable(np.array([[1.0, 3.0], [0.0, 0.0]]))
+    rows = PickTable.from_rows(plain.table, plain._cdf, plain.order)
+    for t in (plain, rows):
+        assert t.known.dtype == bool and t.known.shape == (2, 2) and not t.known.any()
+        np.testing.assert_array_equal(t.control(np.ones(2, bool)), np.zeros((2, 12)))
+
+
+def test_pick_table_of_one_light_gives_an_index_per_row(mode):
+    idx, pmf = PickTable(np.ones((3, 1))).sample(np.array([0, 1, 2, 2]), np.array([0.0, 0.3, 0.6, 0.99]))
+    assert idx.shape == (4,) and idx.tolist() == [0, 0, 0, 0] and pmf.tolist() == [1.0] * 4
+
+
+def test_points_in_and_beyond_the_cells_sample_each_their_own_way(mode):
+    """A batch mixing covered points and one beyond CELL_RANGE cells: the covered ones pick as
+    the cell tables alone do, the far one as the tree alone does (same u), indices int64."""
+    lights = _stack((0.25, 0.25, 0.25))
+    cells, tree = LightSampler(lights, cell_size=H), LightSampler(lights)
+    far = lightsampler.CELL_RANGE * H + 1.0
+    p = np.array([[0.3, 0.1, 0.2], [far, 3.0, 0.0], [-0.4, 0.2, 0.1]])
+    nrm = np.tile([0.0, 1.0, 0.0], (3, 1))
+    u = np.array([0.3, 0.7, 0.95])
+    idx, pmf = cells.sample(p, u, nrm)
+    assert idx.dtype == np.int64
+    ci, cp = cells.cells.sample(p[[0, 2]], u[[0, 2]], nrm[[0, 2]])
+    ti, tp = tree.sample(p[1:2], u[1:2], nrm[1:2])
+    assert idx.tolist() == [ci[0], ti[0], ci[1]]
+    np.testing.assert_array_equal(pmf, [cp[0], tp[0], cp[1]])

@@ -303,3 +303,91 @@ def test_authored_ranges_below_one_and_a_non_finite_cutoff():
     with pytest.raises(BakeError) as e:
         pack(prim)
     assert str(e.value) == f"/Light: {schema.PLV_CUTOFF} is not finite (nan)"
+
+
+# ---------------------------------------------------------------------------------------------
+# evaluate_lights' inputs and the per-light shadow factor
+
+
+def _mixed_lights():
+    """Lights of every model in one list, with a black and a range-0 light between them (those
+    are skipped, so each model's lights are not the list's consecutive columns)."""
+    from usdlightvol.pointlights import PackedLight
+    base = PackedLight("point", np.array([0.3, -0.2, 0.1]), np.array([2.0, 1.0, 0.5]), 6.0, size=0.2)
+    rect = pack(make_light("rect", translate=(0.5, 1.0, 0.0), rotate=(30.0, 40.0, 10.0), width=1.5, height=1.0,
+                           light_range=8.0, path="/R"))
+    return [_with(base, colour=np.zeros(3)),                                   # black: skipped
+            pack(make_light("spot", translate=(-1.0, 0.5, 0.2), rotate=(30.0, 40.0, 10.0), light_range=7.0,
+                            path="/S")),
+            base,
+            _with(base, range=0.0, position=np.array([1.0, 1.0, 1.0])),        # range 0: skipped
+            rect,
+            pack(make_light("disk", translate=(-0.5, -1.0, 0.5), rotate=(-50.0, 10.0, 70.0), light_range=6.0,
+                            path="/D")),
+            _with(base, position=np.array([-2.0, 1.0, -1.0]), colour=np.array([0.5, 1.0, 2.0]))]
+
+
+def test_shadow_factors_scale_each_light_at_each_point():
+    """shadow[:, j] multiplies light j's L0 and L1 point by point: the sum of the lights alone
+    weighted by their columns, for more points than one chunk (Morton-ordered, two threads)."""
+    lights = _mixed_lights()
+    rng = np.random.default_rng(5)
+    n = 8192 + 700
+    pts = rng.uniform(-4, 4, size=(n, 3))
+    f = rng.uniform(0.0, 1.0, size=(n, len(lights)))
+    f[rng.uniform(size=f.shape) < 0.2] = 0.0
+    want0, want1 = np.zeros((n, 3)), np.zeros((n, 3, 3))
+    for j, light in enumerate(lights):
+        a0, a1 = evaluate_lights([light], pts, dtype=np.float64, threads=1)
+        want0 += f[:, j, None] * a0
+        want1 += f[:, j, None, None] * a1
+        assert j in (0, 3) or np.count_nonzero(a0[:, 0]) > 100
+    for threads in (1, 2):
+        got0, got1 = evaluate_lights(lights, pts, dtype=np.float64, shadow=f, threads=threads)
+        assert np.allclose(got0, want0, rtol=1e-9, atol=1e-14) and np.allclose(got1, want1, rtol=1e-9, atol=1e-14)
+    ones0, ones1 = evaluate_lights(lights, pts, dtype=np.float64, shadow=np.ones_like(f))
+    none0, none1 = evaluate_lights(lights, pts, dtype=np.float64)
+    assert np.allclose(ones0, none0, rtol=1e-12, atol=0) and np.allclose(ones1, none1, rtol=1e-12, atol=0)
+
+
+def test_a_point_light_in_float32_against_its_closed_form():
+    """A sphere light of radius s and radiance C at distance d (inside half its range):
+    L0 = C s^2 / (2 d^2) (times the 1 + 1e-5 margin) and L1 = -L0 d_vec / d, in float32 too."""
+    from usdlightvol.pointlights import PackedLight
+    light = PackedLight("point", np.array([0.25, -0.5, 1.0]), np.array([3.0, 2.0, 1.0]), 40.0, size=0.3)
+    rng = np.random.default_rng(6)
+    dirs = rng.normal(size=(300, 3))
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    d = rng.uniform(0.5, 19.0, size=300)
+    pts = light.position + d[:, None] * dirs
+    a0 = 0.5 * 0.3 ** 2 / d ** 2
+    for dtype, tol in ((np.float64, 1e-12), (np.float32, 2e-5)):
+        L0, L1 = evaluate_lights([light], pts, dtype=dtype)
+        assert np.allclose(L0, a0[:, None] * light.colour * (1 + 1e-5), rtol=tol, atol=0)
+        want1 = -a0[:, None, None] * light.colour[None, :, None] * dirs[:, None, :]
+        assert np.all(np.abs(L1 - want1) <= tol * a0[:, None, None])
+
+
+def test_bad_points_and_shadows_are_named():
+    lights = _mixed_lights()[:3]
+    pts = np.zeros((4, 3))
+    with pytest.raises(ValueError) as e:
+        evaluate_lights(lights, np.array([[0.0, np.nan, 0.0]]))
+    assert str(e.value) == "evaluate_lights: points must be finite"
+    for shadow, shape in ((np.ones((4, 2)), (4, 2)), (np.ones((3, 3)), (3, 3)), (np.ones(12), (12,))):
+        with pytest.raises(ValueError) as e:
+            evaluate_lights(lights, pts, shadow=shadow)
+        assert str(e.value) == f"evaluate_lights: shadow must be finite with shape (4, 3), got {shape}"
+    bad = np.ones((4, 3))
+    bad[2, 1] = np.inf
+    with pytest.raises(ValueError) as e:
+        evaluate_lights(lights, pts, shadow=bad)
+    assert str(e.value) == "evaluate_lights: shadow must be finite with shape (4, 3), got (4, 3)"
+
+
+def test_no_points_or_no_lit_lights():
+    lights = _mixed_lights()
+    L0, L1 = evaluate_lights(lights, np.zeros((0, 3)))
+    assert L0.shape == (0, 3) and L1.shape == (0, 3, 3)
+    L0, L1 = evaluate_lights([lights[0], lights[3]], np.ones((5, 3)), shadow=np.ones((5, 2)))
+    assert L0.shape == (5, 3) and L1.shape == (5, 3, 3) and not L0.any() and not L1.any()

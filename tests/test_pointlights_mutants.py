@@ -391,3 +391,40 @@ def test_no_points_or_no_lit_lights():
     assert L0.shape == (0, 3) and L1.shape == (0, 3, 3)
     L0, L1 = evaluate_lights([lights[0], lights[3]], np.ones((5, 3)), shadow=np.ones((5, 2)))
     assert L0.shape == (5, 3) and L1.shape == (5, 3, 3) and not L0.any() and not L1.any()
+
+
+def _lambert_polygon(corners, normal, colour, pts):
+    """L1 (N, 3, 3) of a one-sided polygon of radiance colour by Lambert's formula, written
+    out again: (1/2pi) int L w dw = (L/4pi) sum_i theta_i unit(v_i x v_(i+1)), v_i = corner_i - p,
+    oriented toward the polygon; zero behind its emitting side."""
+    v = corners[None, :, :] - pts[:, None, :]                              # (N, K, 3)
+    w = np.roll(v, -1, axis=1)
+    c = np.cross(v, w)
+    theta = np.arctan2(np.linalg.norm(c, axis=2), np.einsum("nkj,nkj->nk", v, w))
+    vec = np.einsum("nk,nkj->nj", theta, c / np.linalg.norm(c, axis=2, keepdims=True)) / (4 * np.pi)
+    toward = corners.mean(axis=0)[None] - pts
+    vec *= np.sign(np.einsum("nj,nj->n", vec, toward))[:, None]
+    lit = (pts - corners.mean(axis=0)) @ normal > 0
+    return np.where(lit[:, None, None], np.asarray(colour)[None, :, None] * vec[:, None, :], 0.0)
+
+
+def test_parallelograms_together_match_lambert():
+    """Two sheared RectLights in one list (each one's 4th edge is its own) against Lambert's
+    polygon formula, L1 and L0 = |L1| (x 1 + 1e-5); to 1e-6, as the packed normal is float32
+    and so not exactly normal to the packed axes."""
+    a = _sheared("/A", False)
+    b = _with(_sheared("/B", False), position=np.array([-1.5, 0.7, 1.2]), colour=np.array([0.5, 2.0, 1.0]),
+              axis_u=np.array([0.3, 0.8, -0.2]), axis_v=np.array([0.9, -0.1, 0.4]))
+    b = _with(b, direction=np.cross(b.axis_u, b.axis_v) / np.linalg.norm(np.cross(b.axis_u, b.axis_v)))
+    pts = np.random.default_rng(7).uniform(-4, 4, size=(600, 3))
+    want, want0 = np.zeros((600, 3, 3)), np.zeros((600, 3))
+    for lt in (a, b):
+        u, v = np.asarray(lt.axis_u), np.asarray(lt.axis_v)
+        assert abs(u @ v) > 1e-3
+        corners = np.asarray(lt.position) + np.stack([-u - v, u - v, u + v, -u + v])
+        one = _lambert_polygon(corners, np.asarray(lt.direction), lt.colour, pts)
+        want, want0 = want + one, want0 + np.linalg.norm(one, axis=2) * (1 + 1e-5)
+    L0, L1 = evaluate_lights([a, b], pts, dtype=np.float64)
+    assert np.count_nonzero(L0[:, 0]) > 300
+    assert np.allclose(L1, want, rtol=1e-6, atol=1e-7)
+    assert np.allclose(L0, want0, rtol=1e-6, atol=1e-7)

@@ -428,3 +428,42 @@ def test_parallelograms_together_match_lambert():
     assert np.count_nonzero(L0[:, 0]) > 300
     assert np.allclose(L1, want, rtol=1e-6, atol=1e-7)
     assert np.allclose(L0, want0, rtol=1e-6, atol=1e-7)
+
+
+def _point_closed_form(lights, pts):
+    """L0 (N, 3) of small sphere lights outside their radius and within half their range:
+    sum C s^2 / (2 d^2) x (1 + 1e-5)."""
+    pos = np.array([lt.position for lt in lights])
+    d2 = ((pts[:, None, :] - pos[None]) ** 2).sum(axis=2)
+    s2 = np.array([lt.size for lt in lights]) ** 2
+    col = np.array([lt.colour for lt in lights])
+    return (0.5 * s2[None] / d2) @ col * (1 + 1e-5)
+
+
+def test_a_light_out_of_range_does_not_hide_the_next_model():
+    """A point light whose range misses every point comes first in the model order; the disk
+    after it still lights its axis: L1 . (-n) = L0 / (1 + 1e-5) = C F / 2, F = R^2 / (h^2 + R^2)."""
+    from usdlightvol.pointlights import PackedLight
+    far = PackedLight("point", np.array([50.0, 0.0, 0.0]), np.ones(3), 1.0, size=0.1)
+    disk = pack(make_light("disk", translate=(0.2, -0.1, 0.3), rotate=(20.0, -30.0, 5.0), radius=0.7, path="/D"))
+    n = np.asarray(disk.direction, float)
+    h = np.linspace(0.3, 3.0, 10)
+    pts = np.asarray(disk.position) + h[:, None] * n
+    F = disk.size ** 2 / (h ** 2 + disk.size ** 2)
+    want = F[:, None] * np.asarray(disk.colour) / 2
+    L0, L1 = evaluate_lights([far, disk], pts, dtype=np.float64)
+    assert np.allclose(L1 @ -n, want, rtol=1e-6) and np.allclose(L0, want * (1 + 1e-5), rtol=1e-6)
+
+
+def test_more_lights_in_range_than_the_pair_budget():
+    """40000 point lights around a few points (more than the 2^15 light x point pairs of a block
+    for one point): the sum of their closed forms."""
+    from usdlightvol.pointlights import PackedLight
+    rng = np.random.default_rng(8)
+    dirs = rng.normal(size=(40000, 3))
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    cols = rng.uniform(0.0, 1.0, size=(40000, 3)) + 0.01
+    lights = [PackedLight("point", 3.0 * d, c, 100.0, size=0.05) for d, c in zip(dirs, cols)]
+    pts = rng.uniform(-0.5, 0.5, size=(5, 3))
+    L0, _ = evaluate_lights(lights, pts, dtype=np.float64)
+    assert np.allclose(L0, _point_closed_form(lights, pts), rtol=1e-9)

@@ -467,3 +467,33 @@ def test_more_lights_in_range_than_the_pair_budget():
     pts = rng.uniform(-0.5, 0.5, size=(5, 3))
     L0, _ = evaluate_lights(lights, pts, dtype=np.float64)
     assert np.allclose(L0, _point_closed_form(lights, pts), rtol=1e-9)
+
+
+def test_blocks_after_one_with_no_light_in_range():
+    """600 short-range point lights at one end of a row of points: with that many lights a
+    chunk is evaluated in blocks of 64 points, and the first blocks meet none of them.  Against
+    the closed form times the range window smoothstep((4/3)(1 - d^2/R^2))."""
+    from usdlightvol.pointlights import PackedLight
+    rng = np.random.default_rng(9)
+    pos = np.column_stack([rng.uniform(9.0, 10.0, 600), np.full(600, 0.2), rng.uniform(-0.1, 0.1, 600)])
+    lights = [PackedLight("point", q, np.array([1.0, 0.5, 0.25]), 0.8, size=0.01) for q in pos]
+    pts = np.column_stack([np.linspace(0.0, 10.0, 300), np.zeros(300), np.zeros(300)])
+    d2 = ((pts[:, None, :] - pos[None]) ** 2).sum(axis=2)
+    t = np.clip(4.0 / 3.0 * (1.0 - d2 / 0.8 ** 2), 0.0, 1.0)
+    want = (0.5 * 0.01 ** 2 / d2 * t * t * (3.0 - 2.0 * t)).sum(axis=1)[:, None] * np.array([1.0, 0.5, 0.25])
+    L0, _ = evaluate_lights(lights, pts, dtype=np.float64)
+    assert np.count_nonzero(want[:, 0]) > 20 and np.all(want[:100] == 0)
+    assert np.allclose(L0, want * (1 + 1e-5), rtol=1e-9, atol=1e-15)
+
+
+def test_range_window_of_a_range_below_one():
+    """One point light of range 0.6 seen from between half its range and its range: the closed
+    form times smoothstep((4/3)(1 - d^2/R^2))."""
+    from usdlightvol.pointlights import PackedLight
+    light = PackedLight("point", np.array([0.5, -0.25, 0.125]), np.array([1.0, 2.0, 3.0]), 0.6, size=0.02)
+    d = np.linspace(0.31, 0.59, 15)
+    pts = light.position + d[:, None] * np.array([0.6, 0.0, 0.8])
+    t = np.clip(4.0 / 3.0 * (1.0 - d ** 2 / 0.36), 0.0, 1.0)
+    want = _point_closed_form([light], pts) * (t * t * (3.0 - 2.0 * t))[:, None]
+    L0, _ = evaluate_lights([light], pts, dtype=np.float64)
+    assert np.all(t < 1) and np.allclose(L0, want, rtol=1e-9, atol=0)

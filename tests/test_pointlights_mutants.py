@@ -303,3 +303,197 @@ def test_authored_ranges_below_one_and_a_non_finite_cutoff():
     with pytest.raises(BakeError) as e:
         pack(prim)
     assert str(e.value) == f"/Light: {schema.PLV_CUTOFF} is not finite (nan)"
+
+
+# ---------------------------------------------------------------------------------------------
+# evaluate_lights' inputs and the per-light shadow factor
+
+
+def _mixed_lights():
+    """Lights of every model in one list, with a black and a range-0 light between them (those
+    are skipped, so each model's lights are not the list's consecutive columns)."""
+    from usdlightvol.pointlights import PackedLight
+    base = PackedLight("point", np.array([0.3, -0.2, 0.1]), np.array([2.0, 1.0, 0.5]), 6.0, size=0.2)
+    rect = pack(make_light("rect", translate=(0.5, 1.0, 0.0), rotate=(30.0, 40.0, 10.0), width=1.5, height=1.0,
+                           light_range=8.0, path="/R"))
+    return [_with(base, colour=np.zeros(3)),                                   # black: skipped
+            pack(make_light("spot", translate=(-1.0, 0.5, 0.2), rotate=(30.0, 40.0, 10.0), light_range=7.0,
+                            path="/S")),
+            base,
+            _with(base, range=0.0, position=np.array([1.0, 1.0, 1.0])),        # range 0: skipped
+            rect,
+            pack(make_light("disk", translate=(-0.5, -1.0, 0.5), rotate=(-50.0, 10.0, 70.0), light_range=6.0,
+                            path="/D")),
+            _with(base, position=np.array([-2.0, 1.0, -1.0]), colour=np.array([0.5, 1.0, 2.0]))]
+
+
+def test_shadow_factors_scale_each_light_at_each_point():
+    """shadow[:, j] multiplies light j's L0 and L1 point by point: the sum of the lights alone
+    weighted by their columns, for more points than one chunk (Morton-ordered, two threads)."""
+    lights = _mixed_lights()
+    rng = np.random.default_rng(5)
+    n = 8192 + 700
+    pts = rng.uniform(-4, 4, size=(n, 3))
+    f = rng.uniform(0.0, 1.0, size=(n, len(lights)))
+    f[rng.uniform(size=f.shape) < 0.2] = 0.0
+    want0, want1 = np.zeros((n, 3)), np.zeros((n, 3, 3))
+    for j, light in enumerate(lights):
+        a0, a1 = evaluate_lights([light], pts, dtype=np.float64, threads=1)
+        want0 += f[:, j, None] * a0
+        want1 += f[:, j, None, None] * a1
+        assert j in (0, 3) or np.count_nonzero(a0[:, 0]) > 100
+    for threads in (1, 2):
+        got0, got1 = evaluate_lights(lights, pts, dtype=np.float64, shadow=f, threads=threads)
+        assert np.allclose(got0, want0, rtol=1e-9, atol=1e-14) and np.allclose(got1, want1, rtol=1e-9, atol=1e-14)
+    ones0, ones1 = evaluate_lights(lights, pts, dtype=np.float64, shadow=np.ones_like(f))
+    none0, none1 = evaluate_lights(lights, pts, dtype=np.float64)
+    assert np.allclose(ones0, none0, rtol=1e-12, atol=0) and np.allclose(ones1, none1, rtol=1e-12, atol=0)
+
+
+def test_a_point_light_in_float32_against_its_closed_form():
+    """A sphere light of radius s and radiance C at distance d (inside half its range):
+    L0 = C s^2 / (2 d^2) (times the 1 + 1e-5 margin) and L1 = -L0 d_vec / d, in float32 too."""
+    from usdlightvol.pointlights import PackedLight
+    light = PackedLight("point", np.array([0.25, -0.5, 1.0]), np.array([3.0, 2.0, 1.0]), 40.0, size=0.3)
+    rng = np.random.default_rng(6)
+    dirs = rng.normal(size=(300, 3))
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    d = rng.uniform(0.5, 19.0, size=300)
+    pts = light.position + d[:, None] * dirs
+    a0 = 0.5 * 0.3 ** 2 / d ** 2
+    for dtype, tol in ((np.float64, 1e-12), (np.float32, 2e-5)):
+        L0, L1 = evaluate_lights([light], pts, dtype=dtype)
+        assert np.allclose(L0, a0[:, None] * light.colour * (1 + 1e-5), rtol=tol, atol=0)
+        want1 = -a0[:, None, None] * light.colour[None, :, None] * dirs[:, None, :]
+        assert np.all(np.abs(L1 - want1) <= tol * a0[:, None, None])
+
+
+def test_bad_points_and_shadows_are_named():
+    lights = _mixed_lights()[:3]
+    pts = np.zeros((4, 3))
+    with pytest.raises(ValueError) as e:
+        evaluate_lights(lights, np.array([[0.0, np.nan, 0.0]]))
+    assert str(e.value) == "evaluate_lights: points must be finite"
+    for shadow, shape in ((np.ones((4, 2)), (4, 2)), (np.ones((3, 3)), (3, 3)), (np.ones(12), (12,))):
+        with pytest.raises(ValueError) as e:
+            evaluate_lights(lights, pts, shadow=shadow)
+        assert str(e.value) == f"evaluate_lights: shadow must be finite with shape (4, 3), got {shape}"
+    bad = np.ones((4, 3))
+    bad[2, 1] = np.inf
+    with pytest.raises(ValueError) as e:
+        evaluate_lights(lights, pts, shadow=bad)
+    assert str(e.value) == "evaluate_lights: shadow must be finite with shape (4, 3), got (4, 3)"
+
+
+def test_no_points_or_no_lit_lights():
+    lights = _mixed_lights()
+    L0, L1 = evaluate_lights(lights, np.zeros((0, 3)))
+    assert L0.shape == (0, 3) and L1.shape == (0, 3, 3)
+    L0, L1 = evaluate_lights([lights[0], lights[3]], np.ones((5, 3)), shadow=np.ones((5, 2)))
+    assert L0.shape == (5, 3) and L1.shape == (5, 3, 3) and not L0.any() and not L1.any()
+
+
+def _lambert_polygon(corners, normal, colour, pts):
+    """L1 (N, 3, 3) of a one-sided polygon of radiance colour by Lambert's formula, written
+    out again: (1/2pi) int L w dw = (L/4pi) sum_i theta_i unit(v_i x v_(i+1)), v_i = corner_i - p,
+    oriented toward the polygon; zero behind its emitting side."""
+    v = corners[None, :, :] - pts[:, None, :]                              # (N, K, 3)
+    w = np.roll(v, -1, axis=1)
+    c = np.cross(v, w)
+    theta = np.arctan2(np.linalg.norm(c, axis=2), np.einsum("nkj,nkj->nk", v, w))
+    vec = np.einsum("nk,nkj->nj", theta, c / np.linalg.norm(c, axis=2, keepdims=True)) / (4 * np.pi)
+    toward = corners.mean(axis=0)[None] - pts
+    vec *= np.sign(np.einsum("nj,nj->n", vec, toward))[:, None]
+    lit = (pts - corners.mean(axis=0)) @ normal > 0
+    return np.where(lit[:, None, None], np.asarray(colour)[None, :, None] * vec[:, None, :], 0.0)
+
+
+def test_parallelograms_together_match_lambert():
+    """Two sheared RectLights in one list (each one's 4th edge is its own) against Lambert's
+    polygon formula, L1 and L0 = |L1| (x 1 + 1e-5); to 1e-6, as the packed normal is float32
+    and so not exactly normal to the packed axes."""
+    a = _sheared("/A", False)
+    b = _with(_sheared("/B", False), position=np.array([-1.5, 0.7, 1.2]), colour=np.array([0.5, 2.0, 1.0]),
+              axis_u=np.array([0.3, 0.8, -0.2]), axis_v=np.array([0.9, -0.1, 0.4]))
+    b = _with(b, direction=np.cross(b.axis_u, b.axis_v) / np.linalg.norm(np.cross(b.axis_u, b.axis_v)))
+    pts = np.random.default_rng(7).uniform(-4, 4, size=(600, 3))
+    want, want0 = np.zeros((600, 3, 3)), np.zeros((600, 3))
+    for lt in (a, b):
+        u, v = np.asarray(lt.axis_u), np.asarray(lt.axis_v)
+        assert abs(u @ v) > 1e-3
+        corners = np.asarray(lt.position) + np.stack([-u - v, u - v, u + v, -u + v])
+        one = _lambert_polygon(corners, np.asarray(lt.direction), lt.colour, pts)
+        want, want0 = want + one, want0 + np.linalg.norm(one, axis=2) * (1 + 1e-5)
+    L0, L1 = evaluate_lights([a, b], pts, dtype=np.float64)
+    assert np.count_nonzero(L0[:, 0]) > 300
+    assert np.allclose(L1, want, rtol=1e-6, atol=1e-7)
+    assert np.allclose(L0, want0, rtol=1e-6, atol=1e-7)
+
+
+def _point_closed_form(lights, pts):
+    """L0 (N, 3) of small sphere lights outside their radius and within half their range:
+    sum C s^2 / (2 d^2) x (1 + 1e-5)."""
+    pos = np.array([lt.position for lt in lights])
+    d2 = ((pts[:, None, :] - pos[None]) ** 2).sum(axis=2)
+    s2 = np.array([lt.size for lt in lights]) ** 2
+    col = np.array([lt.colour for lt in lights])
+    return (0.5 * s2[None] / d2) @ col * (1 + 1e-5)
+
+
+def test_a_light_out_of_range_does_not_hide_the_next_model():
+    """A point light whose range misses every point comes first in the model order; the disk
+    after it still lights its axis: L1 . (-n) = L0 / (1 + 1e-5) = C F / 2, F = R^2 / (h^2 + R^2)."""
+    from usdlightvol.pointlights import PackedLight
+    far = PackedLight("point", np.array([50.0, 0.0, 0.0]), np.ones(3), 1.0, size=0.1)
+    disk = pack(make_light("disk", translate=(0.2, -0.1, 0.3), rotate=(20.0, -30.0, 5.0), radius=0.7, path="/D"))
+    n = np.asarray(disk.direction, float)
+    h = np.linspace(0.3, 3.0, 10)
+    pts = np.asarray(disk.position) + h[:, None] * n
+    F = disk.size ** 2 / (h ** 2 + disk.size ** 2)
+    want = F[:, None] * np.asarray(disk.colour) / 2
+    L0, L1 = evaluate_lights([far, disk], pts, dtype=np.float64)
+    assert np.allclose(L1 @ -n, want, rtol=1e-6) and np.allclose(L0, want * (1 + 1e-5), rtol=1e-6)
+
+
+def test_more_lights_in_range_than_the_pair_budget():
+    """40000 point lights around a few points (more than the 2^15 light x point pairs of a block
+    for one point): the sum of their closed forms."""
+    from usdlightvol.pointlights import PackedLight
+    rng = np.random.default_rng(8)
+    dirs = rng.normal(size=(40000, 3))
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    cols = rng.uniform(0.0, 1.0, size=(40000, 3)) + 0.01
+    lights = [PackedLight("point", 3.0 * d, c, 100.0, size=0.05) for d, c in zip(dirs, cols)]
+    pts = rng.uniform(-0.5, 0.5, size=(5, 3))
+    L0, _ = evaluate_lights(lights, pts, dtype=np.float64)
+    assert np.allclose(L0, _point_closed_form(lights, pts), rtol=1e-9)
+
+
+def test_blocks_after_one_with_no_light_in_range():
+    """600 short-range point lights at one end of a row of points: with that many lights a
+    chunk is evaluated in blocks of 64 points, and the first blocks meet none of them.  Against
+    the closed form times the range window smoothstep((4/3)(1 - d^2/R^2))."""
+    from usdlightvol.pointlights import PackedLight
+    rng = np.random.default_rng(9)
+    pos = np.column_stack([rng.uniform(9.0, 10.0, 600), np.full(600, 0.2), rng.uniform(-0.1, 0.1, 600)])
+    lights = [PackedLight("point", q, np.array([1.0, 0.5, 0.25]), 0.8, size=0.01) for q in pos]
+    pts = np.column_stack([np.linspace(0.0, 10.0, 300), np.zeros(300), np.zeros(300)])
+    d2 = ((pts[:, None, :] - pos[None]) ** 2).sum(axis=2)
+    t = np.clip(4.0 / 3.0 * (1.0 - d2 / 0.8 ** 2), 0.0, 1.0)
+    want = (0.5 * 0.01 ** 2 / d2 * t * t * (3.0 - 2.0 * t)).sum(axis=1)[:, None] * np.array([1.0, 0.5, 0.25])
+    L0, _ = evaluate_lights(lights, pts, dtype=np.float64)
+    assert np.count_nonzero(want[:, 0]) > 20 and np.all(want[:100] == 0)
+    assert np.allclose(L0, want * (1 + 1e-5), rtol=1e-9, atol=1e-15)
+
+
+def test_range_window_of_a_range_below_one():
+    """One point light of range 0.6 seen from between half its range and its range: the closed
+    form times smoothstep((4/3)(1 - d^2/R^2))."""
+    from usdlightvol.pointlights import PackedLight
+    light = PackedLight("point", np.array([0.5, -0.25, 0.125]), np.array([1.0, 2.0, 3.0]), 0.6, size=0.02)
+    d = np.linspace(0.31, 0.59, 15)
+    pts = light.position + d[:, None] * np.array([0.6, 0.0, 0.8])
+    t = np.clip(4.0 / 3.0 * (1.0 - d ** 2 / 0.36), 0.0, 1.0)
+    want = _point_closed_form([light], pts) * (t * t * (3.0 - 2.0 * t))[:, None]
+    L0, _ = evaluate_lights([light], pts, dtype=np.float64)
+    assert np.all(t < 1) and np.allclose(L0, want, rtol=1e-9, atol=0)

@@ -80,6 +80,12 @@ MODULES: dict[str, tuple[list[str], list[str] | None]] = {
                            ("_RowCache", "*"), ("PickTable", "*"))]
                          + [f"usdlightvol.lightsampler.x_{f}__mutmut_*" for f in
                             ("_cos_past", "cell_importance", "surface_cell_size")]),
+    # the cdf helpers of the row-search fix (d09ccaa) and the functions that use them
+    "sampling-new": (["tests/test_sampling.py", "tests/test_sampling_mutants.py", "tests/test_dome_sampling.py",
+                      "tests/test_lightsampler_mutants.py"],
+                     [f"usdlightvol.sampling.x_{f}__mutmut_*" for f in ("closed_cdf", "search_rows", "power_heuristic")]
+                     + [f"usdlightvol.sampling.x{chr(0x1c1)}{c}{chr(0x1c1)}{f}__mutmut_*" for c, f in
+                        (("Distribution1D", "__init__"), ("Distribution2D", "__init__"), ("Distribution2D", "sample"))]),
     "lighthits": (["tests/test_lights.py::test_rays_see_every_light_they_cross_before_the_surface",
                    "tests/test_lighthits_mutants.py"], None),
 }
@@ -136,7 +142,7 @@ def run(module: str) -> dict:
     # (validity's tests bake stages, so it needs one too: in a plain fork its bakes hang, and the
     # hangs end as "timeout", which is not a kill; so do sampling's dome / emitter / MIS tests, and
     # pointlights' tests read stages and run a thread pool)
-    isolation = FORKSERVER if module in ("atlas", "evaluate", "validity", "sampling", "pointlights") else ""
+    isolation = FORKSERVER if source in ("atlas", "evaluate", "validity", "sampling", "pointlights") else ""
     (work / "setup.cfg").write_text(SETUP_CFG.format(module=source, isolation=isolation,
                                                      tests="\n".join("    " + t for t in tests)))
     mutmut = [sys.executable, "-m", "mutmut"]

@@ -690,3 +690,22 @@ def test_points_in_and_beyond_the_cells_sample_each_their_own_way(mode):
     ti, tp = tree.sample(p[1:2], u[1:2], nrm[1:2])
     assert idx.tolist() == [ci[0], ti[0], ci[1]]
     np.testing.assert_array_equal(pmf, [cp[0], tp[0], cp[1]])
+
+
+def test_compiled_cell_rows_end_at_one_from_the_last_positive_light():
+    """Weights whose normalised sum rounds below 1 then two zero-weight lights: the compiled
+    rows' cdf is exactly 1 from the last positive light on, as sampling.closed_cdf gives the
+    numpy rows, so a number just below 1 never picks a zero-weight light."""
+    from usdlightvol import sampling
+    w = np.array([0.124, 0.671, 0.647, 0.615, 0.384, 0.997, 0.981, 0.0, 0.0])   # normalised, sums to 1 - 1 ulp
+    n = len(w)
+    none3, none1 = np.zeros((0, 3)), np.zeros(0)
+    table, cdf = kernels.cell_tables(np.zeros((1, 3)), np.zeros(1, np.int64), 1.0, none3, none1, none1, none3,
+                                     np.zeros(0, np.bool_), 1e-3, 0.5, np.zeros(0, np.int64), n,
+                                     np.arange(n), w, np.arange(n))
+    np.testing.assert_array_equal(cdf[0], sampling.closed_cdf(table)[0])
+    assert np.all(cdf[0, 7:] == 1.0)
+    if kernels.active():
+        idx, pmf = kernels.table_pick(cdf, table, np.arange(n), kernels.table_guide(cdf), np.zeros(1, np.int64),
+                                      np.array([np.nextafter(1.0, 0.0)]))
+        assert idx.tolist() == [6] and pmf[0] > 0

@@ -716,7 +716,8 @@ def cell_importance(centres, bins, cell, lc, lr, lw, ln, planar, eps, axis_share
 def cell_tables(centres, bins, cell, lc, lr, lw, ln, planar, eps, axis_share, fin, n, inf_ids, inf_weight, order):
     """CellTables' rows in one pass: importance of the finite lights fin (cell_importance) and
     the infinite lights' weights, normalised per row into (table (C, n) pmfs, cdf (C, n + 1)
-    over the lights in `order`, its last entry 1, or 0 for a row without any weight)."""
+    over the lights in `order`, exactly 1 from the last positive bin on, or 0 for a row without
+    any weight)."""
     imp = cell_importance(centres, bins, cell, lc, lr, lw, ln, planar, eps, axis_share)
     nc = centres.shape[0]
     table = np.zeros((nc, n))
@@ -734,10 +735,14 @@ def cell_tables(centres, bins, cell, lc, lr, lw, ln, planar, eps, axis_share, fi
             acc = 0.0
             for j in range(n):
                 table[c, j] /= tot
+            last = n                    # 1 from the end of the last positive bin on (sampling.closed_cdf)
             for k in range(n):
                 acc += table[c, order[k]]
                 cdf[c, k + 1] = acc
-            cdf[c, n] = 1.0
+                if table[c, order[k]] > 0:
+                    last = k + 1
+            for k in range(last, n + 1):
+                cdf[c, k] = 1.0
     return table, cdf
 
 

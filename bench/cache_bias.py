@@ -4,8 +4,9 @@
     .venv/bin/python bench/cache_bias.py --scenes cornell --samples 512 --high 4096
 
 Scenes: the Cornell sample (bench/reference/cornell_17.npz), the courtyard (sky and sun,
-bench/reference/courtyard_30x12x30.npz) and a room lit through a window (bench/window_room.py,
-bench/reference/window_room_12x9x12.npz).  Per scene, in one run: a bake at --samples with the
+bench/reference/courtyard_30x12x30.npz), a room lit through a window (bench/window_room.py,
+bench/reference/window_room_12x9x12.npz) and, with `--scenes "cornell 32"`, the Cornell sample
+at 32^3 (bench/reference/cornell_32.npz: voxels finer than the cache's cells).  Per scene, in one run: a bake at --samples with the
 cache off and on, and one at --high with the cache on.  Columns:
 
 - cpu s: process CPU seconds of the bake call (both cores; the machine is shared, so CPU time, not wall);
@@ -43,10 +44,13 @@ OUT = ROOT / "bench" / "cache_bias.json"
 
 
 def scenes(folder: Path) -> dict[str, tuple[Path, Path]]:
+    import run
     import window_room
     return {"cornell": (ROOT / "samples" / "cornell" / "cornell.usda", REF / "cornell_17.npz"),
             "courtyard": (ROOT / "samples" / "courtyard" / "courtyard.usda", REF / "courtyard_30x12x30.npz"),
-            "window room": (window_room.make_stage(folder), window_room.REFERENCE)}
+            "window room": (window_room.make_stage(folder), window_room.REFERENCE),
+            # the sample at 32^3 (bench/run.py's stage): voxels half the cache's cell edge
+            "cornell 32": (run.stage_at(32, folder), REF / "cornell_32.npz")}
 
 
 def bake_row(stage: Path, ref: dict, samples: int, cache: bool, folder: Path) -> dict:

@@ -11,16 +11,20 @@ Cells.  A cell is keyed by the hit point's quantised position floor(p / h) (bake
 normal's dominant signed axis (6 bins: the floor and the wall of a corner, or the two sides of a
 double-sided card, never share a cell); keys are packed into int64 and kept sorted, so a lookup
 is a binary search (RadianceCache.lookup; -1 for a cell not in the cache).  The cell edge h
-(stage units) is CELL_FRACTION x the smallest voxel edge of the volumes (the cache resolves what
-the volumes can), and at most DISTANCE_FRACTION x the median distance from a voxel to where its
-rays land (coarse volumes in a small room would otherwise average the indirect light over a good
-part of a wall; measured: +0.3 % mean L0 at 0.47 m cells in a 4 m room, ~0 at 0.15 m).
+(stage units) is DISTANCE_FRACTION x the median distance from a voxel to where its rays land:
+the scale at which the volumes see the surfaces (coarser cells in a small room average the
+indirect light over a good part of a wall; measured: +0.3 % mean L0 at 0.47 m cells in a 4 m
+room, ~0 at 0.15 m).  It does not shrink with the voxels: finer cells only thin out the gather
+rays per cell, and a voxel's share of the cache's noise is about 1 / (its rays x the gather rays
+per cell it hits), so at 32^3 the old half-voxel cells doubled the cache's noise for 8x its
+cost (bench/cache_cells.py measures the bias of both against Mitsuba).
 
 How it is built (RadianceCache.build, once per bake, shared by every volume):
 1. Landing points: LANDING_RAYS uniform directions from every voxel centre of every volume
    (at least MIN_LANDING_RAYS in all: more per voxel in small volumes, since a voxel's share
-   of the cache's noise falls with the gather rays it sees; at most MAX_LANDING_RAYS: voxels
-   are then subsampled), first hits on the front of a
+   of the cache's noise falls with the gather rays it sees; at most MAX_LANDING_RAYS, at least
+   MIN_PER_VOXEL per voxel: voxels are then subsampled; the cells, and so the gathers, depend on
+   the surfaces the volumes see, not on how finely they are voxelised), first hits on the front of a
    surface (or either side of a double-sided one), offset as the integrator offsets them.
    Cells are made only where these land.
 2. Gather: per cell max(MIN_RAYS, GATHER_PER_LANDING x its landing count) cosine rays (capped
@@ -56,11 +60,11 @@ import numpy as np
 from . import kernels, sampling
 from .kernels import _njit
 
-CELL_FRACTION = 0.5          # cell edge / smallest voxel edge of the volumes, at most
-DISTANCE_FRACTION = 0.1      # cell edge / median distance from a voxel to where its rays land, at most
+DISTANCE_FRACTION = 0.1      # cell edge / median distance from a voxel to where its rays land
 LANDING_RAYS = 32            # directions per voxel that find the landing points
 MIN_LANDING_RAYS = 1 << 15   # landing rays in all at least (more directions per voxel in small volumes)
-MAX_LANDING_RAYS = 1 << 20   # landing rays in all at most (voxels subsampled above it)
+MAX_LANDING_RAYS = 1 << 17   # landing rays in all at most (fewer per voxel above it, then voxels subsampled)
+MIN_PER_VOXEL = 4            # landing rays per voxel at least (of the voxels that take part)
 GATHER_PER_LANDING = 8.0     # gather rays per landing point of a cell (the cache's noise ~ its -1/2 power)
 MIN_RAYS = 16                # gather rays per cell at least
 MAX_GATHER_RAYS = 1 << 22    # gather rays per generation at most (rays per cell scaled down above it)
@@ -93,6 +97,61 @@ def cell_keys(p, n, inv_h, base):
         else:
             b = 4 if n[i, 2] >= 0 else 5
         out[i] = (((q0 << KEY_BITS) | q1) << KEY_BITS | q2) << 3 | b
+    return out
+
+
+@_njit
+def _slot(key, bits):
+    """Home slot of a key in a table of 2^bits slots (Fibonacci hashing of its 64 bits)."""
+    return np.int64((np.uint64(key) * np.uint64(0x9E3779B97F4A7C15)) >> np.uint64(64 - bits))
+
+
+@_njit
+def hash_slots(keys, bits):
+    """(2^bits,) int64 open-addressing table (linear probing) of the index of each of `keys`
+    (distinct, >= 0); -1 marks an empty slot."""
+    mask = (1 << bits) - 1
+    slots = np.full(1 << bits, -1, np.int64)
+    for i in range(keys.shape[0]):
+        h = _slot(keys[i], bits)
+        while slots[h] >= 0:
+            h = (h + 1) & mask
+        slots[h] = i
+    return slots
+
+
+@_njit
+def hash_lookup(p, n, inv_h, base, keys, slots, bits):
+    """(N,) index into `keys` of the cell of each point p (N, 3) with unit normal n (cell_keys),
+    -1 where that cell is not among them (as find(keys, cell_keys(...)), in O(1) per point)."""
+    q = cell_keys(p, n, inv_h, base)
+    mask = (1 << bits) - 1
+    out = np.full(q.shape[0], -1, np.int64)
+    for i in range(q.shape[0]):
+        k = q[i]
+        if k < 0:
+            continue
+        h = _slot(k, bits)
+        while True:
+            j = slots[h]
+            if j < 0:
+                break
+            if keys[j] == k:
+                out[i] = j
+                break
+            h = (h + 1) & mask
+    return out
+
+
+@_njit
+def take_rows(values, cell, replicate):
+    """(N, 3) values[replicate % K, cell] of a (K, C, 3) array (RadianceCache.values)."""
+    k = values.shape[0]
+    out = np.empty((cell.shape[0], 3))
+    for i in range(cell.shape[0]):
+        r = replicate[i] % k
+        for ch in range(3):
+            out[i, ch] = values[r, cell[i], ch]
     return out
 
 
@@ -136,6 +195,7 @@ class RadianceCache:
     indirect: np.ndarray        # (K, C, 3) E_ind / pi
     direct: np.ndarray          # (K, C, 3) E_dir / pi
     stats: CacheStats
+    slots: np.ndarray | None = field(default=None, repr=False)   # hash table of keys (hash_slots)
 
     @classmethod
     def empty(cls, cell_size: float, lo: np.ndarray, hi: np.ndarray, replicates: int,
@@ -151,7 +211,16 @@ class RadianceCache:
 
     def values(self, cell: np.ndarray, replicate: np.ndarray) -> np.ndarray:
         """(N, 3) I of cells (>= 0) for the integrator's replicates (taken modulo K)."""
+        if kernels.active():
+            return take_rows(self.indirect, np.asarray(cell, np.int64), np.asarray(replicate, np.int64))
         return self.indirect[replicate % len(self.indirect), cell]
+
+    def index(self) -> np.ndarray:
+        """The hash table of the keys (made once: before worker processes fork, see build)."""
+        if self.slots is None:
+            bits = max(4, int(np.ceil(np.log2(2 * len(self.keys) + 1))))
+            self.slots = hash_slots(self.keys, bits)
+        return self.slots
 
     def keys_of(self, p: np.ndarray, n: np.ndarray) -> np.ndarray:
         """(N,) keys of points (bake frame) with unit normals (-1 outside the grid)."""
@@ -160,6 +229,10 @@ class RadianceCache:
 
     def lookup(self, p: np.ndarray, n: np.ndarray) -> np.ndarray:
         """(N,) cell index of points p (N, 3, bake frame) with unit normals n, -1 if not cached."""
+        if kernels.active() and len(self.keys):
+            slots = self.index()
+            return hash_lookup(np.ascontiguousarray(p, np.float64), np.ascontiguousarray(n, np.float64),
+                               1.0 / self.cell_size, self.base, self.keys, slots, int(len(slots)).bit_length() - 1)
         return find(self.keys, self.keys_of(p, n))
 
     def count(self, found: int, missed: int) -> None:
@@ -171,7 +244,8 @@ class RadianceCache:
     def build(cls, integ, points: list[np.ndarray], cell_size: float, seed: int = 0,
               threads: int | None = None, replicates: int | None = None) -> "RadianceCache":
         """The cache for probes at `points` (a list of (N_i, 3) arrays, bake frame, one per
-        volume) with cell edge `cell_size` (stage units), using integ's tracer, lights and
+        volume) with cell edge at most `cell_size` (stage units; DISTANCE_FRACTION x the median
+        distance from the points to their landing points where that is smaller), using integ's tracer, lights and
         light sampling (an integrate.ProbeIntegrator).  Each cell's gather rays are dealt
         round-robin to `replicates` (default integ.replicates) independent solves, replicate r
         of the bake looking up solve r: the bake's replicate spread then includes the cache's
@@ -191,7 +265,7 @@ class RadianceCache:
         if integ.tracer.empty or not len(pts):
             return cache._done(t0, c0, rays0, integ)
         per = max(LANDING_RAYS, -(-MIN_LANDING_RAYS // len(pts)))
-        per = max(4, min(per, MAX_LANDING_RAYS // len(pts)))
+        per = max(MIN_PER_VOXEL, min(per, MAX_LANDING_RAYS // len(pts)))
         if len(pts) * per > MAX_LANDING_RAYS:
             pts = pts[np.sort(rng.choice(len(pts), MAX_LANDING_RAYS // per, replace=False))]
         o = np.repeat(pts, per, axis=0)
@@ -281,6 +355,8 @@ class RadianceCache:
                 break
         stats.iterations = it
         cache.keys = keys
+        if kernels.active():
+            cache.index()
         cache.indirect, cache.direct = value.reshape(nrep, ncell, 3), direct.reshape(nrep, ncell, 3)
         stats.cells = ncell
         return cache._done(t0, c0, rays0, integ)
@@ -390,16 +466,17 @@ def _gather(integ, cache: RadianceCache, p: np.ndarray, n: np.ndarray, prims: np
     return _Gathered(*(np.concatenate(x) for x in zip(*parts)))
 
 
+def initial_cell_size(scene) -> float:
+    """The cell edge the cache starts from (stage units): a sixteenth of the scene's extent,
+    refined to DISTANCE_FRACTION x the median landing distance once the landing rays are in."""
+    return scene.extent() / 16.0
+
+
 def for_scene(integ, scene, seed: int = 0, threads: int | None = None) -> RadianceCache:
     """The bake's cache: landing points from the voxel centres of every volume of the scene
     (all of them, in path order, so a volume's values depend neither on which others are re-baked
-    nor on stage order; they do depend on which volumes exist), cell edge CELL_FRACTION x the
-    smallest voxel edge."""
-    from .scene import min_voxel_size
+    nor on stage order; they do depend on which volumes exist)."""
     from .workunits import voxel_centres
     vols = sorted(scene.volumes, key=lambda v: v.path)          # stage order does not matter
     points = [voxel_centres(v, 0, v.voxel_count, scene.origin) for v in vols]
-    size = CELL_FRACTION * min_voxel_size(scene.volumes)
-    if not size > 0:
-        size = CELL_FRACTION * scene.extent() / 32.0
-    return RadianceCache.build(integ, points, size, seed, threads)
+    return RadianceCache.build(integ, points, initial_cell_size(scene), seed, threads)

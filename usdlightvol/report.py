@@ -21,7 +21,7 @@ from . import cache as radiance_cache, integrate, schema
 from .baker import DEFAULT_SAMPLES
 from .integrate import PATHS_PER_CHUNK, PREPASS_RAYS, ProbeIntegrator
 from .lights import DistantLight, DomeLight, PointLight
-from .scene import min_voxel_size, read_scene
+from .scene import read_scene
 from .stageio import open_stage
 from .trace import Tracer
 
@@ -83,7 +83,7 @@ def _measure(scene, tracer: Tracer, threads: int | None, seed: int = 0) -> tuple
         picks.append(centres[rng.choice(len(centres), size=min(k, len(centres)), replace=False)])
     if integrate.CACHE:             # paths as a bake takes them (the cache's own build not timed)
         integ.cache = radiance_cache.RadianceCache.build(
-            integ, picks, radiance_cache.CELL_FRACTION * min_voxel_size(vols), seed, threads)
+            integ, picks, radiance_cache.initial_cell_size(scene), seed, threads)
     rays0, t0, done = tracer.rays, _time.perf_counter(), 0
     for vi, (vol, pts) in enumerate(zip(vols, picks)):
         integ.run(pts, vol.path, vi)

@@ -318,9 +318,10 @@ def main(argv=None) -> int:
             for name, samples, flags in settings:
                 if res == 64 and (samples is None or samples > 256 or "-" in name):   # keep 64^3 affordable
                     continue
-                if args.quick and res > 16 and (samples is None or samples > 256 or
+                if args.quick and res > 16 and (samples is None or samples > 1024 or
                                                  ("-" in name and not name.endswith("-1-thread"))):
-                    continue        # 32^3 in --quick: s64, s256 and s256 on one worker (a 10-20 s bake)
+                    continue        # 32^3 in --quick: s64, s256, s1024 (1% lies between: interpolated,
+                    #                 not extrapolated) and s256 on one worker
                 row = ours(stage_path, ref, name, samples, folder, **flags)
                 entry["ours"].append(row)
                 print(f"ours {name:26s} {row['seconds']:8.1f} s  {row['rays']:.3g} rays  "

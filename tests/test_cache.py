@@ -7,7 +7,7 @@ import pytest
 from pxr import UsdLux
 
 import usdlightvol
-from scenes import cube, material, new_stage, quad, volume
+from scenes import cube, material, new_stage, place, quad, volume
 from usdlightvol import cache, integrate, vdb
 from usdlightvol.integrate import ProbeIntegrator
 from usdlightvol.scene import read_scene
@@ -265,3 +265,133 @@ def test_cornell_with_cache_matches_mitsuba(tmp_path):
     print(f"Cornell, cache: measured L0 {err / mean:.4f}, estimated {est / mean:.4f}, cache {r.cache}")
     assert np.sqrt(max(err ** 2 - est ** 2, 0.0)) < 0.003 * mean          # bias under a third of 1 %
     assert abs(g["L0"][valid].mean() - mean) < 0.003 * mean
+
+
+# -- the compiled lookup, the cell edge, the landing budget ---------------------------------------
+def test_hash_lookup_matches_the_sorted_search():
+    """The compiled hash table finds exactly the cells the sorted search finds (-1 elsewhere,
+    including points outside the key grid), and take_rows is values[replicate % K, cell]."""
+    rng = np.random.default_rng(5)
+    p = rng.random((20000, 3)) * 40.0 - 5.0
+    n = rng.normal(size=(20000, 3))
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    c = cache.RadianceCache.empty(0.7, np.zeros(3), np.full(3, 30.0), 8)
+    keys = c.keys_of(p[:3000], n[:3000])
+    c.keys = np.unique(keys[keys >= 0])
+    c.indirect = rng.random((8, len(c.keys), 3))
+    assert np.any(c.keys_of(p, n) < 0)                       # some points are beyond the grid
+    want = cache.find(c.keys, c.keys_of(p, n))
+    got = c.lookup(p, n)
+    assert np.array_equal(got, want) and 0.1 < np.mean(got >= 0) < 0.9
+    cell = got[got >= 0]
+    rep = rng.integers(0, 50, len(cell))
+    assert np.array_equal(c.values(cell, rep), c.indirect[rep % 8, cell])
+    assert len(c.index()) >= 2 * len(c.keys)                 # at most half full
+
+
+def test_cell_edge_follows_the_landing_distance_not_the_voxels():
+    """Volumes of 4^3 and 12^3 voxels over the same room get the same cells: the edge is
+    DISTANCE_FRACTION x the median distance to where the voxels' rays land (the room's scale),
+    so finer voxels do not thin out the gather rays per cell."""
+    scene, integ = _integrator(_furnace(), samples=64)
+    coarse = cache.RadianceCache.build(integ, [_grid(4, 0.9) - scene.origin], cache.initial_cell_size(scene), seed=1)
+    fine = cache.RadianceCache.build(integ, [_grid(12, 0.9) - scene.origin], cache.initial_cell_size(scene), seed=1)
+    assert coarse.cell_size == pytest.approx(fine.cell_size, rel=0.05)
+    # independently: the median distance from points filling the box [-0.9, 0.9]^3 to the walls
+    # of [-1, 1]^3 along uniform directions
+    rng = np.random.default_rng(0)
+    o = rng.random((200000, 3)) * 1.8 - 0.9
+    d = rng.normal(size=(200000, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    t = np.min(np.where(d != 0, (np.sign(d) - o) / np.where(d != 0, d, 1.0), np.inf), axis=1)
+    assert fine.cell_size == pytest.approx(cache.DISTANCE_FRACTION * np.median(t), rel=0.03)
+    assert abs(len(coarse.keys) - len(fine.keys)) < 0.1 * len(fine.keys)
+
+
+def test_landing_rays_are_capped_whatever_the_voxel_count():
+    scene, integ = _integrator(_furnace(), samples=8)
+    saved = cache.MAX_LANDING_RAYS
+    try:
+        cache.MAX_LANDING_RAYS = 1 << 13
+        c = cache.RadianceCache.build(integ, [_grid(16, 0.9) - scene.origin], 0.5, seed=1)   # 4096 voxels
+    finally:
+        cache.MAX_LANDING_RAYS = saved
+    assert c.stats.landing_rays == 1 << 13          # 2 per voxel would do: MIN_PER_VOXEL x 2048 voxels
+    assert cache.MIN_PER_VOXEL * 2048 == 1 << 13
+
+
+# -- light sampling alone after a cache hit ------------------------------------------------------
+def _lit_room():
+    """A closed room of albedo 0.6 with a large RectLight just under its ceiling: the walls near
+    it see the light at grazing angles, where the MIS weights of its light samples are far from 1."""
+    st = new_stage()
+    cube(st, "/W/Room", size=4.0, inward=True, mat=material(st, "/W/M", (0.6, 0.6, 0.6)))
+    rect = UsdLux.RectLight.Define(st, "/W/Panel")
+    rect.CreateWidthAttr(3.0)
+    rect.CreateHeightAttr(3.0)
+    rect.CreateIntensityAttr(5.0)
+    place(rect, (0.0, 1.9, 0.0), (-90.0, 0.0, 0.0))         # facing down
+    return st
+
+
+def test_light_sampling_alone_after_a_cache_hit_agrees_with_mis():
+    """After a cache hit the path ends: with NEE_ALONE the hit's light sample takes weight 1
+    (no continuation ray to find the light), else MIS against one more segment.  Both are
+    unbiased: over every probe the means agree within 3 combined standard errors, where a
+    light sample still MIS-weighted without its segment would lose several percent."""
+    scene, integ = _integrator(_lit_room(), samples=512, seed=2)
+    assert integ.nee_alone
+    pts = _grid(4, 1.5) - scene.origin
+    integ.cache = cache.RadianceCache.build(integ, [pts], 0.3, seed=1)
+    out = {}
+    saved = integ.nee_alone
+    for alone in (True, False):
+        integ.nee_alone = alone
+        r0 = integ.tracer.rays
+        out[alone] = integ.run(pts, "/probe"), integ.tracer.rays - r0
+    integ.nee_alone = saved
+    (a, rays_a), (m, rays_m) = out[True], out[False]
+    se = np.sqrt(np.sum(a.se_L0 ** 2 + m.se_L0 ** 2)) / a.L0.size
+    assert abs(a.L0.mean() - m.L0.mean()) < 3 * se
+    assert se < 0.002 * m.L0.mean()
+    z = (a.L0 - m.L0) / np.sqrt(a.se_L0 ** 2 + m.se_L0 ** 2)
+    assert np.sqrt(np.mean(z ** 2)) < 1.5
+    assert rays_a < 0.85 * rays_m                            # one closest-hit ray fewer per cached path
+
+
+def test_light_sampling_alone_only_for_lights_sampled_by_solid_angle():
+    scene, integ = _integrator(_lit_room(), samples=8)
+    assert integ.nee_alone
+    scene, integ = _integrator(_furnace(), samples=8)       # emissive walls, sampled by area
+    assert not integ.nee_alone
+    st = _lit_room()
+    UsdLux.DiskLight.Define(st, "/W/Disk").CreateRadiusAttr(0.3)
+    scene, integ = _integrator(st, samples=8)
+    assert not integ.nee_alone
+    saved = integrate.NEE_ALONE
+    try:
+        integrate.NEE_ALONE = False
+        scene, integ = _integrator(_lit_room(), samples=8)
+        assert not integ.nee_alone
+    finally:
+        integrate.NEE_ALONE = saved
+
+
+def test_cached_bake_compiled_and_numpy_paths_agree():
+    """With a cache and light sampling alone after its hits, the compiled kernels (hash lookup,
+    take_rows, the weights) and the numpy code give the same probes to rounding."""
+    from usdlightvol import kernels
+    scene, integ = _integrator(_lit_room(), samples=64, seed=4)
+    pts = _grid(3, 1.5) - scene.origin
+    integ.cache = cache.RadianceCache.build(integ, [pts], 0.3, seed=1)
+    out = []
+    for on in (True, False):
+        kernels.ENABLED = on
+        try:
+            out.append(integ.run(pts, "/probe"))
+        finally:
+            kernels.ENABLED = kernels.COMPILED
+    a, b = out
+    assert integ.nee_alone and integ.cache.stats.lookups[0] > 0
+    np.testing.assert_allclose(a.L0, b.L0, rtol=1e-9)
+    np.testing.assert_allclose(a.L1, b.L1, rtol=1e-9, atol=1e-12 * float(a.L0.max()))

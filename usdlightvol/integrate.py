@@ -66,6 +66,17 @@ MIS = True
 # benchmark's "no cache" rows set it False): a probe's ray that hits a surface takes direct light
 # there (NEE + MIS as without it) plus the cache's indirect irradiance, instead of the whole path.
 CACHE = True
+# After a voxel ray's hit finds a cache cell, its path ends there.  With NEE_ALONE the hit's
+# direct light is light sampling alone (MIS weight 1; unbiased, since every emitter is then
+# light-sampled with a pdf > 0 wherever it can light the point) instead of light sampling plus
+# one more segment to find emitters (MIS between the two): one closest-hit ray fewer per path.
+# Only where every light is of NEE_ALONE_KINDS ((kind, shape)), sampled by solid angle, by its
+# map or a delta: emissive meshes, disks and cylinders are sampled by area, and alone their
+# 1/d^2 near the receiver costs far more than the ray (measured: 5-13x the standard error in a
+# furnace of emissive walls).  Measured at 256 samples: Cornell 16^3 the same error (1.62% /
+# 2.07%) in 19% less tracing; outdoor HDRI + sun 2.41% / 3.14% against 2.58% / 3.19% with MIS.
+NEE_ALONE = True
+NEE_ALONE_KINDS = (("point", None), ("sphere", None), ("distant", None), ("area", "rect"), ("dome", None))
 # Validity comes from a pre-pass of PREPASS_RAYS directions per probe (validity.py tells closed
 # prims' back faces from open cards'); probes clearly inside geometry are not baked (they are
 # filled from valid neighbours): those whose inside fraction is at least SKIP_INSIDE_FRACTION
@@ -170,6 +181,10 @@ class ProbeIntegrator:
                     self.link_matrix[i, :len(paths)] = [light.illuminates(p) for p in paths]
         self._receivers: dict[str, np.ndarray] = {}
         self.cache = None               # a cache.RadianceCache (the baker sets it), used while CACHE is True
+        # after a cache hit, light sampling alone for the hit's direct light (no continuation ray
+        # to find emitters) where every emitter is light-sampled (NEE_ALONE)
+        self.nee_alone = NEE_ALONE and all(light.light_sampled and (light.kind, getattr(light, "shape", None))
+                                           in NEE_ALONE_KINDS for light in self.lights)
 
     # -- public ----------------------------------------------------------------------------
     def run(self, points: np.ndarray, receiver: str, volume_index: int = 0,
@@ -423,7 +438,7 @@ class ProbeIntegrator:
         with np.errstate(invalid="ignore", divide="ignore"):
             return np.clip(np.where(full > 0, seen / np.where(full > 0, full, 1.0), 0.0), 0.0, 1.0)
 
-    def _direct(self, o, ns, u3, rng, link, count=1, picker=None, unshadowed=False):
+    def _direct(self, o, ns, u3, rng, link, count=1, picker=None, unshadowed=False, alone=None):
         """One light sample per point o: picks a light, samples it, weights it by MIS against
         the vertex's direction sampling (uniform sphere where ns is None, else cosine about ns;
         `count` light samples per direction sample at that vertex) and traces the shadow ray.
@@ -431,7 +446,8 @@ class ProbeIntegrator:
         known lights are light-sampled alone (MIS weight 1; PickTable.pmf says ALONE_PMF).
         Returns (Li w / (pick pdf) [x cos at a surface] (N, 3), the sampled unit directions
         (N, 3)); 0 where blocked or invalid.  With `unshadowed`, also the value each sample has
-        unoccluded (N, 3) and whether its light is a known one of the picker's table (N,)."""
+        unoccluded (N, 3) and whether its light is a known one of the picker's table (N,).  alone:
+        (N,) bool, vertices that trace no direction sample (light sampling alone: MIS weight 1)."""
         n = len(o)
         out = np.zeros((n, 3))
         if not self.lights or not n:
@@ -444,6 +460,8 @@ class ProbeIntegrator:
         free = np.zeros((n, 3)) if unshadowed else None
         if kernels.active():
             hittable = (self.lightset.hittable[lidx] & ~known) if self.mis else np.zeros(n, bool)
+            if alone is not None:
+                hittable &= ~alone
             idx, scale = kernels.nee_weights(_NO_NORMALS if ns is None else ns, ls.wi, ls.value, ls.pdf, pick,
                                              float(count), hittable, self._allowed(lidx, link))
             if len(idx):
@@ -464,7 +482,8 @@ class ProbeIntegrator:
         if not len(idx):
             return (out, ls.wi, free, known) if unshadowed else (out, ls.wi)
         li = lidx[idx]
-        w = np.where(self.lightset.hittable[li] & ~known[idx] & self.mis,
+        solo = known[idx] if alone is None else known[idx] | alone[idx]
+        w = np.where(self.lightset.hittable[li] & ~solo & self.mis,
                      sampling.power_heuristic(count * pick[idx] * ls.pdf[idx], pdf_dir[idx]), 1.0)
         if unshadowed:
             free[idx] = ls.value[idx] * (w * cos[idx] / pick[idx])[:, None]
@@ -576,13 +595,22 @@ class ProbeIntegrator:
             o = o_next
             link = sc.prim_of[tri]
             qd = QMC_PER_VERTEX * (1 + depth) if (u is not None and depth < QMC_BOUNCES) else None
-            self._surface_nee(o, ns, link, beta * albedo / np.pi, pid, rng, c0, u[pid, qd:qd + 3] if qd else None)
+            alone = None
             if cache is not None and depth == 0:         # the indirect at the first hit from the cache
                 cell = cache.lookup(o, ns)
                 final = cell >= 0
                 cache.count(int(final.sum()), int(len(final) - final.sum()))
                 rep = (pid[final] // self.per_replicate) % self.replicates     # replicate r: solve r
                 c0[pid[final]] += beta[final] * albedo[final] * cache.values(cell[final], rep)
+                if self.nee_alone:                       # those paths end here: light sampling alone
+                    alone = final
+            self._surface_nee(o, ns, link, beta * albedo / np.pi, pid, rng, c0, u[pid, qd:qd + 3] if qd else None,
+                              alone)
+            if alone is not None:
+                go = np.nonzero(~alone)[0]
+                pid, o, beta, ns, link, albedo, final = pid[go], o[go], beta[go], ns[go], link[go], albedo[go], None
+                if not len(pid):
+                    break
             depth += 1
             if self.max_depth is not None and depth >= self.max_depth:
                 break
@@ -624,12 +652,13 @@ class ProbeIntegrator:
             return self.sampler.pmf(o[rows], lid, None if nv is None else nv[rows])
         return picker[0].pmf(picker[1][pid[rows]], lid)
 
-    def _surface_nee(self, origin, ns, prims, f, pid, rng, c0, u=None):
+    def _surface_nee(self, origin, ns, prims, f, pid, rng, c0, u=None, alone=None):
         """Light sampling from offset diffuse points (normals ns, scene prims for linking),
-        f = beta * albedo / pi; u: (n, 3) stratified numbers (pick, sample) or None."""
+        f = beta * albedo / pi; u: (n, 3) stratified numbers (pick, sample) or None; alone:
+        (n,) bool, points whose paths end here (their samples take MIS weight 1)."""
         if not self.lights or not len(origin):
             return
-        val, _ = self._direct(origin, ns, u, rng, prims)
+        val, _ = self._direct(origin, ns, u, rng, prims, alone=alone)
         c0[pid] += f * val
 
 

@@ -156,6 +156,21 @@ def take_rows(values, cell, replicate):
 
 
 @_njit
+def add_cached(c0, pid, beta, albedo, cell, indirect, per_replicate, replicates):
+    """c0[pid[i]] += beta[i] albedo[i] indirect[r % K, cell[i]] for every i with cell[i] >= 0,
+    r = (pid[i] // per_replicate) % replicates the path's replicate (RadianceCache.add_to)."""
+    k = indirect.shape[0]
+    for i in range(cell.shape[0]):
+        c = cell[i]
+        if c < 0:
+            continue
+        p = pid[i]
+        r = ((p // per_replicate) % replicates) % k
+        for ch in range(3):
+            c0[p, ch] += beta[i, ch] * albedo[i, ch] * indirect[r, c, ch]
+
+
+@_njit
 def jacobi_step(src, dst, albedo, inv_count, direct, value, out):
     """out[c] = sum over rays r from cell src[r] of albedo[r] (direct + value)[dst[r]] * inv_count[c]
     (dst -1: nothing)."""
@@ -214,6 +229,17 @@ class RadianceCache:
         if kernels.active():
             return take_rows(self.indirect, np.asarray(cell, np.int64), np.asarray(replicate, np.int64))
         return self.indirect[replicate % len(self.indirect), cell]
+
+    def add_to(self, c0: np.ndarray, pid: np.ndarray, beta: np.ndarray, albedo: np.ndarray, cell: np.ndarray,
+               per_replicate: int, replicates: int) -> None:
+        """c0[pid] += beta albedo I(cell) for the paths whose cell >= 0, path p of the
+        integrator's replicate (p // per_replicate) % replicates looking up that solve."""
+        if kernels.active():
+            add_cached(c0, pid, beta, albedo, cell, self.indirect, int(per_replicate), int(replicates))
+            return
+        f = cell >= 0
+        rep = (pid[f] // per_replicate) % replicates
+        c0[pid[f]] += beta[f] * albedo[f] * self.values(cell[f], rep)
 
     def index(self) -> np.ndarray:
         """The hash table of the keys (made once: before worker processes fork, see build)."""

@@ -466,10 +466,9 @@ class ProbeIntegrator:
                                              float(count), hittable, self._allowed(lidx, link))
             if len(idx):
                 if unshadowed:
-                    free[idx] = ls.value[idx] * scale[:, None]
-                keep = ~self.tracer.occluded(o[idx], ls.wi[idx], ls.dist[idx] - self.eps)
-                idx = idx[keep]
-                out[idx] = ls.value[idx] * scale[keep][:, None]
+                    kernels.put_scaled(free, idx, np.ones(len(idx), bool), ls.value, scale)
+                keep = ~self.tracer.occluded_rows(o, ls.wi, ls.dist, idx, self.eps)
+                kernels.put_scaled(out, idx, keep, ls.value, scale)
             return (out, ls.wi, free, known) if unshadowed else (out, ls.wi)
         if ns is None:
             cos = np.ones(n)
@@ -600,8 +599,7 @@ class ProbeIntegrator:
                 cell = cache.lookup(o, ns)
                 final = cell >= 0
                 cache.count(int(final.sum()), int(len(final) - final.sum()))
-                rep = (pid[final] // self.per_replicate) % self.replicates     # replicate r: solve r
-                c0[pid[final]] += beta[final] * albedo[final] * cache.values(cell[final], rep)
+                cache.add_to(c0, pid, beta, albedo, cell, self.per_replicate, self.replicates)   # replicate r: solve r
                 if self.nee_alone:                       # those paths end here: light sampling alone
                     alone = final
             self._surface_nee(o, ns, link, beta * albedo / np.pi, pid, rng, c0, u[pid, qd:qd + 3] if qd else None,

@@ -838,6 +838,42 @@ def shadow_lengths(o, tmax, far):
 
 
 @_njit
+def shadow_rows(o, wi, dist, idx, eps, far):
+    """The shadow rays of rows idx of light samples from o (N, 3) toward wi (N, 3) at distance
+    dist (N,): float32 origins and directions for Embree and, as shadow_lengths of
+    tmax = dist - eps, the float32 lengths and whether each is positive."""
+    k = idx.shape[0]
+    o32 = np.empty((k, 3), np.float32)
+    d32 = np.empty((k, 3), np.float32)
+    length = np.empty(k, np.float32)
+    live = np.empty(k, np.bool_)
+    for j in range(k):
+        i = idx[j]
+        for c in range(3):
+            o32[j, c] = o[i, c]
+            d32[j, c] = wi[i, c]
+        tm = dist[i] - eps
+        if math.isfinite(tm):
+            s = tm - 2.0 * FLOAT_ERROR * (2.0 * (abs(o[i, 0]) + abs(o[i, 1]) + abs(o[i, 2])) + 3.0 * tm)
+        else:
+            s = far
+        live[j] = s > 0
+        length[j] = max(s, 0.0)
+    return o32, d32, length, live
+
+
+@_njit
+def put_scaled(out, idx, keep, value, scale):
+    """out[idx[j]] = value[idx[j]] * scale[j] where keep[j] (the light samples a shadow ray let
+    through, integrate.ProbeIntegrator._direct)."""
+    for j in range(idx.shape[0]):
+        if keep[j]:
+            i = idx[j]
+            for c in range(3):
+                out[i, c] = value[i, c] * scale[j]
+
+
+@_njit
 def as_float32(a):
     """(N, 3) float32 copy of float64 rows (what Embree takes)."""
     out = np.empty((a.shape[0], 3), np.float32)

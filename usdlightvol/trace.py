@@ -217,6 +217,18 @@ class Tracer:
         self._pass_through(o, d, prim, t, bu, bv, dist.astype(np.float64))
         return (prim >= 0) & (short > 0)
 
+    def occluded_rows(self, o: np.ndarray, d: np.ndarray, dist: np.ndarray, idx: np.ndarray,
+                      eps: float) -> np.ndarray:
+        """occluded(o[idx], d[idx], dist[idx] - eps), with the rows gathered and converted for
+        Embree in one compiled pass where that applies."""
+        if self.surface is None and kernels.active() and not self.empty and len(idx):
+            self._count(len(idx))
+            o32, d32, length, live = kernels.shadow_rows(np.asarray(o, np.float64), np.asarray(d, np.float64),
+                                                         np.asarray(dist, np.float64), idx, float(eps), float(FAR))
+            res = self._scene.run(o32, d32, dists=length, query="OCCLUDED")
+            return (res >= 0) & live
+        return self.occluded(o[idx], d[idx], dist[idx] - eps)
+
 
 def _f32(a: np.ndarray) -> np.ndarray:
     """(N, 3) float32 rows for Embree (compiled, GIL released, for C-contiguous float64)."""

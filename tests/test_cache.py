@@ -395,3 +395,41 @@ def test_cached_bake_compiled_and_numpy_paths_agree():
     assert integ.nee_alone and integ.cache.stats.lookups[0] > 0
     np.testing.assert_allclose(a.L0, b.L0, rtol=1e-9)
     np.testing.assert_allclose(a.L1, b.L1, rtol=1e-9, atol=1e-12 * float(a.L0.max()))
+
+
+def test_tighter_targets_get_more_gathers():
+    """The cache's noise is a floor under the bake's error (it falls only with gathers), so a
+    target below GATHER_TARGET scales the gathers by (GATHER_TARGET / target)^2, capped."""
+    assert cache.gather_scale(None) == cache.gather_scale(0.0) == cache.gather_scale(0.05) == 1.0
+    assert cache.gather_scale(cache.GATHER_TARGET) == 1.0
+    assert cache.gather_scale(cache.GATHER_TARGET / 2) == pytest.approx(4.0)
+    assert cache.gather_scale(1e-6) == cache.MAX_GATHER_SCALE
+    scene, integ = _integrator(_furnace(), samples=8)
+    pts = _grid(3, 0.8) - scene.origin
+    one = cache.RadianceCache.build(integ, [pts], 0.3, seed=1)
+    four = cache.RadianceCache.build(integ, [pts], 0.3, seed=1, gathers=4.0)
+    assert one.stats.landing_rays == four.stats.landing_rays
+    first = four.stats.gather_rays / one.stats.gather_rays
+    assert 3.0 < first < 4.5                              # (later generations find more cells)
+    # the replicates' spread of a cell's direct value (a mean over its own rays) shrinks as
+    # gathers^-1/2 (the indirect one faster: it also averages the cells its rays reach)
+    common = np.intersect1d(one.keys, four.keys)
+    sa = np.std(one.direct[:, np.searchsorted(one.keys, common), 0], axis=0).mean()
+    sb = np.std(four.direct[:, np.searchsorted(four.keys, common), 0], axis=0).mean()
+    assert 0.4 < sb / sa < 0.62
+    si = np.std(four.indirect[:, np.searchsorted(four.keys, common), 0], axis=0).mean()
+    assert si < np.std(one.indirect[:, np.searchsorted(one.keys, common), 0], axis=0).mean() * 0.62
+
+
+def test_the_bake_gives_its_target_to_the_cache(tmp_path):
+    st = _furnace(0.5)
+    volume(st, "/W/Vol", size=(1.5, 1.5, 1.5), resolution=(3, 3, 3))
+    path = tmp_path / "f.usda"
+    st.GetRootLayer().Export(str(path))
+    kw = dict(samples=8, max_samples=16, probes=False, force=True)
+    loose = usdlightvol.bake(str(path), output=str(tmp_path / "a.usda"), target_error=0.05, **kw).cache
+    tight = usdlightvol.bake(str(path), output=str(tmp_path / "b.usda"), target_error=0.005, **kw).cache
+    fixed = usdlightvol.bake(str(path), output=str(tmp_path / "c.usda"), samples=8, probes=False).cache
+    assert loose.landing_rays == tight.landing_rays == fixed.landing_rays
+    assert loose.gather_rays == fixed.gather_rays
+    assert 3.0 < tight.gather_rays / loose.gather_rays < 4.5

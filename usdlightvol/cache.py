@@ -66,6 +66,8 @@ MIN_LANDING_RAYS = 1 << 15   # landing rays in all at least (more directions per
 MAX_LANDING_RAYS = 1 << 17   # landing rays in all at most (fewer per voxel above it, then voxels subsampled)
 MIN_PER_VOXEL = 4            # landing rays per voxel at least (of the voxels that take part)
 GATHER_PER_LANDING = 8.0     # gather rays per landing point of a cell (the cache's noise ~ its -1/2 power)
+GATHER_TARGET = 0.01         # the target error GATHER_PER_LANDING is for; tighter targets get more (gather_scale)
+MAX_GATHER_SCALE = 16.0      # at most this many times the gathers
 MIN_RAYS = 16                # gather rays per cell at least
 MAX_GATHER_RAYS = 1 << 22    # gather rays per generation at most (rays per cell scaled down above it)
 GENERATIONS = 3              # rounds of cells: landing points, then what their rays hit, ...
@@ -268,14 +270,15 @@ class RadianceCache:
 
     @classmethod
     def build(cls, integ, points: list[np.ndarray], cell_size: float, seed: int = 0,
-              threads: int | None = None, replicates: int | None = None) -> "RadianceCache":
+              threads: int | None = None, replicates: int | None = None, gathers: float = 1.0) -> "RadianceCache":
         """The cache for probes at `points` (a list of (N_i, 3) arrays, bake frame, one per
         volume) with cell edge at most `cell_size` (stage units; DISTANCE_FRACTION x the median
         distance from the points to their landing points where that is smaller), using integ's tracer, lights and
         light sampling (an integrate.ProbeIntegrator).  Each cell's gather rays are dealt
         round-robin to `replicates` (default integ.replicates) independent solves, replicate r
         of the bake looking up solve r: the bake's replicate spread then includes the cache's
-        own noise, so its error estimate stays honest.  Deterministic for a seed."""
+        own noise, so its error estimate stays honest.  `gathers` scales the gather rays (and
+        their cap; gather_scale).  Deterministic for a seed."""
         t0, c0 = time.perf_counter(), time.process_time()
         rays0 = integ.tracer.rays
         if not cell_size > 0 or not np.isfinite(cell_size):
@@ -323,9 +326,10 @@ class RadianceCache:
             start = np.cumsum(count) - count
             count_r = np.bincount(inv * nrep + lrep, minlength=len(ukeys) * nrep)
             start_r = np.cumsum(count_r) - count_r
-            nray = np.maximum(max(MIN_RAYS, nrep), np.round(GATHER_PER_LANDING * count)).astype(np.int64)
-            if nray.sum() > MAX_GATHER_RAYS:
-                nray = np.maximum(nrep, np.floor(nray * (MAX_GATHER_RAYS / nray.sum()))).astype(np.int64)
+            nray = np.maximum(max(MIN_RAYS, nrep), np.round(gathers * GATHER_PER_LANDING * count)).astype(np.int64)
+            cap = gathers * MAX_GATHER_RAYS
+            if nray.sum() > cap:
+                nray = np.maximum(nrep, np.floor(nray * (cap / nray.sum()))).astype(np.int64)
             cell = np.repeat(np.arange(len(ukeys)), nray)
             within = np.arange(len(cell)) - np.repeat(np.cumsum(nray) - nray, nray)
             # solve r's rays start from the cell's landing points of solve r (all of them if it has none)
@@ -492,17 +496,31 @@ def _gather(integ, cache: RadianceCache, p: np.ndarray, n: np.ndarray, prims: np
     return _Gathered(*(np.concatenate(x) for x in zip(*parts)))
 
 
+def gather_scale(target_error: float | None) -> float:
+    """How many times GATHER_PER_LANDING a bake to `target_error` (relative, None: a fixed
+    sample count) takes: (GATHER_TARGET / target)^2, from 1 up to MAX_GATHER_SCALE.  The cache's
+    noise does not fall with samples per voxel, only as gathers^-1/2: a floor under the error
+    (window room, 16384 samples: estimated 0.70% with 8 gathers per landing, 0.47% with 32), so
+    a tighter target needs a finer cache to be reachable."""
+    if target_error is None or not target_error > 0 or target_error >= GATHER_TARGET:
+        return 1.0
+    return float(min(MAX_GATHER_SCALE, (GATHER_TARGET / target_error) ** 2))
+
+
 def initial_cell_size(scene) -> float:
     """The cell edge the cache starts from (stage units): a sixteenth of the scene's extent,
     refined to DISTANCE_FRACTION x the median landing distance once the landing rays are in."""
     return scene.extent() / 16.0
 
 
-def for_scene(integ, scene, seed: int = 0, threads: int | None = None) -> RadianceCache:
+def for_scene(integ, scene, seed: int = 0, threads: int | None = None,
+              target_error: float | None = None) -> RadianceCache:
     """The bake's cache: landing points from the voxel centres of every volume of the scene
     (all of them, in path order, so a volume's values depend neither on which others are re-baked
-    nor on stage order; they do depend on which volumes exist)."""
+    nor on stage order; they do depend on which volumes exist); gathers for target_error
+    (gather_scale)."""
     from .workunits import voxel_centres
     vols = sorted(scene.volumes, key=lambda v: v.path)          # stage order does not matter
     points = [voxel_centres(v, 0, v.voxel_count, scene.origin) for v in vols]
-    return RadianceCache.build(integ, points, initial_cell_size(scene), seed, threads)
+    return RadianceCache.build(integ, points, initial_cell_size(scene), seed, threads,
+                               gathers=gather_scale(target_error))

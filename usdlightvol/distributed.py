@@ -43,6 +43,7 @@ class SceneSettings:
     strict: bool
     subdiv_level: int | None
     cache: bool = False        # build the radiance cache (cache.for_scene) on the worker
+    cache_target: float | None = None   # the bake's target error (its cache's gathers: cache.gather_scale)
 
 
 def scene_check_digest(scene) -> str:
@@ -129,7 +130,7 @@ def worker_scene(source_key: tuple, source: tuple, settings: SceneSettings) -> _
         integ = ProbeIntegrator(scene, tracer, settings.samples, settings.seed, 1, settings.max_depth, settings.qmc)
         if settings.cache:
             from .cache import for_scene
-            integ.cache = for_scene(integ, scene, settings.seed, 1)
+            integ.cache = for_scene(integ, scene, settings.seed, 1, settings.cache_target)
         ws = _WorkerScene(scene, integ, scene_check_digest(scene))
         while len(_worker_cache) >= _CACHE_SIZE:
             _worker_cache.pop(next(iter(_worker_cache)))

@@ -292,6 +292,7 @@ def main(argv=None) -> int:
     if args.quick:          # technique rows, s1024 and the default bake at 16^3 only (see below)
         settings = [("s64", 64, {}), ("s256", 256, {}), ("s1024", 1024, {})]
         settings += technique_rows("s256", 256) + [(f"s256{name}", 256, flags) for name, flags in extra]
+        settings.append(("s1024-1-thread", 1024, {"threads": 1}))   # 32^3: workers at the 1% setting
         spps = [16, 64, 256]
     else:
         settings = [("s64", 64, {}), ("s128", 128, {}), ("s256", 256, {}), ("s512", 512, {}), ("s1024", 1024, {}),
@@ -318,10 +319,12 @@ def main(argv=None) -> int:
             for name, samples, flags in settings:
                 if res == 64 and (samples is None or samples > 256 or "-" in name):   # keep 64^3 affordable
                     continue
-                if args.quick and res > 16 and (samples is None or samples > 1024 or
+                if args.quick and res > 16 and (samples is None or samples > 1024 or name == "s256-1-thread" or
                                                  ("-" in name and not name.endswith("-1-thread"))):
                     continue        # 32^3 in --quick: s64, s256, s1024 (1% lies between: interpolated,
-                    #                 not extrapolated) and s256 on one worker
+                    #                 not extrapolated) and s1024 on one worker (the bake that reaches 1%)
+                if args.quick and res == 16 and name == "s1024-1-thread":
+                    continue        # 16^3: one worker at s256
                 row = ours(stage_path, ref, name, samples, folder, **flags)
                 entry["ours"].append(row)
                 print(f"ours {name:26s} {row['seconds']:8.1f} s  {row['rays']:.3g} rays  "

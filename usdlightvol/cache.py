@@ -9,15 +9,17 @@ smooth indirect part is cached.  D = E_dir / pi per cell is kept too: the next b
 
 Cells.  A cell is keyed by the hit point's quantised position floor(p / h) (bake frame) and its
 normal's dominant signed axis (6 bins: the floor and the wall of a corner, or the two sides of a
-double-sided card, never share a cell); keys are packed into int64 and kept sorted, so a lookup
-is a binary search (RadianceCache.lookup; -1 for a cell not in the cache).  The cell edge h
+double-sided card, never share a cell); keys are packed into int64 and kept sorted; a lookup
+goes through an open-addressing hash table of them (hash_lookup; the numpy fallback is a binary
+search, find), -1 for a cell not in the cache.  The cell edge h
 (stage units) is DISTANCE_FRACTION x the median distance from a voxel to where its rays land:
 the scale at which the volumes see the surfaces (coarser cells in a small room average the
 indirect light over a good part of a wall; measured: +0.3 % mean L0 at 0.47 m cells in a 4 m
 room, ~0 at 0.15 m).  It does not shrink with the voxels: finer cells only thin out the gather
 rays per cell, and a voxel's share of the cache's noise is about 1 / (its rays x the gather rays
-per cell it hits), so at 32^3 the old half-voxel cells doubled the cache's noise for 8x its
-cost (bench/cache_cells.py measures the bias of both against Mitsuba).
+per cell it hits), so at 32^3 on the Cornell sample half-voxel cells (the rule until
+2026-12-15) cost 8x the build for no less error (`bench/cache_bias.py --scenes "cornell 32"`
+measures the bias of these cells at 32^3 against Mitsuba and against whole paths).
 
 How it is built (RadianceCache.build, once per bake, shared by every volume):
 1. Landing points: LANDING_RAYS uniform directions from every voxel centre of every volume

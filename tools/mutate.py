@@ -80,9 +80,12 @@ MODULES: dict[str, tuple[list[str], list[str] | None]] = {
                            ("_RowCache", "*"), ("PickTable", "*"))]
                          + [f"usdlightvol.lightsampler.x_{f}__mutmut_*" for f in
                             ("_cos_past", "cell_importance", "surface_cell_size")]),
-    # the cdf helpers of the row-search fix (d09ccaa) and the functions that use them
+    # the cdf helpers of the row-search fix (d09ccaa) and the functions that use them, with the
+    # emitter and MIS tests of the `sampling` entry (the emitters' two slow ones left out)
     "sampling-new": (["tests/test_sampling.py", "tests/test_sampling_mutants.py", "tests/test_dome_sampling.py",
-                      "tests/test_lightsampler_mutants.py"],
+                      "tests/test_lightsampler_mutants.py", "tests/test_emitters.py", "tests/test_mis.py",
+                      "--deselect", "tests/test_emitters.py::test_small_emissive_quad_by_quadrature",
+                      "--deselect", "tests/test_emitters.py::test_furnace_of_six_emissive_prims"],
                      [f"usdlightvol.sampling.x_{f}__mutmut_*" for f in ("closed_cdf", "search_rows", "power_heuristic")]
                      + [f"usdlightvol.sampling.x{chr(0x1c1)}{c}{chr(0x1c1)}{f}__mutmut_*" for c, f in
                         (("Distribution1D", "__init__"), ("Distribution2D", "__init__"), ("Distribution2D", "sample"))]),

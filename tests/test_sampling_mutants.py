@@ -6,7 +6,16 @@ import warnings
 import numpy as np
 import pytest
 
-from usdlightvol import sampling
+from usdlightvol import kernels, sampling
+
+
+@pytest.fixture(params=[True, False], ids=["compiled", "numpy"])
+def path(request):
+    """Distribution2D.sample's two code paths: the compiled kernel (True) or the numpy code."""
+    saved = kernels.ENABLED
+    kernels.ENABLED = request.param
+    yield request.param
+    kernels.ENABLED = saved
 
 
 def _disk(a, b):
@@ -99,7 +108,7 @@ def test_power_heuristic_is_silent_for_extreme_pdfs():
     assert w[0] == 0.0 and w[1] == 1.0                # r = 1e400 -> inf; r = 1e-400 -> 0
 
 
-def test_distribution2d_inverts_its_cdf_exactly():
+def test_distribution2d_inverts_its_cdf_exactly(path):
     """Row sums below 1 and non-dyadic weights: the marginal picks the row, the row's own cdf
     (normalised by the row sum) the column, and u is remapped linearly within the texel."""
     w = np.array([[0.1, 0.3], [0.0, 0.0], [0.2, 0.2]])       # rows 0.4, 0, 0.4 of total 0.8
@@ -117,7 +126,7 @@ def test_distribution2d_inverts_its_cdf_exactly():
     assert np.allclose(dens, np.array([0.1, 0.3, 0.2, 0.2]) / 0.8 * 6, rtol=1e-14)
 
 
-def test_distribution2d_of_zero_weights_is_uniform():
+def test_distribution2d_of_zero_weights_is_uniform(path):
     d = sampling.Distribution2D(np.zeros((2, 4)))
     u = np.array([[0.3, 0.6], [0.0, 0.0], [0.999, 0.2]])
     xy, dens = d.sample(u)
@@ -125,7 +134,7 @@ def test_distribution2d_of_zero_weights_is_uniform():
     assert np.all(d.pdf(u) == 1.0)
 
 
-def test_distribution2d_a_zero_row_is_silent():
+def test_distribution2d_a_zero_row_is_silent(path):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         d = sampling.Distribution2D(np.array([[1.0, 3.0], [0.0, 0.0]]))
@@ -140,7 +149,7 @@ def d_cdf_before_last(row):
     return np.cumsum(row / row.sum())[-2]
 
 
-def test_distribution2d_sample_lands_on_its_bin_at_every_boundary():
+def test_distribution2d_sample_lands_on_its_bin_at_every_boundary(path):
     """u exactly on, and one ulp either side of, every cdf boundary, and at 0, 1 - ulp and 1:
     the sample lies in the closed texel whose density it reports (on a texel's edge by
     rounding at most), never in a zero-weight texel.  A tiny last column makes the row cdfs'
@@ -178,7 +187,7 @@ def test_distribution2d_float32_weights_give_float64_densities():
     assert np.array_equal(d.cond_pmf, w / w.sum(axis=1, keepdims=True))
 
 
-def test_distribution2d_clamps_out_of_range_input_to_the_edge_texels():
+def test_distribution2d_clamps_out_of_range_input_to_the_edge_texels(path):
     w = np.arange(1.0, 7.0).reshape(2, 3)
     w[0, 0] = 0.0
     d = sampling.Distribution2D(w)
@@ -190,13 +199,15 @@ def test_distribution2d_clamps_out_of_range_input_to_the_edge_texels():
     a, da = d.sample(np.array([[-0.25, 0.1], [1.0, 0.7], [1.5, 0.7]]))
     b, db = d.sample(np.array([[0.0, 0.1], [top, 0.7], [top, 0.7]]))
     assert np.array_equal(a, b) and np.array_equal(da, db)
-    # trailing zero-weight columns are never sampled, not even at u = 1 (row 0: on rows y >= 1,
-    # u within 2y ulp of 1 still reaches them through the rounding of u + 2y; docs/mutation.md)
+    # trailing zero-weight columns are never sampled, not even at u = 1, in any row (each row's
+    # own cdf is searched, and it is exactly 1 from its last positive column on)
     d = sampling.Distribution2D(np.array([[1.0, 2.0, 0.0], [3.0, 0.0, 0.0]]))
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        xy, dens = d.sample(np.array([[1.0, 0.1], [1.5, 0.1], [top, 0.1]]))
-    assert np.all(dens > 0) and np.all(xy[:, 0] <= 2 / 3) and np.array_equal(xy[0], xy[2])
+        xy, dens = d.sample(np.array([[1.0, 0.1], [1.5, 0.1], [top, 0.1], [1.0, 0.9], [1.5, 0.9], [top, 0.9]]))
+    assert np.array_equal(dens, [2 / 6 * 6] * 3 + [3 / 6 * 6] * 3)             # w / total * (H * W)
+    assert np.all(xy[:3, 0] <= 2 / 3) and np.all(xy[3:, 0] <= 1 / 3)
+    assert np.array_equal(xy[0], xy[2]) and np.array_equal(xy[1], xy[2]) and np.array_equal(xy[3], xy[5])
 
 
 W1 = [0.6732655185893088, 0.3428080423874833, 0.13687617154257523, 0.1148748719756762, 0.8319432152802452,
@@ -284,6 +295,125 @@ def test_distribution2d_never_samples_a_zero_texel_near_u_one(compiled):
     assert np.array_equal(np.floor(xy[:, 1] * 64), np.arange(64))
 
 
+def test_power_heuristic_works_in_float64_whatever_the_input_precision():
+    """pdfs are taken as float64 first: long-double, float32 and integer pdfs weigh as their float64
+    values do, pa^2 / (pa^2 + pb^2), and the weight is float64."""
+    pa = np.array([1, 2, 5, 0, 3], np.longdouble) / 3
+    pb = np.array([2, 1, 7, 1, 0], np.longdouble) / 7
+    a, b = pa.astype(np.float64), pb.astype(np.float64)
+    ref = sampling.power_heuristic(a, b)
+    assert ref.dtype == np.float64 and np.allclose(ref, a * a / (a * a + b * b), rtol=1e-15, atol=0)
+    for x, y in ((pa, b), (a, pb), (pa, pb)):
+        w = sampling.power_heuristic(x, y)
+        assert w.dtype == np.float64 and np.array_equal(w, ref)
+    ia, ib = np.array([1, 2, 0, 3]), np.array([2, 2, 1, 0])
+    assert np.array_equal(sampling.power_heuristic(ia, ib), [0.2, 0.5, 0.0, 1.0])
+    assert np.array_equal(sampling.power_heuristic(ia.astype(np.float32), ib.astype(np.float32)), [0.2, 0.5, 0.0, 1.0])
+
+
 def test_power_heuristic_of_two_delta_techniques_is_one():
     assert sampling.power_heuristic(np.array([np.inf]), np.array([np.inf])).tolist() == [1.0]
     assert sampling.power_heuristic(np.array([np.inf]), np.array([3.0])).tolist() == [1.0]
+
+
+def _closed_by_hand(pmf):
+    """closed_cdf's definition, one row at a time: 0, the running sums, then 1 from the end of
+    the last positive bin on (from the end of the row for a row of zeros)."""
+    pmf = np.asarray(pmf, np.float64)
+    n = pmf.shape[-1]
+    out = np.empty(pmf.shape[:-1] + (n + 1,))
+    for idx in np.ndindex(pmf.shape[:-1]):
+        row = pmf[idx]
+        c = np.concatenate([[0.0], np.cumsum(row)])
+        pos = np.flatnonzero(row > 0)
+        c[(pos[-1] if len(pos) else n - 1) + 1:] = 1.0
+        out[idx] = c
+    return out
+
+
+def _pmfs(rng, shape):
+    """Normalised random rows with leading, inner and trailing zero bins, a row of zeros and a
+    row whose only positive bin is the last."""
+    pmf = rng.uniform(0.05, 1.0, size=shape)
+    flat = pmf.reshape(-1, shape[-1])
+    flat[0, -3:] = 0.0
+    flat[1, :2] = 0.0
+    flat[2, 3] = 0.0
+    flat[3] = 0.0
+    flat[4, :-1] = 0.0
+    s = flat.sum(axis=1, keepdims=True)
+    flat /= np.where(s > 0, s, 1.0)
+    return pmf
+
+
+def test_closed_cdf_is_the_running_sum_closed_at_the_last_positive_bin():
+    """(2, 3, 9) pmfs: the cdf over the last axis only, every row closed at its own last positive
+    bin; float32 and list input summed in float64; n = 1 and n = 0 batches."""
+    rng = np.random.default_rng(11)
+    pmf = _pmfs(rng, (2, 3, 9))
+    cdf = sampling.closed_cdf(pmf)
+    assert cdf.shape == (2, 3, 10) and cdf.dtype == np.float64
+    assert np.array_equal(cdf, _closed_by_hand(pmf))
+    assert np.array_equal(sampling.closed_cdf(pmf[1]), _closed_by_hand(pmf[1]))
+    assert np.array_equal(sampling.closed_cdf(pmf[0, 1]), _closed_by_hand(pmf[0, 1]))
+    p32 = pmf.astype(np.float32)
+    assert np.array_equal(sampling.closed_cdf(p32), _closed_by_hand(p32.astype(np.float64)))
+    assert np.array_equal(sampling.closed_cdf(pmf[1].tolist()), _closed_by_hand(pmf[1]))
+    assert np.array_equal(sampling.closed_cdf(np.array([[0.0], [0.25], [1.0]])), [[0.0, 1.0]] * 3)
+    assert np.array_equal(sampling.closed_cdf(np.zeros((2, 3, 0))), np.ones((2, 3, 1)))
+
+
+def _search_by_hand(cdf, rows, u):
+    """Per number: np.searchsorted on its own row's cdf (the last j with cdf[j] <= u), below n."""
+    n = cdf.shape[1] - 1
+    return np.array([min(np.searchsorted(cdf[r], x, side="right") - 1, n - 1) for r, x in zip(rows, u)], np.int64)
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 8, 13])
+def test_search_rows_is_searchsorted_on_each_rows_own_cdf(n):
+    """Every cdf value, one ulp either side, 0 and 1 - ulp, in every row: the last bin whose cdf
+    is <= u (so a zero-width bin, leading or inner or trailing, is never returned), silently."""
+    rng = np.random.default_rng(n)
+    cdf = sampling.closed_cdf(_pmfs(rng, (6, max(n, 5)))[:, :n])     # cut rows: closed at 1 all the same
+    top = np.nextafter(1.0, 0.0)
+    vals = np.unique(np.concatenate([cdf.ravel(), np.nextafter(cdf.ravel(), 0.0), np.nextafter(cdf.ravel(), 1.0),
+                                     [0.0, top], rng.uniform(size=16)]))
+    vals = vals[(vals >= 0.0) & (vals < 1.0)]
+    rows, u = [a.ravel() for a in np.meshgrid(np.arange(len(cdf)), vals)]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        got = sampling.search_rows(cdf, rows, u)
+    assert got.dtype == np.int64 and np.array_equal(got, _search_by_hand(cdf, rows, u))
+    assert np.array_equal(sampling.search_rows(cdf, rows[::-1].tolist(), u), _search_by_hand(cdf, rows[::-1], u))
+    assert sampling.search_rows(cdf, np.zeros(0, np.int64), np.zeros(0)).shape == (0,)
+
+
+def test_distribution2d_sample_is_the_inversion_by_hand(path):
+    """Rows searched with np.searchsorted in cdfs built here, u remapped within the texel: the
+    points and densities of both code paths, at every cdf boundary and one ulp either side."""
+    rng = np.random.default_rng(5)
+    w = rng.uniform(0.1, 1.0, size=(5, 7))
+    w[:, 0] = 0.0
+    w[1] = 0.0
+    w[2, 3:] = 0.0
+    w[3, 2] = 0.0
+    w[4, -1] = 0.0
+    rows = w.sum(axis=1)
+    mpmf = rows / rows.sum()
+    cond = np.where(rows[:, None] > 0, w / np.where(rows > 0, rows, 1.0)[:, None], 1.0 / 7)
+    mcdf, ccdf = _closed_by_hand(mpmf), _closed_by_hand(cond)
+    top = np.nextafter(1.0, 0.0)
+    edges = np.unique(np.concatenate([ccdf.ravel(), mcdf]))
+    edges = np.unique(np.concatenate([edges, np.nextafter(edges, 0.0), np.nextafter(edges, 1.0), [0.0, top]]))
+    edges = edges[(edges >= 0.0) & (edges < 1.0)]
+    ux, uy = [a.ravel() for a in np.meshgrid(edges, np.concatenate([edges, rng.uniform(size=8)]))]
+    y = np.searchsorted(mcdf, uy, side="right") - 1
+    vr = np.minimum((uy - mcdf[y]) / mpmf[y], top)
+    x = np.array([np.searchsorted(ccdf[r], a, side="right") - 1 for r, a in zip(y, ux)])
+    ur = np.minimum((ux - ccdf[y, x]) / cond[y, x], top)
+    d = sampling.Distribution2D(w)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        xy, dens = d.sample(np.column_stack([ux, uy]))
+    assert np.array_equal(dens, w[y, x] / w.sum() * 35) and np.all(dens > 0)
+    assert np.array_equal(xy, np.column_stack([(x + ur) / 7, (y + vr) / 5]))

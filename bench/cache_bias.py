@@ -9,7 +9,7 @@ bench/reference/window_room_12x9x12.npz) and, with `--scenes "cornell 32"`, the 
 at 32^3 (bench/reference/cornell_32.npz: voxels finer than the cache's cells).  Per scene, in one run: a bake at --samples with the
 cache off and on, and one at --high with the cache on.  Columns:
 
-- cpu s: process CPU seconds of the bake call (both cores; the machine is shared, so CPU time, not wall);
+- cpu s: CPU seconds of the bake call, its worker processes included (the machine is shared, so CPU time, not wall);
 - error: RMS over valid voxels of ours - Mitsuba, relative to the reference's mean L0, the
   reference's own noise removed in quadrature (as bench/run.py), L0 and L1;
 - estimated: the bake's own estimate (RMS of its standard errors / mean L0); est/meas its ratio;
@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import tempfile
 import time
@@ -53,12 +54,18 @@ def scenes(folder: Path) -> dict[str, tuple[Path, Path]]:
             "cornell 32": (run.stage_at(32, folder), REF / "cornell_32.npz")}
 
 
+def _cpu() -> float:
+    """CPU seconds of this process and its reaped children (the bake's forked workers)."""
+    t = os.times()
+    return t.user + t.system + t.children_user + t.children_system
+
+
 def bake_row(stage: Path, ref: dict, samples: int, cache: bool, folder: Path) -> dict:
     """One bake at a fixed sample count, compared with the reference."""
-    c0, t0 = time.process_time(), time.perf_counter()
+    c0, t0 = _cpu(), time.perf_counter()
     out = folder / f"{stage.stem}_{samples}_{int(cache)}.usda"
     r = usdlightvol.bake(str(stage), output=str(out), samples=samples, cache=cache, probes=False, force=True)
-    cpu, wall = time.process_time() - c0, time.perf_counter() - t0
+    cpu, wall = _cpu() - c0, time.perf_counter() - t0
     g = vdb.read(r.volumes[0].vdb_file)
     if not np.allclose(g["grids"]["L0"].transform.indexToWorld((0, 0, 0)), ref["points"][0]):
         raise SystemExit(f"{stage}: the reference was made for other voxel centres")

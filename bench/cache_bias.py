@@ -90,17 +90,24 @@ def bake_row(stage: Path, ref: dict, samples: int, cache: bool, folder: Path) ->
 
 def on_vs_off(folder: Path, stage: Path, samples: int) -> dict:
     """RMS of (cache on - cache off) at `samples`, both bakes' noise removed in quadrature,
-    relative to the cache-off mean L0: the cache's bias against whole paths (L0, L1), and the
-    signed difference of the means."""
+    relative to the cache-off mean L0: the cache's bias against whole paths (L0, L1), the raw RMS, the
+    bakes' combined noise, an upper bound of the bias (two standard deviations of the noise
+    subtraction, voxels taken as independent), and the signed difference of the means."""
     on, off = (_grids(folder, stage, samples, c) for c in (1, 0))
     valid = (on["validity"] > 0) & (off["validity"] > 0)
     mean = float(off["L0"][valid].mean())
     out = {}
+    nvox = int(valid.sum())
     for key, se in (("L0", "stderr"), ("L1", "stderrL1")):
         d2 = float(np.mean((on[key][valid] - off[key][valid]) ** 2))
         n2 = float(np.mean(on[se][valid] ** 2 + off[se][valid] ** 2))
         out[f"vs_off_{key}"] = float(np.sqrt(max(d2 - n2, 0.0)) / mean)
         out[f"vs_off_{key}_raw"] = float(np.sqrt(d2) / mean)
+        out[f"vs_off_{key}_noise"] = float(np.sqrt(n2) / mean)
+        # two standard deviations of d2 - n2 for independent voxels: d2 is a mean of nvox squared
+        # normal differences (variance 2 n^4 / nvox), n2 one of 8-replicate variances (2 n^4 / (7 nvox))
+        sd = np.sqrt(2.0 / nvox * (1.0 + 1.0 / 7.0)) * n2
+        out[f"vs_off_{key}_bound"] = float(np.sqrt(max(d2 - n2, 0.0) + 2.0 * sd) / mean)
     out["vs_off_mean"] = float(on["L0"][valid].mean() / mean - 1.0)
     return out
 
@@ -119,6 +126,7 @@ def main(argv=None) -> int:
     ap.add_argument("--high-off", action="store_true",
                     help="also bake --high with the cache off: the cache's bias against whole paths, our own "
                          "unbiased estimator, without the two renderers' model differences")
+    ap.add_argument("--out", default=str(OUT), help="where the results go (default bench/cache_bias.json)")
     args = ap.parse_args(argv)
     results = {}
     with tempfile.TemporaryDirectory() as tmp:
@@ -160,13 +168,16 @@ def main(argv=None) -> int:
               f"{100 * res['rows'][0]['reference_noise']:.3f}% | {res['gain']:.1f}x / {res['gain_estimated']:.1f}x |")
     if args.high_off:
         print()
-        print("| scene | cache on vs off at --high: RMS L0 | RMS L1 (both bakes' noise removed) | mean |")
-        print("|---|---|---|---|")
+        print("| scene | cache on vs off at --high: RMS L0 / L1 (both bakes' noise removed) | raw RMS L0 | "
+              "their noise L0 | bound L0 / L1 (2 sd) | mean |")
+        print("|---|---|---|---|---|---|")
         for name, res in results.items():
-            print(f"| {name} | {100 * res['vs_off_L0']:.3f}% | {100 * res['vs_off_L1']:.3f}% | "
+            print(f"| {name} | {100 * res['vs_off_L0']:.3f}% / {100 * res['vs_off_L1']:.3f}% | "
+                  f"{100 * res['vs_off_L0_raw']:.3f}% | {100 * res['vs_off_L0_noise']:.3f}% | "
+                  f"{100 * res['vs_off_L0_bound']:.3f}% / {100 * res['vs_off_L1_bound']:.3f}% | "
                   f"{100 * res['vs_off_mean']:+.3f}% |")
-    OUT.write_text(json.dumps({"samples": args.samples, "high": args.high, "scenes": results}, indent=1))
-    print(f"\nwrote {OUT.relative_to(ROOT)}")
+    Path(args.out).write_text(json.dumps({"samples": args.samples, "high": args.high, "scenes": results}, indent=1))
+    print(f"\nwrote {args.out}")
     return 0
 
 

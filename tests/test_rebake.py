@@ -147,3 +147,16 @@ def test_rebake_into_an_output_layer_keeps_unchanged_volumes(tmp_path):
     third, _ = _bake(path, "-o", str(out))
     assert third == {"/World/A": (True, "changed: lights"), "/World/B": (False, "unchanged")}
     assert Usd.Stage.Open(str(out)).GetPrimAtPath("/World/B").GetAttribute(rebake.INPUTS_HASH).Get()
+
+
+def test_a_bake_by_an_older_integrator_is_not_kept(tmp_path, monkeypatch):
+    """The baker part of the hash moves with rebake.TRANSPORT: after a change that bakes the
+    same inputs to other numbers, an unchanged stage re-bakes instead of keeping stale values."""
+    st = Usd.Stage.Open(str(_stage(tmp_path / "s.usda")))
+    usdlightvol.bake(st, samples=16, probes=False)
+    assert all(not v.baked for v in usdlightvol.bake(st, samples=16, probes=False).volumes)
+    before = rebake.baker_digest()
+    monkeypatch.setattr(rebake, "TRANSPORT", rebake.TRANSPORT + 1)
+    assert rebake.baker_digest() != before
+    again = usdlightvol.bake(st, samples=16, probes=False)
+    assert all(v.baked and v.reason != "unchanged" for v in again.volumes)

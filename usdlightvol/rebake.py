@@ -19,7 +19,8 @@ Each baked volume records `lightVolume:stats:inputsHash`, one string
   inputs such as exposure or dering are re-applied to kept volumes, so they are left out);
 - settings: samples actually used, seed, max_depth, qmc, target_error, time_budget,
   max_samples and the work-unit block size;
-- baker: the package version and HASH_SCHEME.
+- baker: the package version, HASH_SCHEME and TRANSPORT (a bake by an older integrator is
+  not kept).
 
 A re-bake skips a volume whose recorded hash equals the new one and whose earlier VDB still
 exists, keeping its results as lightVolume:bake = false does; force re-bakes all.
@@ -40,6 +41,7 @@ from .workunits import block_voxels
 
 INPUTS_HASH = "lightVolume:stats:inputsHash"
 HASH_SCHEME = 1          # bump when the hash's meaning changes
+TRANSPORT = 2            # bump when the same inputs bake to other numbers (2: 2026-12-15 cache cells, NEE alone)
 PARTS = ("geometry", "lights", "volume", "settings", "baker")
 _SCENE_SKIP = {"lights", "volumes", "warnings", "approximations"}
 
@@ -137,7 +139,7 @@ def volume_digest(vol: LightVolume) -> str:
 
 def baker_digest() -> str:
     from . import __version__
-    return digest(__version__, HASH_SCHEME)
+    return digest(__version__, HASH_SCHEME, TRANSPORT)
 
 
 @dataclass

@@ -50,13 +50,6 @@ def _sign(x):
     return 1.0 if x > 0 else (-1.0 if x < 0 else 0.0)
 
 
-@_njit
-def _acos_clip(x):
-    if x != x:
-        return x
-    return math.acos(min(1.0, max(-1.0, x)))
-
-
 # -- direction sampling -----------------------------------------------------------------------
 @_njit
 def uniform_sphere(u):
@@ -112,16 +105,25 @@ def _rect_setup(px, py, pz, cx, cy, cz, x, y, z, lx, ly):
     z0 = -abs(zc)
     x1, y1 = x0 + lx, y0 + ly
     z2 = z0 * z0
-    rx0, rx1 = math.sqrt(z2 + x0 * x0), math.sqrt(z2 + x1 * x1)
     ry0, ry1 = math.sqrt(z2 + y0 * y0), math.sqrt(z2 + y1 * y1)
-    g0 = _acos_clip(y0 * x1 / (ry0 * rx1)) if ry0 * rx1 != 0 else math.nan
-    g1 = _acos_clip(-x1 * y1 / (rx1 * ry1)) if rx1 * ry1 != 0 else math.nan
-    g2 = _acos_clip(x0 * y1 / (ry1 * rx0)) if ry1 * rx0 != 0 else math.nan
-    g3 = _acos_clip(-x0 * y0 / (rx0 * ry0)) if rx0 * ry0 != 0 else math.nan
+    # interior angles g_i = atan2(|z0| r_i, c_i) (r_i the distance to corner i; the same as
+    # acos(c_i / (r_x r_y)), exact near 0 and pi), two at a time: g0 + g1 and g2 + g3 are the
+    # arguments of the complex products, taken in [0, 2 pi)
+    az = abs(z0)
+    s0, c0 = az * math.sqrt(z2 + x1 * x1 + y0 * y0), y0 * x1
+    s1, c1 = az * math.sqrt(z2 + x1 * x1 + y1 * y1), -x1 * y1
+    s2, c2 = az * math.sqrt(z2 + x0 * x0 + y1 * y1), x0 * y1
+    s3, c3 = az * math.sqrt(z2 + x0 * x0 + y0 * y0), -x0 * y0
+    g01 = math.atan2(s0 * c1 + c0 * s1, c0 * c1 - s0 * s1)
+    g23 = math.atan2(s2 * c3 + c2 * s3, c2 * c3 - s2 * s3)
+    if g01 < 0:
+        g01 += 2.0 * math.pi
+    if g23 < 0:
+        g23 += 2.0 * math.pi
     b0 = -y0 / ry0 if ry0 != 0 else math.nan
     b1 = y1 / ry1 if ry1 != 0 else math.nan
-    k = 2.0 * math.pi - g2 - g3
-    s = g0 + g1 - k
+    k = 2.0 * math.pi - g23
+    s = g01 - k
     use = (zc > 1e-9 * max(lx, ly)) and (s > 1e-3) and math.isfinite(s)
     return x0, y0, z0, x1, y1, b0, b1, k, s, use
 

@@ -515,16 +515,22 @@ def _rect_spherical_setup(corner, p, x, y, z, lx, ly) -> dict:
     z0 = -np.abs(zc)
     x1, y1 = x0 + lx, y0 + ly
     z2 = z0 * z0
-    rx0, rx1 = np.sqrt(z2 + x0 * x0), np.sqrt(z2 + x1 * x1)
     ry0, ry1 = np.sqrt(z2 + y0 * y0), np.sqrt(z2 + y1 * y1)
+    # interior angles g_i = atan2(|z0| r_i, c_i) = acos(c_i / (r_x r_y)) (r_i the distance to
+    # corner i), two at a time: g0 + g1 and g2 + g3 are the arguments of complex products
+    az = np.abs(z0)
+    s0, c0 = az * np.sqrt(z2 + x1 * x1 + y0 * y0), y0 * x1
+    s1, c1 = az * np.sqrt(z2 + x1 * x1 + y1 * y1), -x1 * y1
+    s2, c2 = az * np.sqrt(z2 + x0 * x0 + y1 * y1), x0 * y1
+    s3, c3 = az * np.sqrt(z2 + x0 * x0 + y0 * y0), -x0 * y0
+    g01 = np.arctan2(s0 * c1 + c0 * s1, c0 * c1 - s0 * s1)
+    g23 = np.arctan2(s2 * c3 + c2 * s3, c2 * c3 - s2 * s3)
+    g01 = np.where(g01 < 0, g01 + 2.0 * np.pi, g01)
+    g23 = np.where(g23 < 0, g23 + 2.0 * np.pi, g23)
     with np.errstate(divide="ignore", invalid="ignore"):
-        g0 = np.arccos(np.clip(y0 * x1 / (ry0 * rx1), -1, 1))
-        g1 = np.arccos(np.clip(-x1 * y1 / (rx1 * ry1), -1, 1))
-        g2 = np.arccos(np.clip(x0 * y1 / (ry1 * rx0), -1, 1))
-        g3 = np.arccos(np.clip(-x0 * y0 / (rx0 * ry0), -1, 1))
         b0, b1 = -y0 / ry0, y1 / ry1
-    k = 2.0 * np.pi - g2 - g3
-    solid = g0 + g1 - k
+    k = 2.0 * np.pi - g23
+    solid = g01 - k
     use = (zc > 1e-9 * max(lx, ly)) & (solid > 1e-3) & np.isfinite(solid)
     return dict(x0=x0, y0=y0, z0=z0, x1=x1, y1=y1, b0=b0, b1=b1, k=k, S=solid, use=use)
 

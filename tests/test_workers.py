@@ -59,6 +59,7 @@ def test_two_processes_match_one_thread_bit_for_bit(tmp_path, small_units):
     for key in ("L0", "L1", "stderr", "stderrL1", "validity"):
         np.testing.assert_array_equal(a[key], b[key])
     assert two.rays == one.rays > 0
+    assert two.cache.lookups == one.cache.lookups and one.cache.lookups[0] > 0   # the children's lookups counted
     assert np.all(np.isfinite(a["L0"])) and a["L0"].mean() > 0
 
 
@@ -110,4 +111,5 @@ def test_adaptive_rounds_on_processes_match_threads_bit_for_bit(tmp_path, small_
     for key in ("L0", "L1", "stderr", "stderrL1"):
         np.testing.assert_array_equal(a[key], b[key])
     assert two.rays == one.rays > 0
+    assert two.cache.lookups == one.cache.lookups and one.cache.lookups[0] > 0
     assert one.volumes[0].samples > 32                  # more than one round ran

@@ -256,11 +256,26 @@ def _child_start() -> None:
     _FORKED[0].threads = 1                            # one process, one thread
 
 
-def _child_unit(unit: WorkUnit) -> UnitResult:
+def _lookups(integ: ProbeIntegrator) -> tuple[int, int]:
+    """The radiance cache's (found, missed) lookup counters so far ((0, 0) without a cache)."""
+    return tuple(integ.cache.stats.lookups) if integ.cache is not None else (0, 0)
+
+
+def _count_lookups(integ: ProbeIntegrator, before: tuple[int, int], after: tuple[int, int]) -> None:
+    """Add a child process's lookups (after - before) to this process's cache counters."""
+    if integ.cache is not None:
+        integ.cache.count(after[0] - before[0], after[1] - before[1])
+
+
+def _child_unit(unit: WorkUnit) -> tuple[UnitResult, tuple[int, int], tuple[int, int]]:
+    """One unit in a child: its result and the cache's lookup counters before and after."""
     integ, volumes, origin, adaptive = _FORKED
+    before = _lookups(integ)
     if unit.adaptive:
-        return run_unit(integ, volumes[unit.volume], origin, unit, 1, None, **adaptive)
-    return run_unit(integ, volumes[unit.volume], origin, unit, 1)
+        res = run_unit(integ, volumes[unit.volume], origin, unit, 1, None, **adaptive)
+    else:
+        res = run_unit(integ, volumes[unit.volume], origin, unit, 1)
+    return res, before, _lookups(integ)
 
 
 class ProcessEngine:
@@ -295,9 +310,10 @@ class ProcessEngine:
                     left = []
                     for u, job in pending:
                         if job.ready():
-                            res = job.get()
+                            res, before, after = job.get()
                             out[u.volume].add(res)
                             tracer._count(res.rays)
+                            _count_lookups(self.integ, before, after)
                             tick(u.stop - u.start)
                         else:
                             left.append((u, job))
@@ -320,10 +336,11 @@ def _round_start() -> None:
 def _round_chunk(pts, ids, receiver, volume_index, round_index, idx, deadline):
     integ = _ROUND_INTEG
     if deadline is not None and time.perf_counter() > deadline:
-        return None, 0
+        return None, 0, (0, 0), (0, 0)
     rays0 = integ.tracer.rays
+    before = _lookups(integ)
     means = integ.chunk_means(pts, ids, receiver, volume_index, round_index, idx)
-    return means, integ.tracer.rays - rays0
+    return means, integ.tracer.rays - rays0, before, _lookups(integ)
 
 
 class RoundPool:
@@ -353,8 +370,9 @@ class RoundPool:
                 if progress:
                     progress(0)
                 job.wait(0.05)
-            means, rays = job.get()
+            means, rays, before, after = job.get()
             self.integ.tracer._count(rays)
+            _count_lookups(self.integ, before, after)
             if means is None:
                 continue
             yield ids, means

@@ -4,8 +4,8 @@ What it stores.  Per cell, I = E_ind / pi (per RGB channel, radiance units): the
 diffuse surface point receives from light that other surfaces reflect (every bounce), divided
 by pi, so that the indirect radiance the point reflects is albedo(x) * I.  Light straight from
 emitters (UsdLux lights, the dome, emissive triangles) is not in it: the integrator samples that
-at the hit itself (NEE + MIS as without the cache), so sharp shadows stay sharp and only the
-smooth indirect part is cached.  D = E_dir / pi per cell is kept too: the next bounce needs it.
+at the hit itself (light sampling, alone or with MIS: integrate.NEE_ALONE), so sharp shadows
+stay sharp and only the smooth indirect part is cached.  D = E_dir / pi per cell is kept too: the next bounce needs it.
 
 Cells.  A cell is keyed by the hit point's quantised position floor(p / h) (bake frame) and its
 normal's dominant signed axis (6 bins: the floor and the wall of a corner, or the two sides of a

@@ -64,7 +64,8 @@ PILOT_RAYS = 64
 MIS = True
 # Radiance cache for the indirect part (cache.py) on (the default when the baker builds one; the
 # benchmark's "no cache" rows set it False): a probe's ray that hits a surface takes direct light
-# there (NEE + MIS as without it) plus the cache's indirect irradiance, instead of the whole path.
+# there (light sampling, alone or with MIS: NEE_ALONE) plus the cache's indirect irradiance,
+# instead of the whole path.
 CACHE = True
 # After a voxel ray's hit finds a cache cell, its path ends there.  With NEE_ALONE the hit's
 # direct light is light sampling alone (MIS weight 1; unbiased, since every emitter is then

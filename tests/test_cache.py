@@ -433,3 +433,7 @@ def test_the_bake_gives_its_target_to_the_cache(tmp_path):
     assert loose.landing_rays == tight.landing_rays == fixed.landing_rays
     assert loose.gather_rays == fixed.gather_rays
     assert 3.0 < tight.gather_rays / loose.gather_rays < 4.5
+    # a time budget bounds the bake, and the cache's build is not in it: no finer cache then
+    timed = usdlightvol.bake(str(path), output=str(tmp_path / "d.usda"), target_error=0.005, time_budget=30.0,
+                             **kw).cache
+    assert timed.gather_rays == loose.gather_rays

@@ -440,7 +440,7 @@ def _bake_locked(st: Usd.Stage, in_path: str, dest: _Destination, opts: BakeOpti
     done = [0]
     if todo and use_cache(opts) and opts.scheduler is None:    # a cluster's workers build their own
         report(0.0, "building the radiance cache")
-        integ.cache = radiance_cache.for_scene(integ, scene, opts.seed, opts.threads, target_error)
+        integ.cache = radiance_cache.for_scene(integ, scene, opts.seed, opts.threads, _cache_target(opts, target_error))
     traced, trace_seconds = _trace_units(st, in_path, dest.mode in ("live", "flatten"), scene, integ, opts, todo, adaptive, done,
                           total, report, cancel, dict(target_error=target, deadline=deadline, max_samples=max_samples))
 
@@ -552,7 +552,7 @@ def _trace_units(st, in_path, live: bool, scene, integ, opts: BakeOptions, todo,
         key, payload = distributed.stage_source(st, in_path, live, opts.strict)
         settings = distributed.SceneSettings(opts.samples, opts.seed, opts.max_depth, opts.qmc, opts.time,
                                              opts.strict, opts.subdiv_level, use_cache(opts),
-                                             adaptive_args.get("target_error"))
+                                             _cache_target(opts, adaptive_args.get("target_error")))
         engine = distributed.DaskEngine(opts.scheduler, key, payload, settings, distributed.scene_check_digest(scene))
         where = " on the cluster"
     units = workunits.plan_units(todo, integ.samples, adaptive,
@@ -573,6 +573,13 @@ def _trace_units(st, in_path, live: bool, scene, integ, opts: BakeOptions, todo,
         if integ.pool is not None:
             integ.pool.close()
             integ.pool = None
+
+
+def _cache_target(opts: BakeOptions, target_error: float | None) -> float | None:
+    """The target error the radiance cache's gathers are made for (cache.gather_scale): the
+    bake's, unless a time budget bounds the bake (then the cache is not made finer for it: its
+    build is not within the budget)."""
+    return None if opts.time_budget is not None else (target_error or None)
 
 
 def _warn(warnings: list[str], msg: str) -> None:

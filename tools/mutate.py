@@ -91,6 +91,16 @@ MODULES: dict[str, tuple[list[str], list[str] | None]] = {
                         (("Distribution1D", "__init__"), ("Distribution2D", "__init__"), ("Distribution2D", "sample"))]),
     "lighthits": (["tests/test_lights.py::test_rays_see_every_light_they_cross_before_the_surface",
                    "tests/test_lighthits_mutants.py"], None),
+    # the radiance cache: its direct tests (builds on small Embree scenes, no bake); the three bakes
+    # (option, CLI flag, the target given to the cache) and the NEE-alone comparison of the
+    # integrator are left out for time: test_cache_mutants.py calls for_scene with a target directly.
+    # The numba kernels (cell_keys, _slot, hash_slots, hash_lookup, take_rows, add_cached,
+    # jacobi_step) are not mutated (mutmut skips decorated functions)
+    "cache": (["tests/test_cache.py", "tests/test_cache_mutants.py",
+               "--deselect", "tests/test_cache.py::test_bake_option_and_result",
+               "--deselect", "tests/test_cache.py::test_cli_no_cache_flag",
+               "--deselect", "tests/test_cache.py::test_the_bake_gives_its_target_to_the_cache",
+               "--deselect", "tests/test_cache.py::test_light_sampling_alone_after_a_cache_hit_agrees_with_mis"], None),
 }
 
 # modules whose tests read EXR files but fork safely once OpenImageIO starts no thread pools

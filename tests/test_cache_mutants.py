@@ -204,11 +204,13 @@ def _install(monkeypatch, rec):
 ])
 def test_landing_ray_budget(monkeypatch, voxels, per, kept):
     rec = _Recorder(None)
+    land = _landing_at({0: A, 1: Bc})
+    rec.land = lambda o, d: land(o, d)
     _install(monkeypatch, rec)
     pts = np.random.default_rng(1).random((voxels, 3)) * 50.0
     half = voxels // 2
     c = cache.RadianceCache.build(_stub_integ(), [pts[:half], pts[half:]], 0.5, seed=2)
-    assert c.stats.landing_rays == per * kept and c.stats.cells == 0 and c.stats.generations == 0
+    assert c.stats.landing_rays == per * kept and c.stats.cells == 2 and c.stats.generations == 1
     (o, d), = rec.calls
     assert o.shape == (per * kept, 3)
     vox = o[::per]
@@ -355,11 +357,56 @@ def test_gather_cap_scales_the_rays_per_cell_down(monkeypatch):
 
 
 def test_more_solves_than_min_rays_get_a_ray_each(monkeypatch):
-    c, rec = _cell_build(monkeypatch, {0: A}, replicates=20)
+    c, rec = _cell_build(monkeypatch, {0: A}, replicates=20, direct=lambda p: np.full((len(p), 3), 3.0))
     assert len(rec.gathers[0].p) == 20 and c.indirect.shape == (20, 1, 3)
+    assert np.array_equal(c.direct, np.full((20, 1, 3), 3.0))       # each solve's one ray
 
 
-def test_solve_of_a_chain_and_a_cycle_of_cells(monkeypatch):
+def test_grid_of_a_large_scene_spans_every_axis(monkeypatch):
+    _install(monkeypatch, _Recorder(None))
+    integ = _stub_integ(vertices=((-2e6, 0.0, 0.0), (0.0, 0.0, 1e6)))
+    c = cache.RadianceCache.build(integ, [np.ones((2, 3))], 1.0)
+    assert c.cell_size == 2.0 and c.base.tolist() == [-1000001, -1, -1]     # 2e6 cells along x: doubled once
+
+
+def test_solves_start_from_their_own_landing_points_in_every_cell(monkeypatch):
+    """Three solves: cell A has a landing point of solve 1 only, cell B one of each solve and a
+    second of solve 0 (rays 0-3); B's ray j starts at B's points of solve j % 3, A's rays of
+    solves 0 and 2 at A's only point; D per solve is the mean over its own rays."""
+    land = {1: A, 3: Bc, 4: Bc + JIT, 5: Bc + 2 * JIT, 6: Bc + 3 * JIT}       # solves (ray % 3): 1; 0, 1, 2, 0
+    ident = {tuple(np.round(q, 9)): i for i, q in enumerate([A, Bc, Bc + JIT, Bc + 2 * JIT, Bc + 3 * JIT])}
+
+    def direct(p):
+        v = np.array([ident[tuple(np.round(q, 9))] for q in p], float)
+        return np.stack([v, v, v], axis=1)
+    c, rec = _cell_build(monkeypatch, land, replicates=3, direct=direct)
+    p = rec.gathers[0].p
+    cells = _cell_of(c, p)
+    ka, kb = _cell_of(c, np.array([A, Bc]))
+    assert ka < kb and np.sum(cells == ka) == 16 and np.sum(cells == kb) == 32
+    v = direct(p)[:, 0]
+    a, b = v[cells == ka], v[cells == kb]
+    assert np.all(a == 0)
+    assert set(b[0::3].tolist()) <= {1, 4} and set(b[1::3].tolist()) == {2} and set(b[2::3].tolist()) == {3}
+    ia, ib = int(np.searchsorted(c.keys, ka)), int(np.searchsorted(c.keys, kb))
+    assert np.array_equal(c.direct[:, ia, 0], [0, 0, 0])
+    assert np.allclose(c.direct[:, ib, 0], [b[0::3].mean(), 2, 3], rtol=1e-12)
+
+
+@pytest.mark.parametrize("albedo, direct, iterations", [(0.5, 4.0, 24), (0.5, 4e-9, 24), (0.9999, 1.0, 9999)])
+def test_jacobi_stops_at_the_tolerance_or_the_iteration_cap(monkeypatch, albedo, direct, iterations):
+    """One cell whose rays all come back to it: I_k = a D (1 - a^k) / (1 - a); the k-th change,
+    D a^k, is first <= 1e-7 x max(D, I) at k = 24 for a = 1/2 (at any scale of D); a = 0.9999
+    would need about 70000 steps, past the cap of 9999 (the albedo is float32)."""
+    c, rec = _cell_build(monkeypatch, {0: A}, direct=lambda p: np.full((len(p), 3), direct),
+                         hit=lambda p, gen: (A, (albedo,) * 3, False))
+    assert c.stats.iterations == iterations
+    k, a = iterations, float(np.float32(albedo))
+    assert np.allclose(c.indirect, direct * a * (1 - a ** k) / (1 - a), rtol=1e-9)
+
+
+@pytest.mark.parametrize("scale", [1.0, 1e-9])
+def test_solve_of_a_chain_and_a_cycle_of_cells(monkeypatch, scale):
     """Stub rays: every ray from A hits B (albedo a), from B hits C (albedo b), from C hits A half
     the time (in each solve), else misses; the direct value of a ray is that of its cell.  Per solve r:
     I_C = (a_C/2)(D_A + I_A), I_B = b (D_C + I_C), I_A = a (D_B + I_B), solved by hand."""
@@ -371,7 +418,7 @@ def test_solve_of_a_chain_and_a_cycle_of_cells(monkeypatch):
         return int(np.argmin([np.abs(p - q).max() for q in (A, Bc, C)]))
 
     def direct(p):
-        return np.array([[dval[which(x)], 2 * dval[which(x)], 3.0] for x in p])
+        return scale * np.array([[dval[which(x)], 2 * dval[which(x)], 3.0] for x in p])
 
     seen = {"C": 0}
 
@@ -394,15 +441,16 @@ def test_solve_of_a_chain_and_a_cycle_of_cells(monkeypatch):
     assert c.stats.unresolved == 0.0                                 # misses are no unresolved hits
     for r in range(2):
         dA, dB, dC = (c.direct[r, i] for i in (ia, ib, ic))
+        dA, dB, dC = dA / scale, dB / scale, dC / scale
         assert np.allclose(dA, [1, 2, 3]) and np.allclose(dB, [2, 4, 3]) and np.allclose(dC, [4, 8, 3])
         # I_A = a (D_B + b (D_C + (ac/2)(D_A + I_A)))
         k = a * b * ac / 2
         ia_ = (a * dB + a * b * dC + k * dA) / (1 - k)
         ic_ = ac / 2 * (dA + ia_)
         ib_ = b * (dC + ic_)
-        assert np.allclose(c.indirect[r, ia], ia_, rtol=1e-6)
-        assert np.allclose(c.indirect[r, ib], ib_, rtol=1e-6)
-        assert np.allclose(c.indirect[r, ic], ic_, rtol=1e-6)
+        assert np.allclose(c.indirect[r, ia] / scale, ia_, rtol=1e-6)
+        assert np.allclose(c.indirect[r, ib] / scale, ib_, rtol=1e-6)
+        assert np.allclose(c.indirect[r, ic] / scale, ic_, rtol=1e-6)
     # Jacobi stops once the change is below SOLVE_TOLERANCE of the largest value: the error
     # shrinks by a b ac / 2 = 0.12 every three steps, so a few tens of steps
     assert 5 < c.stats.iterations < 40
@@ -717,3 +765,22 @@ def test_light_linking_applies_at_the_cache_points():
             assert np.array_equal(c.direct, np.zeros_like(c.direct))
         else:
             assert np.allclose(c.direct, 0.8, rtol=1e-6)
+
+
+def test_numpy_surface_hits_of_one_double_sided_triangle():
+    """One double-sided triangle (so a missed ray's placeholder triangle must be triangle 0) hit
+    from both sides: the normal turns toward the ray, as in the kernel."""
+    from scenes import mesh
+    st = new_stage()
+    mesh(st, "/W/T", [(0, 0, 0), (1, 0, 0), (0, 0, 1)], [[0, 1, 2]], material(st, "/W/M"), double_sided=True)
+    scene = read_scene(st)
+    integ = ProbeIntegrator(scene, Tracer(scene.vertices, scene.triangles, scene.surface), 8, 1, threads=1)
+    o = np.array([[0.2, 1.0, 0.2], [0.2, -1.0, 0.3], [5.0, 1.0, 5.0]]) - scene.origin
+    d = np.array([[0, -1.0, 0], [0, 1.0, 0], [0, -1.0, 0]])
+    h = integ.tracer.closest(o, d)
+    keep, org, ns, _ = cache._surface_hits_np(integ, o, d, h)
+    kk, korg, kns, _ = kernels.surface_hits(o, d, h.prim, h.t, h.error, integ.normals, scene.double_sided)
+    assert keep.tolist() == kk.tolist() == [0, 1]
+    assert np.array_equal(ns, kns) and np.allclose(np.abs(ns[:, 1]), 1.0) and ns[0, 1] == -ns[1, 1]
+    assert np.all(np.einsum("ij,ij->i", ns, d[:2]) < 0)
+    np.testing.assert_allclose(org, korg, rtol=0, atol=1e-12)

@@ -132,6 +132,7 @@ def test_find_of_the_first_and_last_keys_and_a_key_past_the_end():
     assert cache.find(keys, np.array([5, 12, 13, 4, -1], np.int64)).tolist() == [0, 2, -1, -1, -1]
     assert cache.find(np.array([-1], np.int64), np.array([-1], np.int64)).tolist() == [-1]
     assert cache.find(keys, np.array([9], np.int64)).dtype == np.int64
+    assert cache.find(np.array([0, 3], np.int64), np.array([3, 0, -1], np.int64)).tolist() == [1, 0, -1]   # key 0 is a key
 
 
 def test_chunks_cover_the_range_in_order_on_any_thread_count(monkeypatch):
@@ -367,6 +368,8 @@ def test_grid_of_a_large_scene_spans_every_axis(monkeypatch):
     integ = _stub_integ(vertices=((-2e6, 0.0, 0.0), (0.0, 0.0, 1e6)))
     c = cache.RadianceCache.build(integ, [np.ones((2, 3))], 1.0)
     assert c.cell_size == 2.0 and c.base.tolist() == [-1000001, -1, -1]     # 2e6 cells along x: doubled once
+    c = cache.RadianceCache.build(_stub_integ(vertices=((0.0, 0.0, 0.0), (1.0, 2e6, 1.0))), [np.ones((2, 3))], 1.0)
+    assert c.cell_size == 2.0 and c.base.tolist() == [-1, -1, -1]
 
 
 def test_solves_start_from_their_own_landing_points_in_every_cell(monkeypatch):
@@ -654,12 +657,13 @@ def test_gather_rays_that_all_escape():
     assert g.z.shape == g.nz.shape == (0, 3)
 
 
-def test_furnace_gather_direct_and_hits_exact():
+def test_furnace_gather_direct_and_hits_exact(monkeypatch):
     """In a closed box of emission 1 and albedo a, one gather ray per point: D = Le exactly for
     every ray where MIS combines the light sample and the ray's own emitter hit (each an unbiased
     estimate; their MIS sum, not exactly Le per ray, averages to it), every ray hits a wall of the
     box with albedo a, and hits in unknown cells are returned as new landing points."""
     scene, integ = _furnace_integ(0.5, samples=8)
+    monkeypatch.setattr(cache, "CHUNK", 1000)                 # four chunks: ray indices over all of them
     c = cache.RadianceCache.empty(0.25, scene.vertices.min(0), scene.vertices.max(0), 1)
     rng = np.random.default_rng(6)
     n_pts = 4000
@@ -700,6 +704,7 @@ def test_gather_with_no_points_and_with_no_surface():
     g = cache._gather(integ, c, e, e, np.zeros(0, np.int64), np.zeros(0, np.int64), 1, 0, 0)
     assert g.direct.shape == (0, 3) and g.z.shape == (0, 3) and g.albedo.dtype == np.float32
     assert len(g.ray) == len(g.key) == len(g.zray) == len(g.zprim) == 0 and g.nz.shape == (0, 3)
+    assert g.ray.dtype == g.key.dtype == g.zray.dtype == g.zprim.dtype == np.int64
 
 
 # -- the scene-level entry points ---------------------------------------------------------------------
@@ -784,3 +789,11 @@ def test_numpy_surface_hits_of_one_double_sided_triangle():
     assert np.array_equal(ns, kns) and np.allclose(np.abs(ns[:, 1]), 1.0) and ns[0, 1] == -ns[1, 1]
     assert np.all(np.einsum("ij,ij->i", ns, d[:2]) < 0)
     np.testing.assert_allclose(org, korg, rtol=0, atol=1e-12)
+
+
+def test_unresolved_fraction_of_a_single_gather_ray(monkeypatch):
+    """gathers scales the cap too: at 1e-7 one solve's one cell gets a single ray, and its hit in
+    a cell not in the cache makes the whole gather unresolved."""
+    c, rec = _cell_build(monkeypatch, {0: A}, replicates=1, gathers=1e-7, hit=lambda p, gen: (E, (0.5,) * 3, False))
+    assert len(rec.gathers[0].p) == 1 and c.stats.gather_rays == 1
+    assert c.stats.unresolved == 1.0

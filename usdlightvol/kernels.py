@@ -821,6 +821,14 @@ def closest_hits(o, d, prim_in, t_in, u_in, v_in, normal, plane, scale, tri_erro
 
 
 @_njit
+def _shadow_length(o, i, tm, far):
+    """tmax tm of a shadow ray from o[i] less the float error bound at both ends (far if infinite)."""
+    if math.isfinite(tm):
+        return tm - 2.0 * FLOAT_ERROR * (2.0 * (abs(o[i, 0]) + abs(o[i, 1]) + abs(o[i, 2])) + 3.0 * tm)
+    return far
+
+
+@_njit
 def shadow_lengths(o, tmax, far):
     """Per shadow ray (trace.Tracer.occluded): the float32 length handed to Embree, tmax less
     the float error bound at both ends 2 FLOAT_ERROR (2 |o|_1 + 3 tmax) (0 when that is not
@@ -829,11 +837,7 @@ def shadow_lengths(o, tmax, far):
     dist = np.empty(n, np.float32)
     live = np.empty(n, np.bool_)
     for i in range(n):
-        tm = tmax[i]
-        if math.isfinite(tm):
-            s = tm - 2.0 * FLOAT_ERROR * (2.0 * (abs(o[i, 0]) + abs(o[i, 1]) + abs(o[i, 2])) + 3.0 * tm)
-        else:
-            s = far
+        s = _shadow_length(o, i, tmax[i], far)
         live[i] = s > 0
         dist[i] = max(s, 0.0)
     return dist, live
@@ -854,11 +858,7 @@ def shadow_rows(o, wi, dist, idx, eps, far):
         for c in range(3):
             o32[j, c] = o[i, c]
             d32[j, c] = wi[i, c]
-        tm = dist[i] - eps
-        if math.isfinite(tm):
-            s = tm - 2.0 * FLOAT_ERROR * (2.0 * (abs(o[i, 0]) + abs(o[i, 1]) + abs(o[i, 2])) + 3.0 * tm)
-        else:
-            s = far
+        s = _shadow_length(o, i, dist[i] - eps, far)
         live[j] = s > 0
         length[j] = max(s, 0.0)
     return o32, d32, length, live

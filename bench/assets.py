@@ -34,8 +34,8 @@ def bake_one(path: str, samples: int, res: int, picture: str | None = None) -> d
     from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux
 
     import usdlightvol
-    from usdlightvol.scene import read_scene
-    from usdlightvol.stageio import open_stage
+    from usdlightvol.scene.scene import read_scene
+    from usdlightvol.usd.stage import open_stage
 
     t0 = time.perf_counter()
     asset = open_stage(path)
@@ -77,7 +77,7 @@ def bake_one(path: str, samples: int, res: int, picture: str | None = None) -> d
     t_bake = time.perf_counter() - t1
     v = result.volumes[0]
     if picture:
-        from usdlightvol import preview
+        from usdlightvol.views import preview
         cams = [str(p.GetPath()) for p in st.Traverse() if p.IsA(UsdGeom.Camera)]
         r = preview.render_preview(out, camera=cams[0] if cams else None, size=(480, 360))
         preview.write_png(picture, r["image"], None, r["mask"])
@@ -116,7 +116,7 @@ def main() -> int:
         lines = [ln for ln in p.stdout.splitlines() if ln.startswith("{")]
         r = json.loads(lines[-1]) if lines else {"error": (p.stderr.strip().splitlines() or ["no output"])[-1]}
         rows.append((name, r))
-    from usdlightvol.report import text_table
+    from usdlightvol.views.report import text_table
     table = [("asset", "read s", "bake s", "peak MiB", "triangles", "lights", "est. error L0", "warnings")]
     for name, r in rows:
         if "error" in r:

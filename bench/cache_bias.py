@@ -38,7 +38,7 @@ sys.path.insert(0, str(ROOT / "bench"))
 sys.path.insert(0, str(ROOT / "tests"))
 
 import usdlightvol  # noqa: E402
-from usdlightvol import vdb  # noqa: E402
+from usdlightvol.store import vdb  # noqa: E402
 
 REF = ROOT / "bench" / "reference"
 OUT = ROOT / "bench" / "cache_bias.json"

@@ -51,7 +51,7 @@ def measure(samples: int | None = None, make_reference: bool = False) -> dict:
     """Bake the room (default settings, or a fixed count) and compare with the reference."""
     import run as bench_run
     import usdlightvol
-    from usdlightvol import vdb
+    from usdlightvol.store import vdb
 
     with tempfile.TemporaryDirectory() as tmp:
         stage = make_stage(Path(tmp))

@@ -20,7 +20,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 import usdlightvol  # noqa: E402
-from usdlightvol import preview, slices  # noqa: E402
+from usdlightvol.views import preview  # noqa: E402
+from usdlightvol.views import slices  # noqa: E402
 
 SAMPLES = {"cornell": ROOT / "samples" / "cornell" / "cornell.usda",
            "courtyard": ROOT / "samples" / "courtyard" / "courtyard.usda"}

@@ -18,7 +18,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 import usdlightvol  # noqa: E402
 from pxr import UsdGeom, UsdLux  # noqa: E402
 from scenes import cube, material, new_stage, volume  # noqa: E402
-from usdlightvol.workunits import RESULT_BYTES_PER_VOXEL  # noqa: E402
+from usdlightvol.pipeline.workunits import RESULT_BYTES_PER_VOXEL  # noqa: E402
 
 
 def main() -> None:

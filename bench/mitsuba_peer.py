@@ -5,7 +5,7 @@
 Runs in the Mitsuba venv (bench/setup_mitsuba.sh) and reads the stage with mitsuba_ref.py's
 USD conversion (meshes, UsdLux lights as non-occluding emitters), except that a DomeLight with
 a lat-long texture becomes Mitsuba's `envmap` emitter (which interpolates texels bilinearly; the texel layout
-of usdlightvol/dome.py: u = 0 at -Z, 0.25 at +X, the top row +Y, which is Mitsuba's envmap
+of usdlightvol/lights/dome.py: u = 0 at -Z, 0.25 at +X, the top row +Y, which is Mitsuba's envmap
 frame unchanged).  Per point, with the L1 SH convention of mitsuba_ref.py (L0 = E[X],
 L1 = 2 E[X w], X = L / (4 pi pdf)), the incident radiance is split in two and each part is
 estimated by Mitsuba itself:

@@ -9,7 +9,7 @@ Cases (E/pi exact, the SH exact too, so only the evaluation is measured):
   grey ground (albedo 0.3) below it lit by that sky, by quadrature on 400k directions;
 - the Cornell sample: the Mitsuba 3 reference SH (bench/reference/cornell_17.npz, 65536 spp) at
   300 voxel centres outside the blocks against path-traced E/pi at the same points for 6 axis
-  normals (usdlightvol.render.path_traced_irradiance, 8192 paths; its own noise is printed).
+  normals (usdlightvol.views.render.path_traced_irradiance, 8192 paths; its own noise is printed).
 Errors: RMS over normals uniform on the sphere (Cornell: the 6 axes at every point) of
 (mode - exact), relative to the mean exact E/pi; and the signed error facing the light (sphere).
 """
@@ -24,7 +24,8 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-from usdlightvol import modes, sh  # noqa: E402
+from usdlightvol.runtime import modes  # noqa: E402
+from usdlightvol import sh  # noqa: E402
 
 
 def fibonacci(n: int) -> np.ndarray:
@@ -113,9 +114,9 @@ def _outside_blocks(p):
 
 def cornell_row(count=300, samples=8192):
     from pxr import Usd
-    from usdlightvol.render import path_traced_irradiance
-    from usdlightvol.scene import read_scene
-    from usdlightvol.trace import Tracer
+    from usdlightvol.views.render import path_traced_irradiance
+    from usdlightvol.scene.scene import read_scene
+    from usdlightvol.transport.trace import Tracer
 
     ref = np.load(ROOT / "bench" / "reference" / "cornell_17.npz")
     pts, L0, L1 = ref["points"], ref["L0"], ref["L1"]

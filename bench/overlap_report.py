@@ -22,9 +22,12 @@ from pxr import Usd, UsdGeom
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
 import usdlightvol  # noqa: E402
-from usdlightvol import blend, runtime, schema, sh  # noqa: E402
-from usdlightvol.evaluate import _atlas, runtime_volumes  # noqa: E402
-from usdlightvol.volumes import LightVolume  # noqa: E402
+from usdlightvol.runtime import blend  # noqa: E402
+from usdlightvol.runtime import export as runtime  # noqa: E402
+from usdlightvol.usd import schema  # noqa: E402
+from usdlightvol import sh  # noqa: E402
+from usdlightvol.runtime.evaluate import _atlas, runtime_volumes  # noqa: E402
+from usdlightvol.usd.volumes import LightVolume  # noqa: E402
 
 
 def _cli(*args):

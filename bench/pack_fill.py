@@ -22,9 +22,11 @@ import make_tworooms  # noqa: E402
 import runtime_scenes  # noqa: E402
 
 import usdlightvol  # noqa: E402
-from usdlightvol import atlas as atlas_io  # noqa: E402
-from usdlightvol import pack, vdb  # noqa: E402
-from usdlightvol.evaluate import baked_volumes  # noqa: E402
+from usdlightvol.store import atlas as atlas_io  # noqa: E402
+from usdlightvol.store import pack  # noqa: E402
+from usdlightvol.pipeline import repack  # noqa: E402
+from usdlightvol.store import vdb  # noqa: E402
+from usdlightvol.runtime.evaluate import baked_volumes  # noqa: E402
 
 
 def block_fill(layer: Path) -> tuple[float, float, int]:
@@ -57,7 +59,7 @@ def report(name: str, layer: Path, bake_fill: float | None) -> None:
     p = rng.uniform(lo, hi, size=(20_000, 3))
     nrm = rng.normal(size=(20_000, 3))
     before = usdlightvol.evaluate(str(layer), p, nrm)
-    r = pack.pack(layer)
+    r = repack.pack(layer)
     after = usdlightvol.evaluate(str(layer), p, nrm)
     rel = np.abs(after - before).max(axis=1) / np.maximum(np.abs(before).max(axis=1), 1e-9)
     baked = "-" if bake_fill is None else f"{100 * bake_fill:.1f}%"

@@ -5,7 +5,7 @@
 Prints Markdown tables.  Physics is E/pi by midpoint quadrature of L cos_r cos_e / r^2 over the
 emitter of the UsdLux light (sphere: its visible cap; rect and disk: their area), for a receiver
 whose normal faces the light's centre; the model is L0 + dot(L1, n) of
-`usdlightvol.pointlights` read from the same USD prim.  Distances are from the centre in source
+`usdlightvol.runtime.pointlights` read from the same USD prim.  Distances are from the centre in source
 radii: sphere radius, disk radius, half the side of a square rect.  Speed is points x lights
 per second of `evaluate_lights` (every point in every light's range: the worst case).
 """
@@ -19,9 +19,9 @@ import numpy as np
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux
 
 import usdlightvol  # noqa: F401  (registers the schema)
-from usdlightvol.lights import Shaping
-from usdlightvol.pointlights import PackedLight, evaluate_lights, irradiance, read_light
-from usdlightvol.volumes import gf_to_numpy
+from usdlightvol.lights.usdlux import Shaping
+from usdlightvol.runtime.pointlights import PackedLight, evaluate_lights, irradiance, read_light
+from usdlightvol.usd.volumes import gf_to_numpy
 
 DISTANCES = (1.5, 2.0, 5.0, 10.0, 100.0)
 RADIUS = 0.5

@@ -52,10 +52,13 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 import usdlightvol  # noqa: E402
-from usdlightvol import integrate, kernels, lights, vdb  # noqa: E402
-from usdlightvol.scene import read_scene  # noqa: E402
-from usdlightvol.stageio import open_stage  # noqa: E402
-from usdlightvol.trace import Tracer  # noqa: E402
+from usdlightvol.transport import integrator as integrate  # noqa: E402
+from usdlightvol.numeric import kernels  # noqa: E402
+from usdlightvol.lights import usdlux as lights  # noqa: E402
+from usdlightvol.store import vdb  # noqa: E402
+from usdlightvol.scene.scene import read_scene  # noqa: E402
+from usdlightvol.usd.stage import open_stage  # noqa: E402
+from usdlightvol.transport.trace import Tracer  # noqa: E402
 
 BENCH = ROOT / "bench"
 SAMPLE = ROOT / "samples" / "cornell" / "cornell.usda"

@@ -22,9 +22,12 @@ import test_shadowmask as cases  # noqa: E402  (the closed-form cases)
 import test_two_rooms as rooms  # noqa: E402  (the sample's analytic model)
 
 import usdlightvol  # noqa: E402
-from usdlightvol import pointlights, shadowmask, slots, vdb  # noqa: E402
-from usdlightvol.scene import read_scene  # noqa: E402
-from usdlightvol.trace import Tracer  # noqa: E402
+from usdlightvol.runtime import pointlights  # noqa: E402
+from usdlightvol.pipeline import shadowmask  # noqa: E402
+from usdlightvol.store import slots  # noqa: E402
+from usdlightvol.store import vdb  # noqa: E402
+from usdlightvol.scene.scene import read_scene  # noqa: E402
+from usdlightvol.transport.trace import Tracer  # noqa: E402
 
 
 def fraction_errors(samples: int) -> dict:

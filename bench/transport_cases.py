@@ -40,9 +40,9 @@ import OpenImageIO as oiio  # noqa: E402
 from pxr import Sdf, UsdLux  # noqa: E402
 
 from scenes import material, new_stage, place, quad  # noqa: E402
-from usdlightvol.integrate import ProbeIntegrator  # noqa: E402
-from usdlightvol.scene import read_scene  # noqa: E402
-from usdlightvol.trace import Tracer  # noqa: E402
+from usdlightvol.transport.integrator import ProbeIntegrator  # noqa: E402
+from usdlightvol.scene.scene import read_scene  # noqa: E402
+from usdlightvol.transport.trace import Tracer  # noqa: E402
 
 SAMPLES = 2048   # the bake's default
 
@@ -215,7 +215,7 @@ def case_floor_picks(_tmp: Path):
     """The floor's one-pick light estimate among the 1024 lamps: its relative variance per
     sample at 400 random floor points (4096 samples each), from the cell tables and from the
     light tree (what the floor's error owes to the pick, apart from where the paths land)."""
-    from usdlightvol import integrate
+    from usdlightvol.transport import integrator as integrate
     stage = lamps_stage(32)
     scene = read_scene(stage)
     rng = np.random.default_rng(1)

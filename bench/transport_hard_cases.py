@@ -37,11 +37,12 @@ import test_adaptive_sampling as adaptive_case  # noqa: E402
 import test_offsets as offsets_case  # noqa: E402
 import test_validity as validity_case  # noqa: E402
 from scenes import probe_sh  # noqa: E402
-from usdlightvol import stopping, vdb  # noqa: E402
-from usdlightvol.integrate import ProbeIntegrator  # noqa: E402
-from usdlightvol.scene import read_scene  # noqa: E402
-from usdlightvol.sequence import ProbeSequence  # noqa: E402
-from usdlightvol.trace import Tracer, offset_along  # noqa: E402
+from usdlightvol.transport import stopping  # noqa: E402
+from usdlightvol.store import vdb  # noqa: E402
+from usdlightvol.transport.integrator import ProbeIntegrator  # noqa: E402
+from usdlightvol.scene.scene import read_scene  # noqa: E402
+from usdlightvol.numeric.sequence import ProbeSequence  # noqa: E402
+from usdlightvol.transport.trace import Tracer, offset_along  # noqa: E402
 
 
 def _integrator(scene, samples, seed=0):

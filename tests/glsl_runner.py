@@ -3,7 +3,7 @@
     values = run_glsl(ctx, export_dict, atlas_image, points, normals, mode)        # (N, 3) float32
     values = run_hlsl(ctx, hlsl_as_glsl(tmp), export_dict, atlas_image, ...)       # the HLSL include
 
-A compute shader (#version 430) includes usdlightvol/shaders/usdlightvol.glsl verbatim and
+A compute shader (#version 430) includes usdlightvol/runtime/shaders/usdlightvol.glsl verbatim and
 calls lv_irradiance(p, n, mode) per point; the atlas is uploaded as a half-float RGBA 3D
 texture, the volumes and lights as the std140 uniform block of runtime.shader_buffers.
 """
@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from usdlightvol import runtime
+from usdlightvol.runtime import export as runtime
 
 MAX_VOLUMES = 32
 MAX_LIGHTS = 32

@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 
 import usdlightvol
-from usdlightvol import atlas as atlas_io
-from usdlightvol import blend
+from usdlightvol.store import atlas as atlas_io
+from usdlightvol.runtime import blend
 
 ROOT = Path(__file__).resolve().parents[1]
 _cache: dict[str, Path] = {}

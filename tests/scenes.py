@@ -5,9 +5,9 @@ import numpy as np
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdShade
 
 import usdlightvol  # noqa: F401  (registers the schema)
-from usdlightvol.integrate import ProbeIntegrator
-from usdlightvol.scene import read_scene
-from usdlightvol.trace import Tracer
+from usdlightvol.transport.integrator import ProbeIntegrator
+from usdlightvol.scene.scene import read_scene
+from usdlightvol.transport.trace import Tracer
 
 
 def new_stage(path: str | None = None, mpu: float = 1.0, up: str = "Y") -> Usd.Stage:

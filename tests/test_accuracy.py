@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 import usdlightvol
-from usdlightvol import vdb
+from usdlightvol.store import vdb
 
 ROOT = Path(__file__).resolve().parents[1]
 REF = ROOT / "bench" / "reference" / "cornell_17.npz"

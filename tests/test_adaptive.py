@@ -7,7 +7,7 @@ import pytest
 
 import usdlightvol
 from scenes import cube, material, new_stage, volume
-from usdlightvol import vdb
+from usdlightvol.store import vdb
 from pxr import UsdGeom, UsdLux
 
 TARGET = 0.05

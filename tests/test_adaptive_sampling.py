@@ -5,11 +5,11 @@ import pytest
 from pxr import Sdf, UsdLux
 
 from scenes import material, new_stage, place, quad, volume
-from usdlightvol import stopping
-from usdlightvol.integrate import ProbeIntegrator
-from usdlightvol.scene import read_scene
-from usdlightvol.sequence import ProbeSequence
-from usdlightvol.trace import Tracer
+from usdlightvol.transport import stopping
+from usdlightvol.transport.integrator import ProbeIntegrator
+from usdlightvol.scene.scene import read_scene
+from usdlightvol.numeric.sequence import ProbeSequence
+from usdlightvol.transport.trace import Tracer
 
 EMITTER = np.array([0.0, 0.3, 0.0])
 HALF = 0.05                        # a 10 cm emitter

@@ -13,8 +13,9 @@ from pxr import Sdf, Usd
 
 import usdlightvol
 from scenes import cube, material, new_stage, volume
-from usdlightvol import BakeCancelled, BakeError, BakeOptions, sh
-from usdlightvol.evaluate import evaluate_sh
+from usdlightvol import BakeCancelled, BakeError, BakeOptions
+from usdlightvol import sh
+from usdlightvol.runtime.evaluate import evaluate_sh
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -170,7 +171,11 @@ def test_missed_target_error_warns_naming_the_volume(tmp_path):
 # -- documentation ------------------------------------------------------------------------------
 
 def test_every_public_function_and_field_is_documented():
-    from usdlightvol import baker, evaluate, inputs, volumes, writeback
+    from usdlightvol.pipeline import bake as baker
+    from usdlightvol.runtime import evaluate
+    from usdlightvol.usd import inputs
+    from usdlightvol.usd import volumes
+    from usdlightvol.usd import writeback
     missing = []
     for mod in (usdlightvol, baker, evaluate, inputs, volumes, writeback):
         for name, obj in vars(mod).items():
@@ -184,7 +189,7 @@ def test_every_public_function_and_field_is_documented():
                         if not (m.__doc__ or "").strip():
                             missing.append(f"{mod.__name__}.{name}.{mname}")
     assert not missing, missing
-    for cls in (BakeOptions, usdlightvol.BakeResult, usdlightvol.baker.VolumeStats):
+    for cls in (BakeOptions, usdlightvol.BakeResult, usdlightvol.pipeline.bake.VolumeStats):
         for f in dataclasses.fields(cls):
             assert len(f.metadata.get("doc", "")) > 10, f"{cls.__name__}.{f.name}"
             assert f"    {f.name}: " in cls.__doc__

@@ -7,7 +7,8 @@ import numpy as np
 import OpenImageIO as oiio
 import pytest
 
-from usdlightvol import BakeError, atlas
+from usdlightvol import BakeError
+from usdlightvol.store import atlas
 
 
 def test_pack_places_the_largest_first_at_the_origin():

@@ -6,8 +6,9 @@ import pytest
 from pxr import UsdGeom, Gf, Sdf, Usd
 from scipy.ndimage import map_coordinates
 
-from usdlightvol import atlas, schema
-from usdlightvol.evaluate import evaluate_sh, sample_trilinear
+from usdlightvol.store import atlas
+from usdlightvol.usd import schema
+from usdlightvol.runtime.evaluate import evaluate_sh, sample_trilinear
 
 
 def _interp(grid: np.ndarray, coords_xyz: np.ndarray) -> np.ndarray:

@@ -10,9 +10,11 @@ from pxr import Sdf, Usd, UsdGeom, UsdLux
 
 import usdlightvol
 from scenes import cube, material, new_stage, volume
-from usdlightvol import BakeError, schema, vdb
-from usdlightvol.evaluate import evaluate_sh
-from usdlightvol.volumes import LightVolume
+from usdlightvol import BakeError
+from usdlightvol.usd import schema
+from usdlightvol.store import vdb
+from usdlightvol.runtime.evaluate import evaluate_sh
+from usdlightvol.usd.volumes import LightVolume
 
 SAMPLES = Path(__file__).resolve().parents[1] / "samples"
 
@@ -101,7 +103,7 @@ def test_failed_bake_leaves_everything_untouched(tmp_path, monkeypatch):
     def boom(*a, **k):
         raise BakeError("simulated disk failure")
 
-    monkeypatch.setattr(usdlightvol.baker.Sdf.Layer, "Export", boom)    # fails after authoring
+    monkeypatch.setattr(usdlightvol.pipeline.bake.Sdf.Layer, "Export", boom)    # fails after authoring
     with pytest.raises(BakeError, match="simulated"):
         usdlightvol.bake(str(src), samples=8)
     assert src.read_bytes() == before
@@ -114,13 +116,13 @@ def test_interrupted_bake_leaves_no_files(tmp_path, monkeypatch):
     src = _room(tmp_path / "room.usda")
     before = src.read_bytes()
     names = _files(tmp_path)
-    real = usdlightvol.vdb.write
+    real = usdlightvol.store.vdb.write
 
     def interrupt(*a, **k):
         real(*a, **k)
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(usdlightvol.vdb, "write", interrupt)
+    monkeypatch.setattr(usdlightvol.store.vdb, "write", interrupt)
     with pytest.raises(KeyboardInterrupt):
         usdlightvol.bake(str(src), samples=8)
     assert src.read_bytes() == before and _files(tmp_path) == names
@@ -186,7 +188,7 @@ def test_courtyard_sample_bakes(tmp_path):
 def test_point_light_volumes_are_packed_not_baked(tmp_path, monkeypatch):
     """The bundled point-light sample: runtime lights get packed attributes, are left out of
     the bake, and evaluate() adds them on top of the volume."""
-    from usdlightvol import pointlights
+    from usdlightvol.runtime import pointlights
 
     src = SAMPLES / "pointlights" / "pointlights.usda"
     out = tmp_path / "lit.usda"
@@ -195,7 +197,7 @@ def test_point_light_volumes_are_packed_not_baked(tmp_path, monkeypatch):
     stage = Usd.Stage.Open(str(out))
     packed = [pointlights.read_authored(stage.GetPrimAtPath(p)) for p in result.point_lights]
     assert sorted(p.kind for p in packed) == ["disk", "point", "rect", "spot"]
-    scene = usdlightvol.scene.read_scene(Usd.Stage.Open(str(src)))
+    scene = usdlightvol.scene.scene.read_scene(Usd.Stage.Open(str(src)))
     assert not set(result.point_lights) & {light.path for light in scene.lights}
     spot = next(p for p in packed if p.kind == "spot")
     below = spot.position + spot.direction * 0.5 * min(spot.range, 1.0)
@@ -239,7 +241,7 @@ def test_failed_rename_restores_earlier_results(tmp_path, monkeypatch):
             raise OSError(28, "No space left on device", str(b))
         return real(a, b)
 
-    monkeypatch.setattr(usdlightvol.writeback.os, "replace", flaky)
+    monkeypatch.setattr(usdlightvol.usd.writeback.os, "replace", flaky)
     with pytest.raises(BakeError, match="No space left"):
         usdlightvol.bake(str(src), samples=8, seed=5)
     assert {p.name: p.read_bytes() for p in tmp_path.iterdir()} == snapshot
@@ -279,7 +281,7 @@ def test_failed_live_bake_restores_the_edit_target(tmp_path, monkeypatch):
     def boom(*a, **k):
         raise BakeError("simulated")
 
-    monkeypatch.setattr(usdlightvol.atlas, "write", boom)
+    monkeypatch.setattr(usdlightvol.store.atlas, "write", boom)
     with pytest.raises(BakeError):
         usdlightvol.bake(stage, samples=8, seed=3)
     assert stage.GetEditTarget().GetLayer().ExportToString() == before

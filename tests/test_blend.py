@@ -1,4 +1,4 @@
-"""Blending of many volumes as the reference system's shader does it (usdlightvol.blend)."""
+"""Blending of many volumes as the reference system's shader does it (usdlightvol.runtime.blend)."""
 from __future__ import annotations
 
 import numpy as np
@@ -7,7 +7,8 @@ from pxr import Usd
 
 import usdlightvol
 from runtime_scenes import baked_overlap, box_volume, synthetic
-from usdlightvol import blend, schema
+from usdlightvol.runtime import blend
+from usdlightvol.usd import schema
 
 
 def _constant(value, res=(4, 4, 4), l1=(0.0, 0.0, 0.0)):

@@ -3,14 +3,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from usdlightvol import blend
+from usdlightvol.runtime import blend
 import warnings
 
 import pytest
 from scipy.ndimage import map_coordinates
 
 from runtime_scenes import box_volume, synthetic
-from usdlightvol import atlas as atlas_io
+from usdlightvol.store import atlas as atlas_io
 
 
 def _image(seed=0, shape=(5, 6, 7, 4)):

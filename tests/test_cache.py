@@ -8,10 +8,12 @@ from pxr import UsdLux
 
 import usdlightvol
 from scenes import cube, material, new_stage, place, quad, volume
-from usdlightvol import cache, integrate, vdb
-from usdlightvol.integrate import ProbeIntegrator
-from usdlightvol.scene import read_scene
-from usdlightvol.trace import Tracer
+from usdlightvol.transport import radiance_cache as cache
+from usdlightvol.transport import integrator as integrate
+from usdlightvol.store import vdb
+from usdlightvol.transport.integrator import ProbeIntegrator
+from usdlightvol.scene.scene import read_scene
+from usdlightvol.transport.trace import Tracer
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -380,7 +382,7 @@ def test_light_sampling_alone_only_for_lights_sampled_by_solid_angle():
 def test_cached_bake_compiled_and_numpy_paths_agree():
     """With a cache and light sampling alone after its hits, the compiled kernels (hash lookup,
     take_rows, the weights) and the numpy code give the same probes to rounding."""
-    from usdlightvol import kernels
+    from usdlightvol.numeric import kernels
     scene, integ = _integrator(_lit_room(), samples=64, seed=4)
     pts = _grid(3, 1.5) - scene.origin
     integ.cache = cache.RadianceCache.build(integ, [pts], 0.3, seed=1)

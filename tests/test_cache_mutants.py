@@ -9,10 +9,11 @@ import numpy as np
 import pytest
 
 from scenes import cube, material, new_stage, volume
-from usdlightvol import cache, kernels
-from usdlightvol.integrate import ProbeIntegrator
-from usdlightvol.scene import read_scene
-from usdlightvol.trace import Tracer
+from usdlightvol.transport import radiance_cache as cache
+from usdlightvol.numeric import kernels
+from usdlightvol.transport.integrator import ProbeIntegrator
+from usdlightvol.scene.scene import read_scene
+from usdlightvol.transport.trace import Tracer
 
 B = cache.KEY_BITS
 UP = np.array([0.0, 1.0, 0.0])
@@ -709,7 +710,7 @@ def test_gather_with_no_points_and_with_no_surface():
 
 # -- the scene-level entry points ---------------------------------------------------------------------
 def test_for_scene_takes_every_volume_in_path_order_and_the_target(monkeypatch):
-    from usdlightvol.workunits import voxel_centres
+    from usdlightvol.usd.volumes import voxel_centres
     st = new_stage()
     cube(st, "/W/Room", size=4.0, inward=True, mat=material(st, "/W/M", (0.6, 0.6, 0.6)))
     volume(st, "/W/B", centre=(0.5, 0.5, 0.5), size=(1, 1, 1), resolution=(2, 2, 2))

@@ -10,9 +10,10 @@ import pytest
 from pxr import Usd
 
 import usdlightvol
-from usdlightvol import cli, vdb
-from usdlightvol.baker import MAX_SAMPLES_PER_ROUND
-from usdlightvol.shadowatlas import SHADOW_BLUR
+from usdlightvol import cli
+from usdlightvol.store import vdb
+from usdlightvol.pipeline.bake import MAX_SAMPLES_PER_ROUND
+from usdlightvol.store.shadowatlas import SHADOW_BLUR
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "samples" / "tworooms"))
 import make_tworooms as tr  # noqa: E402
@@ -42,7 +43,7 @@ def test_shadow_flags_reach_the_bake(tmp_path, capsys):
     """The CLI bake with --shadow-samples 16 --shadow-blur writes the same raw mask as the API
     with shadow_samples=16 (same seed), a different one from the default 512, and records the
     blur; the atlas holds the blurred mask."""
-    from usdlightvol.shadowmask import blur
+    from usdlightvol.store.shadowatlas import blur
     src = tmp_path / "tworooms.usda"
     tr.make(src, fill=False)
     assert cli.main(["bake", str(src), "-o", str(tmp_path / "cli.usda"), "--samples", "8", "--shadow-samples", "16",

@@ -1,10 +1,10 @@
-"""Pack-time colour correction (usdlightvol.colour): exposure, shadows, highlights, hue kept."""
+"""Pack-time colour correction (usdlightvol.store.colour): exposure, shadows, highlights, hue kept."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from usdlightvol import colour
+from usdlightvol.store import colour
 
 
 def _field(n=500, seed=0):

@@ -6,8 +6,8 @@ from pxr import Gf, Sdf, UsdLux, UsdShade
 import usdlightvol
 from scenes import material, new_stage, quad, volume
 from usdlightvol import BakeError
-from usdlightvol.scene import read_scene
-from usdlightvol.stageio import open_stage
+from usdlightvol.scene.scene import read_scene
+from usdlightvol.usd.stage import open_stage
 
 MTLX = """<?xml version="1.0"?>
 <materialx version="1.38">

@@ -6,10 +6,10 @@ from pxr import Gf, Sdf, UsdLux, UsdShade
 
 from scenes import cube, new_stage, place, probe_sh, quad
 from test_textures_at_hits import textured_material, uv_quad, write_image
-from usdlightvol import render
-from usdlightvol.integrate import ProbeIntegrator
-from usdlightvol.scene import read_scene
-from usdlightvol.trace import Tracer
+from usdlightvol.views import render
+from usdlightvol.transport.integrator import ProbeIntegrator
+from usdlightvol.scene.scene import read_scene
+from usdlightvol.transport.trace import Tracer
 
 E = 1.5                      # the sun's irradiance (straight down)
 N = 8                        # checker texels per side

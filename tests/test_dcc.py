@@ -8,7 +8,8 @@ import pytest
 from pxr import Sdf, Usd, UsdGeom, UsdLux
 
 from scenes import cube, material, new_stage, volume
-from usdlightvol import BakeError, schema
+from usdlightvol import BakeError
+from usdlightvol.usd import schema
 from usdlightvol.dcc import commands, houdini, kit_command, maya, usdview_command
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -6,7 +6,8 @@ from pxr import UsdLux
 
 import usdlightvol
 from scenes import cube, material, new_stage, place, volume
-from usdlightvol import baker, vdb
+from usdlightvol.pipeline import bake as baker
+from usdlightvol.store import vdb
 
 
 def _room(tmp_path):

@@ -8,10 +8,13 @@ from pxr import Usd, UsdGeom, UsdLux
 
 import usdlightvol
 from scenes import cube, material, new_stage, volume
-from usdlightvol import BakeError, atlas, vdb, workunits
-from usdlightvol.integrate import ProbeIntegrator
-from usdlightvol.scene import read_scene
-from usdlightvol.trace import Tracer
+from usdlightvol import BakeError
+from usdlightvol.store import atlas
+from usdlightvol.store import vdb
+from usdlightvol.pipeline import workunits
+from usdlightvol.transport.integrator import ProbeIntegrator
+from usdlightvol.scene.scene import read_scene
+from usdlightvol.transport.trace import Tracer
 
 SAMPLES = 256                     # blocks of 256 voxels: the 12x10x9 volume has 5 blocks
 

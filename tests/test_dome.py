@@ -16,8 +16,8 @@ import pytest
 from pxr import Gf, Sdf, UsdGeom, UsdLux
 
 from scenes import new_stage
-from usdlightvol.lights import DomeLight
-from usdlightvol.scene import read_scene
+from usdlightvol.lights.usdlux import DomeLight
+from usdlightvol.scene.scene import read_scene
 
 W, H = 12, 6
 INTENSITY = 2.0

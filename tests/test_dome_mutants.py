@@ -7,7 +7,7 @@ import types
 import numpy as np
 import pytest
 
-from usdlightvol.dome import DomeMap, resolve_format
+from usdlightvol.lights.dome import DomeMap, resolve_format
 from usdlightvol.errors import BakeError
 
 

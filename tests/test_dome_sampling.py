@@ -7,10 +7,10 @@ from pxr import Gf, Sdf, UsdGeom, UsdLux
 from scipy import stats
 
 from scenes import new_stage
-from usdlightvol import sampling
-from usdlightvol.dome import DomeMap, resolve_format
+from usdlightvol.numeric import sampling
+from usdlightvol.lights.dome import DomeMap, resolve_format
 from usdlightvol.errors import BakeError
-from usdlightvol.scene import read_scene
+from usdlightvol.scene.scene import read_scene
 
 LAYOUTS = ["latlong", "angular", "mirroredBall"]
 

@@ -5,8 +5,8 @@ import pytest
 from scipy import stats
 
 from scenes import material, mesh, new_stage, probe_sh, quad
-from usdlightvol.emitters import emissive_lights
-from usdlightvol.scene import read_scene
+from usdlightvol.lights.emitters import emissive_lights
+from usdlightvol.scene.scene import read_scene
 
 
 def _two_quads_stage():

@@ -6,8 +6,8 @@ import pytest
 
 from scenes import material, new_stage, quad
 from test_textures_at_hits import textured_material, uv_quad, write_image
-from usdlightvol.emitters import EmissiveMesh, emissive_lights
-from usdlightvol.scene import read_scene
+from usdlightvol.lights.emitters import EmissiveMesh, emissive_lights
+from usdlightvol.scene.scene import read_scene
 
 PI = np.pi
 # triangles 0, 1, 2 emit; 3 is black (not part of the light)

@@ -1,4 +1,4 @@
-"""Evaluation modes: linear, Geomerics non-linear L1, hallucinated ZH3 (usdlightvol.modes)."""
+"""Evaluation modes: linear, Geomerics non-linear L1, hallucinated ZH3 (usdlightvol.runtime.modes)."""
 from __future__ import annotations
 
 import numpy as np
@@ -6,7 +6,8 @@ import pytest
 
 import usdlightvol
 from runtime_scenes import baked_overlap, room_points
-from usdlightvol import modes, sh
+from usdlightvol.runtime import modes
+from usdlightvol import sh
 
 
 def _fibonacci(n):

@@ -7,8 +7,11 @@ import pytest
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux
 
 import usdlightvol
-from usdlightvol import BakeError, atlas, pointlights, schema
-from usdlightvol.evaluate import INSIDE_TOLERANCE, baked_volumes, evaluate, evaluate_sh
+from usdlightvol import BakeError
+from usdlightvol.store import atlas
+from usdlightvol.runtime import pointlights
+from usdlightvol.usd import schema
+from usdlightvol.runtime.evaluate import INSIDE_TOLERANCE, baked_volumes, evaluate, evaluate_sh
 
 T = Sdf.ValueTypeNames
 

@@ -9,8 +9,12 @@ from pxr import Gf, Sdf, Usd, UsdGeom
 
 import usdlightvol
 from test_evaluate import L0, L1, _box, _constant_volume
-from usdlightvol import BakeError, atlas, pointlights, schema, shadowatlas
-from usdlightvol.evaluate import evaluate_sh
+from usdlightvol import BakeError
+from usdlightvol.store import atlas
+from usdlightvol.runtime import pointlights
+from usdlightvol.usd import schema
+from usdlightvol.store import shadowatlas
+from usdlightvol.runtime.evaluate import evaluate_sh
 
 
 @pytest.fixture()
@@ -62,7 +66,7 @@ def test_a_stage_of_another_type_is_named():
 
 def test_an_atlas_that_vanishes_after_resolving_is_named(tmp_path):
     """_atlas is reached with resolved paths; a file removed since is a BakeError naming it."""
-    from usdlightvol.evaluate import _atlas
+    from usdlightvol.runtime.evaluate import _atlas
     with pytest.raises(BakeError) as e:
         _atlas(str(tmp_path / "gone.exr"))
     assert str(e.value) == f"{tmp_path / 'gone.exr'}: cannot read atlas: No such file or directory"
@@ -189,7 +193,7 @@ def test_a_missing_atlas_and_a_singular_current_transform_are_named(stage, tmp_p
 
 
 def test_evaluate_passes_the_mode_and_the_time_on(stage, tmp_path):
-    from usdlightvol import modes
+    from usdlightvol.runtime import modes
     prim = _constant_volume(tmp_path, stage, "/V", L0, L1, _box((2, 2, 2), (0, 0, 0)))
     n = np.array([[0.0, 0.0, 1.0]])
     for mode in ("linear", "geomerics", "zh3"):

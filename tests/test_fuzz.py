@@ -6,9 +6,9 @@ from pxr import Gf, Sdf, UsdGeom, UsdLux
 import usdlightvol
 from scenes import new_stage, place, volume
 from usdlightvol import BakeError
-from usdlightvol.integrate import ProbeIntegrator
-from usdlightvol.scene import read_scene
-from usdlightvol.trace import Tracer
+from usdlightvol.transport.integrator import ProbeIntegrator
+from usdlightvol.scene.scene import read_scene
+from usdlightvol.transport.trace import Tracer
 
 finite = st.floats(-1e3, 1e3, allow_nan=False)
 wild = st.one_of(finite, st.sampled_from([0.0, -0.0, 1e-30, 1e30, float("nan"), float("inf"), -float("inf")]))
@@ -111,8 +111,8 @@ def event(label: str) -> None:
 from pxr import Usd  # noqa: E402
 
 from usdlightvol import cli  # noqa: E402
-from usdlightvol.baker import BakeOptions, check_options  # noqa: E402
-from usdlightvol.inputs import check_stage  # noqa: E402
+from usdlightvol.pipeline.bake import BakeOptions, check_options  # noqa: E402
+from usdlightvol.usd.inputs import check_stage  # noqa: E402
 
 NUMBERS = [-2.0 ** 31, -1.0, -0.0, 0.0, 1e-30, 0.5, 1.0, 2.5, 3.0, 1e30, float("nan"), float("inf"), -float("inf")]
 INTS = [-2 ** 31, -1, 0, 1, 2, 3, 2 ** 31 - 1]
@@ -170,7 +170,7 @@ def _one_line(e: BaseException, *starts: str) -> str:
     return msg
 
 
-from usdlightvol.inputs import LIGHT_INPUTS, POINT_LIGHT_INPUTS, VOLUME_INPUTS  # noqa: E402
+from usdlightvol.usd.inputs import LIGHT_INPUTS, POINT_LIGHT_INPUTS, VOLUME_INPUTS  # noqa: E402
 
 DECLARED = {name: decl for table in (VOLUME_INPUTS, LIGHT_INPUTS, POINT_LIGHT_INPUTS)
             for name, (_, decl) in table.items()}

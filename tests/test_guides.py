@@ -5,9 +5,11 @@ from pxr import Sdf, Usd, UsdGeom, UsdLux, UsdVol
 
 import usdlightvol
 from scenes import cube, material, new_stage, volume
-from usdlightvol import guides, schema, vdb
-from usdlightvol.scene import read_scene
-from usdlightvol.volumes import LightVolume
+from usdlightvol.views import guides
+from usdlightvol.usd import schema
+from usdlightvol.store import vdb
+from usdlightvol.scene.scene import read_scene
+from usdlightvol.usd.volumes import LightVolume
 
 RES = (4, 3, 5)
 

@@ -8,7 +8,8 @@ from pxr import Usd, UsdLux
 
 import usdlightvol
 from scenes import cube, material, mesh, new_stage, place, probe_sh, quad, volume
-from usdlightvol import BakeError, vdb
+from usdlightvol import BakeError
+from usdlightvol.store import vdb
 
 
 def _two_rooms(stage, offset=(0.0, 0.0, 0.0), wall=0.01):
@@ -122,7 +123,7 @@ def test_absurd_size_is_refused_with_an_estimate():
     st = new_stage()
     volume(st, "/Huge", size=(10_000, 10_000, 10_000))      # 3/m -> 2.7e13 voxels
     with pytest.raises(BakeError, match=r"/Huge.*GB"):
-        usdlightvol.scene.read_scene(st)
+        usdlightvol.scene.scene.read_scene(st)
 
 
 def test_missing_sublayer_and_reference(tmp_path):
@@ -130,17 +131,17 @@ def test_missing_sublayer_and_reference(tmp_path):
     with pytest.raises(BakeError, match="a.usda.*gone.usda"):
         usdlightvol.bake(str(tmp_path / "a.usda"))
     (tmp_path / "b.usda").write_text('#usda 1.0\ndef Xform "A" (references = @./nothere.usda@</X>) {}\n')
-    st = usdlightvol.stageio.open_stage(str(tmp_path / "b.usda"))      # a missing reference: a warning
-    assert any(w.startswith("/A: reference") and "nothere.usda" in w for w in usdlightvol.scene.read_scene(st).warnings)
+    st = usdlightvol.usd.stage.open_stage(str(tmp_path / "b.usda"))      # a missing reference: a warning
+    assert any(w.startswith("/A: reference") and "nothere.usda" in w for w in usdlightvol.scene.scene.read_scene(st).warnings)
     with pytest.raises(BakeError, match="b.usda.*nothere.usda"):
-        usdlightvol.stageio.open_stage(str(tmp_path / "b.usda"), strict=True)
+        usdlightvol.usd.stage.open_stage(str(tmp_path / "b.usda"), strict=True)
 
 
 def test_unsupported_light_type_warns(caplog):
     st = new_stage()
     quad(st, "/Glow", (0, 0, 0), 1.0)
     UsdLux.LightAPI.Apply(st.GetPrimAtPath("/Glow"))        # a mesh light: not supported yet
-    scene = usdlightvol.scene.read_scene(st)
+    scene = usdlightvol.scene.scene.read_scene(st)
     assert any("/Glow" in w and "not supported" in w for w in scene.warnings)
 
 
@@ -160,7 +161,7 @@ def test_full_disk_is_a_clean_error(tmp_path, monkeypatch):
     def full(a, b):
         raise OSError(errno.ENOSPC, "No space left on device", str(b))
 
-    monkeypatch.setattr(usdlightvol.writeback.os, "replace", full)
+    monkeypatch.setattr(usdlightvol.usd.writeback.os, "replace", full)
     with pytest.raises(BakeError, match="No space left"):
         usdlightvol.bake(str(src), samples=4)
     assert src.read_bytes() == before and sorted(os.listdir(tmp_path)) == names
@@ -189,4 +190,4 @@ def test_small_triangles_survive_far_from_the_origin():
         faces = [[j * (n + 1) + i, (j + 1) * (n + 1) + i, (j + 1) * (n + 1) + i + 1, j * (n + 1) + i + 1]
                  for j in range(n) for i in range(n)]
         mesh(st, "/Fine", pts, faces)
-        assert len(usdlightvol.scene.read_scene(st).triangles) == 2 * n * n
+        assert len(usdlightvol.scene.scene.read_scene(st).triangles) == 2 * n * n

@@ -7,7 +7,7 @@ from pxr import Usd
 
 import usdlightvol
 from usdlightvol import BakeError
-from usdlightvol.inputs import check_stage
+from usdlightvol.usd.inputs import check_stage
 
 HEADER = '#usda 1.0\n(\n    metersPerUnit = 1\n    upAxis = "Y"\n)\n'
 

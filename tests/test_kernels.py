@@ -4,7 +4,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from usdlightvol import kernels, lights, sampling
+from usdlightvol.numeric import kernels
+from usdlightvol.lights import usdlux as lights
+from usdlightvol.numeric import sampling
 
 pytestmark = pytest.mark.skipif(not kernels.COMPILED, reason="numba not available")
 
@@ -125,9 +127,9 @@ def _mixed_stage():
 
 
 def test_integrator_compiled_and_numpy_paths_agree():
-    from usdlightvol.integrate import ProbeIntegrator
-    from usdlightvol.scene import read_scene
-    from usdlightvol.trace import Tracer
+    from usdlightvol.transport.integrator import ProbeIntegrator
+    from usdlightvol.scene.scene import read_scene
+    from usdlightvol.transport.trace import Tracer
 
     scene = read_scene(_mixed_stage())
     pts = np.array([[0.0, 0.0, 0.0], [1.2, -1.0, 0.3], [-1.5, 1.5, -1.5], [0.5, -0.5, 0.0]]) - scene.origin
@@ -148,14 +150,14 @@ def test_integrator_compiled_and_numpy_paths_agree():
 
 
 def test_float_error_constant_is_the_tracers():
-    from usdlightvol import trace
+    from usdlightvol.transport import trace
     assert kernels.FLOAT_ERROR == trace.FLOAT_ERROR
 
 
 def test_light_bvh_kernels_match_numpy():
     """LightSampler.sample / pmf compiled against numpy: spheres, one-sided rects (zero behind),
     a textured dome beside the tree; with and without receiver normals."""
-    from usdlightvol.lightsampler import LightSampler
+    from usdlightvol.lights.sampler import LightSampler
 
     rng = np.random.default_rng(6)
     ls = [lights.SphereLight(f"/S{i}", np.array([1.0, 2.0, 0.5]) * (1 + i % 3), centre=rng.normal(size=3) * 3,
@@ -204,7 +206,7 @@ def _tracer_scene(rng):
 
 @pytest.mark.parametrize("seed", [5, 6])
 def test_tracer_compiled_and_numpy_queries_agree(seed):
-    from usdlightvol.trace import Tracer
+    from usdlightvol.transport.trace import Tracer
     rng = np.random.default_rng(seed)
     v, t = _tracer_scene(rng)
     tracer = Tracer(v, t)
@@ -277,7 +279,7 @@ def test_distribution2d_compiled_sample_is_bit_identical():
 
 
 def test_triangle_frames_match_numpy():
-    from usdlightvol import trace
+    from usdlightvol.transport import trace
     rng = np.random.default_rng(9)
     v, t = _tracer_scene(rng)
     t = np.concatenate([t, [[0, 0, 1], [2, 2, 2]]])          # degenerate triangles: no normal, no offset

@@ -5,10 +5,10 @@ does not enclose its light loses hits."""
 import numpy as np
 import pytest
 
-from usdlightvol import lighthits
-from usdlightvol.lighthits import LightHits
-from usdlightvol.lights import AreaLight, DistantLight, PointLight, SphereLight
-from usdlightvol.lightsampler import LightSet
+from usdlightvol.lights import hits as lighthits
+from usdlightvol.lights.hits import LightHits
+from usdlightvol.lights.usdlux import AreaLight, DistantLight, PointLight, SphereLight
+from usdlightvol.lights.sampler import LightSet
 
 
 def _lights():

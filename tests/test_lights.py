@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from usdlightvol import sampling
-from usdlightvol.lights import AreaLight, DistantLight, DomeLight, PointLight, SphereLight
+from usdlightvol.numeric import sampling
+from usdlightvol.lights.usdlux import AreaLight, DistantLight, DomeLight, PointLight, SphereLight
 
 P = np.array([0.3, -0.2, 0.1])
 
@@ -152,8 +152,8 @@ def test_one_sided_rect_is_invisible_from_behind():
 def test_rays_see_every_light_they_cross_before_the_surface():
     """Lights are not geometry: a ray through two spheres and a rect reports all three in front
     of tmax, and only those; each once."""
-    from usdlightvol.lighthits import LightHits
-    from usdlightvol.lightsampler import LightSet
+    from usdlightvol.lights.hits import LightHits
+    from usdlightvol.lights.sampler import LightSet
     s1 = SphereLight("/S1", np.ones(3), centre=np.array([0.0, 0.0, 2.0]), radius=0.5)
     s2 = SphereLight("/S2", np.ones(3), centre=np.array([0.0, 0.0, 4.0]), radius=0.5)
     rect = AreaLight("/R", np.ones(3), centre=np.array([0.0, 0.0, 6.0]), ex=np.array([0.0, 1.0, 0]),

@@ -8,10 +8,12 @@ from pxr import UsdLux
 from scipy import stats
 
 from scenes import new_stage, place, probe_sh
-from usdlightvol import kernels, lightsampler, sampling
-from usdlightvol.lights import AreaLight, DistantLight, DomeLight, PointLight, SphereLight
-from usdlightvol.lightsampler import LightSampler, LightSet, cell_importance, surface_cell_size
-from usdlightvol.trace import Tracer
+from usdlightvol.numeric import kernels
+from usdlightvol.lights import sampler as lightsampler
+from usdlightvol.numeric import sampling
+from usdlightvol.lights.usdlux import AreaLight, DistantLight, DomeLight, PointLight, SphereLight
+from usdlightvol.lights.sampler import LightSampler, LightSet, cell_importance, surface_cell_size
+from usdlightvol.transport.trace import Tracer
 
 
 def _lights(n=40, seed=0):
@@ -319,7 +321,7 @@ def test_surface_cell_size_from_the_lights_surroundings():
 def test_guided_table_pick_equals_the_plain_search():
     """kernels.table_pick starts from its guide: the same picks as the numpy search over the
     whole cdf, for rows with zero-probability lights and numbers on the guide's bucket edges."""
-    from usdlightvol.lightsampler import PickTable
+    from usdlightvol.lights.sampler import PickTable
     rng = np.random.default_rng(7)
     imp = rng.random((5, 37)) * (rng.random((5, 37)) > 0.4)
     imp[2, :] = 0.0

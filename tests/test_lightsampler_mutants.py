@@ -7,9 +7,10 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from usdlightvol import kernels, lightsampler
-from usdlightvol.lights import AreaLight, DistantLight, DomeLight, PointLight, SphereLight
-from usdlightvol.lightsampler import LightSampler, LightSet, PickTable
+from usdlightvol.numeric import kernels
+from usdlightvol.lights import sampler as lightsampler
+from usdlightvol.lights.usdlux import AreaLight, DistantLight, DomeLight, PointLight, SphereLight
+from usdlightvol.lights.sampler import LightSampler, LightSet, PickTable
 
 MODES = [False, True] if kernels.COMPILED else [False]
 
@@ -373,7 +374,7 @@ def test_on_a_bounding_sphere_and_in_a_rects_plane(mode):
 def test_lightset_flags_and_unpacked_first_lights(mode):
     """delta / hittable per light; a set whose first light is not packed (a rect), a set of two,
     and a shaped point light (which must not be packed as a plain one)."""
-    from usdlightvol.lights import Shaping
+    from usdlightvol.lights.usdlux import Shaping
     shaped = PointLight("/Spot", np.full(3, 5.0), position=np.array([0.0, 1.5, 0.0]), min_distance=0.01,
                         shaping=Shaping(axis=np.array([0.0, -1.0, 0.0]), cone_angle=30.0))
     rect, sphere = _lights()[0], _spheres()[1]
@@ -558,7 +559,7 @@ def test_cell_behind_a_rect_whose_plane_holds_its_face():
 
 
 def _floor():
-    from usdlightvol.trace import Tracer
+    from usdlightvol.transport.trace import Tracer
     return Tracer(np.array([[-50, 0, -50], [50, 0, -50], [50, 0, 50], [-50, 0, 50]], float),
                   np.array([[0, 2, 1], [0, 3, 2]]))
 
@@ -573,7 +574,7 @@ def test_surface_cell_size_counts_and_bounds():
     the floor (gaps below 1: 0.5 - r down, 0.5 sqrt 3 - r on four diagonals, the median the
     latter); lamps touching the floor (no gap beyond the radius: None); lamps spread 20 m
     along x, where the cell is CELL_MIN_FRACTION of the lights' bounds' diagonal."""
-    from usdlightvol.lightsampler import surface_cell_size
+    from usdlightvol.lights.sampler import surface_cell_size
     floor = _floor()
     high = lightsampler.CELL_FRACTION * (2 * np.sqrt(3) - 0.01)
     assert surface_cell_size(_lamps(16, 2.0), None) is None
@@ -696,7 +697,7 @@ def test_compiled_cell_rows_end_at_one_from_the_last_positive_light():
     """Weights whose normalised sum rounds below 1 then two zero-weight lights: the compiled
     rows' cdf is exactly 1 from the last positive light on, as sampling.closed_cdf gives the
     numpy rows, so a number just below 1 never picks a zero-weight light."""
-    from usdlightvol import sampling
+    from usdlightvol.numeric import sampling
     w = np.array([0.124, 0.671, 0.647, 0.615, 0.384, 0.997, 0.981, 0.0, 0.0])   # normalised, sums to 1 - 1 ulp
     n = len(w)
     none3, none1 = np.zeros((0, 3)), np.zeros(0)

@@ -9,10 +9,11 @@ import pytest
 from pxr import UsdLux
 
 from scenes import material, new_stage, place, quad
-from usdlightvol import integrate, kernels
-from usdlightvol.integrate import ProbeIntegrator, _lattice
-from usdlightvol.scene import read_scene
-from usdlightvol.trace import Tracer
+from usdlightvol.transport import integrator as integrate
+from usdlightvol.numeric import kernels
+from usdlightvol.transport.integrator import ProbeIntegrator, _lattice
+from usdlightvol.scene.scene import read_scene
+from usdlightvol.transport.trace import Tracer
 
 
 @pytest.mark.parametrize("compiled", [True, False])

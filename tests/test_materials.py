@@ -3,7 +3,7 @@ import numpy as np
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdShade
 
 from scenes import material, new_stage, quad
-from usdlightvol.scene import read_scene
+from usdlightvol.scene.scene import read_scene
 
 
 def _mtlx_material(st, path, shader_id, inputs, graph=None):

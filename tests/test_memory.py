@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from usdlightvol.workunits import RESULT_BYTES_PER_VOXEL
+from usdlightvol.pipeline.workunits import RESULT_BYTES_PER_VOXEL
 
 ROOT = Path(__file__).resolve().parents[1]
 FIXED_MIB = 200

@@ -8,7 +8,8 @@ import pytest
 from pxr import Gf, Sdf, UsdLux
 
 from scenes import material, new_stage, place, probe_sh, quad
-from usdlightvol import integrate, sampling
+from usdlightvol.transport import integrator as integrate
+from usdlightvol.numeric import sampling
 
 
 def test_power_heuristic_weights_sum_to_one():
@@ -120,7 +121,7 @@ def test_light_sampling_alone_agrees_with_mis():
     from pxr import UsdLux
 
     from scenes import material, new_stage, place, quad
-    from usdlightvol import integrate
+    from usdlightvol.transport import integrator as integrate
 
     st = new_stage()
     quad(st, "/Floor", (0, 0, 0), 2.0, normal_axis=1, up=True, mat=material(st, "/G", (0.6, 0.6, 0.6)))

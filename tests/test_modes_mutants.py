@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from usdlightvol import modes
+from usdlightvol.runtime import modes
 
 from usdlightvol.errors import BakeError
 

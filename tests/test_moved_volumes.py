@@ -7,8 +7,9 @@ from pxr import Gf, Usd, UsdGeom, UsdLux
 
 import scenes
 import usdlightvol
-from usdlightvol import blend, schema
-from usdlightvol.volumes import LightVolume
+from usdlightvol.runtime import blend
+from usdlightvol.usd import schema
+from usdlightvol.usd.volumes import LightVolume
 
 POSE_B = {"translate": (3.0, 0.5, -2.0), "rotate": (20.0, 40.0, 0.0)}
 

@@ -5,10 +5,10 @@ import pytest
 from pxr import UsdLux
 
 from scenes import cube, material, mesh, new_stage, place, probe_sh, quad, volume
-from usdlightvol import sampling
-from usdlightvol.integrate import ProbeIntegrator
-from usdlightvol.scene import read_scene
-from usdlightvol.trace import Tracer, offset_along
+from usdlightvol.numeric import sampling
+from usdlightvol.transport.integrator import ProbeIntegrator
+from usdlightvol.scene.scene import read_scene
+from usdlightvol.transport.trace import Tracer, offset_along
 
 FAR = 5000.0
 

@@ -10,10 +10,13 @@ from pxr import Usd
 
 import usdlightvol
 from runtime_scenes import baked_overlap, room_points
-from usdlightvol import atlas as atlas_io
-from usdlightvol import cli, pack, schema
-from usdlightvol.evaluate import runtime_lights
-from usdlightvol.pointlights import irradiance
+from usdlightvol.store import atlas as atlas_io
+from usdlightvol import cli
+from usdlightvol.store import pack
+from usdlightvol.pipeline import repack
+from usdlightvol.usd import schema
+from usdlightvol.runtime.evaluate import runtime_lights
+from usdlightvol.runtime.pointlights import irradiance
 
 
 @pytest.fixture()
@@ -110,14 +113,14 @@ def test_bake_reports_the_fill_ratio(tmp_path):
     padded = sum(3 * int(np.prod(np.array(v.resolution) + 2)) for v in result.volumes)
     assert result.atlas_fill == pytest.approx(padded / np.prod(image.shape[:3]))
     assert result.atlas_fill > 0.75
-    assert pack.pack(tmp_path / "lit.usda").fill_ratio == pytest.approx(result.atlas_fill)
+    assert repack.pack(tmp_path / "lit.usda").fill_ratio == pytest.approx(result.atlas_fill)
 
 
 def test_mask_islands_are_packed_with_the_sh_islands():
     """shadowatlas.add_islands: one packing of the SH islands and the mask islands; every
     island's texels are where its UVW bounds say, and the fill ratio is at least that of packing
     the SH atlas as one block with the masks."""
-    from usdlightvol import shadowatlas
+    from usdlightvol.store import shadowatlas
     rng = np.random.default_rng(3)
     sizes = [(12, 9, 12), (6, 6, 6), (5, 7, 3)]
     items = [(f"/V{i}", r, rng.uniform(size=(int(np.prod(r)), 3)), rng.normal(size=(int(np.prod(r)), 3, 3)))

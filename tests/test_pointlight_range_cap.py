@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux
 
-from usdlightvol import pointlights
-from usdlightvol.pointlights import MAX_RANGE_SQUARED, PackedLight
+from usdlightvol.runtime import pointlights
+from usdlightvol.runtime.pointlights import MAX_RANGE_SQUARED, PackedLight
 
 FLT_MAX = float(np.finfo(np.float32).max)
 

@@ -8,11 +8,12 @@ import pytest
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux
 
 from scenes import new_stage, place
-from usdlightvol import BakeError, schema
-from usdlightvol.lights import Shaping
-from usdlightvol.pointlights import (DEFAULT_CUTOFF, PackedLight, author, evaluate_lights, irradiance,
+from usdlightvol import BakeError
+from usdlightvol.usd import schema
+from usdlightvol.lights.usdlux import Shaping
+from usdlightvol.runtime.pointlights import (DEFAULT_CUTOFF, PackedLight, author, evaluate_lights, irradiance,
                                      pack_stage, read_authored, read_light)
-from usdlightvol.volumes import gf_to_numpy
+from usdlightvol.usd.volumes import gf_to_numpy
 
 COLOR = (1.0, 0.5, 0.25)
 _ALIVE = []                      # in-memory stages must outlive the prims the tests hold
@@ -529,7 +530,7 @@ def test_speed_1e5_points_x_128_lights():
 def test_packer_and_bake_read_lights_through_one_reader():
     """A mirrored RectLight (scale -1 on X) still emits along its local -Z, for the packer as
     for the bake; a spot's cone and a sphere's normalized radiance agree with the bake's light."""
-    from usdlightvol.lights import read_light as read_usdlux_light
+    from usdlightvol.lights.usdlux import read_light as read_usdlux_light
     st = new_stage()
     rect = UsdLux.RectLight.Define(st, "/R")
     rect.CreateWidthAttr(1.0)

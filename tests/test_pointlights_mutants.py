@@ -7,8 +7,8 @@ from pxr import Gf, UsdGeom
 
 from test_pointlights import COLOR, make_light, pack
 from usdlightvol import BakeError
-from usdlightvol.lights import Shaping
-from usdlightvol.pointlights import evaluate_lights
+from usdlightvol.lights.usdlux import Shaping
+from usdlightvol.runtime.pointlights import evaluate_lights
 
 
 @pytest.mark.parametrize("softness", [0.5, 0.0])
@@ -103,7 +103,7 @@ def test_range_window_on_a_rect_light():
 
 
 def test_irradiance_is_l0_plus_l1_dot_n_for_many_points():
-    from usdlightvol.pointlights import irradiance
+    from usdlightvol.runtime.pointlights import irradiance
     light = pack(make_light("disk"))
     rng = np.random.default_rng(3)
     pts = rng.uniform(-3, 3, size=(50, 3))
@@ -270,7 +270,7 @@ def test_a_zero_cone_packs_and_non_finite_shaping_is_named():
 
 
 def test_packing_keeps_the_path_and_the_shadow_fields():
-    from usdlightvol.pointlights import PackedLight
+    from usdlightvol.runtime.pointlights import PackedLight
     for kind in ("spot", "rect", "disk"):
         assert pack(make_light(kind, path="/Lamp")).path == "/Lamp"
     q = PackedLight("point", np.zeros(3), np.ones(3), 2.0, size=0.1, path="/L", baked_shadows=True,
@@ -296,7 +296,7 @@ def test_a_non_finite_authored_range_is_named():
 def test_authored_ranges_below_one_and_a_non_finite_cutoff():
     for r in (0.0, 0.5):
         assert pack(make_light("point", light_range=r)).range == float(np.sqrt(np.float32(r * r)))
-    from usdlightvol import schema
+    from usdlightvol.usd import schema
     from pxr import Sdf
     prim = make_light("point", light_range=None)
     prim.CreateAttribute(schema.PLV_CUTOFF, Sdf.ValueTypeNames.Float).Set(float("nan"))
@@ -312,7 +312,7 @@ def test_authored_ranges_below_one_and_a_non_finite_cutoff():
 def _mixed_lights():
     """Lights of every model in one list, with a black and a range-0 light between them (those
     are skipped, so each model's lights are not the list's consecutive columns)."""
-    from usdlightvol.pointlights import PackedLight
+    from usdlightvol.runtime.pointlights import PackedLight
     base = PackedLight("point", np.array([0.3, -0.2, 0.1]), np.array([2.0, 1.0, 0.5]), 6.0, size=0.2)
     rect = pack(make_light("rect", translate=(0.5, 1.0, 0.0), rotate=(30.0, 40.0, 10.0), width=1.5, height=1.0,
                            light_range=8.0, path="/R"))
@@ -353,7 +353,7 @@ def test_shadow_factors_scale_each_light_at_each_point():
 def test_a_point_light_in_float32_against_its_closed_form():
     """A sphere light of radius s and radiance C at distance d (inside half its range):
     L0 = C s^2 / (2 d^2) (times the 1 + 1e-5 margin) and L1 = -L0 d_vec / d, in float32 too."""
-    from usdlightvol.pointlights import PackedLight
+    from usdlightvol.runtime.pointlights import PackedLight
     light = PackedLight("point", np.array([0.25, -0.5, 1.0]), np.array([3.0, 2.0, 1.0]), 40.0, size=0.3)
     rng = np.random.default_rng(6)
     dirs = rng.normal(size=(300, 3))
@@ -443,7 +443,7 @@ def _point_closed_form(lights, pts):
 def test_a_light_out_of_range_does_not_hide_the_next_model():
     """A point light whose range misses every point comes first in the model order; the disk
     after it still lights its axis: L1 . (-n) = L0 / (1 + 1e-5) = C F / 2, F = R^2 / (h^2 + R^2)."""
-    from usdlightvol.pointlights import PackedLight
+    from usdlightvol.runtime.pointlights import PackedLight
     far = PackedLight("point", np.array([50.0, 0.0, 0.0]), np.ones(3), 1.0, size=0.1)
     disk = pack(make_light("disk", translate=(0.2, -0.1, 0.3), rotate=(20.0, -30.0, 5.0), radius=0.7, path="/D"))
     n = np.asarray(disk.direction, float)
@@ -458,7 +458,7 @@ def test_a_light_out_of_range_does_not_hide_the_next_model():
 def test_more_lights_in_range_than_the_pair_budget():
     """40000 point lights around a few points (more than the 2^15 light x point pairs of a block
     for one point): the sum of their closed forms."""
-    from usdlightvol.pointlights import PackedLight
+    from usdlightvol.runtime.pointlights import PackedLight
     rng = np.random.default_rng(8)
     dirs = rng.normal(size=(40000, 3))
     dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
@@ -473,7 +473,7 @@ def test_blocks_after_one_with_no_light_in_range():
     """600 short-range point lights at one end of a row of points: with that many lights a
     chunk is evaluated in blocks of 64 points, and the first blocks meet none of them.  Against
     the closed form times the range window smoothstep((4/3)(1 - d^2/R^2))."""
-    from usdlightvol.pointlights import PackedLight
+    from usdlightvol.runtime.pointlights import PackedLight
     rng = np.random.default_rng(9)
     pos = np.column_stack([rng.uniform(9.0, 10.0, 600), np.full(600, 0.2), rng.uniform(-0.1, 0.1, 600)])
     lights = [PackedLight("point", q, np.array([1.0, 0.5, 0.25]), 0.8, size=0.01) for q in pos]
@@ -489,7 +489,7 @@ def test_blocks_after_one_with_no_light_in_range():
 def test_range_window_of_a_range_below_one():
     """One point light of range 0.6 seen from between half its range and its range: the closed
     form times smoothstep((4/3)(1 - d^2/R^2))."""
-    from usdlightvol.pointlights import PackedLight
+    from usdlightvol.runtime.pointlights import PackedLight
     light = PackedLight("point", np.array([0.5, -0.25, 0.125]), np.array([1.0, 2.0, 3.0]), 0.6, size=0.02)
     d = np.linspace(0.31, 0.59, 15)
     pts = light.position + d[:, None] * np.array([0.6, 0.0, 0.8])

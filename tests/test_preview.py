@@ -9,10 +9,12 @@ from pxr import Gf, Usd, UsdGeom, UsdLux
 
 import usdlightvol
 from scenes import cube, material, new_stage, quad, volume
-from usdlightvol import preview, render, slices
-from usdlightvol.integrate import ProbeIntegrator
-from usdlightvol.scene import read_scene
-from usdlightvol.trace import Tracer
+from usdlightvol.views import preview
+from usdlightvol.views import render
+from usdlightvol.views import slices
+from usdlightvol.transport.integrator import ProbeIntegrator
+from usdlightvol.scene.scene import read_scene
+from usdlightvol.transport.trace import Tracer
 
 SAMPLES = Path(__file__).resolve().parents[1] / "samples"
 SIZE = (64, 48)

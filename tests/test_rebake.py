@@ -7,8 +7,10 @@ from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux
 
 import usdlightvol
 from scenes import cube, material, new_stage, volume
-from usdlightvol import cli, rebake, vdb
-from usdlightvol.scene import read_scene
+from usdlightvol import cli
+from usdlightvol.pipeline import rebake
+from usdlightvol.store import vdb
+from usdlightvol.scene.scene import read_scene
 
 
 def _stage(path):

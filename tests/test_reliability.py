@@ -13,8 +13,9 @@ from pxr import Sdf, Usd, UsdGeom, UsdLux, UsdUtils
 
 import usdlightvol
 from scenes import cube, material, new_stage, volume
-from usdlightvol import BakeBusy, BakeError, schema
-from usdlightvol.writeback import output_lock
+from usdlightvol import BakeBusy, BakeError
+from usdlightvol.usd import schema
+from usdlightvol.usd.writeback import output_lock
 
 CLI = [sys.executable, "-m", "usdlightvol.cli"]
 
@@ -119,7 +120,7 @@ def test_interrupt_between_renames_puts_everything_back(tmp_path, monkeypatch):
             raise KeyboardInterrupt
         return real(a, b)
 
-    monkeypatch.setattr(usdlightvol.writeback.os, "replace", replace)
+    monkeypatch.setattr(usdlightvol.usd.writeback.os, "replace", replace)
     with pytest.raises(KeyboardInterrupt):
         usdlightvol.bake(str(src), samples=1, seed=9)
     monkeypatch.undo()
@@ -135,7 +136,7 @@ def test_usdz_in_place_is_refused_before_any_work_and_bakes_with_o(tmp_path, mon
     src.unlink()
     before = _tree(tmp_path)
     called = []
-    monkeypatch.setattr(usdlightvol.baker, "open_stage", lambda *a: called.append(a))
+    monkeypatch.setattr(usdlightvol.pipeline.bake, "open_stage", lambda *a: called.append(a))
     with pytest.raises(BakeError, match=r"s.usdz: USD cannot write .usdz layers in place; bake into a new layer "
                                         r"with -o"):
         usdlightvol.bake(str(usdz), samples=1)
@@ -248,7 +249,7 @@ def test_a_second_bake_of_the_same_output_stops_clearly(tmp_path):
 def _lock_holder(path: Path) -> str:
     import hashlib
 
-    from usdlightvol.writeback import lock_dir
+    from usdlightvol.usd.writeback import lock_dir
     f = lock_dir() / f"{hashlib.sha1(str(path.resolve()).encode()).hexdigest()[:20]}.lock"
     return f.read_text() if f.exists() else ""
 
@@ -297,7 +298,7 @@ def test_a_read_only_earlier_result_is_refused_before_tracing(tmp_path, monkeypa
     (tmp_path / "s.World_Vol.vdb").chmod(0o444)
     before = _tree(tmp_path)
     traced = []
-    monkeypatch.setattr(usdlightvol.baker, "_traced", lambda *a: traced.append(a))
+    monkeypatch.setattr(usdlightvol.pipeline.bake, "_traced", lambda *a: traced.append(a))
     with pytest.raises(BakeError, match=r"s.World_Vol.vdb: the output is read-only"):
         usdlightvol.bake(str(src), samples=1, force=True)    # a re-bake that replaces it
     assert not traced and _tree(tmp_path) == before

@@ -7,10 +7,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from usdlightvol.baker import DEFAULT_SAMPLES
-from usdlightvol.integrate import PREPASS_RAYS
+from usdlightvol.pipeline.bake import DEFAULT_SAMPLES
+from usdlightvol.transport.integrator import PREPASS_RAYS
 import usdlightvol
-from usdlightvol import report
+from usdlightvol.views import report
 
 SAMPLES = Path(__file__).resolve().parents[1] / "samples"
 CORNELL = SAMPLES / "cornell" / "cornell.usda"

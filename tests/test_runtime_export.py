@@ -11,7 +11,8 @@ import pytest
 
 import usdlightvol
 from runtime_scenes import baked_overlap, baked_shadowed_rooms, room_points, two_room_points
-from usdlightvol import cli, runtime
+from usdlightvol import cli
+from usdlightvol.runtime import export as runtime
 
 
 @pytest.fixture(scope="module")
@@ -83,7 +84,8 @@ def exported_shadows(tmp_path_factory):
 def test_export_carries_the_shadow_masks(exported_shadows):
     from pxr import Usd
 
-    from usdlightvol import pointlights, shadowatlas
+    from usdlightvol.runtime import pointlights
+    from usdlightvol.store import shadowatlas
     stage, out = exported_shadows
     data = json.loads(out.read_text())
     runtime.validate(data)

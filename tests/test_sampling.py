@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from usdlightvol import sampling
-from usdlightvol.lights import AreaLight, SphereLight
+from usdlightvol.numeric import sampling
+from usdlightvol.lights.usdlux import AreaLight, SphereLight
 
 N = 200_000
 RNG = np.random.default_rng(12345)

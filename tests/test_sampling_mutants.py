@@ -6,7 +6,8 @@ import warnings
 import numpy as np
 import pytest
 
-from usdlightvol import kernels, sampling
+from usdlightvol.numeric import kernels
+from usdlightvol.numeric import sampling
 
 
 @pytest.fixture(params=[True, False], ids=["compiled", "numpy"])
@@ -279,7 +280,7 @@ def test_closed_cdf_gives_trailing_zero_bins_no_width():
 def test_distribution2d_never_samples_a_zero_texel_near_u_one(compiled):
     """Rows of ten 0.1 weights then zeros, a number just below 1 in every row: the last positive
     texel, density > 0, in both the compiled and the numpy paths (the rows' own cdfs searched)."""
-    from usdlightvol import kernels
+    from usdlightvol.numeric import kernels
     w = np.tile(np.array([0.1] * 10 + [0.0, 0.0]), (64, 1))
     d = sampling.Distribution2D(w)
     top = np.nextafter(1.0, 0.0)

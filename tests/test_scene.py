@@ -6,8 +6,8 @@ from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdShade
 
 from scenes import cube, material, mesh, new_stage, place, quad, volume
 from usdlightvol import BakeError
-from usdlightvol.lights import AreaLight, DistantLight, DomeLight, PointLight, SphereLight
-from usdlightvol.scene import read_scene
+from usdlightvol.lights.usdlux import AreaLight, DistantLight, DomeLight, PointLight, SphereLight
+from usdlightvol.scene.scene import read_scene
 
 
 def _one_light(stage):

@@ -4,7 +4,7 @@ from pathlib import Path
 from pxr import Usd
 
 import usdlightvol
-from usdlightvol import schema
+from usdlightvol.usd import schema
 
 
 def test_registered_with_fallbacks():
@@ -41,7 +41,7 @@ def test_generated_files_are_fresh(tmp_path: Path):
     for name in ("generatedSchema.usda", "plugInfo.json"):
         fresh = (tmp_path / name).read_text()
         committed = (schema.SCHEMA_DIR / name).read_text()
-        assert fresh == committed, f"schemas/{name} is stale: run python -m usdlightvol.schema"
+        assert fresh == committed, f"schemas/{name} is stale: run python -m usdlightvol.usd.schema"
 
 
 def test_package_ships_schema():

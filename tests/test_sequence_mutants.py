@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 from scipy.stats import qmc
 
-from usdlightvol import sequence
-from usdlightvol.sequence import ProbeSequence
+from usdlightvol.numeric import sequence
+from usdlightvol.numeric.sequence import ProbeSequence
 
 GOLDEN = 0x9E3779B97F4A7C15
 MASK64 = (1 << 64) - 1

@@ -14,7 +14,7 @@ import pytest
 
 import usdlightvol
 from runtime_scenes import baked_overlap, baked_shadowed_rooms, room_points, two_room_points
-from usdlightvol import runtime
+from usdlightvol.runtime import export as runtime
 
 import glsl_runner  # noqa: E402
 
@@ -68,7 +68,7 @@ def shadowed(tmp_path_factory):
 def _shadow_coverage(rt, pts) -> tuple[int, int]:
     """(points where the blended masks darken the lamp below half, points in the doorway
     volume's fade zone, where two regular volumes' masks blend) of the shadowed export."""
-    from usdlightvol import blend
+    from usdlightvol.runtime import blend
     _, _, masks = blend.volume_sh(rt.volumes, [rt.image], pts, shadows=True)
     door = next(v for v in rt.volumes if v.path == "/TwoRooms/Doorway")
     local = pts @ door.world_to_local[:3, :3] + door.world_to_local[3, :3]
@@ -121,8 +121,8 @@ def test_glsl_include_compiles_as_a_fragment_shader(tmp_path):
 
 def test_glsl_point_light_models_match_pointlights(gl):
     # every runtime light model, the sheared rect (parallelogram) included, without volumes
-    from usdlightvol import pointlights
-    from usdlightvol.pointlights import PackedLight
+    from usdlightvol.runtime import pointlights
+    from usdlightvol.runtime.pointlights import PackedLight
 
     lights = [
         PackedLight("point", np.array([0.0, 2.0, 0.0]), np.array([5.0, 4.0, 3.0]), 6.0, size=0.1),

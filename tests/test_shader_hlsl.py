@@ -7,7 +7,7 @@ import subprocess
 
 import pytest
 
-from usdlightvol import runtime
+from usdlightvol.runtime import export as runtime
 
 GLSLANG = shutil.which("glslangValidator")
 

@@ -8,11 +8,12 @@ import pytest
 from pxr import Sdf, Usd
 
 from usdlightvol import BakeError
-from usdlightvol.inputs import check_light, check_volume
-from usdlightvol.lights import AreaLight, SphereLight
-from usdlightvol.pointlights import PackedLight, evaluate_lights
-from usdlightvol.shadowmask import blur, visible_fraction
-from usdlightvol.trace import Tracer
+from usdlightvol.usd.inputs import check_light, check_volume
+from usdlightvol.lights.usdlux import AreaLight, SphereLight
+from usdlightvol.runtime.pointlights import PackedLight, evaluate_lights
+from usdlightvol.pipeline.shadowmask import visible_fraction
+from usdlightvol.store.shadowatlas import blur
+from usdlightvol.transport.trace import Tracer
 
 BIG = 50.0
 CENTRE = np.array([0.0, 0.0, 3.0])
@@ -191,8 +192,8 @@ def test_lights_sharing_a_slot_fill_their_own_ranges():
     """Two far-apart lights in slot 0 over the half-plane occluder: the one over x > 0 is hidden
     from every receiver below the plane near it (V = 0), the one over x < 0 is not (V = 1);
     voxels beyond both ranges stay 1 and are not traced."""
-    from usdlightvol.shadowmask import bake_volume
-    from usdlightvol.volumes import LightVolume
+    from usdlightvol.pipeline.shadowmask import bake_volume
+    from usdlightvol.usd.volumes import LightVolume
     world = np.diag([24.0, 4.0, 4.0, 1.0])
     world[3, :3] = (0.0, 0.0, -1.0)                                 # x in [-12, 12], z in [-3, 1]
     vol = LightVolume("/V", world, (24, 4, 4))

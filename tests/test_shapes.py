@@ -5,10 +5,10 @@ import pytest
 from pxr import Gf, UsdGeom
 
 from scenes import new_stage, volume
-from usdlightvol import scene as scene_mod
-from usdlightvol import shapes
-from usdlightvol.scene import CHORD_FRACTION, read_scene
-from usdlightvol.trace import Tracer
+from usdlightvol.scene import scene as scene_mod
+from usdlightvol.scene import shapes
+from usdlightvol.scene.scene import CHORD_FRACTION, read_scene
+from usdlightvol.transport.trace import Tracer
 
 
 def _volume_and_area(scene):

@@ -6,8 +6,8 @@ import pytest
 from pxr import Gf, UsdLux
 
 from scenes import new_stage, place, probe_sh
-from usdlightvol.lights import Shaping
-from usdlightvol.scene import read_scene
+from usdlightvol.lights.usdlux import Shaping
+from usdlightvol.scene.scene import read_scene
 
 
 def _smoothstep(x, a, b):

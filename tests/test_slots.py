@@ -6,9 +6,9 @@ from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux
 
 import usdlightvol
 from scenes import new_stage
-from usdlightvol import pointlights
-from usdlightvol.pointlights import PackedLight
-from usdlightvol.slots import NO_SLOT, assign_lights, assign_slots
+from usdlightvol.runtime import pointlights
+from usdlightvol.runtime.pointlights import PackedLight
+from usdlightvol.store.slots import NO_SLOT, assign_lights, assign_slots
 
 
 def _overlap(c, r):

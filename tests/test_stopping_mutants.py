@@ -2,7 +2,7 @@
 whose error is not finite, and a probe with a single baked neighbour."""
 import numpy as np
 
-from usdlightvol import stopping
+from usdlightvol.transport import stopping
 
 
 def test_a_baked_probe_with_infinite_error_adds_zero_to_its_neighbours_pool():

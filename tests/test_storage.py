@@ -3,8 +3,9 @@ import numpy as np
 import pytest
 from pxr import Gf
 
-from usdlightvol import atlas, vdb
-from usdlightvol.volumes import LightVolume
+from usdlightvol.store import atlas
+from usdlightvol.store import vdb
+from usdlightvol.usd.volumes import LightVolume
 
 
 def _volume(res=(3, 4, 5)):

@@ -5,9 +5,9 @@ import pytest
 from pxr import Gf, UsdGeom
 
 from scenes import cube, new_stage, volume
-from usdlightvol import subdiv
-from usdlightvol.scene import read_scene
-from usdlightvol.trace import Tracer
+from usdlightvol.scene import subdiv
+from usdlightvol.scene.scene import read_scene
+from usdlightvol.transport.trace import Tracer
 
 P = np.array([[x, y, z] for z in (-1, 1) for y in (-1, 1) for x in (-1, 1)], float)
 FACES = np.array([[0, 2, 3, 1], [4, 5, 7, 6], [0, 1, 5, 4], [2, 6, 7, 3], [0, 4, 6, 2], [1, 3, 7, 5]])

@@ -8,7 +8,7 @@ import pytest
 from pxr import Gf, Sdf, UsdGeom, UsdLux, UsdShade, Vt
 
 from scenes import new_stage, place, probe_sh
-from usdlightvol.scene import read_scene
+from usdlightvol.scene.scene import read_scene
 
 
 def write_image(path, pixels, fmt=oiio.FLOAT):
@@ -88,7 +88,7 @@ def albedo_at_st(scene, uv):
     uv = np.asarray(uv, float)
     p = np.stack([uv[:, 0], np.zeros(len(uv)), uv[:, 1]], axis=1) - scene.origin
     d = np.tile([0.0, -1.0, 0.0], (len(p), 1))
-    from usdlightvol.trace import Tracer
+    from usdlightvol.transport.trace import Tracer
     hits = Tracer(scene.vertices, scene.triangles).closest(p + [0, 1, 0], d)
     assert hits.hit.all()
     b1, b2 = scene.barycentrics(hits.prim, p)
@@ -374,7 +374,7 @@ def test_a_mirrored_prim_keeps_its_texture_where_it_was_authored(tmp_path):
     scene = read_scene(st)
     assert np.allclose(scene.normals(), [0, 1, 0])
     pts = np.array([[-0.125, 0.0, 0.25], [-0.625, 0.0, 0.75]]) - scene.origin
-    from usdlightvol.trace import Tracer
+    from usdlightvol.transport.trace import Tracer
     hits = Tracer(scene.vertices, scene.triangles).closest(pts + [0, 1, 0], np.tile([0.0, -1.0, 0.0], (2, 1)))
     got = scene.albedo_at(hits.prim, hits.u, hits.v)
     assert np.allclose(got, [texel(0, 0), texel(2, 1)], atol=1e-3)

@@ -12,8 +12,9 @@ import pytest
 from pxr import Usd
 
 import usdlightvol
-from usdlightvol import pointlights, vdb
-from usdlightvol.shadowatlas import SHADOW_UVW_MIN, SHADOW_UVW_SCALE
+from usdlightvol.runtime import pointlights
+from usdlightvol.store import vdb
+from usdlightvol.store.shadowatlas import SHADOW_UVW_MIN, SHADOW_UVW_SCALE
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "samples" / "tworooms"))
 import make_tworooms as tr  # noqa: E402
@@ -125,7 +126,7 @@ def test_points_between_voxels_in_the_other_room(baked):
 def test_blur_goes_to_the_atlas_and_the_vdb_stays_raw(baked, tmp_path):
     """shadow_blur=True: the VDB's mask is the same raw mask (same seed), and what evaluate
     reads at voxel centres is that mask through the [1, 2, 1] filter (half-float precision)."""
-    from usdlightvol.shadowmask import blur
+    from usdlightvol.store.shadowatlas import blur
     _, _, _, raw = baked
     src = tmp_path / "tworooms.usda"
     tr.make(src, fill=False)
@@ -181,8 +182,9 @@ def test_pack_keeps_the_shadow_masks(baked, tmp_path):
     """`usdlightvol pack` after an exposure change (and with the blur record removed, so the
     old atlas decides raw vs blurred) re-packs the mask with the SH: the lamp's room still reads
     the unoccluded value, the other room is still dark away from the doorway."""
-    from usdlightvol import pack
-    from usdlightvol.shadowatlas import SHADOW_BLUR
+    from usdlightvol.store import pack
+    from usdlightvol.pipeline import repack
+    from usdlightvol.store.shadowatlas import SHADOW_BLUR
     result, _, _, data = baked
     layer = _private_copy(result, tmp_path)
     stage = Usd.Stage.Open(str(layer))
@@ -191,7 +193,7 @@ def test_pack_keeps_the_shadow_masks(baked, tmp_path):
     assert vol.GetAttribute(SHADOW_BLUR).Get() is False                 # the bake recorded it
     vol.RemoveProperty(SHADOW_BLUR)
     stage.GetRootLayer().Save()
-    r = pack.pack(layer)
+    r = repack.pack(layer)
     assert r.volumes[0]["shadow"] == {"resolution": [24, 9, 12], "blur": False} and not r.warnings
     stage = Usd.Stage.Open(str(layer))
     vol = stage.GetPrimAtPath("/TwoRooms/LightVolume")
@@ -221,7 +223,8 @@ def baked_fill(tmp_path_factory):
 
 
 def test_pack_of_an_unchanged_stage_keeps_evaluate_and_exposure_scales_only_the_sh(baked_fill, tmp_path):
-    from usdlightvol import pack
+    from usdlightvol.store import pack
+    from usdlightvol.pipeline import repack
     layer = _private_copy(baked_fill, tmp_path)
     rng = np.random.default_rng(5)
     p = rng.uniform([-3.9, 0.1, -1.9], [3.9, 2.9, 1.9], size=(4000, 3))
@@ -234,14 +237,14 @@ def test_pack_of_an_unchanged_stage_keeps_evaluate_and_exposure_scales_only_the_
     sh0, _ = usdlightvol.evaluate_sh(off, p)
     del off
     assert sh0.max() > 0.1 and sh0.min() >= 0
-    pack.pack(layer)
+    repack.pack(layer)
     after = usdlightvol.evaluate(str(layer), p, n)
     scale = np.abs(before).max(axis=1, keepdims=True)
     assert np.all(np.abs(after - before) <= 2 ** -10 * scale)          # half-float rounding of the texels
     stage = Usd.Stage.Open(str(layer))
     stage.GetPrimAtPath("/TwoRooms/LightVolume").GetAttribute("lightVolume:exposure").Set(1.0)
     stage.GetRootLayer().Save()
-    pack.pack(layer)
+    repack.pack(layer)
     L0a, _ = usdlightvol.evaluate_sh(str(layer), p)
     assert np.all(np.abs(L0a - (L0b + sh0)) <= 2 ** -9 * (L0b + sh0) + 1e-6)     # SH x 2, the lamp as before
 
@@ -249,9 +252,10 @@ def test_pack_of_an_unchanged_stage_keeps_evaluate_and_exposure_scales_only_the_
 def test_pack_keeps_the_blur_the_bake_used(tmp_path):
     """A bake with shadow_blur: `pack` re-applies the blur to the VDB's raw mask, by the recorded
     lightVolume:atlas:shadowBlur and, without it, by what the old atlas holds."""
-    from usdlightvol import pack
-    from usdlightvol.shadowatlas import SHADOW_BLUR
-    from usdlightvol.shadowmask import blur
+    from usdlightvol.store import pack
+    from usdlightvol.pipeline import repack
+    from usdlightvol.store.shadowatlas import SHADOW_BLUR
+    from usdlightvol.store.shadowatlas import blur
     src = tmp_path / "tworooms.usda"
     tr.make(src, fill=False)
     out = tmp_path / "blurred.usda"
@@ -266,7 +270,7 @@ def test_pack_keeps_the_blur_the_bake_used(tmp_path):
         if forget:
             vol.RemoveProperty(SHADOW_BLUR)
             stage.GetRootLayer().Save()
-        assert pack.pack(out).volumes[0]["shadow"]["blur"] is True
+        assert repack.pack(out).volumes[0]["shadow"]["blur"] is True
         stage = Usd.Stage.Open(str(out))
         p = _centres(stage.GetPrimAtPath("/TwoRooms/LightVolume"), data["shadow_resolution"])
         L0, _ = usdlightvol.evaluate_sh(stage, p)
@@ -280,7 +284,8 @@ def test_pack_keeps_the_atlas_mask_of_a_kept_volume_whose_vdb_has_none(tmp_path)
     and room B stays dark behind the wall."""
     from pxr import Sdf
 
-    from usdlightvol import pack
+    from usdlightvol.store import pack
+    from usdlightvol.pipeline import repack
     src = tmp_path / "tworooms.usda"
     tr.make(src, fill=False)
     stage = Usd.Stage.Open(str(src))
@@ -298,7 +303,7 @@ def test_pack_keeps_the_atlas_mask_of_a_kept_volume_whose_vdb_has_none(tmp_path)
     a0, _ = unoccluded(p)
     before, _ = usdlightvol.evaluate_sh(str(out), p)
     assert np.all(before[:2] <= 0.01 * a0[:2]) and np.allclose(before[2], a0[2], rtol=0.02)
-    r = pack.pack(out)
+    r = repack.pack(out)
     assert len(r.warnings) == 1 and "old atlas's mask is kept" in r.warnings[0]
     after, _ = usdlightvol.evaluate_sh(str(out), p)
     assert np.array_equal(after, before)
@@ -309,7 +314,8 @@ def test_pack_keeps_the_atlas_mask_when_the_kept_vdb_has_an_older_one(tmp_path):
     kept: the atlas has the new mask, the .vdb the old one.  `pack` keeps the atlas's, warns."""
     from pxr import Gf, Sdf, UsdGeom
 
-    from usdlightvol import pack
+    from usdlightvol.store import pack
+    from usdlightvol.pipeline import repack
     src = tmp_path / "tworooms.usda"
     tr.make(src, fill=False)
     out = tmp_path / "lit.usda"
@@ -321,7 +327,7 @@ def test_pack_keeps_the_atlas_mask_when_the_kept_vdb_has_an_older_one(tmp_path):
     usdlightvol.bake(str(out), samples=8, shadow_samples=64)
     p = np.array([[-2.0, 1.0, -1.5], [-3.0, 2.0, -1.0], [2.0, 1.0, 0.0]])      # room A (dark now) x2, room B
     before, _ = usdlightvol.evaluate_sh(str(out), p)
-    r = pack.pack(out)
+    r = repack.pack(out)
     assert len(r.warnings) == 1 and "not the one in the atlas" in r.warnings[0]
     after, _ = usdlightvol.evaluate_sh(str(out), p)
     assert np.array_equal(after, before)

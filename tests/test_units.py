@@ -2,7 +2,7 @@
 from pxr import UsdGeom
 
 from scenes import new_stage, quad
-from usdlightvol.scene import read_scene
+from usdlightvol.scene.scene import read_scene
 
 
 def _layer(path, mpu, up):

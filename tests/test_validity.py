@@ -6,8 +6,9 @@ from pxr import UsdLux
 
 import usdlightvol
 from scenes import cube, material, mesh, new_stage, place, quad, volume
-from usdlightvol import validity, vdb
-from usdlightvol.scene import read_scene
+from usdlightvol.transport import validity
+from usdlightvol.store import vdb
+from usdlightvol.scene.scene import read_scene
 
 CUBE_FACES = [[0, 2, 3, 1], [4, 5, 7, 6], [0, 1, 5, 4], [2, 6, 7, 3], [0, 4, 6, 2], [1, 3, 7, 5]]
 
@@ -99,8 +100,8 @@ def test_voxels_inside_closed_blocks_are_found_and_filled(tmp_path):
 
 def test_open_bottomed_box_on_a_floor_is_found_above_a_tenth_of_its_height():
     """Buildings without a floor face standing on terrain: their back faces surround the probe."""
-    from usdlightvol.integrate import ProbeIntegrator
-    from usdlightvol.trace import Tracer
+    from usdlightvol.transport.integrator import ProbeIntegrator
+    from usdlightvol.transport.trace import Tracer
     st = new_stage()
     pts = [(x, y, z) for z in (-1, 1) for y in (0, 2) for x in (-1, 1)]
     mesh(st, "/OpenBox", pts, [f for f in CUBE_FACES if not all(pts[i][1] == 0 for i in f)])   # 5 faces

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy.ndimage import convolve
 
-from usdlightvol import validity
+from usdlightvol.transport import validity
 
 
 def test_invalid_from_the_reference_systems_fraction():

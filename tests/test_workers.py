@@ -11,7 +11,9 @@ from pxr import UsdLux
 
 import usdlightvol
 from scenes import cube, material, new_stage, place, volume
-from usdlightvol import integrate, vdb, workunits
+from usdlightvol.transport import integrator as integrate
+from usdlightvol.store import vdb
+from usdlightvol.pipeline import workunits
 from usdlightvol.errors import BakeCancelled
 
 pytestmark = pytest.mark.skipif(not workunits.can_fork(), reason="no fork() here")

@@ -44,12 +44,12 @@ MODULES: dict[str, tuple[list[str], list[str] | None]] = {
     "pointlights": (["tests/test_pointlights.py", "tests/test_pointlights_mutants.py", "tests/test_pointlight_range_cap.py",
                      "--deselect", "tests/test_pointlights.py::test_speed_1e5_points_x_128_lights",
                      "--deselect", "tests/test_pointlights.py::test_pack_stage_and_the_sample"],
-                    [f"usdlightvol.pointlights.x_{f}__mutmut_*" for f in
+                    [f"usdlightvol.runtime.pointlights.x_{f}__mutmut_*" for f in
                      ("_pack_sphere", "_pack_planar", "_range",
                       "_model_of", "_groups", "_clamp01", "_sphere", "_lobe", "_rect", "_quad", "_disk", "_near",
                       "_evaluate_chunk", "_morton_order", "evaluate_lights", "irradiance")]
-                    + ["usdlightvol.pointlights.x\u01c1_Block\u01c1*__mutmut_*",
-                       "usdlightvol.pointlights.x\u01c1PackedLight\u01c1quantised__mutmut_*"]),
+                    + ["usdlightvol.runtime.pointlights.x\u01c1_Block\u01c1*__mutmut_*",
+                       "usdlightvol.runtime.pointlights.x\u01c1PackedLight\u01c1quantised__mutmut_*"]),
     # light transport (issue 16, as the modules landed): only the tests that call each module directly;
     # the bakes that reach it through the integrator are left out for time
     "stopping": (["tests/test_adaptive_sampling.py::test_pooled_error_and_stopping_rule", "tests/test_stopping_mutants.py"], None),
@@ -74,11 +74,11 @@ MODULES: dict[str, tuple[list[str], list[str] | None]] = {
                           "--deselect", "tests/test_lightsampler.py::test_lamps_against_the_analytic_sum",
                           "--deselect", "tests/test_many_lights.py::test_lamps_over_a_floor_against_quadrature",
                           "--deselect", "tests/test_many_lights.py::test_unshadowed_lamps_are_exact"],
-                         [f"usdlightvol.lightsampler.x{chr(0x1c1)}{c}{chr(0x1c1)}{f}__mutmut_*" for c, f in
+                         [f"usdlightvol.lights.sampler.x{chr(0x1c1)}{c}{chr(0x1c1)}{f}__mutmut_*" for c, f in
                           (("LightSet", "unoccluded"), ("LightSampler", "table"),
                            ("LightSampler", "sample"), ("LightSampler", "pmf"), ("CellTables", "*"),
                            ("_RowCache", "*"), ("PickTable", "*"))]
-                         + [f"usdlightvol.lightsampler.x_{f}__mutmut_*" for f in
+                         + [f"usdlightvol.lights.sampler.x_{f}__mutmut_*" for f in
                             ("_cos_past", "cell_importance", "surface_cell_size")]),
     # the cdf helpers of the row-search fix (d09ccaa) and the functions that use them, with the
     # emitter and MIS tests of the `sampling` entry (the emitters' two slow ones left out)
@@ -86,8 +86,8 @@ MODULES: dict[str, tuple[list[str], list[str] | None]] = {
                       "tests/test_lightsampler_mutants.py", "tests/test_emitters.py", "tests/test_mis.py",
                       "--deselect", "tests/test_emitters.py::test_small_emissive_quad_by_quadrature",
                       "--deselect", "tests/test_emitters.py::test_furnace_of_six_emissive_prims"],
-                     [f"usdlightvol.sampling.x_{f}__mutmut_*" for f in ("closed_cdf", "search_rows", "power_heuristic")]
-                     + [f"usdlightvol.sampling.x{chr(0x1c1)}{c}{chr(0x1c1)}{f}__mutmut_*" for c, f in
+                     [f"usdlightvol.numeric.sampling.x_{f}__mutmut_*" for f in ("closed_cdf", "search_rows", "power_heuristic")]
+                     + [f"usdlightvol.numeric.sampling.x{chr(0x1c1)}{c}{chr(0x1c1)}{f}__mutmut_*" for c, f in
                         (("Distribution1D", "__init__"), ("Distribution2D", "__init__"), ("Distribution2D", "sample"))]),
     "lighthits": (["tests/test_lights.py::test_rays_see_every_light_they_cross_before_the_surface",
                    "tests/test_lighthits_mutants.py"], None),
@@ -121,8 +121,8 @@ preload_modules =
     embreex.rtcore_scene
     usdlightvol
     usdlightvol.evaluate
-    usdlightvol.scene
-    usdlightvol.integrate"""
+    usdlightvol.scene.scene
+    usdlightvol.transport.integrator"""
 
 SETUP_CFG = """[mutmut]
 source_paths = usdlightvol

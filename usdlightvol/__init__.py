@@ -18,13 +18,13 @@ except ImportError:  # pragma: no cover - depends on the environment
                       "run inside a host that brings its own pxr (Houdini, Maya with mayaUsd, Omniverse Kit)"
                       ) from None
 
-from .schema import register as _register
+from usdlightvol.usd.schema import register as _register
 
 _register()
 
-from .baker import BakeOptions, BakeResult, bake  # noqa: E402
-from .errors import BakeBusy, BakeCancelled, BakeError  # noqa: E402
-from .evaluate import evaluate, evaluate_sh  # noqa: E402
+from usdlightvol.pipeline.bake import BakeOptions, BakeResult, bake  # noqa: E402
+from usdlightvol.errors import BakeBusy, BakeCancelled, BakeError  # noqa: E402
+from usdlightvol.runtime.evaluate import evaluate, evaluate_sh  # noqa: E402
 
 __all__ = ["bake", "BakeOptions", "BakeResult", "BakeError", "BakeCancelled", "BakeBusy", "evaluate",
            "evaluate_sh"]

@@ -9,7 +9,7 @@ import os
 import signal
 import sys
 
-from .errors import BakeBusy, BakeCancelled, BakeError
+from usdlightvol.errors import BakeBusy, BakeCancelled, BakeError
 
 EXIT_OK, EXIT_ERROR, EXIT_USAGE, EXIT_INTERNAL, EXIT_BUSY = 0, 1, 2, 70, 75
 EXIT_SIGINT, EXIT_SIGTERM = 128 + signal.SIGINT, 128 + signal.SIGTERM
@@ -104,9 +104,9 @@ _positive = _integer(1)
 
 
 def _parser() -> argparse.ArgumentParser:
-    from . import __version__
+    from usdlightvol import __version__
 
-    from .baker import MAX_SAMPLES_PER_ROUND, MAX_THREADS
+    from usdlightvol.pipeline.bake import MAX_SAMPLES_PER_ROUND, MAX_THREADS
 
     p = _Parser(prog="usdlightvol", description="Light-volume baker for OpenUSD: bakes L1 SH "
                                 "light volumes (E(n)/pi ~= L0 + dot(L1, n)) into OpenVDB files and one EXR atlas.",
@@ -218,7 +218,7 @@ def _parser() -> argparse.ArgumentParser:
                                     "matrix, UVW min and scale per texture, colour x intensity, weight, additive "
                                     "flag, blend width and L1 rotation, and the point-light records.  Its JSON "
                                     "Schema is usdlightvol/runtime.schema.json; the GLSL / HLSL includes are in "
-                                    "usdlightvol/shaders.",
+                                    "usdlightvol/runtime/shaders.",
                         epilog="example: usdlightvol export-runtime shot_lit.usda -o runtime.json\n\n" + EXIT_CODES,
                         formatter_class=argparse.RawDescriptionHelpFormatter)
     ex.add_argument("stage", help="a baked stage")
@@ -249,7 +249,7 @@ def _size(text: str) -> tuple[int, int]:
 
 
 def _cmd_preview(args) -> int:
-    from . import preview
+    from usdlightvol.views import preview
 
     r = preview.render_preview(args.stage, camera=args.camera, size=_size(args.size), reference=args.reference,
                                reference_samples=args.reference_samples)
@@ -271,9 +271,9 @@ def _cmd_preview(args) -> int:
 
 
 def _cmd_slices(args) -> int:
-    from . import slices
-    from .evaluate import baked_volumes
-    from .stageio import open_stage
+    from usdlightvol.views import slices
+    from usdlightvol.runtime.evaluate import baked_volumes
+    from usdlightvol.usd.stage import open_stage
 
     stage = open_stage(args.stage)
     prims = args.volumes or [str(p.GetPath()) for p in baked_volumes(stage)]
@@ -288,7 +288,7 @@ def _cmd_slices(args) -> int:
 
 
 def _cmd_info(args) -> int:
-    from . import report
+    from usdlightvol.views import report
 
     info = report.stage_info(args.stage, args.samples, measure=not args.no_measure)
     print(json.dumps(info, indent=2) if args.json else report.format_info(info))
@@ -296,9 +296,10 @@ def _cmd_info(args) -> int:
 
 
 def _cmd_pack(args) -> int:
-    from . import pack
+    from usdlightvol.store import pack
+    from usdlightvol.pipeline import repack
 
-    r = pack.pack(args.stage, dering=args.dering)
+    r = repack.pack(args.stage, dering=args.dering)
     if args.json:
         print(json.dumps(r.__dict__, indent=2))
     else:
@@ -310,7 +311,7 @@ def _cmd_pack(args) -> int:
 
 
 def _cmd_export(args) -> int:
-    from . import runtime
+    from usdlightvol.runtime import export as runtime
 
     if not args.output.lower().endswith(".json"):
         raise BakeError(f"{args.output}: the runtime export must be named .json")
@@ -324,7 +325,7 @@ def _cmd_export(args) -> int:
 
 
 def _summary_table(result) -> str:
-    from .report import text_table
+    from usdlightvol.views.report import text_table
 
     rows = [("volume", "resolution", "voxels", "samples", "rays", "seconds", "invalid", "est. error L0/L1",
              "mean L0 (rgb)", "why")]
@@ -356,7 +357,7 @@ def _as_json(result) -> str:
 
 
 def _cmd_bake(args) -> int:
-    from . import baker as bake_mod
+    from usdlightvol.pipeline import bake as bake_mod
 
     bar = None
 

@@ -14,8 +14,8 @@ from typing import Callable
 
 from pxr import Usd
 
-from ..baker import BakeResult, bake
-from ..errors import BakeError
+from usdlightvol.pipeline.bake import BakeResult, bake
+from usdlightvol.errors import BakeError
 
 Log = Callable[[str], None]
 

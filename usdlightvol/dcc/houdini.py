@@ -18,7 +18,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from ..errors import BakeError
+from usdlightvol.errors import BakeError
 from .commands import bake_stage
 
 
@@ -39,7 +39,7 @@ def python_lop(node, data_dir: str | None = None, hou=None, **options):
 def shelf_bake(node=None, output: str | None = None, hou=None, **options):
     """Bake the composed stage of `node` (default: the selected LOP) into `output`
     (default $HIP/lightvolumes/<node name>.usda), a new layer holding the stage and the bake."""
-    from ..baker import bake
+    from usdlightvol.pipeline.bake import bake
     if hou is None:
         import hou  # noqa: F811  (only inside Houdini)
     if node is None:

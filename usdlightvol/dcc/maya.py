@@ -11,7 +11,7 @@ without usd-core (mayaUsd brings its own pxr).
 """
 from __future__ import annotations
 
-from ..errors import BakeError
+from usdlightvol.errors import BakeError
 from .commands import bake_stage
 
 

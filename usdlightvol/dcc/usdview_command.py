@@ -6,7 +6,7 @@ beside that layer.  Status lines go to usdview's status bar (usdviewApi.PrintSta
 """
 from __future__ import annotations
 
-from ..errors import BakeError
+from usdlightvol.errors import BakeError
 from .commands import bake_stage
 
 

@@ -1,0 +1,529 @@
+"""A radiance cache for the indirect part: indirect irradiance on surfaces, in a hash grid.
+
+What it stores.  Per cell, I = E_ind / pi (per RGB channel, radiance units): the irradiance a
+diffuse surface point receives from light that other surfaces reflect (every bounce), divided
+by pi, so that the indirect radiance the point reflects is albedo(x) * I.  Light straight from
+emitters (UsdLux lights, the dome, emissive triangles) is not in it: the integrator samples that
+at the hit itself (light sampling, alone or with MIS: integrate.NEE_ALONE), so sharp shadows
+stay sharp and only the smooth indirect part is cached.  D = E_dir / pi per cell is kept too: the next bounce needs it.
+
+Cells.  A cell is keyed by the hit point's quantised position floor(p / h) (bake frame) and its
+normal's dominant signed axis (6 bins: the floor and the wall of a corner, or the two sides of a
+double-sided card, never share a cell); keys are packed into int64 and kept sorted; a lookup
+goes through an open-addressing hash table of them (hash_lookup; the numpy fallback is a binary
+search, find), -1 for a cell not in the cache.  The cell edge h
+(stage units) is DISTANCE_FRACTION x the median distance from a voxel to where its rays land:
+the scale at which the volumes see the surfaces (coarser cells in a small room average the
+indirect light over a good part of a wall; measured: +0.3 % mean L0 at 0.47 m cells in a 4 m
+room, ~0 at 0.15 m).  It does not shrink with the voxels: finer cells only thin out the gather
+rays per cell, and a voxel's share of the cache's noise is about 1 / (its rays x the gather rays
+per cell it hits), so at 32^3 on the Cornell sample half-voxel cells (the rule until
+2026-12-15) cost 8x the build for no less error (`bench/cache_bias.py --scenes "cornell 32"`
+measures the bias of these cells at 32^3 against Mitsuba and against whole paths).
+
+How it is built (RadianceCache.build, once per bake, shared by every volume):
+1. Landing points: LANDING_RAYS uniform directions from every voxel centre of every volume
+   (at least MIN_LANDING_RAYS in all: more per voxel in small volumes, since a voxel's share
+   of the cache's noise falls with the gather rays it sees; at most MAX_LANDING_RAYS, at least
+   MIN_PER_VOXEL per voxel: voxels are then subsampled; the cells, and so the gathers, depend on
+   the surfaces the volumes see, not on how finely they are voxelised), first hits on the front of a
+   surface (or either side of a double-sided one), offset as the integrator offsets them.
+   Cells are made only where these land.
+2. Gather: per cell max(MIN_RAYS, GATHER_PER_LANDING x its landing count) cosine rays (capped
+   at MAX_GATHER_RAYS in all), each from one of the cell's own landing points picked uniformly
+   (so the cell's value averages over the very distribution of points that will look it up;
+   the first-order error of a constant per cell cancels).  Each ray's origin takes one light
+   sample and the ray's own emitter hits, combined by MIS exactly as the integrator does
+   (ProbeIntegrator._direct and _paths): D.  The ray's surface hit z gives (cell of z,
+   albedo(z)).  Hits in cells not yet in the cache are new landing points: up to GENERATIONS
+   rounds of new cells (what voxels see, what that sees, ...).
+3. Solve: I_c = mean over c's rays of albedo(z) (D + I)(cell z), a sparse linear system with
+   spectral radius <= max albedo < 1, by Jacobi iteration (every bounce, no truncation) until the
+   change is below SOLVE_TOLERANCE of the largest value.  Rays whose z has no cell (beyond the
+   last generation) add nothing: the `unresolved` fraction reports it.
+
+Bias and noise: the cached value is exact in expectation only where I is constant over a cell.
+Its noise would be frozen into the bake, unseen by the replicate-based error estimate, if all
+replicates shared one cache: so the gather rays are dealt to K = the integrator's replicates
+independent solves, and replicate r looks up solve r (RadianceCache.values); the bake's error
+estimate then includes the cache's noise, which more samples per voxel do not shrink (more
+GATHER_PER_LANDING does).  bench/cache_bias.py measures the bias against Mitsuba.  Lookups
+that miss the cache fall back to the full path (unbiased).  Light linking is applied at the
+cache's own points; a cell straddling prims with different links takes their mix.
+"""
+from __future__ import annotations
+
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from usdlightvol.numeric import kernels
+from usdlightvol.numeric import sampling
+from usdlightvol.numeric.kernels import _njit
+
+DISTANCE_FRACTION = 0.1      # cell edge / median distance from a voxel to where its rays land
+LANDING_RAYS = 32            # directions per voxel that find the landing points
+MIN_LANDING_RAYS = 1 << 15   # landing rays in all at least (more directions per voxel in small volumes)
+MAX_LANDING_RAYS = 1 << 17   # landing rays in all at most (fewer per voxel above it, then voxels subsampled)
+MIN_PER_VOXEL = 4            # landing rays per voxel at least (of the voxels that take part)
+GATHER_PER_LANDING = 8.0     # gather rays per landing point of a cell (the cache's noise ~ its -1/2 power)
+GATHER_TARGET = 0.01         # the target error GATHER_PER_LANDING is for; tighter targets get more (gather_scale)
+MAX_GATHER_SCALE = 16.0      # at most this many times the gathers
+MIN_RAYS = 16                # gather rays per cell at least
+MAX_GATHER_RAYS = 1 << 22    # gather rays per generation at most (rays per cell scaled down above it)
+GENERATIONS = 3              # rounds of cells: landing points, then what their rays hit, ...
+SOLVE_TOLERANCE = 1e-7       # Jacobi stops when max |change| <= this x max value
+CHUNK = 1 << 16              # rays per batch
+KEY_BITS = 20                # bits per quantised axis in a key (3 x 20 + 3 normal bits)
+_SALT = 0xCAC4E
+
+
+@_njit
+def cell_keys(p, n, inv_h, base):
+    """(N,) int64 keys of points p (N, 3) with unit normals n: quantised position
+    floor(p / h) - base (20 bits per axis) and the normal's dominant signed axis (3 bits);
+    -1 for a point outside the grid's 2^20 cells per axis."""
+    out = np.empty(p.shape[0], np.int64)
+    lim = 1 << KEY_BITS
+    for i in range(p.shape[0]):
+        q0 = int(np.floor(p[i, 0] * inv_h)) - base[0]
+        q1 = int(np.floor(p[i, 1] * inv_h)) - base[1]
+        q2 = int(np.floor(p[i, 2] * inv_h)) - base[2]
+        if q0 < 0 or q1 < 0 or q2 < 0 or q0 >= lim or q1 >= lim or q2 >= lim:
+            out[i] = -1
+            continue
+        a0, a1, a2 = abs(n[i, 0]), abs(n[i, 1]), abs(n[i, 2])
+        if a0 >= a1 and a0 >= a2:
+            b = 0 if n[i, 0] >= 0 else 1
+        elif a1 >= a2:
+            b = 2 if n[i, 1] >= 0 else 3
+        else:
+            b = 4 if n[i, 2] >= 0 else 5
+        out[i] = (((q0 << KEY_BITS) | q1) << KEY_BITS | q2) << 3 | b
+    return out
+
+
+@_njit
+def _slot(key, bits):
+    """Home slot of a key in a table of 2^bits slots (Fibonacci hashing of its 64 bits)."""
+    return np.int64((np.uint64(key) * np.uint64(0x9E3779B97F4A7C15)) >> np.uint64(64 - bits))
+
+
+@_njit
+def hash_slots(keys, bits):
+    """(2^bits,) int64 open-addressing table (linear probing) of the index of each of `keys`
+    (distinct, >= 0); -1 marks an empty slot."""
+    mask = (1 << bits) - 1
+    slots = np.full(1 << bits, -1, np.int64)
+    for i in range(keys.shape[0]):
+        h = _slot(keys[i], bits)
+        while slots[h] >= 0:
+            h = (h + 1) & mask
+        slots[h] = i
+    return slots
+
+
+@_njit
+def hash_lookup(p, n, inv_h, base, keys, slots, bits):
+    """(N,) index into `keys` of the cell of each point p (N, 3) with unit normal n (cell_keys),
+    -1 where that cell is not among them (as find(keys, cell_keys(...)), in O(1) per point)."""
+    q = cell_keys(p, n, inv_h, base)
+    mask = (1 << bits) - 1
+    out = np.full(q.shape[0], -1, np.int64)
+    for i in range(q.shape[0]):
+        k = q[i]
+        if k < 0:
+            continue
+        h = _slot(k, bits)
+        while True:
+            j = slots[h]
+            if j < 0:
+                break
+            if keys[j] == k:
+                out[i] = j
+                break
+            h = (h + 1) & mask
+    return out
+
+
+@_njit
+def take_rows(values, cell, replicate):
+    """(N, 3) values[replicate % K, cell] of a (K, C, 3) array (RadianceCache.values)."""
+    k = values.shape[0]
+    out = np.empty((cell.shape[0], 3))
+    for i in range(cell.shape[0]):
+        r = replicate[i] % k
+        for ch in range(3):
+            out[i, ch] = values[r, cell[i], ch]
+    return out
+
+
+@_njit
+def add_cached(c0, pid, beta, albedo, cell, indirect, per_replicate, replicates):
+    """c0[pid[i]] += beta[i] albedo[i] indirect[r % K, cell[i]] for every i with cell[i] >= 0,
+    r = (pid[i] // per_replicate) % replicates the path's replicate (RadianceCache.add_to)."""
+    k = indirect.shape[0]
+    for i in range(cell.shape[0]):
+        c = cell[i]
+        if c < 0:
+            continue
+        p = pid[i]
+        r = ((p // per_replicate) % replicates) % k
+        for ch in range(3):
+            c0[p, ch] += beta[i, ch] * albedo[i, ch] * indirect[r, c, ch]
+
+
+@_njit
+def jacobi_step(src, dst, albedo, inv_count, direct, value, out):
+    """out[c] = sum over rays r from cell src[r] of albedo[r] (direct + value)[dst[r]] * inv_count[c]
+    (dst -1: nothing)."""
+    out[:] = 0.0
+    for r in range(src.shape[0]):
+        z = dst[r]
+        if z < 0:
+            continue
+        c = src[r]
+        s = inv_count[c]
+        for ch in range(3):
+            out[c, ch] += albedo[r, ch] * (direct[z, ch] + value[z, ch]) * s
+
+
+@dataclass
+class CacheStats:
+    """What building the cache cost and covered."""
+    cells: int = 0
+    landing_rays: int = 0
+    gather_rays: int = 0
+    generations: int = 0
+    iterations: int = 0
+    unresolved: float = 0.0     # fraction of gather rays whose hit had no cell
+    seconds: float = 0.0        # wall seconds of the build
+    cpu_seconds: float = 0.0    # process CPU seconds of the build
+    rays: int = 0               # rays traced for it (closest and shadow)
+    lookups: list[int] = field(default_factory=lambda: [0, 0])   # bake lookups (found, missed)
+
+
+@dataclass
+class RadianceCache:
+    """Cells (sorted int64 keys) with I = E_ind / pi and D = E_dir / pi, (K, C, 3) each: K
+    independent solves (one per replicate of the integrator, see build)."""
+    cell_size: float
+    base: np.ndarray            # (3,) int64 quantised origin of the key grid
+    keys: np.ndarray            # (C,) int64, sorted
+    indirect: np.ndarray        # (K, C, 3) E_ind / pi
+    direct: np.ndarray          # (K, C, 3) E_dir / pi
+    stats: CacheStats
+    slots: np.ndarray | None = field(default=None, repr=False)   # hash table of keys (hash_slots)
+
+    @classmethod
+    def empty(cls, cell_size: float, lo: np.ndarray, hi: np.ndarray, replicates: int,
+              stats: "CacheStats | None" = None) -> "RadianceCache":
+        """A cache without cells whose key grid covers the box [lo, hi] (the cell edge doubled
+        until it fits in 2^20 cells per axis)."""
+        h = float(cell_size)
+        while np.max((hi - lo) / h) >= (1 << KEY_BITS) - 4:
+            h *= 2.0
+        base = np.floor(lo / h).astype(np.int64) - 1
+        z = np.zeros((replicates, 0, 3))
+        return cls(h, base, np.zeros(0, np.int64), z, z.copy(), stats or CacheStats())
+
+    def values(self, cell: np.ndarray, replicate: np.ndarray) -> np.ndarray:
+        """(N, 3) I of cells (>= 0) for the integrator's replicates (taken modulo K)."""
+        if kernels.active():
+            return take_rows(self.indirect, np.asarray(cell, np.int64), np.asarray(replicate, np.int64))
+        return self.indirect[replicate % len(self.indirect), cell]
+
+    def add_to(self, c0: np.ndarray, pid: np.ndarray, beta: np.ndarray, albedo: np.ndarray, cell: np.ndarray,
+               per_replicate: int, replicates: int) -> None:
+        """c0[pid] += beta albedo I(cell) for the paths whose cell >= 0, path p of the
+        integrator's replicate (p // per_replicate) % replicates looking up that solve."""
+        if kernels.active():
+            add_cached(c0, pid, beta, albedo, cell, self.indirect, int(per_replicate), int(replicates))
+            return
+        f = cell >= 0
+        rep = (pid[f] // per_replicate) % replicates
+        c0[pid[f]] += beta[f] * albedo[f] * self.values(cell[f], rep)
+
+    def index(self) -> np.ndarray:
+        """The hash table of the keys (made once: before worker processes fork, see build)."""
+        if self.slots is None:
+            bits = max(4, int(np.ceil(np.log2(2 * len(self.keys) + 1))))
+            self.slots = hash_slots(self.keys, bits)
+        return self.slots
+
+    def keys_of(self, p: np.ndarray, n: np.ndarray) -> np.ndarray:
+        """(N,) keys of points (bake frame) with unit normals (-1 outside the grid)."""
+        return cell_keys(np.ascontiguousarray(p, np.float64), np.ascontiguousarray(n, np.float64),
+                         1.0 / self.cell_size, self.base)
+
+    def lookup(self, p: np.ndarray, n: np.ndarray) -> np.ndarray:
+        """(N,) cell index of points p (N, 3, bake frame) with unit normals n, -1 if not cached."""
+        if kernels.active() and len(self.keys):
+            slots = self.index()
+            return hash_lookup(np.ascontiguousarray(p, np.float64), np.ascontiguousarray(n, np.float64),
+                               1.0 / self.cell_size, self.base, self.keys, slots, int(len(slots)).bit_length() - 1)
+        return find(self.keys, self.keys_of(p, n))
+
+    def count(self, found: int, missed: int) -> None:
+        """Tally bake lookups (the integrator calls it; thread-safe enough for counters)."""
+        self.stats.lookups[0] += int(found)
+        self.stats.lookups[1] += int(missed)
+
+    @classmethod
+    def build(cls, integ, points: list[np.ndarray], cell_size: float, seed: int = 0,
+              threads: int | None = None, replicates: int | None = None, gathers: float = 1.0) -> "RadianceCache":
+        """The cache for probes at `points` (a list of (N_i, 3) arrays, bake frame, one per
+        volume) with cell edge at most `cell_size` (stage units; DISTANCE_FRACTION x the median
+        distance from the points to their landing points where that is smaller), using integ's tracer, lights and
+        light sampling (an integrate.ProbeIntegrator).  Each cell's gather rays are dealt
+        round-robin to `replicates` (default integ.replicates) independent solves, replicate r
+        of the bake looking up solve r: the bake's replicate spread then includes the cache's
+        own noise, so its error estimate stays honest.  `gathers` scales the gather rays (and
+        their cap; gather_scale).  Deterministic for a seed."""
+        t0, c0 = time.perf_counter(), time.process_time()
+        rays0 = integ.tracer.rays
+        if not cell_size > 0 or not np.isfinite(cell_size):
+            raise ValueError(f"cache cell size must be positive and finite, got {cell_size!r}")
+        verts = integ.scene.vertices
+        lo = verts.min(axis=0) if len(verts) else np.zeros(3)
+        hi = verts.max(axis=0) if len(verts) else np.ones(3)
+        stats = CacheStats()
+        nrep = max(1, int(replicates if replicates is not None else integ.replicates))
+        cache = cls.empty(float(cell_size), lo, hi, nrep, stats)
+        rng = np.random.default_rng([int(seed), _SALT])
+        pts = np.concatenate([np.asarray(p, np.float64).reshape(-1, 3) for p in points]) if points else np.zeros((0, 3))
+        if integ.tracer.empty or not len(pts):
+            return cache._done(t0, c0, rays0, integ)
+        per = max(LANDING_RAYS, -(-MIN_LANDING_RAYS // len(pts)))
+        per = max(MIN_PER_VOXEL, min(per, MAX_LANDING_RAYS // len(pts)))
+        if len(pts) * per > MAX_LANDING_RAYS:
+            pts = pts[np.sort(rng.choice(len(pts), MAX_LANDING_RAYS // per, replace=False))]
+        o = np.repeat(pts, per, axis=0)
+        d = sampling.uniform_sphere(rng.random((len(o), 2)))
+        stats.landing_rays = len(o)
+        lp, ln, lprim, lray = _landings(integ, o, d, threads, seed)   # first hits
+        if len(lp):                                                 # the distance-adaptive bound
+            t_med = float(np.median(np.linalg.norm(lp - o[lray], axis=1)))
+            if 0 < DISTANCE_FRACTION * t_med < cache.cell_size:
+                cache = cls.empty(DISTANCE_FRACTION * t_med, lo, hi, nrep, stats)
+        land = (lp, ln, lprim, (lray % per) % nrep)               # each voxel's directions dealt to the solves
+        keys_all: list[np.ndarray] = []      # per generation: its new cells' keys
+        ray_cell, ray_rep, ray_direct = [], [], []   # per gather ray: its cell (over all generations), solve, D
+        hit_cell, hit_rep, hit_key, hit_albedo = [], [], [], []   # per gather ray that hit a surface
+        ncell = 0
+        for gen in range(GENERATIONS):
+            lp, ln, lprim, lrep = land
+            k = cache.keys_of(lp, ln)
+            ok = k >= 0            # (hits in known cells were left out by _gather)
+            lp, ln, lprim, lrep, k = lp[ok], ln[ok], lprim[ok], lrep[ok], k[ok]
+            if not len(k):
+                break
+            stats.generations = gen + 1
+            ukeys, inv = np.unique(k, return_inverse=True)
+            inv = inv.reshape(-1)
+            order = np.lexsort((lrep, inv))                       # by cell, then solve
+            lp, ln, lprim, k, inv, lrep = lp[order], ln[order], lprim[order], k[order], inv[order], lrep[order]
+            count = np.bincount(inv, minlength=len(ukeys))
+            start = np.cumsum(count) - count
+            count_r = np.bincount(inv * nrep + lrep, minlength=len(ukeys) * nrep)
+            start_r = np.cumsum(count_r) - count_r
+            nray = np.maximum(max(MIN_RAYS, nrep), np.round(gathers * GATHER_PER_LANDING * count)).astype(np.int64)
+            cap = gathers * MAX_GATHER_RAYS
+            if nray.sum() > cap:
+                nray = np.maximum(nrep, np.floor(nray * (cap / nray.sum()))).astype(np.int64)
+            cell = np.repeat(np.arange(len(ukeys)), nray)
+            within = np.arange(len(cell)) - np.repeat(np.cumsum(nray) - nray, nray)
+            # solve r's rays start from the cell's landing points of solve r (all of them if it has none)
+            cr = cell * nrep + within % nrep
+            own = count_r[cr] > 0
+            s0, n0 = np.where(own, start_r[cr], start[cell]), np.where(own, count_r[cr], count[cell])
+            pick = s0 + np.minimum((rng.random(len(cell)) * n0).astype(np.int64), n0 - 1)
+            keys_all.append(ukeys)
+            g = _gather(integ, cache, lp[pick], ln[pick], lprim[pick], np.sort(np.concatenate(keys_all)), threads,
+                        seed, gen)
+            ray_cell.append(cell + ncell)
+            ray_rep.append(within % nrep)
+            ray_direct.append(g.direct)
+            hit_cell.append(cell[g.ray] + ncell)
+            hit_rep.append(within[g.ray] % nrep)
+            hit_key.append(g.key)
+            hit_albedo.append(g.albedo)
+            ncell += len(ukeys)
+            land = (g.z, g.nz, g.zprim, within[g.zray] % nrep)
+            stats.gather_rays += len(cell)
+        if not keys_all:
+            return cache._done(t0, c0, rays0, integ)
+        # cells in key order; D per cell; every hit's (source cell, destination cell or -1, albedo)
+        keys = np.concatenate(keys_all)
+        order = np.argsort(keys, kind="stable")
+        rank = np.empty(ncell, np.int64)
+        rank[order] = np.arange(ncell)
+        keys = keys[order]
+        # the K solves as one system over flat indices r C + c
+        src = np.concatenate(ray_rep) * ncell + rank[np.concatenate(ray_cell)]
+        dval = np.concatenate(ray_direct)
+        size = nrep * ncell
+        counts = np.bincount(src, minlength=size).astype(np.float64)
+        inv_count = 1.0 / np.maximum(counts, 1.0)
+        direct = np.stack([np.bincount(src, dval[:, ch], minlength=size) for ch in range(3)], axis=1)
+        direct *= inv_count[:, None]
+        rep_hit = np.concatenate(hit_rep)
+        hit_src = rep_hit * ncell + rank[np.concatenate(hit_cell)]
+        dst = find(keys, np.concatenate(hit_key))
+        stats.unresolved = float(np.sum(dst < 0) / max(1, len(src)))
+        dst = np.where(dst >= 0, rep_hit * ncell + dst, -1)
+        alb = np.ascontiguousarray(np.concatenate(hit_albedo), np.float64)
+        value = np.zeros((size, 3))
+        nxt = np.zeros((size, 3))
+        top = max(float(direct.max()), 1e-300)
+        it = 0
+        for it in range(1, 10000):
+            jacobi_step(hit_src, dst, alb, inv_count, direct, value, nxt)
+            change = float(np.max(np.abs(nxt - value)))
+            value, nxt = nxt, value
+            top = max(top, float(value.max()))
+            if change <= SOLVE_TOLERANCE * top:
+                break
+        stats.iterations = it
+        cache.keys = keys
+        if kernels.active():
+            cache.index()
+        cache.indirect, cache.direct = value.reshape(nrep, ncell, 3), direct.reshape(nrep, ncell, 3)
+        stats.cells = ncell
+        return cache._done(t0, c0, rays0, integ)
+
+    def _done(self, t0: float, c0: float, rays0: int, integ) -> "RadianceCache":
+        self.stats.seconds = time.perf_counter() - t0
+        self.stats.cpu_seconds = time.process_time() - c0
+        self.stats.rays = integ.tracer.rays - rays0
+        return self
+
+
+def find(keys: np.ndarray, query: np.ndarray) -> np.ndarray:
+    """(N,) index of each query key in the sorted keys, -1 where absent (or the query is -1)."""
+    if not len(keys):
+        return np.full(len(query), -1, np.int64)
+    i = np.minimum(np.searchsorted(keys, query), len(keys) - 1)
+    return np.where((keys[i] == query) & (query >= 0), i, -1).astype(np.int64)
+
+
+def _chunks(n: int, threads: int | None, work) -> list:
+    """work(index, slice) over CHUNK-sized slices of range(n), on threads; results in order."""
+    items = [(i, slice(s, min(s + CHUNK, n))) for i, s in enumerate(range(0, n, CHUNK))]
+    if threads and threads > 1 and len(items) > 1:
+        with ThreadPoolExecutor(threads) as pool:
+            return list(pool.map(lambda it: work(*it), items))
+    return [work(*it) for it in items]
+
+
+def _landings(integ, o: np.ndarray, d: np.ndarray, threads, seed: int):
+    """First front-face hits of rays (o, d): (offset points, normals toward the ray, prims, ray indices)."""
+    sc = integ.scene
+
+    def work(i, s):
+        integ.tracer.salt(seed, _SALT, 0xF, i)
+        h = integ.tracer.closest(o[s], d[s])
+        keep, org, ns, _ = kernels.surface_hits(o[s], d[s], h.prim, h.t, h.error, integ.normals, sc.double_sided) \
+            if kernels.COMPILED else _surface_hits_np(integ, o[s], d[s], h)
+        return org, ns, sc.prim_of[h.prim[keep]], keep + s.start
+
+    parts = _chunks(len(o), threads, work)
+    if not parts:
+        return np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, np.int64), np.zeros(0, np.int64)
+    return tuple(np.concatenate(x) for x in zip(*parts))
+
+
+def _surface_hits_np(integ, o, d, h):
+    """kernels.surface_hits in numpy (for an environment without numba)."""
+    from usdlightvol.transport.trace import offset_along
+    tri = np.where(h.hit, h.prim, 0)
+    ng = integ.normals[tri]
+    front = np.einsum("ij,ij->i", ng, d) < 0
+    keep = np.nonzero(h.hit & (front | integ.scene.double_sided[tri]))[0]
+    ns = np.where(front[keep][:, None], ng[keep], -ng[keep])
+    x = o[keep] + d[keep] * h.t[keep][:, None]
+    return keep, offset_along(x, ns, h.error[keep]), ns, None
+
+
+@dataclass
+class _Gathered:
+    direct: np.ndarray      # (R, 3) E_dir / pi estimate per ray (its origin's NEE + its own emitter hits, MIS)
+    ray: np.ndarray         # (H,) rays that hit a surface
+    key: np.ndarray         # (H,) the hits' cell keys
+    albedo: np.ndarray      # (H, 3) float32 albedo at the hits
+    z: np.ndarray           # (M, 3) offset hit points in cells not yet known (the next landing points)
+    zray: np.ndarray        # (M,) their rays
+    nz: np.ndarray          # (M, 3) their normals toward the ray
+    zprim: np.ndarray       # (M,) their prims
+
+
+def _gather(integ, cache: RadianceCache, p: np.ndarray, n: np.ndarray, prims: np.ndarray, known: np.ndarray,
+            threads, seed: int, gen: int) -> _Gathered:
+    """One cosine ray per point p (offset, normal n): direct light at p (light sample + the
+    ray's emitter hits, MIS) and the ray's surface hit (its key, albedo; where its key is not in
+    the sorted `known` keys, also the point itself)."""
+
+    def work(i, s):
+        rng = np.random.default_rng([int(seed), _SALT, gen, i])
+        integ.tracer.salt(seed, _SALT, gen, i)
+        po, no, pr = p[s], n[s], prims[s]
+        m = len(po)
+        val, _ = integ._direct(po, no, None, rng, pr)
+        c = val / np.pi
+        u = rng.random((m, 2))
+        if kernels.active():
+            d, pdf = kernels.cosine_hemisphere(u, no)
+        else:
+            d = sampling.cosine_hemisphere(u, no)
+            pdf = np.maximum(np.einsum("ij,ij->i", d, no), 0.0) / np.pi
+        out: list = []
+        integ._paths(po, d, pdf, pr, rng, c, np.zeros(m, bool), normals0=no, final0=np.ones(m, bool),
+                     surface_out=out)
+        if not out:
+            e = np.zeros((0, 3))
+            z0 = np.zeros(0, np.int64)
+            return c, z0, z0, e.astype(np.float32), e, z0, e, z0
+        pid, z, nz, tri, alb = (np.concatenate(x) for x in zip(*out))
+        key = cache.keys_of(z, nz)
+        new = (find(known, key) < 0) & (key >= 0)
+        return (c, pid + s.start, key, alb.astype(np.float32), z[new], pid[new] + s.start, nz[new],
+                integ.scene.prim_of[tri[new]])
+
+    parts = _chunks(len(p), threads, work)
+    if not parts:
+        e = np.zeros((0, 3))
+        z0 = np.zeros(0, np.int64)
+        return _Gathered(e, z0, z0, e.astype(np.float32), e, z0, e, z0)
+    return _Gathered(*(np.concatenate(x) for x in zip(*parts)))
+
+
+def gather_scale(target_error: float | None) -> float:
+    """How many times GATHER_PER_LANDING a bake to `target_error` (relative, None: a fixed
+    sample count) takes: (GATHER_TARGET / target)^2, from 1 up to MAX_GATHER_SCALE.  The cache's
+    noise does not fall with samples per voxel, only as gathers^-1/2: a floor under the error
+    (window room, 16384 samples: estimated 0.70% with 8 gathers per landing, 0.47% with 32), so
+    a tighter target needs a finer cache to be reachable."""
+    if target_error is None or not target_error > 0 or target_error >= GATHER_TARGET:
+        return 1.0
+    return float(min(MAX_GATHER_SCALE, (GATHER_TARGET / target_error) ** 2))
+
+
+def initial_cell_size(scene) -> float:
+    """The cell edge the cache starts from (stage units): a sixteenth of the scene's extent,
+    refined to DISTANCE_FRACTION x the median landing distance once the landing rays are in."""
+    return scene.extent() / 16.0
+
+
+def for_scene(integ, scene, seed: int = 0, threads: int | None = None,
+              target_error: float | None = None) -> RadianceCache:
+    """The bake's cache: landing points from the voxel centres of every volume of the scene
+    (all of them, in path order, so a volume's values depend neither on which others are re-baked
+    nor on stage order; they do depend on which volumes exist); gathers for target_error
+    (gather_scale)."""
+    from usdlightvol.usd.volumes import voxel_centres
+    vols = sorted(scene.volumes, key=lambda v: v.path)          # stage order does not matter
+    points = [voxel_centres(v, 0, v.voxel_count, scene.origin) for v in vols]
+    return RadianceCache.build(integ, points, initial_cell_size(scene), seed, threads,
+                               gathers=gather_scale(target_error))

@@ -1,0 +1,94 @@
+"""Probes inside geometry: detection from back-face hits, and filling from valid neighbours.
+
+Which back faces say "inside".  A ray from a probe that first meets the back of single-sided
+geometry either left a solid (the probe is inside it) or passed behind an open surface such as
+a card (a backplane behind a RectLight, a leaf, a sign).  The two are told apart per prim:
+
+- a prim whose triangles form closed, consistently oriented surfaces (edge-manifold: after
+  welding vertices at equal positions, every directed edge a->b has exactly one b->a and none
+  repeats; see `closed_triangles`) has an inside: back-face hits on it are inside evidence;
+- back faces of open prims count only when they surround the probe: at least
+  ENCLOSED_FRACTION of all directions end on back faces.  A flat card covers at most half of the
+  sphere (less from any point not on its plane), so a probe next to one is never marked, while
+  a probe inside a box built from separate quads, or missing its bottom face and standing on a
+  floor, still is (the latter from about a tenth of its height above the floor up: lower, the
+  floor's front faces fill most of the lower half of the sphere).
+
+`inside_fraction` combines the two into one number per probe, compared against
+INVALID_BACKFACE_FRACTION (the reference system uses 0.1 for any back face; Unreal 0.3, DDGI
+0.25): the fraction of back-face hits on closed prims, or of all back-face hits when those
+reach ENCLOSED_FRACTION.  Double-sided geometry has no back.
+
+Invalid probes take the mean of the valid probes among their 3x3x3 neighbours, repeated (each
+pass lets values spread one voxel further) until every probe has a value or FILL_PASSES
+passes are done; probes with no valid probe in reach get 0.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from usdlightvol.numeric.neighbours import box_sum
+
+INVALID_BACKFACE_FRACTION = 0.1
+ENCLOSED_FRACTION = 0.6
+FILL_PASSES = 8
+
+
+def invalid_mask(backface_fraction: np.ndarray) -> np.ndarray:
+    """(N,) bool from the per-probe inside fraction (see inside_fraction)."""
+    return backface_fraction >= INVALID_BACKFACE_FRACTION
+
+
+def inside_fraction(closed_back: np.ndarray, open_back: np.ndarray) -> np.ndarray:
+    """Per probe: the fraction of directions whose first hit is a back face of a closed prim,
+    or of any single-sided prim where back faces cover at least ENCLOSED_FRACTION."""
+    every = closed_back + open_back
+    return np.where(every >= ENCLOSED_FRACTION, every, closed_back)
+
+
+def closed_triangles(vertices: np.ndarray, triangles: np.ndarray, prim_of: np.ndarray) -> np.ndarray:
+    """(T,) bool: the triangle's prim is closed and consistently oriented (edge-manifold after
+    welding vertices of the prim at bit-equal positions)."""
+    if len(triangles) == 0:
+        return np.zeros(0, bool)
+    prim_of = np.asarray(prim_of, np.int64)
+    owner = np.full(len(vertices), -1, np.int64)
+    owner[triangles.ravel()] = np.repeat(prim_of, 3)
+    # weld: one id per (prim, position)
+    order = np.lexsort((vertices[:, 2], vertices[:, 1], vertices[:, 0], owner))
+    sv, so = vertices[order], owner[order]
+    new = np.ones(len(order), bool)
+    new[1:] = np.any(sv[1:] != sv[:-1], axis=1) | (so[1:] != so[:-1])
+    weld = np.empty(len(order), np.int64)
+    weld[order] = np.cumsum(new) - 1
+    w = weld[triangles]
+    a, b = w.ravel(), w[:, [1, 2, 0]].ravel()
+    count = int(weld.max()) + 1
+    key, rev = a * count + b, b * count + a
+    ks = np.sort(key)
+    repeated = ks[1:][ks[1:] == ks[:-1]]                    # a directed edge used twice
+    pos = np.minimum(np.searchsorted(ks, rev), len(ks) - 1)
+    unmatched = (ks[pos] != rev) | (a == b)                 # no opposite edge: a border
+    edge_prim = np.repeat(prim_of, 3)
+    open_prim = np.zeros(int(prim_of.max()) + 1, bool)
+    open_prim[edge_prim[unmatched]] = True
+    if len(repeated):
+        prim_of_weld = np.empty(count, np.int64)
+        prim_of_weld[weld] = owner
+        open_prim[prim_of_weld[repeated // count]] = True
+    return ~open_prim[prim_of]
+
+
+def fill_invalid(values: np.ndarray, valid: np.ndarray, resolution: tuple[int, int, int]) -> np.ndarray:
+    """values: (N, C) in flat voxel order (x fastest); valid: (N,) bool.  Returns filled values."""
+    out = values.astype(np.float64).copy()
+    ok = valid.copy()
+    out[~ok] = 0.0
+    for _ in range(FILL_PASSES):
+        if ok.all():
+            break
+        total = box_sum(np.concatenate([out * ok[:, None], ok[:, None].astype(np.float64)], axis=1), resolution)
+        fill = ~ok & (total[:, -1] > 0)
+        out[fill] = total[fill, :-1] / total[fill, -1:]
+        ok = ok | fill
+    return out

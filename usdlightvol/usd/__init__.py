@@ -1,0 +1,1 @@
+"""The pxr boundary: the LightVolumeAPI schema, opening stages, composition, input checks, volume prims, authoring results."""

@@ -1,0 +1,114 @@
+"""Light volumes read from prims with LightVolumeAPI: transform, resolution, voxel centres.
+
+A volume is the unit cube [-0.5, 0.5]^3 of its prim's local space.  Voxel (i, j, k) of
+resolution R has its local centre ((i, j, k) + 0.5) / R - 0.5; flat index i + Rx (j + Ry k)
+(x fastest).  Matrices are 4x4 float64 in USD's row-vector convention: p_world = [p, 1] @ M.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from pxr import Usd, UsdGeom
+
+from usdlightvol.usd import schema
+from usdlightvol.errors import BakeError
+
+MAX_VOXELS = 64_000_000  # refuse larger bakes up front (about 3.6 GB of float64 accumulators)
+
+
+@dataclass
+class LightVolume:
+    """One volume to bake: its prim path, world matrix, resolution and bake flag."""
+    path: str
+    world: np.ndarray          # (4, 4) local -> world, row-vector convention
+    resolution: tuple[int, int, int]
+    bake: bool = True
+
+    @property
+    def voxel_count(self) -> int:
+        """Rx * Ry * Rz."""
+        return int(np.prod(self.resolution))
+
+    def centres_local(self) -> np.ndarray:
+        """(N, 3) voxel centres in the volume's [-0.5, 0.5]^3, flat order x fastest."""
+        rx, ry, rz = self.resolution
+        k, j, i = np.meshgrid(np.arange(rz), np.arange(ry), np.arange(rx), indexing="ij")
+        ijk = np.stack([i.ravel(), j.ravel(), k.ravel()], axis=1).astype(np.float64)
+        return (ijk + 0.5) / np.array(self.resolution, np.float64) - 0.5
+
+    def centres_world(self) -> np.ndarray:
+        """(N, 3) voxel centres in world space (stage units), flat order x fastest."""
+        return transform_points(self.centres_local(), self.world)
+
+    def index_to_world(self) -> np.ndarray:
+        """(4, 4) matrix taking voxel index (i, j, k) to its world-space centre."""
+        r = np.array(self.resolution, np.float64)
+        m = np.diag(np.append(1.0 / r, 1.0))
+        m[3, :3] = 0.5 / r - 0.5
+        return m @ self.world
+
+    def world_to_local(self) -> np.ndarray:
+        """(4, 4) inverse of the world matrix: world -> the volume's [-0.5, 0.5]^3."""
+        return np.linalg.inv(self.world)
+
+    def axis_lengths(self) -> np.ndarray:
+        """World length (stage units) of each local unit axis."""
+        return np.linalg.norm(self.world[:3, :3], axis=1)
+
+
+def slug(prim_path: str) -> str:
+    """A file-name-safe form of a prim path: /World/Vol -> World_Vol."""
+    return prim_path.strip("/").replace("/", "_") or "root"
+
+
+def transform_points(p: np.ndarray, m: np.ndarray) -> np.ndarray:
+    """(N, 3) points through a (4, 4) row-vector matrix: [p, 1] @ m."""
+    return p @ m[:3, :3] + m[3, :3]
+
+
+def gf_to_numpy(m) -> np.ndarray:
+    """A Gf.Matrix4d as a (4, 4) float64 array (same row-vector layout)."""
+    return np.array(m, dtype=np.float64).reshape(4, 4)
+
+
+def read_volume(prim: Usd.Prim, xform_cache: UsdGeom.XformCache, meters_per_unit: float) -> LightVolume:
+    """A LightVolume from one prim; BakeError naming the prim for a bad transform or resolution."""
+    path = str(prim.GetPath())
+    if not prim.IsA(UsdGeom.Xformable):
+        raise BakeError(f"{path}: LightVolumeAPI needs an Xformable prim, got {prim.GetTypeName() or 'typeless'}")
+    world = gf_to_numpy(xform_cache.GetLocalToWorldTransform(prim))
+    if not np.all(np.isfinite(world)):
+        raise BakeError(f"{path}: world transform is not finite")
+    det = np.linalg.det(world[:3, :3])
+    lengths = np.linalg.norm(world[:3, :3], axis=1)
+    if not (abs(det) > 1e-12 * max(lengths.prod(), 1e-300)) or np.any(lengths <= 0):
+        raise BakeError(f"{path}: volume has zero scale on an axis (singular transform)")
+    if schema.get_input(prim, schema.ADAPTIVE):
+        vpm = float(schema.get_input(prim, schema.VOXELS_PER_METER))
+        if not np.isfinite(vpm) or vpm <= 0:
+            raise BakeError(f"{path}: {schema.VOXELS_PER_METER} must be > 0, got {vpm}")
+        metres = lengths * meters_per_unit
+        res = np.maximum(1, np.round(metres * vpm))
+    else:
+        res = np.array(list(schema.get_input(prim, schema.RESOLUTION)), dtype=np.float64)
+        if res.shape != (3,) or not np.all(np.isfinite(res)) or np.any(res < 1):
+            raise BakeError(f"{path}: {schema.RESOLUTION} must be three integers >= 1, got {tuple(res)}")
+    if np.prod(res) > MAX_VOXELS:
+        gb = np.prod(res) * 8 * 30 / 1e9
+        raise BakeError(f"{path}: resolution {tuple(int(r) for r in res)} is {np.prod(res):.3g} voxels "
+                        f"(about {gb:.1f} GB to bake); the limit is {MAX_VOXELS:.0e} voxels")
+    resolution = tuple(int(r) for r in res)
+    return LightVolume(path, world, resolution, bool(schema.get_input(prim, schema.BAKE)))
+
+
+def voxel_centres(vol: LightVolume, start: int, stop: int, origin: np.ndarray) -> np.ndarray:
+    """(n, 3) centres of voxels [start, stop) in the bake frame (world - origin), computed
+    elementwise so that any range gives bit-identical values for the same voxel."""
+    rx, ry, rz = (int(r) for r in vol.resolution)
+    idx = np.arange(start, stop, dtype=np.int64)
+    ijk = np.stack([idx % rx, (idx // rx) % ry, idx // (rx * ry)], axis=1).astype(np.float64)
+    local = (ijk + 0.5) / np.array([rx, ry, rz], np.float64) - 0.5
+    m = np.asarray(vol.world, np.float64)
+    world = local[:, 0:1] * m[0, :3] + local[:, 1:2] * m[1, :3] + local[:, 2:3] * m[2, :3] + m[3, :3]
+    return world - np.asarray(origin, np.float64)

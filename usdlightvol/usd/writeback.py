@@ -1,0 +1,239 @@
+"""Authoring the bake's results into a layer, and atomic file writes.
+
+Attributes are authored with the Sdf API (one change block) as overs in the target layer.
+Every file is first written to a temporary name in its final folder and renamed only when the
+whole bake has succeeded; files it replaces are hard-linked aside until every rename has worked
+and are put back if one fails, so a failed or interrupted bake leaves the input and any earlier
+results as they were and no partial output behind.  Replaced files keep their mode and owner.
+"""
+from __future__ import annotations
+
+import contextlib
+import errno
+import fcntl
+import hashlib
+import os
+import shutil
+import tempfile
+import uuid
+from pathlib import Path
+
+import numpy as np
+from pxr import Gf, Sdf, Vt
+
+from usdlightvol.usd import schema
+from usdlightvol.errors import BakeBusy, BakeError
+
+
+def check_replaceable(path: str | Path, what: str = "output") -> None:
+    """BakeError unless path is absent or a regular file this process may write: a folder, a
+    device or a read-only file (no write permission bit, even for root) is never replaced."""
+    path = Path(path)
+    if path.is_dir():
+        raise BakeError(f"{path}: the {what} is a folder; name a layer file (for example {path / 'baked.usda'})")
+    if not path.exists():
+        if path.is_symlink():
+            raise BakeError(f"{path}: the {what} is a dangling symbolic link")
+        return
+    if not path.is_file():
+        raise BakeError(f"{path}: the {what} is not a regular file")
+    mode = path.stat().st_mode
+    if not (mode & 0o222) or not os.access(path, os.W_OK):
+        raise BakeError(f"{path}: the {what} is read-only (mode {oct(mode & 0o777)}); it is not replaced: "
+                        "make it writable or bake with -o / output= to a new layer")
+
+
+def _keep_mode(tmp: Path, final: Path) -> None:
+    """Give tmp the permission bits (and owner and group, where allowed) of the file it replaces."""
+    st = final.stat()
+    os.chmod(tmp, st.st_mode & 0o7777)
+    try:
+        os.chown(tmp, st.st_uid, st.st_gid)
+    except OSError:
+        pass                                   # not permitted: the writer keeps ownership
+
+
+def _backup(final: Path) -> Path:
+    """A hard link (or, where links fail, a copy) of final: final itself is never moved."""
+    backup = final.with_name(f".{final.name}.bak-{uuid.uuid4().hex[:8]}")
+    try:
+        os.link(final, backup)
+    except OSError:
+        shutil.copy2(final, backup)
+    return backup
+
+
+class AtomicFiles:
+    """with AtomicFiles() as files: tmp = files.reserve(final) ... ; renamed on success.
+
+    A reserved file is written to a temporary name beside it; on success each one replaces its
+    final path with one rename (keeping the replaced file's mode and owner); if any rename
+    fails the earlier ones are undone from hard-link backups.  Nothing but the reserved paths
+    is ever moved or removed; folders and read-only files are refused (check_replaceable)."""
+
+    def __init__(self):
+        self.pending: list[tuple[Path, Path]] = []
+
+    def reserve(self, final: str | Path) -> str:
+        """A temporary path beside final to write to; it replaces final when the block succeeds."""
+        final = Path(final)
+        check_replaceable(final)
+        tmp = final.with_name(f".{final.stem}.tmp-{uuid.uuid4().hex[:8]}{final.suffix}")
+        self.pending.append((tmp, final))
+        return str(tmp)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, exc_type, exc, tb):
+        if exc_type is not None:
+            self._cleanup()
+            return False
+        replaced: list[tuple[Path, Path | None, bool]] = []      # (final, backup, renamed)
+        try:
+            for tmp, final in self.pending:                 # data files first, the layer last
+                if not tmp.exists():
+                    raise BakeError(f"{final}: nothing was written")
+                check_replaceable(final)
+                backup = None
+                if final.exists():
+                    _keep_mode(tmp, final)
+                    backup = _backup(final)
+                replaced.append((final, backup, False))
+                os.replace(tmp, final)
+                replaced[-1] = (final, backup, True)
+        except BaseException as e:       # also Ctrl-C / SIGTERM between two renames
+            for final, backup, renamed in reversed(replaced):   # put every earlier file back
+                try:
+                    if not renamed:
+                        if backup is not None:
+                            backup.unlink(missing_ok=True)
+                    elif backup is not None:
+                        os.replace(backup, final)
+                    else:
+                        final.unlink(missing_ok=True)
+                except OSError:
+                    pass
+            self._cleanup()
+            if not isinstance(e, OSError):
+                raise
+            raise BakeError(f"{e.filename or ''}: cannot write: {e.strerror}") from None
+        for _, backup, _ in replaced:
+            if backup is not None:
+                backup.unlink(missing_ok=True)
+        return False
+
+    def _cleanup(self):
+        for tmp, _ in self.pending:
+            try:
+                tmp.unlink()
+            except FileNotFoundError:
+                pass
+
+
+def lock_dir() -> Path:
+    """Folder of the advisory lock files: <tmp>/usdlightvol-locks (world-writable, sticky)."""
+    folder = Path(tempfile.gettempdir()) / "usdlightvol-locks"
+    try:
+        folder.mkdir(mode=0o1777, exist_ok=True)
+        if folder.stat().st_uid == os.getuid():
+            os.chmod(folder, 0o1777)
+    except OSError:
+        pass
+    return folder
+
+
+@contextlib.contextmanager
+def output_lock(path: str | Path):
+    """An exclusive advisory lock (fcntl.flock) on an output layer for the length of a bake.
+
+    The lock file lives in lock_dir(), named by a hash of the output's absolute path, so no
+    file is ever added beside the user's; the kernel drops the lock when the process ends
+    (even on SIGKILL).  A second bake of the same output does not wait: it raises BakeBusy
+    naming the output and the process holding it."""
+    key = hashlib.sha1(str(Path(path).resolve()).encode()).hexdigest()[:20]
+    lock_path = lock_dir() / f"{key}.lock"
+    try:
+        fd = os.open(lock_path, os.O_RDWR | os.O_CREAT, 0o666)
+    except OSError:
+        yield                    # no lock possible here (read-only temp folder): bake unlocked
+        return
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as e:
+            if e.errno not in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+                raise
+            holder = os.pread(fd, 64, 0).decode(errors="replace").strip() or "another process"
+            raise BakeBusy(f"{path}: another bake is writing this output ({holder}); wait for it to finish, "
+                           "or choose another output") from None
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"process {os.getpid()}".encode(), 0)
+        try:
+            yield
+        finally:
+            os.ftruncate(fd, 0)
+            fcntl.flock(fd, fcntl.LOCK_UN)
+    finally:
+        os.close(fd)
+
+
+def relative_asset(target: str | Path, layer_dir: str | Path) -> str:
+    """An asset path to target relative to layer_dir, always starting with "./" or "../"."""
+    rel = os.path.relpath(Path(target).resolve(), Path(layer_dir).resolve())
+    rel = rel.replace(os.sep, "/")
+    return rel if rel.startswith(".") else "./" + rel
+
+
+def _value(type_name: Sdf.ValueTypeName, value):
+    if type_name == Sdf.ValueTypeNames.Matrix3d:
+        return Gf.Matrix3d(*map(float, np.asarray(value, np.float64).ravel()))
+    if type_name == Sdf.ValueTypeNames.Matrix4d:
+        return Gf.Matrix4d(*[list(map(float, row)) for row in np.asarray(value).reshape(4, 4)])
+    if type_name == Sdf.ValueTypeNames.Float3Array:
+        return Vt.Vec3fArray([Gf.Vec3f(*map(float, v)) for v in value])
+    if type_name == Sdf.ValueTypeNames.Int3:
+        return Gf.Vec3i(*map(int, value))
+    if type_name == Sdf.ValueTypeNames.Float3:
+        return Gf.Vec3f(*map(float, value))
+    if type_name == Sdf.ValueTypeNames.Asset:
+        return Sdf.AssetPath(value)
+    return value
+
+
+def author_volume(layer: Sdf.Layer, prim_path: str, values: dict) -> None:
+    """values: attribute name -> (Sdf.ValueTypeName, value), authored as custom=False attrs."""
+    spec = Sdf.CreatePrimInLayer(layer, Sdf.Path(prim_path))
+    for name, (type_name, value) in values.items():
+        attr = spec.attributes.get(name)
+        if attr is None:
+            attr = Sdf.AttributeSpec(spec, name, type_name)
+        attr.default = _value(type_name, value)
+
+
+def _rotation(world: np.ndarray) -> np.ndarray:
+    """Orthogonal factor of the world matrix's 3x3 part (polar decomposition, row vectors)."""
+    u, _, vt = np.linalg.svd(np.asarray(world, np.float64)[:3, :3])
+    return u @ vt
+
+
+def volume_values(*, world: np.ndarray, resolution, atlas_asset: str, vdb_asset: str, uvw, samples: int,
+                  rays: int, seconds: float, invalid: int, mean_l0, error: tuple[float, float]) -> dict:
+    """attribute name -> (Sdf.ValueTypeName, value) of every output the bake authors on a volume."""
+    T = Sdf.ValueTypeNames
+    return {
+        schema.BAKED_RESOLUTION: (T.Int3, resolution),
+        schema.WORLD_TO_LOCAL: (T.Matrix4d, np.linalg.inv(world)),
+        schema.BAKED_ROTATION: (T.Matrix3d, _rotation(world)),
+        schema.ATLAS_FILE: (T.Asset, atlas_asset),
+        schema.UVW_MIN: (T.Float3Array, [u[0] for u in uvw]),
+        schema.UVW_SCALE: (T.Float3Array, [u[1] for u in uvw]),
+        schema.VDB_FILE: (T.Asset, vdb_asset),
+        schema.STAT_SAMPLES: (T.Int, int(samples)),
+        schema.STAT_RAYS: (T.Int64, int(rays)),
+        schema.STAT_SECONDS: (T.Double, float(seconds)),
+        schema.STAT_INVALID: (T.Int, int(invalid)),
+        schema.STAT_MEAN_L0: (T.Float3, mean_l0),
+        schema.STAT_ERROR_L0: (T.Float, float(error[0])),
+        schema.STAT_ERROR_L1: (T.Float, float(error[1])),
+    }

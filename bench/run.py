@@ -8,8 +8,8 @@ more scenes, one run.
 It prints tables and writes bench/results.json ({"cornell", "scenes", "cases"}) and
 bench/error_vs_time.png (error against time; time against voxels x samples):
   - Cornell: the baker at several sample counts, and with one technique switched each
-    (compiled kernels -> numpy, MIS -> light sampling alone, the radiance cache when
-    integrate.py has a CACHE switch, Sobol -> random, solid-angle -> area light sampling), one
+    (compiled kernels -> numpy, and the bake's technique options: MIS -> light sampling alone,
+    the radiance cache off, Sobol -> random, solid-angle -> area light sampling), one
     worker against two, and (16^3) the default adaptive bake: wall seconds, rays, rays/s,
     voxels x samples per second, estimated error, measured error; raw embreex throughput on the
     same scene (closest-hit and occlusion, all cores); Mitsuba 3 (llvm_ad_rgb, its own venv:
@@ -180,43 +180,29 @@ def cpu_now() -> float:
     return t.user + t.system + t.children_user + t.children_system
 
 
-def switches() -> dict:
-    """The module switches a row can turn: the compiled kernels, MIS, solid-angle rectangle
-    sampling and, where integrate.py has one, the radiance cache (integrate.CACHE)."""
-    out = {"kernels": (kernels, "ENABLED"), "mis": (integrate, "MIS")}
-    if getattr(integrate, "CACHE", None) is not None:
-        out["cache"] = (integrate, "CACHE")
-    return out
-
-
 def technique_rows(prefix: str, samples: int) -> list[tuple[str, int, dict]]:
-    """Rows with one technique switched from its default each, and one worker instead of two."""
-    rows = [(f"{prefix}-numpy", samples, {"kernels": False}), (f"{prefix}-no-mis", samples, {"mis": False})]
-    cache = getattr(integrate, "CACHE", None)
-    if cache is not None:                       # the radiance cache's row, when integrate.py has one
-        rows.append((f"{prefix}-{'no-cache' if cache else 'with-cache'}", samples, {"cache": not cache}))
-    return rows + [(f"{prefix}-1-thread", samples, {"threads": 1})]
+    """Rows with one technique switched from its default each (bake options, options.TECHNIQUES;
+    the compiled kernels off is the numpy oracle), and one worker instead of two."""
+    return [(f"{prefix}-numpy", samples, {"kernels": False}), (f"{prefix}-no-mis", samples, {"mis": False}),
+            (f"{prefix}-no-cache", samples, {"cache": False}), (f"{prefix}-1-thread", samples, {"threads": 1})]
 
 
 def bake_once(stage_path: Path, out: Path, samples: int | None, **flags):
-    """usdlightvol.bake with module switches (area_sampling, kernels, mis, cache) set for the
-    call; returns (BakeResult, wall seconds)."""
-    saved = {k: getattr(m, a) for k, (m, a) in switches().items()}
-    saved_solid = lights.SPHERICAL_RECT_MIN_SOLID_ANGLE
+    """usdlightvol.bake with its options (technique switches included) and, for the numpy rows,
+    the kernels off; area_sampling=True samples every rect light by area.  Returns (BakeResult,
+    wall seconds)."""
     if flags.pop("area_sampling", False):
-        lights.SPHERICAL_RECT_MIN_SOLID_ANGLE = np.inf
-    for k, (m, a) in switches().items():
-        if k in flags:
-            setattr(m, a, flags.pop(k))
+        flags["spherical_rect_min_solid_angle"] = 1e9     # sr: more than any rect subtends
+    compiled = flags.pop("kernels", True)
+    saved = kernels.ENABLED
+    kernels.ENABLED = compiled and kernels.COMPILED
     try:
         t0, c0 = time.perf_counter(), cpu_now()
         result = usdlightvol.bake(str(stage_path), output=str(out), samples=samples, force=True, **flags)
         result.cpu_seconds = cpu_now() - c0
         return result, time.perf_counter() - t0
     finally:
-        lights.SPHERICAL_RECT_MIN_SOLID_ANGLE = saved_solid
-        for k, (m, a) in switches().items():
-            setattr(m, a, saved[k])
+        kernels.ENABLED = saved
 
 
 def machine_scaling(seconds: float = 1.0) -> float:

@@ -231,7 +231,7 @@ def case_floor_picks(_tmp: Path):
             integ = ProbeIntegrator(scene, Tracer(scene.vertices, scene.triangles), 64, 0)
         finally:
             integrate.surface_cell_size = saved
-        val, _ = integ._direct(np.repeat(x, s, axis=0), nrm, u, rng, np.full(n * s, -1))
+        val, _ = integ.light_sample(np.repeat(x, s, axis=0), nrm, u, rng, np.full(n * s, -1))
         v = val[:, 1].reshape(n, s)
         out[name] = float(np.mean(v.var(axis=1) / v.mean(axis=1) ** 2))
     return {"case": "floor light picks among 1024 lamps", "voxels": n, "seconds": float("nan"), "L0 err": float("nan"),

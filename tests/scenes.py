@@ -87,10 +87,11 @@ def place(light, translate=(0, 0, 0), rotate=(0, 0, 0)):
     return light
 
 
-def probe_sh(stage, points, samples=1024, seed=1, receiver="/probe", max_depth=None):
-    """Bake SH at world points directly (no files): (L0 (N,3), L1 (N,3,3), result)."""
+def probe_sh(stage, points, samples=1024, seed=1, receiver="/probe", max_depth=None, **techniques):
+    """Bake SH at world points directly (no files): (L0 (N,3), L1 (N,3,3), result);
+    techniques: ProbeIntegrator's switches (mis, nee_alone, spherical_rect_min_solid_angle)."""
     scene = read_scene(stage)
     tracer = Tracer(scene.vertices, scene.triangles, scene.surface)
-    integ = ProbeIntegrator(scene, tracer, samples, seed, max_depth=max_depth)
+    integ = ProbeIntegrator(scene, tracer, samples, seed, max_depth=max_depth, **techniques)
     res = integ.run(np.asarray(points, float) - scene.origin, receiver)
     return res.L0, res.L1, res

@@ -18,10 +18,10 @@ from usdlightvol.transport.trace import Tracer
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _integrator(stage, samples=64, seed=1):
+def _integrator(stage, samples=64, seed=1, **techniques):
     scene = read_scene(stage)
     return scene, ProbeIntegrator(scene, Tracer(scene.vertices, scene.triangles, scene.surface), samples, seed,
-                                  threads=1)
+                                  threads=1, **techniques)
 
 
 def _grid(n, half):
@@ -56,7 +56,7 @@ def test_furnace_cache_holds_every_bounce():
     z = (c.indirect[:, :, 0].mean(axis=0) - le * a / (1 - a)) / se
     assert 0.5 < np.sqrt(np.mean(z ** 2)) < 1.6
     # probes with the cache: L0 = Le / (1 - a), L1 = 0
-    integ.cache = c
+    integ = integ.with_cache(c)
     res = integ.run(pts, "/probe")
     assert abs(res.L0.mean() - le / (1 - a)) < 0.005 * le / (1 - a)
     assert np.allclose(res.L0, le / (1 - a), rtol=0.03)
@@ -79,7 +79,7 @@ def test_sky_over_ground_plane():
     assert c.stats.cells > 0
     assert np.array_equal(c.indirect, np.zeros_like(c.indirect))
     assert np.allclose(c.direct, ls, rtol=1e-6)                  # (the dome's colour is float32)
-    integ.cache = c
+    integ = integ.with_cache(c)
     res = integ.run(pts, "/probe")
     assert np.allclose(res.L0, ls * (1 + a) / 2, rtol=0.01)
     assert np.allclose(res.L1[:, :, 1], ls * (1 - a) / 2, rtol=0.01)
@@ -170,7 +170,7 @@ def test_lookups_that_miss_take_the_whole_path_bit_for_bit():
     off = integ.run(pts, "/probe")
     empty = cache.RadianceCache(0.3, np.zeros(3, np.int64), np.zeros(0, np.int64), np.zeros((8, 0, 3)),
                                 np.zeros((8, 0, 3)), cache.CacheStats())
-    integ.cache = empty
+    integ = integ.with_cache(empty)
     on = integ.run(pts, "/probe")
     assert np.array_equal(off.L0, on.L0) and np.array_equal(off.L1, on.L1)
     assert empty.stats.lookups[0] == 0 and empty.stats.lookups[1] > 0
@@ -180,13 +180,8 @@ def test_cache_switch_and_max_depth_turn_it_off():
     scene, integ = _integrator(_furnace(0.7), samples=32)
     pts = _grid(2, 0.5) - scene.origin
     off = integ.run(pts, "/probe")
-    integ.cache = cache.RadianceCache.build(integ, [pts], 0.3, seed=1)
-    saved = integrate.CACHE
-    try:
-        integrate.CACHE = False
-        again = integ.run(pts, "/probe")
-    finally:
-        integrate.CACHE = saved
+    integ = integ.with_cache(cache.RadianceCache.build(integ, [pts], 0.3, seed=1))
+    again = integ.with_cache(None).run(pts, "/probe")          # the cache option off: whole paths
     assert np.array_equal(off.L0, again.L0)
     assert integ.cache.stats.lookups == [0, 0]
     on = integ.run(pts, "/probe")
@@ -205,7 +200,7 @@ def test_cache_agrees_with_whole_paths_and_is_less_noisy():
     scene, integ = _integrator(st, samples=256)
     pts = _grid(4, 1.4) - scene.origin
     off = integ.run(pts, "/probe")
-    integ.cache = cache.RadianceCache.build(integ, [pts], 0.2, seed=1)
+    integ = integ.with_cache(cache.RadianceCache.build(integ, [pts], 0.2, seed=1))
     on = integ.run(pts, "/probe")
     ok = (off.backface < 0.1) & (on.backface < 0.1)          # probes inside the block are not baked
     off.L0, off.se_L0, on.L0, on.se_L0 = off.L0[ok], off.se_L0[ok], on.L0[ok], on.se_L0[ok]
@@ -337,14 +332,14 @@ def _lit_room():
 
 
 def test_light_sampling_alone_after_a_cache_hit_agrees_with_mis():
-    """After a cache hit the path ends: with NEE_ALONE the hit's light sample takes weight 1
+    """After a cache hit the path ends: with nee_alone the hit's light sample takes weight 1
     (no continuation ray to find the light), else MIS against one more segment.  Both are
     unbiased: over every probe the means agree within 3 combined standard errors, where a
     light sample still MIS-weighted without its segment would lose several percent."""
     scene, integ = _integrator(_lit_room(), samples=512, seed=2)
     assert integ.nee_alone
     pts = _grid(4, 1.5) - scene.origin
-    integ.cache = cache.RadianceCache.build(integ, [pts], 0.3, seed=1)
+    integ = integ.with_cache(cache.RadianceCache.build(integ, [pts], 0.3, seed=1))
     out = {}
     saved = integ.nee_alone
     for alone in (True, False):
@@ -370,13 +365,8 @@ def test_light_sampling_alone_only_for_lights_sampled_by_solid_angle():
     UsdLux.DiskLight.Define(st, "/W/Disk").CreateRadiusAttr(0.3)
     scene, integ = _integrator(st, samples=8)
     assert not integ.nee_alone
-    saved = integrate.NEE_ALONE
-    try:
-        integrate.NEE_ALONE = False
-        scene, integ = _integrator(_lit_room(), samples=8)
-        assert not integ.nee_alone
-    finally:
-        integrate.NEE_ALONE = saved
+    scene, integ = _integrator(_lit_room(), samples=8, nee_alone=False)     # the option off
+    assert not integ.nee_alone
 
 
 def test_cached_bake_compiled_and_numpy_paths_agree():
@@ -385,7 +375,7 @@ def test_cached_bake_compiled_and_numpy_paths_agree():
     from usdlightvol.numeric import kernels
     scene, integ = _integrator(_lit_room(), samples=64, seed=4)
     pts = _grid(3, 1.5) - scene.origin
-    integ.cache = cache.RadianceCache.build(integ, [pts], 0.3, seed=1)
+    integ = integ.with_cache(cache.RadianceCache.build(integ, [pts], 0.3, seed=1))
     out = []
     for on in (True, False):
         kernels.ENABLED = on

@@ -37,7 +37,7 @@ def _stage(path=None, first=False):
 
 
 def _units_result(integ, scene, vol, units, threads):
-    asm = workunits.VolumeAssembly(vol)
+    asm = workunits.VolumeResults(vol)
     for u in units:
         asm.add(workunits.run_unit(integ, vol, scene.origin, u, threads))
     assert asm.done
@@ -159,3 +159,138 @@ def test_cli_scheduler_flag_reaches_the_bake(tmp_path, capsys):
     _stage(tmp_path / "s.usda")
     assert cli.main(["bake", str(tmp_path / "s.usda"), "--scheduler", "local:0", "-q", "--samples", "8"]) == 1
     assert "local:N needs a worker count N >= 1" in capsys.readouterr().err
+
+
+# -- one assembly: a farm bake is the local bake (issue 21's drift bugs) -----------------------------
+def _card_stage(path):
+    """A sun over a floor, a rect light beside it, and between the sun and a volume a cut-out
+    card (UsdPreviewSurface opacity 0 under opacityThreshold 0.5: the tracer's surface data
+    makes it transparent; without it the card is opaque)."""
+    from pxr import Gf, Sdf, UsdShade
+    from scenes import quad
+    st = new_stage(str(path))
+    quad(st, "/World/Floor", (0, 0, 0), 3.0, 1, True, material(st, "/World/Grey", (0.5, 0.5, 0.5)))
+    card = UsdShade.Material.Define(st, "/World/Cut")
+    sh = UsdShade.Shader.Define(st, "/World/Cut/Surface")
+    sh.CreateIdAttr("UsdPreviewSurface")
+    sh.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(0.8, 0.8, 0.8))
+    sh.CreateInput("opacity", Sdf.ValueTypeNames.Float).Set(0.0)
+    sh.CreateInput("opacityThreshold", Sdf.ValueTypeNames.Float).Set(0.5)
+    card.CreateSurfaceOutput().ConnectToSource(sh.ConnectableAPI(), "surface")
+    quad(st, "/World/Card", (0, 1.5, 0), 1.0, 1, False, card, double_sided=True)
+    sun = UsdLux.DistantLight.Define(st, "/World/Sun")
+    sun.CreateIntensityAttr(20000.0)
+    UsdGeom.XformCommonAPI(sun).SetRotate((-90, 0, 0))           # shining straight down
+    rect = UsdLux.RectLight.Define(st, "/World/Rect")
+    rect.CreateWidthAttr(0.6)
+    rect.CreateHeightAttr(0.6)
+    rect.CreateIntensityAttr(5.0)
+    UsdGeom.XformCommonAPI(rect).SetTranslate((1.5, 1.0, 0))
+    UsdGeom.XformCommonAPI(rect).SetRotate((0, 90, 0))
+    volume(st, "/World/Under", centre=(0, 0.6, 0), size=(1.2, 0.8, 1.2), resolution=(4, 3, 4))
+    st.GetRootLayer().Save()
+    return path
+
+
+def _bake_grids(path, **kw):
+    r = usdlightvol.bake(str(path), probes=False, seed=3, **kw)
+    return r, {v.path: _grids(v.vdb_file) for v in r.volumes}
+
+
+def _same(a, b):
+    assert a.keys() == b.keys()
+    for p in a:
+        assert a[p].keys() == b[p].keys()
+        for k in a[p]:
+            assert np.array_equal(a[p][k], b[p][k]), (p, k)
+
+
+@pytest.mark.parametrize("options", [dict(samples=64),                                   # a fixed count
+                                     dict(max_samples=512),                              # the default: to 1 %
+                                     dict(samples=64, mis=False, spherical_rect_min_solid_angle=1e9)],
+                         ids=["fixed", "default-target", "techniques"])
+def test_farm_bake_is_bit_identical_to_local(tmp_path, cluster, options):
+    """The same stage on a Dask cluster of two worker processes and in this process: every grid
+    bit for bit the same, for a cut-out card (the surface data reaches the workers), the
+    default error-targeted bake (no samples given) and technique switches set from the API."""
+    local, farm = tmp_path / "local", tmp_path / "farm"
+    local.mkdir()
+    farm.mkdir()
+    _card_stage(local / "card.usda")
+    shutil.copy(local / "card.usda", farm / "card.usda")
+    r1, g1 = _bake_grids(local / "card.usda", **options)
+    r2, g2 = _bake_grids(farm / "card.usda", scheduler=cluster, **options)
+    _same(g1, g2)
+    assert r1.rays == r2.rays > 0 and r1.options == r2.options
+
+
+def test_technique_switches_change_the_bake_and_its_hash(tmp_path):
+    """mis and the rect lights' threshold are bake options: they change the numbers, are
+    recorded (BakeResult.options, lightVolume:stats:options) and are part of the inputs hash, so
+    re-baking with MIS back on over a MIS-off bake re-bakes instead of keeping the old values."""
+    path = _card_stage(tmp_path / "card.usda")
+    off, g_off = _bake_grids(path, samples=64, mis=False)
+    assert off.options["mis"] is False and off.volumes[0].reason == "no earlier bake"
+    baked = Usd.Stage.Open(str(path))
+    text = baked.GetPrimAtPath("/World/Under").GetAttribute("lightVolume:stats:options").Get()
+    assert "mis=off" in text and "cache=on" in text and "samples=64" in text
+    on, g_on = _bake_grids(path, samples=64)
+    assert on.volumes[0].baked and on.volumes[0].reason == "changed: settings"
+    assert not np.array_equal(g_off["/World/Under"]["L0"], g_on["/World/Under"]["L0"])
+    again = usdlightvol.bake(str(path), probes=False, seed=3, samples=64)
+    assert not again.volumes[0].baked and again.volumes[0].reason == "unchanged"
+
+
+def test_unchanged_rebake_builds_no_tracer(tmp_path, monkeypatch):
+    """An incremental re-bake that keeps every volume builds nothing of the assembly: no BVH."""
+    from usdlightvol.pipeline import assembly
+    path = _card_stage(tmp_path / "card.usda")
+    built = []
+    real = assembly.Tracer
+
+    def spy(*a, **k):
+        built.append(1)
+        return real(*a, **k)
+
+    monkeypatch.setattr(assembly, "Tracer", spy)
+    usdlightvol.bake(str(path), samples=16, probes=False)
+    assert built == [1]
+    r = usdlightvol.bake(str(path), samples=16, probes=False)
+    assert not r.volumes[0].baked and built == [1]
+
+
+def test_a_copied_shot_folder_keeps_its_results(tmp_path):
+    """The inputs hash takes texture paths relative to the layer: the same shot in another
+    folder is unchanged (nothing re-bakes), and a texture edited there is a change."""
+    from test_textures_at_hits import textured_material, write_image
+    shot = tmp_path / "a" / "shot"
+    shot.mkdir(parents=True)
+    path = _card_stage(shot / "card.usda")
+    write_image(shot / "floor.exr", np.full((4, 4, 3), 0.4, np.float32))
+    st = Usd.Stage.Open(str(path))
+    from pxr import UsdShade
+    UsdShade.MaterialBindingAPI(st.GetPrimAtPath("/World/Floor")).Bind(
+        textured_material(st, "/World/Tex", "./floor.exr"))
+    st.GetRootLayer().Save()
+    first = usdlightvol.bake(str(path), samples=16, probes=False)
+    assert first.volumes[0].baked
+    copy = tmp_path / "b" / "shot"
+    shutil.copytree(shot, copy)
+    kept = usdlightvol.bake(str(copy / "card.usda"), samples=16, probes=False)
+    assert [v.reason for v in kept.volumes] == ["unchanged"]
+    write_image(copy / "floor.exr", np.full((4, 4, 3), 0.9, np.float32))
+    changed = usdlightvol.bake(str(copy / "card.usda"), samples=16, probes=False)
+    assert changed.volumes[0].baked and "geometry" in changed.volumes[0].reason
+
+
+def test_cli_farm_bake_prints_no_dask_lines_as_its_own(tmp_path):
+    """`bake --scheduler local:2`: Dask's log lines are not printed as usdlightvol warnings."""
+    import subprocess
+    import sys
+    path = _card_stage(tmp_path / "card.usda")
+    p = subprocess.run([sys.executable, "-m", "usdlightvol.cli", "bake", str(path), "--samples", "16",
+                        "--scheduler", "local:2", "--no-probes"], capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    ours = [line for line in p.stderr.splitlines() if line.startswith("usdlightvol: warning:")]
+    dask = [line for line in ours if any(w in line.lower() for w in ("tcp://", "worker", "nanny", "scheduler"))]
+    assert not dask and all("approximated" in line for line in ours), ours

@@ -110,7 +110,7 @@ def event(label: str) -> None:
     _event(label)
 from pxr import Usd  # noqa: E402
 
-from usdlightvol import cli  # noqa: E402
+from usdlightvol import cli, options  # noqa: E402
 from usdlightvol.pipeline.bake import BakeOptions, check_options  # noqa: E402
 from usdlightvol.usd.inputs import check_stage  # noqa: E402
 
@@ -224,11 +224,7 @@ def cli_arguments_case(pairs, flags) -> None:
         assert "argument --" in msg or "expected one argument" in msg, msg
         event("CLI arguments: usage error (exit 2)")
         return
-    opts = BakeOptions(seed=args.seed, threads=args.threads, time=args.time, target_error=args.target_error,
-                       time_budget=args.time_budget, max_samples=args.max_samples)
-    if args.samples is not None:
-        opts.samples = args.samples
-    check_options(opts)                      # whatever the CLI accepts, the API accepts
+    check_options(options.from_cli(args))    # whatever the CLI accepts, the API accepts (one option table)
     event("CLI arguments: accepted")
 
 

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import numpy as np
+from usdlightvol.options import SPHERICAL_RECT_MIN_SOLID_ANGLE
 import pytest
 
 from usdlightvol.numeric import kernels
@@ -245,8 +246,8 @@ def test_rect_sample_reuses_nothing_across_distinct_points():
     p = np.repeat(_points(rng, 50), 8, axis=0)
     u = rng.random((len(p), 2))
     perm = rng.permutation(len(p))
-    a = kernels.rect_sample(p, u, light.centre, light.ex, light.ey, lights.SPHERICAL_RECT_MIN_SOLID_ANGLE)
-    b = kernels.rect_sample(p[perm], u[perm], light.centre, light.ex, light.ey, lights.SPHERICAL_RECT_MIN_SOLID_ANGLE)
+    a = kernels.rect_sample(p, u, light.centre, light.ex, light.ey, SPHERICAL_RECT_MIN_SOLID_ANGLE)
+    b = kernels.rect_sample(p[perm], u[perm], light.centre, light.ex, light.ey, SPHERICAL_RECT_MIN_SOLID_ANGLE)
     for x, y in zip(a, b):
         np.testing.assert_array_equal(x[perm], y)
 

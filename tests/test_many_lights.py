@@ -105,13 +105,13 @@ def test_shaded_lamps_are_unbiased_for_any_control_coefficient(monkeypatch, beta
     _, lamps = _lamps()
     one_pick = _sphere_sh(pts, lamps)[0].sum(axis=1) / (integrate.PROBE_LIGHT_SAMPLES * integ.per_replicate)
     used = []
-    orig = integ._direct
+    orig = integ.light_sample
 
     def spy(o, ns, *args, **kw):
         used.append(len(o))
         return orig(o, ns, *args, **kw)
 
-    monkeypatch.setattr(integ, "_direct", spy)
+    monkeypatch.setattr(integ, "light_sample", spy)
     if beta is not None:
         monkeypatch.setattr(integ, "_visible_share", lambda pts, *a: np.full(len(pts), beta))
     res = integ.run(pts - scene.origin, "/probe")

@@ -116,7 +116,7 @@ def test_emissive_mesh_seen_close_and_far_with_mis():
 
 
 def test_light_sampling_alone_agrees_with_mis():
-    """integrate.MIS False (the benchmark's "no MIS" rows) is unbiased too: a rect light and an
+    """mis=False (the bake option; the benchmark's "no MIS" rows) is unbiased too: a rect light and an
     emissive quad over a floor, both estimators agree within their errors."""
     from pxr import UsdLux
 
@@ -133,11 +133,7 @@ def test_light_sampling_alone_agrees_with_mis():
     pts = np.array([[0.0, 0.5, 0.0], [0.7, 1.2, 0.1], [-0.6, 0.9, 0.3]])
     out = []
     for mis in (True, False):
-        integrate.MIS = mis
-        try:
-            out.append(probe_sh(st, pts, samples=2048, seed=5)[2])
-        finally:
-            integrate.MIS = True
+        out.append(probe_sh(st, pts, samples=2048, seed=5, mis=mis)[2])
     a, b = out
     se = np.sqrt(a.se_L0 ** 2 + b.se_L0 ** 2)
     assert np.all(np.abs(a.L0 - b.L0) <= 4 * se)

@@ -6,6 +6,7 @@ import numpy as np
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux
 
 import usdlightvol
+from usdlightvol.pipeline.assembly import Recipe
 from scenes import cube, material, new_stage, volume
 from usdlightvol import cli
 from usdlightvol.pipeline import rebake
@@ -99,20 +100,29 @@ def test_a_changed_light_rebakes_what_it_reaches(tmp_path):
     assert all(not b for b, _ in _bake(path, "--seed", "3")[0].values())
 
 
+def _numbers(**options):
+    """What the inputs hash digests of a bake with these options (the samples as used)."""
+    opts = usdlightvol.BakeOptions(**options)
+    return Recipe.from_options(opts).numbers(opts)
+
+
 def test_hash_covers_what_the_bake_reads(tmp_path):
     """Independent of object identity (two reads hash alike); each part moves with its input."""
     path = _stage(tmp_path / "s.usda")
-    opts = usdlightvol.BakeOptions(samples=16)
+    opts = _numbers(samples=16)
     s1 = read_scene(Usd.Stage.Open(str(path)))
     s2 = read_scene(Usd.Stage.Open(str(path)))
-    h1, h2 = rebake.volume_hashes(s1, opts, 16), rebake.volume_hashes(s2, opts, 16)
+    h1, h2 = rebake.volume_hashes(s1, opts), rebake.volume_hashes(s2, opts)
     assert {k: v.text() for k, v in h1.items()} == {k: v.text() for k, v in h2.items()}
     s2.albedo = s2.albedo * 0.5                                   # a material change
-    h3 = rebake.volume_hashes(s2, opts, 16)
+    h3 = rebake.volume_hashes(s2, opts)
     assert h3["/World/A"].parts["geometry"] != h1["/World/A"].parts["geometry"]
     assert h3["/World/A"].parts["lights"] == h1["/World/A"].parts["lights"]
-    assert rebake.volume_hashes(s1, usdlightvol.BakeOptions(samples=32), 32)["/World/A"].parts["settings"] != \
+    assert rebake.volume_hashes(s1, _numbers(samples=32))["/World/A"].parts["settings"] != \
         h1["/World/A"].parts["settings"]
+    for technique in ({"mis": False}, {"cache": False}, {"nee_alone": False}, {"spherical_rect_min_solid_angle": 1e9}):
+        other = rebake.volume_hashes(s1, _numbers(samples=16, **technique))["/World/A"].parts["settings"]
+        assert other != h1["/World/A"].parts["settings"], technique
     # the light linked to A alone is left out of B's lights part only
     only_a = next(light for light in s1.lights if light.path == "/World/OnlyA")
     geometry = list(s1.link_paths or s1.prim_paths)

@@ -1,4 +1,4 @@
-"""Worker processes (workunits.ProcessEngine): a bake on two forked processes gives bit-identical
+"""Worker processes (engines.ProcessEngine): a bake on two forked processes gives bit-identical
 results to one on one thread, counts every ray, and stops cleanly when cancelled."""
 from __future__ import annotations
 
@@ -13,25 +13,25 @@ import usdlightvol
 from scenes import cube, material, new_stage, place, volume
 from usdlightvol.transport import integrator as integrate
 from usdlightvol.store import vdb
-from usdlightvol.pipeline import workunits
+from usdlightvol.pipeline import engines, workunits
 from usdlightvol.errors import BakeCancelled
 
-pytestmark = pytest.mark.skipif(not workunits.can_fork(), reason="no fork() here")
+pytestmark = pytest.mark.skipif(not engines.can_fork(), reason="no fork() here")
 
 
 @pytest.fixture
 def small_units(monkeypatch):
     """Small blocks and units so that a small bake has several units; processes for any size."""
     monkeypatch.setattr(integrate, "PATHS_PER_CHUNK", 1024)
-    monkeypatch.setattr(workunits, "MIN_PROCESS_PATHS", 0)
+    monkeypatch.setattr(engines, "MIN_PROCESS_PATHS", 0)
     calls = []
-    trace = workunits.ProcessEngine.trace
+    trace = engines.ProcessEngine.trace
 
     def spy(self, units, *a, **k):
         calls.append(len(units))
         return trace(self, units, *a, **k)
 
-    monkeypatch.setattr(workunits.ProcessEngine, "trace", spy)
+    monkeypatch.setattr(engines.ProcessEngine, "trace", spy)
     return calls
 
 
@@ -83,27 +83,27 @@ def test_cancel_during_a_process_bake_writes_nothing(tmp_path, small_units):
 
 
 def test_unit_paths_balance_the_workers():
-    eng = workunits.ProcessEngine(None, np.zeros(3), 2)
+    eng = engines.ProcessEngine(None, np.zeros(3), 2)
     assert eng.unit_paths(1 << 30) == workunits.UNIT_PATHS
-    assert eng.unit_paths(8 << 20) == (8 << 20) // (workunits.UNITS_PER_WORKER * 2)
+    assert eng.unit_paths(8 << 20) == (8 << 20) // (engines.UNITS_PER_WORKER * 2)
     assert eng.unit_paths(10) == integrate.PATHS_PER_CHUNK
     vols = [type("V", (), {"voxel_count": 1000})()]
-    assert workunits.use_processes(2, vols, 2048, False) == workunits.can_fork()
-    assert not workunits.use_processes(1, vols, 2048, False)
-    assert not workunits.use_processes(2, vols, 2048, True)          # one adaptive volume: threads
-    assert not workunits.use_processes(2, vols, 16, False)           # too little work to fork for
+    assert engines.use_processes(2, vols, 2048, False) == engines.can_fork()
+    assert not engines.use_processes(1, vols, 2048, False)
+    assert not engines.use_processes(2, vols, 2048, True)          # one adaptive volume: threads
+    assert not engines.use_processes(2, vols, 16, False)           # too little work to fork for
 
 
 def test_adaptive_rounds_on_processes_match_threads_bit_for_bit(tmp_path, small_units, monkeypatch):
     src = _stage(tmp_path)
     made = []
-    init = workunits.RoundPool.__init__
+    init = engines.RoundPool.__init__
 
     def spy(self, *a, **k):
         made.append(1)
         init(self, *a, **k)
 
-    monkeypatch.setattr(workunits.RoundPool, "__init__", spy)
+    monkeypatch.setattr(engines.RoundPool, "__init__", spy)
     opts = dict(samples=32, target_error=0.03, max_samples=256)
     one = usdlightvol.bake(str(src), output=str(tmp_path / "one.usda"), threads=1, **opts)
     assert made == []

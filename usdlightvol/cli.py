@@ -106,7 +106,8 @@ _positive = _integer(1)
 def _parser() -> argparse.ArgumentParser:
     from usdlightvol import __version__
 
-    from usdlightvol.pipeline.bake import MAX_SAMPLES_PER_ROUND, MAX_THREADS
+    from usdlightvol import options
+    from usdlightvol.options import MAX_SAMPLES_PER_ROUND
 
     p = _Parser(prog="usdlightvol", description="Light-volume baker for OpenUSD: bakes L1 SH "
                                 "light volumes (E(n)/pi ~= L0 + dot(L1, n)) into OpenVDB files and one EXR atlas.",
@@ -120,51 +121,7 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("-o", "--output", metavar="OUT.usda",
                    help="write a new layer (.usda, .usdc or .usd; not a folder) that sublayers STAGE and "
                         "holds only the bake's opinions (default: author into STAGE's root layer)")
-    b.add_argument("--samples", type=_integer(1, MAX_SAMPLES_PER_ROUND), default=None, metavar="N",
-                   help=f"a fixed count of direction samples per voxel, 1 to {MAX_SAMPLES_PER_ROUND} (rounded up "
-                        "to a multiple of 8, reported); with --target-error or --time-budget the samples per "
-                        "round (default: adaptive to a 1%% error in rounds of 256, at most 16384)")
-    b.add_argument("--seed", type=_integer(0, 2 ** 63 - 1), default=0,
-                   help="random seed >= 0; same seed, same result (default 0)")
-    b.add_argument("--target-error", type=_number(0.0), default=None, metavar="E",
-                   help="adaptive: keep sampling each voxel (in rounds of --samples) until its estimated "
-                        "error is below E, relative to the volume's mean L0 (default 0.01 = 1%% unless "
-                        "--samples is given)")
-    b.add_argument("--time-budget", type=_number(0.0), default=None, metavar="S",
-                   help="stop tracing after S wall seconds with the best result so far "
-                        "(the first round of --samples always completes)")
-    b.add_argument("--max-samples", type=_integer(1, 1 << 31), default=None, metavar="N",
-                   help="adaptive cap of samples per voxel (default 64 x --samples, or 16384)")
-    b.add_argument("--threads", type=_integer(1, MAX_THREADS), default=None,
-                   help=f"workers, 1 to {MAX_THREADS} (default: all cores; forked processes on Linux for "
-                        "bakes of 2^18 paths or more, else threads)")
-    b.add_argument("--time", type=_number(), default=None, metavar="T", help="time code to bake (default: default time)")
-    b.add_argument("--dering", action="store_true",
-                   help="dering L1 in the atlas as the reference system does at pack time "
-                        "(L1 <- normalize(L1) min(L0, 0.565 |L1|), so L0 + dot(L1, n) >= 0) for volumes whose "
-                        "lightVolume:dering is not authored (an authored token wins); the .vdb stays raw")
-    b.add_argument("--strict", action="store_true",
-                   help="composition errors (unloadable references, .mtlx documents) and missing textures "
-                        "are errors (default: one warning each, the rest of the stage bakes)")
-    b.add_argument("--subdiv-level", type=_integer(0, 6), default=None, metavar="N",
-                   help="refine subdivision surfaces N levels (default: automatic from the voxel size)")
-    b.add_argument("--shadow-samples", type=_integer(1, MAX_SAMPLES_PER_ROUND), default=None, metavar="N",
-                   help="shadow rays per mask voxel and light with pointLightVolume:bakedShadows, 1 to "
-                        f"{MAX_SAMPLES_PER_ROUND} (default 512; rounded up to a multiple of 8)")
-    b.add_argument("--shadow-blur", action="store_true",
-                   help="blur the baked shadow masks in the atlas with the 3x3x3 [1, 2, 1] filter (the .vdb "
-                        "keeps the raw masks; `usdlightvol pack` re-applies it)")
-    b.add_argument("--no-probes", action="store_true",
-                   help="do not author the guide Points child that shows the probes in USD viewers")
-    b.add_argument("--scheduler", metavar="ADDRESS", default=None,
-                   help="run the work units on a Dask distributed cluster: a scheduler address "
-                        "(tcp://host:8786) or local:N for a LocalCluster of N worker processes "
-                        "(pip install usdlightvol[farm]); results are bit-identical to a local bake")
-    b.add_argument("--force", action="store_true",
-                   help="re-bake every volume (default: volumes whose inputs hash is unchanged keep their results)")
-    b.add_argument("--no-cache", action="store_true",
-                   help="no radiance cache for the indirect part: whole paths from every voxel ray's hit "
-                        "(unbiased, slower to a given error)")
+    options.cli_arguments(b, _integer, _number)      # every option of the table, declared once
     b.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
     b.add_argument("-q", "--quiet", action="store_true", help="no progress bar and no warnings")
 
@@ -352,11 +309,13 @@ def _as_json(result) -> str:
         "samples": result.samples, "atlas_fill": result.atlas_fill, "warnings": result.warnings,
         "approximations": result.approximations,
         "cache": None if result.cache is None else dict(result.cache.__dict__),
+        "options": {k: v for k, v in result.options.items() if k != "scheduler"},
         "volumes": [v.__dict__ for v in result.volumes],
     }, indent=2)
 
 
 def _cmd_bake(args) -> int:
+    from usdlightvol import options
     from usdlightvol.pipeline import bake as bake_mod
 
     bar = None
@@ -373,16 +332,7 @@ def _cmd_bake(args) -> int:
         bar.n = int(round(1000 * fraction))
         bar.refresh()
 
-    opts = bake_mod.BakeOptions(seed=args.seed, threads=args.threads, time=args.time,
-                                target_error=args.target_error, time_budget=args.time_budget,
-                                max_samples=args.max_samples, probes=not args.no_probes,
-                                dering=args.dering, strict=args.strict, subdiv_level=args.subdiv_level,
-                                scheduler=args.scheduler, force=args.force, cache=not args.no_cache)
-    if args.samples is not None:
-        opts.samples = args.samples
-    if args.shadow_samples is not None:
-        opts.shadow_samples = args.shadow_samples
-    opts.shadow_blur = bool(args.shadow_blur)
+    opts = options.from_cli(args)
     try:
         result = bake_mod.bake(args.stage, output=args.output, options=opts, progress=progress)
     finally:
@@ -390,6 +340,17 @@ def _cmd_bake(args) -> int:
             bar.close()
     print(_as_json(result) if args.json else _summary_table(result))
     return EXIT_OK
+
+
+def _log_warnings(quiet: bool) -> None:
+    """The package's warnings on stderr as 'usdlightvol: warning: ...' (errors alone with -q);
+    other libraries' log lines (Dask's) are not dressed as ours: they keep their own handlers."""
+    log = logging.getLogger("usdlightvol")
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter("usdlightvol: warning: %(message)s"))
+    handler.setLevel(logging.ERROR if quiet else logging.WARNING)   # -q: the records are still logged
+    log.addHandler(handler)
+    log.setLevel(logging.WARNING)
 
 
 def _on_sigterm(signum, frame):
@@ -409,9 +370,13 @@ def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     json_mode = "--json" in argv
     previous = signal.signal(signal.SIGTERM, _on_sigterm) if _main_thread() else None
+    log = logging.getLogger("usdlightvol")
+    saved = log.level, list(log.handlers)
     try:
         return _main(argv, json_mode)
     finally:
+        log.setLevel(saved[0])                       # main() called from Python leaves logging as it was
+        log.handlers[:] = saved[1]
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
 
@@ -449,8 +414,7 @@ def _main(argv: list[str], json_mode: bool) -> int:
         return EXIT_USAGE
     except _Terminated:
         return _fail(json_mode, EXIT_SIGTERM, "terminated (SIGTERM)", "")
-    logging.basicConfig(level=logging.ERROR if getattr(args, "quiet", False) else logging.WARNING,
-                        format="usdlightvol: warning: %(message)s", stream=sys.stderr)
+    _log_warnings(quiet=getattr(args, "quiet", False))
     try:
         if args.command == "bake":
             return _cmd_bake(args)

@@ -76,6 +76,16 @@ def _attributes(layer_path: str) -> dict[str, str]:
     return out
 
 
+def platform() -> dict[str, str]:
+    """The libraries whose arithmetic the bytes depend on: bit-identity is promised only between
+    bakes on the same versions (elsewhere, agreement within the estimated error)."""
+    import embreex
+    import numba
+    import OpenImageIO as oiio
+    return {"numpy": np.__version__, "numba": numba.__version__, "embreex": getattr(embreex, "__version__", "?"),
+            "oiio": str(getattr(oiio, "VERSION_STRING", getattr(oiio, "__version__", "?")))}
+
+
 def fingerprint(name: str, **overrides) -> dict:
     """Bake samples/NAME into a temporary folder and fingerprint what was written."""
     import usdlightvol
@@ -93,14 +103,28 @@ def main(argv: list[str]) -> int:
     verb = argv[0] if argv else "check"
     now = {k: fingerprint(n, **o) for k, (n, o) in CASES.items()}
     if verb == "record":
-        GOLDEN.write_text(json.dumps(now, indent=1, sort_keys=True) + "\n")
+        GOLDEN.write_text(json.dumps({"platform": platform(), **now}, indent=1, sort_keys=True) + "\n")
         print(f"recorded {GOLDEN}")
         return 0
     was = json.loads(GOLDEN.read_text())
-    bad = [n for n in CASES if now[n] != was[n]]
-    for n in CASES:
-        print(f"{n}: {'identical' if n not in bad else 'DIFFERENT'}")
+    bad = 0
+    for key in CASES:
+        diff = compare(was[key], now[key])
+        bad += bool(diff["different"])
+        print(f"{key}: {'identical' if not diff['different'] else 'DIFFERENT ' + ', '.join(diff['different'])}"
+              + (f" (new attributes: {', '.join(diff['new'])})" if diff["new"] else ""))
     return 1 if bad else 0
+
+
+def compare(was: dict, now: dict) -> dict[str, list[str]]:
+    """What differs between two fingerprints of one case: the VDB grids, the atlas and every
+    recorded attribute ('different'); attributes authored now that were not recorded ('new')."""
+    different = [f"{f}:{g}" for f in was["vdb"] for g in was["vdb"][f] if now["vdb"].get(f, {}).get(g) != was["vdb"][f][g]]
+    if now["atlas"] != was["atlas"]:
+        different.append("atlas")
+    different += [a for a in was["attributes"] if now["attributes"].get(a) != was["attributes"][a]]
+    new = sorted(set(now["attributes"]) - set(was["attributes"]))
+    return {"different": different, "new": new}
 
 
 if __name__ == "__main__":

@@ -21,6 +21,7 @@ The one light interface (pbrt-v4's Light, vectorised over points):
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -30,10 +31,10 @@ from usdlightvol.numeric import kernels
 from usdlightvol.numeric import sampling
 from usdlightvol.lights.dome import DomeMap, resolve_format
 from usdlightvol.errors import BakeError
+from usdlightvol.options import SPHERICAL_RECT_MIN_SOLID_ANGLE
 from usdlightvol.usd.volumes import gf_to_numpy
 
 
-SPHERICAL_RECT_MIN_SOLID_ANGLE = 0.02   # sr; below this, area sampling is as good and cheaper
 
 
 @dataclass
@@ -192,6 +193,9 @@ class AreaLight(Light):
     ey: np.ndarray = field(default_factory=lambda: np.array([0, 1.0, 0]))
     ez: np.ndarray = field(default_factory=lambda: np.array([0, 0, 1.0]))
     shape: str = "rect"                     # rect | disk | cylinder
+    # sr: receivers that see a rect under at least this solid angle sample it as a spherical
+    # rectangle, the rest by area (the bake's option spherical_rect_min_solid_angle)
+    min_solid_angle: float = SPHERICAL_RECT_MIN_SOLID_ANGLE
     kind = "area"
 
     @property
@@ -231,7 +235,7 @@ class AreaLight(Light):
     def sample(self, p, u):
         if self.shape == "rect" and kernels.active():
             wi, dist, fac, pdf = kernels.rect_sample(np.ascontiguousarray(p, np.float64), np.ascontiguousarray(u),
-                                                     self.centre, self.ex, self.ey, SPHERICAL_RECT_MIN_SOLID_ANGLE)
+                                                     self.centre, self.ex, self.ey, self.min_solid_angle)
             value = fac[:, None] * self.radiance if self.shaping is None else self._shape(-wi) * fac[:, None]
             return LightSample(wi, dist, value, pdf)
         s = self._sample_rect(p, u) if self.shape == "rect" else self._sample_area(p, u)
@@ -294,7 +298,7 @@ class AreaLight(Light):
     def pdf(self, p, wi):
         if self.shape == "rect" and kernels.active():
             return kernels.rect_pdf(np.ascontiguousarray(p, np.float64), np.ascontiguousarray(wi, np.float64),
-                                    self.centre, self.ex, self.ey, SPHERICAL_RECT_MIN_SOLID_ANGLE)
+                                    self.centre, self.ex, self.ey, self.min_solid_angle)
         if self.shape == "cylinder":
             t, n = self._hit_cylinder(p, wi)
         else:
@@ -321,7 +325,7 @@ class AreaLight(Light):
         x, y, z, lx, ly = self._rect_frame()
         dc = self.centre[None, :] - p
         dc2 = np.einsum("ij,ij->i", dc, dc)
-        return (dc @ z) * lx * ly > SPHERICAL_RECT_MIN_SOLID_ANGLE * dc2 * np.sqrt(dc2)
+        return (dc @ z) * lx * ly > self.min_solid_angle * dc2 * np.sqrt(dc2)
 
     def _rect_solid(self, p):
         """(solid angle, bool: sampled uniformly in it) per receiver, as _sample_rect decides."""
@@ -712,3 +716,11 @@ def read_light(prim: Usd.Prim, xf: UsdGeom.XformCache, time, load_texture) -> Li
             to_dome = np.array([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]]) @ rot
         return DomeLight(path, L, None, link, texture=texture, to_dome=to_dome, layout=layout)
     return None
+
+
+def with_solid_angle_threshold(light: Light, min_solid_angle: float) -> Light:
+    """`light` itself, or for a rect light with another threshold, a copy that samples by solid
+    angle where a receiver sees it under at least min_solid_angle (sr)."""
+    if isinstance(light, AreaLight) and light.shape == "rect" and light.min_solid_angle != min_solid_angle:
+        return dataclasses.replace(light, min_solid_angle=float(min_solid_angle))
+    return light

@@ -23,7 +23,8 @@ import numpy as np
 from pxr import Sdf, Usd, UsdGeom
 
 from usdlightvol.store import atlas as atlas_io
-from usdlightvol.pipeline import engines as distributed
+from usdlightvol.pipeline import engines
+from usdlightvol.pipeline.assembly import Assembly, Recipe
 from usdlightvol.views import guides
 from usdlightvol.store import pack
 from usdlightvol.runtime import pointlights
@@ -32,23 +33,20 @@ from usdlightvol.usd import schema
 from usdlightvol.store import vdb
 from usdlightvol.transport import validity
 from usdlightvol.pipeline import workunits
-from usdlightvol.transport import radiance_cache
-from usdlightvol.transport import integrator as integrate
 from usdlightvol.store import shadowatlas
 from usdlightvol.pipeline import shadowmask
 from usdlightvol.store import slots
 from usdlightvol.errors import BakeCancelled, BakeError
 from usdlightvol.usd.inputs import check_stage as check_inputs, volume_settings
-from usdlightvol.transport.integrator import ProbeIntegrator
+from usdlightvol.transport.integrator import replicate_split
 from usdlightvol.scene.scene import read_scene
 from usdlightvol.usd.stage import open_stage
-from usdlightvol.transport.trace import Tracer
 from usdlightvol.usd.volumes import slug
 from usdlightvol.usd.writeback import AtomicFiles, author_volume, check_replaceable, output_lock, relative_asset, volume_values
 
 from usdlightvol.options import (DEFAULT_MAX_SAMPLES, DEFAULT_ROUND_SAMPLES, DEFAULT_SAMPLES,  # noqa: F401
                                  DEFAULT_TARGET_ERROR, MAX_SAMPLES_PER_ROUND, MAX_THREADS, USD_LAYER_SUFFIXES,
-                                 BakeOptions, check_options, doc_field as _field, documented as _documented,
+                                 BakeOptions, check_options, doc_field as _field, record_text, documented as _documented,
                                  merge_options as _merge_options)
 
 log = logging.getLogger("usdlightvol")
@@ -106,6 +104,9 @@ class BakeResult:
                                                          "subdivision).")
     cache: object = _field(None, "The radiance cache's cache.CacheStats (cells, rays, seconds, bake lookups "
                                  "found / missed), None when the bake used none.")
+    options: dict = _field(factory=dict, doc="The options that change the numbers, as the bake used them "
+                                             "(options.NUMBERS: samples rounded, the cache off with max_depth, "
+                                             "the technique switches), as in the inputs hash.")
 
     @property
     def voxels(self) -> int:
@@ -294,15 +295,15 @@ def _bake_locked(st: Usd.Stage, in_path: str, dest: _Destination, opts: BakeOpti
     if not scene.lights and not np.any(scene.emission > 0) and not packed:
         _warn(scene.warnings, f"{name}: no lights and no emissive geometry: all volumes bake to zero")
 
-    # sampling: by default adaptive to DEFAULT_TARGET_ERROR in rounds; --samples N is a fixed count
+    # sampling: by default adaptive to DEFAULT_TARGET_ERROR in rounds; --samples N is a fixed count.
+    # The one assembly (scene -> tracer -> integrator -> cache) builds nothing until it is used.
     auto = opts.samples is None
-    target_error = DEFAULT_TARGET_ERROR if auto and opts.target_error is None else opts.target_error
-    adaptive = target_error is not None or opts.time_budget is not None
-    tracer = Tracer(scene.vertices, scene.triangles, scene.surface)
-    integ = ProbeIntegrator(scene, tracer, DEFAULT_ROUND_SAMPLES if auto else opts.samples, opts.seed,
-                            opts.threads if adaptive else 1, opts.max_depth, opts.qmc)
+    recipe = Recipe.from_options(opts)
+    asm = Assembly(scene, recipe, opts.threads)
+    samples = recipe.samples_used
+    adaptive = recipe.adaptive
     # incremental: volumes whose inputs hash is unchanged keep their earlier results
-    hashes = rebake.volume_hashes(scene, opts, integ.samples)
+    hashes = rebake.volume_hashes(scene, recipe.numbers(opts), rebake.anchor_of(st, in_path))
     reasons: dict[str, str] = {}
     earlier = rebake.earlier_stage(st, dest.mode, dest.layer)      # -o: the earlier output layer
     kept_from: dict[str, Usd.Stage] = {}
@@ -321,20 +322,22 @@ def _bake_locked(st: Usd.Stage, in_path: str, dest: _Destination, opts: BakeOpti
         if v.bake:
             check_replaceable(dest.data_dir / f"{dest.stem}.{planned[v.path]}.vdb")
 
-    if not auto and integ.samples != opts.samples:
-        _warn(scene.warnings, f"samples {opts.samples} rounded up to {integ.samples} (a multiple of the "
-                              f"{integ.replicates} independent replicates the error estimate needs)")
+    if not auto and samples != opts.samples:
+        _warn(scene.warnings, f"samples {opts.samples} rounded up to {samples} (a multiple of the "
+                              f"{replicate_split(samples)[0]} independent replicates the error estimate needs)")
     deadline = None if opts.time_budget is None else _time.perf_counter() + opts.time_budget
-    target = target_error if target_error is not None else (0.0 if adaptive else None)
-    max_samples = opts.max_samples or ((DEFAULT_MAX_SAMPLES if auto else 64 * integ.samples) if adaptive else None)
+    target = recipe.target_error
+    target_error = target or None                   # the error asked for (none with a time budget alone)
+    max_samples = opts.max_samples or ((DEFAULT_MAX_SAMPLES if auto else 64 * samples) if adaptive else None)
     todo = [v for v in scene.volumes if v.bake]
     total = max(1, sum(v.voxel_count for v in todo))
     done = [0]
-    if todo and use_cache(opts) and opts.scheduler is None:    # a cluster's workers build their own
+    if todo and recipe.cache and opts.scheduler is None:    # a cluster's workers build their own
         report(0.0, "building the radiance cache")
-        integ.cache = radiance_cache.for_scene(integ, scene, opts.seed, opts.threads, _cache_target(opts, target_error))
-    traced, trace_seconds = _trace_units(st, in_path, dest.mode in ("live", "flatten"), scene, integ, opts, todo, adaptive, done,
-                          total, report, cancel, dict(target_error=target, deadline=deadline, max_samples=max_samples))
+        _ = asm.integrator
+    traced, trace_seconds = _trace_units(st, in_path, dest.mode in ("live", "flatten"), asm, opts, todo, done,
+                                         total, report, cancel,
+                                         dict(target_error=target, deadline=deadline, max_samples=max_samples))
 
     stats: list[VolumeStats] = []
     baked: list[tuple] = []
@@ -350,8 +353,8 @@ def _bake_locked(st: Usd.Stage, in_path: str, dest: _Destination, opts: BakeOpti
             vol.resolution = res
             baked.append((vol, L0, L1, np.ones(len(L0)), 0, 0.0, 0, False, None))
             continue
-        asm = traced[vol.path]
-        res, dt = asm.res, asm.seconds
+        got = traced[vol.path]
+        res, dt = got.res, got.seconds
         valid = ~validity.invalid_mask(res.backface)
         L0 = res.L0
         L1 = res.L1
@@ -364,7 +367,7 @@ def _bake_locked(st: Usd.Stage, in_path: str, dest: _Destination, opts: BakeOpti
             miss = _missed(res, valid, target_error)
             if miss:
                 missed.append(f"{vol.path} ({miss})")
-        baked.append((vol, L0, L1, valid.astype(np.float64), asm.rays, dt, int((~valid).sum()), True, res))
+        baked.append((vol, L0, L1, valid.astype(np.float64), got.rays, dt, int((~valid).sum()), True, res))
     if missed:
         _warn(scene.warnings, f"target error {target_error:g} not reached in {', '.join(missed)}; raise "
                               "max_samples (--max-samples) or time_budget (--time-budget)")
@@ -372,7 +375,7 @@ def _bake_locked(st: Usd.Stage, in_path: str, dest: _Destination, opts: BakeOpti
         off = ", ".join(v.path for v in scene.volumes)
         raise BakeError(f"{name}: nothing to bake: every volume has lightVolume:bake = false and none has "
                         f"earlier results ({off}); set lightVolume:bake = true on one")
-    masks = shadowmask.bake_masks(st, [v for v, *_ in baked], packed, tracer, scene.origin,
+    masks = shadowmask.bake_masks(st, [v for v, *_ in baked], packed, lambda: asm.tracer, scene.origin,
                                   samples=opts.shadow_samples, seed=opts.seed, threads=opts.threads, time=timecode,
                                   progress=lambda status: report(0.999, status))
     report(0.999, "writing files")
@@ -402,7 +405,7 @@ def _bake_locked(st: Usd.Stage, in_path: str, dest: _Destination, opts: BakeOpti
         snapshot.TransferContent(target)
     try:
         _store(st, scene, baked, atlas, atlas_path, dest, in_path, opts, stats, packed, names, report, shadows,
-               hashes, kept_from)
+               hashes, kept_from, recipe.numbers(opts))
     except BaseException:
         if dest.mode == "in-place":
             st.GetRootLayer().Reload(force=True)      # drop what was authored in memory
@@ -415,40 +418,29 @@ def _bake_locked(st: Usd.Stage, in_path: str, dest: _Destination, opts: BakeOpti
     layer_name = str(dest.layer) if dest.layer is not None else target.identifier
     return BakeResult(layer_name, str(atlas_path), stats, sum(a.rays for a in traced.values()), _time.perf_counter() - t_start,
                       trace_seconds, len(scene.lights), len(scene.triangles), scene.warnings,
-                      [p.path for p in packed], integ.samples, atlas.fill_ratio,
-                      list(scene.approximations), cache=integ.cache.stats if integ.cache is not None else None)
+                      [p.path for p in packed], samples, atlas.fill_ratio,
+                      list(scene.approximations), cache=asm.built_cache.stats if asm.built_cache is not None else None,
+                      options=recipe.numbers(opts))
 
 
-def use_cache(opts: BakeOptions) -> bool:
-    """The bake builds and uses the radiance cache (option, module switch, unbounded depth)."""
-    return bool(opts.cache) and integrate.CACHE and opts.max_depth is None
-
-
-def _trace_units(st, in_path, live: bool, scene, integ, opts: BakeOptions, todo, adaptive: bool, done, total,
-                 report, cancel, adaptive_args: dict) -> tuple[dict, float]:
+def _trace_units(st, in_path, live: bool, asm: Assembly, opts: BakeOptions, todo, done, total, report, cancel,
+                 adaptive_args: dict) -> tuple[dict, float]:
     """Trace the volumes to bake as work units (workunits.py) on the chosen engine
-    (distributed.py): (path -> VolumeAssembly, wall seconds of the tracing, engine start-up
-    such as a LocalCluster's not counted)."""
+    (engines.py): (path -> VolumeResults, wall seconds of the tracing, engine start-up such
+    as a LocalCluster's not counted)."""
     if not todo:
         return {}, 0.0
+    scene, recipe = asm.scene, asm.recipe
+    samples = recipe.samples_used
     if opts.scheduler is None:
-        workers = opts.threads or os.cpu_count() or 1
-        if workunits.use_processes(workers, todo, integ.samples, adaptive):     # both cores, no shared lock
-            engine = workunits.ProcessEngine(integ, scene.origin, workers)
-        else:
-            engine = distributed.LocalEngine(integ, scene, workers)
-            if workunits.use_round_pool(workers, todo, integ.samples, adaptive):   # one adaptive volume
-                integ.pool = workunits.RoundPool(integ, workers)
+        engine = engines.local_engine(asm, opts.threads or os.cpu_count() or 1, todo)
         where = ""
     else:
-        key, payload = distributed.stage_source(st, in_path, live, opts.strict)
-        settings = distributed.SceneSettings(opts.samples, opts.seed, opts.max_depth, opts.qmc, opts.time,
-                                             opts.strict, opts.subdiv_level, use_cache(opts),
-                                             _cache_target(opts, adaptive_args.get("target_error")))
-        engine = distributed.DaskEngine(opts.scheduler, key, payload, settings, distributed.scene_check_digest(scene))
+        key, payload = engines.stage_source(st, in_path, live, opts.strict)
+        engine = engines.DaskEngine(opts.scheduler, key, payload, recipe, engines.scene_check_digest(scene))
         where = " on the cluster"
-    units = workunits.plan_units(todo, integ.samples, adaptive,
-                                 engine.unit_paths(sum(v.voxel_count for v in todo) * integ.samples))
+    units = workunits.plan_units(todo, samples, recipe.adaptive,
+                                 engine.unit_paths(sum(v.voxel_count for v in todo) * samples))
     ends = np.cumsum([v.voxel_count for v in todo])
 
     def status() -> str:          # the volume the voxels done so far have reached (stage order)
@@ -459,19 +451,12 @@ def _trace_units(st, in_path, live: bool, scene, integ, opts: BakeOptions, todo,
     try:
         traced = _traced(lambda tick: engine.trace(units, {v.path: v for v in todo}, tick, **adaptive_args),
                          lambda: report(min(done[0] / total, 0.999), status()), done, cancel)
+        if engine.restarts:
+            _warn(scene.warnings, f"{engine.restarts} worker(s) lost during the bake; their work units ran again "
+                                  "elsewhere (results do not depend on where a unit runs)")
         return traced, _time.perf_counter() - t0
     finally:
         engine.close()
-        if integ.pool is not None:
-            integ.pool.close()
-            integ.pool = None
-
-
-def _cache_target(opts: BakeOptions, target_error: float | None) -> float | None:
-    """The target error the radiance cache's gathers are made for (cache.gather_scale): the
-    bake's, unless a time budget bounds the bake (then the cache is not made finer for it: its
-    build is not within the budget)."""
-    return None if opts.time_budget is not None else (target_error or None)
 
 
 def _warn(warnings: list[str], msg: str) -> None:
@@ -542,7 +527,7 @@ def _asset_path(path: Path, anchor: Path | None) -> str:
 
 
 def _store(st, scene, baked, atlas, atlas_path, dest: _Destination, in_path, opts, stats, packed, names, report,
-           shadows=({}, {}), hashes=None, kept_from=None):
+           shadows=({}, {}), hashes=None, kept_from=None, numbers=None):
     """Write the atlas, the VDBs and the layer through temporary files; rename at the end."""
     with AtomicFiles() as files:
         atlas_io.write(files.reserve(atlas_path), atlas)
@@ -583,6 +568,8 @@ def _store(st, scene, baked, atlas, atlas_path, dest: _Destination, in_path, opt
                                        uvw=entry, samples=int(round(samples)), rays=rays, seconds=secs,
                                        invalid=invalid, mean_l0=L0.mean(axis=0), error=error)
                 values[schema.ATLAS_DERING] = (Sdf.ValueTypeNames.Token, dering)
+                if fresh:
+                    values[schema.STAT_OPTIONS] = (Sdf.ValueTypeNames.String, record_text(numbers))
                 if hashes and vol.path in hashes:
                     values[rebake.INPUTS_HASH] = (Sdf.ValueTypeNames.String, hashes[vol.path].text())
                 if not fresh:

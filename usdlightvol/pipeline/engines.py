@@ -1,49 +1,72 @@
-"""Running a bake's work units: in this process, or on a Dask distributed cluster.
+"""Engines: where a bake's work units run.  One protocol (`Engine`): work units in, per-volume
+results out.
 
-    LocalEngine(integ, scene, threads)          units in order, each unit's blocks on threads
-    DaskEngine("tcp://host:8786", source, ...)  units sent to a running dask.distributed
+    LocalEngine(integ, origin, threads, pool)   this process: units in order, each unit's blocks
+                                                on threads (an adaptive volume's rounds on a RoundPool)
+    ProcessEngine(integ, origin, workers)       processes forked from this one (copy-on-write scene)
+    DaskEngine("tcp://host:8786", ...)          a running dask.distributed cluster
     DaskEngine("local:N", ...)                  a LocalCluster of N worker processes (1 thread each)
+    local_engine(assembly, workers, volumes)    the local engine a bake of these volumes uses
 
-Both return, per volume, a workunits.VolumeAssembly filled as units finish (results only:
-the client never holds more than the result arrays plus the units in flight).  A Dask worker
-loads the scene once per (stage source, scene settings) and keeps it (a per-process cache):
-the source is the stage's file path when the bake reads a saved file (shared storage: the
-worker checks the file's modification time), or the flattened stage as text, shipped once per
-worker (client.scatter(broadcast=True)) for a live or unsaved stage.  Every unit result carries
-the worker's scene hash (rebake.geometry_digest + lights); a worker whose scene differs from the
+Every engine returns, per volume, a workunits.VolumeResults filled as units finish (results
+only: the client never holds more than the result arrays plus the units in flight).  Local
+engines trace with the bake's own Assembly (pipeline/assembly.py); a Dask worker builds one from
+the bake's Recipe, once per (stage source, recipe), and keeps it (a per-process cache).  The
+source is the stage's file path when the bake reads a saved file (shared storage: the worker
+checks the file's modification time), or the flattened stage as text, shipped once per worker
+(client.scatter(broadcast=True)) for a live or unsaved stage.  Every unit result carries the
+worker's scene hash (rebake.geometry_digest + lights); a worker whose scene differs from the
 client's is a BakeError.  Units on one worker run one at a time, their blocks on the worker's
 threads, so ray counts per unit are exact.  Dask is optional: pip install usdlightvol[farm].
 """
 from __future__ import annotations
 
 import hashlib
+import logging
+import multiprocessing
 import os
+import signal
+import sys
 import threading
 import time
-from dataclasses import dataclass
-from typing import Callable
+import warnings
+from typing import Callable, Protocol
 
 import numpy as np
 
 from usdlightvol.errors import BakeError
-from usdlightvol.pipeline.workunits import UNIT_PATHS, UnitResult, VolumeAssembly, WorkUnit, run_unit
+from usdlightvol.pipeline.assembly import Assembly, Recipe
+from usdlightvol.pipeline.workunits import UNIT_PATHS, UnitResult, VolumeResults, WorkUnit, run_unit
+from usdlightvol.transport import integrator as integrate
+from usdlightvol.transport.integrator import ProbeIntegrator
+from usdlightvol.usd.volumes import LightVolume
+
+Tick = Callable[[int], None]
+
+
+class Engine(Protocol):
+    """Runs work units: `trace` fills one VolumeResults per volume from the units' results,
+    calling tick(n) as voxel passes finish (tick may raise to stop: the engine then stops its
+    work); `restarts` counts units run again after a worker was lost."""
+
+    restarts: int
+
+    def unit_paths(self, total_paths: int) -> int:
+        """Paths per work unit for a bake of total_paths paths (results never depend on it)."""
+        ...
+
+    def trace(self, units: list[WorkUnit], volumes: dict[str, LightVolume], tick: Tick,
+              **adaptive: object) -> dict[str, VolumeResults]:
+        """Run the units; per volume path, its results."""
+        ...
+
+    def close(self) -> None:
+        """Release processes, pools or cluster connections."""
+        ...
+
 
 _CACHE_SIZE = 2                          # scenes kept per worker process
 UNITS_PER_THREAD = 4                     # a Dask bake is cut into at least this many units per worker thread
-
-
-@dataclass(frozen=True)
-class SceneSettings:
-    """What a worker needs besides the stage to rebuild the client's integrator."""
-    samples: int
-    seed: int
-    max_depth: int | None
-    qmc: bool
-    time: float | None
-    strict: bool
-    subdiv_level: int | None
-    cache: bool = False        # build the radiance cache (cache.for_scene) on the worker
-    cache_target: float | None = None   # the bake's target error (its cache's gathers: cache.gather_scale)
 
 
 def scene_check_digest(scene) -> str:
@@ -56,17 +79,19 @@ def scene_check_digest(scene) -> str:
 
 
 class LocalEngine:
-    """Work units in this process: one unit after another, each unit's blocks on `threads`."""
+    """Work units in this process: one unit after another, each unit's blocks on `threads`;
+    with a RoundPool, an adaptive volume's rounds run their chunks on its processes."""
 
-    def __init__(self, integ, scene, threads: int):
-        self.integ, self.scene, self.threads = integ, scene, max(1, int(threads))
+    def __init__(self, integ: ProbeIntegrator, origin: np.ndarray, threads: int, pool: RoundPool | None = None):
+        self.integ, self.origin, self.threads, self.pool = integ, origin, max(1, int(threads)), pool
+        self.restarts = 0
 
-    def trace(self, units: list[WorkUnit], volumes: dict, tick: Callable[[int], None], **adaptive
-              ) -> dict[str, VolumeAssembly]:
-        out = {p: VolumeAssembly(v) for p, v in volumes.items()}
+    def trace(self, units: list[WorkUnit], volumes: dict[str, LightVolume], tick: Tick, **adaptive: object
+              ) -> dict[str, VolumeResults]:
+        out = {p: VolumeResults(v) for p, v in volumes.items()}
         for u in units:
-            out[u.volume].add(run_unit(self.integ, volumes[u.volume], self.scene.origin, u, self.threads, tick,
-                                       **adaptive))
+            out[u.volume].add(run_unit(self.integ, volumes[u.volume], self.origin, u, self.threads, tick,
+                                       pool=self.pool, **adaptive))
         return out
 
     def unit_paths(self, total_paths: int) -> int:
@@ -74,7 +99,19 @@ class LocalEngine:
         return UNIT_PATHS
 
     def close(self) -> None:
-        pass
+        if self.pool is not None:
+            self.pool.close()
+
+
+def local_engine(asm: Assembly, workers: int, volumes: list[LightVolume]) -> Engine:
+    """The engine of a bake in this process: forked processes for enough work over several
+    volumes (or units), threads otherwise (an adaptive single volume's rounds on a RoundPool)."""
+    samples, adaptive = asm.recipe.samples_used, asm.recipe.adaptive
+    integ, origin = asm.integrator, asm.scene.origin
+    if use_processes(workers, volumes, samples, adaptive):      # both cores, no shared interpreter lock
+        return ProcessEngine(integ, origin, workers)
+    pool = RoundPool(integ, workers) if use_round_pool(workers, volumes, samples, adaptive) else None
+    return LocalEngine(integ, origin, workers, pool)
 
 
 # -- worker side ----------------------------------------------------------------------------------
@@ -83,7 +120,7 @@ _worker_lock = threading.Lock()
 
 
 class _WorkerScene:
-    def __init__(self, scene, integ, digest):
+    def __init__(self, scene, integ: ProbeIntegrator, digest: str):
         self.scene, self.integ, self.digest = scene, integ, digest
         self.volumes = {v.path: v for v in scene.volumes}
         self.lock = threading.Lock()
@@ -110,28 +147,22 @@ def _open_source(source: tuple):
     return Usd.Stage.Open(layer)
 
 
-def worker_scene(source_key: tuple, source: tuple, settings: SceneSettings) -> _WorkerScene:
-    """The scene of this worker process for (source, settings), loaded once and cached."""
-    key = (source_key, settings)
+def worker_scene(source_key: tuple, source: tuple, recipe: Recipe) -> _WorkerScene:
+    """The scene and integrator of this worker process for (source, recipe), built once by the
+    one assembly (as the client's) and cached."""
+    key = (source_key, recipe)
     with _worker_lock:
         hit = _worker_cache.get(key)
         if hit is not None:
             return hit
         from pxr import Usd
         from usdlightvol.usd import schema
-        from usdlightvol.transport.integrator import ProbeIntegrator
         from usdlightvol.scene.scene import read_scene
-        from usdlightvol.transport.trace import Tracer
         schema.register()
         st = _open_source(source)
-        tc = Usd.TimeCode.Default() if settings.time is None else Usd.TimeCode(settings.time)
-        scene = read_scene(st, tc, strict=settings.strict, subdiv_level=settings.subdiv_level)
-        tracer = Tracer(scene.vertices, scene.triangles)
-        integ = ProbeIntegrator(scene, tracer, settings.samples, settings.seed, 1, settings.max_depth, settings.qmc)
-        if settings.cache:
-            from usdlightvol.transport.radiance_cache import for_scene
-            integ.cache = for_scene(integ, scene, settings.seed, 1, settings.cache_target)
-        ws = _WorkerScene(scene, integ, scene_check_digest(scene))
+        tc = Usd.TimeCode.Default() if recipe.time is None else Usd.TimeCode(recipe.time)
+        scene = read_scene(st, tc, strict=recipe.strict, subdiv_level=recipe.subdiv_level)
+        ws = _WorkerScene(scene, Assembly(scene, recipe, 1).integrator, scene_check_digest(scene))
         while len(_worker_cache) >= _CACHE_SIZE:
             _worker_cache.pop(next(iter(_worker_cache)))
         _worker_cache[key] = ws
@@ -147,11 +178,11 @@ def _worker_threads() -> int:
         return 1
 
 
-def run_on_worker(source_key: tuple, source, settings: SceneSettings, unit: WorkUnit, adaptive: dict) -> UnitResult:
+def run_on_worker(source_key: tuple, source, recipe: Recipe, unit: WorkUnit, adaptive: dict) -> UnitResult:
     """A Dask task: one unit on this worker's cached scene (source may be the shipped text)."""
     if isinstance(source, str):                   # the scattered text arrives resolved
         source = ("text", source_key[1], source)
-    ws = worker_scene(source_key, source, settings)
+    ws = worker_scene(source_key, source, recipe)
     remaining = adaptive.pop("remaining", None)
     if remaining is not None:
         adaptive["deadline"] = time.perf_counter() + remaining
@@ -188,7 +219,9 @@ def _connect(address: str):
                 raise ValueError
         except ValueError:
             raise BakeError(f"scheduler {address!r}: local:N needs a worker count N >= 1") from None
-        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None)
+        # its workers' own log lines stay quiet (errors only): a lost worker is reported by the bake
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+                               silence_logs=logging.ERROR)
         return Client(cluster), cluster
     try:
         return Client(address, timeout="20s"), None
@@ -199,14 +232,15 @@ def _connect(address: str):
 class DaskEngine:
     """Work units on a Dask cluster (an address, "local:N", or a distributed.Client)."""
 
-    def __init__(self, scheduler, source_key: tuple, payload, settings: SceneSettings, client_digest: str):
+    def __init__(self, scheduler, source_key: tuple, payload, recipe: Recipe, client_digest: str):
         self.cluster = None
+        self.restarts = 0
         if isinstance(scheduler, str):
             self.client, self.cluster = _connect(scheduler)
             self.own = True
         else:
             self.client, self.own = scheduler, False
-        self.source_key, self.settings, self.digest = source_key, settings, client_digest
+        self.source_key, self.recipe, self.digest = source_key, recipe, client_digest
         self.source = source_key if payload is None else self.client.scatter(payload, broadcast=True)
 
     def unit_paths(self, total_paths: int) -> int:
@@ -215,10 +249,15 @@ class DaskEngine:
         threads = sum(self.client.nthreads().values()) or 1
         return max(1, min(UNIT_PATHS, total_paths // (UNITS_PER_THREAD * threads)))
 
-    def trace(self, units: list[WorkUnit], volumes: dict, tick: Callable[[int], None], **adaptive
-              ) -> dict[str, VolumeAssembly]:
+    def _workers(self) -> set[str]:
+        return set(self.client.scheduler_info().get("workers", {}))
+
+    def trace(self, units: list[WorkUnit], volumes: dict[str, LightVolume], tick: Tick, **adaptive: object
+              ) -> dict[str, VolumeResults]:
         from distributed import as_completed
-        out = {p: VolumeAssembly(v) for p, v in volumes.items()}
+        out = {p: VolumeResults(v) for p, v in volumes.items()}
+        seen = self._workers()
+        lost: set[str] = set()
         deadline = adaptive.pop("deadline", None)
         threads = sum(self.client.nthreads().values()) or 1
         inflight = max(2, 2 * threads)
@@ -229,7 +268,7 @@ class DaskEngine:
             extra = dict(adaptive)
             if deadline is not None:
                 extra["remaining"] = deadline - time.perf_counter()
-            f = self.client.submit(run_on_worker, self.source_key, self.source, self.settings, u, extra,
+            f = self.client.submit(run_on_worker, self.source_key, self.source, self.recipe, u, extra,
                                    pure=False, key=f"usdlightvol-{u.volume}-{u.start}-{os.urandom(4).hex()}")
             futures.append(f)
             return f
@@ -244,6 +283,10 @@ class DaskEngine:
                     raise BakeError(f"{res.volume}: a worker read a different scene from the client's (is the stage "
                                     "and everything it references on shared storage, unchanged?)")
                 out[res.volume].add(res)
+                now = self._workers()                # a worker lost mid-bake: Dask runs its units again
+                lost |= seen - now
+                seen |= now
+                self.restarts = len(lost)
                 tick(res.stop - res.start)
                 if todo:
                     pending.add(submit(todo.pop(0)))
@@ -257,3 +300,182 @@ class DaskEngine:
             self.client.close()
             if self.cluster is not None:
                 self.cluster.close()
+
+
+# -- worker processes ------------------------------------------------------------------------
+# Python threads share one interpreter lock: between Embree calls (which release it) the
+# integrator's numpy code holds it, so threads alone do not fill two cores.  ProcessEngine runs
+# work units in processes forked after the scene, the Embree BVH and the integrator exist (the
+# children share them copy-on-write); each unit's results are the same whichever process runs
+# it (see the module notes), so the bake is bit-identical to one in a single thread.
+UNITS_PER_WORKER = 4          # units per process at least, so that the last ones balance
+MIN_PROCESS_PATHS = 1 << 18   # below this many paths a bake stays in this process (forking costs more)
+_FORKED: tuple | None = None  # (integrator, volumes, origin, adaptive arguments) seen by the children
+
+
+def can_fork() -> bool:
+    """True where worker processes are forked: Linux (macOS's system libraries are not safe to
+    use after fork(), Windows has none)."""
+    return sys.platform.startswith("linux") and "fork" in multiprocessing.get_all_start_methods()
+
+
+def use_round_pool(workers: int, volumes: list[LightVolume], samples: int, adaptive: bool) -> bool:
+    """Whether an adaptive local bake of one volume runs its rounds' chunks on a RoundPool."""
+    paths = sum(v.voxel_count for v in volumes) * max(1, int(samples))
+    return workers > 1 and can_fork() and paths >= MIN_PROCESS_PATHS and adaptive and len(volumes) == 1
+
+
+def use_processes(workers: int, volumes: list[LightVolume], samples: int, adaptive: bool) -> bool:
+    """Whether a local bake runs on ProcessEngine: several workers, room to fork, enough work,
+    and for adaptive bakes (one unit per volume) more than one volume."""
+    paths = sum(v.voxel_count for v in volumes) * max(1, int(samples))
+    return (workers > 1 and can_fork() and paths >= MIN_PROCESS_PATHS
+            and (not adaptive or len(volumes) > 1))
+
+
+def _prepare(integ: ProbeIntegrator) -> None:
+    """Make, once and before the fork, what the integrator would otherwise make lazily in every
+    child: the Embree BVH (committed on the first query) and the closed-prim test."""
+    if not integ.tracer.empty:
+        integ.tracer.closest(np.zeros((1, 3)), np.array([[0.0, 0.0, 1.0]]))
+        _ = integ.closed
+
+
+def _quiet_child() -> None:
+    """Signals in a worker: Ctrl-C is the parent's to handle, and SIGTERM (how the parent ends
+    its workers) ends it at once, not through a handler inherited from the parent (the CLI's)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
+def _child_start() -> None:
+    _quiet_child()
+
+
+def _lookups(integ: ProbeIntegrator) -> tuple[int, int]:
+    """The radiance cache's (found, missed) lookup counters so far ((0, 0) without a cache)."""
+    return tuple(integ.cache.stats.lookups) if integ.cache is not None else (0, 0)
+
+
+def _count_lookups(integ: ProbeIntegrator, before: tuple[int, int], after: tuple[int, int]) -> None:
+    """Add a child process's lookups (after - before) to this process's cache counters."""
+    if integ.cache is not None:
+        integ.cache.count(after[0] - before[0], after[1] - before[1])
+
+
+def _child_unit(unit: WorkUnit) -> tuple[UnitResult, tuple[int, int], tuple[int, int]]:
+    """One unit in a child: its result and the cache's lookup counters before and after."""
+    integ, volumes, origin, adaptive = _FORKED
+    before = _lookups(integ)
+    if unit.adaptive:
+        res = run_unit(integ, volumes[unit.volume], origin, unit, 1, None, **adaptive)
+    else:
+        res = run_unit(integ, volumes[unit.volume], origin, unit, 1)
+    return res, before, _lookups(integ)
+
+
+class ProcessEngine:
+    """Work units on `workers` processes forked from this one (engine interface of
+    distributed.LocalEngine: trace, unit_paths, close)."""
+
+    def __init__(self, integ: ProbeIntegrator, origin: np.ndarray, workers: int):
+        self.integ, self.origin, self.workers = integ, np.asarray(origin, np.float64), max(1, int(workers))
+        self.restarts = 0
+
+    def unit_paths(self, total_paths: int) -> int:
+        """Paths per unit: about UNITS_PER_WORKER units per process, at most UNIT_PATHS."""
+        per = total_paths // (UNITS_PER_WORKER * self.workers)
+        return int(min(UNIT_PATHS, max(integrate.PATHS_PER_CHUNK, per)))
+
+    def trace(self, units: list[WorkUnit], volumes: dict, tick: Callable[[int], None], **adaptive
+              ) -> dict[str, VolumeResults]:
+        """Run the units; tick(n) after each (it may raise to stop: the processes are ended)."""
+        global _FORKED
+        out = {p: VolumeResults(v) for p, v in volumes.items()}
+        tracer = self.integ.tracer
+        _prepare(self.integ)
+        _FORKED = (self.integ.with_threads(1), volumes, self.origin, adaptive)     # one process, one thread
+        try:
+            with warnings.catch_warnings():     # Python >= 3.12 warns of fork() beside threads: the children
+                warnings.simplefilter("ignore", DeprecationWarning)   # only trace (no locks of other threads)
+                pool = multiprocessing.get_context("fork").Pool(min(self.workers, len(units)), _child_start)
+            with pool:
+                pending = [(u, pool.apply_async(_child_unit, (u,))) for u in units]
+                while pending:
+                    tick(0)
+                    pending[0][1].wait(0.05)
+                    left = []
+                    for u, job in pending:
+                        if job.ready():
+                            res, before, after = job.get()
+                            out[u.volume].add(res)
+                            tracer.count(res.rays)
+                            _count_lookups(self.integ, before, after)
+                            tick(u.stop - u.start)
+                        else:
+                            left.append((u, job))
+                    pending = left
+        finally:
+            _FORKED = None
+        return out
+
+    def close(self) -> None:
+        pass
+
+
+_ROUND_INTEG: ProbeIntegrator | None = None     # the integrator RoundPool's children see
+
+
+def _round_start() -> None:
+    _quiet_child()
+
+
+def _round_chunk(pts, ids, receiver, volume_index, round_index, idx, deadline):
+    integ = _ROUND_INTEG
+    if deadline is not None and time.perf_counter() > deadline:
+        return None, 0, (0, 0), (0, 0)
+    rays0 = integ.tracer.rays
+    before = _lookups(integ)
+    means = integ.chunk_means(pts, ids, receiver, volume_index, round_index, idx)
+    return means, integ.tracer.rays - rays0, before, _lookups(integ)
+
+
+class RoundPool:
+    """The chunks of an adaptive bake's rounds (one volume: one work unit) on `workers`
+    processes forked from this one; set as ProbeIntegrator.pool.  Each chunk's numbers come
+    from its own keys, so the results are those of the integrator's threads, bit for bit."""
+
+    def __init__(self, integ: ProbeIntegrator, workers: int):
+        global _ROUND_INTEG
+        self.integ = integ
+        _prepare(integ)
+        _ROUND_INTEG = integ
+        try:
+            with warnings.catch_warnings():  # Python >= 3.12 warns of fork() beside threads (see ProcessEngine)
+                warnings.simplefilter("ignore", DeprecationWarning)
+                self._pool = multiprocessing.get_context("fork").Pool(max(1, int(workers)), _round_start)
+        finally:
+            _ROUND_INTEG = None
+
+    def chunks(self, points, chunks, receiver, volume_index, round_index, progress, deadline):
+        """Yield (ids, replicate means) per chunk (idx, ids) in order; progress(0) while waiting
+        and progress(len(ids)) after each (it may raise to stop)."""
+        jobs = [(ids, self._pool.apply_async(_round_chunk, (points[ids], ids, receiver, volume_index, round_index,
+                                                             idx, deadline))) for idx, ids in chunks]
+        for ids, job in jobs:
+            while not job.ready():
+                if progress:
+                    progress(0)
+                job.wait(0.05)
+            means, rays, before, after = job.get()
+            self.integ.tracer.count(rays)
+            _count_lookups(self.integ, before, after)
+            if means is None:
+                continue
+            yield ids, means
+            if progress:
+                progress(len(ids))
+
+    def close(self) -> None:
+        self._pool.terminate()
+        self._pool.join()

@@ -6,6 +6,8 @@ Each baked volume records `lightVolume:stats:inputsHash`, one string
 
 (blake2b-256 of the parts' digests; each part a 16-hex-digit digest) of:
 
+- file paths (textures) relative to the root layer's folder, so a copied shot folder hashes
+  the same;
 - geometry: every field of the scene as the bake read it (bake-frame vertices and origin,
   triangles, per-triangle albedo, emission and sidedness, prim paths, light-link paths, and any
   other field the reader adds), so a changed mesh, material, texture-derived albedo, visibility
@@ -17,8 +19,9 @@ Each baked volume records `lightVolume:stats:inputsHash`, one string
   directly or through a bounce, so changing it does not re-bake it;
 - volume: the prim path (its random-stream key), world matrix and resolution (pack-time
   inputs such as exposure or dering are re-applied to kept volumes, so they are left out);
-- settings: samples actually used, seed, max_depth, qmc, target_error, time_budget,
-  max_samples and the work-unit block size;
+- settings: every option that changes the numbers (options.NUMBERS: samples actually used,
+  seed, max_depth, qmc, target_error, time_budget, max_samples and the technique switches:
+  cache, mis, nee_alone, spherical_rect_min_solid_angle) and the work-unit block size;
 - baker: the package version, HASH_SCHEME and TRANSPORT (a bake by an older integrator is
   not kept).
 
@@ -29,6 +32,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import os
 from dataclasses import dataclass
 
 import numpy as np
@@ -46,9 +50,11 @@ PARTS = ("geometry", "lights", "volume", "settings", "baker")
 _SCENE_SKIP = {"lights", "volumes", "warnings", "approximations"}
 
 
-def _feed(h, obj, depth: int = 0) -> None:
+def _feed(h, obj, depth: int = 0, anchor: str | None = None) -> None:
     """Feed a canonical, type-tagged serialisation of obj (numbers, strings, arrays, containers,
-    dataclasses and plain objects by their attributes) into the hash h."""
+    dataclasses and plain objects by their attributes) into the hash h.  With an anchor (the
+    folder of the stage's root layer), a string that is an absolute path of a file inside it, or
+    of any existing file, is fed relative to it: a shot folder copied elsewhere hashes the same."""
     if depth > 12:
         h.update(b"<deep>")
         return
@@ -59,6 +65,8 @@ def _feed(h, obj, depth: int = 0) -> None:
     elif isinstance(obj, (float, np.floating)):
         h.update(b"f" + np.float64(obj).tobytes())
     elif isinstance(obj, str):
+        if anchor is not None and os.path.isabs(obj) and (obj.startswith(anchor) or os.path.exists(obj)):
+            obj = "@layer/" + os.path.relpath(obj, anchor)
         h.update(b"s" + str(len(obj)).encode() + b":" + obj.encode())
     elif isinstance(obj, bytes):
         h.update(b"b" + str(len(obj)).encode() + b":" + obj)
@@ -69,40 +77,48 @@ def _feed(h, obj, depth: int = 0) -> None:
     elif isinstance(obj, (list, tuple)):
         h.update(b"[" + str(len(obj)).encode() + b":")
         for x in obj:
-            _feed(h, x, depth + 1)
+            _feed(h, x, depth + 1, anchor)
         h.update(b"]")
     elif isinstance(obj, dict):
         h.update(b"{")
         for k in sorted(obj, key=str):
-            _feed(h, str(k), depth + 1)
-            _feed(h, obj[k], depth + 1)
+            _feed(h, str(k), depth + 1, anchor)
+            _feed(h, obj[k], depth + 1, anchor)
         h.update(b"}")
     elif isinstance(obj, (Sdf.AssetPath, Sdf.Path)):
-        _feed(h, str(obj), depth + 1)
+        _feed(h, str(obj), depth + 1, anchor)
     elif dataclasses.is_dataclass(obj):
         h.update(type(obj).__name__.encode())
         for f in dataclasses.fields(obj):
             if f.name != "link":
-                _feed(h, f.name, depth + 1)
-                _feed(h, getattr(obj, f.name), depth + 1)
+                _feed(h, f.name, depth + 1, anchor)
+                _feed(h, getattr(obj, f.name), depth + 1, anchor)
     elif hasattr(obj, "__dict__"):
         h.update(type(obj).__name__.encode())
-        _feed(h, {k: v for k, v in vars(obj).items() if not k.startswith("_") and not callable(v)}, depth + 1)
+        _feed(h, {k: v for k, v in vars(obj).items() if not k.startswith("_") and not callable(v)}, depth + 1, anchor)
     else:
         h.update(type(obj).__name__.encode())
 
 
-def digest(*objs) -> str:
-    """16 hex digits of the canonical hash of objs."""
+def digest(*objs, anchor: str | None = None) -> str:
+    """16 hex digits of the canonical hash of objs (file paths relative to `anchor`, a folder)."""
     h = hashlib.blake2b(digest_size=8)
     for o in objs:
-        _feed(h, o)
+        _feed(h, o, 0, anchor)
     return h.hexdigest()
 
 
-def geometry_digest(scene: Scene) -> str:
+def anchor_of(stage: Usd.Stage, in_path: str | None) -> str | None:
+    """The folder file paths in a stage's hashes are taken relative to: its root layer's (None
+    for a stage with no file on disk)."""
+    path = in_path or stage.GetRootLayer().realPath
+    return os.path.dirname(os.path.realpath(path)) + os.sep if path else None
+
+
+def geometry_digest(scene: Scene, anchor: str | None = None) -> str:
     """Digest of every scene field a bake traces against (all but lights, volumes, messages)."""
-    return digest({f.name: getattr(scene, f.name) for f in dataclasses.fields(scene) if f.name not in _SCENE_SKIP})
+    return digest({f.name: getattr(scene, f.name) for f in dataclasses.fields(scene) if f.name not in _SCENE_SKIP},
+                  anchor=anchor)
 
 
 def _geometry_paths(scene: Scene) -> list[str]:
@@ -117,20 +133,18 @@ def light_reaches(light, volume_path: str, geometry_paths: list[str]) -> bool:
     return light.illuminates(volume_path) or any(light.illuminates(p) for p in geometry_paths)
 
 
-def light_digest(light, volume_paths: list[str], geometry_paths: list[str]) -> str:
+def light_digest(light, volume_paths: list[str], geometry_paths: list[str], anchor: str | None = None) -> str:
     """Digest of a light as read: its fields and its link membership over the scene's prims."""
     link = None
     if getattr(light, "link", None) is not None:
         link = [bool(light.illuminates(p)) for p in list(volume_paths) + list(geometry_paths)]
-    return digest(light, link)
+    return digest(light, link, anchor=anchor)
 
 
-def settings_digest(opts, samples: int) -> str:
-    """Digest of the bake settings the traced values depend on."""
-    return digest({"samples": int(samples), "seed": opts.seed, "max_depth": opts.max_depth, "qmc": opts.qmc,
-                   "target_error": opts.target_error, "time_budget": opts.time_budget,
-                   "max_samples": opts.max_samples, "block": block_voxels(samples),
-                   "cache": bool(getattr(opts, "cache", False)) and opts.max_depth is None})
+def settings_digest(numbers: dict) -> str:
+    """Digest of the bake options the traced values depend on (options.NUMBERS, the samples as
+    used, technique switches included) and the work-unit block size."""
+    return digest(dict(numbers, block=block_voxels(int(numbers["samples"]))))
 
 
 def volume_digest(vol: LightVolume) -> str:
@@ -161,13 +175,14 @@ class InputsHash:
         return InputsHash(first, parts)
 
 
-def volume_hashes(scene: Scene, opts, samples: int) -> dict[str, InputsHash]:
-    """prim path -> InputsHash for every volume of the scene."""
-    geo = geometry_digest(scene)
+def volume_hashes(scene: Scene, numbers: dict, anchor: str | None = None) -> dict[str, InputsHash]:
+    """prim path -> InputsHash for every volume of the scene; numbers: the options that change
+    the numbers (Recipe.numbers); anchor: the folder file paths are hashed relative to."""
+    geo = geometry_digest(scene, anchor)
     paths = _geometry_paths(scene)
     vpaths = [v.path for v in scene.volumes]
-    lights = [(light, light_digest(light, vpaths, paths)) for light in scene.lights]
-    common = {"geometry": geo, "settings": settings_digest(opts, samples), "baker": baker_digest()}
+    lights = [(light, light_digest(light, vpaths, paths, anchor)) for light in scene.lights]
+    common = {"geometry": geo, "settings": settings_digest(numbers), "baker": baker_digest()}
     out = {}
     for vol in scene.volumes:
         reaching = [d for light, d in lights if light_reaches(light, vol.path, paths)]

@@ -35,6 +35,7 @@ import os
 import time as _time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
+from typing import Callable
 
 import numpy as np
 from pxr import Usd
@@ -190,11 +191,12 @@ def bake_volume(volume: LightVolume, scale: float, lights: list[PackedLight], tr
 
 
 
-def bake_masks(stage: Usd.Stage, volumes: list[LightVolume], lights: list[PackedLight], tracer: Tracer,
-               origin: np.ndarray, *, samples: int = DEFAULT_SAMPLES, seed: int = 0, threads: int | None = None,
+def bake_masks(stage: Usd.Stage, volumes: list[LightVolume], lights: list[PackedLight],
+               tracer: Callable[[], Tracer], origin: np.ndarray, *, samples: int = DEFAULT_SAMPLES, seed: int = 0, threads: int | None = None,
                time=Usd.TimeCode.Default(), progress=None) -> dict[str, VolumeMask]:
     """{volume path: VolumeMask} for the volumes that a slotted shadowed light reaches.
-    progress(status) is called before each volume (it may raise to stop the bake)."""
+    tracer() gives the scene's tracer (built on first use: a bake without shadowed lights
+    builds none); progress(status) is called before each volume (it may raise to stop the bake)."""
     slotted = [lt for lt in lights if lt.shadow_slot >= 0]
     out: dict[str, VolumeMask] = {}
     if not slotted:
@@ -203,7 +205,7 @@ def bake_masks(stage: Usd.Stage, volumes: list[LightVolume], lights: list[Packed
         if progress is not None:
             progress(f"shadow masks: {vol.path} ({vi + 1} of {len(volumes)})")
         scale = shadows_scale(stage.GetPrimAtPath(vol.path), time)
-        mask = bake_volume(vol, scale, slotted, tracer, origin, samples=samples, seed=seed, volume_index=vi,
+        mask = bake_volume(vol, scale, slotted, tracer(), origin, samples=samples, seed=seed, volume_index=vi,
                            threads=threads)
         if mask is not None:
             out[vol.path] = mask

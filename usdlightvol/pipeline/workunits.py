@@ -111,16 +111,17 @@ def plan_units(volumes: list[LightVolume], samples: int, adaptive: bool,
 
 def run_unit(integ: ProbeIntegrator, vol: LightVolume, origin: np.ndarray, unit: WorkUnit, threads: int = 1,
              progress: Callable[[int], None] | None = None, target_error: float | None = None,
-             deadline: float | None = None, max_samples: int | None = None) -> UnitResult:
+             deadline: float | None = None, max_samples: int | None = None, pool=None) -> UnitResult:
     """Integrate one work unit: its blocks (any order, `threads` at a time), or the whole
-    volume's adaptive loop.  `progress` is the integrator's tick (may raise to stop)."""
+    volume's adaptive loop (its rounds' chunks on `pool`, an engines.RoundPool, when given).
+    `progress` is the integrator's tick (may raise to stop)."""
     t0 = time.perf_counter()
     rays0 = integ.tracer.rays
     vkey = volume_key(vol.path)
     if unit.adaptive:
         pts = voxel_centres(vol, 0, vol.voxel_count, origin)
         res = integ.run(pts, vol.path, vkey, progress, target_error=target_error, deadline=deadline,
-                        max_samples=max_samples, resolution=tuple(vol.resolution))
+                        max_samples=max_samples, resolution=tuple(vol.resolution), pool=pool)
         return _unit_result(unit, res, integ.tracer.rays - rays0, time.perf_counter() - t0, res.baked)
     n = unit.stop - unit.start
     out = _empty(unit, n)
@@ -162,7 +163,7 @@ def _unit_result(unit: WorkUnit, res: ProbeResult, rays: int, seconds: float, ba
                       res.samples, baked, rays, seconds, res.rounds, res.target_error, res.over_target)
 
 
-class VolumeAssembly:
+class VolumeResults:
     """A volume's results filled in as its units arrive (any order): the only per-voxel memory
     a bake holds (RESULT_BYTES_PER_VOXEL per voxel)."""
 
@@ -192,182 +193,3 @@ class VolumeAssembly:
     @property
     def done(self) -> bool:
         return self.missing <= 0
-
-
-# -- worker processes ------------------------------------------------------------------------
-# Python threads share one interpreter lock: between Embree calls (which release it) the
-# integrator's numpy code holds it, so threads alone do not fill two cores.  ProcessEngine runs
-# work units in processes forked after the scene, the Embree BVH and the integrator exist (the
-# children share them copy-on-write); each unit's results are the same whichever process runs
-# it (see the module notes), so the bake is bit-identical to one in a single thread.
-UNITS_PER_WORKER = 4          # units per process at least, so that the last ones balance
-MIN_PROCESS_PATHS = 1 << 18   # below this many paths a bake stays in this process (forking costs more)
-_FORKED: tuple | None = None  # (integrator, volumes, origin, adaptive arguments) seen by the children
-
-
-def can_fork() -> bool:
-    """True where worker processes are forked: Linux (macOS's system libraries are not safe to
-    use after fork(), Windows has none)."""
-    return sys.platform.startswith("linux") and "fork" in multiprocessing.get_all_start_methods()
-
-
-def use_round_pool(workers: int, volumes: list[LightVolume], samples: int, adaptive: bool) -> bool:
-    """Whether an adaptive local bake of one volume runs its rounds' chunks on a RoundPool."""
-    paths = sum(v.voxel_count for v in volumes) * max(1, int(samples))
-    return workers > 1 and can_fork() and paths >= MIN_PROCESS_PATHS and adaptive and len(volumes) == 1
-
-
-def use_processes(workers: int, volumes: list[LightVolume], samples: int, adaptive: bool) -> bool:
-    """Whether a local bake runs on ProcessEngine: several workers, room to fork, enough work,
-    and for adaptive bakes (one unit per volume) more than one volume."""
-    paths = sum(v.voxel_count for v in volumes) * max(1, int(samples))
-    return (workers > 1 and can_fork() and paths >= MIN_PROCESS_PATHS
-            and (not adaptive or len(volumes) > 1))
-
-
-def _prepare(integ: ProbeIntegrator) -> None:
-    """Make, once and before the fork, what the integrator would otherwise make lazily in every
-    child: the Embree BVH (committed on the first query) and the closed-prim test."""
-    if not integ.tracer.empty:
-        integ.tracer.closest(np.zeros((1, 3)), np.array([[0.0, 0.0, 1.0]]))
-        _ = integ.closed
-
-
-def _quiet_child() -> None:
-    """Signals in a worker: Ctrl-C is the parent's to handle, and SIGTERM (how the parent ends
-    its workers) ends it at once, not through a handler inherited from the parent (the CLI's)."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_DFL)
-
-
-def _child_start() -> None:
-    _quiet_child()
-    _FORKED[0].threads = 1                            # one process, one thread
-
-
-def _lookups(integ: ProbeIntegrator) -> tuple[int, int]:
-    """The radiance cache's (found, missed) lookup counters so far ((0, 0) without a cache)."""
-    return tuple(integ.cache.stats.lookups) if integ.cache is not None else (0, 0)
-
-
-def _count_lookups(integ: ProbeIntegrator, before: tuple[int, int], after: tuple[int, int]) -> None:
-    """Add a child process's lookups (after - before) to this process's cache counters."""
-    if integ.cache is not None:
-        integ.cache.count(after[0] - before[0], after[1] - before[1])
-
-
-def _child_unit(unit: WorkUnit) -> tuple[UnitResult, tuple[int, int], tuple[int, int]]:
-    """One unit in a child: its result and the cache's lookup counters before and after."""
-    integ, volumes, origin, adaptive = _FORKED
-    before = _lookups(integ)
-    if unit.adaptive:
-        res = run_unit(integ, volumes[unit.volume], origin, unit, 1, None, **adaptive)
-    else:
-        res = run_unit(integ, volumes[unit.volume], origin, unit, 1)
-    return res, before, _lookups(integ)
-
-
-class ProcessEngine:
-    """Work units on `workers` processes forked from this one (engine interface of
-    distributed.LocalEngine: trace, unit_paths, close)."""
-
-    def __init__(self, integ: ProbeIntegrator, origin: np.ndarray, workers: int):
-        self.integ, self.origin, self.workers = integ, np.asarray(origin, np.float64), max(1, int(workers))
-
-    def unit_paths(self, total_paths: int) -> int:
-        """Paths per unit: about UNITS_PER_WORKER units per process, at most UNIT_PATHS."""
-        per = total_paths // (UNITS_PER_WORKER * self.workers)
-        return int(min(UNIT_PATHS, max(integrate.PATHS_PER_CHUNK, per)))
-
-    def trace(self, units: list[WorkUnit], volumes: dict, tick: Callable[[int], None], **adaptive
-              ) -> dict[str, "VolumeAssembly"]:
-        """Run the units; tick(n) after each (it may raise to stop: the processes are ended)."""
-        global _FORKED
-        out = {p: VolumeAssembly(v) for p, v in volumes.items()}
-        tracer = self.integ.tracer
-        _prepare(self.integ)
-        _FORKED = (self.integ, volumes, self.origin, adaptive)
-        try:
-            with warnings.catch_warnings():     # Python >= 3.12 warns of fork() beside threads: the children
-                warnings.simplefilter("ignore", DeprecationWarning)   # only trace (no locks of other threads)
-                pool = multiprocessing.get_context("fork").Pool(min(self.workers, len(units)), _child_start)
-            with pool:
-                pending = [(u, pool.apply_async(_child_unit, (u,))) for u in units]
-                while pending:
-                    tick(0)
-                    pending[0][1].wait(0.05)
-                    left = []
-                    for u, job in pending:
-                        if job.ready():
-                            res, before, after = job.get()
-                            out[u.volume].add(res)
-                            tracer._count(res.rays)
-                            _count_lookups(self.integ, before, after)
-                            tick(u.stop - u.start)
-                        else:
-                            left.append((u, job))
-                    pending = left
-        finally:
-            _FORKED = None
-        return out
-
-    def close(self) -> None:
-        pass
-
-
-_ROUND_INTEG: ProbeIntegrator | None = None     # the integrator RoundPool's children see
-
-
-def _round_start() -> None:
-    _quiet_child()
-
-
-def _round_chunk(pts, ids, receiver, volume_index, round_index, idx, deadline):
-    integ = _ROUND_INTEG
-    if deadline is not None and time.perf_counter() > deadline:
-        return None, 0, (0, 0), (0, 0)
-    rays0 = integ.tracer.rays
-    before = _lookups(integ)
-    means = integ.chunk_means(pts, ids, receiver, volume_index, round_index, idx)
-    return means, integ.tracer.rays - rays0, before, _lookups(integ)
-
-
-class RoundPool:
-    """The chunks of an adaptive bake's rounds (one volume: one work unit) on `workers`
-    processes forked from this one; set as ProbeIntegrator.pool.  Each chunk's numbers come
-    from its own keys, so the results are those of the integrator's threads, bit for bit."""
-
-    def __init__(self, integ: ProbeIntegrator, workers: int):
-        global _ROUND_INTEG
-        self.integ = integ
-        _prepare(integ)
-        _ROUND_INTEG = integ
-        try:
-            with warnings.catch_warnings():  # Python >= 3.12 warns of fork() beside threads (see ProcessEngine)
-                warnings.simplefilter("ignore", DeprecationWarning)
-                self._pool = multiprocessing.get_context("fork").Pool(max(1, int(workers)), _round_start)
-        finally:
-            _ROUND_INTEG = None
-
-    def chunks(self, points, chunks, receiver, volume_index, round_index, progress, deadline):
-        """Yield (ids, replicate means) per chunk (idx, ids) in order; progress(0) while waiting
-        and progress(len(ids)) after each (it may raise to stop)."""
-        jobs = [(ids, self._pool.apply_async(_round_chunk, (points[ids], ids, receiver, volume_index, round_index,
-                                                             idx, deadline))) for idx, ids in chunks]
-        for ids, job in jobs:
-            while not job.ready():
-                if progress:
-                    progress(0)
-                job.wait(0.05)
-            means, rays, before, after = job.get()
-            self.integ.tracer._count(rays)
-            _count_lookups(self.integ, before, after)
-            if means is None:
-                continue
-            yield ids, means
-            if progress:
-                progress(len(ids))
-
-    def close(self) -> None:
-        self._pool.terminate()
-        self._pool.join()

@@ -12,7 +12,7 @@ ray finds) keep light sampling alone; so do, at the probe, plain spheres and poi
 whose unoccluded light is known in closed form and serves as a control variate there (see
 _probe_direct: unshadowed, their direct light is exact).  Diffuse inter-reflection continues
 with cosine sampling and Russian roulette after the second bounce (unbiased, unbounded depth).
-With a radiance cache (cache.py; `self.cache`, switch CACHE) a probe's path ends at its first
+With a radiance cache (radiance_cache.py; `with_cache`) a probe's path ends at its first
 surface hit: light sampling there, the emitters its next direction finds (MIS as above), and the
 cached indirect irradiance times the hit's albedo; a hit outside the cache takes the whole path.
 Monte Carlo sums are float64.  Results are deterministic for a seed: every chunk of probes
@@ -21,6 +21,7 @@ the spread of independent replicates (see ProbeIntegrator).
 """
 from __future__ import annotations
 
+import copy
 import functools
 import os
 import time
@@ -40,6 +41,8 @@ from usdlightvol.lights.sampler import LightSampler, LightSet, surface_cell_size
 from usdlightvol.scene.scene import Scene
 from usdlightvol.numeric.sequence import ProbeSequence
 from usdlightvol.transport.trace import Tracer, offset_along
+from usdlightvol.options import SPHERICAL_RECT_MIN_SOLID_ANGLE
+from usdlightvol.lights.usdlux import with_solid_angle_threshold
 
 INV_4PI = 1.0 / (4.0 * np.pi)
 INV_2PI = 1.0 / (2.0 * np.pi)
@@ -61,16 +64,13 @@ MANY_LIGHTS = 16
 # The probe's control variate (see _probe_direct) takes its coefficient from this many shadow
 # rays per probe and chunk, apart from the estimate.
 PILOT_RAYS = 64
-# Multiple importance sampling on (the default).  False (the benchmark's "no MIS" rows): light
-# sampling alone for every light it can pick, rays that find such a light add nothing, rays that
-# find an emitter no light sample reaches (a constant dome) add all of it; also unbiased.
-MIS = True
-# Radiance cache for the indirect part (cache.py) on (the default when the baker builds one; the
-# benchmark's "no cache" rows set it False): a probe's ray that hits a surface takes direct light
-# there (light sampling, alone or with MIS: NEE_ALONE) plus the cache's indirect irradiance,
-# instead of the whole path.
-CACHE = True
-# After a voxel ray's hit finds a cache cell, its path ends there.  With NEE_ALONE the hit's
+# Technique switches are the bake's options (options.py: mis, cache, nee_alone), given to the
+# constructor.  mis=False (the benchmark's "no MIS" rows): light sampling alone for every light it
+# can pick, rays that find such a light add nothing, rays that find an emitter no light sample
+# reaches (a constant dome) add all of it; also unbiased.  With a radiance cache (with_cache) a
+# probe's ray that hits a surface takes direct light there (light sampling, alone or with MIS:
+# nee_alone) plus the cache's indirect irradiance, instead of the whole path.
+# After a voxel ray's hit finds a cache cell, its path ends there.  With nee_alone the hit's
 # direct light is light sampling alone (MIS weight 1; unbiased, since every emitter is then
 # light-sampled with a pdf > 0 wherever it can light the point) instead of light sampling plus
 # one more segment to find emitters (MIS between the two): one closest-hit ray fewer per path.
@@ -79,7 +79,6 @@ CACHE = True
 # 1/d^2 near the receiver costs far more than the ray (measured: 5-13x the standard error in a
 # furnace of emissive walls).  Measured at 256 samples: Cornell 16^3 the same error (1.62% /
 # 2.07%) in 19% less tracing; outdoor HDRI + sun 2.41% / 3.14% against 2.58% / 3.19% with MIS.
-NEE_ALONE = True
 NEE_ALONE_KINDS = (("point", None), ("sphere", None), ("distant", None), ("area", "rect"), ("dome", None))
 # Validity comes from a pre-pass of PREPASS_RAYS directions per probe (validity.py tells closed
 # prims' back faces from open cards'); probes clearly inside geometry are not baked (they are
@@ -89,6 +88,14 @@ PREPASS_RAYS = 128
 SKIP_INSIDE_FRACTION = 0.5
 _NO_NORMALS = np.zeros((0, 3))      # kernels.nee_weights: a probe (no receiver normal)
 _NO_NUMBERS = np.zeros(0)
+
+
+def replicate_split(samples: int) -> tuple[int, int, int]:
+    """(replicates, samples per replicate, samples actually taken) for a requested count: at most
+    ProbeIntegrator.REPLICATES independent replicates, the count rounded up to a multiple of them."""
+    replicates = min(ProbeIntegrator.REPLICATES, max(1, int(samples)))
+    per_replicate = max(1, int(np.ceil(int(samples) / replicates)))
+    return replicates, per_replicate, per_replicate * replicates
 
 
 @dataclass
@@ -138,25 +145,25 @@ class ProbeIntegrator:
     REPLICATES = 8
 
     def __init__(self, scene: Scene, tracer: Tracer, samples: int, seed: int = 0,
-                 threads: int | None = None, max_depth: int | None = None, qmc: bool = True):
+                 threads: int | None = None, max_depth: int | None = None, qmc: bool = True, *,
+                 mis: bool = True, nee_alone: bool = True,
+                 spherical_rect_min_solid_angle: float = SPHERICAL_RECT_MIN_SOLID_ANGLE):
         self.scene = scene
         self.tracer = tracer
-        self.replicates = min(self.REPLICATES, max(1, int(samples)))
-        self.per_replicate = max(1, int(np.ceil(int(samples) / self.replicates)))
-        self.samples = self.per_replicate * self.replicates
+        self.replicates, self.per_replicate, self.samples = replicate_split(samples)
         self.seed = int(seed)
         self.threads = threads or os.cpu_count() or 1
         self.max_depth = max_depth
         self.qmc = qmc
-        self.pool = None            # workunits.RoundPool: the adaptive rounds' chunks on processes
-        self.mis = MIS
+        self.mis = bool(mis)
         self.normals = scene.normals() if len(scene.triangles) else np.zeros((0, 3))
         self.sequence = ProbeSequence(self.replicates, self.per_replicate, QMC_DIMS, self.seed)
         self.eps = tracer.epsilon
         # every emitter behind the one light interface: UsdLux lights (dome included) and one
         # light per emissive mesh prim
         self.emitters = emissive_lights(scene)
-        self.lights = list(scene.lights) + list(self.emitters)
+        self.lights = [with_solid_angle_threshold(light, spherical_rect_min_solid_angle)
+                       for light in list(scene.lights) + list(self.emitters)]
         for light in self.lights:                 # build dome distributions once, before any thread
             if light.kind == "dome":
                 _ = light.map
@@ -184,17 +191,30 @@ class ProbeIntegrator:
                 if light.link is not None:
                     self.link_matrix[i, :len(paths)] = [light.illuminates(p) for p in paths]
         self._receivers: dict[str, np.ndarray] = {}
-        self.cache = None               # a cache.RadianceCache (the baker sets it), used while CACHE is True
+        self.cache = None               # a radiance_cache.RadianceCache: with_cache gives an integrator that uses one
         # after a cache hit, light sampling alone for the hit's direct light (no continuation ray
-        # to find emitters) where every emitter is light-sampled (NEE_ALONE)
-        self.nee_alone = NEE_ALONE and all(light.light_sampled and (light.kind, getattr(light, "shape", None))
+        # to find emitters) where every emitter is light-sampled (nee_alone)
+        self.nee_alone = bool(nee_alone) and all(light.light_sampled and (light.kind, getattr(light, "shape", None))
                                            in NEE_ALONE_KINDS for light in self.lights)
 
     # -- public ----------------------------------------------------------------------------
+    def with_cache(self, cache) -> "ProbeIntegrator":
+        """This integrator taking the indirect part from `cache` (a radiance_cache.RadianceCache,
+        built with this integrator) wherever a probe's ray hits a cached cell; None: whole paths."""
+        other = copy.copy(self)
+        other.cache = cache
+        return other
+
+    def with_threads(self, threads: int) -> "ProbeIntegrator":
+        """This integrator running its chunks on `threads` threads (1 in a worker process)."""
+        other = copy.copy(self)
+        other.threads = max(1, int(threads))
+        return other
+
     def run(self, points: np.ndarray, receiver: str, volume_index: int = 0,
             progress: Callable[[int], None] | None = None, target_error: float | None = None,
             deadline: float | None = None, max_samples: int | None = None,
-            resolution: tuple[int, int, int] | None = None) -> ProbeResult:
+            resolution: tuple[int, int, int] | None = None, pool=None) -> ProbeResult:
         """Bake probes at points (N, 3) in the bake frame; receiver = the volume prim path.
 
         One round of `samples` per probe; with target_error, further rounds go only to probes
@@ -203,7 +223,8 @@ class ProbeIntegrator:
         grid in x-fastest order), until max_samples per probe.  Each round continues every
         probe's low-discrepancy sequence (sequence.py).  `deadline` (time.perf_counter() value)
         stops early with the best estimate so far (the first round always completes).  The
-        result counts the probes left above the target (ProbeResult.over_target)."""
+        result counts the probes left above the target (ProbeResult.over_target).  `pool` (an
+        engine's RoundPool) runs the rounds' chunks on worker processes, bit for bit the same."""
         n = len(points)
         rep_sums = np.zeros((n, self.replicates, 12))   # per probe and replicate: sum of round means
         blocks = np.zeros(n, np.int64)                  # rounds taken per probe
@@ -215,7 +236,7 @@ class ProbeIntegrator:
         own = pooled = np.zeros(n)
         while len(active):
             self._round(points, active, receiver, volume_index, rounds, rep_sums, blocks, progress,
-                        deadline if rounds else None)
+                        deadline if rounds else None, pool)
             rounds += 1
             result = self._result(rep_sums, blocks, inside, rounds)
             if target_error is None:
@@ -282,14 +303,15 @@ class ProbeIntegrator:
         return ProbeResult(mean[:, :3].copy(), mean[:, 3:].reshape(n, 3, 3).copy(), se[:, :3].copy(),
                            se[:, 3:].reshape(n, 3, 3).copy(), inside.copy(), samples.astype(np.int64), rounds)
 
-    def _round(self, points, active, receiver, volume_index, round_index, rep_sums, blocks, progress, deadline):
+    def _round(self, points, active, receiver, volume_index, round_index, rep_sums, blocks, progress, deadline,
+               pool=None):
         per_chunk = max(1, PATHS_PER_CHUNK // self.samples)
         chunks = [(i, active[s:s + per_chunk]) for i, s in enumerate(range(0, len(active), per_chunk))]
         if self.qmc:
             self.sequence.block(round_index)         # made once, before the threads share it
 
-        if self.pool is not None and len(chunks) > 1:      # worker processes (workunits.RoundPool)
-            for ids, rep_means in self.pool.chunks(points, chunks, receiver, volume_index, round_index, progress,
+        if pool is not None and len(chunks) > 1:      # worker processes (engines.RoundPool)
+            for ids, rep_means in pool.chunks(points, chunks, receiver, volume_index, round_index, progress,
                                                    deadline):
                 rep_sums[ids] += rep_means
                 blocks[ids] += 1
@@ -360,12 +382,32 @@ class ProbeIntegrator:
         if not n:
             return c
         prims = np.asarray(prims, np.int64)
-        val, _ = self._direct(origins, normals, u[:, 2:5], rng, prims)
+        val, _ = self.light_sample(origins, normals, u[:, 2:5], rng, prims)
         c += val / np.pi
         d = sampling.cosine_hemisphere(u[:, 0:2], normals)
         pdf = np.maximum(np.einsum("ij,ij->i", d, normals), 0.0) / np.pi
         self._paths(origins, d, pdf, prims, rng, c, np.zeros(n, bool), normals0=normals)
         return c
+
+    def gather_segment(self, points: np.ndarray, normals: np.ndarray, prims: np.ndarray,
+                       rng: np.random.Generator) -> tuple[np.ndarray, list]:
+        """One gather ray per offset surface point (the radiance cache's gathers): (N, 3)
+        estimates of the direct E/pi there (a light sample plus the emitters one cosine-sampled
+        segment finds, MIS), and that segment's surface hits as a list of (path ids, offset
+        points, normals toward the ray, triangles, albedo)."""
+        m = len(points)
+        val, _ = self.light_sample(points, normals, None, rng, prims)
+        c = val / np.pi
+        u = rng.random((m, 2))
+        if kernels.active():
+            d, pdf = kernels.cosine_hemisphere(u, normals)
+        else:
+            d = sampling.cosine_hemisphere(u, normals)
+            pdf = np.maximum(np.einsum("ij,ij->i", d, normals), 0.0) / np.pi
+        out: list = []
+        self._paths(points, d, pdf, prims, rng, c, np.zeros(m, bool), normals0=normals, final0=np.ones(m, bool),
+                    surface_out=out)
+        return c, out
 
     # -- light sampling at a vertex ------------------------------------------------------------
     def _allowed(self, lidx: np.ndarray, link) -> np.ndarray:
@@ -412,7 +454,7 @@ class ProbeIntegrator:
             if not (other or shadowed):
                 kl = 1
         tile = (lambda a: a) if kl == 1 else (lambda a: np.tile(a, (kl,) + (1,) * (a.ndim - 1)))
-        val, wi, free, known = self._direct(tile(p), None, _lattice(u[:, 2:5], kl, m), rng, receiver, kl,
+        val, wi, free, known = self.light_sample(tile(p), None, _lattice(u[:, 2:5], kl, m), rng, receiver, kl,
                                             (table, tile(rows)), unshadowed=True)
         if kernels.active():
             return kernels.probe_direct_sums(val, free, wi, known, np.zeros(len(pts)) if beta is None else beta,
@@ -436,13 +478,13 @@ class ProbeIntegrator:
         u3 = rng.random((len(rows), 3))
         u3[:, 0] = (np.tile(np.arange(PILOT_RAYS), v) + u3[:, 0]) / PILOT_RAYS
         o = pts[rows]
-        val, _, free, known = self._direct(o, None, u3, rng, receiver, 1, (table, rows), unshadowed=True)
+        val, _, free, known = self.light_sample(o, None, u3, rng, receiver, 1, (table, rows), unshadowed=True)
         seen = np.where(known, val.sum(axis=1), 0.0).reshape(v, PILOT_RAYS).sum(axis=1)
         full = np.where(known, free.sum(axis=1), 0.0).reshape(v, PILOT_RAYS).sum(axis=1)
         with np.errstate(invalid="ignore", divide="ignore"):
             return np.clip(np.where(full > 0, seen / np.where(full > 0, full, 1.0), 0.0), 0.0, 1.0)
 
-    def _direct(self, o, ns, u3, rng, link, count=1, picker=None, unshadowed=False, alone=None):
+    def light_sample(self, o, ns, u3, rng, link, count=1, picker=None, unshadowed=False, alone=None):
         """One light sample per point o: picks a light, samples it, weights it by MIS against
         the vertex's direction sampling (uniform sphere where ns is None, else cosine about ns;
         `count` light samples per direction sample at that vertex) and traces the shadow ray.
@@ -505,14 +547,14 @@ class ProbeIntegrator:
         count0: light samples per path taken at the first vertex (its MIS weights count them);
         picker0: the (PickTable, row per path) that picked them, None for the light BVH;
         normals0: the first vertex's normals (a surface) or None (a probe).
-        With a cache (self.cache, CACHE) and probes, a path whose first surface hit has a cached
+        With a cache (self.cache, see with_cache) and probes, a path whose first surface hit has a cached
         cell adds albedo x the cell's indirect there and ends after its next segment (which only
         adds emitters it finds, MIS-weighted against the light sample at the hit); others go on.
         final0: (N,) bool, paths whose first segment is their last (emitters only); with
         surface_out (a list), each such segment's surface hit is appended to it as (path ids,
         offset points, normals toward the ray, triangles, albedo) (cache.py's gather)."""
         sc = self.scene
-        cache = self.cache if CACHE and normals0 is None and self.max_depth is None else None
+        cache = self.cache if normals0 is None and self.max_depth is None else None
         final = final0
         o, d, pdf_d = p, w0, pdf0
         pid = np.arange(len(p))
@@ -660,7 +702,7 @@ class ProbeIntegrator:
         (n,) bool, points whose paths end here (their samples take MIS weight 1)."""
         if not self.lights or not len(origin):
             return
-        val, _ = self._direct(origin, ns, u, rng, prims, alone=alone)
+        val, _ = self.light_sample(origin, ns, u, rng, prims, alone=alone)
         c0[pid] += f * val
 
 

@@ -4,7 +4,7 @@ What it stores.  Per cell, I = E_ind / pi (per RGB channel, radiance units): the
 diffuse surface point receives from light that other surfaces reflect (every bounce), divided
 by pi, so that the indirect radiance the point reflects is albedo(x) * I.  Light straight from
 emitters (UsdLux lights, the dome, emissive triangles) is not in it: the integrator samples that
-at the hit itself (light sampling, alone or with MIS: integrate.NEE_ALONE), so sharp shadows
+at the hit itself (light sampling, alone or with MIS: the nee_alone option), so sharp shadows
 stay sharp and only the smooth indirect part is cached.  D = E_dir / pi per cell is kept too: the next bounce needs it.
 
 Cells.  A cell is keyed by the hit point's quantised position floor(p / h) (bake frame) and its
@@ -34,7 +34,7 @@ How it is built (RadianceCache.build, once per bake, shared by every volume):
    (so the cell's value averages over the very distribution of points that will look it up;
    the first-order error of a constant per cell cancels).  Each ray's origin takes one light
    sample and the ray's own emitter hits, combined by MIS exactly as the integrator does
-   (ProbeIntegrator._direct and _paths): D.  The ray's surface hit z gives (cell of z,
+   (ProbeIntegrator.gather_segment): D.  The ray's surface hit z gives (cell of z,
    albedo(z)).  Hits in cells not yet in the cache are new landing points: up to GENERATIONS
    rounds of new cells (what voxels see, what that sees, ...).
 3. Solve: I_c = mean over c's rays of albedo(z) (D + I)(cell z), a sparse linear system with
@@ -470,17 +470,7 @@ def _gather(integ, cache: RadianceCache, p: np.ndarray, n: np.ndarray, prims: np
         integ.tracer.salt(seed, _SALT, gen, i)
         po, no, pr = p[s], n[s], prims[s]
         m = len(po)
-        val, _ = integ._direct(po, no, None, rng, pr)
-        c = val / np.pi
-        u = rng.random((m, 2))
-        if kernels.active():
-            d, pdf = kernels.cosine_hemisphere(u, no)
-        else:
-            d = sampling.cosine_hemisphere(u, no)
-            pdf = np.maximum(np.einsum("ij,ij->i", d, no), 0.0) / np.pi
-        out: list = []
-        integ._paths(po, d, pdf, pr, rng, c, np.zeros(m, bool), normals0=no, final0=np.ones(m, bool),
-                     surface_out=out)
+        c, out = integ.gather_segment(po, no, pr, rng)
         if not out:
             e = np.zeros((0, 3))
             z0 = np.zeros(0, np.int64)

@@ -116,13 +116,14 @@ class Tracer:
                 h = _mix(np.array([h ^ np.uint64(int(k) & 0xFFFFFFFFFFFFFFFF)], np.uint64))[0]
         self._local.salt = h
 
-    def _count(self, n: int) -> None:
+    def count(self, n: int) -> None:
+        """Add n to the rays counted (also rays a forked worker traced with this tracer)."""
         with self._lock:
             self.rays += n
 
     def closest(self, o: np.ndarray, d: np.ndarray) -> Hits:
         n = len(o)
-        self._count(n)
+        self.count(n)
         if self.empty or n == 0:
             z = np.zeros(n)
             return Hits(np.zeros(n, bool), np.full(n, -1, np.int64), np.full(n, np.inf), z, z, z.copy())
@@ -189,7 +190,7 @@ class Tracer:
         """(N,) bool: something lies along o + t d for 0 < t < tmax, less the local float
         error bound at both ends (so a surface the segment ends on does not count)."""
         n = len(o)
-        self._count(n)
+        self.count(n)
         if self.empty or n == 0:
             return np.zeros(n, bool)
         tmax = np.asarray(tmax, np.float64)
@@ -222,7 +223,7 @@ class Tracer:
         """occluded(o[idx], d[idx], dist[idx] - eps), with the rows gathered and converted for
         Embree in one compiled pass where that applies."""
         if self.surface is None and kernels.active() and not self.empty and len(idx):
-            self._count(len(idx))
+            self.count(len(idx))
             o32, d32, length, live = kernels.shadow_rows(np.asarray(o, np.float64), np.asarray(d, np.float64),
                                                          np.asarray(dist, np.float64), idx, float(eps), float(FAR))
             res = self._scene.run(o32, d32, dists=length, query="OCCLUDED")

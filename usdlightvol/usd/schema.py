@@ -56,6 +56,7 @@ STAT_INVALID = "lightVolume:stats:invalidVoxels"
 STAT_MEAN_L0 = "lightVolume:stats:meanL0"
 STAT_ERROR_L0 = "lightVolume:stats:errorL0"
 STAT_ERROR_L1 = "lightVolume:stats:errorL1"
+STAT_OPTIONS = "lightVolume:stats:options"        # the options that changed the numbers, "name=value ..."
 
 PLV_RANGE = "pointLightVolume:range"
 PLV_CUTOFF = "pointLightVolume:brightnessCutoff"

@@ -83,9 +83,9 @@ def _measure(scene, tracer: Tracer, threads: int | None, seed: int = 0) -> tuple
         k = max(1, int(round(want * vol.voxel_count / total)))
         centres = vol.centres_world() - scene.origin
         picks.append(centres[rng.choice(len(centres), size=min(k, len(centres)), replace=False)])
-    if integrate.CACHE:             # paths as a bake takes them (the cache's own build not timed)
-        integ.cache = radiance_cache.RadianceCache.build(
-            integ, picks, radiance_cache.initial_cell_size(scene), seed, threads)
+    # paths as a bake takes them, with the radiance cache (its own build not timed)
+    integ = integ.with_cache(radiance_cache.RadianceCache.build(
+        integ, picks, radiance_cache.initial_cell_size(scene), seed, threads))
     rays0, t0, done = tracer.rays, _time.perf_counter(), 0
     for vi, (vol, pts) in enumerate(zip(vols, picks)):
         integ.run(pts, vol.path, vi)

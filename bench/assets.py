@@ -10,6 +10,7 @@ runs in its own process so that its peak memory (ru_maxrss) is its own.  Printed
 read and bake seconds, peak memory, the bake's estimated relative error of L0, warnings and
 what the read approximated or ignored.  Assets that have not been fetched are skipped.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -39,8 +40,11 @@ def bake_one(path: str, samples: int, res: int, picture: str | None = None) -> d
 
     t0 = time.perf_counter()
     asset = open_stage(path)
-    box = UsdGeom.BBoxCache(Usd.TimeCode.Default(), [UsdGeom.Tokens.default_, UsdGeom.Tokens.render]) \
-        .ComputeWorldBound(asset.GetPseudoRoot()).ComputeAlignedRange()
+    box = (
+        UsdGeom.BBoxCache(Usd.TimeCode.Default(), [UsdGeom.Tokens.default_, UsdGeom.Tokens.render])
+        .ComputeWorldBound(asset.GetPseudoRoot())
+        .ComputeAlignedRange()
+    )
     lo, hi = np.array(box.GetMin()), np.array(box.GetMax())
     has_light = any(p.HasAPI(UsdLux.LightAPI) for p in asset.Traverse())
     # an override layer: the asset as a sublayer (untouched), with the volume (and a sun) over it
@@ -78,14 +82,22 @@ def bake_one(path: str, samples: int, res: int, picture: str | None = None) -> d
     v = result.volumes[0]
     if picture:
         from usdlightvol.views import preview
+
         cams = [str(p.GetPath()) for p in st.Traverse() if p.IsA(UsdGeom.Camera)]
         r = preview.render_preview(out, camera=cams[0] if cams else None, size=(480, 360))
         preview.write_png(picture, r["image"], None, r["mask"])
     return {
-        "read_s": t_read, "bake_s": t_bake, "peak_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
-        "triangles": int(len(scene.triangles)), "lights": len(scene.lights), "added_light": added_light,
-        "voxels": v.voxels, "error_L0": float(v.error_L0), "mean_L0": [float(x) for x in v.mean_L0],
-        "warnings": sorted(set(result.warnings)), "approximations": scene.approximations,
+        "read_s": t_read,
+        "bake_s": t_bake,
+        "peak_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+        "triangles": int(len(scene.triangles)),
+        "lights": len(scene.lights),
+        "added_light": added_light,
+        "voxels": v.voxels,
+        "error_L0": float(v.error_L0),
+        "mean_L0": [float(x) for x in v.mean_L0],
+        "warnings": sorted(set(result.warnings)),
+        "approximations": scene.approximations,
     }
 
 
@@ -101,7 +113,7 @@ def main() -> int:
     if args.one:
         try:
             print(json.dumps(bake_one(args.one, args.samples, args.res, args.picture)))
-        except Exception as e:                 # reported in the table, not a traceback
+        except Exception as e:  # reported in the table, not a traceback
             print(json.dumps({"error": f"{type(e).__name__}: {e}"}))
         return 0
     rows = []
@@ -111,20 +123,33 @@ def main() -> int:
             print(f"{name}: not fetched ({path}); skipped")
             continue
         extra = ["--picture", os.path.abspath(args.picture)] if args.picture and name == "shader-ball" else []
-        p = subprocess.run([sys.executable, __file__, "--one", path, "--samples", str(args.samples),
-                            "--res", str(args.res)] + extra, capture_output=True, text=True)
+        p = subprocess.run(
+            [sys.executable, __file__, "--one", path, "--samples", str(args.samples), "--res", str(args.res)] + extra,
+            capture_output=True,
+            text=True,
+        )
         lines = [ln for ln in p.stdout.splitlines() if ln.startswith("{")]
         r = json.loads(lines[-1]) if lines else {"error": (p.stderr.strip().splitlines() or ["no output"])[-1]}
         rows.append((name, r))
     from usdlightvol.views.report import text_table
+
     table = [("asset", "read s", "bake s", "peak MiB", "triangles", "lights", "est. error L0", "warnings")]
     for name, r in rows:
         if "error" in r:
             table.append((name, "-", "-", "-", "-", "-", "-", r["error"][:80]))
             continue
-        table.append((name, f"{r['read_s']:.1f}", f"{r['bake_s']:.1f}", f"{r['peak_mib']:.0f}", r["triangles"],
-                      f"{r['lights']}{' (+sun)' if r['added_light'] else ''}", f"{r['error_L0']:.3f}",
-                      len(r["warnings"])))
+        table.append(
+            (
+                name,
+                f"{r['read_s']:.1f}",
+                f"{r['bake_s']:.1f}",
+                f"{r['peak_mib']:.0f}",
+                r["triangles"],
+                f"{r['lights']}{' (+sun)' if r['added_light'] else ''}",
+                f"{r['error_L0']:.3f}",
+                len(r["warnings"]),
+            )
+        )
     print("\n".join(text_table(table)))
     for name, r in rows:
         if "error" in r:

@@ -20,6 +20,7 @@ cache off and on, and one at --high with the cache on.  Columns:
 The speed gain at equal error is (cpu x error^2) cache off / cache on, from the --samples rows
 (measured error, and the estimated one).  Writes bench/cache_bias.json.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -47,11 +48,14 @@ OUT = ROOT / "bench" / "cache_bias.json"
 def scenes(folder: Path) -> dict[str, tuple[Path, Path]]:
     import run
     import window_room
-    return {"cornell": (ROOT / "samples" / "cornell" / "cornell.usda", REF / "cornell_17.npz"),
-            "courtyard": (ROOT / "samples" / "courtyard" / "courtyard.usda", REF / "courtyard_30x12x30.npz"),
-            "window room": (window_room.make_stage(folder), window_room.REFERENCE),
-            # the sample at 32^3 (bench/run.py's stage): voxels half the cache's cell edge
-            "cornell 32": (run.stage_at(32, folder), REF / "cornell_32.npz")}
+
+    return {
+        "cornell": (ROOT / "samples" / "cornell" / "cornell.usda", REF / "cornell_17.npz"),
+        "courtyard": (ROOT / "samples" / "courtyard" / "courtyard.usda", REF / "courtyard_30x12x30.npz"),
+        "window room": (window_room.make_stage(folder), window_room.REFERENCE),
+        # the sample at 32^3 (bench/run.py's stage): voxels half the cache's cell edge
+        "cornell 32": (run.stage_at(32, folder), REF / "cornell_32.npz"),
+    }
 
 
 def _cpu() -> float:
@@ -82,9 +86,16 @@ def bake_row(stage: Path, ref: dict, samples: int, cache: bool, folder: Path) ->
     row["reference_noise"] = float(np.sqrt(np.mean(ref["L0_stderr"][valid] ** 2)) / mean)
     if r.cache is not None:
         s = r.cache
-        row["cache_stats"] = {"cells": s.cells, "gather_rays": s.gather_rays, "landing_rays": s.landing_rays,
-                              "cpu_seconds": s.cpu_seconds, "found": s.lookups[0], "missed": s.lookups[1],
-                              "unresolved": s.unresolved, "generations": s.generations}
+        row["cache_stats"] = {
+            "cells": s.cells,
+            "gather_rays": s.gather_rays,
+            "landing_rays": s.landing_rays,
+            "cpu_seconds": s.cpu_seconds,
+            "found": s.lookups[0],
+            "missed": s.lookups[1],
+            "unresolved": s.unresolved,
+            "generations": s.generations,
+        }
     return row
 
 
@@ -123,9 +134,12 @@ def main(argv=None) -> int:
     ap.add_argument("--scenes", nargs="*", default=["cornell", "courtyard", "window room"])
     ap.add_argument("--samples", type=int, default=512, help="samples of the cache on / off pair")
     ap.add_argument("--high", type=int, default=8192, help="samples of the bias bake (cache on)")
-    ap.add_argument("--high-off", action="store_true",
-                    help="also bake --high with the cache off: the cache's bias against whole paths, our own "
-                         "unbiased estimator, without the two renderers' model differences")
+    ap.add_argument(
+        "--high-off",
+        action="store_true",
+        help="also bake --high with the cache off: the cache's bias against whole paths, our own "
+        "unbiased estimator, without the two renderers' model differences",
+    )
     ap.add_argument("--out", default=str(OUT), help="where the results go (default bench/cache_bias.json)")
     args = ap.parse_args(argv)
     results = {}
@@ -135,47 +149,67 @@ def main(argv=None) -> int:
         for name in args.scenes:
             stage, ref_path = table[name]
             ref = dict(np.load(ref_path))
-            rows = [bake_row(stage, ref, args.samples, False, folder), bake_row(stage, ref, args.samples, True, folder),
-                    bake_row(stage, ref, args.high, True, folder)]
+            rows = [
+                bake_row(stage, ref, args.samples, False, folder),
+                bake_row(stage, ref, args.samples, True, folder),
+                bake_row(stage, ref, args.high, True, folder),
+            ]
             if args.high_off:
                 rows.append(bake_row(stage, ref, args.high, False, folder))
             off, on, high = rows[:3]
             gain = (off["cpu"] * off["error_L0"] ** 2) / max(on["cpu"] * on["error_L0"] ** 2, 1e-300)
             gain_est = (off["cpu"] * off["estimated_L0"] ** 2) / (on["cpu"] * on["estimated_L0"] ** 2)
-            results[name] = {"rows": rows, "gain": gain, "gain_estimated": gain_est,
-                             "bias_L0": high["excess_L0"], "bias_L1": high["excess_L1"],
-                             "mean_bias": high["mean_bias"]}
+            results[name] = {
+                "rows": rows,
+                "gain": gain,
+                "gain_estimated": gain_est,
+                "bias_L0": high["excess_L0"],
+                "bias_L1": high["excess_L1"],
+                "mean_bias": high["mean_bias"],
+            }
             if args.high_off:
                 results[name].update(on_vs_off(folder, stage, args.high))
             print(f"{name}: {json.dumps(results[name])}", flush=True)
     print()
-    print("| scene | cache | samples | cpu s | error L0 | error L1 | estimated L0 | estimated L1 | est/meas L0 "
-          "| excess L0 | excess L1 | mean bias |")
+    print(
+        "| scene | cache | samples | cpu s | error L0 | error L1 | estimated L0 | estimated L1 | est/meas L0 "
+        "| excess L0 | excess L1 | mean bias |"
+    )
     print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for name, res in results.items():
         for r in res["rows"]:
             ratio = r["estimated_L0"] / r["error_L0"] if r["error_L0"] > 0 else float("inf")
-            print(f"| {name} | {'on' if r['cache'] else 'off'} | {r['samples']} | {r['cpu']:.1f} | "
-                  f"{100 * r['error_L0']:.3f}% | {100 * r['error_L1']:.3f}% | {100 * r['estimated_L0']:.3f}% | "
-                  f"{100 * r['estimated_L1']:.3f}% | {ratio:.2f} | {100 * r['excess_L0']:.3f}% | "
-                  f"{100 * r['excess_L1']:.3f}% | {100 * r['mean_bias']:+.3f}% |")
+            print(
+                f"| {name} | {'on' if r['cache'] else 'off'} | {r['samples']} | {r['cpu']:.1f} | "
+                f"{100 * r['error_L0']:.3f}% | {100 * r['error_L1']:.3f}% | {100 * r['estimated_L0']:.3f}% | "
+                f"{100 * r['estimated_L1']:.3f}% | {ratio:.2f} | {100 * r['excess_L0']:.3f}% | "
+                f"{100 * r['excess_L1']:.3f}% | {100 * r['mean_bias']:+.3f}% |"
+            )
     print()
-    print("| scene | bias L0 (cache on, high) | bias L1 | mean bias | reference noise | speed gain at equal error "
-          "(measured / estimated) |")
+    print(
+        "| scene | bias L0 (cache on, high) | bias L1 | mean bias | reference noise | speed gain at equal error "
+        "(measured / estimated) |"
+    )
     print("|---|---|---|---|---|---|")
     for name, res in results.items():
-        print(f"| {name} | {100 * res['bias_L0']:.3f}% | {100 * res['bias_L1']:.3f}% | {100 * res['mean_bias']:+.3f}% | "
-              f"{100 * res['rows'][0]['reference_noise']:.3f}% | {res['gain']:.1f}x / {res['gain_estimated']:.1f}x |")
+        print(
+            f"| {name} | {100 * res['bias_L0']:.3f}% | {100 * res['bias_L1']:.3f}% | {100 * res['mean_bias']:+.3f}% | "
+            f"{100 * res['rows'][0]['reference_noise']:.3f}% | {res['gain']:.1f}x / {res['gain_estimated']:.1f}x |"
+        )
     if args.high_off:
         print()
-        print("| scene | cache on vs off at --high: RMS L0 / L1 (both bakes' noise removed) | raw RMS L0 | "
-              "their noise L0 | bound L0 / L1 (2 sd) | mean |")
+        print(
+            "| scene | cache on vs off at --high: RMS L0 / L1 (both bakes' noise removed) | raw RMS L0 | "
+            "their noise L0 | bound L0 / L1 (2 sd) | mean |"
+        )
         print("|---|---|---|---|---|---|")
         for name, res in results.items():
-            print(f"| {name} | {100 * res['vs_off_L0']:.3f}% / {100 * res['vs_off_L1']:.3f}% | "
-                  f"{100 * res['vs_off_L0_raw']:.3f}% | {100 * res['vs_off_L0_noise']:.3f}% | "
-                  f"{100 * res['vs_off_L0_bound']:.3f}% / {100 * res['vs_off_L1_bound']:.3f}% | "
-                  f"{100 * res['vs_off_mean']:+.3f}% |")
+            print(
+                f"| {name} | {100 * res['vs_off_L0']:.3f}% / {100 * res['vs_off_L1']:.3f}% | "
+                f"{100 * res['vs_off_L0_raw']:.3f}% | {100 * res['vs_off_L0_noise']:.3f}% | "
+                f"{100 * res['vs_off_L0_bound']:.3f}% / {100 * res['vs_off_L1_bound']:.3f}% | "
+                f"{100 * res['vs_off_mean']:+.3f}% |"
+            )
     Path(args.out).write_text(json.dumps({"samples": args.samples, "high": args.high, "scenes": results}, indent=1))
     print(f"\nwrote {args.out}")
     return 0

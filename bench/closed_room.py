@@ -9,6 +9,7 @@ indirect), a 1 m x 1 m RectLight (intensity 10) 1 cm under the ceiling facing do
 REF_SPP samples per voxel centre (split estimator).  Errors as in bench/run.py: RMS over valid
 voxels relative to the reference's mean L0, the reference's own noise removed in quadrature.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -25,7 +26,6 @@ sys.path.insert(0, str(ROOT / "tests"))
 sys.path.insert(0, str(ROOT / "bench"))
 
 from pxr import UsdLux  # noqa: E402
-
 from scenes import cube, material, new_stage, place, volume  # noqa: E402
 
 RES = 10
@@ -50,6 +50,7 @@ def make_stage(folder: Path) -> Path:
 def measure(samples: int | None = None, make_reference: bool = False) -> dict:
     """Bake the room (default settings, or a fixed count) and compare with the reference."""
     import run as bench_run
+
     import usdlightvol
     from usdlightvol.store import vdb
 
@@ -67,9 +68,14 @@ def measure(samples: int | None = None, make_reference: bool = False) -> dict:
         wall = time.perf_counter() - t0
         g = vdb.read(result.volumes[0].vdb_file)
         valid = g["validity"] > 0
-        row = {"case": "closed room, albedo 0.8, one RectLight", "setting": "default" if samples is None else f"s{samples}",
-               "voxels": int(len(points)), "seconds": wall, "samples": float(result.volumes[0].samples),
-               "reference": {"spp": int(ref["spp"]), "method": str(ref["method"])}}
+        row = {
+            "case": "closed room, albedo 0.8, one RectLight",
+            "setting": "default" if samples is None else f"s{samples}",
+            "voxels": int(len(points)),
+            "seconds": wall,
+            "samples": float(result.volumes[0].samples),
+            "reference": {"spp": int(ref["spp"]), "method": str(ref["method"])},
+        }
         row.update(bench_run.errors(g["L0"], g["L1"], ref, valid))
         mean = float(ref["L0"][valid].mean())
         row["estimated_error_L0"] = float(np.sqrt(np.mean(g["stderr"][valid] ** 2)) / mean)
@@ -84,10 +90,12 @@ def main(argv=None) -> int:
     ap.add_argument("--samples", type=int, default=None, help="a fixed count instead of the default")
     args = ap.parse_args(argv)
     r = measure(args.samples, args.reference)
-    print(f"closed room (albedo 0.8) {RES}^3, {r['setting']}: {r['seconds']:.1f} s, {r['samples']:.0f} samples/voxel; "
-          f"measured L0 {100 * r['error_L0']:.2f}% L1 {100 * r['error_L1']:.2f}% (raw {100 * r['error_L0_raw']:.2f}% / "
-          f"{100 * r['error_L1_raw']:.2f}%); estimated L0 {100 * r['estimated_error_L0']:.2f}% "
-          f"L1 {100 * r['estimated_error_L1']:.2f}%")
+    print(
+        f"closed room (albedo 0.8) {RES}^3, {r['setting']}: {r['seconds']:.1f} s, {r['samples']:.0f} samples/voxel; "
+        f"measured L0 {100 * r['error_L0']:.2f}% L1 {100 * r['error_L1']:.2f}% (raw {100 * r['error_L0_raw']:.2f}% / "
+        f"{100 * r['error_L1_raw']:.2f}%); estimated L0 {100 * r['estimated_error_L0']:.2f}% "
+        f"L1 {100 * r['estimated_error_L1']:.2f}%"
+    )
     return 0
 
 

@@ -7,6 +7,7 @@ Writes docs/cornell_preview.png (the bake as a runtime shades it), docs/cornell_
 (baked | path traced | false-colour difference), docs/courtyard_preview.png and slice mosaics
 docs/<sample>_slices.{L0,L1dir,validity}.png; prints the measured differences.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -20,11 +21,15 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 import usdlightvol  # noqa: E402
-from usdlightvol.views import preview  # noqa: E402
-from usdlightvol.views import slices  # noqa: E402
+from usdlightvol.views import (
+    preview,  # noqa: E402
+    slices,  # noqa: E402
+)
 
-SAMPLES = {"cornell": ROOT / "samples" / "cornell" / "cornell.usda",
-           "courtyard": ROOT / "samples" / "courtyard" / "courtyard.usda"}
+SAMPLES = {
+    "cornell": ROOT / "samples" / "cornell" / "cornell.usda",
+    "courtyard": ROOT / "samples" / "courtyard" / "courtyard.usda",
+}
 VOLUMES = {"cornell": "/Cornell/LightVolume", "courtyard": "/Courtyard/LightVolume"}
 
 
@@ -46,21 +51,28 @@ def main(argv: list[str] | None = None) -> int:
             result = usdlightvol.bake(str(src), output=str(baked), samples=args.samples)
             print(f"{name}: baked {result.voxels} voxels at {args.samples} samples in {result.seconds:.1f} s")
             reference = name == "cornell"
-            r = preview.render_preview(str(baked), size=(w, h), reference=reference,
-                                       reference_samples=args.reference_samples)
+            r = preview.render_preview(
+                str(baked), size=(w, h), reference=reference, reference_samples=args.reference_samples
+            )
             cam = r["camera"]
             print(f"{name}: camera at {cam.position.round(2).tolist()} looking {cam.forward.round(3).tolist()}")
-            ev = preview.write_png(out / f"{name}_preview.png", r["image"],
-                                   exposure=preview.auto_exposure(r["reference"], r["mask"]) if reference else None,
-                                   mask=r["mask"])
+            ev = preview.write_png(
+                out / f"{name}_preview.png",
+                r["image"],
+                exposure=preview.auto_exposure(r["reference"], r["mask"]) if reference else None,
+                mask=r["mask"],
+            )
             if reference:
                 preview.side_by_side(out / f"{name}_compare.png", r["image"], r["reference"], r["mask"], exposure=ev)
-                print(f"{name}: preview vs path traced ({args.reference_samples} spp): relative RMS {r['rms']:.3f} "
-                      f"(reference noise {r['reference_noise']:.3f}, bake error alone ~{r['rms_denoised']:.3f})")
+                print(
+                    f"{name}: preview vs path traced ({args.reference_samples} spp): relative RMS {r['rms']:.3f} "
+                    f"(reference noise {r['reference_noise']:.3f}, bake error alone ~{r['rms_denoised']:.3f})"
+                )
             vol = VOLUMES[name]
             count, ppv = (8, 6) if name == "cornell" else (6, 3)
-            pngs = slices.write_slices(str(baked), vol, out / f"{name}_slices", axis="y", count=count,
-                                       pixels_per_voxel=ppv)
+            pngs = slices.write_slices(
+                str(baked), vol, out / f"{name}_slices", axis="y", count=count, pixels_per_voxel=ppv
+            )
             print(f"{name}: wrote {', '.join(Path(q).name for q in pngs)} in {time.perf_counter() - t0:.1f} s total")
     finally:
         shutil.rmtree(tmp, ignore_errors=True)

@@ -5,6 +5,7 @@
 Prints one JSON line: resolution, voxels, seconds, peak RSS of this process (ru_maxrss) in MiB,
 and the result bytes the bake must hold (workunits.RESULT_BYTES_PER_VOXEL per voxel).
 """
+
 import argparse
 import json
 import resource
@@ -15,9 +16,10 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
-import usdlightvol  # noqa: E402
 from pxr import UsdGeom, UsdLux  # noqa: E402
 from scenes import cube, material, new_stage, volume  # noqa: E402
+
+import usdlightvol  # noqa: E402
 from usdlightvol.pipeline.workunits import RESULT_BYTES_PER_VOXEL  # noqa: E402
 
 
@@ -45,9 +47,21 @@ def main() -> None:
         r = usdlightvol.bake(str(path), samples=a.samples, probes=False, threads=a.threads, scheduler=a.scheduler)
         dt = time.perf_counter() - t
         peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    print(json.dumps({"resolution": a.n, "room": not a.no_room, "voxels": a.n ** 3, "samples": a.samples, "seconds": round(dt, 1),
-                      "rays": r.rays, "peak_rss_mib": round(peak), "rss_before_bake_mib": round(before),
-                      "result_mib": round(a.n ** 3 * RESULT_BYTES_PER_VOXEL / 2 ** 20)}))
+    print(
+        json.dumps(
+            {
+                "resolution": a.n,
+                "room": not a.no_room,
+                "voxels": a.n**3,
+                "samples": a.samples,
+                "seconds": round(dt, 1),
+                "rays": r.rays,
+                "peak_rss_mib": round(peak),
+                "rss_before_bake_mib": round(before),
+                "result_mib": round(a.n**3 * RESULT_BYTES_PER_VOXEL / 2**20),
+            }
+        )
+    )
 
 
 if __name__ == "__main__":

@@ -23,6 +23,7 @@ instead of a loop over them.  Scenes with emissive meshes are refused (they woul
 by both parts).  Writes L0, L1, their standard errors (float64 sums), seconds (whole call
 after the import) and trace_seconds.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -73,11 +74,13 @@ def build(stage_path: str):
     return mi.load_dict(full), mi.load_dict(geo)
 
 
-def estimate(stage_path: str, points: np.ndarray, spp: int, light_spp: int, seed: int = 0,
-             chunk: int = 1 << 20) -> dict:
+def estimate(
+    stage_path: str, points: np.ndarray, spp: int, light_spp: int, seed: int = 0, chunk: int = 1 << 20
+) -> dict:
     t0 = time.perf_counter()
     mi = R.mitsuba()
     import drjit as dr
+
     points = np.ascontiguousarray(points, np.float64).reshape(-1, 3)
     n_pts = len(points)
     scene, geo = build(stage_path)
@@ -110,7 +113,7 @@ def estimate(stage_path: str, points: np.ndarray, spp: int, light_spp: int, seed
     lacc = R.Accum(n_pts)
     total = n_pts * light_spp
     ck = int(min(chunk, max(total, 1)))
-    for c, pid, n in R._chunks(total, ck, light_spp):
+    for _c, pid, n in R._chunks(total, ck, light_spp):
         p = np.ascontiguousarray(points[pid], np.float32)
         it = dr.zeros(mi.Interaction3f, ck)
         it.p = mi.Point3f(p[:, 0], p[:, 1], p[:, 2])
@@ -127,9 +130,18 @@ def estimate(stage_path: str, points: np.ndarray, spp: int, light_spp: int, seed
         lacc.add(pid[:n], x[:n], w[:n])
     l0, l1, v0, v1 = lacc.result(light_spp)
     t2 = time.perf_counter()
-    return {"L0": L0 + l0, "L1": L1 + l1, "L0_stderr": np.sqrt(var0 + v0), "L1_stderr": np.sqrt(var1 + v1),
-            "seconds": t2 - t0, "trace_seconds": t2 - t1, "spp": spp, "light_spp": light_spp, "points": points,
-            "method": "peer (Mitsuba emitter sampling + path integrator)"}
+    return {
+        "L0": L0 + l0,
+        "L1": L1 + l1,
+        "L0_stderr": np.sqrt(var0 + v0),
+        "L1_stderr": np.sqrt(var1 + v1),
+        "seconds": t2 - t0,
+        "trace_seconds": t2 - t1,
+        "spp": spp,
+        "light_spp": light_spp,
+        "points": points,
+        "method": "peer (Mitsuba emitter sampling + path integrator)",
+    }
 
 
 def main(argv=None) -> int:

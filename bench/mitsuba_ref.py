@@ -106,6 +106,7 @@ Scene conversion (USD -> Mitsuba)
 * Ignored: light linking, shadow/specular/diffuse multipliers, light filters,
   shaping (cone/focus/IES), textures, MeshLightAPI, metallic/specular/opacity.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -129,6 +130,7 @@ DEFAULT_GREY = (0.18, 0.18, 0.18)
 # ----------------------------------------------------------------------------
 # USD reading (pxr + numpy only)
 # ----------------------------------------------------------------------------
+
 
 def world_matrix(xf_cache: UsdGeom.XformCache, prim: Usd.Prim) -> np.ndarray:
     """World transform of ``prim`` as a 4x4 float64 array in USD's row-vector
@@ -181,7 +183,7 @@ def fan_triangulate(counts, indices, holes=(), flip=False) -> np.ndarray:
     for f, n in enumerate(counts):
         n = int(n)
         if n >= 3 and f not in holes:
-            poly = indices[start:start + n]
+            poly = indices[start : start + n]
             for k in range(1, n - 1):
                 tris.append((poly[0], poly[k + 1], poly[k]) if flip else (poly[0], poly[k], poly[k + 1]))
         start += n
@@ -201,14 +203,17 @@ def input_value(shader: UsdShade.Shader, name: str):
             if v is not None:
                 return v
         else:
-            warnings.warn(f"{shader.GetPath()}.inputs:{name} is connected to {attr.GetPath()}; "
-                          "textures are not evaluated, using the input's own value/default")
+            warnings.warn(
+                f"{shader.GetPath()}.inputs:{name} is connected to {attr.GetPath()}; "
+                "textures are not evaluated, using the input's own value/default"
+            )
     return inp.GetAttr().Get()
 
 
 @dataclass
 class Surface:
     """A Mitsuba-ready surface description."""
+
     diffuse: tuple
     emissive: tuple | None
     source: str
@@ -245,6 +250,7 @@ def surface_for(prim: Usd.Prim) -> Surface:
 @dataclass
 class MeshDesc:
     """World-space triangle mesh with its surface."""
+
     path: str
     V: np.ndarray
     F: np.ndarray
@@ -280,10 +286,11 @@ def light_radiance(prim: Usd.Prim) -> np.ndarray:
     intensity = float(api.GetIntensityAttr().Get(tc))
     exposure = float(api.GetExposureAttr().Get(tc))
     color = np.array(api.GetColorAttr().Get(tc), dtype=np.float64)
-    L = intensity * 2.0 ** exposure * color
+    L = intensity * 2.0**exposure * color
     if api.GetEnableColorTemperatureAttr().Get(tc):
-        L = L * np.array(UsdLux.BlackbodyTemperatureAsRgb(float(api.GetColorTemperatureAttr().Get(tc))),
-                         dtype=np.float64)
+        L = L * np.array(
+            UsdLux.BlackbodyTemperatureAsRgb(float(api.GetColorTemperatureAttr().Get(tc))), dtype=np.float64
+        )
     return L
 
 
@@ -316,6 +323,7 @@ class LightDesc:
     kind: 'rect', 'disk', 'sphere', 'cylinder' (area, ``to_world`` column
     matrix for Mitsuba's canonical shape or centre/radius), 'dome' (constant)
     or 'distant' (``direction`` of propagation, ``irradiance``)."""
+
     path: str
     kind: str
     radiance: np.ndarray
@@ -343,14 +351,26 @@ def light_desc(prim: Usd.Prim, M: np.ndarray) -> LightDesc | None:
             warnings.warn(f"{path}: texture ignored")
         area = float(np.linalg.norm(np.cross(A[0] * w, A[1] * h)))
         to_world = C @ np.diag([w / 2, h / 2, 1.0, 1.0]) @ _rot_x_180()
-        return LightDesc(path, "rect", L / area if norm else L, to_world=to_world, area=area,
-                         extra={"normal": emitting_normal(to_world)})
+        return LightDesc(
+            path,
+            "rect",
+            L / area if norm else L,
+            to_world=to_world,
+            area=area,
+            extra={"normal": emitting_normal(to_world)},
+        )
     if prim.IsA(UsdLux.DiskLight):
         r = float(UsdLux.DiskLight(prim).GetRadiusAttr().Get(tc))
         area = float(math.pi * r * r * np.linalg.norm(np.cross(A[0], A[1])))
         to_world = C @ np.diag([r, r, 1.0, 1.0]) @ _rot_x_180()
-        return LightDesc(path, "disk", L / area if norm else L, to_world=to_world, area=area,
-                         extra={"normal": emitting_normal(to_world)})
+        return LightDesc(
+            path,
+            "disk",
+            L / area if norm else L,
+            to_world=to_world,
+            area=area,
+            extra={"normal": emitting_normal(to_world)},
+        )
     if prim.IsA(UsdLux.SphereLight):
         lt = UsdLux.SphereLight(prim)
         r = float(lt.GetRadiusAttr().Get(tc))
@@ -361,8 +381,7 @@ def light_desc(prim: Usd.Prim, M: np.ndarray) -> LightDesc | None:
             warnings.warn(f"{path}: treatAsPoint ignored")
         rw = r * float(s.mean())
         area = 4 * math.pi * rw * rw
-        return LightDesc(path, "sphere", L / area if norm else L, centre=M[3, :3].copy(),
-                         radius=rw, area=area)
+        return LightDesc(path, "sphere", L / area if norm else L, centre=M[3, :3].copy(), radius=rw, area=area)
     if prim.IsA(UsdLux.CylinderLight):
         lt = UsdLux.CylinderLight(prim)
         r, length = float(lt.GetRadiusAttr().Get(tc)), float(lt.GetLengthAttr().Get(tc))
@@ -372,8 +391,9 @@ def light_desc(prim: Usd.Prim, M: np.ndarray) -> LightDesc | None:
             warnings.warn(f"{path}: non-uniform cross-section scale on CylinderLight, using the mean")
         ends = transform_points(M, np.array([[-length / 2, 0, 0], [length / 2, 0, 0]]))
         area = float(2 * math.pi * rw * np.linalg.norm(ends[1] - ends[0]))
-        return LightDesc(path, "cylinder", L / area if norm else L, radius=rw, area=area,
-                         extra={"p0": ends[0], "p1": ends[1]})
+        return LightDesc(
+            path, "cylinder", L / area if norm else L, radius=rw, area=area, extra={"p0": ends[0], "p1": ends[1]}
+        )
     if prim.IsA(UsdLux.DomeLight):
         if UsdLux.DomeLight(prim).GetTextureFileAttr().Get(tc):
             warnings.warn(f"{path}: DomeLight texture ignored, constant colour used")
@@ -395,6 +415,7 @@ def light_desc(prim: Usd.Prim, M: np.ndarray) -> LightDesc | None:
 @dataclass
 class SceneDesc:
     """Everything the Mitsuba scene is built from."""
+
     meshes: list
     lights: list
     meters_per_unit: float
@@ -415,8 +436,11 @@ def collect_scene(stage: Usd.Stage) -> SceneDesc:
             m = mesh_desc(UsdGeom.Mesh(prim), world_matrix(xf, prim))
             if m is not None:
                 meshes.append(m)
-        elif prim.HasAPI(UsdLux.LightAPI) or prim.IsA(UsdLux.BoundableLightBase) \
-                or prim.IsA(UsdLux.NonboundableLightBase):
+        elif (
+            prim.HasAPI(UsdLux.LightAPI)
+            or prim.IsA(UsdLux.BoundableLightBase)
+            or prim.IsA(UsdLux.NonboundableLightBase)
+        ):
             if prim.IsA(UsdGeom.Gprim):
                 warnings.warn(f"{prim.GetPath()}: mesh lights not supported, ignored")
                 continue
@@ -431,6 +455,7 @@ def collect_scene(stage: Usd.Stage) -> SceneDesc:
 # ----------------------------------------------------------------------------
 # Light-volume voxel centres
 # ----------------------------------------------------------------------------
+
 
 def volume_centres(stage: Usd.Stage, prim_path: str, voxels_per_meter: float | None = None):
     """World voxel centres of a light volume, flat order i + Rx*(j + Ry*k).
@@ -481,12 +506,16 @@ def mitsuba(variant: str = "llvm_ad_rgb"):
                 os.environ["DRJIT_LIBLLVM_PATH"] = c.read_text().strip()
                 break
         else:
-            for p in ("/usr/lib/x86_64-linux-gnu/libLLVM-19.so", "/usr/lib/x86_64-linux-gnu/libLLVM.so.19.1",
-                      "/usr/lib/llvm-19/lib/libLLVM.so"):
+            for p in (
+                "/usr/lib/x86_64-linux-gnu/libLLVM-19.so",
+                "/usr/lib/x86_64-linux-gnu/libLLVM.so.19.1",
+                "/usr/lib/llvm-19/lib/libLLVM.so",
+            ):
                 if Path(p).exists():
                     os.environ["DRJIT_LIBLLVM_PATH"] = p
                     break
     import mitsuba as mi
+
     mi.set_variant(variant)
     _MI = mi
     return mi
@@ -531,20 +560,37 @@ def mi_light(lt: LightDesc, light_bsdf: str = "null") -> dict | None:
     em = {"type": "area", "radiance": mi_rgb(lt.radiance)}
     bsdf = LIGHT_BSDFS[light_bsdf]
     if lt.kind in ("rect", "disk"):
-        return {"type": "rectangle" if lt.kind == "rect" else "disk",
-                "to_world": mi.ScalarTransform4f(lt.to_world), "bsdf": bsdf, "emitter": em}
+        return {
+            "type": "rectangle" if lt.kind == "rect" else "disk",
+            "to_world": mi.ScalarTransform4f(lt.to_world),
+            "bsdf": bsdf,
+            "emitter": em,
+        }
     if lt.kind == "sphere":
-        return {"type": "sphere", "center": [float(x) for x in lt.centre], "radius": float(lt.radius),
-                "bsdf": bsdf, "emitter": em}
+        return {
+            "type": "sphere",
+            "center": [float(x) for x in lt.centre],
+            "radius": float(lt.radius),
+            "bsdf": bsdf,
+            "emitter": em,
+        }
     if lt.kind == "cylinder":
-        return {"type": "cylinder", "p0": [float(x) for x in lt.extra["p0"]],
-                "p1": [float(x) for x in lt.extra["p1"]], "radius": float(lt.radius),
-                "bsdf": bsdf, "emitter": em}
+        return {
+            "type": "cylinder",
+            "p0": [float(x) for x in lt.extra["p0"]],
+            "p1": [float(x) for x in lt.extra["p1"]],
+            "radius": float(lt.radius),
+            "bsdf": bsdf,
+            "emitter": em,
+        }
     if lt.kind == "dome":
         return {"type": "constant", "radiance": mi_rgb(lt.radiance)}
     if lt.kind == "distant":
-        return {"type": "directional", "direction": [float(x) for x in lt.direction],
-                "irradiance": mi_rgb(lt.irradiance)}
+        return {
+            "type": "directional",
+            "direction": [float(x) for x in lt.direction],
+            "irradiance": mi_rgb(lt.irradiance),
+        }
     raise ValueError(lt.kind)
 
 
@@ -578,14 +624,16 @@ def build_scenes(desc: SceneDesc, light_bsdf: str = "null"):
 # Estimation
 # ----------------------------------------------------------------------------
 
+
 class RefSH(NamedTuple):
     """Result of :func:`reference_sh` (indexable: [0] = L0, [1] = L1)."""
-    L0: np.ndarray          # (N, 3) float64 mean radiance
-    L1: np.ndarray          # (N, 3, 3) float64, L1[i, c] = vector of channel c
-    L0_stderr: np.ndarray   # (N, 3) standard error of L0
-    L1_stderr: np.ndarray   # (N, 3, 3) standard error of each L1 component
-    seconds: float          # wall time of the whole call
-    trace_seconds: float    # of which tracing + accumulation
+
+    L0: np.ndarray  # (N, 3) float64 mean radiance
+    L1: np.ndarray  # (N, 3, 3) float64, L1[i, c] = vector of channel c
+    L0_stderr: np.ndarray  # (N, 3) standard error of L0
+    L1_stderr: np.ndarray  # (N, 3, 3) standard error of each L1 component
+    seconds: float  # wall time of the whole call
+    trace_seconds: float  # of which tracing + accumulation
     spp: int
     method: str
 
@@ -607,8 +655,11 @@ class Accum:
         """Add samples: point ids (n,), X (n,3), unit directions w (n,3)."""
         starts = np.flatnonzero(np.r_[True, pid[1:] != pid[:-1]])
         seg = len(pid) // len(starts)
-        if seg * len(starts) == len(pid) and np.all(np.diff(starts) == seg) \
-                and len(np.unique(pid[starts])) == len(starts):
+        if (
+            seg * len(starts) == len(pid)
+            and np.all(np.diff(starts) == seg)
+            and len(np.unique(pid[starts])) == len(starts)
+        ):
             # equal contiguous segments (the usual case): batched reductions
             Xr, wr = X.reshape(-1, seg, 3), w.reshape(-1, seg, 3)
             ids = pid[starts]
@@ -620,8 +671,7 @@ class Accum:
         Xw = (X[:, :, None] * w[:, None, :]).reshape(-1, 9)
         cols = np.concatenate([X, Xw, X * X, Xw * Xw], axis=1)
         if len(pid) > 1 and np.any(pid[1:] < pid[:-1]):
-            sums = np.stack([np.bincount(pid, weights=cols[:, j], minlength=self.n)
-                             for j in range(24)], axis=1)
+            sums = np.stack([np.bincount(pid, weights=cols[:, j], minlength=self.n) for j in range(24)], axis=1)
             ids = np.arange(self.n)
         else:  # point-major order: one segmented reduction
             sums = np.add.reduceat(cols, starts, axis=0)
@@ -706,8 +756,9 @@ def spherical_rect_setup(o: np.ndarray, corner: np.ndarray, ex: np.ndarray, ey: 
     S = np.maximum(g0 + g1 - k, 0.0)
     # sampled point = o + xu*x + yv*y + z0*zs
     zs = np.where(flip[:, None], -z[None, :], z[None, :])
-    return dict(x=x, y=y, zs=zs, x0=x0, y0=y0, z0=z0, x1=x1, y1=y1, b0=n0[:, 2], b1=n2[:, 2],
-                k=k, S=S, exl=exl, eyl=eyl)
+    return dict(
+        x=x, y=y, zs=zs, x0=x0, y0=y0, z0=z0, x1=x1, y1=y1, b0=n0[:, 2], b1=n2[:, 2], k=k, S=S, exl=exl, eyl=eyl
+    )
 
 
 def spherical_rect_sample(pre: dict, o: np.ndarray, pid: np.ndarray, u1: np.ndarray, u2: np.ndarray):
@@ -750,8 +801,7 @@ def light_setup(lt: LightDesc, points: np.ndarray) -> dict | None:
     return pre
 
 
-def light_sample(lt: LightDesc, points: np.ndarray, pid: np.ndarray, rng: np.random.Generator,
-                 pre: dict | None = None):
+def light_sample(lt: LightDesc, points: np.ndarray, pid: np.ndarray, rng: np.random.Generator, pre: dict | None = None):
     """Sample a direction from each points[pid] towards an area light.
 
     rect: uniform in solid angle (spherical rectangle); disk: the same on its
@@ -776,7 +826,7 @@ def light_sample(lt: LightDesc, points: np.ndarray, pid: np.ndarray, rng: np.ran
         phi = 2 * math.pi * u2
         t, b = _basis(a)
         w = a * cos_t[:, None] + (t * np.cos(phi)[:, None] + b * np.sin(phi)[:, None]) * sin_t[:, None]
-        dist = d * cos_t - np.sqrt(np.maximum(0.0, lt.radius ** 2 - (d * sin_t) ** 2))
+        dist = d * cos_t - np.sqrt(np.maximum(0.0, lt.radius**2 - (d * sin_t) ** 2))
         X = np.where(inside[:, None], 0.0, lt.radiance[None, :] * (one_minus_cmax / 2.0)[:, None])
         return w, dist, X
     if lt.kind in ("rect", "disk"):
@@ -785,8 +835,7 @@ def light_sample(lt: LightDesc, points: np.ndarray, pid: np.ndarray, rng: np.ran
             # Solid-angle sampling of the rectangle (the disk's bounding square,
             # disk points kept by rejection): no variance from 1/d^2 or cosines.
             q, S, st = spherical_rect_sample(pre, P, pid, u1, u2)
-            inside = np.ones(n, dtype=bool) if lt.kind == "rect" else \
-                ((2 * st - 1) ** 2).sum(axis=1) <= 1.0
+            inside = np.ones(n, dtype=bool) if lt.kind == "rect" else ((2 * st - 1) ** 2).sum(axis=1) <= 1.0
             v = q - P
             dist = np.linalg.norm(v, axis=1)
             w = v / np.maximum(dist, 1e-30)[:, None]
@@ -850,10 +899,20 @@ def _chunks(total: int, chunk: int, spp: int):
         yield c, pid, n
 
 
-def reference_sh(stage_path: str, points: np.ndarray, spp: int, seed: int = 0, *,
-                 method: str = "split", light_spp: int | None = None, chunk: int = 1 << 20,
-                 light_bsdf: str = "null", rr_depth: int | None = None,
-                 include_distant_direct: bool = True, progress: bool = False) -> RefSH:
+def reference_sh(
+    stage_path: str,
+    points: np.ndarray,
+    spp: int,
+    seed: int = 0,
+    *,
+    method: str = "split",
+    light_spp: int | None = None,
+    chunk: int = 1 << 20,
+    light_bsdf: str = "null",
+    rr_depth: int | None = None,
+    include_distant_direct: bool = True,
+    progress: bool = False,
+) -> RefSH:
     """Mitsuba reference L0/L1 at world ``points`` (N,3).
 
     method='brute': ``spp`` uniform sphere directions per point, radiance of
@@ -884,7 +943,7 @@ def reference_sh(stage_path: str, points: np.ndarray, spp: int, seed: int = 0, *
         integ["rr_depth"] = int(rr_depth)
     integrator = mi.load_dict(integ)
     sampler = mi.load_dict({"type": "independent"})
-    rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x5eed]))
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x5EED]))
     dome = sum((lt.radiance for lt in desc.lights if lt.kind == "dome"), np.zeros(3))
     area_lights = [lt for lt in desc.lights if lt.kind in ("rect", "disk", "sphere", "cylinder")]
 
@@ -920,8 +979,11 @@ def reference_sh(stage_path: str, points: np.ndarray, spp: int, seed: int = 0, *
         acc.add(pid, X, d)
         if progress and (c % max(1, n_chunks // 20) == 0 or c == n_chunks - 1):
             el = time.perf_counter() - t1
-            print(f"  paths: chunk {c + 1}/{n_chunks}  {el:.1f}s  eta {el / (c + 1) * (n_chunks - c - 1):.0f}s",
-                  file=sys.stderr, flush=True)
+            print(
+                f"  paths: chunk {c + 1}/{n_chunks}  {el:.1f}s  eta {el / (c + 1) * (n_chunks - c - 1):.0f}s",
+                file=sys.stderr,
+                flush=True,
+            )
     L0, L1, var, var1 = acc.result(spp)
 
     if method == "split" and area_lights:
@@ -930,7 +992,7 @@ def reference_sh(stage_path: str, points: np.ndarray, spp: int, seed: int = 0, *
         for lt in area_lights:
             lacc = Accum(N)
             pre = light_setup(lt, points)
-            for c, pid, n in _chunks(total_l, ckl, light_spp):
+            for _c, pid, n in _chunks(total_l, ckl, light_spp):
                 pid = pid[:n]
                 w, dist, X = light_sample(lt, points, pid, rng, pre)
                 live = X.max(axis=1) > 0
@@ -954,6 +1016,7 @@ def reference_sh(stage_path: str, points: np.ndarray, spp: int, seed: int = 0, *
 # CLI
 # ----------------------------------------------------------------------------
 
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("stage")
@@ -962,11 +1025,17 @@ def main(argv=None) -> int:
     src.add_argument("--volume-centres", metavar="PRIM_PATH", help="use a light volume's voxel centres")
     ap.add_argument("--spp", type=int, default=65536)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--light-spp", type=int, default=None, help="light samples per point and light (split; default spp/4)")
+    ap.add_argument(
+        "--light-spp", type=int, default=None, help="light samples per point and light (split; default spp/4)"
+    )
     ap.add_argument("--method", choices=["split", "brute"], default="split")
     ap.add_argument("--chunk", type=int, default=1 << 20, help="rays per Mitsuba batch")
-    ap.add_argument("--light-bsdf", choices=sorted(LIGHT_BSDFS), default="null",
-                    help="null: lights do not occlude (UsdLux); black: opaque light shapes")
+    ap.add_argument(
+        "--light-bsdf",
+        choices=sorted(LIGHT_BSDFS),
+        default="null",
+        help="null: lights do not occlude (UsdLux); black: opaque light shapes",
+    )
     ap.add_argument("--out", required=True)
     args = ap.parse_args(argv)
 
@@ -977,22 +1046,45 @@ def main(argv=None) -> int:
         stage = Usd.Stage.Open(args.stage)
         points, R, M = volume_centres(stage, args.volume_centres)
         extra = {"resolution": R, "world_matrix": M, "prim_path": args.volume_centres}
-        print(f"{args.volume_centres}: resolution {tuple(int(x) for x in R)} = {len(points)} voxels",
-              file=sys.stderr)
-    res = reference_sh(args.stage, points, args.spp, args.seed, chunk=args.chunk, method=args.method,
-                       light_spp=args.light_spp, light_bsdf=args.light_bsdf, progress=True)
+        print(f"{args.volume_centres}: resolution {tuple(int(x) for x in R)} = {len(points)} voxels", file=sys.stderr)
+    res = reference_sh(
+        args.stage,
+        points,
+        args.spp,
+        args.seed,
+        chunk=args.chunk,
+        method=args.method,
+        light_spp=args.light_spp,
+        light_bsdf=args.light_bsdf,
+        progress=True,
+    )
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    np.savez(args.out, L0=res.L0, L1=res.L1, L0_stderr=res.L0_stderr, L1_stderr=res.L1_stderr, spp=res.spp,
-             seconds=res.seconds, trace_seconds=res.trace_seconds, points=points, seed=args.seed,
-             light_bsdf=args.light_bsdf, method=res.method,
-             light_spp=args.light_spp if args.light_spp is not None else max(1, res.spp // 4),
-             stage=str(args.stage), mitsuba_version=mitsuba().__version__,
-             **extra)
+    np.savez(
+        args.out,
+        L0=res.L0,
+        L1=res.L1,
+        L0_stderr=res.L0_stderr,
+        L1_stderr=res.L1_stderr,
+        spp=res.spp,
+        seconds=res.seconds,
+        trace_seconds=res.trace_seconds,
+        points=points,
+        seed=args.seed,
+        light_bsdf=args.light_bsdf,
+        method=res.method,
+        light_spp=args.light_spp if args.light_spp is not None else max(1, res.spp // 4),
+        stage=str(args.stage),
+        mitsuba_version=mitsuba().__version__,
+        **extra,
+    )
     m = res.L0.mean(axis=0)
-    rms = np.sqrt((res.L0_stderr ** 2).mean(axis=0))
-    print(f"wrote {args.out}: {len(points)} points x {res.spp} spp in {res.seconds:.1f}s "
-          f"({len(points) * res.spp / res.trace_seconds / 1e6:.2f} M rays/s); mean L0 {m}; "
-          f"RMS stderr / mean L0 {rms / np.where(m > 0, m, 1)}", file=sys.stderr)
+    rms = np.sqrt((res.L0_stderr**2).mean(axis=0))
+    print(
+        f"wrote {args.out}: {len(points)} points x {res.spp} spp in {res.seconds:.1f}s "
+        f"({len(points) * res.spp / res.trace_seconds / 1e6:.2f} M rays/s); mean L0 {m}; "
+        f"RMS stderr / mean L0 {rms / np.where(m > 0, m, 1)}",
+        file=sys.stderr,
+    )
     return 0
 
 

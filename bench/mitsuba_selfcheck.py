@@ -8,6 +8,7 @@ quadrature.  Prints one line per check and exits non-zero if a check that has
 a tolerance fails.  ``--cornell`` adds the Cornell comparisons (split vs brute,
 null vs opaque light shapes), which take a few minutes.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -30,6 +31,7 @@ CORNELL = ROOT / "samples" / "cornell" / "cornell.usda"
 # ----------------------------------------------------------------------------
 # stage helpers
 # ----------------------------------------------------------------------------
+
 
 def new_stage(path: Path) -> Usd.Stage:
     """Empty Y-up metre stage with a /World default prim."""
@@ -95,6 +97,7 @@ def light_common(lt, intensity, color, exposure=0.0, normalize=False):
 # numpy quadrature of a planar light seen from a point
 # ----------------------------------------------------------------------------
 
+
 def quad_planar(p, centre, ax, ay, normal, shape, n=1500):
     """(Omega/(4pi), (1/2pi) integral w dw) of a one-sided planar light
     centre + s*ax + t*ay, s,t in [-1,1] (shape 'rect') or s^2+t^2<=1
@@ -108,7 +111,7 @@ def quad_planar(p, centre, ax, ay, normal, shape, n=1500):
     d = np.linalg.norm(v, axis=1)
     w = v / d[:, None]
     cos_l = np.maximum(0.0, -(w @ normal))
-    dw = cos_l * dA / d ** 2
+    dw = cos_l * dA / d**2
     return dw.sum() / (4 * math.pi), (w * dw[:, None]).sum(axis=0) / (2 * math.pi)
 
 
@@ -122,8 +125,9 @@ SPP = {"split": 1 << 16, "brute": 1 << 22}
 
 def run(path, pts, method, seed, **kw):
     """reference_sh with the per-method spp of this run (independent seeds)."""
-    return R.reference_sh(str(path), pts, SPP[method], seed=seed + (1000 if method == "brute" else 0),
-                          method=method, **kw)
+    return R.reference_sh(
+        str(path), pts, SPP[method], seed=seed + (1000 if method == "brute" else 0), method=method, **kw
+    )
 
 
 def report(name, res, i, want_L0, want_L1, tol=None, note=""):
@@ -138,19 +142,40 @@ def report(name, res, i, want_L0, want_L1, tol=None, note=""):
     d0, d1 = np.abs(got_L0 - want_L0) / scale, np.abs(got_L1 - want_L1) / scale
     e0, e1 = float(d0.max()), float(d1.max())
     floor = 1e-7 * scale  # float32 ray precision
-    z = float(max((np.abs(got_L0 - want_L0) / np.maximum(s0, floor)).max(),
-                  (np.abs(got_L1 - want_L1) / np.maximum(s1, floor)).max()))
+    z = float(
+        max(
+            (np.abs(got_L0 - want_L0) / np.maximum(s0, floor)).max(),
+            (np.abs(got_L1 - want_L1) / np.maximum(s1, floor)).max(),
+        )
+    )
     ok = None
     if tol is not None:
         ok = bool(np.all(d0 <= np.maximum(tol, 4 * s0 / scale)) and np.all(d1 <= np.maximum(tol, 4 * s1 / scale)))
-    RESULTS.append(dict(name=name, L0=got_L0.tolist(), L0_expected=want_L0.tolist(), L1=got_L1.tolist(),
-                        L1_expected=want_L1.tolist(), rel_err_L0=e0, rel_err_L1=e1,
-                        L0_stderr_rel=float(s0.max() / scale), L1_stderr_rel=float(s1.max() / scale),
-                        max_abs_z=z, tol=tol, ok=ok, note=note, spp=res.spp, method=res.method))
+    RESULTS.append(
+        dict(
+            name=name,
+            L0=got_L0.tolist(),
+            L0_expected=want_L0.tolist(),
+            L1=got_L1.tolist(),
+            L1_expected=want_L1.tolist(),
+            rel_err_L0=e0,
+            rel_err_L1=e1,
+            L0_stderr_rel=float(s0.max() / scale),
+            L1_stderr_rel=float(s1.max() / scale),
+            max_abs_z=z,
+            tol=tol,
+            ok=ok,
+            note=note,
+            spp=res.spp,
+            method=res.method,
+        )
+    )
     flag = "" if ok is None else ("PASS" if ok else "FAIL")
-    print(f"{flag:4s} {name}: L0 {np.round(got_L0, 5)} (want {np.round(want_L0, 5)}) rel err L0 {e0:.1e} "
-          f"L1 {e1:.1e}; stderr/L0 {s0.max() / scale:.1e}, L1 {s1.max() / scale:.1e}; max|z| {z:.1f} {note}",
-          flush=True)
+    print(
+        f"{flag:4s} {name}: L0 {np.round(got_L0, 5)} (want {np.round(want_L0, 5)}) rel err L0 {e0:.1e} "
+        f"L1 {e1:.1e}; stderr/L0 {s0.max() / scale:.1e}, L1 {s1.max() / scale:.1e}; max|z| {z:.1f} {note}",
+        flush=True,
+    )
     return ok
 
 
@@ -177,8 +202,13 @@ def check_sphere(tmp: Path):
     for normalize in (False, True):
         p = tmp / f"sphere_{normalize}.usda"
         st = new_stage(p)
-        lt = light_common(UsdLux.SphereLight.Define(st, "/World/Sphere"), 3.0, (1.0, 0.5, 0.25),
-                          exposure=1.0 if normalize else 0.0, normalize=normalize)
+        lt = light_common(
+            UsdLux.SphereLight.Define(st, "/World/Sphere"),
+            3.0,
+            (1.0, 0.5, 0.25),
+            exposure=1.0 if normalize else 0.0,
+            normalize=normalize,
+        )
         r_, c = 0.5, np.array([0.6, -0.8, 1.5])
         lt.CreateRadiusAttr(r_)
         UsdGeom.XformCommonAPI(lt).SetTranslate(Gf.Vec3d(*c))
@@ -226,9 +256,15 @@ def check_rect_disk(tmp: Path):
             res = run(p, pts, method, 3)
             for i, pt in enumerate(pts):
                 o, v = quad_planar(pt, centre, ax, ay, normal, kind)
-                report(f"{kind} light {method} p={pt.tolist()}", res, i, L * o, L[:, None] * v[None, :],
-                       tol=0.01 if o > 0 else 1e-9,
-                       note="(back side: want 0)" if o == 0 else "")
+                report(
+                    f"{kind} light {method} p={pt.tolist()}",
+                    res,
+                    i,
+                    L * o,
+                    L[:, None] * v[None, :],
+                    tol=0.01 if o > 0 else 1e-9,
+                    note="(back side: want 0)" if o == 0 else "",
+                )
 
 
 def check_dome_ground(tmp: Path):
@@ -249,7 +285,15 @@ def check_dome_ground(tmp: Path):
             want1[:, 1] = L * (1 - rho) / 2
         for method in ("split", "brute"):
             res = run(p, np.array([[0.0, 1.0, 0.0]]), method, 4)
-            report(f"dome ground={with_ground} {method}", res, 0, want0, want1, tol=0.01, note="(finite 2000 m ground: ~1e-3 low)" if with_ground else "")
+            report(
+                f"dome ground={with_ground} {method}",
+                res,
+                0,
+                want0,
+                want1,
+                tol=0.01,
+                note="(finite 2000 m ground: ~1e-3 low)" if with_ground else "",
+            )
 
 
 def check_distant_ground(tmp: Path):
@@ -272,8 +316,14 @@ def check_distant_ground(tmp: Path):
     want1[:, 1] -= Lg / 2
     for method in ("split", "brute"):
         res = run(p, np.array([[0.0, 1.0, 0.0]]), method, 5)
-        report(f"distant+ground {method} (sun elev {math.degrees(math.asin(s[1])):.1f} deg)", res, 0, want0,
-               want1, tol=0.01)
+        report(
+            f"distant+ground {method} (sun elev {math.degrees(math.asin(s[1])):.1f} deg)",
+            res,
+            0,
+            want0,
+            want1,
+            tol=0.01,
+        )
 
 
 def check_sidedness(tmp: Path):
@@ -284,9 +334,15 @@ def check_sidedness(tmp: Path):
     for variant in ("rightHanded", "leftHanded", "doubleSided"):
         p = tmp / f"side_{variant}.usda"
         st = new_stage(p)
-        mesh(st, "/World/Q", [(-.5, -.5, 0), (.5, -.5, 0), (.5, .5, 0), (-.5, .5, 0)], [[0, 1, 2, 3]],
-             material(st, "/World/M", (0, 0, 0), (1, 1, 1)), double_sided=(variant == "doubleSided"),
-             left_handed=(variant == "leftHanded"))
+        mesh(
+            st,
+            "/World/Q",
+            [(-0.5, -0.5, 0), (0.5, -0.5, 0), (0.5, 0.5, 0), (-0.5, 0.5, 0)],
+            [[0, 1, 2, 3]],
+            material(st, "/World/M", (0, 0, 0), (1, 1, 1)),
+            double_sided=(variant == "doubleSided"),
+            left_handed=(variant == "leftHanded"),
+        )
         st.Save()
         res = R.reference_sh(str(p), pts, SPP["brute"], seed=6)  # emissive geometry: uniform directions
         front = 1 if variant == "leftHanded" else 0  # right-handed CCW: +Z normal faces the +Z point
@@ -298,8 +354,15 @@ def check_sidedness(tmp: Path):
             note = "(back side: want 0)" if i != front else ""
             if variant == "doubleSided" and i != front:
                 note = "(emission is one-sided even when doubleSided)"
-            report(f"emissive quad {variant} p={pts[i].tolist()}", res, i, want0, want1,
-                   tol=0.01 if i == front else 1e-9, note=note)
+            report(
+                f"emissive quad {variant} p={pts[i].tolist()}",
+                res,
+                i,
+                want0,
+                want1,
+                tol=0.01 if i == front else 1e-9,
+                note=note,
+            )
 
 
 def check_cornell(spp: int, brute_spp: int):
@@ -317,27 +380,44 @@ def check_cornell(spp: int, brute_spp: int):
     b = R.reference_sh(str(CORNELL), pts, brute_spp, seed=8, method="brute")
     c = R.reference_sh(str(CORNELL), pts, brute_spp, seed=8, method="brute", light_bsdf="black")
     live = a.L0.max(axis=1) > 0
-    z = (a.L0 - b.L0)[live] / np.sqrt(a.L0_stderr ** 2 + b.L0_stderr ** 2)[live]
+    z = (a.L0 - b.L0)[live] / np.sqrt(a.L0_stderr**2 + b.L0_stderr**2)[live]
     rel = (c.L0 - b.L0)[live] / b.L0[live]
-    out = dict(points=pts.tolist(), split_L0=a.L0.tolist(), split_L0_stderr=a.L0_stderr.tolist(),
-               brute_L0=b.L0.tolist(), brute_L0_stderr=b.L0_stderr.tolist(), black_L0=c.L0.tolist(),
-               split_vs_brute_z_rms=float(np.sqrt((z ** 2).mean())), split_vs_brute_z_max=float(np.abs(z).max()),
-               split_vs_brute_z_mean=float(z.mean()),
-               black_minus_null_rel_mean=rel.mean(axis=0).tolist(), black_minus_null_rel_min=rel.min(axis=0).tolist(),
-               black_minus_null_rel_max=rel.max(axis=0).tolist(),
-               black_minus_null_rel_of_sums=((c.L0[live].sum(0) - b.L0[live].sum(0)) / b.L0[live].sum(0)).tolist(),
-               seconds=dict(split=a.seconds, brute=b.seconds, black=c.seconds), spp=spp, brute_spp=brute_spp)
-    print(f"cornell split ({spp} spp) vs brute ({brute_spp} spp), {live.sum()} live points x 3 channels: "
-          f"z mean {z.mean():+.2f}, rms {out['split_vs_brute_z_rms']:.2f}, max |z| {out['split_vs_brute_z_max']:.2f}",
-          flush=True)
-    print(f"cornell opaque-black light shape minus null (paired brute runs): mean rel L0 "
-          f"{np.round(rel.mean(0), 5)}, range [{np.round(rel.min(0), 5)}, {np.round(rel.max(0), 5)}], "
-          f"of the summed L0 {np.round(out['black_minus_null_rel_of_sums'], 5)}", flush=True)
+    out = dict(
+        points=pts.tolist(),
+        split_L0=a.L0.tolist(),
+        split_L0_stderr=a.L0_stderr.tolist(),
+        brute_L0=b.L0.tolist(),
+        brute_L0_stderr=b.L0_stderr.tolist(),
+        black_L0=c.L0.tolist(),
+        split_vs_brute_z_rms=float(np.sqrt((z**2).mean())),
+        split_vs_brute_z_max=float(np.abs(z).max()),
+        split_vs_brute_z_mean=float(z.mean()),
+        black_minus_null_rel_mean=rel.mean(axis=0).tolist(),
+        black_minus_null_rel_min=rel.min(axis=0).tolist(),
+        black_minus_null_rel_max=rel.max(axis=0).tolist(),
+        black_minus_null_rel_of_sums=((c.L0[live].sum(0) - b.L0[live].sum(0)) / b.L0[live].sum(0)).tolist(),
+        seconds=dict(split=a.seconds, brute=b.seconds, black=c.seconds),
+        spp=spp,
+        brute_spp=brute_spp,
+    )
+    print(
+        f"cornell split ({spp} spp) vs brute ({brute_spp} spp), {live.sum()} live points x 3 channels: "
+        f"z mean {z.mean():+.2f}, rms {out['split_vs_brute_z_rms']:.2f}, max |z| {out['split_vs_brute_z_max']:.2f}",
+        flush=True,
+    )
+    print(
+        f"cornell opaque-black light shape minus null (paired brute runs): mean rel L0 "
+        f"{np.round(rel.mean(0), 5)}, range [{np.round(rel.min(0), 5)}, {np.round(rel.max(0), 5)}], "
+        f"of the summed L0 {np.round(out['black_minus_null_rel_of_sums'], 5)}",
+        flush=True,
+    )
     for k, name in enumerate(names):
         i = len(pts) - len(names) + k
-        print(f"   {name} {pts[i].tolist()}: null {np.round(b.L0[i], 5)} +- {np.round(b.L0_stderr[i], 5)}; "
-              f"black {np.round(c.L0[i], 5)}; split {np.round(a.L0[i], 5)} +- {np.round(a.L0_stderr[i], 5)}",
-              flush=True)
+        print(
+            f"   {name} {pts[i].tolist()}: null {np.round(b.L0[i], 5)} +- {np.round(b.L0_stderr[i], 5)}; "
+            f"black {np.round(c.L0[i], 5)}; split {np.round(a.L0[i], 5)} +- {np.round(a.L0_stderr[i], 5)}",
+            flush=True,
+        )
     return out
 
 

@@ -13,6 +13,7 @@ Cases (E/pi exact, the SH exact too, so only the evaluation is measured):
 Errors: RMS over normals uniform on the sphere (Cornell: the 6 axes at every point) of
 (mode - exact), relative to the mean exact E/pi; and the signed error facing the light (sphere).
 """
+
 from __future__ import annotations
 
 import json
@@ -24,14 +25,14 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-from usdlightvol.runtime import modes  # noqa: E402
 from usdlightvol import sh  # noqa: E402
+from usdlightvol.runtime import modes  # noqa: E402
 
 
 def fibonacci(n: int) -> np.ndarray:
     i = np.arange(n) + 0.5
     z = 1 - 2 * i / n
-    phi = np.pi * (1 + 5 ** 0.5) * i
+    phi = np.pi * (1 + 5**0.5) * i
     r = np.sqrt(1 - z * z)
     return np.column_stack([r * np.cos(phi), r * np.sin(phi), z])
 
@@ -58,8 +59,8 @@ def _exact(dirs, L, normals, chunk=256):
     w = 4 * np.pi / len(dirs)
     out = np.empty(len(normals))
     for a in range(0, len(normals), chunk):
-        cos = np.maximum(normals[a:a + chunk] @ dirs.T, 0.0)
-        out[a:a + chunk] = cos @ L * w / np.pi
+        cos = np.maximum(normals[a : a + chunk] @ dirs.T, 0.0)
+        out[a : a + chunk] = cos @ L * w / np.pi
     return np.tile(out[:, None], (1, 3))
 
 
@@ -80,11 +81,13 @@ def sphere_rows(normals):
         d = d.reshape(-1, 3)
         exact = np.empty(len(normals))
         for a in range(0, len(normals), 64):
-            exact[a:a + 64] = np.maximum(normals[a:a + 64] @ d.T, 0) @ wts / np.pi
+            exact[a : a + 64] = np.maximum(normals[a : a + 64] @ d.T, 0) @ wts / np.pi
         exact3 = np.tile(exact[:, None], (1, 3))
         err = _errors(L0, L1, normals, exact3)
-        facing = {m: float(modes.evaluate(L0[None], L1[None], np.array([[0, 0, 1.0]]), m)[0, 0]
-                           / np.sin(t) ** 2 - 1) for m in modes.MODES}
+        facing = {
+            m: float(modes.evaluate(L0[None], L1[None], np.array([[0, 0, 1.0]]), m)[0, 0] / np.sin(t) ** 2 - 1)
+            for m in modes.MODES
+        }
         rows.append({"case": f"sphere light, {deg} deg radius", "rms": err, "facing": facing})
     return rows
 
@@ -93,16 +96,22 @@ def sky_row(normals):
     dirs = fibonacci(400_000)
     up = dirs[:, 1]
     sky = np.where(up > 0, (1 + 2 * up) / 3, 0.0)
-    e_ground = np.sum(sky * np.maximum(up, 0)) * 4 * np.pi / len(dirs)      # irradiance on the ground
+    e_ground = np.sum(sky * np.maximum(up, 0)) * 4 * np.pi / len(dirs)  # irradiance on the ground
     L = np.where(up > 0, sky, 0.3 * e_ground / np.pi)
     L0, L1 = _from_radiance(dirs, L)
-    return {"case": "overcast sky over 0.3 ground", "rms": _errors(L0, L1, normals, _exact(dirs, L, normals)),
-            "facing": None}
+    return {
+        "case": "overcast sky over 0.3 ground",
+        "rms": _errors(L0, L1, normals, _exact(dirs, L, normals)),
+        "facing": None,
+    }
 
 
 def _outside_blocks(p):
     ok = np.ones(len(p), bool)
-    for c, size, rot in (((185.0, 82.5, 169.0), (165, 165, 165), -18.0), ((368.0, 165.0, 351.0), (165, 330, 165), 17.0)):
+    for c, size, rot in (
+        ((185.0, 82.5, 169.0), (165, 165, 165), -18.0),
+        ((368.0, 165.0, 351.0), (165, 330, 165), 17.0),
+    ):
         a = np.radians(rot)
         q = p - np.array(c)
         x = q[:, 0] * np.cos(a) - q[:, 2] * np.sin(a)
@@ -114,9 +123,10 @@ def _outside_blocks(p):
 
 def cornell_row(count=300, samples=8192):
     from pxr import Usd
-    from usdlightvol.views.render import path_traced_irradiance
+
     from usdlightvol.scene.scene import read_scene
     from usdlightvol.transport.trace import Tracer
+    from usdlightvol.views.render import path_traced_irradiance
 
     ref = np.load(ROOT / "bench" / "reference" / "cornell_17.npz")
     pts, L0, L1 = ref["points"], ref["L0"], ref["L1"]
@@ -136,8 +146,13 @@ def cornell_row(count=300, samples=8192):
     for mode in modes.MODES:
         v = modes.evaluate(np.repeat(L0[pick], 6, axis=0), np.repeat(L1[pick], 6, axis=0), N, mode)
         out[mode] = float(np.sqrt(max(np.mean((v - exact) ** 2) - var.mean(), 0.0)) / mean)
-    return {"case": f"Cornell box, {len(pick)} points x 6 normals", "rms": out, "facing": None,
-            "reference_noise": noise, "seconds": secs}
+    return {
+        "case": f"Cornell box, {len(pick)} points x 6 normals",
+        "rms": out,
+        "facing": None,
+        "reference_noise": noise,
+        "seconds": secs,
+    }
 
 
 def main():
@@ -150,8 +165,10 @@ def main():
         f = " / ".join(f"{100 * r['facing'][m]:+.1f}%" for m in modes.MODES) if r["facing"] else ""
         print(f"| {r['case']} | " + " | ".join(f"{100 * r['rms'][m]:.1f}%" for m in modes.MODES) + f" | {f} |")
     c = rows[-1]
-    print(f"\nCornell: path-traced E/pi noise {100 * c['reference_noise']:.2f}% of the mean (removed in quadrature), "
-          f"{c['seconds']:.0f} s")
+    print(
+        f"\nCornell: path-traced E/pi noise {100 * c['reference_noise']:.2f}% of the mean (removed in quadrature), "
+        f"{c['seconds']:.0f} s"
+    )
 
 
 if __name__ == "__main__":

@@ -7,6 +7,7 @@ Prints the atlas fill ratio, the largest blending step along lines through the o
 crate baked in its new place, and the GLSL (Mesa llvmpipe) difference from evaluate over
 10,000 random points and normals, for each mode.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -22,11 +23,11 @@ from pxr import Usd, UsdGeom
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
 import usdlightvol  # noqa: E402
+from usdlightvol import sh  # noqa: E402
 from usdlightvol.runtime import blend  # noqa: E402
 from usdlightvol.runtime import export as runtime  # noqa: E402
-from usdlightvol.usd import schema  # noqa: E402
-from usdlightvol import sh  # noqa: E402
 from usdlightvol.runtime.evaluate import _atlas, runtime_volumes  # noqa: E402
+from usdlightvol.usd import schema  # noqa: E402
 from usdlightvol.usd.volumes import LightVolume  # noqa: E402
 
 
@@ -61,15 +62,19 @@ def main():
 
     # blending steps along lines through the overlaps (Room/Detail at Detail's faces)
     stage = Usd.Stage.Open(str(lit))
-    lines = {"Room -> Detail (+x face)": ((0.6, 1.0, -1.2), (-0.6, 1.0, -1.2)),
-             "Room -> Detail (+y face)": ((-1.2, 2.6, -1.1), (-1.2, 1.4, -1.1)),
-             "Room -> Crate (-x face)": ((-0.1, 0.7, 1.0), (0.9, 0.7, 1.0))}
+    lines = {
+        "Room -> Detail (+x face)": ((0.6, 1.0, -1.2), (-0.6, 1.0, -1.2)),
+        "Room -> Detail (+y face)": ((-1.2, 2.6, -1.1), (-1.2, 1.4, -1.1)),
+        "Room -> Crate (-x face)": ((-0.1, 0.7, 1.0), (0.9, 0.7, 1.0)),
+    }
     for name, (a, b) in lines.items():
         a, b = np.array(a), np.array(b)
         j1, mean = _line_jump(stage, a, b, 1201)
         j2, _ = _line_jump(stage, a, b, 2401)
-        print(f"{name}: largest step {100 * j2 / mean:.3f}% of the mean at 0.5 mm spacing "
-              f"({100 * j1 / mean:.3f}% at 1 mm: halves, so continuous)")
+        print(
+            f"{name}: largest step {100 * j2 / mean:.3f}% of the mean at 0.5 mm spacing "
+            f"({100 * j1 / mean:.3f}% at 1 mm: halves, so continuous)"
+        )
     detail = stage.GetPrimAtPath("/Overlap/Detail")
     detail.GetAttribute(schema.SMOOTH_BLENDING).Set(0.0)
     jh, mean = _line_jump(stage, *map(np.array, lines["Room -> Detail (+x face)"]), 2401)
@@ -92,15 +97,17 @@ def main():
     err = [prim.GetAttribute(a).Get() for a in (schema.STAT_ERROR_L0, schema.STAT_ERROR_L1)]
     rms = np.sqrt(np.mean((got - want) ** 2)) / np.abs(want).mean()
     alone = []
-    for st in (rebaked, moved):                       # the crate volume's own data, rotated and moved
+    for st in (rebaked, moved):  # the crate volume's own data, rotated and moved
         vols, paths = runtime_volumes(st)
         crate = [v for v in vols if v.path == "/Overlap/Crate/Volume"]
         L0, L1 = blend.volume_sh(crate, [_atlas(p) for p in paths], pts)
         alone.append(sh.evaluate(L0, L1, n / np.linalg.norm(n, axis=1, keepdims=True)))
     rms_alone = np.sqrt(np.mean((alone[1] - alone[0]) ** 2)) / np.abs(alone[0]).mean()
-    print(f"moved crate volume vs the crate volume re-baked in place, at its {len(pts)} voxel centres, random "
-          f"normals: RMS {100 * rms_alone:.2f}% of the mean (estimated bake error {100 * err[0]:.2f}% L0 / "
-          f"{100 * err[1]:.2f}% L1; the room's ceiling light does not move with it)")
+    print(
+        f"moved crate volume vs the crate volume re-baked in place, at its {len(pts)} voxel centres, random "
+        f"normals: RMS {100 * rms_alone:.2f}% of the mean (estimated bake error {100 * err[0]:.2f}% L0 / "
+        f"{100 * err[1]:.2f}% L1; the room's ceiling light does not move with it)"
+    )
     print(f"  the whole stage there (Glow, additive, baked the crate's lamp at its old place): RMS {100 * rms:.1f}%")
     # the same with the ceiling light off: only light that moves with the crate is left
     dark = []
@@ -110,8 +117,16 @@ def main():
         s.GetRootLayer().Export(str(out / f"{name}.usda"))
         if move:
             mod.move_crate(str(out / f"{name}.usda"))
-        _cli("bake", str(out / f"{name}.usda"), "-o", str(out / f"{name}_lit.usda"), "--samples", str(args.samples),
-             "-q", "--json")
+        _cli(
+            "bake",
+            str(out / f"{name}.usda"),
+            "-o",
+            str(out / f"{name}_lit.usda"),
+            "--samples",
+            str(args.samples),
+            "-q",
+            "--json",
+        )
         dark.append(Usd.Stage.Open(str(out / f"{name}_lit.usda")))
     mod.move_crate(str(out / "dark_a_lit.usda"))
     dark[0] = Usd.Stage.Open(str(out / "dark_a_lit.usda"))
@@ -121,15 +136,20 @@ def main():
         crate = [v for v in vols if v.path == "/Overlap/Crate/Volume"]
         L0, L1 = blend.volume_sh(crate, [_atlas(p) for p in paths], pts)
         vals.append(sh.evaluate(L0, L1, n / np.linalg.norm(n, axis=1, keepdims=True)))
-    e2 = [dark[1].GetPrimAtPath("/Overlap/Crate/Volume").GetAttribute(a).Get()
-          for a in (schema.STAT_ERROR_L0, schema.STAT_ERROR_L1)]
+    e2 = [
+        dark[1].GetPrimAtPath("/Overlap/Crate/Volume").GetAttribute(a).Get()
+        for a in (schema.STAT_ERROR_L0, schema.STAT_ERROR_L1)
+    ]
     rms_dark = np.sqrt(np.mean((vals[0] - vals[1]) ** 2)) / np.abs(vals[1]).mean()
-    print(f"  with the ceiling light off (only the crate's lamp): RMS {100 * rms_dark:.2f}% (estimated bake error "
-          f"{100 * e2[0]:.2f}% L0 / {100 * e2[1]:.2f}% L1 per bake)")
+    print(
+        f"  with the ceiling light off (only the crate's lamp): RMS {100 * rms_dark:.2f}% (estimated bake error "
+        f"{100 * e2[0]:.2f}% L0 / {100 * e2[1]:.2f}% L1 per bake)"
+    )
 
     # GLSL on llvmpipe against evaluate
     _cli("export-runtime", str(lit), "-o", str(out / "runtime.json"))
     import glsl_runner
+
     rt = runtime.load(out / "runtime.json")
     ctx = glsl_runner.context()
     rng = np.random.default_rng(7)
@@ -141,8 +161,10 @@ def main():
         g = glsl_runner.run_glsl(ctx, rt.data, rt.image, P, N, mode)
         rel = np.abs(g - ref).max(axis=1) / np.maximum(np.abs(ref).max(axis=1), 1e-6)
         rr = np.abs(rt.evaluate(P, N, mode) - ref).max()
-        print(f"{mode}: GLSL ({ctx.info['GL_RENDERER']}) vs evaluate over 10,000 points: max relative "
-              f"{rel.max():.2e}, mean {rel.mean():.2e}; export round trip max |diff| {rr:.1e}")
+        print(
+            f"{mode}: GLSL ({ctx.info['GL_RENDERER']}) vs evaluate over 10,000 points: max relative "
+            f"{rel.max():.2e}, mean {rel.mean():.2e}; export round trip max |diff| {rr:.1e}"
+        )
 
 
 if __name__ == "__main__":

@@ -4,6 +4,7 @@ and a `pack` of an unchanged stage against the bake (evaluate at random points).
 
     .venv/bin/python bench/pack_fill.py          # about 30 s
 """
+
 from __future__ import annotations
 
 import shutil
@@ -15,18 +16,23 @@ import numpy as np
 from pxr import Sdf, Usd
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path[:0] = [str(ROOT / "samples"), str(ROOT / "samples" / "tworooms"), str(ROOT / "samples" / "overlap"),
-                str(ROOT / "tests")]
+sys.path[:0] = [
+    str(ROOT / "samples"),
+    str(ROOT / "samples" / "tworooms"),
+    str(ROOT / "samples" / "overlap"),
+    str(ROOT / "tests"),
+]
 import make_overlap  # noqa: E402
 import make_tworooms  # noqa: E402
 import runtime_scenes  # noqa: E402
 
 import usdlightvol  # noqa: E402
-from usdlightvol.store import atlas as atlas_io  # noqa: E402
-from usdlightvol.store import pack  # noqa: E402
 from usdlightvol.pipeline import repack  # noqa: E402
-from usdlightvol.store import vdb  # noqa: E402
 from usdlightvol.runtime.evaluate import baked_volumes  # noqa: E402
+from usdlightvol.store import atlas as atlas_io  # noqa: E402
+from usdlightvol.store import (
+    vdb,  # noqa: E402
+)
 
 
 def block_fill(layer: Path) -> tuple[float, float, int]:
@@ -53,7 +59,7 @@ def report(name: str, layer: Path, bake_fill: float | None) -> None:
     lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
     for prim in baked_volumes(st):
         w2l = np.array(prim.GetAttribute("lightVolume:worldToLocal").Get(), float).reshape(4, 4)
-        corners = np.array([[x, y, z, 1.0] for x in (-.5, .5) for y in (-.5, .5) for z in (-.5, .5)])
+        corners = np.array([[x, y, z, 1.0] for x in (-0.5, 0.5) for y in (-0.5, 0.5) for z in (-0.5, 0.5)])
         c = corners @ np.linalg.inv(w2l)
         lo, hi = np.minimum(lo, c[:, :3].min(0)), np.maximum(hi, c[:, :3].max(0))
     p = rng.uniform(lo, hi, size=(20_000, 3))
@@ -63,15 +69,19 @@ def report(name: str, layer: Path, bake_fill: float | None) -> None:
     after = usdlightvol.evaluate(str(layer), p, nrm)
     rel = np.abs(after - before).max(axis=1) / np.maximum(np.abs(before).max(axis=1), 1e-9)
     baked = "-" if bake_fill is None else f"{100 * bake_fill:.1f}%"
-    print(f"| {name} | {n} | {100 * sh_only:.1f}% | {100 * block:.1f}% | {baked} / "
-          f"{100 * r.fill_ratio:.1f}% ({'x'.join(map(str, r.atlas_size))}) | {rel.max():.1e} |")
+    print(
+        f"| {name} | {n} | {100 * sh_only:.1f}% | {100 * block:.1f}% | {baked} / "
+        f"{100 * r.fill_ratio:.1f}% ({'x'.join(map(str, r.atlas_size))}) | {rel.max():.1e} |"
+    )
 
 
 def main() -> None:
     tmp = Path(tempfile.mkdtemp(prefix="packfill"))
     try:
-        print("| stage | masks | SH only | SH block + masks (before) | one packing: bake / pack (after) | "
-              "pack vs bake, max relative evaluate difference |")
+        print(
+            "| stage | masks | SH only | SH block + masks (before) | one packing: bake / pack (after) | "
+            "pack vs bake, max relative evaluate difference |"
+        )
         print("|---|---|---|---|---|---|")
         make_tworooms.make(tmp / "tr.usda", fill=True)
         r = usdlightvol.bake(str(tmp / "tr.usda"), output=str(tmp / "tr_lit.usda"), samples=64)
@@ -86,8 +96,9 @@ def main() -> None:
         for path in ("/Overlap/Lights/Spot", "/Overlap/Lights/Panel"):
             st.GetPrimAtPath(path).CreateAttribute("pointLightVolume:bakedShadows", Sdf.ValueTypeNames.Bool).Set(True)
         st.GetRootLayer().Save()
-        r = usdlightvol.bake(str(tmp / "ov.usda"), output=str(tmp / "ovs_lit.usda"), samples=64, probes=False,
-                             shadow_samples=64)
+        r = usdlightvol.bake(
+            str(tmp / "ov.usda"), output=str(tmp / "ovs_lit.usda"), samples=64, probes=False, shadow_samples=64
+        )
         report("samples/overlap, Spot and Panel with bakedShadows", tmp / "ovs_lit.usda", r.atlas_fill)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)

@@ -9,6 +9,7 @@ whose normal faces the light's centre; the model is L0 + dot(L1, n) of
 radii: sphere radius, disk radius, half the side of a square rect.  Speed is points x lights
 per second of `evaluate_lights` (every point in every light's range: the worst case).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -77,7 +78,7 @@ def _physics(prim: Usd.Prim, p: np.ndarray, n: np.ndarray, steps: int = 400) -> 
         T, P = [x.ravel() for x in np.meshgrid(th, ph)]
         n_e = np.cos(T)[:, None] * a + np.sin(T)[:, None] * (np.cos(P)[:, None] * t1 + np.sin(P)[:, None] * t2)
         q = c + RADIUS * n_e
-        dA = RADIUS ** 2 * np.sin(T) * (tmax / steps) * (np.pi / steps)
+        dA = RADIUS**2 * np.sin(T) * (tmax / steps) * (np.pi / steps)
         if prim.HasAPI(UsdLux.ShapingAPI):
             shaping = Shaping(axis=axis, cone_angle=40.0, softness=0.3)
     else:
@@ -131,7 +132,7 @@ def accuracy_table() -> str:
 
 def _plain_sh(d):
     """L0 + |L1| of the exact SH projection of a unit-radiance sphere at d radii."""
-    s2 = 1.0 / d ** 2
+    s2 = 1.0 / d**2
     return (1 - np.sqrt(1 - s2)) / 2 + s2 / 2
 
 
@@ -153,8 +154,20 @@ def speed_table(points: int, nlights: int) -> str:
             axis /= np.linalg.norm(axis)
             u, v = _frame(axis)
             planar = kind in ("rect", "disk")
-            lights.append(PackedLight(kind, rng.uniform(-10, 10, 3), rng.uniform(0.5, 2, 3), 40.0, axis, 0.5, 0.7,
-                                      0.3, 0.3 * u if planar else np.zeros(3), 0.3 * v if planar else np.zeros(3)))
+            lights.append(
+                PackedLight(
+                    kind,
+                    rng.uniform(-10, 10, 3),
+                    rng.uniform(0.5, 2, 3),
+                    40.0,
+                    axis,
+                    0.5,
+                    0.7,
+                    0.3,
+                    0.3 * u if planar else np.zeros(3),
+                    0.3 * v if planar else np.zeros(3),
+                )
+            )
         for threads in sorted({1, os.cpu_count() or 1}):
             t = time.perf_counter()
             evaluate_lights(lights, pts, threads=threads)

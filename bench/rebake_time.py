@@ -5,6 +5,7 @@
 Bakes once in place (8 samples), then re-bakes unchanged and prints both BakeResult.seconds
 (the re-bake reads the stage and the scene, hashes them and keeps every volume).
 """
+
 import argparse
 import json
 import sys
@@ -16,9 +17,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
-import usdlightvol  # noqa: E402
 from pxr import UsdGeom, UsdLux, Vt  # noqa: E402
 from scenes import new_stage, volume  # noqa: E402
+
+import usdlightvol  # noqa: E402
 
 
 def main() -> None:
@@ -26,7 +28,7 @@ def main() -> None:
     ap.add_argument("--triangles", type=int, default=1_000_000)
     ap.add_argument("--volumes", type=int, default=16)
     a = ap.parse_args()
-    n = int(np.sqrt(a.triangles / 2)) + 1                  # n x n vertices, 2 (n-1)^2 triangles
+    n = int(np.sqrt(a.triangles / 2)) + 1  # n x n vertices, 2 (n-1)^2 triangles
     with tempfile.TemporaryDirectory() as d:
         path = Path(d) / "grid.usda"
         st = new_stage(str(path))
@@ -43,16 +45,30 @@ def main() -> None:
         UsdLux.DistantLight.Define(st, "/World/Sun").CreateIntensityAttr(2.0)
         side = int(np.ceil(np.sqrt(a.volumes)))
         for k in range(a.volumes):
-            volume(st, f"/World/Vol{k}", centre=(-40 + 80 * (k % side) / side, 2, -40 + 80 * (k // side) / side),
-                   size=(8, 4, 8), resolution=(8, 8, 8))
+            volume(
+                st,
+                f"/World/Vol{k}",
+                centre=(-40 + 80 * (k % side) / side, 2, -40 + 80 * (k // side) / side),
+                size=(8, 4, 8),
+                resolution=(8, 8, 8),
+            )
         st.GetRootLayer().Save()
         first = usdlightvol.bake(str(path), samples=8, probes=False)
         t = time.perf_counter()
         again = usdlightvol.bake(str(path), samples=8, probes=False)
         wall = time.perf_counter() - t
-    print(json.dumps({"triangles": 2 * (n - 1) ** 2, "volumes": a.volumes, "first_bake_s": round(first.seconds, 2),
-                      "unchanged_rebake_s": round(wall, 2), "rebaked": sum(v.baked for v in again.volumes),
-                      "rays_in_rebake": again.rays}))
+    print(
+        json.dumps(
+            {
+                "triangles": 2 * (n - 1) ** 2,
+                "volumes": a.volumes,
+                "first_bake_s": round(first.seconds, 2),
+                "unchanged_rebake_s": round(wall, 2),
+                "rebaked": sum(v.baked for v in again.volumes),
+                "rays_in_rebake": again.rays,
+            }
+        )
+    )
 
 
 if __name__ == "__main__":

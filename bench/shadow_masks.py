@@ -5,6 +5,7 @@ fraction's error against closed forms, and the mask bake's time per voxel and li
 
 Writes nothing but a temporary folder.  Figures are for this machine at the time of the run.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -22,11 +23,13 @@ import test_shadowmask as cases  # noqa: E402  (the closed-form cases)
 import test_two_rooms as rooms  # noqa: E402  (the sample's analytic model)
 
 import usdlightvol  # noqa: E402
-from usdlightvol.runtime import pointlights  # noqa: E402
 from usdlightvol.pipeline import shadowmask  # noqa: E402
-from usdlightvol.store import slots  # noqa: E402
-from usdlightvol.store import vdb  # noqa: E402
+from usdlightvol.runtime import pointlights  # noqa: E402
 from usdlightvol.scene.scene import read_scene  # noqa: E402
+from usdlightvol.store import (
+    slots,  # noqa: E402
+    vdb,  # noqa: E402
+)
 from usdlightvol.transport.trace import Tracer  # noqa: E402
 
 
@@ -49,7 +52,7 @@ def fraction_errors(samples: int) -> dict:
     f, se = shadowmask.visible_fraction(cases.half_plane(), cases.sphere(), p, samples=samples, seed=1)
     exact = np.array([cases._exact_half_plane(q) for q in p])
     out["penumbra of a half-plane, 64 points: RMS abs error"] = float(np.sqrt(np.mean((f - exact) ** 2)))
-    out["penumbra of a half-plane, 64 points: RMS estimated error"] = float(np.sqrt(np.mean(se ** 2)))
+    out["penumbra of a half-plane, 64 points: RMS estimated error"] = float(np.sqrt(np.mean(se**2)))
     return out
 
 
@@ -87,18 +90,24 @@ def two_rooms(samples: int) -> dict:
         t0 = time.perf_counter()
         mask = shadowmask.bake_volume(scene.volumes[0], 1.0, lights, tracer, scene.origin, samples=samples)
         mask_s = time.perf_counter() - t0
-    return {"bake s (SH at 8 samples + masks)": bake_s,
-            "voxels in the lamp's room: max relative error vs unoccluded":
-                float(np.max(np.abs(L0[own] - a0[own]) / a0[own])),
-            f"room B voxels away from the doorway ({int(dark.sum())}): max shadowed / unshadowed":
-                float(np.max(L0[dark] / a0[dark])),
-            f"room B voxels lit through the doorway ({int(lit.sum())}): max relative error":
-                float(np.max(np.abs(L0[lit] - a0[lit]) / a0[lit])),
-            f"room B points a voxel or more from the wall ({int((~near).sum())}): max ratio": float(ratio[~near].max()),
-            f"room B points within a voxel of the wall ({int(near.sum())}): max ratio": float(ratio[near].max()),
-            "mask voxel x light pairs": mask.pairs, "mask bake s": mask_s,
-            "mask bake us per voxel and light": 1e6 * mask_s / mask.pairs,
-            "shadow rays per second (M)": mask.rays / mask_s / 1e6}
+    return {
+        "bake s (SH at 8 samples + masks)": bake_s,
+        "voxels in the lamp's room: max relative error vs unoccluded": float(
+            np.max(np.abs(L0[own] - a0[own]) / a0[own])
+        ),
+        f"room B voxels away from the doorway ({int(dark.sum())}): max shadowed / unshadowed": float(
+            np.max(L0[dark] / a0[dark])
+        ),
+        f"room B voxels lit through the doorway ({int(lit.sum())}): max relative error": float(
+            np.max(np.abs(L0[lit] - a0[lit]) / a0[lit])
+        ),
+        f"room B points a voxel or more from the wall ({int((~near).sum())}): max ratio": float(ratio[~near].max()),
+        f"room B points within a voxel of the wall ({int(near.sum())}): max ratio": float(ratio[near].max()),
+        "mask voxel x light pairs": mask.pairs,
+        "mask bake s": mask_s,
+        "mask bake us per voxel and light": 1e6 * mask_s / mask.pairs,
+        "shadow rays per second (M)": mask.rays / mask_s / 1e6,
+    }
 
 
 def main() -> None:

@@ -10,6 +10,7 @@
   a sun (DistantLight, 0.53 degrees) and a constant sky (DomeLight); 16 volumes, 4 x 4 over it.
 Sizes are metres (metersPerUnit 1, Y up).  Builders return the path of the saved layer.
 """
+
 from __future__ import annotations
 
 import sys
@@ -24,8 +25,8 @@ sys.path.insert(0, str(ROOT / "tests"))
 from scenes import cube, material, new_stage, place, quad, volume  # noqa: E402
 
 SUN_ELEVATION = np.radians(35.0)
-SUN_AZIMUTH = 0.6               # radians from +Z towards +X
-SUN_RADIUS = np.radians(0.25)   # a 0.5-degree disc
+SUN_AZIMUTH = 0.6  # radians from +Z towards +X
+SUN_RADIUS = np.radians(0.25)  # a 0.5-degree disc
 
 
 def sky_texture(path: Path, width: int = 2048, height: int = 1024) -> Path:
@@ -33,6 +34,7 @@ def sky_texture(path: Path, width: int = 2048, height: int = 1024) -> Path:
     +Y) and return its path.  The sun's radiance makes its irradiance facing it 3x the sky's on
     a horizontal surface (texel solid angles exact)."""
     import OpenImageIO as oiio
+
     lat = np.pi / 2 - (np.arange(height) + 0.5) / height * np.pi
     lon = np.pi - (np.arange(width) + 0.5) / width * 2 * np.pi
     LAT, LON = np.meshgrid(lat, lon, indexing="ij")
@@ -40,8 +42,13 @@ def sky_texture(path: Path, width: int = 2048, height: int = 1024) -> Path:
     top = np.pi / 2 - np.arange(height) / height * np.pi
     solid = ((np.sin(top) - np.sin(top - np.pi / height)) * 2 * np.pi / width)[:, None] * np.ones((1, width))
     sky = np.where(LAT > 0, 0.6 + 0.4 * np.sin(LAT), 0.15)[..., None] * np.array([0.7, 0.85, 1.0])
-    sun = np.array([np.cos(SUN_ELEVATION) * np.sin(SUN_AZIMUTH), np.sin(SUN_ELEVATION),
-                    np.cos(SUN_ELEVATION) * np.cos(SUN_AZIMUTH)])
+    sun = np.array(
+        [
+            np.cos(SUN_ELEVATION) * np.sin(SUN_AZIMUTH),
+            np.sin(SUN_ELEVATION),
+            np.cos(SUN_ELEVATION) * np.cos(SUN_AZIMUTH),
+        ]
+    )
     in_sun = d @ sun >= np.cos(SUN_RADIUS)
     e_sky = float((sky[..., 1] * solid * np.maximum(d[..., 1], 0))[LAT > 0].sum())
     e_sun_per_l = float((solid * np.maximum(d @ sun, 0))[in_sun].sum())
@@ -69,8 +76,16 @@ def outdoor(folder: Path, res: int = 24) -> Path:
     st = new_stage(str(path))
     quad(st, "/World/Ground", (0, 0, 0), 15.0, normal_axis=1, up=True, mat=material(st, "/Looks/Ground", (0.3,) * 3))
     wall = material(st, "/Looks/Wall", (0.55, 0.5, 0.45))
-    for i, (x, z, sx, sy, sz) in enumerate([(-4, -3, 3, 4, 2.5), (3.5, -4, 2, 6, 2), (4, 3, 3.5, 3, 3),
-                                            (-3, 4, 2, 2.5, 3.5), (0, 0, 1.2, 1.5, 1.2), (8, 8, 3, 8, 3)]):
+    for i, (x, z, sx, sy, sz) in enumerate(
+        [
+            (-4, -3, 3, 4, 2.5),
+            (3.5, -4, 2, 6, 2),
+            (4, 3, 3.5, 3, 3),
+            (-3, 4, 2, 2.5, 3.5),
+            (0, 0, 1.2, 1.5, 1.2),
+            (8, 8, 3, 8, 3),
+        ]
+    ):
         _box(st, f"/World/Box{i}", (x, sy / 2, z), (sx, sy, sz), wall)
     sky = UsdLux.DomeLight.Define(st, "/World/Sky")
     sky.CreateTextureFileAttr(Sdf.AssetPath(str(sky_texture(folder / "sky_sun.exr"))))
@@ -116,7 +131,7 @@ def million(folder: Path, n: int = 708, res: int = 8) -> Path:
     pts = np.stack([X, terrain_height(X, Z), Z], -1).reshape(-1, 3).astype(np.float32)
     i = np.arange(n - 1)
     a = (i[None, :] + n * i[:, None]).ravel()
-    quads = np.stack([a, a + n, a + n + 1, a + 1], 1)             # counter-clockwise seen from +Y
+    quads = np.stack([a, a + n, a + n + 1, a + 1], 1)  # counter-clockwise seen from +Y
     m = UsdGeom.Mesh.Define(st, "/World/Terrain")
     m.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(pts))
     m.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(len(quads), 4, np.int32)))

@@ -23,6 +23,7 @@
 Times are CPU seconds (all threads; the machine is shared).  Errors: RMS over voxels (and
 channels, and axes for L1) relative to the reference's mean L0.
 """
+
 from __future__ import annotations
 
 import sys
@@ -38,13 +39,13 @@ sys.path.insert(0, str(ROOT / "tests"))
 
 import OpenImageIO as oiio  # noqa: E402
 from pxr import Sdf, UsdLux  # noqa: E402
-
 from scenes import material, new_stage, place, quad  # noqa: E402
-from usdlightvol.transport.integrator import ProbeIntegrator  # noqa: E402
+
 from usdlightvol.scene.scene import read_scene  # noqa: E402
+from usdlightvol.transport.integrator import ProbeIntegrator  # noqa: E402
 from usdlightvol.transport.trace import Tracer  # noqa: E402
 
-SAMPLES = 2048   # the bake's default
+SAMPLES = 2048  # the bake's default
 
 
 def grid(centre, size, res):
@@ -57,7 +58,7 @@ def bake(stage, points, samples=SAMPLES):
     scene = read_scene(stage)
     tracer = Tracer(scene.vertices, scene.triangles)
     integ = ProbeIntegrator(scene, tracer, samples, 0)
-    t0 = time.process_time()          # CPU seconds of all threads: fair on a shared machine
+    t0 = time.process_time()  # CPU seconds of all threads: fair on a shared machine
     res = integ.run(np.asarray(points) - scene.origin, "/probe")
     return res, time.process_time() - t0
 
@@ -73,15 +74,15 @@ def rms_errors(res, L0_ref, L1_ref):
 def latlong_texel_moments(h, w):
     """Per texel of an (h, w) lat-long map (usdlightvol's layout): solid angle (h, w) and the
     integral of the direction over it (h, w, 3), exactly."""
-    lat = np.pi / 2 - np.arange(h + 1) / h * np.pi            # row edges, top first
-    lon = np.pi - np.arange(w + 1) / w * 2 * np.pi             # column edges
-    la0, la1 = lat[1:], lat[:-1]                               # lower, upper
+    lat = np.pi / 2 - np.arange(h + 1) / h * np.pi  # row edges, top first
+    lon = np.pi - np.arange(w + 1) / w * 2 * np.pi  # column edges
+    la0, la1 = lat[1:], lat[:-1]  # lower, upper
     lo0, lo1 = lon[1:], lon[:-1]
     dlon = (lo1 - lo0)[None, :]
     solid = (np.sin(la1) - np.sin(la0))[:, None] * dlon
-    cc = ((la1 - la0) / 2 + (np.sin(2 * la1) - np.sin(2 * la0)) / 4)[:, None]   # int cos^2 dlat
-    sc = ((np.sin(la1) ** 2 - np.sin(la0) ** 2) / 2)[:, None]                  # int sin cos dlat
-    mx = cc * (np.cos(lo0) - np.cos(lo1))[None, :]            # int cos lat sin lon * cos lat
+    cc = ((la1 - la0) / 2 + (np.sin(2 * la1) - np.sin(2 * la0)) / 4)[:, None]  # int cos^2 dlat
+    sc = ((np.sin(la1) ** 2 - np.sin(la0) ** 2) / 2)[:, None]  # int sin cos dlat
+    mx = cc * (np.cos(lo0) - np.cos(lo1))[None, :]  # int cos lat sin lon * cos lat
     my = sc * dlon
     mz = cc * (np.sin(lo1) - np.sin(lo0))[None, :]
     return solid, np.stack([mx, my, mz], -1)
@@ -98,7 +99,7 @@ def case_hdri(tmp: Path):
     elev = np.radians(35)
     sun_dir = np.array([np.cos(elev) * np.sin(0.6), np.sin(elev), np.cos(elev) * np.cos(0.6)])
     in_sun = d @ sun_dir >= np.cos(np.radians(0.25))
-    e_sky = float(((sky[..., 1] * solid) * np.maximum(d[..., 1], 0))[LAT > 0].sum())      # horizontal, green
+    e_sky = float(((sky[..., 1] * solid) * np.maximum(d[..., 1], 0))[LAT > 0].sum())  # horizontal, green
     e_sun_per_L = float((solid * np.maximum(d @ sun_dir, 0))[in_sun].sum())
     img = sky.copy()
     img[in_sun] = 3.0 * e_sky / e_sun_per_L * np.array([1.0, 0.95, 0.85])
@@ -118,8 +119,14 @@ def case_hdri(tmp: Path):
     pts = grid((0, 1, 0), (1, 1, 1), (4, 4, 4))
     res, secs = bake(st, pts)
     e0, e1 = rms_errors(res, L0_ref[None, :], L1_ref[None, :, :])
-    return {"case": "HDRI + 0.5 deg sun (3x sky)", "voxels": len(pts), "seconds": secs, "L0 err": e0, "L1 err": e1,
-            "target": 0.02}
+    return {
+        "case": "HDRI + 0.5 deg sun (3x sky)",
+        "voxels": len(pts),
+        "seconds": secs,
+        "L0 err": e0,
+        "L1 err": e1,
+        "target": 0.02,
+    }
 
 
 def case_quad(tmp: Path):
@@ -138,14 +145,20 @@ def case_quad(tmp: Path):
         v = q - p
         r = np.linalg.norm(v, axis=1)
         wdir = v / r[:, None]
-        cos_l = np.maximum(wdir[:, 1], 0.0)                       # the quad faces -Y: seen from below
-        dw = cos_l * dA / r ** 2
+        cos_l = np.maximum(wdir[:, 1], 0.0)  # the quad faces -Y: seen from below
+        dw = cos_l * dA / r**2
         L0_ref[i] = Le * dw.sum() / (4 * np.pi)
         L1_ref[i] = Le * (wdir * dw[:, None]).sum(0)[None, :] / (2 * np.pi)
     res, secs = bake(st, pts)
     e0, e1 = rms_errors(res, L0_ref, L1_ref)
-    return {"case": "0.5 m emissive quad, only light", "voxels": len(pts), "seconds": secs, "L0 err": e0, "L1 err": e1,
-            "target": 0.02}
+    return {
+        "case": "0.5 m emissive quad, only light",
+        "voxels": len(pts),
+        "seconds": secs,
+        "L0 err": e0,
+        "L1 err": e1,
+        "target": 0.02,
+    }
 
 
 def lamps_stage(n_side: int, floor: bool = True, panels: bool = False):
@@ -160,8 +173,16 @@ def lamps_stage(n_side: int, floor: bool = True, panels: bool = False):
         for i in range(8):
             for j in range(8):
                 if (i + j) % 2 == 0:
-                    quad(st, f"/Panels/P{i}_{j}", (i - 3.5, 2.2, j - 3.5), 0.5, normal_axis=1, up=False, mat=grey,
-                         double_sided=True)
+                    quad(
+                        st,
+                        f"/Panels/P{i}_{j}",
+                        (i - 3.5, 2.2, j - 3.5),
+                        0.5,
+                        normal_axis=1,
+                        up=False,
+                        mat=grey,
+                        double_sided=True,
+                    )
     total = 1024
     L = 2000.0 * total / (n_side * n_side)
     xs = (np.arange(n_side) + 0.5) / n_side * 8 - 4 if n_side > 1 else np.zeros(1)
@@ -183,20 +204,27 @@ def lamps_ratio(floor: bool = True, panels: bool = False, repeats: int = 3):
         runs = [bake(stage, pts) for _ in range(repeats)]
         res, secs = runs[0][0], min(r[1] for r in runs)
         m = float(np.mean(res.L0))
-        err = max(float(np.sqrt(np.mean(res.se_L0 ** 2))) / m, float(np.sqrt(np.mean(res.se_L1 ** 2))) / m)
+        err = max(float(np.sqrt(np.mean(res.se_L0**2))) / m, float(np.sqrt(np.mean(res.se_L1**2))) / m)
         rows.append((n_side * n_side, secs, err))
     (_, t1, e1), (_, tn, en) = rows
-    return rows, (tn * en ** 2) / (t1 * e1 ** 2) if e1 > 0 else float("nan")
+    return rows, (tn * en**2) / (t1 * e1**2) if e1 > 0 else float("nan")
 
 
 def case_lamps(_tmp: Path, panels: bool = False):
     rows, ratio = lamps_ratio(True, panels)
     (_, t1, e1), (_, tn, en) = rows
     name = "1024 lamps vs 1, panels (equal error)" if panels else "1024 lamps vs 1 (time to equal error)"
-    return {"case": name, "voxels": 192, "seconds": tn,
-            "L0 err": en, "L1 err": float("nan"), "target": float("nan") if panels else 2.0, "ratio": ratio,
-            "detail": f"1 lamp: {t1:.2f} s, est. error {e1:.5f}; 1024 lamps: {tn:.2f} s, est. error {en:.5f}; "
-                      f"time x error^2 ratio {ratio:.2f}" + ("" if panels else " (target <= 2)")}
+    return {
+        "case": name,
+        "voxels": 192,
+        "seconds": tn,
+        "L0 err": en,
+        "L1 err": float("nan"),
+        "target": float("nan") if panels else 2.0,
+        "ratio": ratio,
+        "detail": f"1 lamp: {t1:.2f} s, est. error {e1:.5f}; 1024 lamps: {tn:.2f} s, est. error {en:.5f}; "
+        f"time x error^2 ratio {ratio:.2f}" + ("" if panels else " (target <= 2)"),
+    }
 
 
 def case_lamps_parts(_tmp: Path):
@@ -204,11 +232,18 @@ def case_lamps_parts(_tmp: Path):
     (the floor's share is the full case's error^2 and time minus these)."""
     rows, ratio = lamps_ratio(False, False)
     (_, t1, e1), (_, tn, en) = rows
-    ratio = ratio if min(e1, en) > 1e-5 else float("nan")      # both exact to rounding: no ratio to give
-    return {"case": "  the same without the floor (direct only)", "voxels": 192, "seconds": tn, "L0 err": en,
-            "L1 err": float("nan"), "target": float("nan"), "ratio": ratio,
-            "detail": f"1 lamp: {t1:.2f} s, est. error {e1:.1e}; 1024 lamps: {tn:.2f} s, est. error {en:.1e} "
-                      "(the rest of the full case's error^2 and time is the floor's)"}
+    ratio = ratio if min(e1, en) > 1e-5 else float("nan")  # both exact to rounding: no ratio to give
+    return {
+        "case": "  the same without the floor (direct only)",
+        "voxels": 192,
+        "seconds": tn,
+        "L0 err": en,
+        "L1 err": float("nan"),
+        "target": float("nan"),
+        "ratio": ratio,
+        "detail": f"1 lamp: {t1:.2f} s, est. error {e1:.1e}; 1024 lamps: {tn:.2f} s, est. error {en:.1e} "
+        "(the rest of the full case's error^2 and time is the floor's)",
+    }
 
 
 def case_floor_picks(_tmp: Path):
@@ -216,6 +251,7 @@ def case_floor_picks(_tmp: Path):
     sample at 400 random floor points (4096 samples each), from the cell tables and from the
     light tree (what the floor's error owes to the pick, apart from where the paths land)."""
     from usdlightvol.transport import integrator as integrate
+
     stage = lamps_stage(32)
     scene = read_scene(stage)
     rng = np.random.default_rng(1)
@@ -234,14 +270,28 @@ def case_floor_picks(_tmp: Path):
         val, _ = integ.light_sample(np.repeat(x, s, axis=0), nrm, u, rng, np.full(n * s, -1))
         v = val[:, 1].reshape(n, s)
         out[name] = float(np.mean(v.var(axis=1) / v.mean(axis=1) ** 2))
-    return {"case": "floor light picks among 1024 lamps", "voxels": n, "seconds": float("nan"), "L0 err": float("nan"),
-            "L1 err": float("nan"), "target": float("nan"), "ratio": out["light tree"] / out["cell tables"],
-            "detail": "relative variance per sample: cell tables {:.4f}, light tree {:.4f}".format(
-                out["cell tables"], out["light tree"])}
+    return {
+        "case": "floor light picks among 1024 lamps",
+        "voxels": n,
+        "seconds": float("nan"),
+        "L0 err": float("nan"),
+        "L1 err": float("nan"),
+        "target": float("nan"),
+        "ratio": out["light tree"] / out["cell tables"],
+        "detail": "relative variance per sample: cell tables {:.4f}, light tree {:.4f}".format(
+            out["cell tables"], out["light tree"]
+        ),
+    }
 
 
-CASES = {"hdri": case_hdri, "quad": case_quad, "lamps": case_lamps, "lamps-direct": case_lamps_parts,
-         "lamps-panels": lambda tmp: case_lamps(tmp, panels=True), "floor-picks": case_floor_picks}
+CASES = {
+    "hdri": case_hdri,
+    "quad": case_quad,
+    "lamps": case_lamps,
+    "lamps-direct": case_lamps_parts,
+    "lamps-panels": lambda tmp: case_lamps(tmp, panels=True),
+    "floor-picks": case_floor_picks,
+}
 DEFAULT = ["hdri", "quad", "lamps"]
 
 
@@ -257,8 +307,10 @@ def main(argv):
             print(f"{r['case']:42s} {r['voxels']:6d} {r['seconds']:8.2f} {'':>8s} {'':>8s}  {ratio} {limit}")
             print("    " + r["detail"])
         else:
-            print(f"{r['case']:42s} {r['voxels']:6d} {r['seconds']:8.1f} {100 * r['L0 err']:7.2f}% "
-                  f"{100 * r['L1 err']:7.2f}%  <= {100 * r['target']:.0f}%")
+            print(
+                f"{r['case']:42s} {r['voxels']:6d} {r['seconds']:8.1f} {100 * r['L0 err']:7.2f}% "
+                f"{100 * r['L1 err']:7.2f}%  <= {100 * r['target']:.0f}%"
+            )
 
 
 if __name__ == "__main__":

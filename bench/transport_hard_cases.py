@@ -19,6 +19,7 @@ tests/test_adaptive_sampling.py, tests/test_validity.py), baked at the given sam
 - card: light of the voxels 12 cm under a single-sided card over the same card double-sided
   (done when >= 90%), and closed blocks: invalid voxels against the voxel centres inside them.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -32,16 +33,17 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
 
-import usdlightvol  # noqa: E402
 import test_adaptive_sampling as adaptive_case  # noqa: E402
 import test_offsets as offsets_case  # noqa: E402
 import test_validity as validity_case  # noqa: E402
 from scenes import probe_sh  # noqa: E402
-from usdlightvol.transport import stopping  # noqa: E402
-from usdlightvol.store import vdb  # noqa: E402
-from usdlightvol.transport.integrator import ProbeIntegrator  # noqa: E402
-from usdlightvol.scene.scene import read_scene  # noqa: E402
+
+import usdlightvol  # noqa: E402
 from usdlightvol.numeric.sequence import ProbeSequence  # noqa: E402
+from usdlightvol.scene.scene import read_scene  # noqa: E402
+from usdlightvol.store import vdb  # noqa: E402
+from usdlightvol.transport import stopping  # noqa: E402
+from usdlightvol.transport.integrator import ProbeIntegrator  # noqa: E402
 from usdlightvol.transport.trace import Tracer, offset_along  # noqa: E402
 
 
@@ -100,9 +102,18 @@ def adaptive(samples, card=False):
         old = _integrator(scene, samples).run(pts, vol.path, **kw)
     finally:
         stopping.may_stop = rule
-    return dict(adaptive=a.L0[:, 0].mean(), fixed=f.L0[:, 0].mean(), exact=exact, old=old.L0[:, 0].mean(),
-                samples=a.samples.mean(), missed=a.over_target, baked=a.baked, ta=ta, tf=tf,
-                fixed_samples=64 * samples)
+    return dict(
+        adaptive=a.L0[:, 0].mean(),
+        fixed=f.L0[:, 0].mean(),
+        exact=exact,
+        old=old.L0[:, 0].mean(),
+        samples=a.samples.mean(),
+        missed=a.over_target,
+        baked=a.baked,
+        ta=ta,
+        tf=tf,
+        fixed_samples=64 * samples,
+    )
 
 
 def qmc(samples, rounds=16, half=0.5):
@@ -112,8 +123,9 @@ def qmc(samples, rounds=16, half=0.5):
     err = {}
     for continues in (True, False):
         integ = _integrator(scene, samples)
-        integ.sequence = ProbeSequence(integ.replicates, integ.per_replicate, integ.sequence.dims, integ.seed,
-                                       continues=continues)
+        integ.sequence = ProbeSequence(
+            integ.replicates, integ.per_replicate, integ.sequence.dims, integ.seed, continues=continues
+        )
         # target 0 with no pooling: every probe takes every round up to the cap
         res = integ.run(pts, vol.path, target_error=0.0, max_samples=rounds * integ.samples)
         err[continues] = float(np.sqrt(np.mean((res.L0[:, 0] - exact) ** 2)) / exact.mean())
@@ -143,26 +155,54 @@ def main():
     s = args.samples
     rows = []
     ratio, eps = leak(s)
-    rows.append(("far triangle 5 km: room L0 / unoccluded L0", f"{ratio * 100:.3f}%", "<= 0.1%",
-                 f"ray offset at the ceiling {eps:.1e} m (was 3.8e-2)"))
+    rows.append(
+        (
+            "far triangle 5 km: room L0 / unoccluded L0",
+            f"{ratio * 100:.3f}%",
+            "<= 0.1%",
+            f"ray offset at the ceiling {eps:.1e} m (was 3.8e-2)",
+        )
+    )
     rows.append(("lit floor 5 km from the origin: largest far / near - 1", f"{acne(s) * 100:.4f}%", "noise", ""))
     for lit_card, label in ((False, "10 cm emitter"), (True, "10 cm lit card (found by hits only)")):
         a = adaptive(s, lit_card)
-        rows.append((f"{label}, target 0.05: adaptive / fixed", f"{(a['adaptive'] / a['fixed'] - 1) * 100:+.2f}%",
-                     "within 3%", f"{a['samples']:.0f} samples/voxel in {a['ta']:.1f} s; fixed "
-                     f"{a['fixed_samples']} in {a['tf']:.1f} s; {a['missed']}/{a['baked']} voxels without a "
-                     "verified target"))
-        rows.append(("  adaptive / analytic; fixed / analytic", f"{(a['adaptive'] / a['exact'] - 1) * 100:+.2f}%; "
-                     f"{(a['fixed'] / a['exact'] - 1) * 100:+.2f}%", "", ""))
-        rows.append(("  old rule (stop on own error) / analytic", f"{(a['old'] / a['exact'] - 1) * 100:+.2f}%",
-                     "", ""))
+        rows.append(
+            (
+                f"{label}, target 0.05: adaptive / fixed",
+                f"{(a['adaptive'] / a['fixed'] - 1) * 100:+.2f}%",
+                "within 3%",
+                f"{a['samples']:.0f} samples/voxel in {a['ta']:.1f} s; fixed "
+                f"{a['fixed_samples']} in {a['tf']:.1f} s; {a['missed']}/{a['baked']} voxels without a "
+                "verified target",
+            )
+        )
+        rows.append(
+            (
+                "  adaptive / analytic; fixed / analytic",
+                f"{(a['adaptive'] / a['exact'] - 1) * 100:+.2f}%; {(a['fixed'] / a['exact'] - 1) * 100:+.2f}%",
+                "",
+                "",
+            )
+        )
+        rows.append(("  old rule (stop on own error) / analytic", f"{(a['old'] / a['exact'] - 1) * 100:+.2f}%", "", ""))
     cont, shift = qmc(min(s, 256))
-    rows.append((f"1 m emitter: QMC continued / re-shifted RMS error, 16 rounds of {min(s, 256)}",
-                 f"{cont / shift:.2f}",
-                 "< 1", f"{cont * 100:.2f}% vs {shift * 100:.2f}% of mean L0"))
+    rows.append(
+        (
+            f"1 m emitter: QMC continued / re-shifted RMS error, 16 rounds of {min(s, 256)}",
+            f"{cont / shift:.2f}",
+            "< 1",
+            f"{cont * 100:.2f}% vs {shift * 100:.2f}% of mean L0",
+        )
+    )
     r, inv = card(min(s, 256))
-    rows.append(("single-sided card / double-sided: min over voxels under it", f"{r * 100:.1f}%", ">= 90%",
-                 f"{inv} invalid voxels"))
+    rows.append(
+        (
+            "single-sided card / double-sided: min over voxels under it",
+            f"{r * 100:.1f}%",
+            ">= 90%",
+            f"{inv} invalid voxels",
+        )
+    )
     print("| case | measured | done when | notes |\n|---|---|---|---|")
     for row in rows:
         print("| " + " | ".join(row) + " |")

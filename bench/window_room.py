@@ -9,6 +9,7 @@ shine in: the sun lands as a patch on the floor, so the voxels see it only after
 volume spans 3.6 m x 2.6 m x 3.6 m at 12 x 9 x 12 voxels.  The reference is bench/mitsuba_ref.py
 (split estimator) at REF_SPP samples per voxel centre.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -23,14 +24,13 @@ sys.path.insert(0, str(ROOT / "tests"))
 sys.path.insert(0, str(ROOT / "bench"))
 
 from pxr import UsdLux  # noqa: E402
-
 from scenes import material, mesh, new_stage, place, quad, volume  # noqa: E402
 
 RES = (12, 9, 12)
 REF_SPP = 65536
 REFERENCE = ROOT / "bench" / "reference" / "window_room_12x9x12.npz"
 VOLUME = "/Room/LightVolume"
-WINDOW = ((1.0, 2.2), (-0.8, 0.8))      # the window's y and z ranges in the x = 2 wall
+WINDOW = ((1.0, 2.2), (-0.8, 0.8))  # the window's y and z ranges in the x = 2 wall
 
 
 def make_stage(folder: Path) -> Path:
@@ -48,10 +48,14 @@ def make_stage(folder: Path) -> Path:
     mesh(st, "/Room/WallSouth", [(-2, 0, 2), (-2, 3, 2), (2, 3, 2), (2, 0, 2)], [[0, 1, 2, 3]], wall)
     (y0, y1), (z0, z1) = WINDOW
     ys, zs = (0.0, y0, y1, 3.0), (-2.0, z0, z1, 2.0)
-    pts = [(2.0, y, z) for y in ys for z in zs]                   # 4 x 4 grid; index 4 * iy + iz
-    faces = [[4 * a + b, 4 * a + b + 1, 4 * (a + 1) + b + 1, 4 * (a + 1) + b]
-             for a in range(3) for b in range(3) if (a, b) != (1, 1)]
-    mesh(st, "/Room/WallEast", pts, faces, wall)                  # faces -x (into the room)
+    pts = [(2.0, y, z) for y in ys for z in zs]  # 4 x 4 grid; index 4 * iy + iz
+    faces = [
+        [4 * a + b, 4 * a + b + 1, 4 * (a + 1) + b + 1, 4 * (a + 1) + b]
+        for a in range(3)
+        for b in range(3)
+        if (a, b) != (1, 1)
+    ]
+    mesh(st, "/Room/WallEast", pts, faces, wall)  # faces -x (into the room)
     mesh(st, "/Room/Ground", [(2, 0, -12), (2, 0, 12), (26, 0, 12), (26, 0, -12)], [[0, 1, 2, 3]], ground)
     sky = UsdLux.DomeLight.Define(st, "/Room/Sky")
     sky.CreateColorAttr((0.55, 0.7, 1.0))
@@ -72,7 +76,9 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=None, help="write the stage here instead of a temporary folder")
     args = ap.parse_args(argv)
     import tempfile
+
     import run as bench_run
+
     folder = Path(args.out) if args.out else Path(tempfile.mkdtemp())
     stage = make_stage(folder)
     if args.reference:

@@ -5,6 +5,7 @@
 cornell/cornell.usda   the Cornell box (cm, Y up) with one RectLight and a light volume
 courtyard/courtyard.usda  a sky-lit courtyard (m, Y up): DomeLight sky, DistantLight sun
 """
+
 from __future__ import annotations
 
 from pathlib import Path

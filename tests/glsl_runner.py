@@ -7,6 +7,7 @@ A compute shader (#version 430) includes usdlightvol/runtime/shaders/usdlightvol
 calls lv_irradiance(p, n, mode) per point; the atlas is uploaded as a half-float RGBA 3D
 texture, the volumes and lights as the std140 uniform block of runtime.shader_buffers.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -34,12 +35,17 @@ void main() {
 def context():
     """A headless llvmpipe context (raises if EGL / Mesa is not there)."""
     import moderngl
+
     return moderngl.create_standalone_context(backend="egl", require=430)
 
 
 def source() -> str:
-    return ("#version 430\n" + f"#define LV_MAX_VOLUMES {MAX_VOLUMES}\n#define LV_MAX_LIGHTS {MAX_LIGHTS}\n"
-            + runtime.GLSL_INCLUDE.read_text() + _MAIN)
+    return (
+        "#version 430\n"
+        + f"#define LV_MAX_VOLUMES {MAX_VOLUMES}\n#define LV_MAX_LIGHTS {MAX_LIGHTS}\n"
+        + runtime.GLSL_INCLUDE.read_text()
+        + _MAIN
+    )
 
 
 def _block(data: dict) -> bytes:
@@ -47,16 +53,26 @@ def _block(data: dict) -> bytes:
     vols, lights = runtime.shader_buffers(data)
     assert len(data["volumes"]) <= MAX_VOLUMES and len(data["pointLights"]) <= MAX_LIGHTS
     block = np.zeros(4 + (MAX_VOLUMES * runtime.VOLUME_VEC4S + MAX_LIGHTS * runtime.LIGHT_VEC4S) * 4, np.float32)
-    block[:4] = np.array([len(data["volumes"]), data["additiveCount"], data["additiveMaxOverdraw"],
-                          len(data["pointLights"])], np.int32).view(np.float32)
-    block[4:4 + vols.size] = vols.ravel()
+    block[:4] = np.array(
+        [len(data["volumes"]), data["additiveCount"], data["additiveMaxOverdraw"], len(data["pointLights"])], np.int32
+    ).view(np.float32)
+    block[4 : 4 + vols.size] = vols.ravel()
     off = 4 + MAX_VOLUMES * runtime.VOLUME_VEC4S * 4
-    block[off:off + lights.size] = lights.ravel()
+    block[off : off + lights.size] = lights.ravel()
     return block.tobytes()
 
 
-def _dispatch(ctx, prog, sampler: str, data: dict, image: np.ndarray, points: np.ndarray, normals: np.ndarray,
-              slots: dict, set_run) -> np.ndarray:
+def _dispatch(
+    ctx,
+    prog,
+    sampler: str,
+    data: dict,
+    image: np.ndarray,
+    points: np.ndarray,
+    normals: np.ndarray,
+    slots: dict,
+    set_run,
+) -> np.ndarray:
     """Upload the atlas (half floats, nearest: the include filters) and the block, run, read back."""
     import moderngl
 
@@ -86,12 +102,23 @@ def _dispatch(ctx, prog, sampler: str, data: dict, image: np.ndarray, points: np
 
 def run_glsl(ctx, data: dict, image: np.ndarray, points: np.ndarray, normals: np.ndarray, mode: str) -> np.ndarray:
     """lv_irradiance of the GLSL include at points / unit normals, (N, 3) float32."""
+
     def set_run(prog, n):
         prog["lv_mode"] = runtime.MODE_CODES[mode]
         prog["lv_n"] = n
         return ()
-    return _dispatch(ctx, ctx.compute_shader(source()), "lv_atlas", data, image, points, normals,
-                     {"points": 0, "normals": 1, "result": 2}, set_run)
+
+    return _dispatch(
+        ctx,
+        ctx.compute_shader(source()),
+        "lv_atlas",
+        data,
+        image,
+        points,
+        normals,
+        {"points": 0, "normals": 1, "result": 2},
+        set_run,
+    )
 
 
 HLSL_MAIN = """#include "usdlightvol.hlsl"
@@ -117,21 +144,42 @@ def hlsl_as_glsl(folder) -> str:
     src = folder / "lv.comp.hlsl"
     src.write_text(HLSL_MAIN)
     spv = folder / "lv.comp.spv"
-    subprocess.run(["glslangValidator", "-D", "-V", "-e", "main", "-S", "comp", f"-I{runtime.SHADER_DIR}",
-                    str(src), "-o", str(spv)], check=True, capture_output=True, text=True)
-    return subprocess.run(["spirv-cross", "--version", "430", str(spv)], check=True, capture_output=True,
-                          text=True).stdout
+    subprocess.run(
+        [
+            "glslangValidator",
+            "-D",
+            "-V",
+            "-e",
+            "main",
+            "-S",
+            "comp",
+            f"-I{runtime.SHADER_DIR}",
+            str(src),
+            "-o",
+            str(spv),
+        ],
+        check=True,
+        capture_output=True,
+        text=True,
+    )
+    return subprocess.run(
+        ["spirv-cross", "--version", "430", str(spv)], check=True, capture_output=True, text=True
+    ).stdout
 
 
-def run_hlsl(ctx, glsl_from_hlsl: str, data: dict, image: np.ndarray, points: np.ndarray, normals: np.ndarray,
-             mode: str) -> np.ndarray:
+def run_hlsl(
+    ctx, glsl_from_hlsl: str, data: dict, image: np.ndarray, points: np.ndarray, normals: np.ndarray, mode: str
+) -> np.ndarray:
     """lv_irradiance of the HLSL include (via hlsl_as_glsl) at points / unit normals, (N, 3)."""
+
     def set_run(prog, n):
         run = ctx.buffer(np.array([runtime.MODE_CODES[mode], n, 0, 0], np.int32).tobytes())
         run.bind_to_uniform_block(1)
         prog["Run"].binding = 1
         return (run,)
+
     prog = ctx.compute_shader(glsl_from_hlsl)
     sampler = next(name for name in prog if "lv_atlas" in name)
-    return _dispatch(ctx, prog, sampler, data, image, points, normals, {"points": 1, "normals": 2, "result": 0},
-                     set_run)
+    return _dispatch(
+        ctx, prog, sampler, data, image, points, normals, {"points": 1, "normals": 2, "result": 0}, set_run
+    )

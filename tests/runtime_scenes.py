@@ -1,5 +1,6 @@
 """Shared baked stages for the runtime tests (blending, export, shaders): baked once per
 session at few samples, so the tests stay fast."""
+
 from __future__ import annotations
 
 import importlib.util
@@ -8,8 +9,8 @@ from pathlib import Path
 import numpy as np
 
 import usdlightvol
-from usdlightvol.store import atlas as atlas_io
 from usdlightvol.runtime import blend
+from usdlightvol.store import atlas as atlas_io
 
 ROOT = Path(__file__).resolve().parents[1]
 _cache: dict[str, Path] = {}
@@ -56,9 +57,14 @@ def box_volume(entry, centre, size, **kw) -> blend.RuntimeVolume:
     """A RuntimeVolume for an axis-aligned box (stage units = metres) with atlas entry `entry`."""
     world = np.diag([*size, 1.0]).astype(np.float64)
     world[3, :3] = centre
-    return blend.RuntimeVolume(path=kw.pop("path", "/V"), world_to_local=np.linalg.inv(world),
-                               uvw_min=np.array([e[0] for e in entry]), uvw_scale=np.array([e[1] for e in entry]),
-                               inv_edge=blend.inv_edge(world, 1.0, kw.pop("blend_width", 0.25)), **kw)
+    return blend.RuntimeVolume(
+        path=kw.pop("path", "/V"),
+        world_to_local=np.linalg.inv(world),
+        uvw_min=np.array([e[0] for e in entry]),
+        uvw_scale=np.array([e[1] for e in entry]),
+        inv_edge=blend.inv_edge(world, 1.0, kw.pop("blend_width", 0.25)),
+        **kw,
+    )
 
 
 def baked_shadowed_rooms(folder: Path) -> Path:
@@ -76,13 +82,22 @@ def baked_shadowed_rooms(folder: Path) -> Path:
         sys.path.insert(0, str(ROOT / "samples" / "tworooms"))
         import make_samples
         import make_tworooms
+
         src = folder / "tworooms.usda"
         make_tworooms.make(src, fill=True)
         stage = Usd.Stage.Open(str(src))
         for name, centre, size, extra in (
-                ("Doorway", (0.0, 1.2, 1.1), (2.0, 2.4, 2.0), {"lightVolume:weight": (Sdf.ValueTypeNames.Float, 1.0),
-                                                              "lightVolume:smoothBlending": (Sdf.ValueTypeNames.Float, 0.5)}),
-                ("Glow", (2.5, 1.0, -1.0), (2.0, 2.0, 2.0), {"lightVolume:additive": (Sdf.ValueTypeNames.Bool, True)})):
+            (
+                "Doorway",
+                (0.0, 1.2, 1.1),
+                (2.0, 2.4, 2.0),
+                {
+                    "lightVolume:weight": (Sdf.ValueTypeNames.Float, 1.0),
+                    "lightVolume:smoothBlending": (Sdf.ValueTypeNames.Float, 0.5),
+                },
+            ),
+            ("Glow", (2.5, 1.0, -1.0), (2.0, 2.0, 2.0), {"lightVolume:additive": (Sdf.ValueTypeNames.Bool, True)}),
+        ):
             vol = UsdGeom.Xform.Define(stage, f"/TwoRooms/{name}")
             api = UsdGeom.XformCommonAPI(vol)
             api.SetTranslate(Gf.Vec3d(*centre))

@@ -1,12 +1,13 @@
 """Small stages built by the tests (and benchmarks): analytic set-ups with known answers."""
+
 from __future__ import annotations
 
 import numpy as np
-from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdShade
+from pxr import Gf, Sdf, Usd, UsdGeom, UsdShade
 
 import usdlightvol  # noqa: F401  (registers the schema)
-from usdlightvol.transport.integrator import ProbeIntegrator
 from usdlightvol.scene.scene import read_scene
+from usdlightvol.transport.integrator import ProbeIntegrator
 from usdlightvol.transport.trace import Tracer
 
 
@@ -34,7 +35,7 @@ def mesh(stage, path, points, faces, mat=None, double_sided=False):
     m.CreateFaceVertexCountsAttr([len(f) for f in faces])
     m.CreateFaceVertexIndicesAttr([int(i) for f in faces for i in f])
     m.CreateDoubleSidedAttr(double_sided)
-    m.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)     # polygonal test geometry, not a subdivision cage
+    m.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)  # polygonal test geometry, not a subdivision cage
     if mat is not None:
         UsdShade.MaterialBindingAPI.Apply(m.GetPrim()).Bind(mat)
     return m

@@ -2,13 +2,14 @@
 ~10x more samples per probe than the adaptive one, on another seed.  The adaptive mean must be
 that close to it, its reported standard errors must be honest (z-scores of the difference of
 order 1, no bias from stopping early), and it must beat the fixed bake it started from."""
+
 import numpy as np
 import pytest
+from pxr import UsdGeom, UsdLux
+from scenes import cube, material, new_stage, volume
 
 import usdlightvol
-from scenes import cube, material, new_stage, volume
 from usdlightvol.store import vdb
-from pxr import UsdGeom, UsdLux
 
 TARGET = 0.05
 TRUTH_SAMPLES = 8192
@@ -36,23 +37,27 @@ def _grids(src, out, **kw):
 def bakes(tmp_path_factory):
     d = tmp_path_factory.mktemp("adaptive")
     src = _room(d / "room.usda")
-    return {"truth": _grids(src, d / "t.usda", samples=TRUTH_SAMPLES, seed=11),
-            "fixed": _grids(src, d / "f.usda", samples=32, seed=5),
-            "adaptive": _grids(src, d / "a.usda", samples=32, seed=5, target_error=TARGET)}
+    return {
+        "truth": _grids(src, d / "t.usda", samples=TRUTH_SAMPLES, seed=11),
+        "fixed": _grids(src, d / "f.usda", samples=32, seed=5),
+        "adaptive": _grids(src, d / "a.usda", samples=32, seed=5, target_error=TARGET),
+    }
 
 
 def _rel_rms(a, truth, valid):
     """RMS over valid voxels and channels of (a - truth), relative to the mean true L0."""
     scale = truth["L0"][valid].mean()
-    return (np.sqrt(np.mean((a["L0"][valid] - truth["L0"][valid]) ** 2)) / scale,
-            np.sqrt(np.mean((a["L1"][valid] - truth["L1"][valid]) ** 2)) / scale)
+    return (
+        np.sqrt(np.mean((a["L0"][valid] - truth["L0"][valid]) ** 2)) / scale,
+        np.sqrt(np.mean((a["L1"][valid] - truth["L1"][valid]) ** 2)) / scale,
+    )
 
 
 def test_adaptive_mean_is_within_the_target_of_the_truth(bakes):
     (_, truth), (_, fixed), (stats, adaptive) = bakes["truth"], bakes["fixed"], bakes["adaptive"]
     valid = truth["validity"] > 0.5
     assert valid.sum() >= 40 and np.array_equal(valid, adaptive["validity"] > 0.5)
-    assert TRUTH_SAMPLES > 5 * stats.samples > 5 * 32         # truth is much better sampled
+    assert TRUTH_SAMPLES > 5 * stats.samples > 5 * 32  # truth is much better sampled
     e0, e1 = _rel_rms(adaptive, truth, valid)
     f0, f1 = _rel_rms(fixed, truth, valid)
     # the truth's own error is ~sqrt(samples / TRUTH_SAMPLES) of the adaptive one: a small share
@@ -65,7 +70,7 @@ def test_adaptive_standard_errors_are_honest(bakes):
     valid = truth["validity"] > 0.5
     se = np.sqrt(adaptive["stderr"][valid] ** 2 + truth["stderr"][valid] ** 2)
     z = (adaptive["L0"][valid] - truth["L0"][valid]) / se
-    assert 0.5 < np.sqrt(np.mean(z ** 2)) < 1.6            # honest error bars
+    assert 0.5 < np.sqrt(np.mean(z**2)) < 1.6  # honest error bars
     # no bias from stopping early: a voxel's three channels share its paths, so average them
     # first (at most unit variance) and compare the mean over voxels with 4 of its sigmas
     zv = z.mean(axis=1)

@@ -1,25 +1,34 @@
 """Adaptive sampling without bias (stopping.py) and continued low-discrepancy sequences
 (sequence.py)."""
+
 import numpy as np
 import pytest
 from pxr import Sdf, UsdLux
-
 from scenes import material, new_stage, place, quad, volume
+
+from usdlightvol.numeric.sequence import ProbeSequence
+from usdlightvol.scene.scene import read_scene
 from usdlightvol.transport import stopping
 from usdlightvol.transport.integrator import ProbeIntegrator
-from usdlightvol.scene.scene import read_scene
-from usdlightvol.numeric.sequence import ProbeSequence
 from usdlightvol.transport.trace import Tracer
 
 EMITTER = np.array([0.0, 0.3, 0.0])
-HALF = 0.05                        # a 10 cm emitter
+HALF = 0.05  # a 10 cm emitter
 RADIANCE = 100.0
 
 
 def _rare_emitter_scene(half=HALF):
     st = new_stage()
-    quad(st, "/Emitter", tuple(EMITTER), half, normal_axis=1, up=False,
-         mat=material(st, "/E", (0, 0, 0), (RADIANCE,) * 3), double_sided=True)
+    quad(
+        st,
+        "/Emitter",
+        tuple(EMITTER),
+        half,
+        normal_axis=1,
+        up=False,
+        mat=material(st, "/E", (0, 0, 0), (RADIANCE,) * 3),
+        double_sided=True,
+    )
     volume(st, "/Vol", size=(2, 2, 2), resolution=(4, 4, 4))
     scene = read_scene(st)
     return scene, scene.volumes[0]
@@ -31,8 +40,8 @@ def _quad_l0(points, n=64, half=HALF):
     x, z = np.meshgrid(g, g)
     q = np.stack([EMITTER[0] + x.ravel(), np.full(n * n, EMITTER[1]), EMITTER[2] + z.ravel()], axis=1)
     r = q[None] - points[:, None]
-    d2 = (r ** 2).sum(-1)
-    omega = (np.abs(r[..., 1]) / d2 ** 1.5).sum(axis=1) * (2 * half / n) ** 2
+    d2 = (r**2).sum(-1)
+    omega = (np.abs(r[..., 1]) / d2**1.5).sum(axis=1) * (2 * half / n) ** 2
     return RADIANCE * omega / (4 * np.pi)
 
 
@@ -64,8 +73,8 @@ def _card_l0(points, n=64):
     x, z = np.meshgrid(g, g)
     q = np.stack([CARD[0] + x.ravel(), np.full(n * n, CARD[1]), CARD[2] + z.ravel()], axis=1)
     r = q[None] - points[:, None]
-    d2 = (r ** 2).sum(-1)
-    omega = (np.maximum(-r[..., 1], 0.0) / d2 ** 1.5).sum(axis=1) * (2 * HALF / n) ** 2
+    d2 = (r**2).sum(-1)
+    omega = (np.maximum(-r[..., 1], 0.0) / d2**1.5).sum(axis=1) * (2 * HALF / n) ** 2
     return ALBEDO / np.pi * omega / (4 * np.pi)
 
 
@@ -82,7 +91,7 @@ def test_adaptive_mean_on_a_rarely_seen_contributor_matches_a_fixed_bake():
     per_voxel = _card_l0(vol.centres_world())
     exact = per_voxel.mean()
     first = _run(scene, vol, 2048)
-    assert np.mean((first.se_L0[:, 0] == 0) & (per_voxel > 0)) > 0.2    # the trap: zero spread, non-zero truth
+    assert np.mean((first.se_L0[:, 0] == 0) & (per_voxel > 0)) > 0.2  # the trap: zero spread, non-zero truth
     adaptive = _run(scene, vol, 2048, target_error=0.05, max_samples=64 * 2048)
     fixed = _run(scene, vol, 65536)
     a, f = adaptive.L0[:, 0].mean(), fixed.L0[:, 0].mean()
@@ -101,10 +110,10 @@ def test_missed_target_is_reported():
     assert res.over_target == res.baked == 64 and res.missed_fraction == 1.0
     assert np.all(res.samples == 256)
     easy = _run(scene, vol, 64, target_error=1e6, max_samples=4096)
-    unknown = easy.error() == 0                     # replicates all agree (nothing seen): never stopped
+    unknown = easy.error() == 0  # replicates all agree (nothing seen): never stopped
     assert 0 < unknown.sum() < 64 and easy.over_target == unknown.sum()
     assert np.all(easy.samples[unknown] == 4096) and np.all(easy.samples >= stopping.MIN_ROUNDS * 64)
-    assert np.mean(easy.samples[~unknown] < 4096) > 0.9          # the others stop once they saw something
+    assert np.mean(easy.samples[~unknown] < 4096) > 0.9  # the others stop once they saw something
 
 
 def test_adaptive_bake_is_deterministic_for_a_seed_whatever_the_threads():
@@ -112,8 +121,15 @@ def test_adaptive_bake_is_deterministic_for_a_seed_whatever_the_threads():
     runs = []
     for threads in (1, 2):
         integ = ProbeIntegrator(scene, Tracer(scene.vertices, scene.triangles), 256, seed=5, threads=threads)
-        runs.append(integ.run(vol.centres_world() - scene.origin, vol.path, target_error=0.2, max_samples=2048,
-                              resolution=tuple(vol.resolution)))
+        runs.append(
+            integ.run(
+                vol.centres_world() - scene.origin,
+                vol.path,
+                target_error=0.2,
+                max_samples=2048,
+                resolution=tuple(vol.resolution),
+            )
+        )
     assert np.array_equal(runs[0].L0, runs[1].L0) and np.array_equal(runs[0].samples, runs[1].samples)
 
 
@@ -123,15 +139,16 @@ def test_pooled_error_and_stopping_rule():
     pooled = stopping.pooled_error(err, baked, (3, 2, 1))
     # in a 3x2 grid the middle column neighbours everything, the side columns two columns;
     # the unbaked voxel (x=2, y=1) does not count
-    e2 = err ** 2
+    e2 = err**2
     side0 = np.sqrt(np.mean(e2[[0, 1, 3, 4]]))
     mid = np.sqrt(np.mean(e2[:5]))
     side2 = np.sqrt(np.mean(e2[[1, 2, 4]]))
     assert np.allclose(pooled, np.maximum(err, [side0, mid, side2, side0, mid, side2]))
-    assert np.array_equal(stopping.pooled_error(err, baked, None), err)      # no grid: no pooling
+    assert np.array_equal(stopping.pooled_error(err, baked, None), err)  # no grid: no pooling
     rounds = np.array([1, 2, 2, 2, 2, 2])
-    stop = stopping.may_stop(np.array([0.1, 0.0, 0.1, 0.1, 0.2, 0.1]), np.array([0.1, 0.1, 0.1, 0.3, 0.2, 0.1]),
-                             rounds, 0.2)
+    stop = stopping.may_stop(
+        np.array([0.1, 0.0, 0.1, 0.1, 0.2, 0.1]), np.array([0.1, 0.1, 0.1, 0.3, 0.2, 0.1]), rounds, 0.2
+    )
     assert stop.tolist() == [False, False, True, False, True, True]
 
 
@@ -151,8 +168,8 @@ def _smooth_integral_errors(continues, rounds=16, probes=256, m=32):
 
 def test_continued_sequence_converges_faster_than_reshifting():
     cont, shift = _smooth_integral_errors(True), _smooth_integral_errors(False)
-    assert cont[0] == pytest.approx(shift[0], rel=0.5)        # the same first round quality
-    ratio = cont[-1] / shift[-1]                                # 16 rounds = 4096 points per probe
+    assert cont[0] == pytest.approx(shift[0], rel=0.5)  # the same first round quality
+    ratio = cont[-1] / shift[-1]  # 16 rounds = 4096 points per probe
     assert ratio < 0.25, ratio
     # re-shifting converges like 1/sqrt(rounds), continuing clearly faster
     assert shift[0] / shift[-1] == pytest.approx(4.0, rel=0.35)
@@ -179,8 +196,9 @@ def test_continued_rounds_beat_reshifted_rounds_in_a_bake():
     err = {}
     for continues in (True, False):
         integ = ProbeIntegrator(scene, Tracer(scene.vertices, scene.triangles), 64, seed=0)
-        integ.sequence = ProbeSequence(integ.replicates, integ.per_replicate, integ.sequence.dims, 0,
-                                       continues=continues)
+        integ.sequence = ProbeSequence(
+            integ.replicates, integ.per_replicate, integ.sequence.dims, 0, continues=continues
+        )
         res = integ.run(vol.centres_world() - scene.origin, vol.path, target_error=0.0, max_samples=16 * 64)
         assert np.all(res.samples == 16 * 64)
         err[continues] = np.sqrt(np.mean((res.L0[:, 0] - exact) ** 2)) / exact.mean()

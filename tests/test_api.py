@@ -1,5 +1,6 @@
 """The Python API a DCC hook calls: progress and cancel, argument checks, documentation, and
 evaluate()'s input checks."""
+
 import dataclasses
 import inspect
 import threading
@@ -10,11 +11,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 from pxr import Sdf, Usd
+from scenes import cube, material, new_stage, volume
 
 import usdlightvol
-from scenes import cube, material, new_stage, volume
-from usdlightvol import BakeCancelled, BakeError, BakeOptions
-from usdlightvol import sh
+from usdlightvol import BakeCancelled, BakeError, BakeOptions, sh
 from usdlightvol.runtime.evaluate import evaluate_sh
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -38,11 +38,16 @@ def _tree(folder: Path) -> dict:
 
 # -- progress and cancel ---------------------------------------------------------------------
 
+
 def test_progress_reports_fraction_and_status_from_the_calling_thread(tmp_path):
     calls = []
     me = threading.get_ident()
-    usdlightvol.bake(str(_src(tmp_path, (4, 4, 4))), samples=64, threads=2,
-                     progress=lambda f, s: calls.append((f, s, threading.get_ident())))
+    usdlightvol.bake(
+        str(_src(tmp_path, (4, 4, 4))),
+        samples=64,
+        threads=2,
+        progress=lambda f, s: calls.append((f, s, threading.get_ident())),
+    )
     fractions = [c[0] for c in calls]
     assert all(c[2] == me for c in calls)
     assert fractions == sorted(fractions) and fractions[0] == 0.0 and calls[-1][:2] == (1.0, "done")
@@ -53,7 +58,7 @@ def test_progress_reports_fraction_and_status_from_the_calling_thread(tmp_path):
 @pytest.mark.parametrize("when", ["reading the stage", "tracing /Vol (1 of 1)", "writing files"])
 def test_cancel_stops_cleanly_at_every_step(tmp_path, when):
     src = _src(tmp_path)
-    usdlightvol.bake(str(src), samples=8)                       # earlier results to keep
+    usdlightvol.bake(str(src), samples=8)  # earlier results to keep
     before = _tree(tmp_path)
     ev = threading.Event()
 
@@ -76,9 +81,10 @@ def test_cancel_from_another_thread_stops_a_long_bake_quickly_and_restores_a_liv
     timer = threading.Timer(0.5, ev.set)
     timer.start()
     import time
+
     t0 = time.perf_counter()
     with pytest.raises(BakeCancelled):
-        usdlightvol.bake(stage, samples=65536, cancel=ev)        # minutes if not cancelled
+        usdlightvol.bake(stage, samples=65536, cancel=ev)  # minutes if not cancelled
     assert time.perf_counter() - t0 < 5
     assert stage.GetRootLayer().ExportToString() == before_layer and _tree(tmp_path) == before
 
@@ -98,39 +104,43 @@ def test_a_progress_callback_that_raises_stops_the_bake(tmp_path):
 
 # -- arguments ----------------------------------------------------------------------------------
 
+
 def test_options_given_twice_raise(tmp_path):
     with pytest.raises(BakeError, match="options given twice: options= and samples="):
         usdlightvol.bake(str(_src(tmp_path)), options=BakeOptions(samples=8), samples=64)
 
 
-@pytest.mark.parametrize("kwargs, needle", [
-    ({"samples": "32"}, "samples must be a whole number, got str '32'"),
-    ({"samples": 3.5}, "samples must be a whole number, got float"),
-    ({"samples": True}, "samples must be a whole number, got bool"),
-    ({"samples": 0}, "samples must be >= 1"),
-    ({"samples": 1 << 21}, "samples must be <= 1048576"),
-    ({"seed": -1}, "seed must be >= 0"),
-    ({"seed": None}, "seed must be a whole number"),
-    ({"threads": 0}, "threads must be >= 1"),
-    ({"threads": 5000}, "threads must be <= 1024"),
-    ({"max_depth": -1}, "max_depth must be >= 0"),
-    ({"target_error": 0.0}, "target_error must be > 0"),
-    ({"target_error": float("nan")}, "target_error must be finite"),
-    ({"target_error": "0.1"}, "target_error must be a number"),
-    ({"time_budget": -1.0}, "time_budget must be > 0"),
-    ({"time_budget": float("inf")}, "time_budget must be finite"),
-    ({"max_samples": 0}, "max_samples must be >= 1"),
-    ({"time": float("nan")}, "time must be finite"),
-    ({"qmc": 1}, "qmc must be True or False, got int"),
-    ({"probes": "no"}, "probes must be True or False"),
-    ({"sample": 8}, "unknown bake option 'sample'"),
-    ({"progress": 5}, "progress must be a callable"),
-    ({"cancel": True}, "cancel must be a threading.Event"),
-    ({"output": 3}, "output must be a file path"),
-    ({"output": ""}, "output must not be empty"),
-    ({"data_dir": ["x"]}, "data_dir must be a file path"),
-    ({"options": {"samples": 8}}, "options must be a usdlightvol.BakeOptions, got dict"),
-])
+@pytest.mark.parametrize(
+    "kwargs, needle",
+    [
+        ({"samples": "32"}, "samples must be a whole number, got str '32'"),
+        ({"samples": 3.5}, "samples must be a whole number, got float"),
+        ({"samples": True}, "samples must be a whole number, got bool"),
+        ({"samples": 0}, "samples must be >= 1"),
+        ({"samples": 1 << 21}, "samples must be <= 1048576"),
+        ({"seed": -1}, "seed must be >= 0"),
+        ({"seed": None}, "seed must be a whole number"),
+        ({"threads": 0}, "threads must be >= 1"),
+        ({"threads": 5000}, "threads must be <= 1024"),
+        ({"max_depth": -1}, "max_depth must be >= 0"),
+        ({"target_error": 0.0}, "target_error must be > 0"),
+        ({"target_error": float("nan")}, "target_error must be finite"),
+        ({"target_error": "0.1"}, "target_error must be a number"),
+        ({"time_budget": -1.0}, "time_budget must be > 0"),
+        ({"time_budget": float("inf")}, "time_budget must be finite"),
+        ({"max_samples": 0}, "max_samples must be >= 1"),
+        ({"time": float("nan")}, "time must be finite"),
+        ({"qmc": 1}, "qmc must be True or False, got int"),
+        ({"probes": "no"}, "probes must be True or False"),
+        ({"sample": 8}, "unknown bake option 'sample'"),
+        ({"progress": 5}, "progress must be a callable"),
+        ({"cancel": True}, "cancel must be a threading.Event"),
+        ({"output": 3}, "output must be a file path"),
+        ({"output": ""}, "output must not be empty"),
+        ({"data_dir": ["x"]}, "data_dir must be a file path"),
+        ({"options": {"samples": 8}}, "options must be a usdlightvol.BakeOptions, got dict"),
+    ],
+)
 def test_argument_errors_name_the_argument(tmp_path, kwargs, needle):
     src = _src(tmp_path)
     before = _tree(tmp_path)
@@ -154,7 +164,7 @@ def test_numpy_scalars_are_accepted(tmp_path):
 
 def test_rounded_sample_count_is_reported(tmp_path):
     r = usdlightvol.bake(str(_src(tmp_path)), samples=9)
-    assert r.samples == 16                                 # 8 replicates of ceil(9 / 8) = 2
+    assert r.samples == 16  # 8 replicates of ceil(9 / 8) = 2
     assert any(w.startswith("samples 9 rounded up to 16") for w in r.warnings)
     exact = usdlightvol.bake(str(_src(tmp_path)), samples=24)
     assert exact.samples == 24 and not any("rounded" in w for w in exact.warnings)
@@ -170,12 +180,12 @@ def test_missed_target_error_warns_naming_the_volume(tmp_path):
 
 # -- documentation ------------------------------------------------------------------------------
 
+
 def test_every_public_function_and_field_is_documented():
     from usdlightvol.pipeline import bake as baker
     from usdlightvol.runtime import evaluate
-    from usdlightvol.usd import inputs
-    from usdlightvol.usd import volumes
-    from usdlightvol.usd import writeback
+    from usdlightvol.usd import inputs, volumes, writeback
+
     missing = []
     for mod in (usdlightvol, baker, evaluate, inputs, volumes, writeback):
         for name, obj in vars(mod).items():
@@ -204,6 +214,7 @@ def test_py_typed_marker_is_shipped():
 
 # -- evaluate's inputs ----------------------------------------------------------------------------
 
+
 @pytest.fixture(scope="module")
 def baked(tmp_path_factory):
     folder = tmp_path_factory.mktemp("baked")
@@ -211,21 +222,24 @@ def baked(tmp_path_factory):
     return folder / "s.usda"
 
 
-@pytest.mark.parametrize("points, normals, needle", [
-    (np.zeros((3, 5)), [0, 1, 0], r"points must have shape \(N, 3\), got \(3, 5\) \(transposed\? pass points.T\)"),
-    (np.zeros(5), [0, 1, 0], r"points must have shape \(N, 3\), got \(5,\)"),
-    (np.zeros(3), [0, 1, 0], r"points must have shape \(N, 3\), got \(3,\)"),
-    (np.zeros((2, 3, 1)), [0, 1, 0], r"points must have shape \(N, 3\), got \(2, 3, 1\)"),
-    (np.zeros((4, 2)), [0, 1, 0], r"got \(4, 2\)"),
-    ("abc", [0, 1, 0], "points must be numbers"),
-    ([[0, 0], [1, 1, 1]], [0, 1, 0], "points must be numbers"),
-    ([[np.nan, 0, 0]], [0, 1, 0], r"points: 1 row\(s\) are not finite \(NaN or Inf\), the first at index 0"),
-    ([[0, 0, 0], [np.inf, 0, 0]], [0, 1, 0], "the first at index 1"),
-    (np.zeros((2, 3)), np.zeros((3, 3)), r"normals must have shape \(2, 3\) \(one per point\) or \(3,\)"),
-    (np.zeros((2, 3)), [0, 1], r"normals must have shape"),
-    (np.zeros((2, 3)), [[0, 0, 0], [0, 1, 0]], "normal\\(s\\) have zero length, the first at index 0"),
-    (np.zeros((2, 3)), [0, np.nan, 0], "normals: 2 row"),
-])
+@pytest.mark.parametrize(
+    "points, normals, needle",
+    [
+        (np.zeros((3, 5)), [0, 1, 0], r"points must have shape \(N, 3\), got \(3, 5\) \(transposed\? pass points.T\)"),
+        (np.zeros(5), [0, 1, 0], r"points must have shape \(N, 3\), got \(5,\)"),
+        (np.zeros(3), [0, 1, 0], r"points must have shape \(N, 3\), got \(3,\)"),
+        (np.zeros((2, 3, 1)), [0, 1, 0], r"points must have shape \(N, 3\), got \(2, 3, 1\)"),
+        (np.zeros((4, 2)), [0, 1, 0], r"got \(4, 2\)"),
+        ("abc", [0, 1, 0], "points must be numbers"),
+        ([[0, 0], [1, 1, 1]], [0, 1, 0], "points must be numbers"),
+        ([[np.nan, 0, 0]], [0, 1, 0], r"points: 1 row\(s\) are not finite \(NaN or Inf\), the first at index 0"),
+        ([[0, 0, 0], [np.inf, 0, 0]], [0, 1, 0], "the first at index 1"),
+        (np.zeros((2, 3)), np.zeros((3, 3)), r"normals must have shape \(2, 3\) \(one per point\) or \(3,\)"),
+        (np.zeros((2, 3)), [0, 1], r"normals must have shape"),
+        (np.zeros((2, 3)), [[0, 0, 0], [0, 1, 0]], "normal\\(s\\) have zero length, the first at index 0"),
+        (np.zeros((2, 3)), [0, np.nan, 0], "normals: 2 row"),
+    ],
+)
 def test_evaluate_rejects_bad_inputs(baked, points, normals, needle):
     with pytest.raises(BakeError, match=needle):
         usdlightvol.evaluate(str(baked), points, normals)
@@ -234,7 +248,7 @@ def test_evaluate_rejects_bad_inputs(baked, points, normals, needle):
 def test_evaluate_broadcasts_one_normal_and_matches_the_sh_formula(baked):
     stage = Usd.Stage.Open(str(baked))
     pts = np.array([[0.1, 0.2, 0.3], [-0.9, 0.4, 1.1], [1.0, -1.0, 0.0]])
-    n = np.array([0.0, 2.0, 0.0])                          # not unit: normalised
+    n = np.array([0.0, 2.0, 0.0])  # not unit: normalised
     L0, L1 = evaluate_sh(stage, pts)
     expected = L0 + np.einsum("ncj,j->nc", L1, n / 2.0)
     one = usdlightvol.evaluate(stage, pts, n)

@@ -1,6 +1,7 @@
 """atlas.py: packing order and limits, the exact island layout, the half-float edge cases, dedup,
 the EXR header and the error messages; written to kill mutants the sampling tests let live
 (docs/mutation.md)."""
+
 import logging
 
 import numpy as np
@@ -16,7 +17,7 @@ def test_pack_places_the_largest_first_at_the_origin():
     positions, extent = atlas.pack(sizes)
     assert positions[2].tolist() == [0, 0, 0]
     assert all(p.dtype.kind == "i" for p in positions) and extent.dtype.kind == "i"
-    for i in range(4):                                         # no overlaps, all inside the extent
+    for i in range(4):  # no overlaps, all inside the extent
         assert np.all(positions[i] + sizes[i] <= extent)
         for j in range(i):
             lo = np.maximum(positions[i], positions[j])
@@ -26,7 +27,7 @@ def test_pack_places_the_largest_first_at_the_origin():
 
 def test_pack_eight_cubes_without_gaps():
     positions, extent = atlas.pack([np.array([2, 2, 2])] * 8)
-    assert np.prod(extent) == 64 and len({tuple(p) for p in positions}) == 8     # touching, not apart
+    assert np.prod(extent) == 64 and len({tuple(p) for p in positions}) == 8  # touching, not apart
 
 
 def test_pack_keeps_to_the_axis_limit():
@@ -48,7 +49,7 @@ def test_single_volume_atlas_is_its_padded_island():
     # texture 0 holds L0 (and L1r.z = 0) in its island's interior
     lo, scale = at.entries[0][0]
     p = np.rint(lo * np.array([W, H, D])).astype(int)
-    interior = at.image[p[2]:p[2] + res[2], p[1]:p[1] + res[1], p[0]:p[0] + res[0]]
+    interior = at.image[p[2] : p[2] + res[2], p[1] : p[1] + res[1], p[0] : p[0] + res[0]]
     assert np.array_equal(interior[..., :3].reshape(-1, 3), L0) and np.all(interior[..., 3] == 0)
     assert np.allclose(scale * np.array([W, H, D]), res)
 
@@ -56,16 +57,16 @@ def test_single_volume_atlas_is_its_padded_island():
 def test_one_island_of_odd_sizes_gives_the_exact_atlas_size():
     for res in [(2, 3, 5), (5, 3, 2), (3, 5, 2)]:
         n = int(np.prod(res))
-        at = atlas.build([("/V", res, np.ones((n, 3)), np.ones((n, 3, 3)))])   # three equal textures
+        at = atlas.build([("/V", res, np.ones((n, 3)), np.ones((n, 3, 3)))])  # three equal textures
         D, H, W, _ = at.image.shape
-        assert [W, H, D] == (np.array(res) + 2).tolist()          # one island, one voxel of padding
+        assert [W, H, D] == (np.array(res) + 2).tolist()  # one island, one voxel of padding
 
 
 def test_half_float_edges(caplog):
     L0 = np.array([[atlas.HALF_MAX, 1.0, 2.0], [-1e6, np.nan, 0.5]])
     with caplog.at_level(logging.WARNING, logger="usdlightvol"):
         at = atlas.build([("/Edge", (1, 1, 1), L0[:1], np.zeros((1, 3, 3)))])
-        assert at.clamped == [] and not caplog.records            # exactly HALF_MAX is representable
+        assert at.clamped == [] and not caplog.records  # exactly HALF_MAX is representable
         at = atlas.build([("/Hot", (2, 1, 1), L0, np.zeros((2, 3, 3)))])
     assert at.clamped == ["/Hot"]
     msg = caplog.records[-1].getMessage()
@@ -73,15 +74,15 @@ def test_half_float_edges(caplog):
     lo, _ = at.entries[0][0]
     D, H, W, _ = at.image.shape
     x, y, z = np.rint(lo * np.array([W, H, D])).astype(int)
-    assert at.image[z, y, x + 1, :3].tolist() == [-atlas.HALF_MAX, 0.0, 0.5]      # clamped low, NaN -> 0
+    assert at.image[z, y, x + 1, :3].tolist() == [-atlas.HALF_MAX, 0.0, 0.5]  # clamped low, NaN -> 0
     assert at.image[z, y, x, 0] == atlas.HALF_MAX
 
 
 def test_dedup_compares_stored_half_values_and_shapes():
     L0 = np.full((4, 3), 0.3)
     a = ("/A", (2, 2, 1), L0, np.zeros((4, 3, 3)))
-    b = ("/B", (2, 2, 1), L0 * (1 + 1e-7), np.zeros((4, 3, 3)))      # equal once stored as half
-    c = ("/C", (1, 2, 2), L0, np.zeros((4, 3, 3)))                   # same bytes, another shape
+    b = ("/B", (2, 2, 1), L0 * (1 + 1e-7), np.zeros((4, 3, 3)))  # equal once stored as half
+    c = ("/C", (1, 2, 2), L0, np.zeros((4, 3, 3)))  # same bytes, another shape
     at = atlas.build([a, b, c])
     assert np.array_equal(at.entries[0][0][0], at.entries[1][0][0])
     assert not np.array_equal(at.entries[0][0][0], at.entries[2][0][0])

@@ -1,4 +1,5 @@
 """End to end: bake, write-back modes, atomicity, and evaluate() against the VDB grids."""
+
 import os
 import shutil
 import time
@@ -7,13 +8,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 from pxr import Sdf, Usd, UsdGeom, UsdLux
+from scenes import cube, material, new_stage, volume
 
 import usdlightvol
-from scenes import cube, material, new_stage, volume
 from usdlightvol import BakeError
-from usdlightvol.usd import schema
-from usdlightvol.store import vdb
 from usdlightvol.runtime.evaluate import evaluate_sh
+from usdlightvol.store import vdb
+from usdlightvol.usd import schema
 from usdlightvol.usd.volumes import LightVolume
 
 SAMPLES = Path(__file__).resolve().parents[1] / "samples"
@@ -52,7 +53,7 @@ def test_bake_to_new_layer_leaves_input_untouched(tmp_path):
     specs = []
     layer.Traverse("/", lambda p: specs.append(p) if p.IsPrimPath() else None)
     own = sorted(str(p) for p in specs if not str(p).startswith("/World/Vol/"))
-    assert own == ["/World", "/World/Vol"]                 # plus only the guides under the volume
+    assert own == ["/World", "/World/Vol"]  # plus only the guides under the volume
     assert {str(p) for p in specs} >= {"/World/Vol/Probes", "/World/Vol/Grids"}
     assert all(layer.GetPrimAtPath(p).specifier == Sdf.SpecifierOver for p in own)
     attrs = set(layer.GetPrimAtPath("/World/Vol").attributes.keys())
@@ -92,7 +93,7 @@ def test_bake_in_place_is_atomic_and_complete(tmp_path):
     prim = st.GetPrimAtPath("/World/Vol")
     assert prim.GetAttribute(schema.VDB_FILE).Get().path == "./room.World_Vol.vdb"
     assert not [n for n in _files(tmp_path) if ".tmp-" in n]
-    assert st.GetPrimAtPath("/World/Room")          # the rest of the layer is still there
+    assert st.GetPrimAtPath("/World/Room")  # the rest of the layer is still there
 
 
 def test_failed_bake_leaves_everything_untouched(tmp_path, monkeypatch):
@@ -103,7 +104,7 @@ def test_failed_bake_leaves_everything_untouched(tmp_path, monkeypatch):
     def boom(*a, **k):
         raise BakeError("simulated disk failure")
 
-    monkeypatch.setattr(usdlightvol.pipeline.bake.Sdf.Layer, "Export", boom)    # fails after authoring
+    monkeypatch.setattr(usdlightvol.pipeline.bake.Sdf.Layer, "Export", boom)  # fails after authoring
     with pytest.raises(BakeError, match="simulated"):
         usdlightvol.bake(str(src), samples=8)
     assert src.read_bytes() == before
@@ -149,14 +150,14 @@ def test_live_stage_hook_authors_in_memory(tmp_path):
     stage = Usd.Stage.Open(str(src))
     usdlightvol.bake(stage, samples=8)
     assert stage.GetPrimAtPath("/World/Vol").GetAttribute(schema.VDB_FILE).Get().path == "./room.World_Vol.vdb"
-    assert src.read_bytes() == before                  # the caller decides when to save
+    assert src.read_bytes() == before  # the caller decides when to save
     assert stage.GetRootLayer().dirty
 
 
 def test_probes_inside_geometry_are_filled(tmp_path):
     st = new_stage(str(tmp_path / "s.usda"))
     cube(st, "/Room", size=4.0, inward=True, mat=material(st, "/M", (0.5,) * 3, (1, 1, 1)))
-    cube(st, "/Solid", centre=(0, -1.0, 0), size=1.9)              # swallows the lower middle voxels
+    cube(st, "/Solid", centre=(0, -1.0, 0), size=1.9)  # swallows the lower middle voxels
     volume(st, "/Vol", size=(3.9, 3.9, 3.9), resolution=(4, 4, 4))
     st.GetRootLayer().Save()
     result = usdlightvol.bake(str(tmp_path / "s.usda"), samples=128)
@@ -164,7 +165,7 @@ def test_probes_inside_geometry_are_filled(tmp_path):
     grids = vdb.read(str(tmp_path / "s.Vol.vdb"))
     assert grids["validity"].min() == 0.0
     bad = grids["validity"] == 0
-    assert np.all(grids["L0"][bad] > 0.5)                            # filled, not black
+    assert np.all(grids["L0"][bad] > 0.5)  # filled, not black
     assert np.all(np.isfinite(grids["L0"])) and np.all(np.isfinite(grids["L1"]))
 
 
@@ -182,7 +183,7 @@ def test_courtyard_sample_bakes(tmp_path):
     result = usdlightvol.bake(str(src), output=str(tmp_path / "lit.usda"), samples=16)
     v = result.volumes[0]
     assert v.resolution == (30, 12, 30)
-    assert all(c > 0 for c in v.mean_L0) and v.mean_L0[2] > v.mean_L0[0]      # blue sky dominates
+    assert all(c > 0 for c in v.mean_L0) and v.mean_L0[2] > v.mean_L0[0]  # blue sky dominates
 
 
 def test_point_light_volumes_are_packed_not_baked(tmp_path, monkeypatch):
@@ -205,7 +206,7 @@ def test_point_light_volumes_are_packed_not_baked(tmp_path, monkeypatch):
     L0, L1 = evaluate_sh(stage, [below])
     p0, p1 = pointlights.evaluate_lights(packed, np.array([below]))
     monkeypatch.setattr(pointlights, "evaluate_lights", lambda lights, pts: (np.zeros((1, 3)), np.zeros((1, 3, 3))))
-    v0, v1 = evaluate_sh(stage, [below])                      # the volume alone
+    v0, v1 = evaluate_sh(stage, [below])  # the volume alone
     assert np.all(p0 > 0) and np.all(v0 > 0)
     assert np.allclose(L0, v0 + p0) and np.allclose(L1, v1 + p1)
     assert total[0, 0] == pytest.approx((L0 + np.einsum("ncj,nj->nc", L1, [-spot.direction]))[0, 0])
@@ -215,8 +216,9 @@ def test_time_budget_stops_the_adaptive_bake(tmp_path):
     """(the adaptive mean against the truth: tests/test_adaptive.py)"""
     src = _room(tmp_path / "room.usda")
     t0 = time.perf_counter()
-    budget = usdlightvol.bake(str(src), output=str(tmp_path / "c.usda"), samples=32, time_budget=0.5,
-                              target_error=1e-6, max_samples=10 ** 6)
+    budget = usdlightvol.bake(
+        str(src), output=str(tmp_path / "c.usda"), samples=32, time_budget=0.5, target_error=1e-6, max_samples=10**6
+    )
     assert time.perf_counter() - t0 < 20 and budget.volumes[0].samples >= 32
 
 
@@ -230,12 +232,12 @@ def test_output_onto_a_layer_of_the_input_is_refused(tmp_path):
 
 def test_failed_rename_restores_earlier_results(tmp_path, monkeypatch):
     src = _room(tmp_path / "room.usda")
-    usdlightvol.bake(str(src), samples=8)                       # earlier results in place
+    usdlightvol.bake(str(src), samples=8)  # earlier results in place
     snapshot = {p.name: p.read_bytes() for p in tmp_path.iterdir()}
     real = os.replace
     failed = []
 
-    def flaky(a, b):            # the layer's rename fails once, after the data files were renamed
+    def flaky(a, b):  # the layer's rename fails once, after the data files were renamed
         if ".tmp-" in str(a) and str(b).endswith("room.usda") and not failed:
             failed.append(b)
             raise OSError(28, "No space left on device", str(b))
@@ -298,7 +300,7 @@ def test_unsaved_edits_in_the_process_are_not_baked_over(tmp_path):
 
 def test_output_never_overwrites_data_files_the_input_uses(tmp_path):
     src = _room(tmp_path / "room.usda")
-    usdlightvol.bake(str(src), samples=4)                       # room.lightvolumes.exr, room.World_Vol.vdb
+    usdlightvol.bake(str(src), samples=4)  # room.lightvolumes.exr, room.World_Vol.vdb
     before = (tmp_path / "room.lightvolumes.exr").read_bytes()
     with pytest.raises(BakeError, match="input stage uses this file"):
         usdlightvol.bake(str(src), output=str(tmp_path / "room.usdc"), samples=4)
@@ -314,8 +316,8 @@ def test_dering_option_keeps_runtime_shading_non_negative(tmp_path):
     w2l = np.array(stage.GetPrimAtPath("/World/Vol").GetAttribute(schema.WORLD_TO_LOCAL).Get()).reshape(4, 4)
     pts = LightVolume("/World/Vol", np.linalg.inv(w2l), grids["resolution"]).centres_world()
     L0, L1 = evaluate_sh(stage, pts)
-    assert np.allclose(L0, grids["L0"], rtol=2e-3, atol=1e-4)            # L0 untouched
-    assert np.all(np.linalg.norm(L1, axis=2) <= L0 + 1e-3)                # |L1| <= L0 per channel
+    assert np.allclose(L0, grids["L0"], rtol=2e-3, atol=1e-4)  # L0 untouched
+    assert np.all(np.linalg.norm(L1, axis=2) <= L0 + 1e-3)  # |L1| <= L0 per channel
     n = np.random.default_rng(0).normal(size=(len(pts), 3))
     n /= np.linalg.norm(n, axis=1, keepdims=True)
     assert (usdlightvol.evaluate(stage, pts, n) >= -1e-3).all()

@@ -1,12 +1,13 @@
 """Blending of many volumes as the reference system's shader does it (usdlightvol.runtime.blend)."""
+
 from __future__ import annotations
 
 import numpy as np
 import pytest
 from pxr import Usd
+from runtime_scenes import baked_overlap, box_volume, synthetic
 
 import usdlightvol
-from runtime_scenes import baked_overlap, box_volume, synthetic
 from usdlightvol.runtime import blend
 from usdlightvol.usd import schema
 
@@ -21,7 +22,7 @@ def _constant(value, res=(4, 4, 4), l1=(0.0, 0.0, 0.0)):
 def _ramp(res, slope):
     """L0 linear in local x (exact under trilinear filtering), L1 zero."""
     rx, ry, rz = res
-    x = ((np.arange(rx) + 0.5) / rx - 0.5)
+    x = (np.arange(rx) + 0.5) / rx - 0.5
     xs = np.tile(x, ry * rz)
     L0 = np.stack([1.0 + slope * xs] * 3, axis=1)
     return L0, np.zeros((len(L0), 3, 3)), res
@@ -33,13 +34,13 @@ def _eval(volumes, at, pts):
 
 def test_weights_decide_priority():
     at, e = synthetic([_constant((1.0, 1.0, 1.0)), _constant((3.0, 3.0, 3.0))])
-    p = np.array([[0.0, 0.0, 0.0]])                    # deep inside both (blend width 0.25 of 4 m)
+    p = np.array([[0.0, 0.0, 0.0]])  # deep inside both (blend width 0.25 of 4 m)
     a = box_volume(e[0], (0, 0, 0), (4, 4, 4), weight=1.0, path="/A")
     b = box_volume(e[1], (0, 0, 0), (4, 4, 4), weight=0.0, path="/B")
     assert _eval([a, b], at, p)[0][0] == pytest.approx([1, 1, 1], abs=1e-3)
     a.weight, b.weight = 0.0, 1.0
     assert _eval([a, b], at, p)[0][0] == pytest.approx([3, 3, 3], abs=1e-3)
-    c = box_volume(e[0], (0, 0, 0), (2, 2, 2), weight=0.0, path="/C")   # equal weights: the smaller first
+    c = box_volume(e[0], (0, 0, 0), (2, 2, 2), weight=0.0, path="/C")  # equal weights: the smaller first
     b.weight = 0.0
     assert _eval([b, c], at, p)[0][0] == pytest.approx([1, 1, 1], abs=1e-3)
 
@@ -64,19 +65,19 @@ def test_additive_volumes_add_and_the_cap_holds():
     at, e = synthetic(fields)
     base = box_volume(e[0], (0, 0, 0), (4, 4, 4), path="/Base")
     adds = [box_volume(e[i], (0, 0, 0), (2 + 0.1 * i, 2, 2), additive=True, path=f"/Add{i}") for i in range(1, 7)]
-    p = np.array([[0.0, 0.0, 0.0], [1.5, 0.0, 0.0]])   # inside all / inside the base only
+    p = np.array([[0.0, 0.0, 0.0], [1.5, 0.0, 0.0]])  # inside all / inside the base only
     L0, _ = _eval([base] + adds[:2], at, p)
-    assert L0[0] == pytest.approx([2.0, 3.0, 4.0], abs=2e-3)          # two additive volumes add
+    assert L0[0] == pytest.approx([2.0, 3.0, 4.0], abs=2e-3)  # two additive volumes add
     assert L0[1] == pytest.approx([1.0, 2.0, 3.0], abs=2e-3)
     L0, _ = _eval([base] + adds, at, p)
-    assert L0[0] == pytest.approx([3.0, 4.0, 5.0], abs=2e-3)          # six contain it: four are summed
+    assert L0[0] == pytest.approx([3.0, 4.0, 5.0], abs=2e-3)  # six contain it: four are summed
     L0, _ = blend.volume_sh([base] + adds, [at.image], p, max_overdraw=1)
     assert L0[0] == pytest.approx([1.5, 2.5, 3.5], abs=2e-3)
 
 
 def test_colour_intensity_and_rotation_are_applied():
     at, e = synthetic([_constant((1.0, 1.0, 1.0), l1=(0.2, 0.0, 0.0))])
-    rot = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])   # +x -> +y (row vectors)
+    rot = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])  # +x -> +y (row vectors)
     v = box_volume(e[0], (0, 0, 0), (2, 2, 2), colour=np.array([2.0, 1.0, 0.5]), rotation=rot)
     L0, L1 = _eval([v], at, np.zeros((1, 3)))
     assert L0[0] == pytest.approx([2.0, 1.0, 0.5], abs=2e-3)
@@ -103,7 +104,7 @@ def test_blending_is_continuous_across_an_overlap():
     assert fine <= (0.5 + 4.5 / 0.25) * step * 1.01
     assert fine == pytest.approx(coarse / 2, rel=0.05)
     hard = box_volume(e[0], (0, 0, 0), (2, 2, 2), weight=1.0, blend_width=0.0, path="/A")
-    assert _max_jump([hard, b], at, start, end, 4001) > 2.5            # the jump the mask removes
+    assert _max_jump([hard, b], at, start, end, 4001) > 2.5  # the jump the mask removes
 
 
 def test_overlap_sample_blends_continuously(tmp_path_factory):
@@ -116,7 +117,7 @@ def test_overlap_sample_blends_continuously(tmp_path_factory):
         t = np.linspace(0.0, 1.0, steps)[:, None]
         v = usdlightvol.evaluate(stage, start + t * (end - start), (0.0, 1.0, 0.0))
         jumps.append(float(np.abs(np.diff(v, axis=0)).max()))
-    assert jumps[1] == pytest.approx(jumps[0] / 2, rel=0.25)           # no step: halves with the spacing
+    assert jumps[1] == pytest.approx(jumps[0] / 2, rel=0.25)  # no step: halves with the spacing
     smooth = schema.SMOOTH_BLENDING
     stage.GetPrimAtPath("/Overlap/Detail").GetAttribute(smooth).Set(0.0)
     t = np.linspace(0.0, 1.0, 2401)[:, None]
@@ -126,6 +127,7 @@ def test_overlap_sample_blends_continuously(tmp_path_factory):
 
 def test_inputs_are_type_checked(tmp_path_factory):
     from pxr import Sdf
+
     stage = Usd.Stage.Open(str(baked_overlap(tmp_path_factory.mktemp("overlap"))))
     layer = stage.GetSessionLayer()
     spec = Sdf.CreatePrimInLayer(layer, "/Overlap/Room")
@@ -139,16 +141,20 @@ def test_inputs_are_type_checked(tmp_path_factory):
         usdlightvol.evaluate(stage, [[0.0, 1.0, 0.0]], (0, 1, 0))
 
 
-@pytest.mark.parametrize("name, type_name, value, message", [
-    (schema.ADDITIVE, "Int", 1, "lightVolume:additive is authored as int; the schema declares bool"),
-    (schema.COLOR, "Color3f", (1.0, -0.5, 1.0), "lightVolume:color has a negative component"),
-    (schema.SMOOTH_BLENDING, "Float", -0.1, "lightVolume:smoothBlending must be >= 0"),
-    (schema.EXPOSURE, "Float", 100.0, "lightVolume:exposure must be within"),
-    (schema.DERING, "Token", "bakery", "lightVolume:dering must be one of none, vrc"),
-    (schema.WEIGHT, "Float", float("nan"), "lightVolume:weight is not finite"),
-])
+@pytest.mark.parametrize(
+    "name, type_name, value, message",
+    [
+        (schema.ADDITIVE, "Int", 1, "lightVolume:additive is authored as int; the schema declares bool"),
+        (schema.COLOR, "Color3f", (1.0, -0.5, 1.0), "lightVolume:color has a negative component"),
+        (schema.SMOOTH_BLENDING, "Float", -0.1, "lightVolume:smoothBlending must be >= 0"),
+        (schema.EXPOSURE, "Float", 100.0, "lightVolume:exposure must be within"),
+        (schema.DERING, "Token", "bakery", "lightVolume:dering must be one of none, vrc"),
+        (schema.WEIGHT, "Float", float("nan"), "lightVolume:weight is not finite"),
+    ],
+)
 def test_bad_runtime_inputs_are_one_line_errors(tmp_path_factory, name, type_name, value, message):
     from pxr import Gf, Sdf
+
     stage = Usd.Stage.Open(str(baked_overlap(tmp_path_factory.mktemp("overlap"))))
     spec = Sdf.CreatePrimInLayer(stage.GetSessionLayer(), "/Overlap/Detail")
     attr = Sdf.AttributeSpec(spec, name, getattr(Sdf.ValueTypeNames, type_name))
@@ -175,7 +181,7 @@ def test_shadow_masks_blend_with_the_sh_weights():
     # 0.1 m inside A's +x face, mask weight 0.2; deep in A; B only; the additive one only; nothing
     expect = [0.2 * 0.2 + 0.8 * 0.8, 0.2, 0.8, 1.0, 1.0]
     assert S == pytest.approx(np.repeat(np.array(expect)[:, None], 4, axis=1), abs=2e-3)
-    b.shadow_uvw = None                                 # a volume without a mask counts as 1
+    b.shadow_uvw = None  # a volume without a mask counts as 1
     _, _, S = blend.volume_sh([a, b], [at.image], p[:1], shadows=True)
     assert S[0] == pytest.approx([0.2 * 0.2 + 0.8] * 4, abs=2e-3)
     L0, L1 = blend.volume_sh([a, b], [at.image], p[:1])  # without shadows: the SH pair only

@@ -1,18 +1,18 @@
 """The radiance cache (cache.py) against analytic answers, its hash grid, determinism, its hook in
 the integrator (a miss takes the whole path) and, slow, its bias against Mitsuba 3."""
+
 from pathlib import Path
 
 import numpy as np
 import pytest
 from pxr import UsdLux
+from scenes import cube, material, new_stage, place, quad, volume
 
 import usdlightvol
-from scenes import cube, material, new_stage, place, quad, volume
-from usdlightvol.transport import radiance_cache as cache
-from usdlightvol.transport import integrator as integrate
-from usdlightvol.store import vdb
-from usdlightvol.transport.integrator import ProbeIntegrator
 from usdlightvol.scene.scene import read_scene
+from usdlightvol.store import vdb
+from usdlightvol.transport import radiance_cache as cache
+from usdlightvol.transport.integrator import ProbeIntegrator
 from usdlightvol.transport.trace import Tracer
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -20,8 +20,9 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def _integrator(stage, samples=64, seed=1, **techniques):
     scene = read_scene(stage)
-    return scene, ProbeIntegrator(scene, Tracer(scene.vertices, scene.triangles, scene.surface), samples, seed,
-                                  threads=1, **techniques)
+    return scene, ProbeIntegrator(
+        scene, Tracer(scene.vertices, scene.triangles, scene.surface), samples, seed, threads=1, **techniques
+    )
 
 
 def _grid(n, half):
@@ -54,13 +55,13 @@ def test_furnace_cache_holds_every_bounce():
     se = np.std(c.indirect[:, :, 0], axis=0, ddof=1) / np.sqrt(k)
     assert np.all(se > 0)
     z = (c.indirect[:, :, 0].mean(axis=0) - le * a / (1 - a)) / se
-    assert 0.5 < np.sqrt(np.mean(z ** 2)) < 1.6
+    assert 0.5 < np.sqrt(np.mean(z**2)) < 1.6
     # probes with the cache: L0 = Le / (1 - a), L1 = 0
     integ = integ.with_cache(c)
     res = integ.run(pts, "/probe")
     assert abs(res.L0.mean() - le / (1 - a)) < 0.005 * le / (1 - a)
     assert np.allclose(res.L0, le / (1 - a), rtol=0.03)
-    assert np.sqrt(np.mean((res.L1 / res.se_L1) ** 2)) < 1.6        # zero to within its errors
+    assert np.sqrt(np.mean((res.L1 / res.se_L1) ** 2)) < 1.6  # zero to within its errors
     found, missed = c.stats.lookups
     assert found > 0 and missed < 0.01 * found
 
@@ -78,7 +79,7 @@ def test_sky_over_ground_plane():
     c = cache.RadianceCache.build(integ, [pts], 0.5, seed=1)
     assert c.stats.cells > 0
     assert np.array_equal(c.indirect, np.zeros_like(c.indirect))
-    assert np.allclose(c.direct, ls, rtol=1e-6)                  # (the dome's colour is float32)
+    assert np.allclose(c.direct, ls, rtol=1e-6)  # (the dome's colour is float32)
     integ = integ.with_cache(c)
     res = integ.run(pts, "/probe")
     assert np.allclose(res.L0, ls * (1 + a) / 2, rtol=0.01)
@@ -100,13 +101,17 @@ def test_keys_quantise_position_and_dominant_normal_axis():
     ax = np.argmax(np.abs(n), axis=1)
     b = 2 * ax + (n[np.arange(len(n)), ax] < 0)
     ref = {tuple(r) for r in np.column_stack([q, b])}
-    assert len(set(k.tolist())) == len(ref)                     # one key per (cell, bin)
+    assert len(set(k.tolist())) == len(ref)  # one key per (cell, bin)
     for i, j in rng.integers(0, len(p), (500, 2)):
         same = np.array_equal(q[i], q[j]) and b[i] == b[j]
         assert (k[i] == k[j]) == same
     # the two faces of a corner in one cell, and the two sides of a card, get different keys
-    corner = cache.cell_keys(np.array([[0.01, 0.01, 0.01]] * 4), np.array(
-        [[0, 1.0, 0], [1.0, 0, 0], [0, -1.0, 0], [-1.0, 0, 0]]), 1 / h, base)
+    corner = cache.cell_keys(
+        np.array([[0.01, 0.01, 0.01]] * 4),
+        np.array([[0, 1.0, 0], [1.0, 0, 0], [0, -1.0, 0], [-1.0, 0, 0]]),
+        1 / h,
+        base,
+    )
     assert len(set(corner.tolist())) == 4
     # outside the 2^20-cell grid: -1
     far = cache.cell_keys(np.array([[-1e9, 0, 0], [1e9, 0, 0]]), np.array([[0, 1.0, 0]] * 2), 1 / h, base)
@@ -124,7 +129,7 @@ def test_lookup_finds_the_cells_of_the_landing_points():
     scene, integ = _integrator(_furnace())
     pts = _grid(3, 0.5) - scene.origin
     c = cache.RadianceCache.build(integ, [pts], 0.3, seed=2)
-    assert np.all(np.diff(c.keys) > 0)                            # sorted, unique
+    assert np.all(np.diff(c.keys) > 0)  # sorted, unique
     # a point just inside the floor (y = -1 + eps, normal +y) is in the floor's cell there
     p = np.array([[0.05, -0.999, 0.05]]) - scene.origin
     i = c.lookup(p, np.array([[0.0, 1.0, 0.0]]))[0]
@@ -152,9 +157,15 @@ def test_stage_order_of_volumes_does_not_change_the_cache():
         cube(st, "/W/Room", size=4.0, inward=True, mat=material(st, "/W/M", (0.6, 0.6, 0.6)))
         UsdLux.SphereLight.Define(st, "/W/Lamp").CreateIntensityAttr(10.0)
         for name in order:
-            volume(st, f"/W/{name}", centre=(0.5, 0.5, 0.5) if name == "A" else (0, 0, 0),
-                   size=(1, 1, 1) if name == "A" else (3, 3, 3), resolution=(2, 2, 2) if name == "A" else (4, 4, 4))
+            volume(
+                st,
+                f"/W/{name}",
+                centre=(0.5, 0.5, 0.5) if name == "A" else (0, 0, 0),
+                size=(1, 1, 1) if name == "A" else (3, 3, 3),
+                resolution=(2, 2, 2) if name == "A" else (4, 4, 4),
+            )
         return st
+
     out = []
     for order in (("A", "B"), ("B", "A")):
         scene, integ = _integrator(stage(order))
@@ -168,8 +179,9 @@ def test_lookups_that_miss_take_the_whole_path_bit_for_bit():
     scene, integ = _integrator(_furnace(0.7), samples=32)
     pts = _grid(2, 0.5) - scene.origin
     off = integ.run(pts, "/probe")
-    empty = cache.RadianceCache(0.3, np.zeros(3, np.int64), np.zeros(0, np.int64), np.zeros((8, 0, 3)),
-                                np.zeros((8, 0, 3)), cache.CacheStats())
+    empty = cache.RadianceCache(
+        0.3, np.zeros(3, np.int64), np.zeros(0, np.int64), np.zeros((8, 0, 3)), np.zeros((8, 0, 3)), cache.CacheStats()
+    )
     integ = integ.with_cache(empty)
     on = integ.run(pts, "/probe")
     assert np.array_equal(off.L0, on.L0) and np.array_equal(off.L1, on.L1)
@@ -181,7 +193,7 @@ def test_cache_switch_and_max_depth_turn_it_off():
     pts = _grid(2, 0.5) - scene.origin
     off = integ.run(pts, "/probe")
     integ = integ.with_cache(cache.RadianceCache.build(integ, [pts], 0.3, seed=1))
-    again = integ.with_cache(None).run(pts, "/probe")          # the cache option off: whole paths
+    again = integ.with_cache(None).run(pts, "/probe")  # the cache option off: whole paths
     assert np.array_equal(off.L0, again.L0)
     assert integ.cache.stats.lookups == [0, 0]
     on = integ.run(pts, "/probe")
@@ -202,15 +214,15 @@ def test_cache_agrees_with_whole_paths_and_is_less_noisy():
     off = integ.run(pts, "/probe")
     integ = integ.with_cache(cache.RadianceCache.build(integ, [pts], 0.2, seed=1))
     on = integ.run(pts, "/probe")
-    ok = (off.backface < 0.1) & (on.backface < 0.1)          # probes inside the block are not baked
+    ok = (off.backface < 0.1) & (on.backface < 0.1)  # probes inside the block are not baked
     off.L0, off.se_L0, on.L0, on.se_L0 = off.L0[ok], off.se_L0[ok], on.L0[ok], on.se_L0[ok]
     m = off.L0.mean()
     # means over all probes: within 3 combined standard errors plus 1 % for the cache's bias
-    se = np.sqrt(np.sum(off.se_L0 ** 2 + on.se_L0 ** 2)) / off.L0.size
+    se = np.sqrt(np.sum(off.se_L0**2 + on.se_L0**2)) / off.L0.size
     assert abs(on.L0.mean() - m) < 3 * se + 0.01 * m
-    z = (on.L0 - off.L0) / np.sqrt(off.se_L0 ** 2 + on.se_L0 ** 2)
-    assert np.sqrt(np.mean(z ** 2)) < 1.5
-    assert np.sqrt(np.mean(on.se_L0 ** 2)) < 0.7 * np.sqrt(np.mean(off.se_L0 ** 2))
+    z = (on.L0 - off.L0) / np.sqrt(off.se_L0**2 + on.se_L0**2)
+    assert np.sqrt(np.mean(z**2)) < 1.5
+    assert np.sqrt(np.mean(on.se_L0**2)) < 0.7 * np.sqrt(np.mean(off.se_L0**2))
 
 
 def test_bake_option_and_result(tmp_path):
@@ -223,7 +235,7 @@ def test_bake_option_and_result(tmp_path):
     assert off.cache is None and on.cache.cells > 0 and on.cache.lookups[0] > 0
     for r in (on, off):
         g = vdb.read(r.volumes[0].vdb_file)
-        assert abs(g["L0"].mean() - 2.0) < 0.01 * 2.0               # Le / (1 - a)
+        assert abs(g["L0"].mean() - 2.0) < 0.01 * 2.0  # Le / (1 - a)
         assert np.allclose(g["L0"], 2.0, rtol=0.06)
     with pytest.raises(usdlightvol.BakeError, match="cache"):
         usdlightvol.bake(str(path), output=str(tmp_path / "x.usda"), samples=8, cache="yes")
@@ -231,15 +243,22 @@ def test_bake_option_and_result(tmp_path):
 
 def test_cli_no_cache_flag(tmp_path, capsys):
     import json
+
     from usdlightvol import cli
+
     st = _furnace(0.5)
     volume(st, "/W/Vol", size=(1.5, 1.5, 1.5), resolution=(2, 2, 2))
     path = tmp_path / "f.usda"
     st.GetRootLayer().Export(str(path))
     out = {}
     for flag in ([], ["--no-cache"]):
-        assert cli.main(["bake", str(path), "-o", str(tmp_path / f"o{len(flag)}.usda"), "--samples", "16", "--json",
-                         "-q"] + flag) == 0
+        assert (
+            cli.main(
+                ["bake", str(path), "-o", str(tmp_path / f"o{len(flag)}.usda"), "--samples", "16", "--json", "-q"]
+                + flag
+            )
+            == 0
+        )
         out[bool(flag)] = json.loads(capsys.readouterr().out)
     assert out[False]["cache"]["cells"] > 0 and out[False]["cache"]["lookups"][0] > 0
     assert out[True]["cache"] is None
@@ -252,15 +271,16 @@ def test_cornell_with_cache_matches_mitsuba(tmp_path):
     (its noise removed) within the estimate's 0.8-1.25 band widened by the bias budget (0.3 % of
     mean L0), and the mean L0 within 0.3 %."""
     ref = np.load(ROOT / "bench" / "reference" / "cornell_17.npz")
-    r = usdlightvol.bake(str(ROOT / "samples" / "cornell" / "cornell.usda"), output=str(tmp_path / "c.usda"),
-                         samples=2048)
+    r = usdlightvol.bake(
+        str(ROOT / "samples" / "cornell" / "cornell.usda"), output=str(tmp_path / "c.usda"), samples=2048
+    )
     g = vdb.read(r.volumes[0].vdb_file)
     valid = g["validity"] > 0
     mean = ref["L0"][valid].mean()
     err = np.sqrt(max(np.mean((g["L0"][valid] - ref["L0"][valid]) ** 2) - np.mean(ref["L0_stderr"][valid] ** 2), 0))
     est = np.sqrt(np.mean(g["stderr"][valid] ** 2))
     print(f"Cornell, cache: measured L0 {err / mean:.4f}, estimated {est / mean:.4f}, cache {r.cache}")
-    assert np.sqrt(max(err ** 2 - est ** 2, 0.0)) < 0.003 * mean          # bias under a third of 1 %
+    assert np.sqrt(max(err**2 - est**2, 0.0)) < 0.003 * mean  # bias under a third of 1 %
     assert abs(g["L0"][valid].mean() - mean) < 0.003 * mean
 
 
@@ -276,14 +296,14 @@ def test_hash_lookup_matches_the_sorted_search():
     keys = c.keys_of(p[:3000], n[:3000])
     c.keys = np.unique(keys[keys >= 0])
     c.indirect = rng.random((8, len(c.keys), 3))
-    assert np.any(c.keys_of(p, n) < 0)                       # some points are beyond the grid
+    assert np.any(c.keys_of(p, n) < 0)  # some points are beyond the grid
     want = cache.find(c.keys, c.keys_of(p, n))
     got = c.lookup(p, n)
     assert np.array_equal(got, want) and 0.1 < np.mean(got >= 0) < 0.9
     cell = got[got >= 0]
     rep = rng.integers(0, 50, len(cell))
     assert np.array_equal(c.values(cell, rep), c.indirect[rep % 8, cell])
-    assert len(c.index()) >= 2 * len(c.keys)                 # at most half full
+    assert len(c.index()) >= 2 * len(c.keys)  # at most half full
 
 
 def test_cell_edge_follows_the_landing_distance_not_the_voxels():
@@ -310,10 +330,10 @@ def test_landing_rays_are_capped_whatever_the_voxel_count():
     saved = cache.MAX_LANDING_RAYS
     try:
         cache.MAX_LANDING_RAYS = 1 << 13
-        c = cache.RadianceCache.build(integ, [_grid(16, 0.9) - scene.origin], 0.5, seed=1)   # 4096 voxels
+        c = cache.RadianceCache.build(integ, [_grid(16, 0.9) - scene.origin], 0.5, seed=1)  # 4096 voxels
     finally:
         cache.MAX_LANDING_RAYS = saved
-    assert c.stats.landing_rays == 1 << 13          # 2 per voxel would do: MIN_PER_VOXEL x 2048 voxels
+    assert c.stats.landing_rays == 1 << 13  # 2 per voxel would do: MIN_PER_VOXEL x 2048 voxels
     assert cache.MIN_PER_VOXEL * 2048 == 1 << 13
 
 
@@ -327,7 +347,7 @@ def _lit_room():
     rect.CreateWidthAttr(3.0)
     rect.CreateHeightAttr(3.0)
     rect.CreateIntensityAttr(5.0)
-    place(rect, (0.0, 1.9, 0.0), (-90.0, 0.0, 0.0))         # facing down
+    place(rect, (0.0, 1.9, 0.0), (-90.0, 0.0, 0.0))  # facing down
     return st
 
 
@@ -348,24 +368,24 @@ def test_light_sampling_alone_after_a_cache_hit_agrees_with_mis():
         out[alone] = integ.run(pts, "/probe"), integ.tracer.rays - r0
     integ.nee_alone = saved
     (a, rays_a), (m, rays_m) = out[True], out[False]
-    se = np.sqrt(np.sum(a.se_L0 ** 2 + m.se_L0 ** 2)) / a.L0.size
+    se = np.sqrt(np.sum(a.se_L0**2 + m.se_L0**2)) / a.L0.size
     assert abs(a.L0.mean() - m.L0.mean()) < 3 * se
     assert se < 0.002 * m.L0.mean()
-    z = (a.L0 - m.L0) / np.sqrt(a.se_L0 ** 2 + m.se_L0 ** 2)
-    assert np.sqrt(np.mean(z ** 2)) < 1.5
-    assert rays_a < 0.85 * rays_m                            # one closest-hit ray fewer per cached path
+    z = (a.L0 - m.L0) / np.sqrt(a.se_L0**2 + m.se_L0**2)
+    assert np.sqrt(np.mean(z**2)) < 1.5
+    assert rays_a < 0.85 * rays_m  # one closest-hit ray fewer per cached path
 
 
 def test_light_sampling_alone_only_for_lights_sampled_by_solid_angle():
     scene, integ = _integrator(_lit_room(), samples=8)
     assert integ.nee_alone
-    scene, integ = _integrator(_furnace(), samples=8)       # emissive walls, sampled by area
+    scene, integ = _integrator(_furnace(), samples=8)  # emissive walls, sampled by area
     assert not integ.nee_alone
     st = _lit_room()
     UsdLux.DiskLight.Define(st, "/W/Disk").CreateRadiusAttr(0.3)
     scene, integ = _integrator(st, samples=8)
     assert not integ.nee_alone
-    scene, integ = _integrator(_lit_room(), samples=8, nee_alone=False)     # the option off
+    scene, integ = _integrator(_lit_room(), samples=8, nee_alone=False)  # the option off
     assert not integ.nee_alone
 
 
@@ -373,6 +393,7 @@ def test_cached_bake_compiled_and_numpy_paths_agree():
     """With a cache and light sampling alone after its hits, the compiled kernels (hash lookup,
     take_rows, the weights) and the numpy code give the same probes to rounding."""
     from usdlightvol.numeric import kernels
+
     scene, integ = _integrator(_lit_room(), samples=64, seed=4)
     pts = _grid(3, 1.5) - scene.origin
     integ = integ.with_cache(cache.RadianceCache.build(integ, [pts], 0.3, seed=1))
@@ -402,7 +423,7 @@ def test_tighter_targets_get_more_gathers():
     four = cache.RadianceCache.build(integ, [pts], 0.3, seed=1, gathers=4.0)
     assert one.stats.landing_rays == four.stats.landing_rays
     first = four.stats.gather_rays / one.stats.gather_rays
-    assert 3.0 < first < 4.5                              # (later generations find more cells)
+    assert 3.0 < first < 4.5  # (later generations find more cells)
     # the replicates' spread of a cell's direct value (a mean over its own rays) shrinks as
     # gathers^-1/2 (the indirect one faster: it also averages the cells its rays reach)
     common = np.intersect1d(one.keys, four.keys)
@@ -426,6 +447,7 @@ def test_the_bake_gives_its_target_to_the_cache(tmp_path):
     assert loose.gather_rays == fixed.gather_rays
     assert 3.0 < tight.gather_rays / loose.gather_rays < 4.5
     # a time budget bounds the bake, and the cache's build is not in it: no finer cache then
-    timed = usdlightvol.bake(str(path), output=str(tmp_path / "d.usda"), target_error=0.005, time_budget=30.0,
-                             **kw).cache
+    timed = usdlightvol.bake(
+        str(path), output=str(tmp_path / "d.usda"), target_error=0.005, time_budget=30.0, **kw
+    ).cache
     assert timed.gather_rays == loose.gather_rays

@@ -1,4 +1,5 @@
 """The command line: help, summary, --json, and one-line errors with non-zero exit codes."""
+
 import json
 import subprocess
 import sys
@@ -6,7 +7,6 @@ from pathlib import Path
 
 import pytest
 from pxr import Sdf, UsdLux
-
 from scenes import cube, material, new_stage, volume
 
 CLI = [sys.executable, "-m", "usdlightvol.cli"]
@@ -58,7 +58,7 @@ def test_missing_file(tmp_path):
 
 def test_malformed_usda(tmp_path):
     bad = tmp_path / "bad.usda"
-    bad.write_text("#usda 1.0\ndef Xform \"A\" {\n  float x = \n")
+    bad.write_text('#usda 1.0\ndef Xform "A" {\n  float x = \n')
     _one_line_error(run("bake", bad), "bad.usda")
 
 
@@ -134,17 +134,29 @@ def test_help_documents_every_exit_code(capsys):
             assert any(line.strip().startswith(f"{code} ") for line in out.splitlines()), (argv, code)
 
 
-@pytest.mark.parametrize("option, value, needle", [
-    ("--samples", "0", "between 1 and 1048576"), ("--samples", "-3", "between 1"),
-    ("--samples", "1048577", "between 1 and 1048576"), ("--samples", "2.5", "expected a whole number"),
-    ("--samples", "abc", "expected a whole number"), ("--seed", "-1", "between 0 and"),
-    ("--threads", "0", "between 1 and 1024"), ("--threads", "5000", "between 1 and 1024"),
-    ("--max-samples", "0", "between 1 and"), ("--target-error", "0", "must be > 0"),
-    ("--target-error", "-0.1", "must be > 0"), ("--target-error", "nan", "must be finite"),
-    ("--target-error", "inf", "must be finite"), ("--time-budget", "0", "must be > 0"),
-    ("--time-budget", "-5", "must be > 0"), ("--time-budget", "1e400", "must be finite"),
-    ("--time", "nan", "must be finite"), ("--time", "x", "expected a number"),
-])
+@pytest.mark.parametrize(
+    "option, value, needle",
+    [
+        ("--samples", "0", "between 1 and 1048576"),
+        ("--samples", "-3", "between 1"),
+        ("--samples", "1048577", "between 1 and 1048576"),
+        ("--samples", "2.5", "expected a whole number"),
+        ("--samples", "abc", "expected a whole number"),
+        ("--seed", "-1", "between 0 and"),
+        ("--threads", "0", "between 1 and 1024"),
+        ("--threads", "5000", "between 1 and 1024"),
+        ("--max-samples", "0", "between 1 and"),
+        ("--target-error", "0", "must be > 0"),
+        ("--target-error", "-0.1", "must be > 0"),
+        ("--target-error", "nan", "must be finite"),
+        ("--target-error", "inf", "must be finite"),
+        ("--time-budget", "0", "must be > 0"),
+        ("--time-budget", "-5", "must be > 0"),
+        ("--time-budget", "1e400", "must be finite"),
+        ("--time", "nan", "must be finite"),
+        ("--time", "x", "expected a number"),
+    ],
+)
 def test_every_numeric_option_is_range_checked(tmp_path, capsys, option, value, needle):
     src = _stage(tmp_path)
     before = src.read_bytes()
@@ -155,14 +167,17 @@ def test_every_numeric_option_is_range_checked(tmp_path, capsys, option, value, 
     assert src.read_bytes() == before and sorted(p.name for p in tmp_path.iterdir()) == ["s.usda"]
 
 
-@pytest.mark.parametrize("argv, code, needle", [
-    (["bake", "{missing}"], 1, "no such file"),
-    (["bake", "{src}", "--threads", "0"], 2, "--threads"),
-    (["bake", "{src}", "-o", "{dir}"], 1, "is a folder"),
-    (["bake", "{src}", "-o", "{txt}"], 1, "must be a USD layer"),
-    (["bake", "{src}", "--no-such-flag"], 2, "unrecognized arguments"),
-    (["info", "{missing}"], 1, "no such file"),
-])
+@pytest.mark.parametrize(
+    "argv, code, needle",
+    [
+        (["bake", "{missing}"], 1, "no such file"),
+        (["bake", "{src}", "--threads", "0"], 2, "--threads"),
+        (["bake", "{src}", "-o", "{dir}"], 1, "is a folder"),
+        (["bake", "{src}", "-o", "{txt}"], 1, "must be a USD layer"),
+        (["bake", "{src}", "--no-such-flag"], 2, "unrecognized arguments"),
+        (["info", "{missing}"], 1, "no such file"),
+    ],
+)
 def test_json_errors_are_a_json_object_with_message_and_exit_code(tmp_path, capsys, argv, code, needle):
     names = {"missing": tmp_path / "nope.usda", "src": _stage(tmp_path), "dir": tmp_path, "txt": tmp_path / "o.txt"}
     got, out, err = _main(capsys, *[a.format(**names) for a in argv], "--json")
@@ -174,11 +189,14 @@ def test_json_errors_are_a_json_object_with_message_and_exit_code(tmp_path, caps
 
 def test_wrong_typed_input_is_exit_1_not_an_internal_error(tmp_path, capsys):
     src = tmp_path / "t.usda"
-    src.write_text('#usda 1.0\ndef Xform "Vol" (prepend apiSchemas = ["LightVolumeAPI"]) {\n'
-                   '    string lightVolume:resolution = "444"\n    bool lightVolume:adaptiveResolution = 0\n}\n')
+    src.write_text(
+        '#usda 1.0\ndef Xform "Vol" (prepend apiSchemas = ["LightVolumeAPI"]) {\n'
+        '    string lightVolume:resolution = "444"\n    bool lightVolume:adaptiveResolution = 0\n}\n'
+    )
     code, out, err = _main(capsys, "bake", src)
-    assert code == 1 and err.strip() == ("usdlightvol: error: /Vol: lightVolume:resolution is authored as string; "
-                                         "the schema declares int3")
+    assert code == 1 and err.strip() == (
+        "usdlightvol: error: /Vol: lightVolume:resolution is authored as string; the schema declares int3"
+    )
 
 
 def test_negative_light_is_named_not_no_lights(tmp_path, capsys):
@@ -192,21 +210,36 @@ def test_negative_light_is_named_not_no_lights(tmp_path, capsys):
 
 def test_rounded_samples_and_missed_target_are_reported(tmp_path, capsys, caplog):
     src = _stage(tmp_path)
-    code, out, err = _main(capsys, "bake", src, "-o", tmp_path / "o.usda", "--samples", "9", "--target-error",
-                           "1e-6", "--max-samples", "16", "--json", "-q")
+    code, out, err = _main(
+        capsys,
+        "bake",
+        src,
+        "-o",
+        tmp_path / "o.usda",
+        "--samples",
+        "9",
+        "--target-error",
+        "1e-6",
+        "--max-samples",
+        "16",
+        "--json",
+        "-q",
+    )
     assert code == 0
     data = json.loads(out)
     assert data["samples"] == 16
     assert any(w.startswith("samples 9 rounded up to 16") for w in data["warnings"])
     assert any(w.startswith("target error 1e-06 not reached in /Vol (27 of 27 voxels") for w in data["warnings"])
-    assert any(r.levelname == "WARNING" and r.message.startswith("samples 9 rounded up to 16")
-               for r in caplog.records)                          # printed as "usdlightvol: warning: ..."
+    assert any(
+        r.levelname == "WARNING" and r.message.startswith("samples 9 rounded up to 16") for r in caplog.records
+    )  # printed as "usdlightvol: warning: ..."
 
 
 def test_strict_subdiv_level_and_approximations(tmp_path):
     """--strict turns a missing reference into an error; without it the bake warns and runs;
     a subdivision cage is reported once as approximated, and --subdiv-level is honoured."""
     from pxr import Usd, UsdGeom
+
     path = _stage(tmp_path)
     st = Usd.Stage.Open(str(path))
     st.DefinePrim("/Missing").GetReferences().AddReference("does_not_exist.usda")

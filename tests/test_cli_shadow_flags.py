@@ -1,5 +1,6 @@
 """`usdlightvol bake --shadow-samples N --shadow-blur`: the baked-shadow mask options on the
 command line, range-checked and documented, reaching BakeOptions."""
+
 from __future__ import annotations
 
 import sys
@@ -11,8 +12,8 @@ from pxr import Usd
 
 import usdlightvol
 from usdlightvol import cli
-from usdlightvol.store import vdb
 from usdlightvol.pipeline.bake import MAX_SAMPLES_PER_ROUND
+from usdlightvol.store import vdb
 from usdlightvol.store.shadowatlas import SHADOW_BLUR
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "samples" / "tworooms"))
@@ -27,8 +28,15 @@ def test_help_documents_the_shadow_flags(capsys):
     assert "--shadow-blur" in text and "[1, 2, 1]" in text
 
 
-@pytest.mark.parametrize("value, needle", [("0", "between 1 and"), (str(MAX_SAMPLES_PER_ROUND + 1), "between 1 and"),
-                                           ("-3", "between 1 and"), ("many", "expected a whole number")])
+@pytest.mark.parametrize(
+    "value, needle",
+    [
+        ("0", "between 1 and"),
+        (str(MAX_SAMPLES_PER_ROUND + 1), "between 1 and"),
+        ("-3", "between 1 and"),
+        ("many", "expected a whole number"),
+    ],
+)
 def test_shadow_samples_is_range_checked(tmp_path, capsys, value, needle):
     src = tmp_path / "tworooms.usda"
     tr.make(src, fill=False)
@@ -44,10 +52,26 @@ def test_shadow_flags_reach_the_bake(tmp_path, capsys):
     with shadow_samples=16 (same seed), a different one from the default 512, and records the
     blur; the atlas holds the blurred mask."""
     from usdlightvol.store.shadowatlas import blur
+
     src = tmp_path / "tworooms.usda"
     tr.make(src, fill=False)
-    assert cli.main(["bake", str(src), "-o", str(tmp_path / "cli.usda"), "--samples", "8", "--shadow-samples", "16",
-                     "--shadow-blur", "-q"]) == 0
+    assert (
+        cli.main(
+            [
+                "bake",
+                str(src),
+                "-o",
+                str(tmp_path / "cli.usda"),
+                "--samples",
+                "8",
+                "--shadow-samples",
+                "16",
+                "--shadow-blur",
+                "-q",
+            ]
+        )
+        == 0
+    )
     usdlightvol.bake(str(src), output=str(tmp_path / "api.usda"), samples=8, shadow_samples=16)
     usdlightvol.bake(str(src), output=str(tmp_path / "dflt.usda"), samples=8)
     mask = {k: vdb.read(str(tmp_path / f"{k}.TwoRooms_LightVolume.vdb")) for k in ("cli", "api", "dflt")}
@@ -59,8 +83,13 @@ def test_shadow_flags_reach_the_bake(tmp_path, capsys):
     stage = Usd.Stage.Open(str(tmp_path / "cli.usda"))
     vol = stage.GetPrimAtPath("/TwoRooms/LightVolume")
     assert vol.GetAttribute(SHADOW_BLUR).Get() is True
-    assert Usd.Stage.Open(str(tmp_path / "api.usda")).GetPrimAtPath("/TwoRooms/LightVolume").GetAttribute(
-        SHADOW_BLUR).Get() is False
+    assert (
+        Usd.Stage.Open(str(tmp_path / "api.usda"))
+        .GetPrimAtPath("/TwoRooms/LightVolume")
+        .GetAttribute(SHADOW_BLUR)
+        .Get()
+        is False
+    )
     res = mask["cli"]["shadow_resolution"]
     world = np.linalg.inv(np.array(vol.GetAttribute("lightVolume:worldToLocal").Get(), float).reshape(4, 4))
     k, j, i = np.meshgrid(*(np.arange(n) for n in res[::-1]), indexing="ij")

@@ -1,4 +1,5 @@
 """Pack-time colour correction (usdlightvol.store.colour): exposure, shadows, highlights, hue kept."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -22,8 +23,8 @@ def _unit(v):
 def test_colour_correction_preserves_hue_and_directions(e, s, h):
     L0, L1 = _field()
     c0, c1 = colour.correct(L0, L1, e, s, h)
-    assert np.allclose(_unit(c0), _unit(L0), atol=1e-12)             # L0's hue (RGB direction) kept
-    assert np.allclose(_unit(c1), _unit(L1), atol=1e-12)             # each channel's L1 direction kept
+    assert np.allclose(_unit(c0), _unit(L0), atol=1e-12)  # L0's hue (RGB direction) kept
+    assert np.allclose(_unit(c1), _unit(L1), atol=1e-12)  # each channel's L1 direction kept
     # magnitudes follow the documented gain exactly
     m = np.linalg.norm(L0, axis=1)
     mean = m.mean()
@@ -44,10 +45,10 @@ def test_shadows_lift_dark_values_more_than_bright_ones():
     c0, _ = colour.correct(L0, np.zeros((3, 3, 3)), shadows=1.0)
     gain = c0[:, 0] / L0[:, 0]
     assert gain[0] > gain[1] > gain[2] > 1.0
-    assert gain[0] == pytest.approx(2.0, rel=0.01)                     # full stop near black
+    assert gain[0] == pytest.approx(2.0, rel=0.01)  # full stop near black
     c0, _ = colour.correct(L0, np.zeros((3, 3, 3)), highlights=-1.0)
     gain = c0[:, 0] / L0[:, 0]
     mean = np.linalg.norm(L0, axis=1).mean()
     w = 100 * np.sqrt(3) / (100 * np.sqrt(3) + mean)
-    assert gain[2] == pytest.approx(2.0 ** -w, rel=1e-12) and gain[0] == pytest.approx(1.0, rel=0.01)
+    assert gain[2] == pytest.approx(2.0**-w, rel=1e-12) and gain[0] == pytest.approx(1.0, rel=0.01)
     assert gain[0] > gain[1] > gain[2]

@@ -1,10 +1,11 @@
 """Tolerant composition: unloadable arcs and .mtlx documents are warnings; strict makes them errors."""
+
 import numpy as np
 import pytest
 from pxr import Gf, Sdf, UsdLux, UsdShade
+from scenes import material, new_stage, quad, volume
 
 import usdlightvol
-from scenes import material, new_stage, quad, volume
 from usdlightvol import BakeError
 from usdlightvol.scene.scene import read_scene
 from usdlightvol.usd.stage import open_stage
@@ -73,7 +74,7 @@ def test_strict_makes_composition_errors_fatal(tmp_path):
 
 
 def test_missing_sublayer_stays_an_error(tmp_path):
-    (tmp_path / "a.usda").write_text('#usda 1.0\n(\n subLayers = [@./gone.usda@]\n)\n')
+    (tmp_path / "a.usda").write_text("#usda 1.0\n(\n subLayers = [@./gone.usda@]\n)\n")
     with pytest.raises(BakeError, match="a.usda.*gone.usda"):
         open_stage(str(tmp_path / "a.usda"))
 

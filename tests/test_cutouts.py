@@ -1,18 +1,19 @@
 """Opacity: opacityThreshold cut-outs (alpha from a texture's `a` output) and stochastic
 transmission, for shadow rays, paths, the validity pre-pass and the preview's primary rays."""
+
 import numpy as np
 import pytest
 from pxr import Gf, Sdf, UsdLux, UsdShade
-
 from scenes import cube, new_stage, place, probe_sh, quad
 from test_textures_at_hits import textured_material, uv_quad, write_image
-from usdlightvol.views import render
-from usdlightvol.transport.integrator import ProbeIntegrator
-from usdlightvol.scene.scene import read_scene
-from usdlightvol.transport.trace import Tracer
 
-E = 1.5                      # the sun's irradiance (straight down)
-N = 8                        # checker texels per side
+from usdlightvol.scene.scene import read_scene
+from usdlightvol.transport.integrator import ProbeIntegrator
+from usdlightvol.transport.trace import Tracer
+from usdlightvol.views import render
+
+E = 1.5  # the sun's irradiance (straight down)
+N = 8  # checker texels per side
 
 
 def _sun(st):
@@ -33,7 +34,7 @@ def _opacity_material(st, path, opacity, threshold=None):
     return mat
 
 
-CARD = [(0, 1, 0), (0, 1, 1), (1, 1, 1), (1, 1, 0)]          # y = 1 over x, z in [0, 1], st = (x, z)
+CARD = [(0, 1, 0), (0, 1, 1), (1, 1, 1), (1, 1, 0)]  # y = 1 over x, z in [0, 1], st = (x, z)
 CARD_ST = [(0, 0), (0, 1), (1, 1), (1, 0)]
 
 
@@ -44,15 +45,16 @@ def _checker_card(tmp_path):
     rgba[..., 3] = (np.add.outer(np.arange(N), np.arange(N)) % 2).astype(np.float32)
     write_image(tmp_path / "checker.exr", rgba)
     st = new_stage(str(tmp_path / "s.usda"))
-    mat = textured_material(st, "/M", "./checker.exr", wrap=("repeat", "repeat"), threshold=0.5,
-                            alpha_to_opacity=True, diffuse=(0, 0, 0))
+    mat = textured_material(
+        st, "/M", "./checker.exr", wrap=("repeat", "repeat"), threshold=0.5, alpha_to_opacity=True, diffuse=(0, 0, 0)
+    )
     uv_quad(st, "/Card", CARD, CARD_ST, mat)
     _sun(st)
     return st
 
 
 def _probe_grid(k=16, y=0.5):
-    g = (np.arange(k) + 0.5) / k                 # never on a texel boundary of the checker
+    g = (np.arange(k) + 0.5) / k  # never on a texel boundary of the checker
     x, z = np.meshgrid(g, g)
     return np.stack([x.ravel(), np.full(x.size, y), z.ravel()], axis=1)
 
@@ -118,9 +120,9 @@ def test_closest_hits_pass_transparent_layers_with_probability_one_minus_opacity
         frac = np.mean(which == name)
         assert abs(frac - p) < 4 * np.sqrt(p * (1 - p) / n), (name, frac, p)
         assert np.allclose(h.t[which == name], t, rtol=1e-9)
-    again = tracer.closest(o, d)                 # deterministic: a hash of each ray
+    again = tracer.closest(o, d)  # deterministic: a hash of each ray
     assert np.array_equal(again.prim, h.prim)
-    blocked = tracer.occluded(o, d, np.full(n, 2.5))          # shadow rays to y = 2.5: A or B stops them
+    blocked = tracer.occluded(o, d, np.full(n, 2.5))  # shadow rays to y = 2.5: A or B stops them
     assert abs(blocked.mean() - (1 - 0.75 * 0.5)) < 4 * np.sqrt(0.375 * 0.625 / n)
 
 
@@ -140,11 +142,12 @@ def test_a_probe_inside_a_fully_cut_closed_box_stays_valid_and_lit():
             continue
         assert frac[0] == 0.0
         res = integ.run(np.zeros((1, 3)) - scene.origin, "/probe")
-        st2 = new_stage()                                            # the same sky without the box
+        st2 = new_stage()  # the same sky without the box
         UsdLux.DomeLight.Define(st2, "/Sky").CreateIntensityAttr(1.0)
         s2 = read_scene(st2)
-        ref = ProbeIntegrator(s2, Tracer(s2.vertices, s2.triangles), 64, seed=0).run(np.zeros((1, 3)) - s2.origin,
-                                                                                  "/probe")
+        ref = ProbeIntegrator(s2, Tracer(s2.vertices, s2.triangles), 64, seed=0).run(
+            np.zeros((1, 3)) - s2.origin, "/probe"
+        )
         assert np.allclose(res.L0, 1.0, rtol=1e-9)
         assert np.allclose(res.L1, ref.L1, atol=1e-9)
 
@@ -154,8 +157,9 @@ def test_preview_primary_rays_see_through_cut_texels(tmp_path):
     quad(st, "/Floor", (0.5, 0.0, 0.5), 0.5, mat=_opacity_material(st, "/MF", None))
     scene = read_scene(st)
     tracer = Tracer(scene.vertices, scene.triangles, scene.surface)
-    cam = render.look_at(np.array([0.5, 3.0, 0.5]), np.array([0.5, 0.0, 0.5]), np.array([0.0, 0.0, -1.0]),
-                         20.0, (32, 32))
+    cam = render.look_at(
+        np.array([0.5, 3.0, 0.5]), np.array([0.5, 0.0, 0.5]), np.array([0.0, 0.0, -1.0]), 20.0, (32, 32)
+    )
     hits = render.primary_hits(scene, tracer, cam)
     names = np.array(scene.prim_paths)[scene.prim_of[np.maximum(hits.triangles, 0)]]
     on_card = hits.mask & (np.abs(hits.points[:, 0] - 0.5) < 0.5) & (np.abs(hits.points[:, 2] - 0.5) < 0.5)
@@ -166,7 +170,7 @@ def test_preview_primary_rays_see_through_cut_texels(tmp_path):
     col, row = np.floor(x[:, 0] * N).astype(int), np.floor((1 - x[:, 2]) * N).astype(int)
     inside = (x[:, 0] > 0) & (x[:, 0] < 1) & (x[:, 2] > 0) & (x[:, 2] < 1)
     frac = x[:, [0, 2]] * N
-    clear = np.all(np.abs(frac - np.round(frac)) > 0.02, axis=1)        # away from texel edges
+    clear = np.all(np.abs(frac - np.round(frac)) > 0.02, axis=1)  # away from texel edges
     sel = hits.mask & inside & clear & on_card
     assert sel.sum() > 100
     assert np.array_equal(floor[sel], ((row + col) % 2 == 0)[sel])

@@ -1,23 +1,24 @@
 """DCC plug-ins: their command functions bake an in-memory stage (no Qt, no host modules)."""
+
 import json
 import tomllib
 import types
 from pathlib import Path
 
 import pytest
-from pxr import Sdf, Usd, UsdGeom, UsdLux
-
+from pxr import Usd, UsdGeom, UsdLux
 from scenes import cube, material, new_stage, volume
+
 from usdlightvol import BakeError
-from usdlightvol.usd import schema
 from usdlightvol.dcc import commands, houdini, kit_command, maya, usdview_command
+from usdlightvol.usd import schema
 
 ROOT = Path(__file__).resolve().parents[1]
 DCC = ROOT / "usdlightvol" / "dcc"
 
 
 def _memory_stage():
-    st = new_stage()                                       # Usd.Stage.CreateInMemory: no file anywhere
+    st = new_stage()  # Usd.Stage.CreateInMemory: no file anywhere
     cube(st, "/World/Room", size=4.0, inward=True, mat=material(st, "/World/M", (0.5, 0.5, 0.5)))
     lamp = UsdLux.SphereLight.Define(st, "/World/Lamp")
     UsdGeom.XformCommonAPI(lamp).SetTranslate((0, 1.0, 0))
@@ -33,7 +34,7 @@ def _baked_here(st, result, folder: Path):
     assert Path(asset.resolvedPath or asset.path).parent == folder.resolve()
     assert Path(result.atlas_file).is_file() and Path(result.atlas_file).parent == folder.resolve()
     assert result.volumes[0].baked and result.volumes[0].mean_L0[0] > 0
-    assert not st.GetRootLayer().realPath                  # still in memory, nothing saved
+    assert not st.GetRootLayer().realPath  # still in memory, nothing saved
 
 
 def test_bake_stage_in_memory(tmp_path):
@@ -72,7 +73,7 @@ def test_usdview_plugin_files():
     info = json.loads((DCC / "usdview" / "plugInfo.json").read_text())
     plugin = info["Plugins"][0]
     assert plugin["Type"] == "python" and plugin["Name"] == "usdlightvol.dcc.usdview"
-    (type_name, spec), = plugin["Info"]["Types"].items()
+    ((type_name, spec),) = plugin["Info"]["Types"].items()
     assert type_name == plugin["Name"] + ".LightVolumePluginContainer"
     assert spec["bases"] == ["pxr.Usdviewq.plugin.PluginContainer"]
     text = (DCC / "usdview" / "__init__.py").read_text()
@@ -113,7 +114,9 @@ def test_omniverse_kit_command_and_extension(tmp_path):
     lines = []
     r = kit_command.bake_current_stage(st, log=lines.append, data_dir=str(tmp_path), samples=16)
     _baked_here(st, r, tmp_path)
-    assert kit_command.bake_current_stage(None, log=lines.append) is None and lines[-1] == "usdlightvol: no stage is open"
+    assert (
+        kit_command.bake_current_stage(None, log=lines.append) is None and lines[-1] == "usdlightvol: no stage is open"
+    )
     ext = DCC / "omniverse" / "usdlightvol.kit"
     toml = tomllib.loads((ext / "config" / "extension.toml").read_text())
     assert toml["python"]["module"][0]["name"] == "usdlightvol_kit"

@@ -1,27 +1,26 @@
 """Work units: bit-identical results however they are scheduled (order, threads, a Dask cluster)."""
+
 import shutil
-from pathlib import Path
 
 import numpy as np
 import pytest
 from pxr import Usd, UsdGeom, UsdLux
+from scenes import cube, material, new_stage, volume
 
 import usdlightvol
-from scenes import cube, material, new_stage, volume
 from usdlightvol import BakeError
-from usdlightvol.store import atlas
-from usdlightvol.store import vdb
 from usdlightvol.pipeline import workunits
-from usdlightvol.transport.integrator import ProbeIntegrator
 from usdlightvol.scene.scene import read_scene
+from usdlightvol.store import atlas, vdb
+from usdlightvol.transport.integrator import ProbeIntegrator
 from usdlightvol.transport.trace import Tracer
 
-SAMPLES = 256                     # blocks of 256 voxels: the 12x10x9 volume has 5 blocks
+SAMPLES = 256  # blocks of 256 voxels: the 12x10x9 volume has 5 blocks
 
 
 def _stage(path=None, first=False):
     st = new_stage(str(path) if path else None)
-    if first:                     # another volume ahead of the others in stage order
+    if first:  # another volume ahead of the others in stage order
         volume(st, "/World/AAA", centre=(0.5, 0.5, 0.5), size=(1, 1, 1), resolution=(2, 2, 2))
     cube(st, "/World/Room", size=4.0, inward=True, mat=material(st, "/World/M", (0.6, 0.6, 0.6)))
     cube(st, "/World/Block", centre=(0.8, -1.5, 0.3), size=1.0, mat=material(st, "/World/R", (0.8, 0.2, 0.2)))
@@ -49,7 +48,7 @@ def test_units_in_any_order_and_threads_are_bit_identical():
     vol = scene.volumes[0]
     integ = ProbeIntegrator(scene, Tracer(scene.vertices, scene.triangles), SAMPLES, seed=4, threads=1)
     b = workunits.block_voxels(integ.samples)
-    assert vol.voxel_count > 4 * b                          # several blocks, so the split matters
+    assert vol.voxel_count > 4 * b  # several blocks, so the split matters
     whole = workunits.plan_units([vol], integ.samples, False)
     assert len(whole) == 1
     fine = workunits.plan_units([vol], integ.samples, False, unit_paths=b * integ.samples)
@@ -151,11 +150,12 @@ def test_dask_adaptive_bake_matches_local(tmp_path, cluster):
     for v1, v2 in zip(r1.volumes, r2.volumes):
         g1, g2 = _grids(v1.vdb_file), _grids(v2.vdb_file)
         assert np.array_equal(g1["L0"], g2["L0"]) and np.array_equal(g1["stderr"], g2["stderr"])
-        assert v1.samples == v2.samples and v1.samples > 32     # some voxels took more rounds
+        assert v1.samples == v2.samples and v1.samples > 32  # some voxels took more rounds
 
 
 def test_cli_scheduler_flag_reaches_the_bake(tmp_path, capsys):
     from usdlightvol import cli
+
     _stage(tmp_path / "s.usda")
     assert cli.main(["bake", str(tmp_path / "s.usda"), "--scheduler", "local:0", "-q", "--samples", "8"]) == 1
     assert "local:N needs a worker count N >= 1" in capsys.readouterr().err
@@ -168,6 +168,7 @@ def _card_stage(path):
     makes it transparent; without it the card is opaque)."""
     from pxr import Gf, Sdf, UsdShade
     from scenes import quad
+
     st = new_stage(str(path))
     quad(st, "/World/Floor", (0, 0, 0), 3.0, 1, True, material(st, "/World/Grey", (0.5, 0.5, 0.5)))
     card = UsdShade.Material.Define(st, "/World/Cut")
@@ -180,7 +181,7 @@ def _card_stage(path):
     quad(st, "/World/Card", (0, 1.5, 0), 1.0, 1, False, card, double_sided=True)
     sun = UsdLux.DistantLight.Define(st, "/World/Sun")
     sun.CreateIntensityAttr(20000.0)
-    UsdGeom.XformCommonAPI(sun).SetRotate((-90, 0, 0))           # shining straight down
+    UsdGeom.XformCommonAPI(sun).SetRotate((-90, 0, 0))  # shining straight down
     rect = UsdLux.RectLight.Define(st, "/World/Rect")
     rect.CreateWidthAttr(0.6)
     rect.CreateHeightAttr(0.6)
@@ -205,10 +206,15 @@ def _same(a, b):
             assert np.array_equal(a[p][k], b[p][k]), (p, k)
 
 
-@pytest.mark.parametrize("options", [dict(samples=64),                                   # a fixed count
-                                     dict(max_samples=512),                              # the default: to 1 %
-                                     dict(samples=64, mis=False, spherical_rect_min_solid_angle=1e9)],
-                         ids=["fixed", "default-target", "techniques"])
+@pytest.mark.parametrize(
+    "options",
+    [
+        dict(samples=64),  # a fixed count
+        dict(max_samples=512),  # the default: to 1 %
+        dict(samples=64, mis=False, spherical_rect_min_solid_angle=1e9),
+    ],
+    ids=["fixed", "default-target", "techniques"],
+)
 def test_farm_bake_is_bit_identical_to_local(tmp_path, cluster, options):
     """The same stage on a Dask cluster of two worker processes and in this process: every grid
     bit for bit the same, for a cut-out card (the surface data reaches the workers), the
@@ -244,6 +250,7 @@ def test_technique_switches_change_the_bake_and_its_hash(tmp_path):
 def test_unchanged_rebake_builds_no_tracer(tmp_path, monkeypatch):
     """An incremental re-bake that keeps every volume builds nothing of the assembly: no BVH."""
     from usdlightvol.pipeline import assembly
+
     path = _card_stage(tmp_path / "card.usda")
     built = []
     real = assembly.Tracer
@@ -263,14 +270,17 @@ def test_a_copied_shot_folder_keeps_its_results(tmp_path):
     """The inputs hash takes texture paths relative to the layer: the same shot in another
     folder is unchanged (nothing re-bakes), and a texture edited there is a change."""
     from test_textures_at_hits import textured_material, write_image
+
     shot = tmp_path / "a" / "shot"
     shot.mkdir(parents=True)
     path = _card_stage(shot / "card.usda")
     write_image(shot / "floor.exr", np.full((4, 4, 3), 0.4, np.float32))
     st = Usd.Stage.Open(str(path))
     from pxr import UsdShade
+
     UsdShade.MaterialBindingAPI(st.GetPrimAtPath("/World/Floor")).Bind(
-        textured_material(st, "/World/Tex", "./floor.exr"))
+        textured_material(st, "/World/Tex", "./floor.exr")
+    )
     st.GetRootLayer().Save()
     first = usdlightvol.bake(str(path), samples=16, probes=False)
     assert first.volumes[0].baked
@@ -287,9 +297,25 @@ def test_cli_farm_bake_prints_no_dask_lines_as_its_own(tmp_path):
     """`bake --scheduler local:2`: Dask's log lines are not printed as usdlightvol warnings."""
     import subprocess
     import sys
+
     path = _card_stage(tmp_path / "card.usda")
-    p = subprocess.run([sys.executable, "-m", "usdlightvol.cli", "bake", str(path), "--samples", "16",
-                        "--scheduler", "local:2", "--no-probes"], capture_output=True, text=True, timeout=300)
+    p = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "usdlightvol.cli",
+            "bake",
+            str(path),
+            "--samples",
+            "16",
+            "--scheduler",
+            "local:2",
+            "--no-probes",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert p.returncode == 0, p.stderr
     ours = [line for line in p.stderr.splitlines() if line.startswith("usdlightvol: warning:")]
     dask = [line for line in ours if any(w in line.lower() for w in ("tcp://", "worker", "nanny", "scheduler"))]

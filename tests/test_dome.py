@@ -10,12 +10,13 @@ The test texture is 12 x 6, so each texel spans 30 degrees of longitude and of l
 column c covers longitudes (180 - 30 c) .. (150 - 30 c) degrees, row r latitudes (90 - 30 r) ..
 (60 - 30 r).  The directions below sit at texel centres, far from any texel edge.
 """
+
 import numpy as np
 import OpenImageIO as oiio
 import pytest
 from pxr import Gf, Sdf, UsdGeom, UsdLux
-
 from scenes import new_stage
+
 from usdlightvol.lights.usdlux import DomeLight
 from usdlightvol.scene.scene import read_scene
 
@@ -24,11 +25,11 @@ INTENSITY = 2.0
 
 # (latitude deg, longitude deg) -> (column, row), each worked out from the texel ranges above
 HAND = [
-    ((15.0, 15.0), (5, 2)),        # just above the horizon, just past lon 0 toward +X
-    ((-15.0, 105.0), (2, 3)),      # below the horizon, beyond +X (lon 90)
-    ((45.0, -165.0), (11, 1)),     # high, near lon -180 (the right edge)
-    ((-75.0, 165.0), (0, 5)),      # near the bottom pole, near lon +180 (the left edge)
-    ((75.0, -45.0), (7, 0)),       # near the top pole, toward -X
+    ((15.0, 15.0), (5, 2)),  # just above the horizon, just past lon 0 toward +X
+    ((-15.0, 105.0), (2, 3)),  # below the horizon, beyond +X (lon 90)
+    ((45.0, -165.0), (11, 1)),  # high, near lon -180 (the right edge)
+    ((-75.0, 165.0), (0, 5)),  # near the bottom pole, near lon +180 (the left edge)
+    ((75.0, -45.0), (7, 0)),  # near the top pole, toward -X
 ]
 
 
@@ -87,8 +88,8 @@ def test_y_pole_reads_the_texels_worked_out_by_hand(tmp_path):
     d = np.array([[0.01, 0.2, 1.0], [1.0, -0.2, -0.01], [-1.0, 0.2, 0.01], [0.01, -0.2, -1.0]])
     d /= np.linalg.norm(d, axis=1, keepdims=True)
     got = light.radiance_along(d) / INTENSITY
-    assert got[:, 0].tolist() == [6.0, 3.0, 9.0, 1.0]      # columns 5, 2, 8, 0 (+1)
-    assert got[:, 1].tolist() == [9.0, 16.0, 9.0, 16.0]    # rows 2, 3, 2, 3 ((+1)^2)
+    assert got[:, 0].tolist() == [6.0, 3.0, 9.0, 1.0]  # columns 5, 2, 8, 0 (+1)
+    assert got[:, 1].tolist() == [9.0, 16.0, 9.0, 16.0]  # rows 2, 3, 2, 3 ((+1)^2)
 
 
 @pytest.mark.parametrize("cls,up,pole", [(UsdLux.DomeLight_1, "Y", "Z"), (UsdLux.DomeLight_1, "Z", "scene")])
@@ -96,7 +97,7 @@ def test_z_pole_turns_the_map_to_z_up(tmp_path, cls, up, pole):
     _, light = _dome(tmp_path, cls, up, pole)
     _check(light, [_z_up(*ll) for ll, _ in HAND])
     top = light.radiance_along(np.array([[0.0, 0.0, 1.0], [0.0, 0.0, -1.0]])) / INTENSITY
-    assert top[:, 1].tolist() == [1.0, 36.0]              # +Z is the top row, -Z the bottom one
+    assert top[:, 1].tolist() == [1.0, 36.0]  # +Z is the top row, -Z the bottom one
 
 
 def test_y_pole_of_domelight_1_on_a_y_up_stage(tmp_path):
@@ -118,6 +119,6 @@ def test_the_domes_transform_turns_the_map(tmp_path, pole):
 def test_mean_radiance_weights_rows_by_their_solid_angle(tmp_path):
     _, light = _dome(tmp_path)
     top = np.radians(90.0 - 30.0 * np.arange(H))
-    share = (np.sin(top) - np.sin(top - np.radians(30.0))) / 2.0      # solid angle of each row / 4 pi
+    share = (np.sin(top) - np.sin(top - np.radians(30.0))) / 2.0  # solid angle of each row / 4 pi
     expect = INTENSITY * np.array([(W + 1) / 2.0, np.sum(share * (np.arange(H) + 1.0) ** 2), 7.0])
     assert light.mean_radiance() == pytest.approx(expect, rel=1e-6)

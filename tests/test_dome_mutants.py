@@ -1,14 +1,15 @@
 """Exact checks of dome.py found missing by mutation testing: the `automatic` texture format
 from the file's envmap header (a stand-in OpenImageIO reports the header), and DomeMap values
 worked out by hand for each layout."""
+
 import sys
 import types
 
 import numpy as np
 import pytest
 
-from usdlightvol.lights.dome import DomeMap, resolve_format
 from usdlightvol.errors import BakeError
+from usdlightvol.lights.dome import DomeMap, resolve_format
 
 
 class _Input:
@@ -28,6 +29,7 @@ def _fake_oiio(monkeypatch, opener):
     def open_(path):
         opened.append(path)
         return opener(path)
+
     monkeypatch.setitem(sys.modules, "OpenImageIO", types.SimpleNamespace(ImageInput=types.SimpleNamespace(open=open_)))
     return opened
 
@@ -37,8 +39,10 @@ def test_a_cube_map_header_is_a_one_line_error(monkeypatch, header):
     opened = _fake_oiio(monkeypatch, lambda path: _Input(header))
     with pytest.raises(BakeError) as err:
         resolve_format("automatic", "/maps/sky.exr", "/World/Dome")
-    assert str(err.value) == ("/World/Dome: /maps/sky.exr is a cube map (envmap header); only latlong, mirroredBall "
-                              "and angular domes are supported")
+    assert str(err.value) == (
+        "/World/Dome: /maps/sky.exr is a cube map (envmap header); only latlong, mirroredBall "
+        "and angular domes are supported"
+    )
     assert opened == ["/maps/sky.exr"]
 
 
@@ -54,6 +58,7 @@ def test_other_headers_and_unset_tokens_are_latlong(monkeypatch, header):
 def test_the_header_of_a_real_exr(tmp_path, textureformat, cube):
     """OpenImageIO writes and reads OpenEXR's envmap header as `textureformat`."""
     import OpenImageIO as oiio
+
     spec = oiio.ImageSpec(6, 36, 3, "float")
     spec.attribute("textureformat", textureformat)
     buf = oiio.ImageBuf(spec)
@@ -67,22 +72,29 @@ def test_the_header_of_a_real_exr(tmp_path, textureformat, cube):
 
 
 def test_unreadable_files_are_latlong(monkeypatch):
-    _fake_oiio(monkeypatch, lambda path: None)                    # not an image OpenImageIO can open
+    _fake_oiio(monkeypatch, lambda path: None)  # not an image OpenImageIO can open
     assert resolve_format("automatic", "/maps/sky.exr", "/Dome") == "latlong"
 
     def boom(path):
         raise RuntimeError("no such file")
+
     _fake_oiio(monkeypatch, boom)
     assert resolve_format("automatic", "/maps/sky.exr", "/Dome") == "latlong"
 
 
 def test_explicit_layouts_need_no_file(monkeypatch):
     opened = _fake_oiio(monkeypatch, lambda path: _Input("cube"))
-    assert [resolve_format(t, "", "/Dome") for t in ("latlong", "angular", "mirroredBall")] == \
-        ["latlong", "angular", "mirroredBall"]
+    assert [resolve_format(t, "", "/Dome") for t in ("latlong", "angular", "mirroredBall")] == [
+        "latlong",
+        "angular",
+        "mirroredBall",
+    ]
     assert opened == []
-    with pytest.raises(BakeError, match=r"^/Dome: inputs:texture:format 'cube' is not supported "
-                                        r"\(use latlong, mirroredBall or angular\)$"):
+    with pytest.raises(
+        BakeError,
+        match=r"^/Dome: inputs:texture:format 'cube' is not supported "
+        r"\(use latlong, mirroredBall or angular\)$",
+    ):
         resolve_format("cube", "", "/Dome")
 
 
@@ -128,7 +140,7 @@ def _latlong_centres(h, w):
     v, u = np.meshgrid((np.arange(h) + 0.5) / h, (np.arange(w) + 0.5) / w, indexing="ij")
     lon, theta = np.pi - 2 * np.pi * u.ravel(), np.pi * v.ravel()
     d = np.stack([np.sin(theta) * np.sin(lon), np.cos(theta), np.sin(theta) * np.cos(lon)], axis=1)
-    return d, 2 * np.pi ** 2 * np.sin(theta)
+    return d, 2 * np.pi**2 * np.sin(theta)
 
 
 @pytest.mark.parametrize("scale", [0.0, 0.01, 5.0])
@@ -139,7 +151,7 @@ def test_pdf_at_texel_centres_follows_radiance_times_solid_angle(scale):
     h, w = 6, 12
     rng = np.random.default_rng(2)
     img = scale * (0.1 + rng.random((h, w, 3)))
-    colour = np.array([1.0, -0.5, 0.25])                   # only |colour| weighs the texels
+    colour = np.array([1.0, -0.5, 0.25])  # only |colour| weighs the texels
     m = DomeMap(img, "latlong", colour)
     assert m.empty == (scale == 0)
     d, jac = _latlong_centres(h, w)
@@ -164,12 +176,13 @@ def test_disk_layouts_rim_centre_and_jacobian_limits():
     assert ball.jacobian(np.array([[0.0, 0.5], [0.5, 0.5]])).tolist() == [16.0, 16.0]
     ang = DomeMap(np.ones((8, 8, 3)), "angular", np.ones(3))
     # at the centre the angular Jacobian 4 pi sin(pi r) / r takes its limit 4 pi^2
-    assert ang.jacobian(np.array([[0.5, 0.5]])).tolist() == [4.0 * np.pi ** 2]
-    assert ang.jacobian(np.array([[0.5 + 1e-6, 0.5]]))[0] == pytest.approx(4 * np.pi ** 2, rel=1e-10)
+    assert ang.jacobian(np.array([[0.5, 0.5]])).tolist() == [4.0 * np.pi**2]
+    assert ang.jacobian(np.array([[0.5 + 1e-6, 0.5]]))[0] == pytest.approx(4 * np.pi**2, rel=1e-10)
 
 
 def test_centre_and_pole_directions_raise_no_warnings():
     import warnings
+
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         for layout in ("angular", "mirroredBall"):
@@ -186,7 +199,7 @@ def test_components_a_rounding_error_past_one_are_clipped():
     d = np.array([[0.0, big, 0.0], [0.0, -big, 0.0], [0.0, 0.0, big], [0.0, 0.0, -big]])
     ll = DomeMap(np.ones((8, 16, 3)), "latlong", np.ones(3)).image_coords(d[:2])
     assert ll.tolist() == [[0.5, 0.0], [0.5, 1.0]]
-    tilted = np.array([[1e-9, 0.0, big], [1e-9, 0.0, -big]])        # off the axis: rho > 0
+    tilted = np.array([[1e-9, 0.0, big], [1e-9, 0.0, -big]])  # off the axis: rho > 0
     for layout in ("angular", "mirroredBall"):
         m = DomeMap(np.ones((8, 8, 3)), layout, np.ones(3))
         assert m.image_coords(d[2:]).tolist() == [[0.5, 0.5], [1.0, 0.5]]

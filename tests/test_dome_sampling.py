@@ -1,15 +1,16 @@
 """The dome's importance distribution (dome.DomeMap): layouts, chi-square of the sampled texels
 against the distribution, pdf over the sphere, textureFormat, poleAxis and the transform."""
+
 import numpy as np
 import OpenImageIO as oiio
 import pytest
 from pxr import Gf, Sdf, UsdGeom, UsdLux
+from scenes import new_stage
 from scipy import stats
 
-from scenes import new_stage
-from usdlightvol.numeric import sampling
-from usdlightvol.lights.dome import DomeMap, resolve_format
 from usdlightvol.errors import BakeError
+from usdlightvol.lights.dome import DomeMap, resolve_format
+from usdlightvol.numeric import sampling
 from usdlightvol.scene.scene import read_scene
 
 LAYOUTS = ["latlong", "angular", "mirroredBall"]
@@ -19,7 +20,7 @@ def _image(layout, seed=0):
     rng = np.random.default_rng(seed)
     h, w = (16, 32) if layout == "latlong" else (24, 24)
     img = rng.random((h, w, 3)) ** 4
-    img[3, 5] = 40.0                     # a "sun" texel
+    img[3, 5] = 40.0  # a "sun" texel
     return img
 
 
@@ -31,7 +32,7 @@ def test_directions_and_image_coords_are_inverse(layout):
     assert np.allclose(np.linalg.norm(d[ok], axis=1), 1.0)
     assert np.allclose(m.image_coords(d[ok]), uv[ok], atol=1e-9)
     if layout != "latlong":
-        assert ok.mean() == pytest.approx(np.pi / 4, abs=0.02)        # the inscribed disk
+        assert ok.mean() == pytest.approx(np.pi / 4, abs=0.02)  # the inscribed disk
 
 
 @pytest.mark.parametrize("layout", LAYOUTS)
@@ -56,7 +57,7 @@ def test_texel_counts_chi_square(layout):
     chi2 = ((counts[keep] - expected[keep]) ** 2 / expected[keep]).sum()
     assert stats.chi2.sf(chi2, keep.sum() - 1) > 1e-3
     # the sampled directions' pdf is the one pdf() reports
-    good = pdf > 0                          # (a direction on a texel edge may round to its neighbour)
+    good = pdf > 0  # (a direction on a texel edge may round to its neighbour)
     assert np.isclose(m.pdf(d[good]), pdf[good], rtol=1e-9).mean() > 0.999
 
 
@@ -130,7 +131,7 @@ def test_texture_format_tokens(tmp_path):
 
 def _pole_texture(h=32, w=64):
     img = np.full((h, w, 3), 0.01)
-    img[:2] = 10.0                         # bright around the texture's +Y pole
+    img[:2] = 10.0  # bright around the texture's +Y pole
     return img
 
 
@@ -139,7 +140,7 @@ def test_dome_transform_and_pole_axis(tmp_path):
     st = new_stage(str(tmp_path / "s.usda"))
     dome = UsdLux.DomeLight.Define(st, "/Dome")
     dome.CreateTextureFileAttr(Sdf.AssetPath("./pole.exr"))
-    UsdGeom.XformCommonAPI(dome).SetRotate(Gf.Vec3f(90, 0, 0))      # +Y -> +Z
+    UsdGeom.XformCommonAPI(dome).SetRotate(Gf.Vec3f(90, 0, 0))  # +Y -> +Z
     light = read_scene(st).dome[0]
     up, z = np.array([[0, 1.0, 0]]), np.array([[0, 0, 1.0]])
     assert light.radiance_along(z)[0, 0] == pytest.approx(10.0)

@@ -1,10 +1,11 @@
 """Emissive triangles as lights: the power-weighted pick (chi-square), uniform points by area,
 the solid-angle pdf against hits, and a small emissive quad against quadrature."""
+
 import numpy as np
 import pytest
+from scenes import material, mesh, new_stage, probe_sh, quad
 from scipy import stats
 
-from scenes import material, mesh, new_stage, probe_sh, quad
 from usdlightvol.lights.emitters import emissive_lights
 from usdlightvol.scene.scene import read_scene
 
@@ -23,7 +24,7 @@ def test_one_light_per_emissive_prim_with_area_pi_power():
     lights = emissive_lights(scene)
     assert [light.path for light in lights] == ["/A", "/B"]
     a, b = lights
-    assert np.allclose(a.power(), 4.0 * 1.0 * np.pi)                    # 1 m^2, one-sided
+    assert np.allclose(a.power(), 4.0 * 1.0 * np.pi)  # 1 m^2, one-sided
     v = np.array([(-1, -1), (1, -1), (1.5, 1), (-1, 0.5)], float)
     area_b = 0.5 * abs(np.dot(v[:, 0], np.roll(v[:, 1], -1)) - np.dot(v[:, 1], np.roll(v[:, 0], -1)))
     assert np.allclose(b.power(), np.array([1.0, 2.0, 3.0]) * area_b * np.pi * 2)
@@ -37,7 +38,7 @@ def test_triangle_pick_chi_square_and_uniform_area():
     u = np.random.default_rng(1).random((n, 2))
     i, pmf, rem = b.dist.sample(u[:, 0])
     counts = np.bincount(i, minlength=len(b.tris))
-    expected = b.areas / b.areas.sum() * n                  # one radiance per mesh: power ~ area
+    expected = b.areas / b.areas.sum() * n  # one radiance per mesh: power ~ area
     chi2 = ((counts - expected) ** 2 / expected).sum()
     assert stats.chi2.sf(chi2, len(b.tris) - 1) > 1e-3
     assert np.allclose(pmf, b.dist.pmf[i])
@@ -64,7 +65,7 @@ def test_sample_pdf_matches_pdf_hit():
     p = np.tile([0.2, 0.0, -0.1], (n, 1))
     s = a.sample(p, np.random.default_rng(2).random((n, 2)))
     ok = s.pdf > 0
-    assert ok.all()                                      # the receiver is on the emitting side
+    assert ok.all()  # the receiver is on the emitting side
     # which triangle each sample lies on: the one whose plane point is inside
     tri = a.tris[np.argmax([_inside(a, j, p + s.wi * s.dist[:, None]) for j in range(len(a.tris))], axis=0)]
     assert np.allclose(a.pdf_hit(tri, s.dist, s.wi), s.pdf, rtol=1e-9)
@@ -89,7 +90,7 @@ def _quad_reference(p, Le, half, y):
     v = q - p
     r = np.linalg.norm(v, axis=1)
     w = v / r[:, None]
-    dw = np.maximum(w[:, 1], 0) * (2 * half / k) ** 2 / r ** 2
+    dw = np.maximum(w[:, 1], 0) * (2 * half / k) ** 2 / r**2
     return Le * dw.sum() / (4 * np.pi), Le * (w * dw[:, None]).sum(0) / (2 * np.pi)
 
 

@@ -1,26 +1,40 @@
 """Exact checks of emitters.EmissiveMesh found missing by mutation testing: a mesh of unequal
 triangles (sizes, radiances, one- and two-sided, one tilted) worked out by hand, its pick
 probabilities, power, bounds, sample pdf and value, pdf_hit, and the textured emission."""
+
 import numpy as np
 import pytest
-
 from scenes import material, new_stage, quad
 from test_textures_at_hits import textured_material, uv_quad, write_image
+
 from usdlightvol.lights.emitters import EmissiveMesh, emissive_lights
 from usdlightvol.scene.scene import read_scene
 
 PI = np.pi
 # triangles 0, 1, 2 emit; 3 is black (not part of the light)
-VERTS = np.array([[0, 0, 0], [2, 0, 0], [0, 0, 1],            # 0: area 1, normal -Y, one-sided
-                  [3, 0, 0], [4, 0, 0], [3, 0, 0.5],          # 1: area 1/4, normal -Y, two-sided
-                  [0, 1, 0], [0, 1, 3], [0, 2, 0],            # 2: area 3/2, normal -X, one-sided
-                  [5, 5, 5], [6, 5, 5], [5, 6, 5]], float)    # 3
+VERTS = np.array(
+    [
+        [0, 0, 0],
+        [2, 0, 0],
+        [0, 0, 1],  # 0: area 1, normal -Y, one-sided
+        [3, 0, 0],
+        [4, 0, 0],
+        [3, 0, 0.5],  # 1: area 1/4, normal -Y, two-sided
+        [0, 1, 0],
+        [0, 1, 3],
+        [0, 2, 0],  # 2: area 3/2, normal -X, one-sided
+        [5, 5, 5],
+        [6, 5, 5],
+        [5, 6, 5],
+    ],
+    float,
+)  # 3
 TRIS = np.arange(12).reshape(4, 3)
 LE = np.array([[1.0, 2.0, 3.0], [4.0, 0.0, 0.0], [0.5, 0.5, 0.5], [0.0, 0.0, 0.0]])
 TWO = np.array([False, True, False, False])
 AREA = np.array([1.0, 0.25, 1.5])
 NORMAL = np.array([[0, -1.0, 0], [0, -1.0, 0], [-1.0, 0, 0]])
-WATTS = np.array([6.0 * 1.0, 4.0 * 0.25 * 2, 1.5 * 1.5]) * PI       # sum(Le) x area x pi (x 2 two-sided)
+WATTS = np.array([6.0 * 1.0, 4.0 * 0.25 * 2, 1.5 * 1.5]) * PI  # sum(Le) x area x pi (x 2 two-sided)
 CENTROID = np.array([[2 / 3, 0, 1 / 3], [10 / 3, 0, 1 / 6], [0, 4 / 3, 1]])
 
 
@@ -30,7 +44,7 @@ def _light(scale=1.0, tris=(2, 0, 1)):
 
 def test_geometry_pick_probabilities_power_and_radiance_by_hand():
     light = _light()
-    assert light.tris.tolist() == [0, 1, 2]                       # sorted
+    assert light.tris.tolist() == [0, 1, 2]  # sorted
     assert np.allclose(light.areas, AREA, rtol=1e-15) and np.allclose(light.normals, NORMAL, rtol=0, atol=1e-15)
     assert np.allclose(light.dist.pmf, WATTS / WATTS.sum(), rtol=1e-14)
     assert np.allclose(light.power(), np.array([3.75, 2.75, 3.75]) * PI, rtol=1e-14)
@@ -87,10 +101,11 @@ def test_sample_pdf_and_value_for_each_triangle_and_side(p):
     assert set(np.unique(k)) == {0, 1, 2}
     cos = -(s.wi * NORMAL[k]).sum(axis=1)
     front = np.where(TWO[k], np.abs(cos), cos) > 0
-    expect = np.where(front, (WATTS / WATTS.sum())[k] / AREA[k] * s.dist ** 2 / np.abs(cos), 0.0)
+    expect = np.where(front, (WATTS / WATTS.sum())[k] / AREA[k] * s.dist**2 / np.abs(cos), 0.0)
     assert np.allclose(s.pdf, expect, rtol=1e-12, atol=0)
-    assert np.allclose(s.value, np.where(front[:, None], LE[k] / np.where(front, expect, 1.0)[:, None], 0.0),
-                       rtol=1e-12, atol=0)
+    assert np.allclose(
+        s.value, np.where(front[:, None], LE[k] / np.where(front, expect, 1.0)[:, None], 0.0), rtol=1e-12, atol=0
+    )
     assert np.allclose(np.linalg.norm(s.wi, axis=1), 1.0) and np.allclose(s.dist, np.linalg.norm(q - pts, axis=1))
     # the sides each receiver sees (one-sided 0 from above, 2 from x > 0 are dark)
     seen = {(1.0, -1.0, 0.3): {0, 1}, (3.3, 1.0, 0.2): {1}, (-0.5, 1.5, 0.4): {1, 2}}[p]
@@ -108,7 +123,7 @@ def test_pdf_hit_by_hand():
     d = np.array([[0.6, -0.8, 0.0], [0.0, 0.6, -0.8], [-0.28, 0.0, -0.96], [0.0, 0.0, 1.0], [1.0, 0, 0]])
     tri = np.array([0, 1, 2, 1, 0])
     t = np.array([2.0, 0.5, 3.0, 1.0, 1.5])
-    cos = np.array([0.8, 0.6, 0.28, 0.0, 0.0])      # the last two graze their triangle: pdf 0
+    cos = np.array([0.8, 0.6, 0.28, 0.0, 0.0])  # the last two graze their triangle: pdf 0
     pmf = WATTS / WATTS.sum()
     with np.errstate(divide="ignore"):
         expect = np.where(cos > 0, pmf[tri] / AREA[tri] * t * t / cos, 0.0)
@@ -146,12 +161,13 @@ def test_textured_emission_is_read_at_the_sampled_point(tmp_path):
     img[:, 128:, 1] = 1.0
     write_image(tmp_path / "rg.exr", img)
     st = new_stage(str(tmp_path / "s.usda"))
-    mat = textured_material(st, "/M", "./rg.exr", output="emissiveColor", wrap=("clamp", "clamp"),
-                            diffuse=(0.0, 0.0, 0.0))
+    mat = textured_material(
+        st, "/M", "./rg.exr", output="emissiveColor", wrap=("clamp", "clamp"), diffuse=(0.0, 0.0, 0.0)
+    )
     uv_quad(st, "/Floor", [(-1, 0, -1), (-1, 0, 1), (1, 0, 1), (1, 0, -1)], [(0, 0), (0, 1), (1, 1), (1, 0)], mat)
     scene = read_scene(st)
     (light,) = emissive_lights(scene)
-    assert np.all(light.le[:, :2] > 0.2)                  # each triangle's mean mixes both colours
+    assert np.all(light.le[:, :2] > 0.2)  # each triangle's mean mixes both colours
     n = 2000
     p = np.tile(np.array([0.1, 0.5, 0.2]) - scene.origin, (n, 1))
     s = light.sample(p, np.random.default_rng(7).random((n, 2)))

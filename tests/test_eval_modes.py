@@ -1,19 +1,20 @@
 """Evaluation modes: linear, Geomerics non-linear L1, hallucinated ZH3 (usdlightvol.runtime.modes)."""
+
 from __future__ import annotations
 
 import numpy as np
 import pytest
+from runtime_scenes import baked_overlap, room_points
 
 import usdlightvol
-from runtime_scenes import baked_overlap, room_points
-from usdlightvol.runtime import modes
 from usdlightvol import sh
+from usdlightvol.runtime import modes
 
 
 def _fibonacci(n):
     i = np.arange(n) + 0.5
     z = 1 - 2 * i / n
-    phi = np.pi * (1 + 5 ** 0.5) * i
+    phi = np.pi * (1 + 5**0.5) * i
     r = np.sqrt(1 - z * z)
     return np.column_stack([r * np.cos(phi), r * np.sin(phi), z])
 
@@ -33,7 +34,7 @@ def test_uniform_light_is_exact_in_every_mode(mode):
 def test_geomerics_is_exact_facing_a_delta_light_and_zero_behind_it():
     l = np.array([0.0, 0.6, 0.8])
     L0, L1 = _deltas(l[None], np.array([[2.0, 1.0, 0.5]]))
-    exact = np.array([2.0, 1.0, 0.5]) / np.pi                    # E/pi facing it
+    exact = np.array([2.0, 1.0, 0.5]) / np.pi  # E/pi facing it
     facing = modes.geomerics(L0[None], L1[None], l[None])[0]
     assert facing == pytest.approx(exact, rel=1e-12)
     assert modes.linear(L0[None], L1[None], l[None])[0] == pytest.approx(0.75 * exact, rel=1e-12)
@@ -46,7 +47,7 @@ def test_mean_over_normals_is_L0(mode):
     L0, L1 = _deltas(rng.normal(size=(3, 3)) / np.sqrt(3), rng.uniform(0.1, 1.0, size=(3, 3)))
     n = _fibonacci(200_000)
     v = modes.evaluate(np.tile(L0, (len(n), 1)), np.tile(L1, (len(n), 1, 1)), n, mode)
-    assert v.mean(axis=0) == pytest.approx(L0, rel=2e-4)     # both conserve energy, as linear does
+    assert v.mean(axis=0) == pytest.approx(L0, rel=2e-4)  # both conserve energy, as linear does
 
 
 def test_zh3_matches_the_papers_radiance_sh_form():
@@ -57,16 +58,16 @@ def test_zh3_matches_the_papers_radiance_sh_form():
     dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
     flux = rng.uniform(0.1, 2.0, size=(4, 3))
     y00, y1 = 0.5 / np.sqrt(np.pi), np.sqrt(3 / (4 * np.pi))
-    c0 = flux.sum(0) * y00                                     # per channel
-    c1 = np.einsum("kc,kj->cj", flux, dirs) * y1               # per channel, (x, y, z) order
+    c0 = flux.sum(0) * y00  # per channel
+    c1 = np.einsum("kc,kj->cj", flux, dirs) * y1  # per channel, (x, y, z) order
     axis = np.array([0.2126, 0.7152, 0.0722]) @ c1
     axis /= np.linalg.norm(axis)
     n = _fibonacci(500)
     ratio = np.abs(c1 @ axis) / c0
-    c2 = c0 * (0.08 * ratio + 0.6 * ratio ** 2)
+    c2 = c0 * (0.08 * ratio + 0.6 * ratio**2)
     z = n @ axis
     y20 = np.sqrt(5 / (16 * np.pi)) * (3 * z * z - 1)
-    E = (np.pi * c0 * y00 + (2 * np.pi / 3) * (n @ c1.T) * y1 + (np.pi / 4) * c2 * y20[:, None])
+    E = np.pi * c0 * y00 + (2 * np.pi / 3) * (n @ c1.T) * y1 + (np.pi / 4) * c2 * y20[:, None]
     L0, L1 = _deltas(dirs, flux)
     got = modes.zh3(np.tile(L0, (500, 1)), np.tile(L1, (500, 1, 1)), n)
     assert np.allclose(got, E / np.pi, rtol=1e-10, atol=1e-12)

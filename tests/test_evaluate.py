@@ -1,5 +1,6 @@
 """evaluate.py beyond the sampling (tests/test_atlas_sampling.py): which prims count as baked, the
 face tolerance, normals, point light volumes on top, a missing atlas, and a rewritten atlas."""
+
 import os
 
 import numpy as np
@@ -8,10 +9,10 @@ from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux
 
 import usdlightvol
 from usdlightvol import BakeError
-from usdlightvol.store import atlas
 from usdlightvol.runtime import pointlights
-from usdlightvol.usd import schema
 from usdlightvol.runtime.evaluate import INSIDE_TOLERANCE, baked_volumes, evaluate, evaluate_sh
+from usdlightvol.store import atlas
+from usdlightvol.usd import schema
 
 T = Sdf.ValueTypeNames
 
@@ -22,7 +23,7 @@ def _constant_volume(tmp_path, st, path, L0, L1, world, name="atlas.exr"):
     file = str(tmp_path / name)
     atlas.write(file, at)
     prim = st.DefinePrim(path, "Xform")
-    xf = UsdGeom.Xformable(prim)                        # the volume stays where it was baked
+    xf = UsdGeom.Xformable(prim)  # the volume stays where it was baked
     op = xf.GetOrderedXformOps()[0] if xf.GetOrderedXformOps() else xf.AddTransformOp()
     op.Set(Gf.Matrix4d(*np.asarray(world).ravel().tolist()))
     prim.CreateAttribute(schema.WORLD_TO_LOCAL, T.Matrix4d).Set(Gf.Matrix4d(*np.linalg.inv(world).ravel().tolist()))
@@ -39,7 +40,7 @@ def _box(size, offset):
 
 
 L0 = np.array([0.5, 0.25, 0.125])
-L1 = np.array([[0.125, -0.25, 0.0625], [0.0, 0.125, 0.0], [-0.0625, 0.0, 0.125]])   # exact in half floats
+L1 = np.array([[0.125, -0.25, 0.0625], [0.0, 0.125, 0.0], [-0.0625, 0.0, 0.125]])  # exact in half floats
 
 
 def test_evaluate_normalises_normals_and_broadcasts_one(tmp_path):
@@ -50,7 +51,7 @@ def test_evaluate_normalises_normals_and_broadcasts_one(tmp_path):
     unit = n / np.linalg.norm(n, axis=1, keepdims=True)
     assert np.allclose(evaluate(st, pts, n), L0 + unit @ L1.T, rtol=0, atol=1e-12)
     assert np.allclose(evaluate(st, pts, [0.0, 0.0, -2.0]), np.tile(L0 - L1[:, 2], (2, 1)), rtol=0, atol=1e-12)
-    with pytest.raises(BakeError, match="zero length"):                                   # zero normals: refused
+    with pytest.raises(BakeError, match="zero length"):  # zero normals: refused
         evaluate(st, pts, [[0.0, 0.0, 0.0]] * 2)
 
 
@@ -60,8 +61,16 @@ def test_faces_count_inside_within_the_tolerance_only(tmp_path):
     half = np.array([1.0, 2.0, 3.0])
     centre = np.array([1.0, 2.0, 3.0])
     tol = INSIDE_TOLERANCE
-    local = np.array([[0.5, 0, 0], [0, -0.5, 0], [0, 0, 0.5 + 0.5 * tol], [0.5 + 2 * tol, 0, 0],
-                      [0, -0.5 - 2 * tol, 0], [0.49, 0.49, -0.49]])
+    local = np.array(
+        [
+            [0.5, 0, 0],
+            [0, -0.5, 0],
+            [0, 0, 0.5 + 0.5 * tol],
+            [0.5 + 2 * tol, 0, 0],
+            [0, -0.5 - 2 * tol, 0],
+            [0.49, 0.49, -0.49],
+        ]
+    )
     L0s, L1s = evaluate_sh(st, centre + local * 2 * half)
     inside = np.array([True, True, True, False, False, True])
     assert np.allclose(L0s[inside], L0) and np.all(L0s[~inside] == 0) and np.all(L1s[~inside] == 0)
@@ -71,7 +80,7 @@ def test_faces_count_inside_within_the_tolerance_only(tmp_path):
 def test_only_prims_with_an_authored_atlas_are_baked(tmp_path):
     st = Usd.Stage.CreateInMemory()
     _constant_volume(tmp_path, st, "/V", L0, L1, _box((2, 2, 2), (0, 0, 0)))
-    st.DefinePrim("/Unbaked", "Xform").CreateAttribute(schema.ATLAS_FILE, T.Asset)   # no value
+    st.DefinePrim("/Unbaked", "Xform").CreateAttribute(schema.ATLAS_FILE, T.Asset)  # no value
     st.DefinePrim("/Plain", "Xform")
     assert [str(p.GetPath()) for p in baked_volumes(st)] == ["/V"]
     assert np.allclose(evaluate_sh(st, [[0, 0, 0]])[0], L0)
@@ -95,7 +104,7 @@ def test_a_rewritten_atlas_is_read_again(tmp_path):
     _constant_volume(tmp_path, st, "/V", 2 * L0, L1, _box((2, 2, 2), (0, 0, 0)))
     path = str(tmp_path / "atlas.exr")
     st_ = os.stat(path)
-    os.utime(path, ns=(st_.st_atime_ns, st_.st_mtime_ns + 10 ** 9))     # a new modification time
+    os.utime(path, ns=(st_.st_atime_ns, st_.st_mtime_ns + 10**9))  # a new modification time
     assert np.allclose(evaluate_sh(st, [[0, 0, 0]])[0], 2 * L0)
 
 
@@ -121,11 +130,13 @@ def test_point_light_volumes_add_to_the_volumes_and_everywhere_else(tmp_path):
     UsdGeom.Imageable(st.GetPrimAtPath("/Hidden")).MakeInvisible()
     other = _packed_light(st, "/NoApi", (0.0, 0.0, -3.0))
     st.GetPrimAtPath("/NoApi").RemoveAppliedSchema(schema.POINT_LIGHT_VOLUME_API)
-    pts = np.array([[0.2, 0.1, -0.3], [5.0, 5.0, 5.0]])           # in the volume, outside it
+    pts = np.array([[0.2, 0.1, -0.3], [5.0, 5.0, 5.0]])  # in the volume, outside it
     got0, got1 = evaluate_sh(st, pts)
     p0, p1 = pointlights.evaluate_lights([a, b], pts)
     assert np.all(p0 > 0) and hidden.kind == other.kind == "point"
-    assert np.allclose(got0, p0 + [L0, [0, 0, 0]], rtol=1e-6) and np.allclose(got1, p1 + [L1, np.zeros((3, 3))], rtol=1e-6)
+    assert np.allclose(got0, p0 + [L0, [0, 0, 0]], rtol=1e-6) and np.allclose(
+        got1, p1 + [L1, np.zeros((3, 3))], rtol=1e-6
+    )
     n = np.array([[0.0, 1.0, 0.0]] * 2)
     assert np.allclose(usdlightvol.evaluate(st, pts, n), got0 + np.einsum("ncj,nj->nc", got1, n))
     assert evaluate_sh(st, np.zeros((0, 3)))[0].shape == (0, 3)

@@ -1,20 +1,20 @@
 """evaluate.py's input checks and messages on an in-memory stage (no bake: the checks run before
 the stage is read), with the exact counts and indices the messages give.  Written to kill
 surviving mutants (docs/mutation.md); tests/test_api.py checks the same through a baked stage."""
+
 import os
 
 import numpy as np
 import pytest
 from pxr import Gf, Sdf, Usd, UsdGeom
+from test_evaluate import L0, L1, _box, _constant_volume
 
 import usdlightvol
-from test_evaluate import L0, L1, _box, _constant_volume
 from usdlightvol import BakeError
-from usdlightvol.store import atlas
 from usdlightvol.runtime import pointlights
-from usdlightvol.usd import schema
-from usdlightvol.store import shadowatlas
 from usdlightvol.runtime.evaluate import evaluate_sh
+from usdlightvol.store import atlas, shadowatlas
+from usdlightvol.usd import schema
 
 
 @pytest.fixture()
@@ -22,25 +22,47 @@ def stage():
     return Usd.Stage.CreateInMemory()
 
 
-@pytest.mark.parametrize("points, normals, message", [
-    ([[0, 0, 0], [np.nan, 0, 0], [0, np.inf, 0]], [0, 1, 0],
-     "points: 2 row(s) are not finite (NaN or Inf), the first at index 1: [nan, 0.0, 0.0]"),
-    (np.zeros((3, 5)), [0, 1, 0], "points must have shape (N, 3), got (3, 5) (transposed? pass points.T)"),
-    (np.zeros((3, 3, 5)), [0, 1, 0], "points must have shape (N, 3), got (3, 3, 5)"),
-    (np.zeros((4, 2)), [0, 1, 0], "points must have shape (N, 3), got (4, 2)"),
-    (np.zeros(3), [0, 1, 0], "points must have shape (N, 3), got (3,)"),
-    (np.zeros((1, 3)), np.zeros((1, 4)), "normals must have shape (1, 3) (one per point) or (3,) (one for all), "
-                                         "got (1, 4)"),
-    (np.zeros((3, 3)), np.zeros((3, 4)), "normals must have shape (3, 3) (one per point) or (3,) (one for all), "
-                                         "got (3, 4) (transposed? pass points.T)"),
-    ("abc", [0, 1, 0], "points must be numbers in an (N, 3) array, got str"),
-    (np.zeros((5, 3)), [[0, 2, 0], [0, 0, 0], [1, 0, 0], [0, 0, 0], [0, 0, 3]],
-     "normals: 2 normal(s) have zero length, the first at index 1"),
-    (np.zeros((2, 3)), np.zeros((3, 3)), "normals must have shape (2, 3) (one per point) or (3,) (one for all), "
-                                         "got (3, 3)"),
-    (np.zeros((2, 3)), [0, np.nan, 0], "normals: 2 row(s) are not finite (NaN or Inf), the first at index 0: "
-                                       "[0.0, nan, 0.0]"),
-])
+@pytest.mark.parametrize(
+    "points, normals, message",
+    [
+        (
+            [[0, 0, 0], [np.nan, 0, 0], [0, np.inf, 0]],
+            [0, 1, 0],
+            "points: 2 row(s) are not finite (NaN or Inf), the first at index 1: [nan, 0.0, 0.0]",
+        ),
+        (np.zeros((3, 5)), [0, 1, 0], "points must have shape (N, 3), got (3, 5) (transposed? pass points.T)"),
+        (np.zeros((3, 3, 5)), [0, 1, 0], "points must have shape (N, 3), got (3, 3, 5)"),
+        (np.zeros((4, 2)), [0, 1, 0], "points must have shape (N, 3), got (4, 2)"),
+        (np.zeros(3), [0, 1, 0], "points must have shape (N, 3), got (3,)"),
+        (
+            np.zeros((1, 3)),
+            np.zeros((1, 4)),
+            "normals must have shape (1, 3) (one per point) or (3,) (one for all), got (1, 4)",
+        ),
+        (
+            np.zeros((3, 3)),
+            np.zeros((3, 4)),
+            "normals must have shape (3, 3) (one per point) or (3,) (one for all), "
+            "got (3, 4) (transposed? pass points.T)",
+        ),
+        ("abc", [0, 1, 0], "points must be numbers in an (N, 3) array, got str"),
+        (
+            np.zeros((5, 3)),
+            [[0, 2, 0], [0, 0, 0], [1, 0, 0], [0, 0, 0], [0, 0, 3]],
+            "normals: 2 normal(s) have zero length, the first at index 1",
+        ),
+        (
+            np.zeros((2, 3)),
+            np.zeros((3, 3)),
+            "normals must have shape (2, 3) (one per point) or (3,) (one for all), got (3, 3)",
+        ),
+        (
+            np.zeros((2, 3)),
+            [0, np.nan, 0],
+            "normals: 2 row(s) are not finite (NaN or Inf), the first at index 0: [0.0, nan, 0.0]",
+        ),
+    ],
+)
 def test_bad_inputs_give_the_exact_message(stage, points, normals, message):
     with pytest.raises(BakeError) as e:
         usdlightvol.evaluate(stage, points, normals)
@@ -67,6 +89,7 @@ def test_a_stage_of_another_type_is_named():
 def test_an_atlas_that_vanishes_after_resolving_is_named(tmp_path):
     """_atlas is reached with resolved paths; a file removed since is a BakeError naming it."""
     from usdlightvol.runtime.evaluate import _atlas
+
     with pytest.raises(BakeError) as e:
         _atlas(str(tmp_path / "gone.exr"))
     assert str(e.value) == f"{tmp_path / 'gone.exr'}: cannot read atlas: No such file or directory"
@@ -80,12 +103,12 @@ def test_the_atlas_cache_follows_the_files_time_and_size(stage, tmp_path):
     assert np.allclose(evaluate_sh(stage, [[0, 0, 0]])[0], L0)
     size, t0 = os.path.getsize(file), os.stat(file).st_mtime_ns
     _constant_volume(tmp_path, stage, "/V", 2 * L0, 2 * L1, _box((2, 2, 2), (0, 0, 0)))
-    assert os.path.getsize(file) == size                                  # all values doubled: same bytes count
-    os.utime(file, ns=(t0 + 10 ** 9, t0 + 10 ** 9))
+    assert os.path.getsize(file) == size  # all values doubled: same bytes count
+    os.utime(file, ns=(t0 + 10**9, t0 + 10**9))
     assert np.allclose(evaluate_sh(stage, [[0, 0, 0]])[0], 2 * L0)
     _constant_volume(tmp_path, stage, "/V", 4 * L0, L1, _box((2, 2, 2), (0, 0, 0)))
     assert os.path.getsize(file) != size
-    os.utime(file, ns=(t0 + 10 ** 9, t0 + 10 ** 9))                      # the time of the previous file
+    os.utime(file, ns=(t0 + 10**9, t0 + 10**9))  # the time of the previous file
     assert np.allclose(evaluate_sh(stage, [[0, 0, 0]])[0], 4 * L0)
 
 
@@ -93,7 +116,7 @@ def test_the_atlas_cache_follows_the_files_time_and_size(stage, tmp_path):
 # The authored transforms and island bounds
 
 
-RZ90 = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])    # row vectors: x -> y
+RZ90 = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])  # row vectors: x -> y
 
 
 def _rotated_volume(tmp_path, stage, baked_rotation=None):
@@ -103,7 +126,8 @@ def _rotated_volume(tmp_path, stage, baked_rotation=None):
     prim = _constant_volume(tmp_path, stage, "/V", L0, L1, world)
     if baked_rotation is not None:
         prim.CreateAttribute(schema.BAKED_ROTATION, Sdf.ValueTypeNames.Matrix3d).Set(
-            Gf.Matrix3d(*np.asarray(baked_rotation, float).ravel().tolist()))
+            Gf.Matrix3d(*np.asarray(baked_rotation, float).ravel().tolist())
+        )
     return prim
 
 
@@ -112,22 +136,25 @@ def test_baked_rotation_turns_the_lighting_with_the_volume(stage, tmp_path):
     gives the atlas's L1; baked unrotated (identity), the lighting turns with the volume (+x -> +y);
     a rotation written with 6 digits (DCC precision) is accepted."""
     _rotated_volume(tmp_path, stage)
-    assert np.allclose(evaluate_sh(stage, [[0, 0, 0]])[1][0], L1, atol=1e-12)        # from worldToLocal
+    assert np.allclose(evaluate_sh(stage, [[0, 0, 0]])[1][0], L1, atol=1e-12)  # from worldToLocal
     prim = _rotated_volume(tmp_path, stage, RZ90)
     assert np.allclose(evaluate_sh(stage, [[0, 0, 0]])[1][0], L1, atol=1e-12)
     prim.GetAttribute(schema.BAKED_ROTATION).Set(Gf.Matrix3d(1.0))
     assert np.allclose(evaluate_sh(stage, [[0, 0, 0]])[1][0], L1 @ RZ90, atol=1e-12)
-    c, s, s2 = 0.866025, 0.5, 0.5000004                                           # 30 degrees, ~6 digits
+    c, s, s2 = 0.866025, 0.5, 0.5000004  # 30 degrees, ~6 digits
     prim.GetAttribute(schema.BAKED_ROTATION).Set(Gf.Matrix3d(c, s, 0, -s2, c, 0, 0, 0, 1))
     r30 = np.array([[c, s, 0], [-s2, c, 0], [0, 0, 1]])
     assert np.allclose(evaluate_sh(stage, [[0, 0, 0]])[1][0], L1 @ (r30.T @ RZ90), atol=1e-9)
 
 
-@pytest.mark.parametrize("value, message", [
-    (2.0 * np.eye(3), "/V: lightVolume:bakedRotation is not a finite rotation (re-bake the stage)"),
-    (1.2 * np.eye(3), "/V: lightVolume:bakedRotation is not a finite rotation (re-bake the stage)"),
-    (np.full((3, 3), np.nan), "/V: lightVolume:bakedRotation is not a finite rotation (re-bake the stage)"),
-])
+@pytest.mark.parametrize(
+    "value, message",
+    [
+        (2.0 * np.eye(3), "/V: lightVolume:bakedRotation is not a finite rotation (re-bake the stage)"),
+        (1.2 * np.eye(3), "/V: lightVolume:bakedRotation is not a finite rotation (re-bake the stage)"),
+        (np.full((3, 3), np.nan), "/V: lightVolume:bakedRotation is not a finite rotation (re-bake the stage)"),
+    ],
+)
 def test_a_bad_baked_rotation_is_named(stage, tmp_path, value, message):
     _rotated_volume(tmp_path, stage, value)
     with pytest.raises(BakeError) as e:
@@ -175,7 +202,7 @@ def test_an_invisible_volume_is_not_evaluated(stage, tmp_path):
         L0_, L1_ = evaluate_sh(stage, [[0, 0, 0]])
     assert np.all(L0_ == 0) and np.all(L1_ == 0)
     _constant_volume(tmp_path, stage, "/W", 2 * L0, L1, _box((2, 2, 2), (10, 0, 0)), name="w.exr")
-    L0_, _ = evaluate_sh(stage, [[0, 0, 0], [10, 0, 0]])                  # the next volume still counts
+    L0_, _ = evaluate_sh(stage, [[0, 0, 0], [10, 0, 0]])  # the next volume still counts
     assert np.all(L0_[0] == 0) and np.allclose(L0_[1], 2 * L0)
 
 
@@ -194,13 +221,16 @@ def test_a_missing_atlas_and_a_singular_current_transform_are_named(stage, tmp_p
 
 def test_evaluate_passes_the_mode_and_the_time_on(stage, tmp_path):
     from usdlightvol.runtime import modes
+
     prim = _constant_volume(tmp_path, stage, "/V", L0, L1, _box((2, 2, 2), (0, 0, 0)))
     n = np.array([[0.0, 0.0, 1.0]])
     for mode in ("linear", "geomerics", "zh3"):
         want = modes.evaluate(L0[None], L1[None], n, mode)
         assert np.allclose(usdlightvol.evaluate(stage, [[0, 0, 0]], n, mode=mode), want, rtol=1e-12)
-    assert not np.allclose(modes.evaluate(L0[None], L1[None], n, "zh3"), modes.evaluate(L0[None], L1[None], n, "linear"))
-    op = UsdGeom.Xformable(prim).GetOrderedXformOps()[0]                  # moved to x = 10 at time 5
+    assert not np.allclose(
+        modes.evaluate(L0[None], L1[None], n, "zh3"), modes.evaluate(L0[None], L1[None], n, "linear")
+    )
+    op = UsdGeom.Xformable(prim).GetOrderedXformOps()[0]  # moved to x = 10 at time 5
     moved = _box((2, 2, 2), (10, 0, 0))
     op.Set(Gf.Matrix4d(*moved.ravel().tolist()), 5.0)
     op.Set(Gf.Matrix4d(*_box((2, 2, 2), (0, 0, 0)).ravel().tolist()), 0.0)
@@ -208,11 +238,14 @@ def test_evaluate_passes_the_mode_and_the_time_on(stage, tmp_path):
     assert np.all(usdlightvol.evaluate(stage, [[10, 0, 0]], n, time=0) == 0)
 
 
-@pytest.mark.parametrize("time, message", [
-    (float("nan"), "time must be a finite number or None, got float nan"),
-    ("1", "time must be a finite number or None, got str '1'"),
-    (True, "time must be a finite number or None, got bool True"),
-])
+@pytest.mark.parametrize(
+    "time, message",
+    [
+        (float("nan"), "time must be a finite number or None, got float nan"),
+        ("1", "time must be a finite number or None, got str '1'"),
+        (True, "time must be a finite number or None, got bool True"),
+    ],
+)
 def test_a_bad_time_is_named(stage, time, message):
     with pytest.raises(BakeError) as e:
         evaluate_sh(stage, [[0, 0, 0]], time=time)
@@ -234,9 +267,13 @@ T = Sdf.ValueTypeNames
 
 def _inputs(prim, **values):
     """Author run-time inputs: weight, additive, color, intensity, smoothBlending (metres)."""
-    names = {"weight": (schema.WEIGHT, T.Float), "additive": (schema.ADDITIVE, T.Bool),
-             "color": (schema.COLOR, T.Color3f), "intensity": (schema.INTENSITY, T.Float),
-             "smooth": (schema.SMOOTH_BLENDING, T.Float)}
+    names = {
+        "weight": (schema.WEIGHT, T.Float),
+        "additive": (schema.ADDITIVE, T.Bool),
+        "color": (schema.COLOR, T.Color3f),
+        "intensity": (schema.INTENSITY, T.Float),
+        "smooth": (schema.SMOOTH_BLENDING, T.Float),
+    }
     for key, value in values.items():
         name, type_name = names[key]
         prim.CreateAttribute(name, type_name).Set(Gf.Vec3f(*value) if key == "color" else value)
@@ -246,10 +283,16 @@ def _inputs(prim, **values):
 def test_colour_times_intensity_tints_an_additive_volume_over_a_regular_one(stage, tmp_path):
     """An additive volume adds to the regular one it overlaps (hard edges: a second regular
     volume in its place would give the first one alone), its SH times colour x intensity."""
-    _inputs(_constant_volume(tmp_path, stage, "/Add", L0, L1, _box((2, 2, 2), (0, 0, 0)), name="a.exr"),
-            additive=True, color=(1.0, 0.5, 0.25), intensity=2.0, smooth=0.0)
-    _inputs(_constant_volume(tmp_path, stage, "/R", 2 * L0, 2 * L1, _box((2, 2, 2), (0, 0, 0)), name="r.exr"),
-            smooth=0.0)
+    _inputs(
+        _constant_volume(tmp_path, stage, "/Add", L0, L1, _box((2, 2, 2), (0, 0, 0)), name="a.exr"),
+        additive=True,
+        color=(1.0, 0.5, 0.25),
+        intensity=2.0,
+        smooth=0.0,
+    )
+    _inputs(
+        _constant_volume(tmp_path, stage, "/R", 2 * L0, 2 * L1, _box((2, 2, 2), (0, 0, 0)), name="r.exr"), smooth=0.0
+    )
     tint = np.array([2.0, 1.0, 0.5])
     got0, got1 = evaluate_sh(stage, [[0.25, -0.5, 0.5]])
     assert np.allclose(got0[0], 2 * L0 + L0 * tint, rtol=0, atol=1e-12)
@@ -262,10 +305,16 @@ def test_weight_first_and_its_smooth_blending_fade_over_the_second(stage, tmp_pa
     2 m box about the origin A's nearer face is 0.2 m away: mask 0.2 / 0.5 = 0.4 (y, z: 1 m
     from the faces, saturated to 1), so 0.4 A + 0.6 B."""
     UsdGeom.SetStageMetersPerUnit(stage, 1.0)
-    _inputs(_constant_volume(tmp_path, stage, "/Z", L0, L1, _box((2, 2, 2), (0, 0, 0)), name="z.exr"),
-            weight=1.0, smooth=0.5)
-    _inputs(_constant_volume(tmp_path, stage, "/A", 2 * L0, 2 * L1, _box((2, 2, 2), (1, 0, 0)), name="a.exr"),
-            weight=0.5, smooth=0.0)
+    _inputs(
+        _constant_volume(tmp_path, stage, "/Z", L0, L1, _box((2, 2, 2), (0, 0, 0)), name="z.exr"),
+        weight=1.0,
+        smooth=0.5,
+    )
+    _inputs(
+        _constant_volume(tmp_path, stage, "/A", 2 * L0, 2 * L1, _box((2, 2, 2), (1, 0, 0)), name="a.exr"),
+        weight=0.5,
+        smooth=0.0,
+    )
     got0, got1 = evaluate_sh(stage, [[0.8, 0.0, 0.0]])
     assert np.allclose(got0[0], 0.4 * L0 + 0.6 * 2 * L0, rtol=0, atol=1e-12)
     assert np.allclose(got1[0], 0.4 * L1 + 0.6 * 2 * L1, rtol=0, atol=1e-12)
@@ -275,8 +324,12 @@ def test_equal_volumes_are_taken_in_prim_path_order(stage, tmp_path):
     """Three regular volumes alike in weight and size, defined /C, /B, /A: the shader order
     is by path, so /A (hard edge: A alone) is taken, not the first one traversed."""
     for k, name in enumerate("CBA"):
-        _inputs(_constant_volume(tmp_path, stage, f"/{name}", 2.0 ** k * L0, L1, _box((2, 2, 2), (0, 0, 0)),
-                                 name=f"{name}.exr"), smooth=0.0)
+        _inputs(
+            _constant_volume(
+                tmp_path, stage, f"/{name}", 2.0**k * L0, L1, _box((2, 2, 2), (0, 0, 0)), name=f"{name}.exr"
+            ),
+            smooth=0.0,
+        )
     assert [str(p.GetPath()) for p in stage.Traverse()] == ["/C", "/B", "/A"]
     assert np.allclose(evaluate_sh(stage, [[0.0, 0.0, 0.0]])[0][0], 4 * L0, rtol=0, atol=1e-12)
 
@@ -314,6 +367,7 @@ def test_an_atlas_file_that_is_not_an_asset_is_named(stage, tmp_path):
 
 def test_nothing_baked_warns_once_with_the_layer_named_at_the_callers_line(stage):
     import inspect
+
     with pytest.warns(UserWarning) as record:
         line = inspect.currentframe().f_lineno + 1
         got = usdlightvol.evaluate(stage, [[0, 0, 0]], [0, 0, 1])
@@ -324,8 +378,10 @@ def test_nothing_baked_warns_once_with_the_layer_named_at_the_callers_line(stage
     assert w.category is UserWarning and not w.filename.startswith(os.path.dirname(usdlightvol.__file__))
     if "mutmut" not in w.filename:
         assert (w.filename, w.lineno) == (__file__, line)
-    assert str(w.message) == (f"{stage.GetRootLayer().identifier}: no baked light volumes and no packed point "
-                              "lights: evaluate gives zeros (run usdlightvol.bake first)")
+    assert str(w.message) == (
+        f"{stage.GetRootLayer().identifier}: no baked light volumes and no packed point "
+        "lights: evaluate gives zeros (run usdlightvol.bake first)"
+    )
 
 
 def test_a_file_stage_is_named_by_its_real_path(tmp_path, monkeypatch):
@@ -342,8 +398,16 @@ def _packed(stage, path, slot):
     """A packed point light (unit radiance, radius 0.1) at (0, 3, 0) with shadow slot `slot`."""
     prim = stage.DefinePrim(path, "SphereLight")
     prim.AddAppliedSchema(schema.POINT_LIGHT_VOLUME_API)
-    light = pointlights.PackedLight("point", np.array([0.0, 3.0, 0.0]), np.ones(3), 50.0, size=0.1,
-                                    path=path, baked_shadows=slot >= 0, shadow_slot=slot)
+    light = pointlights.PackedLight(
+        "point",
+        np.array([0.0, 3.0, 0.0]),
+        np.ones(3),
+        50.0,
+        size=0.1,
+        path=path,
+        baked_shadows=slot >= 0,
+        shadow_slot=slot,
+    )
     pointlights.author(stage.GetRootLayer(), light, path)
     return light
 
@@ -363,6 +427,7 @@ def _shadowed_volume(tmp_path, stage, mask):
 
 def test_a_volume_without_point_lights_does_not_warn(stage, tmp_path):
     import warnings
+
     _constant_volume(tmp_path, stage, "/V", L0, L1, _box((2, 2, 2), (0, 0, 0)))
     with warnings.catch_warnings():
         warnings.simplefilter("error")
@@ -377,7 +442,7 @@ def test_point_lights_are_multiplied_by_their_baked_shadow_channel(stage, tmp_pa
     pts = np.array([[0.25, 0.0, -0.5], [5.0, 0.0, 0.0]])
     s0, s1 = pointlights.evaluate_lights([shadowed], pts, dtype=np.float64)
     f0, f1 = pointlights.evaluate_lights([free], pts, dtype=np.float64)
-    assert np.all(s0 > 0) and np.allclose(s0, f0)                 # the same light, one of them shadowed
+    assert np.all(s0 > 0) and np.allclose(s0, f0)  # the same light, one of them shadowed
     got0, got1 = evaluate_sh(stage, pts)
     factor = np.array([0.25, 1.0])
     want0 = np.array([L0, np.zeros(3)]) + (factor[:, None] + 1.0) * s0

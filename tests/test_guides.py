@@ -1,15 +1,16 @@
 """Guides beside a bake: probe points in the volume's local space and a UsdVol.Volume of the VDB."""
+
 import numpy as np
 import pytest
 from pxr import Sdf, Usd, UsdGeom, UsdLux, UsdVol
+from scenes import cube, material, new_stage, volume
 
 import usdlightvol
-from scenes import cube, material, new_stage, volume
-from usdlightvol.views import guides
-from usdlightvol.usd import schema
-from usdlightvol.store import vdb
 from usdlightvol.scene.scene import read_scene
+from usdlightvol.store import vdb
+from usdlightvol.usd import schema
 from usdlightvol.usd.volumes import LightVolume
+from usdlightvol.views import guides
 
 RES = (4, 3, 5)
 
@@ -28,7 +29,9 @@ def baked(tmp_path):
     UsdGeom.XformCommonAPI(vol).SetRotate((0, 30, 0))
     st.GetRootLayer().Save()
     out = tmp_path / "lit.usda"
-    usdlightvol.bake(str(tmp_path / "room.usda"), output=str(out), samples=32, probes=False)   # guides authored by the tests
+    usdlightvol.bake(
+        str(tmp_path / "room.usda"), output=str(out), samples=32, probes=False
+    )  # guides authored by the tests
     return out
 
 
@@ -39,8 +42,9 @@ def _author(out, probes=True):
     asset = prim.GetAttribute(schema.VDB_FILE).Get()
     data = vdb.read(asset.resolvedPath)
     world = np.array(UsdGeom.Xformable(prim).ComputeLocalToWorldTransform(Usd.TimeCode.Default())).reshape(4, 4)
-    paths = guides.author_guides(layer, "/World/Vol", data["resolution"], data["L0"], data["validity"],
-                                 asset.path, probes=probes, world=world)
+    paths = guides.author_guides(
+        layer, "/World/Vol", data["resolution"], data["L0"], data["validity"], asset.path, probes=probes, world=world
+    )
     layer.Save()
     return paths, data, world
 
@@ -48,8 +52,11 @@ def _author(out, probes=True):
 def _validation_errors(stage):
     UsdValidation = pytest.importorskip("pxr.UsdValidation")
     ctx = UsdValidation.ValidationContext(UsdValidation.ValidationRegistry().GetOrLoadAllValidators())
-    return {(e.GetName(), e.GetMessage()) for e in ctx.Validate(stage)
-            if e.GetType() in (UsdValidation.ValidationErrorType.Error, UsdValidation.ValidationErrorType.Warn)}
+    return {
+        (e.GetName(), e.GetMessage())
+        for e in ctx.Validate(stage)
+        if e.GetType() in (UsdValidation.ValidationErrorType.Error, UsdValidation.ValidationErrorType.Warn)
+    }
 
 
 def test_probe_points_sit_on_the_voxel_centres(baked):
@@ -118,7 +125,7 @@ def test_without_probes_and_sizes_checked(baked):
 
 def test_bake_authors_guides_and_can_leave_out_the_probes(tmp_path, baked):
     st = Usd.Stage.Open(str(baked))
-    assert not st.GetPrimAtPath("/World/Vol/Probes")           # probes=False in the fixture
+    assert not st.GetPrimAtPath("/World/Vol/Probes")  # probes=False in the fixture
     grids = st.GetPrimAtPath("/World/Vol/Grids")
     assert grids and grids.GetTypeName() == "Volume"
     out = tmp_path / "with_probes.usda"

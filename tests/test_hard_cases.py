@@ -1,13 +1,14 @@
 """Hard cases: leaks, far-from-origin worlds, lights on probes, tiny lights, HDR, degenerate input."""
+
 import errno
 import os
 
 import numpy as np
 import pytest
 from pxr import Usd, UsdLux
+from scenes import cube, material, mesh, new_stage, place, probe_sh, quad, volume
 
 import usdlightvol
-from scenes import cube, material, mesh, new_stage, place, probe_sh, quad, volume
 from usdlightvol import BakeError
 from usdlightvol.store import vdb
 
@@ -29,7 +30,7 @@ def test_thin_wall_does_not_leak():
     _two_rooms(st)
     voxel = 2.0 / 6
     lit = np.array([[-1.0, 0, 0], [-1.5, -0.5, 0.3]])
-    dark = np.array([[voxel + 0.01, 0, 0], [1.0, 0, 0], [1.5, -0.5, 0.3]])   # > 1 voxel from the wall
+    dark = np.array([[voxel + 0.01, 0, 0], [1.0, 0, 0], [1.5, -0.5, 0.3]])  # > 1 voxel from the wall
     L0, _, _ = probe_sh(st, np.concatenate([lit, dark]), samples=1024)
     ratio = L0[2:, 0].max() / L0[:2, 0].min()
     assert ratio < 0.01, ratio
@@ -52,18 +53,18 @@ def test_light_containing_or_touching_a_probe_is_finite():
     s.CreateRadiusAttr(0.5)
     p = place(UsdLux.SphereLight.Define(st, "/Point"), translate=(2, 0, 0))
     p.CreateTreatAsPointAttr(True)
-    r = place(UsdLux.RectLight.Define(st, "/Rect"), translate=(4, 0, 0))
-    pts = np.array([[0, 0, 0], [0.5, 0, 0], [2, 0, 0], [4, 0, 0], [4.2, 0.1, 0]])   # centre, surface, on point, on rect
+    place(UsdLux.RectLight.Define(st, "/Rect"), translate=(4, 0, 0))
+    pts = np.array([[0, 0, 0], [0.5, 0, 0], [2, 0, 0], [4, 0, 0], [4.2, 0.1, 0]])  # centre, surface, on point, on rect
     L0, L1, _ = probe_sh(st, pts, samples=64)
     assert np.all(np.isfinite(L0)) and np.all(np.isfinite(L1))
     plane = new_stage()
     place(UsdLux.RectLight.Define(plane, "/Rect"), translate=(4, 0, 0))
     L0p, _, _ = probe_sh(plane, [[4, 0, 0], [4.2, 0.1, 0], [9, 0, 0]], samples=64)
-    assert np.all(L0p == 0.0)          # receivers in a RectLight's plane get nothing from it
+    assert np.all(L0p == 0.0)  # receivers in a RectLight's plane get nothing from it
     alone = new_stage()
     UsdLux.SphereLight.Define(alone, "/Sphere").CreateRadiusAttr(0.5)
     L0, _, _ = probe_sh(alone, [[0, 0, 0], [0.2, 0.1, 0]], samples=64)
-    assert np.all(L0 == 0.0)          # inside a sphere light: it emits outward only
+    assert np.all(L0 == 0.0)  # inside a sphere light: it emits outward only
 
 
 def test_tiny_bright_light_as_accurate_as_a_big_one():
@@ -74,9 +75,9 @@ def test_tiny_bright_light_as_accurate_as_a_big_one():
         light.CreateWidthAttr(size)
         light.CreateHeightAttr(size)
         light.CreateIntensityAttr(1.0)
-        light.CreateNormalizeAttr(True)          # same flux whatever the size
+        light.CreateNormalizeAttr(True)  # same flux whatever the size
         L0, L1, _ = probe_sh(st, [[0, 0, 0]], samples=1024)
-        omega = 4 * np.arcsin(size * size / np.sqrt((size ** 2 + 4) ** 2))
+        omega = 4 * np.arcsin(size * size / np.sqrt((size**2 + 4) ** 2))
         assert L0[0, 0] == pytest.approx(omega / (size * size) / (4 * np.pi), rel=0.02)
 
 
@@ -106,7 +107,7 @@ def test_hdr_values_stay_exact_in_vdb_and_clamped_in_atlas(tmp_path, caplog):
 
 def test_degenerate_volumes_and_no_lights(tmp_path, caplog):
     st = new_stage(str(tmp_path / "d.usda"))
-    volume(st, "/Thin", size=(2, 0.01, 2))                 # resolution 1 on y
+    volume(st, "/Thin", size=(2, 0.01, 2))  # resolution 1 on y
     v = volume(st, "/Mirrored", centre=(5, 0, 0), size=(-1, 1, 1), resolution=(2, 3, 1))
     mesh(st, "/Degenerate", [(0, 0, 0), (1, 0, 0), (2, 0, 0)], [[0, 1, 2]])
     st.GetRootLayer().Save()
@@ -121,18 +122,20 @@ def test_degenerate_volumes_and_no_lights(tmp_path, caplog):
 
 def test_absurd_size_is_refused_with_an_estimate():
     st = new_stage()
-    volume(st, "/Huge", size=(10_000, 10_000, 10_000))      # 3/m -> 2.7e13 voxels
+    volume(st, "/Huge", size=(10_000, 10_000, 10_000))  # 3/m -> 2.7e13 voxels
     with pytest.raises(BakeError, match=r"/Huge.*GB"):
         usdlightvol.scene.scene.read_scene(st)
 
 
 def test_missing_sublayer_and_reference(tmp_path):
-    (tmp_path / "a.usda").write_text('#usda 1.0\n(\n subLayers = [@./gone.usda@]\n)\n')
+    (tmp_path / "a.usda").write_text("#usda 1.0\n(\n subLayers = [@./gone.usda@]\n)\n")
     with pytest.raises(BakeError, match="a.usda.*gone.usda"):
         usdlightvol.bake(str(tmp_path / "a.usda"))
     (tmp_path / "b.usda").write_text('#usda 1.0\ndef Xform "A" (references = @./nothere.usda@</X>) {}\n')
-    st = usdlightvol.usd.stage.open_stage(str(tmp_path / "b.usda"))      # a missing reference: a warning
-    assert any(w.startswith("/A: reference") and "nothere.usda" in w for w in usdlightvol.scene.scene.read_scene(st).warnings)
+    st = usdlightvol.usd.stage.open_stage(str(tmp_path / "b.usda"))  # a missing reference: a warning
+    assert any(
+        w.startswith("/A: reference") and "nothere.usda" in w for w in usdlightvol.scene.scene.read_scene(st).warnings
+    )
     with pytest.raises(BakeError, match="b.usda.*nothere.usda"):
         usdlightvol.usd.stage.open_stage(str(tmp_path / "b.usda"), strict=True)
 
@@ -140,7 +143,7 @@ def test_missing_sublayer_and_reference(tmp_path):
 def test_unsupported_light_type_warns(caplog):
     st = new_stage()
     quad(st, "/Glow", (0, 0, 0), 1.0)
-    UsdLux.LightAPI.Apply(st.GetPrimAtPath("/Glow"))        # a mesh light: not supported yet
+    UsdLux.LightAPI.Apply(st.GetPrimAtPath("/Glow"))  # a mesh light: not supported yet
     scene = usdlightvol.scene.scene.read_scene(st)
     assert any("/Glow" in w and "not supported" in w for w in scene.warnings)
 
@@ -187,7 +190,10 @@ def test_small_triangles_survive_far_from_the_origin():
         n = 8
         g = np.linspace(0.0, 0.04, n + 1)
         pts = [(x + a, 0.0, b) for b in g for a in g]
-        faces = [[j * (n + 1) + i, (j + 1) * (n + 1) + i, (j + 1) * (n + 1) + i + 1, j * (n + 1) + i + 1]
-                 for j in range(n) for i in range(n)]
+        faces = [
+            [j * (n + 1) + i, (j + 1) * (n + 1) + i, (j + 1) * (n + 1) + i + 1, j * (n + 1) + i + 1]
+            for j in range(n)
+            for i in range(n)
+        ]
         mesh(st, "/Fine", pts, faces)
         assert len(usdlightvol.scene.scene.read_scene(st).triangles) == 2 * n * n

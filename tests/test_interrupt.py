@@ -1,5 +1,6 @@
 """Ctrl-C during the tracing of a CLI bake, sent when the bake itself reports that it is tracing
 (its first progress line on stderr), not after a guessed delay."""
+
 import os
 import re
 import signal
@@ -30,8 +31,11 @@ def test_ctrl_c_while_tracing_leaves_input_untouched_and_no_files(tmp_path):
     src = _stage(tmp_path)
     before = src.read_bytes()
     names = sorted(os.listdir(tmp_path))
-    proc = subprocess.Popen([sys.executable, "-m", "usdlightvol.cli", "bake", str(src), "--samples", "100000",
-                             "--threads", "1"], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "usdlightvol.cli", "bake", str(src), "--samples", "100000", "--threads", "1"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
     try:
         chunks: list[bytes] = []
         reader = threading.Thread(target=_read_into, args=(proc.stderr, chunks), daemon=True)
@@ -43,7 +47,7 @@ def test_ctrl_c_while_tracing_leaves_input_untouched_and_no_files(tmp_path):
             time.sleep(0.02)
         assert seen is not None, "the bake never reported progress: " + b"".join(chunks).decode(errors="replace")
         volume, pct = seen.group(1), int(seen.group(4))
-        assert volume == "/Vol" and pct < 100               # tracing has started and is far from finished
+        assert volume == "/Vol" and pct < 100  # tracing has started and is far from finished
         proc.send_signal(signal.SIGINT)
         proc.wait(timeout=120)
         reader.join(timeout=10)

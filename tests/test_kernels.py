@@ -1,13 +1,13 @@
 """The compiled kernels (kernels.py) against the numpy code they replace: same numbers."""
+
 from __future__ import annotations
 
 import numpy as np
-from usdlightvol.options import SPHERICAL_RECT_MIN_SOLID_ANGLE
 import pytest
 
-from usdlightvol.numeric import kernels
 from usdlightvol.lights import usdlux as lights
-from usdlightvol.numeric import sampling
+from usdlightvol.numeric import kernels, sampling
+from usdlightvol.options import SPHERICAL_RECT_MIN_SOLID_ANGLE
 
 pytestmark = pytest.mark.skipif(not kernels.COMPILED, reason="numba not available")
 
@@ -23,8 +23,15 @@ def numpy_path():
 def _rect():
     ex = np.array([0.3, 0.0, 0.1])
     ey = np.cross(np.array([0.0, 1.0, 0.0]), ex / np.linalg.norm(ex)) * 0.2
-    return lights.AreaLight("/R", np.array([2.0, 3.0, 4.0]), centre=np.array([0.1, 1.0, -0.2]), ex=ex,
-                            ey=-ey, ez=np.cross(ex, ey), shape="rect")
+    return lights.AreaLight(
+        "/R",
+        np.array([2.0, 3.0, 4.0]),
+        centre=np.array([0.1, 1.0, -0.2]),
+        ex=ex,
+        ey=-ey,
+        ez=np.cross(ex, ey),
+        shape="rect",
+    )
 
 
 def _points(rng, n):
@@ -86,7 +93,7 @@ def test_sphere_kernels_match_numpy():
 def test_direction_kernels_match_numpy():
     rng = np.random.default_rng(4)
     u = rng.random((1000, 2))
-    u[0] = 0.5                                   # the disk's centre
+    u[0] = 0.5  # the disk's centre
     nrm = sampling.uniform_sphere(rng.random((1000, 2)))
     nrm[1] = [0, 0, -1.0]
     np.testing.assert_allclose(kernels.uniform_sphere(u), sampling.uniform_sphere(u), rtol=1e-12, atol=1e-15)
@@ -111,8 +118,8 @@ def _mixed_stage():
     """A closed room (one-sided walls seen from inside, a double-sided card), a rect light, a
     sphere light and an emissive quad: every kernel of the path loop runs."""
     from pxr import UsdLux
-
     from scenes import cube, material, new_stage, place, quad
+
     st = new_stage()
     cube(st, "/Room", size=4.0, inward=True, mat=material(st, "/W", (0.7, 0.6, 0.5)))
     quad(st, "/Card", (0.5, -0.5, 0), 0.4, normal_axis=0, mat=material(st, "/C", (0.3, 0.8, 0.3)), double_sided=True)
@@ -128,8 +135,8 @@ def _mixed_stage():
 
 
 def test_integrator_compiled_and_numpy_paths_agree():
-    from usdlightvol.transport.integrator import ProbeIntegrator
     from usdlightvol.scene.scene import read_scene
+    from usdlightvol.transport.integrator import ProbeIntegrator
     from usdlightvol.transport.trace import Tracer
 
     scene = read_scene(_mixed_stage())
@@ -152,6 +159,7 @@ def test_integrator_compiled_and_numpy_paths_agree():
 
 def test_float_error_constant_is_the_tracers():
     from usdlightvol.transport import trace
+
     assert kernels.FLOAT_ERROR == trace.FLOAT_ERROR
 
 
@@ -161,9 +169,16 @@ def test_light_bvh_kernels_match_numpy():
     from usdlightvol.lights.sampler import LightSampler
 
     rng = np.random.default_rng(6)
-    ls = [lights.SphereLight(f"/S{i}", np.array([1.0, 2.0, 0.5]) * (1 + i % 3), centre=rng.normal(size=3) * 3,
-                             radius=0.05 + 0.1 * rng.random()) for i in range(40)]
-    for i in range(5):
+    ls = [
+        lights.SphereLight(
+            f"/S{i}",
+            np.array([1.0, 2.0, 0.5]) * (1 + i % 3),
+            centre=rng.normal(size=3) * 3,
+            radius=0.05 + 0.1 * rng.random(),
+        )
+        for i in range(40)
+    ]
+    for _i in range(5):
         r = _rect()
         r.centre = rng.normal(size=3) * 2
         ls.append(r)
@@ -190,7 +205,7 @@ def test_light_bvh_kernels_match_numpy():
         np.testing.assert_array_equal(ia, ib)
         for x, y in ((pa, pb), (qa, qb), (ra, rb)):
             np.testing.assert_allclose(x, y, rtol=1e-9, atol=1e-15)
-        np.testing.assert_allclose(qa, pa, rtol=1e-9)          # pmf of the picked light is its pick pdf
+        np.testing.assert_allclose(qa, pa, rtol=1e-9)  # pmf of the picked light is its pick pdf
         assert (ra == 0).sum() > 0 and (ra > 0).sum() > n // 4
 
 
@@ -208,6 +223,7 @@ def _tracer_scene(rng):
 @pytest.mark.parametrize("seed", [5, 6])
 def test_tracer_compiled_and_numpy_queries_agree(seed):
     from usdlightvol.transport.trace import Tracer
+
     rng = np.random.default_rng(seed)
     v, t = _tracer_scene(rng)
     tracer = Tracer(v, t)
@@ -255,12 +271,13 @@ def test_rect_sample_reuses_nothing_across_distinct_points():
 def test_distribution2d_compiled_sample_is_bit_identical():
     rng = np.random.default_rng(8)
     w = rng.random((64, 96)) ** 6
-    w[:, 10:30] = 0.0                 # empty columns and an empty row are never picked
+    w[:, 10:30] = 0.0  # empty columns and an empty row are never picked
     w[7] = 0.0
     d = sampling.Distribution2D(w)
     top = np.nextafter(1.0, 0.0)
-    u = np.concatenate([rng.random((20000, 2)), [[0.0, 0.0], [1.0, 1.0], [top, top], [0.5, 0.0], [0.0, top],
-                                                 [-0.1, 1.5]]])
+    u = np.concatenate(
+        [rng.random((20000, 2)), [[0.0, 0.0], [1.0, 1.0], [top, top], [0.5, 0.0], [0.0, top], [-0.1, 1.5]]]
+    )
     a = d.sample(u)
     kernels.ENABLED = False
     try:
@@ -281,9 +298,10 @@ def test_distribution2d_compiled_sample_is_bit_identical():
 
 def test_triangle_frames_match_numpy():
     from usdlightvol.transport import trace
+
     rng = np.random.default_rng(9)
     v, t = _tracer_scene(rng)
-    t = np.concatenate([t, [[0, 0, 1], [2, 2, 2]]])          # degenerate triangles: no normal, no offset
+    t = np.concatenate([t, [[0, 0, 1], [2, 2, 2]]])  # degenerate triangles: no normal, no offset
     a = trace.Tracer(v, t)
     kernels.ENABLED = False
     try:
@@ -309,6 +327,7 @@ def test_replicate_means_match_the_numpy_reduction(kl):
     d0 = val.reshape(kl, n, 3).sum(axis=0) / kl
     d1 = (val[:, :, None] * wi[:, None, :]).reshape(kl, n, 3, 3).sum(axis=0) / kl
     got = kernels.replicate_means(c0, w0, d0, d1, v, k, m)
-    est = np.concatenate([c0 + d0 / (4 * np.pi),
-                          (2 * c0[:, :, None] * w0[:, None, :] + d1 / (2 * np.pi)).reshape(n, 9)], axis=1)
+    est = np.concatenate(
+        [c0 + d0 / (4 * np.pi), (2 * c0[:, :, None] * w0[:, None, :] + d1 / (2 * np.pi)).reshape(n, 9)], axis=1
+    )
     np.testing.assert_allclose(got, est.reshape(v, k, m, 12).mean(axis=2), rtol=1e-13, atol=0)

@@ -2,32 +2,43 @@
 hit() (lights.py), with more hittable lights than ANALYTIC_MAX (the Embree proxy walk) and
 with few (the direct tests); rays aimed at points near each light's edges, so a proxy that
 does not enclose its light loses hits."""
+
 import numpy as np
 import pytest
 
 from usdlightvol.lights import hits as lighthits
 from usdlightvol.lights.hits import LightHits
-from usdlightvol.lights.usdlux import AreaLight, DistantLight, PointLight, SphereLight
 from usdlightvol.lights.sampler import LightSet
+from usdlightvol.lights.usdlux import AreaLight, DistantLight, PointLight, SphereLight
 
 
 def _lights():
     x, y, z = np.eye(3)
     return [
         SphereLight("/S0", np.array([1.0, 2.0, 3.0]), centre=np.array([0.0, 0.0, 2.0]), radius=0.5),
-        PointLight("/P", np.ones(3), position=np.array([0.3, 0.3, 0.3]), min_distance=1e-3),     # not hittable
+        PointLight("/P", np.ones(3), position=np.array([0.3, 0.3, 0.3]), min_distance=1e-3),  # not hittable
         SphereLight("/S1", np.ones(3), centre=np.array([0.0, 0.0, 4.0]), radius=0.3),
-        AreaLight("/R0", np.array([2.0, 1.0, 1.0]), centre=np.array([1.5, 0.5, 3.0]), ex=0.4 * x, ey=0.25 * y,
-                  shape="rect"),                                         # emits along -(ex x ey) = -Z
-        AreaLight("/R1", np.ones(3), centre=np.array([-1.5, 0.2, 3.5]), ex=0.3 * y, ey=0.5 * x,
-                  shape="rect"),                                         # emits along +Z: seen from behind
-        DistantLight("/Sun", np.ones(3), direction=np.array([0, 1.0, 0]), angle=0.0),           # not hittable
-        AreaLight("/D0", np.array([0.5, 0.5, 4.0]), centre=np.array([0.5, -1.5, 3.0]), ex=0.4 * x, ey=-0.4 * y,
-                  shape="disk"),                                         # emits along +Z? -(x cross -y) = +Z
+        AreaLight(
+            "/R0", np.array([2.0, 1.0, 1.0]), centre=np.array([1.5, 0.5, 3.0]), ex=0.4 * x, ey=0.25 * y, shape="rect"
+        ),  # emits along -(ex x ey) = -Z
+        AreaLight(
+            "/R1", np.ones(3), centre=np.array([-1.5, 0.2, 3.5]), ex=0.3 * y, ey=0.5 * x, shape="rect"
+        ),  # emits along +Z: seen from behind
+        DistantLight("/Sun", np.ones(3), direction=np.array([0, 1.0, 0]), angle=0.0),  # not hittable
+        AreaLight(
+            "/D0", np.array([0.5, 0.5, 4.0]), centre=np.array([0.5, -1.5, 3.0]), ex=0.4 * x, ey=-0.4 * y, shape="disk"
+        ),  # emits along +Z? -(x cross -y) = +Z
         AreaLight("/D1", np.ones(3), centre=np.array([-0.5, -1.2, 5.0]), ex=0.35 * y, ey=0.35 * x, shape="disk"),
-        AreaLight("/C", np.array([3.0, 3.0, 0.5]), centre=np.array([1.0, 1.5, 5.0]), ex=0.6 * x, ey=0.15 * y,
-                  ez=0.15 * z, shape="cylinder"),
-        SphereLight("/S2", np.zeros(3), centre=np.array([-1.0, 1.5, 2.5]), radius=0.4),          # black
+        AreaLight(
+            "/C",
+            np.array([3.0, 3.0, 0.5]),
+            centre=np.array([1.0, 1.5, 5.0]),
+            ex=0.6 * x,
+            ey=0.15 * y,
+            ez=0.15 * z,
+            shape="cylinder",
+        ),
+        SphereLight("/S2", np.zeros(3), centre=np.array([-1.0, 1.5, 2.5]), radius=0.4),  # black
     ]
 
 
@@ -37,7 +48,7 @@ def _targets(lights, per=60, seed=0):
     out = []
     for light in lights:
         u = rng.random((per, 2))
-        u[: per // 3] = np.where(rng.random((per // 3, 2)) < 0.5, 0.0005, 0.9995)   # edges / rim
+        u[: per // 3] = np.where(rng.random((per // 3, 2)) < 0.5, 0.0005, 0.9995)  # edges / rim
         if isinstance(light, SphereLight):
             w = rng.normal(size=(per, 3))
             out.append(light.centre + light.radius * 0.9995 * w / np.linalg.norm(w, axis=1, keepdims=True))
@@ -67,8 +78,12 @@ def _got(hits, o, d, tmax):
 def _rays(lights, seed):
     rng = np.random.default_rng(seed)
     q = _targets(lights, seed=seed)
-    o = np.concatenate([rng.uniform(-3, 3, (len(q) // 2, 3)) * [1, 1, 0.3],
-                        rng.uniform(-3, 3, (len(q) - len(q) // 2, 3)) * [1, 1, 0.3] + [0, 0, 8.0]])
+    o = np.concatenate(
+        [
+            rng.uniform(-3, 3, (len(q) // 2, 3)) * [1, 1, 0.3],
+            rng.uniform(-3, 3, (len(q) - len(q) // 2, 3)) * [1, 1, 0.3] + [0, 0, 8.0],
+        ]
+    )
     d = q - o
     d /= np.linalg.norm(d, axis=1, keepdims=True)
     # half the rays unbounded; the others end at a random fraction of the way to the target and beyond
@@ -91,17 +106,20 @@ def test_proxy_walk_finds_exactly_the_lights_each_ray_crosses(seed):
 def test_a_ray_through_a_row_of_lights_sees_each_once():
     """Twelve spheres on one line (24 proxy faces before the last one's far side); a ray ending
     at t = 4 sees the four whose near side (t = 0.7 .. 3.7) comes before."""
-    lights = [SphereLight(f"/S{i}", np.full(3, 1.0 + i), centre=np.array([0.0, 0.0, 1.0 + i]), radius=0.3)
-              for i in range(12)]
+    lights = [
+        SphereLight(f"/S{i}", np.full(3, 1.0 + i), centre=np.array([0.0, 0.0, 1.0 + i]), radius=0.3) for i in range(12)
+    ]
     hits = LightHits(LightSet(lights))
     o = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.05, 0.02, 30.0]])
     d = np.array([[0.0, 0.0, 1.0], [0.0, 0.0, 1.0], [0.0, 0.0, -1.0]])
     ray, lid, t, rad = hits.along(o, d, np.array([np.inf, 4.0, np.inf]))
     order = np.lexsort((lid, ray))
     ray, lid, t, rad = ray[order], lid[order], t[order], rad[order]
-    assert ray.tolist() == [0] * 12 + [1] * 4 + [2] * 12 and lid.tolist() == list(range(12)) + [0, 1, 2, 3] + list(range(12))
+    assert ray.tolist() == [0] * 12 + [1] * 4 + [2] * 12 and lid.tolist() == list(range(12)) + [0, 1, 2, 3] + list(
+        range(12)
+    )
     assert np.allclose(t[:12], np.arange(12) + 0.7, rtol=1e-12)
-    far = 30.0 - (1.0 + np.arange(12)) - np.sqrt(0.09 - 0.05 ** 2 - 0.02 ** 2)
+    far = 30.0 - (1.0 + np.arange(12)) - np.sqrt(0.09 - 0.05**2 - 0.02**2)
     assert np.allclose(t[16:], far, rtol=1e-12)
     assert np.array_equal(rad[:, 0], 1.0 + lid)
 
@@ -109,7 +127,7 @@ def test_a_ray_through_a_row_of_lights_sees_each_once():
 def test_few_lights_are_tested_directly():
     lights = [_lights()[i] for i in (0, 3, 8, 9)] + [PointLight("/P", np.ones(3), position=np.zeros(3))]
     hits = LightHits(LightSet(lights))
-    assert hits.ids.tolist() == [0, 1, 2, 3]            # the last one black: hits on it are not reported
+    assert hits.ids.tolist() == [0, 1, 2, 3]  # the last one black: hits on it are not reported
     o, d, tmax = _rays(lights, 3)
     ref, got = _brute(lights, o, d, tmax), _got(hits, o, d, tmax)
     assert len(ref) > 0.3 * len(o)
@@ -151,7 +169,7 @@ def test_rays_grazing_a_sphere_near_its_bounding_box_faces():
     o, d = np.array(o), np.array(d)
     tmax = np.full(len(o), np.inf)
     ref, got = _brute(lights, o, d, tmax), _got(hits, o, d, tmax)
-    assert len(ref) >= 0.6 * len(o)                 # the black sphere's chords carry no radiance
+    assert len(ref) >= 0.6 * len(o)  # the black sphere's chords carry no radiance
     assert np.array_equal(got[:, :2], ref[:, :2]) and np.allclose(got[:, 2:], ref[:, 2:], rtol=1e-12, atol=0)
 
 
@@ -163,12 +181,12 @@ def test_a_hit_exactly_at_tmax_is_not_reported(which):
     o, d, _ = _rays(lights, 4)
     ls = LightSet(lights)
     first = np.full(len(o), np.inf)
-    for i in range(len(lights)):               # the distances LightSet.hit reports (to the last bit)
+    for i in range(len(lights)):  # the distances LightSet.hit reports (to the last bit)
         t, rad = ls.hit(np.full(len(o), i), o, d)
         first = np.minimum(first, np.where(np.any(rad > 0, axis=1), t, np.inf))
     hit = np.isfinite(first)
     assert hit.sum() > 20
-    ray, lid, t, rad = hits.along(o[hit], d[hit], first[hit])          # tmax = the first hit itself
+    ray, lid, t, rad = hits.along(o[hit], d[hit], first[hit])  # tmax = the first hit itself
     assert np.all(t < first[hit][ray])
     # the first light of each ray is not among them; a little beyond it (past the float32
     # rounding of the proxies' distances), it is
@@ -179,6 +197,9 @@ def test_a_hit_exactly_at_tmax_is_not_reported(which):
 
 
 def test_empty_answers_have_integer_indices():
-    for hits in (LightHits(LightSet([PointLight("/P", np.ones(3), position=np.zeros(3))])), LightHits(LightSet(_lights()))):
+    for hits in (
+        LightHits(LightSet([PointLight("/P", np.ones(3), position=np.zeros(3))])),
+        LightHits(LightSet(_lights())),
+    ):
         ray, lid, t, rad = hits.along(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0))
         assert ray.dtype == lid.dtype == np.int64 and t.shape == (0,) and rad.shape == (0, 3)

@@ -1,24 +1,50 @@
 """The one light interface: each light's direction sampling against its own pdf(), the pdf's
 integral over the sphere, hit() against the sampled points, power against the radiometry."""
+
 import numpy as np
 import pytest
 from scipy import stats
 
-from usdlightvol.numeric import sampling
 from usdlightvol.lights.usdlux import AreaLight, DistantLight, DomeLight, PointLight, SphereLight
+from usdlightvol.numeric import sampling
 
 P = np.array([0.3, -0.2, 0.1])
 
 
 def _lights():
-    rect_near = AreaLight("/RectNear", np.array([2.0, 1.0, 0.5]), centre=np.array([0.0, 1.0, 0.0]),
-                          ex=np.array([0.6, 0, 0]), ey=np.array([0, 0, -0.4]), shape="rect")
-    rect_far = AreaLight("/RectFar", np.array([2.0, 1.0, 0.5]), centre=np.array([0.0, 9.0, 0.0]),
-                         ex=np.array([0.2, 0, 0]), ey=np.array([0, 0, -0.1]), shape="rect")
-    disk = AreaLight("/Disk", np.ones(3), centre=np.array([0.5, 1.5, 0.2]),
-                     ex=np.array([0.5, 0, 0]), ey=np.array([0, 0, -0.5]), shape="disk")
-    cyl = AreaLight("/Cyl", np.ones(3), centre=np.array([0.0, 0.8, 0.0]), ex=np.array([0.8, 0, 0]),
-                    ey=np.array([0, 0.2, 0]), ez=np.array([0, 0, 0.2]), shape="cylinder")
+    rect_near = AreaLight(
+        "/RectNear",
+        np.array([2.0, 1.0, 0.5]),
+        centre=np.array([0.0, 1.0, 0.0]),
+        ex=np.array([0.6, 0, 0]),
+        ey=np.array([0, 0, -0.4]),
+        shape="rect",
+    )
+    rect_far = AreaLight(
+        "/RectFar",
+        np.array([2.0, 1.0, 0.5]),
+        centre=np.array([0.0, 9.0, 0.0]),
+        ex=np.array([0.2, 0, 0]),
+        ey=np.array([0, 0, -0.1]),
+        shape="rect",
+    )
+    disk = AreaLight(
+        "/Disk",
+        np.ones(3),
+        centre=np.array([0.5, 1.5, 0.2]),
+        ex=np.array([0.5, 0, 0]),
+        ey=np.array([0, 0, -0.5]),
+        shape="disk",
+    )
+    cyl = AreaLight(
+        "/Cyl",
+        np.ones(3),
+        centre=np.array([0.0, 0.8, 0.0]),
+        ex=np.array([0.8, 0, 0]),
+        ey=np.array([0, 0.2, 0]),
+        ez=np.array([0, 0, 0.2]),
+        shape="cylinder",
+    )
     sphere = SphereLight("/Sphere", np.ones(3), centre=np.array([1.0, 1.0, -0.5]), radius=0.6)
     distant = DistantLight("/Sun", np.ones(3), direction=np.array([0.0, 0.8, 0.6]), angle=np.radians(20.0))
     rng = np.random.default_rng(3)
@@ -104,7 +130,7 @@ def test_direction_sampling_chi_square(light):
     zz = z_edges[0] + (np.arange(nz * sub) + 0.5) * (1 - lo) / (nz * sub)
     pp = (np.arange(nphi * sub) + 0.5) * 2 * np.pi / (nphi * sub)
     Z, PH = np.meshgrid(zz, pp, indexing="ij")
-    r = np.sqrt(1 - Z ** 2)
+    r = np.sqrt(1 - Z**2)
     w = (r * np.cos(PH))[..., None] * t + (r * np.sin(PH))[..., None] * b + Z[..., None] * axis
     pdf = light.pdf(np.tile(P, (w.size // 3, 1)), w.reshape(-1, 3)).reshape(Z.shape)
     cell = (1 - lo) / (nz * sub) * 2 * np.pi / (nphi * sub)
@@ -134,11 +160,11 @@ def test_power_is_radiance_area_pi():
     rect = LIGHTS[0]
     assert np.allclose(rect.power(), rect.radiance * (1.2 * 0.8) * np.pi)
     sphere = LIGHTS[4]
-    assert np.allclose(sphere.power(), 4 * np.pi ** 2 * 0.36 * np.ones(3))
+    assert np.allclose(sphere.power(), 4 * np.pi**2 * 0.36 * np.ones(3))
 
 
 def test_one_sided_rect_is_invisible_from_behind():
-    rect = LIGHTS[0]                    # emits along -Y (ex x ey = +Y... emitting side is -(ex x ey))
+    rect = LIGHTS[0]  # emits along -Y (ex x ey = +Y... emitting side is -(ex x ey))
     n = rect.normal
     behind = rect.centre - 0.5 * n
     t, rad = rect.hit(behind[None, :], n[None, :] * 1.0)
@@ -154,12 +180,25 @@ def test_rays_see_every_light_they_cross_before_the_surface():
     of tmax, and only those; each once."""
     from usdlightvol.lights.hits import LightHits
     from usdlightvol.lights.sampler import LightSet
+
     s1 = SphereLight("/S1", np.ones(3), centre=np.array([0.0, 0.0, 2.0]), radius=0.5)
     s2 = SphereLight("/S2", np.ones(3), centre=np.array([0.0, 0.0, 4.0]), radius=0.5)
-    rect = AreaLight("/R", np.ones(3), centre=np.array([0.0, 0.0, 6.0]), ex=np.array([0.0, 1.0, 0]),
-                     ey=np.array([1.0, 0, 0]), shape="rect")        # emits along -(ex x ey) = +Z: away from the origin
-    rect2 = AreaLight("/R2", np.ones(3), centre=np.array([0.0, 0.0, 7.0]), ex=np.array([1.0, 0, 0]),
-                      ey=np.array([0.0, 1.0, 0]), shape="rect")     # emits along -Z: toward the origin
+    rect = AreaLight(
+        "/R",
+        np.ones(3),
+        centre=np.array([0.0, 0.0, 6.0]),
+        ex=np.array([0.0, 1.0, 0]),
+        ey=np.array([1.0, 0, 0]),
+        shape="rect",
+    )  # emits along -(ex x ey) = +Z: away from the origin
+    rect2 = AreaLight(
+        "/R2",
+        np.ones(3),
+        centre=np.array([0.0, 0.0, 7.0]),
+        ex=np.array([1.0, 0, 0]),
+        ey=np.array([0.0, 1.0, 0]),
+        shape="rect",
+    )  # emits along -Z: toward the origin
     hits = LightHits(LightSet([s1, s2, rect, rect2]))
     o = np.zeros((3, 3))
     d = np.array([[0, 0, 1.0], [0, 0, 1.0], [0, 1.0, 0]])
@@ -167,4 +206,3 @@ def test_rays_see_every_light_they_cross_before_the_surface():
     got = sorted(zip(ray.tolist(), lid.tolist()))
     assert got == [(0, 0), (0, 1), (0, 3), (1, 0)]
     assert np.allclose(sorted(t[ray == 0]), [1.5, 3.5, 7.0])
-

@@ -2,17 +2,17 @@
 pmf sums to 1 and is never 0 for a light that reaches the point, the probes' tables (weights
 from the closed-form unoccluded light, the control sums), the batched LightSet against each
 light, and 1024 lamps against the analytic sum."""
+
 import numpy as np
 import pytest
 from pxr import UsdLux
+from scenes import new_stage, place, probe_sh
 from scipy import stats
 
-from scenes import new_stage, place, probe_sh
-from usdlightvol.numeric import kernels
 from usdlightvol.lights import sampler as lightsampler
-from usdlightvol.numeric import sampling
-from usdlightvol.lights.usdlux import AreaLight, DistantLight, DomeLight, PointLight, SphereLight
 from usdlightvol.lights.sampler import LightSampler, LightSet, cell_importance, surface_cell_size
+from usdlightvol.lights.usdlux import AreaLight, DistantLight, DomeLight, PointLight, SphereLight
+from usdlightvol.numeric import kernels, sampling
 from usdlightvol.transport.trace import Tracer
 
 
@@ -28,11 +28,13 @@ def _lights(n=40, seed=0):
         elif kind == 1:
             out.append(PointLight(f"/P{i}", L, position=c, min_distance=1e-3))
         elif kind == 2:
-            out.append(AreaLight(f"/R{i}", L, centre=c, ex=np.array([0.3, 0, 0]), ey=np.array([0, 0, 0.2]),
-                                 shape="rect"))            # emits along -(ex x ey) = +Y
+            out.append(
+                AreaLight(f"/R{i}", L, centre=c, ex=np.array([0.3, 0, 0]), ey=np.array([0, 0, 0.2]), shape="rect")
+            )  # emits along -(ex x ey) = +Y
         else:
-            out.append(AreaLight(f"/D{i}", L, centre=c, ex=np.array([0.2, 0, 0]), ey=np.array([0, 0.2, 0]),
-                                 shape="disk"))
+            out.append(
+                AreaLight(f"/D{i}", L, centre=c, ex=np.array([0.2, 0, 0]), ey=np.array([0, 0.2, 0]), shape="disk")
+            )
     out.append(DistantLight("/Sun", np.ones(3), direction=np.array([0, 1.0, 0]), angle=0.0))
     out.append(DomeLight("/Dome", np.ones(3), texture=rng.random((8, 16, 3))))
     return out
@@ -51,12 +53,12 @@ def test_bvh_picks_chi_square_against_pmf(with_normal):
         pp = np.tile(p, (n, 1))
         nn = np.tile(nrm, (n, 1)) if with_normal else None
         idx, pmf = sampler.sample(pp, np.random.default_rng(1).random(n), nn)
-        every = sampler.pmf(pp[:len(lights)], np.arange(len(lights)), None if nn is None else nn[:len(lights)])
+        every = sampler.pmf(pp[: len(lights)], np.arange(len(lights)), None if nn is None else nn[: len(lights)])
         # a tree node whose lights all face away loses its share: no light is picked then
         none = pmf == 0
         assert every.sum() <= 1.0 + 1e-12
         assert none.mean() == pytest.approx(1.0 - every.sum(), abs=0.005)
-        assert np.allclose(pmf[~none], every[idx[~none]], rtol=1e-12)   # sample reports what pmf() says
+        assert np.allclose(pmf[~none], every[idx[~none]], rtol=1e-12)  # sample reports what pmf() says
         counts = np.bincount(idx[~none], minlength=len(lights))
         expected = every * n
         keep = expected > 5
@@ -76,7 +78,7 @@ def test_pmf_is_zero_only_where_the_light_cannot_reach():
                 assert q > 0
                 continue
             behind = light.kind == "area" and (p - c) @ light.normal <= 0
-            below = (c - p) @ nrm < -r                         # wholly below the receiver's horizon
+            below = (c - p) @ nrm < -r  # wholly below the receiver's horizon
             if not (behind or below):
                 assert q > 0, light.path
             if behind:
@@ -133,7 +135,7 @@ def test_lamps_against_the_analytic_sum(n_side):
     """1024 small lamps (or one of the same total power) over probes, no geometry: L0 and L1
     against the sum of each sphere's exact SH (1%)."""
     st = new_stage()
-    L = 500.0 * 1024 / n_side ** 2
+    L = 500.0 * 1024 / n_side**2
     xs = (np.arange(n_side) + 0.5) / n_side * 8 - 4 if n_side > 1 else np.zeros(1)
     centres = []
     for i, x in enumerate(xs):
@@ -170,8 +172,9 @@ def test_unoccluded_values_are_the_closed_forms():
                 assert known[i, j]
                 np.testing.assert_allclose(value[i, j] / (4 * np.pi), l0, rtol=1e-12)
                 _, dir1 = _sphere_sh(p, light.centre, light.radius, 1.0)
-                np.testing.assert_allclose(value[i, j][:, None] * axis[i, j][None, :] / (2 * np.pi),
-                                           np.outer(light.radiance, dir1), rtol=1e-12)
+                np.testing.assert_allclose(
+                    value[i, j][:, None] * axis[i, j][None, :] / (2 * np.pi), np.outer(light.radiance, dir1), rtol=1e-12
+                )
             elif type(light) is PointLight:
                 d = light.position - p
                 assert known[i, j]
@@ -188,16 +191,30 @@ def test_probe_table_weights_known_lights_by_their_value_and_hides_them_from_mis
     (independently: the summed closed forms), pmf() says ALONE_PMF for it (MIS weight 0 for
     rays that find it there, 1 where its own pdf is 0), and control() sums value and value x
     axis over the allowed ones."""
-    lights = [SphereLight(f"/S{i}", np.array([1.0, 2.0, 3.0]) * (i + 1), centre=np.array([i - 1.0, 2.0, 0.5 * i]),
-                          radius=0.1 + 0.05 * i) for i in range(3)]
-    lights.append(AreaLight("/R", np.ones(3), centre=np.array([0.0, 3.0, 0.0]), ex=np.array([0, 0, 0.2]),
-                            ey=np.array([0.3, 0, 0]), shape="rect"))          # emits along -Y, toward p
+    lights = [
+        SphereLight(
+            f"/S{i}",
+            np.array([1.0, 2.0, 3.0]) * (i + 1),
+            centre=np.array([i - 1.0, 2.0, 0.5 * i]),
+            radius=0.1 + 0.05 * i,
+        )
+        for i in range(3)
+    ]
+    lights.append(
+        AreaLight(
+            "/R",
+            np.ones(3),
+            centre=np.array([0.0, 3.0, 0.0]),
+            ex=np.array([0, 0, 0.2]),
+            ey=np.array([0.3, 0, 0]),
+            shape="rect",
+        )
+    )  # emits along -Y, toward p
     sampler = LightSampler(lights)
     ls = LightSet(lights)
     p = np.array([[0.2, 0.0, -0.1], [1.0, 1.0, 1.0]])
     t = sampler.table(p, ls)
-    l0 = np.array([[_sphere_sh(q, s.centre, s.radius, s.radiance)[0].sum() * 4 * np.pi for s in lights[:3]]
-                   for q in p])
+    l0 = np.array([[_sphere_sh(q, s.centre, s.radius, s.radiance)[0].sum() * 4 * np.pi for s in lights[:3]] for q in p])
     rest = 1.0 - t.table[:, 3]
     np.testing.assert_allclose(t.table[:, :3], rest[:, None] * l0 / l0.sum(axis=1, keepdims=True), rtol=1e-12)
     assert np.all(t.table[:, 3] > 0)
@@ -210,8 +227,9 @@ def test_probe_table_weights_known_lights_by_their_value_and_hides_them_from_mis
     c = t.control(allowed)
     for row, q in enumerate(p):
         r0 = sum(_sphere_sh(q, lights[j].centre, lights[j].radius, lights[j].radiance)[0] for j in (0, 2))
-        r1 = sum(np.outer(lights[j].radiance, _sphere_sh(q, lights[j].centre, lights[j].radius, 1.0)[1])
-                 for j in (0, 2))
+        r1 = sum(
+            np.outer(lights[j].radiance, _sphere_sh(q, lights[j].centre, lights[j].radius, 1.0)[1]) for j in (0, 2)
+        )
         np.testing.assert_allclose(c[row, :3] / (4 * np.pi), r0, rtol=1e-12)
         np.testing.assert_allclose(c[row, 3:].reshape(3, 3) / (2 * np.pi), r1, rtol=1e-12)
 
@@ -234,7 +252,7 @@ def test_cell_table_picks_chi_square_against_pmf(compiled):
         for p, nrm in zip(POINTS, NORMALS):
             pp, nn = np.tile(p, (n, 1)), np.tile(nrm, (n, 1))
             idx, pmf = sampler.sample(pp, np.random.default_rng(2).random(n), nn)
-            every = sampler.pmf(pp[:len(lights)], np.arange(len(lights)), nn[:len(lights)])
+            every = sampler.pmf(pp[: len(lights)], np.arange(len(lights)), nn[: len(lights)])
             assert every.sum() == pytest.approx(1.0, abs=1e-12)
             np.testing.assert_allclose(pmf, every[idx], rtol=1e-12)
             counts = np.bincount(idx, minlength=len(lights))
@@ -284,8 +302,18 @@ def test_cell_importance_by_hand():
     lc = np.array([[0, d, 0], [d, 0, 0], [0, -d, 0]], float)
     for compiled in (True, False):
         fn = kernels.cell_importance if compiled and kernels.COMPILED else cell_importance
-        args = (np.zeros((1, 3)), np.array([2]), h, lc, np.full(3, r), np.full(3, w), np.zeros((3, 3)),
-                np.zeros(3, bool), lightsampler.CELL_EPS, lightsampler.CELL_AXIS_SHARE)
+        args = (
+            np.zeros((1, 3)),
+            np.array([2]),
+            h,
+            lc,
+            np.full(3, r),
+            np.full(3, w),
+            np.zeros((3, 3)),
+            np.zeros(3, bool),
+            lightsampler.CELL_EPS,
+            lightsampler.CELL_AXIS_SHARE,
+        )
         imp = fn(*args)[0]
         delta = np.arcsin((r + half) / d)
         share = lightsampler.CELL_AXIS_SHARE
@@ -309,12 +337,15 @@ def test_cell_tables_leave_far_points_to_the_tree():
 def test_surface_cell_size_from_the_lights_surroundings():
     """16 lamps 2 m over a wide floor: from each, 5 of the 14 directions find the floor (down at
     2 - r, four diagonals at 2 sqrt 3 - r): the median gap is 2 sqrt 3 - r."""
-    lamps = [SphereLight(f"/S{i}", np.ones(3), centre=np.array([i % 4 * 0.1, 2.0, i // 4 * 0.1]), radius=0.01)
-             for i in range(16)]
-    floor = Tracer(np.array([[-50, 0, -50], [50, 0, -50], [50, 0, 50], [-50, 0, 50]], float),
-                   np.array([[0, 2, 1], [0, 3, 2]]))
+    lamps = [
+        SphereLight(f"/S{i}", np.ones(3), centre=np.array([i % 4 * 0.1, 2.0, i // 4 * 0.1]), radius=0.01)
+        for i in range(16)
+    ]
+    floor = Tracer(
+        np.array([[-50, 0, -50], [50, 0, -50], [50, 0, 50], [-50, 0, 50]], float), np.array([[0, 2, 1], [0, 3, 2]])
+    )
     assert surface_cell_size(lamps, floor) == pytest.approx(lightsampler.CELL_FRACTION * (2 * np.sqrt(3) - 0.01))
-    assert surface_cell_size(lamps[:lightsampler.CELL_TABLE_MIN_LIGHTS - 1], floor) is None
+    assert surface_cell_size(lamps[: lightsampler.CELL_TABLE_MIN_LIGHTS - 1], floor) is None
     assert surface_cell_size(lamps, Tracer(np.zeros((0, 3)), np.zeros((0, 3), np.int64))) is None
 
 
@@ -322,6 +353,7 @@ def test_guided_table_pick_equals_the_plain_search():
     """kernels.table_pick starts from its guide: the same picks as the numpy search over the
     whole cdf, for rows with zero-probability lights and numbers on the guide's bucket edges."""
     from usdlightvol.lights.sampler import PickTable
+
     rng = np.random.default_rng(7)
     imp = rng.random((5, 37)) * (rng.random((5, 37)) > 0.4)
     imp[2, :] = 0.0
@@ -330,7 +362,7 @@ def test_guided_table_pick_equals_the_plain_search():
     rows = np.repeat(np.arange(5), 400)
     u = np.concatenate([rng.random(5 * 300), np.tile(np.arange(100) / 100.0, 5)])
     u[-37:] = np.arange(37) / 37
-    rows = rows[:len(u)]
+    rows = rows[: len(u)]
     out = []
     for flag in (True, False):
         kernels.ENABLED = flag and kernels.COMPILED
@@ -347,6 +379,7 @@ def test_cell_rows_kept_or_rebuilt_give_the_same_picks(monkeypatch):
     """Rows kept from earlier calls, rows rebuilt after the cache starts again (a tiny
     CELL_CACHE_BYTES) and a fresh sampler's rows pick alike; threads share the rows."""
     from concurrent.futures import ThreadPoolExecutor
+
     lights = _lights()
     rng = np.random.default_rng(8)
     p = rng.uniform(-4, 4, (5000, 3))
@@ -356,12 +389,14 @@ def test_cell_rows_kept_or_rebuilt_give_the_same_picks(monkeypatch):
     warm = LightSampler(lights, cell_size=0.6)
     warm.sample(p[::-1], u, nrm[::-1])
     with ThreadPoolExecutor(2) as pool:
-        parts = list(pool.map(lambda s: warm.sample(p[s:s + 500], u[s:s + 500], nrm[s:s + 500]), range(0, 5000, 500)))
+        parts = list(
+            pool.map(lambda s: warm.sample(p[s : s + 500], u[s : s + 500], nrm[s : s + 500]), range(0, 5000, 500))
+        )
     np.testing.assert_array_equal(np.concatenate([a for a, _ in parts]), ref[0])
     np.testing.assert_array_equal(np.concatenate([b for _, b in parts]), ref[1])
-    monkeypatch.setattr(lightsampler, "CELL_CACHE_BYTES", 50 * 8 * (3 * len(lights) + 2))      # 50 rows
+    monkeypatch.setattr(lightsampler, "CELL_CACHE_BYTES", 50 * 8 * (3 * len(lights) + 2))  # 50 rows
     small = LightSampler(lights, cell_size=0.6)
-    got = [small.sample(p[s:s + 40], u[s:s + 40], nrm[s:s + 40]) for s in range(0, 5000, 40)]
+    got = [small.sample(p[s : s + 40], u[s : s + 40], nrm[s : s + 40]) for s in range(0, 5000, 40)]
     np.testing.assert_array_equal(np.concatenate([a for a, _ in got]), ref[0])
     np.testing.assert_array_equal(np.concatenate([b for _, b in got]), ref[1])
     assert small.cells._caches[kernels.active()].count <= 50

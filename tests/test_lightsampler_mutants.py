@@ -3,14 +3,15 @@ written out again here for a three-light tree (a rect, a sphere and a point ligh
 and a constant dome), with and without receiver normals, in both code paths (the compiled
 kernels and the numpy code beside them); the probe tables against each light's own
 importance; LightSet's packed spheres against each light."""
+
 import numpy as np
 import pytest
 from scipy import stats
 
-from usdlightvol.numeric import kernels
 from usdlightvol.lights import sampler as lightsampler
-from usdlightvol.lights.usdlux import AreaLight, DistantLight, DomeLight, PointLight, SphereLight
 from usdlightvol.lights.sampler import LightSampler, LightSet, PickTable
+from usdlightvol.lights.usdlux import AreaLight, DistantLight, DomeLight, PointLight, SphereLight
+from usdlightvol.numeric import kernels
 
 MODES = [False, True] if kernels.COMPILED else [False]
 
@@ -24,22 +25,32 @@ def mode(request):
 
 
 def _lights():
-    rect = AreaLight("/R", np.array([2.0, 2.0, 2.0]), centre=np.array([0.5, 3.0, 0.2]), ex=np.array([0.4, 0, 0]),
-                     ey=np.array([0, 0, 0.3]), shape="rect")                 # emits along -(ex x ey) = +Y
+    rect = AreaLight(
+        "/R",
+        np.array([2.0, 2.0, 2.0]),
+        centre=np.array([0.5, 3.0, 0.2]),
+        ex=np.array([0.4, 0, 0]),
+        ey=np.array([0, 0, 0.3]),
+        shape="rect",
+    )  # emits along -(ex x ey) = +Y
     sphere = SphereLight("/A", np.array([1.0, 2.0, 3.0]), centre=np.array([-2.0, 0.0, 0.0]), radius=0.3)
     point = PointLight("/P", np.array([4.0, 4.0, 4.0]), position=np.array([2.0, 1.0, 0.0]), min_distance=0.01)
     sun = DistantLight("/Sun", np.array([1.0, 0.5, 0.5]), direction=np.array([0, 1.0, 0]), angle=0.0)
-    dome = DomeLight("/Dome", np.ones(3))                                      # constant: not light-sampled
+    dome = DomeLight("/Dome", np.ones(3))  # constant: not light-sampled
     return [rect, sphere, point, sun, dome]
 
 
 # the tree the build makes: split on x (the widest spread of centres): the sphere alone | (the
 # point and the rect, split on y: the point below, the rect above)
-W = np.array([6.0 * 0.48 * np.pi / np.pi,                    # rect: flux / pi (one-sided planar)
-              6.0 * 4 * np.pi ** 2 * 0.09 / (4 * np.pi),     # sphere: flux / 4 pi
-              12.0 * 4 * np.pi / (4 * np.pi)])                # point: flux / 4 pi
+W = np.array(
+    [
+        6.0 * 0.48 * np.pi / np.pi,  # rect: flux / pi (one-sided planar)
+        6.0 * 4 * np.pi**2 * 0.09 / (4 * np.pi),  # sphere: flux / 4 pi
+        12.0 * 4 * np.pi / (4 * np.pi),
+    ]
+)  # point: flux / 4 pi
 C = np.array([[0.5, 3.0, 0.2], [-2.0, 0.0, 0.0], [2.0, 1.0, 0.0]])
-R = np.array([0.7, 0.3, 0.01])                               # rect: |ex| + |ey|
+R = np.array([0.7, 0.3, 0.01])  # rect: |ex| + |ey|
 SUN_W = 2.0
 
 
@@ -60,8 +71,8 @@ def _importance(node, p, n=None, planar_normal=None):
         if dist > r:
             cos_t = np.clip(dv @ n / dist, -1, 1)
             sin_b = min(r / dist, 1.0)
-            cos_b = np.sqrt(1 - sin_b ** 2)
-            sin_t = np.sqrt(max(1 - cos_t ** 2, 0.0))
+            cos_b = np.sqrt(1 - sin_b**2)
+            sin_t = np.sqrt(max(1 - cos_t**2, 0.0))
             bound = 1.0 if cos_t >= cos_b else cos_t * cos_b + sin_t * sin_b
             imp *= min(max(bound, 0.0), 1.0)
     if planar_normal is not None and dv @ planar_normal >= 0:
@@ -71,7 +82,7 @@ def _importance(node, p, n=None, planar_normal=None):
 
 def _split(a, b):
     s = a + b
-    return (a / s, b / s) if s > 0 else (0.0, 0.0)       # both zero: the walk stops (pmf 0)
+    return (a / s, b / s) if s > 0 else (0.0, 0.0)  # both zero: the walk stops (pmf 0)
 
 
 def _expected_pmf(p, n=None):
@@ -88,10 +99,14 @@ def _expected_pmf(p, n=None):
     return np.array([pt * right * above, pt * left, pt * right * below, psun, 0.0])
 
 
-POINTS = np.array([[0.0, 5.0, 0.0],      # above the rect (its front)
-                   [0.0, 0.0, 1.0],      # below it: behind
-                   [-2.0, 0.1, 0.0],     # inside the sphere's bound: importance W / r^2
-                   [2.0, 1.0, 0.005]])   # within the point light's min_distance
+POINTS = np.array(
+    [
+        [0.0, 5.0, 0.0],  # above the rect (its front)
+        [0.0, 0.0, 1.0],  # below it: behind
+        [-2.0, 0.1, 0.0],  # inside the sphere's bound: importance W / r^2
+        [2.0, 1.0, 0.005],
+    ]
+)  # within the point light's min_distance
 NORMALS = np.array([[0.0, -1.0, 0.0], [0.6, 0.8, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
 
 
@@ -99,7 +114,7 @@ NORMALS = np.array([[0.0, -1.0, 0.0], [0.6, 0.8, 0.0], [1.0, 0.0, 0.0], [0.0, 0.
 def test_tree_and_pmf_by_hand(mode, with_normal):
     lights = _lights()
     sampler = LightSampler(lights)
-    assert sampler.order.tolist() == [1, 2, 0, 3, 4]        # tree order (sphere, point, rect), then the rest
+    assert sampler.order.tolist() == [1, 2, 0, 3, 4]  # tree order (sphere, point, rect), then the rest
     assert sampler.leaf_node.tolist() == [4, 1, 3, -1, -1]
     assert sampler.inf_ids.tolist() == [3] and np.allclose(sampler.inf_weight, [SUN_W])
     for p, n in zip(POINTS, NORMALS):
@@ -138,7 +153,7 @@ def test_sample_maps_sorted_numbers_to_the_pick_order(mode):
     n = 20_000
     u = (np.arange(n) + 0.5) / n
     idx, pmf = sampler.sample(np.tile(p, (n, 1)), u)
-    runs = [3, 1, 2, 0]                                          # sun, then the tree's leaves left to right
+    runs = [3, 1, 2, 0]  # sun, then the tree's leaves left to right
     edges = np.concatenate([[0], np.cumsum(expect[runs])]) * n
     for j, li in enumerate(runs):
         inside = (np.arange(n) + 0.5 > edges[j] + 1) & (np.arange(n) + 0.5 < edges[j + 1] - 1)
@@ -176,8 +191,15 @@ def test_probe_table_is_each_lights_own_importance(mode):
     table = sampler.table(POINTS)
     up = np.array([0.0, 1.0, 0.0])
     for row, p in enumerate(POINTS):
-        imp = np.array([_importance(_node([0]), p, planar_normal=up), _importance(_node([1]), p),
-                        _importance(_node([2]), p), SUN_W, 0.0])
+        imp = np.array(
+            [
+                _importance(_node([0]), p, planar_normal=up),
+                _importance(_node([1]), p),
+                _importance(_node([2]), p),
+                SUN_W,
+                0.0,
+            ]
+        )
         assert np.allclose(table.table[row], imp / imp.sum(), rtol=1e-12, atol=0)
     # stratified numbers run through the lights in the sampler's order
     n = 10_000
@@ -202,8 +224,15 @@ def test_pick_table_rows_without_importance_pick_nothing(mode):
 
 
 def _spheres():
-    return [SphereLight(f"/S{i}", np.array([1.0 + i, 2.0, 0.5]), centre=np.array([0.4 * i - 1.0, 1.0, 0.3 * i]),
-                        radius=0.1 + 0.05 * i) for i in range(5)]
+    return [
+        SphereLight(
+            f"/S{i}",
+            np.array([1.0 + i, 2.0, 0.5]),
+            centre=np.array([0.4 * i - 1.0, 1.0, 0.3 * i]),
+            radius=0.1 + 0.05 * i,
+        )
+        for i in range(5)
+    ]
 
 
 @pytest.mark.parametrize("extra", [False, True])
@@ -211,8 +240,10 @@ def test_lightset_packed_spheres_and_points_against_each_light(mode, extra):
     """All spheres (the compiled path has one kernel for that) or spheres, points and a rect."""
     lights = _spheres()
     if extra:
-        lights += [PointLight("/P", np.array([3.0, 2.0, 1.0]), position=np.array([0.5, -0.5, 0.5]), min_distance=0.02),
-                   _lights()[0]]
+        lights += [
+            PointLight("/P", np.array([3.0, 2.0, 1.0]), position=np.array([0.5, -0.5, 0.5]), min_distance=0.02),
+            _lights()[0],
+        ]
     ls = LightSet(lights)
     assert ls.all_spheres == (not extra)
     n = 3000
@@ -263,7 +294,7 @@ def test_far_receiver_normal_bounds_the_root_against_the_sun(mode):
     p, n = np.array([0.0, 8.0, 0.0]), np.array([1.0, 0.0, 0.0])
     root = _node([0, 1, 2])
     assert np.linalg.norm(root[0] - p) > root[1]
-    assert _importance(root, p, n) < 0.9 * _importance(root, p)          # the bound matters here
+    assert _importance(root, p, n) < 0.9 * _importance(root, p)  # the bound matters here
     got = sampler.pmf(np.tile(p, (5, 1)), np.arange(5), np.tile(n, (5, 1)))
     assert np.allclose(got, _expected_pmf(p, n), rtol=1e-12)
     idx, pmf = sampler.sample(np.tile(p, (2000, 1)), np.random.default_rng(0).random(2000), np.tile(n, (2000, 1)))
@@ -284,7 +315,7 @@ def test_dim_lights_and_a_dim_sun(mode):
     sun = DistantLight("/Sun", np.full(3, 1e-3), direction=np.array([0, 1.0, 0]), angle=0.0)
     sampler = LightSampler([a, b, sun])
     p = np.array([0.0, 0.0, 0.3])
-    w = [3e-3 * 4 * np.pi ** 2 * 0.01 / (4 * np.pi), 6e-3 * 4 * np.pi ** 2 * 0.04 / (4 * np.pi)]
+    w = [3e-3 * 4 * np.pi**2 * 0.01 / (4 * np.pi), 6e-3 * 4 * np.pi**2 * 0.04 / (4 * np.pi)]
     imp = [w[0] / np.sum((a.centre - p) ** 2), w[1] / np.sum((b.centre - p) ** 2)]
     cs, rs = np.array([a.centre, b.centre]), np.array([0.1, 0.2])
     c = 0.5 * ((cs - rs[:, None]).min(axis=0) + (cs + rs[:, None]).max(axis=0))
@@ -296,22 +327,30 @@ def test_dim_lights_and_a_dim_sun(mode):
     idx, pmf = sampler.sample(np.tile(p, (4000, 1)), np.random.default_rng(1).random(4000))
     assert np.all(pmf > 0) and np.allclose(pmf, expect[idx], rtol=1e-12)
     assert np.bincount(idx, minlength=3) / 4000 == pytest.approx(expect, abs=0.03)
-    table = sampler.table(p[None])                  # each light by its own importance, no tree
+    table = sampler.table(p[None])  # each light by its own importance, no tree
     assert np.allclose(table.table[0], _pmf_two(imp[0], imp[1], 3e-3), rtol=1e-12)
 
 
 def _rect_facing(centre, normal_sign=1.0):
     """A 0.2 x 0.2 rect at `centre` emitting along +Y (normal_sign 1) or -Y."""
-    return AreaLight("/R", np.ones(3), centre=np.asarray(centre, float), ex=np.array([0.1, 0, 0]),
-                     ey=np.array([0, 0, 0.1 * normal_sign]), shape="rect")
+    return AreaLight(
+        "/R",
+        np.ones(3),
+        centre=np.asarray(centre, float),
+        ex=np.array([0.1, 0, 0]),
+        ey=np.array([0, 0, 0.1 * normal_sign]),
+        shape="rect",
+    )
 
 
 def test_a_single_light_at_index_0_or_1_is_always_picked(mode):
     """One light to sample (the constant dome is not sampled): probability 1 even where it
     cannot reach (behind a one-sided rect), wherever it stands in the list."""
-    p = np.array([[0.0, -1.0, 0.0], [0.3, 2.0, 0.0]])                # behind, in front
-    for lights, i in (([_rect_facing((0, 0, 0)), DomeLight("/Dome", np.ones(3))], 0),
-                      ([DomeLight("/Dome", np.ones(3)), _rect_facing((0, 0, 0))], 1)):
+    p = np.array([[0.0, -1.0, 0.0], [0.3, 2.0, 0.0]])  # behind, in front
+    for lights, i in (
+        ([_rect_facing((0, 0, 0)), DomeLight("/Dome", np.ones(3))], 0),
+        ([DomeLight("/Dome", np.ones(3)), _rect_facing((0, 0, 0))], 1),
+    ):
         sampler = LightSampler(lights)
         idx, pmf = sampler.sample(p, np.array([0.3, 0.7]))
         assert idx.tolist() == [i, i] and pmf.tolist() == [1.0, 1.0]
@@ -326,7 +365,7 @@ def test_one_finite_light_beside_the_sun(mode):
     sampler = LightSampler([s, sun])
     assert sampler.order.tolist() == [0, 1]
     p = np.array([0.5, 0.0, 0.0])
-    imp = 6.0 * 4 * np.pi ** 2 * 0.0625 / (4 * np.pi) / np.sum((s.centre - p) ** 2)
+    imp = 6.0 * 4 * np.pi**2 * 0.0625 / (4 * np.pi) / np.sum((s.centre - p) ** 2)
     expect = np.array([imp, 3.0]) / (imp + 3.0)
     assert np.allclose(sampler.pmf(np.tile(p, (2, 1)), np.arange(2)), expect, rtol=1e-12)
     idx, pmf = sampler.sample(np.tile(p, (3000, 1)), np.random.default_rng(2).random(3000))
@@ -336,17 +375,20 @@ def test_one_finite_light_beside_the_sun(mode):
 
 def test_a_light_facing_away_beside_a_black_sun_is_not_picked(mode):
     """Nothing reaches the point (the rect faces away, the sun is black): pmf 0 for both."""
-    sampler = LightSampler([_rect_facing((0, 0, 0)), DistantLight("/Sun", np.zeros(3), direction=np.array([0, 1.0, 0]),
-                                                                   angle=0.0)])
+    sampler = LightSampler(
+        [_rect_facing((0, 0, 0)), DistantLight("/Sun", np.zeros(3), direction=np.array([0, 1.0, 0]), angle=0.0)]
+    )
     p = np.tile([0.0, -1.0, 0.0], (2, 1))
     assert sampler.pmf(p, np.array([0, 1])).tolist() == [0.0, 0.0]
     assert sampler.sample(p, np.array([0.2, 0.9]))[1].tolist() == [0.0, 0.0]
 
 
 def test_tree_order_starts_with_light_0():
-    lights = [SphereLight("/A", np.ones(3), centre=np.array([-2.0, 0, 0]), radius=0.1),
-              SphereLight("/B", np.ones(3), centre=np.array([2.0, 0, 0]), radius=0.1),
-              SphereLight("/C", np.ones(3), centre=np.array([0.0, 0.3, 0]), radius=0.1)]
+    lights = [
+        SphereLight("/A", np.ones(3), centre=np.array([-2.0, 0, 0]), radius=0.1),
+        SphereLight("/B", np.ones(3), centre=np.array([2.0, 0, 0]), radius=0.1),
+        SphereLight("/C", np.ones(3), centre=np.array([0.0, 0.3, 0]), radius=0.1),
+    ]
     # split on x: A | (C, B)
     assert LightSampler(lights).order.tolist() == [0, 2, 1]
 
@@ -359,15 +401,15 @@ def test_on_a_bounding_sphere_and_in_a_rects_plane(mode):
     b = SphereLight("/B", np.ones(3), centre=np.array([3.0, 0.0, 0.0]), radius=0.5)
     sampler = LightSampler([a, b])
     p, n = np.array([[-0.5, 0.0, 0.0]]), np.array([[-1.0, 0.0, 0.0]])
-    w = 3.0 * 4 * np.pi ** 2 * 0.25 / (4 * np.pi)
+    w = 3.0 * 4 * np.pi**2 * 0.25 / (4 * np.pi)
     dist = 3.5
-    cos_t, sin_b = -1.0, 0.5 / dist               # b seen straight behind the receiver: bound 0
-    assert cos_t * np.sqrt(1 - sin_b ** 2) + 0.0 * sin_b < 0
+    cos_t, sin_b = -1.0, 0.5 / dist  # b seen straight behind the receiver: bound 0
+    assert cos_t * np.sqrt(1 - sin_b**2) + 0.0 * sin_b < 0
     assert np.allclose(sampler.pmf(np.repeat(p, 2, 0), np.arange(2), np.repeat(n, 2, 0)), [1.0, 0.0], rtol=1e-12)
     assert w / 0.25 > 0
     rect = _rect_facing((0, 0, 0))
     s2 = LightSampler([rect, SphereLight("/S", np.ones(3), centre=np.array([0.0, 1.0, 0.0]), radius=0.1)])
-    beside = np.array([[1.0, 0.0, 0.0], [1.0, 0.0, 0.0]])           # dv . normal == 0
+    beside = np.array([[1.0, 0.0, 0.0], [1.0, 0.0, 0.0]])  # dv . normal == 0
     assert s2.pmf(beside, np.array([0, 1])).tolist() == [0.0, 1.0]
 
 
@@ -375,8 +417,14 @@ def test_lightset_flags_and_unpacked_first_lights(mode):
     """delta / hittable per light; a set whose first light is not packed (a rect), a set of two,
     and a shaped point light (which must not be packed as a plain one)."""
     from usdlightvol.lights.usdlux import Shaping
-    shaped = PointLight("/Spot", np.full(3, 5.0), position=np.array([0.0, 1.5, 0.0]), min_distance=0.01,
-                        shaping=Shaping(axis=np.array([0.0, -1.0, 0.0]), cone_angle=30.0))
+
+    shaped = PointLight(
+        "/Spot",
+        np.full(3, 5.0),
+        position=np.array([0.0, 1.5, 0.0]),
+        min_distance=0.01,
+        shaping=Shaping(axis=np.array([0.0, -1.0, 0.0]), cone_angle=30.0),
+    )
     rect, sphere = _lights()[0], _spheres()[1]
     sun = DistantLight("/Sun", np.ones(3), direction=np.array([0, 1.0, 0]), angle=0.0)
     ls = LightSet([rect, sphere, sun, shaped])
@@ -404,15 +452,19 @@ def _inverse_cdf(table_row, order, u):
     """The light whose cdf bin (over `order`, zero-width bins skipped) holds u: the last k with
     cdf[k] <= u, cdf[k] the sum of the first k probabilities."""
     cdf = np.concatenate([[0.0], np.cumsum(table_row[order])])
-    k = np.searchsorted(cdf[1:], u, side="right")          # first bin whose upper edge is above u
+    k = np.searchsorted(cdf[1:], u, side="right")  # first bin whose upper edge is above u
     return order[np.minimum(k, len(order) - 1)]
 
 
 def test_pick_table_rows_of_any_total(mode):
-    imp = np.array([[0.0, 0.25, 0.5, 0.0],          # total 0.75 (< 1)
-                    [0.0, 0.0, 0.0, 0.0],           # nothing
-                    [2.0, 0.0, 1.0, 1.0],
-                    [0.0, 0.0, 0.0, 3.0]])
+    imp = np.array(
+        [
+            [0.0, 0.25, 0.5, 0.0],  # total 0.75 (< 1)
+            [0.0, 0.0, 0.0, 0.0],  # nothing
+            [2.0, 0.0, 1.0, 1.0],
+            [0.0, 0.0, 0.0, 3.0],
+        ]
+    )
     order = np.array([3, 0, 1, 2])
     table = PickTable(imp, order)
     assert np.allclose(table.table[0], [0, 1 / 3, 2 / 3, 0], rtol=1e-15) and table.table[1].tolist() == [0] * 4
@@ -433,6 +485,7 @@ def test_pick_table_rows_of_any_total(mode):
 
 def test_pick_table_of_zero_rows_warns_nothing():
     import warnings
+
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         PickTable(np.zeros((2, 3)))
@@ -470,7 +523,7 @@ def test_boundary_numbers_never_pick_a_zero_probability_light(mode):
     p = np.zeros((1, 3))
     idx, pmf = sampler.sample(p, np.array([0.0]))
     assert idx.tolist() == [1] and pmf[0] > 0
-    share = sampler.pmf(p, np.array([1]))                   # the sun's share: u from it on is the tree's
+    share = sampler.pmf(p, np.array([1]))  # the sun's share: u from it on is the tree's
     idx, pmf = sampler.sample(p, share)
     assert idx.tolist() == [2] and pmf[0] == pytest.approx(1 - share[0], rel=1e-12)
     # the rect (left child: x = -2) faces away from p; u = 0 must go right
@@ -485,8 +538,8 @@ def test_finite_lights_only(mode):
     b = SphereLight("/B", np.full(3, 3.0), centre=np.array([1.0, 0, 0]), radius=0.2)
     sampler = LightSampler([a, b])
     p = np.tile([0.2, 0.5, 0.0], (3000, 1))
-    ia = 3.0 * 4 * np.pi ** 2 * 0.04 / (4 * np.pi) / np.sum((a.centre - p[0]) ** 2)
-    ib = 9.0 * 4 * np.pi ** 2 * 0.04 / (4 * np.pi) / np.sum((b.centre - p[0]) ** 2)
+    ia = 3.0 * 4 * np.pi**2 * 0.04 / (4 * np.pi) / np.sum((a.centre - p[0]) ** 2)
+    ib = 9.0 * 4 * np.pi**2 * 0.04 / (4 * np.pi) / np.sum((b.centre - p[0]) ** 2)
     idx, pmf = sampler.sample(p, np.random.default_rng(4).random(3000))
     expect = np.array([ia, ib]) / (ia + ib)
     assert np.allclose(pmf, expect[idx], rtol=1e-12)
@@ -523,8 +576,10 @@ def test_unoccluded_on_in_and_at_the_centre_of_a_sphere():
 
 
 def test_probe_table_without_a_lightset_has_no_control(mode):
-    lights = [SphereLight("/S", np.ones(3), centre=np.array([1.0, 0, 0]), radius=0.2),
-              PointLight("/P", np.ones(3), position=np.array([0, 2.0, 0]), min_distance=0.01)]
+    lights = [
+        SphereLight("/S", np.ones(3), centre=np.array([1.0, 0, 0]), radius=0.2),
+        PointLight("/P", np.ones(3), position=np.array([0, 2.0, 0]), min_distance=0.01),
+    ]
     t = LightSampler(lights).table(np.zeros((2, 3)))
     assert not t.known.any()
     np.testing.assert_array_equal(t.control(np.ones(2, bool)), np.zeros((2, 12)))
@@ -551,22 +606,40 @@ def test_cell_behind_a_rect_whose_plane_holds_its_face():
     corner is behind or on the plane, so the rect lights nothing there (importance exactly 0);
     a cell a little higher is lit."""
     for fn in ([kernels.cell_importance] if kernels.COMPILED else []) + [lightsampler.cell_importance]:
-        args = (np.array([[0.0, -0.5, 0.0], [0.0, -0.4, 0.0]]), np.array([2, 2]), 1.0, np.zeros((1, 3)),
-                np.array([0.1]), np.array([1.0]), np.array([[0.0, 1.0, 0.0]]), np.array([True]),
-                lightsampler.CELL_EPS, lightsampler.CELL_AXIS_SHARE)
+        args = (
+            np.array([[0.0, -0.5, 0.0], [0.0, -0.4, 0.0]]),
+            np.array([2, 2]),
+            1.0,
+            np.zeros((1, 3)),
+            np.array([0.1]),
+            np.array([1.0]),
+            np.array([[0.0, 1.0, 0.0]]),
+            np.array([True]),
+            lightsampler.CELL_EPS,
+            lightsampler.CELL_AXIS_SHARE,
+        )
         imp = fn(*args)[:, 0]
         assert imp[0] == 0.0 and imp[1] > 0.0
 
 
 def _floor():
     from usdlightvol.transport.trace import Tracer
-    return Tracer(np.array([[-50, 0, -50], [50, 0, -50], [50, 0, 50], [-50, 0, 50]], float),
-                  np.array([[0, 2, 1], [0, 3, 2]]))
+
+    return Tracer(
+        np.array([[-50, 0, -50], [50, 0, -50], [50, 0, 50], [-50, 0, 50]], float), np.array([[0, 2, 1], [0, 3, 2]])
+    )
 
 
 def _lamps(n, height, spacing=0.1, per_row=4, radius=0.01):
-    return [SphereLight(f"/S{i}", np.ones(3), centre=np.array([i % per_row * spacing, height, i // per_row * spacing]),
-                        radius=radius) for i in range(n)]
+    return [
+        SphereLight(
+            f"/S{i}",
+            np.ones(3),
+            centre=np.array([i % per_row * spacing, height, i // per_row * spacing]),
+            radius=radius,
+        )
+        for i in range(n)
+    ]
 
 
 def test_surface_cell_size_counts_and_bounds():
@@ -575,6 +648,7 @@ def test_surface_cell_size_counts_and_bounds():
     latter); lamps touching the floor (no gap beyond the radius: None); lamps spread 20 m
     along x, where the cell is CELL_MIN_FRACTION of the lights' bounds' diagonal."""
     from usdlightvol.lights.sampler import surface_cell_size
+
     floor = _floor()
     high = lightsampler.CELL_FRACTION * (2 * np.sqrt(3) - 0.01)
     assert surface_cell_size(_lamps(16, 2.0), None) is None
@@ -589,23 +663,26 @@ def test_surface_cell_size_counts_and_bounds():
     assert surface_cell_size(_lamps(16, 0.005), floor) is None
     spread = _lamps(16, 0.5, 20.0 / 15, 16)
     assert surface_cell_size(spread, floor) == pytest.approx(
-        lightsampler.CELL_MIN_FRACTION * np.linalg.norm([20.02, 0.02, 0.02]), rel=1e-9)
+        lightsampler.CELL_MIN_FRACTION * np.linalg.norm([20.02, 0.02, 0.02]), rel=1e-9
+    )
 
 
-H = 0.5                                        # the cell edge of the stacked-lamp tests
+H = 0.5  # the cell edge of the stacked-lamp tests
 
 
 def _stack(centre, n=16):
     """n equal small spheres straight above a cell's centre, 1 to 8.5 m up, and one 2 m below:
     for the +Y bin each light above has cell importance W / (d^2 + 3/4 h^2 + r^2) (both cosine
     bounds 1), the one below CELL_EPS times that (both bounds 0)."""
-    return [SphereLight(f"/S{i}", np.ones(3), centre=np.asarray(centre) + np.array([0.0, 1.0 + 0.5 * i, 0.0]),
-                        radius=0.01) for i in range(n)] + \
-        [SphereLight("/Below", np.ones(3), centre=np.asarray(centre) - np.array([0.0, 2.0, 0.0]), radius=0.01)]
+    return [
+        SphereLight(f"/S{i}", np.ones(3), centre=np.asarray(centre) + np.array([0.0, 1.0 + 0.5 * i, 0.0]), radius=0.01)
+        for i in range(n)
+    ] + [SphereLight("/Below", np.ones(3), centre=np.asarray(centre) - np.array([0.0, 2.0, 0.0]), radius=0.01)]
 
 
-@pytest.mark.parametrize("p, centre", [((0.3, 0.1, -0.2), (0.25, 0.25, -0.25)),
-                                       ((-1.3, 2.7, 3.6), (-1.25, 2.75, 3.75))])
+@pytest.mark.parametrize(
+    "p, centre", [((0.3, 0.1, -0.2), (0.25, 0.25, -0.25)), ((-1.3, 2.7, 3.6), (-1.25, 2.75, 3.75))]
+)
 def test_cell_row_is_the_importance_at_the_cells_centre(mode, p, centre):
     """A surface point's row: its cell (floor(p / h) + 1/2) h and its normal's bin (+Y for a
     tilted normal whose largest component is +Y) give every light W / (d^2 + 3/4 h^2 + r^2)
@@ -622,7 +699,7 @@ def test_cell_row_is_the_importance_at_the_cells_centre(mode, p, centre):
     np.testing.assert_allclose(sampler.pmf(pp, np.arange(17), nn), expect, rtol=1e-12)
     idx, pmf = sampler.sample(pp, (np.arange(17) + 0.5) / 17, nn)
     np.testing.assert_allclose(pmf, expect[idx], rtol=1e-12)
-    far = lightsampler.CELL_RANGE * H              # |floor(x / h)| below CELL_RANGE is covered
+    far = lightsampler.CELL_RANGE * H  # |floor(x / h)| below CELL_RANGE is covered
     pts = np.array([[-far, 0, 0], [far - 0.5 * H, 0, 0], [far, 0, 0], [0, -far + H, 0], [0, 0, -far + 0.5 * H]])
     assert sampler.cells.covers(pts).tolist() == [False, True, False, True, False]
 
@@ -662,8 +739,11 @@ def test_pick_table_known_only_where_it_picks(mode):
     t = PickTable(np.array([[1.0, 0.0, 2.0]]), known=np.array([[True, True, False]]), value=value, axis=axis)
     assert t.known.tolist() == [[True, False, False]]
     np.testing.assert_array_equal(t.pmf(np.zeros(3, np.int64), np.arange(3)), [lightsampler.ALONE_PMF, 0.0, 2 / 3])
-    np.testing.assert_allclose(t.control(np.ones(3, bool))[0],
-                               np.concatenate([value[0, 0], np.outer(value[0, 0], axis[0, 0]).ravel()]), rtol=1e-15)
+    np.testing.assert_allclose(
+        t.control(np.ones(3, bool))[0],
+        np.concatenate([value[0, 0], np.outer(value[0, 0], axis[0, 0]).ravel()]),
+        rtol=1e-15,
+    )
     plain = PickTable(np.array([[1.0, 3.0], [0.0, 0.0]]))
     rows = PickTable.from_rows(plain.table, plain._cdf, plain.order)
     for t in (plain, rows):
@@ -698,15 +778,36 @@ def test_compiled_cell_rows_end_at_one_from_the_last_positive_light():
     rows' cdf is exactly 1 from the last positive light on, as sampling.closed_cdf gives the
     numpy rows, so a number just below 1 never picks a zero-weight light."""
     from usdlightvol.numeric import sampling
-    w = np.array([0.124, 0.671, 0.647, 0.615, 0.384, 0.997, 0.981, 0.0, 0.0])   # normalised, sums to 1 - 1 ulp
+
+    w = np.array([0.124, 0.671, 0.647, 0.615, 0.384, 0.997, 0.981, 0.0, 0.0])  # normalised, sums to 1 - 1 ulp
     n = len(w)
     none3, none1 = np.zeros((0, 3)), np.zeros(0)
-    table, cdf = kernels.cell_tables(np.zeros((1, 3)), np.zeros(1, np.int64), 1.0, none3, none1, none1, none3,
-                                     np.zeros(0, np.bool_), 1e-3, 0.5, np.zeros(0, np.int64), n,
-                                     np.arange(n), w, np.arange(n))
+    table, cdf = kernels.cell_tables(
+        np.zeros((1, 3)),
+        np.zeros(1, np.int64),
+        1.0,
+        none3,
+        none1,
+        none1,
+        none3,
+        np.zeros(0, np.bool_),
+        1e-3,
+        0.5,
+        np.zeros(0, np.int64),
+        n,
+        np.arange(n),
+        w,
+        np.arange(n),
+    )
     np.testing.assert_array_equal(cdf[0], sampling.closed_cdf(table)[0])
     assert np.all(cdf[0, 7:] == 1.0)
     if kernels.active():
-        idx, pmf = kernels.table_pick(cdf, table, np.arange(n), kernels.table_guide(cdf), np.zeros(1, np.int64),
-                                      np.array([np.nextafter(1.0, 0.0)]))
+        idx, pmf = kernels.table_pick(
+            cdf,
+            table,
+            np.arange(n),
+            kernels.table_guide(cdf),
+            np.zeros(1, np.int64),
+            np.array([np.nextafter(1.0, 0.0)]),
+        )
         assert idx.tolist() == [6] and pmf[0] > 0

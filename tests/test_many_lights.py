@@ -2,17 +2,18 @@
 stay unbiased for any control coefficient with several stratified light samples per direction
 sample (against the visible lamps' analytic L0 / L1), the pilot's visible share, and the
 lattice that refines the pick's strata."""
+
 from __future__ import annotations
 
 import numpy as np
 import pytest
 from pxr import UsdLux
-
 from scenes import material, new_stage, place, quad
-from usdlightvol.transport import integrator as integrate
+
 from usdlightvol.numeric import kernels
-from usdlightvol.transport.integrator import ProbeIntegrator, _lattice
 from usdlightvol.scene.scene import read_scene
+from usdlightvol.transport import integrator as integrate
+from usdlightvol.transport.integrator import ProbeIntegrator, _lattice
 from usdlightvol.transport.trace import Tracer
 
 
@@ -24,13 +25,13 @@ def test_lattice_refines_the_pick_strata(compiled):
         m, k = 64, 4
         rng = np.random.default_rng(0)
         u = rng.random((m, 3))
-        u[:, 0] = (np.arange(m) + rng.random(m)) / m              # one number per 1/m cell
+        u[:, 0] = (np.arange(m) + rng.random(m)) / m  # one number per 1/m cell
         out = _lattice(u, k, m)
     finally:
         kernels.ENABLED = saved
     assert out.shape == (k * m, 3)
     cells = np.floor(out[:, 0] * k * m).astype(int)
-    assert sorted(cells.tolist()) == list(range(k * m))           # one per 1/(k m) cell
+    assert sorted(cells.tolist()) == list(range(k * m))  # one per 1/(k m) cell
     # copy j of a number stays in its 1/m cell
     assert np.array_equal(np.floor(out[:, 0] * m).reshape(k, m), np.tile(np.floor(u[:, 0] * m), (k, 1)))
     assert np.all((out >= 0) & (out < 1))
@@ -82,7 +83,7 @@ def _half_shaded():
     quad(st, "/Shade", (-50.0, 1.0, 0.0), 50.0, normal_axis=1, up=False, mat=material(st, "/Black", (0, 0, 0)))
     pts = np.array([[0.5, 0.0, -0.3], [-0.2, 0.0, 0.4], [0.3, 0.5, 0.2]])
     l0, l1 = _sphere_sh(pts, lamps)
-    f = (1.0 - pts[:, 1:2]) / (lamps[None, :, 1] - pts[:, 1:2])          # where the segment meets y = 1
+    f = (1.0 - pts[:, 1:2]) / (lamps[None, :, 1] - pts[:, 1:2])  # where the segment meets y = 1
     cross = pts[:, 0:1] + f * (lamps[None, :, 0] - pts[:, 0:1])
     assert np.all(np.abs(cross) > 0.05)
     seen = cross > 0
@@ -115,7 +116,7 @@ def test_shaded_lamps_are_unbiased_for_any_control_coefficient(monkeypatch, beta
     if beta is not None:
         monkeypatch.setattr(integ, "_visible_share", lambda pts, *a: np.full(len(pts), beta))
     res = integ.run(pts - scene.origin, "/probe")
-    if beta is None or 0 < beta < 1:                    # shadow seen: several samples per direction
+    if beta is None or 0 < beta < 1:  # shadow seen: several samples per direction
         assert integrate.PROBE_LIGHT_SAMPLES * len(pts) * integ.samples in used
     se0, se1 = res.se_L0[:, 0], res.se_L1[:, 0, :]
     assert np.all(se1 > 0)
@@ -158,13 +159,13 @@ def test_lamps_over_a_floor_against_quadrature(monkeypatch, cells):
     x = np.stack([X.ravel(), np.zeros(X.size), Z.ravel()], 1)
     v = lamps[None, :, :3] - x[:, None, :]
     dist = np.linalg.norm(v, axis=2)
-    e = (np.pi * lamps[None, :, 3] * (r / dist) ** 2 * v[:, :, 1] / dist).sum(axis=1)   # irradiance
+    e = (np.pi * lamps[None, :, 3] * (r / dist) ** 2 * v[:, :, 1] / dist).sum(axis=1)  # irradiance
     lo = rho / np.pi * e
     l0, l1 = _sphere_sh(pts, lamps)
     for i, p in enumerate(pts):
         w = x - p
         dw = np.linalg.norm(w, axis=1)
-        solid = p[1] / dw * (8 / k) ** 2 / dw ** 2
+        solid = p[1] / dw * (8 / k) ** 2 / dw**2
         ref0 = l0[i].sum() + (lo * solid).sum() / (4 * np.pi)
         ref1 = l1[i].sum(axis=0) + (lo[:, None] * solid[:, None] * w / dw[:, None]).sum(axis=0) / (2 * np.pi)
         assert abs(res.L0[i, 0] - ref0) <= 4 * res.se_L0[i, 0] + 1e-3 * ref0

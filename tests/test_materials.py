@@ -1,8 +1,9 @@
 """Materials: MaterialX and OpenPBR shade networks, node graphs, binding purposes and collections."""
+
 import numpy as np
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdShade
-
 from scenes import material, new_stage, quad
+
 from usdlightvol.scene.scene import read_scene
 
 
@@ -31,9 +32,12 @@ def _mtlx_material(st, path, shader_id, inputs, graph=None):
 
 def test_standard_surface_network_through_a_node_graph():
     st = new_stage()
-    mat = _mtlx_material(st, "/M", "ND_standard_surface_surfaceshader",
-                         {"base": 0.5, "base_color": ("graph", (0.2, 0.4, 0.6)), "emission": 2.0,
-                          "emission_color": (1.0, 0.5, 0.0)})
+    mat = _mtlx_material(
+        st,
+        "/M",
+        "ND_standard_surface_surfaceshader",
+        {"base": 0.5, "base_color": ("graph", (0.2, 0.4, 0.6)), "emission": 2.0, "emission_color": (1.0, 0.5, 0.0)},
+    )
     quad(st, "/Q", (0, 0, 0), 1.0, mat=mat)
     scene = read_scene(st)
     assert np.allclose(scene.albedo, [0.1, 0.2, 0.3])
@@ -43,11 +47,15 @@ def test_standard_surface_network_through_a_node_graph():
 
 def test_open_pbr_surface_and_its_fallbacks():
     st = new_stage()
-    mat = _mtlx_material(st, "/M", "ND_open_pbr_surface_surfaceshader",
-                         {"base_weight": 0.5, "emission_luminance": 3.0, "emission_color": (0.0, 1.0, 0.5)})
+    mat = _mtlx_material(
+        st,
+        "/M",
+        "ND_open_pbr_surface_surfaceshader",
+        {"base_weight": 0.5, "emission_luminance": 3.0, "emission_color": (0.0, 1.0, 0.5)},
+    )
     quad(st, "/Q", (0, 0, 0), 1.0, mat=mat)
     scene = read_scene(st)
-    assert np.allclose(scene.albedo, 0.5 * 0.8)          # base_color falls back to 0.8
+    assert np.allclose(scene.albedo, 0.5 * 0.8)  # base_color falls back to 0.8
     assert np.allclose(scene.emission, [0.0, 3.0, 1.5])
 
 
@@ -59,7 +67,7 @@ def test_full_purpose_binding_wins_over_all_purpose():
     api = UsdShade.MaterialBindingAPI.Apply(q.GetPrim())
     api.Bind(grey)
     api.Bind(blue, materialPurpose=UsdShade.Tokens.preview)
-    assert np.allclose(read_scene(st).albedo, [0.5, 0.5, 0.5])      # preview binding ignored
+    assert np.allclose(read_scene(st).albedo, [0.5, 0.5, 0.5])  # preview binding ignored
     api.Bind(red, materialPurpose=UsdShade.Tokens.full)
     assert np.allclose(read_scene(st).albedo, [0.8, 0.1, 0.1])
 
@@ -74,7 +82,7 @@ def test_collection_binding_with_stronger_than_descendants():
     coll.CreateIncludesRel().AddTarget("/World/Q")
     api = UsdShade.MaterialBindingAPI.Apply(world)
     api.Bind(coll, green, "greens", UsdShade.Tokens.weakerThanDescendants)
-    assert np.allclose(read_scene(st).albedo, [0.5, 0.5, 0.5])      # the direct binding below wins
+    assert np.allclose(read_scene(st).albedo, [0.5, 0.5, 0.5])  # the direct binding below wins
     api.Bind(coll, green, "greens", UsdShade.Tokens.strongerThanDescendants)
     assert np.allclose(read_scene(st).albedo, [0.1, 0.7, 0.1])
 
@@ -85,14 +93,17 @@ def test_unsupported_surface_is_counted_and_grey():
     quad(st, "/Q", (0, 0, 0), 1.0, mat=mat)
     scene = read_scene(st)
     assert np.allclose(scene.albedo, 0.18)
-    assert ("1 material with an unsupported surface shader: baked with primvars:displayColor, else 0.18 grey"
-            in scene.approximations)
+    assert (
+        "1 material with an unsupported surface shader: baked with primvars:displayColor, else 0.18 grey"
+        in scene.approximations
+    )
     UsdGeom.Gprim(st.GetPrimAtPath("/Q")).CreateDisplayColorAttr([Gf.Vec3f(0.2, 0.3, 0.4)])
     assert np.allclose(read_scene(st).albedo, [0.2, 0.3, 0.4])
 
 
 def test_mtlx_image_node_without_st_is_its_mean_and_opacity_applies(tmp_path):
     import OpenImageIO as oiio
+
     img = np.zeros((2, 2, 3), np.float32)
     img[:, 0] = [1.0, 0.0, 0.0]
     img[:, 1] = [0.0, 1.0, 0.0]

@@ -2,21 +2,22 @@
 sampling + direction sampling) against independent answers: an HDRI with a 0.5-degree sun
 integrated over its own texels, area lights next to the probe, several light samples per
 direction sample."""
+
 import numpy as np
 import OpenImageIO as oiio
 import pytest
 from pxr import Gf, Sdf, UsdLux
-
 from scenes import material, new_stage, place, probe_sh, quad
-from usdlightvol.transport import integrator as integrate
+
 from usdlightvol.numeric import sampling
+from usdlightvol.transport import integrator as integrate
 
 
 def test_power_heuristic_weights_sum_to_one():
     rng = np.random.default_rng(0)
     a, b = rng.exponential(size=1000), rng.exponential(size=1000)
     assert np.allclose(sampling.power_heuristic(a, b) + sampling.power_heuristic(b, a), 1.0)
-    assert np.allclose(sampling.power_heuristic(a, b), a ** 2 / (a ** 2 + b ** 2))
+    assert np.allclose(sampling.power_heuristic(a, b), a**2 / (a**2 + b**2))
     assert np.all(sampling.power_heuristic(np.full(3, np.inf), np.array([0.0, 1.0, 1e9])) == 1.0)
     assert np.all(sampling.power_heuristic(np.zeros(3), np.array([0.0, 1.0, 5.0])) == 0.0)
     assert np.all(sampling.power_heuristic(np.array([1.0, 2.0]), np.zeros(2)) == 1.0)
@@ -31,8 +32,9 @@ def _latlong_moments(h, w):
     solid = (np.sin(la1) - np.sin(la0))[:, None] * dlon
     cc = ((la1 - la0) / 2 + (np.sin(2 * la1) - np.sin(2 * la0)) / 4)[:, None]
     sc = ((np.sin(la1) ** 2 - np.sin(la0) ** 2) / 2)[:, None]
-    mom = np.stack([cc * (np.cos(lo0) - np.cos(lo1))[None, :], sc * dlon,
-                    cc * (np.sin(lo1) - np.sin(lo0))[None, :]], -1)
+    mom = np.stack(
+        [cc * (np.cos(lo0) - np.cos(lo1))[None, :], sc * dlon, cc * (np.sin(lo1) - np.sin(lo0))[None, :]], -1
+    )
     return solid, mom
 
 
@@ -75,7 +77,7 @@ def _rect_sh(centre_y, half, L, k=400):
     q = np.stack([X.ravel(), np.full(X.size, centre_y), Z.ravel()], 1)
     r = np.linalg.norm(q, axis=1)
     wdir = q / r[:, None]
-    dw = wdir[:, 1] * (2 * half / k) ** 2 / r ** 2
+    dw = wdir[:, 1] * (2 * half / k) ** 2 / r**2
     return L * dw.sum() / (4 * np.pi), L * (wdir * dw[:, None]).sum(0) / (2 * np.pi)
 
 
@@ -91,7 +93,7 @@ def test_large_close_rect_light_with_mis(monkeypatch, probe_light_samples):
     light.CreateIntensityAttr(3.0)
     sphere = place(UsdLux.SphereLight.Define(st, "/Ball"), translate=(0.0, -0.5, 0.0))
     sphere.CreateRadiusAttr(0.3)
-    sphere.CreateColorAttr(Gf.Vec3f(0, 0, 1))                # blue: separate from the rect (red)
+    sphere.CreateColorAttr(Gf.Vec3f(0, 0, 1))  # blue: separate from the rect (red)
     sphere.CreateIntensityAttr(2.0)
     light.CreateColorAttr(Gf.Vec3f(1, 0, 0))
     L0, L1, _ = probe_sh(st, [[0, 0, 0]], samples=16384)
@@ -119,9 +121,7 @@ def test_light_sampling_alone_agrees_with_mis():
     """mis=False (the bake option; the benchmark's "no MIS" rows) is unbiased too: a rect light and an
     emissive quad over a floor, both estimators agree within their errors."""
     from pxr import UsdLux
-
     from scenes import material, new_stage, place, quad
-    from usdlightvol.transport import integrator as integrate
 
     st = new_stage()
     quad(st, "/Floor", (0, 0, 0), 2.0, normal_axis=1, up=True, mat=material(st, "/G", (0.6, 0.6, 0.6)))
@@ -135,8 +135,8 @@ def test_light_sampling_alone_agrees_with_mis():
     for mis in (True, False):
         out.append(probe_sh(st, pts, samples=2048, seed=5, mis=mis)[2])
     a, b = out
-    se = np.sqrt(a.se_L0 ** 2 + b.se_L0 ** 2)
+    se = np.sqrt(a.se_L0**2 + b.se_L0**2)
     assert np.all(np.abs(a.L0 - b.L0) <= 4 * se)
-    se1 = np.sqrt(a.se_L1 ** 2 + b.se_L1 ** 2)
+    se1 = np.sqrt(a.se_L1**2 + b.se_L1**2)
     assert np.all(np.abs(a.L1 - b.L1) <= 4 * se1 + 1e-12)
-    assert not np.allclose(a.L0, b.L0)            # two different estimators
+    assert not np.allclose(a.L0, b.L0)  # two different estimators

@@ -1,12 +1,12 @@
 """Exact checks of modes.py's formulas against values worked out by hand (mutation testing)."""
+
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from usdlightvol.runtime import modes
-
 from usdlightvol.errors import BakeError
+from usdlightvol.runtime import modes
 
 
 def _directions(seed, n=2000):
@@ -36,7 +36,7 @@ def test_geomerics_at_a_quarter_by_hand():
     # facing L1 (q = 1): 0.6 + 0.4 * 2.5 = 1.6; perpendicular (q = 1/2): 0.6 + 1 / (2 sqrt 2); away: 0.6
     L0 = np.array([2.0, 1.0, 4.0])
     axis = np.array([0.0, 0.6, 0.8])
-    L1 = (0.5 * L0)[:, None] * axis[None, :]                    # lengths 1, 0.5, 2
+    L1 = (0.5 * L0)[:, None] * axis[None, :]  # lengths 1, 0.5, 2
     n = np.array([axis, [1.0, 0.0, 0.0], -axis])
     got = modes.geomerics(np.tile(L0, (3, 1)), np.tile(L1, (3, 1, 1)), n)
     want = np.array([1.6, 0.6 + 1.0 / (2.0 * np.sqrt(2.0)), 0.6])[:, None] * L0[None, :]
@@ -66,7 +66,7 @@ def test_non_positive_L0_gives_zero_in_the_non_linear_modes():
         z = modes.zh3(L0, L1, n)
     assert g.tolist() == [[0.0, 0.0, 1.0]]
     lin = modes.linear(L0, L1, n)
-    assert z == pytest.approx(lin, abs=0.0)                    # no L2 band where L0 <= 0 or L1 = 0 (blue)
+    assert z == pytest.approx(lin, abs=0.0)  # no L2 band where L0 <= 0 or L1 = 0 (blue)
     L1 = np.array([[[0.0, 0.0, 0.5], [0.0, 0.0, 0.5], [0.0, 0.0, 0.0]]])
     z = modes.zh3(L0, L1, n)
     assert np.isfinite(z).all() and z[0, :2] == pytest.approx(modes.linear(L0, L1, n)[0, :2], abs=0.0)

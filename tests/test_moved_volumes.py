@@ -1,11 +1,12 @@
 """Volumes moved or rotated after their bake keep their lighting (bakedRotation)."""
+
 from __future__ import annotations
 
 import numpy as np
 import pytest
+import scenes
 from pxr import Gf, Usd, UsdGeom, UsdLux
 
-import scenes
 import usdlightvol
 from usdlightvol.runtime import blend
 from usdlightvol.usd import schema
@@ -39,7 +40,7 @@ def _voxel_centres(stage):
 def test_rotation_of_removes_scale_and_keeps_mirrors():
     rng = np.random.default_rng(3)
     q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
-    m = np.diag([2.0, 0.5, 3.0]) @ q                       # row vectors: scale, then rotate
+    m = np.diag([2.0, 0.5, 3.0]) @ q  # row vectors: scale, then rotate
     assert np.allclose(blend.rotation_of(m), q, atol=1e-12)
     mirror = np.diag([-1.0, 1.0, 1.0]) @ q
     assert np.allclose(blend.rotation_of(mirror), mirror)
@@ -48,21 +49,24 @@ def test_rotation_of_removes_scale_and_keeps_mirrors():
 def test_moved_volume_matches_a_rebake_in_place(tmp_path):
     baked = tmp_path / "a_lit.usda"
     ra = usdlightvol.bake(str(_rig(tmp_path / "a.usda")), output=str(baked), samples=256, probes=False)
-    rb = usdlightvol.bake(str(_rig(tmp_path / "b.usda", POSE_B)), output=str(tmp_path / "b_lit.usda"),
-                          samples=256, probes=False)
+    rb = usdlightvol.bake(
+        str(_rig(tmp_path / "b.usda", POSE_B)), output=str(tmp_path / "b_lit.usda"), samples=256, probes=False
+    )
     moved = Usd.Stage.Open(str(baked))
     scenes.place(UsdGeom.Xform(moved.GetPrimAtPath("/Rig")), POSE_B["translate"], POSE_B["rotate"])
     rebaked = Usd.Stage.Open(str(tmp_path / "b_lit.usda"))
     pts = _voxel_centres(rebaked)
-    assert np.allclose(pts, _voxel_centres(moved), atol=1e-9)            # same probes in world space
+    assert np.allclose(pts, _voxel_centres(moved), atol=1e-9)  # same probes in world space
     n = np.random.default_rng(0).normal(size=(len(pts), 3))
     want = usdlightvol.evaluate(rebaked, pts, n)
     got = usdlightvol.evaluate(moved, pts, n)
     mean = np.abs(want).mean()
     rms = np.sqrt(np.mean((got - want) ** 2)) / mean
     # the two bakes' estimated errors (relative to mean L0) combined; L0 + dot(L1, n) mixes both
-    est = np.hypot(np.hypot(ra.volumes[0].error_L0, ra.volumes[0].error_L1),
-                   np.hypot(rb.volumes[0].error_L0, rb.volumes[0].error_L1))
+    est = np.hypot(
+        np.hypot(ra.volumes[0].error_L0, ra.volumes[0].error_L1),
+        np.hypot(rb.volumes[0].error_L0, rb.volumes[0].error_L1),
+    )
     print(f"moved vs re-baked: RMS {100 * rms:.2f}% of the mean, estimated bake error {100 * est:.2f}%")
     assert rms < 3.0 * est, (rms, est)
     # without the L1 rotation (baked rotation = the current one) the lighting would be wrong
@@ -82,7 +86,7 @@ def test_bake_authors_the_baked_rotation(tmp_path):
     prim = stage.GetPrimAtPath("/Rig/Volume")
     rot = np.array(prim.GetAttribute(schema.BAKED_ROTATION).Get()).reshape(3, 3)
     world = np.array(UsdGeom.XformCache().GetLocalToWorldTransform(prim)).reshape(4, 4)
-    unit = world[:3, :3] / np.linalg.norm(world[:3, :3], axis=1, keepdims=True)   # no shear here
+    unit = world[:3, :3] / np.linalg.norm(world[:3, :3], axis=1, keepdims=True)  # no shear here
     assert np.allclose(rot, unit, atol=1e-9)
     assert np.allclose(rot @ rot.T, np.eye(3), atol=1e-12)
 

@@ -1,13 +1,14 @@
 """Ray offsets from the local floating-point error (trace.py): no leaks past thin gaps when far
 geometry exists, no self-intersection far from the bake origin, shadow rays that end on a surface."""
+
 import numpy as np
 import pytest
 from pxr import UsdLux
-
 from scenes import cube, material, mesh, new_stage, place, probe_sh, quad, volume
+
 from usdlightvol.numeric import sampling
-from usdlightvol.transport.integrator import ProbeIntegrator
 from usdlightvol.scene.scene import read_scene
+from usdlightvol.transport.integrator import ProbeIntegrator
 from usdlightvol.transport.trace import Tracer, offset_along
 
 FAR = 5000.0
@@ -41,7 +42,7 @@ def test_far_triangle_does_not_open_a_2cm_gap():
     assert unoccluded > 0.1
     assert closed.L0.mean() <= 1e-3 * unoccluded, closed.L0.mean() / unoccluded
     tracer = Tracer(scene.vertices, scene.triangles)
-    assert tracer.epsilon < 1e-5          # the far triangle does not set the offsets near the volume
+    assert tracer.epsilon < 1e-5  # the far triangle does not set the offsets near the volume
 
 
 def _stage(room):
@@ -71,7 +72,7 @@ def test_lit_floor_far_from_the_origin_reads_as_at_the_origin():
     for offset in ((0, 0, 0), (FAR, 0, FAR)):
         st, o = _lit_floor(offset)
         scene = read_scene(st)
-        assert np.abs(scene.vertices).max() > 0.99 * np.abs(o).max()        # the floor is far in the bake frame
+        assert np.abs(scene.vertices).max() > 0.99 * np.abs(o).max()  # the floor is far in the bake frame
         pts = o + np.array([[0.0, 1.0, 0.0], [0.7, 0.4, -0.5]])
         L0, _, _ = probe_sh(st, pts, samples=1024, max_depth=1)
         values.append(L0)
@@ -87,10 +88,12 @@ def test_no_self_hits_far_from_the_origin_and_on_huge_triangles():
     10 km tilted triangle passing 1 m from the origin (its own vertex magnitudes matter there)."""
     rng = np.random.default_rng(7)
     big = np.array([[-5000.0, -2.0, -5000.0], [5000.0, 300.0, -5000.0], [0.0, -151.0, 5000.0]])
-    cases = [(np.array([[FAR - 5, 0, FAR - 5], [FAR + 5, 0, FAR - 5], [FAR, 0, FAR + 5]]), (FAR, 2.0, FAR)),
-             (big, (0.0, 3.0, 0.0))]
+    cases = [
+        (np.array([[FAR - 5, 0, FAR - 5], [FAR + 5, 0, FAR - 5], [FAR, 0, FAR + 5]]), (FAR, 2.0, FAR)),
+        (big, (0.0, 3.0, 0.0)),
+    ]
     for verts, above in cases:
-        tracer = Tracer(verts, np.array([[0, 2, 1]]))   # front faces up
+        tracer = Tracer(verts, np.array([[0, 2, 1]]))  # front faces up
         n = 20000
         o = np.array(above) + rng.uniform(-1.0, 1.0, (n, 3))
         d = np.array([0.0, -1.0, 0.0]) + rng.uniform(-0.3, 0.3, (n, 3))
@@ -113,8 +116,16 @@ def test_no_self_hits_far_from_the_origin_and_on_huge_triangles():
 
 
 def test_shadow_rays_end_short_of_a_far_surface_but_see_a_blocker_2cm_before_it():
-    verts = np.array([[FAR - 1, 0, FAR - 1], [FAR + 1, 0, FAR - 1], [FAR, 0, FAR + 1],          # target
-                      [FAR - 3, 0.02, FAR - 3], [FAR + 3, 0.02, FAR - 3], [FAR, 0.02, FAR + 3]])  # blocker
+    verts = np.array(
+        [
+            [FAR - 1, 0, FAR - 1],
+            [FAR + 1, 0, FAR - 1],
+            [FAR, 0, FAR + 1],  # target
+            [FAR - 3, 0.02, FAR - 3],
+            [FAR + 3, 0.02, FAR - 3],
+            [FAR, 0.02, FAR + 3],
+        ]
+    )  # blocker
     rng = np.random.default_rng(3)
     b = rng.dirichlet([1, 1, 1], 5000)
     end = b @ verts[:3]

@@ -1,4 +1,5 @@
 """`usdlightvol pack`: re-packing the atlas from the VDBs (colour correction, dering, fill)."""
+
 from __future__ import annotations
 
 import json
@@ -7,22 +8,22 @@ import shutil
 import numpy as np
 import pytest
 from pxr import Usd
+from runtime_scenes import baked_overlap, room_points
 
 import usdlightvol
-from runtime_scenes import baked_overlap, room_points
-from usdlightvol.store import atlas as atlas_io
 from usdlightvol import cli
-from usdlightvol.store import pack
 from usdlightvol.pipeline import repack
-from usdlightvol.usd import schema
 from usdlightvol.runtime.evaluate import runtime_lights
 from usdlightvol.runtime.pointlights import irradiance
+from usdlightvol.store import atlas as atlas_io
+from usdlightvol.store import pack
+from usdlightvol.usd import schema
 
 
 @pytest.fixture()
 def baked(tmp_path_factory, tmp_path):
     src = baked_overlap(tmp_path_factory.mktemp("overlap"), moved=False)
-    for f in src.parent.iterdir():            # a private copy: these tests re-author it
+    for f in src.parent.iterdir():  # a private copy: these tests re-author it
         shutil.copy2(f, tmp_path / f.name)
     return tmp_path / src.name
 
@@ -49,17 +50,17 @@ def test_pack_applies_exposure_and_keeps_the_vdbs_raw(baked, capsys):
     result = json.loads(out.out)
     assert 0.7 < result["fill_ratio"] <= 1.0
     after = usdlightvol.evaluate(str(baked), pts, n)
-    lights = irradiance(runtime_lights(Usd.Stage.Open(str(baked))), pts, n)   # not colour-corrected
+    lights = irradiance(runtime_lights(Usd.Stage.Open(str(baked))), pts, n)  # not colour-corrected
     assert np.allclose(after - lights, 2 * (before - lights), rtol=2e-3, atol=2e-3 * np.abs(before).mean())
-    assert _vdb_bytes(baked.parent) == vdbs                           # grids stay raw
+    assert _vdb_bytes(baked.parent) == vdbs  # grids stay raw
 
 
 def test_dering_keeps_every_evaluation_non_negative(baked, capsys):
     pts, n = room_points(5000, seed=4)
     raw = usdlightvol.evaluate(str(baked), pts, n)
-    assert (raw < -1e-4).any()                                        # the raw data rings somewhere
+    assert (raw < -1e-4).any()  # the raw data rings somewhere
     stage = Usd.Stage.Open(str(baked))
-    for lt in ("/Overlap/Lights/Spot", "/Overlap/Lights/Panel"):      # volumes only: lights never ring
+    for lt in ("/Overlap/Lights/Spot", "/Overlap/Lights/Panel"):  # volumes only: lights never ring
         stage.GetPrimAtPath(lt).SetActive(False)
     stage.GetRootLayer().Save()
     assert (usdlightvol.evaluate(str(baked), pts, n) < -1e-4).any()
@@ -67,7 +68,7 @@ def test_dering_keeps_every_evaluation_non_negative(baked, capsys):
     assert code == 0, out.err
     assert "dering vrc" in out.out
     values = usdlightvol.evaluate(str(baked), pts, n)
-    assert values.min() >= -1e-3 * np.abs(values).mean()              # half-float rounding only
+    assert values.min() >= -1e-3 * np.abs(values).mean()  # half-float rounding only
     # an authored lightVolume:dering = none wins over --dering
     stage = Usd.Stage.Open(str(baked))
     stage.GetPrimAtPath("/Overlap/Room").GetAttribute(schema.DERING).Set("none")
@@ -80,8 +81,10 @@ def test_dering_keeps_every_evaluation_non_negative(baked, capsys):
 def test_fill_ratio_is_island_texels_over_atlas_texels():
     sizes = [(12, 9, 12), (6, 6, 6), (6, 3, 6), (5, 7, 3)]
     rng = np.random.default_rng(0)
-    items = [(f"/V{i}", r, rng.uniform(size=(int(np.prod(r)), 3)), rng.normal(size=(int(np.prod(r)), 3, 3)))
-             for i, r in enumerate(sizes)]
+    items = [
+        (f"/V{i}", r, rng.uniform(size=(int(np.prod(r)), 3)), rng.normal(size=(int(np.prod(r)), 3, 3)))
+        for i, r in enumerate(sizes)
+    ]
     at = atlas_io.build(items)
     padded = sum(3 * (r[0] + 2) * (r[1] + 2) * (r[2] + 2) for r in sizes)
     assert at.island_voxels == padded
@@ -107,6 +110,7 @@ def test_dering_token_rules():
 
 def test_bake_reports_the_fill_ratio(tmp_path):
     from runtime_scenes import _make_overlap_module
+
     _make_overlap_module().make(tmp_path / "o.usda")
     result = usdlightvol.bake(str(tmp_path / "o.usda"), output=str(tmp_path / "lit.usda"), samples=8, probes=False)
     image = atlas_io.read(result.atlas_file)
@@ -121,10 +125,13 @@ def test_mask_islands_are_packed_with_the_sh_islands():
     island's texels are where its UVW bounds say, and the fill ratio is at least that of packing
     the SH atlas as one block with the masks."""
     from usdlightvol.store import shadowatlas
+
     rng = np.random.default_rng(3)
     sizes = [(12, 9, 12), (6, 6, 6), (5, 7, 3)]
-    items = [(f"/V{i}", r, rng.uniform(size=(int(np.prod(r)), 3)), rng.normal(size=(int(np.prod(r)), 3, 3)))
-             for i, r in enumerate(sizes)]
+    items = [
+        (f"/V{i}", r, rng.uniform(size=(int(np.prod(r)), 3)), rng.normal(size=(int(np.prod(r)), 3, 3)))
+        for i, r in enumerate(sizes)
+    ]
     sh_only = atlas_io.build(items)
     masks = [((24, 18, 24), rng.uniform(size=(24 * 18 * 24, 4))), ((3, 3, 3), rng.uniform(size=(27, 4)))]
     at, mask_uvw = shadowatlas.add_islands(sh_only, masks)
@@ -135,8 +142,9 @@ def test_mask_islands_are_packed_with_the_sh_islands():
         got = shadowatlas.island(at.image, entry)
         assert np.array_equal(got, values.astype(np.float16).astype(np.float32))
         assert np.allclose(entry[1] * np.array(at.image.shape[2::-1]), res)
-    padded = sum(3 * int(np.prod(np.array(r) + 2)) for r in sizes) + sum(int(np.prod(np.array(r) + 2))
-                                                                        for r, _ in masks)
+    padded = sum(3 * int(np.prod(np.array(r) + 2)) for r in sizes) + sum(
+        int(np.prod(np.array(r) + 2)) for r, _ in masks
+    )
     assert at.island_voxels == padded
     assert at.fill_ratio == pytest.approx(padded / np.prod(at.image.shape[:3]))
     D, H, W, _ = sh_only.image.shape

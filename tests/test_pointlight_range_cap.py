@@ -1,5 +1,6 @@
 """A point light volume's range is capped where its square still fits a float32 (the packed
 pointLightVolume:packed:rangeSquared is a float), without an overflow warning."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -19,7 +20,7 @@ def test_huge_ranges_are_capped_without_a_warning(rng):
     assert MAX_RANGE_SQUARED == FLT_MAX
     want = min(rng, np.sqrt(FLT_MAX))
     assert q.range == pytest.approx(want, rel=1e-7)
-    assert np.isfinite(np.float32(q.range ** 2))                          # the packed value fits
+    assert np.isfinite(np.float32(q.range**2))  # the packed value fits
 
 
 @pytest.mark.filterwarnings("error")
@@ -53,4 +54,4 @@ def test_a_stage_light_with_a_huge_range_packs_and_reads_back(tmp_path):
     p = np.array([[0.0, 0.0, 0.0], [3.0, 2.0, 0.0]])
     L0, _ = pointlights.evaluate_lights([back], p, dtype=np.float64)
     d2 = np.array([4.0, 9.0])
-    assert np.allclose(L0[:, 0], 0.5 * 0.01 / d2 * 100.0, rtol=1e-5)      # L s^2 / (2 d^2), window 1
+    assert np.allclose(L0[:, 0], 0.5 * 0.01 / d2 * 100.0, rtol=1e-5)  # L s^2 / (2 d^2), window 1

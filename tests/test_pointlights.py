@@ -1,31 +1,52 @@
 """Point Light Volumes: packing UsdLux lights, the runtime L1 model against numerically
 integrated physics, robustness (non-negative, finite, continuous), authoring round trip, speed."""
+
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux
-
 from scenes import new_stage, place
+
 from usdlightvol import BakeError
-from usdlightvol.usd import schema
 from usdlightvol.lights.usdlux import Shaping
-from usdlightvol.runtime.pointlights import (DEFAULT_CUTOFF, PackedLight, author, evaluate_lights, irradiance,
-                                     pack_stage, read_authored, read_light)
+from usdlightvol.runtime.pointlights import (
+    DEFAULT_CUTOFF,
+    PackedLight,
+    author,
+    evaluate_lights,
+    irradiance,
+    pack_stage,
+    read_authored,
+    read_light,
+)
+from usdlightvol.usd import schema
 from usdlightvol.usd.volumes import gf_to_numpy
 
 COLOR = (1.0, 0.5, 0.25)
-_ALIVE = []                      # in-memory stages must outlive the prims the tests hold
+_ALIVE = []  # in-memory stages must outlive the prims the tests hold
 
 
 # ---------------------------------------------------------------------------------------------
 # Building lights
 
 
-def make_light(kind, translate=(1.0, 2.0, -0.5), rotate=(30.0, 40.0, 10.0), intensity=4.0, radius=0.5,
-               width=2.0, height=1.0, cone=40.0, softness=0.3, normalize=False, light_range=1e4, stage=None,
-               path="/Light"):
+def make_light(
+    kind,
+    translate=(1.0, 2.0, -0.5),
+    rotate=(30.0, 40.0, 10.0),
+    intensity=4.0,
+    radius=0.5,
+    width=2.0,
+    height=1.0,
+    cone=40.0,
+    softness=0.3,
+    normalize=False,
+    light_range=1e4,
+    stage=None,
+    path="/Light",
+):
     """A light prim with PointLightVolumeAPI (authored range unless light_range is None)."""
     st = stage or new_stage()
     _ALIVE.append(st)
@@ -103,7 +124,7 @@ def true_sphere(prim, p, n, shaping=None, steps=240):
     th = (np.arange(steps) + 0.5) / steps * tmax
     ph = (np.arange(2 * steps) + 0.5) / (2 * steps) * 2 * np.pi
     T, P = [a.ravel() for a in np.meshgrid(th, ph)]
-    normal = (np.cos(T)[:, None] * axis + np.sin(T)[:, None] * (np.cos(P)[:, None] * t1 + np.sin(P)[:, None] * t2))
+    normal = np.cos(T)[:, None] * axis + np.sin(T)[:, None] * (np.cos(P)[:, None] * t1 + np.sin(P)[:, None] * t2)
     dA = s * s * np.sin(T) * (tmax / steps) * (np.pi / steps)
     return _quadrature(c + s * normal, normal, dA, L, p, n, shaping)
 
@@ -116,7 +137,7 @@ def _emitter(prim, steps):
         x = ((np.arange(steps) + 0.5) / steps - 0.5) * w
         y = ((np.arange(steps) + 0.5) / steps - 0.5) * h
         X, Y = [a.ravel() for a in np.meshgrid(x, y)]
-        dA_local = np.full(X.shape, w * h / steps ** 2)
+        dA_local = np.full(X.shape, w * h / steps**2)
     else:
         r = UsdLux.DiskLight(prim).GetRadiusAttr().Get()
         rr = (np.arange(steps) + 0.5) / steps * r
@@ -127,7 +148,7 @@ def _emitter(prim, steps):
     local = np.stack([X, Y, np.zeros_like(X), np.ones_like(X)], axis=1)
     q = (local @ m)[:, :3]
     scale = np.linalg.norm(np.cross(m[0, :3], m[1, :3]))
-    n_e = np.broadcast_to(_unit(-np.cross(m[0, :3], m[1, :3])), q.shape)   # emits along local -Z
+    n_e = np.broadcast_to(_unit(-np.cross(m[0, :3], m[1, :3])), q.shape)  # emits along local -Z
     return q, n_e, dA_local * scale
 
 
@@ -163,7 +184,7 @@ def test_facing_the_light_matches_integrated_physics(kind, radii):
     light = pack(prim)
     m = world(prim)
     c = m[3, :3]
-    axis = _unit(-m[2, :3])                              # emission axis (local -Z)
+    axis = _unit(-m[2, :3])  # emission axis (local -Z)
     size = 0.5 if kind in ("point", "spot", "disk") else np.hypot(1.0, 0.5)
     t1, t2 = _frame(axis)
     # on the axis, and off it (inside the spot's full-intensity core; 50 deg for rect/disk)
@@ -196,7 +217,7 @@ def test_sheared_rect_matches_physics():
     prim = make_light("rect", stage=st, path="/Shear/Light", translate=(0, 0, 0), rotate=(10, 20, 0))
     light = pack(prim)
     u, v = light.axis_u, light.axis_v
-    assert abs(u @ v) > 0.1 * np.linalg.norm(u) * np.linalg.norm(v)      # a real parallelogram
+    assert abs(u @ v) > 0.1 * np.linalg.norm(u) * np.linalg.norm(v)  # a real parallelogram
     c = world(prim)[3, :3]
     p = c + 15.0 * light.direction + 2.0 * u
     n = _unit(c - p)
@@ -211,7 +232,7 @@ def test_sphere_model_is_exact_facing_at_every_distance():
     light = pack(make_light("point", translate=(0, 0, 0), rotate=(0, 0, 0)))
     for d in (0.55, 0.75, 1.0, 5.0):
         p = np.array([d, 0.0, 0.0])
-        assert np.allclose(model(light, p, [-1.0, 0, 0]), 4.0 * np.array(COLOR) * 0.25 / d ** 2, rtol=1e-5)
+        assert np.allclose(model(light, p, [-1.0, 0, 0]), 4.0 * np.array(COLOR) * 0.25 / d**2, rtol=1e-5)
 
 
 def test_planar_l1_is_exact_in_the_near_field():
@@ -227,7 +248,7 @@ def test_planar_l1_is_exact_in_the_near_field():
             assert np.allclose(model(light, p, -light.direction), true_planar(prim, p, -light.direction), rtol=5e-3)
         for _ in range(4):
             p = c + rng.normal(size=3)
-            p += (0.2 - min((p - c) @ light.direction, 0.0)) * light.direction      # lit side
+            p += (0.2 - min((p - c) @ light.direction, 0.0)) * light.direction  # lit side
             _, L1 = evaluate_lights([light], p[None])
             assert np.allclose(L1[0, 0], true_l1_planar(prim, p), rtol=0, atol=3e-3 * np.linalg.norm(L1[0, 0]))
 
@@ -262,20 +283,27 @@ def _solid_angle(prim, p, steps=300):
 
 def _all_kinds(light_range=1e4):
     st = new_stage()
-    placed = [("point", "/P", (0, 0, 0), (0, 0, 0)), ("spot", "/S", (1.5, 0.5, 0), (80, 0, 0)),
-              ("rect", "/R", (-1, 1, 0.5), (0, 60, 0)), ("disk", "/D", (0.5, -1, -1), (-30, 0, 20))]
-    return [pack(make_light(kind, stage=st, path=path, translate=t, rotate=r, light_range=light_range))
-            for kind, path, t, r in placed]
+    placed = [
+        ("point", "/P", (0, 0, 0), (0, 0, 0)),
+        ("spot", "/S", (1.5, 0.5, 0), (80, 0, 0)),
+        ("rect", "/R", (-1, 1, 0.5), (0, 60, 0)),
+        ("disk", "/D", (0.5, -1, -1), (-30, 0, 20)),
+    ]
+    return [
+        pack(make_light(kind, stage=st, path=path, translate=t, rotate=r, light_range=light_range))
+        for kind, path, t, r in placed
+    ]
 
 
 def test_never_negative_facing_anywhere():
     lights = _all_kinds(light_range=4.0)
     rng = np.random.default_rng(7)
     pts = rng.uniform(-3.5, 3.5, (20000, 3))
-    pts[:200] = lights[0].position + rng.normal(size=(200, 3)) * 0.3            # inside the sphere
+    pts[:200] = lights[0].position + rng.normal(size=(200, 3)) * 0.3  # inside the sphere
     rect = lights[2]
-    pts[200:400] = rect.position + rng.uniform(-1.2, 1.2, (200, 1)) * rect.axis_u + \
-        rng.uniform(-1.2, 1.2, (200, 1)) * rect.axis_v                           # in the rect's plane
+    pts[200:400] = (
+        rect.position + rng.uniform(-1.2, 1.2, (200, 1)) * rect.axis_u + rng.uniform(-1.2, 1.2, (200, 1)) * rect.axis_v
+    )  # in the rect's plane
     for single in [[lt] for lt in lights] + [lights]:
         L0, L1 = evaluate_lights(single, pts)
         assert np.all(np.isfinite(L0)) and np.all(np.isfinite(L1))
@@ -283,7 +311,7 @@ def test_never_negative_facing_anywhere():
         normals = rng.normal(size=(len(pts), 3))
         normals /= np.linalg.norm(normals, axis=1, keepdims=True)
         assert np.all(L0 + np.einsum("ncj,nj->nc", L1, normals) >= 0)
-        for c in range(3):                                                     # the worst normal
+        for c in range(3):  # the worst normal
             mag = np.linalg.norm(L1[:, c], axis=1)
             away = -L1[:, c] / np.maximum(mag, 1e-300)[:, None]
             assert np.all(L0[:, c] + np.einsum("nj,nj->n", L1[:, c], away) >= 0)
@@ -292,7 +320,7 @@ def test_never_negative_facing_anywhere():
 def test_facing_away_reads_zero_in_the_far_field():
     light = pack(make_light("point", translate=(0, 0, 0)))
     L0, L1 = evaluate_lights([light], [[5.0, 0, 0]])
-    assert np.allclose(L0[0] + L1[0, :, 0], 0.0, atol=2e-5 * L0.max())     # n = +x faces away
+    assert np.allclose(L0[0] + L1[0, :, 0], 0.0, atol=2e-5 * L0.max())  # n = +x faces away
 
 
 def _steps(values):
@@ -302,7 +330,7 @@ def _steps(values):
 def test_continuous_through_a_sphere_source_and_its_centre():
     for kind in ("point", "spot"):
         light = pack(make_light(kind, translate=(0, 0, 0), rotate=(0, 0, 0), cone=100.0))
-        t = np.linspace(-1.5, 1.5, 20001)                       # crosses the sphere (s = 0.5)
+        t = np.linspace(-1.5, 1.5, 20001)  # crosses the sphere (s = 0.5)
         for direction in ([0, 0, -1.0], [1.0, 0, 0], _unit(np.array([1.0, 1.0, -1.0]))):
             pts = t[:, None] * np.asarray(direction)
             L0, L1 = evaluate_lights([light], pts)
@@ -334,7 +362,7 @@ def test_planar_lights_finite_in_their_plane_and_continuous_across_it_outside():
         assert np.allclose(L0[0], light.colour / 2, rtol=1e-3)
         assert np.allclose(L1[0] @ -n, light.colour / 2, rtol=1e-3)
         L0, _ = evaluate_lights([light], [c - 1e-3 * n])
-        assert np.all(L0 == 0)                                   # one-sided: nothing behind
+        assert np.all(L0 == 0)  # one-sided: nothing behind
 
 
 def test_range_edge_is_continuous_and_exactly_zero_beyond():
@@ -342,12 +370,12 @@ def test_range_edge_is_continuous_and_exactly_zero_beyond():
         light = pack(make_light(kind, light_range=6.0, rotate=(0, 0, 0), translate=(0, 0, 0)))
         far = pack(make_light(kind, light_range=1e4, rotate=(0, 0, 0), translate=(0, 0, 0)))
         d = np.linspace(2.0, 7.0, 5001)
-        pts = d[:, None] * np.array([0, 0, -1.0])               # along the emission axis
+        pts = d[:, None] * np.array([0, 0, -1.0])  # along the emission axis
         L0, L1 = evaluate_lights([light], pts)
         F0, _ = evaluate_lights([far], pts)
-        assert np.allclose(L0[d <= 3.0], F0[d <= 3.0], rtol=1e-6)          # window is 1 to R/2
+        assert np.allclose(L0[d <= 3.0], F0[d <= 3.0], rtol=1e-6)  # window is 1 to R/2
         assert np.all(L0[d >= 6.0] == 0) and np.all(L1[d >= 6.0] == 0)
-        assert np.all(np.diff(L0[:, 0]) <= 1e-12)                           # fades monotonically
+        assert np.all(np.diff(L0[:, 0]) <= 1e-12)  # fades monotonically
         assert _steps(L0) < 2e-3 * L0.max()
 
 
@@ -374,8 +402,8 @@ def test_kinds_from_usdlux():
     assert pack(tap).size == pytest.approx(2.0) and np.allclose(pack(tap).colour, 4.0 * np.array(COLOR), rtol=1e-6)
     zero = make_light("point", stage=st, path="/Zero", radius=0.0, normalize=True)
     p = pack(zero)
-    assert p.size == pytest.approx(1.0)                         # 1 cm in a centimetre stage
-    assert np.allclose(p.colour * np.pi * p.size ** 2, 4.0 * np.array(COLOR) / 4, rtol=1e-6)   # I = L / 4
+    assert p.size == pytest.approx(1.0)  # 1 cm in a centimetre stage
+    assert np.allclose(p.colour * np.pi * p.size**2, 4.0 * np.array(COLOR) / 4, rtol=1e-6)  # I = L / 4
     assert pack(make_light("rect", stage=st, path="/Rect")).kind == "rect"
     assert pack(make_light("disk", stage=st, path="/Disk")).kind == "disk"
 
@@ -387,7 +415,7 @@ def test_kinds_from_usdlux():
 def test_range_from_brightness_cutoff_when_not_authored():
     prim = make_light("point", light_range=None, translate=(0, 0, 0), rotate=(0, 0, 0))
     light = pack(prim)
-    expect = 0.5 * np.sqrt(4.0 * max(COLOR) / DEFAULT_CUTOFF)          # R = s sqrt(max L / c)
+    expect = 0.5 * np.sqrt(4.0 * max(COLOR) / DEFAULT_CUTOFF)  # R = s sqrt(max L / c)
     assert light.range == pytest.approx(expect, rel=1e-6)
     # meaning: the far-field E/pi facing the light (brightest channel) is the cutoff at R
     unwindowed = pack(make_light("point", translate=(0, 0, 0), rotate=(0, 0, 0)))
@@ -531,6 +559,7 @@ def test_packer_and_bake_read_lights_through_one_reader():
     """A mirrored RectLight (scale -1 on X) still emits along its local -Z, for the packer as
     for the bake; a spot's cone and a sphere's normalized radiance agree with the bake's light."""
     from usdlightvol.lights.usdlux import read_light as read_usdlux_light
+
     st = new_stage()
     rect = UsdLux.RectLight.Define(st, "/R")
     rect.CreateWidthAttr(1.0)

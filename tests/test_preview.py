@@ -1,4 +1,5 @@
 """Cameras, primary rays, the path-traced reference, preview renders, PNGs and slices."""
+
 import shutil
 from pathlib import Path
 
@@ -6,15 +7,13 @@ import numpy as np
 import OpenImageIO as oiio
 import pytest
 from pxr import Gf, Usd, UsdGeom, UsdLux
+from scenes import cube, material, new_stage, quad, volume
 
 import usdlightvol
-from scenes import cube, material, new_stage, quad, volume
-from usdlightvol.views import preview
-from usdlightvol.views import render
-from usdlightvol.views import slices
-from usdlightvol.transport.integrator import ProbeIntegrator
 from usdlightvol.scene.scene import read_scene
+from usdlightvol.transport.integrator import ProbeIntegrator
 from usdlightvol.transport.trace import Tracer
+from usdlightvol.views import preview, render, slices
 
 SAMPLES = Path(__file__).resolve().parents[1] / "samples"
 SIZE = (64, 48)
@@ -45,6 +44,7 @@ def cornell_scene(cornell):
 
 
 # -- cameras -----------------------------------------------------------------------------------
+
 
 def _camera_stage(aperture=(24.0, 18.0), offset=(0.0, 0.0), ortho=False):
     st = new_stage()
@@ -84,11 +84,11 @@ def test_camera_from_prim_matches_gf_frustum(ortho):
 
 
 def test_camera_window_fits_other_aspects_and_round_trips():
-    st = _camera_stage(aperture=(36.0, 12.0))                  # 3:1 into a 4:3 image
+    st = _camera_stage(aperture=(36.0, 12.0))  # 3:1 into a 4:3 image
     cam = render.camera_from_prim(st, "/Cam", SIZE)
     left, right, bottom, top = cam.window
     assert (right - left) / (top - bottom) == pytest.approx(SIZE[0] / SIZE[1])
-    assert (right - left) == pytest.approx(36.0 / 35.0)         # horizontal kept, vertical enlarged
+    assert (right - left) == pytest.approx(36.0 / 35.0)  # horizontal kept, vertical enlarged
     again = render.camera_from_gf(cam.to_gf(), SIZE)
     assert np.allclose(again.window, cam.window) and np.allclose(again.to_world, cam.to_world)
 
@@ -122,10 +122,11 @@ def test_auto_camera_shoots_the_cornell_box_through_its_open_front(cornell_scene
     assert hits.mask.mean() > 0.95 and not hits.through_culled.any()
     names = {scene.prim_paths[scene.prim_of[t]].rsplit("/", 1)[-1] for t in hits.triangles[hits.mask]}
     assert {"Floor", "Ceiling", "Back", "Left", "Right", "ShortBlock", "TallBlock"} <= names
-    assert hits.light_mask.any()                                 # the ceiling light is in view
+    assert hits.light_mask.any()  # the ceiling light is in view
 
 
 # -- the path-traced reference ---------------------------------------------------------------
+
 
 def test_reference_under_a_dome_is_exact():
     st = new_stage()
@@ -136,7 +137,7 @@ def test_reference_under_a_dome_is_exact():
     pts = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, -2.0]])
     up = np.tile([0.0, 1.0, 0.0], (2, 1))
     e = render.path_traced_irradiance(scene, tracer, pts, up, samples=16)
-    assert np.allclose(e, 2.0, rtol=1e-9)                       # every path escapes to the sky
+    assert np.allclose(e, 2.0, rtol=1e-9)  # every path escapes to the sky
     rad = render.path_traced_radiance(scene, tracer, pts, up, samples=16, triangles=np.zeros(2, int))
     assert np.allclose(rad, 2.0 * np.array([0.5, 0.25, 0.1]), rtol=1e-9)
 
@@ -150,7 +151,7 @@ def test_reference_agrees_with_the_bake_integrator(cornell_scene):
     i = np.arange(k) + 0.5
     z = 1 - 2 * i / k
     r = np.sqrt(1 - z * z)
-    phi = np.pi * (1 + 5 ** 0.5) * i
+    phi = np.pi * (1 + 5**0.5) * i
     n = np.column_stack([r * np.cos(phi), r * np.sin(phi), z])
     e = render.path_traced_irradiance(scene, tracer, np.repeat(p, k, axis=0), n, samples=32, seed=3)
     L0, L1 = e.mean(axis=0), 3 * np.einsum("kc,kj->cj", e, n) / k
@@ -160,6 +161,7 @@ def test_reference_agrees_with_the_bake_integrator(cornell_scene):
 
 
 # -- the preview -----------------------------------------------------------------------------
+
 
 def _pixels(shot, cornell_scene, world_points, prim_name):
     """Flat pixel indices of world points, checking the camera sees them on the named prim."""
@@ -171,7 +173,7 @@ def _pixels(shot, cornell_scene, world_points, prim_name):
     assert hits.mask[idx].all()
     names = [scene.prim_paths[scene.prim_of[t]].rsplit("/", 1)[-1] for t in hits.triangles[idx]]
     assert names == [prim_name] * len(idx)
-    assert np.linalg.norm(hits.points[idx] - world_points, axis=1).max() < 25.0     # within a pixel
+    assert np.linalg.norm(hits.points[idx] - world_points, axis=1).max() < 25.0  # within a pixel
     return idx, hits
 
 
@@ -195,25 +197,25 @@ def test_preview_is_finite_and_shaped(shot):
 
 def test_floor_in_the_light_is_brighter_than_in_the_tall_blocks_shadow(shot, cornell_scene):
     scene, tracer = cornell_scene
-    lit = np.array([[140.0, 0.0, 340.0], [120.0, 0.0, 360.0]])          # in front of the short block
-    dark = np.array([[500.0, 0.0, 350.0], [515.0, 0.0, 340.0]])         # between tall block and red wall
+    lit = np.array([[140.0, 0.0, 340.0], [120.0, 0.0, 360.0]])  # in front of the short block
+    dark = np.array([[500.0, 0.0, 350.0], [515.0, 0.0, 340.0]])  # between tall block and red wall
     (il, hits), (idark, _) = _pixels(shot, cornell_scene, lit, "Floor"), _pixels(shot, cornell_scene, dark, "Floor")
-    assert np.all(_light_visible(scene, tracer, hits.points[il]) == 1.0)        # fully lit
-    assert np.all(_light_visible(scene, tracer, hits.points[idark]) == 0.0)     # umbra
+    assert np.all(_light_visible(scene, tracer, hits.points[il]) == 1.0)  # fully lit
+    assert np.all(_light_visible(scene, tracer, hits.points[idark]) == 0.0)  # umbra
     y = shot["image"].reshape(-1, 3) @ preview.LUMA
     ref = shot["reference"].reshape(-1, 3) @ preview.LUMA
-    assert ref[il].min() > 3 * ref[idark].max()                    # measured 5.4; the reference agrees
-    assert y[il].min() > 2.5 * y[idark].max()                      # measured 5.1
+    assert ref[il].min() > 3 * ref[idark].max()  # measured 5.4; the reference agrees
+    assert y[il].min() > 2.5 * y[idark].max()  # measured 5.1
 
 
 def test_colour_bleeds_from_the_red_and_green_walls(shot, cornell_scene):
-    near_red = np.array([[525.0, 450.0, 0.0], [525.0, 400.0, 0.0]])      # back wall by the red wall (x=555)
-    near_green = np.array([[30.0, 450.0, 0.0], [30.0, 400.0, 0.0]])      # by the green wall (x=0)
+    near_red = np.array([[525.0, 450.0, 0.0], [525.0, 400.0, 0.0]])  # back wall by the red wall (x=555)
+    near_green = np.array([[30.0, 450.0, 0.0], [30.0, 400.0, 0.0]])  # by the green wall (x=0)
     ir, _ = _pixels(shot, cornell_scene, near_red, "Back")
     ig, _ = _pixels(shot, cornell_scene, near_green, "Back")
     img = shot["image"].reshape(-1, 3)
     r_over_g = img[:, 0] / img[:, 1]
-    assert r_over_g[ir].min() > 1.3 * r_over_g[ig].max()     # measured 2.08 vs 1.31 (the light is orange)
+    assert r_over_g[ir].min() > 1.3 * r_over_g[ig].max()  # measured 2.08 vs 1.31 (the light is orange)
     ref = shot["reference"].reshape(-1, 3)
     assert (ref[ir, 0] / ref[ir, 1]).mean() > (ref[ig, 0] / ref[ig, 1]).mean()
 
@@ -222,7 +224,7 @@ def test_preview_matches_the_path_traced_reference(shot):
     print(f"relative RMS {shot['rms']:.3f}, reference noise {shot['reference_noise']:.3f}")
     assert shot["rms"] < RMS_BOUND
     assert shot["reference_noise"] < shot["rms"]
-    light = ~shot["mask"] & (shot["image"].max(axis=2) > 1.0)            # the light shows in both
+    light = ~shot["mask"] & (shot["image"].max(axis=2) > 1.0)  # the light shows in both
     assert light.any() and np.allclose(shot["image"][light], shot["reference"][light])
 
 
@@ -240,6 +242,7 @@ def test_preview_with_a_camera_prim(cornell, tmp_path):
 
 
 # -- PNG output --------------------------------------------------------------------------------
+
 
 def _png_size(path):
     inp = oiio.ImageInput.open(str(path))
@@ -260,8 +263,7 @@ def test_pngs_and_side_by_side(shot, tmp_path):
 
 
 def test_slices(cornell, tmp_path):
-    paths = slices.write_slices(str(cornell), "/Cornell/LightVolume", tmp_path, axis="y", count=4,
-                                pixels_per_voxel=2)
+    paths = slices.write_slices(str(cornell), "/Cornell/LightVolume", tmp_path, axis="y", count=4, pixels_per_voxel=2)
     assert [Path(p).name for p in paths] == [f"Cornell_LightVolume.{q}.png" for q in ("L0", "L1dir", "validity")]
     w, h, c = _png_size(paths[0])
     assert (w, h) == (2 * (2 * 17) + 3 * slices.GAP, 2 * (2 * 17) + 3 * slices.GAP) and c == 3
@@ -300,11 +302,11 @@ def test_auto_camera_never_starts_inside_or_against_geometry():
     for lo, hi in boxes:
         dist, inside = _box_distance(eye, lo, hi)
         assert not inside and dist >= margin * 0.999
-    assert np.all(np.abs(eye) <= half - margin * 0.999)               # inside the room, off its walls
+    assert np.all(np.abs(eye) <= half - margin * 0.999)  # inside the room, off its walls
     scene = read_scene(st)
     hits = render.primary_hits(scene, Tracer(scene.vertices, scene.triangles), cam)
     assert hits.mask.all() and not hits.through_culled.any()
-    assert np.unique(scene.prim_of[hits.triangles[hits.mask]]).size >= 2   # not a single surface
+    assert np.unique(scene.prim_of[hits.triangles[hits.mask]]).size >= 2  # not a single surface
 
 
 def test_reference_irradiance_under_an_emissive_quad_and_a_sphere():
@@ -325,7 +327,7 @@ def test_reference_irradiance_under_an_emissive_quad_and_a_sphere():
     q = np.stack([X.ravel(), np.ones(X.size), Z.ravel()], 1)
     r = np.linalg.norm(q, axis=1)
     cos = q[:, 1] / r
-    quad_e = 5.0 * (cos * cos * (0.8 / k) ** 2 / r ** 2).sum() / np.pi      # cos at receiver x cos at the quad
+    quad_e = 5.0 * (cos * cos * (0.8 / k) ** 2 / r**2).sum() / np.pi  # cos at receiver x cos at the quad
     d = np.sqrt(2.0)
-    sphere_e = 3.0 * (0.2 / d) ** 2 * (1.0 / d)                              # L sin^2 t cos(45 deg), fully above
+    sphere_e = 3.0 * (0.2 / d) ** 2 * (1.0 / d)  # L sin^2 t cos(45 deg), fully above
     assert e[0, 0] == pytest.approx(quad_e + sphere_e, rel=0.01)

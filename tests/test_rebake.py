@@ -1,17 +1,18 @@
 """Incremental re-bakes: inputs hashes, skipped volumes, --force, and what a light reaches."""
+
 import json
 from pathlib import Path
 
 import numpy as np
-from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux
+from pxr import Gf, Usd, UsdGeom, UsdLux
+from scenes import cube, material, new_stage, volume
 
 import usdlightvol
-from usdlightvol.pipeline.assembly import Recipe
-from scenes import cube, material, new_stage, volume
 from usdlightvol import cli
 from usdlightvol.pipeline import rebake
-from usdlightvol.store import vdb
+from usdlightvol.pipeline.assembly import Recipe
 from usdlightvol.scene.scene import read_scene
+from usdlightvol.store import vdb
 
 
 def _stage(path):
@@ -40,6 +41,7 @@ def _bake(path, *extra):
     out = []
     import contextlib
     import io
+
     buf = io.StringIO()
     with contextlib.redirect_stdout(buf):
         code = cli.main(["bake", str(path), "--samples", "16", "--json", "-q", "--no-probes", *extra])
@@ -114,12 +116,13 @@ def test_hash_covers_what_the_bake_reads(tmp_path):
     s2 = read_scene(Usd.Stage.Open(str(path)))
     h1, h2 = rebake.volume_hashes(s1, opts), rebake.volume_hashes(s2, opts)
     assert {k: v.text() for k, v in h1.items()} == {k: v.text() for k, v in h2.items()}
-    s2.albedo = s2.albedo * 0.5                                   # a material change
+    s2.albedo = s2.albedo * 0.5  # a material change
     h3 = rebake.volume_hashes(s2, opts)
     assert h3["/World/A"].parts["geometry"] != h1["/World/A"].parts["geometry"]
     assert h3["/World/A"].parts["lights"] == h1["/World/A"].parts["lights"]
-    assert rebake.volume_hashes(s1, _numbers(samples=32))["/World/A"].parts["settings"] != \
-        h1["/World/A"].parts["settings"]
+    assert (
+        rebake.volume_hashes(s1, _numbers(samples=32))["/World/A"].parts["settings"] != h1["/World/A"].parts["settings"]
+    )
     for technique in ({"mis": False}, {"cache": False}, {"nee_alone": False}, {"spherical_rect_min_solid_angle": 1e9}):
         other = rebake.volume_hashes(s1, _numbers(samples=16, **technique))["/World/A"].parts["settings"]
         assert other != h1["/World/A"].parts["settings"], technique

@@ -1,5 +1,6 @@
 """Nothing lost, ever: the bake touches only its own outputs, keeps file modes, refuses what
 it cannot write before any work, bakes live in-memory stages, and locks its output."""
+
 import os
 import stat
 import subprocess
@@ -10,9 +11,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 from pxr import Sdf, Usd, UsdGeom, UsdLux, UsdUtils
+from scenes import cube, material, new_stage, volume
 
 import usdlightvol
-from scenes import cube, material, new_stage, volume
 from usdlightvol import BakeBusy, BakeError
 from usdlightvol.usd import schema
 from usdlightvol.usd.writeback import output_lock
@@ -37,8 +38,11 @@ def _tree(folder: Path) -> dict:
     """Every path under folder -> (kind, bytes or None, mode): detects moves, renames, deletions."""
     out = {}
     for p in sorted(folder.rglob("*")):
-        out[str(p.relative_to(folder))] = ("dir" if p.is_dir() else "file", None if p.is_dir() else p.read_bytes(),
-                                            stat.S_IMODE(p.stat().st_mode))
+        out[str(p.relative_to(folder))] = (
+            "dir" if p.is_dir() else "file",
+            None if p.is_dir() else p.read_bytes(),
+            stat.S_IMODE(p.stat().st_mode),
+        )
     return out
 
 
@@ -48,6 +52,7 @@ def _cli(*args, cwd=None):
 
 # -- 1. only the bake's own outputs ------------------------------------------------------------
 
+
 def test_output_onto_a_directory_is_refused_and_nothing_moves(tmp_path):
     src = _src(tmp_path)
     (tmp_path / "d").mkdir()
@@ -55,14 +60,14 @@ def test_output_onto_a_directory_is_refused_and_nothing_moves(tmp_path):
     before = _tree(tmp_path)
     with pytest.raises(BakeError, match="is a folder"):
         usdlightvol.bake(str(src), output=str(tmp_path / "d"), samples=1)
-    r = _cli("bake", "s.usda", "-o", ".", cwd=tmp_path)            # -o . once moved the working directory
+    r = _cli("bake", "s.usda", "-o", ".", cwd=tmp_path)  # -o . once moved the working directory
     assert r.returncode == 1 and "is a folder" in r.stderr and "Traceback" not in r.stderr
     assert _tree(tmp_path) == before
 
 
 def test_a_folder_where_a_data_file_goes_is_refused(tmp_path):
     src = _src(tmp_path)
-    (tmp_path / "s.lightvolumes.exr").mkdir()                       # squats the atlas's name
+    (tmp_path / "s.lightvolumes.exr").mkdir()  # squats the atlas's name
     (tmp_path / "s.lightvolumes.exr" / "x").write_text("x")
     before = _tree(tmp_path)
     with pytest.raises(BakeError, match="s.lightvolumes.exr: the output is a folder"):
@@ -116,7 +121,7 @@ def test_interrupt_between_renames_puts_everything_back(tmp_path, monkeypatch):
 
     def replace(a, b):
         calls.append(b)
-        if len(calls) == 2:                                          # after the atlas, before the layer
+        if len(calls) == 2:  # after the atlas, before the layer
             raise KeyboardInterrupt
         return real(a, b)
 
@@ -129,6 +134,7 @@ def test_interrupt_between_renames_puts_everything_back(tmp_path, monkeypatch):
 
 # -- 3. formats --------------------------------------------------------------------------------
 
+
 def test_usdz_in_place_is_refused_before_any_work_and_bakes_with_o(tmp_path, monkeypatch):
     src = _src(tmp_path)
     usdz = tmp_path / "s.usdz"
@@ -137,8 +143,11 @@ def test_usdz_in_place_is_refused_before_any_work_and_bakes_with_o(tmp_path, mon
     before = _tree(tmp_path)
     called = []
     monkeypatch.setattr(usdlightvol.pipeline.bake, "open_stage", lambda *a: called.append(a))
-    with pytest.raises(BakeError, match=r"s.usdz: USD cannot write .usdz layers in place; bake into a new layer "
-                                        r"with -o"):
+    with pytest.raises(
+        BakeError,
+        match=r"s.usdz: USD cannot write .usdz layers in place; bake into a new layer "
+        r"with -o",
+    ):
         usdlightvol.bake(str(usdz), samples=1)
     assert not called and _tree(tmp_path) == before
     monkeypatch.undo()
@@ -165,6 +174,7 @@ def test_every_usd_layer_format_is_written(tmp_path, name):
 
 
 # -- 4. live stages ----------------------------------------------------------------------------
+
 
 def test_in_memory_stage_bakes_into_its_edit_target_with_data_dir(tmp_path):
     stage = _scene(new_stage())
@@ -200,7 +210,7 @@ def test_live_stage_with_unsaved_edits_and_output_keeps_the_edits(tmp_path):
     src = _src(tmp_path)
     before = src.read_bytes()
     stage = Usd.Stage.Open(str(src))
-    UsdLux.SphereLight.Define(stage, "/World/NewLamp").CreateIntensityAttr(5.0)   # unsaved
+    UsdLux.SphereLight.Define(stage, "/World/NewLamp").CreateIntensityAttr(5.0)  # unsaved
     usdlightvol.bake(stage, output=str(tmp_path / "lit.usda"), samples=8)
     disk = Usd.Stage.Open(str(tmp_path / "lit.usda"))
     assert disk.GetPrimAtPath("/World/NewLamp") and src.read_bytes() == before
@@ -227,12 +237,16 @@ def test_every_volume_off_without_earlier_results_says_why(tmp_path):
     st = _scene(new_stage(str(tmp_path / "s.usda")))
     st.GetPrimAtPath("/World/Vol").CreateAttribute(schema.BAKE, Sdf.ValueTypeNames.Bool).Set(False)
     st.GetRootLayer().Save()
-    with pytest.raises(BakeError, match=r"nothing to bake: every volume has lightVolume:bake = false and none has "
-                                        r"earlier results \(/World/Vol\)"):
+    with pytest.raises(
+        BakeError,
+        match=r"nothing to bake: every volume has lightVolume:bake = false and none has "
+        r"earlier results \(/World/Vol\)",
+    ):
         usdlightvol.bake(str(tmp_path / "s.usda"), samples=1)
 
 
 # -- 8. concurrency ------------------------------------------------------------------------------
+
 
 def test_a_second_bake_of_the_same_output_stops_clearly(tmp_path):
     src = _src(tmp_path)
@@ -242,26 +256,28 @@ def test_a_second_bake_of_the_same_output_stops_clearly(tmp_path):
         r = _cli("bake", src, "--samples", "1", "--json")
         assert r.returncode == 75 and "another bake is writing" in r.stderr
         other = tmp_path / "other.usda"
-        usdlightvol.bake(str(src), output=str(other), samples=1)       # other outputs are not blocked
-    usdlightvol.bake(str(src), samples=1)                               # released
+        usdlightvol.bake(str(src), output=str(other), samples=1)  # other outputs are not blocked
+    usdlightvol.bake(str(src), samples=1)  # released
 
 
 def _lock_holder(path: Path) -> str:
     import hashlib
 
     from usdlightvol.usd.writeback import lock_dir
+
     f = lock_dir() / f"{hashlib.sha1(str(path.resolve()).encode()).hexdigest()[:20]}.lock"
     return f.read_text() if f.exists() else ""
 
 
 def _start_long_bake(src: Path) -> subprocess.Popen:
     """A CLI bake that runs for minutes; returns once it holds the output's lock and traces."""
-    proc = subprocess.Popen(CLI + ["bake", str(src), "--samples", "65536"], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        CLI + ["bake", str(src), "--samples", "65536"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
     deadline = time.time() + 60
     while _lock_holder(src) != f"process {proc.pid}" and time.time() < deadline and proc.poll() is None:
         time.sleep(0.1)
-    time.sleep(0.5)                                                    # into the tracing
+    time.sleep(0.5)  # into the tracing
     assert proc.poll() is None, proc.communicate()
     return proc
 
@@ -279,6 +295,7 @@ def test_concurrent_cli_bakes_of_one_output_second_stops_first_unharmed(tmp_path
 
 # -- 7. SIGTERM ----------------------------------------------------------------------------------
 
+
 def test_sigterm_is_handled_like_ctrl_c(tmp_path):
     src = _src(tmp_path, resolution=(8, 8, 8))
     before = _tree(tmp_path)
@@ -288,7 +305,7 @@ def test_sigterm_is_handled_like_ctrl_c(tmp_path):
     out, err = proc.communicate(timeout=60)
     assert proc.returncode == 143, err
     assert "terminated (SIGTERM)" in err and "Traceback" not in err
-    assert time.time() - t0 < 5                                       # stops within a chunk or so
+    assert time.time() - t0 < 5  # stops within a chunk or so
     assert _tree(tmp_path) == before
 
 
@@ -300,7 +317,7 @@ def test_a_read_only_earlier_result_is_refused_before_tracing(tmp_path, monkeypa
     traced = []
     monkeypatch.setattr(usdlightvol.pipeline.bake, "_traced", lambda *a: traced.append(a))
     with pytest.raises(BakeError, match=r"s.World_Vol.vdb: the output is read-only"):
-        usdlightvol.bake(str(src), samples=1, force=True)    # a re-bake that replaces it
+        usdlightvol.bake(str(src), samples=1, force=True)  # a re-bake that replaces it
     assert not traced and _tree(tmp_path) == before
 
 
@@ -308,10 +325,16 @@ def test_a_signal_inside_a_compiled_kernel_still_exits_as_that_signal(tmp_path, 
     """A SIGTERM or Ctrl-C handler that raises while a numba kernel runs surfaces as a SystemError
     caused by it: the CLI still ends with the signal's exit code and message, not an internal error."""
     from usdlightvol import cli
+
     src = _src(tmp_path, resolution=(2, 2, 2))
-    for stop, code, words in ((cli._Terminated(), 143, "terminated (SIGTERM)"), (KeyboardInterrupt(), 130, "interrupted")):
+    for stop, code, words in (
+        (cli._Terminated(), 143, "terminated (SIGTERM)"),
+        (KeyboardInterrupt(), 130, "interrupted"),
+    ):
+
         def wrapped(*args, _stop=stop, **kwargs):
             raise SystemError("CPUDispatcher(<function k>) returned a result with an exception set") from _stop
+
         monkeypatch.setattr(cli, "_cmd_bake", wrapped)
         assert cli.main(["bake", str(src)]) == code
         err = capsys.readouterr().err

@@ -1,4 +1,5 @@
 """stage_info / format_info: what a stage holds for the baker and what a bake will cost."""
+
 import json
 import os
 import shutil
@@ -7,9 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import usdlightvol
 from usdlightvol.pipeline.bake import DEFAULT_SAMPLES
 from usdlightvol.transport.integrator import PREPASS_RAYS
-import usdlightvol
 from usdlightvol.views import report
 
 SAMPLES = Path(__file__).resolve().parents[1] / "samples"
@@ -23,7 +24,7 @@ def test_unbaked_cornell():
     (v,) = info["volumes"]
     assert v["path"] == "/Cornell/LightVolume" and v["resolution"] == [17, 17, 17] and v["voxels"] == 4913
     assert not v["baked"] and v["bake"] and v["vdb_bytes_estimated"] and v["stats"] == {}
-    assert v["atlas_bytes"] == 19 ** 3 * 3 * 4 * 2
+    assert v["atlas_bytes"] == 19**3 * 3 * 4 * 2
     assert v["voxel_size"] == pytest.approx([555 / 17] * 3)
     (light,) = info["lights"]
     assert light["path"] == "/Cornell/Lights/CeilingLight" and light["type"] == "AreaLight"
@@ -31,7 +32,9 @@ def test_unbaked_cornell():
     assert info["meshes"] == 7 and info["triangles"] == 5 * 2 + 2 * 12 and info["emissive_triangles"] == 0
     e = info["estimate"]
     assert e["voxels"] == 4913 and e["samples"] == DEFAULT_SAMPLES and e["method"].startswith("assumed")
-    assert e["seconds"] == pytest.approx(4913 * (DEFAULT_SAMPLES * e["rays_per_sample"] + PREPASS_RAYS) / e["rays_per_second"])
+    assert e["seconds"] == pytest.approx(
+        4913 * (DEFAULT_SAMPLES * e["rays_per_sample"] + PREPASS_RAYS) / e["rays_per_second"]
+    )
     text = report.format_info(info)
     assert "/Cornell/LightVolume" in text and "17x17x17" in text and "CeilingLight" in text and "estimate" in text
 
@@ -56,7 +59,7 @@ def test_baked_cornell_reports_files_stats_and_a_measured_estimate(tmp_path):
     e = info["estimate"]
     assert e["samples"] == 16 and e["method"].startswith("measured")
     # rays per sample measured on a voxel subset is close to what the whole bake traced
-    traced = 4913 - s["invalidVoxels"]                   # voxels inside the blocks are skipped
+    traced = 4913 - s["invalidVoxels"]  # voxels inside the blocks are skipped
     assert e["rays_per_sample"] == pytest.approx((s["rays"] - 4913 * PREPASS_RAYS) / (traced * 16), rel=0.15)
     assert e["rays_per_second"] > 0 and e["seconds"] > 0
     again = report.stage_info(str(out), samples=1024, measure=False)["estimate"]
@@ -67,6 +70,7 @@ def test_baked_cornell_reports_files_stats_and_a_measured_estimate(tmp_path):
 def test_info_shows_what_the_read_approximated():
     from pxr import UsdGeom
     from scenes import new_stage, volume
+
     st = new_stage()
     volume(st, "/V", size=(2, 2, 2), resolution=(4, 4, 4))
     UsdGeom.Sphere.Define(st, "/A")
@@ -75,6 +79,7 @@ def test_info_shows_what_the_read_approximated():
     info = report.stage_info(st, measure=False)
     assert info["approximations"] == [
         "2 implicit shapes (Sphere, Cube, Cylinder, Cone, Capsule, Plane) tessellated",
-        "1 BasisCurves prim ignored (not a mesh or implicit shape)"]
+        "1 BasisCurves prim ignored (not a mesh or implicit shape)",
+    ]
     text = report.format_info(info)
     assert "approx.   2 implicit shapes" in text and "approx.   1 BasisCurves prim ignored" in text

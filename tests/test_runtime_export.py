@@ -1,4 +1,5 @@
 """`usdlightvol export-runtime`: the engine-side JSON, its JSON Schema, and the round trip."""
+
 from __future__ import annotations
 
 import copy
@@ -8,9 +9,9 @@ import json
 import jsonschema
 import numpy as np
 import pytest
+from runtime_scenes import baked_overlap, baked_shadowed_rooms, room_points, two_room_points
 
 import usdlightvol
-from runtime_scenes import baked_overlap, baked_shadowed_rooms, room_points, two_room_points
 from usdlightvol import cli
 from usdlightvol.runtime import export as runtime
 
@@ -30,7 +31,7 @@ def test_export_follows_its_schema(exported):
     schema = json.loads(runtime.SCHEMA_FILE.read_text())
     jsonschema.Draft202012Validator.check_schema(schema)
     jsonschema.validate(data, schema)
-    assert [v["additive"] for v in data["volumes"]] == [True, False, False, False]   # shader order
+    assert [v["additive"] for v in data["volumes"]] == [True, False, False, False]  # shader order
     assert [v["path"] for v in data["volumes"][1:]] == ["/Overlap/Crate/Volume", "/Overlap/Detail", "/Overlap/Room"]
     assert data["additiveCount"] == 1 and len(data["pointLights"]) == 2
     assert (out.parent / data["atlas"]["file"]).is_file()
@@ -58,7 +59,7 @@ def test_moved_crate_is_exported_with_its_current_transform(exported):
     a = np.radians(35.0)
     assert np.allclose(rot, [[np.cos(a), 0, -np.sin(a)], [0, 1, 0], [np.sin(a), 0, np.cos(a)]], atol=1e-6)
     w2l = np.array(crate["worldToLocal"]).reshape(4, 4)
-    centre = np.array([1.4, 0.6, 0.7, 1.0]) @ w2l            # the moved volume's centre -> local 0
+    centre = np.array([1.4, 0.6, 0.7, 1.0]) @ w2l  # the moved volume's centre -> local 0
     assert np.allclose(centre[:3], 0.0, atol=1e-9)
 
 
@@ -86,13 +87,14 @@ def test_export_carries_the_shadow_masks(exported_shadows):
 
     from usdlightvol.runtime import pointlights
     from usdlightvol.store import shadowatlas
+
     stage, out = exported_shadows
     data = json.loads(out.read_text())
     runtime.validate(data)
     st = Usd.Stage.Open(str(stage))
     for v in data["volumes"]:
         uvw = shadowatlas.uvw(st.GetPrimAtPath(v["path"]))
-        assert uvw is not None                      # the lamp reaches all three volumes
+        assert uvw is not None  # the lamp reaches all three volumes
         assert np.allclose(v["shadowUvwMin"], uvw[0]) and np.allclose(v["shadowUvwScale"], uvw[1])
     lamp = next(lt for lt in data["pointLights"] if lt["path"] == "/TwoRooms/Lights/Lamp")
     assert lamp["shadowSlot"] == st.GetPrimAtPath(lamp["path"]).GetAttribute(pointlights.ATTR_SHADOW_SLOT).Get() == 0
@@ -102,7 +104,7 @@ def test_export_carries_the_shadow_masks(exported_shadows):
         runtime.validate(bad)
     none = copy.deepcopy(data)
     none["volumes"][0]["shadowUvwMin"] = none["volumes"][0]["shadowUvwScale"] = None
-    runtime.validate(none)                          # null: a volume without a mask
+    runtime.validate(none)  # null: a volume without a mask
 
 
 @pytest.mark.parametrize("mode", ["linear", "zh3"])
@@ -113,7 +115,7 @@ def test_export_with_shadows_round_trips_into_the_same_evaluate(exported_shadows
     rt = runtime.load(out)
     got = rt.evaluate(pts, n, mode)
     assert np.allclose(got, want, rtol=1e-12, atol=1e-12 * np.abs(want).max())
-    for v in rt.volumes:                            # unshadowed, the loaded runtime is far off
+    for v in rt.volumes:  # unshadowed, the loaded runtime is far off
         v.shadow_uvw = None
     rt.lights = [dataclasses.replace(lt, shadow_slot=-1) for lt in rt.lights]
     off = rt.evaluate(pts, n, mode)

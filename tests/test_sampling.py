@@ -1,11 +1,12 @@
 """Chi-square tests of every sampling routine against its stated density (as Mitsuba does),
 plus a check that the test rejects a biased sampler."""
+
 import numpy as np
 import pytest
 from scipy import stats
 
-from usdlightvol.numeric import sampling
 from usdlightvol.lights.usdlux import AreaLight, SphereLight
+from usdlightvol.numeric import sampling
 
 N = 200_000
 RNG = np.random.default_rng(12345)
@@ -45,7 +46,7 @@ def test_cosine_hemisphere(normal):
     d = sampling.cosine_hemisphere(RNG.random((N, 2)), np.tile(n, (N, 1)))
     assert np.allclose(np.linalg.norm(d, axis=1), 1)
     assert (d @ n).min() >= -1e-12
-    assert _chi2_dirs(d, n, lambda z: z ** 2, (0, 1)) > P_MIN
+    assert _chi2_dirs(d, n, lambda z: z**2, (0, 1)) > P_MIN
 
 
 @pytest.mark.parametrize("cos_max", [0.99, 0.5, -0.3])
@@ -58,7 +59,7 @@ def test_uniform_cone(cos_max):
 
 def test_concentric_disk_uniform():
     p = sampling.concentric_disk(RNG.random((N, 2)))
-    r2 = (p ** 2).sum(axis=1)
+    r2 = (p**2).sum(axis=1)
     assert r2.max() <= 1 + 1e-12
     # r^2 uniform on [0,1] and angle uniform <=> uniform on the disk
     counts, _, _ = np.histogram2d(r2, np.arctan2(p[:, 1], p[:, 0]), bins=[20, 16])
@@ -86,8 +87,15 @@ def test_sphere_light_samples_uniform_in_cone():
 
 @pytest.mark.parametrize("shape", ["rect", "disk", "cylinder"])
 def test_area_light_points_uniform(shape):
-    light = AreaLight("/L", np.ones(3), centre=np.zeros(3), ex=np.array([2.0, 0, 0]), ey=np.array([0, 1.0, 0]),
-                      ez=np.array([0, 0, 1.0]), shape=shape)
+    light = AreaLight(
+        "/L",
+        np.ones(3),
+        centre=np.zeros(3),
+        ex=np.array([2.0, 0, 0]),
+        ey=np.array([0, 1.0, 0]),
+        ez=np.array([0, 0, 1.0]),
+        shape=shape,
+    )
     q, n = light.points(RNG.random((N, 2)))
     if shape == "rect":
         counts, _, _ = np.histogram2d(q[:, 0], q[:, 1], bins=[16, 8], range=[[-2, 2], [-1, 1]])
@@ -106,7 +114,7 @@ def test_area_light_points_uniform(shape):
 
 def test_chi2_rejects_a_biased_sampler():
     u = RNG.random((N, 2))
-    u[:, 0] = u[:, 0] ** 1.05          # slightly biased toward the pole
+    u[:, 0] = u[:, 0] ** 1.05  # slightly biased toward the pole
     d = sampling.uniform_sphere(u)
     assert _chi2_dirs(d, [0, 0, 1], lambda z: (z + 1) / 2, (-1, 1)) < 1e-6
 
@@ -114,8 +122,15 @@ def test_chi2_rejects_a_biased_sampler():
 @pytest.mark.parametrize("receiver", [[0.3, -0.2, -0.15], [2.0, 1.0, -3.0]])
 def test_rect_light_samples_uniform_in_solid_angle(receiver):
     """Spherical rectangle sampling: mass of each patch of the light = its solid angle share."""
-    light = AreaLight("/L", np.ones(3), centre=np.zeros(3), ex=np.array([1.0, 0, 0]), ey=np.array([0, 0.5, 0]),
-                      ez=np.array([0, 0, 1.0]), shape="rect")       # emits along -z
+    light = AreaLight(
+        "/L",
+        np.ones(3),
+        centre=np.zeros(3),
+        ex=np.array([1.0, 0, 0]),
+        ey=np.array([0, 0.5, 0]),
+        ez=np.array([0, 0, 1.0]),
+        shape="rect",
+    )  # emits along -z
     p = np.tile(np.asarray(receiver, float), (N, 1))
     s = light.sample(p, RNG.random((N, 2)))
     q = p + s.wi * s.dist[:, None]
@@ -127,9 +142,9 @@ def test_rect_light_samples_uniform_in_solid_angle(receiver):
     gy = (np.arange(5 * fine) + 0.5) / (5 * fine) - 0.5
     X, Y = np.meshgrid(gx, gy, indexing="ij")
     r = np.stack([X - receiver[0], Y - receiver[1], np.full_like(X, -receiver[2])], -1)
-    dens = np.abs(r[..., 2]) / np.linalg.norm(r, axis=-1) ** 3          # cos / r^2
+    dens = np.abs(r[..., 2]) / np.linalg.norm(r, axis=-1) ** 3  # cos / r^2
     expected = dens.reshape(10, fine, 5, fine).sum(axis=(1, 3))
     expected = expected / expected.sum() * N
     assert stats.chisquare(counts.ravel(), expected.ravel()).pvalue > P_MIN
     omega = dens.sum() * (2 / (10 * fine)) * (1 / (5 * fine))
-    assert np.allclose(s.value[:, 0], omega, rtol=2e-3)               # value = L * solid angle
+    assert np.allclose(s.value[:, 0], omega, rtol=2e-3)  # value = L * solid angle

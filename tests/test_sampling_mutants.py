@@ -1,13 +1,13 @@
 """Exact properties of the sampling maps that the chi-square tests of tests/test_sampling.py do not
 see (a mirrored frame or a reflected disk sector is still uniform): definitions, edge points,
 determinism and the absence of warnings.  Written to kill surviving mutants (docs/mutation.md)."""
+
 import warnings
 
 import numpy as np
 import pytest
 
-from usdlightvol.numeric import kernels
-from usdlightvol.numeric import sampling
+from usdlightvol.numeric import kernels, sampling
 
 
 @pytest.fixture(params=[True, False], ids=["compiled", "numpy"])
@@ -55,11 +55,22 @@ def test_concentric_disk_centre_and_axes_are_finite_and_silent():
     assert np.array_equal(p[0], [0.0, 0.0]) and np.allclose(p[1], [0.0, -0.4]) and np.allclose(p[2], [0.4, 0.0])
 
 
-@pytest.mark.parametrize("v", [(1e-7, 2e-7, 1), (3e-8, -1e-8, 1), (1e-7, 2e-7, -1), (3e-8, -1e-8, -1),
-                               (0.6, 0.8, 1e-3), (0.6, -0.8, -1e-3), (0, 0, 1), (0, 0, -1)])
+@pytest.mark.parametrize(
+    "v",
+    [
+        (1e-7, 2e-7, 1),
+        (3e-8, -1e-8, 1),
+        (1e-7, 2e-7, -1),
+        (3e-8, -1e-8, -1),
+        (0.6, 0.8, 1e-3),
+        (0.6, -0.8, -1e-3),
+        (0, 0, 1),
+        (0, 0, -1),
+    ],
+)
 def test_orthonormal_basis_is_right_handed_and_accurate_near_the_poles(v):
     n = np.array([v], float)
-    n /= np.linalg.norm(n, axis=1, keepdims=True)             # unit to rounding, as callers pass them
+    n /= np.linalg.norm(n, axis=1, keepdims=True)  # unit to rounding, as callers pass them
     t, b = sampling.orthonormal_basis(n)
     frame = np.stack([t[0], b[0], n[0]])
     assert np.allclose(frame @ frame.T, np.eye(3), atol=1e-9)
@@ -82,11 +93,12 @@ def test_sobol_table_is_scrambled_and_seeded():
     a = sampling.sobol_table(100, 3, seed=7)
     assert a.shape == (100, 3) and np.array_equal(a, sampling.sobol_table(100, 3, seed=7))
     assert not np.array_equal(a, sampling.sobol_table(100, 3, seed=8))
-    assert np.all(a > 0) and np.all(a < 1)                    # unscrambled Sobol starts at 0
+    assert np.all(a > 0) and np.all(a < 1)  # unscrambled Sobol starts at 0
     assert sampling.sobol_table(1, 2, 3).shape == (1, 2) and sampling.sobol_table(0, 2, 3).shape == (0, 2)
     # a power of two of scrambled Sobol points stratifies each axis exactly
-    assert np.array_equal(np.sort(np.floor(sampling.sobol_table(64, 2, 5) * 64), axis=0),
-                          np.tile(np.arange(64.0)[:, None], (1, 2)))
+    assert np.array_equal(
+        np.sort(np.floor(sampling.sobol_table(64, 2, 5) * 64), axis=0), np.tile(np.arange(64.0)[:, None], (1, 2))
+    )
 
 
 def test_shifted_adds_each_groups_offset_modulo_one():
@@ -106,22 +118,26 @@ def test_power_heuristic_is_silent_for_extreme_pdfs():
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         w = sampling.power_heuristic(np.array([1e-200, 1e200, np.inf]), np.array([1e200, 1e-200, np.inf]))
-    assert w[0] == 0.0 and w[1] == 1.0                # r = 1e400 -> inf; r = 1e-400 -> 0
+    assert w[0] == 0.0 and w[1] == 1.0  # r = 1e400 -> inf; r = 1e-400 -> 0
 
 
 def test_distribution2d_inverts_its_cdf_exactly(path):
     """Row sums below 1 and non-dyadic weights: the marginal picks the row, the row's own cdf
     (normalised by the row sum) the column, and u is remapped linearly within the texel."""
-    w = np.array([[0.1, 0.3], [0.0, 0.0], [0.2, 0.2]])       # rows 0.4, 0, 0.4 of total 0.8
+    w = np.array([[0.1, 0.3], [0.0, 0.0], [0.2, 0.2]])  # rows 0.4, 0, 0.4 of total 0.8
     d = sampling.Distribution2D(w)
     # marginal: rows 0 and 2 each 1/2; row 0's columns 1/4, 3/4; row 2's columns 1/2, 1/2
     u = np.array([[0.2, 0.3], [0.5, 0.3], [0.25, 0.75], [0.9, 0.9]])
     xy, dens = d.sample(u)
     vy = [0.3 / 0.5, 0.3 / 0.5, (0.75 - 0.5) / 0.5, (0.9 - 0.5) / 0.5]
-    expect = np.array([[(0 + 0.2 / 0.25) / 2, (0 + vy[0]) / 3],
-                       [(1 + (0.5 - 0.25) / 0.75) / 2, (0 + vy[1]) / 3],
-                       [(0 + 0.25 / 0.5) / 2, (2 + vy[2]) / 3],
-                       [(1 + (0.9 - 0.5) / 0.5) / 2, (2 + vy[3]) / 3]])
+    expect = np.array(
+        [
+            [(0 + 0.2 / 0.25) / 2, (0 + vy[0]) / 3],
+            [(1 + (0.5 - 0.25) / 0.75) / 2, (0 + vy[1]) / 3],
+            [(0 + 0.25 / 0.5) / 2, (2 + vy[2]) / 3],
+            [(1 + (0.9 - 0.5) / 0.5) / 2, (2 + vy[3]) / 3],
+        ]
+    )
     assert np.allclose(xy, expect, rtol=0, atol=1e-14)
     # density per unit (u, v) area: w / total * (H * W)
     assert np.allclose(dens, np.array([0.1, 0.3, 0.2, 0.2]) / 0.8 * 6, rtol=1e-14)
@@ -157,22 +173,33 @@ def test_distribution2d_sample_lands_on_its_bin_at_every_boundary(path):
     rounding (the last entry is set to 1) show in the remapped u."""
     rng = np.random.default_rng(3)
     w = rng.uniform(0.05, 1.0, size=(4, 10))
-    w[:, 0] = 0.0                                                   # leading zero column
+    w[:, 0] = 0.0  # leading zero column
     w[1, 4] = 0.0
     w[:, -1] = rng.uniform(1e-7, 2e-7, size=4)
-    w[2] = [0.0, 0.6732655185893088, 0.3428080423874833, 0.13687617154257523, 0.1148748719756762,
-            0.8319432152802452, 0.9214800195499495, 0.6459721981904619, 0.7565469048855985, 1e-09]
+    w[2] = [
+        0.0,
+        0.6732655185893088,
+        0.3428080423874833,
+        0.13687617154257523,
+        0.1148748719756762,
+        0.8319432152802452,
+        0.9214800195499495,
+        0.6459721981904619,
+        0.7565469048855985,
+        1e-09,
+    ]
     # that row's cdf reaches 1 only by its last entry being set to 1: u = 1 - ulp overshoots its texel
     assert (np.nextafter(1.0, 0.0) - d_cdf_before_last(w[2])) / (w[2, -1] / w[2].sum()) >= 1.0
     d = sampling.Distribution2D(w)
     cdfs = np.unique(np.concatenate([d.cond_cdf.ravel(), d.marginal.cdf]))
-    edges = np.unique(np.concatenate([cdfs, np.nextafter(cdfs, 0.0), np.nextafter(cdfs, 1.0),
-                                      [0.0, np.nextafter(1.0, 0.0), 1.0]]))
+    edges = np.unique(
+        np.concatenate([cdfs, np.nextafter(cdfs, 0.0), np.nextafter(cdfs, 1.0), [0.0, np.nextafter(1.0, 0.0), 1.0]])
+    )
     edges = edges[(edges >= 0) & (edges <= 1)]
     ux, uy = [a.ravel() for a in np.meshgrid(edges, np.concatenate([edges, rng.uniform(size=20)]))]
     xy, dens = d.sample(np.column_stack([ux, uy]))
     assert np.all(dens > 0) and np.all(np.isfinite(xy))
-    flat = (w / w.sum() * w.size).ravel()                          # every texel's density differs
+    flat = (w / w.sum() * w.size).ravel()  # every texel's density differs
     assert len(np.unique(flat[flat > 0])) == np.count_nonzero(flat)
     y, x = np.divmod(np.argsort(flat)[np.searchsorted(np.sort(flat), dens)], 10)
     assert np.array_equal(flat[y * 10 + x], dens)
@@ -181,7 +208,7 @@ def test_distribution2d_sample_lands_on_its_bin_at_every_boundary(path):
 
 
 def test_distribution2d_float32_weights_give_float64_densities():
-    w32 = (np.array([[1, 3], [2, 7]], np.float32) * np.float32(0.1))
+    w32 = np.array([[1, 3], [2, 7]], np.float32) * np.float32(0.1)
     w = w32.astype(np.float64)
     d = sampling.Distribution2D(w32)
     assert np.array_equal(d.density, w / w.sum() * 4)
@@ -206,13 +233,20 @@ def test_distribution2d_clamps_out_of_range_input_to_the_edge_texels(path):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         xy, dens = d.sample(np.array([[1.0, 0.1], [1.5, 0.1], [top, 0.1], [1.0, 0.9], [1.5, 0.9], [top, 0.9]]))
-    assert np.array_equal(dens, [2 / 6 * 6] * 3 + [3 / 6 * 6] * 3)             # w / total * (H * W)
+    assert np.array_equal(dens, [2 / 6 * 6] * 3 + [3 / 6 * 6] * 3)  # w / total * (H * W)
     assert np.all(xy[:3, 0] <= 2 / 3) and np.all(xy[3:, 0] <= 1 / 3)
     assert np.array_equal(xy[0], xy[2]) and np.array_equal(xy[1], xy[2]) and np.array_equal(xy[3], xy[5])
 
 
-W1 = [0.6732655185893088, 0.3428080423874833, 0.13687617154257523, 0.1148748719756762, 0.8319432152802452,
-      0.9214800195499495, 1e-09]     # cumsum of its pmf ends one ulp below 1; the last bin is tiny
+W1 = [
+    0.6732655185893088,
+    0.3428080423874833,
+    0.13687617154257523,
+    0.1148748719756762,
+    0.8319432152802452,
+    0.9214800195499495,
+    1e-09,
+]  # cumsum of its pmf ends one ulp below 1; the last bin is tiny
 
 
 def test_distribution1d_remaps_u_within_the_bin_and_below_one():
@@ -220,7 +254,7 @@ def test_distribution1d_remaps_u_within_the_bin_and_below_one():
     pmf = np.array(W1) / np.sum(W1)
     cdf = np.concatenate([[0.0], np.cumsum(pmf)])
     top = np.nextafter(1.0, 0.0)
-    assert (top - cdf[-2]) / pmf[-1] >= 1.0                   # the raw remap of u = 1 - ulp overshoots
+    assert (top - cdf[-2]) / pmf[-1] >= 1.0  # the raw remap of u = 1 - ulp overshoots
     i, p, rem = d.sample(np.array([0.5 * pmf[0], cdf[3] + 0.25 * pmf[3], top, 1.0]))
     assert np.array_equal(i, [0, 3, 6, 6]) and np.allclose(p, pmf[[0, 3, 6, 6]], rtol=1e-15)
     assert np.allclose(rem[:2], [0.5, 0.25], rtol=0, atol=1e-12)
@@ -233,7 +267,7 @@ def test_distribution1d_never_picks_a_zero_weight_bin_and_clamps_u():
         warnings.simplefilter("error")
         i, p, rem = d.sample(np.array([0.0, 0.25, 0.5, np.nextafter(1.0, 0.0), 1.0, -0.5, 1.5]))
     assert np.array_equal(i, [1, 2, 2, 2, 2, 1, 2]) and np.all(p > 0)
-    assert np.array_equal(rem[[0, 1, 5]], [0.0, 0.0, 0.0])      # u on a bin's start: rem 0
+    assert np.array_equal(rem[[0, 1, 5]], [0.0, 0.0, 0.0])  # u on a bin's start: rem 0
     assert rem[2] == (0.5 - 0.25) / 0.75 and np.all(rem[3:] < 1) and rem[4] == rem[3] == rem[6]
 
 
@@ -256,7 +290,7 @@ def test_distribution1d_of_zero_weights_is_uniform(n):
 def test_distribution1d_weights_below_one_are_normalised():
     d = sampling.Distribution1D([0.05, 0.15, 0.0, 0.3])
     assert np.allclose(d.pmf, [0.1, 0.3, 0.0, 0.6], rtol=1e-15) and d.total == pytest.approx(0.5, rel=1e-15)
-    i, p, rem = d.sample(np.array([0.05, 0.25, 0.4, 0.7]))            # 0.4: the zero bin is skipped
+    i, p, rem = d.sample(np.array([0.05, 0.25, 0.4, 0.7]))  # 0.4: the zero bin is skipped
     assert np.array_equal(i, [0, 1, 3, 3]) and np.allclose(rem, [0.5, 0.5, 0.0, 0.5], rtol=0, atol=1e-14)
 
 
@@ -281,6 +315,7 @@ def test_distribution2d_never_samples_a_zero_texel_near_u_one(compiled):
     """Rows of ten 0.1 weights then zeros, a number just below 1 in every row: the last positive
     texel, density > 0, in both the compiled and the numpy paths (the rows' own cdfs searched)."""
     from usdlightvol.numeric import kernels
+
     w = np.tile(np.array([0.1] * 10 + [0.0, 0.0]), (64, 1))
     d = sampling.Distribution2D(w)
     top = np.nextafter(1.0, 0.0)
@@ -291,7 +326,7 @@ def test_distribution2d_never_samples_a_zero_texel_near_u_one(compiled):
         xy, dens = d.sample(u)
     finally:
         kernels.ENABLED = saved
-    assert np.all(dens == d.density[0, 9]) and np.all(dens > 0)     # texel 9's density (x at its right edge)
+    assert np.all(dens == d.density[0, 9]) and np.all(dens > 0)  # texel 9's density (x at its right edge)
     assert np.all((xy[:, 0] >= 9 / 12) & (xy[:, 0] <= 10 / 12))
     assert np.array_equal(np.floor(xy[:, 1] * 64), np.arange(64))
 
@@ -327,7 +362,7 @@ def _closed_by_hand(pmf):
         row = pmf[idx]
         c = np.concatenate([[0.0], np.cumsum(row)])
         pos = np.flatnonzero(row > 0)
-        c[(pos[-1] if len(pos) else n - 1) + 1:] = 1.0
+        c[(pos[-1] if len(pos) else n - 1) + 1 :] = 1.0
         out[idx] = c
     return out
 
@@ -375,10 +410,19 @@ def test_search_rows_is_searchsorted_on_each_rows_own_cdf(n):
     """Every cdf value, one ulp either side, 0 and 1 - ulp, in every row: the last bin whose cdf
     is <= u (so a zero-width bin, leading or inner or trailing, is never returned), silently."""
     rng = np.random.default_rng(n)
-    cdf = sampling.closed_cdf(_pmfs(rng, (6, max(n, 5)))[:, :n])     # cut rows: closed at 1 all the same
+    cdf = sampling.closed_cdf(_pmfs(rng, (6, max(n, 5)))[:, :n])  # cut rows: closed at 1 all the same
     top = np.nextafter(1.0, 0.0)
-    vals = np.unique(np.concatenate([cdf.ravel(), np.nextafter(cdf.ravel(), 0.0), np.nextafter(cdf.ravel(), 1.0),
-                                     [0.0, top], rng.uniform(size=16)]))
+    vals = np.unique(
+        np.concatenate(
+            [
+                cdf.ravel(),
+                np.nextafter(cdf.ravel(), 0.0),
+                np.nextafter(cdf.ravel(), 1.0),
+                [0.0, top],
+                rng.uniform(size=16),
+            ]
+        )
+    )
     vals = vals[(vals >= 0.0) & (vals < 1.0)]
     rows, u = [a.ravel() for a in np.meshgrid(np.arange(len(cdf)), vals)]
     with warnings.catch_warnings():

@@ -1,10 +1,11 @@
 """Extraction of geometry, materials, lights and volumes from composed stages."""
+
 import numpy as np
 import OpenImageIO as oiio
 import pytest
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdShade
-
 from scenes import cube, material, mesh, new_stage, place, quad, volume
+
 from usdlightvol import BakeError
 from usdlightvol.lights.usdlux import AreaLight, DistantLight, DomeLight, PointLight, SphereLight
 from usdlightvol.scene.scene import read_scene
@@ -37,7 +38,7 @@ def test_color_temperature_multiplies_color():
     s.CreateColorTemperatureAttr(3000.0)
     expect = np.array(UsdLux.BlackbodyTemperatureAsRgb(3000.0))
     assert np.allclose(_one_light(st).radiance, expect)
-    assert expect[0] > expect[2]     # warm
+    assert expect[0] > expect[2]  # warm
 
 
 def test_treat_as_point_keeps_far_field():
@@ -87,11 +88,11 @@ def test_rect_light_emits_along_minus_z_one_sided():
 
 def test_distant_and_dome():
     st = new_stage()
-    dl = UsdLux.DistantLight.Define(st, "/Sun")
+    UsdLux.DistantLight.Define(st, "/Sun")
     light = _one_light(st)
     assert isinstance(light, DistantLight)
-    assert np.allclose(light.radiance, 50000.0)       # the UsdLux fallback intensity
-    assert np.allclose(light.direction, [0, 0, 1])    # travels along -Z
+    assert np.allclose(light.radiance, 50000.0)  # the UsdLux fallback intensity
+    assert np.allclose(light.direction, [0, 0, 1])  # travels along -Z
     assert light.angle == pytest.approx(np.radians(0.53))
     st.RemovePrim("/Sun")
     UsdLux.DomeLight.Define(st, "/Dome").CreateColorAttr(Gf.Vec3f(0.2, 0.4, 0.8))
@@ -115,8 +116,9 @@ def test_materials_preview_surface_display_color_and_fallback():
     red = material(st, "/Red", (0.8, 0.1, 0.1), (0.0, 2.0, 0.0))
     quad(st, "/A", (0, 0, 0), 1.0, mat=red)
     q = quad(st, "/B", (5, 0, 0), 1.0)
-    UsdGeom.PrimvarsAPI(q.GetPrim()).CreatePrimvar("displayColor", Sdf.ValueTypeNames.Color3fArray,
-                                                   UsdGeom.Tokens.constant).Set([Gf.Vec3f(0.2, 0.3, 0.4)])
+    UsdGeom.PrimvarsAPI(q.GetPrim()).CreatePrimvar(
+        "displayColor", Sdf.ValueTypeNames.Color3fArray, UsdGeom.Tokens.constant
+    ).Set([Gf.Vec3f(0.2, 0.3, 0.4)])
     quad(st, "/C", (10, 0, 0), 1.0)
     scene = read_scene(st)
     by_prim = {scene.prim_paths[p]: (scene.albedo[i], scene.emission[i]) for i, p in enumerate(scene.prim_of)}
@@ -134,7 +136,8 @@ def _textured_quad(st, file):
     tx.CreateIdAttr("UsdUVTexture")
     tx.CreateInput("file", Sdf.ValueTypeNames.Asset).Set(Sdf.AssetPath(file))
     surf.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).ConnectToSource(
-        tx.CreateOutput("rgb", Sdf.ValueTypeNames.Float3))
+        tx.CreateOutput("rgb", Sdf.ValueTypeNames.Float3)
+    )
     mat.CreateSurfaceOutput().ConnectToSource(surf.ConnectableAPI(), "surface")
     quad(st, "/Q", (0, 0, 0), 1.0, mat=mat)
     return tx
@@ -156,8 +159,7 @@ def test_texture_driven_diffuse_uses_mean(tmp_path):
 
 def test_geom_subset_materials():
     st = new_stage()
-    m = mesh(st, "/M", [(0, 0, 0), (1, 0, 0), (1, 0, 1), (0, 0, 1), (2, 0, 0), (2, 0, 1)],
-             [[0, 3, 2, 1], [1, 2, 5, 4]])
+    m = mesh(st, "/M", [(0, 0, 0), (1, 0, 0), (1, 0, 1), (0, 0, 1), (2, 0, 0), (2, 0, 1)], [[0, 3, 2, 1], [1, 2, 5, 4]])
     sub = UsdGeom.Subset.CreateGeomSubset(m, "right", UsdGeom.Tokens.face, [1], "materialBind")
     UsdShade.MaterialBindingAPI.Apply(sub.GetPrim()).Bind(material(st, "/Green", (0, 1, 0)))
     UsdShade.MaterialBindingAPI.Apply(m.GetPrim()).Bind(material(st, "/Red", (1, 0, 0)))
@@ -168,11 +170,15 @@ def test_geom_subset_materials():
 
 def test_triangulation_holes_orientation_and_degenerates():
     st = new_stage()
-    m = mesh(st, "/M", [(0, 0, 0), (1, 0, 0), (1, 0, 1), (0, 0, 1), (0.5, 0, 2), (0, 0, 0)],
-             [[0, 3, 2, 1], [3, 4, 2], [0, 5, 1]])        # quad (up), triangle (up), zero-area triangle
+    m = mesh(
+        st,
+        "/M",
+        [(0, 0, 0), (1, 0, 0), (1, 0, 1), (0, 0, 1), (0.5, 0, 2), (0, 0, 0)],
+        [[0, 3, 2, 1], [3, 4, 2], [0, 5, 1]],
+    )  # quad (up), triangle (up), zero-area triangle
     m.CreateHoleIndicesAttr([1])
     scene = read_scene(st)
-    assert len(scene.triangles) == 2                      # quad only: hole skipped, degenerate dropped
+    assert len(scene.triangles) == 2  # quad only: hole skipped, degenerate dropped
     assert np.allclose(scene.normals(), [0, 1, 0])
     m.CreateOrientationAttr(UsdGeom.Tokens.leftHanded)
     assert np.allclose(read_scene(st).normals(), [0, -1, 0])
@@ -218,14 +224,16 @@ def test_instance_proxies_and_point_instancer():
     pi.CreateProtoIndicesAttr([0, 0, 0])
     scene = read_scene(st)
     assert len(scene.triangles) == 12 * 5
-    centres = sorted(tuple(np.round(scene.vertices[scene.triangles[scene.prim_of == k]].reshape(-1, 3).mean(0)
-                                    + scene.origin, 6)) for k in range(len(scene.prim_paths)))
+    centres = sorted(
+        tuple(np.round(scene.vertices[scene.triangles[scene.prim_of == k]].reshape(-1, 3).mean(0) + scene.origin, 6))
+        for k in range(len(scene.prim_paths))
+    )
     assert centres == sorted([(10.0, 0, 0), (20.0, 0, 0), (0, 5.0, 0), (0, 10.0, 0), (0, 15.0, 0)])
 
 
 def test_volume_resolution_adaptive_and_explicit():
     st = new_stage(mpu=0.01)
-    volume(st, "/V", size=(300, 100, 50))                # 3 m x 1 m x 0.5 m at 3 voxels/m
+    volume(st, "/V", size=(300, 100, 50))  # 3 m x 1 m x 0.5 m at 3 voxels/m
     volume(st, "/W", size=(1, 1, 1), resolution=(4, 5, 6))
     vols = {v.path: v for v in read_scene(st).volumes}
     assert vols["/V"].resolution == (9, 3, 2)
@@ -268,7 +276,7 @@ def test_one_sided_light_facing_away_from_everything_is_culled():
     st = new_stage()
     volume(st, "/V", centre=(0, 0, 0), size=(2, 2, 2))
     cube(st, "/Box", centre=(0, 0, 0), size=1.0)
-    place(UsdLux.RectLight.Define(st, "/Up"), translate=(0, 5, 0), rotate=(90, 0, 0))     # emits +Y: away
+    place(UsdLux.RectLight.Define(st, "/Up"), translate=(0, 5, 0), rotate=(90, 0, 0))  # emits +Y: away
     place(UsdLux.RectLight.Define(st, "/Down"), translate=(0, 5, 0), rotate=(-90, 0, 0))  # emits -Y: toward
     assert [l.path for l in read_scene(st).lights] == ["/Down"]
 
@@ -281,7 +289,7 @@ def test_srgb_texture_is_decoded_before_the_mean(tmp_path):
     out.close()
     st = new_stage(str(tmp_path / "s.usda"))
     tx = _textured_quad(st, "./grey.png")
-    assert np.allclose(read_scene(st).albedo[0], ((128 / 255 + 0.055) / 1.055) ** 2.4, atol=1e-4)   # 0.216
+    assert np.allclose(read_scene(st).albedo[0], ((128 / 255 + 0.055) / 1.055) ** 2.4, atol=1e-4)  # 0.216
     tx.CreateInput("sourceColorSpace", Sdf.ValueTypeNames.Token).Set("raw")
     assert np.allclose(read_scene(st).albedo[0], 128 / 255, atol=1e-4)
 
@@ -300,9 +308,11 @@ def test_point_instancer_proto_xform_mask_and_light_links():
     coll = UsdLux.LightAPI(light).GetLightLinkCollectionAPI()
     coll.CreateExcludesRel().AddTarget("/Elsewhere")
     scene = read_scene(st)
-    centres = sorted(tuple(np.round(scene.vertices[scene.triangles[scene.prim_of == k]].reshape(-1, 3).mean(0)
-                                    + scene.origin, 6)) for k in range(len(scene.prim_paths)))
-    assert centres == [(0.0, 10.0, 0.0), (10.0, 10.0, 0.0)]      # proto root's xform once; id 1 hidden
+    centres = sorted(
+        tuple(np.round(scene.vertices[scene.triangles[scene.prim_of == k]].reshape(-1, 3).mean(0) + scene.origin, 6))
+        for k in range(len(scene.prim_paths))
+    )
+    assert centres == [(0.0, 10.0, 0.0), (10.0, 10.0, 0.0)]  # proto root's xform once; id 1 hidden
     assert [l.path for l in scene.lights] == ["/L"]
 
 

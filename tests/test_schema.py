@@ -1,4 +1,5 @@
 """The codeless schema: registration, fallbacks, and generated files in step with the source."""
+
 from pathlib import Path
 
 from pxr import Usd

@@ -1,6 +1,7 @@
 """Exact checks of sequence.py found missing by mutation testing: the splitmix64 finaliser
 against its published outputs, the blocks against scipy's own Sobol sequence, the numbers as
 cell centres of the shifted points, and the shifts' dependence on what they hash."""
+
 import warnings
 
 import numpy as np
@@ -25,14 +26,15 @@ def test_mix_is_splitmix64():
     # the first two outputs of splitmix64 seeded with 0 (the published reference values)
     states = np.array([GOLDEN, (2 * GOLDEN) & MASK64], np.uint64)
     assert [int(v) for v in sequence._mix(states)] == [0xE220A8397B1DCDAF, 0x6E789E6AA1B965F4]
-    values = [0, 1, 2 ** 30 - 1, 2 ** 31 + 7, 2 ** 63 + 5, MASK64] + \
-        [int(v) for v in np.random.default_rng(0).integers(0, 2 ** 63, 200, dtype=np.uint64) * np.uint64(2)]
+    values = [0, 1, 2**30 - 1, 2**31 + 7, 2**63 + 5, MASK64] + [
+        int(v) for v in np.random.default_rng(0).integers(0, 2**63, 200, dtype=np.uint64) * np.uint64(2)
+    ]
     assert [int(v) for v in sequence._mix(np.array(values, np.uint64))] == [_splitmix64_finaliser(v) for v in values]
     # plain Python ints (converted to uint64) and a uint64 scalar, without overflow warnings
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         assert [int(v) for v in sequence._mix([3, 12345])] == [_splitmix64_finaliser(3), _splitmix64_finaliser(12345)]
-        assert int(sequence._mix(np.uint64(2 ** 63 + 5))) == _splitmix64_finaliser(2 ** 63 + 5)
+        assert int(sequence._mix(np.uint64(2**63 + 5))) == _splitmix64_finaliser(2**63 + 5)
 
 
 @pytest.mark.parametrize("m", [4, 5])
@@ -42,14 +44,14 @@ def test_blocks_are_consecutive_points_of_each_replicates_scrambled_sobol_sequen
     seq = ProbeSequence(3, m, 2, seed=7)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        late = seq.block(2)                          # asked out of order: blocks 0 and 1 are made first
+        late = seq.block(2)  # asked out of order: blocks 0 and 1 are made first
         first = seq.block(0)
     for r in range(3):
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", UserWarning)
             ref = qmc.Sobol(2, scramble=True, seed=np.random.default_rng([7, 0x50B0, r])).random(3 * m)
-        expect = np.rint(ref * 2.0 ** 30).astype(np.uint32)
-        assert np.array_equal(first[r], expect[:m]) and np.array_equal(late[r], expect[2 * m:])
+        expect = np.rint(ref * 2.0**30).astype(np.uint32)
+        assert np.array_equal(first[r], expect[:m]) and np.array_equal(late[r], expect[2 * m :])
     # the same seed gives the same sequence; another seed another one
     assert np.array_equal(ProbeSequence(3, m, 2, seed=7).block(1), seq.block(1))
     assert not np.array_equal(ProbeSequence(3, m, 2, seed=8).block(0), first)
@@ -63,12 +65,12 @@ def test_numbers_are_the_cell_centres_of_the_shifted_points():
         for j in (0, 1, 2):
             u = seq.numbers(probes, 4, j)
             assert u.shape == (len(probes) * k * m, dims)
-            cells = u * 2.0 ** 30 - 0.5                    # exact: the numbers are (integer + 0.5) / 2^30
-            assert np.array_equal(cells, np.floor(cells)) and cells.min() >= 0 and cells.max() < 2 ** 30
-            shift = seq.shifts(probes, 4, j)               # (V, K, D)
+            cells = u * 2.0**30 - 0.5  # exact: the numbers are (integer + 0.5) / 2^30
+            assert np.array_equal(cells, np.floor(cells)) and cells.min() >= 0 and cells.max() < 2**30
+            shift = seq.shifts(probes, 4, j)  # (V, K, D)
             # a continued sequence uses block j in round j; the older scheme the first block, re-shifted
-            pts = seq.block(j if continues else 0)         # (K, M, D)
-            expect = pts[None] ^ shift[:, :, None, :]      # ordered probe, replicate, point
+            pts = seq.block(j if continues else 0)  # (K, M, D)
+            expect = pts[None] ^ shift[:, :, None, :]  # ordered probe, replicate, point
             assert np.array_equal(cells.astype(np.uint32), expect.reshape(-1, dims))
 
 
@@ -81,20 +83,20 @@ def test_shifts_are_30_bit_hashes_of_everything_they_depend_on():
     probes = np.arange(200)
     seq = ProbeSequence(k, 4, dims, seed=1)
     s = seq.shifts(probes, 0)
-    assert s.shape == (200, k, dims) and s.dtype == np.uint32 and int(s.max()) < 2 ** 30
-    assert int(s.max()) >= 2 ** 29                       # all 30 bits used
+    assert s.shape == (200, k, dims) and s.dtype == np.uint32 and int(s.max()) < 2**30
+    assert int(s.max()) >= 2**29  # all 30 bits used
     # every (probe, replicate, dimension) gets its own shift (4800 values out of 2^30)
     assert len(np.unique(s)) == s.size
     # fixed across rounds when the sequence continues
     assert np.array_equal(seq.shifts(probes, 0, 3), s)
     # they depend on the seed (its low 32 bits), the volume and (not continued) the round
     assert not np.any(ProbeSequence(k, 4, dims, seed=2).shifts(probes, 0) == s)
-    assert np.array_equal(ProbeSequence(k, 4, dims, seed=1 + 2 ** 32).shifts(probes, 0), s)
+    assert np.array_equal(ProbeSequence(k, 4, dims, seed=1 + 2**32).shifts(probes, 0), s)
     others = [seq.shifts(probes, v) for v in (1, 2, 3)]
     assert not any(np.any(o == s) for o in others)
     old = ProbeSequence(k, 4, dims, seed=1, continues=False)
     rounds = [old.shifts(probes, 0, j) for j in range(3)]
-    assert np.array_equal(old.shifts(probes, 0), rounds[0])     # round 0 is the default
+    assert np.array_equal(old.shifts(probes, 0), rounds[0])  # round 0 is the default
     assert not np.any(rounds[0] == rounds[1]) and not np.any(rounds[1] == rounds[2])
     assert not np.any(rounds[0] == s)
 

@@ -1,5 +1,6 @@
 """sh.py against independent computations: the evaluation's channel/axis layout, deringing's
 exact formula and guarantee, and the sphere-light SH from numerical integration."""
+
 import numpy as np
 import pytest
 from scipy import integrate
@@ -20,7 +21,7 @@ def test_evaluate_is_l0_plus_the_channel_vector_dot_n():
     n = rng.normal(size=(7, 3))
     n /= np.linalg.norm(n, axis=1, keepdims=True)
     out = sh.evaluate(L0, L1, n)
-    for c in range(3):                 # channel c uses the row L1[:, c, :] (three small loops)
+    for c in range(3):  # channel c uses the row L1[:, c, :] (three small loops)
         expect = L0[:, c] + L1[:, c, 0] * n[:, 0] + L1[:, c, 1] * n[:, 1] + L1[:, c, 2] * n[:, 2]
         assert np.allclose(out[:, c], expect, rtol=0, atol=1e-12)
 
@@ -39,7 +40,7 @@ def test_dering_follows_the_formula_and_removes_negative_lobes():
     rng = np.random.default_rng(2)
     L0 = rng.random((500, 3))
     L1 = rng.normal(size=(500, 3, 3)) * rng.random((500, 1, 1)) * 2.0
-    L1[0] = 0.0                                      # zero vectors stay zero, no NaN
+    L1[0] = 0.0  # zero vectors stay zero, no NaN
     new = sh.dering(L0, L1)
     mag = np.linalg.norm(L1, axis=-1)
     expect_mag = np.minimum(L0, 0.565 * mag)
@@ -47,8 +48,8 @@ def test_dering_follows_the_formula_and_removes_negative_lobes():
     assert np.allclose(np.linalg.norm(new, axis=-1), expect_mag, rtol=1e-12, atol=1e-15)
     nz = mag > 0
     cos = np.einsum("ncj,ncj->nc", new, L1)[nz] / (np.linalg.norm(new, axis=-1)[nz] * mag[nz])
-    assert np.allclose(cos, 1.0)                      # direction kept
-    assert np.all(L0 - np.linalg.norm(new, axis=-1) >= -1e-12)   # min over n of L0 + dot(L1, n)
+    assert np.allclose(cos, 1.0)  # direction kept
+    assert np.all(L0 - np.linalg.norm(new, axis=-1) >= -1e-12)  # min over n of L0 + dot(L1, n)
     # both branches of the min occur in this data
     assert np.any(L0 < 0.565 * mag) and np.any(L0 > 0.565 * mag)
 
@@ -59,7 +60,7 @@ def test_dering_keeps_input_unchanged_and_shape():
     before = L1.copy()
     out = sh.dering(L0, L1)
     assert out.shape == (1, 3, 3) and np.array_equal(L1, before)
-    assert out[0, 0] == pytest.approx(np.full(3, 0.565))            # 0.565 sqrt(3) < L0: scaled by 0.565
+    assert out[0, 0] == pytest.approx(np.full(3, 0.565))  # 0.565 sqrt(3) < L0: scaled by 0.565
     assert np.linalg.norm(out[0, 0]) == pytest.approx(min(1.0, 0.565 * np.sqrt(3)))
 
 
@@ -77,6 +78,7 @@ def test_sphere_light_matches_numerical_integration(radius, distance):
 def test_dering_of_zero_vectors_is_silent():
     """Zero L1 (also under a negative L0, the divide-by-zero case) gives 0 with no warning."""
     import warnings
+
     L0 = np.array([[1.0, 0.0, -1.0]])
     with warnings.catch_warnings():
         warnings.simplefilter("error")

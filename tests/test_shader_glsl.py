@@ -4,26 +4,26 @@ Skips (with the reason) only when no OpenGL 4.3 context can be created; ./dev in
 Debian's Mesa (libegl1, libegl-mesa0, libgl1-mesa-dri), glslang-tools and moderngl, so here and
 on CI it runs.
 """
+
 from __future__ import annotations
 
 import shutil
 import subprocess
 
+import glsl_runner  # noqa: E402
 import numpy as np
 import pytest
+from runtime_scenes import baked_overlap, baked_shadowed_rooms, room_points, two_room_points
 
 import usdlightvol
-from runtime_scenes import baked_overlap, baked_shadowed_rooms, room_points, two_room_points
 from usdlightvol.runtime import export as runtime
-
-import glsl_runner  # noqa: E402
 
 
 @pytest.fixture(scope="module")
 def gl():
     try:
         ctx = glsl_runner.context()
-    except Exception as e:        # no EGL / Mesa: say why
+    except Exception as e:  # no EGL / Mesa: say why
         pytest.skip(f"no headless OpenGL 4.3 context (Mesa llvmpipe via EGL): {type(e).__name__}: {e}")
     yield ctx
     ctx.release()
@@ -69,6 +69,7 @@ def _shadow_coverage(rt, pts) -> tuple[int, int]:
     """(points where the blended masks darken the lamp below half, points in the doorway
     volume's fade zone, where two regular volumes' masks blend) of the shadowed export."""
     from usdlightvol.runtime import blend
+
     _, _, masks = blend.volume_sh(rt.volumes, [rt.image], pts, shadows=True)
     door = next(v for v in rt.volumes if v.path == "/TwoRooms/Doorway")
     local = pts @ door.world_to_local[:3, :3] + door.world_to_local[3, :3]
@@ -89,7 +90,7 @@ def test_glsl_matches_evaluate_with_baked_shadows(gl, shadowed, mode):
     print(f"{mode} with shadows: GLSL vs evaluate, max relative {rel.max():.2e}, mean {rel.mean():.2e}")
     assert rel.max() < 1e-3
     dark, fading = _shadow_coverage(rt, pts)
-    assert dark > 1000 and fading > 200                            # the masks and their blend take part
+    assert dark > 1000 and fading > 200  # the masks and their blend take part
     # and the same GLSL without the masks (slot -1) is far off: the check can fail
     data = dict(rt.data)
     data["pointLights"] = [dict(lt, shadowSlot=-1) for lt in rt.data["pointLights"]]
@@ -112,9 +113,10 @@ def test_glsl_sees_a_wrong_atlas_read(gl, exported):
 def test_glsl_include_compiles_as_a_fragment_shader(tmp_path):
     assert shutil.which("glslangValidator"), "glslangValidator missing: ./dev setup installs Debian's glslang-tools"
     src = tmp_path / "t.frag"
-    src.write_text("#version 330\n" + runtime.GLSL_INCLUDE.read_text() +
-                   "in vec3 p; in vec3 nrm; out vec4 c;\n"
-                   "void main() { c = vec4(lv_irradiance(p, normalize(nrm), LV_MODE_ZH3), 1.0); }\n")
+    src.write_text(
+        "#version 330\n" + runtime.GLSL_INCLUDE.read_text() + "in vec3 p; in vec3 nrm; out vec4 c;\n"
+        "void main() { c = vec4(lv_irradiance(p, normalize(nrm), LV_MODE_ZH3), 1.0); }\n"
+    )
     r = subprocess.run(["glslangValidator", str(src)], capture_output=True, text=True)
     assert r.returncode == 0, r.stdout + r.stderr
 
@@ -126,25 +128,67 @@ def test_glsl_point_light_models_match_pointlights(gl):
 
     lights = [
         PackedLight("point", np.array([0.0, 2.0, 0.0]), np.array([5.0, 4.0, 3.0]), 6.0, size=0.1),
-        PackedLight("spot", np.array([1.0, 2.5, 0.5]), np.array([20.0, 20.0, 18.0]), 7.0,
-                    direction=np.array([0.0, -1.0, 0.2]) / np.linalg.norm([0.0, -1.0, 0.2]),
-                    cos_cone=np.cos(np.radians(35.0)), cos_smooth=np.cos(np.radians(25.0)), size=0.05),
-        PackedLight("rect", np.array([-1.0, 1.5, 0.0]), np.array([3.0, 3.0, 3.5]), 5.0,
-                    direction=np.array([1.0, 0.0, 0.0]), axis_u=np.array([0.0, 0.0, 0.4]),
-                    axis_v=np.array([0.0, 0.25, 0.0])),
-        PackedLight("rect", np.array([0.0, 3.0, -1.0]), np.array([2.0, 1.0, 1.0]), 5.0,
-                    direction=np.array([0.0, -1.0, 0.0]), axis_u=np.array([0.3, 0.0, 0.0]),
-                    axis_v=np.array([0.15, 0.0, 0.2])),                       # sheared: a parallelogram
-        PackedLight("disk", np.array([0.5, 0.5, 1.5]), np.array([4.0, 2.0, 1.0]), 4.0,
-                    direction=np.array([0.0, 0.0, -1.0]), size=0.3, axis_u=np.array([0.3, 0.0, 0.0]),
-                    axis_v=np.array([0.0, 0.3, 0.0])),
+        PackedLight(
+            "spot",
+            np.array([1.0, 2.5, 0.5]),
+            np.array([20.0, 20.0, 18.0]),
+            7.0,
+            direction=np.array([0.0, -1.0, 0.2]) / np.linalg.norm([0.0, -1.0, 0.2]),
+            cos_cone=np.cos(np.radians(35.0)),
+            cos_smooth=np.cos(np.radians(25.0)),
+            size=0.05,
+        ),
+        PackedLight(
+            "rect",
+            np.array([-1.0, 1.5, 0.0]),
+            np.array([3.0, 3.0, 3.5]),
+            5.0,
+            direction=np.array([1.0, 0.0, 0.0]),
+            axis_u=np.array([0.0, 0.0, 0.4]),
+            axis_v=np.array([0.0, 0.25, 0.0]),
+        ),
+        PackedLight(
+            "rect",
+            np.array([0.0, 3.0, -1.0]),
+            np.array([2.0, 1.0, 1.0]),
+            5.0,
+            direction=np.array([0.0, -1.0, 0.0]),
+            axis_u=np.array([0.3, 0.0, 0.0]),
+            axis_v=np.array([0.15, 0.0, 0.2]),
+        ),  # sheared: a parallelogram
+        PackedLight(
+            "disk",
+            np.array([0.5, 0.5, 1.5]),
+            np.array([4.0, 2.0, 1.0]),
+            4.0,
+            direction=np.array([0.0, 0.0, -1.0]),
+            size=0.3,
+            axis_u=np.array([0.3, 0.0, 0.0]),
+            axis_v=np.array([0.0, 0.3, 0.0]),
+        ),
     ]
     lights = [lt.quantised() for lt in lights]
-    data = {"volumes": [], "additiveCount": 0, "additiveMaxOverdraw": 4, "pointLights": [
-        {"path": f"/L{i}", "kind": lt.kind, "position": lt.position.tolist(), "color": lt.colour.tolist(),
-         "rangeSquared": lt.range ** 2, "direction": lt.direction.tolist(), "cosConeAngle": lt.cos_cone,
-         "cosSmoothStart": lt.cos_smooth, "size": lt.size, "axisU": lt.axis_u.tolist(),
-         "axisV": lt.axis_v.tolist()} for i, lt in enumerate(lights)]}
+    data = {
+        "volumes": [],
+        "additiveCount": 0,
+        "additiveMaxOverdraw": 4,
+        "pointLights": [
+            {
+                "path": f"/L{i}",
+                "kind": lt.kind,
+                "position": lt.position.tolist(),
+                "color": lt.colour.tolist(),
+                "rangeSquared": lt.range**2,
+                "direction": lt.direction.tolist(),
+                "cosConeAngle": lt.cos_cone,
+                "cosSmoothStart": lt.cos_smooth,
+                "size": lt.size,
+                "axisU": lt.axis_u.tolist(),
+                "axisV": lt.axis_v.tolist(),
+            }
+            for i, lt in enumerate(lights)
+        ],
+    }
     rng = np.random.default_rng(11)
     pts = rng.uniform([-2.0, 0.0, -2.0], [2.0, 3.0, 2.0], size=(10_000, 3))
     n = rng.normal(size=(10_000, 3))

@@ -1,4 +1,5 @@
 """The HLSL include compiled by a real compiler: glslang's HLSL front end (to SPIR-V)."""
+
 from __future__ import annotations
 
 import re
@@ -17,6 +18,7 @@ def _tools():
     # not a skip: ./dev installs Debian's glslang-tools and spirv-cross, so a missing tool is a
     # broken set-up, and the HLSL must not go unchecked
     assert GLSLANG, "glslangValidator missing: ./dev setup installs Debian's glslang-tools"
+
 
 FRAGMENT = """#include "usdlightvol.hlsl"
 float4 main(float3 p : TEXCOORD0, float3 n : TEXCOORD1) : SV_Target {
@@ -38,8 +40,20 @@ void main(uint3 id : SV_DispatchThreadID) {
 def _compile(tmp_path, text, stage, *defines):
     src = tmp_path / f"t.{stage}.hlsl"
     src.write_text(text)
-    cmd = [GLSLANG, "-D", "-V", "-e", "main", "-S", stage, f"-I{runtime.SHADER_DIR}",
-           *[f"-D{d}" for d in defines], str(src), "-o", str(tmp_path / f"{stage}.spv")]
+    cmd = [
+        GLSLANG,
+        "-D",
+        "-V",
+        "-e",
+        "main",
+        "-S",
+        stage,
+        f"-I{runtime.SHADER_DIR}",
+        *[f"-D{d}" for d in defines],
+        str(src),
+        "-o",
+        str(tmp_path / f"{stage}.spv"),
+    ]
     return subprocess.run(cmd, capture_output=True, text=True)
 
 
@@ -57,11 +71,11 @@ def test_hlsl_compute_compiles(tmp_path):
 
 def test_hlsl_compiler_rejects_broken_code(tmp_path):
     r = _compile(tmp_path, FRAGMENT.replace("lv_irradiance(p, nn, LV_MODE_ZH3)", "lv_irradiance(p)"), "frag")
-    assert r.returncode != 0                                          # the compile check can fail
+    assert r.returncode != 0  # the compile check can fail
 
 
 def test_hlsl_and_glsl_define_the_same_functions():
-    names = lambda text: set(re.findall(r"^\w+ (lv_\w+)\(", text, re.M))   # noqa: E731
+    names = lambda text: set(re.findall(r"^\w+ (lv_\w+)\(", text, re.M))  # noqa: E731
     glsl, hlsl = names(runtime.GLSL_INCLUDE.read_text()), names(runtime.HLSL_INCLUDE.read_text())
     assert glsl == hlsl and "lv_irradiance" in glsl and len(glsl) > 15
 
@@ -69,11 +83,12 @@ def test_hlsl_and_glsl_define_the_same_functions():
 @pytest.mark.parametrize("mode", ["linear", "geomerics", "zh3"])
 def test_hlsl_executed_matches_evaluate(tmp_path_factory, mode):
     # the SPIR-V that glslang makes of the HLSL, as GLSL (spirv-cross), run on llvmpipe
+    import glsl_runner
     import numpy as np
+    from runtime_scenes import baked_overlap, room_points
 
     import usdlightvol
-    from runtime_scenes import baked_overlap, room_points
-    import glsl_runner
+
     assert shutil.which("spirv-cross"), "spirv-cross missing: ./dev setup installs Debian's spirv-cross"
     try:
         ctx = glsl_runner.context()
@@ -85,8 +100,9 @@ def test_hlsl_executed_matches_evaluate(tmp_path_factory, mode):
     rt = runtime.load(out)
     pts, n = room_points(10_000, seed=9)
     want = usdlightvol.evaluate(str(stage), pts, n, mode=mode)
-    got = glsl_runner.run_hlsl(ctx, glsl_runner.hlsl_as_glsl(tmp_path_factory.mktemp("hlsl")), rt.data, rt.image,
-                               pts, n, mode)
+    got = glsl_runner.run_hlsl(
+        ctx, glsl_runner.hlsl_as_glsl(tmp_path_factory.mktemp("hlsl")), rt.data, rt.image, pts, n, mode
+    )
     ctx.release()
     rel = np.abs(got - want).max(axis=1) / np.maximum(np.abs(want).max(axis=1), 1e-6)
     print(f"{mode}: HLSL (glslang -> SPIR-V -> spirv-cross -> llvmpipe) vs evaluate, max relative {rel.max():.2e}")
@@ -96,11 +112,12 @@ def test_hlsl_executed_matches_evaluate(tmp_path_factory, mode):
 @pytest.mark.parametrize("mode", ["linear", "geomerics"])
 def test_hlsl_executed_matches_evaluate_with_baked_shadows(tmp_path_factory, mode):
     # the shadowed two-room stage (two blended regular volumes' masks, an additive volume)
+    import glsl_runner
     import numpy as np
+    from runtime_scenes import baked_shadowed_rooms, two_room_points
 
     import usdlightvol
-    from runtime_scenes import baked_shadowed_rooms, two_room_points
-    import glsl_runner
+
     assert shutil.which("spirv-cross"), "spirv-cross missing: ./dev setup installs Debian's spirv-cross"
     try:
         ctx = glsl_runner.context()
@@ -119,7 +136,9 @@ def test_hlsl_executed_matches_evaluate_with_baked_shadows(tmp_path_factory, mod
     off = glsl_runner.run_hlsl(ctx, program, unshadowed, rt.image, pts, n, mode)
     ctx.release()
     rel = np.abs(got - want).max(axis=1) / np.maximum(np.abs(want).max(axis=1), 1e-6)
-    print(f"{mode} with shadows: HLSL (glslang -> SPIR-V -> spirv-cross -> llvmpipe) vs evaluate, "
-          f"max relative {rel.max():.2e}")
+    print(
+        f"{mode} with shadows: HLSL (glslang -> SPIR-V -> spirv-cross -> llvmpipe) vs evaluate, "
+        f"max relative {rel.max():.2e}"
+    )
     assert rel.max() < 1e-3
     assert (np.abs(off - want).max(axis=1) / np.maximum(np.abs(want).max(axis=1), 1e-6)).max() > 0.1

@@ -1,11 +1,12 @@
 """UsdLux ShapingAPI (focus, focusTint, cone angle and softness) against the formulas written out in
 usdLux/schema.usda, at many angles: Shaping.factor, what read_scene builds from a prim, and the
 baked SH of a spot (a point light, so the bake is exact, and a small sphere light)."""
+
 import numpy as np
 import pytest
 from pxr import Gf, UsdLux
-
 from scenes import new_stage, place, probe_sh
+
 from usdlightvol.lights.usdlux import Shaping
 from usdlightvol.scene.scene import read_scene
 
@@ -36,13 +37,13 @@ CASES = [
     dict(cone=30.0, softness=0.5),
     dict(cone=45.0, softness=1.0),
     dict(cone=60.0, softness=0.0),
-    dict(cone=40.0, softness=1.7),                               # clamped to 1
-    dict(cone=50.0, softness=-0.4),                              # clamped to 0
-    dict(cone=180.0, focus=3.0),                                 # focus emits behind too (|cos|)
+    dict(cone=40.0, softness=1.7),  # clamped to 1
+    dict(cone=50.0, softness=-0.4),  # clamped to 0
+    dict(cone=180.0, focus=3.0),  # focus emits behind too (|cos|)
     dict(cone=180.0, focus=2.0, tint=(0.2, 0.5, 1.0)),
     dict(cone=70.0, softness=0.3, focus=1.5, tint=(0.9, 0.1, 0.0)),
-    dict(cone=90.0, focus=-2.0),                                 # negative focus ignored
-    dict(cone=120.0, softness=0.25, focus=0.5, tint=(1.0, 1.0, 1.0)),   # white tint disables focus
+    dict(cone=90.0, focus=-2.0),  # negative focus ignored
+    dict(cone=120.0, softness=0.25, focus=0.5, tint=(1.0, 1.0, 1.0)),  # white tint disables focus
 ]
 ANGLES = np.radians(np.arange(0.0, 180.0, 2.5) + 0.7)
 
@@ -54,8 +55,13 @@ def test_factor_follows_the_usdlux_formulas(case):
     helper = np.cross(axis, [1.0, 0.0, 0.0])
     helper /= np.linalg.norm(helper)
     dirs = np.cos(ANGLES)[:, None] * axis + np.sin(ANGLES)[:, None] * helper
-    s = Shaping(axis=axis, focus=case.get("focus", 0.0), focus_tint=np.array(case.get("tint", (0.0, 0.0, 0.0))),
-                cone_angle=case["cone"], softness=case.get("softness", 0.0))
+    s = Shaping(
+        axis=axis,
+        focus=case.get("focus", 0.0),
+        focus_tint=np.array(case.get("tint", (0.0, 0.0, 0.0))),
+        cone_angle=case["cone"],
+        softness=case.get("softness", 0.0),
+    )
     expect = np.array([spec_factor(t, **case) for t in ANGLES])
     assert np.allclose(s.factor(dirs), expect, rtol=1e-9, atol=1e-12)
     assert np.any(expect > 0) and (case["cone"] >= 180 or np.any(expect == 0))
@@ -108,7 +114,7 @@ def test_baked_spot_follows_the_formulas_at_every_angle(case):
     a = np.radians(PROBE_DEGREES)
     pts = np.column_stack([3.0 * np.sin(a), 3.0 - 3.0 * np.cos(a), np.zeros_like(a)])
     L0, L1, _ = probe_sh(st, pts, samples=16)
-    E = 100.0 * np.pi * 0.1 ** 2 / 9.0                      # unnormalised point: I = L pi r^2, E = I / d^2
+    E = 100.0 * np.pi * 0.1**2 / 9.0  # unnormalised point: I = L pi r^2, E = I / d^2
     f = np.array([spec_factor(t, **case) for t in a])
     to_light = np.column_stack([-np.sin(a), np.cos(a), np.zeros_like(a)])
     assert np.allclose(L0, E * f / (4 * np.pi), rtol=1e-6, atol=1e-12)
@@ -123,6 +129,6 @@ def test_baked_small_sphere_spot_follows_the_formulas():
     pts = np.column_stack([3.0 * np.sin(a), 3.0 - 3.0 * np.cos(a), np.zeros_like(a)])
     L0, _, _ = probe_sh(st, pts, samples=256)
     sin_t = 0.01 / 3.0
-    l0 = 100.0 * (1.0 - np.sqrt(1.0 - sin_t ** 2)) / 2.0       # sphere of radiance 100, unshaped
+    l0 = 100.0 * (1.0 - np.sqrt(1.0 - sin_t**2)) / 2.0  # sphere of radiance 100, unshaped
     f = np.array([spec_factor(t, **case) for t in a])
     assert np.allclose(L0, l0 * f, rtol=2e-3, atol=1e-12 * l0)

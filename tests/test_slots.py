@@ -1,11 +1,12 @@
 """Shadow slots (slots.py): greedy colouring of overlapping shadowed lights with 4 slots."""
+
 from __future__ import annotations
 
 import numpy as np
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux
+from scenes import new_stage
 
 import usdlightvol
-from scenes import new_stage
 from usdlightvol.runtime import pointlights
 from usdlightvol.runtime.pointlights import PackedLight
 from usdlightvol.store.slots import NO_SLOT, assign_lights, assign_slots
@@ -24,7 +25,7 @@ def test_five_overlapping_lights_leave_exactly_one_without_a_slot():
     ranges = np.array([3.0, 2.5, 2.0, 1.5, 1.0])
     slots, warnings = assign_slots(paths, centres, ranges)
     free = [p for p, s in slots.items() if s == NO_SLOT]
-    assert free == ["/L4"]                                           # the smallest range loses
+    assert free == ["/L4"]  # the smallest range loses
     assert sorted(s for s in slots.values() if s >= 0) == [0, 1, 2, 3]
     assert len(warnings) == 1 and warnings[0].startswith("/L4: no free shadow slot")
     assert all(p in warnings[0] for p in paths[:4])
@@ -39,24 +40,27 @@ def test_no_overlapping_pair_shares_a_slot_and_far_lights_reuse_slots():
     s = np.array([slots[p] for p in paths])
     o = _overlap(centres, ranges)
     both = (s[:, None] >= 0) & (s[None] >= 0)
-    assert not np.any(o & both & (s[:, None] == s[None]))            # overlapping lights never share
+    assert not np.any(o & both & (s[:, None] == s[None]))  # overlapping lights never share
     assert len(warnings) == int((s < 0).sum())
-    for i in np.nonzero(s < 0)[0]:                                    # only when all four are taken nearby
+    for i in np.nonzero(s < 0)[0]:  # only when all four are taken nearby
         assert set(s[o[i] & (s >= 0)]) == {0, 1, 2, 3}
-    assert (s == 0).sum() > 4                                         # slot 0 reused by far-apart lights
+    assert (s == 0).sum() > 4  # slot 0 reused by far-apart lights
 
 
 def test_chain_reuses_the_first_slot():
-    slots, warnings = assign_slots(["/A", "/B", "/C"], np.array([[0, 0, 0], [3, 0, 0], [6, 0, 0.0]]),
-                                   np.array([2.0, 2.0, 2.0]))
+    slots, warnings = assign_slots(
+        ["/A", "/B", "/C"], np.array([[0, 0, 0], [3, 0, 0], [6, 0, 0.0]]), np.array([2.0, 2.0, 2.0])
+    )
     assert slots == {"/A": 0, "/B": 1, "/C": 0} and warnings == []
 
 
 def test_only_lights_asking_for_shadows_get_slots():
-    lights = [PackedLight("point", np.zeros(3), np.ones(3), 5.0, path="/a", baked_shadows=True),
-              PackedLight("point", np.zeros(3), np.ones(3), 5.0, path="/b"),
-              PackedLight("point", np.ones(3), np.ones(3), 5.0, path="/c", baked_shadows=True)]
-    lights[1].shadow_slot = 2                                        # stale: cleared
+    lights = [
+        PackedLight("point", np.zeros(3), np.ones(3), 5.0, path="/a", baked_shadows=True),
+        PackedLight("point", np.zeros(3), np.ones(3), 5.0, path="/b"),
+        PackedLight("point", np.ones(3), np.ones(3), 5.0, path="/c", baked_shadows=True),
+    ]
+    lights[1].shadow_slot = 2  # stale: cleared
     assert assign_lights(lights) == []
     assert [lt.shadow_slot for lt in lights] == [0, -1, 1]
 

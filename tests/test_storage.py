@@ -1,10 +1,10 @@
 """VDB and EXR atlas round trips, packing, and the runtime reference against the grids."""
+
 import numpy as np
 import pytest
 from pxr import Gf
 
-from usdlightvol.store import atlas
-from usdlightvol.store import vdb
+from usdlightvol.store import atlas, vdb
 from usdlightvol.usd.volumes import LightVolume
 
 
@@ -20,7 +20,7 @@ def _data(n, rng):
     L0 = rng.random((n, 3))
     L1 = rng.normal(size=(n, 3, 3)) * 0.3
     L0[0] = 0.0
-    L1[0] = 0.0                      # a zero voxel must stay active
+    L1[0] = 0.0  # a zero voxel must stay active
     return L0, L1
 
 
@@ -56,7 +56,7 @@ def test_pack_no_overlap_and_within_limits():
         for b in range(a):
             overlap = np.all((boxes[a][0] < boxes[b][1]) & (boxes[b][0] < boxes[a][1]))
             assert not overlap
-    assert np.prod(ext) < 3 * sum(np.prod(s) for s in sizes)   # not wasteful
+    assert np.prod(ext) < 3 * sum(np.prod(s) for s in sizes)  # not wasteful
 
 
 # atlas islands, UVW bounds and trilinear sampling at random points: tests/test_atlas_sampling.py

@@ -2,12 +2,13 @@
 faceVarying st, sRGB / raw, UDIM tiles) against hand-computed texels, and a half-red,
 half-green floor whose halves light the probes above them in their own colour, against the
 analytic solid angles of the halves."""
+
 import numpy as np
 import OpenImageIO as oiio
 import pytest
 from pxr import Gf, Sdf, UsdGeom, UsdLux, UsdShade, Vt
-
 from scenes import new_stage, place, probe_sh
+
 from usdlightvol.scene.scene import read_scene
 
 
@@ -17,14 +18,26 @@ def write_image(path, pixels, fmt=oiio.FLOAT):
     h, w, c = pixels.shape
     out = oiio.ImageOutput.create(str(path))
     spec = oiio.ImageSpec(w, h, c, fmt)
-    spec.attribute("oiio:UnassociatedAlpha", 1)           # store the colour as given, not un-premultiplied
+    spec.attribute("oiio:UnassociatedAlpha", 1)  # store the colour as given, not un-premultiplied
     out.open(str(path), spec)
     out.write_image(pixels)
     out.close()
 
 
-def textured_material(st, path, file, *, output="diffuseColor", wrap=None, colour_space=None,
-                      transform=None, varname="st", threshold=None, alpha_to_opacity=False, diffuse=None):
+def textured_material(
+    st,
+    path,
+    file,
+    *,
+    output="diffuseColor",
+    wrap=None,
+    colour_space=None,
+    transform=None,
+    varname="st",
+    threshold=None,
+    alpha_to_opacity=False,
+    diffuse=None,
+):
     """A UsdPreviewSurface whose `output` input reads `file` (rgb) through a primvar reader
     (and a UsdTransform2d when transform = (rotation, scale, translation))."""
     mat = UsdShade.Material.Define(st, path)
@@ -89,10 +102,11 @@ def albedo_at_st(scene, uv):
     p = np.stack([uv[:, 0], np.zeros(len(uv)), uv[:, 1]], axis=1) - scene.origin
     d = np.tile([0.0, -1.0, 0.0], (len(p), 1))
     from usdlightvol.transport.trace import Tracer
+
     hits = Tracer(scene.vertices, scene.triangles).closest(p + [0, 1, 0], d)
     assert hits.hit.all()
     b1, b2 = scene.barycentrics(hits.prim, p)
-    assert np.allclose(b1, hits.u, atol=1e-5) and np.allclose(b2, hits.v, atol=1e-5)   # Embree's u, v
+    assert np.allclose(b1, hits.u, atol=1e-5) and np.allclose(b2, hits.v, atol=1e-5)  # Embree's u, v
     return scene.albedo_at(hits.prim, hits.u, hits.v)
 
 
@@ -108,8 +122,14 @@ def _floor_stage(tmp_path, **kw):
     write_image(tmp_path / "t.exr", TEX)
     st = new_stage(str(tmp_path / "s.usda"))
     # no volume: the filter width is the stage's diagonal / 200, far under one texel (level 0)
-    uv_quad(st, "/Floor", FLOOR, kw.pop("uvs", FLOOR_ST), textured_material(st, "/M", "./t.exr", **kw),
-            interpolation=kw.pop("interpolation", "faceVarying"))
+    uv_quad(
+        st,
+        "/Floor",
+        FLOOR,
+        kw.pop("uvs", FLOOR_ST),
+        textured_material(st, "/M", "./t.exr", **kw),
+        interpolation=kw.pop("interpolation", "faceVarying"),
+    )
     return st
 
 
@@ -122,17 +142,22 @@ def test_texel_centres_and_bilinear_midpoints(tmp_path):
     got = albedo_at_st(scene, [(0.25, 0.25), (0.5, 0.5)])
     assert np.allclose(got[0], (texel(0, 0) + texel(1, 0)) / 2, atol=1e-3)
     assert np.allclose(got[1], (texel(1, 0) + texel(2, 0) + texel(1, 1) + texel(2, 1)) / 4, atol=1e-3)
-    assert "1 texture file read for lookups at hit points (bilinear, mip level from the voxel size)" \
+    assert (
+        "1 texture file read for lookups at hit points (bilinear, mip level from the voxel size)"
         in scene.approximations
+    )
     assert not any("mean colour" in a for a in scene.approximations)
 
 
-@pytest.mark.parametrize("mode,expect", [
-    ("repeat", lambda: texel(3, 0)),     # u = -0.125 wraps to 0.875
-    ("clamp", lambda: texel(0, 0)),
-    ("mirror", lambda: texel(0, 0)),     # mirrored to 0.125
-    ("black", lambda: np.zeros(3)),
-])
+@pytest.mark.parametrize(
+    "mode,expect",
+    [
+        ("repeat", lambda: texel(3, 0)),  # u = -0.125 wraps to 0.875
+        ("clamp", lambda: texel(0, 0)),
+        ("mirror", lambda: texel(0, 0)),  # mirrored to 0.125
+        ("black", lambda: np.zeros(3)),
+    ],
+)
 def test_wrap_modes_outside_the_unit_square(tmp_path, mode, expect):
     # st scaled so the floor spans u in [-0.25, 1.25] (u = 1.5 x - 0.25): x = 1 / 12 reads
     # u = -0.125 (a texel centre), x = 11 / 12 reads u = 1.125
@@ -141,15 +166,19 @@ def test_wrap_modes_outside_the_unit_square(tmp_path, mode, expect):
     got = albedo_at_st(scene, [(1 / 12, 0.25)])
     assert np.allclose(got[0], expect(), atol=1e-3)
     far = albedo_at_st(scene, [(11 / 12, 0.25)])
-    assert np.allclose(far[0], {"repeat": texel(0, 0), "clamp": texel(3, 0), "mirror": texel(3, 0),
-                                "black": np.zeros(3)}[mode], atol=1e-3)
+    assert np.allclose(
+        far[0],
+        {"repeat": texel(0, 0), "clamp": texel(3, 0), "mirror": texel(3, 0), "black": np.zeros(3)}[mode],
+        atol=1e-3,
+    )
 
 
 def test_use_metadata_without_metadata_reads_black_outside(tmp_path):
     uvs = [(-0.25, 0), (-0.25, 1), (1.25, 1), (1.25, 0)]
-    scene = read_scene(_floor_stage(tmp_path, uvs=uvs))               # wrapS/T fall back to useMetadata
-    assert np.allclose(albedo_at_st(scene, [(1 / 12, 0.25), (0.5, 0.25)]),
-                       [np.zeros(3), (texel(1, 0) + texel(2, 0)) / 2], atol=1e-3)
+    scene = read_scene(_floor_stage(tmp_path, uvs=uvs))  # wrapS/T fall back to useMetadata
+    assert np.allclose(
+        albedo_at_st(scene, [(1 / 12, 0.25), (0.5, 0.25)]), [np.zeros(3), (texel(1, 0) + texel(2, 0)) / 2], atol=1e-3
+    )
 
 
 def test_transform2d_scale_rotate_translate(tmp_path):
@@ -157,7 +186,7 @@ def test_transform2d_scale_rotate_translate(tmp_path):
     # st (a, b) -> (0.6 - 0.5 b, 0.1 + 0.5 a)
     scene = read_scene(_floor_stage(tmp_path, wrap=("clamp", "clamp"), transform=(90.0, (0.5, 0.5), (0.6, 0.1))))
     a, b = 0.3, 0.45
-    u, v = 0.6 - 0.5 * b, 0.1 + 0.5 * a             # (0.375, 0.25): texel (1, 0)'s centre
+    u, v = 0.6 - 0.5 * b, 0.1 + 0.5 * a  # (0.375, 0.25): texel (1, 0)'s centre
     assert (u, v) == pytest.approx((0.375, 0.25))
     assert np.allclose(albedo_at_st(scene, [(a, b)])[0], texel(1, 0), atol=1e-3)
 
@@ -193,6 +222,7 @@ def test_srgb_raw_and_auto_decoding(tmp_path):
 
     def srgb(c):
         return ((c + 0.055) / 1.055) ** 2.4
+
     lin = np.array([srgb(128 / 255), srgb(64 / 255), 1.0])
     raw = np.array([128, 64, 255]) / 255
     for cs, want in (("sRGB", lin), ("raw", raw), ("auto", lin), (None, lin)):
@@ -205,8 +235,13 @@ def test_alpha_is_never_decoded(tmp_path):
     px = np.full((1, 1, 4), [255, 255, 255, 128], np.uint8)
     write_image(tmp_path / "a.png", px, oiio.UINT8)
     st = new_stage(str(tmp_path / "s.usda"))
-    uv_quad(st, "/Floor", FLOOR, FLOOR_ST, textured_material(st, "/M", "./a.png", colour_space="sRGB",
-                                                           alpha_to_opacity=True))
+    uv_quad(
+        st,
+        "/Floor",
+        FLOOR,
+        FLOOR_ST,
+        textured_material(st, "/M", "./a.png", colour_space="sRGB", alpha_to_opacity=True),
+    )
     scene = read_scene(st)
     o = scene.surface.materials[0].opacity.mean()
     assert o == pytest.approx([128 / 255], abs=1e-3)
@@ -219,7 +254,7 @@ def test_udim_tiles(tmp_path):
     st = new_stage(str(tmp_path / "s.usda"))
     uv_quad(st, "/Floor", FLOOR, [(0, 0), (0, 2), (2, 2), (2, 0)], textured_material(st, "/M", "./tiles.<UDIM>.exr"))
     scene = read_scene(st)
-    got = albedo_at_st(scene, [(0.25, 0.25), (0.75, 0.25), (0.25, 0.75), (0.75, 0.75)])   # st = 2 (x, z)
+    got = albedo_at_st(scene, [(0.25, 0.25), (0.75, 0.25), (0.25, 0.75), (0.75, 0.75)])  # st = 2 (x, z)
     assert np.allclose(got, [[0.9, 0.1, 0.0], [0.0, 0.2, 0.7], [0.3, 0.3, 0.3], [0.0, 0.0, 0.0]], atol=1e-3)
     assert "1 UDIM texture set read (3 tiles)" in scene.approximations and not scene.warnings
 
@@ -229,7 +264,7 @@ def test_emission_texture_and_missing_primvar(tmp_path):
     st = new_stage(str(tmp_path / "s.usda"))
     mat = textured_material(st, "/M", "./t.exr", output="emissiveColor", wrap=("clamp", "clamp"))
     uv_quad(st, "/Floor", FLOOR, FLOOR_ST, mat)
-    quad_prim = UsdGeom.Mesh.Define(st, "/NoSt")           # same material, no st: the texture's mean
+    quad_prim = UsdGeom.Mesh.Define(st, "/NoSt")  # same material, no st: the texture's mean
     quad_prim.CreatePointsAttr([(0, 1, 0), (0, 1, 1), (1, 1, 1), (1, 1, 0)])
     quad_prim.CreateFaceVertexCountsAttr([4]), quad_prim.CreateFaceVertexIndicesAttr([0, 1, 2, 3])
     quad_prim.CreateSubdivisionSchemeAttr("none")
@@ -240,8 +275,9 @@ def test_emission_texture_and_missing_primvar(tmp_path):
     uv = np.array([[0.875, 0.25]])
     p = np.stack([uv[:, 0], np.zeros(1), uv[:, 1]], axis=1) - scene.origin
     b = [scene.barycentrics(np.array([t]), p) for t in floor]
-    t, (b1, b2) = next((t, bb) for t, bb in zip(floor, b) if bb[0][0] >= 0 and bb[1][0] >= 0
-                       and bb[0][0] + bb[1][0] <= 1)
+    t, (b1, b2) = next(
+        (t, bb) for t, bb in zip(floor, b) if bb[0][0] >= 0 and bb[1][0] >= 0 and bb[0][0] + bb[1][0] <= 1
+    )
     assert np.allclose(scene.emission_at(np.array([t]), b1, b2)[0], texel(3, 0), atol=1e-3)
     mean = TEX.reshape(-1, 3).mean(axis=0)
     assert np.allclose(scene.emission_at(nost[:1], np.array([0.3]), np.array([0.3]))[0], mean, atol=1e-4)
@@ -259,8 +295,10 @@ def _solid_angle_corner(a, b, h):
 
 def _solid_angle(x0, x1, z0, z1, h):
     """Solid angle of the rectangle [x0, x1] x [z0, z1] (positions relative to the point's foot)."""
+
     def f(x, z):
         return np.sign(x) * np.sign(z) * _solid_angle_corner(abs(x), abs(z), h)
+
     return f(x1, z1) - f(x0, z1) - f(x1, z0) + f(x0, z0)
 
 
@@ -271,8 +309,14 @@ def _red_green_floor(tmp_path, output):
     img[:, 128:, 1] = 1.0
     write_image(tmp_path / "rg.exr", img)
     st = new_stage(str(tmp_path / "s.usda"))
-    mat = textured_material(st, "/M", "./rg.exr", output=output, wrap=("clamp", "clamp"),
-                            diffuse=(0.0, 0.0, 0.0) if output == "emissiveColor" else None)
+    mat = textured_material(
+        st,
+        "/M",
+        "./rg.exr",
+        output=output,
+        wrap=("clamp", "clamp"),
+        diffuse=(0.0, 0.0, 0.0) if output == "emissiveColor" else None,
+    )
     corners = [(-1, 0, -1), (-1, 0, 1), (1, 0, 1), (1, 0, -1)]
     uv_quad(st, "/Floor", corners, [(0, 0), (0, 1), (1, 1), (1, 0)], mat)
     return st
@@ -304,12 +348,12 @@ def test_red_and_green_halves_light_the_probes_above_them_in_their_own_colour(tm
     sun.CreateIntensityAttr(E), sun.CreateAngleAttr(0.0)
     L0, _, res = probe_sh(st, PROBES, samples=2048, seed=3)
     red, green = _coloured(L0)
-    want_r, want_g = (E / (4 * np.pi ** 2)) * np.array(_expected_halves())
+    want_r, want_g = (E / (4 * np.pi**2)) * np.array(_expected_halves())
     se = np.sqrt(res.se_L0[:, 0] ** 2 + res.se_L0[:, 2] ** 2)
-    assert np.allclose(L0[:, 2], E / (4 * np.pi), rtol=1e-9)       # blue: the sun alone (no blue texels)
+    assert np.allclose(L0[:, 2], E / (4 * np.pi), rtol=1e-9)  # blue: the sun alone (no blue texels)
     assert np.all(np.abs(red - want_r) < 4 * se + 0.01 * want_r), (red, want_r, se)
     assert np.all(np.abs(green - want_g) < 4 * se + 0.01 * want_g), (green, want_g, se)
-    assert red[0] > 2 * green[0] and green[1] > 2 * red[1]          # each half in its own colour
+    assert red[0] > 2 * green[0] and green[1] > 2 * red[1]  # each half in its own colour
 
 
 def test_emissive_halves_light_the_probes_in_their_own_colour(tmp_path):
@@ -332,6 +376,7 @@ def test_mip_level_from_the_voxel_size_filters_a_fine_checker(tmp_path):
     write_image(tmp_path / "c.exr", img)
     st = new_stage(str(tmp_path / "s.usda"))
     from scenes import volume
+
     volume(st, "/V", centre=(0.5, 0.5, 0.5), size=(1, 1, 1), resolution=(4, 4, 4))
     uv_quad(st, "/Floor", FLOOR, FLOOR_ST, textured_material(st, "/M", "./c.exr", wrap=("repeat", "repeat")))
     scene = read_scene(st)
@@ -375,6 +420,7 @@ def test_a_mirrored_prim_keeps_its_texture_where_it_was_authored(tmp_path):
     assert np.allclose(scene.normals(), [0, 1, 0])
     pts = np.array([[-0.125, 0.0, 0.25], [-0.625, 0.0, 0.75]]) - scene.origin
     from usdlightvol.transport.trace import Tracer
+
     hits = Tracer(scene.vertices, scene.triangles).closest(pts + [0, 1, 0], np.tile([0.0, -1.0, 0.0], (2, 1)))
     got = scene.albedo_at(hits.prim, hits.u, hits.v)
     assert np.allclose(got, [texel(0, 0), texel(2, 1)], atol=1e-3)

@@ -1,9 +1,10 @@
 """Light transport against analytic answers (independent formulas, not earlier output)."""
+
 import numpy as np
 import pytest
 from pxr import Gf, Sdf, UsdLux
-
 from scenes import cube, material, new_stage, place, probe_sh, quad, volume
+
 from usdlightvol import sh
 
 UP = np.array([0.0, 1.0, 0.0])
@@ -75,7 +76,7 @@ def test_rect_light_solid_angle_and_irradiance():
     g = (np.arange(400) + 0.5) / 400 - 0.5
     x, z = np.meshgrid(g, g)
     r2 = x * x + z * z + 4.0
-    E = 5.0 * np.sum((2 / np.sqrt(r2)) ** 2 / r2) / 400 ** 2
+    E = 5.0 * np.sum((2 / np.sqrt(r2)) ** 2 / r2) / 400**2
     assert L1[0, 0, 1] == pytest.approx(E / (2 * np.pi), rel=0.02)
 
 
@@ -86,11 +87,11 @@ def test_shadowing_occluder_hides_half_the_light():
     st = new_stage()
     _rect(st)
     black = material(st, "/Black", (0.0, 0.0, 0.0))
-    quad(st, "/Occluder", (50.0, 1.0, 0.0), 50.0, normal_axis=1, up=True, mat=black)   # covers x > 0
+    quad(st, "/Occluder", (50.0, 1.0, 0.0), 50.0, normal_axis=1, up=True, mat=black)  # covers x > 0
     L0o, _, _ = probe_sh(open_stage, [[0, 0, 0]], samples=8192)
     L0s, L1s, _ = probe_sh(st, [[0, 0, 0]], samples=8192)
     assert L0s[0, 0] == pytest.approx(0.5 * L0o[0, 0], rel=0.02)
-    assert L1s[0, 0, 0] < 0          # light now comes from -x
+    assert L1s[0, 0, 0] < 0  # light now comes from -x
 
 
 def test_fully_shadowed_probe_is_dark():
@@ -117,7 +118,7 @@ def test_disk_light_on_axis():
 def test_distant_light_delta_and_normalized():
     for angle, normalize in ((0.0, False), (0.53, True), (40.0, True)):
         st = new_stage()
-        dl = place(UsdLux.DistantLight.Define(st, "/Sun"), rotate=(-90, 0, 0))   # travels -Y: from +Y
+        dl = place(UsdLux.DistantLight.Define(st, "/Sun"), rotate=(-90, 0, 0))  # travels -Y: from +Y
         dl.CreateIntensityAttr(3.0)
         dl.CreateAngleAttr(angle)
         dl.CreateNormalizeAttr(normalize)
@@ -161,7 +162,7 @@ def test_light_link_excludes_receiver():
     coll = UsdLux.LightAPI(light).GetLightLinkCollectionAPI()
     coll.CreateIncludeRootAttr(False)
     coll.CreateIncludesRel().AddTarget(Sdf.Path("/Other"))
-    volume(st, "/Other")   # a receiver that exists (lights linking to nothing are culled)
+    volume(st, "/Other")  # a receiver that exists (lights linking to nothing are culled)
     L0, _, _ = probe_sh(st, [[0, 0, 0]], samples=64, receiver="/probe")
     assert np.abs(L0).max() == 0.0
     L0, _, _ = probe_sh(st, [[0, 0, 0]], samples=64, receiver="/Other")
@@ -185,7 +186,7 @@ def test_probes_clearly_inside_geometry_are_not_traced():
     L0, _, res = probe_sh(st, [[1.0, 0, 0], [1.2, 0.1, -0.1], [-1.0, 0, 0]], samples=256)
     assert list(res.samples) == [0, 0, 256]
     assert res.backface[0] == 1.0 and res.backface[2] == 0.0
-    assert L0[2, 0] > 1.0 and np.all(L0[:2] == 0)            # traced; the skipped ones are left to the fill
+    assert L0[2, 0] > 1.0 and np.all(L0[:2] == 0)  # traced; the skipped ones are left to the fill
 
 
 def test_dome_light_link_applies_to_bounces():

@@ -1,7 +1,8 @@
 """Referenced layers whose metersPerUnit or upAxis differ from the stage's are named in warnings."""
-from pxr import UsdGeom
 
+from pxr import UsdGeom
 from scenes import new_stage, quad
+
 from usdlightvol.scene.scene import read_scene
 
 

@@ -1,5 +1,6 @@
 """validity.py: the back-face threshold and the neighbour fill, against hand-made cases and an
 independent fill written with scipy.ndimage.convolve."""
+
 import numpy as np
 import pytest
 from scipy.ndimage import convolve
@@ -55,17 +56,17 @@ def test_fill_spreads_one_voxel_a_pass_for_eight_passes():
 
 def test_fill_takes_the_mean_of_valid_neighbours_only():
     res = (3, 3, 3)
-    values = np.full((27, 1), 100.0)                      # invalid voxels' own values are ignored
+    values = np.full((27, 1), 100.0)  # invalid voxels' own values are ignored
     valid = np.zeros(27, bool)
     # x fastest: voxel (x, y, z) is index x + 3 y + 9 z
     for (x, y, z), v in [((0, 0, 0), 1.0), ((2, 2, 2), 5.0), ((1, 0, 0), 3.0)]:
         valid[x + 3 * y + 9 * z] = True
         values[x + 3 * y + 9 * z] = v
     out = validity.fill_invalid(values, valid, res)[:, 0]
-    assert out[13] == pytest.approx(3.0)                  # centre: mean of all three
-    assert out[2] == pytest.approx(3.0)                   # (2, 0, 0): neighbours (1, 0, 0) only
-    assert out[3] == pytest.approx(2.0)                   # (0, 1, 0): (0, 0, 0) and (1, 0, 0)
-    assert out[26 - 1] == pytest.approx(5.0)              # (1, 2, 2): (2, 2, 2) only
+    assert out[13] == pytest.approx(3.0)  # centre: mean of all three
+    assert out[2] == pytest.approx(3.0)  # (2, 0, 0): neighbours (1, 0, 0) only
+    assert out[3] == pytest.approx(2.0)  # (0, 1, 0): (0, 0, 0) and (1, 0, 0)
+    assert out[26 - 1] == pytest.approx(5.0)  # (1, 2, 2): (2, 2, 2) only
 
 
 def test_fill_with_everything_valid_or_nothing_valid():
@@ -75,7 +76,7 @@ def test_fill_with_everything_valid_or_nothing_valid():
 
 
 TET = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
-TET_FACES = np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]])     # every directed edge once, reversed once
+TET_FACES = np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]])  # every directed edge once, reversed once
 
 
 def _prims(*parts):
@@ -96,7 +97,7 @@ def test_closed_triangles_of_no_triangles_and_of_one():
 
 
 def test_unreferenced_vertices_change_nothing():
-    extra = np.array([[5.0, 5.0, 5.0], [0.0, 0.0, 0.0]])               # unused points, one on a corner
+    extra = np.array([[5.0, 5.0, 5.0], [0.0, 0.0, 0.0]])  # unused points, one on a corner
     v, t, p = _prims((np.concatenate([TET, extra]), TET_FACES), (TET + 3.0, TET_FACES[1:]))
     assert validity.closed_triangles(v, t, p).tolist() == [True] * 4 + [False] * 3
 
@@ -105,7 +106,7 @@ def test_a_face_used_twice_opens_its_prim():
     # prim 1 lists one face twice: every edge still has an opposite, but two repeat
     v, t, p = _prims((TET, TET_FACES), (TET + 3.0, np.concatenate([TET_FACES, TET_FACES[:1]])))
     assert validity.closed_triangles(v, t, p).tolist() == [True] * 4 + [False] * 5
-    v, t, p = _prims((TET, np.concatenate([TET_FACES, TET_FACES])))    # every face twice
+    v, t, p = _prims((TET, np.concatenate([TET_FACES, TET_FACES])))  # every face twice
     assert validity.closed_triangles(v, t, p).tolist() == [False] * 8
 
 

@@ -1,5 +1,6 @@
 """Worker processes (engines.ProcessEngine): a bake on two forked processes gives bit-identical
 results to one on one thread, counts every ray, and stops cleanly when cancelled."""
+
 from __future__ import annotations
 
 import os
@@ -8,13 +9,13 @@ import threading
 import numpy as np
 import pytest
 from pxr import UsdLux
+from scenes import cube, material, new_stage, place, volume
 
 import usdlightvol
-from scenes import cube, material, new_stage, place, volume
-from usdlightvol.transport import integrator as integrate
-from usdlightvol.store import vdb
-from usdlightvol.pipeline import engines, workunits
 from usdlightvol.errors import BakeCancelled
+from usdlightvol.pipeline import engines, workunits
+from usdlightvol.store import vdb
+from usdlightvol.transport import integrator as integrate
 
 pytestmark = pytest.mark.skipif(not engines.can_fork(), reason="no fork() here")
 
@@ -54,14 +55,14 @@ def _grids(result):
 def test_two_processes_match_one_thread_bit_for_bit(tmp_path, small_units):
     src = _stage(tmp_path)
     one = usdlightvol.bake(str(src), output=str(tmp_path / "one.usda"), samples=64, threads=1)
-    assert small_units == []                       # one worker: this process
+    assert small_units == []  # one worker: this process
     two = usdlightvol.bake(str(src), output=str(tmp_path / "two.usda"), samples=64, threads=2)
-    assert len(small_units) == 1 and small_units[0] >= 4     # several units, on processes
+    assert len(small_units) == 1 and small_units[0] >= 4  # several units, on processes
     a, b = _grids(one), _grids(two)
     for key in ("L0", "L1", "stderr", "stderrL1", "validity"):
         np.testing.assert_array_equal(a[key], b[key])
     assert two.rays == one.rays > 0
-    assert two.cache.lookups == one.cache.lookups and one.cache.lookups[0] > 0   # the children's lookups counted
+    assert two.cache.lookups == one.cache.lookups and one.cache.lookups[0] > 0  # the children's lookups counted
     assert np.all(np.isfinite(a["L0"])) and a["L0"].mean() > 0
 
 
@@ -77,8 +78,9 @@ def test_cancel_during_a_process_bake_writes_nothing(tmp_path, small_units):
             cancel.set()
 
     with pytest.raises(BakeCancelled):
-        usdlightvol.bake(str(src), output=str(tmp_path / "o.usda"), samples=4096, threads=2, progress=progress,
-                         cancel=cancel)
+        usdlightvol.bake(
+            str(src), output=str(tmp_path / "o.usda"), samples=4096, threads=2, progress=progress, cancel=cancel
+        )
     assert small_units and sorted(os.listdir(tmp_path)) == names
 
 
@@ -90,8 +92,8 @@ def test_unit_paths_balance_the_workers():
     vols = [type("V", (), {"voxel_count": 1000})()]
     assert engines.use_processes(2, vols, 2048, False) == engines.can_fork()
     assert not engines.use_processes(1, vols, 2048, False)
-    assert not engines.use_processes(2, vols, 2048, True)          # one adaptive volume: threads
-    assert not engines.use_processes(2, vols, 16, False)           # too little work to fork for
+    assert not engines.use_processes(2, vols, 2048, True)  # one adaptive volume: threads
+    assert not engines.use_processes(2, vols, 16, False)  # too little work to fork for
 
 
 def test_adaptive_rounds_on_processes_match_threads_bit_for_bit(tmp_path, small_units, monkeypatch):
@@ -108,10 +110,10 @@ def test_adaptive_rounds_on_processes_match_threads_bit_for_bit(tmp_path, small_
     one = usdlightvol.bake(str(src), output=str(tmp_path / "one.usda"), threads=1, **opts)
     assert made == []
     two = usdlightvol.bake(str(src), output=str(tmp_path / "two.usda"), threads=2, **opts)
-    assert made == [1] and small_units == []          # one adaptive volume: its rounds' chunks on the pool
+    assert made == [1] and small_units == []  # one adaptive volume: its rounds' chunks on the pool
     a, b = _grids(one), _grids(two)
     for key in ("L0", "L1", "stderr", "stderrL1"):
         np.testing.assert_array_equal(a[key], b[key])
     assert two.rays == one.rays > 0
     assert two.cache.lookups == one.cache.lookups and one.cache.lookups[0] > 0
-    assert one.volumes[0].samples > 32                  # more than one round ran
+    assert one.volumes[0].samples > 32  # more than one round ran

@@ -1,4 +1,5 @@
 """Command line: `usdlightvol bake STAGE [-o OUT]`, `pack`, `export-runtime`, `preview`, `slices`, `info`."""
+
 from __future__ import annotations
 
 import argparse
@@ -73,6 +74,7 @@ class _Terminated(KeyboardInterrupt):
 
 def _integer(lo: int, hi: int | None = None):
     """An argparse type: a whole number in [lo, hi]."""
+
     def parse(text: str) -> int:
         try:
             value = int(text.strip())
@@ -82,11 +84,13 @@ def _integer(lo: int, hi: int | None = None):
             bound = f"at least {lo}" if hi is None else f"between {lo} and {hi}"
             raise argparse.ArgumentTypeError(f"must be {bound}, got {value}")
         return value
+
     return parse
 
 
 def _number(lo: float | None = None, exclusive: bool = True):
     """An argparse type: a finite number, > lo (or >= lo when not exclusive)."""
+
     def parse(text: str) -> float:
         try:
             value = float(text.strip())
@@ -97,6 +101,7 @@ def _number(lo: float | None = None, exclusive: bool = True):
         if lo is not None and (value <= lo if exclusive else value < lo):
             raise argparse.ArgumentTypeError(f"must be {'>' if exclusive else '>='} {lo:g}, got {value:g}")
         return value
+
     return parse
 
 
@@ -104,48 +109,69 @@ _positive = _integer(1)
 
 
 def _parser() -> argparse.ArgumentParser:
-    from usdlightvol import __version__
-
-    from usdlightvol import options
+    from usdlightvol import __version__, options
     from usdlightvol.options import MAX_SAMPLES_PER_ROUND
 
-    p = _Parser(prog="usdlightvol", description="Light-volume baker for OpenUSD: bakes L1 SH "
-                                "light volumes (E(n)/pi ~= L0 + dot(L1, n)) into OpenVDB files and one EXR atlas.",
-                                epilog="start with: usdlightvol bake --help\n\n" + EXIT_CODES,
-                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = _Parser(
+        prog="usdlightvol",
+        description="Light-volume baker for OpenUSD: bakes L1 SH "
+        "light volumes (E(n)/pi ~= L0 + dot(L1, n)) into OpenVDB files and one EXR atlas.",
+        epilog="start with: usdlightvol bake --help\n\n" + EXIT_CODES,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     p.add_argument("--version", action="version", version=f"usdlightvol {__version__}")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    b = sub.add_parser("bake", help="bake the light volumes of a stage", description=DESCRIPTION,
-                       epilog=EPILOG + "\n" + EXIT_CODES, formatter_class=argparse.RawDescriptionHelpFormatter)
+    b = sub.add_parser(
+        "bake",
+        help="bake the light volumes of a stage",
+        description=DESCRIPTION,
+        epilog=EPILOG + "\n" + EXIT_CODES,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     b.add_argument("stage", help="input stage (.usda, .usdc, .usd)")
-    b.add_argument("-o", "--output", metavar="OUT.usda",
-                   help="write a new layer (.usda, .usdc or .usd; not a folder) that sublayers STAGE and "
-                        "holds only the bake's opinions (default: author into STAGE's root layer)")
-    options.cli_arguments(b, _integer, _number)      # every option of the table, declared once
+    b.add_argument(
+        "-o",
+        "--output",
+        metavar="OUT.usda",
+        help="write a new layer (.usda, .usdc or .usd; not a folder) that sublayers STAGE and "
+        "holds only the bake's opinions (default: author into STAGE's root layer)",
+    )
+    options.cli_arguments(b, _integer, _number)  # every option of the table, declared once
     b.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
     b.add_argument("-q", "--quiet", action="store_true", help="no progress bar and no warnings")
 
-    pv = sub.add_parser("preview", help="render a baked stage as a game runtime shades it (PNG)",
-                        description="Render a baked stage from a camera with Embree primary rays, shaded as a "
-                                    "runtime would: albedo x (L0 + dot(L1, n)) + emission, tone-mapped.  "
-                                    "--reference also path-traces the same view and writes baked | path "
-                                    "traced | false-colour difference side by side, printing the RMS difference.",
-                        epilog="example: usdlightvol preview shot_lit.usda -o shot.png --size 640x480 --reference",
-                        formatter_class=argparse.RawDescriptionHelpFormatter)
+    pv = sub.add_parser(
+        "preview",
+        help="render a baked stage as a game runtime shades it (PNG)",
+        description="Render a baked stage from a camera with Embree primary rays, shaded as a "
+        "runtime would: albedo x (L0 + dot(L1, n)) + emission, tone-mapped.  "
+        "--reference also path-traces the same view and writes baked | path "
+        "traced | false-colour difference side by side, printing the RMS difference.",
+        epilog="example: usdlightvol preview shot_lit.usda -o shot.png --size 640x480 --reference",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     pv.add_argument("stage", help="a baked stage (the layer `bake` wrote)")
     pv.add_argument("-o", "--output", required=True, metavar="PNG")
     pv.add_argument("--camera", metavar="PRIM", help="a UsdGeom.Camera prim (default: frame the volumes)")
     pv.add_argument("--size", default="480x360", metavar="WxH", help="image size (default 480x360)")
     pv.add_argument("--reference", action="store_true", help="also path-trace the view and compare")
-    pv.add_argument("--reference-samples", type=_integer(1, 1 << 16), default=256, metavar="N",
-                    help="paths per pixel for --reference (default 256)")
+    pv.add_argument(
+        "--reference-samples",
+        type=_integer(1, 1 << 16),
+        default=256,
+        metavar="N",
+        help="paths per pixel for --reference (default 256)",
+    )
     pv.add_argument("--exposure", type=_number(), default=None, metavar="EV", help="stops (default: automatic)")
     pv.add_argument("--json", action="store_true", help="print what was written as JSON")
 
-    sl = sub.add_parser("slices", help="PNG slices of the baked L0, L1 direction and validity of volumes",
-                        description="Write mosaics of slices through baked volumes: L0 (tone-mapped), the "
-                                    "direction of L1 (RGB = 0.5 + 0.5 dir) and validity (magenta = inside "
-                                    "geometry).")
+    sl = sub.add_parser(
+        "slices",
+        help="PNG slices of the baked L0, L1 direction and validity of volumes",
+        description="Write mosaics of slices through baked volumes: L0 (tone-mapped), the "
+        "direction of L1 (RGB = 0.5 + 0.5 dir) and validity (magenta = inside "
+        "geometry).",
+    )
     sl.add_argument("stage", help="a baked stage")
     sl.add_argument("volumes", nargs="*", metavar="VOLUME_PRIM", help="volume prims (default: every baked one)")
     sl.add_argument("-o", "--output", default=".", metavar="DIR_OR_PREFIX", help="folder or file prefix")
@@ -153,43 +179,68 @@ def _parser() -> argparse.ArgumentParser:
     sl.add_argument("--count", type=_integer(1, 4096), default=None, help="number of slices (default: all, at most 16)")
     sl.add_argument("--scale", type=_integer(1, 256), default=None, metavar="PX", help="pixels per voxel")
 
-    pk = sub.add_parser("pack", help="re-pack the atlas from the VDB files (colour correction, dering)",
-                        description="Re-build a baked stage's atlas from its .vdb files without re-baking, applying "
-                                    "each volume's pack-time inputs (lightVolume:exposure, :shadows, :highlights, "
-                                    ":dering), and author the atlas attributes into STAGE's root layer "
-                                    "(atomically).  Prints the atlas size and fill ratio (island texels / atlas "
-                                    "texels).",
-                        epilog="example: usdlightvol pack shot_lit.usda --json\n\n" + EXIT_CODES,
-                        formatter_class=argparse.RawDescriptionHelpFormatter)
+    pk = sub.add_parser(
+        "pack",
+        help="re-pack the atlas from the VDB files (colour correction, dering)",
+        description="Re-build a baked stage's atlas from its .vdb files without re-baking, applying "
+        "each volume's pack-time inputs (lightVolume:exposure, :shadows, :highlights, "
+        ":dering), and author the atlas attributes into STAGE's root layer "
+        "(atomically).  Prints the atlas size and fill ratio (island texels / atlas "
+        "texels).",
+        epilog="example: usdlightvol pack shot_lit.usda --json\n\n" + EXIT_CODES,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     pk.add_argument("stage", help="the baked layer (the one `bake` wrote)")
     dg = pk.add_mutually_exclusive_group()
-    dg.add_argument("--dering", dest="dering", action="store_true", default=None,
-                    help="dering volumes whose lightVolume:dering is not authored (default: as before)")
-    dg.add_argument("--no-dering", dest="dering", action="store_false",
-                    help="do not dering volumes whose lightVolume:dering is not authored")
+    dg.add_argument(
+        "--dering",
+        dest="dering",
+        action="store_true",
+        default=None,
+        help="dering volumes whose lightVolume:dering is not authored (default: as before)",
+    )
+    dg.add_argument(
+        "--no-dering",
+        dest="dering",
+        action="store_false",
+        help="do not dering volumes whose lightVolume:dering is not authored",
+    )
     pk.add_argument("--json", action="store_true", help="print the result as JSON")
 
-    ex = sub.add_parser("export-runtime", help="write the runtime data (JSON, no USD needed) for an engine",
-                        description="Write what a game engine needs to shade with the baked volumes, without USD: "
-                                    "the atlas file and size, per volume (in shader order) the inverse world "
-                                    "matrix, UVW min and scale per texture, colour x intensity, weight, additive "
-                                    "flag, blend width and L1 rotation, and the point-light records.  Its JSON "
-                                    "Schema is usdlightvol/runtime.schema.json; the GLSL / HLSL includes are in "
-                                    "usdlightvol/runtime/shaders.",
-                        epilog="example: usdlightvol export-runtime shot_lit.usda -o runtime.json\n\n" + EXIT_CODES,
-                        formatter_class=argparse.RawDescriptionHelpFormatter)
+    ex = sub.add_parser(
+        "export-runtime",
+        help="write the runtime data (JSON, no USD needed) for an engine",
+        description="Write what a game engine needs to shade with the baked volumes, without USD: "
+        "the atlas file and size, per volume (in shader order) the inverse world "
+        "matrix, UVW min and scale per texture, colour x intensity, weight, additive "
+        "flag, blend width and L1 rotation, and the point-light records.  Its JSON "
+        "Schema is usdlightvol/runtime.schema.json; the GLSL / HLSL includes are in "
+        "usdlightvol/runtime/shaders.",
+        epilog="example: usdlightvol export-runtime shot_lit.usda -o runtime.json\n\n" + EXIT_CODES,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     ex.add_argument("stage", help="a baked stage")
     ex.add_argument("-o", "--output", required=True, metavar="OUT.json")
-    ex.add_argument("--time", type=_number(), default=None, metavar="T",
-                    help="time code of the volumes' transforms and inputs (default: default time)")
+    ex.add_argument(
+        "--time",
+        type=_number(),
+        default=None,
+        metavar="T",
+        help="time code of the volumes' transforms and inputs (default: default time)",
+    )
     ex.add_argument("--json", action="store_true", help="print a summary as JSON")
 
-    inf = sub.add_parser("info", help="list volumes, lights, memory and an estimated bake time",
-                         description="Describe a stage's light volumes (resolution, voxels, memory in the VDB "
-                                     "and in the atlas, bake status and estimated error), its lights and "
-                                     "geometry, and estimate the bake time from a one-second test bake.")
+    inf = sub.add_parser(
+        "info",
+        help="list volumes, lights, memory and an estimated bake time",
+        description="Describe a stage's light volumes (resolution, voxels, memory in the VDB "
+        "and in the atlas, bake status and estimated error), its lights and "
+        "geometry, and estimate the bake time from a one-second test bake.",
+    )
     inf.add_argument("stage")
-    inf.add_argument("--samples", type=_integer(1, MAX_SAMPLES_PER_ROUND), default=None, help="samples per voxel for the estimate")
+    inf.add_argument(
+        "--samples", type=_integer(1, MAX_SAMPLES_PER_ROUND), default=None, help="samples per voxel for the estimate"
+    )
     inf.add_argument("--no-measure", action="store_true", help="no test bake: assume a typical speed")
     inf.add_argument("--json", action="store_true", help="print as JSON")
     return p
@@ -208,8 +259,13 @@ def _size(text: str) -> tuple[int, int]:
 def _cmd_preview(args) -> int:
     from usdlightvol.views import preview
 
-    r = preview.render_preview(args.stage, camera=args.camera, size=_size(args.size), reference=args.reference,
-                               reference_samples=args.reference_samples)
+    r = preview.render_preview(
+        args.stage,
+        camera=args.camera,
+        size=_size(args.size),
+        reference=args.reference,
+        reference_samples=args.reference_samples,
+    )
     if args.reference:
         preview.side_by_side(args.output, r["image"], r["reference"], r["mask"], args.exposure)
     else:
@@ -222,15 +278,17 @@ def _cmd_preview(args) -> int:
     else:
         print(f"wrote {args.output}")
         if args.reference:
-            print(f"RMS difference from the path-traced reference: {100 * out['rms']:.1f}% of its mean "
-                  f"({100 * out.get('reference_noise', 0):.1f}% of it is the reference's own noise)")
+            print(
+                f"RMS difference from the path-traced reference: {100 * out['rms']:.1f}% of its mean "
+                f"({100 * out.get('reference_noise', 0):.1f}% of it is the reference's own noise)"
+            )
     return 0
 
 
 def _cmd_slices(args) -> int:
-    from usdlightvol.views import slices
     from usdlightvol.runtime.evaluate import baked_volumes
     from usdlightvol.usd.stage import open_stage
+    from usdlightvol.views import slices
 
     stage = open_stage(args.stage)
     prims = args.volumes or [str(p.GetPath()) for p in baked_volumes(stage)]
@@ -253,7 +311,6 @@ def _cmd_info(args) -> int:
 
 
 def _cmd_pack(args) -> int:
-    from usdlightvol.store import pack
     from usdlightvol.pipeline import repack
 
     r = repack.pack(args.stage, dering=args.dering)
@@ -273,45 +330,87 @@ def _cmd_export(args) -> int:
     if not args.output.lower().endswith(".json"):
         raise BakeError(f"{args.output}: the runtime export must be named .json")
     data = runtime.export(args.stage, args.output, args.time)
-    summary = {"output": os.path.abspath(args.output), "atlas": data["atlas"]["file"],
-               "volumes": len(data["volumes"]), "pointLights": len(data["pointLights"])}
-    print(json.dumps(summary, indent=2) if args.json else
-          f"wrote {summary['output']}: {summary['volumes']} volumes, {summary['pointLights']} point lights, "
-          f"atlas {summary['atlas']}")
+    summary = {
+        "output": os.path.abspath(args.output),
+        "atlas": data["atlas"]["file"],
+        "volumes": len(data["volumes"]),
+        "pointLights": len(data["pointLights"]),
+    }
+    print(
+        json.dumps(summary, indent=2)
+        if args.json
+        else f"wrote {summary['output']}: {summary['volumes']} volumes, {summary['pointLights']} point lights, "
+        f"atlas {summary['atlas']}"
+    )
     return EXIT_OK
 
 
 def _summary_table(result) -> str:
     from usdlightvol.views.report import text_table
 
-    rows = [("volume", "resolution", "voxels", "samples", "rays", "seconds", "invalid", "est. error L0/L1",
-             "mean L0 (rgb)", "why")]
+    rows = [
+        (
+            "volume",
+            "resolution",
+            "voxels",
+            "samples",
+            "rays",
+            "seconds",
+            "invalid",
+            "est. error L0/L1",
+            "mean L0 (rgb)",
+            "why",
+        )
+    ]
     for v in result.volumes:
-        rows.append((v.path, "x".join(map(str, v.resolution)), f"{v.voxels}", f"{v.samples:.0f}", f"{v.rays:.3g}",
-                     f"{v.seconds:.2f}" if v.baked else "kept", str(v.invalid),
-                     f"{100 * v.error_L0:.2f}% / {100 * v.error_L1:.2f}%" if v.baked else "-",
-                     " ".join(f"{c:.4g}" for c in v.mean_L0), v.reason))
+        rows.append(
+            (
+                v.path,
+                "x".join(map(str, v.resolution)),
+                f"{v.voxels}",
+                f"{v.samples:.0f}",
+                f"{v.rays:.3g}",
+                f"{v.seconds:.2f}" if v.baked else "kept",
+                str(v.invalid),
+                f"{100 * v.error_L0:.2f}% / {100 * v.error_L1:.2f}%" if v.baked else "-",
+                " ".join(f"{c:.4g}" for c in v.mean_L0),
+                v.reason,
+            )
+        )
     lines = text_table(rows)
     lines.append("")
     kept = sum(1 for v in result.volumes if not v.baked)
-    lines.append(f"volumes {len(result.volumes)} ({len(result.volumes) - kept} baked, {kept} kept)   voxels {result.voxels}   rays {result.rays:.4g}   "
-                 f"wall {result.seconds:.2f} s   rays/s {result.rays_per_second / 1e6:.2f} M")
+    lines.append(
+        f"volumes {len(result.volumes)} ({len(result.volumes) - kept} baked, {kept} kept)   voxels {result.voxels}   rays {result.rays:.4g}   "
+        f"wall {result.seconds:.2f} s   rays/s {result.rays_per_second / 1e6:.2f} M"
+    )
     lines.append(f"layer   {result.layer}")
     lines.append(f"atlas   {result.atlas_file}  (fill ratio {100 * result.atlas_fill:.1f}%)")
     return "\n".join(lines)
 
 
 def _as_json(result) -> str:
-    return json.dumps({
-        "layer": result.layer, "atlas": result.atlas_file, "seconds": result.seconds,
-        "trace_seconds": result.trace_seconds, "rays": result.rays, "rays_per_second": result.rays_per_second,
-        "voxels": result.voxels, "lights": result.lights, "triangles": result.triangles,
-        "samples": result.samples, "atlas_fill": result.atlas_fill, "warnings": result.warnings,
-        "approximations": result.approximations,
-        "cache": None if result.cache is None else dict(result.cache.__dict__),
-        "options": {k: v for k, v in result.options.items() if k != "scheduler"},
-        "volumes": [v.__dict__ for v in result.volumes],
-    }, indent=2)
+    return json.dumps(
+        {
+            "layer": result.layer,
+            "atlas": result.atlas_file,
+            "seconds": result.seconds,
+            "trace_seconds": result.trace_seconds,
+            "rays": result.rays,
+            "rays_per_second": result.rays_per_second,
+            "voxels": result.voxels,
+            "lights": result.lights,
+            "triangles": result.triangles,
+            "samples": result.samples,
+            "atlas_fill": result.atlas_fill,
+            "warnings": result.warnings,
+            "approximations": result.approximations,
+            "cache": None if result.cache is None else dict(result.cache.__dict__),
+            "options": {k: v for k, v in result.options.items() if k != "scheduler"},
+            "volumes": [v.__dict__ for v in result.volumes],
+        },
+        indent=2,
+    )
 
 
 def _cmd_bake(args) -> int:
@@ -324,10 +423,16 @@ def _cmd_bake(args) -> int:
         nonlocal bar
         if args.quiet or fraction <= 0.0:
             return
-        if bar is None:                       # created on first progress: errors come first
+        if bar is None:  # created on first progress: errors come first
             from tqdm import tqdm
-            bar = tqdm(total=1000, file=sys.stderr, dynamic_ncols=True, leave=False,
-                       bar_format="{desc}: {percentage:3.0f}%|{bar}| [{elapsed}<{remaining}]")
+
+            bar = tqdm(
+                total=1000,
+                file=sys.stderr,
+                dynamic_ncols=True,
+                leave=False,
+                bar_format="{desc}: {percentage:3.0f}%|{bar}| [{elapsed}<{remaining}]",
+            )
         bar.set_description_str(status, refresh=False)
         bar.n = int(round(1000 * fraction))
         bar.refresh()
@@ -348,7 +453,7 @@ def _log_warnings(quiet: bool) -> None:
     log = logging.getLogger("usdlightvol")
     handler = logging.StreamHandler(sys.stderr)
     handler.setFormatter(logging.Formatter("usdlightvol: warning: %(message)s"))
-    handler.setLevel(logging.ERROR if quiet else logging.WARNING)   # -q: the records are still logged
+    handler.setLevel(logging.ERROR if quiet else logging.WARNING)  # -q: the records are still logged
     log.addHandler(handler)
     log.setLevel(logging.WARNING)
 
@@ -375,7 +480,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return _main(argv, json_mode)
     finally:
-        log.setLevel(saved[0])                       # main() called from Python leaves logging as it was
+        log.setLevel(saved[0])  # main() called from Python leaves logging as it was
         log.handlers[:] = saved[1]
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
@@ -383,6 +488,7 @@ def main(argv: list[str] | None = None) -> int:
 
 def _main_thread() -> bool:
     import threading
+
     return threading.current_thread() is threading.main_thread()
 
 
@@ -401,8 +507,9 @@ def _interrupt_behind(e: BaseException) -> KeyboardInterrupt | None:
 
 def _interrupted(json_mode: bool, e: KeyboardInterrupt) -> int:
     if isinstance(e, _Terminated):
-        return _fail(json_mode, EXIT_SIGTERM, "terminated (SIGTERM); the input is untouched and no partial "
-                     "files were left", "")
+        return _fail(
+            json_mode, EXIT_SIGTERM, "terminated (SIGTERM); the input is untouched and no partial files were left", ""
+        )
     return _fail(json_mode, EXIT_SIGINT, "interrupted; the input is untouched and no partial files were left", "")
 
 
@@ -447,8 +554,9 @@ def _main(argv: list[str], json_mode: bool) -> int:
         if os.environ.get("USDLIGHTVOL_DEBUG"):
             raise
         msg = str(e).strip().splitlines()[0] if str(e).strip() else ""
-        return _fail(json_mode, EXIT_INTERNAL, f"{type(e).__name__}: {msg} (USDLIGHTVOL_DEBUG=1 for details)",
-                     "internal error")
+        return _fail(
+            json_mode, EXIT_INTERNAL, f"{type(e).__name__}: {msg} (USDLIGHTVOL_DEBUG=1 for details)", "internal error"
+        )
     return EXIT_USAGE
 
 

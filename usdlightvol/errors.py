@@ -1,4 +1,5 @@
 """The exception types the CLI turns into a one-line message."""
+
 from __future__ import annotations
 
 

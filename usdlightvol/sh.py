@@ -7,6 +7,7 @@
 Arrays: L0 has shape (..., 3) (RGB), L1 has shape (..., 3, 3) with L1[..., c, :] the vector of
 colour channel c (so L1[..., 0, :] is 'L1r').
 """
+
 from __future__ import annotations
 
 import numpy as np

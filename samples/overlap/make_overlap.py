@@ -18,6 +18,7 @@ spot and a small panel):
 Every input is authored explicitly so consumers without the schema plugin see the same values,
 except lightVolume:dering: unauthored, `bake --dering` / `pack --dering` decide (fallback none).
 """
+
 from __future__ import annotations
 
 import sys
@@ -32,8 +33,9 @@ import make_samples  # noqa: E402  (the shared helpers of samples/make_samples.p
 CRATE_MOVE = {"translate": (0.4, 0.0, -0.3), "rotate_y": 35.0}
 
 
-def _volume(stage, path, translate, scale, *, weight=0.0, additive=False, colour=(1, 1, 1), intensity=1.0,
-            vpm=3.0, blend=0.25):
+def _volume(
+    stage, path, translate, scale, *, weight=0.0, additive=False, colour=(1, 1, 1), intensity=1.0, vpm=3.0, blend=0.25
+):
     vol = UsdGeom.Xform.Define(stage, path)
     api = UsdGeom.XformCommonAPI(vol)
     api.SetTranslate(Gf.Vec3d(*translate))
@@ -42,10 +44,16 @@ def _volume(stage, path, translate, scale, *, weight=0.0, additive=False, colour
     make_samples._apply_volume(prim)
     prim.GetAttribute("lightVolume:voxelsPerMeter").Set(vpm)
     T = Sdf.ValueTypeNames
-    for name, t, v in (("weight", T.Float, weight), ("additive", T.Bool, additive),
-                       ("color", T.Color3f, Gf.Vec3f(*colour)), ("intensity", T.Float, intensity),
-                       ("smoothBlending", T.Float, blend), ("exposure", T.Float, 0.0),
-                       ("shadows", T.Float, 0.0), ("highlights", T.Float, 0.0)):
+    for name, t, v in (
+        ("weight", T.Float, weight),
+        ("additive", T.Bool, additive),
+        ("color", T.Color3f, Gf.Vec3f(*colour)),
+        ("intensity", T.Float, intensity),
+        ("smoothBlending", T.Float, blend),
+        ("exposure", T.Float, 0.0),
+        ("shadows", T.Float, 0.0),
+        ("highlights", T.Float, 0.0),
+    ):
         prim.CreateAttribute(f"lightVolume:{name}", t).Set(v)
     return vol
 
@@ -65,7 +73,7 @@ def make(path: Path) -> None:
     make_samples._quad(stage, g + "Back", (-h, 0, -h), (h, 0, -h), (h, top, -h), (-h, top, -h), white)
     make_samples._quad(stage, g + "Left", (-h, 0, -h), (-h, top, -h), (-h, top, h), (-h, 0, h), red)
 
-    ceiling = UsdLux.RectLight.Define(stage, "/Overlap/Lights/Ceiling")          # baked
+    ceiling = UsdLux.RectLight.Define(stage, "/Overlap/Lights/Ceiling")  # baked
     api = UsdGeom.XformCommonAPI(ceiling)
     api.SetTranslate(Gf.Vec3d(0.0, 2.9, 0.0))
     api.SetRotate(Gf.Vec3f(-90.0, 0.0, 0.0))
@@ -74,7 +82,7 @@ def make(path: Path) -> None:
     ceiling.CreateIntensityAttr(8.0)
     ceiling.CreateColorAttr(Gf.Vec3f(1.0, 0.95, 0.9))
 
-    spot = UsdLux.SphereLight.Define(stage, "/Overlap/Lights/Spot")              # runtime
+    spot = UsdLux.SphereLight.Define(stage, "/Overlap/Lights/Spot")  # runtime
     api = UsdGeom.XformCommonAPI(spot)
     api.SetTranslate(Gf.Vec3d(1.2, 2.5, 1.0))
     api.SetRotate(Gf.Vec3f(-90.0, 0.0, 0.0))
@@ -84,7 +92,7 @@ def make(path: Path) -> None:
     shaping = UsdLux.ShapingAPI.Apply(spot.GetPrim())
     shaping.CreateShapingConeAngleAttr(40.0)
     shaping.CreateShapingConeSoftnessAttr(0.3)
-    panel = UsdLux.RectLight.Define(stage, "/Overlap/Lights/Panel")              # runtime
+    panel = UsdLux.RectLight.Define(stage, "/Overlap/Lights/Panel")  # runtime
     api = UsdGeom.XformCommonAPI(panel)
     api.SetTranslate(Gf.Vec3d(-1.9, 1.2, 0.5))
     api.SetRotate(Gf.Vec3f(0.0, -90.0, 0.0))
@@ -98,10 +106,11 @@ def make(path: Path) -> None:
 
     _volume(stage, "/Overlap/Room", (0.0, 1.5, 0.0), (4.0, 3.0, 4.0), weight=0.0)
     _volume(stage, "/Overlap/Detail", (-1.0, 1.0, -1.0), (2.0, 2.0, 2.0), weight=1.0)
-    _volume(stage, "/Overlap/Glow", (0.3, 0.5, 0.3), (2.0, 1.0, 2.0), additive=True, colour=(1.0, 0.6, 0.3),
-            intensity=0.25)
+    _volume(
+        stage, "/Overlap/Glow", (0.3, 0.5, 0.3), (2.0, 1.0, 2.0), additive=True, colour=(1.0, 0.6, 0.3), intensity=0.25
+    )
 
-    crate = UsdGeom.Xform.Define(stage, "/Overlap/Crate")                     # moves as one after the bake
+    crate = UsdGeom.Xform.Define(stage, "/Overlap/Crate")  # moves as one after the bake
     UsdGeom.XformCommonAPI(crate).SetTranslate(Gf.Vec3d(1.0, 0.0, 1.0))
     UsdGeom.XformCommonAPI(crate).SetRotate(Gf.Vec3f(0.0, 0.0, 0.0))
     s = 0.25
@@ -121,8 +130,9 @@ def move_crate(layer_path: str) -> None:
     """Turn and shift /Overlap/Crate (mesh, lamp and volume) in the given layer, after a bake."""
     stage = Usd.Stage.Open(layer_path)
     api = UsdGeom.XformCommonAPI(stage.GetPrimAtPath("/Overlap/Crate"))
-    api.SetTranslate(Gf.Vec3d(1.0 + CRATE_MOVE["translate"][0], CRATE_MOVE["translate"][1],
-                              1.0 + CRATE_MOVE["translate"][2]))
+    api.SetTranslate(
+        Gf.Vec3d(1.0 + CRATE_MOVE["translate"][0], CRATE_MOVE["translate"][1], 1.0 + CRATE_MOVE["translate"][2])
+    )
     api.SetRotate(Gf.Vec3f(0.0, CRATE_MOVE["rotate_y"], 0.0))
     stage.GetRootLayer().Save()
 

@@ -9,6 +9,7 @@ panel and a DiskLight.  Metres, Y up.  Every input is authored explicitly so tha
 without the schema plugin see the same values.  Afterwards it prints the packed runtime lights
 and E/pi on the floor under each of them.
 """
+
 from __future__ import annotations
 
 import sys
@@ -60,7 +61,7 @@ def make(path: Path) -> None:
     faces = [[0, 2, 3, 1], [4, 5, 7, 6], [0, 1, 5, 4], [2, 6, 7, 3], [0, 4, 6, 2], [1, 3, 7, 5]]
     _mesh(stage, "/PointLights/Geometry/Box", corners, faces, box, translate=(0.0, 0.5, 0.0))
 
-    sky = UsdLux.DomeLight.Define(stage, "/PointLights/Lights/Sky")            # baked
+    sky = UsdLux.DomeLight.Define(stage, "/PointLights/Lights/Sky")  # baked
     sky.CreateIntensityAttr(0.3)
     sky.CreateColorAttr(Gf.Vec3f(0.6, 0.75, 1.0))
 
@@ -102,13 +103,16 @@ def make(path: Path) -> None:
 
 def summary(path: Path) -> None:
     from usdlightvol.pointlights import irradiance, pack_stage
+
     lights = pack_stage(Usd.Stage.Open(str(path)))
     up = np.array([0.0, 1.0, 0.0])
     for lt in lights:
         below = np.array([lt.position[0], 0.0, lt.position[2]])
         e = irradiance(lights, below[None], up[None])[0]
-        print(f"  {lt.path:28s} {lt.kind:5s} range {lt.range:5.2f} m   E/pi on the floor below: "
-              f"({e[0]:.3f}, {e[1]:.3f}, {e[2]:.3f})")
+        print(
+            f"  {lt.path:28s} {lt.kind:5s} range {lt.range:5.2f} m   E/pi on the floor below: "
+            f"({e[0]:.3f}, {e[1]:.3f}, {e[2]:.3f})"
+        )
 
 
 if __name__ == "__main__":

@@ -11,6 +11,7 @@ Room B also has a dim baked ceiling panel (fill=False leaves it out).  Every inp
 explicitly so that consumers without the schema plugin see the same values.  Afterwards it
 prints the lamp's packed range.
 """
+
 from __future__ import annotations
 
 import sys
@@ -22,21 +23,22 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
 import make_samples  # noqa: E402  (the shared helpers of samples/make_samples.py)
 
-ROOM_X, HEIGHT, HALF_Z = 4.0, 3.0, 2.0          # each room's width (x), height, half depth (z)
-WALL = 0.1                                      # half thickness of the partition wall
-DOOR_Z = (0.6, 1.6)                             # doorway span in z
-DOOR_TOP = 2.2                                  # doorway height
-LAMP = (-2.5, 2.2, -1.0)                        # lamp centre (room A)
+ROOM_X, HEIGHT, HALF_Z = 4.0, 3.0, 2.0  # each room's width (x), height, half depth (z)
+WALL = 0.1  # half thickness of the partition wall
+DOOR_Z = (0.6, 1.6)  # doorway span in z
+DOOR_TOP = 2.2  # doorway height
+LAMP = (-2.5, 2.2, -1.0)  # lamp centre (room A)
 LAMP_RADIUS = 0.1
-LAMP_INTENSITY = 320.0                          # radiance (nits) before colour
+LAMP_INTENSITY = 320.0  # radiance (nits) before colour
 LAMP_COLOR = (1.0, 0.9, 0.75)
-LAMP_CUTOFF = 0.05                              # range = r sqrt(max(colour) L / cutoff) = 8 m
+LAMP_CUTOFF = 0.05  # range = r sqrt(max(colour) L / cutoff) = 8 m
 
 
 def _slab(stage, path, x0, x1, y0, y1, z0, z1, material):
     """An axis-aligned closed box from its bounds."""
-    return make_samples._box(stage, path, ((x0 + x1) / 2, (y0 + y1) / 2, (z0 + z1) / 2),
-                             (x1 - x0, y1 - y0, z1 - z0), 0.0, material)
+    return make_samples._box(
+        stage, path, ((x0 + x1) / 2, (y0 + y1) / 2, (z0 + z1) / 2), (x1 - x0, y1 - y0, z1 - z0), 0.0, material
+    )
 
 
 def make(path: Path, fill: bool = True) -> None:
@@ -48,7 +50,7 @@ def make(path: Path, fill: bool = True) -> None:
     plaster = make_samples._material(stage, "/TwoRooms/Materials/Plaster", (0.7, 0.68, 0.65))
     floor = make_samples._material(stage, "/TwoRooms/Materials/Floor", (0.4, 0.32, 0.25))
     g = "/TwoRooms/Geometry/"
-    X, H, Z, t = ROOM_X, HEIGHT, HALF_Z, 0.2   # outer shell: 0.2 m thick slabs around both rooms
+    X, H, Z, t = ROOM_X, HEIGHT, HALF_Z, 0.2  # outer shell: 0.2 m thick slabs around both rooms
     _slab(stage, g + "Floor", -X - t, X + t, -t, 0.0, -Z - t, Z + t, floor)
     _slab(stage, g + "Ceiling", -X - t, X + t, H, H + t, -Z - t, Z + t, plaster)
     _slab(stage, g + "WallWest", -X - t, -X, 0.0, H, -Z, Z, plaster)
@@ -70,11 +72,11 @@ def make(path: Path, fill: bool = True) -> None:
     prim.CreateAttribute("pointLightVolume:brightnessCutoff", Sdf.ValueTypeNames.Float).Set(LAMP_CUTOFF)
     prim.CreateAttribute("pointLightVolume:bakedShadows", Sdf.ValueTypeNames.Bool).Set(True)
 
-    if fill:                                    # a dim baked panel on room B's ceiling
+    if fill:  # a dim baked panel on room B's ceiling
         panel = UsdLux.RectLight.Define(stage, "/TwoRooms/Lights/FillB")
         api = UsdGeom.XformCommonAPI(panel)
         api.SetTranslate(Gf.Vec3d(2.0, H - 0.01, 0.0))
-        api.SetRotate(Gf.Vec3f(-90.0, 0.0, 0.0))        # local -Z (emission) -> world -Y
+        api.SetRotate(Gf.Vec3f(-90.0, 0.0, 0.0))  # local -Z (emission) -> world -Y
         panel.CreateWidthAttr(1.0)
         panel.CreateHeightAttr(1.0)
         panel.CreateIntensityAttr(2.0)
@@ -95,5 +97,6 @@ if __name__ == "__main__":
     make(out)
     print("wrote", out)
     from usdlightvol.pointlights import pack_stage
+
     for lt in pack_stage(Usd.Stage.Open(str(out))):
         print(f"  {lt.path}: {lt.kind}, range {lt.range:.2f} m, bakedShadows {lt.baked_shadows}")

@@ -2,13 +2,13 @@
 VDB grids, atlas texels and authored attributes, at a fixed seed and sample count.  On other
 library versions than the recorded ones, bit-identity is not promised: there the mean L0 must
 agree within four estimated standard errors."""
+
 from __future__ import annotations
 
 import json
 
 import numpy as np
 import pytest
-
 from support import golden
 
 RECORDED = json.loads(golden.GOLDEN.read_text())

@@ -5,14 +5,29 @@
 (`errors`, `sh` and `options` sit at the bottom beside numeric/; `dcc/` above everything.)  A
 module may import its own folder and any folder below it, never one above: a newcomer reads the
 data flow off the folders (stage -> scene -> trace -> integrate -> store -> runtime)."""
+
 from __future__ import annotations
 
 import ast
 from pathlib import Path
 
 PKG = Path(__file__).resolve().parents[2] / "usdlightvol"
-LAYERS = ["errors", "sh", "options", "numeric", "usd", "lights", "scene", "transport", "store", "runtime", "views",
-          "pipeline", "cli", "dcc"]
+LAYERS = [
+    "errors",
+    "sh",
+    "options",
+    "numeric",
+    "usd",
+    "lights",
+    "scene",
+    "transport",
+    "store",
+    "runtime",
+    "views",
+    "pipeline",
+    "cli",
+    "dcc",
+]
 FLOOR = {name: i for i, name in enumerate(LAYERS)}
 FLOOR.update(errors=0, sh=0, options=0, numeric=0)
 
@@ -32,8 +47,8 @@ def _imports(path: Path) -> list[tuple[int, str]]:
     out = []
     for node in ast.walk(tree):
         if isinstance(node, ast.ImportFrom):
-            if node.level:                                # relative: resolve against this module
-                base = list(here[:-node.level])
+            if node.level:  # relative: resolve against this module
+                base = list(here[: -node.level])
                 name = ".".join(base + ([node.module] if node.module else []))
             else:
                 name = node.module or ""
@@ -64,6 +79,9 @@ def test_no_import_runs_back_up():
 
 def test_every_module_has_a_folder_of_the_house():
     """A new top-level module or folder must be given its floor here (and so a place in the flow)."""
-    names = {p.stem if p.is_file() else p.name for p in PKG.iterdir()
-             if (p.suffix == ".py" or (p.is_dir() and (p / "__init__.py").exists())) and p.stem != "__init__"}
+    names = {
+        p.stem if p.is_file() else p.name
+        for p in PKG.iterdir()
+        if (p.suffix == ".py" or (p.is_dir() and (p / "__init__.py").exists())) and p.stem != "__init__"
+    }
     assert names <= set(FLOOR), f"not on a floor of the house: {sorted(names - set(FLOOR))}"

@@ -9,6 +9,7 @@ the fingerprint does not depend on the package's internal layout.
     python -m tests.support.golden record   # write tests/support/golden.json (before a refactor)
     python -m tests.support.golden check    # compare a fresh bake with it
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -24,10 +25,12 @@ GOLDEN = Path(__file__).with_name("golden.json")
 SAMPLES = ("cornell", "courtyard", "overlap", "pointlights", "tworooms")
 # key -> (sample, bake options over BAKE): every sample at a fixed count, and the Cornell room's
 # default error-targeted bake, its whole-path (no cache) bake and a two-process bake
-CASES = {**{n: (n, {}) for n in SAMPLES},
-         "cornell-default": ("cornell", {"samples": None}),
-         "cornell-nocache": ("cornell", {"cache": False}),
-         "cornell-2workers": ("cornell", {"threads": 2})}
+CASES = {
+    **{n: (n, {}) for n in SAMPLES},
+    "cornell-default": ("cornell", {"samples": None}),
+    "cornell-nocache": ("cornell", {"cache": False}),
+    "cornell-2workers": ("cornell", {"threads": 2}),
+}
 BAKE = {"samples": 64, "seed": 7, "threads": 1, "probes": True}
 _SKIP = ("seconds", "inputsHash", "raysPerSecond")
 
@@ -54,6 +57,7 @@ def _vdb_grids(path: str) -> dict[str, str]:
 
 def _atlas(path: str) -> str:
     import OpenImageIO as oiio
+
     inp = oiio.ImageInput.open(path)
     pixels = np.asarray(inp.read_image(0, 0, 0, 4, oiio.HALF))
     inp.close()
@@ -62,6 +66,7 @@ def _atlas(path: str) -> str:
 
 def _attributes(layer_path: str) -> dict[str, str]:
     from pxr import Usd
+
     st = Usd.Stage.Open(layer_path)
     out = {}
     for prim in st.Traverse():
@@ -82,21 +87,31 @@ def platform() -> dict[str, str]:
     import embreex
     import numba
     import OpenImageIO as oiio
-    return {"numpy": np.__version__, "numba": numba.__version__, "embreex": getattr(embreex, "__version__", "?"),
-            "oiio": str(getattr(oiio, "VERSION_STRING", getattr(oiio, "__version__", "?")))}
+
+    return {
+        "numpy": np.__version__,
+        "numba": numba.__version__,
+        "embreex": getattr(embreex, "__version__", "?"),
+        "oiio": str(getattr(oiio, "VERSION_STRING", getattr(oiio, "__version__", "?"))),
+    }
 
 
 def fingerprint(name: str, **overrides) -> dict:
     """Bake samples/NAME into a temporary folder and fingerprint what was written."""
     import usdlightvol
+
     src = ROOT / "samples" / name / f"{name}.usda"
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / f"{name}.baked.usda"
         res = usdlightvol.bake(str(src), output=str(out), **{**BAKE, **overrides})
         vdbs = {Path(v.vdb_file).name: _vdb_grids(v.vdb_file) for v in res.volumes}
-        return {"vdb": vdbs, "atlas": _atlas(res.atlas_file), "attributes": _attributes(str(out)),
-                "mean_L0": {v.path: v.mean_L0 for v in res.volumes},
-                "error_L0": {v.path: v.error_L0 for v in res.volumes}}
+        return {
+            "vdb": vdbs,
+            "atlas": _atlas(res.atlas_file),
+            "attributes": _attributes(str(out)),
+            "mean_L0": {v.path: v.mean_L0 for v in res.volumes},
+            "error_L0": {v.path: v.error_L0 for v in res.volumes},
+        }
 
 
 def main(argv: list[str]) -> int:
@@ -111,15 +126,19 @@ def main(argv: list[str]) -> int:
     for key in CASES:
         diff = compare(was[key], now[key])
         bad += bool(diff["different"])
-        print(f"{key}: {'identical' if not diff['different'] else 'DIFFERENT ' + ', '.join(diff['different'])}"
-              + (f" (new attributes: {', '.join(diff['new'])})" if diff["new"] else ""))
+        print(
+            f"{key}: {'identical' if not diff['different'] else 'DIFFERENT ' + ', '.join(diff['different'])}"
+            + (f" (new attributes: {', '.join(diff['new'])})" if diff["new"] else "")
+        )
     return 1 if bad else 0
 
 
 def compare(was: dict, now: dict) -> dict[str, list[str]]:
     """What differs between two fingerprints of one case: the VDB grids, the atlas and every
     recorded attribute ('different'); attributes authored now that were not recorded ('new')."""
-    different = [f"{f}:{g}" for f in was["vdb"] for g in was["vdb"][f] if now["vdb"].get(f, {}).get(g) != was["vdb"][f][g]]
+    different = [
+        f"{f}:{g}" for f in was["vdb"] for g in was["vdb"][f] if now["vdb"].get(f, {}).get(g) != was["vdb"][f][g]
+    ]
     if now["atlas"] != was["atlas"]:
         different.append("atlas")
     different += [a for a in was["attributes"] if now["attributes"].get(a) != was["attributes"][a]]

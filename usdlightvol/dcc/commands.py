@@ -5,17 +5,18 @@ are authored into the stage's current edit target (the host saves it), the VDB a
 files go beside that layer, or into `data_dir` when the layer is not on disk (anonymous
 session or LOP layers), by default <tmp>/usdlightvol/<stage name>.
 """
+
 from __future__ import annotations
 
 import os
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 from pxr import Usd
 
-from usdlightvol.pipeline.bake import BakeResult, bake
 from usdlightvol.errors import BakeError
+from usdlightvol.pipeline.bake import BakeResult, bake
 
 Log = Callable[[str], None]
 
@@ -34,17 +35,28 @@ def default_data_dir(stage: Usd.Stage) -> str:
 
 def summary_lines(result: BakeResult) -> list[str]:
     """One line per volume (baked or kept, and why) and a total line, for a host's log."""
-    lines = [f"{v.path}: {'baked' if v.baked else 'kept'} ({v.reason}), {'x'.join(map(str, v.resolution))}, "
-             f"{v.seconds:.2f} s" for v in result.volumes]
+    lines = [
+        f"{v.path}: {'baked' if v.baked else 'kept'} ({v.reason}), {'x'.join(map(str, v.resolution))}, "
+        f"{v.seconds:.2f} s"
+        for v in result.volumes
+    ]
     baked = sum(1 for v in result.volumes if v.baked)
-    lines.append(f"{baked} of {len(result.volumes)} light volumes baked in {result.seconds:.2f} s; "
-                 f"atlas {result.atlas_file}")
+    lines.append(
+        f"{baked} of {len(result.volumes)} light volumes baked in {result.seconds:.2f} s; atlas {result.atlas_file}"
+    )
     lines.extend(f"warning: {w}" for w in result.warnings)
     return lines
 
 
-def bake_stage(stage: Usd.Stage, *, data_dir: str | os.PathLike | None = None, log: Log | None = None,
-               progress=None, cancel=None, **options) -> BakeResult:
+def bake_stage(
+    stage: Usd.Stage,
+    *,
+    data_dir: str | os.PathLike | None = None,
+    log: Log | None = None,
+    progress=None,
+    cancel=None,
+    **options,
+) -> BakeResult:
     """Bake a host's live stage in memory (see the module doc); options are BakeOptions fields
     (samples=, force=, scheduler=, ...).  Lines of the summary go to log (default: none)."""
     if not isinstance(stage, Usd.Stage):

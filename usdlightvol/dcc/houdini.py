@@ -13,12 +13,14 @@ Shelf tool (bakes the selected LOP's composed stage into a new layer on disk to 
 Data files go to $HIP/lightvolumes (created) unless data_dir= says otherwise.  Needs
 usdlightvol installed into Houdini's Python without usd-core (Houdini brings its own pxr).
 """
+
 from __future__ import annotations
 
 import os
 from pathlib import Path
 
 from usdlightvol.errors import BakeError
+
 from .commands import bake_stage
 
 
@@ -40,6 +42,7 @@ def shelf_bake(node=None, output: str | None = None, hou=None, **options):
     """Bake the composed stage of `node` (default: the selected LOP) into `output`
     (default $HIP/lightvolumes/<node name>.usda), a new layer holding the stage and the bake."""
     from usdlightvol.pipeline.bake import bake
+
     if hou is None:
         import hou  # noqa: F811  (only inside Houdini)
     if node is None:

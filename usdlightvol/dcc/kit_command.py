@@ -1,7 +1,9 @@
 """The Omniverse Kit command (omniverse/usdlightvol.kit registers it in a menu; no Kit here)."""
+
 from __future__ import annotations
 
 from usdlightvol.errors import BakeError
+
 from .commands import bake_stage
 
 

@@ -9,9 +9,11 @@ scene or Layer Editor); data files go beside that layer, or into data_dir= (defa
 <tmp>/usdlightvol/<name>) when it is anonymous.  Needs usdlightvol installed into mayapy
 without usd-core (mayaUsd brings its own pxr).
 """
+
 from __future__ import annotations
 
 from usdlightvol.errors import BakeError
+
 from .commands import bake_stage
 
 

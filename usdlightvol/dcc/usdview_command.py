@@ -4,9 +4,11 @@ usdview's stage is the one it opened; the bake authors into its edit target (the
 in memory: File > Save Overrides As... keeps the results) and writes the VDB and atlas files
 beside that layer.  Status lines go to usdview's status bar (usdviewApi.PrintStatus).
 """
+
 from __future__ import annotations
 
 from usdlightvol.errors import BakeError
+
 from .commands import bake_stage
 
 

@@ -20,12 +20,13 @@ two disk layouts the part of a rim texel outside the disk maps to no direction: 
 are returned invalid (pdf 0), and pdf integrates over the sphere to 1 minus that fraction
 (about 1/width).
 """
+
 from __future__ import annotations
 
 import numpy as np
 
-from usdlightvol.numeric import sampling
 from usdlightvol.errors import BakeError
+from usdlightvol.numeric import sampling
 
 FORMATS = ("latlong", "angular", "mirroredBall")
 
@@ -36,11 +37,13 @@ def resolve_format(token: str, path: str, owner: str) -> str:
     if token in FORMATS:
         return token
     if token != "automatic":
-        raise BakeError(f"{owner}: inputs:texture:format '{token}' is not supported "
-                        f"(use latlong, mirroredBall or angular)")
+        raise BakeError(
+            f"{owner}: inputs:texture:format '{token}' is not supported (use latlong, mirroredBall or angular)"
+        )
     envmap = ""
     try:
         import OpenImageIO as oiio
+
         inp = oiio.ImageInput.open(path)
         if inp is not None:
             spec = inp.spec()
@@ -49,8 +52,9 @@ def resolve_format(token: str, path: str, owner: str) -> str:
     except Exception:  # noqa: BLE001  (a header we cannot read says nothing about the layout)
         envmap = ""
     if envmap.startswith("cube"):
-        raise BakeError(f"{owner}: {path} is a cube map (envmap header); only latlong, mirroredBall and angular "
-                        f"domes are supported")
+        raise BakeError(
+            f"{owner}: {path} is a cube map (envmap header); only latlong, mirroredBall and angular domes are supported"
+        )
     return "latlong"
 
 
@@ -85,11 +89,11 @@ class DomeMap:
     def jacobian(self, uv: np.ndarray) -> np.ndarray:
         """(N,) d(omega) / d(u v) at image points (0 outside the disk layouts' disk)."""
         if self.layout == "latlong":
-            return 2.0 * np.pi ** 2 * np.sin(np.pi * uv[:, 1])
+            return 2.0 * np.pi**2 * np.sin(np.pi * uv[:, 1])
         r = np.hypot(2.0 * uv[:, 0] - 1.0, 1.0 - 2.0 * uv[:, 1])
         if self.layout == "angular":
             with np.errstate(invalid="ignore", divide="ignore"):
-                j = np.where(r > 1e-9, 4.0 * np.pi * np.sin(np.pi * r) / r, 4.0 * np.pi ** 2)
+                j = np.where(r > 1e-9, 4.0 * np.pi * np.sin(np.pi * r) / r, 4.0 * np.pi**2)
         else:
             j = np.full(len(r), 16.0)
         return np.where(r <= 1.0, j, 0.0)
@@ -125,7 +129,7 @@ class DomeMap:
         r = angle / np.pi if self.layout == "angular" else np.sin(angle / 2.0)
         with np.errstate(invalid="ignore", divide="ignore"):
             k = np.where(rho > 0, r / rho, 0.0)
-        x = np.where(rho > 0, d[:, 0] * k, np.where(d[:, 2] < 0, 1.0, 0.0))    # -Z: a point on the rim
+        x = np.where(rho > 0, d[:, 0] * k, np.where(d[:, 2] < 0, 1.0, 0.0))  # -Z: a point on the rim
         y = d[:, 1] * k
         return np.stack([(x + 1.0) / 2.0, (1.0 - y) / 2.0], axis=1)
 

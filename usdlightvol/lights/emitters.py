@@ -11,13 +11,13 @@ sample is the texel value at the sampled point (`emission_at`, Scene.emission_at
 The light interface is lights.Light's; a ray finds these emitters through Embree (they are
 geometry), so the integrator asks `pdf_hit` for the MIS weight of a hit instead of `pdf`.
 """
+
 from __future__ import annotations
 
 import numpy as np
 
-from usdlightvol.numeric import sampling
 from usdlightvol.lights.usdlux import Light, LightSample
-
+from usdlightvol.numeric import sampling
 
 
 class EmissiveMesh(Light):
@@ -26,8 +26,16 @@ class EmissiveMesh(Light):
     kind = "emitter"
     hittable = True
 
-    def __init__(self, path: str, tris: np.ndarray, vertices: np.ndarray, triangles: np.ndarray,
-                 emission: np.ndarray, double_sided: np.ndarray, emission_at=None):
+    def __init__(
+        self,
+        path: str,
+        tris: np.ndarray,
+        vertices: np.ndarray,
+        triangles: np.ndarray,
+        emission: np.ndarray,
+        double_sided: np.ndarray,
+        emission_at=None,
+    ):
         super().__init__(path, np.asarray(emission[tris], np.float64).max(axis=0), None, None)
         self.tris = np.sort(np.asarray(tris, np.int64))
         v = vertices[triangles[self.tris]]
@@ -37,7 +45,7 @@ class EmissiveMesh(Light):
         self.normals = cross / np.maximum(2.0 * self.areas, 1e-300)[:, None]
         self.two = np.asarray(double_sided[self.tris], bool)
         self.le = np.asarray(emission[self.tris], np.float64)
-        self.emission_at = emission_at          # (tri, b1, b2) -> (N, 3) radiance, or None: le
+        self.emission_at = emission_at  # (tri, b1, b2) -> (N, 3) radiance, or None: le
         watts = self.le.sum(axis=1) * self.areas * np.pi * np.where(self.two, 2.0, 1.0)
         self.dist = sampling.Distribution1D(watts)
         self._power = (self.le * (self.areas * np.pi * np.where(self.two, 2.0, 1.0))[:, None]).sum(axis=0)
@@ -49,7 +57,7 @@ class EmissiveMesh(Light):
 
     def sample(self, p: np.ndarray, u: np.ndarray) -> LightSample:
         i, pmf, rem = self.dist.sample(u[:, 0])
-        su = np.sqrt(rem)                                   # uniform barycentrics
+        su = np.sqrt(rem)  # uniform barycentrics
         b1, b2 = 1.0 - su, u[:, 1] * su
         q = self.v0[i] + b1[:, None] * self.e1[i] + b2[:, None] * self.e2[i]
         d = q - p
@@ -67,7 +75,7 @@ class EmissiveMesh(Light):
     def pdf_hit(self, tri: np.ndarray, t: np.ndarray, d: np.ndarray) -> np.ndarray:
         """(N,) solid-angle pdf of `sample` for rays along d that hit scene triangle tri at
         distance t (0 for triangles not of this light)."""
-        j = np.minimum(np.searchsorted(self.tris, tri), len(self.tris) - 1)   # tris is sorted
+        j = np.minimum(np.searchsorted(self.tris, tri), len(self.tris) - 1)  # tris is sorted
         ok = self.tris[j] == tri
         jj = np.where(ok, j, 0)
         cos_l = np.abs(np.einsum("ij,ij->i", d, self.normals[jj]))
@@ -97,6 +105,15 @@ def emissive_lights(scene) -> list[EmissiveMesh]:
     for pid in np.unique(prims):
         tris = emitting[prims == pid]
         textured = getattr(scene, "surface", None) is not None and scene.surface.any_textured
-        out.append(EmissiveMesh(scene.prim_paths[pid], tris, scene.vertices, scene.triangles, scene.emission,
-                                scene.double_sided, scene.emission_at if textured else None))
+        out.append(
+            EmissiveMesh(
+                scene.prim_paths[pid],
+                tris,
+                scene.vertices,
+                scene.triangles,
+                scene.emission,
+                scene.double_sided,
+                scene.emission_at if textured else None,
+            )
+        )
     return out

@@ -7,19 +7,35 @@ disk's square, a box around a sphere or a cylinder); a ray walks through the pro
 meets (closest hit, step past, repeat, at most MAX_FACES) and at each face asks the light's
 exact analytic test (LightSet.hit, float64).  Each light is reported at most once per ray.
 """
+
 from __future__ import annotations
 
 import numpy as np
 from embreex import mesh_construction, rtcore_scene
 
-from usdlightvol.lights.usdlux import AreaLight, SphereLight
 from usdlightvol.lights.sampler import LightSet
+from usdlightvol.lights.usdlux import AreaLight, SphereLight
 
 MAX_FACES = 32
-ANALYTIC_MAX = 4      # up to this many hittable lights: test every ray against each one directly
+ANALYTIC_MAX = 4  # up to this many hittable lights: test every ray against each one directly
 _BOX = np.array([[x, y, z] for z in (-1, 1) for y in (-1, 1) for x in (-1, 1)], np.float64)
-_BOX_TRIS = np.array([[0, 2, 3], [0, 3, 1], [4, 5, 7], [4, 7, 6], [0, 1, 5], [0, 5, 4],
-                      [2, 6, 7], [2, 7, 3], [0, 4, 6], [0, 6, 2], [1, 3, 7], [1, 7, 5]], np.int64)
+_BOX_TRIS = np.array(
+    [
+        [0, 2, 3],
+        [0, 3, 1],
+        [4, 5, 7],
+        [4, 7, 6],
+        [0, 1, 5],
+        [0, 5, 4],
+        [2, 6, 7],
+        [2, 7, 3],
+        [0, 4, 6],
+        [0, 6, 2],
+        [1, 3, 7],
+        [1, 7, 5],
+    ],
+    np.int64,
+)
 
 
 class LightHits:
@@ -55,8 +71,9 @@ class LightHits:
         self.owner = np.concatenate(owner)
         self.scale = float(np.abs(self.vertices).max()) + 1.0
         self._scene = rtcore_scene.EmbreeScene()
-        self._mesh = mesh_construction.TriangleMesh(self._scene, self.vertices.astype(np.float32),
-                                                    np.concatenate(tris).astype(np.int32))
+        self._mesh = mesh_construction.TriangleMesh(
+            self._scene, self.vertices.astype(np.float32), np.concatenate(tris).astype(np.int32)
+        )
 
     def along(self, o: np.ndarray, d: np.ndarray, tmax: np.ndarray):
         """Every light hit on o + t d, 0 < t < tmax: (ray index, light index, t, radiance)."""
@@ -79,7 +96,7 @@ class LightHits:
             todo, t, prim = todo[ok], t[ok], prim[ok]
             rays.append(todo)
             lids.append(self.owner[prim])
-            start[todo] = t + 1e-6 * (t + self.scale)     # past the face (float32 safe)
+            start[todo] = t + 1e-6 * (t + self.scale)  # past the face (float32 safe)
         if not rays:
             z = np.zeros(0, np.int64)
             return z, z, np.zeros(0), np.zeros((0, 3))

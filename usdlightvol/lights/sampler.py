@@ -16,19 +16,26 @@ used.  `table(points, lightset)` gives the probes' exhaustive PickTable.  The es
 every light that can reach p has a non-zero probability there: importances are never 0
 except behind a one-sided planar emitter, which lights nothing there.
 """
+
 from __future__ import annotations
 
 import threading
 
 import numpy as np
 
-from usdlightvol.numeric import kernels
-from usdlightvol.numeric import sampling
-from usdlightvol.lights.usdlux import Light, LightSample, PointLight, SphereLight, point_geometry, sphere_hit, sphere_pdf, sphere_sample
+from usdlightvol.lights.usdlux import (
+    Light,
+    LightSample,
+    PointLight,
+    SphereLight,
+    point_geometry,
+    sphere_hit,
+    sphere_pdf,
+    sphere_sample,
+)
+from usdlightvol.numeric import kernels, sampling
 
-
-
-_NONE = np.zeros((0, 3))       # kernels: no receiver normals (a probe)
+_NONE = np.zeros((0, 3))  # kernels: no receiver normals (a probe)
 # Surface points pick from per-cell tables (CellTables) when there are at least MIN and at most
 # MAX lights to sample (a table row holds every light; with fewer the tree's leaves are close to
 # exact already); cells are CELL_FRACTION of the typical distance
@@ -47,11 +54,19 @@ CELL_AXIS_SHARE = 0.75
 # PickTable.pmf of a light sampled alone at a probe: finite, so that times a direction pdf of 0
 # it is 0 (not NaN), and so large that times any positive pdf the power heuristic gives 0
 ALONE_PMF = 1e200
-CELL_CACHE_BYTES = 128 << 20   # CellTables' rows kept, at most
-CELL_RANGE = 1 << 18           # cells per axis each side of the origin (19 bits a coordinate in the key)
-_DIRS = np.array([[x, y, z] for x in (-1, 0, 1) for y in (-1, 0, 1) for z in (-1, 0, 1)
-                  if (x, y, z) != (0, 0, 0) and (abs(x) + abs(y) + abs(z)) in (1, 3)], np.float64)
-_DIRS /= np.linalg.norm(_DIRS, axis=1)[:, None]       # the 6 axes and 8 diagonals
+CELL_CACHE_BYTES = 128 << 20  # CellTables' rows kept, at most
+CELL_RANGE = 1 << 18  # cells per axis each side of the origin (19 bits a coordinate in the key)
+_DIRS = np.array(
+    [
+        [x, y, z]
+        for x in (-1, 0, 1)
+        for y in (-1, 0, 1)
+        for z in (-1, 0, 1)
+        if (x, y, z) != (0, 0, 0) and (abs(x) + abs(y) + abs(z)) in (1, 3)
+    ],
+    np.float64,
+)
+_DIRS /= np.linalg.norm(_DIRS, axis=1)[:, None]  # the 6 axes and 8 diagonals
 
 
 class LightSet:
@@ -65,7 +80,7 @@ class LightSet:
         self.radiance = np.array([light.radiance for light in self.lights], np.float64).reshape(n, 3)
         self.centre = np.zeros((n, 3))
         self.size = np.zeros(n)
-        self.pack = np.zeros(n, np.int8)            # 1: plain sphere, 2: plain point, 0: one by one
+        self.pack = np.zeros(n, np.int8)  # 1: plain sphere, 2: plain point, 0: one by one
         for i, light in enumerate(self.lights):
             if type(light) is SphereLight and light.shaping is None:
                 self.pack[i], self.centre[i], self.size[i] = 1, light.centre, light.radius
@@ -96,17 +111,19 @@ class LightSet:
 
     def sample(self, idx: np.ndarray, p: np.ndarray, u: np.ndarray) -> LightSample:
         n = len(p)
-        if len(self.lights) == 1 and self.pack[0] == 0:        # one light: no gathering
+        if len(self.lights) == 1 and self.pack[0] == 0:  # one light: no gathering
             return self.lights[0].sample(p, u)
         if kernels.active() and self.all_spheres:
-            return LightSample(*kernels.sphere_sample_lights(p, np.ascontiguousarray(u), idx, self.centre, self.size,
-                                                             self.radiance))
+            return LightSample(
+                *kernels.sphere_sample_lights(p, np.ascontiguousarray(u), idx, self.centre, self.size, self.radiance)
+            )
         out = LightSample(np.zeros((n, 3)), np.zeros(n), np.zeros((n, 3)), np.zeros(n))
         for kind, rows, li in self._groups(idx):
             li_rows = idx[rows]
             if kind == 1:
                 wi, dist, solid = (kernels.sphere_sample if kernels.active() else sphere_sample)(
-                    p[rows], np.ascontiguousarray(u[rows]), self.centre[li_rows], self.size[li_rows])
+                    p[rows], np.ascontiguousarray(u[rows]), self.centre[li_rows], self.size[li_rows]
+                )
                 with np.errstate(divide="ignore"):
                     pdf = np.where(solid > 0, 1.0 / np.where(solid > 0, solid, 1.0), 0.0)
                 value = self.radiance[li_rows] * solid[:, None]
@@ -127,7 +144,8 @@ class LightSet:
         for kind, rows, li in self._groups(idx):
             if kind == 1:
                 out[rows] = (kernels.sphere_pdf if kernels.active() else sphere_pdf)(
-                    p[rows], wi[rows], self.centre[idx[rows]], self.size[idx[rows]])
+                    p[rows], wi[rows], self.centre[idx[rows]], self.size[idx[rows]]
+                )
             elif kind == 2:
                 out[rows] = np.inf
             else:
@@ -150,7 +168,7 @@ class LightSet:
             ids = np.nonzero(self.pack == kind)[0]
             if not len(ids):
                 continue
-            d = self.centre[ids][None, :, :] - points[:, None, :]              # (V, I, 3)
+            d = self.centre[ids][None, :, :] - points[:, None, :]  # (V, I, 3)
             dist = np.linalg.norm(d, axis=2)
             safe = np.where(dist > 0, dist, 1.0)
             unit = d / safe[:, :, None]
@@ -158,10 +176,10 @@ class LightSet:
                 r = self.size[ids][None, :]
                 out = dist > r
                 s2 = np.minimum((r / safe) ** 2, 1.0)
-                omc = s2 / (1.0 + np.sqrt(1.0 - s2))                             # 1 - cos t, stable
+                omc = s2 / (1.0 + np.sqrt(1.0 - s2))  # 1 - cos t, stable
                 solid = np.where(out, 2.0 * np.pi * omc, 0.0)
                 value[:, ids] = self.radiance[ids][None, :, :] * solid[:, :, None]
-                axis[:, ids] = unit * (1.0 - 0.5 * omc)[:, :, None]              # (1 + cos t) / 2
+                axis[:, ids] = unit * (1.0 - 0.5 * omc)[:, :, None]  # (1 + cos t) / 2
                 known[:, ids] = out
             else:
                 r = np.maximum(dist, np.maximum(self.size[ids][None, :], 1e-300))
@@ -207,11 +225,15 @@ class LightSampler:
         self.only = int(np.nonzero(sampled)[0][0]) if sampled.sum() == 1 else -1
         self.infinite = np.array([bool(light.infinite) for light in lights], bool) & sampled
         self.inf_ids = np.nonzero(self.infinite)[0]
-        self.inf_weight = np.array([float(np.mean(light.irradiance_bound(np.zeros((1, 3)), np.zeros(1))))
-                                    for light in (lights[i] for i in self.inf_ids)])
+        self.inf_weight = np.array(
+            [
+                float(np.mean(light.irradiance_bound(np.zeros((1, 3)), np.zeros(1))))
+                for light in (lights[i] for i in self.inf_ids)
+            ]
+        )
         finite = np.nonzero(sampled & ~self.infinite)[0]
         centre, radius, weight = np.zeros((self.n, 3)), np.zeros(self.n), np.zeros(self.n)
-        self.normal = np.zeros((self.n, 3))                     # one-sided planar: emitting normal
+        self.normal = np.zeros((self.n, 3))  # one-sided planar: emitting normal
         for i in finite:
             light = lights[i]
             c, r = light.bounds()
@@ -275,15 +297,40 @@ class LightSampler:
             for lvl, (k, side) in enumerate(path):
                 self.path_node[i, lvl], self.path_side[i, lvl] = k, side
         self.cells = None
-        if (cell_size is not None and cell_size > 0 and self.only < 0 and len(finite) >= 2
-                and CELL_TABLE_MIN_LIGHTS <= sampled.sum() <= CELL_TABLE_MAX_LIGHTS):
-            self.cells = CellTables(float(cell_size), centre, radius, weight, self.normal, self.planar,
-                                    self.inf_ids, self.inf_weight, self.order)
+        if (
+            cell_size is not None
+            and cell_size > 0
+            and self.only < 0
+            and len(finite) >= 2
+            and CELL_TABLE_MIN_LIGHTS <= sampled.sum() <= CELL_TABLE_MAX_LIGHTS
+        ):
+            self.cells = CellTables(
+                float(cell_size),
+                centre,
+                radius,
+                weight,
+                self.normal,
+                self.planar,
+                self.inf_ids,
+                self.inf_weight,
+                self.order,
+            )
 
     def _arrays(self) -> tuple:
         """The tree as the arrays kernels.bvh_sample / bvh_pmf take."""
-        return (self.root, self.node_centre, self.node_radius, self.node_weight, self.left, self.right, self.leaf,
-                self.normal, self.planar & self.has_planar, self.inf_ids, self.inf_weight)
+        return (
+            self.root,
+            self.node_centre,
+            self.node_radius,
+            self.node_weight,
+            self.left,
+            self.right,
+            self.leaf,
+            self.normal,
+            self.planar & self.has_planar,
+            self.inf_ids,
+            self.inf_weight,
+        )
 
     # -- importance ---------------------------------------------------------------------------
     def _node_importance(self, k: np.ndarray, p: np.ndarray, n: np.ndarray | None = None) -> np.ndarray:
@@ -312,8 +359,11 @@ class LightSampler:
     def _children(self, k, p, n=None):
         """(P(left child) at p, both children zero?) for inner nodes k."""
         m = len(k)
-        both = self._node_importance(np.concatenate([self.left[k], self.right[k]]), np.concatenate([p, p]),
-                                     None if n is None else np.concatenate([n, n]))
+        both = self._node_importance(
+            np.concatenate([self.left[k], self.right[k]]),
+            np.concatenate([p, p]),
+            None if n is None else np.concatenate([n, n]),
+        )
         ia, ib = both[:m], both[m:]
         tot = ia + ib
         return np.where(tot > 0, ia / np.where(tot > 0, tot, 1.0), 0.5), tot <= 0
@@ -330,7 +380,7 @@ class LightSampler:
         return pt, pinf
 
     # -- exhaustive tables for few points with many samples each (the probes) -----------------
-    def table(self, points: np.ndarray, lightset: LightSet | None = None) -> "PickTable":
+    def table(self, points: np.ndarray, lightset: LightSet | None = None) -> PickTable:
         """Pick probabilities of every light at each of a few points (V, L), each light by its
         own importance there (the leaf importance and the infinite lights' weights, no tree):
         pbrt-v4's ExhaustiveLightSampler, worth it where thousands of samples share a point.
@@ -348,7 +398,7 @@ class LightSampler:
         known = value = axis = None
         if lightset is not None:
             known, value, axis = lightset.unoccluded(points)
-            known &= (imp > 0)                     # lights this sampler samples at all
+            known &= imp > 0  # lights this sampler samples at all
             imp = np.where(known, value.sum(axis=2), imp)
         if self.only >= 0:
             imp[:] = 0.0
@@ -383,11 +433,15 @@ class LightSampler:
         idx = np.zeros(n, np.int64)
         pmf = np.zeros(n)
         if kernels.active():
-            return kernels.bvh_sample(np.ascontiguousarray(p, np.float64), _NONE if nrm is None else nrm,
-                                      np.asarray(u, np.float64), *self._arrays())
+            return kernels.bvh_sample(
+                np.ascontiguousarray(p, np.float64),
+                _NONE if nrm is None else nrm,
+                np.asarray(u, np.float64),
+                *self._arrays(),
+            )
         u = np.clip(np.asarray(u, np.float64), 0.0, np.nextafter(1.0, 0.0))
         pt, pinf = self._p_tree(p, nrm)
-        if len(self.inf_ids):                         # infinite lights first in [0, 1 - pt)
+        if len(self.inf_ids):  # infinite lights first in [0, 1 - pt)
             cdf = np.cumsum(pinf, axis=1)
             j = np.minimum((u[:, None] >= cdf).sum(axis=1), len(self.inf_ids) - 1)
             take = u < cdf[:, -1]
@@ -411,8 +465,11 @@ class LightSampler:
             node[active] = np.where(go_left, self.left[k], self.right[k])
             q = np.where(go_left, pl, 1.0 - pl)
             prob[active] *= np.where(dead, 0.0, q)
-            uu[active] = np.clip(np.where(go_left, uu[active] / np.where(pl > 0, pl, 1.0),
-                                          (uu[active] - pl) / np.where(q > 0, q, 1.0)), 0.0, np.nextafter(1.0, 0.0))
+            uu[active] = np.clip(
+                np.where(go_left, uu[active] / np.where(pl > 0, pl, 1.0), (uu[active] - pl) / np.where(q > 0, q, 1.0)),
+                0.0,
+                np.nextafter(1.0, 0.0),
+            )
             active = active[self.leaf[node[active]] < 0]
         idx[rows] = self.leaf[node]
         pmf[rows] = prob
@@ -442,9 +499,16 @@ class LightSampler:
         n = len(p)
         out = np.zeros(n)
         if kernels.active():
-            return kernels.bvh_pmf(np.ascontiguousarray(p, np.float64), _NONE if nrm is None else nrm,
-                                   np.asarray(idx, np.int64), *self._arrays(), self.leaf_node, self.infinite,
-                                   self.path_node, self.path_side)
+            return kernels.bvh_pmf(
+                np.ascontiguousarray(p, np.float64),
+                _NONE if nrm is None else nrm,
+                np.asarray(idx, np.int64),
+                *self._arrays(),
+                self.leaf_node,
+                self.infinite,
+                self.path_node,
+                self.path_side,
+            )
         pt, pinf = self._p_tree(p, nrm)
         for j, li in enumerate(self.inf_ids):
             sel = idx == li
@@ -481,8 +545,18 @@ class CellTables:
     gives the same row, however the threads met it).  Points beyond CELL_RANGE cells are not
     covered (covers())."""
 
-    def __init__(self, cell: float, centre: np.ndarray, radius: np.ndarray, weight: np.ndarray, normal: np.ndarray,
-                 planar: np.ndarray, inf_ids: np.ndarray, inf_weight: np.ndarray, order: np.ndarray):
+    def __init__(
+        self,
+        cell: float,
+        centre: np.ndarray,
+        radius: np.ndarray,
+        weight: np.ndarray,
+        normal: np.ndarray,
+        planar: np.ndarray,
+        inf_ids: np.ndarray,
+        inf_weight: np.ndarray,
+        order: np.ndarray,
+    ):
         self.cell = cell
         self.centre, self.radius, self.weight = centre, radius, weight
         self.normal, self.planar = normal, planar.astype(bool)
@@ -500,20 +574,47 @@ class CellTables:
         """(pmf rows (C, L), cdf rows (C, L + 1) in `order`) of cell keys (C,)."""
         cb = keys % 8
         k = keys // 8
-        cq = np.stack([k // (2 * CELL_RANGE) ** 2, (k // (2 * CELL_RANGE)) % (2 * CELL_RANGE), k % (2 * CELL_RANGE)],
-                      axis=1) - CELL_RANGE
+        cq = (
+            np.stack(
+                [k // (2 * CELL_RANGE) ** 2, (k // (2 * CELL_RANGE)) % (2 * CELL_RANGE), k % (2 * CELL_RANGE)], axis=1
+            )
+            - CELL_RANGE
+        )
         centres = (cq + 0.5) * self.cell
         n = len(self.weight)
         fin = self.fin
         if kernels.active():
-            return kernels.cell_tables(centres, cb.astype(np.int64), self.cell, self.centre[fin], self.radius[fin],
-                                       self.weight[fin], self.normal[fin], self.planar[fin], CELL_EPS,
-                                       CELL_AXIS_SHARE, fin, n, self.inf_ids, self.inf_weight, self.order)
+            return kernels.cell_tables(
+                centres,
+                cb.astype(np.int64),
+                self.cell,
+                self.centre[fin],
+                self.radius[fin],
+                self.weight[fin],
+                self.normal[fin],
+                self.planar[fin],
+                CELL_EPS,
+                CELL_AXIS_SHARE,
+                fin,
+                n,
+                self.inf_ids,
+                self.inf_weight,
+                self.order,
+            )
         imp = np.zeros((len(keys), n))
         if len(fin):
-            imp[:, fin] = cell_importance(centres, cb.astype(np.int64), self.cell, self.centre[fin], self.radius[fin],
-                                          self.weight[fin], self.normal[fin], self.planar[fin], CELL_EPS,
-                                          CELL_AXIS_SHARE)
+            imp[:, fin] = cell_importance(
+                centres,
+                cb.astype(np.int64),
+                self.cell,
+                self.centre[fin],
+                self.radius[fin],
+                self.weight[fin],
+                self.normal[fin],
+                self.planar[fin],
+                CELL_EPS,
+                CELL_AXIS_SHARE,
+            )
         imp[:, self.inf_ids] = self.inf_weight[None, :]
         t = PickTable(imp, self.order)
         return t.table, t._cdf
@@ -579,7 +680,7 @@ class _RowCache:
                     self.table, self.cdf = np.zeros((cap, self.n)), np.zeros((cap, self.n + 1))
                     self.guide = np.zeros((cap, self.n + 1), np.int64)
                     for new, prev in zip((self.table, self.cdf, self.guide), old):
-                        new[:self.count] = prev[:self.count]
+                        new[: self.count] = prev[: self.count]
                 table, cdf = build(keys[miss])
                 at = np.arange(self.count, need)
                 self.table[at], self.cdf[at] = table, cdf
@@ -601,16 +702,25 @@ def _cos_past(c, s, cb, sb):
     return np.where(c >= cb, 1.0, np.maximum(c * cb + s * sb, 0.0))
 
 
-def cell_importance(centres: np.ndarray, bins: np.ndarray, cell: float, lc: np.ndarray, lr: np.ndarray, lw: np.ndarray,
-                    ln: np.ndarray, planar: np.ndarray, eps: float = CELL_EPS,
-                    axis_share: float = CELL_AXIS_SHARE) -> np.ndarray:
+def cell_importance(
+    centres: np.ndarray,
+    bins: np.ndarray,
+    cell: float,
+    lc: np.ndarray,
+    lr: np.ndarray,
+    lw: np.ndarray,
+    ln: np.ndarray,
+    planar: np.ndarray,
+    eps: float = CELL_EPS,
+    axis_share: float = CELL_AXIS_SHARE,
+) -> np.ndarray:
     """(C, L) CellTables importance of lights (centres lc, radii lr, weights lw, planar
     emitters' normals ln) at cells (centres (C, 3), normal bins (C,)) of edge `cell`.  The
     angles as cosines: delta the half-angle of the light's radius plus the cell's half-diagonal
     seen from the cell's centre; 'past' bounds are cos(max(angle - widening, 0)), 0 beyond 90
     degrees; the bin's half-angle has cosine 1/sqrt(3)."""
     half = 0.5 * np.sqrt(3.0) * cell
-    d = lc[None, :, :] - centres[:, None, :]                       # cell -> light
+    d = lc[None, :, :] - centres[:, None, :]  # cell -> light
     dist2 = np.einsum("cli,cli->cl", d, d)
     base = lw[None, :] / (dist2 + half * half + lr[None, :] ** 2)
     reach = lr[None, :] + half
@@ -628,7 +738,7 @@ def cell_importance(centres: np.ndarray, bins: np.ndarray, cell: float, lc: np.n
     cp = np.clip(-np.einsum("cli,li->cl", d, ln) / dist, -1.0, 1.0)
     emit = np.where(far & planar[None, :], _cos_past(cp, np.sqrt(np.maximum(1.0 - cp * cp, 0.0)), cd, sd), 1.0)
     imp = base * np.maximum(recv * emit, eps)
-    corners = centres[:, None, :] + cell * _CORNERS[None, :, :]          # (C, 8, 3)
+    corners = centres[:, None, :] + cell * _CORNERS[None, :, :]  # (C, 8, 3)
     side = np.einsum("cki,li->clk", corners, ln) - np.einsum("li,li->l", lc, ln)[None, :, None]
     behind = planar[None, :] & np.all(side <= 0, axis=2)
     return np.where(behind, 0.0, imp)
@@ -644,8 +754,14 @@ class PickTable:
     ALONE_PMF for them, so the power heuristic gives radiance a ray finds on them weight 0
     there (and 1 only where their own pdf is 0: a direction their sampling cannot produce)."""
 
-    def __init__(self, importance: np.ndarray, order: np.ndarray | None = None, known: np.ndarray | None = None,
-                 value: np.ndarray | None = None, axis: np.ndarray | None = None):
+    def __init__(
+        self,
+        importance: np.ndarray,
+        order: np.ndarray | None = None,
+        known: np.ndarray | None = None,
+        value: np.ndarray | None = None,
+        axis: np.ndarray | None = None,
+    ):
         imp = np.clip(np.nan_to_num(importance), 0.0, None)
         tot = imp.sum(axis=1, keepdims=True)
         self.table = np.where(tot > 0, imp / np.where(tot > 0, tot, 1.0), 0.0)
@@ -660,8 +776,9 @@ class PickTable:
         self._pmf = np.where(self.known, ALONE_PMF, self.table) if self.known.any() else self.table
 
     @classmethod
-    def from_rows(cls, table: np.ndarray, cdf: np.ndarray, order: np.ndarray,
-                  guide: np.ndarray | None = None) -> "PickTable":
+    def from_rows(
+        cls, table: np.ndarray, cdf: np.ndarray, order: np.ndarray, guide: np.ndarray | None = None
+    ) -> PickTable:
         """A table from rows already normalised (pmfs (V, L)), their cdf (V, L + 1) in `order`
         and optionally its kernels.table_guide."""
         self = cls.__new__(cls)
@@ -677,8 +794,9 @@ class PickTable:
         if kernels.active():
             if getattr(self, "_guide", None) is None:
                 self._guide = kernels.table_guide(self._cdf)
-            return kernels.table_pick(self._cdf, self.table, self.order, self._guide, np.asarray(rows, np.int64),
-                                      np.asarray(u, np.float64))
+            return kernels.table_pick(
+                self._cdf, self.table, self.order, self._guide, np.asarray(rows, np.int64), np.asarray(u, np.float64)
+            )
         rows = np.asarray(rows, np.int64)
         if not self.n:
             return np.zeros(len(rows), np.int64), np.zeros(len(rows))
@@ -714,8 +832,12 @@ def surface_cell_size(lights: list[Light], tracer) -> float | None:
     finite light."""
     fin = [light for light in lights if light.light_sampled and not light.infinite]
     n_sampled = sum(1 for light in lights if light.light_sampled)
-    if (len(fin) < 2 or not CELL_TABLE_MIN_LIGHTS <= n_sampled <= CELL_TABLE_MAX_LIGHTS or tracer is None
-            or tracer.empty):
+    if (
+        len(fin) < 2
+        or not CELL_TABLE_MIN_LIGHTS <= n_sampled <= CELL_TABLE_MAX_LIGHTS
+        or tracer is None
+        or tracer.empty
+    ):
         return None
     cr = [light.bounds() for light in fin]
     c = np.array([b[0] for b in cr], np.float64)

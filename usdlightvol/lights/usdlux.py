@@ -19,6 +19,7 @@ The one light interface (pbrt-v4's Light, vectorised over points):
 - `power()`: emitted flux (RGB, watts-like: radiance x area x pi); `bounds()` the centre and
   radius the light sampler's BVH bounds it with; infinite lights give `irradiance_bound`.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -27,27 +28,25 @@ from dataclasses import dataclass, field
 import numpy as np
 from pxr import Usd, UsdGeom, UsdLux
 
-from usdlightvol.numeric import kernels
-from usdlightvol.numeric import sampling
-from usdlightvol.lights.dome import DomeMap, resolve_format
 from usdlightvol.errors import BakeError
+from usdlightvol.lights.dome import DomeMap, resolve_format
+from usdlightvol.numeric import kernels, sampling
 from usdlightvol.options import SPHERICAL_RECT_MIN_SOLID_ANGLE
 from usdlightvol.usd.volumes import gf_to_numpy
 
 
-
-
 @dataclass
 class LightSample:
-    wi: np.ndarray      # (N, 3) unit direction from receiver to light
-    dist: np.ndarray    # (N,) distance to the sampled point (inf: distant)
-    value: np.ndarray   # (N, 3) Li / pdf (0 where the sample is invalid)
-    pdf: np.ndarray | None = None   # (N,) solid-angle pdf (inf: delta light)
+    wi: np.ndarray  # (N, 3) unit direction from receiver to light
+    dist: np.ndarray  # (N,) distance to the sampled point (inf: distant)
+    value: np.ndarray  # (N, 3) Li / pdf (0 where the sample is invalid)
+    pdf: np.ndarray | None = None  # (N,) solid-angle pdf (inf: delta light)
 
 
 @dataclass
 class Shaping:
     """ShapingAPI: focus, focusTint, cone angle (degrees) and softness, about `axis` (world)."""
+
     axis: np.ndarray
     focus: float = 0.0
     focus_tint: np.ndarray = field(default_factory=lambda: np.zeros(3))
@@ -78,16 +77,17 @@ class Shaping:
 @dataclass
 class Light:
     """Base: one UsdLux light in the (origin-shifted) bake frame."""
+
     path: str
-    radiance: np.ndarray                    # (3,) emitted radiance, nits (see module doc)
+    radiance: np.ndarray  # (3,) emitted radiance, nits (see module doc)
     shaping: Shaping | None = None
-    link: object | None = None              # Usd.CollectionMembershipQuery or None = all
+    link: object | None = None  # Usd.CollectionMembershipQuery or None = all
 
     kind = "light"
-    delta = False          # a delta light (point, distant of angle 0): light sampling alone
-    hittable = False       # rays can find it (area, sphere, dome)
-    infinite = False       # infinitely far (distant, dome)
-    light_sampled = True   # picked by the light sampler (a constant dome is not: see DomeLight)
+    delta = False  # a delta light (point, distant of angle 0): light sampling alone
+    hittable = False  # rays can find it (area, sphere, dome)
+    infinite = False  # infinitely far (distant, dome)
+    light_sampled = True  # picked by the light sampler (a constant dome is not: see DomeLight)
 
     def sample(self, p: np.ndarray, u: np.ndarray) -> LightSample:
         raise NotImplementedError
@@ -131,6 +131,7 @@ class PointLight(Light):
     far field of the sphere it stands for (normalize: I = intensity / 4).  Irradiance is
     I / max(d, min_distance)^2: min_distance is the sphere's radius (or, for radius 0, set by
     the scene to a small fraction of its size), so a receiver on the light stays finite."""
+
     position: np.ndarray = field(default_factory=lambda: np.zeros(3))
     min_distance: float = 0.0
     kind = "point"
@@ -154,6 +155,7 @@ class PointLight(Light):
 class SphereLight(Light):
     """Emits outward from a sphere; sampled uniformly in the cone it subtends.  A receiver
     inside the sphere gets nothing (the surface emits outward only)."""
+
     centre: np.ndarray = field(default_factory=lambda: np.zeros(3))
     radius: float = 0.5
     kind = "sphere"
@@ -175,7 +177,7 @@ class SphereLight(Light):
         return t, rad
 
     def power(self):
-        return self.radiance * 4.0 * np.pi ** 2 * self.radius ** 2
+        return self.radiance * 4.0 * np.pi**2 * self.radius**2
 
     def bounds(self):
         return self.centre.copy(), float(self.radius)
@@ -188,11 +190,12 @@ class SphereLight(Light):
 class AreaLight(Light):
     """Rect, disk or cylinder, sampled uniformly by area (one-sided, emitting along `normal`
     for rect and disk; outward for the cylinder)."""
+
     centre: np.ndarray = field(default_factory=lambda: np.zeros(3))
-    ex: np.ndarray = field(default_factory=lambda: np.array([1.0, 0, 0]))   # world half-extent axes
+    ex: np.ndarray = field(default_factory=lambda: np.array([1.0, 0, 0]))  # world half-extent axes
     ey: np.ndarray = field(default_factory=lambda: np.array([0, 1.0, 0]))
     ez: np.ndarray = field(default_factory=lambda: np.array([0, 0, 1.0]))
-    shape: str = "rect"                     # rect | disk | cylinder
+    shape: str = "rect"  # rect | disk | cylinder
     # sr: receivers that see a rect under at least this solid angle sample it as a spherical
     # rectangle, the rest by area (the bake's option spherical_rect_min_solid_angle)
     min_solid_angle: float = SPHERICAL_RECT_MIN_SOLID_ANGLE
@@ -234,8 +237,14 @@ class AreaLight(Light):
 
     def sample(self, p, u):
         if self.shape == "rect" and kernels.active():
-            wi, dist, fac, pdf = kernels.rect_sample(np.ascontiguousarray(p, np.float64), np.ascontiguousarray(u),
-                                                     self.centre, self.ex, self.ey, self.min_solid_angle)
+            wi, dist, fac, pdf = kernels.rect_sample(
+                np.ascontiguousarray(p, np.float64),
+                np.ascontiguousarray(u),
+                self.centre,
+                self.ex,
+                self.ey,
+                self.min_solid_angle,
+            )
             value = fac[:, None] * self.radiance if self.shaping is None else self._shape(-wi) * fac[:, None]
             return LightSample(wi, dist, value, pdf)
         s = self._sample_rect(p, u) if self.shape == "rect" else self._sample_area(p, u)
@@ -247,14 +256,23 @@ class AreaLight(Light):
         return self.radiance * self.area * np.pi
 
     def bounds(self):
-        return self.centre.copy(), float(np.linalg.norm(self.ex) + np.linalg.norm(self.ey) +
-                                         (np.linalg.norm(self.ez) if self.shape == "cylinder" else 0.0))
+        return self.centre.copy(), float(
+            np.linalg.norm(self.ex)
+            + np.linalg.norm(self.ey)
+            + (np.linalg.norm(self.ez) if self.shape == "cylinder" else 0.0)
+        )
 
     def hit(self, o, d):
         """The emitting surface along rays: (t, radiance), inf / 0 on a miss or its back."""
         if self.shape == "rect" and kernels.active():
-            t = kernels.rect_hit(np.ascontiguousarray(o, np.float64), np.ascontiguousarray(d, np.float64),
-                                 np.full(len(o), np.inf), self.centre, self.ex, self.ey)
+            t = kernels.rect_hit(
+                np.ascontiguousarray(o, np.float64),
+                np.ascontiguousarray(d, np.float64),
+                np.full(len(o), np.inf),
+                self.centre,
+                self.ex,
+                self.ey,
+            )
             rad = np.zeros((len(o), 3))
             on = np.nonzero(np.isfinite(t))[0]
             rad[on] = self._shape(-d[on])
@@ -297,8 +315,14 @@ class AreaLight(Light):
 
     def pdf(self, p, wi):
         if self.shape == "rect" and kernels.active():
-            return kernels.rect_pdf(np.ascontiguousarray(p, np.float64), np.ascontiguousarray(wi, np.float64),
-                                    self.centre, self.ex, self.ey, self.min_solid_angle)
+            return kernels.rect_pdf(
+                np.ascontiguousarray(p, np.float64),
+                np.ascontiguousarray(wi, np.float64),
+                self.centre,
+                self.ex,
+                self.ey,
+                self.min_solid_angle,
+            )
         if self.shape == "cylinder":
             t, n = self._hit_cylinder(p, wi)
         else:
@@ -347,7 +371,7 @@ class AreaLight(Light):
         dist_safe = np.maximum(dist, 1e-12)
         wi = d / dist_safe[:, None]
         cos_l = -np.einsum("ij,ij->i", wi, n)
-        geom = np.where(cos_l > 0, self.area * cos_l / dist_safe ** 2, 0.0)
+        geom = np.where(cos_l > 0, self.area * cos_l / dist_safe**2, 0.0)
         with np.errstate(divide="ignore"):
             pdf = np.where(geom > 0, 1.0 / np.where(geom > 0, geom, 1.0), 0.0)
         return LightSample(wi, dist, self._shape(-wi) * geom[:, None], pdf)
@@ -357,7 +381,7 @@ class AreaLight(Light):
         Urena et al. 2013), so value = L * solid angle: noise-free L0 even for a receiver next
         to the light.  Where the solid angle is tiny the area sampler is used (it is then
         accurate, and the spherical formulas lose precision)."""
-        x, y, z, lx, ly = self._rect_frame()    # the light emits along -z
+        x, y, z, lx, ly = self._rect_frame()  # the light emits along -z
         # cheap solid-angle estimate from the centre decides who needs the spherical sampler
         near = self._rect_near(p)
         if not near.any():
@@ -365,16 +389,19 @@ class AreaLight(Light):
         if near.all():
             return self._sample_rect_spherical(p, u, x, y, z, lx, ly)
         out = LightSample(np.empty_like(p), np.empty(len(p)), np.empty((len(p), 3)), np.empty(len(p)))
-        for sel, sampler in ((np.nonzero(near)[0], lambda a, b: self._sample_rect_spherical(a, b, x, y, z, lx, ly)),
-                             (np.nonzero(~near)[0], self._sample_area)):
+        for sel, sampler in (
+            (np.nonzero(near)[0], lambda a, b: self._sample_rect_spherical(a, b, x, y, z, lx, ly)),
+            (np.nonzero(~near)[0], self._sample_area),
+        ):
             sub = sampler(p[sel], u[sel])
             out.wi[sel], out.dist[sel], out.value[sel], out.pdf[sel] = sub.wi, sub.dist, sub.value, sub.pdf
         return out
 
     def _sample_rect_spherical(self, p, u, x, y, z, lx, ly):
         g = _rect_spherical_setup(self.centre - self.ex - self.ey, p, x, y, z, lx, ly)
-        x0, y0, z0, x1, y1, b0, b1, k, solid, use = (g[n] for n in ("x0", "y0", "z0", "x1", "y1", "b0", "b1", "k",
-                                                                     "S", "use"))
+        x0, y0, z0, x1, y1, b0, b1, k, solid, use = (
+            g[n] for n in ("x0", "y0", "z0", "x1", "y1", "b0", "b1", "k", "S", "use")
+        )
         out = LightSample(np.empty_like(p), np.empty(len(p)), np.empty((len(p), 3)), np.empty(len(p)))
         if not use.all():
             rest = np.nonzero(~use)[0]
@@ -396,7 +423,7 @@ class AreaLight(Light):
         hv = h0 + u[i, 1] * (h1 - h0)
         hv2 = hv * hv
         yv = np.where(hv2 < 1.0 - 1e-12, hv * np.sqrt(dd2) / np.sqrt(np.maximum(1.0 - hv2, 1e-300)), y1)
-        local = np.stack([xu, yv, -z0], axis=1)                 # the rectangle lies at +|z0| along z
+        local = np.stack([xu, yv, -z0], axis=1)  # the rectangle lies at +|z0| along z
         dist = np.sqrt(xu * xu + yv * yv + z0 * z0)
         wi = (local / dist[:, None]) @ np.stack([x, y, z])
         out.wi[i] = wi
@@ -414,6 +441,7 @@ class DistantLight(Light):
     """Light from a distant disk of angular diameter `angle` (radians) around `direction`
     (unit, toward the light).  angle 0 is a delta light whose irradiance normal to it is the
     radiance value (lux with normalize, as the UsdLux spec's sizeFactor implies)."""
+
     direction: np.ndarray = field(default_factory=lambda: np.array([0, 0, 1.0]))
     angle: float = 0.0
     kind = "distant"
@@ -457,6 +485,7 @@ class DomeLight(Light):
     `texture` is an (H, W, 3) image in `layout` (dome.FORMATS) or None; `to_dome` rotates world
     directions into the dome's Y-up frame (latitude +pi/2 = +Y, longitude 0 = +Z, longitude
     +pi/2 = +X)."""
+
     texture: np.ndarray | None = None
     to_dome: np.ndarray = field(default_factory=lambda: np.eye(3))
     layout: str = "latlong"
@@ -486,7 +515,7 @@ class DomeLight(Light):
             pdf = np.full(n, 1.0 / (4.0 * np.pi))
         else:
             local, pdf = self.map.sample(u)
-            wi = local @ self.to_dome                       # dome frame -> world (to_dome is a rotation)
+            wi = local @ self.to_dome  # dome frame -> world (to_dome is a rotation)
         with np.errstate(divide="ignore"):
             value = np.where((pdf > 0)[:, None], self.radiance_along(wi) / np.where(pdf > 0, pdf, 1.0)[:, None], 0.0)
         return LightSample(wi, np.full(n, np.inf), value, pdf)
@@ -516,7 +545,7 @@ def _rect_spherical_setup(corner, p, x, y, z, lx, ly) -> dict:
     + [0, ly] y seen from p: local extents, the solid angle S and `use` (p on the emitting side
     and S large enough for the formulas' precision)."""
     d = corner[None, :] - p
-    x0, y0, zc = d @ x, d @ y, d @ z         # zc > 0: receiver on the emitting side
+    x0, y0, zc = d @ x, d @ y, d @ z  # zc > 0: receiver on the emitting side
     z0 = -np.abs(zc)
     x1, y1 = x0 + lx, y0 + ly
     z2 = z0 * z0
@@ -559,7 +588,7 @@ def _cone(p, centre, radius):
     outside = dc > radius
     dc_safe = np.where(outside, dc, 1.0)
     s2 = np.minimum((radius / dc_safe) ** 2, 1.0)
-    one_minus_cos = s2 / (1.0 + np.sqrt(1.0 - s2))              # 1 - cos(theta_max), stable
+    one_minus_cos = s2 / (1.0 + np.sqrt(1.0 - s2))  # 1 - cos(theta_max), stable
     return d / dc_safe[:, None], dc_safe, outside, one_minus_cos
 
 
@@ -569,7 +598,7 @@ def sphere_sample(p, u, centre, radius):
     axis, dc, outside, omc = _cone(p, centre, radius)
     wi = sampling.uniform_cone(u, axis, 1.0 - omc)
     b = np.einsum("ij,ij->i", wi, axis) * dc
-    disc = np.maximum(radius ** 2 - (dc ** 2 - b * b), 0.0)
+    disc = np.maximum(radius**2 - (dc**2 - b * b), 0.0)
     t = np.maximum(b - np.sqrt(disc), 0.0)
     return wi, np.where(outside, t, 0.0), np.where(outside, 2.0 * np.pi * omc, 0.0)
 
@@ -588,7 +617,7 @@ def sphere_hit(o, d, centre, radius):
     the origin is inside (the surface emits outward only)."""
     oc = o - centre
     b = np.einsum("ij,ij->i", oc, d)
-    c = np.einsum("ij,ij->i", oc, oc) - radius ** 2
+    c = np.einsum("ij,ij->i", oc, oc) - radius**2
     disc = b * b - c
     t = -b - np.sqrt(np.maximum(disc, 0.0))
     return np.where((c > 0) & (disc >= 0) & (t > 0), t, np.inf)
@@ -609,7 +638,7 @@ def base_radiance(prim: Usd.Prim, time) -> np.ndarray:
     intensity = float(light.GetIntensityAttr().Get(time))
     exposure = float(light.GetExposureAttr().Get(time))
     color = np.array(light.GetColorAttr().Get(time), dtype=np.float64)
-    value = intensity * 2.0 ** exposure * color * float(light.GetDiffuseAttr().Get(time))  # diffuse multiplier
+    value = intensity * 2.0**exposure * color * float(light.GetDiffuseAttr().Get(time))  # diffuse multiplier
     if light.GetEnableColorTemperatureAttr().Get(time):
         value = value * np.array(UsdLux.BlackbodyTemperatureAsRgb(float(light.GetColorTemperatureAttr().Get(time))))
     if not np.all(np.isfinite(value)):
@@ -651,7 +680,7 @@ def read_light(prim: Usd.Prim, xf: UsdGeom.XformCache, time, load_texture) -> Li
         raise BakeError(f"{path}: light transform is not finite")
     centre = m[3, :3].copy()
     ax = m[:3, :3]
-    axis = -ax[2] / max(np.linalg.norm(ax[2]), 1e-300)           # primary axis: local -Z
+    axis = -ax[2] / max(np.linalg.norm(ax[2]), 1e-300)  # primary axis: local -Z
     L = base_radiance(prim, time)
     norm = _normalize(prim, time)
     link = _link(prim)
@@ -674,21 +703,30 @@ def read_light(prim: Usd.Prim, xf: UsdGeom.XformCache, time, load_texture) -> Li
         if prim.IsA(UsdLux.RectLight):
             rl = UsdLux.RectLight(prim)
             w, h = float(rl.GetWidthAttr().Get(time)), float(rl.GetHeightAttr().Get(time))
-            light = AreaLight(path, L, shaping, link, centre=centre, ex=ax[0] * w / 2, ey=ax[1] * h / 2,
-                              ez=ax[2], shape="rect")
+            light = AreaLight(
+                path, L, shaping, link, centre=centre, ex=ax[0] * w / 2, ey=ax[1] * h / 2, ez=ax[2], shape="rect"
+            )
         elif prim.IsA(UsdLux.DiskLight):
             r = float(UsdLux.DiskLight(prim).GetRadiusAttr().Get(time))
-            light = AreaLight(path, L, shaping, link, centre=centre, ex=ax[0] * r, ey=ax[1] * r,
-                              ez=ax[2], shape="disk")
+            light = AreaLight(path, L, shaping, link, centre=centre, ex=ax[0] * r, ey=ax[1] * r, ez=ax[2], shape="disk")
         else:
             cl = UsdLux.CylinderLight(prim)
             length, r = float(cl.GetLengthAttr().Get(time)), float(cl.GetRadiusAttr().Get(time))
-            light = AreaLight(path, L, shaping, link, centre=centre, ex=ax[0] * length / 2, ey=ax[1] * r,
-                              ez=ax[2] * r, shape="cylinder")
+            light = AreaLight(
+                path,
+                L,
+                shaping,
+                link,
+                centre=centre,
+                ex=ax[0] * length / 2,
+                ey=ax[1] * r,
+                ez=ax[2] * r,
+                shape="cylinder",
+            )
         if light.area <= 0 or not np.isfinite(light.area):
             return None
         if light.shape != "cylinder" and np.dot(np.cross(light.ex, light.ey), light.ez) < 0:
-            light.ey = -light.ey        # mirrored transform: same shape, emitting side stays local -Z
+            light.ey = -light.ey  # mirrored transform: same shape, emitting side stays local -Z
         if norm:
             light.radiance = light.radiance / light.area
         return light
@@ -698,7 +736,7 @@ def read_light(prim: Usd.Prim, xf: UsdGeom.XformCache, time, load_texture) -> Li
         if norm and half > 0:
             s2 = np.sin(half) ** 2
             L = L / ((s2 if half <= np.pi / 2 else 2.0 - s2) * np.pi)
-        direction = ax[2] / np.linalg.norm(ax[2])                  # light travels along -Z
+        direction = ax[2] / np.linalg.norm(ax[2])  # light travels along -Z
         return DistantLight(path, L, None, link, direction=direction, angle=angle)
     if prim.IsA(UsdLux.DomeLight) or prim.GetTypeName() == "DomeLight_1":
         tex_attr = prim.GetAttribute("inputs:texture:file")
@@ -707,8 +745,8 @@ def read_light(prim: Usd.Prim, xf: UsdGeom.XformCache, time, load_texture) -> Li
             texture = load_texture(tex_attr, path)
             fmt = prim.GetAttribute("inputs:texture:format")
             layout = resolve_format(fmt.Get(time) if fmt else "automatic", tex_attr.Get(time).resolvedPath or "", path)
-        rot = ax / np.linalg.norm(ax, axis=1, keepdims=True)      # rows: dome axes in world
-        to_dome = rot                                             # world dir d -> local: d @ rot.T
+        rot = ax / np.linalg.norm(ax, axis=1, keepdims=True)  # rows: dome axes in world
+        to_dome = rot  # world dir d -> local: d @ rot.T
         pole = prim.GetAttribute("poleAxis").Get() if prim.GetTypeName() == "DomeLight_1" else "Y"
         if pole == "scene":
             pole = str(UsdGeom.GetStageUpAxis(prim.GetStage()))

@@ -10,24 +10,27 @@ both give the same numbers to rounding.
 Conventions are the callers': float64 everywhere, unit directions, solid-angle pdfs per
 steradian, rectangle lights emitting along -cross(ex, ey) (lights.AreaLight).
 """
+
 from __future__ import annotations
 
 import math
 
 import numpy as np
 
-try:                                        # pragma: no cover - depends on the environment
+try:  # pragma: no cover - depends on the environment
     import numba
+
     _njit = numba.njit(nogil=True, cache=True)
     COMPILED = True
-except Exception:                           # ImportError, or a numba that does not fit this numpy
+except Exception:  # ImportError, or a numba that does not fit this numpy
     numba = None
     COMPILED = False
 
     def _njit(f):
         return f
 
-ENABLED = COMPILED          # switch: the compiled kernels (True) or the numpy code paths (False)
+
+ENABLED = COMPILED  # switch: the compiled kernels (True) or the numpy code paths (False)
 
 
 def active() -> bool:
@@ -172,8 +175,9 @@ def rect_sample(p, u, centre, ex, ey, min_solid):
             near = _near(px, py, pz, centre, z, lx, ly, min_solid)
             use = False
             if near:
-                x0, y0, z0, x1, y1, b0, b1, k, s, use = _rect_setup(px, py, pz, corner[0], corner[1], corner[2],
-                                                                   x, y, z, lx, ly)
+                x0, y0, z0, x1, y1, b0, b1, k, s, use = _rect_setup(
+                    px, py, pz, corner[0], corner[1], corner[2], x, y, z, lx, ly
+                )
         if near:
             if use:
                 au = u[i, 0] * s + k
@@ -195,7 +199,7 @@ def rect_sample(p, u, centre, ex, ey, min_solid):
                 fac[i] = s
                 pdf[i] = 1.0 / s
                 done = True
-        if not done:                                      # uniform by area (_sample_area)
+        if not done:  # uniform by area (_sample_area)
             a, b = 2.0 * u[i, 0] - 1.0, 2.0 * u[i, 1] - 1.0
             qx = centre[0] + a * ex[0] + b * ey[0] - px
             qy = centre[1] + a * ex[1] + b * ey[1] - py
@@ -313,7 +317,7 @@ def scatter_add(acc, rows, values, scale):
 
 
 # -- path vertices (integrate.ProbeIntegrator._paths) --------------------------------------------
-FLOAT_ERROR = 8.0 * 2.0 ** -24      # trace.FLOAT_ERROR (checked equal in tests/test_kernels.py)
+FLOAT_ERROR = 8.0 * 2.0**-24  # trace.FLOAT_ERROR (checked equal in tests/test_kernels.py)
 
 
 @_njit
@@ -403,7 +407,7 @@ def nee_weights(ns, wi, value, lpdf, pick, count, hittable, allowed):
         if hittable[i]:
             pa = count * pick[i] * lpdf[i]
             if pa > 0:
-                r = pd / pa                       # pa = inf (delta) gives r = 0, w = 1
+                r = pd / pa  # pa = inf (delta) gives r = 0, w = 1
                 w = 1.0 / (1.0 + r * r)
             else:
                 w = 0.0
@@ -496,7 +500,7 @@ def table_pick(cdf, table, order, guide, rows, u):
         r = rows[i]
         x = min(max(u[i], 0.0), top)
         g = min(int(x * nl), nl - 1)
-        lo = guide[r, max(g - 1, 0)]                # last position with cdf[pos] <= x, in [lo, hi - 1]
+        lo = guide[r, max(g - 1, 0)]  # last position with cdf[pos] <= x, in [lo, hi - 1]
         hi = min(guide[r, min(g + 2, nl)] + 1, nl)
         while hi - lo > 1:
             mid = (lo + hi) >> 1
@@ -554,8 +558,11 @@ def _importance(k, px, py, pz, nx, ny, nz, has_n, centre, radius, weight, leaf, 
 
 @_njit
 def _p_tree(px, py, pz, nx, ny, nz, has_n, root, centre, radius, weight, leaf, lnormal, planar, inf_weight):
-    tree = _importance(root, px, py, pz, nx, ny, nz, has_n, centre, radius, weight, leaf, lnormal,
-                       planar) if root >= 0 else 0.0
+    tree = (
+        _importance(root, px, py, pz, nx, ny, nz, has_n, centre, radius, weight, leaf, lnormal, planar)
+        if root >= 0
+        else 0.0
+    )
     tot = tree + inf_weight.sum()
     return (tree / tot if tot > 0 else 0.0), tot
 
@@ -576,8 +583,9 @@ def bvh_sample(p, nrm, u, root, centre, radius, weight, left, right, leaf, lnorm
         ny = nrm[i, 1] if has_n else 0.0
         nz = nrm[i, 2] if has_n else 0.0
         uu = min(max(u[i], 0.0), top)
-        pt, tot = _p_tree(px, py, pz, nx, ny, nz, has_n, root, centre, radius, weight, leaf, lnormal, planar,
-                          inf_weight)
+        pt, tot = _p_tree(
+            px, py, pz, nx, ny, nz, has_n, root, centre, radius, weight, leaf, lnormal, planar, inf_weight
+        )
         base = 0.0
         if ni > 0:
             c = 0.0
@@ -619,8 +627,26 @@ def bvh_sample(p, nrm, u, root, centre, radius, weight, left, right, leaf, lnorm
 
 
 @_njit
-def bvh_pmf(p, nrm, lid, root, centre, radius, weight, left, right, leaf, lnormal, planar, inf_ids, inf_weight,
-            leaf_node, infinite, path_node, path_side):
+def bvh_pmf(
+    p,
+    nrm,
+    lid,
+    root,
+    centre,
+    radius,
+    weight,
+    left,
+    right,
+    leaf,
+    lnormal,
+    planar,
+    inf_ids,
+    inf_weight,
+    leaf_node,
+    infinite,
+    path_node,
+    path_side,
+):
     """(N,) pick probability of light lid at each point (LightSampler.pmf)."""
     n = p.shape[0]
     out = np.zeros(n)
@@ -630,8 +656,9 @@ def bvh_pmf(p, nrm, lid, root, centre, radius, weight, left, right, leaf, lnorma
         nx = nrm[i, 0] if has_n else 0.0
         ny = nrm[i, 1] if has_n else 0.0
         nz = nrm[i, 2] if has_n else 0.0
-        pt, tot = _p_tree(px, py, pz, nx, ny, nz, has_n, root, centre, radius, weight, leaf, lnormal, planar,
-                          inf_weight)
+        pt, tot = _p_tree(
+            px, py, pz, nx, ny, nz, has_n, root, centre, radius, weight, leaf, lnormal, planar, inf_weight
+        )
         li = lid[i]
         for j in range(inf_ids.shape[0]):
             if inf_ids[j] == li:
@@ -671,7 +698,7 @@ def cell_importance(centres, bins, cell, lc, lr, lw, ln, planar, eps, axis_share
     nl = lc.shape[0]
     out = np.zeros((nc, nl))
     half = 0.5 * math.sqrt(3.0) * cell
-    ca, sa = 1.0 / math.sqrt(3.0), math.sqrt(2.0 / 3.0)          # the bin's half-angle
+    ca, sa = 1.0 / math.sqrt(3.0), math.sqrt(2.0 / 3.0)  # the bin's half-angle
     for c in range(nc):
         cx, cy, cz = centres[c, 0], centres[c, 1], centres[c, 2]
         ax = bins[c] // 2
@@ -691,7 +718,7 @@ def cell_importance(centres, bins, cell, lc, lr, lw, ln, planar, eps, axis_share
                 ct = min(max(sg * da / dist, -1.0), 1.0)
                 st = math.sqrt(max(1.0 - ct * ct, 0.0))
                 along = _cos_past(ct, st, cd, sd)
-                cw, sw = ca * cd - sa * sd, sa * cd + ca * sd           # the bin's half-angle + delta
+                cw, sw = ca * cd - sa * sd, sa * cd + ca * sd  # the bin's half-angle + delta
                 cone = 1.0 if sw < 0 else _cos_past(ct, st, cw, sw)
                 recv = axis_share * along + (1.0 - axis_share) * cone
                 if planar[j]:
@@ -737,7 +764,7 @@ def cell_tables(centres, bins, cell, lc, lr, lw, ln, planar, eps, axis_share, fi
             acc = 0.0
             for j in range(n):
                 table[c, j] /= tot
-            last = n                    # 1 from the end of the last positive bin on (sampling.closed_cdf)
+            last = n  # 1 from the end of the last positive bin on (sampling.closed_cdf)
             for k in range(n):
                 acc += table[c, order[k]]
                 cdf[c, k + 1] = acc
@@ -906,7 +933,7 @@ def _clip_unit(r, top):
         return 0.0
     if r > top:
         return top
-    return r                        # nan stays nan, as np.clip
+    return r  # nan stays nan, as np.clip
 
 
 @_njit
@@ -945,8 +972,16 @@ def triangle_frames(vertices, triangles):
     err = np.zeros(t)
     for i in range(t):
         a, b, c = triangles[i, 0], triangles[i, 1], triangles[i, 2]
-        e1x, e1y, e1z = vertices[b, 0] - vertices[a, 0], vertices[b, 1] - vertices[a, 1], vertices[b, 2] - vertices[a, 2]
-        e2x, e2y, e2z = vertices[c, 0] - vertices[a, 0], vertices[c, 1] - vertices[a, 1], vertices[c, 2] - vertices[a, 2]
+        e1x, e1y, e1z = (
+            vertices[b, 0] - vertices[a, 0],
+            vertices[b, 1] - vertices[a, 1],
+            vertices[b, 2] - vertices[a, 2],
+        )
+        e2x, e2y, e2z = (
+            vertices[c, 0] - vertices[a, 0],
+            vertices[c, 1] - vertices[a, 1],
+            vertices[c, 2] - vertices[a, 2],
+        )
         nx, ny, nz = e1y * e2z - e1z * e2y, e1z * e2x - e1x * e2z, e1x * e2y - e1y * e2x
         ln = math.sqrt(nx * nx + ny * ny + nz * nz)
         if ln > 0 and math.isfinite(ln):

@@ -3,6 +3,7 @@
 All directions are unit float64 vectors; pdfs are per steradian (or per unit area for areas).
 Every routine has a chi-square test in tests/test_sampling.py.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -110,7 +111,7 @@ def search_rows(cdf: np.ndarray, rows: np.ndarray, u: np.ndarray) -> np.ndarray:
     [0, 1): the inverse of a piecewise-constant distribution, zero-width bins never chosen
     (a binary search vectorised over the numbers)."""
     rows = np.asarray(rows, np.int64)
-    lo = np.zeros(len(rows), np.int64)                   # cdf[row, 0] = 0 <= u
+    lo = np.zeros(len(rows), np.int64)  # cdf[row, 0] = 0 <= u
     hi = np.full(len(rows), cdf.shape[1] - 1, np.int64)  # the answer is below hi
     while np.any(hi - lo > 1):
         mid = (lo + hi) >> 1
@@ -157,10 +158,11 @@ class Distribution2D:
         self.density = w / total * (self.h * self.w) if total > 0 else np.ones_like(w)
 
     def sample(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        if kernels.active():                # the same numbers, searched row by row
+        if kernels.active():  # the same numbers, searched row by row
             m = self.marginal
-            return kernels.sample_2d(m.cdf, m.pmf, self.cond_cdf, self.cond_pmf, self.density,
-                                     np.ascontiguousarray(u, np.float64))
+            return kernels.sample_2d(
+                m.cdf, m.pmf, self.cond_cdf, self.cond_pmf, self.density, np.ascontiguousarray(u, np.float64)
+            )
         y, _, vr = self.marginal.sample(u[:, 1])
         ux = np.clip(u[:, 0], 0.0, np.nextafter(1.0, 0.0))
         x = search_rows(self.cond_cdf, y, ux)

@@ -14,6 +14,7 @@ centres of 2^-30 cells, inside (0, 1).
 `continues=False` gives the older scheme for comparison: every round re-randomises the first
 M points with fresh shifts (it converges at the plain Monte Carlo rate across rounds).
 """
+
 from __future__ import annotations
 
 import threading
@@ -23,7 +24,7 @@ import numpy as np
 from scipy.stats import qmc
 
 BITS = 30
-_SCALE = 2.0 ** -BITS
+_SCALE = 2.0**-BITS
 _MASK = np.uint64((1 << BITS) - 1)
 
 
@@ -43,30 +44,37 @@ class ProbeSequence:
         self.k, self.m, self.dims = int(replicates), int(per_round), int(dims)
         self.seed = int(seed)
         self.continues = continues
-        self._engines = [qmc.Sobol(self.dims, scramble=True, seed=np.random.default_rng([self.seed, 0x50B0, r]))
-                         for r in range(self.k)]
-        self._blocks: list[np.ndarray] = []      # block j: (K, M, D) uint32 points [j M, (j + 1) M)
+        self._engines = [
+            qmc.Sobol(self.dims, scramble=True, seed=np.random.default_rng([self.seed, 0x50B0, r]))
+            for r in range(self.k)
+        ]
+        self._blocks: list[np.ndarray] = []  # block j: (K, M, D) uint32 points [j M, (j + 1) M)
         self._lock = threading.Lock()
 
     def block(self, j: int) -> np.ndarray:
         """(K, M, D) uint32: the j-th block of M points of every replicate's sequence."""
         with self._lock:
             while len(self._blocks) <= j:
-                with warnings.catch_warnings():        # blocks of M need not be powers of two
+                with warnings.catch_warnings():  # blocks of M need not be powers of two
                     warnings.simplefilter("ignore", UserWarning)
                     pts = np.stack([e.random(self.m) for e in self._engines])
-                self._blocks.append(np.rint(pts * 2.0 ** BITS).astype(np.uint32))
+                self._blocks.append(np.rint(pts * 2.0**BITS).astype(np.uint32))
             return self._blocks[j]
 
     def shifts(self, probes: np.ndarray, volume: int, round_index: int = 0) -> np.ndarray:
         """(V, K, D) uint32 digital shifts of the given probe indices (fixed across rounds
         unless the sequence does not continue)."""
         salt = 0 if self.continues else round_index + 1
-        key = _mix(_mix(np.uint64(self.seed & 0xFFFFFFFF)) ^ _mix(np.uint64(int(volume) + 1))
-                   ^ _mix(np.uint64(salt) + np.uint64(0x632BE59BD9B4E019)))
-        idx = (np.asarray(probes, np.uint64)[:, None, None] * np.uint64(self.k * self.dims)
-               + np.arange(self.k, dtype=np.uint64)[None, :, None] * np.uint64(self.dims)
-               + np.arange(self.dims, dtype=np.uint64)[None, None, :])
+        key = _mix(
+            _mix(np.uint64(self.seed & 0xFFFFFFFF))
+            ^ _mix(np.uint64(int(volume) + 1))
+            ^ _mix(np.uint64(salt) + np.uint64(0x632BE59BD9B4E019))
+        )
+        idx = (
+            np.asarray(probes, np.uint64)[:, None, None] * np.uint64(self.k * self.dims)
+            + np.arange(self.k, dtype=np.uint64)[None, :, None] * np.uint64(self.dims)
+            + np.arange(self.dims, dtype=np.uint64)[None, None, :]
+        )
         h = _mix(idx ^ key)
         return (h & _MASK).astype(np.uint32)
 

@@ -11,6 +11,7 @@ volume builds no BVH, no integrator and no cache.
     asm = Assembly(scene, recipe, threads)
     asm.integrator                                  # tracer, integrator and (if used) cache, once
 """
+
 from __future__ import annotations
 
 import functools
@@ -29,20 +30,20 @@ class Recipe:
     """What decides a bake's numbers besides the stage: every engine builds its integrator from
     it (it crosses to Dask workers by pickle), and the inputs hash digests it."""
 
-    samples: int                     # direction samples per voxel and round, as asked (rounded: `samples_used`)
+    samples: int  # direction samples per voxel and round, as asked (rounded: `samples_used`)
     seed: int
-    max_depth: int | None            # bounces (None: unbounded, Russian roulette)
+    max_depth: int | None  # bounces (None: unbounded, Russian roulette)
     qmc: bool
-    time: float | None               # the USD time code read (None: default time)
-    strict: bool                     # how the scene was read (composition errors, missing textures)
+    time: float | None  # the USD time code read (None: default time)
+    strict: bool  # how the scene was read (composition errors, missing textures)
     subdiv_level: int | None
-    cache: bool                      # build and use the radiance cache (the option, with an unbounded depth)
-    cache_target: float | None       # the target error the cache's gathers are made for (None: the default)
+    cache: bool  # build and use the radiance cache (the option, with an unbounded depth)
+    cache_target: float | None  # the target error the cache's gathers are made for (None: the default)
     mis: bool
     nee_alone: bool
-    spherical_rect_min_solid_angle: float      # sr
-    adaptive: bool                   # rounds until a target error or a time budget
-    target_error: float | None       # the adaptive target (0.0 with a time budget alone; None: fixed count)
+    spherical_rect_min_solid_angle: float  # sr
+    adaptive: bool  # rounds until a target error or a time budget
+    target_error: float | None  # the adaptive target (0.0 with a time budget alone; None: fixed count)
 
     @classmethod
     def from_options(cls, opts: BakeOptions) -> Recipe:
@@ -54,10 +55,22 @@ class Recipe:
         cache = bool(opts.cache) and opts.max_depth is None
         # a time budget bounds the bake: its cache is not made finer for the target (its build is outside the budget)
         cache_target = None if opts.time_budget is not None else (target or None)
-        return cls(DEFAULT_ROUND_SAMPLES if auto else int(opts.samples), int(opts.seed), opts.max_depth,
-                   bool(opts.qmc), opts.time, bool(opts.strict), opts.subdiv_level, cache, cache_target,
-                   bool(opts.mis), bool(opts.nee_alone), float(opts.spherical_rect_min_solid_angle), adaptive,
-                   target if target is not None else (0.0 if adaptive else None))
+        return cls(
+            DEFAULT_ROUND_SAMPLES if auto else int(opts.samples),
+            int(opts.seed),
+            opts.max_depth,
+            bool(opts.qmc),
+            opts.time,
+            bool(opts.strict),
+            opts.subdiv_level,
+            cache,
+            cache_target,
+            bool(opts.mis),
+            bool(opts.nee_alone),
+            float(opts.spherical_rect_min_solid_angle),
+            adaptive,
+            target if target is not None else (0.0 if adaptive else None),
+        )
 
     @property
     def samples_used(self) -> int:
@@ -88,17 +101,27 @@ class Assembly:
     def direct(self) -> ProbeIntegrator:
         """The integrator without the cache (the cache's own gathers trace with it)."""
         r = self.recipe
-        return ProbeIntegrator(self.scene, self.tracer, r.samples, r.seed, self.threads if r.adaptive else 1,
-                               r.max_depth, r.qmc, mis=r.mis, nee_alone=r.nee_alone,
-                               spherical_rect_min_solid_angle=r.spherical_rect_min_solid_angle)
+        return ProbeIntegrator(
+            self.scene,
+            self.tracer,
+            r.samples,
+            r.seed,
+            self.threads if r.adaptive else 1,
+            r.max_depth,
+            r.qmc,
+            mis=r.mis,
+            nee_alone=r.nee_alone,
+            spherical_rect_min_solid_angle=r.spherical_rect_min_solid_angle,
+        )
 
     @functools.cached_property
     def cache(self) -> radiance_cache.RadianceCache | None:
         """The radiance cache over every volume of the scene, or None when the recipe uses none."""
         if not self.recipe.cache:
             return None
-        return radiance_cache.for_scene(self.direct, self.scene, self.recipe.seed, self.threads,
-                                        self.recipe.cache_target)
+        return radiance_cache.for_scene(
+            self.direct, self.scene, self.recipe.seed, self.threads, self.recipe.cache_target
+        )
 
     @functools.cached_property
     def integrator(self) -> ProbeIntegrator:

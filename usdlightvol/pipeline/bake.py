@@ -1,13 +1,14 @@
 """The bake: stage -> scene -> trace -> integrate -> store (VDB + atlas) -> write back.
 
-    bake("in.usda")                    author into in.usda's root layer (atomically)
-    bake("in.usda", output="out.usda") new layer sublayering in.usda, holding only the bake
-    bake(stage)                        a live Usd.Stage (DCC hook): author into its edit
-                                       target in memory; data files beside that layer
-    bake(stage, data_dir="cache/")     the same for a stage with no file on disk
-    bake(stage, output="lit.usda")     a new layer: sublayers the stage's file, or holds the
-                                       flattened stage when it has unsaved / in-memory layers
+bake("in.usda")                    author into in.usda's root layer (atomically)
+bake("in.usda", output="out.usda") new layer sublayering in.usda, holding only the bake
+bake(stage)                        a live Usd.Stage (DCC hook): author into its edit
+                                   target in memory; data files beside that layer
+bake(stage, data_dir="cache/")     the same for a stage with no file on disk
+bake(stage, output="lit.usda")     a new layer: sublayers the stage's file, or holds the
+                                   flattened stage when it has unsaved / in-memory layers
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -15,45 +16,56 @@ import logging
 import os
 import threading
 import time as _time
-from dataclasses import MISSING, dataclass, field, fields
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 from pxr import Sdf, Usd, UsdGeom
 
-from usdlightvol.store import atlas as atlas_io
-from usdlightvol.pipeline import engines
-from usdlightvol.pipeline.assembly import Assembly, Recipe
-from usdlightvol.views import guides
-from usdlightvol.store import pack
-from usdlightvol.runtime import pointlights
-from usdlightvol.pipeline import rebake
-from usdlightvol.usd import schema
-from usdlightvol.store import vdb
-from usdlightvol.transport import validity
-from usdlightvol.pipeline import workunits
-from usdlightvol.store import shadowatlas
-from usdlightvol.pipeline import shadowmask
-from usdlightvol.store import slots
 from usdlightvol.errors import BakeCancelled, BakeError
-from usdlightvol.usd.inputs import check_stage as check_inputs, volume_settings
-from usdlightvol.transport.integrator import replicate_split
+from usdlightvol.options import (  # noqa: F401
+    DEFAULT_MAX_SAMPLES,
+    DEFAULT_ROUND_SAMPLES,
+    DEFAULT_SAMPLES,
+    DEFAULT_TARGET_ERROR,
+    MAX_SAMPLES_PER_ROUND,
+    MAX_THREADS,
+    USD_LAYER_SUFFIXES,
+    BakeOptions,
+    check_options,
+    record_text,
+)
+from usdlightvol.options import doc_field as _field
+from usdlightvol.options import documented as _documented
+from usdlightvol.options import merge_options as _merge_options
+from usdlightvol.pipeline import engines, rebake, shadowmask, workunits
+from usdlightvol.pipeline.assembly import Assembly, Recipe
+from usdlightvol.runtime import pointlights
 from usdlightvol.scene.scene import read_scene
+from usdlightvol.store import atlas as atlas_io
+from usdlightvol.store import pack, shadowatlas, slots, vdb
+from usdlightvol.transport import validity
+from usdlightvol.transport.integrator import replicate_split
+from usdlightvol.usd import schema
+from usdlightvol.usd.inputs import check_stage as check_inputs
+from usdlightvol.usd.inputs import volume_settings
 from usdlightvol.usd.stage import open_stage
 from usdlightvol.usd.volumes import slug
-from usdlightvol.usd.writeback import AtomicFiles, author_volume, check_replaceable, output_lock, relative_asset, volume_values
-
-from usdlightvol.options import (DEFAULT_MAX_SAMPLES, DEFAULT_ROUND_SAMPLES, DEFAULT_SAMPLES,  # noqa: F401
-                                 DEFAULT_TARGET_ERROR, MAX_SAMPLES_PER_ROUND, MAX_THREADS, USD_LAYER_SUFFIXES,
-                                 BakeOptions, check_options, doc_field as _field, record_text, documented as _documented,
-                                 merge_options as _merge_options)
+from usdlightvol.usd.writeback import (
+    AtomicFiles,
+    author_volume,
+    check_replaceable,
+    output_lock,
+    relative_asset,
+    volume_values,
+)
+from usdlightvol.views import guides
 
 log = logging.getLogger("usdlightvol")
 
 
 ProgressCallback = Callable[[float, str], None]
-
 
 
 @_documented
@@ -65,18 +77,22 @@ class VolumeStats:
     resolution: tuple[int, int, int] = _field(doc="Voxels per local axis (x, y, z).")
     voxels: int = _field(doc="Voxel count.")
     rays: int = _field(doc="Rays traced for it (closest-hit and shadow rays).")
-    seconds: float = _field(doc="Seconds spent tracing it: the wall seconds of its work units, summed (units "
-                                "on several threads or workers overlap).")
+    seconds: float = _field(
+        doc="Seconds spent tracing it: the wall seconds of its work units, summed (units "
+        "on several threads or workers overlap)."
+    )
     invalid: int = _field(doc="Voxels found inside geometry and filled from valid neighbours.")
     mean_L0: list[float] = _field(doc="Mean L0 over its voxels (RGB, radiance units of the stage's lights).")
     baked: bool = _field(doc="False when lightVolume:bake is false and earlier results were kept.")
-    vdb_file: str = _field("", "Its OpenVDB file (absolute path when baked now, the authored asset path "
-                               "when kept).")
+    vdb_file: str = _field("", "Its OpenVDB file (absolute path when baked now, the authored asset path when kept).")
     samples: float = _field(0.0, "Mean direction samples per traced voxel.")
     error_L0: float = _field(0.0, "Estimated relative RMS error of L0 (see ProbeResult.summary_error).")
     error_L1: float = _field(0.0, "Estimated relative RMS error of L1, relative to the mean L0.")
-    reason: str = _field("", "Why it was baked or kept: 'no earlier bake', 'changed: lights, ...', 'forced', "
-                             "'unchanged' (kept), 'lightVolume:bake is false' (kept).")
+    reason: str = _field(
+        "",
+        "Why it was baked or kept: 'no earlier bake', 'changed: lights, ...', 'forced', "
+        "'unchanged' (kept), 'lightVolume:bake is false' (kept).",
+    )
 
 
 @_documented
@@ -84,8 +100,7 @@ class VolumeStats:
 class BakeResult:
     """What a bake wrote and what it cost."""
 
-    layer: str = _field(doc="The layer that holds the results: a file path, or a live stage's edit "
-                            "target identifier.")
+    layer: str = _field(doc="The layer that holds the results: a file path, or a live stage's edit target identifier.")
     atlas_file: str = _field(doc="Absolute path of the packed atlas (.exr).")
     volumes: list[VolumeStats] = _field(doc="Per volume statistics, in stage order.")
     rays: int = _field(doc="Rays traced in total.")
@@ -94,19 +109,30 @@ class BakeResult:
     lights: int = _field(doc="UsdLux lights baked (runtime point-light volumes not counted).")
     triangles: int = _field(doc="Triangles in the traced scene.")
     warnings: list[str] = _field(factory=list, doc="One line each: problems that did not stop the bake.")
-    point_lights: list[str] = _field(factory=list, doc="Prim paths of the lights packed for run time "
-                                                       "(PointLightVolumeAPI).")
-    samples: int = _field(0, "Direction samples per voxel and round actually used (options.samples rounded "
-                             "up to a multiple of the sampler's replicates).")
+    point_lights: list[str] = _field(
+        factory=list, doc="Prim paths of the lights packed for run time (PointLightVolumeAPI)."
+    )
+    samples: int = _field(
+        0,
+        "Direction samples per voxel and round actually used (options.samples rounded "
+        "up to a multiple of the sampler's replicates).",
+    )
     atlas_fill: float = _field(0.0, "Fill ratio of the atlas: island texels / atlas texels.")
-    approximations: list[str] = _field(factory=list, doc="One line each, with counts: what the scene read "
-                                                         "approximated or ignored (shaders, textures, "
-                                                         "subdivision).")
-    cache: object = _field(None, "The radiance cache's cache.CacheStats (cells, rays, seconds, bake lookups "
-                                 "found / missed), None when the bake used none.")
-    options: dict = _field(factory=dict, doc="The options that change the numbers, as the bake used them "
-                                             "(options.NUMBERS: samples rounded, the cache off with max_depth, "
-                                             "the technique switches), as in the inputs hash.")
+    approximations: list[str] = _field(
+        factory=list,
+        doc="One line each, with counts: what the scene read approximated or ignored (shaders, textures, subdivision).",
+    )
+    cache: object = _field(
+        None,
+        "The radiance cache's cache.CacheStats (cells, rays, seconds, bake lookups "
+        "found / missed), None when the bake used none.",
+    )
+    options: dict = _field(
+        factory=dict,
+        doc="The options that change the numbers, as the bake used them "
+        "(options.NUMBERS: samples rounded, the cache off with max_depth, "
+        "the technique switches), as in the inputs hash.",
+    )
 
     @property
     def voxels(self) -> int:
@@ -129,8 +155,9 @@ def _asset(st: Usd.Stage, prim_path: str, name: str):
 def _vdb_names(paths: list[str]) -> dict[str, str]:
     """A file-name part per volume prim path; paths whose slugs collide get a short hash."""
     slugs = [slug(p) for p in paths]
-    return {p: s if slugs.count(s) == 1 else f"{s}-{hashlib.sha1(p.encode()).hexdigest()[:6]}"
-            for p, s in zip(paths, slugs)}
+    return {
+        p: s if slugs.count(s) == 1 else f"{s}-{hashlib.sha1(p.encode()).hexdigest()[:6]}" for p, s in zip(paths, slugs)
+    }
 
 
 def _existing(prim: Usd.Prim, volume) -> tuple[np.ndarray, np.ndarray] | None:
@@ -144,7 +171,6 @@ def _existing(prim: Usd.Prim, volume) -> tuple[np.ndarray, np.ndarray] | None:
     except (RuntimeError, KeyError, OSError, ValueError) as e:
         raise BakeError(f"{prim.GetPath()}: cannot read its earlier results {asset.resolvedPath}: {e}") from None
     return data["L0"].astype(np.float64), data["L1"].astype(np.float64), tuple(data["resolution"])
-
 
 
 def _check_arguments(stage, output, data_dir, progress, cancel) -> None:
@@ -163,16 +189,20 @@ def _check_arguments(stage, output, data_dir, progress, cancel) -> None:
 
 def _check_output_name(output: Path) -> None:
     if output.suffix.lower() not in USD_LAYER_SUFFIXES:
-        raise BakeError(f"{output}: the output must be a USD layer named .usda, .usdc or .usd "
-                        f"(got {output.suffix or 'no extension'})")
+        raise BakeError(
+            f"{output}: the output must be a USD layer named .usda, .usdc or .usd "
+            f"(got {output.suffix or 'no extension'})"
+        )
 
 
 def _check_in_place(layer_path: Path) -> None:
     """An input layer authored in place must be in a format USD writes, and writable."""
     fmt = Sdf.FileFormat.FindByExtension(layer_path.suffix.lstrip(".")) if layer_path.suffix else None
     if fmt is None or not fmt.SupportsWriting() or layer_path.suffix.lower() not in USD_LAYER_SUFFIXES:
-        raise BakeError(f"{layer_path}: USD cannot write {layer_path.suffix or 'this'} layers in place; bake into "
-                        "a new layer with -o OUT.usda (output=)")
+        raise BakeError(
+            f"{layer_path}: USD cannot write {layer_path.suffix or 'this'} layers in place; bake into "
+            "a new layer with -o OUT.usda (output=)"
+        )
     check_replaceable(layer_path, "input layer")
 
 
@@ -186,11 +216,12 @@ def _check_folder(folder: Path, what: str) -> None:
 @dataclass
 class _Destination:
     """Where a bake's results go."""
-    layer: Path | None          # the layer file written (None: authored in memory only)
-    data_dir: Path              # where the VDBs and the atlas go
-    anchor: Path | None         # folder asset paths are relative to (None: absolute paths)
-    stem: str                   # file-name prefix of the data files
-    mode: str                   # "in-place", "sublayer", "flatten" or "live"
+
+    layer: Path | None  # the layer file written (None: authored in memory only)
+    data_dir: Path  # where the VDBs and the atlas go
+    anchor: Path | None  # folder asset paths are relative to (None: absolute paths)
+    stem: str  # file-name prefix of the data files
+    mode: str  # "in-place", "sublayer", "flatten" or "live"
 
 
 def _destination(st: Usd.Stage, live: bool, in_path: str, output, data_dir) -> _Destination:
@@ -201,22 +232,27 @@ def _destination(st: Usd.Stage, live: bool, in_path: str, output, data_dir) -> _
         _check_output_name(out)
         used = {Path(l.realPath).resolve() for l in st.GetUsedLayers() if l.realPath}
         if out in used:
-            raise BakeError(f"{out}: the output is a layer of the input stage; "
-                            "omit -o to author into the input, or name a new file")
+            raise BakeError(
+                f"{out}: the output is a layer of the input stage; omit -o to author into the input, or name a new file"
+            )
         dirty = live and (not in_path or any(l.dirty for l in st.GetLayerStack(includeSessionLayers=True)))
         mode = "flatten" if dirty else "sublayer"
         return _Destination(out, data or out.parent, out.parent, out.stem, mode)
     if live:
         target = st.GetEditTarget().GetLayer()
         if not target.GetFileFormat().SupportsEditing():
-            raise BakeError(f"{target.identifier}: the edit target's format cannot be edited; set another edit "
-                            "target layer, or pass output=")
+            raise BakeError(
+                f"{target.identifier}: the edit target's format cannot be edited; set another edit "
+                "target layer, or pass output="
+            )
         if target.realPath:
             where = Path(target.realPath).resolve().parent
             return _Destination(None, data or where, where, Path(target.realPath).stem, "live")
         if data is None:
-            raise BakeError(f"{target.identifier}: the edit target is not a file on disk; pass data_dir= (a folder "
-                            "for the VDB and atlas files) or output= (a new layer holding the stage and the bake)")
+            raise BakeError(
+                f"{target.identifier}: the edit target is not a file on disk; pass data_dir= (a folder "
+                "for the VDB and atlas files) or output= (a new layer holding the stage and the bake)"
+            )
         name = Path(st.GetRootLayer().realPath or "").stem or "stage"
         return _Destination(None, data, None, name, "live")
     layer = Path(in_path).resolve()
@@ -228,10 +264,16 @@ class _Stopped(BaseException):
     """Raised inside the tracing threads to stop them (cancel, Ctrl-C, SIGTERM)."""
 
 
-def bake(stage: Usd.Stage | str | os.PathLike, output: str | os.PathLike | None = None,
-         options: BakeOptions | None = None, *, data_dir: str | os.PathLike | None = None,
-         progress: ProgressCallback | None = None, cancel: threading.Event | None = None,
-         **kwargs) -> BakeResult:
+def bake(
+    stage: Usd.Stage | str | os.PathLike,
+    output: str | os.PathLike | None = None,
+    options: BakeOptions | None = None,
+    *,
+    data_dir: str | os.PathLike | None = None,
+    progress: ProgressCallback | None = None,
+    cancel: threading.Event | None = None,
+    **kwargs,
+) -> BakeResult:
     """Bake every LightVolumeAPI prim of a stage into VDB files, one EXR atlas and USD attributes.
 
     stage     a file path, or a live Usd.Stage (a DCC's session stage, saved or not)
@@ -260,7 +302,7 @@ def bake(stage: Usd.Stage | str | os.PathLike, output: str | os.PathLike | None 
     else:
         in_path = os.fspath(stage)
         if output is None and Path(in_path).is_file():
-            _check_in_place(Path(in_path).resolve())      # before any work
+            _check_in_place(Path(in_path).resolve())  # before any work
         st = open_stage(in_path, strict=opts.strict)
     dest = _destination(st, live, in_path, output, data_dir)
     _check_folder(dest.data_dir, "data folder" if data_dir is not None else "output folder")
@@ -271,9 +313,17 @@ def bake(stage: Usd.Stage | str | os.PathLike, output: str | os.PathLike | None 
         return _bake_locked(st, in_path, dest, opts, progress, cancel, t_start)
 
 
-def _bake_locked(st: Usd.Stage, in_path: str, dest: _Destination, opts: BakeOptions,
-                 progress: ProgressCallback | None, cancel: threading.Event | None, t_start: float) -> BakeResult:
+def _bake_locked(
+    st: Usd.Stage,
+    in_path: str,
+    dest: _Destination,
+    opts: BakeOptions,
+    progress: ProgressCallback | None,
+    cancel: threading.Event | None,
+    t_start: float,
+) -> BakeResult:
     """The bake proper, with the output locked: check, read, trace, store."""
+
     def report(fraction: float, status: str) -> None:
         if cancel is not None and cancel.is_set():
             raise BakeCancelled("bake cancelled; nothing was written and the stage is as it was")
@@ -284,10 +334,10 @@ def _bake_locked(st: Usd.Stage, in_path: str, dest: _Destination, opts: BakeOpti
     timecode = Usd.TimeCode.Default() if opts.time is None else Usd.TimeCode(opts.time)
     check_inputs(st, timecode)
     scene = read_scene(st, timecode, strict=opts.strict, subdiv_level=opts.subdiv_level)
-    for line in scene.approximations:                      # once per bake, with counts
+    for line in scene.approximations:  # once per bake, with counts
         log.warning(f"approximated: {line}")
-    packed = pointlights.pack_stage(st, timecode)         # runtime lights: never baked
-    for line in slots.assign_lights(packed):               # baked-shadow slots 0-3
+    packed = pointlights.pack_stage(st, timecode)  # runtime lights: never baked
+    for line in slots.assign_lights(packed):  # baked-shadow slots 0-3
         _warn(scene.warnings, line)
     name = in_path or st.GetRootLayer().identifier
     if not scene.volumes:
@@ -305,7 +355,7 @@ def _bake_locked(st: Usd.Stage, in_path: str, dest: _Destination, opts: BakeOpti
     # incremental: volumes whose inputs hash is unchanged keep their earlier results
     hashes = rebake.volume_hashes(scene, recipe.numbers(opts), rebake.anchor_of(st, in_path))
     reasons: dict[str, str] = {}
-    earlier = rebake.earlier_stage(st, dest.mode, dest.layer)      # -o: the earlier output layer
+    earlier = rebake.earlier_stage(st, dest.mode, dest.layer)  # -o: the earlier output layer
     kept_from: dict[str, Usd.Stage] = {}
     for v in scene.volumes:
         if v.bake:
@@ -323,21 +373,34 @@ def _bake_locked(st: Usd.Stage, in_path: str, dest: _Destination, opts: BakeOpti
             check_replaceable(dest.data_dir / f"{dest.stem}.{planned[v.path]}.vdb")
 
     if not auto and samples != opts.samples:
-        _warn(scene.warnings, f"samples {opts.samples} rounded up to {samples} (a multiple of the "
-                              f"{replicate_split(samples)[0]} independent replicates the error estimate needs)")
+        _warn(
+            scene.warnings,
+            f"samples {opts.samples} rounded up to {samples} (a multiple of the "
+            f"{replicate_split(samples)[0]} independent replicates the error estimate needs)",
+        )
     deadline = None if opts.time_budget is None else _time.perf_counter() + opts.time_budget
     target = recipe.target_error
-    target_error = target or None                   # the error asked for (none with a time budget alone)
+    target_error = target or None  # the error asked for (none with a time budget alone)
     max_samples = opts.max_samples or ((DEFAULT_MAX_SAMPLES if auto else 64 * samples) if adaptive else None)
     todo = [v for v in scene.volumes if v.bake]
     total = max(1, sum(v.voxel_count for v in todo))
     done = [0]
-    if todo and recipe.cache and opts.scheduler is None:    # a cluster's workers build their own
+    if todo and recipe.cache and opts.scheduler is None:  # a cluster's workers build their own
         report(0.0, "building the radiance cache")
         _ = asm.integrator
-    traced, trace_seconds = _trace_units(st, in_path, dest.mode in ("live", "flatten"), asm, opts, todo, done,
-                                         total, report, cancel,
-                                         dict(target_error=target, deadline=deadline, max_samples=max_samples))
+    traced, trace_seconds = _trace_units(
+        st,
+        in_path,
+        dest.mode in ("live", "flatten"),
+        asm,
+        opts,
+        todo,
+        done,
+        total,
+        report,
+        cancel,
+        dict(target_error=target, deadline=deadline, max_samples=max_samples),
+    )
 
     stats: list[VolumeStats] = []
     baked: list[tuple] = []
@@ -369,31 +432,57 @@ def _bake_locked(st: Usd.Stage, in_path: str, dest: _Destination, opts: BakeOpti
                 missed.append(f"{vol.path} ({miss})")
         baked.append((vol, L0, L1, valid.astype(np.float64), got.rays, dt, int((~valid).sum()), True, res))
     if missed:
-        _warn(scene.warnings, f"target error {target_error:g} not reached in {', '.join(missed)}; raise "
-                              "max_samples (--max-samples) or time_budget (--time-budget)")
+        _warn(
+            scene.warnings,
+            f"target error {target_error:g} not reached in {', '.join(missed)}; raise "
+            "max_samples (--max-samples) or time_budget (--time-budget)",
+        )
     if not baked:
         off = ", ".join(v.path for v in scene.volumes)
-        raise BakeError(f"{name}: nothing to bake: every volume has lightVolume:bake = false and none has "
-                        f"earlier results ({off}); set lightVolume:bake = true on one")
-    masks = shadowmask.bake_masks(st, [v for v, *_ in baked], packed, lambda: asm.tracer, scene.origin,
-                                  samples=opts.shadow_samples, seed=opts.seed, threads=opts.threads, time=timecode,
-                                  progress=lambda status: report(0.999, status))
+        raise BakeError(
+            f"{name}: nothing to bake: every volume has lightVolume:bake = false and none has "
+            f"earlier results ({off}); set lightVolume:bake = true on one"
+        )
+    masks = shadowmask.bake_masks(
+        st,
+        [v for v, *_ in baked],
+        packed,
+        lambda: asm.tracer,
+        scene.origin,
+        samples=opts.shadow_samples,
+        seed=opts.seed,
+        threads=opts.threads,
+        time=timecode,
+        progress=lambda status: report(0.999, status),
+    )
     report(0.999, "writing files")
 
     settings = [volume_settings(st.GetPrimAtPath(v.path), timecode) for v, *_ in baked]
-    atlas = pack.build([(v.path, v.resolution, L0, L1, s, pack.dering_token(s, opts.dering))
-                        for (v, L0, L1, *_), s in zip(baked, settings)])
-    atlas, mask_uvw = shadowatlas.add_islands(atlas, [
-        (m.resolution, shadowatlas.blur(m.values, m.resolution) if opts.shadow_blur else m.values)
-        for m in masks.values()])
+    atlas = pack.build(
+        [
+            (v.path, v.resolution, L0, L1, s, pack.dering_token(s, opts.dering))
+            for (v, L0, L1, *_), s in zip(baked, settings)
+        ]
+    )
+    atlas, mask_uvw = shadowatlas.add_islands(
+        atlas,
+        [
+            (m.resolution, shadowatlas.blur(m.values, m.resolution) if opts.shadow_blur else m.values)
+            for m in masks.values()
+        ],
+    )
     shadows = (masks, dict(zip(masks, mask_uvw)))
     scene.warnings.extend(f"{p}: values beyond the half-float range clamped in the atlas" for p in atlas.clamped)
     atlas_path = dest.data_dir / f"{dest.stem}.lightvolumes.exr"
 
     names = _vdb_names([v.path for v, *_ in baked])
-    if dest.mode != "in-place":   # never overwrite data files that the input's own opinions point at
-        inputs = {Path(a.resolvedPath).resolve() for v in scene.volumes
-                  for a in (_asset(st, v.path, schema.VDB_FILE), _asset(st, v.path, schema.ATLAS_FILE)) if a}
+    if dest.mode != "in-place":  # never overwrite data files that the input's own opinions point at
+        inputs = {
+            Path(a.resolvedPath).resolve()
+            for v in scene.volumes
+            for a in (_asset(st, v.path, schema.VDB_FILE), _asset(st, v.path, schema.ATLAS_FILE))
+            if a
+        }
         mine = {atlas_path.resolve()} | {(dest.data_dir / f"{dest.stem}.{n}.vdb").resolve() for n in names.values()}
         clash = inputs & mine if dest.mode != "live" else set()
         if clash:
@@ -404,27 +493,56 @@ def _bake_locked(st: Usd.Stage, in_path: str, dest: _Destination, opts: BakeOpti
         snapshot = Sdf.Layer.CreateAnonymous(".usda")
         snapshot.TransferContent(target)
     try:
-        _store(st, scene, baked, atlas, atlas_path, dest, in_path, opts, stats, packed, names, report, shadows,
-               hashes, kept_from, recipe.numbers(opts))
+        _store(
+            st,
+            scene,
+            baked,
+            atlas,
+            atlas_path,
+            dest,
+            in_path,
+            opts,
+            stats,
+            packed,
+            names,
+            report,
+            shadows,
+            hashes,
+            kept_from,
+            recipe.numbers(opts),
+        )
     except BaseException:
         if dest.mode == "in-place":
-            st.GetRootLayer().Reload(force=True)      # drop what was authored in memory
+            st.GetRootLayer().Reload(force=True)  # drop what was authored in memory
         if snapshot is not None:
-            target.TransferContent(snapshot)          # the live stage's layer as it was
+            target.TransferContent(snapshot)  # the live stage's layer as it was
         raise
     for s in stats:
         s.reason = reasons.get(s.path, "")
     report(1.0, "done")
     layer_name = str(dest.layer) if dest.layer is not None else target.identifier
-    return BakeResult(layer_name, str(atlas_path), stats, sum(a.rays for a in traced.values()), _time.perf_counter() - t_start,
-                      trace_seconds, len(scene.lights), len(scene.triangles), scene.warnings,
-                      [p.path for p in packed], samples, atlas.fill_ratio,
-                      list(scene.approximations), cache=asm.built_cache.stats if asm.built_cache is not None else None,
-                      options=recipe.numbers(opts))
+    return BakeResult(
+        layer_name,
+        str(atlas_path),
+        stats,
+        sum(a.rays for a in traced.values()),
+        _time.perf_counter() - t_start,
+        trace_seconds,
+        len(scene.lights),
+        len(scene.triangles),
+        scene.warnings,
+        [p.path for p in packed],
+        samples,
+        atlas.fill_ratio,
+        list(scene.approximations),
+        cache=asm.built_cache.stats if asm.built_cache is not None else None,
+        options=recipe.numbers(opts),
+    )
 
 
-def _trace_units(st, in_path, live: bool, asm: Assembly, opts: BakeOptions, todo, done, total, report, cancel,
-                 adaptive_args: dict) -> tuple[dict, float]:
+def _trace_units(
+    st, in_path, live: bool, asm: Assembly, opts: BakeOptions, todo, done, total, report, cancel, adaptive_args: dict
+) -> tuple[dict, float]:
     """Trace the volumes to bake as work units (workunits.py) on the chosen engine
     (engines.py): (path -> VolumeResults, wall seconds of the tracing, engine start-up such
     as a LocalCluster's not counted)."""
@@ -439,21 +557,29 @@ def _trace_units(st, in_path, live: bool, asm: Assembly, opts: BakeOptions, todo
         key, payload = engines.stage_source(st, in_path, live, opts.strict)
         engine = engines.DaskEngine(opts.scheduler, key, payload, recipe, engines.scene_check_digest(scene))
         where = " on the cluster"
-    units = workunits.plan_units(todo, samples, recipe.adaptive,
-                                 engine.unit_paths(sum(v.voxel_count for v in todo) * samples))
+    units = workunits.plan_units(
+        todo, samples, recipe.adaptive, engine.unit_paths(sum(v.voxel_count for v in todo) * samples)
+    )
     ends = np.cumsum([v.voxel_count for v in todo])
 
-    def status() -> str:          # the volume the voxels done so far have reached (stage order)
+    def status() -> str:  # the volume the voxels done so far have reached (stage order)
         i = min(int(np.searchsorted(ends, done[0], side="right")), len(todo) - 1)
         return f"tracing {todo[i].path} ({i + 1} of {len(todo)}){where}"
 
     t0 = _time.perf_counter()
     try:
-        traced = _traced(lambda tick: engine.trace(units, {v.path: v for v in todo}, tick, **adaptive_args),
-                         lambda: report(min(done[0] / total, 0.999), status()), done, cancel)
+        traced = _traced(
+            lambda tick: engine.trace(units, {v.path: v for v in todo}, tick, **adaptive_args),
+            lambda: report(min(done[0] / total, 0.999), status()),
+            done,
+            cancel,
+        )
         if engine.restarts:
-            _warn(scene.warnings, f"{engine.restarts} worker(s) lost during the bake; their work units ran again "
-                                  "elsewhere (results do not depend on where a unit runs)")
+            _warn(
+                scene.warnings,
+                f"{engine.restarts} worker(s) lost during the bake; their work units ran again "
+                "elsewhere (results do not depend on where a unit runs)",
+            )
         return traced, _time.perf_counter() - t0
     finally:
         engine.close()
@@ -475,8 +601,12 @@ def _missed(res, valid: np.ndarray, target: float) -> str:
     return f"{int(bad.sum())} of {int(traced.sum())} voxels, worst {worst:.3g}"
 
 
-def _traced(run: Callable[[Callable[[int], None]], object], report: Callable[[], None], done: list[int],
-            cancel: threading.Event | None):
+def _traced(
+    run: Callable[[Callable[[int], None]], object],
+    report: Callable[[], None],
+    done: list[int],
+    cancel: threading.Event | None,
+):
     """run(tick) in a worker thread while this thread reports progress and watches `cancel`.
 
     tick(n) (from the tracing threads, before and after each chunk) counts voxel passes and
@@ -496,10 +626,10 @@ def _traced(run: Callable[[Callable[[int], None]], object], report: Callable[[],
     def work() -> None:
         try:
             box["result"] = run(tick)
-        except BaseException as e:   # handed to the calling thread
+        except BaseException as e:  # handed to the calling thread
             box["error"] = e
 
-    report()                         # at least once before and once after, however fast the work
+    report()  # at least once before and once after, however fast the work
     worker = threading.Thread(target=work, name="usdlightvol-bake", daemon=True)
     worker.start()
     try:
@@ -513,7 +643,7 @@ def _traced(run: Callable[[Callable[[int], None]], object], report: Callable[[],
         raise
     error = box.get("error")
     if isinstance(error, _Stopped):
-        report()                     # raises BakeCancelled when cancel is set
+        report()  # raises BakeCancelled when cancel is set
         raise BakeCancelled("bake stopped; nothing was written and the stage is as it was")
     if error is not None:
         raise error
@@ -526,8 +656,24 @@ def _asset_path(path: Path, anchor: Path | None) -> str:
     return str(Path(path).resolve()) if anchor is None else relative_asset(path, anchor)
 
 
-def _store(st, scene, baked, atlas, atlas_path, dest: _Destination, in_path, opts, stats, packed, names, report,
-           shadows=({}, {}), hashes=None, kept_from=None, numbers=None):
+def _store(
+    st,
+    scene,
+    baked,
+    atlas,
+    atlas_path,
+    dest: _Destination,
+    in_path,
+    opts,
+    stats,
+    packed,
+    names,
+    report,
+    shadows=({}, {}),
+    hashes=None,
+    kept_from=None,
+    numbers=None,
+):
     """Write the atlas, the VDBs and the layer through temporary files; rename at the end."""
     with AtomicFiles() as files:
         atlas_io.write(files.reserve(atlas_path), atlas)
@@ -548,59 +694,101 @@ def _store(st, scene, baked, atlas, atlas_path, dest: _Destination, in_path, opt
         anchor = dest.anchor
         with Sdf.ChangeBlock():
             for (vol, L0, L1, valid, rays, secs, invalid, fresh, res), entry, dering in zip(
-                    baked, atlas.entries, atlas.dering):
+                baked, atlas.entries, atlas.dering
+            ):
                 vdb_path = dest.data_dir / f"{dest.stem}.{names[vol.path]}.vdb"
                 traced = res.samples[res.samples > 0] if res is not None else np.zeros(0)
-                samples = float(traced.mean()) if len(traced) else 0.0    # over the voxels traced
+                samples = float(traced.mean()) if len(traced) else 0.0  # over the voxels traced
                 error = res.summary_error(valid > 0) if res is not None else (0.0, 0.0)
                 if fresh:
-                    vdb.write(files.reserve(vdb_path), vol, L0, L1, valid,
-                              {"samples": int(round(samples)), "seed": opts.seed, "rays": str(rays),
-                               "estimatedErrorL0": error[0], "estimatedErrorL1": error[1]},
-                              res.se_L0, res.se_L1, shadow=shadows[0].get(vol.path))
+                    vdb.write(
+                        files.reserve(vdb_path),
+                        vol,
+                        L0,
+                        L1,
+                        valid,
+                        {
+                            "samples": int(round(samples)),
+                            "seed": opts.seed,
+                            "rays": str(rays),
+                            "estimatedErrorL0": error[0],
+                            "estimatedErrorL1": error[1],
+                        },
+                        res.se_L0,
+                        res.se_L1,
+                        shadow=shadows[0].get(vol.path),
+                    )
                     vdb_asset = _asset_path(vdb_path, anchor)
-                else:   # kept results: re-point at the existing file from the layer written
+                else:  # kept results: re-point at the existing file from the layer written
                     src = (kept_from or {}).get(vol.path, st)
                     kept = src.GetPrimAtPath(vol.path).GetAttribute(schema.VDB_FILE).Get().resolvedPath
                     vdb_asset = _asset_path(Path(kept), anchor)
-                values = volume_values(world=vol.world, resolution=vol.resolution,
-                                       atlas_asset=_asset_path(atlas_path, anchor), vdb_asset=vdb_asset,
-                                       uvw=entry, samples=int(round(samples)), rays=rays, seconds=secs,
-                                       invalid=invalid, mean_l0=L0.mean(axis=0), error=error)
+                values = volume_values(
+                    world=vol.world,
+                    resolution=vol.resolution,
+                    atlas_asset=_asset_path(atlas_path, anchor),
+                    vdb_asset=vdb_asset,
+                    uvw=entry,
+                    samples=int(round(samples)),
+                    rays=rays,
+                    seconds=secs,
+                    invalid=invalid,
+                    mean_l0=L0.mean(axis=0),
+                    error=error,
+                )
                 values[schema.ATLAS_DERING] = (Sdf.ValueTypeNames.Token, dering)
                 if fresh:
                     values[schema.STAT_OPTIONS] = (Sdf.ValueTypeNames.String, record_text(numbers))
                 if hashes and vol.path in hashes:
                     values[rebake.INPUTS_HASH] = (Sdf.ValueTypeNames.String, hashes[vol.path].text())
                 if not fresh:
-                    values = {k: v for k, v in values.items() if k in (schema.UVW_MIN, schema.UVW_SCALE,
-                                                                       schema.ATLAS_FILE, schema.VDB_FILE,
-                                                                       schema.ATLAS_DERING)}
-                if not fresh and src is not st:     # kept from the earlier output layer: carry its opinions over
+                    values = {
+                        k: v
+                        for k, v in values.items()
+                        if k
+                        in (schema.UVW_MIN, schema.UVW_SCALE, schema.ATLAS_FILE, schema.VDB_FILE, schema.ATLAS_DERING)
+                    }
+                if not fresh and src is not st:  # kept from the earlier output layer: carry its opinions over
                     Sdf.CreatePrimInLayer(layer, Sdf.Path(vol.path))
                     Sdf.CopySpec(src.GetRootLayer(), Sdf.Path(vol.path), layer, Sdf.Path(vol.path))
                 if vol.path in shadows[1]:
-                    values.update(shadowatlas.volume_values(shadows[0][vol.path].resolution, shadows[1][vol.path],
-                                                                 blur=opts.shadow_blur))
+                    values.update(
+                        shadowatlas.volume_values(
+                            shadows[0][vol.path].resolution, shadows[1][vol.path], blur=opts.shadow_blur
+                        )
+                    )
                 else:
                     shadowatlas.clear(layer, vol.path)
                 author_volume(layer, vol.path, values)
                 if fresh:
-                    guides.author_guides(layer, vol.path, vol.resolution, L0, valid, vdb_asset,
-                                         probes=opts.probes, world=vol.world)
+                    guides.author_guides(
+                        layer, vol.path, vol.resolution, L0, valid, vdb_asset, probes=opts.probes, world=vol.world
+                    )
                 else:
-                    guides.author_guides_from_vdb(layer, vol.path, kept, vdb_asset, probes=opts.probes,
-                                                  world=vol.world)
-                stats.append(VolumeStats(vol.path, tuple(vol.resolution), vol.voxel_count, rays, secs, invalid,
-                                         [float(x) for x in L0.mean(axis=0)], fresh,
-                                         str(vdb_path) if fresh else vdb_asset, samples, error[0], error[1]))
+                    guides.author_guides_from_vdb(layer, vol.path, kept, vdb_asset, probes=opts.probes, world=vol.world)
+                stats.append(
+                    VolumeStats(
+                        vol.path,
+                        tuple(vol.resolution),
+                        vol.voxel_count,
+                        rays,
+                        secs,
+                        invalid,
+                        [float(x) for x in L0.mean(axis=0)],
+                        fresh,
+                        str(vdb_path) if fresh else vdb_asset,
+                        samples,
+                        error[0],
+                        error[1],
+                    )
+                )
             for light in packed:
                 pointlights.author(layer, light, light.path)
             pointlights.clear_stale(layer, {light.path for light in packed})
-        report(0.999, "writing files")                 # the last point where a cancel is honoured
+        report(0.999, "writing files")  # the last point where a cancel is honoured
         if dest.layer is not None:
             tmp = files.reserve(dest.layer)
             if not layer.Export(tmp):
                 raise BakeError(f"{dest.layer}: cannot write layer")
     if dest.mode == "in-place":
-        st.GetRootLayer().Reload(force=True)           # in memory == on disk again
+        st.GetRootLayer().Reload(force=True)  # in memory == on disk again

@@ -19,6 +19,7 @@ worker's scene hash (rebake.geometry_digest + lights); a worker whose scene diff
 client's is a BakeError.  Units on one worker run one at a time, their blocks on the worker's
 threads, so ray counts per unit are exact.  Dask is optional: pip install usdlightvol[farm].
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -30,7 +31,8 @@ import sys
 import threading
 import time
 import warnings
-from typing import Callable, Protocol
+from collections.abc import Callable
+from typing import Protocol
 
 import numpy as np
 
@@ -55,8 +57,9 @@ class Engine(Protocol):
         """Paths per work unit for a bake of total_paths paths (results never depend on it)."""
         ...
 
-    def trace(self, units: list[WorkUnit], volumes: dict[str, LightVolume], tick: Tick,
-              **adaptive: object) -> dict[str, VolumeResults]:
+    def trace(
+        self, units: list[WorkUnit], volumes: dict[str, LightVolume], tick: Tick, **adaptive: object
+    ) -> dict[str, VolumeResults]:
         """Run the units; per volume path, its results."""
         ...
 
@@ -65,17 +68,21 @@ class Engine(Protocol):
         ...
 
 
-_CACHE_SIZE = 2                          # scenes kept per worker process
-UNITS_PER_THREAD = 4                     # a Dask bake is cut into at least this many units per worker thread
+_CACHE_SIZE = 2  # scenes kept per worker process
+UNITS_PER_THREAD = 4  # a Dask bake is cut into at least this many units per worker thread
 
 
 def scene_check_digest(scene) -> str:
     """The digest a worker's scene must share with the client's: geometry and lights as read."""
     from usdlightvol.pipeline import rebake
+
     vpaths = [v.path for v in scene.volumes]
     paths = list(scene.link_paths or scene.prim_paths)
-    return rebake.digest(rebake.geometry_digest(scene), [rebake.light_digest(l, vpaths, paths) for l in scene.lights],
-                         [(v.path, np.asarray(v.world), tuple(v.resolution)) for v in scene.volumes])
+    return rebake.digest(
+        rebake.geometry_digest(scene),
+        [rebake.light_digest(l, vpaths, paths) for l in scene.lights],
+        [(v.path, np.asarray(v.world), tuple(v.resolution)) for v in scene.volumes],
+    )
 
 
 class LocalEngine:
@@ -86,12 +93,14 @@ class LocalEngine:
         self.integ, self.origin, self.threads, self.pool = integ, origin, max(1, int(threads)), pool
         self.restarts = 0
 
-    def trace(self, units: list[WorkUnit], volumes: dict[str, LightVolume], tick: Tick, **adaptive: object
-              ) -> dict[str, VolumeResults]:
+    def trace(
+        self, units: list[WorkUnit], volumes: dict[str, LightVolume], tick: Tick, **adaptive: object
+    ) -> dict[str, VolumeResults]:
         out = {p: VolumeResults(v) for p, v in volumes.items()}
         for u in units:
-            out[u.volume].add(run_unit(self.integ, volumes[u.volume], self.origin, u, self.threads, tick,
-                                       pool=self.pool, **adaptive))
+            out[u.volume].add(
+                run_unit(self.integ, volumes[u.volume], self.origin, u, self.threads, tick, pool=self.pool, **adaptive)
+            )
         return out
 
     def unit_paths(self, total_paths: int) -> int:
@@ -108,7 +117,7 @@ def local_engine(asm: Assembly, workers: int, volumes: list[LightVolume]) -> Eng
     volumes (or units), threads otherwise (an adaptive single volume's rounds on a RoundPool)."""
     samples, adaptive = asm.recipe.samples_used, asm.recipe.adaptive
     integ, origin = asm.integrator, asm.scene.origin
-    if use_processes(workers, volumes, samples, adaptive):      # both cores, no shared interpreter lock
+    if use_processes(workers, volumes, samples, adaptive):  # both cores, no shared interpreter lock
         return ProcessEngine(integ, origin, workers)
     pool = RoundPool(integ, workers) if use_round_pool(workers, volumes, samples, adaptive) else None
     return LocalEngine(integ, origin, workers, pool)
@@ -128,15 +137,19 @@ class _WorkerScene:
 
 def _open_source(source: tuple):
     from pxr import Sdf, Usd
+
     from usdlightvol.usd.stage import open_stage
+
     kind = source[0]
     if kind == "file":
         _, path, mtime_ns, strict = source
         try:
             now = os.stat(path).st_mtime_ns
         except OSError:
-            raise BakeError(f"{path}: the stage is not readable on this worker; a farm bake needs the stage on "
-                            "storage every worker sees at the same path") from None
+            raise BakeError(
+                f"{path}: the stage is not readable on this worker; a farm bake needs the stage on "
+                "storage every worker sees at the same path"
+            ) from None
         if now != mtime_ns:
             raise BakeError(f"{path}: the stage on this worker differs from the client's (modification time)")
         return open_stage(path, strict=strict)
@@ -156,8 +169,10 @@ def worker_scene(source_key: tuple, source: tuple, recipe: Recipe) -> _WorkerSce
         if hit is not None:
             return hit
         from pxr import Usd
-        from usdlightvol.usd import schema
+
         from usdlightvol.scene.scene import read_scene
+        from usdlightvol.usd import schema
+
         schema.register()
         st = _open_source(source)
         tc = Usd.TimeCode.Default() if recipe.time is None else Usd.TimeCode(recipe.time)
@@ -172,6 +187,7 @@ def worker_scene(source_key: tuple, source: tuple, recipe: Recipe) -> _WorkerSce
 def _worker_threads() -> int:
     try:
         from distributed import get_worker
+
         w = get_worker()
         return int(getattr(w.state, "nthreads", None) or getattr(w, "nthreads", 1))
     except Exception:
@@ -180,7 +196,7 @@ def _worker_threads() -> int:
 
 def run_on_worker(source_key: tuple, source, recipe: Recipe, unit: WorkUnit, adaptive: dict) -> UnitResult:
     """A Dask task: one unit on this worker's cached scene (source may be the shipped text)."""
-    if isinstance(source, str):                   # the scattered text arrives resolved
+    if isinstance(source, str):  # the scattered text arrives resolved
         source = ("text", source_key[1], source)
     ws = worker_scene(source_key, source, recipe)
     remaining = adaptive.pop("remaining", None)
@@ -220,8 +236,9 @@ def _connect(address: str):
         except ValueError:
             raise BakeError(f"scheduler {address!r}: local:N needs a worker count N >= 1") from None
         # its workers' own log lines stay quiet (errors only): a lost worker is reported by the bake
-        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
-                               silence_logs=logging.ERROR)
+        cluster = LocalCluster(
+            n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None, silence_logs=logging.ERROR
+        )
         return Client(cluster), cluster
     try:
         return Client(address, timeout="20s"), None
@@ -252,9 +269,11 @@ class DaskEngine:
     def _workers(self) -> set[str]:
         return set(self.client.scheduler_info().get("workers", {}))
 
-    def trace(self, units: list[WorkUnit], volumes: dict[str, LightVolume], tick: Tick, **adaptive: object
-              ) -> dict[str, VolumeResults]:
+    def trace(
+        self, units: list[WorkUnit], volumes: dict[str, LightVolume], tick: Tick, **adaptive: object
+    ) -> dict[str, VolumeResults]:
         from distributed import as_completed
+
         out = {p: VolumeResults(v) for p, v in volumes.items()}
         seen = self._workers()
         lost: set[str] = set()
@@ -268,8 +287,16 @@ class DaskEngine:
             extra = dict(adaptive)
             if deadline is not None:
                 extra["remaining"] = deadline - time.perf_counter()
-            f = self.client.submit(run_on_worker, self.source_key, self.source, self.recipe, u, extra,
-                                   pure=False, key=f"usdlightvol-{u.volume}-{u.start}-{os.urandom(4).hex()}")
+            f = self.client.submit(
+                run_on_worker,
+                self.source_key,
+                self.source,
+                self.recipe,
+                u,
+                extra,
+                pure=False,
+                key=f"usdlightvol-{u.volume}-{u.start}-{os.urandom(4).hex()}",
+            )
             futures.append(f)
             return f
 
@@ -280,10 +307,12 @@ class DaskEngine:
                 res: UnitResult = f.result()
                 f.release()
                 if res.scene_hash != self.digest:
-                    raise BakeError(f"{res.volume}: a worker read a different scene from the client's (is the stage "
-                                    "and everything it references on shared storage, unchanged?)")
+                    raise BakeError(
+                        f"{res.volume}: a worker read a different scene from the client's (is the stage "
+                        "and everything it references on shared storage, unchanged?)"
+                    )
                 out[res.volume].add(res)
-                now = self._workers()                # a worker lost mid-bake: Dask runs its units again
+                now = self._workers()  # a worker lost mid-bake: Dask runs its units again
                 lost |= seen - now
                 seen |= now
                 self.restarts = len(lost)
@@ -308,8 +337,8 @@ class DaskEngine:
 # work units in processes forked after the scene, the Embree BVH and the integrator exist (the
 # children share them copy-on-write); each unit's results are the same whichever process runs
 # it (see the module notes), so the bake is bit-identical to one in a single thread.
-UNITS_PER_WORKER = 4          # units per process at least, so that the last ones balance
-MIN_PROCESS_PATHS = 1 << 18   # below this many paths a bake stays in this process (forking costs more)
+UNITS_PER_WORKER = 4  # units per process at least, so that the last ones balance
+MIN_PROCESS_PATHS = 1 << 18  # below this many paths a bake stays in this process (forking costs more)
 _FORKED: tuple | None = None  # (integrator, volumes, origin, adaptive arguments) seen by the children
 
 
@@ -329,8 +358,7 @@ def use_processes(workers: int, volumes: list[LightVolume], samples: int, adapti
     """Whether a local bake runs on ProcessEngine: several workers, room to fork, enough work,
     and for adaptive bakes (one unit per volume) more than one volume."""
     paths = sum(v.voxel_count for v in volumes) * max(1, int(samples))
-    return (workers > 1 and can_fork() and paths >= MIN_PROCESS_PATHS
-            and (not adaptive or len(volumes) > 1))
+    return workers > 1 and can_fork() and paths >= MIN_PROCESS_PATHS and (not adaptive or len(volumes) > 1)
 
 
 def _prepare(integ: ProbeIntegrator) -> None:
@@ -387,17 +415,18 @@ class ProcessEngine:
         per = total_paths // (UNITS_PER_WORKER * self.workers)
         return int(min(UNIT_PATHS, max(integrate.PATHS_PER_CHUNK, per)))
 
-    def trace(self, units: list[WorkUnit], volumes: dict, tick: Callable[[int], None], **adaptive
-              ) -> dict[str, VolumeResults]:
+    def trace(
+        self, units: list[WorkUnit], volumes: dict, tick: Callable[[int], None], **adaptive
+    ) -> dict[str, VolumeResults]:
         """Run the units; tick(n) after each (it may raise to stop: the processes are ended)."""
         global _FORKED
         out = {p: VolumeResults(v) for p, v in volumes.items()}
         tracer = self.integ.tracer
         _prepare(self.integ)
-        _FORKED = (self.integ.with_threads(1), volumes, self.origin, adaptive)     # one process, one thread
+        _FORKED = (self.integ.with_threads(1), volumes, self.origin, adaptive)  # one process, one thread
         try:
-            with warnings.catch_warnings():     # Python >= 3.12 warns of fork() beside threads: the children
-                warnings.simplefilter("ignore", DeprecationWarning)   # only trace (no locks of other threads)
+            with warnings.catch_warnings():  # Python >= 3.12 warns of fork() beside threads: the children
+                warnings.simplefilter("ignore", DeprecationWarning)  # only trace (no locks of other threads)
                 pool = multiprocessing.get_context("fork").Pool(min(self.workers, len(units)), _child_start)
             with pool:
                 pending = [(u, pool.apply_async(_child_unit, (u,))) for u in units]
@@ -423,7 +452,7 @@ class ProcessEngine:
         pass
 
 
-_ROUND_INTEG: ProbeIntegrator | None = None     # the integrator RoundPool's children see
+_ROUND_INTEG: ProbeIntegrator | None = None  # the integrator RoundPool's children see
 
 
 def _round_start() -> None:
@@ -460,8 +489,15 @@ class RoundPool:
     def chunks(self, points, chunks, receiver, volume_index, round_index, progress, deadline):
         """Yield (ids, replicate means) per chunk (idx, ids) in order; progress(0) while waiting
         and progress(len(ids)) after each (it may raise to stop)."""
-        jobs = [(ids, self._pool.apply_async(_round_chunk, (points[ids], ids, receiver, volume_index, round_index,
-                                                             idx, deadline))) for idx, ids in chunks]
+        jobs = [
+            (
+                ids,
+                self._pool.apply_async(
+                    _round_chunk, (points[ids], ids, receiver, volume_index, round_index, idx, deadline)
+                ),
+            )
+            for idx, ids in chunks
+        ]
         for ids, job in jobs:
             while not job.ready():
                 if progress:

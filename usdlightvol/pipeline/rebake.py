@@ -28,6 +28,7 @@ Each baked volume records `lightVolume:stats:inputsHash`, one string
 A re-bake skips a volume whose recorded hash equals the new one and whose earlier VDB still
 exists, keeping its results as lightVolume:bake = false does; force re-bakes all.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -38,14 +39,14 @@ from dataclasses import dataclass
 import numpy as np
 from pxr import Sdf, Usd
 
-from usdlightvol.usd import schema
-from usdlightvol.scene.scene import Scene
-from usdlightvol.usd.volumes import LightVolume
 from usdlightvol.pipeline.workunits import block_voxels
+from usdlightvol.scene.scene import Scene
+from usdlightvol.usd import schema
+from usdlightvol.usd.volumes import LightVolume
 
 INPUTS_HASH = "lightVolume:stats:inputsHash"
-HASH_SCHEME = 1          # bump when the hash's meaning changes
-TRANSPORT = 2            # bump when the same inputs bake to other numbers (2: 2026-12-15 cache cells, NEE alone)
+HASH_SCHEME = 1  # bump when the hash's meaning changes
+TRANSPORT = 2  # bump when the same inputs bake to other numbers (2: 2026-12-15 cache cells, NEE alone)
 PARTS = ("geometry", "lights", "volume", "settings", "baker")
 _SCENE_SKIP = {"lights", "volumes", "warnings", "approximations"}
 
@@ -117,8 +118,9 @@ def anchor_of(stage: Usd.Stage, in_path: str | None) -> str | None:
 
 def geometry_digest(scene: Scene, anchor: str | None = None) -> str:
     """Digest of every scene field a bake traces against (all but lights, volumes, messages)."""
-    return digest({f.name: getattr(scene, f.name) for f in dataclasses.fields(scene) if f.name not in _SCENE_SKIP},
-                  anchor=anchor)
+    return digest(
+        {f.name: getattr(scene, f.name) for f in dataclasses.fields(scene) if f.name not in _SCENE_SKIP}, anchor=anchor
+    )
 
 
 def _geometry_paths(scene: Scene) -> list[str]:
@@ -153,12 +155,14 @@ def volume_digest(vol: LightVolume) -> str:
 
 def baker_digest() -> str:
     from usdlightvol import __version__
+
     return digest(__version__, HASH_SCHEME, TRANSPORT)
 
 
 @dataclass
 class InputsHash:
     """A volume's inputs hash: the total digest and its parts."""
+
     total: str
     parts: dict[str, str]
 
@@ -167,7 +171,7 @@ class InputsHash:
         return " ".join([self.total] + [f"{k}:{self.parts[k]}" for k in PARTS])
 
     @staticmethod
-    def parse(text) -> "InputsHash | None":
+    def parse(text) -> InputsHash | None:
         if not isinstance(text, str) or not text.strip():
             return None
         first, *rest = text.split()
@@ -211,7 +215,7 @@ def earlier_stage(st: Usd.Stage, mode: str, layer) -> Usd.Stage:
     if mode == "sublayer" and layer is not None and layer.is_file():
         try:
             out = Usd.Stage.Open(str(layer))
-        except Exception:          # an unreadable earlier output: everything re-bakes
+        except Exception:  # an unreadable earlier output: everything re-bakes
             return st
         if out is not None:
             return out

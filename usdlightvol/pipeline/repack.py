@@ -8,6 +8,7 @@ else whichever of the raw and the blurred mask the old atlas holds.  A volume wi
 whose VDB has no mask, or one that is not the atlas's (kept results of a partial re-bake), keeps
 the old atlas's island as it is, with a warning; a volume without shadow UVWs gets no mask.
 The stage's root layer is re-authored atomically."""
+
 from __future__ import annotations
 
 import logging
@@ -18,11 +19,10 @@ from pathlib import Path
 import numpy as np
 from pxr import Sdf, Usd
 
-from usdlightvol import sh
 from usdlightvol.errors import BakeError
 from usdlightvol.store import atlas as atlas_io
-from usdlightvol.store import colour, shadowatlas, vdb
-from usdlightvol.store.pack import HALF_TOLERANCE, build, dering_token, prepared
+from usdlightvol.store import shadowatlas, vdb
+from usdlightvol.store.pack import HALF_TOLERANCE, build, dering_token
 from usdlightvol.store.slots import SLOTS
 from usdlightvol.usd import schema
 from usdlightvol.usd.inputs import volume_settings
@@ -33,11 +33,12 @@ log = logging.getLogger("usdlightvol")
 @dataclass
 class PackResult:
     """What `pack` wrote."""
-    layer: str                    # the layer re-authored
-    atlas_file: str               # absolute path of the atlas written
+
+    layer: str  # the layer re-authored
+    atlas_file: str  # absolute path of the atlas written
     atlas_size: tuple[int, int, int]
-    fill_ratio: float             # island texels / atlas texels
-    volumes: list[dict]           # per volume: path, resolution, dering, shadow (mask resolution and
+    fill_ratio: float  # island texels / atlas texels
+    volumes: list[dict]  # per volume: path, resolution, dering, shadow (mask resolution and
     #                               blur, or None)
     warnings: list[str] = field(default_factory=list)
 
@@ -49,13 +50,14 @@ def _old_image(prim: Usd.Prim, cache: dict) -> np.ndarray | None:
     if path not in cache:
         try:
             cache[path] = atlas_io.read(path) if path else None
-        except Exception:               # unreadable: the VDBs alone decide
+        except Exception:  # unreadable: the VDBs alone decide
             cache[path] = None
     return cache[path]
 
 
-def volume_mask(prim: Usd.Prim, data: dict, old: np.ndarray | None, warnings: list[str]
-                ) -> tuple[tuple[int, int, int], np.ndarray, bool] | None:
+def volume_mask(
+    prim: Usd.Prim, data: dict, old: np.ndarray | None, warnings: list[str]
+) -> tuple[tuple[int, int, int], np.ndarray, bool] | None:
     """(mask resolution, values (N, 4) as the atlas stores them, blurred?) of a baked volume with
     authored shadow UVWs, from its VDB's shadow grids (vdb.read data), checked against the old
     atlas image `old`; None: no mask (no shadow UVWs authored: the last bake left none).
@@ -79,7 +81,7 @@ def volume_mask(prim: Usd.Prim, data: dict, old: np.ndarray | None, warnings: li
     attr = prim.GetAttribute(shadowatlas.SHADOW_BLUR)
     recorded = bool(attr.Get()) if attr and attr.HasAuthoredValue() else None
 
-    def off(v: np.ndarray) -> float:                # largest difference from the old atlas's texels
+    def off(v: np.ndarray) -> float:  # largest difference from the old atlas's texels
         if held is None or held.shape != v.shape:
             return np.inf
         return float(np.abs(held - v.astype(np.float16).astype(np.float32)).max())
@@ -95,12 +97,16 @@ def volume_mask(prim: Usd.Prim, data: dict, old: np.ndarray | None, warnings: li
         values = blurred if blur else raw
         if held is None or off(values) <= HALF_TOLERANCE:
             return res, values, blur
-        warnings.append(f"{prim.GetPath()}: its VDB's shadow mask is not the one in the atlas (a volume kept by a "
-                        "re-bake?); the atlas's mask is kept as it is")
+        warnings.append(
+            f"{prim.GetPath()}: its VDB's shadow mask is not the one in the atlas (a volume kept by a "
+            "re-bake?); the atlas's mask is kept as it is"
+        )
         return res_held, held, bool(recorded)
     if held is None:
-        warnings.append(f"{prim.GetPath()}: its VDB has no shadow mask and the old atlas cannot give it; "
-                        "the volume is unshadowed now (re-bake it)")
+        warnings.append(
+            f"{prim.GetPath()}: its VDB has no shadow mask and the old atlas cannot give it; "
+            "the volume is unshadowed now (re-bake it)"
+        )
         return None
     warnings.append(f"{prim.GetPath()}: its VDB has no shadow mask; the old atlas's mask is kept as it is")
     return res_held, held, bool(recorded)
@@ -133,9 +139,16 @@ def pack(stage_path: str | os.PathLike, dering: bool | None = None) -> PackResul
         settings = volume_settings(prim)
         prev_attr = prim.GetAttribute(schema.ATLAS_DERING)
         previous = str(prev_attr.Get()) if prev_attr and prev_attr.HasAuthoredValue() else None
-        items.append((str(prim.GetPath()), tuple(int(r) for r in data["resolution"]),
-                      data["L0"].astype(np.float64), data["L1"].astype(np.float64), settings,
-                      dering_token(settings, dering, previous)))
+        items.append(
+            (
+                str(prim.GetPath()),
+                tuple(int(r) for r in data["resolution"]),
+                data["L0"].astype(np.float64),
+                data["L1"].astype(np.float64),
+                settings,
+                dering_token(settings, dering, previous),
+            )
+        )
         old = _old_image(prim, old_images) if shadowatlas.uvw(prim) is not None else None
         mask = volume_mask(prim, data, old, warnings)
         if mask is not None:
@@ -160,7 +173,8 @@ def pack(stage_path: str | os.PathLike, dering: bool | None = None) -> PackResul
                             schema.ATLAS_FILE: (T.Asset, relative_asset(atlas_path, layer_path.parent)),
                             schema.UVW_MIN: (T.Float3Array, [u[0] for u in entry]),
                             schema.UVW_SCALE: (T.Float3Array, [u[1] for u in entry]),
-                            schema.ATLAS_DERING: (T.Token, d)}
+                            schema.ATLAS_DERING: (T.Token, d),
+                        }
                         if path in masks:
                             res, _, blur = masks[path]
                             values.update(shadowatlas.volume_values(res, mask_entries[path], blur=blur))
@@ -174,6 +188,14 @@ def pack(stage_path: str | os.PathLike, dering: bool | None = None) -> PackResul
             layer.Reload(force=True)
     D, H, W, _ = at.image.shape
     shadow = {p: {"resolution": list(m[0]), "blur": m[2]} for p, m in masks.items()}
-    return PackResult(str(layer_path), str(atlas_path), (W, H, D), at.fill_ratio,
-                      [{"path": p, "resolution": list(r), "dering": d, "shadow": shadow.get(p)}
-                       for (p, r, *_), d in zip(items, at.dering)], warnings)
+    return PackResult(
+        str(layer_path),
+        str(atlas_path),
+        (W, H, D),
+        at.fill_ratio,
+        [
+            {"path": p, "resolution": list(r), "dering": d, "shadow": shadow.get(p)}
+            for (p, r, *_), d in zip(items, at.dering)
+        ],
+        warnings,
+    )

@@ -27,31 +27,33 @@ voxel takes the light it lies deepest in (smallest distance / range).  `blur` is
 3x3x3 [1, 2, 1] / 4 filter per axis (edge voxels repeated), for the atlas copy only (bake
 option shadow_blur, off by default); the VDB keeps the raw fraction.
 """
+
 from __future__ import annotations
 
 import logging
 import math
 import os
 import time as _time
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
 from pxr import Usd
 
 from usdlightvol.errors import BakeError
 from usdlightvol.lights.usdlux import AreaLight, Light, SphereLight
-from usdlightvol.runtime.pointlights import PackedLight
 from usdlightvol.numeric.sequence import ProbeSequence
+from usdlightvol.options import DEFAULT_SHADOW_SAMPLES as DEFAULT_SAMPLES  # shadow rays per voxel and light
+from usdlightvol.runtime.pointlights import PackedLight
 from usdlightvol.store.slots import SLOTS
 from usdlightvol.transport.trace import Tracer
+from usdlightvol.usd.schema import SHADOWS_SCALE
 from usdlightvol.usd.volumes import MAX_VOXELS, LightVolume
 
 log = logging.getLogger("usdlightvol")
 
-from usdlightvol.usd.schema import SHADOWS_SCALE  # noqa: E402  (re-exported)
-from usdlightvol.options import DEFAULT_SHADOW_SAMPLES as DEFAULT_SAMPLES  # noqa: E402  (shadow rays per voxel and light)
+
 REPLICATES = 8
 _RAYS_PER_TASK = 1 << 17
 
@@ -78,13 +80,26 @@ def emitter(light: PackedLight, origin: np.ndarray) -> Light:
     if light.kind in ("point", "spot"):
         return SphereLight(light.path, one, centre=centre, radius=float(light.size))
     shape = "rect" if light.kind == "rect" else "disk"
-    return AreaLight(light.path, one, centre=centre, ex=np.asarray(light.axis_u, np.float64),
-                     ey=np.asarray(light.axis_v, np.float64), shape=shape)
+    return AreaLight(
+        light.path,
+        one,
+        centre=centre,
+        ex=np.asarray(light.axis_u, np.float64),
+        ey=np.asarray(light.axis_v, np.float64),
+        shape=shape,
+    )
 
 
-def visible_fraction(tracer: Tracer, light: Light, points: np.ndarray, *, samples: int = DEFAULT_SAMPLES,
-                     seed: int = 0, stream: int = 0, threads: int | None = None
-                     ) -> tuple[np.ndarray, np.ndarray]:
+def visible_fraction(
+    tracer: Tracer,
+    light: Light,
+    points: np.ndarray,
+    *,
+    samples: int = DEFAULT_SAMPLES,
+    seed: int = 0,
+    stream: int = 0,
+    threads: int | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
     """(V (N,), standard error (N,)) of the light's emitter at points (N, 3) (bake frame).
 
     samples is rounded up to a multiple of 8 (the replicates); stream selects independent
@@ -96,12 +111,12 @@ def visible_fraction(tracer: Tracer, light: Light, points: np.ndarray, *, sample
         return frac, se
     per = max(1, -(-int(samples) // REPLICATES))
     seq = ProbeSequence(REPLICATES, per, 2, seed)
-    seq.block(0)                                    # build the table once, before the threads
+    seq.block(0)  # build the table once, before the threads
     step = max(1, _RAYS_PER_TASK // (REPLICATES * per))
 
     def run(start: int) -> None:
         idx = np.arange(start, min(start + step, n))
-        u = seq.numbers(idx, stream, 0)                              # probe, replicate, point
+        u = seq.numbers(idx, stream, 0)  # probe, replicate, point
         p = np.repeat(points[idx], REPLICATES * per, axis=0)
         s = light.sample(p, u)
         w = np.where(np.isfinite(s.value).all(axis=1), s.value.sum(axis=1), 0.0)
@@ -113,7 +128,7 @@ def visible_fraction(tracer: Tracer, light: Light, points: np.ndarray, *, sample
         w = w.reshape(len(idx), REPLICATES, per)
         num = (w * vis.reshape(w.shape)).sum(axis=2)
         den = w.sum(axis=2)
-        rep = np.where(den > 0, num / np.where(den > 0, den, 1.0), 1.0)     # (V, K) replicate fractions
+        rep = np.where(den > 0, num / np.where(den > 0, den, 1.0), 1.0)  # (V, K) replicate fractions
         tot = den.sum(axis=1)
         frac[idx] = np.where(tot > 0, num.sum(axis=1) / np.where(tot > 0, tot, 1.0), 1.0)
         se[idx] = rep.std(axis=1, ddof=1) / np.sqrt(REPLICATES)
@@ -132,13 +147,14 @@ def visible_fraction(tracer: Tracer, light: Light, points: np.ndarray, *, sample
 @dataclass
 class VolumeMask:
     """One volume's shadow mask: channel s = the visible fraction of the slot-s light(s)."""
+
     path: str
-    world: np.ndarray                       # (4, 4) the volume's local -> world
-    resolution: tuple[int, int, int]        # mask voxels per axis
-    values: np.ndarray                      # (N, 4) raw V, flat x-fastest; 1 where no light
-    stderr: np.ndarray                      # (N, 4) standard error of V (0 where not traced)
+    world: np.ndarray  # (4, 4) the volume's local -> world
+    resolution: tuple[int, int, int]  # mask voxels per axis
+    values: np.ndarray  # (N, 4) raw V, flat x-fastest; 1 where no light
+    stderr: np.ndarray  # (N, 4) standard error of V (0 where not traced)
     lights: list[list[str]] = field(default_factory=lambda: [[] for _ in range(SLOTS)])
-    pairs: int = 0                          # voxel x light pairs traced
+    pairs: int = 0  # voxel x light pairs traced
     rays: int = 0
     seconds: float = 0.0
 
@@ -148,15 +164,25 @@ class VolumeMask:
         return LightVolume(self.path, self.world, self.resolution)
 
 
-def bake_volume(volume: LightVolume, scale: float, lights: list[PackedLight], tracer: Tracer,
-                origin: np.ndarray, *, samples: int = DEFAULT_SAMPLES, seed: int = 0, volume_index: int = 0,
-                threads: int | None = None) -> VolumeMask | None:
+def bake_volume(
+    volume: LightVolume,
+    scale: float,
+    lights: list[PackedLight],
+    tracer: Tracer,
+    origin: np.ndarray,
+    *,
+    samples: int = DEFAULT_SAMPLES,
+    seed: int = 0,
+    volume_index: int = 0,
+    threads: int | None = None,
+) -> VolumeMask | None:
     """The mask of one volume for the shadowed, slotted lights (shadow_slot 0-3) that reach
     it; None when none does.  origin: the bake frame's origin (Scene.origin)."""
     res = mask_resolution(volume.resolution, scale)
     if int(np.prod(res)) > MAX_VOXELS:
-        raise BakeError(f"{volume.path}: shadow mask resolution {res} exceeds {MAX_VOXELS:.0e} voxels; "
-                        f"lower {SHADOWS_SCALE}")
+        raise BakeError(
+            f"{volume.path}: shadow mask resolution {res} exceeds {MAX_VOXELS:.0e} voxels; lower {SHADOWS_SCALE}"
+        )
     grid = LightVolume(volume.path, volume.world, res)
     centres = grid.centres_world()
     half_diag = 0.5 * float(np.linalg.norm(volume.world[:3, :3].T @ (1.0 / np.array(res, np.float64))))
@@ -178,8 +204,15 @@ def bake_volume(volume: LightVolume, scale: float, lights: list[PackedLight], tr
             reached = True
             mask.lights[slot].append(lt.path)
             stream = (volume_index * 64 + slot * 8 + k) & 0x7FFFFFFF
-            f, e = visible_fraction(tracer, emitter(lt, origin), centres[sel] - origin, samples=samples,
-                                    seed=seed, stream=stream, threads=threads)
+            f, e = visible_fraction(
+                tracer,
+                emitter(lt, origin),
+                centres[sel] - origin,
+                samples=samples,
+                seed=seed,
+                stream=stream,
+                threads=threads,
+            )
             values[sel, slot], stderr[sel, slot] = f, e
             mask.pairs += len(sel)
     if not reached:
@@ -190,10 +223,19 @@ def bake_volume(volume: LightVolume, scale: float, lights: list[PackedLight], tr
     return mask
 
 
-
-def bake_masks(stage: Usd.Stage, volumes: list[LightVolume], lights: list[PackedLight],
-               tracer: Callable[[], Tracer], origin: np.ndarray, *, samples: int = DEFAULT_SAMPLES, seed: int = 0, threads: int | None = None,
-               time=Usd.TimeCode.Default(), progress=None) -> dict[str, VolumeMask]:
+def bake_masks(
+    stage: Usd.Stage,
+    volumes: list[LightVolume],
+    lights: list[PackedLight],
+    tracer: Callable[[], Tracer],
+    origin: np.ndarray,
+    *,
+    samples: int = DEFAULT_SAMPLES,
+    seed: int = 0,
+    threads: int | None = None,
+    time=Usd.TimeCode.Default(),
+    progress=None,
+) -> dict[str, VolumeMask]:
     """{volume path: VolumeMask} for the volumes that a slotted shadowed light reaches.
     tracer() gives the scene's tracer (built on first use: a bake without shadowed lights
     builds none); progress(status) is called before each volume (it may raise to stop the bake)."""
@@ -205,10 +247,13 @@ def bake_masks(stage: Usd.Stage, volumes: list[LightVolume], lights: list[Packed
         if progress is not None:
             progress(f"shadow masks: {vol.path} ({vi + 1} of {len(volumes)})")
         scale = shadows_scale(stage.GetPrimAtPath(vol.path), time)
-        mask = bake_volume(vol, scale, slotted, tracer(), origin, samples=samples, seed=seed, volume_index=vi,
-                           threads=threads)
+        mask = bake_volume(
+            vol, scale, slotted, tracer(), origin, samples=samples, seed=seed, volume_index=vi, threads=threads
+        )
         if mask is not None:
             out[vol.path] = mask
-            log.info(f"{vol.path}: shadow mask {mask.resolution}, {mask.pairs} voxel x light pairs, "
-                     f"{mask.seconds:.3f} s ({1e6 * mask.seconds / max(mask.pairs, 1):.1f} us per voxel and light)")
+            log.info(
+                f"{vol.path}: shadow mask {mask.resolution}, {mask.pairs} voxel x light pairs, "
+                f"{mask.seconds:.3f} s ({1e6 * mask.seconds / max(mask.pairs, 1):.1f} us per voxel and light)"
+            )
     return out

@@ -20,18 +20,15 @@ scheduler hands out.  Adaptive bakes (target_error / time_budget) need the volum
 integrator's own adaptive loop with the volume's key (deterministic for target_error, not for
 time_budget, which stops on the clock).
 """
+
 from __future__ import annotations
 
 import hashlib
-import multiprocessing
-import signal
-import sys
 import threading
 import time
-import warnings
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 
@@ -39,7 +36,7 @@ from usdlightvol.transport import integrator as integrate
 from usdlightvol.transport.integrator import ProbeIntegrator, ProbeResult
 from usdlightvol.usd.volumes import LightVolume, voxel_centres
 
-UNIT_PATHS = 1 << 22          # paths per work unit (64 blocks of PATHS_PER_CHUNK)
+UNIT_PATHS = 1 << 22  # paths per work unit (64 blocks of PATHS_PER_CHUNK)
 _KEY_MASK = (1 << 63) - 1
 # bytes of results held per voxel while a bake runs: L0 3 + L1 9 + their standard errors 12,
 # inside fraction 1 and sample count 1, all 8-byte
@@ -48,8 +45,9 @@ RESULT_BYTES_PER_VOXEL = 8 * (3 + 9 + 3 + 9 + 1 + 1)
 
 def volume_key(path: str) -> int:
     """A 63-bit stream key of a volume from its prim path (stable across stages and runs)."""
-    return int.from_bytes(hashlib.blake2b(path.encode(), digest_size=8, person=b"usdlvvol").digest(),
-                          "little") & _KEY_MASK
+    return (
+        int.from_bytes(hashlib.blake2b(path.encode(), digest_size=8, person=b"usdlvvol").digest(), "little") & _KEY_MASK
+    )
 
 
 def block_key(vkey: int, block: int) -> int:
@@ -66,7 +64,8 @@ def block_voxels(samples: int) -> int:
 @dataclass(frozen=True)
 class WorkUnit:
     """Voxels [start, stop) of one volume (whole blocks), or the whole volume when adaptive."""
-    volume: str                 # prim path
+
+    volume: str  # prim path
     start: int
     stop: int
     adaptive: bool = False
@@ -75,26 +74,28 @@ class WorkUnit:
 @dataclass
 class UnitResult:
     """The results of one work unit, for voxels [start, stop) of its volume."""
+
     volume: str
     start: int
     stop: int
-    L0: np.ndarray              # (n, 3)
-    L1: np.ndarray              # (n, 3, 3)
-    se_L0: np.ndarray           # (n, 3)
-    se_L1: np.ndarray           # (n, 3, 3)
-    backface: np.ndarray        # (n,) inside fraction
-    samples: np.ndarray         # (n,) int64
-    baked: int                  # voxels sampled (not skipped as inside geometry)
-    rays: int                   # rays traced for it
-    seconds: float              # wall seconds of the unit
+    L0: np.ndarray  # (n, 3)
+    L1: np.ndarray  # (n, 3, 3)
+    se_L0: np.ndarray  # (n, 3)
+    se_L1: np.ndarray  # (n, 3, 3)
+    backface: np.ndarray  # (n,) inside fraction
+    samples: np.ndarray  # (n,) int64
+    baked: int  # voxels sampled (not skipped as inside geometry)
+    rays: int  # rays traced for it
+    seconds: float  # wall seconds of the unit
     rounds: int = 1
     target_error: float | None = None
     over_target: int = 0
-    scene_hash: str = ""        # the content hash of the scene that traced it (distributed check)
+    scene_hash: str = ""  # the content hash of the scene that traced it (distributed check)
 
 
-def plan_units(volumes: list[LightVolume], samples: int, adaptive: bool,
-               unit_paths: int = UNIT_PATHS) -> list[WorkUnit]:
+def plan_units(
+    volumes: list[LightVolume], samples: int, adaptive: bool, unit_paths: int = UNIT_PATHS
+) -> list[WorkUnit]:
     """The work units of the volumes to bake, in stage order."""
     units: list[WorkUnit] = []
     b = block_voxels(samples)
@@ -108,10 +109,18 @@ def plan_units(volumes: list[LightVolume], samples: int, adaptive: bool,
     return units
 
 
-
-def run_unit(integ: ProbeIntegrator, vol: LightVolume, origin: np.ndarray, unit: WorkUnit, threads: int = 1,
-             progress: Callable[[int], None] | None = None, target_error: float | None = None,
-             deadline: float | None = None, max_samples: int | None = None, pool=None) -> UnitResult:
+def run_unit(
+    integ: ProbeIntegrator,
+    vol: LightVolume,
+    origin: np.ndarray,
+    unit: WorkUnit,
+    threads: int = 1,
+    progress: Callable[[int], None] | None = None,
+    target_error: float | None = None,
+    deadline: float | None = None,
+    max_samples: int | None = None,
+    pool=None,
+) -> UnitResult:
     """Integrate one work unit: its blocks (any order, `threads` at a time), or the whole
     volume's adaptive loop (its rounds' chunks on `pool`, an engines.RoundPool, when given).
     `progress` is the integrator's tick (may raise to stop)."""
@@ -120,8 +129,17 @@ def run_unit(integ: ProbeIntegrator, vol: LightVolume, origin: np.ndarray, unit:
     vkey = volume_key(vol.path)
     if unit.adaptive:
         pts = voxel_centres(vol, 0, vol.voxel_count, origin)
-        res = integ.run(pts, vol.path, vkey, progress, target_error=target_error, deadline=deadline,
-                        max_samples=max_samples, resolution=tuple(vol.resolution), pool=pool)
+        res = integ.run(
+            pts,
+            vol.path,
+            vkey,
+            progress,
+            target_error=target_error,
+            deadline=deadline,
+            max_samples=max_samples,
+            resolution=tuple(vol.resolution),
+            pool=pool,
+        )
         return _unit_result(unit, res, integ.tracer.rays - rays0, time.perf_counter() - t0, res.baked)
     n = unit.stop - unit.start
     out = _empty(unit, n)
@@ -154,13 +172,40 @@ def run_unit(integ: ProbeIntegrator, vol: LightVolume, origin: np.ndarray, unit:
 
 
 def _empty(unit: WorkUnit, n: int) -> UnitResult:
-    return UnitResult(unit.volume, unit.start, unit.stop, np.zeros((n, 3)), np.zeros((n, 3, 3)), np.zeros((n, 3)),
-                      np.zeros((n, 3, 3)), np.zeros(n), np.zeros(n, np.int64), 0, 0, 0.0)
+    return UnitResult(
+        unit.volume,
+        unit.start,
+        unit.stop,
+        np.zeros((n, 3)),
+        np.zeros((n, 3, 3)),
+        np.zeros((n, 3)),
+        np.zeros((n, 3, 3)),
+        np.zeros(n),
+        np.zeros(n, np.int64),
+        0,
+        0,
+        0.0,
+    )
 
 
 def _unit_result(unit: WorkUnit, res: ProbeResult, rays: int, seconds: float, baked: int) -> UnitResult:
-    return UnitResult(unit.volume, unit.start, unit.stop, res.L0, res.L1, res.se_L0, res.se_L1, res.backface,
-                      res.samples, baked, rays, seconds, res.rounds, res.target_error, res.over_target)
+    return UnitResult(
+        unit.volume,
+        unit.start,
+        unit.stop,
+        res.L0,
+        res.L1,
+        res.se_L0,
+        res.se_L1,
+        res.backface,
+        res.samples,
+        baked,
+        rays,
+        seconds,
+        res.rounds,
+        res.target_error,
+        res.over_target,
+    )
 
 
 class VolumeResults:
@@ -170,8 +215,14 @@ class VolumeResults:
     def __init__(self, vol: LightVolume):
         self.vol = vol
         n = vol.voxel_count
-        self.res = ProbeResult(np.zeros((n, 3)), np.zeros((n, 3, 3)), np.zeros((n, 3)), np.zeros((n, 3, 3)),
-                               np.zeros(n), np.zeros(n, np.int64))
+        self.res = ProbeResult(
+            np.zeros((n, 3)),
+            np.zeros((n, 3, 3)),
+            np.zeros((n, 3)),
+            np.zeros((n, 3, 3)),
+            np.zeros(n),
+            np.zeros(n, np.int64),
+        )
         self.rays = 0
         self.seconds = 0.0
         self.missing = n

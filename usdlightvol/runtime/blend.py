@@ -21,6 +21,7 @@ rotation = inverse(baked rotation) @ current rotation), both times colour x inte
 Points map to local space through the *current* inverse world matrix.  Inside means every
 |local| <= 0.5 + INSIDE_TOLERANCE.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -29,25 +30,26 @@ import numpy as np
 
 from usdlightvol.store import atlas as atlas_io
 
-INSIDE_TOLERANCE = 1e-4          # local units: surfaces on a face do not flicker in and out
+INSIDE_TOLERANCE = 1e-4  # local units: surfaces on a face do not flicker in and out
 MAX_OVERDRAW = 4
 
 
 @dataclass
 class RuntimeVolume:
     """One volume as a runtime sees it (stage units, row-vector matrices as Gf)."""
+
     path: str
-    world_to_local: np.ndarray            # (4, 4) current world -> [-0.5, 0.5]^3
-    uvw_min: np.ndarray                   # (3, 3) per texture
-    uvw_scale: np.ndarray                 # (3, 3) per texture
-    colour: np.ndarray = field(default_factory=lambda: np.ones(3))   # colour x intensity
+    world_to_local: np.ndarray  # (4, 4) current world -> [-0.5, 0.5]^3
+    uvw_min: np.ndarray  # (3, 3) per texture
+    uvw_scale: np.ndarray  # (3, 3) per texture
+    colour: np.ndarray = field(default_factory=lambda: np.ones(3))  # colour x intensity
     weight: float = 0.0
     additive: bool = False
     inv_edge: np.ndarray = field(default_factory=lambda: np.full(3, np.inf))  # per local axis:
     #                                       1 / (smoothBlending in local units); inf = hard edge
     rotation: np.ndarray = field(default_factory=lambda: np.eye(3))  # L1_world = L1 @ rotation
-    atlas: int = 0                        # index into the atlas images
-    shadow_uvw: tuple[np.ndarray, np.ndarray] | None = None   # (uvwMin, uvwScale) of its mask
+    atlas: int = 0  # index into the atlas images
+    shadow_uvw: tuple[np.ndarray, np.ndarray] | None = None  # (uvwMin, uvwScale) of its mask
 
     @property
     def world_volume(self) -> float:
@@ -74,8 +76,10 @@ def rotation_of(matrix: np.ndarray) -> np.ndarray:
 
 def order(volumes: list[RuntimeVolume]) -> list[int]:
     """Indices in shader order: additive first, then by weight (highest first), then smaller."""
-    return sorted(range(len(volumes)), key=lambda i: (not volumes[i].additive, -volumes[i].weight,
-                                                      volumes[i].world_volume, volumes[i].path))
+    return sorted(
+        range(len(volumes)),
+        key=lambda i: (not volumes[i].additive, -volumes[i].weight, volumes[i].world_volume, volumes[i].path),
+    )
 
 
 def edge_mask(local: np.ndarray, inv: np.ndarray) -> np.ndarray:
@@ -101,7 +105,11 @@ def sample_trilinear(image: np.ndarray, uvw: np.ndarray) -> np.ndarray:
                 ix = np.clip(i0[:, 0] + dx, 0, W - 1)
                 iy = np.clip(i0[:, 1] + dy, 0, H - 1)
                 iz = np.clip(i0[:, 2] + dz, 0, D - 1)
-                w = (f[:, 0] if dx else 1 - f[:, 0]) * (f[:, 1] if dy else 1 - f[:, 1]) * (f[:, 2] if dz else 1 - f[:, 2])
+                w = (
+                    (f[:, 0] if dx else 1 - f[:, 0])
+                    * (f[:, 1] if dy else 1 - f[:, 1])
+                    * (f[:, 2] if dz else 1 - f[:, 2])
+                )
                 out += w[:, None] * image[iz, iy, ix]
     return out
 
@@ -123,15 +131,20 @@ def sample_mask(v: RuntimeVolume, image: np.ndarray, local: np.ndarray) -> np.nd
     return np.clip(sample_trilinear(image, v.shadow_uvw[0] + rel * v.shadow_uvw[1]), 0.0, 1.0)
 
 
-def volume_sh(volumes: list[RuntimeVolume], images: list[np.ndarray], points: np.ndarray,
-              max_overdraw: int = MAX_OVERDRAW, shadows: bool = False):
+def volume_sh(
+    volumes: list[RuntimeVolume],
+    images: list[np.ndarray],
+    points: np.ndarray,
+    max_overdraw: int = MAX_OVERDRAW,
+    shadows: bool = False,
+):
     """(L0 (N, 3), L1 (N, 3, 3)) of the volumes at world points (N, 3), blended as above; with
     shadows, also the (N, 4) blended baked-shadow channels."""
     n = len(points)
     L0 = np.zeros((n, 3))
     L1 = np.zeros((n, 3, 3))
-    S = np.zeros((n, 4))                # shadow channels, weighted as the SH
-    covered = np.zeros(n)               # the regular weights summed
+    S = np.zeros((n, 4))  # shadow channels, weighted as the SH
+    covered = np.zeros(n)  # the regular weights summed
     if not volumes or not n:
         return (L0, L1, np.ones((n, 4))) if shadows else (L0, L1)
     idx = order(volumes)
@@ -140,7 +153,7 @@ def volume_sh(volumes: list[RuntimeVolume], images: list[np.ndarray], points: np
     additive = np.array([volumes[i].additive for i in idx], bool)
     count = np.cumsum(inside & additive[:, None], axis=0)
     regular_rank = np.cumsum(inside & ~additive[:, None], axis=0)
-    mask_first = np.ones(n)             # edge mask of each point's first regular volume
+    mask_first = np.ones(n)  # edge mask of each point's first regular volume
     for k, i in enumerate(idx):
         v = volumes[i]
         if v.additive:

@@ -14,6 +14,7 @@ Inside regular volumes, a light with a baked-shadow slot is multiplied by that c
 the volumes' masks, blended with the same weights as the SH (shadowatlas.py; additive volumes
 carry no masks; 1 outside every regular volume).
 """
+
 from __future__ import annotations
 
 import os
@@ -23,17 +24,14 @@ from functools import lru_cache
 import numpy as np
 from pxr import Usd, UsdGeom
 
-from usdlightvol.store import atlas as atlas_io
-from usdlightvol.runtime import blend
-from usdlightvol.runtime import modes
-from usdlightvol.runtime import pointlights
-from usdlightvol.usd import schema
-from usdlightvol.store import shadowatlas
-from usdlightvol.runtime.blend import sample_trilinear  # noqa: F401  (re-exported)
-from usdlightvol.usd.inputs import volume_settings
 from usdlightvol.errors import BakeError
+from usdlightvol.runtime import blend, modes, pointlights
+from usdlightvol.runtime.blend import sample_trilinear  # noqa: F401  (re-exported)
+from usdlightvol.store import atlas as atlas_io
+from usdlightvol.store import shadowatlas
+from usdlightvol.usd import schema
+from usdlightvol.usd.inputs import volume_settings
 from usdlightvol.usd.stage import open_stage
-
 
 # points this far outside a volume (local units) still count as inside: surfaces lying on a
 # volume's face (walls of a room-sized volume) must not flicker in and out with float rounding
@@ -46,7 +44,7 @@ def _cached_atlas(path: str, mtime: float, size: int) -> np.ndarray:
         image = atlas_io.read(path)
     except BakeError:
         raise
-    except Exception as e:            # truncated or corrupt file: OpenImageIO / numpy errors
+    except Exception as e:  # truncated or corrupt file: OpenImageIO / numpy errors
         detail = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
         raise BakeError(f"{path}: cannot read atlas (truncated or corrupt?): {detail}") from None
     if image.ndim != 4 or image.shape[3] != 4 or not image.size:
@@ -86,15 +84,19 @@ def _vectors(name: str, value, n: int | None = None) -> np.ndarray:
     bad = ~np.all(np.isfinite(arr), axis=1)
     if bad.any():
         i = int(np.argmax(bad))
-        raise BakeError(f"{name}: {int(bad.sum())} row(s) are not finite (NaN or Inf), the first at index {i}: "
-                        f"{arr[i].tolist()}")
+        raise BakeError(
+            f"{name}: {int(bad.sum())} row(s) are not finite (NaN or Inf), the first at index {i}: {arr[i].tolist()}"
+        )
     return arr
 
 
 def baked_volumes(stage: Usd.Stage) -> list[Usd.Prim]:
     """The prims with an authored lightVolume:atlas:file (baked volumes)."""
-    return [p for p in stage.Traverse() if p.GetAttribute(schema.ATLAS_FILE) and
-            p.GetAttribute(schema.ATLAS_FILE).HasAuthoredValue()]
+    return [
+        p
+        for p in stage.Traverse()
+        if p.GetAttribute(schema.ATLAS_FILE) and p.GetAttribute(schema.ATLAS_FILE).HasAuthoredValue()
+    ]
 
 
 def _matrix(prim: Usd.Prim, name: str) -> np.ndarray:
@@ -145,8 +147,11 @@ def runtime_volumes(stage: Usd.Stage, time=Usd.TimeCode.Default()) -> tuple[list
         path = asset.resolvedPath if hasattr(asset, "resolvedPath") else ""
         if not path:
             raise BakeError(f"{prim.GetPath()}: atlas file not found: {getattr(asset, 'path', asset)}")
-        world = np.array(xf.GetLocalToWorldTransform(prim), np.float64).reshape(4, 4) \
-            if prim.IsA(UsdGeom.Xformable) else np.linalg.inv(w2l_baked)
+        world = (
+            np.array(xf.GetLocalToWorldTransform(prim), np.float64).reshape(4, 4)
+            if prim.IsA(UsdGeom.Xformable)
+            else np.linalg.inv(w2l_baked)
+        )
         if not np.all(np.isfinite(world)) or abs(np.linalg.det(world[:3, :3])) == 0:
             raise BakeError(f"{prim.GetPath()}: the current world transform is not finite or singular")
         baked_rot = _matrix3(prim, schema.BAKED_ROTATION)
@@ -155,22 +160,34 @@ def runtime_volumes(stage: Usd.Stage, time=Usd.TimeCode.Default()) -> tuple[list
         s = volume_settings(prim, time)
         if path not in atlases:
             atlases.append(path)
-        out.append(blend.RuntimeVolume(
-            path=str(prim.GetPath()), world_to_local=np.linalg.inv(world),
-            uvw_min=_islands(prim, schema.UVW_MIN), uvw_scale=_islands(prim, schema.UVW_SCALE),
-            colour=np.array(s[schema.COLOR]) * s[schema.INTENSITY], weight=s[schema.WEIGHT],
-            additive=s[schema.ADDITIVE], inv_edge=blend.inv_edge(world, mpu, s[schema.SMOOTH_BLENDING]),
-            rotation=baked_rot.T @ blend.rotation_of(world), atlas=atlases.index(path),
-            shadow_uvw=shadowatlas.uvw(prim)))
+        out.append(
+            blend.RuntimeVolume(
+                path=str(prim.GetPath()),
+                world_to_local=np.linalg.inv(world),
+                uvw_min=_islands(prim, schema.UVW_MIN),
+                uvw_scale=_islands(prim, schema.UVW_SCALE),
+                colour=np.array(s[schema.COLOR]) * s[schema.INTENSITY],
+                weight=s[schema.WEIGHT],
+                additive=s[schema.ADDITIVE],
+                inv_edge=blend.inv_edge(world, mpu, s[schema.SMOOTH_BLENDING]),
+                rotation=baked_rot.T @ blend.rotation_of(world),
+                atlas=atlases.index(path),
+                shadow_uvw=shadowatlas.uvw(prim),
+            )
+        )
     return out, atlases
 
 
 def runtime_lights(stage: Usd.Stage) -> list:
     """The packed point lights (pointlights.PackedLight) of visible PointLightVolumeAPI prims."""
-    return [pointlights.read_authored(p) for p in stage.Traverse()
-            if p.GetAttribute(pointlights.ATTR_KIND) and p.GetAttribute(pointlights.ATTR_KIND).HasAuthoredValue()
-            and schema.has_point_light_volume_api(p)
-            and UsdGeom.Imageable(p).ComputeVisibility() != UsdGeom.Tokens.invisible]
+    return [
+        pointlights.read_authored(p)
+        for p in stage.Traverse()
+        if p.GetAttribute(pointlights.ATTR_KIND)
+        and p.GetAttribute(pointlights.ATTR_KIND).HasAuthoredValue()
+        and schema.has_point_light_volume_api(p)
+        and UsdGeom.Imageable(p).ComputeVisibility() != UsdGeom.Tokens.invisible
+    ]
 
 
 def _timecode(time) -> Usd.TimeCode:
@@ -197,10 +214,14 @@ def evaluate_sh(stage: Usd.Stage | str | os.PathLike, points, time=None) -> tupl
     runtime = runtime_lights(stage)
     if not volumes and not runtime:
         name = stage.GetRootLayer().realPath or stage.GetRootLayer().identifier
-        warnings.warn(f"{name}: no baked light volumes and no packed point lights: evaluate gives zeros "
-                      "(run usdlightvol.bake first)", UserWarning, stacklevel=3)
+        warnings.warn(
+            f"{name}: no baked light volumes and no packed point lights: evaluate gives zeros "
+            "(run usdlightvol.bake first)",
+            UserWarning,
+            stacklevel=3,
+        )
     if runtime and len(points):
-        shadow = pointlights.light_factors(runtime, slot_masks)     # None: no baked shadows
+        shadow = pointlights.light_factors(runtime, slot_masks)  # None: no baked shadows
         p0, p1 = pointlights.evaluate_lights(runtime, points, **({} if shadow is None else {"shadow": shadow}))
         L0 += p0
         L1 += p1
@@ -212,8 +233,10 @@ def unit_normals(normals, n: int) -> np.ndarray:
     nv = _vectors("normals", normals, n)
     length = np.linalg.norm(nv, axis=1, keepdims=True)
     if np.any(length == 0):
-        raise BakeError(f"normals: {int((length == 0).sum())} normal(s) have zero length, the first at index "
-                        f"{int(np.argmax(length[:, 0] == 0))}")
+        raise BakeError(
+            f"normals: {int((length == 0).sum())} normal(s) have zero length, the first at index "
+            f"{int(np.argmax(length[:, 0] == 0))}"
+        )
     return nv / length
 
 

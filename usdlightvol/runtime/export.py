@@ -15,6 +15,7 @@ a column-vector engine (GLSL, HLSL mul(M, v)) uses the transpose.
 gives for the stage; `shader_buffers` packs it as the float4 arrays the GLSL / HLSL includes
 (usdlightvol/runtime/shaders) read.
 """
+
 from __future__ import annotations
 
 import json
@@ -26,24 +27,21 @@ from pathlib import Path
 import numpy as np
 from pxr import UsdGeom
 
-from usdlightvol.store import atlas as atlas_io
-from usdlightvol.runtime import blend
-from usdlightvol.runtime import modes
-from usdlightvol.runtime import pointlights
-from usdlightvol.usd import schema
-from usdlightvol.store import shadowatlas
 from usdlightvol.errors import BakeError
+from usdlightvol.runtime import blend, modes, pointlights
+from usdlightvol.store import atlas as atlas_io
+from usdlightvol.usd import schema
 
 FORMAT = "usdlightvol-runtime"
-VERSION = 2                     # 2: baked-shadow masks (shadowUvwMin / Scale, shadowSlot)
+VERSION = 2  # 2: baked-shadow masks (shadowUvwMin / Scale, shadowSlot)
 SCHEMA_FILE = Path(__file__).resolve().parent / "runtime.schema.json"
 SHADER_DIR = Path(__file__).resolve().parent / "shaders"
 GLSL_INCLUDE = SHADER_DIR / "usdlightvol.glsl"
 HLSL_INCLUDE = SHADER_DIR / "usdlightvol.hlsl"
 MODE_CODES = {"linear": 0, "geomerics": 1, "zh3": 2}
 CONVENTION = "E(n)/pi ~= L0 + dot(L1, n); L0 = mean radiance; L1 = (1/2pi) int L w dw; world axes"
-VOLUME_VEC4S = 17               # float4 rows per volume in shader_buffers
-LIGHT_VEC4S = 6                 # float4 rows per point light
+VOLUME_VEC4S = 17  # float4 rows per volume in shader_buffers
+LIGHT_VEC4S = 6  # float4 rows per point light
 KIND_CODES = {"point": 0, "spot": 1, "rect": 2, "disk": 3}
 
 
@@ -64,8 +62,10 @@ def to_dict(stage, json_dir: str | os.PathLike, time=None) -> dict:
     if not volumes:
         raise BakeError(f"{st.GetRootLayer().identifier}: no baked light volumes to export (run usdlightvol bake)")
     if len(atlases) > 1:
-        raise BakeError(f"the volumes use {len(atlases)} atlas files ({', '.join(atlases)}); run `usdlightvol pack` "
-                        "so that they share one")
+        raise BakeError(
+            f"the volumes use {len(atlases)} atlas files ({', '.join(atlases)}); run `usdlightvol pack` "
+            "so that they share one"
+        )
     image = atlas_io.read(atlases[0])
     D, H, W, _ = image.shape
     mpu = UsdGeom.GetStageMetersPerUnit(st)
@@ -75,29 +75,57 @@ def to_dict(stage, json_dir: str | os.PathLike, time=None) -> dict:
         prim = st.GetPrimAtPath(v.path)
         attr = prim.GetAttribute(schema.SMOOTH_BLENDING)
         width = float(attr.Get(tc)) if attr and attr.HasAuthoredValue() else schema.FALLBACKS[schema.SMOOTH_BLENDING]
-        vols.append({
-            "path": v.path, "worldToLocal": _finite(v.world_to_local), "uvwMin": v.uvw_min.tolist(),
-            "uvwScale": v.uvw_scale.tolist(), "color": _finite(v.colour), "weight": float(v.weight),
-            "additive": bool(v.additive), "blendWidth": width, "invEdge": _finite(v.inv_edge),
-            "rotation": _finite(v.rotation),
-            "shadowUvwMin": None if v.shadow_uvw is None else _finite(v.shadow_uvw[0]),
-            "shadowUvwScale": None if v.shadow_uvw is None else _finite(v.shadow_uvw[1])})
+        vols.append(
+            {
+                "path": v.path,
+                "worldToLocal": _finite(v.world_to_local),
+                "uvwMin": v.uvw_min.tolist(),
+                "uvwScale": v.uvw_scale.tolist(),
+                "color": _finite(v.colour),
+                "weight": float(v.weight),
+                "additive": bool(v.additive),
+                "blendWidth": width,
+                "invEdge": _finite(v.inv_edge),
+                "rotation": _finite(v.rotation),
+                "shadowUvwMin": None if v.shadow_uvw is None else _finite(v.shadow_uvw[0]),
+                "shadowUvwScale": None if v.shadow_uvw is None else _finite(v.shadow_uvw[1]),
+            }
+        )
     lights = []
     for lt in runtime_lights(st):
-        lights.append({"path": lt.path, "kind": lt.kind, "position": _finite(lt.position),
-                       "color": _finite(lt.colour), "rangeSquared": float(lt.range) ** 2,
-                       "direction": _finite(lt.direction), "cosConeAngle": float(lt.cos_cone),
-                       "cosSmoothStart": float(lt.cos_smooth), "size": float(lt.size),
-                       "axisU": _finite(lt.axis_u), "axisV": _finite(lt.axis_v),
-                       "shadowSlot": int(lt.shadow_slot)})
+        lights.append(
+            {
+                "path": lt.path,
+                "kind": lt.kind,
+                "position": _finite(lt.position),
+                "color": _finite(lt.colour),
+                "rangeSquared": float(lt.range) ** 2,
+                "direction": _finite(lt.direction),
+                "cosConeAngle": float(lt.cos_cone),
+                "cosSmoothStart": float(lt.cos_smooth),
+                "size": float(lt.size),
+                "axisU": _finite(lt.axis_u),
+                "axisV": _finite(lt.axis_v),
+                "shadowSlot": int(lt.shadow_slot),
+            }
+        )
     return {
-        "format": FORMAT, "version": VERSION, "convention": CONVENTION, "metersPerUnit": float(mpu),
-        "atlas": {"file": relative_asset(atlases[0], json_dir), "size": [int(W), int(H), int(D)],
-                  "encoding": "half RGBA OpenEXR", "layout": atlas_io.LAYOUT,
-                  "textures": ["L0.r L0.g L0.b L1r.z", "L1r.x L1g.x L1b.x L1g.z", "L1r.y L1g.y L1b.y L1b.z"]},
+        "format": FORMAT,
+        "version": VERSION,
+        "convention": CONVENTION,
+        "metersPerUnit": float(mpu),
+        "atlas": {
+            "file": relative_asset(atlases[0], json_dir),
+            "size": [int(W), int(H), int(D)],
+            "encoding": "half RGBA OpenEXR",
+            "layout": atlas_io.LAYOUT,
+            "textures": ["L0.r L0.g L0.b L1r.z", "L1r.x L1g.x L1b.x L1g.z", "L1r.y L1g.y L1b.y L1b.z"],
+        },
         "additiveMaxOverdraw": blend.MAX_OVERDRAW,
         "additiveCount": sum(1 for v in vols if v["additive"]),
-        "volumes": vols, "pointLights": lights}
+        "volumes": vols,
+        "pointLights": lights,
+    }
 
 
 def _dumps(data: dict) -> str:
@@ -122,6 +150,7 @@ def export(stage, output: str | os.PathLike, time=None) -> dict:
 @dataclass
 class Runtime:
     """An export read back: blend.RuntimeVolume records, the atlas image and the point lights."""
+
     volumes: list[blend.RuntimeVolume]
     image: np.ndarray
     lights: list[pointlights.PackedLight]
@@ -132,6 +161,7 @@ class Runtime:
         """(L0 (N, 3), L1 (N, 3, 3)) at world points: the volumes blended, plus the point lights,
         each shadowed light times the blended mask channel of its slot (usdlightvol.evaluate_sh)."""
         from usdlightvol.runtime.evaluate import _vectors
+
         pts = _vectors("points", points)
         L0, L1, masks = blend.volume_sh(self.volumes, [self.image], pts, self.max_overdraw, shadows=True)
         if self.lights and len(pts):
@@ -143,6 +173,7 @@ class Runtime:
     def evaluate(self, points, normals, mode: str = "linear") -> np.ndarray:
         """(N, 3) E(n)/pi at world points, as usdlightvol.evaluate computes it for the stage."""
         from usdlightvol.runtime.evaluate import _vectors, unit_normals
+
         modes.check_mode(mode)
         pts = _vectors("points", points)
         L0, L1 = self.evaluate_sh(pts)
@@ -168,22 +199,43 @@ def load(path: str | os.PathLike) -> Runtime:
     except (OSError, ValueError) as e:
         raise BakeError(f"{path}: cannot read the runtime export: {e}") from None
     if not isinstance(data, dict) or data.get("format") != FORMAT:
-        raise BakeError(f"{path}: not a usdlightvol runtime export (no \"format\": \"{FORMAT}\")")
+        raise BakeError(f'{path}: not a usdlightvol runtime export (no "format": "{FORMAT}")')
     image = atlas_io.read(str(path.parent / data["atlas"]["file"]))
-    vols = [blend.RuntimeVolume(
-        path=v["path"], world_to_local=np.array(v["worldToLocal"]).reshape(4, 4),
-        uvw_min=np.array(v["uvwMin"]), uvw_scale=np.array(v["uvwScale"]), colour=np.array(v["color"]),
-        weight=float(v["weight"]), additive=bool(v["additive"]),
-        inv_edge=np.where(np.array(v["invEdge"]) >= 1e30, np.inf, np.array(v["invEdge"])),
-        rotation=np.array(v["rotation"]).reshape(3, 3),
-        shadow_uvw=None if v.get("shadowUvwMin") is None else (np.array(v["shadowUvwMin"], np.float64),
-                                                               np.array(v["shadowUvwScale"], np.float64)))
-        for v in data["volumes"]]
-    lights = [pointlights.PackedLight(
-        lt["kind"], np.array(lt["position"]), np.array(lt["color"]), float(np.sqrt(lt["rangeSquared"])),
-        np.array(lt["direction"]), float(lt["cosConeAngle"]), float(lt["cosSmoothStart"]), float(lt["size"]),
-        np.array(lt["axisU"]), np.array(lt["axisV"]), path=lt["path"], baked_shadows=lt.get("shadowSlot", -1) >= 0,
-        shadow_slot=int(lt.get("shadowSlot", -1))) for lt in data["pointLights"]]
+    vols = [
+        blend.RuntimeVolume(
+            path=v["path"],
+            world_to_local=np.array(v["worldToLocal"]).reshape(4, 4),
+            uvw_min=np.array(v["uvwMin"]),
+            uvw_scale=np.array(v["uvwScale"]),
+            colour=np.array(v["color"]),
+            weight=float(v["weight"]),
+            additive=bool(v["additive"]),
+            inv_edge=np.where(np.array(v["invEdge"]) >= 1e30, np.inf, np.array(v["invEdge"])),
+            rotation=np.array(v["rotation"]).reshape(3, 3),
+            shadow_uvw=None
+            if v.get("shadowUvwMin") is None
+            else (np.array(v["shadowUvwMin"], np.float64), np.array(v["shadowUvwScale"], np.float64)),
+        )
+        for v in data["volumes"]
+    ]
+    lights = [
+        pointlights.PackedLight(
+            lt["kind"],
+            np.array(lt["position"]),
+            np.array(lt["color"]),
+            float(np.sqrt(lt["rangeSquared"])),
+            np.array(lt["direction"]),
+            float(lt["cosConeAngle"]),
+            float(lt["cosSmoothStart"]),
+            float(lt["size"]),
+            np.array(lt["axisU"]),
+            np.array(lt["axisV"]),
+            path=lt["path"],
+            baked_shadows=lt.get("shadowSlot", -1) >= 0,
+            shadow_slot=int(lt.get("shadowSlot", -1)),
+        )
+        for lt in data["pointLights"]
+    ]
     return Runtime(vols, image, lights, int(data["additiveMaxOverdraw"]), data)
 
 
@@ -202,7 +254,7 @@ def shader_buffers(data: dict) -> tuple[np.ndarray, np.ndarray]:
     (shadowSlot 0-3 or -1, 0, 0, 0)."""
     vols = np.zeros((len(data["volumes"]) * VOLUME_VEC4S, 4), np.float32)
     for i, v in enumerate(data["volumes"]):
-        r = vols[i * VOLUME_VEC4S:(i + 1) * VOLUME_VEC4S]
+        r = vols[i * VOLUME_VEC4S : (i + 1) * VOLUME_VEC4S]
         r[0:4] = np.array(v["worldToLocal"]).reshape(4, 4)
         r[4:7, :3] = v["uvwMin"]
         r[7:10, :3] = v["uvwScale"]
@@ -215,7 +267,7 @@ def shader_buffers(data: dict) -> tuple[np.ndarray, np.ndarray]:
             r[16, :3] = v["shadowUvwScale"]
     lights = np.zeros((len(data["pointLights"]) * LIGHT_VEC4S, 4), np.float32)
     for i, lt in enumerate(data["pointLights"]):
-        r = lights[i * LIGHT_VEC4S:(i + 1) * LIGHT_VEC4S]
+        r = lights[i * LIGHT_VEC4S : (i + 1) * LIGHT_VEC4S]
         r[0] = [*lt["position"], KIND_CODES[lt["kind"]]]
         r[1] = [*lt["color"], lt["rangeSquared"]]
         r[2] = [*lt["direction"], lt["cosConeAngle"]]

@@ -15,6 +15,7 @@
 Arrays: L0 (N, 3), L1 (N, 3 channels, 3 axes), n (N, 3) unit normals -> (N, 3).  Channels
 with L0 <= 0 give 0 in the non-linear modes (a non-negative field has L0 >= 0).
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -22,7 +23,7 @@ import numpy as np
 from usdlightvol.errors import BakeError
 
 MODES = ("linear", "geomerics", "zh3")
-LUMINANCE = np.array([0.2126, 0.7152, 0.0722])     # Rec. 709 weights for the ZH3 axis
+LUMINANCE = np.array([0.2126, 0.7152, 0.0722])  # Rec. 709 weights for the ZH3 axis
 _TINY = 1e-30
 
 
@@ -38,18 +39,18 @@ def linear(L0: np.ndarray, L1: np.ndarray, n: np.ndarray) -> np.ndarray:
 
 
 def geomerics(L0: np.ndarray, L1: np.ndarray, n: np.ndarray) -> np.ndarray:
-    length = np.linalg.norm(L1, axis=-1)                                  # (N, 3)
+    length = np.linalg.norm(L1, axis=-1)  # (N, 3)
     pos = L0 > 0
     r = np.where(pos, np.minimum(0.5 * length / np.where(pos, L0, 1.0), 1.0), 0.0)
     cos = np.einsum("...cj,...j->...c", L1, n) / np.maximum(length, _TINY)
     q = np.clip(0.5 * cos + 0.5, 0.0, 1.0)
     p = 1.0 + 2.0 * r
     a = (1.0 - r) / (1.0 + r)
-    return np.where(pos, L0 * (a + (1.0 - a) * (p + 1.0) * q ** p), 0.0)
+    return np.where(pos, L0 * (a + (1.0 - a) * (p + 1.0) * q**p), 0.0)
 
 
 def zh3(L0: np.ndarray, L1: np.ndarray, n: np.ndarray) -> np.ndarray:
-    lum = np.einsum("c,...cj->...j", LUMINANCE, L1)                       # (N, 3)
+    lum = np.einsum("c,...cj->...j", LUMINANCE, L1)  # (N, 3)
     axis = lum / np.maximum(np.linalg.norm(lum, axis=-1, keepdims=True), _TINY)
     pos = L0 > 0
     along = np.abs(np.einsum("...cj,...j->...c", L1, axis))

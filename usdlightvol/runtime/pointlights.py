@@ -54,6 +54,7 @@ texture, and the runtime multiplies the light's L0 and L1 by it (evaluate_lights
 Not packed: ShapingAPI focus / focusTint and shaping on rect or disk lights (warnings),
 light-link collections (a runtime light reaches everything in range).
 """
+
 from __future__ import annotations
 
 import logging
@@ -65,17 +66,17 @@ import numpy as np
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux
 from scipy.linalg import blas as _blas
 
-from usdlightvol.usd import schema
 from usdlightvol.errors import BakeError
 from usdlightvol.lights.usdlux import PointLight, SphereLight, base_radiance
 from usdlightvol.lights.usdlux import read_light as read_usdlux_light
+from usdlightvol.usd import schema
 from usdlightvol.usd.volumes import gf_to_numpy
 
 log = logging.getLogger("usdlightvol")
 
 KINDS = ("point", "spot", "rect", "disk")
-DEFAULT_CUTOFF = 0.35           # pointLightVolume:brightnessCutoff fallback (E/pi units)
-POINT_RADIUS_METERS = 0.01      # source radius given to a radius-0 SphereLight (1 cm)
+DEFAULT_CUTOFF = 0.35  # pointLightVolume:brightnessCutoff fallback (E/pi units)
+POINT_RADIUS_METERS = 0.01  # source radius given to a radius-0 SphereLight (1 cm)
 
 PACKED = "pointLightVolume:packed:"
 ATTR_KIND = PACKED + "kind"
@@ -88,9 +89,9 @@ ATTR_COS_SMOOTH = PACKED + "cosSmoothStart"
 ATTR_SIZE = PACKED + "size"
 ATTR_AXIS_U = PACKED + "axisU"
 ATTR_AXIS_V = PACKED + "axisV"
-ATTR_SHADOW_SLOT = PACKED + "shadowSlot"        # baked-shadow mask channel 0-3, -1 none (slots.py)
-BAKED_SHADOWS = schema.PLV_BAKED_SHADOWS     # input: bake a shadow mask for this light
-MAX_RANGE_SQUARED = float(np.finfo(np.float32).max)   # ranges are capped where R^2 still fits a float32
+ATTR_SHADOW_SLOT = PACKED + "shadowSlot"  # baked-shadow mask channel 0-3, -1 none (slots.py)
+BAKED_SHADOWS = schema.PLV_BAKED_SHADOWS  # input: bake a shadow mask for this light
+MAX_RANGE_SQUARED = float(np.finfo(np.float32).max)  # ranges are capped where R^2 still fits a float32
 
 
 def _zeros3() -> np.ndarray:
@@ -114,6 +115,7 @@ class PackedLight:
     axis_u, axis_v   rect: half-width / half-height vectors (local X, Y); disk: radius vectors
                (local X, Y); point/spot: zero
     """
+
     kind: str
     position: np.ndarray
     colour: np.ndarray
@@ -125,17 +127,29 @@ class PackedLight:
     axis_u: np.ndarray = field(default_factory=_zeros3)
     axis_v: np.ndarray = field(default_factory=_zeros3)
     path: str = ""
-    baked_shadows: bool = False     # pointLightVolume:bakedShadows (input)
-    shadow_slot: int = -1           # mask channel 0-3 in every volume it reaches; -1: unshadowed
+    baked_shadows: bool = False  # pointLightVolume:bakedShadows (input)
+    shadow_slot: int = -1  # mask channel 0-3 in every volume it reaches; -1: unshadowed
 
     def quantised(self) -> PackedLight:
         """The same light with every value rounded to float32 (range via float32 R^2, R^2 capped
         at MAX_RANGE_SQUARED, the largest float32, so R <= 1.8e19 stage units)."""
         f = lambda v: np.asarray(v, dtype=np.float32).astype(np.float64)  # noqa: E731
-        r2 = float(np.float32(min(self.range * self.range, MAX_RANGE_SQUARED)))   # capped: no float32 overflow
-        return PackedLight(self.kind, f(self.position), f(self.colour), float(np.sqrt(r2)), f(self.direction),
-                           float(f(self.cos_cone)), float(f(self.cos_smooth)), float(f(self.size)),
-                           f(self.axis_u), f(self.axis_v), self.path, self.baked_shadows, self.shadow_slot)
+        r2 = float(np.float32(min(self.range * self.range, MAX_RANGE_SQUARED)))  # capped: no float32 overflow
+        return PackedLight(
+            self.kind,
+            f(self.position),
+            f(self.colour),
+            float(np.sqrt(r2)),
+            f(self.direction),
+            float(f(self.cos_cone)),
+            float(f(self.cos_smooth)),
+            float(f(self.size)),
+            f(self.axis_u),
+            f(self.axis_v),
+            self.path,
+            self.baked_shadows,
+            self.shadow_slot,
+        )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -172,8 +186,10 @@ def read_light(prim: Usd.Prim, xf_cache: UsdGeom.XformCache, time=Usd.TimeCode.D
     if not schema.has_point_light_volume_api(prim):
         raise BakeError(f"{path}: {schema.POINT_LIGHT_VOLUME_API} is not applied")
     if not (prim.IsA(UsdLux.SphereLight) or prim.IsA(UsdLux.RectLight) or prim.IsA(UsdLux.DiskLight)):
-        raise BakeError(f"{path}: {schema.POINT_LIGHT_VOLUME_API} supports SphereLight, RectLight and DiskLight, "
-                        f"not {prim.GetTypeName() or 'a typeless prim'}")
+        raise BakeError(
+            f"{path}: {schema.POINT_LIGHT_VOLUME_API} supports SphereLight, RectLight and DiskLight, "
+            f"not {prim.GetTypeName() or 'a typeless prim'}"
+        )
     m = gf_to_numpy(xf_cache.GetLocalToWorldTransform(prim))
     if not np.all(np.isfinite(m)):
         raise BakeError(f"{path}: light transform is not finite")
@@ -243,9 +259,10 @@ def _pack_planar(prim, path, light):
     if not area > 0:
         raise BakeError(f"{path}: {prim.GetTypeName()} has zero area")
     kind, size = ("rect", 0.0) if light.shape == "rect" else ("disk", float(np.sqrt(area / np.pi)))
-    normal = _unit(path, light.normal, "emitting normal")           # emits along local -Z
-    packed = PackedLight(kind, light.centre.copy(), light.radiance.copy(), 0.0, normal, -1.0, -1.0, size, u, v,
-                         path=path)
+    normal = _unit(path, light.normal, "emitting normal")  # emits along local -Z
+    packed = PackedLight(
+        kind, light.centre.copy(), light.radiance.copy(), 0.0, normal, -1.0, -1.0, size, u, v, path=path
+    )
     return packed, area
 
 
@@ -297,7 +314,7 @@ def author(layer: Sdf.Layer, packed: PackedLight, path: str) -> None:
             attr = spec.attributes.get(name)
             if attr is None:
                 variability = Sdf.VariabilityUniform if name == ATTR_KIND else Sdf.VariabilityVarying
-                attr = Sdf.AttributeSpec(spec, name, type_name, variability, False)   # schema outputs
+                attr = Sdf.AttributeSpec(spec, name, type_name, variability, False)  # schema outputs
             if type_name in (Sdf.ValueTypeNames.Float3, Sdf.ValueTypeNames.Color3f):
                 value = Gf.Vec3f(*value)
             attr.default = value
@@ -343,17 +360,33 @@ def read_authored(prim: Usd.Prim, time=Usd.TimeCode.Default()) -> PackedLight:
     slot = slot_attr.Get(time) if slot_attr and slot_attr.HasAuthoredValue() else -1
     if not isinstance(slot, int) or not -1 <= slot <= 3:
         raise BakeError(f"{path}: {ATTR_SHADOW_SLOT} must be an int from -1 to 3, got {slot!r}")
-    return PackedLight(kind, vec(ATTR_POSITION), vec(ATTR_COLOR), float(np.sqrt(r2)), vec(ATTR_DIRECTION),
-                       scalar(ATTR_COS_CONE), scalar(ATTR_COS_SMOOTH), scalar(ATTR_SIZE),
-                       vec(ATTR_AXIS_U), vec(ATTR_AXIS_V), path=path, baked_shadows=slot >= 0, shadow_slot=slot)
+    return PackedLight(
+        kind,
+        vec(ATTR_POSITION),
+        vec(ATTR_COLOR),
+        float(np.sqrt(r2)),
+        vec(ATTR_DIRECTION),
+        scalar(ATTR_COS_CONE),
+        scalar(ATTR_COS_SMOOTH),
+        scalar(ATTR_SIZE),
+        vec(ATTR_AXIS_U),
+        vec(ATTR_AXIS_V),
+        path=path,
+        baked_shadows=slot >= 0,
+        shadow_slot=slot,
+    )
 
 
 def pack_stage(stage: Usd.Stage, time=Usd.TimeCode.Default()) -> list[PackedLight]:
     """read_light for every active, visible light prim with PointLightVolumeAPI on the stage."""
     xf = UsdGeom.XformCache(time)
-    return [read_light(prim, xf, time) for prim in stage.Traverse()
-            if prim.HasAPI(UsdLux.LightAPI) and schema.has_point_light_volume_api(prim)
-            and UsdGeom.Imageable(prim).ComputeVisibility(time) != UsdGeom.Tokens.invisible]
+    return [
+        read_light(prim, xf, time)
+        for prim in stage.Traverse()
+        if prim.HasAPI(UsdLux.LightAPI)
+        and schema.has_point_light_volume_api(prim)
+        and UsdGeom.Imageable(prim).ComputeVisibility(time) != UsdGeom.Tokens.invisible
+    ]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -366,25 +399,26 @@ def pack_stage(stage: Usd.Stage, time=Usd.TimeCode.Default()) -> list[PackedLigh
 # (what a GPU does) relative to a point of the block, so large world coordinates lose nothing;
 # sums over lights go through BLAS and the totals are float64.
 
-_PAIR_BUDGET = 1 << 15          # light x point pairs per block: temporaries stay in cache, and
-                                # BLAS products stay below OpenBLAS's multi-threading sizes
-_CHUNK = 8192                   # points per task of the thread pool
-_TINY_HEIGHT = 1e-12            # receivers closer than this (stage units) to a planar emitter's
-                                # plane are evaluated at this height (the limit from the lit side)
-_L0_MARGIN = 1.0 + 1e-5         # L0 = |L1| * this: float rounding never makes L0 + dot(L1, n) < 0
+_PAIR_BUDGET = 1 << 15  # light x point pairs per block: temporaries stay in cache, and
+# BLAS products stay below OpenBLAS's multi-threading sizes
+_CHUNK = 8192  # points per task of the thread pool
+_TINY_HEIGHT = 1e-12  # receivers closer than this (stage units) to a planar emitter's
+# plane are evaluated at this height (the limit from the lit side)
+_L0_MARGIN = 1.0 + 1e-5  # L0 = |L1| * this: float rounding never makes L0 + dot(L1, n) < 0
 
 
 @dataclass
 class _Group:
     """The lights of one evaluation model, as per-light arrays of length M."""
-    model: str                      # point | spot | rect | quad (sheared rect) | disk
-    pos: np.ndarray                 # (M, 3) float64
-    colour: np.ndarray              # (M, 3)
-    r2: np.ndarray                  # (M,) range^2
-    rows: dict                      # name -> (M,) parameter
-    frame: np.ndarray               # (M, 3, 3) rows: the axes the model's L1 comes in
-                                    # (planar lights: t1, t2, emitting normal; spheres: world)
-    index: np.ndarray               # (M,) position of each light in the caller's list
+
+    model: str  # point | spot | rect | quad (sheared rect) | disk
+    pos: np.ndarray  # (M, 3) float64
+    colour: np.ndarray  # (M, 3)
+    r2: np.ndarray  # (M,) range^2
+    rows: dict  # name -> (M,) parameter
+    frame: np.ndarray  # (M, 3, 3) rows: the axes the model's L1 comes in
+    # (planar lights: t1, t2, emitting normal; spheres: world)
+    index: np.ndarray  # (M,) position of each light in the caller's list
 
 
 def _model_of(lt: PackedLight) -> str:
@@ -397,31 +431,42 @@ def _model_of(lt: PackedLight) -> str:
 def _groups(lights: list[PackedLight]) -> list[_Group]:
     groups = []
     for model in ("point", "spot", "rect", "quad", "disk"):
-        idx = [i for i, lt in enumerate(lights)
-               if _model_of(lt) == model and lt.range > 0 and np.any(np.asarray(lt.colour) != 0)]
+        idx = [
+            i
+            for i, lt in enumerate(lights)
+            if _model_of(lt) == model and lt.range > 0 and np.any(np.asarray(lt.colour) != 0)
+        ]
         if not idx:
             continue
         ls = [lights[i] for i in idx]
-        arr = lambda name: np.array([getattr(lt, name) for lt in ls], dtype=np.float64)  # noqa: E731
+
+        def arr(name: str, ls=ls) -> np.ndarray:
+            return np.array([getattr(lt, name) for lt in ls], dtype=np.float64)
+
         pos, colour, r2 = arr("position"), arr("colour"), arr("range") ** 2
         normal = arr("direction")
         normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-300)
         rows: dict = {"win": (4.0 / 3.0) / r2}
-        frame = np.broadcast_to(np.eye(3), (len(ls), 3, 3))            # spheres: world axes
+        frame = np.broadcast_to(np.eye(3), (len(ls), 3, 3))  # spheres: world axes
         if model in ("point", "spot"):
             rows["s2"] = np.maximum(arr("size"), 1e-30) ** 2
         if model == "spot":
             cut = np.arccos(np.clip(arr("cos_cone"), -1.0, 1.0))
             start = np.minimum(np.arccos(np.clip(arr("cos_smooth"), -1.0, 1.0)), cut)
             width = cut - start
-            rows.update(ax=normal[:, 0], ay=normal[:, 1], az=normal[:, 2], start=start,
-                        inv_width=np.where(width > 0, 1.0 / np.maximum(width, 1e-30), 1e30))
+            rows.update(
+                ax=normal[:, 0],
+                ay=normal[:, 1],
+                az=normal[:, 2],
+                start=start,
+                inv_width=np.where(width > 0, 1.0 / np.maximum(width, 1e-30), 1e30),
+            )
         if model in ("rect", "quad", "disk"):
             u, v = arr("axis_u"), arr("axis_v")
             t1 = u / np.maximum(np.linalg.norm(u, axis=1, keepdims=True), 1e-300)
-            t2 = np.cross(normal, t1)                                   # t1 x t2 = normal
+            t2 = np.cross(normal, t1)  # t1 x t2 = normal
             frame = np.stack([t1, t2, normal], axis=1)
-        if model == "rect":                             # [-a, a] x [-b, b] in (t1, t2)
+        if model == "rect":  # [-a, a] x [-b, b] in (t1, t2)
             rows.update(a=np.linalg.norm(u, axis=1), b=np.linalg.norm(v, axis=1))
             rows.update(a2=2.0 * rows["a"], b2=2.0 * rows["b"])
         if model == "quad":
@@ -429,12 +474,19 @@ def _groups(lights: list[PackedLight]) -> list[_Group]:
             vx = np.einsum("mkj,mj->mk", corners, t1)
             vy = np.einsum("mkj,mj->mk", corners, t2)
             ex, ey = np.roll(vx, -1, 1) - vx, np.roll(vy, -1, 1) - vy
-            cw = ex[:, 0] * ey[:, 1] - ey[:, 0] * ex[:, 1] < 0          # make them counter-clockwise
+            cw = ex[:, 0] * ey[:, 1] - ey[:, 0] * ex[:, 1] < 0  # make them counter-clockwise
             vx[cw], vy[cw] = vx[cw][:, ::-1], vy[cw][:, ::-1]
             ex, ey = np.roll(vx, -1, 1) - vx, np.roll(vy, -1, 1) - vy
             for k in range(4):
-                rows.update({f"vx{k}": vx[:, k], f"vy{k}": vy[:, k], f"ex{k}": ex[:, k], f"ey{k}": ey[:, k],
-                             f"e2{k}": ex[:, k] ** 2 + ey[:, k] ** 2})
+                rows.update(
+                    {
+                        f"vx{k}": vx[:, k],
+                        f"vy{k}": vy[:, k],
+                        f"ex{k}": ex[:, k],
+                        f"ey{k}": ey[:, k],
+                        f"e2{k}": ex[:, k] ** 2 + ey[:, k] ** 2,
+                    }
+                )
         if model == "disk":
             rows.update(rd=arr("size"), rd2=arr("size") ** 2)
         groups.append(_Group(model, pos, colour, r2, rows, frame, np.array(idx, np.int64)))
@@ -452,8 +504,8 @@ def _sphere(b):
     q = np.maximum(d2, r["s2"])
     a0 = 0.5 * r["s2"] / q
     rq = 1.0 / np.sqrt(q)
-    k = -a0 * rq                                        # a1 = k (p - centre): toward the light
-    if "start" in r:                                    # smoothstep in angle, as UsdLux
+    k = -a0 * rq  # a1 = k (p - centre): toward the light
+    if "start" in r:  # smoothstep in angle, as UsdLux
         c = (d[0] * r["ax"] + d[1] * r["ay"] + d[2] * r["az"]) * rq
         t = _clamp01((np.arccos(np.minimum(np.maximum(c, -1.0), 1.0)) - r["start"]) * r["inv_width"])
         m = 1.0 - t * t * (3.0 - 2.0 * t)
@@ -476,18 +528,18 @@ def _rect(b):
     lit = h > 0
     h = np.maximum(h, _TINY_HEIGHT)
     h2 = h * h
-    xa, xb = -r["a"] - x, r["a"] - x                     # vertex - point, local
+    xa, xb = -r["a"] - x, r["a"] - x  # vertex - point, local
     ya, yb = -r["b"] - y, r["b"] - y
     xx, yy = xa * xb, ya * yb
 
-    def edge(offset, length, along):                    # (atan(B/rho) - atan(A/rho)) / rho
+    def edge(offset, length, along):  # (atan(B/rho) - atan(A/rho)) / rho
         rho2 = offset * offset + h2
         rho = np.sqrt(rho2)
         return np.arctan2(rho * length, rho2 + along) / rho
 
-    g0, g2 = edge(ya, r["a2"], xx), edge(yb, r["a2"], xx)   # edges along t1 at y = -b, +b
-    g1, g3 = edge(xb, r["b2"], yy), edge(xa, r["b2"], yy)   # edges along t2 at x = +a, -a
-    s = np.where(lit, 0.25 / np.pi, 0.0).astype(h.dtype)    # (1/2pi) x 1/2, one-sided
+    g0, g2 = edge(ya, r["a2"], xx), edge(yb, r["a2"], xx)  # edges along t1 at y = -b, +b
+    g1, g3 = edge(xb, r["b2"], yy), edge(xa, r["b2"], yy)  # edges along t2 at x = +a, -a
+    s = np.where(lit, 0.25 / np.pi, 0.0).astype(h.dtype)  # (1/2pi) x 1/2, one-sided
     sh = s * h
     return _lobe(sh * (g3 - g1), sh * (g0 - g2), s * (ya * g0 - yb * g2 - xb * g1 + xa * g3))
 
@@ -498,17 +550,17 @@ def _quad(b):
     x, y, h = b.local()
     r = b.rows
     lit = h > 0
-    hp = np.maximum(h, _TINY_HEIGHT)                    # vertices lie at local height -hp
+    hp = np.maximum(h, _TINY_HEIGHT)  # vertices lie at local height -hp
     hp2 = hp * hp
     sx = sy = sz = 0.0
     for k in range(4):
         ex, ey = r[f"ex{k}"], r[f"ey{k}"]
         ax = r[f"vx{k}"] - x
         ay = r[f"vy{k}"] - y
-        cz = ax * ey - ay * ex                          # (a x b).z with b = a + edge
-        dot = ax * (ax + ex) + ay * (ay + ey) + hp2     # a . b
-        cn = np.sqrt(hp2 * r[f"e2{k}"] + cz * cz)      # |a x b| > 0
-        f = np.arctan2(cn, dot) / cn                    # theta / |a x b|
+        cz = ax * ey - ay * ex  # (a x b).z with b = a + edge
+        dot = ax * (ax + ex) + ay * (ay + ey) + hp2  # a . b
+        cn = np.sqrt(hp2 * r[f"e2{k}"] + cz * cz)  # |a x b| > 0
+        f = np.arctan2(cn, dot) / cn  # theta / |a x b|
         sx = sx + f * ey
         sy = sy + f * ex
         sz = sz + f * cz
@@ -528,11 +580,11 @@ def _disk(b):
     rd, rd2 = r["rd"], r["rd2"]
     h2 = h * h
     s = h2 + rho2 + rd2
-    dd = np.sqrt(((rho - rd) ** 2 + h2) * ((rho + rd) ** 2 + h2))   # sqrt(s^2 - 4 r^2 rho^2)
+    dd = np.sqrt(((rho - rd) ** 2 + h2) * ((rho + rd) ** 2 + h2))  # sqrt(s^2 - 4 r^2 rho^2)
     dd = np.maximum(dd, h * (rho + rd))
-    g = np.where(lit, -0.5, 0.0).astype(h.dtype) * rd2                # -(pi / 2pi) r^2
-    axial = g * (dd + h2 + (rd2 - rho2)) / ((dd + s) * dd)            # along the normal (< 0)
-    radial = (2.0 * g) * h / (dd * (s + dd))                          # times the offset (x, y)
+    g = np.where(lit, -0.5, 0.0).astype(h.dtype) * rd2  # -(pi / 2pi) r^2
+    axial = g * (dd + h2 + (rd2 - rho2)) / ((dd + s) * dd)  # along the normal (< 0)
+    radial = (2.0 * g) * h / (dd * (s + dd))  # times the offset (x, y)
     return _lobe(radial * x, radial * y, axial)
 
 
@@ -546,14 +598,14 @@ class _Block:
     def __init__(self, g: _Group, near: np.ndarray, p: np.ndarray, origin: np.ndarray, dtype):
         self.g, self.near, self.dtype = g, near, dtype
         self.origin = origin
-        self.p = np.asfortranarray((p - self.origin).astype(dtype))        # (C, 3)
-        self.lpos = (g.pos[near] - self.origin).astype(dtype)               # (M, 3)
+        self.p = np.asfortranarray((p - self.origin).astype(dtype))  # (C, 3)
+        self.lpos = (g.pos[near] - self.origin).astype(dtype)  # (M, 3)
         self.rows = {k: v[near].astype(dtype)[:, None] for k, v in g.rows.items()}
         self._d = self._d2 = None
 
     def d(self):
         if self._d is None:
-            self._d = tuple(self.p[None, :, i] - self.lpos[:, i:i + 1] for i in range(3))
+            self._d = tuple(self.p[None, :, i] - self.lpos[:, i : i + 1] for i in range(3))
         return self._d
 
     def d2(self):
@@ -565,11 +617,11 @@ class _Block:
     def local(self):
         """(x, y, h): coordinates in the light's frame (t1, t2, normal); sets |d|^2."""
         m = len(self.near)
-        fr = self.g.frame[self.near]                                        # (M, 3, 3)
+        fr = self.g.frame[self.near]  # (M, 3, 3)
         basis = np.asfortranarray(fr.transpose(2, 1, 0).reshape(3, 3 * m).astype(self.dtype))
         offset = np.einsum("jik,jk->ij", fr, self.lpos).reshape(3 * m, 1).astype(self.dtype)
-        loc = _gemm(self.p, basis).T - offset                               # (3M, C)
-        x, y, h = loc[:m], loc[m:2 * m], loc[2 * m:]
+        loc = _gemm(self.p, basis).T - offset  # (3M, C)
+        x, y, h = loc[:m], loc[m : 2 * m], loc[2 * m :]
         self._d2 = x * x + y * y + h * h
         return x, y, h
 
@@ -587,11 +639,12 @@ def _near(g: _Group, pt: np.ndarray, candidates: np.ndarray) -> np.ndarray:
     return candidates[np.einsum("mj,mj->m", gap, gap) < g.r2[candidates]]
 
 
-def _evaluate_chunk(groups: list[_Group], p: np.ndarray, dtype,
-                    shadow: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+def _evaluate_chunk(
+    groups: list[_Group], p: np.ndarray, dtype, shadow: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     n = len(p)
     L0 = np.zeros((n, 3))
-    L1 = np.zeros((n, 9))                               # [point][channel * 3 + world axis]
+    L1 = np.zeros((n, 9))  # [point][channel * 3 + world axis]
     pt = np.ascontiguousarray(p.T)
     for g in groups:
         candidates = _near(g, pt, np.arange(len(g.pos)))
@@ -599,30 +652,30 @@ def _evaluate_chunk(groups: list[_Group], p: np.ndarray, dtype,
             continue
         step = int(np.clip(_PAIR_BUDGET // len(candidates), 64, _CHUNK))
         for s in range(0, n, step):
-            pb = p[s:s + step]
-            near = _near(g, pt[:, s:s + step], candidates)
+            pb = p[s : s + step]
+            near = _near(g, pt[:, s : s + step], candidates)
             if len(near) == 0:
                 continue
             b = _Block(g, near, pb, pb[0], dtype)
             a0, a1 = _MODELS[g.model](b)
-            far = b.d2().max(axis=1) > 0.25 * g.r2[near]     # lights whose window is not 1 here
+            far = b.d2().max(axis=1) > 0.25 * g.r2[near]  # lights whose window is not 1 here
             if np.any(far):
                 t = _clamp01(4.0 / 3.0 - b.d2() * b.rows["win"])
                 w = t * t * (3.0 - 2.0 * t)
                 a0 = a0 * w
                 a1 = tuple(a * w for a in a1)
-            if shadow is not None:                      # baked shadow factor per light and point
-                f = shadow[s:s + step][:, g.index[near]].T.astype(dtype)
+            if shadow is not None:  # baked shadow factor per light and point
+                f = shadow[s : s + step][:, g.index[near]].T.astype(dtype)
                 a0 = a0 * f
                 a1 = tuple(a * f for a in a1)
             col = g.colour[near]
-            L0[s:s + step] += _gemm(a0.T, np.asfortranarray((col * _L0_MARGIN).astype(dtype)))
+            L0[s : s + step] += _gemm(a0.T, np.asfortranarray((col * _L0_MARGIN).astype(dtype)))
             # L1[:, c, k] += sum_j a1_i[j] col[j, c] frame[j, i, k]: the rotation to world axes
             # rides in the BLAS product, with weights (M, 9) per frame axis i
             fr = g.frame[near]
             for i in range(3):
                 wts = (col[:, :, None] * fr[:, i, None, :]).reshape(len(near), 9)
-                L1[s:s + step] += _gemm(a1[i].T, np.asfortranarray(wts.astype(dtype)))
+                L1[s : s + step] += _gemm(a1[i].T, np.asfortranarray(wts.astype(dtype)))
     return L0, L1.reshape(n, 3, 3)
 
 
@@ -641,8 +694,14 @@ def _morton_order(points: np.ndarray) -> np.ndarray:
     return np.argsort(code, kind="stable")
 
 
-def evaluate_lights(lights: list[PackedLight], points: np.ndarray, *, threads: int | None = None,
-                    dtype=np.float32, shadow: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+def evaluate_lights(
+    lights: list[PackedLight],
+    points: np.ndarray,
+    *,
+    threads: int | None = None,
+    dtype=np.float32,
+    shadow: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
     """(L0 (N, 3), L1 (N, 3, 3)) of packed lights at world points (N, 3) (stage units).
 
     Radiance units of the lights' colour; E(n)/pi ~= L0 + dot(L1, n); L1[:, c, :] is the
@@ -657,8 +716,9 @@ def evaluate_lights(lights: list[PackedLight], points: np.ndarray, *, threads: i
     if shadow is not None:
         shadow = np.asarray(shadow, np.float64)
         if shadow.shape != (n, len(lights)) or not np.all(np.isfinite(shadow)):
-            raise ValueError(f"evaluate_lights: shadow must be finite with shape {(n, len(lights))}, "
-                             f"got {shadow.shape}")
+            raise ValueError(
+                f"evaluate_lights: shadow must be finite with shape {(n, len(lights))}, got {shadow.shape}"
+            )
     L0 = np.zeros((n, 3))
     L1 = np.zeros((n, 3, 3))
     groups = _groups(lights)

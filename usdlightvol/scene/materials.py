@@ -25,6 +25,7 @@ Binding resolution is UsdShade's ComputeBoundMaterial with purpose `full` (falli
 all-purpose binding), which honours collection bindings and bindMaterialAs strength.  Albedo
 is clamped to [0, 1].
 """
+
 from __future__ import annotations
 
 import logging
@@ -33,41 +34,53 @@ from dataclasses import dataclass, field
 import numpy as np
 from pxr import Sdf, Usd, UsdShade
 
-from usdlightvol.scene import mtlx
-from usdlightvol.scene import surface
-from usdlightvol.scene import textures
-from usdlightvol.usd.composition import MtlxArc
 from usdlightvol.errors import BakeError
+from usdlightvol.scene import mtlx, surface, textures
 from usdlightvol.scene.tally import Tally
+from usdlightvol.usd.composition import MtlxArc
 
 log = logging.getLogger("usdlightvol")
 
 DEFAULT_ALBEDO = (0.18, 0.18, 0.18)
 FALLBACK = "baked with primvars:displayColor, else 0.18 grey"
-MAX_DEPTH = 32                          # upstream nodes followed from one input
+MAX_DEPTH = 32  # upstream nodes followed from one input
 
 # surface models: id -> (albedo weight, albedo colour, emission weight, emission colour, opacity), each (name, fallback)
 SURFACES = {
-    "UsdPreviewSurface": (None, ("diffuseColor", DEFAULT_ALBEDO), None, ("emissiveColor", (0.0, 0.0, 0.0)),
-                          ("opacity", 1.0)),
-    "ND_standard_surface_surfaceshader": (("base", 0.8), ("base_color", (1.0, 1.0, 1.0)), ("emission", 0.0),
-                                          ("emission_color", (1.0, 1.0, 1.0)), ("opacity", 1.0)),
-    "ND_open_pbr_surface_surfaceshader": (("base_weight", 1.0), ("base_color", (0.8, 0.8, 0.8)),
-                                          ("emission_luminance", 0.0), ("emission_color", (1.0, 1.0, 1.0)),
-                                          ("geometry_opacity", 1.0)),
+    "UsdPreviewSurface": (
+        None,
+        ("diffuseColor", DEFAULT_ALBEDO),
+        None,
+        ("emissiveColor", (0.0, 0.0, 0.0)),
+        ("opacity", 1.0),
+    ),
+    "ND_standard_surface_surfaceshader": (
+        ("base", 0.8),
+        ("base_color", (1.0, 1.0, 1.0)),
+        ("emission", 0.0),
+        ("emission_color", (1.0, 1.0, 1.0)),
+        ("opacity", 1.0),
+    ),
+    "ND_open_pbr_surface_surfaceshader": (
+        ("base_weight", 1.0),
+        ("base_color", (0.8, 0.8, 0.8)),
+        ("emission_luminance", 0.0),
+        ("emission_color", (1.0, 1.0, 1.0)),
+        ("geometry_opacity", 1.0),
+    ),
 }
-TRANSMISSION = {"ND_open_pbr_surface_surfaceshader": "transmission_weight"}   # else "transmission"
+TRANSMISSION = {"ND_open_pbr_surface_surfaceshader": "transmission_weight"}  # else "transmission"
 PASS_THROUGH = ("ND_convert_", "ND_dot_")
 TEXTURE_NODES = ("ND_image_", "ND_tiledimage_")
 
 
 @dataclass
 class Response:
-    albedo: np.ndarray                  # (3,) diffuse reflectance in [0, 1] (textures as their mean)
-    emission: np.ndarray                # (3,) emitted radiance, nits (textures as their mean)
-    opacity: float = 1.0                # mean opacity
-    material: surface.Material | None = None   # per-hit inputs; None: constant and opaque
-    varname: str = "st"                 # the primvar its textures read
+    albedo: np.ndarray  # (3,) diffuse reflectance in [0, 1] (textures as their mean)
+    emission: np.ndarray  # (3,) emitted radiance, nits (textures as their mean)
+    opacity: float = 1.0  # mean opacity
+    material: surface.Material | None = None  # per-hit inputs; None: constant and opaque
+    varname: str = "st"  # the primvar its textures read
 
 
 # --------------------------------------------------------------------------------------------
@@ -118,6 +131,7 @@ class UsdNode:
 class MaterialReader:
     """Caches a Response (or None: no supported surface) per material, and counts what it
     approximated in `tally`; warnings go to `warnings`."""
+
     time: object = Usd.TimeCode.Default()
     warnings: list[str] = field(default_factory=list)
     strict: bool = False
@@ -136,7 +150,7 @@ class MaterialReader:
         mat, rel = UsdShade.MaterialBindingAPI(prim).ComputeBoundMaterial(UsdShade.Tokens.full)
         if mat:
             return self.response(mat)
-        if rel:                                   # bound to a prim that does not exist: a .mtlx arc?
+        if rel:  # bound to a prim that does not exist: a .mtlx arc?
             target = UsdShade.MaterialBindingAPI.GetResolvedTargetPathFromBindingRel(rel)
             if not target.isEmpty:
                 return self._by_path(str(target), prim)
@@ -161,8 +175,12 @@ class MaterialReader:
             self.tally.add("{n} material{s} read from MaterialX documents with the MaterialX library")
             return self._surface(doc_surface, path)
         if prim and prim.IsA(UsdShade.Material):
-            self.tally.add(("{n} material without a surface shader: " + FALLBACK, "{n} materials without a surface "
-                            "shader: " + FALLBACK))
+            self.tally.add(
+                (
+                    "{n} material without a surface shader: " + FALLBACK,
+                    "{n} materials without a surface shader: " + FALLBACK,
+                )
+            )
         return None
 
     def _mtlx_surface(self, path: str):
@@ -184,8 +202,10 @@ class MaterialReader:
                 node = mtlx.find_surface(doc, arc.file, name)
                 if node is not None:
                     return node
-            self._warn(f"{path}: no surfacematerial named {names[0]!r} in {arc.file} "
-                       f"(it has {', '.join(mtlx.material_names(doc)) or 'none'})")
+            self._warn(
+                f"{path}: no surfacematerial named {names[0]!r} in {arc.file} "
+                f"(it has {', '.join(mtlx.material_names(doc)) or 'none'})"
+            )
             return None
         return None
 
@@ -193,8 +213,12 @@ class MaterialReader:
     def _surface(self, node, material: str) -> Response | None:
         model = SURFACES.get(node.id)
         if model is None:
-            self.tally.add(("{n} material with an unsupported surface shader: " + FALLBACK,
-                            "{n} materials with an unsupported surface shader: " + FALLBACK))
+            self.tally.add(
+                (
+                    "{n} material with an unsupported surface shader: " + FALLBACK,
+                    "{n} materials with an unsupported surface shader: " + FALLBACK,
+                )
+            )
             return None
         self._varnames: list[str] = []
         aw, ac, ew, ec, op = model
@@ -206,25 +230,34 @@ class MaterialReader:
             emission = surface.op("multiply", [emission, self._port(node, *ew)])
         opacity = self._port(node, *op)
         if node.id != "UsdPreviewSurface":
-            self.tally.add("{n} MaterialX material{s} baked as the diffuse layer only (specular, metalness, "
-                           "transmission ignored)")
+            self.tally.add(
+                "{n} MaterialX material{s} baked as the diffuse layer only (specular, metalness, transmission ignored)"
+            )
         transmission = float(np.mean(self._port(node, TRANSMISSION.get(node.id, "transmission"), 0.0).mean()))
         if transmission > 0:
             self.tally.add("{n} material{s} with transmission baked without it (opacity and cut-outs are applied)")
         albedo, emission = surface.resize(albedo, 3), surface.resize(emission, 3)
         mat = surface.Material(albedo, emission, opacity, _threshold(node))
         if not mat.opaque:
-            self.tally.add("{n} material{s} with opacityThreshold cut-outs (rays pass where opacity is under it)"
-                           if mat.threshold > 0 else
-                           "{n} material{s} with opacity under 1 traced as stochastic transmission")
+            self.tally.add(
+                "{n} material{s} with opacityThreshold cut-outs (rays pass where opacity is under it)"
+                if mat.threshold > 0
+                else "{n} material{s} with opacity under 1 traced as stochastic transmission"
+            )
         if len(set(self._varnames)) > 1:
-            self.tally.add("{n} material{s} reading several texture coordinate sets: all read "
-                           f"{self._varnames[0]!r}")
+            self.tally.add(
+                f"{{n}} material{{s}} reading several texture coordinate sets: all read {self._varnames[0]!r}"
+            )
         alb = surface.albedo_of(np.resize(albedo.mean(), 3))
         emi = surface.emission_of(np.resize(emission.mean(), 3))
         keep = mat.textured or not mat.opaque
-        return Response(alb, emi, float(np.mean(opacity.mean())), mat if keep else None,
-                        self._varnames[0] if self._varnames else "st")
+        return Response(
+            alb,
+            emi,
+            float(np.mean(opacity.mean())),
+            mat if keep else None,
+            self._varnames[0] if self._varnames else "st",
+        )
 
     def _port(self, node, name: str, fallback) -> surface.Expr:
         fb = surface.Const(fallback)
@@ -270,8 +303,14 @@ class MaterialReader:
         if nid.startswith("ND_add_"):
             return surface.op("add", [self._in(node, "in1", [0.0], depth), self._in(node, "in2", [0.0], depth)])
         if nid.startswith("ND_mix_"):
-            return surface.op("mix", [self._in(node, "fg", [0.0], depth), self._in(node, "bg", [0.0], depth),
-                                      self._in(node, "mix", [0.0], depth)])
+            return surface.op(
+                "mix",
+                [
+                    self._in(node, "fg", [0.0], depth),
+                    self._in(node, "bg", [0.0], depth),
+                    self._in(node, "mix", [0.0], depth),
+                ],
+            )
         if nid.startswith(("UsdPrimvarReader_", "ND_geompropvalue_")):
             self.tally.add("{n} primvar reader{s} feeding a material input taken as its fallback")
             return self._in(node, "fallback" if nid.startswith("Usd") else "default", fallback, depth)
@@ -289,8 +328,11 @@ class MaterialReader:
             return self._primvar("st")
         if r[0] == "value":
             v = r[1]
-            if isinstance(v, np.ndarray) and v.size >= 2 and (not isinstance(port, UsdPort)
-                                                               or port.inp.GetAttr().HasAuthoredValue()):
+            if (
+                isinstance(v, np.ndarray)
+                and v.size >= 2
+                and (not isinstance(port, UsdPort) or port.inp.GetAttr().HasAuthoredValue())
+            ):
                 return surface.ConstCoord((float(v[0]), float(v[1])))
             return self._primvar("st")
         _, up, _ = r
@@ -344,8 +386,11 @@ class MaterialReader:
         if tex is None:
             return self._in(node, "default", fallback, depth)
         kind = node.id.rsplit("_", 1)[-1]
-        pick = (0,) if kind == "float" else ((0, 1) if kind == "vector2" else
-                                            ((0, 1, 2, 3) if kind in ("color4", "vector4") else (0, 1, 2)))
+        pick = (
+            (0,)
+            if kind == "float"
+            else ((0, 1) if kind == "vector2" else ((0, 1, 2, 3) if kind in ("color4", "vector4") else (0, 1, 2)))
+        )
         modes = {"periodic": "repeat", "clamp": "clamp", "mirror": "mirror", "constant": "black"}
         wrap_s = modes.get(_text(node, "uaddressmode"), "repeat")
         wrap_t = modes.get(_text(node, "vaddressmode"), "repeat")
@@ -353,8 +398,9 @@ class MaterialReader:
         if node.id.startswith("ND_tiledimage_"):
             tiling = np.resize(self._in(node, "uvtiling", [1.0, 1.0], depth).mean(), 2)
             offset = np.resize(self._in(node, "uvoffset", [0.0, 0.0], depth).mean(), 2)
-            coord = surface.Transform2d(coord, 0.0, (float(tiling[0]), float(tiling[1])),
-                                        (-float(offset[0]), -float(offset[1])))
+            coord = surface.Transform2d(
+                coord, 0.0, (float(tiling[0]), float(tiling[1])), (-float(offset[0]), -float(offset[1]))
+            )
         return surface.Texture(tex, coord, wrap_s, wrap_t, np.ones(4), np.zeros(4), pick)
 
     def _texture(self, owner: str, path: str, colour_space: str) -> textures.TextureFile | None:
@@ -367,13 +413,16 @@ class MaterialReader:
         if not path:
             pass
         elif path.startswith("\0missing:"):
-            self._warn(f"{owner}: texture file not found: {path.replace(chr(0) + 'missing:', '')}; "
-                       "using the input's fallback value")
+            self._warn(
+                f"{owner}: texture file not found: {path.replace(chr(0) + 'missing:', '')}; "
+                "using the input's fallback value"
+            )
         else:
             try:
                 tex = textures.load_texture(path, owner, colour_space)
-                self.tally.add("{n} texture file{s} read for lookups at hit points (bilinear, mip level from the "
-                               "voxel size)")
+                self.tally.add(
+                    "{n} texture file{s} read for lookups at hit points (bilinear, mip level from the voxel size)"
+                )
                 if tex.udim:
                     self.tally.add("{n} UDIM texture set{s} read (" + str(len(tex.images)) + " tiles)")
             except BakeError as e:
@@ -417,7 +466,7 @@ def _file(port, r) -> str:
     if "<udim>" in path.lower() and path.startswith("\0missing:") and isinstance(port, UsdPort):
         attrs = port.inp.GetValueProducingAttributes()
         stack = attrs[0].GetPropertyStack(Usd.TimeCode.Default()) if attrs else []
-        raw = path[len("\0missing:"):]
+        raw = path[len("\0missing:") :]
         return Sdf.ComputeAssetPathRelativeToLayer(stack[0].layer, raw) if stack else raw
     return path
 

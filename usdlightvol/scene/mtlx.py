@@ -4,6 +4,7 @@ interface as USD shade networks (see materials.py): `id` is the node-definition 
 MaterialX standard libraries use (ND_<category>_<type>), inputs are values or connections
 (nodename, nodegraph + output, interfacename).
 """
+
 from __future__ import annotations
 
 import os
@@ -17,7 +18,7 @@ from usdlightvol.errors import BakeError
 def _mx():
     try:
         import MaterialX
-    except ImportError as e:          # a dependency, but say what is missing rather than trace back
+    except ImportError as e:  # a dependency, but say what is missing rather than trace back
         raise BakeError(f"the MaterialX Python library is needed to read .mtlx documents: {e}") from None
     return MaterialX
 
@@ -38,12 +39,12 @@ def _read_document(path: str, stamp: int):
     doc = mx.createDocument()
     try:
         mx.readFromXmlFile(doc, path)
-    except Exception as e:           # MaterialX raises its own exception types
+    except Exception as e:  # MaterialX raises its own exception types
         raise BakeError(f"{path}: cannot read MaterialX document: {e}") from None
     return doc
 
 
-def find_surface(doc, path: str, material_name: str) -> "MtlxNode | None":
+def find_surface(doc, path: str, material_name: str) -> MtlxNode | None:
     """The surface shader node of the surfacematerial called material_name (None if absent)."""
     mat = doc.getNode(material_name)
     if mat is None or mat.getCategory() != "surfacematerial":
@@ -58,7 +59,7 @@ def material_names(doc) -> list[str]:
 
 
 class MtlxPort:
-    def __init__(self, inp, node: "MtlxNode"):
+    def __init__(self, inp, node: MtlxNode):
         self.inp, self.node = inp, node
 
     def resolve(self):

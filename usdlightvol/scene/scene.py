@@ -15,6 +15,7 @@ warnings (composition.py); what was approximated or ignored is counted in
 stage units, shifted by `origin` (the centre of the volumes' bounds) so that Embree's float32
 keeps its precision far from the world origin.
 """
+
 from __future__ import annotations
 
 import logging
@@ -23,43 +24,41 @@ from dataclasses import dataclass, field
 import numpy as np
 from pxr import Usd, UsdGeom, UsdLux, UsdShade
 
-from usdlightvol.usd import schema
 from usdlightvol.errors import BakeError
 from usdlightvol.lights.usdlux import AreaLight, DomeLight, Light, PointLight, read_light
-from usdlightvol.usd import composition
-from usdlightvol.scene import shapes
-from usdlightvol.scene import subdiv
+from usdlightvol.scene import shapes, subdiv
 from usdlightvol.scene.materials import DEFAULT_ALBEDO, MaterialReader, Response
 from usdlightvol.scene.surface import Const, Material, SurfaceSet
 from usdlightvol.scene.tally import Tally
 from usdlightvol.scene.textures import load_asset
+from usdlightvol.usd import composition, schema
 from usdlightvol.usd.volumes import LightVolume, gf_to_numpy, read_volume
 
 log = logging.getLogger("usdlightvol")
 
-CHORD_FRACTION = 0.05          # curved surfaces: chord error at most this fraction of the smallest voxel
-MAX_SUBDIV_FACES = 2_000_000   # automatic subdivision levels stay under this many faces per mesh
-PLACE_CHUNK = 500_000          # instance triangles transformed per numpy batch
+CHORD_FRACTION = 0.05  # curved surfaces: chord error at most this fraction of the smallest voxel
+MAX_SUBDIV_FACES = 2_000_000  # automatic subdivision levels stay under this many faces per mesh
+PLACE_CHUNK = 500_000  # instance triangles transformed per numpy batch
 
 
 @dataclass
 class Scene:
-    origin: np.ndarray                    # (3,) world position of the bake frame's origin
-    vertices: np.ndarray                  # (V, 3) float64, world - origin
-    triangles: np.ndarray                 # (T, 3) int32, counter-clockwise seen from the front
-    albedo: np.ndarray                    # (T, 3)
-    emission: np.ndarray                  # (T, 3) emitted radiance (nits)
-    double_sided: np.ndarray              # (T,) bool
-    prim_of: np.ndarray                   # (T,) index into prim_paths
+    origin: np.ndarray  # (3,) world position of the bake frame's origin
+    vertices: np.ndarray  # (V, 3) float64, world - origin
+    triangles: np.ndarray  # (T, 3) int32, counter-clockwise seen from the front
+    albedo: np.ndarray  # (T, 3)
+    emission: np.ndarray  # (T, 3) emitted radiance (nits)
+    double_sided: np.ndarray  # (T,) bool
+    prim_of: np.ndarray  # (T,) index into prim_paths
     prim_paths: list[str]
     lights: list[Light]
     volumes: list[LightVolume]
     meters_per_unit: float
     up_axis: str
     warnings: list[str] = field(default_factory=list)
-    link_paths: list[str] = field(default_factory=list)   # per prim_paths entry: path for light linking
-    approximations: list[str] = field(default_factory=list)   # what the read approximated or ignored, with counts
-    surface: SurfaceSet | None = None     # per-hit textures and opacity (None: every material constant and opaque)
+    link_paths: list[str] = field(default_factory=list)  # per prim_paths entry: path for light linking
+    approximations: list[str] = field(default_factory=list)  # what the read approximated or ignored, with counts
+    surface: SurfaceSet | None = None  # per-hit textures and opacity (None: every material constant and opaque)
 
     def albedo_at(self, tri: np.ndarray, b1: np.ndarray, b2: np.ndarray) -> np.ndarray:
         """(N, 3) albedo at hits on triangles tri with barycentrics (b1, b2) (Hits.u, Hits.v):
@@ -104,7 +103,7 @@ class Scene:
         """A length scale of the scene (stage units): the diagonal of geometry and volumes."""
         pts = [self.vertices] if len(self.vertices) else []
         for vol in self.volumes:
-            c = np.array([[x, y, z] for x in (-.5, .5) for y in (-.5, .5) for z in (-.5, .5)])
+            c = np.array([[x, y, z] for x in (-0.5, 0.5) for y in (-0.5, 0.5) for z in (-0.5, 0.5)])
             pts.append(c @ vol.world[:3, :3] + vol.world[3, :3] - self.origin)
         allp = np.concatenate(pts) if pts else np.zeros((1, 3))
         return float(max(np.linalg.norm(allp.max(0) - allp.min(0)), 1e-6))
@@ -125,7 +124,7 @@ def _triangulate(counts: np.ndarray, holes: np.ndarray) -> np.ndarray:
     faces = np.nonzero(keep)[0]
     ntri = counts[faces] - 2
     face_of = np.repeat(faces, ntri)
-    k = np.arange(ntri.sum()) - np.repeat(np.cumsum(ntri) - ntri, ntri)   # 0..n-3 within face
+    k = np.arange(ntri.sum()) - np.repeat(np.cumsum(ntri) - ntri, ntri)  # 0..n-3 within face
     s = starts[face_of]
     return np.stack([s, s + k + 1, s + k + 2], axis=1), face_of
 
@@ -133,13 +132,14 @@ def _triangulate(counts: np.ndarray, holes: np.ndarray) -> np.ndarray:
 @dataclass
 class _Local:
     """One gprim's triangles in its own space, read and triangulated once (shared by instances)."""
-    points: np.ndarray          # (V, 3) local positions
-    tri: np.ndarray             # (T, 3) vertex indices, front counter-clockwise
-    albedo: np.ndarray          # (T, 3)
-    emission: np.ndarray        # (T, 3)
+
+    points: np.ndarray  # (V, 3) local positions
+    tri: np.ndarray  # (T, 3) vertex indices, front counter-clockwise
+    albedo: np.ndarray  # (T, 3)
+    emission: np.ndarray  # (T, 3)
     double: bool
-    material: np.ndarray        # (T,) index into the collector's materials (-1: constant)
-    st: np.ndarray              # (T, 3, 2) per-corner texture coordinates (0 without textures)
+    material: np.ndarray  # (T,) index into the collector's materials (-1: constant)
+    st: np.ndarray  # (T, 3, 2) per-corner texture coordinates (0 without textures)
 
 
 class _MeshCollector:
@@ -147,8 +147,17 @@ class _MeshCollector:
     allowed in world units (CHORD_FRACTION of the smallest voxel); geometry shared by instances
     (instance proxies of one prototype, PointInstancer prototypes) is read once per key."""
 
-    def __init__(self, stage: Usd.Stage, time, warnings: list[str], tol: float = 0.0, strict: bool = False,
-                 subdiv_level: int | None = None, mtlx_arcs=(), tally: Tally | None = None):
+    def __init__(
+        self,
+        stage: Usd.Stage,
+        time,
+        warnings: list[str],
+        tol: float = 0.0,
+        strict: bool = False,
+        subdiv_level: int | None = None,
+        mtlx_arcs=(),
+        tally: Tally | None = None,
+    ):
         self.time = time
         self.tally = tally or Tally()
         self.materials = MaterialReader(time, warnings, strict, list(mtlx_arcs), self.tally)
@@ -159,7 +168,7 @@ class _MeshCollector:
         self.prim_paths: list[str] = []
         self.link_paths: list[str] = []
         self._locals: dict[str, _Local | None] = {}
-        self.surfaces: list[Material] = []          # materials with per-hit inputs
+        self.surfaces: list[Material] = []  # materials with per-hit inputs
         self._surface_ids: dict[int, int] = {}
 
     def add(self, gprim, world: np.ndarray, label: str, link_path: str | None = None, key: str | None = None) -> None:
@@ -168,8 +177,9 @@ class _MeshCollector:
         prototype prim's path) shares the local triangulation between instances."""
         self.add_instances(gprim, world[None], [label], [link_path or label], key)
 
-    def add_instances(self, gprim, worlds: np.ndarray, labels: list[str], link_paths: list[str],
-                      key: str | None = None) -> None:
+    def add_instances(
+        self, gprim, worlds: np.ndarray, labels: list[str], link_paths: list[str], key: str | None = None
+    ) -> None:
         """Triangles of one gprim under each of worlds (K, 4, 4), triangulated once."""
         prim = gprim.GetPrim()
         scale = float(np.max(np.linalg.norm(worlds[:, :3, :3], axis=2))) if len(worlds) else 1.0
@@ -181,26 +191,29 @@ class _MeshCollector:
             return
         step = max(1, PLACE_CHUNK // max(len(loc.tri), 1))
         for k0 in range(0, len(worlds), step):
-            self._place(loc, worlds[k0:k0 + step], labels[k0:k0 + step], link_paths[k0:k0 + step])
+            self._place(loc, worlds[k0 : k0 + step], labels[k0 : k0 + step], link_paths[k0 : k0 + step])
 
     def _place(self, loc: _Local, worlds: np.ndarray, labels: list[str], links: list[str]) -> None:
         """Transform a local triangulation by each of worlds (K, 4, 4) at once; drop triangles
         with non-finite points or degenerate after the transform (each instance its own prim id)."""
         K, P, T = len(worlds), len(loc.points), len(loc.tri)
         wp = np.einsum("pj,kji->kpi", loc.points, worlds[:, :3, :3]) + worlds[:, None, 3, :3]
-        mirrored = np.linalg.det(worlds[:, :3, :3]) < 0             # mirrored: keep the visual front
+        mirrored = np.linalg.det(worlds[:, :3, :3]) < 0  # mirrored: keep the visual front
         tri = np.where(mirrored[:, None, None], loc.tri[None][:, :, [0, 2, 1]], loc.tri[None])
-        bad = ~np.all(np.isfinite(wp), axis=2)                      # (K, P)
+        bad = ~np.all(np.isfinite(wp), axis=2)  # (K, P)
         ok = ~np.take_along_axis(bad, tri.reshape(K, -1), axis=1).reshape(K, T, 3).any(axis=2)
         for k in np.nonzero(bad.any(axis=1))[0]:
-            _warn(self.warnings, f"{labels[k]}: {int(bad[k].sum())} NaN or infinite points; "
-                                 f"{int((~ok[k]).sum())} triangles using them skipped")
+            _warn(
+                self.warnings,
+                f"{labels[k]}: {int(bad[k].sum())} NaN or infinite points; "
+                f"{int((~ok[k]).sum())} triangles using them skipped",
+            )
         wp = np.where(bad[..., None], 0.0, wp)
-        v = wp[np.arange(K)[:, None, None], tri]                    # (K, T, 3, 3)
+        v = wp[np.arange(K)[:, None, None], tri]  # (K, T, 3, 3)
         e1, e2 = v[:, :, 1] - v[:, :, 0], v[:, :, 2] - v[:, :, 0]
         area2 = np.linalg.norm(np.cross(e1, e2), axis=2)
         edge2 = np.maximum((e1 * e1).sum(axis=2), (e2 * e2).sum(axis=2))
-        ok &= area2 > 1e-12 * edge2            # degenerate relative to its own size, anywhere
+        ok &= area2 > 1e-12 * edge2  # degenerate relative to its own size, anywhere
         keep = np.nonzero(ok.any(axis=1))[0]
         if len(keep) == 0:
             return
@@ -211,10 +224,18 @@ class _MeshCollector:
         tri_all = (tri[keep] + (np.arange(len(keep)) * P)[:, None, None])[okk]
         pid = np.broadcast_to((pid0 + np.arange(len(keep)))[:, None], okk.shape)[okk]
         st = np.where(mirrored[keep][:, None, None, None], loc.st[None][:, :, [0, 2, 1]], loc.st[None])
-        self.parts.append((wp[keep].reshape(-1, 3), tri_all, np.broadcast_to(loc.albedo, okk.shape + (3,))[okk],
-                           np.broadcast_to(loc.emission, okk.shape + (3,))[okk], np.full(len(tri_all), loc.double),
-                           pid, np.broadcast_to(loc.material, okk.shape)[okk],
-                           np.broadcast_to(st, okk.shape + (3, 2))[okk]))
+        self.parts.append(
+            (
+                wp[keep].reshape(-1, 3),
+                tri_all,
+                np.broadcast_to(loc.albedo, okk.shape + (3,))[okk],
+                np.broadcast_to(loc.emission, okk.shape + (3,))[okk],
+                np.full(len(tri_all), loc.double),
+                pid,
+                np.broadcast_to(loc.material, okk.shape)[okk],
+                np.broadcast_to(st, okk.shape + (3, 2))[okk],
+            )
+        )
 
     def _local(self, prim: Usd.Prim, label: str, tol: float) -> _Local | None:
         t = self.time
@@ -233,12 +254,17 @@ class _MeshCollector:
             synthetic = True
             self.tally.add("{n} implicit shape{s} (Sphere, Cube, Cylinder, Cone, Capsule, Plane) tessellated")
             if poly.capped:
-                self.tally.add("{n} implicit shape{s} too large for their voxels: tessellation capped at "
-                               f"{shapes.MAX_SEGMENTS} segments")
+                self.tally.add(
+                    "{n} implicit shape{s} too large for their voxels: tessellation capped at "
+                    f"{shapes.MAX_SEGMENTS} segments"
+                )
         if len(points) == 0 or len(counts) == 0:
             return None
-        if (counts.min() < 0 or counts.sum() != len(indices)
-                or (len(indices) and (indices.min() < 0 or indices.max() >= len(points)))):
+        if (
+            counts.min() < 0
+            or counts.sum() != len(indices)
+            or (len(indices) and (indices.min() < 0 or indices.max() >= len(points)))
+        ):
             _warn(self.warnings, f"{label}: invalid mesh topology (face counts or indices out of range); skipped")
             return None
         tri_fv, face_of = _triangulate(counts, holes)
@@ -250,8 +276,9 @@ class _MeshCollector:
         if left:
             tri = tri[:, [0, 2, 1]]
             tri_fv = tri_fv[:, [0, 2, 1]]
-        albedo, emission, mat, names = self._face_response(prim, len(counts), tri_fv, tri, face_of, len(points),
-                                                           synthetic)
+        albedo, emission, mat, names = self._face_response(
+            prim, len(counts), tri_fv, tri, face_of, len(points), synthetic
+        )
         st = self._corner_st(prim, label, mat, names, tri_fv, tri, face_of, synthetic)
         scheme = str(UsdGeom.Mesh(prim).GetSubdivisionSchemeAttr().Get(t)) if not synthetic else "none"
         if scheme in ("catmullClark", "loop"):
@@ -261,13 +288,15 @@ class _MeshCollector:
                 if left:
                     tri = tri[:, [0, 2, 1]]
                 first_tri = np.full(len(counts), -1)
-                first_tri[face_of[::-1]] = np.arange(len(face_of))[::-1]     # first triangle of each face
+                first_tri[face_of[::-1]] = np.arange(len(face_of))[::-1]  # first triangle of each face
                 albedo, emission = albedo[first_tri[parent]], emission[first_tri[parent]]
                 mat, st = mat[first_tri[parent]], st[first_tri[parent]]
                 if np.any(mat >= 0) and np.any(st):
                     st = np.broadcast_to(st.mean(axis=1, keepdims=True), st.shape).copy()
-                    self.tally.add("{n} textured subdivision surface{s}: each refined face reads its control "
-                                   "triangle's mean texture coordinate")
+                    self.tally.add(
+                        "{n} textured subdivision surface{s}: each refined face reads its control "
+                        "triangle's mean texture coordinate"
+                    )
         elif scheme not in ("none", "bilinear"):
             self.tally.add("{n} mesh{s} with an unknown subdivisionScheme baked as the control cage")
         double = bool(gp.GetDoubleSidedAttr().Get(t))
@@ -276,15 +305,17 @@ class _MeshCollector:
     def _refine(self, mesh: UsdGeom.Mesh, points, counts, indices, holes, scheme, tol, label):
         """(points, triangles, parent face per triangle) of the refined surface, or None."""
         t = self.time
-        target_edge = 0.5 * tol / CHORD_FRACTION          # half the smallest voxel, local units
+        target_edge = 0.5 * tol / CHORD_FRACTION  # half the smallest voxel, local units
         if self.subdiv_level is not None:
             level = wanted = self.subdiv_level
         else:
             level = subdiv.auto_level(points, counts, indices, target_edge, MAX_SUBDIV_FACES)
             wanted = subdiv.auto_level(points, counts, indices, target_edge, np.inf)
         if level < wanted and self.subdiv_level is None:
-            self.tally.add(f"{{n}} subdivision surface{{s}} held at level {level} by the {MAX_SUBDIV_FACES:,}-face "
-                           "budget (edges longer than half a voxel)")
+            self.tally.add(
+                f"{{n}} subdivision surface{{s}} held at level {level} by the {MAX_SUBDIV_FACES:,}-face "
+                "budget (edges longer than half a voxel)"
+            )
         if level <= 0:
             if self.subdiv_level is not None:
                 self.tally.add("{n} subdivision surface{s} baked as the control cage (subdiv level 0)")
@@ -292,12 +323,24 @@ class _MeshCollector:
                 self.tally.add("{n} subdivision surface{s} with cage edges under half a voxel baked as the cage")
             return None
         nv = len(points)
-        ck, cs = subdiv.creases(mesh.GetCreaseIndicesAttr().Get(t) or [], mesh.GetCreaseLengthsAttr().Get(t) or [],
-                                mesh.GetCreaseSharpnessesAttr().Get(t) or [], nv)
-        cage = subdiv.refine(points, counts, indices, scheme, level, ck, cs,
-                             np.asarray(mesh.GetCornerIndicesAttr().Get(t) or [], np.int64),
-                             np.asarray(mesh.GetCornerSharpnessesAttr().Get(t) or [], np.float64))
-        keep = counts >= 3                                   # points and lines are not faces
+        ck, cs = subdiv.creases(
+            mesh.GetCreaseIndicesAttr().Get(t) or [],
+            mesh.GetCreaseLengthsAttr().Get(t) or [],
+            mesh.GetCreaseSharpnessesAttr().Get(t) or [],
+            nv,
+        )
+        cage = subdiv.refine(
+            points,
+            counts,
+            indices,
+            scheme,
+            level,
+            ck,
+            cs,
+            np.asarray(mesh.GetCornerIndicesAttr().Get(t) or [], np.int64),
+            np.asarray(mesh.GetCornerSharpnessesAttr().Get(t) or [], np.float64),
+        )
+        keep = counts >= 3  # points and lines are not faces
         if len(holes):
             keep[holes[(holes >= 0) & (holes < len(counts))]] = False
         tri_fv, face_of = _triangulate(cage.counts, np.nonzero(~keep[cage.parent])[0])
@@ -367,8 +410,9 @@ class _MeshCollector:
         key = ("mean", i)
         if key not in self._surface_ids:
             self._surface_ids[key] = len(self.surfaces)
-            self.surfaces.append(Material(Const(src.albedo.mean()), Const(src.emission.mean()),
-                                          Const(src.opacity.mean()), src.threshold))
+            self.surfaces.append(
+                Material(Const(src.albedo.mean()), Const(src.emission.mean()), Const(src.opacity.mean()), src.threshold)
+            )
         return self._surface_ids[key]
 
     def _primvar2(self, prim, name, tri_fv, tri, face_of) -> np.ndarray | None:
@@ -391,8 +435,11 @@ class _MeshCollector:
             else:  # faceVarying
                 out = values[tri_fv]
         except IndexError:
-            _warn(self.warnings, f"{prim.GetPath()}: primvars:{name} has the wrong length for its interpolation; "
-                                 "textures taken as their mean")
+            _warn(
+                self.warnings,
+                f"{prim.GetPath()}: primvars:{name} has the wrong length for its interpolation; "
+                "textures taken as their mean",
+            )
             return None
         return np.nan_to_num(out).astype(np.float32)
 
@@ -421,8 +468,16 @@ class _MeshCollector:
     def arrays(self):
         if not self.parts:
             z3 = np.zeros((0, 3))
-            return (z3, np.zeros((0, 3), np.int32), z3, z3, np.zeros(0, bool), np.zeros(0, np.int64),
-                    np.zeros(0, np.int64), np.zeros((0, 3, 2), np.float32))
+            return (
+                z3,
+                np.zeros((0, 3), np.int32),
+                z3,
+                z3,
+                np.zeros(0, bool),
+                np.zeros(0, np.int64),
+                np.zeros(0, np.int64),
+                np.zeros((0, 3, 2), np.float32),
+            )
         verts, tris, alb, emi, dbl, pid, mat, st = [], [], [], [], [], [], [], []
         offset = 0
         for wp, tri, a, e, d, p, m, s in self.parts:
@@ -435,9 +490,16 @@ class _MeshCollector:
             emi.append(e)
             dbl.append(d)
             pid.append(p)
-        return (np.concatenate(verts), np.concatenate(tris).astype(np.int32), np.concatenate(alb),
-                np.concatenate(emi), np.concatenate(dbl), np.concatenate(pid), np.concatenate(mat),
-                np.concatenate(st))
+        return (
+            np.concatenate(verts),
+            np.concatenate(tris).astype(np.int32),
+            np.concatenate(alb),
+            np.concatenate(emi),
+            np.concatenate(dbl),
+            np.concatenate(pid),
+            np.concatenate(mat),
+            np.concatenate(st),
+        )
 
 
 def _renderable(prim: Usd.Prim, time) -> bool:
@@ -452,12 +514,13 @@ def _point_instancer(inst: UsdGeom.PointInstancer, xf: UsdGeom.XformCache, time,
     prototype root's own transform (USD's default); masked (invisibleIds / inactiveIds)
     instances are skipped."""
     world = gf_to_numpy(xf.GetLocalToWorldTransform(inst.GetPrim()))
-    xforms = inst.ComputeInstanceTransformsAtTime(time, time, UsdGeom.PointInstancer.IncludeProtoXform,
-                                                  UsdGeom.PointInstancer.IgnoreMask)
+    xforms = inst.ComputeInstanceTransformsAtTime(
+        time, time, UsdGeom.PointInstancer.IncludeProtoXform, UsdGeom.PointInstancer.IgnoreMask
+    )
     if xforms is None or len(xforms) == 0:
         return
     mats = np.array(xforms, dtype=np.float64).reshape(-1, 4, 4)
-    proto_idx = np.asarray(inst.GetProtoIndicesAttr().Get(time) or [], dtype=np.int64)[:len(mats)]
+    proto_idx = np.asarray(inst.GetProtoIndicesAttr().Get(time) or [], dtype=np.int64)[: len(mats)]
     mask = np.asarray(inst.ComputeMaskAtTime(time) or [], dtype=bool)
     visible = mask if len(mask) == len(proto_idx) else np.ones(len(proto_idx), bool)
     protos = inst.GetPrototypesRel().GetTargets()
@@ -472,11 +535,16 @@ def _point_instancer(inst: UsdGeom.PointInstancer, xf: UsdGeom.XformCache, time,
         for prim in Usd.PrimRange(root, Usd.TraverseInstanceProxies(Usd.PrimDefaultPredicate)):
             if not _is_geometry(prim) or not _renderable_local(prim, root, time):
                 continue
-            rel = gf_to_numpy(xf.ComputeRelativeTransform(prim, root)[0])   # below the prototype root
+            rel = gf_to_numpy(xf.ComputeRelativeTransform(prim, root)[0])  # below the prototype root
             worlds = rel[None] @ mats[which] @ world[None]
-            tail = str(prim.GetPath())[len(str(root.GetPath().GetParentPath())):]
-            collector.add_instances(UsdGeom.Gprim(prim), worlds, [f"{inst.GetPath()}[{i}]{tail}" for i in which],
-                                    [str(prim.GetPath())] * len(which), key=_geometry_key(prim))
+            tail = str(prim.GetPath())[len(str(root.GetPath().GetParentPath())) :]
+            collector.add_instances(
+                UsdGeom.Gprim(prim),
+                worlds,
+                [f"{inst.GetPath()}[{i}]{tail}" for i in which],
+                [str(prim.GetPath())] * len(which),
+                key=_geometry_key(prim),
+            )
 
 
 def _renderable_local(prim, root, time) -> bool:
@@ -511,8 +579,13 @@ def min_voxel_size(volumes: list[LightVolume]) -> float:
     return min(sizes) if sizes else 0.0
 
 
-def read_scene(stage: Usd.Stage, time=Usd.TimeCode.Default(), skip_point_light_volumes: bool = True,
-               strict: bool = False, subdiv_level: int | None = None) -> Scene:
+def read_scene(
+    stage: Usd.Stage,
+    time=Usd.TimeCode.Default(),
+    skip_point_light_volumes: bool = True,
+    strict: bool = False,
+    subdiv_level: int | None = None,
+) -> Scene:
     """Extract meshes, implicit shapes, lights and light volumes from a composed stage at a time code.
 
     strict: composition errors (unloadable references or payloads, .mtlx documents) and missing
@@ -530,7 +603,7 @@ def read_scene(stage: Usd.Stage, time=Usd.TimeCode.Default(), skip_point_light_v
     xf = UsdGeom.XformCache(time)
     volumes: list[LightVolume] = []
     light_prims: list[Usd.Prim] = []
-    geometry: list[tuple] = []                   # deferred until the voxel size is known
+    geometry: list[tuple] = []  # deferred until the voxel size is known
     tally = Tally()
     ignored: dict[str, int] = {}
     it = iter(Usd.PrimRange.Stage(stage, Usd.TraverseInstanceProxies(Usd.PrimDefaultPredicate)))
@@ -545,7 +618,7 @@ def read_scene(stage: Usd.Stage, time=Usd.TimeCode.Default(), skip_point_light_v
             continue
         if prim.HasAPI(UsdLux.LightAPI):
             light_prims.append(prim)
-            if not prim.IsA(UsdGeom.Mesh):        # a mesh light stays geometry (its light is not baked)
+            if not prim.IsA(UsdGeom.Mesh):  # a mesh light stays geometry (its light is not baked)
                 continue
         if _is_geometry(prim):
             if _renderable(prim, time):
@@ -553,19 +626,24 @@ def read_scene(stage: Usd.Stage, time=Usd.TimeCode.Default(), skip_point_light_v
         elif prim.IsA(UsdGeom.Gprim) and _renderable(prim, time):
             ignored[prim.GetTypeName()] = ignored.get(prim.GetTypeName(), 0) + 1
     voxel = min_voxel_size(volumes)
-    if voxel <= 0:                                # no volumes (a preview): a fraction of the stage's bounds
-        box = UsdGeom.BBoxCache(time, [UsdGeom.Tokens.default_, UsdGeom.Tokens.render]).ComputeWorldBound(
-            stage.GetPseudoRoot()).ComputeAlignedRange()
+    if voxel <= 0:  # no volumes (a preview): a fraction of the stage's bounds
+        box = (
+            UsdGeom.BBoxCache(time, [UsdGeom.Tokens.default_, UsdGeom.Tokens.render])
+            .ComputeWorldBound(stage.GetPseudoRoot())
+            .ComputeAlignedRange()
+        )
         voxel = float(np.linalg.norm(np.array(box.GetSize()))) / 200.0 if not box.IsEmpty() else 0.0
-    collector = _MeshCollector(stage, time, warnings, CHORD_FRACTION * voxel, strict, subdiv_level,
-                               composition.mtlx_arcs(stage), tally)
+    collector = _MeshCollector(
+        stage, time, warnings, CHORD_FRACTION * voxel, strict, subdiv_level, composition.mtlx_arcs(stage), tally
+    )
     for kind, prim in geometry:
         if kind == "instancer":
             _point_instancer(UsdGeom.PointInstancer(prim), xf, time, collector)
         else:
             key = _geometry_key(prim) if prim.IsInstanceProxy() else None
-            collector.add(UsdGeom.Gprim(prim), gf_to_numpy(xf.GetLocalToWorldTransform(prim)), str(prim.GetPath()),
-                          key=key)
+            collector.add(
+                UsdGeom.Gprim(prim), gf_to_numpy(xf.GetLocalToWorldTransform(prim)), str(prim.GetPath()), key=key
+            )
     for name, n in ignored.items():
         tally.add(f"{{n}} {name} prim{{s}} ignored (not a mesh or implicit shape)", n)
     verts, tris, alb, emi, dbl, pid, mat, st = collector.arrays()
@@ -573,26 +651,47 @@ def read_scene(stage: Usd.Stage, time=Usd.TimeCode.Default(), skip_point_light_v
     lights: list[Light] = []
     for prim in light_prims:
         if skip_point_light_volumes and schema.has_point_light_volume_api(prim) and not prim.IsInstanceProxy():
-            continue                              # packed for run time instead (pointlights.pack_stage)
+            continue  # packed for run time instead (pointlights.pack_stage)
         if not _renderable(prim, time):
             continue
         light = read_light(prim, xf, time, lambda attr, owner: load_asset(attr, owner))
         if light is None:
             if not (prim.IsA(UsdLux.DomeLight) or prim.IsA(UsdLux.BoundableLightBase) or prim.IsA(UsdLux.DistantLight)):
-                _warn(warnings, f"{prim.GetPath()}: light type {prim.GetTypeName() or 'LightAPI'} is not supported; ignored")
+                _warn(
+                    warnings,
+                    f"{prim.GetPath()}: light type {prim.GetTypeName() or 'LightAPI'} is not supported; ignored",
+                )
             continue
         if not np.any(light.radiance > 0):
             continue
-        if light.link is not None and not any(light.illuminates(v.path) for v in volumes) and \
-                not any(light.illuminates(p) for p in collector.link_paths):
+        if (
+            light.link is not None
+            and not any(light.illuminates(v.path) for v in volumes)
+            and not any(light.illuminates(p) for p in collector.link_paths)
+        ):
             continue
         light.translate(origin)
         if _faces_away(light, verts - origin, volumes, origin):
             log.info("%s: culled (its emitting side faces away from all geometry and volumes)", light.path)
             continue
         lights.append(light)
-    scene = Scene(origin, verts - origin, tris, alb, emi, dbl, pid, collector.prim_paths, lights, volumes,
-                  mpu, up, warnings, collector.link_paths, tally.lines())
+    scene = Scene(
+        origin,
+        verts - origin,
+        tris,
+        alb,
+        emi,
+        dbl,
+        pid,
+        collector.prim_paths,
+        lights,
+        volumes,
+        mpu,
+        up,
+        warnings,
+        collector.link_paths,
+        tally.lines(),
+    )
     if np.any(mat >= 0):
         scene.surface = SurfaceSet(collector.surfaces, mat, st, scene.vertices, scene.triangles, voxel)
     floor = 1e-4 * scene.extent()
@@ -608,7 +707,7 @@ def _faces_away(light: Light, verts: np.ndarray, volumes: list[LightVolume], ori
     if not isinstance(light, AreaLight) or light.shape == "cylinder":
         return False
     pts = [verts] if len(verts) else []
-    unit = np.array([[x, y, z] for x in (-.5, .5) for y in (-.5, .5) for z in (-.5, .5)])
+    unit = np.array([[x, y, z] for x in (-0.5, 0.5) for y in (-0.5, 0.5) for z in (-0.5, 0.5)])
     pts += [unit @ v.world[:3, :3] + v.world[3, :3] - origin for v in volumes]
     if not pts:
         return False

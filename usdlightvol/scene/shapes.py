@@ -6,6 +6,7 @@ Curved shapes are surfaces of revolution about their axis with vertices on the t
 so the facets lie inside it by at most the chord error (sagitta) `tol` (local units): the
 angular step is 2 acos(1 - tol / r), at least MIN_SEGMENTS around and at most MAX_SEGMENTS.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -21,10 +22,10 @@ TYPES = ("Sphere", "Cube", "Cylinder", "Cone", "Capsule", "Plane")
 
 @dataclass
 class PolyMesh:
-    points: np.ndarray      # (V, 3) float64, local space
-    counts: np.ndarray      # (F,)
-    indices: np.ndarray     # (sum counts,)
-    capped: bool = False    # the segment count hit MAX_SEGMENTS (chord error above tol)
+    points: np.ndarray  # (V, 3) float64, local space
+    counts: np.ndarray  # (F,)
+    indices: np.ndarray  # (sum counts,)
+    capped: bool = False  # the segment count hit MAX_SEGMENTS (chord error above tol)
 
 
 def segments(radius: float, tol: float, arc: float = 2 * np.pi) -> tuple[int, bool]:
@@ -46,8 +47,10 @@ def _revolve(profile: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray, np.nd
     m = len(profile)
     phi = 2 * np.pi * np.arange(n) / n
     r, z = profile[:, 0], profile[:, 1]
-    pts = np.stack([r[:, None] * np.cos(phi)[None, :], r[:, None] * np.sin(phi)[None, :],
-                    np.broadcast_to(z[:, None], (m, n))], axis=2).reshape(-1, 3)
+    pts = np.stack(
+        [r[:, None] * np.cos(phi)[None, :], r[:, None] * np.sin(phi)[None, :], np.broadcast_to(z[:, None], (m, n))],
+        axis=2,
+    ).reshape(-1, 3)
     i, j = np.meshgrid(np.arange(m - 1), np.arange(n), indexing="ij")
     i, j = i.ravel(), j.ravel()
     j1 = (j + 1) % n

@@ -10,6 +10,7 @@ is moved to its limit position (Catmull-Clark: (n^2 v + 4 sum e + sum f) / (n (n
 Loop's limit mask; creases (a + 4 v + b) / 6), so vertex positions are exact on the limit
 surface and only the flat facets between them approximate it.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -21,13 +22,13 @@ INFINITE = 10.0
 
 @dataclass
 class Cage:
-    points: np.ndarray            # (V, 3) float64
-    counts: np.ndarray            # (F,) vertices per face
-    indices: np.ndarray           # (sum counts,) vertex indices
-    parent: np.ndarray            # (F,) face of the original mesh each face comes from
-    edge_keys: np.ndarray         # (S,) int64 sorted keys a * V + b (a < b) of sharp edges
-    edge_sharp: np.ndarray        # (S,) their sharpness
-    corner_sharp: np.ndarray      # (V,) vertex sharpness (0 smooth)
+    points: np.ndarray  # (V, 3) float64
+    counts: np.ndarray  # (F,) vertices per face
+    indices: np.ndarray  # (sum counts,) vertex indices
+    parent: np.ndarray  # (F,) face of the original mesh each face comes from
+    edge_keys: np.ndarray  # (S,) int64 sorted keys a * V + b (a < b) of sharp edges
+    edge_sharp: np.ndarray  # (S,) their sharpness
+    corner_sharp: np.ndarray  # (V,) vertex sharpness (0 smooth)
 
 
 def _sum(index: np.ndarray, values: np.ndarray, n: int) -> np.ndarray:
@@ -40,8 +41,9 @@ def _key(a: np.ndarray, b: np.ndarray, nv: int) -> np.ndarray:
     return lo.astype(np.int64) * nv + hi
 
 
-def _child_sharpness(c: "Cage", es: np.ndarray, ea: np.ndarray, eb: np.ndarray, nv: int, nnv: int,
-                     n_new: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _child_sharpness(
+    c: Cage, es: np.ndarray, ea: np.ndarray, eb: np.ndarray, nv: int, nnv: int, n_new: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """After one refinement step: the sorted edge keys and sharpness of the child sharp edges
     ((a, e) and (e, b) of each parent edge sharper than 1, one less sharp; infinite stays
     infinite), and the corner sharpness of the new points (old vertices one less, the n_new
@@ -52,9 +54,11 @@ def _child_sharpness(c: "Cage", es: np.ndarray, ea: np.ndarray, eb: np.ndarray, 
     keys = np.concatenate([_key(ea[keep], nv + eids, nnv), _key(nv + eids, eb[keep], nnv)])
     vals = np.concatenate([child_s, child_s])
     order = np.argsort(keys)
-    corner = np.concatenate([np.where(c.corner_sharp >= INFINITE, INFINITE, np.maximum(c.corner_sharp - 1, 0)),
-                             np.zeros(n_new)])
+    corner = np.concatenate(
+        [np.where(c.corner_sharp >= INFINITE, INFINITE, np.maximum(c.corner_sharp - 1, 0)), np.zeros(n_new)]
+    )
     return keys[order], vals[order], corner
+
 
 def creases(indices, lengths, sharpnesses, nv: int) -> tuple[np.ndarray, np.ndarray]:
     """USD creaseIndices/creaseLengths/creaseSharpnesses -> (sorted edge keys, sharpness)."""
@@ -97,7 +101,7 @@ def _edge_sharpness(ukeys, cage: Cage, nfaces) -> np.ndarray:
         pos = np.clip(np.searchsorted(cage.edge_keys, ukeys), 0, len(cage.edge_keys) - 1)
         hit = cage.edge_keys[pos] == ukeys
         s[hit] = cage.edge_sharp[pos[hit]]
-    s[nfaces != 2] = INFINITE                       # boundary (and non-manifold) edges are creases
+    s[nfaces != 2] = INFINITE  # boundary (and non-manifold) edges are creases
     return s
 
 
@@ -153,7 +157,9 @@ def _vertex_points(P, smooth_v, ea, eb, es, corner_sharp, nfv):
     nv = len(P)
     sharp = es > 0
     nsharp = np.bincount(ea[sharp], minlength=nv) + np.bincount(eb[sharp], minlength=nv)
-    ssum = np.bincount(ea[sharp], np.minimum(es[sharp], 1.0), nv) + np.bincount(eb[sharp], np.minimum(es[sharp], 1.0), nv)
+    ssum = np.bincount(ea[sharp], np.minimum(es[sharp], 1.0), nv) + np.bincount(
+        eb[sharp], np.minimum(es[sharp], 1.0), nv
+    )
     crease_nb = _crease_sum(P, ea, eb, es, nv)
     crease_v = (crease_nb + 6 * P) / 8
     out = smooth_v.copy()
@@ -173,7 +179,7 @@ def loop_step(c: Cage) -> Cage:
     ne = len(ukeys)
     ea, eb = ukeys // nv, ukeys % nv
     es = _edge_sharpness(ukeys, c, nfaces)
-    opp = _sum(fv_edge, P[prv], ne)                 # the vertex opposite each face-edge
+    opp = _sum(fv_edge, P[prv], ne)  # the vertex opposite each face-edge
     mid = 0.5 * (P[ea] + P[eb])
     smooth_e = np.where((nfaces == 2)[:, None], 0.375 * (P[ea] + P[eb]) + 0.125 * opp, mid)
     ept = _mix(smooth_e, mid, es)
@@ -183,7 +189,7 @@ def loop_step(c: Cage) -> Cage:
     beta = (0.625 - (0.375 + 0.25 * np.cos(2 * np.pi / n)) ** 2) / n
     smooth_v = (1 - n * beta)[:, None] * P + beta[:, None] * nb
     vpt = _vertex_points(P, smooth_v, ea, eb, es, c.corner_sharp, np.bincount(tri.reshape(-1), minlength=nv))
-    e = (nv + fv_edge).reshape(-1, 3)               # e[:, k] is the edge (v_k, v_{k+1})
+    e = (nv + fv_edge).reshape(-1, 3)  # e[:, k] is the edge (v_k, v_{k+1})
     t0 = np.stack([tri[:, 0], e[:, 0], e[:, 2]], axis=1)
     t1 = np.stack([tri[:, 1], e[:, 1], e[:, 0]], axis=1)
     t2 = np.stack([tri[:, 2], e[:, 2], e[:, 1]], axis=1)
@@ -192,8 +198,7 @@ def loop_step(c: Cage) -> Cage:
     new_pts = np.concatenate([vpt, ept])
     nnv = len(new_pts)
     keys, vals, corner = _child_sharpness(c, es, ea, eb, nv, nnv, ne)
-    return Cage(new_pts, np.full(len(new_tri), 3), new_tri.reshape(-1), np.repeat(c.parent, 4),
-                keys, vals, corner)
+    return Cage(new_pts, np.full(len(new_tri), 3), new_tri.reshape(-1), np.repeat(c.parent, 4), keys, vals, corner)
 
 
 def limit_positions(c: Cage, scheme: str) -> np.ndarray:
@@ -229,8 +234,18 @@ def limit_positions(c: Cage, scheme: str) -> np.ndarray:
     return out
 
 
-def refine(points, counts, indices, scheme: str, level: int, crease_keys=None, crease_sharp=None,
-           corner_indices=None, corner_sharp=None, to_limit: bool = True) -> Cage:
+def refine(
+    points,
+    counts,
+    indices,
+    scheme: str,
+    level: int,
+    crease_keys=None,
+    crease_sharp=None,
+    corner_indices=None,
+    corner_sharp=None,
+    to_limit: bool = True,
+) -> Cage:
     """Refine a cage `level` times (level >= 1) and, by default, move the vertices to the limit."""
     points = np.asarray(points, np.float64)
     counts = np.asarray(counts, np.int64)
@@ -263,8 +278,9 @@ def refine(points, counts, indices, scheme: str, level: int, crease_keys=None, c
     return cage
 
 
-def auto_level(points: np.ndarray, counts: np.ndarray, indices: np.ndarray, target_edge: float,
-               max_faces: int, max_level: int = 4) -> int:
+def auto_level(
+    points: np.ndarray, counts: np.ndarray, indices: np.ndarray, target_edge: float, max_faces: int, max_level: int = 4
+) -> int:
     """The smallest level (0..max_level) whose edges are at most target_edge (the longest cage
     edge halves per level; 0: the cage is already that fine), lowered while the face count
     would exceed max_faces."""
@@ -278,7 +294,7 @@ def auto_level(points: np.ndarray, counts: np.ndarray, indices: np.ndarray, targ
     if not (target_edge > 0 and longest > target_edge):
         return 0
     level = int(np.clip(np.ceil(np.log2(longest / target_edge)), 1, max_level))
-    base = float(counts.sum())                      # faces after level 1
+    base = float(counts.sum())  # faces after level 1
     while level > 0 and base * 4 ** (level - 1) > max_faces:
         level -= 1
     return level

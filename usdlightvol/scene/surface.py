@@ -17,6 +17,7 @@ geometry_opacity): with a threshold > 0 a hit is cut out (rays pass) where opaci
 threshold and opaque elsewhere; without one, a ray passes with probability 1 - opacity
 (stochastic transmission, unbiased).  trace.Tracer applies it to every ray.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -25,14 +26,14 @@ import numpy as np
 
 from usdlightvol.scene.textures import TextureFile
 
-CHUNK = 1 << 18                  # triangles per block when deriving per-triangle data
-DENSITY_PERCENTILE = 5           # textures are kept from the level this percentile of triangles needs
+CHUNK = 1 << 18  # triangles per block when deriving per-triangle data
+DENSITY_PERCENTILE = 5  # textures are kept from the level this percentile of triangles needs
 
 
 class Ctx:
     """One batch of hits: triangles, barycentrics, and lazily their texture coordinates."""
 
-    def __init__(self, surface: "SurfaceSet", tri: np.ndarray, b1: np.ndarray, b2: np.ndarray):
+    def __init__(self, surface: SurfaceSet, tri: np.ndarray, b1: np.ndarray, b2: np.ndarray):
         self.surface, self.tri, self.b1, self.b2 = surface, tri, b1, b2
         self._st = None
 
@@ -52,13 +53,15 @@ class Ctx:
 class Expr:
     """A material input: eval(ctx) -> (N, C) float64; mean() -> (C,) its value with every
     texture replaced by its image mean (the per-triangle constant used where no lookup is made)."""
+
     constant = False
 
-    def textures(self) -> list["Texture"]:
+    def textures(self) -> list[Texture]:
         """The texture lookups in this tree."""
         out = [self] if isinstance(self, Texture) else []
-        for child in getattr(self, "args", []) + ([self.inner] if isinstance(getattr(self, "inner", None), Expr)
-                                                   else []):
+        for child in getattr(self, "args", []) + (
+            [self.inner] if isinstance(getattr(self, "inner", None), Expr) else []
+        ):
             out += child.textures()
         return out
 
@@ -87,6 +90,7 @@ class Const(Expr):
 class Coord:
     """Texture coordinates: eval(ctx) -> ((N, 2) uv, (N,) filter width in uv units);
     width_scale: the factor it applies to the primvar's filter width (0: a constant)."""
+
     width_scale = 1.0
 
     def eval(self, ctx: Ctx):
@@ -96,6 +100,7 @@ class Coord:
 @dataclass
 class PrimvarCoord(Coord):
     """The scene's per-corner texture coordinates (the primvar `name`, see SurfaceSet)."""
+
     name: str = "st"
 
     def eval(self, ctx):
@@ -114,6 +119,7 @@ class ConstCoord(Coord):
 @dataclass
 class Transform2d(Coord):
     """UsdTransform2d: out = R(rotation degrees) (scale * in) + translation."""
+
     inner: Coord
     rotation: float = 0.0
     scale: tuple[float, float] = (1.0, 1.0)
@@ -136,6 +142,7 @@ class Transform2d(Coord):
 @dataclass
 class Texture(Expr):
     """texture(coord) * scale + bias (RGBA), then the channels `pick` (indices into RGBA)."""
+
     file: TextureFile
     coord: Coord
     wrap_s: str = "useMetadata"
@@ -157,6 +164,7 @@ class Texture(Expr):
 class Op(Expr):
     """A node on its inputs' values (broadcast one channel to many): multiply, add, mix
     (fg * m + bg * (1 - m)), extract (channel `index` of the first input)."""
+
     kind: str
     args: list[Expr]
     index: int = 0
@@ -222,6 +230,7 @@ class _Channels(Expr):
 class Material:
     """Per-hit inputs of one material: albedo (3), emission (3, nits), opacity (1 channel or
     the mean of 3) and the cut-out threshold (0: stochastic transmission)."""
+
     albedo: Expr
     emission: Expr
     opacity: Expr
@@ -258,14 +267,21 @@ class SurfaceSet:
     coordinates; uv_density: (T,) texture-space length per world length (sqrt of the area
     ratio); footprint: the filter width in world units (the smallest voxel)."""
 
-    def __init__(self, materials: list[Material], material: np.ndarray, st: np.ndarray, vertices: np.ndarray,
-                 triangles: np.ndarray, footprint: float):
+    def __init__(
+        self,
+        materials: list[Material],
+        material: np.ndarray,
+        st: np.ndarray,
+        vertices: np.ndarray,
+        triangles: np.ndarray,
+        footprint: float,
+    ):
         self.materials = materials
         self.material = np.asarray(material, np.int32)
         self.st = np.asarray(st, np.float32).reshape(-1, 3, 2)
         self.footprint = float(footprint)
         self.uv_density = np.zeros(len(self.material), np.float32)
-        for k in range(0, len(self.material), CHUNK):         # in chunks: no scene-sized temporaries
+        for k in range(0, len(self.material), CHUNK):  # in chunks: no scene-sized temporaries
             sl = slice(k, k + CHUNK)
             v = vertices[triangles[sl]]
             world = np.linalg.norm(np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0]), axis=1)
@@ -278,7 +294,7 @@ class SurfaceSet:
         textured = np.array([m.textured for m in materials] + [False], bool)
         clear = np.array([not m.opaque for m in materials] + [False], bool)
         self.textured_tri = textured[np.where(self.material >= 0, self.material, len(ids))]
-        self.clear = clear[np.where(self.material >= 0, self.material, len(ids))]   # (T,) rays may pass
+        self.clear = clear[np.where(self.material >= 0, self.material, len(ids))]  # (T,) rays may pass
         self._prepare()
 
     def _prepare(self) -> None:

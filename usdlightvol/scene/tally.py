@@ -4,6 +4,7 @@
 with their fallback" style sentences, in first-seen order.  Kinds are sentence templates with
 `{n}` and a `{s}` plural suffix (or a (singular, plural) pair of templates).
 """
+
 from __future__ import annotations
 
 

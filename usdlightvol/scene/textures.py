@@ -1,5 +1,6 @@
 """Texture reads with OpenImageIO: lat-long dome maps, and material textures as mip pyramids
 sampled at hit points (bilinear within a level, linear between levels; wrap modes, UDIM tiles)."""
+
 from __future__ import annotations
 
 import threading
@@ -63,7 +64,7 @@ def read_rgba(path: str, owner: str, colour_space: str = "auto") -> np.ndarray:
     out = np.empty(pixels.shape[:2] + (4,), np.float32)
     colour = pixels[:, :, :1] if nch <= 2 else pixels[:, :, :3]
     alpha = pixels[:, :, 1 if nch == 2 else 3] if nch == 2 or nch >= 4 else None
-    if eight_bit:                               # 8-bit: a table lookup per texel, in bands of rows
+    if eight_bit:  # 8-bit: a table lookup per texel, in bands of rows
         levels = np.arange(256, dtype=np.float64) / 255.0
         lut, lut_a = (srgb_to_linear(levels) if decode else levels).astype(np.float32), levels.astype(np.float32)
         for r in range(0, out.shape[0], ROW_BAND):
@@ -89,8 +90,8 @@ def load_asset(attr, owner: str) -> np.ndarray:
 # --------------------------------------------------------------------------------------------
 # Textures sampled at hit points: images read once into mip pyramids, sampled vectorised
 
-MAX_SIZE = 2048          # textures larger than this on a side are read at this size (finest mip)
-ROW_BAND = 128           # rows decoded per step (bounds the temporaries of an 8-bit decode)
+MAX_SIZE = 2048  # textures larger than this on a side are read at this size (finest mip)
+ROW_BAND = 128  # rows decoded per step (bounds the temporaries of an 8-bit decode)
 WRAPS = ("repeat", "clamp", "mirror", "black")
 _OIIO_WRAPS = {"periodic": "repeat", "clamp": "clamp", "mirror": "mirror", "black": "black"}
 
@@ -106,12 +107,12 @@ class Image:
     def __init__(self, path: str, owner: str, colour_space: str = "auto"):
         rgba = read_rgba(path, owner, colour_space)
         h, w = rgba.shape[:2]
-        self.mean = rgba.sum(axis=0, dtype=np.float64).sum(axis=0) / (h * w)   # row sums: no float64 copy
+        self.mean = rgba.sum(axis=0, dtype=np.float64).sum(axis=0) / (h * w)  # row sums: no float64 copy
         del rgba
         sides = [(h, w)]
         while max(sides[-1]) > 1:
             sides.append(tuple(max(1, (n + 1) // 2) for n in sides[-1]))
-        self._skip = next(i for i, sw in enumerate(sides) if max(sw) <= MAX_SIZE)   # halvings to MAX_SIZE
+        self._skip = next(i for i, sw in enumerate(sides) if max(sw) <= MAX_SIZE)  # halvings to MAX_SIZE
         self._size = max(sides[self._skip])
         self.nlevels = len(sides) - self._skip
         self.wrapmodes = _wrapmodes(path)
@@ -216,7 +217,7 @@ class TextureFile:
 
     def __init__(self, images: dict[int, Image], udim: bool, path: str):
         self.images, self.udim, self.path = images, udim, path
-        weights = np.array([img.size ** 2 for img in images.values()], np.float64)
+        weights = np.array([img.size**2 for img in images.values()], np.float64)
         means = np.array([img.mean for img in images.values()])
         self.mean = (means * weights[:, None]).sum(axis=0) / weights.sum()
 
@@ -260,13 +261,14 @@ def udim_tiles(pattern: str) -> dict[int, str]:
     import glob
     import os
     import re
+
     m = re.search("<udim>", pattern, re.IGNORECASE)
     if not m:
         return {}
-    head, tail = pattern[:m.start()], pattern[m.end():]
+    head, tail = pattern[: m.start()], pattern[m.end() :]
     out = {}
     for f in glob.glob(glob.escape(head) + "[0-9][0-9][0-9][0-9]" + glob.escape(tail)):
-        num = f[len(head):len(head) + 4]
+        num = f[len(head) : len(head) + 4]
         if num.isdigit() and 1001 <= int(num) <= 1100 and os.path.isfile(f):
             out[int(num)] = f
     return out

@@ -14,6 +14,7 @@ OpenEXR has no 3D images: the atlas (W, H, D) is stored as a 2D half-float RGBA 
 and H * D high, slice z occupying rows [z H, (z + 1) H).  Header attributes
 usdlightvol:atlasSize (W, H, D) and usdlightvol:layout say so.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -35,9 +36,11 @@ LAYOUT = "slices z stacked along y: row = y + z * H"
 def textures(L0: np.ndarray, L1: np.ndarray) -> list[np.ndarray]:
     """Three (N, 4) arrays for L0 (N, 3) and L1 (N, 3 channels, 3 axes)."""
     r, g, b = L1[:, 0], L1[:, 1], L1[:, 2]
-    return [np.column_stack([L0, r[:, 2]]),
-            np.column_stack([r[:, 0], g[:, 0], b[:, 0], g[:, 2]]),
-            np.column_stack([r[:, 1], g[:, 1], b[:, 1], b[:, 2]])]
+    return [
+        np.column_stack([L0, r[:, 2]]),
+        np.column_stack([r[:, 0], g[:, 0], b[:, 0], g[:, 2]]),
+        np.column_stack([r[:, 1], g[:, 1], b[:, 1], b[:, 2]]),
+    ]
 
 
 def untextures(t0: np.ndarray, t1: np.ndarray, t2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -51,8 +54,8 @@ def untextures(t0: np.ndarray, t1: np.ndarray, t2: np.ndarray) -> tuple[np.ndarr
 
 @dataclass
 class Island:
-    data: np.ndarray            # (Rz, Ry, Rx, 4) float32
-    position: np.ndarray | None = None   # padded corner (x, y, z) in the atlas
+    data: np.ndarray  # (Rz, Ry, Rx, 4) float32
+    position: np.ndarray | None = None  # padded corner (x, y, z) in the atlas
 
     @property
     def size(self) -> np.ndarray:
@@ -118,11 +121,11 @@ def pack(sizes: list[np.ndarray]) -> tuple[list[np.ndarray], np.ndarray]:
 
 @dataclass
 class Atlas:
-    image: np.ndarray           # (D, H, W, 4) float32 (values as stored, i.e. half-rounded)
-    entries: list[list[tuple[np.ndarray, np.ndarray]]]   # per volume, per texture: (uvwMin, uvwScale)
-    clamped: list[str]          # volumes whose values were clamped to the half-float range
-    island_voxels: int = 0      # texels of the stored (padded) islands
-    dering: list[str] | None = None   # per volume: the deringing applied ("none" or "vrc")
+    image: np.ndarray  # (D, H, W, 4) float32 (values as stored, i.e. half-rounded)
+    entries: list[list[tuple[np.ndarray, np.ndarray]]]  # per volume, per texture: (uvwMin, uvwScale)
+    clamped: list[str]  # volumes whose values were clamped to the half-float range
+    island_voxels: int = 0  # texels of the stored (padded) islands
+    dering: list[str] | None = None  # per volume: the deringing applied ("none" or "vrc")
 
     @property
     def fill_ratio(self) -> float:
@@ -141,8 +144,10 @@ def build(volumes: list[tuple[str, tuple[int, int, int], np.ndarray, np.ndarray]
         tex = textures(L0, L1)
         if any(np.any(np.abs(t) > HALF_MAX) for t in tex):
             clamped.append(path)
-            log.warning(f"{path}: values beyond the half-float range ({HALF_MAX:g}) clamped in the atlas; "
-                        "the .vdb keeps them exact")
+            log.warning(
+                f"{path}: values beyond the half-float range ({HALF_MAX:g}) clamped in the atlas; "
+                "the .vdb keeps them exact"
+            )
         r = []
         for t in tex:
             half = np.clip(np.nan_to_num(t, nan=0.0), -HALF_MAX, HALF_MAX).astype(np.float16)
@@ -159,10 +164,10 @@ def build(volumes: list[tuple[str, tuple[int, int, int], np.ndarray, np.ndarray]
     image = np.zeros((D, H, W, 4), np.float16)
     for g, p in zip(islands, positions):
         x, y, z = (int(v) for v in p)
-        image[z:z + g.shape[0], y:y + g.shape[1], x:x + g.shape[2]] = g
+        image[z : z + g.shape[0], y : y + g.shape[1], x : x + g.shape[2]] = g
     size = np.array([W, H, D], np.float64)
     entries = []
-    for (path, res, _, _), r in zip(volumes, refs):
+    for (_, res, _, _), r in zip(volumes, refs):
         e = []
         for isl in r:
             e.append(((positions[isl] + 1) / size, np.array(res, np.float64) / size))

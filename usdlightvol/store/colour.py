@@ -9,6 +9,7 @@ with m the volume's mean |L0| (over voxels): shadows act fully at 0 and half at 
 highlights not at 0, half at m and fully far above it.  Exposure, shadows and highlights are
 in stops (lightVolume:exposure, :shadows, :highlights; all 0 leaves the data unchanged).
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -19,8 +20,9 @@ def _gain(mag: np.ndarray, mean: float, exposure: float, shadows: float, highlig
     return np.exp2(exposure + shadows * (1.0 - w) + highlights * w)
 
 
-def correct(L0: np.ndarray, L1: np.ndarray, exposure: float = 0.0, shadows: float = 0.0,
-            highlights: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+def correct(
+    L0: np.ndarray, L1: np.ndarray, exposure: float = 0.0, shadows: float = 0.0, highlights: float = 0.0
+) -> tuple[np.ndarray, np.ndarray]:
     """(L0 (N, 3), L1 (N, 3, 3)) colour-corrected as in the module docstring (new arrays)."""
     L0 = np.asarray(L0, np.float64)
     L1 = np.asarray(L1, np.float64)

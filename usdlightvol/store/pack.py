@@ -7,28 +7,20 @@ then deringed when its lightVolume:dering is "vrc" (unauthored: the bake's or th
 `usdlightvol pack` (pipeline/repack.py) re-builds the atlas through `build` after such a
 change, without re-baking.
 """
+
 from __future__ import annotations
 
 import logging
-import os
-from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
-from pxr import Sdf, Usd
 
+from usdlightvol import sh
 from usdlightvol.store import atlas as atlas_io
 from usdlightvol.store import colour
 from usdlightvol.usd import schema
-from usdlightvol import sh
-from usdlightvol.store import shadowatlas
-from usdlightvol.store import vdb
-from usdlightvol.errors import BakeError
-from usdlightvol.usd.inputs import volume_settings
-from usdlightvol.store.slots import SLOTS
 
 log = logging.getLogger("usdlightvol")
-HALF_TOLERANCE = 1e-3           # a mask in [0, 1] re-rounded to half floats moves by <= 2^-11
+HALF_TOLERANCE = 1e-3  # a mask in [0, 1] re-rounded to half floats moves by <= 2^-11
 
 
 def dering_token(settings: dict, default: bool | None, previous: str | None = None) -> str:
@@ -43,8 +35,13 @@ def dering_token(settings: dict, default: bool | None, previous: str | None = No
 
 def prepared(L0: np.ndarray, L1: np.ndarray, settings: dict, dering: str) -> tuple[np.ndarray, np.ndarray]:
     """The values the atlas stores for one volume: colour-corrected, then deringed ("vrc")."""
-    c0, c1 = colour.correct(L0, L1, settings.get(schema.EXPOSURE, 0.0), settings.get(schema.SHADOWS, 0.0),
-                            settings.get(schema.HIGHLIGHTS, 0.0))
+    c0, c1 = colour.correct(
+        L0,
+        L1,
+        settings.get(schema.EXPOSURE, 0.0),
+        settings.get(schema.SHADOWS, 0.0),
+        settings.get(schema.HIGHLIGHTS, 0.0),
+    )
     if dering == "vrc":
         c1 = sh.dering(c0, c1)
     return c0, c1
@@ -56,5 +53,3 @@ def build(volumes: list[tuple[str, tuple[int, int, int], np.ndarray, np.ndarray,
     at = atlas_io.build(items)
     at.dering = [d for *_, d in volumes]
     return at
-
-

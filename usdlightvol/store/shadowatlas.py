@@ -12,6 +12,7 @@ Run time (evaluate): uvw = shadowUvwMin + saturate(local + 0.5) * shadowUvwScale
 trilinearly; a shadowed light's factor is the channel of its slot; outside every volume, in a
 volume without a mask, and for lights without a slot the factor is 1.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -19,14 +20,14 @@ import hashlib
 import numpy as np
 from pxr import Sdf, Usd
 
-from usdlightvol.store import atlas as atlas_io
 from usdlightvol.errors import BakeError
+from usdlightvol.store import atlas as atlas_io
 from usdlightvol.store.slots import SLOTS
 
 SHADOW_RESOLUTION = "lightVolume:shadows:resolution"
 SHADOW_UVW_MIN = "lightVolume:atlas:shadowUvwMin"
 SHADOW_UVW_SCALE = "lightVolume:atlas:shadowUvwScale"
-SHADOW_BLUR = "lightVolume:atlas:shadowBlur"     # output: the atlas mask is the blurred VDB mask
+SHADOW_BLUR = "lightVolume:atlas:shadowBlur"  # output: the atlas mask is the blurred VDB mask
 OUTPUTS = (SHADOW_RESOLUTION, SHADOW_UVW_MIN, SHADOW_UVW_SCALE, SHADOW_BLUR)
 
 
@@ -53,14 +54,15 @@ def _sh_islands(atlas: atlas_io.Atlas) -> tuple[list[np.ndarray], list[list[int]
             key = (*p, *w)
             if key not in at:
                 at[key] = len(islands)
-                islands.append(atlas.image[p[2]:p[2] + w[2], p[1]:p[1] + w[1], p[0]:p[0] + w[0]])
+                islands.append(atlas.image[p[2] : p[2] + w[2], p[1] : p[1] + w[1], p[0] : p[0] + w[0]])
             r.append(at[key])
         refs.append(r)
     return islands, refs
 
 
-def add_islands(atlas: atlas_io.Atlas, masks: list[tuple[tuple[int, int, int], np.ndarray]]
-                ) -> tuple[atlas_io.Atlas, list[tuple[np.ndarray, np.ndarray]]]:
+def add_islands(
+    atlas: atlas_io.Atlas, masks: list[tuple[tuple[int, int, int], np.ndarray]]
+) -> tuple[atlas_io.Atlas, list[tuple[np.ndarray, np.ndarray]]]:
     """(a new atlas holding the SH islands and the mask islands, (uvwMin, uvwScale) per mask).
 
     masks: (resolution (x, y, z), values (N, 4) in [0, 1], flat x-fastest).  The SH islands
@@ -86,10 +88,12 @@ def add_islands(atlas: atlas_io.Atlas, masks: list[tuple[tuple[int, int, int], n
     image = np.zeros((nD, nH, nW, 4), np.float32)
     for g, p in zip(every, positions):
         x, y, z = (int(v) for v in p)
-        image[z:z + g.shape[0], y:y + g.shape[1], x:x + g.shape[2]] = g
+        image[z : z + g.shape[0], y : y + g.shape[1], x : x + g.shape[2]] = g
     new = extent.astype(np.float64)
-    entries = [[((positions[i] + 1) / new, (np.array(every[i].shape[2::-1], np.float64) - 2) / new)
-                for i in vol] for vol in sh_refs]
+    entries = [
+        [((positions[i] + 1) / new, (np.array(every[i].shape[2::-1], np.float64) - 2) / new) for i in vol]
+        for vol in sh_refs
+    ]
     mask_entries = [((positions[r] + 1) / new, np.array(res, np.float64) / new) for (res, _), r in zip(masks, refs)]
     island_voxels = sum(int(np.prod(g.shape[:3])) for g in every)
     return atlas_io.Atlas(image, entries, list(atlas.clamped), island_voxels, atlas.dering), mask_entries
@@ -103,10 +107,15 @@ def island(image: np.ndarray, entry: tuple[np.ndarray, np.ndarray]) -> np.ndarra
     lo = np.asarray(entry[0], np.float64) * size
     w = np.asarray(entry[1], np.float64) * size
     p, n = np.rint(lo).astype(np.int64), np.rint(w).astype(np.int64)
-    if (np.any(np.abs(lo - p) > 1e-3) or np.any(np.abs(w - n) > 1e-3) or np.any(p < 1) or np.any(n < 1)
-            or np.any(p + n > size - 1)):
+    if (
+        np.any(np.abs(lo - p) > 1e-3)
+        or np.any(np.abs(w - n) > 1e-3)
+        or np.any(p < 1)
+        or np.any(n < 1)
+        or np.any(p + n > size - 1)
+    ):
         raise BakeError(f"UVW bounds {lo / size} + {w / size} do not lie on the atlas's texels")
-    return image[p[2]:p[2] + n[2], p[1]:p[1] + n[1], p[0]:p[0] + n[0]].reshape(-1, image.shape[3])
+    return image[p[2] : p[2] + n[2], p[1] : p[1] + n[1], p[0] : p[0] + n[0]].reshape(-1, image.shape[3])
 
 
 def volume_values(resolution, entry, blur: bool | None = None) -> dict:
@@ -114,9 +123,11 @@ def volume_values(resolution, entry, blur: bool | None = None) -> dict:
     blur (when given): whether the atlas copy went through shadowmask.blur (`usdlightvol pack`
     re-applies it)."""
     T = Sdf.ValueTypeNames
-    out = {SHADOW_RESOLUTION: (T.Int3, tuple(int(r) for r in resolution)),
-           SHADOW_UVW_MIN: (T.Float3, tuple(float(v) for v in entry[0])),
-           SHADOW_UVW_SCALE: (T.Float3, tuple(float(v) for v in entry[1]))}
+    out = {
+        SHADOW_RESOLUTION: (T.Int3, tuple(int(r) for r in resolution)),
+        SHADOW_UVW_MIN: (T.Float3, tuple(float(v) for v in entry[0])),
+        SHADOW_UVW_SCALE: (T.Float3, tuple(float(v) for v in entry[1])),
+    }
     if blur is not None:
         out[SHADOW_BLUR] = (T.Bool, bool(blur))
     return out
@@ -138,8 +149,9 @@ def uvw(prim: Usd.Prim) -> tuple[np.ndarray, np.ndarray] | None:
         return None
     a, b = np.array(lo.Get(), np.float64), np.array(sc.Get(), np.float64)
     if a.shape != (3,) or b.shape != (3,) or not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
-        raise BakeError(f"{prim.GetPath()}: {SHADOW_UVW_MIN} / {SHADOW_UVW_SCALE} must be finite float3 values "
-                        "(re-bake the stage)")
+        raise BakeError(
+            f"{prim.GetPath()}: {SHADOW_UVW_MIN} / {SHADOW_UVW_SCALE} must be finite float3 values (re-bake the stage)"
+        )
     return a, b
 
 
@@ -151,7 +163,6 @@ def sample(prim: Usd.Prim, image: np.ndarray, rel: np.ndarray, trilinear) -> np.
     if entry is None:
         return np.ones((len(rel), SLOTS))
     return np.clip(trilinear(image, entry[0] + rel * entry[1]), 0.0, 1.0)
-
 
 
 def blur(values: np.ndarray, resolution) -> np.ndarray:

@@ -10,6 +10,7 @@ The grid transform maps index (i, j, k) to that voxel's world-space centre.  Fil
 prim path, convention, samples.  Debian's OpenVDB 10 names the module `pyopenvdb`;
 OpenVDB 11+ names it `openvdb`.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -23,7 +24,7 @@ from usdlightvol.usd.volumes import LightVolume
 
 CONVENTION = "E(n)/pi ~= L0 + dot(L1, n); L0 = mean radiance; L1 = (1/2pi) int L w dw; world axes"
 GRID_NAMES = ("L0", "L1r", "L1g", "L1b")
-_SENTINEL = 3.0e38   # background during copy so that no voxel equals it (all stay active)
+_SENTINEL = 3.0e38  # background during copy so that no voxel equals it (all stay active)
 
 
 def _to_ijk(flat: np.ndarray, resolution) -> np.ndarray:
@@ -45,9 +46,17 @@ def _grid(cls, name: str, data: np.ndarray, transform, background):
     return g
 
 
-def write(path: str, volume: LightVolume, L0: np.ndarray, L1: np.ndarray, validity: np.ndarray,
-          metadata: dict, se_L0: np.ndarray | None = None, se_L1: np.ndarray | None = None,
-          shadow=None) -> None:
+def write(
+    path: str,
+    volume: LightVolume,
+    L0: np.ndarray,
+    L1: np.ndarray,
+    validity: np.ndarray,
+    metadata: dict,
+    se_L0: np.ndarray | None = None,
+    se_L1: np.ndarray | None = None,
+    shadow=None,
+) -> None:
     """L0 (N,3), L1 (N,3,3) [channel, axis], validity (N,), standard errors se_L0 (N,3) and
     se_L1 (N,3,3), all in flat voxel order; shadow: a shadowmask.VolumeMask or None."""
     res = volume.resolution
@@ -60,7 +69,7 @@ def write(path: str, volume: LightVolume, L0: np.ndarray, L1: np.ndarray, validi
     if se_L0 is not None:
         grids.append(_grid(vdb.Vec3SGrid, "stderr", _to_ijk(se_L0.astype(np.float32), res), xform, (_SENTINEL,) * 3))
     if se_L1 is not None:
-        rms = np.sqrt(np.mean(se_L1 ** 2, axis=2)).astype(np.float32)
+        rms = np.sqrt(np.mean(se_L1**2, axis=2)).astype(np.float32)
         grids.append(_grid(vdb.Vec3SGrid, "stderrL1", _to_ijk(rms, res), xform, (_SENTINEL,) * 3))
     if shadow is not None:
         mres = shadow.resolution
@@ -69,11 +78,13 @@ def write(path: str, volume: LightVolume, L0: np.ndarray, L1: np.ndarray, validi
             if not shadow.lights[slot]:
                 continue
             for name, arr in ((f"shadow{slot}", shadow.values), (f"shadowStderr{slot}", shadow.stderr)):
-                data = _to_ijk(arr[:, slot:slot + 1].astype(np.float32), mres)[..., 0]
+                data = _to_ijk(arr[:, slot : slot + 1].astype(np.float32), mres)[..., 0]
                 grids.append(_grid(vdb.FloatGrid, name, np.ascontiguousarray(data), mxf, _SENTINEL))
-        metadata = dict(metadata, shadowLights="\n".join(f"{s}: {p}" for s, ls in enumerate(shadow.lights)
-                                                         for p in ls),
-                        shadowResolution=str(tuple(mres)))
+        metadata = dict(
+            metadata,
+            shadowLights="\n".join(f"{s}: {p}" for s, ls in enumerate(shadow.lights) for p in ls),
+            shadowResolution=str(tuple(mres)),
+        )
     meta = {"primPath": volume.path, "convention": CONVENTION, "resolution": str(tuple(res))}
     meta.update({k: (v if isinstance(v, (str, int, float, bool)) else str(v)) for k, v in metadata.items()})
     vdb.write(path, grids=grids, metadata=meta)
@@ -99,7 +110,7 @@ def read(path: str) -> dict:
             by_name[name].copyToArray(a, ijk=tuple(lo))
             out[name] = _from_ijk(a)
     shadows = sorted(n for n in by_name if n.startswith("shadow") and n[6:].isdigit())
-    if shadows:                     # {slot: (values (M,), stderr (M,))} on the mask's resolution
+    if shadows:  # {slot: (values (M,), stderr (M,))} on the mask's resolution
         lo_m, hi_m = by_name[shadows[0]].evalActiveVoxelBoundingBox()
         mres = tuple(int(h - l + 1) for l, h in zip(lo_m, hi_m))
         out["shadow_resolution"] = mres

@@ -19,34 +19,33 @@ Monte Carlo sums are float64.  Results are deterministic for a seed: every chunk
 draws from its own generator seeded by (seed, volume, round, chunk).  Standard errors come from
 the spread of independent replicates (see ProbeIntegrator).
 """
+
 from __future__ import annotations
 
 import copy
 import functools
 import os
 import time
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 
-from usdlightvol.numeric import kernels
-from usdlightvol.numeric import sampling
-from usdlightvol.transport import stopping
-from usdlightvol.transport import validity
 from usdlightvol.lights.emitters import emissive_lights
 from usdlightvol.lights.hits import LightHits
 from usdlightvol.lights.sampler import LightSampler, LightSet, surface_cell_size
-from usdlightvol.scene.scene import Scene
-from usdlightvol.numeric.sequence import ProbeSequence
-from usdlightvol.transport.trace import Tracer, offset_along
-from usdlightvol.options import SPHERICAL_RECT_MIN_SOLID_ANGLE
 from usdlightvol.lights.usdlux import with_solid_angle_threshold
+from usdlightvol.numeric import kernels, sampling
+from usdlightvol.numeric.sequence import ProbeSequence
+from usdlightvol.options import SPHERICAL_RECT_MIN_SOLID_ANGLE
+from usdlightvol.scene.scene import Scene
+from usdlightvol.transport import stopping, validity
+from usdlightvol.transport.trace import Tracer, offset_along
 
 INV_4PI = 1.0 / (4.0 * np.pi)
 INV_2PI = 1.0 / (2.0 * np.pi)
-RR_START = 2          # bounces before Russian roulette may end a path
+RR_START = 2  # bounces before Russian roulette may end a path
 PATHS_PER_CHUNK = 1 << 16
 # Sobol dimensions: primary direction (0-1), light pick and light sample at the probe (2, 3-4),
 # then per bounce b (b < QMC_BOUNCES) the light pick and sample at its hit (5+5b, 6+5b..7+5b)
@@ -86,7 +85,7 @@ NEE_ALONE_KINDS = (("point", None), ("sphere", None), ("distant", None), ("area"
 # (well above the validity threshold, so borderline probes are baked).
 PREPASS_RAYS = 128
 SKIP_INSIDE_FRACTION = 0.5
-_NO_NORMALS = np.zeros((0, 3))      # kernels.nee_weights: a probe (no receiver normal)
+_NO_NORMALS = np.zeros((0, 3))  # kernels.nee_weights: a probe (no receiver normal)
 _NO_NUMBERS = np.zeros(0)
 
 
@@ -101,16 +100,17 @@ def replicate_split(samples: int) -> tuple[int, int, int]:
 @dataclass
 class ProbeResult:
     """Per probe: estimates, their standard errors, validity data and sample counts."""
-    L0: np.ndarray          # (N, 3) mean radiance
-    L1: np.ndarray          # (N, 3, 3) per channel vector
-    se_L0: np.ndarray       # (N, 3) standard error of L0 (from independent replicates)
-    se_L1: np.ndarray       # (N, 3, 3) standard error of L1
-    backface: np.ndarray    # (N,) inside fraction from the validity pre-pass (validity.inside_fraction)
-    samples: np.ndarray     # (N,) direction samples taken per probe
+
+    L0: np.ndarray  # (N, 3) mean radiance
+    L1: np.ndarray  # (N, 3, 3) per channel vector
+    se_L0: np.ndarray  # (N, 3) standard error of L0 (from independent replicates)
+    se_L1: np.ndarray  # (N, 3, 3) standard error of L1
+    backface: np.ndarray  # (N,) inside fraction from the validity pre-pass (validity.inside_fraction)
+    samples: np.ndarray  # (N,) direction samples taken per probe
     rounds: int = 1
-    target_error: float | None = None   # the adaptive target (relative to the volume's mean L0), if any
-    over_target: int = 0    # baked probes that ended without a verified target: pooled error above it, or zero spread
-    baked: int = 0          # probes sampled (not skipped as inside geometry)
+    target_error: float | None = None  # the adaptive target (relative to the volume's mean L0), if any
+    over_target: int = 0  # baked probes that ended without a verified target: pooled error above it, or zero spread
+    baked: int = 0  # probes sampled (not skipped as inside geometry)
 
     @property
     def missed_fraction(self) -> float:
@@ -121,7 +121,7 @@ class ProbeResult:
         """(N,) per-probe error: max(RMS se of L0 over rgb, RMS se of L1 over rgb and axes),
         relative to `scale` (default: the mean L0 over probes and channels)."""
         scale = float(np.mean(self.L0)) if scale is None else scale
-        e = np.maximum(np.sqrt(np.mean(self.se_L0 ** 2, axis=1)), np.sqrt(np.mean(self.se_L1 ** 2, axis=(1, 2))))
+        e = np.maximum(np.sqrt(np.mean(self.se_L0**2, axis=1)), np.sqrt(np.mean(self.se_L1**2, axis=(1, 2))))
         return e / scale if scale > 0 else np.where(e > 0, np.inf, 0.0)
 
     def summary_error(self, mask: np.ndarray | None = None) -> tuple[float, float]:
@@ -133,8 +133,7 @@ class ProbeResult:
         m = float(np.mean(self.L0[sel]))
         if m <= 0:
             return 0.0, 0.0
-        return (float(np.sqrt(np.mean(self.se_L0[sel] ** 2)) / m),
-                float(np.sqrt(np.mean(self.se_L1[sel] ** 2)) / m))
+        return (float(np.sqrt(np.mean(self.se_L0[sel] ** 2)) / m), float(np.sqrt(np.mean(self.se_L1[sel] ** 2)) / m))
 
 
 class ProbeIntegrator:
@@ -144,10 +143,20 @@ class ProbeIntegrator:
 
     REPLICATES = 8
 
-    def __init__(self, scene: Scene, tracer: Tracer, samples: int, seed: int = 0,
-                 threads: int | None = None, max_depth: int | None = None, qmc: bool = True, *,
-                 mis: bool = True, nee_alone: bool = True,
-                 spherical_rect_min_solid_angle: float = SPHERICAL_RECT_MIN_SOLID_ANGLE):
+    def __init__(
+        self,
+        scene: Scene,
+        tracer: Tracer,
+        samples: int,
+        seed: int = 0,
+        threads: int | None = None,
+        max_depth: int | None = None,
+        qmc: bool = True,
+        *,
+        mis: bool = True,
+        nee_alone: bool = True,
+        spherical_rect_min_solid_angle: float = SPHERICAL_RECT_MIN_SOLID_ANGLE,
+    ):
         self.scene = scene
         self.tracer = tracer
         self.replicates, self.per_replicate, self.samples = replicate_split(samples)
@@ -162,9 +171,11 @@ class ProbeIntegrator:
         # every emitter behind the one light interface: UsdLux lights (dome included) and one
         # light per emissive mesh prim
         self.emitters = emissive_lights(scene)
-        self.lights = [with_solid_angle_threshold(light, spherical_rect_min_solid_angle)
-                       for light in list(scene.lights) + list(self.emitters)]
-        for light in self.lights:                 # build dome distributions once, before any thread
+        self.lights = [
+            with_solid_angle_threshold(light, spherical_rect_min_solid_angle)
+            for light in list(scene.lights) + list(self.emitters)
+        ]
+        for light in self.lights:  # build dome distributions once, before any thread
             if light.kind == "dome":
                 _ = light.map
         self.lightset = LightSet(self.lights)
@@ -189,32 +200,42 @@ class ProbeIntegrator:
             self.link_matrix = np.ones((len(self.lights), max(len(paths), 1)), bool)
             for i, light in enumerate(self.lights):
                 if light.link is not None:
-                    self.link_matrix[i, :len(paths)] = [light.illuminates(p) for p in paths]
+                    self.link_matrix[i, : len(paths)] = [light.illuminates(p) for p in paths]
         self._receivers: dict[str, np.ndarray] = {}
-        self.cache = None               # a radiance_cache.RadianceCache: with_cache gives an integrator that uses one
+        self.cache = None  # a radiance_cache.RadianceCache: with_cache gives an integrator that uses one
         # after a cache hit, light sampling alone for the hit's direct light (no continuation ray
         # to find emitters) where every emitter is light-sampled (nee_alone)
-        self.nee_alone = bool(nee_alone) and all(light.light_sampled and (light.kind, getattr(light, "shape", None))
-                                           in NEE_ALONE_KINDS for light in self.lights)
+        self.nee_alone = bool(nee_alone) and all(
+            light.light_sampled and (light.kind, getattr(light, "shape", None)) in NEE_ALONE_KINDS
+            for light in self.lights
+        )
 
     # -- public ----------------------------------------------------------------------------
-    def with_cache(self, cache) -> "ProbeIntegrator":
+    def with_cache(self, cache) -> ProbeIntegrator:
         """This integrator taking the indirect part from `cache` (a radiance_cache.RadianceCache,
         built with this integrator) wherever a probe's ray hits a cached cell; None: whole paths."""
         other = copy.copy(self)
         other.cache = cache
         return other
 
-    def with_threads(self, threads: int) -> "ProbeIntegrator":
+    def with_threads(self, threads: int) -> ProbeIntegrator:
         """This integrator running its chunks on `threads` threads (1 in a worker process)."""
         other = copy.copy(self)
         other.threads = max(1, int(threads))
         return other
 
-    def run(self, points: np.ndarray, receiver: str, volume_index: int = 0,
-            progress: Callable[[int], None] | None = None, target_error: float | None = None,
-            deadline: float | None = None, max_samples: int | None = None,
-            resolution: tuple[int, int, int] | None = None, pool=None) -> ProbeResult:
+    def run(
+        self,
+        points: np.ndarray,
+        receiver: str,
+        volume_index: int = 0,
+        progress: Callable[[int], None] | None = None,
+        target_error: float | None = None,
+        deadline: float | None = None,
+        max_samples: int | None = None,
+        resolution: tuple[int, int, int] | None = None,
+        pool=None,
+    ) -> ProbeResult:
         """Bake probes at points (N, 3) in the bake frame; receiver = the volume prim path.
 
         One round of `samples` per probe; with target_error, further rounds go only to probes
@@ -226,8 +247,8 @@ class ProbeIntegrator:
         result counts the probes left above the target (ProbeResult.over_target).  `pool` (an
         engine's RoundPool) runs the rounds' chunks on worker processes, bit for bit the same."""
         n = len(points)
-        rep_sums = np.zeros((n, self.replicates, 12))   # per probe and replicate: sum of round means
-        blocks = np.zeros(n, np.int64)                  # rounds taken per probe
+        rep_sums = np.zeros((n, self.replicates, 12))  # per probe and replicate: sum of round means
+        blocks = np.zeros(n, np.int64)  # rounds taken per probe
         inside = self.backface_fraction(points) if len(self.scene.triangles) else np.zeros(n)
         skipped = inside >= SKIP_INSIDE_FRACTION
         active = np.nonzero(~skipped)[0]
@@ -235,8 +256,18 @@ class ProbeIntegrator:
         result = self._result(rep_sums, blocks, inside, 0)
         own = pooled = np.zeros(n)
         while len(active):
-            self._round(points, active, receiver, volume_index, rounds, rep_sums, blocks, progress,
-                        deadline if rounds else None, pool)
+            self._round(
+                points,
+                active,
+                receiver,
+                volume_index,
+                rounds,
+                rep_sums,
+                blocks,
+                progress,
+                deadline if rounds else None,
+                pool,
+            )
             rounds += 1
             result = self._result(rep_sums, blocks, inside, rounds)
             if target_error is None:
@@ -252,7 +283,7 @@ class ProbeIntegrator:
         result.baked = int((~skipped).sum())
         if target_error is not None:
             result.target_error = float(target_error)
-            met = (own > 0) & (pooled <= target_error)           # zero spread: the error is unknown
+            met = (own > 0) & (pooled <= target_error)  # zero spread: the error is unknown
             result.over_target = int((~met & ~skipped).sum())
         return result
 
@@ -271,15 +302,15 @@ class ProbeIntegrator:
         shut = self.closed
 
         def work(s):
-            self.tracer.salt(self.seed, 0xA11D, s)          # its cut-out / transparency numbers
-            p = np.repeat(points[s:s + step], PREPASS_RAYS, axis=0)
+            self.tracer.salt(self.seed, 0xA11D, s)  # its cut-out / transparency numbers
+            p = np.repeat(points[s : s + step], PREPASS_RAYS, axis=0)
             d = np.tile(dirs, (len(p) // PREPASS_RAYS, 1))
             h = self.tracer.closest(p, d)
             tri = np.where(h.hit, h.prim, 0)
             back = h.hit & (np.einsum("ij,ij->i", self.normals[tri], d) > 0) & ~self.scene.double_sided[tri]
             closed = (back & shut[tri]).reshape(-1, PREPASS_RAYS).mean(axis=1)
             opened = (back & ~shut[tri]).reshape(-1, PREPASS_RAYS).mean(axis=1)
-            out[s:s + step] = validity.inside_fraction(closed, opened)
+            out[s : s + step] = validity.inside_fraction(closed, opened)
 
         starts = range(0, len(points), step)
         if self.threads > 1 and len(starts) > 1:
@@ -300,19 +331,26 @@ class ProbeIntegrator:
         mean = rep_means.mean(axis=1)
         se = rep_means.std(axis=1, ddof=1) / np.sqrt(k) if k > 1 else np.zeros((n, 12))
         samples = blocks * self.samples
-        return ProbeResult(mean[:, :3].copy(), mean[:, 3:].reshape(n, 3, 3).copy(), se[:, :3].copy(),
-                           se[:, 3:].reshape(n, 3, 3).copy(), inside.copy(), samples.astype(np.int64), rounds)
+        return ProbeResult(
+            mean[:, :3].copy(),
+            mean[:, 3:].reshape(n, 3, 3).copy(),
+            se[:, :3].copy(),
+            se[:, 3:].reshape(n, 3, 3).copy(),
+            inside.copy(),
+            samples.astype(np.int64),
+            rounds,
+        )
 
-    def _round(self, points, active, receiver, volume_index, round_index, rep_sums, blocks, progress, deadline,
-               pool=None):
+    def _round(
+        self, points, active, receiver, volume_index, round_index, rep_sums, blocks, progress, deadline, pool=None
+    ):
         per_chunk = max(1, PATHS_PER_CHUNK // self.samples)
-        chunks = [(i, active[s:s + per_chunk]) for i, s in enumerate(range(0, len(active), per_chunk))]
+        chunks = [(i, active[s : s + per_chunk]) for i, s in enumerate(range(0, len(active), per_chunk))]
         if self.qmc:
-            self.sequence.block(round_index)         # made once, before the threads share it
+            self.sequence.block(round_index)  # made once, before the threads share it
 
-        if pool is not None and len(chunks) > 1:      # worker processes (engines.RoundPool)
-            for ids, rep_means in pool.chunks(points, chunks, receiver, volume_index, round_index, progress,
-                                                   deadline):
+        if pool is not None and len(chunks) > 1:  # worker processes (engines.RoundPool)
+            for ids, rep_means in pool.chunks(points, chunks, receiver, volume_index, round_index, progress, deadline):
                 rep_sums[ids] += rep_means
                 blocks[ids] += 1
             return
@@ -322,7 +360,7 @@ class ProbeIntegrator:
             if deadline is not None and time.perf_counter() > deadline:
                 return
             if progress:
-                progress(0)          # hook: lets the caller stop the bake before each chunk
+                progress(0)  # hook: lets the caller stop the bake before each chunk
             rep_means = self.chunk_means(points[ids], ids, receiver, volume_index, round_index, idx)
             rep_sums[ids] += rep_means
             blocks[ids] += 1
@@ -341,28 +379,29 @@ class ProbeIntegrator:
         """Replicate means (len(ids), K, 12) of chunk idx of a round (probes ids at pts), from
         its own streams keyed by (seed, volume, round, chunk)."""
         rng = np.random.default_rng([self.seed, volume_index, round_index, idx])
-        self.tracer.salt(self.seed, volume_index, round_index, idx)   # its cut-out / transparency numbers
+        self.tracer.salt(self.seed, volume_index, round_index, idx)  # its cut-out / transparency numbers
         u = self.sequence.numbers(ids, volume_index, round_index) if self.qmc else None
-        return self._chunk(pts, receiver, rng, u)[0]                  # validity comes from the pre-pass
+        return self._chunk(pts, receiver, rng, u)[0]  # validity comes from the pre-pass
 
     # -- one chunk of probes -----------------------------------------------------------------
-    def _chunk(self, pts: np.ndarray, receiver: str, rng: np.random.Generator,
-               u: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    def _chunk(
+        self, pts: np.ndarray, receiver: str, rng: np.random.Generator, u: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Replicate means (V, K, 12: L0 rgb then L1 [channel, axis]) and back-face hit counts (V,)."""
         k, m = self.replicates, self.per_replicate
         v = len(pts)
-        if u is None:                       # sample numbers: sequence.py (QMC) or independent
+        if u is None:  # sample numbers: sequence.py (QMC) or independent
             u = rng.random((v * k * m, QMC_DIMS))
         p = np.repeat(pts, k * m, axis=0)
         npaths = len(p)
-        c0 = np.zeros((npaths, 3))          # radiance along the primary direction (MIS-weighted)
+        c0 = np.zeros((npaths, 3))  # radiance along the primary direction (MIS-weighted)
         w0 = kernels.uniform_sphere(u[:, 0:2]) if kernels.active() else sampling.uniform_sphere(u[:, 0:2])
         # the probe's light samples (see _probe_direct), picked from each probe's own table
         picker = (self.sampler.table(pts, self.lightset), np.repeat(np.arange(v), k * m))
         direct0, direct1, kl = self._probe_direct(pts, p, u, rng, receiver, m, picker)
         backface = np.zeros(npaths, bool)
         self._paths(p, w0, np.full(npaths, INV_4PI), receiver, rng, c0, backface, u, kl, picker)
-        if kernels.active():                # per-probe sums straight from the per-path arrays
+        if kernels.active():  # per-probe sums straight from the per-path arrays
             return kernels.replicate_means(c0, w0, direct0, direct1, v, k, m), backface.reshape(v, k * m).sum(axis=1)
         est = np.empty((npaths, 12))
         est[:, :3] = c0 + direct0 * INV_4PI
@@ -370,8 +409,9 @@ class ProbeIntegrator:
         return est.reshape(v, k, m, 12).mean(axis=2), backface.reshape(v, k * m).sum(axis=1)
 
     # -- public entry for surface points (the preview's reference renderer) -------------------
-    def gather(self, origins: np.ndarray, normals: np.ndarray, prims: np.ndarray, u: np.ndarray,
-               rng: np.random.Generator) -> np.ndarray:
+    def gather(
+        self, origins: np.ndarray, normals: np.ndarray, prims: np.ndarray, u: np.ndarray, rng: np.random.Generator
+    ) -> np.ndarray:
         """(N, 3) one-sample estimates of E(n)/pi at offset surface points `origins` (bake
         frame) with unit normals: a light sample (MIS against cosine sampling) plus one
         cosine-distributed path with MIS at every vertex.  prims: (N,) scene prim index of each
@@ -389,8 +429,9 @@ class ProbeIntegrator:
         self._paths(origins, d, pdf, prims, rng, c, np.zeros(n, bool), normals0=normals)
         return c
 
-    def gather_segment(self, points: np.ndarray, normals: np.ndarray, prims: np.ndarray,
-                       rng: np.random.Generator) -> tuple[np.ndarray, list]:
+    def gather_segment(
+        self, points: np.ndarray, normals: np.ndarray, prims: np.ndarray, rng: np.random.Generator
+    ) -> tuple[np.ndarray, list]:
         """One gather ray per offset surface point (the radiance cache's gathers): (N, 3)
         estimates of the direct E/pi there (a light sample plus the emitters one cosine-sampled
         segment finds, MIS), and that segment's surface hits as a list of (path ids, offset
@@ -405,8 +446,9 @@ class ProbeIntegrator:
             d = sampling.cosine_hemisphere(u, normals)
             pdf = np.maximum(np.einsum("ij,ij->i", d, normals), 0.0) / np.pi
         out: list = []
-        self._paths(points, d, pdf, prims, rng, c, np.zeros(m, bool), normals0=normals, final0=np.ones(m, bool),
-                    surface_out=out)
+        self._paths(
+            points, d, pdf, prims, rng, c, np.zeros(m, bool), normals0=normals, final0=np.ones(m, bool), surface_out=out
+        )
         return c, out
 
     # -- light sampling at a vertex ------------------------------------------------------------
@@ -444,21 +486,23 @@ class ProbeIntegrator:
         table, rows = picker
         n = len(p)
         allowed = self._allowed(np.arange(len(self.lights)), receiver)
-        control = table.control(allowed)                                   # (V, 12)
+        control = table.control(allowed)  # (V, 12)
         kl = self.probe_light_samples
         beta = None
         if np.any(control[:, :3] > 0):
-            beta = self._visible_share(pts, table, receiver, rng)         # (V,)
+            beta = self._visible_share(pts, table, receiver, rng)  # (V,)
             other = np.any((table.table > 0) & ~table.known & allowed[None, :])
             shadowed = np.any((beta > 0) & (beta < 1))
             if not (other or shadowed):
                 kl = 1
         tile = (lambda a: a) if kl == 1 else (lambda a: np.tile(a, (kl,) + (1,) * (a.ndim - 1)))
-        val, wi, free, known = self.light_sample(tile(p), None, _lattice(u[:, 2:5], kl, m), rng, receiver, kl,
-                                            (table, tile(rows)), unshadowed=True)
+        val, wi, free, known = self.light_sample(
+            tile(p), None, _lattice(u[:, 2:5], kl, m), rng, receiver, kl, (table, tile(rows)), unshadowed=True
+        )
         if kernels.active():
-            return kernels.probe_direct_sums(val, free, wi, known, np.zeros(len(pts)) if beta is None else beta,
-                                             rows, control, kl) + (kl,)
+            return kernels.probe_direct_sums(
+                val, free, wi, known, np.zeros(len(pts)) if beta is None else beta, rows, control, kl
+            ) + (kl,)
         base0 = base1 = 0.0
         if beta is not None:
             val = val - np.where(known, beta[tile(rows)], 0.0)[:, None] * free
@@ -508,8 +552,16 @@ class ProbeIntegrator:
             hittable = (self.lightset.hittable[lidx] & ~known) if self.mis else np.zeros(n, bool)
             if alone is not None:
                 hittable &= ~alone
-            idx, scale = kernels.nee_weights(_NO_NORMALS if ns is None else ns, ls.wi, ls.value, ls.pdf, pick,
-                                             float(count), hittable, self._allowed(lidx, link))
+            idx, scale = kernels.nee_weights(
+                _NO_NORMALS if ns is None else ns,
+                ls.wi,
+                ls.value,
+                ls.pdf,
+                pick,
+                float(count),
+                hittable,
+                self._allowed(lidx, link),
+            )
             if len(idx):
                 if unshadowed:
                     kernels.put_scaled(free, idx, np.ones(len(idx), bool), ls.value, scale)
@@ -528,8 +580,11 @@ class ProbeIntegrator:
             return (out, ls.wi, free, known) if unshadowed else (out, ls.wi)
         li = lidx[idx]
         solo = known[idx] if alone is None else known[idx] | alone[idx]
-        w = np.where(self.lightset.hittable[li] & ~solo & self.mis,
-                     sampling.power_heuristic(count * pick[idx] * ls.pdf[idx], pdf_dir[idx]), 1.0)
+        w = np.where(
+            self.lightset.hittable[li] & ~solo & self.mis,
+            sampling.power_heuristic(count * pick[idx] * ls.pdf[idx], pdf_dir[idx]),
+            1.0,
+        )
         if unshadowed:
             free[idx] = ls.value[idx] * (w * cos[idx] / pick[idx])[:, None]
         blocked = self.tracer.occluded(o[idx], ls.wi[idx], ls.dist[idx] - self.eps)
@@ -538,8 +593,22 @@ class ProbeIntegrator:
         out[idx] = ls.value[idx] * (w * cos[idx] / pick[idx])[:, None]
         return (out, ls.wi, free, known) if unshadowed else (out, ls.wi)
 
-    def _paths(self, p, w0, pdf0, link0, rng, c0, backface, u=None, count0=1, picker0=None, normals0=None,
-               final0=None, surface_out=None):
+    def _paths(
+        self,
+        p,
+        w0,
+        pdf0,
+        link0,
+        rng,
+        c0,
+        backface,
+        u=None,
+        count0=1,
+        picker0=None,
+        normals0=None,
+        final0=None,
+        surface_out=None,
+    ):
         """Trace paths from p along w0 (solid-angle pdf pdf0 per path), adding the radiance
         they bring back to c0[path], MIS-weighted against light sampling at each vertex.
         link0: the receiver of the first vertex (a path, or (N,) prim indices, -1 = all);
@@ -561,9 +630,9 @@ class ProbeIntegrator:
         beta = np.ones((len(p), 3))
         link = link0
         depth = 0
-        nl = count0                 # light samples per direction sample at the current vertex
-        picker = picker0            # how the current vertex picked its lights (None: the BVH)
-        nv = normals0               # the current vertex's normal for the BVH (None: a probe)
+        nl = count0  # light samples per direction sample at the current vertex
+        picker = picker0  # how the current vertex picked its lights (None: the BVH)
+        nv = normals0  # the current vertex's normal for the BVH (None: a probe)
         while len(pid):
             hits = self.tracer.closest(o, d)
             # area lights crossed before the surface (lights are not geometry: all of them count)
@@ -595,8 +664,9 @@ class ProbeIntegrator:
             if kernels.active():
                 # hit point, normal toward the ray, offset origin for the shadow rays and the
                 # continuation (both leave along ns); back faces of one-sided meshes are black
-                keep, o_next, ns, back = kernels.surface_hits(o, d, hits.prim, hits.t, hits.error, self.normals,
-                                                              sc.double_sided)
+                keep, o_next, ns, back = kernels.surface_hits(
+                    o, d, hits.prim, hits.t, hits.error, self.normals, sc.double_sided
+                )
                 if depth == 0 and len(back):
                     backface[pid[back]] = True
             else:
@@ -612,7 +682,7 @@ class ProbeIntegrator:
             tri_k = hits.prim[keep]
             em = self.emitter_of[tri_k]
             hit_em = np.nonzero(em >= 0)[0]
-            if len(hit_em):                                  # emissive triangles, MIS vs their sampling
+            if len(hit_em):  # emissive triangles, MIS vs their sampling
                 k = keep[hit_em]
                 cos_l = np.abs(np.einsum("ij,ij->i", d[k], self.normals[tri_k[hit_em]]))
                 with np.errstate(divide="ignore", invalid="ignore"):
@@ -624,12 +694,19 @@ class ProbeIntegrator:
                 x = o[keep] + d[keep] * hits.t[keep][:, None]
                 ns = np.where(front[keep][:, None], ng[keep], -ng[keep])
                 o_next = offset_along(x, ns, hits.error[keep])
-            if final is not None:                        # last segments end at their surface hit
+            if final is not None:  # last segments end at their surface hit
                 done = final[keep]
                 if surface_out is not None and done.any():
                     kd = keep[done]
-                    surface_out.append((pid[kd], o_next[done], ns[done], tri_k[done],
-                                        sc.albedo_at(tri_k[done], hits.u[kd], hits.v[kd])))
+                    surface_out.append(
+                        (
+                            pid[kd],
+                            o_next[done],
+                            ns[done],
+                            tri_k[done],
+                            sc.albedo_at(tri_k[done], hits.u[kd], hits.v[kd]),
+                        )
+                    )
                 go = np.nonzero(~done)[0]
                 keep, tri_k, o_next, ns, final = keep[go], tri_k[go], o_next[go], ns[go], None
                 if not len(keep):
@@ -641,15 +718,16 @@ class ProbeIntegrator:
             link = sc.prim_of[tri]
             qd = QMC_PER_VERTEX * (1 + depth) if (u is not None and depth < QMC_BOUNCES) else None
             alone = None
-            if cache is not None and depth == 0:         # the indirect at the first hit from the cache
+            if cache is not None and depth == 0:  # the indirect at the first hit from the cache
                 cell = cache.lookup(o, ns)
                 final = cell >= 0
                 cache.count(int(final.sum()), int(len(final) - final.sum()))
-                cache.add_to(c0, pid, beta, albedo, cell, self.per_replicate, self.replicates)   # replicate r: solve r
-                if self.nee_alone:                       # those paths end here: light sampling alone
+                cache.add_to(c0, pid, beta, albedo, cell, self.per_replicate, self.replicates)  # replicate r: solve r
+                if self.nee_alone:  # those paths end here: light sampling alone
                     alone = final
-            self._surface_nee(o, ns, link, beta * albedo / np.pi, pid, rng, c0, u[pid, qd:qd + 3] if qd else None,
-                              alone)
+            self._surface_nee(
+                o, ns, link, beta * albedo / np.pi, pid, rng, c0, u[pid, qd : qd + 3] if qd else None, alone
+            )
             if alone is not None:
                 go = np.nonzero(~alone)[0]
                 pid, o, beta, ns, link, albedo, final = pid[go], o[go], beta[go], ns[go], link[go], albedo[go], None
@@ -674,7 +752,7 @@ class ProbeIntegrator:
             if final is not None:
                 final = final[a]
             nv = ns
-            ud = u[pid, qd + 3:qd + 5] if qd else rng.random((len(a), 2))
+            ud = u[pid, qd + 3 : qd + 5] if qd else rng.random((len(a), 2))
             if kernels.active():
                 d, pdf_d = kernels.cosine_hemisphere(ud, ns)
             else:
@@ -716,9 +794,9 @@ def _lattice(u: np.ndarray, k: int, strata: int = 1) -> np.ndarray:
         return u
     if kernels.active():
         return kernels.lattice(u, k, strata)
-    g = np.array([1.0, 0.7548776662466927, 0.5698402909980532, 0.4301597090019468][:u.shape[1]])
+    g = np.array([1.0, 0.7548776662466927, 0.5698402909980532, 0.4301597090019468][: u.shape[1]])
     shifts = (np.arange(k)[:, None] * g[None, :] / k) % 1.0
-    out = ((u[None, :, :] + shifts[:, None, :]) % 1.0)
+    out = (u[None, :, :] + shifts[:, None, :]) % 1.0
     cell = np.floor(u[:, 0] * strata)
     within = (u[None, :, 0] * strata - cell[None, :] + np.arange(k)[:, None] / k) % 1.0
     out[:, :, 0] = np.minimum((cell[None, :] + within) / strata, np.nextafter(1.0, 0.0))

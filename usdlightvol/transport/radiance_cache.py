@@ -51,6 +51,7 @@ GATHER_PER_LANDING does).  bench/cache_bias.py measures the bias against Mitsuba
 that miss the cache fall back to the full path (unbiased).  Light linking is applied at the
 cache's own points; a cell straddling prims with different links takes their mix.
 """
+
 from __future__ import annotations
 
 import time
@@ -59,24 +60,23 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from usdlightvol.numeric import kernels
-from usdlightvol.numeric import sampling
+from usdlightvol.numeric import kernels, sampling
 from usdlightvol.numeric.kernels import _njit
 
-DISTANCE_FRACTION = 0.1      # cell edge / median distance from a voxel to where its rays land
-LANDING_RAYS = 32            # directions per voxel that find the landing points
-MIN_LANDING_RAYS = 1 << 15   # landing rays in all at least (more directions per voxel in small volumes)
-MAX_LANDING_RAYS = 1 << 17   # landing rays in all at most (fewer per voxel above it, then voxels subsampled)
-MIN_PER_VOXEL = 4            # landing rays per voxel at least (of the voxels that take part)
-GATHER_PER_LANDING = 8.0     # gather rays per landing point of a cell (the cache's noise ~ its -1/2 power)
-GATHER_TARGET = 0.01         # the target error GATHER_PER_LANDING is for; tighter targets get more (gather_scale)
-MAX_GATHER_SCALE = 16.0      # at most this many times the gathers
-MIN_RAYS = 16                # gather rays per cell at least
-MAX_GATHER_RAYS = 1 << 22    # gather rays per generation at most (rays per cell scaled down above it)
-GENERATIONS = 3              # rounds of cells: landing points, then what their rays hit, ...
-SOLVE_TOLERANCE = 1e-7       # Jacobi stops when max |change| <= this x max value
-CHUNK = 1 << 16              # rays per batch
-KEY_BITS = 20                # bits per quantised axis in a key (3 x 20 + 3 normal bits)
+DISTANCE_FRACTION = 0.1  # cell edge / median distance from a voxel to where its rays land
+LANDING_RAYS = 32  # directions per voxel that find the landing points
+MIN_LANDING_RAYS = 1 << 15  # landing rays in all at least (more directions per voxel in small volumes)
+MAX_LANDING_RAYS = 1 << 17  # landing rays in all at most (fewer per voxel above it, then voxels subsampled)
+MIN_PER_VOXEL = 4  # landing rays per voxel at least (of the voxels that take part)
+GATHER_PER_LANDING = 8.0  # gather rays per landing point of a cell (the cache's noise ~ its -1/2 power)
+GATHER_TARGET = 0.01  # the target error GATHER_PER_LANDING is for; tighter targets get more (gather_scale)
+MAX_GATHER_SCALE = 16.0  # at most this many times the gathers
+MIN_RAYS = 16  # gather rays per cell at least
+MAX_GATHER_RAYS = 1 << 22  # gather rays per generation at most (rays per cell scaled down above it)
+GENERATIONS = 3  # rounds of cells: landing points, then what their rays hit, ...
+SOLVE_TOLERANCE = 1e-7  # Jacobi stops when max |change| <= this x max value
+CHUNK = 1 << 16  # rays per batch
+KEY_BITS = 20  # bits per quantised axis in a key (3 x 20 + 3 normal bits)
 _SALT = 0xCAC4E
 
 
@@ -193,33 +193,36 @@ def jacobi_step(src, dst, albedo, inv_count, direct, value, out):
 @dataclass
 class CacheStats:
     """What building the cache cost and covered."""
+
     cells: int = 0
     landing_rays: int = 0
     gather_rays: int = 0
     generations: int = 0
     iterations: int = 0
-    unresolved: float = 0.0     # fraction of gather rays whose hit had no cell
-    seconds: float = 0.0        # wall seconds of the build
-    cpu_seconds: float = 0.0    # process CPU seconds of the build
-    rays: int = 0               # rays traced for it (closest and shadow)
-    lookups: list[int] = field(default_factory=lambda: [0, 0])   # bake lookups (found, missed)
+    unresolved: float = 0.0  # fraction of gather rays whose hit had no cell
+    seconds: float = 0.0  # wall seconds of the build
+    cpu_seconds: float = 0.0  # process CPU seconds of the build
+    rays: int = 0  # rays traced for it (closest and shadow)
+    lookups: list[int] = field(default_factory=lambda: [0, 0])  # bake lookups (found, missed)
 
 
 @dataclass
 class RadianceCache:
     """Cells (sorted int64 keys) with I = E_ind / pi and D = E_dir / pi, (K, C, 3) each: K
     independent solves (one per replicate of the integrator, see build)."""
+
     cell_size: float
-    base: np.ndarray            # (3,) int64 quantised origin of the key grid
-    keys: np.ndarray            # (C,) int64, sorted
-    indirect: np.ndarray        # (K, C, 3) E_ind / pi
-    direct: np.ndarray          # (K, C, 3) E_dir / pi
+    base: np.ndarray  # (3,) int64 quantised origin of the key grid
+    keys: np.ndarray  # (C,) int64, sorted
+    indirect: np.ndarray  # (K, C, 3) E_ind / pi
+    direct: np.ndarray  # (K, C, 3) E_dir / pi
     stats: CacheStats
-    slots: np.ndarray | None = field(default=None, repr=False)   # hash table of keys (hash_slots)
+    slots: np.ndarray | None = field(default=None, repr=False)  # hash table of keys (hash_slots)
 
     @classmethod
-    def empty(cls, cell_size: float, lo: np.ndarray, hi: np.ndarray, replicates: int,
-              stats: "CacheStats | None" = None) -> "RadianceCache":
+    def empty(
+        cls, cell_size: float, lo: np.ndarray, hi: np.ndarray, replicates: int, stats: CacheStats | None = None
+    ) -> RadianceCache:
         """A cache without cells whose key grid covers the box [lo, hi] (the cell edge doubled
         until it fits in 2^20 cells per axis)."""
         h = float(cell_size)
@@ -235,8 +238,16 @@ class RadianceCache:
             return take_rows(self.indirect, np.asarray(cell, np.int64), np.asarray(replicate, np.int64))
         return self.indirect[replicate % len(self.indirect), cell]
 
-    def add_to(self, c0: np.ndarray, pid: np.ndarray, beta: np.ndarray, albedo: np.ndarray, cell: np.ndarray,
-               per_replicate: int, replicates: int) -> None:
+    def add_to(
+        self,
+        c0: np.ndarray,
+        pid: np.ndarray,
+        beta: np.ndarray,
+        albedo: np.ndarray,
+        cell: np.ndarray,
+        per_replicate: int,
+        replicates: int,
+    ) -> None:
         """c0[pid] += beta albedo I(cell) for the paths whose cell >= 0, path p of the
         integrator's replicate (p // per_replicate) % replicates looking up that solve."""
         if kernels.active():
@@ -255,15 +266,23 @@ class RadianceCache:
 
     def keys_of(self, p: np.ndarray, n: np.ndarray) -> np.ndarray:
         """(N,) keys of points (bake frame) with unit normals (-1 outside the grid)."""
-        return cell_keys(np.ascontiguousarray(p, np.float64), np.ascontiguousarray(n, np.float64),
-                         1.0 / self.cell_size, self.base)
+        return cell_keys(
+            np.ascontiguousarray(p, np.float64), np.ascontiguousarray(n, np.float64), 1.0 / self.cell_size, self.base
+        )
 
     def lookup(self, p: np.ndarray, n: np.ndarray) -> np.ndarray:
         """(N,) cell index of points p (N, 3, bake frame) with unit normals n, -1 if not cached."""
         if kernels.active() and len(self.keys):
             slots = self.index()
-            return hash_lookup(np.ascontiguousarray(p, np.float64), np.ascontiguousarray(n, np.float64),
-                               1.0 / self.cell_size, self.base, self.keys, slots, int(len(slots)).bit_length() - 1)
+            return hash_lookup(
+                np.ascontiguousarray(p, np.float64),
+                np.ascontiguousarray(n, np.float64),
+                1.0 / self.cell_size,
+                self.base,
+                self.keys,
+                slots,
+                int(len(slots)).bit_length() - 1,
+            )
         return find(self.keys, self.keys_of(p, n))
 
     def count(self, found: int, missed: int) -> None:
@@ -272,8 +291,16 @@ class RadianceCache:
         self.stats.lookups[1] += int(missed)
 
     @classmethod
-    def build(cls, integ, points: list[np.ndarray], cell_size: float, seed: int = 0,
-              threads: int | None = None, replicates: int | None = None, gathers: float = 1.0) -> "RadianceCache":
+    def build(
+        cls,
+        integ,
+        points: list[np.ndarray],
+        cell_size: float,
+        seed: int = 0,
+        threads: int | None = None,
+        replicates: int | None = None,
+        gathers: float = 1.0,
+    ) -> RadianceCache:
         """The cache for probes at `points` (a list of (N_i, 3) arrays, bake frame, one per
         volume) with cell edge at most `cell_size` (stage units; DISTANCE_FRACTION x the median
         distance from the points to their landing points where that is smaller), using integ's tracer, lights and
@@ -303,27 +330,27 @@ class RadianceCache:
         o = np.repeat(pts, per, axis=0)
         d = sampling.uniform_sphere(rng.random((len(o), 2)))
         stats.landing_rays = len(o)
-        lp, ln, lprim, lray = _landings(integ, o, d, threads, seed)   # first hits
-        if len(lp):                                                 # the distance-adaptive bound
+        lp, ln, lprim, lray = _landings(integ, o, d, threads, seed)  # first hits
+        if len(lp):  # the distance-adaptive bound
             t_med = float(np.median(np.linalg.norm(lp - o[lray], axis=1)))
             if 0 < DISTANCE_FRACTION * t_med < cache.cell_size:
                 cache = cls.empty(DISTANCE_FRACTION * t_med, lo, hi, nrep, stats)
-        land = (lp, ln, lprim, (lray % per) % nrep)               # each voxel's directions dealt to the solves
-        keys_all: list[np.ndarray] = []      # per generation: its new cells' keys
-        ray_cell, ray_rep, ray_direct = [], [], []   # per gather ray: its cell (over all generations), solve, D
-        hit_cell, hit_rep, hit_key, hit_albedo = [], [], [], []   # per gather ray that hit a surface
+        land = (lp, ln, lprim, (lray % per) % nrep)  # each voxel's directions dealt to the solves
+        keys_all: list[np.ndarray] = []  # per generation: its new cells' keys
+        ray_cell, ray_rep, ray_direct = [], [], []  # per gather ray: its cell (over all generations), solve, D
+        hit_cell, hit_rep, hit_key, hit_albedo = [], [], [], []  # per gather ray that hit a surface
         ncell = 0
         for gen in range(GENERATIONS):
             lp, ln, lprim, lrep = land
             k = cache.keys_of(lp, ln)
-            ok = k >= 0            # (hits in known cells were left out by _gather)
+            ok = k >= 0  # (hits in known cells were left out by _gather)
             lp, ln, lprim, lrep, k = lp[ok], ln[ok], lprim[ok], lrep[ok], k[ok]
             if not len(k):
                 break
             stats.generations = gen + 1
             ukeys, inv = np.unique(k, return_inverse=True)
             inv = inv.reshape(-1)
-            order = np.lexsort((lrep, inv))                       # by cell, then solve
+            order = np.lexsort((lrep, inv))  # by cell, then solve
             lp, ln, lprim, k, inv, lrep = lp[order], ln[order], lprim[order], k[order], inv[order], lrep[order]
             count = np.bincount(inv, minlength=len(ukeys))
             start = np.cumsum(count) - count
@@ -341,8 +368,9 @@ class RadianceCache:
             s0, n0 = np.where(own, start_r[cr], start[cell]), np.where(own, count_r[cr], count[cell])
             pick = s0 + np.minimum((rng.random(len(cell)) * n0).astype(np.int64), n0 - 1)
             keys_all.append(ukeys)
-            g = _gather(integ, cache, lp[pick], ln[pick], lprim[pick], np.sort(np.concatenate(keys_all)), threads,
-                        seed, gen)
+            g = _gather(
+                integ, cache, lp[pick], ln[pick], lprim[pick], np.sort(np.concatenate(keys_all)), threads, seed, gen
+            )
             ray_cell.append(cell + ncell)
             ray_rep.append(within % nrep)
             ray_direct.append(g.direct)
@@ -379,7 +407,7 @@ class RadianceCache:
         nxt = np.zeros((size, 3))
         top = max(float(direct.max()), 1e-300)
         it = 0
-        for it in range(1, 10000):
+        for it in range(1, 10000):  # noqa: B007  (the count is kept after the loop)
             jacobi_step(hit_src, dst, alb, inv_count, direct, value, nxt)
             change = float(np.max(np.abs(nxt - value)))
             value, nxt = nxt, value
@@ -394,7 +422,7 @@ class RadianceCache:
         stats.cells = ncell
         return cache._done(t0, c0, rays0, integ)
 
-    def _done(self, t0: float, c0: float, rays0: int, integ) -> "RadianceCache":
+    def _done(self, t0: float, c0: float, rays0: int, integ) -> RadianceCache:
         self.stats.seconds = time.perf_counter() - t0
         self.stats.cpu_seconds = time.process_time() - c0
         self.stats.rays = integ.tracer.rays - rays0
@@ -425,8 +453,11 @@ def _landings(integ, o: np.ndarray, d: np.ndarray, threads, seed: int):
     def work(i, s):
         integ.tracer.salt(seed, _SALT, 0xF, i)
         h = integ.tracer.closest(o[s], d[s])
-        keep, org, ns, _ = kernels.surface_hits(o[s], d[s], h.prim, h.t, h.error, integ.normals, sc.double_sided) \
-            if kernels.COMPILED else _surface_hits_np(integ, o[s], d[s], h)
+        keep, org, ns, _ = (
+            kernels.surface_hits(o[s], d[s], h.prim, h.t, h.error, integ.normals, sc.double_sided)
+            if kernels.COMPILED
+            else _surface_hits_np(integ, o[s], d[s], h)
+        )
         return org, ns, sc.prim_of[h.prim[keep]], keep + s.start
 
     parts = _chunks(len(o), threads, work)
@@ -438,6 +469,7 @@ def _landings(integ, o: np.ndarray, d: np.ndarray, threads, seed: int):
 def _surface_hits_np(integ, o, d, h):
     """kernels.surface_hits in numpy (for an environment without numba)."""
     from usdlightvol.transport.trace import offset_along
+
     tri = np.where(h.hit, h.prim, 0)
     ng = integ.normals[tri]
     front = np.einsum("ij,ij->i", ng, d) < 0
@@ -449,18 +481,27 @@ def _surface_hits_np(integ, o, d, h):
 
 @dataclass
 class _Gathered:
-    direct: np.ndarray      # (R, 3) E_dir / pi estimate per ray (its origin's NEE + its own emitter hits, MIS)
-    ray: np.ndarray         # (H,) rays that hit a surface
-    key: np.ndarray         # (H,) the hits' cell keys
-    albedo: np.ndarray      # (H, 3) float32 albedo at the hits
-    z: np.ndarray           # (M, 3) offset hit points in cells not yet known (the next landing points)
-    zray: np.ndarray        # (M,) their rays
-    nz: np.ndarray          # (M, 3) their normals toward the ray
-    zprim: np.ndarray       # (M,) their prims
+    direct: np.ndarray  # (R, 3) E_dir / pi estimate per ray (its origin's NEE + its own emitter hits, MIS)
+    ray: np.ndarray  # (H,) rays that hit a surface
+    key: np.ndarray  # (H,) the hits' cell keys
+    albedo: np.ndarray  # (H, 3) float32 albedo at the hits
+    z: np.ndarray  # (M, 3) offset hit points in cells not yet known (the next landing points)
+    zray: np.ndarray  # (M,) their rays
+    nz: np.ndarray  # (M, 3) their normals toward the ray
+    zprim: np.ndarray  # (M,) their prims
 
 
-def _gather(integ, cache: RadianceCache, p: np.ndarray, n: np.ndarray, prims: np.ndarray, known: np.ndarray,
-            threads, seed: int, gen: int) -> _Gathered:
+def _gather(
+    integ,
+    cache: RadianceCache,
+    p: np.ndarray,
+    n: np.ndarray,
+    prims: np.ndarray,
+    known: np.ndarray,
+    threads,
+    seed: int,
+    gen: int,
+) -> _Gathered:
     """One cosine ray per point p (offset, normal n): direct light at p (light sample + the
     ray's emitter hits, MIS) and the ray's surface hit (its key, albedo; where its key is not in
     the sorted `known` keys, also the point itself)."""
@@ -469,7 +510,6 @@ def _gather(integ, cache: RadianceCache, p: np.ndarray, n: np.ndarray, prims: np
         rng = np.random.default_rng([int(seed), _SALT, gen, i])
         integ.tracer.salt(seed, _SALT, gen, i)
         po, no, pr = p[s], n[s], prims[s]
-        m = len(po)
         c, out = integ.gather_segment(po, no, pr, rng)
         if not out:
             e = np.zeros((0, 3))
@@ -478,8 +518,16 @@ def _gather(integ, cache: RadianceCache, p: np.ndarray, n: np.ndarray, prims: np
         pid, z, nz, tri, alb = (np.concatenate(x) for x in zip(*out))
         key = cache.keys_of(z, nz)
         new = (find(known, key) < 0) & (key >= 0)
-        return (c, pid + s.start, key, alb.astype(np.float32), z[new], pid[new] + s.start, nz[new],
-                integ.scene.prim_of[tri[new]])
+        return (
+            c,
+            pid + s.start,
+            key,
+            alb.astype(np.float32),
+            z[new],
+            pid[new] + s.start,
+            nz[new],
+            integ.scene.prim_of[tri[new]],
+        )
 
     parts = _chunks(len(p), threads, work)
     if not parts:
@@ -506,14 +554,17 @@ def initial_cell_size(scene) -> float:
     return scene.extent() / 16.0
 
 
-def for_scene(integ, scene, seed: int = 0, threads: int | None = None,
-              target_error: float | None = None) -> RadianceCache:
+def for_scene(
+    integ, scene, seed: int = 0, threads: int | None = None, target_error: float | None = None
+) -> RadianceCache:
     """The bake's cache: landing points from the voxel centres of every volume of the scene
     (all of them, in path order, so a volume's values depend neither on which others are re-baked
     nor on stage order; they do depend on which volumes exist); gathers for target_error
     (gather_scale)."""
     from usdlightvol.usd.volumes import voxel_centres
-    vols = sorted(scene.volumes, key=lambda v: v.path)          # stage order does not matter
+
+    vols = sorted(scene.volumes, key=lambda v: v.path)  # stage order does not matter
     points = [voxel_centres(v, 0, v.voxel_count, scene.origin) for v in vols]
-    return RadianceCache.build(integ, points, initial_cell_size(scene), seed, threads,
-                               gathers=gather_scale(target_error))
+    return RadianceCache.build(
+        integ, points, initial_cell_size(scene), seed, threads, gathers=gather_scale(target_error)
+    )

@@ -14,6 +14,7 @@ stop only when all of these hold:
 Errors are relative to the volume's mean L0 (ProbeResult.error).  Only the decision to sample
 more depends on the estimates; every sample taken is kept in the estimate.
 """
+
 from __future__ import annotations
 
 import numpy as np

@@ -35,31 +35,31 @@ threading.  Scenes without such materials trace as before.
 
 embreex releases the GIL, so calls from several threads run in parallel.
 """
+
 from __future__ import annotations
 
 import threading
 from dataclasses import dataclass
 
 import numpy as np
-from embreex import rtcore_scene
-from embreex import mesh_construction
+from embreex import mesh_construction, rtcore_scene
 
 from usdlightvol.numeric import kernels
 
 FAR = np.float32(1e30)
-FLOAT_ERROR = 8.0 * 2.0 ** -24      # relative bound of the float32 error of a hit point (see above)
-TINY = 1e-30                        # keeps offsets non-zero at the exact origin
-MAX_LAYERS = 64                     # cut-out or transparent surfaces one ray passes at most
+FLOAT_ERROR = 8.0 * 2.0**-24  # relative bound of the float32 error of a hit point (see above)
+TINY = 1e-30  # keeps offsets non-zero at the exact origin
+MAX_LAYERS = 64  # cut-out or transparent surfaces one ray passes at most
 
 
 @dataclass
 class Hits:
-    hit: np.ndarray    # (N,) bool
-    prim: np.ndarray   # (N,) triangle index (-1 on a miss)
-    t: np.ndarray      # (N,) float64 distance (refined in float64 on the triangle's plane)
-    error: np.ndarray | None = None   # (N,) the hit triangle's own offset term (0 on a miss), for eps
-    u: np.ndarray | None = None   # (N,) barycentric of vertex 1: p = (1 - u - v) v0 + u v1 + v v2 (0 on a miss)
-    v: np.ndarray | None = None   # (N,) barycentric of vertex 2
+    hit: np.ndarray  # (N,) bool
+    prim: np.ndarray  # (N,) triangle index (-1 on a miss)
+    t: np.ndarray  # (N,) float64 distance (refined in float64 on the triangle's plane)
+    error: np.ndarray | None = None  # (N,) the hit triangle's own offset term (0 on a miss), for eps
+    u: np.ndarray | None = None  # (N,) barycentric of vertex 1: p = (1 - u - v) v0 + u v1 + v v2 (0 on a miss)
+    v: np.ndarray | None = None  # (N,) barycentric of vertex 2
 
 
 def local_error(p: np.ndarray) -> np.ndarray:
@@ -81,17 +81,19 @@ class Tracer:
         self.empty = len(triangles) == 0
         self.surface = surface if surface is not None and surface.any_clear else None
         self._lock = threading.Lock()
-        self._local = threading.local()          # per-thread salt of the pass-through numbers
+        self._local = threading.local()  # per-thread salt of the pass-through numbers
         self.rays = 0
         vertices = np.asarray(vertices, np.float64)
         triangles = np.asarray(triangles, np.int64).reshape(-1, 3)
         if not self.empty:
             self._scene = rtcore_scene.EmbreeScene()
             self._mesh = mesh_construction.TriangleMesh(
-                self._scene, np.ascontiguousarray(vertices, np.float32), np.ascontiguousarray(triangles, np.int32))
-            if kernels.active():            # one compiled pass (a 1M-triangle scene: 20 ms, not 2 s)
+                self._scene, np.ascontiguousarray(vertices, np.float32), np.ascontiguousarray(triangles, np.int32)
+            )
+            if kernels.active():  # one compiled pass (a 1M-triangle scene: 20 ms, not 2 s)
                 self._normal, self._plane, self._scale, self.triangle_error = kernels.triangle_frames(
-                    np.ascontiguousarray(vertices), np.ascontiguousarray(triangles))
+                    np.ascontiguousarray(vertices), np.ascontiguousarray(triangles)
+                )
             else:
                 v = vertices[triangles]
                 n = np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0])
@@ -99,8 +101,8 @@ class Tracer:
                     n = n / np.linalg.norm(n, axis=1, keepdims=True)
                 ok = np.all(np.isfinite(n), axis=1)
                 self._normal = np.where(ok[:, None], n, 0.0)
-                self._plane = np.where(ok, np.einsum("ij,ij->i", self._normal, v[:, 0]), 0.0)   # n . x on the plane
-                self._scale = np.abs(v).max(axis=(1, 2))          # for the refinement's tolerance
+                self._plane = np.where(ok, np.einsum("ij,ij->i", self._normal, v[:, 0]), 0.0)  # n . x on the plane
+                self._scale = np.abs(v).max(axis=(1, 2))  # for the refinement's tolerance
                 self.triangle_error = triangle_error(v, self._normal)
             self.epsilon = float(max(self.triangle_error.max(), TINY))
         else:
@@ -129,10 +131,22 @@ class Tracer:
             return Hits(np.zeros(n, bool), np.full(n, -1, np.int64), np.full(n, np.inf), z, z, z.copy())
         o = np.asarray(o, np.float64)
         d = np.asarray(d, np.float64)
-        if self.surface is None and kernels.active():    # one compiled pass over Embree's output
+        if self.surface is None and kernels.active():  # one compiled pass over Embree's output
             res = self._scene.run(_f32(o), _f32(d), output=True)
-            return Hits(*kernels.closest_hits(o, d, res["primID"], res["tfar"], res["u"], res["v"], self._normal,
-                                              self._plane, self._scale, self.triangle_error))
+            return Hits(
+                *kernels.closest_hits(
+                    o,
+                    d,
+                    res["primID"],
+                    res["tfar"],
+                    res["u"],
+                    res["v"],
+                    self._normal,
+                    self._plane,
+                    self._scale,
+                    self.triangle_error,
+                )
+            )
         res = self._scene.run(np.ascontiguousarray(o, np.float32), np.ascontiguousarray(d, np.float32), output=True)
         prim = res["primID"].astype(np.int64)
         t32 = res["tfar"].astype(np.float64)
@@ -142,8 +156,9 @@ class Tracer:
         hit = prim >= 0
         tri = np.where(hit, prim, 0)
         t = np.where(hit, self._refine(o, d, tri, t32), np.inf)
-        return Hits(hit, prim, t, np.where(hit, self.triangle_error[tri], 0.0), np.where(hit, bu, 0.0),
-                    np.where(hit, bv, 0.0))
+        return Hits(
+            hit, prim, t, np.where(hit, self.triangle_error[tri], 0.0), np.where(hit, bu, 0.0), np.where(hit, bv, 0.0)
+        )
 
     def _pass_through(self, o, d, prim, t, bu, bv, tmax) -> None:
         """Continue rays (in place: prim, t, barycentrics) past hits the surface lets through,
@@ -168,8 +183,9 @@ class Tracer:
                 res = self._scene.run(o2.astype(np.float32), np.ascontiguousarray(d[todo], np.float32), output=True)
             else:
                 left = np.maximum(tmax[todo] - start, 0.0).astype(np.float32)
-                res = self._scene.run(o2.astype(np.float32), np.ascontiguousarray(d[todo], np.float32),
-                                      dists=left, output=True)
+                res = self._scene.run(
+                    o2.astype(np.float32), np.ascontiguousarray(d[todo], np.float32), dists=left, output=True
+                )
             p2 = res["primID"].astype(np.int64)
             hit = p2 >= 0
             prim[todo] = p2
@@ -205,27 +221,34 @@ class Tracer:
         short = np.where(finite, tm - 2.0 * FLOAT_ERROR * (2.0 * _norm1(o) + 3.0 * tm), FAR)
         dist = np.maximum(short, 0.0).astype(np.float32)
         if self.surface is None:
-            res = self._scene.run(np.ascontiguousarray(o, np.float32), np.ascontiguousarray(d, np.float32),
-                                  dists=dist, query="OCCLUDED")
+            res = self._scene.run(
+                np.ascontiguousarray(o, np.float32), np.ascontiguousarray(d, np.float32), dists=dist, query="OCCLUDED"
+            )
             return (np.asarray(res) >= 0) & (short > 0)
         o = np.asarray(o, np.float64)
         d = np.asarray(d, np.float64)
-        res = self._scene.run(np.ascontiguousarray(o, np.float32), np.ascontiguousarray(d, np.float32),
-                              dists=dist.copy(), output=True)           # embreex writes tfar into dists
+        res = self._scene.run(
+            np.ascontiguousarray(o, np.float32), np.ascontiguousarray(d, np.float32), dists=dist.copy(), output=True
+        )  # embreex writes tfar into dists
         prim = res["primID"].astype(np.int64)
         t = res["tfar"].astype(np.float64)
         bu, bv = res["u"].astype(np.float64), res["v"].astype(np.float64)
         self._pass_through(o, d, prim, t, bu, bv, dist.astype(np.float64))
         return (prim >= 0) & (short > 0)
 
-    def occluded_rows(self, o: np.ndarray, d: np.ndarray, dist: np.ndarray, idx: np.ndarray,
-                      eps: float) -> np.ndarray:
+    def occluded_rows(self, o: np.ndarray, d: np.ndarray, dist: np.ndarray, idx: np.ndarray, eps: float) -> np.ndarray:
         """occluded(o[idx], d[idx], dist[idx] - eps), with the rows gathered and converted for
         Embree in one compiled pass where that applies."""
         if self.surface is None and kernels.active() and not self.empty and len(idx):
             self.count(len(idx))
-            o32, d32, length, live = kernels.shadow_rows(np.asarray(o, np.float64), np.asarray(d, np.float64),
-                                                         np.asarray(dist, np.float64), idx, float(eps), float(FAR))
+            o32, d32, length, live = kernels.shadow_rows(
+                np.asarray(o, np.float64),
+                np.asarray(d, np.float64),
+                np.asarray(dist, np.float64),
+                idx,
+                float(eps),
+                float(FAR),
+            )
             res = self._scene.run(o32, d32, dists=length, query="OCCLUDED")
             return (res >= 0) & live
         return self.occluded(o[idx], d[idx], dist[idx] - eps)
@@ -248,8 +271,9 @@ def _mix(z: np.ndarray) -> np.ndarray:
     return z ^ (z >> np.uint64(31))
 
 
-def _hash_uniform(o: np.ndarray, d: np.ndarray, tri: np.ndarray, index: np.ndarray, layer: int,
-                  salt: np.uint64) -> np.ndarray:
+def _hash_uniform(
+    o: np.ndarray, d: np.ndarray, tri: np.ndarray, index: np.ndarray, layer: int, salt: np.uint64
+) -> np.ndarray:
     """(N,) numbers in [0, 1), a hash of each ray's float64 origin and direction bits, its
     triangle, its index in the batch, the layer and a salt: the same whatever the threads."""
     bits = np.ascontiguousarray(np.concatenate([o, d], axis=1), np.float64).view(np.uint64)
@@ -258,7 +282,7 @@ def _hash_uniform(o: np.ndarray, d: np.ndarray, tri: np.ndarray, index: np.ndarr
         for k in range(bits.shape[1]):
             h = _mix(h ^ bits[:, k])
         h = _mix(h ^ tri.astype(np.uint64) ^ (index.astype(np.uint64) << np.uint64(32)))
-    return (h >> np.uint64(11)).astype(np.float64) * 2.0 ** -53
+    return (h >> np.uint64(11)).astype(np.float64) * 2.0**-53
 
 
 def triangle_error(v: np.ndarray, n: np.ndarray) -> np.ndarray:

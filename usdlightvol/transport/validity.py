@@ -23,6 +23,7 @@ Invalid probes take the mean of the valid probes among their 3x3x3 neighbours, r
 pass lets values spread one voxel further) until every probe has a value or FILL_PASSES
 passes are done; probes with no valid probe in reach get 0.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -66,9 +67,9 @@ def closed_triangles(vertices: np.ndarray, triangles: np.ndarray, prim_of: np.nd
     count = int(weld.max()) + 1
     key, rev = a * count + b, b * count + a
     ks = np.sort(key)
-    repeated = ks[1:][ks[1:] == ks[:-1]]                    # a directed edge used twice
+    repeated = ks[1:][ks[1:] == ks[:-1]]  # a directed edge used twice
     pos = np.minimum(np.searchsorted(ks, rev), len(ks) - 1)
-    unmatched = (ks[pos] != rev) | (a == b)                 # no opposite edge: a border
+    unmatched = (ks[pos] != rev) | (a == b)  # no opposite edge: a border
     edge_prim = np.repeat(prim_of, 3)
     open_prim = np.zeros(int(prim_of.max()) + 1, bool)
     open_prim[edge_prim[unmatched]] = True

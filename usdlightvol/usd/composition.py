@@ -9,6 +9,7 @@ stack itself incomplete and stays an error, as do all errors under `strict`.
 `.mtlx` arcs are also collected (`mtlx_arcs`) so that materials.py can read the MaterialX
 document with the MaterialX library and match its materials by name.
 """
+
 from __future__ import annotations
 
 import os
@@ -19,8 +20,12 @@ from pxr import Pcp, Usd
 
 from usdlightvol.errors import BakeError
 
-TOLERATED = {Pcp.ErrorType_InvalidAssetPath, Pcp.ErrorType_MutedAssetPath, Pcp.ErrorType_UnresolvedPrimPath,
-             Pcp.ErrorType_InvalidReferenceOffset}
+TOLERATED = {
+    Pcp.ErrorType_InvalidAssetPath,
+    Pcp.ErrorType_MutedAssetPath,
+    Pcp.ErrorType_UnresolvedPrimPath,
+    Pcp.ErrorType_InvalidReferenceOffset,
+}
 
 _ASSET = re.compile(r"@([^@]*)@")
 _ARC = re.compile(r"\b(reference|payload)\b")
@@ -29,9 +34,10 @@ _ARC = re.compile(r"\b(reference|payload)\b")
 @dataclass(frozen=True)
 class MtlxArc:
     """A reference or payload on `prim` to `target` (a prim path) inside the MaterialX document `file`."""
+
     prim: str
-    file: str           # resolved absolute path ('' when it does not exist)
-    target: str         # the arc's prim path in the document ('' for none)
+    file: str  # resolved absolute path ('' when it does not exist)
+    target: str  # the arc's prim path in the document ('' for none)
 
 
 def tolerated(error) -> bool:
@@ -48,8 +54,10 @@ def describe(error) -> str:
     kind = arc.group(1) if arc else "arc"
     target = asset.group(1) if asset else ""
     if target.lower().split(":SDF_FORMAT_ARGS")[0].endswith(".mtlx"):
-        return (f"{prim}: {kind} to MaterialX document @{os.path.basename(target)}@ cannot be composed by USD; "
-                "its materials are read with the MaterialX library, the prim bakes without the arc")
+        return (
+            f"{prim}: {kind} to MaterialX document @{os.path.basename(target)}@ cannot be composed by USD; "
+            "its materials are read with the MaterialX library, the prim bakes without the arc"
+        )
     if getattr(error, "errorType", None) == Pcp.ErrorType_UnresolvedPrimPath:
         return f"{prim}: {kind} target prim not found ({text}); the prim bakes without it"
     what = "cannot be opened" if asset else text
@@ -84,7 +92,9 @@ def mtlx_arcs(stage: Usd.Stage) -> list[MtlxArc]:
             continue
         seen.add(str(site.path))
         for spec in prim.GetPrimStack():
-            items = list(spec.referenceList.GetAddedOrExplicitItems()) + list(spec.payloadList.GetAddedOrExplicitItems())
+            items = list(spec.referenceList.GetAddedOrExplicitItems()) + list(
+                spec.payloadList.GetAddedOrExplicitItems()
+            )
             for arc in items:
                 if not arc.assetPath.lower().endswith(".mtlx"):
                     continue
@@ -121,8 +131,8 @@ def layer_units(stage: Usd.Stage) -> list[str]:
             diffs.append(f"upAxis {pr.GetInfo('upAxis')} (stage {up})")
         if diffs:
             verb = "differs" if len(diffs) == 1 else "differ"
-            out.append(f"{layer.identifier}: {' and '.join(diffs)} {verb} from the stage's; USD does not "
-                       "convert referenced layers, so its geometry bakes in the stage's units and axes")
+            out.append(
+                f"{layer.identifier}: {' and '.join(diffs)} {verb} from the stage's; USD does not "
+                "convert referenced layers, so its geometry bakes in the stage's units and axes"
+            )
     return out
-
-

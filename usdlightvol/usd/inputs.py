@@ -11,6 +11,7 @@ Accepted types: the declared one; for floating-point inputs any precision (half,
 double); for colours any three-component floating type (color3f, float3, double3, ...).
 Integers, booleans and strings are never read as numbers, and int3 is never read from floats.
 """
+
 from __future__ import annotations
 
 import math
@@ -18,12 +19,13 @@ import math
 import numpy as np
 from pxr import Usd, UsdGeom, UsdLux
 
-from usdlightvol.usd import schema
 from usdlightvol.errors import BakeError
-from usdlightvol.usd.schema import PLV_BAKED_SHADOWS as BAKED_SHADOWS, SHADOWS_SCALE
+from usdlightvol.usd import schema
+from usdlightvol.usd.schema import PLV_BAKED_SHADOWS as BAKED_SHADOWS
+from usdlightvol.usd.schema import SHADOWS_SCALE
 
 _FLOATS = ("float", "double", "half")
-MAX_RANGE = 1e18                 # pointLightVolume:range: its square must fit a float32
+MAX_RANGE = 1e18  # pointLightVolume:range: its square must fit a float32
 _COLOURS = ("color3f", "color3d", "color3h", "float3", "double3", "half3")
 
 # attribute -> (accepted authored type names, the declared type shown in errors)
@@ -122,8 +124,9 @@ def check_volume(prim: Usd.Prim, time: Usd.TimeCode = Usd.TimeCode.Default()) ->
             raise BakeError(f"{prim.GetPath()}: {name} must be within [-64, 64] stops, got {v}")
     dering = values[schema.DERING]
     if dering is not None and str(dering) not in schema.DERING_TOKENS:
-        raise BakeError(f"{prim.GetPath()}: {schema.DERING} must be one of {', '.join(schema.DERING_TOKENS)}, "
-                        f"got {str(dering)!r}")
+        raise BakeError(
+            f"{prim.GetPath()}: {schema.DERING} must be one of {', '.join(schema.DERING_TOKENS)}, got {str(dering)!r}"
+        )
     scale = values[SHADOWS_SCALE]
     if scale is not None and not (math.isfinite(scale) and scale > 0):
         raise BakeError(f"{prim.GetPath()}: {SHADOWS_SCALE} must be > 0 and finite, got {scale}")
@@ -135,16 +138,32 @@ def volume_settings(prim: Usd.Prim, time: Usd.TimeCode = Usd.TimeCode.Default())
     unauthored dering, which the bake's or pack's --dering decides)."""
     check_volume(prim, time)
     out = {}
-    for name in (schema.WEIGHT, schema.ADDITIVE, schema.COLOR, schema.INTENSITY, schema.SMOOTH_BLENDING,
-                 schema.EXPOSURE, schema.SHADOWS, schema.HIGHLIGHTS, schema.DERING):
+    for name in (
+        schema.WEIGHT,
+        schema.ADDITIVE,
+        schema.COLOR,
+        schema.INTENSITY,
+        schema.SMOOTH_BLENDING,
+        schema.EXPOSURE,
+        schema.SHADOWS,
+        schema.HIGHLIGHTS,
+        schema.DERING,
+    ):
         acc, decl = VOLUME_INPUTS[name]
         v = _checked(prim, name, acc, decl, time)
         if v is None and name == schema.DERING:
             out[name] = None
             continue
         v = schema.FALLBACKS[name] if v is None else v
-        out[name] = (tuple(float(c) for c in v) if name == schema.COLOR else bool(v) if name == schema.ADDITIVE
-                     else str(v) if name == schema.DERING else float(v))
+        out[name] = (
+            tuple(float(c) for c in v)
+            if name == schema.COLOR
+            else bool(v)
+            if name == schema.ADDITIVE
+            else str(v)
+            if name == schema.DERING
+            else float(v)
+        )
     return out
 
 
@@ -157,33 +176,47 @@ def check_light(prim: Usd.Prim, time: Usd.TimeCode = Usd.TimeCode.Default()) -> 
         table.update(POINT_LIGHT_INPUTS)
     values = {name: _checked(prim, name, acc, decl, time) for name, (acc, decl) in table.items()}
     light = UsdLux.LightAPI(prim)
-    parts = {"inputs:intensity": light.GetIntensityAttr(), "inputs:exposure": light.GetExposureAttr(),
-             "inputs:color": light.GetColorAttr(), "inputs:diffuse": light.GetDiffuseAttr()}
+    parts = {
+        "inputs:intensity": light.GetIntensityAttr(),
+        "inputs:exposure": light.GetExposureAttr(),
+        "inputs:color": light.GetColorAttr(),
+        "inputs:diffuse": light.GetDiffuseAttr(),
+    }
     got = {n: values[n] if values[n] is not None else (a.Get(time) if a else None) for n, a in parts.items()}
     if any(v is None for v in got.values()):
-        return                                    # the light readers decide about missing inputs
+        return  # the light readers decide about missing inputs
     for name in ("inputs:intensity", "inputs:diffuse"):
         if float(got[name]) < 0:
-            raise BakeError(f"{prim.GetPath()}: {name} is negative ({float(got[name]):g}); "
-                            "light cannot be subtracted by a bake")
+            raise BakeError(
+                f"{prim.GetPath()}: {name} is negative ({float(got[name]):g}); light cannot be subtracted by a bake"
+            )
     colour = np.array(got["inputs:color"], np.float64)
     if np.any(colour < 0):
-        raise BakeError(f"{prim.GetPath()}: inputs:color has a negative component ({tuple(colour.tolist())}); "
-                        "light cannot be subtracted by a bake")
+        raise BakeError(
+            f"{prim.GetPath()}: inputs:color has a negative component ({tuple(colour.tolist())}); "
+            "light cannot be subtracted by a bake"
+        )
     with np.errstate(over="ignore", invalid="ignore"):
-        emission = (np.float64(got["inputs:intensity"]) * np.exp2(np.float64(got["inputs:exposure"]))
-                    * np.float64(got["inputs:diffuse"]))
+        emission = (
+            np.float64(got["inputs:intensity"])
+            * np.exp2(np.float64(got["inputs:exposure"]))
+            * np.float64(got["inputs:diffuse"])
+        )
     if not np.isfinite(emission):
-        raise BakeError(f"{prim.GetPath()}: emission intensity * 2^exposure * diffuse is not finite "
-                        f"({float(got['inputs:intensity']):g} * 2^{float(got['inputs:exposure']):g})")
+        raise BakeError(
+            f"{prim.GetPath()}: emission intensity * 2^exposure * diffuse is not finite "
+            f"({float(got['inputs:intensity']):g} * 2^{float(got['inputs:exposure']):g})"
+        )
     for name in (schema.PLV_RANGE, schema.PLV_CUTOFF):
         v = values.get(name)
         if v is not None and v < 0:
             raise BakeError(f"{prim.GetPath()}: {name} must be >= 0, got {v}")
     rng = values.get(schema.PLV_RANGE)
     if rng is not None and rng > MAX_RANGE:
-        raise BakeError(f"{prim.GetPath()}: {schema.PLV_RANGE} must be <= {MAX_RANGE:g} stage units (its square is "
-                        f"packed as a 32-bit float), got {rng:g}")
+        raise BakeError(
+            f"{prim.GetPath()}: {schema.PLV_RANGE} must be <= {MAX_RANGE:g} stage units (its square is "
+            f"packed as a 32-bit float), got {rng:g}"
+        )
 
 
 def check_stage(stage: Usd.Stage, time: Usd.TimeCode = Usd.TimeCode.Default()) -> None:
@@ -192,7 +225,7 @@ def check_stage(stage: Usd.Stage, time: Usd.TimeCode = Usd.TimeCode.Default()) -
     for prim in stage.Traverse(Usd.TraverseInstanceProxies(Usd.PrimDefaultPredicate)):
         if schema.has_light_volume_api(prim):
             check_volume(prim, time)
-        elif prim.HasAPI(UsdLux.LightAPI) and \
-                UsdGeom.Imageable(prim).ComputeVisibility(time) != UsdGeom.Tokens.invisible:
+        elif (
+            prim.HasAPI(UsdLux.LightAPI) and UsdGeom.Imageable(prim).ComputeVisibility(time) != UsdGeom.Tokens.invisible
+        ):
             check_light(prim, time)
-

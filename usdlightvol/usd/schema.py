@@ -4,6 +4,7 @@ The schema files live in the repository's `schemas/` folder (shipped inside the 
 `usdlightvol/usd/schemas`, a link to the top-level schemas/).  `import usdlightvol` registers them with `Plug.Registry`; DCCs and
 usdview find them through `PXR_PLUGINPATH_NAME=<that folder>`.
 """
+
 from __future__ import annotations
 
 import re
@@ -36,9 +37,21 @@ SHADOWS = "lightVolume:shadows"
 HIGHLIGHTS = "lightVolume:highlights"
 DERING = "lightVolume:dering"
 DERING_TOKENS = ("none", "vrc")
-FALLBACKS = {RESOLUTION: (16, 16, 16), ADAPTIVE: True, VOXELS_PER_METER: 3.0, BAKE: True,
-             WEIGHT: 0.0, ADDITIVE: False, COLOR: (1.0, 1.0, 1.0), INTENSITY: 1.0, SMOOTH_BLENDING: 0.25,
-             EXPOSURE: 0.0, SHADOWS: 0.0, HIGHLIGHTS: 0.0, DERING: "none"}
+FALLBACKS = {
+    RESOLUTION: (16, 16, 16),
+    ADAPTIVE: True,
+    VOXELS_PER_METER: 3.0,
+    BAKE: True,
+    WEIGHT: 0.0,
+    ADDITIVE: False,
+    COLOR: (1.0, 1.0, 1.0),
+    INTENSITY: 1.0,
+    SMOOTH_BLENDING: 0.25,
+    EXPOSURE: 0.0,
+    SHADOWS: 0.0,
+    HIGHLIGHTS: 0.0,
+    DERING: "none",
+}
 
 # Outputs authored by the bake.
 BAKED_RESOLUTION = "lightVolume:bakedResolution"
@@ -56,12 +69,12 @@ STAT_INVALID = "lightVolume:stats:invalidVoxels"
 STAT_MEAN_L0 = "lightVolume:stats:meanL0"
 STAT_ERROR_L0 = "lightVolume:stats:errorL0"
 STAT_ERROR_L1 = "lightVolume:stats:errorL1"
-STAT_OPTIONS = "lightVolume:stats:options"        # the options that changed the numbers, "name=value ..."
+STAT_OPTIONS = "lightVolume:stats:options"  # the options that changed the numbers, "name=value ..."
 
 PLV_RANGE = "pointLightVolume:range"
 PLV_CUTOFF = "pointLightVolume:brightnessCutoff"
 PLV_BAKED_SHADOWS = "pointLightVolume:bakedShadows"  # input: bake a shadow mask for this light
-SHADOWS_SCALE = "lightVolume:shadowsScale"      # input: mask resolution / volume resolution
+SHADOWS_SCALE = "lightVolume:shadowsScale"  # input: mask resolution / volume resolution
 
 _registered = False
 
@@ -107,8 +120,12 @@ def generate(out_dir: Path) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         src = Path(tmp) / "schema.usda"
         shutil.copyfile(SCHEMA_DIR / "schema.usda", src)
-        subprocess.run([sys.executable, "-m", "pxr.Usd.usdGenSchema", "-q", str(src), str(out_dir)],
-                       check=True, capture_output=True, text=True)
+        subprocess.run(
+            [sys.executable, "-m", "pxr.Usd.usdGenSchema", "-q", str(src), str(out_dir)],
+            check=True,
+            capture_output=True,
+            text=True,
+        )
     info = out_dir / "plugInfo.json"
     text = info.read_text()
     text = re.sub(r'"@PLUG_INFO_LIBRARY_PATH@"', '""', text)

@@ -4,6 +4,7 @@ A stage that does not compose cleanly (missing sublayer, reference or payload) i
 bake of half a scene would be silently wrong.  USD's own diagnostics printed while opening are
 captured and folded into that one-line error.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -14,8 +15,8 @@ import tempfile
 
 from pxr import Sdf, Tf, Usd
 
-from usdlightvol.usd import composition
 from usdlightvol.errors import BakeError
+from usdlightvol.usd import composition
 
 log = logging.getLogger("usdlightvol")
 
@@ -60,8 +61,10 @@ def open_stage(path: str, strict: bool = False) -> Usd.Stage:
         if line.strip():
             log.debug("usd: %s", line.strip())
     if layer is not None and layer.dirty:
-        raise BakeError(f"{path}: this process holds unsaved changes to it; save them first, or bake the live "
-                        "Usd.Stage (usdlightvol.bake(stage))")
+        raise BakeError(
+            f"{path}: this process holds unsaved changes to it; save them first, or bake the live "
+            "Usd.Stage (usdlightvol.bake(stage))"
+        )
     if layer is None or stage is None:
         detail = _first_line(errors[0]) if errors else "not a USD file, or malformed"
         raise BakeError(f"{path}: cannot read USD: {detail}")
@@ -74,6 +77,6 @@ def _first_line(e) -> str:
     """The useful part of a USD diagnostic: after the C++ location, without quotes."""
     text = str(e).strip()
     line = text.splitlines()[0].strip() if text else type(e).__name__
-    if " : " in line:                       # "Error in 'func' at line N in file F : 'message'"
+    if " : " in line:  # "Error in 'func' at line N in file F : 'message'"
         line = line.split(" : ", 1)[1]
     return line.strip().strip("'").strip()

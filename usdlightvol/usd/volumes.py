@@ -4,6 +4,7 @@ A volume is the unit cube [-0.5, 0.5]^3 of its prim's local space.  Voxel (i, j,
 resolution R has its local centre ((i, j, k) + 0.5) / R - 0.5; flat index i + Rx (j + Ry k)
 (x fastest).  Matrices are 4x4 float64 in USD's row-vector convention: p_world = [p, 1] @ M.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -11,8 +12,8 @@ from dataclasses import dataclass
 import numpy as np
 from pxr import Usd, UsdGeom
 
-from usdlightvol.usd import schema
 from usdlightvol.errors import BakeError
+from usdlightvol.usd import schema
 
 MAX_VOXELS = 64_000_000  # refuse larger bakes up front (about 3.6 GB of float64 accumulators)
 
@@ -20,8 +21,9 @@ MAX_VOXELS = 64_000_000  # refuse larger bakes up front (about 3.6 GB of float64
 @dataclass
 class LightVolume:
     """One volume to bake: its prim path, world matrix, resolution and bake flag."""
+
     path: str
-    world: np.ndarray          # (4, 4) local -> world, row-vector convention
+    world: np.ndarray  # (4, 4) local -> world, row-vector convention
     resolution: tuple[int, int, int]
     bake: bool = True
 
@@ -96,8 +98,10 @@ def read_volume(prim: Usd.Prim, xform_cache: UsdGeom.XformCache, meters_per_unit
             raise BakeError(f"{path}: {schema.RESOLUTION} must be three integers >= 1, got {tuple(res)}")
     if np.prod(res) > MAX_VOXELS:
         gb = np.prod(res) * 8 * 30 / 1e9
-        raise BakeError(f"{path}: resolution {tuple(int(r) for r in res)} is {np.prod(res):.3g} voxels "
-                        f"(about {gb:.1f} GB to bake); the limit is {MAX_VOXELS:.0e} voxels")
+        raise BakeError(
+            f"{path}: resolution {tuple(int(r) for r in res)} is {np.prod(res):.3g} voxels "
+            f"(about {gb:.1f} GB to bake); the limit is {MAX_VOXELS:.0e} voxels"
+        )
     resolution = tuple(int(r) for r in res)
     return LightVolume(path, world, resolution, bool(schema.get_input(prim, schema.BAKE)))
 

@@ -6,6 +6,7 @@ whole bake has succeeded; files it replaces are hard-linked aside until every re
 and are put back if one fails, so a failed or interrupted bake leaves the input and any earlier
 results as they were and no partial output behind.  Replaced files keep their mode and owner.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -21,8 +22,8 @@ from pathlib import Path
 import numpy as np
 from pxr import Gf, Sdf, Vt
 
-from usdlightvol.usd import schema
 from usdlightvol.errors import BakeBusy, BakeError
+from usdlightvol.usd import schema
 
 
 def check_replaceable(path: str | Path, what: str = "output") -> None:
@@ -39,8 +40,10 @@ def check_replaceable(path: str | Path, what: str = "output") -> None:
         raise BakeError(f"{path}: the {what} is not a regular file")
     mode = path.stat().st_mode
     if not (mode & 0o222) or not os.access(path, os.W_OK):
-        raise BakeError(f"{path}: the {what} is read-only (mode {oct(mode & 0o777)}); it is not replaced: "
-                        "make it writable or bake with -o / output= to a new layer")
+        raise BakeError(
+            f"{path}: the {what} is read-only (mode {oct(mode & 0o777)}); it is not replaced: "
+            "make it writable or bake with -o / output= to a new layer"
+        )
 
 
 def _keep_mode(tmp: Path, final: Path) -> None:
@@ -50,7 +53,7 @@ def _keep_mode(tmp: Path, final: Path) -> None:
     try:
         os.chown(tmp, st.st_uid, st.st_gid)
     except OSError:
-        pass                                   # not permitted: the writer keeps ownership
+        pass  # not permitted: the writer keeps ownership
 
 
 def _backup(final: Path) -> Path:
@@ -89,9 +92,9 @@ class AtomicFiles:
         if exc_type is not None:
             self._cleanup()
             return False
-        replaced: list[tuple[Path, Path | None, bool]] = []      # (final, backup, renamed)
+        replaced: list[tuple[Path, Path | None, bool]] = []  # (final, backup, renamed)
         try:
-            for tmp, final in self.pending:                 # data files first, the layer last
+            for tmp, final in self.pending:  # data files first, the layer last
                 if not tmp.exists():
                     raise BakeError(f"{final}: nothing was written")
                 check_replaceable(final)
@@ -102,8 +105,8 @@ class AtomicFiles:
                 replaced.append((final, backup, False))
                 os.replace(tmp, final)
                 replaced[-1] = (final, backup, True)
-        except BaseException as e:       # also Ctrl-C / SIGTERM between two renames
-            for final, backup, renamed in reversed(replaced):   # put every earlier file back
+        except BaseException as e:  # also Ctrl-C / SIGTERM between two renames
+            for final, backup, renamed in reversed(replaced):  # put every earlier file back
                 try:
                     if not renamed:
                         if backup is not None:
@@ -156,7 +159,7 @@ def output_lock(path: str | Path):
     try:
         fd = os.open(lock_path, os.O_RDWR | os.O_CREAT, 0o666)
     except OSError:
-        yield                    # no lock possible here (read-only temp folder): bake unlocked
+        yield  # no lock possible here (read-only temp folder): bake unlocked
         return
     try:
         try:
@@ -165,8 +168,10 @@ def output_lock(path: str | Path):
             if e.errno not in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
                 raise
             holder = os.pread(fd, 64, 0).decode(errors="replace").strip() or "another process"
-            raise BakeBusy(f"{path}: another bake is writing this output ({holder}); wait for it to finish, "
-                           "or choose another output") from None
+            raise BakeBusy(
+                f"{path}: another bake is writing this output ({holder}); wait for it to finish, "
+                "or choose another output"
+            ) from None
         os.ftruncate(fd, 0)
         os.pwrite(fd, f"process {os.getpid()}".encode(), 0)
         try:
@@ -217,8 +222,20 @@ def _rotation(world: np.ndarray) -> np.ndarray:
     return u @ vt
 
 
-def volume_values(*, world: np.ndarray, resolution, atlas_asset: str, vdb_asset: str, uvw, samples: int,
-                  rays: int, seconds: float, invalid: int, mean_l0, error: tuple[float, float]) -> dict:
+def volume_values(
+    *,
+    world: np.ndarray,
+    resolution,
+    atlas_asset: str,
+    vdb_asset: str,
+    uvw,
+    samples: int,
+    rays: int,
+    seconds: float,
+    invalid: int,
+    mean_l0,
+    error: tuple[float, float],
+) -> dict:
     """attribute name -> (Sdf.ValueTypeName, value) of every output the bake authors on a volume."""
     T = Sdf.ValueTypeNames
     return {

@@ -10,17 +10,18 @@ Under the volume prim:
             and does not inherit the volume's transform.  Purpose guide as well.
 Neither is geometry for the baker (only meshes are), and both are hidden from final renders.
 """
+
 from __future__ import annotations
 
 import numpy as np
 from pxr import Gf, Sdf, Vt
 
 from usdlightvol.store import vdb as vdb_io
-from usdlightvol.views.preview import auto_exposure, filmic
 from usdlightvol.usd.volumes import LightVolume
+from usdlightvol.views.preview import auto_exposure, filmic
 
-INVALID_COLOUR = (1.0, 0.0, 1.0)      # magenta
-PROBE_WIDTH = 0.3                     # point diameter as a fraction of the smallest voxel side
+INVALID_COLOUR = (1.0, 0.0, 1.0)  # magenta
+PROBE_WIDTH = 0.3  # point diameter as a fraction of the smallest voxel side
 FIELDS = {"L0": "float3", "L1r": "float3", "L1g": "float3", "L1b": "float3", "validity": "float"}
 T = Sdf.ValueTypeNames
 
@@ -28,8 +29,7 @@ T = Sdf.ValueTypeNames
 def _attr(spec: Sdf.PrimSpec, name: str, type_name, value, uniform: bool = False, **info) -> Sdf.AttributeSpec:
     attr = spec.attributes.get(name)
     if attr is None:
-        attr = Sdf.AttributeSpec(spec, name, type_name,
-                                 Sdf.VariabilityUniform if uniform else Sdf.VariabilityVarying)
+        attr = Sdf.AttributeSpec(spec, name, type_name, Sdf.VariabilityUniform if uniform else Sdf.VariabilityVarying)
     attr.default = value
     for k, v in info.items():
         attr.SetInfo(k, v)
@@ -47,9 +47,17 @@ def _vec3f_array(a: np.ndarray) -> Vt.Vec3fArray:
     return Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(a, np.float32))
 
 
-def author_guides(layer: Sdf.Layer, volume_path: str, resolution, L0: np.ndarray, validity: np.ndarray,
-                  vdb_asset: str, probes: bool = True, world: np.ndarray | None = None,
-                  exposure: float | None = None) -> list[str]:
+def author_guides(
+    layer: Sdf.Layer,
+    volume_path: str,
+    resolution,
+    L0: np.ndarray,
+    validity: np.ndarray,
+    vdb_asset: str,
+    probes: bool = True,
+    world: np.ndarray | None = None,
+    exposure: float | None = None,
+) -> list[str]:
     """Author <volume_path>/Probes (if probes) and <volume_path>/Grids into layer.
 
     resolution: (Rx, Ry, Rz) voxels; L0: (N, 3) and validity: (N,) in flat voxel order (x
@@ -67,10 +75,10 @@ def author_guides(layer: Sdf.Layer, volume_path: str, resolution, L0: np.ndarray
     base = Sdf.Path(volume_path)
     authored = []
     with Sdf.ChangeBlock():
-        Sdf.CreatePrimInLayer(layer, base)               # an over unless the layer defines it
+        Sdf.CreatePrimInLayer(layer, base)  # an over unless the layer defines it
         if probes:
             centres = LightVolume(volume_path, np.eye(4), res).centres_local()
-            width = PROBE_WIDTH / max(res)               # local units: the volume is the unit cube
+            width = PROBE_WIDTH / max(res)  # local units: the volume is the unit cube
             ev = auto_exposure(L0) if exposure is None else float(exposure)
             colour = np.where(valid[:, None], filmic(L0, ev), np.array(INVALID_COLOUR))
             path = base.AppendChild("Probes")
@@ -87,10 +95,14 @@ def author_guides(layer: Sdf.Layer, volume_path: str, resolution, L0: np.ndarray
         _attr(spec, "purpose", T.Token, "guide", uniform=True)
         _attr(spec, "xformOpOrder", T.TokenArray, Vt.TokenArray(["!resetXformStack!"]), uniform=True)
         if world is not None:
-            c = np.array([[x, y, z] for x in (-.5, .5) for y in (-.5, .5) for z in (-.5, .5)])
+            c = np.array([[x, y, z] for x in (-0.5, 0.5) for y in (-0.5, 0.5) for z in (-0.5, 0.5)])
             w = c @ np.asarray(world)[:3, :3] + np.asarray(world)[3, :3]
-            _attr(spec, "extent", T.Float3Array, Vt.Vec3fArray([Gf.Vec3f(*map(float, w.min(axis=0))),
-                                                               Gf.Vec3f(*map(float, w.max(axis=0)))]))
+            _attr(
+                spec,
+                "extent",
+                T.Float3Array,
+                Vt.Vec3fArray([Gf.Vec3f(*map(float, w.min(axis=0))), Gf.Vec3f(*map(float, w.max(axis=0)))]),
+            )
         for name, dtype in FIELDS.items():
             fpath = path.AppendChild(name)
             fspec = _define(layer, fpath, "OpenVDBAsset")
@@ -106,9 +118,14 @@ def author_guides(layer: Sdf.Layer, volume_path: str, resolution, L0: np.ndarray
     return authored
 
 
-def author_guides_from_vdb(layer: Sdf.Layer, volume_path: str, vdb_file: str, vdb_asset: str,
-                           probes: bool = True, world: np.ndarray | None = None) -> list[str]:
+def author_guides_from_vdb(
+    layer: Sdf.Layer,
+    volume_path: str,
+    vdb_file: str,
+    vdb_asset: str,
+    probes: bool = True,
+    world: np.ndarray | None = None,
+) -> list[str]:
     """author_guides with resolution, L0 and validity read back from a written .vdb file."""
     data = vdb_io.read(vdb_file)
-    return author_guides(layer, volume_path, data["resolution"], data["L0"], data["validity"], vdb_asset,
-                         probes, world)
+    return author_guides(layer, volume_path, data["resolution"], data["L0"], data["validity"], vdb_asset, probes, world)

@@ -9,6 +9,7 @@ usdlightvol.views.render) so the bake's error can be seen and measured.
 Images are linear RGB float arrays (H, W, 3) in nits.  PNGs are tone mapped: exposure in
 stops, the ACES filmic fit of Narkowicz (2015), then the sRGB transfer function.
 """
+
 from __future__ import annotations
 
 import os
@@ -17,27 +18,41 @@ import numpy as np
 import OpenImageIO as oiio
 from pxr import Usd
 
-from usdlightvol.errors import BakeError
 from usdlightvol import sh
+from usdlightvol.errors import BakeError
 from usdlightvol.runtime.evaluate import baked_volumes, evaluate, evaluate_sh
-from usdlightvol.views.render import Camera, auto_camera, camera_from_prim, path_traced_radiance, primary_hits, in_volumes
 from usdlightvol.scene.scene import read_scene
-from usdlightvol.usd.stage import open_stage
 from usdlightvol.transport.trace import Tracer
+from usdlightvol.usd.stage import open_stage
+from usdlightvol.views.render import (
+    Camera,
+    auto_camera,
+    camera_from_prim,
+    in_volumes,
+    path_traced_radiance,
+    primary_hits,
+)
 
-LUMA = np.array([0.2126, 0.7152, 0.0722])     # Rec. 709 luminance weights
-KEY = 0.18                                      # auto exposure maps the log-average luminance here
-DIFF_RANGE = 0.5                                # false colour saturates at +-50% of the mean
+LUMA = np.array([0.2126, 0.7152, 0.0722])  # Rec. 709 luminance weights
+KEY = 0.18  # auto exposure maps the log-average luminance here
+DIFF_RANGE = 0.5  # false colour saturates at +-50% of the mean
 
 
 def _open(stage: Usd.Stage | str | os.PathLike) -> Usd.Stage:
     return stage if isinstance(stage, Usd.Stage) else open_stage(os.fspath(stage))
 
 
-def render_preview(stage: Usd.Stage | str | os.PathLike, camera: Camera | str | None = None,
-                   size: tuple[int, int] = (320, 240), reference: bool = False, reference_samples: int = 256,
-                   seed: int = 0, time=Usd.TimeCode.Default(), threads: int | None = None,
-                   dering: bool = False) -> dict:
+def render_preview(
+    stage: Usd.Stage | str | os.PathLike,
+    camera: Camera | str | None = None,
+    size: tuple[int, int] = (320, 240),
+    reference: bool = False,
+    reference_samples: int = 256,
+    seed: int = 0,
+    time=Usd.TimeCode.Default(),
+    threads: int | None = None,
+    dering: bool = False,
+) -> dict:
     """Render a baked stage as a runtime shades it.
 
     camera: a Camera, a UsdGeom.Camera prim path, or None for `render.auto_camera`.
@@ -55,8 +70,9 @@ def render_preview(stage: Usd.Stage | str | os.PathLike, camera: Camera | str | 
     the bake's error alone."""
     st = _open(stage)
     if not baked_volumes(st):
-        raise BakeError(f"{st.GetRootLayer().identifier}: no baked light volumes to preview "
-                        "(run `usdlightvol bake` first)")
+        raise BakeError(
+            f"{st.GetRootLayer().identifier}: no baked light volumes to preview (run `usdlightvol bake` first)"
+        )
     # every light, including PointLightVolumeAPI ones the runtime adds itself (the reference needs them)
     scene = read_scene(st, time, skip_point_light_volumes=False)
     tracer = Tracer(scene.vertices, scene.triangles, scene.surface)
@@ -86,9 +102,17 @@ def render_preview(stage: Usd.Stage | str | os.PathLike, camera: Camera | str | 
         ref = base.copy()
         var = np.zeros_like(ref)
         if len(idx):
-            ref[idx], var[idx] = path_traced_radiance(scene, tracer, hits.points[idx], hits.normals[idx],
-                                                      reference_samples, seed, triangles=hits.triangles[idx],
-                                                      threads=threads, return_variance=True)
+            ref[idx], var[idx] = path_traced_radiance(
+                scene,
+                tracer,
+                hits.points[idx],
+                hits.normals[idx],
+                reference_samples,
+                seed,
+                triangles=hits.triangles[idx],
+                threads=threads,
+                return_variance=True,
+            )
         out["reference"] = hits.image(ref)
         out["difference"] = out["image"] - out["reference"]
         out["rms"] = relative_rms(out["image"], out["reference"], out["mask"])
@@ -96,7 +120,7 @@ def render_preview(stage: Usd.Stage | str | os.PathLike, camera: Camera | str | 
         mean = float(ref[surf].mean()) if surf.any() else 0.0
         noise = float(np.sqrt(var[surf].mean()) / mean) if mean > 0 else float("nan")
         out["reference_noise"] = noise
-        out["rms_denoised"] = float(np.sqrt(max(out["rms"] ** 2 - noise ** 2, 0.0)))
+        out["rms_denoised"] = float(np.sqrt(max(out["rms"] ** 2 - noise**2, 0.0)))
         out["reference_samples"] = int(reference_samples)
     return out
 
@@ -128,7 +152,7 @@ def auto_exposure(linear_rgb: np.ndarray, mask: np.ndarray | None = None) -> flo
 
 def filmic(linear_rgb: np.ndarray, exposure: float = 0.0) -> np.ndarray:
     """Linear RGB (nits) x 2^exposure through the ACES fit -> linear values in [0, 1]."""
-    x = np.maximum(np.nan_to_num(np.asarray(linear_rgb, np.float64), nan=0.0, posinf=1e30), 0.0) * 2.0 ** exposure
+    x = np.maximum(np.nan_to_num(np.asarray(linear_rgb, np.float64), nan=0.0, posinf=1e30), 0.0) * 2.0**exposure
     return np.clip(x * (2.51 * x + 0.03) / (x * (2.43 * x + 0.59) + 0.14), 0.0, 1.0)
 
 
@@ -157,8 +181,9 @@ def write_image8(path: str | os.PathLike, display_rgb: np.ndarray) -> None:
         out.close()
 
 
-def write_png(path: str | os.PathLike, linear_rgb: np.ndarray, exposure: float | None = None,
-              mask: np.ndarray | None = None) -> float:
+def write_png(
+    path: str | os.PathLike, linear_rgb: np.ndarray, exposure: float | None = None, mask: np.ndarray | None = None
+) -> float:
     """Tone map a linear (H, W, 3) image and write it as an 8-bit sRGB PNG.
     exposure: stops (None: auto_exposure over mask).  Returns the exposure used."""
     ev = auto_exposure(linear_rgb, mask) if exposure is None else float(exposure)
@@ -185,8 +210,14 @@ def _label(img: np.ndarray, text: str) -> np.ndarray:
     return np.asarray(buf.get_pixels(oiio.FLOAT)).reshape(h, w, -1)[..., :3]
 
 
-def side_by_side(path: str | os.PathLike, image: np.ndarray, reference: np.ndarray, mask: np.ndarray | None = None,
-                 exposure: float | None = None, labels: bool = True) -> float:
+def side_by_side(
+    path: str | os.PathLike,
+    image: np.ndarray,
+    reference: np.ndarray,
+    mask: np.ndarray | None = None,
+    exposure: float | None = None,
+    labels: bool = True,
+) -> float:
     """Write baked | path traced | false-colour difference into one PNG (one exposure for both
     renders: auto from the reference over mask).  The difference panel shows the luminance
     error relative to the reference's mean luminance over mask, blue -50% .. white 0 .. red

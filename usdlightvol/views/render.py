@@ -12,6 +12,7 @@ estimates E/pi at surface points with the bake's own machinery (ProbeIntegrator:
 sampling with shadow rays, cosine-sampled paths, unbounded bounces with Russian roulette),
 so a preview can be compared with what the bake should have produced.
 """
+
 from __future__ import annotations
 
 import os
@@ -21,15 +22,15 @@ from dataclasses import dataclass
 import numpy as np
 from pxr import Gf, Usd, UsdGeom
 
-from usdlightvol.numeric import sampling
 from usdlightvol.errors import BakeError
-from usdlightvol.transport.integrator import PATHS_PER_CHUNK, ProbeIntegrator
 from usdlightvol.lights.usdlux import AreaLight
+from usdlightvol.numeric import sampling
 from usdlightvol.scene.scene import Scene, read_scene
+from usdlightvol.transport.integrator import PATHS_PER_CHUNK, ProbeIntegrator
 from usdlightvol.transport.trace import Tracer, offset_along, offset_origin
 from usdlightvol.usd.volumes import gf_to_numpy
 
-MAX_CULL_LAYERS = 8          # back faces a primary ray may pass through (culled, as usdview does)
+MAX_CULL_LAYERS = 8  # back faces a primary ray may pass through (culled, as usdview does)
 
 
 # --------------------------------------------------------------------------------------------
@@ -39,13 +40,14 @@ MAX_CULL_LAYERS = 8          # back faces a primary ray may pass through (culled
 @dataclass
 class Camera:
     """A pinhole (or orthographic) camera.  Lengths are stage units."""
-    to_world: np.ndarray          # (4, 4) camera -> world, row-vector convention
-    window: np.ndarray            # (4,) left, right, bottom, top of the image window (see module doc)
-    near: float                   # clipping range along the view axis, camera units
+
+    to_world: np.ndarray  # (4, 4) camera -> world, row-vector convention
+    window: np.ndarray  # (4,) left, right, bottom, top of the image window (see module doc)
+    near: float  # clipping range along the view axis, camera units
     far: float
-    size: tuple[int, int]         # (W, H) pixels
+    size: tuple[int, int]  # (W, H) pixels
     orthographic: bool = False
-    path: str | None = None       # the camera prim this came from, if any
+    path: str | None = None  # the camera prim this came from, if any
 
     @property
     def position(self) -> np.ndarray:
@@ -120,12 +122,27 @@ class Camera:
         m = Gf.Matrix4d(*[list(map(float, r)) for r in self.to_world])
         if self.orthographic:
             s = 1.0 / Gf.Camera.APERTURE_UNIT
-            return Gf.Camera(m, Gf.Camera.Orthographic, (right - left) * s, (top - bottom) * s,
-                             (right + left) / 2 * s, (top + bottom) / 2 * s, 50.0,
-                             Gf.Range1f(self.near, self.far))
+            return Gf.Camera(
+                m,
+                Gf.Camera.Orthographic,
+                (right - left) * s,
+                (top - bottom) * s,
+                (right + left) / 2 * s,
+                (top + bottom) / 2 * s,
+                50.0,
+                Gf.Range1f(self.near, self.far),
+            )
         f = 50.0
-        return Gf.Camera(m, Gf.Camera.Perspective, (right - left) * f, (top - bottom) * f,
-                         (right + left) / 2 * f, (top + bottom) / 2 * f, f, Gf.Range1f(self.near, self.far))
+        return Gf.Camera(
+            m,
+            Gf.Camera.Perspective,
+            (right - left) * f,
+            (top - bottom) * f,
+            (right + left) / 2 * f,
+            (top + bottom) / 2 * f,
+            f,
+            Gf.Range1f(self.near, self.far),
+        )
 
 
 def _fit_window(half_w: float, half_h: float, aspect: float) -> tuple[float, float]:
@@ -145,12 +162,12 @@ def camera_from_gf(cam: Gf.Camera, size: tuple[int, int], path: str | None = Non
     ha, va = float(cam.horizontalAperture), float(cam.verticalAperture)
     ho, vo = float(cam.horizontalApertureOffset), float(cam.verticalApertureOffset)
     if ortho:
-        scale = Gf.Camera.APERTURE_UNIT               # apertures are tenths of a scene unit
+        scale = Gf.Camera.APERTURE_UNIT  # apertures are tenths of a scene unit
     else:
         focal = float(cam.focalLength)
         if not focal > 0:
             raise BakeError(f"{path or 'camera'}: focal length must be > 0, got {focal}")
-        scale = 1.0 / focal                           # window on the plane z = -1
+        scale = 1.0 / focal  # window on the plane z = -1
     if not (ha > 0 and va > 0):
         raise BakeError(f"{path or 'camera'}: apertures must be > 0, got {ha} x {va}")
     hw, hh = _fit_window(ha / 2 * scale, va / 2 * scale, W / H)
@@ -165,8 +182,7 @@ def camera_from_gf(cam: Gf.Camera, size: tuple[int, int], path: str | None = Non
     return Camera(m, np.array([cx - hw, cx + hw, cy - hh, cy + hh]), near, far, (W, H), ortho, path)
 
 
-def camera_from_prim(stage: Usd.Stage, prim_path: str, size: tuple[int, int],
-                     time=Usd.TimeCode.Default()) -> Camera:
+def camera_from_prim(stage: Usd.Stage, prim_path: str, size: tuple[int, int], time=Usd.TimeCode.Default()) -> Camera:
     """The Camera of a UsdGeom.Camera prim at a time code (focal length, apertures and their
     offsets, clipping range, projection, world transform), conformed to size = (W, H)."""
     prim = stage.GetPrimAtPath(prim_path)
@@ -177,8 +193,15 @@ def camera_from_prim(stage: Usd.Stage, prim_path: str, size: tuple[int, int],
     return camera_from_gf(UsdGeom.Camera(prim).GetCamera(time), size, str(prim.GetPath()))
 
 
-def look_at(eye, target, up=(0.0, 1.0, 0.0), vertical_fov: float = 40.0, size: tuple[int, int] = (320, 240),
-            near: float | None = None, far: float | None = None) -> Camera:
+def look_at(
+    eye,
+    target,
+    up=(0.0, 1.0, 0.0),
+    vertical_fov: float = 40.0,
+    size: tuple[int, int] = (320, 240),
+    near: float | None = None,
+    far: float | None = None,
+) -> Camera:
     """A perspective camera at eye (world) looking at target, vertical field of view in degrees.
     near/far default to 1e-4 and 1e4 times the eye-target distance."""
     eye, target, up = (np.asarray(v, np.float64) for v in (eye, target, up))
@@ -188,7 +211,7 @@ def look_at(eye, target, up=(0.0, 1.0, 0.0), vertical_fov: float = 40.0, size: t
         raise BakeError("look_at: eye and target coincide")
     f /= dist
     r = np.cross(f, up)
-    if np.linalg.norm(r) < 1e-9:                       # looking along up: any perpendicular will do
+    if np.linalg.norm(r) < 1e-9:  # looking along up: any perpendicular will do
         r = np.cross(f, np.roll(up, 1))
     r /= np.linalg.norm(r)
     u = np.cross(r, f)
@@ -197,8 +220,13 @@ def look_at(eye, target, up=(0.0, 1.0, 0.0), vertical_fov: float = 40.0, size: t
     W, H = (int(v) for v in size)
     th = np.tan(np.radians(vertical_fov) / 2)
     hw, hh = th * W / H, th
-    return Camera(m, np.array([-hw, hw, -hh, hh]), near if near is not None else 1e-4 * dist,
-                  far if far is not None else 1e4 * dist, (W, H))
+    return Camera(
+        m,
+        np.array([-hw, hw, -hh, hh]),
+        near if near is not None else 1e-4 * dist,
+        far if far is not None else 1e4 * dist,
+        (W, H),
+    )
 
 
 # --------------------------------------------------------------------------------------------
@@ -208,19 +236,20 @@ def look_at(eye, target, up=(0.0, 1.0, 0.0), vertical_fov: float = 40.0, size: t
 @dataclass
 class PrimaryHits:
     """Per pixel (flat, row-major, H*W entries); world-space positions."""
-    size: tuple[int, int]         # (W, H)
-    mask: np.ndarray              # (P,) bool: a surface was hit (within the clipping range)
-    points: np.ndarray            # (P, 3) world hit points (0 where ~mask)
-    normals: np.ndarray           # (P, 3) unit geometric normals facing the camera
-    triangles: np.ndarray         # (P,) scene triangle index (-1 where ~mask)
-    albedo: np.ndarray            # (P, 3)
-    emission: np.ndarray          # (P, 3) emitted radiance of the surface (nits)
-    distance: np.ndarray          # (P,) ray length from the near plane (inf where ~mask)
-    directions: np.ndarray        # (P, 3) unit ray directions
-    light: np.ndarray             # (P, 3) radiance of a UsdLux light seen in front of the surface
-    light_mask: np.ndarray        # (P,) bool: a visible light covers the pixel
-    background: np.ndarray        # (P, 3) dome radiance along rays that hit nothing
-    through_culled: np.ndarray    # (P,) bool: the ray passed through a culled back face
+
+    size: tuple[int, int]  # (W, H)
+    mask: np.ndarray  # (P,) bool: a surface was hit (within the clipping range)
+    points: np.ndarray  # (P, 3) world hit points (0 where ~mask)
+    normals: np.ndarray  # (P, 3) unit geometric normals facing the camera
+    triangles: np.ndarray  # (P,) scene triangle index (-1 where ~mask)
+    albedo: np.ndarray  # (P, 3)
+    emission: np.ndarray  # (P, 3) emitted radiance of the surface (nits)
+    distance: np.ndarray  # (P,) ray length from the near plane (inf where ~mask)
+    directions: np.ndarray  # (P, 3) unit ray directions
+    light: np.ndarray  # (P, 3) radiance of a UsdLux light seen in front of the surface
+    light_mask: np.ndarray  # (P,) bool: a visible light covers the pixel
+    background: np.ndarray  # (P, 3) dome radiance along rays that hit nothing
+    through_culled: np.ndarray  # (P,) bool: the ray passed through a culled back face
 
     def image(self, values: np.ndarray) -> np.ndarray:
         """Reshape per-pixel values (P, ...) to (H, W, ...)."""
@@ -228,8 +257,9 @@ class PrimaryHits:
         return np.asarray(values).reshape(H, W, *np.asarray(values).shape[1:])
 
 
-def _trace_visible(scene: Scene, tracer: Tracer, normals: np.ndarray, o: np.ndarray, d: np.ndarray,
-                   tmax: np.ndarray, cull: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _trace_visible(
+    scene: Scene, tracer: Tracer, normals: np.ndarray, o: np.ndarray, d: np.ndarray, tmax: np.ndarray, cull: bool
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Closest hits (triangle, distance) in the bake frame, passing through back faces of
     single-sided triangles when cull is set; misses: (-1, inf).  Third result: (N,) bool, the
     ray passed through at least one culled face."""
@@ -238,7 +268,7 @@ def _trace_visible(scene: Scene, tracer: Tracer, normals: np.ndarray, o: np.ndar
     dist = np.full(n, np.inf)
     culled = np.zeros(n, bool)
     todo = np.arange(n)
-    start = np.zeros(n)                                     # distance already travelled
+    start = np.zeros(n)  # distance already travelled
     oo = o.copy()
     for _ in range(MAX_CULL_LAYERS if cull else 1):
         if not len(todo):
@@ -255,15 +285,16 @@ def _trace_visible(scene: Scene, tracer: Tracer, normals: np.ndarray, o: np.ndar
         tri[idx[keep]], dist[idx[keep]] = prim[keep], tt[keep]
         todo = idx[~keep]
         culled[todo] = True
-        if len(todo):                                       # continue past the culled face
+        if len(todo):  # continue past the culled face
             x = o[todo] + d[todo] * tt[~keep][:, None]
             oo[todo] = offset_origin(x, normals[prim[~keep]], d[todo], tracer.epsilon)
             start[todo] = np.einsum("ij,ij->i", oo[todo] - o[todo], d[todo])
     return tri, dist, culled
 
 
-def _refine(scene: Scene, normals: np.ndarray, tri: np.ndarray, o: np.ndarray, d: np.ndarray,
-            t: np.ndarray) -> np.ndarray:
+def _refine(
+    scene: Scene, normals: np.ndarray, tri: np.ndarray, o: np.ndarray, d: np.ndarray, t: np.ndarray
+) -> np.ndarray:
     """Hit points recomputed in float64 on their triangles' planes (Embree's t is float32),
     so points on surfaces that coincide with a volume face stay on the face exactly."""
     v0 = scene.vertices[scene.triangles[tri, 0]]
@@ -275,8 +306,9 @@ def _refine(scene: Scene, normals: np.ndarray, tri: np.ndarray, o: np.ndarray, d
     return o + d * np.where(ok, tp, t)[:, None]
 
 
-def light_hits(scene: Scene, o: np.ndarray, d: np.ndarray,
-               tmax: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def light_hits(
+    scene: Scene, o: np.ndarray, d: np.ndarray, tmax: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """UsdLux lights seen directly along rays (bake frame): rect and disk lights from their
     emitting side and sphere lights, where they emit toward the ray (shaping); (hit (N,) bool,
     distance (N,), radiance (N, 3)).  Point, distant, cylinder and dome lights are not drawn."""
@@ -287,15 +319,16 @@ def light_hits(scene: Scene, o: np.ndarray, d: np.ndarray,
     for light in scene.sampled_lights:
         if not light.hittable or (isinstance(light, AreaLight) and light.shape == "cylinder"):
             continue
-        t, r = light.hit(o, d)                           # the one light interface (lights.py)
-        ok = (t < best) & (r.max(axis=1) > 0)            # a light dark toward the camera is not drawn
+        t, r = light.hit(o, d)  # the one light interface (lights.py)
+        ok = (t < best) & (r.max(axis=1) > 0)  # a light dark toward the camera is not drawn
         if ok.any():
             best[ok], rad[ok], hit[ok] = t[ok], r[ok], True
     return hit, np.where(hit, best, np.inf), rad
 
 
-def primary_hits(scene: Scene, tracer: Tracer, camera: Camera, cull_backfaces: bool = True,
-                 show_lights: bool = True) -> PrimaryHits:
+def primary_hits(
+    scene: Scene, tracer: Tracer, camera: Camera, cull_backfaces: bool = True, show_lights: bool = True
+) -> PrimaryHits:
     """One ray per pixel centre.  Back faces of single-sided meshes are culled (as usdview's
     Storm and game engines draw them) unless cull_backfaces is False, in which case they are
     hits like any other.  Lights (see light_hits) in front of the first surface are reported
@@ -330,8 +363,21 @@ def primary_hits(scene: Scene, tracer: Tracer, camera: Camera, cull_backfaces: b
     for dome in scene.dome:
         if miss.any():
             bg[miss] += dome.radiance_along(d[miss])
-    return PrimaryHits(camera.size, mask, pts, nrm, np.where(mask, tri, -1), alb, emi,
-                       np.where(mask, dist, np.inf), d, lrad, lmask, bg, culled)
+    return PrimaryHits(
+        camera.size,
+        mask,
+        pts,
+        nrm,
+        np.where(mask, tri, -1),
+        alb,
+        emi,
+        np.where(mask, dist, np.inf),
+        d,
+        lrad,
+        lmask,
+        bg,
+        culled,
+    )
 
 
 # --------------------------------------------------------------------------------------------
@@ -340,7 +386,7 @@ def primary_hits(scene: Scene, tracer: Tracer, camera: Camera, cull_backfaces: b
 
 def _volume_boxes(scene: Scene) -> np.ndarray:
     """(V, 2, 3) world-space axis-aligned bounds of each light volume."""
-    c = np.array([[x, y, z] for x in (-.5, .5) for y in (-.5, .5) for z in (-.5, .5)])
+    c = np.array([[x, y, z] for x in (-0.5, 0.5) for y in (-0.5, 0.5) for z in (-0.5, 0.5)])
     boxes = []
     for vol in scene.volumes:
         w = c @ vol.world[:3, :3] + vol.world[3, :3]
@@ -403,9 +449,9 @@ def _candidates(box: np.ndarray, up: int, size: tuple[int, int]) -> list[tuple[C
     return out
 
 
-CLEARANCE = 0.03            # the automatic camera keeps this fraction of the framed box's diagonal from geometry
-CLEARANCE_RAYS = 96         # directions that measure it
-CLEARANCE_STEPS = 8         # moves forward (each one clearance) tried before a candidate is dropped
+CLEARANCE = 0.03  # the automatic camera keeps this fraction of the framed box's diagonal from geometry
+CLEARANCE_RAYS = 96  # directions that measure it
+CLEARANCE_STEPS = 8  # moves forward (each one clearance) tried before a candidate is dropped
 
 
 def _sphere_directions(n: int) -> np.ndarray:
@@ -443,8 +489,9 @@ def _clear_of_geometry(cam: Camera, scene: Scene, tracer: Tracer, clearance: flo
     return None
 
 
-def auto_camera(scene_or_stage: Scene | Usd.Stage, size: tuple[int, int] = (320, 240),
-                tracer: Tracer | None = None) -> Camera:
+def auto_camera(
+    scene_or_stage: Scene | Usd.Stage, size: tuple[int, int] = (320, 240), tracer: Tracer | None = None
+) -> Camera:
     """A camera that shows the light volumes' contents.  Candidates (for the volumes' union
     bounds, and inside views also for the four largest volumes): from outside each side face
     looking horizontally at the centre, four elevated three-quarter views, and from just
@@ -471,10 +518,13 @@ def auto_camera(scene_or_stage: Scene | Usd.Stage, size: tuple[int, int] = (320,
         if not np.allclose(box, union):
             cands += [c for c in _candidates(box, up, size) if c[2]]
     W, H = size
-    probe = (48, max(1, int(round(48 * H / W))))                 # same aspect, so the same window
+    probe = (48, max(1, int(round(48 * H / W))))  # same aspect, so the same window
     clearance = CLEARANCE * float(np.linalg.norm(union[1] - union[0]))
-    clear = [(c, bonus, ins) for c, bonus, ins in ((_clear_of_geometry(c, scene, tracer, clearance), b, i)
-                                                   for c, b, i in cands) if c is not None]
+    clear = [
+        (c, bonus, ins)
+        for c, bonus, ins in ((_clear_of_geometry(c, scene, tracer, clearance), b, i) for c, b, i in cands)
+        if c is not None
+    ]
     if clear:
         cands = clear
     best, best_score = None, -np.inf
@@ -494,9 +544,17 @@ def auto_camera(scene_or_stage: Scene | Usd.Stage, size: tuple[int, int] = (320,
 # Path-traced reference
 
 
-def path_traced_irradiance(scene: Scene, tracer: Tracer, points: np.ndarray, normals: np.ndarray,
-                           samples: int = 256, seed: int = 0, triangles: np.ndarray | None = None,
-                           threads: int | None = None, return_variance: bool = False):
+def path_traced_irradiance(
+    scene: Scene,
+    tracer: Tracer,
+    points: np.ndarray,
+    normals: np.ndarray,
+    samples: int = 256,
+    seed: int = 0,
+    triangles: np.ndarray | None = None,
+    threads: int | None = None,
+    return_variance: bool = False,
+):
     """(N, 3) E(n)/pi (the quantity L0 + dot(L1, n) approximates) at WORLD surface points with
     unit normals, by Monte Carlo through the bake's own integrator (ProbeIntegrator.gather):
     per point `samples` light samples and `samples` cosine-distributed paths, MIS at every
@@ -521,7 +579,7 @@ def path_traced_irradiance(scene: Scene, tracer: Tracer, points: np.ndarray, nor
     def work(item):
         ci, sl = item
         rng = np.random.default_rng([seed, 0x5E1F, ci])
-        tracer.salt(seed, 0x5E1F, ci)                     # its cut-out / transparency numbers
+        tracer.salt(seed, 0x5E1F, ci)  # its cut-out / transparency numbers
         x, ns = pts[sl], nrm[sl]
         o = offset_along(x, ns, tracer.epsilon)
         m = len(x)
@@ -542,10 +600,20 @@ def path_traced_irradiance(scene: Scene, tracer: Tracer, points: np.ndarray, nor
     return (out, var) if return_variance else out
 
 
-def path_traced_radiance(scene: Scene, tracer: Tracer, points: np.ndarray, normals: np.ndarray,
-                         samples: int = 256, seed: int = 0, *, triangles: np.ndarray | None = None,
-                         albedo: np.ndarray | None = None, emission: np.ndarray | None = None,
-                         threads: int | None = None, return_variance: bool = False):
+def path_traced_radiance(
+    scene: Scene,
+    tracer: Tracer,
+    points: np.ndarray,
+    normals: np.ndarray,
+    samples: int = 256,
+    seed: int = 0,
+    *,
+    triangles: np.ndarray | None = None,
+    albedo: np.ndarray | None = None,
+    emission: np.ndarray | None = None,
+    threads: int | None = None,
+    return_variance: bool = False,
+):
     """(N, 3) outgoing radiance (nits) of diffuse surfaces at WORLD points:
     emission + albedo * E/pi (see path_traced_irradiance).  albedo and emission default to
     those of `triangles` (required when either is omitted).  With return_variance, also the
@@ -560,4 +628,4 @@ def path_traced_radiance(scene: Scene, tracer: Tracer, points: np.ndarray, norma
     albedo = np.asarray(albedo, np.float64)
     e, var = path_traced_irradiance(scene, tracer, points, normals, samples, seed, triangles, threads, True)
     radiance = np.asarray(emission, np.float64) + albedo * e
-    return (radiance, albedo ** 2 * var) if return_variance else radiance
+    return (radiance, albedo**2 * var) if return_variance else radiance

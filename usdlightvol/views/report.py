@@ -8,6 +8,7 @@ voxels x samples x rays per sample / rays per second, with both rates measured b
 random subset of voxels at a few samples (`measure=True`), else taken from the stage's
 earlier bake statistics or assumed (ASSUMED_RAYS_PER_SAMPLE, ASSUMED_RAYS_PER_SECOND_PER_CORE).
 """
+
 from __future__ import annotations
 
 import os
@@ -17,20 +18,19 @@ import numpy as np
 import OpenImageIO as oiio
 from pxr import Usd
 
-from usdlightvol.transport import radiance_cache
-from usdlightvol.transport import integrator as integrate
-from usdlightvol.usd import schema
-from usdlightvol.options import DEFAULT_SAMPLES
-from usdlightvol.transport.integrator import PATHS_PER_CHUNK, PREPASS_RAYS, ProbeIntegrator
 from usdlightvol.lights.usdlux import DistantLight, DomeLight, PointLight
+from usdlightvol.options import DEFAULT_SAMPLES
 from usdlightvol.scene.scene import read_scene
-from usdlightvol.usd.stage import open_stage
+from usdlightvol.transport import radiance_cache
+from usdlightvol.transport.integrator import PATHS_PER_CHUNK, PREPASS_RAYS, ProbeIntegrator
 from usdlightvol.transport.trace import Tracer
+from usdlightvol.usd import schema
+from usdlightvol.usd.stage import open_stage
 
-ASSUMED_RAYS_PER_SAMPLE = 5.0             # typical of closed rooms with one light
+ASSUMED_RAYS_PER_SAMPLE = 5.0  # typical of closed rooms with one light
 ASSUMED_RAYS_PER_SECOND_PER_CORE = 0.6e6  # Embree through embreex, batched, measured on x86-64
-VDB_BYTES_PER_VOXEL = 52                  # 4 Vec3f grids + 1 float grid, float32, before compression
-ATLAS_BYTES_PER_TEXEL = 3 * 4 * 2         # 3 textures x RGBA x half
+VDB_BYTES_PER_VOXEL = 52  # 4 Vec3f grids + 1 float grid, float32, before compression
+ATLAS_BYTES_PER_TEXEL = 3 * 4 * 2  # 3 textures x RGBA x half
 MEASURE_SAMPLES = 32
 
 
@@ -66,8 +66,12 @@ def _light_entry(light) -> dict:
         value, quantity = light.radiance, "irradiance normal to the light"
     else:
         value, quantity = light.radiance, "radiance (nits)"
-    return {"path": light.path, "type": type(light).__name__, "quantity": quantity,
-            "radiance": [float(v) for v in value]}
+    return {
+        "path": light.path,
+        "type": type(light).__name__,
+        "quantity": quantity,
+        "radiance": [float(v) for v in value],
+    }
 
 
 def _measure(scene, tracer: Tracer, threads: int | None, seed: int = 0) -> tuple[float, float, int]:
@@ -84,20 +88,26 @@ def _measure(scene, tracer: Tracer, threads: int | None, seed: int = 0) -> tuple
         centres = vol.centres_world() - scene.origin
         picks.append(centres[rng.choice(len(centres), size=min(k, len(centres)), replace=False)])
     # paths as a bake takes them, with the radiance cache (its own build not timed)
-    integ = integ.with_cache(radiance_cache.RadianceCache.build(
-        integ, picks, radiance_cache.initial_cell_size(scene), seed, threads))
+    integ = integ.with_cache(
+        radiance_cache.RadianceCache.build(integ, picks, radiance_cache.initial_cell_size(scene), seed, threads)
+    )
     rays0, t0, done = tracer.rays, _time.perf_counter(), 0
     for vi, (vol, pts) in enumerate(zip(vols, picks)):
         integ.run(pts, vol.path, vi)
         done += len(pts)
     secs = _time.perf_counter() - t0
     rays = tracer.rays - rays0
-    per_sample = max(rays - done * PREPASS_RAYS, 0) / (done * MEASURE_SAMPLES)   # the pre-pass is per voxel
+    per_sample = max(rays - done * PREPASS_RAYS, 0) / (done * MEASURE_SAMPLES)  # the pre-pass is per voxel
     return per_sample, rays / max(secs, 1e-9), done
 
 
-def stage_info(stage_or_path: Usd.Stage | str | os.PathLike, samples: int | None = None, measure: bool = True,
-               threads: int | None = None, time=Usd.TimeCode.Default()) -> dict:
+def stage_info(
+    stage_or_path: Usd.Stage | str | os.PathLike,
+    samples: int | None = None,
+    measure: bool = True,
+    threads: int | None = None,
+    time=Usd.TimeCode.Default(),
+) -> dict:
     """A JSON-serialisable description of a stage's light volumes, lights and geometry, with an
     estimated bake time at `samples` per voxel (None: the samples of the earlier bake, else the
     baker's default).
@@ -117,9 +127,13 @@ def stage_info(stage_or_path: Usd.Stage | str | os.PathLike, samples: int | None
         vdb_path = vdb_asset.resolvedPath if vdb_asset else None
         vdb_bytes = _file_size(vdb_path)
         stats = {}
-        for key, name in (("samples", schema.STAT_SAMPLES), ("rays", schema.STAT_RAYS),
-                          ("seconds", schema.STAT_SECONDS), ("invalidVoxels", schema.STAT_INVALID),
-                          ("meanL0", schema.STAT_MEAN_L0)):
+        for key, name in (
+            ("samples", schema.STAT_SAMPLES),
+            ("rays", schema.STAT_RAYS),
+            ("seconds", schema.STAT_SECONDS),
+            ("invalidVoxels", schema.STAT_INVALID),
+            ("meanL0", schema.STAT_MEAN_L0),
+        ):
             v = _get(prim, name)
             if v is not None:
                 stats[key] = [float(x) for x in v] if key == "meanL0" else (float(v) if key == "seconds" else int(v))
@@ -128,25 +142,33 @@ def stage_info(stage_or_path: Usd.Stage | str | os.PathLike, samples: int | None
             prior_work += (voxels - stats.get("invalidVoxels", 0)) * stats["samples"]
         if atlas_asset and atlas_asset.resolvedPath:
             atlas_files.add(atlas_asset.resolvedPath)
-        volumes.append({
-            "path": vol.path,
-            "resolution": list(res),
-            "resolution_to_bake": list(vol.resolution),
-            "voxels": voxels,
-            "voxel_size": [float(x) for x in vol.axis_lengths() / np.array(vol.resolution)],
-            "bake": bool(vol.bake),
-            "baked": bool(baked),
-            "vdb_file": vdb_path or (vdb_asset.path if vdb_asset else None),
-            "vdb_bytes": vdb_bytes if vdb_bytes is not None else voxels * VDB_BYTES_PER_VOXEL,
-            "vdb_bytes_estimated": vdb_bytes is None,
-            "atlas_bytes": int(np.prod(np.array(res) + 2)) * ATLAS_BYTES_PER_TEXEL,
-            "stats": stats,
-        })
+        volumes.append(
+            {
+                "path": vol.path,
+                "resolution": list(res),
+                "resolution_to_bake": list(vol.resolution),
+                "voxels": voxels,
+                "voxel_size": [float(x) for x in vol.axis_lengths() / np.array(vol.resolution)],
+                "bake": bool(vol.bake),
+                "baked": bool(baked),
+                "vdb_file": vdb_path or (vdb_asset.path if vdb_asset else None),
+                "vdb_bytes": vdb_bytes if vdb_bytes is not None else voxels * VDB_BYTES_PER_VOXEL,
+                "vdb_bytes_estimated": vdb_bytes is None,
+                "atlas_bytes": int(np.prod(np.array(res) + 2)) * ATLAS_BYTES_PER_TEXEL,
+                "stats": stats,
+            }
+        )
     atlases = []
     for path in sorted(atlas_files):
         size = _atlas_header(path)
-        atlases.append({"file": path, "bytes": _file_size(path), "size": size,
-                        "gpu_bytes": int(np.prod(size)) * 4 * 2 if size else None})
+        atlases.append(
+            {
+                "file": path,
+                "bytes": _file_size(path),
+                "size": size,
+                "gpu_bytes": int(np.prod(size)) * 4 * 2 if size else None,
+            }
+        )
 
     to_bake = sum(v.voxel_count for v in scene.volumes if v.bake)
     prior_samples = [v["stats"]["samples"] for v in volumes if v["stats"].get("samples")]
@@ -155,11 +177,13 @@ def stage_info(stage_or_path: Usd.Stage | str | os.PathLike, samples: int | None
     if measure and scene.volumes:
         t0 = _time.perf_counter()
         tracer = Tracer(scene.vertices, scene.triangles, scene.surface)
-        tracer.closest(np.zeros((1, 3)), np.array([[0.0, 0.0, 1.0]]))    # Embree builds its BVH lazily
+        tracer.closest(np.zeros((1, 3)), np.array([[0.0, 0.0, 1.0]]))  # Embree builds its BVH lazily
         build = _time.perf_counter() - t0
         rps, rate, n = _measure(scene, tracer, threads)
-        method = (f"measured: {n} random voxels baked at {MEASURE_SAMPLES} samples on {threads or os.cpu_count()} "
-                  f"threads; scene set-up {build:.2f} s not included")
+        method = (
+            f"measured: {n} random voxels baked at {MEASURE_SAMPLES} samples on {threads or os.cpu_count()} "
+            f"threads; scene set-up {build:.2f} s not included"
+        )
     elif prior_work:
         rps = prior_rays / prior_work
         rate = ASSUMED_RAYS_PER_SECOND_PER_CORE * (threads or os.cpu_count() or 1)
@@ -221,9 +245,20 @@ def format_info(info: dict) -> str:
         baked = "yes" if v["baked"] else "no"
         if not v["bake"]:
             baked += " (kept)"
-        rows.append((v["path"], "x".join(map(str, v["resolution"])), v["voxels"], baked, vdb, _bytes(v["atlas_bytes"]),
-                     s.get("samples", "-"), f"{s['rays']:.3g}" if "rays" in s else "-",
-                     f"{s['seconds']:.2f}" if "seconds" in s else "-", s.get("invalidVoxels", "-")))
+        rows.append(
+            (
+                v["path"],
+                "x".join(map(str, v["resolution"])),
+                v["voxels"],
+                baked,
+                vdb,
+                _bytes(v["atlas_bytes"]),
+                s.get("samples", "-"),
+                f"{s['rays']:.3g}" if "rays" in s else "-",
+                f"{s['seconds']:.2f}" if "seconds" in s else "-",
+                s.get("invalidVoxels", "-"),
+            )
+        )
     out += text_table(rows) if info["volumes"] else ["no light volumes (apply LightVolumeAPI to an Xformable prim)"]
     for a in info["atlases"]:
         size = "x".join(map(str, a["size"])) if a["size"] else "?"
@@ -238,13 +273,16 @@ def format_info(info: dict) -> str:
     else:
         out.append("no UsdLux lights")
     out.append("")
-    out.append(f"geometry  {info['meshes']} meshes, {info['triangles']} triangles "
-               f"({info['emissive_triangles']} emissive)")
+    out.append(
+        f"geometry  {info['meshes']} meshes, {info['triangles']} triangles ({info['emissive_triangles']} emissive)"
+    )
     e = info["estimate"]
     secs = e["seconds"]
     when = "-" if secs is None else (f"{secs:.1f} s" if secs < 120 else f"{secs / 60:.1f} min")
-    out.append(f"estimate  {e['voxels']} voxels x {e['samples']} samples x {e['rays_per_sample']:.2f} rays/sample "
-               f"/ {e['rays_per_second'] / 1e6:.2f} M rays/s = {when}")
+    out.append(
+        f"estimate  {e['voxels']} voxels x {e['samples']} samples x {e['rays_per_sample']:.2f} rays/sample "
+        f"/ {e['rays_per_second'] / 1e6:.2f} M rays/s = {when}"
+    )
     out.append(f"          ({e['method']})")
     for a in info.get("approximations", []):
         out.append(f"approx.   {a}")

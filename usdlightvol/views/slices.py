@@ -8,6 +8,7 @@ Each slice is seen from the + side of its axis (local axes of the volume):  axis
 the right, +z downwards;  axis 'x': -z to the right, y up;  axis 'z': x to the right, y up.
 Slices are ordered along the axis from - to + (reading order).
 """
+
 from __future__ import annotations
 
 import os
@@ -16,16 +17,16 @@ from pathlib import Path
 import numpy as np
 from pxr import Usd
 
-from usdlightvol.usd import schema
-from usdlightvol.store import vdb
 from usdlightvol.errors import BakeError
-from usdlightvol.usd.volumes import slug
+from usdlightvol.store import vdb
+from usdlightvol.usd import schema
 from usdlightvol.usd.stage import open_stage
+from usdlightvol.usd.volumes import slug
 from usdlightvol.views.preview import LUMA, auto_exposure, tonemap, write_image8
 
 AXES = {"x": 0, "y": 1, "z": 2}
-TILE_PIXELS = 160          # default: a slice's longer side is about this many pixels
-GAP = 2                    # pixels between tiles
+TILE_PIXELS = 160  # default: a slice's longer side is about this many pixels
+GAP = 2  # pixels between tiles
 
 
 def read_volume_grids(stage: Usd.Stage | str | os.PathLike, volume_prim_path: str) -> dict:
@@ -51,11 +52,11 @@ def _grid(flat: np.ndarray, resolution) -> np.ndarray:
 
 def _slice_images(vol: np.ndarray, axis: int, which: np.ndarray) -> list[np.ndarray]:
     """(Rz, Ry, Rx, C) -> images (rows, cols, C) of the chosen slices, oriented as in the module doc."""
-    if axis == 1:       # rows z (top = -z), cols x
+    if axis == 1:  # rows z (top = -z), cols x
         return [vol[:, k, :, :] for k in which]
-    if axis == 2:       # rows y (top = +y), cols x
+    if axis == 2:  # rows y (top = +y), cols x
         return [vol[k, ::-1, :, :] for k in which]
-    return [vol[::-1, ::-1, k, :].transpose(1, 0, 2) for k in which]   # rows y (top +y), cols -z
+    return [vol[::-1, ::-1, k, :].transpose(1, 0, 2) for k in which]  # rows y (top +y), cols -z
 
 
 def _mosaic(tiles: list[np.ndarray], scale: int, background: float = 0.12) -> np.ndarray:
@@ -70,7 +71,7 @@ def _mosaic(tiles: list[np.ndarray], scale: int, background: float = 0.12) -> np
     for i, t in enumerate(tiles):
         y0 = GAP + (i // cols) * (th + GAP)
         x0 = GAP + (i % cols) * (tw + GAP)
-        out[y0:y0 + th, x0:x0 + tw] = np.repeat(np.repeat(t, scale, axis=0), scale, axis=1)
+        out[y0 : y0 + th, x0 : x0 + tw] = np.repeat(np.repeat(t, scale, axis=0), scale, axis=1)
     return out
 
 
@@ -83,9 +84,15 @@ def l1_direction_colour(L1: np.ndarray) -> np.ndarray:
     return 0.5 + 0.5 * d
 
 
-def write_slices(stage: Usd.Stage | str | os.PathLike, volume_prim_path: str, out_dir_or_prefix: str | os.PathLike,
-                 axis: str = "y", count: int | None = None, exposure: float | None = None,
-                 pixels_per_voxel: int | None = None) -> list[str]:
+def write_slices(
+    stage: Usd.Stage | str | os.PathLike,
+    volume_prim_path: str,
+    out_dir_or_prefix: str | os.PathLike,
+    axis: str = "y",
+    count: int | None = None,
+    exposure: float | None = None,
+    pixels_per_voxel: int | None = None,
+) -> list[str]:
     """Write slice mosaics of a baked volume; returns the PNG paths [L0, L1 direction, validity].
 
     out_dir_or_prefix: an existing folder (files named <prim path slug>.L0.png, ...) or a

@@ -3,6 +3,7 @@
 usdview finds it through PXR_PLUGINPATH_NAME=<this folder> (plugInfo.json names this module);
 the command itself is usdlightvol.dcc.usdview_command.bake_command.
 """
+
 from pxr import Tf
 from pxr.Usdviewq.plugin import PluginContainer
 
@@ -14,7 +15,8 @@ class LightVolumePluginContainer(PluginContainer):
 
     def registerPlugins(self, plugRegistry, usdviewApi):
         self._bake = plugRegistry.registerCommandPlugin(
-            "LightVolumePluginContainer.bake", "Bake light volumes", bake_command)
+            "LightVolumePluginContainer.bake", "Bake light volumes", bake_command
+        )
 
     def configureView(self, plugRegistry, plugUIBuilder):
         plugUIBuilder.findOrCreateMenu("Light volumes").addItem(self._bake)

@@ -3,6 +3,7 @@
 The command bakes omni.usd's current stage in memory through usdlightvol.dcc.commands
 (results on the stage's edit target, data files beside it or in <tmp>/usdlightvol/<name>).
 """
+
 import omni.ext
 import omni.usd
 from omni.kit.menu.utils import MenuItemDescription, add_menu_items, remove_menu_items

@@ -183,11 +183,12 @@ def test_missed_target_error_warns_naming_the_volume(tmp_path):
 
 def test_every_public_function_and_field_is_documented():
     from usdlightvol.pipeline import bake as baker
+    from usdlightvol.pipeline import results
     from usdlightvol.runtime import evaluate
     from usdlightvol.usd import inputs, volumes, writeback
 
     missing = []
-    for mod in (usdlightvol, baker, evaluate, inputs, volumes, writeback):
+    for mod in (usdlightvol, baker, results, evaluate, inputs, volumes, writeback):
         for name, obj in vars(mod).items():
             if name.startswith("_") or getattr(obj, "__module__", None) != mod.__name__:
                 continue

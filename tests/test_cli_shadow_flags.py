@@ -12,7 +12,7 @@ from pxr import Usd
 
 import usdlightvol
 from usdlightvol import cli
-from usdlightvol.pipeline.bake import MAX_SAMPLES_PER_ROUND
+from usdlightvol.options import MAX_SAMPLES_PER_ROUND
 from usdlightvol.store import vdb
 from usdlightvol.store.shadowatlas import SHADOW_BLUR
 

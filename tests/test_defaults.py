@@ -7,7 +7,7 @@ from pxr import UsdLux
 from scenes import cube, material, new_stage, place, volume
 
 import usdlightvol
-from usdlightvol.pipeline import bake as baker
+from usdlightvol import options
 from usdlightvol.store import vdb
 
 
@@ -27,10 +27,10 @@ def test_default_bake_samples_until_one_percent(tmp_path):
     v = result.volumes[0]
     g = vdb.read(v.vdb_file)
     per_voxel = np.maximum(g["stderr"].max(axis=1), g["stderrL1"].max(axis=1)) / float(np.mean(g["L0"]))
-    assert v.samples >= 2 * baker.DEFAULT_ROUND_SAMPLES  # adaptive: at least two rounds
-    assert v.samples <= baker.DEFAULT_MAX_SAMPLES
-    assert max(v.error_L0, v.error_L1) <= baker.DEFAULT_TARGET_ERROR  # the volume's estimate
-    assert np.median(per_voxel) <= 2 * baker.DEFAULT_TARGET_ERROR
+    assert v.samples >= 2 * options.DEFAULT_ROUND_SAMPLES  # adaptive: at least two rounds
+    assert v.samples <= options.DEFAULT_MAX_SAMPLES
+    assert max(v.error_L0, v.error_L1) <= options.DEFAULT_TARGET_ERROR  # the volume's estimate
+    assert np.median(per_voxel) <= 2 * options.DEFAULT_TARGET_ERROR
     assert not [w for w in result.warnings if "target error" in w]
 
 

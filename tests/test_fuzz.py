@@ -136,7 +136,7 @@ def event(label: str) -> None:
 from pxr import Usd  # noqa: E402
 
 from usdlightvol import cli, options  # noqa: E402
-from usdlightvol.pipeline.bake import check_options  # noqa: E402
+from usdlightvol.options import check_options  # noqa: E402
 from usdlightvol.usd.inputs import check_stage  # noqa: E402
 
 NUMBERS = [-(2.0**31), -1.0, -0.0, 0.0, 1e-30, 0.5, 1.0, 2.5, 3.0, 1e30, float("nan"), float("inf"), -float("inf")]

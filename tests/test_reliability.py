@@ -315,7 +315,7 @@ def test_a_read_only_earlier_result_is_refused_before_tracing(tmp_path, monkeypa
     (tmp_path / "s.World_Vol.vdb").chmod(0o444)
     before = _tree(tmp_path)
     traced = []
-    monkeypatch.setattr(usdlightvol.pipeline.bake, "_traced", lambda *a: traced.append(a))
+    monkeypatch.setattr(usdlightvol.pipeline.tracing, "trace_volumes", lambda *a, **k: traced.append(a))
     with pytest.raises(BakeError, match=r"s.World_Vol.vdb: the output is read-only"):
         usdlightvol.bake(str(src), samples=1, force=True)  # a re-bake that replaces it
     assert not traced and _tree(tmp_path) == before

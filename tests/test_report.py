@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import usdlightvol
-from usdlightvol.pipeline.bake import DEFAULT_SAMPLES
+from usdlightvol.options import DEFAULT_SAMPLES
 from usdlightvol.transport.integrator import PREPASS_RAYS
 from usdlightvol.views import report
 

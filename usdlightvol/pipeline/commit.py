@@ -1,0 +1,172 @@
+"""Writing a bake: the atlas, the VDBs and the layer through temporary files, renamed at the
+end (writeback.AtomicFiles): a failed or cancelled commit leaves every file as it was."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from pxr import Sdf, Usd, UsdGeom
+
+from usdlightvol.errors import BakeError
+from usdlightvol.options import BakeOptions, record_text
+from usdlightvol.pipeline import rebake
+from usdlightvol.pipeline.destination import Destination
+from usdlightvol.pipeline.results import BakedVolume, VolumeStats
+from usdlightvol.runtime import pointlights
+from usdlightvol.store import atlas as atlas_io
+from usdlightvol.store import shadowatlas, vdb
+from usdlightvol.usd import schema
+from usdlightvol.usd.writeback import AtomicFiles, author_volume, relative_asset, volume_values
+from usdlightvol.views import guides
+
+# the attributes a kept volume's prim is re-authored with (its atlas island moved; the rest stays)
+_KEPT = (schema.UVW_MIN, schema.UVW_SCALE, schema.ATLAS_FILE, schema.VDB_FILE, schema.ATLAS_DERING)
+
+
+@dataclass
+class Outputs:
+    """Everything a bake writes, computed before the commit."""
+
+    volumes: list[BakedVolume]
+    atlas: atlas_io.Atlas
+    names: dict[str, str]  # volume path -> the file-name part of its VDB (destination.vdb_names)
+    packed: list[pointlights.PackedLight]  # runtime point lights, authored on their prims
+    masks: dict = field(default_factory=dict)  # volume path -> shadowmask.VolumeMask
+    mask_uvw: dict = field(default_factory=dict)  # volume path -> its mask island's (uvwMin, uvwScale)
+    hashes: dict = field(default_factory=dict)  # volume path -> rebake.InputsHash
+    kept_from: dict = field(default_factory=dict)  # volume path -> the stage its kept results come from
+    numbers: dict = field(default_factory=dict)  # the options that changed the numbers (Recipe.numbers)
+
+
+def commit(
+    st: Usd.Stage,
+    in_path: str,
+    dest: Destination,
+    opts: BakeOptions,
+    out: Outputs,
+    report: Callable[[float, str], None],
+) -> list[VolumeStats]:
+    """Write the atlas, the VDBs and the layer through temporary files; rename at the end.
+    Returns each volume's statistics, in the order of out.volumes."""
+    stats: list[VolumeStats] = []
+    with AtomicFiles() as files:
+        atlas_io.write(files.reserve(dest.atlas_path), out.atlas)
+        if dest.mode == "live":
+            layer = st.GetEditTarget().GetLayer()
+        elif dest.mode == "in-place":
+            layer = st.GetRootLayer()
+        elif dest.mode == "flatten":
+            layer = st.Flatten()
+        else:
+            layer = Sdf.Layer.CreateAnonymous(".usda")
+            layer.subLayerPaths.append(relative_asset(in_path, dest.anchor))
+            root = st.GetRootLayer()
+            layer.pseudoRoot.SetInfo("upAxis", UsdGeom.GetStageUpAxis(st))
+            layer.pseudoRoot.SetInfo("metersPerUnit", UsdGeom.GetStageMetersPerUnit(st))
+            if root.defaultPrim:
+                layer.defaultPrim = root.defaultPrim
+        with Sdf.ChangeBlock():
+            for b, entry, dering in zip(out.volumes, out.atlas.entries, out.atlas.dering):
+                vol, L0, L1, valid, rays, secs, invalid, fresh, res = (
+                    b.vol,
+                    b.L0,
+                    b.L1,
+                    b.valid,
+                    b.rays,
+                    b.seconds,
+                    b.invalid,
+                    b.fresh,
+                    b.res,
+                )
+                vdb_path = dest.vdb_path(out.names[vol.path])
+                samples, error = b.samples, b.error
+                if fresh:
+                    vdb.write(
+                        files.reserve(vdb_path),
+                        vol,
+                        L0,
+                        L1,
+                        valid,
+                        {
+                            "samples": int(round(samples)),
+                            "seed": opts.seed,
+                            "rays": str(rays),
+                            "estimatedErrorL0": error[0],
+                            "estimatedErrorL1": error[1],
+                        },
+                        res.se_L0,
+                        res.se_L1,
+                        shadow=out.masks.get(vol.path),
+                    )
+                    vdb_asset = dest.asset(vdb_path)
+                else:  # kept results: re-point at the existing file from the layer written
+                    src = out.kept_from.get(vol.path, st)
+                    kept = src.GetPrimAtPath(vol.path).GetAttribute(schema.VDB_FILE).Get().resolvedPath
+                    vdb_asset = dest.asset(Path(kept))
+                values = volume_values(
+                    world=vol.world,
+                    resolution=vol.resolution,
+                    atlas_asset=dest.asset(dest.atlas_path),
+                    vdb_asset=vdb_asset,
+                    uvw=entry,
+                    samples=int(round(samples)),
+                    rays=rays,
+                    seconds=secs,
+                    invalid=invalid,
+                    mean_l0=L0.mean(axis=0),
+                    error=error,
+                )
+                values[schema.ATLAS_DERING] = (Sdf.ValueTypeNames.Token, dering)
+                if fresh:
+                    values[schema.STAT_OPTIONS] = (Sdf.ValueTypeNames.String, record_text(out.numbers))
+                if vol.path in out.hashes:
+                    values[rebake.INPUTS_HASH] = (Sdf.ValueTypeNames.String, out.hashes[vol.path].text())
+                if not fresh:
+                    values = {k: v for k, v in values.items() if k in _KEPT}
+                if not fresh and src is not st:  # kept from the earlier output layer: carry its opinions over
+                    Sdf.CreatePrimInLayer(layer, Sdf.Path(vol.path))
+                    Sdf.CopySpec(src.GetRootLayer(), Sdf.Path(vol.path), layer, Sdf.Path(vol.path))
+                if vol.path in out.mask_uvw:
+                    values.update(
+                        shadowatlas.volume_values(
+                            out.masks[vol.path].resolution, out.mask_uvw[vol.path], blur=opts.shadow_blur
+                        )
+                    )
+                else:
+                    shadowatlas.clear(layer, vol.path)
+                author_volume(layer, vol.path, values)
+                if fresh:
+                    guides.author_guides(
+                        layer, vol.path, vol.resolution, L0, valid, vdb_asset, probes=opts.probes, world=vol.world
+                    )
+                else:
+                    guides.author_guides_from_vdb(layer, vol.path, kept, vdb_asset, probes=opts.probes, world=vol.world)
+                stats.append(
+                    VolumeStats(
+                        vol.path,
+                        tuple(vol.resolution),
+                        vol.voxel_count,
+                        rays,
+                        secs,
+                        invalid,
+                        [float(x) for x in L0.mean(axis=0)],
+                        fresh,
+                        str(vdb_path) if fresh else vdb_asset,
+                        samples,
+                        error[0],
+                        error[1],
+                    )
+                )
+            for light in out.packed:
+                pointlights.author(layer, light, light.path)
+            pointlights.clear_stale(layer, {light.path for light in out.packed})
+        report(0.999, "writing files")  # the last point where a cancel is honoured
+        if dest.layer is not None:
+            tmp = files.reserve(dest.layer)
+            if not layer.Export(tmp):
+                raise BakeError(f"{dest.layer}: cannot write layer")
+    if dest.mode == "in-place":
+        st.GetRootLayer().Reload(force=True)  # in memory == on disk again
+    return stats

@@ -14,11 +14,14 @@ import dataclasses
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field, fields
-from typing import Any, TypeVar
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
 
 from usdlightvol.errors import BakeError
+
+if TYPE_CHECKING:
+    from distributed import Client
 
 DEFAULT_SAMPLES = 2048  # what a voxel is assumed to take when the count is not known (views/report.py)
 # Without `samples` a bake is adaptive: rounds of DEFAULT_ROUND_SAMPLES per voxel until its
@@ -225,7 +228,7 @@ class BakeOptions:
         "bool",
         flag="--shadow-blur",
     )
-    scheduler: object = option(
+    scheduler: str | Client | None = option(
         None,
         "run the work units on a Dask distributed cluster: a scheduler address (tcp://host:8786), local:N "
         "for a LocalCluster of N worker processes, or (from Python) a distributed.Client (pip install "

@@ -44,7 +44,9 @@ def shelf_bake(node=None, output: str | None = None, hou=None, **options):
     from usdlightvol.pipeline.bake import bake
 
     if hou is None:
-        import hou  # noqa: F811  (only inside Houdini)
+        import hou as houdini  # only inside Houdini
+
+        hou = houdini
     if node is None:
         picked = [n for n in hou.selectedNodes() if hasattr(n, "stage")]
         if len(picked) != 1:

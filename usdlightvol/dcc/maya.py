@@ -20,9 +20,13 @@ from .commands import bake_stage
 def proxy_stage(shape: str | None = None, cmds=None, ufe=None):
     """The Usd.Stage of a proxy shape (default: the only one in the scene)."""
     if cmds is None:
-        import maya.cmds as cmds  # noqa: F811  (only inside Maya)
+        import maya.cmds as maya_cmds  # only inside Maya
+
+        cmds = maya_cmds
     if ufe is None:
-        import mayaUsd.ufe as ufe  # noqa: F811
+        import mayaUsd.ufe as maya_ufe
+
+        ufe = maya_ufe
     if shape is None:
         shapes = cmds.ls(type="mayaUsdProxyShape", long=True) or []
         if len(shapes) != 1:

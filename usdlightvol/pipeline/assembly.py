@@ -56,7 +56,7 @@ class Recipe:
         # a time budget bounds the bake: its cache is not made finer for the target (its build is outside the budget)
         cache_target = None if opts.time_budget is not None else (target or None)
         return cls(
-            DEFAULT_ROUND_SAMPLES if auto else int(opts.samples),
+            DEFAULT_ROUND_SAMPLES if opts.samples is None else int(opts.samples),
             int(opts.seed),
             opts.max_depth,
             bool(opts.qmc),

@@ -32,6 +32,7 @@ from usdlightvol.pipeline import commit, rebake, shadowmask, tracing
 from usdlightvol.pipeline.assembly import Assembly, Recipe
 from usdlightvol.pipeline.destination import Destination, check_folder, check_in_place, destination, vdb_names
 from usdlightvol.pipeline.results import BakedVolume, BakeResult, VolumeStats, kept_volume, traced_volume, warn
+from usdlightvol.pipeline.workunits import Stopping
 from usdlightvol.runtime import pointlights
 from usdlightvol.scene.scene import Scene, read_scene
 from usdlightvol.store import pack, shadowatlas, slots
@@ -94,7 +95,7 @@ def bake(
     _check_arguments(stage, output, data_dir, progress, cancel)
     t_start = _time.perf_counter()
     live = isinstance(stage, Usd.Stage)
-    if live:
+    if isinstance(stage, Usd.Stage):
         in_path = stage.GetRootLayer().realPath
         st = stage
     else:
@@ -217,13 +218,13 @@ def _decide(st, in_path, dest: Destination, opts: BakeOptions, scene: Scene, rec
     return hashes, reasons, kept_from
 
 
-def _adaptive_args(opts: BakeOptions, recipe: Recipe) -> dict:
+def _adaptive_args(opts: BakeOptions, recipe: Recipe) -> Stopping:
     """The stopping rule's arguments for the engines: target error, deadline, samples cap."""
     deadline = None if opts.time_budget is None else _time.perf_counter() + opts.time_budget
     samples = recipe.samples_used
     cap = DEFAULT_MAX_SAMPLES if opts.samples is None else 64 * samples
     max_samples = opts.max_samples or (cap if recipe.adaptive else None)
-    return dict(target_error=recipe.target_error, deadline=deadline, max_samples=max_samples)
+    return Stopping(target_error=recipe.target_error, deadline=deadline, max_samples=max_samples)
 
 
 def _volumes(st, scene: Scene, traced: dict, kept_from: dict, target_error: float | None) -> list[BakedVolume]:
@@ -303,6 +304,6 @@ def _commit(st, in_path, dest: Destination, opts: BakeOptions, out: commit.Outpu
     except BaseException:
         if dest.mode == "in-place":
             st.GetRootLayer().Reload(force=True)  # drop what was authored in memory
-        if snapshot is not None:
+        if target is not None and snapshot is not None:
             target.TransferContent(snapshot)  # the live stage's layer as it was
         raise

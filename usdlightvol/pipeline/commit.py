@@ -61,6 +61,7 @@ def commit(
             layer = st.Flatten()
         else:
             layer = Sdf.Layer.CreateAnonymous(".usda")
+            assert dest.anchor is not None  # a sublayer bake writes a file: its folder anchors the assets
             layer.subLayerPaths.append(relative_asset(in_path, dest.anchor))
             root = st.GetRootLayer()
             layer.pseudoRoot.SetInfo("upAxis", UsdGeom.GetStageUpAxis(st))
@@ -83,6 +84,7 @@ def commit(
                 vdb_path = dest.vdb_path(out.names[vol.path])
                 samples, error = b.samples, b.error
                 if fresh:
+                    assert res is not None  # traced now: the integrator's result is there
                     vdb.write(
                         files.reserve(vdb_path),
                         vol,
@@ -146,7 +148,7 @@ def commit(
                 stats.append(
                     VolumeStats(
                         vol.path,
-                        tuple(vol.resolution),
+                        vol.resolution,
                         vol.voxel_count,
                         rays,
                         secs,

@@ -31,19 +31,31 @@ import sys
 import threading
 import time
 import warnings
-from collections.abc import Callable
-from typing import Protocol
+from collections.abc import Callable, Iterator
+from typing import TYPE_CHECKING, Any, Literal, Protocol, Unpack
 
 import numpy as np
+from numpy.typing import NDArray
 
 from usdlightvol.errors import BakeError
 from usdlightvol.pipeline.assembly import Assembly, Recipe
-from usdlightvol.pipeline.workunits import UNIT_PATHS, UnitResult, VolumeResults, WorkUnit, run_unit
+from usdlightvol.pipeline.workunits import UNIT_PATHS, Stopping, UnitResult, VolumeResults, WorkUnit, run_unit
+from usdlightvol.scene.scene import Scene
 from usdlightvol.transport import integrator as integrate
 from usdlightvol.transport.integrator import ProbeIntegrator
 from usdlightvol.usd.volumes import LightVolume
 
+if TYPE_CHECKING:
+    from distributed import Client, LocalCluster
+    from pxr import Usd
+
 Tick = Callable[[int], None]
+# How a worker finds the stage: a file on shared storage (path, modification time in ns, strict)
+# or, for a live or unsaved stage, the flattened text's sha256 (the text is shipped beside it).
+FileSource = tuple[Literal["file"], str, int, bool]
+SourceKey = FileSource | tuple[Literal["text"], str]
+Source = FileSource | tuple[Literal["text"], str, str]  # the text source carries the text itself
+Vectors = NDArray[np.float64]  # (n, 3) points or directions
 
 
 class Engine(Protocol):
@@ -58,7 +70,7 @@ class Engine(Protocol):
         ...
 
     def trace(
-        self, units: list[WorkUnit], volumes: dict[str, LightVolume], tick: Tick, **adaptive: object
+        self, units: list[WorkUnit], volumes: dict[str, LightVolume], tick: Tick, **adaptive: Unpack[Stopping]
     ) -> dict[str, VolumeResults]:
         """Run the units; per volume path, its results."""
         ...
@@ -72,7 +84,7 @@ _CACHE_SIZE = 2  # scenes kept per worker process
 UNITS_PER_THREAD = 4  # a Dask bake is cut into at least this many units per worker thread
 
 
-def scene_check_digest(scene) -> str:
+def scene_check_digest(scene: Scene) -> str:
     """The digest a worker's scene must share with the client's: geometry and lights as read."""
     from usdlightvol.pipeline import rebake
 
@@ -89,12 +101,12 @@ class LocalEngine:
     """Work units in this process: one unit after another, each unit's blocks on `threads`;
     with a RoundPool, an adaptive volume's rounds run their chunks on its processes."""
 
-    def __init__(self, integ: ProbeIntegrator, origin: np.ndarray, threads: int, pool: RoundPool | None = None):
+    def __init__(self, integ: ProbeIntegrator, origin: Vectors, threads: int, pool: RoundPool | None = None):
         self.integ, self.origin, self.threads, self.pool = integ, origin, max(1, int(threads)), pool
         self.restarts = 0
 
     def trace(
-        self, units: list[WorkUnit], volumes: dict[str, LightVolume], tick: Tick, **adaptive: object
+        self, units: list[WorkUnit], volumes: dict[str, LightVolume], tick: Tick, **adaptive: Unpack[Stopping]
     ) -> dict[str, VolumeResults]:
         out = {p: VolumeResults(v) for p, v in volumes.items()}
         for u in units:
@@ -124,24 +136,23 @@ def local_engine(asm: Assembly, workers: int, volumes: list[LightVolume]) -> Eng
 
 
 # -- worker side ----------------------------------------------------------------------------------
-_worker_cache: dict = {}
+_worker_cache: dict[tuple[SourceKey, Recipe], _WorkerScene] = {}
 _worker_lock = threading.Lock()
 
 
 class _WorkerScene:
-    def __init__(self, scene, integ: ProbeIntegrator, digest: str):
+    def __init__(self, scene: Scene, integ: ProbeIntegrator, digest: str):
         self.scene, self.integ, self.digest = scene, integ, digest
         self.volumes = {v.path: v for v in scene.volumes}
         self.lock = threading.Lock()
 
 
-def _open_source(source: tuple):
+def _open_source(source: Source) -> Usd.Stage:
     from pxr import Sdf, Usd
 
     from usdlightvol.usd.stage import open_stage
 
-    kind = source[0]
-    if kind == "file":
+    if source[0] == "file":
         _, path, mtime_ns, strict = source
         try:
             now = os.stat(path).st_mtime_ns
@@ -160,7 +171,7 @@ def _open_source(source: tuple):
     return Usd.Stage.Open(layer)
 
 
-def worker_scene(source_key: tuple, source: tuple, recipe: Recipe) -> _WorkerScene:
+def worker_scene(source_key: SourceKey, source: Source, recipe: Recipe) -> _WorkerScene:
     """The scene and integrator of this worker process for (source, recipe), built once by the
     one assembly (as the client's) and cached."""
     key = (source_key, recipe)
@@ -194,12 +205,20 @@ def _worker_threads() -> int:
         return 1
 
 
-def run_on_worker(source_key: tuple, source, recipe: Recipe, unit: WorkUnit, adaptive: dict) -> UnitResult:
-    """A Dask task: one unit on this worker's cached scene (source may be the shipped text)."""
-    if isinstance(source, str):  # the scattered text arrives resolved
-        source = ("text", source_key[1], source)
-    ws = worker_scene(source_key, source, recipe)
-    remaining = adaptive.pop("remaining", None)
+def run_on_worker(
+    source_key: SourceKey,
+    source: FileSource | str,
+    recipe: Recipe,
+    unit: WorkUnit,
+    adaptive: Stopping,
+    remaining: float | None,
+) -> UnitResult:
+    """A Dask task: one unit on this worker's cached scene (source may be the shipped text);
+    `remaining` is the time budget's seconds left when it was submitted (clocks differ between
+    machines: the worker's deadline is its own clock plus that)."""
+    # the scattered text arrives resolved
+    src: Source = ("text", source_key[1], source) if isinstance(source, str) else source
+    ws = worker_scene(source_key, src, recipe)
     if remaining is not None:
         adaptive["deadline"] = time.perf_counter() + remaining
     vol = ws.volumes.get(unit.volume)
@@ -212,7 +231,7 @@ def run_on_worker(source_key: tuple, source, recipe: Recipe, unit: WorkUnit, ada
 
 
 # -- client side ----------------------------------------------------------------------------------
-def stage_source(st, in_path: str | None, live: bool, strict: bool) -> tuple[tuple, object]:
+def stage_source(st: Usd.Stage, in_path: str | None, live: bool, strict: bool) -> tuple[SourceKey, str | None]:
     """(key, payload) telling workers how to load the stage: a file path on shared storage, or
     the flattened stage text (live or unsaved stages)."""
     if not live and in_path:
@@ -223,7 +242,7 @@ def stage_source(st, in_path: str | None, live: bool, strict: bool) -> tuple[tup
     return ("text", sha), text
 
 
-def _connect(address: str):
+def _connect(address: str) -> tuple[Client, LocalCluster | None]:
     try:
         from distributed import Client, LocalCluster
     except ImportError:
@@ -249,8 +268,10 @@ def _connect(address: str):
 class DaskEngine:
     """Work units on a Dask cluster (an address, "local:N", or a distributed.Client)."""
 
-    def __init__(self, scheduler, source_key: tuple, payload, recipe: Recipe, client_digest: str):
-        self.cluster = None
+    def __init__(
+        self, scheduler: str | Client, source_key: SourceKey, payload: str | None, recipe: Recipe, client_digest: str
+    ):
+        self.cluster: LocalCluster | None = None
         self.restarts = 0
         if isinstance(scheduler, str):
             self.client, self.cluster = _connect(scheduler)
@@ -270,7 +291,7 @@ class DaskEngine:
         return set(self.client.scheduler_info().get("workers", {}))
 
     def trace(
-        self, units: list[WorkUnit], volumes: dict[str, LightVolume], tick: Tick, **adaptive: object
+        self, units: list[WorkUnit], volumes: dict[str, LightVolume], tick: Tick, **adaptive: Unpack[Stopping]
     ) -> dict[str, VolumeResults]:
         from distributed import as_completed
 
@@ -283,17 +304,16 @@ class DaskEngine:
         todo = list(units)
         futures = []
 
-        def submit(u: WorkUnit):
-            extra = dict(adaptive)
-            if deadline is not None:
-                extra["remaining"] = deadline - time.perf_counter()
+        def submit(u: WorkUnit) -> Any:  # a distributed.Future
+            remaining = None if deadline is None else deadline - time.perf_counter()
             f = self.client.submit(
                 run_on_worker,
                 self.source_key,
                 self.source,
                 self.recipe,
                 u,
-                extra,
+                adaptive.copy(),
+                remaining,
                 pure=False,
                 key=f"usdlightvol-{u.volume}-{u.start}-{os.urandom(4).hex()}",
             )
@@ -339,7 +359,8 @@ class DaskEngine:
 # it (see the module notes), so the bake is bit-identical to one in a single thread.
 UNITS_PER_WORKER = 4  # units per process at least, so that the last ones balance
 MIN_PROCESS_PATHS = 1 << 18  # below this many paths a bake stays in this process (forking costs more)
-_FORKED: tuple | None = None  # (integrator, volumes, origin, adaptive arguments) seen by the children
+# (integrator, volumes, origin, stopping rule) seen by the children
+_FORKED: tuple[ProbeIntegrator, dict[str, LightVolume], Vectors, Stopping] | None = None
 
 
 def can_fork() -> bool:
@@ -382,7 +403,10 @@ def _child_start() -> None:
 
 def _lookups(integ: ProbeIntegrator) -> tuple[int, int]:
     """The radiance cache's (found, missed) lookup counters so far ((0, 0) without a cache)."""
-    return tuple(integ.cache.stats.lookups) if integ.cache is not None else (0, 0)
+    if integ.cache is None:
+        return 0, 0
+    found, missed = integ.cache.stats.lookups
+    return int(found), int(missed)
 
 
 def _count_lookups(integ: ProbeIntegrator, before: tuple[int, int], after: tuple[int, int]) -> None:
@@ -393,6 +417,8 @@ def _count_lookups(integ: ProbeIntegrator, before: tuple[int, int], after: tuple
 
 def _child_unit(unit: WorkUnit) -> tuple[UnitResult, tuple[int, int], tuple[int, int]]:
     """One unit in a child: its result and the cache's lookup counters before and after."""
+    if _FORKED is None:
+        raise RuntimeError("_child_unit runs only in a ProcessEngine's forked processes")
     integ, volumes, origin, adaptive = _FORKED
     before = _lookups(integ)
     if unit.adaptive:
@@ -406,7 +432,7 @@ class ProcessEngine:
     """Work units on `workers` processes forked from this one (engine interface of
     distributed.LocalEngine: trace, unit_paths, close)."""
 
-    def __init__(self, integ: ProbeIntegrator, origin: np.ndarray, workers: int):
+    def __init__(self, integ: ProbeIntegrator, origin: Vectors, workers: int):
         self.integ, self.origin, self.workers = integ, np.asarray(origin, np.float64), max(1, int(workers))
         self.restarts = 0
 
@@ -416,7 +442,7 @@ class ProcessEngine:
         return int(min(UNIT_PATHS, max(integrate.PATHS_PER_CHUNK, per)))
 
     def trace(
-        self, units: list[WorkUnit], volumes: dict, tick: Callable[[int], None], **adaptive
+        self, units: list[WorkUnit], volumes: dict[str, LightVolume], tick: Tick, **adaptive: Unpack[Stopping]
     ) -> dict[str, VolumeResults]:
         """Run the units; tick(n) after each (it may raise to stop: the processes are ended)."""
         global _FORKED
@@ -459,8 +485,23 @@ def _round_start() -> None:
     _quiet_child()
 
 
-def _round_chunk(pts, ids, receiver, volume_index, round_index, idx, deadline):
+Lookups = tuple[int, int]  # the radiance cache's (found, missed) lookup counters
+
+
+def _round_chunk(
+    pts: Vectors,
+    ids: NDArray[np.int64],
+    receiver: str,
+    volume_index: int,
+    round_index: int,
+    idx: int,
+    deadline: float | None,
+) -> tuple[NDArray[np.float64] | None, int, Lookups, Lookups]:
+    """One chunk of a round in a RoundPool child: (replicate means or None past the deadline, rays
+    traced, lookups before, lookups after)."""
     integ = _ROUND_INTEG
+    if integ is None:
+        raise RuntimeError("_round_chunk runs only in a RoundPool's forked processes")
     if deadline is not None and time.perf_counter() > deadline:
         return None, 0, (0, 0), (0, 0)
     rays0 = integ.tracer.rays
@@ -486,7 +527,16 @@ class RoundPool:
         finally:
             _ROUND_INTEG = None
 
-    def chunks(self, points, chunks, receiver, volume_index, round_index, progress, deadline):
+    def chunks(
+        self,
+        points: Vectors,
+        chunks: list[tuple[int, NDArray[np.int64]]],
+        receiver: str,
+        volume_index: int,
+        round_index: int,
+        progress: Tick | None,
+        deadline: float | None,
+    ) -> Iterator[tuple[NDArray[np.int64], NDArray[np.float64]]]:
         """Yield (ids, replicate means) per chunk (idx, ids) in order; progress(0) while waiting
         and progress(len(ids)) after each (it may raise to stop)."""
         jobs = [

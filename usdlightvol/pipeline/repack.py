@@ -26,6 +26,7 @@ from usdlightvol.store.pack import HALF_TOLERANCE, build, dering_token
 from usdlightvol.store.slots import SLOTS
 from usdlightvol.usd import schema
 from usdlightvol.usd.inputs import volume_settings
+from usdlightvol.usd.volumes import as_resolution
 
 log = logging.getLogger("usdlightvol")
 
@@ -68,10 +69,10 @@ def volume_mask(
     entry = shadowatlas.uvw(prim)
     if entry is None:
         return None
-    held, res_held = None, None
+    held, res_held = None, (0, 0, 0)  # the old atlas's island and its resolution, when it has one
     res_attr = prim.GetAttribute(shadowatlas.SHADOW_RESOLUTION)
     if old is not None and res_attr and res_attr.HasAuthoredValue():
-        res_held = tuple(int(r) for r in res_attr.Get())
+        res_held = as_resolution(res_attr.Get())
         try:
             held = shadowatlas.island(old, entry)
         except BakeError:
@@ -87,7 +88,7 @@ def volume_mask(
         return float(np.abs(held - v.astype(np.float16).astype(np.float32)).max())
 
     if "shadow" in data:
-        res = tuple(int(r) for r in data["shadow_resolution"])
+        res = as_resolution(data["shadow_resolution"])
         raw = np.ones((int(np.prod(res)), SLOTS))
         for slot, (values, _) in data["shadow"].items():
             if 0 <= slot < SLOTS:
@@ -142,7 +143,7 @@ def pack(stage_path: str | os.PathLike, dering: bool | None = None) -> PackResul
         items.append(
             (
                 str(prim.GetPath()),
-                tuple(int(r) for r in data["resolution"]),
+                as_resolution(data["resolution"]),
                 data["L0"].astype(np.float64),
                 data["L1"].astype(np.float64),
                 settings,
@@ -169,7 +170,7 @@ def pack(stage_path: str | os.PathLike, dering: bool | None = None) -> PackResul
                 atlas_io.write(files.reserve(atlas_path), at)
                 with Sdf.ChangeBlock():
                     for (path, *_), entry, d in zip(items, at.entries, at.dering):
-                        values = {
+                        values: dict[str, tuple[Sdf.ValueTypeName, object]] = {
                             schema.ATLAS_FILE: (T.Asset, relative_asset(atlas_path, layer_path.parent)),
                             schema.UVW_MIN: (T.Float3Array, [u[0] for u in entry]),
                             schema.UVW_SCALE: (T.Float3Array, [u[1] for u in entry]),

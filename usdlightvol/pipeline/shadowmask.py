@@ -34,7 +34,7 @@ import logging
 import math
 import os
 import time as _time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
@@ -49,7 +49,7 @@ from usdlightvol.runtime.pointlights import PackedLight
 from usdlightvol.store.slots import SLOTS
 from usdlightvol.transport.trace import Tracer
 from usdlightvol.usd.schema import SHADOWS_SCALE
-from usdlightvol.usd.volumes import MAX_VOXELS, LightVolume
+from usdlightvol.usd.volumes import MAX_VOXELS, LightVolume, as_resolution
 
 log = logging.getLogger("usdlightvol")
 
@@ -68,9 +68,9 @@ def shadows_scale(prim: Usd.Prim, time=Usd.TimeCode.Default()) -> float:
     return value
 
 
-def mask_resolution(resolution, scale: float) -> tuple[int, int, int]:
+def mask_resolution(resolution: Iterable[float], scale: float) -> tuple[int, int, int]:
     """max(1, round(R * scale)) per axis."""
-    return tuple(max(1, int(round(r * scale))) for r in resolution)
+    return as_resolution(max(1, int(round(r * scale))) for r in resolution)
 
 
 def emitter(light: PackedLight, origin: np.ndarray) -> Light:

@@ -18,7 +18,7 @@ from usdlightvol.options import BakeOptions
 from usdlightvol.pipeline import engines, workunits
 from usdlightvol.pipeline.assembly import Assembly
 from usdlightvol.pipeline.results import warn
-from usdlightvol.pipeline.workunits import VolumeResults
+from usdlightvol.pipeline.workunits import Stopping, VolumeResults
 from usdlightvol.usd.volumes import LightVolume
 
 
@@ -35,7 +35,7 @@ def trace_volumes(
     todo: list[LightVolume],
     report: Callable[[float, str], None],
     cancel: threading.Event | None,
-    adaptive_args: dict,
+    adaptive_args: Stopping,
 ) -> tuple[dict[str, VolumeResults], float]:
     """Trace the volumes to bake as work units (workunits.py) on the chosen engine
     (engines.py): (path -> VolumeResults, wall seconds of the tracing, engine start-up such

@@ -29,12 +29,17 @@ import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, TypedDict
 
 import numpy as np
+from numpy.typing import NDArray
 
 from usdlightvol.transport import integrator as integrate
 from usdlightvol.transport.integrator import ProbeIntegrator, ProbeResult
 from usdlightvol.usd.volumes import LightVolume, voxel_centres
+
+if TYPE_CHECKING:
+    from usdlightvol.pipeline.engines import RoundPool
 
 UNIT_PATHS = 1 << 22  # paths per work unit (64 blocks of PATHS_PER_CHUNK)
 _KEY_MASK = (1 << 63) - 1
@@ -61,6 +66,14 @@ def block_voxels(samples: int) -> int:
     return max(1, integrate.PATHS_PER_CHUNK // max(1, int(samples)))
 
 
+class Stopping(TypedDict, total=False):
+    """The stopping rule of an adaptive unit: run_unit's keyword arguments, as engines pass them."""
+
+    target_error: float | None  # relative standard error to reach (None: a fixed count)
+    deadline: float | None  # time.perf_counter() seconds to stop at (None: no time budget)
+    max_samples: int | None  # samples per voxel at most
+
+
 @dataclass(frozen=True)
 class WorkUnit:
     """Voxels [start, stop) of one volume (whole blocks), or the whole volume when adaptive."""
@@ -78,12 +91,12 @@ class UnitResult:
     volume: str
     start: int
     stop: int
-    L0: np.ndarray  # (n, 3)
-    L1: np.ndarray  # (n, 3, 3)
-    se_L0: np.ndarray  # (n, 3)
-    se_L1: np.ndarray  # (n, 3, 3)
-    backface: np.ndarray  # (n,) inside fraction
-    samples: np.ndarray  # (n,) int64
+    L0: NDArray[np.float64]  # (n, 3)
+    L1: NDArray[np.float64]  # (n, 3, 3)
+    se_L0: NDArray[np.float64]  # (n, 3)
+    se_L1: NDArray[np.float64]  # (n, 3, 3)
+    backface: NDArray[np.float64]  # (n,) inside fraction
+    samples: NDArray[np.int64]  # (n,)
     baked: int  # voxels sampled (not skipped as inside geometry)
     rays: int  # rays traced for it
     seconds: float  # wall seconds of the unit
@@ -112,14 +125,14 @@ def plan_units(
 def run_unit(
     integ: ProbeIntegrator,
     vol: LightVolume,
-    origin: np.ndarray,
+    origin: NDArray[np.float64],
     unit: WorkUnit,
     threads: int = 1,
     progress: Callable[[int], None] | None = None,
     target_error: float | None = None,
     deadline: float | None = None,
     max_samples: int | None = None,
-    pool=None,
+    pool: RoundPool | None = None,
 ) -> UnitResult:
     """Integrate one work unit: its blocks (any order, `threads` at a time), or the whole
     volume's adaptive loop (its rounds' chunks on `pool`, an engines.RoundPool, when given).
@@ -129,6 +142,7 @@ def run_unit(
     vkey = volume_key(vol.path)
     if unit.adaptive:
         pts = voxel_centres(vol, 0, vol.voxel_count, origin)
+        rx, ry, rz = vol.resolution
         res = integ.run(
             pts,
             vol.path,
@@ -137,7 +151,7 @@ def run_unit(
             target_error=target_error,
             deadline=deadline,
             max_samples=max_samples,
-            resolution=tuple(vol.resolution),
+            resolution=(rx, ry, rz),
             pool=pool,
         )
         return _unit_result(unit, res, integ.tracer.rays - rays0, time.perf_counter() - t0, res.baked)
@@ -159,8 +173,8 @@ def run_unit(
 
     firsts = range(unit.start, unit.stop, b)
     if threads > 1 and len(firsts) > 1:
-        with ThreadPoolExecutor(min(threads, len(firsts))) as pool:
-            for _ in pool.map(block, firsts):
+        with ThreadPoolExecutor(min(threads, len(firsts))) as executor:
+            for _ in executor.map(block, firsts):
                 pass
     else:
         for f in firsts:

@@ -222,7 +222,10 @@ def evaluate_sh(stage: Usd.Stage | str | os.PathLike, points, time=None) -> tupl
         )
     if runtime and len(points):
         shadow = pointlights.light_factors(runtime, slot_masks)  # None: no baked shadows
-        p0, p1 = pointlights.evaluate_lights(runtime, points, **({} if shadow is None else {"shadow": shadow}))
+        if shadow is None:
+            p0, p1 = pointlights.evaluate_lights(runtime, points)
+        else:
+            p0, p1 = pointlights.evaluate_lights(runtime, points, shadow=shadow)
         L0 += p0
         L1 += p1
     return L0, L1

@@ -166,7 +166,10 @@ class Runtime:
         L0, L1, masks = blend.volume_sh(self.volumes, [self.image], pts, self.max_overdraw, shadows=True)
         if self.lights and len(pts):
             shadow = pointlights.light_factors(self.lights, masks)
-            p0, p1 = pointlights.evaluate_lights(self.lights, pts, **({} if shadow is None else {"shadow": shadow}))
+            if shadow is None:
+                p0, p1 = pointlights.evaluate_lights(self.lights, pts)
+            else:
+                p0, p1 = pointlights.evaluate_lights(self.lights, pts, shadow=shadow)
             L0, L1 = L0 + p0, L1 + p1
         return L0, L1
 

@@ -156,11 +156,17 @@ class PackedLight:
 # Reading UsdLux lights
 
 
-def _finite(path: str, what: str, value) -> np.ndarray | float:
+def _finite_array(path: str, what: str, value: object) -> np.ndarray:
+    """value as float64; BakeError naming the attribute unless every entry is finite."""
     arr = np.asarray(value, dtype=np.float64)
     if not np.all(np.isfinite(arr)):
         raise BakeError(f"{path}: {what} is not finite ({arr.tolist()})")
-    return arr if arr.ndim else float(arr)
+    return arr
+
+
+def _finite(path: str, what: str, value: object) -> float:
+    """A finite number; BakeError naming the attribute otherwise."""
+    return float(_finite_array(path, what, value))
 
 
 def _get(prim: Usd.Prim, name: str, time):
@@ -351,7 +357,7 @@ def read_authored(prim: Usd.Prim, time=Usd.TimeCode.Default()) -> PackedLight:
     kind = str(get(ATTR_KIND))
     if kind not in KINDS:
         raise BakeError(f"{path}: {ATTR_KIND} must be one of {', '.join(KINDS)}, got {kind!r}")
-    vec = lambda name: _finite(path, name, np.array(get(name), dtype=np.float64))  # noqa: E731
+    vec = lambda name: _finite_array(path, name, np.array(get(name), dtype=np.float64))  # noqa: E731
     scalar = lambda name: float(_finite(path, name, get(name)))  # noqa: E731
     r2 = scalar(ATTR_RANGE_SQUARED)
     if r2 < 0:

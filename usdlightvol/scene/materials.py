@@ -138,7 +138,7 @@ class MaterialReader:
     mtlx_arcs: list[MtlxArc] = field(default_factory=list)
     tally: Tally = field(default_factory=Tally)
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         self._cache: dict[str, Response | None] = {}
         self._files: dict[tuple, textures.TextureFile | None] = {}
         self._varnames: list[str] = []
@@ -220,7 +220,7 @@ class MaterialReader:
                 )
             )
             return None
-        self._varnames: list[str] = []
+        self._varnames = []
         aw, ac, ew, ec, op = model
         albedo = self._port(node, *ac)
         if aw is not None:

@@ -106,7 +106,7 @@ class Scene:
             c = np.array([[x, y, z] for x in (-0.5, 0.5) for y in (-0.5, 0.5) for z in (-0.5, 0.5)])
             pts.append(c @ vol.world[:3, :3] + vol.world[3, :3] - self.origin)
         allp = np.concatenate(pts) if pts else np.zeros((1, 3))
-        return float(max(np.linalg.norm(allp.max(0) - allp.min(0)), 1e-6))
+        return max(float(np.linalg.norm(allp.max(0) - allp.min(0))), 1e-6)
 
 
 def _warn(scene_warnings: list[str], msg: str) -> None:
@@ -114,7 +114,7 @@ def _warn(scene_warnings: list[str], msg: str) -> None:
     log.warning(msg)
 
 
-def _triangulate(counts: np.ndarray, holes: np.ndarray) -> np.ndarray:
+def _triangulate(counts: np.ndarray, holes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Fan triangulation: (T, 3) positions into faceVertexIndices, and (T,) face index."""
     counts = counts.astype(np.int64)
     starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
@@ -169,7 +169,8 @@ class _MeshCollector:
         self.link_paths: list[str] = []
         self._locals: dict[str, _Local | None] = {}
         self.surfaces: list[Material] = []  # materials with per-hit inputs
-        self._surface_ids: dict[int, int] = {}
+        # id(material) -> its index in surfaces; ("mean", i) -> surfaces[i] at its textures' means
+        self._surface_ids: dict[int | tuple[str, int], int] = {}
 
     def add(self, gprim, world: np.ndarray, label: str, link_path: str | None = None, key: str | None = None) -> None:
         """Triangles of one gprim under `world`; label names it in messages, link_path (default
@@ -347,7 +348,16 @@ class _MeshCollector:
         self.tally.add(f"{{n}} subdivision surface{{s}} ({scheme}) refined to level {level} and moved to the limit")
         return cage.points, cage.indices[tri_fv], cage.parent[face_of]
 
-    def _face_response(self, prim, nfaces, tri_fv, tri, face_of, npoints, synthetic=False):
+    def _face_response(
+        self,
+        prim: Usd.Prim,
+        nfaces: int,
+        tri_fv: np.ndarray,
+        tri: np.ndarray,
+        face_of: np.ndarray,
+        npoints: int,
+        synthetic: bool = False,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[int, str]]:
         """Per triangle: mean albedo (T, 3), mean emission (T, 3), material index (T,) (-1:
         constant) and the primvar name its textures read (one per bound material)."""
         ntri = len(tri)

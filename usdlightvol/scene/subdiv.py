@@ -279,11 +279,16 @@ def refine(
 
 
 def auto_level(
-    points: np.ndarray, counts: np.ndarray, indices: np.ndarray, target_edge: float, max_faces: int, max_level: int = 4
+    points: np.ndarray,
+    counts: np.ndarray,
+    indices: np.ndarray,
+    target_edge: float,
+    max_faces: float,
+    max_level: int = 4,
 ) -> int:
     """The smallest level (0..max_level) whose edges are at most target_edge (the longest cage
     edge halves per level; 0: the cage is already that fine), lowered while the face count
-    would exceed max_faces."""
+    would exceed max_faces (np.inf: no budget)."""
     counts = np.asarray(counts, np.int64)
     indices = np.asarray(indices, np.int64)
     starts = np.concatenate([[0], np.cumsum(counts)[:-1]])

@@ -35,7 +35,7 @@ class Ctx:
 
     def __init__(self, surface: SurfaceSet, tri: np.ndarray, b1: np.ndarray, b2: np.ndarray):
         self.surface, self.tri, self.b1, self.b2 = surface, tri, b1, b2
-        self._st = None
+        self._st: tuple[np.ndarray, np.ndarray] | None = None
 
     def __len__(self) -> int:
         return len(self.tri)
@@ -56,12 +56,14 @@ class Expr:
 
     constant = False
 
+    def children(self) -> list[Expr]:
+        """The expressions this one is made of (none for a leaf)."""
+        return []
+
     def textures(self) -> list[Texture]:
         """The texture lookups in this tree."""
-        out = [self] if isinstance(self, Texture) else []
-        for child in getattr(self, "args", []) + (
-            [self.inner] if isinstance(getattr(self, "inner", None), Expr) else []
-        ):
+        out: list[Texture] = [self] if isinstance(self, Texture) else []
+        for child in self.children():
             out += child.textures()
         return out
 
@@ -91,7 +93,9 @@ class Coord:
     """Texture coordinates: eval(ctx) -> ((N, 2) uv, (N,) filter width in uv units);
     width_scale: the factor it applies to the primvar's filter width (0: a constant)."""
 
-    width_scale = 1.0
+    @property
+    def width_scale(self) -> float:
+        return 1.0
 
     def eval(self, ctx: Ctx):
         raise NotImplementedError
@@ -110,7 +114,10 @@ class PrimvarCoord(Coord):
 @dataclass
 class ConstCoord(Coord):
     value: tuple[float, float] = (0.0, 0.0)
-    width_scale = 0.0
+
+    @property
+    def width_scale(self) -> float:
+        return 0.0
 
     def eval(self, ctx):
         return np.broadcast_to(np.asarray(self.value, np.float64), (len(ctx), 2)), np.zeros(len(ctx))
@@ -169,6 +176,9 @@ class Op(Expr):
     args: list[Expr]
     index: int = 0
 
+    def children(self) -> list[Expr]:
+        return list(self.args)
+
     def eval(self, ctx):
         return self._apply([a.eval(ctx) for a in self.args])
 
@@ -218,6 +228,9 @@ def resize(e: Expr, n: int) -> Expr:
 class _Channels(Expr):
     inner: Expr
     pick: tuple[int, ...]
+
+    def children(self) -> list[Expr]:
+        return [self.inner]
 
     def eval(self, ctx):
         return self.inner.eval(ctx)[:, list(self.pick)]

@@ -10,9 +10,9 @@ from __future__ import annotations
 
 class Tally:
     def __init__(self) -> None:
-        self._counts: dict[object, int] = {}
+        self._counts: dict[str | tuple[str, str], int] = {}
 
-    def add(self, kind, n: int = 1) -> None:
+    def add(self, kind: str | tuple[str, str], n: int = 1) -> None:
         if n > 0:
             self._counts[kind] = self._counts.get(kind, 0) + int(n)
 

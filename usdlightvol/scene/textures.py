@@ -111,7 +111,8 @@ class Image:
         del rgba
         sides = [(h, w)]
         while max(sides[-1]) > 1:
-            sides.append(tuple(max(1, (n + 1) // 2) for n in sides[-1]))
+            sh, sw = sides[-1]
+            sides.append((max(1, (sh + 1) // 2), max(1, (sw + 1) // 2)))
         self._skip = next(i for i, sw in enumerate(sides) if max(sw) <= MAX_SIZE)  # halvings to MAX_SIZE
         self._size = max(sides[self._skip])
         self.nlevels = len(sides) - self._skip
@@ -149,21 +150,29 @@ class Image:
         n = len(uv)
         if self.levels is None:
             self.prepare(0.0)
+        levels = self.levels
+        assert levels is not None  # prepare built them
         lod = np.log2(np.maximum(np.asarray(footprint, np.float64) * self.size, 1.0)) * np.ones(n)
-        finest = next(i for i, lv in enumerate(self.levels) if lv is not None)
-        lod = np.clip(lod, finest, len(self.levels) - 1)
+        finest = next(i for i, lv in enumerate(levels) if lv is not None)
+        lod = np.clip(lod, finest, len(levels) - 1)
         lo = np.floor(lod).astype(np.int64)
         f = lod - lo
         out = np.zeros((n, 4))
         for level in np.unique(lo):
             idx = np.nonzero(lo == level)[0]
-            a = _bilinear(self.levels[level], uv[idx], wrap_s, wrap_t)
+            a = _bilinear(_built(levels[level]), uv[idx], wrap_s, wrap_t)
             fi = f[idx]
-            if level + 1 < len(self.levels) and np.any(fi > 0):
-                b = _bilinear(self.levels[level + 1], uv[idx], wrap_s, wrap_t)
+            if level + 1 < len(levels) and np.any(fi > 0):
+                b = _bilinear(_built(levels[level + 1]), uv[idx], wrap_s, wrap_t)
                 a = a + fi[:, None] * (b - a)
             out[idx] = a
         return out
+
+
+def _built(level: np.ndarray | None) -> np.ndarray:
+    """A mip level at or above the finest one prepare kept (those below it are None)."""
+    assert level is not None, "a mip level finer than the ones prepared"
+    return level
 
 
 def _half(a: np.ndarray) -> np.ndarray:
@@ -240,12 +249,12 @@ class TextureFile:
         tile = (1001 + fu + 10 * fv).astype(np.int64)
         ok = (fu >= 0) & (fu < 10) & (fv >= 0)
         for t in np.unique(tile[ok]):
-            img = self.images.get(int(t))
-            if img is None:
+            tile_img = self.images.get(int(t))
+            if tile_img is None:
                 continue
             idx = np.nonzero(ok & (tile == t))[0]
             local = uv[idx] - np.stack([fu[idx], fv[idx]], axis=1)
-            out[idx] = img.sample(local, "clamp", "clamp", fp[idx])
+            out[idx] = tile_img.sample(local, "clamp", "clamp", fp[idx])
         return out
 
 
@@ -285,7 +294,10 @@ def _wrapmodes(path: str) -> tuple[str, str] | None:
     modes = [_OIIO_WRAPS.get(m.strip()) for m in value.split(",")] if value else []
     if len(modes) == 1:
         modes = modes * 2
-    return (modes[0], modes[1]) if len(modes) == 2 and all(modes) else None
+    if len(modes) != 2:
+        return None
+    s, t = modes
+    return (s, t) if s and t else None
 
 
 def load_texture(path: str, owner: str, colour_space: str = "auto") -> TextureFile:

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import hashlib
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import OpenImageIO as oiio
@@ -125,7 +125,7 @@ class Atlas:
     entries: list[list[tuple[np.ndarray, np.ndarray]]]  # per volume, per texture: (uvwMin, uvwScale)
     clamped: list[str]  # volumes whose values were clamped to the half-float range
     island_voxels: int = 0  # texels of the stored (padded) islands
-    dering: list[str] | None = None  # per volume: the deringing applied ("none" or "vrc")
+    dering: list[str] = field(default_factory=list)  # per volume: "none" or "vrc" (store.pack.build sets it)
 
     @property
     def fill_ratio(self) -> float:

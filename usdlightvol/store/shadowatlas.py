@@ -16,6 +16,8 @@ volume without a mask, and for lights without a slot the factor is 1.
 from __future__ import annotations
 
 import hashlib
+from collections.abc import Iterable
+from typing import SupportsInt
 
 import numpy as np
 from pxr import Sdf, Usd
@@ -118,12 +120,14 @@ def island(image: np.ndarray, entry: tuple[np.ndarray, np.ndarray]) -> np.ndarra
     return image[p[2] : p[2] + n[2], p[1] : p[1] + n[1], p[0] : p[0] + n[0]].reshape(-1, image.shape[3])
 
 
-def volume_values(resolution, entry, blur: bool | None = None) -> dict:
+def volume_values(
+    resolution: Iterable[SupportsInt], entry: tuple[np.ndarray, np.ndarray], blur: bool | None = None
+) -> dict[str, tuple[Sdf.ValueTypeName, object]]:
     """attribute -> (Sdf type, value) of a volume's mask outputs, for writeback.author_volume;
     blur (when given): whether the atlas copy went through shadowmask.blur (`usdlightvol pack`
     re-applies it)."""
     T = Sdf.ValueTypeNames
-    out = {
+    out: dict[str, tuple[Sdf.ValueTypeName, object]] = {
         SHADOW_RESOLUTION: (T.Int3, tuple(int(r) for r in resolution)),
         SHADOW_UVW_MIN: (T.Float3, tuple(float(v) for v in entry[0])),
         SHADOW_UVW_SCALE: (T.Float3, tuple(float(v) for v in entry[1])),

@@ -13,6 +13,8 @@ OpenVDB 11+ names it `openvdb`.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 try:
@@ -90,13 +92,13 @@ def write(
     vdb.write(path, grids=grids, metadata=meta)
 
 
-def read(path: str) -> dict:
+def read(path: str) -> dict[str, Any]:
     """{'L0': (N,3), 'L1': (N,3,3), 'validity': (N,), 'resolution', 'index_to_world', 'metadata'}."""
     grids, meta = vdb.readAll(path)
     by_name = {g.name: g for g in grids}
     lo, hi = by_name["L0"].evalActiveVoxelBoundingBox()
     res = tuple(int(h - l + 1) for l, h in zip(lo, hi))
-    out = {"resolution": res, "metadata": dict(meta)}
+    out: dict[str, Any] = {"resolution": res, "metadata": dict(meta)}
     for name in GRID_NAMES:
         a = np.zeros(res + (3,), np.float32)
         by_name[name].copyToArray(a, ijk=tuple(lo))

@@ -15,6 +15,7 @@ Integers, booleans and strings are never read as numbers, and int3 is never read
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 from pxr import Usd, UsdGeom, UsdLux
@@ -82,7 +83,7 @@ def authored_type(attr: Usd.Attribute, time: Usd.TimeCode) -> str | None:
     return None
 
 
-def _checked(prim: Usd.Prim, name: str, accepted: tuple[str, ...], declared: str, time):
+def _checked(prim: Usd.Prim, name: str, accepted: tuple[str, ...], declared: str, time: Usd.TimeCode) -> Any:
     """The authored value of prim.name after its type check, or None when not authored."""
     attr = prim.GetAttribute(name)
     if not attr:
@@ -132,12 +133,12 @@ def check_volume(prim: Usd.Prim, time: Usd.TimeCode = Usd.TimeCode.Default()) ->
         raise BakeError(f"{prim.GetPath()}: {SHADOWS_SCALE} must be > 0 and finite, got {scale}")
 
 
-def volume_settings(prim: Usd.Prim, time: Usd.TimeCode = Usd.TimeCode.Default()) -> dict:
+def volume_settings(prim: Usd.Prim, time: Usd.TimeCode = Usd.TimeCode.Default()) -> dict[str, Any]:
     """The run-time and pack-time inputs of a volume after check_volume: name -> value with the
     schema's fallbacks (floats as float, colour as a (3,) tuple, dering as str; None for an
     unauthored dering, which the bake's or pack's --dering decides)."""
     check_volume(prim, time)
-    out = {}
+    out: dict[str, Any] = {}
     for name in (
         schema.WEIGHT,
         schema.ADDITIVE,
@@ -182,7 +183,9 @@ def check_light(prim: Usd.Prim, time: Usd.TimeCode = Usd.TimeCode.Default()) -> 
         "inputs:color": light.GetColorAttr(),
         "inputs:diffuse": light.GetDiffuseAttr(),
     }
-    got = {n: values[n] if values[n] is not None else (a.Get(time) if a else None) for n, a in parts.items()}
+    got: dict[str, Any] = {
+        n: values[n] if values[n] is not None else (a.Get(time) if a else None) for n, a in parts.items()
+    }
     if any(v is None for v in got.values()):
         return  # the light readers decide about missing inputs
     for name in ("inputs:intensity", "inputs:diffuse"):

@@ -13,6 +13,7 @@ import subprocess
 import sys
 import tempfile
 from pathlib import Path
+from typing import Any
 
 from pxr import Plug
 
@@ -37,7 +38,7 @@ SHADOWS = "lightVolume:shadows"
 HIGHLIGHTS = "lightVolume:highlights"
 DERING = "lightVolume:dering"
 DERING_TOKENS = ("none", "vrc")
-FALLBACKS = {
+FALLBACKS: dict[str, Any] = {  # values of the declared USD types, as Get() returns them
     RESOLUTION: (16, 16, 16),
     ADAPTIVE: True,
     VOXELS_PER_METER: 3.0,

@@ -12,6 +12,7 @@ import logging
 import os
 import sys
 import tempfile
+from collections.abc import Iterator
 
 from pxr import Sdf, Tf, Usd
 
@@ -22,7 +23,7 @@ log = logging.getLogger("usdlightvol")
 
 
 @contextlib.contextmanager
-def _captured_stderr():
+def _captured_stderr() -> Iterator[list[str]]:
     """Redirect file descriptor 2 (where USD prints warnings) into a buffer we can read."""
     sys.stderr.flush()
     saved = os.dup(2)

@@ -7,7 +7,9 @@ resolution R has its local centre ((i, j, k) + 0.5) / R - 0.5; flat index i + Rx
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass
+from typing import SupportsInt
 
 import numpy as np
 from pxr import Usd, UsdGeom
@@ -16,6 +18,12 @@ from usdlightvol.errors import BakeError
 from usdlightvol.usd import schema
 
 MAX_VOXELS = 64_000_000  # refuse larger bakes up front (about 3.6 GB of float64 accumulators)
+
+
+def as_resolution(values: Iterable[SupportsInt]) -> tuple[int, int, int]:
+    """(Rx, Ry, Rz) as Python ints from three numbers (a USD int3, an array, a list)."""
+    rx, ry, rz = (int(v) for v in values)
+    return rx, ry, rz
 
 
 @dataclass
@@ -102,8 +110,7 @@ def read_volume(prim: Usd.Prim, xform_cache: UsdGeom.XformCache, meters_per_unit
             f"{path}: resolution {tuple(int(r) for r in res)} is {np.prod(res):.3g} voxels "
             f"(about {gb:.1f} GB to bake); the limit is {MAX_VOXELS:.0e} voxels"
         )
-    resolution = tuple(int(r) for r in res)
-    return LightVolume(path, world, resolution, bool(schema.get_input(prim, schema.BAKE)))
+    return LightVolume(path, world, as_resolution(res), bool(schema.get_input(prim, schema.BAKE)))
 
 
 def voxel_centres(vol: LightVolume, start: int, stop: int, origin: np.ndarray) -> np.ndarray:

@@ -18,6 +18,8 @@ import shutil
 import tempfile
 import uuid
 from pathlib import Path
+from types import TracebackType
+from typing import Literal
 
 import numpy as np
 from pxr import Gf, Sdf, Vt
@@ -74,7 +76,7 @@ class AtomicFiles:
     fails the earlier ones are undone from hard-link backups.  Nothing but the reserved paths
     is ever moved or removed; folders and read-only files are refused (check_replaceable)."""
 
-    def __init__(self):
+    def __init__(self) -> None:
         self.pending: list[tuple[Path, Path]] = []
 
     def reserve(self, final: str | Path) -> str:
@@ -85,10 +87,12 @@ class AtomicFiles:
         self.pending.append((tmp, final))
         return str(tmp)
 
-    def __enter__(self):
+    def __enter__(self) -> AtomicFiles:
         return self
 
-    def __exit__(self, exc_type, exc, tb):
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> Literal[False]:  # exceptions are never swallowed
         if exc_type is not None:
             self._cleanup()
             return False
@@ -126,7 +130,7 @@ class AtomicFiles:
                 backup.unlink(missing_ok=True)
         return False
 
-    def _cleanup(self):
+    def _cleanup(self) -> None:
         for tmp, _ in self.pending:
             try:
                 tmp.unlink()
@@ -183,7 +187,7 @@ def output_lock(path: str | Path):
         os.close(fd)
 
 
-def relative_asset(target: str | Path, layer_dir: str | Path) -> str:
+def relative_asset(target: str | os.PathLike[str], layer_dir: str | os.PathLike[str]) -> str:
     """An asset path to target relative to layer_dir, always starting with "./" or "../"."""
     rel = os.path.relpath(Path(target).resolve(), Path(layer_dir).resolve())
     rel = rel.replace(os.sep, "/")

@@ -13,11 +13,14 @@ Neither is geometry for the baker (only meshes are), and both are hidden from fi
 
 from __future__ import annotations
 
+from collections.abc import Iterable
+from typing import SupportsInt
+
 import numpy as np
 from pxr import Gf, Sdf, Vt
 
 from usdlightvol.store import vdb as vdb_io
-from usdlightvol.usd.volumes import LightVolume
+from usdlightvol.usd.volumes import LightVolume, as_resolution
 from usdlightvol.views.preview import auto_exposure, filmic
 
 INVALID_COLOUR = (1.0, 0.0, 1.0)  # magenta
@@ -50,7 +53,7 @@ def _vec3f_array(a: np.ndarray) -> Vt.Vec3fArray:
 def author_guides(
     layer: Sdf.Layer,
     volume_path: str,
-    resolution,
+    resolution: Iterable[SupportsInt],
     L0: np.ndarray,
     validity: np.ndarray,
     vdb_asset: str,
@@ -66,7 +69,7 @@ def author_guides(
     the Grids extent (world space); omitted: no extent on Grids.  exposure: stops for the
     displayColor tone mapping (None: auto from L0; colours are linear, in [0, 1]).
     Returns the paths of the prims authored."""
-    res = tuple(int(r) for r in resolution)
+    res = as_resolution(resolution)
     n = int(np.prod(res))
     L0 = np.asarray(L0, np.float64).reshape(-1, 3)
     valid = np.asarray(validity, np.float64).reshape(-1) > 0.5

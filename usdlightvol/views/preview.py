@@ -13,6 +13,7 @@ stops, the ACES filmic fit of Narkowicz (2015), then the sRGB transfer function.
 from __future__ import annotations
 
 import os
+from typing import Any
 
 import numpy as np
 import OpenImageIO as oiio
@@ -49,10 +50,10 @@ def render_preview(
     reference: bool = False,
     reference_samples: int = 256,
     seed: int = 0,
-    time=Usd.TimeCode.Default(),
+    time: Usd.TimeCode = Usd.TimeCode.Default(),
     threads: int | None = None,
     dering: bool = False,
-) -> dict:
+) -> dict[str, Any]:
     """Render a baked stage as a runtime shades it.
 
     camera: a Camera, a UsdGeom.Camera prim path, or None for `render.auto_camera`.
@@ -97,7 +98,12 @@ def render_preview(
     in_vol = np.zeros(len(surf), bool)
     if len(idx) and scene.volumes:
         in_vol[idx] = in_volumes(scene, hits.points[idx], margin=1e-9)
-    out = {"image": hits.image(image), "mask": hits.image(surf), "in_volume": hits.image(in_vol), "camera": cam}
+    out: dict[str, Any] = {
+        "image": hits.image(image),
+        "mask": hits.image(surf),
+        "in_volume": hits.image(in_vol),
+        "camera": cam,
+    }
     if reference:
         ref = base.copy()
         var = np.zeros_like(ref)

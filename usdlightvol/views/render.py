@@ -537,6 +537,8 @@ def auto_camera(
         score = good.mean() + bonus
         if score > best_score:
             best, best_score = cam, score
+    if best is None:  # not reached: every candidate scores above -inf
+        raise BakeError("nothing to frame: no camera candidate")
     return best
 
 

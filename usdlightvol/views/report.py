@@ -13,14 +13,16 @@ from __future__ import annotations
 
 import os
 import time as _time
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 import OpenImageIO as oiio
 from pxr import Usd
 
-from usdlightvol.lights.usdlux import DistantLight, DomeLight, PointLight
+from usdlightvol.lights.usdlux import DistantLight, DomeLight, Light, PointLight
 from usdlightvol.options import DEFAULT_SAMPLES
-from usdlightvol.scene.scene import read_scene
+from usdlightvol.scene.scene import Scene, read_scene
 from usdlightvol.transport import radiance_cache
 from usdlightvol.transport.integrator import PATHS_PER_CHUNK, PREPASS_RAYS, ProbeIntegrator
 from usdlightvol.transport.trace import Tracer
@@ -34,7 +36,7 @@ ATLAS_BYTES_PER_TEXEL = 3 * 4 * 2  # 3 textures x RGBA x half
 MEASURE_SAMPLES = 32
 
 
-def _get(prim: Usd.Prim, name: str):
+def _get(prim: Usd.Prim, name: str) -> Any:
     attr = prim.GetAttribute(name)
     return attr.Get() if attr and attr.HasAuthoredValue() else None
 
@@ -57,7 +59,7 @@ def _atlas_header(path: str) -> list[int] | None:
         inp.close()
 
 
-def _light_entry(light) -> dict:
+def _light_entry(light: Light) -> dict[str, Any]:
     if isinstance(light, DomeLight):
         value, quantity = light.mean_radiance(), "radiance (nits, mean over the sphere)"
     elif isinstance(light, PointLight):
@@ -74,7 +76,7 @@ def _light_entry(light) -> dict:
     }
 
 
-def _measure(scene, tracer: Tracer, threads: int | None, seed: int = 0) -> tuple[float, float, int]:
+def _measure(scene: Scene, tracer: Tracer, threads: int | None, seed: int = 0) -> tuple[float, float, int]:
     """Bake a random subset of voxels at MEASURE_SAMPLES: (rays per sample, rays/s, voxels)."""
     threads = threads or os.cpu_count() or 1
     vols = [v for v in scene.volumes if v.bake] or scene.volumes
@@ -102,19 +104,20 @@ def _measure(scene, tracer: Tracer, threads: int | None, seed: int = 0) -> tuple
 
 
 def stage_info(
-    stage_or_path: Usd.Stage | str | os.PathLike,
+    stage_or_path: Usd.Stage | str | os.PathLike[str],
     samples: int | None = None,
     measure: bool = True,
     threads: int | None = None,
-    time=Usd.TimeCode.Default(),
-) -> dict:
+    time: Usd.TimeCode = Usd.TimeCode.Default(),
+) -> dict[str, Any]:
     """A JSON-serialisable description of a stage's light volumes, lights and geometry, with an
     estimated bake time at `samples` per voxel (None: the samples of the earlier bake, else the
     baker's default).
     measure: time a small bake of a random voxel subset (a second or so) for the rates."""
     st = stage_or_path if isinstance(stage_or_path, Usd.Stage) else open_stage(os.fspath(stage_or_path))
     scene = read_scene(st, time)
-    volumes, atlas_files = [], set()
+    volumes: list[dict[str, Any]] = []  # JSON objects, as the other entries
+    atlas_files: set[str] = set()
     prior_rays = prior_work = 0
     for vol in scene.volumes:
         prim = st.GetPrimAtPath(vol.path)
@@ -126,7 +129,7 @@ def stage_info(
         voxels = int(np.prod(res))
         vdb_path = vdb_asset.resolvedPath if vdb_asset else None
         vdb_bytes = _file_size(vdb_path)
-        stats = {}
+        stats: dict[str, Any] = {}
         for key, name in (
             ("samples", schema.STAT_SAMPLES),
             ("rays", schema.STAT_RAYS),
@@ -158,7 +161,7 @@ def stage_info(
                 "stats": stats,
             }
         )
-    atlases = []
+    atlases: list[dict[str, Any]] = []
     for path in sorted(atlas_files):
         size = _atlas_header(path)
         atlases.append(
@@ -217,7 +220,7 @@ def stage_info(
     }
 
 
-def _bytes(n) -> str:
+def _bytes(n: float | None) -> str:
     if n is None:
         return "-"
     for unit in ("B", "KiB", "MiB", "GiB"):
@@ -227,7 +230,7 @@ def _bytes(n) -> str:
     return str(n)
 
 
-def text_table(rows: list[tuple]) -> list[str]:
+def text_table(rows: Sequence[tuple[object, ...]]) -> list[str]:
     """Left-aligned columns, a rule under the header row (rows[0])."""
     widths = [max(len(str(r[i])) for r in rows) for i in range(len(rows[0]))]
     lines = ["  ".join(str(c).ljust(w) for c, w in zip(r, widths)).rstrip() for r in rows]
@@ -235,10 +238,12 @@ def text_table(rows: list[tuple]) -> list[str]:
     return lines
 
 
-def format_info(info: dict) -> str:
+def format_info(info: dict[str, Any]) -> str:
     """The stage_info dict as readable tables."""
     out = [f"stage   {info['stage']}   (metersPerUnit {info['meters_per_unit']:g}, up {info['up_axis']})", ""]
-    rows = [("volume", "resolution", "voxels", "baked", "vdb", "atlas", "samples", "rays", "seconds", "invalid")]
+    rows: list[tuple[object, ...]] = [
+        ("volume", "resolution", "voxels", "baked", "vdb", "atlas", "samples", "rays", "seconds", "invalid")
+    ]
     for v in info["volumes"]:
         s = v["stats"]
         vdb = _bytes(v["vdb_bytes"]) + (" (est.)" if v["vdb_bytes_estimated"] else "")

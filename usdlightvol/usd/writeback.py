@@ -15,8 +15,11 @@ import fcntl
 import hashlib
 import os
 import shutil
+import signal
 import tempfile
+import threading
 import uuid
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from types import TracebackType
 from typing import Literal
@@ -24,7 +27,7 @@ from typing import Literal
 import numpy as np
 from pxr import Gf, Sdf, Vt
 
-from usdlightvol.errors import BakeBusy, BakeError
+from usdlightvol.errors import BakeBusy, BakeCancelled, BakeError
 from usdlightvol.usd import schema
 
 
@@ -68,6 +71,56 @@ def _backup(final: Path) -> Path:
     return backup
 
 
+# signals held back while the renames of a commit run: Python handlers that only note them are
+# installed for that time (main thread only, where Python runs signal handlers; a process-wide
+# signal mask cannot do it, since any other thread may take the signal), and a noted signal is
+# raised again with the old handler once the renames are undone
+_HELD = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
+
+class _HeldSignal(Exception):
+    """A held-back signal arrived during the renames: undo them."""
+
+
+@contextlib.contextmanager
+def _signals_held() -> Iterator[Callable[[], bool]]:
+    """Note SIGINT, SIGTERM and SIGHUP instead of acting on them; yields a check of whether one
+    arrived (one the old handler ignores does not count).  On leaving, the old handlers come back
+    and each noted signal is raised again, so it acts as it would have, after the commit."""
+    if threading.current_thread() is not threading.main_thread():
+        yield lambda: False
+        return
+    noted: list[signal.Signals] = []
+    previous = {n: signal.getsignal(n) for n in _HELD}
+    for n in _HELD:
+        signal.signal(n, lambda signum, frame: noted.append(signal.Signals(signum)))
+    try:
+        yield lambda: any(previous[n] != signal.SIG_IGN for n in noted)
+    finally:
+        for n, handler in previous.items():
+            signal.signal(n, signal.SIG_DFL if handler is None else handler)
+        for n in dict.fromkeys(noted):
+            if previous[n] != signal.SIG_IGN:
+                signal.raise_signal(n)
+
+
+def _undo(replaced: list[tuple[Path, Path | None, Path]]) -> None:
+    """Put every replaced file back, newest first.  Whether a file was renamed is read from the
+    file system (its temporary name is gone), so an interruption at any instant, even right
+    after os.replace returned, is undone correctly."""
+    for final, backup, tmp in reversed(replaced):
+        try:
+            if tmp.exists():  # not renamed: the final file is still the old one
+                if backup is not None:
+                    backup.unlink(missing_ok=True)
+            elif backup is not None:
+                os.replace(backup, final)
+            else:
+                final.unlink(missing_ok=True)
+        except OSError:
+            pass
+
+
 class AtomicFiles:
     """with AtomicFiles() as files: tmp = files.reserve(final) ... ; renamed on success.
 
@@ -96,9 +149,20 @@ class AtomicFiles:
         if exc_type is not None:
             self._cleanup()
             return False
-        replaced: list[tuple[Path, Path | None, bool]] = []  # (final, backup, renamed)
+        with _signals_held() as pending:
+            done = self._replace_all(pending)
+        # leaving the block raises a held signal again: its handler raises (Ctrl-C, SIGTERM in the CLI)
+        if not done:  # or does not (a handler that returns): the undone commit is still a stop
+            raise BakeCancelled("stopped by a signal while the outputs were renamed; every file is as it was")
+        return False
+
+    def _replace_all(self, pending: Callable[[], bool]) -> bool:
+        """Rename every reserved file onto its final path (data files first, the layer last),
+        or none: on any exception, or a signal held back during the renames, undo them all.
+        False when a held signal undid them."""
+        replaced: list[tuple[Path, Path | None, Path]] = []  # (final, backup, tmp)
         try:
-            for tmp, final in self.pending:  # data files first, the layer last
+            for tmp, final in self.pending:
                 if not tmp.exists():
                     raise BakeError(f"{final}: nothing was written")
                 check_replaceable(final)
@@ -106,29 +170,22 @@ class AtomicFiles:
                 if final.exists():
                     _keep_mode(tmp, final)
                     backup = _backup(final)
-                replaced.append((final, backup, False))
+                replaced.append((final, backup, tmp))
                 os.replace(tmp, final)
-                replaced[-1] = (final, backup, True)
-        except BaseException as e:  # also Ctrl-C / SIGTERM between two renames
-            for final, backup, renamed in reversed(replaced):  # put every earlier file back
-                try:
-                    if not renamed:
-                        if backup is not None:
-                            backup.unlink(missing_ok=True)
-                    elif backup is not None:
-                        os.replace(backup, final)
-                    else:
-                        final.unlink(missing_ok=True)
-                except OSError:
-                    pass
+            if pending():  # Ctrl-C, SIGTERM or SIGHUP during the renames: this bake did not happen
+                raise _HeldSignal
+        except BaseException as e:
+            _undo(replaced)
             self._cleanup()
+            if isinstance(e, _HeldSignal):
+                return False  # the held signal is delivered when the mask is restored
             if not isinstance(e, OSError):
                 raise
             raise BakeError(f"{e.filename or ''}: cannot write: {e.strerror}") from None
-        for _, backup, _ in replaced:
+        for _, backup, _ in replaced:  # the point of no return
             if backup is not None:
                 backup.unlink(missing_ok=True)
-        return False
+        return True
 
     def _cleanup(self) -> None:
         for tmp, _ in self.pending:

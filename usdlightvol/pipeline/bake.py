@@ -232,6 +232,7 @@ def _volumes(st, scene: Scene, traced: dict, kept_from: dict, target_error: floa
     are left out with a warning); a warning names the volumes that missed the target error."""
     volumes: list[BakedVolume] = []
     missed: list[str] = []
+    brightest = _brightest(st, scene)
     for vol in scene.volumes:
         if not vol.bake:
             kept = kept_volume(kept_from.get(vol.path, st).GetPrimAtPath(vol.path), vol)
@@ -240,7 +241,7 @@ def _volumes(st, scene: Scene, traced: dict, kept_from: dict, target_error: floa
             else:
                 volumes.append(kept)
             continue
-        baked, miss = traced_volume(vol, traced[vol.path], target_error)
+        baked, miss = traced_volume(vol, traced[vol.path], target_error, brightest)
         if miss:
             missed.append(f"{vol.path} ({miss})")
         volumes.append(baked)
@@ -251,6 +252,18 @@ def _volumes(st, scene: Scene, traced: dict, kept_from: dict, target_error: floa
             "max_samples (--max-samples) or time_budget (--time-budget)",
         )
     return volumes
+
+
+def _brightest(st: Usd.Stage, scene: Scene) -> str:
+    """The light of largest emitted radiance, with the attributes that set it, for messages."""
+    if not scene.lights:
+        return ""
+    light = max(scene.lights, key=lambda li: float(np.max(li.radiance)))
+    prim = st.GetPrimAtPath(light.path)
+    if not prim.IsValid() or not prim.GetAttribute("inputs:intensity"):
+        return f"{light.path} (radiance {float(np.max(light.radiance)):.3g} nits)"
+    parts = [f"{n.split(':')[-1]} {prim.GetAttribute(n).Get():g}" for n in ("inputs:intensity", "inputs:exposure")]
+    return f"{light.path} ({', '.join(parts)})"
 
 
 def _outputs(

@@ -47,9 +47,15 @@ class BakedVolume:
         return self.res.summary_error(self.valid > 0) if self.res is not None else (0.0, 0.0)
 
 
-def traced_volume(vol: LightVolume, got: VolumeResults, target_error: float | None) -> tuple[BakedVolume, str]:
-    """A volume traced now: invalid voxels filled, values checked finite; and '' or 'k of n
-    voxels, worst e' for the valid voxels that missed target_error."""
+FLOAT32_MAX = float(np.finfo(np.float32).max)  # the .vdb grids and lightVolume:stats:meanL0 are float32
+
+
+def traced_volume(
+    vol: LightVolume, got: VolumeResults, target_error: float | None, brightest: str = ""
+) -> tuple[BakedVolume, str]:
+    """A volume traced now: invalid voxels filled, values checked finite and within float32
+    (else a BakeError naming the volume and `brightest`, the scene's brightest light); and '' or
+    'k of n voxels, worst e' for the valid voxels that missed target_error."""
     res = got.res
     valid = ~validity.invalid_mask(res.backface)
     L0, L1 = res.L0, res.L1
@@ -58,6 +64,13 @@ def traced_volume(vol: LightVolume, got: VolumeResults, target_error: float | No
         L0, L1 = both[:, :3], both[:, 3:].reshape(-1, 3, 3)
     if not (np.all(np.isfinite(L0)) and np.all(np.isfinite(L1))):
         raise BakeError(f"{vol.path}: the bake produced non-finite values (please report this scene)")
+    peak = float(max(np.abs(L0).max(initial=0.0), np.abs(L1).max(initial=0.0)))
+    if peak > FLOAT32_MAX:
+        raise BakeError(
+            f"{vol.path}: the baked light reaches {peak:.3g}, beyond the float32 range of its .vdb "
+            f"({FLOAT32_MAX:.3g}); {brightest or 'a light'} is far too bright: lower its inputs:intensity or "
+            "inputs:exposure"
+        )
     miss = _missed(res, valid, target_error) if target_error is not None else ""
     baked = BakedVolume(vol, L0, L1, valid.astype(np.float64), got.rays, got.seconds, int((~valid).sum()), True, res)
     return baked, miss

@@ -114,6 +114,27 @@ def _warn(scene_warnings: list[str], msg: str) -> None:
     log.warning(msg)
 
 
+def _light_texture(attr: Usd.Attribute, owner: str, warnings: list[str]) -> np.ndarray:
+    """A light's texture (the DomeLight's inputs:texture:file) with every texel that is not a
+    finite radiance >= 0 read as black, and a warning naming the file and how many there were."""
+    image = load_asset(attr, owner)
+    finite = np.isfinite(image)
+    bad_value = (~finite).any(axis=-1)
+    negative = (finite & (image < 0)).any(axis=-1)
+    if bad_value.any() or negative.any():
+        counts = [
+            f"{int(n)} {what}" for n, what in ((bad_value.sum(), "NaN or Inf"), (negative.sum(), "negative")) if n
+        ]
+        black = "every texel: the light is black" if (bad_value | negative).all() else "read as black"
+        _warn(
+            warnings,
+            f"{owner}: {attr.Get().path}: {' and '.join(counts)} texel(s) of {bad_value.size} are not a radiance "
+            f"(>= 0, finite); {black}",
+        )
+        image = np.where(finite & (image >= 0), image, image.dtype.type(0))
+    return image
+
+
 def _triangulate(counts: np.ndarray, holes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Fan triangulation: (T, 3) positions into faceVertexIndices, and (T,) face index."""
     counts = counts.astype(np.int64)
@@ -664,7 +685,7 @@ def read_scene(
             continue  # packed for run time instead (pointlights.pack_stage)
         if not _renderable(prim, time):
             continue
-        light = read_light(prim, xf, time, lambda attr, owner: load_asset(attr, owner))
+        light = read_light(prim, xf, time, lambda attr, owner: _light_texture(attr, owner, warnings))
         if light is None:
             if not (prim.IsA(UsdLux.DomeLight) or prim.IsA(UsdLux.BoundableLightBase) or prim.IsA(UsdLux.DistantLight)):
                 _warn(

@@ -31,17 +31,19 @@ def mean_rgba(path: str, owner: str, colour_space: str = "auto") -> np.ndarray:
     return rgba.reshape(-1, 4).mean(axis=0, dtype=np.float64)
 
 
-def read_rgb(path: str, owner: str, colour_space: str = "auto") -> np.ndarray:
+def read_rgb(path: str, owner: str, colour_space: str = "auto", finite: bool = True) -> np.ndarray:
     """(H, W, 3) float32 linear RGB: read_rgba without its alpha."""
-    return read_rgba(path, owner, colour_space)[:, :, :3]
+    return read_rgba(path, owner, colour_space, finite)[:, :, :3]
 
 
-def read_rgba(path: str, owner: str, colour_space: str = "auto") -> np.ndarray:
+def read_rgba(path: str, owner: str, colour_space: str = "auto", finite: bool = True) -> np.ndarray:
     """(H, W, 4) float32 linear RGBA (grey replicated, alpha 1 if absent); BakeError naming the
     file and the prim that uses it when it cannot be read.  colour_space (UsdUVTexture's
     sourceColorSpace): 'sRGB' decodes; 'raw' keeps the stored values; 'auto' decodes 8-bit
     files with colour (not single-channel ones, nor those whose header says linear) and keeps
-    float ones.  Alpha is never decoded; colour is read straight (unassociated), as stored."""
+    float ones.  Alpha is never decoded; colour is read straight (unassociated), as stored.
+    finite: NaN and Inf colour values of float files read as 0 (False: kept, for the caller to
+    count and report)."""
     config = oiio.ImageSpec()
     config.attribute("oiio:UnassociatedAlpha", 1)
     inp = oiio.ImageInput.open(path, config)
@@ -72,19 +74,22 @@ def read_rgba(path: str, owner: str, colour_space: str = "auto") -> np.ndarray:
             out[band, :, :3] = lut[colour[band]]
             out[band, :, 3] = 1.0 if alpha is None else lut_a[alpha[band]]
     else:
-        rgb = np.nan_to_num(colour.astype(np.float32), nan=0.0, posinf=0.0, neginf=0.0)
+        rgb = colour.astype(np.float32)
+        if finite:
+            rgb = np.nan_to_num(rgb, nan=0.0, posinf=0.0, neginf=0.0)
         out[:, :, :3] = srgb_to_linear(rgb) if decode else rgb
         out[:, :, 3] = 1.0 if alpha is None else np.nan_to_num(alpha)
     return out
 
 
 def load_asset(attr, owner: str) -> np.ndarray:
-    """Read the image an asset attribute points at; BakeError when missing or unreadable."""
+    """Read the image an asset attribute points at, NaN and Inf kept (a light's texture: the
+    caller reports them); BakeError when missing or unreadable."""
     asset: Sdf.AssetPath = attr.Get()
     path = resolve(attr)
     if not path:
         raise BakeError(f"{owner}: texture file not found: {asset.path}")
-    return read_rgb(path, owner)
+    return read_rgb(path, owner, finite=False)
 
 
 # --------------------------------------------------------------------------------------------

@@ -33,13 +33,10 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "bench"))
-sys.path.insert(0, str(ROOT / "tests"))
+import usdlightvol
+from usdlightvol.store import vdb
 
-import usdlightvol  # noqa: E402
-from usdlightvol.store import vdb  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 REF = ROOT / "bench" / "reference"
 OUT = ROOT / "bench" / "cache_bias.json"

@@ -19,14 +19,12 @@ import time
 from pathlib import Path
 
 import numpy as np
+from measure import centres, errors, mitsuba
+from pxr import UsdLux
+
+from usdlightvol.usd.author import cube, material, new_stage, place, volume
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "tests"))
-sys.path.insert(0, str(ROOT / "bench"))
-
-from pxr import UsdLux  # noqa: E402
-from scenes import cube, material, new_stage, place, volume  # noqa: E402
 
 RES = 10
 REF_SPP = 32768
@@ -49,17 +47,16 @@ def make_stage(folder: Path) -> Path:
 
 def measure(samples: int | None = None, make_reference: bool = False) -> dict:
     """Bake the room (default settings, or a fixed count) and compare with the reference."""
-    import run as bench_run
 
     import usdlightvol
     from usdlightvol.store import vdb
 
     with tempfile.TemporaryDirectory() as tmp:
         stage = make_stage(Path(tmp))
-        points = bench_run.centres(stage)
+        points = centres(stage)
         if make_reference or not REFERENCE.exists():
             print(f"making {REFERENCE.name}: Mitsuba at {REF_SPP} spp (once)...", flush=True)
-            bench_run.mitsuba(stage, points, REF_SPP, 4242, REFERENCE)
+            mitsuba(stage, points, REF_SPP, 4242, REFERENCE)
         ref = dict(np.load(REFERENCE))
         if not np.allclose(ref["points"], points):
             raise SystemExit(f"{REFERENCE} was made for other points; delete it and run again")
@@ -76,7 +73,7 @@ def measure(samples: int | None = None, make_reference: bool = False) -> dict:
             "samples": float(result.volumes[0].samples),
             "reference": {"spp": int(ref["spp"]), "method": str(ref["method"])},
         }
-        row.update(bench_run.errors(g["L0"], g["L1"], ref, valid))
+        row.update(errors(g["L0"], g["L1"], ref, valid))
         mean = float(ref["L0"][valid].mean())
         row["estimated_error_L0"] = float(np.sqrt(np.mean(g["stderr"][valid] ** 2)) / mean)
         row["estimated_error_L1"] = float(np.sqrt(np.mean(g["stderrL1"][valid] ** 2)) / mean)

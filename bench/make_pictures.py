@@ -17,14 +17,13 @@ import tempfile
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-import usdlightvol  # noqa: E402
+import usdlightvol
 from usdlightvol.views import (
-    preview,  # noqa: E402
-    slices,  # noqa: E402
+    preview,
+    slices,
 )
+
+ROOT = Path(__file__).resolve().parents[1]
 
 SAMPLES = {
     "cornell": ROOT / "samples" / "cornell" / "cornell.usda",

@@ -9,18 +9,15 @@ and the result bytes the bake must hold (workunits.RESULT_BYTES_PER_VOXEL per vo
 import argparse
 import json
 import resource
-import sys
 import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from pxr import UsdGeom, UsdLux
 
-from pxr import UsdGeom, UsdLux  # noqa: E402
-from scenes import cube, material, new_stage, volume  # noqa: E402
-
-import usdlightvol  # noqa: E402
-from usdlightvol.pipeline.workunits import RESULT_BYTES_PER_VOXEL  # noqa: E402
+import usdlightvol
+from usdlightvol.pipeline.workunits import RESULT_BYTES_PER_VOXEL
+from usdlightvol.usd.author import cube, material, new_stage, volume
 
 
 def main() -> None:

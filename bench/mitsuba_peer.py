@@ -30,13 +30,10 @@ import argparse
 import math
 import sys
 import time
-from pathlib import Path
 
+import mitsuba_ref as R
 import numpy as np
 from pxr import Usd, UsdLux
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-import mitsuba_ref as R  # noqa: E402
 
 
 def dome_texture(stage: Usd.Stage) -> tuple[str, np.ndarray] | None:

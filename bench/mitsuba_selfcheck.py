@@ -18,11 +18,9 @@ import sys
 import tempfile
 from pathlib import Path
 
+import mitsuba_ref as R
 import numpy as np
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdShade
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-import mitsuba_ref as R  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 CORNELL = ROOT / "samples" / "cornell" / "cornell.usda"

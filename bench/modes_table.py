@@ -17,16 +17,15 @@ Errors: RMS over normals uniform on the sphere (Cornell: the 6 axes at every poi
 from __future__ import annotations
 
 import json
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
+from usdlightvol import sh
+from usdlightvol.runtime import modes
+
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-from usdlightvol import sh  # noqa: E402
-from usdlightvol.runtime import modes  # noqa: E402
 
 
 def fibonacci(n: int) -> np.ndarray:

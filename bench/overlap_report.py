@@ -14,21 +14,20 @@ import argparse
 import importlib.util
 import json
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 from pxr import Usd, UsdGeom
 
+import usdlightvol
+from usdlightvol import sh
+from usdlightvol.runtime import blend
+from usdlightvol.runtime import export as runtime
+from usdlightvol.runtime.evaluate import _atlas, runtime_volumes
+from usdlightvol.usd import schema
+from usdlightvol.usd.volumes import LightVolume
+
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "tests"))
-import usdlightvol  # noqa: E402
-from usdlightvol import sh  # noqa: E402
-from usdlightvol.runtime import blend  # noqa: E402
-from usdlightvol.runtime import export as runtime  # noqa: E402
-from usdlightvol.runtime.evaluate import _atlas, runtime_volumes  # noqa: E402
-from usdlightvol.usd import schema  # noqa: E402
-from usdlightvol.usd.volumes import LightVolume  # noqa: E402
 
 
 def _cli(*args):
@@ -148,17 +147,17 @@ def main():
 
     # GLSL on llvmpipe against evaluate
     _cli("export-runtime", str(lit), "-o", str(out / "runtime.json"))
-    import glsl_runner
+    import glsl
 
     rt = runtime.load(out / "runtime.json")
-    ctx = glsl_runner.context()
+    ctx = glsl.context()
     rng = np.random.default_rng(7)
     P = rng.uniform([-2, 0, -2], [2, 3, 2], size=(10_000, 3))
     N = rng.normal(size=(10_000, 3))
     N /= np.linalg.norm(N, axis=1, keepdims=True)
     for mode in ("linear", "geomerics", "zh3"):
         ref = usdlightvol.evaluate(str(lit), P, N, mode=mode)
-        g = glsl_runner.run_glsl(ctx, rt.data, rt.image, P, N, mode)
+        g = glsl.run_glsl(ctx, rt.data, rt.image, P, N, mode)
         rel = np.abs(g - ref).max(axis=1) / np.maximum(np.abs(ref).max(axis=1), 1e-6)
         rr = np.abs(rt.evaluate(P, N, mode) - ref).max()
         print(

@@ -8,31 +8,18 @@ and a `pack` of an unchanged stage against the bake (evaluate at random points).
 from __future__ import annotations
 
 import shutil
-import sys
 import tempfile
 from pathlib import Path
 
+import cases
 import numpy as np
 from pxr import Sdf, Usd
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path[:0] = [
-    str(ROOT / "samples"),
-    str(ROOT / "samples" / "tworooms"),
-    str(ROOT / "samples" / "overlap"),
-    str(ROOT / "tests"),
-]
-import make_overlap  # noqa: E402
-import make_tworooms  # noqa: E402
-import runtime_scenes  # noqa: E402
-
-import usdlightvol  # noqa: E402
-from usdlightvol.pipeline import repack  # noqa: E402
-from usdlightvol.runtime.evaluate import baked_volumes  # noqa: E402
-from usdlightvol.store import atlas as atlas_io  # noqa: E402
-from usdlightvol.store import (
-    vdb,  # noqa: E402
-)
+import usdlightvol
+from usdlightvol.pipeline import repack
+from usdlightvol.runtime.evaluate import baked_volumes
+from usdlightvol.store import atlas as atlas_io
+from usdlightvol.store import vdb
 
 
 def block_fill(layer: Path) -> tuple[float, float, int]:
@@ -83,13 +70,13 @@ def main() -> None:
             "pack vs bake, max relative evaluate difference |"
         )
         print("|---|---|---|---|---|---|")
-        make_tworooms.make(tmp / "tr.usda", fill=True)
+        cases.sample_maker("make_tworooms").make(tmp / "tr.usda", fill=True)
         r = usdlightvol.bake(str(tmp / "tr.usda"), output=str(tmp / "tr_lit.usda"), samples=64)
         report("samples/tworooms", tmp / "tr_lit.usda", r.atlas_fill)
         (tmp / "sr").mkdir()
-        layer = runtime_scenes.baked_shadowed_rooms(tmp / "sr")
+        layer = cases.baked_shadowed_rooms(tmp / "sr")
         report("two rooms + doorway + additive volume (shader tests)", layer, None)
-        make_overlap.make(tmp / "ov.usda")
+        cases.sample_maker("make_overlap").make(tmp / "ov.usda")
         r = usdlightvol.bake(str(tmp / "ov.usda"), output=str(tmp / "ov_lit.usda"), samples=64, probes=False)
         report("samples/overlap", tmp / "ov_lit.usda", r.atlas_fill)
         st = Usd.Stage.Open(str(tmp / "ov.usda"))

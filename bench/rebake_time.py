@@ -8,19 +8,15 @@ Bakes once in place (8 samples), then re-bakes unchanged and prints both BakeRes
 
 import argparse
 import json
-import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
+from pxr import UsdGeom, UsdLux, Vt
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-
-from pxr import UsdGeom, UsdLux, Vt  # noqa: E402
-from scenes import new_stage, volume  # noqa: E402
-
-import usdlightvol  # noqa: E402
+import usdlightvol
+from usdlightvol.usd.author import new_stage, volume
 
 
 def main() -> None:

@@ -8,7 +8,7 @@ more scenes, one run.
 It prints tables and writes bench/results.json ({"cornell", "scenes", "cases"}) and
 bench/error_vs_time.png (error against time; time against voxels x samples):
   - Cornell: the baker at several sample counts, and with one technique switched each
-    (compiled kernels -> numpy, and the bake's technique options: MIS -> light sampling alone,
+    (the bake's technique options: MIS -> light sampling alone,
     the radiance cache off, Sobol -> random, solid-angle -> area light sampling), one
     worker against two, and (16^3) the default adaptive bake: wall seconds, rays, rays/s,
     voxels x samples per second, estimated error, measured error; raw embreex throughput on the
@@ -47,22 +47,19 @@ import time
 from pathlib import Path
 
 import numpy as np
+from measure import MITSUBA_PY, centres, cpu_now, errors, mitsuba
 from pxr import Gf, Sdf, Usd
 
+import usdlightvol
+from usdlightvol.scene.scene import read_scene
+from usdlightvol.store import vdb
+from usdlightvol.transport.trace import Tracer
+from usdlightvol.usd.stage import open_stage
+
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-import usdlightvol  # noqa: E402
-from usdlightvol.numeric import kernels  # noqa: E402
-from usdlightvol.scene.scene import read_scene  # noqa: E402
-from usdlightvol.store import vdb  # noqa: E402
-from usdlightvol.transport.trace import Tracer  # noqa: E402
-from usdlightvol.usd.stage import open_stage  # noqa: E402
-
 BENCH = ROOT / "bench"
 SAMPLE = ROOT / "samples" / "cornell" / "cornell.usda"
 VOLUME = "/Cornell/LightVolume"
-MITSUBA_PY = BENCH / ".venv-mitsuba" / "bin" / "python"
 REF_SPP = {16: 65536, 32: 16384, 64: 1024}
 
 
@@ -79,41 +76,6 @@ def stage_at(res: int, folder: Path) -> Path:
     return path
 
 
-def centres(stage_path: Path) -> np.ndarray:
-    scene = read_scene(open_stage(str(stage_path)))
-    return scene.volumes[0].centres_world()
-
-
-def mitsuba(stage_path: Path, points: np.ndarray, spp: int, seed: int, out: Path, light_spp: int | None = None) -> dict:
-    """Mitsuba 3 (split estimator: path-traced indirect + light-sampled direct, see
-    mitsuba_ref.py) from the given points; light_spp defaults to spp / 4."""
-    if not MITSUBA_PY.exists():
-        subprocess.run(["bash", str(BENCH / "setup_mitsuba.sh")], check=True)
-    pts = Path(tempfile.mkdtemp()) / "points.npy"
-    np.save(pts, points)
-    c0 = cpu_now()
-    subprocess.run(
-        [
-            str(MITSUBA_PY),
-            str(BENCH / "mitsuba_ref.py"),
-            str(stage_path),
-            "--points",
-            str(pts),
-            "--spp",
-            str(spp),
-            "--seed",
-            str(seed),
-            "--out",
-            str(out),
-        ]
-        + (["--light-spp", str(light_spp)] if light_spp else []),
-        check=True,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
-    return dict(np.load(out), cpu_seconds=cpu_now() - c0)
-
-
 def reference(res: int, stage_path: Path, points: np.ndarray, quick: bool) -> dict:
     path = BENCH / "reference" / f"cornell_{res}.npz"
     if not path.exists():
@@ -126,20 +88,6 @@ def reference(res: int, stage_path: Path, points: np.ndarray, quick: bool) -> di
     if not np.allclose(ref["points"], points):
         raise SystemExit(f"{path} was made for other voxel centres; delete it and run again")
     return ref
-
-
-def errors(L0, L1, ref, valid) -> dict:
-    """Measured relative RMS errors (raw, and with the reference's own noise removed)."""
-    mean = float(ref["L0"][valid].mean())
-    out = {}
-    for key, est, refv, se in (("L0", L0, ref["L0"], ref["L0_stderr"]), ("L1", L1, ref["L1"], ref.get("L1_stderr"))):
-        raw2 = float(np.mean((est[valid] - refv[valid]) ** 2))
-        noise2 = float(np.mean(se[valid] ** 2)) if se is not None else 0.0
-        out[f"error_{key}_raw"] = np.sqrt(raw2) / mean
-        out[f"error_{key}"] = np.sqrt(max(raw2 - noise2, 0.0)) / mean
-    out["error"] = max(out["error_L0"], out["error_L1"])
-    out["error_raw"] = max(out["error_L0_raw"], out["error_L1_raw"])
-    return out
 
 
 def embree_throughput(stage_path: Path, n: int = 2_000_000) -> dict:
@@ -172,7 +120,7 @@ def embree_throughput(stage_path: Path, n: int = 2_000_000) -> dict:
 
 def ours(stage_path: Path, ref: dict, setting: str, samples: int | None, folder: Path, **flags) -> dict:
     """One bake (samples None: the default adaptive settings); flags are BakeOptions fields and
-    the module switches area_sampling, kernels and mis."""
+    the module switch area_sampling."""
     result, wall = bake_once(stage_path, folder / f"o_{setting}.usda", samples, **flags)
     g = vdb.read(result.volumes[0].vdb_file)
     valid = g["validity"] > 0
@@ -196,18 +144,10 @@ def ours(stage_path: Path, ref: dict, setting: str, samples: int | None, folder:
     return row
 
 
-def cpu_now() -> float:
-    """CPU seconds of this process and its reaped children (worker processes, Mitsuba) so far:
-    on a shared machine the work a row took, where wall seconds also count other jobs."""
-    t = os.times()
-    return t.user + t.system + t.children_user + t.children_system
-
-
 def technique_rows(prefix: str, samples: int) -> list[tuple[str, int, dict]]:
-    """Rows with one technique switched from its default each (bake options, options.TECHNIQUES;
-    the compiled kernels off is the numpy oracle), and one worker instead of two."""
+    """Rows with one technique switched from its default each (bake options, options.TECHNIQUES),
+    and one worker instead of two."""
     return [
-        (f"{prefix}-numpy", samples, {"kernels": False}),
         (f"{prefix}-no-mis", samples, {"mis": False}),
         (f"{prefix}-no-cache", samples, {"cache": False}),
         (f"{prefix}-1-thread", samples, {"threads": 1}),
@@ -215,21 +155,14 @@ def technique_rows(prefix: str, samples: int) -> list[tuple[str, int, dict]]:
 
 
 def bake_once(stage_path: Path, out: Path, samples: int | None, **flags):
-    """usdlightvol.bake with its options (technique switches included) and, for the numpy rows,
-    the kernels off; area_sampling=True samples every rect light by area.  Returns (BakeResult,
-    wall seconds)."""
+    """usdlightvol.bake with its options (technique switches included); area_sampling=True
+    samples every rect light by area.  Returns (BakeResult, wall seconds)."""
     if flags.pop("area_sampling", False):
         flags["spherical_rect_min_solid_angle"] = 1e9  # sr: more than any rect subtends
-    compiled = flags.pop("kernels", True)
-    saved = kernels.ENABLED
-    kernels.ENABLED = compiled and kernels.COMPILED
-    try:
-        t0, c0 = time.perf_counter(), cpu_now()
-        result = usdlightvol.bake(str(stage_path), output=str(out), samples=samples, force=True, **flags)
-        result.cpu_seconds = cpu_now() - c0
-        return result, time.perf_counter() - t0
-    finally:
-        kernels.ENABLED = saved
+    t0, c0 = time.perf_counter(), cpu_now()
+    result = usdlightvol.bake(str(stage_path), output=str(out), samples=samples, force=True, **flags)
+    result.cpu_seconds = cpu_now() - c0
+    return result, time.perf_counter() - t0
 
 
 def machine_scaling(seconds: float = 1.0) -> float:
@@ -527,7 +460,6 @@ def speed_case(name: str, folder: Path, quick: bool, with_mitsuba: bool) -> dict
     """One extra scene: our bake at its sample count, the same with each technique switched and
     on one worker, and Mitsuba's estimator; time to equal error from each one's own error
     estimate (time x error^2, as error ~ 1 / sqrt(samples)), and the two means' agreement."""
-    sys.path.insert(0, str(BENCH))
     import speed_scenes
 
     spec = SCENES[name]
@@ -663,7 +595,6 @@ def print_scenes(scenes: list[dict]) -> None:
 
 def other_cases(folder: Path) -> list[dict]:
     """HDRI with sun and the 1024 lamps (transport_cases.py), the closed room (closed_room.py)."""
-    sys.path.insert(0, str(BENCH))
     import closed_room
     import transport_cases
 

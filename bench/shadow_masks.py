@@ -9,28 +9,20 @@ Writes nothing but a temporary folder.  Figures are for this machine at the time
 from __future__ import annotations
 
 import argparse
-import sys
 import tempfile
 import time
 from pathlib import Path
 
+import cases
 import numpy as np
 from pxr import Usd
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT / "tests"))
-import test_shadowmask as cases  # noqa: E402  (the closed-form cases)
-import test_two_rooms as rooms  # noqa: E402  (the sample's analytic model)
-
-import usdlightvol  # noqa: E402
-from usdlightvol.pipeline import shadowmask  # noqa: E402
-from usdlightvol.runtime import pointlights  # noqa: E402
-from usdlightvol.scene.scene import read_scene  # noqa: E402
-from usdlightvol.store import (
-    slots,  # noqa: E402
-    vdb,  # noqa: E402
-)
-from usdlightvol.transport.trace import Tracer  # noqa: E402
+import usdlightvol
+from usdlightvol.pipeline import shadowmask
+from usdlightvol.runtime import pointlights
+from usdlightvol.scene.scene import read_scene
+from usdlightvol.store import slots, vdb
+from usdlightvol.transport.trace import Tracer
 
 
 def fraction_errors(samples: int) -> dict:
@@ -50,7 +42,7 @@ def fraction_errors(samples: int) -> dict:
     hw = (1.0 - z) * cases.RADIUS / (cases.CENTRE[2] - z)
     p = np.column_stack([rng.uniform(-0.8, 0.8, 64) * hw, rng.uniform(-1, 1, 64), z])
     f, se = shadowmask.visible_fraction(cases.half_plane(), cases.sphere(), p, samples=samples, seed=1)
-    exact = np.array([cases._exact_half_plane(q) for q in p])
+    exact = np.array([cases.exact_half_plane(q) for q in p])
     out["penumbra of a half-plane, 64 points: RMS abs error"] = float(np.sqrt(np.mean((f - exact) ** 2)))
     out["penumbra of a half-plane, 64 points: RMS estimated error"] = float(np.sqrt(np.mean(se**2)))
     return out
@@ -59,7 +51,7 @@ def fraction_errors(samples: int) -> dict:
 def two_rooms(samples: int) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         src = Path(tmp) / "tworooms.usda"
-        rooms.tr.make(src, fill=False)
+        cases.tworooms.make(src, fill=False)
         out = Path(tmp) / "lit.usda"
         t0 = time.perf_counter()
         usdlightvol.bake(str(src), output=str(out), samples=8, shadow_samples=samples)
@@ -67,19 +59,21 @@ def two_rooms(samples: int) -> dict:
         stage = Usd.Stage.Open(str(out))
         vol = stage.GetPrimAtPath("/TwoRooms/LightVolume")
         data = vdb.read(str(Path(tmp) / "lit.TwoRooms_LightVolume.vdb"))
-        p = rooms._centres(vol, data["shadow_resolution"])
+        p = cases.voxel_centres(vol, data["shadow_resolution"])
         L0, _ = usdlightvol.evaluate_sh(stage, p)
-        a0, _ = rooms.unoccluded(p)
-        b = p[:, 0] > rooms.tr.WALL
+        a0, _ = cases.unoccluded(p)
+        b = p[:, 0] > cases.tworooms.WALL
         margin = np.zeros(len(p))
-        margin[b] = rooms.doorway_margin(p[b])
-        dark, lit, own = b & (margin < 0), b & (margin > 0), p[:, 0] < -rooms.tr.WALL
+        margin[b] = cases.doorway_margin(p[b])
+        dark, lit, own = b & (margin < 0), b & (margin > 0), p[:, 0] < -cases.tworooms.WALL
         rng = np.random.default_rng(0)
-        q = np.column_stack([rng.uniform(rooms.tr.WALL, 4, 40000), rng.uniform(0, 3, 40000), rng.uniform(-2, 2, 40000)])
-        q = q[rooms.doorway_margin(q) < -np.sqrt(3) / 3]
-        near = q[:, 0] < rooms.tr.WALL + 1 / 3
+        q = np.column_stack(
+            [rng.uniform(cases.tworooms.WALL, 4, 40000), rng.uniform(0, 3, 40000), rng.uniform(-2, 2, 40000)]
+        )
+        q = q[cases.doorway_margin(q) < -np.sqrt(3) / 3]
+        near = q[:, 0] < cases.tworooms.WALL + 1 / 3
         Lq, _ = usdlightvol.evaluate_sh(stage, q)
-        aq, _ = rooms.unoccluded(q)
+        aq, _ = cases.unoccluded(q)
         ratio = (Lq / aq).max(axis=1)
         # the mask bake alone, timed on the same scene
         src_stage = Usd.Stage.Open(str(src))

@@ -13,16 +13,14 @@ Sizes are metres (metersPerUnit 1, Y up).  Builders return the path of the saved
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import numpy as np
 from pxr import Sdf, UsdGeom, UsdLux, UsdShade, Vt
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "tests"))
+from usdlightvol.usd.author import cube, material, new_stage, place, quad, volume
 
-from scenes import cube, material, new_stage, place, quad, volume  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 SUN_ELEVATION = np.radians(35.0)
 SUN_AZIMUTH = 0.6  # radians from +Z towards +X

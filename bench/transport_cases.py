@@ -32,18 +32,15 @@ import time
 from pathlib import Path
 
 import numpy as np
+import OpenImageIO as oiio
+from pxr import Sdf, UsdLux
+
+from usdlightvol.scene.scene import read_scene
+from usdlightvol.transport.integrator import ProbeIntegrator
+from usdlightvol.transport.trace import Tracer
+from usdlightvol.usd.author import material, new_stage, place, quad
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "tests"))
-
-import OpenImageIO as oiio  # noqa: E402
-from pxr import Sdf, UsdLux  # noqa: E402
-from scenes import material, new_stage, place, quad  # noqa: E402
-
-from usdlightvol.scene.scene import read_scene  # noqa: E402
-from usdlightvol.transport.integrator import ProbeIntegrator  # noqa: E402
-from usdlightvol.transport.trace import Tracer  # noqa: E402
 
 SAMPLES = 2048  # the bake's default
 

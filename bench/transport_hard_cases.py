@@ -2,8 +2,8 @@
 
     .venv/bin/python bench/transport_hard_cases.py [--samples 2048]
 
-Prints a Markdown table; every scene is the one the matching test builds (tests/test_offsets.py,
-tests/test_adaptive_sampling.py, tests/test_validity.py), baked at the given samples per round
+Prints a Markdown table; every scene is the one the matching test builds (tests/transport/test_offsets.py,
+test_adaptive_sampling.py, test_validity.py; written out in bench/cases.py), baked at the given samples per round
 (default: the CLI's 2048):
 
 - leak: mean L0 in a closed 2 m room under a RectLight 2 cm above its ceiling, with one small
@@ -23,28 +23,20 @@ tests/test_adaptive_sampling.py, tests/test_validity.py), baked at the given sam
 from __future__ import annotations
 
 import argparse
-import sys
 import tempfile
 import time
 from pathlib import Path
 
+import cases
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "tests"))
-
-import test_adaptive_sampling as adaptive_case  # noqa: E402
-import test_offsets as offsets_case  # noqa: E402
-import test_validity as validity_case  # noqa: E402
-from scenes import probe_sh  # noqa: E402
-
-import usdlightvol  # noqa: E402
-from usdlightvol.numeric.sequence import ProbeSequence  # noqa: E402
-from usdlightvol.scene.scene import read_scene  # noqa: E402
-from usdlightvol.store import vdb  # noqa: E402
-from usdlightvol.transport import stopping  # noqa: E402
-from usdlightvol.transport.integrator import ProbeIntegrator  # noqa: E402
-from usdlightvol.transport.trace import Tracer, offset_along  # noqa: E402
+import usdlightvol
+from usdlightvol.numeric.sequence import ProbeSequence
+from usdlightvol.scene.scene import read_scene
+from usdlightvol.store import vdb
+from usdlightvol.transport import stopping
+from usdlightvol.transport.integrator import ProbeIntegrator
+from usdlightvol.transport.trace import Tracer, offset_along
 
 
 def _integrator(scene, samples, seed=0):
@@ -54,7 +46,7 @@ def _integrator(scene, samples, seed=0):
 def leak(samples):
     vals = {}
     for room in (False, True):
-        scene = read_scene(offsets_case._stage(room))
+        scene = read_scene(cases.leak_stage(room))
         vol = scene.volumes[0]
         res = _integrator(scene, samples, 3).run(vol.centres_world() - scene.origin, vol.path)
         vals[room] = res.L0.mean()
@@ -66,15 +58,15 @@ def leak(samples):
 
 def acne(samples):
     out = []
-    for offset in ((0, 0, 0), (offsets_case.FAR, 0, offsets_case.FAR)):
-        st, o = offsets_case._lit_floor(offset)
-        L0, _, _ = probe_sh(st, o + np.array([[0.0, 1.0, 0.0], [0.7, 0.4, -0.5]]), samples=samples, max_depth=1)
+    for offset in ((0, 0, 0), (cases.FAR, 0, cases.FAR)):
+        st, o = cases.lit_floor(offset)
+        L0, _, _ = cases.probe_sh(st, o + np.array([[0.0, 1.0, 0.0], [0.7, 0.4, -0.5]]), samples=samples, max_depth=1)
         out.append(L0[:, 0])
     return float(np.max(np.abs(out[1] / out[0] - 1.0)))
 
 
-def _rare_scene(res=6, half=adaptive_case.HALF):
-    scene, _ = adaptive_case._rare_emitter_scene(half)
+def _rare_scene(res=6, half=cases.HALF):
+    scene, _ = cases.rare_emitter_scene(half)
     vol = scene.volumes[0]
     vol.resolution = np.array([res, res, res])
     return scene, vol
@@ -82,12 +74,12 @@ def _rare_scene(res=6, half=adaptive_case.HALF):
 
 def adaptive(samples, card=False):
     if card:
-        scene, vol = adaptive_case._lit_card_scene()
+        scene, vol = cases.lit_card_scene()
         vol.resolution = np.array([6, 6, 6])
-        exact = adaptive_case._card_l0(vol.centres_world()).mean()
+        exact = cases.card_l0(vol.centres_world()).mean()
     else:
         scene, vol = _rare_scene()
-        exact = adaptive_case._quad_l0(vol.centres_world()).mean()
+        exact = cases.emitter_l0(vol.centres_world()).mean()
     pts = vol.centres_world() - scene.origin
     kw = dict(target_error=0.05, max_samples=64 * samples, resolution=tuple(vol.resolution))
     t0 = time.perf_counter()
@@ -119,7 +111,7 @@ def adaptive(samples, card=False):
 def qmc(samples, rounds=16, half=0.5):
     scene, vol = _rare_scene(half=half)
     pts = vol.centres_world() - scene.origin
-    exact = adaptive_case._quad_l0(vol.centres_world(), n=256, half=half)
+    exact = cases.emitter_l0(vol.centres_world(), n=256, half=half)
     err = {}
     for continues in (True, False):
         integ = _integrator(scene, samples)
@@ -137,7 +129,7 @@ def card(samples):
         tmp = Path(tmp)
         got = {}
         for double in (False, True):
-            src = validity_case._card_scene(tmp / f"card{int(double)}.usda", double)
+            src = cases.card_scene(tmp / f"card{int(double)}.usda", double)
             r = usdlightvol.bake(str(src), samples=samples)
             got[double] = vdb.read(r.volumes[0].vdb_file)
         idx = np.array([[x, y, z] for z in range(6) for y in range(3) for x in range(6)], float)

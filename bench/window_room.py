@@ -17,14 +17,12 @@ import sys
 from pathlib import Path
 
 import numpy as np
+from measure import centres, mitsuba
+from pxr import UsdLux
+
+from usdlightvol.usd.author import material, mesh, new_stage, place, quad, volume
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "tests"))
-sys.path.insert(0, str(ROOT / "bench"))
-
-from pxr import UsdLux  # noqa: E402
-from scenes import material, mesh, new_stage, place, quad, volume  # noqa: E402
 
 RES = (12, 9, 12)
 REF_SPP = 65536
@@ -77,14 +75,12 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     import tempfile
 
-    import run as bench_run
-
     folder = Path(args.out) if args.out else Path(tempfile.mkdtemp())
     stage = make_stage(folder)
     if args.reference:
-        points = bench_run.centres(stage)
+        points = centres(stage)
         print(f"making {REFERENCE.name}: Mitsuba at {REF_SPP} spp, {len(points)} points...", flush=True)
-        ref = bench_run.mitsuba(stage, points, REF_SPP, 2468, REFERENCE)
+        ref = mitsuba(stage, points, REF_SPP, 2468, REFERENCE)
         rel = np.sqrt(np.mean(ref["L0_stderr"] ** 2, axis=0)) / ref["L0"].mean(axis=0)
         print(f"wrote {REFERENCE}: {float(ref['seconds']):.0f} s; RMS stderr / mean L0 {np.round(rel, 5)}")
     else:

@@ -1,4 +1,2 @@
-import os
-import sys
-
-sys.path.insert(0, os.path.dirname(__file__))
+"""tests/ is a package: test modules import their helpers as tests.support.* (scenes, stats,
+runtime_scenes, glsl_runner) and pytest puts the repository root on sys.path."""

@@ -1,8 +1,9 @@
 """Mutation testing of the numeric core, one module at a time (run through `./dev mutate`).
 
 For module M this makes build/mutate/M/ with links to usdlightvol/ and tests/ and a setup.cfg
-that tells mutmut to mutate only usdlightvol/M.py and to run only the tests that cover it
-(MODULES below), then runs mutmut there on one core and prints killed / total.  mutmut itself
+that tells mutmut to mutate only M's file (SOURCES: usdlightvol/<folder>/M.py) and to run only
+the tests that cover it (MODULES below), then runs mutmut there on one core and prints killed /
+total.  mutmut itself
 only re-runs, per mutant, the tests that called the mutated function.
 Usage: python tools/mutate.py [module ...]      (no module: all of them, one after the other)
 """
@@ -20,54 +21,60 @@ ROOT = Path(__file__).resolve().parent.parent
 
 # module -> (tests that cover it, mutant-name patterns or None for every function)
 MODULES: dict[str, tuple[list[str], list[str] | None]] = {
-    "sh": (["tests/test_sh.py"], None),
+    "sh": (["tests/numeric/test_sh.py"], None),
     # the distributions and the power heuristic (added for issue 10) are exercised by the dome,
     # emitter and MIS tests
     "sampling": (
         [
-            "tests/test_sampling.py",
-            "tests/test_sampling_mutants.py",
-            "tests/test_dome_sampling.py",
-            "tests/test_emitters.py",
-            "tests/test_mis.py",
+            "tests/numeric/test_sampling.py",
+            "tests/numeric/test_sampling_maps.py",
+            "tests/lights/test_dome_sampling.py",
+            "tests/lights/test_emitters.py",
+            "tests/transport/test_mis.py",
         ],
         None,
     ),
-    # with the fill-ratio tests of tests/test_pack.py (synthetic atlases: island_voxels, the tightest variant kept)
+    # with the fill-ratio tests of tests/store/test_pack.py (synthetic atlases: island_voxels, the tightest variant kept)
     "atlas": (
         [
-            "tests/test_storage.py",
-            "tests/test_atlas_sampling.py",
-            "tests/test_atlas_mutants.py",
-            "tests/test_pack.py::test_fill_ratio_is_island_texels_over_atlas_texels",
-            "tests/test_pack.py::test_mask_islands_are_packed_with_the_sh_islands",
+            "tests/store/test_storage.py",
+            "tests/store/test_atlas_sampling.py",
+            "tests/store/test_atlas_layout.py",
+            "tests/store/test_pack.py::test_fill_ratio_is_island_texels_over_atlas_texels",
+            "tests/store/test_pack.py::test_mask_islands_are_packed_with_the_sh_islands",
         ],
         None,
     ),
-    "evaluate": (["tests/test_atlas_sampling.py", "tests/test_evaluate.py", "tests/test_evaluate_mutants.py"], None),
-    "validity": (["tests/test_validity.py", "tests/test_validity_mutants.py"], None),
+    "evaluate": (
+        [
+            "tests/store/test_atlas_sampling.py",
+            "tests/runtime/test_evaluate.py",
+            "tests/runtime/test_evaluate_checks.py",
+        ],
+        None,
+    ),
+    "validity": (["tests/transport/test_validity.py", "tests/transport/test_validity_fill.py"], None),
     # the tests that bake a stage (overlap sample, schema checks) are left out: they only reach
     # blend.py through volume_sh, which the synthetic-atlas tests cover exactly, in a fraction of the time
     "blend": (
         [
-            "tests/test_blend.py",
-            "tests/test_blend_mutants.py",
-            "tests/test_moved_volumes.py::test_rotation_of_removes_scale_and_keeps_mirrors",
+            "tests/runtime/test_blend.py",
+            "tests/runtime/test_blend_pieces.py",
+            "tests/runtime/test_moved_volumes.py::test_rotation_of_removes_scale_and_keeps_mirrors",
             "--deselect",
-            "tests/test_blend.py::test_overlap_sample_blends_continuously",
+            "tests/runtime/test_blend.py::test_overlap_sample_blends_continuously",
             "--deselect",
-            "tests/test_blend.py::test_inputs_are_type_checked",
+            "tests/runtime/test_blend.py::test_inputs_are_type_checked",
             "--deselect",
-            "tests/test_blend.py::test_bad_runtime_inputs_are_one_line_errors",
+            "tests/runtime/test_blend.py::test_bad_runtime_inputs_are_one_line_errors",
         ],
         None,
     ),
     "modes": (
         [
-            "tests/test_eval_modes.py",
-            "tests/test_modes_mutants.py",
+            "tests/runtime/test_modes.py",
             "--deselect",
-            "tests/test_eval_modes.py::test_evaluate_takes_the_mode",
+            "tests/runtime/test_modes.py::test_evaluate_takes_the_mode",
         ],
         None,
     ),
@@ -75,13 +82,13 @@ MODULES: dict[str, tuple[list[str], list[str] | None]] = {
     # the lights tests) returns; not the attribute checks, authoring and reading back
     "pointlights": (
         [
-            "tests/test_pointlights.py",
-            "tests/test_pointlights_mutants.py",
-            "tests/test_pointlight_range_cap.py",
+            "tests/runtime/test_pointlights.py",
+            "tests/runtime/test_pointlights_exact.py",
+            "tests/runtime/test_pointlight_range_cap.py",
             "--deselect",
-            "tests/test_pointlights.py::test_speed_1e5_points_x_128_lights",
+            "tests/runtime/test_pointlights.py::test_speed_1e5_points_x_128_lights",
             "--deselect",
-            "tests/test_pointlights.py::test_pack_stage_and_the_sample",
+            "tests/runtime/test_pointlights.py::test_pack_stage_and_the_sample",
         ],
         [
             f"usdlightvol.runtime.pointlights.x_{f}__mutmut_*"
@@ -112,39 +119,45 @@ MODULES: dict[str, tuple[list[str], list[str] | None]] = {
     # light transport (issue 16, as the modules landed): only the tests that call each module directly;
     # the bakes that reach it through the integrator are left out for time
     "stopping": (
-        ["tests/test_adaptive_sampling.py::test_pooled_error_and_stopping_rule", "tests/test_stopping_mutants.py"],
+        [
+            "tests/transport/test_adaptive_sampling.py::test_pooled_error_and_stopping_rule",
+            "tests/transport/test_stopping.py",
+        ],
         None,
     ),
     "sequence": (
         [
-            "tests/test_adaptive_sampling.py::test_continued_sequence_converges_faster_than_reshifting",
-            "tests/test_adaptive_sampling.py::test_sequence_numbers_are_uniform_and_probes_decorrelated",
-            "tests/test_sequence_mutants.py",
+            "tests/transport/test_adaptive_sampling.py::test_continued_sequence_converges_faster_than_reshifting",
+            "tests/transport/test_adaptive_sampling.py::test_sequence_numbers_are_uniform_and_probes_decorrelated",
+            "tests/numeric/test_sequence.py",
         ],
         None,
     ),
     "emitters": (
         [
-            "tests/test_emitters.py",
+            "tests/lights/test_emitters.py",
             "--deselect",
-            "tests/test_emitters.py::test_small_emissive_quad_by_quadrature",
+            "tests/lights/test_emitters.py::test_small_emissive_quad_by_quadrature",
             "--deselect",
-            "tests/test_emitters.py::test_furnace_of_six_emissive_prims",
-            "tests/test_emitters_mutants.py",
+            "tests/lights/test_emitters.py::test_furnace_of_six_emissive_prims",
+            "tests/lights/test_emissive_mesh.py",
         ],
         None,
     ),
     # every DomeLight test reads an EXR texture through the scene (or DomeMap directly): all fast
-    "dome": (["tests/test_dome_sampling.py", "tests/test_dome.py", "tests/test_dome_mutants.py"], None),
-    # the direct tests (not the lamp bake); test_lightsampler_mutants.py runs both code paths
+    "dome": (
+        ["tests/lights/test_dome_sampling.py", "tests/lights/test_dome.py", "tests/lights/test_dome_format.py"],
+        None,
+    ),
+    # the direct tests (not the lamp bake); test_lightsampler_pmf.py runs both code paths
     # (compiled kernels and numpy), as does the kernels' BVH comparison
     "lightsampler": (
         [
-            "tests/test_lightsampler.py",
-            "tests/test_lightsampler_mutants.py",
-            "tests/test_kernels.py::test_light_bvh_kernels_match_numpy",
+            "tests/lights/test_lightsampler.py",
+            "tests/lights/test_lightsampler_pmf.py",
+            "tests/numeric/test_kernels.py::test_light_bvh_kernels_match_numpy",
             "--deselect",
-            "tests/test_lightsampler.py::test_lamps_against_the_analytic_sum",
+            "tests/lights/test_lightsampler.py::test_lamps_against_the_analytic_sum",
         ],
         None,
     ),
@@ -153,15 +166,15 @@ MODULES: dict[str, tuple[list[str], list[str] | None]] = {
     # call them without a bake of the floor scenes
     "lightsampler-new": (
         [
-            "tests/test_lightsampler.py",
-            "tests/test_lightsampler_mutants.py",
-            "tests/test_many_lights.py",
+            "tests/lights/test_lightsampler.py",
+            "tests/lights/test_lightsampler_pmf.py",
+            "tests/transport/test_many_lights.py",
             "--deselect",
-            "tests/test_lightsampler.py::test_lamps_against_the_analytic_sum",
+            "tests/lights/test_lightsampler.py::test_lamps_against_the_analytic_sum",
             "--deselect",
-            "tests/test_many_lights.py::test_lamps_over_a_floor_against_quadrature",
+            "tests/transport/test_many_lights.py::test_lamps_over_a_floor_against_quadrature",
             "--deselect",
-            "tests/test_many_lights.py::test_unshadowed_lamps_are_exact",
+            "tests/transport/test_many_lights.py::test_unshadowed_lamps_are_exact",
         ],
         [
             f"usdlightvol.lights.sampler.x{chr(0x1C1)}{c}{chr(0x1C1)}{f}__mutmut_*"
@@ -183,16 +196,16 @@ MODULES: dict[str, tuple[list[str], list[str] | None]] = {
     # emitter and MIS tests of the `sampling` entry (the emitters' two slow ones left out)
     "sampling-new": (
         [
-            "tests/test_sampling.py",
-            "tests/test_sampling_mutants.py",
-            "tests/test_dome_sampling.py",
-            "tests/test_lightsampler_mutants.py",
-            "tests/test_emitters.py",
-            "tests/test_mis.py",
+            "tests/numeric/test_sampling.py",
+            "tests/numeric/test_sampling_maps.py",
+            "tests/lights/test_dome_sampling.py",
+            "tests/lights/test_lightsampler_pmf.py",
+            "tests/lights/test_emitters.py",
+            "tests/transport/test_mis.py",
             "--deselect",
-            "tests/test_emitters.py::test_small_emissive_quad_by_quadrature",
+            "tests/lights/test_emitters.py::test_small_emissive_quad_by_quadrature",
             "--deselect",
-            "tests/test_emitters.py::test_furnace_of_six_emissive_prims",
+            "tests/lights/test_emitters.py::test_furnace_of_six_emissive_prims",
         ],
         [f"usdlightvol.numeric.sampling.x_{f}__mutmut_*" for f in ("closed_cdf", "search_rows", "power_heuristic")]
         + [
@@ -202,31 +215,50 @@ MODULES: dict[str, tuple[list[str], list[str] | None]] = {
     ),
     "lighthits": (
         [
-            "tests/test_lights.py::test_rays_see_every_light_they_cross_before_the_surface",
-            "tests/test_lighthits_mutants.py",
+            "tests/lights/test_lights.py::test_rays_see_every_light_they_cross_before_the_surface",
+            "tests/lights/test_hits.py",
         ],
         None,
     ),
     # the radiance cache: its direct tests (builds on small Embree scenes, no bake); the three bakes
     # (option, CLI flag, the target given to the cache) and the NEE-alone comparison of the
-    # integrator are left out for time: test_cache_mutants.py calls for_scene with a target directly.
+    # integrator are left out for time: test_cache_build.py calls for_scene with a target directly.
     # The numba kernels (cell_keys, _slot, hash_slots, hash_lookup, take_rows, add_cached,
     # jacobi_step) are not mutated (mutmut skips decorated functions)
     "cache": (
         [
-            "tests/test_cache.py",
-            "tests/test_cache_mutants.py",
+            "tests/transport/test_cache.py",
+            "tests/transport/test_cache_build.py",
             "--deselect",
-            "tests/test_cache.py::test_bake_option_and_result",
+            "tests/transport/test_cache.py::test_bake_option_and_result",
             "--deselect",
-            "tests/test_cache.py::test_cli_no_cache_flag",
+            "tests/transport/test_cache.py::test_cli_no_cache_flag",
             "--deselect",
-            "tests/test_cache.py::test_the_bake_gives_its_target_to_the_cache",
+            "tests/transport/test_cache.py::test_the_bake_gives_its_target_to_the_cache",
             "--deselect",
-            "tests/test_cache.py::test_light_sampling_alone_after_a_cache_hit_agrees_with_mis",
+            "tests/transport/test_cache.py::test_light_sampling_alone_after_a_cache_hit_agrees_with_mis",
         ],
         None,
     ),
+}
+
+# module -> its file under usdlightvol/ (without .py): the package's folders
+SOURCES = {
+    "sh": "sh",
+    "sampling": "numeric/sampling",
+    "sequence": "numeric/sequence",
+    "atlas": "store/atlas",
+    "evaluate": "runtime/evaluate",
+    "blend": "runtime/blend",
+    "modes": "runtime/modes",
+    "pointlights": "runtime/pointlights",
+    "validity": "transport/validity",
+    "stopping": "transport/stopping",
+    "cache": "transport/radiance_cache",
+    "emitters": "lights/emitters",
+    "dome": "lights/dome",
+    "lightsampler": "lights/sampler",
+    "lighthits": "lights/hits",
 }
 
 # modules whose tests read EXR files but fork safely once OpenImageIO starts no thread pools
@@ -246,13 +278,13 @@ preload_modules =
     OpenImageIO
     embreex.rtcore_scene
     usdlightvol
-    usdlightvol.evaluate
+    usdlightvol.runtime.evaluate
     usdlightvol.scene.scene
     usdlightvol.transport.integrator"""
 
 SETUP_CFG = """[mutmut]
 source_paths = usdlightvol
-only_mutate = usdlightvol/{module}.py
+only_mutate = usdlightvol/{path}.py
 pytest_add_cli_args_test_selection =
 {tests}
 pytest_add_cli_args = -p no:cacheprovider -q -x --tb=no
@@ -283,7 +315,7 @@ def run(module: str) -> dict:
     # pointlights' tests read stages and run a thread pool)
     isolation = FORKSERVER if source in ("atlas", "evaluate", "validity", "sampling", "pointlights") else ""
     (work / "setup.cfg").write_text(
-        SETUP_CFG.format(module=source, isolation=isolation, tests="\n".join("    " + t for t in tests))
+        SETUP_CFG.format(path=SOURCES[source], isolation=isolation, tests="\n".join("    " + t for t in tests))
     )
     mutmut = [sys.executable, "-m", "mutmut"]
     env = dict(os.environ, PYTHONHASHSEED="0", OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1")
@@ -296,7 +328,7 @@ def run(module: str) -> dict:
     status: dict[str, str] = {}
     for line in out.splitlines():
         name, _, st = line.strip().rpartition(": ")
-        if name.startswith(f"usdlightvol.{source}."):
+        if name.startswith(f"usdlightvol.{SOURCES[source].replace('/', '.')}."):
             if patterns and not any(fnmatch.fnmatch(name, p) for p in patterns):
                 continue
             status[name] = st

@@ -12,6 +12,8 @@ argument (BakeCancelled when a bake was stopped, BakeBusy when another bake hold
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 try:
     import pxr.Usd  # noqa: F401  (OpenUSD: usd-core from the `usd` extra, or the host's own)
 except ImportError:  # pragma: no cover - depends on the environment
@@ -25,8 +27,37 @@ from usdlightvol.usd.schema import register as _register
 _register()
 
 from usdlightvol.errors import BakeBusy, BakeCancelled, BakeError  # noqa: E402
-from usdlightvol.pipeline.bake import BakeOptions, BakeResult, bake  # noqa: E402
-from usdlightvol.runtime.evaluate import evaluate, evaluate_sh  # noqa: E402
+
+if TYPE_CHECKING:  # what the lazy names below are, for type checkers
+    from usdlightvol.options import BakeOptions
+    from usdlightvol.pipeline.bake import bake
+    from usdlightvol.pipeline.results import BakeResult
+    from usdlightvol.runtime.evaluate import evaluate, evaluate_sh
 
 __all__ = ["bake", "BakeOptions", "BakeResult", "BakeError", "BakeCancelled", "BakeBusy", "evaluate", "evaluate_sh"]
 __version__ = "0.1.0"
+
+# bake, evaluate and the option types load on first use (PEP 562): `import usdlightvol` (and the
+# CLI's start-up) stays light, and an environment without working compiled kernels fails with a
+# one-line BakeError (numeric/kernels.KernelsUnavailable) where the CLI reports it, not at import.
+_LAZY = {
+    "bake": "usdlightvol.pipeline.bake",
+    "BakeOptions": "usdlightvol.options",
+    "BakeResult": "usdlightvol.pipeline.results",
+    "evaluate": "usdlightvol.runtime.evaluate",
+    "evaluate_sh": "usdlightvol.runtime.evaluate",
+}
+
+
+def __getattr__(name: str) -> object:
+    if name in _LAZY:
+        import importlib
+
+        value = getattr(importlib.import_module(_LAZY[name]), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'usdlightvol' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_LAZY))

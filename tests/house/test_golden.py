@@ -9,7 +9,8 @@ import json
 
 import numpy as np
 import pytest
-from support import golden
+
+from tests.support import golden
 
 RECORDED = json.loads(golden.GOLDEN.read_text())
 

@@ -73,7 +73,13 @@ def _after_the_kth_rename(monkeypatch, folder: Path, k: int, action):
     monkeypatch.setattr(os, "replace", replace)
 
 
-@pytest.mark.parametrize("sig, code", [(signal.SIGINT, cli.EXIT_SIGINT), (signal.SIGTERM, cli.EXIT_SIGTERM)])
+@pytest.mark.parametrize(
+    "sig, code",
+    [
+        (signal.SIGINT, cli.EXIT_SIGINT),
+        pytest.param(signal.SIGTERM, cli.EXIT_SIGTERM, marks=pytest.mark.slow),  # the same path, a second signal
+    ],
+)
 def test_a_signal_after_any_single_rename_leaves_every_file_as_it_was(baked, monkeypatch, capsys, sig, code):
     src, n = baked
     before = _tree(src.parent)

@@ -30,8 +30,6 @@ from usdlightvol.lights.usdlux import (
     SphereLight,
     point_geometry,
     sphere_hit,
-    sphere_pdf,
-    sphere_sample,
 )
 from usdlightvol.numeric import kernels, sampling
 
@@ -113,15 +111,16 @@ class LightSet:
         n = len(p)
         if len(self.lights) == 1 and self.pack[0] == 0:  # one light: no gathering
             return self.lights[0].sample(p, u)
-        if kernels.active() and self.all_spheres:
+        if self.all_spheres:
             return LightSample(
                 *kernels.sphere_sample_lights(p, np.ascontiguousarray(u), idx, self.centre, self.size, self.radiance)
             )
-        out = LightSample(np.zeros((n, 3)), np.zeros(n), np.zeros((n, 3)), np.zeros(n))
+        out_pdf = np.zeros(n)
+        out = LightSample(np.zeros((n, 3)), np.zeros(n), np.zeros((n, 3)), out_pdf)
         for kind, rows, li in self._groups(idx):
             li_rows = idx[rows]
             if kind == 1:
-                wi, dist, solid = (kernels.sphere_sample if kernels.active() else sphere_sample)(
+                wi, dist, solid = kernels.sphere_sample(
                     p[rows], np.ascontiguousarray(u[rows]), self.centre[li_rows], self.size[li_rows]
                 )
                 with np.errstate(divide="ignore"):
@@ -133,7 +132,7 @@ class LightSet:
             else:
                 s = self.lights[li].sample(p[rows], u[rows])
                 wi, dist, value, pdf = s.wi, s.dist, s.value, s.pdf
-            out.wi[rows], out.dist[rows], out.value[rows], out.pdf[rows] = wi, dist, value, pdf
+            out.wi[rows], out.dist[rows], out.value[rows], out_pdf[rows] = wi, dist, value, pdf
         return out
 
     def pdf(self, idx: np.ndarray, p: np.ndarray, wi: np.ndarray) -> np.ndarray:
@@ -143,9 +142,7 @@ class LightSet:
         out = np.zeros(len(p))
         for kind, rows, li in self._groups(idx):
             if kind == 1:
-                out[rows] = (kernels.sphere_pdf if kernels.active() else sphere_pdf)(
-                    p[rows], wi[rows], self.centre[idx[rows]], self.size[idx[rows]]
-                )
+                out[rows] = kernels.sphere_pdf(p[rows], wi[rows], self.centre[idx[rows]], self.size[idx[rows]])
             elif kind == 2:
                 out[rows] = np.inf
             else:
@@ -245,7 +242,12 @@ class LightSampler:
         self.planar = np.any(self.normal != 0, axis=1)
         self.has_planar = bool(self.planar.any())
         # build: nodes in arrays; leaves have light >= 0
-        nc, nr, nw, left, right, leaf = [], [], [], [], [], []
+        nc: list[np.ndarray | None] = []
+        nr: list[float] = []
+        nw: list[float] = []
+        left: list[int] = []
+        right: list[int] = []
+        leaf: list[int] = []
         self.leaf_node = np.full(self.n, -1, np.int64)
 
         def build(ids):
@@ -356,29 +358,6 @@ class LightSampler:
             imp = np.where(behind, 0.0, imp)
         return imp
 
-    def _children(self, k, p, n=None):
-        """(P(left child) at p, both children zero?) for inner nodes k."""
-        m = len(k)
-        both = self._node_importance(
-            np.concatenate([self.left[k], self.right[k]]),
-            np.concatenate([p, p]),
-            None if n is None else np.concatenate([n, n]),
-        )
-        ia, ib = both[:m], both[m:]
-        tot = ia + ib
-        return np.where(tot > 0, ia / np.where(tot > 0, tot, 1.0), 0.5), tot <= 0
-
-    def _p_tree(self, p, nrm=None):
-        """(N,) probability of choosing the tree over the infinite lights, and the infinite
-        lights' (N, I) probabilities."""
-        n = len(p)
-        tree = self._node_importance(np.full(n, self.root), p, nrm) if self.root >= 0 else np.zeros(n)
-        tot = tree + self.inf_weight.sum()
-        with np.errstate(invalid="ignore", divide="ignore"):
-            pt = np.where(tot > 0, tree / np.where(tot > 0, tot, 1.0), 0.0)
-            pinf = np.where(tot[:, None] > 0, self.inf_weight[None, :] / np.where(tot > 0, tot, 1.0)[:, None], 0.0)
-        return pt, pinf
-
     # -- exhaustive tables for few points with many samples each (the probes) -----------------
     def table(self, points: np.ndarray, lightset: LightSet | None = None) -> PickTable:
         """Pick probabilities of every light at each of a few points (V, L), each light by its
@@ -429,51 +408,12 @@ class LightSampler:
 
     def _tree_sample(self, p, u, nrm):
         """sample() by the light BVH."""
-        n = len(p)
-        idx = np.zeros(n, np.int64)
-        pmf = np.zeros(n)
-        if kernels.active():
-            return kernels.bvh_sample(
-                np.ascontiguousarray(p, np.float64),
-                _NONE if nrm is None else nrm,
-                np.asarray(u, np.float64),
-                *self._arrays(),
-            )
-        u = np.clip(np.asarray(u, np.float64), 0.0, np.nextafter(1.0, 0.0))
-        pt, pinf = self._p_tree(p, nrm)
-        if len(self.inf_ids):  # infinite lights first in [0, 1 - pt)
-            cdf = np.cumsum(pinf, axis=1)
-            j = np.minimum((u[:, None] >= cdf).sum(axis=1), len(self.inf_ids) - 1)
-            take = u < cdf[:, -1]
-            idx[take] = self.inf_ids[j[take]]
-            pmf[take] = pinf[take, j[take]]
-            base = np.where(take, 0.0, cdf[:, -1])
-        else:
-            take = np.zeros(n, bool)
-            base = np.zeros(n)
-        rows = np.nonzero(~take & (pt > 0))[0]
-        if not len(rows) or self.root < 0:
-            return idx, pmf
-        uu = np.clip((u[rows] - base[rows]) / pt[rows], 0.0, np.nextafter(1.0, 0.0))
-        prob = pt[rows].copy()
-        node = np.full(len(rows), self.root)
-        active = np.nonzero(self.leaf[node] < 0)[0]
-        while len(active):
-            k = node[active]
-            pl, dead = self._children(k, p[rows[active]], None if nrm is None else nrm[rows[active]])
-            go_left = uu[active] < pl
-            node[active] = np.where(go_left, self.left[k], self.right[k])
-            q = np.where(go_left, pl, 1.0 - pl)
-            prob[active] *= np.where(dead, 0.0, q)
-            uu[active] = np.clip(
-                np.where(go_left, uu[active] / np.where(pl > 0, pl, 1.0), (uu[active] - pl) / np.where(q > 0, q, 1.0)),
-                0.0,
-                np.nextafter(1.0, 0.0),
-            )
-            active = active[self.leaf[node[active]] < 0]
-        idx[rows] = self.leaf[node]
-        pmf[rows] = prob
-        return idx, pmf
+        return kernels.bvh_sample(
+            np.ascontiguousarray(p, np.float64),
+            _NONE if nrm is None else nrm,
+            np.asarray(u, np.float64),
+            *self._arrays(),
+        )
 
     def pmf(self, p: np.ndarray, idx: np.ndarray, nrm: np.ndarray | None = None) -> np.ndarray:
         """(N,) pick probability of light idx at points p (receiver normals nrm or None)."""
@@ -496,44 +436,22 @@ class LightSampler:
 
     def _tree_pmf(self, p, idx, nrm):
         """pmf() by the light BVH."""
-        n = len(p)
-        out = np.zeros(n)
-        if kernels.active():
-            return kernels.bvh_pmf(
-                np.ascontiguousarray(p, np.float64),
-                _NONE if nrm is None else nrm,
-                np.asarray(idx, np.int64),
-                *self._arrays(),
-                self.leaf_node,
-                self.infinite,
-                self.path_node,
-                self.path_side,
-            )
-        pt, pinf = self._p_tree(p, nrm)
-        for j, li in enumerate(self.inf_ids):
-            sel = idx == li
-            out[sel] = pinf[sel, j]
-        fin = np.nonzero((self.leaf_node[idx] >= 0) & ~self.infinite[idx])[0]
-        if not len(fin):
-            return out
-        prob = pt[fin].copy()
-        li = idx[fin]
-        for lvl in range(self.path_node.shape[1]):
-            k = self.path_node[li, lvl]
-            on = np.nonzero(k >= 0)[0]
-            if not len(on):
-                break
-            pl, dead = self._children(k[on], p[fin[on]], None if nrm is None else nrm[fin[on]])
-            q = np.where(self.path_side[li[on], lvl] == 1, 1.0 - pl, pl)
-            prob[on] *= np.where(dead, 0.0, q)
-        out[fin] = prob
-        return out
+        return kernels.bvh_pmf(
+            np.ascontiguousarray(p, np.float64),
+            _NONE if nrm is None else nrm,
+            np.asarray(idx, np.int64),
+            *self._arrays(),
+            self.leaf_node,
+            self.infinite,
+            self.path_node,
+            self.path_side,
+        )
 
 
 class CellTables:
     """Pick tables for surface points by cell: space is cut into cubes of edge `cell` and
     normals into 6 bins (the dominant axis and its sign); a point's row holds every light's
-    importance at its cell's centre c for its bin (cell_importance), normalised.  Each light:
+    importance at its cell's centre c for its bin (kernels.cell_importance), normalised.  Each light:
     W / (|l - c|^2 + s^2) (W its tree weight, s^2 = 3/4 cell^2 + its radius^2, a smooth
     stand-in for the distance over the cell) times a bound of the receiver's cosine over the
     bin's cone of normals (half-angle acos(1/sqrt 3)) widened by the angle the light and the
@@ -563,7 +481,7 @@ class CellTables:
         self.inf_ids, self.inf_weight = inf_ids, inf_weight
         self.order = order
         self.fin = np.nonzero(weight > 0)[0]
-        self._caches = {True: _RowCache(len(weight)), False: _RowCache(len(weight))}
+        self.cache = _RowCache(len(weight))  # the rows built so far
 
     def covers(self, p: np.ndarray) -> np.ndarray:
         """(N,) the point lies in a cell the tables key (|coordinate| < CELL_RANGE cells)."""
@@ -583,53 +501,33 @@ class CellTables:
         centres = (cq + 0.5) * self.cell
         n = len(self.weight)
         fin = self.fin
-        if kernels.active():
-            return kernels.cell_tables(
-                centres,
-                cb.astype(np.int64),
-                self.cell,
-                self.centre[fin],
-                self.radius[fin],
-                self.weight[fin],
-                self.normal[fin],
-                self.planar[fin],
-                CELL_EPS,
-                CELL_AXIS_SHARE,
-                fin,
-                n,
-                self.inf_ids,
-                self.inf_weight,
-                self.order,
-            )
-        imp = np.zeros((len(keys), n))
-        if len(fin):
-            imp[:, fin] = cell_importance(
-                centres,
-                cb.astype(np.int64),
-                self.cell,
-                self.centre[fin],
-                self.radius[fin],
-                self.weight[fin],
-                self.normal[fin],
-                self.planar[fin],
-                CELL_EPS,
-                CELL_AXIS_SHARE,
-            )
-        imp[:, self.inf_ids] = self.inf_weight[None, :]
-        t = PickTable(imp, self.order)
-        return t.table, t._cdf
+        return kernels.cell_tables(
+            centres,
+            cb.astype(np.int64),
+            self.cell,
+            self.centre[fin],
+            self.radius[fin],
+            self.weight[fin],
+            self.normal[fin],
+            self.planar[fin],
+            CELL_EPS,
+            CELL_AXIS_SHARE,
+            fin,
+            n,
+            self.inf_ids,
+            self.inf_weight,
+            self.order,
+        )
 
     def _rows(self, p: np.ndarray, nrm: np.ndarray) -> tuple[np.ndarray, PickTable]:
         """(row per point, a PickTable holding the rows of the cells and bins the points name).
-        Rows are built once per cell and kept (_RowCache; one per code path, compiled or numpy,
-        so that the two stay independent), shared by the integrator's threads."""
+        Rows are built once per cell and kept (_RowCache), shared by the integrator's threads."""
         q = np.floor(p / self.cell).astype(np.int64) + CELL_RANGE
         a = np.argmax(np.abs(nrm), axis=1)
         b = 2 * a + (nrm[np.arange(len(nrm)), a] < 0)
         key = ((q[:, 0] * (2 * CELL_RANGE) + q[:, 1]) * (2 * CELL_RANGE) + q[:, 2]) * 8 + b
         keys, row = np.unique(key, return_inverse=True)
-        cache = self._caches[kernels.active()]
-        slots, table, cdf, guide = cache.rows(keys, self._build)
+        slots, table, cdf, guide = self.cache.rows(keys, self._build)
         return slots[row.reshape(-1)], PickTable.from_rows(table, cdf, self.order, guide)
 
     def sample(self, p: np.ndarray, u: np.ndarray, nrm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -684,64 +582,12 @@ class _RowCache:
                 table, cdf = build(keys[miss])
                 at = np.arange(self.count, need)
                 self.table[at], self.cdf[at] = table, cdf
-                if kernels.COMPILED:
-                    self.guide[at] = kernels.table_guide(cdf)
+                self.guide[at] = kernels.table_guide(cdf)
                 for k, j in zip(keys[miss].tolist(), at.tolist()):
                     self.slot[k] = j
                 slots[miss] = at
                 self.count = need
             return slots, self.table, self.cdf, self.guide
-
-
-_BIN_AXES = np.array([[1.0, 0, 0], [-1.0, 0, 0], [0, 1.0, 0], [0, -1.0, 0], [0, 0, 1.0], [0, 0, -1.0]])
-_CORNERS = np.array([[x, y, z] for x in (-0.5, 0.5) for y in (-0.5, 0.5) for z in (-0.5, 0.5)])
-
-
-def _cos_past(c, s, cb, sb):
-    """cos(max(theta - beta, 0)) clipped at 0, from cos/sin of theta and of beta (both in [0, pi])."""
-    return np.where(c >= cb, 1.0, np.maximum(c * cb + s * sb, 0.0))
-
-
-def cell_importance(
-    centres: np.ndarray,
-    bins: np.ndarray,
-    cell: float,
-    lc: np.ndarray,
-    lr: np.ndarray,
-    lw: np.ndarray,
-    ln: np.ndarray,
-    planar: np.ndarray,
-    eps: float = CELL_EPS,
-    axis_share: float = CELL_AXIS_SHARE,
-) -> np.ndarray:
-    """(C, L) CellTables importance of lights (centres lc, radii lr, weights lw, planar
-    emitters' normals ln) at cells (centres (C, 3), normal bins (C,)) of edge `cell`.  The
-    angles as cosines: delta the half-angle of the light's radius plus the cell's half-diagonal
-    seen from the cell's centre; 'past' bounds are cos(max(angle - widening, 0)), 0 beyond 90
-    degrees; the bin's half-angle has cosine 1/sqrt(3)."""
-    half = 0.5 * np.sqrt(3.0) * cell
-    d = lc[None, :, :] - centres[:, None, :]  # cell -> light
-    dist2 = np.einsum("cli,cli->cl", d, d)
-    base = lw[None, :] / (dist2 + half * half + lr[None, :] ** 2)
-    reach = lr[None, :] + half
-    far = dist2 > reach * reach
-    dist = np.sqrt(np.where(far, dist2, 1.0))
-    sd = np.where(far, reach / dist, 0.0)
-    cd = np.sqrt(1.0 - sd * sd)
-    ct = np.clip(np.einsum("cli,ci->cl", d, _BIN_AXES[bins]) / dist, -1.0, 1.0)
-    st = np.sqrt(np.maximum(1.0 - ct * ct, 0.0))
-    along = _cos_past(ct, st, cd, sd)
-    ca, sa = 1.0 / np.sqrt(3.0), np.sqrt(2.0 / 3.0)
-    cw, sw = ca * cd - sa * sd, sa * cd + ca * sd
-    cone = np.where(sw < 0, 1.0, _cos_past(ct, st, cw, sw))
-    recv = np.where(far, axis_share * along + (1.0 - axis_share) * cone, 1.0)
-    cp = np.clip(-np.einsum("cli,li->cl", d, ln) / dist, -1.0, 1.0)
-    emit = np.where(far & planar[None, :], _cos_past(cp, np.sqrt(np.maximum(1.0 - cp * cp, 0.0)), cd, sd), 1.0)
-    imp = base * np.maximum(recv * emit, eps)
-    corners = centres[:, None, :] + cell * _CORNERS[None, :, :]  # (C, 8, 3)
-    side = np.einsum("cki,li->clk", corners, ln) - np.einsum("li,li->l", lc, ln)[None, :, None]
-    behind = planar[None, :] & np.all(side <= 0, axis=2)
-    return np.where(behind, 0.0, imp)
 
 
 class PickTable:
@@ -770,6 +616,7 @@ class PickTable:
         cdf = sampling.closed_cdf(self.table[:, self.order])
         cdf[:, -1] = np.where(tot[:, 0] > 0, 1.0, 0.0)
         self._cdf = cdf
+        self._guide: np.ndarray | None = None  # kernels.table_guide of the cdf, made on first sample
         self.known = np.zeros(imp.shape, bool) if known is None else (np.asarray(known, bool) & (self.table > 0))
         self.value = value
         self.axis = axis
@@ -791,18 +638,11 @@ class PickTable:
 
     def sample(self, rows: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(light index, its pick probability) per row for numbers u in [0, 1)."""
-        if kernels.active():
-            if getattr(self, "_guide", None) is None:
-                self._guide = kernels.table_guide(self._cdf)
-            return kernels.table_pick(
-                self._cdf, self.table, self.order, self._guide, np.asarray(rows, np.int64), np.asarray(u, np.float64)
-            )
-        rows = np.asarray(rows, np.int64)
-        if not self.n:
-            return np.zeros(len(rows), np.int64), np.zeros(len(rows))
-        uu = np.clip(u, 0.0, np.nextafter(1.0, 0.0))
-        idx = self.order[sampling.search_rows(self._cdf, rows, uu)]
-        return idx, self.table[rows, idx]
+        if self._guide is None:
+            self._guide = kernels.table_guide(self._cdf)
+        return kernels.table_pick(
+            self._cdf, self.table, self.order, self._guide, np.asarray(rows, np.int64), np.asarray(u, np.float64)
+        )
 
     def pmf(self, rows: np.ndarray, idx: np.ndarray) -> np.ndarray:
         """Pick probability of light idx at rows for MIS: ALONE_PMF for the known
@@ -814,7 +654,7 @@ class PickTable:
         L0-like value (rgb) then value x axis ([channel, axis]), in LightSample.value units."""
         v = self.table.shape[0]
         out = np.zeros((v, 12))
-        if self.value is None:
+        if self.value is None or self.axis is None:
             return out
         w = (self.known & allowed[None, :]).astype(np.float64)
         out[:, :3] = np.einsum("vl,vlc->vc", w, self.value)

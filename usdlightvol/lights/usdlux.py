@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from pxr import Usd, UsdGeom, UsdLux
@@ -81,7 +82,7 @@ class Light:
     path: str
     radiance: np.ndarray  # (3,) emitted radiance, nits (see module doc)
     shaping: Shaping | None = None
-    link: object | None = None  # Usd.CollectionMembershipQuery or None = all
+    link: Any = None  # Usd.CollectionMembershipQuery (pxr, untyped) or None = all
 
     kind = "light"
     delta = False  # a delta light (point, distant of angle 0): light sampling alone
@@ -162,14 +163,16 @@ class SphereLight(Light):
     hittable = True
 
     def sample(self, p, u):
-        wi, dist, solid = sphere_sample(p, u, self.centre, self.radius)
+        c, r = np.tile(self.centre, (len(p), 1)), np.full(len(p), float(self.radius))
+        wi, dist, solid = kernels.sphere_sample(np.ascontiguousarray(p, np.float64), np.ascontiguousarray(u), c, r)
         value = self._shape(-wi) * solid[:, None]
         with np.errstate(divide="ignore"):
             pdf = np.where(solid > 0, 1.0 / np.where(solid > 0, solid, 1.0), 0.0)
         return LightSample(wi, dist, value, pdf)
 
     def pdf(self, p, wi):
-        return sphere_pdf(p, wi, self.centre, self.radius)
+        c, r = np.tile(self.centre, (len(p), 1)), np.full(len(p), float(self.radius))
+        return kernels.sphere_pdf(np.ascontiguousarray(p, np.float64), np.ascontiguousarray(wi, np.float64), c, r)
 
     def hit(self, o, d):
         t = sphere_hit(o, d, self.centre, self.radius)
@@ -188,8 +191,9 @@ class SphereLight(Light):
 
 @dataclass
 class AreaLight(Light):
-    """Rect, disk or cylinder, sampled uniformly by area (one-sided, emitting along `normal`
-    for rect and disk; outward for the cylinder)."""
+    """Rect, disk or cylinder (one-sided, emitting along `normal` for rect and disk; outward
+    for the cylinder); a rect is sampled by solid angle where it looks large (see sample), the
+    others uniformly by area."""
 
     centre: np.ndarray = field(default_factory=lambda: np.zeros(3))
     ex: np.ndarray = field(default_factory=lambda: np.array([1.0, 0, 0]))  # world half-extent axes
@@ -205,12 +209,12 @@ class AreaLight(Light):
     def area(self) -> float:
         cross = np.linalg.norm(np.cross(self.ex, self.ey))
         if self.shape == "rect":
-            return 4.0 * cross
+            return float(4.0 * cross)
         if self.shape == "disk":
-            return np.pi * cross
+            return float(np.pi * cross)
         # cylinder: length 2|ex|, radius mean(|ey|, |ez|)
         r = 0.5 * (np.linalg.norm(self.ey) + np.linalg.norm(self.ez))
-        return 2.0 * np.pi * r * 2.0 * np.linalg.norm(self.ex)
+        return float(2.0 * np.pi * r * 2.0 * np.linalg.norm(self.ex))
 
     def points(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Uniform points on the emitter and their unit emitting normals."""
@@ -236,7 +240,11 @@ class AreaLight(Light):
         return _unit(-np.cross(self.ex, self.ey))
 
     def sample(self, p, u):
-        if self.shape == "rect" and kernels.active():
+        """Rect: uniform in the solid angle it subtends (spherical rectangle sampling, Urena
+        et al. 2013; value = L x solid angle, noise-free L0 next to the light) where that is at
+        least min_solid_angle, else uniform by area (kernels.rect_sample); disk and cylinder:
+        uniform by area."""
+        if self.shape == "rect":
             wi, dist, fac, pdf = kernels.rect_sample(
                 np.ascontiguousarray(p, np.float64),
                 np.ascontiguousarray(u),
@@ -247,10 +255,7 @@ class AreaLight(Light):
             )
             value = fac[:, None] * self.radiance if self.shaping is None else self._shape(-wi) * fac[:, None]
             return LightSample(wi, dist, value, pdf)
-        s = self._sample_rect(p, u) if self.shape == "rect" else self._sample_area(p, u)
-        if s.pdf is None:
-            s.pdf = self.pdf(p, s.wi)
-        return s
+        return self._sample_area(p, u)
 
     def power(self):
         return self.radiance * self.area * np.pi
@@ -264,7 +269,7 @@ class AreaLight(Light):
 
     def hit(self, o, d):
         """The emitting surface along rays: (t, radiance), inf / 0 on a miss or its back."""
-        if self.shape == "rect" and kernels.active():
+        if self.shape == "rect":
             t = kernels.rect_hit(
                 np.ascontiguousarray(o, np.float64),
                 np.ascontiguousarray(d, np.float64),
@@ -288,8 +293,7 @@ class AreaLight(Light):
             q = o + d * np.where(np.isfinite(t), t, 0.0)[:, None] - self.centre
             a = q @ self.ex / (self.ex @ self.ex)
             b = q @ self.ey / (self.ey @ self.ey)
-            inside = (np.maximum(np.abs(a), np.abs(b)) <= 1) if self.shape == "rect" else (a * a + b * b <= 1)
-            t = np.where(inside, t, np.inf)
+            t = np.where(a * a + b * b <= 1, t, np.inf)  # the disk
         rad = np.where(np.isfinite(t)[:, None], self._shape(-d), 0.0)
         return t, rad
 
@@ -314,7 +318,7 @@ class AreaLight(Light):
         return t, n
 
     def pdf(self, p, wi):
-        if self.shape == "rect" and kernels.active():
+        if self.shape == "rect":
             return kernels.rect_pdf(
                 np.ascontiguousarray(p, np.float64),
                 np.ascontiguousarray(wi, np.float64),
@@ -332,36 +336,7 @@ class AreaLight(Light):
         tt = np.where(ok, t, 0.0)
         cos_l = np.abs(np.einsum("ij,ij->i", wi, n))
         with np.errstate(divide="ignore", invalid="ignore"):
-            area_pdf = np.where(ok & (cos_l > 0), tt * tt / (self.area * np.where(cos_l > 0, cos_l, 1.0)), 0.0)
-        if self.shape != "rect":
-            return area_pdf
-        solid, use = self._rect_solid(p)
-        with np.errstate(divide="ignore"):
-            return np.where(use, np.where(ok, 1.0 / np.where(use, solid, 1.0), 0.0), area_pdf)
-
-    def _rect_frame(self):
-        lx, ly = 2.0 * np.linalg.norm(self.ex), 2.0 * np.linalg.norm(self.ey)
-        x, y = self.ex / (lx / 2), self.ey / (ly / 2)
-        return x, y, np.cross(x, y), lx, ly
-
-    def _rect_near(self, p):
-        """Receivers that use the spherical-rectangle sampler (the rest: area sampling)."""
-        x, y, z, lx, ly = self._rect_frame()
-        dc = self.centre[None, :] - p
-        dc2 = np.einsum("ij,ij->i", dc, dc)
-        return (dc @ z) * lx * ly > self.min_solid_angle * dc2 * np.sqrt(dc2)
-
-    def _rect_solid(self, p):
-        """(solid angle, bool: sampled uniformly in it) per receiver, as _sample_rect decides."""
-        x, y, z, lx, ly = self._rect_frame()
-        near = self._rect_near(p)
-        solid = np.zeros(len(p))
-        use = np.zeros(len(p), bool)
-        i = np.nonzero(near)[0]
-        if len(i):
-            g = _rect_spherical_setup(self.centre - self.ex - self.ey, p[i], x, y, z, lx, ly)
-            solid[i], use[i] = g["S"], g["use"]
-        return solid, use
+            return np.where(ok & (cos_l > 0), tt * tt / (self.area * np.where(cos_l > 0, cos_l, 1.0)), 0.0)
 
     def _sample_area(self, p, u):
         """Uniform by area: value = L A cos_l / d^2."""
@@ -375,62 +350,6 @@ class AreaLight(Light):
         with np.errstate(divide="ignore"):
             pdf = np.where(geom > 0, 1.0 / np.where(geom > 0, geom, 1.0), 0.0)
         return LightSample(wi, dist, self._shape(-wi) * geom[:, None], pdf)
-
-    def _sample_rect(self, p, u):
-        """Uniform in the solid angle the rectangle subtends (spherical rectangle sampling,
-        Urena et al. 2013), so value = L * solid angle: noise-free L0 even for a receiver next
-        to the light.  Where the solid angle is tiny the area sampler is used (it is then
-        accurate, and the spherical formulas lose precision)."""
-        x, y, z, lx, ly = self._rect_frame()  # the light emits along -z
-        # cheap solid-angle estimate from the centre decides who needs the spherical sampler
-        near = self._rect_near(p)
-        if not near.any():
-            return self._sample_area(p, u)
-        if near.all():
-            return self._sample_rect_spherical(p, u, x, y, z, lx, ly)
-        out = LightSample(np.empty_like(p), np.empty(len(p)), np.empty((len(p), 3)), np.empty(len(p)))
-        for sel, sampler in (
-            (np.nonzero(near)[0], lambda a, b: self._sample_rect_spherical(a, b, x, y, z, lx, ly)),
-            (np.nonzero(~near)[0], self._sample_area),
-        ):
-            sub = sampler(p[sel], u[sel])
-            out.wi[sel], out.dist[sel], out.value[sel], out.pdf[sel] = sub.wi, sub.dist, sub.value, sub.pdf
-        return out
-
-    def _sample_rect_spherical(self, p, u, x, y, z, lx, ly):
-        g = _rect_spherical_setup(self.centre - self.ex - self.ey, p, x, y, z, lx, ly)
-        x0, y0, z0, x1, y1, b0, b1, k, solid, use = (
-            g[n] for n in ("x0", "y0", "z0", "x1", "y1", "b0", "b1", "k", "S", "use")
-        )
-        out = LightSample(np.empty_like(p), np.empty(len(p)), np.empty((len(p), 3)), np.empty(len(p)))
-        if not use.all():
-            rest = np.nonzero(~use)[0]
-            area = self._sample_area(p[rest], u[rest])
-            out.wi[rest], out.dist[rest], out.value[rest], out.pdf[rest] = area.wi, area.dist, area.value, area.pdf
-        i = np.nonzero(use)[0]
-        if not len(i):
-            return out
-        x0, y0, z0, x1, y1 = x0[i], y0[i], z0[i], x1[i], y1[i]
-        b0, b1, k, S = b0[i], b1[i], k[i], solid[i]
-        au = u[i, 0] * S + k
-        sin_au = np.sin(au)
-        fu = (np.cos(au) * b0 - b1) / np.where(np.abs(sin_au) > 1e-12, sin_au, 1e-12)
-        cu = np.clip(np.sign(fu) / np.sqrt(fu * fu + b0 * b0), -1.0, 1.0)
-        xu = np.clip(-(cu * z0) / np.sqrt(np.maximum(1.0 - cu * cu, 1e-300)), x0, x1)
-        dd2 = xu * xu + z0 * z0
-        h0 = y0 / np.sqrt(dd2 + y0 * y0)
-        h1 = y1 / np.sqrt(dd2 + y1 * y1)
-        hv = h0 + u[i, 1] * (h1 - h0)
-        hv2 = hv * hv
-        yv = np.where(hv2 < 1.0 - 1e-12, hv * np.sqrt(dd2) / np.sqrt(np.maximum(1.0 - hv2, 1e-300)), y1)
-        local = np.stack([xu, yv, -z0], axis=1)  # the rectangle lies at +|z0| along z
-        dist = np.sqrt(xu * xu + yv * yv + z0 * z0)
-        wi = (local / dist[:, None]) @ np.stack([x, y, z])
-        out.wi[i] = wi
-        out.dist[i] = dist
-        out.value[i] = self._shape(-wi) * S[:, None]
-        out.pdf[i] = 1.0 / S
-        return out
 
     def translate(self, offset):
         self.centre = self.centre - offset
@@ -529,44 +448,17 @@ class DomeLight(Light):
         return np.full(len(points), float(np.pi * self.mean_radiance().sum()))
 
     def mean_radiance(self) -> np.ndarray:
-        if self.texture is None:
+        dome_map = self.map
+        if dome_map is None:
             return self.radiance.copy()
-        return self.radiance * self.map.mean
+        return self.radiance * dome_map.mean
 
     def radiance_along(self, d: np.ndarray) -> np.ndarray:
         """(N, 3) radiance arriving from world directions d (unit)."""
-        if self.texture is None:
+        dome_map = self.map
+        if dome_map is None:
             return np.broadcast_to(self.radiance, d.shape).copy()
-        return self.map.lookup(d @ self.to_dome.T) * self.radiance[None, :]
-
-
-def _rect_spherical_setup(corner, p, x, y, z, lx, ly) -> dict:
-    """Spherical-rectangle quantities (Urena et al. 2013) of the rectangle corner + [0, lx] x
-    + [0, ly] y seen from p: local extents, the solid angle S and `use` (p on the emitting side
-    and S large enough for the formulas' precision)."""
-    d = corner[None, :] - p
-    x0, y0, zc = d @ x, d @ y, d @ z  # zc > 0: receiver on the emitting side
-    z0 = -np.abs(zc)
-    x1, y1 = x0 + lx, y0 + ly
-    z2 = z0 * z0
-    ry0, ry1 = np.sqrt(z2 + y0 * y0), np.sqrt(z2 + y1 * y1)
-    # interior angles g_i = atan2(|z0| r_i, c_i) = acos(c_i / (r_x r_y)) (r_i the distance to
-    # corner i), two at a time: g0 + g1 and g2 + g3 are the arguments of complex products
-    az = np.abs(z0)
-    s0, c0 = az * np.sqrt(z2 + x1 * x1 + y0 * y0), y0 * x1
-    s1, c1 = az * np.sqrt(z2 + x1 * x1 + y1 * y1), -x1 * y1
-    s2, c2 = az * np.sqrt(z2 + x0 * x0 + y1 * y1), x0 * y1
-    s3, c3 = az * np.sqrt(z2 + x0 * x0 + y0 * y0), -x0 * y0
-    g01 = np.arctan2(s0 * c1 + c0 * s1, c0 * c1 - s0 * s1)
-    g23 = np.arctan2(s2 * c3 + c2 * s3, c2 * c3 - s2 * s3)
-    g01 = np.where(g01 < 0, g01 + 2.0 * np.pi, g01)
-    g23 = np.where(g23 < 0, g23 + 2.0 * np.pi, g23)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        b0, b1 = -y0 / ry0, y1 / ry1
-    k = 2.0 * np.pi - g23
-    solid = g01 - k
-    use = (zc > 1e-9 * max(lx, ly)) & (solid > 1e-3) & np.isfinite(solid)
-    return dict(x0=x0, y0=y0, z0=z0, x1=x1, y1=y1, b0=b0, b1=b1, k=k, S=solid, use=use)
+        return dome_map.lookup(d @ self.to_dome.T) * self.radiance[None, :]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -580,36 +472,6 @@ def point_geometry(p, position, min_distance):
     wi = np.where(dist[:, None] > 0, d / np.maximum(dist, 1e-300)[:, None], np.array([0.0, 0.0, 1.0]))
     r = np.maximum(dist, np.maximum(min_distance, 1e-300))
     return wi, dist, 1.0 / (r * r)
-
-
-def _cone(p, centre, radius):
-    d = centre - p
-    dc = np.linalg.norm(d, axis=1)
-    outside = dc > radius
-    dc_safe = np.where(outside, dc, 1.0)
-    s2 = np.minimum((radius / dc_safe) ** 2, 1.0)
-    one_minus_cos = s2 / (1.0 + np.sqrt(1.0 - s2))  # 1 - cos(theta_max), stable
-    return d / dc_safe[:, None], dc_safe, outside, one_minus_cos
-
-
-def sphere_sample(p, u, centre, radius):
-    """Uniform in the cone a sphere subtends: (wi, distance to its surface, solid angle);
-    receivers inside get solid angle 0."""
-    axis, dc, outside, omc = _cone(p, centre, radius)
-    wi = sampling.uniform_cone(u, axis, 1.0 - omc)
-    b = np.einsum("ij,ij->i", wi, axis) * dc
-    disc = np.maximum(radius**2 - (dc**2 - b * b), 0.0)
-    t = np.maximum(b - np.sqrt(disc), 0.0)
-    return wi, np.where(outside, t, 0.0), np.where(outside, 2.0 * np.pi * omc, 0.0)
-
-
-def sphere_pdf(p, wi, centre, radius):
-    """Solid-angle pdf of sphere_sample toward wi: 1 / solid angle inside the cone."""
-    axis, _, outside, omc = _cone(p, centre, radius)
-    inside = np.einsum("ij,ij->i", wi, axis) >= 1.0 - omc
-    solid = 2.0 * np.pi * omc
-    with np.errstate(divide="ignore"):
-        return np.where(outside & inside & (solid > 0), 1.0 / np.where(solid > 0, solid, 1.0), 0.0)
 
 
 def sphere_hit(o, d, centre, radius):

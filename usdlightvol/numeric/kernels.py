@@ -1,11 +1,13 @@
 """Compiled inner loops (numba, `@njit(nogil=True, cache=True)`) for the integrator's hot steps.
 
-Each kernel is a loop over points that computes what a chain of numpy calls computed, in one
-pass, with the GIL released (so the integrator's threads run their kernels on both cores while
-others wait on Embree).  The numpy code they replace stays in place beside each call (lights.py,
-lightsampler.py, sampling.py, integrate.py) and runs when numba cannot be imported or when
-`ENABLED` is set False (the benchmark's "numpy" rows, tests/test_kernels.py comparing both);
-both give the same numbers to rounding.
+Each kernel is a loop over points that computes, in one pass with the GIL released (so the
+integrator's threads run their kernels on both cores while others wait on Embree), what a chain
+of numpy calls would.  They are the one production path: the BVH walk, the surface hit, light
+sampling and the path loop run nowhere else.  Independent numpy versions of them live in the
+tests (tests/support/numpy_oracle.py) as the oracle tests/numeric/test_kernel_oracle.py checks
+them against.  Without numba (or with a numba that does not fit this numpy, or cannot compile
+here: one trivial kernel is built at import) importing this module raises KernelsUnavailable,
+saying what to install.
 
 Conventions are the callers': float64 everywhere, unit directions, solid-angle pdfs per
 steradian, rectangle lights emitting along -cross(ex, ey) (lights.AreaLight).
@@ -17,25 +19,37 @@ import math
 
 import numpy as np
 
-try:  # pragma: no cover - depends on the environment
+from usdlightvol.errors import BakeError
+
+
+class KernelsUnavailable(BakeError, ImportError):
+    """numba cannot be imported or cannot compile here: usdlightvol has no other numeric path."""
+
+
+try:
     import numba
+except Exception as e:  # ImportError, or a numba built for another numpy  # pragma: no cover
+    raise KernelsUnavailable(
+        f"usdlightvol needs numba for its compiled kernels, and importing it failed ({type(e).__name__}: {e}); "
+        f"install it with ./dev setup, or pip install 'numba>=0.60' built for numpy {np.__version__}"
+    ) from e
 
-    _njit = numba.njit(nogil=True, cache=True)
-    COMPILED = True
-except Exception:  # ImportError, or a numba that does not fit this numpy
-    numba = None
-    COMPILED = False
-
-    def _njit(f):
-        return f
+_njit = numba.njit(nogil=True, cache=True)
 
 
-ENABLED = COMPILED  # switch: the compiled kernels (True) or the numpy code paths (False)
+@_njit
+def _probe(x):
+    """A kernel compiled (or loaded from numba's cache) at import: the compiler works here."""
+    return x + 1.0
 
 
-def active() -> bool:
-    """True when the compiled kernels are to be used."""
-    return COMPILED and ENABLED
+try:
+    _probe(1.0)
+except Exception as e:  # an llvmlite / LLVM that cannot build code for this machine  # pragma: no cover
+    raise KernelsUnavailable(
+        f"usdlightvol's compiled kernels cannot be built here: numba {numba.__version__} failed to compile "
+        f"({type(e).__name__}: {e}); reinstall numba and llvmlite with ./dev setup or pip install --force-reinstall numba"
+    ) from e
 
 
 # -- small helpers (inlined by numba) -------------------------------------------------------
@@ -100,7 +114,7 @@ def cosine_hemisphere(u, nrm):
 @_njit
 def _rect_setup(px, py, pz, cx, cy, cz, x, y, z, lx, ly):
     """Spherical-rectangle quantities of the rectangle with corner c seen from p
-    (lights._rect_spherical_setup): x0, y0, z0, x1, y1, b0, b1, k, S, use."""
+    (Urena et al. 2013): x0, y0, z0, x1, y1, b0, b1, k, S, use."""
     dx, dy, dz = cx - px, cy - py, cz - pz
     x0 = dx * x[0] + dy * x[1] + dz * x[2]
     y0 = dx * y[0] + dy * y[1] + dz * y[2]
@@ -152,7 +166,7 @@ def _near(px, py, pz, centre, z, lx, ly, min_solid):
 @_njit
 def rect_sample(p, u, centre, ex, ey, min_solid):
     """Sample a one-sided rectangle from points p (N, 3) with u (N, >=2), as
-    lights.AreaLight._sample_rect: uniform in its solid angle where that is large enough
+    lights.AreaLight.sample: uniform in its solid angle where that is large enough
     (Urena et al. 2013), else uniform by area.  Returns (wi (N, 3), dist (N,), factor (N,),
     pdf (N,)): value = radiance x factor (the solid angle, or area cos / d^2)."""
     n = p.shape[0]
@@ -487,7 +501,7 @@ def table_guide(cdf):
 def table_pick(cdf, table, order, guide, rows, u):
     """Pick per point from its row of a PickTable: cdf (V, L + 1) over the lights in `order`,
     table (V, L) the pmfs, guide its table_guide.  Returns (light index, pmf)
-    (lightsampler.PickTable.sample): the last position with cdf[pos] <= u, as a binary search
+    (lights.sampler.PickTable.sample): the last position with cdf[pos] <= u, as a binary search
     over the whole row finds it."""
     n = rows.shape[0]
     nl = order.shape[0]
@@ -516,7 +530,7 @@ def table_pick(cdf, table, order, guide, rows, u):
 
 @_njit
 def lattice(u, k, strata):
-    """integrate._lattice compiled: (k N, D) copies; column 0 refined within its 1/strata cell
+    """integrator._lattice: (k N, D) copies; column 0 refined within its 1/strata cell
     by j / k, the other columns shifted by j times a rank-1 lattice step, both modulo 1."""
     n, dims = u.shape
     g = np.array([1.0, 0.7548776662466927, 0.5698402909980532, 0.4301597090019468])
@@ -533,7 +547,7 @@ def lattice(u, k, strata):
     return out
 
 
-# -- the light BVH (lightsampler.LightSampler.sample / pmf) -----------------------------------
+# -- the light BVH (lights.sampler.LightSampler.sample / pmf) --------------------------------
 @_njit
 def _importance(k, px, py, pz, nx, ny, nz, has_n, centre, radius, weight, leaf, lnormal, planar):
     """LightSampler._node_importance of node k at one point (normal n when has_n)."""
@@ -680,7 +694,7 @@ def bvh_pmf(
     return out
 
 
-# -- per-cell pick tables at surfaces (lightsampler.CellTables) -------------------------------
+# -- per-cell pick tables at surfaces (lights.sampler.CellTables) ----------------------------
 @_njit
 def _cos_past(c, s, cb, sb):
     """cos(max(theta - beta, 0)) clipped at 0, from cos/sin of theta and of beta (both in [0, pi])."""
@@ -691,7 +705,7 @@ def _cos_past(c, s, cb, sb):
 
 @_njit
 def cell_importance(centres, bins, cell, lc, lr, lw, ln, planar, eps, axis_share):
-    """lightsampler.cell_importance compiled: (C, L) importance of lights at cells of edge
+    """CellTables' (C, L) importance of lights at cells of edge
     `cell` (centres (C, 3), normal bins (C,): 2 x dominant axis + (its sign < 0)); eps the
     floor of the cosine terms' product, axis_share the share of the cosine about the bin's axis."""
     nc = centres.shape[0]
@@ -809,7 +823,7 @@ def probe_direct_sums(val, free, wi, known, beta, rows, control, kl):
 def closest_hits(o, d, prim_in, t_in, u_in, v_in, normal, plane, scale, tri_error):
     """The float64 hits of one Embree closest-hit batch (trace.Tracer.closest): per ray the
     triangle (-1 on a miss), the distance refined on the triangle's float64 plane where that
-    agrees with Embree's t (Tracer._refine; inf on a miss), the triangle's offset term and
+    agrees with Embree's t (as Tracer._refine after pass-through; inf on a miss), the triangle's offset term and
     the barycentrics (0 on a miss).  Inputs: Embree's primID / tfar / u / v (any width) and
     the tracer's per-triangle normal, plane offset, scale and error."""
     n = prim_in.shape[0]
@@ -938,7 +952,7 @@ def _clip_unit(r, top):
 
 @_njit
 def sample_2d(mcdf, mpmf, cond_cdf, cond_pmf, density, u):
-    """Distribution2D.sample compiled: the same inversion, the same numbers.  The marginal's cdf
+    """Distribution2D.sample: the inversion of the marginal, then of the chosen row.  The marginal's cdf
     and pmf, the per-row cdf (H, W + 1) / pmf and the density per unit area; u (N, 2).  Returns
     ((N, 2) points, (N,) density).  Each search runs within its own row's cdf."""
     n = u.shape[0]
@@ -964,7 +978,7 @@ def sample_2d(mcdf, mpmf, cond_cdf, cond_pmf, density, u):
 def triangle_frames(vertices, triangles):
     """Per triangle (trace.Tracer): unit normal of (v1 - v0) x (v2 - v0) (0 when degenerate),
     plane offset n . v0, the largest vertex coordinate magnitude and the offset term of
-    trace.triangle_error (2 FLOAT_ERROR max(0, m - g)), in one pass."""
+    trace.py's notes (2 FLOAT_ERROR max(0, m - g)), in one pass."""
     t = triangles.shape[0]
     normal = np.zeros((t, 3))
     plane = np.zeros(t)

@@ -106,21 +106,6 @@ def closed_cdf(pmf: np.ndarray) -> np.ndarray:
     return cdf
 
 
-def search_rows(cdf: np.ndarray, rows: np.ndarray, u: np.ndarray) -> np.ndarray:
-    """Per number, the last bin j < n of row `rows` of cdf (V, n + 1) with cdf[row, j] <= u, u in
-    [0, 1): the inverse of a piecewise-constant distribution, zero-width bins never chosen
-    (a binary search vectorised over the numbers)."""
-    rows = np.asarray(rows, np.int64)
-    lo = np.zeros(len(rows), np.int64)  # cdf[row, 0] = 0 <= u
-    hi = np.full(len(rows), cdf.shape[1] - 1, np.int64)  # the answer is below hi
-    while np.any(hi - lo > 1):
-        mid = (lo + hi) >> 1
-        go = cdf[rows, mid] <= u
-        lo = np.where(go, mid, lo)
-        hi = np.where(go, hi, mid)
-    return lo
-
-
 class Distribution1D:
     """Piecewise-constant distribution over n equal bins of [0, 1) with weights w >= 0.
     sample(u) -> (bin, pmf of the bin, u remapped to [0, 1) within the bin)."""
@@ -158,18 +143,11 @@ class Distribution2D:
         self.density = w / total * (self.h * self.w) if total > 0 else np.ones_like(w)
 
     def sample(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        if kernels.active():  # the same numbers, searched row by row
-            m = self.marginal
-            return kernels.sample_2d(
-                m.cdf, m.pmf, self.cond_cdf, self.cond_pmf, self.density, np.ascontiguousarray(u, np.float64)
-            )
-        y, _, vr = self.marginal.sample(u[:, 1])
-        ux = np.clip(u[:, 0], 0.0, np.nextafter(1.0, 0.0))
-        x = search_rows(self.cond_cdf, y, ux)
-        p = self.cond_pmf[y, x]
-        ur = np.clip((ux - self.cond_cdf[y, x]) / p, 0.0, np.nextafter(1.0, 0.0))
-        xy = np.stack([(x + ur) / self.w, (y + vr) / self.h], axis=1)
-        return xy, self.density[y, x]
+        """Invert the marginal's cdf for v, then the chosen row's for u (kernels.sample_2d)."""
+        m = self.marginal
+        return kernels.sample_2d(
+            m.cdf, m.pmf, self.cond_cdf, self.cond_pmf, self.density, np.ascontiguousarray(u, np.float64)
+        )
 
     def pdf(self, xy: np.ndarray) -> np.ndarray:
         x = np.clip((xy[:, 0] * self.w).astype(np.int64), 0, self.w - 1)

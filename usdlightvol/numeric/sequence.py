@@ -28,7 +28,7 @@ _SCALE = 2.0**-BITS
 _MASK = np.uint64((1 << BITS) - 1)
 
 
-def _mix(x: np.ndarray) -> np.ndarray:
+def _mix(x: np.ndarray | np.uint64) -> np.ndarray:
     """splitmix64 finaliser, vectorised over uint64 (wrapping arithmetic)."""
     with np.errstate(over="ignore"):
         x = np.asarray(x, np.uint64)

@@ -32,19 +32,18 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from usdlightvol.lights.emitters import emissive_lights
+from usdlightvol.lights.emitters import EmissiveMesh, emissive_lights
 from usdlightvol.lights.hits import LightHits
 from usdlightvol.lights.sampler import LightSampler, LightSet, surface_cell_size
-from usdlightvol.lights.usdlux import with_solid_angle_threshold
+from usdlightvol.lights.usdlux import DomeLight, with_solid_angle_threshold
 from usdlightvol.numeric import kernels, sampling
 from usdlightvol.numeric.sequence import ProbeSequence
 from usdlightvol.options import SPHERICAL_RECT_MIN_SOLID_ANGLE
 from usdlightvol.scene.scene import Scene
 from usdlightvol.transport import stopping, validity
-from usdlightvol.transport.trace import Tracer, offset_along
+from usdlightvol.transport.trace import Tracer
 
 INV_4PI = 1.0 / (4.0 * np.pi)
-INV_2PI = 1.0 / (2.0 * np.pi)
 RR_START = 2  # bounces before Russian roulette may end a path
 PATHS_PER_CHUNK = 1 << 16
 # Sobol dimensions: primary direction (0-1), light pick and light sample at the probe (2, 3-4),
@@ -176,7 +175,7 @@ class ProbeIntegrator:
             for light in list(scene.lights) + list(self.emitters)
         ]
         for light in self.lights:  # build dome distributions once, before any thread
-            if light.kind == "dome":
+            if isinstance(light, DomeLight):
                 _ = light.map
         self.lightset = LightSet(self.lights)
         self.sampler = LightSampler(self.lights, surface_cell_size(self.lights, tracer))
@@ -189,7 +188,7 @@ class ProbeIntegrator:
         self.emitter_of = np.full(len(scene.triangles), -1, np.int64)
         self.emit_area_pdf = np.zeros(len(scene.triangles))
         for i, light in enumerate(self.lights):
-            if light.kind == "emitter":
+            if isinstance(light, EmissiveMesh):
                 self.emitter_of[light.tris] = i
                 self.emit_area_pdf[light.tris] = light.dist.pmf / light.areas
         # light linking: (lights, prims) bool, None when every light reaches everything
@@ -395,18 +394,14 @@ class ProbeIntegrator:
         p = np.repeat(pts, k * m, axis=0)
         npaths = len(p)
         c0 = np.zeros((npaths, 3))  # radiance along the primary direction (MIS-weighted)
-        w0 = kernels.uniform_sphere(u[:, 0:2]) if kernels.active() else sampling.uniform_sphere(u[:, 0:2])
+        w0 = kernels.uniform_sphere(u[:, 0:2])
         # the probe's light samples (see _probe_direct), picked from each probe's own table
         picker = (self.sampler.table(pts, self.lightset), np.repeat(np.arange(v), k * m))
         direct0, direct1, kl = self._probe_direct(pts, p, u, rng, receiver, m, picker)
         backface = np.zeros(npaths, bool)
         self._paths(p, w0, np.full(npaths, INV_4PI), receiver, rng, c0, backface, u, kl, picker)
-        if kernels.active():  # per-probe sums straight from the per-path arrays
-            return kernels.replicate_means(c0, w0, direct0, direct1, v, k, m), backface.reshape(v, k * m).sum(axis=1)
-        est = np.empty((npaths, 12))
-        est[:, :3] = c0 + direct0 * INV_4PI
-        est[:, 3:] = (2.0 * c0[:, :, None] * w0[:, None, :] + direct1 * INV_2PI).reshape(npaths, 9)
-        return est.reshape(v, k, m, 12).mean(axis=2), backface.reshape(v, k * m).sum(axis=1)
+        # per-probe sums straight from the per-path arrays
+        return kernels.replicate_means(c0, w0, direct0, direct1, v, k, m), backface.reshape(v, k * m).sum(axis=1)
 
     # -- public entry for surface points (the preview's reference renderer) -------------------
     def gather(
@@ -424,8 +419,7 @@ class ProbeIntegrator:
         prims = np.asarray(prims, np.int64)
         val, _ = self.light_sample(origins, normals, u[:, 2:5], rng, prims)
         c += val / np.pi
-        d = sampling.cosine_hemisphere(u[:, 0:2], normals)
-        pdf = np.maximum(np.einsum("ij,ij->i", d, normals), 0.0) / np.pi
+        d, pdf = kernels.cosine_hemisphere(np.ascontiguousarray(u[:, 0:2]), normals)
         self._paths(origins, d, pdf, prims, rng, c, np.zeros(n, bool), normals0=normals)
         return c
 
@@ -439,12 +433,7 @@ class ProbeIntegrator:
         m = len(points)
         val, _ = self.light_sample(points, normals, None, rng, prims)
         c = val / np.pi
-        u = rng.random((m, 2))
-        if kernels.active():
-            d, pdf = kernels.cosine_hemisphere(u, normals)
-        else:
-            d = sampling.cosine_hemisphere(u, normals)
-            pdf = np.maximum(np.einsum("ij,ij->i", d, normals), 0.0) / np.pi
+        d, pdf = kernels.cosine_hemisphere(rng.random((m, 2)), normals)
         out: list = []
         self._paths(
             points, d, pdf, prims, rng, c, np.zeros(m, bool), normals0=normals, final0=np.ones(m, bool), surface_out=out
@@ -484,7 +473,6 @@ class ProbeIntegrator:
         lights) where the pilot saw a probe's known lights partly shadowed or the probe has
         other lights, else 1."""
         table, rows = picker
-        n = len(p)
         allowed = self._allowed(np.arange(len(self.lights)), receiver)
         control = table.control(allowed)  # (V, 12)
         kl = self.probe_light_samples
@@ -499,18 +487,9 @@ class ProbeIntegrator:
         val, wi, free, known = self.light_sample(
             tile(p), None, _lattice(u[:, 2:5], kl, m), rng, receiver, kl, (table, tile(rows)), unshadowed=True
         )
-        if kernels.active():
-            return kernels.probe_direct_sums(
-                val, free, wi, known, np.zeros(len(pts)) if beta is None else beta, rows, control, kl
-            ) + (kl,)
-        base0 = base1 = 0.0
-        if beta is not None:
-            val = val - np.where(known, beta[tile(rows)], 0.0)[:, None] * free
-            base = (beta[:, None] * control)[rows]
-            base0, base1 = base[:, :3], base[:, 3:].reshape(n, 3, 3)
-        direct0 = val.reshape(kl, n, 3).sum(axis=0) / kl + base0
-        direct1 = (val[:, :, None] * wi[:, None, :]).reshape(kl, n, 3, 3).sum(axis=0) / kl + base1
-        return direct0, direct1, kl
+        return kernels.probe_direct_sums(
+            val, free, wi, known, np.zeros(len(pts)) if beta is None else beta, rows, control, kl
+        ) + (kl,)
 
     def _visible_share(self, pts, table, receiver, rng) -> np.ndarray:
         """(V,) visible share of the known lights (PickTable.known) of each probe pts (V, 3),
@@ -548,49 +527,24 @@ class ProbeIntegrator:
         ls = self.lightset.sample(lidx, o, u3[:, 1:3])
         known = picker[0].known[picker[1], lidx] if picker else np.zeros(n, bool)
         free = np.zeros((n, 3)) if unshadowed else None
-        if kernels.active():
-            hittable = (self.lightset.hittable[lidx] & ~known) if self.mis else np.zeros(n, bool)
-            if alone is not None:
-                hittable &= ~alone
-            idx, scale = kernels.nee_weights(
-                _NO_NORMALS if ns is None else ns,
-                ls.wi,
-                ls.value,
-                ls.pdf,
-                pick,
-                float(count),
-                hittable,
-                self._allowed(lidx, link),
-            )
-            if len(idx):
-                if unshadowed:
-                    kernels.put_scaled(free, idx, np.ones(len(idx), bool), ls.value, scale)
-                keep = ~self.tracer.occluded_rows(o, ls.wi, ls.dist, idx, self.eps)
-                kernels.put_scaled(out, idx, keep, ls.value, scale)
-            return (out, ls.wi, free, known) if unshadowed else (out, ls.wi)
-        if ns is None:
-            cos = np.ones(n)
-            pdf_dir = np.full(n, INV_4PI)
-        else:
-            cos = np.einsum("ij,ij->i", ns, ls.wi)
-            pdf_dir = np.maximum(cos, 0.0) / np.pi
-        live = (cos > 0) & np.any(ls.value > 0, axis=1) & (pick > 0) & self._allowed(lidx, link)
-        idx = np.nonzero(live)[0]
-        if not len(idx):
-            return (out, ls.wi, free, known) if unshadowed else (out, ls.wi)
-        li = lidx[idx]
-        solo = known[idx] if alone is None else known[idx] | alone[idx]
-        w = np.where(
-            self.lightset.hittable[li] & ~solo & self.mis,
-            sampling.power_heuristic(count * pick[idx] * ls.pdf[idx], pdf_dir[idx]),
-            1.0,
+        hittable = (self.lightset.hittable[lidx] & ~known) if self.mis else np.zeros(n, bool)
+        if alone is not None:
+            hittable &= ~alone
+        idx, scale = kernels.nee_weights(
+            _NO_NORMALS if ns is None else ns,
+            ls.wi,
+            ls.value,
+            ls.pdf,
+            pick,
+            float(count),
+            hittable,
+            self._allowed(lidx, link),
         )
-        if unshadowed:
-            free[idx] = ls.value[idx] * (w * cos[idx] / pick[idx])[:, None]
-        blocked = self.tracer.occluded(o[idx], ls.wi[idx], ls.dist[idx] - self.eps)
-        keep = ~blocked
-        idx, w = idx[keep], w[keep]
-        out[idx] = ls.value[idx] * (w * cos[idx] / pick[idx])[:, None]
+        if len(idx):
+            if unshadowed:
+                kernels.put_scaled(free, idx, np.ones(len(idx), bool), ls.value, scale)
+            keep = ~self.tracer.occluded_rows(o, ls.wi, ls.dist, idx, self.eps)
+            kernels.put_scaled(out, idx, keep, ls.value, scale)
         return (out, ls.wi, free, known) if unshadowed else (out, ls.wi)
 
     def _paths(
@@ -643,10 +597,7 @@ class ProbeIntegrator:
                     ray, lid, le = ray[ok], lid[ok], le[ok]
                     pl = self._pmf(picker, pid, ray, o, lid, nv) * self.lightset.pdf(lid, o[ray], d[ray])
                     w = self._hit_weight(pdf_d[ray], nl * pl)
-                    if kernels.active():
-                        kernels.scatter_add(c0, pid[ray], beta[ray] * le, w)
-                    else:
-                        np.add.at(c0, pid[ray], beta[ray] * le * w[:, None])
+                    kernels.scatter_add(c0, pid[ray], beta[ray] * le, w)
             miss = np.nonzero(~hits.hit)[0]
             if self.dome_ids and len(miss):
                 for di in self.dome_ids:
@@ -661,22 +612,13 @@ class ProbeIntegrator:
                     c0[pid[m]] += beta[m] * dome.radiance_along(d[m]) * w[:, None]
             if self.tracer.empty:
                 break
-            if kernels.active():
-                # hit point, normal toward the ray, offset origin for the shadow rays and the
-                # continuation (both leave along ns); back faces of one-sided meshes are black
-                keep, o_next, ns, back = kernels.surface_hits(
-                    o, d, hits.prim, hits.t, hits.error, self.normals, sc.double_sided
-                )
-                if depth == 0 and len(back):
-                    backface[pid[back]] = True
-            else:
-                tri = np.where(hits.hit, hits.prim, 0)
-                ng = self.normals[tri]
-                front = np.einsum("ij,ij->i", ng, d) < 0
-                two = sc.double_sided[tri]
-                if depth == 0:
-                    backface[pid[hits.hit & ~front & ~two]] = True
-                keep = np.nonzero(hits.hit & (front | two))[0]
+            # hit point, normal toward the ray, offset origin for the shadow rays and the
+            # continuation (both leave along ns); back faces of one-sided meshes are black
+            keep, o_next, ns, back = kernels.surface_hits(
+                o, d, hits.prim, hits.t, hits.error, self.normals, sc.double_sided
+            )
+            if depth == 0 and len(back):
+                backface[pid[back]] = True
             if not len(keep):
                 break
             tri_k = hits.prim[keep]
@@ -690,10 +632,6 @@ class ProbeIntegrator:
                 pl = self._pmf(picker, pid, k, o, em[hit_em], nv) * pa
                 w = self._hit_weight(pdf_d[k], nl * pl)
                 c0[pid[k]] += beta[k] * sc.emission_at(tri_k[hit_em], hits.u[k], hits.v[k]) * w[:, None]
-            if not kernels.active():
-                x = o[keep] + d[keep] * hits.t[keep][:, None]
-                ns = np.where(front[keep][:, None], ng[keep], -ng[keep])
-                o_next = offset_along(x, ns, hits.error[keep])
             if final is not None:  # last segments end at their surface hit
                 done = final[keep]
                 if surface_out is not None and done.any():
@@ -736,28 +674,14 @@ class ProbeIntegrator:
             depth += 1
             if self.max_depth is not None and depth >= self.max_depth:
                 break
-            if kernels.active():
-                rr = depth >= RR_START
-                a, beta = kernels.roulette(beta, albedo, rr, rng.random(len(pid)) if rr else _NO_NUMBERS)
-            else:
-                beta = beta * albedo
-                m = beta.max(axis=1)
-                alive = m > 0
-                if depth >= RR_START:
-                    q = np.maximum(0.0, 1.0 - m)
-                    alive &= rng.random(len(pid)) >= q
-                    beta = beta / np.where(q < 1.0, 1.0 - q, 1.0)[:, None]
-                a = np.nonzero(alive)[0]
+            rr = depth >= RR_START
+            a, beta = kernels.roulette(beta, albedo, rr, rng.random(len(pid)) if rr else _NO_NUMBERS)
             pid, o, beta, ns, link = pid[a], o[a], beta[a], ns[a], link[a]
             if final is not None:
                 final = final[a]
             nv = ns
             ud = u[pid, qd + 3 : qd + 5] if qd else rng.random((len(a), 2))
-            if kernels.active():
-                d, pdf_d = kernels.cosine_hemisphere(ud, ns)
-            else:
-                d = sampling.cosine_hemisphere(ud, ns)
-                pdf_d = np.maximum(np.einsum("ij,ij->i", d, ns), 0.0) / np.pi
+            d, pdf_d = kernels.cosine_hemisphere(ud, ns)
 
     def _hit_weight(self, pdf_dir: np.ndarray, pdf_light: np.ndarray) -> np.ndarray:
         """Weight of radiance a ray finds on an emitter: the power heuristic of the direction's
@@ -792,12 +716,4 @@ def _lattice(u: np.ndarray, k: int, strata: int = 1) -> np.ndarray:
     lattice step modulo 1, which spreads the k copies of one point apart."""
     if k == 1:
         return u
-    if kernels.active():
-        return kernels.lattice(u, k, strata)
-    g = np.array([1.0, 0.7548776662466927, 0.5698402909980532, 0.4301597090019468][: u.shape[1]])
-    shifts = (np.arange(k)[:, None] * g[None, :] / k) % 1.0
-    out = (u[None, :, :] + shifts[:, None, :]) % 1.0
-    cell = np.floor(u[:, 0] * strata)
-    within = (u[None, :, 0] * strata - cell[None, :] + np.arange(k)[:, None] / k) % 1.0
-    out[:, :, 0] = np.minimum((cell[None, :] + within) / strata, np.nextafter(1.0, 0.0))
-    return out.reshape(-1, u.shape[1])
+    return kernels.lattice(u, k, strata)

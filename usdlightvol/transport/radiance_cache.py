@@ -10,8 +10,7 @@ stay sharp and only the smooth indirect part is cached.  D = E_dir / pi per cell
 Cells.  A cell is keyed by the hit point's quantised position floor(p / h) (bake frame) and its
 normal's dominant signed axis (6 bins: the floor and the wall of a corner, or the two sides of a
 double-sided card, never share a cell); keys are packed into int64 and kept sorted; a lookup
-goes through an open-addressing hash table of them (hash_lookup; the numpy fallback is a binary
-search, find), -1 for a cell not in the cache.  The cell edge h
+goes through an open-addressing hash table of them (hash_lookup), -1 for a cell not in the cache.  The cell edge h
 (stage units) is DISTANCE_FRACTION x the median distance from a voxel to where its rays land:
 the scale at which the volumes see the surfaces (coarser cells in a small room average the
 indirect light over a good part of a wall; measured: +0.3 % mean L0 at 0.47 m cells in a 4 m
@@ -234,9 +233,7 @@ class RadianceCache:
 
     def values(self, cell: np.ndarray, replicate: np.ndarray) -> np.ndarray:
         """(N, 3) I of cells (>= 0) for the integrator's replicates (taken modulo K)."""
-        if kernels.active():
-            return take_rows(self.indirect, np.asarray(cell, np.int64), np.asarray(replicate, np.int64))
-        return self.indirect[replicate % len(self.indirect), cell]
+        return take_rows(self.indirect, np.asarray(cell, np.int64), np.asarray(replicate, np.int64))
 
     def add_to(
         self,
@@ -250,12 +247,7 @@ class RadianceCache:
     ) -> None:
         """c0[pid] += beta albedo I(cell) for the paths whose cell >= 0, path p of the
         integrator's replicate (p // per_replicate) % replicates looking up that solve."""
-        if kernels.active():
-            add_cached(c0, pid, beta, albedo, cell, self.indirect, int(per_replicate), int(replicates))
-            return
-        f = cell >= 0
-        rep = (pid[f] // per_replicate) % replicates
-        c0[pid[f]] += beta[f] * albedo[f] * self.values(cell[f], rep)
+        add_cached(c0, pid, beta, albedo, cell, self.indirect, int(per_replicate), int(replicates))
 
     def index(self) -> np.ndarray:
         """The hash table of the keys (made once: before worker processes fork, see build)."""
@@ -272,18 +264,18 @@ class RadianceCache:
 
     def lookup(self, p: np.ndarray, n: np.ndarray) -> np.ndarray:
         """(N,) cell index of points p (N, 3, bake frame) with unit normals n, -1 if not cached."""
-        if kernels.active() and len(self.keys):
-            slots = self.index()
-            return hash_lookup(
-                np.ascontiguousarray(p, np.float64),
-                np.ascontiguousarray(n, np.float64),
-                1.0 / self.cell_size,
-                self.base,
-                self.keys,
-                slots,
-                int(len(slots)).bit_length() - 1,
-            )
-        return find(self.keys, self.keys_of(p, n))
+        if not len(self.keys):
+            return np.full(len(p), -1, np.int64)
+        slots = self.index()
+        return hash_lookup(
+            np.ascontiguousarray(p, np.float64),
+            np.ascontiguousarray(n, np.float64),
+            1.0 / self.cell_size,
+            self.base,
+            self.keys,
+            slots,
+            int(len(slots)).bit_length() - 1,
+        )
 
     def count(self, found: int, missed: int) -> None:
         """Tally bake lookups (the integrator calls it; thread-safe enough for counters)."""
@@ -416,8 +408,7 @@ class RadianceCache:
                 break
         stats.iterations = it
         cache.keys = keys
-        if kernels.active():
-            cache.index()
+        cache.index()
         cache.indirect, cache.direct = value.reshape(nrep, ncell, 3), direct.reshape(nrep, ncell, 3)
         stats.cells = ncell
         return cache._done(t0, c0, rays0, integ)
@@ -453,30 +444,13 @@ def _landings(integ, o: np.ndarray, d: np.ndarray, threads, seed: int):
     def work(i, s):
         integ.tracer.salt(seed, _SALT, 0xF, i)
         h = integ.tracer.closest(o[s], d[s])
-        keep, org, ns, _ = (
-            kernels.surface_hits(o[s], d[s], h.prim, h.t, h.error, integ.normals, sc.double_sided)
-            if kernels.COMPILED
-            else _surface_hits_np(integ, o[s], d[s], h)
-        )
+        keep, org, ns, _ = kernels.surface_hits(o[s], d[s], h.prim, h.t, h.error, integ.normals, sc.double_sided)
         return org, ns, sc.prim_of[h.prim[keep]], keep + s.start
 
     parts = _chunks(len(o), threads, work)
     if not parts:
         return np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, np.int64), np.zeros(0, np.int64)
     return tuple(np.concatenate(x) for x in zip(*parts))
-
-
-def _surface_hits_np(integ, o, d, h):
-    """kernels.surface_hits in numpy (for an environment without numba)."""
-    from usdlightvol.transport.trace import offset_along
-
-    tri = np.where(h.hit, h.prim, 0)
-    ng = integ.normals[tri]
-    front = np.einsum("ij,ij->i", ng, d) < 0
-    keep = np.nonzero(h.hit & (front | integ.scene.double_sided[tri]))[0]
-    ns = np.where(front[keep][:, None], ng[keep], -ng[keep])
-    x = o[keep] + d[keep] * h.t[keep][:, None]
-    return keep, offset_along(x, ns, h.error[keep]), ns, None
 
 
 @dataclass

@@ -90,20 +90,11 @@ class Tracer:
             self._mesh = mesh_construction.TriangleMesh(
                 self._scene, np.ascontiguousarray(vertices, np.float32), np.ascontiguousarray(triangles, np.int32)
             )
-            if kernels.active():  # one compiled pass (a 1M-triangle scene: 20 ms, not 2 s)
-                self._normal, self._plane, self._scale, self.triangle_error = kernels.triangle_frames(
-                    np.ascontiguousarray(vertices), np.ascontiguousarray(triangles)
-                )
-            else:
-                v = vertices[triangles]
-                n = np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0])
-                with np.errstate(divide="ignore", invalid="ignore"):
-                    n = n / np.linalg.norm(n, axis=1, keepdims=True)
-                ok = np.all(np.isfinite(n), axis=1)
-                self._normal = np.where(ok[:, None], n, 0.0)
-                self._plane = np.where(ok, np.einsum("ij,ij->i", self._normal, v[:, 0]), 0.0)  # n . x on the plane
-                self._scale = np.abs(v).max(axis=(1, 2))  # for the refinement's tolerance
-                self.triangle_error = triangle_error(v, self._normal)
+            # unit normals, plane offsets n . v0, vertex magnitudes (the refinement's tolerance)
+            # and offset terms, in one compiled pass (a 1M-triangle scene: 20 ms)
+            self._normal, self._plane, self._scale, self.triangle_error = kernels.triangle_frames(
+                np.ascontiguousarray(vertices), np.ascontiguousarray(triangles)
+            )
             self.epsilon = float(max(self.triangle_error.max(), TINY))
         else:
             self.triangle_error = np.zeros(0)
@@ -131,7 +122,7 @@ class Tracer:
             return Hits(np.zeros(n, bool), np.full(n, -1, np.int64), np.full(n, np.inf), z, z, z.copy())
         o = np.asarray(o, np.float64)
         d = np.asarray(d, np.float64)
-        if self.surface is None and kernels.active():  # one compiled pass over Embree's output
+        if self.surface is None:  # one compiled pass over Embree's output
             res = self._scene.run(_f32(o), _f32(d), output=True)
             return Hits(
                 *kernels.closest_hits(
@@ -147,12 +138,12 @@ class Tracer:
                     self.triangle_error,
                 )
             )
+        # cut-outs and transparency: continue the rays the surface lets through, then refine
         res = self._scene.run(np.ascontiguousarray(o, np.float32), np.ascontiguousarray(d, np.float32), output=True)
         prim = res["primID"].astype(np.int64)
         t32 = res["tfar"].astype(np.float64)
         bu, bv = res["u"].astype(np.float64), res["v"].astype(np.float64)
-        if self.surface is not None:
-            self._pass_through(o, d, prim, t32, bu, bv, None)
+        self._pass_through(o, d, prim, t32, bu, bv, None)
         hit = prim >= 0
         tri = np.where(hit, prim, 0)
         t = np.where(hit, self._refine(o, d, tri, t32), np.inf)
@@ -164,14 +155,16 @@ class Tracer:
         """Continue rays (in place: prim, t, barycentrics) past hits the surface lets through,
         until they reach a surface that stops them, miss, or pass tmax ((N,) or None); a ray
         still passing after MAX_LAYERS stops at its last hit."""
-        clear = self.surface.clear
+        surface = self.surface
+        assert surface is not None  # called only when the scene has cut-outs
+        clear = surface.clear
         todo = np.nonzero((prim >= 0) & clear[np.maximum(prim, 0)])[0]
         for layer in range(MAX_LAYERS):
             if not len(todo):
                 return
             tri = prim[todo]
             u = _hash_uniform(o[todo], d[todo], tri, todo, layer, getattr(self._local, "salt", np.uint64(0)))
-            ok = self.surface.passes(tri, bu[todo], bv[todo], u)
+            ok = surface.passes(tri, bu[todo], bv[todo], u)
             todo, tri = todo[ok], tri[ok]
             if not len(todo):
                 return
@@ -209,24 +202,13 @@ class Tracer:
         self.count(n)
         if self.empty or n == 0:
             return np.zeros(n, bool)
-        tmax = np.asarray(tmax, np.float64)
-        if self.surface is None and kernels.active():
-            o = np.asarray(o, np.float64)
-            dist, live = kernels.shadow_lengths(o, tmax, float(FAR))
-            res = self._scene.run(_f32(o), _f32(np.asarray(d, np.float64)), dists=dist, query="OCCLUDED")
-            return (res >= 0) & live
-        finite = np.isfinite(tmax)
-        # |o| + |end| <= 2 |o| + tmax (max norm, unit d): the bound at both ends
-        tm = np.where(finite, tmax, 0.0)
-        short = np.where(finite, tm - 2.0 * FLOAT_ERROR * (2.0 * _norm1(o) + 3.0 * tm), FAR)
-        dist = np.maximum(short, 0.0).astype(np.float32)
-        if self.surface is None:
-            res = self._scene.run(
-                np.ascontiguousarray(o, np.float32), np.ascontiguousarray(d, np.float32), dists=dist, query="OCCLUDED"
-            )
-            return (np.asarray(res) >= 0) & (short > 0)
+        # the float32 lengths: tmax less the bound at both ends (|o| + |end| <= 2 |o| + tmax)
         o = np.asarray(o, np.float64)
         d = np.asarray(d, np.float64)
+        dist, live = kernels.shadow_lengths(o, np.asarray(tmax, np.float64), float(FAR))
+        if self.surface is None:
+            res = self._scene.run(_f32(o), _f32(d), dists=dist, query="OCCLUDED")
+            return (res >= 0) & live
         res = self._scene.run(
             np.ascontiguousarray(o, np.float32), np.ascontiguousarray(d, np.float32), dists=dist.copy(), output=True
         )  # embreex writes tfar into dists
@@ -234,12 +216,12 @@ class Tracer:
         t = res["tfar"].astype(np.float64)
         bu, bv = res["u"].astype(np.float64), res["v"].astype(np.float64)
         self._pass_through(o, d, prim, t, bu, bv, dist.astype(np.float64))
-        return (prim >= 0) & (short > 0)
+        return (prim >= 0) & live
 
     def occluded_rows(self, o: np.ndarray, d: np.ndarray, dist: np.ndarray, idx: np.ndarray, eps: float) -> np.ndarray:
         """occluded(o[idx], d[idx], dist[idx] - eps), with the rows gathered and converted for
         Embree in one compiled pass where that applies."""
-        if self.surface is None and kernels.active() and not self.empty and len(idx):
+        if self.surface is None and not self.empty and len(idx):
             self.count(len(idx))
             o32, d32, length, live = kernels.shadow_rows(
                 np.asarray(o, np.float64),
@@ -283,18 +265,6 @@ def _hash_uniform(
             h = _mix(h ^ bits[:, k])
         h = _mix(h ^ tri.astype(np.uint64) ^ (index.astype(np.uint64) << np.uint64(32)))
     return (h >> np.uint64(11)).astype(np.float64) * 2.0**-53
-
-
-def triangle_error(v: np.ndarray, n: np.ndarray) -> np.ndarray:
-    """(T,) per-triangle offset term for vertices v (T, 3, 3) with unit normals n (T, 3):
-    2 FLOAT_ERROR max(0, m - g), m the normal-weighted vertex magnitude, g the L1 distance from
-    the origin to the bounding box (see the module notes)."""
-    if not len(v):
-        return np.zeros(0)
-    m = np.einsum("tik,tk->ti", np.abs(v), np.abs(n)).max(axis=1)
-    lo, hi = v.min(axis=1), v.max(axis=1)
-    gap = np.where((lo <= 0) & (hi >= 0), 0.0, np.minimum(np.abs(lo), np.abs(hi))).sum(axis=1)
-    return 2.0 * FLOAT_ERROR * np.maximum(m - gap, 0.0)
 
 
 def offset_along(p: np.ndarray, n: np.ndarray, eps) -> np.ndarray:

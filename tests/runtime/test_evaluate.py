@@ -149,6 +149,30 @@ def test_short_normals_are_normalised_too(tmp_path):
     assert np.allclose(got[0], L0 + L1[:, 2], rtol=0, atol=1e-12)
 
 
+def test_huge_and_subnormal_normals_are_normalised_without_overflow(tmp_path):
+    """(1e300, 1e300, 0) overflows a plain |n| (inf: L1 dropped); scaled first it is (1, 1, 0)/sqrt 2."""
+    st = Usd.Stage.CreateInMemory()
+    _constant_volume(tmp_path, st, "/V", L0, L1, _box((2, 2, 2), (0, 0, 0)))
+    pts = np.zeros((3, 3))
+    n = np.array([[1e300, 1e300, 0.0], [5e-324, 0.0, 0.0], [-1e-310, 0.0, 1e-310]])
+    unit = np.array([[1.0, 1.0, 0.0], [1.0, 0.0, 0.0], [-1.0, 0.0, 1.0]])
+    unit /= np.linalg.norm(unit, axis=1, keepdims=True)
+    got = evaluate(st, pts, n)
+    assert np.all(np.isfinite(got))
+    assert np.allclose(got, L0 + unit @ L1.T, rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("where", ["points", "normals"])
+def test_complex_input_is_refused_not_truncated(tmp_path, where):
+    st = Usd.Stage.CreateInMemory()
+    _constant_volume(tmp_path, st, "/V", L0, L1, _box((2, 2, 2), (0, 0, 0)))
+    pts, n = [[0.1, 0.0, 0.0]], [[0.0, 0.0, 1.0]]
+    bad = [[0.1 + 1j, 0.0, 0.0]]
+    args = (bad, n) if where == "points" else (pts, np.array(bad, dtype=complex))
+    with pytest.raises(BakeError, match=f"{where} must be real numbers, got complex values"):
+        evaluate(st, *args)
+
+
 def test_the_tolerance_band_is_inclusive(tmp_path):
     st = Usd.Stage.CreateInMemory()
     _constant_volume(tmp_path, st, "/V", L0, L1, np.eye(4))

@@ -72,7 +72,10 @@ def _as_stage(stage) -> Usd.Stage:
 def _vectors(name: str, value, n: int | None = None) -> np.ndarray:
     """value as a finite float64 (N, 3) array; with n given, (3,) or (1, 3) broadcast to (n, 3)."""
     try:
-        arr = np.asarray(value, dtype=np.float64)
+        raw = np.asarray(value)
+        if np.iscomplexobj(raw) or (raw.dtype == object and any(isinstance(x, complex) for x in raw.flat)):
+            raise BakeError(f"{name} must be real numbers, got complex values")
+        arr = np.asarray(raw, dtype=np.float64)
     except (TypeError, ValueError):
         raise BakeError(f"{name} must be numbers in an (N, 3) array, got {type(value).__name__}") from None
     if n is not None and arr.shape in ((3,), (1, 3)):
@@ -232,15 +235,18 @@ def evaluate_sh(stage: Usd.Stage | str | os.PathLike, points, time=None) -> tupl
 
 
 def unit_normals(normals, n: int) -> np.ndarray:
-    """normals as (n, 3) unit vectors; BakeError for zero-length or malformed ones."""
+    """normals as (n, 3) unit vectors; BakeError for zero-length or malformed ones.  Each is
+    scaled by its largest component before its length is taken, so huge (1e300) or tiny
+    (subnormal) normals neither overflow nor underflow."""
     nv = _vectors("normals", normals, n)
-    length = np.linalg.norm(nv, axis=1, keepdims=True)
-    if np.any(length == 0):
+    big = np.max(np.abs(nv), axis=1, keepdims=True)
+    if np.any(big == 0):
         raise BakeError(
-            f"normals: {int((length == 0).sum())} normal(s) have zero length, the first at index "
-            f"{int(np.argmax(length[:, 0] == 0))}"
+            f"normals: {int((big == 0).sum())} normal(s) have zero length, the first at index "
+            f"{int(np.argmax(big[:, 0] == 0))}"
         )
-    return nv / length
+    scaled = nv / big
+    return scaled / np.linalg.norm(scaled, axis=1, keepdims=True)
 
 
 def evaluate(stage: Usd.Stage | str | os.PathLike, points, normals, mode: str = "linear", time=None) -> np.ndarray:

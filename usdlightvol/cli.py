@@ -505,6 +505,16 @@ def _interrupt_behind(e: BaseException) -> KeyboardInterrupt | None:
     return None
 
 
+def _check_path_names(args: argparse.Namespace) -> None:
+    """Every file argument a name USD and the file system take (usd.stage.check_path_name)."""
+    from usdlightvol.usd.stage import check_path_name
+
+    for name, what in (("stage", "stage"), ("output", "output")):
+        value = getattr(args, name, None)
+        if isinstance(value, str):
+            check_path_name(value, what)
+
+
 def _interrupted(json_mode: bool, e: KeyboardInterrupt) -> int:
     if isinstance(e, _Terminated):
         return _fail(
@@ -523,6 +533,7 @@ def _main(argv: list[str], json_mode: bool) -> int:
         return _fail(json_mode, EXIT_SIGTERM, "terminated (SIGTERM)", "")
     _log_warnings(quiet=getattr(args, "quiet", False))
     try:
+        _check_path_names(args)
         if args.command == "bake":
             return _cmd_bake(args)
         if args.command == "preview":

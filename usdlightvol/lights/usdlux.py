@@ -549,7 +549,7 @@ def read_light(prim: Usd.Prim, xf: UsdGeom.XformCache, time, load_texture) -> Li
     shaping = _shaping(prim, time, axis)
     if prim.IsA(UsdLux.SphereLight):
         sl = UsdLux.SphereLight(prim)
-        r = float(sl.GetRadiusAttr().Get(time)) * float(np.mean(np.linalg.norm(ax, axis=1)))
+        r = abs(float(sl.GetRadiusAttr().Get(time))) * float(np.mean(np.linalg.norm(ax, axis=1)))
         if sl.GetTreatAsPointAttr().Get(time) or r <= 0:
             intensity = L / 4.0 if norm else L * np.pi * r * r
             return PointLight(path, intensity, shaping, link, position=centre, min_distance=r)
@@ -564,16 +564,16 @@ def read_light(prim: Usd.Prim, xf: UsdGeom.XformCache, time, load_texture) -> Li
     if prim.IsA(UsdLux.RectLight) or prim.IsA(UsdLux.DiskLight) or prim.IsA(UsdLux.CylinderLight):
         if prim.IsA(UsdLux.RectLight):
             rl = UsdLux.RectLight(prim)
-            w, h = float(rl.GetWidthAttr().Get(time)), float(rl.GetHeightAttr().Get(time))
+            w, h = abs(float(rl.GetWidthAttr().Get(time))), abs(float(rl.GetHeightAttr().Get(time)))
             light = AreaLight(
                 path, L, shaping, link, centre=centre, ex=ax[0] * w / 2, ey=ax[1] * h / 2, ez=ax[2], shape="rect"
             )
         elif prim.IsA(UsdLux.DiskLight):
-            r = float(UsdLux.DiskLight(prim).GetRadiusAttr().Get(time))
+            r = abs(float(UsdLux.DiskLight(prim).GetRadiusAttr().Get(time)))
             light = AreaLight(path, L, shaping, link, centre=centre, ex=ax[0] * r, ey=ax[1] * r, ez=ax[2], shape="disk")
         else:
             cl = UsdLux.CylinderLight(prim)
-            length, r = float(cl.GetLengthAttr().Get(time)), float(cl.GetRadiusAttr().Get(time))
+            length, r = abs(float(cl.GetLengthAttr().Get(time))), abs(float(cl.GetRadiusAttr().Get(time)))
             light = AreaLight(
                 path,
                 L,

@@ -39,7 +39,7 @@ from usdlightvol.store import pack, shadowatlas, slots
 from usdlightvol.transport.integrator import replicate_split
 from usdlightvol.usd.inputs import check_stage as check_inputs
 from usdlightvol.usd.inputs import volume_settings
-from usdlightvol.usd.stage import open_stage
+from usdlightvol.usd.stage import check_path_name, open_stage
 from usdlightvol.usd.writeback import output_lock
 
 __all__ = ["bake", "BakeOptions", "BakeResult", "VolumeStats", "ProgressCallback"]
@@ -57,6 +57,10 @@ def _check_arguments(stage, output, data_dir, progress, cancel) -> None:
             raise BakeError(f"{name} must be a file path (str or os.PathLike) or None, got {type(value).__name__}")
         if value is not None and not os.fspath(value):
             raise BakeError(f"{name} must not be empty")
+        if value is not None:
+            check_path_name(value, "output" if name == "output" else "data folder")
+    if isinstance(stage, (str, os.PathLike)):
+        check_path_name(stage, "stage")
     if progress is not None and not callable(progress):
         raise BakeError(f"progress must be a callable (fraction, status), got {type(progress).__name__}")
     if cancel is not None and not callable(getattr(cancel, "is_set", None)):

@@ -263,6 +263,10 @@ def _connect(address: str) -> tuple[Client, LocalCluster | None]:
         return Client(address, timeout="20s"), None
     except (OSError, TimeoutError) as e:
         raise BakeError(f"scheduler {address}: cannot connect ({e})") from None
+    except (ValueError, TypeError) as e:  # Dask's parser: an unknown scheme, a malformed address
+        raise BakeError(
+            f"scheduler {address!r}: not a scheduler address ({e}); give tcp://HOST:PORT or local:N"
+        ) from None
 
 
 class DaskEngine:

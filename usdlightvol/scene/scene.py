@@ -114,6 +114,15 @@ def _warn(scene_warnings: list[str], msg: str) -> None:
     log.warning(msg)
 
 
+def _warn_negative_sizes(prim: Usd.Prim, time: Usd.TimeCode, warnings: list[str]) -> None:
+    """A warning for each negative light size (read_light uses its magnitude)."""
+    for name in ("inputs:radius", "inputs:width", "inputs:height", "inputs:length"):
+        attr = prim.GetAttribute(name)
+        value = attr.Get(time) if attr and attr.HasAuthoredValue() else None
+        if isinstance(value, (int, float)) and value < 0:
+            _warn(warnings, f"{prim.GetPath()}: {name} is negative ({value:.6g}); its magnitude {-value:.6g} is used")
+
+
 def _light_texture(attr: Usd.Attribute, owner: str, warnings: list[str]) -> np.ndarray:
     """A light's texture (the DomeLight's inputs:texture:file) with every texel that is not a
     finite radiance >= 0 read as black, and a warning naming the file and how many there were."""
@@ -685,6 +694,7 @@ def read_scene(
             continue  # packed for run time instead (pointlights.pack_stage)
         if not _renderable(prim, time):
             continue
+        _warn_negative_sizes(prim, time, warnings)
         light = read_light(prim, xf, time, lambda attr, owner: _light_texture(attr, owner, warnings))
         if light is None:
             if not (prim.IsA(UsdLux.DomeLight) or prim.IsA(UsdLux.BoundableLightBase) or prim.IsA(UsdLux.DistantLight)):

@@ -22,6 +22,7 @@ try:
 except ImportError:  # OpenVDB >= 11
     import openvdb as vdb
 
+from usdlightvol.errors import BakeError
 from usdlightvol.usd.volumes import LightVolume
 
 CONVENTION = "E(n)/pi ~= L0 + dot(L1, n); L0 = mean radiance; L1 = (1/2pi) int L w dw; world axes"
@@ -92,10 +93,22 @@ def write(
     vdb.write(path, grids=grids, metadata=meta)
 
 
+def _first_line(e: BaseException) -> str:
+    text = str(e).strip()
+    return (text.splitlines()[0] if text else type(e).__name__)[:200]
+
+
 def read(path: str) -> dict[str, Any]:
-    """{'L0': (N,3), 'L1': (N,3,3), 'validity': (N,), 'resolution', 'index_to_world', 'metadata'}."""
-    grids, meta = vdb.readAll(path)
+    """{'L0': (N,3), 'L1': (N,3,3), 'validity': (N,), 'resolution', 'index_to_world', 'metadata'};
+    BakeError naming the file when it is not a whole light-volume .vdb (truncated, another kind)."""
+    try:
+        grids, meta = vdb.readAll(path)
+    except (RuntimeError, LookupError, ValueError, OSError, TypeError) as e:
+        raise BakeError(f"{path}: not a readable OpenVDB file (truncated or damaged?): {_first_line(e)}") from None
     by_name = {g.name: g for g in grids}
+    missing = [n for n in (*GRID_NAMES, "validity") if n not in by_name]
+    if missing:
+        raise BakeError(f"{path}: not a usdlightvol .vdb: no grid {', '.join(missing)}")
     lo, hi = by_name["L0"].evalActiveVoxelBoundingBox()
     res = tuple(int(h - l + 1) for l, h in zip(lo, hi))
     out: dict[str, Any] = {"resolution": res, "metadata": dict(meta)}

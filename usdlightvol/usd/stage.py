@@ -8,6 +8,7 @@ captured and folded into that one-line error.
 from __future__ import annotations
 
 import contextlib
+import errno
 import logging
 import os
 import sys
@@ -41,10 +42,32 @@ def _captured_stderr() -> Iterator[list[str]]:
         buf.close()
 
 
+def check_path_name(path: str | os.PathLike[str], what: str = "file") -> None:
+    """BakeError unless path is a name OpenUSD and the file system can take: not empty, valid
+    UTF-8 (USD's strings are UTF-8; a name with undecodable bytes arrives as surrogates), and
+    not a loop of symbolic links."""
+    text = os.fspath(path)
+    if not text:
+        raise BakeError(f"the {what} path is empty")
+    try:
+        text.encode("utf-8")
+    except UnicodeEncodeError:
+        shown = text.encode("utf-8", "surrogateescape").decode("utf-8", "backslashreplace")
+        raise BakeError(
+            f"{shown}: the {what} path is not valid UTF-8, which OpenUSD needs; rename the file or folder"
+        ) from None
+    try:
+        os.stat(text)
+    except OSError as e:
+        if e.errno == errno.ELOOP:
+            raise BakeError(f"{text}: the {what} is a loop of symbolic links") from None
+
+
 def open_stage(path: str, strict: bool = False) -> Usd.Stage:
     """Open a stage; composition errors a bake survives stay for read_scene to warn about
     (composition.check), others raise, and under strict all raise."""
     path = os.fspath(path)
+    check_path_name(path, "stage")
     if not os.path.exists(path):
         raise BakeError(f"{path}: no such file")
     if not os.path.isfile(path):

@@ -106,9 +106,10 @@ def read_volume(prim: Usd.Prim, xform_cache: UsdGeom.XformCache, meters_per_unit
             raise BakeError(f"{path}: {schema.RESOLUTION} must be three integers >= 1, got {tuple(res)}")
     if np.prod(res) > MAX_VOXELS:
         gb = np.prod(res) * 8 * 30 / 1e9
+        shown = " x ".join(str(int(r)) if r < 1e6 else f"{r:.3g}" for r in res)  # never 30-digit numbers
         raise BakeError(
-            f"{path}: resolution {tuple(int(r) for r in res)} is {np.prod(res):.3g} voxels "
-            f"(about {gb:.1f} GB to bake); the limit is {MAX_VOXELS:.0e} voxels"
+            f"{path}: resolution {shown} is {np.prod(res):.3g} voxels "
+            f"(about {gb:.3g} GB to bake); the limit is {MAX_VOXELS:.0e} voxels"
         )
     return LightVolume(path, world, as_resolution(res), bool(schema.get_input(prim, schema.BAKE)))
 

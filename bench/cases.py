@@ -1,9 +1,11 @@
-"""The scenes and closed forms the benches share with the tests (written out here, so a bench
-imports only the package and its own folder): the hard cases of ray offsets, adaptive sampling and
-validity (tests/transport/test_offsets.py, test_adaptive_sampling.py, test_validity.py), the
-shadow-mask occluders (tests/pipeline/test_shadowmask.py), the two-room sample's unoccluded lamp
-and doorway (tests/accuracy/test_two_rooms.py), the shadowed two rooms of the shader tests
-(tests/support/runtime_scenes.py) and SH probes baked at world points.  Stage units are metres."""
+"""The scenes and closed forms the benches share with the tests (the one copy: a bench imports
+only the package and its own folder; the tests load this module by its path through
+tests/support/bench.py): the hard cases of ray offsets, adaptive sampling and validity
+(tests/transport/test_offsets.py, test_adaptive_sampling.py, test_validity.py), the shadow-mask
+occluders (tests/pipeline/test_shadowmask.py), the two-room sample's unoccluded lamp and doorway
+(tests/accuracy/test_two_rooms.py), the shadowed two rooms of the shader tests (through
+tests/support/runtime_scenes.py) and SH probes baked at world points (through
+tests/support/scenes.py).  Stage units are metres."""
 
 from __future__ import annotations
 

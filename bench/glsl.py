@@ -1,5 +1,5 @@
-"""Runs the GLSL include on the CPU (Mesa llvmpipe, headless EGL, moderngl) for the benches
-(the GLSL half of tests/support/glsl_runner.py, which the shader tests use).
+"""Runs the GLSL include on the CPU (Mesa llvmpipe, headless EGL, moderngl) for the benches and
+the shader tests (tests/support/glsl_runner.py adds the HLSL include, run through dispatch).
 
     values = run_glsl(context(), export_dict, atlas_image, points, normals, mode)   # (N, 3) float32
 
@@ -62,7 +62,7 @@ def _block(data: dict) -> bytes:
     return block.tobytes()
 
 
-def _dispatch(
+def dispatch(
     ctx,
     prog,
     sampler: str,
@@ -73,7 +73,9 @@ def _dispatch(
     slots: dict,
     set_run,
 ) -> np.ndarray:
-    """Upload the atlas (half floats, nearest: the include filters) and the block, run, read back."""
+    """Upload the atlas (half floats, nearest: the include filters) and the block, run `prog`
+    (its storage-buffer bindings in `slots`; set_run(prog, n) sets its run parameters and
+    returns what to release after), read back (N, 3)."""
     import moderngl
 
     D, H, W, _ = image.shape
@@ -108,7 +110,7 @@ def run_glsl(ctx, data: dict, image: np.ndarray, points: np.ndarray, normals: np
         prog["lv_n"] = n
         return ()
 
-    return _dispatch(
+    return dispatch(
         ctx,
         ctx.compute_shader(source()),
         "lv_atlas",

@@ -1,11 +1,10 @@
 """The two-room sample (samples/tworooms): a lamp with baked shadows in room A lights room B
 only through the doorway.  Everything is compared with the closed-form unoccluded sphere light
-(the runtime model's formula written out here) and with straight-line visibility through the
-doorway computed from the sample's dimensions."""
+(the runtime model's formula) and with straight-line visibility through the doorway computed
+from the sample's dimensions, both written out in bench/cases.py (shared with the benches)."""
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -13,49 +12,12 @@ import pytest
 from pxr import Usd
 
 import usdlightvol
+from tests.support.bench import cases
 from usdlightvol.runtime import pointlights
 from usdlightvol.store import vdb
 from usdlightvol.store.shadowatlas import SHADOW_UVW_MIN, SHADOW_UVW_SCALE
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "samples" / "tworooms"))
-import make_tworooms as tr  # noqa: E402
-
-L = tr.LAMP_INTENSITY * np.array(tr.LAMP_COLOR)
-C = np.array(tr.LAMP)
-S = tr.LAMP_RADIUS
-R = S * np.sqrt(L.max() / tr.LAMP_CUTOFF)  # the cutoff's range: 8 m
-
-
-def unoccluded(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(L0 (N, 3), L1 (N, 3, 3)) of the unshadowed sphere light: L0 = L s^2 / (2 d^2) times the
-    window smoothstep(saturate((1 - d^2 / R^2) 4/3)), L1 = L0 toward the light."""
-    d = C - p
-    d2 = np.einsum("ij,ij->i", d, d)
-    t = np.clip((1 - d2 / R**2) * 4 / 3, 0, 1)
-    a0 = 0.5 * S * S / d2 * t * t * (3 - 2 * t)
-    l0 = a0[:, None] * L
-    return l0, l0[:, :, None] * (d / np.sqrt(d2)[:, None])[:, None, :]
-
-
-def doorway_margin(p: np.ndarray) -> np.ndarray:
-    """(N,) signed clearance of the lamp's cone from p through the doorway, over both faces of
-    the partition wall: > 0 when every line from p to the lamp sphere passes through the
-    opening with that much room, < 0 when every line misses it by that much (the
-    cone's cross-section is taken 1.5x its radius, plus 5 cm)."""
-    out = np.full(len(p), np.inf)
-    miss = np.full(len(p), np.inf)
-    for xf in (-tr.WALL, tr.WALL):
-        f = (xf - C[0]) / (p[:, 0] - C[0])
-        q = C + (p - C) * f[:, None]  # where the centre line crosses the face
-        cone = 1.5 * S * (p[:, 0] - xf) / (p[:, 0] - C[0]) + 0.05
-        y, z = q[:, 1], q[:, 2]
-        inside = np.minimum.reduce([y - 0.0, tr.DOOR_TOP - y, z - tr.DOOR_Z[0], tr.DOOR_Z[1] - z])
-        dy = np.maximum(np.maximum(0.0 - y, y - tr.DOOR_TOP), 0.0)
-        dz = np.maximum(np.maximum(tr.DOOR_Z[0] - z, z - tr.DOOR_Z[1]), 0.0)
-        outside = np.hypot(dy, dz)
-        out = np.minimum(out, inside - cone)  # clear inside the opening
-        miss = np.minimum(miss, outside - cone)  # clear outside it
-    return np.where(out > 0, out, np.where(miss > 0, -miss, 0.0))
+tr = cases.tworooms  # samples/tworooms/make_tworooms.py
 
 
 @pytest.fixture(scope="module")
@@ -69,13 +31,6 @@ def baked(tmp_path_factory):
     vol = stage.GetPrimAtPath("/TwoRooms/LightVolume")
     data = vdb.read(str(folder / "tworooms_lit.TwoRooms_LightVolume.vdb"))
     return result, stage, vol, data
-
-
-def _centres(vol_prim, res):
-    world = np.linalg.inv(np.array(vol_prim.GetAttribute("lightVolume:worldToLocal").Get(), float).reshape(4, 4))
-    k, j, i = np.meshgrid(*(np.arange(n) for n in res[::-1]), indexing="ij")
-    local = (np.stack([i.ravel(), j.ravel(), k.ravel()], 1) + 0.5) / np.array(res) - 0.5
-    return local @ world[:3, :3] + world[3, :3]
 
 
 def test_slot_mask_and_outputs_are_authored(baked):
@@ -93,15 +48,15 @@ def test_slot_mask_and_outputs_are_authored(baked):
 
 def test_lamp_room_reads_the_unoccluded_value_and_the_other_room_is_dark(baked):
     _, stage, vol, data = baked
-    p = _centres(vol, data["shadow_resolution"])
+    p = cases.voxel_centres(vol, data["shadow_resolution"])
     L0, L1 = usdlightvol.evaluate_sh(stage, p)
-    a0, a1 = unoccluded(p)
+    a0, a1 = cases.unoccluded(p)
     room_a = p[:, 0] < -tr.WALL
     assert np.all(np.abs(L0[room_a] - a0[room_a]) <= 0.02 * a0[room_a])
     assert np.all(np.abs(L1[room_a] - a1[room_a]) <= 0.02 * np.abs(a1[room_a]) + 1e-9 * a0[room_a, :, None])
     room_b = p[:, 0] > tr.WALL
     margin = np.zeros(len(p))
-    margin[room_b] = doorway_margin(p[room_b])
+    margin[room_b] = cases.doorway_margin(p[room_b])
     dark = room_b & (margin < 0)
     lit = room_b & (margin > 0)
     assert dark.sum() > 500 and lit.sum() > 20
@@ -122,10 +77,10 @@ def test_points_between_voxels_in_the_other_room(baked):
             rng.uniform(-2 + voxel / 2, 2 - voxel / 2, 4000),
         ]
     )
-    p = p[doorway_margin(p) < -np.sqrt(3) * voxel]
+    p = p[cases.doorway_margin(p) < -np.sqrt(3) * voxel]
     assert len(p) > 1000
     L0, _ = usdlightvol.evaluate_sh(stage, p)
-    a0, _ = unoccluded(p)
+    a0, _ = cases.unoccluded(p)
     assert np.all(L0 <= 0.01 * a0)
 
 
@@ -142,9 +97,9 @@ def test_blur_goes_to_the_atlas_and_the_vdb_stays_raw(baked, tmp_path):
     data = vdb.read(str(tmp_path / "blurred.TwoRooms_LightVolume.vdb"))
     assert np.array_equal(data["shadow"][0][0], raw["shadow"][0][0])
     stage = Usd.Stage.Open(str(out))
-    p = _centres(stage.GetPrimAtPath("/TwoRooms/LightVolume"), data["shadow_resolution"])
+    p = cases.voxel_centres(stage.GetPrimAtPath("/TwoRooms/LightVolume"), data["shadow_resolution"])
     L0, _ = usdlightvol.evaluate_sh(stage, p)
-    a0, _ = unoccluded(p)
+    a0, _ = cases.unoccluded(p)
     want = blur(data["shadow"][0][0][:, None].astype(np.float64), data["shadow_resolution"])[:, 0]
     assert np.abs(want - data["shadow"][0][0]).max() > 0.2  # the filter does something here
     assert np.allclose(L0[:, 0] / a0[:, 0], want, atol=2e-3)
@@ -165,13 +120,13 @@ def test_shadows_scale_sets_the_mask_resolution(tmp_path):
     lit = Usd.Stage.Open(str(out))
     vol = lit.GetPrimAtPath("/TwoRooms/LightVolume")
     assert tuple(vol.GetAttribute("lightVolume:shadows:resolution").Get()) == (48, 18, 24)
-    p = _centres(vol, (48, 18, 24))
+    p = cases.voxel_centres(vol, (48, 18, 24))
     L0, _ = usdlightvol.evaluate_sh(lit, p)
-    a0, _ = unoccluded(p)
+    a0, _ = cases.unoccluded(p)
     room_a, room_b = p[:, 0] < -tr.WALL, p[:, 0] > tr.WALL
     assert np.all(np.abs(L0[room_a] - a0[room_a]) <= 0.02 * a0[room_a])
     dark = np.zeros(len(p), bool)
-    dark[room_b] = doorway_margin(p[room_b]) < 0
+    dark[room_b] = cases.doorway_margin(p[room_b]) < 0
     assert dark.sum() > 4000 and np.all(L0[dark] <= 0.01 * a0[dark])
 
 
@@ -206,14 +161,14 @@ def test_pack_keeps_the_shadow_masks(baked, tmp_path):
     stage = Usd.Stage.Open(str(layer))
     vol = stage.GetPrimAtPath("/TwoRooms/LightVolume")
     assert vol.GetAttribute(SHADOW_BLUR).Get() is False
-    p = _centres(vol, data["shadow_resolution"])
+    p = cases.voxel_centres(vol, data["shadow_resolution"])
     L0, L1 = usdlightvol.evaluate_sh(stage, p)
-    a0, a1 = unoccluded(p)
+    a0, a1 = cases.unoccluded(p)
     room_a, room_b = p[:, 0] < -tr.WALL, p[:, 0] > tr.WALL
     assert np.all(np.abs(L0[room_a] - a0[room_a]) <= 0.02 * a0[room_a])
     assert np.all(np.abs(L1[room_a] - a1[room_a]) <= 0.02 * np.abs(a1[room_a]) + 1e-9 * a0[room_a, :, None])
     margin = np.zeros(len(p))
-    margin[room_b] = doorway_margin(p[room_b])
+    margin[room_b] = cases.doorway_margin(p[room_b])
     dark, lit = room_b & (margin < 0), room_b & (margin > 0)
     assert dark.sum() > 500 and lit.sum() > 20
     assert np.all(L0[dark] <= 0.01 * a0[dark])
@@ -279,9 +234,9 @@ def test_pack_keeps_the_blur_the_bake_used(tmp_path):
             stage.GetRootLayer().Save()
         assert repack.pack(out).volumes[0]["shadow"]["blur"] is True
         stage = Usd.Stage.Open(str(out))
-        p = _centres(stage.GetPrimAtPath("/TwoRooms/LightVolume"), data["shadow_resolution"])
+        p = cases.voxel_centres(stage.GetPrimAtPath("/TwoRooms/LightVolume"), data["shadow_resolution"])
         L0, _ = usdlightvol.evaluate_sh(stage, p)
-        a0, _ = unoccluded(p)
+        a0, _ = cases.unoccluded(p)
         assert np.allclose(L0[:, 0] / a0[:, 0], want, atol=2e-3)
 
 
@@ -307,7 +262,7 @@ def test_pack_keeps_the_atlas_mask_of_a_kept_volume_whose_vdb_has_none(tmp_path)
     usdlightvol.bake(str(out), samples=8)  # in place, the volume's results kept
     assert "shadow" not in vdb.read(str(tmp_path / "lit.TwoRooms_LightVolume.vdb"))
     p = np.array([[2.0, 1.0, -1.5], [3.0, 2.0, -1.0], [-2.0, 1.0, 0.0]])  # behind the wall x2, lamp's room
-    a0, _ = unoccluded(p)
+    a0, _ = cases.unoccluded(p)
     before, _ = usdlightvol.evaluate_sh(str(out), p)
     assert np.all(before[:2] <= 0.01 * a0[:2]) and np.allclose(before[2], a0[2], rtol=0.02)
     r = repack.pack(out)

@@ -8,46 +8,24 @@ import numpy as np
 import pytest
 from pxr import Sdf, Usd
 
+from tests.support.bench import cases
 from tests.support.stats import within_sigmas
 from usdlightvol import BakeError
-from usdlightvol.lights.usdlux import AreaLight, SphereLight
+from usdlightvol.lights.usdlux import AreaLight
 from usdlightvol.pipeline.shadowmask import visible_fraction
 from usdlightvol.runtime.pointlights import PackedLight, evaluate_lights
 from usdlightvol.store.shadowatlas import blur
 from usdlightvol.transport.trace import Tracer
 from usdlightvol.usd.inputs import check_light, check_volume
 
-BIG = 50.0
-CENTRE = np.array([0.0, 0.0, 3.0])
-RADIUS = 0.5
-
-
-def half_plane(z: float = 1.0) -> Tracer:
-    """A large occluder in the plane z = z covering x > 0 (two triangles)."""
-    v = np.array([[0, -BIG, z], [BIG, -BIG, z], [BIG, BIG, z], [0, BIG, z]], float)
-    return Tracer(v, np.array([[0, 1, 2], [0, 2, 3]]))
-
-
-def disk_occluder(radius: float, z: float, segments: int = 1024) -> Tracer:
-    """A disk of the given radius in the plane z = z centred on the z axis (a fine fan, its
-    vertices on a circle of radius r / cos(pi / n) so the polygon contains the disk; the
-    difference in the blocked solid angle is below 1e-5 relative)."""
-    r = radius / np.cos(np.pi / segments)
-    a = 2 * np.pi * np.arange(segments) / segments
-    v = np.vstack([[0.0, 0.0, z], np.stack([r * np.cos(a), r * np.sin(a), np.full(segments, z)], 1)])
-    k = np.arange(segments)
-    return Tracer(v, np.stack([np.zeros(segments, int), 1 + k, 1 + (k + 1) % segments], 1))
-
-
-def sphere() -> SphereLight:
-    return SphereLight("/L", np.ones(3), centre=CENTRE.copy(), radius=RADIUS)
+CENTRE, RADIUS = cases.CENTRE, cases.RADIUS  # the sphere light of cases.sphere()
 
 
 def test_half_occluded_sphere_reads_one_half():
     """The plane x = 0 through the light's centre and each receiver splits the cone the sphere
     subtends into two mirror halves; the occluder hides every direction with x > 0: V = 1/2."""
     p = np.stack([np.zeros(9), np.linspace(-1.5, 1.5, 9), np.linspace(-1.0, 0.5, 9)], 1)
-    f, se = visible_fraction(half_plane(), sphere(), p, samples=256)
+    f, se = visible_fraction(cases.half_plane(), cases.sphere(), p, samples=256)
     assert np.all(np.abs(f - 0.5) <= 0.02 * 0.5)
     assert np.all(np.isfinite(se)) and np.all(se >= 0)
 
@@ -61,7 +39,7 @@ def test_half_occluded_rect_and_disk_read_one_half(kind):
     )
     assert light.normal[2] < 0  # emits down toward z < 3
     p = np.stack([np.zeros(5), np.zeros(5), np.array([-20.0, -5.0, 0.0, 0.5, 0.9])], 1)
-    f, _ = visible_fraction(half_plane(), light, p, samples=512)
+    f, _ = visible_fraction(cases.half_plane(), light, p, samples=512)
     assert np.all(np.abs(f - 0.5) <= 0.01), f
 
 
@@ -71,7 +49,7 @@ def test_disk_occluder_gives_the_spherical_cap_fraction():
     zs = np.array([-2.0, -1.0, 0.0, 0.5])
     p = np.stack([np.zeros(4), np.zeros(4), zs], 1)
     h, occ_r = 1.5, 0.15  # occluder at z = 1.5
-    f, se = visible_fraction(disk_occluder(occ_r, h), sphere(), p, samples=1024)
+    f, se = visible_fraction(cases.disk_occluder(occ_r, h), cases.sphere(), p, samples=1024)
     d = CENTRE[2] - zs
     one_minus_cos_t = 1 - np.sqrt(1 - (RADIUS / d) ** 2)
     one_minus_cos_a = 1 - (h - zs) / np.hypot(h - zs, occ_r)
@@ -81,32 +59,13 @@ def test_disk_occluder_gives_the_spherical_cap_fraction():
     assert within_sigmas(f, exact, se, 4, slack=2e-3)
 
 
-def _exact_half_plane(p: np.ndarray, n: int = 200_000) -> float:
-    """Visible fraction of the sphere from p behind the half-plane z = 1, x > 0.
-
-    A direction w is hidden iff its hit on z = 1 has x > 0, i.e. m . w > 0 with m = (1 - z_p,
-    0, x_p): a great circle at angular distance beta (sin beta = unit(m) . axis) from the cone's
-    axis.  On the ring at angle theta from the axis the visible share of the azimuth is
-    (2 pi - 2 acos(k)) / 2 pi, k = -tan(beta) / tan(theta) clipped to [-1, 1]; integrated over
-    theta by the midpoint rule (a smooth 1D integrand: no Embree, no sampling)."""
-    axis = (CENTRE - p) / np.linalg.norm(CENTRE - p)
-    t = np.arcsin(RADIUS / np.linalg.norm(CENTRE - p))
-    m = np.array([1.0 - p[2], 0.0, p[0]])
-    sin_b = float(m @ axis / np.linalg.norm(m))
-    tan_b = sin_b / np.sqrt(1 - sin_b**2)
-    theta = (np.arange(n) + 0.5) / n * t
-    k = np.clip(-tan_b / np.tan(theta), -1.0, 1.0)
-    visible = np.sum(np.sin(theta) * (2 * np.pi - 2 * np.arccos(k))) * (t / n)
-    return float(visible / (2 * np.pi * (1 - np.cos(t))))
-
-
 def test_off_axis_fractions_match_quadrature_with_honest_errors():
     rng = np.random.default_rng(3)
     z = rng.uniform(-1.0, 0.6, 8)
     half_width = (1.0 - z) * RADIUS / (CENTRE[2] - z)  # the penumbra's half-width at x = 0
     p = np.column_stack([rng.uniform(-0.8, 0.8, 8) * half_width, rng.uniform(-1, 1, 8), z])
-    f, se = visible_fraction(half_plane(), sphere(), p, samples=2048, seed=5)
-    exact = np.array([_exact_half_plane(q) for q in p])
+    f, se = visible_fraction(cases.half_plane(), cases.sphere(), p, samples=2048, seed=5)
+    exact = np.array([cases.exact_half_plane(q) for q in p])
     assert np.all((exact > 0.02) & (exact < 0.98))
     assert np.all(np.abs(f - exact) <= 0.02 * np.maximum(exact, 0.1)), (f, exact)
     assert np.sqrt(np.mean((f - exact) ** 2)) <= 3 * np.sqrt(np.mean(se**2)) + 1e-4
@@ -121,7 +80,7 @@ def test_masks_are_finite_and_in_unit_range():
     tracer = Tracer(v, rng.integers(0, 300, (100, 3)))
     p = np.vstack([rng.uniform(-2, 4, (400, 3)), CENTRE + [0.1, 0, 0], CENTRE, [[0, 0, 5.0]]])
     lights = [
-        sphere(),
+        cases.sphere(),
         AreaLight(
             "/R", np.ones(3), centre=CENTRE.copy(), ex=np.array([0.5, 0, 0]), ey=np.array([0, 0.5, 0]), shape="rect"
         ),
@@ -218,7 +177,7 @@ def test_lights_sharing_a_slot_fill_their_own_ranges():
     vol = LightVolume("/V", world, (24, 4, 4))
     a = PackedLight("point", np.array([-5.0, 0, 3]), np.ones(3), 5.0, size=0.3, path="/A", shadow_slot=0)
     b = PackedLight("point", np.array([5.0, 0, 3]), np.ones(3), 5.0, size=0.3, path="/B", shadow_slot=0)
-    mask = bake_volume(vol, 1.0, [a, b], half_plane(), np.zeros(3), samples=64)
+    mask = bake_volume(vol, 1.0, [a, b], cases.half_plane(), np.zeros(3), samples=64)
     assert mask.lights[0] == ["/A", "/B"] and not any(mask.lights[1:])
     p = vol.centres_world()
     v = mask.values[:, 0]

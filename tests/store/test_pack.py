@@ -109,9 +109,9 @@ def test_dering_token_rules():
 
 
 def test_bake_reports_the_fill_ratio(tmp_path):
-    from tests.support.runtime_scenes import _make_overlap_module
+    from tests.support.bench import cases
 
-    _make_overlap_module().make(tmp_path / "o.usda")
+    cases.sample_maker("make_overlap").make(tmp_path / "o.usda")
     result = usdlightvol.bake(str(tmp_path / "o.usda"), output=str(tmp_path / "lit.usda"), samples=8, probes=False)
     image = atlas_io.read(result.atlas_file)
     padded = sum(3 * int(np.prod(np.array(v.resolution) + 2)) for v in result.volumes)

@@ -3,24 +3,16 @@ session at few samples, so the tests stay fast."""
 
 from __future__ import annotations
 
-import importlib.util
 from pathlib import Path
 
 import numpy as np
 
 import usdlightvol
+from tests.support.bench import cases
 from usdlightvol.runtime import blend
 from usdlightvol.store import atlas as atlas_io
 
-ROOT = Path(__file__).resolve().parents[2]
 _cache: dict[str, Path] = {}
-
-
-def _make_overlap_module():
-    spec = importlib.util.spec_from_file_location("make_overlap", ROOT / "samples" / "overlap" / "make_overlap.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
 
 
 def baked_overlap(folder: Path, moved: bool = True) -> Path:
@@ -28,7 +20,7 @@ def baked_overlap(folder: Path, moved: bool = True) -> Path:
     when moved); cached per folder."""
     key = f"{folder}:{moved}"
     if key not in _cache:
-        mod = _make_overlap_module()
+        mod = cases.sample_maker("make_overlap")
         src = folder / "overlap.usda"
         mod.make(src)
         out = folder / "lit.usda"
@@ -67,49 +59,8 @@ def box_volume(entry, centre, size, **kw) -> blend.RuntimeVolume:
     )
 
 
-def baked_shadowed_rooms(folder: Path) -> Path:
-    """samples/tworooms (lamp with baked shadows in room A, baked panel in room B) plus a
-    higher-weight regular volume over the doorway (its masks blend with the room volume's over
-    its 0.5 m edge) and an additive volume in room B (its mask is not used), baked at 8 samples
-    into folder/lit.usda; cached per folder."""
-    import sys
-
-    from pxr import Gf, Sdf, Usd, UsdGeom
-
-    key = f"{folder}:shadowed"
-    if key not in _cache:
-        sys.path.insert(0, str(ROOT / "samples"))
-        sys.path.insert(0, str(ROOT / "samples" / "tworooms"))
-        import make_samples
-        import make_tworooms
-
-        src = folder / "tworooms.usda"
-        make_tworooms.make(src, fill=True)
-        stage = Usd.Stage.Open(str(src))
-        for name, centre, size, extra in (
-            (
-                "Doorway",
-                (0.0, 1.2, 1.1),
-                (2.0, 2.4, 2.0),
-                {
-                    "lightVolume:weight": (Sdf.ValueTypeNames.Float, 1.0),
-                    "lightVolume:smoothBlending": (Sdf.ValueTypeNames.Float, 0.5),
-                },
-            ),
-            ("Glow", (2.5, 1.0, -1.0), (2.0, 2.0, 2.0), {"lightVolume:additive": (Sdf.ValueTypeNames.Bool, True)}),
-        ):
-            vol = UsdGeom.Xform.Define(stage, f"/TwoRooms/{name}")
-            api = UsdGeom.XformCommonAPI(vol)
-            api.SetTranslate(Gf.Vec3d(*centre))
-            api.SetScale(Gf.Vec3f(*size))
-            make_samples._apply_volume(vol.GetPrim())
-            for attr, (kind, value) in extra.items():
-                vol.GetPrim().CreateAttribute(attr, kind).Set(value)
-        stage.GetRootLayer().Save()
-        out = folder / "lit.usda"
-        usdlightvol.bake(str(src), output=str(out), samples=8, shadow_samples=64, probes=False)
-        _cache[key] = out
-    return _cache[key]
+# samples/tworooms with baked shadows, an overlapping and an additive volume (bench/cases.py)
+baked_shadowed_rooms = cases.baked_shadowed_rooms
 
 
 def two_room_points(n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:

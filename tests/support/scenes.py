@@ -1,5 +1,6 @@
 """Small stages built by the tests: the package's authoring helpers (usdlightvol.usd.author),
-textured materials and quads, images, and SH probes baked directly at world points."""
+textured materials and quads, images, and SH probes baked directly at world points (probe_sh,
+shared with the benches in bench/cases.py)."""
 
 from __future__ import annotations
 
@@ -8,9 +9,7 @@ import OpenImageIO as oiio
 from pxr import Gf, Sdf, UsdGeom, UsdShade, Vt
 
 import usdlightvol  # noqa: F401  (registers the schema)
-from usdlightvol.scene.scene import read_scene
-from usdlightvol.transport.integrator import ProbeIntegrator
-from usdlightvol.transport.trace import Tracer
+from tests.support.bench import cases
 from usdlightvol.usd.author import cube, material, mesh, new_stage, place, quad, volume
 
 __all__ = [
@@ -28,14 +27,7 @@ __all__ = [
 ]
 
 
-def probe_sh(stage, points, samples=1024, seed=1, receiver="/probe", max_depth=None, **techniques):
-    """Bake SH at world points directly (no files): (L0 (N,3), L1 (N,3,3), result);
-    techniques: ProbeIntegrator's switches (mis, nee_alone, spherical_rect_min_solid_angle)."""
-    scene = read_scene(stage)
-    tracer = Tracer(scene.vertices, scene.triangles, scene.surface)
-    integ = ProbeIntegrator(scene, tracer, samples, seed, max_depth=max_depth, **techniques)
-    res = integ.run(np.asarray(points, float) - scene.origin, receiver)
-    return res.L0, res.L1, res
+probe_sh = cases.probe_sh  # SH baked directly at world points (bench/cases.py)
 
 
 def write_image(path, pixels, fmt=oiio.FLOAT):

@@ -3,79 +3,12 @@
 
 import numpy as np
 import pytest
-from pxr import Sdf, UsdLux
 
-from tests.support.scenes import material, new_stage, place, quad, volume
+from tests.support.bench import cases
 from usdlightvol.numeric.sequence import ProbeSequence
-from usdlightvol.scene.scene import read_scene
 from usdlightvol.transport import stopping
 from usdlightvol.transport.integrator import ProbeIntegrator
 from usdlightvol.transport.trace import Tracer
-
-EMITTER = np.array([0.0, 0.3, 0.0])
-HALF = 0.05  # a 10 cm emitter
-RADIANCE = 100.0
-
-
-def _rare_emitter_scene(half=HALF):
-    st = new_stage()
-    quad(
-        st,
-        "/Emitter",
-        tuple(EMITTER),
-        half,
-        normal_axis=1,
-        up=False,
-        mat=material(st, "/E", (0, 0, 0), (RADIANCE,) * 3),
-        double_sided=True,
-    )
-    volume(st, "/Vol", size=(2, 2, 2), resolution=(4, 4, 4))
-    scene = read_scene(st)
-    return scene, scene.volumes[0]
-
-
-def _quad_l0(points, n=64, half=HALF):
-    """Analytic L0 of the double-sided emitter: L * solid angle / 4 pi, by n x n quadrature."""
-    g = (np.arange(n) + 0.5) / n * 2 * half - half
-    x, z = np.meshgrid(g, g)
-    q = np.stack([EMITTER[0] + x.ravel(), np.full(n * n, EMITTER[1]), EMITTER[2] + z.ravel()], axis=1)
-    r = q[None] - points[:, None]
-    d2 = (r**2).sum(-1)
-    omega = (np.abs(r[..., 1]) / d2**1.5).sum(axis=1) * (2 * half / n) ** 2
-    return RADIANCE * omega / (4 * np.pi)
-
-
-CARD = np.array([0.0, -0.3, 0.0])
-ALBEDO = 0.8
-
-
-def _lit_card_scene():
-    """A 10 cm diffuse card (facing up) lit by a DistantLight from above that is linked to the
-    card only: the voxels get nothing but the card's reflection, found only by rays that hit
-    it (no light sampling reaches it, whatever the emitter sampling)."""
-    st = new_stage()
-    quad(st, "/Card", tuple(CARD), HALF, normal_axis=1, up=True, mat=material(st, "/M", (ALBEDO,) * 3))
-    sun = place(UsdLux.DistantLight.Define(st, "/Sun"), rotate=(-90, 0, 0))
-    sun.CreateIntensityAttr(1.0)
-    sun.CreateAngleAttr(0.0)
-    coll = UsdLux.LightAPI(sun).GetLightLinkCollectionAPI()
-    coll.CreateIncludeRootAttr(False)
-    coll.CreateIncludesRel().AddTarget(Sdf.Path("/Card"))
-    volume(st, "/Vol", size=(2, 2, 2), resolution=(4, 4, 4))
-    scene = read_scene(st)
-    return scene, scene.volumes[0]
-
-
-def _card_l0(points, n=64):
-    """Analytic L0: the card's radiance albedo E / pi (E = 1) times its solid angle / 4 pi,
-    for probes above it (64x64 quadrature)."""
-    g = (np.arange(n) + 0.5) / n * 2 * HALF - HALF
-    x, z = np.meshgrid(g, g)
-    q = np.stack([CARD[0] + x.ravel(), np.full(n * n, CARD[1]), CARD[2] + z.ravel()], axis=1)
-    r = q[None] - points[:, None]
-    d2 = (r**2).sum(-1)
-    omega = (np.maximum(-r[..., 1], 0.0) / d2**1.5).sum(axis=1) * (2 * HALF / n) ** 2
-    return ALBEDO / np.pi * omega / (4 * np.pi)
 
 
 def _run(scene, vol, samples, **kw):
@@ -88,8 +21,8 @@ def test_adaptive_mean_on_a_rarely_seen_contributor_matches_a_fixed_bake():
     """The issue's case (a 10 cm source, --target-error 0.05), here a lit card that only rays
     that hit it find: many voxels' replicates all see nothing in the first round; the adaptive
     mean stays within 3% of a fixed-sample bake and of the analytic value."""
-    scene, vol = _lit_card_scene()
-    per_voxel = _card_l0(vol.centres_world())
+    scene, vol = cases.lit_card_scene()
+    per_voxel = cases.card_l0(vol.centres_world())
     exact = per_voxel.mean()
     first = _run(scene, vol, 2048)
     assert np.mean((first.se_L0[:, 0] == 0) & (per_voxel > 0)) > 0.2  # the trap: zero spread, non-zero truth
@@ -106,7 +39,7 @@ def test_adaptive_mean_on_a_rarely_seen_contributor_matches_a_fixed_bake():
 
 
 def test_missed_target_is_reported():
-    scene, vol = _lit_card_scene()
+    scene, vol = cases.lit_card_scene()
     res = _run(scene, vol, 64, target_error=1e-4, max_samples=256)
     assert res.over_target == res.baked == 64 and res.missed_fraction == 1.0
     assert np.all(res.samples == 256)
@@ -118,7 +51,7 @@ def test_missed_target_is_reported():
 
 
 def test_adaptive_bake_is_deterministic_for_a_seed_whatever_the_threads():
-    scene, vol = _rare_emitter_scene()
+    scene, vol = cases.rare_emitter_scene()
     runs = []
     for threads in (1, 2):
         integ = ProbeIntegrator(scene, Tracer(scene.vertices, scene.triangles), 256, seed=5, threads=threads)
@@ -192,8 +125,8 @@ def test_sequence_numbers_are_uniform_and_probes_decorrelated():
 def test_continued_rounds_beat_reshifted_rounds_in_a_bake():
     """A 1 m emitter over 64 voxels, 16 rounds of 64 samples: the RMS error against the
     analytic L0 with continued sequences is well under that of re-shifted rounds."""
-    scene, vol = _rare_emitter_scene(half=0.5)
-    exact = _quad_l0(vol.centres_world(), n=256, half=0.5)
+    scene, vol = cases.rare_emitter_scene(half=0.5)
+    exact = cases.emitter_l0(vol.centres_world(), n=256, half=0.5)
     err = {}
     for continues in (True, False):
         integ = ProbeIntegrator(scene, Tracer(scene.vertices, scene.triangles), 64, seed=0)

@@ -8,6 +8,7 @@ import OpenImageIO as oiio
 import pytest
 from pxr import Gf, Sdf, UsdLux
 
+from tests.support.bench import transport_cases
 from tests.support.scenes import material, new_stage, place, probe_sh, quad
 from tests.support.stats import within_sigmas
 from usdlightvol.numeric import sampling
@@ -24,26 +25,11 @@ def test_power_heuristic_weights_sum_to_one():
     assert np.all(sampling.power_heuristic(np.array([1.0, 2.0]), np.zeros(2)) == 1.0)
 
 
-def _latlong_moments(h, w):
-    """Exact solid angle and first moment (integral of the direction) of each lat-long texel."""
-    lat = np.pi / 2 - np.arange(h + 1) / h * np.pi
-    lon = np.pi - np.arange(w + 1) / w * 2 * np.pi
-    la0, la1, lo0, lo1 = lat[1:], lat[:-1], lon[1:], lon[:-1]
-    dlon = (lo1 - lo0)[None, :]
-    solid = (np.sin(la1) - np.sin(la0))[:, None] * dlon
-    cc = ((la1 - la0) / 2 + (np.sin(2 * la1) - np.sin(2 * la0)) / 4)[:, None]
-    sc = ((np.sin(la1) ** 2 - np.sin(la0) ** 2) / 2)[:, None]
-    mom = np.stack(
-        [cc * (np.cos(lo0) - np.cos(lo1))[None, :], sc * dlon, cc * (np.sin(lo1) - np.sin(lo0))[None, :]], -1
-    )
-    return solid, mom
-
-
 def test_hdri_with_sun_matches_its_own_texels(tmp_path):
     """A lat-long sky with a 0.5-degree sun carrying 3x the sky's horizontal irradiance: L0 and
     L1 at probes within 1.5% of mean L0 of the texture integrated over its texels."""
     h, w = 1024, 2048
-    solid, mom = _latlong_moments(h, w)
+    solid, mom = transport_cases.latlong_texel_moments(h, w)  # exact, per texel
     lat = np.pi / 2 - (np.arange(h) + 0.5) / h * np.pi
     lon = np.pi - (np.arange(w) + 0.5) / w * 2 * np.pi
     LAT, LON = np.meshgrid(lat, lon, indexing="ij")

@@ -5,26 +5,14 @@ import numpy as np
 import pytest
 from pxr import UsdLux
 
-from tests.support.scenes import cube, material, mesh, new_stage, place, probe_sh, quad, volume
+from tests.support.bench import cases
+from tests.support.scenes import cube, material, mesh, new_stage, place, probe_sh, volume
 from usdlightvol.numeric import sampling
 from usdlightvol.scene.scene import read_scene
 from usdlightvol.transport.integrator import ProbeIntegrator
 from usdlightvol.transport.trace import Tracer, offset_along
 
-FAR = 5000.0
-
-
-def _lit_room(stage, room=True, far_triangle=True):
-    """A RectLight 2 cm above a closed 2 m room's ceiling, shining down; a volume inside."""
-    if room:
-        cube(stage, "/Room", size=2.0, inward=True, mat=material(stage, "/M", (0.7,) * 3))
-    if far_triangle:
-        mesh(stage, "/Far", [(FAR, 0, 0), (FAR + 0.5, 0, 0), (FAR, 0.5, 0)], [[0, 1, 2]])
-    light = place(UsdLux.RectLight.Define(stage, "/Light"), translate=(0, 1.02, 0), rotate=(-90, 0, 0))
-    light.CreateWidthAttr(0.5)
-    light.CreateHeightAttr(0.5)
-    light.CreateIntensityAttr(100.0)
-    volume(stage, "/Vol", size=(1.8, 1.8, 1.8), resolution=(3, 3, 3))
+FAR = cases.FAR  # the far triangle, 5 km away
 
 
 def _bake(stage, samples=256):
@@ -36,8 +24,8 @@ def _bake(stage, samples=256):
 
 def test_far_triangle_does_not_open_a_2cm_gap():
     """The issue's case: one small triangle 5 km away must not make the ceiling leak."""
-    lit, _ = _bake(_stage(room=False))
-    closed, scene = _bake(_stage(room=True))
+    lit, _ = _bake(cases.leak_stage(room=False))
+    closed, scene = _bake(cases.leak_stage(room=True))
     unoccluded = lit.L0.mean()
     assert unoccluded > 0.1
     assert closed.L0.mean() <= 1e-3 * unoccluded, closed.L0.mean() / unoccluded
@@ -45,32 +33,11 @@ def test_far_triangle_does_not_open_a_2cm_gap():
     assert tracer.epsilon < 1e-5  # the far triangle does not set the offsets near the volume
 
 
-def _stage(room):
-    st = new_stage()
-    _lit_room(st, room=room)
-    return st
-
-
-def _lit_floor(offset):
-    """A 10 m floor (albedo 0.5) under a distant light from above, `offset` from the origin of
-    the bake frame (a tiny triangle on the far side keeps the frame's centre at the origin)."""
-    st = new_stage()
-    o = np.array(offset, float)
-    quad(st, "/Floor", tuple(o), 5.0, normal_axis=1, up=True, mat=material(st, "/M", (0.5,) * 3))
-    if np.any(o):
-        mesh(st, "/Counter", [tuple(-o), tuple(-o + (0.01, 0, 0)), tuple(-o + (0, 0, 0.01))], [[0, 1, 2]])
-    sun = UsdLux.DistantLight.Define(st, "/Sun")
-    place(sun, rotate=(-90, 0, 0))
-    sun.CreateIntensityAttr(1.0)
-    sun.CreateAngleAttr(0.0)
-    return st, o
-
-
 def test_lit_floor_far_from_the_origin_reads_as_at_the_origin():
     """No self-shadowing acne on a floor 5 km from the bake frame's origin."""
     values = []
     for offset in ((0, 0, 0), (FAR, 0, FAR)):
-        st, o = _lit_floor(offset)
+        st, o = cases.lit_floor(offset)
         scene = read_scene(st)
         assert np.abs(scene.vertices).max() > 0.99 * np.abs(o).max()  # the floor is far in the bake frame
         pts = o + np.array([[0.0, 1.0, 0.0], [0.7, 0.4, -0.5]])
@@ -141,7 +108,7 @@ def test_shadow_rays_end_short_of_a_far_surface_but_see_a_blocker_2cm_before_it(
 @pytest.mark.parametrize("far", [False, True])
 def test_thin_ceiling_blocks_with_or_without_far_geometry(far):
     st = new_stage()
-    _lit_room(st, room=True, far_triangle=far)
+    cases.lit_room(st, room=True, far_triangle=far)
     res, _ = _bake(st, samples=64)
     assert np.all(res.L0 == 0.0)
 

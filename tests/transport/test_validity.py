@@ -3,10 +3,10 @@ open cards kept unless back faces surround the probe, closed blocks still found 
 
 import numpy as np
 import pytest
-from pxr import UsdLux
 
 import usdlightvol
-from tests.support.scenes import cube, material, mesh, new_stage, place, quad, volume
+from tests.support.bench import cases
+from tests.support.scenes import cube, material, mesh, new_stage, quad, volume
 from usdlightvol.scene.scene import read_scene
 from usdlightvol.store import vdb
 from usdlightvol.transport import validity
@@ -49,26 +49,10 @@ def test_inside_fraction_rule():
     assert validity.invalid_mask(got).tolist() == [False, True, False, True, True]
 
 
-def _card_scene(path, double_sided):
-    """A RectLight 2 cm under a 1 m single-sided card (its back faces the probes below), over a
-    floor; the volume's top layer of voxels sits 12 cm under the card."""
-    st = new_stage(str(path))
-    m = material(st, "/M", (0.5,) * 3)
-    quad(st, "/Floor", (0, 0, 0), 3.0, mat=m)
-    quad(st, "/Card", (0, 0.95, 0), 0.5, up=True, mat=m, double_sided=double_sided)
-    light = place(UsdLux.RectLight.Define(st, "/Light"), translate=(0, 0.93, 0), rotate=(-90, 0, 0))
-    light.CreateWidthAttr(0.6)
-    light.CreateHeightAttr(0.6)
-    light.CreateIntensityAttr(20.0)
-    volume(st, "/Vol", centre=(0, 0.5, 0), size=(2, 1, 2), resolution=(6, 3, 6))
-    st.GetRootLayer().Save()
-    return path
-
-
 def test_a_voxel_under_a_single_sided_card_keeps_its_light(tmp_path):
     got = {}
     for double in (False, True):
-        src = _card_scene(tmp_path / f"card{int(double)}.usda", double)
+        src = cases.card_scene(tmp_path / f"card{int(double)}.usda", double)
         result = usdlightvol.bake(str(src), samples=256)
         g = vdb.read(result.volumes[0].vdb_file)
         got[double] = g

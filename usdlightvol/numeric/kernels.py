@@ -331,7 +331,7 @@ def scatter_add(acc, rows, values, scale):
 
 
 # -- path vertices (integrate.ProbeIntegrator._paths) --------------------------------------------
-FLOAT_ERROR = 8.0 * 2.0**-24  # trace.FLOAT_ERROR (checked equal in tests/test_kernels.py)
+FLOAT_ERROR = 8.0 * 2.0**-24  # trace.FLOAT_ERROR (checked equal in tests/numeric/test_kernel_oracle.py)
 
 
 @_njit

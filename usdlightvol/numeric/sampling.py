@@ -1,7 +1,7 @@
 """Sampling routines (vectorised): maps from [0,1)^2 to directions and points, with pdfs.
 
 All directions are unit float64 vectors; pdfs are per steradian (or per unit area for areas).
-Every routine has a chi-square test in tests/test_sampling.py.
+Every routine has a chi-square test in tests/numeric/test_sampling.py.
 """
 
 from __future__ import annotations

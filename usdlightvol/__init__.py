@@ -27,6 +27,7 @@ from usdlightvol.usd.schema import register as _register
 _register()
 
 from usdlightvol.errors import BakeBusy, BakeCancelled, BakeError  # noqa: E402
+from usdlightvol.version import VERSION  # noqa: E402
 
 if TYPE_CHECKING:  # what the lazy names below are, for type checkers
     from usdlightvol.options import BakeOptions
@@ -35,7 +36,7 @@ if TYPE_CHECKING:  # what the lazy names below are, for type checkers
     from usdlightvol.runtime.evaluate import evaluate, evaluate_sh
 
 __all__ = ["bake", "BakeOptions", "BakeResult", "BakeError", "BakeCancelled", "BakeBusy", "evaluate", "evaluate_sh"]
-__version__ = "0.1.0"
+__version__ = VERSION
 
 # bake, evaluate and the option types load on first use (PEP 562): `import usdlightvol` (and the
 # CLI's start-up) stays light, and an environment without working compiled kernels fails with a

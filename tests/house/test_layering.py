@@ -2,7 +2,8 @@
 
     numeric < usd < lights < scene < transport < store < runtime < views < pipeline < cli
 
-(`errors`, `sh` and `options` sit at the bottom beside numeric/; `dcc/` above everything.)  A
+(`errors`, `version`, `sh` and `options` sit at the bottom beside numeric/; `dcc/` above everything
+but the package's own `__init__.py`, which nothing inside imports.)  A
 module may import its own folder and any folder below it, never one above: a newcomer reads the
 data flow off the folders (stage -> scene -> trace -> integrate -> store -> runtime)."""
 
@@ -14,6 +15,7 @@ from pathlib import Path
 PKG = Path(__file__).resolve().parents[2] / "usdlightvol"
 LAYERS = [
     "errors",
+    "version",
     "sh",
     "options",
     "numeric",
@@ -27,17 +29,18 @@ LAYERS = [
     "pipeline",
     "cli",
     "dcc",
+    "__init__",  # the package's face (usdlightvol.bake, ...): nothing inside the package imports it
 ]
 FLOOR = {name: i for i, name in enumerate(LAYERS)}
-FLOOR.update(errors=0, sh=0, options=0, numeric=0)
+FLOOR.update(errors=0, version=0, sh=0, options=0, numeric=0)
 
 
 def _part(dotted: str) -> str | None:
     """The folder (or top-level module) of an absolute usdlightvol name."""
     parts = dotted.split(".")
-    if parts[0] != "usdlightvol" or len(parts) < 2:
+    if parts[0] != "usdlightvol":
         return None
-    return parts[1]
+    return parts[1] if len(parts) > 1 else "__init__"
 
 
 def _imports(path: Path) -> list[tuple[int, str]]:
@@ -53,6 +56,13 @@ def _imports(path: Path) -> list[tuple[int, str]]:
             else:
                 name = node.module or ""
             targets = [name] if node.module or not node.level else [f"{name}.{a.name}" for a in node.names]
+            if name == "usdlightvol":  # `from usdlightvol import x`: a submodule, or a name of __init__.py
+                targets = [
+                    f"usdlightvol.{a.name}"
+                    if (PKG / a.name).is_dir() or (PKG / f"{a.name}.py").exists()
+                    else "usdlightvol"
+                    for a in node.names
+                ]
         elif isinstance(node, ast.Import):
             targets = [a.name for a in node.names]
         else:

@@ -17,7 +17,7 @@ from __future__ import annotations
 import functools
 from dataclasses import dataclass
 
-from usdlightvol import options as table
+import usdlightvol.options as table
 from usdlightvol.options import DEFAULT_ROUND_SAMPLES, DEFAULT_TARGET_ERROR, BakeOptions
 from usdlightvol.scene.scene import Scene
 from usdlightvol.transport import radiance_cache

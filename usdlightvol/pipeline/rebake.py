@@ -43,6 +43,7 @@ from usdlightvol.pipeline.workunits import block_voxels
 from usdlightvol.scene.scene import Scene
 from usdlightvol.usd import schema
 from usdlightvol.usd.volumes import LightVolume
+from usdlightvol.version import VERSION
 
 INPUTS_HASH = "lightVolume:stats:inputsHash"
 HASH_SCHEME = 1  # bump when the hash's meaning changes
@@ -154,9 +155,7 @@ def volume_digest(vol: LightVolume) -> str:
 
 
 def baker_digest() -> str:
-    from usdlightvol import __version__
-
-    return digest(__version__, HASH_SCHEME, TRANSPORT)
+    return digest(VERSION, HASH_SCHEME, TRANSPORT)
 
 
 @dataclass

@@ -29,17 +29,14 @@ import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, TypedDict
+from typing import TypedDict
 
 import numpy as np
 from numpy.typing import NDArray
 
 from usdlightvol.transport import integrator as integrate
-from usdlightvol.transport.integrator import ProbeIntegrator, ProbeResult
+from usdlightvol.transport.integrator import ChunkRunner, ProbeIntegrator, ProbeResult
 from usdlightvol.usd.volumes import LightVolume, voxel_centres
-
-if TYPE_CHECKING:
-    from usdlightvol.pipeline.engines import RoundPool
 
 UNIT_PATHS = 1 << 22  # paths per work unit (64 blocks of PATHS_PER_CHUNK)
 _KEY_MASK = (1 << 63) - 1
@@ -132,10 +129,10 @@ def run_unit(
     target_error: float | None = None,
     deadline: float | None = None,
     max_samples: int | None = None,
-    pool: RoundPool | None = None,
+    pool: ChunkRunner | None = None,
 ) -> UnitResult:
     """Integrate one work unit: its blocks (any order, `threads` at a time), or the whole
-    volume's adaptive loop (its rounds' chunks on `pool`, an engines.RoundPool, when given).
+    volume's adaptive loop (its rounds' chunks on `pool`, e.g. an engines.RoundPool, when given).
     `progress` is the integrator's tick (may raise to stop)."""
     t0 = time.perf_counter()
     rays0 = integ.tracer.rays

@@ -26,9 +26,10 @@ import copy
 import functools
 import os
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
@@ -94,6 +95,24 @@ def replicate_split(samples: int) -> tuple[int, int, int]:
     replicates = min(ProbeIntegrator.REPLICATES, max(1, int(samples)))
     per_replicate = max(1, int(np.ceil(int(samples) / replicates)))
     return replicates, per_replicate, per_replicate * replicates
+
+
+class ChunkRunner(Protocol):
+    """Runs the chunks of one adaptive round elsewhere (pipeline.engines.RoundPool: forked
+    worker processes), bit for bit what the integrator's own threads give."""
+
+    def chunks(
+        self,
+        points: np.ndarray,
+        chunks: list[tuple[int, np.ndarray]],
+        receiver: str,
+        volume_index: int,
+        round_index: int,
+        progress: Callable[[int], None] | None,
+        deadline: float | None,
+    ) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+        """(probe ids, replicate means) per chunk, in order."""
+        ...
 
 
 @dataclass
@@ -233,7 +252,7 @@ class ProbeIntegrator:
         deadline: float | None = None,
         max_samples: int | None = None,
         resolution: tuple[int, int, int] | None = None,
-        pool=None,
+        pool: ChunkRunner | None = None,
     ) -> ProbeResult:
         """Bake probes at points (N, 3) in the bake frame; receiver = the volume prim path.
 

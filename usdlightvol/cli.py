@@ -109,8 +109,9 @@ _positive = _integer(1)
 
 
 def _parser() -> argparse.ArgumentParser:
-    from usdlightvol import __version__, options
+    from usdlightvol import options
     from usdlightvol.options import MAX_SAMPLES_PER_ROUND
+    from usdlightvol.version import VERSION
 
     p = _Parser(
         prog="usdlightvol",
@@ -119,7 +120,7 @@ def _parser() -> argparse.ArgumentParser:
         epilog="start with: usdlightvol bake --help\n\n" + EXIT_CODES,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("--version", action="version", version=f"usdlightvol {__version__}")
+    p.add_argument("--version", action="version", version=f"usdlightvol {VERSION}")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
     b = sub.add_parser(
         "bake",
@@ -257,19 +258,24 @@ def _size(text: str) -> tuple[int, int]:
 
 
 def _cmd_preview(args) -> int:
+    from usdlightvol.usd.stage import open_stage
+    from usdlightvol.usd.writeback import AtomicFiles, output_path, stage_files
     from usdlightvol.views import preview
 
+    stage = open_stage(args.stage)
+    final = output_path(args.output, "preview", stage_files(stage))
     r = preview.render_preview(
-        args.stage,
+        stage,
         camera=args.camera,
         size=_size(args.size),
         reference=args.reference,
         reference_samples=args.reference_samples,
     )
-    if args.reference:
-        preview.side_by_side(args.output, r["image"], r["reference"], r["mask"], args.exposure)
-    else:
-        preview.write_png(args.output, r["image"], args.exposure, r["mask"])
+    with AtomicFiles() as files:
+        if args.reference:
+            preview.side_by_side(files.reserve(final), r["image"], r["reference"], r["mask"], args.exposure)
+        else:
+            preview.write_png(files.reserve(final), r["image"], args.exposure, r["mask"])
     out = {"output": args.output}
     if args.reference:
         out.update({k: float(r[k]) for k in ("rms", "rms_in_volume", "reference_noise", "rms_denoised") if k in r})

@@ -136,12 +136,14 @@ def _dumps(data: dict) -> str:
 
 def export(stage, output: str | os.PathLike, time=None) -> dict:
     """Write the export of a stage to output (atomically) at USD time `time`; returns it."""
-    from usdlightvol.usd.writeback import AtomicFiles
+    from usdlightvol.runtime.evaluate import _as_stage
+    from usdlightvol.usd.writeback import AtomicFiles, output_path, stage_files
 
-    out = Path(os.fspath(output)).resolve()
+    st = _as_stage(stage)
+    out = output_path(output, "runtime export", stage_files(st))
     if not out.parent.is_dir():
         raise BakeError(f"{out.parent}: output folder does not exist")
-    data = to_dict(stage, out.parent, time)
+    data = to_dict(st, out.parent, time)
     with AtomicFiles() as files:
         Path(files.reserve(out)).write_text(_dumps(data))
     return data

@@ -19,13 +19,13 @@ import signal
 import tempfile
 import threading
 import uuid
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 from types import TracebackType
 from typing import Literal
 
 import numpy as np
-from pxr import Gf, Sdf, Vt
+from pxr import Gf, Sdf, Usd, Vt
 
 from usdlightvol.errors import BakeBusy, BakeCancelled, BakeError
 from usdlightvol.usd import schema
@@ -49,6 +49,43 @@ def check_replaceable(path: str | Path, what: str = "output") -> None:
             f"{path}: the {what} is read-only (mode {oct(mode & 0o777)}); it is not replaced: "
             "make it writable or bake with -o / output= to a new layer"
         )
+
+
+def output_path(path: str | os.PathLike[str], what: str, protected: Iterable[str | os.PathLike[str]] = ()) -> Path:
+    """The absolute path a command may write its `what` to, by the one output policy of every
+    command that writes (bake -o, preview, slices, export-runtime): BakeError, one line, when
+    path is a symbolic link (an output is never written through one: the link's target is
+    somebody's file), a folder or a read-only file (check_replaceable), or one of `protected`
+    (the command's inputs: the stage's layers and the data files it references)."""
+    p = Path(os.fspath(path))
+    if p.is_symlink():
+        raise BakeError(
+            f"{p}: the {what} is a symbolic link (to {os.readlink(p)}); outputs are never written through "
+            "a link: name a new file"
+        )
+    real = Path(os.path.abspath(p)).parent.resolve() / p.name
+    check_replaceable(real, what)
+    for q in protected:
+        if real == Path(os.fspath(q)).resolve():
+            raise BakeError(f"{p}: the {what} would replace {q}, which this command reads; name another file")
+    return real
+
+
+def stage_files(stage: Usd.Stage) -> list[str]:
+    """Every file a stage reads: its layers and the assets its light-volume attributes resolve to
+    (atlas, VDBs), which no command's output may replace."""
+    files = [layer.realPath for layer in stage.GetUsedLayers() if layer.realPath]
+    for prim in stage.Traverse():
+        for attr in prim.GetAttributes():
+            name = attr.GetName()
+            if (
+                name.startswith(("lightVolume:", "pointLightVolume:"))
+                and attr.GetTypeName() == Sdf.ValueTypeNames.Asset
+            ):
+                value = attr.Get()
+                if isinstance(value, Sdf.AssetPath) and value.resolvedPath:
+                    files.append(value.resolvedPath)
+    return files
 
 
 def _keep_mode(tmp: Path, final: Path) -> None:

@@ -22,6 +22,7 @@ from usdlightvol.store import vdb
 from usdlightvol.usd import schema
 from usdlightvol.usd.stage import open_stage
 from usdlightvol.usd.volumes import slug
+from usdlightvol.usd.writeback import AtomicFiles, output_path, stage_files
 from usdlightvol.views.preview import LUMA, auto_exposure, tonemap, write_image8
 
 AXES = {"x": 0, "y": 1, "z": 2}
@@ -105,7 +106,8 @@ def write_slices(
     (inside-geometry) voxels."""
     if axis not in AXES:
         raise BakeError(f"axis must be one of x, y, z; got {axis!r}")
-    grids = read_volume_grids(stage, volume_prim_path)
+    st = stage if isinstance(stage, Usd.Stage) else open_stage(os.fspath(stage))
+    grids = read_volume_grids(st, volume_prim_path)
     res = tuple(int(r) for r in grids["resolution"])
     a = AXES[axis]
     n_axis = res[a]
@@ -125,10 +127,10 @@ def write_slices(
     prefix = out / slug(volume_prim_path) if out.is_dir() else out
     if not prefix.parent.is_dir():
         raise BakeError(f"{prefix.parent}: output folder does not exist")
-    paths = []
-    for name, colours in quantities.items():
-        tiles = _slice_images(_grid(colours, res), a, which)
-        path = f"{prefix}.{name}.png"
-        write_image8(path, _mosaic(tiles, scale))
-        paths.append(path)
+    paths = [f"{prefix}.{name}.png" for name in quantities]
+    protected = stage_files(st)
+    finals = [output_path(path, "slice", protected) for path in paths]
+    with AtomicFiles() as files:  # all three, or none
+        for final, colours in zip(finals, quantities.values()):
+            write_image8(files.reserve(final), _mosaic(_slice_images(_grid(colours, res), a, which), scale))
     return paths

@@ -134,3 +134,39 @@ def test_read_and_write_errors_name_the_file(tmp_path):
 def test_pack_of_no_boxes_is_an_empty_atlas():
     positions, extent = atlas.pack([])
     assert positions == [] and extent.shape == (3,) and np.array_equal(extent, [0, 0, 0])
+
+
+def _no_overlaps(positions, sizes, extent):
+    P, S = np.array(positions), np.array(sizes)
+    assert np.all(P >= 0) and np.all(P + S <= extent) and np.all(extent <= atlas.MAX_AXIS)
+    lo = np.maximum(P[:, None], P[None, :])
+    hi = np.minimum((P + S)[:, None], (P + S)[None, :])
+    overlap = np.all(hi > lo, axis=2)
+    np.fill_diagonal(overlap, False)
+    assert not overlap.any()
+
+
+def test_many_boxes_are_shelf_packed_in_linear_time_without_overlaps():
+    """Beyond GREEDY_MAX boxes (the greedy's cost is cubic: 1,000 one-voxel volumes took minutes)
+    the shelves place them: 2,000 mixed boxes in well under a second, no overlap, a dense atlas."""
+    import time
+
+    rng = np.random.default_rng(3)
+    sizes = [np.array(s) for s in rng.integers(3, 12, size=(2000, 3))]
+    t = time.perf_counter()
+    positions, extent = atlas.pack(sizes)
+    assert time.perf_counter() - t < 1.0
+    _no_overlaps(positions, sizes, extent)
+    assert sum(int(np.prod(s)) for s in sizes) / np.prod(extent) > 0.5
+    same = [np.array([3, 3, 3])] * (atlas.GREEDY_MAX + 1)  # one-voxel volumes, padded
+    positions, extent = atlas.pack(same)
+    _no_overlaps(positions, same, extent)
+    assert 27 * len(same) / np.prod(extent) > 0.75
+
+
+def test_the_shelves_keep_to_the_axis_limit():
+    sizes = [np.array([atlas.MAX_AXIS, 1, 1])] * (atlas.GREEDY_MAX + 1)
+    positions, extent = atlas.pack(sizes)
+    _no_overlaps(positions, sizes, extent)
+    with pytest.raises(BakeError, match="do not fit"):
+        atlas.pack([np.array([atlas.MAX_AXIS + 1, 1, 1])] * (atlas.GREEDY_MAX + 1))

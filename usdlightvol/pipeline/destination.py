@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -14,7 +15,7 @@ from usdlightvol.errors import BakeError
 from usdlightvol.options import USD_LAYER_SUFFIXES
 from usdlightvol.usd import schema
 from usdlightvol.usd.volumes import LightVolume, slug
-from usdlightvol.usd.writeback import check_replaceable, relative_asset
+from usdlightvol.usd.writeback import check_replaceable, output_path, relative_asset
 
 
 def check_output_name(output: Path) -> None:
@@ -95,8 +96,7 @@ class Destination:
 def destination(st: Usd.Stage, live: bool, in_path: str, output, data_dir) -> Destination:
     data = Path(data_dir).resolve() if data_dir is not None else None
     if output is not None:
-        out = Path(output).resolve()
-        check_replaceable(out)
+        out = output_path(output, "output")
         check_output_name(out)
         used = {Path(l.realPath).resolve() for l in st.GetUsedLayers() if l.realPath}
         if out in used:
@@ -131,9 +131,8 @@ def destination(st: Usd.Stage, live: bool, in_path: str, output, data_dir) -> De
 def vdb_names(paths: list[str]) -> dict[str, str]:
     """A file-name part per volume prim path; paths whose slugs collide get a short hash."""
     slugs = [slug(p) for p in paths]
-    return {
-        p: s if slugs.count(s) == 1 else f"{s}-{hashlib.sha1(p.encode()).hexdigest()[:6]}" for p, s in zip(paths, slugs)
-    }
+    count = Counter(slugs)
+    return {p: s if count[s] == 1 else f"{s}-{hashlib.sha1(p.encode()).hexdigest()[:6]}" for p, s in zip(paths, slugs)}
 
 
 def _asset(st: Usd.Stage, prim_path: str, name: str):

@@ -100,12 +100,42 @@ def _greedy(sizes: list[np.ndarray], order: list[int], axes: tuple[int, int, int
     return positions, extent
 
 
+GREEDY_MAX = 64  # boxes the greedy packer places (its cost grows as the cube of the count)
+
+
+def _shelves(sizes: list[np.ndarray], width: int, depth: int):
+    """Shelf packing in linear time: boxes sorted by height (y), then depth (z), laid along x in
+    rows of at most `width`, rows stacked along z up to `depth`, then a new slab above (y).
+    None if it does not fit in MAX_AXIS."""
+    order = sorted(range(len(sizes)), key=lambda i: (-int(sizes[i][1]), -int(sizes[i][2]), -int(sizes[i][0]), i))
+    positions: list[np.ndarray] = [np.zeros(3, np.int64)] * len(sizes)
+    x = y = z = row_depth = slab_height = 0
+    for i in order:
+        sx, sy, sz = (int(v) for v in sizes[i])
+        if x + sx > width:  # the row is full: the next one behind it
+            x, z, row_depth = 0, z + row_depth, 0
+        if z + sz > depth:  # the slab is full: the next one above it
+            x, z, row_depth, y, slab_height = 0, 0, 0, y + slab_height, 0
+        positions[i] = np.array([x, y, z], np.int64)
+        x += sx
+        row_depth, slab_height = max(row_depth, sz), max(slab_height, sy)
+    extent = np.max([p + np.asarray(s, np.int64) for p, s in zip(positions, sizes)], axis=0)
+    if np.any(extent > MAX_AXIS):
+        return None
+    return positions, extent
+
+
 def pack(sizes: list[np.ndarray]) -> tuple[list[np.ndarray], np.ndarray]:
     """Positions (x, y, z) for padded boxes of the given sizes, and the atlas size.
 
-    Greedy, largest first (by volume, or by longest side), candidate corners at the far faces
-    of placed boxes, each placement keeping the smallest bounding volume; the variants (two
-    orders x three tie-breaking axes) are all tried and the tightest atlas is kept."""
+    Up to GREEDY_MAX boxes: greedy, largest first (by volume, or by longest side), candidate
+    corners at the far faces of placed boxes, each placement keeping the smallest bounding
+    volume; the variants (two orders x three tie-breaking axes) are all tried and the tightest
+    atlas is kept.  More boxes (a scene of thousands of small volumes): shelves (_shelves) of a
+    few footprints about the cube root of the boxes' total volume, the tightest kept; linear in
+    the count after the sort."""
+    if len(sizes) > GREEDY_MAX:
+        return _pack_shelves(sizes)
     by_volume = sorted(range(len(sizes)), key=lambda i: -int(np.prod(sizes[i])))
     by_side = sorted(range(len(sizes)), key=lambda i: (-int(np.max(sizes[i])), -int(np.prod(sizes[i]))))
     best = None
@@ -114,6 +144,23 @@ def pack(sizes: list[np.ndarray]) -> tuple[list[np.ndarray], np.ndarray]:
             r = _greedy(sizes, order, axes)
             if r is not None and (best is None or int(np.prod(r[1])) < int(np.prod(best[1]))):
                 best = r
+    if best is None:
+        raise BakeError(f"light volumes do not fit in a {MAX_AXIS}^3 atlas; lower their resolution")
+    return best
+
+
+def _pack_shelves(sizes: list[np.ndarray]) -> tuple[list[np.ndarray], np.ndarray]:
+    total = float(sum(int(np.prod(s)) for s in sizes))
+    widest = max(int(s[0]) for s in sizes)
+    deepest = max(int(s[2]) for s in sizes)
+    side = total ** (1.0 / 3.0)
+    best = None
+    for f in (1.0, 1.1, 1.25, 1.5, 2.0, 3.0):
+        width = min(MAX_AXIS, max(widest, int(np.ceil(side * f))))
+        depth = min(MAX_AXIS, max(deepest, int(np.ceil(side * f))))
+        r = _shelves(sizes, width, depth)
+        if r is not None and (best is None or int(np.prod(r[1])) < int(np.prod(best[1]))):
+            best = r
     if best is None:
         raise BakeError(f"light volumes do not fit in a {MAX_AXIS}^3 atlas; lower their resolution")
     return best

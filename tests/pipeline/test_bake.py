@@ -303,8 +303,21 @@ def test_output_never_overwrites_data_files_the_input_uses(tmp_path):
     src = _room(tmp_path / "room.usda")
     usdlightvol.bake(str(src), samples=4)  # room.lightvolumes.exr, room.World_Vol.vdb
     before = (tmp_path / "room.lightvolumes.exr").read_bytes()
-    with pytest.raises(BakeError, match="input stage uses this file"):
-        usdlightvol.bake(str(src), output=str(tmp_path / "room.usdc"), samples=4)
+    (tmp_path / "sub").mkdir()
+    with pytest.raises(BakeError, match="input stage uses this file"):  # the same names in the same folder
+        usdlightvol.bake(str(src), output=str(tmp_path / "sub" / "room.usda"), data_dir=str(tmp_path), samples=4)
+    assert (tmp_path / "room.lightvolumes.exr").read_bytes() == before
+
+
+def test_layers_of_one_folder_never_share_a_data_file(tmp_path):
+    """room.usda and room.usdc (and room.usdc.usda) beside each other: each its own atlas and
+    VDBs (issue 22, item 4: they shared room.lightvolumes.exr, and one layer read the other's)."""
+    src = _room(tmp_path / "room.usda")
+    usdlightvol.bake(str(src), samples=4)
+    before = (tmp_path / "room.lightvolumes.exr").read_bytes()
+    for name in ("room.usdc", "room.usdc.usda", "room.usd"):
+        usdlightvol.bake(str(src), output=str(tmp_path / name), samples=8, seed=3)
+        assert (tmp_path / f"{name}.lightvolumes.exr").is_file() and (tmp_path / f"{name}.World_Vol.vdb").is_file()
     assert (tmp_path / "room.lightvolumes.exr").read_bytes() == before
 
 

@@ -271,6 +271,20 @@ def test_a_second_bake_of_the_same_output_stops_clearly(tmp_path, capsys):
     usdlightvol.bake(str(src), samples=1)  # released
 
 
+def test_two_layers_writing_one_data_folder_do_not_race(tmp_path):
+    """The lock is keyed on the data files too: a bake into another layer whose atlas is the one
+    being written waits for nobody and stops (issue 22, item 4)."""
+    src = _src(tmp_path)
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    data = tmp_path / "data"
+    data.mkdir()
+    with output_lock(data / "x.lightvolumes.exr"):  # a bake of a/x.usda with data_dir=data holds it
+        with pytest.raises(BakeBusy, match="x.lightvolumes.exr"):
+            usdlightvol.bake(str(src), output=str(tmp_path / "b" / "x.usda"), data_dir=str(data), samples=1)
+    usdlightvol.bake(str(src), output=str(tmp_path / "b" / "x.usda"), data_dir=str(data), samples=1)
+
+
 def _lock_holder(path: Path) -> str:
     import hashlib
 

@@ -15,6 +15,7 @@ bake(stage, output="lit.usda")     a new layer: sublayers the stage's file, or h
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import threading
@@ -111,8 +112,10 @@ def bake(
     check_folder(dest.data_dir, "data folder" if data_dir is not None else "output folder")
     if dest.layer is not None:
         check_folder(dest.layer.parent, "output folder")
-    lock_path = dest.layer or dest.atlas_path
-    with output_lock(lock_path):
+    # the layer and the data files' common name (the atlas): a second bake of either waits for none
+    with contextlib.ExitStack() as locks:
+        for path in dict.fromkeys(p for p in (dest.layer, dest.atlas_path) if p is not None):
+            locks.enter_context(output_lock(path))
         return _bake_locked(st, in_path, dest, opts, progress, cancel, t_start)
 
 

@@ -44,6 +44,17 @@ def check_folder(folder: Path, what: str) -> None:
         raise BakeError(f"{folder}: {what} is not writable")
 
 
+def data_stem(layer: Path) -> str:
+    """The file-name prefix of a layer's data files, unique per layer in a folder: the stem of
+    a .usda layer (shot.usda -> shot.lightvolumes.exr), the whole name of any other (shot.usdc ->
+    shot.usdc.lightvolumes.exr), and of a .usda whose stem ends like a layer (a.usdc.usda), so
+    that no two layers of one folder share a data file."""
+    suffixes = {s.lower() for s in USD_LAYER_SUFFIXES}
+    if layer.suffix.lower() == ".usda" and Path(layer.stem).suffix.lower() not in suffixes:
+        return layer.stem
+    return layer.name
+
+
 @dataclass
 class Destination:
     """Where a bake's results go."""
@@ -105,7 +116,7 @@ def destination(st: Usd.Stage, live: bool, in_path: str, output, data_dir) -> De
             )
         dirty = live and (not in_path or any(l.dirty for l in st.GetLayerStack(includeSessionLayers=True)))
         mode = "flatten" if dirty else "sublayer"
-        return Destination(out, data or out.parent, out.parent, out.stem, mode)
+        return Destination(out, data or out.parent, out.parent, data_stem(out), mode)
     if live:
         target = st.GetEditTarget().GetLayer()
         if not target.GetFileFormat().SupportsEditing():
@@ -115,17 +126,18 @@ def destination(st: Usd.Stage, live: bool, in_path: str, output, data_dir) -> De
             )
         if target.realPath:
             where = Path(target.realPath).resolve().parent
-            return Destination(None, data or where, where, Path(target.realPath).stem, "live")
+            return Destination(None, data or where, where, data_stem(Path(target.realPath)), "live")
         if data is None:
             raise BakeError(
                 f"{target.identifier}: the edit target is not a file on disk; pass data_dir= (a folder "
                 "for the VDB and atlas files) or output= (a new layer holding the stage and the bake)"
             )
-        name = Path(st.GetRootLayer().realPath or "").stem or "stage"
+        root = st.GetRootLayer().realPath
+        name = data_stem(Path(root)) if root else "stage"
         return Destination(None, data, None, name, "live")
     layer = Path(in_path).resolve()
     check_in_place(layer)
-    return Destination(layer, data or layer.parent, layer.parent, layer.stem, "in-place")
+    return Destination(layer, data or layer.parent, layer.parent, data_stem(layer), "in-place")
 
 
 def vdb_names(paths: list[str]) -> dict[str, str]:

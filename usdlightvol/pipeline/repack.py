@@ -20,6 +20,7 @@ import numpy as np
 from pxr import Sdf, Usd
 
 from usdlightvol.errors import BakeError
+from usdlightvol.pipeline.destination import data_stem
 from usdlightvol.store import atlas as atlas_io
 from usdlightvol.store import shadowatlas, vdb
 from usdlightvol.store.pack import HALF_TOLERANCE, build, dering_token
@@ -115,7 +116,8 @@ def volume_mask(
 
 def pack(stage_path: str | os.PathLike, dering: bool | None = None) -> PackResult:
     """Re-pack a baked stage's atlas from its VDB files (no tracing) and author the atlas
-    attributes into its root layer; the atlas goes beside it (<stem>.lightvolumes.exr)."""
+    attributes into its root layer; the atlas goes beside it (<stem>.lightvolumes.exr, the stem of
+    destination.data_stem)."""
     from usdlightvol.runtime.evaluate import baked_volumes
     from usdlightvol.usd.stage import open_stage
     from usdlightvol.usd.writeback import AtomicFiles, author_volume, check_replaceable, output_lock, relative_asset
@@ -159,7 +161,7 @@ def pack(stage_path: str | os.PathLike, dering: bool | None = None) -> PackResul
     mask_entries = dict(zip(masks, mask_uvw))
     for w in warnings:
         log.warning(w)
-    atlas_path = layer_path.parent / f"{layer_path.stem}.lightvolumes.exr"
+    atlas_path = layer_path.parent / f"{data_stem(layer_path)}.lightvolumes.exr"
     check_replaceable(atlas_path)
     check_replaceable(layer_path, "input layer")
     layer = st.GetRootLayer()

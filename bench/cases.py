@@ -16,7 +16,7 @@ import numpy as np
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux
 
 import usdlightvol
-from usdlightvol.lights.usdlux import SphereLight
+from usdlightvol.lights.sphere import SphereLight
 from usdlightvol.scene.scene import read_scene
 from usdlightvol.transport.integrator import ProbeIntegrator
 from usdlightvol.transport.trace import Tracer

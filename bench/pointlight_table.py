@@ -20,7 +20,7 @@ import numpy as np
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux
 
 import usdlightvol  # noqa: F401  (registers the schema)
-from usdlightvol.lights.usdlux import Shaping
+from usdlightvol.lights.light import Shaping
 from usdlightvol.runtime.pointlights import PackedLight, evaluate_lights, irradiance, read_light
 from usdlightvol.usd.volumes import gf_to_numpy
 

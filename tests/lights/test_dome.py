@@ -17,7 +17,7 @@ import pytest
 from pxr import Gf, Sdf, UsdGeom, UsdLux
 
 from tests.support.scenes import new_stage
-from usdlightvol.lights.usdlux import DomeLight
+from usdlightvol.lights.dome import DomeLight
 from usdlightvol.scene.scene import read_scene
 
 W, H = 12, 6

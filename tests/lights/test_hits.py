@@ -7,9 +7,12 @@ import numpy as np
 import pytest
 
 from usdlightvol.lights import hits as lighthits
+from usdlightvol.lights.area import AreaLight
+from usdlightvol.lights.distant import DistantLight
 from usdlightvol.lights.hits import LightHits
+from usdlightvol.lights.point import PointLight
 from usdlightvol.lights.sampler import LightSet
-from usdlightvol.lights.usdlux import AreaLight, DistantLight, PointLight, SphereLight
+from usdlightvol.lights.sphere import SphereLight
 
 
 def _lights():

@@ -5,7 +5,11 @@ import numpy as np
 import pytest
 
 from tests.support.stats import chi_square
-from usdlightvol.lights.usdlux import AreaLight, DistantLight, DomeLight, PointLight, SphereLight
+from usdlightvol.lights.area import AreaLight
+from usdlightvol.lights.distant import DistantLight
+from usdlightvol.lights.dome import DomeLight
+from usdlightvol.lights.point import PointLight
+from usdlightvol.lights.sphere import SphereLight
 from usdlightvol.numeric import sampling
 
 P = np.array([0.3, -0.2, 0.1])

@@ -12,8 +12,12 @@ from tests.support.numpy_oracle import cell_importance
 from tests.support.scenes import new_stage, place, probe_sh
 from tests.support.stats import chi_square
 from usdlightvol.lights import sampler as lightsampler
+from usdlightvol.lights.area import AreaLight
+from usdlightvol.lights.distant import DistantLight
+from usdlightvol.lights.dome import DomeLight
+from usdlightvol.lights.point import PointLight
 from usdlightvol.lights.sampler import LightSampler, LightSet, surface_cell_size
-from usdlightvol.lights.usdlux import AreaLight, DistantLight, DomeLight, PointLight, SphereLight
+from usdlightvol.lights.sphere import SphereLight
 from usdlightvol.numeric import kernels, sampling
 from usdlightvol.transport.trace import Tracer
 

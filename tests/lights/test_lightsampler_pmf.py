@@ -10,8 +10,12 @@ import pytest
 from tests.support import numpy_oracle as oracle
 from tests.support.stats import chi_square
 from usdlightvol.lights import sampler as lightsampler
+from usdlightvol.lights.area import AreaLight
+from usdlightvol.lights.distant import DistantLight
+from usdlightvol.lights.dome import DomeLight
+from usdlightvol.lights.point import PointLight
 from usdlightvol.lights.sampler import LightSampler, LightSet, PickTable
-from usdlightvol.lights.usdlux import AreaLight, DistantLight, DomeLight, PointLight, SphereLight
+from usdlightvol.lights.sphere import SphereLight
 from usdlightvol.numeric import kernels
 
 
@@ -411,7 +415,7 @@ def test_on_a_bounding_sphere_and_in_a_rects_plane(mode):
 def test_lightset_flags_and_unpacked_first_lights(mode):
     """delta / hittable per light; a set whose first light is not packed (a rect), a set of two,
     and a shaped point light (which must not be packed as a plain one)."""
-    from usdlightvol.lights.usdlux import Shaping
+    from usdlightvol.lights.light import Shaping
 
     shaped = PointLight(
         "/Spot",

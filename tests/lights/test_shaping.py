@@ -7,7 +7,7 @@ import pytest
 from pxr import Gf, UsdLux
 
 from tests.support.scenes import new_stage, place, probe_sh
-from usdlightvol.lights.usdlux import Shaping
+from usdlightvol.lights.light import Shaping
 from usdlightvol.scene.scene import read_scene
 
 

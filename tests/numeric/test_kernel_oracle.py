@@ -16,8 +16,11 @@ import numpy as np
 import pytest
 
 from tests.support import numpy_oracle as oracle
-from usdlightvol.lights import usdlux as lights
+from usdlightvol.lights.area import AreaLight
+from usdlightvol.lights.distant import DistantLight
+from usdlightvol.lights.dome import DomeLight
 from usdlightvol.lights.sampler import CELL_AXIS_SHARE, CELL_EPS, LightSampler
+from usdlightvol.lights.sphere import SphereLight
 from usdlightvol.numeric import kernels, sampling
 from usdlightvol.options import SPHERICAL_RECT_MIN_SOLID_ANGLE
 from usdlightvol.transport import radiance_cache, trace
@@ -28,7 +31,7 @@ RTOL_TRIG = 1e-9  # results that go through sin / cos / atan2 (libm against nump
 def _rect(min_solid=SPHERICAL_RECT_MIN_SOLID_ANGLE):
     ex = np.array([0.3, 0.0, 0.1])
     ey = np.cross(np.array([0.0, 1.0, 0.0]), ex / np.linalg.norm(ex)) * 0.2
-    return lights.AreaLight(
+    return AreaLight(
         "/R",
         np.array([2.0, 3.0, 4.0]),
         centre=np.array([0.1, 1.0, -0.2]),
@@ -98,7 +101,7 @@ def test_sphere_lights():
     np.testing.assert_allclose(kernels.sphere_pdf(p, w, c, r), ref, rtol=1e-12)
     assert (ref > 0).sum() > n // 3 and (ref == 0).sum() > n // 4
     # one SphereLight (shaped or not) samples through the same kernel
-    light = lights.SphereLight("/S", np.array([1.0, 2.0, 3.0]), centre=c[0], radius=0.3)
+    light = SphereLight("/S", np.array([1.0, 2.0, 3.0]), centre=c[0], radius=0.3)
     s = light.sample(p, u)
     ref = oracle.sphere_sample(p, u, np.tile(c[0], (n, 1)), np.full(n, 0.3))
     np.testing.assert_allclose(s.wi, ref[0], rtol=RTOL_TRIG, atol=1e-12)
@@ -130,7 +133,7 @@ def test_pick_tables_and_distribution2d_are_bit_identical():
 
 def _sampler(rng):
     ls = [
-        lights.SphereLight(f"/S{i}", np.array([1.0, 2.0, 0.5]) * (1 + i % 3), centre=rng.normal(size=3) * 3,
+        SphereLight(f"/S{i}", np.array([1.0, 2.0, 0.5]) * (1 + i % 3), centre=rng.normal(size=3) * 3,
                            radius=0.05 + 0.1 * rng.random())
         for i in range(40)
     ]  # fmt: skip
@@ -138,8 +141,8 @@ def _sampler(rng):
         r = _rect()
         r.centre = rng.normal(size=3) * 2
         ls.append(r)
-    ls.append(lights.DomeLight("/D", np.ones(3), texture=np.ones((8, 16, 3))))
-    ls.append(lights.DistantLight("/Sun", np.array([3.0, 3.0, 3.0]), direction=np.array([0, 1.0, 0])))
+    ls.append(DomeLight("/D", np.ones(3), texture=np.ones((8, 16, 3))))
+    ls.append(DistantLight("/Sun", np.array([3.0, 3.0, 3.0]), direction=np.array([0, 1.0, 0])))
     return LightSampler(ls), len(ls)
 
 

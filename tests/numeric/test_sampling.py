@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 
 from tests.support.stats import chi_square
-from usdlightvol.lights.usdlux import AreaLight, SphereLight
+from usdlightvol.lights.area import AreaLight
+from usdlightvol.lights.sphere import SphereLight
 from usdlightvol.numeric import sampling
 
 N = 200_000

@@ -11,7 +11,7 @@ from pxr import Sdf, Usd
 from tests.support.bench import cases
 from tests.support.stats import within_sigmas
 from usdlightvol import BakeError
-from usdlightvol.lights.usdlux import AreaLight
+from usdlightvol.lights.area import AreaLight
 from usdlightvol.pipeline.shadowmask import visible_fraction
 from usdlightvol.runtime.pointlights import PackedLight, evaluate_lights
 from usdlightvol.store.shadowatlas import blur

@@ -10,7 +10,7 @@ from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux
 
 from tests.support.scenes import new_stage, place
 from usdlightvol import BakeError
-from usdlightvol.lights.usdlux import Shaping
+from usdlightvol.lights.light import Shaping
 from usdlightvol.runtime.pointlights import (
     DEFAULT_CUTOFF,
     PackedLight,

@@ -8,7 +8,7 @@ from pxr import Gf, UsdGeom
 
 from tests.runtime.test_pointlights import COLOR, make_light, pack
 from usdlightvol import BakeError
-from usdlightvol.lights.usdlux import Shaping
+from usdlightvol.lights.light import Shaping
 from usdlightvol.runtime.pointlights import evaluate_lights
 
 

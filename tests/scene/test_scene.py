@@ -7,7 +7,11 @@ from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdShade
 
 from tests.support.scenes import cube, material, mesh, new_stage, place, quad, volume
 from usdlightvol import BakeError
-from usdlightvol.lights.usdlux import AreaLight, DistantLight, DomeLight, PointLight, SphereLight
+from usdlightvol.lights.area import AreaLight
+from usdlightvol.lights.distant import DistantLight
+from usdlightvol.lights.dome import DomeLight
+from usdlightvol.lights.point import PointLight
+from usdlightvol.lights.sphere import SphereLight
 from usdlightvol.scene.scene import read_scene
 
 

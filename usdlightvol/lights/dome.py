@@ -1,6 +1,6 @@
-"""The DomeLight's texture as a map of directions, importance-sampled.
+"""The DomeLight, and its texture as a map of directions, importance-sampled (DomeMap).
 
-Directions are in the dome's own frame (Y up; see lights.DomeLight for world -> dome).  Image
+Directions are in the dome's own frame (Y up; see DomeLight for world -> dome).  Image
 coordinates (u, v) lie in [0, 1)^2, u to the right, v down from the top row.  Layouts
 (UsdLux `inputs:texture:format`):
 
@@ -23,9 +23,12 @@ are returned invalid (pdf 0), and pdf integrates over the sphere to 1 minus that
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
+
 import numpy as np
 
 from usdlightvol.errors import BakeError
+from usdlightvol.lights.light import Light, LightSample
 from usdlightvol.numeric import sampling
 
 FORMATS = ("latlong", "angular", "mirroredBall")
@@ -156,3 +159,67 @@ class DomeMap:
         jac = self.jacobian(uv)
         with np.errstate(invalid="ignore", divide="ignore"):
             return np.where(jac > 0, self.dist.pdf(uv) / np.where(jac > 0, jac, 1.0), 0.0)
+
+
+@dataclass
+class DomeLight(Light):
+    """Radiance from infinitely far away, seen by rays that escape the scene and
+    importance-sampled over its texture (DomeMap; uniform over the sphere without one).
+    `texture` is an (H, W, 3) image in `layout` (FORMATS) or None; `to_dome` rotates world
+    directions into the dome's Y-up frame (latitude +pi/2 = +Y, longitude 0 = +Z, longitude
+    +pi/2 = +X)."""
+
+    texture: np.ndarray | None = None
+    to_dome: np.ndarray = field(default_factory=lambda: np.eye(3))
+    layout: str = "latlong"
+    kind = "dome"
+    hittable = True
+    infinite = True
+
+    @property
+    def light_sampled(self) -> bool:  # type: ignore[override]
+        """A constant dome is left to direction sampling alone: the probe's uniform and a
+        surface's cosine sampling already match it exactly (the limit of pbrt's compensated
+        distribution), so light sampling it would only add noise."""
+        return self.texture is not None
+
+    @property
+    def map(self) -> DomeMap | None:
+        if self.texture is None:
+            return None
+        if getattr(self, "_map", None) is None:
+            self._map = DomeMap(self.texture, self.layout, self.radiance)
+        return self._map
+
+    def sample(self, p, u):
+        n = len(p)
+        if self.map is None:
+            wi = sampling.uniform_sphere(u)
+            pdf = np.full(n, 1.0 / (4.0 * np.pi))
+        else:
+            local, pdf = self.map.sample(u)
+            wi = local @ self.to_dome  # dome frame -> world (to_dome is a rotation)
+        with np.errstate(divide="ignore"):
+            value = np.where((pdf > 0)[:, None], self.radiance_along(wi) / np.where(pdf > 0, pdf, 1.0)[:, None], 0.0)
+        return LightSample(wi, np.full(n, np.inf), value, pdf)
+
+    def pdf(self, p, wi):
+        if self.map is None:
+            return np.full(len(wi), 1.0 / (4.0 * np.pi))
+        return self.map.pdf(wi @ self.to_dome.T)
+
+    def irradiance_bound(self, points, half):
+        return np.full(len(points), float(np.pi * self.mean_radiance().sum()))
+
+    def mean_radiance(self) -> np.ndarray:
+        dome_map = self.map
+        if dome_map is None:
+            return self.radiance.copy()
+        return self.radiance * dome_map.mean
+
+    def radiance_along(self, d: np.ndarray) -> np.ndarray:
+        """(N, 3) radiance arriving from world directions d (unit)."""
+        dome_map = self.map
+        if dome_map is None:
+            return np.broadcast_to(self.radiance, d.shape).copy()
+        return dome_map.lookup(d @ self.to_dome.T) * self.radiance[None, :]

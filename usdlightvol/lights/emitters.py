@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from usdlightvol.lights.usdlux import Light, LightSample
+from usdlightvol.lights.light import Light, LightSample
 from usdlightvol.numeric import sampling
 
 

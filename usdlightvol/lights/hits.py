@@ -13,8 +13,9 @@ from __future__ import annotations
 import numpy as np
 from embreex import mesh_construction, rtcore_scene
 
+from usdlightvol.lights.area import AreaLight
 from usdlightvol.lights.sampler import LightSet
-from usdlightvol.lights.usdlux import AreaLight, SphereLight
+from usdlightvol.lights.sphere import SphereLight
 
 MAX_FACES = 32
 ANALYTIC_MAX = 4  # up to this many hittable lights: test every ray against each one directly

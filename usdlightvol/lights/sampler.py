@@ -23,14 +23,9 @@ import threading
 
 import numpy as np
 
-from usdlightvol.lights.usdlux import (
-    Light,
-    LightSample,
-    PointLight,
-    SphereLight,
-    point_geometry,
-    sphere_hit,
-)
+from usdlightvol.lights.light import Light, LightSample
+from usdlightvol.lights.point import PointLight, point_geometry
+from usdlightvol.lights.sphere import SphereLight, sphere_hit
 from usdlightvol.numeric import kernels, sampling
 
 _NONE = np.zeros((0, 3))  # kernels: no receiver normals (a probe)

@@ -42,7 +42,9 @@ import numpy as np
 from pxr import Usd
 
 from usdlightvol.errors import BakeError
-from usdlightvol.lights.usdlux import AreaLight, Light, SphereLight
+from usdlightvol.lights.area import AreaLight
+from usdlightvol.lights.light import Light
+from usdlightvol.lights.sphere import SphereLight
 from usdlightvol.numeric.sequence import ProbeSequence
 from usdlightvol.options import DEFAULT_SHADOW_SAMPLES as DEFAULT_SAMPLES  # shadow rays per voxel and light
 from usdlightvol.runtime.pointlights import PackedLight

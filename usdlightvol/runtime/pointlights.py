@@ -67,7 +67,9 @@ from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux
 from scipy.linalg import blas as _blas
 
 from usdlightvol.errors import BakeError
-from usdlightvol.lights.usdlux import PointLight, SphereLight, base_radiance
+from usdlightvol.lights.point import PointLight
+from usdlightvol.lights.sphere import SphereLight
+from usdlightvol.lights.usdlux import base_radiance
 from usdlightvol.lights.usdlux import read_light as read_usdlux_light
 from usdlightvol.usd import schema
 from usdlightvol.usd.volumes import gf_to_numpy

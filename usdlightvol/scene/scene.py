@@ -25,7 +25,11 @@ import numpy as np
 from pxr import Usd, UsdGeom, UsdLux, UsdShade
 
 from usdlightvol.errors import BakeError
-from usdlightvol.lights.usdlux import AreaLight, DomeLight, Light, PointLight, read_light
+from usdlightvol.lights.area import AreaLight
+from usdlightvol.lights.dome import DomeLight
+from usdlightvol.lights.light import Light
+from usdlightvol.lights.point import PointLight
+from usdlightvol.lights.usdlux import read_light
 from usdlightvol.scene import shapes, subdiv
 from usdlightvol.scene.materials import DEFAULT_ALBEDO, MaterialReader, Response
 from usdlightvol.scene.surface import Const, Material, SurfaceSet

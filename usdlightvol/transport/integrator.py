@@ -33,10 +33,11 @@ from typing import Protocol
 
 import numpy as np
 
+from usdlightvol.lights.dome import DomeLight
 from usdlightvol.lights.emitters import EmissiveMesh, emissive_lights
 from usdlightvol.lights.hits import LightHits
 from usdlightvol.lights.sampler import LightSampler, LightSet, surface_cell_size
-from usdlightvol.lights.usdlux import DomeLight, with_solid_angle_threshold
+from usdlightvol.lights.usdlux import with_solid_angle_threshold
 from usdlightvol.numeric import kernels, sampling
 from usdlightvol.numeric.sequence import ProbeSequence
 from usdlightvol.options import SPHERICAL_RECT_MIN_SOLID_ANGLE

@@ -23,7 +23,7 @@ import numpy as np
 from pxr import Gf, Usd, UsdGeom
 
 from usdlightvol.errors import BakeError
-from usdlightvol.lights.usdlux import AreaLight
+from usdlightvol.lights.area import AreaLight
 from usdlightvol.numeric import sampling
 from usdlightvol.scene.scene import Scene, read_scene
 from usdlightvol.transport.integrator import PATHS_PER_CHUNK, ProbeIntegrator

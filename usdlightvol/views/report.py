@@ -20,7 +20,10 @@ import numpy as np
 import OpenImageIO as oiio
 from pxr import Usd
 
-from usdlightvol.lights.usdlux import DistantLight, DomeLight, Light, PointLight
+from usdlightvol.lights.distant import DistantLight
+from usdlightvol.lights.dome import DomeLight
+from usdlightvol.lights.light import Light
+from usdlightvol.lights.point import PointLight
 from usdlightvol.options import DEFAULT_SAMPLES
 from usdlightvol.scene.scene import Scene, read_scene
 from usdlightvol.transport import radiance_cache

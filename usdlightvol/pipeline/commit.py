@@ -7,7 +7,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from pxr import Sdf, Usd, UsdGeom
+import numpy as np
+from pxr import Sdf, Tf, Usd, UsdGeom
 
 from usdlightvol.errors import BakeError
 from usdlightvol.options import BakeOptions, record_text
@@ -40,6 +41,34 @@ class Outputs:
     numbers: dict = field(default_factory=dict)  # the options that changed the numbers (Recipe.numbers)
 
 
+def _whole(final: Path, read_back: Callable[..., bool], *args: object) -> None:
+    """BakeError unless the file just written for `final` reads back whole: a short write (a
+    full disk, a file-size limit) that the writing library did not report fails the bake here,
+    before any rename, so the earlier files stay."""
+    try:
+        ok = read_back(*args)
+    except (BakeError, RuntimeError, OSError, ValueError, KeyError, Tf.ErrorException):
+        ok = False
+    if not ok:
+        raise BakeError(
+            f"{final}: the file written does not read back whole (a full disk or a file-size limit?); "
+            "nothing was replaced"
+        )
+
+
+def _same_atlas(path: str, image: np.ndarray) -> bool:
+    return bool(np.array_equal(atlas_io.read(path), image))
+
+
+def _layer_opens(path: str) -> bool:
+    return Sdf.Layer.OpenAsAnonymous(path) is not None
+
+
+def _same_vdb(path: str, L0: np.ndarray) -> bool:
+    data = vdb.read(path)
+    return bool(np.array_equal(data["L0"], np.asarray(L0, np.float32)))
+
+
 def commit(
     st: Usd.Stage,
     in_path: str,
@@ -52,7 +81,9 @@ def commit(
     Returns each volume's statistics, in the order of out.volumes."""
     stats: list[VolumeStats] = []
     with AtomicFiles() as files:
-        atlas_io.write(files.reserve(dest.atlas_path), out.atlas)
+        atlas_tmp = files.reserve(dest.atlas_path)
+        atlas_io.write(atlas_tmp, out.atlas)
+        _whole(dest.atlas_path, _same_atlas, atlas_tmp, out.atlas.image)
         if dest.mode == "live":
             layer = st.GetEditTarget().GetLayer()
         elif dest.mode == "in-place":
@@ -85,8 +116,9 @@ def commit(
                 samples, error = b.samples, b.error
                 if fresh:
                     assert res is not None  # traced now: the integrator's result is there
+                    vdb_tmp = files.reserve(vdb_path)
                     vdb.write(
-                        files.reserve(vdb_path),
+                        vdb_tmp,
                         vol,
                         L0,
                         L1,
@@ -102,6 +134,7 @@ def commit(
                         res.se_L1,
                         shadow=out.masks.get(vol.path),
                     )
+                    _whole(vdb_path, _same_vdb, vdb_tmp, L0)
                     vdb_asset = dest.asset(vdb_path)
                 else:  # kept results: re-point at the existing file from the layer written
                     src = out.kept_from.get(vol.path, st)
@@ -169,6 +202,7 @@ def commit(
             tmp = files.reserve(dest.layer)
             if not layer.Export(tmp):
                 raise BakeError(f"{dest.layer}: cannot write layer")
+            _whole(dest.layer, _layer_opens, tmp)
     if dest.mode == "in-place":
         st.GetRootLayer().Reload(force=True)  # in memory == on disk again
     return stats

@@ -12,7 +12,21 @@ argument (BakeCancelled when a bake was stopped, BakeBusy when another bake hold
 
 from __future__ import annotations
 
+import os
+import signal
+import sys
 from typing import TYPE_CHECKING
+
+
+def _interrupted_at_start(signum: int, frame: object) -> None:
+    """SIGINT while the `usdlightvol` command starts (imports, nothing written yet): one line and
+    exit 130, not a traceback from inside an import; cli.main puts Python's handler back."""
+    os.write(2, b"usdlightvol: interrupted while starting; nothing was written\n")
+    os._exit(128 + signal.SIGINT)
+
+
+if os.path.basename(sys.argv[0] if sys.argv else "") == "usdlightvol":  # the console script is starting
+    signal.signal(signal.SIGINT, _interrupted_at_start)
 
 try:
     import pxr.Usd  # noqa: F401  (OpenUSD: usd-core from the `usd` extra, or the host's own)
@@ -22,7 +36,7 @@ except ImportError:  # pragma: no cover - depends on the environment
         "run inside a host that brings its own pxr (Houdini, Maya with mayaUsd, Omniverse Kit)"
     ) from None
 
-from usdlightvol.usd.schema import register as _register
+from usdlightvol.usd.schema import register as _register  # noqa: E402
 
 _register()
 

@@ -478,6 +478,9 @@ def _fail(json_mode: bool, code: int, message: str, kind: str = "error") -> int:
 
 def main(argv: list[str] | None = None) -> int:
     """The `usdlightvol` command: returns the exit code (see EXIT_CODES); SIGTERM unwinds like Ctrl-C."""
+    start = signal.getsignal(signal.SIGINT)  # usdlightvol/__init__.py's while the command starts
+    if _main_thread() and getattr(start, "__module__", None) == "usdlightvol":
+        signal.signal(signal.SIGINT, signal.default_int_handler)  # from here Ctrl-C unwinds cleanly
     argv = list(sys.argv[1:] if argv is None else argv)
     json_mode = "--json" in argv
     previous = signal.signal(signal.SIGTERM, _on_sigterm) if _main_thread() else None
@@ -485,6 +488,8 @@ def main(argv: list[str] | None = None) -> int:
     saved = log.level, list(log.handlers)
     try:
         return _main(argv, json_mode)
+    except KeyboardInterrupt as e:  # before a command runs (building the parser, its imports)
+        return _interrupted(json_mode, e)
     finally:
         log.setLevel(saved[0])  # main() called from Python leaves logging as it was
         log.handlers[:] = saved[1]

@@ -19,7 +19,7 @@ from usdlightvol.runtime import pointlights
 from usdlightvol.store import atlas as atlas_io
 from usdlightvol.store import shadowatlas, vdb
 from usdlightvol.usd import schema
-from usdlightvol.usd.writeback import AtomicFiles, author_volume, relative_asset, volume_values
+from usdlightvol.usd.writeback import AtomicFiles, author_volume, export_layer, relative_asset, volume_values
 from usdlightvol.views import guides
 
 # the attributes a kept volume's prim is re-authored with (its atlas island moved; the rest stays)
@@ -200,8 +200,7 @@ def commit(
         report(0.999, "writing files")  # the last point where a cancel is honoured
         if dest.layer is not None:
             tmp = files.reserve(dest.layer)
-            if not layer.Export(tmp):
-                raise BakeError(f"{dest.layer}: cannot write layer")
+            export_layer(layer, tmp, dest.layer)
             _whole(dest.layer, _layer_opens, tmp)
     if dest.mode == "in-place":
         st.GetRootLayer().Reload(force=True)  # in memory == on disk again

@@ -120,7 +120,14 @@ def pack(stage_path: str | os.PathLike, dering: bool | None = None) -> PackResul
     destination.data_stem)."""
     from usdlightvol.runtime.evaluate import baked_volumes
     from usdlightvol.usd.stage import open_stage
-    from usdlightvol.usd.writeback import AtomicFiles, author_volume, check_replaceable, output_lock, relative_asset
+    from usdlightvol.usd.writeback import (
+        AtomicFiles,
+        author_volume,
+        check_replaceable,
+        export_layer,
+        output_lock,
+        relative_asset,
+    )
 
     layer_path = Path(os.fspath(stage_path)).resolve()
     st = open_stage(str(layer_path))
@@ -185,8 +192,7 @@ def pack(stage_path: str | os.PathLike, dering: bool | None = None) -> PackResul
                             shadowatlas.clear(layer, path)
                         author_volume(layer, path, values)
                 tmp = files.reserve(layer_path)
-                if not layer.Export(tmp):
-                    raise BakeError(f"{layer_path}: cannot write layer")
+                export_layer(layer, tmp, layer_path)
         finally:
             layer.Reload(force=True)
     D, H, W, _ = at.image.shape

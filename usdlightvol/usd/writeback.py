@@ -14,6 +14,7 @@ import errno
 import fcntl
 import hashlib
 import os
+import re
 import shutil
 import signal
 import tempfile
@@ -25,7 +26,7 @@ from types import TracebackType
 from typing import Literal
 
 import numpy as np
-from pxr import Gf, Sdf, Usd, Vt
+from pxr import Gf, Sdf, Tf, Usd, Vt
 
 from usdlightvol.errors import BakeBusy, BakeCancelled, BakeError
 from usdlightvol.usd import schema
@@ -69,6 +70,19 @@ def output_path(path: str | os.PathLike[str], what: str, protected: Iterable[str
         if real == Path(os.fspath(q)).resolve():
             raise BakeError(f"{p}: the {what} would replace {q}, which this command reads; name another file")
     return real
+
+
+def export_layer(layer: Sdf.Layer, tmp: str, final: str | os.PathLike[str]) -> None:
+    """layer.Export(tmp), with USD's write errors (a full disk, ...) as a one-line BakeError
+    naming the final file."""
+    try:
+        ok = layer.Export(tmp)
+    except Tf.ErrorException as e:
+        found = re.search(r" : '([^']*)'", str(e))  # USD's first error: "... : 'Error occurred ...'"
+        reason = found.group(1) if found else (str(e).strip().splitlines() or ["unknown error"])[0]
+        raise BakeError(f"{os.fspath(final)}: cannot write the layer: {reason[:200]}") from None
+    if not ok:
+        raise BakeError(f"{os.fspath(final)}: cannot write the layer")
 
 
 def stage_files(stage: Usd.Stage) -> list[str]:

@@ -196,7 +196,10 @@ def volume_hashes(scene: Scene, numbers: dict, anchor: str | None = None) -> dic
 
 
 def recorded(prim: Usd.Prim) -> InputsHash | None:
-    """The inputs hash an earlier bake authored on the prim, or None."""
+    """The inputs hash an earlier bake authored on the prim, or None (also for no prim: an
+    existing -o layer that is not an earlier output of this stage)."""
+    if not prim or not prim.IsValid():
+        return None
     attr = prim.GetAttribute(INPUTS_HASH)
     return InputsHash.parse(attr.Get()) if attr and attr.HasAuthoredValue() else None
 

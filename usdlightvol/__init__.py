@@ -15,7 +15,6 @@ from __future__ import annotations
 import os
 import signal
 import sys
-from typing import TYPE_CHECKING
 
 
 def _interrupted_at_start(signum: int, frame: object) -> None:
@@ -26,7 +25,9 @@ def _interrupted_at_start(signum: int, frame: object) -> None:
 
 
 if os.path.basename(sys.argv[0] if sys.argv else "") == "usdlightvol":  # the console script is starting
-    signal.signal(signal.SIGINT, _interrupted_at_start)
+    signal.signal(signal.SIGINT, _interrupted_at_start)  # first, before any import that takes time
+
+from typing import TYPE_CHECKING  # noqa: E402
 
 try:
     import pxr.Usd  # noqa: F401  (OpenUSD: usd-core from the `usd` extra, or the host's own)

@@ -478,9 +478,6 @@ def _fail(json_mode: bool, code: int, message: str, kind: str = "error") -> int:
 
 def main(argv: list[str] | None = None) -> int:
     """The `usdlightvol` command: returns the exit code (see EXIT_CODES); SIGTERM unwinds like Ctrl-C."""
-    start = signal.getsignal(signal.SIGINT)  # usdlightvol/__init__.py's while the command starts
-    if _main_thread() and getattr(start, "__module__", None) == "usdlightvol":
-        signal.signal(signal.SIGINT, signal.default_int_handler)  # from here Ctrl-C unwinds cleanly
     argv = list(sys.argv[1:] if argv is None else argv)
     json_mode = "--json" in argv
     previous = signal.signal(signal.SIGTERM, _on_sigterm) if _main_thread() else None
@@ -534,6 +531,31 @@ def _interrupted(json_mode: bool, e: KeyboardInterrupt) -> int:
     return _fail(json_mode, EXIT_SIGINT, "interrupted; the input is untouched and no partial files were left", "")
 
 
+# what each command imports before it runs: loaded while Ctrl-C still exits at once (an import
+# interrupted half way, numpy's or numba's, fails as an ImportError or hangs, and nothing is
+# written yet); then Python's handler comes back and Ctrl-C unwinds through the command
+_COMMAND_MODULES = {
+    "bake": "usdlightvol.pipeline.bake",
+    "preview": "usdlightvol.views.preview",
+    "slices": "usdlightvol.views.slices",
+    "info": "usdlightvol.views.report",
+    "pack": "usdlightvol.pipeline.repack",
+    "export-runtime": "usdlightvol.runtime.export",
+}
+
+
+def _started(command: str) -> None:
+    """End the command's start (usdlightvol/__init__.py's SIGINT handler) once its modules are in."""
+    start = signal.getsignal(signal.SIGINT)
+    if not (_main_thread() and getattr(start, "__module__", None) == "usdlightvol"):
+        return  # not the console script starting (cli.main called from Python, tests)
+    import importlib
+
+    if command in _COMMAND_MODULES:
+        importlib.import_module(_COMMAND_MODULES[command])
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+
+
 def _main(argv: list[str], json_mode: bool) -> int:
     try:
         args = _parser().parse_args(argv)
@@ -544,6 +566,7 @@ def _main(argv: list[str], json_mode: bool) -> int:
         return _fail(json_mode, EXIT_SIGTERM, "terminated (SIGTERM)", "")
     _log_warnings(quiet=getattr(args, "quiet", False))
     try:
+        _started(args.command)
         _check_path_names(args)
         if args.command == "bake":
             return _cmd_bake(args)

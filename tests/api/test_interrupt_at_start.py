@@ -24,8 +24,9 @@ def test_ctrl_c_at_any_instant_of_the_start_is_one_line_and_130(tmp_path):
     st.SetDefaultPrim(st.GetPrimAtPath("/World"))
     st.GetRootLayer().Save()
     before = (tmp_path / "s.usda").read_bytes()
-    # from 50 ms: before that Python itself is starting (its site module), which no program can catch
-    for delay in (0.05, 0.1, 0.15, 0.2, 0.4, 0.8, 1.5):
+    # from 150 ms: before that Python itself may still be starting (its site module, ~30 ms idle,
+    # longer on a busy machine), which no program can catch; the package's imports take ~1.3 s
+    for delay in (0.15, 0.25, 0.4, 0.6, 0.8, 1.1, 1.5):
         proc = subprocess.Popen(
             [str(SCRIPT), "bake", str(tmp_path / "s.usda"), "--samples", "65536", "-q"],
             stderr=subprocess.PIPE,

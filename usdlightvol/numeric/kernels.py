@@ -330,7 +330,7 @@ def scatter_add(acc, rows, values, scale):
             acc[r, c] += values[i, c] * s
 
 
-# -- path vertices (integrate.ProbeIntegrator._paths) --------------------------------------------
+# -- path vertices (transport/integrator.py, ProbeIntegrator._paths) --------------------------------------------
 FLOAT_ERROR = 8.0 * 2.0**-24  # trace.FLOAT_ERROR (checked equal in tests/numeric/test_kernel_oracle.py)
 
 
@@ -908,7 +908,7 @@ def shadow_rows(o, wi, dist, idx, eps, far):
 @_njit
 def put_scaled(out, idx, keep, value, scale):
     """out[idx[j]] = value[idx[j]] * scale[j] where keep[j] (the light samples a shadow ray let
-    through, integrate.ProbeIntegrator._direct)."""
+    through, integrator.ProbeIntegrator.light_sample)."""
     for j in range(idx.shape[0]):
         if keep[j]:
             i = idx[j]

@@ -31,34 +31,29 @@ def centres(stage_path: Path) -> np.ndarray:
     return scene.volumes[0].centres_world()
 
 
-def mitsuba(stage_path: Path, points: np.ndarray, spp: int, seed: int, out: Path, light_spp: int | None = None) -> dict:
-    """Mitsuba 3 (split estimator: path-traced indirect + light-sampled direct, see
-    mitsuba_ref.py) from the given points; light_spp defaults to spp / 4."""
+def run_mitsuba(script: str, stage_path: Path, points: np.ndarray, spp: int, seed: int, out: Path, *extra: str) -> dict:
+    """bench/<script> under Mitsuba's own venv from the given points; its npz results and the
+    CPU seconds it took."""
     if not MITSUBA_PY.exists():
         subprocess.run(["bash", str(BENCH / "setup_mitsuba.sh")], check=True)
     pts = Path(tempfile.mkdtemp()) / "points.npy"
     np.save(pts, points)
     c0 = cpu_now()
+    args = [str(stage_path), "--points", str(pts), "--spp", str(spp), "--seed", str(seed), "--out", str(out)]
     subprocess.run(
-        [
-            str(MITSUBA_PY),
-            str(BENCH / "mitsuba_ref.py"),
-            str(stage_path),
-            "--points",
-            str(pts),
-            "--spp",
-            str(spp),
-            "--seed",
-            str(seed),
-            "--out",
-            str(out),
-        ]
-        + (["--light-spp", str(light_spp)] if light_spp else []),
+        [str(MITSUBA_PY), str(BENCH / script), *args, *extra],
         check=True,
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
     )
     return dict(np.load(out), cpu_seconds=cpu_now() - c0)
+
+
+def mitsuba(stage_path: Path, points: np.ndarray, spp: int, seed: int, out: Path, light_spp: int | None = None) -> dict:
+    """Mitsuba 3 (split estimator: path-traced indirect + light-sampled direct, see
+    mitsuba_ref.py) from the given points; light_spp defaults to spp / 4."""
+    extra = ("--light-spp", str(light_spp)) if light_spp else ()
+    return run_mitsuba("mitsuba_ref.py", stage_path, points, spp, seed, out, *extra)
 
 
 def errors(L0, L1, ref, valid) -> dict:

@@ -39,7 +39,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import subprocess
 import sys
 import tempfile
 import threading
@@ -47,7 +46,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from measure import MITSUBA_PY, centres, cpu_now, errors, mitsuba
+from measure import centres, cpu_now, errors, mitsuba, run_mitsuba
 from pxr import Gf, Sdf, Usd
 
 import usdlightvol
@@ -432,28 +431,7 @@ def own_errors(L0, se0, se1, valid) -> dict:
 def peer(stage_path: Path, points: np.ndarray, spp: int, seed: int, out: Path) -> dict:
     """Mitsuba's own estimator (bench/mitsuba_peer.py: emitter sampling, envmap importance
     sampling, path integrator) from the points, spp directions and spp emitter samples each."""
-    pts = out.with_suffix(".points.npy")
-    np.save(pts, points)
-    c0 = cpu_now()
-    subprocess.run(
-        [
-            str(MITSUBA_PY),
-            str(BENCH / "mitsuba_peer.py"),
-            str(stage_path),
-            "--points",
-            str(pts),
-            "--spp",
-            str(spp),
-            "--seed",
-            str(seed),
-            "--out",
-            str(out),
-        ],
-        check=True,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
-    return dict(np.load(out), cpu_seconds=cpu_now() - c0)
+    return run_mitsuba("mitsuba_peer.py", stage_path, points, spp, seed, out)
 
 
 def speed_case(name: str, folder: Path, quick: bool, with_mitsuba: bool) -> dict:

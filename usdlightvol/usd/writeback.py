@@ -90,6 +90,8 @@ def stage_files(stage: Usd.Stage) -> list[str]:
     (atlas, VDBs), which no command's output may replace."""
     files = [layer.realPath for layer in stage.GetUsedLayers() if layer.realPath]
     for prim in stage.Traverse():
+        if not (schema.has_light_volume_api(prim) or schema.has_point_light_volume_api(prim)):
+            continue  # only these prims author data files: a large stage's other prims are not read
         for attr in prim.GetAttributes():
             name = attr.GetName()
             if (

@@ -25,6 +25,7 @@ class AreaLight(Light):
     # sr: receivers that see a rect under at least this solid angle sample it as a spherical
     # rectangle, the rest by area (the bake's option spherical_rect_min_solid_angle)
     min_solid_angle: float = SPHERICAL_RECT_MIN_SOLID_ANGLE
+    texture_averaged: bool = False  # a RectLight texture, read as its mean colour (usdlux.read_light)
     kind = "area"
 
     @property

@@ -123,6 +123,12 @@ def read_light(prim: Usd.Prim, xf: UsdGeom.XformCache, time, load_texture) -> Li
             light.ey = -light.ey  # mirrored transform: same shape, emitting side stays local -Z
         if norm:
             light.radiance = light.radiance / light.area
+        if prim.IsA(UsdLux.RectLight):
+            tex_attr = prim.GetAttribute("inputs:texture:file")
+            if tex_attr and tex_attr.Get(time) and tex_attr.Get(time).path:  # radiance x texture over the rect:
+                texels = load_texture(tex_attr, path).reshape(-1, 3)  # its mean keeps the power and colour
+                light.radiance = light.radiance * texels.mean(axis=0)
+                light.texture_averaged = True
         return light
     if prim.IsA(UsdLux.DistantLight):
         angle = float(np.radians(np.clip(UsdLux.DistantLight(prim).GetAngleAttr().Get(time), 0.0, 360.0)))

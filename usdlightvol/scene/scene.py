@@ -707,6 +707,8 @@ def read_scene(
                     f"{prim.GetPath()}: light type {prim.GetTypeName() or 'LightAPI'} is not supported; ignored",
                 )
             continue
+        if getattr(light, "texture_averaged", False):
+            tally.add("{n} RectLight texture{s} read as the mean colour (not resolved over the light)", 1)
         if not np.any(light.radiance > 0):
             continue
         if (

@@ -13,6 +13,7 @@ Neither is geometry for the baker (only meshes are), and both are hidden from fi
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Iterable
 from typing import SupportsInt
 
@@ -50,6 +51,50 @@ def _vec3f_array(a: np.ndarray) -> Vt.Vec3fArray:
     return Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(a, np.float32))
 
 
+_TEMPLATE = Sdf.Path("/Template")
+
+
+@functools.cache
+def _template() -> Sdf.Layer:
+    """/Template/Probes and /Template/Grids with every property and its metadata, values to be
+    replaced: author_guides copies them whole (one C++ CopySpec, which also re-targets the
+    field relationships) and sets the values that differ, 0.2 ms a volume instead of 0.9."""
+    layer = Sdf.Layer.CreateAnonymous("guides.usda")
+    spec = _define(layer, _TEMPLATE.AppendChild("Probes"), "Points")
+    _attr(spec, "purpose", T.Token, "guide", uniform=True)
+    for name, type_name in (("points", T.Point3fArray), ("widths", T.FloatArray), ("extent", T.Float3Array)):
+        _attr(spec, name, type_name, type_name.defaultValue)
+    _attr(spec, "primvars:displayColor", T.Color3fArray, Vt.Vec3fArray(), interpolation="vertex")
+    path = _TEMPLATE.AppendChild("Grids")
+    spec = _define(layer, path, "Volume")
+    _attr(spec, "purpose", T.Token, "guide", uniform=True)
+    _attr(spec, "xformOpOrder", T.TokenArray, Vt.TokenArray(["!resetXformStack!"]), uniform=True)
+    for name, dtype in FIELDS.items():
+        fpath = path.AppendChild(name)
+        fspec = _define(layer, fpath, "OpenVDBAsset")
+        _attr(fspec, "filePath", T.Asset, Sdf.AssetPath(""))
+        _attr(fspec, "fieldName", T.Token, name)
+        _attr(fspec, "fieldDataType", T.Token, dtype)
+        if dtype == "float3":
+            _attr(fspec, "vectorDataRoleHint", T.Token, "None")
+        Sdf.RelationshipSpec(spec, f"field:{name}", custom=False).targetPathList.explicitItems = [fpath]
+    return layer
+
+
+def _copy(layer: Sdf.Layer, path: Sdf.Path) -> Sdf.PrimSpec:
+    """The template's prim of path's name, copied whole to path (replacing what was there)."""
+    Sdf.CopySpec(_template(), _TEMPLATE.AppendChild(path.name), layer, path)
+    return layer.GetPrimAtPath(path)
+
+
+def _set(spec: Sdf.PrimSpec, name: str, value) -> None:
+    spec.attributes[name].default = value
+
+
+def _box(lo, hi) -> Vt.Vec3fArray:
+    return Vt.Vec3fArray([Gf.Vec3f(*map(float, lo)), Gf.Vec3f(*map(float, hi))])
+
+
 def author_guides(
     layer: Sdf.Layer,
     volume_path: str,
@@ -61,7 +106,8 @@ def author_guides(
     world: np.ndarray | None = None,
     exposure: float | None = None,
 ) -> list[str]:
-    """Author <volume_path>/Probes (if probes) and <volume_path>/Grids into layer.
+    """Author <volume_path>/Probes (if probes) and <volume_path>/Grids into layer, each
+    replaced whole (they are the bake's own prims).
 
     resolution: (Rx, Ry, Rz) voxels; L0: (N, 3) and validity: (N,) in flat voxel order (x
     fastest, N = Rx Ry Rz); vdb_asset: the .vdb asset path as authored on the volume
@@ -84,39 +130,21 @@ def author_guides(
             width = PROBE_WIDTH / max(res)  # local units: the volume is the unit cube
             ev = auto_exposure(L0) if exposure is None else float(exposure)
             colour = np.where(valid[:, None], filmic(L0, ev), np.array(INVALID_COLOUR))
-            path = base.AppendChild("Probes")
-            spec = _define(layer, path, "Points")
-            _attr(spec, "purpose", T.Token, "guide", uniform=True)
-            _attr(spec, "points", T.Point3fArray, _vec3f_array(centres))
-            _attr(spec, "widths", T.FloatArray, Vt.FloatArray.FromNumpy(np.full(n, width, np.float32)))
-            lo, hi = centres.min(axis=0) - width / 2, centres.max(axis=0) + width / 2
-            _attr(spec, "extent", T.Float3Array, Vt.Vec3fArray([Gf.Vec3f(*map(float, lo)), Gf.Vec3f(*map(float, hi))]))
-            _attr(spec, "primvars:displayColor", T.Color3fArray, _vec3f_array(colour), interpolation="vertex")
-            authored.append(str(path))
+            spec = _copy(layer, base.AppendChild("Probes"))
+            _set(spec, "points", _vec3f_array(centres))
+            _set(spec, "widths", Vt.FloatArray.FromNumpy(np.full(n, width, np.float32)))
+            _set(spec, "extent", _box(centres.min(axis=0) - width / 2, centres.max(axis=0) + width / 2))
+            _set(spec, "primvars:displayColor", _vec3f_array(colour))
+            authored.append(str(spec.path))
         path = base.AppendChild("Grids")
-        spec = _define(layer, path, "Volume")
-        _attr(spec, "purpose", T.Token, "guide", uniform=True)
-        _attr(spec, "xformOpOrder", T.TokenArray, Vt.TokenArray(["!resetXformStack!"]), uniform=True)
+        spec = _copy(layer, path)
         if world is not None:
             c = np.array([[x, y, z] for x in (-0.5, 0.5) for y in (-0.5, 0.5) for z in (-0.5, 0.5)])
             w = c @ np.asarray(world)[:3, :3] + np.asarray(world)[3, :3]
-            _attr(
-                spec,
-                "extent",
-                T.Float3Array,
-                Vt.Vec3fArray([Gf.Vec3f(*map(float, w.min(axis=0))), Gf.Vec3f(*map(float, w.max(axis=0)))]),
-            )
-        for name, dtype in FIELDS.items():
-            fpath = path.AppendChild(name)
-            fspec = _define(layer, fpath, "OpenVDBAsset")
-            _attr(fspec, "filePath", T.Asset, Sdf.AssetPath(vdb_asset))
-            _attr(fspec, "fieldName", T.Token, name)
-            _attr(fspec, "fieldDataType", T.Token, dtype)
-            if dtype == "float3":
-                _attr(fspec, "vectorDataRoleHint", T.Token, "None")
-            rel = spec.relationships.get(f"field:{name}") or Sdf.RelationshipSpec(spec, f"field:{name}", custom=False)
-            rel.targetPathList.explicitItems = [fpath]
-            authored.append(str(fpath))
+            _attr(spec, "extent", T.Float3Array, _box(w.min(axis=0), w.max(axis=0)))
+        for name in FIELDS:
+            _set(layer.GetPrimAtPath(path.AppendChild(name)), "filePath", Sdf.AssetPath(vdb_asset))
+            authored.append(str(path.AppendChild(name)))
         authored.append(str(path))
     return authored
 

@@ -38,12 +38,31 @@ def test_vdb_round_trip(tmp_path):
     assert back["metadata"]["primPath"] == "/V" and "L0 + dot(L1, n)" in back["metadata"]["convention"]
     for name in ("L0", "L1r", "L1g", "L1b", "validity"):
         assert back["grids"][name].activeVoxelCount() == vol.voxel_count
+        assert np.all(np.asarray(back["grids"][name].background) == 0.0)  # outside the box reads 0
     centres = vol.centres_world()
     g = back["grids"]["L0"]
     rx, ry, _ = vol.resolution
     for flat in (0, 7, vol.voxel_count - 1):
         i, j, k = flat % rx, (flat // rx) % ry, flat // (rx * ry)
         assert np.allclose(g.transform.indexToWorld((i, j, k)), centres[flat], atol=1e-6)
+
+
+def test_a_vdb_cut_short_anywhere_does_not_read_back(tmp_path):
+    """The commit's check of a written VDB (issue 22, item 2): the whole file reads back, and
+    the file cut at any of 64 lengths does not."""
+    rng = np.random.default_rng(1)
+    vol = _volume()
+    L0, L1 = _data(vol.voxel_count, rng)
+    se = np.full((vol.voxel_count, 3), 0.01)
+    path = tmp_path / "v.vdb"
+    written = vdb.write(str(path), vol, L0, L1, np.ones(vol.voxel_count), {}, se, np.zeros((vol.voxel_count, 3, 3)))
+    assert written[0] == ("L0", vol.voxel_count) and written[-1] == ("stderrL1", vol.voxel_count)
+    assert vdb.reads_back(str(path), written)
+    whole = path.read_bytes()
+    cut = tmp_path / "cut.vdb"
+    for length in np.unique(np.linspace(0, len(whole) - 1, 64).astype(int)):
+        cut.write_bytes(whole[:length])
+        assert not vdb.reads_back(str(cut), written), f"{length} of {len(whole)} bytes read back as whole"
 
 
 def test_pack_no_overlap_and_within_limits():

@@ -3,7 +3,9 @@ end (writeback.AtomicFiles): a failed or cancelled commit leaves every file as i
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -41,6 +43,9 @@ class Outputs:
     numbers: dict = field(default_factory=dict)  # the options that changed the numbers (Recipe.numbers)
 
 
+VDB_THREADS = 2  # threads writing VDB files (10,000 small volumes: 5.9 -> 5.4 ms each; docs/hard_cases.md)
+
+
 def _whole(final: Path, read_back: Callable[..., bool], *args: object) -> None:
     """BakeError unless the file just written for `final` reads back whole: a short write (a
     full disk, a file-size limit) that the writing library did not report fails the bake here,
@@ -64,9 +69,23 @@ def _layer_opens(path: str) -> bool:
     return Sdf.Layer.OpenAsAnonymous(path) is not None
 
 
-def _same_vdb(path: str, L0: np.ndarray) -> bool:
-    data = vdb.read(path)
-    return bool(np.array_equal(data["L0"], np.asarray(L0, np.float32)))
+def _write_vdb(final: Path, tmp: str, vol, L0, L1, valid, metadata: dict, se_L0, se_L1, shadow) -> None:
+    _whole(final, vdb.reads_back, tmp, vdb.write(tmp, vol, L0, L1, valid, metadata, se_L0, se_L1, shadow=shadow))
+
+
+def _write_vdbs(jobs: list[tuple], threads: int) -> None:
+    """Write and read back the VDB files (_write_vdb's arguments each), on up to VDB_THREADS
+    threads while this one waits: pyopenvdb lets go of the GIL while it writes, so the writes
+    overlap (a bake of many small volumes spends half its write phase in OpenVDB); nothing
+    else runs meanwhile, so no thread waits on another for the GIL.  The first failure, in
+    job order, is raised; an error or Ctrl-C drops the jobs not started and waits for those
+    running, so no file is written afterwards."""
+    pool = ThreadPoolExecutor(max(1, min(threads, VDB_THREADS)), thread_name_prefix="usdlightvol-vdb")
+    try:
+        for job in [pool.submit(_write_vdb, *args) for args in jobs]:
+            job.result()
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
 
 
 def commit(
@@ -99,6 +118,8 @@ def commit(
             layer.pseudoRoot.SetInfo("metersPerUnit", UsdGeom.GetStageMetersPerUnit(st))
             if root.defaultPrim:
                 layer.defaultPrim = root.defaultPrim
+        atlas_asset = dest.asset(dest.atlas_path)
+        writes: list[tuple] = []  # the VDB files, written after the layer's opinions (_write_vdbs)
         with Sdf.ChangeBlock():
             for b, entry, dering in zip(out.volumes, out.atlas.entries, out.atlas.dering):
                 vol, L0, L1, valid, rays, secs, invalid, fresh, res = (
@@ -117,24 +138,26 @@ def commit(
                 if fresh:
                     assert res is not None  # traced now: the integrator's result is there
                     vdb_tmp = files.reserve(vdb_path)
-                    vdb.write(
-                        vdb_tmp,
-                        vol,
-                        L0,
-                        L1,
-                        valid,
-                        {
-                            "samples": int(round(samples)),
-                            "seed": opts.seed,
-                            "rays": str(rays),
-                            "estimatedErrorL0": error[0],
-                            "estimatedErrorL1": error[1],
-                        },
-                        res.se_L0,
-                        res.se_L1,
-                        shadow=out.masks.get(vol.path),
+                    writes.append(
+                        (
+                            vdb_path,
+                            vdb_tmp,
+                            vol,
+                            L0,
+                            L1,
+                            valid,
+                            {
+                                "samples": int(round(samples)),
+                                "seed": opts.seed,
+                                "rays": str(rays),
+                                "estimatedErrorL0": error[0],
+                                "estimatedErrorL1": error[1],
+                            },
+                            res.se_L0,
+                            res.se_L1,
+                            out.masks.get(vol.path),
+                        )
                     )
-                    _whole(vdb_path, _same_vdb, vdb_tmp, L0)
                     vdb_asset = dest.asset(vdb_path)
                 else:  # kept results: re-point at the existing file from the layer written
                     src = out.kept_from.get(vol.path, st)
@@ -143,7 +166,7 @@ def commit(
                 values = volume_values(
                     world=vol.world,
                     resolution=vol.resolution,
-                    atlas_asset=dest.asset(dest.atlas_path),
+                    atlas_asset=atlas_asset,
                     vdb_asset=vdb_asset,
                     uvw=entry,
                     samples=int(round(samples)),
@@ -197,6 +220,7 @@ def commit(
             for light in out.packed:
                 pointlights.author(layer, light, light.path)
             pointlights.clear_stale(layer, {light.path for light in out.packed})
+        _write_vdbs(writes, opts.threads or os.cpu_count() or 1)
         report(0.999, "writing files")  # the last point where a cancel is honoured
         if dest.layer is not None:
             tmp = files.reserve(dest.layer)

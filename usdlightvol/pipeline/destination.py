@@ -6,7 +6,7 @@ from __future__ import annotations
 import hashlib
 import os
 from collections import Counter
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from pxr import Sdf, Usd
@@ -64,6 +64,7 @@ class Destination:
     anchor: Path | None  # folder asset paths are relative to (None: absolute paths)
     stem: str  # file-name prefix of the data files
     mode: str  # "in-place", "sublayer", "flatten" or "live"
+    _folders: dict[Path, str] = field(default_factory=dict, repr=False, compare=False)  # asset()'s folders
 
     @property
     def atlas_path(self) -> Path:
@@ -76,8 +77,16 @@ class Destination:
 
     def asset(self, path: Path) -> str:
         """An asset path to a file written: relative to the authoring layer's folder, or absolute
-        when that layer is not on disk (a relative path could not be resolved)."""
-        return str(Path(path).resolve()) if self.anchor is None else relative_asset(path, self.anchor)
+        when that layer is not on disk (a relative path could not be resolved).  Each folder is
+        resolved (symlinks followed) once per bake, not once per file: the file itself is
+        replaced by a rename, never followed."""
+        path = Path(path)
+        if path.parent not in self._folders:
+            folder = path.parent.resolve()
+            self._folders[path.parent] = (
+                str(folder) if self.anchor is None else relative_asset(folder, self.anchor.resolve(), resolved=True)
+            ).rstrip("/")
+        return f"{self._folders[path.parent]}/{path.name}"
 
     def check_replaceable(self, volumes: list[LightVolume]) -> None:
         """Every file this bake will replace (the atlas, the VDBs of the volumes to bake) can be

@@ -331,18 +331,16 @@ def author(layer: Sdf.Layer, packed: PackedLight, path: str) -> None:
 def clear_stale(layer: Sdf.Layer, keep: set[str]) -> None:
     """Remove `pointLightVolume:packed:*` opinions from prim specs in layer whose light is no
     longer packed (hidden, API removed, deleted), so an earlier bake's data does not linger."""
-    stale = []
+    stale: list[Sdf.Path] = []
 
-    def visit(path):
-        if path.IsPrimPath() and str(path) not in keep:
-            spec = layer.GetPrimAtPath(path)
-            if spec and any(name.startswith(PACKED) for name in spec.attributes.keys()):
-                stale.append(spec)
+    def visit(path: Sdf.Path) -> None:  # every spec of the layer: only names are looked at here
+        if path.IsPrimPropertyPath() and path.name.startswith(PACKED) and str(path.GetPrimPath()) not in keep:
+            stale.append(path)
 
     layer.Traverse(Sdf.Path.absoluteRootPath, visit)
-    for spec in stale:
-        for name in [n for n in spec.attributes.keys() if n.startswith(PACKED)]:
-            spec.RemoveProperty(spec.attributes[name])
+    for path in stale:
+        spec = layer.GetPrimAtPath(path.GetPrimPath())
+        spec.RemoveProperty(spec.attributes[path.name])
 
 
 def read_authored(prim: Usd.Prim, time=Usd.TimeCode.Default()) -> PackedLight:

@@ -180,6 +180,11 @@ class Atlas:
         return self.island_voxels / max(1, int(np.prod(self.image.shape[:3])))
 
 
+def _edge(n: int) -> np.ndarray:
+    """Indices -1..n into an axis of n, clamped: edge padding of one voxel each side."""
+    return np.clip(np.arange(-1, n + 1), 0, n - 1)
+
+
 def build(volumes: list[tuple[str, tuple[int, int, int], np.ndarray, np.ndarray]]) -> Atlas:
     """volumes: (prim path, resolution, L0 (N,3), L1 (N,3,3)) with flat x-fastest voxels."""
     islands: list[np.ndarray] = []
@@ -188,17 +193,17 @@ def build(volumes: list[tuple[str, tuple[int, int, int], np.ndarray, np.ndarray]
     clamped: list[str] = []
     for path, res, L0, L1 in volumes:
         rx, ry, rz = res
-        tex = textures(L0, L1)
-        if any(np.any(np.abs(t) > HALF_MAX) for t in tex):
+        tex = np.stack(textures(L0, L1))  # (3, N, 4)
+        if np.any(np.abs(tex) > HALF_MAX):
             clamped.append(path)
             log.warning(
                 f"{path}: values beyond the half-float range ({HALF_MAX:g}) clamped in the atlas; "
                 "the .vdb keeps them exact"
             )
+        half = np.clip(np.nan_to_num(tex, nan=0.0), -HALF_MAX, HALF_MAX).astype(np.float16).reshape(3, rz, ry, rx, 4)
+        padded = half[:, _edge(rz)][:, :, _edge(ry)][:, :, :, _edge(rx)]  # one voxel of edge padding
         r = []
-        for t in tex:
-            half = np.clip(np.nan_to_num(t, nan=0.0), -HALF_MAX, HALF_MAX).astype(np.float16)
-            grid = np.pad(half.reshape(rz, ry, rx, 4), ((1, 1), (1, 1), (1, 1), (0, 0)), mode="edge")
+        for grid in padded:
             key = hashlib.sha1(grid.tobytes() + str(grid.shape).encode()).digest()
             if key not in index:
                 index[key] = len(islands)

@@ -27,7 +27,7 @@ from usdlightvol.usd.volumes import LightVolume
 
 CONVENTION = "E(n)/pi ~= L0 + dot(L1, n); L0 = mean radiance; L1 = (1/2pi) int L w dw; world axes"
 GRID_NAMES = ("L0", "L1r", "L1g", "L1b")
-_SENTINEL = 3.0e38  # background during copy so that no voxel equals it (all stay active)
+_KEEP_ALL = -1.0  # copy tolerance: |v - background| > -1 always, so every voxel stays active
 
 
 def _to_ijk(flat: np.ndarray, resolution) -> np.ndarray:
@@ -40,10 +40,13 @@ def _from_ijk(arr: np.ndarray) -> np.ndarray:
     return arr.transpose(2, 1, 0, *range(3, arr.ndim)).reshape(-1, *arr.shape[3:])
 
 
-def _grid(cls, name: str, data: np.ndarray, transform, background):
-    g = cls(background)
-    g.copyFromArray(data, (0, 0, 0), (0.0, 0.0, 0.0) if cls is vdb.Vec3SGrid else 0.0)  # tolerance 0
-    g.background = (0.0, 0.0, 0.0) if cls is vdb.Vec3SGrid else 0.0
+def _grid(cls, name: str, data: np.ndarray, transform):
+    """A grid of background 0 with every voxel of `data` active, zeros included.  (Setting the
+    background after the copy instead walks the tree: 0.25 ms a grid, most of a small volume's
+    write.)"""
+    vec = cls is vdb.Vec3SGrid
+    g = cls((0.0, 0.0, 0.0) if vec else 0.0)
+    g.copyFromArray(data, (0, 0, 0), (_KEEP_ALL,) * 3 if vec else _KEEP_ALL)
     g.name = name
     g.transform = transform
     return g
@@ -59,21 +62,22 @@ def write(
     se_L0: np.ndarray | None = None,
     se_L1: np.ndarray | None = None,
     shadow=None,
-) -> None:
+) -> tuple[tuple[str, int], ...]:
     """L0 (N,3), L1 (N,3,3) [channel, axis], validity (N,), standard errors se_L0 (N,3) and
-    se_L1 (N,3,3), all in flat voxel order; shadow: a shadowmask.VolumeMask or None."""
+    se_L1 (N,3,3), all in flat voxel order; shadow: a shadowmask.VolumeMask or None.  Returns
+    (grid name, active voxels) in the order written, for reads_back."""
     res = volume.resolution
     xform = vdb.createLinearTransform(volume.index_to_world().tolist())
-    grids = [_grid(vdb.Vec3SGrid, "L0", _to_ijk(L0.astype(np.float32), res), xform, (_SENTINEL,) * 3)]
+    grids = [_grid(vdb.Vec3SGrid, "L0", _to_ijk(L0.astype(np.float32), res), xform)]
     for c, name in enumerate(GRID_NAMES[1:]):
-        grids.append(_grid(vdb.Vec3SGrid, name, _to_ijk(L1[:, c, :].astype(np.float32), res), xform, (_SENTINEL,) * 3))
+        grids.append(_grid(vdb.Vec3SGrid, name, _to_ijk(L1[:, c, :].astype(np.float32), res), xform))
     val = _to_ijk(validity.astype(np.float32)[:, None], res)[..., 0]
-    grids.append(_grid(vdb.FloatGrid, "validity", np.ascontiguousarray(val), xform, _SENTINEL))
+    grids.append(_grid(vdb.FloatGrid, "validity", np.ascontiguousarray(val), xform))
     if se_L0 is not None:
-        grids.append(_grid(vdb.Vec3SGrid, "stderr", _to_ijk(se_L0.astype(np.float32), res), xform, (_SENTINEL,) * 3))
+        grids.append(_grid(vdb.Vec3SGrid, "stderr", _to_ijk(se_L0.astype(np.float32), res), xform))
     if se_L1 is not None:
         rms = np.sqrt(np.mean(se_L1**2, axis=2)).astype(np.float32)
-        grids.append(_grid(vdb.Vec3SGrid, "stderrL1", _to_ijk(rms, res), xform, (_SENTINEL,) * 3))
+        grids.append(_grid(vdb.Vec3SGrid, "stderrL1", _to_ijk(rms, res), xform))
     if shadow is not None:
         mres = shadow.resolution
         mxf = vdb.createLinearTransform(shadow.grid.index_to_world().tolist())
@@ -82,7 +86,7 @@ def write(
                 continue
             for name, arr in ((f"shadow{slot}", shadow.values), (f"shadowStderr{slot}", shadow.stderr)):
                 data = _to_ijk(arr[:, slot : slot + 1].astype(np.float32), mres)[..., 0]
-                grids.append(_grid(vdb.FloatGrid, name, np.ascontiguousarray(data), mxf, _SENTINEL))
+                grids.append(_grid(vdb.FloatGrid, name, np.ascontiguousarray(data), mxf))
         metadata = dict(
             metadata,
             shadowLights="\n".join(f"{s}: {p}" for s, ls in enumerate(shadow.lights) for p in ls),
@@ -91,6 +95,19 @@ def write(
     meta = {"primPath": volume.path, "convention": CONVENTION, "resolution": str(tuple(res))}
     meta.update({k: (v if isinstance(v, (str, int, float, bool)) else str(v)) for k, v in metadata.items()})
     vdb.write(path, grids=grids, metadata=meta)
+    return tuple((g.name, int(g.activeVoxelCount())) for g in grids)
+
+
+def reads_back(path: str, written: tuple[tuple[str, int], ...]) -> bool:
+    """Whether the file just written holds its last grid whole, with the voxel count written
+    (`written`: write's (name, active voxels) pairs).  pyopenvdb does not report short writes,
+    and a short file lacks its tail, which holds the last grid; one grid read, not all, as a
+    bake of many small volumes reads back each file."""
+    name, voxels = written[-1]
+    try:
+        return int(vdb.read(path, name).activeVoxelCount()) == voxels
+    except (RuntimeError, LookupError, ValueError, OSError, TypeError, KeyError):
+        return False
 
 
 def _first_line(e: BaseException) -> str:

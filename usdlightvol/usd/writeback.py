@@ -297,9 +297,12 @@ def output_lock(path: str | Path):
         os.close(fd)
 
 
-def relative_asset(target: str | os.PathLike[str], layer_dir: str | os.PathLike[str]) -> str:
-    """An asset path to target relative to layer_dir, always starting with "./" or "../"."""
-    rel = os.path.relpath(Path(target).resolve(), Path(layer_dir).resolve())
+def relative_asset(target: str | os.PathLike[str], layer_dir: str | os.PathLike[str], resolved: bool = False) -> str:
+    """An asset path to target relative to layer_dir, always starting with "./" or "../";
+    resolved: both paths are already absolute with symlinks followed (no file-system calls)."""
+    if not resolved:
+        target, layer_dir = Path(target).resolve(), Path(layer_dir).resolve()
+    rel = os.path.relpath(target, layer_dir)
     rel = rel.replace(os.sep, "/")
     return rel if rel.startswith(".") else "./" + rel
 
@@ -308,9 +311,9 @@ def _value(type_name: Sdf.ValueTypeName, value):
     if type_name == Sdf.ValueTypeNames.Matrix3d:
         return Gf.Matrix3d(*map(float, np.asarray(value, np.float64).ravel()))
     if type_name == Sdf.ValueTypeNames.Matrix4d:
-        return Gf.Matrix4d(*[list(map(float, row)) for row in np.asarray(value).reshape(4, 4)])
+        return Gf.Matrix4d(*map(float, np.asarray(value, np.float64).ravel()))
     if type_name == Sdf.ValueTypeNames.Float3Array:
-        return Vt.Vec3fArray([Gf.Vec3f(*map(float, v)) for v in value])
+        return Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(np.asarray(value, np.float64).reshape(-1, 3), np.float32))
     if type_name == Sdf.ValueTypeNames.Int3:
         return Gf.Vec3i(*map(int, value))
     if type_name == Sdf.ValueTypeNames.Float3:

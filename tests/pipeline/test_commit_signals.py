@@ -5,6 +5,7 @@ single os.replace returns is undone from the file system's state (issue 22, item
 import os
 import signal
 import stat
+import time
 from pathlib import Path
 
 import pytest
@@ -128,3 +129,29 @@ def test_without_a_signal_the_rebake_commits(baked):
     usdlightvol.bake(str(src), samples=16, seed=3, force=True, threads=1)
     after = _tree(src.parent)
     assert after.keys() == before.keys() and after != before  # same files, new values, no leftovers
+
+
+@pytest.mark.parametrize("stop", [KeyboardInterrupt, OSError])
+def test_a_stop_while_the_vdbs_are_written_leaves_every_file_as_it_was(baked, monkeypatch, stop):
+    """The VDB files are written on two threads after the layer is authored: a Ctrl-C or an
+    error in one of them stops the bake with nothing replaced and no temporary file left, and
+    no VDB is written after the bake has returned."""
+    from usdlightvol.store import vdb
+
+    src, _ = baked
+    before = _tree(src.parent)
+    real, calls = vdb.write, []
+
+    def failing(path, *args, **kw):
+        calls.append(path)
+        if len(calls) == 2:
+            raise stop("stopped while writing")
+        return real(path, *args, **kw)
+
+    monkeypatch.setattr(vdb, "write", failing)
+    with pytest.raises(stop):
+        usdlightvol.bake(str(src), samples=8, seed=1, force=True, threads=2)
+    written = len(calls)
+    time.sleep(0.3)
+    assert len(calls) == written  # no writer thread still running
+    assert _tree(src.parent) == before and not [p for p in src.parent.iterdir() if ".tmp-" in p.name]

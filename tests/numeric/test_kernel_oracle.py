@@ -251,7 +251,7 @@ def test_radiance_cache_lookups_and_adds():
     nrm = sampling.uniform_sphere(rng.random((4000, 2)))
     cache.keys = np.unique(cache.keys_of(p[:2000], nrm[:2000]))
     cache.indirect = rng.random((4, len(cache.keys), 3))
-    cell = cache.lookup(p, nrm)
+    cell = cache.index_of(cache.keys_of(p, nrm))  # the hash table against the sorted search
     np.testing.assert_array_equal(cell, radiance_cache.find(cache.keys, cache.keys_of(p, nrm)))
     assert np.all(cell[:2000] >= 0) and np.any(cell[2000:] < 0)
     pid = rng.integers(0, 300, len(p))

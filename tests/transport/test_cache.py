@@ -113,7 +113,7 @@ def test_keys_quantise_position_and_dominant_normal_axis():
         base,
     )
     assert len(set(corner.tolist())) == 4
-    # outside the 2^20-cell grid: -1
+    # outside the 2^19-cell grid: -1
     far = cache.cell_keys(np.array([[-1e9, 0, 0], [1e9, 0, 0]]), np.array([[0, 1.0, 0]] * 2), 1 / h, base)
     assert np.all(far == -1)
 
@@ -132,11 +132,11 @@ def test_lookup_finds_the_cells_of_the_landing_points():
     assert np.all(np.diff(c.keys) > 0)  # sorted, unique
     # a point just inside the floor (y = -1 + eps, normal +y) is in the floor's cell there
     p = np.array([[0.05, -0.999, 0.05]]) - scene.origin
-    i = c.lookup(p, np.array([[0.0, 1.0, 0.0]]))[0]
-    assert i >= 0 and c.keys[i] == c.keys_of(p, np.array([[0.0, 1.0, 0.0]]))[0]
+    i = c.lookup(p, np.array([[0.0, 1.0, 0.0]]), integ.tracer)[0]
+    assert i >= 0 and c.keys[i] == c.keys_of(p, np.array([[0.0, 1.0, 0.0]]))[0]  # one part: part 0
     # the same place with a normal no wall has there, and a point far away: not cached
-    assert c.lookup(p, np.array([[0.0, -1.0, 0.0]]))[0] == -1
-    assert c.lookup(np.array([[50.0, 50.0, 50.0]]), np.array([[0.0, 1.0, 0.0]]))[0] == -1
+    assert c.lookup(p, np.array([[0.0, -1.0, 0.0]]), integ.tracer)[0] == -1
+    assert c.lookup(np.array([[50.0, 50.0, 50.0]]), np.array([[0.0, 1.0, 0.0]]), integ.tracer)[0] == -1
 
 
 # -- determinism -------------------------------------------------------------------------------------
@@ -297,7 +297,7 @@ def test_hash_lookup_matches_the_sorted_search():
     c.indirect = rng.random((8, len(c.keys), 3))
     assert np.any(c.keys_of(p, n) < 0)  # some points are beyond the grid
     want = cache.find(c.keys, c.keys_of(p, n))
-    got = c.lookup(p, n)
+    got = c.index_of(c.keys_of(p, n))
     assert np.array_equal(got, want) and 0.1 < np.mean(got >= 0) < 0.9
     cell = got[got >= 0]
     rep = rng.integers(0, 50, len(cell))

@@ -20,12 +20,14 @@ from usdlightvol.transport.trace import Tracer
 
 B = cache.KEY_BITS
 UP = np.array([0.0, 1.0, 0.0])
+_NO_CELLS = (np.zeros(0, np.int64), np.zeros((0, 3)))  # _gather's cells when none is known
 
 
 def _packed(q, b):
-    """Keys by hand: 20 bits per quantised axis, then 3 bits of the signed dominant axis."""
+    """Keys by hand: 19 bits per quantised axis, 3 bits of the signed dominant axis, then 2
+    bits of part 0."""
     q = np.asarray(q, np.int64)
-    return (((q[:, 0] << B) | q[:, 1]) << B | q[:, 2]) << 3 | np.asarray(b, np.int64)
+    return ((((q[:, 0] << B) | q[:, 1]) << B | q[:, 2]) << 3 | np.asarray(b, np.int64)) << 2
 
 
 # -- the key grid --------------------------------------------------------------------------------------
@@ -77,7 +79,7 @@ def test_lookup_values_and_add_to():
     c, p, n = _random_cache(rng)
     want = np.searchsorted(c.keys, c.keys_of(p, n))
     want = np.where((want < len(c.keys)) & (c.keys[np.minimum(want, len(c.keys) - 1)] == c.keys_of(p, n)), want, -1)
-    got = c.lookup(p, n)
+    got = c.index_of(c.keys_of(p, n))
     assert np.array_equal(got, want) and np.any(got < 0) and np.any(got >= 0)
     cell = got[got >= 0]
     rep = rng.integers(0, 50, len(cell))
@@ -101,7 +103,7 @@ def test_lookup_values_and_add_to():
 
 def test_lookup_of_a_cache_without_cells_misses():
     c = cache.RadianceCache.empty(0.5, np.zeros(3), np.ones(3), 2)
-    assert c.lookup(np.array([[0.2, 0.3, 0.4]]), np.array([UP])).tolist() == [-1]
+    assert c.lookup(np.array([[0.2, 0.3, 0.4]]), np.array([UP]), None).tolist() == [-1]  # nothing to trace
 
 
 def test_hash_table_is_the_smallest_power_of_two_over_twice_the_cells():
@@ -158,13 +160,14 @@ class _Recorder:
             return z, z, np.zeros(0, np.int64), np.zeros(0, np.int64)
         return self.land(o, d)
 
-    def gather(self, integ, c, p, n, prims, known, threads, seed, gen):
+    def gather(self, integ, c, p, n, prims, cells, threads, seed, gen):
+        known = cells[0]
         self.gathers.append(
             SimpleNamespace(p=p.copy(), n=n.copy(), prims=prims.copy(), known=known.copy(), cell=c.cell_size, gen=gen)
         )
         m = len(p)
         direct = self.direct(p) if self.direct else np.zeros((m, 3))
-        ray, key, alb, z, zray = [], [], [], [], []
+        ray, key, alb, z, zray, znew = [], [], [], [], [], []
         if self.hit is not None:
             for r in range(m):
                 h = self.hit(p[r], gen)
@@ -175,6 +178,8 @@ class _Recorder:
                 key.append(c.keys_of(q[None], UP[None])[0])
                 alb.append(a)
                 if new:
+                    znew.append(len(ray) - 1)
+                    key[-1] = -1  # its cell is made in the next generation
                     z.append(q)
                     zray.append(r)
         e = np.zeros((0, 3))
@@ -188,13 +193,14 @@ class _Recorder:
             np.array(zray, np.int64),
             np.tile(UP, (len(z), 1)),
             np.full(len(z), 2, np.int64),
+            np.array(znew, np.int64),
         )
 
 
 def _stub_integ(replicates=2, vertices=((-10.0, -10.0, -10.0), (300.0, 300.0, 300.0)), empty=False):
     return SimpleNamespace(
         scene=SimpleNamespace(vertices=np.array(vertices, np.float64).reshape(-1, 3)),
-        tracer=SimpleNamespace(rays=0, empty=empty),
+        tracer=SimpleNamespace(rays=0, empty=empty, occluded=lambda o, d, t: np.zeros(len(o), bool)),
         replicates=replicates,
     )
 
@@ -253,9 +259,9 @@ def test_build_without_points_or_geometry_is_empty(monkeypatch):
         assert c.indirect.shape == (3, 0, 3) and c.cell_size == 0.5
         assert c.base.tolist() == [-21, -21, -21]  # floor(-10 / 0.5) - 1
     assert rec.calls == []
-    # no vertices: the grid spans the unit box from 0 (a cell edge of 1e-6 fits 2^20 cells of it)
-    c = cache.RadianceCache.build(_stub_integ(vertices=np.zeros((0, 3)), empty=True), [np.ones((5, 3))], 1e-6)
-    assert c.cell_size == 1e-6 and c.base.tolist() == [-1, -1, -1]
+    # no vertices: the grid spans the unit box from 0 (a cell edge of 2e-6 fits 2^19 cells of it)
+    c = cache.RadianceCache.build(_stub_integ(vertices=np.zeros((0, 3)), empty=True), [np.ones((5, 3))], 2e-6)
+    assert c.cell_size == 2e-6 and c.base.tolist() == [-1, -1, -1]
 
 
 @pytest.mark.parametrize("bad", [0.0, -1.0, float("nan"), float("inf")])
@@ -399,10 +405,10 @@ def test_more_solves_than_min_rays_get_a_ray_each(monkeypatch):
 
 def test_grid_of_a_large_scene_spans_every_axis(monkeypatch):
     _install(monkeypatch, _Recorder(None))
-    integ = _stub_integ(vertices=((-2e6, 0.0, 0.0), (0.0, 0.0, 1e6)))
+    integ = _stub_integ(vertices=((-1e6, 0.0, 0.0), (0.0, 0.0, 5e5)))
     c = cache.RadianceCache.build(integ, [np.ones((2, 3))], 1.0)
-    assert c.cell_size == 2.0 and c.base.tolist() == [-1000001, -1, -1]  # 2e6 cells along x: doubled once
-    c = cache.RadianceCache.build(_stub_integ(vertices=((0.0, 0.0, 0.0), (1.0, 2e6, 1.0))), [np.ones((2, 3))], 1.0)
+    assert c.cell_size == 2.0 and c.base.tolist() == [-500001, -1, -1]  # 1e6 cells along x: doubled once
+    c = cache.RadianceCache.build(_stub_integ(vertices=((0.0, 0.0, 0.0), (1.0, 1e6, 1.0))), [np.ones((2, 3))], 1.0)
     assert c.cell_size == 2.0 and c.base.tolist() == [-1, -1, -1]
 
 
@@ -690,7 +696,7 @@ def test_gather_rays_that_all_escape():
     integ = ProbeIntegrator(scene, Tracer(scene.vertices, scene.triangles, scene.surface), 8, 1, threads=1)
     c = cache.RadianceCache.empty(0.25, scene.vertices.min(0), scene.vertices.max(0) + 1, 1)
     p = np.column_stack([np.linspace(-2, 2, 50), np.full(50, 1e-3), np.zeros(50)]) - scene.origin
-    g = cache._gather(integ, c, p, np.tile(UP, (50, 1)), np.zeros(50, np.int64), np.zeros(0, np.int64), 1, 0, 0)
+    g = cache._gather(integ, c, p, np.tile(UP, (50, 1)), np.zeros(50, np.int64), _NO_CELLS, 1, 0, 0)
     assert np.array_equal(g.direct, np.zeros((50, 3)))
     assert g.ray.shape == g.key.shape == g.zray.shape == g.zprim.shape == (0,)
     assert g.ray.dtype == g.key.dtype == np.int64
@@ -712,24 +718,27 @@ def test_furnace_gather_direct_and_hits_exact(monkeypatch):
     p = p - scene.origin
     n = np.tile(UP, (n_pts, 1))
     prims = np.full(n_pts, scene.prim_of[0])
-    g = cache._gather(integ, c, p, n, prims, np.zeros(0, np.int64), 1, 0, 0)
+    g = cache._gather(integ, c, p, n, prims, _NO_CELLS, 1, 0, 0)
     assert g.direct.shape == (n_pts, 3)
     assert abs(g.direct.mean() - 1.0) < 0.02
     assert len(g.ray) == n_pts and np.array_equal(np.sort(g.ray), np.arange(n_pts))
     assert g.albedo.dtype == np.float32 and np.allclose(g.albedo, 0.5)
-    assert np.array_equal(g.key, c.keys_of(g.z, g.nz)) and len(g.z) == n_pts  # nothing known yet
+    # nothing known yet: every hit is a new landing point, its cell made by the next generation
+    assert np.all(g.key == -1) and len(g.z) == n_pts and np.array_equal(g.znew, np.arange(n_pts))
     assert np.array_equal(g.zray, g.ray) and np.all(g.zprim == scene.prim_of[0])
     assert np.allclose(np.abs(g.z + scene.origin).max(axis=1), 1.0, atol=1e-3)
-    # known cells are not returned again
-    known = np.unique(g.key)
-    g2 = cache._gather(integ, c, p, n, prims, known, 1, 0, 0)
-    assert np.array_equal(g2.key, g.key) and len(g2.z) == 0 and len(g2.zray) == 0
-    # asked again (half the cells known), the same rays
-    g3 = cache._gather(integ, c, p, n, prims, known[::2], 1, 0, 0)
+    # those cells made (the walls are flat: one part each), the same rays find them
+    q = c.keys_of(g.z, g.nz)
+    part, known, anchors = cache.split(integ.tracer, q, g.z, g.nz, c.lift)
+    assert np.array_equal(part, q) and np.array_equal(known, np.unique(q))
+    g2 = cache._gather(integ, c, p, n, prims, (known, anchors), 1, 0, 0)
+    assert np.array_equal(g2.ray, g.ray) and np.array_equal(g2.key, q) and len(g2.z) == len(g2.znew) == 0
+    # asked again (half the cells known), the same rays; hits in the other half are new
+    g3 = cache._gather(integ, c, p, n, prims, (known[::2], anchors[::2]), 1, 0, 0)
     assert np.array_equal(g3.ray, g.ray)
     np.testing.assert_array_equal(g3.direct, g.direct)
-    assert np.array_equal(g3.key, g.key)
-    new = (cache.find(known[::2], g3.key) < 0) & (g3.key >= 0)
+    new = cache.find(known[::2], q) < 0
+    assert np.array_equal(g3.key, np.where(new, -1, q)) and np.array_equal(g3.znew, np.nonzero(new)[0])
     assert np.array_equal(g3.zray, g3.ray[new]) and len(g3.z) == new.sum() > 0
 
 
@@ -737,7 +746,7 @@ def test_gather_with_no_points_and_with_no_surface():
     scene, integ = _furnace_integ()
     c = cache.RadianceCache.empty(0.25, scene.vertices.min(0), scene.vertices.max(0), 1)
     e = np.zeros((0, 3))
-    g = cache._gather(integ, c, e, e, np.zeros(0, np.int64), np.zeros(0, np.int64), 1, 0, 0)
+    g = cache._gather(integ, c, e, e, np.zeros(0, np.int64), _NO_CELLS, 1, 0, 0)
     assert g.direct.shape == (0, 3) and g.z.shape == (0, 3) and g.albedo.dtype == np.float32
     assert len(g.ray) == len(g.key) == len(g.zray) == len(g.zprim) == 0 and g.nz.shape == (0, 3)
     assert g.ray.dtype == g.key.dtype == g.zray.dtype == g.zprim.dtype == np.int64

@@ -677,7 +677,7 @@ class ProbeIntegrator:
             qd = QMC_PER_VERTEX * (1 + depth) if (u is not None and depth < QMC_BOUNCES) else None
             alone = None
             if cache is not None and depth == 0:  # the indirect at the first hit from the cache
-                cell = cache.lookup(o, ns)
+                cell = cache.lookup(o, ns, self.tracer)  # the cell whose part this point sees
                 final = cell >= 0
                 cache.count(int(final.sum()), int(len(final) - final.sum()))
                 cache.add_to(c0, pid, beta, albedo, cell, self.per_replicate, self.replicates)  # replicate r: solve r

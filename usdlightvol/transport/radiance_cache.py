@@ -7,10 +7,11 @@ emitters (UsdLux lights, the dome, emissive triangles) is not in it: the integra
 at the hit itself (light sampling, alone or with MIS: the nee_alone option), so sharp shadows
 stay sharp and only the smooth indirect part is cached.  D = E_dir / pi per cell is kept too: the next bounce needs it.
 
-Cells.  A cell is keyed by the hit point's quantised position floor(p / h) (bake frame) and its
+Cells.  A cell is keyed by the hit point's quantised position floor(p / h) (bake frame), its
 normal's dominant signed axis (6 bins: the floor and the wall of a corner, or the two sides of a
-double-sided card, never share a cell); keys are packed into int64 and kept sorted; a lookup
-goes through an open-addressing hash table of them (hash_lookup), -1 for a cell not in the cache.  The cell edge h
+double-sided card, never share a cell) and a part (below); keys are packed into int64 and kept
+sorted; a lookup goes through an open-addressing hash table of them (hash_find), -1 for a cell
+not in the cache.  The cell edge h
 (stage units) is DISTANCE_FRACTION x the median distance from a voxel to where its rays land:
 the scale at which the volumes see the surfaces (coarser cells in a small room average the
 indirect light over a good part of a wall; measured: +0.3 % mean L0 at 0.47 m cells in a 4 m
@@ -19,6 +20,20 @@ rays per cell, and a voxel's share of the cache's noise is about 1 / (its rays x
 per cell it hits), so at 32^3 on the Cornell sample half-voxel cells (the rule until
 2026-12-15) cost 8x the build for no less error (`bench/cache_bias.py --scenes "cornell 32"`
 measures the bias of these cells at 32^3 against Mitsuba and against whole paths).
+
+Parts: no light through walls.  A cell's box may hold surface on both sides of an occluder (a
+2 cm wall standing on a floor, a door, a partition): one value for both would carry the lit
+side's light to the dark side (measured before parts: the dark room beside a lit one at 0.96%
+of the lit room's mean, a voxel at 5.7%; bench/cache_leak.py).  So the points of one key are
+split by visibility (split): the first landing point anchors part 0 and the points that see it
+(both lifted LIFT_FRACTION x h along their normals, a segment that clears the surface they lie
+on but not a wall standing on it) join it; the first of the rest anchors part 1, up to PARTS.
+Every point that reads a cell, a bake lookup or a gather ray's hit, takes the first part whose
+anchor it sees (resolve), or none: a bake lookup then takes the whole path (unbiased), a gather
+hit adds nothing (`unresolved`).  A cell's value thus only averages points that see each other.
+The test costs one short shadow ray per lookup (31% more rays in the Cornell sample at equal
+samples); testing only the cells whose landing points disagreed saved a fifth of that and left
+6e-5 of the lit side's mean in the dark room, so every lookup is tested.
 
 How it is built (RadianceCache.build, once per bake, shared by every volume):
 1. Landing points: LANDING_RAYS uniform directions from every voxel centre of every volume
@@ -75,15 +90,18 @@ MAX_GATHER_RAYS = 1 << 22  # gather rays per generation at most (rays per cell s
 GENERATIONS = 3  # rounds of cells: landing points, then what their rays hit, ...
 SOLVE_TOLERANCE = 1e-7  # Jacobi stops when max |change| <= this x max value
 CHUNK = 1 << 16  # rays per batch
-KEY_BITS = 20  # bits per quantised axis in a key (3 x 20 + 3 normal bits)
+KEY_BITS = 19  # bits per quantised axis in a key (3 x 19 + 3 normal bits + PART_BITS)
+PART_BITS = 2  # bits of a cell's part: the regions of one (position, normal) key that see each other
+PARTS = 1 << PART_BITS  # parts per key at most (a point no part's anchor sees is not cached)
+LIFT_FRACTION = 0.25  # visibility segments join points lifted this x the cell edge along their normals
 _SALT = 0xCAC4E
 
 
 @_njit
 def cell_keys(p, n, inv_h, base):
     """(N,) int64 keys of points p (N, 3) with unit normals n: quantised position
-    floor(p / h) - base (20 bits per axis) and the normal's dominant signed axis (3 bits);
-    -1 for a point outside the grid's 2^20 cells per axis."""
+    floor(p / h) - base (KEY_BITS per axis), the normal's dominant signed axis (3 bits) and
+    part 0 (PART_BITS); -1 for a point outside the grid's 2^KEY_BITS cells per axis."""
     out = np.empty(p.shape[0], np.int64)
     lim = 1 << KEY_BITS
     for i in range(p.shape[0]):
@@ -100,7 +118,7 @@ def cell_keys(p, n, inv_h, base):
             b = 2 if n[i, 1] >= 0 else 3
         else:
             b = 4 if n[i, 2] >= 0 else 5
-        out[i] = (((q0 << KEY_BITS) | q1) << KEY_BITS | q2) << 3 | b
+        out[i] = ((((q0 << KEY_BITS) | q1) << KEY_BITS | q2) << 3 | b) << PART_BITS
     return out
 
 
@@ -125,10 +143,9 @@ def hash_slots(keys, bits):
 
 
 @_njit
-def hash_lookup(p, n, inv_h, base, keys, slots, bits):
-    """(N,) index into `keys` of the cell of each point p (N, 3) with unit normal n (cell_keys),
-    -1 where that cell is not among them (as find(keys, cell_keys(...)), in O(1) per point)."""
-    q = cell_keys(p, n, inv_h, base)
+def hash_find(q, keys, slots, bits):
+    """(N,) index into `keys` of each key q (N,) (-1 where absent or q < 0), through the
+    open-addressing table `slots` (hash_slots): find(keys, q) in O(1) per key."""
     mask = (1 << bits) - 1
     out = np.full(q.shape[0], -1, np.int64)
     for i in range(q.shape[0]):
@@ -217,6 +234,12 @@ class RadianceCache:
     direct: np.ndarray  # (K, C, 3) E_dir / pi
     stats: CacheStats
     slots: np.ndarray | None = field(default=None, repr=False)  # hash table of keys (hash_slots)
+    anchors: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)), repr=False)  # (C, 3) lifted
+
+    @property
+    def lift(self) -> float:
+        """How far points are lifted along their normals for the visibility tests (stage units)."""
+        return LIFT_FRACTION * self.cell_size
 
     @classmethod
     def empty(
@@ -262,20 +285,17 @@ class RadianceCache:
             np.ascontiguousarray(p, np.float64), np.ascontiguousarray(n, np.float64), 1.0 / self.cell_size, self.base
         )
 
-    def lookup(self, p: np.ndarray, n: np.ndarray) -> np.ndarray:
-        """(N,) cell index of points p (N, 3, bake frame) with unit normals n, -1 if not cached."""
+    def index_of(self, q: np.ndarray) -> np.ndarray:
+        """(N,) index of each key q in self.keys, -1 where absent (the hash table)."""
         if not len(self.keys):
-            return np.full(len(p), -1, np.int64)
+            return np.full(len(q), -1, np.int64)
         slots = self.index()
-        return hash_lookup(
-            np.ascontiguousarray(p, np.float64),
-            np.ascontiguousarray(n, np.float64),
-            1.0 / self.cell_size,
-            self.base,
-            self.keys,
-            slots,
-            int(len(slots)).bit_length() - 1,
-        )
+        return hash_find(np.asarray(q, np.int64), self.keys, slots, int(len(slots)).bit_length() - 1)
+
+    def lookup(self, p: np.ndarray, n: np.ndarray, tracer) -> np.ndarray:
+        """(N,) cell index of points p (N, 3, bake frame) with unit normals n, -1 if not cached:
+        the first part of the point's key whose anchor the point sees (visible, a Tracer)."""
+        return resolve(self.index_of, self.anchors, self.keys_of(p, n), p, n, self.lift, tracer)
 
     def count(self, found: int, missed: int) -> None:
         """Tally bake lookups (the integrator calls it; thread-safe enough for counters)."""
@@ -327,20 +347,29 @@ class RadianceCache:
             t_med = float(np.median(np.linalg.norm(lp - o[lray], axis=1)))
             if 0 < DISTANCE_FRACTION * t_med < cache.cell_size:
                 cache = cls.empty(DISTANCE_FRACTION * t_med, lo, hi, nrep, stats)
-        land = (lp, ln, lprim, (lray % per) % nrep)  # each voxel's directions dealt to the solves
+        # each voxel's directions dealt to the solves; no earlier generation's hits behind them
+        land: tuple = (lp, ln, lprim, (lray % per) % nrep, None)
         keys_all: list[np.ndarray] = []  # per generation: its new cells' keys
+        anchors_all: list[np.ndarray] = []  # and their lifted anchors
+        known, known_anchors = np.zeros(0, np.int64), np.zeros((0, 3))  # every cell so far, sorted
         ray_cell, ray_rep, ray_direct = [], [], []  # per gather ray: its cell (over all generations), solve, D
-        hit_cell, hit_rep, hit_key, hit_albedo = [], [], [], []  # per gather ray that hit a surface
+        hit_cell, hit_rep, hit_albedo = [], [], []  # per gather ray that hit a surface
+        hit_key: list[np.ndarray] = []  # its cell's key (-1: none; a new cell's, set by the next split)
         ncell = 0
         for gen in range(GENERATIONS):
-            lp, ln, lprim, lrep = land
-            k = cache.keys_of(lp, ln)
-            ok = k >= 0  # (hits in known cells were left out by _gather)
-            lp, ln, lprim, lrep, k = lp[ok], ln[ok], lprim[ok], lrep[ok], k[ok]
-            if not len(k):
+            lp, ln, lprim, lrep, lhit = land
+            q = cache.keys_of(lp, ln)
+            ok = q >= 0  # (hits in known cells were left out by _gather)
+            lp, ln, lprim, lrep, q = lp[ok], ln[ok], lprim[ok], lrep[ok], q[ok]
+            if not len(q):
                 break
+            k, ukeys, uanchors = split(integ.tracer, q, lp, ln, cache.lift)
+            if lhit is not None:  # the hits that brought these points in find their cells now
+                hit_key[-1][lhit[ok]] = k
+            ok = k >= 0  # a point no anchor sees makes no cell
+            lp, ln, lprim, lrep, k = lp[ok], ln[ok], lprim[ok], lrep[ok], k[ok]
             stats.generations = gen + 1
-            ukeys, inv = np.unique(k, return_inverse=True)
+            _, inv = np.unique(k, return_inverse=True)  # the cells of ukeys, in their order
             inv = inv.reshape(-1)
             order = np.lexsort((lrep, inv))  # by cell, then solve
             lp, ln, lprim, k, inv, lrep = lp[order], ln[order], lprim[order], k[order], inv[order], lrep[order]
@@ -360,8 +389,20 @@ class RadianceCache:
             s0, n0 = np.where(own, start_r[cr], start[cell]), np.where(own, count_r[cr], count[cell])
             pick = s0 + np.minimum((rng.random(len(cell)) * n0).astype(np.int64), n0 - 1)
             keys_all.append(ukeys)
+            anchors_all.append(uanchors)
+            merged = np.argsort(np.concatenate([known, ukeys]), kind="stable")
+            known = np.concatenate([known, ukeys])[merged]
+            known_anchors = np.concatenate([known_anchors, uanchors])[merged]
             g = _gather(
-                integ, cache, lp[pick], ln[pick], lprim[pick], np.sort(np.concatenate(keys_all)), threads, seed, gen
+                integ,
+                cache,
+                lp[pick],
+                ln[pick],
+                lprim[pick],
+                (known, known_anchors),
+                threads,
+                seed,
+                gen,
             )
             ray_cell.append(cell + ncell)
             ray_rep.append(within % nrep)
@@ -371,7 +412,7 @@ class RadianceCache:
             hit_key.append(g.key)
             hit_albedo.append(g.albedo)
             ncell += len(ukeys)
-            land = (g.z, g.nz, g.zprim, within[g.zray] % nrep)
+            land = (g.z, g.nz, g.zprim, within[g.zray] % nrep, g.znew)
             stats.gather_rays += len(cell)
         if not keys_all:
             return cache._done(t0, c0, rays0, integ)
@@ -408,6 +449,7 @@ class RadianceCache:
                 break
         stats.iterations = it
         cache.keys = keys
+        cache.anchors = np.concatenate(anchors_all)[order]
         cache.index()
         cache.indirect, cache.direct = value.reshape(nrep, ncell, 3), direct.reshape(nrep, ncell, 3)
         stats.cells = ncell
@@ -426,6 +468,65 @@ def find(keys: np.ndarray, query: np.ndarray) -> np.ndarray:
         return np.full(len(query), -1, np.int64)
     i = np.minimum(np.searchsorted(keys, query), len(keys) - 1)
     return np.where((keys[i] == query) & (query >= 0), i, -1).astype(np.int64)
+
+
+def visible(tracer, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(N,) bool: nothing lies between points a and b (N, 3 each; a point sees itself)."""
+    d = b - a
+    dist = np.linalg.norm(d, axis=1)
+    out = np.ones(len(a), bool)
+    far = np.nonzero(dist > 0)[0]
+    if len(far):
+        out[far] = ~tracer.occluded(a[far], d[far] / dist[far, None], dist[far])
+    return out
+
+
+def resolve(index_of, anchors: np.ndarray, q: np.ndarray, p: np.ndarray, n: np.ndarray, lift: float, tracer):
+    """(N,) cell of each point p (normal n, part-0 key q): the first part of its key whose
+    anchor (lifted, `anchors`) it sees from p lifted by `lift` along n; -1 if none is seen or
+    the key has no cell.  index_of maps keys to cell indices (-1: absent).  Every point is
+    tested, in every cell: a cell whose landing points all saw its anchor may still hold a
+    point that does not (skipping those tests left 6e-5 of the lit side's light behind a wall,
+    bench/cache_leak.py, for 20% fewer rays)."""
+    out = np.full(len(q), -1, np.int64)
+    rows = np.nonzero(q >= 0)[0]
+    lifted = p + lift * n
+    for part in range(PARTS):
+        if not len(rows):
+            break
+        cell = index_of(q[rows] + part)
+        has = cell >= 0
+        rows, cell = rows[has], cell[has]
+        vis = visible(tracer, lifted[rows], anchors[cell])
+        out[rows[vis]] = cell[vis]
+        rows = rows[~vis]
+    return out
+
+
+def split(tracer, q: np.ndarray, p: np.ndarray, n: np.ndarray, lift: float):
+    """Cells of new landing points p (normals n, part-0 keys q >= 0): the first point of a key
+    (in array order) anchors its part 0, the points that see it join it; the first of the rest
+    anchors part 1, and so on up to PARTS.  Returns (keys with part (N,), -1 for a point no
+    anchor sees; the cells' keys (M,) sorted; their lifted anchors (M, 3))."""
+    key = np.full(len(q), -1, np.int64)
+    rows = np.arange(len(q))
+    lifted = p + lift * n
+    cells, anchors = [], []
+    for part in range(PARTS):
+        if not len(rows):
+            break
+        uq, first, inv = np.unique(q[rows], return_index=True, return_inverse=True)
+        a = rows[first]
+        vis = visible(tracer, lifted[rows], lifted[a[inv.reshape(-1)]])
+        key[rows[vis]] = q[rows[vis]] + part
+        cells.append(uq + part)
+        anchors.append(lifted[a])
+        rows = rows[~vis]
+    if not cells:
+        return key, np.zeros(0, np.int64), np.zeros((0, 3))
+    keys, anchor = np.concatenate(cells), np.concatenate(anchors)
+    order = np.argsort(keys)
+    return key, keys[order], anchor[order]
 
 
 def _chunks(n: int, threads: int | None, work) -> list:
@@ -463,6 +564,7 @@ class _Gathered:
     zray: np.ndarray  # (M,) their rays
     nz: np.ndarray  # (M, 3) their normals toward the ray
     zprim: np.ndarray  # (M,) their prims
+    znew: np.ndarray  # (M,) their places among the hits (ray, key, albedo)
 
 
 def _gather(
@@ -471,14 +573,21 @@ def _gather(
     p: np.ndarray,
     n: np.ndarray,
     prims: np.ndarray,
-    known: np.ndarray,
+    cells: tuple[np.ndarray, np.ndarray],
     threads,
     seed: int,
     gen: int,
 ) -> _Gathered:
     """One cosine ray per point p (offset, normal n): direct light at p (light sample + the
-    ray's emitter hits, MIS) and the ray's surface hit (its key, albedo; where its key is not in
-    the sorted `known` keys, also the point itself)."""
+    ray's emitter hits, MIS) and the ray's surface hit: its albedo and its cell among the cells
+    so far (sorted keys and lifted anchors: resolve; -1 when the hit sees no part), or,
+    where no cell has its position and normal yet, -1 and the point itself (a landing point of
+    the next generation)."""
+
+    known, anchors = cells
+
+    def find_known(q):
+        return find(known, q)
 
     def work(i, s):
         rng = np.random.default_rng([int(seed), _SALT, gen, i])
@@ -488,10 +597,12 @@ def _gather(
         if not out:
             e = np.zeros((0, 3))
             z0 = np.zeros(0, np.int64)
-            return c, z0, z0, e.astype(np.float32), e, z0, e, z0
+            return c, z0, z0, e.astype(np.float32), e, z0, e, z0, np.zeros(0, bool)
         pid, z, nz, tri, alb = (np.concatenate(x) for x in zip(*out))
-        key = cache.keys_of(z, nz)
-        new = (find(known, key) < 0) & (key >= 0)
+        q = cache.keys_of(z, nz)
+        new = (find(known, q) < 0) & (q >= 0)
+        cell = resolve(find_known, anchors, np.where(new, -1, q), z, nz, cache.lift, integ.tracer)
+        key = np.where(cell >= 0, known[np.maximum(cell, 0)] if len(known) else -1, -1)
         return (
             c,
             pid + s.start,
@@ -501,14 +612,17 @@ def _gather(
             pid[new] + s.start,
             nz[new],
             integ.scene.prim_of[tri[new]],
+            new,
         )
 
     parts = _chunks(len(p), threads, work)
     if not parts:
         e = np.zeros((0, 3))
         z0 = np.zeros(0, np.int64)
-        return _Gathered(e, z0, z0, e.astype(np.float32), e, z0, e, z0)
-    return _Gathered(*(np.concatenate(x) for x in zip(*parts)))
+        return _Gathered(e, z0, z0, e.astype(np.float32), e, z0, e, z0, z0)
+    g = [np.concatenate(x) for x in zip(*parts)]
+    g[-1] = np.nonzero(g[-1])[0]
+    return _Gathered(*g)
 
 
 def gather_scale(target_error: float | None) -> float:

@@ -1,4 +1,5 @@
-"""The bundled samples bake to the bytes recorded before the restructuring (tests/support/golden.json):
+"""The bundled samples bake to the bytes recorded last (tests/support/golden.json: before the
+restructuring, and again when the numbers changed by design, as golden.py says):
 VDB grids, atlas texels and authored attributes, at a fixed seed and sample count.  On other
 library versions than the recorded ones, bit-identity is not promised: there the mean L0 must
 agree within four estimated standard errors."""

@@ -8,6 +8,10 @@ the fingerprint does not depend on the package's internal layout.
 
     python -m tests.support.golden record   # write tests/support/golden.json (before a refactor)
     python -m tests.support.golden check    # compare a fresh bake with it
+
+Re-recorded only when the numbers change by design, with the reason here: 2026-12-24, the
+radiance cache's parts (issue 23: no light through walls) changed the bytes of every cached
+bake; each volume's mean L0 moved by at most 0.13 of its estimated error.
 """
 
 from __future__ import annotations

@@ -3,20 +3,19 @@ points that cannot see each other are split into parts, each with its own anchor
 takes the part whose anchor the point sees (none: the whole path).  Thin walls at many offsets
 against the cache's grid, where the exact answer is 0."""
 
-import sys
 import tempfile
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from tests.support.bench import load
 from tests.support.scenes import material, mesh, new_stage
 from usdlightvol.scene.scene import read_scene
 from usdlightvol.transport import radiance_cache as cache
 from usdlightvol.transport.trace import Tracer
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "bench"))
-import cache_leak  # noqa: E402  (the benchmark's scene: two sealed rooms sharing a wall)
+cache_leak = load("cache_leak")  # bench/cache_leak.py: two sealed rooms sharing a wall
 
 UP = np.array([0.0, 1.0, 0.0])
 

@@ -31,9 +31,9 @@ def test_adaptive_mean_on_a_rarely_seen_contributor_matches_a_fixed_bake():
     a, f = adaptive.L0[:, 0].mean(), fixed.L0[:, 0].mean()
     assert a == pytest.approx(f, rel=0.03)
     assert a == pytest.approx(exact, rel=0.03) and f == pytest.approx(exact, rel=0.03)
-    # no probe stopped with a zero standard error before the cap
-    zero = adaptive.se_L0[:, 0] == 0
-    assert np.all(adaptive.samples[zero] == 64 * 2048)
+    # no probe stopped while its neighbourhood had seen no spread (the decision never uses its own)
+    dec = stopping.decision_error(adaptive.error(), adaptive.samples, np.ones(64, bool), tuple(vol.resolution))
+    assert np.all(adaptive.samples[dec == 0] == 64 * 2048)
     assert adaptive.target_error == 0.05 and adaptive.baked == 64
     assert 0 <= adaptive.over_target <= 64
 
@@ -44,7 +44,8 @@ def test_missed_target_is_reported():
     assert res.over_target == res.baked == 64 and res.missed_fraction == 1.0
     assert np.all(res.samples == 256)
     easy = _run(scene, vol, 64, target_error=1e6, max_samples=4096)
-    unknown = easy.error() == 0  # replicates all agree (nothing seen): never stopped
+    dec = stopping.decision_error(easy.error(), easy.samples, np.ones(64, bool), tuple(vol.resolution))
+    unknown = dec == 0  # no neighbour has seen any spread (all saw nothing): never stopped
     assert 0 < unknown.sum() < 64 and easy.over_target == unknown.sum()
     assert np.all(easy.samples[unknown] == 4096) and np.all(easy.samples >= stopping.MIN_ROUNDS * 64)
     assert np.mean(easy.samples[~unknown] < 4096) > 0.9  # the others stop once they saw something
@@ -65,25 +66,6 @@ def test_adaptive_bake_is_deterministic_for_a_seed_whatever_the_threads():
             )
         )
     assert np.array_equal(runs[0].L0, runs[1].L0) and np.array_equal(runs[0].samples, runs[1].samples)
-
-
-def test_pooled_error_and_stopping_rule():
-    err = np.array([0.0, 0.1, 0.2, 0.3, 0.4, 0.5])
-    baked = np.array([True, True, True, True, True, False])
-    pooled = stopping.pooled_error(err, baked, (3, 2, 1))
-    # in a 3x2 grid the middle column neighbours everything, the side columns two columns;
-    # the unbaked voxel (x=2, y=1) does not count
-    e2 = err**2
-    side0 = np.sqrt(np.mean(e2[[0, 1, 3, 4]]))
-    mid = np.sqrt(np.mean(e2[:5]))
-    side2 = np.sqrt(np.mean(e2[[1, 2, 4]]))
-    assert np.allclose(pooled, np.maximum(err, [side0, mid, side2, side0, mid, side2]))
-    assert np.array_equal(stopping.pooled_error(err, baked, None), err)  # no grid: no pooling
-    rounds = np.array([1, 2, 2, 2, 2, 2])
-    stop = stopping.may_stop(
-        np.array([0.1, 0.0, 0.1, 0.1, 0.2, 0.1]), np.array([0.1, 0.1, 0.1, 0.3, 0.2, 0.1]), rounds, 0.2
-    )
-    assert stop.tolist() == [False, False, True, False, True, True]
 
 
 def _smooth_integral_errors(continues, rounds=16, probes=256, m=32):

@@ -258,9 +258,10 @@ class ProbeIntegrator:
         """Bake probes at points (N, 3) in the bake frame; receiver = the volume prim path.
 
         One round of `samples` per probe; with target_error, further rounds go only to probes
-        that stopping.may_stop does not release (error relative to the volume's mean L0, pooled
-        over the 3x3x3 neighbourhood when `resolution` (rx, ry, rz) says the points are that
-        grid in x-fastest order), until max_samples per probe.  Each round continues every
+        that stopping.may_stop does not release (decided on the neighbours' variance, never the
+        probe's own: stopping.decision_error, over the 3x3x3 neighbourhood when `resolution`
+        (rx, ry, rz) says the points are that grid in x-fastest order), until max_samples per
+        probe.  Each round continues every
         probe's low-discrepancy sequence (sequence.py).  `deadline` (time.perf_counter() value)
         stops early with the best estimate so far (the first round always completes).  The
         result counts the probes left above the target (ProbeResult.over_target).  `pool` (an
@@ -273,7 +274,7 @@ class ProbeIntegrator:
         active = np.nonzero(~skipped)[0]
         rounds = 0
         result = self._result(rep_sums, blocks, inside, 0)
-        own = pooled = np.zeros(n)
+        decision = np.zeros(n)
         while len(active):
             self._round(
                 points,
@@ -291,18 +292,17 @@ class ProbeIntegrator:
             result = self._result(rep_sums, blocks, inside, rounds)
             if target_error is None:
                 break
-            own = result.error()
-            pooled = stopping.pooled_error(own, ~skipped, resolution)
+            decision = stopping.decision_error(result.error(), result.samples, ~skipped, resolution)
             if deadline is not None and time.perf_counter() > deadline:
                 break
-            more = ~stopping.may_stop(own, pooled, blocks, target_error) & ~skipped
+            more = ~stopping.may_stop(decision, blocks, target_error) & ~skipped
             if max_samples is not None:
                 more &= result.samples + self.samples <= max_samples
             active = np.nonzero(more)[0]
         result.baked = int((~skipped).sum())
         if target_error is not None:
             result.target_error = float(target_error)
-            met = (own > 0) & (pooled <= target_error)  # zero spread: the error is unknown
+            met = (decision > 0) & (decision <= target_error)  # no spread seen: the error is unknown
             result.over_target = int((~met & ~skipped).sum())
         return result
 

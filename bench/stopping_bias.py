@@ -1,0 +1,109 @@
+"""The adaptive stopping rule's bias where light arrives by rare paths: a closed room lit by a lamp
+and by a bright sky through a small ceiling hole hidden above a baffle (216 voxels); bakes to a
+target error over many seeds against one fixed-count reference bake.
+
+    .venv/bin/python bench/stopping_bias.py                          # targets 0.25, 0.1, 0.05
+    .venv/bin/python bench/stopping_bias.py --targets 0.25 --seeds 40
+
+Prints per target: the volume's mean L0 over the seeds relative to the reference, with its
+standard error (the seeds' spread and the reference's own estimated error), the mean samples
+per voxel, and the voxels' estimated error; a fixed-count bake at the same mean samples, for
+comparison (no stopping: unbiased)."""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+from pathlib import Path
+
+import numpy as np
+from pxr import UsdLux
+
+import usdlightvol
+from usdlightvol.store import vdb
+from usdlightvol.usd.author import material, mesh, new_stage, place, volume
+
+REFERENCE_SAMPLES = 16384
+
+
+def rare_room(folder: Path) -> Path:
+    """A 4 x 3 x 4 m closed room (albedo 0.6), a small lamp, and a 0.8 m hole in the ceiling with
+    a bright sky above it and a 1.2 m baffle 0.2 m below it: the sky reaches most of the room
+    only by bouncing off the baffle's top onto the ceiling, or straight through the narrow gap."""
+    st = new_stage(str(folder / "rare.usda"))
+    grey = material(st, "/World/Grey", (0.6, 0.6, 0.6))
+    pts = [(-2, 0, -2), (2, 0, -2), (2, 0, 2), (-2, 0, 2), (-2, 3, -2), (2, 3, -2), (2, 3, 2), (-2, 3, 2)]
+    walls = [[3, 2, 1, 0], [1, 5, 4, 0], [2, 6, 5, 1], [3, 7, 6, 2], [0, 4, 7, 3]]  # inward: floor, 4 walls
+    mesh(st, "/World/Room", pts, walls, grey)
+    h0, h1 = 0.6, 1.4  # the hole: x, z in [h0, h1]
+    ceiling = []
+    for x0, x1, z0, z1 in ((-2, h0, -2, 2), (h1, 2, -2, 2), (h0, h1, -2, h0), (h0, h1, h1, 2)):
+        ceiling.append([(x0, 3, z0), (x1, 3, z0), (x1, 3, z1), (x0, 3, z1)])  # facing down
+    cpts = [p for quad in ceiling for p in quad]
+    mesh(st, "/World/Ceiling", cpts, [[4 * i, 4 * i + 1, 4 * i + 2, 4 * i + 3] for i in range(4)], grey)
+    b = 0.6
+    c = 1.0
+    baffle = [(c - b, 2.8, c - b), (c - b, 2.8, c + b), (c + b, 2.8, c + b), (c + b, 2.8, c - b)]
+    m = mesh(st, "/World/Baffle", baffle, [[0, 1, 2, 3]], grey)
+    m.CreateDoubleSidedAttr(True)
+    sky = UsdLux.DomeLight.Define(st, "/World/Sky")
+    sky.CreateIntensityAttr(20.0)
+    lamp = UsdLux.SphereLight.Define(st, "/World/Lamp")
+    lamp.CreateRadiusAttr(0.05)
+    lamp.CreateIntensityAttr(30.0)
+    place(lamp, (-1.2, 2.0, -1.0))
+    volume(st, "/World/Vol", centre=(0.0, 1.5, 0.0), size=(3.6, 2.6, 3.6), resolution=(6, 6, 6))
+    st.SetDefaultPrim(st.GetPrimAtPath("/World"))
+    st.GetRootLayer().Save()
+    return folder / "rare.usda"
+
+
+def bake_mean(src: Path, **kw) -> tuple[float, float, float, float]:
+    """(mean L0 over voxels and channels, its estimated standard error, mean samples per voxel,
+    estimated relative error L0) of one bake of src (into its own layer)."""
+    out = src.with_name("out.usda")
+    result = usdlightvol.bake(str(src), output=str(out), force=True, **kw)
+    data = vdb.read(str(out.with_name("out.World_Vol.vdb")))
+    valid = data["validity"] > 0.5
+    L0 = data["L0"][valid]
+    se = np.asarray(data["stderr"])[valid]
+    mean = float(L0.mean())
+    se_mean = float(np.sqrt(np.sum(se**2)) / se.size)  # voxels and channels independent
+    v = result.volumes[0]
+    return mean, se_mean, float(v.samples), float(v.error_L0)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--targets", type=float, nargs="+", default=[0.25, 0.1, 0.05])
+    ap.add_argument("--seeds", type=int, default=16)
+    ap.add_argument("--max-samples", type=int, default=16384)
+    ap.add_argument("--samples", type=int, default=16, help="samples per round of the adaptive bakes")
+    args = ap.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        src = rare_room(Path(tmp))
+        ref, ref_se, _, _ = bake_mean(src, samples=REFERENCE_SAMPLES, seed=999)
+        print(f"reference: {REFERENCE_SAMPLES} samples, mean L0 {ref:.5f} +- {ref_se / ref:.3%}")
+        print("| target | mean L0 / reference - 1 | samples / voxel | est. error L0 | fixed count, same samples |")
+        print("|---|---|---|---|---|")
+        for target in args.targets:
+            rows = np.array(
+                [
+                    bake_mean(src, samples=args.samples, seed=s, target_error=target, max_samples=args.max_samples)
+                    for s in range(args.seeds)
+                ]
+            )
+            rel = rows[:, 0] / ref - 1.0
+            se = np.hypot(rel.std(ddof=1) / np.sqrt(len(rel)), ref_se / ref)
+            n = int(round(rows[:, 2].mean()))
+            fixed = np.array([bake_mean(src, samples=n, seed=100 + s)[0] for s in range(min(args.seeds, 8))]) / ref - 1
+            fse = np.hypot(fixed.std(ddof=1) / np.sqrt(len(fixed)), ref_se / ref)
+            print(
+                f"| {target:g} | {rel.mean():+.2%} +- {se:.2%} | {n} | {rows[:, 3].mean():.2%} | "
+                f"{fixed.mean():+.2%} +- {fse:.2%} |",
+                flush=True,
+            )
+
+
+if __name__ == "__main__":
+    main()

@@ -11,7 +11,9 @@ the fingerprint does not depend on the package's internal layout.
 
 Re-recorded only when the numbers change by design, with the reason here: 2026-12-24, the
 radiance cache's parts (issue 23: no light through walls) changed the bytes of every cached
-bake; each volume's mean L0 moved by at most 0.13 of its estimated error.
+bake; each volume's mean L0 moved by at most 0.13 of its estimated error.  Then the stopping
+rule decided on the neighbours (issue 23, item 2) changed the adaptive bake (cornell-default):
+its mean L0 moved by 0.01 of its estimated error.
 """
 
 from __future__ import annotations

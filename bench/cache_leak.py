@@ -93,3 +93,19 @@ def main() -> None:
 
 if __name__ == "__main__":
     main()
+
+
+def case(offsets: int = 4, samples: int = 16) -> dict:
+    """The row of ./dev bench's cases: the worst dark-room leak over a few 2 cm wall offsets."""
+    import time
+
+    t0 = time.process_time()
+    leaks = [leak(float(w), 0.02, samples, 0)[0] for w in np.linspace(-0.3, 0.1, offsets)]
+    return {
+        "case": f"thin wall, dark room beside a lit one ({offsets} offsets)",
+        "voxels": int(np.prod(RES)),
+        "seconds": time.process_time() - t0,
+        "samples": samples,
+        "bias": max(leaks),
+        "detail": f"worst dark mean / lit mean {max(leaks):.2e} (exact 0; bench/cache_leak.py)",
+    }

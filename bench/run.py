@@ -30,8 +30,10 @@ bench/error_vs_time.png (error against time; time against voxels x samples):
     on the machine in the same run (`machine_threads_2_over_1`, 2.0 on two idle cores).
 Then the other cases: the HDRI with a sun and the 1024 lamps (bench/transport_cases.py) and the
 closed room of albedo 0.8 at default settings against its Mitsuba reference (bench/closed_room.py,
-when bench/reference/closed_room_10.npz exists).  The machine may be shared: compare rows of
-one run, as ratios.
+when bench/reference/closed_room_10.npz exists), and two biases where users look (about 30 s): the
+dark room beside a lit one through a 2 cm wall with the cache (bench/cache_leak.py; exact 0) and
+a bake to a target of 0.25 where light arrives by rare paths (bench/stopping_bias.py; against a
+fixed-count reference).  The machine may be shared: compare rows of one run, as ratios.
 """
 
 from __future__ import annotations
@@ -572,11 +574,16 @@ def print_scenes(scenes: list[dict]) -> None:
 
 
 def other_cases(folder: Path) -> list[dict]:
-    """HDRI with sun and the 1024 lamps (transport_cases.py), the closed room (closed_room.py)."""
+    """HDRI with sun and the 1024 lamps (transport_cases.py), the closed room (closed_room.py),
+    and the biases users see: light through a thin wall (cache_leak.py), a bake to a target on
+    rare paths (stopping_bias.py)."""
+    import cache_leak
     import closed_room
+    import stopping_bias
     import transport_cases
 
     rows = [transport_cases.case_hdri(folder), transport_cases.case_lamps(folder)]
+    rows += [cache_leak.case(), stopping_bias.case()]
     if closed_room.REFERENCE.exists():
         rows.append(closed_room.measure())
     else:
@@ -588,7 +595,11 @@ def print_cases(cases: list[dict]) -> None:
     print("\n| case | voxels | seconds | samples | L0 error | L1 error | estimated | note |")
     print("|---|---|---|---|---|---|---|---|")
     for c in cases:
-        if "ratio" in c:
+        if "bias" in c:
+            print(
+                f"| {c['case']} | {c['voxels']} | {c['seconds']:.1f} (CPU) | {c['samples']:.0f} | | | | {c['detail']} |"
+            )
+        elif "ratio" in c:
             print(f"| {c['case']} | {c['voxels']} | {c['seconds']:.1f} (CPU) | 2048 | | | | {c['detail']} |")
         elif "error_L0" in c:
             print(

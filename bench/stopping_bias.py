@@ -107,3 +107,25 @@ def main() -> None:
 
 if __name__ == "__main__":
     main()
+
+
+def case(seeds: int = 8, target: float = 0.25) -> dict:
+    """The row of ./dev bench's cases: the mean over seeds of a bake to `target` on the rare-path
+    room against a 4096-sample reference, with its standard error."""
+    import time
+
+    t0 = time.process_time()
+    with tempfile.TemporaryDirectory() as tmp:
+        src = rare_room(Path(tmp))
+        ref, ref_se, _, _ = bake_mean(src, samples=4096, seed=999)
+        rows = np.array([bake_mean(src, samples=16, seed=s, target_error=target) for s in range(seeds)])
+    rel = rows[:, 0] / ref - 1.0
+    se = float(np.hypot(rel.std(ddof=1) / np.sqrt(len(rel)), ref_se / ref))
+    return {
+        "case": f"rare paths, bake to target {target:g} ({seeds} seeds)",
+        "voxels": 216,
+        "seconds": time.process_time() - t0,
+        "samples": float(rows[:, 2].mean()),
+        "bias": float(rel.mean()),
+        "detail": f"mean L0 / 4096-sample reference - 1: {rel.mean():+.2%} +- {se:.2%} (bench/stopping_bias.py)",
+    }

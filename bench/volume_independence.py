@@ -13,9 +13,9 @@ import argparse
 import tempfile
 from pathlib import Path
 
+import cache_leak
 import numpy as np
 
-import cache_leak
 import usdlightvol
 from usdlightvol.usd.author import volume
 from usdlightvol.usd.stage import open_stage

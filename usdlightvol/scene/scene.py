@@ -317,28 +317,34 @@ class _MeshCollector:
         st = self._corner_st(prim, label, mat, names, tri_fv, tri, face_of, synthetic)
         scheme = str(UsdGeom.Mesh(prim).GetSubdivisionSchemeAttr().Get(t)) if not synthetic else "none"
         if scheme in ("catmullClark", "loop"):
-            refined = self._refine(UsdGeom.Mesh(prim), points, counts, indices, holes, scheme, tol, label)
+            textured = bool(np.any(mat >= 0) and np.any(st))
+            fv = None
+            if textured:  # each face-vertex's coordinates, from the cage's triangle corners
+                fv = np.zeros((len(indices), 2))
+                fv[tri_fv.reshape(-1)] = st.reshape(-1, 2)
+            refined = self._refine(UsdGeom.Mesh(prim), points, counts, indices, holes, scheme, tol, label, fv)
             if refined is not None:
-                points, tri, parent = refined
+                points, tri, parent, st_refined = refined
                 if left:
                     tri = tri[:, [0, 2, 1]]
                 first_tri = np.full(len(counts), -1)
                 first_tri[face_of[::-1]] = np.arange(len(face_of))[::-1]  # first triangle of each face
                 albedo, emission = albedo[first_tri[parent]], emission[first_tri[parent]]
                 mat, st = mat[first_tri[parent]], st[first_tri[parent]]
-                if np.any(mat >= 0) and np.any(st):
-                    st = np.broadcast_to(st.mean(axis=1, keepdims=True), st.shape).copy()
+                if st_refined is not None:
+                    st = (st_refined[:, [0, 2, 1]] if left else st_refined).astype(np.float32)
                     self.tally.add(
-                        "{n} textured subdivision surface{s}: each refined face reads its control "
-                        "triangle's mean texture coordinate"
+                        "{n} textured subdivision surface{s}: texture coordinates interpolated linearly "
+                        "within each control face (faceVaryingLinearInterpolation all)"
                     )
         elif scheme not in ("none", "bilinear"):
             self.tally.add("{n} mesh{s} with an unknown subdivisionScheme baked as the control cage")
         double = bool(gp.GetDoubleSidedAttr().Get(t))
         return _Local(points, tri, albedo, emission, double, mat, st)
 
-    def _refine(self, mesh: UsdGeom.Mesh, points, counts, indices, holes, scheme, tol, label):
-        """(points, triangles, parent face per triangle) of the refined surface, or None."""
+    def _refine(self, mesh: UsdGeom.Mesh, points, counts, indices, holes, scheme, tol, label, fv=None):
+        """(points, triangles, parent face per triangle, per-corner fv values (T, 3, C) or None)
+        of the refined surface, or None; fv: (sum counts, C) face-varying values to carry."""
         t = self.time
         target_edge = 0.5 * tol / CHORD_FRACTION  # half the smallest voxel, local units
         if self.subdiv_level is not None:
@@ -374,13 +380,15 @@ class _MeshCollector:
             cs,
             np.asarray(mesh.GetCornerIndicesAttr().Get(t) or [], np.int64),
             np.asarray(mesh.GetCornerSharpnessesAttr().Get(t) or [], np.float64),
+            fv=fv,
         )
         keep = counts >= 3  # points and lines are not faces
         if len(holes):
             keep[holes[(holes >= 0) & (holes < len(counts))]] = False
         tri_fv, face_of = _triangulate(cage.counts, np.nonzero(~keep[cage.parent])[0])
         self.tally.add(f"{{n}} subdivision surface{{s}} ({scheme}) refined to level {level} and moved to the limit")
-        return cage.points, cage.indices[tri_fv], cage.parent[face_of]
+        corner_fv = None if cage.fv is None else cage.fv[tri_fv]
+        return cage.points, cage.indices[tri_fv], cage.parent[face_of], corner_fv
 
     def _face_response(
         self,

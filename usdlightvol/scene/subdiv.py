@@ -9,6 +9,13 @@ corner, or a boundary vertex of a single face) it stays put.  After the last lev
 is moved to its limit position (Catmull-Clark: (n^2 v + 4 sum e + sum f) / (n (n + 5)); Loop:
 Loop's limit mask; creases (a + 4 v + b) / 6), so vertex positions are exact on the limit
 surface and only the flat facets between them approximate it.
+
+Face-varying values (texture coordinates; `fv` of a Cage, one row per face-vertex) are carried
+through every level by linear interpolation within each face: a new vertex takes its own old
+corner's value, an edge point the mean of the edge's two corners in that face, a face point the
+mean of the face's corners.  That is OpenSubdiv's faceVaryingLinearInterpolation = "all"; its
+smoother rules (the default "cornersPlus1") are not applied, so a texture follows the control
+face's parameterisation, the same as on the cage.
 """
 
 from __future__ import annotations
@@ -29,6 +36,7 @@ class Cage:
     edge_keys: np.ndarray  # (S,) int64 sorted keys a * V + b (a < b) of sharp edges
     edge_sharp: np.ndarray  # (S,) their sharpness
     corner_sharp: np.ndarray  # (V,) vertex sharpness (0 smooth)
+    fv: np.ndarray | None = None  # (sum counts, C) face-varying values, in face-vertex order
 
 
 def _sum(index: np.ndarray, values: np.ndarray, n: int) -> np.ndarray:
@@ -149,7 +157,13 @@ def catmull_clark_step(c: Cage) -> Cage:
     new_pts = np.concatenate([vpt, ept, fpt])
     nnv = len(new_pts)
     keys, vals, corner = _child_sharpness(c, es, ea, eb, nv, nnv, ne + nf)
-    return Cage(new_pts, np.full(len(quads), 4), quads.reshape(-1), c.parent[face], keys, vals, corner)
+    fv = None
+    if c.fv is not None:  # linear within the face: corner, edge midpoints, face mean
+        x = np.asarray(c.fv, np.float64)
+        centre = np.stack([np.bincount(face, x[:, j], nf) for j in range(x.shape[1])], axis=1) / counts[:, None]
+        next_fv = starts[face] + (k + 1) % counts[face]
+        fv = np.stack([x, 0.5 * (x + x[next_fv]), centre[face], 0.5 * (x + x[prev_fv])], axis=1).reshape(-1, x.shape[1])
+    return Cage(new_pts, np.full(len(quads), 4), quads.reshape(-1), c.parent[face], keys, vals, corner, fv)
 
 
 def _vertex_points(P, smooth_v, ea, eb, es, corner_sharp, nfv):
@@ -198,7 +212,20 @@ def loop_step(c: Cage) -> Cage:
     new_pts = np.concatenate([vpt, ept])
     nnv = len(new_pts)
     keys, vals, corner = _child_sharpness(c, es, ea, eb, nv, nnv, ne)
-    return Cage(new_pts, np.full(len(new_tri), 3), new_tri.reshape(-1), np.repeat(c.parent, 4), keys, vals, corner)
+    fv = None
+    if c.fv is not None:  # linear within the triangle: corners and edge midpoints, as new_tri
+        x = np.asarray(c.fv, np.float64).reshape(len(tri), 3, -1)
+        m = 0.5 * (x + x[:, [1, 2, 0]])  # m[:, k]: the midpoint of edge (v_k, v_k+1), as e[:, k]
+        fv = np.stack(
+            [
+                np.stack([x[:, 0], m[:, 0], m[:, 2]], axis=1),
+                np.stack([x[:, 1], m[:, 1], m[:, 0]], axis=1),
+                np.stack([x[:, 2], m[:, 2], m[:, 1]], axis=1),
+                m,
+            ],
+            axis=1,
+        ).reshape(-1, x.shape[2])
+    return Cage(new_pts, np.full(len(new_tri), 3), new_tri.reshape(-1), np.repeat(c.parent, 4), keys, vals, corner, fv)
 
 
 def limit_positions(c: Cage, scheme: str) -> np.ndarray:
@@ -245,8 +272,10 @@ def refine(
     corner_indices=None,
     corner_sharp=None,
     to_limit: bool = True,
+    fv=None,
 ) -> Cage:
-    """Refine a cage `level` times (level >= 1) and, by default, move the vertices to the limit."""
+    """Refine a cage `level` times (level >= 1) and, by default, move the vertices to the limit.
+    fv: (sum counts, C) face-varying values to carry along (the result's `fv`; module notes)."""
     points = np.asarray(points, np.float64)
     counts = np.asarray(counts, np.int64)
     indices = np.asarray(indices, np.int64)
@@ -265,11 +294,13 @@ def refine(
         f = np.repeat(np.arange(len(counts)), ntri)
         k = np.arange(ntri.sum()) - np.repeat(np.cumsum(ntri) - ntri, ntri)
         s = starts[f]
-        indices = indices[np.stack([s, s + k + 1, s + k + 2], axis=1)].reshape(-1)
+        fan = np.stack([s, s + k + 1, s + k + 2], axis=1).reshape(-1)
+        indices = indices[fan]
         counts, parent = np.full(len(f), 3), f
+        fv = None if fv is None else np.asarray(fv)[fan]
     keys = np.zeros(0, np.int64) if crease_keys is None else np.asarray(crease_keys, np.int64)
     vals = np.zeros(0) if crease_sharp is None else np.asarray(crease_sharp, np.float64)
-    cage = Cage(points, counts, indices, parent, keys, vals, corner)
+    cage = Cage(points, counts, indices, parent, keys, vals, corner, None if fv is None else np.asarray(fv, np.float64))
     step = loop_step if scheme == "loop" else catmull_clark_step
     for _ in range(max(int(level), 1)):
         cage = step(cage)

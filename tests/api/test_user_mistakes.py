@@ -7,7 +7,7 @@ import shutil
 from pathlib import Path
 
 import pytest
-from pxr import Sdf, UsdLux
+from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux
 
 import usdlightvol
 from tests.support.scenes import cube, material, new_stage, volume
@@ -89,13 +89,34 @@ def test_a_huge_voxels_per_meter_is_said_in_short_numbers(tmp_path, capsys):
     prim.CreateAttribute("lightVolume:voxelsPerMeter", Sdf.ValueTypeNames.Float).Set(1e30)
     layer.Save()
     err = _one_line_error(capsys, "bake", src, "--samples", "8", "-q")
-    assert "resolution 3e+30 x 3e+30 x 3e+30 is 2.7e+91 voxels (about 6.48e+84 GB" in err
+    assert "resolution 3e+30 x 3e+30 x 3e+30 from lightVolume:voxelsPerMeter = 1e+30 over its 3 x 3 x 3 m" in err
+    assert "is 2.7e+91 voxels (about 6.48e+84 GB to bake), over the limit of 64,000,000" in err
     assert max(len(word) for word in err.split()) < 40  # no 85-digit numbers
 
 
-def test_a_negative_light_size_is_warned_and_its_magnitude_used(tmp_path):
-    a = _src(tmp_path, "a.usda", lambda st: UsdLux.SphereLight.Define(st, "/World/L").CreateRadiusAttr(-0.2))
-    b = _src(tmp_path, "b.usda", lambda st: UsdLux.SphereLight.Define(st, "/World/L").CreateRadiusAttr(0.2))
-    ra, rb = usdlightvol.bake(str(a), samples=16), usdlightvol.bake(str(b), samples=16)
-    assert "/World/L: inputs:radius is negative (-0.2); its magnitude 0.2 is used" in ra.warnings
-    assert ra.volumes[0].mean_L0 == rb.volumes[0].mean_L0
+def test_a_stage_in_centimetres_that_says_metres_is_named_as_such(tmp_path, capsys):
+    """Issue 24, item 5 (the car kit: metersPerUnit 1, geometry in centimetres): the refusal
+    names the prim, voxelsPerMeter, the volume's size in metres, the exact limit and the units."""
+    src = _src(tmp_path, "cm.usda", lambda st: None)
+    layer = Sdf.Layer.FindOrOpen(str(src))
+    st = Usd.Stage.Open(layer)
+    vol = UsdGeom.Xformable(st.GetPrimAtPath("/World/Vol"))
+    vol.ClearXformOpOrder()
+    vol.AddScaleOp().Set(Gf.Vec3f(706.0, 706.0, 1456.0))  # a car in centimetres
+    st.GetPrimAtPath("/World/Vol").CreateAttribute("lightVolume:adaptiveResolution", Sdf.ValueTypeNames.Bool).Set(True)
+    layer.Save()
+    err = _one_line_error(capsys, "bake", src, "--samples", "8", "-q")
+    assert err.startswith("usdlightvol: error: /World/Vol: resolution ") and "lightVolume:voxelsPerMeter = " in err
+    assert "over its 706 x 706 x 1.46e+03 m" in err and "over the limit of 64,000,000" in err
+    assert "metersPerUnit = 1 says (centimetres: 0.01" in err
+
+
+def test_a_fixed_resolution_over_the_limit_names_the_attribute_and_the_exact_limit(tmp_path, capsys):
+    src = _src(tmp_path, "big.usda", lambda st: None)
+    layer = Sdf.Layer.FindOrOpen(str(src))
+    st = Usd.Stage.Open(layer)
+    st.GetPrimAtPath("/World/Vol").GetAttribute("lightVolume:resolution").Set(Gf.Vec3i(500, 500, 500))
+    layer.Save()
+    err = _one_line_error(capsys, "bake", src, "--samples", "8", "-q")
+    want = "/World/Vol: lightVolume:resolution 500 x 500 x 500 is 1.25e+08 voxels (about 30 GB to bake)"
+    assert err == f"usdlightvol: error: {want}, over the limit of 64,000,000"

@@ -18,6 +18,7 @@ from usdlightvol.errors import BakeError
 from usdlightvol.usd import schema
 
 MAX_VOXELS = 64_000_000  # refuse larger bakes up front (about 3.6 GB of float64 accumulators)
+LARGE_VOLUME_METRES = 500.0  # a volume side beyond this, refused as too many voxels, hints at units
 
 
 def as_resolution(values: Iterable[SupportsInt]) -> tuple[int, int, int]:
@@ -107,9 +108,20 @@ def read_volume(prim: Usd.Prim, xform_cache: UsdGeom.XformCache, meters_per_unit
     if np.prod(res) > MAX_VOXELS:
         gb = np.prod(res) * 8 * 30 / 1e9
         shown = " x ".join(str(int(r)) if r < 1e6 else f"{r:.3g}" for r in res)  # never 30-digit numbers
+        size = f"{np.prod(res):.3g} voxels (about {gb:.3g} GB to bake), over the limit of {MAX_VOXELS:,}"
+        if not schema.get_input(prim, schema.ADAPTIVE):
+            raise BakeError(f"{path}: {schema.RESOLUTION} {shown} is {size}")
+        metres = lengths * meters_per_unit
+        hint = (
+            f"; a side of {metres.max():.3g} m suggests the geometry is not in the units metersPerUnit "
+            f"= {meters_per_unit:g} says (centimetres: 0.01, inches: 0.0254)"
+            if metres.max() > LARGE_VOLUME_METRES
+            else ""
+        )
         raise BakeError(
-            f"{path}: resolution {shown} is {np.prod(res):.3g} voxels "
-            f"(about {gb:.3g} GB to bake); the limit is {MAX_VOXELS:.0e} voxels"
+            f"{path}: resolution {shown} from {schema.VOXELS_PER_METER} = {vpm:g} over its "
+            f"{' x '.join(f'{m:.3g}' for m in metres)} m is {size}; lower {schema.VOXELS_PER_METER} or set "
+            f"{schema.RESOLUTION} (with {schema.ADAPTIVE} = false){hint}"
         )
     return LightVolume(path, world, as_resolution(res), bool(schema.get_input(prim, schema.BAKE)))
 

@@ -120,3 +120,11 @@ def test_a_fixed_resolution_over_the_limit_names_the_attribute_and_the_exact_lim
     err = _one_line_error(capsys, "bake", src, "--samples", "8", "-q")
     want = "/World/Vol: lightVolume:resolution 500 x 500 x 500 is 1.25e+08 voxels (about 30 GB to bake)"
     assert err == f"usdlightvol: error: {want}, over the limit of 64,000,000"
+
+
+def test_a_negative_light_size_is_warned_and_its_magnitude_used(tmp_path):
+    a = _src(tmp_path, "a.usda", lambda st: UsdLux.SphereLight.Define(st, "/World/L").CreateRadiusAttr(-0.2))
+    b = _src(tmp_path, "b.usda", lambda st: UsdLux.SphereLight.Define(st, "/World/L").CreateRadiusAttr(0.2))
+    ra, rb = usdlightvol.bake(str(a), samples=16), usdlightvol.bake(str(b), samples=16)
+    assert "/World/L: inputs:radius is negative (-0.2); its magnitude 0.2 is used" in ra.warnings
+    assert ra.volumes[0].mean_L0 == rb.volumes[0].mean_L0

@@ -32,7 +32,15 @@ from usdlightvol.options import merge_options as _merge_options
 from usdlightvol.pipeline import commit, rebake, shadowmask, tracing
 from usdlightvol.pipeline.assembly import Assembly, Recipe
 from usdlightvol.pipeline.destination import Destination, check_folder, check_in_place, destination, vdb_names
-from usdlightvol.pipeline.results import BakedVolume, BakeResult, VolumeStats, kept_volume, traced_volume, warn
+from usdlightvol.pipeline.results import (
+    BakedVolume,
+    BakeResult,
+    VolumeStats,
+    black_volume,
+    kept_volume,
+    traced_volume,
+    warn,
+)
 from usdlightvol.pipeline.workunits import Stopping
 from usdlightvol.runtime import pointlights
 from usdlightvol.scene.scene import Scene, read_scene
@@ -236,10 +244,12 @@ def _adaptive_args(opts: BakeOptions, recipe: Recipe) -> Stopping:
 
 def _volumes(st, scene: Scene, traced: dict, kept_from: dict, target_error: float | None) -> list[BakedVolume]:
     """Every volume's values in stage order: traced now, or kept (those without earlier results
-    are left out with a warning); a warning names the volumes that missed the target error."""
+    are left out with a warning); warnings name the volumes that missed the target error and
+    those traced black (results.black_volume)."""
     volumes: list[BakedVolume] = []
     missed: list[str] = []
     brightest = _brightest(st, scene)
+    lit = bool(scene.lights) or bool(np.any(scene.emission > 0))
     for vol in scene.volumes:
         if not vol.bake:
             kept = kept_volume(kept_from.get(vol.path, st).GetPrimAtPath(vol.path), vol)
@@ -249,6 +259,9 @@ def _volumes(st, scene: Scene, traced: dict, kept_from: dict, target_error: floa
                 volumes.append(kept)
             continue
         baked, miss = traced_volume(vol, traced[vol.path], target_error, brightest)
+        black = black_volume(baked, lit)
+        if black:
+            warn(scene.warnings, black)
         if miss:
             missed.append(f"{vol.path} ({miss})")
         volumes.append(baked)

@@ -47,6 +47,23 @@ class BakedVolume:
         return self.res.summary_error(self.valid > 0) if self.res is not None else (0.0, 0.0)
 
 
+def black_volume(b: BakedVolume, lit: bool) -> str | None:
+    """A warning for a volume traced black where a user would not expect it: every voxel inside
+    geometry (nothing to fill them from), or, in a scene with light, no light on any voxel."""
+    n = len(b.valid)
+    if n and not np.any(b.valid > 0):
+        return (
+            f"{b.vol.path}: all {n} voxel{'s' if n != 1 else ''} are inside geometry, so the volume is black; "
+            "move it out of the geometry or raise its resolution (lightVolume:resolution or voxelsPerMeter)"
+        )
+    if n and lit and not np.any(b.L0 > 0):
+        return (
+            f"{b.vol.path}: no light reaches any of its {n} voxel{'s' if n != 1 else ''}, so the volume is black; "
+            "check that a light can reach it (walls between, light linking)"
+        )
+    return None
+
+
 FLOAT32_MAX = float(np.finfo(np.float32).max)  # the .vdb grids and lightVolume:stats:meanL0 are float32
 
 

@@ -30,6 +30,20 @@ ASSETS = {
 }
 
 
+def add_sun(st, path: str = "/BenchSun"):
+    """The sun added to an asset without lights: a DistantLight giving 3 lux-equivalent (E = 3,
+    so E / pi ~= 0.95 on a surface facing it), from 60 degrees above the horizon.  normalize is
+    on: without it `intensity` is the radiance of the 0.53-degree disc, and 3 of it gave about
+    7e-4 of that irradiance (the assets baked almost unlit)."""
+    from pxr import Gf, UsdGeom, UsdLux
+
+    sun = UsdLux.DistantLight.Define(st, path)
+    sun.CreateIntensityAttr(3.0)
+    sun.CreateNormalizeAttr(True)
+    UsdGeom.XformCommonAPI(sun).SetRotate(Gf.Vec3f(-60.0, 30.0, 0.0))
+    return sun
+
+
 def bake_one(path: str, samples: int, res: int, picture: str | None = None) -> dict:
     import numpy as np
     from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux
@@ -69,9 +83,7 @@ def bake_one(path: str, samples: int, res: int, picture: str | None = None) -> d
         prim.CreateAttribute("lightVolume:resolution", Sdf.ValueTypeNames.Int3).Set(Gf.Vec3i(res, res, res))
         added_light = not has_light
         if added_light:
-            sun = UsdLux.DistantLight.Define(st, "/BenchSun")
-            sun.CreateIntensityAttr(3.0)
-            UsdGeom.XformCommonAPI(sun).SetRotate(Gf.Vec3f(-60.0, 30.0, 0.0))
+            add_sun(st)
     layer.Save()
     scene = read_scene(st)
     t_read = time.perf_counter() - t0

@@ -3,10 +3,11 @@ open cards kept unless back faces surround the probe, closed blocks still found 
 
 import numpy as np
 import pytest
+from pxr import UsdLux
 
 import usdlightvol
 from tests.support.bench import cases
-from tests.support.scenes import cube, material, mesh, new_stage, quad, volume
+from tests.support.scenes import cube, material, mesh, new_stage, place, quad, volume
 from usdlightvol.scene.scene import read_scene
 from usdlightvol.store import vdb
 from usdlightvol.transport import validity
@@ -44,9 +45,53 @@ def test_closed_prims_by_edge_manifold_check():
 def test_inside_fraction_rule():
     closed = np.array([0.0, 0.15, 0.0, 0.0, 0.3])
     opened = np.array([0.45, 0.0, 0.55, 0.7, 0.4])
-    got = validity.inside_fraction(closed, opened)
+    got = validity.inside_fraction(closed, opened, 1.0 - closed - opened)
     assert got.tolist() == pytest.approx([0.0, 0.15, 0.0, 0.7, 0.7])
     assert validity.invalid_mask(got).tolist() == [False, True, False, True, True]
+    # behind the cards: open back faces and almost no front face (the rest escapes)
+    front = np.array([0.0, 0.05, 0.06, 0.0, 0.0])
+    behind = validity.inside_fraction(np.zeros(5), np.array([0.45, 0.2, 0.2, 0.05, 0.0]), front)
+    # some back face and almost no front face: behind the cards; open sky alone is no evidence
+    b = validity.BEHIND
+    assert behind.tolist() == pytest.approx([b, b, 0.0, b, 0.0])
+    assert not validity.invalid_mask(behind).any()  # traced: light may reach them
+    lit = np.array([[0.0, 0, 0], [0.2, 0.1, 0], [0, 0, 0], [0, 0, 0], [0, 0, 0]])
+    assert validity.invalid_after(behind, lit).tolist() == [True, False, False, True, False]
+
+
+def test_voxels_behind_single_sided_walls_are_invalid_and_filled_from_the_room(tmp_path):
+    """Issue 24, item 2: a room of five single-sided cards (no ceiling) under a lamp, the volume
+    drawn larger than it; the voxels outside see the walls' backs and the empty world: invalid
+    and filled from the room (before: valid, L0 exactly 0, a black shell at run time)."""
+    st = new_stage(str(tmp_path / "cards.usda"))
+    grey = material(st, "/World/M", (0.5,) * 3)
+    h = 1.0
+    walls = {  # inward-facing single-sided quads
+        "Floor": [(-h, 0, -h), (-h, 0, h), (h, 0, h), (h, 0, -h)],
+        "West": [(-h, 0, -h), (-h, 2 * h, -h), (-h, 2 * h, h), (-h, 0, h)],
+        "East": [(h, 0, -h), (h, 0, h), (h, 2 * h, h), (h, 2 * h, -h)],
+        "North": [(-h, 0, -h), (h, 0, -h), (h, 2 * h, -h), (-h, 2 * h, -h)],
+        "South": [(-h, 0, h), (-h, 2 * h, h), (h, 2 * h, h), (h, 0, h)],
+    }
+    for name, pts in walls.items():
+        mesh(st, f"/World/{name}", pts, [[0, 1, 2, 3]], grey)
+    place(UsdLux.SphereLight.Define(st, "/World/Lamp"), (0.0, 1.0, 0.0)).GetPrim().GetAttribute("inputs:radius").Set(
+        0.1
+    )
+    volume(st, "/World/Vol", centre=(0, 1.0, 0), size=(3.0, 3.0, 3.0), resolution=(6, 6, 6))
+    st.SetDefaultPrim(st.GetPrimAtPath("/World"))
+    st.GetRootLayer().Save()
+    result = usdlightvol.bake(str(tmp_path / "cards.usda"), samples=64)
+    g = vdb.read(result.volumes[0].vdb_file)
+    ijk = np.array([[x, y, z] for z in range(6) for y in range(6) for x in range(6)])
+    centre = -1.5 + (ijk + 0.5) * 0.5 + np.array([0.0, 1.0, 0.0])
+    outside = (np.abs(centre[:, 0]) > h) | (np.abs(centre[:, 2]) > h) | (centre[:, 1] < 0)
+    inside = ~outside & (centre[:, 1] < 2 * h)
+    valid = g["validity"] > 0.5
+    # no valid voxel reads exactly 0 (some outside ones see into the room over the walls' tops)
+    assert not np.any(valid & np.all(g["L0"] == 0, axis=1))
+    assert (outside & ~valid).sum() > 100 and np.all(valid[inside]) and np.all(g["L0"][inside] > 0)
+    assert np.all(g["L0"][outside].sum(axis=1) > 0)  # filled from the room: no black shell
 
 
 def test_a_voxel_under_a_single_sided_card_keeps_its_light(tmp_path):

@@ -121,4 +121,5 @@ def test_degenerate_triangles_open_only_their_own_prim():
 def test_inside_fraction_counts_open_back_faces_from_exactly_the_enclosed_fraction():
     closed = np.array([0.0, 0.0, 0.05])
     opened = np.array([validity.ENCLOSED_FRACTION, np.nextafter(validity.ENCLOSED_FRACTION, 0.0), 0.0])
-    assert validity.inside_fraction(closed, opened).tolist() == [validity.ENCLOSED_FRACTION, 0.0, 0.05]
+    front = 1.0 - closed - opened  # the rest on front faces: the behind-the-cards rule stays out
+    assert validity.inside_fraction(closed, opened, front).tolist() == [validity.ENCLOSED_FRACTION, 0.0, 0.05]

@@ -74,7 +74,7 @@ def traced_volume(
     (else a BakeError naming the volume and `brightest`, the scene's brightest light); and '' or
     'k of n voxels, worst e' for the valid voxels that missed target_error."""
     res = got.res
-    valid = ~validity.invalid_mask(res.backface)
+    valid = ~validity.invalid_after(res.backface, res.L0)
     L0, L1 = res.L0, res.L1
     if not valid.all():
         both = validity.fill_invalid(np.concatenate([L0, L1.reshape(-1, 9)], axis=1), valid, vol.resolution)

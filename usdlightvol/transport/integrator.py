@@ -124,7 +124,7 @@ class ProbeResult:
     L1: np.ndarray  # (N, 3, 3) per channel vector
     se_L0: np.ndarray  # (N, 3) standard error of L0 (from independent replicates)
     se_L1: np.ndarray  # (N, 3, 3) standard error of L1
-    backface: np.ndarray  # (N,) inside fraction from the validity pre-pass (validity.inside_fraction)
+    backface: np.ndarray  # (N,) inside fraction from the validity pre-pass (validity.inside_fraction; BEHIND < 0)
     samples: np.ndarray  # (N,) direction samples taken per probe
     rounds: int = 1
     target_error: float | None = None  # the adaptive target (relative to the volume's mean L0), if any
@@ -329,7 +329,8 @@ class ProbeIntegrator:
             back = h.hit & (np.einsum("ij,ij->i", self.normals[tri], d) > 0) & ~self.scene.double_sided[tri]
             closed = (back & shut[tri]).reshape(-1, PREPASS_RAYS).mean(axis=1)
             opened = (back & ~shut[tri]).reshape(-1, PREPASS_RAYS).mean(axis=1)
-            out[s : s + step] = validity.inside_fraction(closed, opened)
+            front = (h.hit & ~back).reshape(-1, PREPASS_RAYS).mean(axis=1)
+            out[s : s + step] = validity.inside_fraction(closed, opened, front)
 
         starts = range(0, len(points), step)
         if self.threads > 1 and len(starts) > 1:

@@ -14,7 +14,16 @@ a card (a backplane behind a RectLight, a leaf, a sign).  The two are told apart
   floor, still is (the latter from about a tenth of its height above the floor up: lower, the
   floor's front faces fill most of the lower half of the sphere).
 
-`inside_fraction` combines the two into one number per probe, compared against
+- back faces of open prims also count when the probe sees almost nothing else: some back face
+  and at most BEHIND_FRONT_FRACTION of its directions on a front face (the rest escape). Such a
+  probe is behind the scene's cards: the outer shell of a volume drawn larger than a room built
+  of single-sided walls, or the space under a single-sided ground. Before this rule it was a
+  valid probe reading exactly 0 (7,562 voxels of the shader ball's volume). Such a probe is
+  traced (light may reach it: a probe under a card in the open sun is lit) and becomes invalid
+  only if nothing did (`invalid_after`). A probe next to a card that also sees the rest of the
+  scene keeps its light, as before.
+
+`inside_fraction` combines the three into one number per probe, compared against
 INVALID_BACKFACE_FRACTION (the reference system uses 0.1 for any back face; Unreal 0.3, DDGI
 0.25): the fraction of back-face hits on closed prims, or of all back-face hits when those
 reach ENCLOSED_FRACTION.  Double-sided geometry has no back.
@@ -32,6 +41,8 @@ from usdlightvol.numeric.neighbours import box_sum
 
 INVALID_BACKFACE_FRACTION = 0.1
 ENCLOSED_FRACTION = 0.6
+BEHIND_FRONT_FRACTION = 0.05  # at most this many directions on front faces: behind the cards
+BEHIND = -1.0  # inside_fraction of a probe behind the cards (not inside: traced, see invalid_after)
 FILL_PASSES = 8
 
 
@@ -40,11 +51,26 @@ def invalid_mask(backface_fraction: np.ndarray) -> np.ndarray:
     return backface_fraction >= INVALID_BACKFACE_FRACTION
 
 
-def inside_fraction(closed_back: np.ndarray, open_back: np.ndarray) -> np.ndarray:
+def inside_fraction(closed_back: np.ndarray, open_back: np.ndarray, front: np.ndarray) -> np.ndarray:
     """Per probe: the fraction of directions whose first hit is a back face of a closed prim,
-    or of any single-sided prim where back faces cover at least ENCLOSED_FRACTION."""
+    or of any single-sided prim where back faces cover at least ENCLOSED_FRACTION or where the
+    probe sees almost no front face (front, the fraction of directions that first hit a front
+    face or double-sided geometry, at most BEHIND_FRONT_FRACTION, with some back face: it is
+    behind the scene's cards, seeing their backs and the empty world through the gaps), for
+    which the value is BEHIND: traced like a valid probe, then invalid if nothing reached it
+    (invalid_after)."""
     every = closed_back + open_back
-    return np.where(every >= ENCLOSED_FRACTION, every, closed_back)
+    behind = (front <= BEHIND_FRONT_FRACTION) & (every > 0)  # backs, and the rest escapes
+    inside = np.where(every >= ENCLOSED_FRACTION, every, closed_back)
+    return np.where(behind & (inside < INVALID_BACKFACE_FRACTION), BEHIND, inside)
+
+
+def invalid_after(fraction: np.ndarray, L0: np.ndarray) -> np.ndarray:
+    """(N,) bool: the probes invalid once traced: inside geometry (invalid_mask), or behind the
+    scene's cards (fraction BEHIND) with nothing reaching them (L0 (N, 3) exactly 0): their 0
+    is the backs of cards, which a renderer does not show, so they are filled from the scene's
+    side; a probe behind cards that light does reach keeps its value."""
+    return invalid_mask(fraction) | ((fraction == BEHIND) & np.all(np.asarray(L0) == 0, axis=1))
 
 
 def closed_triangles(vertices: np.ndarray, triangles: np.ndarray, prim_of: np.ndarray) -> np.ndarray:

@@ -136,9 +136,10 @@ class BakeOptions:
     )
     target_error: float | None = option(
         None,
-        "adaptive: keep sampling each voxel (in rounds of samples) until its estimated error is below E, "
-        "relative to the volume's mean L0 (default 0.01 = 1% unless samples is given); voxels that miss it "
-        "are reported in a warning",
+        "adaptive: keep sampling each voxel (in rounds of samples) until its error, judged from its "
+        "neighbours' variance so that the stop is independent of its own estimate, is below E, relative to "
+        "the volume's mean L0 (default 0.01 = 1% unless samples is given); voxels that miss it are reported "
+        "in a warning",
         "float",
         unit="relative",
         minimum=0.0,

@@ -128,7 +128,7 @@ class ProbeResult:
     samples: np.ndarray  # (N,) direction samples taken per probe
     rounds: int = 1
     target_error: float | None = None  # the adaptive target (relative to the volume's mean L0), if any
-    over_target: int = 0  # baked probes that ended without a verified target: pooled error above it, or zero spread
+    over_target: int = 0  # probes that ended without a verified target (decision error above it, no spread)
     baked: int = 0  # probes sampled (not skipped as inside geometry)
 
     @property

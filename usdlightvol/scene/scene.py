@@ -715,7 +715,7 @@ def read_scene(
                     f"{prim.GetPath()}: light type {prim.GetTypeName() or 'LightAPI'} is not supported; ignored",
                 )
             continue
-        if getattr(light, "texture_averaged", False):
+        if isinstance(light, AreaLight) and light.texture_averaged:
             tally.add("{n} RectLight texture{s} read as the mean colour (not resolved over the light)", 1)
         if not np.any(light.radiance > 0):
             continue

@@ -350,8 +350,7 @@ class RadianceCache:
         # each voxel's directions dealt to the solves; no earlier generation's hits behind them
         land: tuple = (lp, ln, lprim, (lray % per) % nrep, None)
         keys_all: list[np.ndarray] = []  # per generation: its new cells' keys
-        anchors_all: list[np.ndarray] = []  # and their lifted anchors
-        known, known_anchors = np.zeros(0, np.int64), np.zeros((0, 3))  # every cell so far, sorted
+        known, known_anchors = np.zeros(0, np.int64), np.zeros((0, 3))  # every cell so far, sorted, and its anchor
         ray_cell, ray_rep, ray_direct = [], [], []  # per gather ray: its cell (over all generations), solve, D
         hit_cell, hit_rep, hit_albedo = [], [], []  # per gather ray that hit a surface
         hit_key: list[np.ndarray] = []  # its cell's key (-1: none; a new cell's, set by the next split)
@@ -389,7 +388,6 @@ class RadianceCache:
             s0, n0 = np.where(own, start_r[cr], start[cell]), np.where(own, count_r[cr], count[cell])
             pick = s0 + np.minimum((rng.random(len(cell)) * n0).astype(np.int64), n0 - 1)
             keys_all.append(ukeys)
-            anchors_all.append(uanchors)
             merged = np.argsort(np.concatenate([known, ukeys]), kind="stable")
             known = np.concatenate([known, ukeys])[merged]
             known_anchors = np.concatenate([known_anchors, uanchors])[merged]
@@ -449,7 +447,7 @@ class RadianceCache:
                 break
         stats.iterations = it
         cache.keys = keys
-        cache.anchors = np.concatenate(anchors_all)[order]
+        cache.anchors = known_anchors  # the keys' sorted order: known is `keys` (each key new once)
         cache.index()
         cache.indirect, cache.direct = value.reshape(nrep, ncell, 3), direct.reshape(nrep, ncell, 3)
         stats.cells = ncell

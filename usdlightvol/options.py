@@ -248,7 +248,8 @@ class BakeOptions:
     )
     cache: bool = option(
         True,
-        "radiance cache for the indirect part (transport/radiance_cache.py): a voxel ray that hits a surface "
+        "radiance cache for the indirect part (transport/radiance_cache.py), one per volume of 27 voxels or "
+        "more, built from that volume alone (pipeline/caches.py): a voxel ray that hits a surface "
         "takes direct light there plus cached indirect light; off: whole paths from every voxel ray's hit "
         "(unbiased, slower to a given error)",
         "bool",

@@ -13,7 +13,9 @@ Re-recorded only when the numbers change by design, with the reason here: 2026-1
 radiance cache's parts (issue 23: no light through walls) changed the bytes of every cached
 bake; each volume's mean L0 moved by at most 0.13 of its estimated error.  Then the stopping
 rule decided on the neighbours (issue 23, item 2) changed the adaptive bake (cornell-default):
-its mean L0 moved by 0.01 of its estimated error.
+its mean L0 moved by 0.01 of its estimated error.  Then each volume's own cache (issue 23,
+item 3: one cache per volume, seeded by its path) changed every cached bake: volume means moved
+by 0.0003% (cornell) to 0.13% (tworooms); the cache-off bake is bit-identical.
 """
 
 from __future__ import annotations

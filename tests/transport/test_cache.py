@@ -151,28 +151,6 @@ def test_build_is_deterministic_for_a_seed_and_any_thread_count():
     assert not np.array_equal(a.indirect, c.indirect)
 
 
-def test_stage_order_of_volumes_does_not_change_the_cache():
-    def stage(order):
-        st = new_stage()
-        cube(st, "/W/Room", size=4.0, inward=True, mat=material(st, "/W/M", (0.6, 0.6, 0.6)))
-        UsdLux.SphereLight.Define(st, "/W/Lamp").CreateIntensityAttr(10.0)
-        for name in order:
-            volume(
-                st,
-                f"/W/{name}",
-                centre=(0.5, 0.5, 0.5) if name == "A" else (0, 0, 0),
-                size=(1, 1, 1) if name == "A" else (3, 3, 3),
-                resolution=(2, 2, 2) if name == "A" else (4, 4, 4),
-            )
-        return st
-
-    out = []
-    for order in (("A", "B"), ("B", "A")):
-        scene, integ = _integrator(stage(order))
-        out.append(cache.for_scene(integ, scene, seed=1))
-    assert np.array_equal(out[0].keys, out[1].keys) and np.array_equal(out[0].indirect, out[1].indirect)
-
-
 # -- the integrator's hook -----------------------------------------------------------------------
 def test_lookups_that_miss_take_the_whole_path_bit_for_bit():
     """An empty cache: every lookup misses, and the bake equals one without a cache."""
@@ -246,7 +224,7 @@ def test_cli_no_cache_flag(tmp_path, capsys):
     from usdlightvol import cli
 
     st = _furnace(0.5)
-    volume(st, "/W/Vol", size=(1.5, 1.5, 1.5), resolution=(2, 2, 2))
+    volume(st, "/W/Vol", size=(1.5, 1.5, 1.5), resolution=(3, 3, 3))  # big enough for a cache (caches.py)
     path = tmp_path / "f.usda"
     st.GetRootLayer().Export(str(path))
     out = {}

@@ -753,32 +753,6 @@ def test_gather_with_no_points_and_with_no_surface():
 
 
 # -- the scene-level entry points ---------------------------------------------------------------------
-def test_for_scene_takes_every_volume_in_path_order_and_the_target(monkeypatch):
-    from usdlightvol.usd.volumes import voxel_centres
-
-    st = new_stage()
-    cube(st, "/W/Room", size=4.0, inward=True, mat=material(st, "/W/M", (0.6, 0.6, 0.6)))
-    volume(st, "/W/B", centre=(0.5, 0.5, 0.5), size=(1, 1, 1), resolution=(2, 2, 2))
-    volume(st, "/W/A", centre=(0, 0, 0), size=(3, 3, 3), resolution=(3, 3, 3))
-    scene = read_scene(st)
-    assert scene.extent() > 0
-    seen = []
-    monkeypatch.setattr(cache.RadianceCache, "build", classmethod(lambda cls, *a, **k: seen.append((a, k)) or "built"))
-    assert cache.for_scene("integ", scene, seed=7, threads=3, target_error=0.0025) == "built"
-    ((a, k),) = seen
-    integ, points, h, seed, threads = a
-    assert integ == "integ" and seed == 7 and threads == 3 and k == {"gathers": 16.0}
-    assert h == scene.extent() / 16.0 == cache.initial_cell_size(scene)
-    vols = sorted(scene.volumes, key=lambda v: v.path)
-    assert [v.path for v in vols] == ["/W/A", "/W/B"] and len(points) == 2
-    for v, p in zip(vols, points):
-        assert np.array_equal(p, voxel_centres(v, 0, v.voxel_count, scene.origin)) and len(p) == v.voxel_count
-    cache.for_scene("integ", scene)
-    assert seen[1][0][3] == 0 and seen[1][0][4] is None and seen[1][1] == {"gathers": 1.0}
-    cache.for_scene("integ", scene, target_error=0.005)
-    assert seen[2][1]["gathers"] == pytest.approx(4.0)
-
-
 def test_initial_cell_size_is_a_sixteenth_of_the_extent():
     scene = SimpleNamespace(extent=lambda: 8.0)
     assert cache.initial_cell_size(scene) == 0.5

@@ -9,7 +9,7 @@ volume builds no BVH, no integrator and no cache.
 
     recipe = Recipe.from_options(opts)              # picklable: what decides the numbers
     asm = Assembly(scene, recipe, threads)
-    asm.integrator                                  # tracer, integrator and (if used) cache, once
+    asm.integrator                                  # tracer, integrator and (if used) caches, once
 """
 
 from __future__ import annotations
@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 import usdlightvol.options as table
 from usdlightvol.options import DEFAULT_ROUND_SAMPLES, DEFAULT_TARGET_ERROR, BakeOptions
+from usdlightvol.pipeline.caches import VolumeCaches
 from usdlightvol.scene.scene import Scene
 from usdlightvol.transport import radiance_cache
 from usdlightvol.transport.integrator import ProbeIntegrator, replicate_split
@@ -115,13 +116,12 @@ class Assembly:
         )
 
     @functools.cached_property
-    def cache(self) -> radiance_cache.RadianceCache | None:
-        """The radiance cache over every volume of the scene, or None when the recipe uses none."""
+    def cache(self) -> VolumeCaches | None:
+        """The radiance caches, one per volume, each built on first use (caches.py); None when
+        the recipe uses none."""
         if not self.recipe.cache:
             return None
-        return radiance_cache.for_scene(
-            self.direct, self.scene, self.recipe.seed, self.threads, self.recipe.cache_target
-        )
+        return VolumeCaches(self.direct, self.scene, self.recipe.seed, self.threads, self.recipe.cache_target)
 
     @functools.cached_property
     def integrator(self) -> ProbeIntegrator:
@@ -134,6 +134,7 @@ class Assembly:
         return "tracer" in self.__dict__
 
     @property
-    def built_cache(self) -> radiance_cache.RadianceCache | None:
-        """The radiance cache if it has been built (asking does not build it)."""
-        return self.__dict__.get("cache")
+    def cache_stats(self) -> radiance_cache.CacheStats | None:
+        """The caches' summed stats, None if none was built (asking builds nothing)."""
+        caches = self.__dict__.get("cache")
+        return caches.stats if caches is not None else None

@@ -160,9 +160,8 @@ def _bake_locked(
             f"{replicate_split(samples)[0]} independent replicates the error estimate needs)",
         )
     todo = [v for v in scene.volumes if v.bake]
-    if todo and recipe.cache and opts.scheduler is None:  # a cluster's workers build their own
-        report(0.0, "building the radiance cache")
-        _ = asm.integrator
+    if todo and recipe.cache and opts.scheduler is None and asm.cache is not None:  # a cluster's workers
+        asm.cache.prebuild(todo, lambda status: report(0.0, status))  # build their own; these, before any fork
     traced, trace_seconds = tracing.trace_volumes(
         st, in_path, dest.mode in ("live", "flatten"), asm, opts, todo, report, cancel, _adaptive_args(opts, recipe)
     )
@@ -194,7 +193,7 @@ def _bake_locked(
         samples,
         out.atlas.fill_ratio,
         list(scene.approximations),
-        cache=asm.built_cache.stats if asm.built_cache is not None else None,
+        cache=asm.cache_stats,
         options=out.numbers,
     )
 

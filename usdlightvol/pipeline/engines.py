@@ -39,6 +39,7 @@ from numpy.typing import NDArray
 
 from usdlightvol.errors import BakeError
 from usdlightvol.pipeline.assembly import Assembly, Recipe
+from usdlightvol.pipeline.caches import Tally
 from usdlightvol.pipeline.workunits import UNIT_PATHS, Stopping, UnitResult, VolumeResults, WorkUnit, run_unit
 from usdlightvol.scene.scene import Scene
 from usdlightvol.transport import integrator as integrate
@@ -92,7 +93,7 @@ def scene_check_digest(scene: Scene) -> str:
     paths = list(scene.link_paths or scene.prim_paths)
     return rebake.digest(
         rebake.geometry_digest(scene),
-        [rebake.light_digest(l, vpaths, paths) for l in scene.lights],
+        [(rebake.light_digest(l, scene.origin), rebake.link_membership(l, vpaths + paths)) for l in scene.lights],
         [(v.path, np.asarray(v.world), tuple(v.resolution)) for v in scene.volumes],
     )
 
@@ -405,31 +406,36 @@ def _child_start() -> None:
     _quiet_child()
 
 
-def _lookups(integ: ProbeIntegrator) -> tuple[int, int]:
-    """The radiance cache's (found, missed) lookup counters so far ((0, 0) without a cache)."""
-    if integ.cache is None:
-        return 0, 0
-    found, missed = integ.cache.stats.lookups
-    return int(found), int(missed)
+Mark = tuple[int, int, int]  # caches.VolumeCaches.mark(): lookups found, missed, builds so far
 
 
-def _count_lookups(integ: ProbeIntegrator, before: tuple[int, int], after: tuple[int, int]) -> None:
-    """Add a child process's lookups (after - before) to this process's cache counters."""
-    if integ.cache is not None:
-        integ.cache.count(after[0] - before[0], after[1] - before[1])
+def _mark(integ: ProbeIntegrator) -> Mark:
+    """Where this process's cache counters stand ((0, 0, 0) without caches)."""
+    return integ.cache.mark() if integ.cache is not None else (0, 0, 0)
 
 
-def _child_unit(unit: WorkUnit) -> tuple[UnitResult, tuple[int, int], tuple[int, int]]:
-    """One unit in a child: its result and the cache's lookup counters before and after."""
+def _since(integ: ProbeIntegrator, mark: Mark) -> Tally | None:
+    """What this process's caches added since `mark` (lookups, builds), for the parent."""
+    return integ.cache.since(mark) if integ.cache is not None else None
+
+
+def _merge(integ: ProbeIntegrator, tally: Tally | None) -> None:
+    """Add a child process's Tally to this process's cache counters."""
+    if integ.cache is not None and tally is not None:
+        integ.cache.merge(tally)
+
+
+def _child_unit(unit: WorkUnit) -> tuple[UnitResult, Tally | None]:
+    """One unit in a child: its result and what it added to the caches' counters."""
     if _FORKED is None:
         raise RuntimeError("_child_unit runs only in a ProcessEngine's forked processes")
     integ, volumes, origin, adaptive = _FORKED
-    before = _lookups(integ)
+    mark = _mark(integ)
     if unit.adaptive:
         res = run_unit(integ, volumes[unit.volume], origin, unit, 1, None, **adaptive)
     else:
         res = run_unit(integ, volumes[unit.volume], origin, unit, 1)
-    return res, before, _lookups(integ)
+    return res, _since(integ, mark)
 
 
 class ProcessEngine:
@@ -466,10 +472,10 @@ class ProcessEngine:
                     left = []
                     for u, job in pending:
                         if job.ready():
-                            res, before, after = job.get()
+                            res, tally = job.get()
                             out[u.volume].add(res)
                             tracer.count(res.rays)
-                            _count_lookups(self.integ, before, after)
+                            _merge(self.integ, tally)
                             tick(u.stop - u.start)
                         else:
                             left.append((u, job))
@@ -489,9 +495,6 @@ def _round_start() -> None:
     _quiet_child()
 
 
-Lookups = tuple[int, int]  # the radiance cache's (found, missed) lookup counters
-
-
 def _round_chunk(
     pts: Vectors,
     ids: NDArray[np.int64],
@@ -500,18 +503,18 @@ def _round_chunk(
     round_index: int,
     idx: int,
     deadline: float | None,
-) -> tuple[NDArray[np.float64] | None, int, Lookups, Lookups]:
+) -> tuple[NDArray[np.float64] | None, int, Tally | None]:
     """One chunk of a round in a RoundPool child: (replicate means or None past the deadline, rays
-    traced, lookups before, lookups after)."""
+    traced, what it added to the caches' counters)."""
     integ = _ROUND_INTEG
     if integ is None:
         raise RuntimeError("_round_chunk runs only in a RoundPool's forked processes")
     if deadline is not None and time.perf_counter() > deadline:
-        return None, 0, (0, 0), (0, 0)
+        return None, 0, None
     rays0 = integ.tracer.rays
-    before = _lookups(integ)
+    mark = _mark(integ)
     means = integ.chunk_means(pts, ids, receiver, volume_index, round_index, idx)
-    return means, integ.tracer.rays - rays0, before, _lookups(integ)
+    return means, integ.tracer.rays - rays0, _since(integ, mark)
 
 
 class RoundPool:
@@ -557,9 +560,9 @@ class RoundPool:
                 if progress:
                     progress(0)
                 job.wait(0.05)
-            means, rays, before, after = job.get()
+            means, rays, tally = job.get()
             self.integ.tracer.count(rays)
-            _count_lookups(self.integ, before, after)
+            _merge(self.integ, tally)
             if means is None:
                 continue
             yield ids, means

@@ -8,13 +8,14 @@ Each baked volume records `lightVolume:stats:inputsHash`, one string
 
 - file paths (textures) relative to the root layer's folder, so a copied shot folder hashes
   the same;
-- geometry: every field of the scene as the bake read it (bake-frame vertices and origin,
-  triangles, per-triangle albedo, emission and sidedness, prim paths, light-link paths, and any
-  other field the reader adds), so a changed mesh, material, texture-derived albedo, visibility
+- geometry: every field of the scene as the bake read it (bake-frame vertices and origin, the
+  centre of the geometry's bounds, triangles, per-triangle albedo, emission and sidedness, prim
+  paths, light-link paths, and any other field the reader adds), so a changed mesh, material, texture-derived albedo, visibility
   or time sample reaches every volume (diffuse paths are unbounded: any lit surface can bounce
   light into any volume);
-- lights: each UsdLux light as read (every field of its Light object, dome texels included) and
-  its light-link membership, but only the lights that can reach the volume: a light whose link
+- lights: each UsdLux light as read (every field of its Light object, dome texels included,
+  positions in world space) and its light-link membership of the geometry and of this volume
+  (never of other volumes), but only the lights that can reach the volume: a light whose link
   collection includes neither the volume prim nor any geometry prim cannot add to the volume,
   directly or through a bounce, so changing it does not re-bake it;
 - volume: the prim path (its random-stream key), world matrix and resolution (pack-time
@@ -31,6 +32,7 @@ exists, keeping its results as lightVolume:bake = false does; force re-bakes all
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import hashlib
 import os
@@ -47,7 +49,8 @@ from usdlightvol.version import VERSION
 
 INPUTS_HASH = "lightVolume:stats:inputsHash"
 HASH_SCHEME = 1  # bump when the hash's meaning changes
-TRANSPORT = 2  # bump when the same inputs bake to other numbers (2: 2026-12-15 cache cells, NEE alone)
+TRANSPORT = 3  # bump when the same inputs bake to other numbers (2: 2026-12-15 cache cells, NEE alone;
+# 3: 2026-12-24 one cache per volume, the bake frame from the geometry alone)
 PARTS = ("geometry", "lights", "volume", "settings", "baker")
 _SCENE_SKIP = {"lights", "volumes", "warnings", "approximations"}
 
@@ -136,12 +139,23 @@ def light_reaches(light, volume_path: str, geometry_paths: list[str]) -> bool:
     return light.illuminates(volume_path) or any(light.illuminates(p) for p in geometry_paths)
 
 
-def light_digest(light, volume_paths: list[str], geometry_paths: list[str], anchor: str | None = None) -> str:
-    """Digest of a light as read: its fields and its link membership over the scene's prims."""
-    link = None
-    if getattr(light, "link", None) is not None:
-        link = [bool(light.illuminates(p)) for p in list(volume_paths) + list(geometry_paths)]
-    return digest(light, link, anchor=anchor)
+def light_digest(light, origin: np.ndarray, anchor: str | None = None) -> str:
+    """Digest of a light as read (every field, link collection aside), its positions in world
+    space to float32 precision: the bake frame moves with the geometry (scene.py), and a light
+    that did not move must not look changed when only the geometry did."""
+    world = copy.copy(light)
+    world.translate(-np.asarray(origin, np.float64))  # assigns new position arrays (never in place)
+    for k, v in vars(world).items():
+        if v is not vars(light).get(k) and isinstance(v, np.ndarray) and v.dtype.kind == "f":
+            setattr(world, k, v.astype(np.float32))
+    return digest(world, anchor=anchor)
+
+
+def link_membership(light, paths: list[str]) -> list[bool] | None:
+    """Which of `paths` the light's link collection includes (None: an unlinked light)."""
+    if getattr(light, "link", None) is None:
+        return None
+    return [bool(light.illuminates(p)) for p in paths]
 
 
 def settings_digest(numbers: dict) -> str:
@@ -183,12 +197,18 @@ def volume_hashes(scene: Scene, numbers: dict, anchor: str | None = None) -> dic
     the numbers (Recipe.numbers); anchor: the folder file paths are hashed relative to."""
     geo = geometry_digest(scene, anchor)
     paths = _geometry_paths(scene)
-    vpaths = [v.path for v in scene.volumes]
-    lights = [(light, light_digest(light, vpaths, paths, anchor)) for light in scene.lights]
+    lights = [
+        (light, digest(light_digest(light, scene.origin, anchor), link_membership(light, paths)))
+        for light in scene.lights
+    ]
     common = {"geometry": geo, "settings": settings_digest(numbers), "baker": baker_digest()}
     out = {}
-    for vol in scene.volumes:
-        reaching = [d for light, d in lights if light_reaches(light, vol.path, paths)]
+    for vol in scene.volumes:  # each from its own inputs alone: adding a volume re-bakes no other
+        reaching = [
+            digest(d, link_membership(light, [vol.path]))
+            for light, d in lights
+            if light_reaches(light, vol.path, paths)
+        ]
         parts = dict(common, lights=digest(reaching), volume=volume_digest(vol))
         total = hashlib.blake2b(" ".join(f"{k}:{parts[k]}" for k in PARTS).encode(), digest_size=32).hexdigest()
         out[vol.path] = InputsHash(total, parts)

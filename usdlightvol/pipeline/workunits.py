@@ -134,6 +134,8 @@ def run_unit(
     """Integrate one work unit: its blocks (any order, `threads` at a time), or the whole
     volume's adaptive loop (its rounds' chunks on `pool`, e.g. an engines.RoundPool, when given).
     `progress` is the integrator's tick (may raise to stop)."""
+    if integ.cache is not None:  # the volume's cache first (built if need be): not the unit's rays
+        integ.cache.for_receiver(vol.path)
     t0 = time.perf_counter()
     rays0 = integ.tracer.rays
     vkey = volume_key(vol.path)

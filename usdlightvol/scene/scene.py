@@ -12,8 +12,10 @@ once), lights with non-zero emission that link to something, and LightVolumeAPI 
 geometry themselves).  Composition errors a bake survives and layers with other units are
 warnings (composition.py); what was approximated or ignored is counted in
 `Scene.approximations`.  Positions are float64 in
-stage units, shifted by `origin` (the centre of the volumes' bounds) so that Embree's float32
-keeps its precision far from the world origin.
+stage units, shifted by `origin` (the centre of the geometry's bounds; of the volumes' when
+there is no geometry) so that Embree's float32 keeps its precision far from the world origin.
+Neither the origin nor `extent` depends on the volumes when there is geometry: a volume's
+numbers then do not change when another volume is added (pipeline/caches.py).
 """
 
 from __future__ import annotations
@@ -104,9 +106,10 @@ class Scene:
         return n / np.linalg.norm(n, axis=1, keepdims=True)
 
     def extent(self) -> float:
-        """A length scale of the scene (stage units): the diagonal of geometry and volumes."""
+        """A length scale of the scene (stage units): the diagonal of the geometry's bounds, or of
+        the volumes' where there is no geometry (so that no volume changes it for another)."""
         pts = [self.vertices] if len(self.vertices) else []
-        for vol in self.volumes:
+        for vol in self.volumes if not pts else ():
             c = np.array([[x, y, z] for x in (-0.5, 0.5) for y in (-0.5, 0.5) for z in (-0.5, 0.5)])
             pts.append(c @ vol.world[:3, :3] + vol.world[3, :3] - self.origin)
         allp = np.concatenate(pts) if pts else np.zeros((1, 3))
@@ -774,9 +777,11 @@ def _faces_away(light: Light, verts: np.ndarray, volumes: list[LightVolume], ori
 
 
 def _bake_origin(volumes: list[LightVolume], verts: np.ndarray) -> np.ndarray:
+    """The bake frame's origin (world): the centre of the geometry's bounds, else of the volumes'
+    centres (never both: adding a volume must not move the frame of the others)."""
+    if len(verts):
+        return 0.5 * (verts.min(axis=0) + verts.max(axis=0))
     if volumes:
         centres = np.array([v.world[3, :3] for v in volumes])
         return 0.5 * (centres.min(axis=0) + centres.max(axis=0))
-    if len(verts):
-        return 0.5 * (verts.min(axis=0) + verts.max(axis=0))
     return np.zeros(3)

@@ -221,7 +221,7 @@ class ProbeIntegrator:
                 if light.link is not None:
                     self.link_matrix[i, : len(paths)] = [light.illuminates(p) for p in paths]
         self._receivers: dict[str, np.ndarray] = {}
-        self.cache = None  # a radiance_cache.RadianceCache: with_cache gives an integrator that uses one
+        self.cache = None  # a cache source (for_receiver(path) -> RadianceCache | None): see with_cache
         # after a cache hit, light sampling alone for the hit's direct light (no continuation ray
         # to find emitters) where every emitter is light-sampled (nee_alone)
         self.nee_alone = bool(nee_alone) and all(
@@ -231,8 +231,11 @@ class ProbeIntegrator:
 
     # -- public ----------------------------------------------------------------------------
     def with_cache(self, cache) -> ProbeIntegrator:
-        """This integrator taking the indirect part from `cache` (a radiance_cache.RadianceCache,
-        built with this integrator) wherever a probe's ray hits a cached cell; None: whole paths."""
+        """This integrator taking the indirect part from a cache wherever a probe's ray hits a
+        cached cell; None: whole paths.  `cache` gives each receiver (volume prim path) its own:
+        `cache.for_receiver(path)` is a radiance_cache.RadianceCache built with this integrator or
+        None (whole paths); a RadianceCache itself serves every receiver; a bake's is a
+        pipeline.caches.VolumeCaches, one per volume."""
         other = copy.copy(self)
         other.cache = cache
         return other
@@ -598,7 +601,8 @@ class ProbeIntegrator:
         surface_out (a list), each such segment's surface hit is appended to it as (path ids,
         offset points, normals toward the ray, triangles, albedo) (cache.py's gather)."""
         sc = self.scene
-        cache = self.cache if normals0 is None and self.max_depth is None else None
+        probe = normals0 is None and self.max_depth is None and isinstance(link0, str)
+        cache = self.cache.for_receiver(link0) if probe and self.cache is not None else None
         final = final0
         o, d, pdf_d = p, w0, pdf0
         pid = np.arange(len(p))

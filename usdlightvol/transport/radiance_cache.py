@@ -35,8 +35,9 @@ The test costs one short shadow ray per lookup (31% more rays in the Cornell sam
 samples); testing only the cells whose landing points disagreed saved a fifth of that and left
 6e-5 of the lit side's mean in the dark room, so every lookup is tested.
 
-How it is built (RadianceCache.build, once per bake, shared by every volume):
-1. Landing points: LANDING_RAYS uniform directions from every voxel centre of every volume
+How it is built (RadianceCache.build; a bake builds one per volume from that volume's voxels
+alone, pipeline/caches.py, so that no volume's values depend on the others):
+1. Landing points: LANDING_RAYS uniform directions from every voxel centre given
    (at least MIN_LANDING_RAYS in all: more per voxel in small volumes, since a voxel's share
    of the cache's noise falls with the gather rays it sees; at most MAX_LANDING_RAYS, at least
    MIN_PER_VOXEL per voxel: voxels are then subsampled; the cells, and so the gathers, depend on
@@ -220,6 +221,7 @@ class CacheStats:
     cpu_seconds: float = 0.0  # process CPU seconds of the build
     rays: int = 0  # rays traced for it (closest and shadow)
     lookups: list[int] = field(default_factory=lambda: [0, 0])  # bake lookups (found, missed)
+    volumes: int = 1  # caches these stats are of (pipeline/caches.py sums one per volume)
 
 
 @dataclass
@@ -296,6 +298,11 @@ class RadianceCache:
         """(N,) cell index of points p (N, 3, bake frame) with unit normals n, -1 if not cached:
         the first part of the point's key whose anchor the point sees (visible, a Tracer)."""
         return resolve(self.index_of, self.anchors, self.keys_of(p, n), p, n, self.lift, tracer)
+
+    def for_receiver(self, receiver: str) -> RadianceCache:
+        """This cache, for every receiver (the integrator asks its cache source per volume;
+        pipeline/caches.py gives each volume its own)."""
+        return self
 
     def count(self, found: int, missed: int) -> None:
         """Tally bake lookups (the integrator calls it; thread-safe enough for counters)."""
@@ -638,19 +645,3 @@ def initial_cell_size(scene) -> float:
     """The cell edge the cache starts from (stage units): a sixteenth of the scene's extent,
     refined to DISTANCE_FRACTION x the median landing distance once the landing rays are in."""
     return scene.extent() / 16.0
-
-
-def for_scene(
-    integ, scene, seed: int = 0, threads: int | None = None, target_error: float | None = None
-) -> RadianceCache:
-    """The bake's cache: landing points from the voxel centres of every volume of the scene
-    (all of them, in path order, so a volume's values depend neither on which others are re-baked
-    nor on stage order; they do depend on which volumes exist); gathers for target_error
-    (gather_scale)."""
-    from usdlightvol.usd.volumes import voxel_centres
-
-    vols = sorted(scene.volumes, key=lambda v: v.path)  # stage order does not matter
-    points = [voxel_centres(v, 0, v.voxel_count, scene.origin) for v in vols]
-    return RadianceCache.build(
-        integ, points, initial_cell_size(scene), seed, threads, gathers=gather_scale(target_error)
-    )

@@ -309,6 +309,52 @@ def test_auto_camera_never_starts_inside_or_against_geometry():
     assert np.unique(scene.prim_of[hits.triangles[hits.mask]]).size >= 2  # not a single surface
 
 
+def test_auto_camera_shows_a_closed_object_that_fills_its_volume_from_outside():
+    """A closed teapot-like object on a floor (a round body, a thin spout and handle reaching
+    out to the sides), the volume drawn tight around it: from inside the volume's box the views
+    are close-ups of the body (each covers the frame, with one surface); the chosen view is from
+    outside the body and shows its outline against the background."""
+    st = new_stage()
+    quad(st, "/Floor", (0.0, -1.0, 0.0), 8.0, normal_axis=1, up=True, mat=material(st, "/M", (0.5, 0.5, 0.5)))
+    UsdGeom.Sphere.Define(st, "/Pot/Body").CreateRadiusAttr(1.0)
+    for name, x in (("Spout", 1.5), ("Handle", -1.5)):
+        arm = UsdGeom.Cylinder.Define(st, f"/Pot/{name}")
+        arm.CreateRadiusAttr(0.08)
+        arm.CreateHeightAttr(1.2)
+        arm.CreateAxisAttr("X")
+        UsdGeom.XformCommonAPI(arm).SetTranslate(Gf.Vec3d(x, 0.0, 0.0))
+    volume(st, "/Vol", centre=(0.0, 0.0, 0.0), size=(4.3, 2.05, 2.05), resolution=(4, 4, 4))
+    scene = read_scene(st)
+    tracer = Tracer(scene.vertices, scene.triangles)
+    cam = render.auto_camera(scene, SIZE, tracer)
+    hits = render.primary_hits(scene, tracer, cam, show_lights=False)
+    body = np.zeros(hits.mask.shape, bool)
+    body[hits.mask] = [scene.prim_paths[scene.prim_of[t]] == "/Pot/Body" for t in hits.triangles[hits.mask]]
+    img = body.reshape(SIZE[1], SIZE[0])
+    assert 0.1 < img.mean() < 0.9  # the body in frame, not filling it
+    assert not (img[0].any() and img[-1].any() and img[:, 0].any() and img[:, -1].any())  # not cropped all round
+
+
+def test_auto_camera_shows_more_than_one_face_of_a_box_that_fills_its_volume():
+    """A closed crate filling its volume: from outside a side, its face fills the frame (a
+    single-colour picture, what the score took before it counted the cells a view sees); the
+    chosen view is outside the crate and sees at least three of its faces."""
+    st = new_stage()
+    quad(st, "/Floor", (0.0, -1.0, 0.0), 8.0, normal_axis=1, up=True, mat=material(st, "/M", (0.5, 0.5, 0.5)))
+    cube(st, "/Crate", centre=(0.0, 0.0, 0.0), size=2.0)
+    volume(st, "/Vol", centre=(0.0, 0.0, 0.0), size=(2.04, 2.04, 2.04), resolution=(4, 4, 4))
+    scene = read_scene(st)
+    tracer = Tracer(scene.vertices, scene.triangles)
+    cam = render.auto_camera(scene, SIZE, tracer)
+    assert np.max(np.abs(cam.position)) > 1.0  # outside the crate
+    hits = render.primary_hits(scene, tracer, cam, show_lights=False)
+    crate = hits.mask.copy()
+    crate[hits.mask] = [scene.prim_paths[scene.prim_of[t]] == "/Crate" for t in hits.triangles[hits.mask]]
+    normals = np.round(hits.normals[crate]).astype(int)
+    faces = {tuple(n) for n in normals[np.abs(normals).sum(axis=1) == 1]}
+    assert len(faces) >= 3
+
+
 def test_reference_irradiance_under_an_emissive_quad_and_a_sphere():
     """The reference renderer through ProbeIntegrator.gather (MIS against cosine sampling):
     E/pi at an upward point under an emissive quad and a SphereLight, against quadrature."""

@@ -476,6 +476,21 @@ def eye_clearance(scene: Scene, tracer: Tracer, eye_world: np.ndarray) -> tuple[
     return float(hits.t[hits.hit].min()), bool(back.sum() > 0.5 * len(d))
 
 
+SPREAD_CELLS = 8  # cells per axis of the framed box in which the automatic camera counts what it sees
+COVERED = 0.5  # the fraction of its frame showing the volume's contents past which a view scores no more
+VARIED = 0.75  # the fraction of the best candidate's cells past which a view scores no more
+
+
+def _spread(points_world: np.ndarray, box: np.ndarray) -> int:
+    """How many of the box's SPREAD_CELLS^3 cells the points (world, (N, 3)) fall in."""
+    if not len(points_world):
+        return 0
+    lo, hi = box
+    q = np.floor((points_world - lo) / np.maximum(hi - lo, 1e-12) * SPREAD_CELLS).astype(np.int64)
+    q = np.clip(q, 0, SPREAD_CELLS - 1)
+    return int(len(np.unique((q[:, 0] * SPREAD_CELLS + q[:, 1]) * SPREAD_CELLS + q[:, 2])))
+
+
 def _clear_of_geometry(cam: Camera, scene: Scene, tracer: Tracer, clearance: float) -> Camera | None:
     """The candidate, moved forward along its view until its eye is at least `clearance`
     from every surface and outside all geometry; None when CLEARANCE_STEPS moves do not do it."""
@@ -495,9 +510,12 @@ def auto_camera(
     """A camera that shows the light volumes' contents.  Candidates (for the volumes' union
     bounds, and inside views also for the four largest volumes): from outside each side face
     looking horizontally at the centre, four elevated three-quarter views, and from just
-    inside each side face toward the opposite face (level, and from high up looking down).  Each is rendered 48 pixels wide and scored by
-    the fraction of pixels that see, without looking through a culled back face, a front face
-    inside a volume; small bonuses prefer outside views, then looking down the long axis.
+    inside each side face toward the opposite face (level, and from high up looking down).  Each
+    is rendered 48 pixels wide and scored by the fraction of pixels that see, without looking
+    through a culled back face, a front face inside a volume (up to COVERED), plus how many of
+    the box's SPREAD_CELLS^3 cells those hits fall in (relative to the best candidate's count, up
+    to VARIED of it: a close-up that fills the frame with one surface sees few); small bonuses
+    prefer outside views, then looking down the long axis.
     So an open-fronted box (the Cornell box) is shot through its opening, a closed room from
     inside.  With no volumes the geometry's bounds are framed instead.  No candidate's eye
     starts inside geometry or nearer to a surface than CLEARANCE x the box diagonal: it is
@@ -527,14 +545,20 @@ def auto_camera(
     ]
     if clear:
         cands = clear
-    best, best_score = None, -np.inf
-    for cam, bonus, _inside in cands:
+    seen = []  # per candidate: (fraction of good pixels, distinct SPREAD_CELLS^3 cells their hits fall in)
+    for cam, _bonus, _inside in cands:
         small = Camera(cam.to_world, cam.window, cam.near, cam.far, probe, cam.orthographic)
         hits = primary_hits(scene, tracer, small, show_lights=False)
         good = hits.mask & ~hits.through_culled
         if len(scene.volumes) and good.any():
             good[good] = in_volumes(scene, hits.points[good])
-        score = good.mean() + bonus
+        seen.append((float(good.mean()), _spread(hits.points[good] + scene.origin, union)))
+    most = max(max(n for _, n in seen), 1)
+    best, best_score = None, -np.inf
+    for (cam, bonus, _inside), (covered, cells) in zip(cands, seen):
+        # enough of the frame covered (past COVERED, more counts no more) and varied: a close-up
+        # that fills the frame with one surface sees few cells
+        score = min(covered / COVERED, 1.0) + min(cells / (VARIED * most), 1.0) + bonus
         if score > best_score:
             best, best_score = cam, score
     if best is None:  # not reached: every candidate scores above -inf

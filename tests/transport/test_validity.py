@@ -151,3 +151,49 @@ def test_open_bottomed_box_on_a_floor_is_found_above_a_tenth_of_its_height():
     assert np.all(validity.invalid_mask(integ.backface_fraction(probes)))
     outside = np.array([[1.3, 0.5, 0.0], [0.0, 2.3, 0.0]]) - scene.origin
     assert not np.any(validity.invalid_mask(integ.backface_fraction(outside)))
+
+
+def _gap_room(tmp_path, gap):
+    """A lit closed room 4 m wide, an open floor quad at y = -1.8 - gap / 2 and a closed 0.8 m
+    block standing gap above it; the volume's 13^3 voxels (0.3 m) have their lowest layer of
+    centres at y = -1.8, in the gap under the block (3 x 3 of them) and 1 mm-ish over the floor."""
+    st = new_stage(str(tmp_path / "gap.usda"))
+    m = material(st, "/M", (0.6,) * 3)
+    cube(st, "/Room", size=4.0, inward=True, mat=m)
+    quad(st, "/Floor", (0.0, -1.8 - gap / 2, 0.0), 1.99, normal_axis=1, up=True, mat=m)
+    cube(st, "/Piece", centre=(0.0, -1.8 + gap / 2 + 0.4, 0.0), size=0.8, mat=m)
+    lamp = UsdLux.SphereLight.Define(st, "/Lamp")
+    lamp.CreateRadiusAttr(0.1)
+    lamp.CreateIntensityAttr(40.0)
+    place(lamp, (1.0, 1.0, 1.0))
+    volume(st, "/Vol", size=(3.9, 3.9, 3.9), resolution=(13, 13, 13))
+    st.GetRootLayer().Save()
+    result = usdlightvol.bake(str(tmp_path / "gap.usda"), samples=64)
+    g = vdb.read(result.volumes[0].vdb_file)
+    idx = np.array([[x, y, z] for z in range(13) for y in range(13) for x in range(13)], float)
+    world = (idx + 0.5) * 0.3 - 1.95
+    low = np.isclose(world[:, 1], -1.8)
+    under = low & np.all(np.abs(world[:, [0, 2]]) < 0.4, axis=1)
+    return g, low, under
+
+
+def test_voxels_squeezed_under_a_block_on_a_floor_are_filled_not_dark(tmp_path):
+    """A chess piece on its board (issue 24, item 4): voxel centres in the 2 mm gap under a
+    closed block read the gap's darkness; trilinear blending spread it as a halo onto the floor.
+    They are now invalid (squeezed: validity.SQUEEZED) and filled from their neighbours, while
+    the voxels the same height over the open floor keep their own light."""
+    g, low, under = _gap_room(tmp_path, 0.002)
+    assert under.sum() == 9 and low.sum() == 169
+    valid = g["validity"] > 0.5
+    assert not valid[under].any()
+    assert valid[low & ~under].all()  # 1 mm over an open floor is not a gap
+    floor = g["L0"][low & ~under].mean()
+    assert np.all(g["L0"][under] > 0.2 * floor)  # filled from their neighbours (the gap itself is dark)
+
+
+def test_squeeze_rule():
+    near = np.array([0.0, 0.74, 0.75, 1.0])
+    got = validity.inside_fraction(np.zeros(4), np.zeros(4), np.ones(4), near)
+    assert got.tolist() == [0.0, 0.0, validity.SQUEEZED, validity.SQUEEZED]
+    assert validity.invalid_mask(got).tolist() == [False, False, True, True]
+    assert np.array_equal(validity.inside_fraction(np.zeros(4), np.zeros(4), np.ones(4)), np.zeros(4))

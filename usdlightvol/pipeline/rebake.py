@@ -49,8 +49,8 @@ from usdlightvol.version import VERSION
 
 INPUTS_HASH = "lightVolume:stats:inputsHash"
 HASH_SCHEME = 1  # bump when the hash's meaning changes
-TRANSPORT = 3  # bump when the same inputs bake to other numbers (2: 2026-12-15 cache cells, NEE alone;
-# 3: 2026-12-24 one cache per volume, the bake frame from the geometry alone)
+TRANSPORT = 4  # bump when the same inputs bake to other numbers (2: 2026-12-15 cache cells, NEE alone;
+# 3: 2026-12-24 one cache per volume, the bake frame from the geometry alone; 4: probes in gaps invalid)
 PARTS = ("geometry", "lights", "volume", "settings", "baker")
 _SCENE_SKIP = {"lights", "volumes", "warnings", "approximations"}
 

@@ -152,6 +152,7 @@ def run_unit(
             max_samples=max_samples,
             resolution=(rx, ry, rz),
             pool=pool,
+            spacing=vol.voxel_edge,
         )
         return _unit_result(unit, res, integ.tracer.rays - rays0, time.perf_counter() - t0, res.baked)
     n = unit.stop - unit.start
@@ -163,7 +164,7 @@ def run_unit(
     def block(first: int) -> None:
         last = min(first + b, vol.voxel_count)
         pts = voxel_centres(vol, first, last, origin)
-        res = integ.run(pts, vol.path, block_key(vkey, first // b), progress)
+        res = integ.run(pts, vol.path, block_key(vkey, first // b), progress, spacing=vol.voxel_edge)
         s = slice(first - unit.start, last - unit.start)
         out.L0[s], out.L1[s], out.se_L0[s], out.se_L1[s] = res.L0, res.L1, res.se_L0, res.se_L1
         out.backface[s], out.samples[s] = res.backface, res.samples

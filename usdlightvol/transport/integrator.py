@@ -257,8 +257,10 @@ class ProbeIntegrator:
         max_samples: int | None = None,
         resolution: tuple[int, int, int] | None = None,
         pool: ChunkRunner | None = None,
+        spacing: float | None = None,
     ) -> ProbeResult:
-        """Bake probes at points (N, 3) in the bake frame; receiver = the volume prim path.
+        """Bake probes at points (N, 3) in the bake frame; receiver = the volume prim path;
+        spacing: their voxel edge (stage units) for the validity pre-pass's gap test (None: none).
 
         One round of `samples` per probe; with target_error, further rounds go only to probes
         that stopping.may_stop does not release (decided on the neighbours' variance, never the
@@ -272,7 +274,7 @@ class ProbeIntegrator:
         n = len(points)
         rep_sums = np.zeros((n, self.replicates, 12))  # per probe and replicate: sum of round means
         blocks = np.zeros(n, np.int64)  # rounds taken per probe
-        inside = self.backface_fraction(points) if len(self.scene.triangles) else np.zeros(n)
+        inside = self.backface_fraction(points, spacing) if len(self.scene.triangles) else np.zeros(n)
         skipped = inside >= SKIP_INSIDE_FRACTION
         active = np.nonzero(~skipped)[0]
         rounds = 0
@@ -314,10 +316,12 @@ class ProbeIntegrator:
         """(T,) bool: the triangle's prim is closed (validity.closed_triangles), made on first use."""
         return validity.closed_triangles(self.scene.vertices, self.scene.triangles, self.scene.prim_of)
 
-    def backface_fraction(self, points: np.ndarray) -> np.ndarray:
+    def backface_fraction(self, points: np.ndarray, spacing: float | None = None) -> np.ndarray:
         """(N,) validity.inside_fraction of PREPASS_RAYS uniform directions (a fixed Sobol set)
         per probe: first hits on back faces of closed single-sided prims, or on any
-        single-sided back faces where they surround the probe (closest hits only)."""
+        single-sided back faces where they surround the probe (closest hits only); with the
+        voxel edge `spacing` (stage units), also the probes squeezed into gaps (validity.SQUEEZED)."""
+        near_t = np.inf if spacing is None else validity.SQUEEZE_DISTANCE * float(spacing)
         dirs = sampling.uniform_sphere(sampling.sobol_table(PREPASS_RAYS, 2, self.seed + 1))
         out = np.zeros(len(points))
         step = max(1, PATHS_PER_CHUNK // PREPASS_RAYS)
@@ -333,7 +337,8 @@ class ProbeIntegrator:
             closed = (back & shut[tri]).reshape(-1, PREPASS_RAYS).mean(axis=1)
             opened = (back & ~shut[tri]).reshape(-1, PREPASS_RAYS).mean(axis=1)
             front = (h.hit & ~back).reshape(-1, PREPASS_RAYS).mean(axis=1)
-            out[s : s + step] = validity.inside_fraction(closed, opened, front)
+            near = None if spacing is None else (h.hit & (h.t < near_t)).reshape(-1, PREPASS_RAYS).mean(axis=1)
+            out[s : s + step] = validity.inside_fraction(closed, opened, front, near)
 
         starts = range(0, len(points), step)
         if self.threads > 1 and len(starts) > 1:

@@ -23,7 +23,17 @@ a card (a backplane behind a RectLight, a leaf, a sign).  The two are told apart
   only if nothing did (`invalid_after`). A probe next to a card that also sees the rest of the
   scene keeps its light, as before.
 
-`inside_fraction` combines the three into one number per probe, compared against
+- a probe squeezed into a gap narrower than its voxel (between a chess piece's base and the
+  board, under a sofa): at least SQUEEZED_FRACTION of its directions hit a surface within
+  SQUEEZE_DISTANCE voxel edges.  Its centre reads the gap's darkness (about 1e-6 of the board's
+  light at the pieces' bases of the OpenChessSet), which trilinear blending then spread as a dark
+  halo onto the board around each piece; it is invalid (SQUEEZED) and filled from its
+  neighbours.  Measured there (48 x 11 x 48, 128 directions): the 46 valid voxels darker than
+  1e-3 of the mean had 0.77-1.0 of their directions within half a voxel edge, every other valid
+  voxel at most 0.77 (the 99.9th percentile 0.54); in a room, a voxel a tenth of an edge from
+  one wall has 0.4, from a corner's three about 0.78.
+
+`inside_fraction` combines these into one number per probe, compared against
 INVALID_BACKFACE_FRACTION (the reference system uses 0.1 for any back face; Unreal 0.3, DDGI
 0.25): the fraction of back-face hits on closed prims, or of all back-face hits when those
 reach ENCLOSED_FRACTION.  Double-sided geometry has no back.
@@ -43,6 +53,9 @@ INVALID_BACKFACE_FRACTION = 0.1
 ENCLOSED_FRACTION = 0.6
 BEHIND_FRONT_FRACTION = 0.05  # at most this many directions on front faces: behind the cards
 BEHIND = -1.0  # inside_fraction of a probe behind the cards (not inside: traced, see invalid_after)
+SQUEEZE_DISTANCE = 0.5  # voxel edges: hits nearer than this count toward SQUEEZED_FRACTION
+SQUEEZED_FRACTION = 0.75  # directions hitting within SQUEEZE_DISTANCE past which a probe is in a gap
+SQUEEZED = 1.0  # inside_fraction of a probe in a gap narrower than its voxel (invalid, not traced)
 FILL_PASSES = 8
 
 
@@ -51,18 +64,22 @@ def invalid_mask(backface_fraction: np.ndarray) -> np.ndarray:
     return backface_fraction >= INVALID_BACKFACE_FRACTION
 
 
-def inside_fraction(closed_back: np.ndarray, open_back: np.ndarray, front: np.ndarray) -> np.ndarray:
+def inside_fraction(
+    closed_back: np.ndarray, open_back: np.ndarray, front: np.ndarray, near: np.ndarray | None = None
+) -> np.ndarray:
     """Per probe: the fraction of directions whose first hit is a back face of a closed prim,
     or of any single-sided prim where back faces cover at least ENCLOSED_FRACTION or where the
     probe sees almost no front face (front, the fraction of directions that first hit a front
     face or double-sided geometry, at most BEHIND_FRONT_FRACTION, with some back face: it is
     behind the scene's cards, seeing their backs and the empty world through the gaps), for
     which the value is BEHIND: traced like a valid probe, then invalid if nothing reached it
-    (invalid_after)."""
+    (invalid_after).  near: the fraction of directions hitting within SQUEEZE_DISTANCE voxel
+    edges (None: not measured); from SQUEEZED_FRACTION on the probe is SQUEEZED into a gap."""
     every = closed_back + open_back
     behind = (front <= BEHIND_FRONT_FRACTION) & (every > 0)  # backs, and the rest escapes
     inside = np.where(every >= ENCLOSED_FRACTION, every, closed_back)
-    return np.where(behind & (inside < INVALID_BACKFACE_FRACTION), BEHIND, inside)
+    out = np.where(behind & (inside < INVALID_BACKFACE_FRACTION), BEHIND, inside)
+    return out if near is None else np.where(np.asarray(near) >= SQUEEZED_FRACTION, SQUEEZED, out)
 
 
 def invalid_after(fraction: np.ndarray, L0: np.ndarray) -> np.ndarray:

@@ -41,6 +41,11 @@ class LightVolume:
         """Rx * Ry * Rz."""
         return int(np.prod(self.resolution))
 
+    @property
+    def voxel_edge(self) -> float:
+        """The shortest edge of a voxel (stage units)."""
+        return float(np.min(np.linalg.norm(self.world[:3, :3], axis=1) / np.array(self.resolution, np.float64)))
+
     def centres_local(self) -> np.ndarray:
         """(N, 3) voxel centres in the volume's [-0.5, 0.5]^3, flat order x fastest."""
         rx, ry, rz = self.resolution

@@ -336,14 +336,21 @@ class _MeshCollector:
                 mat, st = mat[first_tri[parent]], st[first_tri[parent]]
                 if st_refined is not None:
                     st = (st_refined[:, [0, 2, 1]] if left else st_refined).astype(np.float32)
-                    self.tally.add(
-                        "{n} textured subdivision surface{s}: texture coordinates interpolated linearly "
-                        "within each control face (faceVaryingLinearInterpolation all)"
-                    )
+                    if self._fv_rule(UsdGeom.Mesh(prim)) == "cornersPlus2":
+                        self.tally.add(
+                            "{n} textured subdivision surface{s} with faceVaryingLinearInterpolation "
+                            "cornersPlus2 refined as cornersPlus1 (its rule for darts is not applied)"
+                        )
         elif scheme not in ("none", "bilinear"):
             self.tally.add("{n} mesh{s} with an unknown subdivisionScheme baked as the control cage")
         double = bool(gp.GetDoubleSidedAttr().Get(t))
         return _Local(points, tri, albedo, emission, double, mat, st)
+
+    def _fv_rule(self, mesh: UsdGeom.Mesh) -> str:
+        """The mesh's faceVaryingLinearInterpolation (USD's fallback cornersPlus1; an unknown
+        token reads as the fallback)."""
+        rule = str(mesh.GetFaceVaryingLinearInterpolationAttr().Get(self.time) or "cornersPlus1")
+        return rule if rule in subdiv.FV_RULES else "cornersPlus1"
 
     def _refine(self, mesh: UsdGeom.Mesh, points, counts, indices, holes, scheme, tol, label, fv=None):
         """(points, triangles, parent face per triangle, per-corner fv values (T, 3, C) or None)
@@ -384,6 +391,7 @@ class _MeshCollector:
             np.asarray(mesh.GetCornerIndicesAttr().Get(t) or [], np.int64),
             np.asarray(mesh.GetCornerSharpnessesAttr().Get(t) or [], np.float64),
             fv=fv,
+            fv_rule=self._fv_rule(mesh) if fv is not None else "all",
         )
         keep = counts >= 3  # points and lines are not faces
         if len(holes):

@@ -10,12 +10,19 @@ is moved to its limit position (Catmull-Clark: (n^2 v + 4 sum e + sum f) / (n (n
 Loop's limit mask; creases (a + 4 v + b) / 6), so vertex positions are exact on the limit
 surface and only the flat facets between them approximate it.
 
-Face-varying values (texture coordinates; `fv` of a Cage, one row per face-vertex) are carried
-through every level by linear interpolation within each face: a new vertex takes its own old
-corner's value, an edge point the mean of the edge's two corners in that face, a face point the
-mean of the face's corners.  That is OpenSubdiv's faceVaryingLinearInterpolation = "all"; its
-smoother rules (the default "cornersPlus1") are not applied, so a texture follows the control
-face's parameterisation, the same as on the cage.
+Face-varying values (texture coordinates; `fv` of a Cage, one row per face-vertex) follow
+USD's faceVaryingLinearInterpolation (FV_RULES).  "all": linear within each control face (a new
+vertex takes its own old corner's value, an edge point the mean of the edge's two corners in
+that face, a face point the mean of the face's corners).  The other rules refine the values as
+a surface of their own, as OpenSubdiv does: face-vertices are welded where they share both the
+vertex and the value, so a seam (one vertex, two values) is a boundary of that surface; it is
+refined with the same scheme and the mesh's creases, its boundaries by the crease rule, and
+moved to its limit.  Then "cornersOnly" and "none" keep only its corners (a face-vertex whose
+value no neighbouring face shares) fixed; "cornersPlus1" (USD's fallback) also fixes the values
+where three or more regions of values meet at one vertex; "cornersPlus2" is read as
+"cornersPlus1" (its extra rule for darts is not applied); "boundaries" fixes every value on a
+seam or the mesh's boundary, so textures are linear along them.  A single textured quad thus
+reads bilinearly under every rule; a subdivided cube with one seam smooths within each region.
 """
 
 from __future__ import annotations
@@ -25,6 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 
 INFINITE = 10.0
+FV_RULES = ("none", "cornersOnly", "cornersPlus1", "cornersPlus2", "boundaries", "all")
 
 
 @dataclass
@@ -273,9 +281,13 @@ def refine(
     corner_sharp=None,
     to_limit: bool = True,
     fv=None,
+    fv_rule: str = "all",
 ) -> Cage:
     """Refine a cage `level` times (level >= 1) and, by default, move the vertices to the limit.
-    fv: (sum counts, C) face-varying values to carry along (the result's `fv`; module notes)."""
+    fv: (sum counts, C <= 3) face-varying values to carry along (the result's `fv`), by the
+    faceVaryingLinearInterpolation `fv_rule` (FV_RULES; module notes)."""
+    if fv_rule not in FV_RULES:
+        raise ValueError(f"faceVaryingLinearInterpolation {fv_rule!r} is not one of {', '.join(FV_RULES)}")
     points = np.asarray(points, np.float64)
     counts = np.asarray(counts, np.int64)
     indices = np.asarray(indices, np.int64)
@@ -300,13 +312,59 @@ def refine(
         fv = None if fv is None else np.asarray(fv)[fan]
     keys = np.zeros(0, np.int64) if crease_keys is None else np.asarray(crease_keys, np.int64)
     vals = np.zeros(0) if crease_sharp is None else np.asarray(crease_sharp, np.float64)
-    cage = Cage(points, counts, indices, parent, keys, vals, corner, None if fv is None else np.asarray(fv, np.float64))
+    linear = fv is not None and fv_rule == "all"
+    cage = Cage(points, counts, indices, parent, keys, vals, corner, np.asarray(fv, np.float64) if linear else None)
+    values = None if fv is None or linear else fv_cage(cage, np.asarray(fv, np.float64), fv_rule)
     step = loop_step if scheme == "loop" else catmull_clark_step
     for _ in range(max(int(level), 1)):
         cage = step(cage)
+        values = None if values is None else step(values)
     if to_limit:
         cage.points = limit_positions(cage, scheme)
+    if values is not None:  # the same faces in the same order: read each face-vertex's value
+        at = limit_positions(values, scheme) if to_limit else values.points
+        cage.fv = at[values.indices][:, : np.asarray(fv).shape[1]]
     return cage
+
+
+def fv_cage(cage: Cage, fv: np.ndarray, rule: str) -> Cage:
+    """The face-varying values of `cage` (fv: (sum counts, C <= 3)) as a cage of their own:
+    face-vertices welded where vertex and value agree (a seam is then a boundary), the mesh's
+    creases on the edges between welded values, and the rule's fixed values as corners."""
+    c = fv.shape[1]
+    if c > 3:
+        raise ValueError(f"face-varying values of {c} components: at most 3 are refined")
+    welded, idx = np.unique(np.column_stack([cage.indices.astype(np.float64), fv]), axis=0, return_inverse=True)
+    idx = idx.reshape(-1).astype(np.int64)
+    vert = welded[:, 0].astype(np.int64)  # the mesh vertex of each welded value
+    pts = np.zeros((len(welded), 3))
+    pts[:, :c] = welded[:, 1:]
+    nu = len(welded)
+    corner = cage.corner_sharp[vert].copy()
+    if rule in ("cornersPlus1", "cornersPlus2"):  # three or more regions of values meet here
+        regions = np.bincount(vert, minlength=len(cage.points))
+        corner[regions[vert] >= 3] = INFINITE
+    # the mesh's sharp edges, on the edges between welded values
+    counts = cage.counts.astype(np.int64)
+    face, nxt, _, ukeys, fv_edge, nfaces = _topology(counts, idx, nu)
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    k = np.arange(len(idx)) - starts[face]
+    nxt_v = cage.indices[starts[face] + (k + 1) % counts[face]]
+    vkeys = _key(cage.indices.astype(np.int64), nxt_v.astype(np.int64), len(cage.points))
+    sharp = np.zeros(len(idx))
+    if len(cage.edge_keys):
+        pos = np.clip(np.searchsorted(cage.edge_keys, vkeys), 0, len(cage.edge_keys) - 1)
+        hit = cage.edge_keys[pos] == vkeys
+        sharp[hit] = cage.edge_sharp[pos[hit]]
+    es = np.zeros(len(ukeys))
+    np.maximum.at(es, fv_edge, sharp)
+    if rule == "boundaries":  # every value on a boundary of the values stays put
+        ea, eb = ukeys // nu, ukeys % nu
+        edge = nfaces != 2
+        corner[ea[edge]] = INFINITE
+        corner[eb[edge]] = INFINITE
+    keep = es > 0
+    return Cage(pts, counts, idx, cage.parent, ukeys[keep], es[keep], corner)
 
 
 def auto_level(

@@ -175,3 +175,17 @@ def test_a_bake_by_an_older_integrator_is_not_kept(tmp_path, monkeypatch):
     assert rebake.baker_digest() != before
     again = usdlightvol.bake(st, samples=16, probes=False)
     assert all(v.baked and v.reason != "unchanged" for v in again.volumes)
+
+
+def test_a_kept_volume_keeps_its_invalid_voxels(tmp_path):
+    """A kept volume is read back with its validity grid: its stats (and the authored
+    lightVolume:stats:invalidVoxels) still count the voxels inside the block (before: 0)."""
+    path = _stage(tmp_path / "s.usda")
+    _edit(path, lambda s: cube(s, "/World/Block", centre=(-1.0, 0.0, 0.0), size=0.9))
+    _, first = _bake(path)
+    _, again = _bake(path)
+    n = {v["path"]: v["invalid"] for v in first["volumes"]}
+    assert n["/World/A"] > 0
+    assert {v["path"]: v["invalid"] for v in again["volumes"]} == n
+    st = Usd.Stage.Open(str(path))
+    assert st.GetPrimAtPath("/World/A").GetAttribute("lightVolume:stats:invalidVoxels").Get() == n["/World/A"]

@@ -106,7 +106,8 @@ def kept_volume(prim: Usd.Prim, vol: LightVolume) -> BakedVolume | None:
         raise BakeError(f"{prim.GetPath()}: cannot read its earlier results {asset.resolvedPath}: {e}") from None
     L0 = data["L0"].astype(np.float64)
     vol.resolution = tuple(data["resolution"])
-    return BakedVolume(vol, L0, data["L1"].astype(np.float64), np.ones(len(L0)), fresh=False)
+    valid = (np.asarray(data["validity"]) > 0.5).astype(np.float64)  # as traced: its validity grid
+    return BakedVolume(vol, L0, data["L1"].astype(np.float64), valid, invalid=int((valid == 0).sum()), fresh=False)
 
 
 def warn(warnings: list[str], msg: str) -> None:

@@ -15,7 +15,9 @@ bake; each volume's mean L0 moved by at most 0.13 of its estimated error.  Then 
 rule decided on the neighbours (issue 23, item 2) changed the adaptive bake (cornell-default):
 its mean L0 moved by 0.01 of its estimated error.  Then each volume's own cache (issue 23,
 item 3: one cache per volume, seeded by its path) changed every cached bake: volume means moved
-by 0.0003% (cornell) to 0.13% (tworooms); the cache-off bake is bit-identical.
+by 0.0003% (cornell) to 0.13% (tworooms); the cache-off bake is bit-identical.  Then the
+two-pass validity pre-pass (open space decided in 16 directions) changed only the rays stat of
+every sample: every grid and texel bit-identical.
 """
 
 from __future__ import annotations

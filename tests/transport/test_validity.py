@@ -197,3 +197,40 @@ def test_squeeze_rule():
     assert got.tolist() == [0.0, 0.0, validity.SQUEEZED, validity.SQUEEZED]
     assert validity.invalid_mask(got).tolist() == [False, False, True, True]
     assert np.array_equal(validity.inside_fraction(np.zeros(4), np.zeros(4), np.ones(4)), np.zeros(4))
+
+
+def test_the_two_pass_prepass_decides_as_the_full_one_with_fewer_rays(monkeypatch):
+    """Open space is decided in PREPASS_FIRST directions, the rest in all PREPASS_RAYS: on a
+    scene of every hard case (a closed block, a box of separate quads, a single-sided card, a
+    volume reaching behind single-sided walls, a gap under a block) every voxel's decision
+    (invalid, behind the cards, squeezed) is the full pre-pass's, for a fraction of its rays."""
+    from usdlightvol.transport import integrator
+    from usdlightvol.transport.trace import Tracer
+
+    st = new_stage()
+    m = material(st, "/M", (0.5,) * 3)
+    for k, f in enumerate(CUBE_FACES):  # a room of six single-sided quads, the volume larger
+        pts = [(x, y, z) for z in (-2, 2) for y in (-2, 2) for x in (-2, 2)]
+        mesh(st, f"/Room/Q{k}", [pts[i] for i in f[::-1]], [[0, 1, 2, 3]], m)
+    cube(st, "/Solid", centre=(-0.9, -1.0, 0), size=1.2)
+    quad(st, "/Card", (1.0, 0.5, 1.0), 0.4)
+    quad(st, "/Floor", (0.8, -1.5, -0.8), 0.6, normal_axis=1, up=True, mat=m)
+    cube(st, "/Piece", centre=(0.8, -1.5 + 0.001 + 0.2, -0.8), size=0.4)
+    volume(st, "/Vol", size=(4.6, 4.6, 4.6), resolution=(15, 15, 15))
+    scene = read_scene(st)
+    tracer = Tracer(scene.vertices, scene.triangles)
+    integ = integrator.ProbeIntegrator(scene, tracer, 8, 0, 1)
+    vol = scene.volumes[0]
+    pts = vol.centres_world() - scene.origin
+
+    def decide():
+        r0 = tracer.rays
+        f = integ.backface_fraction(pts, vol.voxel_edge)
+        return np.stack([validity.invalid_mask(f), f == validity.BEHIND, f == validity.SQUEEZED]), tracer.rays - r0
+
+    two, rays_two = decide()
+    monkeypatch.setattr(integrator, "PREPASS_FIRST", integrator.PREPASS_RAYS)  # one pass of all directions
+    one, rays_one = decide()
+    assert np.array_equal(two, one)
+    assert two[0].sum() > 0 and two[1].sum() > 0  # the hard cases are there
+    assert rays_two < 0.6 * rays_one

@@ -10,7 +10,7 @@ import pytest
 
 import usdlightvol
 from usdlightvol.options import DEFAULT_SAMPLES
-from usdlightvol.transport.integrator import PREPASS_RAYS
+from usdlightvol.transport.integrator import PREPASS_FIRST, PREPASS_RAYS
 from usdlightvol.views import report
 
 SAMPLES = Path(__file__).resolve().parents[2] / "samples"
@@ -33,7 +33,7 @@ def test_unbaked_cornell():
     e = info["estimate"]
     assert e["voxels"] == 4913 and e["samples"] == DEFAULT_SAMPLES and e["method"].startswith("assumed")
     assert e["seconds"] == pytest.approx(
-        4913 * (DEFAULT_SAMPLES * e["rays_per_sample"] + PREPASS_RAYS) / e["rays_per_second"]
+        4913 * (DEFAULT_SAMPLES * e["rays_per_sample"] + e["prepass_rays_per_voxel"]) / e["rays_per_second"]
     )
     text = report.format_info(info)
     assert "/Cornell/LightVolume" in text and "17x17x17" in text and "CeilingLight" in text and "estimate" in text
@@ -60,7 +60,9 @@ def test_baked_cornell_reports_files_stats_and_a_measured_estimate(tmp_path):
     assert e["samples"] == 16 and e["method"].startswith("measured")
     # rays per sample measured on a voxel subset is close to what the whole bake traced
     traced = 4913 - s["invalidVoxels"]  # voxels inside the blocks are skipped
-    assert e["rays_per_sample"] == pytest.approx((s["rays"] - 4913 * PREPASS_RAYS) / (traced * 16), rel=0.15)
+    assert PREPASS_FIRST <= e["prepass_rays_per_voxel"] <= PREPASS_RAYS
+    pre = 4913 * e["prepass_rays_per_voxel"]  # the pre-pass of the subset, per voxel
+    assert e["rays_per_sample"] == pytest.approx((s["rays"] - pre) / (traced * 16), rel=0.15)
     assert e["rays_per_second"] > 0 and e["seconds"] > 0
     again = report.stage_info(str(out), samples=1024, measure=False)["estimate"]
     assert again["samples"] == 1024 and again["method"].startswith("rays per sample from")

@@ -85,6 +85,8 @@ NEE_ALONE_KINDS = (("point", None), ("sphere", None), ("distant", None), ("area"
 # filled from valid neighbours): those whose inside fraction is at least SKIP_INSIDE_FRACTION
 # (well above the validity threshold, so borderline probes are baked).
 PREPASS_RAYS = 128
+PREPASS_FIRST = 16  # directions of the validity pre-pass's first pass (open space decided in these)
+PREPASS_FIRST_FRONT = 2  # front-face hits among them a probe in open space has at least (not behind cards)
 SKIP_INSIDE_FRACTION = 0.5
 _NO_NORMALS = np.zeros((0, 3))  # kernels.nee_weights: a probe (no receiver normal)
 _NO_NUMBERS = np.zeros(0)
@@ -320,34 +322,49 @@ class ProbeIntegrator:
         """(N,) validity.inside_fraction of PREPASS_RAYS uniform directions (a fixed Sobol set)
         per probe: first hits on back faces of closed single-sided prims, or on any
         single-sided back faces where they surround the probe (closest hits only); with the
-        voxel edge `spacing` (stage units), also the probes squeezed into gaps (validity.SQUEEZED)."""
+        voxel edge `spacing` (stage units), also the probes squeezed into gaps (validity.SQUEEZED).
+
+        In two passes: the first PREPASS_FIRST directions (the Sobol set's first points, a
+        stratified subset) decide a probe in open space: no back face, front faces in at least
+        PREPASS_FIRST_FRONT of them (not behind the cards) and no hit within SQUEEZE_DISTANCE
+        voxel edges: its fraction is 0 (valid).  Only the others take all PREPASS_RAYS."""
         near_t = np.inf if spacing is None else validity.SQUEEZE_DISTANCE * float(spacing)
         dirs = sampling.uniform_sphere(sampling.sobol_table(PREPASS_RAYS, 2, self.seed + 1))
         out = np.zeros(len(points))
-        step = max(1, PATHS_PER_CHUNK // PREPASS_RAYS)
         shut = self.closed
 
-        def work(s):
-            self.tracer.salt(self.seed, 0xA11D, s)  # its cut-out / transparency numbers
-            p = np.repeat(points[s : s + step], PREPASS_RAYS, axis=0)
-            d = np.tile(dirs, (len(p) // PREPASS_RAYS, 1))
-            h = self.tracer.closest(p, d)
-            tri = np.where(h.hit, h.prim, 0)
-            back = h.hit & (np.einsum("ij,ij->i", self.normals[tri], d) > 0) & ~self.scene.double_sided[tri]
-            closed = (back & shut[tri]).reshape(-1, PREPASS_RAYS).mean(axis=1)
-            opened = (back & ~shut[tri]).reshape(-1, PREPASS_RAYS).mean(axis=1)
-            front = (h.hit & ~back).reshape(-1, PREPASS_RAYS).mean(axis=1)
-            near = None if spacing is None else (h.hit & (h.t < near_t)).reshape(-1, PREPASS_RAYS).mean(axis=1)
-            out[s : s + step] = validity.inside_fraction(closed, opened, front, near)
+        def fractions(idx: np.ndarray, k: int, key: int) -> tuple[np.ndarray, ...]:
+            """(closed back, open back, front, near) fractions over the first k directions."""
+            step = max(1, PATHS_PER_CHUNK // k)
+            res = np.zeros((4, len(idx)))
 
-        starts = range(0, len(points), step)
-        if self.threads > 1 and len(starts) > 1:
-            with ThreadPoolExecutor(self.threads) as pool:
-                for _ in pool.map(work, starts):
-                    pass
-        else:
-            for s in starts:
-                work(s)
+            def work(s):
+                self.tracer.salt(self.seed, 0xA11D, key, s)  # its cut-out / transparency numbers
+                p = np.repeat(points[idx[s : s + step]], k, axis=0)
+                d = np.tile(dirs[:k], (len(p) // k, 1))
+                h = self.tracer.closest(p, d)
+                tri = np.where(h.hit, h.prim, 0)
+                back = h.hit & (np.einsum("ij,ij->i", self.normals[tri], d) > 0) & ~self.scene.double_sided[tri]
+                for row, flags in enumerate(
+                    (back & shut[tri], back & ~shut[tri], h.hit & ~back, h.hit & (h.t < near_t))
+                ):
+                    res[row, s : s + step] = flags.reshape(-1, k).mean(axis=1)
+
+            starts = range(0, len(idx), step)
+            if self.threads > 1 and len(starts) > 1:
+                with ThreadPoolExecutor(self.threads) as pool:
+                    for _ in pool.map(work, starts):
+                        pass
+            else:
+                for s in starts:
+                    work(s)
+            return tuple(res)
+
+        closed, opened, front, near = fractions(np.arange(len(points)), PREPASS_FIRST, 0)
+        rest = np.nonzero((closed + opened > 0) | (front * PREPASS_FIRST < PREPASS_FIRST_FRONT) | (near > 0))[0]
+        if len(rest):
+            closed, opened, front, near = fractions(rest, PREPASS_RAYS, 1)
+            out[rest] = validity.inside_fraction(closed, opened, front, None if spacing is None else near)
         return out
 
     def _result(self, rep_sums, blocks, inside, rounds) -> ProbeResult:

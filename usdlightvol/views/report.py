@@ -27,7 +27,7 @@ from usdlightvol.lights.point import PointLight
 from usdlightvol.options import DEFAULT_SAMPLES
 from usdlightvol.scene.scene import Scene, read_scene
 from usdlightvol.transport import radiance_cache
-from usdlightvol.transport.integrator import PATHS_PER_CHUNK, PREPASS_RAYS, ProbeIntegrator
+from usdlightvol.transport.integrator import PATHS_PER_CHUNK, PREPASS_FIRST, PREPASS_RAYS, ProbeIntegrator
 from usdlightvol.transport.trace import Tracer
 from usdlightvol.usd import schema
 from usdlightvol.usd.stage import open_stage
@@ -79,8 +79,10 @@ def _light_entry(light: Light) -> dict[str, Any]:
     }
 
 
-def _measure(scene: Scene, tracer: Tracer, threads: int | None, seed: int = 0) -> tuple[float, float, int]:
-    """Bake a random subset of voxels at MEASURE_SAMPLES: (rays per sample, rays/s, voxels)."""
+def _measure(scene: Scene, tracer: Tracer, threads: int | None, seed: int = 0) -> tuple[float, float, int, float]:
+    """Bake a random subset of voxels at MEASURE_SAMPLES: (rays per sample, rays/s, voxels,
+    validity pre-pass rays per voxel: PREPASS_FIRST in open space, up to PREPASS_RAYS near
+    geometry)."""
     threads = threads or os.cpu_count() or 1
     vols = [v for v in scene.volumes if v.bake] or scene.volumes
     total = sum(v.voxel_count for v in vols)
@@ -96,14 +98,16 @@ def _measure(scene: Scene, tracer: Tracer, threads: int | None, seed: int = 0) -
     integ = integ.with_cache(
         radiance_cache.RadianceCache.build(integ, picks, radiance_cache.initial_cell_size(scene), seed, threads)
     )
-    rays0, t0, done = tracer.rays, _time.perf_counter(), 0
+    rays, secs, done, pre = 0, 0.0, 0, 0
     for vi, (vol, pts) in enumerate(zip(vols, picks)):
-        integ.run(pts, vol.path, vi)
-        done += len(pts)
-    secs = _time.perf_counter() - t0
-    rays = tracer.rays - rays0
-    per_sample = max(rays - done * PREPASS_RAYS, 0) / (done * MEASURE_SAMPLES)  # the pre-pass is per voxel
-    return per_sample, rays / max(secs, 1e-9), done
+        r0 = tracer.rays
+        integ.backface_fraction(pts, vol.voxel_edge)  # the pre-pass alone, as run() takes it
+        r1, t0 = tracer.rays, _time.perf_counter()
+        integ.run(pts, vol.path, vi, spacing=vol.voxel_edge)
+        secs += _time.perf_counter() - t0
+        pre, rays, done = pre + r1 - r0, rays + tracer.rays - r1, done + len(pts)
+    per_sample = max(rays - pre, 0) / (done * MEASURE_SAMPLES)  # the pre-pass is per voxel
+    return per_sample, rays / max(secs, 1e-9), done, pre / max(done, 1)
 
 
 def stage_info(
@@ -144,7 +148,7 @@ def stage_info(
             if v is not None:
                 stats[key] = [float(x) for x in v] if key == "meanL0" else (float(v) if key == "seconds" else int(v))
         if stats.get("samples") and stats.get("rays"):
-            prior_rays += max(stats["rays"] - voxels * PREPASS_RAYS, 0)
+            prior_rays += max(stats["rays"] - voxels * PREPASS_FIRST, 0)  # its pre-pass took at least these
             prior_work += (voxels - stats.get("invalidVoxels", 0)) * stats["samples"]
         if atlas_asset and atlas_asset.resolvedPath:
             atlas_files.add(atlas_asset.resolvedPath)
@@ -185,20 +189,20 @@ def stage_info(
         tracer = Tracer(scene.vertices, scene.triangles, scene.surface)
         tracer.closest(np.zeros((1, 3)), np.array([[0.0, 0.0, 1.0]]))  # Embree builds its BVH lazily
         build = _time.perf_counter() - t0
-        rps, rate, n = _measure(scene, tracer, threads)
+        rps, rate, n, prepass = _measure(scene, tracer, threads)
         method = (
             f"measured: {n} random voxels baked at {MEASURE_SAMPLES} samples on {threads or os.cpu_count()} "
             f"threads; scene set-up {build:.2f} s not included"
         )
     elif prior_work:
-        rps = prior_rays / prior_work
+        rps, prepass = prior_rays / prior_work, float(PREPASS_FIRST)
         rate = ASSUMED_RAYS_PER_SECOND_PER_CORE * (threads or os.cpu_count() or 1)
         method = "rays per sample from the earlier bake's stats; rays/s assumed (0.6 M per core)"
     else:
-        rps = ASSUMED_RAYS_PER_SAMPLE
+        rps, prepass = ASSUMED_RAYS_PER_SAMPLE, float(PREPASS_RAYS)  # the pre-pass at its most
         rate = ASSUMED_RAYS_PER_SECOND_PER_CORE * (threads or os.cpu_count() or 1)
         method = "assumed: 5 rays per sample, 0.6 M rays/s per core"
-    rays = to_bake * (samples_used * rps + PREPASS_RAYS)
+    rays = to_bake * (samples_used * rps + prepass)
     return {
         "stage": st.GetRootLayer().identifier,
         "meters_per_unit": float(scene.meters_per_unit),
@@ -213,6 +217,7 @@ def stage_info(
             "voxels": int(to_bake),
             "samples": int(samples_used),
             "rays_per_sample": float(rps),
+            "prepass_rays_per_voxel": float(prepass),
             "rays_per_second": float(rate),
             "rays": float(rays),
             "seconds": float(rays / rate) if rate > 0 else None,

@@ -1,6 +1,10 @@
 """Bake the USD working group's public sample assets (github.com/usd-wg/assets), when fetched.
 
-    python bench/assets.py [--cache /work/assets-cache] [--samples 16] [--res 8] [names...]
+    python bench/assets.py [--cache /work/assets-cache] [--samples 16] [--res 8 16] [names...]
+    python bench/assets.py --res 8 24 --pictures docs/assets     # + baked | path traced | difference
+
+(fetch the repository, then extract it to --cache: `git --git-dir=<mirror> archive HEAD | tar x`,
+or file by file where a snapshot lacks its largest blobs.)
 
 Each asset is opened tolerantly; an override layer in a temporary folder sublayers it (the
 asset's files stay untouched) and adds a LightVolumeAPI volume covering its bounds (fixed
@@ -8,7 +12,10 @@ resolution --res cubed), plus a DistantLight when the asset has no light; the ba
 new layer there.  Each
 runs in its own process so that its peak memory (ru_maxrss) is its own.  Printed per asset:
 read and bake seconds, peak memory, the bake's estimated relative error of L0, warnings and
-what the read approximated or ignored.  Assets that have not been fetched are skipped.
+what the read approximated or ignored; with --pictures, a PNG per asset and resolution (the
+automatic preview camera: the baked volume as a runtime shows it beside a path-traced view) and
+the RMS of their difference relative to the path-traced mean.  Assets that have not been fetched
+are skipped.
 """
 
 from __future__ import annotations
@@ -27,6 +34,8 @@ ASSETS = {
     "chess-set": "full_assets/OpenChessSet/chess_set.usda",
     "toy-car (sedan)": "full_assets/Vehicles/USD_Mini_Car_Kit/assets/vehicles/sedan/asset/sedanFullAsset.usda",
     "McUsd diorama": "full_assets/McUsd/McUsd.usda",
+    "teapot": "full_assets/Teapot/Teapot.usd",
+    "texture formats": "test_assets/TextureFileFormatTests/all_files.usda",
 }
 
 
@@ -45,6 +54,8 @@ def add_sun(st, path: str = "/BenchSun"):
 
 
 def bake_one(path: str, samples: int, res: int, picture: str | None = None) -> dict:
+    """Bake one asset at res^3 voxels; with `picture`, write its baked | path traced | difference
+    PNG there (the automatic camera) and add the difference's relative RMS."""
     import numpy as np
     from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux
 
@@ -92,12 +103,13 @@ def bake_one(path: str, samples: int, res: int, picture: str | None = None) -> d
     result = usdlightvol.bake(st, output=out, samples=samples)
     t_bake = time.perf_counter() - t1
     v = result.volumes[0]
+    rms = None
     if picture:
         from usdlightvol.views import preview
 
-        cams = [str(p.GetPath()) for p in st.Traverse() if p.IsA(UsdGeom.Camera)]
-        r = preview.render_preview(out, camera=cams[0] if cams else None, size=(480, 360))
-        preview.write_png(picture, r["image"], None, r["mask"])
+        r = preview.render_preview(out, size=(360, 270), reference=True, reference_samples=64)
+        preview.side_by_side(picture, r["image"], r["reference"], r["mask"])
+        rms = r["rms_denoised"]
     return {
         "read_s": t_read,
         "bake_s": t_bake,
@@ -110,7 +122,13 @@ def bake_one(path: str, samples: int, res: int, picture: str | None = None) -> d
         "mean_L0": [float(x) for x in v.mean_L0],
         "warnings": sorted(set(result.warnings)),
         "approximations": scene.approximations,
+        "rms": rms,
     }
+
+
+def slug(name: str) -> str:
+    """A file name part of an asset's name: 'toy-car (sedan)' -> 'toy-car-sedan'."""
+    return "-".join("".join(c if c.isalnum() else " " for c in name.lower()).split())
 
 
 def main() -> int:
@@ -118,37 +136,41 @@ def main() -> int:
     ap.add_argument("names", nargs="*", help=f"a subset of: {', '.join(ASSETS)}")
     ap.add_argument("--cache", default="/work/assets-cache", help="where usd-wg/assets was extracted")
     ap.add_argument("--samples", type=int, default=16)
-    ap.add_argument("--res", type=int, default=8)
-    ap.add_argument("--picture", metavar="PNG", help="also write a preview of the shader ball (its own camera)")
+    ap.add_argument("--res", type=int, nargs="+", default=[8], help="voxels per axis (one row per value)")
+    ap.add_argument("--pictures", metavar="DIR", help="write <asset>-<res>.png (baked | path traced | difference)")
     ap.add_argument("--one", help=argparse.SUPPRESS)
+    ap.add_argument("--picture", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.one:
         try:
-            print(json.dumps(bake_one(args.one, args.samples, args.res, args.picture)))
+            print(json.dumps(bake_one(args.one, args.samples, args.res[0], args.picture)))
         except Exception as e:  # reported in the table, not a traceback
             print(json.dumps({"error": f"{type(e).__name__}: {e}"}))
         return 0
     rows = []
+    if args.pictures:
+        os.makedirs(args.pictures, exist_ok=True)
     for name in args.names or ASSETS:
         path = os.path.join(args.cache, ASSETS[name])
         if not os.path.exists(path):
             print(f"{name}: not fetched ({path}); skipped")
             continue
-        extra = ["--picture", os.path.abspath(args.picture)] if args.picture and name == "shader-ball" else []
-        p = subprocess.run(
-            [sys.executable, __file__, "--one", path, "--samples", str(args.samples), "--res", str(args.res)] + extra,
-            capture_output=True,
-            text=True,
-        )
-        lines = [ln for ln in p.stdout.splitlines() if ln.startswith("{")]
-        r = json.loads(lines[-1]) if lines else {"error": (p.stderr.strip().splitlines() or ["no output"])[-1]}
-        rows.append((name, r))
+        for res in args.res:
+            png = os.path.join(os.path.abspath(args.pictures), f"{slug(name)}-{res}.png") if args.pictures else None
+            cmd = [sys.executable, __file__, "--one", path, "--samples", str(args.samples), "--res", str(res)]
+            p = subprocess.run(cmd + (["--picture", png] if png else []), capture_output=True, text=True)
+            lines = [ln for ln in p.stdout.splitlines() if ln.startswith("{")]
+            r = json.loads(lines[-1]) if lines else {"error": (p.stderr.strip().splitlines() or ["no output"])[-1]}
+            rows.append((f"{name} {res}^3", r))
+            print(f"{name} {res}^3 done", file=sys.stderr, flush=True)
     from usdlightvol.views.report import text_table
 
-    table = [("asset", "read s", "bake s", "peak MiB", "triangles", "lights", "est. error L0", "warnings")]
+    table = [
+        ("asset", "read s", "bake s", "peak MiB", "triangles", "lights", "est. error L0", "preview rms", "warnings")
+    ]
     for name, r in rows:
         if "error" in r:
-            table.append((name, "-", "-", "-", "-", "-", "-", r["error"][:80]))
+            table.append((name, "-", "-", "-", "-", "-", "-", "-", r["error"][:80]))
             continue
         table.append(
             (
@@ -159,6 +181,7 @@ def main() -> int:
                 r["triangles"],
                 f"{r['lights']}{' (+sun)' if r['added_light'] else ''}",
                 f"{r['error_L0']:.3f}",
+                "-" if r.get("rms") is None else f"{r['rms']:.1%}",
                 len(r["warnings"]),
             )
         )

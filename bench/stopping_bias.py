@@ -4,15 +4,24 @@ target error over many seeds against one fixed-count reference bake.
 
     .venv/bin/python bench/stopping_bias.py                          # targets 0.25, 0.1, 0.05
     .venv/bin/python bench/stopping_bias.py --targets 0.25 --seeds 40
+    .venv/bin/python bench/stopping_bias.py --targets 0.01 --seeds 8 --resolution 3 \
+        --max-samples 1048576 --reference-samples 1048576 --reference-seeds 1   # 0.01: 3^3 voxels, ~50 min
 
 Prints per target: the volume's mean L0 over the seeds relative to the reference, with its
-standard error (the seeds' spread and the reference's own estimated error), the mean samples
-per voxel, and the voxels' estimated error; a fixed-count bake at the same mean samples, for
-comparison (no stopping: unbiased)."""
+standard error (the seeds' spread and the reference's), the mean samples per voxel, and the
+voxels' estimated error; a fixed-count bake at the same mean samples, for comparison (no
+stopping: unbiased).  The reference is the mean of --reference-seeds fixed-count bakes: each
+bake freezes one radiance cache's noise into all its voxels at once, so one bake's volume mean
+scatters between seeds far more than its voxels' errors say when they are taken as independent
+(4096 samples: 1.8% between seeds against 0.3% so estimated), and a single-bake reference
+read as a stopping bias (-1.74% +- 0.39% at target 0.25 over 40 seeds against one 16384-sample
+bake; -0.74% +- 0.57% against 16 seeds of 4096)."""
 
 from __future__ import annotations
 
 import argparse
+import logging
+import re
 import tempfile
 from pathlib import Path
 
@@ -26,7 +35,7 @@ from usdlightvol.usd.author import material, mesh, new_stage, place, volume
 REFERENCE_SAMPLES = 16384
 
 
-def rare_room(folder: Path) -> Path:
+def rare_room(folder: Path, res: int = 6) -> Path:
     """A 4 x 3 x 4 m closed room (albedo 0.6), a small lamp, and a 0.8 m hole in the ceiling with
     a bright sky above it and a 1.2 m baffle 0.2 m below it: the sky reaches most of the room
     only by bouncing off the baffle's top onto the ceiling, or straight through the narrow gap."""
@@ -52,15 +61,16 @@ def rare_room(folder: Path) -> Path:
     lamp.CreateRadiusAttr(0.05)
     lamp.CreateIntensityAttr(30.0)
     place(lamp, (-1.2, 2.0, -1.0))
-    volume(st, "/World/Vol", centre=(0.0, 1.5, 0.0), size=(3.6, 2.6, 3.6), resolution=(6, 6, 6))
+    volume(st, "/World/Vol", centre=(0.0, 1.5, 0.0), size=(3.6, 2.6, 3.6), resolution=(res, res, res))
     st.SetDefaultPrim(st.GetPrimAtPath("/World"))
     st.GetRootLayer().Save()
     return folder / "rare.usda"
 
 
-def bake_mean(src: Path, **kw) -> tuple[float, float, float, float]:
+def bake_mean(src: Path, **kw) -> tuple[float, float, float, float, float]:
     """(mean L0 over voxels and channels, its estimated standard error, mean samples per voxel,
-    estimated relative error L0) of one bake of src (into its own layer)."""
+    estimated relative error L0, fraction of voxels left above the target at the cap) of one
+    bake of src (into its own layer)."""
     out = src.with_name("out.usda")
     result = usdlightvol.bake(str(src), output=str(out), force=True, **kw)
     data = vdb.read(str(out.with_name("out.World_Vol.vdb")))
@@ -70,7 +80,9 @@ def bake_mean(src: Path, **kw) -> tuple[float, float, float, float]:
     mean = float(L0.mean())
     se_mean = float(np.sqrt(np.sum(se**2)) / se.size)  # voxels and channels independent
     v = result.volumes[0]
-    return mean, se_mean, float(v.samples), float(v.error_L0)
+    over = [re.search(r"\((\d+) of (\d+) voxels", w) for w in result.warnings]
+    left = sum(int(m.group(1)) / int(m.group(2)) for m in over if m)
+    return mean, se_mean, float(v.samples), float(v.error_L0), left
 
 
 def main() -> None:
@@ -79,27 +91,58 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=16)
     ap.add_argument("--max-samples", type=int, default=16384)
     ap.add_argument("--samples", type=int, default=16, help="samples per round of the adaptive bakes")
+    ap.add_argument("--resolution", type=int, default=6, help="voxels per axis (6: 216 voxels)")
+    ap.add_argument("--reference-samples", type=int, default=4096)
+    ap.add_argument("--no-cache", action="store_true", help="every bake with whole paths (no radiance cache)")
+    ap.add_argument(
+        "--reference-seeds",
+        type=int,
+        default=16,
+        help="the reference as the mean of this many fixed-count bakes (each with its own radiance cache: "
+        "one bake freezes one cache's noise into the reference), its error from their spread",
+    )
     args = ap.parse_args()
+    logging.getLogger("usdlightvol").setLevel(logging.ERROR)  # voxels over the target are counted
     with tempfile.TemporaryDirectory() as tmp:
-        src = rare_room(Path(tmp))
-        ref, ref_se, _, _ = bake_mean(src, samples=REFERENCE_SAMPLES, seed=999)
-        print(f"reference: {REFERENCE_SAMPLES} samples, mean L0 {ref:.5f} +- {ref_se / ref:.3%}")
-        print("| target | mean L0 / reference - 1 | samples / voxel | est. error L0 | fixed count, same samples |")
-        print("|---|---|---|---|---|")
+        src = rare_room(Path(tmp), args.resolution)
+        kw = {"cache": False} if args.no_cache else {}
+        if args.reference_seeds > 1:
+            refs = np.array(
+                [
+                    bake_mean(src, samples=args.reference_samples, seed=999 + s, **kw)[0]
+                    for s in range(args.reference_seeds)
+                ]
+            )
+            ref, ref_se = float(refs.mean()), float(refs.std(ddof=1) / np.sqrt(len(refs)))
+        else:
+            ref, ref_se, *_ = bake_mean(src, samples=args.reference_samples, seed=999, **kw)
+        print(
+            f"reference: {args.reference_samples} samples x {args.reference_seeds} seeds, "
+            f"mean L0 {ref:.5f} +- {ref_se / ref:.3%}"
+        )
+        print(
+            "| target | mean L0 / reference - 1 | samples / voxel | est. error L0 | over target | fixed count, same samples |"
+        )
+        print("|---|---|---|---|---|---|")
         for target in args.targets:
             rows = np.array(
                 [
-                    bake_mean(src, samples=args.samples, seed=s, target_error=target, max_samples=args.max_samples)
+                    bake_mean(
+                        src, samples=args.samples, seed=s, target_error=target, max_samples=args.max_samples, **kw
+                    )
                     for s in range(args.seeds)
                 ]
             )
             rel = rows[:, 0] / ref - 1.0
             se = np.hypot(rel.std(ddof=1) / np.sqrt(len(rel)), ref_se / ref)
             n = int(round(rows[:, 2].mean()))
-            fixed = np.array([bake_mean(src, samples=n, seed=100 + s)[0] for s in range(min(args.seeds, 8))]) / ref - 1
+            fixed = (
+                np.array([bake_mean(src, samples=n, seed=100 + s, **kw)[0] for s in range(min(args.seeds, 8))]) / ref
+                - 1
+            )
             fse = np.hypot(fixed.std(ddof=1) / np.sqrt(len(fixed)), ref_se / ref)
             print(
-                f"| {target:g} | {rel.mean():+.2%} +- {se:.2%} | {n} | {rows[:, 3].mean():.2%} | "
+                f"| {target:g} | {rel.mean():+.2%} +- {se:.2%} | {n} | {rows[:, 3].mean():.2%} | {rows[:, 4].mean():.0%} | "
                 f"{fixed.mean():+.2%} +- {fse:.2%} |",
                 flush=True,
             )
@@ -111,13 +154,14 @@ if __name__ == "__main__":
 
 def case(seeds: int = 8, target: float = 0.25) -> dict:
     """The row of ./dev bench's cases: the mean over seeds of a bake to `target` on the rare-path
-    room against a 4096-sample reference, with its standard error."""
+    room against a reference of 8 seeds of 4096 samples, with its standard error."""
     import time
 
     t0 = time.process_time()
     with tempfile.TemporaryDirectory() as tmp:
         src = rare_room(Path(tmp))
-        ref, ref_se, _, _ = bake_mean(src, samples=4096, seed=999)
+        refs = np.array([bake_mean(src, samples=4096, seed=999 + s)[0] for s in range(8)])  # 8 caches
+        ref, ref_se = float(refs.mean()), float(refs.std(ddof=1) / np.sqrt(len(refs)))
         rows = np.array([bake_mean(src, samples=16, seed=s, target_error=target) for s in range(seeds)])
     rel = rows[:, 0] / ref - 1.0
     se = float(np.hypot(rel.std(ddof=1) / np.sqrt(len(rel)), ref_se / ref))
@@ -127,5 +171,5 @@ def case(seeds: int = 8, target: float = 0.25) -> dict:
         "seconds": time.process_time() - t0,
         "samples": float(rows[:, 2].mean()),
         "bias": float(rel.mean()),
-        "detail": f"mean L0 / 4096-sample reference - 1: {rel.mean():+.2%} +- {se:.2%} (bench/stopping_bias.py)",
+        "detail": f"mean L0 / reference (8 x 4096 samples) - 1: {rel.mean():+.2%} +- {se:.2%} (bench/stopping_bias.py)",
     }

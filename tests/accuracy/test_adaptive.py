@@ -74,5 +74,8 @@ def test_adaptive_standard_errors_are_honest(bakes):
     z = z_scores(adaptive["L0"][valid], truth["L0"][valid], adaptive["stderr"][valid], truth["stderr"][valid])
     assert 0.5 < rms(z) < 1.6  # honest error bars
     # no bias from stopping early: a voxel's three channels share its paths, so average them
-    # first (at most unit variance) and compare the mean over voxels with 4 of its sigmas
-    assert mean_within_sigmas(z.mean(axis=1), 4.0)
+    # first, and compare the mean over voxels with 4 of its sigmas, taken from the z-scores'
+    # own spread (the bound above lets it reach 1.6: at unit variance an error bar 1.5x too
+    # small would read as a bias)
+    zv = z.mean(axis=1)
+    assert mean_within_sigmas(zv / max(1.0, rms(zv)), 4.0)

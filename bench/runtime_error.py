@@ -28,7 +28,6 @@ import usdlightvol
 from usdlightvol.scene.scene import read_scene
 from usdlightvol.transport.trace import Tracer
 from usdlightvol.usd.author import cube, material, mesh, new_stage, place, quad, volume
-from usdlightvol.usd.volumes import read_volume
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "bench"))
@@ -104,7 +103,7 @@ def _points(src: Path, n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
     st = Usd.Stage.Open(str(src))
     scene = read_scene(st)
     tracer = Tracer(scene.vertices, scene.triangles, scene.surface)
-    vol = read_volume(_volume_prim(st), Usd.TimeCode.Default())
+    vol = scene.volumes[0]
     rng = np.random.default_rng(seed)
     diag = float(np.linalg.norm(np.linalg.norm(vol.world[:3, :3], axis=1)))
     dirs = rng.normal(size=(32, 3))
@@ -145,7 +144,7 @@ def run(name: str, grids: list[float], samples: int, reference: float, ref_sampl
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
         src = SCENES[name](folder)
-        base = read_volume(_volume_prim(Usd.Stage.Open(str(src))), Usd.TimeCode.Default()).resolution
+        base = read_scene(Usd.Stage.Open(str(src))).volumes[0].resolution
         pts, nrm = _points(src, npts, 7)
         ref_res = tuple(max(1, round(r * reference)) for r in base)
         secs, _ = _bake(src, ref_res, ref_samples, folder / "ref.usda")

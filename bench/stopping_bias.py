@@ -67,6 +67,40 @@ def rare_room(folder: Path, res: int = 6) -> Path:
     return folder / "rare.usda"
 
 
+def keyhole_room(folder: Path, res: int = 6) -> Path:
+    """The same 4 x 3 x 4 m closed room with its lamp, lit from outside only through a 0.3 m
+    square hole in its +x wall: a sky, and a sun whose beam through the hole makes a small bright
+    patch on the floor (a caustic-like source: most voxels see its light only off that patch)."""
+    st = new_stage(str(folder / "keyhole.usda"))
+    grey = material(st, "/World/Grey", (0.6, 0.6, 0.6))
+    pts = [(-2, 0, -2), (2, 0, -2), (2, 0, 2), (-2, 0, 2), (-2, 3, -2), (2, 3, -2), (2, 3, 2), (-2, 3, 2)]
+    walls = [[3, 2, 1, 0], [4, 5, 6, 7], [1, 5, 4, 0], [3, 7, 6, 2], [0, 4, 7, 3]]  # inward, all but +x
+    mesh(st, "/World/Room", pts, walls, grey)
+    y0, y1, z0, z1 = 1.5, 1.8, -0.15, 0.15  # the hole in the x = 2 wall
+    ys, zs = (0.0, y0, y1, 3.0), (-2.0, z0, z1, 2.0)
+    wpts = [(2.0, y, z) for y in ys for z in zs]
+    faces = [[4 * a + b, 4 * a + b + 1, 4 * (a + 1) + b + 1, 4 * (a + 1) + b] for a in range(3) for b in range(3)]
+    faces = [f for f, (a, b) in zip(faces, [(a, b) for a in range(3) for b in range(3)]) if (a, b) != (1, 1)]
+    mesh(st, "/World/WallEast", wpts, faces, grey)  # faces -x, into the room
+    sky = UsdLux.DomeLight.Define(st, "/World/Sky")
+    sky.CreateIntensityAttr(5.0)
+    sun = place(UsdLux.DistantLight.Define(st, "/World/Sun"), rotate=(0, 90, -40))
+    sun.CreateIntensityAttr(20.0)
+    sun.CreateNormalizeAttr(True)
+    sun.CreateAngleAttr(0.53)
+    lamp = UsdLux.SphereLight.Define(st, "/World/Lamp")
+    lamp.CreateRadiusAttr(0.05)
+    lamp.CreateIntensityAttr(30.0)
+    place(lamp, (-1.2, 2.0, -1.0))
+    volume(st, "/World/Vol", centre=(0.0, 1.5, 0.0), size=(3.6, 2.6, 3.6), resolution=(res, res, res))
+    st.SetDefaultPrim(st.GetPrimAtPath("/World"))
+    st.GetRootLayer().Save()
+    return folder / "keyhole.usda"
+
+
+SCENES = {"rare": "rare_room", "keyhole": "keyhole_room"}
+
+
 def bake_mean(src: Path, **kw) -> tuple[float, float, float, float, float]:
     """(mean L0 over voxels and channels, its estimated standard error, mean samples per voxel,
     estimated relative error L0, fraction of voxels left above the target at the cap) of one
@@ -92,6 +126,7 @@ def main() -> None:
     ap.add_argument("--max-samples", type=int, default=16384)
     ap.add_argument("--samples", type=int, default=16, help="samples per round of the adaptive bakes")
     ap.add_argument("--resolution", type=int, default=6, help="voxels per axis (6: 216 voxels)")
+    ap.add_argument("--scene", choices=list(SCENES), default="rare", help="rare: the hidden ceiling hole; keyhole")
     ap.add_argument("--reference-samples", type=int, default=4096)
     ap.add_argument("--no-cache", action="store_true", help="every bake with whole paths (no radiance cache)")
     ap.add_argument(
@@ -104,7 +139,7 @@ def main() -> None:
     args = ap.parse_args()
     logging.getLogger("usdlightvol").setLevel(logging.ERROR)  # voxels over the target are counted
     with tempfile.TemporaryDirectory() as tmp:
-        src = rare_room(Path(tmp), args.resolution)
+        src = globals()[SCENES[args.scene]](Path(tmp), args.resolution)
         kw = {"cache": False} if args.no_cache else {}
         if args.reference_seeds > 1:
             refs = np.array(

@@ -35,15 +35,35 @@ from usdlightvol.usd.author import material, mesh, new_stage, place, volume
 REFERENCE_SAMPLES = 16384
 
 
+ROOM_POINTS = [(-2, 0, -2), (2, 0, -2), (2, 0, 2), (-2, 0, 2), (-2, 3, -2), (2, 3, -2), (2, 3, 2), (-2, 3, 2)]
+
+
+def _room(folder: Path, name: str, walls: list[list[int]]):
+    """The 4 x 3 x 4 m room's stage (albedo 0.6 walls `walls`, inward quads of ROOM_POINTS) and
+    its grey material."""
+    st = new_stage(str(folder / f"{name}.usda"))
+    grey = material(st, "/World/Grey", (0.6, 0.6, 0.6))
+    mesh(st, "/World/Room", ROOM_POINTS, walls, grey)
+    return st, grey
+
+
+def _finish(st, res: int) -> Path:
+    """The room's small lamp and its res^3 volume; saves the stage and returns its path."""
+    lamp = UsdLux.SphereLight.Define(st, "/World/Lamp")
+    lamp.CreateRadiusAttr(0.05)
+    lamp.CreateIntensityAttr(30.0)
+    place(lamp, (-1.2, 2.0, -1.0))
+    volume(st, "/World/Vol", centre=(0.0, 1.5, 0.0), size=(3.6, 2.6, 3.6), resolution=(res, res, res))
+    st.SetDefaultPrim(st.GetPrimAtPath("/World"))
+    st.GetRootLayer().Save()
+    return Path(st.GetRootLayer().identifier)
+
+
 def rare_room(folder: Path, res: int = 6) -> Path:
     """A 4 x 3 x 4 m closed room (albedo 0.6), a small lamp, and a 0.8 m hole in the ceiling with
     a bright sky above it and a 1.2 m baffle 0.2 m below it: the sky reaches most of the room
     only by bouncing off the baffle's top onto the ceiling, or straight through the narrow gap."""
-    st = new_stage(str(folder / "rare.usda"))
-    grey = material(st, "/World/Grey", (0.6, 0.6, 0.6))
-    pts = [(-2, 0, -2), (2, 0, -2), (2, 0, 2), (-2, 0, 2), (-2, 3, -2), (2, 3, -2), (2, 3, 2), (-2, 3, 2)]
-    walls = [[3, 2, 1, 0], [1, 5, 4, 0], [2, 6, 5, 1], [3, 7, 6, 2], [0, 4, 7, 3]]  # inward: floor, 4 walls
-    mesh(st, "/World/Room", pts, walls, grey)
+    st, grey = _room(folder, "rare", [[3, 2, 1, 0], [1, 5, 4, 0], [2, 6, 5, 1], [3, 7, 6, 2], [0, 4, 7, 3]])
     h0, h1 = 0.6, 1.4  # the hole: x, z in [h0, h1]
     ceiling = []
     for x0, x1, z0, z1 in ((-2, h0, -2, 2), (h1, 2, -2, 2), (h0, h1, -2, h0), (h0, h1, h1, 2)):
@@ -57,25 +77,14 @@ def rare_room(folder: Path, res: int = 6) -> Path:
     m.CreateDoubleSidedAttr(True)
     sky = UsdLux.DomeLight.Define(st, "/World/Sky")
     sky.CreateIntensityAttr(20.0)
-    lamp = UsdLux.SphereLight.Define(st, "/World/Lamp")
-    lamp.CreateRadiusAttr(0.05)
-    lamp.CreateIntensityAttr(30.0)
-    place(lamp, (-1.2, 2.0, -1.0))
-    volume(st, "/World/Vol", centre=(0.0, 1.5, 0.0), size=(3.6, 2.6, 3.6), resolution=(res, res, res))
-    st.SetDefaultPrim(st.GetPrimAtPath("/World"))
-    st.GetRootLayer().Save()
-    return folder / "rare.usda"
+    return _finish(st, res)
 
 
 def keyhole_room(folder: Path, res: int = 6) -> Path:
     """The same 4 x 3 x 4 m closed room with its lamp, lit from outside only through a 0.3 m
     square hole in its +x wall: a sky, and a sun whose beam through the hole makes a small bright
     patch on the floor (a caustic-like source: most voxels see its light only off that patch)."""
-    st = new_stage(str(folder / "keyhole.usda"))
-    grey = material(st, "/World/Grey", (0.6, 0.6, 0.6))
-    pts = [(-2, 0, -2), (2, 0, -2), (2, 0, 2), (-2, 0, 2), (-2, 3, -2), (2, 3, -2), (2, 3, 2), (-2, 3, 2)]
-    walls = [[3, 2, 1, 0], [4, 5, 6, 7], [1, 5, 4, 0], [3, 7, 6, 2], [0, 4, 7, 3]]  # inward, all but +x
-    mesh(st, "/World/Room", pts, walls, grey)
+    st, grey = _room(folder, "keyhole", [[3, 2, 1, 0], [4, 5, 6, 7], [1, 5, 4, 0], [3, 7, 6, 2], [0, 4, 7, 3]])
     y0, y1, z0, z1 = 1.5, 1.8, -0.15, 0.15  # the hole in the x = 2 wall
     ys, zs = (0.0, y0, y1, 3.0), (-2.0, z0, z1, 2.0)
     wpts = [(2.0, y, z) for y in ys for z in zs]
@@ -88,14 +97,7 @@ def keyhole_room(folder: Path, res: int = 6) -> Path:
     sun.CreateIntensityAttr(20.0)
     sun.CreateNormalizeAttr(True)
     sun.CreateAngleAttr(0.53)
-    lamp = UsdLux.SphereLight.Define(st, "/World/Lamp")
-    lamp.CreateRadiusAttr(0.05)
-    lamp.CreateIntensityAttr(30.0)
-    place(lamp, (-1.2, 2.0, -1.0))
-    volume(st, "/World/Vol", centre=(0.0, 1.5, 0.0), size=(3.6, 2.6, 3.6), resolution=(res, res, res))
-    st.SetDefaultPrim(st.GetPrimAtPath("/World"))
-    st.GetRootLayer().Save()
-    return folder / "keyhole.usda"
+    return _finish(st, res)
 
 
 SCENES = {"rare": "rare_room", "keyhole": "keyhole_room"}

@@ -26,10 +26,10 @@ import copy
 import functools
 import os
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -350,14 +350,7 @@ class ProbeIntegrator:
                 ):
                     res[row, s : s + step] = flags.reshape(-1, k).mean(axis=1)
 
-            starts = range(0, len(idx), step)
-            if self.threads > 1 and len(starts) > 1:
-                with ThreadPoolExecutor(self.threads) as pool:
-                    for _ in pool.map(work, starts):
-                        pass
-            else:
-                for s in starts:
-                    work(s)
+            self._for_each(work, range(0, len(idx), step))
             return tuple(res)
 
         closed, opened, front, near = fractions(np.arange(len(points)), PREPASS_FIRST, 0)
@@ -412,13 +405,18 @@ class ProbeIntegrator:
             if progress:
                 progress(len(ids))
 
-        if self.threads > 1 and len(chunks) > 1:
+        self._for_each(work, chunks)
+
+    def _for_each(self, fn: Callable[[Any], None], items: Sequence[Any]) -> None:
+        """fn(item) for every item: on self.threads threads when there are several items, else
+        in order here (fn's results are discarded; its exceptions propagate)."""
+        if self.threads > 1 and len(items) > 1:
             with ThreadPoolExecutor(self.threads) as pool:
-                for _ in pool.map(work, chunks):
+                for _ in pool.map(fn, items):
                     pass
         else:
-            for c in chunks:
-                work(c)
+            for item in items:
+                fn(item)
 
     def chunk_means(self, pts, ids, receiver, volume_index, round_index, idx) -> np.ndarray:
         """Replicate means (len(ids), K, 12) of chunk idx of a round (probes ids at pts), from

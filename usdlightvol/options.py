@@ -41,7 +41,7 @@ class Spec:
     """What the table says of one option besides its name, type and default."""
 
     help: str  # one text: the CLI's --help and the API's documentation
-    kind: str  # "int", "float", "bool", "str" or "scheduler"
+    kind: str  # "int", "float", "bool", "str", "choice" or "scheduler"
     unit: str = ""  # e.g. "samples per voxel", "s", "sr"
     minimum: float | None = None
     maximum: float | None = None
@@ -52,6 +52,7 @@ class Spec:
     numbers: bool = False  # changes the baked numbers: in the inputs hash and the bake's record
     technique: bool = False  # a technique switch (for measurement; the defaults are the best known)
     schema: str | None = None  # the USD attribute that overrides it per volume, where there is one
+    choices: tuple[str, ...] = ()  # kind "choice": the allowed words
 
 
 def option(default: Any, help: str, kind: str, **spec: Any) -> Any:
@@ -239,6 +240,31 @@ class BakeOptions:
         flag="--scheduler",
         metavar="ADDRESS",
     )
+    resolution_mode: str | None = option(
+        None,
+        "for this bake, every volume's lightVolume:resolutionMode: uniform (one grid) or lighting (a pilot "
+        "finds where the light varies and the voxel budget goes there, as generated child volumes; "
+        "additive volumes stay uniform); default: each volume's own",
+        "choice",
+        optional=True,
+        flag="--resolution-mode",
+        metavar="MODE",
+        choices=("uniform", "lighting"),
+        schema="lightVolume:resolutionMode",
+    )
+    voxel_budget: int | None = option(
+        None,
+        "for this bake, every lighting volume's lightVolume:voxelBudget: the most voxels it and its "
+        "children may have (0: a quarter of its grid); default: each volume's own",
+        "int",
+        unit="voxels",
+        minimum=0,
+        maximum=1 << 40,
+        optional=True,
+        flag="--voxel-budget",
+        metavar="N",
+        schema="lightVolume:voxelBudget",
+    )
     force: bool = option(
         False,
         "re-bake every volume (default: volumes whose inputs hash, "
@@ -307,6 +333,10 @@ def _check_value(name: str, spec: Spec, value: object) -> None:
     if spec.kind == "bool":
         if not isinstance(value, (bool, np.bool_)):
             raise BakeError(f"{name} must be True or False, got {type(value).__name__} {value!r}")
+        return
+    if spec.kind == "choice":
+        if not isinstance(value, str) or value not in spec.choices:
+            raise BakeError(f"{name} must be one of {', '.join(spec.choices)}, got {type(value).__name__} {value!r}")
         return
     if spec.kind == "scheduler":
         if not (isinstance(value, str) and value.strip()) and not callable(getattr(value, "submit", None)):
@@ -397,6 +427,8 @@ def cli_arguments(
             add(spec.flag, type=parse_int(spec.minimum, spec.maximum), metavar=spec.metavar, **common)
         elif spec.kind == "float":
             add(spec.flag, type=parse_float(spec.minimum, spec.exclusive), metavar=spec.metavar, **common)
+        elif spec.kind == "choice":
+            add(spec.flag, choices=spec.choices, metavar="|".join(spec.choices), **common)
         else:
             add(spec.flag, metavar=spec.metavar, **common)
 

@@ -90,8 +90,10 @@ class Recipe:
 class Assembly:
     """Scene -> tracer -> integrator -> radiance cache for one Recipe, each built on first use."""
 
-    def __init__(self, scene: Scene, recipe: Recipe, threads: int | None = None):
+    def __init__(self, scene: Scene, recipe: Recipe, threads: int | None = None, tracer: Tracer | None = None):
         self.scene, self.recipe, self.threads = scene, recipe, threads
+        if tracer is not None:  # another assembly's (a pilot's): one BVH per bake
+            self.__dict__["tracer"] = tracer
 
     @functools.cached_property
     def tracer(self) -> Tracer:

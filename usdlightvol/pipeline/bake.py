@@ -16,6 +16,7 @@ bake(stage, output="lit.usda")     a new layer: sublayers the stage's file, or h
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import logging
 import os
 import threading
@@ -29,7 +30,7 @@ from pxr import Sdf, Usd
 from usdlightvol.errors import BakeCancelled, BakeError
 from usdlightvol.options import DEFAULT_MAX_SAMPLES, BakeOptions
 from usdlightvol.options import merge_options as _merge_options
-from usdlightvol.pipeline import commit, rebake, shadowmask, tracing
+from usdlightvol.pipeline import commit, rebake, resolution, shadowmask, tracing
 from usdlightvol.pipeline.assembly import Assembly, Recipe
 from usdlightvol.pipeline.destination import Destination, check_folder, check_in_place, destination, vdb_names
 from usdlightvol.pipeline.results import (
@@ -46,6 +47,7 @@ from usdlightvol.runtime import pointlights
 from usdlightvol.scene.scene import Scene, read_scene
 from usdlightvol.store import pack, shadowatlas, slots
 from usdlightvol.transport.integrator import replicate_split
+from usdlightvol.usd import schema
 from usdlightvol.usd.inputs import check_stage as check_inputs
 from usdlightvol.usd.inputs import volume_settings
 from usdlightvol.usd.stage import check_path_name, open_stage
@@ -147,9 +149,10 @@ def _bake_locked(
     report(0.0, "reading the stage")
     timecode = Usd.TimeCode.Default() if opts.time is None else Usd.TimeCode(opts.time)
     scene, packed = _read(st, in_path, opts, timecode)
-    # the one assembly (scene -> tracer -> integrator -> cache) builds nothing until it is used
     recipe = Recipe.from_options(opts)
-    asm = Assembly(scene, recipe, opts.threads)
+    layouts, pilot_tracer = _lay_out(st, in_path, opts, scene, recipe, report, cancel, timecode)
+    # the one assembly (scene -> tracer -> integrator -> cache) builds nothing until it is used
+    asm = Assembly(scene, recipe, opts.threads, tracer=pilot_tracer)
     hashes, reasons, kept_from = _decide(st, in_path, dest, opts, scene, recipe)
     dest.check_replaceable(scene.volumes)  # every file this bake will replace, before the tracing
     samples = recipe.samples_used
@@ -195,6 +198,7 @@ def _bake_locked(
         list(scene.approximations),
         cache=asm.cache_stats,
         options=out.numbers,
+        layouts=[r.record() for r in layouts],
     )
 
 
@@ -213,6 +217,28 @@ def _read(st: Usd.Stage, in_path: str, opts: BakeOptions, timecode) -> tuple[Sce
     if not scene.lights and not np.any(scene.emission > 0) and not packed:
         warn(scene.warnings, f"{name}: no lights and no emissive geometry: all volumes bake to zero")
     return scene, packed
+
+
+def _lay_out(st, in_path, opts: BakeOptions, scene: Scene, recipe: Recipe, report, cancel, timecode):
+    """resolution.refine on the volumes laid out by the lighting (their resolutionMode or the
+    bake's override; additive volumes stay uniform), the pilot traced in this process (never on
+    a farm: it is short).  Returns ([resolution.Refined], the pilot's tracer or None)."""
+    additive = {v.path for v in scene.volumes if volume_settings(st.GetPrimAtPath(v.path), timecode)[schema.ADDITIVE]}
+    if opts.resolution_mode == "lighting" and additive:
+        warn(scene.warnings, f"resolution_mode lighting: additive volumes stay uniform ({', '.join(sorted(additive))})")
+    local = dataclasses.replace(opts, scheduler=None)
+
+    def trace(asm: Assembly, vols, stopping):
+        return tracing.trace_volumes(
+            st, in_path, False, asm, local, vols, lambda f, s: report(0.0, f"pilot: {s}"), cancel, stopping
+        )[0]
+
+    done, tracer = resolution.refine(
+        scene, recipe, opts.threads, opts.resolution_mode, opts.voxel_budget, trace, skip=additive
+    )
+    for r in done:
+        log.info(r.summary())
+    return done, tracer
 
 
 def _decide(st, in_path, dest: Destination, opts: BakeOptions, scene: Scene, recipe: Recipe):
@@ -285,6 +311,16 @@ def _brightest(st: Usd.Stage, scene: Scene) -> str:
     return f"{light.path} ({', '.join(parts)})"
 
 
+def _settings(st: Usd.Stage, vol, timecode) -> dict:
+    """A volume's run-time and pack-time inputs; a generated child (not on the stage yet) has
+    its parent's, with its own smoothBlending."""
+    if vol.parent is None:
+        return volume_settings(st.GetPrimAtPath(vol.path), timecode)
+    return dict(
+        volume_settings(st.GetPrimAtPath(vol.parent), timecode), **{schema.SMOOTH_BLENDING: vol.smooth_blending}
+    )
+
+
 def _outputs(
     st, dest: Destination, opts: BakeOptions, asm: Assembly, volumes: list[BakedVolume], packed, timecode, report
 ) -> commit.Outputs:
@@ -303,7 +339,7 @@ def _outputs(
         progress=lambda status: report(0.999, status),
     )
     report(0.999, "writing files")
-    settings = [volume_settings(st.GetPrimAtPath(b.vol.path), timecode) for b in volumes]
+    settings = [_settings(st, b.vol, timecode) for b in volumes]
     atlas = pack.build(
         [
             (b.vol.path, b.vol.resolution, b.L0, b.L1, s, pack.dering_token(s, opts.dering))

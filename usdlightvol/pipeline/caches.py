@@ -28,6 +28,7 @@ bit, wherever it is built (the build is deterministic for its seed, whatever the
 from __future__ import annotations
 
 import copy
+import dataclasses
 import hashlib
 import threading
 from collections import OrderedDict
@@ -50,9 +51,15 @@ def cache_seed(seed: int, path: str) -> int:
     return int.from_bytes(hashlib.blake2b(data, digest_size=8, person=b"usdlvcch").digest(), "little") >> 1
 
 
+def cache_grid(vol: LightVolume) -> LightVolume:
+    """The grid a volume's cache is built from: its own, or for a volume laid out by the
+    lighting its grid as read (the pilot's), which a farm worker reading the stage also has."""
+    return vol if vol.pilot is None else dataclasses.replace(vol, resolution=vol.pilot, pilot=None)
+
+
 def wants_cache(vol: LightVolume) -> bool:
     """Whether a volume is big enough to pay for its own cache (MIN_CACHED_VOXELS)."""
-    return vol.voxel_count >= MIN_CACHED_VOXELS
+    return cache_grid(vol).voxel_count >= MIN_CACHED_VOXELS
 
 
 @dataclass
@@ -96,8 +103,10 @@ class VolumeCaches:
             return cache
 
     def prebuild(self, volumes: Iterable[LightVolume], report: Callable[[str], None] | None = None) -> None:
-        """Build (and keep) the caches of up to PREBUILT of `volumes` that want one, before a fork."""
-        wanted = [v for v in volumes if wants_cache(v)][:PREBUILT]
+        """Build (and keep) the caches of up to PREBUILT of `volumes` that want one, before a fork
+        (a generated child's is its parent's)."""
+        sources = dict.fromkeys(v.source for v in volumes)
+        wanted = [v for p in sources if (v := self.volumes.get(p)) is not None and wants_cache(v)][:PREBUILT]
         for vol in wanted:
             with self._lock:
                 if vol.path in self._built:
@@ -110,6 +119,7 @@ class VolumeCaches:
                 self._built[vol.path] = self._build(vol)
 
     def _build(self, vol: LightVolume) -> RadianceCache:
+        vol = cache_grid(vol)
         pts = voxel_centres(vol, 0, vol.voxel_count, self.origin)
         cache = RadianceCache.build(
             self.integ, [pts], self.h0, cache_seed(self.seed, vol.path), self.threads, gathers=self.gathers

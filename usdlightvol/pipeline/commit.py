@@ -20,7 +20,7 @@ from usdlightvol.pipeline.results import BakedVolume, VolumeStats
 from usdlightvol.runtime import pointlights
 from usdlightvol.store import atlas as atlas_io
 from usdlightvol.store import shadowatlas, vdb
-from usdlightvol.usd import schema
+from usdlightvol.usd import generated, schema
 from usdlightvol.usd.writeback import AtomicFiles, author_volume, export_layer, relative_asset, volume_values
 from usdlightvol.views import guides
 
@@ -121,6 +121,11 @@ def commit(
         atlas_asset = dest.asset(dest.atlas_path)
         writes: list[tuple] = []  # the VDB files, written after the layer's opinions (_write_vdbs)
         with Sdf.ChangeBlock():
+            worlds = {b.vol.path: b.vol.world for b in out.volumes}
+            for b in out.volumes:  # a volume traced now drops the generated children it no longer has
+                if b.fresh and b.vol.parent is None:
+                    keep = {c.vol.path for c in out.volumes if c.vol.parent == b.vol.path}
+                    generated.clear_stale(layer, b.vol.path, keep)
             for b, entry, dering in zip(out.volumes, out.atlas.entries, out.atlas.dering):
                 vol, L0, L1, valid, rays, secs, invalid, fresh, res = (
                     b.vol,
@@ -194,6 +199,8 @@ def commit(
                     )
                 else:
                     shadowatlas.clear(layer, vol.path)
+                if vol.parent is not None and fresh:
+                    generated.define(layer, vol, worlds[vol.parent])
                 author_volume(layer, vol.path, values)
                 if fresh:
                     guides.author_guides(

@@ -157,7 +157,9 @@ def vdb_names(paths: list[str]) -> dict[str, str]:
 
 
 def _asset(st: Usd.Stage, prim_path: str, name: str):
-    """The resolved asset authored at prim_path.name, or None."""
-    attr = st.GetPrimAtPath(prim_path).GetAttribute(name)
+    """The resolved asset authored at prim_path.name, or None (also for no such prim: a
+    generated child volume not authored yet)."""
+    prim = st.GetPrimAtPath(prim_path)
+    attr = prim.GetAttribute(name) if prim else None
     value = attr.Get() if attr else None
     return value if isinstance(value, Sdf.AssetPath) and value.resolvedPath else None

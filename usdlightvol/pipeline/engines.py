@@ -94,7 +94,8 @@ def scene_check_digest(scene: Scene) -> str:
     return rebake.digest(
         rebake.geometry_digest(scene),
         [(rebake.light_digest(l, scene.origin), rebake.link_membership(l, vpaths + paths)) for l in scene.lights],
-        [(v.path, np.asarray(v.world), tuple(v.resolution)) for v in scene.volumes],
+        # the volumes as read (a laid-out volume's own grid; its generated children are shipped)
+        [(v.path, np.asarray(v.world), tuple(v.pilot or v.resolution)) for v in scene.volumes if v.parent is None],
     )
 
 
@@ -213,6 +214,7 @@ def run_on_worker(
     unit: WorkUnit,
     adaptive: Stopping,
     remaining: float | None,
+    planned: LightVolume | None = None,
 ) -> UnitResult:
     """A Dask task: one unit on this worker's cached scene (source may be the shipped text);
     `remaining` is the time budget's seconds left when it was submitted (clocks differ between
@@ -222,9 +224,13 @@ def run_on_worker(
     ws = worker_scene(source_key, src, recipe)
     if remaining is not None:
         adaptive["deadline"] = time.perf_counter() + remaining
-    vol = ws.volumes.get(unit.volume)
+    # a volume laid out by the lighting (its coarse grid, or a generated child) comes with the
+    # unit: the worker's stage has it at its grid as read (the pilot's), or not at all
+    vol = ws.volumes.get(unit.volume if planned is None else planned.source)
     if vol is None:
         raise BakeError(f"{unit.volume}: the worker's stage has no such light volume")
+    if planned is not None:
+        vol = planned
     with ws.lock:
         res = run_unit(ws.integ, vol, ws.scene.origin, unit, _worker_threads(), None, **adaptive)
     res.scene_hash = ws.digest
@@ -319,6 +325,7 @@ class DaskEngine:
                 u,
                 adaptive.copy(),
                 remaining,
+                volumes[u.volume] if volumes[u.volume].parent or volumes[u.volume].pilot else None,
                 pure=False,
                 key=f"usdlightvol-{u.volume}-{u.start}-{os.urandom(4).hex()}",
             )

@@ -205,9 +205,9 @@ def volume_hashes(scene: Scene, numbers: dict, anchor: str | None = None) -> dic
     out = {}
     for vol in scene.volumes:  # each from its own inputs alone: adding a volume re-bakes no other
         reaching = [
-            digest(d, link_membership(light, [vol.path]))
+            digest(d, link_membership(light, [vol.source]))  # a generated child is linked as its parent
             for light, d in lights
-            if light_reaches(light, vol.path, paths)
+            if light_reaches(light, vol.source, paths)
         ]
         parts = dict(common, lights=digest(reaching), volume=volume_digest(vol))
         total = hashlib.blake2b(" ".join(f"{k}:{parts[k]}" for k in PARTS).encode(), digest_size=32).hexdigest()

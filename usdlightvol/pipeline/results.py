@@ -194,6 +194,12 @@ class BakeResult:
         "(options.NUMBERS: samples rounded, the cache off with max_depth, "
         "the technique switches), as in the inputs hash.",
     )
+    layouts: list[dict] = doc_field(
+        factory=list,
+        doc="Per volume laid out by the lighting (resolutionMode lighting): path, pilot and parent "
+        "grids, children, voxels, budget, atlas texels, predicted interpolation error, pilot seconds "
+        "(pipeline/resolution.py).",
+    )
 
     @property
     def voxels(self) -> int:

@@ -248,7 +248,7 @@ def bake_masks(
     for vi, vol in enumerate(volumes):
         if progress is not None:
             progress(f"shadow masks: {vol.path} ({vi + 1} of {len(volumes)})")
-        scale = shadows_scale(stage.GetPrimAtPath(vol.path), time)
+        scale = shadows_scale(stage.GetPrimAtPath(vol.source), time)
         mask = bake_volume(
             vol, scale, slotted, tracer(), origin, samples=samples, seed=seed, volume_index=vi, threads=threads
         )

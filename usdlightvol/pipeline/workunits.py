@@ -135,7 +135,7 @@ def run_unit(
     volume's adaptive loop (its rounds' chunks on `pool`, e.g. an engines.RoundPool, when given).
     `progress` is the integrator's tick (may raise to stop)."""
     if integ.cache is not None:  # the volume's cache first (built if need be): not the unit's rays
-        integ.cache.for_receiver(vol.path)
+        integ.cache.for_receiver(vol.source)
     t0 = time.perf_counter()
     rays0 = integ.tracer.rays
     vkey = volume_key(vol.path)
@@ -144,7 +144,7 @@ def run_unit(
         rx, ry, rz = vol.resolution
         res = integ.run(
             pts,
-            vol.path,
+            vol.source,  # the receiver: a generated child's light links and cache are its parent's
             vkey,
             progress,
             target_error=target_error,
@@ -164,7 +164,7 @@ def run_unit(
     def block(first: int) -> None:
         last = min(first + b, vol.voxel_count)
         pts = voxel_centres(vol, first, last, origin)
-        res = integ.run(pts, vol.path, block_key(vkey, first // b), progress, spacing=vol.voxel_edge)
+        res = integ.run(pts, vol.source, block_key(vkey, first // b), progress, spacing=vol.voxel_edge)
         s = slice(first - unit.start, last - unit.start)
         out.L0[s], out.L1[s], out.se_L0[s], out.se_L1[s] = res.L0, res.L1, res.se_L0, res.se_L1
         out.backface[s], out.samples[s] = res.backface, res.samples

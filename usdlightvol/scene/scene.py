@@ -672,6 +672,9 @@ def read_scene(
     it = iter(Usd.PrimRange.Stage(stage, Usd.TraverseInstanceProxies(Usd.PrimDefaultPredicate)))
     for prim in it:
         if schema.has_light_volume_api(prim):
+            if schema.is_generated(prim):  # an earlier "lighting" bake's child: made again, never an input
+                it.PruneChildren()
+                continue
             volumes.append(read_volume(prim, xf, mpu))
             continue
         if prim.IsA(UsdGeom.PointInstancer):

@@ -35,6 +35,9 @@ VOLUME_INPUTS: dict[str, tuple[tuple[str, ...], str]] = {
     schema.ADAPTIVE: (("bool",), "bool"),
     schema.VOXELS_PER_METER: (_FLOATS, "float"),
     schema.BAKE: (("bool",), "bool"),
+    schema.RESOLUTION_MODE: (("token",), "token"),
+    schema.VOXEL_BUDGET: (("int", "int64", "uint", "uint64"), "int"),
+    schema.TARGET_RUNTIME_ERROR: (_FLOATS, "float"),
     schema.WEIGHT: (_FLOATS, "float"),
     schema.ADDITIVE: (("bool",), "bool"),
     schema.COLOR: (_COLOURS, "color3f"),
@@ -128,6 +131,27 @@ def check_volume(prim: Usd.Prim, time: Usd.TimeCode = Usd.TimeCode.Default()) ->
         raise BakeError(
             f"{prim.GetPath()}: {schema.DERING} must be one of {', '.join(schema.DERING_TOKENS)}, got {str(dering)!r}"
         )
+    mode = values[schema.RESOLUTION_MODE]
+    if mode is not None and str(mode) not in schema.RESOLUTION_MODES:
+        raise BakeError(
+            f"{prim.GetPath()}: {schema.RESOLUTION_MODE} must be one of {', '.join(schema.RESOLUTION_MODES)}, "
+            f"got {str(mode)!r}"
+        )
+    budget = values[schema.VOXEL_BUDGET]
+    if budget is not None and int(budget) < 0:
+        raise BakeError(
+            f"{prim.GetPath()}: {schema.VOXEL_BUDGET} must be >= 0 (0: a quarter of the grid), got {budget}"
+        )
+    target = values[schema.TARGET_RUNTIME_ERROR]
+    if target is not None and not 0 <= target < 1:
+        raise BakeError(
+            f"{prim.GetPath()}: {schema.TARGET_RUNTIME_ERROR} must be in [0, 1) (a fraction: 0.02 = 2%), got {target}"
+        )
+    if str(mode) == "lighting" and values[schema.ADDITIVE]:
+        raise BakeError(
+            f'{prim.GetPath()}: {schema.RESOLUTION_MODE} "lighting" is for regular volumes; an additive volume\'s '
+            'generated children would add its light twice (set it to "uniform")'
+        )
     scale = values[SHADOWS_SCALE]
     if scale is not None and not (math.isfinite(scale) and scale > 0):
         raise BakeError(f"{prim.GetPath()}: {SHADOWS_SCALE} must be > 0 and finite, got {scale}")
@@ -136,8 +160,13 @@ def check_volume(prim: Usd.Prim, time: Usd.TimeCode = Usd.TimeCode.Default()) ->
 def volume_settings(prim: Usd.Prim, time: Usd.TimeCode = Usd.TimeCode.Default()) -> dict[str, Any]:
     """The run-time and pack-time inputs of a volume after check_volume: name -> value with the
     schema's fallbacks (floats as float, colour as a (3,) tuple, dering as str; None for an
-    unauthored dering, which the bake's or pack's --dering decides)."""
+    unauthored dering, which the bake's or pack's --dering decides).  A generated child
+    (schema.is_generated) reads them from its parent volume, smoothBlending from itself."""
     check_volume(prim, time)
+    own = prim
+    prim = schema.settings_prim(prim)
+    if prim != own:
+        check_volume(prim, time)
     out: dict[str, Any] = {}
     for name in (
         schema.WEIGHT,
@@ -151,7 +180,7 @@ def volume_settings(prim: Usd.Prim, time: Usd.TimeCode = Usd.TimeCode.Default())
         schema.DERING,
     ):
         acc, decl = VOLUME_INPUTS[name]
-        v = _checked(prim, name, acc, decl, time)
+        v = _checked(own if name == schema.SMOOTH_BLENDING else prim, name, acc, decl, time)
         if v is None and name == schema.DERING:
             out[name] = None
             continue

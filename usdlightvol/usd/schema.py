@@ -27,6 +27,10 @@ RESOLUTION = "lightVolume:resolution"
 ADAPTIVE = "lightVolume:adaptiveResolution"
 VOXELS_PER_METER = "lightVolume:voxelsPerMeter"
 BAKE = "lightVolume:bake"
+RESOLUTION_MODE = "lightVolume:resolutionMode"
+RESOLUTION_MODES = ("uniform", "lighting")
+VOXEL_BUDGET = "lightVolume:voxelBudget"
+TARGET_RUNTIME_ERROR = "lightVolume:targetRuntimeError"
 # Run-time and pack-time inputs (blending, tint, colour correction, deringing).
 WEIGHT = "lightVolume:weight"
 ADDITIVE = "lightVolume:additive"
@@ -43,6 +47,9 @@ FALLBACKS: dict[str, Any] = {  # values of the declared USD types, as Get() retu
     ADAPTIVE: True,
     VOXELS_PER_METER: 3.0,
     BAKE: True,
+    RESOLUTION_MODE: "uniform",
+    VOXEL_BUDGET: 0,
+    TARGET_RUNTIME_ERROR: 0.0,
     WEIGHT: 0.0,
     ADDITIVE: False,
     COLOR: (1.0, 1.0, 1.0),
@@ -55,6 +62,7 @@ FALLBACKS: dict[str, Any] = {  # values of the declared USD types, as Get() retu
 }
 
 # Outputs authored by the bake.
+GENERATED = "lightVolume:generated"  # a child volume a "lighting" bake made (resolution.py)
 BAKED_RESOLUTION = "lightVolume:bakedResolution"
 WORLD_TO_LOCAL = "lightVolume:worldToLocal"
 BAKED_ROTATION = "lightVolume:bakedRotation"
@@ -96,6 +104,24 @@ def has_light_volume_api(prim) -> bool:
 
 def has_point_light_volume_api(prim) -> bool:
     return POINT_LIGHT_VOLUME_API in prim.GetAppliedSchemas() or POINT_LIGHT_VOLUME_API in _listed(prim)
+
+
+def is_generated(prim) -> bool:
+    """True for a child volume a "lighting" bake authored (its inputs come from its parent)."""
+    attr = prim.GetAttribute(GENERATED)
+    return bool(attr and attr.HasAuthoredValue() and attr.Get())
+
+
+def settings_prim(prim):
+    """The prim whose run-time inputs apply to a volume: itself, or for a generated child the
+    nearest ancestor volume that is not generated."""
+    p = prim
+    while is_generated(p):
+        parent = p.GetParent()
+        if not parent or not has_light_volume_api(parent):
+            return p
+        p = parent
+    return p
 
 
 def _listed(prim) -> list[str]:

@@ -29,12 +29,25 @@ def as_resolution(values: Iterable[SupportsInt]) -> tuple[int, int, int]:
 
 @dataclass
 class LightVolume:
-    """One volume to bake: its prim path, world matrix, resolution and bake flag."""
+    """One volume to bake: its prim path, world matrix, resolution and bake flag; with
+    resolutionMode "lighting" its budget (pipeline/resolution.py turns it into a coarse grid
+    and generated children, which carry their parent's path)."""
 
     path: str
     world: np.ndarray  # (4, 4) local -> world, row-vector convention
     resolution: tuple[int, int, int]
     bake: bool = True
+    mode: str = "uniform"  # lightVolume:resolutionMode
+    budget: int = 0  # lightVolume:voxelBudget (0: a quarter of the grid)
+    target: float = 0.0  # lightVolume:targetRuntimeError (0: spend the budget)
+    parent: str | None = None  # a generated child: the volume it refines
+    smooth_blending: float | None = None  # a generated child's edge fade (metres)
+    pilot: tuple[int, int, int] | None = None  # a laid-out volume: its grid as read (the pilot's)
+
+    @property
+    def source(self) -> str:
+        """The prim path whose inputs apply: the parent of a generated child, else its own."""
+        return self.parent or self.path
 
     @property
     def voxel_count(self) -> int:
@@ -128,7 +141,15 @@ def read_volume(prim: Usd.Prim, xform_cache: UsdGeom.XformCache, meters_per_unit
             f"{' x '.join(f'{m:.3g}' for m in metres)} m is {size}; lower {schema.VOXELS_PER_METER} or set "
             f"{schema.RESOLUTION} (with {schema.ADAPTIVE} = false){hint}"
         )
-    return LightVolume(path, world, as_resolution(res), bool(schema.get_input(prim, schema.BAKE)))
+    return LightVolume(
+        path,
+        world,
+        as_resolution(res),
+        bool(schema.get_input(prim, schema.BAKE)),
+        str(schema.get_input(prim, schema.RESOLUTION_MODE)),
+        int(schema.get_input(prim, schema.VOXEL_BUDGET)),
+        float(schema.get_input(prim, schema.TARGET_RUNTIME_ERROR)),
+    )
 
 
 def voxel_centres(vol: LightVolume, start: int, stop: int, origin: np.ndarray) -> np.ndarray:

@@ -1,0 +1,288 @@
+"""resolutionMode "lighting": a pilot, a coarse grid and generated child volumes, end to end."""
+
+from __future__ import annotations
+
+import shutil
+
+import numpy as np
+import pytest
+from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux
+
+import usdlightvol
+from usdlightvol import BakeError
+from usdlightvol.numeric import refinement
+from usdlightvol.numeric.interpolation_error import LUMA
+from usdlightvol.runtime.evaluate import evaluate_sh
+from usdlightvol.scene.scene import read_scene
+from usdlightvol.store import vdb
+from usdlightvol.usd import schema
+from usdlightvol.usd.author import cube, material, mesh, new_stage, volume
+
+SAMPLES = 64
+BUDGET = 300  # of the pilot's 864 voxels: the layout has children here (a finer box over the lamp)
+LAMP = (2.6, 0.9, -0.4)
+
+
+def _hall(path, mode="lighting", budget=None, **attrs):
+    """A 8 m x 2 m x 2 m hall, a small bright lamp near one end and a crate beside it; one
+    volume over it at 24 x 6 x 6 (its grid as read: the pilot's)."""
+    st = new_stage(str(path))
+    grey = material(st, "/Hall/Grey", (0.6, 0.6, 0.6))
+    st.DefinePrim("/Hall", "Xform")
+    p = [(x, y, z) for z in (-1, 1) for y in (0, 2) for x in (-4, 4)]
+    faces = [[0, 1, 3, 2], [4, 6, 7, 5], [0, 4, 5, 1], [2, 3, 7, 6], [0, 2, 6, 4], [1, 5, 7, 3]]  # inward
+    mesh(st, "/Hall/Shell", p, faces, grey)
+    cube(st, "/Hall/Crate", centre=(2.2, 0.3, 0.3), size=0.6, mat=grey)
+    lamp = UsdLux.SphereLight.Define(st, "/Hall/Lamp")
+    lamp.CreateRadiusAttr(0.05)
+    lamp.CreateIntensityAttr(300.0)
+    UsdGeom.XformCommonAPI(lamp).SetTranslate(LAMP)
+    prim = volume(st, "/Hall/Volume", centre=(0, 1, 0), size=(7.9, 1.9, 1.9), resolution=(24, 6, 6))
+    if mode is not None:
+        prim.CreateAttribute(schema.RESOLUTION_MODE, Sdf.ValueTypeNames.Token).Set(mode)
+    if budget is not None:
+        prim.CreateAttribute(schema.VOXEL_BUDGET, Sdf.ValueTypeNames.Int).Set(budget)
+    for name, (type_name, value) in attrs.items():
+        prim.CreateAttribute(name, type_name).Set(value)
+    st.GetRootLayer().Save()
+    return path
+
+
+def _grid(src, dst, res):
+    """A copy of the stage at dst with the volume at grid res."""
+    shutil.copy(src, dst)
+    layer = Sdf.Layer.FindOrOpen(str(dst))
+    layer.GetAttributeAtPath("/Hall/Volume." + schema.RESOLUTION).default = Gf.Vec3i(*res)
+    layer.Save()
+    return dst
+
+
+def _children(st: Usd.Stage, parent="/Hall/Volume"):
+    return [p for p in st.GetPrimAtPath(parent).GetChildren() if schema.is_generated(p)]
+
+
+@pytest.fixture(scope="module")
+def baked(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("lighting")
+    src = _hall(folder / "hall.usda", budget=BUDGET)
+    r = usdlightvol.bake(str(src), output=str(folder / "lit.usda"), samples=SAMPLES, probes=False)
+    return folder, r
+
+
+def test_children_refine_the_lamp_within_the_budget(baked):
+    folder, r = baked
+    st = Usd.Stage.Open(str(folder / "lit.usda"))
+    kids = _children(st)
+    assert kids, r.layouts
+    (lay,) = r.layouts
+    assert lay["pilot"] == [24, 6, 6] and lay["voxels"] <= BUDGET and lay["children"] == len(kids)
+    assert sum(v.voxels for v in r.volumes) == lay["voxels"]
+    parent = st.GetPrimAtPath("/Hall/Volume")
+    assert tuple(parent.GetAttribute(schema.BAKED_RESOLUTION).Get()) == tuple(lay["parent"])
+    xf = UsdGeom.XformCache()
+    to_parent = np.linalg.inv(np.array(xf.GetLocalToWorldTransform(parent)))
+    lamp_in_a_child = False
+    for kid in kids:
+        assert kid.GetTypeName() == "Xform" and schema.has_light_volume_api(kid)
+        world = np.array(xf.GetLocalToWorldTransform(kid))
+        corners = np.array([[x, y, z, 1] for x in (-0.5, 0.5) for y in (-0.5, 0.5) for z in (-0.5, 0.5)])
+        local = corners @ world @ to_parent
+        assert np.all(np.abs(local[:, :3]) <= 0.5 + 1e-9)  # inside its parent
+        lamp_local = np.array([*LAMP, 1.0]) @ np.linalg.inv(world)
+        lamp_in_a_child |= bool(np.all(np.abs(lamp_local[:3]) <= 0.5))
+        # each child is a baked volume of its own: VDB, atlas islands, stats and error estimate
+        assert kid.GetAttribute(schema.VDB_FILE).Get().resolvedPath
+        assert kid.GetAttribute(schema.STAT_ERROR_L0).Get() > 0
+        assert kid.GetAttribute(schema.SMOOTH_BLENDING).Get() > 0
+        data = vdb.read(kid.GetAttribute(schema.VDB_FILE).Get().resolvedPath)
+        assert tuple(data["resolution"]) == tuple(kid.GetAttribute(schema.RESOLUTION).Get())
+    assert lamp_in_a_child
+
+
+def test_children_take_their_parents_runtime_inputs(baked):
+    folder, _ = baked
+    st = Usd.Stage.Open(str(folder / "lit.usda"))
+    pts = np.array([LAMP]) + np.array([[0.3, 0.1, 0.2], [-0.25, 0.2, 0.3], [-5.0, 0.0, 0.0]])
+    before = usdlightvol.evaluate(st, pts, [[0, 1, 0]] * 3)
+    st.GetPrimAtPath("/Hall/Volume").CreateAttribute(schema.INTENSITY, Sdf.ValueTypeNames.Float).Set(2.0)
+    after = usdlightvol.evaluate(st, pts, [[0, 1, 0]] * 3)
+    assert np.allclose(after, 2.0 * before, rtol=1e-6)
+
+
+def test_a_moved_volume_moves_its_children(baked):
+    folder, _ = baked
+    st = Usd.Stage.Open(str(folder / "lit.usda"))
+    rng = np.random.default_rng(1)
+    pts = np.array(LAMP) + rng.uniform(-0.6, 0.6, (200, 3))
+    n = rng.normal(size=(200, 3))
+    before = usdlightvol.evaluate(st, pts, n)
+    hall = UsdGeom.Xform(st.GetPrimAtPath("/Hall"))
+    hall.AddTranslateOp().Set(Gf.Vec3d(100.0, -3.0, 7.0))
+    after = usdlightvol.evaluate(st, pts + [100.0, -3.0, 7.0], n)
+    assert np.allclose(after, before, rtol=1e-5, atol=1e-7)
+
+
+def test_the_children_agree_with_a_fine_bake(tmp_path):
+    """Points over the whole hall and near the lamp, L0 (luminance) against a 48 x 12 x 12 bake:
+    the lighting layout of at most BUDGET voxels is within 1.25x of the uniform grid of that
+    budget overall (measured: about as close; docs/resolution.md has the benchmark), and with
+    its children far closer than its own coarse parent alone near the lamp (children placed,
+    scaled or blended wrongly would fail both)."""
+    src = _hall(tmp_path / "hall.usda", mode=None)
+    ref = tmp_path / "ref.usda"
+    usdlightvol.bake(str(_grid(src, tmp_path / "fine.usda", (48, 12, 12))), output=str(ref), samples=256, probes=False)
+    flat = refinement.uniform((24, 6, 6), BUDGET)
+    usdlightvol.bake(
+        str(_grid(src, tmp_path / "uniform.usda", flat)), output=str(tmp_path / "u.usda"), samples=256, probes=False
+    )
+    lit = usdlightvol.bake(
+        str(src),
+        output=str(tmp_path / "l.usda"),
+        samples=256,
+        probes=False,
+        resolution_mode="lighting",
+        voxel_budget=BUDGET,
+    )
+    assert lit.layouts[0]["voxels"] <= BUDGET and lit.layouts[0]["children"] > 0
+    alone = Usd.Stage.Open(str(tmp_path / "l.usda"))
+    alone.SetEditTarget(alone.GetSessionLayer())
+    for kid in _children(alone):
+        kid.SetActive(False)
+    rng = np.random.default_rng(5)
+    hall = rng.uniform([-3.7, 0.25, -0.75], [3.7, 1.75, 0.75], (1500, 3))
+    d = rng.normal(size=(600, 3))
+    near = np.array(LAMP) + d / np.linalg.norm(d, axis=1, keepdims=True) * rng.uniform(0.15, 0.5, (600, 1))
+    near = near[(near[:, 1] > 0.1) & (near[:, 1] < 1.9) & (np.abs(near[:, 2]) < 0.9)]
+
+    def err(stage, pts):  # mean per point relative error of L0 (luminance)
+        want = evaluate_sh(str(ref), pts)[0] @ LUMA
+        return float(np.mean(np.abs(evaluate_sh(stage, pts)[0] @ LUMA - want) / want))
+
+    lighting, uniform = err(str(tmp_path / "l.usda"), hall), err(str(tmp_path / "u.usda"), hall)
+    near_lit, near_alone = err(str(tmp_path / "l.usda"), near), err(alone, near)
+    print(
+        f"hall: uniform {uniform:.3f} lighting {lighting:.3f}; near the lamp: lighting {near_lit:.3f}, parent alone {near_alone:.3f}"
+    )
+    assert lighting < 1.25 * uniform
+    assert near_lit < 0.85 * near_alone
+
+
+def test_rebake_in_place_replaces_the_children(tmp_path):
+    src = _hall(tmp_path / "hall.usda", budget=BUDGET)
+    usdlightvol.bake(str(src), samples=16, probes=False)
+    st = Usd.Stage.Open(str(src))
+    first = {str(p.GetPath()) for p in _children(st)}
+    assert first
+    assert [v.path for v in read_scene(st).volumes] == ["/Hall/Volume"]  # the children are never inputs
+    st.GetPrimAtPath("/Hall/Volume").GetAttribute(schema.RESOLUTION_MODE).Set("uniform")
+    st.GetRootLayer().Save()
+    r = usdlightvol.bake(str(src), samples=16, probes=False)
+    assert [v.path for v in r.volumes] == ["/Hall/Volume"] and not r.layouts
+    st = Usd.Stage.Open(str(src))
+    assert _children(st) == []
+    assert tuple(st.GetPrimAtPath("/Hall/Volume").GetAttribute(schema.BAKED_RESOLUTION).Get()) == (24, 6, 6)
+
+
+def test_a_second_lighting_bake_keeps_what_is_unchanged(tmp_path):
+    src = _hall(tmp_path / "hall.usda", budget=BUDGET)
+    r1 = usdlightvol.bake(str(src), samples=16, probes=False)
+    r2 = usdlightvol.bake(str(src), samples=16, probes=False)
+    assert [v.path for v in r1.volumes] == [v.path for v in r2.volumes]
+    assert not any(v.baked for v in r2.volumes), [v.reason for v in r2.volumes]
+
+
+@pytest.mark.parametrize(
+    "name, type_name, value, match",
+    [
+        (
+            schema.RESOLUTION_MODE,
+            Sdf.ValueTypeNames.Token,
+            "adaptive",
+            "resolutionMode must be one of uniform, lighting",
+        ),
+        (schema.VOXEL_BUDGET, Sdf.ValueTypeNames.Int, -5, "voxelBudget must be >= 0"),
+        (schema.TARGET_RUNTIME_ERROR, Sdf.ValueTypeNames.Float, 2.0, r"targetRuntimeError must be in \[0, 1\)"),
+        (schema.ADDITIVE, Sdf.ValueTypeNames.Bool, True, "lighting. is for regular volumes"),
+    ],
+)
+def test_bad_inputs_name_the_prim(tmp_path, name, type_name, value, match):
+    src = _hall(tmp_path / "hall.usda", **{name: (type_name, value)})
+    before = src.read_bytes()
+    with pytest.raises(BakeError, match=f"/Hall/Volume: .*{match}"):
+        usdlightvol.bake(str(src), samples=8)
+    assert src.read_bytes() == before
+
+
+def test_the_bake_option_overrides_every_volume(tmp_path):
+    src = _hall(tmp_path / "hall.usda", mode=None)
+    r = usdlightvol.bake(
+        str(src), output=str(tmp_path / "a.usda"), samples=8, probes=False, resolution_mode="lighting", voxel_budget=900
+    )
+    assert r.layouts and r.layouts[0]["budget"] == 900 and r.layouts[0]["voxels"] <= 900
+    r = usdlightvol.bake(str(src), output=str(tmp_path / "b.usda"), samples=8, probes=False, resolution_mode="uniform")
+    assert not r.layouts and [v.resolution for v in r.volumes] == [(24, 6, 6)]
+    with pytest.raises(BakeError, match="resolution_mode must be one of uniform, lighting"):
+        usdlightvol.bake(str(src), samples=8, resolution_mode="fine")
+
+
+def test_a_farm_bake_makes_the_same_layout_and_numbers(tmp_path):
+    distributed = pytest.importorskip("distributed", reason="./dev installs dask[distributed] (usdlightvol[farm])")
+    (tmp_path / "local").mkdir()
+    (tmp_path / "farm").mkdir()
+    _hall(tmp_path / "local" / "hall.usda", budget=BUDGET)
+    shutil.copy(tmp_path / "local" / "hall.usda", tmp_path / "farm" / "hall.usda")
+    r1 = usdlightvol.bake(str(tmp_path / "local" / "hall.usda"), samples=64, probes=False)
+    lc = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None)
+    try:
+        with distributed.Client(lc) as client:
+            r2 = usdlightvol.bake(str(tmp_path / "farm" / "hall.usda"), samples=64, probes=False, scheduler=client)
+    finally:
+        lc.close()
+    assert r1.layouts == [dict(r2.layouts[0], pilot_seconds=r1.layouts[0]["pilot_seconds"])]
+    assert [v.path for v in r1.volumes] == [v.path for v in r2.volumes] and len(r1.volumes) > 1
+    for v1, v2 in zip(r1.volumes, r2.volumes):
+        a, b = vdb.read(v1.vdb_file), vdb.read(v2.vdb_file)
+        assert np.array_equal(a["L0"], b["L0"]) and np.array_equal(a["L1"], b["L1"]), v1.path
+
+
+def test_a_budget_of_the_wrong_type_is_refused(tmp_path):
+    src = _hall(tmp_path / "hall.usda")
+    text = src.read_text()
+    src.write_text(
+        text.replace(
+            "uniform token lightVolume:resolutionMode",
+            'string lightVolume:voxelBudget = "lots"\n        uniform token lightVolume:resolutionMode',
+        )
+    )
+    with pytest.raises(
+        BakeError, match="/Hall/Volume: lightVolume:voxelBudget is authored as string; the schema declares int"
+    ):
+        usdlightvol.bake(str(src), samples=8)
+
+
+def test_the_glsl_include_draws_the_children_as_evaluate_does(baked):
+    """The exported lighting bake (parent and children) run through the GLSL include on
+    llvmpipe: the same values as evaluate, at points in and around the children."""
+    from tests.support import glsl_runner
+    from usdlightvol.runtime import export as runtime
+
+    try:
+        ctx = glsl_runner.context()
+    except Exception as e:  # no EGL / Mesa: say why
+        pytest.skip(f"no headless OpenGL 4.3 context (Mesa llvmpipe via EGL): {type(e).__name__}: {e}")
+    folder, _ = baked
+    out = folder / "runtime.json"
+    runtime.export(str(folder / "lit.usda"), out)
+    rt = runtime.load(out)
+    assert len(rt.data["volumes"]) > 1
+    rng = np.random.default_rng(2)
+    pts = np.concatenate(
+        [np.array(LAMP) + rng.uniform(-0.8, 0.8, (3000, 3)), rng.uniform([-3.9, 0, -0.9], [3.9, 2, 0.9], (3000, 3))]
+    )
+    n = rng.normal(size=pts.shape)
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    want = usdlightvol.evaluate(str(folder / "lit.usda"), pts, n)
+    got = glsl_runner.run_glsl(ctx, rt.data, rt.image, pts, n, "linear")
+    ctx.release()
+    rel = np.abs(got - want).max(axis=1) / np.maximum(np.abs(want).max(axis=1), 1e-6)
+    assert rel.max() < 1e-3

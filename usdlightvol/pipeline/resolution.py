@@ -1,0 +1,183 @@
+"""Resolution from the lighting: a pilot bake, a layout, and the generated child volumes.
+
+A volume with lightVolume:resolutionMode = "lighting" (or a bake's resolution_mode) is first
+traced at its own grid (resolution or voxelsPerMeter) with few samples and short paths (the
+pilot: PILOT_SAMPLES per voxel, PILOT_DEPTH bounces, no radiance cache); its values give, per
+voxel, the interpolation error a coarser or finer grid would show there
+(numeric/interpolation_error.py), and numeric/refinement.py chooses the coarse grid and the
+finer boxes that spend the voxel budget where that error is.  The volume is then baked at the
+coarse grid and each box becomes a child LightVolume under the volume's prim (its path
+`<volume>/Lighting_L<k>_<i>`, lightVolume:generated = true), baked like any volume: its own VDB,
+atlas islands, stats and error estimate.  A child lies inside its parent (and a level-k child
+inside one level-(k-1) child), is smaller, and has the same weight, so a runtime (evaluate, the
+shader include) takes it first and fades it over the coarser one within its smoothBlending
+(half a parent voxel): moving the volume moves its children, which are its namespace children.
+A child uses its parent's light links and its parent's radiance cache (built from the volume's
+own grid, so a farm worker, which reads the stage, builds the same one).
+
+Deterministic for the seed: the pilot's streams are the volume's own (its prim path), so a
+farm bake and a local one make the same layout.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from usdlightvol.errors import BakeError
+from usdlightvol.numeric import interpolation_error, refinement
+from usdlightvol.pipeline.assembly import Assembly, Recipe
+from usdlightvol.pipeline.workunits import Stopping
+from usdlightvol.scene.scene import Scene
+from usdlightvol.transport import validity
+from usdlightvol.transport.trace import Tracer
+from usdlightvol.usd.generated import CHILD_PREFIX
+from usdlightvol.usd.volumes import LightVolume
+
+log = logging.getLogger("usdlightvol")
+
+PILOT_SAMPLES = 64  # direction samples per pilot voxel
+PILOT_DEPTH = 1  # bounces of the pilot's paths: direct light, and light from directly lit surfaces
+
+
+@dataclasses.dataclass
+class Refined:
+    """What a "lighting" volume became: its coarse grid, children, and the plan's numbers."""
+
+    path: str
+    pilot: tuple[int, int, int]
+    layout: refinement.Layout
+    budget: int
+    pilot_seconds: float = 0.0
+
+    def record(self) -> dict:
+        """What BakeResult.layouts and --json report of it."""
+        lay = self.layout
+        return {
+            "path": self.path,
+            "pilot": list(self.pilot),
+            "parent": list(lay.parent),
+            "children": sum(len(level) for level in lay.boxes),
+            "levels": len(lay.boxes),
+            "voxels": lay.voxels,
+            "budget": self.budget,
+            "texels": lay.texels,
+            "predicted_error": lay.predicted,
+            "pilot_seconds": self.pilot_seconds,
+        }
+
+    def summary(self) -> str:
+        """'16x16x16 pilot -> 8x8x8 + 3 children, 1,800 of 2,048 voxels (predicted 1.2%)'."""
+        lay = self.layout
+        n = sum(len(level) for level in lay.boxes)
+        return (
+            f"{self.path}: pilot {'x'.join(map(str, self.pilot))} -> {'x'.join(map(str, lay.parent))} + {n} "
+            f"child volume{'s' if n != 1 else ''}, {lay.voxels:,} of {self.budget:,} voxels, {lay.texels:,} atlas "
+            f"texels (predicted interpolation error {lay.predicted:.2%})"
+        )
+
+
+def wanted(vol: LightVolume, mode: str | None) -> bool:
+    """Whether a volume is laid out by the lighting (the bake's override, else its own mode)."""
+    return vol.bake and vol.parent is None and (mode or vol.mode) == "lighting"
+
+
+def budget_of(vol: LightVolume, override: int | None) -> int:
+    """The volume's voxel budget: the bake's override, its lightVolume:voxelBudget, or (0) a
+    quarter of its grid; at least 1."""
+    b = vol.budget if override is None else int(override)
+    return max(1, b if b > 0 else vol.voxel_count // 4)
+
+
+def children(vol: LightVolume, layout: refinement.Layout, meters_per_unit: float) -> list[LightVolume]:
+    """The child volumes of a layout: world matrices inside `vol` (its local [-0.5, 0.5]^3
+    mapped to each box), resolution = parent cells x 2^level, fade = half a parent voxel."""
+    parent = np.array(layout.parent, np.float64)
+    edge_m = float(np.min(vol.axis_lengths() / parent)) * meters_per_unit
+    out: list[LightVolume] = []
+    for k, level in enumerate(layout.boxes, start=1):
+        for i, (lo, hi) in enumerate(level):
+            a, b = np.array(lo) / parent - 0.5, np.array(hi) / parent - 0.5
+            local = np.diag(np.append(b - a, 1.0))
+            local[3, :3] = (a + b) / 2
+            res = tuple(int(x) for x in (np.subtract(hi, lo) * 2**k))
+            out.append(
+                LightVolume(
+                    f"{vol.path}/{CHILD_PREFIX}{k}_{i}",
+                    local @ vol.world,
+                    (res[0], res[1], res[2]),
+                    True,
+                    parent=vol.path,
+                    smooth_blending=0.5 * edge_m,
+                    pilot=None,
+                )
+            )
+    return out
+
+
+def refine(
+    scene: Scene,
+    recipe: Recipe,
+    threads: int | None,
+    mode: str | None,
+    budget: int | None,
+    trace: Callable[[Assembly, list[LightVolume], Stopping], dict],
+    skip: set[str] = frozenset(),  # type: ignore[assignment]
+) -> tuple[list[Refined], Tracer | None]:
+    """Lay out every "lighting" volume of the scene but those in `skip`: pilot, plan, coarse
+    grid, children (added to scene.volumes after their parent).  `trace(asm, volumes,
+    stopping)` traces volumes on an assembly (the bake's tracing, with its progress and
+    cancel).  Returns what was done and the pilot's tracer (None: nothing laid out)."""
+    todo = [v for v in scene.volumes if wanted(v, mode) and v.path not in skip]
+    if not todo:
+        return [], None
+    pilot_recipe = dataclasses.replace(
+        recipe,
+        samples=PILOT_SAMPLES,
+        max_depth=PILOT_DEPTH,
+        cache=False,
+        adaptive=False,
+        target_error=None,
+        cache_target=None,
+    )
+    asm = Assembly(scene, pilot_recipe, threads)
+    t0 = time.perf_counter()
+    traced = trace(asm, todo, Stopping(target_error=None, deadline=None, max_samples=None))
+    seconds = time.perf_counter() - t0
+    done: list[Refined] = []
+    added: dict[str, list[LightVolume]] = {}
+    mpu = scene.meters_per_unit
+    for vol in todo:
+        res = traced[vol.path].res
+        valid = ~validity.invalid_after(res.backface, res.L0)
+        L0, L1 = res.L0, res.L1
+        if not valid.all():  # as the bake fills voxels inside geometry
+            both = validity.fill_invalid(np.concatenate([L0, L1.reshape(-1, 9)], axis=1), valid, vol.resolution)
+            L0, L1 = both[:, :3], both[:, 3:].reshape(-1, 3, 3)
+        want = budget_of(vol, budget)
+        cached: dict = {}
+
+        def error_of(grid, L0=L0, L1=L1, se=res.se_L0, valid=valid, pilot=vol.resolution, cached=cached):
+            if grid not in cached:
+                cached[grid] = interpolation_error.grid_error(L0, L1, se, valid, pilot, grid)
+            return cached[grid]
+
+        layout = refinement.plan(error_of, vol.resolution, int(valid.sum()), want, vol.target)
+        if layout.voxels > want and want < 8:
+            raise BakeError(f"{vol.path}: lightVolume:voxelBudget {want} is too small for a layout (at least 8)")
+        pilot = vol.resolution
+        vol.pilot = pilot
+        vol.resolution = layout.parent
+        added[vol.path] = children(vol, layout, mpu)
+        r = Refined(vol.path, pilot, layout, want, seconds / len(todo))
+        done.append(r)
+    volumes: list[LightVolume] = []
+    for v in scene.volumes:
+        volumes.append(v)
+        volumes += added.get(v.path, [])
+    scene.volumes[:] = volumes
+    return done, asm.tracer

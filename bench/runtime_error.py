@@ -1,7 +1,11 @@
-"""What a runtime shows against what the atlas costs: uniform grids (issue 25's baseline).
+"""What a runtime shows against what the atlas costs: uniform grids against lighting layouts.
 
     .venv/bin/python bench/runtime_error.py                        # hall, cornell, window room
-    .venv/bin/python bench/runtime_error.py --scenes hall --grids 0.5 1 2 --plot bench/runtime_error.png
+    .venv/bin/python bench/runtime_error.py --scenes hall --grids 0.5 1 2 --budgets 0.25 0.5 --plot docs/runtime_error.png
+
+With --budgets, each scene is also baked with resolutionMode "lighting" (pipeline/resolution.py:
+a pilot at the scene's own grid, then a coarse grid and generated child volumes) at voxel budgets
+of those fractions of the scene's own grid; their atlas texels count every child's island.
 
 Per scene, the volume is baked at several uniform resolutions (the scene's own grid scaled by
 each --grids factor) and at a reference grid (--reference x finer, more samples); then
@@ -125,11 +129,16 @@ def _points(src: Path, n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
     return pts, normals / np.linalg.norm(normals, axis=1, keepdims=True)
 
 
-def _bake(src: Path, res: tuple[int, int, int], samples: int, out: Path) -> tuple[float, int]:
+def _bake(
+    src: Path, res: tuple[int, int, int], samples: int, out: Path, budget: int | None = None
+) -> tuple[float, int]:
+    """Bake at grid res (with a budget: the pilot's grid of a lighting layout); (seconds, atlas
+    texels with padding, every volume's island)."""
     _set_grid(src, res)
     t0 = time.perf_counter()
-    usdlightvol.bake(str(src), output=str(out), samples=samples, force=True, probes=False)
-    return time.perf_counter() - t0, int(np.prod(np.add(res, 2)))
+    lighting = {} if budget is None else {"resolution_mode": "lighting", "voxel_budget": budget}
+    r = usdlightvol.bake(str(src), output=str(out), samples=samples, force=True, probes=False, **lighting)
+    return time.perf_counter() - t0, sum(int(np.prod(np.add(v.resolution, 2))) for v in r.volumes)
 
 
 def errors(E: np.ndarray, ref: np.ndarray) -> tuple[float, float]:
@@ -139,7 +148,15 @@ def errors(E: np.ndarray, ref: np.ndarray) -> tuple[float, float]:
     return float(rel.mean()), float(np.percentile(rel, 95))
 
 
-def run(name: str, grids: list[float], samples: int, reference: float, ref_samples: int, npts: int) -> list[dict]:
+def run(
+    name: str,
+    grids: list[float],
+    samples: int,
+    reference: float,
+    ref_samples: int,
+    npts: int,
+    budgets: list[float] = (),
+) -> list[dict]:
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
@@ -157,6 +174,7 @@ def run(name: str, grids: list[float], samples: int, reference: float, ref_sampl
             rows.append(
                 {
                     "scene": name,
+                    "mode": "uniform",
                     "grid": res,
                     "voxels": int(np.prod(res)),
                     "texels": texels,
@@ -166,6 +184,29 @@ def run(name: str, grids: list[float], samples: int, reference: float, ref_sampl
                 }
             )
             print(f"  {res}: mean {mean:.2%}", file=sys.stderr, flush=True)
+        for b in budgets:
+            budget = max(8, int(b * np.prod(base)))
+            out = folder / f"b{b}.usda"
+            secs, texels = _bake(src, base, samples, out, budget)
+            mean, p95 = errors(usdlightvol.evaluate(str(out), pts, nrm), ref)
+            st = Usd.Stage.Open(str(out))
+            vols = [p for p in st.Traverse() if p.HasAPI("LightVolumeAPI")]
+            voxels = sum(int(np.prod(p.GetAttribute("lightVolume:bakedResolution").Get())) for p in vols)
+            parent = tuple(_volume_prim(st).GetAttribute("lightVolume:bakedResolution").Get())
+            rows.append(
+                {
+                    "scene": name,
+                    "mode": f"lighting, budget {budget}",
+                    "grid": parent,
+                    "children": len(vols) - 1,
+                    "voxels": voxels,
+                    "texels": texels,
+                    "mean": mean,
+                    "p95": p95,
+                    "seconds": secs,
+                }
+            )
+            print(f"  lighting {budget}: {parent} + {len(vols) - 1}: mean {mean:.2%}", file=sys.stderr, flush=True)
     return rows
 
 
@@ -176,9 +217,20 @@ def plot(rows: list[dict], path: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(6, 4.5))
-    for name in dict.fromkeys(r["scene"] for r in rows):
-        rs = sorted((r for r in rows if r["scene"] == name), key=lambda r: r["texels"])
-        ax.loglog([r["texels"] for r in rs], [100 * r["mean"] for r in rs], "o-", label=f"{name}, uniform")
+    for i, name in enumerate(dict.fromkeys(r["scene"] for r in rows)):
+        colour = f"C{i}"
+        for mode, style in (("uniform", "o-"), ("lighting", "s--")):
+            rs = sorted(
+                (r for r in rows if r["scene"] == name and r["mode"].startswith(mode)), key=lambda r: r["texels"]
+            )
+            if rs:
+                ax.loglog(
+                    [r["texels"] for r in rs],
+                    [100 * r["mean"] for r in rs],
+                    style,
+                    color=colour,
+                    label=f"{name}, {mode}",
+                )
     ax.set_xlabel("atlas texels (padding included)")
     ax.set_ylabel("runtime error, mean per point (%)")
     ax.grid(True, which="both", alpha=0.3)
@@ -195,17 +247,25 @@ def main() -> None:
     ap.add_argument("--reference", type=float, default=2.0, help="the reference grid, x the scene's own")
     ap.add_argument("--reference-samples", type=int, default=2048)
     ap.add_argument("--points", type=int, default=3000)
+    ap.add_argument(
+        "--budgets",
+        type=float,
+        nargs="*",
+        default=[0.125, 0.25, 0.5],
+        help="lighting layouts, x the scene's own voxels",
+    )
     ap.add_argument("--plot", metavar="PNG")
     args = ap.parse_args()
     rows = []
     for name in args.scenes:
-        rows += run(name, args.grids, args.samples, args.reference, args.reference_samples, args.points)
-    print("| scene | grid | voxels | atlas texels | mean error | 95th percentile | bake s |")
-    print("|---|---|---|---|---|---|---|")
+        rows += run(name, args.grids, args.samples, args.reference, args.reference_samples, args.points, args.budgets)
+    print("| scene | layout | grid (+ children) | voxels | atlas texels | mean error | 95th percentile | bake s |")
+    print("|---|---|---|---|---|---|---|---|")
     for r in rows:
-        g = "x".join(map(str, r["grid"]))
+        g = "x".join(map(str, r["grid"])) + (f" + {r['children']}" if r.get("children") else "")
         print(
-            f"| {r['scene']} | {g} | {r['voxels']} | {r['texels']} | {r['mean']:.2%} | {r['p95']:.2%} | {r['seconds']:.1f} |"
+            f"| {r['scene']} | {r['mode']} | {g} | {r['voxels']} | {r['texels']} | {r['mean']:.2%} | {r['p95']:.2%} | "
+            f"{r['seconds']:.1f} |"
         )
     if args.plot:
         plot(rows, Path(args.plot))

@@ -28,6 +28,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from usdlightvol.numeric.trilinear import sample_trilinear  # noqa: F401  (re-exported)
 from usdlightvol.store import atlas as atlas_io
 
 INSIDE_TOLERANCE = 1e-4  # local units: surfaces on a face do not flicker in and out
@@ -88,30 +89,6 @@ def edge_mask(local: np.ndarray, inv: np.ndarray) -> np.ndarray:
     with np.errstate(invalid="ignore"):
         f = np.where(np.isinf(inv), 1.0, np.clip(dist * np.where(np.isinf(inv), 0.0, inv), 0.0, 1.0))
     return np.prod(f, axis=1)
-
-
-def sample_trilinear(image: np.ndarray, uvw: np.ndarray) -> np.ndarray:
-    """image (D, H, W, C), uvw (N, 3) normalised -> (N, C), clamped at the atlas border."""
-    D, H, W, _ = image.shape
-    size = np.array([W, H, D], np.float64)
-    t = uvw * size - 0.5
-    i0 = np.floor(t)
-    f = t - i0
-    i0 = i0.astype(np.int64)
-    out = np.zeros((len(uvw), image.shape[3]))
-    for dz in (0, 1):
-        for dy in (0, 1):
-            for dx in (0, 1):
-                ix = np.clip(i0[:, 0] + dx, 0, W - 1)
-                iy = np.clip(i0[:, 1] + dy, 0, H - 1)
-                iz = np.clip(i0[:, 2] + dz, 0, D - 1)
-                w = (
-                    (f[:, 0] if dx else 1 - f[:, 0])
-                    * (f[:, 1] if dy else 1 - f[:, 1])
-                    * (f[:, 2] if dz else 1 - f[:, 2])
-                )
-                out += w[:, None] * image[iz, iy, ix]
-    return out
 
 
 def sample_volume(v: RuntimeVolume, image: np.ndarray, local: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -12,32 +12,32 @@ import usdlightvol
 from usdlightvol import BakeError
 from usdlightvol.numeric import refinement
 from usdlightvol.numeric.interpolation_error import LUMA
-from usdlightvol.runtime.evaluate import evaluate_sh
 from usdlightvol.scene.scene import read_scene
 from usdlightvol.store import vdb
 from usdlightvol.usd import schema
 from usdlightvol.usd.author import cube, material, mesh, new_stage, volume
 
 SAMPLES = 64
-BUDGET = 300  # of the pilot's 864 voxels: the layout has children here (a finer box over the lamp)
-LAMP = (2.6, 0.9, -0.4)
+BUDGET = 768  # a quarter of the pilot's 3,072 voxels
+LAMP = (1.3, 2.2, 1.2)
+PILOT = (16, 12, 16)
 
 
 def _hall(path, mode="lighting", budget=None, **attrs):
-    """A 8 m x 2 m x 2 m hall, a small bright lamp near one end and a crate beside it; one
-    volume over it at 24 x 6 x 6 (its grid as read: the pilot's)."""
+    """A 4 m x 3 m x 4 m room, a small bright lamp in one corner and a crate beside it; one
+    volume over it at 16 x 12 x 16 (its grid as read: the pilot's)."""
     st = new_stage(str(path))
     grey = material(st, "/Hall/Grey", (0.6, 0.6, 0.6))
     st.DefinePrim("/Hall", "Xform")
-    p = [(x, y, z) for z in (-1, 1) for y in (0, 2) for x in (-4, 4)]
+    p = [(x, y, z) for z in (-2, 2) for y in (0, 3) for x in (-2, 2)]
     faces = [[0, 1, 3, 2], [4, 6, 7, 5], [0, 4, 5, 1], [2, 3, 7, 6], [0, 2, 6, 4], [1, 5, 7, 3]]  # inward
     mesh(st, "/Hall/Shell", p, faces, grey)
-    cube(st, "/Hall/Crate", centre=(2.2, 0.3, 0.3), size=0.6, mat=grey)
+    cube(st, "/Hall/Crate", centre=(0.9, 0.3, 0.9), size=0.6, mat=grey)
     lamp = UsdLux.SphereLight.Define(st, "/Hall/Lamp")
     lamp.CreateRadiusAttr(0.05)
     lamp.CreateIntensityAttr(300.0)
     UsdGeom.XformCommonAPI(lamp).SetTranslate(LAMP)
-    prim = volume(st, "/Hall/Volume", centre=(0, 1, 0), size=(7.9, 1.9, 1.9), resolution=(24, 6, 6))
+    prim = volume(st, "/Hall/Volume", centre=(0, 1.5, 0), size=(3.9, 2.9, 3.9), resolution=PILOT)
     if mode is not None:
         prim.CreateAttribute(schema.RESOLUTION_MODE, Sdf.ValueTypeNames.Token).Set(mode)
     if budget is not None:
@@ -46,6 +46,18 @@ def _hall(path, mode="lighting", budget=None, **attrs):
         prim.CreateAttribute(name, type_name).Set(value)
     st.GetRootLayer().Save()
     return path
+
+
+# parent 8 x 6 x 8, a level-1 box over the lamp's octant and a level-2 box inside it, round the lamp
+LAYOUT = refinement.Layout((8, 6, 8), [[((4, 3, 4), (8, 6, 8))], [((5, 4, 5), (8, 6, 8))]])
+
+
+@pytest.fixture
+def fixed_layout(monkeypatch):
+    """The planner replaced by LAYOUT: the tests of the children's authoring, blending and
+    engines do not depend on what the planner chooses (tests/numeric/test_refinement.py and
+    test_the_planner_keeps_its_budget test that)."""
+    monkeypatch.setattr(refinement, "plan", lambda *a, **k: LAYOUT)
 
 
 def _grid(src, dst, res):
@@ -65,8 +77,21 @@ def _children(st: Usd.Stage, parent="/Hall/Volume"):
 def baked(tmp_path_factory):
     folder = tmp_path_factory.mktemp("lighting")
     src = _hall(folder / "hall.usda", budget=BUDGET)
-    r = usdlightvol.bake(str(src), output=str(folder / "lit.usda"), samples=SAMPLES, probes=False)
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(refinement, "plan", lambda *a, **k: LAYOUT)
+        r = usdlightvol.bake(str(src), output=str(folder / "lit.usda"), samples=SAMPLES, probes=False)
     return folder, r
+
+
+def test_the_planner_keeps_its_budget(tmp_path):
+    """Unpatched: the layout the planner chooses fits the budget and is what the bake made and
+    reports (parent grid, children, voxels)."""
+    src = _hall(tmp_path / "hall.usda", budget=BUDGET)
+    r = usdlightvol.bake(str(src), output=str(tmp_path / "lit.usda"), samples=8, probes=False)
+    (lay,) = r.layouts
+    assert lay["pilot"] == list(PILOT) and lay["voxels"] <= BUDGET and lay["budget"] == BUDGET
+    assert sum(v.voxels for v in r.volumes) == lay["voxels"] and len(r.volumes) == 1 + lay["children"]
+    assert r.volumes[0].resolution == tuple(lay["parent"]) and 0 < lay["predicted_error"] < 1
 
 
 def test_children_refine_the_lamp_within_the_budget(baked):
@@ -75,7 +100,7 @@ def test_children_refine_the_lamp_within_the_budget(baked):
     kids = _children(st)
     assert kids, r.layouts
     (lay,) = r.layouts
-    assert lay["pilot"] == [24, 6, 6] and lay["voxels"] <= BUDGET and lay["children"] == len(kids)
+    assert lay["pilot"] == list(PILOT) and lay["voxels"] == LAYOUT.voxels and lay["children"] == len(kids) == 2
     assert sum(v.voxels for v in r.volumes) == lay["voxels"]
     parent = st.GetPrimAtPath("/Hall/Volume")
     assert tuple(parent.GetAttribute(schema.BAKED_RESOLUTION).Get()) == tuple(lay["parent"])
@@ -122,52 +147,40 @@ def test_a_moved_volume_moves_its_children(baked):
     assert np.allclose(after, before, rtol=1e-5, atol=1e-7)
 
 
-def test_the_children_agree_with_a_fine_bake(tmp_path):
-    """Points over the whole hall and near the lamp, L0 (luminance) against a 48 x 12 x 12 bake:
-    the lighting layout of at most BUDGET voxels is within 1.25x of the uniform grid of that
-    budget overall (measured: about as close; docs/resolution.md has the benchmark), and with
-    its children far closer than its own coarse parent alone near the lamp (children placed,
-    scaled or blended wrongly would fail both)."""
+@pytest.mark.slow
+def test_the_children_agree_with_a_fine_bake(tmp_path, fixed_layout):
+    """Against a 32 x 24 x 32 bake, per point relative error of E (luminance, the benchmark's
+    floor): within 1 m of the lamp the layout's children (LAYOUT: an 8 x 6 x 8 parent, boxes
+    over the lamp 2x and 4x finer) are at least 2x closer than the parent alone, and closer
+    than the pilot's own 16 x 12 x 16 grid; children placed, scaled, ordered or blended wrongly
+    fail this (a level-2 box that sorted after its level-1 box measured 0.110 against 0.057)."""
     src = _hall(tmp_path / "hall.usda", mode=None)
     ref = tmp_path / "ref.usda"
-    usdlightvol.bake(str(_grid(src, tmp_path / "fine.usda", (48, 12, 12))), output=str(ref), samples=256, probes=False)
-    flat = refinement.uniform((24, 6, 6), BUDGET)
-    usdlightvol.bake(
-        str(_grid(src, tmp_path / "uniform.usda", flat)), output=str(tmp_path / "u.usda"), samples=256, probes=False
-    )
-    lit = usdlightvol.bake(
-        str(src),
-        output=str(tmp_path / "l.usda"),
-        samples=256,
-        probes=False,
-        resolution_mode="lighting",
-        voxel_budget=BUDGET,
-    )
-    assert lit.layouts[0]["voxels"] <= BUDGET and lit.layouts[0]["children"] > 0
+    usdlightvol.bake(str(_grid(src, tmp_path / "fine.usda", (32, 24, 32))), output=str(ref), samples=256, probes=False)
+    usdlightvol.bake(str(src), output=str(tmp_path / "u.usda"), samples=256, probes=False)
+    usdlightvol.bake(str(src), output=str(tmp_path / "l.usda"), samples=256, probes=False, resolution_mode="lighting")
     alone = Usd.Stage.Open(str(tmp_path / "l.usda"))
     alone.SetEditTarget(alone.GetSessionLayer())
     for kid in _children(alone):
         kid.SetActive(False)
     rng = np.random.default_rng(5)
-    hall = rng.uniform([-3.7, 0.25, -0.75], [3.7, 1.75, 0.75], (1500, 3))
-    d = rng.normal(size=(600, 3))
-    near = np.array(LAMP) + d / np.linalg.norm(d, axis=1, keepdims=True) * rng.uniform(0.15, 0.5, (600, 1))
-    near = near[(near[:, 1] > 0.1) & (near[:, 1] < 1.9) & (np.abs(near[:, 2]) < 0.9)]
+    d = rng.normal(size=(3000, 3))
+    pts = np.array(LAMP) + d / np.linalg.norm(d, axis=1, keepdims=True) * rng.uniform(0.15, 1.0, (3000, 1))
+    pts = pts[np.all(np.abs(pts - [0.0, 1.5, 0.0]) < [1.85, 1.35, 1.85], axis=1)]
+    n = rng.normal(size=pts.shape)
+    want = usdlightvol.evaluate(str(ref), pts, n) @ LUMA
 
-    def err(stage, pts):  # mean per point relative error of L0 (luminance)
-        want = evaluate_sh(str(ref), pts)[0] @ LUMA
-        return float(np.mean(np.abs(evaluate_sh(stage, pts)[0] @ LUMA - want) / want))
+    def err(stage):
+        got = usdlightvol.evaluate(stage, pts, n) @ LUMA
+        return float(np.mean(np.abs(got - want) / np.maximum(np.abs(want), 0.05 * np.abs(want).mean())))
 
-    lighting, uniform = err(str(tmp_path / "l.usda"), hall), err(str(tmp_path / "u.usda"), hall)
-    near_lit, near_alone = err(str(tmp_path / "l.usda"), near), err(alone, near)
-    print(
-        f"hall: uniform {uniform:.3f} lighting {lighting:.3f}; near the lamp: lighting {near_lit:.3f}, parent alone {near_alone:.3f}"
-    )
-    assert lighting < 1.25 * uniform
-    assert near_lit < 0.85 * near_alone
+    lit, parent, pilot = err(str(tmp_path / "l.usda")), err(alone), err(str(tmp_path / "u.usda"))
+    print(f"within 1 m of the lamp: children {lit:.3f}, parent alone {parent:.3f}, the pilot's grid {pilot:.3f}")
+    assert lit < 0.5 * parent
+    assert lit < pilot
 
 
-def test_rebake_in_place_replaces_the_children(tmp_path):
+def test_rebake_in_place_replaces_the_children(tmp_path, fixed_layout):
     src = _hall(tmp_path / "hall.usda", budget=BUDGET)
     usdlightvol.bake(str(src), samples=16, probes=False)
     st = Usd.Stage.Open(str(src))
@@ -180,10 +193,10 @@ def test_rebake_in_place_replaces_the_children(tmp_path):
     assert [v.path for v in r.volumes] == ["/Hall/Volume"] and not r.layouts
     st = Usd.Stage.Open(str(src))
     assert _children(st) == []
-    assert tuple(st.GetPrimAtPath("/Hall/Volume").GetAttribute(schema.BAKED_RESOLUTION).Get()) == (24, 6, 6)
+    assert tuple(st.GetPrimAtPath("/Hall/Volume").GetAttribute(schema.BAKED_RESOLUTION).Get()) == PILOT
 
 
-def test_a_second_lighting_bake_keeps_what_is_unchanged(tmp_path):
+def test_a_second_lighting_bake_keeps_what_is_unchanged(tmp_path, fixed_layout):
     src = _hall(tmp_path / "hall.usda", budget=BUDGET)
     r1 = usdlightvol.bake(str(src), samples=16, probes=False)
     r2 = usdlightvol.bake(str(src), samples=16, probes=False)
@@ -220,12 +233,12 @@ def test_the_bake_option_overrides_every_volume(tmp_path):
     )
     assert r.layouts and r.layouts[0]["budget"] == 900 and r.layouts[0]["voxels"] <= 900
     r = usdlightvol.bake(str(src), output=str(tmp_path / "b.usda"), samples=8, probes=False, resolution_mode="uniform")
-    assert not r.layouts and [v.resolution for v in r.volumes] == [(24, 6, 6)]
+    assert not r.layouts and [v.resolution for v in r.volumes] == [PILOT]
     with pytest.raises(BakeError, match="resolution_mode must be one of uniform, lighting"):
         usdlightvol.bake(str(src), samples=8, resolution_mode="fine")
 
 
-def test_a_farm_bake_makes_the_same_layout_and_numbers(tmp_path):
+def test_a_farm_bake_makes_the_same_layout_and_numbers(tmp_path, fixed_layout):
     distributed = pytest.importorskip("distributed", reason="./dev installs dask[distributed] (usdlightvol[farm])")
     (tmp_path / "local").mkdir()
     (tmp_path / "farm").mkdir()
@@ -284,5 +297,6 @@ def test_the_glsl_include_draws_the_children_as_evaluate_does(baked):
     want = usdlightvol.evaluate(str(folder / "lit.usda"), pts, n)
     got = glsl_runner.run_glsl(ctx, rt.data, rt.image, pts, n, "linear")
     ctx.release()
-    rel = np.abs(got - want).max(axis=1) / np.maximum(np.abs(want).max(axis=1), 1e-6)
+    # relative to the value, floored at 1e-3 of the mean (E near 0 where L1 cancels L0: float rounding)
+    rel = np.abs(got - want).max(axis=1) / np.maximum(np.abs(want).max(axis=1), 1e-3 * np.abs(want).mean())
     assert rel.max() < 1e-3

@@ -25,6 +25,7 @@ from usdlightvol.numeric import boxes as boxes_
 BRICK = 2  # parent cells per brick edge
 DIVISORS = (2, 4, 8)  # parent grids this many times coarser than the pilot, per axis
 FINEST = 2  # the finest level is this many times finer than the pilot
+MARGIN = 1  # bricks around the refined ones that a box also covers: its fade lies where it agrees
 
 
 @dataclass
@@ -77,6 +78,20 @@ def _brick_sums(err: np.ndarray, parent, n_valid: int) -> tuple[np.ndarray, np.n
     return E, V
 
 
+def _dilated(mask: np.ndarray, n: int) -> np.ndarray:
+    """mask grown by n cells in every direction (diagonals included)."""
+    out = mask.copy()
+    for _ in range(n):
+        pad = np.pad(out, 1)
+        grown = np.zeros_like(out)
+        for dx in range(3):
+            for dy in range(3):
+                for dz in range(3):
+                    grown |= pad[dx : dx + out.shape[0], dy : dy + out.shape[1], dz : dz + out.shape[2]]
+        out = grown
+    return out
+
+
 def _layout(E: np.ndarray, V: np.ndarray, parent, levels: np.ndarray, K: int) -> Layout:
     """The boxes of a per-brick level map, nested level by level, and their predicted error
     (E: (bricks, K + 1), each brick's error at levels 0..K)."""
@@ -89,7 +104,7 @@ def _layout(E: np.ndarray, V: np.ndarray, parent, levels: np.ndarray, K: int) ->
         mask = levels >= k
         if not mask.any():
             break
-        found = boxes_.cover(mask, scale=BRICK * 2**k)
+        found = boxes_.cover(_dilated(mask, MARGIN), scale=BRICK * 2**k)
         if k > 1:
             found = [b for a in found for p in coarser if (b := boxes_.intersect(a, p)) is not None]
         coarser = found
@@ -99,6 +114,8 @@ def _layout(E: np.ndarray, V: np.ndarray, parent, levels: np.ndarray, K: int) ->
             for lo, hi in found
         ]
         out.append(cells)  # type: ignore[arg-type]
+    for k in range(len(out) - 1, 0, -1):  # a coarser box that a finer one repeats is hidden by it: dropped
+        out[k - 1] = [b for b in out[k - 1] if b not in out[k]]
     lay = Layout(parent, out)
     lay.predicted = float(np.take_along_axis(E.reshape(-1, K + 1), eff.reshape(-1, 1), axis=1).sum())
     return lay

@@ -25,6 +25,7 @@ from usdlightvol.numeric import boxes as boxes_
 BRICK = 2  # parent cells per brick edge
 DIVISORS = (2, 4, 8)  # parent grids this many times coarser than the pilot, per axis
 FINEST = 2  # the finest level is this many times finer than the pilot
+MIN_CELLS = 3  # parent cells per axis at least
 MARGIN = 1  # bricks around the refined ones that a box also covers: its fade lies where it agrees
 
 
@@ -180,7 +181,9 @@ def plan(
     base = uniform(pilot, budget)
     best = Layout(base, [], float(measured(base).sum()) / max(1, n_valid))
     for d in DIVISORS:
-        parent = np.maximum(1, np.round(pilot / d)).astype(int)
+        # an axis keeps MIN_CELLS cells (or the pilot's, if fewer): a parent 1 cell across is
+        # constant along it, and a child's fade over it spans half the volume
+        parent = np.maximum(np.minimum(pilot, MIN_CELLS), np.round(pilot / d)).astype(int)
         if np.prod(parent) > budget or np.all(parent == base):
             continue
         K = int(round(np.log2(d))) + int(round(np.log2(FINEST)))

@@ -11,7 +11,7 @@ coarse grid and each box becomes a child LightVolume under the volume's prim (it
 atlas islands, stats and error estimate.  A child lies inside its parent (and a level-k child
 inside one level-(k-1) child), is smaller, and has the same weight, so a runtime (evaluate, the
 shader include) takes it first and fades it over the coarser one within its smoothBlending
-(half a parent voxel): moving the volume moves its children, which are its namespace children.
+(half a parent voxel, at most a quarter of its shortest side): moving the volume moves its children, which are its namespace children.
 A child uses its parent's light links and its parent's radiance cache (built from the volume's
 own grid, so a farm worker, which reads the stage, builds the same one).
 
@@ -95,7 +95,8 @@ def budget_of(vol: LightVolume, override: int | None) -> int:
 
 def children(vol: LightVolume, layout: refinement.Layout, meters_per_unit: float) -> list[LightVolume]:
     """The child volumes of a layout: world matrices inside `vol` (its local [-0.5, 0.5]^3
-    mapped to each box), resolution = parent cells x 2^level, fade = half a parent voxel."""
+    mapped to each box), resolution = parent cells x 2^level, fade = half a parent voxel (at
+    most a quarter of the box's shortest side)."""
     parent = np.array(layout.parent, np.float64)
     edge_m = float(np.min(vol.axis_lengths() / parent)) * meters_per_unit
     out: list[LightVolume] = []
@@ -105,6 +106,7 @@ def children(vol: LightVolume, layout: refinement.Layout, meters_per_unit: float
             local = np.diag(np.append(b - a, 1.0))
             local[3, :3] = (a + b) / 2
             res = tuple(int(x) for x in (np.subtract(hi, lo) * 2**k))
+            side_m = float(np.min(np.linalg.norm((local @ vol.world)[:3, :3], axis=1))) * meters_per_unit
             out.append(
                 LightVolume(
                     f"{vol.path}/{CHILD_PREFIX}{k}_{i}",
@@ -112,7 +114,7 @@ def children(vol: LightVolume, layout: refinement.Layout, meters_per_unit: float
                     (res[0], res[1], res[2]),
                     True,
                     parent=vol.path,
-                    smooth_blending=0.5 * edge_m,
+                    smooth_blending=min(0.5 * edge_m, 0.25 * side_m),
                     pilot=None,
                 )
             )

@@ -25,7 +25,7 @@ from usdlightvol.numeric import boxes as boxes_
 BRICK = 2  # parent cells per brick edge
 DIVISORS = (2, 4, 8)  # parent grids this many times coarser than the pilot, per axis
 FINEST = 2  # the finest level is this many times finer than the pilot
-MIN_CELLS = 3  # parent cells per axis at least
+MIN_CELLS = 4  # parent cells per axis at least
 MARGIN = 1  # bricks around the refined ones that a box also covers: its fade lies where it agrees
 
 
@@ -42,7 +42,7 @@ class Layout:
         """Voxels of the parent and every box (padding not counted)."""
         n = int(np.prod(self.parent))
         for k, level in enumerate(self.boxes, start=1):
-            n += sum(int(np.prod(np.subtract(hi, lo))) for lo, hi in level) * 8**k
+            n += sum(int(np.prod(box_resolution(lo, hi, k, self.parent))) for lo, hi in level)
         return n
 
     @property
@@ -50,8 +50,15 @@ class Layout:
         """Atlas texels of the parent and every box, one voxel of padding per side."""
         n = boxes_.cost((0, 0, 0), self.parent)
         for k, level in enumerate(self.boxes, start=1):
-            n += sum(boxes_.cost(lo, hi, 2**k) for lo, hi in level)
+            n += sum(int(np.prod(np.add(box_resolution(lo, hi, k, self.parent), 2))) for lo, hi in level)
         return n
+
+
+def box_resolution(lo, hi, k: int, parent) -> tuple[int, int, int]:
+    """The grid of a level-k box [lo, hi) of parent cells: 2^k voxels per cell, and one voxel
+    more beyond each face of the parent it reaches (pipeline/resolution.children: no fade there)."""
+    r = np.subtract(hi, lo) * 2**k + (np.asarray(lo) == 0) + (np.asarray(hi) == np.asarray(parent))
+    return int(r[0]), int(r[1]), int(r[2])
 
 
 def uniform(pilot, budget: int) -> tuple[int, int, int]:

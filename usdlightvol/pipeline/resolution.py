@@ -11,7 +11,7 @@ coarse grid and each box becomes a child LightVolume under the volume's prim (it
 atlas islands, stats and error estimate.  A child lies inside its parent (and a level-k child
 inside one level-(k-1) child), is smaller, and has the same weight, so a runtime (evaluate, the
 shader include) takes it first and fades it over the coarser one within its smoothBlending
-(half a parent voxel, at most a quarter of its shortest side): moving the volume moves its children, which are its namespace children.
+(one child voxel; a box at a face of the volume reaches one child voxel beyond it, so it is not blended at the walls): moving the volume moves its children, which are its namespace children.
 A child uses its parent's light links and its parent's radiance cache (built from the volume's
 own grid, so a farm worker, which reads the stage, builds the same one).
 
@@ -95,26 +95,32 @@ def budget_of(vol: LightVolume, override: int | None) -> int:
 
 def children(vol: LightVolume, layout: refinement.Layout, meters_per_unit: float) -> list[LightVolume]:
     """The child volumes of a layout: world matrices inside `vol` (its local [-0.5, 0.5]^3
-    mapped to each box), resolution = parent cells x 2^level, fade = half a parent voxel (at
-    most a quarter of the box's shortest side)."""
+    mapped to each box), resolution = parent cells x 2^level, fade (smoothBlending) = one of
+    the child's voxels.  A box that reaches a face of the parent reaches one child voxel
+    beyond it: a runtime fades a volume at each of its faces where a second one contains the
+    point, so there the fade lies outside the parent and the child is whole up to the parent's
+    face (where shaders sample walls), not blended with the coarse grid."""
     parent = np.array(layout.parent, np.float64)
-    edge_m = float(np.min(vol.axis_lengths() / parent)) * meters_per_unit
     out: list[LightVolume] = []
     for k, level in enumerate(layout.boxes, start=1):
+        step = 1.0 / 2**k  # a child voxel, in parent cells
         for i, (lo, hi) in enumerate(level):
-            a, b = np.array(lo) / parent - 0.5, np.array(hi) / parent - 0.5
+            lo_c = np.array(lo, np.float64) - step * (np.array(lo) == 0)
+            hi_c = np.array(hi, np.float64) + step * (np.array(hi) == parent)
+            a, b = lo_c / parent - 0.5, hi_c / parent - 0.5
             local = np.diag(np.append(b - a, 1.0))
             local[3, :3] = (a + b) / 2
-            res = tuple(int(x) for x in (np.subtract(hi, lo) * 2**k))
-            side_m = float(np.min(np.linalg.norm((local @ vol.world)[:3, :3], axis=1))) * meters_per_unit
+            res = refinement.box_resolution(lo, hi, k, layout.parent)
+            world = local @ vol.world
+            voxel_m = float(np.min(np.linalg.norm(world[:3, :3], axis=1) / np.array(res))) * meters_per_unit
             out.append(
                 LightVolume(
                     f"{vol.path}/{CHILD_PREFIX}{k}_{i}",
-                    local @ vol.world,
+                    world,
                     (res[0], res[1], res[2]),
                     True,
                     parent=vol.path,
-                    smooth_blending=min(0.5 * edge_m, 0.25 * side_m),
+                    smooth_blending=voxel_m,
                     pilot=None,
                 )
             )

@@ -1,6 +1,7 @@
 """DCC plug-ins: their command functions bake an in-memory stage (no Qt, no host modules)."""
 
 import json
+import sys
 import tomllib
 import types
 from pathlib import Path
@@ -80,33 +81,79 @@ def test_usdview_plugin_files():
     assert "class LightVolumePluginContainer(PluginContainer)" in text and '"Bake light volumes"' in text
 
 
-def test_houdini_python_lop_and_shelf(tmp_path):
+def _fake_hou(tmp_path, selected):
+    """The `hou` module at its boundary (sys.modules): expandString, selectedNodes, LopNode."""
+
+    class LopNode:  # what Houdini's LOP nodes are; their methods as types-houdini declares them
+        def __init__(self, name, stage=None, editable=None):
+            self._name, self._stage, self._editable = name, stage, editable
+
+        def stage(self):
+            return self._stage
+
+        def editableStage(self):
+            return self._editable
+
+        def name(self):
+            return self._name
+
+        def path(self):
+            return f"/stage/{self._name}"
+
+    hou = types.ModuleType("hou")
+    hou.LopNode = LopNode
+    hou.expandString = lambda s: s.replace("$HIP", str(tmp_path))
+    hou.selectedNodes = lambda: list(selected)
+    return hou
+
+
+def test_houdini_python_lop_and_shelf(tmp_path, monkeypatch):
+    """A Python LOP's body bakes its editable stage in memory (the LOP's layer holds the
+    results, data in $HIP/lightvolumes); the shelf tool bakes the selected LOP's stage into
+    $HIP/lightvolumes/<node>.usda; a selection that is not one LOP is a one-line error."""
+    selected: list = []
+    hou = _fake_hou(tmp_path, selected)
+    monkeypatch.setitem(sys.modules, "hou", hou)
     st = _memory_stage()
-    node = types.SimpleNamespace(editableStage=lambda: st)
-    hou = types.SimpleNamespace(expandString=lambda s: s.replace("$HIP", str(tmp_path)))
-    r = houdini.python_lop(node, hou=hou, samples=16)
+    r = houdini.python_lop(hou.LopNode("python1", editable=st), samples=16)
     _baked_here(st, r, tmp_path / "lightvolumes")
-    lop = types.SimpleNamespace(stage=_memory_stage, name=lambda: "lights1", path=lambda: "/stage/lights1")
-    hou.selectedNodes = lambda: [lop]
-    r2 = houdini.shelf_bake(hou=hou, samples=16)
+    with pytest.raises(BakeError, match="/stage/python2: no editable stage"):
+        houdini.python_lop(hou.LopNode("python2"), samples=16)
+    selected += [hou.LopNode("lights1", stage=_memory_stage()), object()]  # a LOP and an OBJ node
+    r2 = houdini.shelf_bake(samples=16)
     out = tmp_path / "lightvolumes" / "lights1.usda"
     assert r2.layer == str(out.resolve()) and out.is_file()
     baked = Usd.Stage.Open(str(out))
     assert baked.GetPrimAtPath("/World/Vol").GetAttribute(schema.VDB_FILE).Get().resolvedPath
-    hou.selectedNodes = lambda: []
+    selected.clear()
     with pytest.raises(BakeError, match="select one LOP"):
-        houdini.shelf_bake(hou=hou)
+        houdini.shelf_bake()
+    with pytest.raises(BakeError, match="/stage/empty: the node has no stage"):
+        houdini.shelf_bake(hou.LopNode("empty"))
 
 
-def test_maya_proxy_shape(tmp_path):
+def test_maya_proxy_shape(tmp_path, monkeypatch):
+    """The only mayaUsdProxyShape's stage (maya.cmds.ls, mayaUsd.ufe.getStage) bakes in memory
+    into its edit target; two shapes or none are a one-line error naming the count."""
     st = _memory_stage()
-    cmds = types.SimpleNamespace(ls=lambda type, long: ["|stage1|stageShape1"])
-    ufe = types.SimpleNamespace(getStage=lambda shape: st if shape == "|stage1|stageShape1" else None)
-    r = maya.bake_proxy(data_dir=str(tmp_path), cmds=cmds, ufe=ufe, samples=16)
+    shapes = ["|stage1|stageShape1"]
+    cmds = types.ModuleType("maya.cmds")
+    cmds.ls = lambda type, long: list(shapes) if type == "mayaUsdProxyShape" and long else []
+    maya_pkg = types.ModuleType("maya")
+    maya_pkg.cmds = cmds
+    ufe = types.ModuleType("mayaUsd.ufe")
+    ufe.getStage = lambda shape: st if shape == "|stage1|stageShape1" else None
+    maya_usd = types.ModuleType("mayaUsd")
+    maya_usd.ufe = ufe
+    for name, mod in (("maya", maya_pkg), ("maya.cmds", cmds), ("mayaUsd", maya_usd), ("mayaUsd.ufe", ufe)):
+        monkeypatch.setitem(sys.modules, name, mod)
+    r = maya.bake_proxy(data_dir=str(tmp_path), samples=16)
     _baked_here(st, r, tmp_path)
-    two = types.SimpleNamespace(ls=lambda type, long: ["|a|s", "|b|s"])
+    shapes.append("|b|s")
     with pytest.raises(BakeError, match="found 2 mayaUsdProxyShape"):
-        maya.bake_proxy(cmds=two, ufe=ufe)
+        maya.bake_proxy()
+    with pytest.raises(BakeError, match=r"\|b\|s: no USD stage"):
+        maya.bake_proxy("|b|s")
 
 
 def test_omniverse_kit_command_and_extension(tmp_path):
@@ -130,3 +177,63 @@ def test_usd_core_is_an_extra():
     assert not any(d.lower().startswith("usd-core") for d in project["dependencies"])
     assert any(d.startswith("usd-core") for d in project["optional-dependencies"]["usd"])
     assert any(d.startswith("dask[distributed]") for d in project["optional-dependencies"]["farm"])
+
+
+def test_usdview_plugin_loads_as_usdviewq_loads_it(tmp_path, monkeypatch):
+    """usdviewq's loadPlugins, step by step as OpenUSD's pxr/usdImaging/usdviewq/plugin.py does
+    it (usd-core ships no usdviewq: its `plugin` module is replaced by one defining the same
+    PluginContainer Tf type, the boundary): Plug finds the container type that plugInfo.json
+    declares, derived from pxr.Usdviewq.plugin.PluginContainer; Load() imports the module;
+    the type's pythonClass is instantiated; registerPlugins(registry, usdviewApi) registers
+    commands by (name, displayName, callback[, description]); configureView(registry,
+    uiBuilder) adds them to menus by findOrCreateMenu(name).addItem(command); running the
+    command calls the callback with the usdviewApi, which bakes usdview's stage."""
+    from pxr import Plug, Tf
+
+    stub = types.ModuleType("pxr.Usdviewq.plugin")
+    base = type("PluginContainer", (), {"__module__": "pxr.Usdviewq.plugin"})
+    stub.PluginContainer = base
+    base_type = Tf.Type.Define(base)
+    package = types.ModuleType("pxr.Usdviewq")
+    package.plugin = stub
+    monkeypatch.setitem(sys.modules, "pxr.Usdviewq", package)
+    monkeypatch.setitem(sys.modules, "pxr.Usdviewq.plugin", stub)
+    monkeypatch.delitem(sys.modules, "usdlightvol.dcc.usdview", raising=False)
+    Plug.Registry().RegisterPlugins(str(DCC / "usdview"))
+    found = [t for t in Plug.Registry.GetAllDerivedTypes(base_type) if t.typeName.startswith("usdlightvol.")]
+    assert [t.typeName for t in found] == ["usdlightvol.dcc.usdview.LightVolumePluginContainer"]
+    plugin = Plug.Registry().GetPluginForType(found[0])
+    plugin.Load()
+    assert found[0].pythonClass is not None
+    container = found[0].pythonClass()
+
+    monkeypatch.setattr(commands.tempfile, "gettempdir", lambda: str(tmp_path))
+    st = _memory_stage()
+    shown: list[str] = []
+    api = types.SimpleNamespace(stage=st, PrintStatus=shown.append)
+
+    class Registry:  # usdviewq's PluginRegistry: registerCommandPlugin(name, displayName, callback, description="")
+        def __init__(self):
+            self.commands = {}
+
+        def registerCommandPlugin(self, name, displayName, callback, description=""):
+            assert name not in self.commands  # usdviewq raises DuplicateCommandPlugin
+            self.commands[name] = types.SimpleNamespace(displayName=displayName, run=lambda: callback(api))
+            return self.commands[name]
+
+    menus: dict[str, list] = {}
+
+    class UIBuilder:  # usdviewq's PluginUIBuilder / PluginMenu
+        def findOrCreateMenu(self, menuName):
+            return types.SimpleNamespace(
+                addItem=lambda command, shortcut=None: menus.setdefault(menuName, []).append(command)
+            )
+
+    registry = Registry()
+    container.registerPlugins(registry, api)
+    container.configureView(registry, UIBuilder())
+    ((menu, items),) = menus.items()
+    assert menu == "Light volumes" and [c.displayName for c in items] == ["Bake light volumes"]
+    items[0].run()
+    assert shown and shown[-1].startswith("usdlightvol: 1 of 1 light volumes baked")
+    assert st.GetPrimAtPath("/World/Vol").GetAttribute(schema.VDB_FILE).Get().resolvedPath

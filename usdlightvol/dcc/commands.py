@@ -10,13 +10,15 @@ from __future__ import annotations
 
 import os
 import tempfile
+import threading
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 from pxr import Usd
 
 from usdlightvol.errors import BakeError
-from usdlightvol.pipeline.bake import BakeResult, bake
+from usdlightvol.pipeline.bake import BakeResult, ProgressCallback, bake
 
 Log = Callable[[str], None]
 
@@ -51,11 +53,11 @@ def summary_lines(result: BakeResult) -> list[str]:
 def bake_stage(
     stage: Usd.Stage,
     *,
-    data_dir: str | os.PathLike | None = None,
+    data_dir: str | os.PathLike[str] | None = None,
     log: Log | None = None,
-    progress=None,
-    cancel=None,
-    **options,
+    progress: ProgressCallback | None = None,
+    cancel: threading.Event | None = None,
+    **options: Any,
 ) -> BakeResult:
     """Bake a host's live stage in memory (see the module doc); options are BakeOptions fields
     (samples=, force=, scheduler=, ...).  Lines of the summary go to log (default: none)."""

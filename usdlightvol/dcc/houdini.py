@@ -12,50 +12,60 @@ Shelf tool (bakes the selected LOP's composed stage into a new layer on disk to 
 
 Data files go to $HIP/lightvolumes (created) unless data_dir= says otherwise.  Needs
 usdlightvol installed into Houdini's Python without usd-core (Houdini brings its own pxr).
+Every call into Houdini goes through the `hou` module (imported where it is used: only inside
+Houdini), type-checked against types-houdini's stubs (`./dev check`); the tests replace `hou`
+in sys.modules, its documented boundary.
 """
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from usdlightvol.errors import BakeError
 
 from .commands import bake_stage
 
+if TYPE_CHECKING:
+    import hou as _hou
 
-def _hip_folder(hou=None) -> str:
-    hip = hou.expandString("$HIP") if hou is not None else os.environ.get("HIP", os.getcwd())
-    folder = Path(hip) / "lightvolumes"
+    from usdlightvol.pipeline.results import BakeResult
+
+
+def _hip_folder() -> str:
+    """$HIP/lightvolumes, created."""
+    import hou
+
+    folder = Path(hou.expandString("$HIP")) / "lightvolumes"
     folder.mkdir(parents=True, exist_ok=True)
     return str(folder)
 
 
-def python_lop(node, data_dir: str | None = None, hou=None, **options):
+def python_lop(node: _hou.LopNode, data_dir: str | None = None, **options: Any) -> BakeResult:
     """The body of a Python LOP: bake node.editableStage() in memory (its layer gets the
     results); returns the BakeResult."""
     stage = node.editableStage()
-    return bake_stage(stage, data_dir=data_dir or _hip_folder(hou), log=print, **options)
+    if stage is None:
+        raise BakeError(f"{node.path()}: no editable stage (call python_lop from the node's own Python LOP body)")
+    return bake_stage(stage, data_dir=data_dir or _hip_folder(), log=print, **options)
 
 
-def shelf_bake(node=None, output: str | None = None, hou=None, **options):
+def shelf_bake(node: _hou.LopNode | None = None, output: str | None = None, **options: Any) -> BakeResult:
     """Bake the composed stage of `node` (default: the selected LOP) into `output`
     (default $HIP/lightvolumes/<node name>.usda), a new layer holding the stage and the bake."""
+    import hou
+
     from usdlightvol.pipeline.bake import bake
 
-    if hou is None:
-        import hou as houdini  # only inside Houdini
-
-        hou = houdini
     if node is None:
-        picked = [n for n in hou.selectedNodes() if hasattr(n, "stage")]
+        picked = [n for n in hou.selectedNodes() if isinstance(n, hou.LopNode)]
         if len(picked) != 1:
             raise BakeError("select one LOP node to bake its stage")
         node = picked[0]
     stage = node.stage()
     if stage is None:
         raise BakeError(f"{node.path()}: the node has no stage (does it cook?)")
-    folder = _hip_folder(hou)
+    folder = _hip_folder()
     out = output or str(Path(folder) / f"{node.name()}.usda")
     result = bake(stage, output=out, data_dir=folder, **options)
     print(f"usdlightvol: baked {sum(v.baked for v in result.volumes)} light volumes into {result.layer}")

@@ -237,3 +237,47 @@ def test_usdview_plugin_loads_as_usdviewq_loads_it(tmp_path, monkeypatch):
     items[0].run()
     assert shown and shown[-1].startswith("usdlightvol: 1 of 1 light volumes baked")
     assert st.GetPrimAtPath("/World/Vol").GetAttribute(schema.VDB_FILE).Get().resolvedPath
+
+
+def test_kit_extension_runs_with_kit_modules_at_their_boundary(tmp_path, monkeypatch):
+    """The Kit extension module loaded with omni.ext, omni.usd and omni.kit.menu.utils
+    replaced in sys.modules (the Kit kernel cannot be installed here: docs/dcc_kit.md):
+    on_startup adds "Light Volumes > Bake light volumes", clicking it bakes the stage
+    omni.usd's context gives (a live Usd.Stage, in memory), on_shutdown removes the item."""
+    import importlib.util
+
+    st = _memory_stage()
+    menus: dict[str, list] = {}
+    ext = types.ModuleType("omni.ext")
+    ext.IExt = type("IExt", (), {})
+    usd = types.ModuleType("omni.usd")
+    usd.get_context = lambda: types.SimpleNamespace(get_stage=lambda: st)
+    utils = types.ModuleType("omni.kit.menu.utils")
+    utils.MenuItemDescription = lambda name, onclick_fn: types.SimpleNamespace(name=name, onclick_fn=onclick_fn)
+    utils.add_menu_items = lambda items, menu: menus.setdefault(menu, []).extend(items)
+    utils.remove_menu_items = lambda items, menu: [menus[menu].remove(i) for i in items]
+    omni = types.ModuleType("omni")
+    omni.ext, omni.usd = ext, usd
+    for name, mod in (
+        ("omni", omni),
+        ("omni.ext", ext),
+        ("omni.usd", usd),
+        ("omni.kit", types.ModuleType("omni.kit")),
+        ("omni.kit.menu", types.ModuleType("omni.kit.menu")),
+        ("omni.kit.menu.utils", utils),
+    ):
+        monkeypatch.setitem(sys.modules, name, mod)
+    monkeypatch.setattr(commands.tempfile, "gettempdir", lambda: str(tmp_path))
+    path = DCC / "omniverse" / "usdlightvol.kit" / "usdlightvol_kit" / "extension.py"
+    spec = importlib.util.spec_from_file_location("usdlightvol_kit_extension", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    extension = module.LightVolumeExtension()
+    extension.on_startup("usdlightvol.kit-0.1.0")
+    ((menu, items),) = menus.items()
+    assert menu == "Light Volumes" and [i.name for i in items] == ["Bake light volumes"]
+    items[0].onclick_fn()
+    assert st.GetPrimAtPath("/World/Vol").GetAttribute(schema.VDB_FILE).Get().resolvedPath
+    assert not st.GetRootLayer().realPath  # baked in memory
+    extension.on_shutdown()
+    assert menus["Light Volumes"] == []

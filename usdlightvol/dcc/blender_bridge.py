@@ -35,6 +35,8 @@ def mark(exported: Path, out: Path) -> tuple[Path, dict[str, str]]:
     to every prim whose MARK is true; and prim path -> Blender object name."""
     from usdlightvol.usd import schema
 
+    schema.register()
+
     stage = Usd.Stage.Open(str(exported))
     layer = Sdf.Layer.CreateNew(str(out / "marked.usda"))
     layer.subLayerPaths.append(str(exported.resolve()))
@@ -65,7 +67,8 @@ def run(exported: Path, out: Path, samples: int | None, seed: int) -> dict:
     """Mark, bake, describe (see the module docstring); the result record."""
     import numpy as np
 
-    import usdlightvol
+    from usdlightvol.errors import BakeError
+    from usdlightvol.pipeline.bake import bake
     from usdlightvol.store import vdb
     from usdlightvol.usd import schema
     from usdlightvol.usd.volumes import LightVolume, as_resolution
@@ -73,10 +76,10 @@ def run(exported: Path, out: Path, samples: int | None, seed: int) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     marked, names = mark(exported, out)
     if not names:
-        raise usdlightvol.BakeError(
+        raise BakeError(
             f"{exported}: no object is marked as a light volume (the custom property light_volume on an Empty)"
         )
-    result = usdlightvol.bake(
+    result = bake(
         str(marked),
         output=str(out / "lit.usda"),
         samples=samples,

@@ -14,7 +14,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import usdlightvol
 from usdlightvol.store import vdb
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -61,11 +60,18 @@ def test_the_addon_bakes_a_bpy_scene_and_imports_the_volumes(tmp_path):
     got = vdb.read(vol["filepath"])
     assert tuple(got["resolution"]) == (6, 6, 4)
     assert report["probes"] == [int((got["validity"] > 0.5).sum())]
-    # the same exported stage baked by the CLI's function, the same options: the grids agree
+    # the same exported stage baked by the CLI, the same options: the grids agree
     # within the estimated error (the same seed: bit for bit)
     marked = Path(report["layer"]).with_name("marked.usda")
-    ref = usdlightvol.bake(str(marked), output=str(tmp_path / "cli.usda"), samples=64, seed=3, probes=False)
-    want = vdb.read(ref.volumes[0].vdb_file)
+    cli = subprocess.run(
+        [sys.executable, "-m", "usdlightvol.cli", "bake", str(marked), "-o", str(tmp_path / "cli.usda")]
+        + ["--samples", "64", "--seed", "3", "--json", "-q"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert cli.returncode == 0, cli.stdout + cli.stderr
+    want = vdb.read(json.loads(cli.stdout)["volumes"][0]["vdb_file"])
     se = np.maximum(got["stderr"], 1e-9)
     assert np.all(np.abs(got["L0"] - want["L0"]) <= 3 * se)
     assert np.array_equal(got["L0"], want["L0"])

@@ -1,8 +1,9 @@
-"""The bundled samples bake to the bytes recorded last (tests/support/golden.json: before the
-restructuring, and again when the numbers changed by design, as golden.py says):
-VDB grids, atlas texels and authored attributes, at a fixed seed and sample count.  On other
-library versions than the recorded ones, bit-identity is not promised: there the mean L0 must
-agree within four estimated standard errors."""
+"""The bundled samples bake to the bytes recorded last for this platform (tests/support/
+golden.json and golden.<cpu>.json: before the restructuring, and again when the numbers changed
+by design, as golden.py says): VDB grids, atlas texels and authored attributes, at a fixed seed
+and sample count.  On a platform (library versions, CPU class) with no record, bit-identity is
+not promised: there the mean L0 must agree with golden.json's within four estimated standard
+errors."""
 
 from __future__ import annotations
 
@@ -13,18 +14,20 @@ import pytest
 
 from tests.support import golden
 
-RECORDED = json.loads(golden.GOLDEN.read_text())
+FIRST = json.loads(golden.GOLDEN.read_text())
 
 
 def _check(key: str) -> None:
     sample, overrides = golden.CASES[key]
     now = golden.fingerprint(sample, **overrides)
-    was = RECORDED[key]
-    if RECORDED["platform"] != golden.platform():
+    here = golden.recorded_for(golden.platform())
+    if here is None:
+        was = FIRST[key]
         for path, mean in was["mean_L0"].items():
             se = max(was["error_L0"][path], now["error_L0"][path]) * float(np.mean(mean))
             assert np.allclose(now["mean_L0"][path], mean, atol=4 * se + 1e-9), path
-        pytest.skip(f"bit-identity recorded on {RECORDED['platform']}, not {golden.platform()}: means agree")
+        pytest.skip(f"bit-identity recorded on {FIRST['platform']}, not {golden.platform()}: means agree")
+    was = here[key]
     diff = golden.compare(was, now)
     assert not diff["different"], diff
 

@@ -6,8 +6,9 @@ inputs hash left out: they are not outputs of the transport), plus the mean L0 a
 error for a tolerance check.  Only usdlightvol.bake, OpenVDB, OpenImageIO and pxr are used, so
 the fingerprint does not depend on the package's internal layout.
 
-    python -m tests.support.golden record   # write tests/support/golden.json (before a refactor)
-    python -m tests.support.golden check    # compare a fresh bake with it
+    python -m tests.support.golden record   # write this platform's record (before a refactor):
+                                            # golden.json, or golden.<cpu>.json on another CPU class
+    python -m tests.support.golden check    # compare a fresh bake with this platform's record
 
 Re-recorded only when the numbers change by design, with the reason here: 2026-12-24, the
 radiance cache's parts (issue 23: no light through walls) changed the bytes of every cached
@@ -17,7 +18,10 @@ its mean L0 moved by 0.01 of its estimated error.  Then each volume's own cache 
 item 3: one cache per volume, seeded by its path) changed every cached bake: volume means moved
 by 0.0003% (cornell) to 0.13% (tworooms); the cache-off bake is bit-identical.  Then the
 two-pass validity pre-pass (open space decided in 16 directions) changed only the rays stat of
-every sample: every grid and texel bit-identical.
+every sample: every grid and texel bit-identical.  2026-12-24: the platform names the CPU class
+(cpu_class); golden.json's, recorded without that entry on the machines of the days before, is
+taken as "avx2", and golden.avx512.json was recorded on an AVX-512 machine from the same tree
+(its cache-free and courtyard, overlap and two-room bakes bit-identical to golden.json's).
 """
 
 from __future__ import annotations
@@ -103,7 +107,35 @@ def platform() -> dict[str, str]:
         "numba": numba.__version__,
         "embreex": getattr(embreex, "__version__", "?"),
         "oiio": str(getattr(oiio, "VERSION_STRING", getattr(oiio, "__version__", "?"))),
+        "cpu": cpu_class(),
     }
+
+
+def cpu_class() -> str:
+    """The widest x86 vector extension the CPU offers ("avx512", "avx2", ...; numpy's detection):
+    on 2026-12-24 an AMD EPYC with AVX-512 and the very library versions of the record baked the
+    cached Cornell and point-light samples 1e-4 (relative mean L0) apart from it, bits differing
+    (the cause is not found: neither numpy's AVX-512 dispatch, NPY_DISABLE_CPU_FEATURES, nor
+    numba's target CPU, NUMBA_CPU_NAME=generic, changes them), while the cache-free and the other
+    samples' bakes are bit-identical.  So bit-identity is recorded per CPU class."""
+    from numpy.core._multiarray_umath import __cpu_features__ as features
+
+    for name, flag in (("avx512", "AVX512F"), ("avx2", "AVX2"), ("avx", "AVX"), ("sse2", "SSE2")):
+        if features.get(flag):
+            return name
+    return "other"
+
+
+def records() -> list[dict]:
+    """Every recorded set of fingerprints: golden.json (the first) and golden.<cpu>.json."""
+    return [json.loads(GOLDEN.read_text())] + [
+        json.loads(p.read_text()) for p in sorted(GOLDEN.parent.glob("golden.*.json"))
+    ]
+
+
+def recorded_for(plat: dict[str, str]) -> dict | None:
+    """The record made on this platform (libraries and CPU class), or None."""
+    return next((r for r in records() if r["platform"] == plat), None)
 
 
 def fingerprint(name: str, **overrides) -> dict:
@@ -127,11 +159,17 @@ def fingerprint(name: str, **overrides) -> dict:
 def main(argv: list[str]) -> int:
     verb = argv[0] if argv else "check"
     now = {k: fingerprint(n, **o) for k, (n, o) in CASES.items()}
-    if verb == "record":
-        GOLDEN.write_text(json.dumps({"platform": platform(), **now}, indent=1, sort_keys=True) + "\n")
-        print(f"recorded {GOLDEN}")
+    plat = platform()
+    if verb == "record":  # into golden.json when it is this platform's record, else golden.<cpu>.json
+        first = json.loads(GOLDEN.read_text())["platform"] if GOLDEN.exists() else plat
+        path = GOLDEN if first == plat else GOLDEN.with_name(f"golden.{plat['cpu']}.json")
+        path.write_text(json.dumps({"platform": plat, **now}, indent=1, sort_keys=True) + "\n")
+        print(f"recorded {path}")
         return 0
-    was = json.loads(GOLDEN.read_text())
+    was = recorded_for(plat)
+    if was is None:
+        print(f"no record for {plat}: record one (python -m tests.support.golden record)")
+        return 1
     bad = 0
     for key in CASES:
         diff = compare(was[key], now[key])

@@ -95,22 +95,28 @@ def render(png: str) -> None:
 
 def cancel(module: str, folder: Path) -> dict:
     """The add-on's run of the baker cancelled once tracing has begun (what Esc does in the UI):
-    its error, and whether it wrote its layer."""
+    its error, exit code, seconds from the cancel to its end, and whether it wrote its layer."""
     import importlib
     import time
 
     addon = importlib.import_module(module)
     folder.mkdir(parents=True)
-    run = addon._Run(addon.bridge_command(addon.export_scene(folder), folder / "baked", 1 << 20, 0))
+    run = addon._Run(addon.bridge_command(addon.export_scene(folder), folder / "baked", 16384, 0))
     t0 = time.time()
     while time.time() - t0 < 120:
         _, status = run.poll()
         if status.startswith("tracing"):
             break
         time.sleep(0.05)
+    t1 = time.time()
     run.cancel()
     run.finish()
-    return {"error": run.error, "code": run.proc.returncode, "wrote": (folder / "baked" / "lit.usda").exists()}
+    return {
+        "error": run.error,
+        "code": run.proc.returncode,
+        "seconds": time.time() - t1,
+        "wrote": (folder / "baked" / "lit.usda").exists(),
+    }
 
 
 def main() -> int:

@@ -47,7 +47,7 @@ def test_the_addon_bakes_a_bpy_scene_and_imports_the_volumes(tmp_path):
         capture_output=True,
         text=True,
         env=env,
-        timeout=600,
+        timeout=300,
     )
     lines = [l for l in run.stdout.splitlines() if l.startswith("REPORT ")]
     assert run.returncode == 0 and lines, run.stdout[-2000:] + run.stderr[-2000:]
@@ -63,6 +63,10 @@ def test_the_addon_bakes_a_bpy_scene_and_imports_the_volumes(tmp_path):
     # the same exported stage baked by the CLI, the same options: the grids agree
     # within the estimated error (the same seed: bit for bit)
     marked = Path(report["layer"]).with_name("marked.usda")
+    from pxr import Usd, UsdGeom
+
+    st = Usd.Stage.Open(str(marked))  # Blender's units and axis, not the fallbacks of a new layer
+    assert UsdGeom.GetStageMetersPerUnit(st) == 1.0 and UsdGeom.GetStageUpAxis(st) == "Z"
     cli = subprocess.run(
         [sys.executable, "-m", "usdlightvol.cli", "bake", str(marked), "-o", str(tmp_path / "cli.usda")]
         + ["--samples", "64", "--seed", "3", "--json", "-q"],
@@ -78,4 +82,4 @@ def test_the_addon_bakes_a_bpy_scene_and_imports_the_volumes(tmp_path):
     assert 0 < vol["error_L0"] < 0.2
     # Cancel (Esc in the UI) stops the baker once tracing: nothing written
     assert report["cancel"]["code"] == 130 and "cancel" in report["cancel"]["error"]
-    assert report["cancel"]["wrote"] is False
+    assert report["cancel"]["wrote"] is False and report["cancel"]["seconds"] < 30

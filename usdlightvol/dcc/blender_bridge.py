@@ -13,13 +13,14 @@ a layer that sublayers the export), bakes it into DIR/lit.usda (data files besid
 prints JSON lines on stdout: {"progress": f, "status": s} while baking, then one
 {"result": {...}} with, per volume, its prim path, Blender object name, VDB file, resolution,
 world matrix, estimated error, mean L0 and the world positions of its valid probes; or {"error": message}.  Exit codes as
-the CLI's (0 done, 1 bad input, 130 cancelled by SIGINT / SIGTERM).
+the CLI's (0 done, 1 bad input, 130 cancelled by SIGINT or SIGTERM, which it always honours).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
 from pathlib import Path
 
@@ -40,6 +41,12 @@ def mark(exported: Path, out: Path) -> tuple[Path, dict[str, str]]:
     stage = Usd.Stage.Open(str(exported))
     layer = Sdf.Layer.CreateNew(str(out / "marked.usda"))
     layer.subLayerPaths.append(str(exported.resolve()))
+    root = stage.GetRootLayer()  # the root layer decides the stage's units and axis: the export's
+    for key in ("metersPerUnit", "upAxis"):
+        if root.pseudoRoot.HasInfo(key):
+            layer.pseudoRoot.SetInfo(key, root.pseudoRoot.GetInfo(key))
+    if root.defaultPrim:
+        layer.defaultPrim = root.defaultPrim
     names: dict[str, str] = {}
     edit = Usd.Stage.Open(layer)
     for prim in stage.Traverse():
@@ -109,9 +116,22 @@ def run(exported: Path, out: Path, samples: int | None, seed: int) -> dict:
     return {"layer": result.layer, "marked": str(marked), "atlas": result.atlas_file, "volumes": volumes}
 
 
+def _cancel_on_signals() -> None:
+    """SIGINT and SIGTERM raise KeyboardInterrupt here, whatever this process inherited: a
+    child of a process that ignores SIGINT (a test runner's worker, some hosts) would otherwise
+    ignore the add-on's cancel too; the bake then stops within one chunk and writes nothing."""
+
+    def stop(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt()
+
+    signal.signal(signal.SIGINT, stop)
+    signal.signal(signal.SIGTERM, stop)
+
+
 def main(argv: list[str] | None = None) -> int:
     from usdlightvol.errors import BakeCancelled, BakeError
 
+    _cancel_on_signals()
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("exported", type=Path, help="the stage Blender exported")
     ap.add_argument("--out", type=Path, required=True, help="folder for marked.usda, lit.usda and the data files")

@@ -147,7 +147,7 @@ class _Run:
 
     def cancel(self) -> None:
         if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGINT)  # the baker stops within a chunk and writes nothing
+            self.proc.send_signal(signal.SIGTERM)  # the baker stops within a chunk and writes nothing
 
 
 class USDLIGHTVOL_OT_add(bpy.types.Operator):

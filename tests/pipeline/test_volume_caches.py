@@ -138,6 +138,18 @@ def test_on_demand_caches_are_kept_up_to_kept_and_prebuilt_ones_always(monkeypat
     assert len(seen) == len(vols) + 1 and seen[-1][3] == seen[1][3]
 
 
+def test_volumes_without_a_cache_never_evict_one(monkeypatch):
+    """Small volumes (no cache) asked between two asks of a big one: its cache stays built
+    (they once took LRU places, so KEPT small volumes evicted it and it was built again)."""
+    small = [(f"S{i}", (0.0, 0.0, 0.0), (1, 1, 1), (2, 2, 2)) for i in range(caches.KEPT + 2)]
+    scene, src, seen = _source(monkeypatch, [A] + small)
+    src.for_receiver("/W/A")
+    for name, *_ in small:
+        assert src.for_receiver(f"/W/{name}") is None
+    src.for_receiver("/W/A")
+    assert len(seen) == 1
+
+
 def test_prebuild_stops_at_prebuilt(monkeypatch):
     many = [(f"V{i}", (0.0, 0.0, 0.0), (1, 1, 1), (5, 5, 5)) for i in range(caches.PREBUILT + 2)]
     scene, src, seen = _source(monkeypatch, many + [TINY])

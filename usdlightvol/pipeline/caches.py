@@ -81,7 +81,7 @@ class VolumeCaches:
         self.h0 = radiance_cache.initial_cell_size(scene)
         self.origin = scene.origin
         self.volumes = {v.path: v for v in scene.volumes}
-        self._built: OrderedDict[str, RadianceCache | None] = OrderedDict()
+        self._built: OrderedDict[str, RadianceCache] = OrderedDict()
         self._pinned: set[str] = set()
         self._lock = threading.Lock()
         self.builds: list[CacheStats] = []  # every build's stats (its lookups count on)
@@ -95,7 +95,9 @@ class VolumeCaches:
                 self._built.move_to_end(receiver)
                 return self._built[receiver]
             vol = self.volumes.get(receiver)
-            cache = self._build(vol) if vol is not None and wants_cache(vol) else None
+            if vol is None or not wants_cache(vol):
+                return None  # nothing to keep: such a volume never takes a built cache's place
+            cache = self._build(vol)
             self._built[receiver] = cache
             unpinned = [p for p in self._built if p not in self._pinned]
             for p in unpinned[: max(0, len(unpinned) - KEPT)]:

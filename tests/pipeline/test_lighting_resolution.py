@@ -304,3 +304,15 @@ def test_the_glsl_include_draws_the_children_as_evaluate_does(baked):
     # relative to the value, floored at 1% of the mean (E near 0 where L1 cancels L0: float32 rounding)
     rel = np.abs(got - want).max(axis=1) / np.maximum(np.abs(want).max(axis=1), 1e-2 * np.abs(want).mean())
     assert rel.max() < 1e-3
+
+
+def test_info_reports_the_layout_and_its_cost(baked):
+    from usdlightvol.views import report
+
+    folder, _ = baked
+    info = report.stage_info(str(folder / "lit.usda"), samples=16, measure=False)
+    (vol,) = info["volumes"]  # the children are outputs, not volumes to bake
+    assert vol["resolution_mode"] == "lighting" and vol["voxel_budget"] == BUDGET and vol["children"] == 2
+    assert info["estimate"]["voxels"] == BUDGET and info["estimate"]["pilot_voxels"] == int(np.prod(PILOT))
+    text = report.format_info(info)
+    assert "a pilot at 16x12x16, then at most 768 voxels" in text and "3072 voxels at 64 samples" in text

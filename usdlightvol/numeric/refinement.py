@@ -22,6 +22,8 @@ import numpy as np
 
 from usdlightvol.numeric import boxes as boxes_
 
+PILOT_SAMPLES = 64  # direction samples per voxel of the pilot a layout is planned from
+PILOT_DEPTH = 1  # bounces of the pilot's paths: direct light, and light from directly lit surfaces
 BRICK = 2  # parent cells per brick edge
 DIVISORS = (2, 4, 8)  # parent grids this many times coarser than the pilot, per axis
 FINEST = 2  # the finest level is this many times finer than the pilot

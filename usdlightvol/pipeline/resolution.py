@@ -40,8 +40,8 @@ from usdlightvol.usd.volumes import LightVolume
 
 log = logging.getLogger("usdlightvol")
 
-PILOT_SAMPLES = 64  # direction samples per pilot voxel
-PILOT_DEPTH = 1  # bounces of the pilot's paths: direct light, and light from directly lit surfaces
+PILOT_SAMPLES = refinement.PILOT_SAMPLES
+PILOT_DEPTH = refinement.PILOT_DEPTH
 
 
 @dataclasses.dataclass
@@ -79,18 +79,6 @@ class Refined:
             f"child volume{'s' if n != 1 else ''}, {lay.voxels:,} of {self.budget:,} voxels, {lay.texels:,} atlas "
             f"texels (predicted interpolation error {lay.predicted:.2%})"
         )
-
-
-def wanted(vol: LightVolume, mode: str | None) -> bool:
-    """Whether a volume is laid out by the lighting (the bake's override, else its own mode)."""
-    return vol.bake and vol.parent is None and (mode or vol.mode) == "lighting"
-
-
-def budget_of(vol: LightVolume, override: int | None) -> int:
-    """The volume's voxel budget: the bake's override, its lightVolume:voxelBudget, or (0) a
-    quarter of its grid; at least 1."""
-    b = vol.budget if override is None else int(override)
-    return max(1, b if b > 0 else vol.voxel_count // 4)
 
 
 def children(vol: LightVolume, layout: refinement.Layout, meters_per_unit: float) -> list[LightVolume]:
@@ -140,7 +128,7 @@ def refine(
     grid, children (added to scene.volumes after their parent).  `trace(asm, volumes,
     stopping)` traces volumes on an assembly (the bake's tracing, with its progress and
     cancel).  Returns what was done and the pilot's tracer (None: nothing laid out)."""
-    todo = [v for v in scene.volumes if wanted(v, mode) and v.path not in skip]
+    todo = [v for v in scene.volumes if v.laid_out(mode) and v.path not in skip]
     if not todo:
         return [], None
     pilot_recipe = dataclasses.replace(
@@ -166,7 +154,7 @@ def refine(
         if not valid.all():  # as the bake fills voxels inside geometry
             both = validity.fill_invalid(np.concatenate([L0, L1.reshape(-1, 9)], axis=1), valid, vol.resolution)
             L0, L1 = both[:, :3], both[:, 3:].reshape(-1, 3, 3)
-        want = budget_of(vol, budget)
+        want = vol.budget_voxels(budget)
         cached: dict = {}
 
         def error_of(grid, L0=L0, L1=L1, se=res.se_L0, valid=valid, pilot=vol.resolution, cached=cached):

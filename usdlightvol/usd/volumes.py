@@ -44,6 +44,16 @@ class LightVolume:
     smooth_blending: float | None = None  # a generated child's edge fade (metres)
     pilot: tuple[int, int, int] | None = None  # a laid-out volume: its grid as read (the pilot's)
 
+    def laid_out(self, mode: str | None = None) -> bool:
+        """Whether the bake lays it out by the lighting (a bake's `mode` override, else its own)."""
+        return self.bake and self.parent is None and (mode or self.mode) == "lighting"
+
+    def budget_voxels(self, override: int | None = None) -> int:
+        """Its voxel budget when laid out: the bake's override, lightVolume:voxelBudget, or (0)
+        a quarter of its grid; at least 1."""
+        b = self.budget if override is None else int(override)
+        return max(1, b if b > 0 else self.voxel_count // 4)
+
     @property
     def source(self) -> str:
         """The prim path whose inputs apply: the parent of a generated child, else its own."""

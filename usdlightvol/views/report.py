@@ -24,6 +24,7 @@ from usdlightvol.lights.distant import DistantLight
 from usdlightvol.lights.dome import DomeLight
 from usdlightvol.lights.light import Light
 from usdlightvol.lights.point import PointLight
+from usdlightvol.numeric import refinement
 from usdlightvol.options import DEFAULT_SAMPLES
 from usdlightvol.scene.scene import Scene, read_scene
 from usdlightvol.transport import radiance_cache
@@ -166,6 +167,15 @@ def stage_info(
                 "vdb_bytes_estimated": vdb_bytes is None,
                 "atlas_bytes": int(np.prod(np.array(res) + 2)) * ATLAS_BYTES_PER_TEXEL,
                 "stats": stats,
+                "resolution_mode": vol.mode,
+                **(
+                    {
+                        "voxel_budget": vol.budget_voxels(),
+                        "children": sum(1 for c in prim.GetChildren() if schema.is_generated(c)),
+                    }
+                    if vol.mode == "lighting"
+                    else {}
+                ),
             }
         )
     atlases: list[dict[str, Any]] = []
@@ -180,7 +190,9 @@ def stage_info(
             }
         )
 
-    to_bake = sum(v.voxel_count for v in scene.volumes if v.bake)
+    # a volume laid out by the lighting bakes its budget at most, after a pilot at its own grid
+    to_bake = sum(v.budget_voxels() if v.laid_out() else v.voxel_count for v in scene.volumes if v.bake)
+    pilot = sum(v.voxel_count for v in scene.volumes if v.laid_out())
     prior_samples = [v["stats"]["samples"] for v in volumes if v["stats"].get("samples")]
     samples_used = samples or (prior_samples[0] if prior_samples else DEFAULT_SAMPLES)
     tracer = None
@@ -202,7 +214,7 @@ def stage_info(
         rps, prepass = ASSUMED_RAYS_PER_SAMPLE, float(PREPASS_RAYS)  # the pre-pass at its most
         rate = ASSUMED_RAYS_PER_SECOND_PER_CORE * (threads or os.cpu_count() or 1)
         method = "assumed: 5 rays per sample, 0.6 M rays/s per core"
-    rays = to_bake * (samples_used * rps + prepass)
+    rays = to_bake * (samples_used * rps + prepass) + pilot * (refinement.PILOT_SAMPLES * rps + prepass)
     return {
         "stage": st.GetRootLayer().identifier,
         "meters_per_unit": float(scene.meters_per_unit),
@@ -215,6 +227,7 @@ def stage_info(
         "emissive_triangles": int(np.any(scene.emission > 0, axis=1).sum()) if len(scene.emission) else 0,
         "estimate": {
             "voxels": int(to_bake),
+            "pilot_voxels": int(pilot),
             "samples": int(samples_used),
             "rays_per_sample": float(rps),
             "prepass_rays_per_voxel": float(prepass),
@@ -273,6 +286,12 @@ def format_info(info: dict[str, Any]) -> str:
             )
         )
     out += text_table(rows) if info["volumes"] else ["no light volumes (apply LightVolumeAPI to an Xformable prim)"]
+    for v in info["volumes"]:
+        if v["resolution_mode"] == "lighting":
+            out.append(
+                f"lighting  {v['path']}: a pilot at {'x'.join(map(str, v['resolution_to_bake']))}, then at most "
+                f"{v['voxel_budget']} voxels as a coarse grid and generated children ({v['children']} authored now)"
+            )
     for a in info["atlases"]:
         size = "x".join(map(str, a["size"])) if a["size"] else "?"
         out.append(f"atlas   {a['file']}   {size} texels, file {_bytes(a['bytes'])}, GPU {_bytes(a['gpu_bytes'])}")
@@ -297,6 +316,10 @@ def format_info(info: dict[str, Any]) -> str:
         f"/ {e['rays_per_second'] / 1e6:.2f} M rays/s = {when}"
     )
     out.append(f"          ({e['method']})")
+    if e.get("pilot_voxels"):
+        out.append(
+            f"          (with the pilots of the lighting layouts: {e['pilot_voxels']} voxels at {refinement.PILOT_SAMPLES} samples)"
+        )
     for a in info.get("approximations", []):
         out.append(f"approx.   {a}")
     for w in info["warnings"]:

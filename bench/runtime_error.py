@@ -78,13 +78,61 @@ def window(folder: Path) -> Path:
     return window_room.make_stage(folder)
 
 
+def courtyard(folder: Path) -> Path:
+    """The bundled courtyard sample (a sky, a sun, walls), its volume at its own grid."""
+    dst = folder / "courtyard.usda"
+    shutil.copy(ROOT / "samples" / "courtyard" / "courtyard.usda", dst)
+    return dst
+
+
+ASSET_CACHE = Path("/work/assets-cache")  # usd-wg/assets, extracted (bench/assets.py --cache)
+SHADER_BALL = "full_assets/StandardShaderBall/standard_shader_ball_scene.usda"
+
+
+def shader_ball(folder: Path) -> Path:
+    """A real asset: the USD working group's standard shader ball under bench/assets.py's sun,
+    one volume over its bounds at 16^3 (a layer over the untouched asset)."""
+    import assets
+    from pxr import Sdf, UsdGeom
+
+    src = ASSET_CACHE / SHADER_BALL
+    if not src.is_file():
+        raise SystemExit(f"{src}: not found; extract usd-wg/assets there (bench/assets.py --cache)")
+    asset = Usd.Stage.Open(str(src))
+    box = (
+        UsdGeom.BBoxCache(Usd.TimeCode.Default(), [UsdGeom.Tokens.default_, UsdGeom.Tokens.render])
+        .ComputeWorldBound(asset.GetPseudoRoot())
+        .ComputeAlignedRange()
+    )
+    lo, hi = np.array(box.GetMin()), np.array(box.GetMax())
+    path = folder / "shader_ball.usda"
+    layer = Sdf.Layer.CreateNew(str(path))
+    layer.subLayerPaths.append(str(src))
+    for key in ("metersPerUnit", "upAxis"):
+        if asset.GetRootLayer().pseudoRoot.HasInfo(key):
+            layer.pseudoRoot.SetInfo(key, asset.GetRootLayer().pseudoRoot.GetInfo(key))
+    layer.Save()
+    st = Usd.Stage.Open(str(path))
+    volume(
+        st,
+        "/BenchVolume",
+        centre=tuple((lo + hi) / 2),
+        size=tuple(np.maximum(1.02 * (hi - lo), 1e-3)),
+        resolution=(16, 16, 16),
+    )
+    if not any(p.HasAPI(UsdLux.LightAPI) for p in asset.Traverse()):
+        assets.add_sun(st)
+    st.GetRootLayer().Save()
+    return path
+
+
 def _int3():
     from pxr import Sdf
 
     return Sdf.ValueTypeNames.Int3
 
 
-SCENES = {"hall": hall, "cornell": cornell, "window": window}
+SCENES = {"hall": hall, "cornell": cornell, "window": window, "courtyard": courtyard, "shader-ball": shader_ball}
 
 
 def _volume_prim(st: Usd.Stage) -> Usd.Prim:
@@ -241,7 +289,7 @@ def plot(rows: list[dict], path: Path) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--scenes", nargs="+", default=list(SCENES), choices=list(SCENES))
+    ap.add_argument("--scenes", nargs="+", default=["hall", "cornell", "window"], choices=list(SCENES))
     ap.add_argument("--grids", type=float, nargs="+", default=[0.5, 0.75, 1.0, 1.5])
     ap.add_argument("--samples", type=int, default=1024, help="samples per voxel of the measured bakes")
     ap.add_argument("--reference", type=float, default=2.0, help="the reference grid, x the scene's own")

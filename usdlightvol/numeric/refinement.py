@@ -10,7 +10,8 @@ refinements.  The first m steps are taken, the refined bricks of each level cove
 finer box lies inside one coarser one and a runtime blends the two), and m is the largest whose
 voxels fit the budget (or the smallest whose predicted error meets the target).  Parents 2, 4
 and 8 times coarser than the pilot are tried, finest level FINEST x finer than the pilot; the
-uniform grid of the budget wins unless a layout is predicted better.
+uniform grid of the budget wins unless a layout is predicted better (one with children by the
+factor CHILDREN_MARGIN).
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ BRICK = 2  # parent cells per brick edge
 DIVISORS = (2, 4, 8)  # parent grids this many times coarser than the pilot, per axis
 FINEST = 2  # the finest level is this many times finer than the pilot
 MIN_CELLS = 4  # parent cells per axis at least
+CHILDREN_MARGIN = 0.7  # a layout with children is taken only when predicted this much better
 MARGIN = 1  # bricks around the refined ones that a box also covers: its fade lies where it agrees
 
 
@@ -197,7 +199,11 @@ def plan(
             continue
         K = int(round(np.log2(d))) + int(round(np.log2(FINEST)))
         chosen = _candidate(measured, parent, K, n_valid, budget, target)
-        better = chosen.predicted < best.predicted
+        # children must be predicted clearly better: the prediction does not see their fades,
+        # their own clamp bands or their noise (measured: layouts predicted a little better than
+        # the uniform grid of the budget came out worse, docs/measurements.md)
+        margin = CHILDREN_MARGIN if chosen.boxes else 1.0
+        better = chosen.predicted < margin * best.predicted
         if target > 0 and best.predicted <= target:
             better = chosen.predicted <= target and chosen.voxels < best.voxels
         if better:

@@ -200,3 +200,49 @@ def test_glsl_point_light_models_match_pointlights(gl):
     rel = _relative(got, want)
     print(f"point light models: GLSL vs pointlights (float64), max relative {rel.max():.2e}")
     assert rel.max() < 1e-3
+
+
+def _switched_off(stage, folder):
+    """A layer over the baked overlap sample with the moved crate's volume at intensity 0 (and a
+    hard edge, so that a black hole would show), and one with it deactivated (what skipping it
+    must equal)."""
+    from pxr import Sdf, Usd
+
+    crate = Sdf.Path("/Overlap/Crate/Volume")  # the moved crate's volume (weight 2: over the others)
+    out = []
+    for name, edit in (("off.usda", "intensity"), ("gone.usda", "inactive")):
+        layer = Sdf.Layer.CreateNew(str(folder / name))
+        layer.subLayerPaths.append(str(stage))
+        layer.Save()
+        st = Usd.Stage.Open(str(folder / name))
+        prim = st.GetPrimAtPath(crate)
+        if edit == "intensity":  # and a hard edge: faded, the sample's crate barely shows (m <= 0.024)
+            prim.CreateAttribute("lightVolume:intensity", Sdf.ValueTypeNames.Float).Set(0.0)
+            prim.CreateAttribute("lightVolume:smoothBlending", Sdf.ValueTypeNames.Float).Set(0.0)
+        else:
+            prim.SetActive(False)
+        st.GetRootLayer().Save()
+        out.append(folder / name)
+    return crate, out
+
+
+def test_a_volume_at_intensity_zero_is_skipped_not_black(gl, exported, tmp_path):
+    """As the reference system: a volume turned off (intensity 0) takes no part; where it lies
+    the volumes below it show (evaluate and the GLSL include alike), not a black hole."""
+    stage, _ = exported
+    crate, (off, gone) = _switched_off(stage, tmp_path)
+    pts, n = room_points(10_000, seed=7)
+    want = usdlightvol.evaluate(str(gone), pts, n)
+    assert np.allclose(usdlightvol.evaluate(str(off), pts, n), want, rtol=1e-6, atol=1e-9)
+    runtime.export(str(off), tmp_path / "off.json")
+    rt = runtime.load(tmp_path / "off.json")
+    assert any(v["path"] == str(crate) and not any(v["color"]) for v in rt.data["volumes"])
+    got = glsl_runner.run_glsl(gl, rt.data, rt.image, pts, n, "linear")
+    # relative, floored at 1% of the mean: E near 0 (L1 cancelling L0) carries float32 rounding
+    rel = np.abs(got - want).max(axis=1) / np.maximum(np.abs(want).max(axis=1), 1e-2 * np.abs(want).mean())
+    assert rel.max() < 1e-3
+    inside = np.abs(usdlightvol.evaluate(str(stage), pts, n) - want).max(axis=1) > 1e-6
+    from usdlightvol.runtime.evaluate import evaluate_sh
+
+    l0 = evaluate_sh(str(off), pts[inside])[0]
+    assert inside.sum() > 50 and np.all(l0.max(axis=1) > 0)  # the crate's points lit by the others, not black

@@ -142,3 +142,32 @@ def test_hlsl_executed_matches_evaluate_with_baked_shadows(tmp_path_factory, mod
     )
     assert rel.max() < 1e-3
     assert (np.abs(off - want).max(axis=1) / np.maximum(np.abs(want).max(axis=1), 1e-6)).max() > 0.1
+
+
+def test_hlsl_skips_a_volume_at_intensity_zero(tmp_path_factory):
+    """The HLSL include, executed, with the crate's volume at intensity 0: what evaluate gives
+    with that volume deactivated (skipped, as the reference system does)."""
+    import numpy as np
+
+    import usdlightvol
+    from tests.runtime.test_shader_glsl import _switched_off
+    from tests.support import glsl_runner
+    from tests.support.runtime_scenes import baked_overlap, room_points
+
+    try:
+        ctx = glsl_runner.context()
+    except Exception as e:
+        pytest.skip(f"no headless OpenGL 4.3 context (Mesa llvmpipe via EGL): {type(e).__name__}: {e}")
+    stage = baked_overlap(tmp_path_factory.mktemp("overlap"))
+    folder = tmp_path_factory.mktemp("off")
+    _, (off, gone) = _switched_off(stage, folder)
+    runtime.export(str(off), folder / "off.json")
+    rt = runtime.load(folder / "off.json")
+    pts, n = room_points(10_000, seed=9)
+    want = usdlightvol.evaluate(str(gone), pts, n)
+    got = glsl_runner.run_hlsl(
+        ctx, glsl_runner.hlsl_as_glsl(tmp_path_factory.mktemp("hlsl")), rt.data, rt.image, pts, n, "linear"
+    )
+    ctx.release()
+    rel = np.abs(got - want).max(axis=1) / np.maximum(np.abs(want).max(axis=1), 1e-2 * np.abs(want).mean())
+    assert rel.max() < 1e-3

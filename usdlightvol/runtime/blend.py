@@ -9,7 +9,9 @@ the smaller volume in world space first, then the prim path).  At a point p:
   A * mask + B * (1 - mask), mask = prod over axes of saturate(distance from p to A's nearer
   face, in metres / A's smoothBlending); with only A, A itself (no fade: the fallback outside
   every volume is 0, and a lone volume fading into it would darken walls on its faces);
-- outside every volume the volumes give 0 (point light volumes still add).
+- outside every volume the volumes give 0 (point light volumes still add);
+- a volume at colour x intensity 0 takes no part anywhere (the reference system skips it; it
+  is not a black hole over the volumes below it).
 
 Baked point-light shadow masks (shadowatlas.py) blend with the same weights as the SH over the
 regular volumes (a volume without a mask counts as 1); additive volumes carry no masks, and
@@ -126,7 +128,10 @@ def volume_sh(
         return (L0, L1, np.ones((n, 4))) if shadows else (L0, L1)
     idx = order(volumes)
     locals_ = [points @ volumes[i].world_to_local[:3, :3] + volumes[i].world_to_local[3, :3] for i in idx]
+    # a volume at colour x intensity 0 takes no part (skipped, as the reference system does)
+    lit = np.array([bool(np.any(volumes[i].colour != 0)) for i in idx])
     inside = np.array([np.all(np.abs(l) <= 0.5 + INSIDE_TOLERANCE, axis=1) for l in locals_]).reshape(len(idx), n)
+    inside &= lit[:, None]
     additive = np.array([volumes[i].additive for i in idx], bool)
     count = np.cumsum(inside & additive[:, None], axis=0)
     regular_rank = np.cumsum(inside & ~additive[:, None], axis=0)

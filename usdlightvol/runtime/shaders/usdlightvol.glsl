@@ -96,6 +96,12 @@ vec3 lv_local(int v, vec3 p) {
 
 bool lv_inside(vec3 local) { return all(lessThanEqual(abs(local), vec3(0.5 + LV_INSIDE_TOLERANCE))); }
 
+// whether volume v takes part at local point l: inside it, and not at colour x intensity 0
+// (a volume turned off is skipped, as the reference system does, not a black hole)
+bool lv_takes(int v, vec3 local) {
+    return lv_inside(local) && any(notEqual(lv_volumes[v * LV_VOLUME_VEC4S + 10].xyz, vec3(0.0)));
+}
+
 float lv_edge_mask(int v, vec3 local) {
     vec3 inv = lv_volumes[v * LV_VOLUME_VEC4S + 11].xyz;
     vec3 d = min(local + 0.5, 0.5 - local);
@@ -138,13 +144,13 @@ LVSH lv_volumes_sh(vec3 p, out vec4 mask) {
     for (int v = 0; v < additive; v++) {
         if (used >= overdraw) break;
         vec3 l = lv_local(v, p);
-        if (lv_inside(l)) { acc = lv_madd(acc, lv_sample_volume(v, l), vec3(1.0)); used++; }
+        if (lv_takes(v, l)) { acc = lv_madd(acc, lv_sample_volume(v, l), vec3(1.0)); used++; }
     }
     int a = -1, b = -1;
     vec3 la = vec3(0.0), lb = vec3(0.0);
     for (int v = additive; v < count; v++) {
         vec3 l = lv_local(v, p);
-        if (lv_inside(l)) {
+        if (lv_takes(v, l)) {
             if (a < 0) { a = v; la = l; } else { b = v; lb = l; break; }
         }
     }

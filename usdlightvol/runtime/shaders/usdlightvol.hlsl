@@ -102,6 +102,12 @@ float3 lv_local(int v, float3 p) {
 
 bool lv_inside(float3 local) { return all(abs(local) <= (0.5 + LV_INSIDE_TOLERANCE)); }
 
+// whether volume v takes part at local point l: inside it, and not at colour x intensity 0
+// (a volume turned off is skipped, as the reference system does, not a black hole)
+bool lv_takes(int v, float3 local) {
+    return lv_inside(local) && any(lv_volumes[v * LV_VOLUME_VEC4S + 10].xyz != 0.0);
+}
+
 float lv_edge_mask(int v, float3 local) {
     float3 inv = lv_volumes[v * LV_VOLUME_VEC4S + 11].xyz;
     float3 d = min(local + 0.5, 0.5 - local);
@@ -144,13 +150,13 @@ LVSH lv_volumes_sh(float3 p, out float4 mask) {
     for (int v = 0; v < additive; v++) {
         if (used >= overdraw) break;
         float3 l = lv_local(v, p);
-        if (lv_inside(l)) { acc = lv_madd(acc, lv_sample_volume(v, l), (float3)1.0); used++; }
+        if (lv_takes(v, l)) { acc = lv_madd(acc, lv_sample_volume(v, l), (float3)1.0); used++; }
     }
     int a = -1, b = -1;
     float3 la = (float3)0, lb = (float3)0;
     for (int v = additive; v < count; v++) {
         float3 l = lv_local(v, p);
-        if (lv_inside(l)) {
+        if (lv_takes(v, l)) {
             if (a < 0) { a = v; la = l; } else { b = v; lb = l; break; }
         }
     }

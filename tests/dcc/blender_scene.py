@@ -119,6 +119,18 @@ def cancel(module: str, folder: Path) -> dict:
     }
 
 
+def flood(module: str) -> bool:
+    """A baker that writes 1 MB of log lines before its result: the add-on still gets the result
+    (stderr is drained as it comes; a full pipe would block the baker for ever)."""
+    import importlib
+
+    addon = importlib.import_module(module)
+    code = "import sys, json\nfor i in range(20000): sys.stderr.write('warning: ' + 'x' * 40 + '\\n')\nprint(json.dumps({'result': {'volumes': []}}))"
+    run = addon._Run([sys.executable, "-c", code])
+    run.finish()
+    return run.result == {"volumes": []} and len(run.stderr) == 20
+
+
 def main() -> int:
     zip_path, out = sys.argv[1], Path(sys.argv[2])
     png = sys.argv[sys.argv.index("--render") + 1] if "--render" in sys.argv else None
@@ -143,6 +155,7 @@ def main() -> int:
     report["probes"] = [len(o.data.vertices) for o in probes]
     report["layer"] = bpy.context.scene.get("usdlightvol_layer")
     report["cancel"] = cancel(module, out / "cancelled")
+    report["flood"] = flood(module)
     if png:
         render(png)
         report["render"] = png

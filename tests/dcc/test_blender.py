@@ -83,3 +83,4 @@ def test_the_addon_bakes_a_bpy_scene_and_imports_the_volumes(tmp_path):
     # Cancel (Esc in the UI) stops the baker once tracing: nothing written
     assert report["cancel"]["code"] == 130 and "cancel" in report["cancel"]["error"]
     assert report["cancel"]["wrote"] is False and report["cancel"]["seconds"] < 30
+    assert report["flood"] is True  # 1 MB of baker log lines: the result still arrives

@@ -16,6 +16,7 @@ Nothing here imports usdlightvol: only bpy and the standard library.
 
 from __future__ import annotations
 
+import collections
 import json
 import os
 import queue
@@ -107,10 +108,14 @@ class _Run:
         self.cmd = cmd
         self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         self.lines: queue.Queue = queue.Queue()
+        self.stderr: collections.deque = collections.deque(maxlen=20)  # its last log lines
         self.result: dict | None = None
         self.error: str | None = None
         self.thread = threading.Thread(target=self._read, daemon=True)
         self.thread.start()
+        # stderr read as it comes too: a baker with many warnings would otherwise fill the pipe and wait
+        self.log_thread = threading.Thread(target=self._read_log, daemon=True)
+        self.log_thread.start()
 
     def _read(self) -> None:
         assert self.proc.stdout is not None
@@ -119,6 +124,12 @@ class _Run:
                 self.lines.put(json.loads(line))
             except json.JSONDecodeError:
                 pass
+
+    def _read_log(self) -> None:
+        assert self.proc.stderr is not None
+        for line in self.proc.stderr:
+            if line.strip():
+                self.stderr.append(line.rstrip())
 
     def poll(self) -> tuple[float | None, str]:
         """(latest progress fraction or None, its status); keeps result / error when they come."""
@@ -138,11 +149,12 @@ class _Run:
     def finish(self) -> None:
         self.proc.wait()
         self.thread.join()
+        self.log_thread.join()
         self.poll()
         if self.result is None and self.error is None:
-            err = self.proc.stderr.read().strip().splitlines() if self.proc.stderr else []
+            last = self.stderr[-1] if self.stderr else ""
             self.error = f"the baker ({self.cmd[0]}) ended with code {self.proc.returncode}" + (
-                f": {err[-1]}" if err else ""
+                f": {last}" if last else ""
             )
 
     def cancel(self) -> None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import shutil
 
 import numpy as np
@@ -316,3 +317,25 @@ def test_info_reports_the_layout_and_its_cost(baked):
     assert info["estimate"]["voxels"] == BUDGET and info["estimate"]["pilot_voxels"] == int(np.prod(PILOT))
     text = report.format_info(info)
     assert "a pilot at 16x12x16, then at most 768 voxels" in text and "3072 voxels at 64 samples" in text
+
+
+def test_a_rebake_with_the_same_inputs_reuses_the_layout_without_a_pilot(tmp_path, monkeypatch):
+    """The layout is recorded (lightVolume:stats:layout, with its key); a re-bake whose key is
+    the same takes it without a pilot, and a new budget or --force makes a new one."""
+    src = _hall(tmp_path / "hall.usda", budget=BUDGET)
+    r1 = usdlightvol.bake(str(src), samples=16, probes=False)
+    assert r1.layouts[0]["reused"] is False
+    st = Usd.Stage.Open(str(src))
+    rec = st.GetPrimAtPath("/Hall/Volume").GetAttribute("lightVolume:stats:layout").Get()
+    del st
+    assert '"key"' in rec and json.loads(rec)["parent"] == r1.layouts[0]["parent"]
+    planned = []
+    real_plan = refinement.plan
+    monkeypatch.setattr(refinement, "plan", lambda *a, **k: planned.append(1) or real_plan(*a, **k))
+    r2 = usdlightvol.bake(str(src), samples=16, probes=False)
+    assert r2.layouts[0]["reused"] is True and r2.layouts[0]["pilot_seconds"] == 0.0 and not planned
+    assert r2.layouts[0]["parent"] == r1.layouts[0]["parent"] and not any(v.baked for v in r2.volumes)
+    r3 = usdlightvol.bake(str(src), samples=16, probes=False, force=True)
+    assert r3.layouts[0]["reused"] is False and len(planned) == 1
+    r4 = usdlightvol.bake(str(src), samples=16, probes=False, voxel_budget=BUDGET // 2)
+    assert r4.layouts[0]["reused"] is False and len(planned) == 2

@@ -150,7 +150,7 @@ def _bake_locked(
     timecode = Usd.TimeCode.Default() if opts.time is None else Usd.TimeCode(opts.time)
     scene, packed = _read(st, in_path, opts, timecode)
     recipe = Recipe.from_options(opts)
-    layouts, pilot_tracer = _lay_out(st, in_path, opts, scene, recipe, report, cancel, timecode)
+    layouts, pilot_tracer = _lay_out(st, in_path, dest, opts, scene, recipe, report, cancel, timecode)
     # the one assembly (scene -> tracer -> integrator -> cache) builds nothing until it is used
     asm = Assembly(scene, recipe, opts.threads, tracer=pilot_tracer)
     hashes, reasons, kept_from = _decide(st, in_path, dest, opts, scene, recipe)
@@ -219,10 +219,12 @@ def _read(st: Usd.Stage, in_path: str, opts: BakeOptions, timecode) -> tuple[Sce
     return scene, packed
 
 
-def _lay_out(st, in_path, opts: BakeOptions, scene: Scene, recipe: Recipe, report, cancel, timecode):
+def _lay_out(st, in_path, dest: Destination, opts: BakeOptions, scene: Scene, recipe: Recipe, report, cancel, timecode):
     """resolution.refine on the volumes laid out by the lighting (their resolutionMode or the
     bake's override; additive volumes stay uniform), the pilot traced in this process (never on
-    a farm: it is short).  Returns ([resolution.Refined], the pilot's tracer or None)."""
+    a farm: it is short); an earlier bake's layout is used again, without a pilot, when its key
+    (the volume's inputs hash as read, the budget and target, the pilot's settings) is the same
+    (unless forced).  Returns ([resolution.Refined], the pilot's tracer or None)."""
     additive = {v.path for v in scene.volumes if volume_settings(st.GetPrimAtPath(v.path), timecode)[schema.ADDITIVE]}
     if opts.resolution_mode == "lighting" and additive:
         warn(scene.warnings, f"resolution_mode lighting: additive volumes stay uniform ({', '.join(sorted(additive))})")
@@ -233,8 +235,27 @@ def _lay_out(st, in_path, opts: BakeOptions, scene: Scene, recipe: Recipe, repor
             st, in_path, False, asm, local, vols, lambda f, s: report(0.0, f"pilot: {s}"), cancel, stopping
         )[0]
 
+    laid = [v for v in scene.volumes if v.laid_out(opts.resolution_mode) and v.path not in additive]
+    keys: dict[str, str] = {}
+    earlier: dict[str, str | None] = {}
+    if laid:
+        hashes = rebake.volume_hashes(scene, recipe.numbers(opts), rebake.anchor_of(st, in_path))
+        before = rebake.earlier_stage(st, dest.mode, dest.layer)
+        for v in laid:
+            keys[v.path] = resolution.layout_key(hashes[v.path].text(), v.budget_voxels(opts.voxel_budget), v.target)
+            prim = before.GetPrimAtPath(v.path)
+            attr = prim.GetAttribute(resolution.LAYOUT_RECORD) if prim and not opts.force else None
+            earlier[v.path] = attr.Get() if attr else None
     done, tracer = resolution.refine(
-        scene, recipe, opts.threads, opts.resolution_mode, opts.voxel_budget, trace, skip=additive
+        scene,
+        recipe,
+        opts.threads,
+        opts.resolution_mode,
+        opts.voxel_budget,
+        trace,
+        skip=additive,
+        keys=keys,
+        earlier=earlier,
     )
     for r in done:
         log.info(r.summary())

@@ -186,6 +186,8 @@ def commit(
                     values[schema.STAT_OPTIONS] = (Sdf.ValueTypeNames.String, record_text(out.numbers))
                 if vol.path in out.hashes:
                     values[rebake.INPUTS_HASH] = (Sdf.ValueTypeNames.String, out.hashes[vol.path].text())
+                if fresh and vol.layout_record is not None:  # resolution.LAYOUT_RECORD
+                    values["lightVolume:stats:layout"] = (Sdf.ValueTypeNames.String, vol.layout_record)
                 if not fresh:
                     values = {k: v for k, v in values.items() if k in _KEPT}
                 if not fresh and src is not st:  # kept from the earlier output layer: carry its opinions over

@@ -22,6 +22,8 @@ farm bake and a local one make the same layout.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+import json
 import logging
 import time
 from collections.abc import Callable
@@ -53,6 +55,7 @@ class Refined:
     layout: refinement.Layout
     budget: int
     pilot_seconds: float = 0.0
+    reused: bool = False  # the earlier bake's layout (same inputs): no pilot
 
     def record(self) -> dict:
         """What BakeResult.layouts and --json report of it."""
@@ -68,6 +71,7 @@ class Refined:
             "texels": lay.texels,
             "predicted_error": lay.predicted,
             "pilot_seconds": self.pilot_seconds,
+            "reused": self.reused,
         }
 
     def summary(self) -> str:
@@ -115,6 +119,36 @@ def children(vol: LightVolume, layout: refinement.Layout, meters_per_unit: float
     return out
 
 
+LAYOUT_RECORD = "lightVolume:stats:layout"  # the layout and its key, JSON, on a laid-out volume
+
+
+def layout_key(inputs_hash: str, budget: int, target: float) -> str:
+    """The key of a layout's inputs: the volume's inputs hash as read (scene, lights, volume,
+    options), its budget and target, and what the pilot and the planner are."""
+    text = (
+        f"{inputs_hash} budget={budget} target={target!r} pilot={refinement.PILOT_SAMPLES},{refinement.PILOT_DEPTH} "
+        f"margin={refinement.CHILDREN_MARGIN} cells={refinement.MIN_CELLS} brick={refinement.BRICK}"
+    )
+    return hashlib.blake2b(text.encode(), digest_size=16, person=b"usdlvlay").hexdigest()
+
+
+def layout_record(key: str, layout: refinement.Layout) -> str:
+    """What a laid-out volume records of its layout (LAYOUT_RECORD): its key and the boxes."""
+    return json.dumps({"key": key, "parent": list(layout.parent), "boxes": layout.boxes, "predicted": layout.predicted})
+
+
+def recorded_layout(text: str | None, key: str) -> refinement.Layout | None:
+    """The layout an earlier bake recorded, when it was made for the same key (else None)."""
+    try:
+        rec = json.loads(text) if text else None
+    except ValueError:
+        return None
+    if not isinstance(rec, dict) or rec.get("key") != key:
+        return None
+    boxes = [[(tuple(lo), tuple(hi)) for lo, hi in level] for level in rec["boxes"]]
+    return refinement.Layout(tuple(rec["parent"]), boxes, float(rec.get("predicted", 0.0)))  # type: ignore[arg-type]
+
+
 def refine(
     scene: Scene,
     recipe: Recipe,
@@ -123,14 +157,24 @@ def refine(
     budget: int | None,
     trace: Callable[[Assembly, list[LightVolume], Stopping], dict],
     skip: set[str] = frozenset(),  # type: ignore[assignment]
+    keys: dict[str, str] | None = None,
+    earlier: dict[str, str | None] | None = None,
 ) -> tuple[list[Refined], Tracer | None]:
     """Lay out every "lighting" volume of the scene but those in `skip`: pilot, plan, coarse
     grid, children (added to scene.volumes after their parent).  `trace(asm, volumes,
     stopping)` traces volumes on an assembly (the bake's tracing, with its progress and
-    cancel).  Returns what was done and the pilot's tracer (None: nothing laid out)."""
-    todo = [v for v in scene.volumes if v.laid_out(mode) and v.path not in skip]
-    if not todo:
+    cancel).  keys: per volume the key of its layout's inputs (the volume as read, the scene,
+    the options, the budget); earlier: per volume the LAYOUT_RECORD of an earlier bake: one made
+    for the same key is used again, without a pilot.  Returns what was done and the pilot's
+    tracer (None: no pilot traced)."""
+    laid = [v for v in scene.volumes if v.laid_out(mode) and v.path not in skip]
+    if not laid:
         return [], None
+    keys, earlier = keys or {}, earlier or {}
+    again = {
+        v.path: lay for v in laid if (lay := recorded_layout(earlier.get(v.path), keys.get(v.path, ""))) is not None
+    }
+    todo = [v for v in laid if v.path not in again]
     pilot_recipe = dataclasses.replace(
         recipe,
         samples=PILOT_SAMPLES,
@@ -140,14 +184,21 @@ def refine(
         target_error=None,
         cache_target=None,
     )
-    asm = Assembly(scene, pilot_recipe, threads)
+    asm = Assembly(scene, pilot_recipe, threads) if todo else None
     t0 = time.perf_counter()
-    traced = trace(asm, todo, Stopping(target_error=None, deadline=None, max_samples=None))
+    traced = trace(asm, todo, Stopping(target_error=None, deadline=None, max_samples=None)) if asm else {}
     seconds = time.perf_counter() - t0
     done: list[Refined] = []
     added: dict[str, list[LightVolume]] = {}
     mpu = scene.meters_per_unit
-    for vol in todo:
+    for vol in laid:
+        if vol.path in again:  # the earlier bake's layout, for the same inputs: no pilot
+            layout = again[vol.path]
+            vol.pilot, vol.resolution = vol.resolution, layout.parent
+            vol.layout_record = earlier[vol.path]
+            added[vol.path] = children(vol, layout, mpu)
+            done.append(Refined(vol.path, vol.pilot, layout, vol.budget_voxels(budget), 0.0, reused=True))
+            continue
         res = traced[vol.path].res
         valid = ~validity.invalid_after(res.backface, res.L0)
         L0, L1 = res.L0, res.L1
@@ -168,6 +219,7 @@ def refine(
         pilot = vol.resolution
         vol.pilot = pilot
         vol.resolution = layout.parent
+        vol.layout_record = layout_record(keys.get(vol.path, ""), layout)
         added[vol.path] = children(vol, layout, mpu)
         r = Refined(vol.path, pilot, layout, want, seconds / len(todo))
         done.append(r)
@@ -176,4 +228,4 @@ def refine(
         volumes.append(v)
         volumes += added.get(v.path, [])
     scene.volumes[:] = volumes
-    return done, asm.tracer
+    return done, (asm.tracer if asm is not None else None)

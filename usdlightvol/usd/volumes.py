@@ -43,6 +43,7 @@ class LightVolume:
     parent: str | None = None  # a generated child: the volume it refines
     smooth_blending: float | None = None  # a generated child's edge fade (metres)
     pilot: tuple[int, int, int] | None = None  # a laid-out volume: its grid as read (the pilot's)
+    layout_record: str | None = None  # a laid-out volume: its layout as recorded (pipeline/resolution.py)
 
     def laid_out(self, mode: str | None = None) -> bool:
         """Whether the bake lays it out by the lighting (a bake's `mode` override, else its own)."""

@@ -175,7 +175,13 @@ def _parser() -> argparse.ArgumentParser:
     )
     sl.add_argument("stage", help="a baked stage")
     sl.add_argument("volumes", nargs="*", metavar="VOLUME_PRIM", help="volume prims (default: every baked one)")
-    sl.add_argument("-o", "--output", default=".", metavar="DIR_OR_PREFIX", help="folder or file prefix")
+    sl.add_argument(
+        "-o",
+        "--output",
+        default=".",
+        metavar="DIR_OR_PREFIX",
+        help="folder (files named by volume) or file prefix (with several volumes: PREFIX.<volume>.L0.png, ...)",
+    )
     sl.add_argument("--axis", choices=["x", "y", "z"], default="y", help="slices perpendicular to (default y)")
     sl.add_argument("--count", type=_integer(1, 4096), default=None, help="number of slices (default: all, at most 16)")
     sl.add_argument("--scale", type=_integer(1, 256), default=None, metavar="PX", help="pixels per voxel")
@@ -294,16 +300,20 @@ def _cmd_preview(args) -> int:
 def _cmd_slices(args) -> int:
     from usdlightvol.runtime.evaluate import baked_volumes
     from usdlightvol.usd.stage import open_stage
+    from usdlightvol.usd.volumes import slug
     from usdlightvol.views import slices
 
     stage = open_stage(args.stage)
     prims = args.volumes or [str(p.GetPath()) for p in baked_volumes(stage)]
     if not prims:
         raise BakeError(f"{args.stage}: no baked light volumes (run `usdlightvol bake` first)")
+    # a prefix with several volumes gets each volume's name after it (one set of files each)
+    several = len(prims) > 1 and not os.path.isdir(args.output)
     for prim in prims:
         if not stage.GetPrimAtPath(prim):
             raise BakeError(f"{args.stage}: no prim {prim}")
-        for path in slices.write_slices(stage, prim, args.output, args.axis, args.count, pixels_per_voxel=args.scale):
+        out = f"{args.output}.{slug(prim)}" if several else args.output
+        for path in slices.write_slices(stage, prim, out, args.axis, args.count, pixels_per_voxel=args.scale):
             print(path)
     return 0
 

@@ -268,3 +268,20 @@ def test_strict_subdiv_level_and_approximations(tmp_path, capsys):
     assert sum("approximated:" in line for line in ok.stderr.splitlines()) == len(summary["approximations"])
     bad = here(capsys, "bake", path, "--subdiv-level", 9)
     assert bad.returncode == 2 and "--subdiv-level" in bad.stderr
+
+
+def test_slices_with_a_prefix_keep_every_volume(tmp_path, capsys):
+    """Two baked volumes and a file prefix: each volume's three pictures under its own name
+    (the second volume's once replaced the first's)."""
+    st = new_stage(str(tmp_path / "two.usda"))
+    cube(st, "/Room", size=4.0, inward=True, mat=material(st, "/M", (0.5,) * 3, (1, 1, 1)))
+    volume(st, "/A", centre=(-1, 0, 0), size=(1.5, 3, 3), resolution=(2, 3, 3))
+    volume(st, "/B", centre=(1, 0, 0), size=(1.5, 3, 3), resolution=(2, 3, 3))
+    st.GetRootLayer().Save()
+    out = tmp_path / "lit.usda"
+    assert _main(capsys, "bake", tmp_path / "two.usda", "-o", out, "--samples", "8", "-q")[0] == 0
+    code, stdout, err = _main(capsys, "slices", out, "-o", tmp_path / "pics")
+    assert code == 0, err
+    names = sorted(Path(p).name for p in stdout.split())
+    assert names == sorted(f"pics.{v}.{q}.png" for v in ("A", "B") for q in ("L0", "L1dir", "validity"))
+    assert all((tmp_path / n).is_file() for n in names)

@@ -17,6 +17,7 @@ Y00 = 0.282095
 Y1 = 0.488603
 COSINE_LOBE_0 = np.pi
 COSINE_LOBE_1 = 2.0 * np.pi / 3.0
+LUMA = np.array([0.2126, 0.7152, 0.0722])  # Rec. 709 luminance weights of linear RGB
 
 
 def evaluate(L0: np.ndarray, L1: np.ndarray, n: np.ndarray) -> np.ndarray:

@@ -12,8 +12,8 @@ from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux
 import usdlightvol
 from usdlightvol import BakeError
 from usdlightvol.numeric import refinement
-from usdlightvol.numeric.interpolation_error import LUMA
 from usdlightvol.scene.scene import read_scene
+from usdlightvol.sh import LUMA
 from usdlightvol.store import vdb
 from usdlightvol.usd import schema
 from usdlightvol.usd.author import cube, material, mesh, new_stage, volume

@@ -18,8 +18,8 @@ from __future__ import annotations
 import numpy as np
 
 from usdlightvol.numeric.trilinear import sample_trilinear  # the read a runtime makes
+from usdlightvol.sh import LUMA
 
-LUMA = np.array([0.2126, 0.7152, 0.0722])  # Rec. 709 luminance of linear RGB
 FLOOR = 0.05  # the relative error's floor, a fraction of the volume's mean |L0|
 NOISE_K = 3.0  # differences below this many noise widths count as noise
 

@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from usdlightvol.numeric import boxes as boxes_
+from usdlightvol.numeric import neighbours
 
 PILOT_SAMPLES = 64  # direction samples per voxel of the pilot a layout is planned from
 PILOT_DEPTH = 1  # bounces of the pilot's paths: direct light, and light from directly lit surfaces
@@ -91,17 +92,12 @@ def _brick_sums(err: np.ndarray, parent, n_valid: int) -> tuple[np.ndarray, np.n
 
 
 def _dilated(mask: np.ndarray, n: int) -> np.ndarray:
-    """mask grown by n cells in every direction (diagonals included)."""
-    out = mask.copy()
+    """mask ((nx, ny, nz)) grown by n cells in every direction (diagonals included)."""
+    shape = (int(mask.shape[0]), int(mask.shape[1]), int(mask.shape[2]))
     for _ in range(n):
-        pad = np.pad(out, 1)
-        grown = np.zeros_like(out)
-        for dx in range(3):
-            for dy in range(3):
-                for dz in range(3):
-                    grown |= pad[dx : dx + out.shape[0], dy : dy + out.shape[1], dz : dz + out.shape[2]]
-        out = grown
-    return out
+        grown = neighbours.box_sum(mask.ravel(order="F").astype(np.float64), shape)
+        mask = grown.reshape(mask.shape, order="F") > 0
+    return mask
 
 
 def _layout(E: np.ndarray, V: np.ndarray, parent, levels: np.ndarray, K: int) -> Layout:

@@ -225,7 +225,10 @@ def _lay_out(st, in_path, dest: Destination, opts: BakeOptions, scene: Scene, re
     a farm: it is short); an earlier bake's layout is used again, without a pilot, when its key
     (the volume's inputs hash as read, the budget and target, the pilot's settings) is the same
     (unless forced).  Returns ([resolution.Refined], the pilot's tracer or None)."""
-    additive = {v.path for v in scene.volumes if volume_settings(st.GetPrimAtPath(v.path), timecode)[schema.ADDITIVE]}
+    wanted = [v for v in scene.volumes if v.laid_out(opts.resolution_mode)]
+    if not wanted:  # the common case: no settings read, no hashes
+        return [], None
+    additive = {v.path for v in wanted if volume_settings(st.GetPrimAtPath(v.path), timecode)[schema.ADDITIVE]}
     if opts.resolution_mode == "lighting" and additive:
         warn(scene.warnings, f"resolution_mode lighting: additive volumes stay uniform ({', '.join(sorted(additive))})")
     local = dataclasses.replace(opts, scheduler=None)
@@ -235,7 +238,7 @@ def _lay_out(st, in_path, dest: Destination, opts: BakeOptions, scene: Scene, re
             st, in_path, False, asm, local, vols, lambda f, s: report(0.0, f"pilot: {s}"), cancel, stopping
         )[0]
 
-    laid = [v for v in scene.volumes if v.laid_out(opts.resolution_mode) and v.path not in additive]
+    laid = [v for v in wanted if v.path not in additive]
     keys: dict[str, str] = {}
     earlier: dict[str, str | None] = {}
     if laid:

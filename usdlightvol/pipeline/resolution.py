@@ -2,7 +2,7 @@
 
 A volume with lightVolume:resolutionMode = "lighting" (or a bake's resolution_mode) is first
 traced at its own grid (resolution or voxelsPerMeter) with few samples and short paths (the
-pilot: PILOT_SAMPLES per voxel, PILOT_DEPTH bounces, no radiance cache); its values give, per
+pilot: refinement.PILOT_SAMPLES per voxel, refinement.PILOT_DEPTH bounces, no radiance cache); its values give, per
 voxel, the interpolation error a coarser or finer grid would show there
 (numeric/interpolation_error.py), and numeric/refinement.py chooses the coarse grid and the
 finer boxes that spend the voxel budget where that error is.  The volume is then baked at the
@@ -22,6 +22,7 @@ farm bake and a local one make the same layout.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import json
 import logging
@@ -30,20 +31,16 @@ from collections.abc import Callable
 
 import numpy as np
 
-from usdlightvol.errors import BakeError
 from usdlightvol.numeric import interpolation_error, refinement
 from usdlightvol.pipeline.assembly import Assembly, Recipe
+from usdlightvol.pipeline.results import BakedVolume, traced_volume
 from usdlightvol.pipeline.workunits import Stopping
 from usdlightvol.scene.scene import Scene
-from usdlightvol.transport import validity
 from usdlightvol.transport.trace import Tracer
 from usdlightvol.usd.generated import CHILD_PREFIX
 from usdlightvol.usd.volumes import LightVolume
 
 log = logging.getLogger("usdlightvol")
-
-PILOT_SAMPLES = refinement.PILOT_SAMPLES
-PILOT_DEPTH = refinement.PILOT_DEPTH
 
 
 @dataclasses.dataclass
@@ -149,6 +146,18 @@ def recorded_layout(text: str | None, key: str) -> refinement.Layout | None:
     return refinement.Layout(tuple(rec["parent"]), boxes, float(rec.get("predicted", 0.0)))  # type: ignore[arg-type]
 
 
+def _measured(pilot: BakedVolume) -> Callable[[tuple[int, int, int]], np.ndarray]:
+    """refinement.plan's error_of for a pilot: interpolation_error.grid_error, once per grid."""
+    assert pilot.res is not None  # traced now
+    se_L0 = pilot.res.se_L0
+
+    @functools.cache
+    def error_of(grid: tuple[int, int, int]) -> np.ndarray:
+        return interpolation_error.grid_error(pilot.L0, pilot.L1, se_L0, pilot.valid, pilot.vol.resolution, grid)
+
+    return error_of
+
+
 def refine(
     scene: Scene,
     recipe: Recipe,
@@ -177,8 +186,8 @@ def refine(
     todo = [v for v in laid if v.path not in again]
     pilot_recipe = dataclasses.replace(
         recipe,
-        samples=PILOT_SAMPLES,
-        max_depth=PILOT_DEPTH,
+        samples=refinement.PILOT_SAMPLES,
+        max_depth=refinement.PILOT_DEPTH,
         cache=False,
         adaptive=False,
         target_error=None,
@@ -199,30 +208,13 @@ def refine(
             added[vol.path] = children(vol, layout, mpu)
             done.append(Refined(vol.path, vol.pilot, layout, vol.budget_voxels(budget), 0.0, reused=True))
             continue
-        res = traced[vol.path].res
-        valid = ~validity.invalid_after(res.backface, res.L0)
-        L0, L1 = res.L0, res.L1
-        if not valid.all():  # as the bake fills voxels inside geometry
-            both = validity.fill_invalid(np.concatenate([L0, L1.reshape(-1, 9)], axis=1), valid, vol.resolution)
-            L0, L1 = both[:, :3], both[:, 3:].reshape(-1, 3, 3)
+        pilot, _ = traced_volume(vol, traced[vol.path], None)  # inside geometry filled, as the bake does
         want = vol.budget_voxels(budget)
-        cached: dict = {}
-
-        def error_of(grid, L0=L0, L1=L1, se=res.se_L0, valid=valid, pilot=vol.resolution, cached=cached):
-            if grid not in cached:
-                cached[grid] = interpolation_error.grid_error(L0, L1, se, valid, pilot, grid)
-            return cached[grid]
-
-        layout = refinement.plan(error_of, vol.resolution, int(valid.sum()), want, vol.target)
-        if layout.voxels > want and want < 8:
-            raise BakeError(f"{vol.path}: lightVolume:voxelBudget {want} is too small for a layout (at least 8)")
-        pilot = vol.resolution
-        vol.pilot = pilot
-        vol.resolution = layout.parent
+        layout = refinement.plan(_measured(pilot), vol.resolution, int(pilot.valid.sum()), want, vol.target)
+        vol.pilot, vol.resolution = vol.resolution, layout.parent
         vol.layout_record = layout_record(keys.get(vol.path, ""), layout)
         added[vol.path] = children(vol, layout, mpu)
-        r = Refined(vol.path, pilot, layout, want, seconds / len(todo))
-        done.append(r)
+        done.append(Refined(vol.path, vol.pilot, layout, want, seconds / len(todo)))
     volumes: list[LightVolume] = []
     for v in scene.volumes:
         volumes.append(v)

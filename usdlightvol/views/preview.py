@@ -23,6 +23,7 @@ from usdlightvol import sh
 from usdlightvol.errors import BakeError
 from usdlightvol.runtime.evaluate import baked_volumes, evaluate, evaluate_sh
 from usdlightvol.scene.scene import read_scene
+from usdlightvol.sh import LUMA
 from usdlightvol.transport.trace import Tracer
 from usdlightvol.usd.stage import open_stage
 from usdlightvol.views.render import (
@@ -34,7 +35,6 @@ from usdlightvol.views.render import (
     primary_hits,
 )
 
-LUMA = np.array([0.2126, 0.7152, 0.0722])  # Rec. 709 luminance weights
 KEY = 0.18  # auto exposure maps the log-average luminance here
 DIFF_RANGE = 0.5  # false colour saturates at +-50% of the mean
 
